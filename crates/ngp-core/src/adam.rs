@@ -1,0 +1,212 @@
+//! Adam (beta1 0.9, beta2 0.99, eps 1e-15) over the flat parameter vector,
+//! with parameter groups: hash tables (own learning rate, sparse: entries
+//! without gradient are left alone, as tiny-cuda-nn) and MLP weights (L2
+//! regularised). Gradients arrive as one buffer per worker thread and are
+//! summed (and cleared) in the same pass.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::AdamConfig;
+
+/// A contiguous range of parameters that share a learning rate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParamGroup {
+    pub name: String,
+    pub start: usize,
+    pub end: usize,
+    /// Hash-table group: grid learning rate, no L2, sparse updates.
+    pub is_grid: bool,
+}
+
+/// Optimiser state: first and second moments, and the step count.
+#[derive(Clone, Debug, Default)]
+pub struct Adam {
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+    pub step: u32,
+}
+
+const BLOCK: usize = 1 << 14;
+
+impl Adam {
+    pub fn new(n: usize) -> Self {
+        Self {
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            step: 0,
+        }
+    }
+
+    /// The effective (bias-corrected, decayed) learning rates of the next step:
+    /// (MLP, grid).
+    pub fn learning_rates(&self, cfg: &AdamConfig) -> (f32, f32) {
+        let t = (self.step + 1) as i32;
+        let corr = (1.0 - cfg.beta2.powi(t)).sqrt() / (1.0 - cfg.beta1.powi(t));
+        let decay = cfg.decay(self.step);
+        (
+            cfg.learning_rate * decay * corr,
+            cfg.grid_learning_rate * decay * corr,
+        )
+    }
+
+    /// One step: `grads[w]` are the workers' gradient buffers (each as long as
+    /// `params`); their sum is the gradient. They are zeroed on return.
+    pub fn step(
+        &mut self,
+        cfg: &AdamConfig,
+        groups: &[ParamGroup],
+        params: &mut [f32],
+        grads: &mut [&mut [f32]],
+    ) {
+        let (lr_net, lr_grid) = self.learning_rates(cfg);
+        self.step += 1;
+        let n = params.len();
+        assert!(self.m.len() == n && self.v.len() == n);
+        assert!(grads.iter().all(|g| g.len() == n));
+        // Blocks never straddle groups.
+        let mut blocks: Vec<(usize, usize, bool)> = Vec::new();
+        for g in groups {
+            let mut s = g.start;
+            while s < g.end {
+                let e = (s + BLOCK).min(g.end);
+                blocks.push((s, e, g.is_grid));
+                s = e;
+            }
+        }
+        let (b1, b2, eps, l2) = (cfg.beta1, cfg.beta2, cfg.epsilon, cfg.l2_reg);
+        let pp = SyncPtr(params.as_mut_ptr());
+        let mp = SyncPtr(self.m.as_mut_ptr());
+        let vp = SyncPtr(self.v.as_mut_ptr());
+        let gp: Vec<SyncPtr> = grads.iter_mut().map(|g| SyncPtr(g.as_mut_ptr())).collect();
+        blocks.par_iter().for_each(|&(s, e, is_grid)| {
+            let len = e - s;
+            // SAFETY: the blocks are disjoint ranges within [0, n), so each
+            // thread has exclusive access to its slices of every buffer.
+            let (p, m, v) = unsafe {
+                (
+                    std::slice::from_raw_parts_mut(pp.get().add(s), len),
+                    std::slice::from_raw_parts_mut(mp.get().add(s), len),
+                    std::slice::from_raw_parts_mut(vp.get().add(s), len),
+                )
+            };
+            let mut gs: Vec<&mut [f32]> = gp
+                .iter()
+                .map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) })
+                .collect();
+            let (first, rest) = gs.split_first_mut().expect("at least one gradient buffer");
+            for r in rest.iter_mut() {
+                for (a, b) in first.iter_mut().zip(r.iter_mut()) {
+                    *a += *b;
+                    *b = 0.0;
+                }
+            }
+            let g = &mut **first;
+            if is_grid {
+                for i in 0..len {
+                    let gi = g[i];
+                    if gi == 0.0 {
+                        continue;
+                    }
+                    g[i] = 0.0;
+                    m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                    v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                    p[i] -= lr_grid * m[i] / (v[i].sqrt() + eps);
+                }
+            } else {
+                for i in 0..len {
+                    let gi = g[i] + l2 * p[i];
+                    g[i] = 0.0;
+                    m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                    v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                    p[i] -= lr_net * m[i] / (v[i].sqrt() + eps);
+                }
+            }
+        });
+    }
+}
+
+#[derive(Clone, Copy)]
+struct SyncPtr(*mut f32);
+// SAFETY: used only to hand disjoint ranges to rayon workers (see `step`).
+unsafe impl Send for SyncPtr {}
+unsafe impl Sync for SyncPtr {}
+impl SyncPtr {
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_a_hand_computed_step() {
+        let cfg = AdamConfig {
+            learning_rate: 0.1,
+            grid_learning_rate: 0.5,
+            l2_reg: 0.01,
+            ..Default::default()
+        };
+        let groups = [
+            ParamGroup {
+                name: "grid".into(),
+                start: 0,
+                end: 2,
+                is_grid: true,
+            },
+            ParamGroup {
+                name: "mlp".into(),
+                start: 2,
+                end: 3,
+                is_grid: false,
+            },
+        ];
+        let mut adam = Adam::new(3);
+        let mut params = vec![1.0f32, 2.0, 3.0];
+        let mut g0 = vec![0.5f32, 0.0, 1.0];
+        let mut g1 = vec![0.25f32, 0.0, -0.5];
+        adam.step(&cfg, &groups, &mut params, &mut [&mut g0, &mut g1]);
+        // Grid param 0: g = 0.75; m = 0.075, v = 0.0075*0.75 = 0.005625;
+        // lr_t = 0.5 * sqrt(1 - 0.99) / (1 - 0.9) = 0.5; step = 0.5 * 0.075 / 0.075 = 0.5.
+        assert!((params[0] - 0.5).abs() < 1e-6, "{}", params[0]);
+        // Grid param 1 has no gradient: untouched, moments stay zero.
+        assert_eq!(params[1], 2.0);
+        assert_eq!((adam.m[1], adam.v[1]), (0.0, 0.0));
+        // MLP param: g = 0.5 + 0.01 * 3 = 0.53; the first Adam step moves by lr_t = 0.1.
+        assert!((params[2] - 2.9).abs() < 1e-6, "{}", params[2]);
+        assert!((adam.m[2] - 0.053).abs() < 1e-7);
+        assert!((adam.v[2] - 0.01 * 0.53 * 0.53).abs() < 1e-7);
+        // Gradients are consumed.
+        assert!(g0.iter().chain(&g1).all(|&x| x == 0.0));
+        // Second step by hand.
+        let mut g = vec![0.0f32, 0.0, 0.2];
+        let (m, v) = (adam.m[2], adam.v[2]);
+        let gi = 0.2 + 0.01 * params[2];
+        let m2 = 0.9 * m + 0.1 * gi;
+        let v2 = 0.99 * v + 0.01 * gi * gi;
+        let lr = 0.1 * (1.0f32 - 0.99f32.powi(2)).sqrt() / (1.0 - 0.9f32.powi(2));
+        let expect = params[2] - lr * m2 / (v2.sqrt() + 1e-15);
+        adam.step(&cfg, &groups, &mut params, &mut [&mut g]);
+        assert!(
+            (params[2] - expect).abs() < 1e-6,
+            "{} vs {expect}",
+            params[2]
+        );
+    }
+
+    #[test]
+    fn decay_schedule() {
+        let cfg = AdamConfig {
+            decay_start: 10,
+            decay_interval: 5,
+            decay_base: 0.5,
+            ..Default::default()
+        };
+        assert_eq!(cfg.decay(10), 1.0);
+        assert_eq!(cfg.decay(14), 1.0);
+        assert_eq!(cfg.decay(15), 0.5);
+        assert_eq!(cfg.decay(25), 0.125);
+    }
+}

@@ -1,0 +1,758 @@
+//! Configuration: serde structs whose `Default`s are the numbers of the
+//! seeds and instant-ngp, and a reader for tiny-cuda-nn style JSON presets
+//! (`{"encoding": {"otype": "HashGrid", ...}, "network": {...}, ...}`).
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+use std::path::Path;
+
+use crate::error::{NgpError, Result};
+
+/// Multiresolution hash encoding.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HashGridConfig {
+    /// L: number of levels.
+    pub n_levels: u32,
+    /// F: features per level.
+    pub n_features_per_level: u32,
+    /// log2 of T, the maximum number of entries per level.
+    pub log2_hashmap_size: u32,
+    /// N_min: the coarsest resolution.
+    pub base_resolution: u32,
+    /// b: the growth factor between levels.
+    pub per_level_scale: f32,
+    /// `false` turns hashing off: every level is a dense grid (the seed's
+    /// baseline C); memory grows as the sum of N_l^d * F.
+    #[serde(default = "yes")]
+    pub hashed: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for HashGridConfig {
+    fn default() -> Self {
+        Self::nerf(1.0)
+    }
+}
+
+impl HashGridConfig {
+    /// instant-ngp's NeRF grid: L=16, F=2, T=2^19, N_min=16, N_max=2048*aabb_scale.
+    pub fn nerf(aabb_scale: f32) -> Self {
+        Self::with_max_resolution(16, 2, 19, 16, 2048.0 * aabb_scale)
+    }
+
+    /// A grid whose finest level has resolution `n_max`:
+    /// b = exp((ln N_max - ln N_min) / (L - 1)).
+    pub fn with_max_resolution(
+        levels: u32,
+        features: u32,
+        log2_t: u32,
+        n_min: u32,
+        n_max: f32,
+    ) -> Self {
+        let per_level_scale = if levels > 1 {
+            ((n_max.ln() - (n_min as f32).ln()) / (levels - 1) as f32).exp()
+        } else {
+            1.0
+        };
+        Self {
+            n_levels: levels,
+            n_features_per_level: features,
+            log2_hashmap_size: log2_t,
+            base_resolution: n_min,
+            per_level_scale,
+            hashed: true,
+        }
+    }
+
+    pub fn n_output_dims(&self) -> usize {
+        (self.n_levels * self.n_features_per_level) as usize
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(NgpError::InvalidConfig(m));
+        if !(1..=32).contains(&self.n_levels) {
+            return bad(format!(
+                "encoding.n_levels must be in 1..=32, got {}",
+                self.n_levels
+            ));
+        }
+        if ![1, 2, 4, 8].contains(&self.n_features_per_level) {
+            return bad(format!(
+                "encoding.n_features_per_level must be 1, 2, 4 or 8, got {}",
+                self.n_features_per_level
+            ));
+        }
+        if !(4..=26).contains(&self.log2_hashmap_size) {
+            return bad(format!(
+                "encoding.log2_hashmap_size must be in 4..=26, got {}",
+                self.log2_hashmap_size
+            ));
+        }
+        if self.base_resolution < 2 {
+            return bad(format!(
+                "encoding.base_resolution must be >= 2, got {}",
+                self.base_resolution
+            ));
+        }
+        if !(self.per_level_scale.is_finite()
+            && self.per_level_scale >= 1.0
+            && self.per_level_scale <= 4.0)
+        {
+            return bad(format!(
+                "encoding.per_level_scale must be in [1, 4], got {}",
+                self.per_level_scale
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Activation functions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Activation {
+    None,
+    ReLU,
+    Sigmoid,
+    Exponential,
+    Softplus,
+}
+
+impl Activation {
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "none" | "linear" => Self::None,
+            "relu" => Self::ReLU,
+            "sigmoid" => Self::Sigmoid,
+            "exponential" | "exp" => Self::Exponential,
+            "softplus" => Self::Softplus,
+            _ => return None,
+        })
+    }
+}
+
+/// A fully connected network without biases (as tiny-cuda-nn's fully fused MLP).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MlpConfig {
+    pub n_neurons: u32,
+    pub n_hidden_layers: u32,
+    /// Hidden activation (ReLU is the one instant-ngp uses).
+    pub activation: Activation,
+    pub output_activation: Activation,
+}
+
+impl Default for MlpConfig {
+    fn default() -> Self {
+        Self {
+            n_neurons: 64,
+            n_hidden_layers: 2,
+            activation: Activation::ReLU,
+            output_activation: Activation::None,
+        }
+    }
+}
+
+impl MlpConfig {
+    pub fn validate(&self) -> Result<()> {
+        if !(16..=128).contains(&self.n_neurons) {
+            return Err(NgpError::InvalidConfig(format!(
+                "network.n_neurons must be in 16..=128, got {}",
+                self.n_neurons
+            )));
+        }
+        if self.n_hidden_layers > 8 {
+            return Err(NgpError::InvalidConfig(format!(
+                "network.n_hidden_layers must be at most 8, got {}",
+                self.n_hidden_layers
+            )));
+        }
+        if !matches!(self.activation, Activation::ReLU | Activation::None) {
+            return Err(NgpError::InvalidConfig(
+                "network.activation must be ReLU or None".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Adam with separate learning rates for the hash tables and the MLPs,
+/// an exponential decay schedule and L2 regularisation on MLP weights only.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    /// Learning rate of the MLP weights.
+    pub learning_rate: f32,
+    /// Learning rate of the hash tables.
+    pub grid_learning_rate: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub epsilon: f32,
+    /// L2 regularisation of MLP weights (not hash tables).
+    pub l2_reg: f32,
+    /// Exponential decay: lr * decay_base^floor((step - decay_start) / decay_interval) after decay_start.
+    pub decay_start: u32,
+    pub decay_interval: u32,
+    pub decay_base: f32,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 1e-2,
+            grid_learning_rate: 1e-2,
+            beta1: 0.9,
+            beta2: 0.99,
+            epsilon: 1e-15,
+            l2_reg: 1e-6,
+            decay_start: u32::MAX,
+            decay_interval: 10_000,
+            decay_base: 0.33,
+        }
+    }
+}
+
+impl AdamConfig {
+    /// The decay factor at `step` (0-based count of steps taken).
+    pub fn decay(&self, step: u32) -> f32 {
+        if step <= self.decay_start || self.decay_interval == 0 {
+            1.0
+        } else {
+            self.decay_base
+                .powi(((step - self.decay_start) / self.decay_interval) as i32)
+        }
+    }
+}
+
+/// Loss functions (tiny-cuda-nn names).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Loss {
+    L2,
+    L1,
+    Huber { delta: f32 },
+    RelativeL2,
+}
+
+impl Loss {
+    /// The loss of one prediction `x` against `target`, and its derivative in x.
+    #[inline]
+    pub fn eval(self, x: f32, target: f32) -> (f32, f32) {
+        let d = x - target;
+        match self {
+            Loss::L2 => (d * d, 2.0 * d),
+            Loss::L1 => (
+                d.abs(),
+                if d > 0.0 {
+                    1.0
+                } else if d < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                },
+            ),
+            Loss::Huber { delta } => {
+                if d.abs() <= delta {
+                    (0.5 * d * d / delta, d / delta)
+                } else {
+                    (d.abs() - 0.5 * delta, d.signum())
+                }
+            }
+            Loss::RelativeL2 => {
+                // tiny-cuda-nn: (x - t)^2 / (x^2 + 0.01), denominator held constant.
+                let s = x * x + 0.01;
+                (d * d / s, 2.0 * d / s)
+            }
+        }
+    }
+
+    pub fn parse(otype: &str, obj: Option<&Map<String, Value>>) -> Option<Self> {
+        Some(match otype.to_ascii_lowercase().as_str() {
+            "l2" => Loss::L2,
+            "l1" => Loss::L1,
+            "huber" => Loss::Huber {
+                delta: obj
+                    .and_then(|o| o.get("delta"))
+                    .and_then(Value::as_f64)
+                    .unwrap_or(0.1) as f32,
+            },
+            "relativel2" => Loss::RelativeL2,
+            _ => return None,
+        })
+    }
+}
+
+/// Configuration of the image primitive: a 2D hash grid and an MLP to RGB.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImageConfig {
+    pub encoding: HashGridConfig,
+    pub network: MlpConfig,
+    pub optimizer: AdamConfig,
+    pub loss: Loss,
+    /// Pixel samples per training step.
+    pub batch_size: u32,
+}
+
+impl Default for ImageConfig {
+    /// instant-ngp's `configs/image/base.json` (16 levels x 2 features,
+    /// N_min 16, b 2.0 ... bounded at T = 2^19 instead of 2^24 so that the
+    /// model and its Adam state fit well under 1 GiB; the levels finer than
+    /// the image are hashed), 64-wide MLP with 2 hidden layers, L2, lr 1e-2.
+    fn default() -> Self {
+        Self {
+            encoding: HashGridConfig {
+                n_levels: 16,
+                n_features_per_level: 2,
+                log2_hashmap_size: 19,
+                base_resolution: 16,
+                per_level_scale: 1.5,
+                hashed: true,
+            },
+            network: MlpConfig::default(),
+            optimizer: AdamConfig::default(),
+            loss: Loss::L2,
+            batch_size: 1 << 16,
+        }
+    }
+}
+
+impl ImageConfig {
+    pub fn validate(&self) -> Result<()> {
+        self.encoding.validate()?;
+        self.network.validate()?;
+        if self.batch_size == 0 || self.batch_size > (1 << 22) {
+            return Err(NgpError::InvalidConfig(format!(
+                "batch_size must be in 1..=4194304, got {}",
+                self.batch_size
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Removes `//` line comments and `/* */` block comments outside strings
+/// (instant-ngp's presets carry them).
+pub fn strip_json_comments(s: &str) -> String {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let (mut i, mut in_str) = (0, false);
+    while i < b.len() {
+        let c = b[i];
+        if in_str {
+            out.push(c);
+            if c == b'\\' && i + 1 < b.len() {
+                out.push(b[i + 1]);
+                i += 1;
+            } else if c == b'"' {
+                in_str = false;
+            }
+            i += 1;
+        } else if c == b'"' {
+            in_str = true;
+            out.push(c);
+            i += 1;
+        } else if c == b'/' && b.get(i + 1) == Some(&b'/') {
+            while i < b.len() && b[i] != b'\n' {
+                i += 1;
+            }
+        } else if c == b'/' && b.get(i + 1) == Some(&b'*') {
+            i += 2;
+            while i + 1 < b.len() && !(b[i] == b'*' && b[i + 1] == b'/') {
+                i += 1;
+            }
+            i += 2;
+        } else {
+            out.push(c);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).unwrap_or_default()
+}
+
+/// Reads the keys of one JSON object, rejecting the ones it was not asked for.
+struct Section<'a> {
+    name: String,
+    map: &'a Map<String, Value>,
+}
+
+impl<'a> Section<'a> {
+    fn new(name: &str, v: &'a Value) -> std::result::Result<Self, String> {
+        match v.as_object() {
+            Some(map) => Ok(Self {
+                name: name.to_string(),
+                map,
+            }),
+            None => Err(format!("`{name}` must be an object")),
+        }
+    }
+
+    fn check_keys(&self, allowed: &[&str]) -> std::result::Result<(), String> {
+        for k in self.map.keys() {
+            if !allowed.contains(&k.as_str()) {
+                return Err(format!(
+                    "unknown key `{}.{k}` (expected one of: {})",
+                    self.name,
+                    allowed.join(", ")
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn num(&self, key: &str) -> std::result::Result<Option<f64>, String> {
+        match self.map.get(key) {
+            None => Ok(None),
+            Some(v) => v
+                .as_f64()
+                .map(Some)
+                .ok_or_else(|| format!("`{}.{key}` must be a number, got {v}", self.name)),
+        }
+    }
+
+    fn uint(&self, key: &str) -> std::result::Result<Option<u32>, String> {
+        match self.num(key)? {
+            None => Ok(None),
+            Some(x) if x >= 0.0 && x.fract() == 0.0 && x <= u32::MAX as f64 => Ok(Some(x as u32)),
+            Some(x) => Err(format!(
+                "`{}.{key}` must be a non-negative integer, got {x}",
+                self.name
+            )),
+        }
+    }
+
+    fn str(&self, key: &str) -> std::result::Result<Option<&'a str>, String> {
+        match self.map.get(key) {
+            None => Ok(None),
+            Some(v) => v
+                .as_str()
+                .map(Some)
+                .ok_or_else(|| format!("`{}.{key}` must be a string, got {v}", self.name)),
+        }
+    }
+
+    fn boolean(&self, key: &str) -> std::result::Result<Option<bool>, String> {
+        match self.map.get(key) {
+            None => Ok(None),
+            Some(v) => v
+                .as_bool()
+                .map(Some)
+                .ok_or_else(|| format!("`{}.{key}` must be true or false, got {v}", self.name)),
+        }
+    }
+}
+
+/// Applies a tiny-cuda-nn `encoding` object onto `grid`.
+pub fn apply_encoding_json(
+    grid: &mut HashGridConfig,
+    v: &Value,
+) -> std::result::Result<(), String> {
+    let s = Section::new("encoding", v)?;
+    s.check_keys(&[
+        "otype",
+        "n_levels",
+        "n_features_per_level",
+        "log2_hashmap_size",
+        "base_resolution",
+        "per_level_scale",
+        "interpolation",
+        "hashed",
+    ])?;
+    match s.str("otype")? {
+        None | Some("HashGrid") | Some("Grid") => {}
+        Some("DenseGrid") => grid.hashed = false,
+        Some(o) => {
+            return Err(format!(
+                "`encoding.otype` {o:?} is not supported (HashGrid, DenseGrid)"
+            ));
+        }
+    }
+    if let Some(i) = s.str("interpolation")?
+        && i != "Linear"
+    {
+        return Err(format!(
+            "`encoding.interpolation` {i:?} is not supported (Linear)"
+        ));
+    }
+    if let Some(x) = s.uint("n_levels")? {
+        grid.n_levels = x;
+    }
+    if let Some(x) = s.uint("n_features_per_level")? {
+        grid.n_features_per_level = x;
+    }
+    if let Some(x) = s.uint("log2_hashmap_size")? {
+        grid.log2_hashmap_size = x;
+    }
+    if let Some(x) = s.uint("base_resolution")? {
+        grid.base_resolution = x;
+    }
+    if let Some(x) = s.num("per_level_scale")? {
+        grid.per_level_scale = x as f32;
+    }
+    if let Some(x) = s.boolean("hashed")? {
+        grid.hashed = x;
+    }
+    Ok(())
+}
+
+/// Applies a tiny-cuda-nn `network` object onto `net`.
+pub fn apply_network_json(
+    net: &mut MlpConfig,
+    v: &Value,
+    name: &str,
+) -> std::result::Result<(), String> {
+    let s = Section::new(name, v)?;
+    s.check_keys(&[
+        "otype",
+        "activation",
+        "output_activation",
+        "n_neurons",
+        "n_hidden_layers",
+    ])?;
+    match s.str("otype")? {
+        None | Some("FullyFusedMLP") | Some("CutlassMLP") | Some("MLP") => {}
+        Some(o) => {
+            return Err(format!(
+                "`{name}.otype` {o:?} is not supported (FullyFusedMLP, CutlassMLP)"
+            ));
+        }
+    }
+    if let Some(a) = s.str("activation")? {
+        net.activation =
+            Activation::parse(a).ok_or_else(|| format!("`{name}.activation` {a:?} is unknown"))?;
+    }
+    if let Some(a) = s.str("output_activation")? {
+        net.output_activation = Activation::parse(a)
+            .ok_or_else(|| format!("`{name}.output_activation` {a:?} is unknown"))?;
+    }
+    if let Some(x) = s.uint("n_neurons")? {
+        net.n_neurons = x;
+    }
+    if let Some(x) = s.uint("n_hidden_layers")? {
+        net.n_hidden_layers = x;
+    }
+    Ok(())
+}
+
+/// Applies a tiny-cuda-nn `optimizer` object (Adam, optionally wrapped in
+/// ExponentialDecay and/or Ema, whose decay is ignored) onto `adam`.
+pub fn apply_optimizer_json(adam: &mut AdamConfig, v: &Value) -> std::result::Result<(), String> {
+    apply_optimizer_inner(adam, v, "optimizer")
+}
+
+fn apply_optimizer_inner(
+    adam: &mut AdamConfig,
+    v: &Value,
+    name: &str,
+) -> std::result::Result<(), String> {
+    let s = Section::new(name, v)?;
+    match s.str("otype")?.unwrap_or("Adam") {
+        "ExponentialDecay" => {
+            s.check_keys(&[
+                "otype",
+                "decay_start",
+                "decay_interval",
+                "decay_base",
+                "nested",
+            ])?;
+            if let Some(x) = s.uint("decay_start")? {
+                adam.decay_start = x;
+            }
+            if let Some(x) = s.uint("decay_interval")? {
+                adam.decay_interval = x;
+            }
+            if let Some(x) = s.num("decay_base")? {
+                adam.decay_base = x as f32;
+            }
+            if let Some(n) = s.map.get("nested") {
+                apply_optimizer_inner(adam, n, &format!("{name}.nested"))?;
+            }
+        }
+        "Ema" => {
+            s.check_keys(&["otype", "decay", "nested", "full_precision"])?;
+            if let Some(n) = s.map.get("nested") {
+                apply_optimizer_inner(adam, n, &format!("{name}.nested"))?;
+            }
+        }
+        "Adam" => {
+            s.check_keys(&[
+                "otype",
+                "learning_rate",
+                "grid_learning_rate",
+                "beta1",
+                "beta2",
+                "epsilon",
+                "l2_reg",
+                "relative_decay",
+                "absolute_decay",
+                "adabound",
+            ])?;
+            if let Some(x) = s.num("learning_rate")? {
+                adam.learning_rate = x as f32;
+                adam.grid_learning_rate = x as f32;
+            }
+            if let Some(x) = s.num("grid_learning_rate")? {
+                adam.grid_learning_rate = x as f32;
+            }
+            if let Some(x) = s.num("beta1")? {
+                adam.beta1 = x as f32;
+            }
+            if let Some(x) = s.num("beta2")? {
+                adam.beta2 = x as f32;
+            }
+            if let Some(x) = s.num("epsilon")? {
+                adam.epsilon = x as f32;
+            }
+            if let Some(x) = s.num("l2_reg")? {
+                adam.l2_reg = x as f32;
+            }
+        }
+        o => {
+            return Err(format!(
+                "`{name}.otype` {o:?} is not supported (Adam, ExponentialDecay, Ema)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Applies a tiny-cuda-nn `loss` object.
+pub fn apply_loss_json(loss: &mut Loss, v: &Value) -> std::result::Result<(), String> {
+    let s = Section::new("loss", v)?;
+    s.check_keys(&["otype", "delta"])?;
+    let o = s.str("otype")?.ok_or("`loss.otype` is missing")?;
+    *loss = Loss::parse(o, Some(s.map))
+        .ok_or_else(|| format!("`loss.otype` {o:?} is unknown (L2, L1, Huber, RelativeL2)"))?;
+    Ok(())
+}
+
+/// Reads a JSON preset file (comments allowed) as a JSON object.
+pub fn read_json_file(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).map_err(|e| NgpError::io(path, e))?;
+    let v: Value =
+        serde_json::from_str(&strip_json_comments(&text)).map_err(|e| NgpError::Config {
+            path: path.into(),
+            reason: format!("malformed JSON: {e}"),
+        })?;
+    if !v.is_object() {
+        return Err(NgpError::Config {
+            path: path.into(),
+            reason: "the top level must be a JSON object".into(),
+        });
+    }
+    Ok(v)
+}
+
+impl ImageConfig {
+    /// Applies a tiny-cuda-nn style preset (`encoding`, `network`,
+    /// `optimizer`, `loss`, `batch_size`) onto this configuration.
+    pub fn apply_json(&mut self, v: &Value) -> std::result::Result<(), String> {
+        let s = Section::new("config", v)?;
+        s.check_keys(&["encoding", "network", "optimizer", "loss", "batch_size"])?;
+        if let Some(e) = v.get("encoding") {
+            apply_encoding_json(&mut self.encoding, e)?;
+        }
+        if let Some(n) = v.get("network") {
+            apply_network_json(&mut self.network, n, "network")?;
+        }
+        if let Some(o) = v.get("optimizer") {
+            apply_optimizer_json(&mut self.optimizer, o)?;
+        }
+        if let Some(l) = v.get("loss") {
+            apply_loss_json(&mut self.loss, l)?;
+        }
+        if let Some(b) = s.uint("batch_size")? {
+            self.batch_size = b;
+        }
+        Ok(())
+    }
+
+    /// Loads a preset file onto the defaults.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let v = read_json_file(path)?;
+        let mut c = Self::default();
+        c.apply_json(&v).map_err(|reason| NgpError::Config {
+            path: path.into(),
+            reason,
+        })?;
+        c.validate().map_err(|e| NgpError::Config {
+            path: path.into(),
+            reason: e.to_string(),
+        })?;
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nerf_grid_scale() {
+        let g = HashGridConfig::nerf(1.0);
+        // b = exp(ln(2048/16)/15) = 1.3819...
+        assert!(
+            (g.per_level_scale - 1.381_912_8).abs() < 1e-5,
+            "{}",
+            g.per_level_scale
+        );
+    }
+
+    #[test]
+    fn instant_ngp_image_preset_parses() {
+        let text = r#"{
+            "loss": {"otype": "L2"},
+            "optimizer": {
+                // "otype": "Ema",
+                "otype": "ExponentialDecay", "decay_start": 20000, "decay_interval": 10000, "decay_base": 0.33,
+                "nested": {"otype": "Adam", "learning_rate": 1e-2, "beta1": 0.9, "beta2": 0.99, "epsilon": 1e-15, "l2_reg": 1e-6}
+            },
+            "encoding": {"otype": "HashGrid", "n_levels": 16, "n_features_per_level": 2, "log2_hashmap_size": 18, "base_resolution": 16},
+            "network": {"otype": "FullyFusedMLP", "activation": "ReLU", "output_activation": "None", "n_neurons": 64, "n_hidden_layers": 2}
+        }"#;
+        let v: Value = serde_json::from_str(&strip_json_comments(text)).unwrap();
+        let mut c = ImageConfig::default();
+        c.apply_json(&v).unwrap();
+        assert_eq!(c.encoding.log2_hashmap_size, 18);
+        assert_eq!(c.optimizer.decay_start, 20000);
+        assert_eq!(c.optimizer.decay(20000), 1.0);
+        assert!((c.optimizer.decay(30001) - 0.33).abs() < 1e-6);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let v: Value =
+            serde_json::from_str(r#"{"encoding": {"otype": "HashGrid", "n_levles": 8}}"#).unwrap();
+        let err = ImageConfig::default().apply_json(&v).unwrap_err();
+        assert!(err.contains("encoding.n_levles"), "{err}");
+        let v: Value = serde_json::from_str(r#"{"encoding": {"n_levels": "x"}}"#).unwrap();
+        assert!(
+            ImageConfig::default()
+                .apply_json(&v)
+                .unwrap_err()
+                .contains("must be a")
+        );
+    }
+
+    #[test]
+    fn comments_in_strings_survive() {
+        assert_eq!(
+            strip_json_comments(r#"{"a": "http://x"} // c"#).trim(),
+            r#"{"a": "http://x"}"#
+        );
+    }
+
+    #[test]
+    fn losses_have_right_derivatives() {
+        for loss in [Loss::L2, Loss::L1, Loss::Huber { delta: 0.1 }] {
+            for &(x, t) in &[(0.3f32, 0.1f32), (0.05, 0.1), (-1.0, 0.5)] {
+                let h = 1e-3;
+                let fd = (loss.eval(x + h, t).0 - loss.eval(x - h, t).0) / (2.0 * h);
+                let (_, g) = loss.eval(x, t);
+                assert!(
+                    (fd - g).abs() < 1e-2 * (1.0 + g.abs()),
+                    "{loss:?} {x} {t}: {fd} vs {g}"
+                );
+            }
+        }
+    }
+}

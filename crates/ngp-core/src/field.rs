@@ -1,0 +1,465 @@
+//! Fields: a hash encoding chained with tiny MLPs, evaluated per chunk of
+//! samples with the chunk's activations kept in scratch for the backward
+//! pass. One parameter vector per field, laid out as documented in
+//! docs/FORMATS.md (grid levels first, then the networks' layers).
+
+use crate::adam::ParamGroup;
+use crate::config::{Activation, HashGridConfig, MlpConfig};
+use crate::grid::{GridGeometry, GridScratch};
+use crate::mlp::{Mlp, MlpScratch};
+use crate::rng::Pcg32;
+use crate::sh::{sh_coeffs, sh_encode};
+
+/// A 2D hash grid followed by one MLP: position in [0,1]^2 -> `n_out` values.
+#[derive(Clone, Debug)]
+pub struct ImageField {
+    pub grid: GridGeometry,
+    pub mlp: Mlp,
+    /// Offset of the MLP within the parameters (= grid.n_params).
+    pub mlp_offset: usize,
+    pub n_params: usize,
+}
+
+#[derive(Default, Clone)]
+pub struct ImageScratch {
+    pub grid: GridScratch,
+    pub enc: Vec<f32>,
+    pub mlp: MlpScratch,
+    pub d_enc: Vec<f32>,
+    pub d_out: Vec<f32>,
+}
+
+impl ImageField {
+    pub fn new(grid: &HashGridConfig, net: &MlpConfig, n_out: usize) -> Self {
+        let grid = GridGeometry::new(grid, 2);
+        let mlp = Mlp::new(net, grid.n_output_dims(), n_out);
+        let mlp_offset = grid.n_params;
+        let n_params = mlp_offset + mlp.n_params;
+        Self {
+            grid,
+            mlp,
+            mlp_offset,
+            n_params,
+        }
+    }
+
+    pub fn groups(&self) -> Vec<ParamGroup> {
+        vec![
+            ParamGroup {
+                name: "grid".into(),
+                start: 0,
+                end: self.mlp_offset,
+                is_grid: true,
+            },
+            ParamGroup {
+                name: "mlp".into(),
+                start: self.mlp_offset,
+                end: self.n_params,
+                is_grid: false,
+            },
+        ]
+    }
+
+    pub fn init_params(&self, seed: u64) -> Vec<f32> {
+        let mut p = vec![0f32; self.n_params];
+        let mut rng = Pcg32::new(seed, 0x1a5e);
+        self.grid.init_params(&mut p[..self.mlp_offset], &mut rng);
+        self.mlp.init_params(&mut p[self.mlp_offset..], &mut rng);
+        p
+    }
+
+    /// Forward over `n` positions (2 floats each); the output is `s.mlp.output()`.
+    pub fn forward(&self, params: &[f32], pos: &[f32], n: usize, s: &mut ImageScratch) {
+        let ne = self.grid.n_output_dims();
+        s.enc.resize(n * ne, 0.0);
+        self.grid.forward(
+            &params[..self.mlp_offset],
+            pos,
+            n,
+            &mut s.enc,
+            ne,
+            &mut s.grid,
+        );
+        self.mlp
+            .forward(&params[self.mlp_offset..], &s.enc, ne, n, &mut s.mlp);
+    }
+
+    /// Backward of the last forward with dL/doutput in `s.d_out` (`n x n_out`).
+    pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut ImageScratch) {
+        let ne = self.grid.n_output_dims();
+        let n = s.enc.len() / ne;
+        s.d_enc.resize(n * ne, 0.0);
+        let (g_grid, g_mlp) = grad.split_at_mut(self.mlp_offset);
+        self.mlp.backward(
+            &params[self.mlp_offset..],
+            &s.enc,
+            ne,
+            &s.d_out,
+            g_mlp,
+            Some(&mut s.d_enc),
+            &mut s.mlp,
+        );
+        self.grid.backward(&s.d_enc, ne, g_grid, &s.grid);
+    }
+}
+
+/// instant-ngp's NeRF network: 3D hash grid -> density MLP (-> 16; output 0
+/// is log-density, exp activation; outputs 1..16 are geometry features) ->
+/// [15 features, SH degree 4 of the view direction] -> colour MLP -> RGB
+/// (sigmoid).
+#[derive(Clone, Debug)]
+pub struct NerfField {
+    pub grid: GridGeometry,
+    pub density: Mlp,
+    pub colour: Mlp,
+    pub sh_degree: usize,
+    pub density_offset: usize,
+    pub colour_offset: usize,
+    pub n_params: usize,
+}
+
+#[derive(Default, Clone)]
+pub struct NerfScratch {
+    pub grid: GridScratch,
+    pub enc: Vec<f32>,
+    pub dens: MlpScratch,
+    pub cin: Vec<f32>,
+    pub col: MlpScratch,
+    /// exp(log-density), `n`.
+    pub sigma: Vec<f32>,
+    /// Gradients in: dL/dRGB (`n x 3`) and dL/dsigma (`n`).
+    pub d_rgb: Vec<f32>,
+    pub d_sigma: Vec<f32>,
+    d_cin: Vec<f32>,
+    d_dens: Vec<f32>,
+    d_enc: Vec<f32>,
+}
+
+impl NerfScratch {
+    pub fn rgb(&self) -> &[f32] {
+        self.col.output()
+    }
+}
+
+/// The geometry features passed from the density to the colour network.
+pub const NERF_GEO_FEATURES: usize = 15;
+/// exp() argument bound of the density activation.
+const MAX_LOG_DENSITY: f32 = 15.0;
+
+impl NerfField {
+    /// `grid` as configured; density MLP 1 hidden layer of 64 -> 16; colour
+    /// MLP 2 hidden layers of 64 -> 3 (sigmoid); SH degree 4.
+    pub fn new(grid: &HashGridConfig) -> Self {
+        Self::with_networks(
+            grid,
+            &MlpConfig {
+                n_neurons: 64,
+                n_hidden_layers: 1,
+                ..Default::default()
+            },
+            &MlpConfig {
+                n_neurons: 64,
+                n_hidden_layers: 2,
+                output_activation: Activation::Sigmoid,
+                ..Default::default()
+            },
+            4,
+        )
+    }
+
+    pub fn with_networks(
+        grid: &HashGridConfig,
+        density: &MlpConfig,
+        colour: &MlpConfig,
+        sh_degree: usize,
+    ) -> Self {
+        let grid = GridGeometry::new(grid, 3);
+        let density = Mlp::new(density, grid.n_output_dims(), 1 + NERF_GEO_FEATURES);
+        let colour = Mlp::new(
+            &MlpConfig {
+                output_activation: Activation::Sigmoid,
+                ..colour.clone()
+            },
+            NERF_GEO_FEATURES + sh_coeffs(sh_degree),
+            3,
+        );
+        let density_offset = grid.n_params;
+        let colour_offset = density_offset + density.n_params;
+        let n_params = colour_offset + colour.n_params;
+        Self {
+            grid,
+            density,
+            colour,
+            sh_degree,
+            density_offset,
+            colour_offset,
+            n_params,
+        }
+    }
+
+    pub fn groups(&self) -> Vec<ParamGroup> {
+        vec![
+            ParamGroup {
+                name: "grid".into(),
+                start: 0,
+                end: self.density_offset,
+                is_grid: true,
+            },
+            ParamGroup {
+                name: "density_mlp".into(),
+                start: self.density_offset,
+                end: self.colour_offset,
+                is_grid: false,
+            },
+            ParamGroup {
+                name: "colour_mlp".into(),
+                start: self.colour_offset,
+                end: self.n_params,
+                is_grid: false,
+            },
+        ]
+    }
+
+    pub fn init_params(&self, seed: u64) -> Vec<f32> {
+        let mut p = vec![0f32; self.n_params];
+        let mut rng = Pcg32::new(seed, 0xbe4f);
+        self.grid
+            .init_params(&mut p[..self.density_offset], &mut rng);
+        self.density
+            .init_params(&mut p[self.density_offset..self.colour_offset], &mut rng);
+        self.colour
+            .init_params(&mut p[self.colour_offset..], &mut rng);
+        p
+    }
+
+    /// Forward over `n` samples: positions in [0,1]^3 and unit directions
+    /// (3 floats each). Results: `s.sigma`, `s.rgb()`.
+    pub fn forward(
+        &self,
+        params: &[f32],
+        pos: &[f32],
+        dirs: &[f32],
+        n: usize,
+        s: &mut NerfScratch,
+    ) {
+        let ne = self.grid.n_output_dims();
+        let nd = self.density.n_out;
+        let nc = self.colour.n_in;
+        s.enc.resize(n * ne, 0.0);
+        self.grid.forward(
+            &params[..self.density_offset],
+            pos,
+            n,
+            &mut s.enc,
+            ne,
+            &mut s.grid,
+        );
+        self.density.forward(
+            &params[self.density_offset..self.colour_offset],
+            &s.enc,
+            ne,
+            n,
+            &mut s.dens,
+        );
+        let dout = s.dens.output();
+        s.cin.resize(n * nc, 0.0);
+        s.sigma.resize(n, 0.0);
+        for i in 0..n {
+            let row = &mut s.cin[i * nc..(i + 1) * nc];
+            row[..NERF_GEO_FEATURES]
+                .copy_from_slice(&dout[i * nd + 1..i * nd + 1 + NERF_GEO_FEATURES]);
+            sh_encode(
+                self.sh_degree,
+                [dirs[i * 3], dirs[i * 3 + 1], dirs[i * 3 + 2]],
+                &mut row[NERF_GEO_FEATURES..],
+            );
+            s.sigma[i] = dout[i * nd].min(MAX_LOG_DENSITY).exp();
+        }
+        self.colour
+            .forward(&params[self.colour_offset..], &s.cin, nc, n, &mut s.col);
+    }
+
+    /// Backward of the last forward with `s.d_rgb` and `s.d_sigma` set.
+    pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
+        let ne = self.grid.n_output_dims();
+        let nd = self.density.n_out;
+        let nc = self.colour.n_in;
+        let n = s.sigma.len();
+        let (g_grid, rest) = grad.split_at_mut(self.density_offset);
+        let (g_dens, g_col) = rest.split_at_mut(self.colour_offset - self.density_offset);
+        s.d_cin.resize(n * nc, 0.0);
+        self.colour.backward(
+            &params[self.colour_offset..],
+            &s.cin,
+            nc,
+            &s.d_rgb,
+            g_col,
+            Some(&mut s.d_cin),
+            &mut s.col,
+        );
+        s.d_dens.resize(n * nd, 0.0);
+        let dout = s.dens.output();
+        for i in 0..n {
+            let raw = dout[i * nd];
+            s.d_dens[i * nd] = if raw < MAX_LOG_DENSITY {
+                s.d_sigma[i] * s.sigma[i]
+            } else {
+                0.0
+            };
+            s.d_dens[i * nd + 1..i * nd + 1 + NERF_GEO_FEATURES]
+                .copy_from_slice(&s.d_cin[i * nc..i * nc + NERF_GEO_FEATURES]);
+        }
+        s.d_enc.resize(n * ne, 0.0);
+        self.density.backward(
+            &params[self.density_offset..self.colour_offset],
+            &s.enc,
+            ne,
+            &s.d_dens,
+            g_dens,
+            Some(&mut s.d_enc),
+            &mut s.dens,
+        );
+        self.grid.backward(&s.d_enc, ne, g_grid, &s.grid);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_grid() -> HashGridConfig {
+        HashGridConfig {
+            n_levels: 4,
+            n_features_per_level: 2,
+            log2_hashmap_size: 10,
+            base_resolution: 4,
+            per_level_scale: 2.0,
+            hashed: true,
+        }
+    }
+
+    #[test]
+    fn chained_nerf_field_matches_finite_differences() {
+        let f = NerfField::with_networks(
+            &small_grid(),
+            &MlpConfig {
+                n_neurons: 16,
+                n_hidden_layers: 1,
+                ..Default::default()
+            },
+            &MlpConfig {
+                n_neurons: 16,
+                n_hidden_layers: 1,
+                ..Default::default()
+            },
+            4,
+        );
+        let mut params = f.init_params(1);
+        let mut rng = Pcg32::new(2, 2);
+        // Larger grid values so the grid matters to the loss.
+        for p in &mut params[..f.density_offset] {
+            *p = rng.uniform(-1.0, 1.0);
+        }
+        let n = 7;
+        let pos: Vec<f32> = (0..n * 3).map(|_| rng.next_f32()).collect();
+        let dirs: Vec<f32> = (0..n)
+            .flat_map(|_| {
+                let v = [rng.normal(), rng.normal(), rng.normal()];
+                let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                [v[0] / r, v[1] / r, v[2] / r]
+            })
+            .collect();
+        let wr: Vec<f32> = (0..n * 3).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let ws: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let loss = |p: &[f32]| -> f64 {
+            let mut s = NerfScratch::default();
+            f.forward(p, &pos, &dirs, n, &mut s);
+            let a: f64 = s.rgb().iter().zip(&wr).map(|(x, w)| (*x * *w) as f64).sum();
+            let b: f64 = s.sigma.iter().zip(&ws).map(|(x, w)| (*x * *w) as f64).sum();
+            a + b
+        };
+        let mut s = NerfScratch::default();
+        f.forward(&params, &pos, &dirs, n, &mut s);
+        s.d_rgb = wr.clone();
+        s.d_sigma = ws.clone();
+        let mut grad = vec![0f32; f.n_params];
+        f.backward(&params, &mut grad, &mut s);
+        let part = |i: usize| {
+            if i < f.density_offset {
+                0
+            } else if i < f.colour_offset {
+                1
+            } else {
+                2
+            }
+        };
+        let idx: Vec<usize> = (0..f.n_params)
+            .filter(|&i| {
+                if part(i) == 0 {
+                    grad[i] != 0.0
+                } else {
+                    i % 5 == 0
+                }
+            })
+            .collect();
+        let checked = crate::testutil::fd_check(loss, &params, &grad, &idx, 1e-3, 5e-3);
+        for p in 0..3 {
+            assert!(
+                checked.iter().filter(|&&i| part(i) == p).count() > 10,
+                "part {p}"
+            );
+        }
+    }
+
+    #[test]
+    fn chained_image_field_matches_finite_differences() {
+        let f = ImageField::new(
+            &small_grid(),
+            &MlpConfig {
+                n_neurons: 16,
+                n_hidden_layers: 2,
+                ..Default::default()
+            },
+            3,
+        );
+        let mut params = f.init_params(4);
+        let mut rng = Pcg32::new(9, 9);
+        for p in &mut params[..f.mlp_offset] {
+            *p = rng.uniform(-1.0, 1.0);
+        }
+        let n = 11;
+        let pos: Vec<f32> = (0..n * 2).map(|_| rng.next_f32()).collect();
+        let w: Vec<f32> = (0..n * 3).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let loss = |p: &[f32]| -> f64 {
+            let mut s = ImageScratch::default();
+            f.forward(p, &pos, n, &mut s);
+            s.mlp
+                .output()
+                .iter()
+                .zip(&w)
+                .map(|(x, w)| (*x * *w) as f64)
+                .sum()
+        };
+        let mut s = ImageScratch::default();
+        f.forward(&params, &pos, n, &mut s);
+        s.d_out = w.clone();
+        let mut grad = vec![0f32; f.n_params];
+        f.backward(&params, &mut grad, &mut s);
+        let idx: Vec<usize> = (0..f.n_params)
+            .filter(|&i| (i < f.mlp_offset && grad[i] != 0.0) || i % 13 == 0)
+            .collect();
+        let checked = crate::testutil::fd_check(loss, &params, &grad, &idx, 1e-3, 5e-3);
+        assert!(checked.len() > 50);
+    }
+
+    #[test]
+    fn standard_nerf_field_sizes() {
+        let f = NerfField::new(&HashGridConfig::nerf(1.0));
+        assert_eq!(f.density.layers.len(), 2);
+        assert_eq!((f.density.n_in, f.density.n_out), (32, 16));
+        assert_eq!((f.colour.n_in, f.colour.n_out), (31, 3));
+        assert_eq!(f.colour.layers.len(), 3);
+        assert_eq!(f.density.n_params, 32 * 64 + 64 * 16);
+        assert_eq!(f.colour.n_params, 31 * 64 + 64 * 64 + 64 * 3);
+    }
+}

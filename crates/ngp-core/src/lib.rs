@@ -1,0 +1,61 @@
+//! # ngp-core
+//!
+//! Instant neural graphics primitives on the CPU: the multiresolution hash
+//! encoding, tiny MLPs, spherical harmonics, Adam, losses, the fields built
+//! from them, and the trainers. This crate is also the numerical oracle of
+//! the GPU backend (`ngp-wgsl`).
+
+pub mod adam;
+pub mod config;
+pub mod error;
+pub mod field;
+pub mod grid;
+pub mod mlp;
+pub mod rng;
+pub mod sh;
+
+pub use error::{NgpError, Result};
+
+#[cfg(test)]
+pub(crate) mod testutil {
+    /// Central finite differences of `loss` at `params` for each index in
+    /// `idx`, compared with `grad`. A ReLU kink within the step shows as two
+    /// step sizes disagreeing; such indices are skipped, but at most 10% of
+    /// them. Returns the indices checked.
+    pub fn fd_check(
+        loss: impl Fn(&[f32]) -> f64,
+        params: &[f32],
+        grad: &[f32],
+        idx: &[usize],
+        h: f32,
+        tol: f64,
+    ) -> Vec<usize> {
+        let fd = |i: usize, h: f32| {
+            let mut p = params.to_vec();
+            p[i] += h;
+            let up = loss(&p);
+            p[i] -= 2.0 * h;
+            (up - loss(&p)) / (2.0 * h as f64)
+        };
+        let mut checked = Vec::new();
+        for &i in idx {
+            let (a, b) = (fd(i, h), fd(i, h * 0.25));
+            if (a - b).abs() > tol * (1.0 + a.abs()) {
+                continue; // a kink between the two steps
+            }
+            let g = grad[i] as f64;
+            assert!(
+                (a - g).abs() < tol * (1.0 + a.abs()),
+                "parameter {i}: finite difference {a} vs gradient {g}"
+            );
+            checked.push(i);
+        }
+        assert!(
+            checked.len() * 10 >= idx.len() * 9,
+            "too many kinks: {} of {}",
+            idx.len() - checked.len(),
+            idx.len()
+        );
+        checked
+    }
+}
