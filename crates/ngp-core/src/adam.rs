@@ -32,8 +32,8 @@ const BLOCK: usize = 1 << 14;
 impl Adam {
     pub fn new(n: usize) -> Self {
         Self {
-            m: vec![0.0; n],
-            v: vec![0.0; n],
+            m: crate::mem::zeroed_f32(n),
+            v: crate::mem::zeroed_f32(n),
             step: 0,
         }
     }

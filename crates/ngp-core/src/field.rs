@@ -61,7 +61,7 @@ impl ImageField {
     }
 
     pub fn init_params(&self, seed: u64) -> Vec<f32> {
-        let mut p = vec![0f32; self.n_params];
+        let mut p = crate::mem::zeroed_f32(self.n_params);
         let mut rng = Pcg32::new(seed, 0x1a5e);
         self.grid.init_params(&mut p[..self.mlp_offset], &mut rng);
         self.mlp.init_params(&mut p[self.mlp_offset..], &mut rng);
@@ -221,7 +221,7 @@ impl NerfField {
     }
 
     pub fn init_params(&self, seed: u64) -> Vec<f32> {
-        let mut p = vec![0f32; self.n_params];
+        let mut p = crate::mem::zeroed_f32(self.n_params);
         let mut rng = Pcg32::new(seed, 0xbe4f);
         self.grid
             .init_params(&mut p[..self.density_offset], &mut rng);

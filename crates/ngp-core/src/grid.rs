@@ -127,6 +127,13 @@ pub struct GridScratch {
     n: usize,
 }
 
+/// floor() without a libm call (baseline x86-64 has no SSE4.1 `roundps`).
+#[inline(always)]
+fn floor_i32(p: f32) -> i32 {
+    let t = p as i32;
+    t - ((t as f32) > p) as i32
+}
+
 #[inline(always)]
 fn prefetch(p: *const f32) {
     #[cfg(target_arch = "x86_64")]
@@ -203,15 +210,19 @@ impl GridGeometry {
             let table = &params[level.offset..level.offset + level.entries as usize * F];
             let idx = &mut s.idx[l * n * NC..(l + 1) * n * NC];
             let w = &mut s.w[l * n * NC..(l + 1) * n * NC];
-            // Pass 1: corners, weights, and prefetches of their entries.
+            // Pass 1: corners, weights, and prefetches of their entries, so
+            // that many cache misses are in flight at once. (Measured: a
+            // pipeline that prefetches level l + 1 while gathering level l,
+            // and skipping the prefetch of +x neighbours on the same line,
+            // are both slower on a 2-core Xeon.)
             for i in 0..n {
                 let mut base = [0u32; D];
                 let mut frac = [0f32; D];
                 for d in 0..D {
                     let p = pos[i * D + d] * level.scale + 0.5;
-                    let fl = p.floor();
-                    frac[d] = p - fl;
-                    base[d] = (fl as i32).max(0) as u32;
+                    let fl = floor_i32(p);
+                    frac[d] = p - fl as f32;
+                    base[d] = fl.max(0) as u32;
                 }
                 for c in 0..NC {
                     let mut corner = [0u32; D];

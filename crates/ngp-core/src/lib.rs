@@ -6,11 +6,14 @@
 //! the GPU backend (`ngp-wgsl`).
 
 pub mod adam;
+pub mod bench;
 pub mod config;
 pub mod error;
 pub mod field;
 pub mod grid;
+pub mod mem;
 pub mod mlp;
+pub mod parallel;
 pub mod rng;
 pub mod sh;
 
