@@ -1,1 +1,91 @@
-fn main() {}
+//! `ngp`: train, render and benchmark instant neural graphics primitives.
+
+mod bench;
+mod train;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "ngp",
+    version,
+    about = "Instant neural graphics primitives: hash encodings + tiny MLPs"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a model. An image (.png, .jpg, .jpeg, .exr) fits the image primitive.
+    Train(train::TrainArgs),
+    /// Render a snapshot to an image (.png sRGB 8-bit, .exr linear float).
+    Render(train::RenderArgs),
+    /// Benchmarks (figures for docs/BENCHMARKS.md).
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// List the GPU adapters wgpu can see (honours WGPU_BACKEND, WGPU_ADAPTER_NAME).
+    Devices,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("NGP_LOG")
+                .unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let res = match cli.command {
+        Command::Train(a) => train::train(a),
+        Command::Render(a) => train::render(a),
+        Command::Bench(b) => bench::run(b),
+        Command::Devices => devices(),
+    };
+    match res {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn devices() -> anyhow::Result<()> {
+    let list = ngp_wgsl::adapters();
+    if list.is_empty() {
+        println!("no GPU adapter found (the CPU path is always available)");
+    }
+    for a in list {
+        println!(
+            "{} ({}, {}{})",
+            a.name,
+            a.backend,
+            a.device_type,
+            if a.is_software { ", software" } else { "" }
+        );
+    }
+    Ok(())
+}
+
+/// Creates the parent folder of an output file.
+pub fn ensure_parent(path: &std::path::Path) -> anyhow::Result<()> {
+    if let Some(p) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(p)
+            .map_err(|e| anyhow::anyhow!("{}: cannot create folder: {e}", p.display()))?;
+    }
+    Ok(())
+}
+
+pub fn fmt_bytes(b: u64) -> String {
+    format!("{:.1} MiB", b as f64 / (1 << 20) as f64)
+}
+
+pub fn default_out() -> PathBuf {
+    PathBuf::from("run")
+}

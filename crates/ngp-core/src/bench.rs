@@ -51,7 +51,7 @@ pub fn bench_nerf_field(batch: usize, min_seconds: f64) -> FieldBench {
     let target: Vec<f32> = (0..batch * 4).map(|_| rng.next_f32()).collect();
     let inv_n = 1.0 / batch as f32;
 
-    let mut step = |params: &mut Vec<f32>, adam: &mut Adam, workers: &mut Workers<NerfScratch>| {
+    let step = |params: &mut Vec<f32>, adam: &mut Adam, workers: &mut Workers<NerfScratch>| {
         let p: &[f32] = params;
         workers.run(batch, CHUNK, |w, s, n| {
             let sc = &mut w.scratch;
@@ -94,7 +94,7 @@ pub fn bench_nerf_field(batch: usize, min_seconds: f64) -> FieldBench {
 
     let mut rgb = vec![0f32; batch * 4];
     let out = SyncSlice(rgb.as_mut_ptr(), rgb.len());
-    let mut infer = |workers: &mut Workers<NerfScratch>| {
+    let infer = |workers: &mut Workers<NerfScratch>| {
         workers.run(batch, CHUNK, |w, s, n| {
             let sc = &mut w.scratch;
             field.forward(

@@ -11,11 +11,15 @@ pub mod config;
 pub mod error;
 pub mod field;
 pub mod grid;
+pub mod image_io;
+pub mod image_trainer;
 pub mod mem;
 pub mod mlp;
 pub mod parallel;
+pub mod progress;
 pub mod rng;
 pub mod sh;
+pub mod snapshot;
 
 pub use error::{NgpError, Result};
 

@@ -1,0 +1,208 @@
+//! `ngp bench`: throughput and quality benchmarks. Each prints a table and
+//! can write JSON; docs/BENCHMARKS.md records the figures.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Args, Subcommand};
+use ngp_core::image_trainer::ImageTrainer;
+use ngp_core::progress::Budget;
+use serde::Serialize;
+
+use crate::ensure_parent;
+use crate::train::{image_config, load_target};
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Training (forward + backward + Adam) and inference samples/s of the
+    /// standard instant-ngp NeRF field on the CPU.
+    Field(FieldArgs),
+    /// Image fitting: full-image PSNR after given seconds of training.
+    Image(ImageArgs),
+}
+
+#[derive(Args)]
+pub struct FieldArgs {
+    /// Batch sizes, comma separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [65536usize, 262144])]
+    pub batch: Vec<usize>,
+    /// Seconds per measurement (training and inference each).
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Repeated measurements per batch size; the median is reported.
+    #[arg(long, default_value_t = 3)]
+    pub trials: usize,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct ImageArgs {
+    pub image: PathBuf,
+    /// Training times (seconds) at which the full-image PSNR is measured.
+    #[arg(long, value_delimiter = ',', default_values_t = [5.0f64, 15.0, 60.0])]
+    pub at: Vec<f64>,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub batch: Option<u32>,
+    #[arg(long)]
+    pub lr: Option<f32>,
+    #[arg(long, default_value_t = 1337)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+pub fn run(c: BenchCommand) -> Result<()> {
+    match c {
+        BenchCommand::Field(a) => field(a),
+        BenchCommand::Image(a) => image(a),
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+#[derive(Serialize)]
+struct FieldRow {
+    batch: usize,
+    threads: usize,
+    train_samples_per_sec: f64,
+    inference_samples_per_sec: f64,
+    train_trials: Vec<f64>,
+    inference_trials: Vec<f64>,
+    n_params: usize,
+}
+
+fn field(a: FieldArgs) -> Result<()> {
+    println!(
+        "standard NeRF field: hash grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3"
+    );
+    println!(
+        "CPU, {} threads, {} s per measurement, median of {} trials",
+        rayon::current_num_threads(),
+        a.seconds,
+        a.trials
+    );
+    println!(
+        "{:>8} | {:>22} | {:>22}",
+        "batch", "train samples/s", "inference samples/s"
+    );
+    let mut rows = Vec::new();
+    for &b in &a.batch {
+        let runs: Vec<_> = (0..a.trials.max(1))
+            .map(|_| ngp_core::bench::bench_nerf_field(b, a.seconds))
+            .collect();
+        let tr: Vec<f64> = runs.iter().map(|r| r.train_samples_per_sec).collect();
+        let inf: Vec<f64> = runs.iter().map(|r| r.inference_samples_per_sec).collect();
+        let row = FieldRow {
+            batch: b,
+            threads: runs[0].threads,
+            train_samples_per_sec: median(tr.clone()),
+            inference_samples_per_sec: median(inf.clone()),
+            train_trials: tr,
+            inference_trials: inf,
+            n_params: runs[0].n_params,
+        };
+        println!(
+            "{:>8} | {:>22.0} | {:>22.0}",
+            b, row.train_samples_per_sec, row.inference_samples_per_sec
+        );
+        rows.push(row);
+    }
+    write_json(a.json, &rows)
+}
+
+#[derive(Serialize)]
+struct ImagePoint {
+    seconds: f64,
+    steps: u32,
+    psnr_db: f64,
+    psnr_srgb_db: f64,
+}
+
+#[derive(Serialize)]
+struct ImageReport {
+    image: String,
+    width: u32,
+    height: u32,
+    batch: u32,
+    points: Vec<ImagePoint>,
+    peak_rss_bytes: Option<u64>,
+}
+
+fn image(a: ImageArgs) -> Result<()> {
+    let target = load_target(&a.image)?;
+    let cfg = image_config(a.config.as_deref(), a.batch, a.lr)?;
+    let (w, h, batch) = (target.width, target.height, cfg.batch_size);
+    println!(
+        "image {} ({w}x{h}), batch {batch}, {} threads",
+        a.image.display(),
+        rayon::current_num_threads()
+    );
+    let mean = t_mean(&target);
+    println!("mean linear value {mean:.3}");
+    println!(
+        "{:>8} | {:>7} | {:>15} | {:>13}",
+        "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB"
+    );
+    let mut t = ImageTrainer::new(cfg, target, a.seed)?;
+    let mut points = Vec::new();
+    let mut at = a.at.clone();
+    at.sort_by(|x, y| x.total_cmp(y));
+    let mut done = 0.0;
+    for &s in &at {
+        // `train` counts only training time; the PSNR evaluation sits outside it.
+        t.train(
+            Budget {
+                steps: None,
+                seconds: Some(s - done),
+            },
+            u32::MAX,
+            &mut |_, _| {},
+        );
+        done = s;
+        let (lin, srgb) = t.full_psnr_both();
+        let p = ImagePoint {
+            seconds: s,
+            steps: t.model.step,
+            psnr_db: lin,
+            psnr_srgb_db: srgb,
+        };
+        println!(
+            "{:>8.1} | {:>7} | {:>15.2} | {:>13.2}",
+            p.seconds, p.steps, p.psnr_db, p.psnr_srgb_db
+        );
+        points.push(p);
+    }
+    let peak = ngp_core::mem::peak_rss_bytes();
+    if let Some(b) = peak {
+        println!("peak memory {}", crate::fmt_bytes(b));
+    }
+    let r = ImageReport {
+        image: a.image.display().to_string(),
+        width: w,
+        height: h,
+        batch,
+        points,
+        peak_rss_bytes: peak,
+    };
+    write_json(a.json, &r)
+}
+
+fn t_mean(img: &ngp_core::image_io::LinearImage) -> f64 {
+    img.data.iter().map(|&v| v as f64).sum::<f64>() / img.data.len() as f64
+}
+
+fn write_json<T: Serialize>(path: Option<PathBuf>, v: &T) -> Result<()> {
+    if let Some(p) = path {
+        ensure_parent(&p)?;
+        std::fs::write(&p, serde_json::to_string_pretty(v)?)
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,210 @@
+//! `ngp train` and `ngp render`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use ngp_core::config::ImageConfig;
+use ngp_core::image_io::{ImageKind, LinearImage};
+use ngp_core::image_trainer::{ImageModel, ImageTrainer};
+use ngp_core::progress::{Budget, Progress};
+use ngp_core::snapshot::Snapshot;
+
+use crate::{default_out, ensure_parent, fmt_bytes};
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// What to fit: an image (.png, .jpg, .jpeg, .exr).
+    pub input: PathBuf,
+    /// Output folder: snapshot.ngp and render.png.
+    #[arg(long, default_value_os_t = default_out())]
+    pub out: PathBuf,
+    /// Training steps (default 1000 when --seconds is not given either).
+    #[arg(long)]
+    pub steps: Option<u32>,
+    /// Seconds of training.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    #[arg(long, default_value_t = 1337)]
+    pub seed: u64,
+    /// A tiny-cuda-nn style JSON preset (`encoding`, `network`, `optimizer`, `loss`, `batch_size`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Samples per step (overrides the config).
+    #[arg(long)]
+    pub batch: Option<u32>,
+    /// Learning rate of hash tables and networks (overrides the config).
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn image_config(
+    config: Option<&Path>,
+    batch: Option<u32>,
+    lr: Option<f32>,
+) -> Result<ImageConfig> {
+    let mut cfg = match config {
+        Some(p) => ImageConfig::from_file(p)?,
+        None => ImageConfig::default(),
+    };
+    if let Some(b) = batch {
+        cfg.batch_size = b;
+    }
+    if let Some(lr) = lr {
+        cfg.optimizer.learning_rate = lr;
+        cfg.optimizer.grid_learning_rate = lr;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+pub fn load_target(input: &Path) -> Result<LinearImage> {
+    if input.is_dir() {
+        bail!(
+            "{}: is a folder; NeRF scenes are not supported by this version of ngp (images only)",
+            input.display()
+        );
+    }
+    if ImageKind::of(input).is_none() {
+        bail!(
+            "{}: unsupported file type (expected .png, .jpg, .jpeg or .exr)",
+            input.display()
+        );
+    }
+    Ok(LinearImage::load(input)?)
+}
+
+pub fn progress_bar(budget: Budget, quiet: bool) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let (len, unit) = match (budget.steps, budget.seconds) {
+        (Some(s), _) => (s as u64, "steps"),
+        (None, Some(s)) => ((s * 10.0) as u64, "time"),
+        _ => (0, "steps"),
+    };
+    let pb = ProgressBar::new(len);
+    let _ = unit;
+    pb.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb
+}
+
+pub fn progress_message(p: &Progress) -> String {
+    format!(
+        "step {:>6}  loss {:.5}  PSNR {:5.2} dB  {:.2} M samples/s  lr {:.1e}",
+        p.step,
+        p.loss,
+        p.psnr,
+        p.samples_per_sec / 1e6,
+        p.learning_rate
+    )
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let target = load_target(&a.input)?;
+    let cfg = image_config(a.config.as_deref(), a.batch, a.lr)?;
+    let budget = match (a.steps, a.seconds) {
+        (None, None) => Budget {
+            steps: Some(1000),
+            seconds: None,
+        },
+        (s, t) => Budget {
+            steps: s,
+            seconds: t,
+        },
+    };
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    println!(
+        "training image {} ({}x{}) on the CPU with {} threads, {} samples per step",
+        a.input.display(),
+        target.width,
+        target.height,
+        rayon::current_num_threads(),
+        cfg.batch_size
+    );
+    let mut trainer = ImageTrainer::new(cfg, target, a.seed)?;
+    let pb = progress_bar(budget, a.quiet);
+    trainer.train(budget, 10, &mut |p, _| {
+        match budget.steps {
+            Some(_) => pb.set_position(p.step as u64),
+            None => pb.set_position((p.elapsed_s * 10.0) as u64),
+        }
+        pb.set_message(progress_message(p));
+    });
+    pb.finish();
+    let steps = trainer.model.step;
+    let (psnr, psnr_srgb) = trainer.full_psnr_both();
+    let snap = a.out.join("snapshot.ngp");
+    trainer.model.to_snapshot(Some(&trainer.adam)).save(&snap)?;
+    let render = a.out.join("render.png");
+    trainer
+        .model
+        .render(trainer.target.width, trainer.target.height)
+        .save(&render)?;
+    println!(
+        "trained {steps} steps; PSNR of the full image {psnr:.2} dB linear, {psnr_srgb:.2} dB sRGB"
+    );
+    println!("wrote {} and {}", snap.display(), render.display());
+    if let Some(b) = ngp_core::mem::peak_rss_bytes() {
+        println!("peak memory {}", fmt_bytes(b));
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct RenderArgs {
+    pub snapshot: PathBuf,
+    /// Output image: .png (sRGB, 8-bit) or .exr (linear float).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub width: Option<u32>,
+    #[arg(long)]
+    pub height: Option<u32>,
+}
+
+pub fn render(a: RenderArgs) -> Result<()> {
+    if !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
+        bail!(
+            "{}: unsupported output type (expected .png or .exr)",
+            a.out.display()
+        );
+    }
+    let snap = Snapshot::load(&a.snapshot)?;
+    let model = ImageModel::from_snapshot(&snap, &a.snapshot)?;
+    // One given dimension keeps the aspect ratio.
+    let (w, h) = match (a.width, a.height) {
+        (Some(w), Some(h)) => (w, h),
+        (Some(w), None) => (
+            w,
+            ((w as u64 * model.height as u64) / model.width as u64).max(1) as u32,
+        ),
+        (None, Some(h)) => (
+            ((h as u64 * model.width as u64) / model.height as u64).max(1) as u32,
+            h,
+        ),
+        (None, None) => (model.width, model.height),
+    };
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        bail!("render size {w}x{h} is out of range (1..=16384)");
+    }
+    ensure_parent(&a.out)?;
+    let t = std::time::Instant::now();
+    let img = model.render(w, h);
+    img.save(&a.out)?;
+    println!(
+        "rendered {w}x{h} in {:.2} s to {}",
+        t.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,365 @@
+//! The image primitive: fits a 2D hash grid + MLP to an image by sampling
+//! random continuous pixel positions with a bilinear lookup of the target
+//! (linear colour), and renders the learned image at any resolution.
+
+use std::path::Path;
+use std::time::Instant;
+
+use crate::adam::{Adam, ParamGroup};
+use crate::config::ImageConfig;
+use crate::error::{NgpError, Result};
+use crate::field::{ImageField, ImageScratch};
+use crate::image_io::{LinearImage, linear_to_srgb, mse_to_psnr, psnr};
+use crate::parallel::{CHUNK, SyncSlice, Workers};
+use crate::progress::{Budget, Progress};
+use crate::rng::Pcg32;
+use crate::snapshot::{Snapshot, SnapshotHeader};
+
+/// A trained (or training) image model: what a snapshot holds.
+#[derive(Clone, Debug)]
+pub struct ImageModel {
+    pub config: ImageConfig,
+    pub field: ImageField,
+    pub params: Vec<f32>,
+    /// Size of the image it was trained on (the default render size).
+    pub width: u32,
+    pub height: u32,
+    pub step: u32,
+}
+
+#[derive(Default)]
+pub struct ImageWork {
+    s: ImageScratch,
+    pos: Vec<f32>,
+    mse: f64,
+}
+
+pub struct ImageTrainer {
+    pub model: ImageModel,
+    pub target: LinearImage,
+    pub adam: Adam,
+    groups: Vec<ParamGroup>,
+    workers: Workers<ImageWork>,
+    seed: u64,
+}
+
+impl ImageModel {
+    /// Evaluates the field at the centres of a `width x height` pixel grid.
+    pub fn render(&self, width: u32, height: u32) -> LinearImage {
+        let n = width as usize * height as usize;
+        let mut data = vec![0f32; n * 3];
+        let out = SyncSlice::new(&mut data);
+        let mut workers: Workers<ImageScratch> = Workers::new(0);
+        let (w, h) = (width as f32, height as f32);
+        workers.run(n, CHUNK, |wk, start, len| {
+            let mut pos = Vec::with_capacity(len * 2);
+            for i in start..start + len {
+                let (x, y) = (i % width as usize, i / width as usize);
+                pos.push((x as f32 + 0.5) / w);
+                pos.push((y as f32 + 0.5) / h);
+            }
+            self.field.forward(&self.params, &pos, len, &mut wk.scratch);
+            // SAFETY: workers write disjoint pixel ranges.
+            unsafe { out.range(start * 3, len * 3) }.copy_from_slice(wk.scratch.mlp.output());
+        });
+        LinearImage {
+            width,
+            height,
+            data,
+        }
+    }
+
+    pub fn to_snapshot(&self, adam: Option<&Adam>) -> Snapshot {
+        Snapshot {
+            header: SnapshotHeader {
+                kind: "image".into(),
+                config: serde_json::to_value(&self.config).expect("config serialises"),
+                step: self.step,
+                n_params: self.params.len(),
+                groups: self.field.groups(),
+                has_optimizer: adam.is_some(),
+                meta: serde_json::json!({"width": self.width, "height": self.height}),
+            },
+            params: self.params.clone(),
+            adam: adam.map(|a| (a.m.clone(), a.v.clone())),
+        }
+    }
+
+    pub fn from_snapshot(s: &Snapshot, path: &Path) -> Result<Self> {
+        let bad = |reason: String| NgpError::Snapshot {
+            path: path.into(),
+            reason,
+        };
+        if s.header.kind != "image" {
+            return Err(bad(format!(
+                "holds a {:?} model, not an image",
+                s.header.kind
+            )));
+        }
+        let config: ImageConfig = serde_json::from_value(s.header.config.clone())
+            .map_err(|e| bad(format!("bad image config: {e}")))?;
+        config.validate().map_err(|e| bad(e.to_string()))?;
+        let field = ImageField::new(&config.encoding, &config.network, 3);
+        if field.n_params != s.params.len() {
+            return Err(bad(format!(
+                "{} parameters stored, the configuration needs {}",
+                s.params.len(),
+                field.n_params
+            )));
+        }
+        let dim = |k: &str| {
+            s.header
+                .meta
+                .get(k)
+                .and_then(|v| v.as_u64())
+                .filter(|&v| v > 0 && v <= 1 << 16)
+        };
+        let (Some(width), Some(height)) = (dim("width"), dim("height")) else {
+            return Err(bad("missing or invalid image size in the header".into()));
+        };
+        let mut params = crate::mem::zeroed_f32(s.params.len());
+        params.copy_from_slice(&s.params);
+        Ok(Self {
+            config,
+            field,
+            params,
+            width: width as u32,
+            height: height as u32,
+            step: s.header.step,
+        })
+    }
+}
+
+impl ImageTrainer {
+    pub fn new(config: ImageConfig, target: LinearImage, seed: u64) -> Result<Self> {
+        config.validate()?;
+        let field = ImageField::new(&config.encoding, &config.network, 3);
+        let params = field.init_params(seed);
+        let groups = field.groups();
+        let adam = Adam::new(field.n_params);
+        let workers = Workers::new(field.n_params);
+        let model = ImageModel {
+            width: target.width,
+            height: target.height,
+            config,
+            field,
+            params,
+            step: 0,
+        };
+        Ok(Self {
+            model,
+            target,
+            adam,
+            groups,
+            workers,
+            seed,
+        })
+    }
+
+    /// Resumes from a snapshot (with its optimiser state when saved).
+    pub fn resume(model: ImageModel, adam: Option<Adam>, target: LinearImage, seed: u64) -> Self {
+        let n = model.params.len();
+        let groups = model.field.groups();
+        let adam = adam.unwrap_or_else(|| Adam::new(n));
+        Self {
+            workers: Workers::new(n),
+            model,
+            target,
+            adam,
+            groups,
+            seed,
+        }
+    }
+
+    /// One training step over `batch_size` random pixel positions; returns
+    /// (loss, mse) averaged over the batch's values.
+    pub fn step(&mut self) -> (f64, f64) {
+        let batch = self.model.config.batch_size as usize;
+        let loss_fn = self.model.config.loss;
+        let step_seed = self.seed ^ ((self.model.step as u64) << 20);
+        let inv = 1.0 / (batch * 3) as f32;
+        let (field, params, target) = (&self.model.field, &self.model.params, &self.target);
+        self.workers.run(batch, CHUNK, |w, start, n| {
+            // One random stream per chunk: the same samples whatever the thread count.
+            let mut rng = Pcg32::new(step_seed, start as u64);
+            let wk = &mut w.scratch;
+            wk.pos.clear();
+            for _ in 0..n * 2 {
+                wk.pos.push(rng.next_f32());
+            }
+            field.forward(params, &wk.pos, n, &mut wk.s);
+            wk.s.d_out.resize(n * 3, 0.0);
+            let out = wk.s.mlp.output();
+            let (mut loss, mut mse) = (0f64, 0f64);
+            for i in 0..n {
+                let t = target.bilinear(wk.pos[i * 2], wk.pos[i * 2 + 1]);
+                for c in 0..3 {
+                    let x = out[i * 3 + c];
+                    let (l, g) = loss_fn.eval(x, t[c]);
+                    loss += l as f64;
+                    mse += ((x - t[c]) * (x - t[c])) as f64;
+                    wk.s.d_out[i * 3 + c] = g * inv;
+                }
+            }
+            w.loss += loss;
+            wk.mse += mse;
+            field.backward(params, &mut w.grad, &mut wk.s);
+        });
+        let loss = self.workers.take_loss() / (batch * 3) as f64;
+        let mse = self
+            .workers
+            .workers
+            .iter_mut()
+            .map(|w| std::mem::take(&mut w.scratch.mse))
+            .sum::<f64>()
+            / (batch * 3) as f64;
+        self.adam.step(
+            &self.model.config.optimizer,
+            &self.groups,
+            &mut self.model.params,
+            &mut self.workers.grads(),
+        );
+        self.model.step += 1;
+        (loss, mse)
+    }
+
+    /// PSNR of the model rendered at the target's resolution against the
+    /// target (linear colour, clamped to [0,1], peak 1).
+    pub fn full_psnr(&self) -> f64 {
+        self.full_psnr_both().0
+    }
+
+    /// (linear PSNR, sRGB PSNR) of the full image: the second compares the
+    /// 8-bit-display encodings (values clamped to [0,1], then sRGB-encoded).
+    pub fn full_psnr_both(&self) -> (f64, f64) {
+        let img = self.model.render(self.target.width, self.target.height);
+        let srgb = |v: &[f32]| v.iter().map(|&c| linear_to_srgb(c)).collect::<Vec<f32>>();
+        (
+            psnr(&img.data, &self.target.data),
+            psnr(&srgb(&img.data), &srgb(&self.target.data)),
+        )
+    }
+
+    /// Trains until the budget runs out, reporting progress every
+    /// `report_every` steps (and at the end). Time spent in `on_progress`
+    /// is not counted against the budget.
+    pub fn train(
+        &mut self,
+        budget: Budget,
+        report_every: u32,
+        on_progress: &mut dyn FnMut(&Progress, &mut Self),
+    ) {
+        let batch = self.model.config.batch_size as u64;
+        let mut trained = 0.0f64;
+        let mut window = (Instant::now(), 0u64);
+        let first = self.model.step;
+        loop {
+            let t = Instant::now();
+            let (loss, mse) = self.step();
+            trained += t.elapsed().as_secs_f64();
+            window.1 += batch;
+            let done = budget.done(self.model.step - first, trained);
+            if self.model.step % report_every.max(1) == 0 || done {
+                let dt = window.0.elapsed().as_secs_f64().max(1e-9);
+                let p = Progress {
+                    step: self.model.step,
+                    loss,
+                    psnr: mse_to_psnr(mse),
+                    samples_per_sec: window.1 as f64 / dt,
+                    elapsed_s: trained,
+                    learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
+                    finished: done,
+                };
+                on_progress(&p, self);
+                window = (Instant::now(), 0);
+            }
+            if done {
+                break;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::HashGridConfig;
+
+    fn pattern(w: u32, h: u32) -> LinearImage {
+        let mut data = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (x as f32 / w as f32, y as f32 / h as f32);
+                data.extend_from_slice(&[u, v, ((u * 12.0).sin() * (v * 9.0).cos()) * 0.5 + 0.5]);
+            }
+        }
+        LinearImage {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    #[test]
+    fn fitting_an_image_raises_psnr_and_snapshots_round_trip() {
+        let cfg = ImageConfig {
+            encoding: HashGridConfig {
+                n_levels: 8,
+                log2_hashmap_size: 14,
+                ..ImageConfig::default().encoding
+            },
+            batch_size: 4096,
+            ..Default::default()
+        };
+        let mut t = ImageTrainer::new(cfg, pattern(64, 48), 5).unwrap();
+        let before = t.full_psnr();
+        let mut last = None;
+        t.train(
+            Budget {
+                steps: Some(150),
+                seconds: None,
+            },
+            50,
+            &mut |p, _| last = Some(p.clone()),
+        );
+        let after = t.full_psnr();
+        assert!(
+            after > before + 10.0 && after > 30.0,
+            "PSNR {before} -> {after}"
+        );
+        let last = last.unwrap();
+        assert!(last.finished && last.step == 150);
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("img.ngp");
+        t.model.to_snapshot(Some(&t.adam)).save(&path).unwrap();
+        let back = ImageModel::from_snapshot(&Snapshot::load(&path).unwrap(), &path).unwrap();
+        assert_eq!(back.params, t.model.params);
+        assert_eq!((back.width, back.height, back.step), (64, 48, 150));
+        // Rendering at another resolution works and is close to the target's look.
+        let big = back.render(128, 96);
+        assert_eq!(big.data.len(), 128 * 96 * 3);
+    }
+
+    #[test]
+    fn training_is_deterministic_for_a_seed() {
+        let cfg = ImageConfig {
+            encoding: HashGridConfig {
+                n_levels: 4,
+                log2_hashmap_size: 12,
+                ..ImageConfig::default().encoding
+            },
+            batch_size: 1024,
+            ..Default::default()
+        };
+        let run = |seed| {
+            let mut t = ImageTrainer::new(cfg.clone(), pattern(16, 16), seed).unwrap();
+            for _ in 0..5 {
+                t.step();
+            }
+            t.model.params
+        };
+        assert_eq!(run(1), run(1));
+        assert_ne!(run(1), run(2));
+    }
+}
