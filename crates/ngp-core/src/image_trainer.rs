@@ -259,7 +259,7 @@ impl ImageTrainer {
             trained += t.elapsed().as_secs_f64();
             window.1 += batch;
             let done = budget.done(self.model.step - first, trained);
-            if self.model.step % report_every.max(1) == 0 || done {
+            if self.model.step.is_multiple_of(report_every.max(1)) || done {
                 let dt = window.0.elapsed().as_secs_f64().max(1e-9);
                 let p = Progress {
                     step: self.model.step,

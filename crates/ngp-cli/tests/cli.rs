@@ -1,0 +1,174 @@
+//! End-to-end tests of the `ngp` binary on the bundled asset and on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn ngp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ngp"))
+        .args(args)
+        .output()
+        .expect("ngp runs")
+}
+
+fn asset() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/pattern.png")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A failure is one line on stderr, names `needle`, no panic.
+fn assert_clean_error(o: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "expected failure, stderr: {err}");
+    assert!(!err.contains("panicked"), "panic: {err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one error line expected: {err}");
+    assert!(
+        lines[0].starts_with("error: ") && lines[0].contains(needle),
+        "{needle:?} not in {err}"
+    );
+}
+
+#[test]
+fn train_then_render_the_bundled_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = ngp(&[
+        "train",
+        s(&asset()),
+        "--out",
+        s(&out),
+        "--steps",
+        "60",
+        "--batch",
+        "16384",
+        "--quiet",
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let psnr: f64 = stdout
+        .split("PSNR of the full image ")
+        .nth(1)
+        .and_then(|r| r.split(" dB").next())
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no PSNR in {stdout}"));
+    assert!(psnr > 20.0, "PSNR {psnr} after 60 steps");
+    let snap = out.join("snapshot.ngp");
+    let render = image::open(out.join("render.png")).unwrap();
+    assert_eq!((render.width(), render.height()), (256, 256));
+
+    // Any resolution, PNG or EXR; one given side keeps the aspect ratio.
+    let png = dir.path().join("r/x.png");
+    let o = ngp(&[
+        "render",
+        s(&snap),
+        "--out",
+        s(&png),
+        "--width",
+        "100",
+        "--height",
+        "40",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (100, 40));
+    let exr = dir.path().join("x.exr");
+    assert!(
+        ngp(&["render", s(&snap), "--out", s(&exr), "--width", "64"])
+            .status
+            .success()
+    );
+    let e = ngp_core::image_io::LinearImage::load(&exr).unwrap();
+    assert_eq!((e.width, e.height), (64, 64));
+
+    // The render resembles the target: compare at the native size.
+    let target = ngp_core::image_io::LinearImage::load(&asset()).unwrap();
+    let full = dir.path().join("full.exr");
+    assert!(
+        ngp(&["render", s(&snap), "--out", s(&full)])
+            .status
+            .success()
+    );
+    let r = ngp_core::image_io::LinearImage::load(&full).unwrap();
+    assert!(ngp_core::image_io::psnr(&r.data, &target.data) > 20.0);
+}
+
+#[test]
+fn bad_input_gives_one_clear_error_and_leaves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = d.join("out");
+    let train = |input: &Path, extra: &[&str]| {
+        let mut a = vec!["train", s(input), "--out", s(&out), "--steps", "2"];
+        a.extend_from_slice(extra);
+        ngp(&a)
+    };
+
+    assert_clean_error(&train(&d.join("missing.png"), &[]), "missing.png");
+    let junk = d.join("junk.png");
+    std::fs::write(&junk, b"definitely not a png").unwrap();
+    assert_clean_error(&train(&junk, &[]), "junk.png: cannot decode image");
+    let tiff = d.join("a.tiff");
+    std::fs::write(&tiff, b"II*\0").unwrap();
+    assert_clean_error(&train(&tiff, &[]), "unsupported file type");
+    // A zero-size image (a PNG whose header says 0 x 0).
+    let zero = d.join("zero.png");
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    let ihdr = [
+        &0u32.to_be_bytes()[..],
+        &0u32.to_be_bytes(),
+        &[8, 2, 0, 0, 0],
+    ]
+    .concat();
+    let mut chunk = 13u32.to_be_bytes().to_vec();
+    chunk.extend_from_slice(b"IHDR");
+    chunk.extend_from_slice(&ihdr);
+    chunk.extend_from_slice(&crc32(&[b"IHDR".as_slice(), &ihdr].concat()).to_be_bytes());
+    png.extend_from_slice(&chunk);
+    std::fs::write(&zero, &png).unwrap();
+    assert_clean_error(&train(&zero, &[]), "zero.png");
+    // A preset with a misspelt key.
+    let cfg = d.join("preset.json");
+    std::fs::write(
+        &cfg,
+        r#"{"encoding": {"otype": "HashGrid", "n_levles": 8}}"#,
+    )
+    .unwrap();
+    assert_clean_error(
+        &train(&asset(), &["--config", s(&cfg)]),
+        "encoding.n_levles",
+    );
+    std::fs::write(&cfg, r#"{"encoding": {"n_levels": 8,}"#).unwrap();
+    assert_clean_error(&train(&asset(), &["--config", s(&cfg)]), "malformed JSON");
+    assert!(!out.exists(), "a failed run left {out:?} behind");
+
+    // A corrupted snapshot.
+    let snap = d.join("bad.ngp");
+    std::fs::write(&snap, b"NGPSNAP\0\x01\0\0\0\xff\0\0\0{").unwrap();
+    let o = ngp(&["render", s(&snap), "--out", s(&d.join("x.png"))]);
+    assert_clean_error(&o, "bad.ngp: not a valid ngp snapshot: truncated");
+    assert!(!d.join("x.png").exists());
+    let o = ngp(&["render", s(&snap), "--out", s(&d.join("x.jpg"))]);
+    assert_clean_error(&o, "unsupported output type");
+}
+
+fn crc32(data: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in data {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
