@@ -94,6 +94,9 @@ pub fn bench_nerf_field(batch: usize, min_seconds: f64) -> FieldBench {
 
     let mut rgb = vec![0f32; batch * 4];
     let out = SyncSlice(rgb.as_mut_ptr(), rgb.len());
+    for w in &mut workers.workers {
+        w.scratch = NerfScratch::no_grad();
+    }
     let infer = |workers: &mut Workers<NerfScratch>| {
         workers.run(batch, CHUNK, |w, s, n| {
             let sc = &mut w.scratch;

@@ -136,6 +136,14 @@ pub struct NerfScratch {
 }
 
 impl NerfScratch {
+    /// Scratch for inference only (no backward pass).
+    pub fn no_grad() -> Self {
+        Self {
+            grid: GridScratch::no_grad(),
+            ..Self::default()
+        }
+    }
+
     pub fn rgb(&self) -> &[f32] {
         self.col.output()
     }

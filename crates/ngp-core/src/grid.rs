@@ -125,6 +125,20 @@ pub struct GridScratch {
     idx: Vec<u32>,
     w: Vec<f32>,
     n: usize,
+    base: Vec<u32>,
+    frac: Vec<f32>,
+    /// Inference only: keep one level's corners at a time (cache-friendly),
+    /// nothing for a backward pass.
+    pub no_grad: bool,
+}
+
+impl GridScratch {
+    pub fn no_grad() -> Self {
+        Self {
+            no_grad: true,
+            ..Self::default()
+        }
+    }
 }
 
 /// floor() without a libm call (baseline x86-64 has no SSE4.1 `roundps`).
@@ -139,7 +153,7 @@ fn prefetch(p: *const f32) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: prefetching is a hint; it never faults, whatever the address.
     unsafe {
-        core::arch::x86_64::_mm_prefetch(p as *const i8, core::arch::x86_64::_MM_HINT_T0);
+        core::arch::x86_64::_mm_prefetch(p as *const i8, core::arch::x86_64::_MM_HINT_T2);
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
@@ -178,6 +192,7 @@ impl GridGeometry {
     /// parameter gradient `grad` for the points of the last `forward`.
     pub fn backward(&self, d_out: &[f32], ld: usize, grad: &mut [f32], scratch: &GridScratch) {
         assert!(grad.len() >= self.n_params);
+        assert!(!scratch.no_grad, "backward after a no-grad forward");
         let n = scratch.n;
         assert!(n == 0 || d_out.len() >= (n - 1) * ld + self.n_output_dims());
         match (self.dims, self.features) {
@@ -202,52 +217,103 @@ impl GridGeometry {
         ld: usize,
         s: &mut GridScratch,
     ) {
-        let nl = self.levels.len();
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            unsafe { self.fwd_avx2::<D, NC, F>(params, pos, n, out, ld, s) };
+            return;
+        }
+        self.fwd_impl::<D, NC, F>(params, pos, n, out, ld, s)
+    }
+
+    /// The same code compiled for AVX2 + FMA (chosen at run time).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fwd_avx2<const D: usize, const NC: usize, const F: usize>(
+        &self,
+        params: &[f32],
+        pos: &[f32],
+        n: usize,
+        out: &mut [f32],
+        ld: usize,
+        s: &mut GridScratch,
+    ) {
+        self.fwd_impl::<D, NC, F>(params, pos, n, out, ld, s)
+    }
+
+    /// Per level: cells and fractions of all points (structure of arrays),
+    /// then each corner's index and weight over all points (vectorisable
+    /// loops), then prefetches of every entry so that many cache misses are
+    /// in flight at once, then the gather. Measured on a 2-core Xeon: a
+    /// pipeline that prefetches level l + 1 while gathering level l is
+    /// slower, and prefetching to L3 (T2) beats L1 (T0).
+    #[inline(always)]
+    fn fwd_impl<const D: usize, const NC: usize, const F: usize>(
+        &self,
+        params: &[f32],
+        pos: &[f32],
+        n: usize,
+        out: &mut [f32],
+        ld: usize,
+        s: &mut GridScratch,
+    ) {
+        let slots = if s.no_grad { 1 } else { self.levels.len() };
         s.n = n;
-        s.idx.resize(nl * n * NC, 0);
-        s.w.resize(nl * n * NC, 0.0);
+        s.idx.resize(slots * n * NC, 0);
+        s.w.resize(slots * n * NC, 0.0);
+        s.base.resize(D * n, 0);
+        s.frac.resize(D * n, 0.0);
+        let pos = &pos[..n * D];
         for (l, level) in self.levels.iter().enumerate() {
             let table = &params[level.offset..level.offset + level.entries as usize * F];
-            let idx = &mut s.idx[l * n * NC..(l + 1) * n * NC];
-            let w = &mut s.w[l * n * NC..(l + 1) * n * NC];
-            // Pass 1: corners, weights, and prefetches of their entries, so
-            // that many cache misses are in flight at once. (Measured: a
-            // pipeline that prefetches level l + 1 while gathering level l,
-            // and skipping the prefetch of +x neighbours on the same line,
-            // are both slower on a 2-core Xeon.)
-            for i in 0..n {
-                let mut base = [0u32; D];
-                let mut frac = [0f32; D];
-                for d in 0..D {
+            let slot = l % slots;
+            let idx = &mut s.idx[slot * n * NC..(slot + 1) * n * NC];
+            let w = &mut s.w[slot * n * NC..(slot + 1) * n * NC];
+            for d in 0..D {
+                let (b, f) = (
+                    &mut s.base[d * n..(d + 1) * n],
+                    &mut s.frac[d * n..(d + 1) * n],
+                );
+                for i in 0..n {
                     let p = pos[i * D + d] * level.scale + 0.5;
                     let fl = floor_i32(p);
-                    frac[d] = p - fl as f32;
-                    base[d] = fl.max(0) as u32;
-                }
-                for c in 0..NC {
-                    let mut corner = [0u32; D];
-                    let mut weight = 1.0f32;
-                    for d in 0..D {
-                        if c & (1 << d) != 0 {
-                            corner[d] = base[d] + 1;
-                            weight *= frac[d];
-                        } else {
-                            corner[d] = base[d];
-                            weight *= 1.0 - frac[d];
-                        }
-                    }
-                    let k = Self::index::<D>(level, corner);
-                    idx[i * NC + c] = k;
-                    w[i * NC + c] = weight;
-                    prefetch(table.as_ptr().wrapping_add(k as usize * F));
+                    f[i] = p - fl as f32;
+                    b[i] = fl.max(0) as u32;
                 }
             }
-            // Pass 2: gather.
+            let (base, frac) = (&s.base[..], &s.frac[..]);
+            for c in 0..NC {
+                let (ic, wc) = (&mut idx[c * n..(c + 1) * n], &mut w[c * n..(c + 1) * n]);
+                let r = level.resolution;
+                let mask = level.entries.wrapping_sub(1);
+                for i in 0..n {
+                    let mut h = 0u32;
+                    let mut stride = 1u32;
+                    let mut wt = 1.0f32;
+                    for d in 0..D {
+                        let bit = ((c >> d) & 1) as u32;
+                        let cd = base[d * n + i] + bit;
+                        let fr = frac[d * n + i];
+                        wt *= if bit == 1 { fr } else { 1.0 - fr };
+                        if level.hashed {
+                            h ^= cd.wrapping_mul(PRIMES[d]);
+                        } else {
+                            h += cd.min(r - 1) * stride;
+                            stride *= r;
+                        }
+                    }
+                    ic[i] = if level.hashed { h & mask } else { h };
+                    wc[i] = wt;
+                }
+            }
+            for &k in idx.iter() {
+                prefetch(table.as_ptr().wrapping_add(k as usize * F));
+            }
             for i in 0..n {
                 let mut acc = [0f32; F];
                 for c in 0..NC {
-                    let k = idx[i * NC + c] as usize * F;
-                    let wt = w[i * NC + c];
+                    let k = idx[c * n + i] as usize * F;
+                    let wt = w[c * n + i];
                     let e = &table[k..k + F];
                     for f in 0..F {
                         acc[f] += wt * e[f];
@@ -277,8 +343,8 @@ impl GridGeometry {
                 let mut dv = [0f32; F];
                 dv.copy_from_slice(&d_out[i * ld + l * F..i * ld + l * F + F]);
                 for c in 0..NC {
-                    let k = idx[i * NC + c] as usize * F;
-                    let wt = w[i * NC + c];
+                    let k = idx[c * n + i] as usize * F;
+                    let wt = w[c * n + i];
                     let e = &mut g[k..k + F];
                     for f in 0..F {
                         e[f] += wt * dv[f];

@@ -51,6 +51,9 @@ impl ImageModel {
         let out = SyncSlice::new(&mut data);
         let mut workers: Workers<ImageScratch> = Workers::new(0);
         let (w, h) = (width as f32, height as f32);
+        for w in &mut workers.workers {
+            w.scratch.grid = crate::grid::GridScratch::no_grad();
+        }
         workers.run(n, CHUNK, |wk, start, len| {
             let mut pos = Vec::with_capacity(len * 2);
             for i in start..start + len {
