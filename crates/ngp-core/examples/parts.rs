@@ -10,12 +10,19 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(256);
-    let f = NerfField::new(&HashGridConfig::nerf(1.0));
+    let log2t: u32 = std::env::args()
+        .nth(2)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(19);
+    let f = NerfField::new(&HashGridConfig {
+        log2_hashmap_size: log2t,
+        ..HashGridConfig::nerf(1.0)
+    });
     let p = f.init_params(1);
     let n = 1 << 16;
     let (pos, dirs) = ngp_core::bench::random_samples(n, 1);
     let mut enc = vec![0f32; chunk * 32];
-    let mut gs = GridScratch::default();
+    let mut gs = GridScratch::no_grad();
     let reps = 5;
     let t = Instant::now();
     for _ in 0..reps {

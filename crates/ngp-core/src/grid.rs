@@ -127,6 +127,7 @@ pub struct GridScratch {
     n: usize,
     base: Vec<u32>,
     frac: Vec<f32>,
+    pos_t: Vec<f32>,
     /// Inference only: keep one level's corners at a time (cache-friendly),
     /// nothing for a backward pass.
     pub no_grad: bool,
@@ -139,6 +140,51 @@ impl GridScratch {
             ..Self::default()
         }
     }
+}
+
+/// The gather of a level with F = 2, four points at a time: one 64-bit
+/// gather per corner fetches the feature pairs of four points. Returns how
+/// many points it did (a multiple of 4); the caller does the rest.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gather2_avx2<const NC: usize>(
+    table: &[f32],
+    idx: &[u32],
+    w: &[f32],
+    n: usize,
+    out: &mut [f32],
+    ld: usize,
+    col: usize,
+) -> usize {
+    use std::arch::x86_64::*;
+    assert!(idx.len() >= NC * n && w.len() >= NC * n);
+    assert!(n == 0 || out.len() >= (n - 1) * ld + col + 2);
+    let tp = table.as_ptr() as *const f64;
+    let mut i = 0;
+    while i + 4 <= n {
+        // SAFETY: loads at c * n + i .. + 4 <= NC * n (asserted); gathers
+        // read pairs at indices < table.len() / 2 (the caller's promise);
+        // stores hit out[(i + k) * ld + col .. + 2], in bounds (asserted).
+        unsafe {
+            let mut acc = _mm256_setzero_ps();
+            for c in 0..NC {
+                let vi = _mm_loadu_si128(idx.as_ptr().add(c * n + i) as *const __m128i);
+                let g = _mm256_castpd_ps(_mm256_i32gather_pd::<8>(tp, vi));
+                let wv = _mm_loadu_ps(w.as_ptr().add(c * n + i));
+                let wd = _mm256_set_m128(_mm_unpackhi_ps(wv, wv), _mm_unpacklo_ps(wv, wv));
+                acc = _mm256_fmadd_ps(g, wd, acc);
+            }
+            let lo = _mm_castps_si128(_mm256_castps256_ps128(acc));
+            let hi = _mm_castps_si128(_mm256_extractf128_ps::<1>(acc));
+            let o = out.as_mut_ptr().add(i * ld + col);
+            _mm_storel_epi64(o as *mut __m128i, lo);
+            _mm_storel_epi64(o.add(ld) as *mut __m128i, _mm_unpackhi_epi64(lo, lo));
+            _mm_storel_epi64(o.add(2 * ld) as *mut __m128i, hi);
+            _mm_storel_epi64(o.add(3 * ld) as *mut __m128i, _mm_unpackhi_epi64(hi, hi));
+        }
+        i += 4;
+    }
+    i
 }
 
 /// floor() without a libm call (baseline x86-64 has no SSE4.1 `roundps`).
@@ -223,7 +269,7 @@ impl GridGeometry {
             unsafe { self.fwd_avx2::<D, NC, F>(params, pos, n, out, ld, s) };
             return;
         }
-        self.fwd_impl::<D, NC, F>(params, pos, n, out, ld, s)
+        self.fwd_impl::<D, NC, F, false>(params, pos, n, out, ld, s)
     }
 
     /// The same code compiled for AVX2 + FMA (chosen at run time).
@@ -238,7 +284,7 @@ impl GridGeometry {
         ld: usize,
         s: &mut GridScratch,
     ) {
-        self.fwd_impl::<D, NC, F>(params, pos, n, out, ld, s)
+        self.fwd_impl::<D, NC, F, true>(params, pos, n, out, ld, s)
     }
 
     /// Per level: cells and fractions of all points (structure of arrays),
@@ -248,7 +294,7 @@ impl GridGeometry {
     /// pipeline that prefetches level l + 1 while gathering level l is
     /// slower, and prefetching to L3 (T2) beats L1 (T0).
     #[inline(always)]
-    fn fwd_impl<const D: usize, const NC: usize, const F: usize>(
+    fn fwd_impl<const D: usize, const NC: usize, const F: usize, const AVX2: bool>(
         &self,
         params: &[f32],
         pos: &[f32],
@@ -263,7 +309,13 @@ impl GridGeometry {
         s.w.resize(slots * n * NC, 0.0);
         s.base.resize(D * n, 0);
         s.frac.resize(D * n, 0.0);
-        let pos = &pos[..n * D];
+        // Positions as structure of arrays, so the per-level loops vectorise.
+        s.pos_t.resize(D * n, 0.0);
+        for i in 0..n {
+            for d in 0..D {
+                s.pos_t[d * n + i] = pos[i * D + d];
+            }
+        }
         for (l, level) in self.levels.iter().enumerate() {
             let table = &params[level.offset..level.offset + level.entries as usize * F];
             let slot = l % slots;
@@ -309,7 +361,14 @@ impl GridGeometry {
             for &k in idx.iter() {
                 prefetch(table.as_ptr().wrapping_add(k as usize * F));
             }
-            for i in 0..n {
+            let mut i0 = 0;
+            #[cfg(target_arch = "x86_64")]
+            if AVX2 && F == 2 {
+                // SAFETY: AVX2 is enabled in this instantiation (fwd_avx2);
+                // every index is < level.entries and `table` holds entries * 2 floats.
+                i0 = unsafe { gather2_avx2::<NC>(table, idx, w, n, out, ld, l * F) };
+            }
+            for i in i0..n {
                 let mut acc = [0f32; F];
                 for c in 0..NC {
                     let k = idx[c * n + i] as usize * F;
@@ -495,6 +554,50 @@ mod tests {
     fn encoding_backward_matches_finite_differences_3d() {
         fd_check(3, cfg(5, 9, 4, 1.6, 2));
         fd_check(3, cfg(3, 7, 3, 2.0, 4));
+    }
+
+    #[test]
+    fn simd_forward_matches_scalar_forward() {
+        for (dims, f) in [(3usize, 2u32), (2, 2), (3, 4)] {
+            let g = GridGeometry::new(&cfg(8, 12, 8, 1.7, f), dims);
+            let mut rng = Pcg32::new(77, 1);
+            let params: Vec<f32> = (0..g.n_params).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let n = 103; // not a multiple of 4
+            let pos: Vec<f32> = (0..n * dims).map(|_| rng.next_f32()).collect();
+            let no = g.n_output_dims();
+            let mut a = vec![f32::NAN; n * no];
+            let mut b = vec![f32::NAN; n * no];
+            g.forward(&params, &pos, n, &mut a, no, &mut GridScratch::default());
+            match (dims, f) {
+                (3, 2) => g.fwd_impl::<3, 8, 2, false>(
+                    &params,
+                    &pos,
+                    n,
+                    &mut b,
+                    no,
+                    &mut GridScratch::default(),
+                ),
+                (2, 2) => g.fwd_impl::<2, 4, 2, false>(
+                    &params,
+                    &pos,
+                    n,
+                    &mut b,
+                    no,
+                    &mut GridScratch::default(),
+                ),
+                _ => g.fwd_impl::<3, 8, 4, false>(
+                    &params,
+                    &pos,
+                    n,
+                    &mut b,
+                    no,
+                    &mut GridScratch::default(),
+                ),
+            }
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+            }
+        }
     }
 
     #[test]
