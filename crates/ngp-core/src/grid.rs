@@ -290,9 +290,10 @@ impl GridGeometry {
     /// Per level: cells and fractions of all points (structure of arrays),
     /// then each corner's index and weight over all points (vectorisable
     /// loops), then prefetches of every entry so that many cache misses are
-    /// in flight at once, then the gather. Measured on a 2-core Xeon: a
-    /// pipeline that prefetches level l + 1 while gathering level l is
-    /// slower, and prefetching to L3 (T2) beats L1 (T0).
+    /// in flight at once, then the gather (AVX2 for F = 2). Measured on a
+    /// 2-core Xeon: a pipeline that prefetches level l + 1 while gathering
+    /// level l is no faster (tried twice), and prefetching with the T2 hint
+    /// beats T0.
     #[inline(always)]
     fn fwd_impl<const D: usize, const NC: usize, const F: usize, const AVX2: bool>(
         &self,
@@ -326,8 +327,9 @@ impl GridGeometry {
                     &mut s.base[d * n..(d + 1) * n],
                     &mut s.frac[d * n..(d + 1) * n],
                 );
+                let pd = &s.pos_t[d * n..(d + 1) * n];
                 for i in 0..n {
-                    let p = pos[i * D + d] * level.scale + 0.5;
+                    let p = pd[i] * level.scale + 0.5;
                     let fl = floor_i32(p);
                     f[i] = p - fl as f32;
                     b[i] = fl.max(0) as u32;
