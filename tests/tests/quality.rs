@@ -8,16 +8,11 @@ use ngp_core::image_io::LinearImage;
 use ngp_core::image_trainer::ImageTrainer;
 
 fn shared(rel: &str) -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data")
-        .join(rel);
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(rel);
     if p.exists() {
         Some(p)
     } else {
-        eprintln!(
-            "skipping: {} not found (reference data is optional)",
-            p.display()
-        );
+        eprintln!("skipping: {} not found (reference data is optional)", p.display());
         None
     }
 }

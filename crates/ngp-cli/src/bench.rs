@@ -87,15 +87,10 @@ fn field(a: FieldArgs) -> Result<()> {
         a.seconds,
         a.trials
     );
-    println!(
-        "{:>8} | {:>22} | {:>22}",
-        "batch", "train samples/s", "inference samples/s"
-    );
+    println!("{:>8} | {:>22} | {:>22}", "batch", "train samples/s", "inference samples/s");
     let mut rows = Vec::new();
     for &b in &a.batch {
-        let runs: Vec<_> = (0..a.trials.max(1))
-            .map(|_| ngp_core::bench::bench_nerf_field(b, a.seconds))
-            .collect();
+        let runs: Vec<_> = (0..a.trials.max(1)).map(|_| ngp_core::bench::bench_nerf_field(b, a.seconds)).collect();
         let tr: Vec<f64> = runs.iter().map(|r| r.train_samples_per_sec).collect();
         let inf: Vec<f64> = runs.iter().map(|r| r.inference_samples_per_sec).collect();
         let row = FieldRow {
@@ -107,10 +102,7 @@ fn field(a: FieldArgs) -> Result<()> {
             inference_trials: inf,
             n_params: runs[0].n_params,
         };
-        println!(
-            "{:>8} | {:>22.0} | {:>22.0}",
-            b, row.train_samples_per_sec, row.inference_samples_per_sec
-        );
+        println!("{:>8} | {:>22.0} | {:>22.0}", b, row.train_samples_per_sec, row.inference_samples_per_sec);
         rows.push(row);
     }
     write_json(a.json, &rows)
@@ -138,17 +130,10 @@ fn image(a: ImageArgs) -> Result<()> {
     let target = load_target(&a.image)?;
     let cfg = image_config(a.config.as_deref(), a.batch, a.lr)?;
     let (w, h, batch) = (target.width, target.height, cfg.batch_size);
-    println!(
-        "image {} ({w}x{h}), batch {batch}, {} threads",
-        a.image.display(),
-        rayon::current_num_threads()
-    );
+    println!("image {} ({w}x{h}), batch {batch}, {} threads", a.image.display(), rayon::current_num_threads());
     let mean = t_mean(&target);
     println!("mean linear value {mean:.3}");
-    println!(
-        "{:>8} | {:>7} | {:>15} | {:>13}",
-        "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB"
-    );
+    println!("{:>8} | {:>7} | {:>15} | {:>13}", "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB");
     let mut t = ImageTrainer::new(cfg, target, a.seed)?;
     let mut points = Vec::new();
     let mut at = a.at.clone();
@@ -156,40 +141,19 @@ fn image(a: ImageArgs) -> Result<()> {
     let mut done = 0.0;
     for &s in &at {
         // `train` counts only training time; the PSNR evaluation sits outside it.
-        t.train(
-            Budget {
-                steps: None,
-                seconds: Some(s - done),
-            },
-            u32::MAX,
-            &mut |_, _| {},
-        );
+        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _| {});
         done = s;
         let (lin, srgb) = t.full_psnr_both();
-        let p = ImagePoint {
-            seconds: s,
-            steps: t.model.step,
-            psnr_db: lin,
-            psnr_srgb_db: srgb,
-        };
-        println!(
-            "{:>8.1} | {:>7} | {:>15.2} | {:>13.2}",
-            p.seconds, p.steps, p.psnr_db, p.psnr_srgb_db
-        );
+        let p = ImagePoint { seconds: s, steps: t.model.step, psnr_db: lin, psnr_srgb_db: srgb };
+        println!("{:>8.1} | {:>7} | {:>15.2} | {:>13.2}", p.seconds, p.steps, p.psnr_db, p.psnr_srgb_db);
         points.push(p);
     }
     let peak = ngp_core::mem::peak_rss_bytes();
     if let Some(b) = peak {
         println!("peak memory {}", crate::fmt_bytes(b));
     }
-    let r = ImageReport {
-        image: a.image.display().to_string(),
-        width: w,
-        height: h,
-        batch,
-        points,
-        peak_rss_bytes: peak,
-    };
+    let r =
+        ImageReport { image: a.image.display().to_string(), width: w, height: h, batch, points, peak_rss_bytes: peak };
     write_json(a.json, &r)
 }
 

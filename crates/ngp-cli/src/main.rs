@@ -1,6 +1,7 @@
 //! `ngp`: train, render and benchmark instant neural graphics primitives.
 
 mod bench;
+mod nerf;
 mod train;
 
 use std::path::PathBuf;
@@ -9,11 +10,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(
-    name = "ngp",
-    version,
-    about = "Instant neural graphics primitives: hash encodings + tiny MLPs"
-)]
+#[command(name = "ngp", version, about = "Instant neural graphics primitives: hash encodings + tiny MLPs")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -21,8 +18,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train a model. An image (.png, .jpg, .jpeg, .exr) fits the image primitive.
+    /// Train a model: an image (.png, .jpg, .jpeg, .exr) or a NeRF scene folder.
     Train(train::TrainArgs),
+    /// Evaluate a NeRF snapshot on a scene split: PSNR and SSIM per view and mean.
+    Eval(EvalArgs),
     /// Render a snapshot to an image (.png sRGB 8-bit, .exr linear float).
     Render(train::RenderArgs),
     /// Benchmarks (figures for docs/BENCHMARKS.md).
@@ -34,16 +33,14 @@ enum Command {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("NGP_LOG")
-                .unwrap_or_else(|_| "warn".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("NGP_LOG").unwrap_or_else(|_| "warn".into()))
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Train(a) => train::train(a),
         Command::Render(a) => train::render(a),
+        Command::Eval(a) => eval(a),
         Command::Bench(b) => bench::run(b),
         Command::Devices => devices(),
     };
@@ -56,19 +53,30 @@ fn main() -> ExitCode {
     }
 }
 
+#[derive(clap::Args)]
+struct EvalArgs {
+    snapshot: PathBuf,
+    /// The scene folder.
+    dir: PathBuf,
+    #[arg(long, default_value = "test")]
+    split: String,
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
+    let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+    nerf::eval(&a.snapshot, &a.dir, &a.split, a.json, &model)
+}
+
 fn devices() -> anyhow::Result<()> {
     let list = ngp_wgsl::adapters();
     if list.is_empty() {
         println!("no GPU adapter found (the CPU path is always available)");
     }
     for a in list {
-        println!(
-            "{} ({}, {}{})",
-            a.name,
-            a.backend,
-            a.device_type,
-            if a.is_software { ", software" } else { "" }
-        );
+        println!("{} ({}, {}{})", a.name, a.backend, a.device_type, if a.is_software { ", software" } else { "" });
     }
     Ok(())
 }
@@ -76,8 +84,7 @@ fn devices() -> anyhow::Result<()> {
 /// Creates the parent folder of an output file.
 pub fn ensure_parent(path: &std::path::Path) -> anyhow::Result<()> {
     if let Some(p) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(p)
-            .map_err(|e| anyhow::anyhow!("{}: cannot create folder: {e}", p.display()))?;
+        std::fs::create_dir_all(p).map_err(|e| anyhow::anyhow!("{}: cannot create folder: {e}", p.display()))?;
     }
     Ok(())
 }

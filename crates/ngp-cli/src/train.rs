@@ -15,7 +15,8 @@ use crate::{default_out, ensure_parent, fmt_bytes};
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// What to fit: an image (.png, .jpg, .jpeg, .exr).
+    /// What to fit: an image (.png, .jpg, .jpeg, .exr) or a NeRF scene folder
+    /// (transforms.json or transforms_{train,test}.json).
     pub input: PathBuf,
     /// Output folder: snapshot.ngp and render.png.
     #[arg(long, default_value_os_t = default_out())]
@@ -37,16 +38,21 @@ pub struct TrainArgs {
     /// Learning rate of hash tables and networks (overrides the config).
     #[arg(long)]
     pub lr: Option<f32>,
+    /// NeRF: learning rate of the hash tables alone.
+    #[arg(long)]
+    pub grid_lr: Option<f32>,
+    /// NeRF: loss (huber, l2, l1, relativel2; default huber).
+    #[arg(long)]
+    pub loss: Option<String>,
+    /// NeRF: write the snapshot every N steps (0: only at the end).
+    #[arg(long, default_value_t = 1000)]
+    pub snapshot_every: u32,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
 }
 
-pub fn image_config(
-    config: Option<&Path>,
-    batch: Option<u32>,
-    lr: Option<f32>,
-) -> Result<ImageConfig> {
+pub fn image_config(config: Option<&Path>, batch: Option<u32>, lr: Option<f32>) -> Result<ImageConfig> {
     let mut cfg = match config {
         Some(p) => ImageConfig::from_file(p)?,
         None => ImageConfig::default(),
@@ -64,16 +70,10 @@ pub fn image_config(
 
 pub fn load_target(input: &Path) -> Result<LinearImage> {
     if input.is_dir() {
-        bail!(
-            "{}: is a folder; NeRF scenes are not supported by this version of ngp (images only)",
-            input.display()
-        );
+        bail!("{}: is a folder; NeRF scenes are not supported by this version of ngp (images only)", input.display());
     }
     if ImageKind::of(input).is_none() {
-        bail!(
-            "{}: unsupported file type (expected .png, .jpg, .jpeg or .exr)",
-            input.display()
-        );
+        bail!("{}: unsupported file type (expected .png, .jpg, .jpeg or .exr)", input.display());
     }
     Ok(LinearImage::load(input)?)
 }
@@ -109,20 +109,16 @@ pub fn progress_message(p: &Progress) -> String {
 }
 
 pub fn train(a: TrainArgs) -> Result<()> {
+    if a.input.is_dir() {
+        return crate::nerf::train(a);
+    }
     let target = load_target(&a.input)?;
     let cfg = image_config(a.config.as_deref(), a.batch, a.lr)?;
     let budget = match (a.steps, a.seconds) {
-        (None, None) => Budget {
-            steps: Some(1000),
-            seconds: None,
-        },
-        (s, t) => Budget {
-            steps: s,
-            seconds: t,
-        },
+        (None, None) => Budget { steps: Some(1000), seconds: None },
+        (s, t) => Budget { steps: s, seconds: t },
     };
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
     println!(
         "training image {} ({}x{}) on the CPU with {} threads, {} samples per step",
         a.input.display(),
@@ -146,13 +142,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let snap = a.out.join("snapshot.ngp");
     trainer.model.to_snapshot(Some(&trainer.adam)).save(&snap)?;
     let render = a.out.join("render.png");
-    trainer
-        .model
-        .render(trainer.target.width, trainer.target.height)
-        .save(&render)?;
-    println!(
-        "trained {steps} steps; PSNR of the full image {psnr:.2} dB linear, {psnr_srgb:.2} dB sRGB"
-    );
+    trainer.model.render(trainer.target.width, trainer.target.height).save(&render)?;
+    println!("trained {steps} steps; PSNR of the full image {psnr:.2} dB linear, {psnr_srgb:.2} dB sRGB");
     println!("wrote {} and {}", snap.display(), render.display());
     if let Some(b) = ngp_core::mem::peak_rss_bytes() {
         println!("peak memory {}", fmt_bytes(b));
@@ -163,9 +154,22 @@ pub fn train(a: TrainArgs) -> Result<()> {
 #[derive(Args)]
 pub struct RenderArgs {
     pub snapshot: PathBuf,
-    /// Output image: .png (sRGB, 8-bit) or .exr (linear float).
+    /// Image snapshots: the output image, .png (sRGB, 8-bit) or .exr (linear
+    /// float). NeRF snapshots: the output folder.
     #[arg(long)]
     pub out: PathBuf,
+    /// NeRF: render the cameras of this transforms file.
+    #[arg(long)]
+    pub transforms: Option<PathBuf>,
+    /// NeRF: render N views on an orbit around the scene centre (z up).
+    #[arg(long)]
+    pub orbit: Option<u32>,
+    /// NeRF: a camera path file (a transforms file of cameras).
+    #[arg(long)]
+    pub camera_path: Option<PathBuf>,
+    /// NeRF: also write expected depth (scene units) as NAME_depth.exr.
+    #[arg(long)]
+    pub depth: bool,
     #[arg(long)]
     pub width: Option<u32>,
     #[arg(long)]
@@ -173,25 +177,28 @@ pub struct RenderArgs {
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
-    if !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
-        bail!(
-            "{}: unsupported output type (expected .png or .exr)",
-            a.out.display()
-        );
-    }
     let snap = Snapshot::load(&a.snapshot)?;
+    if snap.header.kind == "nerf" {
+        let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+        return crate::nerf::render(crate::nerf::NerfRenderArgs {
+            model: &model,
+            transforms: a.transforms.as_deref().or(a.camera_path.as_deref()),
+            orbit: a.orbit,
+            out: &a.out,
+            width: a.width,
+            height: a.height,
+            depth: a.depth,
+        });
+    }
+    if !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
+        bail!("{}: unsupported output type (expected .png or .exr)", a.out.display());
+    }
     let model = ImageModel::from_snapshot(&snap, &a.snapshot)?;
     // One given dimension keeps the aspect ratio.
     let (w, h) = match (a.width, a.height) {
         (Some(w), Some(h)) => (w, h),
-        (Some(w), None) => (
-            w,
-            ((w as u64 * model.height as u64) / model.width as u64).max(1) as u32,
-        ),
-        (None, Some(h)) => (
-            ((h as u64 * model.width as u64) / model.height as u64).max(1) as u32,
-            h,
-        ),
+        (Some(w), None) => (w, ((w as u64 * model.height as u64) / model.width as u64).max(1) as u32),
+        (None, Some(h)) => (((h as u64 * model.width as u64) / model.height as u64).max(1) as u32, h),
         (None, None) => (model.width, model.height),
     };
     if w == 0 || h == 0 || w > 16384 || h > 16384 {
@@ -201,10 +208,6 @@ pub fn render(a: RenderArgs) -> Result<()> {
     let t = std::time::Instant::now();
     let img = model.render(w, h);
     img.save(&a.out)?;
-    println!(
-        "rendered {w}x{h} in {:.2} s to {}",
-        t.elapsed().as_secs_f64(),
-        a.out.display()
-    );
+    println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), a.out.display());
     Ok(())
 }

@@ -4,10 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn ngp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ngp"))
-        .args(args)
-        .output()
-        .expect("ngp runs")
+    Command::new(env!("CARGO_BIN_EXE_ngp")).args(args).output().expect("ngp runs")
 }
 
 fn asset() -> PathBuf {
@@ -25,33 +22,16 @@ fn assert_clean_error(o: &Output, needle: &str) {
     assert!(!err.contains("panicked"), "panic: {err}");
     let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
     assert_eq!(lines.len(), 1, "one error line expected: {err}");
-    assert!(
-        lines[0].starts_with("error: ") && lines[0].contains(needle),
-        "{needle:?} not in {err}"
-    );
+    assert!(lines[0].starts_with("error: ") && lines[0].contains(needle), "{needle:?} not in {err}");
 }
 
 #[test]
 fn train_then_render_the_bundled_image() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = ngp(&[
-        "train",
-        s(&asset()),
-        "--out",
-        s(&out),
-        "--steps",
-        "60",
-        "--batch",
-        "16384",
-        "--quiet",
-    ]);
+    let o = ngp(&["train", s(&asset()), "--out", s(&out), "--steps", "60", "--batch", "16384", "--quiet"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     let psnr: f64 = stdout
         .split("PSNR of the full image ")
         .nth(1)
@@ -65,36 +45,19 @@ fn train_then_render_the_bundled_image() {
 
     // Any resolution, PNG or EXR; one given side keeps the aspect ratio.
     let png = dir.path().join("r/x.png");
-    let o = ngp(&[
-        "render",
-        s(&snap),
-        "--out",
-        s(&png),
-        "--width",
-        "100",
-        "--height",
-        "40",
-    ]);
+    let o = ngp(&["render", s(&snap), "--out", s(&png), "--width", "100", "--height", "40"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let img = image::open(&png).unwrap();
     assert_eq!((img.width(), img.height()), (100, 40));
     let exr = dir.path().join("x.exr");
-    assert!(
-        ngp(&["render", s(&snap), "--out", s(&exr), "--width", "64"])
-            .status
-            .success()
-    );
+    assert!(ngp(&["render", s(&snap), "--out", s(&exr), "--width", "64"]).status.success());
     let e = ngp_core::image_io::LinearImage::load(&exr).unwrap();
     assert_eq!((e.width, e.height), (64, 64));
 
     // The render resembles the target: compare at the native size.
     let target = ngp_core::image_io::LinearImage::load(&asset()).unwrap();
     let full = dir.path().join("full.exr");
-    assert!(
-        ngp(&["render", s(&snap), "--out", s(&full)])
-            .status
-            .success()
-    );
+    assert!(ngp(&["render", s(&snap), "--out", s(&full)]).status.success());
     let r = ngp_core::image_io::LinearImage::load(&full).unwrap();
     assert!(ngp_core::image_io::psnr(&r.data, &target.data) > 20.0);
 }
@@ -120,12 +83,7 @@ fn bad_input_gives_one_clear_error_and_leaves_nothing() {
     // A zero-size image (a PNG whose header says 0 x 0).
     let zero = d.join("zero.png");
     let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
-    let ihdr = [
-        &0u32.to_be_bytes()[..],
-        &0u32.to_be_bytes(),
-        &[8, 2, 0, 0, 0],
-    ]
-    .concat();
+    let ihdr = [&0u32.to_be_bytes()[..], &0u32.to_be_bytes(), &[8, 2, 0, 0, 0]].concat();
     let mut chunk = 13u32.to_be_bytes().to_vec();
     chunk.extend_from_slice(b"IHDR");
     chunk.extend_from_slice(&ihdr);
@@ -135,15 +93,8 @@ fn bad_input_gives_one_clear_error_and_leaves_nothing() {
     assert_clean_error(&train(&zero, &[]), "zero.png");
     // A preset with a misspelt key.
     let cfg = d.join("preset.json");
-    std::fs::write(
-        &cfg,
-        r#"{"encoding": {"otype": "HashGrid", "n_levles": 8}}"#,
-    )
-    .unwrap();
-    assert_clean_error(
-        &train(&asset(), &["--config", s(&cfg)]),
-        "encoding.n_levles",
-    );
+    std::fs::write(&cfg, r#"{"encoding": {"otype": "HashGrid", "n_levles": 8}}"#).unwrap();
+    assert_clean_error(&train(&asset(), &["--config", s(&cfg)]), "encoding.n_levles");
     std::fs::write(&cfg, r#"{"encoding": {"n_levels": 8,}"#).unwrap();
     assert_clean_error(&train(&asset(), &["--config", s(&cfg)]), "malformed JSON");
     assert!(!out.exists(), "a failed run left {out:?} behind");
@@ -163,11 +114,7 @@ fn crc32(data: &[u8]) -> u32 {
     for &b in data {
         c ^= b as u32;
         for _ in 0..8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
+            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
         }
     }
     !c

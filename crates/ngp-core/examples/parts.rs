@@ -6,18 +6,9 @@ use ngp_core::mlp::MlpScratch;
 use std::time::Instant;
 
 fn main() {
-    let chunk: usize = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(256);
-    let log2t: u32 = std::env::args()
-        .nth(2)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(19);
-    let f = NerfField::new(&HashGridConfig {
-        log2_hashmap_size: log2t,
-        ..HashGridConfig::nerf(1.0)
-    });
+    let chunk: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(256);
+    let log2t: u32 = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(19);
+    let f = NerfField::new(&HashGridConfig { log2_hashmap_size: log2t, ..HashGridConfig::nerf(1.0) });
     let p = f.init_params(1);
     let n = 1 << 16;
     let (pos, dirs) = ngp_core::bench::random_samples(n, 1);
@@ -27,8 +18,7 @@ fn main() {
     let t = Instant::now();
     for _ in 0..reps {
         for c in (0..n).step_by(chunk) {
-            f.grid
-                .forward(&p, &pos[c * 3..], chunk, &mut enc, 32, &mut gs);
+            f.grid.forward(&p, &pos[c * 3..], chunk, &mut enc, 32, &mut gs);
         }
     }
     let grid_ns = t.elapsed().as_nanos() as f64 / (reps * n) as f64;
@@ -36,8 +26,7 @@ fn main() {
     let t = Instant::now();
     for _ in 0..reps {
         for _c in (0..n).step_by(chunk) {
-            f.density
-                .forward(&p[f.density_offset..], &enc, 32, chunk, &mut ms);
+            f.density.forward(&p[f.density_offset..], &enc, 32, chunk, &mut ms);
         }
     }
     let dens_ns = t.elapsed().as_nanos() as f64 / (reps * n) as f64;
@@ -45,8 +34,7 @@ fn main() {
     let t = Instant::now();
     for _ in 0..reps {
         for _c in (0..n).step_by(chunk) {
-            f.colour
-                .forward(&p[f.colour_offset..], &cin, 31, chunk, &mut ms);
+            f.colour.forward(&p[f.colour_offset..], &cin, 31, chunk, &mut ms);
         }
     }
     let col_ns = t.elapsed().as_nanos() as f64 / (reps * n) as f64;

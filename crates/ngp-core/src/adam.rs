@@ -31,11 +31,7 @@ const BLOCK: usize = 1 << 14;
 
 impl Adam {
     pub fn new(n: usize) -> Self {
-        Self {
-            m: crate::mem::zeroed_f32(n),
-            v: crate::mem::zeroed_f32(n),
-            step: 0,
-        }
+        Self { m: crate::mem::zeroed_f32(n), v: crate::mem::zeroed_f32(n), step: 0 }
     }
 
     /// The effective (bias-corrected, decayed) learning rates of the next step:
@@ -44,21 +40,12 @@ impl Adam {
         let t = (self.step + 1) as i32;
         let corr = (1.0 - cfg.beta2.powi(t)).sqrt() / (1.0 - cfg.beta1.powi(t));
         let decay = cfg.decay(self.step);
-        (
-            cfg.learning_rate * decay * corr,
-            cfg.grid_learning_rate * decay * corr,
-        )
+        (cfg.learning_rate * decay * corr, cfg.grid_learning_rate * decay * corr)
     }
 
     /// One step: `grads[w]` are the workers' gradient buffers (each as long as
     /// `params`); their sum is the gradient. They are zeroed on return.
-    pub fn step(
-        &mut self,
-        cfg: &AdamConfig,
-        groups: &[ParamGroup],
-        params: &mut [f32],
-        grads: &mut [&mut [f32]],
-    ) {
+    pub fn step(&mut self, cfg: &AdamConfig, groups: &[ParamGroup], params: &mut [f32], grads: &mut [&mut [f32]]) {
         let (lr_net, lr_grid) = self.learning_rates(cfg);
         self.step += 1;
         let n = params.len();
@@ -90,10 +77,8 @@ impl Adam {
                     std::slice::from_raw_parts_mut(vp.get().add(s), len),
                 )
             };
-            let mut gs: Vec<&mut [f32]> = gp
-                .iter()
-                .map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) })
-                .collect();
+            let mut gs: Vec<&mut [f32]> =
+                gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) }).collect();
             let (first, rest) = gs.split_first_mut().expect("at least one gradient buffer");
             for r in rest.iter_mut() {
                 for (a, b) in first.iter_mut().zip(r.iter_mut()) {
@@ -143,25 +128,10 @@ mod tests {
 
     #[test]
     fn matches_a_hand_computed_step() {
-        let cfg = AdamConfig {
-            learning_rate: 0.1,
-            grid_learning_rate: 0.5,
-            l2_reg: 0.01,
-            ..Default::default()
-        };
+        let cfg = AdamConfig { learning_rate: 0.1, grid_learning_rate: 0.5, l2_reg: 0.01, ..Default::default() };
         let groups = [
-            ParamGroup {
-                name: "grid".into(),
-                start: 0,
-                end: 2,
-                is_grid: true,
-            },
-            ParamGroup {
-                name: "mlp".into(),
-                start: 2,
-                end: 3,
-                is_grid: false,
-            },
+            ParamGroup { name: "grid".into(), start: 0, end: 2, is_grid: true },
+            ParamGroup { name: "mlp".into(), start: 2, end: 3, is_grid: false },
         ];
         let mut adam = Adam::new(3);
         let mut params = vec![1.0f32, 2.0, 3.0];
@@ -189,21 +159,12 @@ mod tests {
         let lr = 0.1 * (1.0f32 - 0.99f32.powi(2)).sqrt() / (1.0 - 0.9f32.powi(2));
         let expect = params[2] - lr * m2 / (v2.sqrt() + 1e-15);
         adam.step(&cfg, &groups, &mut params, &mut [&mut g]);
-        assert!(
-            (params[2] - expect).abs() < 1e-6,
-            "{} vs {expect}",
-            params[2]
-        );
+        assert!((params[2] - expect).abs() < 1e-6, "{} vs {expect}", params[2]);
     }
 
     #[test]
     fn decay_schedule() {
-        let cfg = AdamConfig {
-            decay_start: 10,
-            decay_interval: 5,
-            decay_base: 0.5,
-            ..Default::default()
-        };
+        let cfg = AdamConfig { decay_start: 10, decay_interval: 5, decay_base: 0.5, ..Default::default() };
         assert_eq!(cfg.decay(10), 1.0);
         assert_eq!(cfg.decay(14), 1.0);
         assert_eq!(cfg.decay(15), 0.5);

@@ -55,13 +55,7 @@ pub fn bench_nerf_field(batch: usize, min_seconds: f64) -> FieldBench {
         let p: &[f32] = params;
         workers.run(batch, CHUNK, |w, s, n| {
             let sc = &mut w.scratch;
-            field.forward(
-                p,
-                &pos[s * 3..(s + n) * 3],
-                &dirs[s * 3..(s + n) * 3],
-                n,
-                sc,
-            );
+            field.forward(p, &pos[s * 3..(s + n) * 3], &dirs[s * 3..(s + n) * 3], n, sc);
             sc.d_rgb.resize(n * 3, 0.0);
             sc.d_sigma.resize(n, 0.0);
             let mut loss = 0.0f32;
@@ -100,13 +94,7 @@ pub fn bench_nerf_field(batch: usize, min_seconds: f64) -> FieldBench {
     let infer = |workers: &mut Workers<NerfScratch>| {
         workers.run(batch, CHUNK, |w, s, n| {
             let sc = &mut w.scratch;
-            field.forward(
-                &params,
-                &pos[s * 3..(s + n) * 3],
-                &dirs[s * 3..(s + n) * 3],
-                n,
-                sc,
-            );
+            field.forward(&params, &pos[s * 3..(s + n) * 3], &dirs[s * 3..(s + n) * 3], n, sc);
             // SAFETY: workers write disjoint ranges [s, s + n) of `rgb`.
             let o = unsafe { out.range(s * 4, n * 4) };
             for i in 0..n {

@@ -45,18 +45,9 @@ impl HashGridConfig {
 
     /// A grid whose finest level has resolution `n_max`:
     /// b = exp((ln N_max - ln N_min) / (L - 1)).
-    pub fn with_max_resolution(
-        levels: u32,
-        features: u32,
-        log2_t: u32,
-        n_min: u32,
-        n_max: f32,
-    ) -> Self {
-        let per_level_scale = if levels > 1 {
-            ((n_max.ln() - (n_min as f32).ln()) / (levels - 1) as f32).exp()
-        } else {
-            1.0
-        };
+    pub fn with_max_resolution(levels: u32, features: u32, log2_t: u32, n_min: u32, n_max: f32) -> Self {
+        let per_level_scale =
+            if levels > 1 { ((n_max.ln() - (n_min as f32).ln()) / (levels - 1) as f32).exp() } else { 1.0 };
         Self {
             n_levels: levels,
             n_features_per_level: features,
@@ -74,10 +65,7 @@ impl HashGridConfig {
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(NgpError::InvalidConfig(m));
         if !(1..=32).contains(&self.n_levels) {
-            return bad(format!(
-                "encoding.n_levels must be in 1..=32, got {}",
-                self.n_levels
-            ));
+            return bad(format!("encoding.n_levels must be in 1..=32, got {}", self.n_levels));
         }
         if ![1, 2, 4, 8].contains(&self.n_features_per_level) {
             return bad(format!(
@@ -86,25 +74,13 @@ impl HashGridConfig {
             ));
         }
         if !(4..=26).contains(&self.log2_hashmap_size) {
-            return bad(format!(
-                "encoding.log2_hashmap_size must be in 4..=26, got {}",
-                self.log2_hashmap_size
-            ));
+            return bad(format!("encoding.log2_hashmap_size must be in 4..=26, got {}", self.log2_hashmap_size));
         }
         if self.base_resolution < 2 {
-            return bad(format!(
-                "encoding.base_resolution must be >= 2, got {}",
-                self.base_resolution
-            ));
+            return bad(format!("encoding.base_resolution must be >= 2, got {}", self.base_resolution));
         }
-        if !(self.per_level_scale.is_finite()
-            && self.per_level_scale >= 1.0
-            && self.per_level_scale <= 4.0)
-        {
-            return bad(format!(
-                "encoding.per_level_scale must be in [1, 4], got {}",
-                self.per_level_scale
-            ));
+        if !(self.per_level_scale.is_finite() && self.per_level_scale >= 1.0 && self.per_level_scale <= 4.0) {
+            return bad(format!("encoding.per_level_scale must be in [1, 4], got {}", self.per_level_scale));
         }
         Ok(())
     }
@@ -145,12 +121,7 @@ pub struct MlpConfig {
 
 impl Default for MlpConfig {
     fn default() -> Self {
-        Self {
-            n_neurons: 64,
-            n_hidden_layers: 2,
-            activation: Activation::ReLU,
-            output_activation: Activation::None,
-        }
+        Self { n_neurons: 64, n_hidden_layers: 2, activation: Activation::ReLU, output_activation: Activation::None }
     }
 }
 
@@ -169,9 +140,7 @@ impl MlpConfig {
             )));
         }
         if !matches!(self.activation, Activation::ReLU | Activation::None) {
-            return Err(NgpError::InvalidConfig(
-                "network.activation must be ReLU or None".into(),
-            ));
+            return Err(NgpError::InvalidConfig("network.activation must be ReLU or None".into()));
         }
         Ok(())
     }
@@ -218,8 +187,7 @@ impl AdamConfig {
         if step <= self.decay_start || self.decay_interval == 0 {
             1.0
         } else {
-            self.decay_base
-                .powi(((step - self.decay_start) / self.decay_interval) as i32)
+            self.decay_base.powi(((step - self.decay_start) / self.decay_interval) as i32)
         }
     }
 }
@@ -269,12 +237,9 @@ impl Loss {
         Some(match otype.to_ascii_lowercase().as_str() {
             "l2" => Loss::L2,
             "l1" => Loss::L1,
-            "huber" => Loss::Huber {
-                delta: obj
-                    .and_then(|o| o.get("delta"))
-                    .and_then(Value::as_f64)
-                    .unwrap_or(0.1) as f32,
-            },
+            "huber" => {
+                Loss::Huber { delta: obj.and_then(|o| o.get("delta")).and_then(Value::as_f64).unwrap_or(0.1) as f32 }
+            }
             "relativel2" => Loss::RelativeL2,
             _ => return None,
         })
@@ -320,10 +285,7 @@ impl ImageConfig {
         self.encoding.validate()?;
         self.network.validate()?;
         if self.batch_size == 0 || self.batch_size > (1 << 22) {
-            return Err(NgpError::InvalidConfig(format!(
-                "batch_size must be in 1..=4194304, got {}",
-                self.batch_size
-            )));
+            return Err(NgpError::InvalidConfig(format!("batch_size must be in 1..=4194304, got {}", self.batch_size)));
         }
         Ok(())
     }
@@ -377,10 +339,7 @@ struct Section<'a> {
 impl<'a> Section<'a> {
     fn new(name: &str, v: &'a Value) -> std::result::Result<Self, String> {
         match v.as_object() {
-            Some(map) => Ok(Self {
-                name: name.to_string(),
-                map,
-            }),
+            Some(map) => Ok(Self { name: name.to_string(), map }),
             None => Err(format!("`{name}` must be an object")),
         }
     }
@@ -388,11 +347,7 @@ impl<'a> Section<'a> {
     fn check_keys(&self, allowed: &[&str]) -> std::result::Result<(), String> {
         for k in self.map.keys() {
             if !allowed.contains(&k.as_str()) {
-                return Err(format!(
-                    "unknown key `{}.{k}` (expected one of: {})",
-                    self.name,
-                    allowed.join(", ")
-                ));
+                return Err(format!("unknown key `{}.{k}` (expected one of: {})", self.name, allowed.join(", ")));
             }
         }
         Ok(())
@@ -401,10 +356,7 @@ impl<'a> Section<'a> {
     fn num(&self, key: &str) -> std::result::Result<Option<f64>, String> {
         match self.map.get(key) {
             None => Ok(None),
-            Some(v) => v
-                .as_f64()
-                .map(Some)
-                .ok_or_else(|| format!("`{}.{key}` must be a number, got {v}", self.name)),
+            Some(v) => v.as_f64().map(Some).ok_or_else(|| format!("`{}.{key}` must be a number, got {v}", self.name)),
         }
     }
 
@@ -412,39 +364,29 @@ impl<'a> Section<'a> {
         match self.num(key)? {
             None => Ok(None),
             Some(x) if x >= 0.0 && x.fract() == 0.0 && x <= u32::MAX as f64 => Ok(Some(x as u32)),
-            Some(x) => Err(format!(
-                "`{}.{key}` must be a non-negative integer, got {x}",
-                self.name
-            )),
+            Some(x) => Err(format!("`{}.{key}` must be a non-negative integer, got {x}", self.name)),
         }
     }
 
     fn str(&self, key: &str) -> std::result::Result<Option<&'a str>, String> {
         match self.map.get(key) {
             None => Ok(None),
-            Some(v) => v
-                .as_str()
-                .map(Some)
-                .ok_or_else(|| format!("`{}.{key}` must be a string, got {v}", self.name)),
+            Some(v) => v.as_str().map(Some).ok_or_else(|| format!("`{}.{key}` must be a string, got {v}", self.name)),
         }
     }
 
     fn boolean(&self, key: &str) -> std::result::Result<Option<bool>, String> {
         match self.map.get(key) {
             None => Ok(None),
-            Some(v) => v
-                .as_bool()
-                .map(Some)
-                .ok_or_else(|| format!("`{}.{key}` must be true or false, got {v}", self.name)),
+            Some(v) => {
+                v.as_bool().map(Some).ok_or_else(|| format!("`{}.{key}` must be true or false, got {v}", self.name))
+            }
         }
     }
 }
 
 /// Applies a tiny-cuda-nn `encoding` object onto `grid`.
-pub fn apply_encoding_json(
-    grid: &mut HashGridConfig,
-    v: &Value,
-) -> std::result::Result<(), String> {
+pub fn apply_encoding_json(grid: &mut HashGridConfig, v: &Value) -> std::result::Result<(), String> {
     let s = Section::new("encoding", v)?;
     s.check_keys(&[
         "otype",
@@ -460,17 +402,13 @@ pub fn apply_encoding_json(
         None | Some("HashGrid") | Some("Grid") => {}
         Some("DenseGrid") => grid.hashed = false,
         Some(o) => {
-            return Err(format!(
-                "`encoding.otype` {o:?} is not supported (HashGrid, DenseGrid)"
-            ));
+            return Err(format!("`encoding.otype` {o:?} is not supported (HashGrid, DenseGrid)"));
         }
     }
     if let Some(i) = s.str("interpolation")?
         && i != "Linear"
     {
-        return Err(format!(
-            "`encoding.interpolation` {i:?} is not supported (Linear)"
-        ));
+        return Err(format!("`encoding.interpolation` {i:?} is not supported (Linear)"));
     }
     if let Some(x) = s.uint("n_levels")? {
         grid.n_levels = x;
@@ -494,34 +432,21 @@ pub fn apply_encoding_json(
 }
 
 /// Applies a tiny-cuda-nn `network` object onto `net`.
-pub fn apply_network_json(
-    net: &mut MlpConfig,
-    v: &Value,
-    name: &str,
-) -> std::result::Result<(), String> {
+pub fn apply_network_json(net: &mut MlpConfig, v: &Value, name: &str) -> std::result::Result<(), String> {
     let s = Section::new(name, v)?;
-    s.check_keys(&[
-        "otype",
-        "activation",
-        "output_activation",
-        "n_neurons",
-        "n_hidden_layers",
-    ])?;
+    s.check_keys(&["otype", "activation", "output_activation", "n_neurons", "n_hidden_layers"])?;
     match s.str("otype")? {
         None | Some("FullyFusedMLP") | Some("CutlassMLP") | Some("MLP") => {}
         Some(o) => {
-            return Err(format!(
-                "`{name}.otype` {o:?} is not supported (FullyFusedMLP, CutlassMLP)"
-            ));
+            return Err(format!("`{name}.otype` {o:?} is not supported (FullyFusedMLP, CutlassMLP)"));
         }
     }
     if let Some(a) = s.str("activation")? {
-        net.activation =
-            Activation::parse(a).ok_or_else(|| format!("`{name}.activation` {a:?} is unknown"))?;
+        net.activation = Activation::parse(a).ok_or_else(|| format!("`{name}.activation` {a:?} is unknown"))?;
     }
     if let Some(a) = s.str("output_activation")? {
-        net.output_activation = Activation::parse(a)
-            .ok_or_else(|| format!("`{name}.output_activation` {a:?} is unknown"))?;
+        net.output_activation =
+            Activation::parse(a).ok_or_else(|| format!("`{name}.output_activation` {a:?} is unknown"))?;
     }
     if let Some(x) = s.uint("n_neurons")? {
         net.n_neurons = x;
@@ -538,21 +463,11 @@ pub fn apply_optimizer_json(adam: &mut AdamConfig, v: &Value) -> std::result::Re
     apply_optimizer_inner(adam, v, "optimizer")
 }
 
-fn apply_optimizer_inner(
-    adam: &mut AdamConfig,
-    v: &Value,
-    name: &str,
-) -> std::result::Result<(), String> {
+fn apply_optimizer_inner(adam: &mut AdamConfig, v: &Value, name: &str) -> std::result::Result<(), String> {
     let s = Section::new(name, v)?;
     match s.str("otype")?.unwrap_or("Adam") {
         "ExponentialDecay" => {
-            s.check_keys(&[
-                "otype",
-                "decay_start",
-                "decay_interval",
-                "decay_base",
-                "nested",
-            ])?;
+            s.check_keys(&["otype", "decay_start", "decay_interval", "decay_base", "nested"])?;
             if let Some(x) = s.uint("decay_start")? {
                 adam.decay_start = x;
             }
@@ -606,9 +521,7 @@ fn apply_optimizer_inner(
             }
         }
         o => {
-            return Err(format!(
-                "`{name}.otype` {o:?} is not supported (Adam, ExponentialDecay, Ema)"
-            ));
+            return Err(format!("`{name}.otype` {o:?} is not supported (Adam, ExponentialDecay, Ema)"));
         }
     }
     Ok(())
@@ -627,16 +540,10 @@ pub fn apply_loss_json(loss: &mut Loss, v: &Value) -> std::result::Result<(), St
 /// Reads a JSON preset file (comments allowed) as a JSON object.
 pub fn read_json_file(path: &Path) -> Result<Value> {
     let text = std::fs::read_to_string(path).map_err(|e| NgpError::io(path, e))?;
-    let v: Value =
-        serde_json::from_str(&strip_json_comments(&text)).map_err(|e| NgpError::Config {
-            path: path.into(),
-            reason: format!("malformed JSON: {e}"),
-        })?;
+    let v: Value = serde_json::from_str(&strip_json_comments(&text))
+        .map_err(|e| NgpError::Config { path: path.into(), reason: format!("malformed JSON: {e}") })?;
     if !v.is_object() {
-        return Err(NgpError::Config {
-            path: path.into(),
-            reason: "the top level must be a JSON object".into(),
-        });
+        return Err(NgpError::Config { path: path.into(), reason: "the top level must be a JSON object".into() });
     }
     Ok(v)
 }
@@ -669,14 +576,8 @@ impl ImageConfig {
     pub fn from_file(path: &Path) -> Result<Self> {
         let v = read_json_file(path)?;
         let mut c = Self::default();
-        c.apply_json(&v).map_err(|reason| NgpError::Config {
-            path: path.into(),
-            reason,
-        })?;
-        c.validate().map_err(|e| NgpError::Config {
-            path: path.into(),
-            reason: e.to_string(),
-        })?;
+        c.apply_json(&v).map_err(|reason| NgpError::Config { path: path.into(), reason })?;
+        c.validate().map_err(|e| NgpError::Config { path: path.into(), reason: e.to_string() })?;
         Ok(c)
     }
 }
@@ -689,11 +590,7 @@ mod tests {
     fn nerf_grid_scale() {
         let g = HashGridConfig::nerf(1.0);
         // b = exp(ln(2048/16)/15) = 1.3819...
-        assert!(
-            (g.per_level_scale - 1.381_912_8).abs() < 1e-5,
-            "{}",
-            g.per_level_scale
-        );
+        assert!((g.per_level_scale - 1.381_912_8).abs() < 1e-5, "{}", g.per_level_scale);
     }
 
     #[test]
@@ -720,25 +617,16 @@ mod tests {
 
     #[test]
     fn unknown_key_is_named() {
-        let v: Value =
-            serde_json::from_str(r#"{"encoding": {"otype": "HashGrid", "n_levles": 8}}"#).unwrap();
+        let v: Value = serde_json::from_str(r#"{"encoding": {"otype": "HashGrid", "n_levles": 8}}"#).unwrap();
         let err = ImageConfig::default().apply_json(&v).unwrap_err();
         assert!(err.contains("encoding.n_levles"), "{err}");
         let v: Value = serde_json::from_str(r#"{"encoding": {"n_levels": "x"}}"#).unwrap();
-        assert!(
-            ImageConfig::default()
-                .apply_json(&v)
-                .unwrap_err()
-                .contains("must be a")
-        );
+        assert!(ImageConfig::default().apply_json(&v).unwrap_err().contains("must be a"));
     }
 
     #[test]
     fn comments_in_strings_survive() {
-        assert_eq!(
-            strip_json_comments(r#"{"a": "http://x"} // c"#).trim(),
-            r#"{"a": "http://x"}"#
-        );
+        assert_eq!(strip_json_comments(r#"{"a": "http://x"} // c"#).trim(), r#"{"a": "http://x"}"#);
     }
 
     #[test]
@@ -748,10 +636,7 @@ mod tests {
                 let h = 1e-3;
                 let fd = (loss.eval(x + h, t).0 - loss.eval(x - h, t).0) / (2.0 * h);
                 let (_, g) = loss.eval(x, t);
-                assert!(
-                    (fd - g).abs() < 1e-2 * (1.0 + g.abs()),
-                    "{loss:?} {x} {t}: {fd} vs {g}"
-                );
+                assert!((fd - g).abs() < 1e-2 * (1.0 + g.abs()), "{loss:?} {x} {t}: {fd} vs {g}");
             }
         }
     }

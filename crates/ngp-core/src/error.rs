@@ -14,10 +14,7 @@ pub enum NgpError {
     #[error("{path}: cannot decode image: {reason}")]
     Image { path: PathBuf, reason: String },
     #[error("{path}: unsupported file type (expected {expected})")]
-    UnknownExtension {
-        path: PathBuf,
-        expected: &'static str,
-    },
+    UnknownExtension { path: PathBuf, expected: &'static str },
     #[error("{path}: {reason}")]
     Config { path: PathBuf, reason: String },
     #[error("invalid configuration: {0}")]
@@ -30,10 +27,7 @@ pub enum NgpError {
 
 impl NgpError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.into(),
-            source,
-        }
+        Self::Io { path: path.into(), source }
     }
 }
 

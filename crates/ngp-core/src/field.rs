@@ -35,28 +35,13 @@ impl ImageField {
         let mlp = Mlp::new(net, grid.n_output_dims(), n_out);
         let mlp_offset = grid.n_params;
         let n_params = mlp_offset + mlp.n_params;
-        Self {
-            grid,
-            mlp,
-            mlp_offset,
-            n_params,
-        }
+        Self { grid, mlp, mlp_offset, n_params }
     }
 
     pub fn groups(&self) -> Vec<ParamGroup> {
         vec![
-            ParamGroup {
-                name: "grid".into(),
-                start: 0,
-                end: self.mlp_offset,
-                is_grid: true,
-            },
-            ParamGroup {
-                name: "mlp".into(),
-                start: self.mlp_offset,
-                end: self.n_params,
-                is_grid: false,
-            },
+            ParamGroup { name: "grid".into(), start: 0, end: self.mlp_offset, is_grid: true },
+            ParamGroup { name: "mlp".into(), start: self.mlp_offset, end: self.n_params, is_grid: false },
         ]
     }
 
@@ -72,16 +57,8 @@ impl ImageField {
     pub fn forward(&self, params: &[f32], pos: &[f32], n: usize, s: &mut ImageScratch) {
         let ne = self.grid.n_output_dims();
         s.enc.resize(n * ne, 0.0);
-        self.grid.forward(
-            &params[..self.mlp_offset],
-            pos,
-            n,
-            &mut s.enc,
-            ne,
-            &mut s.grid,
-        );
-        self.mlp
-            .forward(&params[self.mlp_offset..], &s.enc, ne, n, &mut s.mlp);
+        self.grid.forward(&params[..self.mlp_offset], pos, n, &mut s.enc, ne, &mut s.grid);
+        self.mlp.forward(&params[self.mlp_offset..], &s.enc, ne, n, &mut s.mlp);
     }
 
     /// Backward of the last forward with dL/doutput in `s.d_out` (`n x n_out`).
@@ -90,15 +67,7 @@ impl ImageField {
         let n = s.enc.len() / ne;
         s.d_enc.resize(n * ne, 0.0);
         let (g_grid, g_mlp) = grad.split_at_mut(self.mlp_offset);
-        self.mlp.backward(
-            &params[self.mlp_offset..],
-            &s.enc,
-            ne,
-            &s.d_out,
-            g_mlp,
-            Some(&mut s.d_enc),
-            &mut s.mlp,
-        );
+        self.mlp.backward(&params[self.mlp_offset..], &s.enc, ne, &s.d_out, g_mlp, Some(&mut s.d_enc), &mut s.mlp);
         self.grid.backward(&s.d_enc, ne, g_grid, &s.grid);
     }
 }
@@ -138,10 +107,7 @@ pub struct NerfScratch {
 impl NerfScratch {
     /// Scratch for inference only (no backward pass).
     pub fn no_grad() -> Self {
-        Self {
-            grid: GridScratch::no_grad(),
-            ..Self::default()
-        }
+        Self { grid: GridScratch::no_grad(), ..Self::default() }
     }
 
     pub fn rgb(&self) -> &[f32] {
@@ -160,11 +126,7 @@ impl NerfField {
     pub fn new(grid: &HashGridConfig) -> Self {
         Self::with_networks(
             grid,
-            &MlpConfig {
-                n_neurons: 64,
-                n_hidden_layers: 1,
-                ..Default::default()
-            },
+            &MlpConfig { n_neurons: 64, n_hidden_layers: 1, ..Default::default() },
             &MlpConfig {
                 n_neurons: 64,
                 n_hidden_layers: 2,
@@ -175,116 +137,74 @@ impl NerfField {
         )
     }
 
-    pub fn with_networks(
-        grid: &HashGridConfig,
-        density: &MlpConfig,
-        colour: &MlpConfig,
-        sh_degree: usize,
-    ) -> Self {
+    pub fn with_networks(grid: &HashGridConfig, density: &MlpConfig, colour: &MlpConfig, sh_degree: usize) -> Self {
         let grid = GridGeometry::new(grid, 3);
         let density = Mlp::new(density, grid.n_output_dims(), 1 + NERF_GEO_FEATURES);
         let colour = Mlp::new(
-            &MlpConfig {
-                output_activation: Activation::Sigmoid,
-                ..colour.clone()
-            },
+            &MlpConfig { output_activation: Activation::Sigmoid, ..colour.clone() },
             NERF_GEO_FEATURES + sh_coeffs(sh_degree),
             3,
         );
         let density_offset = grid.n_params;
         let colour_offset = density_offset + density.n_params;
         let n_params = colour_offset + colour.n_params;
-        Self {
-            grid,
-            density,
-            colour,
-            sh_degree,
-            density_offset,
-            colour_offset,
-            n_params,
-        }
+        Self { grid, density, colour, sh_degree, density_offset, colour_offset, n_params }
     }
 
     pub fn groups(&self) -> Vec<ParamGroup> {
         vec![
-            ParamGroup {
-                name: "grid".into(),
-                start: 0,
-                end: self.density_offset,
-                is_grid: true,
-            },
+            ParamGroup { name: "grid".into(), start: 0, end: self.density_offset, is_grid: true },
             ParamGroup {
                 name: "density_mlp".into(),
                 start: self.density_offset,
                 end: self.colour_offset,
                 is_grid: false,
             },
-            ParamGroup {
-                name: "colour_mlp".into(),
-                start: self.colour_offset,
-                end: self.n_params,
-                is_grid: false,
-            },
+            ParamGroup { name: "colour_mlp".into(), start: self.colour_offset, end: self.n_params, is_grid: false },
         ]
     }
 
     pub fn init_params(&self, seed: u64) -> Vec<f32> {
         let mut p = crate::mem::zeroed_f32(self.n_params);
         let mut rng = Pcg32::new(seed, 0xbe4f);
-        self.grid
-            .init_params(&mut p[..self.density_offset], &mut rng);
-        self.density
-            .init_params(&mut p[self.density_offset..self.colour_offset], &mut rng);
-        self.colour
-            .init_params(&mut p[self.colour_offset..], &mut rng);
+        self.grid.init_params(&mut p[..self.density_offset], &mut rng);
+        self.density.init_params(&mut p[self.density_offset..self.colour_offset], &mut rng);
+        self.colour.init_params(&mut p[self.colour_offset..], &mut rng);
         p
     }
 
     /// Forward over `n` samples: positions in [0,1]^3 and unit directions
     /// (3 floats each). Results: `s.sigma`, `s.rgb()`.
-    pub fn forward(
-        &self,
-        params: &[f32],
-        pos: &[f32],
-        dirs: &[f32],
-        n: usize,
-        s: &mut NerfScratch,
-    ) {
+    pub fn forward(&self, params: &[f32], pos: &[f32], dirs: &[f32], n: usize, s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();
         let nd = self.density.n_out;
         let nc = self.colour.n_in;
         s.enc.resize(n * ne, 0.0);
-        self.grid.forward(
-            &params[..self.density_offset],
-            pos,
-            n,
-            &mut s.enc,
-            ne,
-            &mut s.grid,
-        );
-        self.density.forward(
-            &params[self.density_offset..self.colour_offset],
-            &s.enc,
-            ne,
-            n,
-            &mut s.dens,
-        );
+        self.grid.forward(&params[..self.density_offset], pos, n, &mut s.enc, ne, &mut s.grid);
+        self.density.forward(&params[self.density_offset..self.colour_offset], &s.enc, ne, n, &mut s.dens);
         let dout = s.dens.output();
         s.cin.resize(n * nc, 0.0);
         s.sigma.resize(n, 0.0);
         for i in 0..n {
             let row = &mut s.cin[i * nc..(i + 1) * nc];
-            row[..NERF_GEO_FEATURES]
-                .copy_from_slice(&dout[i * nd + 1..i * nd + 1 + NERF_GEO_FEATURES]);
-            sh_encode(
-                self.sh_degree,
-                [dirs[i * 3], dirs[i * 3 + 1], dirs[i * 3 + 2]],
-                &mut row[NERF_GEO_FEATURES..],
-            );
+            row[..NERF_GEO_FEATURES].copy_from_slice(&dout[i * nd + 1..i * nd + 1 + NERF_GEO_FEATURES]);
+            sh_encode(self.sh_degree, [dirs[i * 3], dirs[i * 3 + 1], dirs[i * 3 + 2]], &mut row[NERF_GEO_FEATURES..]);
             s.sigma[i] = dout[i * nd].min(MAX_LOG_DENSITY).exp();
         }
-        self.colour
-            .forward(&params[self.colour_offset..], &s.cin, nc, n, &mut s.col);
+        self.colour.forward(&params[self.colour_offset..], &s.cin, nc, n, &mut s.col);
+    }
+
+    /// Density only (grid + density MLP), for occupancy updates and for
+    /// finding where rays stop: fills `s.sigma`.
+    pub fn forward_density(&self, params: &[f32], pos: &[f32], n: usize, s: &mut NerfScratch) {
+        let ne = self.grid.n_output_dims();
+        let nd = self.density.n_out;
+        s.enc.resize(n * ne, 0.0);
+        self.grid.forward(&params[..self.density_offset], pos, n, &mut s.enc, ne, &mut s.grid);
+        self.density.forward(&params[self.density_offset..self.colour_offset], &s.enc, ne, n, &mut s.dens);
+        let dout = s.dens.output();
+        s.sigma.clear();
+        s.sigma.extend((0..n).map(|i| dout[i * nd].min(MAX_LOG_DENSITY).exp()));
     }
 
     /// Backward of the last forward with `s.d_rgb` and `s.d_sigma` set.
@@ -309,11 +229,7 @@ impl NerfField {
         let dout = s.dens.output();
         for i in 0..n {
             let raw = dout[i * nd];
-            s.d_dens[i * nd] = if raw < MAX_LOG_DENSITY {
-                s.d_sigma[i] * s.sigma[i]
-            } else {
-                0.0
-            };
+            s.d_dens[i * nd] = if raw < MAX_LOG_DENSITY { s.d_sigma[i] * s.sigma[i] } else { 0.0 };
             s.d_dens[i * nd + 1..i * nd + 1 + NERF_GEO_FEATURES]
                 .copy_from_slice(&s.d_cin[i * nc..i * nc + NERF_GEO_FEATURES]);
         }
@@ -350,16 +266,8 @@ mod tests {
     fn chained_nerf_field_matches_finite_differences() {
         let f = NerfField::with_networks(
             &small_grid(),
-            &MlpConfig {
-                n_neurons: 16,
-                n_hidden_layers: 1,
-                ..Default::default()
-            },
-            &MlpConfig {
-                n_neurons: 16,
-                n_hidden_layers: 1,
-                ..Default::default()
-            },
+            &MlpConfig { n_neurons: 16, n_hidden_layers: 1, ..Default::default() },
+            &MlpConfig { n_neurons: 16, n_hidden_layers: 1, ..Default::default() },
             4,
         );
         let mut params = f.init_params(1);
@@ -401,35 +309,18 @@ mod tests {
                 2
             }
         };
-        let idx: Vec<usize> = (0..f.n_params)
-            .filter(|&i| {
-                if part(i) == 0 {
-                    grad[i] != 0.0
-                } else {
-                    i % 5 == 0
-                }
-            })
-            .collect();
+        let idx: Vec<usize> =
+            (0..f.n_params).filter(|&i| if part(i) == 0 { grad[i] != 0.0 } else { i % 5 == 0 }).collect();
         let checked = crate::testutil::fd_check(loss, &params, &grad, &idx, 1e-3, 5e-3);
         for p in 0..3 {
-            assert!(
-                checked.iter().filter(|&&i| part(i) == p).count() > 10,
-                "part {p}"
-            );
+            assert!(checked.iter().filter(|&&i| part(i) == p).count() > 10, "part {p}");
         }
     }
 
     #[test]
     fn chained_image_field_matches_finite_differences() {
-        let f = ImageField::new(
-            &small_grid(),
-            &MlpConfig {
-                n_neurons: 16,
-                n_hidden_layers: 2,
-                ..Default::default()
-            },
-            3,
-        );
+        let f =
+            ImageField::new(&small_grid(), &MlpConfig { n_neurons: 16, n_hidden_layers: 2, ..Default::default() }, 3);
         let mut params = f.init_params(4);
         let mut rng = Pcg32::new(9, 9);
         for p in &mut params[..f.mlp_offset] {
@@ -441,21 +332,15 @@ mod tests {
         let loss = |p: &[f32]| -> f64 {
             let mut s = ImageScratch::default();
             f.forward(p, &pos, n, &mut s);
-            s.mlp
-                .output()
-                .iter()
-                .zip(&w)
-                .map(|(x, w)| (*x * *w) as f64)
-                .sum()
+            s.mlp.output().iter().zip(&w).map(|(x, w)| (*x * *w) as f64).sum()
         };
         let mut s = ImageScratch::default();
         f.forward(&params, &pos, n, &mut s);
         s.d_out = w.clone();
         let mut grad = vec![0f32; f.n_params];
         f.backward(&params, &mut grad, &mut s);
-        let idx: Vec<usize> = (0..f.n_params)
-            .filter(|&i| (i < f.mlp_offset && grad[i] != 0.0) || i % 13 == 0)
-            .collect();
+        let idx: Vec<usize> =
+            (0..f.n_params).filter(|&i| (i < f.mlp_offset && grad[i] != 0.0) || i % 13 == 0).collect();
         let checked = crate::testutil::fd_check(loss, &params, &grad, &idx, 1e-3, 5e-3);
         assert!(checked.len() > 50);
     }

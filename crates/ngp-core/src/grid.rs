@@ -54,30 +54,17 @@ impl GridGeometry {
         let mut offset = 0usize;
         let levels = (0..cfg.n_levels)
             .map(|l| {
-                let scale = (l as f32 * cfg.per_level_scale.log2()).exp2()
-                    * cfg.base_resolution as f32
-                    - 1.0;
+                let scale = (l as f32 * cfg.per_level_scale.log2()).exp2() * cfg.base_resolution as f32 - 1.0;
                 let resolution = scale.ceil() as u32 + 1;
                 let dense = (resolution as u64).pow(dims as u32);
                 let hashed = cfg.hashed && dense > t;
                 let entries = if hashed { t } else { dense.div_ceil(8) * 8 };
-                let lvl = GridLevel {
-                    scale,
-                    resolution,
-                    entries: entries as u32,
-                    offset,
-                    hashed,
-                };
+                let lvl = GridLevel { scale, resolution, entries: entries as u32, offset, hashed };
                 offset += entries as usize * features;
                 lvl
             })
             .collect();
-        Self {
-            dims,
-            features,
-            levels,
-            n_params: offset,
-        }
+        Self { dims, features, levels, n_params: offset }
     }
 
     pub fn n_output_dims(&self) -> usize {
@@ -135,10 +122,7 @@ pub struct GridScratch {
 
 impl GridScratch {
     pub fn no_grad() -> Self {
-        Self {
-            no_grad: true,
-            ..Self::default()
-        }
+        Self { no_grad: true, ..Self::default() }
     }
 }
 
@@ -323,10 +307,7 @@ impl GridGeometry {
             let idx = &mut s.idx[slot * n * NC..(slot + 1) * n * NC];
             let w = &mut s.w[slot * n * NC..(slot + 1) * n * NC];
             for d in 0..D {
-                let (b, f) = (
-                    &mut s.base[d * n..(d + 1) * n],
-                    &mut s.frac[d * n..(d + 1) * n],
-                );
+                let (b, f) = (&mut s.base[d * n..(d + 1) * n], &mut s.frac[d * n..(d + 1) * n]);
                 let pd = &s.pos_t[d * n..(d + 1) * n];
                 for i in 0..n {
                     let p = pd[i] * level.scale + 0.5;
@@ -385,13 +366,7 @@ impl GridGeometry {
         }
     }
 
-    fn bwd<const NC: usize, const F: usize>(
-        &self,
-        d_out: &[f32],
-        ld: usize,
-        grad: &mut [f32],
-        s: &GridScratch,
-    ) {
+    fn bwd<const NC: usize, const F: usize>(&self, d_out: &[f32], ld: usize, grad: &mut [f32], s: &GridScratch) {
         let n = s.n;
         for (l, level) in self.levels.iter().enumerate() {
             let g = &mut grad[level.offset..level.offset + level.entries as usize * F];
@@ -441,11 +416,7 @@ mod tests {
         assert!(!g.levels[0].hashed);
         assert_eq!(g.levels[0].entries, 4096);
         // The finest level reaches N_max: 16 * b^15 - 1 = 2047.
-        assert!(
-            (g.levels[15].scale - 2047.0).abs() < 0.5,
-            "{}",
-            g.levels[15].scale
-        );
+        assert!((g.levels[15].scale - 2047.0).abs() < 0.5, "{}", g.levels[15].scale);
         assert!(g.levels[15].hashed && g.levels[15].entries == 1 << 19);
         // Dense exactly while resolution^3 <= 2^19 (resolution <= 80).
         for l in &g.levels {
@@ -458,29 +429,13 @@ mod tests {
 
     #[test]
     fn exact_hash_and_dense_indices() {
-        let lvl = GridLevel {
-            scale: 100.0,
-            resolution: 102,
-            entries: 1 << 19,
-            offset: 0,
-            hashed: true,
-        };
+        let lvl = GridLevel { scale: 100.0, resolution: 102, entries: 1 << 19, offset: 0, hashed: true };
         // (1*x) ^ (2654435761*y) ^ (805459861*z) mod 2^19, computed by hand.
-        let expect = (3u32 ^ 5u32.wrapping_mul(2_654_435_761) ^ 7u32.wrapping_mul(805_459_861))
-            & ((1 << 19) - 1);
+        let expect = (3u32 ^ 5u32.wrapping_mul(2_654_435_761) ^ 7u32.wrapping_mul(805_459_861)) & ((1 << 19) - 1);
         assert_eq!(GridGeometry::index::<3>(&lvl, [3, 5, 7]), expect);
         assert_eq!(expect, 0x50565); // the same, by hand (Python)
-        let dense = GridLevel {
-            scale: 15.0,
-            resolution: 16,
-            entries: 4096,
-            offset: 0,
-            hashed: false,
-        };
-        assert_eq!(
-            GridGeometry::index::<3>(&dense, [3, 5, 7]),
-            3 + 5 * 16 + 7 * 256
-        );
+        let dense = GridLevel { scale: 15.0, resolution: 16, entries: 4096, offset: 0, hashed: false };
+        assert_eq!(GridGeometry::index::<3>(&dense, [3, 5, 7]), 3 + 5 * 16 + 7 * 256);
         assert_eq!(GridGeometry::index::<2>(&dense, [15, 2]), 15 + 2 * 16);
         // Corners past the grid clamp to its last vertex.
         assert_eq!(GridGeometry::index::<2>(&dense, [16, 0]), 15);
@@ -497,10 +452,7 @@ mod tests {
         let pos = [3.5 / 15.0, 8.5 / 15.0];
         let mut out = [0f32; 2];
         g.forward(&params, &pos, 1, &mut out, 2, &mut GridScratch::default());
-        assert!(
-            (out[0] - 0.7).abs() < 1e-5 && (out[1] + 0.3).abs() < 1e-5,
-            "{out:?}"
-        );
+        assert!((out[0] - 0.7).abs() < 1e-5 && (out[1] + 0.3).abs() < 1e-5, "{out:?}");
     }
 
     fn fd_check(dims: usize, c: HashGridConfig) {
@@ -517,10 +469,7 @@ mod tests {
         let loss = |p: &[f32]| -> f64 {
             let mut out = vec![0f32; n * nout];
             g.forward(p, &pos, n, &mut out, nout, &mut GridScratch::default());
-            out.iter()
-                .zip(&dl)
-                .map(|(a, b)| (*a as f64) * (*b as f64))
-                .sum()
+            out.iter().zip(&dl).map(|(a, b)| (*a as f64) * (*b as f64)).sum()
         };
         let mut s = GridScratch::default();
         let mut out = vec![0f32; n * nout];
@@ -537,11 +486,7 @@ mod tests {
             p[i] -= 2.0 * h;
             let dn = loss(&p);
             let fd = (up - dn) / (2.0 * h as f64);
-            assert!(
-                (fd - grad[i] as f64).abs() < 1e-3 * (1.0 + fd.abs()),
-                "param {i}: fd {fd} vs {}",
-                grad[i]
-            );
+            assert!((fd - grad[i] as f64).abs() < 1e-3 * (1.0 + fd.abs()), "param {i}: fd {fd} vs {}", grad[i]);
             checked += 1;
         }
         assert!(checked > 50);
@@ -571,30 +516,9 @@ mod tests {
             let mut b = vec![f32::NAN; n * no];
             g.forward(&params, &pos, n, &mut a, no, &mut GridScratch::default());
             match (dims, f) {
-                (3, 2) => g.fwd_impl::<3, 8, 2, false>(
-                    &params,
-                    &pos,
-                    n,
-                    &mut b,
-                    no,
-                    &mut GridScratch::default(),
-                ),
-                (2, 2) => g.fwd_impl::<2, 4, 2, false>(
-                    &params,
-                    &pos,
-                    n,
-                    &mut b,
-                    no,
-                    &mut GridScratch::default(),
-                ),
-                _ => g.fwd_impl::<3, 8, 4, false>(
-                    &params,
-                    &pos,
-                    n,
-                    &mut b,
-                    no,
-                    &mut GridScratch::default(),
-                ),
+                (3, 2) => g.fwd_impl::<3, 8, 2, false>(&params, &pos, n, &mut b, no, &mut GridScratch::default()),
+                (2, 2) => g.fwd_impl::<2, 4, 2, false>(&params, &pos, n, &mut b, no, &mut GridScratch::default()),
+                _ => g.fwd_impl::<3, 8, 4, false>(&params, &pos, n, &mut b, no, &mut GridScratch::default()),
             }
             for (x, y) in a.iter().zip(&b) {
                 assert!((x - y).abs() < 1e-5, "{x} vs {y}");
@@ -608,11 +532,7 @@ mod tests {
         c.hashed = false;
         let g = GridGeometry::new(&c, 3);
         assert!(g.levels.iter().all(|l| !l.hashed));
-        let expect: usize = g
-            .levels
-            .iter()
-            .map(|l| (l.resolution as usize).pow(3).div_ceil(8) * 8 * 2)
-            .sum();
+        let expect: usize = g.levels.iter().map(|l| (l.resolution as usize).pow(3).div_ceil(8) * 8 * 2).sum();
         assert_eq!(g.n_params, expect);
     }
 }

@@ -17,21 +17,13 @@ pub struct LinearImage {
 
 #[inline]
 pub fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 {
-        c / 12.92
-    } else {
-        ((c + 0.055) / 1.055).powf(2.4)
-    }
+    if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
 }
 
 #[inline]
 pub fn linear_to_srgb(c: f32) -> f32 {
     let c = c.clamp(0.0, 1.0);
-    if c <= 0.003_130_8 {
-        c * 12.92
-    } else {
-        1.055 * c.powf(1.0 / 2.4) - 0.055
-    }
+    if c <= 0.003_130_8 { c * 12.92 } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 }
 }
 
 /// Image file kinds ngp reads and writes.
@@ -57,34 +49,18 @@ impl ImageKind {
 impl LinearImage {
     /// Loads PNG, JPEG (sRGB -> linear) or EXR (linear). Alpha is dropped.
     pub fn load(path: &Path) -> Result<Self> {
-        let kind = ImageKind::of(path).ok_or_else(|| NgpError::UnknownExtension {
-            path: path.into(),
-            expected: ".png, .jpg, .jpeg or .exr",
-        })?;
+        let kind = ImageKind::of(path)
+            .ok_or_else(|| NgpError::UnknownExtension { path: path.into(), expected: ".png, .jpg, .jpeg or .exr" })?;
         if !path.exists() {
-            return Err(NgpError::io(
-                path,
-                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
-            ));
+            return Err(NgpError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file")));
         }
-        let bad = |reason: String| NgpError::Image {
-            path: path.into(),
-            reason,
-        };
+        let bad = |reason: String| NgpError::Image { path: path.into(), reason };
         let img = match kind {
             ImageKind::Exr => {
                 let image = exr::prelude::read_first_rgba_layer_from_file(
                     path,
-                    |res, _| {
-                        (
-                            res.width(),
-                            res.height(),
-                            vec![0f32; res.width() * res.height() * 3],
-                        )
-                    },
-                    |(w, _, px): &mut (usize, usize, Vec<f32>),
-                     pos,
-                     (r, g, b, _a): (f32, f32, f32, f32)| {
+                    |res, _| (res.width(), res.height(), vec![0f32; res.width() * res.height() * 3]),
+                    |(w, _, px): &mut (usize, usize, Vec<f32>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
                         let i = (pos.y() * *w + pos.x()) * 3;
                         px[i] = r;
                         px[i + 1] = g;
@@ -93,11 +69,7 @@ impl LinearImage {
                 )
                 .map_err(|e| bad(e.to_string()))?;
                 let (w, h, data) = image.layer_data.channel_data.pixels;
-                Self {
-                    width: w as u32,
-                    height: h as u32,
-                    data,
-                }
+                Self { width: w as u32, height: h as u32, data }
             }
             ImageKind::Png | ImageKind::Jpeg => {
                 let dynimg = image::ImageReader::open(path)
@@ -109,18 +81,11 @@ impl LinearImage {
                 let rgb = dynimg.to_rgb32f();
                 let (w, h) = rgb.dimensions();
                 let data = rgb.into_raw().into_iter().map(srgb_to_linear).collect();
-                Self {
-                    width: w,
-                    height: h,
-                    data,
-                }
+                Self { width: w, height: h, data }
             }
         };
         if img.width == 0 || img.height == 0 {
-            return Err(bad(format!(
-                "the image is empty ({}x{})",
-                img.width, img.height
-            )));
+            return Err(bad(format!("the image is empty ({}x{})", img.width, img.height)));
         }
         if img.data.iter().any(|v| !v.is_finite()) {
             return Err(bad("the image holds NaN or infinite values".into()));
@@ -153,25 +118,16 @@ impl LinearImage {
     pub fn save(&self, path: &Path) -> Result<()> {
         let kind = ImageKind::of(path)
             .filter(|k| *k != ImageKind::Jpeg)
-            .ok_or_else(|| NgpError::UnknownExtension {
-                path: path.into(),
-                expected: ".png or .exr",
-            })?;
+            .ok_or_else(|| NgpError::UnknownExtension { path: path.into(), expected: ".png or .exr" })?;
         let tmp = temp_path(path);
         let res = match kind {
             ImageKind::Png => {
-                let bytes: Vec<u8> = self
-                    .data
-                    .iter()
-                    .map(|&c| (linear_to_srgb(c) * 255.0 + 0.5).clamp(0.0, 255.0) as u8)
-                    .collect();
+                let bytes: Vec<u8> =
+                    self.data.iter().map(|&c| (linear_to_srgb(c) * 255.0 + 0.5).clamp(0.0, 255.0) as u8).collect();
                 image::RgbImage::from_raw(self.width, self.height, bytes)
                     .expect("buffer size matches")
                     .save_with_format(&tmp, image::ImageFormat::Png)
-                    .map_err(|e| NgpError::Image {
-                        path: path.into(),
-                        reason: e.to_string(),
-                    })
+                    .map_err(|e| NgpError::Image { path: path.into(), reason: e.to_string() })
             }
             _ => {
                 let w = self.width as usize;
@@ -179,10 +135,7 @@ impl LinearImage {
                     let i = (y * w + x) * 3;
                     (self.data[i], self.data[i + 1], self.data[i + 2])
                 })
-                .map_err(|e| NgpError::Image {
-                    path: path.into(),
-                    reason: e.to_string(),
-                })
+                .map_err(|e| NgpError::Image { path: path.into(), reason: e.to_string() })
             }
         };
         finish_write(res, &tmp, path)
@@ -210,10 +163,7 @@ pub fn mse_to_psnr(mse: f64) -> f64 {
 
 /// `dir/.name.tmp`: where an atomic write goes before its rename.
 pub fn temp_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp"))
 }
 
@@ -246,11 +196,7 @@ mod tests {
     #[test]
     fn png_and_exr_round_trip_and_bad_files() {
         let dir = tempfile::tempdir().unwrap();
-        let img = LinearImage {
-            width: 3,
-            height: 2,
-            data: (0..18).map(|i| i as f32 / 17.0).collect(),
-        };
+        let img = LinearImage { width: 3, height: 2, data: (0..18).map(|i| i as f32 / 17.0).collect() };
         let exr = dir.path().join("a.exr");
         img.save(&exr).unwrap();
         assert_eq!(LinearImage::load(&exr).unwrap(), img);
@@ -258,12 +204,7 @@ mod tests {
         img.save(&png).unwrap();
         let back = LinearImage::load(&png).unwrap();
         assert_eq!((back.width, back.height), (3, 2));
-        assert!(
-            back.data
-                .iter()
-                .zip(&img.data)
-                .all(|(a, b)| (a - b).abs() < 0.01)
-        );
+        assert!(back.data.iter().zip(&img.data).all(|(a, b)| (a - b).abs() < 0.01));
         // Nothing temporary is left behind.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
 
@@ -271,26 +212,15 @@ mod tests {
         std::fs::write(&junk, b"not a png").unwrap();
         let e = LinearImage::load(&junk).unwrap_err().to_string();
         assert!(e.contains("junk.png") && e.contains("cannot decode"), "{e}");
-        let e = LinearImage::load(&dir.path().join("x.tiff"))
-            .unwrap_err()
-            .to_string();
+        let e = LinearImage::load(&dir.path().join("x.tiff")).unwrap_err().to_string();
         assert!(e.contains("unsupported file type"), "{e}");
-        let e = LinearImage::load(&dir.path().join("missing.png"))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("missing.png") && e.contains("no such file"),
-            "{e}"
-        );
+        let e = LinearImage::load(&dir.path().join("missing.png")).unwrap_err().to_string();
+        assert!(e.contains("missing.png") && e.contains("no such file"), "{e}");
     }
 
     #[test]
     fn bilinear_hits_pixel_centres() {
-        let img = LinearImage {
-            width: 2,
-            height: 1,
-            data: vec![0.0, 0.0, 0.0, 1.0, 1.0, 1.0],
-        };
+        let img = LinearImage { width: 2, height: 1, data: vec![0.0, 0.0, 0.0, 1.0, 1.0, 1.0] };
         assert_eq!(img.bilinear(0.25, 0.5)[0], 0.0);
         assert_eq!(img.bilinear(0.75, 0.5)[0], 1.0);
         assert!((img.bilinear(0.5, 0.5)[0] - 0.5).abs() < 1e-6);

@@ -65,11 +65,7 @@ impl ImageModel {
             // SAFETY: workers write disjoint pixel ranges.
             unsafe { out.range(start * 3, len * 3) }.copy_from_slice(wk.scratch.mlp.output());
         });
-        LinearImage {
-            width,
-            height,
-            data,
-        }
+        LinearImage { width, height, data }
     }
 
     pub fn to_snapshot(&self, adam: Option<&Adam>) -> Snapshot {
@@ -82,25 +78,21 @@ impl ImageModel {
                 groups: self.field.groups(),
                 has_optimizer: adam.is_some(),
                 meta: serde_json::json!({"width": self.width, "height": self.height}),
+                aux: Vec::new(),
             },
             params: self.params.clone(),
             adam: adam.map(|a| (a.m.clone(), a.v.clone())),
+            aux: Vec::new(),
         }
     }
 
     pub fn from_snapshot(s: &Snapshot, path: &Path) -> Result<Self> {
-        let bad = |reason: String| NgpError::Snapshot {
-            path: path.into(),
-            reason,
-        };
+        let bad = |reason: String| NgpError::Snapshot { path: path.into(), reason };
         if s.header.kind != "image" {
-            return Err(bad(format!(
-                "holds a {:?} model, not an image",
-                s.header.kind
-            )));
+            return Err(bad(format!("holds a {:?} model, not an image", s.header.kind)));
         }
-        let config: ImageConfig = serde_json::from_value(s.header.config.clone())
-            .map_err(|e| bad(format!("bad image config: {e}")))?;
+        let config: ImageConfig =
+            serde_json::from_value(s.header.config.clone()).map_err(|e| bad(format!("bad image config: {e}")))?;
         config.validate().map_err(|e| bad(e.to_string()))?;
         let field = ImageField::new(&config.encoding, &config.network, 3);
         if field.n_params != s.params.len() {
@@ -110,26 +102,13 @@ impl ImageModel {
                 field.n_params
             )));
         }
-        let dim = |k: &str| {
-            s.header
-                .meta
-                .get(k)
-                .and_then(|v| v.as_u64())
-                .filter(|&v| v > 0 && v <= 1 << 16)
-        };
+        let dim = |k: &str| s.header.meta.get(k).and_then(|v| v.as_u64()).filter(|&v| v > 0 && v <= 1 << 16);
         let (Some(width), Some(height)) = (dim("width"), dim("height")) else {
             return Err(bad("missing or invalid image size in the header".into()));
         };
         let mut params = crate::mem::zeroed_f32(s.params.len());
         params.copy_from_slice(&s.params);
-        Ok(Self {
-            config,
-            field,
-            params,
-            width: width as u32,
-            height: height as u32,
-            step: s.header.step,
-        })
+        Ok(Self { config, field, params, width: width as u32, height: height as u32, step: s.header.step })
     }
 }
 
@@ -141,22 +120,8 @@ impl ImageTrainer {
         let groups = field.groups();
         let adam = Adam::new(field.n_params);
         let workers = Workers::new(field.n_params);
-        let model = ImageModel {
-            width: target.width,
-            height: target.height,
-            config,
-            field,
-            params,
-            step: 0,
-        };
-        Ok(Self {
-            model,
-            target,
-            adam,
-            groups,
-            workers,
-            seed,
-        })
+        let model = ImageModel { width: target.width, height: target.height, config, field, params, step: 0 };
+        Ok(Self { model, target, adam, groups, workers, seed })
     }
 
     /// Resumes from a snapshot (with its optimiser state when saved).
@@ -164,14 +129,7 @@ impl ImageTrainer {
         let n = model.params.len();
         let groups = model.field.groups();
         let adam = adam.unwrap_or_else(|| Adam::new(n));
-        Self {
-            workers: Workers::new(n),
-            model,
-            target,
-            adam,
-            groups,
-            seed,
-        }
+        Self { workers: Workers::new(n), model, target, adam, groups, seed }
     }
 
     /// One training step over `batch_size` random pixel positions; returns
@@ -209,19 +167,9 @@ impl ImageTrainer {
             field.backward(params, &mut w.grad, &mut wk.s);
         });
         let loss = self.workers.take_loss() / (batch * 3) as f64;
-        let mse = self
-            .workers
-            .workers
-            .iter_mut()
-            .map(|w| std::mem::take(&mut w.scratch.mse))
-            .sum::<f64>()
+        let mse = self.workers.workers.iter_mut().map(|w| std::mem::take(&mut w.scratch.mse)).sum::<f64>()
             / (batch * 3) as f64;
-        self.adam.step(
-            &self.model.config.optimizer,
-            &self.groups,
-            &mut self.model.params,
-            &mut self.workers.grads(),
-        );
+        self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
         self.model.step += 1;
         (loss, mse)
     }
@@ -237,21 +185,13 @@ impl ImageTrainer {
     pub fn full_psnr_both(&self) -> (f64, f64) {
         let img = self.model.render(self.target.width, self.target.height);
         let srgb = |v: &[f32]| v.iter().map(|&c| linear_to_srgb(c)).collect::<Vec<f32>>();
-        (
-            psnr(&img.data, &self.target.data),
-            psnr(&srgb(&img.data), &srgb(&self.target.data)),
-        )
+        (psnr(&img.data, &self.target.data), psnr(&srgb(&img.data), &srgb(&self.target.data)))
     }
 
     /// Trains until the budget runs out, reporting progress every
     /// `report_every` steps (and at the end). Time spent in `on_progress`
     /// is not counted against the budget.
-    pub fn train(
-        &mut self,
-        budget: Budget,
-        report_every: u32,
-        on_progress: &mut dyn FnMut(&Progress, &mut Self),
-    ) {
+    pub fn train(&mut self, budget: Budget, report_every: u32, on_progress: &mut dyn FnMut(&Progress, &mut Self)) {
         let batch = self.model.config.batch_size as u64;
         let mut trained = 0.0f64;
         let mut window = (Instant::now(), 0u64);
@@ -296,40 +236,22 @@ mod tests {
                 data.extend_from_slice(&[u, v, ((u * 12.0).sin() * (v * 9.0).cos()) * 0.5 + 0.5]);
             }
         }
-        LinearImage {
-            width: w,
-            height: h,
-            data,
-        }
+        LinearImage { width: w, height: h, data }
     }
 
     #[test]
     fn fitting_an_image_raises_psnr_and_snapshots_round_trip() {
         let cfg = ImageConfig {
-            encoding: HashGridConfig {
-                n_levels: 8,
-                log2_hashmap_size: 14,
-                ..ImageConfig::default().encoding
-            },
+            encoding: HashGridConfig { n_levels: 8, log2_hashmap_size: 14, ..ImageConfig::default().encoding },
             batch_size: 4096,
             ..Default::default()
         };
         let mut t = ImageTrainer::new(cfg, pattern(64, 48), 5).unwrap();
         let before = t.full_psnr();
         let mut last = None;
-        t.train(
-            Budget {
-                steps: Some(150),
-                seconds: None,
-            },
-            50,
-            &mut |p, _| last = Some(p.clone()),
-        );
+        t.train(Budget { steps: Some(150), seconds: None }, 50, &mut |p, _| last = Some(p.clone()));
         let after = t.full_psnr();
-        assert!(
-            after > before + 10.0 && after > 30.0,
-            "PSNR {before} -> {after}"
-        );
+        assert!(after > before + 10.0 && after > 30.0, "PSNR {before} -> {after}");
         let last = last.unwrap();
         assert!(last.finished && last.step == 150);
 
@@ -347,11 +269,7 @@ mod tests {
     #[test]
     fn training_is_deterministic_for_a_seed() {
         let cfg = ImageConfig {
-            encoding: HashGridConfig {
-                n_levels: 4,
-                log2_hashmap_size: 12,
-                ..ImageConfig::default().encoding
-            },
+            encoding: HashGridConfig { n_levels: 4, log2_hashmap_size: 12, ..ImageConfig::default().encoding },
             batch_size: 1024,
             ..Default::default()
         };

@@ -4,6 +4,26 @@
 //! encoding, tiny MLPs, spherical harmonics, Adam, losses, the fields built
 //! from them, and the trainers. This crate is also the numerical oracle of
 //! the GPU backend (`ngp-wgsl`).
+//!
+//! Fitting an image:
+//!
+//! ```
+//! use ngp_core::config::ImageConfig;
+//! use ngp_core::image_io::LinearImage;
+//! use ngp_core::image_trainer::ImageTrainer;
+//! use ngp_core::progress::Budget;
+//!
+//! let target = LinearImage::load("../../assets/pattern.png".as_ref())?;
+//! let config = ImageConfig { batch_size: 4096, ..Default::default() };
+//! let mut trainer = ImageTrainer::new(config, target, 1337)?;
+//! trainer.train(Budget { steps: Some(20), seconds: None }, 10, &mut |p, _| {
+//!     println!("step {} loss {:.5} PSNR {:.2} dB", p.step, p.loss, p.psnr);
+//! });
+//! let dir = std::env::temp_dir();
+//! trainer.model.render(64, 64).save(&dir.join("ngp-doc.png"))?;
+//! trainer.model.to_snapshot(Some(&trainer.adam)).save(&dir.join("ngp-doc.ngp"))?;
+//! # Ok::<(), ngp_core::NgpError>(())
+//! ```
 
 pub mod adam;
 pub mod bench;
@@ -14,7 +34,9 @@ pub mod grid;
 pub mod image_io;
 pub mod image_trainer;
 pub mod mem;
+pub mod metrics;
 pub mod mlp;
+pub mod nerf;
 pub mod parallel;
 pub mod progress;
 pub mod rng;
@@ -51,18 +73,10 @@ pub(crate) mod testutil {
                 continue; // a kink between the two steps
             }
             let g = grad[i] as f64;
-            assert!(
-                (a - g).abs() < tol * (1.0 + a.abs()),
-                "parameter {i}: finite difference {a} vs gradient {g}"
-            );
+            assert!((a - g).abs() < tol * (1.0 + a.abs()), "parameter {i}: finite difference {a} vs gradient {g}");
             checked.push(i);
         }
-        assert!(
-            checked.len() * 10 >= idx.len() * 9,
-            "too many kinks: {} of {}",
-            idx.len() - checked.len(),
-            idx.len()
-        );
+        assert!(checked.len() * 10 >= idx.len() * 9, "too many kinks: {} of {}", idx.len() - checked.len(), idx.len());
         checked
     }
 }

@@ -128,11 +128,7 @@ impl Mlp {
         let layers = dims
             .windows(2)
             .map(|p| {
-                let l = Layer {
-                    n_in: p[0],
-                    n_out: p[1],
-                    offset,
-                };
+                let l = Layer { n_in: p[0], n_out: p[1], offset };
                 offset += p[0] * p[1];
                 l
             })
@@ -159,11 +155,7 @@ impl Mlp {
     }
 
     fn act_of(&self, layer: usize) -> Activation {
-        if layer + 1 == self.layers.len() {
-            self.output_activation
-        } else {
-            self.hidden_activation
-        }
+        if layer + 1 == self.layers.len() { self.output_activation } else { self.hidden_activation }
     }
 
     /// Forward pass over `n` inputs `x[i * ldx + j]`; activations go to
@@ -176,15 +168,9 @@ impl Mlp {
             let (prev, rest) = s.acts.split_at_mut(li);
             let y = &mut rest[0];
             y.resize(n * l.n_out, 0.0);
-            let (inp, ld) = if li == 0 {
-                (x, ldx)
-            } else {
-                (prev[li - 1].as_slice(), l.n_in)
-            };
+            let (inp, ld) = if li == 0 { (x, ldx) } else { (prev[li - 1].as_slice(), l.n_in) };
             let w = &params[l.offset..l.offset + l.n_in * l.n_out];
-            gemm(
-                n, l.n_in, l.n_out, inp, ld, 1, w, 1, l.n_in, 0.0, y, l.n_out,
-            );
+            gemm(n, l.n_in, l.n_out, inp, ld, 1, w, 1, l.n_in, 0.0, y, l.n_out);
             let a = self.act_of(li);
             if a != Activation::None {
                 for v in y.iter_mut() {
@@ -214,21 +200,12 @@ impl Mlp {
         let mut dnext = std::mem::take(&mut s.grad_b);
         dz.clear();
         let a = self.act_of(nl - 1);
-        dz.extend(
-            d_out[..n * self.n_out]
-                .iter()
-                .zip(&s.acts[nl - 1])
-                .map(|(d, y)| d * activation_grad(a, *y)),
-        );
+        dz.extend(d_out[..n * self.n_out].iter().zip(&s.acts[nl - 1]).map(|(d, y)| d * activation_grad(a, *y)));
         let mut d_x = d_x;
         for li in (0..nl).rev() {
             let l = self.layers[li];
             let w = &params[l.offset..l.offset + l.n_in * l.n_out];
-            let (inp, ld) = if li == 0 {
-                (x, ldx)
-            } else {
-                (s.acts[li - 1].as_slice(), l.n_in)
-            };
+            let (inp, ld) = if li == 0 { (x, ldx) } else { (s.acts[li - 1].as_slice(), l.n_in) };
             // dW += dz^T X
             gemm(
                 l.n_out,
@@ -246,17 +223,13 @@ impl Mlp {
             );
             if li == 0 {
                 if let Some(dx) = d_x.take() {
-                    gemm(
-                        n, l.n_out, l.n_in, &dz, l.n_out, 1, w, l.n_in, 1, 0.0, dx, l.n_in,
-                    );
+                    gemm(n, l.n_out, l.n_in, &dz, l.n_out, 1, w, l.n_in, 1, 0.0, dx, l.n_in);
                 }
                 break;
             }
             // d(prev act) = dz W, then through the hidden activation.
             dnext.resize(n * l.n_in, 0.0);
-            gemm(
-                n, l.n_out, l.n_in, &dz, l.n_out, 1, w, l.n_in, 1, 0.0, &mut dnext, l.n_in,
-            );
+            gemm(n, l.n_out, l.n_in, &dz, l.n_out, 1, w, l.n_in, 1, 0.0, &mut dnext, l.n_in);
             let a = self.act_of(li - 1);
             for (d, y) in dnext.iter_mut().zip(&s.acts[li - 1]) {
                 *d *= activation_grad(a, *y);
@@ -284,11 +257,7 @@ mod tests {
         let loss = |p: &[f32], x: &[f32]| -> f64 {
             let mut s = MlpScratch::default();
             mlp.forward(p, x, ldx, n, &mut s);
-            s.output()
-                .iter()
-                .zip(&dl)
-                .map(|(a, b)| *a as f64 * *b as f64)
-                .sum()
+            s.output().iter().zip(&dl).map(|(a, b)| *a as f64 * *b as f64).sum()
         };
         let mut s = MlpScratch::default();
         mlp.forward(&params, &x, ldx, n, &mut s);
@@ -302,11 +271,7 @@ mod tests {
             let up = loss(&p, &x);
             p[i] -= 2.0 * h;
             let fd = (up - loss(&p, &x)) / (2.0 * h as f64);
-            assert!(
-                (fd - grad[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
-                "{cfg:?} w{i}: {fd} vs {}",
-                grad[i]
-            );
+            assert!((fd - grad[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "{cfg:?} w{i}: {fd} vs {}", grad[i]);
         }
         for r in 0..n {
             for j in 0..n_in {
@@ -316,23 +281,16 @@ mod tests {
                 xp[r * ldx + j] -= 2.0 * h;
                 let fd = (up - loss(&params, &xp)) / (2.0 * h as f64);
                 let g = dx[r * n_in + j] as f64;
-                assert!(
-                    (fd - g).abs() < 2e-3 * (1.0 + fd.abs()),
-                    "{cfg:?} x[{r},{j}]: {fd} vs {g}"
-                );
+                assert!((fd - g).abs() < 2e-3 * (1.0 + fd.abs()), "{cfg:?} x[{r},{j}]: {fd} vs {g}");
             }
         }
     }
 
     #[test]
     fn mlp_backward_matches_finite_differences() {
-        for out_act in [
-            Activation::None,
-            Activation::Sigmoid,
-            Activation::Exponential,
-            Activation::Softplus,
-            Activation::ReLU,
-        ] {
+        for out_act in
+            [Activation::None, Activation::Sigmoid, Activation::Exponential, Activation::Softplus, Activation::ReLU]
+        {
             check(
                 MlpConfig {
                     n_neurons: 16,
@@ -354,24 +312,12 @@ mod tests {
             4,
             2,
         );
-        check(
-            MlpConfig {
-                n_neurons: 64,
-                n_hidden_layers: 1,
-                ..Default::default()
-            },
-            32,
-            16,
-        );
+        check(MlpConfig { n_neurons: 64, n_hidden_layers: 1, ..Default::default() }, 32, 16);
     }
 
     #[test]
     fn forward_is_the_matrix_product() {
-        let cfg = MlpConfig {
-            n_neurons: 16,
-            n_hidden_layers: 0,
-            ..Default::default()
-        };
+        let cfg = MlpConfig { n_neurons: 16, n_hidden_layers: 0, ..Default::default() };
         let mlp = Mlp::new(&cfg, 2, 2);
         let params = [1.0, 2.0, 3.0, -4.0]; // W = [[1,2],[3,-4]]
         let mut s = MlpScratch::default();

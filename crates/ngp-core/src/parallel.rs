@@ -28,11 +28,7 @@ impl<S: Default + Send> Workers<S> {
         let n = rayon::current_num_threads().max(1);
         Self {
             workers: (0..n)
-                .map(|_| Worker {
-                    grad: crate::mem::zeroed_f32(n_params),
-                    scratch: S::default(),
-                    loss: 0.0,
-                })
+                .map(|_| Worker { grad: crate::mem::zeroed_f32(n_params), scratch: S::default(), loss: 0.0 })
                 .collect(),
         }
     }
@@ -55,18 +51,12 @@ impl<S: Default + Send> Workers<S> {
 
     /// The workers' gradient buffers, for [`crate::adam::Adam::step`].
     pub fn grads(&mut self) -> Vec<&mut [f32]> {
-        self.workers
-            .iter_mut()
-            .map(|w| w.grad.as_mut_slice())
-            .collect()
+        self.workers.iter_mut().map(|w| w.grad.as_mut_slice()).collect()
     }
 
     /// Sum of the workers' losses; resets them.
     pub fn take_loss(&mut self) -> f64 {
-        self.workers
-            .iter_mut()
-            .map(|w| std::mem::take(&mut w.loss))
-            .sum()
+        self.workers.iter_mut().map(|w| std::mem::take(&mut w.loss)).sum()
     }
 }
 

@@ -15,10 +15,7 @@ impl Pcg32 {
 
     /// A generator for `seed` on stream `stream` (independent sequences).
     pub fn new(seed: u64, stream: u64) -> Self {
-        let mut r = Self {
-            state: 0,
-            inc: (stream << 1) | 1,
-        };
+        let mut r = Self { state: 0, inc: (stream << 1) | 1 };
         r.next_u32();
         r.state = r.state.wrapping_add(seed);
         r.next_u32();

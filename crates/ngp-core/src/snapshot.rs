@@ -10,6 +10,7 @@
 //! params       f32 LE x n_params
 //! adam_m       f32 LE x n_params   (if has_optimizer)
 //! adam_v       f32 LE x n_params   (if has_optimizer)
+//! aux arrays   f32 LE, as listed in the header's "aux" [(name, len)]
 //! crc32        u32 LE    CRC-32 (IEEE) of every byte before it
 //! ```
 
@@ -39,6 +40,9 @@ pub struct SnapshotHeader {
     /// Kind-specific facts (e.g. the trained image's size).
     #[serde(default)]
     pub meta: serde_json::Value,
+    /// Auxiliary f32 arrays after the optimiser state: (name, length).
+    #[serde(default)]
+    pub aux: Vec<(String, usize)>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -47,6 +51,8 @@ pub struct Snapshot {
     pub params: Vec<f32>,
     /// Adam's first and second moments, if saved.
     pub adam: Option<(Vec<f32>, Vec<f32>)>,
+    /// Auxiliary arrays (e.g. a NeRF's occupancy grid), as named in the header.
+    pub aux: Vec<Vec<f32>>,
 }
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
@@ -70,6 +76,11 @@ impl Snapshot {
             buf.extend_from_slice(&f32_bytes(m));
             buf.extend_from_slice(&f32_bytes(v));
         }
+        assert_eq!(self.aux.len(), self.header.aux.len());
+        for (a, (_, len)) in self.aux.iter().zip(&self.header.aux) {
+            assert_eq!(a.len(), *len);
+            buf.extend_from_slice(&f32_bytes(a));
+        }
         let crc = crc32fast::hash(&buf);
         buf.extend_from_slice(&crc.to_le_bytes());
         let tmp = temp_path(path);
@@ -84,10 +95,7 @@ impl Snapshot {
 
     pub fn load(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| NgpError::io(path, e))?;
-        Self::from_bytes(&bytes).map_err(|reason| NgpError::Snapshot {
-            path: path.into(),
-            reason,
-        })
+        Self::from_bytes(&bytes).map_err(|reason| NgpError::Snapshot { path: path.into(), reason })
     }
 
     pub fn from_bytes(b: &[u8]) -> std::result::Result<Self, String> {
@@ -95,10 +103,7 @@ impl Snapshot {
             return Err("the file does not start with the ngp snapshot signature".into());
         }
         if b.len() < 16 {
-            return Err(format!(
-                "truncated: {} bytes, shorter than the fixed header",
-                b.len()
-            ));
+            return Err(format!("truncated: {} bytes, shorter than the fixed header", b.len()));
         }
         let version = u32::from_le_bytes(b[8..12].try_into().unwrap());
         if version > VERSION {
@@ -111,28 +116,23 @@ impl Snapshot {
         }
         let hlen = u32::from_le_bytes(b[12..16].try_into().unwrap()) as usize;
         if b.len() < 16 + hlen + 4 {
-            return Err(format!(
-                "truncated: header of {hlen} bytes announced, the file holds {} bytes",
-                b.len()
-            ));
+            return Err(format!("truncated: header of {hlen} bytes announced, the file holds {} bytes", b.len()));
         }
-        let header: SnapshotHeader = serde_json::from_slice(&b[16..16 + hlen])
-            .map_err(|e| format!("malformed header: {e}"))?;
+        let header: SnapshotHeader =
+            serde_json::from_slice(&b[16..16 + hlen]).map_err(|e| format!("malformed header: {e}"))?;
         let n = header.n_params;
         let arrays = if header.has_optimizer { 3 } else { 1 };
+        let aux_len = header.aux.iter().try_fold(0usize, |acc, (_, l)| acc.checked_add(*l));
         let expect = 16usize
             .checked_add(hlen)
             .and_then(|x| n.checked_mul(4 * arrays).and_then(|y| x.checked_add(y)))
+            .and_then(|x| aux_len?.checked_mul(4).and_then(|y| x.checked_add(y)))
             .and_then(|x| x.checked_add(4))
             .ok_or("header announces an impossible size")?;
         if b.len() != expect {
             return Err(format!(
                 "{}: expected {expect} bytes for {n} parameters, the file holds {}",
-                if b.len() < expect {
-                    "truncated"
-                } else {
-                    "trailing data"
-                },
+                if b.len() < expect { "truncated" } else { "trailing data" },
                 b.len()
             ));
         }
@@ -143,26 +143,22 @@ impl Snapshot {
         }
         let read = |k: usize| -> Vec<f32> {
             let s = 16 + hlen + k * n * 4;
-            b[s..s + n * 4]
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-                .collect()
+            b[s..s + n * 4].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
         };
         let params = read(0);
         let adam = header.has_optimizer.then(|| (read(1), read(2)));
+        let mut at = 16 + hlen + arrays * n * 4;
+        let mut aux = Vec::with_capacity(header.aux.len());
+        for (_, len) in &header.aux {
+            aux.push(b[at..at + len * 4].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect());
+            at += len * 4;
+        }
         for g in &header.groups {
             if g.start > g.end || g.end > n {
-                return Err(format!(
-                    "parameter group {:?} lies outside the {n} parameters",
-                    g.name
-                ));
+                return Err(format!("parameter group {:?} lies outside the {n} parameters", g.name));
             }
         }
-        Ok(Self {
-            header,
-            params,
-            adam,
-        })
+        Ok(Self { header, params, adam, aux })
     }
 }
 
@@ -177,17 +173,14 @@ mod tests {
                 config: serde_json::json!({"a": 1}),
                 step: 42,
                 n_params: 5,
-                groups: vec![ParamGroup {
-                    name: "grid".into(),
-                    start: 0,
-                    end: 5,
-                    is_grid: true,
-                }],
+                groups: vec![ParamGroup { name: "grid".into(), start: 0, end: 5, is_grid: true }],
                 has_optimizer: true,
                 meta: serde_json::json!({"width": 3}),
+                aux: vec![("grid".into(), 2)],
             },
             params: vec![1.0, -2.0, 3.5, 0.0, 1e-9],
             adam: Some((vec![0.1; 5], vec![0.2; 5])),
+            aux: vec![vec![7.0, 8.0]],
         }
     }
 
@@ -198,20 +191,13 @@ mod tests {
         let s = sample();
         s.save(&p).unwrap();
         assert_eq!(Snapshot::load(&p).unwrap(), s);
-        assert_eq!(
-            std::fs::read_dir(dir.path()).unwrap().count(),
-            1,
-            "no temporary left"
-        );
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary left");
         let bytes = std::fs::read(&p).unwrap();
 
         // Truncated anywhere: a clear error, never a panic.
         for cut in [0, 4, 10, 15, 20, bytes.len() / 2, bytes.len() - 1] {
             let e = Snapshot::from_bytes(&bytes[..cut]).unwrap_err();
-            assert!(
-                e.contains("truncated") || e.contains("signature") || e.contains("malformed"),
-                "{cut}: {e}"
-            );
+            assert!(e.contains("truncated") || e.contains("signature") || e.contains("malformed"), "{cut}: {e}");
         }
         // A flipped bit in the parameters.
         let mut bad = bytes.clone();
@@ -221,23 +207,12 @@ mod tests {
         // A future version.
         let mut fut = bytes.clone();
         fut[8..12].copy_from_slice(&2u32.to_le_bytes());
-        assert!(
-            Snapshot::from_bytes(&fut)
-                .unwrap_err()
-                .contains("newer ngp")
-        );
+        assert!(Snapshot::from_bytes(&fut).unwrap_err().contains("newer ngp"));
         // Not a snapshot at all.
-        assert!(
-            Snapshot::from_bytes(b"hello world, this is text")
-                .unwrap_err()
-                .contains("signature")
-        );
+        assert!(Snapshot::from_bytes(b"hello world, this is text").unwrap_err().contains("signature"));
         // The error names the file.
         std::fs::write(&p, &bytes[..30]).unwrap();
         let e = Snapshot::load(&p).unwrap_err().to_string();
-        assert!(
-            e.contains("s.ngp") && e.contains("not a valid ngp snapshot"),
-            "{e}"
-        );
+        assert!(e.contains("s.ngp") && e.contains("not a valid ngp snapshot"), "{e}");
     }
 }

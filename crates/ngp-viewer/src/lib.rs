@@ -25,25 +25,14 @@ pub fn run(snapshot: &Path) -> anyhow::Result<()> {
     let size = [img.width as usize, img.height as usize];
     let title = format!("ngp: {}", snapshot.display());
     let mut texture: Option<egui::TextureHandle> = None;
-    eframe::run_ui_native(
-        &title,
-        eframe::NativeOptions::default(),
-        move |ui, _frame| {
-            let tex = texture.get_or_insert_with(|| {
-                ui.ctx().load_texture(
-                    "render",
-                    egui::ColorImage::from_rgba_unmultiplied(size, &rgba),
-                    Default::default(),
-                )
-            });
-            egui::CentralPanel::default().show(ui, |ui| {
-                ui.label(format!(
-                    "{} x {} image model, step {}",
-                    size[0], size[1], model.step
-                ));
-                ui.add(egui::Image::new(&*tex).shrink_to_fit());
-            });
-        },
-    )
+    eframe::run_ui_native(&title, eframe::NativeOptions::default(), move |ui, _frame| {
+        let tex = texture.get_or_insert_with(|| {
+            ui.ctx().load_texture("render", egui::ColorImage::from_rgba_unmultiplied(size, &rgba), Default::default())
+        });
+        egui::CentralPanel::default().show(ui, |ui| {
+            ui.label(format!("{} x {} image model, step {}", size[0], size[1], model.step));
+            ui.add(egui::Image::new(&*tex).shrink_to_fit());
+        });
+    })
     .map_err(|e| anyhow::anyhow!("viewer: {e}"))
 }

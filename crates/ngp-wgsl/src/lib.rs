@@ -20,9 +20,7 @@ pub fn adapters() -> Vec<AdapterSummary> {
     let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     let backends = desc.backends;
     let instance = wgpu::Instance::new(desc);
-    let wanted = std::env::var("WGPU_ADAPTER_NAME")
-        .ok()
-        .map(|s| s.to_lowercase());
+    let wanted = std::env::var("WGPU_ADAPTER_NAME").ok().map(|s| s.to_lowercase());
     pollster::block_on(instance.enumerate_adapters(backends))
         .into_iter()
         .map(|a| {
@@ -34,11 +32,7 @@ pub fn adapters() -> Vec<AdapterSummary> {
                 device_type: format!("{:?}", info.device_type),
             }
         })
-        .filter(|a| {
-            wanted
-                .as_ref()
-                .is_none_or(|w| a.name.to_lowercase().contains(w))
-        })
+        .filter(|a| wanted.as_ref().is_none_or(|w| a.name.to_lowercase().contains(w)))
         .collect()
 }
 
@@ -49,10 +43,7 @@ mod tests {
         // Without a GPU the list may be empty; with NGP_REQUIRE_GPU=1 there must be one.
         let list = super::adapters();
         if std::env::var("NGP_REQUIRE_GPU").as_deref() == Ok("1") {
-            assert!(
-                !list.is_empty(),
-                "NGP_REQUIRE_GPU=1 but wgpu found no adapter"
-            );
+            assert!(!list.is_empty(), "NGP_REQUIRE_GPU=1 but wgpu found no adapter");
         } else if list.is_empty() {
             eprintln!("skipping: no GPU adapter found");
         }

@@ -1,0 +1,340 @@
+//! NeRF commands: `ngp train DIR`, `ngp render` of NeRF snapshots, `ngp eval`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use ngp_core::image_io::LinearImage;
+use ngp_core::metrics::{psnr, ssim};
+use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView, SceneFrame};
+use ngp_core::nerf::scene::{Frame, Intrinsics, Scene, SceneFormat, detect, transforms_path};
+use ngp_core::nerf::trainer::NerfTrainer;
+use ngp_core::progress::Budget;
+use serde::Serialize;
+
+use crate::train::{TrainArgs, progress_bar};
+use crate::{ensure_parent, fmt_bytes};
+
+pub fn nerf_config(a: &TrainArgs, aabb_scale: f32) -> Result<NerfConfig> {
+    let mut cfg = NerfConfig::for_aabb_scale(aabb_scale);
+    if let Some(p) = &a.config {
+        let v = ngp_core::config::read_json_file(p)?;
+        cfg.apply_json(&v).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+    }
+    if let Some(b) = a.batch {
+        cfg.target_samples = b;
+    }
+    if let Some(lr) = a.lr {
+        cfg.optimizer.learning_rate = lr;
+        cfg.optimizer.grid_learning_rate = lr;
+    }
+    if let Some(lr) = a.grid_lr {
+        cfg.optimizer.grid_learning_rate = lr;
+    }
+    if let Some(l) = &a.loss {
+        cfg.loss = ngp_core::config::Loss::parse(l, None)
+            .with_context(|| format!("unknown loss {l:?} (l2, l1, huber, relativel2)"))?;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Ground truth of frame `i` as sRGB in [0,1], composited on `bg`.
+pub fn ground_truth(scene: &Scene, i: usize, bg: [f32; 3]) -> Vec<f32> {
+    scene.images[i]
+        .data
+        .chunks_exact(4)
+        .flat_map(|p| {
+            let a = p[3] as f32 / 255.0;
+            [0, 1, 2].map(|k| p[k] as f32 / 255.0 * a + bg[k] * (1.0 - a))
+        })
+        .collect()
+}
+
+/// Writes sRGB values in [0,1] as an 8-bit PNG (atomically).
+pub fn save_srgb_png(path: &Path, w: u32, h: u32, rgb: &[f32]) -> Result<()> {
+    // LinearImage::save encodes linear -> sRGB; decode first so the bytes are ours.
+    let lin: Vec<f32> = rgb.iter().map(|&c| ngp_core::image_io::srgb_to_linear(c.clamp(0.0, 1.0))).collect();
+    LinearImage { width: w, height: h, data: lin }.save(path)?;
+    Ok(())
+}
+
+fn save_depth(path: &Path, v: &RenderedView) -> Result<()> {
+    let data = v.depth.iter().flat_map(|&d| [d, d, d]).collect();
+    LinearImage { width: v.width, height: v.height, data }.save(path)?;
+    Ok(())
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let format = detect(&a.input)?;
+    let train_file = transforms_path(&a.input, format, "train");
+    let t0 = std::time::Instant::now();
+    let scene = Scene::load_file(&train_file, format)?;
+    let cfg = nerf_config(&a, scene.aabb_scale)?;
+    // Evaluation view: the first test frame (NeRF-synthetic), else the first training frame.
+    let test_file = transforms_path(&a.input, format, "test");
+    let test = if format == SceneFormat::Synthetic && test_file.exists() {
+        Some(Scene::load_file(&test_file, format)?)
+    } else {
+        None
+    };
+    println!(
+        "scene {} ({:?}): {} training views {}x{}, aabb_scale {}, loaded in {:.1} s",
+        a.input.display(),
+        format,
+        scene.frames.len(),
+        scene.images[0].width,
+        scene.images[0].height,
+        scene.aabb_scale,
+        t0.elapsed().as_secs_f64()
+    );
+    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    let frame = SceneFrame {
+        aabb_scale: scene.aabb_scale,
+        scale: scene.scale,
+        offset: scene.offset,
+        has_alpha: scene.has_alpha,
+    };
+    let model = NerfModel::new(cfg, frame, a.seed)?;
+    println!(
+        "training on the CPU with {} threads, ~{} samples per step",
+        rayon::current_num_threads(),
+        model.config.target_samples
+    );
+    let budget = match (a.steps, a.seconds) {
+        (None, None) => Budget { steps: Some(2000), seconds: None },
+        (s, t) => Budget { steps: s, seconds: t },
+    };
+    let mut trainer = NerfTrainer::new(model, scene, a.seed);
+    let pb = progress_bar(budget, a.quiet);
+    let snap = a.out.join("snapshot.ngp");
+    let t_train = std::time::Instant::now();
+    let every = a.snapshot_every;
+    let log_every = budget.steps.map(|s| (s / 20).max(1)).unwrap_or(50);
+    let mut save_err = None;
+    trainer.train(budget, 1, &mut |p, st, t| {
+        match budget.steps {
+            Some(_) => pb.set_position(p.step as u64),
+            None => pb.set_position((p.elapsed_s * 10.0) as u64),
+        }
+        let msg = format!(
+            "step {:>5}  loss {:.5}  PSNR {:5.2}  {:.2} M samples/s  {} rays/step  {:.1} samples/ray  occupancy {:.1}%",
+            p.step,
+            p.loss,
+            p.psnr,
+            p.samples_per_sec / 1e6,
+            st.rays,
+            st.samples_used as f64 / st.rays as f64,
+            t.model.grid.occupancy() * 100.0
+        );
+        // Without a terminal, a line now and then instead of the bar.
+        if pb.is_hidden() && !a.quiet && (p.step.is_multiple_of(log_every) || p.finished) {
+            println!("{msg}");
+        }
+        pb.set_message(msg);
+        if every > 0 && p.step.is_multiple_of(every) && !p.finished {
+            if let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap) {
+                save_err.get_or_insert(e);
+            }
+        }
+    });
+    pb.finish();
+    let train_s = t_train.elapsed().as_secs_f64();
+    if let Some(e) = save_err {
+        return Err(e.into());
+    }
+    trainer.model.to_snapshot(Some(&trainer.adam)).save(&snap)?;
+    let (view_scene, which) = match &test {
+        Some(t) => (t, "test"),
+        None => (&trainer.scene, "training"),
+    };
+    let f = &view_scene.frames[0];
+    let bg = trainer.model.eval_background();
+    let t1 = std::time::Instant::now();
+    let v = trainer.model.render_view(f, &f.intrinsics, bg);
+    let render_s = t1.elapsed().as_secs_f64();
+    let gt = ground_truth(view_scene, 0, bg);
+    let out_png = a.out.join("test_view.png");
+    save_srgb_png(&out_png, v.width, v.height, &v.rgb)?;
+    println!(
+        "trained {} steps in {:.1} s; {which} view {} ({}x{}): PSNR {:.2} dB, rendered in {:.2} s",
+        trainer.model.step,
+        train_s,
+        f.name,
+        v.width,
+        v.height,
+        psnr(&v.rgb, &gt),
+        render_s
+    );
+    println!("wrote {} and {}", snap.display(), out_png.display());
+    if let Some(b) = ngp_core::mem::peak_rss_bytes() {
+        println!("peak memory {}", fmt_bytes(b));
+    }
+    Ok(())
+}
+
+/// Orbit cameras around the scene centre (z up), in the unit-cube frame.
+pub fn orbit(
+    n: u32,
+    width: u32,
+    height: u32,
+    radius: f32,
+    elevation_deg: f32,
+    fov_deg: f32,
+) -> Vec<(Frame, Intrinsics)> {
+    let f = 0.5 * width as f32 / (0.5 * fov_deg.to_radians()).tan();
+    let k = Intrinsics {
+        width,
+        height,
+        fx: f,
+        fy: f,
+        cx: width as f32 / 2.0,
+        cy: height as f32 / 2.0,
+        k1: 0.0,
+        k2: 0.0,
+        p1: 0.0,
+        p2: 0.0,
+    };
+    let el = elevation_deg.to_radians();
+    (0..n)
+        .map(|i| {
+            let az = i as f32 / n as f32 * std::f32::consts::TAU;
+            let back = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
+            let pos = [0.5 + radius * back[0], 0.5 + radius * back[1], 0.5 + radius * back[2]];
+            let right = normalize([-back[1], back[0], 0.0]);
+            let up = [
+                back[1] * right[2] - back[2] * right[1],
+                back[2] * right[0] - back[0] * right[2],
+                back[0] * right[1] - back[1] * right[0],
+            ];
+            let c2w = [0, 1, 2].map(|r| [right[r], up[r], back[r], pos[r]]);
+            (Frame { name: format!("orbit_{i:03}"), c2w, intrinsics: k }, k)
+        })
+        .collect()
+}
+
+fn normalize(v: [f32; 3]) -> [f32; 3] {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(1e-12);
+    [v[0] / n, v[1] / n, v[2] / n]
+}
+
+pub struct NerfRenderArgs<'a> {
+    pub model: &'a NerfModel,
+    pub transforms: Option<&'a Path>,
+    pub orbit: Option<u32>,
+    pub out: &'a Path,
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    pub depth: bool,
+}
+
+pub fn render(a: NerfRenderArgs) -> Result<()> {
+    let views: Vec<(Frame, Intrinsics)> = match (a.transforms, a.orbit) {
+        (Some(t), None) => {
+            let format = if t.file_name().is_some_and(|n| n == "transforms.json") {
+                SceneFormat::InstantNgp
+            } else {
+                SceneFormat::Synthetic
+            };
+            let scene = Scene::load_cameras_only(t, format)?;
+            scene
+                .frames
+                .into_iter()
+                .map(|f| {
+                    let k = match (a.width, a.height) {
+                        (None, None) => f.intrinsics,
+                        (w, h) => {
+                            f.intrinsics.resized(w.unwrap_or(f.intrinsics.width), h.unwrap_or(f.intrinsics.height))
+                        }
+                    };
+                    (f, k)
+                })
+                .collect()
+        }
+        (None, Some(n)) if n > 0 => orbit(n, a.width.unwrap_or(800), a.height.unwrap_or(800), 1.3, 30.0, 40.0),
+        _ => bail!("a NeRF render needs exactly one of --transforms FILE or --orbit N (N > 0)"),
+    };
+    std::fs::create_dir_all(a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    let bg = a.model.eval_background();
+    for (f, k) in &views {
+        let t = std::time::Instant::now();
+        let v = a.model.render_view(f, k, bg);
+        let secs = t.elapsed().as_secs_f64();
+        let stem =
+            Path::new(&f.name).file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| f.name.clone());
+        let png = a.out.join(format!("{stem}.png"));
+        save_srgb_png(&png, v.width, v.height, &v.rgb)?;
+        if a.depth {
+            save_depth(&a.out.join(format!("{stem}_depth.exr")), &v)?;
+        }
+        println!(
+            "{} ({}x{}) in {secs:.2} s, {:.1} samples/ray",
+            png.display(),
+            v.width,
+            v.height,
+            v.samples as f64 / (v.width * v.height) as f64
+        );
+    }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct ViewScore {
+    name: String,
+    psnr: f64,
+    ssim: f64,
+    render_seconds: f64,
+}
+
+#[derive(Serialize)]
+struct EvalReport {
+    snapshot: String,
+    scene: String,
+    split: String,
+    views: Vec<ViewScore>,
+    mean_psnr: f64,
+    mean_ssim: f64,
+}
+
+pub fn eval(snapshot: &Path, dir: &Path, split: &str, json: Option<PathBuf>, model: &NerfModel) -> Result<()> {
+    let scene = Scene::load(dir, split)?;
+    let bg = model.eval_background();
+    let mut views = Vec::new();
+    println!("{:>16} | {:>8} | {:>6} | {:>8}", "view", "PSNR dB", "SSIM", "render s");
+    for (i, f) in scene.frames.iter().enumerate() {
+        let t = std::time::Instant::now();
+        let v = model.render_view(f, &f.intrinsics, bg);
+        let secs = t.elapsed().as_secs_f64();
+        let gt = ground_truth(&scene, i, bg);
+        let s = ViewScore {
+            name: f.name.clone(),
+            psnr: psnr(&v.rgb, &gt),
+            ssim: ssim(&v.rgb, &gt, v.width as usize, v.height as usize, 3),
+            render_seconds: secs,
+        };
+        println!("{:>16} | {:>8.2} | {:>6.4} | {:>8.2}", s.name, s.psnr, s.ssim, s.render_seconds);
+        views.push(s);
+    }
+    let n = views.len() as f64;
+    let r = EvalReport {
+        snapshot: snapshot.display().to_string(),
+        scene: dir.display().to_string(),
+        split: split.into(),
+        mean_psnr: views.iter().map(|v| v.psnr).sum::<f64>() / n,
+        mean_ssim: views.iter().map(|v| v.ssim).sum::<f64>() / n,
+        views,
+    };
+    println!(
+        "mean over {} views: PSNR {:.2} dB, SSIM {:.4} (sRGB, {} background)",
+        r.views.len(),
+        r.mean_psnr,
+        r.mean_ssim,
+        if model.frame.has_alpha { "white" } else { "black" }
+    );
+    if let Some(p) = json {
+        ensure_parent(&p)?;
+        std::fs::write(&p, serde_json::to_string_pretty(&r)?)
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,9 @@
+//! Neural radiance fields on the CPU: scenes, rays, the occupancy grid,
+//! compositing, the trainer, rendering and evaluation.
+
+pub mod camera;
+pub mod composite;
+pub mod model;
+pub mod occupancy;
+pub mod scene;
+pub mod trainer;

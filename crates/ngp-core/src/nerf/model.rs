@@ -1,0 +1,309 @@
+//! A NeRF model (field + occupancy grid + scene frame) and its renderer.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::camera::{Ray, ray};
+use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, MarchParams, OccupancyGrid, march};
+use super::scene::{Frame, Intrinsics};
+use crate::config::{Activation, AdamConfig, HashGridConfig, Loss, MlpConfig};
+use crate::error::{NgpError, Result};
+use crate::field::{NerfField, NerfScratch};
+use crate::parallel::{SyncSlice, Workers};
+use crate::snapshot::{Snapshot, SnapshotHeader};
+
+/// Configuration of the NeRF primitive (instant-ngp's defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NerfConfig {
+    pub encoding: HashGridConfig,
+    pub density_network: MlpConfig,
+    pub rgb_network: MlpConfig,
+    pub optimizer: AdamConfig,
+    pub loss: Loss,
+    /// Compacted samples per training step; the ray batch adapts to it.
+    pub target_samples: u32,
+}
+
+impl NerfConfig {
+    /// Defaults for a scene with `aabb_scale` (N_max = 2048 * aabb_scale).
+    pub fn for_aabb_scale(aabb_scale: f32) -> Self {
+        Self {
+            encoding: HashGridConfig::nerf(aabb_scale),
+            density_network: MlpConfig { n_neurons: 64, n_hidden_layers: 1, ..Default::default() },
+            rgb_network: MlpConfig {
+                n_neurons: 64,
+                n_hidden_layers: 2,
+                output_activation: Activation::Sigmoid,
+                ..Default::default()
+            },
+            optimizer: AdamConfig::default(),
+            loss: Loss::Huber { delta: 0.1 },
+            target_samples: 1 << 18,
+        }
+    }
+
+    /// Applies a tiny-cuda-nn / instant-ngp style preset: `encoding`,
+    /// `network` (density), `rgb_network`, `optimizer`, `loss`, and ours:
+    /// `target_samples`.
+    pub fn apply_json(&mut self, v: &serde_json::Value) -> std::result::Result<(), String> {
+        use crate::config::{apply_encoding_json, apply_loss_json, apply_network_json, apply_optimizer_json};
+        let obj = v.as_object().ok_or("the preset must be a JSON object")?;
+        for k in obj.keys() {
+            if !["encoding", "network", "rgb_network", "optimizer", "loss", "target_samples", "dir_encoding"]
+                .contains(&k.as_str())
+            {
+                return Err(format!(
+                    "unknown key `{k}` (expected one of: encoding, network, rgb_network, optimizer, loss, target_samples)"
+                ));
+            }
+        }
+        if let Some(e) = v.get("encoding") {
+            apply_encoding_json(&mut self.encoding, e)?;
+        }
+        if let Some(n) = v.get("network") {
+            apply_network_json(&mut self.density_network, n, "network")?;
+        }
+        if let Some(n) = v.get("rgb_network") {
+            apply_network_json(&mut self.rgb_network, n, "rgb_network")?;
+        }
+        if let Some(o) = v.get("optimizer") {
+            apply_optimizer_json(&mut self.optimizer, o)?;
+        }
+        if let Some(l) = v.get("loss") {
+            apply_loss_json(&mut self.loss, l)?;
+        }
+        if let Some(t) = v.get("target_samples") {
+            self.target_samples =
+                t.as_u64().filter(|&x| x <= u32::MAX as u64).ok_or("`target_samples` must be an integer")? as u32;
+        }
+        Ok(())
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.encoding.validate()?;
+        self.density_network.validate()?;
+        self.rgb_network.validate()?;
+        if !(1024..=(1 << 22)).contains(&self.target_samples) {
+            return Err(NgpError::InvalidConfig(format!(
+                "target_samples must be in 1024..=4194304, got {}",
+                self.target_samples
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Where the scene sits in the unit-cube frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneFrame {
+    pub aabb_scale: f32,
+    pub scale: f32,
+    pub offset: [f32; 3],
+    /// Images had alpha: evaluation composites on white (NeRF-synthetic).
+    pub has_alpha: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct NerfModel {
+    pub config: NerfConfig,
+    pub field: NerfField,
+    pub params: Vec<f32>,
+    pub grid: OccupancyGrid,
+    pub frame: SceneFrame,
+    pub march: MarchParams,
+    pub step: u32,
+}
+
+/// A rendered view: sRGB colour in [0,1], depth (scene units), opacity.
+#[derive(Clone, Debug)]
+pub struct RenderedView {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<f32>,
+    pub depth: Vec<f32>,
+    pub opacity: Vec<f32>,
+    pub samples: u64,
+}
+
+/// Per-worker render state.
+#[derive(Default)]
+struct RenderWork {
+    s: NerfScratch,
+    marched: Vec<(f32, f32)>,
+    offsets: Vec<usize>,
+    pos: Vec<f32>,
+    dirs: Vec<f32>,
+    owner: Vec<usize>,
+}
+
+/// Samples per ray evaluated per wave while rendering.
+const WAVE: usize = 16;
+/// Rays per rendering task.
+const RENDER_RAYS: usize = 128;
+
+impl NerfModel {
+    pub fn new(config: NerfConfig, frame: SceneFrame, seed: u64) -> Result<Self> {
+        config.validate()?;
+        let field = NerfField::with_networks(&config.encoding, &config.density_network, &config.rgb_network, 4);
+        let params = field.init_params(seed);
+        let grid = OccupancyGrid::new(frame.aabb_scale);
+        let march = MarchParams::new(frame.aabb_scale, grid.cascades);
+        Ok(Self { config, field, params, grid, frame, march, step: 0 })
+    }
+
+    /// Unit-cube frame position -> field input in [0,1]^3 over the aabb.
+    #[inline]
+    pub fn to_field(&self, p: [f32; 3]) -> [f32; 3] {
+        let (lo, s) = (self.march.aabb_lo, 1.0 / (self.march.aabb_hi - self.march.aabb_lo));
+        [(p[0] - lo) * s, (p[1] - lo) * s, (p[2] - lo) * s]
+    }
+
+    /// Background colour of evaluation renders.
+    pub fn eval_background(&self) -> [f32; 3] {
+        if self.frame.has_alpha { [1.0; 3] } else { [0.0; 3] }
+    }
+
+    /// Renders rays with early termination, in waves of samples.
+    pub fn render_rays(
+        &self,
+        rays: &[Ray],
+        bg: [f32; 3],
+        rgb: &mut [f32],
+        depth: &mut [f32],
+        opacity: &mut [f32],
+    ) -> u64 {
+        let n = rays.len();
+        assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
+        let (orgb, odep, oop) = (SyncSlice::new(rgb), SyncSlice::new(depth), SyncSlice::new(opacity));
+        let mut workers: Workers<RenderWork> = Workers::new(0);
+        for w in &mut workers.workers {
+            w.scratch.s = NerfScratch::no_grad();
+        }
+        let total = std::sync::atomic::AtomicU64::new(0);
+        workers.run(n, RENDER_RAYS, |w, start, len| {
+            let wk = &mut w.scratch;
+            wk.marched.clear();
+            wk.offsets.clear();
+            for r in &rays[start..start + len] {
+                wk.offsets.push(wk.marched.len());
+                march(&self.grid, &self.march, r.origin, r.dir, 0.5, MAX_SAMPLES_PER_RAY, &mut wk.marched);
+            }
+            wk.offsets.push(wk.marched.len());
+            // Per ray: next sample, transmittance, colour, depth.
+            let mut next: Vec<usize> = wk.offsets[..len].to_vec();
+            let mut trans = vec![1f32; len];
+            let mut col = vec![[0f32; 3]; len];
+            let mut dep = vec![0f32; len];
+            let mut alive: Vec<usize> = (0..len).filter(|&i| next[i] < wk.offsets[i + 1]).collect();
+            let mut evaluated = 0u64;
+            while !alive.is_empty() {
+                wk.pos.clear();
+                wk.dirs.clear();
+                wk.owner.clear();
+                for &i in &alive {
+                    let r = &rays[start + i];
+                    let end = (next[i] + WAVE).min(wk.offsets[i + 1]);
+                    for &(t, _) in &wk.marched[next[i]..end] {
+                        let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
+                        wk.pos.extend_from_slice(&self.to_field(p));
+                        wk.dirs.extend_from_slice(&r.dir);
+                        wk.owner.push(i);
+                    }
+                }
+                let m = wk.owner.len();
+                evaluated += m as u64;
+                self.field.forward(&self.params, &wk.pos, &wk.dirs, m, &mut wk.s);
+                let c = wk.s.rgb();
+                for j in 0..m {
+                    let i = wk.owner[j];
+                    if trans[i] < MIN_TRANSMITTANCE {
+                        continue;
+                    }
+                    let (t, dt) = wk.marched[next[i] + 0];
+                    let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
+                    let wgt = trans[i] * a;
+                    for k in 0..3 {
+                        col[i][k] += wgt * c[j * 3 + k];
+                    }
+                    dep[i] += wgt * t;
+                    trans[i] *= 1.0 - a;
+                    next[i] += 1;
+                }
+                alive.retain(|&i| trans[i] >= MIN_TRANSMITTANCE && next[i] < wk.offsets[i + 1]);
+            }
+            total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
+            // SAFETY: workers write disjoint ray ranges.
+            let (or, od, oo) =
+                unsafe { (orgb.range(start * 3, len * 3), odep.range(start, len), oop.range(start, len)) };
+            for i in 0..len {
+                for k in 0..3 {
+                    or[i * 3 + k] = col[i][k] + trans[i] * bg[k];
+                }
+                od[i] = dep[i] / self.frame.scale;
+                oo[i] = 1.0 - trans[i];
+            }
+        });
+        total.into_inner()
+    }
+
+    /// Renders a camera view at the intrinsics' resolution.
+    pub fn render_view(&self, frame: &Frame, k: &Intrinsics, bg: [f32; 3]) -> RenderedView {
+        let (w, h) = (k.width, k.height);
+        let rays: Vec<Ray> = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .map(|(x, y)| ray(frame, k, x as f32 + 0.5, y as f32 + 0.5))
+            .collect();
+        let n = rays.len();
+        let (mut rgb, mut depth, mut opacity) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
+        let samples = self.render_rays(&rays, bg, &mut rgb, &mut depth, &mut opacity);
+        RenderedView { width: w, height: h, rgb, depth, opacity, samples }
+    }
+
+    pub fn to_snapshot(&self, adam: Option<&crate::adam::Adam>) -> Snapshot {
+        Snapshot {
+            header: SnapshotHeader {
+                kind: "nerf".into(),
+                config: serde_json::to_value(&self.config).expect("config serialises"),
+                step: self.step,
+                n_params: self.params.len(),
+                groups: self.field.groups(),
+                has_optimizer: adam.is_some(),
+                meta: serde_json::json!({ "scene": self.frame, "cascades": self.grid.cascades, "grid_updates": self.grid.updates }),
+                aux: vec![("occupancy".into(), self.grid.density.len())],
+            },
+            params: self.params.clone(),
+            adam: adam.map(|a| (a.m.clone(), a.v.clone())),
+            aux: vec![self.grid.density.clone()],
+        }
+    }
+
+    pub fn from_snapshot(s: &Snapshot, path: &Path) -> Result<Self> {
+        let bad = |reason: String| NgpError::Snapshot { path: path.into(), reason };
+        if s.header.kind != "nerf" {
+            return Err(bad(format!("holds a {:?} model, not a NeRF", s.header.kind)));
+        }
+        let config: NerfConfig =
+            serde_json::from_value(s.header.config.clone()).map_err(|e| bad(format!("bad NeRF config: {e}")))?;
+        let frame: SceneFrame = serde_json::from_value(s.header.meta.get("scene").cloned().unwrap_or_default())
+            .map_err(|e| bad(format!("bad scene frame: {e}")))?;
+        let mut m = Self::new(config, frame, 0).map_err(|e| bad(e.to_string()))?;
+        if m.params.len() != s.params.len() {
+            return Err(bad(format!(
+                "{} parameters stored, the configuration needs {}",
+                s.params.len(),
+                m.params.len()
+            )));
+        }
+        m.params.copy_from_slice(&s.params);
+        let occ = s.aux.first().ok_or_else(|| bad("no occupancy grid stored".into()))?;
+        if occ.len() != m.grid.density.len() {
+            return Err(bad(format!("occupancy grid of {} cells, expected {}", occ.len(), m.grid.density.len())));
+        }
+        m.grid.density.copy_from_slice(occ);
+        m.grid.updates = s.header.meta.get("grid_updates").and_then(|v| v.as_u64()).unwrap_or(16) as u32;
+        m.grid.rebuild_bits();
+        m.step = s.header.step;
+        Ok(m)
+    }
+}

@@ -1,0 +1,298 @@
+//! The cascaded occupancy grid of instant-ngp and ray marching through it.
+//!
+//! Cascade `k` covers the cube of side `2^k` centred on (0.5, 0.5, 0.5) in
+//! 128^3 cells; a point uses the finest cascade that contains it. Each cell
+//! holds the optical thickness of one ray-marching step (`sigma * dt`) as
+//! a decaying maximum; a bitfield marks cells above `min(0.01, mean)`.
+
+use crate::rng::Pcg32;
+
+pub const GRID: usize = 128;
+pub const CELLS: usize = GRID * GRID * GRID;
+/// instant-ngp's NERF_STEPS: the finest step is sqrt(3) / 1024.
+pub const MIN_STEP: f32 = 1.732_050_8 / 1024.0;
+/// Early stop of a ray's compositing.
+pub const MIN_TRANSMITTANCE: f32 = 1e-4;
+/// Samples marched per ray at most.
+pub const MAX_SAMPLES_PER_RAY: usize = 1024;
+
+#[derive(Clone, Debug)]
+pub struct OccupancyGrid {
+    pub cascades: usize,
+    /// `cascades * CELLS` optical thicknesses.
+    pub density: Vec<f32>,
+    /// `cascades * CELLS` bits.
+    pub bits: Vec<u64>,
+    /// Updates done (the first ones are warm-up).
+    pub updates: u32,
+}
+
+/// The cascade of a position: the finest whose cube contains it.
+#[inline]
+pub fn cascade_of(p: [f32; 3], cascades: usize) -> usize {
+    let m = (p[0] - 0.5).abs().max((p[1] - 0.5).abs()).max((p[2] - 0.5).abs()) * 2.0;
+    if m < 1.0 {
+        return 0;
+    }
+    // m in [2^(k-1), 2^k) -> cascade k.
+    let k = (m.log2().floor() as i32 + 1).max(0) as usize;
+    k.min(cascades - 1)
+}
+
+#[inline]
+fn cell_size(k: usize) -> f32 {
+    (1u32 << k) as f32 / GRID as f32
+}
+
+#[inline]
+fn cascade_min(k: usize) -> f32 {
+    0.5 - 0.5 * (1u32 << k) as f32
+}
+
+/// Cell index (x fastest) of `p` within cascade `k`, clamped.
+#[inline]
+pub fn cell_of(p: [f32; 3], k: usize) -> usize {
+    let (lo, s) = (cascade_min(k), cell_size(k));
+    let c = |v: f32| (((v - lo) / s) as i32).clamp(0, GRID as i32 - 1) as usize;
+    c(p[0]) + GRID * (c(p[1]) + GRID * c(p[2]))
+}
+
+/// Centre-relative position of cell `i` of cascade `k`, jittered inside it.
+pub fn cell_point(i: usize, k: usize, rng: &mut Pcg32) -> [f32; 3] {
+    let (x, y, z) = (i % GRID, (i / GRID) % GRID, i / (GRID * GRID));
+    let (lo, s) = (cascade_min(k), cell_size(k));
+    [lo + (x as f32 + rng.next_f32()) * s, lo + (y as f32 + rng.next_f32()) * s, lo + (z as f32 + rng.next_f32()) * s]
+}
+
+impl OccupancyGrid {
+    /// log2(aabb_scale) + 1 cascades, every cell occupied.
+    pub fn new(aabb_scale: f32) -> Self {
+        let cascades = (aabb_scale.max(1.0).log2().round() as usize + 1).min(8);
+        Self { cascades, density: vec![0.0; cascades * CELLS], bits: vec![!0u64; cascades * CELLS / 64], updates: 0 }
+    }
+
+    #[inline]
+    pub fn occupied(&self, k: usize, cell: usize) -> bool {
+        let i = k * CELLS + cell;
+        self.bits[i >> 6] >> (i & 63) & 1 != 0
+    }
+
+    /// Fraction of occupied cells over all cascades.
+    pub fn occupancy(&self) -> f64 {
+        self.bits.iter().map(|b| b.count_ones() as u64).sum::<u64>() as f64 / (self.cascades * CELLS) as f64
+    }
+
+    /// Whether cell `i` of cascade `k` lies inside cascade `k - 1` (never queried).
+    pub fn covered_by_finer(i: usize, k: usize) -> bool {
+        if k == 0 {
+            return false;
+        }
+        let (x, y, z) = (i % GRID, (i / GRID) % GRID, i / (GRID * GRID));
+        let inner = |c: usize| (GRID / 4..3 * GRID / 4).contains(&c);
+        inner(x) && inner(y) && inner(z)
+    }
+
+    /// Cells to evaluate in one update: the first update evaluates every
+    /// cell; the rest of the warm-up (the first 16 updates, 256 steps at one
+    /// update per 16 steps) `CELLS / 4` uniform cells per cascade;
+    /// afterwards `CELLS / 16` uniform plus `CELLS / 16` among the occupied.
+    /// (instant-ngp: all cells during warm-up, then `CELLS / 4` + `CELLS / 4`;
+    /// fewer here to fit a CPU budget.)
+    pub fn update_cells(&self, rng: &mut Pcg32) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        for k in 0..self.cascades {
+            if self.updates == 0 {
+                out.extend((0..CELLS).filter(|&i| !Self::covered_by_finer(i, k)).map(|i| (k, i)));
+                continue;
+            }
+            let n_uniform = if self.updates < 16 { CELLS / 4 } else { CELLS / 16 };
+            for _ in 0..n_uniform {
+                let i = rng.below(CELLS as u32) as usize;
+                if !Self::covered_by_finer(i, k) {
+                    out.push((k, i));
+                }
+            }
+            if self.updates >= 16 {
+                let occ: Vec<usize> =
+                    (0..CELLS).filter(|&i| self.occupied(k, i) && !Self::covered_by_finer(i, k)).collect();
+                if !occ.is_empty() {
+                    for _ in 0..CELLS / 16 {
+                        out.push((k, occ[rng.below(occ.len() as u32) as usize]));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Applies the densities `sigma` measured at `cells`: every cell decays
+    /// by 0.95, sampled ones take the max with `sigma * step(k)`; then the
+    /// bitfield is rebuilt with threshold min(0.01, mean of cascade 0).
+    pub fn apply(&mut self, cells: &[(usize, usize)], sigma: &[f32]) {
+        for d in self.density.iter_mut() {
+            *d *= 0.95;
+        }
+        for (&(k, i), &s) in cells.iter().zip(sigma) {
+            let v = s * MIN_STEP * (1u32 << k) as f32;
+            let d = &mut self.density[k * CELLS + i];
+            *d = d.max(v);
+        }
+        self.rebuild_bits();
+        self.updates += 1;
+    }
+
+    /// The bitfield from the densities: threshold min(0.01, mean of cascade 0).
+    pub fn rebuild_bits(&mut self) {
+        let mean = self.density[..CELLS].iter().map(|&d| d as f64).sum::<f64>() / CELLS as f64;
+        let thr = (0.01f64).min(mean) as f32;
+        for (w, chunk) in self.bits.iter_mut().zip(self.density.chunks_exact(64)) {
+            let mut b = 0u64;
+            for (j, &d) in chunk.iter().enumerate() {
+                b |= ((d > thr) as u64) << j;
+            }
+            *w = b;
+        }
+    }
+}
+
+/// Ray-box intersection with the cube [lo, hi]^3: (t_near, t_far).
+#[inline]
+pub fn intersect_cube(o: [f32; 3], d: [f32; 3], lo: f32, hi: f32) -> Option<(f32, f32)> {
+    let (mut t0, mut t1) = (0.0f32, f32::INFINITY);
+    for a in 0..3 {
+        let inv = 1.0 / d[a];
+        let (mut ta, mut tb) = ((lo - o[a]) * inv, (hi - o[a]) * inv);
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        t0 = t0.max(ta);
+        t1 = t1.min(tb);
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
+/// Marching parameters of a scene.
+#[derive(Clone, Copy, Debug)]
+pub struct MarchParams {
+    pub aabb_lo: f32,
+    pub aabb_hi: f32,
+    /// 1/256 when aabb_scale > 1 (steps grow with distance), else 0.
+    pub cone_angle: f32,
+    pub max_step: f32,
+}
+
+impl MarchParams {
+    pub fn new(aabb_scale: f32, cascades: usize) -> Self {
+        Self {
+            aabb_lo: 0.5 - 0.5 * aabb_scale,
+            aabb_hi: 0.5 + 0.5 * aabb_scale,
+            cone_angle: if aabb_scale > 1.0 { 1.0 / 256.0 } else { 0.0 },
+            max_step: MIN_STEP * (1u32 << (cascades - 1)) as f32 * 1024.0 / GRID as f32,
+        }
+    }
+
+    #[inline]
+    pub fn dt(&self, t: f32) -> f32 {
+        (t * self.cone_angle).clamp(MIN_STEP, self.max_step)
+    }
+}
+
+/// Marches one ray through the grid; pushes each sample's (t, dt) onto
+/// `out` (at most `max` samples). `jitter` in [0,1) offsets the start.
+pub fn march(
+    grid: &OccupancyGrid,
+    mp: &MarchParams,
+    o: [f32; 3],
+    d: [f32; 3],
+    jitter: f32,
+    max: usize,
+    out: &mut Vec<(f32, f32)>,
+) {
+    let Some((t0, t1)) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi) else { return };
+    let mut t = t0 + mp.dt(t0) * jitter;
+    let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+    let mut n = 0;
+    while t < t1 && n < max {
+        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+        let dt = mp.dt(t);
+        let k = cascade_of(p, grid.cascades);
+        if grid.occupied(k, cell_of(p, k)) {
+            out.push((t, dt));
+            n += 1;
+            t += dt;
+        } else {
+            // Skip to where the ray leaves this cell, in whole steps.
+            let (lo, s) = (cascade_min(k), cell_size(k));
+            let mut t_exit = f32::INFINITY;
+            for a in 0..3 {
+                let c = ((p[a] - lo) / s).floor();
+                let edge = lo + (c + if d[a] > 0.0 { 1.0 } else { 0.0 }) * s;
+                let te = (edge - o[a]) * inv[a];
+                if te.is_finite() && te > t {
+                    t_exit = t_exit.min(te);
+                }
+            }
+            if !t_exit.is_finite() {
+                break;
+            }
+            t += ((t_exit - t) / dt).ceil().max(1.0) * dt;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cascades_and_cells() {
+        assert_eq!(cascade_of([0.5, 0.5, 0.5], 3), 0);
+        assert_eq!(cascade_of([0.99, 0.2, 0.5], 3), 0);
+        assert_eq!(cascade_of([1.2, 0.5, 0.5], 3), 1);
+        assert_eq!(cascade_of([2.4, 0.5, 0.5], 3), 2);
+        assert_eq!(cascade_of([9.0, 0.5, 0.5], 3), 2);
+        assert_eq!(cell_of([0.0, 0.0, 0.0], 0), 0);
+        assert_eq!(cell_of([0.999, 0.0, 0.0], 0), 127);
+        assert_eq!(cell_of([0.5, 0.5, 0.5], 1), 64 + 128 * (64 + 128 * 64));
+        assert!(OccupancyGrid::covered_by_finer(cell_of([0.5, 0.5, 0.5], 1), 1));
+        assert_eq!(OccupancyGrid::new(4.0).cascades, 3);
+    }
+
+    #[test]
+    fn marching_skips_empty_space_and_finds_the_occupied_cell() {
+        let mut g = OccupancyGrid::new(1.0);
+        g.bits.iter_mut().for_each(|b| *b = 0);
+        let c = cell_of([0.5, 0.5, 0.5], 0);
+        g.bits[c >> 6] |= 1 << (c & 63);
+        let mp = MarchParams::new(1.0, 1);
+        let mut out = Vec::new();
+        march(&g, &mp, [0.503, 0.503, -1.0], [0.0, 0.0, 1.0], 0.0, 1024, &mut out);
+        assert!(!out.is_empty());
+        let cell = 1.0 / 128.0;
+        for &(t, dt) in &out {
+            let z = -1.0 + t;
+            assert!((0.5 - 1e-3..0.5 + cell + 1e-3).contains(&z), "sample at z = {z}");
+            assert!((dt - MIN_STEP).abs() < 1e-7);
+        }
+        // About one cell's worth of steps.
+        assert!((out.len() as f32 - cell / MIN_STEP).abs() <= 2.0, "{}", out.len());
+        // Fully occupied: the whole unit cube at the finest step.
+        let full = OccupancyGrid::new(1.0);
+        out.clear();
+        march(&full, &mp, [0.5, 0.5, -1.0], [0.0, 0.0, 1.0], 0.5, 4096, &mut out);
+        assert!((out.len() as f32 - 1.0 / MIN_STEP).abs() <= 2.0, "{}", out.len());
+    }
+
+    #[test]
+    fn update_decays_and_thresholds() {
+        let mut g = OccupancyGrid::new(1.0);
+        let cells = vec![(0, 5), (0, 6)];
+        for _ in 0..200 {
+            g.apply(&cells, &[1000.0, 0.0]);
+        }
+        assert!(g.occupied(0, 5));
+        assert!(!g.occupied(0, 6));
+        assert!(!g.occupied(0, 7));
+        assert!(g.occupancy() < 1e-5);
+    }
+}

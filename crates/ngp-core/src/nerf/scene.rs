@@ -1,0 +1,331 @@
+//! NeRF scenes: NeRF-synthetic (`transforms_{train,val,test}.json`,
+//! `camera_angle_x`, RGBA PNG, paths without extension) and instant-ngp /
+//! nerfstudio `transforms.json` (`fl_x fl_y cx cy w h`, `camera_angle_x/y`,
+//! OpenCV distortion `k1 k2 p1 p2`, `aabb_scale`, `scale`, `offset`,
+//! per-frame intrinsics overriding the global ones).
+//!
+//! Poses are camera-to-world, OpenGL convention (the camera looks down -Z,
+//! +Y up). Positions are mapped into the unit cube as instant-ngp does:
+//! `p' = p * scale + offset` (defaults 0.33 and (0.5, 0.5, 0.5)).
+//! Images are decoded in parallel and held as 8-bit RGBA.
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde_json::Value;
+
+use crate::error::{NgpError, Result};
+
+/// Pinhole intrinsics with OpenCV radial-tangential distortion.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+    pub k1: f32,
+    pub k2: f32,
+    pub p1: f32,
+    pub p2: f32,
+}
+
+impl Intrinsics {
+    pub fn has_distortion(&self) -> bool {
+        self.k1 != 0.0 || self.k2 != 0.0 || self.p1 != 0.0 || self.p2 != 0.0
+    }
+
+    /// NeRF-synthetic intrinsics hold the focal length per unit width until
+    /// the image size is known (from the image): fill it in.
+    pub fn fill_size(&mut self, width: u32, height: u32) {
+        let f = self.fx * width as f32;
+        *self = Self { width, height, fx: f, fy: f, cx: width as f32 / 2.0, cy: height as f32 / 2.0, ..*self };
+    }
+
+    /// Scaled to another image size (for rendering at another resolution).
+    pub fn resized(&self, width: u32, height: u32) -> Self {
+        let (sx, sy) = (width as f32 / self.width as f32, height as f32 / self.height as f32);
+        Self { width, height, fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy, ..*self }
+    }
+}
+
+/// One view: camera-to-world (3x4, rows; already in the unit-cube frame).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    pub name: String,
+    pub c2w: [[f32; 4]; 3],
+    pub intrinsics: Intrinsics,
+}
+
+/// An 8-bit RGBA image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rgba8 {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<u8>,
+}
+
+impl Rgba8 {
+    #[inline]
+    pub fn pixel(&self, x: u32, y: u32) -> [f32; 4] {
+        let i = (y as usize * self.width as usize + x as usize) * 4;
+        let d = &self.data[i..i + 4];
+        [d[0] as f32 / 255.0, d[1] as f32 / 255.0, d[2] as f32 / 255.0, d[3] as f32 / 255.0]
+    }
+}
+
+/// Which loader a scene came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum SceneFormat {
+    /// NeRF-synthetic (Blender): transforms_{train,val,test}.json.
+    Synthetic,
+    /// instant-ngp / nerfstudio transforms.json.
+    InstantNgp,
+}
+
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub root: PathBuf,
+    pub format: SceneFormat,
+    pub frames: Vec<Frame>,
+    pub images: Vec<Rgba8>,
+    /// Whether any image has a non-opaque alpha channel.
+    pub has_alpha: bool,
+    pub aabb_scale: f32,
+    pub scale: f32,
+    pub offset: [f32; 3],
+}
+
+/// How a scene folder is laid out, detected from its files.
+pub fn detect(dir: &Path) -> Result<SceneFormat> {
+    if dir.join("transforms_train.json").exists() {
+        Ok(SceneFormat::Synthetic)
+    } else if dir.join("transforms.json").exists() {
+        Ok(SceneFormat::InstantNgp)
+    } else {
+        Err(NgpError::Other(format!(
+            "{}: not a scene folder (no transforms.json or transforms_train.json)",
+            dir.display()
+        )))
+    }
+}
+
+fn num(v: &Value, key: &str) -> Option<f32> {
+    v.get(key).and_then(Value::as_f64).map(|x| x as f32)
+}
+
+struct Ctx<'a> {
+    file: &'a Path,
+}
+
+impl Ctx<'_> {
+    fn err(&self, msg: String) -> NgpError {
+        NgpError::Config { path: self.file.into(), reason: msg }
+    }
+}
+
+/// The transforms file of a split: NeRF-synthetic `transforms_{split}.json`,
+/// or `transforms.json` for instant-ngp scenes (which have no splits: every
+/// split is all frames).
+pub fn transforms_path(dir: &Path, format: SceneFormat, split: &str) -> PathBuf {
+    match format {
+        SceneFormat::Synthetic => dir.join(format!("transforms_{split}.json")),
+        SceneFormat::InstantNgp => dir.join("transforms.json"),
+    }
+}
+
+impl Scene {
+    /// Loads split `split` ("train", "val", "test") of the scene in `dir`.
+    pub fn load(dir: &Path, split: &str) -> Result<Self> {
+        let format = detect(dir)?;
+        Self::load_file(&transforms_path(dir, format, split), format)
+    }
+
+    /// Loads a transforms file (images relative to its folder).
+    pub fn load_file(file: &Path, format: SceneFormat) -> Result<Self> {
+        let (mut scene, paths) = Self::load_cameras(file, format)?;
+        let decoded: Vec<Result<Rgba8>> = paths.par_iter().map(|p| load_rgba(p)).collect();
+        let mut images = Vec::with_capacity(decoded.len());
+        for (i, d) in decoded.into_iter().enumerate() {
+            let img = d?;
+            let name = scene.frames[i].name.clone();
+            let intr = &mut scene.frames[i].intrinsics;
+            if intr.width == 0 {
+                intr.fill_size(img.width, img.height);
+            } else if intr.width != img.width || intr.height != img.height {
+                return Err(NgpError::Config {
+                    path: paths[i].clone(),
+                    reason: format!(
+                        "image is {}x{} but {} says frame {i} ({}) is {}x{}",
+                        img.width,
+                        img.height,
+                        file.display(),
+                        name,
+                        intr.width,
+                        intr.height
+                    ),
+                });
+            }
+            images.push(img);
+        }
+        scene.has_alpha = images.iter().any(|im| im.data.chunks_exact(4).any(|p| p[3] < 255));
+        scene.images = images;
+        Ok(scene)
+    }
+
+    /// Parses the cameras of a transforms file; returns the scene without
+    /// images and the image paths.
+    pub fn load_cameras(file: &Path, format: SceneFormat) -> Result<(Self, Vec<PathBuf>)> {
+        let ctx = Ctx { file };
+        let text = std::fs::read_to_string(file).map_err(|e| NgpError::io(file, e))?;
+        let v: Value = serde_json::from_str(&text).map_err(|e| ctx.err(format!("malformed JSON: {e}")))?;
+        let root = file.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let aabb_scale = num(&v, "aabb_scale").unwrap_or(1.0);
+        if !(aabb_scale.is_finite() && (1.0..=128.0).contains(&aabb_scale)) {
+            return Err(ctx.err(format!("aabb_scale must be in 1..=128, got {aabb_scale}")));
+        }
+        // Round to a power of two as instant-ngp does.
+        let aabb_scale = 2f32.powi(aabb_scale.log2().round() as i32);
+        let scale = num(&v, "scale").unwrap_or(0.33);
+        let offset = match v.get("offset") {
+            None => [0.5; 3],
+            Some(o) => {
+                let a = o
+                    .as_array()
+                    .filter(|a| a.len() == 3)
+                    .ok_or_else(|| ctx.err("`offset` must be [x, y, z]".into()))?;
+                let f = |i: usize| {
+                    a[i].as_f64().map(|x| x as f32).ok_or_else(|| ctx.err("`offset` must hold numbers".into()))
+                };
+                [f(0)?, f(1)?, f(2)?]
+            }
+        };
+        let frames_v = v.get("frames").and_then(Value::as_array).ok_or_else(|| ctx.err("no `frames` array".into()))?;
+        if frames_v.is_empty() {
+            return Err(ctx.err("`frames` is empty".into()));
+        }
+        let mut frames = Vec::with_capacity(frames_v.len());
+        let mut paths = Vec::with_capacity(frames_v.len());
+        for (i, f) in frames_v.iter().enumerate() {
+            let fp = f
+                .get("file_path")
+                .and_then(Value::as_str)
+                .ok_or_else(|| ctx.err(format!("frame {i} has no `file_path`")))?;
+            let name = fp.to_string();
+            let mut p = root.join(fp);
+            if p.extension().is_none() || format == SceneFormat::Synthetic && !p.exists() {
+                let png = p.with_extension("png");
+                if png.exists() || p.extension().is_none() {
+                    p = png;
+                }
+            }
+            paths.push(p);
+            let m = f
+                .get("transform_matrix")
+                .and_then(Value::as_array)
+                .ok_or_else(|| ctx.err(format!("frame {i} ({name}) has no `transform_matrix`")))?;
+            let mut c2w = [[0f32; 4]; 3];
+            if m.len() < 3 {
+                return Err(ctx.err(format!("frame {i} ({name}): `transform_matrix` must be 4x4")));
+            }
+            for r in 0..3 {
+                let row = m[r]
+                    .as_array()
+                    .filter(|row| row.len() == 4)
+                    .ok_or_else(|| ctx.err(format!("frame {i} ({name}): `transform_matrix` must be 4x4")))?;
+                for c in 0..4 {
+                    let x = row[c]
+                        .as_f64()
+                        .filter(|x| x.is_finite())
+                        .ok_or_else(|| ctx.err(format!("frame {i} ({name}): `transform_matrix` holds a non-number")))?;
+                    c2w[r][c] = x as f32;
+                }
+            }
+            for r in 0..3 {
+                c2w[r][3] = c2w[r][3] * scale + offset[r];
+            }
+            let intrinsics = intrinsics_of(&v, f, format).map_err(|m| ctx.err(format!("frame {i} ({name}): {m}")))?;
+            frames.push(Frame { name, c2w, intrinsics });
+        }
+        Ok((Self { root, format, frames, images: Vec::new(), has_alpha: false, aabb_scale, scale, offset }, paths))
+    }
+}
+
+/// Intrinsics of a frame: its own keys first, then the file's.
+fn intrinsics_of(g: &Value, f: &Value, format: SceneFormat) -> std::result::Result<Intrinsics, String> {
+    let get = |k: &str| num(f, k).or_else(|| num(g, k));
+    let w = get("w").unwrap_or(0.0);
+    let h = get("h").unwrap_or(0.0);
+    let (k1, k2, p1, p2) =
+        (get("k1").unwrap_or(0.0), get("k2").unwrap_or(0.0), get("p1").unwrap_or(0.0), get("p2").unwrap_or(0.0));
+    if w <= 0.0 || h <= 0.0 {
+        // NeRF-synthetic: size from the image; store fx per unit width for now.
+        let ax = get("camera_angle_x").ok_or("no `camera_angle_x` and no `fl_x`/`w`/`h`")?;
+        if format == SceneFormat::InstantNgp && get("fl_x").is_some() {
+            return Err("`fl_x` given without `w` and `h`".into());
+        }
+        let fx_per_w = 0.5 / (0.5 * ax).tan();
+        return Ok(Intrinsics { width: 0, height: 0, fx: fx_per_w, fy: 0.0, cx: 0.0, cy: 0.0, k1, k2, p1, p2 });
+    }
+    let fx = match (get("fl_x"), get("camera_angle_x")) {
+        (Some(fx), _) => fx,
+        (None, Some(ax)) => 0.5 * w / (0.5 * ax).tan(),
+        _ => return Err("no `fl_x` or `camera_angle_x`".into()),
+    };
+    let fy = match (get("fl_y"), get("camera_angle_y")) {
+        (Some(fy), _) => fy,
+        (None, Some(ay)) => 0.5 * h / (0.5 * ay).tan(),
+        _ => fx,
+    };
+    if !(fx > 0.0 && fy > 0.0) {
+        return Err(format!("focal lengths must be positive, got {fx}, {fy}"));
+    }
+    Ok(Intrinsics {
+        width: w as u32,
+        height: h as u32,
+        fx,
+        fy,
+        cx: get("cx").unwrap_or(w / 2.0),
+        cy: get("cy").unwrap_or(h / 2.0),
+        k1,
+        k2,
+        p1,
+        p2,
+    })
+}
+
+impl Scene {
+    /// Cameras only (no image decoding): sizes that only the images know
+    /// are read from the image headers.
+    pub fn load_cameras_only(file: &Path, format: SceneFormat) -> Result<Self> {
+        let (mut scene, paths) = Self::load_cameras(file, format)?;
+        for (f, p) in scene.frames.iter_mut().zip(&paths) {
+            if f.intrinsics.width == 0 {
+                let (w, h) = image::image_dimensions(p)
+                    .map_err(|e| NgpError::Image { path: p.clone(), reason: e.to_string() })?;
+                f.intrinsics.fill_size(w, h);
+            }
+        }
+        Ok(scene)
+    }
+}
+
+/// Decodes an image file into 8-bit RGBA (alpha 255 when absent).
+pub fn load_rgba(path: &Path) -> Result<Rgba8> {
+    if !path.exists() {
+        return Err(NgpError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "missing image")));
+    }
+    let img = image::ImageReader::open(path)
+        .map_err(|e| NgpError::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| NgpError::io(path, e))?
+        .decode()
+        .map_err(|e| NgpError::Image { path: path.into(), reason: e.to_string() })?
+        .to_rgba8();
+    let (width, height) = img.dimensions();
+    if width == 0 || height == 0 {
+        return Err(NgpError::Image { path: path.into(), reason: "the image is empty".into() });
+    }
+    Ok(Rgba8 { width, height, data: img.into_raw() })
+}

@@ -1,0 +1,282 @@
+//! The NeRF trainer on the CPU. One step:
+//! 1. sample rays (random image, pixel, sub-pixel offset; a random
+//!    background colour per ray when the images have alpha),
+//! 2. march them through the occupancy grid (jittered start),
+//! 3. find where each ray's transmittance falls below 1e-4 with a
+//!    density-only pass, and keep only those samples (compaction),
+//! 4. field forward + compositing + loss + backward on the kept samples,
+//! 5. Adam; every 16 steps an occupancy-grid update.
+//!
+//! The ray batch adapts so a step holds about `target_samples` samples.
+
+use std::time::Instant;
+
+use super::camera::ray;
+use super::composite::{composite, composite_backward, used_samples};
+use super::model::NerfModel;
+use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, cell_point};
+use super::scene::Scene;
+use crate::adam::{Adam, ParamGroup};
+use crate::field::NerfScratch;
+use crate::image_io::mse_to_psnr;
+use crate::parallel::{CHUNK, SyncSlice, Workers};
+use crate::progress::{Budget, Progress};
+use crate::rng::Pcg32;
+
+/// Rays per worker task.
+const RAYS_PER_TASK: usize = 32;
+
+#[derive(Default)]
+pub struct NerfWork {
+    train: NerfScratch,
+    dens: NerfScratch,
+    marched: Vec<(f32, f32)>,
+    offsets: Vec<usize>,
+    pos: Vec<f32>,
+    dts: Vec<f32>,
+    kpos: Vec<f32>,
+    kdir: Vec<f32>,
+    kdt: Vec<f32>,
+    kts: Vec<f32>,
+    keep: Vec<usize>,
+    kept_off: Vec<usize>,
+    targets: Vec<[f32; 3]>,
+    bgs: Vec<[f32; 3]>,
+    rays: Vec<super::camera::Ray>,
+    mse: f64,
+    marched_total: u64,
+    used_total: u64,
+}
+
+/// Statistics of one step.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepStats {
+    pub loss: f64,
+    pub mse: f64,
+    pub rays: usize,
+    pub samples_marched: u64,
+    pub samples_used: u64,
+}
+
+pub struct NerfTrainer {
+    pub model: NerfModel,
+    pub scene: Scene,
+    pub adam: Adam,
+    groups: Vec<ParamGroup>,
+    workers: Workers<NerfWork>,
+    seed: u64,
+    /// Rays in the next step.
+    pub n_rays: usize,
+    samples_per_ray: f64,
+    grid_rng: Pcg32,
+}
+
+impl NerfTrainer {
+    pub fn new(model: NerfModel, scene: Scene, seed: u64) -> Self {
+        let n = model.params.len();
+        let groups = model.field.groups();
+        Self {
+            adam: Adam::new(n),
+            workers: Workers::new(n),
+            groups,
+            seed,
+            n_rays: 1 << 12,
+            samples_per_ray: 0.0,
+            grid_rng: Pcg32::new(seed, 0x9e1d),
+            model,
+            scene,
+        }
+    }
+
+    /// One occupancy-grid update (density at jittered points of the chosen cells).
+    pub fn update_grid(&mut self) {
+        let cells = self.model.grid.update_cells(&mut self.grid_rng);
+        let pos: Vec<f32> =
+            cells.iter().flat_map(|&(k, i)| self.model.to_field(cell_point(i, k, &mut self.grid_rng))).collect();
+        let mut sigma = vec![0f32; cells.len()];
+        let out = SyncSlice::new(&mut sigma);
+        let model = &self.model;
+        let mut workers: Workers<NerfScratch> = Workers::new(0);
+        for w in &mut workers.workers {
+            w.scratch = NerfScratch::no_grad();
+        }
+        workers.run(cells.len(), CHUNK, |w, s, n| {
+            model.field.forward_density(&model.params, &pos[s * 3..(s + n) * 3], n, &mut w.scratch);
+            // SAFETY: disjoint ranges per worker.
+            unsafe { out.range(s, n) }.copy_from_slice(&w.scratch.sigma);
+        });
+        self.model.grid.apply(&cells, &sigma);
+    }
+
+    pub fn step(&mut self) -> StepStats {
+        if self.model.step.is_multiple_of(16) {
+            self.update_grid();
+        }
+        let n_rays = self.n_rays;
+        let step_seed = self.seed ^ ((self.model.step as u64 + 1) << 24);
+        let loss_fn = self.model.config.loss;
+        let inv = 1.0 / (n_rays * 3) as f32;
+        let (model, scene) = (&self.model, &self.scene);
+        let has_alpha = scene.has_alpha;
+        self.workers.run(n_rays, RAYS_PER_TASK, |w, start, len| {
+            let mut rng = Pcg32::new(step_seed, start as u64);
+            let wk = &mut w.scratch;
+            wk.rays.clear();
+            wk.targets.clear();
+            wk.bgs.clear();
+            wk.marched.clear();
+            wk.offsets.clear();
+            for _ in 0..len {
+                let im = rng.below(scene.images.len() as u32) as usize;
+                let (img, fr) = (&scene.images[im], &scene.frames[im]);
+                let (x, y) = (rng.below(img.width), rng.below(img.height));
+                let r = ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32());
+                let px = img.pixel(x, y);
+                let bg = if has_alpha { [rng.next_f32(), rng.next_f32(), rng.next_f32()] } else { [0.0; 3] };
+                wk.targets.push([0, 1, 2].map(|k| px[k] * px[3] + bg[k] * (1.0 - px[3])));
+                wk.bgs.push(bg);
+                wk.offsets.push(wk.marched.len());
+                march(&model.grid, &model.march, r.origin, r.dir, rng.next_f32(), &mut wk.marched);
+                wk.rays.push(r);
+            }
+            wk.offsets.push(wk.marched.len());
+            // Density-only pass over every marched sample.
+            let m = wk.marched.len();
+            wk.pos.clear();
+            for (ri, r) in wk.rays.iter().enumerate() {
+                for &(t, _) in &wk.marched[wk.offsets[ri]..wk.offsets[ri + 1]] {
+                    let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
+                    wk.pos.extend_from_slice(&model.to_field(p));
+                }
+            }
+            wk.dts.clear();
+            wk.dts.extend(wk.marched.iter().map(|&(_, dt)| dt));
+            model.field.forward_density(&model.params, &wk.pos, m, &mut wk.dens);
+            // Compaction: the samples each ray uses before it turns opaque.
+            wk.keep.clear();
+            wk.kept_off.clear();
+            for ri in 0..len {
+                let (a, b) = (wk.offsets[ri], wk.offsets[ri + 1]);
+                let u = used_samples(&wk.dens.sigma[a..b], &wk.dts[a..b], MIN_TRANSMITTANCE);
+                wk.kept_off.push(wk.keep.len());
+                wk.keep.extend(a..a + u);
+            }
+            wk.kept_off.push(wk.keep.len());
+            let k = wk.keep.len();
+            let (kpos, kdir, kdt, kts) = (&mut wk.kpos, &mut wk.kdir, &mut wk.kdt, &mut wk.kts);
+            kpos.clear();
+            kdir.clear();
+            kdt.clear();
+            kts.clear();
+            for ri in 0..len {
+                for &j in &wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]] {
+                    kpos.extend_from_slice(&wk.pos[j * 3..j * 3 + 3]);
+                    kdir.extend_from_slice(&wk.rays[ri].dir);
+                    kdt.push(wk.marched[j].1);
+                    kts.push(wk.marched[j].0);
+                }
+            }
+            // Training pass on the kept samples.
+            let s = &mut wk.train;
+            model.field.forward(&model.params, kpos, kdir, k, s);
+            s.d_rgb.clear();
+            s.d_rgb.resize(k * 3, 0.0);
+            s.d_sigma.clear();
+            s.d_sigma.resize(k, 0.0);
+            let (mut loss, mut mse) = (0f64, 0f64);
+            for ri in 0..len {
+                let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
+                let rgb = &s.col.output()[a * 3..b * 3];
+                let out = composite(rgb, &s.sigma[a..b], &kdt[a..b], &kts[a..b], wk.bgs[ri], MIN_TRANSMITTANCE);
+                let t = wk.targets[ri];
+                let mut dc = [0f32; 3];
+                for c in 0..3 {
+                    let (l, g) = loss_fn.eval(out.rgb[c], t[c]);
+                    loss += l as f64;
+                    mse += ((out.rgb[c] - t[c]) * (out.rgb[c] - t[c])) as f64;
+                    dc[c] = g * inv;
+                }
+                composite_backward(
+                    rgb,
+                    &s.sigma[a..b],
+                    &kdt[a..b],
+                    &out,
+                    dc,
+                    &mut s.d_rgb[a * 3..b * 3],
+                    &mut s.d_sigma[a..b],
+                );
+            }
+            model.field.backward(&model.params, &mut w.grad, s);
+            w.loss += loss;
+            wk.mse += mse;
+            wk.marched_total += m as u64;
+            wk.used_total += k as u64;
+        });
+        let loss = self.workers.take_loss() / (n_rays * 3) as f64;
+        let mut st = StepStats { loss, rays: n_rays, ..Default::default() };
+        for w in &mut self.workers.workers {
+            st.mse += std::mem::take(&mut w.scratch.mse);
+            st.samples_marched += std::mem::take(&mut w.scratch.marched_total);
+            st.samples_used += std::mem::take(&mut w.scratch.used_total);
+        }
+        st.mse /= (n_rays * 3) as f64;
+        self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
+        self.model.step += 1;
+        // Adapt the ray batch to the target sample count.
+        let spr = (st.samples_used as f64 / n_rays as f64).max(1.0);
+        self.samples_per_ray = if self.samples_per_ray == 0.0 { spr } else { 0.9 * self.samples_per_ray + 0.1 * spr };
+        let target = self.model.config.target_samples as f64;
+        self.n_rays =
+            ((target / self.samples_per_ray) as usize).clamp(256, 1 << 20).div_ceil(RAYS_PER_TASK) * RAYS_PER_TASK;
+        st
+    }
+
+    /// Trains until the budget runs out (progress every `report_every`
+    /// steps and at the end; time in the callback is not counted).
+    pub fn train(
+        &mut self,
+        budget: Budget,
+        report_every: u32,
+        on_progress: &mut dyn FnMut(&Progress, &StepStats, &mut Self),
+    ) {
+        let mut trained = 0.0f64;
+        let first = self.model.step;
+        let mut window = (0.0f64, 0u64);
+        loop {
+            let t = Instant::now();
+            let st = self.step();
+            let dt = t.elapsed().as_secs_f64();
+            trained += dt;
+            window.0 += dt;
+            window.1 += st.samples_used;
+            let done = budget.done(self.model.step - first, trained);
+            if self.model.step.is_multiple_of(report_every.max(1)) || done {
+                let p = Progress {
+                    step: self.model.step,
+                    loss: st.loss,
+                    psnr: mse_to_psnr(st.mse),
+                    samples_per_sec: window.1 as f64 / window.0.max(1e-9),
+                    elapsed_s: trained,
+                    learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
+                    finished: done,
+                };
+                on_progress(&p, &st, self);
+                window = (0.0, 0);
+            }
+            if done {
+                break;
+            }
+        }
+    }
+}
+
+fn march(
+    grid: &super::occupancy::OccupancyGrid,
+    mp: &super::occupancy::MarchParams,
+    o: [f32; 3],
+    d: [f32; 3],
+    jitter: f32,
+    out: &mut Vec<(f32, f32)>,
+) {
+    super::occupancy::march(grid, mp, o, d, jitter, MAX_SAMPLES_PER_RAY, out);
+}
