@@ -19,6 +19,25 @@ pub enum BenchCommand {
     Field(FieldArgs),
     /// Image fitting: full-image PSNR after given seconds of training.
     Image(ImageArgs),
+    /// NeRF: test-view PSNR/SSIM after given seconds of training, steps/s,
+    /// render time, peak memory.
+    Nerf(NerfArgs),
+}
+
+#[derive(Args)]
+pub struct NerfArgs {
+    /// Scene folder (NeRF-synthetic: trains on train, evaluates on test).
+    pub dir: PathBuf,
+    /// Training times (seconds) at which the test views are evaluated.
+    #[arg(long, value_delimiter = ',', default_values_t = [60.0f64, 180.0, 600.0])]
+    pub at: Vec<f64>,
+    /// Evaluate on the first N test views (default: all).
+    #[arg(long)]
+    pub views: Option<usize>,
+    #[command(flatten)]
+    pub train: crate::train::NerfTrainOptions,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -58,6 +77,7 @@ pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Field(a) => field(a),
         BenchCommand::Image(a) => image(a),
+        BenchCommand::Nerf(a) => crate::nerf::bench(a),
     }
 }
 

@@ -11,10 +11,10 @@ use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
-use crate::train::{TrainArgs, progress_bar};
+use crate::train::{NerfTrainOptions, TrainArgs, progress_bar};
 use crate::{ensure_parent, fmt_bytes};
 
-pub fn nerf_config(a: &TrainArgs, aabb_scale: f32) -> Result<NerfConfig> {
+pub fn nerf_config(a: &NerfTrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
     let mut cfg = NerfConfig::for_aabb_scale(aabb_scale);
     if let Some(p) = &a.config {
         let v = ngp_core::config::read_json_file(p)?;
@@ -69,7 +69,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let train_file = transforms_path(&a.input, format, "train");
     let t0 = std::time::Instant::now();
     let scene = Scene::load_file(&train_file, format)?;
-    let cfg = nerf_config(&a, scene.aabb_scale)?;
+    let cfg = nerf_config(&a.opts, scene.aabb_scale)?;
     // Evaluation view: the first test frame (NeRF-synthetic), else the first training frame.
     let test_file = transforms_path(&a.input, format, "test");
     let test = if format == SceneFormat::Synthetic && test_file.exists() {
@@ -94,7 +94,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         offset: scene.offset,
         has_alpha: scene.has_alpha,
     };
-    let model = NerfModel::new(cfg, frame, a.seed)?;
+    let model = NerfModel::new(cfg, frame, a.opts.seed)?;
     println!(
         "training on the CPU with {} threads, ~{} samples per step",
         rayon::current_num_threads(),
@@ -104,7 +104,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         (None, None) => Budget { steps: Some(2000), seconds: None },
         (s, t) => Budget { steps: s, seconds: t },
     };
-    let mut trainer = NerfTrainer::new(model, scene, a.seed);
+    let mut trainer = NerfTrainer::new(model, scene, a.opts.seed);
     let pb = progress_bar(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
     let t_train = std::time::Instant::now();
@@ -331,6 +331,106 @@ pub fn eval(snapshot: &Path, dir: &Path, split: &str, json: Option<PathBuf>, mod
         if model.frame.has_alpha { "white" } else { "black" }
     );
     if let Some(p) = json {
+        ensure_parent(&p)?;
+        std::fs::write(&p, serde_json::to_string_pretty(&r)?)
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct NerfPoint {
+    seconds: f64,
+    steps: u32,
+    mean_psnr: f64,
+    mean_ssim: f64,
+    mean_render_seconds: f64,
+    samples_per_ray: f64,
+}
+
+#[derive(Serialize)]
+struct NerfBenchReport {
+    scene: String,
+    views: usize,
+    config: NerfConfig,
+    points: Vec<NerfPoint>,
+    steps_per_sec: f64,
+    peak_rss_bytes: Option<u64>,
+}
+
+/// Mean PSNR/SSIM over views; (psnr, ssim, render seconds, samples/ray).
+fn score(model: &NerfModel, scene: &Scene, n: usize) -> (f64, f64, f64, f64) {
+    let bg = model.eval_background();
+    let (mut p, mut s, mut t, mut spr) = (0.0, 0.0, 0.0, 0.0);
+    for i in 0..n {
+        let f = &scene.frames[i];
+        let t0 = std::time::Instant::now();
+        let v = model.render_view(f, &f.intrinsics, bg);
+        t += t0.elapsed().as_secs_f64();
+        let gt = ground_truth(scene, i, bg);
+        p += psnr(&v.rgb, &gt);
+        s += ssim(&v.rgb, &gt, v.width as usize, v.height as usize, 3);
+        spr += v.samples as f64 / (v.width * v.height) as f64;
+    }
+    let n = n as f64;
+    (p / n, s / n, t / n, spr / n)
+}
+
+pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
+    let format = detect(&a.dir)?;
+    let scene = Scene::load_file(&transforms_path(&a.dir, format, "train"), format)?;
+    let test = Scene::load(&a.dir, "test")?;
+    let n = a.views.unwrap_or(test.frames.len()).min(test.frames.len());
+    let cfg = nerf_config(&a.train, scene.aabb_scale)?;
+    let frame = SceneFrame {
+        aabb_scale: scene.aabb_scale,
+        scale: scene.scale,
+        offset: scene.offset,
+        has_alpha: scene.has_alpha,
+    };
+    let model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
+    println!(
+        "scene {}: {} training views, evaluating {n} test views; {} threads",
+        a.dir.display(),
+        scene.frames.len(),
+        rayon::current_num_threads()
+    );
+    println!(
+        "{:>8} | {:>6} | {:>8} | {:>6} | {:>9} | {:>11}",
+        "seconds", "steps", "PSNR dB", "SSIM", "render s", "samples/ray"
+    );
+    let mut t = NerfTrainer::new(model, scene, a.train.seed);
+    let mut at = a.at.clone();
+    at.sort_by(|x, y| x.total_cmp(y));
+    let (mut done, mut points) = (0.0, Vec::new());
+    for &s in &at {
+        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _, _| {});
+        done = s;
+        let (p, ss, rs, spr) = score(&t.model, &test, n);
+        let pt = NerfPoint {
+            seconds: s,
+            steps: t.model.step,
+            mean_psnr: p,
+            mean_ssim: ss,
+            mean_render_seconds: rs,
+            samples_per_ray: spr,
+        };
+        println!("{:>8.0} | {:>6} | {:>8.2} | {:>6.4} | {:>9.2} | {:>11.1}", s, pt.steps, p, ss, rs, spr);
+        points.push(pt);
+    }
+    let steps_per_sec = t.model.step as f64 / done.max(1e-9);
+    let peak = ngp_core::mem::peak_rss_bytes();
+    println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
+    let r = NerfBenchReport {
+        scene: a.dir.display().to_string(),
+        views: n,
+        config: cfg,
+        points,
+        steps_per_sec,
+        peak_rss_bytes: peak,
+    };
+    if let Some(p) = a.json {
         ensure_parent(&p)?;
         std::fs::write(&p, serde_json::to_string_pretty(&r)?)
             .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;

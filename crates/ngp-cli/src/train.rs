@@ -13,6 +13,28 @@ use ngp_core::snapshot::Snapshot;
 
 use crate::{default_out, ensure_parent, fmt_bytes};
 
+/// Training options shared by `ngp train` and `ngp bench nerf`.
+#[derive(Args, Clone)]
+pub struct NerfTrainOptions {
+    #[arg(long, default_value_t = 1337)]
+    pub seed: u64,
+    /// A tiny-cuda-nn style JSON preset (`encoding`, `network`, `optimizer`, `loss`, ...).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Samples per step (images: pixels; NeRF: compacted samples; overrides the config).
+    #[arg(long)]
+    pub batch: Option<u32>,
+    /// Learning rate of hash tables and networks (overrides the config).
+    #[arg(long)]
+    pub lr: Option<f32>,
+    /// NeRF: learning rate of the hash tables alone.
+    #[arg(long)]
+    pub grid_lr: Option<f32>,
+    /// NeRF: loss (huber, l2, l1, relativel2; default huber).
+    #[arg(long)]
+    pub loss: Option<String>,
+}
+
 #[derive(Args)]
 pub struct TrainArgs {
     /// What to fit: an image (.png, .jpg, .jpeg, .exr) or a NeRF scene folder
@@ -27,23 +49,8 @@ pub struct TrainArgs {
     /// Seconds of training.
     #[arg(long)]
     pub seconds: Option<f64>,
-    #[arg(long, default_value_t = 1337)]
-    pub seed: u64,
-    /// A tiny-cuda-nn style JSON preset (`encoding`, `network`, `optimizer`, `loss`, `batch_size`).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Samples per step (overrides the config).
-    #[arg(long)]
-    pub batch: Option<u32>,
-    /// Learning rate of hash tables and networks (overrides the config).
-    #[arg(long)]
-    pub lr: Option<f32>,
-    /// NeRF: learning rate of the hash tables alone.
-    #[arg(long)]
-    pub grid_lr: Option<f32>,
-    /// NeRF: loss (huber, l2, l1, relativel2; default huber).
-    #[arg(long)]
-    pub loss: Option<String>,
+    #[command(flatten)]
+    pub opts: NerfTrainOptions,
     /// NeRF: write the snapshot every N steps (0: only at the end).
     #[arg(long, default_value_t = 1000)]
     pub snapshot_every: u32,
@@ -113,7 +120,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         return crate::nerf::train(a);
     }
     let target = load_target(&a.input)?;
-    let cfg = image_config(a.config.as_deref(), a.batch, a.lr)?;
+    let cfg = image_config(a.opts.config.as_deref(), a.opts.batch, a.opts.lr)?;
     let budget = match (a.steps, a.seconds) {
         (None, None) => Budget { steps: Some(1000), seconds: None },
         (s, t) => Budget { steps: s, seconds: t },
@@ -127,7 +134,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         rayon::current_num_threads(),
         cfg.batch_size
     );
-    let mut trainer = ImageTrainer::new(cfg, target, a.seed)?;
+    let mut trainer = ImageTrainer::new(cfg, target, a.opts.seed)?;
     let pb = progress_bar(budget, a.quiet);
     trainer.train(budget, 10, &mut |p, _| {
         match budget.steps {
@@ -177,6 +184,10 @@ pub struct RenderArgs {
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
+    // Image outputs are .png/.exr files; NeRF outputs are folders (no extension).
+    if a.out.extension().is_some() && !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
+        bail!("{}: unsupported output type (expected .png or .exr)", a.out.display());
+    }
     let snap = Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "nerf" {
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
@@ -190,8 +201,8 @@ pub fn render(a: RenderArgs) -> Result<()> {
             depth: a.depth,
         });
     }
-    if !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
-        bail!("{}: unsupported output type (expected .png or .exr)", a.out.display());
+    if a.out.extension().is_none() {
+        bail!("{}: an image snapshot renders to a .png or .exr file", a.out.display());
     }
     let model = ImageModel::from_snapshot(&snap, &a.snapshot)?;
     // One given dimension keeps the aspect ratio.

@@ -119,3 +119,49 @@ fn crc32(data: &[u8]) -> u32 {
     }
     !c
 }
+
+#[test]
+fn nerf_train_render_eval_on_the_bundled_scene() {
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = ngp(&["train", s(&scene), "--out", s(&out), "--steps", "40", "--batch", "16384", "--quiet"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("test view") && stdout.contains("PSNR"), "{stdout}");
+    let snap = out.join("snapshot.ngp");
+    let tv = image::open(out.join("test_view.png")).unwrap();
+    assert_eq!((tv.width(), tv.height()), (80, 80));
+
+    let views = dir.path().join("views");
+    let o =
+        ngp(&["render", s(&snap), "--orbit", "2", "--width", "48", "--height", "32", "--depth", "--out", s(&views)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = image::open(views.join("orbit_001.png")).unwrap();
+    assert_eq!((v.width(), v.height()), (48, 32));
+    let d = ngp_core::image_io::LinearImage::load(&views.join("orbit_001_depth.exr")).unwrap();
+    assert!(d.data.iter().any(|&x| x > 0.0), "depth is all zero");
+    let o = ngp(&["render", s(&snap), "--transforms", s(&scene.join("transforms_test.json")), "--out", s(&views)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(views.join("r_7.png").exists());
+
+    let json = dir.path().join("eval.json");
+    let o = ngp(&["eval", s(&snap), s(&scene), "--json", s(&json)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(r["views"].as_array().unwrap().len(), 8);
+    let p = r["mean_psnr"].as_f64().unwrap();
+    let q = r["mean_ssim"].as_f64().unwrap();
+    assert!(p > 12.0 && p < 60.0 && q > 0.0 && q <= 1.0, "{p} {q}");
+
+    // Bad scenes: one error line naming the file.
+    let bad = dir.path().join("bad");
+    std::fs::create_dir(&bad).unwrap();
+    std::fs::write(bad.join("transforms.json"), r#"{"fl_x": 5, "w": 4, "h": 4, "frames": [{"file_path": "a.png"}]}"#)
+        .unwrap();
+    let o = ngp(&["train", s(&bad), "--out", s(&dir.path().join("o2")), "--steps", "1"]);
+    assert_clean_error(&o, "transforms.json: frame 0 (a.png) has no `transform_matrix`");
+    assert!(!dir.path().join("o2").exists());
+    let o = ngp(&["train", s(dir.path()), "--out", s(&dir.path().join("o3"))]);
+    assert_clean_error(&o, "not a scene folder");
+}

@@ -329,3 +329,85 @@ pub fn load_rgba(path: &Path) -> Result<Rgba8> {
     }
     Ok(Rgba8 { width, height, data: img.into_raw() })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write_png(path: &Path, w: u32, h: u32) {
+        image::RgbaImage::from_pixel(w, h, image::Rgba([10, 20, 30, 128])).save(path).unwrap();
+    }
+
+    #[test]
+    fn instant_ngp_transforms_with_per_frame_intrinsics() {
+        let d = tempfile::tempdir().unwrap();
+        std::fs::create_dir(d.path().join("images")).unwrap();
+        write_png(&d.path().join("images/a.png"), 8, 6);
+        write_png(&d.path().join("images/b.png"), 4, 3);
+        let j = r#"{"fl_x": 10, "fl_y": 11, "cx": 4.5, "cy": 3.5, "w": 8, "h": 6, "k1": 0.1, "p2": 0.01,
+            "aabb_scale": 5, "scale": 0.5, "offset": [1, 2, 3],
+            "frames": [
+              {"file_path": "images/a.png", "transform_matrix": [[1,0,0,2],[0,1,0,4],[0,0,1,6],[0,0,0,1]]},
+              {"file_path": "images/b.png", "w": 4, "h": 3, "fl_x": 5, "cx": 2, "cy": 1.5,
+               "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]}"#;
+        std::fs::write(d.path().join("transforms.json"), j).unwrap();
+        let s = Scene::load(d.path(), "train").unwrap();
+        assert_eq!(s.format, SceneFormat::InstantNgp);
+        assert_eq!(s.aabb_scale, 4.0, "rounded to a power of two");
+        assert_eq!(s.frames[0].c2w[0][3], 2.0 * 0.5 + 1.0);
+        assert_eq!(s.frames[0].c2w[2][3], 6.0 * 0.5 + 3.0);
+        let k0 = s.frames[0].intrinsics;
+        assert_eq!((k0.fx, k0.fy, k0.cx, k0.k1, k0.p2), (10.0, 11.0, 4.5, 0.1, 0.01));
+        let k1 = s.frames[1].intrinsics;
+        assert_eq!((k1.width, k1.height, k1.fx, k1.fy, k1.cx), (4, 3, 5.0, 11.0, 2.0));
+        assert!(s.has_alpha);
+        assert_eq!(s.images[1].pixel(0, 0)[3], 128.0 / 255.0);
+    }
+
+    #[test]
+    fn synthetic_scene_focal_from_the_image_width() {
+        let d = tempfile::tempdir().unwrap();
+        std::fs::create_dir(d.path().join("train")).unwrap();
+        write_png(&d.path().join("train/r_0.png"), 16, 16);
+        let j = r#"{"camera_angle_x": 0.6911112, "frames": [{"file_path": "./train/r_0",
+            "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,4],[0,0,0,1]]}]}"#;
+        std::fs::write(d.path().join("transforms_train.json"), j).unwrap();
+        let s = Scene::load(d.path(), "train").unwrap();
+        let k = s.frames[0].intrinsics;
+        assert_eq!((k.width, k.height), (16, 16));
+        assert!((k.fx - 0.5 * 16.0 / (0.5f32 * 0.6911112).tan()).abs() < 1e-4);
+        assert!((s.frames[0].c2w[2][3] - (4.0 * 0.33 + 0.5)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_scenes_name_the_file_and_the_frame() {
+        let d = tempfile::tempdir().unwrap();
+        let t = d.path().join("transforms.json");
+        let m = r#"[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]"#;
+        let err = |json: &str| {
+            std::fs::write(&t, json).unwrap();
+            Scene::load(d.path(), "train").unwrap_err().to_string()
+        };
+        let e = err("{ not json");
+        assert!(e.contains("transforms.json") && e.contains("malformed JSON"), "{e}");
+        let e = err(r#"{"fl_x": 5, "w": 4, "h": 4, "frames": [{"file_path": "x.png"}]}"#);
+        assert!(e.contains("frame 0 (x.png) has no `transform_matrix`"), "{e}");
+        let e = err(&format!(
+            r#"{{"fl_x": 5, "w": 4, "h": 4, "frames": [{{"file_path": "gone.png", "transform_matrix": {m}}}]}}"#
+        ));
+        assert!(e.contains("gone.png") && e.contains("missing image"), "{e}");
+        write_png(&d.path().join("small.png"), 2, 2);
+        let e = err(&format!(
+            r#"{{"fl_x": 5, "w": 4, "h": 4, "frames": [{{"file_path": "small.png", "transform_matrix": {m}}}]}}"#
+        ));
+        assert!(e.contains("small.png") && e.contains("is 2x2") && e.contains("frame 0"), "{e}");
+        let e = err(
+            r#"{"fl_x": 5, "w": 4, "h": 4, "frames": [{"file_path": "small.png", "transform_matrix": [[1,0],[0,1]]}]}"#,
+        );
+        assert!(e.contains("must be 4x4"), "{e}");
+        let e = err(r#"{"frames": []}"#);
+        assert!(e.contains("`frames` is empty"), "{e}");
+        std::fs::remove_file(&t).unwrap();
+        assert!(Scene::load(d.path(), "train").unwrap_err().to_string().contains("not a scene folder"));
+    }
+}

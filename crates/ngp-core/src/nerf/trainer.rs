@@ -280,3 +280,52 @@ fn march(
 ) {
     super::occupancy::march(grid, mp, o, d, jitter, MAX_SAMPLES_PER_RAY, out);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nerf::model::{NerfConfig, SceneFrame};
+
+    #[test]
+    fn tiny_scene_loss_falls_and_test_psnr_rises() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+        let scene = Scene::load(&dir, "train").unwrap();
+        let test = Scene::load(&dir, "test").unwrap();
+        assert!(scene.has_alpha && scene.frames.len() == 40);
+        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let cfg = NerfConfig { target_samples: 1 << 14, ..NerfConfig::for_aabb_scale(1.0) };
+        let model = NerfModel::new(cfg, frame, 3).unwrap();
+        let test_psnr = |m: &NerfModel| {
+            let f = &test.frames[1];
+            let v = m.render_view(f, &f.intrinsics, [1.0; 3]);
+            let gt: Vec<f32> = test.images[1]
+                .data
+                .chunks_exact(4)
+                .flat_map(|p| {
+                    let a = p[3] as f32 / 255.0;
+                    [0, 1, 2].map(|k| p[k] as f32 / 255.0 * a + (1.0 - a))
+                })
+                .collect();
+            crate::metrics::psnr(&v.rgb, &gt)
+        };
+        let before = test_psnr(&model);
+        let mut t = NerfTrainer::new(model, scene, 3);
+        let first: Vec<f64> = (0..5).map(|_| t.step().loss).collect();
+        for _ in 0..150 {
+            t.step();
+        }
+        let last: Vec<f64> = (0..5).map(|_| t.step().loss).collect();
+        let after = test_psnr(&t.model);
+        let (a, b) = (first.iter().sum::<f64>() / 5.0, last.iter().sum::<f64>() / 5.0);
+        assert!(b < a * 0.5, "loss {a} -> {b}");
+        assert!(after > before + 5.0 && after > 18.0, "test PSNR {before} -> {after}");
+        // The occupancy grid has pruned empty space.
+        assert!(t.model.grid.occupancy() < 0.5, "{}", t.model.grid.occupancy());
+        // A snapshot round trip renders the same image.
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("n.ngp");
+        t.model.to_snapshot(Some(&t.adam)).save(&p).unwrap();
+        let back = NerfModel::from_snapshot(&crate::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
+        assert_eq!(test_psnr(&back), after);
+    }
+}
