@@ -60,6 +60,9 @@ struct EvalArgs {
     dir: PathBuf,
     #[arg(long, default_value = "test")]
     split: String,
+    /// Only the first N views of the split.
+    #[arg(long)]
+    views: Option<usize>,
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -67,7 +70,7 @@ struct EvalArgs {
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-    nerf::eval(&a.snapshot, &a.dir, &a.split, a.json, &model)
+    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.json, &model)
 }
 
 fn devices() -> anyhow::Result<()> {

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use ngp_core::image_io::LinearImage;
 use ngp_core::metrics::{psnr, ssim};
-use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView, SceneFrame};
+use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene, SceneFormat, detect, transforms_path};
 use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::Budget;
@@ -33,6 +33,12 @@ pub fn nerf_config(a: &NerfTrainOptions, aabb_scale: f32) -> Result<NerfConfig> 
     if let Some(l) = &a.loss {
         cfg.loss = ngp_core::config::Loss::parse(l, None)
             .with_context(|| format!("unknown loss {l:?} (l2, l1, huber, relativel2)"))?;
+    }
+    match a.network.as_deref() {
+        None => {}
+        Some("split") => cfg.network = NetworkKind::Split,
+        Some("single") => cfg.network = NetworkKind::Single,
+        Some(o) => bail!("unknown network {o:?} (split, single)"),
     }
     cfg.validate()?;
     Ok(cfg)
@@ -295,8 +301,19 @@ struct EvalReport {
     mean_ssim: f64,
 }
 
-pub fn eval(snapshot: &Path, dir: &Path, split: &str, json: Option<PathBuf>, model: &NerfModel) -> Result<()> {
-    let scene = Scene::load(dir, split)?;
+pub fn eval(
+    snapshot: &Path,
+    dir: &Path,
+    split: &str,
+    views: Option<usize>,
+    json: Option<PathBuf>,
+    model: &NerfModel,
+) -> Result<()> {
+    let mut scene = Scene::load(dir, split)?;
+    if let Some(n) = views {
+        scene.frames.truncate(n.max(1));
+        scene.images.truncate(n.max(1));
+    }
     let bg = model.eval_background();
     let mut views = Vec::new();
     println!("{:>16} | {:>8} | {:>6} | {:>8}", "view", "PSNR dB", "SSIM", "render s");

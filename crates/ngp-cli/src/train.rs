@@ -33,6 +33,10 @@ pub struct NerfTrainOptions {
     /// NeRF: loss (huber, l2, l1, relativel2; default huber).
     #[arg(long)]
     pub loss: Option<String>,
+    /// NeRF: `split` (instant-ngp's density + colour networks, default) or
+    /// `single` (the seed's single 4 x 64 network).
+    #[arg(long)]
+    pub network: Option<String>,
 }
 
 #[derive(Args)]

@@ -102,6 +102,10 @@ pub struct NerfScratch {
     d_cin: Vec<f32>,
     d_dens: Vec<f32>,
     d_enc: Vec<f32>,
+    /// RGB of the last forward (`n x 3`).
+    pub out_rgb: Vec<f32>,
+    /// Scratch of the single-network variant.
+    pub single: crate::field_single::SingleScratch,
 }
 
 impl NerfScratch {
@@ -111,7 +115,7 @@ impl NerfScratch {
     }
 
     pub fn rgb(&self) -> &[f32] {
-        self.col.output()
+        &self.out_rgb
     }
 }
 
@@ -192,6 +196,8 @@ impl NerfField {
             s.sigma[i] = dout[i * nd].min(MAX_LOG_DENSITY).exp();
         }
         self.colour.forward(&params[self.colour_offset..], &s.cin, nc, n, &mut s.col);
+        s.out_rgb.clear();
+        s.out_rgb.extend_from_slice(s.col.output());
     }
 
     /// Density only (grid + density MLP), for occupancy updates and for
@@ -354,5 +360,60 @@ mod tests {
         assert_eq!(f.colour.layers.len(), 3);
         assert_eq!(f.density.n_params, 32 * 64 + 64 * 16);
         assert_eq!(f.colour.n_params, 31 * 64 + 64 * 64 + 64 * 3);
+    }
+}
+
+/// The NeRF network in use: instant-ngp's split density/colour networks, or
+/// the seed's single network.
+#[derive(Clone, Debug)]
+pub enum NerfNetwork {
+    Split(NerfField),
+    Single(crate::field_single::SingleNerfField),
+}
+
+impl NerfNetwork {
+    pub fn n_params(&self) -> usize {
+        match self {
+            Self::Split(f) => f.n_params,
+            Self::Single(f) => f.n_params,
+        }
+    }
+
+    pub fn groups(&self) -> Vec<ParamGroup> {
+        match self {
+            Self::Split(f) => f.groups(),
+            Self::Single(f) => f.groups(),
+        }
+    }
+
+    pub fn init_params(&self, seed: u64) -> Vec<f32> {
+        match self {
+            Self::Split(f) => f.init_params(seed),
+            Self::Single(f) => f.init_params(seed),
+        }
+    }
+
+    /// Density and colour: `s.sigma`, `s.rgb()`.
+    pub fn forward(&self, params: &[f32], pos: &[f32], dirs: &[f32], n: usize, s: &mut NerfScratch) {
+        match self {
+            Self::Split(f) => f.forward(params, pos, dirs, n, s),
+            Self::Single(f) => f.forward(params, pos, n, s),
+        }
+    }
+
+    /// Density only where the network allows it: `s.sigma`.
+    pub fn forward_density(&self, params: &[f32], pos: &[f32], n: usize, s: &mut NerfScratch) {
+        match self {
+            Self::Split(f) => f.forward_density(params, pos, n, s),
+            Self::Single(f) => f.forward(params, pos, n, s),
+        }
+    }
+
+    /// Backward of the last `forward` with `s.d_rgb` and `s.d_sigma` set.
+    pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
+        match self {
+            Self::Split(f) => f.backward(params, grad, s),
+            Self::Single(f) => f.backward(params, grad, s),
+        }
     }
 }

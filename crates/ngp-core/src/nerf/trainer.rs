@@ -186,7 +186,7 @@ impl NerfTrainer {
             let (mut loss, mut mse) = (0f64, 0f64);
             for ri in 0..len {
                 let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
-                let rgb = &s.col.output()[a * 3..b * 3];
+                let rgb = &s.out_rgb[a * 3..b * 3];
                 let out = composite(rgb, &s.sigma[a..b], &kdt[a..b], &kts[a..b], wk.bgs[ri], MIN_TRANSMITTANCE);
                 let t = wk.targets[ri];
                 let mut dc = [0f32; 3];
