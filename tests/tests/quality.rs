@@ -33,3 +33,34 @@ fn albert_reaches_35_db_in_100_steps() {
     assert!(lin > 35.0, "linear PSNR {lin}");
     assert!(srgb > 32.0, "sRGB PSNR {srgb}");
 }
+
+#[test]
+fn reference_scenes_load() {
+    use ngp_core::nerf::scene::{Scene, SceneFormat};
+    if let Some(lego) = shared("nerf/lego") {
+        let s = Scene::load_cameras_only(&lego.join("transforms_test.json"), SceneFormat::Synthetic).unwrap();
+        assert_eq!(s.frames.len(), 10);
+        let k = s.frames[0].intrinsics;
+        assert_eq!((k.width, k.height), (800, 800));
+        assert!((k.fx - 1111.11).abs() < 0.1, "{}", k.fx);
+        // Cameras sit outside the unit cube, looking at it.
+        for f in &s.frames {
+            let o = [f.c2w[0][3], f.c2w[1][3], f.c2w[2][3]];
+            let d = ((o[0] - 0.5).powi(2) + (o[1] - 0.5).powi(2) + (o[2] - 0.5).powi(2)).sqrt();
+            assert!(d > 1.0 && d < 2.0, "camera at distance {d}");
+        }
+    }
+    if let Some(fox) = shared("nerf/fox") {
+        // Its transforms.json lists 67 frames for 50 photos.
+        let e = Scene::load(&fox, "train").unwrap_err().to_string();
+        assert!(e.contains("transforms.json: frame 4 (images/0005.jpg)") && e.contains("missing image"), "{e}");
+        let s = Scene::load_with(&fox, "train", true).unwrap();
+        assert_eq!(s.format, SceneFormat::InstantNgp);
+        assert_eq!((s.frames.len(), s.aabb_scale), (50, 4.0));
+        let k = s.frames[0].intrinsics;
+        assert_eq!((k.width, k.height), (1080, 1920));
+        assert!(k.has_distortion());
+        assert!(!s.has_alpha);
+        assert_eq!((s.images[0].width, s.images[0].height), (1080, 1920));
+    }
+}

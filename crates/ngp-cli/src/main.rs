@@ -63,6 +63,9 @@ struct EvalArgs {
     /// Only the first N views of the split.
     #[arg(long)]
     views: Option<usize>,
+    /// Drop frames whose image file is missing (else an error).
+    #[arg(long)]
+    skip_missing_images: bool,
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -70,7 +73,7 @@ struct EvalArgs {
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.json, &model)
+    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model)
 }
 
 fn devices() -> anyhow::Result<()> {

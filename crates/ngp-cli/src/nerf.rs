@@ -74,7 +74,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let format = detect(&a.input)?;
     let train_file = transforms_path(&a.input, format, "train");
     let t0 = std::time::Instant::now();
-    let scene = Scene::load_file(&train_file, format)?;
+    let scene = Scene::load_file_with(&train_file, format, a.opts.skip_missing_images)?;
     let cfg = nerf_config(&a.opts, scene.aabb_scale)?;
     // Evaluation view: the first test frame (NeRF-synthetic), else the first training frame.
     let test_file = transforms_path(&a.input, format, "test");
@@ -306,10 +306,11 @@ pub fn eval(
     dir: &Path,
     split: &str,
     views: Option<usize>,
+    skip_missing: bool,
     json: Option<PathBuf>,
     model: &NerfModel,
 ) -> Result<()> {
-    let mut scene = Scene::load(dir, split)?;
+    let mut scene = Scene::load_with(dir, split, skip_missing)?;
     if let Some(n) = views {
         scene.frames.truncate(n.max(1));
         scene.images.truncate(n.max(1));
@@ -396,8 +397,8 @@ fn score(model: &NerfModel, scene: &Scene, n: usize) -> (f64, f64, f64, f64) {
 
 pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let format = detect(&a.dir)?;
-    let scene = Scene::load_file(&transforms_path(&a.dir, format, "train"), format)?;
-    let test = Scene::load(&a.dir, "test")?;
+    let scene = Scene::load_file_with(&transforms_path(&a.dir, format, "train"), format, a.train.skip_missing_images)?;
+    let test = Scene::load_with(&a.dir, "test", a.train.skip_missing_images)?;
     let n = a.views.unwrap_or(test.frames.len()).min(test.frames.len());
     let cfg = nerf_config(&a.train, scene.aabb_scale)?;
     let frame = SceneFrame {

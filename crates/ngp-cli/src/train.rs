@@ -33,6 +33,9 @@ pub struct NerfTrainOptions {
     /// NeRF: loss (huber, l2, l1, relativel2; default huber).
     #[arg(long)]
     pub loss: Option<String>,
+    /// NeRF: drop frames whose image file is missing (else an error).
+    #[arg(long)]
+    pub skip_missing_images: bool,
     /// NeRF: `split` (instant-ngp's density + colour networks, default) or
     /// `single` (the seed's single 4 x 64 network).
     #[arg(long)]

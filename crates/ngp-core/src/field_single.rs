@@ -36,7 +36,11 @@ pub struct SingleScratch {
 }
 
 fn dense(n_in: usize, n_out: usize, act: Activation) -> Mlp {
-    Mlp::new(&MlpConfig { n_neurons: 16, n_hidden_layers: 0, activation: Activation::ReLU, output_activation: act }, n_in + 1, n_out)
+    Mlp::new(
+        &MlpConfig { n_neurons: 16, n_hidden_layers: 0, activation: Activation::ReLU, output_activation: act },
+        n_in + 1,
+        n_out,
+    )
 }
 
 /// Copies `n` rows of `w` columns from `src` (row stride `ls`, column offset
@@ -152,7 +156,15 @@ impl SingleNerfField {
             let w = l.n_in;
             ss.dx.resize(n * w, 0.0);
             let o = self.offsets[li];
-            l.backward(self.w(params, li), &ss.x[li], w, &ss.dy, &mut grad[o..o + l.n_params], Some(&mut ss.dx), &mut ss.m[li]);
+            l.backward(
+                self.w(params, li),
+                &ss.x[li],
+                w,
+                &ss.dy,
+                &mut grad[o..o + l.n_params],
+                Some(&mut ss.dx),
+                &mut ss.m[li],
+            );
             if li == 0 {
                 for i in 0..n {
                     for j in 0..ne {
@@ -181,7 +193,14 @@ mod tests {
 
     #[test]
     fn single_network_matches_finite_differences() {
-        let g = HashGridConfig { n_levels: 4, n_features_per_level: 2, log2_hashmap_size: 10, base_resolution: 4, per_level_scale: 2.0, hashed: true };
+        let g = HashGridConfig {
+            n_levels: 4,
+            n_features_per_level: 2,
+            log2_hashmap_size: 10,
+            base_resolution: 4,
+            per_level_scale: 2.0,
+            hashed: true,
+        };
         let f = SingleNerfField::new(&g);
         let mut params = f.init_params(5);
         let mut rng = Pcg32::new(6, 6);
@@ -207,7 +226,8 @@ mod tests {
         s.d_sigma = ws.clone();
         let mut grad = vec![0f32; f.n_params];
         f.backward(&params, &mut grad, &mut s);
-        let idx: Vec<usize> = (0..f.n_params).filter(|&i| if i < f.offsets[0] { grad[i] != 0.0 } else { i % 7 == 0 }).collect();
+        let idx: Vec<usize> =
+            (0..f.n_params).filter(|&i| if i < f.offsets[0] { grad[i] != 0.0 } else { i % 7 == 0 }).collect();
         let checked = crate::testutil::fd_check(loss, &params, &grad, &idx, 1e-3, 5e-3);
         assert!(checked.iter().filter(|&&i| i < f.offsets[0]).count() > 20);
         assert!(checked.iter().filter(|&&i| i >= f.offsets[4]).count() > 10);

@@ -168,9 +168,7 @@ impl NerfModel {
                 &config.rgb_network,
                 4,
             )),
-            NetworkKind::Single => {
-                NerfNetwork::Single(crate::field_single::SingleNerfField::new(&config.encoding))
-            }
+            NetworkKind::Single => NerfNetwork::Single(crate::field_single::SingleNerfField::new(&config.encoding)),
         };
         let params = field.init_params(seed);
         let grid = OccupancyGrid::new(frame.aabb_scale);
@@ -246,7 +244,7 @@ impl NerfModel {
                     if trans[i] < MIN_TRANSMITTANCE {
                         continue;
                     }
-                    let (t, dt) = wk.marched[next[i] + 0];
+                    let (t, dt) = wk.marched[next[i]];
                     let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
                     let wgt = trans[i] * a;
                     for k in 0..3 {

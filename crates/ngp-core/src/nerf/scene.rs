@@ -138,17 +138,49 @@ pub fn transforms_path(dir: &Path, format: SceneFormat, split: &str) -> PathBuf 
 impl Scene {
     /// Loads split `split` ("train", "val", "test") of the scene in `dir`.
     pub fn load(dir: &Path, split: &str) -> Result<Self> {
+        Self::load_with(dir, split, false)
+    }
+
+    pub fn load_with(dir: &Path, split: &str, skip_missing: bool) -> Result<Self> {
         let format = detect(dir)?;
-        Self::load_file(&transforms_path(dir, format, split), format)
+        Self::load_file_with(&transforms_path(dir, format, split), format, skip_missing)
     }
 
     /// Loads a transforms file (images relative to its folder).
     pub fn load_file(file: &Path, format: SceneFormat) -> Result<Self> {
-        let (mut scene, paths) = Self::load_cameras(file, format)?;
+        Self::load_file_with(file, format, false)
+    }
+
+    /// As [`Scene::load_file`]; with `skip_missing`, frames whose image file
+    /// does not exist are dropped (their count is logged) instead of being
+    /// an error. (The fox scene's transforms.json lists 67 frames for its
+    /// 50 photos.)
+    pub fn load_file_with(file: &Path, format: SceneFormat, skip_missing: bool) -> Result<Self> {
+        let (mut scene, mut paths) = Self::load_cameras(file, format)?;
+        if skip_missing {
+            let before = paths.len();
+            let keep: Vec<bool> = paths.iter().map(|p| p.exists()).collect();
+            let mut it = keep.iter();
+            scene.frames.retain(|_| *it.next().unwrap());
+            paths.retain(|p| p.exists());
+            if paths.is_empty() {
+                return Err(NgpError::Config { path: file.into(), reason: "no frame has an existing image".into() });
+            }
+            if paths.len() < before {
+                tracing::warn!(
+                    "{}: skipped {} of {before} frames whose images are missing",
+                    file.display(),
+                    before - paths.len()
+                );
+            }
+        }
         let decoded: Vec<Result<Rgba8>> = paths.par_iter().map(|p| load_rgba(p)).collect();
         let mut images = Vec::with_capacity(decoded.len());
         for (i, d) in decoded.into_iter().enumerate() {
-            let img = d?;
+            let img = d.map_err(|e| NgpError::Config {
+                path: file.into(),
+                reason: format!("frame {i} ({}): {e}", scene.frames[i].name),
+            })?;
             let name = scene.frames[i].name.clone();
             let intr = &mut scene.frames[i].intrinsics;
             if intr.width == 0 {
@@ -314,7 +346,7 @@ impl Scene {
 /// Decodes an image file into 8-bit RGBA (alpha 255 when absent).
 pub fn load_rgba(path: &Path) -> Result<Rgba8> {
     if !path.exists() {
-        return Err(NgpError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "missing image")));
+        return Err(NgpError::Image { path: path.into(), reason: "missing image (no such file)".into() });
     }
     let img = image::ImageReader::open(path)
         .map_err(|e| NgpError::io(path, e))?
@@ -395,7 +427,7 @@ mod tests {
         let e = err(&format!(
             r#"{{"fl_x": 5, "w": 4, "h": 4, "frames": [{{"file_path": "gone.png", "transform_matrix": {m}}}]}}"#
         ));
-        assert!(e.contains("gone.png") && e.contains("missing image"), "{e}");
+        assert!(e.contains("transforms.json: frame 0 (gone.png)") && e.contains("missing image"), "{e}");
         write_png(&d.path().join("small.png"), 2, 2);
         let e = err(&format!(
             r#"{{"fl_x": 5, "w": 4, "h": 4, "frames": [{{"file_path": "small.png", "transform_matrix": {m}}}]}}"#
