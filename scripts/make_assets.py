@@ -16,7 +16,8 @@ import zlib
 from pathlib import Path
 
 
-def png(path, w, h, pixel):
+def png(path, w, h, pixel, colour_type=2):
+    """Writes an 8-bit PNG: colour type 2 (RGB) or 6 (RGBA)."""
     rows = bytearray()
     for y in range(h):
         rows.append(0)
@@ -27,7 +28,7 @@ def png(path, w, h, pixel):
         c = struct.pack(">I", len(data)) + tag + data
         return c + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
-    data = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+    data = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour_type, 0, 0, 0))
     data += chunk(b"IDAT", zlib.compress(bytes(rows), 9)) + chunk(b"IEND", b"")
     Path(path).write_bytes(data)
 
@@ -141,28 +142,12 @@ def make_scene(out, n_train=40, n_test=8, size=80, angle_x=0.6911112):
                 d = _norm([sum(c2w[r][j] * dc[j] for j in range(3)) for r in range(3)])
                 return bytes(_shade(pos, d))
 
-            png_rgba(out / split / f"{name}.png", size, size, pixel)
+            png(out / split / f"{name}.png", size, size, pixel, colour_type=6)
             frames.append({"file_path": f"./{split}/{name}", "transform_matrix": c2w})
         (out / f"transforms_{split}.json").write_text(
             json.dumps({"camera_angle_x": angle_x, "frames": frames}, indent=1)
         )
     print("wrote", out)
-
-
-def png_rgba(path, w, h, pixel):
-    rows = bytearray()
-    for y in range(h):
-        rows.append(0)
-        for x in range(w):
-            rows.extend(pixel(x, y))
-
-    def chunk(tag, data):
-        c = struct.pack(">I", len(data)) + tag + data
-        return c + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    data = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0))
-    data += chunk(b"IDAT", zlib.compress(bytes(rows), 9)) + chunk(b"IEND", b"")
-    Path(path).write_bytes(data)
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ pub struct NerfArgs {
     #[arg(long)]
     pub views: Option<usize>,
     #[command(flatten)]
-    pub train: crate::train::NerfTrainOptions,
+    pub train: crate::train::TrainOptions,
     #[arg(long)]
     pub json: Option<PathBuf>,
 }
@@ -61,14 +61,8 @@ pub struct ImageArgs {
     /// Training times (seconds) at which the full-image PSNR is measured.
     #[arg(long, value_delimiter = ',', default_values_t = [5.0f64, 15.0, 60.0])]
     pub at: Vec<f64>,
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    #[arg(long)]
-    pub batch: Option<u32>,
-    #[arg(long)]
-    pub lr: Option<f32>,
-    #[arg(long, default_value_t = 1337)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub train: crate::train::TrainOptions,
     #[arg(long)]
     pub json: Option<PathBuf>,
 }
@@ -148,13 +142,13 @@ struct ImageReport {
 
 fn image(a: ImageArgs) -> Result<()> {
     let target = load_target(&a.image)?;
-    let cfg = image_config(a.config.as_deref(), a.batch, a.lr)?;
+    let cfg = image_config(a.train.config.as_deref(), a.train.batch, a.train.lr)?;
     let (w, h, batch) = (target.width, target.height, cfg.batch_size);
     println!("image {} ({w}x{h}), batch {batch}, {} threads", a.image.display(), rayon::current_num_threads());
     let mean = t_mean(&target);
     println!("mean linear value {mean:.3}");
     println!("{:>8} | {:>7} | {:>15} | {:>13}", "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB");
-    let mut t = ImageTrainer::new(cfg, target, a.seed)?;
+    let mut t = ImageTrainer::new(cfg, target, a.train.seed)?;
     let mut points = Vec::new();
     let mut at = a.at.clone();
     at.sort_by(|x, y| x.total_cmp(y));

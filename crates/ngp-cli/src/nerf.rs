@@ -11,10 +11,10 @@ use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
-use crate::train::{NerfTrainOptions, TrainArgs, progress_bar};
+use crate::train::{TrainArgs, TrainOptions, progress_bar};
 use crate::{ensure_parent, fmt_bytes};
 
-pub fn nerf_config(a: &NerfTrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
+pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
     let mut cfg = NerfConfig::for_aabb_scale(aabb_scale);
     if let Some(p) = &a.config {
         let v = ngp_core::config::read_json_file(p)?;
@@ -137,10 +137,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
             println!("{msg}");
         }
         pb.set_message(msg);
-        if every > 0 && p.step.is_multiple_of(every) && !p.finished {
-            if let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap) {
-                save_err.get_or_insert(e);
-            }
+        if every > 0
+            && p.step.is_multiple_of(every)
+            && !p.finished
+            && let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap)
+        {
+            save_err.get_or_insert(e);
         }
     });
     pb.finish();

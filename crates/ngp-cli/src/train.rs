@@ -15,7 +15,7 @@ use crate::{default_out, ensure_parent, fmt_bytes};
 
 /// Training options shared by `ngp train` and `ngp bench nerf`.
 #[derive(Args, Clone)]
-pub struct NerfTrainOptions {
+pub struct TrainOptions {
     #[arg(long, default_value_t = 1337)]
     pub seed: u64,
     /// A tiny-cuda-nn style JSON preset (`encoding`, `network`, `optimizer`, `loss`, ...).
@@ -57,7 +57,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub seconds: Option<f64>,
     #[command(flatten)]
-    pub opts: NerfTrainOptions,
+    pub opts: TrainOptions,
     /// NeRF: write the snapshot every N steps (0: only at the end).
     #[arg(long, default_value_t = 1000)]
     pub snapshot_every: u32,
