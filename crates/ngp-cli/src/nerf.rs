@@ -233,9 +233,13 @@ pub struct NerfRenderArgs<'a> {
     pub width: Option<u32>,
     pub height: Option<u32>,
     pub depth: bool,
+    pub min_transmittance: f32,
 }
 
 pub fn render(a: NerfRenderArgs) -> Result<()> {
+    if !(a.min_transmittance > 0.0 && a.min_transmittance < 1.0) {
+        bail!("--min-transmittance must be in (0, 1), got {}", a.min_transmittance);
+    }
     let views: Vec<(Frame, Intrinsics)> = match (a.transforms, a.orbit) {
         (Some(t), None) => {
             let format = if t.file_name().is_some_and(|n| n == "transforms.json") {
@@ -265,10 +269,10 @@ pub fn render(a: NerfRenderArgs) -> Result<()> {
     let bg = a.model.eval_background();
     for (f, k) in &views {
         let t = std::time::Instant::now();
-        let v = a.model.render_view(f, k, bg);
+        let v = a.model.render_view_with(f, k, bg, a.min_transmittance);
         let secs = t.elapsed().as_secs_f64();
         let stem =
-            Path::new(&f.name).file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| f.name.clone());
+            Path::new(&f.name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| f.name.clone());
         let png = a.out.join(format!("{stem}.png"));
         save_srgb_png(&png, v.width, v.height, &v.rgb)?;
         if a.depth {

@@ -184,6 +184,10 @@ pub struct RenderArgs {
     /// NeRF: also write expected depth (scene units) as NAME_depth.exr.
     #[arg(long)]
     pub depth: bool,
+    /// NeRF: a ray stops once its transmittance falls below this
+    /// (instant-ngp's interactive default 0.01; `ngp eval` uses 1e-4).
+    #[arg(long, default_value_t = 0.01)]
+    pub min_transmittance: f32,
     #[arg(long)]
     pub width: Option<u32>,
     #[arg(long)]
@@ -191,10 +195,6 @@ pub struct RenderArgs {
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
-    // Image outputs are .png/.exr files; NeRF outputs are folders (no extension).
-    if a.out.extension().is_some() && !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
-        bail!("{}: unsupported output type (expected .png or .exr)", a.out.display());
-    }
     let snap = Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "nerf" {
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
@@ -206,10 +206,12 @@ pub fn render(a: RenderArgs) -> Result<()> {
             width: a.width,
             height: a.height,
             depth: a.depth,
+            min_transmittance: a.min_transmittance,
         });
     }
-    if a.out.extension().is_none() {
-        bail!("{}: an image snapshot renders to a .png or .exr file", a.out.display());
+    // Image snapshots render to a file; NeRF snapshots (above) to a folder.
+    if !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
+        bail!("{}: unsupported output type (expected .png or .exr)", a.out.display());
     }
     let model = ImageModel::from_snapshot(&snap, &a.snapshot)?;
     // One given dimension keeps the aspect ratio.

@@ -105,8 +105,13 @@ fn bad_input_gives_one_clear_error_and_leaves_nothing() {
     let o = ngp(&["render", s(&snap), "--out", s(&d.join("x.png"))]);
     assert_clean_error(&o, "bad.ngp: not a valid ngp snapshot: truncated");
     assert!(!d.join("x.png").exists());
-    let o = ngp(&["render", s(&snap), "--out", s(&d.join("x.jpg"))]);
+    // An image snapshot renders to .png or .exr only.
+    let good = d.join("good");
+    let o = ngp(&["train", s(&asset()), "--out", s(&good), "--steps", "1", "--batch", "1024", "--quiet"]);
+    assert!(o.status.success());
+    let o = ngp(&["render", s(&good.join("snapshot.ngp")), "--out", s(&d.join("x.jpg"))]);
     assert_clean_error(&o, "unsupported output type");
+    assert!(!d.join("x.jpg").exists());
 }
 
 fn crc32(data: &[u8]) -> u32 {

@@ -188,11 +188,14 @@ impl NerfModel {
         if self.frame.has_alpha { [1.0; 3] } else { [0.0; 3] }
     }
 
-    /// Renders rays with early termination, in waves of samples.
+    /// Renders rays in waves of samples, each ray stopping once its
+    /// transmittance falls below `min_t` (1e-4 for evaluation, as
+    /// instant-ngp's scripts; 0.01 is its interactive default).
     pub fn render_rays(
         &self,
         rays: &[Ray],
         bg: [f32; 3],
+        min_t: f32,
         rgb: &mut [f32],
         depth: &mut [f32],
         opacity: &mut [f32],
@@ -241,7 +244,7 @@ impl NerfModel {
                 let c = wk.s.rgb();
                 for j in 0..m {
                     let i = wk.owner[j];
-                    if trans[i] < MIN_TRANSMITTANCE {
+                    if trans[i] < min_t {
                         continue;
                     }
                     let (t, dt) = wk.marched[next[i]];
@@ -254,7 +257,7 @@ impl NerfModel {
                     trans[i] *= 1.0 - a;
                     next[i] += 1;
                 }
-                alive.retain(|&i| trans[i] >= MIN_TRANSMITTANCE && next[i] < wk.offsets[i + 1]);
+                alive.retain(|&i| trans[i] >= min_t && next[i] < wk.offsets[i + 1]);
             }
             total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
             // SAFETY: workers write disjoint ray ranges.
@@ -271,8 +274,14 @@ impl NerfModel {
         total.into_inner()
     }
 
-    /// Renders a camera view at the intrinsics' resolution.
+    /// Renders a camera view at the intrinsics' resolution (evaluation
+    /// quality: rays stop at transmittance 1e-4).
     pub fn render_view(&self, frame: &Frame, k: &Intrinsics, bg: [f32; 3]) -> RenderedView {
+        self.render_view_with(frame, k, bg, MIN_TRANSMITTANCE)
+    }
+
+    /// As [`NerfModel::render_view`], rays stopping at transmittance `min_t`.
+    pub fn render_view_with(&self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> RenderedView {
         let (w, h) = (k.width, k.height);
         let rays: Vec<Ray> = (0..h)
             .flat_map(|y| (0..w).map(move |x| (x, y)))
@@ -280,7 +289,7 @@ impl NerfModel {
             .collect();
         let n = rays.len();
         let (mut rgb, mut depth, mut opacity) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
-        let samples = self.render_rays(&rays, bg, &mut rgb, &mut depth, &mut opacity);
+        let samples = self.render_rays(&rays, bg, min_t, &mut rgb, &mut depth, &mut opacity);
         RenderedView { width: w, height: h, rgb, depth, opacity, samples }
     }
 
