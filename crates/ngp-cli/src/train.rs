@@ -143,10 +143,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
     );
     let mut trainer = ImageTrainer::new(cfg, target, a.opts.seed)?;
     let pb = progress_bar(budget, a.quiet);
+    let log_every = budget.steps.map(|s| (s / 20).max(10)).unwrap_or(100);
     trainer.train(budget, 10, &mut |p, _| {
         match budget.steps {
             Some(_) => pb.set_position(p.step as u64),
             None => pb.set_position((p.elapsed_s * 10.0) as u64),
+        }
+        // Without a terminal, a line now and then instead of the bar.
+        if pb.is_hidden() && !a.quiet && (p.step.is_multiple_of(log_every) || p.finished) {
+            println!("{}", progress_message(p));
         }
         pb.set_message(progress_message(p));
     });
