@@ -259,9 +259,11 @@ pub struct ImageConfig {
 
 impl Default for ImageConfig {
     /// instant-ngp's `configs/image/base.json` (16 levels x 2 features,
-    /// N_min 16, b 2.0 ... bounded at T = 2^19 instead of 2^24 so that the
-    /// model and its Adam state fit well under 1 GiB; the levels finer than
-    /// the image are hashed), 64-wide MLP with 2 hidden layers, L2, lr 1e-2.
+    /// N_min 16, a 64-wide MLP with 2 hidden layers, L2, Adam lr 1e-2) with
+    /// two changes for the CPU: T = 2^19 instead of 2^24, so the model and
+    /// its Adam state stay well under 1 GiB, and a per-level scale of 1.5
+    /// (tiny-cuda-nn's image sample) instead of 2.0, so fewer levels are far
+    /// finer than the image's pixels.
     fn default() -> Self {
         Self {
             encoding: HashGridConfig {
