@@ -11,7 +11,7 @@ use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
-use crate::train::{TrainArgs, TrainOptions, progress_bar};
+use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
 
 pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
@@ -111,17 +111,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
         (s, t) => Budget { steps: s, seconds: t },
     };
     let mut trainer = NerfTrainer::new(model, scene, a.opts.seed);
-    let pb = progress_bar(budget, a.quiet);
+    let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
     let t_train = std::time::Instant::now();
     let every = a.snapshot_every;
-    let log_every = budget.steps.map(|s| (s / 20).max(1)).unwrap_or(50);
     let mut save_err = None;
     trainer.train(budget, 1, &mut |p, st, t| {
-        match budget.steps {
-            Some(_) => pb.set_position(p.step as u64),
-            None => pb.set_position((p.elapsed_s * 10.0) as u64),
-        }
         let msg = format!(
             "step {:>5}  loss {:.5}  PSNR {:5.2}  {:.2} M samples/s  {} rays/step  {:.1} samples/ray  occupancy {:.1}%",
             p.step,
@@ -132,11 +127,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             st.samples_used as f64 / st.rays as f64,
             t.model.grid.occupancy() * 100.0
         );
-        // Without a terminal, a line now and then instead of the bar.
-        if pb.is_hidden() && !a.quiet && (p.step.is_multiple_of(log_every) || p.finished) {
-            println!("{msg}");
-        }
-        pb.set_message(msg);
+        reporter.report(p, msg);
         if every > 0
             && p.step.is_multiple_of(every)
             && !p.finished
@@ -145,7 +136,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             save_err.get_or_insert(e);
         }
     });
-    pb.finish();
+    reporter.finish();
     let train_s = t_train.elapsed().as_secs_f64();
     if let Some(e) = save_err {
         return Err(e.into());

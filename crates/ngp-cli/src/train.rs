@@ -92,23 +92,46 @@ pub fn load_target(input: &Path) -> Result<LinearImage> {
     Ok(LinearImage::load(input)?)
 }
 
-pub fn progress_bar(budget: Budget, quiet: bool) -> ProgressBar {
-    if quiet {
-        return ProgressBar::hidden();
+/// The progress bar of a training run; without a terminal (the bar hidden),
+/// a plain line every `log_every` steps and at the end instead.
+pub struct Reporter {
+    pb: ProgressBar,
+    budget: Budget,
+    quiet: bool,
+    log_every: u32,
+}
+
+impl Reporter {
+    pub fn new(budget: Budget, quiet: bool) -> Self {
+        let len = match (budget.steps, budget.seconds) {
+            (Some(s), _) => s as u64,
+            (None, Some(s)) => (s * 10.0) as u64,
+            _ => 0,
+        };
+        let pb = if quiet { ProgressBar::hidden() } else { ProgressBar::new(len) };
+        pb.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        let log_every = budget.steps.map(|s| (s / 20).max(1)).unwrap_or(50);
+        Self { pb, budget, quiet, log_every }
     }
-    let (len, unit) = match (budget.steps, budget.seconds) {
-        (Some(s), _) => (s as u64, "steps"),
-        (None, Some(s)) => ((s * 10.0) as u64, "time"),
-        _ => (0, "steps"),
-    };
-    let pb = ProgressBar::new(len);
-    let _ = unit;
-    pb.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    pb
+
+    pub fn report(&self, p: &Progress, msg: String) {
+        match self.budget.steps {
+            Some(_) => self.pb.set_position(p.step as u64),
+            None => self.pb.set_position((p.elapsed_s * 10.0) as u64),
+        }
+        if self.pb.is_hidden() && !self.quiet && (p.step.is_multiple_of(self.log_every) || p.finished) {
+            println!("{msg}");
+        }
+        self.pb.set_message(msg);
+    }
+
+    pub fn finish(&self) {
+        self.pb.finish();
+    }
 }
 
 pub fn progress_message(p: &Progress) -> String {
@@ -142,20 +165,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         cfg.batch_size
     );
     let mut trainer = ImageTrainer::new(cfg, target, a.opts.seed)?;
-    let pb = progress_bar(budget, a.quiet);
-    let log_every = budget.steps.map(|s| (s / 20).max(10)).unwrap_or(100);
-    trainer.train(budget, 10, &mut |p, _| {
-        match budget.steps {
-            Some(_) => pb.set_position(p.step as u64),
-            None => pb.set_position((p.elapsed_s * 10.0) as u64),
-        }
-        // Without a terminal, a line now and then instead of the bar.
-        if pb.is_hidden() && !a.quiet && (p.step.is_multiple_of(log_every) || p.finished) {
-            println!("{}", progress_message(p));
-        }
-        pb.set_message(progress_message(p));
-    });
-    pb.finish();
+    let reporter = Reporter::new(budget, a.quiet);
+    trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
+    reporter.finish();
     let steps = trainer.model.step;
     let (psnr, psnr_srgb) = trainer.full_psnr_both();
     let snap = a.out.join("snapshot.ngp");

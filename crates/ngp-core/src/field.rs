@@ -256,17 +256,7 @@ impl NerfField {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn small_grid() -> HashGridConfig {
-        HashGridConfig {
-            n_levels: 4,
-            n_features_per_level: 2,
-            log2_hashmap_size: 10,
-            base_resolution: 4,
-            per_level_scale: 2.0,
-            hashed: true,
-        }
-    }
+    use crate::testutil::small_grid;
 
     #[test]
     fn chained_nerf_field_matches_finite_differences() {

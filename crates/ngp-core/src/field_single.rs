@@ -193,15 +193,7 @@ mod tests {
 
     #[test]
     fn single_network_matches_finite_differences() {
-        let g = HashGridConfig {
-            n_levels: 4,
-            n_features_per_level: 2,
-            log2_hashmap_size: 10,
-            base_resolution: 4,
-            per_level_scale: 2.0,
-            hashed: true,
-        };
-        let f = SingleNerfField::new(&g);
+        let f = SingleNerfField::new(&crate::testutil::small_grid());
         let mut params = f.init_params(5);
         let mut rng = Pcg32::new(6, 6);
         for p in &mut params[..f.offsets[0]] {

@@ -49,21 +49,22 @@ impl ImageModel {
         let n = width as usize * height as usize;
         let mut data = vec![0f32; n * 3];
         let out = SyncSlice::new(&mut data);
-        let mut workers: Workers<ImageScratch> = Workers::new(0);
+        let mut workers: Workers<ImageWork> = Workers::new(0);
         let (w, h) = (width as f32, height as f32);
         for w in &mut workers.workers {
-            w.scratch.grid = crate::grid::GridScratch::no_grad();
+            w.scratch.s.grid = crate::grid::GridScratch::no_grad();
         }
         workers.run(n, CHUNK, |wk, start, len| {
-            let mut pos = Vec::with_capacity(len * 2);
+            let wk = &mut wk.scratch;
+            wk.pos.clear();
             for i in start..start + len {
                 let (x, y) = (i % width as usize, i / width as usize);
-                pos.push((x as f32 + 0.5) / w);
-                pos.push((y as f32 + 0.5) / h);
+                wk.pos.push((x as f32 + 0.5) / w);
+                wk.pos.push((y as f32 + 0.5) / h);
             }
-            self.field.forward(&self.params, &pos, len, &mut wk.scratch);
+            self.field.forward(&self.params, &wk.pos, len, &mut wk.s);
             // SAFETY: workers write disjoint pixel ranges.
-            unsafe { out.range(start * 3, len * 3) }.copy_from_slice(wk.scratch.mlp.output());
+            unsafe { out.range(start * 3, len * 3) }.copy_from_slice(wk.s.mlp.output());
         });
         LinearImage { width, height, data }
     }
@@ -122,14 +123,6 @@ impl ImageTrainer {
         let workers = Workers::new(field.n_params);
         let model = ImageModel { width: target.width, height: target.height, config, field, params, step: 0 };
         Ok(Self { model, target, adam, groups, workers, seed })
-    }
-
-    /// Resumes from a snapshot (with its optimiser state when saved).
-    pub fn resume(model: ImageModel, adam: Option<Adam>, target: LinearImage, seed: u64) -> Self {
-        let n = model.params.len();
-        let groups = model.field.groups();
-        let adam = adam.unwrap_or_else(|| Adam::new(n));
-        Self { workers: Workers::new(n), model, target, adam, groups, seed }
     }
 
     /// One training step over `batch_size` random pixel positions; returns
@@ -261,7 +254,7 @@ mod tests {
         let back = ImageModel::from_snapshot(&Snapshot::load(&path).unwrap(), &path).unwrap();
         assert_eq!(back.params, t.model.params);
         assert_eq!((back.width, back.height, back.step), (64, 48, 150));
-        // Rendering at another resolution works and is close to the target's look.
+        // Rendering at another resolution works.
         let big = back.render(128, 96);
         assert_eq!(big.data.len(), 128 * 96 * 3);
     }

@@ -48,6 +48,18 @@ pub use error::{NgpError, Result};
 
 #[cfg(test)]
 pub(crate) mod testutil {
+    /// A 4-level grid small enough for finite-difference checks.
+    pub fn small_grid() -> crate::config::HashGridConfig {
+        crate::config::HashGridConfig {
+            n_levels: 4,
+            n_features_per_level: 2,
+            log2_hashmap_size: 10,
+            base_resolution: 4,
+            per_level_scale: 2.0,
+            hashed: true,
+        }
+    }
+
     /// Central finite differences of `loss` at `params` for each index in
     /// `idx`, compared with `grad`. A ReLU kink within the step shows as two
     /// step sizes disagreeing; such indices are skipped, but at most 10% of

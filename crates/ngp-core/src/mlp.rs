@@ -264,15 +264,9 @@ mod tests {
         let mut grad = vec![0f32; mlp.n_params];
         let mut dx = vec![0f32; n * n_in];
         mlp.backward(&params, &x, ldx, &dl, &mut grad, Some(&mut dx), &mut s);
+        let idx: Vec<usize> = (0..mlp.n_params).step_by(7).collect();
+        crate::testutil::fd_check(|p| loss(p, &x), &params, &grad, &idx, 1e-3, 2e-3);
         let h = 1e-3f32;
-        for i in (0..mlp.n_params).step_by(7) {
-            let mut p = params.clone();
-            p[i] += h;
-            let up = loss(&p, &x);
-            p[i] -= 2.0 * h;
-            let fd = (up - loss(&p, &x)) / (2.0 * h as f64);
-            assert!((fd - grad[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "{cfg:?} w{i}: {fd} vs {}", grad[i]);
-        }
         for r in 0..n {
             for j in 0..n_in {
                 let mut xp = x.clone();

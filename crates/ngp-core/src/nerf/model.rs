@@ -151,6 +151,12 @@ struct RenderWork {
     pos: Vec<f32>,
     dirs: Vec<f32>,
     owner: Vec<usize>,
+    /// Per ray of the task: next sample, transmittance, colour, depth.
+    next: Vec<usize>,
+    trans: Vec<f32>,
+    col: Vec<[f32; 3]>,
+    dep: Vec<f32>,
+    alive: Vec<usize>,
 }
 
 /// Samples per ray evaluated per wave while rendering.
@@ -217,18 +223,23 @@ impl NerfModel {
                 march(&self.grid, &self.march, r.origin, r.dir, 0.5, MAX_SAMPLES_PER_RAY, &mut wk.marched);
             }
             wk.offsets.push(wk.marched.len());
-            // Per ray: next sample, transmittance, colour, depth.
-            let mut next: Vec<usize> = wk.offsets[..len].to_vec();
-            let mut trans = vec![1f32; len];
-            let mut col = vec![[0f32; 3]; len];
-            let mut dep = vec![0f32; len];
-            let mut alive: Vec<usize> = (0..len).filter(|&i| next[i] < wk.offsets[i + 1]).collect();
+            let (next, trans, col, dep, alive) = (&mut wk.next, &mut wk.trans, &mut wk.col, &mut wk.dep, &mut wk.alive);
+            next.clear();
+            next.extend_from_slice(&wk.offsets[..len]);
+            trans.clear();
+            trans.resize(len, 1.0);
+            col.clear();
+            col.resize(len, [0.0; 3]);
+            dep.clear();
+            dep.resize(len, 0.0);
+            alive.clear();
+            alive.extend((0..len).filter(|&i| next[i] < wk.offsets[i + 1]));
             let mut evaluated = 0u64;
             while !alive.is_empty() {
                 wk.pos.clear();
                 wk.dirs.clear();
                 wk.owner.clear();
-                for &i in &alive {
+                for &i in alive.iter() {
                     let r = &rays[start + i];
                     let end = (next[i] + WAVE).min(wk.offsets[i + 1]);
                     for &(t, _) in &wk.marched[next[i]..end] {

@@ -14,7 +14,7 @@ use std::time::Instant;
 use super::camera::ray;
 use super::composite::{composite, composite_backward, used_samples};
 use super::model::NerfModel;
-use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, cell_point};
+use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, cell_point, march};
 use super::scene::Scene;
 use crate::adam::{Adam, ParamGroup};
 use crate::field::NerfScratch;
@@ -136,7 +136,7 @@ impl NerfTrainer {
                 wk.targets.push([0, 1, 2].map(|k| px[k] * px[3] + bg[k] * (1.0 - px[3])));
                 wk.bgs.push(bg);
                 wk.offsets.push(wk.marched.len());
-                march(&model.grid, &model.march, r.origin, r.dir, rng.next_f32(), &mut wk.marched);
+                march(&model.grid, &model.march, r.origin, r.dir, rng.next_f32(), MAX_SAMPLES_PER_RAY, &mut wk.marched);
                 wk.rays.push(r);
             }
             wk.offsets.push(wk.marched.len());
@@ -268,17 +268,6 @@ impl NerfTrainer {
             }
         }
     }
-}
-
-fn march(
-    grid: &super::occupancy::OccupancyGrid,
-    mp: &super::occupancy::MarchParams,
-    o: [f32; 3],
-    d: [f32; 3],
-    jitter: f32,
-    out: &mut Vec<(f32, f32)>,
-) {
-    super::occupancy::march(grid, mp, o, d, jitter, MAX_SAMPLES_PER_RAY, out);
 }
 
 #[cfg(test)]
