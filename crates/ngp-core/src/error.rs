@@ -21,6 +21,8 @@ pub enum NgpError {
     InvalidConfig(String),
     #[error("{path}: not a valid ngp snapshot: {reason}")]
     Snapshot { path: PathBuf, reason: String },
+    #[error("{path}: bad mesh: {reason}")]
+    Mesh { path: PathBuf, reason: String },
     #[error("{0}")]
     Other(String),
 }

@@ -35,6 +35,7 @@ pub mod grid;
 pub mod image_io;
 pub mod image_trainer;
 pub mod mem;
+pub mod mesh;
 pub mod metrics;
 pub mod mlp;
 pub mod nerf;

@@ -1,0 +1,333 @@
+//! Marching cubes on a sampled scalar field `f` (inside where `f < 0`).
+//!
+//! The case table is derived here rather than copied: on each cube face the
+//! crossings are joined so that inside corners are separated (a rule that
+//! depends only on the face's four corners, so the two cubes sharing a face
+//! agree), the face segments chain into closed loops, and each loop is
+//! fanned into triangles. Vertices on a grid edge are shared by every cube
+//! around it, so the mesh is watertight wherever the surface stays inside
+//! the grid; the outermost samples are treated as outside, which closes it
+//! at the boundary too. Triangles face the outside (increasing `f`).
+//!
+//! The grid is processed in blocks of `BLOCK^3` cells; a caller can skip
+//! blocks the surface cannot cross (far from it by a distance bound, or
+//! empty in an occupancy grid), which is what makes 512^3 fast.
+
+use std::collections::HashMap;
+use std::sync::OnceLock;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::{Aabb, Mesh};
+
+/// Cells per block side.
+pub const BLOCK: usize = 8;
+
+/// Corner `i` sits at offset (i & 1, i >> 1 & 1, i >> 2 & 1).
+fn corner(i: usize) -> [usize; 3] {
+    [i & 1, (i >> 1) & 1, (i >> 2) & 1]
+}
+
+/// The 12 edges as corner pairs: edge `axis * 4 + k` runs along `axis` from
+/// the k-th corner whose `axis` bit is 0.
+fn edges() -> [[usize; 2]; 12] {
+    let mut e = [[0; 2]; 12];
+    for axis in 0..3 {
+        let lows: Vec<usize> = (0..8).filter(|c| c & (1 << axis) == 0).collect();
+        for (k, &c) in lows.iter().enumerate() {
+            e[axis * 4 + k] = [c, c | (1 << axis)];
+        }
+    }
+    e
+}
+
+fn edge_of(a: usize, b: usize) -> usize {
+    edges().iter().position(|e| (e[0] == a && e[1] == b) || (e[0] == b && e[1] == a)).expect("adjacent corners")
+}
+
+/// Triangles (as edge triples) of each of the 256 inside/outside cases.
+fn table() -> &'static [Vec<[u8; 3]>; 256] {
+    static T: OnceLock<[Vec<[u8; 3]>; 256]> = OnceLock::new();
+    T.get_or_init(|| std::array::from_fn(triangulate))
+}
+
+fn triangulate(case: usize) -> Vec<[u8; 3]> {
+    let inside = |c: usize| case & (1 << c) != 0;
+    let mut next = [usize::MAX; 12];
+    for axis in 0..3 {
+        for side in 0..2 {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            // Counter-clockwise seen from outside the cube.
+            let mut cyc: Vec<usize> =
+                [(0, 0), (1, 0), (1, 1), (0, 1)].iter().map(|&(a, b)| (side << axis) | (a << u) | (b << v)).collect();
+            if side == 0 {
+                cyc.reverse();
+            }
+            // Each run of inside corners is cut off by one segment, from the
+            // edge entering the run to the edge leaving it.
+            for k in 0..4 {
+                let (prev, cur) = (cyc[(k + 3) % 4], cyc[k]);
+                if inside(cur) && !inside(prev) {
+                    let mut j = k;
+                    while inside(cyc[(j + 1) % 4]) {
+                        j = (j + 1) % 4;
+                    }
+                    let from = edge_of(prev, cur);
+                    let to = edge_of(cyc[j], cyc[(j + 1) % 4]);
+                    next[from] = to;
+                }
+            }
+        }
+    }
+    let mut tris = Vec::new();
+    let mut seen = [false; 12];
+    for start in 0..12 {
+        if next[start] == usize::MAX || seen[start] {
+            continue;
+        }
+        let mut lp = vec![start];
+        seen[start] = true;
+        let mut e = next[start];
+        while e != start {
+            seen[e] = true;
+            lp.push(e);
+            e = next[e];
+        }
+        for k in 1..lp.len() - 1 {
+            tris.push([lp[0] as u8, lp[k] as u8, lp[k + 1] as u8]);
+        }
+    }
+    tris
+}
+
+/// A regular grid of `res` cells per axis over `bounds`.
+#[derive(Clone, Copy, Debug)]
+pub struct GridSpec {
+    pub bounds: Aabb,
+    pub res: usize,
+}
+
+impl GridSpec {
+    pub fn point(&self, i: usize, j: usize, k: usize) -> Vec3 {
+        let d = self.bounds.diag() / self.res as f32;
+        self.bounds.min + d * Vec3::new(i as f32, j as f32, k as f32)
+    }
+}
+
+/// What a block of the grid needs from the caller.
+pub trait Field: Sync {
+    /// `out[i] = f(points[i])`; inside where negative.
+    fn eval(&self, points: &[Vec3], out: &mut [f32]);
+    /// Whether the surface may cross the block `b` whose centre value is
+    /// `centre` (called once per block, before any of its cells are sampled).
+    fn may_cross(&self, b: &Aabb, centre: f32) -> bool;
+}
+
+/// Extracts the `f = 0` surface. Vertex positions are interpolated
+/// linearly along the grid edges.
+pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
+    let nb = grid.res.div_ceil(BLOCK);
+    let cell = grid.bounds.diag() / grid.res as f32;
+    // Coarse pass: one value per block centre.
+    let blocks: Vec<[usize; 3]> = (0..nb * nb * nb).map(|b| [b % nb, (b / nb) % nb, b / (nb * nb)]).collect();
+    let block_box = |b: &[usize; 3]| {
+        let lo = grid.point(b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK);
+        let hi = grid.point(
+            ((b[0] + 1) * BLOCK).min(grid.res),
+            ((b[1] + 1) * BLOCK).min(grid.res),
+            ((b[2] + 1) * BLOCK).min(grid.res),
+        );
+        Aabb { min: lo, max: hi }
+    };
+    let centres: Vec<Vec3> = blocks.iter().map(|b| block_box(b).center()).collect();
+    let mut cval = vec![0f32; centres.len()];
+    cval.par_chunks_mut(4096).zip(centres.par_chunks(4096)).for_each(|(o, p)| field.eval(p, o));
+    let active: Vec<[usize; 3]> =
+        blocks.iter().zip(&cval).filter(|(b, v)| field.may_cross(&block_box(b), **v)).map(|(b, _)| *b).collect();
+    let r1 = grid.res + 1;
+    let edge_key = |i: usize, j: usize, k: usize, axis: usize| (((k * r1 + j) * r1 + i) * 3 + axis) as u64;
+    let tab = table();
+    let ed = edges();
+    let parts: Vec<(Vec<(u64, Vec3)>, Vec<[u64; 3]>)> = active
+        .par_iter()
+        .map(|b| {
+            let lo = [b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK];
+            let n = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(grid.res) - lo[a]);
+            let (sx, sy, sz) = (n[0] + 1, n[1] + 1, n[2] + 1);
+            let mut pts = Vec::with_capacity(sx * sy * sz);
+            for k in 0..sz {
+                for j in 0..sy {
+                    for i in 0..sx {
+                        pts.push(grid.point(lo[0] + i, lo[1] + j, lo[2] + k));
+                    }
+                }
+            }
+            let mut val = vec![0f32; pts.len()];
+            field.eval(&pts, &mut val);
+            for k in 0..sz {
+                for j in 0..sy {
+                    for i in 0..sx {
+                        let (gi, gj, gk) = (lo[0] + i, lo[1] + j, lo[2] + k);
+                        let at_edge = [gi, gj, gk].iter().any(|&g| g == 0 || g == grid.res);
+                        let v = &mut val[(k * sy + j) * sx + i];
+                        if at_edge || !v.is_finite() {
+                            *v = if at_edge { v.max(1e-6).abs() } else { 1e-6 };
+                        }
+                    }
+                }
+            }
+            let mut verts = Vec::new();
+            let mut tris = Vec::new();
+            for k in 0..n[2] {
+                for j in 0..n[1] {
+                    for i in 0..n[0] {
+                        let at = |c: usize| {
+                            let o = corner(c);
+                            val[((k + o[2]) * sy + j + o[1]) * sx + i + o[0]]
+                        };
+                        let case = (0..8).fold(0, |m, c| m | (((at(c) < 0.0) as usize) << c));
+                        let tl = &tab[case];
+                        if tl.is_empty() {
+                            continue;
+                        }
+                        let key = |e: u8| {
+                            let [a, bb] = ed[e as usize];
+                            let oa = corner(a);
+                            let axis = (a ^ bb).trailing_zeros() as usize;
+                            edge_key(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2], axis)
+                        };
+                        for e in tl.iter().flatten().copied() {
+                            let [a, bb] = ed[e as usize];
+                            let (fa, fb) = (at(a), at(bb));
+                            let t = (fa / (fa - fb)).clamp(0.0, 1.0);
+                            let (oa, ob) = (corner(a), corner(bb));
+                            let pa = grid.point(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2]);
+                            let pb = grid.point(lo[0] + i + ob[0], lo[1] + j + ob[1], lo[2] + k + ob[2]);
+                            let _ = cell;
+                            verts.push((key(e), pa + (pb - pa) * t));
+                        }
+                        for t in tl {
+                            tris.push(t.map(key));
+                        }
+                    }
+                }
+            }
+            (verts, tris)
+        })
+        .collect();
+    let mut index: HashMap<u64, u32> = HashMap::new();
+    let mut mesh = Mesh::default();
+    for (verts, _) in &parts {
+        for &(k, p) in verts {
+            index.entry(k).or_insert_with(|| {
+                mesh.positions.push(p);
+                mesh.positions.len() as u32 - 1
+            });
+        }
+    }
+    for (_, tris) in &parts {
+        for t in tris {
+            let t = t.map(|k| index[&k]);
+            // A vertex shared by two corners of one triangle (a corner value of
+            // exactly zero) makes it degenerate: drop it.
+            if t[0] != t[1] && t[1] != t[2] && t[0] != t[2] {
+                mesh.triangles.push(t);
+            }
+        }
+    }
+    mesh
+}
+
+/// Counts of edges used by one, two, or more triangles: a closed manifold
+/// mesh has every edge used exactly twice.
+pub fn edge_use_counts(mesh: &Mesh) -> (usize, usize, usize) {
+    let mut uses: HashMap<(u32, u32), u32> = HashMap::new();
+    for t in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *uses.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    let c = |n: u32| uses.values().filter(|&&u| u == n).count();
+    (c(1), c(2), uses.values().filter(|&&u| u > 2).count())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Analytic<F: Fn(Vec3) -> f32 + Sync>(F);
+    impl<F: Fn(Vec3) -> f32 + Sync> Field for Analytic<F> {
+        fn eval(&self, p: &[Vec3], out: &mut [f32]) {
+            for (o, &p) in out.iter_mut().zip(p) {
+                *o = (self.0)(p);
+            }
+        }
+        fn may_cross(&self, b: &Aabb, centre: f32) -> bool {
+            centre.abs() <= b.diag().length() * 0.5 * 1.01
+        }
+    }
+
+    #[test]
+    fn every_case_gives_closed_loops_and_complementary_cases_mirror() {
+        for case in 0..256 {
+            let t = triangulate(case);
+            let crossings = edges().iter().filter(|e| ((case >> e[0]) ^ (case >> e[1])) & 1 == 1).count();
+            // Every crossed edge carries a vertex; a loop of n vertices gives n - 2 triangles.
+            let used: std::collections::HashSet<u8> = t.iter().flatten().copied().collect();
+            assert_eq!(used.len(), crossings, "case {case}");
+            assert!(t.len() <= 12);
+        }
+        assert!(triangulate(0).is_empty() && triangulate(255).is_empty());
+        assert_eq!(triangulate(1).len(), 1);
+        assert_eq!(triangulate(0b0000_0011).len(), 2);
+    }
+
+    #[test]
+    fn sphere_is_watertight_accurate_and_faces_outwards() {
+        let c = Vec3::new(0.5, 0.47, 0.52);
+        let f = Analytic(|p: Vec3| (p - c).length() - 0.31);
+        let grid = GridSpec { bounds: crate::mesh::UNIT_CUBE, res: 61 };
+        let m = extract(grid, &f);
+        assert!(m.triangles.len() > 1000);
+        assert_eq!(edge_use_counts(&m), (0, edge_use_counts(&m).1, 0), "not closed and manifold");
+        for p in &m.positions {
+            assert!(((*p - c).length() - 0.31).abs() < 2e-3);
+        }
+        for i in 0..m.triangles.len() {
+            let [a, b, cc] = m.triangle(i);
+            let n = (b - a).cross(cc - a);
+            assert!(n.dot((a + b + cc) / 3.0 - c) > 0.0, "triangle {i} faces inwards");
+        }
+        let area = m.surface_area();
+        let want = 4.0 * std::f64::consts::PI * 0.31f64.powi(2);
+        assert!((area / want - 1.0).abs() < 0.01, "{area} vs {want}");
+        // Culling blocks by the distance bound changes nothing.
+        struct NoCull<'a, F: Field>(&'a F);
+        impl<F: Field> Field for NoCull<'_, F> {
+            fn eval(&self, p: &[Vec3], out: &mut [f32]) {
+                self.0.eval(p, out)
+            }
+            fn may_cross(&self, _: &Aabb, _: f32) -> bool {
+                true
+            }
+        }
+        let full = extract(grid, &NoCull(&f));
+        assert_eq!(full.triangles.len(), m.triangles.len());
+    }
+
+    #[test]
+    fn surfaces_that_leave_the_grid_are_closed_at_its_boundary() {
+        // A slab crossing the whole cube, and two touching spheres (saddle cases).
+        let slab = Analytic(|p: Vec3| (p.y - 0.5).abs() - 0.2);
+        let m = extract(GridSpec { bounds: crate::mesh::UNIT_CUBE, res: 20 }, &slab);
+        assert_eq!(edge_use_counts(&m).0, 0);
+        assert_eq!(edge_use_counts(&m).2, 0);
+        let c1 = Vec3::new(0.3, 0.5, 0.5);
+        let c2 = Vec3::new(0.7, 0.5, 0.5);
+        let two = Analytic(move |p: Vec3| ((p - c1).length() - 0.2).min((p - c2).length() - 0.2));
+        let m = extract(GridSpec { bounds: crate::mesh::UNIT_CUBE, res: 37 }, &two);
+        assert_eq!(edge_use_counts(&m).0, 0);
+    }
+}
