@@ -22,6 +22,9 @@ pub enum BenchCommand {
     /// NeRF: test-view PSNR/SSIM after given seconds of training, steps/s,
     /// render time, peak memory.
     Nerf(NerfArgs),
+    /// SDF: IoU, Chamfer distance and normal consistency after given seconds
+    /// of training on a mesh, and the time of a marching-cubes export.
+    Sdf(crate::sdf::SdfBenchArgs),
 }
 
 #[derive(Args)]
@@ -69,6 +72,7 @@ pub struct ImageArgs {
 
 pub fn run(c: BenchCommand) -> Result<()> {
     match c {
+        BenchCommand::Sdf(a) => crate::sdf::bench(a),
         BenchCommand::Field(a) => field(a),
         BenchCommand::Image(a) => image(a),
         BenchCommand::Nerf(a) => crate::nerf::bench(a),
@@ -175,7 +179,7 @@ fn t_mean(img: &ngp_core::image_io::LinearImage) -> f64 {
     img.data.iter().map(|&v| v as f64).sum::<f64>() / img.data.len() as f64
 }
 
-fn write_json<T: Serialize>(path: Option<PathBuf>, v: &T) -> Result<()> {
+pub(crate) fn write_json<T: Serialize>(path: Option<PathBuf>, v: &T) -> Result<()> {
     if let Some(p) = path {
         ensure_parent(&p)?;
         std::fs::write(&p, serde_json::to_string_pretty(v)?)

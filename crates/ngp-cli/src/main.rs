@@ -2,6 +2,7 @@
 
 mod bench;
 mod nerf;
+mod sdf;
 mod train;
 
 use std::path::PathBuf;
@@ -18,10 +19,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train a model: an image (.png, .jpg, .jpeg, .exr) or a NeRF scene folder.
+    /// Train a model: an image (.png, .jpg, .jpeg, .exr), a mesh's SDF (.obj,
+    /// .gltf, .glb) or a NeRF scene folder.
     Train(train::TrainArgs),
-    /// Evaluate a NeRF snapshot on a scene split: PSNR and SSIM per view and mean.
+    /// Evaluate a snapshot. NeRF: PSNR and SSIM per view of a scene split.
+    /// SDF: IoU, Chamfer distance and normal consistency against a mesh.
     Eval(EvalArgs),
+    /// Export a mesh (marching cubes) from an SDF or NeRF snapshot.
+    Export(sdf::ExportArgs),
     /// Render a snapshot to an image (.png sRGB 8-bit, .exr linear float).
     Render(train::RenderArgs),
     /// Benchmarks (figures for docs/BENCHMARKS.md).
@@ -48,6 +53,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train::train(a),
         Command::Render(a) => train::render(a),
         Command::Eval(a) => eval(a),
+        Command::Export(a) => sdf::export(a),
         Command::Bench(b) => bench::run(b),
         Command::Devices => devices(),
     };
@@ -63,7 +69,7 @@ fn main() -> ExitCode {
 #[derive(clap::Args)]
 struct EvalArgs {
     snapshot: PathBuf,
-    /// The scene folder.
+    /// NeRF: the scene folder. SDF: the ground-truth mesh (.obj, .gltf, .glb).
     dir: PathBuf,
     #[arg(long, default_value = "test")]
     split: String,
@@ -73,12 +79,22 @@ struct EvalArgs {
     /// Drop frames whose image file is missing (else an error).
     #[arg(long)]
     skip_missing_images: bool,
+    /// SDF: marching-cubes resolution of the Chamfer measure.
+    #[arg(long, default_value_t = 256)]
+    resolution: usize,
     #[arg(long)]
     json: Option<PathBuf>,
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
+    if snap.header.kind == "sdf" {
+        let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
+        if !(8..=2048).contains(&a.resolution) {
+            anyhow::bail!("--resolution must be in 8..=2048, got {}", a.resolution);
+        }
+        return sdf::eval(&a.snapshot, &model, &a.dir, a.resolution, a.json);
+    }
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
     nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model)
 }

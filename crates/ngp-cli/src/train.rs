@@ -30,7 +30,7 @@ pub struct TrainOptions {
     /// NeRF: learning rate of the hash tables alone.
     #[arg(long)]
     pub grid_lr: Option<f32>,
-    /// NeRF: loss (huber, l2, l1, relativel2; default huber).
+    /// Loss (huber, l2, l1, relativel2, mape; NeRF default huber, SDF default l2).
     #[arg(long)]
     pub loss: Option<String>,
     /// NeRF: drop frames whose image file is missing (else an error).
@@ -40,12 +40,16 @@ pub struct TrainOptions {
     /// `single` (the seed's single 4 x 64 network).
     #[arg(long)]
     pub network: Option<String>,
+    /// SDF: weight lambda of the Eikonal term lambda * (|grad SDF| - 1)^2.
+    #[arg(long)]
+    pub eikonal: Option<f32>,
 }
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// What to fit: an image (.png, .jpg, .jpeg, .exr) or a NeRF scene folder
-    /// (transforms.json or transforms_{train,test}.json).
+    /// What to fit: an image (.png, .jpg, .jpeg, .exr), a mesh for an SDF
+    /// (.obj, .gltf, .glb) or a NeRF scene folder (transforms.json or
+    /// transforms_{train,test}.json).
     pub input: PathBuf,
     /// Output folder: snapshot.ngp and render.png.
     #[arg(long, default_value_os_t = default_out())]
@@ -58,7 +62,7 @@ pub struct TrainArgs {
     pub seconds: Option<f64>,
     #[command(flatten)]
     pub opts: TrainOptions,
-    /// NeRF: write the snapshot every N steps (0: only at the end).
+    /// NeRF and SDF: write the snapshot every N steps (0: only at the end).
     #[arg(long, default_value_t = 1000)]
     pub snapshot_every: u32,
     /// No progress bar.
@@ -87,7 +91,7 @@ pub fn load_target(input: &Path) -> Result<LinearImage> {
         bail!("{}: is a folder; NeRF scenes are not supported by this version of ngp (images only)", input.display());
     }
     if ImageKind::of(input).is_none() {
-        bail!("{}: unsupported file type (expected .png, .jpg, .jpeg or .exr)", input.display());
+        bail!("{}: unsupported file type (expected .png, .jpg, .jpeg, .exr, .obj, .gltf or .glb)", input.display());
     }
     Ok(LinearImage::load(input)?)
 }
@@ -149,6 +153,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
     if a.input.is_dir() {
         return crate::nerf::train(a);
     }
+    if crate::sdf::is_mesh(&a.input) {
+        return crate::sdf::train(a);
+    }
     let target = load_target(&a.input)?;
     let cfg = image_config(a.opts.config.as_deref(), a.opts.batch, a.opts.lr)?;
     let budget = match (a.steps, a.seconds) {
@@ -186,13 +193,14 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub struct RenderArgs {
     pub snapshot: PathBuf,
     /// Image snapshots: the output image, .png (sRGB, 8-bit) or .exr (linear
-    /// float). NeRF snapshots: the output folder.
+    /// float). NeRF and SDF snapshots: the output folder.
     #[arg(long)]
     pub out: PathBuf,
     /// NeRF: render the cameras of this transforms file.
     #[arg(long)]
     pub transforms: Option<PathBuf>,
     /// NeRF: render N views on an orbit around the scene centre (z up).
+    /// SDF: N sphere-traced views around the unit cube (y up; default 8).
     #[arg(long)]
     pub orbit: Option<u32>,
     /// NeRF: a camera path file (a transforms file of cameras).
@@ -213,6 +221,11 @@ pub struct RenderArgs {
 
 pub fn render(a: RenderArgs) -> Result<()> {
     let snap = Snapshot::load(&a.snapshot)?;
+    if snap.header.kind == "sdf" {
+        let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
+        let (w, h) = (a.width.unwrap_or(512), a.height.unwrap_or(a.width.unwrap_or(512)));
+        return crate::sdf::render(&model, a.orbit.unwrap_or(8), &a.out, w, h);
+    }
     if snap.header.kind == "nerf" {
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
         return crate::nerf::render(crate::nerf::NerfRenderArgs {

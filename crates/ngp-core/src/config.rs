@@ -197,8 +197,12 @@ impl AdamConfig {
 pub enum Loss {
     L2,
     L1,
-    Huber { delta: f32 },
+    Huber {
+        delta: f32,
+    },
     RelativeL2,
+    /// Mean absolute percentage error: |x - t| / (|t| + 0.01) (instant-ngp's SDF loss).
+    Mape,
 }
 
 impl Loss {
@@ -230,6 +234,10 @@ impl Loss {
                 let s = x * x + 0.01;
                 (d * d / s, 2.0 * d / s)
             }
+            Loss::Mape => {
+                let s = 1.0 / (target.abs() + 0.01);
+                (d.abs() * s, if d == 0.0 { 0.0 } else { d.signum() * s })
+            }
         }
     }
 
@@ -241,6 +249,7 @@ impl Loss {
                 Loss::Huber { delta: obj.and_then(|o| o.get("delta")).and_then(Value::as_f64).unwrap_or(0.1) as f32 }
             }
             "relativel2" => Loss::RelativeL2,
+            "mape" => Loss::Mape,
             _ => return None,
         })
     }
@@ -535,7 +544,7 @@ pub fn apply_loss_json(loss: &mut Loss, v: &Value) -> std::result::Result<(), St
     s.check_keys(&["otype", "delta"])?;
     let o = s.str("otype")?.ok_or("`loss.otype` is missing")?;
     *loss = Loss::parse(o, Some(s.map))
-        .ok_or_else(|| format!("`loss.otype` {o:?} is unknown (L2, L1, Huber, RelativeL2)"))?;
+        .ok_or_else(|| format!("`loss.otype` {o:?} is unknown (L2, L1, Huber, RelativeL2, MAPE)"))?;
     Ok(())
 }
 
@@ -548,6 +557,93 @@ pub fn read_json_file(path: &Path) -> Result<Value> {
         return Err(NgpError::Config { path: path.into(), reason: "the top level must be a JSON object".into() });
     }
     Ok(v)
+}
+
+/// Configuration of the SDF primitive: a 3D hash grid and an MLP to the
+/// signed distance, trained on distances plus an Eikonal term.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SdfConfig {
+    pub encoding: HashGridConfig,
+    pub network: MlpConfig,
+    pub optimizer: AdamConfig,
+    pub loss: Loss,
+    /// lambda of the Eikonal term lambda * (|grad SDF| - 1)^2.
+    pub eikonal_weight: f32,
+    /// Distance samples per step (4/8 on the surface, 3/8 near it, 1/8 uniform).
+    pub batch_size: u32,
+}
+
+impl Default for SdfConfig {
+    /// instant-ngp's `configs/sdf/base.json` network: 16 levels x 2
+    /// features, T = 2^19, N_min 16, a 64-wide MLP with 2 hidden layers,
+    /// Adam with L2 1e-6. Departures, each measured on the bunny within a
+    /// CPU budget (docs/BENCHMARKS.md): the finest resolution is 2048 (as
+    /// instant-ngp's NeRF grid) instead of tiny-cuda-nn's default per-level
+    /// scale 2.0; L2 instead of MAPE; lr 1e-2 instead of 1e-4 (a CPU takes
+    /// hundreds of steps where a GPU takes tens of thousands); 2^14 samples
+    /// per step; and the Eikonal term off by default (`eikonal_weight`,
+    /// `--eikonal`), since in these budgets it lowered IoU and Chamfer.
+    fn default() -> Self {
+        Self {
+            encoding: HashGridConfig::with_max_resolution(16, 2, 19, 16, 2048.0),
+            network: MlpConfig::default(),
+            optimizer: AdamConfig { learning_rate: 1e-2, grid_learning_rate: 1e-2, ..AdamConfig::default() },
+            loss: Loss::L2,
+            eikonal_weight: 0.0,
+            batch_size: 1 << 14,
+        }
+    }
+}
+
+impl SdfConfig {
+    pub fn validate(&self) -> Result<()> {
+        self.encoding.validate()?;
+        self.network.validate()?;
+        if !(64..=(1 << 22)).contains(&self.batch_size) {
+            return Err(NgpError::InvalidConfig(format!(
+                "batch_size must be in 64..=4194304, got {}",
+                self.batch_size
+            )));
+        }
+        if !(self.eikonal_weight.is_finite() && self.eikonal_weight >= 0.0) {
+            return Err(NgpError::InvalidConfig(format!("eikonal_weight must be >= 0, got {}", self.eikonal_weight)));
+        }
+        Ok(())
+    }
+
+    /// Applies a tiny-cuda-nn style preset (`encoding`, `network`,
+    /// `optimizer`, `loss`, `batch_size`, `eikonal_weight`).
+    pub fn apply_json(&mut self, v: &Value) -> std::result::Result<(), String> {
+        let s = Section::new("config", v)?;
+        s.check_keys(&["encoding", "network", "optimizer", "loss", "batch_size", "eikonal_weight"])?;
+        if let Some(e) = v.get("encoding") {
+            apply_encoding_json(&mut self.encoding, e)?;
+        }
+        if let Some(n) = v.get("network") {
+            apply_network_json(&mut self.network, n, "network")?;
+        }
+        if let Some(o) = v.get("optimizer") {
+            apply_optimizer_json(&mut self.optimizer, o)?;
+        }
+        if let Some(l) = v.get("loss") {
+            apply_loss_json(&mut self.loss, l)?;
+        }
+        if let Some(b) = s.uint("batch_size")? {
+            self.batch_size = b;
+        }
+        if let Some(w) = v.get("eikonal_weight") {
+            self.eikonal_weight = w.as_f64().ok_or("`eikonal_weight` must be a number")? as f32;
+        }
+        Ok(())
+    }
+
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let v = read_json_file(path)?;
+        let mut c = Self::default();
+        c.apply_json(&v).map_err(|reason| NgpError::Config { path: path.into(), reason })?;
+        c.validate().map_err(|e| NgpError::Config { path: path.into(), reason: e.to_string() })?;
+        Ok(c)
+    }
 }
 
 impl ImageConfig {

@@ -10,7 +10,8 @@ use crate::mlp::{Mlp, MlpScratch};
 use crate::rng::Pcg32;
 use crate::sh::{sh_coeffs, sh_encode};
 
-/// A 2D hash grid followed by one MLP: position in [0,1]^2 -> `n_out` values.
+/// A hash grid followed by one MLP: position in [0,1]^d -> `n_out` values
+/// (2D for images, 3D for signed distance fields).
 #[derive(Clone, Debug)]
 pub struct ImageField {
     pub grid: GridGeometry,
@@ -31,7 +32,11 @@ pub struct ImageScratch {
 
 impl ImageField {
     pub fn new(grid: &HashGridConfig, net: &MlpConfig, n_out: usize) -> Self {
-        let grid = GridGeometry::new(grid, 2);
+        Self::with_dims(grid, net, n_out, 2)
+    }
+
+    pub fn with_dims(grid: &HashGridConfig, net: &MlpConfig, n_out: usize, dims: usize) -> Self {
+        let grid = GridGeometry::new(grid, dims);
         let mlp = Mlp::new(net, grid.n_output_dims(), n_out);
         let mlp_offset = grid.n_params;
         let n_params = mlp_offset + mlp.n_params;
@@ -53,7 +58,7 @@ impl ImageField {
         p
     }
 
-    /// Forward over `n` positions (2 floats each); the output is `s.mlp.output()`.
+    /// Forward over `n` positions (`dims` floats each); the output is `s.mlp.output()`.
     pub fn forward(&self, params: &[f32], pos: &[f32], n: usize, s: &mut ImageScratch) {
         let ne = self.grid.n_output_dims();
         s.enc.resize(n * ne, 0.0);

@@ -205,6 +205,7 @@ impl ImageTrainer {
                     elapsed_s: trained,
                     learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
                     finished: done,
+                    iou: None,
                 };
                 on_progress(&p, self);
                 window = (Instant::now(), 0);

@@ -42,6 +42,7 @@ pub mod nerf;
 pub mod parallel;
 pub mod progress;
 pub mod rng;
+pub mod sdf;
 pub mod sh;
 pub mod snapshot;
 

@@ -19,6 +19,9 @@ pub struct Progress {
     pub learning_rate: f64,
     /// The last report of a `train` call.
     pub finished: bool,
+    /// SDF: running estimate of the intersection over union of inside/outside.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub iou: Option<f64>,
 }
 
 /// When training stops: after `steps` steps or `seconds` of training,

@@ -196,9 +196,45 @@ impl Bvh {
 
     /// Signed distance: negative inside (winding number above 1/2).
     pub fn signed_distance(&self, p: Vec3) -> f32 {
-        let d = self.closest(p, f32::INFINITY).map_or(f32::INFINITY, |c| c.dist);
-        if self.winding_number(p) > 0.5 { -d } else { d }
+        self.signed_distance_within(p, f32::INFINITY)
     }
+
+    /// Signed distance of a point known to lie within `bound` of the surface
+    /// (`bound` is returned, signed, if nothing is that close).
+    ///
+    /// The sign is the winding number's, with one shortcut: when the closest
+    /// point lies strictly inside a triangle and `p` is within a small
+    /// distance of it, `p` is on that triangle's front or back side, which
+    /// is exactly where the winding number jumps by one across the face; the
+    /// side is used directly. Points near edges, vertices, holes or far
+    /// away get the full winding number.
+    pub fn signed_distance_within(&self, p: Vec3, bound: f32) -> f32 {
+        let Some(c) = self.closest(p, bound) else {
+            return if self.winding_number(p) > 0.5 { -bound } else { bound };
+        };
+        let t = &self.tris[c.triangle as usize];
+        let n = (t[1] - t[0]).cross(t[2] - t[0]);
+        let edge = t[0].distance(t[1]).min(t[1].distance(t[2])).min(t[2].distance(t[0]));
+        if c.dist < 0.05 * edge && interior_margin(c.point, t) > 0.02 {
+            let front = (p - c.point).dot(n) > 0.0;
+            return if front { c.dist } else { -c.dist };
+        }
+        if self.winding_number(p) > 0.5 { -c.dist } else { c.dist }
+    }
+}
+
+/// The smallest barycentric coordinate of `q` (a point in the plane of `t`).
+fn interior_margin(q: Vec3, t: &[Vec3; 3]) -> f32 {
+    let (e0, e1, v) = (t[1] - t[0], t[2] - t[0], q - t[0]);
+    let (d00, d01, d11) = (e0.dot(e0), e0.dot(e1), e1.dot(e1));
+    let (d20, d21) = (v.dot(e0), v.dot(e1));
+    let den = d00 * d11 - d01 * d01;
+    if den <= 0.0 {
+        return -1.0;
+    }
+    let b1 = (d11 * d20 - d01 * d21) / den;
+    let b2 = (d00 * d21 - d01 * d20) / den;
+    b1.min(b2).min(1.0 - b1 - b2)
 }
 
 /// The signed solid angle of triangle `t` seen from `p` (Van Oosterom and

@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod composite;
+pub mod export;
 pub mod model;
 pub mod occupancy;
 pub mod scene;

@@ -40,7 +40,7 @@ pub fn cascade_of(p: [f32; 3], cascades: usize) -> usize {
 }
 
 #[inline]
-fn cell_size(k: usize) -> f32 {
+pub fn cell_size(k: usize) -> f32 {
     (1u32 << k) as f32 / GRID as f32
 }
 

@@ -259,6 +259,7 @@ impl NerfTrainer {
                     elapsed_s: trained,
                     learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
                     finished: done,
+                    iou: None,
                 };
                 on_progress(&p, &st, self);
                 window = (0.0, 0);

@@ -1,0 +1,313 @@
+//! The SDF primitive in the CLI: `ngp train MESH`, sphere-traced
+//! `ngp render`, `ngp export` (SDF and NeRF snapshots), `ngp eval SNAPSHOT
+//! MESH` and `ngp bench sdf`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ngp_core::config::{Loss, SdfConfig};
+use ngp_core::mesh::Mesh;
+use ngp_core::progress::{Budget, Progress};
+use ngp_core::sdf::eval::{SurfaceMetrics, chamfer, iou};
+use ngp_core::sdf::render::{SdfView, orbit, render as trace};
+use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
+use ngp_core::snapshot::Snapshot;
+use serde::Serialize;
+
+use crate::train::{Reporter, TrainArgs, TrainOptions};
+use crate::{ensure_parent, fmt_bytes};
+
+/// Camera distance from the cube's centre of SDF renders (the cube fills a 40 degree view).
+const ORBIT_RADIUS: f32 = 2.0;
+
+/// Whether `path` names a mesh file (SDF mode).
+pub fn is_mesh(path: &Path) -> bool {
+    let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
+    matches!(ext.as_deref(), Some("obj" | "gltf" | "glb"))
+}
+
+pub fn sdf_config(o: &TrainOptions) -> Result<SdfConfig> {
+    let mut cfg = match &o.config {
+        Some(p) => SdfConfig::from_file(p)?,
+        None => SdfConfig::default(),
+    };
+    if let Some(b) = o.batch {
+        cfg.batch_size = b;
+    }
+    if let Some(lr) = o.lr {
+        cfg.optimizer.learning_rate = lr;
+        cfg.optimizer.grid_learning_rate = lr;
+    }
+    if let Some(lr) = o.grid_lr {
+        cfg.optimizer.grid_learning_rate = lr;
+    }
+    if let Some(l) = &o.loss {
+        cfg.loss = Loss::parse(l, None).with_context(|| format!("unknown loss {l:?} (l2, l1, huber, mape)"))?;
+    }
+    if let Some(w) = o.eikonal {
+        cfg.eikonal_weight = w;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+pub fn progress_message(p: &Progress) -> String {
+    format!(
+        "step {:>6}  loss {:.6}  IoU {:.4}  {:.2} M samples/s  lr {:.1e}",
+        p.step,
+        p.loss,
+        p.iou.unwrap_or(f64::NAN),
+        p.samples_per_sec / 1e6,
+        p.learning_rate
+    )
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let mesh = Mesh::load(&a.input)?;
+    let cfg = sdf_config(&a.opts)?;
+    let budget = match (a.steps, a.seconds) {
+        (None, None) => Budget { steps: Some(1000), seconds: None },
+        (s, t) => Budget { steps: s, seconds: t },
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    println!(
+        "training SDF of {} ({} vertices, {} triangles) on the CPU with {} threads, {} samples per step",
+        a.input.display(),
+        mesh.positions.len(),
+        mesh.triangles.len(),
+        rayon::current_num_threads(),
+        cfg.batch_size
+    );
+    let mut t = SdfTrainer::new(cfg, &mesh, a.opts.seed)?;
+    let reporter = Reporter::new(budget, a.quiet);
+    let snap = a.out.join("snapshot.ngp");
+    let every = a.snapshot_every;
+    let mut save_err = None;
+    t.train(budget, 10, &mut |p, t| {
+        reporter.report(p, progress_message(p));
+        if every > 0 && p.step.is_multiple_of(every) && !p.finished {
+            if let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap) {
+                save_err.get_or_insert(e);
+            }
+        }
+    });
+    reporter.finish();
+    if let Some(e) = save_err {
+        return Err(e.into());
+    }
+    t.model.to_snapshot(Some(&t.adam)).save(&snap)?;
+    let score = iou(&t.model, &t.truth, 1 << 18, 1);
+    let render = a.out.join("render.png");
+    let cam = orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1];
+    trace(&t.model, &cam, 512, 512).shaded.save(&render)?;
+    println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", t.model.step);
+    println!("wrote {} and {}", snap.display(), render.display());
+    if let Some(b) = ngp_core::mem::peak_rss_bytes() {
+        println!("peak memory {}", fmt_bytes(b));
+    }
+    Ok(())
+}
+
+/// Sphere-traced orbit views: NNNN.png (shaded) and NNNN_normals.png.
+pub fn render(model: &SdfModel, n: u32, out: &Path, width: u32, height: u32) -> Result<()> {
+    if width == 0 || height == 0 || width > 16384 || height > 16384 {
+        bail!("render size {width}x{height} is out of range (1..=16384)");
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create output folder", out.display()))?;
+    for (i, cam) in orbit(n, ORBIT_RADIUS, 20.0, 40.0).iter().enumerate() {
+        let t = Instant::now();
+        let v: SdfView = trace(model, cam, width, height);
+        let (a, b) = (out.join(format!("{i:04}.png")), out.join(format!("{i:04}_normals.png")));
+        v.shaded.save(&a)?;
+        v.normals.save(&b)?;
+        println!(
+            "{}: {width}x{height} in {:.2} s, {:.1} field evaluations per pixel",
+            a.display(),
+            t.elapsed().as_secs_f64(),
+            v.evals_per_pixel
+        );
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// An SDF or NeRF snapshot.
+    pub snapshot: PathBuf,
+    /// Output mesh: .glb, .gltf, .ply or .obj.
+    #[arg(long)]
+    pub mesh: PathBuf,
+    /// Marching-cubes cells per side.
+    #[arg(long, default_value_t = 256)]
+    pub resolution: usize,
+    /// NeRF: density threshold of the surface (instant-ngp's 2.5).
+    #[arg(long, default_value_t = ngp_core::nerf::export::DEFAULT_THRESHOLD)]
+    pub threshold: f32,
+    /// SDF: write unit-cube coordinates instead of the source mesh's.
+    #[arg(long)]
+    pub unit_cube: bool,
+}
+
+pub fn export(a: ExportArgs) -> Result<()> {
+    if !(8..=2048).contains(&a.resolution) {
+        bail!("--resolution must be in 8..=2048, got {}", a.resolution);
+    }
+    let ext = a.mesh.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
+    if !matches!(ext.as_deref(), Some("glb" | "gltf" | "ply" | "obj")) {
+        bail!("{}: unsupported mesh type (expected .glb, .gltf, .ply or .obj)", a.mesh.display());
+    }
+    let snap = Snapshot::load(&a.snapshot)?;
+    let t = Instant::now();
+    let mesh = match snap.header.kind.as_str() {
+        "sdf" => SdfModel::from_snapshot(&snap, &a.snapshot)?.extract_mesh(a.resolution, !a.unit_cube),
+        "nerf" => {
+            let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+            ngp_core::nerf::export::extract_mesh(&model, a.resolution, a.threshold)
+        }
+        k => bail!("{}: cannot export a mesh from a {k:?} snapshot (SDF or NeRF only)", a.snapshot.display()),
+    };
+    let secs = t.elapsed().as_secs_f64();
+    if mesh.triangles.is_empty() {
+        bail!("{}: the surface is empty at this resolution/threshold; nothing written", a.snapshot.display());
+    }
+    ensure_parent(&a.mesh)?;
+    mesh.save(&a.mesh)?;
+    println!(
+        "marching cubes at {}^3 in {secs:.2} s: {} vertices, {} triangles; wrote {}",
+        a.resolution,
+        mesh.positions.len(),
+        mesh.triangles.len(),
+        a.mesh.display()
+    );
+    Ok(())
+}
+
+#[derive(Serialize)]
+pub struct SdfScores {
+    pub iou: f64,
+    #[serde(flatten)]
+    pub surface: SurfaceMetrics,
+    pub resolution: usize,
+    pub triangles: usize,
+}
+
+/// IoU on 2^20 points, Chamfer and normal consistency from 2^18 samples per
+/// surface of a `res`^3 marching-cubes mesh (unit-cube units).
+pub fn score(model: &SdfModel, truth: &MeshTruth, res: usize) -> SdfScores {
+    let m = model.extract_mesh(res, false);
+    SdfScores {
+        iou: iou(model, truth, 1 << 20, 11),
+        surface: chamfer(&m, truth, 1 << 18, 12),
+        resolution: res,
+        triangles: m.triangles.len(),
+    }
+}
+
+pub fn eval(snapshot: &Path, model: &SdfModel, mesh_path: &Path, res: usize, json: Option<PathBuf>) -> Result<()> {
+    let mesh = Mesh::load(mesh_path)?;
+    let truth = MeshTruth::with_transform(&mesh, model.transform);
+    let s = score(model, &truth, res);
+    println!("{} against {}:", snapshot.display(), mesh_path.display());
+    println!("IoU                 {:.4}", s.iou);
+    println!("Chamfer distance    {:.3e} (unit cube; mean of both directions)", s.surface.chamfer);
+    println!("normal consistency  {:.4}", s.surface.normal_consistency);
+    println!("(marching cubes at {res}^3: {} triangles)", s.triangles);
+    if let Some(p) = json {
+        crate::bench::write_json(Some(p), &s)?;
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct SdfBenchArgs {
+    pub mesh: PathBuf,
+    /// Training times (seconds) at which IoU and Chamfer are measured.
+    #[arg(long, value_delimiter = ',', default_values_t = [5.0f64, 15.0, 60.0])]
+    pub at: Vec<f64>,
+    /// Marching-cubes resolution of the Chamfer measure.
+    #[arg(long, default_value_t = 256)]
+    pub resolution: usize,
+    /// Resolution of the timed export at the end.
+    #[arg(long, default_value_t = 512)]
+    pub export_resolution: usize,
+    #[command(flatten)]
+    pub train: TrainOptions,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct SdfPoint {
+    seconds: f64,
+    steps: u32,
+    #[serde(flatten)]
+    scores: SdfScores,
+}
+
+#[derive(Serialize)]
+struct SdfBenchReport {
+    mesh: String,
+    config: SdfConfig,
+    points: Vec<SdfPoint>,
+    samples_per_sec: f64,
+    export_resolution: usize,
+    export_seconds: f64,
+    export_triangles: usize,
+    peak_rss_bytes: Option<u64>,
+}
+
+pub fn bench(a: SdfBenchArgs) -> Result<()> {
+    let mesh = Mesh::load(&a.mesh)?;
+    let cfg = sdf_config(&a.train)?;
+    println!(
+        "mesh {}: {} triangles; {} threads; {} samples/step",
+        a.mesh.display(),
+        mesh.triangles.len(),
+        rayon::current_num_threads(),
+        cfg.batch_size
+    );
+    println!("{:>8} | {:>6} | {:>7} | {:>10} | {:>7}", "seconds", "steps", "IoU", "Chamfer", "normals");
+    // Set-up (BVH, sampler) counts as training time.
+    let t0 = Instant::now();
+    let mut t = SdfTrainer::new(cfg.clone(), &mesh, a.train.seed)?;
+    let setup = t0.elapsed().as_secs_f64();
+    let mut at = a.at.clone();
+    at.sort_by(|x, y| x.total_cmp(y));
+    let (mut done, mut points) = (setup, Vec::new());
+    for &s in &at {
+        if s > done {
+            t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _| {});
+        }
+        done = s.max(done);
+        let sc = score(&t.model, &t.truth, a.resolution);
+        println!(
+            "{:>8.0} | {:>6} | {:>7.4} | {:>10.3e} | {:>7.4}",
+            s, t.model.step, sc.iou, sc.surface.chamfer, sc.surface.normal_consistency
+        );
+        points.push(SdfPoint { seconds: s, steps: t.model.step, scores: sc });
+    }
+    let samples_per_sec = t.model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
+    let te = Instant::now();
+    let m = t.model.extract_mesh(a.export_resolution, true);
+    let export_seconds = te.elapsed().as_secs_f64();
+    let peak = ngp_core::mem::peak_rss_bytes();
+    println!(
+        "{:.0}k samples/s; marching cubes at {}^3 with normals in {export_seconds:.2} s ({} triangles); peak memory {}",
+        samples_per_sec / 1e3,
+        a.export_resolution,
+        m.triangles.len(),
+        peak.map(fmt_bytes).unwrap_or_default()
+    );
+    let r = SdfBenchReport {
+        mesh: a.mesh.display().to_string(),
+        config: cfg,
+        points,
+        samples_per_sec,
+        export_resolution: a.export_resolution,
+        export_seconds,
+        export_triangles: m.triangles.len(),
+        peak_rss_bytes: peak,
+    };
+    crate::bench::write_json(a.json, &r)
+}

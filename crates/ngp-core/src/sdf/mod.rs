@@ -1,0 +1,533 @@
+//! The SDF primitive: a 3D hash grid and an MLP learn a mesh's signed
+//! distance in the unit cube, from samples as instant-ngp draws them (4/8
+//! on the surface, 3/8 near it, 1/8 uniform in the mesh's bounds) plus the
+//! seed's Eikonal term. [`render`] sphere-traces views, [`eval`] measures
+//! IoU, Chamfer distance and normal consistency, and [`SdfModel::extract_mesh`]
+//! runs marching cubes on the zero level set.
+//!
+//! The Eikonal gradient uses a finite-difference gradient: grad f(x) is
+//! estimated from four evaluations at the vertices of a tetrahedron around x,
+//! `g = sum_k e_k f(x + h e_k) / (4h)` with `e_k` in {(1,-1,-1), (-1,-1,1),
+//! (-1,1,-1), (1,1,1)}, exact for linear f. The penalty
+//! `lambda * (|g| - 1)^2` is then an ordinary function of four field outputs,
+//! and its gradient flows back through the usual backward pass.
+
+pub mod eval;
+pub mod render;
+
+use std::path::Path;
+use std::time::Instant;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use crate::adam::{Adam, ParamGroup};
+use crate::config::SdfConfig;
+use crate::error::{NgpError, Result};
+use crate::field::{ImageField, ImageScratch};
+use crate::grid::GridScratch;
+use crate::mesh::bvh::Bvh;
+use crate::mesh::mcubes::{self, GridSpec};
+use crate::mesh::{Aabb, Mesh, SurfaceSampler, UNIT_CUBE, UnitTransform};
+use crate::parallel::{CHUNK, Workers};
+use crate::progress::{Budget, Progress};
+use crate::rng::Pcg32;
+use crate::snapshot::{Snapshot, SnapshotHeader};
+
+/// The tetrahedron of the finite-difference gradient.
+pub const TETRA: [Vec3; 4] =
+    [Vec3::new(1.0, -1.0, -1.0), Vec3::new(-1.0, -1.0, 1.0), Vec3::new(-1.0, 1.0, -1.0), Vec3::new(1.0, 1.0, 1.0)];
+/// Step of the Eikonal gradient: 8 cells of the finest default level, so
+/// the term constrains the field's gradient at the scale of the surface,
+/// not the hash tables' cell-to-cell noise (a step of half a cell trained
+/// markedly worse on a test sphere).
+pub const EIKONAL_H: f32 = 1.0 / 256.0;
+/// Step of the normals used for shading and exported meshes (two cells of the finest level).
+pub const NORMAL_H: f32 = 1.0 / 1024.0;
+
+/// A trained (or training) SDF: what a snapshot holds.
+#[derive(Clone, Debug)]
+pub struct SdfModel {
+    pub config: SdfConfig,
+    pub field: ImageField,
+    pub params: Vec<f32>,
+    /// Maps the source mesh into the unit cube the field lives in.
+    pub transform: UnitTransform,
+    /// The mesh's bounds (grown by 0.5%) in the unit cube: where samples were drawn.
+    pub region: Aabb,
+    pub step: u32,
+}
+
+impl SdfModel {
+    pub fn new(config: SdfConfig, transform: UnitTransform, region: Aabb, seed: u64) -> Result<Self> {
+        config.validate()?;
+        let field = ImageField::with_dims(&config.encoding, &config.network, 1, 3);
+        let params = field.init_params(seed);
+        Ok(Self { config, field, params, transform, region, step: 0 })
+    }
+
+    /// Signed distances at unit-cube points (in parallel).
+    pub fn distances(&self, pts: &[Vec3], out: &mut [f32]) {
+        assert_eq!(pts.len(), out.len());
+        out.par_chunks_mut(1024).zip(pts.par_chunks(1024)).for_each_init(
+            || (ImageScratch { grid: GridScratch::no_grad(), ..Default::default() }, Vec::new()),
+            |(s, pos), (o, p)| self.distances_with(p, o, s, pos),
+        );
+    }
+
+    /// Signed distances on the calling thread, reusing `s` and `pos`.
+    pub fn distances_with(&self, pts: &[Vec3], out: &mut [f32], s: &mut ImageScratch, pos: &mut Vec<f32>) {
+        for (o, p) in out.chunks_mut(CHUNK).zip(pts.chunks(CHUNK)) {
+            pos.clear();
+            pos.extend(p.iter().flat_map(|q| q.to_array()));
+            self.field.forward(&self.params, pos, p.len(), s);
+            o.copy_from_slice(s.mlp.output());
+        }
+    }
+
+    /// Unit normals (the normalised finite-difference gradient) at unit-cube points.
+    pub fn normals(&self, pts: &[Vec3]) -> Vec<Vec3> {
+        pts.par_chunks(1024)
+            .map_init(
+                || (ImageScratch { grid: GridScratch::no_grad(), ..Default::default() }, Vec::new()),
+                |(s, pos), p| self.normals_with(p, s, pos),
+            )
+            .flatten()
+            .collect()
+    }
+
+    /// `normals` on the calling thread.
+    pub fn normals_with(&self, pts: &[Vec3], s: &mut ImageScratch, pos: &mut Vec<f32>) -> Vec<Vec3> {
+        let probe: Vec<Vec3> = pts.iter().flat_map(|&p| TETRA.map(|e| p + e * NORMAL_H)).collect();
+        let mut d = vec![0f32; probe.len()];
+        self.distances_with(&probe, &mut d, s, pos);
+        d.chunks_exact(4).map(|f| (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]).normalize_or(Vec3::Y)).collect()
+    }
+
+    /// Marching cubes of the zero level set over the unit cube at `res`
+    /// cells per side, with normals from the field's gradient, in the source
+    /// mesh's coordinates (`in_source`) or the unit cube.
+    pub fn extract_mesh(&self, res: usize, in_source: bool) -> Mesh {
+        struct F<'a>(&'a SdfModel);
+        impl mcubes::Field for F<'_> {
+            fn eval(&self, p: &[Vec3], out: &mut [f32]) {
+                let mut s = ImageScratch { grid: GridScratch::no_grad(), ..Default::default() };
+                self.0.distances_with(p, out, &mut s, &mut Vec::new());
+            }
+            fn may_cross(&self, b: &Aabb, centre: f32) -> bool {
+                // A learned SDF is only roughly 1-Lipschitz: keep a margin.
+                centre.abs() <= 1.5 * 0.5 * b.diag().length() + 0.01
+            }
+        }
+        let mut m = mcubes::extract(GridSpec { bounds: UNIT_CUBE, res }, &F(self));
+        m.normals = Some(self.normals(&m.positions));
+        if in_source {
+            for p in &mut m.positions {
+                *p = self.transform.from_unit(*p);
+            }
+        }
+        m
+    }
+
+    pub fn to_snapshot(&self, adam: Option<&Adam>) -> Snapshot {
+        Snapshot {
+            header: SnapshotHeader {
+                kind: "sdf".into(),
+                config: serde_json::to_value(&self.config).expect("config serialises"),
+                step: self.step,
+                n_params: self.params.len(),
+                groups: self.field.groups(),
+                has_optimizer: adam.is_some(),
+                meta: serde_json::json!({
+                    "transform": self.transform,
+                    "region": [self.region.min.to_array(), self.region.max.to_array()],
+                }),
+                aux: Vec::new(),
+            },
+            params: self.params.clone(),
+            adam: adam.map(|a| (a.m.clone(), a.v.clone())),
+            aux: Vec::new(),
+        }
+    }
+
+    pub fn from_snapshot(s: &Snapshot, path: &Path) -> Result<Self> {
+        let bad = |reason: String| NgpError::Snapshot { path: path.into(), reason };
+        if s.header.kind != "sdf" {
+            return Err(bad(format!("holds a {:?} model, not an SDF", s.header.kind)));
+        }
+        let config: SdfConfig =
+            serde_json::from_value(s.header.config.clone()).map_err(|e| bad(format!("bad SDF config: {e}")))?;
+        config.validate().map_err(|e| bad(e.to_string()))?;
+        let transform: UnitTransform = serde_json::from_value(s.header.meta["transform"].clone())
+            .map_err(|e| bad(format!("bad mesh transform: {e}")))?;
+        let region: [[f32; 3]; 2] = serde_json::from_value(s.header.meta["region"].clone())
+            .map_err(|e| bad(format!("bad sample region: {e}")))?;
+        if !(transform.scale.is_finite() && transform.scale > 0.0) {
+            return Err(bad("bad mesh transform scale".into()));
+        }
+        let field = ImageField::with_dims(&config.encoding, &config.network, 1, 3);
+        if field.n_params != s.params.len() {
+            return Err(bad(format!(
+                "{} parameters stored, the configuration needs {}",
+                s.params.len(),
+                field.n_params
+            )));
+        }
+        let mut params = crate::mem::zeroed_f32(s.params.len());
+        params.copy_from_slice(&s.params);
+        let region = Aabb { min: region[0].into(), max: region[1].into() };
+        Ok(Self { config, field, params, transform, region, step: s.header.step })
+    }
+}
+
+/// The ground truth of a mesh in the unit cube: its BVH (distances and
+/// winding numbers) and a surface sampler.
+#[derive(Clone, Debug)]
+pub struct MeshTruth {
+    pub mesh: Mesh,
+    pub bvh: Bvh,
+    pub sampler: SurfaceSampler,
+    pub transform: UnitTransform,
+    pub region: Aabb,
+}
+
+impl MeshTruth {
+    /// Normalises `source` into the unit cube (instant-ngp's rule) and builds the queries.
+    pub fn new(source: &Mesh) -> Self {
+        let transform = source.unit_transform();
+        Self::with_transform(source, transform)
+    }
+
+    /// As `new` with a given transform (that of a snapshot being evaluated).
+    pub fn with_transform(source: &Mesh, transform: UnitTransform) -> Self {
+        let mesh = source.transformed(&transform);
+        let region = mesh.sample_region();
+        Self { bvh: Bvh::new(&mesh), sampler: SurfaceSampler::new(&mesh), mesh, transform, region }
+    }
+
+    /// Signed distance (negative inside by winding number) of a point whose
+    /// distance to the surface is at most `bound`.
+    pub fn signed_distance(&self, p: Vec3, bound: f32) -> f32 {
+        self.bvh.signed_distance_within(p, bound)
+    }
+}
+
+/// Which of the instant-ngp sample kinds batch index `i` is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Kind {
+    Surface,
+    Near,
+    Uniform,
+}
+
+fn kind(i: usize) -> Kind {
+    match i % 8 {
+        0..4 => Kind::Surface,
+        4..7 => Kind::Near,
+        _ => Kind::Uniform,
+    }
+}
+
+/// Standard deviation of the near-surface offsets: instant-ngp's
+/// `bounding_radius / 1024` with the bounding radius of the unit cube.
+pub const NEAR_STDDEV: f32 = 0.866_025_4 / 1024.0;
+
+#[derive(Default)]
+pub struct SdfWork {
+    s: ImageScratch,
+    pos: Vec<f32>,
+    target: Vec<f32>,
+    /// Inside-both and inside-either counts of the uniform samples.
+    inter: u64,
+    union: u64,
+    data_loss: f64,
+}
+
+pub struct SdfTrainer {
+    pub model: SdfModel,
+    pub truth: MeshTruth,
+    pub adam: Adam,
+    groups: Vec<ParamGroup>,
+    workers: Workers<SdfWork>,
+    seed: u64,
+    /// Exponentially averaged (intersection, union) counts.
+    iou_acc: (f64, f64),
+}
+
+/// What one step reports.
+#[derive(Clone, Copy, Debug)]
+pub struct SdfStepStats {
+    /// Total loss (data + Eikonal).
+    pub loss: f64,
+    pub data_loss: f64,
+    /// IoU of this step's uniform samples.
+    pub iou: f64,
+}
+
+impl SdfTrainer {
+    /// `source` is the mesh in its own coordinates.
+    pub fn new(config: SdfConfig, source: &Mesh, seed: u64) -> Result<Self> {
+        let truth = MeshTruth::new(source);
+        let model = SdfModel::new(config, truth.transform, truth.region, seed)?;
+        let groups = model.field.groups();
+        let adam = Adam::new(model.field.n_params);
+        let workers = Workers::new(model.field.n_params);
+        Ok(Self { model, truth, adam, groups, workers, seed, iou_acc: (0.0, 0.0) })
+    }
+
+    /// One training step; the gradient is left in the workers' buffers
+    /// when `apply` is false (for tests), else Adam is applied.
+    fn step_inner(&mut self, apply: bool) -> SdfStepStats {
+        let batch = self.model.config.batch_size as usize;
+        let (loss_fn, lambda) = (self.model.config.loss, self.model.config.eikonal_weight);
+        let n_eik = if lambda > 0.0 { (batch + 1) / 8 } else { 0 };
+        let step_seed = self.seed ^ ((self.model.step as u64) << 20);
+        let (field, params, truth) = (&self.model.field, &self.model.params, &self.truth);
+        let region = self.model.region;
+        let (inv_b, inv_e) = (1.0 / batch as f32, if n_eik > 0 { 1.0 / n_eik as f32 } else { 0.0 });
+        self.workers.run(batch, CHUNK, |w, start, n| {
+            let mut rng = Pcg32::new(step_seed, start as u64);
+            let wk = &mut w.scratch;
+            wk.pos.clear();
+            wk.target.clear();
+            let mut eik = Vec::new();
+            for i in start..start + n {
+                let (p, t) = match kind(i) {
+                    Kind::Surface => (truth.sampler.sample(&mut rng).0, 0.0),
+                    Kind::Near => {
+                        let s = NEAR_STDDEV * 3f32.sqrt() / std::f32::consts::PI;
+                        let mut logistic = || {
+                            let u = rng.next_f32().clamp(1e-7, 1.0 - 1e-7);
+                            s * (u / (1.0 - u)).ln()
+                        };
+                        let off = Vec3::new(logistic(), logistic(), logistic());
+                        let p = truth.sampler.sample(&mut rng).0 + off;
+                        (p, truth.signed_distance(p, off.length() * 1.0001 + 1e-7))
+                    }
+                    Kind::Uniform => {
+                        let u = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+                        let p = region.min + u * region.diag();
+                        if lambda > 0.0 {
+                            eik.push(p);
+                        }
+                        (p, truth.signed_distance(p, f32::INFINITY))
+                    }
+                };
+                wk.pos.extend_from_slice(&p.to_array());
+                wk.target.push(t);
+            }
+            for &p in &eik {
+                for e in TETRA {
+                    wk.pos.extend_from_slice(&(p + e * EIKONAL_H).to_array());
+                }
+            }
+            let total = n + 4 * eik.len();
+            field.forward(params, &wk.pos, total, &mut wk.s);
+            let out = wk.s.mlp.output();
+            wk.s.d_out.clear();
+            wk.s.d_out.resize(total, 0.0);
+            let (mut data, mut eikl) = (0f64, 0f64);
+            for i in 0..n {
+                let (l, g) = loss_fn.eval(out[i], wk.target[i]);
+                data += l as f64;
+                wk.s.d_out[i] = g * inv_b;
+                if kind(start + i) == Kind::Uniform {
+                    let (a, b) = (out[i] < 0.0, wk.target[i] < 0.0);
+                    wk.inter += (a && b) as u64;
+                    wk.union += (a || b) as u64;
+                }
+            }
+            for j in 0..eik.len() {
+                let f = &out[n + 4 * j..n + 4 * j + 4];
+                let g = (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]) / (4.0 * EIKONAL_H);
+                let len = g.length().max(1e-12);
+                eikl += ((len - 1.0) * (len - 1.0)) as f64;
+                let dg = g * (lambda * inv_e * 2.0 * (len - 1.0) / len);
+                for k in 0..4 {
+                    wk.s.d_out[n + 4 * j + k] = dg.dot(TETRA[k]) / (4.0 * EIKONAL_H);
+                }
+            }
+            wk.data_loss += data;
+            w.loss += data * inv_b as f64 + eikl * (lambda * inv_e) as f64;
+            field.backward(params, &mut w.grad, &mut wk.s);
+        });
+        let loss = self.workers.take_loss();
+        let (mut inter, mut union, mut data) = (0u64, 0u64, 0f64);
+        for w in &mut self.workers.workers {
+            inter += std::mem::take(&mut w.scratch.inter);
+            union += std::mem::take(&mut w.scratch.union);
+            data += std::mem::take(&mut w.scratch.data_loss);
+        }
+        if apply {
+            self.adam.step(
+                &self.model.config.optimizer,
+                &self.groups,
+                &mut self.model.params,
+                &mut self.workers.grads(),
+            );
+            self.model.step += 1;
+        }
+        let iou = if union > 0 { inter as f64 / union as f64 } else { 1.0 };
+        self.iou_acc = (self.iou_acc.0 * 0.9 + inter as f64, self.iou_acc.1 * 0.9 + union as f64);
+        SdfStepStats { loss, data_loss: data / batch as f64, iou }
+    }
+
+    pub fn step(&mut self) -> SdfStepStats {
+        self.step_inner(true)
+    }
+
+    /// The running IoU estimate (uniform samples of the last ~10 steps).
+    pub fn running_iou(&self) -> f64 {
+        if self.iou_acc.1 > 0.0 { self.iou_acc.0 / self.iou_acc.1 } else { 0.0 }
+    }
+
+    /// Trains until the budget runs out, reporting every `report_every`
+    /// steps and at the end; time in `on_progress` is not counted.
+    pub fn train(&mut self, budget: Budget, report_every: u32, on_progress: &mut dyn FnMut(&Progress, &mut Self)) {
+        let batch = self.model.config.batch_size as u64;
+        let mut trained = 0.0f64;
+        let mut window = (Instant::now(), 0u64);
+        let first = self.model.step;
+        loop {
+            let t = Instant::now();
+            let st = self.step();
+            trained += t.elapsed().as_secs_f64();
+            window.1 += batch;
+            let done = budget.done(self.model.step - first, trained);
+            if self.model.step.is_multiple_of(report_every.max(1)) || done {
+                let dt = window.0.elapsed().as_secs_f64().max(1e-9);
+                let p = Progress {
+                    step: self.model.step,
+                    loss: st.loss,
+                    psnr: f64::NAN,
+                    samples_per_sec: window.1 as f64 / dt,
+                    elapsed_s: trained,
+                    learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
+                    finished: done,
+                    iou: Some(self.running_iou()),
+                };
+                on_progress(&p, self);
+                window = (Instant::now(), 0);
+            }
+            if done {
+                break;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::config::MlpConfig;
+    use crate::mesh::shapes;
+    use crate::testutil::{fd_check, small_grid};
+
+    pub fn small_config() -> SdfConfig {
+        SdfConfig {
+            encoding: crate::config::HashGridConfig { log2_hashmap_size: 14, n_levels: 8, ..small_grid() },
+            network: MlpConfig { n_neurons: 32, n_hidden_layers: 1, ..Default::default() },
+            batch_size: 2048,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn total_loss_gradient_matches_finite_differences() {
+        // Eikonal term included; L2 (smooth) so the check is not dominated by kinks.
+        for loss in [crate::config::Loss::L2, crate::config::Loss::Mape] {
+            let cfg = SdfConfig {
+                encoding: small_grid(),
+                network: MlpConfig { n_neurons: 16, n_hidden_layers: 1, ..Default::default() },
+                batch_size: 64,
+                eikonal_weight: 0.5,
+                loss,
+                ..Default::default()
+            };
+            let mesh = shapes::sphere(Vec3::ZERO, 1.0, 12, 24);
+            let mut t = SdfTrainer::new(cfg, &mesh, 3).unwrap();
+            let mut rng = Pcg32::new(5, 5);
+            for p in &mut t.model.params {
+                *p = rng.uniform(-0.3, 0.3);
+            }
+            for w in &mut t.workers.workers {
+                w.grad.iter_mut().for_each(|g| *g = 0.0);
+            }
+            t.step_inner(false);
+            let mut grad = vec![0f32; t.model.params.len()];
+            for w in &t.workers.workers {
+                grad.iter_mut().zip(&w.grad).for_each(|(g, x)| *g += x);
+            }
+            let params = t.model.params.clone();
+            let idx: Vec<usize> = (0..60).map(|_| rng.below(params.len() as u32) as usize).collect();
+            let cell = std::cell::RefCell::new(t);
+            let checked = fd_check(
+                |p| {
+                    let mut t = cell.borrow_mut();
+                    t.model.params.copy_from_slice(p);
+                    let l = t.step_inner(false).loss;
+                    for w in &mut t.workers.workers {
+                        w.grad.iter_mut().for_each(|g| *g = 0.0);
+                    }
+                    l
+                },
+                &params,
+                &grad,
+                &idx,
+                1e-3,
+                2e-2,
+            );
+            assert!(!checked.is_empty());
+        }
+    }
+
+    #[test]
+    fn training_a_sphere_learns_its_distance_and_inside() {
+        let mesh = shapes::sphere(Vec3::new(1.0, 2.0, 3.0), 2.0, 24, 48);
+        let mut t = SdfTrainer::new(
+            SdfConfig {
+                optimizer: crate::config::AdamConfig {
+                    learning_rate: 1e-2,
+                    grid_learning_rate: 1e-2,
+                    ..Default::default()
+                },
+                ..small_config()
+            },
+            &mesh,
+            1,
+        )
+        .unwrap();
+        let first = t.step();
+        let mut last = None;
+        t.train(Budget { steps: Some(300), seconds: None }, 100, &mut |p, _| last = Some(p.clone()));
+        let last = last.unwrap();
+        assert!(last.iou.unwrap() > 0.97, "running IoU {:?}", last.iou);
+        let stats = t.step();
+        assert!(stats.data_loss < first.data_loss * 0.2, "{} -> {}", first.data_loss, stats.data_loss);
+        // Distances at a few points against the analytic sphere (unit cube:
+        // centre 0.5, radius 2 / scale).
+        let r = 2.0 / t.model.transform.scale;
+        let pts: Vec<Vec3> = (0..50)
+            .map(|i| Vec3::splat(0.5) + Vec3::new(0.3, 0.1, -0.2).normalize() * (i as f32 / 50.0 * 0.45))
+            .collect();
+        let mut d = vec![0f32; pts.len()];
+        t.model.distances(&pts, &mut d);
+        for (p, d) in pts.iter().zip(&d) {
+            let want = (*p - Vec3::splat(0.5)).length() - r;
+            assert!((d - want).abs() < 0.03, "{p}: {d} vs {want}");
+        }
+        // Snapshot round trip.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.ngp");
+        t.model.to_snapshot(Some(&t.adam)).save(&path).unwrap();
+        let back = SdfModel::from_snapshot(&Snapshot::load(&path).unwrap(), &path).unwrap();
+        assert_eq!(back.params, t.model.params);
+        assert_eq!(back.transform, t.model.transform);
+        let m = back.extract_mesh(48, true);
+        assert_eq!(crate::mesh::mcubes::edge_use_counts(&m).0, 0);
+        let off = m.positions.iter().filter(|p| ((**p - Vec3::new(1.0, 2.0, 3.0)).length() - 2.0).abs() > 0.05).count();
+        assert!(off * 100 <= m.positions.len() * 3, "{off} of {} vertices are off the sphere", m.positions.len());
+        let c = eval::chamfer(&back.extract_mesh(64, false), &t.truth, 1 << 14, 1);
+        assert!(c.chamfer < 5e-3 && c.normal_consistency > 0.95, "{c:?}");
+    }
+}
