@@ -159,6 +159,17 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     let q = r["mean_ssim"].as_f64().unwrap();
     assert!(p > 12.0 && p < 60.0 && q > 0.0 && q <= 1.0, "{p} {q}");
 
+    // A mesh of the density level set, with vertex colours from the field.
+    let ply = dir.path().join("m/scene.ply");
+    let o = ngp(&["export", s(&snap), "--mesh", s(&ply), "--resolution", "48", "--threshold", "1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&ply).unwrap();
+    let header = String::from_utf8_lossy(&bytes[..bytes.len().min(400)]).to_string();
+    assert!(header.contains("property uchar red") && header.contains("property float nx"), "{header}");
+    let faces: usize =
+        header.split("element face ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    assert!(faces > 50, "{faces} faces");
+
     // Bad scenes: one error line naming the file.
     let bad = dir.path().join("bad");
     std::fs::create_dir(&bad).unwrap();
@@ -169,4 +180,94 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     assert!(!dir.path().join("o2").exists());
     let o = ngp(&["train", s(dir.path()), "--out", s(&dir.path().join("o3"))]);
     assert_clean_error(&o, "not a scene folder");
+}
+
+fn knot() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/knot.obj")
+}
+
+/// The first number after `key` in `text`.
+fn number_after(text: &str, key: &str) -> f64 {
+    text.split(key)
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.trim_end_matches(';').parse().ok())
+        .unwrap_or_else(|| panic!("no {key:?} in {text}"))
+}
+
+#[test]
+fn sdf_train_render_export_eval_on_the_bundled_mesh() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = ngp(&["train", s(&knot()), "--out", s(&out), "--steps", "120", "--quiet"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    let iou = number_after(&stdout, "IoU ");
+    assert!(iou > 0.85, "IoU {iou} after 120 steps");
+    let snap = out.join("snapshot.ngp");
+    let preview = image::open(out.join("render.png")).unwrap().to_rgb8();
+    assert_eq!(preview.dimensions(), (512, 512));
+    // The knot covers part of the view: some pixels are background, some shaded.
+    let white = preview.pixels().filter(|p| p.0 == [255, 255, 255]).count();
+    assert!(white > 512 * 512 / 10 && white < 512 * 512 * 9 / 10, "{white} background pixels");
+
+    let views = dir.path().join("views");
+    let o = ngp(&["render", s(&snap), "--orbit", "2", "--width", "64", "--height", "48", "--out", s(&views)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for name in ["0000.png", "0000_normals.png", "0001.png", "0001_normals.png"] {
+        let img = image::open(views.join(name)).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (64, 48), "{name}");
+        let first = img.get_pixel(0, 0);
+        assert!(img.pixels().any(|p| p != first), "{name} is uniform");
+    }
+
+    // Marching cubes: watertight, in the source mesh's coordinates, in every format.
+    for ext in ["glb", "gltf", "obj", "ply"] {
+        let mesh = dir.path().join(format!("knot.{ext}"));
+        let o = ngp(&["export", s(&snap), "--mesh", s(&mesh), "--resolution", "64"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        if ext == "ply" {
+            assert!(std::fs::metadata(&mesh).unwrap().len() > 1000);
+            continue;
+        }
+        let m = ngp_core::mesh::Mesh::load(&mesh).unwrap();
+        assert!(m.triangles.len() > 500, "{ext}: {} triangles", m.triangles.len());
+        assert_eq!(ngp_core::mesh::mcubes::edge_use_counts(&m).0, 0, "{ext}: open edges");
+        let src = ngp_core::mesh::Mesh::load(&knot()).unwrap().bounds();
+        let b = m.bounds();
+        assert!((b.min - src.min).abs().max_element() < 0.1 && (b.max - src.max).abs().max_element() < 0.1);
+    }
+
+    let json = dir.path().join("eval.json");
+    let o = ngp(&["eval", s(&snap), s(&knot()), "--resolution", "64", "--json", s(&json)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (iou, ch, nc) =
+        (r["iou"].as_f64().unwrap(), r["chamfer"].as_f64().unwrap(), r["normal_consistency"].as_f64().unwrap());
+    assert!(iou > 0.85 && ch < 0.02 && nc > 0.8 && nc <= 1.0, "{r}");
+}
+
+#[test]
+fn bad_meshes_and_exports_give_one_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.obj");
+    std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n").unwrap();
+    let o = ngp(&["train", s(&bad), "--out", s(&dir.path().join("o")), "--steps", "1"]);
+    assert_clean_error(&o, "bad.obj: bad mesh: line 4: vertex reference 4 is out of range");
+    assert!(!dir.path().join("o").exists());
+    let empty = dir.path().join("empty.glb");
+    std::fs::write(&empty, b"glTF").unwrap();
+    let o = ngp(&["train", s(&empty), "--out", s(&dir.path().join("o")), "--steps", "1"]);
+    assert_clean_error(&o, "empty.glb: bad mesh");
+
+    // An image snapshot has no surface to export; unknown output types are refused.
+    let img = dir.path().join("img");
+    let o = ngp(&["train", s(&asset()), "--out", s(&img), "--steps", "2", "--batch", "1024", "--quiet"]);
+    assert!(o.status.success());
+    let snap = img.join("snapshot.ngp");
+    let o = ngp(&["export", s(&snap), "--mesh", s(&dir.path().join("x.glb"))]);
+    assert_clean_error(&o, "cannot export a mesh from a \"image\" snapshot");
+    let o = ngp(&["export", s(&snap), "--mesh", s(&dir.path().join("x.stl"))]);
+    assert_clean_error(&o, "x.stl: unsupported mesh type");
+    assert!(!dir.path().join("x.glb").exists());
 }

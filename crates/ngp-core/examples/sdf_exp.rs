@@ -35,11 +35,40 @@ fn main() {
             p.samples_per_sec / 1e3
         );
     });
+    for _ in 0..2 {
+        let t1 = std::time::Instant::now();
+        let m = t.model.extract_mesh(512, true);
+        println!(
+            "mc512 {:.2} s, {} tris, {:?} open",
+            t1.elapsed().as_secs_f64(),
+            m.triangles.len(),
+            ngp_core::mesh::mcubes::edge_use_counts(&m).0
+        );
+    }
     let t1 = std::time::Instant::now();
     let m = t.model.extract_mesh(256, false);
     println!("mc256 {:.2} s, {} tris", t1.elapsed().as_secs_f64(), m.triangles.len());
     let c = ngp_core::sdf::eval::chamfer(&m, &t.truth, 1 << 17, 3);
     println!("chamfer {:?}", c);
+    let (mut far_in, mut far_out, mut near) = (0, 0, 0);
+    let mut examples = Vec::new();
+    for p in &m.positions {
+        let d = t.truth.bvh.signed_distance(*p);
+        if d.abs() < 0.01 {
+            near += 1
+        } else if d < 0.0 {
+            far_in += 1
+        } else {
+            far_out += 1;
+            if examples.len() < 8 {
+                examples.push((*p, d));
+            }
+        }
+    }
+    println!("vertices near {near} far inside {far_in} far outside {far_out}; region {:?}", t.model.region);
+    for e in examples {
+        println!("  {:?}", e);
+    }
 }
 
 #[allow(dead_code)]

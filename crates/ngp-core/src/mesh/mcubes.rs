@@ -101,16 +101,25 @@ fn triangulate(case: usize) -> Vec<[u8; 3]> {
     tris
 }
 
-/// A regular grid of `res` cells per axis over `bounds`.
+/// A regular grid of cubic cells over `bounds`, `res[a]` cells along axis `a`.
 #[derive(Clone, Copy, Debug)]
 pub struct GridSpec {
     pub bounds: Aabb,
-    pub res: usize,
+    pub res: [usize; 3],
 }
 
 impl GridSpec {
+    /// `res` cells along the longest side of `bounds`; the other sides get
+    /// as many cells of the same size as cover them (the box grows to fit).
+    pub fn cubic(bounds: Aabb, res: usize) -> Self {
+        let cell = bounds.diag().max_element() / res as f32;
+        let n = bounds.diag().to_array().map(|e| ((e / cell).ceil() as usize).clamp(1, res));
+        let max = bounds.min + Vec3::new(n[0] as f32, n[1] as f32, n[2] as f32) * cell;
+        Self { bounds: Aabb { min: bounds.min, max }, res: n }
+    }
+
     pub fn point(&self, i: usize, j: usize, k: usize) -> Vec3 {
-        let d = self.bounds.diag() / self.res as f32;
+        let d = self.bounds.diag() / Vec3::new(self.res[0] as f32, self.res[1] as f32, self.res[2] as f32);
         self.bounds.min + d * Vec3::new(i as f32, j as f32, k as f32)
     }
 }
@@ -127,16 +136,17 @@ pub trait Field: Sync {
 /// Extracts the `f = 0` surface. Vertex positions are interpolated
 /// linearly along the grid edges.
 pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
-    let nb = grid.res.div_ceil(BLOCK);
-    let cell = grid.bounds.diag() / grid.res as f32;
+    let res = grid.res;
+    let nb = res.map(|r| r.div_ceil(BLOCK));
     // Coarse pass: one value per block centre.
-    let blocks: Vec<[usize; 3]> = (0..nb * nb * nb).map(|b| [b % nb, (b / nb) % nb, b / (nb * nb)]).collect();
+    let blocks: Vec<[usize; 3]> =
+        (0..nb[0] * nb[1] * nb[2]).map(|b| [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])]).collect();
     let block_box = |b: &[usize; 3]| {
         let lo = grid.point(b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK);
         let hi = grid.point(
-            ((b[0] + 1) * BLOCK).min(grid.res),
-            ((b[1] + 1) * BLOCK).min(grid.res),
-            ((b[2] + 1) * BLOCK).min(grid.res),
+            ((b[0] + 1) * BLOCK).min(res[0]),
+            ((b[1] + 1) * BLOCK).min(res[1]),
+            ((b[2] + 1) * BLOCK).min(res[2]),
         );
         Aabb { min: lo, max: hi }
     };
@@ -145,78 +155,134 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
     cval.par_chunks_mut(4096).zip(centres.par_chunks(4096)).for_each(|(o, p)| field.eval(p, o));
     let active: Vec<[usize; 3]> =
         blocks.iter().zip(&cval).filter(|(b, v)| field.may_cross(&block_box(b), **v)).map(|(b, _)| *b).collect();
-    let r1 = grid.res + 1;
-    let edge_key = |i: usize, j: usize, k: usize, axis: usize| (((k * r1 + j) * r1 + i) * 3 + axis) as u64;
+    let (rx, ry) = (res[0] + 1, res[1] + 1);
+    let edge_key = |i: usize, j: usize, k: usize, axis: usize| (((k * ry + j) * rx + i) * 3 + axis) as u64;
     let tab = table();
     let ed = edges();
-    let parts: Vec<(Vec<(u64, Vec3)>, Vec<[u64; 3]>)> = active
-        .par_iter()
-        .map(|b| {
-            let lo = [b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK];
-            let n = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(grid.res) - lo[a]);
-            let (sx, sy, sz) = (n[0] + 1, n[1] + 1, n[2] + 1);
-            let mut pts = Vec::with_capacity(sx * sy * sz);
-            for k in 0..sz {
-                for j in 0..sy {
-                    for i in 0..sx {
-                        pts.push(grid.point(lo[0] + i, lo[1] + j, lo[2] + k));
+    let process = |b: &[usize; 3]| {
+        let lo = [b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK];
+        let n = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(res[a]) - lo[a]);
+        let (sx, sy, sz) = (n[0] + 1, n[1] + 1, n[2] + 1);
+        let mut pts = Vec::with_capacity(sx * sy * sz);
+        for k in 0..sz {
+            for j in 0..sy {
+                for i in 0..sx {
+                    pts.push(grid.point(lo[0] + i, lo[1] + j, lo[2] + k));
+                }
+            }
+        }
+        let mut val = vec![0f32; pts.len()];
+        field.eval(&pts, &mut val);
+        for k in 0..sz {
+            for j in 0..sy {
+                for i in 0..sx {
+                    let (gi, gj, gk) = (lo[0] + i, lo[1] + j, lo[2] + k);
+                    let at_edge = gi == 0 || gj == 0 || gk == 0 || gi == res[0] || gj == res[1] || gk == res[2];
+                    let v = &mut val[(k * sy + j) * sx + i];
+                    if at_edge || !v.is_finite() {
+                        *v = if at_edge { v.max(1e-6).abs() } else { 1e-6 };
                     }
                 }
             }
-            let mut val = vec![0f32; pts.len()];
-            field.eval(&pts, &mut val);
-            for k in 0..sz {
-                for j in 0..sy {
-                    for i in 0..sx {
-                        let (gi, gj, gk) = (lo[0] + i, lo[1] + j, lo[2] + k);
-                        let at_edge = [gi, gj, gk].iter().any(|&g| g == 0 || g == grid.res);
-                        let v = &mut val[(k * sy + j) * sx + i];
-                        if at_edge || !v.is_finite() {
-                            *v = if at_edge { v.max(1e-6).abs() } else { 1e-6 };
-                        }
+        }
+        // Faces the surface crosses: the neighbour there must be extracted
+        // too, or the mesh would have a hole where the cull was wrong.
+        let mut faces = 0u8;
+        for (axis, side) in (0..3).flat_map(|a| [(a, 0), (a, 1)]) {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            let dims = [sx, sy, sz];
+            let (mut neg, mut pos) = (false, false);
+            for a in 0..dims[u] {
+                for c in 0..dims[v] {
+                    let mut ix = [0usize; 3];
+                    ix[axis] = if side == 0 { 0 } else { dims[axis] - 1 };
+                    ix[u] = a;
+                    ix[v] = c;
+                    let x = val[(ix[2] * sy + ix[1]) * sx + ix[0]];
+                    neg |= x < 0.0;
+                    pos |= x >= 0.0;
+                }
+            }
+            if neg && pos {
+                faces |= 1 << (axis * 2 + side);
+            }
+        }
+        let mut verts = Vec::new();
+        let mut tris = Vec::new();
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let at = |c: usize| {
+                        let o = corner(c);
+                        val[((k + o[2]) * sy + j + o[1]) * sx + i + o[0]]
+                    };
+                    let case = (0..8).fold(0, |m, c| m | (((at(c) < 0.0) as usize) << c));
+                    let tl = &tab[case];
+                    if tl.is_empty() {
+                        continue;
+                    }
+                    let key = |e: u8| {
+                        let [a, bb] = ed[e as usize];
+                        let oa = corner(a);
+                        let axis = (a ^ bb).trailing_zeros() as usize;
+                        edge_key(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2], axis)
+                    };
+                    for e in tl.iter().flatten().copied() {
+                        let [a, bb] = ed[e as usize];
+                        let (fa, fb) = (at(a), at(bb));
+                        let t = (fa / (fa - fb)).clamp(0.0, 1.0);
+                        let (oa, ob) = (corner(a), corner(bb));
+                        let pa = grid.point(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2]);
+                        let pb = grid.point(lo[0] + i + ob[0], lo[1] + j + ob[1], lo[2] + k + ob[2]);
+                        verts.push((key(e), pa + (pb - pa) * t));
+                    }
+                    for t in tl {
+                        tris.push(t.map(key));
                     }
                 }
             }
-            let mut verts = Vec::new();
-            let mut tris = Vec::new();
-            for k in 0..n[2] {
-                for j in 0..n[1] {
-                    for i in 0..n[0] {
-                        let at = |c: usize| {
-                            let o = corner(c);
-                            val[((k + o[2]) * sy + j + o[1]) * sx + i + o[0]]
-                        };
-                        let case = (0..8).fold(0, |m, c| m | (((at(c) < 0.0) as usize) << c));
-                        let tl = &tab[case];
-                        if tl.is_empty() {
-                            continue;
-                        }
-                        let key = |e: u8| {
-                            let [a, bb] = ed[e as usize];
-                            let oa = corner(a);
-                            let axis = (a ^ bb).trailing_zeros() as usize;
-                            edge_key(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2], axis)
-                        };
-                        for e in tl.iter().flatten().copied() {
-                            let [a, bb] = ed[e as usize];
-                            let (fa, fb) = (at(a), at(bb));
-                            let t = (fa / (fa - fb)).clamp(0.0, 1.0);
-                            let (oa, ob) = (corner(a), corner(bb));
-                            let pa = grid.point(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2]);
-                            let pb = grid.point(lo[0] + i + ob[0], lo[1] + j + ob[1], lo[2] + k + ob[2]);
-                            let _ = cell;
-                            verts.push((key(e), pa + (pb - pa) * t));
-                        }
-                        for t in tl {
-                            tris.push(t.map(key));
-                        }
+        }
+        (verts, tris, faces)
+    };
+    // Extract the blocks the cull kept, then, until none is left, the
+    // neighbours across faces the surface crosses.
+    let index_of = |b: &[usize; 3]| (b[2] * nb[1] + b[1]) * nb[0] + b[0];
+    let mut done = vec![false; nb[0] * nb[1] * nb[2]];
+    let mut todo = active;
+    let mut parts: Vec<(Vec<(u64, Vec3)>, Vec<[u64; 3]>)> = Vec::new();
+    while !todo.is_empty() {
+        for b in &todo {
+            done[index_of(b)] = true;
+        }
+        let round: Vec<_> = todo.par_iter().map(|b| (*b, process(b))).collect();
+        todo = Vec::new();
+        for (b, (verts, tris, faces)) in round {
+            for (axis, side) in (0..3).flat_map(|a| [(a, 0usize), (a, 1)]) {
+                if faces & (1 << (axis * 2 + side)) == 0 {
+                    continue;
+                }
+                let mut nbk = b;
+                if side == 0 {
+                    if b[axis] == 0 {
+                        continue;
                     }
+                    nbk[axis] -= 1;
+                } else {
+                    if b[axis] + 1 >= nb[axis] {
+                        continue;
+                    }
+                    nbk[axis] += 1;
+                }
+                if !done[index_of(&nbk)] {
+                    done[index_of(&nbk)] = true;
+                    todo.push(nbk);
                 }
             }
-            (verts, tris)
-        })
-        .collect();
-    let mut index: HashMap<u64, u32> = HashMap::new();
+            parts.push((verts, tris));
+        }
+    }
+    let n_keys: usize = parts.iter().map(|p| p.0.len()).sum();
+    let mut index: HashMap<u64, u32, BuildFast> = HashMap::with_capacity_and_hasher(n_keys / 3, BuildFast);
     let mut mesh = Mesh::default();
     for (verts, _) in &parts {
         for &(k, p) in verts {
@@ -237,6 +303,31 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
         }
     }
     mesh
+}
+
+/// A multiplicative hash for the edge keys (SipHash is several times slower here).
+#[derive(Clone, Copy, Default)]
+struct BuildFast;
+#[derive(Default)]
+struct Fast(u64);
+impl std::hash::Hasher for Fast {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(5) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (v ^ (v >> 29)).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (v >> 32);
+    }
+}
+impl std::hash::BuildHasher for BuildFast {
+    type Hasher = Fast;
+    fn build_hasher(&self) -> Fast {
+        Fast(0)
+    }
 }
 
 /// Counts of edges used by one, two, or more triangles: a closed manifold
@@ -288,7 +379,7 @@ mod tests {
     fn sphere_is_watertight_accurate_and_faces_outwards() {
         let c = Vec3::new(0.5, 0.47, 0.52);
         let f = Analytic(|p: Vec3| (p - c).length() - 0.31);
-        let grid = GridSpec { bounds: crate::mesh::UNIT_CUBE, res: 61 };
+        let grid = GridSpec::cubic(crate::mesh::UNIT_CUBE, 61);
         let m = extract(grid, &f);
         assert!(m.triangles.len() > 1000);
         assert_eq!(edge_use_counts(&m), (0, edge_use_counts(&m).1, 0), "not closed and manifold");
@@ -303,7 +394,9 @@ mod tests {
         let area = m.surface_area();
         let want = 4.0 * std::f64::consts::PI * 0.31f64.powi(2);
         assert!((area / want - 1.0).abs() < 0.01, "{area} vs {want}");
-        // Culling blocks by the distance bound changes nothing.
+        // Culling blocks by the distance bound changes nothing; neither does
+        // a cull that is wrong (it keeps one block only): the extraction
+        // follows the surface into the blocks it crosses.
         struct NoCull<'a, F: Field>(&'a F);
         impl<F: Field> Field for NoCull<'_, F> {
             fn eval(&self, p: &[Vec3], out: &mut [f32]) {
@@ -315,19 +408,33 @@ mod tests {
         }
         let full = extract(grid, &NoCull(&f));
         assert_eq!(full.triangles.len(), m.triangles.len());
+        struct OneBlock<'a, F: Field>(&'a F, Vec3);
+        impl<F: Field> Field for OneBlock<'_, F> {
+            fn eval(&self, p: &[Vec3], out: &mut [f32]) {
+                self.0.eval(p, out)
+            }
+            fn may_cross(&self, b: &Aabb, _: f32) -> bool {
+                b.contains(self.1)
+            }
+        }
+        let seeded = extract(grid, &OneBlock(&f, c + Vec3::new(0.31, 0.0, 0.0)));
+        assert_eq!(seeded.triangles.len(), m.triangles.len());
     }
 
     #[test]
     fn surfaces_that_leave_the_grid_are_closed_at_its_boundary() {
         // A slab crossing the whole cube, and two touching spheres (saddle cases).
         let slab = Analytic(|p: Vec3| (p.y - 0.5).abs() - 0.2);
-        let m = extract(GridSpec { bounds: crate::mesh::UNIT_CUBE, res: 20 }, &slab);
+        let m = extract(GridSpec::cubic(crate::mesh::UNIT_CUBE, 20), &slab);
         assert_eq!(edge_use_counts(&m).0, 0);
         assert_eq!(edge_use_counts(&m).2, 0);
         let c1 = Vec3::new(0.3, 0.5, 0.5);
         let c2 = Vec3::new(0.7, 0.5, 0.5);
         let two = Analytic(move |p: Vec3| ((p - c1).length() - 0.2).min((p - c2).length() - 0.2));
-        let m = extract(GridSpec { bounds: crate::mesh::UNIT_CUBE, res: 37 }, &two);
+        let m = extract(
+            GridSpec { bounds: Aabb { min: Vec3::ZERO, max: Vec3::new(1.0, 0.6, 0.7) }, res: [37, 22, 26] },
+            &two,
+        );
         assert_eq!(edge_use_counts(&m).0, 0);
     }
 }

@@ -67,7 +67,7 @@ pub fn extract_mesh(model: &NerfModel, res: usize, threshold: f32) -> Mesh {
     let f = Density { model, threshold };
     let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
     let bounds = Aabb { min: Vec3::splat(lo), max: Vec3::splat(hi) };
-    let mut m = mcubes::extract(GridSpec { bounds, res }, &f);
+    let mut m = mcubes::extract(GridSpec::cubic(bounds, res), &f);
     let h = (hi - lo) / 2048.0;
     let attrs: Vec<(Vec3, [f32; 3])> = m
         .positions

@@ -28,7 +28,7 @@ use crate::field::{ImageField, ImageScratch};
 use crate::grid::GridScratch;
 use crate::mesh::bvh::Bvh;
 use crate::mesh::mcubes::{self, GridSpec};
-use crate::mesh::{Aabb, Mesh, SurfaceSampler, UNIT_CUBE, UnitTransform};
+use crate::mesh::{Aabb, Mesh, SurfaceSampler, UnitTransform};
 use crate::parallel::{CHUNK, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
@@ -104,9 +104,10 @@ impl SdfModel {
         d.chunks_exact(4).map(|f| (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]).normalize_or(Vec3::Y)).collect()
     }
 
-    /// Marching cubes of the zero level set over the unit cube at `res`
-    /// cells per side, with normals from the field's gradient, in the source
-    /// mesh's coordinates (`in_source`) or the unit cube.
+    /// Marching cubes of the zero level set over the sample region (where
+    /// the field was trained; outside it counts as outside) at `res` cells
+    /// along its longest side, with normals from the field's gradient, in
+    /// the source mesh's coordinates (`in_source`) or the unit cube.
     pub fn extract_mesh(&self, res: usize, in_source: bool) -> Mesh {
         struct F<'a>(&'a SdfModel);
         impl mcubes::Field for F<'_> {
@@ -115,11 +116,12 @@ impl SdfModel {
                 self.0.distances_with(p, out, &mut s, &mut Vec::new());
             }
             fn may_cross(&self, b: &Aabb, centre: f32) -> bool {
-                // A learned SDF is only roughly 1-Lipschitz: keep a margin.
-                centre.abs() <= 1.5 * 0.5 * b.diag().length() + 0.01
+                // A learned SDF is only roughly 1-Lipschitz: keep a margin
+                // of a quarter of the block plus a cell of the finest level.
+                centre.abs() <= 1.25 * 0.5 * b.diag().length() + 1.0 / 2048.0
             }
         }
-        let mut m = mcubes::extract(GridSpec { bounds: UNIT_CUBE, res }, &F(self));
+        let mut m = mcubes::extract(GridSpec::cubic(self.region, res), &F(self));
         m.normals = Some(self.normals(&m.positions));
         if in_source {
             for p in &mut m.positions {
