@@ -64,3 +64,20 @@ fn reference_scenes_load() {
         assert_eq!((s.images[0].width, s.images[0].height), (1080, 1920));
     }
 }
+
+#[test]
+fn bunny_sdf_passes_iou_097_in_300_steps() {
+    let Some(path) = shared("sdf/bunny.obj") else {
+        return;
+    };
+    let mesh = ngp_core::mesh::Mesh::load(&path).unwrap();
+    assert_eq!((mesh.positions.len(), mesh.triangles.len()), (2503, 4968));
+    let mut t = ngp_core::sdf::SdfTrainer::new(ngp_core::config::SdfConfig::default(), &mesh, 1337).unwrap();
+    t.train(ngp_core::progress::Budget { steps: Some(300), seconds: None }, 100, &mut |_, _| {});
+    let iou = ngp_core::sdf::eval::iou(&t.model, &t.truth, 1 << 18, 1);
+    assert!(iou > 0.97, "IoU {iou} after 300 steps");
+    let m = t.model.extract_mesh(128, false);
+    assert_eq!(ngp_core::mesh::mcubes::edge_use_counts(&m).0, 0, "the extracted bunny is not closed");
+    let c = ngp_core::sdf::eval::chamfer(&m, &t.truth, 1 << 16, 2);
+    assert!(c.chamfer < 3e-3, "{c:?}");
+}

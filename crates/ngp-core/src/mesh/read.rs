@@ -187,4 +187,27 @@ mod tests {
         let e = Mesh::load(&dir.path().join("x.stl")).unwrap_err().to_string();
         assert!(e.contains("unsupported file type"), "{e}");
     }
+
+    #[test]
+    fn gltf_nodes_apply_their_world_transforms_and_missing_buffers_are_errors() {
+        let m = crate::mesh::shapes::cuboid(Vec3::ZERO, Vec3::ONE);
+        let mut doc: serde_json::Value = serde_json::from_slice(&m.to_gltf()).unwrap();
+        // Node 0 is translated and has a scaled child holding the same mesh.
+        doc["nodes"] = serde_json::json!([
+            {"mesh": 0, "translation": [10.0, 0.0, 0.0], "children": [1]},
+            {"mesh": 0, "scale": [2.0, 2.0, 2.0]}
+        ]);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("two.gltf");
+        std::fs::write(&p, serde_json::to_vec(&doc).unwrap()).unwrap();
+        let got = Mesh::load(&p).unwrap();
+        assert_eq!(got.triangles.len(), 2 * m.triangles.len());
+        let b = got.bounds();
+        // Parent: [10, 11] in x; child: translation then scale, [10, 12].
+        assert_eq!((b.min.x, b.max.x, b.max.y), (10.0, 12.0, 2.0));
+        doc["buffers"][0]["uri"] = serde_json::json!("missing.bin");
+        std::fs::write(&p, serde_json::to_vec(&doc).unwrap()).unwrap();
+        let e = Mesh::load(&p).unwrap_err().to_string();
+        assert!(e.contains("two.gltf") && e.contains("buffers"), "{e}");
+    }
 }
