@@ -76,7 +76,7 @@ fn bunny_sdf_passes_iou_097_in_300_steps() {
     t.train(ngp_core::progress::Budget { steps: Some(300), seconds: None }, 100, &mut |_, _| {});
     let iou = ngp_core::sdf::eval::iou(&t.model, &t.truth, 1 << 18, 1);
     assert!(iou > 0.97, "IoU {iou} after 300 steps");
-    let m = t.model.extract_mesh(128, false);
+    let m = t.model.extract_mesh(128, false).unwrap();
     assert_eq!(ngp_core::mesh::mcubes::edge_use_counts(&m).0, 0, "the extracted bunny is not closed");
     let c = ngp_core::sdf::eval::chamfer(&m, &t.truth, 1 << 16, 2);
     assert!(c.chamfer < 3e-3, "{c:?}");

@@ -86,10 +86,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let mut save_err = None;
     t.train(budget, 10, &mut |p, t| {
         reporter.report(p, progress_message(p));
-        if every > 0 && p.step.is_multiple_of(every) && !p.finished {
-            if let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap) {
-                save_err.get_or_insert(e);
-            }
+        if every > 0
+            && p.step.is_multiple_of(every)
+            && !p.finished
+            && let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap)
+        {
+            save_err.get_or_insert(e);
         }
     });
     reporter.finish();
@@ -160,10 +162,10 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let snap = Snapshot::load(&a.snapshot)?;
     let t = Instant::now();
     let mesh = match snap.header.kind.as_str() {
-        "sdf" => SdfModel::from_snapshot(&snap, &a.snapshot)?.extract_mesh(a.resolution, !a.unit_cube),
+        "sdf" => SdfModel::from_snapshot(&snap, &a.snapshot)?.extract_mesh(a.resolution, !a.unit_cube)?,
         "nerf" => {
             let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-            ngp_core::nerf::export::extract_mesh(&model, a.resolution, a.threshold)
+            ngp_core::nerf::export::extract_mesh(&model, a.resolution, a.threshold)?
         }
         k => bail!("{}: cannot export a mesh from a {k:?} snapshot (SDF or NeRF only)", a.snapshot.display()),
     };
@@ -194,20 +196,20 @@ pub struct SdfScores {
 
 /// IoU on 2^20 points, Chamfer and normal consistency from 2^18 samples per
 /// surface of a `res`^3 marching-cubes mesh (unit-cube units).
-pub fn score(model: &SdfModel, truth: &MeshTruth, res: usize) -> SdfScores {
-    let m = model.extract_mesh(res, false);
-    SdfScores {
+pub fn score(model: &SdfModel, truth: &MeshTruth, res: usize) -> Result<SdfScores> {
+    let m = model.extract_mesh(res, false)?;
+    Ok(SdfScores {
         iou: iou(model, truth, 1 << 20, 11),
         surface: chamfer(&m, truth, 1 << 18, 12),
         resolution: res,
         triangles: m.triangles.len(),
-    }
+    })
 }
 
 pub fn eval(snapshot: &Path, model: &SdfModel, mesh_path: &Path, res: usize, json: Option<PathBuf>) -> Result<()> {
     let mesh = Mesh::load(mesh_path)?;
     let truth = MeshTruth::with_transform(&mesh, model.transform);
-    let s = score(model, &truth, res);
+    let s = score(model, &truth, res)?;
     println!("{} against {}:", snapshot.display(), mesh_path.display());
     println!("IoU                 {:.4}", s.iou);
     println!("Chamfer distance    {:.3e} (unit cube; mean of both directions)", s.surface.chamfer);
@@ -280,7 +282,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
             t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _| {});
         }
         done = s.max(done);
-        let sc = score(&t.model, &t.truth, a.resolution);
+        let sc = score(&t.model, &t.truth, a.resolution)?;
         println!(
             "{:>8.0} | {:>6} | {:>7.4} | {:>10.3e} | {:>7.4}",
             s, t.model.step, sc.iou, sc.surface.chamfer, sc.surface.normal_consistency
@@ -289,7 +291,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     }
     let samples_per_sec = t.model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
     let te = Instant::now();
-    let m = t.model.extract_mesh(a.export_resolution, true);
+    let m = t.model.extract_mesh(a.export_resolution, true)?;
     let export_seconds = te.elapsed().as_secs_f64();
     let peak = ngp_core::mem::peak_rss_bytes();
     println!(

@@ -30,7 +30,7 @@ pub struct TrainOptions {
     /// NeRF: learning rate of the hash tables alone.
     #[arg(long)]
     pub grid_lr: Option<f32>,
-    /// Loss (huber, l2, l1, relativel2, mape; NeRF default huber, SDF default l2).
+    /// Loss (huber, l2, l1, relativel2, mape; NeRF default huber, SDF default mape).
     #[arg(long)]
     pub loss: Option<String>,
     /// NeRF: drop frames whose image file is missing (else an error).

@@ -37,7 +37,7 @@ fn main() {
     });
     for _ in 0..2 {
         let t1 = std::time::Instant::now();
-        let m = t.model.extract_mesh(512, true);
+        let m = t.model.extract_mesh(512, true).unwrap();
         println!(
             "mc512 {:.2} s, {} tris, {:?} open",
             t1.elapsed().as_secs_f64(),
@@ -46,7 +46,7 @@ fn main() {
         );
     }
     let t1 = std::time::Instant::now();
-    let m = t.model.extract_mesh(256, false);
+    let m = t.model.extract_mesh(256, false).unwrap();
     println!("mc256 {:.2} s, {} tris", t1.elapsed().as_secs_f64(), m.triangles.len());
     let c = ngp_core::sdf::eval::chamfer(&m, &t.truth, 1 << 17, 3);
     println!("chamfer {:?}", c);

@@ -574,21 +574,21 @@ pub struct SdfConfig {
 }
 
 impl Default for SdfConfig {
-    /// instant-ngp's `configs/sdf/base.json` network: 16 levels x 2
-    /// features, T = 2^19, N_min 16, a 64-wide MLP with 2 hidden layers,
-    /// Adam with L2 1e-6. Departures, each measured on the bunny within a
-    /// CPU budget (docs/BENCHMARKS.md): the finest resolution is 2048 (as
+    /// instant-ngp's `configs/sdf/base.json`: 16 levels x 2 features,
+    /// T = 2^19, N_min 16, a 64-wide MLP with 2 hidden layers, MAPE, Adam
+    /// lr 1e-4 (0.9, 0.99, 1e-15) with L2 1e-6. Departures, each measured on
+    /// the bunny (docs/BENCHMARKS.md): the finest resolution is 2048 (as
     /// instant-ngp's NeRF grid) instead of tiny-cuda-nn's default per-level
-    /// scale 2.0; L2 instead of MAPE; lr 1e-2 instead of 1e-4 (a CPU takes
-    /// hundreds of steps where a GPU takes tens of thousands); 2^14 samples
-    /// per step; and the Eikonal term off by default (`eikonal_weight`,
-    /// `--eikonal`), since in these budgets it lowered IoU and Chamfer.
+    /// scale 2.0; 2^14 samples per step (more steps in a CPU budget); and
+    /// the seed's Eikonal term is off by default (`eikonal_weight`,
+    /// `--eikonal`): with MAPE it cost throughput and lowered IoU slightly,
+    /// and with L2 at lambda 0.1 it wrecked training.
     fn default() -> Self {
         Self {
             encoding: HashGridConfig::with_max_resolution(16, 2, 19, 16, 2048.0),
             network: MlpConfig::default(),
-            optimizer: AdamConfig { learning_rate: 1e-2, grid_learning_rate: 1e-2, ..AdamConfig::default() },
-            loss: Loss::L2,
+            optimizer: AdamConfig { learning_rate: 1e-4, grid_learning_rate: 1e-4, ..AdamConfig::default() },
+            loss: Loss::Mape,
             eikonal_weight: 0.0,
             batch_size: 1 << 14,
         }

@@ -101,6 +101,9 @@ fn triangulate(case: usize) -> Vec<[u8; 3]> {
     tris
 }
 
+/// One block's vertices (keyed by grid edge) and triangles (as edge keys).
+type BlockPart = (Vec<(u64, Vec3)>, Vec<[u64; 3]>);
+
 /// A regular grid of cubic cells over `bounds`, `res[a]` cells along axis `a`.
 #[derive(Clone, Copy, Debug)]
 pub struct GridSpec {
@@ -133,9 +136,20 @@ pub trait Field: Sync {
     fn may_cross(&self, b: &Aabb, centre: f32) -> bool;
 }
 
+/// The most triangles an extraction may produce (about 2.5 GB while it
+/// runs): a field that is noise everywhere would otherwise exhaust memory.
+pub const MAX_TRIANGLES: usize = 25_000_000;
+
 /// Extracts the `f = 0` surface. Vertex positions are interpolated
-/// linearly along the grid edges.
-pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
+/// linearly along the grid edges. Fails, naming the limit, when the surface
+/// would exceed [`MAX_TRIANGLES`].
+pub fn extract(grid: GridSpec, field: &dyn Field) -> Result<Mesh, String> {
+    extract_limited(grid, field, MAX_TRIANGLES)
+}
+
+pub fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: usize) -> Result<Mesh, String> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let produced = AtomicUsize::new(0);
     let res = grid.res;
     let nb = res.map(|r| r.div_ceil(BLOCK));
     // Coarse pass: one value per block centre.
@@ -160,6 +174,9 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
     let tab = table();
     let ed = edges();
     let process = |b: &[usize; 3]| {
+        if produced.load(Ordering::Relaxed) > max_triangles {
+            return (Vec::new(), Vec::new(), 0u8);
+        }
         let lo = [b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK];
         let n = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(res[a]) - lo[a]);
         let (sx, sy, sz) = (n[0] + 1, n[1] + 1, n[2] + 1);
@@ -242,6 +259,7 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
                 }
             }
         }
+        produced.fetch_add(tris.len(), Ordering::Relaxed);
         (verts, tris, faces)
     };
     // Extract the blocks the cull kept, then, until none is left, the
@@ -249,7 +267,7 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
     let index_of = |b: &[usize; 3]| (b[2] * nb[1] + b[1]) * nb[0] + b[0];
     let mut done = vec![false; nb[0] * nb[1] * nb[2]];
     let mut todo = active;
-    let mut parts: Vec<(Vec<(u64, Vec3)>, Vec<[u64; 3]>)> = Vec::new();
+    let mut parts: Vec<BlockPart> = Vec::new();
     while !todo.is_empty() {
         for b in &todo {
             done[index_of(b)] = true;
@@ -281,6 +299,14 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
             parts.push((verts, tris));
         }
     }
+    let n = produced.load(Ordering::Relaxed);
+    if n > max_triangles {
+        return Err(format!(
+            "the surface has more than {max_triangles} triangles at {}x{}x{} cells (a field that is noise?); \
+             lower the resolution",
+            res[0], res[1], res[2]
+        ));
+    }
     let n_keys: usize = parts.iter().map(|p| p.0.len()).sum();
     let mut index: HashMap<u64, u32, BuildFast> = HashMap::with_capacity_and_hasher(n_keys / 3, BuildFast);
     let mut mesh = Mesh::default();
@@ -302,7 +328,7 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Mesh {
             }
         }
     }
-    mesh
+    Ok(mesh)
 }
 
 /// A multiplicative hash for the edge keys (SipHash is several times slower here).
@@ -380,7 +406,7 @@ mod tests {
         let c = Vec3::new(0.5, 0.47, 0.52);
         let f = Analytic(|p: Vec3| (p - c).length() - 0.31);
         let grid = GridSpec::cubic(crate::mesh::UNIT_CUBE, 61);
-        let m = extract(grid, &f);
+        let m = extract(grid, &f).unwrap();
         assert!(m.triangles.len() > 1000);
         assert_eq!(edge_use_counts(&m), (0, edge_use_counts(&m).1, 0), "not closed and manifold");
         for p in &m.positions {
@@ -406,7 +432,9 @@ mod tests {
                 true
             }
         }
-        let full = extract(grid, &NoCull(&f));
+        let full = extract(grid, &NoCull(&f)).unwrap();
+        let e = extract_limited(grid, &NoCull(&f), 100).unwrap_err();
+        assert!(e.contains("more than 100 triangles"), "{e}");
         assert_eq!(full.triangles.len(), m.triangles.len());
         struct OneBlock<'a, F: Field>(&'a F, Vec3);
         impl<F: Field> Field for OneBlock<'_, F> {
@@ -417,7 +445,7 @@ mod tests {
                 b.contains(self.1)
             }
         }
-        let seeded = extract(grid, &OneBlock(&f, c + Vec3::new(0.31, 0.0, 0.0)));
+        let seeded = extract(grid, &OneBlock(&f, c + Vec3::new(0.31, 0.0, 0.0))).unwrap();
         assert_eq!(seeded.triangles.len(), m.triangles.len());
     }
 
@@ -425,7 +453,7 @@ mod tests {
     fn surfaces_that_leave_the_grid_are_closed_at_its_boundary() {
         // A slab crossing the whole cube, and two touching spheres (saddle cases).
         let slab = Analytic(|p: Vec3| (p.y - 0.5).abs() - 0.2);
-        let m = extract(GridSpec::cubic(crate::mesh::UNIT_CUBE, 20), &slab);
+        let m = extract(GridSpec::cubic(crate::mesh::UNIT_CUBE, 20), &slab).unwrap();
         assert_eq!(edge_use_counts(&m).0, 0);
         assert_eq!(edge_use_counts(&m).2, 0);
         let c1 = Vec3::new(0.3, 0.5, 0.5);
@@ -434,7 +462,8 @@ mod tests {
         let m = extract(
             GridSpec { bounds: Aabb { min: Vec3::ZERO, max: Vec3::new(1.0, 0.6, 0.7) }, res: [37, 22, 26] },
             &two,
-        );
+        )
+        .unwrap();
         assert_eq!(edge_use_counts(&m).0, 0);
     }
 }

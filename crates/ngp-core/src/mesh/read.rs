@@ -141,7 +141,7 @@ fn read_gltf(path: &Path) -> Result<Mesh> {
                 Some(i) => i.into_u32().collect(),
                 None => (0..n).collect(),
             };
-            if idx.len() % 3 != 0 {
+            if !idx.len().is_multiple_of(3) {
                 return Err(bad(format!("{} indices is not a multiple of 3", idx.len())));
             }
             if let Some(&i) = idx.iter().find(|&&i| i >= n) {

@@ -107,10 +107,10 @@ impl Mesh {
     pub fn to_glb(&self) -> Vec<u8> {
         let mut bin = self.gltf_bin();
         let mut json = serde_json::to_vec(&self.gltf_parts(None, bin.len())).expect("JSON serialises");
-        while json.len() % 4 != 0 {
+        while !json.len().is_multiple_of(4) {
             json.push(b' ');
         }
-        while bin.len() % 4 != 0 {
+        while !bin.len().is_multiple_of(4) {
             bin.push(0);
         }
         let total = 12 + 8 + json.len() + 8 + bin.len();

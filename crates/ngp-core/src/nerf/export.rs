@@ -63,11 +63,11 @@ impl mcubes::Field for Density<'_> {
 
 /// The `density = threshold` surface at `res` cells per side of the aabb,
 /// in the snapshot's (normalised) scene frame.
-pub fn extract_mesh(model: &NerfModel, res: usize, threshold: f32) -> Mesh {
+pub fn extract_mesh(model: &NerfModel, res: usize, threshold: f32) -> crate::Result<Mesh> {
     let f = Density { model, threshold };
     let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
     let bounds = Aabb { min: Vec3::splat(lo), max: Vec3::splat(hi) };
-    let mut m = mcubes::extract(GridSpec::cubic(bounds, res), &f);
+    let mut m = mcubes::extract(GridSpec::cubic(bounds, res), &f).map_err(crate::NgpError::Other)?;
     let h = (hi - lo) / 2048.0;
     let attrs: Vec<(Vec3, [f32; 3])> = m
         .positions
@@ -98,5 +98,5 @@ pub fn extract_mesh(model: &NerfModel, res: usize, threshold: f32) -> Mesh {
     m.normals = Some(attrs.iter().map(|a| a.0).collect());
     // The field's colours are sRGB-encoded (training is in sRGB); meshes carry linear colour.
     m.colors = Some(attrs.iter().map(|a| a.1.map(crate::image_io::srgb_to_linear)).collect());
-    m
+    Ok(m)
 }

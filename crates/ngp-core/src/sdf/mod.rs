@@ -108,7 +108,7 @@ impl SdfModel {
     /// the field was trained; outside it counts as outside) at `res` cells
     /// along its longest side, with normals from the field's gradient, in
     /// the source mesh's coordinates (`in_source`) or the unit cube.
-    pub fn extract_mesh(&self, res: usize, in_source: bool) -> Mesh {
+    pub fn extract_mesh(&self, res: usize, in_source: bool) -> Result<Mesh> {
         struct F<'a>(&'a SdfModel);
         impl mcubes::Field for F<'_> {
             fn eval(&self, p: &[Vec3], out: &mut [f32]) {
@@ -121,14 +121,14 @@ impl SdfModel {
                 centre.abs() <= 1.25 * 0.5 * b.diag().length() + 1.0 / 2048.0
             }
         }
-        let mut m = mcubes::extract(GridSpec::cubic(self.region, res), &F(self));
+        let mut m = mcubes::extract(GridSpec::cubic(self.region, res), &F(self)).map_err(NgpError::Other)?;
         m.normals = Some(self.normals(&m.positions));
         if in_source {
             for p in &mut m.positions {
                 *p = self.transform.from_unit(*p);
             }
         }
-        m
+        Ok(m)
     }
 
     pub fn to_snapshot(&self, adam: Option<&Adam>) -> Snapshot {
@@ -493,6 +493,8 @@ pub(crate) mod tests {
                     grid_learning_rate: 1e-2,
                     ..Default::default()
                 },
+                // L2 at a high rate: this test checks the machinery in few steps.
+                loss: crate::config::Loss::L2,
                 ..small_config()
             },
             &mesh,
@@ -525,11 +527,11 @@ pub(crate) mod tests {
         let back = SdfModel::from_snapshot(&Snapshot::load(&path).unwrap(), &path).unwrap();
         assert_eq!(back.params, t.model.params);
         assert_eq!(back.transform, t.model.transform);
-        let m = back.extract_mesh(48, true);
+        let m = back.extract_mesh(48, true).unwrap();
         assert_eq!(crate::mesh::mcubes::edge_use_counts(&m).0, 0);
         let off = m.positions.iter().filter(|p| ((**p - Vec3::new(1.0, 2.0, 3.0)).length() - 2.0).abs() > 0.05).count();
         assert!(off * 100 <= m.positions.len() * 3, "{off} of {} vertices are off the sphere", m.positions.len());
-        let c = eval::chamfer(&back.extract_mesh(64, false), &t.truth, 1 << 14, 1);
+        let c = eval::chamfer(&back.extract_mesh(64, false).unwrap(), &t.truth, 1 << 14, 1);
         assert!(c.chamfer < 5e-3 && c.normal_consistency > 0.95, "{c:?}");
     }
 }
