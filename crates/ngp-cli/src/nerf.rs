@@ -40,6 +40,7 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
         Some("single") => cfg.network = NetworkKind::Single,
         Some(o) => bail!("unknown network {o:?} (split, single)"),
     }
+    a.apply_grid(&mut cfg.encoding)?;
     cfg.validate()?;
     Ok(cfg)
 }
@@ -101,10 +102,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
         has_alpha: scene.has_alpha,
     };
     let model = NerfModel::new(cfg, frame, a.opts.seed)?;
+    let grid_params = ngp_core::grid::GridGeometry::count_params(&model.config.encoding, 3);
     println!(
-        "training on the CPU with {} threads, ~{} samples per step",
+        "training on the CPU with {} threads, ~{} samples per step; {} grid: {grid_params} parameters ({})",
         rayon::current_num_threads(),
-        model.config.target_samples
+        model.config.target_samples,
+        if model.config.encoding.hashed { "hash" } else { "dense" },
+        fmt_bytes(grid_params * 4)
     );
     let budget = match (a.steps, a.seconds) {
         (None, None) => Budget { steps: Some(2000), seconds: None },

@@ -48,6 +48,7 @@ pub fn sdf_config(o: &TrainOptions) -> Result<SdfConfig> {
     if let Some(w) = o.eikonal {
         cfg.eikonal_weight = w;
     }
+    o.apply_grid(&mut cfg.encoding)?;
     cfg.validate()?;
     Ok(cfg)
 }

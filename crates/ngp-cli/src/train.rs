@@ -43,6 +43,39 @@ pub struct TrainOptions {
     /// SDF: weight lambda of the Eikonal term lambda * (|grad SDF| - 1)^2.
     #[arg(long)]
     pub eikonal: Option<f32>,
+    /// `hash` (default) or `dense`: every level a dense grid, no hashing
+    /// (the seed's baseline; memory grows as the sum of N_l^3 * F).
+    #[arg(long)]
+    pub encoding: Option<String>,
+    /// Finest grid resolution N_max (the per-level scale follows from it).
+    #[arg(long)]
+    pub max_resolution: Option<f32>,
+}
+
+impl TrainOptions {
+    /// Applies `--encoding` and `--max-resolution` to a grid configuration.
+    pub fn apply_grid(&self, g: &mut ngp_core::config::HashGridConfig) -> Result<()> {
+        match self.encoding.as_deref() {
+            None | Some("hash") => {}
+            Some("dense") => g.hashed = false,
+            Some(o) => bail!("unknown encoding {o:?} (hash, dense)"),
+        }
+        if let Some(n) = self.max_resolution {
+            if !(n.is_finite() && n >= g.base_resolution as f32) {
+                bail!("--max-resolution must be at least the base resolution {}", g.base_resolution);
+            }
+            let hashed = g.hashed;
+            *g = ngp_core::config::HashGridConfig::with_max_resolution(
+                g.n_levels,
+                g.n_features_per_level,
+                g.log2_hashmap_size,
+                g.base_resolution,
+                n,
+            );
+            g.hashed = hashed;
+        }
+        Ok(())
+    }
 }
 
 #[derive(Args)]

@@ -62,6 +62,24 @@ impl HashGridConfig {
         (self.n_levels * self.n_features_per_level) as usize
     }
 
+    /// Refuses grids too large to train: a dense grid (`hashed: false`)
+    /// grows as the sum of N_l^d * F. The limit is 2^31 parameters (8 GiB
+    /// of f32, 32 GiB with gradients and Adam's moments).
+    pub fn check_size(&self, dims: usize) -> Result<()> {
+        let n = crate::grid::GridGeometry::count_params(self, dims);
+        if n >= 1 << 31 {
+            let gib = n as f64 * 4.0 / (1u64 << 30) as f64;
+            let finest = self.base_resolution as f32 * self.per_level_scale.powi(self.n_levels as i32 - 1);
+            return Err(NgpError::InvalidConfig(format!(
+                "the {} grid has {n} parameters ({gib:.1} GiB of f32, about 4x that with gradients and Adam \
+                 state) at a finest resolution of {finest:.0}; lower the finest resolution (--max-resolution) {}",
+                if self.hashed { "hash" } else { "dense" },
+                if self.hashed { "or log2_hashmap_size" } else { "or use the hash grid" }
+            )));
+        }
+        Ok(())
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(NgpError::InvalidConfig(m));
         if !(1..=32).contains(&self.n_levels) {
@@ -294,6 +312,7 @@ impl Default for ImageConfig {
 impl ImageConfig {
     pub fn validate(&self) -> Result<()> {
         self.encoding.validate()?;
+        self.encoding.check_size(2)?;
         self.network.validate()?;
         if self.batch_size == 0 || self.batch_size > (1 << 22) {
             return Err(NgpError::InvalidConfig(format!("batch_size must be in 1..=4194304, got {}", self.batch_size)));
@@ -598,6 +617,7 @@ impl Default for SdfConfig {
 impl SdfConfig {
     pub fn validate(&self) -> Result<()> {
         self.encoding.validate()?;
+        self.encoding.check_size(3)?;
         self.network.validate()?;
         if !(64..=(1 << 22)).contains(&self.batch_size) {
             return Err(NgpError::InvalidConfig(format!(
@@ -683,6 +703,27 @@ impl ImageConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dense_grids_grow_as_the_sum_of_cubes_and_huge_ones_are_refused() {
+        let mut g = HashGridConfig::with_max_resolution(8, 2, 19, 16, 128.0);
+        g.hashed = false;
+        let n = crate::grid::GridGeometry::count_params(&g, 3);
+        let want: u64 = (0..8)
+            .map(|l| {
+                let r = ((16.0f32 * g.per_level_scale.powi(l) - 1.0).ceil() as u64) + 1;
+                r.pow(3).div_ceil(8) * 8 * 2
+            })
+            .sum();
+        assert_eq!(n, want);
+        assert_eq!(n as usize, crate::grid::GridGeometry::new(&g, 3).n_params);
+        assert!(g.check_size(3).is_ok());
+        let mut big = HashGridConfig::nerf(1.0);
+        big.hashed = false;
+        let e = big.check_size(3).unwrap_err().to_string();
+        assert!(e.contains("dense grid") && e.contains("GiB") && e.contains("2048"), "{e}");
+        assert!(HashGridConfig::nerf(1.0).check_size(3).is_ok());
+    }
 
     #[test]
     fn nerf_grid_scale() {

@@ -47,8 +47,23 @@ pub struct GridGeometry {
 }
 
 impl GridGeometry {
+    /// Parameters of a grid of `cfg` in `dims` dimensions, without building
+    /// it (u64: a dense grid can exceed any allocation).
+    pub fn count_params(cfg: &HashGridConfig, dims: usize) -> u64 {
+        let t = 1u64 << cfg.log2_hashmap_size;
+        (0..cfg.n_levels)
+            .map(|l| {
+                let scale = (l as f32 * cfg.per_level_scale.log2()).exp2() * cfg.base_resolution as f32 - 1.0;
+                let dense = (scale.ceil() as u64 + 1).pow(dims as u32);
+                let entries = if cfg.hashed && dense > t { t } else { dense.div_ceil(8) * 8 };
+                entries * cfg.n_features_per_level as u64
+            })
+            .sum()
+    }
+
     pub fn new(cfg: &HashGridConfig, dims: usize) -> Self {
         assert!(dims == 2 || dims == 3, "hash grids are 2D or 3D");
+        assert!(Self::count_params(cfg, dims) < 1 << 31, "grid size is checked by HashGridConfig::check_size");
         let t = 1u64 << cfg.log2_hashmap_size;
         let features = cfg.n_features_per_level as usize;
         let mut offset = 0usize;

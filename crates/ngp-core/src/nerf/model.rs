@@ -98,6 +98,7 @@ impl NerfConfig {
 
     pub fn validate(&self) -> Result<()> {
         self.encoding.validate()?;
+        self.encoding.check_size(3)?;
         self.density_network.validate()?;
         self.rgb_network.validate()?;
         if !(1024..=(1 << 22)).contains(&self.target_samples) {
