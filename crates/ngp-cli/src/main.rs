@@ -27,6 +27,9 @@ enum Command {
     Eval(EvalArgs),
     /// Export a mesh (marching cubes) from an SDF or NeRF snapshot.
     Export(sdf::ExportArgs),
+    /// Render a synthetic tabletop scene (meshes, boxes, a plane) with depth
+    /// ground truth, as a NeRF-synthetic scene folder.
+    Synth(SynthArgs),
     /// Render a snapshot to an image (.png sRGB 8-bit, .exr linear float).
     Render(train::RenderArgs),
     /// Benchmarks (figures for docs/BENCHMARKS.md).
@@ -54,6 +57,7 @@ fn main() -> ExitCode {
         Command::Render(a) => train::render(a),
         Command::Eval(a) => eval(a),
         Command::Export(a) => sdf::export(a),
+        Command::Synth(a) => synth(a),
         Command::Bench(b) => bench::run(b),
         Command::Devices => devices(),
     };
@@ -97,6 +101,59 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     }
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
     nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model)
+}
+
+#[derive(clap::Args)]
+struct SynthArgs {
+    /// Objects on the table (.obj, .gltf, .glb); repeat for several.
+    #[arg(long)]
+    mesh: Vec<PathBuf>,
+    #[arg(long, default_value_t = 100)]
+    views: u32,
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 256)]
+    width: u32,
+    #[arg(long, default_value_t = 256)]
+    height: u32,
+    #[arg(long, default_value_t = 1337)]
+    seed: u64,
+    /// Boxes placed around the objects.
+    #[arg(long, default_value_t = 3)]
+    boxes: u32,
+    /// Every N-th view goes to the test split.
+    #[arg(long, default_value_t = 8)]
+    test_every: u32,
+}
+
+fn synth(a: SynthArgs) -> anyhow::Result<()> {
+    use ngp_core::synth::{SynthOptions, SynthScene, write_scene};
+    let meshes = a.mesh.iter().map(|p| ngp_core::mesh::Mesh::load(p)).collect::<Result<Vec<_>, _>>()?;
+    if meshes.is_empty() && a.boxes == 0 {
+        anyhow::bail!("nothing to render: give --mesh FILE and/or --boxes N");
+    }
+    let t = std::time::Instant::now();
+    let scene = SynthScene::tabletop(&meshes, a.boxes, a.seed);
+    let opts = SynthOptions {
+        views: a.views,
+        width: a.width,
+        height: a.height,
+        seed: a.seed,
+        boxes: a.boxes,
+        test_every: a.test_every,
+        ..Default::default()
+    };
+    write_scene(&scene, &opts, &a.out)?;
+    println!(
+        "rendered {} views of {}x{} ({} triangles) in {:.1} s to {} (RGBA PNGs, depth EXRs, transforms_{{train,test}}.json, transforms.json)",
+        a.views,
+        a.width,
+        a.height,
+        scene.mesh.triangles.len(),
+        t.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
 }
 
 fn devices() -> anyhow::Result<()> {

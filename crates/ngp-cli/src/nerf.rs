@@ -290,6 +290,9 @@ struct ViewScore {
     psnr: f64,
     ssim: f64,
     render_seconds: f64,
+    /// Expected depth against the frame's `depth_path`, where it has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    depth_rmse: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -300,6 +303,8 @@ struct EvalReport {
     views: Vec<ViewScore>,
     mean_psnr: f64,
     mean_ssim: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mean_depth_rmse: Option<f64>,
 }
 
 pub fn eval(
@@ -315,31 +320,46 @@ pub fn eval(
     if let Some(n) = views {
         scene.frames.truncate(n.max(1));
         scene.images.truncate(n.max(1));
+        scene.depth_paths.truncate(n.max(1));
     }
     let bg = model.eval_background();
     let mut views = Vec::new();
-    println!("{:>16} | {:>8} | {:>6} | {:>8}", "view", "PSNR dB", "SSIM", "render s");
+    let has_depth = scene.depth_paths.iter().any(|d| d.is_some());
+    println!(
+        "{:>16} | {:>8} | {:>6} | {:>8}{}",
+        "view",
+        "PSNR dB",
+        "SSIM",
+        "render s",
+        if has_depth { " | depth RMSE" } else { "" }
+    );
     for (i, f) in scene.frames.iter().enumerate() {
         let t = std::time::Instant::now();
         let v = model.render_view(f, &f.intrinsics, bg);
         let secs = t.elapsed().as_secs_f64();
         let gt = ground_truth(&scene, i, bg);
+        let depth_rmse = scene.load_depth(i)?.map(|d| ngp_core::metrics::depth_rmse(&v.depth, &d));
         let s = ViewScore {
             name: f.name.clone(),
             psnr: psnr(&v.rgb, &gt),
             ssim: ssim(&v.rgb, &gt, v.width as usize, v.height as usize, 3),
             render_seconds: secs,
+            depth_rmse,
         };
-        println!("{:>16} | {:>8.2} | {:>6.4} | {:>8.2}", s.name, s.psnr, s.ssim, s.render_seconds);
+        let dr = depth_rmse.map(|d| format!(" | {d:>10.4}")).unwrap_or_default();
+        println!("{:>16} | {:>8.2} | {:>6.4} | {:>8.2}{dr}", s.name, s.psnr, s.ssim, s.render_seconds);
         views.push(s);
     }
     let n = views.len() as f64;
+    let with_depth: Vec<f64> = views.iter().filter_map(|v| v.depth_rmse).collect();
+    let mean_depth_rmse = (!with_depth.is_empty()).then(|| with_depth.iter().sum::<f64>() / with_depth.len() as f64);
     let r = EvalReport {
         snapshot: snapshot.display().to_string(),
         scene: dir.display().to_string(),
         split: split.into(),
         mean_psnr: views.iter().map(|v| v.psnr).sum::<f64>() / n,
         mean_ssim: views.iter().map(|v| v.ssim).sum::<f64>() / n,
+        mean_depth_rmse,
         views,
     };
     println!(
@@ -349,6 +369,9 @@ pub fn eval(
         r.mean_ssim,
         if model.frame.has_alpha { "white" } else { "black" }
     );
+    if let Some(d) = r.mean_depth_rmse {
+        println!("mean depth RMSE {d:.4} (scene units, pixels with a ground-truth surface)");
+    }
     if let Some(p) = json {
         ensure_parent(&p)?;
         std::fs::write(&p, serde_json::to_string_pretty(&r)?)

@@ -271,3 +271,50 @@ fn bad_meshes_and_exports_give_one_clear_error() {
     assert_clean_error(&o, "x.stl: unsupported mesh type");
     assert!(!dir.path().join("x.glb").exists());
 }
+
+#[test]
+fn synth_scene_trains_and_evaluates_depth() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("table");
+    let o = ngp(&[
+        "synth",
+        "--mesh",
+        s(&knot()),
+        "--views",
+        "12",
+        "--width",
+        "48",
+        "--height",
+        "40",
+        "--test-every",
+        "4",
+        "--out",
+        s(&scene),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(scene.join("transforms_train.json")).unwrap()).unwrap();
+    let frames = t["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 9);
+    assert!(frames.iter().all(|f| f["depth_path"].as_str().is_some_and(|p| p.ends_with("_depth.exr"))));
+    let img = image::open(scene.join("test/0003.png")).unwrap().to_rgba8();
+    assert_eq!(img.dimensions(), (48, 40));
+    assert!(img.pixels().any(|p| p.0[3] == 0) && img.pixels().any(|p| p.0[3] == 255), "no background or no scene");
+
+    let out = dir.path().join("run");
+    let o = ngp(&["train", s(&scene), "--out", s(&out), "--steps", "30", "--batch", "8192", "--quiet"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json = dir.path().join("eval.json");
+    let o = ngp(&["eval", s(&out.join("snapshot.ngp")), s(&scene), "--json", s(&json)]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("depth RMSE"), "{stdout}");
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let d = r["mean_depth_rmse"].as_f64().unwrap();
+    assert!(d.is_finite() && d > 0.0 && d < 5.0, "{d}");
+    assert!(r["views"][0]["depth_rmse"].as_f64().is_some());
+
+    // Nothing to render is an error.
+    let o = ngp(&["synth", "--boxes", "0", "--out", s(&dir.path().join("none"))]);
+    assert_clean_error(&o, "nothing to render");
+}

@@ -45,6 +45,7 @@ pub mod rng;
 pub mod sdf;
 pub mod sh;
 pub mod snapshot;
+pub mod synth;
 
 pub use error::{NgpError, Result};
 

@@ -59,9 +59,30 @@ pub fn ssim(a: &[f32], b: &[f32], w: usize, h: usize, c: usize) -> f64 {
     total / c as f64
 }
 
+/// RMSE of `pred` against `gt` over the pixels where `gt` has a surface
+/// (finite and positive); NaN when there are none.
+pub fn depth_rmse(pred: &[f32], gt: &[f32]) -> f64 {
+    let (mut se, mut n) = (0f64, 0usize);
+    for (&p, &g) in pred.iter().zip(gt) {
+        if g.is_finite() && g > 0.0 {
+            se += ((p - g) as f64).powi(2);
+            n += 1;
+        }
+    }
+    if n == 0 { f64::NAN } else { (se / n as f64).sqrt() }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn depth_rmse_counts_only_pixels_with_a_surface() {
+        let gt = [1.0, 2.0, 0.0, f32::INFINITY];
+        let pred = [1.5, 2.5, 9.0, 9.0];
+        assert!((depth_rmse(&pred, &gt) - 0.5).abs() < 1e-12);
+        assert!(depth_rmse(&pred, &[0.0; 4]).is_nan());
+    }
 
     #[test]
     fn ssim_is_one_for_equal_images_and_drops_with_noise() {

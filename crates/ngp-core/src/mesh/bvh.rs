@@ -31,6 +31,22 @@ struct Node {
 pub struct Bvh {
     nodes: Vec<Node>,
     tris: Vec<[Vec3; 3]>,
+    /// The mesh's index of each triangle in node order.
+    orig: Vec<u32>,
+}
+
+/// A ray's first hit.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    /// Distance along the (unit) direction.
+    pub t: f32,
+    /// The triangle's index in the mesh.
+    pub triangle: u32,
+    /// Barycentric coordinates of the hit: weights of vertices 1 and 2.
+    pub u: f32,
+    pub v: f32,
+    /// The triangle's unit normal (its winding's side).
+    pub normal: Vec3,
 }
 
 /// The closest surface point to a query.
@@ -75,7 +91,8 @@ impl Bvh {
             stack.push((left + 1, mid, hi));
         }
         tris = cent.iter().map(|&(_, i)| tris[i as usize]).collect();
-        let mut bvh = Self { nodes, tris };
+        let orig = cent.iter().map(|&(_, i)| i).collect();
+        let mut bvh = Self { nodes, tris, orig };
         bvh.refit(0);
         bvh
     }
@@ -168,6 +185,43 @@ impl Bvh {
         found.map(|(point, triangle)| Closest { dist: best.sqrt(), point, triangle })
     }
 
+    /// The first triangle the ray `o + t d` (d of unit length) hits with
+    /// `t_min < t < t_max` (Moller-Trumbore, both sides).
+    pub fn ray_hit(&self, o: Vec3, d: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
+        let inv = d.recip();
+        let mut best: Option<(f32, usize, f32, f32)> = None;
+        let mut t_far = t_max;
+        let mut stack = [0u32; 64];
+        let mut sp = 1;
+        while sp > 0 {
+            sp -= 1;
+            let n = &self.nodes[stack[sp] as usize];
+            match n.bounds.ray(o, inv) {
+                Some((near, _)) if near < t_far => {}
+                _ => continue,
+            }
+            if n.count > 0 {
+                for i in n.start as usize..(n.start + n.count) as usize {
+                    if let Some((t, u, v)) = ray_triangle(o, d, &self.tris[i])
+                        && t > t_min
+                        && t < t_far
+                    {
+                        t_far = t;
+                        best = Some((t, i, u, v));
+                    }
+                }
+            } else {
+                let (l, r) = (n.start, n.start + 1);
+                let near = |c: u32| self.nodes[c as usize].bounds.ray(o, inv).map_or(f32::INFINITY, |x| x.0);
+                let (first, second) = if near(l) <= near(r) { (l, r) } else { (r, l) };
+                stack[sp] = second;
+                stack[sp + 1] = first;
+                sp += 2;
+            }
+        }
+        best.map(|(t, i, u, v)| Hit { t, triangle: self.orig[i], u, v, normal: self.normal(i as u32) })
+    }
+
     /// The generalised winding number of the surface at `p` (1 inside a
     /// closed, outward-oriented surface, 0 outside).
     pub fn winding_number(&self, p: Vec3) -> f32 {
@@ -221,6 +275,28 @@ impl Bvh {
         }
         if self.winding_number(p) > 0.5 { -c.dist } else { c.dist }
     }
+}
+
+/// Moller-Trumbore: (t, u, v) of the ray's hit with `t`, either side.
+fn ray_triangle(o: Vec3, d: Vec3, t: &[Vec3; 3]) -> Option<(f32, f32, f32)> {
+    let (e1, e2) = (t[1] - t[0], t[2] - t[0]);
+    let p = d.cross(e2);
+    let det = e1.dot(p);
+    if det.abs() < 1e-12 {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = o - t[0];
+    let u = s.dot(p) * inv;
+    if !(0.0..=1.0).contains(&u) {
+        return None;
+    }
+    let q = s.cross(e1);
+    let v = d.dot(q) * inv;
+    if v < 0.0 || u + v > 1.0 {
+        return None;
+    }
+    Some((e2.dot(q) * inv, u, v))
 }
 
 /// The smallest barycentric coordinate of `q` (a point in the plane of `t`).
@@ -284,7 +360,7 @@ pub fn closest_on_triangle(p: Vec3, t: &[Vec3; 3]) -> Vec3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::shapes;
+    use crate::mesh::{Aabb, shapes};
     use crate::rng::Pcg32;
 
     fn random_point(rng: &mut Pcg32, lo: f32, hi: f32) -> Vec3 {
@@ -314,6 +390,33 @@ mod tests {
         }
         // A bound closer than the surface finds nothing.
         assert!(bvh.closest(Vec3::splat(0.5), 0.1).is_none());
+    }
+
+    #[test]
+    fn rays_hit_the_first_surface_and_report_the_mesh_triangle() {
+        let (bmin, bmax) = (Vec3::new(0.2, 0.3, 0.25), Vec3::new(0.8, 0.6, 0.7));
+        let m = shapes::cuboid(bmin, bmax);
+        let bvh = Bvh::new(&m);
+        let mut rng = Pcg32::new(3, 3);
+        for _ in 0..500 {
+            let o = random_point(&mut rng, -1.0, 2.0);
+            let target = random_point(&mut rng, 0.3, 0.6);
+            let d = (target - o).normalize();
+            let want =
+                Aabb { min: bmin, max: bmax }.ray(o, d.recip()).map(|(near, far)| if near > 0.0 { near } else { far });
+            let got = bvh.ray_hit(o, d, 0.0, f32::INFINITY);
+            match (want, got) {
+                (Some(w), Some(h)) => {
+                    assert!((w - h.t).abs() < 1e-4, "{w} vs {}", h.t);
+                    let [a, b, c] = m.triangle(h.triangle as usize);
+                    let p = a + (b - a) * h.u + (c - a) * h.v;
+                    assert!((p - (o + d * h.t)).length() < 1e-4);
+                }
+                (None, None) => {}
+                (w, g) => panic!("{w:?} vs {g:?}"),
+            }
+        }
+        assert!(bvh.ray_hit(Vec3::new(0.5, 0.45, -1.0), Vec3::Z, 0.0, 1.0).is_none(), "t_max is honoured");
     }
 
     #[test]

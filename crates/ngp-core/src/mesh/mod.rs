@@ -200,13 +200,18 @@ impl SurfaceSampler {
     }
 }
 
-#[cfg(test)]
+/// Procedural meshes used by [`crate::synth`].
+pub mod shapes_pub {
+    pub use super::shapes::cuboid;
+}
+
 pub(crate) mod shapes {
     //! Analytic test meshes.
     use super::Mesh;
     use glam::Vec3;
 
     /// A UV sphere with outward-facing triangles.
+    #[cfg(test)]
     pub fn sphere(center: Vec3, r: f32, n_lat: u32, n_lon: u32) -> Mesh {
         let mut positions = vec![center + Vec3::Y * r];
         for i in 1..n_lat {

@@ -95,6 +95,29 @@ pub struct Scene {
     pub aabb_scale: f32,
     pub scale: f32,
     pub offset: [f32; 3],
+    /// Per frame: the ground-truth depth map named by its `depth_path` key
+    /// (an EXR of distances along each pixel's ray in the transforms'
+    /// units, 0 where there is no surface), if any.
+    pub depth_paths: Vec<Option<PathBuf>>,
+}
+
+impl Scene {
+    /// The ground-truth depth of frame `i` (row-major, one value per
+    /// pixel), if the frame names one. Errors name the file.
+    pub fn load_depth(&self, i: usize) -> Result<Option<Vec<f32>>> {
+        let Some(p) = self.depth_paths.get(i).cloned().flatten() else {
+            return Ok(None);
+        };
+        let img = crate::image_io::LinearImage::load(&p)?;
+        let k = &self.frames[i].intrinsics;
+        if (img.width, img.height) != (k.width, k.height) {
+            return Err(NgpError::Config {
+                path: p,
+                reason: format!("depth map is {}x{} but the frame is {}x{}", img.width, img.height, k.width, k.height),
+            });
+        }
+        Ok(Some(img.data.chunks_exact(3).map(|c| c[0]).collect()))
+    }
 }
 
 /// How a scene folder is laid out, detected from its files.
@@ -162,6 +185,8 @@ impl Scene {
             let keep: Vec<bool> = paths.iter().map(|p| p.exists()).collect();
             let mut it = keep.iter();
             scene.frames.retain(|_| *it.next().unwrap());
+            let mut it = keep.iter();
+            scene.depth_paths.retain(|_| *it.next().unwrap());
             paths.retain(|p| p.exists());
             if paths.is_empty() {
                 return Err(NgpError::Config { path: file.into(), reason: "no frame has an existing image".into() });
@@ -239,12 +264,14 @@ impl Scene {
         }
         let mut frames = Vec::with_capacity(frames_v.len());
         let mut paths = Vec::with_capacity(frames_v.len());
+        let mut depth_paths = Vec::with_capacity(frames_v.len());
         for (i, f) in frames_v.iter().enumerate() {
             let fp = f
                 .get("file_path")
                 .and_then(Value::as_str)
                 .ok_or_else(|| ctx.err(format!("frame {i} has no `file_path`")))?;
             let name = fp.to_string();
+            depth_paths.push(f.get("depth_path").and_then(Value::as_str).map(|d| root.join(d)));
             let mut p = root.join(fp);
             if p.extension().is_none() || format == SceneFormat::Synthetic && !p.exists() {
                 let png = p.with_extension("png");
@@ -280,7 +307,9 @@ impl Scene {
             let intrinsics = intrinsics_of(&v, f, format).map_err(|m| ctx.err(format!("frame {i} ({name}): {m}")))?;
             frames.push(Frame { name, c2w, intrinsics });
         }
-        Ok((Self { root, format, frames, images: Vec::new(), has_alpha: false, aabb_scale, scale, offset }, paths))
+        let scene =
+            Self { root, format, frames, images: Vec::new(), has_alpha: false, aabb_scale, scale, offset, depth_paths };
+        Ok((scene, paths))
     }
 }
 
