@@ -41,6 +41,41 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
         Some(o) => bail!("unknown network {o:?} (split, single)"),
     }
     a.apply_grid(&mut cfg.encoding)?;
+    use ngp_core::nerf::sampler::{ProposalConfig, Sampler};
+    let n = &a.samples;
+    cfg.sampler = match a.sampler.as_deref() {
+        None if n.is_empty() => cfg.sampler,
+        None | Some("occupancy") if !n.is_empty() => bail!("--samples needs --sampler uniform or proposal"),
+        None | Some("occupancy") => Sampler::Occupancy,
+        Some("uniform") => match n[..] {
+            [] => Sampler::Uniform { n: 64 },
+            [k] if (1..=1024).contains(&k) => Sampler::Uniform { n: k },
+            _ => bail!("--sampler uniform takes one sample count in 1..=1024 (--samples 64)"),
+        },
+        Some("proposal") => {
+            let (n0, lo, hi) = match n[..] {
+                [] => (32, 32, 32),
+                [a, b] => (a, b, b),
+                [a, b, c] => (a, b, c),
+                _ => bail!("--sampler proposal takes --samples N0,N1 or N0,N1MIN,N1MAX"),
+            };
+            if !(2..=512).contains(&n0) || !(1..=512).contains(&lo) || hi < lo || hi > 512 {
+                bail!("proposal samples must be 2..=512 (N0) and 1 <= N1MIN <= N1MAX <= 512");
+            }
+            let mut pc = ProposalConfig { n0, n1_min: lo, n1_max: hi, ..Default::default() };
+            if let Some(s) = a.anneal_steps {
+                pc.anneal_steps = s;
+            }
+            Sampler::Proposal(pc)
+        }
+        Some(o) => bail!("unknown sampler {o:?} (occupancy, uniform, proposal)"),
+    };
+    if let Some(r) = a.rays_per_step {
+        if !(1..=(1 << 20)).contains(&r) {
+            bail!("--rays-per-step must be in 1..=1048576");
+        }
+        cfg.rays_per_step = Some(r);
+    }
     cfg.validate()?;
     Ok(cfg)
 }

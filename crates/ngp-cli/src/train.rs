@@ -50,6 +50,20 @@ pub struct TrainOptions {
     /// Finest grid resolution N_max (the per-level scale follows from it).
     #[arg(long)]
     pub max_resolution: Option<f32>,
+    /// NeRF: `occupancy` (instant-ngp's grid, default), `uniform` or
+    /// `proposal` (seed 001's proposal network).
+    #[arg(long)]
+    pub sampler: Option<String>,
+    /// NeRF: samples per ray of `--sampler uniform` (default 64), or
+    /// `N0,N1` / `N0,N1MIN,N1MAX` of `--sampler proposal` (default 32,32).
+    #[arg(long, value_delimiter = ',')]
+    pub samples: Vec<u32>,
+    /// NeRF proposal sampler: steps of the N1 annealing (after N1MIN warm-up steps).
+    #[arg(long)]
+    pub anneal_steps: Option<u32>,
+    /// NeRF: a fixed number of rays per step (default: adapt to --batch samples).
+    #[arg(long)]
+    pub rays_per_step: Option<u32>,
 }
 
 impl TrainOptions {

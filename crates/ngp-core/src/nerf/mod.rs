@@ -6,5 +6,6 @@ pub mod composite;
 pub mod export;
 pub mod model;
 pub mod occupancy;
+pub mod sampler;
 pub mod scene;
 pub mod trainer;

@@ -5,7 +5,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::camera::{Ray, ray};
-use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, MarchParams, OccupancyGrid, march};
+use super::occupancy::{MIN_TRANSMITTANCE, MarchParams, OccupancyGrid};
 use super::scene::{Frame, Intrinsics};
 use crate::config::{Activation, AdamConfig, HashGridConfig, Loss, MlpConfig};
 use crate::error::{NgpError, Result};
@@ -26,6 +26,14 @@ pub struct NerfConfig {
     /// instant-ngp's split networks, or the seed's single network.
     #[serde(default)]
     pub network: NetworkKind,
+    /// Where rays are sampled: the occupancy grid (instant-ngp), uniform,
+    /// or seed 001's proposal network.
+    #[serde(default)]
+    pub sampler: super::sampler::Sampler,
+    /// A fixed number of rays per step instead of a batch adapted to
+    /// `target_samples` (seed 001's protocol uses 8192).
+    #[serde(default)]
+    pub rays_per_step: Option<u32>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -56,6 +64,8 @@ impl NerfConfig {
             // PSNR in the same time (lego, 3 min: 28.02 vs 27.19 dB).
             target_samples: 1 << 16,
             network: NetworkKind::Split,
+            sampler: super::sampler::Sampler::Occupancy,
+            rays_per_step: None,
         }
     }
 
@@ -129,6 +139,8 @@ pub struct NerfModel {
     pub grid: OccupancyGrid,
     pub frame: SceneFrame,
     pub march: MarchParams,
+    /// The proposal sampler's network (with `Sampler::Proposal`).
+    pub proposal: Option<super::sampler::ProposalNet>,
     pub step: u32,
 }
 
@@ -147,6 +159,7 @@ pub struct RenderedView {
 #[derive(Default)]
 struct RenderWork {
     s: NerfScratch,
+    stage1: super::sampler::Stage1,
     marched: Vec<(f32, f32)>,
     offsets: Vec<usize>,
     pos: Vec<f32>,
@@ -180,7 +193,9 @@ impl NerfModel {
         let params = field.init_params(seed);
         let grid = OccupancyGrid::new(frame.aabb_scale);
         let march = MarchParams::new(frame.aabb_scale, grid.cascades);
-        Ok(Self { config, field, params, grid, frame, march, step: 0 })
+        let proposal = matches!(config.sampler, super::sampler::Sampler::Proposal(_))
+            .then(|| super::sampler::ProposalNet::new(seed));
+        Ok(Self { config, field, params, grid, frame, march, proposal, step: 0 })
     }
 
     /// Unit-cube frame position -> field input in [0,1]^3 over the aabb.
@@ -213,17 +228,19 @@ impl NerfModel {
         let mut workers: Workers<RenderWork> = Workers::new(0);
         for w in &mut workers.workers {
             w.scratch.s = NerfScratch::no_grad();
+            w.scratch.stage1.s.grid = crate::grid::GridScratch::no_grad();
         }
         let total = std::sync::atomic::AtomicU64::new(0);
         workers.run(n, RENDER_RAYS, |w, start, len| {
             let wk = &mut w.scratch;
-            wk.marched.clear();
-            wk.offsets.clear();
-            for r in &rays[start..start + len] {
-                wk.offsets.push(wk.marched.len());
-                march(&self.grid, &self.march, r.origin, r.dir, 0.5, MAX_SAMPLES_PER_RAY, &mut wk.marched);
-            }
-            wk.offsets.push(wk.marched.len());
+            super::sampler::sample_rays(
+                self,
+                &rays[start..start + len],
+                None,
+                &mut wk.marched,
+                &mut wk.offsets,
+                &mut wk.stage1,
+            );
             let (next, trans, col, dep, alive) = (&mut wk.next, &mut wk.trans, &mut wk.col, &mut wk.dep, &mut wk.alive);
             next.clear();
             next.extend_from_slice(&wk.offsets[..len]);
@@ -315,11 +332,15 @@ impl NerfModel {
                 groups: self.field.groups(),
                 has_optimizer: adam.is_some(),
                 meta: serde_json::json!({ "scene": self.frame, "cascades": self.grid.cascades, "grid_updates": self.grid.updates }),
-                aux: vec![("occupancy".into(), self.grid.density.len())],
+                aux: std::iter::once(("occupancy".to_string(), self.grid.density.len()))
+                    .chain(self.proposal.iter().map(|p| ("proposal".to_string(), p.params.len())))
+                    .collect(),
             },
             params: self.params.clone(),
             adam: adam.map(|a| (a.m.clone(), a.v.clone())),
-            aux: vec![self.grid.density.clone()],
+            aux: std::iter::once(self.grid.density.clone())
+                .chain(self.proposal.iter().map(|p| p.params.clone()))
+                .collect(),
         }
     }
 
@@ -346,6 +367,18 @@ impl NerfModel {
             return Err(bad(format!("occupancy grid of {} cells, expected {}", occ.len(), m.grid.density.len())));
         }
         m.grid.density.copy_from_slice(occ);
+        if let Some(prop) = &mut m.proposal {
+            let i = s.header.aux.iter().position(|(name, _)| name == "proposal");
+            let stored = i.and_then(|i| s.aux.get(i)).ok_or_else(|| bad("no proposal network stored".into()))?;
+            if stored.len() != prop.params.len() {
+                return Err(bad(format!(
+                    "proposal network of {} parameters, expected {}",
+                    stored.len(),
+                    prop.params.len()
+                )));
+            }
+            prop.params.copy_from_slice(stored);
+        }
         m.grid.updates = s.header.meta.get("grid_updates").and_then(|v| v.as_u64()).unwrap_or(16) as u32;
         m.grid.rebuild_bits();
         m.step = s.header.step;

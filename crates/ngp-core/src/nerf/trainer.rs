@@ -1,11 +1,14 @@
 //! The NeRF trainer on the CPU. One step:
 //! 1. sample rays (random image, pixel, sub-pixel offset; a random
 //!    background colour per ray when the images have alpha),
-//! 2. march them through the occupancy grid (jittered start),
-//! 3. find where each ray's transmittance falls below 1e-4 with a
-//!    density-only pass, and keep only those samples (compaction),
-//! 4. field forward + compositing + loss + backward on the kept samples,
-//! 5. Adam; every 16 steps an occupancy-grid update.
+//! 2. sample them ([`super::sampler`]): march through the occupancy grid
+//!    (jittered start), or stratified uniform samples, or the proposal
+//!    network's two stages,
+//! 3. occupancy sampler: find where each ray's transmittance falls below
+//!    1e-4 with a density-only pass, and keep only those samples (compaction),
+//! 4. field forward + compositing + loss + backward on the kept samples;
+//!    with the proposal sampler, the proposal loss and its backward too,
+//! 5. Adam (one per network); every 16 steps an occupancy-grid update.
 //!
 //! The ray batch adapts so a step holds about `target_samples` samples.
 
@@ -14,7 +17,8 @@ use std::time::Instant;
 use super::camera::ray;
 use super::composite::{composite, composite_backward, used_samples};
 use super::model::NerfModel;
-use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, cell_point, march};
+use super::occupancy::{MIN_TRANSMITTANCE, cell_point};
+use super::sampler::{Sampler, Stage1, interlevel_loss, sample_rays, weights, weights_backward};
 use super::scene::Scene;
 use crate::adam::{Adam, ParamGroup};
 use crate::field::NerfScratch;
@@ -43,6 +47,13 @@ pub struct NerfWork {
     targets: Vec<[f32; 3]>,
     bgs: Vec<[f32; 3]>,
     rays: Vec<super::camera::Ray>,
+    stage1: Stage1,
+    prop_grad: Vec<f32>,
+    fw: Vec<f32>,
+    fe: Vec<f32>,
+    dpw: Vec<f32>,
+    dps: Vec<f32>,
+    prop_loss: f64,
     mse: f64,
     marched_total: u64,
     used_total: u64,
@@ -56,6 +67,8 @@ pub struct StepStats {
     pub rays: usize,
     pub samples_marched: u64,
     pub samples_used: u64,
+    /// The proposal loss (proposal sampler).
+    pub proposal_loss: f64,
 }
 
 pub struct NerfTrainer {
@@ -69,13 +82,17 @@ pub struct NerfTrainer {
     pub n_rays: usize,
     samples_per_ray: f64,
     grid_rng: Pcg32,
+    /// Adam of the proposal network (proposal sampler).
+    pub prop_adam: Option<Adam>,
 }
 
 impl NerfTrainer {
     pub fn new(model: NerfModel, scene: Scene, seed: u64) -> Self {
         let n = model.params.len();
         let groups = model.field.groups();
+        let prop_adam = model.proposal.as_ref().map(|p| Adam::new(p.params.len()));
         Self {
+            prop_adam,
             adam: Adam::new(n),
             workers: Workers::new(n),
             groups,
@@ -109,8 +126,12 @@ impl NerfTrainer {
     }
 
     pub fn step(&mut self) -> StepStats {
-        if self.model.step.is_multiple_of(16) {
+        let occupancy = self.model.config.sampler == Sampler::Occupancy;
+        if occupancy && self.model.step.is_multiple_of(16) {
             self.update_grid();
+        }
+        if let Some(r) = self.model.config.rays_per_step {
+            self.n_rays = (r as usize).max(1);
         }
         let n_rays = self.n_rays;
         let step_seed = self.seed ^ ((self.model.step as u64 + 1) << 24);
@@ -135,12 +156,9 @@ impl NerfTrainer {
                 let bg = if has_alpha { [rng.next_f32(), rng.next_f32(), rng.next_f32()] } else { [0.0; 3] };
                 wk.targets.push([0, 1, 2].map(|k| px[k] * px[3] + bg[k] * (1.0 - px[3])));
                 wk.bgs.push(bg);
-                wk.offsets.push(wk.marched.len());
-                march(&model.grid, &model.march, r.origin, r.dir, rng.next_f32(), MAX_SAMPLES_PER_RAY, &mut wk.marched);
                 wk.rays.push(r);
             }
-            wk.offsets.push(wk.marched.len());
-            // Density-only pass over every marched sample.
+            sample_rays(model, &wk.rays, Some(&mut rng), &mut wk.marched, &mut wk.offsets, &mut wk.stage1);
             let m = wk.marched.len();
             wk.pos.clear();
             for (ri, r) in wk.rays.iter().enumerate() {
@@ -151,15 +169,22 @@ impl NerfTrainer {
             }
             wk.dts.clear();
             wk.dts.extend(wk.marched.iter().map(|&(_, dt)| dt));
-            model.field.forward_density(&model.params, &wk.pos, m, &mut wk.dens);
-            // Compaction: the samples each ray uses before it turns opaque.
             wk.keep.clear();
             wk.kept_off.clear();
-            for ri in 0..len {
-                let (a, b) = (wk.offsets[ri], wk.offsets[ri + 1]);
-                let u = used_samples(&wk.dens.sigma[a..b], &wk.dts[a..b], MIN_TRANSMITTANCE);
-                wk.kept_off.push(wk.keep.len());
-                wk.keep.extend(a..a + u);
+            if occupancy {
+                // Density-only pass over every marched sample, then compaction:
+                // the samples each ray uses before it turns opaque.
+                model.field.forward_density(&model.params, &wk.pos, m, &mut wk.dens);
+                for ri in 0..len {
+                    let (a, b) = (wk.offsets[ri], wk.offsets[ri + 1]);
+                    let u = used_samples(&wk.dens.sigma[a..b], &wk.dts[a..b], MIN_TRANSMITTANCE);
+                    wk.kept_off.push(wk.keep.len());
+                    wk.keep.extend(a..a + u);
+                }
+            } else {
+                wk.keep.extend(0..m);
+                wk.kept_off.extend_from_slice(&wk.offsets);
+                wk.kept_off.pop();
             }
             wk.kept_off.push(wk.keep.len());
             let k = wk.keep.len();
@@ -207,6 +232,42 @@ impl NerfTrainer {
                 );
             }
             model.field.backward(&model.params, &mut w.grad, s);
+            if let (Sampler::Proposal(pc), Some(prop)) = (model.config.sampler, model.proposal.as_ref()) {
+                // The proposal loss: the fine weights (held constant) against
+                // the proposal weights, back through the ProposalMLP.
+                let st = &mut wk.stage1;
+                let n0 = st.n0;
+                wk.dps.clear();
+                wk.dps.resize(len * n0, 0.0);
+                let scale = pc.loss_weight / n_rays as f32;
+                let mut pl = 0f64;
+                for ri in 0..len {
+                    let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
+                    if a == b {
+                        continue;
+                    }
+                    weights(&s.sigma[a..b], &kdt[a..b], &mut wk.fw);
+                    wk.fe.clear();
+                    wk.fe.push(kts[a] - 0.5 * kdt[a]);
+                    for j in a..b {
+                        wk.fe.push(kts[j] + 0.5 * kdt[j]);
+                    }
+                    wk.dpw.clear();
+                    wk.dpw.resize(n0, 0.0);
+                    let pe = &st.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)];
+                    let pw = &st.w[ri * n0..(ri + 1) * n0];
+                    pl += interlevel_loss(&wk.fe, &wk.fw, pe, pw, scale, &mut wk.dpw) as f64;
+                    let sig = &st.s.mlp.output()[ri * n0..(ri + 1) * n0];
+                    weights_backward(sig, &st.dt[ri * n0..(ri + 1) * n0], &wk.dpw, &mut wk.dps[ri * n0..(ri + 1) * n0]);
+                }
+                st.s.d_out.clear();
+                st.s.d_out.extend_from_slice(&wk.dps);
+                if wk.prop_grad.len() != prop.params.len() {
+                    wk.prop_grad = vec![0.0; prop.params.len()];
+                }
+                prop.field.backward(&prop.params, &mut wk.prop_grad, &mut st.s);
+                wk.prop_loss += pl;
+            }
             w.loss += loss;
             wk.mse += mse;
             wk.marched_total += m as u64;
@@ -218,6 +279,19 @@ impl NerfTrainer {
             st.mse += std::mem::take(&mut w.scratch.mse);
             st.samples_marched += std::mem::take(&mut w.scratch.marched_total);
             st.samples_used += std::mem::take(&mut w.scratch.used_total);
+            st.proposal_loss += std::mem::take(&mut w.scratch.prop_loss);
+        }
+        if let (Some(adam), Some(prop)) = (self.prop_adam.as_mut(), self.model.proposal.as_mut()) {
+            let mut grads: Vec<&mut [f32]> = self
+                .workers
+                .workers
+                .iter_mut()
+                .filter(|w| w.scratch.prop_grad.len() == prop.params.len())
+                .map(|w| w.scratch.prop_grad.as_mut_slice())
+                .collect();
+            if !grads.is_empty() {
+                adam.step(&self.model.config.optimizer, &prop.groups(), &mut prop.params, &mut grads);
+            }
         }
         st.mse /= (n_rays * 3) as f64;
         self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
@@ -317,5 +391,62 @@ mod tests {
         t.model.to_snapshot(Some(&t.adam)).save(&p).unwrap();
         let back = NerfModel::from_snapshot(&crate::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
         assert_eq!(test_psnr(&back), after);
+    }
+
+    #[test]
+    fn uniform_and_proposal_samplers_learn_the_tiny_scene() {
+        use crate::nerf::sampler::{ProposalConfig, Sampler};
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+        let scene = Scene::load(&dir, "train").unwrap();
+        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        for sampler in [
+            Sampler::Uniform { n: 48 },
+            Sampler::Proposal(ProposalConfig {
+                n0: 24,
+                n1_min: 16,
+                n1_max: 32,
+                warmup_steps: 20,
+                anneal_steps: 60,
+                ..Default::default()
+            }),
+        ] {
+            let cfg = NerfConfig { sampler, rays_per_step: Some(512), ..NerfConfig::for_aabb_scale(1.0) };
+            let model = NerfModel::new(cfg, frame.clone(), 3).unwrap();
+            assert_eq!(model.proposal.is_some(), matches!(sampler, Sampler::Proposal(_)));
+            let mut t = NerfTrainer::new(model, scene.clone(), 3);
+            let first: Vec<StepStats> = (0..5).map(|_| t.step()).collect();
+            for _ in 0..120 {
+                t.step();
+            }
+            let last: Vec<StepStats> = (0..5).map(|_| t.step()).collect();
+            let mean = |v: &[StepStats], f: fn(&StepStats) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
+            assert!(mean(&last, |s| s.loss) < mean(&first, |s| s.loss) * 0.5, "{sampler:?}: loss did not halve");
+            assert_eq!(last[0].rays, 512);
+            let per_ray = last[0].samples_used as f64 / 512.0;
+            match sampler {
+                Sampler::Uniform { n } => assert!(per_ray <= n as f64 && per_ray > n as f64 * 0.5, "{per_ray}"),
+                Sampler::Proposal(pc) => {
+                    assert!(per_ray <= pc.n1_max as f64 && per_ray > 16.0, "{per_ray} fine samples per ray");
+                    // The proposal network has learnt to bound the fine weights:
+                    // a fresh one, on the same main field, does much worse.
+                    let trained = mean(&last, |s| s.proposal_loss);
+                    let mut fresh = NerfTrainer::new(t.model.clone(), scene.clone(), 5);
+                    fresh.model.proposal = Some(crate::nerf::sampler::ProposalNet::new(99));
+                    let untrained: Vec<StepStats> = (0..5).map(|_| fresh.step()).collect();
+                    let untrained = mean(&untrained, |s| s.proposal_loss);
+                    assert!(trained < untrained * 0.5, "proposal loss {trained} trained vs {untrained} fresh");
+                }
+                Sampler::Occupancy => unreachable!(),
+            }
+            // Snapshots keep the sampler and the proposal network; renders match.
+            let d = tempfile::tempdir().unwrap();
+            let p = d.path().join("n.ngp");
+            t.model.to_snapshot(None).save(&p).unwrap();
+            let back = NerfModel::from_snapshot(&crate::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
+            let f = &scene.frames[0];
+            let k = f.intrinsics.resized(24, 24);
+            let (a, b) = (t.model.render_view(f, &k, [1.0; 3]), back.render_view(f, &k, [1.0; 3]));
+            assert_eq!(a.rgb, b.rgb);
+        }
     }
 }

@@ -1,0 +1,338 @@
+//! Where a ray is sampled. Three samplers:
+//! - `Occupancy`: instant-ngp's march through the occupancy grid (the default);
+//! - `Uniform { n }`: n stratified samples between the ray's entry into and
+//!   exit from the scene's cube;
+//! - `Proposal`: seed 001's sampler. Stage 1 puts N0 stratified samples
+//!   through a ProposalMLP (a small hash grid, 5 levels, T = 2^17, finest
+//!   resolution 128, and one hidden layer of 64 -> density); its weights
+//!   `w_i = alpha_i prod_{j<i} (1 - alpha_j)` give a PDF `p_i ~ w_i + eps`,
+//!   mixed with the uniform one at lambda = 0.1. Stage 2 draws N1 + 1
+//!   interval edges by inverse-CDF sampling of that PDF (one jitter per ray
+//!   in training, centred at evaluation); the N1 intervals between them are
+//!   the main field's samples. N1 is annealed,
+//!   `N1(t) = N1min + (N1max - N1min) (t / T)^0.5` after a warm-up at N1min.
+//!   The ProposalMLP learns from mip-NeRF 360's proposal (interlevel) loss,
+//!   which asks its weights to bound the main field's:
+//!   `sum_i max(0, w_i - bound_i)^2 / (w_i + eps)`, `bound_i` the sum of the
+//!   proposal weights over the intervals overlapping fine interval i.
+
+use serde::{Deserialize, Serialize};
+
+use super::camera::Ray;
+use super::model::NerfModel;
+use super::occupancy::{MAX_SAMPLES_PER_RAY, intersect_cube, march};
+use crate::adam::ParamGroup;
+use crate::config::{Activation, HashGridConfig, MlpConfig};
+use crate::field::{ImageField, ImageScratch};
+use crate::rng::Pcg32;
+
+/// How rays are sampled (`--sampler`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum Sampler {
+    #[default]
+    Occupancy,
+    Uniform {
+        n: u32,
+    },
+    Proposal(ProposalConfig),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ProposalConfig {
+    /// Stage-1 samples through the ProposalMLP.
+    pub n0: u32,
+    /// Fine samples: N1min during warm-up, annealed to N1max.
+    pub n1_min: u32,
+    pub n1_max: u32,
+    pub warmup_steps: u32,
+    /// T of the annealing schedule (steps after warm-up).
+    pub anneal_steps: u32,
+    /// Weight of the uniform PDF in the mixture.
+    pub uniform_mix: f32,
+    /// Weight of the proposal loss.
+    pub loss_weight: f32,
+}
+
+impl Default for ProposalConfig {
+    /// Seed 001's row A: 32 + 32 samples, no annealing.
+    fn default() -> Self {
+        Self { n0: 32, n1_min: 32, n1_max: 32, warmup_steps: 0, anneal_steps: 1000, uniform_mix: 0.1, loss_weight: 1.0 }
+    }
+}
+
+impl ProposalConfig {
+    /// N1 at training step `step`.
+    pub fn n1(&self, step: u32) -> usize {
+        if step <= self.warmup_steps || self.n1_max <= self.n1_min {
+            return self.n1_min as usize;
+        }
+        let f = ((step - self.warmup_steps) as f32 / self.anneal_steps.max(1) as f32).min(1.0);
+        (self.n1_min as f32 + (self.n1_max - self.n1_min) as f32 * f.sqrt()).round() as usize
+    }
+}
+
+/// The ProposalMLP and its parameters.
+#[derive(Clone, Debug)]
+pub struct ProposalNet {
+    pub field: ImageField,
+    pub params: Vec<f32>,
+}
+
+impl ProposalNet {
+    pub fn new(seed: u64) -> Self {
+        let grid = HashGridConfig::with_max_resolution(5, 2, 17, 16, 128.0);
+        let net = MlpConfig {
+            n_neurons: 64,
+            n_hidden_layers: 1,
+            activation: Activation::ReLU,
+            output_activation: Activation::Exponential,
+        };
+        let field = ImageField::with_dims(&grid, &net, 1, 3);
+        let params = field.init_params(seed ^ 0x9_0905);
+        Self { field, params }
+    }
+
+    pub fn groups(&self) -> Vec<ParamGroup> {
+        self.field.groups()
+    }
+}
+
+/// Per-task state of the proposal stage, kept for the proposal loss.
+#[derive(Default)]
+pub struct Stage1 {
+    pub s: ImageScratch,
+    pos: Vec<f32>,
+    /// Per ray: offset into `edges` (n0 + 1 each) and `w` (n0 each).
+    pub n0: usize,
+    pub edges: Vec<f32>,
+    pub dt: Vec<f32>,
+    pub w: Vec<f32>,
+    /// Rays that enter the cube (the others have no samples).
+    pub hit: Vec<bool>,
+}
+
+/// Weights `w_i = T_i alpha_i` of samples with densities `sigma`, widths `dt`.
+pub fn weights(sigma: &[f32], dt: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    let mut t = 1.0f32;
+    for (s, d) in sigma.iter().zip(dt) {
+        let a = 1.0 - (-s * d).exp();
+        out.push(t * a);
+        t *= 1.0 - a;
+    }
+}
+
+/// dL/dsigma from dL/dw for [`weights`]:
+/// `dL/dsigma_k = dt_k (g_k (T_k - w_k) - sum_{j>k} g_j w_j)`.
+pub fn weights_backward(sigma: &[f32], dt: &[f32], g: &[f32], out: &mut [f32]) {
+    let n = sigma.len();
+    let mut w = Vec::with_capacity(n);
+    weights(sigma, dt, &mut w);
+    let mut trans = 1.0f32;
+    let total: f32 = (0..n).map(|j| g[j] * w[j]).sum();
+    let mut prefix = 0.0f32;
+    for k in 0..n {
+        prefix += g[k] * w[k];
+        let after = total - prefix;
+        out[k] = dt[k] * (g[k] * (trans - w[k]) - after);
+        trans -= w[k];
+    }
+}
+
+/// `n_edges` sorted positions by inverse-CDF sampling of the piecewise
+/// constant PDF `(w + eps)` over `edges`, mixed with the uniform PDF at
+/// `mix`; `u0` in [0, 1) offsets the stratified quantiles.
+pub fn inverse_cdf(edges: &[f32], w: &[f32], mix: f32, n_edges: usize, u0: f32, out: &mut Vec<f32>) {
+    let n = w.len();
+    let total: f32 = w.iter().map(|x| x + 1e-5).sum();
+    let len = edges[n] - edges[0];
+    let p: Vec<f32> = (0..n)
+        .map(|j| (1.0 - mix) * (w[j] + 1e-5) / total + mix * (edges[j + 1] - edges[j]) / len.max(1e-12))
+        .collect();
+    let (mut j, mut c) = (0usize, 0.0f32);
+    for k in 0..n_edges {
+        let u = ((k as f32 + u0) / n_edges as f32).min(1.0 - 1e-7);
+        while j + 1 < n && c + p[j] <= u {
+            c += p[j];
+            j += 1;
+        }
+        let f = ((u - c) / p[j].max(1e-12)).clamp(0.0, 1.0);
+        out.push(edges[j] + f * (edges[j + 1] - edges[j]));
+    }
+}
+
+/// The proposal loss of one ray and its gradient in the proposal weights
+/// (added to `d_pw`). Fine intervals `[fe_i, fe_{i+1}]` with weights `fw`
+/// (held constant), proposal intervals `[pe_j, pe_{j+1}]` with weights `pw`.
+pub fn interlevel_loss(fe: &[f32], fw: &[f32], pe: &[f32], pw: &[f32], scale: f32, d_pw: &mut [f32]) -> f32 {
+    let mut loss = 0.0f32;
+    let mut j0 = 0usize;
+    for i in 0..fw.len() {
+        let (a, b) = (fe[i], fe[i + 1]);
+        while j0 < pw.len() && pe[j0 + 1] <= a {
+            j0 += 1;
+        }
+        let mut bound = 0.0f32;
+        let mut j = j0;
+        while j < pw.len() && pe[j] < b {
+            bound += pw[j];
+            j += 1;
+        }
+        let excess = (fw[i] - bound).max(0.0);
+        if excess > 0.0 {
+            let den = fw[i] + 1e-7;
+            loss += excess * excess / den;
+            let g = -2.0 * excess / den * scale;
+            for d in &mut d_pw[j0..j] {
+                *d += g;
+            }
+        }
+    }
+    loss * scale
+}
+
+/// Fills `out` with each ray's (t, dt) samples and `offsets` with where
+/// each ray's start (`rays.len() + 1` entries). `rng`: training jitter
+/// (None: evaluation, centred). For the proposal sampler, `st` keeps the
+/// stage-1 state for the proposal loss.
+pub fn sample_rays(
+    model: &NerfModel,
+    rays: &[Ray],
+    mut rng: Option<&mut Pcg32>,
+    out: &mut Vec<(f32, f32)>,
+    offsets: &mut Vec<usize>,
+    st: &mut Stage1,
+) {
+    out.clear();
+    offsets.clear();
+    let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
+    let mut jit = || rng.as_mut().map_or(0.5, |r| r.next_f32());
+    match model.config.sampler {
+        Sampler::Occupancy => {
+            for r in rays {
+                offsets.push(out.len());
+                march(&model.grid, &model.march, r.origin, r.dir, jit(), MAX_SAMPLES_PER_RAY, out);
+            }
+        }
+        Sampler::Uniform { n } => {
+            for r in rays {
+                offsets.push(out.len());
+                if let Some((t0, t1)) = intersect_cube(r.origin, r.dir, lo, hi) {
+                    let dt = (t1 - t0) / n as f32;
+                    for j in 0..n {
+                        out.push((t0 + (j as f32 + jit()) * dt, dt));
+                    }
+                }
+            }
+        }
+        Sampler::Proposal(pc) => {
+            let prop = model.proposal.as_ref().expect("a proposal network with the proposal sampler");
+            let n0 = pc.n0 as usize;
+            st.n0 = n0;
+            st.edges.clear();
+            st.dt.clear();
+            st.pos.clear();
+            st.hit.clear();
+            for r in rays {
+                let hit = intersect_cube(r.origin, r.dir, lo, hi);
+                let (t0, t1) = hit.unwrap_or((0.0, 1e-3));
+                st.hit.push(hit.is_some());
+                let dt = (t1 - t0) / n0 as f32;
+                for j in 0..=n0 {
+                    st.edges.push(t0 + j as f32 * dt);
+                }
+                for j in 0..n0 {
+                    let t = t0 + (j as f32 + jit()) * dt;
+                    let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
+                    st.pos.extend_from_slice(&model.to_field(p));
+                    st.dt.push(dt);
+                }
+            }
+            prop.field.forward(&prop.params, &st.pos, rays.len() * n0, &mut st.s);
+            let sigma = st.s.mlp.output();
+            st.w.clear();
+            let mut wr = Vec::with_capacity(n0);
+            let n1 = pc.n1(model.step);
+            let mut fe = Vec::with_capacity(n1 + 1);
+            for (ri, _) in rays.iter().enumerate() {
+                offsets.push(out.len());
+                weights(&sigma[ri * n0..(ri + 1) * n0], &st.dt[ri * n0..(ri + 1) * n0], &mut wr);
+                st.w.extend_from_slice(&wr);
+                if !st.hit[ri] {
+                    continue;
+                }
+                fe.clear();
+                inverse_cdf(&st.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)], &wr, pc.uniform_mix, n1 + 1, jit(), &mut fe);
+                for k in 0..n1 {
+                    let (a, b) = (fe[k], fe[k + 1]);
+                    out.push((0.5 * (a + b), (b - a).max(1e-6)));
+                }
+            }
+        }
+    }
+    offsets.push(out.len());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::fd_check;
+
+    #[test]
+    fn weights_backward_matches_finite_differences() {
+        let mut rng = Pcg32::new(1, 1);
+        let sigma: Vec<f32> = (0..12).map(|_| rng.uniform(0.0, 8.0)).collect();
+        let dt: Vec<f32> = (0..12).map(|_| rng.uniform(0.01, 0.2)).collect();
+        let g: Vec<f32> = (0..12).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let loss = |s: &[f32]| {
+            let mut w = Vec::new();
+            weights(s, &dt, &mut w);
+            w.iter().zip(&g).map(|(a, b)| (a * b) as f64).sum::<f64>()
+        };
+        let mut d = vec![0f32; 12];
+        weights_backward(&sigma, &dt, &g, &mut d);
+        fd_check(loss, &sigma, &d, &(0..12).collect::<Vec<_>>(), 1e-3, 1e-3);
+    }
+
+    #[test]
+    fn interlevel_loss_gradient_matches_finite_differences_and_vanishes_when_bounded() {
+        let pe: Vec<f32> = (0..=8).map(|j| j as f32 * 0.25).collect();
+        let fe = [0.1f32, 0.3, 0.35, 0.9, 1.2, 1.9];
+        let fw = [0.1f32, 0.3, 0.2, 0.25, 0.1];
+        let mut rng = Pcg32::new(2, 2);
+        let pw: Vec<f32> = (0..8).map(|_| rng.uniform(0.0, 0.2)).collect();
+        let loss = |p: &[f32]| interlevel_loss(&fe, &fw, &pe, p, 0.7, &mut [0.0; 8]) as f64;
+        let mut d = vec![0f32; 8];
+        let l = interlevel_loss(&fe, &fw, &pe, &pw, 0.7, &mut d);
+        assert!(l > 0.0);
+        fd_check(loss, &pw, &d, &(0..8).collect::<Vec<_>>(), 1e-3, 1e-3);
+        // Proposal weights of 1 everywhere bound every fine weight: no loss.
+        let mut d = vec![0f32; 8];
+        assert_eq!(interlevel_loss(&fe, &fw, &pe, &[1.0; 8], 1.0, &mut d), 0.0);
+        assert!(d.iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn inverse_cdf_follows_the_weights_and_stays_sorted() {
+        let edges: Vec<f32> = (0..=10).map(|j| j as f32).collect();
+        let mut w = vec![0.0f32; 10];
+        w[7] = 1.0;
+        let mut out = Vec::new();
+        inverse_cdf(&edges, &w, 0.1, 101, 0.5, &mut out);
+        assert!(out.windows(2).all(|p| p[0] <= p[1]));
+        let inside = out.iter().filter(|&&t| (7.0..8.0).contains(&t)).count();
+        // 90% of the mass is in bin 7 (plus its 1% share of the uniform part).
+        assert!((inside as f32 / 101.0 - 0.91).abs() < 0.03, "{inside}");
+        assert!(out[0] >= 0.0 && *out.last().unwrap() <= 10.0);
+    }
+
+    #[test]
+    fn n1_anneals_from_min_to_max_with_the_square_root() {
+        let c = ProposalConfig { n1_min: 16, n1_max: 64, warmup_steps: 100, anneal_steps: 400, ..Default::default() };
+        assert_eq!(c.n1(0), 16);
+        assert_eq!(c.n1(100), 16);
+        assert_eq!(c.n1(200), 16 + (48.0f32 * 0.5).round() as usize);
+        assert_eq!(c.n1(500), 64);
+        assert_eq!(c.n1(10_000), 64);
+    }
+}
