@@ -1,5 +1,6 @@
 //! `ngp`: train, render and benchmark instant neural graphics primitives.
 
+mod ablate;
 mod bench;
 mod nerf;
 mod sdf;
@@ -30,6 +31,9 @@ enum Command {
     /// Render a synthetic tabletop scene (meshes, boxes, a plane) with depth
     /// ground truth, as a NeRF-synthetic scene folder.
     Synth(SynthArgs),
+    /// Seed 001's ablation (proposal vs uniform vs dense vs occupancy) on a
+    /// scene with depth maps: one training run per row, then a table.
+    Ablate(ablate::AblateArgs),
     /// Render a snapshot to an image (.png sRGB 8-bit, .exr linear float).
     Render(train::RenderArgs),
     /// Benchmarks (figures for docs/BENCHMARKS.md).
@@ -58,6 +62,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval(a),
         Command::Export(a) => sdf::export(a),
         Command::Synth(a) => synth(a),
+        Command::Ablate(a) => ablate::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Devices => devices(),
     };

@@ -155,7 +155,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let t_train = std::time::Instant::now();
     let every = a.snapshot_every;
     let mut save_err = None;
+    let mut trained_s = 0.0;
     trainer.train(budget, 1, &mut |p, st, t| {
+        trained_s = p.elapsed_s;
         let msg = format!(
             "step {:>5}  loss {:.5}  PSNR {:5.2}  {:.2} M samples/s  {} rays/step  {:.1} samples/ray  occupancy {:.1}%",
             p.step,
@@ -204,8 +206,23 @@ pub fn train(a: TrainArgs) -> Result<()> {
         render_s
     );
     println!("wrote {} and {}", snap.display(), out_png.display());
-    if let Some(b) = ngp_core::mem::peak_rss_bytes() {
+    let peak = ngp_core::mem::peak_rss_bytes();
+    if let Some(b) = peak {
         println!("peak memory {}", fmt_bytes(b));
+    }
+    if let Some(p) = a.json {
+        let summary = serde_json::json!({
+            "scene": a.input.display().to_string(),
+            "config": trainer.model.config,
+            "steps": trainer.model.step,
+            "train_seconds": trained_s,
+            "peak_rss_bytes": peak,
+            "grid_parameters": grid_params,
+            "field_evals_per_ray": trainer.total_field_evals as f64 / trainer.total_rays.max(1) as f64,
+            "view": f.name,
+            "view_psnr": psnr(&v.rgb, &gt),
+        });
+        crate::bench::write_json(Some(p), &summary)?;
     }
     Ok(())
 }

@@ -115,6 +115,10 @@ pub struct TrainArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// NeRF: also write a summary (steps, training seconds, peak memory,
+    /// field evaluations per ray, test-view PSNR) as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 pub fn image_config(config: Option<&Path>, batch: Option<u32>, lr: Option<f32>) -> Result<ImageConfig> {

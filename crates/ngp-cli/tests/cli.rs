@@ -317,4 +317,30 @@ fn synth_scene_trains_and_evaluates_depth() {
     // Nothing to render is an error.
     let o = ngp(&["synth", "--boxes", "0", "--out", s(&dir.path().join("none"))]);
     assert_clean_error(&o, "nothing to render");
+
+    // The ablation table, at toy scale: one process per row, every column filled.
+    let md = dir.path().join("ablation.md");
+    let o = ngp(&[
+        "ablate",
+        s(&scene),
+        "--out",
+        s(&dir.path().join("abl")),
+        "--rays",
+        "256",
+        "--steps",
+        "4",
+        "--rows",
+        "A,B",
+        "--max-resolution",
+        "64",
+        "--markdown",
+        s(&md),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = std::fs::read_to_string(&md).unwrap();
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| A ") || l.starts_with("| B ")).collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    assert!(rows.iter().all(|r| r.contains(" GiB ") && r.contains(" dB ") && !r.contains("NaN")), "{table}");
+    assert!(rows[0].ends_with("| 32.0 |") && rows[1].ends_with("| 64.0 |"), "{table}");
+    assert!(table.contains("faster than B") && table.contains("depth RMSE"), "{table}");
 }

@@ -84,6 +84,9 @@ pub struct NerfTrainer {
     grid_rng: Pcg32,
     /// Adam of the proposal network (proposal sampler).
     pub prop_adam: Option<Adam>,
+    /// Rays and main-field evaluations (density-only passes included) so far.
+    pub total_rays: u64,
+    pub total_field_evals: u64,
 }
 
 impl NerfTrainer {
@@ -92,6 +95,8 @@ impl NerfTrainer {
         let groups = model.field.groups();
         let prop_adam = model.proposal.as_ref().map(|p| Adam::new(p.params.len()));
         Self {
+            total_rays: 0,
+            total_field_evals: 0,
             prop_adam,
             adam: Adam::new(n),
             workers: Workers::new(n),
@@ -294,6 +299,8 @@ impl NerfTrainer {
             }
         }
         st.mse /= (n_rays * 3) as f64;
+        self.total_rays += n_rays as u64;
+        self.total_field_evals += if occupancy { st.samples_marched + st.samples_used } else { st.samples_used };
         self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
         self.model.step += 1;
         // Adapt the ray batch to the target sample count.
