@@ -76,6 +76,12 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
         }
         cfg.rays_per_step = Some(r);
     }
+    if let Some(w) = a.distortion {
+        if !(w.is_finite() && w >= 0.0) {
+            bail!("--distortion must be >= 0, got {w}");
+        }
+        cfg.distortion_weight = w;
+    }
     cfg.validate()?;
     Ok(cfg)
 }

@@ -64,6 +64,9 @@ pub struct TrainOptions {
     /// NeRF: a fixed number of rays per step (default: adapt to --batch samples).
     #[arg(long)]
     pub rays_per_step: Option<u32>,
+    /// NeRF: weight of mip-NeRF 360's distortion loss (0: off; 0.01 there).
+    #[arg(long)]
+    pub distortion: Option<f32>,
 }
 
 impl TrainOptions {

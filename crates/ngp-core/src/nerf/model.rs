@@ -34,6 +34,10 @@ pub struct NerfConfig {
     /// `target_samples` (seed 001's protocol uses 8192).
     #[serde(default)]
     pub rays_per_step: Option<u32>,
+    /// Weight of mip-NeRF 360's distortion loss on the main field's
+    /// weights (0: off; mip-NeRF 360 uses 0.01).
+    #[serde(default)]
+    pub distortion_weight: f32,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -66,6 +70,7 @@ impl NerfConfig {
             network: NetworkKind::Split,
             sampler: super::sampler::Sampler::Occupancy,
             rays_per_step: None,
+            distortion_weight: 0.0,
         }
     }
 

@@ -191,6 +191,29 @@ pub fn interlevel_loss(fe: &[f32], fw: &[f32], pe: &[f32], pw: &[f32], scale: f3
     loss * scale
 }
 
+/// mip-NeRF 360's distortion loss of one ray, `sum_ij w_i w_j |m_i - m_j| +
+/// 1/3 sum_i w_i^2 d_i` over intervals with sorted midpoints `m` and widths
+/// `d` (normalised by the ray's extent), and its gradient in `w` (added to
+/// `d_w`, times `scale`), in O(n) with prefix sums.
+pub fn distortion_loss(m: &[f32], d: &[f32], w: &[f32], scale: f32, d_w: &mut [f32]) -> f32 {
+    let n = w.len();
+    let (tot_w, tot_wm): (f32, f32) = (w.iter().sum(), w.iter().zip(m).map(|(a, b)| a * b).sum());
+    let (mut pw, mut pwm) = (0.0f32, 0.0f32);
+    let mut loss = 0.0f32;
+    for k in 0..n {
+        // sum_j w_j |m_k - m_j| split at k (m sorted).
+        let below = m[k] * pw - pwm;
+        let (aw, awm) = (tot_w - pw - w[k], tot_wm - pwm - w[k] * m[k]);
+        let above = awm - m[k] * aw;
+        let s = below + above;
+        loss += w[k] * s + w[k] * w[k] * d[k] / 3.0;
+        d_w[k] += scale * (2.0 * s + 2.0 / 3.0 * w[k] * d[k]);
+        pw += w[k];
+        pwm += w[k] * m[k];
+    }
+    loss * scale
+}
+
 /// Fills `out` with each ray's (t, dt) samples and `offsets` with where
 /// each ray's start (`rays.len() + 1` entries). `rng`: training jitter
 /// (None: evaluation, centred). For the proposal sampler, `st` keeps the
@@ -310,6 +333,30 @@ mod tests {
         let mut d = vec![0f32; 8];
         assert_eq!(interlevel_loss(&fe, &fw, &pe, &[1.0; 8], 1.0, &mut d), 0.0);
         assert!(d.iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn distortion_loss_matches_its_definition_and_finite_differences() {
+        let mut rng = Pcg32::new(4, 4);
+        let mut edges: Vec<f32> = (0..11).map(|_| rng.next_f32()).collect();
+        edges.sort_by(f32::total_cmp);
+        let m: Vec<f32> = edges.windows(2).map(|e| 0.5 * (e[0] + e[1])).collect();
+        let d: Vec<f32> = edges.windows(2).map(|e| e[1] - e[0]).collect();
+        let w: Vec<f32> = (0..10).map(|_| rng.uniform(0.0, 0.3)).collect();
+        let direct = |w: &[f32]| {
+            let mut l = 0f64;
+            for i in 0..10 {
+                for j in 0..10 {
+                    l += (w[i] * w[j] * (m[i] - m[j]).abs()) as f64;
+                }
+                l += (w[i] * w[i] * d[i] / 3.0) as f64;
+            }
+            l * 0.5
+        };
+        let mut g = vec![0f32; 10];
+        let l = distortion_loss(&m, &d, &w, 0.5, &mut g);
+        assert!((l as f64 - direct(&w)).abs() < 1e-5, "{l} vs {}", direct(&w));
+        fd_check(direct, &w, &g, &(0..10).collect::<Vec<_>>(), 1e-3, 1e-3);
     }
 
     #[test]

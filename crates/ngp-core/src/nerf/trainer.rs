@@ -18,7 +18,7 @@ use super::camera::ray;
 use super::composite::{composite, composite_backward, used_samples};
 use super::model::NerfModel;
 use super::occupancy::{MIN_TRANSMITTANCE, cell_point};
-use super::sampler::{Sampler, Stage1, interlevel_loss, sample_rays, weights, weights_backward};
+use super::sampler::{Sampler, Stage1, distortion_loss, interlevel_loss, sample_rays, weights, weights_backward};
 use super::scene::Scene;
 use crate::adam::{Adam, ParamGroup};
 use crate::field::NerfScratch;
@@ -54,6 +54,7 @@ pub struct NerfWork {
     dpw: Vec<f32>,
     dps: Vec<f32>,
     prop_loss: f64,
+    dist_loss: f64,
     mse: f64,
     marched_total: u64,
     used_total: u64,
@@ -69,6 +70,8 @@ pub struct StepStats {
     pub samples_used: u64,
     /// The proposal loss (proposal sampler).
     pub proposal_loss: f64,
+    /// The distortion loss (when its weight is set).
+    pub distortion_loss: f64,
 }
 
 pub struct NerfTrainer {
@@ -213,7 +216,7 @@ impl NerfTrainer {
             s.d_rgb.resize(k * 3, 0.0);
             s.d_sigma.clear();
             s.d_sigma.resize(k, 0.0);
-            let (mut loss, mut mse) = (0f64, 0f64);
+            let (mut loss, mut mse, mut wdist) = (0f64, 0f64, 0f64);
             for ri in 0..len {
                 let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
                 let rgb = &s.out_rgb[a * 3..b * 3];
@@ -235,6 +238,24 @@ impl NerfTrainer {
                     &mut s.d_rgb[a * 3..b * 3],
                     &mut s.d_sigma[a..b],
                 );
+                let lambda = model.config.distortion_weight;
+                if lambda > 0.0 && b > a {
+                    // Distances normalised by the ray's sampled extent.
+                    let (t0, t1) = (kts[a] - 0.5 * kdt[a], kts[b - 1] + 0.5 * kdt[b - 1]);
+                    let span = (t1 - t0).max(1e-6);
+                    wk.fe.clear();
+                    wk.fe.extend(kts[a..b].iter().map(|t| (t - t0) / span));
+                    wk.dpw.clear();
+                    wk.dpw.extend(kdt[a..b].iter().map(|d| d / span));
+                    weights(&s.sigma[a..b], &kdt[a..b], &mut wk.fw);
+                    let mut dw = vec![0f32; b - a];
+                    wdist += distortion_loss(&wk.fe, &wk.dpw, &wk.fw, lambda / n_rays as f32, &mut dw) as f64;
+                    let mut ds = vec![0f32; b - a];
+                    weights_backward(&s.sigma[a..b], &kdt[a..b], &dw, &mut ds);
+                    for (x, y) in s.d_sigma[a..b].iter_mut().zip(&ds) {
+                        *x += y;
+                    }
+                }
             }
             model.field.backward(&model.params, &mut w.grad, s);
             if let (Sampler::Proposal(pc), Some(prop)) = (model.config.sampler, model.proposal.as_ref()) {
@@ -275,6 +296,7 @@ impl NerfTrainer {
             }
             w.loss += loss;
             wk.mse += mse;
+            wk.dist_loss += wdist;
             wk.marched_total += m as u64;
             wk.used_total += k as u64;
         });
@@ -285,6 +307,7 @@ impl NerfTrainer {
             st.samples_marched += std::mem::take(&mut w.scratch.marched_total);
             st.samples_used += std::mem::take(&mut w.scratch.used_total);
             st.proposal_loss += std::mem::take(&mut w.scratch.prop_loss);
+            st.distortion_loss += std::mem::take(&mut w.scratch.dist_loss);
         }
         if let (Some(adam), Some(prop)) = (self.prop_adam.as_mut(), self.model.proposal.as_mut()) {
             let mut grads: Vec<&mut [f32]> = self
@@ -417,7 +440,9 @@ mod tests {
                 ..Default::default()
             }),
         ] {
-            let cfg = NerfConfig { sampler, rays_per_step: Some(512), ..NerfConfig::for_aabb_scale(1.0) };
+            let distortion_weight = if matches!(sampler, Sampler::Proposal(_)) { 0.01 } else { 0.0 };
+            let cfg =
+                NerfConfig { sampler, rays_per_step: Some(512), distortion_weight, ..NerfConfig::for_aabb_scale(1.0) };
             let model = NerfModel::new(cfg, frame.clone(), 3).unwrap();
             assert_eq!(model.proposal.is_some(), matches!(sampler, Sampler::Proposal(_)));
             let mut t = NerfTrainer::new(model, scene.clone(), 3);
@@ -429,6 +454,7 @@ mod tests {
             let mean = |v: &[StepStats], f: fn(&StepStats) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
             assert!(mean(&last, |s| s.loss) < mean(&first, |s| s.loss) * 0.5, "{sampler:?}: loss did not halve");
             assert_eq!(last[0].rays, 512);
+            assert_eq!(last[0].distortion_loss > 0.0, distortion_weight > 0.0);
             let per_ray = last[0].samples_used as f64 / 512.0;
             match sampler {
                 Sampler::Uniform { n } => assert!(per_ray <= n as f64 && per_ray > n as f64 * 0.5, "{per_ray}"),
