@@ -62,7 +62,11 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
             if !(2..=512).contains(&n0) || !(1..=512).contains(&lo) || hi < lo || hi > 512 {
                 bail!("proposal samples must be 2..=512 (N0) and 1 <= N1MIN <= N1MAX <= 512");
             }
-            let mut pc = ProposalConfig { n0, n1_min: lo, n1_max: hi, ..Default::default() };
+            let n0b = a.proposal_b.unwrap_or(0);
+            if n0b > 1024 {
+                bail!("--proposal-b must be at most 1024");
+            }
+            let mut pc = ProposalConfig { n0, n0b, n1_min: lo, n1_max: hi, ..Default::default() };
             if let Some(s) = a.anneal_steps {
                 pc.anneal_steps = s;
             }
@@ -76,6 +80,10 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
         }
         cfg.rays_per_step = Some(r);
     }
+    if a.proposal_b.is_some() && !matches!(cfg.sampler, Sampler::Proposal(_)) {
+        bail!("--proposal-b needs --sampler proposal");
+    }
+    cfg.contract = a.contract;
     if let Some(w) = a.distortion {
         if !(w.is_finite() && w >= 0.0) {
             bail!("--distortion must be >= 0, got {w}");

@@ -58,6 +58,14 @@ pub struct TrainOptions {
     /// `N0,N1` / `N0,N1MIN,N1MAX` of `--sampler proposal` (default 32,32).
     #[arg(long, value_delimiter = ',')]
     pub samples: Vec<u32>,
+    /// NeRF proposal sampler: samples of a second proposal network between
+    /// the first and the fine samples (multi-level; e.g. --samples 256,48 --proposal-b 96).
+    #[arg(long)]
+    pub proposal_b: Option<u32>,
+    /// NeRF: unbounded scene; contract space outside the unit cube
+    /// (mip-NeRF 360) and sample rays out to 1000 (uniform or proposal sampler).
+    #[arg(long)]
+    pub contract: bool,
     /// NeRF proposal sampler: steps of the N1 annealing (after N1MIN warm-up steps).
     #[arg(long)]
     pub anneal_steps: Option<u32>,

@@ -38,6 +38,13 @@ pub struct NerfConfig {
     /// weights (0: off; mip-NeRF 360 uses 0.01).
     #[serde(default)]
     pub distortion_weight: f32,
+    /// Unbounded scenes: mip-NeRF 360's contraction (L-infinity norm) of
+    /// the frame around the unit cube, `x -> (2 - 1/|x|) x/|x|` outside
+    /// it, so the whole space maps into the field's cube; rays are sampled
+    /// from 0.02 to 1000 linearly in disparity. Needs the uniform or
+    /// proposal sampler.
+    #[serde(default)]
+    pub contract: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -71,6 +78,7 @@ impl NerfConfig {
             sampler: super::sampler::Sampler::Occupancy,
             rays_per_step: None,
             distortion_weight: 0.0,
+            contract: false,
         }
     }
 
@@ -114,6 +122,12 @@ impl NerfConfig {
     pub fn validate(&self) -> Result<()> {
         self.encoding.validate()?;
         self.encoding.check_size(3)?;
+        if self.contract && self.sampler == super::sampler::Sampler::Occupancy {
+            return Err(NgpError::InvalidConfig(
+                "scene contraction needs the uniform or proposal sampler (the occupancy grid covers the aabb only)"
+                    .into(),
+            ));
+        }
         self.density_network.validate()?;
         self.rgb_network.validate()?;
         if !(1024..=(1 << 22)).contains(&self.target_samples) {
@@ -144,8 +158,8 @@ pub struct NerfModel {
     pub grid: OccupancyGrid,
     pub frame: SceneFrame,
     pub march: MarchParams,
-    /// The proposal sampler's network (with `Sampler::Proposal`).
-    pub proposal: Option<super::sampler::ProposalNet>,
+    /// The proposal sampler's networks, one per level (with `Sampler::Proposal`).
+    pub proposals: Vec<super::sampler::ProposalNet>,
     pub step: u32,
 }
 
@@ -158,6 +172,11 @@ pub struct RenderedView {
     pub depth: Vec<f32>,
     pub opacity: Vec<f32>,
     pub samples: u64,
+}
+
+/// The snapshot name of proposal level `l`'s parameters.
+fn proposal_name(l: usize) -> String {
+    if l == 0 { "proposal".into() } else { format!("proposal{l}") }
 }
 
 /// Per-worker render state.
@@ -198,14 +217,26 @@ impl NerfModel {
         let params = field.init_params(seed);
         let grid = OccupancyGrid::new(frame.aabb_scale);
         let march = MarchParams::new(frame.aabb_scale, grid.cascades);
-        let proposal = matches!(config.sampler, super::sampler::Sampler::Proposal(_))
-            .then(|| super::sampler::ProposalNet::new(seed));
-        Ok(Self { config, field, params, grid, frame, march, proposal, step: 0 })
+        let proposals = match config.sampler {
+            super::sampler::Sampler::Proposal(pc) => {
+                let levels = 1 + (pc.n0b > 0) as usize;
+                (0..levels).map(|l| super::sampler::ProposalNet::new(seed, l)).collect()
+            }
+            _ => Vec::new(),
+        };
+        Ok(Self { config, field, params, grid, frame, march, proposals, step: 0 })
     }
 
     /// Unit-cube frame position -> field input in [0,1]^3 over the aabb.
     #[inline]
     pub fn to_field(&self, p: [f32; 3]) -> [f32; 3] {
+        if self.config.contract {
+            // x in [-1, 1]^3 over the unit cube; outside, contracted into [-2, 2]^3.
+            let x = [(p[0] - 0.5) * 2.0, (p[1] - 0.5) * 2.0, (p[2] - 0.5) * 2.0];
+            let m = x[0].abs().max(x[1].abs()).max(x[2].abs());
+            let f = if m <= 1.0 { 1.0 } else { (2.0 - 1.0 / m) / m };
+            return x.map(|v| (v * f + 2.0) * 0.25);
+        }
         let (lo, s) = (self.march.aabb_lo, 1.0 / (self.march.aabb_hi - self.march.aabb_lo));
         [(p[0] - lo) * s, (p[1] - lo) * s, (p[2] - lo) * s]
     }
@@ -233,7 +264,7 @@ impl NerfModel {
         let mut workers: Workers<RenderWork> = Workers::new(0);
         for w in &mut workers.workers {
             w.scratch.s = NerfScratch::no_grad();
-            w.scratch.stage1.s.grid = crate::grid::GridScratch::no_grad();
+            w.scratch.stage1.no_grad = true;
         }
         let total = std::sync::atomic::AtomicU64::new(0);
         workers.run(n, RENDER_RAYS, |w, start, len| {
@@ -338,13 +369,13 @@ impl NerfModel {
                 has_optimizer: adam.is_some(),
                 meta: serde_json::json!({ "scene": self.frame, "cascades": self.grid.cascades, "grid_updates": self.grid.updates }),
                 aux: std::iter::once(("occupancy".to_string(), self.grid.density.len()))
-                    .chain(self.proposal.iter().map(|p| ("proposal".to_string(), p.params.len())))
+                    .chain(self.proposals.iter().enumerate().map(|(i, p)| (proposal_name(i), p.params.len())))
                     .collect(),
             },
             params: self.params.clone(),
             adam: adam.map(|a| (a.m.clone(), a.v.clone())),
             aux: std::iter::once(self.grid.density.clone())
-                .chain(self.proposal.iter().map(|p| p.params.clone()))
+                .chain(self.proposals.iter().map(|p| p.params.clone()))
                 .collect(),
         }
     }
@@ -372,12 +403,13 @@ impl NerfModel {
             return Err(bad(format!("occupancy grid of {} cells, expected {}", occ.len(), m.grid.density.len())));
         }
         m.grid.density.copy_from_slice(occ);
-        if let Some(prop) = &mut m.proposal {
-            let i = s.header.aux.iter().position(|(name, _)| name == "proposal");
-            let stored = i.and_then(|i| s.aux.get(i)).ok_or_else(|| bad("no proposal network stored".into()))?;
+        for (l, prop) in m.proposals.iter_mut().enumerate() {
+            let name = proposal_name(l);
+            let i = s.header.aux.iter().position(|(n, _)| *n == name);
+            let stored = i.and_then(|i| s.aux.get(i)).ok_or_else(|| bad(format!("no {name} network stored")))?;
             if stored.len() != prop.params.len() {
                 return Err(bad(format!(
-                    "proposal network of {} parameters, expected {}",
+                    "{name} network of {} parameters, expected {}",
                     stored.len(),
                     prop.params.len()
                 )));

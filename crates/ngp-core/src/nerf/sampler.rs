@@ -41,6 +41,11 @@ pub enum Sampler {
 pub struct ProposalConfig {
     /// Stage-1 samples through the ProposalMLP.
     pub n0: u32,
+    /// Samples of a second proposal network, resampled from the first's
+    /// weights, between stage 1 and the fine samples (0: one level). For
+    /// unbounded scenes: e.g. 256 -> 96 -> 48.
+    #[serde(default)]
+    pub n0b: u32,
     /// Fine samples: N1min during warm-up, annealed to N1max.
     pub n1_min: u32,
     pub n1_max: u32,
@@ -56,7 +61,16 @@ pub struct ProposalConfig {
 impl Default for ProposalConfig {
     /// Seed 001's row A: 32 + 32 samples, no annealing.
     fn default() -> Self {
-        Self { n0: 32, n1_min: 32, n1_max: 32, warmup_steps: 0, anneal_steps: 1000, uniform_mix: 0.1, loss_weight: 1.0 }
+        Self {
+            n0: 32,
+            n0b: 0,
+            n1_min: 32,
+            n1_max: 32,
+            warmup_steps: 0,
+            anneal_steps: 1000,
+            uniform_mix: 0.1,
+            loss_weight: 1.0,
+        }
     }
 }
 
@@ -79,8 +93,10 @@ pub struct ProposalNet {
 }
 
 impl ProposalNet {
-    pub fn new(seed: u64) -> Self {
-        let grid = HashGridConfig::with_max_resolution(5, 2, 17, 16, 128.0);
+    /// Level 0: finest resolution 128 (the seed's); level 1 (the second
+    /// network of the multi-level sampler): 256.
+    pub fn new(seed: u64, level: usize) -> Self {
+        let grid = HashGridConfig::with_max_resolution(5, 2, 17, 16, if level == 0 { 128.0 } else { 256.0 });
         let net = MlpConfig {
             n_neurons: 64,
             n_hidden_layers: 1,
@@ -88,7 +104,7 @@ impl ProposalNet {
             output_activation: Activation::Exponential,
         };
         let field = ImageField::with_dims(&grid, &net, 1, 3);
-        let params = field.init_params(seed ^ 0x9_0905);
+        let params = field.init_params(seed ^ (0x9_0905 + level as u64));
         Self { field, params }
     }
 
@@ -97,18 +113,42 @@ impl ProposalNet {
     }
 }
 
-/// Per-task state of the proposal stage, kept for the proposal loss.
+/// One proposal level's state in a task, kept for the proposal loss.
 #[derive(Default)]
-pub struct Stage1 {
+pub struct Level {
     pub s: ImageScratch,
     pos: Vec<f32>,
-    /// Per ray: offset into `edges` (n0 + 1 each) and `w` (n0 each).
-    pub n0: usize,
+    /// Samples per ray.
+    pub n: usize,
+    /// Per ray: n + 1 interval edges as distances along the ray, and in the
+    /// normalised ray coordinate s in [0, 1] the PDFs are built in.
     pub edges: Vec<f32>,
+    pub sedges: Vec<f32>,
     pub dt: Vec<f32>,
     pub w: Vec<f32>,
-    /// Rays that enter the cube (the others have no samples).
+}
+
+/// Per-task state of the proposal stages.
+#[derive(Default)]
+pub struct Stage1 {
+    pub levels: Vec<Level>,
+    /// Per ray: whether it meets the scene, and its span (t0, t1).
     pub hit: Vec<bool>,
+    span: Vec<(f32, f32)>,
+    /// Rendering: no backward pass, lighter scratch.
+    pub no_grad: bool,
+}
+
+/// Near and far distances of rays in a contracted (unbounded) scene, in
+/// the unit-cube frame.
+pub const CONTRACT_NEAR: f32 = 0.02;
+pub const CONTRACT_FAR: f32 = 1000.0;
+
+/// Distance along a ray at normalised coordinate `s` in [0, 1]: linear in
+/// bounded scenes, linear in disparity (mip-NeRF 360) in contracted ones.
+#[inline]
+pub fn s_to_t(s: f32, span: (f32, f32), contract: bool) -> f32 {
+    if contract { 1.0 / ((1.0 - s) / span.0 + s / span.1) } else { span.0 + s * (span.1 - span.0) }
 }
 
 /// Weights `w_i = T_i alpha_i` of samples with densities `sigma`, widths `dt`.
@@ -238,56 +278,115 @@ pub fn sample_rays(
             }
         }
         Sampler::Uniform { n } => {
+            let contract = model.config.contract;
             for r in rays {
                 offsets.push(out.len());
-                if let Some((t0, t1)) = intersect_cube(r.origin, r.dir, lo, hi) {
-                    let dt = (t1 - t0) / n as f32;
+                let span = if contract {
+                    Some((CONTRACT_NEAR, CONTRACT_FAR))
+                } else {
+                    intersect_cube(r.origin, r.dir, lo, hi)
+                };
+                if let Some(span) = span {
                     for j in 0..n {
-                        out.push((t0 + (j as f32 + jit()) * dt, dt));
+                        let (a, b) = (j as f32 / n as f32, (j + 1) as f32 / n as f32);
+                        let t = s_to_t(a + jit() * (b - a), span, contract);
+                        out.push((t, s_to_t(b, span, contract) - s_to_t(a, span, contract)));
                     }
                 }
             }
         }
         Sampler::Proposal(pc) => {
-            let prop = model.proposal.as_ref().expect("a proposal network with the proposal sampler");
-            let n0 = pc.n0 as usize;
-            st.n0 = n0;
-            st.edges.clear();
-            st.dt.clear();
-            st.pos.clear();
+            let contract = model.config.contract;
+            let props = &model.proposals;
+            let counts: Vec<usize> = [pc.n0, pc.n0b].iter().filter(|&&n| n > 0).map(|&n| n as usize).collect();
+            assert_eq!(props.len(), counts.len(), "one proposal network per level");
+            let ng = st.no_grad;
+            st.levels.resize_with(counts.len(), || Level {
+                s: ImageScratch {
+                    grid: if ng { crate::grid::GridScratch::no_grad() } else { Default::default() },
+                    ..Default::default()
+                },
+                ..Default::default()
+            });
             st.hit.clear();
+            st.span.clear();
             for r in rays {
-                let hit = intersect_cube(r.origin, r.dir, lo, hi);
-                let (t0, t1) = hit.unwrap_or((0.0, 1e-3));
-                st.hit.push(hit.is_some());
-                let dt = (t1 - t0) / n0 as f32;
-                for j in 0..=n0 {
-                    st.edges.push(t0 + j as f32 * dt);
+                let span = if contract {
+                    Some((CONTRACT_NEAR, CONTRACT_FAR))
+                } else {
+                    intersect_cube(r.origin, r.dir, lo, hi)
+                };
+                st.hit.push(span.is_some());
+                st.span.push(span.unwrap_or((0.0, 1e-3)));
+            }
+            let mut wr = Vec::new();
+            let mut se = Vec::new();
+            for (li, &n) in counts.iter().enumerate() {
+                let (done, rest) = st.levels.split_at_mut(li);
+                let lv = &mut rest[0];
+                lv.n = n;
+                lv.edges.clear();
+                lv.sedges.clear();
+                lv.dt.clear();
+                lv.pos.clear();
+                for (ri, r) in rays.iter().enumerate() {
+                    se.clear();
+                    match done.last() {
+                        // Stage 1: stratified in s.
+                        None => se.extend((0..=n).map(|j| j as f32 / n as f32)),
+                        // Later stages: resampled from the previous level's weights.
+                        Some(prev) => {
+                            let (pn, pse, pw) = (prev.n, &prev.sedges, &prev.w);
+                            let u0 = jit();
+                            inverse_cdf(
+                                &pse[ri * (pn + 1)..(ri + 1) * (pn + 1)],
+                                &pw[ri * pn..(ri + 1) * pn],
+                                pc.uniform_mix,
+                                n + 1,
+                                u0,
+                                &mut se,
+                            );
+                        }
+                    }
+                    let span = st.span[ri];
+                    for &x in &se {
+                        lv.sedges.push(x);
+                        lv.edges.push(s_to_t(x, span, contract));
+                    }
+                    for j in 0..n {
+                        let sx = if done.is_empty() {
+                            se[j] + jit() * (se[j + 1] - se[j])
+                        } else {
+                            0.5 * (se[j] + se[j + 1])
+                        };
+                        let t = s_to_t(sx, span, contract);
+                        let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
+                        lv.pos.extend_from_slice(&model.to_field(p));
+                        let e = &lv.edges[ri * (n + 1)..];
+                        lv.dt.push((e[j + 1] - e[j]).max(0.0));
+                    }
                 }
-                for j in 0..n0 {
-                    let t = t0 + (j as f32 + jit()) * dt;
-                    let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
-                    st.pos.extend_from_slice(&model.to_field(p));
-                    st.dt.push(dt);
+                props[li].field.forward(&props[li].params, &lv.pos, rays.len() * n, &mut lv.s);
+                let sigma = lv.s.mlp.output();
+                lv.w.clear();
+                for ri in 0..rays.len() {
+                    weights(&sigma[ri * n..(ri + 1) * n], &lv.dt[ri * n..(ri + 1) * n], &mut wr);
+                    lv.w.extend_from_slice(&wr);
                 }
             }
-            prop.field.forward(&prop.params, &st.pos, rays.len() * n0, &mut st.s);
-            let sigma = st.s.mlp.output();
-            st.w.clear();
-            let mut wr = Vec::with_capacity(n0);
-            let n1 = pc.n1(model.step);
+            let last = st.levels.last().expect("at least one level");
+            let (n, n1) = (last.n, pc.n1(model.step));
             let mut fe = Vec::with_capacity(n1 + 1);
-            for (ri, _) in rays.iter().enumerate() {
+            for ri in 0..rays.len() {
                 offsets.push(out.len());
-                weights(&sigma[ri * n0..(ri + 1) * n0], &st.dt[ri * n0..(ri + 1) * n0], &mut wr);
-                st.w.extend_from_slice(&wr);
                 if !st.hit[ri] {
                     continue;
                 }
                 fe.clear();
-                inverse_cdf(&st.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)], &wr, pc.uniform_mix, n1 + 1, jit(), &mut fe);
+                let (pse, pw) = (&last.sedges[ri * (n + 1)..(ri + 1) * (n + 1)], &last.w[ri * n..(ri + 1) * n]);
+                inverse_cdf(pse, pw, pc.uniform_mix, n1 + 1, jit(), &mut fe);
                 for k in 0..n1 {
-                    let (a, b) = (fe[k], fe[k + 1]);
+                    let (a, b) = (s_to_t(fe[k], st.span[ri], contract), s_to_t(fe[k + 1], st.span[ri], contract));
                     out.push((0.5 * (a + b), (b - a).max(1e-6)));
                 }
             }
@@ -371,6 +470,30 @@ mod tests {
         // 90% of the mass is in bin 7 (plus its 1% share of the uniform part).
         assert!((inside as f32 / 101.0 - 0.91).abs() < 0.03, "{inside}");
         assert!(out[0] >= 0.0 && *out.last().unwrap() <= 10.0);
+    }
+
+    #[test]
+    fn contraction_maps_all_space_into_the_field_cube() {
+        use crate::nerf::model::{NerfConfig, SceneFrame};
+        let frame = SceneFrame { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: false };
+        let cfg = NerfConfig { contract: true, sampler: Sampler::Uniform { n: 8 }, ..NerfConfig::for_aabb_scale(1.0) };
+        let m = NerfModel::new(cfg.clone(), frame.clone(), 1).unwrap();
+        // Inside the unit cube: linear onto [0.25, 0.75].
+        let p = m.to_field([0.5, 0.25, 1.0]);
+        assert!((p[0] - 0.5).abs() < 1e-6 && (p[1] - 0.375).abs() < 1e-6 && (p[2] - 0.75).abs() < 1e-6);
+        // Far away: inside [0, 1], approaching the boundary.
+        for q in [[1e4, 0.5, 0.5], [-300.0, 2.0, 7.0], [0.5, 0.5, -1e6]] {
+            let f = m.to_field(q);
+            assert!(f.iter().all(|v| (0.0..=1.0).contains(v)), "{f:?}");
+            assert!(f.iter().any(|v| *v < 0.01 || *v > 0.99), "{f:?}");
+        }
+        // Rays sample from near to far, linearly in disparity.
+        assert!((s_to_t(0.0, (CONTRACT_NEAR, CONTRACT_FAR), true) - CONTRACT_NEAR).abs() < 1e-6);
+        assert!((s_to_t(1.0, (CONTRACT_NEAR, CONTRACT_FAR), true) - CONTRACT_FAR).abs() < 1e-2);
+        assert!(s_to_t(0.5, (CONTRACT_NEAR, CONTRACT_FAR), true) < 0.05);
+        // The occupancy grid does not cover contracted space.
+        let bad = NerfConfig { sampler: Sampler::Occupancy, ..cfg };
+        assert!(bad.validate().is_err());
     }
 
     #[test]

@@ -48,7 +48,7 @@ pub struct NerfWork {
     bgs: Vec<[f32; 3]>,
     rays: Vec<super::camera::Ray>,
     stage1: Stage1,
-    prop_grad: Vec<f32>,
+    prop_grad: Vec<Vec<f32>>,
     fw: Vec<f32>,
     fe: Vec<f32>,
     dpw: Vec<f32>,
@@ -85,8 +85,8 @@ pub struct NerfTrainer {
     pub n_rays: usize,
     samples_per_ray: f64,
     grid_rng: Pcg32,
-    /// Adam of the proposal network (proposal sampler).
-    pub prop_adam: Option<Adam>,
+    /// Adam of each proposal network (proposal sampler).
+    pub prop_adam: Vec<Adam>,
     /// Rays and main-field evaluations (density-only passes included) so far.
     pub total_rays: u64,
     pub total_field_evals: u64,
@@ -96,7 +96,7 @@ impl NerfTrainer {
     pub fn new(model: NerfModel, scene: Scene, seed: u64) -> Self {
         let n = model.params.len();
         let groups = model.field.groups();
-        let prop_adam = model.proposal.as_ref().map(|p| Adam::new(p.params.len()));
+        let prop_adam = model.proposals.iter().map(|p| Adam::new(p.params.len())).collect();
         Self {
             total_rays: 0,
             total_field_evals: 0,
@@ -258,40 +258,45 @@ impl NerfTrainer {
                 }
             }
             model.field.backward(&model.params, &mut w.grad, s);
-            if let (Sampler::Proposal(pc), Some(prop)) = (model.config.sampler, model.proposal.as_ref()) {
-                // The proposal loss: the fine weights (held constant) against
-                // the proposal weights, back through the ProposalMLP.
-                let st = &mut wk.stage1;
-                let n0 = st.n0;
-                wk.dps.clear();
-                wk.dps.resize(len * n0, 0.0);
+            if let Sampler::Proposal(pc) = model.config.sampler {
+                // The proposal loss of every level: the fine weights (held
+                // constant) against its weights, back through its network.
                 let scale = pc.loss_weight / n_rays as f32;
+                wk.prop_grad.resize_with(model.proposals.len(), Vec::new);
                 let mut pl = 0f64;
-                for ri in 0..len {
-                    let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
-                    if a == b {
-                        continue;
+                for (li, prop) in model.proposals.iter().enumerate() {
+                    let lv = &mut wk.stage1.levels[li];
+                    let n0 = lv.n;
+                    wk.dps.clear();
+                    wk.dps.resize(len * n0, 0.0);
+                    for ri in 0..len {
+                        let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
+                        if a == b {
+                            continue;
+                        }
+                        weights(&s.sigma[a..b], &kdt[a..b], &mut wk.fw);
+                        wk.fe.clear();
+                        wk.fe.push(kts[a] - 0.5 * kdt[a]);
+                        for j in a..b {
+                            wk.fe.push(kts[j] + 0.5 * kdt[j]);
+                        }
+                        wk.dpw.clear();
+                        wk.dpw.resize(n0, 0.0);
+                        let pe = &lv.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)];
+                        let pw = &lv.w[ri * n0..(ri + 1) * n0];
+                        pl += interlevel_loss(&wk.fe, &wk.fw, pe, pw, scale, &mut wk.dpw) as f64;
+                        let sig = &lv.s.mlp.output()[ri * n0..(ri + 1) * n0];
+                        let range = ri * n0..(ri + 1) * n0;
+                        weights_backward(sig, &lv.dt[range.clone()], &wk.dpw, &mut wk.dps[range]);
                     }
-                    weights(&s.sigma[a..b], &kdt[a..b], &mut wk.fw);
-                    wk.fe.clear();
-                    wk.fe.push(kts[a] - 0.5 * kdt[a]);
-                    for j in a..b {
-                        wk.fe.push(kts[j] + 0.5 * kdt[j]);
+                    lv.s.d_out.clear();
+                    lv.s.d_out.extend_from_slice(&wk.dps);
+                    let g = &mut wk.prop_grad[li];
+                    if g.len() != prop.params.len() {
+                        *g = vec![0.0; prop.params.len()];
                     }
-                    wk.dpw.clear();
-                    wk.dpw.resize(n0, 0.0);
-                    let pe = &st.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)];
-                    let pw = &st.w[ri * n0..(ri + 1) * n0];
-                    pl += interlevel_loss(&wk.fe, &wk.fw, pe, pw, scale, &mut wk.dpw) as f64;
-                    let sig = &st.s.mlp.output()[ri * n0..(ri + 1) * n0];
-                    weights_backward(sig, &st.dt[ri * n0..(ri + 1) * n0], &wk.dpw, &mut wk.dps[ri * n0..(ri + 1) * n0]);
+                    prop.field.backward(&prop.params, g, &mut lv.s);
                 }
-                st.s.d_out.clear();
-                st.s.d_out.extend_from_slice(&wk.dps);
-                if wk.prop_grad.len() != prop.params.len() {
-                    wk.prop_grad = vec![0.0; prop.params.len()];
-                }
-                prop.field.backward(&prop.params, &mut wk.prop_grad, &mut st.s);
                 wk.prop_loss += pl;
             }
             w.loss += loss;
@@ -309,21 +314,19 @@ impl NerfTrainer {
             st.proposal_loss += std::mem::take(&mut w.scratch.prop_loss);
             st.distortion_loss += std::mem::take(&mut w.scratch.dist_loss);
         }
-        if let (Some(adam), Some(prop)) = (self.prop_adam.as_mut(), self.model.proposal.as_mut()) {
+        for (li, (adam, prop)) in self.prop_adam.iter_mut().zip(self.model.proposals.iter_mut()).enumerate() {
             let mut grads: Vec<&mut [f32]> = self
                 .workers
                 .workers
                 .iter_mut()
-                .filter(|w| w.scratch.prop_grad.len() == prop.params.len())
-                .map(|w| w.scratch.prop_grad.as_mut_slice())
+                .filter_map(|w| w.scratch.prop_grad.get_mut(li))
+                .filter(|g| g.len() == prop.params.len())
+                .map(|g| g.as_mut_slice())
                 .collect();
             if !grads.is_empty() {
                 adam.step(&self.model.config.optimizer, &prop.groups(), &mut prop.params, &mut grads);
             }
         }
-        st.mse /= (n_rays * 3) as f64;
-        self.total_rays += n_rays as u64;
-        self.total_field_evals += if occupancy { st.samples_marched + st.samples_used } else { st.samples_used };
         self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
         self.model.step += 1;
         // Adapt the ray batch to the target sample count.
@@ -444,7 +447,11 @@ mod tests {
             let cfg =
                 NerfConfig { sampler, rays_per_step: Some(512), distortion_weight, ..NerfConfig::for_aabb_scale(1.0) };
             let model = NerfModel::new(cfg, frame.clone(), 3).unwrap();
-            assert_eq!(model.proposal.is_some(), matches!(sampler, Sampler::Proposal(_)));
+            let levels = match sampler {
+                Sampler::Proposal(pc) => 1 + (pc.n0b > 0) as usize,
+                _ => 0,
+            };
+            assert_eq!(model.proposals.len(), levels);
             let mut t = NerfTrainer::new(model, scene.clone(), 3);
             let first: Vec<StepStats> = (0..5).map(|_| t.step()).collect();
             for _ in 0..120 {
@@ -464,7 +471,8 @@ mod tests {
                     // a fresh one, on the same main field, does much worse.
                     let trained = mean(&last, |s| s.proposal_loss);
                     let mut fresh = NerfTrainer::new(t.model.clone(), scene.clone(), 5);
-                    fresh.model.proposal = Some(crate::nerf::sampler::ProposalNet::new(99));
+                    fresh.model.proposals =
+                        (0..levels).map(|l| crate::nerf::sampler::ProposalNet::new(99, l)).collect();
                     let untrained: Vec<StepStats> = (0..5).map(|_| fresh.step()).collect();
                     let untrained = mean(&untrained, |s| s.proposal_loss);
                     assert!(trained < untrained * 0.5, "proposal loss {trained} trained vs {untrained} fresh");
