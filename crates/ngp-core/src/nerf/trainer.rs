@@ -327,6 +327,9 @@ impl NerfTrainer {
                 adam.step(&self.model.config.optimizer, &prop.groups(), &mut prop.params, &mut grads);
             }
         }
+        st.mse /= (n_rays * 3) as f64;
+        self.total_rays += n_rays as u64;
+        self.total_field_evals += if occupancy { st.samples_marched + st.samples_used } else { st.samples_used };
         self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
         self.model.step += 1;
         // Adapt the ray batch to the target sample count.
@@ -412,6 +415,8 @@ mod tests {
             t.step();
         }
         let last: Vec<f64> = (0..5).map(|_| t.step().loss).collect();
+        let st = t.step();
+        assert!(st.mse > 0.0 && st.mse < 0.1, "per-value mse {}", st.mse);
         let after = test_psnr(&t.model);
         let (a, b) = (first.iter().sum::<f64>() / 5.0, last.iter().sum::<f64>() / 5.0);
         assert!(b < a * 0.5, "loss {a} -> {b}");
@@ -461,6 +466,11 @@ mod tests {
             let mean = |v: &[StepStats], f: fn(&StepStats) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
             assert!(mean(&last, |s| s.loss) < mean(&first, |s| s.loss) * 0.5, "{sampler:?}: loss did not halve");
             assert_eq!(last[0].rays, 512);
+            // Per-value mean squared error of colours in [0, 1].
+            assert!(last[0].mse > 0.0 && last[0].mse < 0.1, "mse {}", last[0].mse);
+            assert_eq!(t.total_rays, 130 * 512);
+            let evals = t.total_field_evals as f64 / t.total_rays as f64;
+            assert!(evals > 8.0 && evals <= 48.0, "{evals} evaluations per ray");
             assert_eq!(last[0].distortion_loss > 0.0, distortion_weight > 0.0);
             let per_ray = last[0].samples_used as f64 / 512.0;
             match sampler {
