@@ -634,23 +634,14 @@ impl SdfConfig {
     /// Applies a tiny-cuda-nn style preset (`encoding`, `network`,
     /// `optimizer`, `loss`, `batch_size`, `eikonal_weight`).
     pub fn apply_json(&mut self, v: &Value) -> std::result::Result<(), String> {
-        let s = Section::new("config", v)?;
-        s.check_keys(&["encoding", "network", "optimizer", "loss", "batch_size", "eikonal_weight"])?;
-        if let Some(e) = v.get("encoding") {
-            apply_encoding_json(&mut self.encoding, e)?;
-        }
-        if let Some(n) = v.get("network") {
-            apply_network_json(&mut self.network, n, "network")?;
-        }
-        if let Some(o) = v.get("optimizer") {
-            apply_optimizer_json(&mut self.optimizer, o)?;
-        }
-        if let Some(l) = v.get("loss") {
-            apply_loss_json(&mut self.loss, l)?;
-        }
-        if let Some(b) = s.uint("batch_size")? {
-            self.batch_size = b;
-        }
+        let parts = Parts {
+            encoding: &mut self.encoding,
+            network: &mut self.network,
+            optimizer: &mut self.optimizer,
+            loss: &mut self.loss,
+            batch_size: &mut self.batch_size,
+        };
+        apply_parts(parts, v, &["eikonal_weight"])?;
         if let Some(w) = v.get("eikonal_weight") {
             self.eikonal_weight = w.as_f64().ok_or("`eikonal_weight` must be a number")? as f32;
         }
@@ -658,45 +649,74 @@ impl SdfConfig {
     }
 
     pub fn from_file(path: &Path) -> Result<Self> {
-        let v = read_json_file(path)?;
-        let mut c = Self::default();
-        c.apply_json(&v).map_err(|reason| NgpError::Config { path: path.into(), reason })?;
-        c.validate().map_err(|e| NgpError::Config { path: path.into(), reason: e.to_string() })?;
-        Ok(c)
+        load_preset(path, Self::default(), Self::apply_json, Self::validate)
     }
+}
+
+/// The pieces of a single-network preset.
+struct Parts<'a> {
+    encoding: &'a mut HashGridConfig,
+    network: &'a mut MlpConfig,
+    optimizer: &'a mut AdamConfig,
+    loss: &'a mut Loss,
+    batch_size: &'a mut u32,
+}
+
+/// Applies `encoding`, `network`, `optimizer`, `loss` and `batch_size`;
+/// `extra` are further keys the caller handles.
+fn apply_parts(p: Parts, v: &Value, extra: &[&str]) -> std::result::Result<(), String> {
+    let s = Section::new("config", v)?;
+    let mut keys = vec!["encoding", "network", "optimizer", "loss", "batch_size"];
+    keys.extend_from_slice(extra);
+    s.check_keys(&keys)?;
+    if let Some(e) = v.get("encoding") {
+        apply_encoding_json(p.encoding, e)?;
+    }
+    if let Some(n) = v.get("network") {
+        apply_network_json(p.network, n, "network")?;
+    }
+    if let Some(o) = v.get("optimizer") {
+        apply_optimizer_json(p.optimizer, o)?;
+    }
+    if let Some(l) = v.get("loss") {
+        apply_loss_json(p.loss, l)?;
+    }
+    if let Some(b) = s.uint("batch_size")? {
+        *p.batch_size = b;
+    }
+    Ok(())
+}
+
+/// Reads a preset file onto `defaults`, then validates; errors name the file.
+fn load_preset<C>(
+    path: &Path,
+    mut defaults: C,
+    apply: impl Fn(&mut C, &Value) -> std::result::Result<(), String>,
+    validate: impl Fn(&C) -> Result<()>,
+) -> Result<C> {
+    let v = read_json_file(path)?;
+    apply(&mut defaults, &v).map_err(|reason| NgpError::Config { path: path.into(), reason })?;
+    validate(&defaults).map_err(|e| NgpError::Config { path: path.into(), reason: e.to_string() })?;
+    Ok(defaults)
 }
 
 impl ImageConfig {
     /// Applies a tiny-cuda-nn style preset (`encoding`, `network`,
     /// `optimizer`, `loss`, `batch_size`) onto this configuration.
     pub fn apply_json(&mut self, v: &Value) -> std::result::Result<(), String> {
-        let s = Section::new("config", v)?;
-        s.check_keys(&["encoding", "network", "optimizer", "loss", "batch_size"])?;
-        if let Some(e) = v.get("encoding") {
-            apply_encoding_json(&mut self.encoding, e)?;
-        }
-        if let Some(n) = v.get("network") {
-            apply_network_json(&mut self.network, n, "network")?;
-        }
-        if let Some(o) = v.get("optimizer") {
-            apply_optimizer_json(&mut self.optimizer, o)?;
-        }
-        if let Some(l) = v.get("loss") {
-            apply_loss_json(&mut self.loss, l)?;
-        }
-        if let Some(b) = s.uint("batch_size")? {
-            self.batch_size = b;
-        }
-        Ok(())
+        let parts = Parts {
+            encoding: &mut self.encoding,
+            network: &mut self.network,
+            optimizer: &mut self.optimizer,
+            loss: &mut self.loss,
+            batch_size: &mut self.batch_size,
+        };
+        apply_parts(parts, v, &[])
     }
 
     /// Loads a preset file onto the defaults.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let v = read_json_file(path)?;
-        let mut c = Self::default();
-        c.apply_json(&v).map_err(|reason| NgpError::Config { path: path.into(), reason })?;
-        c.validate().map_err(|e| NgpError::Config { path: path.into(), reason: e.to_string() })?;
-        Ok(c)
+        load_preset(path, Self::default(), Self::apply_json, Self::validate)
     }
 }
 
