@@ -1,8 +1,31 @@
 //! # ngp-wgsl
 //!
-//! The GPU backend of ngp: WGSL compute kernels on wgpu. This first version
-//! holds device discovery (honouring `WGPU_BACKEND` and `WGPU_ADAPTER_NAME`);
-//! the kernels arrive with the GPU issue.
+//! The GPU backend of ngp: WGSL compute kernels on wgpu, each with a typed
+//! wrapper and a parity test against the CPU path (`ngp-core`, the oracle).
+//!
+//! - [`context`]: the device ([`GpuContext`]: adapter choice honouring
+//!   `WGPU_BACKEND` and `WGPU_ADAPTER_NAME`, optional features, limits,
+//!   buffer helpers); it can wrap a device created elsewhere (a viewer's);
+//! - [`shaders`]: the WGSL sources and how they are composed;
+//! - [`encoding`]: hash-grid encoding forward and backward;
+//! - [`mlp`]: the fully fused field (encoding + MLP) forward and backward;
+//! - [`adam`]: the optimiser; [`sample`]: batch positions and f16 copies;
+//! - [`image`]: the image trainer running entirely on the device.
+
+pub mod adam;
+pub mod context;
+pub mod encoding;
+pub mod error;
+pub mod image;
+pub mod mlp;
+pub mod sample;
+pub mod shaders;
+
+#[cfg(test)]
+mod parity;
+
+pub use context::{AdapterPolicy, GpuContext, GpuFeatures, require_gpu, test_context};
+pub use error::{GpuError, Result};
 
 /// What ngp reports about an adapter.
 #[derive(Clone, Debug, PartialEq)]
@@ -36,13 +59,77 @@ pub fn adapters() -> Vec<AdapterSummary> {
         .collect()
 }
 
+/// Every module the wrappers compose, for representative shapes (the image
+/// field, a NeRF density field, a network without hidden layers), each
+/// storage type and scatter mode: what the validation test checks.
+pub fn all_sources() -> Vec<(String, String)> {
+    use ngp_core::config::{Activation, HashGridConfig, ImageConfig, MlpConfig};
+    use shaders::{Scatter, Storage};
+    let mut v = Vec::new();
+    for st in [Storage::F32, Storage::F16] {
+        v.push((format!("encode_fwd {st:?}"), encoding::forward_source(st)));
+    }
+    for sc in [Scatter::FloatAtomic, Scatter::CompareExchange] {
+        v.push((format!("encode_bwd {sc:?}"), encoding::backward_source(sc)));
+    }
+    let img = ImageConfig::default();
+    let image = ngp_core::field::ImageField::new(&img.encoding, &img.network, 3);
+    let nerf = ngp_core::field::NerfField::new(&HashGridConfig::nerf(1.0));
+    let flat = ngp_core::field::ImageField::new(
+        &img.encoding,
+        &MlpConfig { n_hidden_layers: 0, output_activation: Activation::Sigmoid, ..Default::default() },
+        3,
+    );
+    let shapes = [
+        ("image", mlp::FieldShape::new(&image.grid, &image.mlp, image.mlp_offset).expect("image shape")),
+        ("nerf density", mlp::FieldShape::new(&nerf.grid, &nerf.density, nerf.density_offset).expect("nerf shape")),
+        ("no hidden layer", mlp::FieldShape::new(&flat.grid, &flat.mlp, flat.mlp_offset).expect("flat shape")),
+    ];
+    for (name, s) in &shapes {
+        for st in [Storage::F32, Storage::F16] {
+            v.push((format!("mlp_fwd {name} {st:?}"), s.forward_source(st)));
+        }
+        for sc in [Scatter::FloatAtomic, Scatter::CompareExchange] {
+            v.push((format!("mlp_bwd {name} {sc:?}"), s.backward_source(sc, shaders::DOUT_BUFFER, 64)));
+            v.push((format!("mlp_bwd+image loss {name} {sc:?}"), s.backward_source(sc, shaders::LOSS_IMAGE, 32)));
+        }
+    }
+    v.push(("adam".into(), adam::source()));
+    v.push(("sample".into(), sample::sample_source()));
+    v.push(("to_f16".into(), sample::to_f16_source()));
+    v
+}
+
+/// A Rust struct's size and `(field, offset)` list.
+pub type RustLayout = (usize, Vec<(&'static str, usize)>);
+
+/// The Rust mirrors of the WGSL uniform and storage structs: `(WGSL name,
+/// (Rust size, [(field, offset)]))`, checked against naga's layout.
+pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
+    vec![
+        (
+            "EncodeParams",
+            rust_layout!(encoding::EncodeParams { n, dims, n_levels, features, ld_out, _pad0, _pad1, _pad2 }),
+        ),
+        ("Level", rust_layout!(encoding::Level { scale, resolution, entries, offset, hashed })),
+        (
+            "MlpParams",
+            rust_layout!(mlp::MlpParams { n, pos_mode, width, height, mlp_offset, loss, loss_delta, inv_count }),
+        ),
+        ("AdamParams", rust_layout!(adam::AdamParams { n, n_groups, lr_net, lr_grid, beta1, beta2, epsilon, l2_reg })),
+        ("Group", rust_layout!(adam::Group { start, end, is_grid, _pad })),
+        ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
+        ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
     fn adapter_listing_does_not_panic() {
         // Without a GPU the list may be empty; with NGP_REQUIRE_GPU=1 there must be one.
         let list = super::adapters();
-        if std::env::var("NGP_REQUIRE_GPU").as_deref() == Ok("1") {
+        if super::require_gpu() {
             assert!(!list.is_empty(), "NGP_REQUIRE_GPU=1 but wgpu found no adapter");
         } else if list.is_empty() {
             eprintln!("skipping: no GPU adapter found");

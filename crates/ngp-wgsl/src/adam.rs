@@ -1,0 +1,117 @@
+//! Adam on the GPU (adam.wgsl), with the semantics of `ngp_core::adam::Adam`.
+
+use bytemuck::{Pod, Zeroable};
+use ngp_core::adam::ParamGroup;
+use ngp_core::config::AdamConfig;
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::shaders::{self, Kernel, Storage};
+
+/// Mirror of WGSL `AdamParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct AdamParams {
+    pub n: u32,
+    pub n_groups: u32,
+    pub lr_net: f32,
+    pub lr_grid: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub epsilon: f32,
+    pub l2_reg: f32,
+}
+
+/// Mirror of WGSL `Group`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct Group {
+    pub start: u32,
+    pub end: u32,
+    pub is_grid: u32,
+    pub _pad: u32,
+}
+
+pub fn source() -> String {
+    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::ADAM])
+}
+
+/// Buffers of one Adam step.
+pub struct AdamBuffers<'a> {
+    pub params: &'a wgpu::Buffer,
+    pub m: &'a wgpu::Buffer,
+    pub v: &'a wgpu::Buffer,
+    /// Cleared by the step.
+    pub grad: &'a wgpu::Buffer,
+}
+
+/// The Adam kernel for one parameter layout.
+pub struct GpuAdam {
+    pub n: usize,
+    groups: wgpu::Buffer,
+    n_groups: u32,
+    uniform: wgpu::Buffer,
+    kernel: Kernel,
+}
+
+impl GpuAdam {
+    pub fn new(ctx: &GpuContext, n: usize, groups: &[ParamGroup]) -> Result<Self> {
+        if groups.iter().any(|g| g.end > n || g.start > g.end) {
+            return Err(GpuError::Unsupported(format!("a parameter group lies outside the {n} parameters")));
+        }
+        let gs: Vec<Group> = groups
+            .iter()
+            .map(|g| Group { start: g.start as u32, end: g.end as u32, is_grid: g.is_grid as u32, _pad: 0 })
+            .collect();
+        ctx.check_binding("parameters", n as u64 * 4)?;
+        let kernel = Kernel::new(ctx, "adam", &source(), 256)?;
+        let uniform = ctx.uniform("adam params", &Self::uniform_of(n, gs.len(), &AdamConfig::default(), (0.0, 0.0)));
+        Ok(Self { n, groups: ctx.upload("adam groups", &gs)?, n_groups: gs.len() as u32, uniform, kernel })
+    }
+
+    fn uniform_of(n: usize, n_groups: usize, cfg: &AdamConfig, lr: (f32, f32)) -> AdamParams {
+        AdamParams {
+            n: n as u32,
+            n_groups: n_groups as u32,
+            lr_net: lr.0,
+            lr_grid: lr.1,
+            beta1: cfg.beta1,
+            beta2: cfg.beta2,
+            epsilon: cfg.epsilon,
+            l2_reg: cfg.l2_reg,
+        }
+    }
+
+    /// Records the step numbered `step` (0-based count of steps taken, as
+    /// `Adam::step`): the learning rates are those of
+    /// `ngp_core::adam::Adam::learning_rates` (bias correction and decay).
+    /// The uniform is written through the queue, so call `step` in
+    /// submission order, one per submitted encoder.
+    pub fn step(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        cfg: &AdamConfig,
+        step: u32,
+        b: AdamBuffers,
+    ) -> Result<()> {
+        for (w, buf) in [("params", b.params), ("m", b.m), ("v", b.v), ("grad", b.grad)] {
+            if buf.size() < self.n as u64 * 4 {
+                return Err(GpuError::Unsupported(format!("Adam buffer {w} too small")));
+            }
+        }
+        let lr = ngp_core::adam::Adam { m: Vec::new(), v: Vec::new(), step }.learning_rates(cfg);
+        ctx.queue.write_buffer(
+            &self.uniform,
+            0,
+            bytemuck::bytes_of(&Self::uniform_of(self.n, self.n_groups as usize, cfg, lr)),
+        );
+        let g = self.kernel.bind(
+            ctx,
+            0,
+            &[(0, &self.uniform), (1, &self.groups), (2, b.params), (3, b.m), (4, b.v), (5, b.grad)],
+        );
+        self.kernel.dispatch(enc, &[&g], self.n as u64);
+        Ok(())
+    }
+}

@@ -1,0 +1,297 @@
+//! The GPU device: adapter choice (honouring `WGPU_BACKEND` and
+//! `WGPU_ADAPTER_NAME`), the optional features ngp uses, the limits its
+//! buffers are checked against, and buffer helpers (upload, poisoned
+//! allocation, readback).
+
+use crate::AdapterSummary;
+use crate::error::{GpuError, Result};
+
+/// Which adapters [`GpuContext::new`] may pick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdapterPolicy {
+    /// Hardware adapters only (discrete, integrated, virtual).
+    HardwareOnly,
+    /// Software adapters such as lavapipe too (after any hardware one).
+    AllowSoftware,
+}
+
+impl AdapterPolicy {
+    /// `AllowSoftware` when `NGP_REQUIRE_GPU=1` (CI on lavapipe), else `HardwareOnly`.
+    pub fn from_env() -> Self {
+        if require_gpu() { Self::AllowSoftware } else { Self::HardwareOnly }
+    }
+}
+
+/// Whether `NGP_REQUIRE_GPU=1` is set: GPU tests must then fail instead of skipping.
+pub fn require_gpu() -> bool {
+    std::env::var("NGP_REQUIRE_GPU").as_deref() == Ok("1")
+}
+
+/// The optional features ngp turned on for the device.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuFeatures {
+    /// `atomicAdd` on `atomic<f32>` in storage buffers (SHADER_FLOAT32_ATOMIC).
+    pub float_atomics: bool,
+    /// `f16` in shaders (SHADER_F16): 16-bit storage of hash features and weights.
+    pub f16: bool,
+    /// Subgroup operations (SUBGROUP).
+    pub subgroup: bool,
+}
+
+impl GpuFeatures {
+    fn of(f: wgpu::Features) -> Self {
+        Self {
+            float_atomics: f.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC),
+            f16: f.contains(wgpu::Features::SHADER_F16),
+            subgroup: f.contains(wgpu::Features::SUBGROUP),
+        }
+    }
+
+    fn wanted() -> wgpu::Features {
+        wgpu::Features::SHADER_FLOAT32_ATOMIC | wgpu::Features::SHADER_F16 | wgpu::Features::SUBGROUP
+    }
+}
+
+/// A wgpu device and queue with what ngp knows about them. The device and
+/// queue are public (and cheap to clone) so a viewer can share them.
+#[derive(Clone, Debug)]
+pub struct GpuContext {
+    pub adapter: wgpu::Adapter,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: AdapterSummary,
+    pub features: GpuFeatures,
+    pub limits: wgpu::Limits,
+}
+
+fn summary(a: &wgpu::Adapter) -> AdapterSummary {
+    let info = a.get_info();
+    AdapterSummary {
+        is_software: info.device_type == wgpu::DeviceType::Cpu,
+        name: info.name,
+        backend: format!("{:?}", info.backend),
+        device_type: format!("{:?}", info.device_type),
+    }
+}
+
+/// Preference order of device types (lower is better).
+fn rank(t: wgpu::DeviceType) -> u32 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+impl GpuContext {
+    /// Picks the best adapter allowed by `policy` among those wgpu sees
+    /// (filtered by `WGPU_BACKEND` and `WGPU_ADAPTER_NAME`) and creates a
+    /// device with every optional feature ngp uses that the adapter offers,
+    /// and the adapter's own limits.
+    pub fn new(policy: AdapterPolicy) -> Result<Self> {
+        let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        let backends = desc.backends;
+        let instance = wgpu::Instance::new(desc);
+        let wanted = std::env::var("WGPU_ADAPTER_NAME").ok().map(|s| s.to_lowercase());
+        let all = pollster::block_on(instance.enumerate_adapters(backends));
+        let seen: Vec<String> = all.iter().map(|a| summary(a).name).collect();
+        let mut candidates: Vec<wgpu::Adapter> = all
+            .into_iter()
+            .filter(|a| wanted.as_ref().is_none_or(|w| a.get_info().name.to_lowercase().contains(w)))
+            .filter(|a| policy == AdapterPolicy::AllowSoftware || a.get_info().device_type != wgpu::DeviceType::Cpu)
+            .collect();
+        candidates.sort_by_key(|a| rank(a.get_info().device_type));
+        let Some(adapter) = candidates.into_iter().next() else {
+            let mut why = if seen.is_empty() {
+                "wgpu found no adapter (WGPU_BACKEND may exclude them)".to_string()
+            } else {
+                format!("wgpu sees {seen:?}")
+            };
+            if let Some(w) = &wanted {
+                why += &format!(", none matching WGPU_ADAPTER_NAME={w:?}");
+            }
+            if policy == AdapterPolicy::HardwareOnly {
+                why += ", and software adapters are only used when asked for (--device gpu) or with NGP_REQUIRE_GPU=1";
+            }
+            return Err(GpuError::NoAdapter(why));
+        };
+        Self::from_adapter(adapter)
+    }
+
+    /// Creates the device on a chosen adapter.
+    pub fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
+        let features = adapter.features() & GpuFeatures::wanted();
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("ngp"),
+            required_features: features,
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|source| GpuError::RequestDevice { adapter: adapter.get_info().name, source })?;
+        let ctx = Self::from_device(adapter, device, queue);
+        tracing::info!("GPU adapter: {} ({}, {})", ctx.info.name, ctx.info.backend, ctx.info.device_type);
+        Ok(ctx)
+    }
+
+    /// Wraps a device created elsewhere (a viewer's), so both share it. The
+    /// kernels use whichever optional features that device has on.
+    pub fn from_device(adapter: wgpu::Adapter, device: wgpu::Device, queue: wgpu::Queue) -> Self {
+        let features = GpuFeatures::of(device.features());
+        let limits = device.limits();
+        Self { info: summary(&adapter), adapter, device, queue, features, limits }
+    }
+
+    /// One line naming the adapter and the features in use.
+    pub fn describe(&self) -> String {
+        let f = self.features;
+        format!(
+            "{} ({}, {}{}; float atomics {}, f16 {}, subgroups {}; max storage binding {} MiB)",
+            self.info.name,
+            self.info.backend,
+            self.info.device_type,
+            if self.info.is_software { ", software" } else { "" },
+            if f.float_atomics { "yes" } else { "no" },
+            if f.f16 { "yes" } else { "no" },
+            if f.subgroup { "yes" } else { "no" },
+            self.limits.max_storage_buffer_binding_size >> 20
+        )
+    }
+
+    /// Refuses a storage binding of `bytes` above the adapter's limit.
+    pub fn check_binding(&self, what: &str, bytes: u64) -> Result<()> {
+        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        if bytes > limit {
+            return Err(GpuError::BufferTooLarge { what: what.into(), bytes, limit });
+        }
+        Ok(())
+    }
+
+    /// Refuses a kernel whose workgroup memory exceeds the adapter's limit.
+    pub fn check_workgroup_memory(&self, kernel: &str, bytes: u64) -> Result<()> {
+        let limit = self.limits.max_compute_workgroup_storage_size as u64;
+        if bytes > limit {
+            return Err(GpuError::WorkgroupMemory { kernel: kernel.into(), bytes, limit });
+        }
+        Ok(())
+    }
+
+    fn usage() -> wgpu::BufferUsages {
+        wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST
+    }
+
+    /// A storage buffer holding `data` (an empty slice gets one element, as
+    /// wgpu forbids empty bindings).
+    pub fn upload<T: bytemuck::Pod>(&self, what: &str, data: &[T]) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let size = (bytes.len() as u64).max(4).next_multiple_of(4);
+        self.check_binding(what, size)?;
+        let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(what),
+            size,
+            usage: Self::usage(),
+            mapped_at_creation: true,
+        });
+        let mut padded = bytes.to_vec();
+        padded.resize(size as usize, 0);
+        buf.slice(..).get_mapped_range_mut().expect("mapped at creation").copy_from_slice(&padded);
+        buf.unmap();
+        Ok(buf)
+    }
+
+    /// A storage buffer of `n` 32-bit words, each set to `word` (NaN bits
+    /// for poisoned outputs, 0 for accumulators).
+    pub fn filled(&self, what: &str, n: usize, word: u32) -> Result<wgpu::Buffer> {
+        self.upload(what, &vec![word; n.max(1)])
+    }
+
+    /// A storage buffer of `n` f32 set to NaN, so a value the kernel forgot
+    /// to write shows.
+    pub fn poisoned(&self, what: &str, n: usize) -> Result<wgpu::Buffer> {
+        self.filled(what, n, f32::NAN.to_bits())
+    }
+
+    /// A storage buffer of `n` zeros.
+    pub fn zeros(&self, what: &str, n: usize) -> Result<wgpu::Buffer> {
+        self.filled(what, n, 0)
+    }
+
+    /// A uniform buffer holding `value`.
+    pub fn uniform<T: bytemuck::Pod>(&self, what: &str, value: &T) -> wgpu::Buffer {
+        let bytes = bytemuck::bytes_of(value);
+        let size = (bytes.len() as u64).next_multiple_of(16);
+        let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(what),
+            size,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: true,
+        });
+        let mut padded = bytes.to_vec();
+        padded.resize(size as usize, 0);
+        buf.slice(..).get_mapped_range_mut().expect("mapped at creation").copy_from_slice(&padded);
+        buf.unmap();
+        buf
+    }
+
+    /// Reads `n` elements of `T` from the start of `buf` (blocking).
+    pub fn read<T: bytemuck::Pod>(&self, what: &str, buf: &wgpu::Buffer, n: usize) -> Result<Vec<T>> {
+        let bytes = (n * std::mem::size_of::<T>()) as u64;
+        if bytes == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("ngp readback"),
+            size: bytes.next_multiple_of(4),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buf, 0, &staging, 0, bytes.next_multiple_of(4));
+        self.queue.submit([enc.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        let fail = |message: String| GpuError::Readback { what: what.into(), message };
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| fail(e.to_string()))?;
+        rx.recv().map_err(|e| fail(e.to_string()))?.map_err(|e| fail(e.to_string()))?;
+        let view = staging.get_mapped_range(..).map_err(|e| fail(e.to_string()))?;
+        let out = bytemuck::cast_slice::<u8, T>(&view[..bytes as usize]).to_vec();
+        drop(view);
+        staging.unmap();
+        Ok(out)
+    }
+
+    /// Writes `data` at the start of `buf`.
+    pub fn write<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer, data: &[T]) {
+        self.queue.write_buffer(buf, 0, bytemuck::cast_slice(data));
+    }
+
+    /// Waits for all submitted work.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| GpuError::Readback { what: "device".into(), message: e.to_string() })
+    }
+}
+
+/// The context GPU tests run on: any adapter, software included. Returns
+/// `None` (after saying so) when there is none, and panics instead when
+/// `NGP_REQUIRE_GPU=1`, so CI fails rather than skips.
+pub fn test_context() -> Option<GpuContext> {
+    static CTX: std::sync::OnceLock<Option<GpuContext>> = std::sync::OnceLock::new();
+    CTX.get_or_init(|| match GpuContext::new(AdapterPolicy::AllowSoftware) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            assert!(!require_gpu(), "NGP_REQUIRE_GPU=1 but no GPU context: {e}");
+            eprintln!("skipping GPU test: {e}");
+            None
+        }
+    })
+    .clone()
+}

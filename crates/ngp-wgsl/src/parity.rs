@@ -1,0 +1,437 @@
+//! CPU-GPU parity tests: every kernel against ngp-core on fresh random
+//! inputs, with output buffers poisoned (NaN) first and accumulators
+//! pre-filled with random values. Tolerances (stated per test):
+//! f32 kernels agree with the CPU within float rounding of differently
+//! ordered sums; 16-bit storage within f16 rounding (relative 2^-11 per
+//! stored value).
+//!
+//! Every test runs on whatever adapter `test_context` finds (lavapipe in
+//! CI) and skips with a message without one, unless NGP_REQUIRE_GPU=1.
+
+use ngp_core::config::{Activation, HashGridConfig, MlpConfig};
+use ngp_core::grid::{GridGeometry, GridScratch};
+use ngp_core::mlp::{Mlp, MlpScratch};
+use ngp_core::rng::Pcg32;
+
+use crate::context::{GpuContext, test_context};
+use crate::encoding::{EncodeBackward, EncodeForward, GpuEncoding};
+use crate::error::GpuError;
+use crate::mlp::{FieldBackward, FieldForward, FieldShape, GpuField, Points};
+use crate::shaders::{Scatter, Storage};
+
+fn grid_cfg(levels: u32, log2_t: u32, n_min: u32, b: f32, f: u32) -> HashGridConfig {
+    HashGridConfig {
+        n_levels: levels,
+        n_features_per_level: f,
+        log2_hashmap_size: log2_t,
+        base_resolution: n_min,
+        per_level_scale: b,
+        hashed: true,
+    }
+}
+
+/// Random points in [0,1]^dims with the corners of the cube among them.
+fn points(rng: &mut Pcg32, n: usize, dims: usize) -> Vec<f32> {
+    let mut p: Vec<f32> = (0..n * dims).map(|_| rng.next_f32()).collect();
+    for d in 0..dims {
+        p[d] = 0.0;
+        p[dims + d] = 1.0;
+    }
+    p
+}
+
+fn submit(ctx: &GpuContext, f: impl FnOnce(&mut wgpu::CommandEncoder)) {
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    f(&mut enc);
+    ctx.queue.submit([enc.finish()]);
+}
+
+/// Asserts |gpu - cpu| <= atol + rtol |cpu| element-wise (NaN fails).
+#[track_caller]
+fn assert_close(what: &str, gpu: &[f32], cpu: &[f32], atol: f32, rtol: f32) {
+    assert_eq!(gpu.len(), cpu.len(), "{what}: lengths");
+    let mut worst = (0.0f32, 0usize);
+    for (i, (g, c)) in gpu.iter().zip(cpu).enumerate() {
+        let err = (g - c).abs();
+        assert!(err <= atol + rtol * c.abs(), "{what}[{i}]: GPU {g} vs CPU {c} (tolerance {atol} + {rtol} x |CPU|)");
+        if err > worst.0 {
+            worst = (err, i);
+        }
+    }
+    eprintln!("{what}: {} values, worst |diff| {:.3e} at {}", gpu.len(), worst.0, worst.1);
+}
+
+fn f16_round(v: &[f32]) -> Vec<f32> {
+    v.iter().map(|&x| half::f16::from_f32(x).to_f32()).collect()
+}
+
+fn f16_copy(ctx: &GpuContext, src: &wgpu::Buffer, n: usize) -> wgpu::Buffer {
+    let conv = crate::sample::GpuToF16::new(ctx).unwrap();
+    let dst = crate::sample::GpuToF16::alloc(ctx, n).unwrap();
+    submit(ctx, |e| conv.convert(ctx, e, src, &dst, n));
+    dst
+}
+
+fn storages(ctx: &GpuContext) -> Vec<Storage> {
+    if ctx.features.f16 {
+        vec![Storage::F32, Storage::F16]
+    } else {
+        eprintln!("adapter without SHADER_F16: 16-bit storage not tested");
+        vec![Storage::F32]
+    }
+}
+
+fn scatters(ctx: &GpuContext) -> Vec<Scatter> {
+    if ctx.features.float_atomics {
+        vec![Scatter::FloatAtomic, Scatter::CompareExchange]
+    } else {
+        eprintln!("adapter without SHADER_FLOAT32_ATOMIC: only the compare-exchange scatter tested");
+        vec![Scatter::CompareExchange]
+    }
+}
+
+#[test]
+fn context_reports_itself_and_refuses_oversized_bindings() {
+    let Some(ctx) = test_context() else { return };
+    eprintln!("adapter: {}", ctx.describe());
+    let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
+    assert!(ctx.check_binding("x", limit).is_ok());
+    let e = ctx.check_binding("the hash table", limit + 4).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("max_storage_buffer_binding_size") && msg.contains(&limit.to_string()), "{msg}");
+    assert!(msg.contains("the hash table"), "{msg}");
+    // A grid far above the limit is refused when its kernels are built, before any allocation.
+    let huge = GridGeometry::new(&grid_cfg(32, 22, 16, 2.0, 8), 3);
+    assert!(huge.n_params as u64 * 4 > limit);
+    match GpuEncoding::new(&ctx, &huge, Storage::F32, Scatter::Auto) {
+        Err(GpuError::BufferTooLarge { bytes, limit: l, .. }) => assert!(bytes > l),
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("a {} byte table was accepted", huge.n_params * 4),
+    }
+    // Asking for a feature the adapter lacks is an error naming it.
+    if !ctx.features.float_atomics {
+        let g = GridGeometry::new(&grid_cfg(2, 8, 4, 2.0, 2), 2);
+        let e = GpuEncoding::new(&ctx, &g, Storage::F32, Scatter::FloatAtomic).err().unwrap();
+        assert!(e.to_string().contains("SHADER_FLOAT32_ATOMIC"), "{e}");
+    }
+}
+
+#[test]
+fn readback_of_poisoned_buffer_is_nan() {
+    let Some(ctx) = test_context() else { return };
+    let b = ctx.poisoned("p", 5).unwrap();
+    let v: Vec<f32> = ctx.read("p", &b, 5).unwrap();
+    assert!(v.iter().all(|x| x.is_nan()));
+    let u = ctx.upload("u", &[1.5f32, -2.0, 3.25]).unwrap();
+    assert_eq!(ctx.read::<f32>("u", &u, 3).unwrap(), vec![1.5, -2.0, 3.25]);
+}
+
+/// Encoding forward, f32: atol 1e-5 (sums of 4 or 8 products of values in
+/// [-1, 1]); 16-bit storage: against the CPU on f16-rounded tables the
+/// same, against the f32 tables atol 2e-3.
+#[test]
+fn encoding_forward_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    for (dims, cfg) in
+        [(2, grid_cfg(8, 12, 8, 1.7, 2)), (3, grid_cfg(6, 14, 4, 1.9, 2)), (3, grid_cfg(3, 10, 3, 2.5, 4))]
+    {
+        let geom = GridGeometry::new(&cfg, dims);
+        assert!(geom.levels.iter().any(|l| l.hashed) && geom.levels.iter().any(|l| !l.hashed));
+        let mut rng = Pcg32::new(dims as u64 * 31 + cfg.n_levels as u64, 5);
+        let params: Vec<f32> = (0..geom.n_params).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let n = 1000;
+        let pos = points(&mut rng, n, dims);
+        let no = geom.n_output_dims();
+        let ld = no + 3; // a strided output
+        for st in storages(&ctx) {
+            let gpu = GpuEncoding::new(&ctx, &geom, st, Scatter::Auto).unwrap();
+            let table32 = ctx.upload("params", &params).unwrap();
+            let table = if st == Storage::F16 { f16_copy(&ctx, &table32, params.len()) } else { table32 };
+            let pb = ctx.upload("pos", &pos).unwrap();
+            let out = ctx.poisoned("enc", n * ld).unwrap();
+            submit(&ctx, |e| {
+                gpu.forward(&ctx, e, EncodeForward { table: &table, positions: &pb, out: &out }, n, ld).unwrap()
+            });
+            let g: Vec<f32> = ctx.read("enc", &out, n * ld).unwrap();
+            let p_cpu = if st == Storage::F16 { f16_round(&params) } else { params.clone() };
+            let mut c = vec![f32::NAN; n * ld];
+            geom.forward(&p_cpu, &pos, n, &mut c, ld, &mut GridScratch::default());
+            let pick = |v: &[f32]| (0..n).flat_map(|i| v[i * ld..i * ld + no].to_vec()).collect::<Vec<f32>>();
+            assert_close(&format!("encoding {dims}D F={} {st:?}", geom.features), &pick(&g), &pick(&c), 1e-5, 1e-5);
+            if st == Storage::F16 {
+                let mut c32 = vec![0f32; n * ld];
+                geom.forward(&params, &pos, n, &mut c32, ld, &mut GridScratch::default());
+                assert_close("encoding f16 vs f32 tables", &pick(&g), &pick(&c32), 2e-3, 0.0);
+            }
+            // The padding columns were never written.
+            assert!((0..n).all(|i| g[i * ld + no..(i + 1) * ld].iter().all(|x| x.is_nan())));
+        }
+    }
+}
+
+/// Encoding backward into a gradient pre-filled with random values, each
+/// scatter mode: atol 1e-5 + rtol 1e-5 (atomic sums in another order).
+#[test]
+fn encoding_backward_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    for (dims, cfg) in
+        [(2, grid_cfg(8, 10, 8, 1.7, 2)), (3, grid_cfg(6, 12, 4, 1.9, 2)), (3, grid_cfg(2, 8, 3, 2.0, 4))]
+    {
+        let geom = GridGeometry::new(&cfg, dims);
+        let mut rng = Pcg32::new(100 + dims as u64, 6);
+        let n = 777;
+        let pos = points(&mut rng, n, dims);
+        let no = geom.n_output_dims();
+        let d: Vec<f32> = (0..n * no).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let g0: Vec<f32> = (0..geom.n_params).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let mut cpu = g0.clone();
+        let mut s = GridScratch::default();
+        let mut tmp = vec![0f32; n * no];
+        geom.forward(&vec![0.0; geom.n_params], &pos, n, &mut tmp, no, &mut s);
+        geom.backward(&d, no, &mut cpu, &s);
+        for sc in scatters(&ctx) {
+            let gpu = GpuEncoding::new(&ctx, &geom, Storage::F32, sc).unwrap();
+            let pb = ctx.upload("pos", &pos).unwrap();
+            let db = ctx.upload("d_enc", &d).unwrap();
+            let grad = ctx.upload("grad", &g0).unwrap();
+            submit(&ctx, |e| {
+                gpu.backward(&ctx, e, EncodeBackward { positions: &pb, d_enc: &db, grad: &grad }, n, no).unwrap()
+            });
+            let g: Vec<f32> = ctx.read("grad", &grad, geom.n_params).unwrap();
+            assert_close(&format!("encoding backward {dims}D F={} {sc:?}", geom.features), &g, &cpu, 1e-5, 1e-5);
+        }
+    }
+}
+
+/// The CPU oracle of a fused field: grid then MLP.
+fn cpu_field(
+    shape: &FieldShape,
+    params: &[f32],
+    pos: &[f32],
+    n: usize,
+) -> (Vec<f32>, Vec<f32>, GridScratch, MlpScratch) {
+    let ne = shape.geom.n_output_dims();
+    let mut enc = vec![0f32; n * ne];
+    let mut gs = GridScratch::default();
+    shape.geom.forward(&params[..shape.mlp_offset], pos, n, &mut enc, ne, &mut gs);
+    let mut ms = MlpScratch::default();
+    shape.mlp.forward(&params[shape.mlp_offset..], &enc, ne, n, &mut ms);
+    (ms.output().to_vec(), enc, gs, ms)
+}
+
+fn test_shapes() -> Vec<(&'static str, FieldShape, Vec<f32>)> {
+    let mk = |name, dims, g: HashGridConfig, net: MlpConfig, n_out, seed| {
+        let geom = GridGeometry::new(&g, dims);
+        let mlp = Mlp::new(&net, geom.n_output_dims(), n_out);
+        let shape = FieldShape::new(&geom, &mlp, geom.n_params).unwrap();
+        let mut rng = Pcg32::new(seed, 1);
+        let mut p = vec![0f32; shape.n_params()];
+        for x in &mut p[..geom.n_params] {
+            *x = rng.uniform(-1.0, 1.0);
+        }
+        mlp.init_params(&mut p[geom.n_params..], &mut rng);
+        (name, shape, p)
+    };
+    vec![
+        ("image 64x2", mk("image 64x2", 2, grid_cfg(8, 12, 8, 1.6, 2), MlpConfig::default(), 3, 1)),
+        (
+            "density 3D exp",
+            mk(
+                "density 3D exp",
+                3,
+                grid_cfg(6, 12, 4, 1.8, 2),
+                MlpConfig {
+                    n_neurons: 32,
+                    n_hidden_layers: 1,
+                    output_activation: Activation::Exponential,
+                    ..Default::default()
+                },
+                16,
+                2,
+            ),
+        ),
+        (
+            "sigmoid, no hidden layer",
+            mk(
+                "sigmoid, no hidden layer",
+                2,
+                grid_cfg(4, 10, 4, 2.0, 4),
+                MlpConfig {
+                    n_neurons: 16,
+                    n_hidden_layers: 0,
+                    output_activation: Activation::Sigmoid,
+                    ..Default::default()
+                },
+                3,
+                3,
+            ),
+        ),
+    ]
+    .into_iter()
+    .map(|(n, (_, s, p))| (n, s, p))
+    .collect()
+}
+
+/// Fused forward, f32: atol 1e-4 + rtol 1e-4 (sums of up to 64 products in
+/// another order); 16-bit storage, against the f32 CPU: atol 5e-3 + rtol 5e-3.
+#[test]
+fn fused_forward_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    for (name, shape, params) in test_shapes() {
+        let mut rng = Pcg32::new(9, 9);
+        let n = 1000; // not a multiple of the workgroup
+        let pos = points(&mut rng, n, shape.geom.dims);
+        let (cpu, ..) = cpu_field(&shape, &params, &pos, n);
+        for st in storages(&ctx) {
+            let gpu = GpuField::new(&ctx, shape.clone(), st, Scatter::Auto).unwrap();
+            let p32 = ctx.upload("params", &params).unwrap();
+            let pb = if st == Storage::F16 { f16_copy(&ctx, &p32, params.len()) } else { p32 };
+            let posb = ctx.upload("pos", &pos).unwrap();
+            let no = shape.mlp.n_out;
+            let out = ctx.poisoned("out", n * no + 7).unwrap();
+            submit(&ctx, |e| {
+                gpu.forward(&ctx, e, FieldForward { params: &pb, positions: &posb, out: &out }, Points::Buffer(n))
+                    .unwrap()
+            });
+            let g: Vec<f32> = ctx.read("out", &out, n * no + 7).unwrap();
+            let tol = if st == Storage::F16 { 5e-3 } else { 1e-4 };
+            assert_close(&format!("fused forward {name} {st:?}"), &g[..n * no], &cpu, tol, tol);
+            assert!(g[n * no..].iter().all(|x| x.is_nan()), "wrote past the end");
+        }
+    }
+}
+
+/// Fused backward (dL/d output given), each scatter mode, into a gradient
+/// pre-filled with random values: per part (grid, MLP), atol 1e-4 x the
+/// part's largest |gradient| + rtol 1e-4.
+#[test]
+fn fused_backward_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    for (name, shape, params) in test_shapes() {
+        let mut rng = Pcg32::new(12, 3);
+        let n = 700;
+        let no = shape.mlp.n_out;
+        let pos = points(&mut rng, n, shape.geom.dims);
+        let d_out: Vec<f32> = (0..n * no).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let g0: Vec<f32> = (0..shape.n_params()).map(|_| rng.uniform(-0.01, 0.01)).collect();
+        let (_, enc, gs, mut ms) = cpu_field(&shape, &params, &pos, n);
+        let ne = shape.geom.n_output_dims();
+        let mut cpu = g0.clone();
+        let mut d_enc = vec![0f32; n * ne];
+        let (cg, cm) = cpu.split_at_mut(shape.mlp_offset);
+        shape.mlp.backward(&params[shape.mlp_offset..], &enc, ne, &d_out, cm, Some(&mut d_enc), &mut ms);
+        shape.geom.backward(&d_enc, ne, cg, &gs);
+        for sc in scatters(&ctx) {
+            let gpu = GpuField::new(&ctx, shape.clone(), Storage::F32, sc).unwrap();
+            let pb = ctx.upload("params", &params).unwrap();
+            let posb = ctx.upload("pos", &pos).unwrap();
+            let db = ctx.upload("d_out", &d_out).unwrap();
+            let grad = ctx.upload("grad", &g0).unwrap();
+            submit(&ctx, |e| {
+                gpu.backward(&ctx, e, FieldBackward { params: &pb, positions: &posb, d_out: &db, grad: &grad }, n)
+                    .unwrap()
+            });
+            let g: Vec<f32> = ctx.read("grad", &grad, shape.n_params()).unwrap();
+            for (part, r) in [("grid", 0..shape.mlp_offset), ("mlp", shape.mlp_offset..shape.n_params())] {
+                let scale = cpu[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
+                assert!(scale > 0.0);
+                assert_close(
+                    &format!("fused backward {name} {sc:?} {part}"),
+                    &g[r.clone()],
+                    &cpu[r],
+                    1e-4 * scale,
+                    1e-4,
+                );
+            }
+        }
+    }
+}
+
+/// Adam, against ngp_core::adam::Adam::step on random state: a grid group
+/// (sparse, with exact zeros in its gradient) and an MLP group (L2), in a
+/// decayed step: rtol 1e-5 + atol 1e-7.
+#[test]
+fn adam_matches_cpu() {
+    use ngp_core::adam::{Adam, ParamGroup};
+    use ngp_core::config::AdamConfig;
+    let Some(ctx) = test_context() else { return };
+    let n = 70_001;
+    let split = 50_000;
+    let groups = vec![
+        ParamGroup { name: "grid".into(), start: 0, end: split, is_grid: true },
+        ParamGroup { name: "mlp".into(), start: split, end: n - 1, is_grid: false },
+    ];
+    let cfg = AdamConfig {
+        learning_rate: 3e-3,
+        grid_learning_rate: 2e-2,
+        l2_reg: 1e-2,
+        decay_start: 2,
+        decay_interval: 3,
+        decay_base: 0.5,
+        ..Default::default()
+    };
+    let mut rng = Pcg32::new(77, 7);
+    let params: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+    let m: Vec<f32> = (0..n).map(|_| rng.uniform(-0.1, 0.1)).collect();
+    let v: Vec<f32> = (0..n).map(|_| rng.uniform(0.0, 0.01)).collect();
+    let grad: Vec<f32> = (0..n).map(|i| if i % 3 == 0 { 0.0 } else { rng.uniform(-1.0, 1.0) }).collect();
+    let step = 7;
+    let mut adam = Adam { m: m.clone(), v: v.clone(), step };
+    let mut cp = params.clone();
+    let mut cg = grad.clone();
+    adam.step(&cfg, &groups, &mut cp, &mut [&mut cg]);
+    let gpu = crate::adam::GpuAdam::new(&ctx, n, &groups).unwrap();
+    let (pb, mb, vb, gb) = (
+        ctx.upload("p", &params).unwrap(),
+        ctx.upload("m", &m).unwrap(),
+        ctx.upload("v", &v).unwrap(),
+        ctx.upload("g", &grad).unwrap(),
+    );
+    submit(&ctx, |e| {
+        gpu.step(&ctx, e, &cfg, step, crate::adam::AdamBuffers { params: &pb, m: &mb, v: &vb, grad: &gb }).unwrap()
+    });
+    let rd = |b| ctx.read::<f32>("adam", b, n).unwrap();
+    assert_close("adam params", &rd(&pb), &cp, 1e-7, 1e-5);
+    assert_close("adam m", &rd(&mb), &adam.m, 1e-7, 1e-5);
+    assert_close("adam v", &rd(&vb), &adam.v, 1e-9, 1e-5);
+    assert_eq!(rd(&gb), cg, "gradient cleared as on the CPU (sparse grid entries stay 0)");
+    // The parameter outside every group is untouched.
+    assert_eq!(rd(&pb)[n - 1], params[n - 1]);
+}
+
+#[test]
+fn sampler_matches_its_rust_mirror() {
+    let Some(ctx) = test_context() else { return };
+    let s = crate::sample::GpuSampler::new(&ctx).unwrap();
+    let n = 100_003;
+    let b = ctx.poisoned("values", n).unwrap();
+    submit(&ctx, |e| s.fill(&ctx, e, &b, n, 1337, 42));
+    let g: Vec<f32> = ctx.read("values", &b, n).unwrap();
+    for (k, x) in g.iter().enumerate() {
+        assert_eq!(*x, crate::sample::uniform(1337, 42, k as u32));
+        assert!((0.0..1.0).contains(x));
+    }
+    let mean = g.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
+    assert!((mean - 0.5).abs() < 0.01, "{mean}");
+    assert_ne!(crate::sample::uniform(1337, 43, 0), g[0]);
+}
+
+/// f16 copy: within one f16 rounding step (relative 2^-11, or 2^-24 for subnormals).
+#[test]
+fn f16_copy_rounds_each_value() {
+    let Some(ctx) = test_context() else { return };
+    if !ctx.features.f16 {
+        eprintln!("adapter without SHADER_F16: skipping the f16 copy test");
+        return;
+    }
+    let mut rng = Pcg32::new(5, 5);
+    let n = 4097;
+    let v: Vec<f32> = (0..n).map(|i| rng.uniform(-2.0, 2.0) * if i % 7 == 0 { 1e-4 } else { 1.0 }).collect();
+    let src = ctx.upload("src", &v).unwrap();
+    let dst = f16_copy(&ctx, &src, n);
+    let h: Vec<u16> = ctx.read("f16", &dst, n).unwrap();
+    for (x, b) in v.iter().zip(&h) {
+        let y = half::f16::from_bits(*b).to_f32();
+        assert!((x - y).abs() <= x.abs() * 4.9e-4 + 6e-8, "{x} -> {y}");
+    }
+}

@@ -1,0 +1,105 @@
+//! Random batch positions on the GPU (sample.wgsl) and the f16 copy of the
+//! parameters (to_f16.wgsl).
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::context::GpuContext;
+use crate::error::Result;
+use crate::shaders::{self, Kernel, Storage};
+
+/// Mirror of WGSL `SampleParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct SampleParams {
+    pub n_values: u32,
+    pub seed: u32,
+    pub step: u32,
+    pub _pad: u32,
+}
+
+/// Mirror of WGSL `ConvertParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct ConvertParams {
+    pub n: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+}
+
+pub fn sample_source() -> String {
+    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::SAMPLE])
+}
+
+pub fn to_f16_source() -> String {
+    shaders::compose(&shaders::header(Storage::F16, &[]), &[shaders::COMMON, shaders::TO_F16])
+}
+
+fn pcg_hash(v: u32) -> u32 {
+    let s = v.wrapping_mul(747796405).wrapping_add(2891336453);
+    let w = ((s >> ((s >> 28) + 4)) ^ s).wrapping_mul(277803737);
+    (w >> 22) ^ w
+}
+
+/// Value `k` of step `step` as sample.wgsl computes it.
+pub fn uniform(seed: u32, step: u32, k: u32) -> f32 {
+    let key = pcg_hash(seed ^ pcg_hash(step.wrapping_add(0x9e37_79b9)));
+    (pcg_hash(k ^ key) >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// The uniform sampler.
+pub struct GpuSampler {
+    kernel: Kernel,
+}
+
+impl GpuSampler {
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        Ok(Self { kernel: Kernel::new(ctx, "sample", &sample_source(), 256)? })
+    }
+
+    /// Records filling `values[..n]` with the uniforms of (seed, step).
+    pub fn fill(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        values: &wgpu::Buffer,
+        n: usize,
+        seed: u32,
+        step: u32,
+    ) {
+        let u = ctx.uniform("sample params", &SampleParams { n_values: n as u32, seed, step, _pad: 0 });
+        let g = self.kernel.bind(ctx, 0, &[(0, &u), (1, values)]);
+        self.kernel.dispatch(enc, &[&g], n as u64);
+    }
+}
+
+/// f32 -> f16 conversion of the parameters (round to nearest).
+pub struct GpuToF16 {
+    kernel: Kernel,
+}
+
+impl GpuToF16 {
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        Storage::F16.check(ctx, "to_f16")?;
+        Ok(Self { kernel: Kernel::new(ctx, "to_f16", &to_f16_source(), 256)? })
+    }
+
+    /// A buffer for the f16 copy of `n` values.
+    pub fn alloc(ctx: &GpuContext, n: usize) -> Result<wgpu::Buffer> {
+        ctx.zeros("f16 parameters", n.div_ceil(2))
+    }
+
+    /// Records converting `src[..n]` into `dst` (from [`GpuToF16::alloc`]).
+    pub fn convert(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        src: &wgpu::Buffer,
+        dst: &wgpu::Buffer,
+        n: usize,
+    ) {
+        let u = ctx.uniform("convert params", &ConvertParams { n: n as u32, _pad0: 0, _pad1: 0, _pad2: 0 });
+        let g = self.kernel.bind(ctx, 0, &[(0, &u), (1, src), (2, dst)]);
+        self.kernel.dispatch(enc, &[&g], n as u64);
+    }
+}

@@ -1,0 +1,328 @@
+//! WGSL sources and their composition.
+//!
+//! Every kernel is one `.wgsl` file under `src/shaders/`; what kernels share
+//! lives in helper files that are *composed* into them, never copied:
+//!
+//! ```text
+//! module = header + common.wgsl [+ grid.wgsl] [+ scatter_*.wgsl] [+ snippet] + kernel.wgsl
+//! ```
+//!
+//! - the *header* is generated: `enable f16;` when 16-bit storage is on,
+//!   `alias store = f16|f32;` (the element type of stored features and
+//!   weights), and the kernel's compile-time sizes as `const NAME: u32`
+//!   (layer widths, level counts, workgroup sizes);
+//! - `common.wgsl`: activations, losses, thread indexing;
+//! - `grid.wgsl`: the hash-grid level geometry (`Level`, `grid_corner`);
+//! - `scatter_atomic.wgsl` or `scatter_cas.wgsl`: `scatter_add(i, v)` into
+//!   the gradient at `@group(1) @binding(0)`, with float atomics or with a
+//!   compare-exchange loop;
+//! - snippets that give a fused kernel its loss (`dout_buffer.wgsl`,
+//!   `loss_image.wgsl`: `output_grad` and `finish_stats`).
+//!
+//! Concatenation keeps the pieces valid WGSL on their own terms (the
+//! helpers declare only functions, structs and constants, except the
+//! scatter and loss snippets, which declare the bindings they own). The
+//! test at the bottom validates every composition the wrappers build with
+//! naga, and checks every uniform struct against its Rust mirror through
+//! naga's layout of the module.
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+
+pub const COMMON: &str = include_str!("shaders/common.wgsl");
+pub const GRID: &str = include_str!("shaders/grid.wgsl");
+pub const SCATTER_ATOMIC: &str = include_str!("shaders/scatter_atomic.wgsl");
+pub const SCATTER_CAS: &str = include_str!("shaders/scatter_cas.wgsl");
+pub const ENCODE_FWD: &str = include_str!("shaders/encode_fwd.wgsl");
+pub const ENCODE_BWD: &str = include_str!("shaders/encode_bwd.wgsl");
+pub const FIELD: &str = include_str!("shaders/field.wgsl");
+pub const MLP_FWD: &str = include_str!("shaders/mlp_fwd.wgsl");
+pub const MLP_BWD: &str = include_str!("shaders/mlp_bwd.wgsl");
+pub const DOUT_BUFFER: &str = include_str!("shaders/dout_buffer.wgsl");
+pub const LOSS_IMAGE: &str = include_str!("shaders/loss_image.wgsl");
+pub const ADAM: &str = include_str!("shaders/adam.wgsl");
+pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
+pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
+
+/// Element type of stored hash features and MLP weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Storage {
+    F32,
+    /// 16-bit storage (needs SHADER_F16); arithmetic stays f32.
+    F16,
+}
+
+/// How gradients are scattered into global memory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scatter {
+    /// Float atomics where the adapter has SHADER_FLOAT32_ATOMIC, else compare-exchange.
+    Auto,
+    /// `atomicAdd` on `atomic<f32>` (an error without SHADER_FLOAT32_ATOMIC).
+    FloatAtomic,
+    /// A compare-exchange loop on `atomic<u32>` (works everywhere).
+    CompareExchange,
+}
+
+impl Scatter {
+    /// The snippet this mode composes in on `ctx`.
+    pub fn resolve(self, ctx: &GpuContext, kernel: &str) -> Result<Scatter> {
+        match self {
+            Scatter::Auto if ctx.features.float_atomics => Ok(Scatter::FloatAtomic),
+            Scatter::Auto => Ok(Scatter::CompareExchange),
+            Scatter::FloatAtomic if !ctx.features.float_atomics => Err(GpuError::MissingFeature {
+                kernel: kernel.into(),
+                feature: "SHADER_FLOAT32_ATOMIC",
+                adapter: ctx.info.name.clone(),
+            }),
+            s => Ok(s),
+        }
+    }
+
+    pub fn snippet(self) -> &'static str {
+        match self {
+            Scatter::CompareExchange => SCATTER_CAS,
+            _ => SCATTER_ATOMIC,
+        }
+    }
+}
+
+impl Storage {
+    /// Refuses F16 on a device without SHADER_F16.
+    pub fn check(self, ctx: &GpuContext, kernel: &str) -> Result<()> {
+        if self == Storage::F16 && !ctx.features.f16 {
+            return Err(GpuError::MissingFeature {
+                kernel: kernel.into(),
+                feature: "SHADER_F16",
+                adapter: ctx.info.name.clone(),
+            });
+        }
+        Ok(())
+    }
+
+    pub fn bytes(self) -> u64 {
+        match self {
+            Storage::F32 => 4,
+            Storage::F16 => 2,
+        }
+    }
+}
+
+/// The generated header: the `enable` line, the `store` alias and the constants.
+pub fn header(storage: Storage, consts: &[(&str, u32)]) -> String {
+    let mut s = match storage {
+        Storage::F32 => "alias store = f32;\n".to_string(),
+        Storage::F16 => "enable f16;\nalias store = f16;\n".to_string(),
+    };
+    for (k, v) in consts {
+        s += &format!("const {k}: u32 = {v}u;\n");
+    }
+    s
+}
+
+/// Concatenates a header and parts into one module.
+pub fn compose(header: &str, parts: &[&str]) -> String {
+    let mut s = String::from(header);
+    for p in parts {
+        s.push('\n');
+        s.push_str(p);
+    }
+    s
+}
+
+/// Every capability the kernels may use (for validation in tests).
+pub fn all_capabilities() -> naga::valid::Capabilities {
+    naga::valid::Capabilities::default()
+        | naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC
+        | naga::valid::Capabilities::SHADER_FLOAT16
+        | naga::valid::Capabilities::SUBGROUP
+}
+
+/// Parses and validates a composed module with naga.
+pub fn validate(name: &str, src: &str, caps: naga::valid::Capabilities) -> Result<naga::Module> {
+    let module = naga::front::wgsl::parse_str(src)
+        .map_err(|e| GpuError::Shader { name: name.into(), message: e.emit_to_string(src) })?;
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+        .validate(&module)
+        .map_err(|e| GpuError::Shader { name: name.into(), message: e.emit_to_string(src) })?;
+    Ok(module)
+}
+
+/// A compiled compute pipeline (entry point `main`, layout derived from the shader).
+#[derive(Debug)]
+pub struct Kernel {
+    pub name: String,
+    pub pipeline: wgpu::ComputePipeline,
+    /// Threads per workgroup (as the shader declares).
+    pub workgroup: u32,
+}
+
+impl Kernel {
+    /// Validates `src` with naga for the device's capabilities (a clear
+    /// error, never a panic inside wgpu), then builds the pipeline.
+    pub fn new(ctx: &GpuContext, name: &str, src: &str, workgroup: u32) -> Result<Self> {
+        let mut caps = naga::valid::Capabilities::default();
+        if ctx.features.float_atomics {
+            caps |= naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC;
+        }
+        if ctx.features.f16 {
+            caps |= naga::valid::Capabilities::SHADER_FLOAT16;
+        }
+        if ctx.features.subgroup {
+            caps |= naga::valid::Capabilities::SUBGROUP;
+        }
+        validate(name, src, caps)?;
+        let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(name),
+            source: wgpu::ShaderSource::Wgsl(src.to_string().into()),
+        });
+        let pipeline = ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(name),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        Ok(Self { name: name.into(), pipeline, workgroup })
+    }
+
+    /// A bind group of `group` from `(binding, buffer)` pairs.
+    pub fn bind(&self, ctx: &GpuContext, group: u32, entries: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = entries
+            .iter()
+            .map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() })
+            .collect();
+        ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(&self.name),
+            layout: &self.pipeline.get_bind_group_layout(group),
+            entries: &entries,
+        })
+    }
+
+    /// Records a dispatch of `threads` threads (one workgroup grid, wrapped
+    /// into y past 65535 workgroups; the shader's `thread_index` undoes it).
+    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, groups: &[&wgpu::BindGroup], threads: u64) {
+        let wgs = threads.div_ceil(self.workgroup as u64).max(1);
+        let (x, y) = if wgs <= 65535 { (wgs as u32, 1) } else { (65535, wgs.div_ceil(65535) as u32) };
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&self.name), timestamp_writes: None });
+        pass.set_pipeline(&self.pipeline);
+        for (i, g) in groups.iter().enumerate() {
+            pass.set_bind_group(i as u32, *g, &[]);
+        }
+        pass.dispatch_workgroups(x, y, 1);
+    }
+
+    /// The number of workgroups a dispatch of `threads` launches (including
+    /// the wrapped grid's idle tail, which kernels skip).
+    pub fn workgroups(&self, threads: u64) -> u64 {
+        let wgs = threads.div_ceil(self.workgroup as u64).max(1);
+        if wgs <= 65535 { wgs } else { wgs.div_ceil(65535) * 65535 }
+    }
+}
+
+/// Activation code of the WGSL helpers (common.wgsl).
+pub fn act_code(a: ngp_core::config::Activation) -> u32 {
+    use ngp_core::config::Activation::*;
+    match a {
+        None => 0,
+        ReLU => 1,
+        Sigmoid => 2,
+        Exponential => 3,
+        Softplus => 4,
+    }
+}
+
+/// Loss code and parameter of the WGSL helpers (common.wgsl).
+pub fn loss_code(l: ngp_core::config::Loss) -> (u32, f32) {
+    use ngp_core::config::Loss::*;
+    match l {
+        L2 => (0, 0.0),
+        L1 => (1, 0.0),
+        Huber { delta } => (2, delta),
+        RelativeL2 => (3, 0.0),
+    }
+}
+
+/// `(name, offset)` of each field of a Rust uniform struct, for the layout test.
+#[macro_export]
+#[doc(hidden)]
+macro_rules! rust_layout {
+    ($t:ty { $($f:ident),* $(,)? }) => {
+        (std::mem::size_of::<$t>(), vec![$((stringify!($f), std::mem::offset_of!($t, $f))),*])
+    };
+}
+
+/// Member names, offsets and the span of the WGSL struct `name` in `module`.
+pub fn wgsl_layout(module: &naga::Module, name: &str) -> Option<(u32, Vec<(String, u32)>)> {
+    module.types.iter().find_map(|(_, ty)| match &ty.inner {
+        naga::TypeInner::Struct { members, span } if ty.name.as_deref() == Some(name) => {
+            Some((*span, members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset)).collect()))
+        }
+        _ => None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_composed_shader_validates() {
+        let all = crate::all_sources();
+        assert!(all.len() >= 10, "{} modules", all.len());
+        for (name, src) in &all {
+            if let Err(e) = validate(name, src, all_capabilities()) {
+                panic!("{e}");
+            }
+        }
+        // Each .wgsl file appears in some composition.
+        for file in [
+            COMMON,
+            GRID,
+            SCATTER_ATOMIC,
+            SCATTER_CAS,
+            ENCODE_FWD,
+            ENCODE_BWD,
+            FIELD,
+            MLP_FWD,
+            MLP_BWD,
+            DOUT_BUFFER,
+            LOSS_IMAGE,
+            ADAM,
+            SAMPLE,
+            TO_F16,
+        ] {
+            assert!(all.iter().any(|(_, s)| s.contains(file)), "a .wgsl file is never composed");
+        }
+    }
+
+    #[test]
+    fn a_broken_shader_is_an_error_naming_it() {
+        let e = validate("broken", "fn main( {", all_capabilities()).unwrap_err();
+        assert!(e.to_string().contains("broken"), "{e}");
+    }
+
+    #[test]
+    fn uniform_structs_match_their_rust_mirrors() {
+        let all = crate::all_sources();
+        let mut checked = 0;
+        for (wgsl_name, (size, fields)) in crate::uniform_mirrors() {
+            let mut found = false;
+            for (mod_name, src) in &all {
+                let module = validate(mod_name, src, all_capabilities()).unwrap();
+                let Some((span, members)) = wgsl_layout(&module, wgsl_name) else { continue };
+                found = true;
+                assert_eq!(span as usize, size, "{wgsl_name} in {mod_name}: WGSL size {span}, Rust size {size}");
+                assert_eq!(members.len(), fields.len(), "{wgsl_name} in {mod_name}: member count");
+                for ((wn, wo), (rn, ro)) in members.iter().zip(&fields) {
+                    assert_eq!(wn, rn, "{wgsl_name} in {mod_name}: member names differ");
+                    assert_eq!(*wo as usize, *ro, "{wgsl_name}.{wn} in {mod_name}: WGSL offset {wo}, Rust {ro}");
+                }
+            }
+            assert!(found, "{wgsl_name} appears in no shader");
+            checked += 1;
+        }
+        assert!(checked >= 5);
+    }
+}
