@@ -1,1 +1,296 @@
-//! placeholder
+//! The image trainer on the GPU: a training step runs entirely on the
+//! device (one submission: sample positions, fused forward + image loss +
+//! backward, Adam), with no readback except the per-workgroup loss sums,
+//! read only when progress is reported. Same model, flat parameters,
+//! configuration, loss, optimiser and schedule as
+//! `ngp_core::image_trainer::ImageTrainer`, so snapshots move between the
+//! two; the batch positions come from the GPU sampler (sample.wgsl) rather
+//! than the CPU's PCG32 streams.
+
+use std::time::Instant;
+
+use ngp_core::adam::{Adam, ParamGroup};
+use ngp_core::config::ImageConfig;
+use ngp_core::field::ImageField;
+use ngp_core::image_io::{LinearImage, mse_to_psnr};
+use ngp_core::image_trainer::ImageModel;
+use ngp_core::progress::{Budget, Progress};
+
+use crate::adam::{AdamBuffers, GpuAdam};
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::mlp::{FieldForward, FieldShape, GpuField, MlpParams, Points};
+use crate::sample::{GpuSampler, GpuToF16};
+use crate::shaders::{self, Kernel, Scatter, Storage};
+
+/// The device-side state of an image model and its training.
+pub struct GpuImageTrainer {
+    pub ctx: GpuContext,
+    pub config: ImageConfig,
+    pub field: ImageField,
+    /// Size of the target image.
+    pub width: u32,
+    pub height: u32,
+    /// Steps taken.
+    pub step: u32,
+    /// Storage of the forward (render) pass: f16 copies of the parameters
+    /// are refreshed before rendering when F16.
+    pub render_storage: Storage,
+    seed: u32,
+    groups: Vec<ParamGroup>,
+    shape: FieldShape,
+    fwd: GpuField,
+    train: Kernel,
+    sampler: GpuSampler,
+    adam: GpuAdam,
+    to_f16: Option<GpuToF16>,
+    pub params: wgpu::Buffer,
+    pub m: wgpu::Buffer,
+    pub v: wgpu::Buffer,
+    pub grad: wgpu::Buffer,
+    /// `batch x 2` positions of the last step.
+    pub positions: wgpu::Buffer,
+    params16: Option<wgpu::Buffer>,
+    partials: wgpu::Buffer,
+    n_partials: usize,
+    train_groups: [wgpu::BindGroup; 2],
+}
+
+impl GpuImageTrainer {
+    /// A fresh model (initialised as the CPU trainer's for the same seed).
+    pub fn new(
+        ctx: &GpuContext,
+        config: ImageConfig,
+        target: &LinearImage,
+        seed: u64,
+        storage: Storage,
+    ) -> Result<Self> {
+        config.validate()?;
+        let field = ImageField::new(&config.encoding, &config.network, 3);
+        let params = field.init_params(seed);
+        Self::with_state(ctx, config, field, target, &params, None, 0, seed, storage)
+    }
+
+    /// Resumes from a model (a snapshot of either backend), with its Adam
+    /// state when given.
+    pub fn from_model(
+        ctx: &GpuContext,
+        model: &ImageModel,
+        adam: Option<&Adam>,
+        target: &LinearImage,
+        seed: u64,
+        storage: Storage,
+    ) -> Result<Self> {
+        let field = ImageField::new(&model.config.encoding, &model.config.network, 3);
+        Self::with_state(ctx, model.config.clone(), field, target, &model.params, adam, model.step, seed, storage)
+    }
+
+    fn with_state(
+        ctx: &GpuContext,
+        config: ImageConfig,
+        field: ImageField,
+        target: &LinearImage,
+        params: &[f32],
+        adam: Option<&Adam>,
+        step: u32,
+        seed: u64,
+        render_storage: Storage,
+    ) -> Result<Self> {
+        render_storage.check(ctx, "image render")?;
+        let n = field.n_params;
+        if params.len() != n {
+            return Err(GpuError::Unsupported(format!("{} parameters given, the model needs {n}", params.len())));
+        }
+        let shape = FieldShape::new(&field.grid, &field.mlp, field.mlp_offset)?;
+        let fwd = GpuField::new(ctx, shape.clone(), render_storage, Scatter::Auto)?;
+        let scatter = Scatter::Auto.resolve(ctx, "image train")?;
+        let wg = shape.backward_wg(ctx)?;
+        let train = Kernel::new(ctx, "image train", &shape.backward_source(scatter, shaders::LOSS_IMAGE, wg), wg)?;
+        let batch = config.batch_size as usize;
+        let groups = field.groups();
+        let (m, v) = match adam {
+            Some(a) if a.m.len() == n && a.v.len() == n => (ctx.upload("adam m", &a.m)?, ctx.upload("adam v", &a.v)?),
+            _ => (ctx.zeros("adam m", n)?, ctx.zeros("adam v", n)?),
+        };
+        let params_b = ctx.upload("params", params)?;
+        let grad = ctx.zeros("gradient", n)?;
+        let positions = ctx.zeros("positions", batch * 2)?;
+        ctx.check_binding("the target image", target.data.len() as u64 * 4)?;
+        let target_b = ctx.upload("target image", &target.data)?;
+        let n_partials = train.workgroups(batch as u64) as usize;
+        let partials = ctx.zeros("loss partials", n_partials * 2)?;
+        let (loss, delta) = shaders::loss_code(config.loss);
+        let u = ctx.uniform(
+            "image train params",
+            &MlpParams {
+                n: batch as u32,
+                pos_mode: 0,
+                width: target.width,
+                height: target.height,
+                mlp_offset: field.mlp_offset as u32,
+                loss,
+                loss_delta: delta,
+                inv_count: 1.0 / (batch * 3) as f32,
+            },
+        );
+        let train_groups = [
+            train.bind(
+                ctx,
+                0,
+                &[(0, &u), (1, &fwd.levels), (2, &params_b), (3, &positions), (4, &target_b), (5, &partials)],
+            ),
+            train.bind(ctx, 1, &[(0, &grad)]),
+        ];
+        let (to_f16, params16) = if render_storage == Storage::F16 {
+            (Some(GpuToF16::new(ctx)?), Some(GpuToF16::alloc(ctx, n)?))
+        } else {
+            (None, None)
+        };
+        Ok(Self {
+            ctx: ctx.clone(),
+            adam: GpuAdam::new(ctx, n, &groups)?,
+            sampler: GpuSampler::new(ctx)?,
+            config,
+            field,
+            width: target.width,
+            height: target.height,
+            step,
+            render_storage,
+            seed: (seed ^ (seed >> 32)) as u32,
+            groups,
+            shape,
+            fwd,
+            train,
+            to_f16,
+            params: params_b,
+            m,
+            v,
+            grad,
+            positions,
+            params16,
+            partials,
+            n_partials,
+            train_groups,
+        })
+    }
+
+    /// The parameter groups (as the CPU trainer's).
+    pub fn groups(&self) -> &[ParamGroup] {
+        &self.groups
+    }
+
+    /// Records and submits one training step; nothing is read back.
+    pub fn step(&mut self) -> Result<()> {
+        let ctx = &self.ctx;
+        let batch = self.config.batch_size as usize;
+        let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("image step") });
+        self.sampler.fill(ctx, &mut enc, &self.positions, batch * 2, self.seed, self.step);
+        self.train.dispatch(&mut enc, &[&self.train_groups[0], &self.train_groups[1]], batch as u64);
+        let b = AdamBuffers { params: &self.params, m: &self.m, v: &self.v, grad: &self.grad };
+        self.adam.step(ctx, &mut enc, &self.config.optimizer, self.step, b)?;
+        ctx.queue.submit([enc.finish()]);
+        self.step += 1;
+        Ok(())
+    }
+
+    /// (loss, mse) of the last step, averaged over the batch's values
+    /// (waits for the step and reads the per-workgroup sums).
+    pub fn last_stats(&self) -> Result<(f64, f64)> {
+        let p: Vec<f32> = self.ctx.read("loss partials", &self.partials, self.n_partials * 2)?;
+        let count = (self.config.batch_size * 3) as f64;
+        let (l, m) = p.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+        Ok((l / count, m / count))
+    }
+
+    /// Trains until the budget runs out, reporting every `report_every`
+    /// steps and at the end (only then is anything read back). Time spent
+    /// in `on_progress` is not counted.
+    pub fn train(
+        &mut self,
+        budget: Budget,
+        report_every: u32,
+        on_progress: &mut dyn FnMut(&Progress, &mut Self),
+    ) -> Result<()> {
+        let batch = self.config.batch_size as u64;
+        let first = self.step;
+        let mut trained = 0.0f64;
+        let mut window = (Instant::now(), 0u64);
+        let mut t = Instant::now();
+        loop {
+            self.step()?;
+            window.1 += batch;
+            let report = self.step.is_multiple_of(report_every.max(1));
+            // Without a step budget, time must be measured: wait for the device now and then.
+            let check_time = budget.seconds.is_some() && self.step.is_multiple_of(4);
+            if report || check_time || budget.done(self.step - first, trained) {
+                self.ctx.wait()?;
+                trained += t.elapsed().as_secs_f64();
+                t = Instant::now();
+            }
+            let done = budget.done(self.step - first, trained);
+            if report || done {
+                let (loss, mse) = self.last_stats()?;
+                let dt = window.0.elapsed().as_secs_f64().max(1e-9);
+                let lr =
+                    Adam { m: Vec::new(), v: Vec::new(), step: self.step }.learning_rates(&self.config.optimizer).1;
+                let p = Progress {
+                    step: self.step,
+                    loss,
+                    psnr: mse_to_psnr(mse),
+                    samples_per_sec: window.1 as f64 / dt,
+                    elapsed_s: trained,
+                    learning_rate: lr as f64,
+                    finished: done,
+                };
+                on_progress(&p, self);
+                window = (Instant::now(), 0);
+                t = Instant::now();
+            }
+            if done {
+                return Ok(());
+            }
+        }
+    }
+
+    /// Renders the field at the pixel centres of a `width x height` grid.
+    pub fn render(&self, width: u32, height: u32) -> Result<LinearImage> {
+        let ctx = &self.ctx;
+        let n = width as usize * height as usize;
+        let out = ctx.poisoned("render", n * 3)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        let params = match (&self.to_f16, &self.params16) {
+            (Some(c), Some(p16)) => {
+                c.convert(ctx, &mut enc, &self.params, p16, self.field.n_params);
+                p16
+            }
+            _ => &self.params,
+        };
+        let b = FieldForward { params, positions: &self.positions, out: &out };
+        self.fwd.forward(ctx, &mut enc, b, Points::Pixels { width, height })?;
+        ctx.queue.submit([enc.finish()]);
+        Ok(LinearImage { width, height, data: ctx.read("render", &out, n * 3)? })
+    }
+
+    /// The model as the CPU holds it (reads the parameters back).
+    pub fn to_model(&self) -> Result<ImageModel> {
+        Ok(ImageModel {
+            config: self.config.clone(),
+            field: self.field.clone(),
+            params: self.ctx.read("params", &self.params, self.field.n_params)?,
+            width: self.width,
+            height: self.height,
+            step: self.step,
+        })
+    }
+
+    /// The optimiser state as the CPU holds it.
+    pub fn to_adam(&self) -> Result<Adam> {
+        let n = self.field.n_params;
+        Ok(Adam { m: self.ctx.read("adam m", &self.m, n)?, v: self.ctx.read("adam v", &self.v, n)?, step: self.step })
+    }
+
+    /// The fused field kernels' shape.
+    pub fn shape(&self) -> &FieldShape {
+        &self.shape
+    }
+}

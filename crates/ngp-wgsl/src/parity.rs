@@ -435,3 +435,165 @@ fn f16_copy_rounds_each_value() {
         assert!((x - y).abs() <= x.abs() * 4.9e-4 + 6e-8, "{x} -> {y}");
     }
 }
+
+fn pattern(w: u32, h: u32) -> ngp_core::image_io::LinearImage {
+    let mut data = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let (u, v) = (x as f32 / w as f32, y as f32 / h as f32);
+            data.extend_from_slice(&[u, v, ((u * 12.0).sin() * (v * 9.0).cos()) * 0.5 + 0.5]);
+        }
+    }
+    ngp_core::image_io::LinearImage { width: w, height: h, data }
+}
+
+fn small_image_config(loss: ngp_core::config::Loss) -> ngp_core::config::ImageConfig {
+    let d = ngp_core::config::ImageConfig::default();
+    ngp_core::config::ImageConfig {
+        encoding: HashGridConfig { n_levels: 8, log2_hashmap_size: 12, ..d.encoding },
+        batch_size: 3000,
+        loss,
+        ..d
+    }
+}
+
+/// One full image-training step on the device against the CPU oracle on
+/// the same batch (the GPU sampler's positions, read back): the step's loss
+/// and MSE within rtol 1e-4; Adam's moments (linear in the gradient) within
+/// 1e-4 x the largest + rtol 1e-3; the parameters within 1e-6 wherever the
+/// gradient is not tiny (|g| > 1e-3 x the part's largest: Adam's first step
+/// moves by lr x sign(g), so a tiny gradient's sign is rounding), and every
+/// parameter by at most 2 lr. Sparse grid entries stay exactly untouched.
+#[test]
+fn one_image_training_step_matches_cpu() {
+    use ngp_core::config::Loss;
+    use ngp_core::field::ImageScratch;
+    let Some(ctx) = test_context() else { return };
+    for loss in [Loss::L2, Loss::Huber { delta: 0.1 }] {
+        let cfg = small_image_config(loss);
+        let target = pattern(37, 23);
+        let mut gpu = crate::image::GpuImageTrainer::new(&ctx, cfg.clone(), &target, 11, Storage::F32).unwrap();
+        let field = gpu.field.clone();
+        let p0 = field.init_params(11);
+        assert_eq!(gpu.to_model().unwrap().params, p0, "the GPU trainer starts from the CPU's initialisation");
+        gpu.step().unwrap();
+        let n = cfg.batch_size as usize;
+        let pos: Vec<f32> = ctx.read("positions", &gpu.positions, n * 2).unwrap();
+        let (g_loss, g_mse) = gpu.last_stats().unwrap();
+        // CPU oracle on the same positions.
+        let mut s = ImageScratch::default();
+        field.forward(&p0, &pos, n, &mut s);
+        let inv = 1.0 / (n * 3) as f32;
+        let (mut c_loss, mut c_mse) = (0f64, 0f64);
+        s.d_out.resize(n * 3, 0.0);
+        for i in 0..n {
+            let t = target.bilinear(pos[i * 2], pos[i * 2 + 1]);
+            for c in 0..3 {
+                let x = s.mlp.output()[i * 3 + c];
+                let (l, g) = cfg.loss.eval(x, t[c]);
+                c_loss += l as f64;
+                c_mse += ((x - t[c]) * (x - t[c])) as f64;
+                s.d_out[i * 3 + c] = g * inv;
+            }
+        }
+        let (c_loss, c_mse) = (c_loss / (n * 3) as f64, c_mse / (n * 3) as f64);
+        assert!((g_loss - c_loss).abs() <= 1e-4 * c_loss, "loss {g_loss} vs {c_loss}");
+        assert!((g_mse - c_mse).abs() <= 1e-4 * c_mse, "mse {g_mse} vs {c_mse}");
+        let mut grad = vec![0f32; field.n_params];
+        field.backward(&p0, &mut grad, &mut s);
+        let mut adam = Adam::new(field.n_params);
+        let mut cp = p0.clone();
+        adam.step(&cfg.optimizer, &field.groups(), &mut cp, &mut [&mut grad.clone()]);
+        let gp = gpu.to_model().unwrap().params;
+        let ga = gpu.to_adam().unwrap();
+        let lr = cfg.optimizer.learning_rate.max(cfg.optimizer.grid_learning_rate);
+        for (part, r) in [("grid", 0..field.mlp_offset), ("mlp", field.mlp_offset..field.n_params)] {
+            let gmax = grad[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
+            let mmax = adam.m[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
+            assert_close(&format!("step m {loss:?} {part}"), &ga.m[r.clone()], &adam.m[r.clone()], 1e-4 * mmax, 1e-3);
+            let vmax = adam.v[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
+            assert_close(&format!("step v {loss:?} {part}"), &ga.v[r.clone()], &adam.v[r.clone()], 1e-4 * vmax, 2e-3);
+            let mut moved = 0;
+            for i in r {
+                assert!((gp[i] - cp[i]).abs() <= 2.0 * lr + 1e-6, "param {i}: {} vs {}", gp[i], cp[i]);
+                if grad[i].abs() > 1e-3 * gmax {
+                    assert!(
+                        (gp[i] - cp[i]).abs() <= 1e-6,
+                        "{part} param {i} (grad {}): {} vs {}",
+                        grad[i],
+                        gp[i],
+                        cp[i]
+                    );
+                    moved += 1;
+                }
+                if grad[i] == 0.0 && part == "grid" {
+                    assert_eq!(gp[i], p0[i], "untouched grid entry {i} moved");
+                    assert_eq!(ga.m[i], 0.0);
+                }
+            }
+            assert!(moved > 100, "{part}: only {moved} parameters compared");
+        }
+    }
+}
+
+/// Training on the device raises the PSNR as the CPU trainer does, the
+/// GPU render matches the CPU render of the same parameters (f32: atol
+/// 1e-4; 16-bit storage: atol 5e-3), and snapshots move both ways.
+#[test]
+fn image_training_on_the_device_and_snapshots_move_between_backends() {
+    use ngp_core::image_io::psnr;
+    use ngp_core::image_trainer::ImageModel;
+    use ngp_core::progress::Budget;
+    use ngp_core::snapshot::Snapshot;
+    let Some(ctx) = test_context() else { return };
+    let cfg = ngp_core::config::ImageConfig { batch_size: 4096, ..small_image_config(ngp_core::config::Loss::L2) };
+    let target = pattern(64, 48);
+    let mut gpu = crate::image::GpuImageTrainer::new(&ctx, cfg.clone(), &target, 5, Storage::F32).unwrap();
+    let before = psnr(&gpu.render(64, 48).unwrap().data, &target.data);
+    let mut reports = Vec::new();
+    gpu.train(Budget { steps: Some(150), seconds: None }, 50, &mut |p, _| reports.push(p.clone())).unwrap();
+    let img = gpu.render(64, 48).unwrap();
+    let after = psnr(&img.data, &target.data);
+    assert!(after > before + 10.0 && after > 30.0, "PSNR {before} -> {after}");
+    assert_eq!(reports.iter().map(|p| p.step).collect::<Vec<_>>(), vec![50, 100, 150]);
+    assert!(reports[2].finished && reports[2].psnr > reports[0].psnr && reports[2].loss.is_finite());
+    // GPU -> snapshot -> CPU renders the same image.
+    let dir = tempfile_dir();
+    let path = dir.join("gpu.ngp");
+    let model = gpu.to_model().unwrap();
+    model.to_snapshot(Some(&gpu.to_adam().unwrap())).save(&path).unwrap();
+    let back = ImageModel::from_snapshot(&Snapshot::load(&path).unwrap(), &path).unwrap();
+    let cpu_img = back.render(80, 50);
+    assert_close("GPU-trained model: GPU vs CPU render", &gpu.render(80, 50).unwrap().data, &cpu_img.data, 1e-4, 0.0);
+    // CPU -> snapshot -> GPU, with 16-bit storage where available.
+    let mut cpu = ngp_core::image_trainer::ImageTrainer::new(cfg.clone(), target.clone(), 3).unwrap();
+    cpu.train(Budget { steps: Some(30), seconds: None }, 1000, &mut |_, _| {});
+    let path = dir.join("cpu.ngp");
+    cpu.model.to_snapshot(Some(&cpu.adam)).save(&path).unwrap();
+    let snap = Snapshot::load(&path).unwrap();
+    let m = ImageModel::from_snapshot(&snap, &path).unwrap();
+    let cpu_render = m.render(64, 48);
+    for st in storages(&ctx) {
+        let (m_, v_) = snap.adam.clone().unwrap();
+        let adam = Adam { m: m_, v: v_, step: m.step };
+        let g = crate::image::GpuImageTrainer::from_model(&ctx, &m, Some(&adam), &target, 3, st).unwrap();
+        let tol = if st == Storage::F16 { 5e-3 } else { 1e-4 };
+        assert_close(
+            &format!("CPU-trained model: GPU {st:?} vs CPU render"),
+            &g.render(64, 48).unwrap().data,
+            &cpu_render.data,
+            tol,
+            0.0,
+        );
+        assert_eq!(g.to_adam().unwrap().m, cpu.adam.m);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn tempfile_dir() -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("ngp-wgsl-test-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+use ngp_core::adam::Adam;
