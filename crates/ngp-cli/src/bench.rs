@@ -53,6 +53,8 @@ pub struct FieldArgs {
     pub trials: usize,
     #[arg(long)]
     pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub device: crate::device::DeviceArgs,
 }
 
 #[derive(Args)]
@@ -71,7 +73,10 @@ pub fn run(c: BenchCommand) -> Result<()> {
     match c {
         BenchCommand::Field(a) => field(a),
         BenchCommand::Image(a) => image(a),
-        BenchCommand::Nerf(a) => crate::nerf::bench(a),
+        BenchCommand::Nerf(a) => {
+            a.train.device.cpu_only("NeRF benchmarking")?;
+            crate::nerf::bench(a)
+        }
     }
 }
 
@@ -92,6 +97,9 @@ struct FieldRow {
 }
 
 fn field(a: FieldArgs) -> Result<()> {
+    if let Some(ctx) = a.device.pick()? {
+        return crate::device::bench_field(&ctx, &a);
+    }
     println!(
         "standard NeRF field: hash grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3"
     );
@@ -141,6 +149,9 @@ struct ImageReport {
 }
 
 fn image(a: ImageArgs) -> Result<()> {
+    if let Some(ctx) = a.train.device.pick()? {
+        return crate::device::bench_image(&ctx, &a);
+    }
     let target = load_target(&a.image)?;
     let cfg = image_config(a.train.config.as_deref(), a.train.batch, a.train.lr)?;
     let (w, h, batch) = (target.width, target.height, cfg.batch_size);
@@ -175,7 +186,7 @@ fn t_mean(img: &ngp_core::image_io::LinearImage) -> f64 {
     img.data.iter().map(|&v| v as f64).sum::<f64>() / img.data.len() as f64
 }
 
-fn write_json<T: Serialize>(path: Option<PathBuf>, v: &T) -> Result<()> {
+pub fn write_json<T: Serialize>(path: Option<PathBuf>, v: &T) -> Result<()> {
     if let Some(p) = path {
         ensure_parent(&p)?;
         std::fs::write(&p, serde_json::to_string_pretty(v)?)

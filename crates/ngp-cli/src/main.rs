@@ -1,6 +1,7 @@
 //! `ngp`: train, render and benchmark instant neural graphics primitives.
 
 mod bench;
+mod device;
 mod nerf;
 mod train;
 
@@ -75,9 +76,12 @@ struct EvalArgs {
     skip_missing_images: bool,
     #[arg(long)]
     json: Option<PathBuf>,
+    #[command(flatten)]
+    device: device::DeviceArgs,
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    a.device.cpu_only("NeRF evaluation")?;
     let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
     nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model)

@@ -40,6 +40,8 @@ pub struct TrainOptions {
     /// `single` (the seed's single 4 x 64 network).
     #[arg(long)]
     pub network: Option<String>,
+    #[command(flatten)]
+    pub device: crate::device::DeviceArgs,
 }
 
 #[derive(Args)]
@@ -147,6 +149,7 @@ pub fn progress_message(p: &Progress) -> String {
 
 pub fn train(a: TrainArgs) -> Result<()> {
     if a.input.is_dir() {
+        a.opts.device.cpu_only("NeRF training")?;
         return crate::nerf::train(a);
     }
     let target = load_target(&a.input)?;
@@ -156,6 +159,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         (s, t) => Budget { steps: s, seconds: t },
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    if let Some(ctx) = a.opts.device.pick()? {
+        return crate::device::train_image(&ctx, &a, target, cfg, budget);
+    }
     println!(
         "training image {} ({}x{}) on the CPU with {} threads, {} samples per step",
         a.input.display(),
@@ -209,11 +215,14 @@ pub struct RenderArgs {
     pub width: Option<u32>,
     #[arg(long)]
     pub height: Option<u32>,
+    #[command(flatten)]
+    pub device: crate::device::DeviceArgs,
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
     let snap = Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "nerf" {
+        a.device.cpu_only("NeRF rendering")?;
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
         return crate::nerf::render(crate::nerf::NerfRenderArgs {
             model: &model,
@@ -243,7 +252,10 @@ pub fn render(a: RenderArgs) -> Result<()> {
     }
     ensure_parent(&a.out)?;
     let t = std::time::Instant::now();
-    let img = model.render(w, h);
+    let img = match a.device.pick()? {
+        Some(ctx) => crate::device::render_image(&ctx, &a.device, &model, w, h)?,
+        None => model.render(w, h),
+    };
     img.save(&a.out)?;
     println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), a.out.display());
     Ok(())

@@ -294,3 +294,37 @@ impl GpuImageTrainer {
         &self.shape
     }
 }
+
+/// Renders an image model (a snapshot of either backend) on the GPU at the
+/// pixel centres of a `width x height` grid.
+pub fn render_model(
+    ctx: &GpuContext,
+    model: &ImageModel,
+    width: u32,
+    height: u32,
+    storage: Storage,
+) -> Result<LinearImage> {
+    let shape = FieldShape::new(&model.field.grid, &model.field.mlp, model.field.mlp_offset)?;
+    let field = GpuField::new(ctx, shape, storage, Scatter::Auto)?;
+    let n = width as usize * height as usize;
+    let params32 = ctx.upload("params", &model.params)?;
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    let params = if storage == Storage::F16 {
+        let c = GpuToF16::new(ctx)?;
+        let p16 = GpuToF16::alloc(ctx, model.params.len())?;
+        c.convert(ctx, &mut enc, &params32, &p16, model.params.len());
+        p16
+    } else {
+        params32
+    };
+    let out = ctx.poisoned("render", n * 3)?;
+    let unused = ctx.zeros("positions (unused for pixel grids)", 4)?;
+    field.forward(
+        ctx,
+        &mut enc,
+        FieldForward { params: &params, positions: &unused, out: &out },
+        Points::Pixels { width, height },
+    )?;
+    ctx.queue.submit([enc.finish()]);
+    Ok(LinearImage { width, height, data: ctx.read("render", &out, n * 3)? })
+}

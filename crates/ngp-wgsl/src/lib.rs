@@ -13,6 +13,7 @@
 //! - [`image`]: the image trainer running entirely on the device.
 
 pub mod adam;
+pub mod bench;
 pub mod context;
 pub mod encoding;
 pub mod error;

@@ -1,0 +1,194 @@
+//! `--device auto|gpu|cpu`: where a command runs, and the GPU versions of
+//! the commands that have one (train IMAGE, render of image snapshots,
+//! bench image, bench field). NeRF commands run on the CPU: `--device gpu`
+//! is an error for them until the GPU NeRF path exists, `auto` uses the CPU.
+
+use anyhow::{Result, bail};
+use clap::{Args, ValueEnum};
+use ngp_core::config::ImageConfig;
+use ngp_core::image_io::{LinearImage, linear_to_srgb, psnr};
+use ngp_core::image_trainer::ImageModel;
+use ngp_core::progress::Budget;
+use ngp_wgsl::image::GpuImageTrainer;
+use ngp_wgsl::shaders::Storage;
+use ngp_wgsl::{AdapterPolicy, GpuContext};
+
+use crate::train::{Reporter, TrainArgs, progress_message};
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum Device {
+    /// A hardware GPU if there is one (any adapter with NGP_REQUIRE_GPU=1), else the CPU.
+    #[default]
+    Auto,
+    /// The best GPU adapter, software ones (lavapipe) included; an error without one.
+    Gpu,
+    /// The CPU path.
+    Cpu,
+}
+
+#[derive(Args, Clone, Debug, Default)]
+pub struct DeviceArgs {
+    /// Where to run: auto (a hardware GPU, else the CPU), gpu (any adapter,
+    /// software included) or cpu. WGPU_BACKEND and WGPU_ADAPTER_NAME choose
+    /// among the adapters.
+    #[arg(long, value_enum, default_value_t)]
+    pub device: Device,
+    /// GPU: 16-bit storage of hash features and weights in forward passes
+    /// (rendering, inference) where the adapter has SHADER_F16.
+    #[arg(long)]
+    pub f16: bool,
+}
+
+impl DeviceArgs {
+    /// The GPU to run on, or `None` for the CPU path; names the adapter in use.
+    pub fn pick(&self) -> Result<Option<GpuContext>> {
+        let ctx = match self.device {
+            Device::Cpu => return Ok(None),
+            Device::Gpu => GpuContext::new(AdapterPolicy::AllowSoftware)?,
+            Device::Auto => match GpuContext::new(AdapterPolicy::from_env()) {
+                Ok(c) => c,
+                Err(e) => {
+                    tracing::info!("--device auto: using the CPU ({e})");
+                    return Ok(None);
+                }
+            },
+        };
+        println!("GPU: {}", ctx.describe());
+        Ok(Some(ctx))
+    }
+
+    /// For commands without a GPU path yet: `--device gpu` is an error.
+    pub fn cpu_only(&self, what: &str) -> Result<()> {
+        if self.device == Device::Gpu {
+            bail!("{what} does not run on the GPU yet; use --device cpu (or auto)");
+        }
+        Ok(())
+    }
+
+    /// The forward passes' storage on `ctx`.
+    pub fn storage(&self, ctx: &GpuContext) -> Result<Storage> {
+        if !self.f16 {
+            return Ok(Storage::F32);
+        }
+        if !ctx.features.f16 {
+            bail!("--f16: the adapter {} does not offer SHADER_F16", ctx.info.name);
+        }
+        Ok(Storage::F16)
+    }
+}
+
+/// PSNR of a render against the target: (linear, sRGB).
+fn psnr_both(img: &LinearImage, target: &LinearImage) -> (f64, f64) {
+    let srgb = |v: &[f32]| v.iter().map(|&c| linear_to_srgb(c)).collect::<Vec<f32>>();
+    (psnr(&img.data, &target.data), psnr(&srgb(&img.data), &srgb(&target.data)))
+}
+
+/// `ngp train IMAGE` on the GPU: the same outputs as the CPU path.
+pub fn train_image(
+    ctx: &GpuContext,
+    a: &TrainArgs,
+    target: LinearImage,
+    cfg: ImageConfig,
+    budget: Budget,
+) -> Result<()> {
+    println!(
+        "training image {} ({}x{}) on the GPU {}, {} samples per step",
+        a.input.display(),
+        target.width,
+        target.height,
+        ctx.info.name,
+        cfg.batch_size
+    );
+    let storage = a.opts.device.storage(ctx)?;
+    let mut trainer = GpuImageTrainer::new(ctx, cfg, &target, a.opts.seed, storage)?;
+    let reporter = Reporter::new(budget, a.quiet);
+    trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)))?;
+    reporter.finish();
+    let img = trainer.render(target.width, target.height)?;
+    let (lin, srgb) = psnr_both(&img, &target);
+    let snap = a.out.join("snapshot.ngp");
+    let model = trainer.to_model()?;
+    model.to_snapshot(Some(&trainer.to_adam()?)).save(&snap)?;
+    let render = a.out.join("render.png");
+    img.save(&render)?;
+    println!("trained {} steps; PSNR of the full image {lin:.2} dB linear, {srgb:.2} dB sRGB", trainer.step);
+    println!("wrote {} and {}", snap.display(), render.display());
+    Ok(())
+}
+
+/// `ngp render` of an image snapshot on the GPU.
+pub fn render_image(ctx: &GpuContext, d: &DeviceArgs, model: &ImageModel, w: u32, h: u32) -> Result<LinearImage> {
+    Ok(ngp_wgsl::image::render_model(ctx, model, w, h, d.storage(ctx)?)?)
+}
+
+/// `ngp bench image --device gpu`: full-image PSNR after given training times.
+pub fn bench_image(ctx: &GpuContext, a: &crate::bench::ImageArgs) -> Result<()> {
+    let target = crate::train::load_target(&a.image)?;
+    let cfg = crate::train::image_config(a.train.config.as_deref(), a.train.batch, a.train.lr)?;
+    let (w, h, batch) = (target.width, target.height, cfg.batch_size);
+    println!("image {} ({w}x{h}), batch {batch}, GPU {}", a.image.display(), ctx.info.name);
+    println!(
+        "{:>8} | {:>7} | {:>15} | {:>13} | {:>12}",
+        "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB", "M samples/s"
+    );
+    let storage = a.train.device.storage(ctx)?;
+    let mut t = GpuImageTrainer::new(ctx, cfg, &target, a.train.seed, storage)?;
+    let mut at = a.at.clone();
+    at.sort_by(|x, y| x.total_cmp(y));
+    let mut points = Vec::new();
+    let mut done = 0.0;
+    for &s in &at {
+        let mut rate = 0.0;
+        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |p, _| rate = p.samples_per_sec)?;
+        done = s;
+        let (lin, srgb) = psnr_both(&t.render(w, h)?, &target);
+        println!("{s:>8.1} | {:>7} | {lin:>15.2} | {srgb:>13.2} | {:>12.3}", t.step, rate / 1e6);
+        points.push(serde_json::json!({"seconds": s, "steps": t.step, "psnr_db": lin, "psnr_srgb_db": srgb,
+                                       "samples_per_sec": rate}));
+    }
+    let r = serde_json::json!({"image": a.image.display().to_string(), "width": w, "height": h, "batch": batch,
+                               "adapter": ctx.info.name, "points": points});
+    crate::bench::write_json(a.json.clone(), &r)
+}
+
+/// `ngp bench field --device gpu`: the standard grid + density MLP on the
+/// GPU, and the same work on the CPU for the ratio.
+pub fn bench_field(ctx: &GpuContext, a: &crate::bench::FieldArgs) -> Result<()> {
+    let storage = a.device.storage(ctx)?;
+    println!("standard NeRF grid L=16 F=2 T=2^19 N_min=16 N_max=2048 + density MLP 32->64->16");
+    println!("(the colour MLP and SH encoding are not on the GPU yet: both backends run this part)");
+    println!(
+        "GPU {} (forward storage {storage:?}) vs CPU ({} threads), {} s per measurement, median of {} trials",
+        ctx.info.name,
+        rayon::current_num_threads(),
+        a.seconds,
+        a.trials
+    );
+    println!(
+        "{:>8} | {:>16} | {:>16} | {:>16} | {:>16} | {:>11}",
+        "batch", "GPU train/s", "GPU infer/s", "CPU train/s", "CPU infer/s", "GPU/CPU t,i"
+    );
+    let med = |mut v: Vec<f64>| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    let mut rows = Vec::new();
+    for &b in &a.batch {
+        let (mut gt, mut gi, mut ct, mut ci) = (vec![], vec![], vec![], vec![]);
+        for _ in 0..a.trials.max(1) {
+            let g = ngp_wgsl::bench::bench_density_gpu(ctx, b, a.seconds, storage)?;
+            let c = ngp_wgsl::bench::bench_density_cpu(b, a.seconds)?;
+            gt.push(g.train_samples_per_sec);
+            gi.push(g.inference_samples_per_sec);
+            ct.push(c.train_samples_per_sec);
+            ci.push(c.inference_samples_per_sec);
+        }
+        let (gt, gi, ct, ci) = (med(gt), med(gi), med(ct), med(ci));
+        println!("{b:>8} | {gt:>16.0} | {gi:>16.0} | {ct:>16.0} | {ci:>16.0} | {:>5.2},{:>5.2}", gt / ct, gi / ci);
+        rows.push(serde_json::json!({"batch": b, "adapter": ctx.info.name, "storage": format!("{storage:?}"),
+            "gpu_train_samples_per_sec": gt, "gpu_inference_samples_per_sec": gi,
+            "cpu_train_samples_per_sec": ct, "cpu_inference_samples_per_sec": ci,
+            "cpu_threads": rayon::current_num_threads()}));
+    }
+    crate::bench::write_json(a.json.clone(), &rows)
+}

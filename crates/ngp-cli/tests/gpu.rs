@@ -1,0 +1,127 @@
+//! End-to-end tests of `--device`: the image commands on the GPU (skipped
+//! without an adapter unless NGP_REQUIRE_GPU=1), the choice of device, and
+//! the NeRF commands' refusal of `--device gpu`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn ngp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ngp")).args(args).output().expect("ngp runs")
+}
+
+fn asset(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets").join(name)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn have_gpu() -> bool {
+    if ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).is_ok() {
+        return true;
+    }
+    assert!(!ngp_wgsl::require_gpu(), "NGP_REQUIRE_GPU=1 but no GPU adapter");
+    eprintln!("skipping: no GPU adapter");
+    false
+}
+
+fn ok(o: &Output) -> String {
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+#[test]
+fn image_train_render_and_bench_on_the_gpu() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = ngp(&[
+        "train",
+        s(&asset("pattern.png")),
+        "--out",
+        s(&out),
+        "--steps",
+        "30",
+        "--batch",
+        "4096",
+        "--device",
+        "gpu",
+    ]);
+    let stdout = ok(&o);
+    assert!(stdout.contains("GPU: ") && stdout.contains("on the GPU"), "{stdout}");
+    let psnr: f64 = stdout
+        .split("PSNR of the full image ")
+        .nth(1)
+        .and_then(|r| r.split(" dB").next())
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no PSNR in {stdout}"));
+    assert!(psnr > 18.0, "PSNR {psnr} after 30 GPU steps");
+    // The GPU's snapshot renders the same on both devices (and with 16-bit storage).
+    let snap = out.join("snapshot.ngp");
+    let render = |dev: &str, extra: &[&str]| {
+        let p = dir.path().join(format!("{dev}{}.exr", extra.len()));
+        let mut args = vec!["render", s(&snap), "--out", s(&p), "--width", "96", "--device", dev];
+        args.extend_from_slice(extra);
+        ok(&ngp(&args));
+        ngp_core::image_io::LinearImage::load(&p).unwrap()
+    };
+    let (g, c) = (render("gpu", &[]), render("cpu", &[]));
+    assert_eq!((g.width, g.height), (96, 96));
+    let same = ngp_core::image_io::psnr(&g.data, &c.data);
+    assert!(same > 70.0, "GPU and CPU renders differ: PSNR {same} dB between them");
+    if ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).unwrap().features.f16 {
+        let h = render("gpu", &["--f16"]);
+        let close = ngp_core::image_io::psnr(&h.data, &c.data);
+        assert!(close > 40.0, "f16 render: PSNR {close} dB against the f32 CPU render");
+    }
+    // bench field on the GPU writes its figures.
+    let json = dir.path().join("field.json");
+    let o = ngp(&[
+        "bench",
+        "field",
+        "--device",
+        "gpu",
+        "--batch",
+        "2048",
+        "--seconds",
+        "0.1",
+        "--trials",
+        "1",
+        "--json",
+        s(&json),
+    ]);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for k in ["gpu_train_samples_per_sec", "gpu_inference_samples_per_sec", "cpu_train_samples_per_sec"] {
+        assert!(v[0][k].as_f64().is_some_and(|x| x > 0.0), "{k} in {v}");
+    }
+}
+
+#[test]
+fn device_cpu_stays_on_the_cpu_and_nerf_refuses_the_gpu() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = ngp(&[
+        "train",
+        s(&asset("pattern.png")),
+        "--out",
+        s(dir.path()),
+        "--steps",
+        "2",
+        "--batch",
+        "1024",
+        "--device",
+        "cpu",
+    ]);
+    let stdout = ok(&o);
+    assert!(stdout.contains("on the CPU") && !stdout.contains("GPU: "), "{stdout}");
+    let o = ngp(&["train", s(&asset("scene")), "--out", s(&dir.path().join("n")), "--steps", "1", "--device", "gpu"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("NeRF training does not run on the GPU yet"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let o = ngp(&["train", s(&asset("pattern.png")), "--out", s(dir.path()), "--device", "tpu"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("tpu"));
+}
