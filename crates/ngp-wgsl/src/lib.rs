@@ -10,10 +10,13 @@
 //! - [`encoding`]: hash-grid encoding forward and backward;
 //! - [`mlp`]: the fully fused field (encoding + MLP) forward and backward;
 //! - [`adam`]: the optimiser; [`sample`]: batch positions and f16 copies;
-//! - [`image`]: the image trainer running entirely on the device.
+//! - [`composite`]: NeRF volume compositing with the loss, forward and backward;
+//! - [`image`]: the image trainer running entirely on the device;
+//! - [`bench`]: throughput of the fused field on both backends.
 
 pub mod adam;
 pub mod bench;
+pub mod composite;
 pub mod context;
 pub mod encoding;
 pub mod error;
@@ -98,6 +101,7 @@ pub fn all_sources() -> Vec<(String, String)> {
     v.push(("adam".into(), adam::source()));
     v.push(("sample".into(), sample::sample_source()));
     v.push(("to_f16".into(), sample::to_f16_source()));
+    v.push(("composite".into(), composite::source()));
     v
 }
 
@@ -121,6 +125,19 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
         ("Group", rust_layout!(adam::Group { start, end, is_grid, _pad })),
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
+        (
+            "CompositeParams",
+            rust_layout!(composite::CompositeParams {
+                n_rays,
+                loss,
+                loss_delta,
+                inv_count,
+                min_transmittance,
+                _pad0,
+                _pad1,
+                _pad2
+            }),
+        ),
     ]
 }
 

@@ -597,3 +597,99 @@ fn tempfile_dir() -> std::path::PathBuf {
 }
 
 use ngp_core::adam::Adam;
+
+/// NeRF compositing with the loss, forward and backward, against
+/// ngp_core::nerf::composite and the trainer's loss on random rays of 0 to
+/// 40 samples, with and without early stopping: the samples used exactly;
+/// colour, opacity and depth atol 1e-5 + rtol 1e-5; gradients atol 1e-6 x
+/// the largest + rtol 1e-4; loss sums rtol 1e-5. Output buffers poisoned.
+#[test]
+fn compositing_matches_cpu() {
+    use crate::composite::*;
+    use ngp_core::config::Loss;
+    use ngp_core::nerf::composite::{composite, composite_backward};
+    let Some(ctx) = test_context() else { return };
+    let gpu = GpuComposite::new(&ctx).unwrap();
+    let mut rng = Pcg32::new(21, 4);
+    for (loss, min_t) in [(Loss::L2, 1e-4f32), (Loss::Huber { delta: 0.1 }, 0.2), (Loss::L1, 0.0)] {
+        let n_rays = 333;
+        let mut offsets = vec![0u32];
+        let (mut samples, mut rays) = (Vec::new(), Vec::new());
+        for r in 0..n_rays {
+            let k = if r % 11 == 0 { 0 } else { rng.below(41) };
+            for j in 0..k {
+                let (c0, c1, c2) = (rng.next_f32(), rng.next_f32(), rng.next_f32());
+                samples.extend_from_slice(&[
+                    c0,
+                    c1,
+                    c2,
+                    rng.uniform(0.0, 30.0),
+                    rng.uniform(0.005, 0.02),
+                    j as f32 * 0.01,
+                ]);
+            }
+            offsets.push(offsets[r] + k);
+            rays.extend((0..6).map(|_| rng.next_f32()));
+        }
+        let ns = *offsets.last().unwrap() as usize;
+        // CPU oracle.
+        let (mut c_d, mut c_out, mut c_loss, mut c_mse) = (vec![0f32; ns * 4], Vec::new(), 0f64, 0f64);
+        let inv = 1.0 / (3 * n_rays) as f32;
+        for r in 0..n_rays {
+            let (a, b) = (offsets[r] as usize, offsets[r + 1] as usize);
+            let col = |k: usize| (a..b).map(|i| samples[i * 6 + k]).collect::<Vec<f32>>();
+            let rgb: Vec<f32> = (a..b).flat_map(|i| samples[i * 6..i * 6 + 3].to_vec()).collect();
+            let (sigma, dt, ts) = (col(3), col(4), col(5));
+            let bg = [rays[r * 6], rays[r * 6 + 1], rays[r * 6 + 2]];
+            let out = composite(&rgb, &sigma, &dt, &ts, bg, min_t);
+            let mut dc = [0f32; 3];
+            for k in 0..3 {
+                let t = rays[r * 6 + 3 + k];
+                let (l, g) = loss.eval(out.rgb[k], t);
+                c_loss += l as f64;
+                c_mse += ((out.rgb[k] - t) * (out.rgb[k] - t)) as f64;
+                dc[k] = g * inv;
+            }
+            let (mut d_rgb, mut d_sigma) = (vec![0f32; (b - a) * 3], vec![0f32; b - a]);
+            composite_backward(&rgb, &sigma, &dt, &out, dc, &mut d_rgb, &mut d_sigma);
+            for i in 0..b - a {
+                c_d[(a + i) * 4..(a + i) * 4 + 3].copy_from_slice(&d_rgb[i * 3..i * 3 + 3]);
+                c_d[(a + i) * 4 + 3] = d_sigma[i];
+            }
+            c_out.extend_from_slice(&[out.rgb[0], out.rgb[1], out.rgb[2], out.opacity, out.depth, out.used as f32]);
+        }
+        let np = gpu.n_partials(n_rays);
+        let (sb, ob, rb) = (
+            ctx.upload("samples", &samples).unwrap(),
+            ctx.upload("offsets", &offsets).unwrap(),
+            ctx.upload("rays", &rays).unwrap(),
+        );
+        let (db, outb, pb) = (
+            ctx.poisoned("d", ns * 4).unwrap(),
+            ctx.poisoned("out", n_rays * 6).unwrap(),
+            ctx.poisoned("partials", np * 2).unwrap(),
+        );
+        let b =
+            CompositeBuffers { samples: &sb, offsets: &ob, rays: &rb, d_samples: &db, ray_out: &outb, partials: &pb };
+        submit(&ctx, |e| gpu.run(&ctx, e, b, n_rays, ns, loss, min_t).unwrap());
+        let g_out: Vec<f32> = ctx.read("out", &outb, n_rays * 6).unwrap();
+        let g_d: Vec<f32> = ctx.read("d", &db, ns * 4).unwrap();
+        let part: Vec<f32> = ctx.read("partials", &pb, np * 2).unwrap();
+        let used = |v: &[f32]| v.chunks(6).map(|c| c[5]).collect::<Vec<f32>>();
+        assert_eq!(used(&g_out), used(&c_out), "{loss:?}: samples used per ray");
+        if min_t >= 0.2 {
+            assert!(
+                used(&c_out).iter().zip(offsets.windows(2)).any(|(u, o)| (*u as u32) < o[1] - o[0]),
+                "no early stop"
+            );
+        }
+        assert_close(&format!("composite {loss:?} ray outputs"), &g_out, &c_out, 1e-5, 1e-5);
+        let dmax = c_d.iter().fold(0f32, |a, b| a.max(b.abs()));
+        assert_close(&format!("composite {loss:?} gradients"), &g_d, &c_d, 1e-6 * dmax, 1e-4);
+        let (gl, gm) = part.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+        assert!(
+            (gl - c_loss).abs() <= 1e-5 * c_loss && (gm - c_mse).abs() <= 1e-5 * c_mse,
+            "{gl} vs {c_loss}, {gm} vs {c_mse}"
+        );
+    }
+}

@@ -43,6 +43,7 @@ pub const LOSS_IMAGE: &str = include_str!("shaders/loss_image.wgsl");
 pub const ADAM: &str = include_str!("shaders/adam.wgsl");
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
+pub const COMPOSITE: &str = include_str!("shaders/composite.wgsl");
 
 /// Element type of stored hash features and MLP weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -292,6 +293,7 @@ mod tests {
             ADAM,
             SAMPLE,
             TO_F16,
+            COMPOSITE,
         ] {
             assert!(all.iter().any(|(_, s)| s.contains(file)), "a .wgsl file is never composed");
         }

@@ -1,0 +1,119 @@
+//! NeRF volume compositing with the loss, forward and backward on the GPU
+//! (composite.wgsl), with the semantics of `ngp_core::nerf::composite` and
+//! of the NeRF trainer's per-ray loss. Samples arrive packed ray after ray.
+
+use bytemuck::{Pod, Zeroable};
+use ngp_core::config::Loss;
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::shaders::{self, Kernel, Storage};
+
+/// Mirror of WGSL `CompositeParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct CompositeParams {
+    pub n_rays: u32,
+    pub loss: u32,
+    pub loss_delta: f32,
+    pub inv_count: f32,
+    pub min_transmittance: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+}
+
+/// Floats per packed sample (r, g, b, sigma, dt, t), per ray input
+/// (background rgb, target rgb), per sample gradient (d rgb, d sigma) and
+/// per ray output (rgb, opacity, depth, samples used).
+pub const SAMPLE_FLOATS: usize = 6;
+pub const RAY_FLOATS: usize = 6;
+pub const D_SAMPLE_FLOATS: usize = 4;
+pub const RAY_OUT_FLOATS: usize = 6;
+
+pub fn source() -> String {
+    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::COMPOSITE])
+}
+
+/// Buffers of one compositing pass.
+pub struct CompositeBuffers<'a> {
+    /// `SAMPLE_FLOATS` per sample.
+    pub samples: &'a wgpu::Buffer,
+    /// `n_rays + 1` u32 offsets into the samples.
+    pub offsets: &'a wgpu::Buffer,
+    /// `RAY_FLOATS` per ray.
+    pub rays: &'a wgpu::Buffer,
+    /// `D_SAMPLE_FLOATS` per sample (written).
+    pub d_samples: &'a wgpu::Buffer,
+    /// `RAY_OUT_FLOATS` per ray (written).
+    pub ray_out: &'a wgpu::Buffer,
+    /// 2 floats per workgroup ([`GpuComposite::n_partials`]): loss and squared-error sums.
+    pub partials: &'a wgpu::Buffer,
+}
+
+pub struct GpuComposite {
+    kernel: Kernel,
+}
+
+impl GpuComposite {
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        Ok(Self { kernel: Kernel::new(ctx, "composite", &source(), 64)? })
+    }
+
+    /// Workgroups of a pass over `n_rays` (two partial sums each).
+    pub fn n_partials(&self, n_rays: usize) -> usize {
+        self.kernel.workgroups(n_rays as u64) as usize
+    }
+
+    /// Records compositing `n_rays` rays over `n_samples` packed samples.
+    pub fn run(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        b: CompositeBuffers,
+        n_rays: usize,
+        n_samples: usize,
+        loss: Loss,
+        min_transmittance: f32,
+    ) -> Result<()> {
+        let need = [
+            ("samples", b.samples, n_samples * SAMPLE_FLOATS),
+            ("offsets", b.offsets, n_rays + 1),
+            ("rays", b.rays, n_rays * RAY_FLOATS),
+            ("d_samples", b.d_samples, n_samples * D_SAMPLE_FLOATS),
+            ("ray_out", b.ray_out, n_rays * RAY_OUT_FLOATS),
+            ("partials", b.partials, self.n_partials(n_rays) * 2),
+        ];
+        for (what, buf, n) in need {
+            ctx.check_binding(what, n as u64 * 4)?;
+            if buf.size() < n as u64 * 4 {
+                return Err(GpuError::Unsupported(format!(
+                    "compositing buffer {what} holds {} bytes, needs {}",
+                    buf.size(),
+                    n * 4
+                )));
+            }
+        }
+        let (code, delta) = shaders::loss_code(loss);
+        let u = ctx.uniform(
+            "composite params",
+            &CompositeParams {
+                n_rays: n_rays as u32,
+                loss: code,
+                loss_delta: delta,
+                inv_count: 1.0 / (3 * n_rays.max(1)) as f32,
+                min_transmittance,
+                _pad0: 0,
+                _pad1: 0,
+                _pad2: 0,
+            },
+        );
+        let g = self.kernel.bind(
+            ctx,
+            0,
+            &[(0, &u), (1, b.samples), (2, b.offsets), (3, b.rays), (4, b.d_samples), (5, b.ray_out), (6, b.partials)],
+        );
+        self.kernel.dispatch(enc, &[&g], n_rays as u64);
+        Ok(())
+    }
+}

@@ -1,0 +1,108 @@
+// Volume compositing with the loss, forward and backward, one thread per
+// ray over its packed samples (as ngp_core::nerf::composite):
+// alpha_i = 1 - exp(-sigma_i dt_i), T_i = prod_{j<i} (1 - alpha_j),
+// w_i = T_i alpha_i, C = sum_i w_i c_i + T_n bg, stopping once T < min_t;
+// dL/dC from the loss against the ray's target, then
+// dL/dc_i = w_i dL/dC, dL/dsigma_i = dt_i sum_k dL/dC_k (T_{i+1} c_ik - (C_k - sum_{j<=i} w_j c_jk)).
+// Samples after the last used one get zero gradients.
+
+struct CompositeParams {
+    n_rays: u32,
+    loss: u32,
+    loss_delta: f32,
+    // 1 / (3 x rays): the loss gradient's scale.
+    inv_count: f32,
+    min_transmittance: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: CompositeParams;
+// Per sample: r, g, b, sigma, dt, t.
+@group(0) @binding(1) var<storage, read> samples: array<f32>;
+// Ray r's samples are offsets[r] .. offsets[r + 1].
+@group(0) @binding(2) var<storage, read> offsets: array<u32>;
+// Per ray: background r, g, b, target r, g, b.
+@group(0) @binding(3) var<storage, read> rays: array<f32>;
+// Per sample: dL/dr, dL/dg, dL/db, dL/dsigma.
+@group(0) @binding(4) var<storage, read_write> d_samples: array<f32>;
+// Per ray: r, g, b, opacity, depth, samples used (as f32).
+@group(0) @binding(5) var<storage, read_write> ray_out: array<f32>;
+// Per workgroup: sums of the loss and of the squared error.
+@group(0) @binding(6) var<storage, read_write> partials: array<f32>;
+
+var<workgroup> stats_sh: array<vec2<f32>, 64>;
+
+fn sample_rgb(i: u32) -> vec3<f32> {
+    return vec3<f32>(samples[i * 6u], samples[i * 6u + 1u], samples[i * 6u + 2u]);
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    var st = vec2<f32>(0.0);
+    if r < prm.n_rays {
+        let a0 = offsets[r];
+        let a1 = offsets[r + 1u];
+        var c = vec3<f32>(0.0);
+        var trans = 1.0;
+        var depth = 0.0;
+        var used = a0;
+        for (var i = a0; i < a1; i += 1u) {
+            let a = 1.0 - exp(-samples[i * 6u + 3u] * samples[i * 6u + 4u]);
+            let w = trans * a;
+            c += w * sample_rgb(i);
+            depth += w * samples[i * 6u + 5u];
+            trans *= 1.0 - a;
+            used = i + 1u;
+            if trans < prm.min_transmittance { break; }
+        }
+        let bg = vec3<f32>(rays[r * 6u], rays[r * 6u + 1u], rays[r * 6u + 2u]);
+        let tgt = vec3<f32>(rays[r * 6u + 3u], rays[r * 6u + 4u], rays[r * 6u + 5u]);
+        c += trans * bg;
+        var dc = vec3<f32>(0.0);
+        for (var k = 0u; k < 3u; k += 1u) {
+            let lg = loss_eval(prm.loss, prm.loss_delta, c[k], tgt[k]);
+            st += vec2<f32>(lg.x, (c[k] - tgt[k]) * (c[k] - tgt[k]));
+            dc[k] = lg.y * prm.inv_count;
+        }
+        ray_out[r * 6u] = c.x;
+        ray_out[r * 6u + 1u] = c.y;
+        ray_out[r * 6u + 2u] = c.z;
+        ray_out[r * 6u + 3u] = 1.0 - trans;
+        ray_out[r * 6u + 4u] = depth;
+        ray_out[r * 6u + 5u] = f32(used - a0);
+        // Backward.
+        var tr = 1.0;
+        var acc = vec3<f32>(0.0);
+        for (var i = a0; i < a1; i += 1u) {
+            if i >= used {
+                for (var k = 0u; k < 4u; k += 1u) { d_samples[i * 4u + k] = 0.0; }
+                continue;
+            }
+            let a = 1.0 - exp(-samples[i * 6u + 3u] * samples[i * 6u + 4u]);
+            let w = tr * a;
+            let t_next = tr * (1.0 - a);
+            let rgb = sample_rgb(i);
+            var ds = 0.0;
+            for (var k = 0u; k < 3u; k += 1u) {
+                acc[k] += w * rgb[k];
+                d_samples[i * 4u + k] = w * dc[k];
+                ds += dc[k] * (t_next * rgb[k] - (c[k] - acc[k]));
+            }
+            d_samples[i * 4u + 3u] = samples[i * 6u + 4u] * ds;
+            tr = t_next;
+        }
+    }
+    stats_sh[lid] = st;
+    workgroupBarrier();
+    if lid == 0u {
+        var sum = vec2<f32>(0.0);
+        for (var j = 0u; j < 64u; j += 1u) { sum += stats_sh[j]; }
+        let g = workgroup_index(wid, nwg);
+        partials[g * 2u] = sum.x;
+        partials[g * 2u + 1u] = sum.y;
+    }
+}
