@@ -266,6 +266,28 @@ impl GpuContext {
         Ok(out)
     }
 
+    /// Starts reading the first `n` elements of `buf` without waiting: the
+    /// copy is submitted now (after all work submitted so far) and mapped
+    /// when the device gets there; see [`PendingRead`].
+    pub fn read_async<T: bytemuck::Pod>(&self, what: &str, buf: &wgpu::Buffer, n: usize) -> PendingRead {
+        let bytes = ((n * std::mem::size_of::<T>()) as u64).max(4).next_multiple_of(4);
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("ngp async readback"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buf, 0, &staging, 0, bytes);
+        self.queue.submit([enc.finish()]);
+        let state = std::sync::Arc::new(std::sync::Mutex::new(None));
+        let s2 = state.clone();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            *s2.lock().expect("readback state") = Some(r.map_err(|e| e.to_string()));
+        });
+        PendingRead { what: what.into(), staging, bytes: n * std::mem::size_of::<T>(), state }
+    }
+
     /// Writes `data` at the start of `buf`.
     pub fn write<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer, data: &[T]) {
         self.queue.write_buffer(buf, 0, bytemuck::cast_slice(data));
@@ -277,6 +299,47 @@ impl GpuContext {
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())
             .map_err(|e| GpuError::Readback { what: "device".into(), message: e.to_string() })
+    }
+}
+
+/// A readback in flight (from [`GpuContext::read_async`]).
+pub struct PendingRead {
+    what: String,
+    staging: wgpu::Buffer,
+    bytes: usize,
+    state: std::sync::Arc<std::sync::Mutex<Option<std::result::Result<(), String>>>>,
+}
+
+impl PendingRead {
+    fn take<T: bytemuck::Pod>(&self) -> Result<Option<Vec<T>>> {
+        let fail = |message: String| GpuError::Readback { what: self.what.clone(), message };
+        match self.state.lock().expect("readback state").take() {
+            None => Ok(None),
+            Some(Err(e)) => Err(fail(e)),
+            Some(Ok(())) => {
+                let view = self.staging.get_mapped_range(..).map_err(|e| fail(e.to_string()))?;
+                let out = bytemuck::cast_slice::<u8, T>(&view[..self.bytes]).to_vec();
+                drop(view);
+                self.staging.unmap();
+                Ok(Some(out))
+            }
+        }
+    }
+
+    /// The data if the device has got there (checks without blocking).
+    pub fn try_read<T: bytemuck::Pod>(&self, ctx: &GpuContext) -> Result<Option<Vec<T>>> {
+        let _ = ctx.device.poll(wgpu::PollType::Poll);
+        self.take()
+    }
+
+    /// Waits for the data.
+    pub fn wait<T: bytemuck::Pod>(&self, ctx: &GpuContext) -> Result<Vec<T>> {
+        loop {
+            ctx.wait()?;
+            if let Some(v) = self.take()? {
+                return Ok(v);
+            }
+        }
     }
 }
 

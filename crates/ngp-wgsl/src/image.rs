@@ -203,50 +203,85 @@ impl GpuImageTrainer {
     }
 
     /// Trains until the budget runs out, reporting every `report_every`
-    /// steps and at the end (only then is anything read back). Time spent
-    /// in `on_progress` is not counted.
+    /// steps and at the end. The device is never waited for per step: a
+    /// report step starts an asynchronous read of its loss sums, and its
+    /// progress is emitted once they arrive (a few steps later, or at the
+    /// end). With a time budget the device is synchronised every 4 steps
+    /// to measure training time. Time spent in `on_progress` is not counted.
     pub fn train(
         &mut self,
         budget: Budget,
         report_every: u32,
         on_progress: &mut dyn FnMut(&Progress, &mut Self),
     ) -> Result<()> {
+        struct Pending {
+            read: crate::context::PendingRead,
+            step: u32,
+            finished: bool,
+        }
         let batch = self.config.batch_size as u64;
         let first = self.step;
         let mut trained = 0.0f64;
         let mut window = (Instant::now(), 0u64);
         let mut t = Instant::now();
+        let mut pending: Option<Pending> = None;
+        let emit = |this: &mut Self,
+                    p: Pending,
+                    stats: Vec<f32>,
+                    trained: f64,
+                    window: &mut (Instant, u64),
+                    cb: &mut dyn FnMut(&Progress, &mut Self)| {
+            let count = (this.config.batch_size * 3) as f64;
+            let (l, m) = stats.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+            let lr = Adam { m: Vec::new(), v: Vec::new(), step: p.step }.learning_rates(&this.config.optimizer).1;
+            let dt = window.0.elapsed().as_secs_f64().max(1e-9);
+            let prog = Progress {
+                step: p.step,
+                loss: l / count,
+                psnr: mse_to_psnr(m / count),
+                samples_per_sec: window.1 as f64 / dt,
+                elapsed_s: trained,
+                learning_rate: lr as f64,
+                finished: p.finished,
+            };
+            cb(&prog, this);
+            *window = (Instant::now(), 0);
+        };
         loop {
             self.step()?;
             window.1 += batch;
-            let report = self.step.is_multiple_of(report_every.max(1));
-            // Without a step budget, time must be measured: wait for the device now and then.
-            let check_time = budget.seconds.is_some() && self.step.is_multiple_of(4);
-            if report || check_time || budget.done(self.step - first, trained) {
+            let mut done = budget.done(self.step - first, trained + t.elapsed().as_secs_f64());
+            // With a time budget, time must be measured: wait for the device now and then.
+            if done || (budget.seconds.is_some() && self.step.is_multiple_of(4)) {
                 self.ctx.wait()?;
                 trained += t.elapsed().as_secs_f64();
                 t = Instant::now();
+                done = budget.done(self.step - first, trained);
             }
-            let done = budget.done(self.step - first, trained);
-            if report || done {
-                let (loss, mse) = self.last_stats()?;
-                let dt = window.0.elapsed().as_secs_f64().max(1e-9);
-                let lr =
-                    Adam { m: Vec::new(), v: Vec::new(), step: self.step }.learning_rates(&self.config.optimizer).1;
-                let p = Progress {
-                    step: self.step,
-                    loss,
-                    psnr: mse_to_psnr(mse),
-                    samples_per_sec: window.1 as f64 / dt,
-                    elapsed_s: trained,
-                    learning_rate: lr as f64,
-                    finished: done,
-                };
-                on_progress(&p, self);
-                window = (Instant::now(), 0);
-                t = Instant::now();
+            if let Some(p) = pending.take() {
+                match p.read.try_read::<f32>(&self.ctx)? {
+                    Some(stats) => {
+                        trained += t.elapsed().as_secs_f64();
+                        emit(self, p, stats, trained, &mut window, on_progress);
+                        t = Instant::now();
+                    }
+                    None => pending = Some(p),
+                }
+            }
+            if self.step.is_multiple_of(report_every.max(1)) || done {
+                if let Some(p) = pending.take() {
+                    let stats = p.read.wait::<f32>(&self.ctx)?;
+                    trained += t.elapsed().as_secs_f64();
+                    emit(self, p, stats, trained, &mut window, on_progress);
+                    t = Instant::now();
+                }
+                let read = self.ctx.read_async::<f32>("loss partials", &self.partials, self.n_partials * 2);
+                pending = Some(Pending { read, step: self.step, finished: done });
             }
             if done {
+                let p = pending.take().expect("the last step's statistics were requested");
+                let stats = p.read.wait::<f32>(&self.ctx)?;
+                emit(self, p, stats, trained, &mut window, on_progress);
                 return Ok(());
             }
         }

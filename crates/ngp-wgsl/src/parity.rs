@@ -546,7 +546,12 @@ fn image_training_on_the_device_and_snapshots_move_between_backends() {
     use ngp_core::progress::Budget;
     use ngp_core::snapshot::Snapshot;
     let Some(ctx) = test_context() else { return };
-    let cfg = ngp_core::config::ImageConfig { batch_size: 4096, ..small_image_config(ngp_core::config::Loss::L2) };
+    // A small network keeps this quick on software adapters.
+    let cfg = ngp_core::config::ImageConfig {
+        batch_size: 2048,
+        network: MlpConfig { n_neurons: 32, n_hidden_layers: 1, ..Default::default() },
+        ..small_image_config(ngp_core::config::Loss::L2)
+    };
     let target = pattern(64, 48);
     let mut gpu = crate::image::GpuImageTrainer::new(&ctx, cfg.clone(), &target, 5, Storage::F32).unwrap();
     let before = psnr(&gpu.render(64, 48).unwrap().data, &target.data);
@@ -554,7 +559,7 @@ fn image_training_on_the_device_and_snapshots_move_between_backends() {
     gpu.train(Budget { steps: Some(150), seconds: None }, 50, &mut |p, _| reports.push(p.clone())).unwrap();
     let img = gpu.render(64, 48).unwrap();
     let after = psnr(&img.data, &target.data);
-    assert!(after > before + 10.0 && after > 30.0, "PSNR {before} -> {after}");
+    assert!(after > before + 10.0 && after > 27.0, "PSNR {before} -> {after}");
     assert_eq!(reports.iter().map(|p| p.step).collect::<Vec<_>>(), vec![50, 100, 150]);
     assert!(reports[2].finished && reports[2].psnr > reports[0].psnr && reports[2].loss.is_finite());
     // GPU -> snapshot -> CPU renders the same image.
