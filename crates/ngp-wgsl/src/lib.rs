@@ -11,6 +11,7 @@
 //! - [`mlp`]: the fully fused field (encoding + MLP) forward and backward;
 //! - [`adam`]: the optimiser; [`sample`]: batch positions and f16 copies;
 //! - [`composite`]: NeRF volume compositing with the loss, forward and backward;
+//! - [`occupancy`]: the occupancy grid's update (decay, max, threshold, bitfield);
 //! - [`image`]: the image trainer running entirely on the device;
 //! - [`bench`]: throughput of the fused field on both backends.
 
@@ -22,6 +23,7 @@ pub mod encoding;
 pub mod error;
 pub mod image;
 pub mod mlp;
+pub mod occupancy;
 pub mod sample;
 pub mod shaders;
 
@@ -102,6 +104,7 @@ pub fn all_sources() -> Vec<(String, String)> {
     v.push(("sample".into(), sample::sample_source()));
     v.push(("to_f16".into(), sample::to_f16_source()));
     v.push(("composite".into(), composite::source()));
+    v.push(("occupancy".into(), occupancy::source()));
     v
 }
 
@@ -125,6 +128,19 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
         ("Group", rust_layout!(adam::Group { start, end, is_grid, _pad })),
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
+        (
+            "OccParams",
+            rust_layout!(occupancy::OccParams {
+                n_cells,
+                n_samples,
+                cells_per_cascade,
+                n_partials,
+                decay,
+                min_step,
+                _pad0,
+                _pad1
+            }),
+        ),
         (
             "CompositeParams",
             rust_layout!(composite::CompositeParams {

@@ -698,3 +698,49 @@ fn compositing_matches_cpu() {
         );
     }
 }
+
+/// The occupancy update against OccupancyGrid::apply on random densities
+/// and a warm-up update's cells (with repeats): densities bit-exact (the
+/// same f32 multiply and max), the threshold rtol 1e-5 (f32 tree sum vs
+/// f64 sum), the bits exact except for cells within 1e-5 x threshold of it.
+#[test]
+fn occupancy_update_matches_cpu() {
+    use ngp_core::nerf::occupancy::{CELLS, OccupancyGrid};
+    let Some(ctx) = test_context() else { return };
+    let mut grid = OccupancyGrid::new(2.0);
+    assert_eq!(grid.cascades, 2);
+    let mut rng = Pcg32::new(4, 4);
+    for d in grid.density.iter_mut() {
+        *d = if rng.below(4) == 0 { 0.0 } else { rng.uniform(0.0, 0.03) };
+    }
+    grid.rebuild_bits();
+    grid.updates = 3;
+    let cells = grid.update_cells(&mut rng);
+    let sigma: Vec<f32> = cells.iter().map(|_| if rng.below(5) == 0 { 0.0 } else { rng.uniform(0.0, 20.0) }).collect();
+    let flat: Vec<u32> = cells.iter().map(|&(k, i)| (k * CELLS + i) as u32).collect();
+    let gpu = crate::occupancy::GpuOccupancy::new(&ctx, &grid).unwrap();
+    let (cb, sb) = (ctx.upload("cells", &flat).unwrap(), ctx.upload("sigma", &sigma).unwrap());
+    // Poison the bits so every word must be rewritten.
+    ctx.write(&gpu.bits, &vec![0xdead_beefu32; grid.bits.len() * 2]);
+    submit(&ctx, |e| gpu.apply(&ctx, e, &cb, &sb, flat.len()).unwrap());
+    let mut cpu = grid.clone();
+    cpu.apply(&cells, &sigma);
+    let mut g = grid.clone();
+    gpu.read_into(&ctx, &mut g).unwrap();
+    assert!(g.density == cpu.density, "densities differ");
+    let mean = cpu.density[..CELLS].iter().map(|&d| d as f64).sum::<f64>() / CELLS as f64;
+    let thr = 0.01f64.min(mean) as f32;
+    let gthr = gpu.threshold(&ctx).unwrap();
+    assert!((gthr - thr).abs() <= 1e-5 * thr, "threshold {gthr} vs {thr}");
+    let mut differ = 0;
+    for i in 0..grid.cascades * CELLS {
+        let (a, b) = (g.bits[i >> 6] >> (i & 63) & 1, cpu.bits[i >> 6] >> (i & 63) & 1);
+        if a != b {
+            assert!((cpu.density[i] - thr).abs() <= 1e-5 * thr, "cell {i}: density {} threshold {thr}", cpu.density[i]);
+            differ += 1;
+        }
+    }
+    assert!(differ < 10, "{differ} bits differ");
+    let occ = cpu.occupancy();
+    assert!(occ > 0.05 && occ < 0.95, "occupancy {occ}: the threshold should split the cells");
+}

@@ -44,6 +44,7 @@ pub const ADAM: &str = include_str!("shaders/adam.wgsl");
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
 pub const COMPOSITE: &str = include_str!("shaders/composite.wgsl");
+pub const OCCUPANCY: &str = include_str!("shaders/occupancy.wgsl");
 
 /// Element type of stored hash features and MLP weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -161,6 +162,11 @@ impl Kernel {
     /// Validates `src` with naga for the device's capabilities (a clear
     /// error, never a panic inside wgpu), then builds the pipeline.
     pub fn new(ctx: &GpuContext, name: &str, src: &str, workgroup: u32) -> Result<Self> {
+        Self::with_entry(ctx, name, src, "main", workgroup)
+    }
+
+    /// As [`Kernel::new`] for the entry point `entry` of a module with several.
+    pub fn with_entry(ctx: &GpuContext, name: &str, src: &str, entry: &str, workgroup: u32) -> Result<Self> {
         let mut caps = naga::valid::Capabilities::default();
         if ctx.features.float_atomics {
             caps |= naga::valid::Capabilities::SHADER_FLOAT32_ATOMIC;
@@ -180,7 +186,7 @@ impl Kernel {
             label: Some(name),
             layout: None,
             module: &module,
-            entry_point: Some("main"),
+            entry_point: Some(entry),
             compilation_options: Default::default(),
             cache: None,
         });
@@ -294,6 +300,7 @@ mod tests {
             SAMPLE,
             TO_F16,
             COMPOSITE,
+            OCCUPANCY,
         ] {
             assert!(all.iter().any(|(_, s)| s.contains(file)), "a .wgsl file is never composed");
         }

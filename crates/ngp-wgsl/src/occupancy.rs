@@ -1,0 +1,119 @@
+//! The occupancy grid's update on the GPU (occupancy.wgsl), with the
+//! semantics of `ngp_core::nerf::occupancy::OccupancyGrid::apply`: decay
+//! 0.95, max with the measured optical thickness, threshold min(0.01, mean
+//! of cascade 0), bitfield. The bitfield's u32 words are the bytes of the
+//! CPU's u64 words (little-endian), so either side's grid loads in the other.
+
+use bytemuck::{Pod, Zeroable};
+use ngp_core::nerf::occupancy::{CELLS, MIN_STEP, OccupancyGrid};
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::shaders::{self, Kernel, Storage};
+
+/// Mirror of WGSL `OccParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct OccParams {
+    pub n_cells: u32,
+    pub n_samples: u32,
+    pub cells_per_cascade: u32,
+    pub n_partials: u32,
+    pub decay: f32,
+    pub min_step: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+}
+
+pub fn source() -> String {
+    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::OCCUPANCY])
+}
+
+/// The grid on the device.
+pub struct GpuOccupancy {
+    pub cascades: usize,
+    /// `cascades x 128^3` optical thicknesses.
+    pub density: wgpu::Buffer,
+    /// `cascades x 128^3 / 32` words of occupancy bits.
+    pub bits: wgpu::Buffer,
+    partials: wgpu::Buffer,
+    threshold: wgpu::Buffer,
+    decay: Kernel,
+    apply: Kernel,
+    sums: Kernel,
+    thr: Kernel,
+    bitfield: Kernel,
+}
+
+impl GpuOccupancy {
+    /// Uploads a CPU grid.
+    pub fn new(ctx: &GpuContext, grid: &OccupancyGrid) -> Result<Self> {
+        let src = source();
+        let k = |entry: &str| Kernel::with_entry(ctx, &format!("occupancy {entry}"), &src, entry, 256);
+        let n_partials = CELLS.div_ceil(256);
+        Ok(Self {
+            cascades: grid.cascades,
+            density: ctx.upload("occupancy density", &grid.density)?,
+            bits: ctx.upload("occupancy bits", &grid.bits)?,
+            partials: ctx.zeros("occupancy partial sums", n_partials)?,
+            threshold: ctx.zeros("occupancy threshold", 1)?,
+            decay: k("decay")?,
+            apply: k("apply")?,
+            sums: k("partial_sums")?,
+            thr: k("threshold_of_mean")?,
+            bitfield: k("bitfield")?,
+        })
+    }
+
+    /// Records one update with `n_samples` measured densities: `cells[s]` is
+    /// `cascade * 128^3 + cell` (u32), `sigma[s]` the density there.
+    pub fn apply(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        cells: &wgpu::Buffer,
+        sigma: &wgpu::Buffer,
+        n_samples: usize,
+    ) -> Result<()> {
+        if cells.size() < n_samples as u64 * 4 || sigma.size() < n_samples as u64 * 4 {
+            return Err(GpuError::Unsupported(format!("occupancy update: buffers shorter than {n_samples} samples")));
+        }
+        let n_cells = self.cascades * CELLS;
+        let p = OccParams {
+            n_cells: n_cells as u32,
+            n_samples: n_samples as u32,
+            cells_per_cascade: CELLS as u32,
+            n_partials: CELLS.div_ceil(256) as u32,
+            decay: 0.95,
+            min_step: MIN_STEP,
+            _pad0: 0,
+            _pad1: 0,
+        };
+        let u = ctx.uniform("occupancy params", &p);
+        let g = self.decay.bind(ctx, 0, &[(0, &u), (1, &self.density)]);
+        self.decay.dispatch(enc, &[&g], n_cells as u64);
+        if n_samples > 0 {
+            let g = self.apply.bind(ctx, 0, &[(0, &u), (1, &self.density), (2, cells), (3, sigma)]);
+            self.apply.dispatch(enc, &[&g], n_samples as u64);
+        }
+        let g = self.sums.bind(ctx, 0, &[(0, &u), (1, &self.density), (4, &self.partials)]);
+        self.sums.dispatch(enc, &[&g], CELLS as u64);
+        let g = self.thr.bind(ctx, 0, &[(0, &u), (4, &self.partials), (5, &self.threshold)]);
+        self.thr.dispatch(enc, &[&g], 256);
+        let g = self.bitfield.bind(ctx, 0, &[(0, &u), (1, &self.density), (5, &self.threshold), (6, &self.bits)]);
+        self.bitfield.dispatch(enc, &[&g], (n_cells / 32) as u64);
+        Ok(())
+    }
+
+    /// Copies the device's grid into `grid` (density and bits).
+    pub fn read_into(&self, ctx: &GpuContext, grid: &mut OccupancyGrid) -> Result<()> {
+        grid.density = ctx.read("occupancy density", &self.density, self.cascades * CELLS)?;
+        grid.bits = ctx.read("occupancy bits", &self.bits, self.cascades * CELLS / 64)?;
+        Ok(())
+    }
+
+    /// The threshold of the last update.
+    pub fn threshold(&self, ctx: &GpuContext) -> Result<f32> {
+        Ok(ctx.read::<f32>("occupancy threshold", &self.threshold, 1)?[0])
+    }
+}

@@ -1,0 +1,94 @@
+// The occupancy grid's update (as ngp_core::nerf::occupancy::OccupancyGrid::apply),
+// in five entry points dispatched in order:
+// `decay` (every cell *= 0.95), `apply` (sampled cells take the max with
+// sigma * MIN_STEP * 2^cascade: atomicMax on the f32 bits, exact for
+// non-negative values), `partial_sums` and `threshold` (mean of cascade 0,
+// threshold min(0.01, mean)), `bits` (the bitfield, 32 cells per word, the
+// same bytes as the CPU's u64 words).
+
+struct OccParams {
+    n_cells: u32,
+    n_samples: u32,
+    cells_per_cascade: u32,
+    n_partials: u32,
+    decay: f32,
+    min_step: f32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: OccParams;
+// Optical thicknesses (f32 bits), cascade after cascade.
+@group(0) @binding(1) var<storage, read_write> density: array<atomic<u32>>;
+// Per sample: cascade * cells_per_cascade + cell.
+@group(0) @binding(2) var<storage, read> cells: array<u32>;
+@group(0) @binding(3) var<storage, read> sigma: array<f32>;
+@group(0) @binding(4) var<storage, read_write> partials: array<f32>;
+@group(0) @binding(5) var<storage, read_write> threshold: array<f32>;
+@group(0) @binding(6) var<storage, read_write> bits: array<u32>;
+
+var<workgroup> sums: array<f32, 256>;
+
+fn density_at(i: u32) -> f32 {
+    return bitcast<f32>(atomicLoad(&density[i]));
+}
+
+@compute @workgroup_size(256)
+fn decay(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+         @builtin(local_invocation_index) lid: u32) {
+    let i = thread_index(wid, nwg, lid, 256u);
+    if i >= prm.n_cells { return; }
+    atomicStore(&density[i], bitcast<u32>(density_at(i) * prm.decay));
+}
+
+@compute @workgroup_size(256)
+fn apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+         @builtin(local_invocation_index) lid: u32) {
+    let s = thread_index(wid, nwg, lid, 256u);
+    if s >= prm.n_samples { return; }
+    let c = cells[s];
+    let k = c / prm.cells_per_cascade;
+    let v = sigma[s] * prm.min_step * f32(1u << k);
+    if v > 0.0 { atomicMax(&density[c], bitcast<u32>(v)); }
+}
+
+// Sums of 256 cells of cascade 0 per workgroup.
+@compute @workgroup_size(256)
+fn partial_sums(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                @builtin(local_invocation_index) lid: u32) {
+    let i = thread_index(wid, nwg, lid, 256u);
+    sums[lid] = select(0.0, density_at(min(i, prm.cells_per_cascade - 1u)), i < prm.cells_per_cascade);
+    workgroupBarrier();
+    for (var w = 128u; w > 0u; w >>= 1u) {
+        if lid < w { sums[lid] += sums[lid + w]; }
+        workgroupBarrier();
+    }
+    if lid == 0u && i < prm.cells_per_cascade { partials[workgroup_index(wid, nwg)] = sums[0]; }
+}
+
+// One workgroup: the mean of cascade 0 and the threshold.
+@compute @workgroup_size(256)
+fn threshold_of_mean(@builtin(local_invocation_index) lid: u32) {
+    var acc = 0.0;
+    for (var j = lid; j < prm.n_partials; j += 256u) { acc += partials[j]; }
+    sums[lid] = acc;
+    workgroupBarrier();
+    for (var w = 128u; w > 0u; w >>= 1u) {
+        if lid < w { sums[lid] += sums[lid + w]; }
+        workgroupBarrier();
+    }
+    if lid == 0u { threshold[0] = min(0.01, sums[0] / f32(prm.cells_per_cascade)); }
+}
+
+@compute @workgroup_size(256)
+fn bitfield(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+            @builtin(local_invocation_index) lid: u32) {
+    let w = thread_index(wid, nwg, lid, 256u);
+    if w * 32u >= prm.n_cells { return; }
+    let thr = threshold[0];
+    var b = 0u;
+    for (var j = 0u; j < 32u; j += 1u) {
+        if density_at(w * 32u + j) > thr { b |= 1u << j; }
+    }
+    bits[w] = b;
+}
