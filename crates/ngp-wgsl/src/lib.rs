@@ -9,6 +9,7 @@
 //! - [`shaders`]: the WGSL sources and how they are composed;
 //! - [`encoding`]: hash-grid encoding forward and backward;
 //! - [`mlp`]: the fully fused field (encoding + MLP) forward and backward;
+//! - [`nerf`]: the fused NeRF field (grid, density MLP, SH, colour MLP);
 //! - [`adam`]: the optimiser; [`sample`]: batch positions and f16 copies;
 //! - [`composite`]: NeRF volume compositing with the loss, forward and backward;
 //! - [`occupancy`]: the occupancy grid's update (decay, max, threshold, bitfield);
@@ -23,6 +24,7 @@ pub mod encoding;
 pub mod error;
 pub mod image;
 pub mod mlp;
+pub mod nerf;
 pub mod occupancy;
 pub mod sample;
 pub mod shaders;
@@ -104,6 +106,13 @@ pub fn all_sources() -> Vec<(String, String)> {
     v.push(("sample".into(), sample::sample_source()));
     v.push(("to_f16".into(), sample::to_f16_source()));
     v.push(("composite".into(), composite::source()));
+    let ns = nerf::NerfShape::new(&nerf).expect("nerf field shape");
+    for st in [Storage::F32, Storage::F16] {
+        v.push((format!("nerf_fwd {st:?}"), ns.forward_source(st)));
+    }
+    for sc in [Scatter::FloatAtomic, Scatter::CompareExchange] {
+        v.push((format!("nerf_bwd {sc:?}"), ns.backward_source(sc, 64)));
+    }
     v.push(("occupancy".into(), occupancy::source()));
     v
 }

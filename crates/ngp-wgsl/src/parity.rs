@@ -744,3 +744,92 @@ fn occupancy_update_matches_cpu() {
     let occ = cpu.occupancy();
     assert!(occ > 0.05 && occ < 0.95, "occupancy {occ}: the threshold should split the cells");
 }
+
+fn small_nerf() -> (ngp_core::field::NerfField, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let f = ngp_core::field::NerfField::with_networks(
+        &grid_cfg(6, 12, 4, 1.8, 2),
+        &MlpConfig { n_neurons: 64, n_hidden_layers: 1, ..Default::default() },
+        &MlpConfig { n_neurons: 64, n_hidden_layers: 2, ..Default::default() },
+        4,
+    );
+    let mut params = f.init_params(3);
+    let mut rng = Pcg32::new(31, 2);
+    for p in &mut params[..f.density_offset] {
+        *p = rng.uniform(-1.0, 1.0);
+    }
+    let n = 900;
+    let pos = points(&mut rng, n, 3);
+    let dirs: Vec<f32> = (0..n)
+        .flat_map(|_| {
+            let v = [rng.normal(), rng.normal(), rng.normal()];
+            let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(1e-6);
+            [v[0] / r, v[1] / r, v[2] / r]
+        })
+        .collect();
+    (f, params, pos, dirs)
+}
+
+/// Fused NeRF field forward (grid, density MLP, SH4, colour MLP) against
+/// NerfField::forward: RGB and sigma atol 1e-4 + rtol 1e-4 (f32); with
+/// 16-bit storage atol 5e-3 + rtol 5e-3.
+#[test]
+fn nerf_field_forward_matches_cpu() {
+    use crate::nerf::{GpuNerfField, NerfForward};
+    let Some(ctx) = test_context() else { return };
+    let (f, params, pos, dirs) = small_nerf();
+    let n = pos.len() / 3;
+    let mut s = ngp_core::field::NerfScratch::default();
+    f.forward(&params, &pos, &dirs, n, &mut s);
+    let cpu: Vec<f32> =
+        (0..n).flat_map(|i| [s.rgb()[i * 3], s.rgb()[i * 3 + 1], s.rgb()[i * 3 + 2], s.sigma[i]]).collect();
+    for st in storages(&ctx) {
+        let gpu = GpuNerfField::new(&ctx, &f, st, Scatter::Auto).unwrap();
+        let p32 = ctx.upload("params", &params).unwrap();
+        let pb = if st == Storage::F16 { f16_copy(&ctx, &p32, params.len()) } else { p32 };
+        let (posb, db) = (ctx.upload("pos", &pos).unwrap(), ctx.upload("dirs", &dirs).unwrap());
+        let out = ctx.poisoned("out", n * 4).unwrap();
+        submit(&ctx, |e| {
+            gpu.forward(&ctx, e, NerfForward { params: &pb, positions: &posb, dirs: &db, out: &out }, n).unwrap()
+        });
+        let g: Vec<f32> = ctx.read("out", &out, n * 4).unwrap();
+        let tol = if st == Storage::F16 { 5e-3 } else { 1e-4 };
+        assert_close(&format!("nerf forward {st:?}"), &g, &cpu, tol, tol);
+    }
+}
+
+/// Fused NeRF field backward with dL/d(rgb, sigma) given, each scatter
+/// mode, into a pre-filled gradient: per part (grid, density MLP, colour
+/// MLP) atol 1e-4 x the part's largest |gradient| + rtol 1e-4.
+#[test]
+fn nerf_field_backward_matches_cpu() {
+    use crate::nerf::{GpuNerfField, NerfBackward};
+    let Some(ctx) = test_context() else { return };
+    let (f, params, pos, dirs) = small_nerf();
+    let n = pos.len() / 3;
+    let mut rng = Pcg32::new(8, 8);
+    let d_out: Vec<f32> = (0..n * 4).map(|_| rng.uniform(-1.0, 1.0)).collect();
+    let g0: Vec<f32> = (0..f.n_params).map(|_| rng.uniform(-0.01, 0.01)).collect();
+    let mut s = ngp_core::field::NerfScratch::default();
+    f.forward(&params, &pos, &dirs, n, &mut s);
+    s.d_rgb = (0..n).flat_map(|i| d_out[i * 4..i * 4 + 3].to_vec()).collect();
+    s.d_sigma = (0..n).map(|i| d_out[i * 4 + 3]).collect();
+    let mut cpu = g0.clone();
+    f.backward(&params, &mut cpu, &mut s);
+    for sc in scatters(&ctx) {
+        let gpu = GpuNerfField::new(&ctx, &f, Storage::F32, sc).unwrap();
+        let pb = ctx.upload("params", &params).unwrap();
+        let (posb, db) = (ctx.upload("pos", &pos).unwrap(), ctx.upload("dirs", &dirs).unwrap());
+        let (dob, grad) = (ctx.upload("d_out", &d_out).unwrap(), ctx.upload("grad", &g0).unwrap());
+        let b = NerfBackward { params: &pb, positions: &posb, dirs: &db, d_out: &dob, grad: &grad };
+        submit(&ctx, |e| gpu.backward(&ctx, e, b, n).unwrap());
+        let g: Vec<f32> = ctx.read("grad", &grad, f.n_params).unwrap();
+        for (part, r) in [
+            ("grid", 0..f.density_offset),
+            ("density", f.density_offset..f.colour_offset),
+            ("colour", f.colour_offset..f.n_params),
+        ] {
+            let scale = cpu[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
+            assert_close(&format!("nerf backward {sc:?} {part}"), &g[r.clone()], &cpu[r], 1e-4 * scale, 1e-4);
+        }
+    }
+}

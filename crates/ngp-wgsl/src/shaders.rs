@@ -45,6 +45,10 @@ pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
 pub const COMPOSITE: &str = include_str!("shaders/composite.wgsl");
 pub const OCCUPANCY: &str = include_str!("shaders/occupancy.wgsl");
+pub const NERF: &str = include_str!("shaders/nerf.wgsl");
+pub const NET_BWD: &str = include_str!("shaders/net_bwd.wgsl");
+pub const NERF_FWD: &str = include_str!("shaders/nerf_fwd.wgsl");
+pub const NERF_BWD: &str = include_str!("shaders/nerf_bwd.wgsl");
 
 /// Element type of stored hash features and MLP weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -301,6 +305,10 @@ mod tests {
             TO_F16,
             COMPOSITE,
             OCCUPANCY,
+            NERF,
+            NET_BWD,
+            NERF_FWD,
+            NERF_BWD,
         ] {
             assert!(all.iter().any(|(_, s)| s.contains(file)), "a .wgsl file is never composed");
         }

@@ -1,0 +1,191 @@
+//! The fused NeRF field on the GPU (nerf_fwd.wgsl, nerf_bwd.wgsl): hash
+//! grid, density MLP, SH encoding of the view direction and colour MLP in
+//! one launch, with the semantics and parameter layout of
+//! `ngp_core::field::NerfField` (grid, density MLP, colour MLP).
+
+use ngp_core::field::{NERF_GEO_FEATURES, NerfField};
+
+use crate::context::GpuContext;
+use crate::encoding::level_table;
+use crate::error::{GpuError, Result};
+use crate::mlp::{FieldShape, MlpParams};
+use crate::shaders::{self, Kernel, Scatter, Storage};
+
+/// Floats per sample of the forward's output (r, g, b, sigma) and of the
+/// backward's dL/d output.
+pub const OUT_FLOATS: usize = 4;
+
+/// The compile-time shape of a NeRF field.
+#[derive(Clone, Debug)]
+pub struct NerfShape {
+    pub field: NerfField,
+    pub density: FieldShape,
+}
+
+impl NerfShape {
+    pub fn new(field: &NerfField) -> Result<Self> {
+        if field.sh_degree != 4 {
+            return Err(GpuError::Unsupported(format!("SH degree {} (the GPU encodes degree 4)", field.sh_degree)));
+        }
+        let density = FieldShape::new(&field.grid, &field.density, field.density_offset)?;
+        let c = &field.colour;
+        let cw = if c.layers.len() > 1 { c.layers[0].n_out } else { c.n_out };
+        for (i, l) in c.layers.iter().enumerate() {
+            let n_in = if i == 0 { c.n_in } else { cw };
+            let n_out = if i + 1 == c.layers.len() { c.n_out } else { cw };
+            if (l.n_in, l.n_out) != (n_in, n_out) {
+                return Err(GpuError::Unsupported(format!("colour MLP layer {i} is {}x{}", l.n_in, l.n_out)));
+            }
+        }
+        if c.n_in != NERF_GEO_FEATURES + 16 || c.n_out != 3 || field.colour_offset != density.n_params() {
+            return Err(GpuError::Unsupported("colour MLP not [15 features, SH 16] -> 3 after the density MLP".into()));
+        }
+        Ok(Self { field: field.clone(), density })
+    }
+
+    fn colour_width(&self) -> usize {
+        let c = &self.field.colour;
+        if c.layers.len() > 1 { c.layers[0].n_out } else { c.n_out }
+    }
+
+    pub fn maxw(&self) -> usize {
+        self.density.maxw().max(self.colour_width()).max(self.field.colour.n_in)
+    }
+
+    /// The header constants: the density field's, with MAXW widened, and the colour MLP's.
+    pub fn consts(&self, wg: u32) -> Vec<(&'static str, u32)> {
+        let c = &self.field.colour;
+        let cw = self.colour_width();
+        let d = &self.density;
+        let acts = ((d.mlp.layers.len() - 1) * d.width() + d.mlp.n_out).max((c.layers.len() - 1) * cw + 3);
+        let mut v: Vec<(&'static str, u32)> =
+            d.consts(wg).into_iter().map(|(k, x)| if k == "MAXW" { (k, self.maxw() as u32) } else { (k, x) }).collect();
+        v.extend([
+            ("C_LAYERS", c.layers.len() as u32),
+            ("C_WIDTH", cw as u32),
+            ("C_IN", c.n_in as u32),
+            ("C_WEIGHTS", c.n_params as u32),
+            ("C_HIDDEN_ACT", shaders::act_code(c.hidden_activation)),
+            ("C_OUTPUT_ACT", shaders::act_code(c.output_activation)),
+            ("ACTS_MAX", acts as u32),
+        ]);
+        v
+    }
+
+    pub fn forward_source(&self, storage: Storage) -> String {
+        shaders::compose(
+            &shaders::header(storage, &self.consts(64)),
+            &[shaders::COMMON, shaders::GRID, shaders::FIELD, shaders::NERF, shaders::NERF_FWD],
+        )
+    }
+
+    pub fn backward_source(&self, scatter: Scatter, wg: u32) -> String {
+        shaders::compose(
+            &shaders::header(Storage::F32, &self.consts(wg)),
+            &[
+                shaders::COMMON,
+                shaders::GRID,
+                scatter.snippet(),
+                shaders::FIELD,
+                shaders::NERF,
+                shaders::NET_BWD,
+                shaders::NERF_BWD,
+            ],
+        )
+    }
+
+    fn backward_wg(&self, ctx: &GpuContext) -> Result<u32> {
+        for wg in [64u32, 32] {
+            if ctx.check_workgroup_memory("nerf_bwd", 2 * wg as u64 * self.maxw() as u64 * 4).is_ok() {
+                return Ok(wg);
+            }
+        }
+        ctx.check_workgroup_memory("nerf_bwd", 2 * 32 * self.maxw() as u64 * 4)?;
+        unreachable!()
+    }
+}
+
+/// Buffers of the forward: `OUT_FLOATS` per sample out.
+pub struct NerfForward<'a> {
+    /// Flat parameters (f32, or the f16 copy with 16-bit storage).
+    pub params: &'a wgpu::Buffer,
+    /// `n x 3` positions in [0,1]^3.
+    pub positions: &'a wgpu::Buffer,
+    /// `n x 3` unit directions.
+    pub dirs: &'a wgpu::Buffer,
+    pub out: &'a wgpu::Buffer,
+}
+
+/// Buffers of the backward with dL/d(r, g, b, sigma) given.
+pub struct NerfBackward<'a> {
+    /// Flat f32 parameters.
+    pub params: &'a wgpu::Buffer,
+    pub positions: &'a wgpu::Buffer,
+    pub dirs: &'a wgpu::Buffer,
+    /// `OUT_FLOATS` per sample.
+    pub d_out: &'a wgpu::Buffer,
+    /// f32 gradient of all parameters; accumulated into.
+    pub grad: &'a wgpu::Buffer,
+}
+
+pub struct GpuNerfField {
+    pub shape: NerfShape,
+    pub storage: Storage,
+    levels: wgpu::Buffer,
+    fwd: Kernel,
+    bwd: Kernel,
+}
+
+impl GpuNerfField {
+    pub fn new(ctx: &GpuContext, field: &NerfField, storage: Storage, scatter: Scatter) -> Result<Self> {
+        let shape = NerfShape::new(field)?;
+        storage.check(ctx, "nerf_fwd")?;
+        let scatter = scatter.resolve(ctx, "nerf_bwd")?;
+        ctx.check_binding("the NeRF field's parameters", field.n_params as u64 * 4)?;
+        let wg = shape.backward_wg(ctx)?;
+        let levels = ctx.upload("grid levels", &level_table(&field.grid)?)?;
+        let fwd = Kernel::new(ctx, "nerf_fwd", &shape.forward_source(storage), 64)?;
+        let bwd = Kernel::new(ctx, "nerf_bwd", &shape.backward_source(scatter, wg), wg)?;
+        Ok(Self { shape, storage, levels, fwd, bwd })
+    }
+
+    fn uniform(&self, ctx: &GpuContext, n: usize) -> wgpu::Buffer {
+        let p = MlpParams { n: n as u32, mlp_offset: self.shape.field.density_offset as u32, ..Default::default() };
+        ctx.uniform("nerf params", &p)
+    }
+
+    pub fn forward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: NerfForward, n: usize) -> Result<()> {
+        if b.out.size() < (n * OUT_FLOATS * 4) as u64 || b.dirs.size() < (n * 12) as u64 {
+            return Err(GpuError::Unsupported(format!("NeRF forward buffers too small for {n} samples")));
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        let u = self.uniform(ctx, n);
+        let g = self.fwd.bind(
+            ctx,
+            0,
+            &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.out)],
+        );
+        self.fwd.dispatch(enc, &[&g], n as u64);
+        Ok(())
+    }
+
+    pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: NerfBackward, n: usize) -> Result<()> {
+        if b.d_out.size() < (n * OUT_FLOATS * 4) as u64 || b.grad.size() < self.shape.field.n_params as u64 * 4 {
+            return Err(GpuError::Unsupported(format!("NeRF backward buffers too small for {n} samples")));
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        let u = self.uniform(ctx, n);
+        let g0 = self.bwd.bind(
+            ctx,
+            0,
+            &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.d_out)],
+        );
+        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)]);
+        self.bwd.dispatch(enc, &[&g0, &g1], n as u64);
+        Ok(())
+    }
+}
