@@ -21,7 +21,7 @@ $ngp devices
 say "parity tests on the GPU (fail instead of skipping without one)"
 NGP_REQUIRE_GPU=1 timeout 240 cargo test --release -p ngp-wgsl
 
-say "bench field: GPU grid + density MLP vs the same work on the CPU"
+say "bench field: the standard NeRF field on the GPU vs the CPU"
 timeout 120 $ngp bench field --device gpu --batch 65536,262144 --seconds 3 --trials 1 --json "$out/field_gpu.json"
 
 say "bench image: PSNR after 5, 15 and 30 s on the GPU"

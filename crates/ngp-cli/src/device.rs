@@ -151,12 +151,13 @@ pub fn bench_image(ctx: &GpuContext, a: &crate::bench::ImageArgs) -> Result<()> 
     crate::bench::write_json(a.json.clone(), &r)
 }
 
-/// `ngp bench field --device gpu`: the standard grid + density MLP on the
-/// GPU, and the same work on the CPU for the ratio.
+/// `ngp bench field --device gpu`: the standard NeRF field on the GPU, and
+/// the CPU's measurement of the same field in the same run for the ratio.
 pub fn bench_field(ctx: &GpuContext, a: &crate::bench::FieldArgs) -> Result<()> {
     let storage = a.device.storage(ctx)?;
-    println!("standard NeRF grid L=16 F=2 T=2^19 N_min=16 N_max=2048 + density MLP 32->64->16");
-    println!("(the colour MLP and SH encoding are not on the GPU yet: both backends run this part)");
+    println!(
+        "standard NeRF field: hash grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3"
+    );
     println!(
         "GPU {} (forward storage {storage:?}) vs CPU ({} threads), {} s per measurement, median of {} trials",
         ctx.info.name,
@@ -176,8 +177,8 @@ pub fn bench_field(ctx: &GpuContext, a: &crate::bench::FieldArgs) -> Result<()> 
     for &b in &a.batch {
         let (mut gt, mut gi, mut ct, mut ci) = (vec![], vec![], vec![], vec![]);
         for _ in 0..a.trials.max(1) {
-            let g = ngp_wgsl::bench::bench_density_gpu(ctx, b, a.seconds, storage)?;
-            let c = ngp_wgsl::bench::bench_density_cpu(b, a.seconds)?;
+            let g = ngp_wgsl::bench::bench_nerf_field_gpu(ctx, b, a.seconds, storage)?;
+            let c = ngp_core::bench::bench_nerf_field(b, a.seconds);
             gt.push(g.train_samples_per_sec);
             gi.push(g.inference_samples_per_sec);
             ct.push(c.train_samples_per_sec);

@@ -86,7 +86,7 @@ fn image_train_render_and_bench_on_the_gpu() {
         "--device",
         "gpu",
         "--batch",
-        "2048",
+        "512",
         "--seconds",
         "0.1",
         "--trials",
