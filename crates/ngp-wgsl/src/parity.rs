@@ -833,3 +833,41 @@ fn nerf_field_backward_matches_cpu() {
         }
     }
 }
+
+/// A device created elsewhere (a viewer's) runs the kernels once wrapped.
+#[test]
+fn a_shared_device_runs_the_kernels() {
+    let Some(ctx) = test_context() else { return };
+    let (device, queue) = pollster::block_on(ctx.adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("viewer"),
+        required_features: wgpu::Features::empty(),
+        required_limits: ctx.adapter.limits(),
+        ..Default::default()
+    }))
+    .unwrap();
+    let shared = GpuContext::from_device(ctx.adapter.clone(), device, queue);
+    assert!(!shared.features.float_atomics && !shared.features.f16, "the viewer's device has no optional features");
+    let geom = GridGeometry::new(&grid_cfg(4, 10, 4, 2.0, 2), 2);
+    let e = GpuEncoding::new(&shared, &geom, Storage::F32, Scatter::FloatAtomic).err().expect("no float atomics");
+    assert!(e.to_string().contains("SHADER_FLOAT32_ATOMIC"), "{e}");
+    let gpu = GpuEncoding::new(&shared, &geom, Storage::F32, Scatter::Auto).unwrap();
+    assert_eq!(gpu.scatter, Scatter::CompareExchange);
+    let mut rng = Pcg32::new(1, 2);
+    let n = 50;
+    let pos = points(&mut rng, n, 2);
+    let d: Vec<f32> = (0..n * 8).map(|_| rng.uniform(-1.0, 1.0)).collect();
+    let mut cpu = vec![0f32; geom.n_params];
+    let mut s = GridScratch::default();
+    geom.forward(&vec![0.0; geom.n_params], &pos, n, &mut vec![0f32; n * 8], 8, &mut s);
+    geom.backward(&d, 8, &mut cpu, &s);
+    let (pb, db, grad) = (
+        shared.upload("pos", &pos).unwrap(),
+        shared.upload("d", &d).unwrap(),
+        shared.zeros("grad", geom.n_params).unwrap(),
+    );
+    submit(&shared, |e| {
+        gpu.backward(&shared, e, EncodeBackward { positions: &pb, d_enc: &db, grad: &grad }, n, 8).unwrap()
+    });
+    let g: Vec<f32> = shared.read("grad", &grad, geom.n_params).unwrap();
+    assert_close("shared device, compare-exchange scatter", &g, &cpu, 1e-5, 1e-5);
+}
