@@ -125,3 +125,28 @@ fn device_cpu_stays_on_the_cpu_and_nerf_refuses_the_gpu() {
     let o = ngp(&["train", s(&asset("pattern.png")), "--out", s(dir.path()), "--device", "tpu"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("tpu"));
 }
+
+#[test]
+fn wgpu_adapter_name_is_honoured() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |device: &str| {
+        Command::new(env!("CARGO_BIN_EXE_ngp"))
+            .args(["train", s(&asset("pattern.png")), "--out", s(dir.path()), "--steps", "1", "--batch", "256"])
+            .args(["--device", device])
+            .env("WGPU_ADAPTER_NAME", "no-such-adapter-xyz")
+            .output()
+            .expect("ngp runs")
+    };
+    let o = run("gpu");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    // (Mesa's GL driver may add its own "error: XDG_RUNTIME_DIR ..." lines.)
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("error: ") && !l.contains("XDG_RUNTIME_DIR"))
+        .unwrap_or_else(|| panic!("no error line in {err}"));
+    assert!(line.contains("WGPU_ADAPTER_NAME") && line.contains("no-such-adapter-xyz"), "{line}");
+    // auto falls back to the CPU.
+    let stdout = ok(&run("auto"));
+    assert!(stdout.contains("on the CPU"), "{stdout}");
+}
