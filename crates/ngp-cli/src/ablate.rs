@@ -33,6 +33,8 @@ pub struct AblateArgs {
     pub markdown: Option<PathBuf>,
     #[arg(long, default_value_t = 1337)]
     pub seed: u64,
+    #[command(flatten)]
+    pub device: crate::device::DeviceArgs,
 }
 
 struct Row {
@@ -62,6 +64,7 @@ fn read_json(p: &Path) -> Result<Value> {
 }
 
 pub fn run(a: AblateArgs) -> Result<()> {
+    a.device.cpu_only("The ablation")?;
     let exe = std::env::current_exe().context("cannot find the ngp executable")?;
     if !a.dir.join("transforms_train.json").exists() {
         bail!(

@@ -2,6 +2,7 @@
 
 mod ablate;
 mod bench;
+mod device;
 mod nerf;
 mod sdf;
 mod train;
@@ -93,9 +94,12 @@ struct EvalArgs {
     resolution: usize,
     #[arg(long)]
     json: Option<PathBuf>,
+    #[command(flatten)]
+    device: device::DeviceArgs,
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    a.device.cpu_only("Evaluation")?;
     let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "sdf" {
         let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
@@ -129,10 +133,13 @@ struct SynthArgs {
     /// Every N-th view goes to the test split.
     #[arg(long, default_value_t = 8)]
     test_every: u32,
+    #[command(flatten)]
+    device: device::DeviceArgs,
 }
 
 fn synth(a: SynthArgs) -> anyhow::Result<()> {
     use ngp_core::synth::{SynthOptions, SynthScene, write_scene};
+    a.device.cpu_only("Synthetic rendering")?;
     let meshes = a.mesh.iter().map(|p| ngp_core::mesh::Mesh::load(p)).collect::<Result<Vec<_>, _>>()?;
     if meshes.is_empty() && a.boxes == 0 {
         anyhow::bail!("nothing to render: give --mesh FILE and/or --boxes N");

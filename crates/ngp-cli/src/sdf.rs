@@ -150,9 +150,12 @@ pub struct ExportArgs {
     /// SDF: write unit-cube coordinates instead of the source mesh's.
     #[arg(long)]
     pub unit_cube: bool,
+    #[command(flatten)]
+    pub device: crate::device::DeviceArgs,
 }
 
 pub fn export(a: ExportArgs) -> Result<()> {
+    a.device.cpu_only("Mesh export")?;
     if !(8..=2048).contains(&a.resolution) {
         bail!("--resolution must be in 8..=2048, got {}", a.resolution);
     }

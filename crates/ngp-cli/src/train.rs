@@ -75,6 +75,8 @@ pub struct TrainOptions {
     /// NeRF: weight of mip-NeRF 360's distortion loss (0: off; 0.01 there).
     #[arg(long)]
     pub distortion: Option<f32>,
+    #[command(flatten)]
+    pub device: crate::device::DeviceArgs,
 }
 
 impl TrainOptions {
@@ -213,9 +215,11 @@ pub fn progress_message(p: &Progress) -> String {
 
 pub fn train(a: TrainArgs) -> Result<()> {
     if a.input.is_dir() {
+        a.opts.device.cpu_only("NeRF training")?;
         return crate::nerf::train(a);
     }
     if crate::sdf::is_mesh(&a.input) {
+        a.opts.device.cpu_only("SDF training")?;
         return crate::sdf::train(a);
     }
     let target = load_target(&a.input)?;
@@ -225,6 +229,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         (s, t) => Budget { steps: s, seconds: t },
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    if let Some(ctx) = a.opts.device.pick()? {
+        return crate::device::train_image(&ctx, &a, target, cfg, budget);
+    }
     println!(
         "training image {} ({}x{}) on the CPU with {} threads, {} samples per step",
         a.input.display(),
@@ -279,16 +286,20 @@ pub struct RenderArgs {
     pub width: Option<u32>,
     #[arg(long)]
     pub height: Option<u32>,
+    #[command(flatten)]
+    pub device: crate::device::DeviceArgs,
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
     let snap = Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "sdf" {
+        a.device.cpu_only("SDF rendering")?;
         let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         let (w, h) = (a.width.unwrap_or(512), a.height.unwrap_or(a.width.unwrap_or(512)));
         return crate::sdf::render(&model, a.orbit.unwrap_or(8), &a.out, w, h);
     }
     if snap.header.kind == "nerf" {
+        a.device.cpu_only("NeRF rendering")?;
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
         return crate::nerf::render(crate::nerf::NerfRenderArgs {
             model: &model,
@@ -318,7 +329,10 @@ pub fn render(a: RenderArgs) -> Result<()> {
     }
     ensure_parent(&a.out)?;
     let t = std::time::Instant::now();
-    let img = model.render(w, h);
+    let img = match a.device.pick()? {
+        Some(ctx) => crate::device::render_image(&ctx, &a.device, &model, w, h)?,
+        None => model.render(w, h),
+    };
     img.save(&a.out)?;
     println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), a.out.display());
     Ok(())
