@@ -74,10 +74,7 @@ pub struct ImageArgs {
 
 pub fn run(c: BenchCommand) -> Result<()> {
     match c {
-        BenchCommand::Sdf(a) => {
-            a.train.device.cpu_only("SDF benchmarking")?;
-            crate::sdf::bench(a)
-        }
+        BenchCommand::Sdf(a) => crate::sdf::bench(a),
         BenchCommand::Field(a) => field(a),
         BenchCommand::Image(a) => image(a),
         BenchCommand::Nerf(a) => {

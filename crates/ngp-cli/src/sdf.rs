@@ -64,6 +64,17 @@ pub fn progress_message(p: &Progress) -> String {
     )
 }
 
+/// The GPU to train an SDF on: `--device gpu` (an error with the Eikonal
+/// term, which has no GPU path), or what `auto` picks when there is no
+/// Eikonal term.
+fn sdf_device(o: &TrainOptions, cfg: &SdfConfig) -> Result<Option<ngp_wgsl::context::GpuContext>> {
+    if cfg.eikonal_weight > 0.0 {
+        o.device.cpu_only("SDF training with the Eikonal term")?;
+        return Ok(None);
+    }
+    o.device.pick()
+}
+
 pub fn train(a: TrainArgs) -> Result<()> {
     let mesh = Mesh::load(&a.input)?;
     let cfg = sdf_config(&a.opts)?;
@@ -72,6 +83,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         (s, t) => Budget { steps: s, seconds: t },
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    if let Some(ctx) = sdf_device(&a.opts, &cfg)? {
+        return train_gpu(&ctx, &a, &mesh, cfg, budget);
+    }
     println!(
         "training SDF of {} ({} vertices, {} triangles) on the CPU with {} threads, {} samples per step",
         a.input.display(),
@@ -109,6 +123,37 @@ pub fn train(a: TrainArgs) -> Result<()> {
     if let Some(b) = ngp_core::mem::peak_rss_bytes() {
         println!("peak memory {}", fmt_bytes(b));
     }
+    Ok(())
+}
+
+/// `ngp train MESH` on the GPU (samples drawn on the CPU, the step on the device).
+fn train_gpu(
+    ctx: &ngp_wgsl::context::GpuContext,
+    a: &TrainArgs,
+    mesh: &Mesh,
+    cfg: SdfConfig,
+    budget: Budget,
+) -> Result<()> {
+    println!(
+        "training SDF of {} ({} vertices, {} triangles) on the GPU {}, {} samples per step",
+        a.input.display(),
+        mesh.positions.len(),
+        mesh.triangles.len(),
+        ctx.info.name,
+        cfg.batch_size
+    );
+    let mut t = ngp_wgsl::sdf::GpuSdfTrainer::new(ctx, cfg, mesh, a.opts.seed)?;
+    let reporter = Reporter::new(budget, a.quiet);
+    t.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)))?;
+    reporter.finish();
+    let model = t.to_model()?;
+    let snap = a.out.join("snapshot.ngp");
+    model.to_snapshot(Some(&t.to_adam()?)).save(&snap)?;
+    let score = iou(&model, &t.truth, 1 << 18, 1);
+    let render = a.out.join("render.png");
+    trace(&model, &orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1], 512, 512).shaded.save(&render)?;
+    println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", model.step);
+    println!("wrote {} and {}", snap.display(), render.display());
     Ok(())
 }
 
@@ -253,6 +298,7 @@ struct SdfPoint {
 
 #[derive(Serialize)]
 struct SdfBenchReport {
+    device: String,
     mesh: String,
     config: SdfConfig,
     points: Vec<SdfPoint>,
@@ -274,28 +320,47 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
         cfg.batch_size
     );
     println!("{:>8} | {:>6} | {:>7} | {:>10} | {:>7}", "seconds", "steps", "IoU", "Chamfer", "normals");
-    // Set-up (BVH, sampler) counts as training time.
+    // Set-up (BVH, sampler, kernels) counts as training time.
+    let gpu = sdf_device(&a.train, &cfg)?;
     let t0 = Instant::now();
-    let mut t = SdfTrainer::new(cfg.clone(), &mesh, a.train.seed)?;
+    enum Either {
+        Cpu(Box<SdfTrainer>),
+        Gpu(Box<ngp_wgsl::sdf::GpuSdfTrainer>),
+    }
+    let mut t = match &gpu {
+        Some(ctx) => Either::Gpu(Box::new(ngp_wgsl::sdf::GpuSdfTrainer::new(ctx, cfg.clone(), &mesh, a.train.seed)?)),
+        None => Either::Cpu(Box::new(SdfTrainer::new(cfg.clone(), &mesh, a.train.seed)?)),
+    };
     let setup = t0.elapsed().as_secs_f64();
     let mut at = a.at.clone();
     at.sort_by(|x, y| x.total_cmp(y));
     let (mut done, mut points) = (setup, Vec::new());
+    let mut model = None;
     for &s in &at {
         if s > done {
-            t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _| {});
+            let b = Budget { steps: None, seconds: Some(s - done) };
+            match &mut t {
+                Either::Cpu(t) => t.train(b, u32::MAX, &mut |_, _| {}),
+                Either::Gpu(t) => t.train(b, u32::MAX, &mut |_, _| {})?,
+            }
         }
         done = s.max(done);
-        let sc = score(&t.model, &t.truth, a.resolution)?;
+        let (m, truth) = match &t {
+            Either::Cpu(t) => (t.model.clone(), &t.truth),
+            Either::Gpu(t) => (t.to_model()?, &t.truth),
+        };
+        let sc = score(&m, truth, a.resolution)?;
         println!(
             "{:>8.0} | {:>6} | {:>7.4} | {:>10.3e} | {:>7.4}",
-            s, t.model.step, sc.iou, sc.surface.chamfer, sc.surface.normal_consistency
+            s, m.step, sc.iou, sc.surface.chamfer, sc.surface.normal_consistency
         );
-        points.push(SdfPoint { seconds: s, steps: t.model.step, scores: sc });
+        points.push(SdfPoint { seconds: s, steps: m.step, scores: sc });
+        model = Some(m);
     }
-    let samples_per_sec = t.model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
+    let model = model.context("--at needs at least one time")?;
+    let samples_per_sec = model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
     let te = Instant::now();
-    let m = t.model.extract_mesh(a.export_resolution, true)?;
+    let m = model.extract_mesh(a.export_resolution, true)?;
     let export_seconds = te.elapsed().as_secs_f64();
     let peak = ngp_core::mem::peak_rss_bytes();
     println!(
@@ -306,6 +371,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
         peak.map(fmt_bytes).unwrap_or_default()
     );
     let r = SdfBenchReport {
+        device: gpu.as_ref().map_or("CPU".to_string(), |c| c.info.name.clone()),
         mesh: a.mesh.display().to_string(),
         config: cfg,
         points,

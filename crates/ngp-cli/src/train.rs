@@ -219,7 +219,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
         return crate::nerf::train(a);
     }
     if crate::sdf::is_mesh(&a.input) {
-        a.opts.device.cpu_only("SDF training")?;
         return crate::sdf::train(a);
     }
     let target = load_target(&a.input)?;

@@ -29,7 +29,19 @@ fn assert_clean_error(o: &Output, needle: &str) {
 fn train_then_render_the_bundled_image() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = ngp(&["train", s(&asset()), "--out", s(&out), "--steps", "60", "--batch", "16384", "--quiet"]);
+    let o = ngp(&[
+        "train",
+        s(&asset()),
+        "--out",
+        s(&out),
+        "--steps",
+        "60",
+        "--batch",
+        "16384",
+        "--quiet",
+        "--device",
+        "cpu",
+    ]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     let psnr: f64 = stdout
@@ -199,7 +211,7 @@ fn number_after(text: &str, key: &str) -> f64 {
 fn sdf_train_render_export_eval_on_the_bundled_mesh() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = ngp(&["train", s(&knot()), "--out", s(&out), "--steps", "120", "--quiet"]);
+    let o = ngp(&["train", s(&knot()), "--out", s(&out), "--steps", "120", "--quiet", "--device", "cpu"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     let iou = number_after(&stdout, "IoU ");

@@ -150,3 +150,35 @@ fn wgpu_adapter_name_is_honoured() {
     let stdout = ok(&run("auto"));
     assert!(stdout.contains("on the CPU"), "{stdout}");
 }
+
+#[test]
+fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let knot = asset("knot.obj");
+    let o =
+        ngp(&["train", s(&knot), "--out", s(&out), "--steps", "20", "--batch", "2048", "--device", "gpu", "--quiet"]);
+    let text = ok(&o);
+    assert!(text.contains("on the GPU") && text.contains("IoU"), "{text}");
+    let snap = out.join("snapshot.ngp");
+    let mesh = dir.path().join("k.obj");
+    ok(&ngp(&["export", s(&snap), "--mesh", s(&mesh), "--resolution", "32"]));
+    // The Eikonal term has no GPU path: one clear error.
+    let o = ngp(&[
+        "train",
+        s(&knot),
+        "--out",
+        s(&dir.path().join("e")),
+        "--steps",
+        "1",
+        "--eikonal",
+        "0.1",
+        "--device",
+        "gpu",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("Eikonal") && err.contains("does not run on the GPU"), "{err}");
+}

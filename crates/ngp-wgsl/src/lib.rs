@@ -27,6 +27,7 @@ pub mod mlp;
 pub mod nerf;
 pub mod occupancy;
 pub mod sample;
+pub mod sdf;
 pub mod shaders;
 
 #[cfg(test)]
@@ -101,6 +102,12 @@ pub fn all_sources() -> Vec<(String, String)> {
             v.push((format!("mlp_bwd {name} {sc:?}"), s.backward_source(sc, shaders::DOUT_BUFFER, 64)));
             v.push((format!("mlp_bwd+image loss {name} {sc:?}"), s.backward_source(sc, shaders::LOSS_IMAGE, 32)));
         }
+    }
+    let sdf_cfg = ngp_core::config::SdfConfig::default();
+    let sdf = ngp_core::field::ImageField::with_dims(&sdf_cfg.encoding, &sdf_cfg.network, 1, 3);
+    let sdf_shape = mlp::FieldShape::new(&sdf.grid, &sdf.mlp, sdf.mlp_offset).expect("sdf shape");
+    for sc in [Scatter::FloatAtomic, Scatter::CompareExchange] {
+        v.push((format!("mlp_bwd+sdf loss {sc:?}"), sdf_shape.backward_source(sc, shaders::LOSS_SDF, 32)));
     }
     v.push(("adam".into(), adam::source()));
     v.push(("sample".into(), sample::sample_source()));

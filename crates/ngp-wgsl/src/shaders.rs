@@ -40,6 +40,7 @@ pub const MLP_FWD: &str = include_str!("shaders/mlp_fwd.wgsl");
 pub const MLP_BWD: &str = include_str!("shaders/mlp_bwd.wgsl");
 pub const DOUT_BUFFER: &str = include_str!("shaders/dout_buffer.wgsl");
 pub const LOSS_IMAGE: &str = include_str!("shaders/loss_image.wgsl");
+pub const LOSS_SDF: &str = include_str!("shaders/loss_sdf.wgsl");
 pub const ADAM: &str = include_str!("shaders/adam.wgsl");
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
@@ -301,6 +302,7 @@ mod tests {
             MLP_BWD,
             DOUT_BUFFER,
             LOSS_IMAGE,
+            LOSS_SDF,
             ADAM,
             SAMPLE,
             TO_F16,

@@ -212,6 +212,47 @@ impl MeshTruth {
     pub fn signed_distance(&self, p: Vec3, bound: f32) -> f32 {
         self.bvh.signed_distance_within(p, bound)
     }
+
+    /// One training sample of `kind` and its signed distance.
+    fn training_sample(&self, kind: Kind, region: &Aabb, rng: &mut Pcg32) -> (Vec3, f32) {
+        match kind {
+            Kind::Surface => (self.sampler.sample(rng).0, 0.0),
+            Kind::Near => {
+                let s = NEAR_STDDEV * 3f32.sqrt() / std::f32::consts::PI;
+                let mut logistic = || {
+                    let u = rng.next_f32().clamp(1e-7, 1.0 - 1e-7);
+                    s * (u / (1.0 - u)).ln()
+                };
+                let off = Vec3::new(logistic(), logistic(), logistic());
+                let p = self.sampler.sample(rng).0 + off;
+                (p, self.signed_distance(p, off.length() * 1.0001 + 1e-7))
+            }
+            Kind::Uniform => {
+                let u = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+                let p = region.min + u * region.diag();
+                (p, self.signed_distance(p, f32::INFINITY))
+            }
+        }
+    }
+
+    /// A batch of instant-ngp's training samples (4/8 surface, 3/8 near,
+    /// 1/8 uniform in `region`) for step `step`: positions (`batch x 3`)
+    /// and signed distances, the same whatever the thread count (for
+    /// backends that train elsewhere, such as the GPU's).
+    pub fn sample_batch(&self, region: &Aabb, batch: usize, seed: u64, step: u32) -> (Vec<f32>, Vec<f32>) {
+        let step_seed = seed ^ ((step as u64) << 20);
+        let mut pos = vec![0f32; batch * 3];
+        let mut target = vec![0f32; batch];
+        pos.par_chunks_mut(CHUNK * 3).zip(target.par_chunks_mut(CHUNK)).enumerate().for_each(|(c, (p, t))| {
+            let mut rng = Pcg32::new(step_seed, (c * CHUNK) as u64);
+            for (k, tk) in t.iter_mut().enumerate() {
+                let (q, d) = self.training_sample(kind(c * CHUNK + k), region, &mut rng);
+                p[k * 3..k * 3 + 3].copy_from_slice(&q.to_array());
+                *tk = d;
+            }
+        });
+        (pos, target)
+    }
 }
 
 /// Which of the instant-ngp sample kinds batch index `i` is.
@@ -294,27 +335,10 @@ impl SdfTrainer {
             wk.target.clear();
             let mut eik = Vec::new();
             for i in start..start + n {
-                let (p, t) = match kind(i) {
-                    Kind::Surface => (truth.sampler.sample(&mut rng).0, 0.0),
-                    Kind::Near => {
-                        let s = NEAR_STDDEV * 3f32.sqrt() / std::f32::consts::PI;
-                        let mut logistic = || {
-                            let u = rng.next_f32().clamp(1e-7, 1.0 - 1e-7);
-                            s * (u / (1.0 - u)).ln()
-                        };
-                        let off = Vec3::new(logistic(), logistic(), logistic());
-                        let p = truth.sampler.sample(&mut rng).0 + off;
-                        (p, truth.signed_distance(p, off.length() * 1.0001 + 1e-7))
-                    }
-                    Kind::Uniform => {
-                        let u = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
-                        let p = region.min + u * region.diag();
-                        if lambda > 0.0 {
-                            eik.push(p);
-                        }
-                        (p, truth.signed_distance(p, f32::INFINITY))
-                    }
-                };
+                let (p, t) = truth.training_sample(kind(i), &region, &mut rng);
+                if lambda > 0.0 && kind(i) == Kind::Uniform {
+                    eik.push(p);
+                }
                 wk.pos.extend_from_slice(&p.to_array());
                 wk.target.push(t);
             }

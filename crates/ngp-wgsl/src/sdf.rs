@@ -1,0 +1,303 @@
+//! The SDF trainer on the GPU: each step's samples (instant-ngp's surface,
+//! near and uniform mix, with BVH distances and winding-number signs) are
+//! drawn on the CPU by `ngp_core::sdf::MeshTruth::sample_batch` and
+//! uploaded; the fused forward + loss + backward and Adam run on the device
+//! in one submission. Same model, flat parameters, configuration and
+//! snapshots as `ngp_core::sdf::SdfTrainer`. The Eikonal term is not on the
+//! GPU: a configuration with `eikonal_weight > 0` is refused.
+
+use std::time::Instant;
+
+use ngp_core::adam::{Adam, ParamGroup};
+use ngp_core::config::SdfConfig;
+use ngp_core::mesh::Mesh;
+use ngp_core::progress::{Budget, Progress};
+use ngp_core::sdf::{MeshTruth, SdfModel};
+
+use crate::adam::{AdamBuffers, GpuAdam};
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::mlp::{FieldShape, MlpParams};
+use crate::shaders::{self, Kernel, Scatter};
+
+pub struct GpuSdfTrainer {
+    pub ctx: GpuContext,
+    /// The model as on the CPU; its `params` are refreshed by [`Self::to_model`].
+    pub model: SdfModel,
+    pub truth: MeshTruth,
+    seed: u64,
+    groups: Vec<ParamGroup>,
+    train: Kernel,
+    adam: GpuAdam,
+    pub params: wgpu::Buffer,
+    m: wgpu::Buffer,
+    v: wgpu::Buffer,
+    grad: wgpu::Buffer,
+    positions: wgpu::Buffer,
+    targets: wgpu::Buffer,
+    partials: wgpu::Buffer,
+    n_partials: usize,
+    train_groups: [wgpu::BindGroup; 2],
+    /// Positions and targets of the last step (for parity tests).
+    pub last_batch: (Vec<f32>, Vec<f32>),
+}
+
+impl GpuSdfTrainer {
+    pub fn new(ctx: &GpuContext, config: SdfConfig, mesh: &Mesh, seed: u64) -> Result<Self> {
+        if config.eikonal_weight > 0.0 {
+            return Err(GpuError::Unsupported(
+                "the Eikonal term does not run on the GPU yet; use --eikonal 0 or --device cpu".into(),
+            ));
+        }
+        let truth = MeshTruth::new(mesh);
+        let model = SdfModel::new(config, truth.transform, truth.region, seed)?;
+        let field = &model.field;
+        let n = field.n_params;
+        let shape = FieldShape::new(&field.grid, &field.mlp, field.mlp_offset)?;
+        let scatter = Scatter::Auto.resolve(ctx, "sdf train")?;
+        let wg = shape.backward_wg(ctx)?;
+        let train = Kernel::new(ctx, "sdf train", &shape.backward_source(scatter, shaders::LOSS_SDF, wg), wg)?;
+        let batch = model.config.batch_size as usize;
+        let groups = field.groups();
+        let params = ctx.upload("params", &model.params)?;
+        let (m, v, grad) = (ctx.zeros("adam m", n)?, ctx.zeros("adam v", n)?, ctx.zeros("gradient", n)?);
+        let positions = ctx.zeros("positions", batch * 3)?;
+        let targets = ctx.zeros("target distances", batch)?;
+        let n_partials = train.workgroups(batch as u64) as usize;
+        let partials = ctx.zeros("loss partials", n_partials * 2)?;
+        let (loss, delta) = shaders::loss_code(model.config.loss);
+        let levels = ctx.upload("grid levels", &crate::encoding::level_table(&shape.geom)?)?;
+        let u = ctx.uniform(
+            "sdf train params",
+            &MlpParams {
+                n: batch as u32,
+                pos_mode: 0,
+                width: 0,
+                height: 0,
+                mlp_offset: field.mlp_offset as u32,
+                loss,
+                loss_delta: delta,
+                inv_count: 1.0 / batch as f32,
+            },
+        );
+        let train_groups = [
+            train.bind(ctx, 0, &[(0, &u), (1, &levels), (2, &params), (3, &positions), (4, &targets), (5, &partials)]),
+            train.bind(ctx, 1, &[(0, &grad)]),
+        ];
+        Ok(Self {
+            ctx: ctx.clone(),
+            adam: GpuAdam::new(ctx, n, &groups)?,
+            model,
+            truth,
+            seed,
+            groups,
+            train,
+            params,
+            m,
+            v,
+            grad,
+            positions,
+            targets,
+            partials,
+            n_partials,
+            train_groups,
+            last_batch: (Vec::new(), Vec::new()),
+        })
+    }
+
+    pub fn groups(&self) -> &[ParamGroup] {
+        &self.groups
+    }
+
+    /// Draws the step's samples, uploads them and submits the step.
+    pub fn step(&mut self) -> Result<()> {
+        let batch = self.model.config.batch_size as usize;
+        let (pos, target) = self.truth.sample_batch(&self.model.region, batch, self.seed, self.model.step);
+        self.ctx.write(&self.positions, &pos);
+        self.ctx.write(&self.targets, &target);
+        let mut enc =
+            self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sdf step") });
+        self.train.dispatch(&mut enc, &[&self.train_groups[0], &self.train_groups[1]], batch as u64);
+        let b = AdamBuffers { params: &self.params, m: &self.m, v: &self.v, grad: &self.grad };
+        self.adam.step(&self.ctx, &mut enc, &self.model.config.optimizer, self.model.step, b)?;
+        self.ctx.queue.submit([enc.finish()]);
+        self.model.step += 1;
+        self.last_batch = (pos, target);
+        Ok(())
+    }
+
+    /// (loss, mean squared distance error) of the last step (waits for it).
+    pub fn last_stats(&self) -> Result<(f64, f64)> {
+        let p: Vec<f32> = self.ctx.read("loss partials", &self.partials, self.n_partials * 2)?;
+        let n = self.model.config.batch_size as f64;
+        let (l, m) = p.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+        Ok((l / n, m / n))
+    }
+
+    /// Trains until the budget runs out; progress (with the IoU on 2^14
+    /// points of the mesh's bounds) every `report_every` steps and at the end.
+    pub fn train(
+        &mut self,
+        budget: Budget,
+        report_every: u32,
+        on_progress: &mut dyn FnMut(&Progress, &mut Self),
+    ) -> Result<()> {
+        let first = self.model.step;
+        let mut trained = 0.0f64;
+        let mut window = (0.0f64, 0u64);
+        loop {
+            let t = Instant::now();
+            self.step()?;
+            let report = self.model.step.is_multiple_of(report_every.max(1));
+            let timed = budget.seconds.is_some() && self.model.step.is_multiple_of(4);
+            if report || timed || budget.steps.is_some_and(|s| self.model.step - first >= s) {
+                self.ctx.wait()?;
+            }
+            let dt = t.elapsed().as_secs_f64();
+            trained += dt;
+            window.0 += dt;
+            window.1 += self.model.config.batch_size as u64;
+            let done = budget.done(self.model.step - first, trained);
+            if report || done {
+                self.ctx.wait()?;
+                let (loss, _) = self.last_stats()?;
+                let model = self.to_model()?;
+                let iou = ngp_core::sdf::eval::iou(&model, &self.truth, 1 << 14, self.model.step as u64);
+                let lr = Adam { m: Vec::new(), v: Vec::new(), step: self.model.step }
+                    .learning_rates(&self.model.config.optimizer)
+                    .1;
+                let p = Progress {
+                    step: self.model.step,
+                    loss,
+                    psnr: f64::NAN,
+                    samples_per_sec: window.1 as f64 / window.0.max(1e-9),
+                    elapsed_s: trained,
+                    learning_rate: lr as f64,
+                    finished: done,
+                    iou: Some(iou),
+                };
+                on_progress(&p, self);
+                window = (0.0, 0);
+            }
+            if done {
+                return Ok(());
+            }
+        }
+    }
+
+    /// The model as the CPU holds it (reads the parameters back).
+    pub fn to_model(&self) -> Result<SdfModel> {
+        let mut m = self.model.clone();
+        m.params = self.ctx.read("params", &self.params, self.model.field.n_params)?;
+        Ok(m)
+    }
+
+    /// The optimiser state as the CPU holds it.
+    pub fn to_adam(&self) -> Result<Adam> {
+        let n = self.model.field.n_params;
+        Ok(Adam {
+            m: self.ctx.read("adam m", &self.m, n)?,
+            v: self.ctx.read("adam v", &self.v, n)?,
+            step: self.model.step,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ngp_core::config::{HashGridConfig, Loss, MlpConfig};
+    use ngp_core::field::ImageScratch;
+
+    fn knot() -> Mesh {
+        Mesh::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/knot.obj")).unwrap()
+    }
+
+    fn small(loss: Loss) -> SdfConfig {
+        SdfConfig {
+            encoding: HashGridConfig::with_max_resolution(8, 2, 14, 8, 256.0),
+            network: MlpConfig { n_neurons: 32, n_hidden_layers: 1, ..Default::default() },
+            batch_size: 1024,
+            loss,
+            ..Default::default()
+        }
+    }
+
+    /// One GPU step against a CPU oracle on the same uploaded samples: the
+    /// loss (1e-4 relative) and Adam's first moment after one step, which
+    /// is (1 - beta1) times the gradient: within 1e-3 relative plus 3e-3 of
+    /// the largest (an initial L2 gradient sums many cancelling f32 terms,
+    /// in another order on the device).
+    #[test]
+    fn one_sdf_step_matches_the_cpu_on_its_samples() {
+        let Some(ctx) = crate::context::test_context() else { return };
+        for loss in [Loss::Mape, Loss::L2] {
+            let cfg = small(loss);
+            let mut g = GpuSdfTrainer::new(&ctx, cfg.clone(), &knot(), 3).unwrap();
+            let p0 = g.model.params.clone();
+            g.step().unwrap();
+            let (pos, tgt) = g.last_batch.clone();
+            let n = tgt.len();
+            let field = &g.model.field;
+            let mut s = ImageScratch::default();
+            field.forward(&p0, &pos, n, &mut s);
+            let out = s.mlp.output().to_vec();
+            let mut cpu_loss = 0f64;
+            s.d_out = out
+                .iter()
+                .zip(&tgt)
+                .map(|(&x, &t)| {
+                    let (l, d) = cfg.loss.eval(x, t);
+                    cpu_loss += l as f64;
+                    d / n as f32
+                })
+                .collect();
+            let mut grad = vec![0f32; field.n_params];
+            field.backward(&p0, &mut grad, &mut s);
+            let (gpu_loss, _) = g.last_stats().unwrap();
+            let cpu_loss = cpu_loss / n as f64;
+            assert!((gpu_loss - cpu_loss).abs() <= 1e-4 * cpu_loss.abs(), "{loss:?}: loss {gpu_loss} vs {cpu_loss}");
+            let m = g.to_adam().unwrap().m;
+            let want: Vec<f32> = grad.iter().map(|x| (1.0 - cfg.optimizer.beta1) * x).collect();
+            let max = want.iter().fold(0f32, |a, b| a.max(b.abs()));
+            assert!(max > 0.0);
+            for (i, (a, b)) in m.iter().zip(&want).enumerate() {
+                assert!(
+                    (a - b).abs() <= 3e-3 * max + 1e-3 * b.abs(),
+                    "{loss:?}: parameter {i}: m {a} vs {b} (largest {max})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn gpu_sdf_training_learns_the_knot_and_its_snapshot_loads_on_the_cpu() {
+        let Some(ctx) = crate::context::test_context() else { return };
+        let cfg = SdfConfig {
+            optimizer: ngp_core::config::AdamConfig {
+                learning_rate: 1e-2,
+                grid_learning_rate: 1e-2,
+                ..Default::default()
+            },
+            loss: Loss::L2,
+            ..small(Loss::L2)
+        };
+        let mut g = GpuSdfTrainer::new(&ctx, cfg, &knot(), 5).unwrap();
+        let mut last = None;
+        g.train(Budget { steps: Some(60), seconds: None }, 30, &mut |p, _| last = Some(p.clone())).unwrap();
+        let last = last.unwrap();
+        assert!(last.finished && last.step == 60);
+        let model = g.to_model().unwrap();
+        let iou = ngp_core::sdf::eval::iou(&model, &g.truth, 1 << 15, 9);
+        assert!(iou > 0.8, "IoU {iou} after 60 GPU steps");
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("g.ngp");
+        model.to_snapshot(Some(&g.to_adam().unwrap())).save(&p).unwrap();
+        let back = SdfModel::from_snapshot(&ngp_core::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
+        assert_eq!(back.params, model.params);
+        // The Eikonal term is refused on the GPU.
+        let e =
+            GpuSdfTrainer::new(&ctx, SdfConfig { eikonal_weight: 0.1, ..small(Loss::L2) }, &knot(), 1).err().unwrap();
+        assert!(e.to_string().contains("Eikonal"), "{e}");
+    }
+}
