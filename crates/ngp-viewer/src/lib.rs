@@ -3,6 +3,8 @@
 //! The interactive egui viewer. This first version shows a trained image
 //! snapshot; live training and novel views arrive with the viewer issue.
 
+pub mod camera;
+
 use std::path::Path;
 
 use eframe::egui;
