@@ -1,40 +1,100 @@
 //! # ngp-viewer
 //!
-//! The interactive egui viewer. This first version shows a trained image
-//! snapshot; live training and novel views arrive with the viewer issue.
+//! The interactive egui viewer: opens a NeRF scene folder, a mesh or an
+//! image (and trains it live, from step 0, on a background thread) or a
+//! snapshot of any kind (and renders it); an orbit/pan/zoom/fly camera,
+//! training-camera frustums and snapping, render modes, a progressive
+//! renderer, loss/PSNR curves, and save/render/export buttons.
+//!
+//! The viewer holds UI only: training and rendering are the core's. The
+//! trainer reports through its typed [`ngp_core::progress::Progress`]
+//! stream (forwarded on a channel) and publishes model copies into a
+//! "latest" slot; a render thread renders from that slot (CPU path) and
+//! the UI thread only uploads finished images into an egui texture. A GPU
+//! path (ngp-wgsl) would replace the upload with an `egui_wgpu` paint
+//! callback on eframe's device; [`render::render`] is where it plugs in.
 
+pub mod app;
 pub mod camera;
+pub mod render;
+pub mod session;
 
-use std::path::Path;
+use std::path::PathBuf;
 
-use eframe::egui;
-use ngp_core::image_trainer::ImageModel;
-use ngp_core::snapshot::Snapshot;
+/// `ngp view` / `ngp-viewer` options.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ViewArgs {
+    /// A NeRF scene folder, a mesh (.obj/.gltf/.glb) or image to train live, or a snapshot (.ngp).
+    pub input: Option<PathBuf>,
+    /// Window size in points, WxH.
+    #[arg(long, default_value = "1280x800")]
+    pub size: String,
+    /// Initial render mode: colour, depth, normals, opacity, error.
+    #[arg(long)]
+    pub mode: Option<String>,
+    /// Longest side of the progressive preview while training.
+    #[arg(long, default_value_t = 256)]
+    pub preview: u32,
+    /// Stop training after this many steps.
+    #[arg(long)]
+    pub max_steps: Option<u32>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where "save snapshot", "render PNG" and "export mesh" write.
+    #[arg(long, default_value = "viewer-out")]
+    pub out: PathBuf,
+    /// Write a screenshot of the window to this PNG once a frame of a model
+    /// trained for --after-steps steps is shown (snapshots: the full-size frame).
+    #[arg(long)]
+    pub screenshot: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    pub after_steps: u32,
+    /// Close the window after the screenshot.
+    #[arg(long)]
+    pub exit: bool,
+    /// Take the screenshot anyway after this many seconds.
+    #[arg(long, default_value_t = 600.0)]
+    pub timeout: f64,
+    /// Do not draw the training cameras' frustums.
+    #[arg(long)]
+    pub hide_frustums: bool,
+    /// Measure for this many seconds, print UI frame times and preview rate as JSON, exit.
+    #[arg(long)]
+    pub bench_seconds: Option<f64>,
+    /// While benchmarking, keep orbiting the camera (a moving-camera workload).
+    #[arg(long)]
+    pub bench_orbit: bool,
+}
 
-/// Opens a window showing the image rendered from `snapshot`.
-pub fn run(snapshot: &Path) -> anyhow::Result<()> {
-    let snap = Snapshot::load(snapshot)?;
-    let model = ImageModel::from_snapshot(&snap, snapshot)?;
-    let img = model.render(model.width, model.height);
-    let rgba: Vec<u8> = img
-        .data
-        .chunks_exact(3)
-        .flat_map(|c| {
-            let s = |v: f32| (ngp_core::image_io::linear_to_srgb(v) * 255.0 + 0.5) as u8;
-            [s(c[0]), s(c[1]), s(c[2]), 255]
-        })
-        .collect();
-    let size = [img.width as usize, img.height as usize];
-    let title = format!("ngp: {}", snapshot.display());
-    let mut texture: Option<egui::TextureHandle> = None;
-    eframe::run_ui_native(&title, eframe::NativeOptions::default(), move |ui, _frame| {
-        let tex = texture.get_or_insert_with(|| {
-            ui.ctx().load_texture("render", egui::ColorImage::from_rgba_unmultiplied(size, &rgba), Default::default())
-        });
-        egui::CentralPanel::default().show(ui, |ui| {
-            ui.label(format!("{} x {} image model, step {}", size[0], size[1], model.step));
-            ui.add(egui::Image::new(&*tex).shrink_to_fit());
-        });
-    })
-    .map_err(|e| anyhow::anyhow!("viewer: {e}"))
+fn parse_size(s: &str) -> anyhow::Result<[f32; 2]> {
+    let (w, h) = s.split_once('x').ok_or_else(|| anyhow::anyhow!("--size {s:?}: expected WxH"))?;
+    let p = |v: &str| v.trim().parse::<f32>().map_err(|_| anyhow::anyhow!("--size {s:?}: expected WxH"));
+    let (w, h) = (p(w)?, p(h)?);
+    anyhow::ensure!(w >= 320.0 && h >= 240.0, "--size {s:?}: at least 320x240");
+    Ok([w, h])
+}
+
+/// Opens the viewer window (returns when it closes).
+pub fn run(args: ViewArgs) -> anyhow::Result<()> {
+    let size = parse_size(&args.size)?;
+    let title = match &args.input {
+        Some(p) => format!("ngp: {}", p.display()),
+        None => "ngp".into(),
+    };
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default().with_inner_size(size).with_title(&title),
+        ..Default::default()
+    };
+    eframe::run_native(&title, options, Box::new(move |cc| Ok(Box::new(app::App::new(args, &cc.egui_ctx)))))
+        .map_err(|e| anyhow::anyhow!("viewer: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn size_parses_and_rejects() {
+        assert_eq!(super::parse_size("800x600").unwrap(), [800.0, 600.0]);
+        assert!(super::parse_size("800").is_err());
+        assert!(super::parse_size("10x10").is_err());
+    }
 }

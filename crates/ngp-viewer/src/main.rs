@@ -1,6 +1,13 @@
+use clap::Parser;
+
+/// Interactive viewer for ngp scenes and snapshots.
+#[derive(Parser)]
+#[command(name = "ngp-viewer")]
+struct Cli {
+    #[command(flatten)]
+    args: ngp_viewer::ViewArgs,
+}
+
 fn main() -> anyhow::Result<()> {
-    let Some(path) = std::env::args_os().nth(1) else {
-        anyhow::bail!("usage: ngp-viewer SNAPSHOT");
-    };
-    ngp_viewer::run(std::path::Path::new(&path))
+    ngp_viewer::run(Cli::parse().args)
 }

@@ -1,0 +1,682 @@
+//! The eframe app: side panel, view with camera input and frustums,
+//! texture upload of finished renders, headless screenshot and stats.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use eframe::egui;
+use egui::{Color32, Pos2, Rect, Sense, Stroke, Vec2};
+use glam::Vec3;
+
+use crate::ViewArgs;
+use crate::camera::{FRUSTUM_EDGES, OrbitCamera, UpAxis, fov_y_deg, frustum};
+use crate::render::{Mode, TrainingViews, ViewSpec, render, save_png};
+use crate::session::{Command, Msg, RenderDone, RenderRequest, RenderSlot, Shared, spawn_renderer, spawn_session};
+
+/// Per-session state (replaced by "open").
+struct Session {
+    shared: Arc<Shared>,
+    slot: Arc<RenderSlot>,
+    views: Arc<Mutex<Arc<TrainingViews>>>,
+    msgs: Receiver<Msg>,
+    renders: Receiver<RenderDone>,
+    commands: Sender<Command>,
+    /// For background jobs' results.
+    tx: Sender<Msg>,
+    description: String,
+    trains: bool,
+    /// (step, loss, psnr) history.
+    history: Vec<[f64; 3]>,
+    last: Option<crate::session::TrainReport>,
+    /// Steps/s over a sliding window: (time, step).
+    rate: std::collections::VecDeque<(Instant, u32)>,
+    kind: Option<&'static str>,
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        self.slot.wake();
+    }
+}
+
+pub struct App {
+    args: ViewArgs,
+    session: Option<Session>,
+    errors: Vec<String>,
+    infos: Vec<String>,
+    camera: OrbitCamera,
+    up_axis: Option<UpAxis>,
+    training_view: Option<usize>,
+    mode: Mode,
+    preview: u32,
+    refine_while_training: bool,
+    train_share: u32,
+    show_frustums: bool,
+    texture: Option<egui::TextureHandle>,
+    shown: Option<(u32, u8, f64, Option<String>)>,
+    last_motion: Option<Instant>,
+    open_path: String,
+    out_dir: String,
+    /// Preview (level >= 1) arrival times, for updates/s.
+    preview_times: std::collections::VecDeque<Instant>,
+    ui_ms: std::collections::VecDeque<f64>,
+    frame_times: Vec<f64>,
+    ui_times: Vec<f64>,
+    last_frame: Option<Instant>,
+    started: Instant,
+    bench_previews: usize,
+    screenshot: Option<Receiver<Arc<egui::ColorImage>>>,
+    screenshot_done: bool,
+    bench_orbit: bool,
+    viewport_px: (u32, u32),
+}
+
+impl App {
+    pub fn new(args: ViewArgs, ctx: &egui::Context) -> Self {
+        let mut app = Self {
+            mode: args.mode.as_deref().and_then(Mode::parse).unwrap_or(Mode::Colour),
+            preview: args.preview,
+            refine_while_training: false,
+            train_share: 100,
+            show_frustums: !args.hide_frustums,
+            session: None,
+            errors: Vec::new(),
+            infos: Vec::new(),
+            camera: OrbitCamera::home(UpAxis::Z),
+            up_axis: None,
+            training_view: None,
+            texture: None,
+            shown: None,
+            last_motion: None,
+            open_path: String::new(),
+            out_dir: args.out.display().to_string(),
+            preview_times: Default::default(),
+            ui_ms: Default::default(),
+            frame_times: Vec::new(),
+            ui_times: Vec::new(),
+            last_frame: None,
+            started: Instant::now(),
+            bench_previews: 0,
+            screenshot: None,
+            screenshot_done: false,
+            bench_orbit: args.bench_orbit,
+            viewport_px: (1, 1),
+            args,
+        };
+        if let Some(p) = app.args.input.clone() {
+            app.open(p, ctx);
+        }
+        app
+    }
+
+    fn open(&mut self, path: PathBuf, ctx: &egui::Context) {
+        self.session = None; // stops the old threads
+        self.texture = None;
+        self.shown = None;
+        self.up_axis = None;
+        self.training_view = None;
+        self.errors.clear();
+        let shared = Arc::new(Shared::default());
+        shared.train_share.store(self.train_share, Ordering::SeqCst);
+        shared.max_steps.store(self.args.max_steps.unwrap_or(0), Ordering::SeqCst);
+        let slot = Arc::new(RenderSlot::default());
+        let views: Arc<Mutex<Arc<TrainingViews>>> = Default::default();
+        let (tx, msgs) = channel();
+        let (ctx_tx, commands) = channel();
+        let (rtx, renders) = channel();
+        let c1 = ctx.clone();
+        let jobs_tx = tx.clone();
+        spawn_session(path.clone(), self.args.seed, shared.clone(), tx, commands, move || c1.request_repaint());
+        let c2 = ctx.clone();
+        spawn_renderer(shared.clone(), slot.clone(), views.clone(), rtx, move || c2.request_repaint());
+        self.open_path = path.display().to_string();
+        self.session = Some(Session {
+            shared,
+            slot,
+            views,
+            msgs,
+            renders,
+            commands: ctx_tx,
+            tx: jobs_tx,
+            description: "loading…".into(),
+            trains: false,
+            history: Vec::new(),
+            last: None,
+            rate: Default::default(),
+            kind: None,
+        });
+    }
+
+    /// Drains the channels (never blocks).
+    fn poll(&mut self, ctx: &egui::Context) {
+        let Some(s) = &mut self.session else { return };
+        while let Ok(m) = s.msgs.try_recv() {
+            match m {
+                Msg::Loaded { description, views, trains } => {
+                    s.description = description;
+                    s.trains = trains;
+                    *s.views.lock().unwrap() = views;
+                }
+                Msg::Progress(r) => {
+                    let p = &r.progress;
+                    s.history.push([p.step as f64, p.loss, p.psnr]);
+                    s.rate.push_back((Instant::now(), p.step));
+                    while s.rate.len() > 2 && s.rate.front().unwrap().0.elapsed().as_secs_f64() > 3.0 {
+                        s.rate.pop_front();
+                    }
+                    s.last = Some(r);
+                }
+                Msg::Info(i) => self.infos.push(i),
+                Msg::Error(e) => self.errors.push(e),
+            }
+        }
+        if self.up_axis.is_none()
+            && let Some(m) = s.shared.latest()
+        {
+            s.kind = Some(m.kind());
+            self.up_axis = Some(m.up_axis());
+            self.camera = OrbitCamera::home(m.up_axis());
+            if !m.modes().contains(&self.mode) {
+                self.mode = Mode::Colour;
+            }
+        }
+        let mut newest = None;
+        while let Ok(r) = s.renders.try_recv() {
+            newest = Some(r);
+        }
+        if let Some(r) = newest {
+            let img = egui::ColorImage::from_rgba_unmultiplied(
+                [r.image.width as usize, r.image.height as usize],
+                &r.image.rgba,
+            );
+            let opts = egui::TextureOptions::LINEAR;
+            match &mut self.texture {
+                Some(t) => t.set(img, opts),
+                None => self.texture = Some(ctx.load_texture("ngp-view", img, opts)),
+            }
+            if r.level >= 1 {
+                self.preview_times.push_back(Instant::now());
+                self.bench_previews += 1;
+            }
+            self.shown = Some((r.image.step, r.level, r.seconds, r.image.note));
+        }
+        while self.preview_times.len() > 1 && self.preview_times.front().unwrap().elapsed().as_secs_f64() > 3.0 {
+            self.preview_times.pop_front();
+        }
+    }
+
+    fn views(&self) -> Arc<TrainingViews> {
+        self.session.as_ref().map(|s| s.views.lock().unwrap().clone()).unwrap_or_default()
+    }
+
+    fn side_panel(&mut self, ui: &mut egui::Ui, ctx: &egui::Context) {
+        ui.heading("ngp viewer");
+        ui.horizontal(|ui| {
+            ui.add(
+                egui::TextEdit::singleline(&mut self.open_path)
+                    .desired_width(200.0)
+                    .hint_text("scene folder or snapshot"),
+            );
+            if ui.button("Open").clicked() && !self.open_path.trim().is_empty() {
+                let p = PathBuf::from(self.open_path.trim());
+                self.open(p, ctx);
+            }
+        });
+        for e in &self.errors {
+            ui.colored_label(Color32::from_rgb(255, 90, 90), format!("error: {e}"));
+        }
+        let Some(s) = &self.session else {
+            ui.label("Open a NeRF scene folder, a mesh, an image or a snapshot (.ngp).");
+            return;
+        };
+        ui.label(&s.description);
+        ui.separator();
+        let steps_per_s = match (s.rate.front(), s.rate.back()) {
+            (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) as f64 / (b.0 - a.0).as_secs_f64(),
+            _ => 0.0,
+        };
+        if s.trains {
+            let paused = s.shared.paused.load(Ordering::SeqCst);
+            ui.horizontal(|ui| {
+                if ui.button(if paused { "Resume" } else { "Pause" }).clicked() {
+                    s.shared.paused.store(!paused, Ordering::SeqCst);
+                }
+                ui.label(if paused { "paused" } else { "training" });
+            });
+            if ui.add(egui::Slider::new(&mut self.train_share, 10..=100).text("% training (time split)")).changed() {
+                s.shared.train_share.store(self.train_share, Ordering::SeqCst);
+            }
+            if let Some(r) = &s.last {
+                let p = &r.progress;
+                egui::Grid::new("stats").num_columns(2).show(ui, |ui| {
+                    ui.label("step");
+                    ui.label(p.step.to_string());
+                    ui.end_row();
+                    ui.label("steps/s");
+                    ui.label(format!("{steps_per_s:.2}"));
+                    ui.end_row();
+                    ui.label("samples/s");
+                    ui.label(format!("{:.2} M", p.samples_per_sec / 1e6));
+                    ui.end_row();
+                    ui.label("loss");
+                    ui.label(format!("{:.5}", p.loss));
+                    ui.end_row();
+                    if p.psnr.is_finite() {
+                        ui.label("PSNR (batch)");
+                        ui.label(format!("{:.2} dB", p.psnr));
+                        ui.end_row();
+                    }
+                    ui.label("learning rate");
+                    ui.label(format!("{:.2e}", p.learning_rate));
+                    ui.end_row();
+                });
+                if !r.extra.is_empty() {
+                    ui.label(&r.extra);
+                }
+            }
+            let loss: Vec<[f64; 2]> = s.history.iter().filter(|h| h[1] > 0.0).map(|h| [h[0], h[1].log10()]).collect();
+            let psnr: Vec<[f64; 2]> = s.history.iter().filter(|h| h[2].is_finite()).map(|h| [h[0], h[2]]).collect();
+            ui.label("log10 loss");
+            egui_plot::Plot::new("loss").height(90.0).allow_scroll(false).allow_zoom(false).show(ui, |p| {
+                p.line(egui_plot::Line::new("log10 loss", loss));
+            });
+            if !psnr.is_empty() {
+                ui.label("PSNR (dB)");
+                egui_plot::Plot::new("psnr").height(90.0).allow_scroll(false).allow_zoom(false).show(ui, |p| {
+                    p.line(egui_plot::Line::new("PSNR", psnr));
+                });
+            }
+        }
+        let kind = s.kind;
+        ui.label(format!("sampler: {}", if kind == Some("nerf") { "occupancy grid" } else { "—" }));
+        ui.label(format!("device: CPU (rayon, {} threads)", ngp_core_threads()));
+        ui.label(format!(
+            "memory: {} resident, {} peak",
+            fmt_bytes(current_rss_bytes()),
+            fmt_bytes(ngp_core::mem::peak_rss_bytes())
+        ));
+        ui.separator();
+        ui.label("render");
+        let modes: &[Mode] = match kind {
+            Some("nerf") => &[Mode::Colour, Mode::Depth, Mode::Opacity, Mode::Error],
+            Some("sdf") => &[Mode::Colour, Mode::Depth, Mode::Normals],
+            _ => &[Mode::Colour],
+        };
+        ui.horizontal_wrapped(|ui| {
+            for &m in modes {
+                ui.radio_value(&mut self.mode, m, m.label());
+            }
+        });
+        ui.add(egui::Slider::new(&mut self.camera.fov_y_deg, 15.0..=100.0).text("field of view"));
+        ui.add(egui::Slider::new(&mut self.preview, 64..=1024).text("preview size"));
+        ui.checkbox(&mut self.refine_while_training, "refine to full size while training");
+        let n_views = self.views().frames.len();
+        ui.horizontal(|ui| {
+            if ui.button("Reset camera").clicked() {
+                self.camera = OrbitCamera::home(self.up_axis.unwrap_or(UpAxis::Z));
+                self.training_view = None;
+            }
+            if n_views > 0 {
+                ui.checkbox(&mut self.show_frustums, "frustums");
+            }
+        });
+        if n_views > 0 {
+            let mut i = self.training_view.unwrap_or(0);
+            ui.horizontal(|ui| {
+                ui.add(egui::DragValue::new(&mut i).range(0..=n_views - 1));
+                if ui.button("Snap to training camera").clicked() {
+                    self.snap(i);
+                }
+            });
+        }
+        if let Some((step, level, secs, note)) = &self.shown {
+            let lv = ["coarse", "preview", "full"][*level as usize];
+            ui.label(format!("shown: step {step}, {lv}, rendered in {:.0} ms", secs * 1e3));
+            if let Some(n) = note {
+                ui.label(n);
+            }
+        }
+        let ups = self.preview_times.len().saturating_sub(1) as f64
+            / match (self.preview_times.front(), self.preview_times.back()) {
+                (Some(a), Some(b)) if b > a => (*b - *a).as_secs_f64(),
+                _ => f64::INFINITY,
+            };
+        let ui_ms = self.ui_ms.iter().copied().fold(0.0, f64::max);
+        ui.label(format!("preview updates/s: {ups:.1}; UI frame: max {ui_ms:.1} ms (last 60)"));
+        ui.separator();
+        ui.horizontal(|ui| {
+            ui.label("output folder");
+            ui.text_edit_singleline(&mut self.out_dir);
+        });
+        ui.horizontal_wrapped(|ui| {
+            if ui.button("Save snapshot").clicked() {
+                self.save_snapshot();
+            }
+            if ui.button("Render PNG").clicked() {
+                self.render_png(ctx);
+            }
+            if matches!(kind, Some("sdf") | Some("nerf")) && ui.button("Export mesh").clicked() {
+                self.export_mesh(ctx);
+            }
+        });
+        for i in self.infos.iter().rev().take(4) {
+            ui.label(i);
+        }
+        ui.separator();
+        ui.label("drag: orbit · right/middle drag or shift: pan · scroll: zoom · WASD/QE: fly");
+    }
+
+    fn snap(&mut self, i: usize) {
+        let views = self.views();
+        if let Some(f) = views.frames.get(i) {
+            let fov = fov_y_deg(&f.intrinsics);
+            self.camera = OrbitCamera::from_c2w(&f.c2w, UpAxis::Z, Vec3::splat(0.5), fov);
+            self.training_view = Some(i);
+        }
+    }
+
+    fn out_path(&self, name: &str) -> Result<PathBuf, String> {
+        let dir = PathBuf::from(self.out_dir.trim());
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: cannot create folder: {e}", dir.display()))?;
+        Ok(dir.join(name))
+    }
+
+    fn save_snapshot(&mut self) {
+        let Some(s) = &self.session else { return };
+        let path = match self.out_path("viewer_snapshot.ngp") {
+            Ok(p) => p,
+            Err(e) => return self.errors.push(e),
+        };
+        if s.trains {
+            let _ = s.commands.send(Command::SaveSnapshot(path));
+        } else if let Some(m) = s.shared.latest() {
+            match m.to_snapshot().save(&path) {
+                Ok(()) => self.infos.push(format!("saved {}", path.display())),
+                Err(e) => self.errors.push(format!("save snapshot: {e}")),
+            }
+        }
+    }
+
+    /// Runs `job` on a worker thread; its result is reported in the panel.
+    fn background(&mut self, ctx: &egui::Context, job: impl FnOnce() -> anyhow::Result<String> + Send + 'static) {
+        let Some(s) = &self.session else { return };
+        let (tx, ctx) = (s.tx.clone(), ctx.clone());
+        std::thread::spawn(move || {
+            let _ = tx.send(match job() {
+                Ok(i) => Msg::Info(i),
+                Err(e) => Msg::Error(format!("{e:#}")),
+            });
+            ctx.request_repaint();
+        });
+    }
+
+    fn render_png(&mut self, ctx: &egui::Context) {
+        let Some(model) = self.session.as_ref().and_then(|s| s.shared.latest()) else { return };
+        let path = match self.out_path(&format!("view_step{:05}.png", model.step())) {
+            Ok(p) => p,
+            Err(e) => return self.errors.push(e),
+        };
+        let spec = self.spec();
+        let (w, h) = self.viewport_px;
+        let views = self.views();
+        self.background(ctx, move || {
+            let r = render(&model, &spec, w, h, &views);
+            save_png(&path, r.width, r.height, &r.rgba)?;
+            Ok(format!("wrote {} ({}x{})", path.display(), r.width, r.height))
+        });
+    }
+
+    fn export_mesh(&mut self, ctx: &egui::Context) {
+        let Some(model) = self.session.as_ref().and_then(|s| s.shared.latest()) else { return };
+        let path = match self.out_path(&format!("mesh_step{:05}.glb", model.step())) {
+            Ok(p) => p,
+            Err(e) => return self.errors.push(e),
+        };
+        self.background(ctx, move || {
+            let n = model.export_mesh(&path, 256)?;
+            Ok(format!("wrote {} ({n} triangles)", path.display()))
+        });
+    }
+
+    fn spec(&self) -> ViewSpec {
+        ViewSpec { camera: self.camera, training_view: self.training_view, mode: self.mode }
+    }
+
+    /// The view: input, render requests, the texture, frustums.
+    fn view(&mut self, ui: &mut egui::Ui) {
+        let rect = ui.available_rect_before_wrap();
+        let resp = ui.interact(rect, ui.scope_id().with("view"), Sense::click_and_drag());
+        let before = self.camera;
+        let (shift, dt) = ui.input(|i| (i.modifiers.shift, i.stable_dt.min(0.1)));
+        if resp.dragged_by(egui::PointerButton::Primary) && !shift {
+            let d = resp.drag_delta();
+            self.camera.orbit(d.x, d.y);
+        } else if resp.dragged() {
+            let d = resp.drag_delta();
+            self.camera.pan(d.x, d.y, rect.height());
+        }
+        if resp.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            if scroll != 0.0 {
+                self.camera.zoom(scroll);
+            }
+        }
+        if !ui.ctx().egui_wants_keyboard_input() {
+            let key = |k: egui::Key| ui.input(|i| i.key_down(k)) as i32 as f32;
+            use egui::Key::*;
+            let (f, r, u) = (key(W) - key(S), key(D) - key(A), key(E) - key(Q));
+            if f != 0.0 || r != 0.0 || u != 0.0 {
+                let speed = self.camera.distance.max(0.2) * 0.8;
+                self.camera.fly(f, r, u, dt, speed);
+            }
+        }
+        if self.bench_orbit {
+            self.camera.orbit(2.0, 0.0);
+        }
+        if self.camera != before {
+            if self.camera.fov_y_deg == before.fov_y_deg {
+                self.training_view = None;
+            }
+            self.last_motion = Some(Instant::now());
+        }
+        let moving = self.last_motion.is_some_and(|t| t.elapsed().as_secs_f64() < 0.15);
+        if moving {
+            ui.ctx().request_repaint();
+        } else if self.last_motion.take().is_some() {
+            ui.ctx().request_repaint();
+        }
+        let ppp = ui.ctx().pixels_per_point();
+        self.viewport_px = (((rect.width() * ppp) as u32).max(1), ((rect.height() * ppp) as u32).max(1));
+        if let Some(s) = &self.session {
+            let req = RenderRequest {
+                spec: self.spec(),
+                viewport: self.viewport_px,
+                preview: self.preview,
+                refine_while_training: self.refine_while_training,
+            };
+            s.slot.request(req, moving);
+        }
+        let painter = ui.painter_at(rect);
+        painter.rect_filled(rect, 0.0, Color32::from_gray(20));
+        let mut img_rect = rect;
+        if let Some(t) = &self.texture {
+            let [w, h] = t.size();
+            let aspect = w as f32 / h.max(1) as f32;
+            let size = if rect.width() / rect.height() > aspect {
+                Vec2::new(rect.height() * aspect, rect.height())
+            } else {
+                Vec2::new(rect.width(), rect.width() / aspect)
+            };
+            img_rect = Rect::from_center_size(rect.center(), size);
+            painter.image(t.id(), img_rect, Rect::from_min_max(Pos2::ZERO, Pos2::new(1.0, 1.0)), Color32::WHITE);
+        } else {
+            let msg = if self.errors.is_empty() { "loading…" } else { "nothing to show (see the error)" };
+            painter.text(
+                rect.center(),
+                egui::Align2::CENTER_CENTER,
+                msg,
+                egui::FontId::proportional(18.0),
+                Color32::GRAY,
+            );
+        }
+        if self.show_frustums && self.up_axis == Some(UpAxis::Z) && self.training_view.is_none() {
+            let views = self.views();
+            let (w, h) = (img_rect.width(), img_rect.height());
+            for (i, f) in views.frames.iter().enumerate() {
+                let pts = frustum(&f.c2w, &f.intrinsics, 0.08);
+                let colour =
+                    if Some(i) == self.training_view { Color32::YELLOW } else { Color32::from_rgb(255, 140, 0) };
+                for (a, b) in FRUSTUM_EDGES {
+                    if let Some([p, q]) = self.camera.project_segment(pts[a], pts[b], w, h) {
+                        let o = img_rect.min.to_vec2();
+                        painter.line_segment(
+                            [Pos2::new(p[0], p[1]) + o, Pos2::new(q[0], q[1]) + o],
+                            Stroke::new(1.0, colour),
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Headless: take the screenshot once the requested steps are trained and shown.
+    fn screenshot_logic(&mut self, ctx: &egui::Context) {
+        let Some(path) = self.args.screenshot.clone() else { return };
+        if let Some(rx) = &self.screenshot {
+            if let Ok(img) = rx.try_recv() {
+                let rgba: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
+                let res = save_png(&path, img.size[0] as u32, img.size[1] as u32, &rgba);
+                match res {
+                    Ok(()) => eprintln!("ngp-viewer: wrote {} ({}x{})", path.display(), img.size[0], img.size[1]),
+                    Err(e) => eprintln!("ngp-viewer: {e:#}"),
+                }
+                self.screenshot = None;
+                self.screenshot_done = true;
+                if self.args.exit {
+                    ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+                }
+            } else {
+                ctx.request_repaint();
+            }
+            return;
+        }
+        if self.screenshot_done {
+            return;
+        }
+        let want = self.args.after_steps;
+        let trains = self.session.as_ref().is_some_and(|s| s.trains);
+        let ready = match &self.shown {
+            Some((step, level, _, _)) => {
+                if trains {
+                    *step >= want && *level >= 1
+                } else {
+                    *level >= 2
+                }
+            }
+            None => false,
+        };
+        let failed = !self.errors.is_empty();
+        let timeout = self.started.elapsed().as_secs_f64() > self.args.timeout;
+        if timeout && !ready && !failed {
+            eprintln!("ngp-viewer: screenshot timeout after {} s, taking it anyway", self.args.timeout);
+        }
+        if ready || failed || timeout {
+            let (tx, rx) = channel();
+            let c = ctx.clone();
+            ctx.request_screenshot(move |img| {
+                let _ = tx.send(img);
+                c.request_repaint();
+            });
+            self.screenshot = Some(rx);
+        }
+        ctx.request_repaint_after(std::time::Duration::from_millis(100));
+    }
+
+    fn bench_logic(&mut self, ctx: &egui::Context) {
+        let Some(secs) = self.args.bench_seconds else { return };
+        ctx.request_repaint();
+        if self.started.elapsed().as_secs_f64() < secs {
+            return;
+        }
+        let stats = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let n = v.len().max(1);
+            (
+                v.iter().sum::<f64>() / n as f64,
+                v[(n * 95 / 100).min(v.len().saturating_sub(1))],
+                *v.last().unwrap_or(&0.0),
+            )
+        };
+        // Skip the first second (start-up, first texture).
+        let (ui_mean, ui_p95, ui_max) = stats(&mut self.ui_times);
+        let (fr_mean, fr_p95, fr_max) = stats(&mut self.frame_times);
+        let step = self.session.as_ref().and_then(|s| s.last.as_ref()).map(|r| r.progress.step).unwrap_or(0);
+        println!(
+            "{{\"seconds\": {secs}, \"frames\": {}, \"ui_ms_mean\": {ui_mean:.2}, \"ui_ms_p95\": {ui_p95:.2}, \"ui_ms_max\": {ui_max:.2}, \
+             \"frame_interval_ms_mean\": {fr_mean:.2}, \"frame_interval_ms_p95\": {fr_p95:.2}, \"frame_interval_ms_max\": {fr_max:.2}, \
+             \"preview_updates\": {}, \"preview_updates_per_s\": {:.2}, \"train_steps\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
+            self.frame_times.len(),
+            self.bench_previews,
+            self.bench_previews as f64 / (secs - 1.0),
+            self.preview,
+            self.viewport_px.0,
+            self.viewport_px.1,
+        );
+        self.args.bench_seconds = None;
+        ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+    }
+}
+
+fn ngp_core_threads() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+}
+
+/// Resident set size now (Linux /proc/self/statm).
+fn current_rss_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = s.split_whitespace().nth(1)?.parse().ok()?;
+    Some(pages * 4096)
+}
+
+fn fmt_bytes(b: Option<u64>) -> String {
+    match b {
+        Some(b) if b >= 1 << 30 => format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64),
+        Some(b) => format!("{:.0} MiB", b as f64 / (1u64 << 20) as f64),
+        None => "n/a".into(),
+    }
+}
+
+impl eframe::App for App {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        let t0 = Instant::now();
+        let ctx = ui.ctx().clone();
+        if let Some(l) = self.last_frame {
+            if self.started.elapsed().as_secs_f64() > 1.0 {
+                self.frame_times.push(l.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        self.last_frame = Some(t0);
+        self.poll(&ctx);
+        egui::Panel::left("side").exact_size(320.0).show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| self.side_panel(ui, &ctx));
+        });
+        egui::CentralPanel::default().show(ui, |ui| self.view(ui));
+        self.screenshot_logic(&ctx);
+        self.bench_logic(&ctx);
+        if self.session.as_ref().is_some_and(|s| s.trains) {
+            ctx.request_repaint_after(std::time::Duration::from_millis(250));
+        }
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.ui_ms.push_back(ms);
+        if self.ui_ms.len() > 60 {
+            self.ui_ms.pop_front();
+        }
+        if self.started.elapsed().as_secs_f64() > 1.0 {
+            self.ui_times.push(ms);
+        }
+    }
+}
