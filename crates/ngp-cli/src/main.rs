@@ -34,6 +34,8 @@ enum Command {
     Bench(bench::BenchCommand),
     /// List the GPU adapters wgpu can see (honours WGPU_BACKEND, WGPU_ADAPTER_NAME).
     Devices,
+    /// Open the interactive viewer on a scene folder (trains live), a mesh, an image or a snapshot.
+    View(ngp_viewer::ViewArgs),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
         Command::Export(a) => sdf::export(a),
         Command::Bench(b) => bench::run(b),
         Command::Devices => devices(),
+        Command::View(a) => ngp_viewer::run(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

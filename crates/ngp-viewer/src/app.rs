@@ -73,6 +73,8 @@ pub struct App {
     screenshot_done: bool,
     bench_orbit: bool,
     viewport_px: (u32, u32),
+    /// Measurements start when the first preview is shown (after loading and the first steps).
+    bench_t0: Option<Instant>,
 }
 
 impl App {
@@ -105,6 +107,7 @@ impl App {
             screenshot_done: false,
             bench_orbit: args.bench_orbit,
             viewport_px: (1, 1),
+            bench_t0: None,
             args,
         };
         if let Some(p) = app.args.input.clone() {
@@ -200,7 +203,11 @@ impl App {
             }
             if r.level >= 1 {
                 self.preview_times.push_back(Instant::now());
-                self.bench_previews += 1;
+                if self.bench_t0.is_some() {
+                    self.bench_previews += 1;
+                } else {
+                    self.bench_t0 = Some(Instant::now());
+                }
             }
             self.shown = Some((r.image.step, r.level, r.seconds, r.image.note));
         }
@@ -599,7 +606,7 @@ impl App {
     fn bench_logic(&mut self, ctx: &egui::Context) {
         let Some(secs) = self.args.bench_seconds else { return };
         ctx.request_repaint();
-        if self.started.elapsed().as_secs_f64() < secs {
+        if self.bench_t0.is_none_or(|t| t.elapsed().as_secs_f64() < secs) {
             return;
         }
         let stats = |v: &mut Vec<f64>| {
@@ -611,17 +618,16 @@ impl App {
                 *v.last().unwrap_or(&0.0),
             )
         };
-        // Skip the first second (start-up, first texture).
         let (ui_mean, ui_p95, ui_max) = stats(&mut self.ui_times);
         let (fr_mean, fr_p95, fr_max) = stats(&mut self.frame_times);
         let step = self.session.as_ref().and_then(|s| s.last.as_ref()).map(|r| r.progress.step).unwrap_or(0);
         println!(
             "{{\"seconds\": {secs}, \"frames\": {}, \"ui_ms_mean\": {ui_mean:.2}, \"ui_ms_p95\": {ui_p95:.2}, \"ui_ms_max\": {ui_max:.2}, \
              \"frame_interval_ms_mean\": {fr_mean:.2}, \"frame_interval_ms_p95\": {fr_p95:.2}, \"frame_interval_ms_max\": {fr_max:.2}, \
-             \"preview_updates\": {}, \"preview_updates_per_s\": {:.2}, \"train_steps\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
+             \"preview_updates\": {}, \"preview_updates_per_s\": {:.2}, \"train_steps_at_end\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
             self.frame_times.len(),
             self.bench_previews,
-            self.bench_previews as f64 / (secs - 1.0),
+            self.bench_previews as f64 / secs,
             self.preview,
             self.viewport_px.0,
             self.viewport_px.1,
@@ -654,10 +660,10 @@ impl eframe::App for App {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
         let t0 = Instant::now();
         let ctx = ui.ctx().clone();
-        if let Some(l) = self.last_frame {
-            if self.started.elapsed().as_secs_f64() > 1.0 {
-                self.frame_times.push(l.elapsed().as_secs_f64() * 1e3);
-            }
+        if let Some(l) = self.last_frame
+            && self.bench_t0.is_some()
+        {
+            self.frame_times.push(l.elapsed().as_secs_f64() * 1e3);
         }
         self.last_frame = Some(t0);
         self.poll(&ctx);
@@ -675,7 +681,7 @@ impl eframe::App for App {
         if self.ui_ms.len() > 60 {
             self.ui_ms.pop_front();
         }
-        if self.started.elapsed().as_secs_f64() > 1.0 {
+        if self.bench_t0.is_some() {
             self.ui_times.push(ms);
         }
     }

@@ -1,0 +1,120 @@
+//! Headless viewer runs under Xvfb (software Vulkan via lavapipe): the
+//! window starts, trains / renders, and writes a screenshot we look at.
+//! Skips with a message when `xvfb-run` is missing, unless NGP_REQUIRE_GPU=1.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const W: u32 = 800;
+const H: u32 = 500;
+/// The side panel's width in points (the view is to its right).
+const PANEL: u32 = 330;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn have_xvfb() -> bool {
+    let ok = Command::new("sh").args(["-c", "command -v xvfb-run"]).output().is_ok_and(|o| o.status.success());
+    if !ok {
+        if std::env::var("NGP_REQUIRE_GPU").is_ok_and(|v| v == "1") {
+            panic!("xvfb-run is missing and NGP_REQUIRE_GPU=1");
+        }
+        eprintln!("skipping: xvfb-run not found (install xvfb)");
+    }
+    ok
+}
+
+/// Runs the viewer with `args` and returns the screenshot.
+fn run(args: &[&str], shot: &Path) -> image::RgbaImage {
+    let runtime = tempfile::tempdir().unwrap();
+    let out = Command::new("xvfb-run")
+        .arg("-a")
+        .arg(env!("CARGO_BIN_EXE_ngp-viewer"))
+        .args(args)
+        .arg("--screenshot")
+        .arg(shot)
+        .args(["--exit", "--hide-frustums", "--timeout", "400", "--size", &format!("{W}x{H}")])
+        .current_dir(repo())
+        .env("XDG_RUNTIME_DIR", runtime.path())
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .expect("run xvfb-run");
+    let log = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "viewer failed: {log}");
+    image::open(shot).unwrap_or_else(|e| panic!("no screenshot ({e}): {log}")).to_rgba8()
+}
+
+/// (standard deviation of luma, distinct colours) over the view, right of the panel.
+fn view_stats(img: &image::RgbaImage) -> (f64, usize) {
+    let mut luma = Vec::new();
+    let mut colours = std::collections::HashSet::new();
+    for y in (10..img.height() - 10).step_by(2) {
+        for x in (PANEL + 10..img.width() - 10).step_by(2) {
+            let p = img.get_pixel(x, y).0;
+            luma.push((p[0] as f64 + p[1] as f64 + p[2] as f64) / 3.0);
+            colours.insert([p[0], p[1], p[2]]);
+        }
+    }
+    let m = luma.iter().sum::<f64>() / luma.len() as f64;
+    ((luma.iter().map(|l| (l - m) * (l - m)).sum::<f64>() / luma.len() as f64).sqrt(), colours.len())
+}
+
+#[test]
+fn trains_the_bundled_scene_and_screenshots_it() {
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let shot = d.path().join("shot.png");
+    let img = run(&["assets/scene", "--after-steps", "3", "--preview", "96"], &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    let (std, colours) = view_stats(&img);
+    eprintln!("view: luma std {std:.2}, {colours} colours");
+    // A trained-for-a-few-steps NeRF is a blurry blob, but not a flat image.
+    assert!(std > 2.0 && colours > 100, "the view looks blank: std {std}, {colours} colours");
+}
+
+#[test]
+fn renders_an_image_snapshot() {
+    if !have_xvfb() {
+        return;
+    }
+    use ngp_core::image_trainer::ImageTrainer;
+    let d = tempfile::tempdir().unwrap();
+    let target = ngp_core::image_io::LinearImage::load(&repo().join("assets/pattern.png")).unwrap();
+    let mut t = ImageTrainer::new(Default::default(), target, 0).unwrap();
+    for _ in 0..30 {
+        t.step();
+    }
+    let snap = d.path().join("image.ngp");
+    t.model.to_snapshot(None).save(&snap).unwrap();
+    let shot = d.path().join("shot.png");
+    let img = run(&[snap.to_str().unwrap()], &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    let (std, colours) = view_stats(&img);
+    eprintln!("view: luma std {std:.2}, {colours} colours");
+    assert!(std > 10.0 && colours > 100, "the view looks blank: std {std}, {colours} colours");
+}
+
+#[test]
+fn a_bad_snapshot_shows_an_error_in_the_window() {
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let bad = d.path().join("corrupt.ngp");
+    std::fs::write(&bad, b"NGPSNAP\0not a snapshot").unwrap();
+    let shot = d.path().join("shot.png");
+    let img = run(&[bad.to_str().unwrap()], &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    // The error line is drawn in the panel in red (255, 90, 90).
+    let red = (0..H)
+        .flat_map(|y| (0..PANEL).map(move |x| (x, y)))
+        .filter(|&(x, y)| {
+            let p = img.get_pixel(x, y).0;
+            p[0] > 180 && p[1] < 120 && p[2] < 120
+        })
+        .count();
+    assert!(red > 50, "no error text in the window ({red} red pixels)");
+}
