@@ -491,9 +491,8 @@ impl App {
             self.last_motion = Some(Instant::now());
         }
         let moving = self.last_motion.is_some_and(|t| t.elapsed().as_secs_f64() < 0.15);
-        if moving {
-            ui.ctx().request_repaint();
-        } else if self.last_motion.take().is_some() {
+        let stopped = !moving && self.last_motion.take().is_some();
+        if moving || stopped {
             ui.ctx().request_repaint();
         }
         let ppp = ui.ctx().pixels_per_point();
@@ -530,7 +529,7 @@ impl App {
                 Color32::GRAY,
             );
         }
-        if self.show_frustums && self.up_axis == Some(UpAxis::Z) && self.training_view.is_none() {
+        if self.show_frustums && self.up_axis == Some(UpAxis::Z) {
             let views = self.views();
             let (w, h) = (img_rect.width(), img_rect.height());
             for (i, f) in views.frames.iter().enumerate() {
