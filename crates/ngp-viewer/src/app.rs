@@ -75,6 +75,8 @@ pub struct App {
     viewport_px: (u32, u32),
     /// Measurements start when the first preview is shown (after loading and the first steps).
     bench_t0: Option<Instant>,
+    /// `--training-view`: applied once the scene is loaded.
+    pending_snap: Option<usize>,
 }
 
 impl App {
@@ -108,6 +110,7 @@ impl App {
             bench_orbit: args.bench_orbit,
             viewport_px: (1, 1),
             bench_t0: None,
+            pending_snap: args.training_view,
             args,
         };
         if let Some(p) = app.args.input.clone() {
@@ -213,6 +216,13 @@ impl App {
         }
         while self.preview_times.len() > 1 && self.preview_times.front().unwrap().elapsed().as_secs_f64() > 3.0 {
             self.preview_times.pop_front();
+        }
+        if self.up_axis.is_some()
+            && let Some(i) = self.pending_snap
+            && !self.views().frames.is_empty()
+        {
+            self.pending_snap = None;
+            self.snap(i);
         }
     }
 

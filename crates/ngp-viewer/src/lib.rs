@@ -55,6 +55,9 @@ pub struct ViewArgs {
     /// Take the screenshot anyway after this many seconds.
     #[arg(long, default_value_t = 600.0)]
     pub timeout: f64,
+    /// Start snapped to this training camera (NeRF scenes).
+    #[arg(long)]
+    pub training_view: Option<usize>,
     /// Do not draw the training cameras' frustums.
     #[arg(long)]
     pub hide_frustums: bool,

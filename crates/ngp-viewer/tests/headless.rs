@@ -118,3 +118,40 @@ fn a_bad_snapshot_shows_an_error_in_the_window() {
         .count();
     assert!(red > 50, "no error text in the window ({red} red pixels)");
 }
+
+#[test]
+fn error_view_on_a_training_camera() {
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let shot = d.path().join("shot.png");
+    let args = ["assets/scene", "--after-steps", "3", "--preview", "96", "--training-view", "2", "--mode", "error"];
+    let img = run(&args, &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    let (std, colours) = view_stats(&img);
+    eprintln!("error view: luma std {std:.2}, {colours} colours");
+    assert!(std > 2.0 && colours > 20, "the error view looks blank: std {std}, {colours} colours");
+}
+
+#[test]
+fn renders_an_sdf_snapshot_with_normals() {
+    if !have_xvfb() {
+        return;
+    }
+    use ngp_core::sdf::SdfTrainer;
+    let d = tempfile::tempdir().unwrap();
+    let mesh = ngp_core::mesh::Mesh::load(&repo().join("assets/knot.obj")).unwrap();
+    let mut t = SdfTrainer::new(Default::default(), &mesh, 0).unwrap();
+    for _ in 0..20 {
+        t.step();
+    }
+    let snap = d.path().join("sdf.ngp");
+    t.model.to_snapshot(None).save(&snap).unwrap();
+    let shot = d.path().join("shot.png");
+    let img = run(&[snap.to_str().unwrap(), "--mode", "normals"], &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    let (std, colours) = view_stats(&img);
+    eprintln!("sdf normals view: luma std {std:.2}, {colours} colours");
+    assert!(std > 2.0 && colours > 20, "the SDF view looks blank: std {std}, {colours} colours");
+}
