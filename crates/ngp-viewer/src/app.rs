@@ -177,7 +177,12 @@ impl App {
                     s.last = Some(r);
                 }
                 Msg::Info(i) => self.infos.push(i),
-                Msg::Error(e) => self.errors.push(e),
+                Msg::Error(e) => {
+                    if s.shared.latest().is_none() {
+                        s.description = "could not open (see the error above)".into();
+                    }
+                    self.errors.push(e)
+                }
             }
         }
         if self.up_axis.is_none()
