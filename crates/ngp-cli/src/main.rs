@@ -42,6 +42,8 @@ enum Command {
     Bench(bench::BenchCommand),
     /// List the GPU adapters wgpu can see (honours WGPU_BACKEND, WGPU_ADAPTER_NAME).
     Devices,
+    /// Open the interactive viewer on a scene folder (trains live), a mesh, an image or a snapshot.
+    View(ngp_viewer::ViewArgs),
 }
 
 fn main() -> ExitCode {
@@ -66,6 +68,7 @@ fn main() -> ExitCode {
         Command::Ablate(a) => ablate::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Devices => devices(),
+        Command::View(a) => ngp_viewer::run(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
