@@ -23,17 +23,7 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
     if let Some(b) = a.batch {
         cfg.target_samples = b;
     }
-    if let Some(lr) = a.lr {
-        cfg.optimizer.learning_rate = lr;
-        cfg.optimizer.grid_learning_rate = lr;
-    }
-    if let Some(lr) = a.grid_lr {
-        cfg.optimizer.grid_learning_rate = lr;
-    }
-    if let Some(l) = &a.loss {
-        cfg.loss = ngp_core::config::Loss::parse(l, None)
-            .with_context(|| format!("unknown loss {l:?} (l2, l1, huber, relativel2)"))?;
-    }
+    a.apply_optimizer(&mut cfg.optimizer, &mut cfg.loss)?;
     match a.network.as_deref() {
         None => {}
         Some("split") => cfg.network = NetworkKind::Split,
@@ -251,18 +241,7 @@ pub fn orbit(
     fov_deg: f32,
 ) -> Vec<(Frame, Intrinsics)> {
     let f = 0.5 * width as f32 / (0.5 * fov_deg.to_radians()).tan();
-    let k = Intrinsics {
-        width,
-        height,
-        fx: f,
-        fy: f,
-        cx: width as f32 / 2.0,
-        cy: height as f32 / 2.0,
-        k1: 0.0,
-        k2: 0.0,
-        p1: 0.0,
-        p2: 0.0,
-    };
+    let k = Intrinsics::pinhole(width, height, f);
     let el = elevation_deg.to_radians();
     (0..n)
         .map(|i| {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use ngp_core::config::{Loss, SdfConfig};
+use ngp_core::config::SdfConfig;
 use ngp_core::mesh::Mesh;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::eval::{SurfaceMetrics, chamfer, iou};
@@ -35,16 +35,7 @@ pub fn sdf_config(o: &TrainOptions) -> Result<SdfConfig> {
     if let Some(b) = o.batch {
         cfg.batch_size = b;
     }
-    if let Some(lr) = o.lr {
-        cfg.optimizer.learning_rate = lr;
-        cfg.optimizer.grid_learning_rate = lr;
-    }
-    if let Some(lr) = o.grid_lr {
-        cfg.optimizer.grid_learning_rate = lr;
-    }
-    if let Some(l) = &o.loss {
-        cfg.loss = Loss::parse(l, None).with_context(|| format!("unknown loss {l:?} (l2, l1, huber, mape)"))?;
-    }
+    o.apply_optimizer(&mut cfg.optimizer, &mut cfg.loss)?;
     if let Some(w) = o.eikonal {
         cfg.eikonal_weight = w;
     }

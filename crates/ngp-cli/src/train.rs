@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use ngp_core::config::ImageConfig;
+use ngp_core::config::{ImageConfig, Loss};
 use ngp_core::image_io::{ImageKind, LinearImage};
 use ngp_core::image_trainer::{ImageModel, ImageTrainer};
 use ngp_core::progress::{Budget, Progress};
@@ -80,6 +80,22 @@ pub struct TrainOptions {
 }
 
 impl TrainOptions {
+    /// Applies `--lr`, `--grid-lr` and `--loss`.
+    pub fn apply_optimizer(&self, adam: &mut ngp_core::config::AdamConfig, loss: &mut Loss) -> Result<()> {
+        if let Some(lr) = self.lr {
+            adam.learning_rate = lr;
+            adam.grid_learning_rate = lr;
+        }
+        if let Some(lr) = self.grid_lr {
+            adam.grid_learning_rate = lr;
+        }
+        if let Some(l) = &self.loss {
+            *loss = Loss::parse(l, None)
+                .with_context(|| format!("unknown loss {l:?} (l2, l1, huber, relativel2, mape)"))?;
+        }
+        Ok(())
+    }
+
     /// Applies `--encoding` and `--max-resolution` to a grid configuration.
     pub fn apply_grid(&self, g: &mut ngp_core::config::HashGridConfig) -> Result<()> {
         match self.encoding.as_deref() {

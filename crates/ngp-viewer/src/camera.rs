@@ -132,19 +132,7 @@ impl OrbitCamera {
 
     /// Pinhole intrinsics of this camera at `width x height` (square pixels, centred).
     pub fn intrinsics(&self, width: u32, height: u32) -> Intrinsics {
-        let f = focal(height, self.fov_y_deg);
-        Intrinsics {
-            width,
-            height,
-            fx: f,
-            fy: f,
-            cx: width as f32 / 2.0,
-            cy: height as f32 / 2.0,
-            k1: 0.0,
-            k2: 0.0,
-            p1: 0.0,
-            p2: 0.0,
-        }
+        Intrinsics::pinhole(width, height, focal(height, self.fov_y_deg))
     }
 
     /// The NeRF renderer's camera at `width x height`.

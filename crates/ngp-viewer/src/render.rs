@@ -21,7 +21,7 @@ use crate::camera::{OrbitCamera, UpAxis};
 #[derive(Clone, Debug)]
 pub enum ViewModel {
     Image(ImageModel),
-    Nerf(NerfModel),
+    Nerf(Box<NerfModel>),
     Sdf(SdfModel),
 }
 
@@ -30,7 +30,7 @@ impl ViewModel {
         let snap = Snapshot::load(path)?;
         Ok(match snap.header.kind.as_str() {
             "image" => Self::Image(ImageModel::from_snapshot(&snap, path)?),
-            "nerf" => Self::Nerf(NerfModel::from_snapshot(&snap, path)?),
+            "nerf" => Self::Nerf(Box::new(NerfModel::from_snapshot(&snap, path)?)),
             "sdf" => Self::Sdf(SdfModel::from_snapshot(&snap, path)?),
             k => bail!("{}: unknown snapshot kind {k:?} (image, nerf, sdf)", path.display()),
         })

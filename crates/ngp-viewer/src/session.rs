@@ -77,7 +77,7 @@ impl Trainer {
     fn model(&self) -> ViewModel {
         match self {
             Trainer::Image(t) => ViewModel::Image(t.model.clone()),
-            Trainer::Nerf(t) => ViewModel::Nerf(t.model.clone()),
+            Trainer::Nerf(t) => ViewModel::Nerf(Box::new(t.model.clone())),
             Trainer::Sdf(t) => ViewModel::Sdf(t.model.clone()),
         }
     }

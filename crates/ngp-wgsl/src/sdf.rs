@@ -134,8 +134,10 @@ impl GpuSdfTrainer {
         Ok((l / n, m / n))
     }
 
-    /// Trains until the budget runs out; progress (with the IoU on 2^14
-    /// points of the mesh's bounds) every `report_every` steps and at the end.
+    /// Trains until the budget runs out; progress every `report_every` steps
+    /// and at the end. The IoU (2^14 points of the mesh's bounds) needs the
+    /// parameters read back, so it is refreshed at most every 5 s of wall
+    /// time and at the end; reports in between repeat the last value.
     pub fn train(
         &mut self,
         budget: Budget,
@@ -145,6 +147,7 @@ impl GpuSdfTrainer {
         let first = self.model.step;
         let mut trained = 0.0f64;
         let mut window = (0.0f64, 0u64);
+        let mut iou: Option<(f64, Instant)> = None;
         loop {
             let t = Instant::now();
             self.step()?;
@@ -161,8 +164,11 @@ impl GpuSdfTrainer {
             if report || done {
                 self.ctx.wait()?;
                 let (loss, _) = self.last_stats()?;
-                let model = self.to_model()?;
-                let iou = ngp_core::sdf::eval::iou(&model, &self.truth, 1 << 14, self.model.step as u64);
+                if done || iou.is_none_or(|(_, at)| at.elapsed().as_secs_f64() >= 5.0) {
+                    let model = self.to_model()?;
+                    let v = ngp_core::sdf::eval::iou(&model, &self.truth, 1 << 14, self.model.step as u64);
+                    iou = Some((v, Instant::now()));
+                }
                 let lr = Adam { m: Vec::new(), v: Vec::new(), step: self.model.step }
                     .learning_rates(&self.model.config.optimizer)
                     .1;
@@ -174,7 +180,7 @@ impl GpuSdfTrainer {
                     elapsed_s: trained,
                     learning_rate: lr as f64,
                     finished: done,
-                    iou: Some(iou),
+                    iou: iou.map(|(v, _)| v),
                 };
                 on_progress(&p, self);
                 window = (0.0, 0);

@@ -32,6 +32,22 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// A centred pinhole with square pixels of focal length `f` (pixels), no distortion.
+    pub fn pinhole(width: u32, height: u32, f: f32) -> Self {
+        Self {
+            width,
+            height,
+            fx: f,
+            fy: f,
+            cx: width as f32 / 2.0,
+            cy: height as f32 / 2.0,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+        }
+    }
+
     pub fn has_distortion(&self) -> bool {
         self.k1 != 0.0 || self.k2 != 0.0 || self.p1 != 0.0 || self.p2 != 0.0
     }

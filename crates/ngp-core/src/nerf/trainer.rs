@@ -53,6 +53,7 @@ pub struct NerfWork {
     fe: Vec<f32>,
     dpw: Vec<f32>,
     dps: Vec<f32>,
+    dw: Vec<f32>,
     prop_loss: f64,
     dist_loss: f64,
     mse: f64,
@@ -248,11 +249,14 @@ impl NerfTrainer {
                     wk.dpw.clear();
                     wk.dpw.extend(kdt[a..b].iter().map(|d| d / span));
                     weights(&s.sigma[a..b], &kdt[a..b], &mut wk.fw);
-                    let mut dw = vec![0f32; b - a];
-                    wdist += distortion_loss(&wk.fe, &wk.dpw, &wk.fw, lambda / n_rays as f32, &mut dw) as f64;
-                    let mut ds = vec![0f32; b - a];
-                    weights_backward(&s.sigma[a..b], &kdt[a..b], &dw, &mut ds);
-                    for (x, y) in s.d_sigma[a..b].iter_mut().zip(&ds) {
+                    // Reused buffers: dL/dw, then dL/dsigma.
+                    wk.dw.clear();
+                    wk.dw.resize(b - a, 0.0);
+                    wdist += distortion_loss(&wk.fe, &wk.dpw, &wk.fw, lambda / n_rays as f32, &mut wk.dw) as f64;
+                    wk.dps.clear();
+                    wk.dps.resize(b - a, 0.0);
+                    weights_backward(&s.sigma[a..b], &kdt[a..b], &wk.dw, &mut wk.dps);
+                    for (x, y) in s.d_sigma[a..b].iter_mut().zip(&wk.dps) {
                         *x += y;
                     }
                 }

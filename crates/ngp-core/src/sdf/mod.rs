@@ -280,6 +280,8 @@ pub struct SdfWork {
     s: ImageScratch,
     pos: Vec<f32>,
     target: Vec<f32>,
+    /// Points of the chunk's Eikonal term.
+    eik: Vec<Vec3>,
     /// Inside-both and inside-either counts of the uniform samples.
     inter: u64,
     union: u64,
@@ -333,7 +335,8 @@ impl SdfTrainer {
             let wk = &mut w.scratch;
             wk.pos.clear();
             wk.target.clear();
-            let mut eik = Vec::new();
+            let mut eik = std::mem::take(&mut wk.eik);
+            eik.clear();
             for i in start..start + n {
                 let (p, t) = truth.training_sample(kind(i), &region, &mut rng);
                 if lambda > 0.0 && kind(i) == Kind::Uniform {
@@ -376,6 +379,7 @@ impl SdfTrainer {
             wk.data_loss += data;
             w.loss += data * inv_b as f64 + eikl * (lambda * inv_e) as f64;
             field.backward(params, &mut w.grad, &mut wk.s);
+            wk.eik = eik;
         });
         let loss = self.workers.take_loss();
         let (mut inter, mut union, mut data) = (0u64, 0u64, 0f64);
