@@ -346,6 +346,11 @@ impl PendingRead {
 /// The context GPU tests run on: any adapter, software included. Returns
 /// `None` (after saying so) when there is none, and panics instead when
 /// `NGP_REQUIRE_GPU=1`, so CI fails rather than skips.
+/// Sums of the (loss, squared error) pairs the loss kernels write per workgroup.
+pub fn sum_pairs(partials: &[f32]) -> (f64, f64) {
+    partials.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64))
+}
+
 pub fn test_context() -> Option<GpuContext> {
     static CTX: std::sync::OnceLock<Option<GpuContext>> = std::sync::OnceLock::new();
     CTX.get_or_init(|| match GpuContext::new(AdapterPolicy::AllowSoftware) {

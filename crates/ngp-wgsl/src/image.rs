@@ -198,7 +198,7 @@ impl GpuImageTrainer {
     pub fn last_stats(&self) -> Result<(f64, f64)> {
         let p: Vec<f32> = self.ctx.read("loss partials", &self.partials, self.n_partials * 2)?;
         let count = (self.config.batch_size * 3) as f64;
-        let (l, m) = p.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+        let (l, m) = crate::context::sum_pairs(&p);
         Ok((l / count, m / count))
     }
 
@@ -232,7 +232,7 @@ impl GpuImageTrainer {
                     window: &mut (Instant, u64),
                     cb: &mut dyn FnMut(&Progress, &mut Self)| {
             let count = (this.config.batch_size * 3) as f64;
-            let (l, m) = stats.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+            let (l, m) = crate::context::sum_pairs(&stats);
             let lr = Adam { m: Vec::new(), v: Vec::new(), step: p.step }.learning_rates(&this.config.optimizer).1;
             let dt = window.0.elapsed().as_secs_f64().max(1e-9);
             let prog = Progress {

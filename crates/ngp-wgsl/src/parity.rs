@@ -691,7 +691,7 @@ fn compositing_matches_cpu() {
         assert_close(&format!("composite {loss:?} ray outputs"), &g_out, &c_out, 1e-5, 1e-5);
         let dmax = c_d.iter().fold(0f32, |a, b| a.max(b.abs()));
         assert_close(&format!("composite {loss:?} gradients"), &g_d, &c_d, 1e-6 * dmax, 1e-4);
-        let (gl, gm) = part.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+        let (gl, gm) = crate::context::sum_pairs(&part);
         assert!(
             (gl - c_loss).abs() <= 1e-5 * c_loss && (gm - c_mse).abs() <= 1e-5 * c_mse,
             "{gl} vs {c_loss}, {gm} vs {c_mse}"

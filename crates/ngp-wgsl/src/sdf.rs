@@ -130,7 +130,7 @@ impl GpuSdfTrainer {
     pub fn last_stats(&self) -> Result<(f64, f64)> {
         let p: Vec<f32> = self.ctx.read("loss partials", &self.partials, self.n_partials * 2)?;
         let n = self.model.config.batch_size as f64;
-        let (l, m) = p.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64));
+        let (l, m) = crate::context::sum_pairs(&p);
         Ok((l / n, m / n))
     }
 
