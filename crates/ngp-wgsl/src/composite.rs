@@ -18,15 +18,17 @@ pub struct CompositeParams {
     pub loss_delta: f32,
     pub inv_count: f32,
     pub min_transmittance: f32,
-    pub _pad0: u32,
+    /// 0: forward only (`d_samples` is not written).
+    pub backward: u32,
     pub _pad1: u32,
     pub _pad2: u32,
 }
 
-/// Floats per packed sample (r, g, b, sigma, dt, t), per ray input
-/// (background rgb, target rgb), per sample gradient (d rgb, d sigma) and
-/// per ray output (rgb, opacity, depth, samples used).
-pub const SAMPLE_FLOATS: usize = 6;
+/// Floats per packed sample: the field's (r, g, b, sigma) and (dt, t); per
+/// ray input (background rgb, target rgb), per sample gradient (d rgb,
+/// d sigma) and per ray output (rgb, opacity, depth, samples used).
+pub const SAMPLE_FLOATS: usize = 4;
+pub const DTT_FLOATS: usize = 2;
 pub const RAY_FLOATS: usize = 6;
 pub const D_SAMPLE_FLOATS: usize = 4;
 pub const RAY_OUT_FLOATS: usize = 6;
@@ -37,13 +39,15 @@ pub fn source() -> String {
 
 /// Buffers of one compositing pass.
 pub struct CompositeBuffers<'a> {
-    /// `SAMPLE_FLOATS` per sample.
+    /// `SAMPLE_FLOATS` per sample: the field's output.
     pub samples: &'a wgpu::Buffer,
+    /// `DTT_FLOATS` per sample.
+    pub dtt: &'a wgpu::Buffer,
     /// `n_rays + 1` u32 offsets into the samples.
     pub offsets: &'a wgpu::Buffer,
     /// `RAY_FLOATS` per ray.
     pub rays: &'a wgpu::Buffer,
-    /// `D_SAMPLE_FLOATS` per sample (written).
+    /// `D_SAMPLE_FLOATS` per sample (written when `backward`).
     pub d_samples: &'a wgpu::Buffer,
     /// `RAY_OUT_FLOATS` per ray (written).
     pub ray_out: &'a wgpu::Buffer,
@@ -65,7 +69,10 @@ impl GpuComposite {
         self.kernel.workgroups(n_rays as u64) as usize
     }
 
-    /// Records compositing `n_rays` rays over `n_samples` packed samples.
+    /// Records compositing `n_rays` rays over `n_samples` packed samples
+    /// (`n_samples`: the buffers' size to check); with `backward`, the
+    /// gradients too.
+    #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
         ctx: &GpuContext,
@@ -75,12 +82,14 @@ impl GpuComposite {
         n_samples: usize,
         loss: Loss,
         min_transmittance: f32,
+        backward: bool,
     ) -> Result<()> {
         let need = [
             ("samples", b.samples, n_samples * SAMPLE_FLOATS),
+            ("dtt", b.dtt, n_samples * DTT_FLOATS),
             ("offsets", b.offsets, n_rays + 1),
             ("rays", b.rays, n_rays * RAY_FLOATS),
-            ("d_samples", b.d_samples, n_samples * D_SAMPLE_FLOATS),
+            ("d_samples", b.d_samples, if backward { n_samples * D_SAMPLE_FLOATS } else { 1 }),
             ("ray_out", b.ray_out, n_rays * RAY_OUT_FLOATS),
             ("partials", b.partials, self.n_partials(n_rays) * 2),
         ];
@@ -103,7 +112,7 @@ impl GpuComposite {
                 loss_delta: delta,
                 inv_count: 1.0 / (3 * n_rays.max(1)) as f32,
                 min_transmittance,
-                _pad0: 0,
+                backward: backward as u32,
                 _pad1: 0,
                 _pad2: 0,
             },
@@ -111,7 +120,16 @@ impl GpuComposite {
         let g = self.kernel.bind(
             ctx,
             0,
-            &[(0, &u), (1, b.samples), (2, b.offsets), (3, b.rays), (4, b.d_samples), (5, b.ray_out), (6, b.partials)],
+            &[
+                (0, &u),
+                (1, b.samples),
+                (2, b.offsets),
+                (3, b.rays),
+                (4, b.d_samples),
+                (5, b.ray_out),
+                (6, b.partials),
+                (7, b.dtt),
+            ],
         );
         self.kernel.dispatch(enc, &[&g], n_rays as u64);
         Ok(())

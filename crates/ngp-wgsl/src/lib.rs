@@ -23,8 +23,10 @@ pub mod context;
 pub mod encoding;
 pub mod error;
 pub mod image;
+pub mod march;
 pub mod mlp;
 pub mod nerf;
+pub mod nerf_train;
 pub mod occupancy;
 pub mod sample;
 pub mod sdf;
@@ -32,6 +34,8 @@ pub mod shaders;
 
 #[cfg(test)]
 mod parity;
+#[cfg(test)]
+mod parity_nerf;
 
 pub use context::{AdapterPolicy, GpuContext, GpuFeatures, require_gpu, test_context};
 pub use error::{GpuError, Result};
@@ -121,6 +125,7 @@ pub fn all_sources() -> Vec<(String, String)> {
         v.push((format!("nerf_bwd {sc:?}"), ns.backward_source(sc, 64)));
     }
     v.push(("occupancy".into(), occupancy::source()));
+    v.push(("march".into(), march::source()));
     v
 }
 
@@ -153,8 +158,50 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 n_partials,
                 decay,
                 min_step,
-                _pad0,
-                _pad1
+                sigma_stride,
+                sigma_offset
+            }),
+        ),
+        (
+            "MarchParams",
+            rust_layout!(march::MarchParams {
+                n_rays,
+                seed,
+                step,
+                n_frames,
+                capacity,
+                cascades,
+                max_samples,
+                mode,
+                aabb_lo,
+                aabb_hi,
+                cone_angle,
+                max_step,
+                min_step,
+                has_alpha,
+                first_ray,
+                bwd_wg,
+                bg_r,
+                bg_g,
+                bg_b,
+                jitter
+            }),
+        ),
+        (
+            "CellParams",
+            rust_layout!(march::CellParams {
+                n_per_cascade,
+                n_uniform,
+                cascades,
+                all_cells,
+                seed,
+                update,
+                aabb_lo,
+                aabb_hi,
+                first,
+                count,
+                _pad1,
+                _pad2
             }),
         ),
         (
@@ -165,7 +212,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 loss_delta,
                 inv_count,
                 min_transmittance,
-                _pad0,
+                backward,
                 _pad1,
                 _pad2
             }),

@@ -171,6 +171,63 @@ impl GpuNerfField {
         Ok(())
     }
 
+    /// As [`GpuNerfField::forward`] over the first samples of buffers that
+    /// hold `capacity`, with the workgroup count the device wrote at
+    /// `offset` of `args` (march.wgsl's `info`: 64-wide workgroups).
+    pub fn forward_indirect(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        b: NerfForward,
+        capacity: usize,
+        args: &wgpu::Buffer,
+        offset: u64,
+    ) -> Result<()> {
+        if b.out.size() < (capacity * OUT_FLOATS * 4) as u64 || b.dirs.size() < (capacity * 12) as u64 {
+            return Err(GpuError::Unsupported(format!("NeRF forward buffers too small for {capacity} samples")));
+        }
+        let u = self.uniform(ctx, capacity);
+        let g = self.fwd.bind(
+            ctx,
+            0,
+            &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.out)],
+        );
+        self.fwd.dispatch_indirect(enc, &[&g], args, offset);
+        Ok(())
+    }
+
+    /// The backward's workgroup size (for its indirect arguments).
+    pub fn backward_workgroup(&self) -> u32 {
+        self.bwd.workgroup
+    }
+
+    /// As [`GpuNerfField::backward`] with an indirect dispatch (see
+    /// [`GpuNerfField::forward_indirect`]; workgroups of
+    /// [`GpuNerfField::backward_workgroup`]). The gradients of samples past
+    /// the device's count must be zero up to the end of its last workgroup.
+    pub fn backward_indirect(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        b: NerfBackward,
+        capacity: usize,
+        args: &wgpu::Buffer,
+        offset: u64,
+    ) -> Result<()> {
+        if b.d_out.size() < (capacity * OUT_FLOATS * 4) as u64 || b.grad.size() < self.shape.field.n_params as u64 * 4 {
+            return Err(GpuError::Unsupported(format!("NeRF backward buffers too small for {capacity} samples")));
+        }
+        let u = self.uniform(ctx, capacity);
+        let g0 = self.bwd.bind(
+            ctx,
+            0,
+            &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.d_out)],
+        );
+        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)]);
+        self.bwd.dispatch_indirect(enc, &[&g0, &g1], args, offset);
+        Ok(())
+    }
+
     pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: NerfBackward, n: usize) -> Result<()> {
         if b.d_out.size() < (n * OUT_FLOATS * 4) as u64 || b.grad.size() < self.shape.field.n_params as u64 * 4 {
             return Err(GpuError::Unsupported(format!("NeRF backward buffers too small for {n} samples")));

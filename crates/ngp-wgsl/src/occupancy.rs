@@ -21,8 +21,8 @@ pub struct OccParams {
     pub n_partials: u32,
     pub decay: f32,
     pub min_step: f32,
-    pub _pad0: u32,
-    pub _pad1: u32,
+    pub sigma_stride: u32,
+    pub sigma_offset: u32,
 }
 
 pub fn source() -> String {
@@ -65,6 +65,19 @@ impl GpuOccupancy {
         })
     }
 
+    fn params(&self, n_samples: usize, sigma_stride: usize, sigma_offset: usize) -> OccParams {
+        OccParams {
+            n_cells: (self.cascades * CELLS) as u32,
+            n_samples: n_samples as u32,
+            cells_per_cascade: CELLS as u32,
+            n_partials: CELLS.div_ceil(256) as u32,
+            decay: 0.95,
+            min_step: MIN_STEP,
+            sigma_stride: sigma_stride as u32,
+            sigma_offset: sigma_offset as u32,
+        }
+    }
+
     /// Records one update with `n_samples` measured densities: `cells[s]` is
     /// `cascade * 128^3 + cell` (u32), `sigma[s]` the density there.
     pub fn apply(
@@ -75,34 +88,53 @@ impl GpuOccupancy {
         sigma: &wgpu::Buffer,
         n_samples: usize,
     ) -> Result<()> {
-        if cells.size() < n_samples as u64 * 4 || sigma.size() < n_samples as u64 * 4 {
+        self.decay(ctx, enc);
+        self.take_max(ctx, enc, cells, sigma, n_samples, 1, 0)?;
+        self.finish(ctx, enc);
+        Ok(())
+    }
+
+    /// An update in parts: `decay`, then `take_max` for each batch of
+    /// measured cells, then `finish` (threshold and bitfield).
+    pub fn decay(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) {
+        let u = ctx.uniform("occupancy params", &self.params(0, 1, 0));
+        let g = self.decay.bind(ctx, 0, &[(0, &u), (1, &self.density)]);
+        self.decay.dispatch(enc, &[&g], (self.cascades * CELLS) as u64);
+    }
+
+    /// Cells `cells[s]` (`cascade * 128^3 + cell`, or `u32::MAX` to skip)
+    /// take the max with the optical thickness of the density
+    /// `sigma[s * stride + offset]`.
+    pub fn take_max(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        cells: &wgpu::Buffer,
+        sigma: &wgpu::Buffer,
+        n_samples: usize,
+        stride: usize,
+        offset: usize,
+    ) -> Result<()> {
+        if cells.size() < n_samples as u64 * 4 || sigma.size() < ((n_samples * stride) as u64) * 4 {
             return Err(GpuError::Unsupported(format!("occupancy update: buffers shorter than {n_samples} samples")));
         }
-        let n_cells = self.cascades * CELLS;
-        let p = OccParams {
-            n_cells: n_cells as u32,
-            n_samples: n_samples as u32,
-            cells_per_cascade: CELLS as u32,
-            n_partials: CELLS.div_ceil(256) as u32,
-            decay: 0.95,
-            min_step: MIN_STEP,
-            _pad0: 0,
-            _pad1: 0,
-        };
-        let u = ctx.uniform("occupancy params", &p);
-        let g = self.decay.bind(ctx, 0, &[(0, &u), (1, &self.density)]);
-        self.decay.dispatch(enc, &[&g], n_cells as u64);
         if n_samples > 0 {
+            let u = ctx.uniform("occupancy params", &self.params(n_samples, stride, offset));
             let g = self.apply.bind(ctx, 0, &[(0, &u), (1, &self.density), (2, cells), (3, sigma)]);
             self.apply.dispatch(enc, &[&g], n_samples as u64);
         }
+        Ok(())
+    }
+
+    /// The threshold (min(0.01, mean of cascade 0)) and the bitfield.
+    pub fn finish(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) {
+        let u = ctx.uniform("occupancy params", &self.params(0, 1, 0));
         let g = self.sums.bind(ctx, 0, &[(0, &u), (1, &self.density), (4, &self.partials)]);
         self.sums.dispatch(enc, &[&g], CELLS as u64);
         let g = self.thr.bind(ctx, 0, &[(0, &u), (4, &self.partials), (5, &self.threshold)]);
         self.thr.dispatch(enc, &[&g], 256);
         let g = self.bitfield.bind(ctx, 0, &[(0, &u), (1, &self.density), (5, &self.threshold), (6, &self.bits)]);
-        self.bitfield.dispatch(enc, &[&g], (n_cells / 32) as u64);
-        Ok(())
+        self.bitfield.dispatch(enc, &[&g], (self.cascades * CELLS / 32) as u64);
     }
 
     /// Copies the device's grid into `grid` (density and bits).

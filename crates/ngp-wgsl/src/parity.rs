@@ -48,7 +48,7 @@ fn submit(ctx: &GpuContext, f: impl FnOnce(&mut wgpu::CommandEncoder)) {
 
 /// Asserts |gpu - cpu| <= atol + rtol |cpu| element-wise (NaN fails).
 #[track_caller]
-fn assert_close(what: &str, gpu: &[f32], cpu: &[f32], atol: f32, rtol: f32) {
+pub(crate) fn assert_close(what: &str, gpu: &[f32], cpu: &[f32], atol: f32, rtol: f32) {
     assert_eq!(gpu.len(), cpu.len(), "{what}: lengths");
     let mut worst = (0.0f32, 0usize);
     for (i, (g, c)) in gpu.iter().zip(cpu).enumerate() {
@@ -664,8 +664,11 @@ fn compositing_matches_cpu() {
             c_out.extend_from_slice(&[out.rgb[0], out.rgb[1], out.rgb[2], out.opacity, out.depth, out.used as f32]);
         }
         let np = gpu.n_partials(n_rays);
+        let field_out: Vec<f32> = samples.chunks(6).flat_map(|c| c[..4].to_vec()).collect();
+        let dtt: Vec<f32> = samples.chunks(6).flat_map(|c| c[4..].to_vec()).collect();
+        let tb = ctx.upload("dtt", &dtt).unwrap();
         let (sb, ob, rb) = (
-            ctx.upload("samples", &samples).unwrap(),
+            ctx.upload("samples", &field_out).unwrap(),
             ctx.upload("offsets", &offsets).unwrap(),
             ctx.upload("rays", &rays).unwrap(),
         );
@@ -674,9 +677,20 @@ fn compositing_matches_cpu() {
             ctx.poisoned("out", n_rays * 6).unwrap(),
             ctx.poisoned("partials", np * 2).unwrap(),
         );
-        let b =
-            CompositeBuffers { samples: &sb, offsets: &ob, rays: &rb, d_samples: &db, ray_out: &outb, partials: &pb };
-        submit(&ctx, |e| gpu.run(&ctx, e, b, n_rays, ns, loss, min_t).unwrap());
+        let bufs = || CompositeBuffers {
+            samples: &sb,
+            dtt: &tb,
+            offsets: &ob,
+            rays: &rb,
+            d_samples: &db,
+            ray_out: &outb,
+            partials: &pb,
+        };
+        // Forward only: the gradients stay untouched (poisoned).
+        submit(&ctx, |e| gpu.run(&ctx, e, bufs(), n_rays, ns, loss, min_t, false).unwrap());
+        let fwd_only: Vec<f32> = ctx.read("out", &outb, n_rays * 6).unwrap();
+        assert!(ctx.read::<f32>("d", &db, ns * 4).unwrap().iter().all(|v| v.is_nan()), "forward-only wrote gradients");
+        submit(&ctx, |e| gpu.run(&ctx, e, bufs(), n_rays, ns, loss, min_t, true).unwrap());
         let g_out: Vec<f32> = ctx.read("out", &outb, n_rays * 6).unwrap();
         let g_d: Vec<f32> = ctx.read("d", &db, ns * 4).unwrap();
         let part: Vec<f32> = ctx.read("partials", &pb, np * 2).unwrap();
@@ -689,6 +703,7 @@ fn compositing_matches_cpu() {
             );
         }
         assert_close(&format!("composite {loss:?} ray outputs"), &g_out, &c_out, 1e-5, 1e-5);
+        assert_eq!(fwd_only, g_out, "forward-only and training passes differ");
         let dmax = c_d.iter().fold(0f32, |a, b| a.max(b.abs()));
         assert_close(&format!("composite {loss:?} gradients"), &g_d, &c_d, 1e-6 * dmax, 1e-4);
         let (gl, gm) = crate::context::sum_pairs(&part);

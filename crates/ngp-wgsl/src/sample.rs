@@ -35,7 +35,8 @@ pub fn to_f16_source() -> String {
     shaders::compose(&shaders::header(Storage::F16, &[]), &[shaders::COMMON, shaders::TO_F16])
 }
 
-fn pcg_hash(v: u32) -> u32 {
+/// PCG hash (common.wgsl's `pcg_hash`).
+pub fn pcg_hash(v: u32) -> u32 {
     let s = v.wrapping_mul(747796405).wrapping_add(2891336453);
     let w = ((s >> ((s >> 28) + 4)) ^ s).wrapping_mul(277803737);
     (w >> 22) ^ w

@@ -45,6 +45,7 @@ pub const ADAM: &str = include_str!("shaders/adam.wgsl");
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
 pub const COMPOSITE: &str = include_str!("shaders/composite.wgsl");
+pub const MARCH: &str = include_str!("shaders/march.wgsl");
 pub const OCCUPANCY: &str = include_str!("shaders/occupancy.wgsl");
 pub const NERF: &str = include_str!("shaders/nerf.wgsl");
 pub const NET_BWD: &str = include_str!("shaders/net_bwd.wgsl");
@@ -225,6 +226,24 @@ impl Kernel {
         pass.dispatch_workgroups(x, y, 1);
     }
 
+    /// Records a dispatch whose workgroup counts (x, y, z: u32) the device
+    /// wrote at `offset` of `args` (a buffer with INDIRECT usage).
+    pub fn dispatch_indirect(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        groups: &[&wgpu::BindGroup],
+        args: &wgpu::Buffer,
+        offset: u64,
+    ) {
+        let mut pass =
+            enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&self.name), timestamp_writes: None });
+        pass.set_pipeline(&self.pipeline);
+        for (i, g) in groups.iter().enumerate() {
+            pass.set_bind_group(i as u32, *g, &[]);
+        }
+        pass.dispatch_workgroups_indirect(args, offset);
+    }
+
     /// The number of workgroups a dispatch of `threads` launches (including
     /// the wrapped grid's idle tail, which kernels skip).
     pub fn workgroups(&self, threads: u64) -> u64 {
@@ -307,6 +326,7 @@ mod tests {
             SAMPLE,
             TO_F16,
             COMPOSITE,
+            MARCH,
             OCCUPANCY,
             NERF,
             NET_BWD,

@@ -63,3 +63,19 @@ fn thread_index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32, wg: u32) -> u32 {
 fn workgroup_index(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return wid.x + wid.y * nwg.x;
 }
+
+// PCG hash (mirrored by `sample::pcg_hash` in Rust).
+fn pcg_hash(v: u32) -> u32 {
+    let s = v * 747796405u + 2891336453u;
+    let w = ((s >> ((s >> 28u) + 4u)) ^ s) * 277803737u;
+    return (w >> 22u) ^ w;
+}
+
+// The key of a step's random values, and value k in [0, 1) (as `sample::uniform`).
+fn step_key(seed: u32, step: u32) -> u32 {
+    return pcg_hash(seed ^ pcg_hash(step + 0x9e3779b9u));
+}
+
+fn random_value(key: u32, k: u32) -> f32 {
+    return f32(pcg_hash(k ^ key) >> 8u) * (1.0 / 16777216.0);
+}

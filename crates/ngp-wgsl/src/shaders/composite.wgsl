@@ -13,14 +13,15 @@ struct CompositeParams {
     // 1 / (3 x rays): the loss gradient's scale.
     inv_count: f32,
     min_transmittance: f32,
-    _pad0: u32,
+    // 0: forward only (d_samples is not written).
+    backward: u32,
     _pad1: u32,
     _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> prm: CompositeParams;
-// Per sample: r, g, b, sigma, dt, t.
-@group(0) @binding(1) var<storage, read> samples: array<f32>;
+// Per sample: r, g, b, sigma (the field's output).
+@group(0) @binding(1) var<storage, read> field_out: array<f32>;
 // Ray r's samples are offsets[r] .. offsets[r + 1].
 @group(0) @binding(2) var<storage, read> offsets: array<u32>;
 // Per ray: background r, g, b, target r, g, b.
@@ -31,11 +32,17 @@ struct CompositeParams {
 @group(0) @binding(5) var<storage, read_write> ray_out: array<f32>;
 // Per workgroup: sums of the loss and of the squared error.
 @group(0) @binding(6) var<storage, read_write> partials: array<f32>;
+// Per sample: dt, t.
+@group(0) @binding(7) var<storage, read> dtt: array<f32>;
 
 var<workgroup> stats_sh: array<vec2<f32>, 64>;
 
 fn sample_rgb(i: u32) -> vec3<f32> {
-    return vec3<f32>(samples[i * 6u], samples[i * 6u + 1u], samples[i * 6u + 2u]);
+    return vec3<f32>(field_out[i * 4u], field_out[i * 4u + 1u], field_out[i * 4u + 2u]);
+}
+
+fn sample_alpha(i: u32) -> f32 {
+    return 1.0 - exp(-field_out[i * 4u + 3u] * dtt[i * 2u]);
 }
 
 @compute @workgroup_size(64)
@@ -45,16 +52,16 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var st = vec2<f32>(0.0);
     if r < prm.n_rays {
         let a0 = offsets[r];
-        let a1 = offsets[r + 1u];
+        var a1 = offsets[r + 1u];
         var c = vec3<f32>(0.0);
         var trans = 1.0;
         var depth = 0.0;
         var used = a0;
         for (var i = a0; i < a1; i += 1u) {
-            let a = 1.0 - exp(-samples[i * 6u + 3u] * samples[i * 6u + 4u]);
+            let a = sample_alpha(i);
             let w = trans * a;
             c += w * sample_rgb(i);
-            depth += w * samples[i * 6u + 5u];
+            depth += w * dtt[i * 2u + 1u];
             trans *= 1.0 - a;
             used = i + 1u;
             if trans < prm.min_transmittance { break; }
@@ -75,6 +82,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         ray_out[r * 6u + 4u] = depth;
         ray_out[r * 6u + 5u] = f32(used - a0);
         // Backward.
+        if prm.backward == 0u { a1 = a0; }
         var tr = 1.0;
         var acc = vec3<f32>(0.0);
         for (var i = a0; i < a1; i += 1u) {
@@ -82,7 +90,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 for (var k = 0u; k < 4u; k += 1u) { d_samples[i * 4u + k] = 0.0; }
                 continue;
             }
-            let a = 1.0 - exp(-samples[i * 6u + 3u] * samples[i * 6u + 4u]);
+            let a = sample_alpha(i);
             let w = tr * a;
             let t_next = tr * (1.0 - a);
             let rgb = sample_rgb(i);
@@ -92,7 +100,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 d_samples[i * 4u + k] = w * dc[k];
                 ds += dc[k] * (t_next * rgb[k] - (c[k] - acc[k]));
             }
-            d_samples[i * 4u + 3u] = samples[i * 6u + 4u] * ds;
+            d_samples[i * 4u + 3u] = dtt[i * 2u] * ds;
             tr = t_next;
         }
     }

@@ -13,14 +13,15 @@ struct OccParams {
     n_partials: u32,
     decay: f32,
     min_step: f32,
-    _pad0: u32,
-    _pad1: u32,
+    // sigma of sample s: sigma[s * sigma_stride + sigma_offset].
+    sigma_stride: u32,
+    sigma_offset: u32,
 }
 
 @group(0) @binding(0) var<uniform> prm: OccParams;
 // Optical thicknesses (f32 bits), cascade after cascade.
 @group(0) @binding(1) var<storage, read_write> density: array<atomic<u32>>;
-// Per sample: cascade * cells_per_cascade + cell.
+// Per sample: cascade * cells_per_cascade + cell (0xffffffff: skipped).
 @group(0) @binding(2) var<storage, read> cells: array<u32>;
 @group(0) @binding(3) var<storage, read> sigma: array<f32>;
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
@@ -47,8 +48,9 @@ fn apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     let s = thread_index(wid, nwg, lid, 256u);
     if s >= prm.n_samples { return; }
     let c = cells[s];
+    if c == 0xffffffffu { return; }
     let k = c / prm.cells_per_cascade;
-    let v = sigma[s] * prm.min_step * f32(1u << k);
+    let v = sigma[s * prm.sigma_stride + prm.sigma_offset] * prm.min_step * f32(1u << k);
     if v > 0.0 { atomicMax(&density[c], bitcast<u32>(v)); }
 }
 

@@ -1,0 +1,321 @@
+//! NeRF rays and ray marching on the device (march.wgsl): ray generation
+//! (training batches or render pixels), count / prefix-sum / fill through
+//! the occupancy grid into packed sample buffers, and the points of an
+//! occupancy-grid update. Semantics of `ngp_core::nerf::camera::ray` and
+//! `ngp_core::nerf::occupancy::march`; the random numbers are the hash of
+//! `sample::uniform` rather than the CPU's PCG32 streams.
+
+use bytemuck::{Pod, Zeroable};
+use ngp_core::nerf::occupancy::MAX_SAMPLES_PER_RAY;
+use ngp_core::nerf::scene::{Frame, Rgba8};
+
+use crate::context::GpuContext;
+use crate::error::{GpuError, Result};
+use crate::shaders::{self, Kernel, Storage};
+
+/// Mirror of WGSL `MarchParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub struct MarchParams {
+    pub n_rays: u32,
+    pub seed: u32,
+    pub step: u32,
+    pub n_frames: u32,
+    pub capacity: u32,
+    pub cascades: u32,
+    pub max_samples: u32,
+    pub mode: u32,
+    pub aabb_lo: f32,
+    pub aabb_hi: f32,
+    pub cone_angle: f32,
+    pub max_step: f32,
+    pub min_step: f32,
+    pub has_alpha: u32,
+    pub first_ray: u32,
+    /// Workgroup size of the per-sample backward; 0: no backward (the
+    /// gradient tail is left alone).
+    pub bwd_wg: u32,
+    pub bg_r: f32,
+    pub bg_g: f32,
+    pub bg_b: f32,
+    pub jitter: f32,
+}
+
+/// Mirror of WGSL `CellParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub struct CellParams {
+    pub n_per_cascade: u32,
+    pub n_uniform: u32,
+    pub cascades: u32,
+    pub all_cells: u32,
+    pub seed: u32,
+    pub update: u32,
+    pub aabb_lo: f32,
+    pub aabb_hi: f32,
+    /// First point of this batch (the update runs in batches).
+    pub first: u32,
+    /// Points in this batch.
+    pub count: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+}
+
+pub const FRAME_FLOATS: usize = 24;
+pub const RAY_GEO_FLOATS: usize = 8;
+/// The `info` words: indirect arguments of the 64-wide forward (0..3) and
+/// of the backward (4..7), kept samples (8), marched samples (9), kept rays
+/// (10); running totals (lo, hi) of kept samples (12, 13) and of marched
+/// samples (14, 15).
+pub const INFO_WORDS: usize = 16;
+/// Marker of a skipped cell in an update's cell list.
+pub const SKIP_CELL: u32 = u32::MAX;
+/// Training images per binding chunk at most: four chunks.
+const MAX_CHUNKS: usize = 4;
+
+pub fn source() -> String {
+    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::MARCH])
+}
+
+/// Frames packed for the kernels (`FRAME_FLOATS` each); `placement[i]` is
+/// (image chunk, first pixel) of frame i's image.
+pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Vec<f32> {
+    let mut v = Vec::with_capacity(frames.len() * FRAME_FLOATS);
+    for (f, &(chunk, first)) in frames.iter().zip(placement) {
+        for row in &f.c2w {
+            v.extend_from_slice(row);
+        }
+        let k = &f.intrinsics;
+        v.extend_from_slice(&[k.fx, k.fy, k.cx, k.cy, k.k1, k.k2, k.p1, k.p2]);
+        for w in [k.width, k.height, chunk, first] {
+            v.push(f32::from_bits(w));
+        }
+    }
+    v
+}
+
+/// Training images on the device: RGBA8 words in up to four buffers, each
+/// within the adapter's storage-binding limit.
+pub struct ImageChunks {
+    pub buffers: Vec<wgpu::Buffer>,
+    /// (chunk, first pixel) of each image.
+    pub placement: Vec<(u32, u32)>,
+    pub bytes: u64,
+}
+
+impl ImageChunks {
+    pub fn new(ctx: &GpuContext, images: &[Rgba8]) -> Result<Self> {
+        let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
+        let mut chunks: Vec<Vec<u8>> = vec![Vec::new()];
+        let mut placement = Vec::with_capacity(images.len());
+        for (i, im) in images.iter().enumerate() {
+            let bytes = im.data.len() as u64;
+            if bytes != im.width as u64 * im.height as u64 * 4 {
+                return Err(GpuError::Unsupported(format!(
+                    "training image {i} is not {}x{} RGBA",
+                    im.width, im.height
+                )));
+            }
+            if bytes > limit {
+                return Err(GpuError::BufferTooLarge { what: format!("training image {i}"), bytes, limit });
+            }
+            if chunks.last().is_some_and(|c| c.len() as u64 + bytes > limit) {
+                chunks.push(Vec::new());
+            }
+            if chunks.len() > MAX_CHUNKS {
+                let total: u64 = images.iter().map(|im| im.data.len() as u64).sum();
+                return Err(GpuError::BufferTooLarge {
+                    what: format!("the {} training images (in at most {MAX_CHUNKS} bindings)", images.len()),
+                    bytes: total,
+                    limit: limit * MAX_CHUNKS as u64,
+                });
+            }
+            let chunk = (chunks.len() - 1) as u32;
+            let c = chunks.last_mut().expect("a chunk");
+            placement.push((chunk, (c.len() / 4) as u32));
+            c.extend_from_slice(&im.data);
+        }
+        let mut buffers = Vec::with_capacity(MAX_CHUNKS);
+        let mut total = 0;
+        for (i, c) in chunks.iter().enumerate() {
+            total += c.len() as u64;
+            buffers.push(ctx.upload(&format!("training images {i}"), c)?);
+        }
+        while buffers.len() < MAX_CHUNKS {
+            buffers.push(ctx.zeros("training images (unused chunk)", 1)?);
+        }
+        Ok(Self { buffers, placement, bytes: total })
+    }
+
+    /// Four 4-byte buffers (for rendering, which reads no image).
+    pub fn empty(ctx: &GpuContext) -> Result<Self> {
+        let buffers = (0..MAX_CHUNKS).map(|_| ctx.zeros("no images", 1)).collect::<Result<Vec<_>>>()?;
+        Ok(Self { buffers, placement: Vec::new(), bytes: 0 })
+    }
+}
+
+/// The per-ray and per-sample buffers of one marching pipeline.
+pub struct RayBuffers {
+    pub max_rays: usize,
+    /// Samples the packed buffers hold.
+    pub capacity: usize,
+    pub ray_geo: wgpu::Buffer,
+    /// Background and target per ray (compositing's input).
+    pub rays: wgpu::Buffer,
+    pub counts: wgpu::Buffer,
+    pub offsets: wgpu::Buffer,
+    pub positions: wgpu::Buffer,
+    pub dirs: wgpu::Buffer,
+    pub dtt: wgpu::Buffer,
+    /// Indirect dispatch arguments and counts (INDIRECT usage).
+    pub info: wgpu::Buffer,
+    /// `4 x capacity` gradients of the field's outputs (training only; one
+    /// word otherwise).
+    pub d_samples: wgpu::Buffer,
+}
+
+impl RayBuffers {
+    pub fn new(ctx: &GpuContext, max_rays: usize, capacity: usize, training: bool) -> Result<Self> {
+        let d = if training { capacity * 4 } else { 1 };
+        Ok(Self {
+            max_rays,
+            capacity,
+            ray_geo: ctx.zeros("ray geometry", max_rays * RAY_GEO_FLOATS)?,
+            rays: ctx.zeros("ray targets", max_rays * 6)?,
+            counts: ctx.zeros("ray sample counts", max_rays)?,
+            offsets: ctx.zeros("ray offsets", max_rays + 1)?,
+            positions: ctx.zeros("sample positions", capacity * 3)?,
+            dirs: ctx.zeros("sample directions", capacity * 3)?,
+            dtt: ctx.zeros("sample dt and t", capacity * 2)?,
+            info: {
+                let buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("march info"),
+                    size: (INFO_WORDS * 4) as u64,
+                    usage: wgpu::BufferUsages::STORAGE
+                        | wgpu::BufferUsages::INDIRECT
+                        | wgpu::BufferUsages::COPY_SRC
+                        | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                ctx.write(&buf, &[0u32; INFO_WORDS]);
+                buf
+            },
+            d_samples: ctx.zeros("sample gradients", d)?,
+        })
+    }
+
+    /// Device bytes held.
+    pub fn bytes(&self) -> u64 {
+        [
+            &self.ray_geo,
+            &self.rays,
+            &self.counts,
+            &self.offsets,
+            &self.positions,
+            &self.dirs,
+            &self.dtt,
+            &self.d_samples,
+        ]
+        .iter()
+        .map(|b| b.size())
+        .sum()
+    }
+}
+
+/// The marching kernels.
+pub struct GpuMarch {
+    gen_rays: Kernel,
+    count: Kernel,
+    scan: Kernel,
+    fill: Kernel,
+    cells: Kernel,
+}
+
+impl GpuMarch {
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        let src = source();
+        let k = |entry: &str, wg| Kernel::with_entry(ctx, &format!("march {entry}"), &src, entry, wg);
+        Ok(Self {
+            gen_rays: k("gen_rays", 64)?,
+            count: k("count", 64)?,
+            scan: k("scan", 256)?,
+            fill: k("fill", 64)?,
+            cells: k("grid_cells", 64)?,
+        })
+    }
+
+    /// Records ray generation, count, scan and fill of `p.n_rays` rays.
+    pub fn record(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        p: &MarchParams,
+        frames: &wgpu::Buffer,
+        images: &ImageChunks,
+        bits: &wgpu::Buffer,
+        b: &RayBuffers,
+    ) -> Result<()> {
+        let n = p.n_rays as usize;
+        if n == 0 || n > b.max_rays || p.capacity as usize > b.capacity {
+            return Err(GpuError::Unsupported(format!(
+                "marching {n} rays into {} samples: the buffers hold {} rays and {} samples",
+                p.capacity, b.max_rays, b.capacity
+            )));
+        }
+        if p.capacity < MAX_SAMPLES_PER_RAY as u32 || p.max_samples as usize > MAX_SAMPLES_PER_RAY {
+            return Err(GpuError::Unsupported("sample capacity below one ray's maximum".into()));
+        }
+        let u = ctx.uniform("march params", p);
+        let im = &images.buffers;
+        let g = self.gen_rays.bind(
+            ctx,
+            0,
+            &[
+                (0, &u),
+                (1, frames),
+                (3, &b.ray_geo),
+                (4, &b.rays),
+                (12, &im[0]),
+                (13, &im[1]),
+                (14, &im[2]),
+                (15, &im[3]),
+            ],
+        );
+        self.gen_rays.dispatch(enc, &[&g], n as u64);
+        let march = [(0, &u), (2, bits), (3, &b.ray_geo), (7, &b.positions), (8, &b.dirs), (9, &b.dtt)];
+        let mut e = march.to_vec();
+        e.push((5, &b.counts));
+        let g = self.count.bind(ctx, 0, &e);
+        self.count.dispatch(enc, &[&g], n as u64);
+        let g = self.scan.bind(ctx, 0, &[(0, &u), (5, &b.counts), (6, &b.offsets), (10, &b.info), (11, &b.d_samples)]);
+        self.scan.dispatch(enc, &[&g], 256);
+        let mut e = march.to_vec();
+        e.push((6, &b.offsets));
+        let g = self.fill.bind(ctx, 0, &e);
+        self.fill.dispatch(enc, &[&g], n as u64);
+        Ok(())
+    }
+
+    /// Records the points of update batch `c.first ..` (at most
+    /// `b.capacity`): positions and directions into `b`, cells into `cells`.
+    /// Returns the points written.
+    pub fn grid_points(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        c: &CellParams,
+        bits: &wgpu::Buffer,
+        b: &RayBuffers,
+        cells: &wgpu::Buffer,
+    ) -> usize {
+        let total = (c.n_per_cascade * c.cascades) as usize;
+        let n = total.saturating_sub(c.first as usize).min(b.capacity);
+        if n == 0 {
+            return 0;
+        }
+        let u = ctx.uniform("cell params", &CellParams { count: n as u32, ..*c });
+        let g = self.cells.bind(ctx, 0, &[(16, &u), (2, bits), (17, cells), (7, &b.positions), (8, &b.dirs)]);
+        self.cells.dispatch(enc, &[&g], n as u64);
+        n
+    }
+}

@@ -1,0 +1,534 @@
+//! NeRF training and rendering on the GPU. A training step is one
+//! submission with no readback:
+//! 1. every 16 steps an occupancy-grid update (the CPU trainer's schedule of
+//!    cells; density at jittered points of them through the fused field),
+//! 2. rays (march.wgsl `gen_rays`: random frame, pixel, sub-pixel offset,
+//!    a random background per ray when the images have alpha, start jitter),
+//! 3. count / prefix-sum / fill through the occupancy grid into packed
+//!    sample buffers (rays that would overflow the sample capacity are
+//!    dropped whole),
+//! 4. the fused field forward, compositing with the loss and its backward,
+//!    the fused field backward (indirect dispatches sized by the device's
+//!    own sample count), Adam.
+//!
+//! The step's counters (samples kept and marched) are read back
+//! asynchronously to adapt the ray batch to `target_samples` marched
+//! samples, as the CPU trainer adapts it to the samples it composites.
+//! Same model, parameter layout, grid and snapshot as
+//! `ngp_core::nerf::NerfTrainer`, so snapshots move between the backends.
+//! Supported: the occupancy sampler with instant-ngp's split networks
+//! (SH degree 4), no scene contraction, no distortion loss; the rest is a
+//! clear `Unsupported` error (the CLI's `--device auto` then uses the CPU).
+
+use std::time::Instant;
+
+use ngp_core::adam::{Adam, ParamGroup};
+use ngp_core::field::{NerfField, NerfNetwork};
+use ngp_core::image_io::mse_to_psnr;
+use ngp_core::nerf::model::{NerfModel, RenderedView};
+use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE};
+use ngp_core::nerf::sampler::Sampler;
+use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
+use ngp_core::progress::{Budget, Progress};
+
+use crate::adam::{AdamBuffers, GpuAdam};
+use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
+use crate::context::{GpuContext, PendingRead};
+use crate::error::{GpuError, Result};
+use crate::march::{CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, RayBuffers, pack_frames};
+use crate::nerf::{GpuNerfField, NerfBackward, NerfForward, OUT_FLOATS};
+use crate::occupancy::GpuOccupancy;
+use crate::shaders::{Scatter, Storage};
+
+/// Rays per render batch at most.
+const RENDER_RAYS: usize = 1 << 16;
+
+/// The field of a model the GPU can run, or why not.
+fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
+    let why = |w: &str| Err(GpuError::Unsupported(format!("the GPU NeRF path does not support {w} yet")));
+    if model.config.sampler != Sampler::Occupancy {
+        return why("the uniform and proposal samplers (use --sampler occupancy)");
+    }
+    if model.config.contract {
+        return why("scene contraction");
+    }
+    if model.config.distortion_weight > 0.0 {
+        return why("the distortion loss");
+    }
+    match &model.field {
+        NerfNetwork::Split(f) => Ok(f),
+        NerfNetwork::Single(_) => why("the single-network field (use the split networks)"),
+    }
+}
+
+/// A NeRF model on the device: kernels, parameters and occupancy grid, and
+/// what rendering needs. `model` is the CPU-side description (its
+/// parameters and grid are those it was created with; the device's are
+/// read back by [`GpuNerfTrainer::to_model`]).
+pub struct GpuNerfModel {
+    pub ctx: GpuContext,
+    pub model: NerfModel,
+    pub field: GpuNerfField,
+    pub march: GpuMarch,
+    pub composite: GpuComposite,
+    pub params: wgpu::Buffer,
+    pub occupancy: GpuOccupancy,
+    render: Option<RenderBuffers>,
+}
+
+struct RenderBuffers {
+    bufs: RayBuffers,
+    field_out: wgpu::Buffer,
+    ray_out: wgpu::Buffer,
+    partials: wgpu::Buffer,
+    images: ImageChunks,
+}
+
+/// The largest sample capacity the per-sample buffers (16 bytes per
+/// sample) and an indirect dispatch of `wg`-wide workgroups allow.
+fn capacity_limit(ctx: &GpuContext, wg: u32) -> usize {
+    let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
+    ((limit / (OUT_FLOATS as u64 * 4)) as usize).min(65535 * wg as usize)
+}
+
+impl GpuNerfModel {
+    /// Uploads a model (a snapshot of either backend).
+    pub fn new(ctx: &GpuContext, model: &NerfModel) -> Result<Self> {
+        let f = gpu_field(model)?;
+        let field = GpuNerfField::new(ctx, f, Storage::F32, Scatter::Auto)?;
+        Ok(Self {
+            ctx: ctx.clone(),
+            field,
+            march: GpuMarch::new(ctx)?,
+            composite: GpuComposite::new(ctx)?,
+            params: ctx.upload("NeRF parameters", &model.params)?,
+            occupancy: GpuOccupancy::new(ctx, &model.grid)?,
+            model: model.clone(),
+            render: None,
+        })
+    }
+
+    fn march_params(&self, n_rays: usize, capacity: usize) -> MarchParams {
+        let mp = &self.model.march;
+        MarchParams {
+            n_rays: n_rays as u32,
+            capacity: capacity as u32,
+            cascades: self.model.grid.cascades as u32,
+            max_samples: MAX_SAMPLES_PER_RAY as u32,
+            aabb_lo: mp.aabb_lo,
+            aabb_hi: mp.aabb_hi,
+            cone_angle: mp.cone_angle,
+            max_step: mp.max_step,
+            min_step: MIN_STEP,
+            ..Default::default()
+        }
+    }
+
+    /// Renders a camera view at the intrinsics' resolution, rays stopping at
+    /// transmittance `min_t` (as `NerfModel::render_view_with`).
+    pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
+        let ctx = self.ctx.clone();
+        if self.render.is_none() {
+            let capacity = capacity_limit(&ctx, 64).min(1 << 22);
+            self.render = Some(RenderBuffers {
+                bufs: RayBuffers::new(&ctx, RENDER_RAYS, capacity, false)?,
+                field_out: ctx.zeros("render field outputs", capacity * OUT_FLOATS)?,
+                ray_out: ctx.zeros("render ray outputs", RENDER_RAYS * RAY_OUT_FLOATS)?,
+                partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * 2)?,
+                images: ImageChunks::empty(&ctx)?,
+            });
+        }
+        let rb = self.render.as_ref().expect("render buffers");
+        let f = Frame { intrinsics: *k, ..frame.clone() };
+        let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)]))?;
+        let n_pix = k.width as usize * k.height as usize;
+        let (mut rgb, mut depth, mut opacity) = (vec![0f32; n_pix * 3], vec![0f32; n_pix], vec![0f32; n_pix]);
+        let (mut first, mut batch, mut samples) = (0usize, RENDER_RAYS, 0u64);
+        let scale = self.model.frame.scale;
+        while first < n_pix {
+            let n = batch.min(n_pix - first);
+            let p = MarchParams {
+                mode: 1,
+                first_ray: first as u32,
+                bg_r: bg[0],
+                bg_g: bg[1],
+                bg_b: bg[2],
+                jitter: 0.5,
+                n_frames: 1,
+                ..self.march_params(n, rb.bufs.capacity)
+            };
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            self.march.record(&ctx, &mut enc, &p, &frames, &rb.images, &self.occupancy.bits, &rb.bufs)?;
+            let fb = NerfForward {
+                params: &self.params,
+                positions: &rb.bufs.positions,
+                dirs: &rb.bufs.dirs,
+                out: &rb.field_out,
+            };
+            self.field.forward_indirect(&ctx, &mut enc, fb, rb.bufs.capacity, &rb.bufs.info, 0)?;
+            let cb = CompositeBuffers {
+                samples: &rb.field_out,
+                dtt: &rb.bufs.dtt,
+                offsets: &rb.bufs.offsets,
+                rays: &rb.bufs.rays,
+                d_samples: &rb.bufs.d_samples,
+                ray_out: &rb.ray_out,
+                partials: &rb.partials,
+            };
+            let loss = self.model.config.loss;
+            self.composite.run(&ctx, &mut enc, cb, n, rb.bufs.capacity, loss, min_t, false)?;
+            ctx.queue.submit([enc.finish()]);
+            let info: Vec<u32> = ctx.read("march info", &rb.bufs.info, INFO_WORDS)?;
+            let out: Vec<f32> = ctx.read("render ray outputs", &rb.ray_out, n * RAY_OUT_FLOATS)?;
+            let kept = (info[10] as usize).min(n);
+            if kept == 0 {
+                return Err(GpuError::Unsupported("a ray's samples exceed the render sample capacity".into()));
+            }
+            for (i, o) in out.chunks_exact(RAY_OUT_FLOATS).take(kept).enumerate() {
+                let px = first + i;
+                rgb[px * 3..px * 3 + 3].copy_from_slice(&o[..3]);
+                opacity[px] = o[3];
+                depth[px] = o[4] / scale;
+            }
+            samples += info[8] as u64;
+            first += kept;
+            // Rays were dropped: smaller batches from here.
+            if kept < n {
+                batch = kept.max(64);
+            }
+        }
+        Ok(RenderedView { width: k.width, height: k.height, rgb, depth, opacity, samples })
+    }
+
+    /// Renders at evaluation quality (rays stop at transmittance 1e-4).
+    pub fn render_eval(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3]) -> Result<RenderedView> {
+        self.render_view(frame, k, bg, MIN_TRANSMITTANCE)
+    }
+}
+
+/// Statistics of the training so far, from the device's counters.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GpuNerfStats {
+    /// Samples composited and back-propagated (kept in the sample buffers).
+    pub samples_kept: u64,
+    /// Samples marched (kept, plus those of dropped rays).
+    pub samples_marched: u64,
+    pub rays: u64,
+}
+
+/// The NeRF trainer on the device.
+pub struct GpuNerfTrainer {
+    pub gpu: GpuNerfModel,
+    pub step: u32,
+    /// Rays in the next step (adapted to `target_samples` marched samples
+    /// unless `rays_per_step` is set).
+    pub n_rays: usize,
+    pub stats: GpuNerfStats,
+    seed: u32,
+    groups: Vec<ParamGroup>,
+    adam: GpuAdam,
+    pub m: wgpu::Buffer,
+    pub v: wgpu::Buffer,
+    pub grad: wgpu::Buffer,
+    frames: wgpu::Buffer,
+    n_frames: usize,
+    images: ImageChunks,
+    has_alpha: bool,
+    pub bufs: RayBuffers,
+    field_out: wgpu::Buffer,
+    ray_out: wgpu::Buffer,
+    partials: wgpu::Buffer,
+    cells: wgpu::Buffer,
+    last_rays: usize,
+    samples_per_ray: f64,
+    pending: Option<(PendingRead, usize)>,
+}
+
+impl GpuNerfTrainer {
+    /// Trains `model` (fresh, or from a snapshot of either backend, with its
+    /// Adam state when given) on `scene`'s images.
+    pub fn new(ctx: &GpuContext, model: &NerfModel, adam: Option<&Adam>, scene: &Scene, seed: u64) -> Result<Self> {
+        if scene.frames.is_empty() || scene.frames.len() != scene.images.len() {
+            return Err(GpuError::Unsupported("the scene has no training images".into()));
+        }
+        let gpu = GpuNerfModel::new(ctx, model)?;
+        let n = model.params.len();
+        let groups = gpu_field(model)?.groups();
+        let (m, v) = match adam {
+            Some(a) if a.m.len() == n && a.v.len() == n => (ctx.upload("adam m", &a.m)?, ctx.upload("adam v", &a.v)?),
+            _ => (ctx.zeros("adam m", n)?, ctx.zeros("adam v", n)?),
+        };
+        let bwd_wg = gpu.field.backward_workgroup();
+        let target = model.config.target_samples.max(1) as usize;
+        let capacity = (2 * target).max(1 << 16).min(capacity_limit(ctx, bwd_wg));
+        let max_rays = match model.config.rays_per_step {
+            Some(r) => r.max(1) as usize,
+            None => capacity.min(1 << 20),
+        };
+        let images = ImageChunks::new(ctx, &scene.images)?;
+        let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement))?;
+        let bufs = RayBuffers::new(ctx, max_rays, capacity, true)?;
+        let composite = &gpu.composite;
+        Ok(Self {
+            step: model.step,
+            n_rays: model.config.rays_per_step.map_or(1 << 12, |r| r as usize).min(max_rays),
+            stats: GpuNerfStats::default(),
+            seed: (seed ^ (seed >> 32)) as u32,
+            adam: GpuAdam::new(ctx, n, &groups)?,
+            groups,
+            m,
+            v,
+            grad: ctx.zeros("gradient", n)?,
+            frames,
+            n_frames: scene.frames.len(),
+            images,
+            has_alpha: scene.has_alpha,
+            field_out: ctx.zeros("field outputs", capacity * OUT_FLOATS)?,
+            ray_out: ctx.zeros("ray outputs", max_rays * RAY_OUT_FLOATS)?,
+            partials: ctx.zeros("loss partials", composite.n_partials(max_rays) * 2)?,
+            cells: ctx.zeros("grid update cells", capacity)?,
+            bufs,
+            last_rays: 0,
+            samples_per_ray: 0.0,
+            pending: None,
+            gpu,
+        })
+    }
+
+    pub fn ctx(&self) -> &GpuContext {
+        &self.gpu.ctx
+    }
+
+    pub fn groups(&self) -> &[ParamGroup] {
+        &self.groups
+    }
+
+    /// Device memory held by the training state (parameters, Adam, buffers, images), in bytes.
+    pub fn device_bytes(&self) -> u64 {
+        let n = self.gpu.model.params.len() as u64 * 4;
+        4 * n
+            + self.bufs.bytes()
+            + self.images.bytes
+            + self.field_out.size()
+            + self.ray_out.size()
+            + self.cells.size()
+            + self.gpu.occupancy.density.size()
+            + self.gpu.occupancy.bits.size()
+    }
+
+    /// Records one occupancy-grid update: the CPU trainer's schedule (every
+    /// cell at the first update, `CELLS / 4` uniform cells per cascade in
+    /// the warm-up of 16 updates, then `CELLS / 16` uniform plus `CELLS /
+    /// 16` drawn among occupied cells), in batches of the sample capacity.
+    fn record_grid_update(&mut self, enc: &mut wgpu::CommandEncoder) -> Result<()> {
+        let ctx = self.gpu.ctx.clone();
+        let g = &mut self.gpu;
+        let updates = g.model.grid.updates;
+        let (n_per, n_uniform, all) = match updates {
+            0 => (CELLS, CELLS, 1),
+            1..16 => (CELLS / 4, CELLS / 4, 0),
+            _ => (CELLS / 8, CELLS / 16, 0),
+        };
+        let cascades = g.model.grid.cascades;
+        let mp = g.model.march;
+        g.occupancy.decay(&ctx, enc);
+        let mut first = 0usize;
+        while first < n_per * cascades {
+            let c = CellParams {
+                n_per_cascade: n_per as u32,
+                n_uniform: n_uniform as u32,
+                cascades: cascades as u32,
+                all_cells: all,
+                seed: self.seed ^ 0x5bd1_e995,
+                update: updates,
+                aabb_lo: mp.aabb_lo,
+                aabb_hi: mp.aabb_hi,
+                first: first as u32,
+                ..Default::default()
+            };
+            let n = g.march.grid_points(&ctx, enc, &c, &g.occupancy.bits, &self.bufs, &self.cells);
+            let fb = NerfForward {
+                params: &g.params,
+                positions: &self.bufs.positions,
+                dirs: &self.bufs.dirs,
+                out: &self.field_out,
+            };
+            g.field.forward(&ctx, enc, fb, n)?;
+            g.occupancy.take_max(&ctx, enc, &self.cells, &self.field_out, n, OUT_FLOATS, 3)?;
+            first += n;
+        }
+        g.occupancy.finish(&ctx, enc);
+        g.model.grid.updates += 1;
+        Ok(())
+    }
+
+    /// Adapts the ray batch from a step's counters (kept and marched samples).
+    fn adapt(&mut self, info: &[u32], n_rays: usize) {
+        let spr = (info[9] as f64 / n_rays.max(1) as f64).max(1.0);
+        self.samples_per_ray = if self.samples_per_ray == 0.0 { spr } else { 0.9 * self.samples_per_ray + 0.1 * spr };
+        if self.gpu.model.config.rays_per_step.is_none() {
+            let target = self.gpu.model.config.target_samples as f64;
+            self.n_rays = ((target / self.samples_per_ray) as usize).clamp(256, self.bufs.max_rays).div_ceil(64) * 64;
+            self.n_rays = self.n_rays.min(self.bufs.max_rays);
+        }
+    }
+
+    /// Records and submits one training step; nothing is waited for.
+    pub fn step(&mut self) -> Result<()> {
+        self.step_parts(true, true)
+    }
+
+    /// A step with or without its grid update (when one is due) and its
+    /// Adam update (without: the gradient stays in `grad`; parity tests).
+    #[doc(hidden)]
+    pub fn step_parts(&mut self, grid: bool, adam: bool) -> Result<()> {
+        let ctx = self.gpu.ctx.clone();
+        if let Some((p, n)) = self.pending.take() {
+            match p.try_read::<u32>(&ctx)? {
+                Some(info) => self.adapt(&info, n),
+                None => self.pending = Some((p, n)),
+            }
+        }
+        let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf step") });
+        if grid && self.step.is_multiple_of(16) {
+            self.record_grid_update(&mut enc)?;
+        }
+        let n_rays = self.n_rays.min(self.bufs.max_rays);
+        let g = &self.gpu;
+        let cap = self.bufs.capacity;
+        let p = MarchParams {
+            seed: self.seed,
+            step: self.step,
+            n_frames: self.n_frames as u32,
+            mode: 0,
+            has_alpha: self.has_alpha as u32,
+            bwd_wg: g.field.backward_workgroup(),
+            ..g.march_params(n_rays, cap)
+        };
+        g.march.record(&ctx, &mut enc, &p, &self.frames, &self.images, &g.occupancy.bits, &self.bufs)?;
+        let b = &self.bufs;
+        let fb = NerfForward { params: &g.params, positions: &b.positions, dirs: &b.dirs, out: &self.field_out };
+        g.field.forward_indirect(&ctx, &mut enc, fb, cap, &b.info, 0)?;
+        let cb = CompositeBuffers {
+            samples: &self.field_out,
+            dtt: &b.dtt,
+            offsets: &b.offsets,
+            rays: &b.rays,
+            d_samples: &b.d_samples,
+            ray_out: &self.ray_out,
+            partials: &self.partials,
+        };
+        g.composite.run(&ctx, &mut enc, cb, n_rays, cap, g.model.config.loss, MIN_TRANSMITTANCE, true)?;
+        let bb = NerfBackward {
+            params: &g.params,
+            positions: &b.positions,
+            dirs: &b.dirs,
+            d_out: &b.d_samples,
+            grad: &self.grad,
+        };
+        g.field.backward_indirect(&ctx, &mut enc, bb, cap, &b.info, 16)?;
+        if adam {
+            let ab = AdamBuffers { params: &g.params, m: &self.m, v: &self.v, grad: &self.grad };
+            self.adam.step(&ctx, &mut enc, &g.model.config.optimizer, self.step, ab)?;
+        }
+        ctx.queue.submit([enc.finish()]);
+        if self.pending.is_none() {
+            self.pending = Some((ctx.read_async::<u32>("march info", &self.bufs.info, INFO_WORDS), n_rays));
+        }
+        self.last_rays = n_rays;
+        self.step += 1;
+        Ok(())
+    }
+
+    /// (loss, mse) of the last step, per value over its rays (waits for it).
+    pub fn last_stats(&self) -> Result<(f64, f64)> {
+        let n = self.gpu.composite.n_partials(self.last_rays);
+        let p: Vec<f32> = self.ctx().read("loss partials", &self.partials, n * 2)?;
+        let count = (self.last_rays * 3).max(1) as f64;
+        let (l, m) = crate::context::sum_pairs(&p);
+        Ok((l / count, m / count))
+    }
+
+    /// The device's counters (waits for the last step).
+    pub fn read_stats(&mut self) -> Result<GpuNerfStats> {
+        let info: Vec<u32> = self.ctx().read("march info", &self.bufs.info, INFO_WORDS)?;
+        let join = |lo: u32, hi: u32| lo as u64 | (hi as u64) << 32;
+        self.stats.samples_kept = join(info[12], info[13]);
+        self.stats.samples_marched = join(info[14], info[15]);
+        Ok(self.stats)
+    }
+
+    /// Trains until the budget runs out, reporting every `report_every`
+    /// steps and at the end. The device is waited for at reports (for the
+    /// loss) and, with a time budget, every 4 steps (to measure training
+    /// time). Samples per second count the samples composited and
+    /// back-propagated. Time spent in `on_progress` is not counted.
+    pub fn train(
+        &mut self,
+        budget: Budget,
+        report_every: u32,
+        on_progress: &mut dyn FnMut(&Progress, &mut Self),
+    ) -> Result<()> {
+        let first = self.step;
+        let mut trained = 0.0f64;
+        let mut window = (0.0f64, self.read_stats()?.samples_kept);
+        loop {
+            let t = Instant::now();
+            self.step()?;
+            self.stats.rays += self.last_rays as u64;
+            let report = self.step.is_multiple_of(report_every.max(1));
+            let timed = budget.seconds.is_some() && self.step.is_multiple_of(4);
+            if report || timed || budget.steps.is_some_and(|s| self.step - first >= s) {
+                self.ctx().wait()?;
+            }
+            let dt = t.elapsed().as_secs_f64();
+            trained += dt;
+            window.0 += dt;
+            let done = budget.done(self.step - first, trained);
+            if report || done {
+                let (loss, mse) = self.last_stats()?;
+                let kept = self.read_stats()?.samples_kept;
+                let lr = Adam { m: Vec::new(), v: Vec::new(), step: self.step }
+                    .learning_rates(&self.gpu.model.config.optimizer)
+                    .1;
+                let p = Progress {
+                    step: self.step,
+                    loss,
+                    psnr: mse_to_psnr(mse),
+                    samples_per_sec: (kept - window.1) as f64 / window.0.max(1e-9),
+                    elapsed_s: trained,
+                    learning_rate: lr as f64,
+                    finished: done,
+                    iou: None,
+                };
+                on_progress(&p, self);
+                window = (0.0, kept);
+            }
+            if done {
+                return Ok(());
+            }
+        }
+    }
+
+    /// The model as the CPU holds it (reads the parameters and the grid back).
+    pub fn to_model(&self) -> Result<NerfModel> {
+        let ctx = self.ctx();
+        let mut m = self.gpu.model.clone();
+        m.params = ctx.read("NeRF parameters", &self.gpu.params, m.params.len())?;
+        self.gpu.occupancy.read_into(ctx, &mut m.grid)?;
+        m.step = self.step;
+        Ok(m)
+    }
+
+    /// The optimiser state as the CPU holds it.
+    pub fn to_adam(&self) -> Result<Adam> {
+        let n = self.gpu.model.params.len();
+        let ctx = self.ctx();
+        Ok(Adam { m: ctx.read("adam m", &self.m, n)?, v: ctx.read("adam v", &self.v, n)?, step: self.step })
+    }
+
+    /// Renders a view with the current parameters and grid.
+    pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
+        self.gpu.render_view(frame, k, bg, min_t)
+    }
+}

@@ -1,0 +1,380 @@
+//! Parity of the GPU NeRF path against the CPU (ngp-core, the oracle) on
+//! the bundled scene (assets/scene, 40 RGBA views): ray generation,
+//! marching through a partly empty occupancy grid (one cascade, and three
+//! with cone-angle steps), one full training step (gradient, loss and the
+//! Adam update), the grid update, rendering, and snapshots moving between
+//! the backends.
+
+use ngp_core::adam::Adam;
+use ngp_core::config::{HashGridConfig, Loss};
+use ngp_core::field::{NerfNetwork, NerfScratch};
+use ngp_core::nerf::camera::ray;
+use ngp_core::nerf::composite::{composite, composite_backward};
+use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, march};
+use ngp_core::nerf::scene::Scene;
+use ngp_core::rng::Pcg32;
+
+use crate::context::test_context;
+use crate::march::RAY_GEO_FLOATS;
+use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
+use crate::sample::uniform;
+
+fn scene(split: &str) -> Scene {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+    Scene::load(&dir, split).unwrap()
+}
+
+/// A small field (6 levels, T = 2^14) with random grid features, and an
+/// occupancy grid whose cells are occupied inside a ball of radius 0.3
+/// around the centre and at random elsewhere (1 in 8).
+fn model(scene: &Scene, aabb_scale: f32, rays: u32) -> NerfModel {
+    let frame = SceneFrame { aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha };
+    let cfg = NerfConfig {
+        encoding: HashGridConfig {
+            n_levels: 6,
+            n_features_per_level: 2,
+            log2_hashmap_size: 14,
+            base_resolution: 16,
+            per_level_scale: 2.0,
+            hashed: true,
+        },
+        loss: Loss::Huber { delta: 0.1 },
+        rays_per_step: Some(rays),
+        // Room for every sample of the rays (capacity: twice this).
+        target_samples: rays * 256,
+        ..NerfConfig::for_aabb_scale(aabb_scale)
+    };
+    let mut m = NerfModel::new(cfg, frame, 5).unwrap();
+    let NerfNetwork::Split(f) = &m.field else { unreachable!() };
+    let mut rng = Pcg32::new(9, 9);
+    for p in &mut m.params[..f.density_offset] {
+        *p = rng.uniform(-1.0, 1.0);
+    }
+    let g = &mut m.grid;
+    for k in 0..g.cascades {
+        for i in 0..CELLS {
+            let (x, y, z) = (i % 128, (i / 128) % 128, i / (128 * 128));
+            let c = |v: usize| (v as f32 + 0.5) / 128.0 - 0.5;
+            let r = (c(x) * c(x) + c(y) * c(y) + c(z) * c(z)).sqrt() * (1 << k) as f32;
+            g.density[k * CELLS + i] = if r < 0.3 || rng.below(8) == 0 { 1.0 } else { 0.0 };
+        }
+    }
+    g.rebuild_bits();
+    g.updates = 20;
+    m
+}
+
+struct Batch {
+    geo: Vec<f32>,
+    rays: Vec<f32>,
+    offsets: Vec<u32>,
+    dtt: Vec<f32>,
+    pos: Vec<f32>,
+    dirs: Vec<f32>,
+}
+
+fn read_batch(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
+    let ctx = t.ctx();
+    let b = &t.bufs;
+    let offsets: Vec<u32> = ctx.read("offsets", &b.offsets, n_rays + 1).unwrap();
+    let ns = offsets[n_rays] as usize;
+    Batch {
+        geo: ctx.read("geo", &b.ray_geo, n_rays * RAY_GEO_FLOATS).unwrap(),
+        rays: ctx.read("rays", &b.rays, n_rays * 6).unwrap(),
+        dtt: ctx.read("dtt", &b.dtt, ns * 2).unwrap(),
+        pos: ctx.read("pos", &b.positions, ns * 3).unwrap(),
+        dirs: ctx.read("dirs", &b.dirs, ns * 3).unwrap(),
+        offsets,
+    }
+}
+
+/// Rays against the Rust mirror of the random numbers and
+/// ngp_core::nerf::camera::ray (origin, direction atol 1e-5; background and
+/// target atol 1e-6), and marching against occupancy::march from the same
+/// ray: at least 99% of the rays with the same samples (t, dt rtol 1e-5,
+/// positions atol 1e-5), the rest within a sample or two (a step landing on a
+/// cell boundary in the other rounding). One cascade, then three with
+/// cone-angle steps.
+#[test]
+fn rays_and_marching_match_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    for aabb in [1.0f32, 4.0] {
+        let n_rays = 2048;
+        let m = model(&sc, aabb, n_rays as u32);
+        let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 11).unwrap();
+        t.step_parts(false, false).unwrap();
+        let b = read_batch(&t, n_rays);
+        let info: Vec<u32> = ctx.read("info", &t.bufs.info, crate::march::INFO_WORDS).unwrap();
+        assert_eq!(info[10] as usize, n_rays, "rays dropped: {info:?}");
+        let seed = 11u32;
+        let (mut same, mut total) = (0, 0usize);
+        for r in 0..n_rays {
+            let u = |j: u32| uniform(seed, 0, r as u32 * 16 + j);
+            let f = ((u(0) * sc.frames.len() as f32) as usize).min(sc.frames.len() - 1);
+            let (fr, im) = (&sc.frames[f], &sc.images[f]);
+            let x = ((u(1) * im.width as f32) as u32).min(im.width - 1);
+            let y = ((u(2) * im.height as f32) as u32).min(im.height - 1);
+            let cr = ray(fr, &fr.intrinsics, x as f32 + u(3), y as f32 + u(4));
+            let g = &b.geo[r * 8..r * 8 + 8];
+            for k in 0..3 {
+                assert!((g[k] - cr.origin[k]).abs() < 1e-5, "ray {r} origin {g:?} vs {cr:?}");
+                assert!((g[3 + k] - cr.dir[k]).abs() < 1e-5, "ray {r} direction {g:?} vs {cr:?}");
+            }
+            assert_eq!(g[6], u(8), "ray {r} jitter");
+            let px = im.pixel(x, y);
+            let bg = [u(5), u(6), u(7)];
+            for k in 0..3 {
+                let tgt = px[k] * px[3] + bg[k] * (1.0 - px[3]);
+                assert!((b.rays[r * 6 + k] - bg[k]).abs() < 1e-6, "ray {r} background");
+                assert!(
+                    (b.rays[r * 6 + 3 + k] - tgt).abs() < 1e-6,
+                    "ray {r} target {} vs {tgt}",
+                    b.rays[r * 6 + 3 + k]
+                );
+            }
+            let (o, d) = ([g[0], g[1], g[2]], [g[3], g[4], g[5]]);
+            let mut cpu = Vec::new();
+            march(&m.grid, &m.march, o, d, g[6], MAX_SAMPLES_PER_RAY, &mut cpu);
+            let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
+            total += cpu.len();
+            if cpu.len() == e - a {
+                same += 1;
+                for (j, &(ct, cdt)) in cpu.iter().enumerate() {
+                    let s = a + j;
+                    let (gdt, gt) = (b.dtt[s * 2], b.dtt[s * 2 + 1]);
+                    assert!((gt - ct).abs() <= 1e-5 * ct.abs().max(1.0), "ray {r} sample {j}: t {gt} vs {ct}");
+                    assert!((gdt - cdt).abs() <= 1e-5 * cdt, "ray {r} sample {j}: dt {gdt} vs {cdt}");
+                    let p = m.to_field([o[0] + gt * d[0], o[1] + gt * d[1], o[2] + gt * d[2]]);
+                    for k in 0..3 {
+                        assert!((b.pos[s * 3 + k] - p[k]).abs() < 1e-5, "ray {r} sample {j} position");
+                        assert_eq!(b.dirs[s * 3 + k], d[k], "ray {r} sample {j} direction");
+                    }
+                }
+            } else {
+                assert!(cpu.len().abs_diff(e - a) <= 2, "ray {r}: GPU {} samples, CPU {}", e - a, cpu.len());
+            }
+        }
+        eprintln!("aabb_scale {aabb}: {same} of {n_rays} rays with identical samples, {total} samples");
+        assert!(same * 100 >= n_rays * 99, "only {same} of {n_rays} rays march identically");
+        assert!(total > n_rays * 20, "{total} samples: the grid should be crossed");
+        assert!(b.offsets[n_rays] as usize == b.dtt.len() / 2);
+    }
+}
+
+/// The CPU oracle's gradient and loss sums for a batch read from the device.
+fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64) {
+    let NerfNetwork::Split(f) = &m.field else { unreachable!() };
+    let ns = b.offsets[n_rays] as usize;
+    let mut s = NerfScratch::default();
+    f.forward(&m.params, &b.pos, &b.dirs, ns, &mut s);
+    s.d_rgb = vec![0.0; ns * 3];
+    s.d_sigma = vec![0.0; ns];
+    let inv = 1.0 / (n_rays * 3) as f32;
+    let mut loss = 0f64;
+    let dt: Vec<f32> = b.dtt.chunks(2).map(|c| c[0]).collect();
+    let ts: Vec<f32> = b.dtt.chunks(2).map(|c| c[1]).collect();
+    let rgb = s.rgb().to_vec();
+    for r in 0..n_rays {
+        let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
+        let bg = [b.rays[r * 6], b.rays[r * 6 + 1], b.rays[r * 6 + 2]];
+        let out = composite(&rgb[a * 3..e * 3], &s.sigma[a..e], &dt[a..e], &ts[a..e], bg, MIN_TRANSMITTANCE);
+        let mut dc = [0f32; 3];
+        for k in 0..3 {
+            let (l, g) = m.config.loss.eval(out.rgb[k], b.rays[r * 6 + 3 + k]);
+            loss += l as f64;
+            dc[k] = g * inv;
+        }
+        let (d_rgb, d_sigma) = (&mut s.d_rgb[a * 3..e * 3], &mut s.d_sigma[a..e]);
+        composite_backward(&rgb[a * 3..e * 3], &s.sigma[a..e], &dt[a..e], &out, dc, d_rgb, d_sigma);
+    }
+    let mut grad = vec![0f32; f.n_params];
+    f.backward(&m.params, &mut grad, &mut s);
+    (grad, loss)
+}
+
+/// One full training step: the gradient of the whole step (rays, marching,
+/// field, compositing, loss, backward) against the CPU oracle on the
+/// device's batch, per part (grid, density MLP, colour MLP) atol 1e-3 x the
+/// part's largest |gradient| + rtol 1e-3; the loss rtol 1e-4; and the
+/// parameters after Adam against the CPU's Adam on the CPU gradient
+/// (atol 1e-6 where |gradient| > 1e-3 x the largest, as Adam's first step
+/// moves each parameter by the learning rate times the gradient's sign).
+#[test]
+fn one_nerf_training_step_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let n_rays = 1024;
+    let m = model(&sc, 1.0, n_rays as u32);
+    let NerfNetwork::Split(f) = &m.field else { unreachable!() };
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    // Poison the gradient: the step must start from the zeros Adam leaves.
+    ctx.write(&t.grad, &vec![0f32; f.n_params]);
+    t.step_parts(false, false).unwrap();
+    let b = read_batch(&t, n_rays);
+    let g: Vec<f32> = ctx.read("grad", &t.grad, f.n_params).unwrap();
+    let (cpu, cpu_loss) = cpu_step(&m, &b, n_rays);
+    for (part, r) in [
+        ("grid", 0..f.density_offset),
+        ("density MLP", f.density_offset..f.colour_offset),
+        ("colour MLP", f.colour_offset..f.n_params),
+    ] {
+        let scale = cpu[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
+        assert!(scale > 0.0, "{part}: no gradient");
+        crate::parity::assert_close(&format!("NeRF step gradient, {part}"), &g[r.clone()], &cpu[r], 1e-3 * scale, 1e-3);
+    }
+    let (loss, _) = t.last_stats().unwrap();
+    let cpu_loss = cpu_loss / (n_rays * 3) as f64;
+    assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "loss {loss} vs {cpu_loss}");
+    // The same step with Adam, from the same state.
+    let mut t2 = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    t2.step_parts(false, true).unwrap();
+    let after: Vec<f32> = ctx.read("params", &t2.gpu.params, f.n_params).unwrap();
+    let mut params = m.params.clone();
+    let mut cg = cpu.clone();
+    Adam::new(f.n_params).step(&m.config.optimizer, &f.groups(), &mut params, &mut [cg.as_mut_slice()]);
+    let big = cpu.iter().fold(0f32, |a, b| a.max(b.abs())) * 1e-3;
+    let mut checked = 0;
+    for i in 0..f.n_params {
+        if cpu[i].abs() > big {
+            assert!((after[i] - params[i]).abs() <= 1e-6, "parameter {i}: GPU {} vs CPU {}", after[i], params[i]);
+            checked += 1;
+        } else if cpu[i] == 0.0 && i < f.density_offset {
+            assert_eq!(after[i], m.params[i], "grid parameter {i} without gradient moved");
+        }
+    }
+    assert!(checked > 1000, "{checked} parameters checked");
+}
+
+/// The first grid update (every cell, from a fresh grid): the density of
+/// a cell is sigma x MIN_STEP at its jittered point, the point recomputed
+/// from the Rust mirror of the random numbers and sigma from the CPU
+/// field (rtol 1e-4 + atol 1e-7), on 3000 random cells; the bitfield is
+/// the CPU's thresholding of the device's densities.
+#[test]
+fn grid_update_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let mut m = model(&sc, 1.0, 256);
+    m.grid = ngp_core::nerf::occupancy::OccupancyGrid::new(1.0);
+    let NerfNetwork::Split(f) = &m.field else { unreachable!() };
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    t.step_parts(true, false).unwrap();
+    let back = t.to_model().unwrap();
+    assert_eq!(back.grid.updates, 1);
+    let mut rng = Pcg32::new(1, 1);
+    let mut s = NerfScratch::default();
+    let key_seed = 3u32 ^ 0x5bd1_e995;
+    for _ in 0..3000 {
+        let i = rng.below(CELLS as u32) as usize;
+        let (x, y, z) = (i % 128, (i / 128) % 128, i / (128 * 128));
+        let u = |j: u32| uniform(key_seed, 0, i as u32 * 16 + j);
+        let c = |v: usize, j: u32| (v as f32 + u(j)) / 128.0;
+        let p = m.to_field([c(x, 8), c(y, 9), c(z, 10)]);
+        f.forward_density(&m.params, &p, 1, &mut s);
+        let want = s.sigma[0] * MIN_STEP;
+        let d = back.grid.density[i];
+        assert!((d - want).abs() <= 1e-4 * want + 1e-7, "cell {i}: density {d} vs CPU {want}");
+    }
+    let mut cpu = back.grid.clone();
+    cpu.rebuild_bits();
+    assert_eq!(cpu.bits, back.grid.bits, "bitfield differs from the CPU's thresholding");
+    let occ = back.grid.occupancy();
+    assert!(occ > 0.01 && occ < 0.99, "occupancy {occ}");
+}
+
+/// Rendering on the device against NerfModel::render_view of the same
+/// model (a test view at 100 x 100): colour and opacity mean |diff| < 1e-4,
+/// at most 0.2% of pixels off by more than 1e-3 (rays whose marching
+/// differs by a step).
+#[test]
+fn gpu_render_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let test = scene("test");
+    let m = model(&sc, 1.0, 256);
+    let mut g = GpuNerfModel::new(&ctx, &m).unwrap();
+    let fr = &test.frames[0];
+    let k = fr.intrinsics.resized(100, 100);
+    let cpu = m.render_view(fr, &k, [1.0; 3]);
+    let gpu = g.render_eval(fr, &k, [1.0; 3]).unwrap();
+    let mut off = 0;
+    let mut sum = 0f64;
+    for (a, b) in gpu.rgb.iter().zip(&cpu.rgb).chain(gpu.opacity.iter().zip(&cpu.opacity)) {
+        let e = (a - b).abs();
+        assert!(e.is_finite());
+        sum += e as f64;
+        off += (e > 1e-3) as usize;
+    }
+    let n = gpu.rgb.len() + gpu.opacity.len();
+    eprintln!("render: mean |diff| {:.2e}, {off} of {n} values off by > 1e-3", sum / n as f64);
+    assert!(sum / (n as f64) < 1e-4 && off * 500 <= n, "mean {} off {off}", sum / n as f64);
+    assert!(gpu.samples > 0 && cpu.opacity.iter().any(|&o| o > 0.5), "the view should see the occupied ball");
+}
+
+/// Training on the device learns the bundled scene (loss falls, the test
+/// view's PSNR rises), and its snapshot loads on the CPU and renders the
+/// same image there as on the device.
+#[test]
+fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let test = scene("test");
+    let frame = SceneFrame { aabb_scale: 1.0, scale: sc.scale, offset: sc.offset, has_alpha: true };
+    let cfg = NerfConfig {
+        encoding: HashGridConfig {
+            n_levels: 8,
+            log2_hashmap_size: 15,
+            per_level_scale: 1.5,
+            ..HashGridConfig::nerf(1.0)
+        },
+        target_samples: 1 << 12,
+        ..NerfConfig::for_aabb_scale(1.0)
+    };
+    let mut m = NerfModel::new(cfg, frame, 3).unwrap();
+    // Past the grid's warm-up (which evaluates a quarter of the cells every
+    // 16 steps, slow on a software adapter): updates of an eighth.
+    m.grid.updates = 16;
+    let fr = &test.frames[1];
+    let k = fr.intrinsics.resized(64, 64);
+    let gt = {
+        let im = &test.images[1];
+        let mut v = Vec::new();
+        for y in 0..64 {
+            for x in 0..64 {
+                let p = im.pixel(x * im.width / 64, y * im.height / 64);
+                v.extend((0..3).map(|c| p[c] * p[3] + 1.0 - p[3]));
+            }
+        }
+        v
+    };
+    let before = ngp_core::metrics::psnr(&m.render_view(fr, &k, [1.0; 3]).rgb, &gt);
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    let mut losses = Vec::new();
+    let steps = 48;
+    t.train(ngp_core::progress::Budget { steps: Some(steps), seconds: None }, 4, &mut |p, _| {
+        eprintln!("step {} loss {:.4} {:.0} samples/s {:.1} s", p.step, p.loss, p.samples_per_sec, p.elapsed_s);
+        losses.push(p.loss)
+    })
+    .unwrap();
+    assert_eq!(t.step, steps);
+    let st = t.read_stats().unwrap();
+    assert!(st.samples_kept > steps as u64 * 1000, "{st:?}");
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (a, b) = (mean(&losses[..3]), mean(&losses[losses.len() - 3..]));
+    assert!(b < 0.6 * a, "loss {a} -> {b}: {losses:?}");
+    let trained = t.to_model().unwrap();
+    assert!(trained.grid.occupancy() < 0.7, "occupancy {}", trained.grid.occupancy());
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("gpu.ngp");
+    trained.to_snapshot(Some(&t.to_adam().unwrap())).save(&p).unwrap();
+    let back = NerfModel::from_snapshot(&ngp_core::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
+    let cpu_view = back.render_view(fr, &k, [1.0; 3]);
+    let gpu_view = t.render_view(fr, &k, [1.0; 3], MIN_TRANSMITTANCE).unwrap();
+    let after = ngp_core::metrics::psnr(&cpu_view.rgb, &gt);
+    let agree = ngp_core::metrics::psnr(&cpu_view.rgb, &gpu_view.rgb);
+    eprintln!("test view PSNR {before:.2} -> {after:.2} dB; CPU vs GPU render {agree:.1} dB");
+    assert!(after > before + 2.0, "test PSNR {before} -> {after}");
+    assert!(agree > 40.0, "CPU and GPU renders of the snapshot differ: {agree} dB");
+}

@@ -1,0 +1,441 @@
+// NeRF rays and ray marching through the occupancy grid on the device, in
+// entry points dispatched in order (as ngp_core::nerf::{camera::ray,
+// occupancy::march} and the CPU trainer's batch):
+// `gen_rays` (one thread per ray: training rays from a random frame, pixel,
+// sub-pixel offset, background and start jitter, or render rays at the pixel
+// centres of frame 0), `count` (each ray's samples), `scan` (one workgroup:
+// exclusive prefix sums into packed offsets; rays that would overflow the
+// sample capacity are dropped whole, so the kept rays are a prefix; writes
+// the indirect dispatch arguments of the per-sample kernels and zeroes the
+// gradient tail their last workgroup reads), `fill` (positions in field
+// coordinates, directions, dt and t of every kept sample) and `grid_cells`
+// (the points of an occupancy-grid update).
+
+struct MarchParams {
+    n_rays: u32,
+    seed: u32,
+    step: u32,
+    n_frames: u32,
+    // Samples the packed buffers hold.
+    capacity: u32,
+    cascades: u32,
+    max_samples: u32,
+    // 0: training rays; 1: render rays (pixel `first_ray + r` of frame 0).
+    mode: u32,
+    aabb_lo: f32,
+    aabb_hi: f32,
+    cone_angle: f32,
+    max_step: f32,
+    min_step: f32,
+    has_alpha: u32,
+    first_ray: u32,
+    // Workgroup size of the per-sample backward (its indirect arguments).
+    bwd_wg: u32,
+    // Render rays: background and start jitter.
+    bg_r: f32,
+    bg_g: f32,
+    bg_b: f32,
+    jitter: f32,
+}
+
+// Occupancy-grid update points: `n_per_cascade` cells per cascade, the first
+// `n_uniform` of them uniform, the rest drawn among occupied cells (the
+// first occupied of 8 tries); `all_cells`: cell j of each cascade.
+struct CellParams {
+    n_per_cascade: u32,
+    n_uniform: u32,
+    cascades: u32,
+    all_cells: u32,
+    seed: u32,
+    update: u32,
+    aabb_lo: f32,
+    aabb_hi: f32,
+    // First point of this batch.
+    first: u32,
+    // Points in this batch.
+    count: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+const GRID: u32 = 128u;
+const CELLS: u32 = 2097152u;
+const FRAME_FLOATS: u32 = 24u;
+const SKIP_CELL: u32 = 0xffffffffu;
+
+@group(0) @binding(0) var<uniform> prm: MarchParams;
+// Per frame: c2w (3 x 4, row-major), fx, fy, cx, cy, k1, k2, p1, p2, then
+// the bits of width, height, image chunk and first pixel within it (u32).
+@group(0) @binding(1) var<storage, read> frames: array<f32>;
+// Occupancy bits, 32 cells per word.
+@group(0) @binding(2) var<storage, read> bits: array<u32>;
+// Per ray: origin, direction, start jitter, unused.
+@group(0) @binding(3) var<storage, read_write> ray_geo: array<f32>;
+// Per ray: background rgb, target rgb (compositing's input).
+@group(0) @binding(4) var<storage, read_write> rays: array<f32>;
+@group(0) @binding(5) var<storage, read_write> counts: array<u32>;
+// n_rays + 1 packed offsets.
+@group(0) @binding(6) var<storage, read_write> offsets: array<u32>;
+@group(0) @binding(7) var<storage, read_write> positions: array<f32>;
+@group(0) @binding(8) var<storage, read_write> dirs: array<f32>;
+// Per sample: dt, t.
+@group(0) @binding(9) var<storage, read_write> dtt: array<f32>;
+// Indirect arguments (x, y, z, _) of the 64-wide forward and of the
+// backward, then kept samples, marched samples, kept rays.
+@group(0) @binding(10) var<storage, read_write> info: array<u32>;
+@group(0) @binding(11) var<storage, read_write> d_samples: array<f32>;
+// Training images, RGBA8 packed, in up to four chunks.
+@group(0) @binding(12) var<storage, read> img0: array<u32>;
+@group(0) @binding(13) var<storage, read> img1: array<u32>;
+@group(0) @binding(14) var<storage, read> img2: array<u32>;
+@group(0) @binding(15) var<storage, read> img3: array<u32>;
+@group(0) @binding(16) var<uniform> cprm: CellParams;
+// Update points: cascade * CELLS + cell, or SKIP_CELL.
+@group(0) @binding(17) var<storage, read_write> cells: array<u32>;
+
+fn frame_u32(f: u32, j: u32) -> u32 {
+    return bitcast<u32>(frames[f * FRAME_FLOATS + j]);
+}
+
+fn image_word(chunk: u32, i: u32) -> u32 {
+    switch chunk {
+        case 1u: { return img1[i]; }
+        case 2u: { return img2[i]; }
+        case 3u: { return img3[i]; }
+        default: { return img0[i]; }
+    }
+}
+
+// OpenCV radial-tangential distortion of normalised coordinates.
+fn distort(k: vec4<f32>, p: vec2<f32>) -> vec2<f32> {
+    let r2 = p.x * p.x + p.y * p.y;
+    let radial = 1.0 + r2 * (k.x + r2 * k.y);
+    return vec2<f32>(
+        p.x * radial + 2.0 * k.z * p.x * p.y + k.w * (r2 + 2.0 * p.x * p.x),
+        p.y * radial + k.z * (r2 + 2.0 * p.y * p.y) + 2.0 * k.w * p.x * p.y);
+}
+
+// Newton's method with a central-difference Jacobian (as camera::undistort).
+fn undistort(k: vec4<f32>, uv: vec2<f32>) -> vec2<f32> {
+    var p = uv;
+    for (var it = 0; it < 10; it += 1) {
+        let e = distort(k, p) - uv;
+        if abs(e.x) < 1e-7 && abs(e.y) < 1e-7 { break; }
+        let h = 1e-4;
+        let a = distort(k, p + vec2<f32>(h, 0.0));
+        let b = distort(k, p - vec2<f32>(h, 0.0));
+        let c = distort(k, p + vec2<f32>(0.0, h));
+        let d = distort(k, p - vec2<f32>(0.0, h));
+        let j00 = (a.x - b.x) / (2.0 * h);
+        let j10 = (a.y - b.y) / (2.0 * h);
+        let j01 = (c.x - d.x) / (2.0 * h);
+        let j11 = (c.y - d.y) / (2.0 * h);
+        let det = j00 * j11 - j01 * j10;
+        if abs(det) < 1e-12 { break; }
+        p.x -= (j11 * e.x - j01 * e.y) / det;
+        p.y -= (-j10 * e.x + j00 * e.y) / det;
+    }
+    return p;
+}
+
+// The ray of frame f through pixel position (px, py): origin and unit direction.
+fn camera_ray(f: u32, px: f32, py: f32, o: ptr<function, vec3<f32>>, dir: ptr<function, vec3<f32>>) {
+    let b = f * FRAME_FLOATS;
+    var p = vec2<f32>((px - frames[b + 14u]) / frames[b + 12u], (py - frames[b + 15u]) / frames[b + 13u]);
+    let k = vec4<f32>(frames[b + 16u], frames[b + 17u], frames[b + 18u], frames[b + 19u]);
+    if k.x != 0.0 || k.y != 0.0 || k.z != 0.0 || k.w != 0.0 { p = undistort(k, p); }
+    let d = vec3<f32>(p.x, -p.y, -1.0);
+    var w = vec3<f32>(0.0);
+    for (var r = 0u; r < 3u; r += 1u) {
+        let m = b + r * 4u;
+        w[r] = frames[m] * d.x + frames[m + 1u] * d.y + frames[m + 2u] * d.z;
+    }
+    let n = sqrt(w.x * w.x + w.y * w.y + w.z * w.z);
+    *dir = vec3<f32>(w.x / n, w.y / n, w.z / n);
+    *o = vec3<f32>(frames[b + 3u], frames[b + 7u], frames[b + 11u]);
+}
+
+@compute @workgroup_size(64)
+fn gen_rays(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+            @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    var f = 0u;
+    var px: f32;
+    var py: f32;
+    var bg = vec3<f32>(prm.bg_r, prm.bg_g, prm.bg_b);
+    var jitter = prm.jitter;
+    var x: u32;
+    var y: u32;
+    if prm.mode == 0u {
+        let key = step_key(prm.seed, prm.step);
+        let u = r * 16u;
+        f = min(u32(random_value(key, u) * f32(prm.n_frames)), prm.n_frames - 1u);
+        let w = frame_u32(f, 20u);
+        let h = frame_u32(f, 21u);
+        x = min(u32(random_value(key, u + 1u) * f32(w)), w - 1u);
+        y = min(u32(random_value(key, u + 2u) * f32(h)), h - 1u);
+        px = f32(x) + random_value(key, u + 3u);
+        py = f32(y) + random_value(key, u + 4u);
+        bg = vec3<f32>(0.0);
+        if prm.has_alpha != 0u {
+            bg = vec3<f32>(random_value(key, u + 5u), random_value(key, u + 6u), random_value(key, u + 7u));
+        }
+        jitter = random_value(key, u + 8u);
+    } else {
+        let w = frame_u32(0u, 20u);
+        let i = prm.first_ray + r;
+        x = i % w;
+        y = i / w;
+        px = f32(x) + 0.5;
+        py = f32(y) + 0.5;
+    }
+    var o: vec3<f32>;
+    var d: vec3<f32>;
+    camera_ray(f, px, py, &o, &d);
+    for (var k = 0u; k < 3u; k += 1u) {
+        ray_geo[r * 8u + k] = o[k];
+        ray_geo[r * 8u + 3u + k] = d[k];
+        rays[r * 6u + k] = bg[k];
+    }
+    ray_geo[r * 8u + 6u] = jitter;
+    ray_geo[r * 8u + 7u] = 0.0;
+    var tgt = vec3<f32>(0.0);
+    if prm.mode == 0u {
+        let wd = image_word(frame_u32(f, 22u), frame_u32(f, 23u) + y * frame_u32(f, 20u) + x);
+        let a = f32((wd >> 24u) & 0xffu) / 255.0;
+        for (var k = 0u; k < 3u; k += 1u) {
+            tgt[k] = f32((wd >> (8u * k)) & 0xffu) / 255.0 * a + bg[k] * (1.0 - a);
+        }
+    }
+    for (var k = 0u; k < 3u; k += 1u) { rays[r * 6u + 3u + k] = tgt[k]; }
+}
+
+// The finest cascade containing p (as occupancy::cascade_of).
+fn cascade_of(p: vec3<f32>) -> u32 {
+    let m = max(max(abs(p.x - 0.5), abs(p.y - 0.5)), abs(p.z - 0.5)) * 2.0;
+    if m < 1.0 { return 0u; }
+    // m = f 2^e with f in [0.5, 1): e = floor(log2 m) + 1.
+    return min(u32(frexp(m).exp), prm.cascades - 1u);
+}
+
+fn cascade_min(k: u32) -> f32 {
+    return 0.5 - 0.5 * f32(1u << k);
+}
+
+fn cell_size(k: u32) -> f32 {
+    return f32(1u << k) / f32(GRID);
+}
+
+fn cell_of(p: vec3<f32>, k: u32) -> u32 {
+    let lo = cascade_min(k);
+    let s = cell_size(k);
+    var c = vec3<u32>(0u);
+    for (var a = 0u; a < 3u; a += 1u) { c[a] = u32(clamp(i32((p[a] - lo) / s), 0, i32(GRID) - 1)); }
+    return c.x + GRID * (c.y + GRID * c.z);
+}
+
+fn occupied(k: u32, cell: u32) -> bool {
+    let i = k * CELLS + cell;
+    return ((bits[i >> 5u] >> (i & 31u)) & 1u) != 0u;
+}
+
+fn step_dt(t: f32) -> f32 {
+    return clamp(t * prm.cone_angle, prm.min_step, prm.max_step);
+}
+
+fn to_field(p: vec3<f32>, lo: f32, hi: f32) -> vec3<f32> {
+    let s = 1.0 / (hi - lo);
+    return vec3<f32>((p.x - lo) * s, (p.y - lo) * s, (p.z - lo) * s);
+}
+
+// Marches ray r (as occupancy::march); with `fill`, writes its first
+// `limit` samples from `base`. Returns the samples marched (at most limit).
+fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
+    let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
+    let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
+    let jitter = ray_geo[r * 8u + 6u];
+    var t0 = 0.0;
+    var t1 = 3.0e38;
+    for (var a = 0u; a < 3u; a += 1u) {
+        if d[a] == 0.0 {
+            if o[a] < prm.aabb_lo || o[a] > prm.aabb_hi { return 0u; }
+            continue;
+        }
+        let inv = 1.0 / d[a];
+        var ta = (prm.aabb_lo - o[a]) * inv;
+        var tb = (prm.aabb_hi - o[a]) * inv;
+        if ta > tb {
+            let s = ta;
+            ta = tb;
+            tb = s;
+        }
+        t0 = max(t0, ta);
+        t1 = min(t1, tb);
+    }
+    if !(t0 <= t1) { return 0u; }
+    var t = t0 + step_dt(t0) * jitter;
+    var n = 0u;
+    while t < t1 && n < limit {
+        let p = o + t * d;
+        let dt = step_dt(t);
+        let k = cascade_of(p);
+        if occupied(k, cell_of(p, k)) {
+            if fill {
+                let s = base + n;
+                let q = to_field(p, prm.aabb_lo, prm.aabb_hi);
+                for (var a = 0u; a < 3u; a += 1u) {
+                    positions[s * 3u + a] = q[a];
+                    dirs[s * 3u + a] = d[a];
+                }
+                dtt[s * 2u] = dt;
+                dtt[s * 2u + 1u] = t;
+            }
+            n += 1u;
+            t += dt;
+        } else {
+            // Skip to where the ray leaves this cell, in whole steps.
+            let lo = cascade_min(k);
+            let cs = cell_size(k);
+            var t_exit = 3.0e38;
+            for (var a = 0u; a < 3u; a += 1u) {
+                if d[a] == 0.0 { continue; }
+                let c = floor((p[a] - lo) / cs);
+                let edge = lo + (c + select(0.0, 1.0, d[a] > 0.0)) * cs;
+                let te = (edge - o[a]) * (1.0 / d[a]);
+                if te > t { t_exit = min(t_exit, te); }
+            }
+            if t_exit >= 3.0e38 { break; }
+            t += max(ceil((t_exit - t) / dt), 1.0) * dt;
+        }
+    }
+    return n;
+}
+
+@compute @workgroup_size(64)
+fn count(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+         @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    counts[r] = march_ray(r, false, 0u, prm.max_samples);
+}
+
+var<workgroup> scan_sh: array<u32, 256>;
+var<workgroup> kept_sh: atomic<u32>;
+var<workgroup> rays_sh: atomic<u32>;
+
+@compute @workgroup_size(256)
+fn scan(@builtin(local_invocation_index) lid: u32) {
+    let n = prm.n_rays;
+    let per = (n + 255u) / 256u;
+    let a = min(lid * per, n);
+    let b = min(a + per, n);
+    var s = 0u;
+    for (var i = a; i < b; i += 1u) { s += counts[i]; }
+    scan_sh[lid] = s;
+    if lid == 0u {
+        atomicStore(&kept_sh, 0u);
+        atomicStore(&rays_sh, 0u);
+    }
+    workgroupBarrier();
+    for (var off = 1u; off < 256u; off <<= 1u) {
+        var v = 0u;
+        if lid >= off { v = scan_sh[lid - off]; }
+        workgroupBarrier();
+        scan_sh[lid] += v;
+        workgroupBarrier();
+    }
+    // The kept samples: the largest inclusive prefix within the capacity.
+    var run = scan_sh[lid] - s;
+    var best = 0u;
+    var kept_rays = 0u;
+    for (var i = a; i < b; i += 1u) {
+        run += counts[i];
+        if run <= prm.capacity {
+            best = run;
+            kept_rays += 1u;
+        }
+    }
+    atomicMax(&kept_sh, best);
+    atomicAdd(&rays_sh, kept_rays);
+    workgroupBarrier();
+    let kept = atomicLoad(&kept_sh);
+    run = scan_sh[lid] - s;
+    for (var i = a; i < b; i += 1u) {
+        offsets[i] = min(run, kept);
+        run += counts[i];
+    }
+    if lid == 0u {
+        offsets[n] = kept;
+        let wf = (kept + 63u) / 64u;
+        let wb = select(0u, (kept + prm.bwd_wg - 1u) / max(prm.bwd_wg, 1u), prm.bwd_wg > 0u);
+        info[0] = max(wf, 1u);
+        info[1] = 1u;
+        info[2] = 1u;
+        info[4] = max(wb, 1u);
+        info[5] = 1u;
+        info[6] = 1u;
+        info[8] = kept;
+        info[9] = scan_sh[255];
+        info[10] = atomicLoad(&rays_sh);
+        // Running totals (lo, hi) of kept and of marched samples.
+        let lo = info[12] + kept;
+        info[13] += select(0u, 1u, lo < kept);
+        info[12] = lo;
+        let ml = info[14] + scan_sh[255];
+        info[15] += select(0u, 1u, ml < scan_sh[255]);
+        info[14] = ml;
+    }
+    // The per-sample kernels' last workgroup reads past the kept samples:
+    // their gradients must be zero there.
+    if prm.bwd_wg > 0u && lid < 64u && kept + lid < prm.capacity {
+        for (var k = 0u; k < 4u; k += 1u) { d_samples[(kept + lid) * 4u + k] = 0.0; }
+    }
+}
+
+@compute @workgroup_size(64)
+fn fill(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    let a = offsets[r];
+    let b = offsets[r + 1u];
+    if b > a { march_ray(r, true, a, b - a); }
+}
+
+@compute @workgroup_size(64)
+fn grid_cells(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) lid: u32) {
+    let local = thread_index(wid, nwg, lid, 64u);
+    let s = cprm.first + local;
+    if local >= cprm.count || s >= cprm.n_per_cascade * cprm.cascades { return; }
+    let k = s / cprm.n_per_cascade;
+    let j = s % cprm.n_per_cascade;
+    let key = step_key(cprm.seed, cprm.update);
+    var cell = j;
+    if cprm.all_cells == 0u {
+        cell = min(u32(random_value(key, s * 16u) * f32(CELLS)), CELLS - 1u);
+        if j >= cprm.n_uniform {
+            for (var tr = 1u; tr < 8u && !occupied(k, cell); tr += 1u) {
+                cell = min(u32(random_value(key, s * 16u + tr) * f32(CELLS)), CELLS - 1u);
+            }
+        }
+    }
+    let x = cell % GRID;
+    let y = (cell / GRID) % GRID;
+    let z = cell / (GRID * GRID);
+    // Cells inside the next finer cascade are never queried.
+    let q = GRID / 4u;
+    let inner = k > 0u && x >= q && x < 3u * q && y >= q && y < 3u * q && z >= q && z < 3u * q;
+    cells[local] = select(k * CELLS + cell, SKIP_CELL, inner);
+    let lo = cascade_min(k);
+    let cs = cell_size(k);
+    let p = vec3<f32>(lo + (f32(x) + random_value(key, s * 16u + 8u)) * cs,
+                      lo + (f32(y) + random_value(key, s * 16u + 9u)) * cs,
+                      lo + (f32(z) + random_value(key, s * 16u + 10u)) * cs);
+    let f = to_field(p, cprm.aabb_lo, cprm.aabb_hi);
+    for (var a = 0u; a < 3u; a += 1u) {
+        positions[local * 3u + a] = f[a];
+        dirs[local * 3u + a] = select(0.0, 1.0, a == 2u);
+    }
+}
