@@ -77,10 +77,7 @@ pub fn run(c: BenchCommand) -> Result<()> {
         BenchCommand::Sdf(a) => crate::sdf::bench(a),
         BenchCommand::Field(a) => field(a),
         BenchCommand::Image(a) => image(a),
-        BenchCommand::Nerf(a) => {
-            a.train.device.cpu_only("NeRF benchmarking")?;
-            crate::nerf::bench(a)
-        }
+        BenchCommand::Nerf(a) => crate::nerf::bench(a),
     }
 }
 

@@ -1,7 +1,8 @@
 //! `--device auto|gpu|cpu`: where a command runs, and the GPU versions of
-//! the commands that have one (train IMAGE, render of image snapshots,
-//! bench image, bench field). NeRF commands run on the CPU: `--device gpu`
-//! is an error for them until the GPU NeRF path exists, `auto` uses the CPU.
+//! the image commands (train IMAGE, render of image snapshots, bench image,
+//! bench field). The NeRF commands choose their backend in nerf_backend.rs;
+//! commands without a GPU path make `--device gpu` an error and run `auto`
+//! on the CPU.
 
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};

@@ -4,6 +4,7 @@ mod ablate;
 mod bench;
 mod device;
 mod nerf;
+mod nerf_backend;
 mod sdf;
 mod train;
 
@@ -102,9 +103,9 @@ struct EvalArgs {
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
-    a.device.cpu_only("Evaluation")?;
     let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "sdf" {
+        a.device.cpu_only("SDF evaluation")?;
         let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         if !(8..=2048).contains(&a.resolution) {
             anyhow::bail!("--resolution must be in 8..=2048, got {}", a.resolution);
@@ -112,7 +113,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         return sdf::eval(&a.snapshot, &model, &a.dir, a.resolution, a.json);
     }
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model)
+    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model, &a.device)
 }
 
 #[derive(clap::Args)]

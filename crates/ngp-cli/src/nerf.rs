@@ -6,11 +6,12 @@ use anyhow::{Context, Result, bail};
 use ngp_core::image_io::LinearImage;
 use ngp_core::metrics::{psnr, ssim};
 use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
+use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene, SceneFormat, detect, transforms_path};
-use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
+use crate::nerf_backend::{Renderer, Trainer};
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
 
@@ -140,68 +141,73 @@ pub fn train(a: TrainArgs) -> Result<()> {
         offset: scene.offset,
         has_alpha: scene.has_alpha,
     };
+    let gpu = crate::nerf_backend::nerf_device(&a.opts.device, &cfg)?;
+    let mut cfg = cfg;
+    if gpu.as_ref().is_some_and(|c| !c.info.is_software) && a.opts.batch.is_none() && a.opts.config.is_none() {
+        // instant-ngp's batch on a hardware GPU (the CPU default is 2^16).
+        cfg.target_samples = 1 << 18;
+    }
     let model = NerfModel::new(cfg, frame, a.opts.seed)?;
     let grid_params = ngp_core::grid::GridGeometry::count_params(&model.config.encoding, 3);
-    println!(
-        "training on the CPU with {} threads, ~{} samples per step; {} grid: {grid_params} parameters ({})",
-        rayon::current_num_threads(),
-        model.config.target_samples,
-        if model.config.encoding.hashed { "hash" } else { "dense" },
-        fmt_bytes(grid_params * 4)
-    );
     let budget = match (a.steps, a.seconds) {
         (None, None) => Budget { steps: Some(2000), seconds: None },
         (s, t) => Budget { steps: s, seconds: t },
     };
-    let mut trainer = NerfTrainer::new(model, scene, a.opts.seed);
+    let target_samples = model.config.target_samples;
+    let hashed = model.config.encoding.hashed;
+    let mut trainer = Trainer::new(model, scene, a.opts.seed, gpu.as_ref())?;
+    println!(
+        "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
+        trainer.where_(),
+        if hashed { "hash" } else { "dense" },
+        fmt_bytes(grid_params * 4)
+    );
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
     let t_train = std::time::Instant::now();
     let every = a.snapshot_every;
     let mut save_err = None;
     let mut trained_s = 0.0;
-    trainer.train(budget, 1, &mut |p, st, t| {
+    trainer.train(budget, 1, &mut |p, stats, snapshot| {
         trained_s = p.elapsed_s;
         let msg = format!(
-            "step {:>5}  loss {:.5}  PSNR {:5.2}  {:.2} M samples/s  {} rays/step  {:.1} samples/ray  occupancy {:.1}%",
+            "step {:>5}  loss {:.5}  PSNR {:5.2}  {:.2} M samples/s  {stats}",
             p.step,
             p.loss,
             p.psnr,
             p.samples_per_sec / 1e6,
-            st.rays,
-            st.samples_used as f64 / st.rays as f64,
-            t.model.grid.occupancy() * 100.0
         );
         reporter.report(p, msg);
         if every > 0
             && p.step.is_multiple_of(every)
             && !p.finished
-            && let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap)
+            && let Err(e) = snapshot().and_then(|s| Ok(s.save(&snap)?))
         {
             save_err.get_or_insert(e);
         }
-    });
+    })?;
     reporter.finish();
     let train_s = t_train.elapsed().as_secs_f64();
     if let Some(e) = save_err {
-        return Err(e.into());
+        return Err(e);
     }
-    trainer.model.to_snapshot(Some(&trainer.adam)).save(&snap)?;
+    trainer.snapshot()?.save(&snap)?;
     let (view_scene, which) = match &test {
         Some(t) => (t, "test"),
-        None => (&trainer.scene, "training"),
+        None => (trainer.scene(), "training"),
     };
+    let view_scene = view_scene.clone();
     let f = &view_scene.frames[0];
-    let bg = trainer.model.eval_background();
+    let bg = trainer.eval_background();
     let t1 = std::time::Instant::now();
-    let v = trainer.model.render_view(f, &f.intrinsics, bg);
+    let v = trainer.render(f, &f.intrinsics, bg)?;
     let render_s = t1.elapsed().as_secs_f64();
-    let gt = ground_truth(view_scene, 0, bg);
+    let gt = ground_truth(&view_scene, 0, bg);
     let out_png = a.out.join("test_view.png");
     save_srgb_png(&out_png, v.width, v.height, &v.rgb)?;
     println!(
         "trained {} steps in {:.1} s; {which} view {} ({}x{}): PSNR {:.2} dB, rendered in {:.2} s",
-        trainer.model.step,
+        trainer.step(),
         train_s,
         f.name,
         v.width,
@@ -217,12 +223,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
     if let Some(p) = a.json {
         let summary = serde_json::json!({
             "scene": a.input.display().to_string(),
-            "config": trainer.model.config,
-            "steps": trainer.model.step,
+            "config": trainer.config(),
+            "device": trainer.where_(),
+            "steps": trainer.step(),
             "train_seconds": trained_s,
             "peak_rss_bytes": peak,
             "grid_parameters": grid_params,
-            "field_evals_per_ray": trainer.total_field_evals as f64 / trainer.total_rays.max(1) as f64,
+            "field_evals_per_ray": trainer.evals_per_ray()?,
             "view": f.name,
             "view_psnr": psnr(&v.rgb, &gt),
         });
@@ -267,6 +274,7 @@ fn normalize(v: [f32; 3]) -> [f32; 3] {
 
 pub struct NerfRenderArgs<'a> {
     pub model: &'a NerfModel,
+    pub device: &'a crate::device::DeviceArgs,
     pub transforms: Option<&'a Path>,
     pub orbit: Option<u32>,
     pub out: &'a Path,
@@ -307,9 +315,10 @@ pub fn render(a: NerfRenderArgs) -> Result<()> {
     };
     std::fs::create_dir_all(a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
     let bg = a.model.eval_background();
+    let mut renderer = Renderer::new(a.model, a.device)?;
     for (f, k) in &views {
         let t = std::time::Instant::now();
-        let v = a.model.render_view_with(f, k, bg, a.min_transmittance);
+        let v = renderer.render(f, k, bg, a.min_transmittance)?;
         let secs = t.elapsed().as_secs_f64();
         let stem =
             Path::new(&f.name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| f.name.clone());
@@ -360,6 +369,7 @@ pub fn eval(
     skip_missing: bool,
     json: Option<PathBuf>,
     model: &NerfModel,
+    device: &crate::device::DeviceArgs,
 ) -> Result<()> {
     let mut scene = Scene::load_with(dir, split, skip_missing)?;
     if let Some(n) = views {
@@ -368,6 +378,7 @@ pub fn eval(
         scene.depth_paths.truncate(n.max(1));
     }
     let bg = model.eval_background();
+    let mut renderer = Renderer::new(model, device)?;
     let mut views = Vec::new();
     let has_depth = scene.depth_paths.iter().any(|d| d.is_some());
     println!(
@@ -380,7 +391,7 @@ pub fn eval(
     );
     for (i, f) in scene.frames.iter().enumerate() {
         let t = std::time::Instant::now();
-        let v = model.render_view(f, &f.intrinsics, bg);
+        let v = renderer.render(f, &f.intrinsics, bg, MIN_TRANSMITTANCE)?;
         let secs = t.elapsed().as_secs_f64();
         let gt = ground_truth(&scene, i, bg);
         let depth_rmse = scene.load_depth(i)?.map(|d| ngp_core::metrics::depth_rmse(&v.depth, &d));
@@ -447,21 +458,21 @@ struct NerfBenchReport {
 }
 
 /// Mean PSNR/SSIM over views; (psnr, ssim, render seconds, samples/ray).
-fn score(model: &NerfModel, scene: &Scene, n: usize) -> (f64, f64, f64, f64) {
-    let bg = model.eval_background();
-    let (mut p, mut s, mut t, mut spr) = (0.0, 0.0, 0.0, 0.0);
+fn score(t: &mut Trainer, scene: &Scene, n: usize) -> Result<(f64, f64, f64, f64)> {
+    let bg = t.eval_background();
+    let (mut p, mut s, mut secs, mut spr) = (0.0, 0.0, 0.0, 0.0);
     for i in 0..n {
         let f = &scene.frames[i];
         let t0 = std::time::Instant::now();
-        let v = model.render_view(f, &f.intrinsics, bg);
-        t += t0.elapsed().as_secs_f64();
+        let v = t.render(f, &f.intrinsics, bg)?;
+        secs += t0.elapsed().as_secs_f64();
         let gt = ground_truth(scene, i, bg);
         p += psnr(&v.rgb, &gt);
         s += ssim(&v.rgb, &gt, v.width as usize, v.height as usize, 3);
         spr += v.samples as f64 / (v.width * v.height) as f64;
     }
     let n = n as f64;
-    (p / n, s / n, t / n, spr / n)
+    Ok((p / n, s / n, secs / n, spr / n))
 }
 
 pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
@@ -476,28 +487,30 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         offset: scene.offset,
         has_alpha: scene.has_alpha,
     };
+    let gpu = crate::nerf_backend::nerf_device(&a.train.device, &cfg)?;
     let model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
+    let n_train = scene.frames.len();
+    let mut t = Trainer::new(model, scene, a.train.seed, gpu.as_ref())?;
     println!(
-        "scene {}: {} training views, evaluating {n} test views; {} threads",
+        "scene {}: {n_train} training views, evaluating {n} test views; on {}, {} samples per step",
         a.dir.display(),
-        scene.frames.len(),
-        rayon::current_num_threads()
+        t.where_(),
+        cfg.target_samples
     );
     println!(
         "{:>8} | {:>6} | {:>8} | {:>6} | {:>9} | {:>11}",
         "seconds", "steps", "PSNR dB", "SSIM", "render s", "samples/ray"
     );
-    let mut t = NerfTrainer::new(model, scene, a.train.seed);
     let mut at = a.at.clone();
     at.sort_by(|x, y| x.total_cmp(y));
     let (mut done, mut points) = (0.0, Vec::new());
     for &s in &at {
-        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _, _| {});
+        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _, _| {})?;
         done = s;
-        let (p, ss, rs, spr) = score(&t.model, &test, n);
+        let (p, ss, rs, spr) = score(&mut t, &test, n)?;
         let pt = NerfPoint {
             seconds: s,
-            steps: t.model.step,
+            steps: t.step(),
             mean_psnr: p,
             mean_ssim: ss,
             mean_render_seconds: rs,
@@ -506,7 +519,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         println!("{:>8.0} | {:>6} | {:>8.2} | {:>6.4} | {:>9.2} | {:>11.1}", s, pt.steps, p, ss, rs, spr);
         points.push(pt);
     }
-    let steps_per_sec = t.model.step as f64 / done.max(1e-9);
+    let steps_per_sec = t.step() as f64 / done.max(1e-9);
     let peak = ngp_core::mem::peak_rss_bytes();
     println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
     let r = NerfBenchReport {

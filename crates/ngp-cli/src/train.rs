@@ -231,7 +231,6 @@ pub fn progress_message(p: &Progress) -> String {
 
 pub fn train(a: TrainArgs) -> Result<()> {
     if a.input.is_dir() {
-        a.opts.device.cpu_only("NeRF training")?;
         return crate::nerf::train(a);
     }
     if crate::sdf::is_mesh(&a.input) {
@@ -314,10 +313,10 @@ pub fn render(a: RenderArgs) -> Result<()> {
         return crate::sdf::render(&model, a.orbit.unwrap_or(8), &a.out, w, h);
     }
     if snap.header.kind == "nerf" {
-        a.device.cpu_only("NeRF rendering")?;
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
         return crate::nerf::render(crate::nerf::NerfRenderArgs {
             model: &model,
+            device: &a.device,
             transforms: a.transforms.as_deref().or(a.camera_path.as_deref()),
             orbit: a.orbit,
             out: &a.out,

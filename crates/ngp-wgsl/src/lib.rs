@@ -159,7 +159,11 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 decay,
                 min_step,
                 sigma_stride,
-                sigma_offset
+                sigma_offset,
+                log_density,
+                _pad0,
+                _pad1,
+                _pad2
             }),
         ),
         (

@@ -296,9 +296,10 @@ impl GpuMarch {
         Ok(())
     }
 
-    /// Records the points of update batch `c.first ..` (at most
-    /// `b.capacity`): positions and directions into `b`, cells into `cells`.
-    /// Returns the points written.
+    /// Records the points of update batch `c.first ..` (at most `batch`,
+    /// at most `b.capacity`): positions and directions into `b`, cells into
+    /// `cells`. Returns the points written.
+    #[allow(clippy::too_many_arguments)]
     pub fn grid_points(
         &self,
         ctx: &GpuContext,
@@ -307,9 +308,10 @@ impl GpuMarch {
         bits: &wgpu::Buffer,
         b: &RayBuffers,
         cells: &wgpu::Buffer,
+        batch: usize,
     ) -> usize {
         let total = (c.n_per_cascade * c.cascades) as usize;
-        let n = total.saturating_sub(c.first as usize).min(b.capacity);
+        let n = total.saturating_sub(c.first as usize).min(b.capacity).min(batch);
         if n == 0 {
             return 0;
         }

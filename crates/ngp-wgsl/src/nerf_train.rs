@@ -25,7 +25,7 @@ use std::time::Instant;
 use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::field::{NerfField, NerfNetwork};
 use ngp_core::image_io::mse_to_psnr;
-use ngp_core::nerf::model::{NerfModel, RenderedView};
+use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
@@ -36,6 +36,7 @@ use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
 use crate::context::{GpuContext, PendingRead};
 use crate::error::{GpuError, Result};
 use crate::march::{CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, RayBuffers, pack_frames};
+use crate::mlp::{FieldForward, GpuField, Points};
 use crate::nerf::{GpuNerfField, NerfBackward, NerfForward, OUT_FLOATS};
 use crate::occupancy::GpuOccupancy;
 use crate::shaders::{Scatter, Storage};
@@ -43,21 +44,30 @@ use crate::shaders::{Scatter, Storage};
 /// Rays per render batch at most.
 const RENDER_RAYS: usize = 1 << 16;
 
-/// The field of a model the GPU can run, or why not.
-fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
+/// Whether the GPU path runs a configuration (an `Unsupported` error saying why not).
+pub fn check_supported(config: &NerfConfig) -> Result<()> {
     let why = |w: &str| Err(GpuError::Unsupported(format!("the GPU NeRF path does not support {w} yet")));
-    if model.config.sampler != Sampler::Occupancy {
+    if config.sampler != Sampler::Occupancy {
         return why("the uniform and proposal samplers (use --sampler occupancy)");
     }
-    if model.config.contract {
+    if config.contract {
         return why("scene contraction");
     }
-    if model.config.distortion_weight > 0.0 {
+    if config.distortion_weight > 0.0 {
         return why("the distortion loss");
     }
+    if config.network != NetworkKind::Split {
+        return why("the single-network field (use the split networks)");
+    }
+    Ok(())
+}
+
+/// The field of a model the GPU can run, or why not.
+fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
+    check_supported(&model.config)?;
     match &model.field {
         NerfNetwork::Split(f) => Ok(f),
-        NerfNetwork::Single(_) => why("the single-network field (use the split networks)"),
+        NerfNetwork::Single(_) => Err(GpuError::Unsupported("the single-network field".into())),
     }
 }
 
@@ -69,6 +79,8 @@ pub struct GpuNerfModel {
     pub ctx: GpuContext,
     pub model: NerfModel,
     pub field: GpuNerfField,
+    /// The density MLP alone (grid updates).
+    pub density: GpuField,
     pub march: GpuMarch,
     pub composite: GpuComposite,
     pub params: wgpu::Buffer,
@@ -96,7 +108,9 @@ impl GpuNerfModel {
     pub fn new(ctx: &GpuContext, model: &NerfModel) -> Result<Self> {
         let f = gpu_field(model)?;
         let field = GpuNerfField::new(ctx, f, Storage::F32, Scatter::Auto)?;
+        let density = GpuField::new(ctx, field.shape.density.clone(), Storage::F32, Scatter::Auto)?;
         Ok(Self {
+            density,
             ctx: ctx.clone(),
             field,
             march: GpuMarch::new(ctx)?,
@@ -332,6 +346,9 @@ impl GpuNerfTrainer {
         let cascades = g.model.grid.cascades;
         let mp = g.model.march;
         g.occupancy.decay(&ctx, enc);
+        let out_w = g.density.shape.mlp.n_out;
+        // Points per batch: their outputs fit the field-output buffer.
+        let batch = self.bufs.capacity * OUT_FLOATS / out_w;
         let mut first = 0usize;
         while first < n_per * cascades {
             let c = CellParams {
@@ -346,15 +363,11 @@ impl GpuNerfTrainer {
                 first: first as u32,
                 ..Default::default()
             };
-            let n = g.march.grid_points(&ctx, enc, &c, &g.occupancy.bits, &self.bufs, &self.cells);
-            let fb = NerfForward {
-                params: &g.params,
-                positions: &self.bufs.positions,
-                dirs: &self.bufs.dirs,
-                out: &self.field_out,
-            };
-            g.field.forward(&ctx, enc, fb, n)?;
-            g.occupancy.take_max(&ctx, enc, &self.cells, &self.field_out, n, OUT_FLOATS, 3)?;
+            let n = g.march.grid_points(&ctx, enc, &c, &g.occupancy.bits, &self.bufs, &self.cells, batch);
+            // Density only: the density MLP's output 0 is the log-density.
+            let fb = FieldForward { params: &g.params, positions: &self.bufs.positions, out: &self.field_out };
+            g.density.forward(&ctx, enc, fb, Points::Buffer(n))?;
+            g.occupancy.take_max(&ctx, enc, &self.cells, &self.field_out, n, (out_w, 0), true)?;
             first += n;
         }
         g.occupancy.finish(&ctx, enc);

@@ -23,6 +23,10 @@ pub struct OccParams {
     pub min_step: f32,
     pub sigma_stride: u32,
     pub sigma_offset: u32,
+    pub log_density: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
 }
 
 pub fn source() -> String {
@@ -65,7 +69,7 @@ impl GpuOccupancy {
         })
     }
 
-    fn params(&self, n_samples: usize, sigma_stride: usize, sigma_offset: usize) -> OccParams {
+    fn params(&self, n_samples: usize, sigma_stride: usize, sigma_offset: usize, log: bool) -> OccParams {
         OccParams {
             n_cells: (self.cascades * CELLS) as u32,
             n_samples: n_samples as u32,
@@ -75,6 +79,10 @@ impl GpuOccupancy {
             min_step: MIN_STEP,
             sigma_stride: sigma_stride as u32,
             sigma_offset: sigma_offset as u32,
+            log_density: log as u32,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
         }
     }
 
@@ -89,7 +97,7 @@ impl GpuOccupancy {
         n_samples: usize,
     ) -> Result<()> {
         self.decay(ctx, enc);
-        self.take_max(ctx, enc, cells, sigma, n_samples, 1, 0)?;
+        self.take_max(ctx, enc, cells, sigma, n_samples, (1, 0), false)?;
         self.finish(ctx, enc);
         Ok(())
     }
@@ -97,14 +105,16 @@ impl GpuOccupancy {
     /// An update in parts: `decay`, then `take_max` for each batch of
     /// measured cells, then `finish` (threshold and bitfield).
     pub fn decay(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) {
-        let u = ctx.uniform("occupancy params", &self.params(0, 1, 0));
+        let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
         let g = self.decay.bind(ctx, 0, &[(0, &u), (1, &self.density)]);
         self.decay.dispatch(enc, &[&g], (self.cascades * CELLS) as u64);
     }
 
     /// Cells `cells[s]` (`cascade * 128^3 + cell`, or `u32::MAX` to skip)
     /// take the max with the optical thickness of the density
-    /// `sigma[s * stride + offset]`.
+    /// `sigma[s * stride + offset]` (`at`: (stride, offset); `log`: the
+    /// values are log-densities, sigma = exp(min(v, 15))).
+    #[allow(clippy::too_many_arguments)]
     pub fn take_max(
         &self,
         ctx: &GpuContext,
@@ -112,14 +122,15 @@ impl GpuOccupancy {
         cells: &wgpu::Buffer,
         sigma: &wgpu::Buffer,
         n_samples: usize,
-        stride: usize,
-        offset: usize,
+        at: (usize, usize),
+        log: bool,
     ) -> Result<()> {
+        let (stride, offset) = at;
         if cells.size() < n_samples as u64 * 4 || sigma.size() < ((n_samples * stride) as u64) * 4 {
             return Err(GpuError::Unsupported(format!("occupancy update: buffers shorter than {n_samples} samples")));
         }
         if n_samples > 0 {
-            let u = ctx.uniform("occupancy params", &self.params(n_samples, stride, offset));
+            let u = ctx.uniform("occupancy params", &self.params(n_samples, stride, offset, log));
             let g = self.apply.bind(ctx, 0, &[(0, &u), (1, &self.density), (2, cells), (3, sigma)]);
             self.apply.dispatch(enc, &[&g], n_samples as u64);
         }
@@ -128,7 +139,7 @@ impl GpuOccupancy {
 
     /// The threshold (min(0.01, mean of cascade 0)) and the bitfield.
     pub fn finish(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) {
-        let u = ctx.uniform("occupancy params", &self.params(0, 1, 0));
+        let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
         let g = self.sums.bind(ctx, 0, &[(0, &u), (1, &self.density), (4, &self.partials)]);
         self.sums.dispatch(enc, &[&g], CELLS as u64);
         let g = self.thr.bind(ctx, 0, &[(0, &u), (4, &self.partials), (5, &self.threshold)]);

@@ -16,6 +16,12 @@ struct OccParams {
     // sigma of sample s: sigma[s * sigma_stride + sigma_offset].
     sigma_stride: u32,
     sigma_offset: u32,
+    // 1: the values are log-densities (the density MLP's output 0):
+    // sigma = exp(min(v, 15)) as the NeRF field.
+    log_density: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> prm: OccParams;
@@ -50,7 +56,9 @@ fn apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     let c = cells[s];
     if c == 0xffffffffu { return; }
     let k = c / prm.cells_per_cascade;
-    let v = sigma[s * prm.sigma_stride + prm.sigma_offset] * prm.min_step * f32(1u << k);
+    var sg = sigma[s * prm.sigma_stride + prm.sigma_offset];
+    if prm.log_density != 0u { sg = exp(min(sg, 15.0)); }
+    let v = sg * prm.min_step * f32(1u << k);
     if v > 0.0 { atomicMax(&density[c], bitcast<u32>(v)); }
 }
 
