@@ -74,12 +74,7 @@ impl Trainer {
 
     /// Trains until the budget runs out; `cb` gets each report, a line of
     /// the backend's batch statistics, and a way to snapshot the model.
-    pub fn train(
-        &mut self,
-        budget: Budget,
-        report_every: u32,
-        cb: &mut ReportFn,
-    ) -> Result<()> {
+    pub fn train(&mut self, budget: Budget, report_every: u32, cb: &mut ReportFn) -> Result<()> {
         match self {
             Trainer::Cpu(t) => {
                 t.train(budget, report_every, &mut |p, st, t| {

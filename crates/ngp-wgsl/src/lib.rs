@@ -188,7 +188,11 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 bg_r,
                 bg_g,
                 bg_b,
-                jitter
+                jitter,
+                min_t,
+                dens_stride,
+                _pad0,
+                _pad1
             }),
         ),
         (

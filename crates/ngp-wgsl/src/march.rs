@@ -39,6 +39,12 @@ pub struct MarchParams {
     pub bg_g: f32,
     pub bg_b: f32,
     pub jitter: f32,
+    /// `used`: rays stop once their transmittance falls below this.
+    pub min_t: f32,
+    /// Floats per sample of the density pass's output (log-density first).
+    pub dens_stride: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
 }
 
 /// Mirror of WGSL `CellParams`.
@@ -172,10 +178,36 @@ pub struct RayBuffers {
     /// `4 x capacity` gradients of the field's outputs (training only; one
     /// word otherwise).
     pub d_samples: wgpu::Buffer,
+    /// The density pass's output (`dens_stride` floats per marched sample).
+    pub dens: wgpu::Buffer,
+    pub dens_stride: usize,
+    /// The compacted samples (those each ray uses before it turns opaque)
+    /// and their offsets and counters (`info` layout; INDIRECT usage).
+    pub positions_c: wgpu::Buffer,
+    pub dirs_c: wgpu::Buffer,
+    pub dtt_c: wgpu::Buffer,
+    pub offsets_c: wgpu::Buffer,
+    pub info_c: wgpu::Buffer,
+}
+
+fn info_buffer(ctx: &GpuContext, what: &str) -> wgpu::Buffer {
+    let buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(what),
+        size: (INFO_WORDS * 4) as u64,
+        usage: wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::INDIRECT
+            | wgpu::BufferUsages::COPY_SRC
+            | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    ctx.write(&buf, &[0u32; INFO_WORDS]);
+    buf
 }
 
 impl RayBuffers {
-    pub fn new(ctx: &GpuContext, max_rays: usize, capacity: usize, training: bool) -> Result<Self> {
+    /// Buffers for `max_rays` rays and `capacity` samples; `dens_stride`:
+    /// floats per sample of the density pass.
+    pub fn new(ctx: &GpuContext, max_rays: usize, capacity: usize, dens_stride: usize, training: bool) -> Result<Self> {
         let d = if training { capacity * 4 } else { 1 };
         Ok(Self {
             max_rays,
@@ -187,20 +219,15 @@ impl RayBuffers {
             positions: ctx.zeros("sample positions", capacity * 3)?,
             dirs: ctx.zeros("sample directions", capacity * 3)?,
             dtt: ctx.zeros("sample dt and t", capacity * 2)?,
-            info: {
-                let buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("march info"),
-                    size: (INFO_WORDS * 4) as u64,
-                    usage: wgpu::BufferUsages::STORAGE
-                        | wgpu::BufferUsages::INDIRECT
-                        | wgpu::BufferUsages::COPY_SRC
-                        | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                ctx.write(&buf, &[0u32; INFO_WORDS]);
-                buf
-            },
+            info: info_buffer(ctx, "march info"),
             d_samples: ctx.zeros("sample gradients", d)?,
+            dens: ctx.zeros("density pass", capacity * dens_stride)?,
+            dens_stride,
+            positions_c: ctx.zeros("compacted positions", capacity * 3)?,
+            dirs_c: ctx.zeros("compacted directions", capacity * 3)?,
+            dtt_c: ctx.zeros("compacted dt and t", capacity * 2)?,
+            offsets_c: ctx.zeros("compacted offsets", max_rays + 1)?,
+            info_c: info_buffer(ctx, "compaction info"),
         })
     }
 
@@ -229,6 +256,8 @@ pub struct GpuMarch {
     scan: Kernel,
     fill: Kernel,
     cells: Kernel,
+    used: Kernel,
+    compact: Kernel,
 }
 
 impl GpuMarch {
@@ -241,10 +270,14 @@ impl GpuMarch {
             scan: k("scan", 256)?,
             fill: k("fill", 64)?,
             cells: k("grid_cells", 64)?,
+            used: k("used", 64)?,
+            compact: k("compact", 64)?,
         })
     }
 
-    /// Records ray generation, count, scan and fill of `p.n_rays` rays.
+    /// Records ray generation, count, scan and fill of `p.n_rays` rays (the
+    /// scan's `info` sizes a 64-wide density pass over the marched samples;
+    /// `p.bwd_wg` is for [`GpuMarch::compact`]).
     pub fn record(
         &self,
         ctx: &GpuContext,
@@ -287,13 +320,45 @@ impl GpuMarch {
         e.push((5, &b.counts));
         let g = self.count.bind(ctx, 0, &e);
         self.count.dispatch(enc, &[&g], n as u64);
-        let g = self.scan.bind(ctx, 0, &[(0, &u), (5, &b.counts), (6, &b.offsets), (10, &b.info), (11, &b.d_samples)]);
+        let u0 = ctx.uniform("march params", &MarchParams { bwd_wg: 0, ..*p });
+        let g = self.scan.bind(ctx, 0, &[(0, &u0), (5, &b.counts), (6, &b.offsets), (10, &b.info), (11, &b.d_samples)]);
         self.scan.dispatch(enc, &[&g], 256);
         let mut e = march.to_vec();
         e.push((6, &b.offsets));
         let g = self.fill.bind(ctx, 0, &e);
         self.fill.dispatch(enc, &[&g], n as u64);
         Ok(())
+    }
+
+    /// After the density pass into `b.dens`: each ray's used samples
+    /// (until its transmittance falls below `p.min_t`), their scan into
+    /// `b.offsets_c` / `b.info_c` (indirect arguments of the full forward
+    /// and of the backward; the gradient tail zeroed when `p.bwd_wg > 0`)
+    /// and their copy into the compacted buffers.
+    pub fn compact(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, p: &MarchParams, b: &RayBuffers) {
+        let n = p.n_rays as u64;
+        let u = ctx.uniform("march params", &MarchParams { dens_stride: b.dens_stride as u32, ..*p });
+        let g = self.used.bind(ctx, 0, &[(0, &u), (5, &b.counts), (6, &b.offsets), (9, &b.dtt), (22, &b.dens)]);
+        self.used.dispatch(enc, &[&g], n);
+        let g =
+            self.scan.bind(ctx, 0, &[(0, &u), (5, &b.counts), (6, &b.offsets_c), (10, &b.info_c), (11, &b.d_samples)]);
+        self.scan.dispatch(enc, &[&g], 256);
+        let g = self.compact.bind(
+            ctx,
+            0,
+            &[
+                (0, &u),
+                (6, &b.offsets),
+                (7, &b.positions),
+                (8, &b.dirs),
+                (9, &b.dtt),
+                (18, &b.positions_c),
+                (19, &b.dirs_c),
+                (20, &b.dtt_c),
+                (21, &b.offsets_c),
+            ],
+        );
+        self.compact.dispatch(enc, &[&g], n);
     }
 
     /// Records the points of update batch `c.first ..` (at most `batch`,

@@ -224,6 +224,30 @@ impl GpuField {
         Ok(())
     }
 
+    /// As [`GpuField::forward`] over points from the positions buffer, with
+    /// the workgroup count (64-wide) the device wrote at `offset` of `args`;
+    /// the buffers hold `capacity` points.
+    pub fn forward_indirect(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        b: FieldForward,
+        capacity: usize,
+        args: &wgpu::Buffer,
+        offset: u64,
+    ) -> Result<()> {
+        if b.out.size() < (capacity * self.shape.mlp.n_out * 4) as u64 {
+            return Err(GpuError::Unsupported(format!(
+                "output buffer of {} bytes for {capacity} points",
+                b.out.size()
+            )));
+        }
+        let u = ctx.uniform("mlp params", &self.params(capacity));
+        let g = self.fwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)]);
+        self.fwd.dispatch_indirect(enc, &[&g], args, offset);
+        Ok(())
+    }
+
     /// Records the fused backward of `n` points with dL/d output given.
     pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: FieldBackward, n: usize) -> Result<()> {
         if b.grad.size() < self.shape.n_params() as u64 * 4 || b.d_out.size() < (n * self.shape.mlp.n_out * 4) as u64 {

@@ -7,13 +7,16 @@
 //! 3. count / prefix-sum / fill through the occupancy grid into packed
 //!    sample buffers (rays that would overflow the sample capacity are
 //!    dropped whole),
-//! 4. the fused field forward, compositing with the loss and its backward,
-//!    the fused field backward (indirect dispatches sized by the device's
-//!    own sample count), Adam.
+//! 4. a density-only pass over the marched samples, then compaction to the
+//!    samples each ray uses before its transmittance falls below 1e-4
+//!    (count / prefix-sum / copy), as the CPU trainer,
+//! 5. the fused field forward on the compacted samples, compositing with
+//!    the loss and its backward, the fused field backward (indirect
+//!    dispatches sized by the device's own sample counts), Adam.
 //!
-//! The step's counters (samples kept and marched) are read back
-//! asynchronously to adapt the ray batch to `target_samples` marched
-//! samples, as the CPU trainer adapts it to the samples it composites.
+//! The step's counters (samples marched and used) are read back
+//! asynchronously to adapt the ray batch to `target_samples` used samples,
+//! as the CPU trainer adapts it.
 //! Same model, parameter layout, grid and snapshot as
 //! `ngp_core::nerf::NerfTrainer`, so snapshots move between the backends.
 //! Supported: the occupancy sampler with instant-ngp's split networks
@@ -96,11 +99,11 @@ struct RenderBuffers {
     images: ImageChunks,
 }
 
-/// The largest sample capacity the per-sample buffers (16 bytes per
-/// sample) and an indirect dispatch of `wg`-wide workgroups allow.
-fn capacity_limit(ctx: &GpuContext, wg: u32) -> usize {
+/// The largest sample capacity the per-sample buffers (`floats` per
+/// sample at most) and an indirect dispatch of `wg`-wide workgroups allow.
+fn capacity_limit(ctx: &GpuContext, floats: usize, wg: u32) -> usize {
     let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
-    ((limit / (OUT_FLOATS as u64 * 4)) as usize).min(65535 * wg as usize)
+    ((limit / (floats.max(OUT_FLOATS) as u64 * 4)) as usize).min(65535 * wg as usize)
 }
 
 impl GpuNerfModel {
@@ -143,9 +146,10 @@ impl GpuNerfModel {
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
         let ctx = self.ctx.clone();
         if self.render.is_none() {
-            let capacity = capacity_limit(&ctx, 64).min(1 << 22);
+            let stride = self.density.shape.mlp.n_out;
+            let capacity = capacity_limit(&ctx, stride, 64).min(1 << 22);
             self.render = Some(RenderBuffers {
-                bufs: RayBuffers::new(&ctx, RENDER_RAYS, capacity, false)?,
+                bufs: RayBuffers::new(&ctx, RENDER_RAYS, capacity, stride, false)?,
                 field_out: ctx.zeros("render field outputs", capacity * OUT_FLOATS)?,
                 ray_out: ctx.zeros("render ray outputs", RENDER_RAYS * RAY_OUT_FLOATS)?,
                 partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * 2)?,
@@ -169,21 +173,22 @@ impl GpuNerfModel {
                 bg_b: bg[2],
                 jitter: 0.5,
                 n_frames: 1,
+                min_t,
                 ..self.march_params(n, rb.bufs.capacity)
             };
             let mut enc = ctx.device.create_command_encoder(&Default::default());
-            self.march.record(&ctx, &mut enc, &p, &frames, &rb.images, &self.occupancy.bits, &rb.bufs)?;
+            self.record_samples(&mut enc, &p, &frames, &rb.images, &rb.bufs)?;
             let fb = NerfForward {
                 params: &self.params,
-                positions: &rb.bufs.positions,
-                dirs: &rb.bufs.dirs,
+                positions: &rb.bufs.positions_c,
+                dirs: &rb.bufs.dirs_c,
                 out: &rb.field_out,
             };
-            self.field.forward_indirect(&ctx, &mut enc, fb, rb.bufs.capacity, &rb.bufs.info, 0)?;
+            self.field.forward_indirect(&ctx, &mut enc, fb, rb.bufs.capacity, &rb.bufs.info_c, 0)?;
             let cb = CompositeBuffers {
                 samples: &rb.field_out,
-                dtt: &rb.bufs.dtt,
-                offsets: &rb.bufs.offsets,
+                dtt: &rb.bufs.dtt_c,
+                offsets: &rb.bufs.offsets_c,
                 rays: &rb.bufs.rays,
                 d_samples: &rb.bufs.d_samples,
                 ray_out: &rb.ray_out,
@@ -193,6 +198,7 @@ impl GpuNerfModel {
             self.composite.run(&ctx, &mut enc, cb, n, rb.bufs.capacity, loss, min_t, false)?;
             ctx.queue.submit([enc.finish()]);
             let info: Vec<u32> = ctx.read("march info", &rb.bufs.info, INFO_WORDS)?;
+            let used: Vec<u32> = ctx.read("compaction info", &rb.bufs.info_c, INFO_WORDS)?;
             let out: Vec<f32> = ctx.read("render ray outputs", &rb.ray_out, n * RAY_OUT_FLOATS)?;
             let kept = (info[10] as usize).min(n);
             if kept == 0 {
@@ -204,7 +210,7 @@ impl GpuNerfModel {
                 opacity[px] = o[3];
                 depth[px] = o[4] / scale;
             }
-            samples += info[8] as u64;
+            samples += used[8] as u64;
             first += kept;
             // Rays were dropped: smaller batches from here.
             if kept < n {
@@ -212,6 +218,25 @@ impl GpuNerfModel {
             }
         }
         Ok(RenderedView { width: k.width, height: k.height, rgb, depth, opacity, samples })
+    }
+
+    /// Records marching (rays, count, scan, fill), the density-only pass
+    /// over the marched samples and the compaction to the samples each ray
+    /// uses before its transmittance falls below `p.min_t`.
+    fn record_samples(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        p: &MarchParams,
+        frames: &wgpu::Buffer,
+        images: &ImageChunks,
+        b: &RayBuffers,
+    ) -> Result<()> {
+        let ctx = &self.ctx;
+        self.march.record(ctx, enc, p, frames, images, &self.occupancy.bits, b)?;
+        let fb = FieldForward { params: &self.params, positions: &b.positions, out: &b.dens };
+        self.density.forward_indirect(ctx, enc, fb, b.capacity, &b.info, 0)?;
+        self.march.compact(ctx, enc, p, b);
+        Ok(())
     }
 
     /// Renders at evaluation quality (rays stop at transmittance 1e-4).
@@ -223,9 +248,10 @@ impl GpuNerfModel {
 /// Statistics of the training so far, from the device's counters.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct GpuNerfStats {
-    /// Samples composited and back-propagated (kept in the sample buffers).
-    pub samples_kept: u64,
-    /// Samples marched (kept, plus those of dropped rays).
+    /// Samples composited and back-propagated (those each ray uses before
+    /// it turns opaque).
+    pub samples_used: u64,
+    /// Samples marched (density pass), those of dropped rays included.
     pub samples_marched: u64,
     pub rays: u64,
 }
@@ -255,6 +281,10 @@ pub struct GpuNerfTrainer {
     cells: wgpu::Buffer,
     last_rays: usize,
     samples_per_ray: f64,
+    marched_per_ray: f64,
+    /// Both counter blocks of the last step (marching, then compaction),
+    /// copied together for one asynchronous read.
+    counters: wgpu::Buffer,
     pending: Option<(PendingRead, usize)>,
 }
 
@@ -274,18 +304,25 @@ impl GpuNerfTrainer {
         };
         let bwd_wg = gpu.field.backward_workgroup();
         let target = model.config.target_samples.max(1) as usize;
-        let capacity = (2 * target).max(1 << 16).min(capacity_limit(ctx, bwd_wg));
+        let stride = gpu.density.shape.mlp.n_out;
+        // Marched samples: room for several times the target of used ones.
+        let capacity = (8 * target).max(1 << 16).min(capacity_limit(ctx, stride, bwd_wg));
         let max_rays = match model.config.rays_per_step {
             Some(r) => r.max(1) as usize,
             None => capacity.min(1 << 20),
         };
         let images = ImageChunks::new(ctx, &scene.images)?;
         let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement))?;
-        let bufs = RayBuffers::new(ctx, max_rays, capacity, true)?;
+        let bufs = RayBuffers::new(ctx, max_rays, capacity, stride, true)?;
         let composite = &gpu.composite;
         Ok(Self {
             step: model.step,
-            n_rays: model.config.rays_per_step.map_or(1 << 12, |r| r as usize).min(max_rays),
+            // Until the first counters arrive: as many rays as surely fit.
+            n_rays: model
+                .config
+                .rays_per_step
+                .map_or((capacity / MAX_SAMPLES_PER_RAY).max(64), |r| r as usize)
+                .min(max_rays),
             stats: GpuNerfStats::default(),
             seed: (seed ^ (seed >> 32)) as u32,
             adam: GpuAdam::new(ctx, n, &groups)?,
@@ -304,6 +341,8 @@ impl GpuNerfTrainer {
             bufs,
             last_rays: 0,
             samples_per_ray: 0.0,
+            marched_per_ray: 0.0,
+            counters: ctx.zeros("step counters", 2 * INFO_WORDS)?,
             pending: None,
             gpu,
         })
@@ -347,8 +386,7 @@ impl GpuNerfTrainer {
         let mp = g.model.march;
         g.occupancy.decay(&ctx, enc);
         let out_w = g.density.shape.mlp.n_out;
-        // Points per batch: their outputs fit the field-output buffer.
-        let batch = self.bufs.capacity * OUT_FLOATS / out_w;
+        let batch = self.bufs.capacity;
         let mut first = 0usize;
         while first < n_per * cascades {
             let c = CellParams {
@@ -365,9 +403,9 @@ impl GpuNerfTrainer {
             };
             let n = g.march.grid_points(&ctx, enc, &c, &g.occupancy.bits, &self.bufs, &self.cells, batch);
             // Density only: the density MLP's output 0 is the log-density.
-            let fb = FieldForward { params: &g.params, positions: &self.bufs.positions, out: &self.field_out };
+            let fb = FieldForward { params: &g.params, positions: &self.bufs.positions, out: &self.bufs.dens };
             g.density.forward(&ctx, enc, fb, Points::Buffer(n))?;
-            g.occupancy.take_max(&ctx, enc, &self.cells, &self.field_out, n, (out_w, 0), true)?;
+            g.occupancy.take_max(&ctx, enc, &self.cells, &self.bufs.dens, n, (out_w, 0), true)?;
             first += n;
         }
         g.occupancy.finish(&ctx, enc);
@@ -375,14 +413,19 @@ impl GpuNerfTrainer {
         Ok(())
     }
 
-    /// Adapts the ray batch from a step's counters (kept and marched samples).
-    fn adapt(&mut self, info: &[u32], n_rays: usize) {
-        let spr = (info[9] as f64 / n_rays.max(1) as f64).max(1.0);
-        self.samples_per_ray = if self.samples_per_ray == 0.0 { spr } else { 0.9 * self.samples_per_ray + 0.1 * spr };
+    /// Adapts the ray batch from a step's counters: about `target_samples`
+    /// used samples, as the CPU trainer, and marched samples within 90% of
+    /// the capacity.
+    fn adapt(&mut self, marched: &[u32], used: &[u32], n_rays: usize) {
+        let n = n_rays.max(1) as f64;
+        let ema = |old: f64, new: f64| if old == 0.0 { new } else { 0.9 * old + 0.1 * new };
+        self.samples_per_ray = ema(self.samples_per_ray, (used[8] as f64 / n).max(1.0));
+        self.marched_per_ray = ema(self.marched_per_ray, (marched[9] as f64 / n).max(1.0));
         if self.gpu.model.config.rays_per_step.is_none() {
             let target = self.gpu.model.config.target_samples as f64;
-            self.n_rays = ((target / self.samples_per_ray) as usize).clamp(256, self.bufs.max_rays).div_ceil(64) * 64;
-            self.n_rays = self.n_rays.min(self.bufs.max_rays);
+            let fit = 0.9 * self.bufs.capacity as f64 / self.marched_per_ray;
+            let r = (target / self.samples_per_ray).min(fit) as usize;
+            self.n_rays = (r.clamp(256, self.bufs.max_rays).div_ceil(64) * 64).min(self.bufs.max_rays);
         }
     }
 
@@ -398,7 +441,7 @@ impl GpuNerfTrainer {
         let ctx = self.gpu.ctx.clone();
         if let Some((p, n)) = self.pending.take() {
             match p.try_read::<u32>(&ctx)? {
-                Some(info) => self.adapt(&info, n),
+                Some(c) => self.adapt(&c[..INFO_WORDS], &c[INFO_WORDS..], n),
                 None => self.pending = Some((p, n)),
             }
         }
@@ -416,16 +459,17 @@ impl GpuNerfTrainer {
             mode: 0,
             has_alpha: self.has_alpha as u32,
             bwd_wg: g.field.backward_workgroup(),
+            min_t: MIN_TRANSMITTANCE,
             ..g.march_params(n_rays, cap)
         };
-        g.march.record(&ctx, &mut enc, &p, &self.frames, &self.images, &g.occupancy.bits, &self.bufs)?;
+        g.record_samples(&mut enc, &p, &self.frames, &self.images, &self.bufs)?;
         let b = &self.bufs;
-        let fb = NerfForward { params: &g.params, positions: &b.positions, dirs: &b.dirs, out: &self.field_out };
-        g.field.forward_indirect(&ctx, &mut enc, fb, cap, &b.info, 0)?;
+        let fb = NerfForward { params: &g.params, positions: &b.positions_c, dirs: &b.dirs_c, out: &self.field_out };
+        g.field.forward_indirect(&ctx, &mut enc, fb, cap, &b.info_c, 0)?;
         let cb = CompositeBuffers {
             samples: &self.field_out,
-            dtt: &b.dtt,
-            offsets: &b.offsets,
+            dtt: &b.dtt_c,
+            offsets: &b.offsets_c,
             rays: &b.rays,
             d_samples: &b.d_samples,
             ray_out: &self.ray_out,
@@ -434,19 +478,22 @@ impl GpuNerfTrainer {
         g.composite.run(&ctx, &mut enc, cb, n_rays, cap, g.model.config.loss, MIN_TRANSMITTANCE, true)?;
         let bb = NerfBackward {
             params: &g.params,
-            positions: &b.positions,
-            dirs: &b.dirs,
+            positions: &b.positions_c,
+            dirs: &b.dirs_c,
             d_out: &b.d_samples,
             grad: &self.grad,
         };
-        g.field.backward_indirect(&ctx, &mut enc, bb, cap, &b.info, 16)?;
+        g.field.backward_indirect(&ctx, &mut enc, bb, cap, &b.info_c, 16)?;
         if adam {
             let ab = AdamBuffers { params: &g.params, m: &self.m, v: &self.v, grad: &self.grad };
             self.adam.step(&ctx, &mut enc, &g.model.config.optimizer, self.step, ab)?;
         }
+        let w = (INFO_WORDS * 4) as u64;
+        enc.copy_buffer_to_buffer(&self.bufs.info, 0, &self.counters, 0, w);
+        enc.copy_buffer_to_buffer(&self.bufs.info_c, 0, &self.counters, w, w);
         ctx.queue.submit([enc.finish()]);
         if self.pending.is_none() {
-            self.pending = Some((ctx.read_async::<u32>("march info", &self.bufs.info, INFO_WORDS), n_rays));
+            self.pending = Some((ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS), n_rays));
         }
         self.last_rays = n_rays;
         self.step += 1;
@@ -465,8 +512,9 @@ impl GpuNerfTrainer {
     /// The device's counters (waits for the last step).
     pub fn read_stats(&mut self) -> Result<GpuNerfStats> {
         let info: Vec<u32> = self.ctx().read("march info", &self.bufs.info, INFO_WORDS)?;
+        let used: Vec<u32> = self.ctx().read("compaction info", &self.bufs.info_c, INFO_WORDS)?;
         let join = |lo: u32, hi: u32| lo as u64 | (hi as u64) << 32;
-        self.stats.samples_kept = join(info[12], info[13]);
+        self.stats.samples_used = join(used[12], used[13]);
         self.stats.samples_marched = join(info[14], info[15]);
         Ok(self.stats)
     }
@@ -484,7 +532,7 @@ impl GpuNerfTrainer {
     ) -> Result<()> {
         let first = self.step;
         let mut trained = 0.0f64;
-        let mut window = (0.0f64, self.read_stats()?.samples_kept);
+        let mut window = (0.0f64, self.read_stats()?.samples_used);
         loop {
             let t = Instant::now();
             self.step()?;
@@ -500,7 +548,7 @@ impl GpuNerfTrainer {
             let done = budget.done(self.step - first, trained);
             if report || done {
                 let (loss, mse) = self.last_stats()?;
-                let kept = self.read_stats()?.samples_kept;
+                let kept = self.read_stats()?.samples_used;
                 let lr = Adam { m: Vec::new(), v: Vec::new(), step: self.step }
                     .learning_rates(&self.gpu.model.config.optimizer)
                     .1;

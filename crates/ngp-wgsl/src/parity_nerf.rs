@@ -206,8 +206,15 @@ fn one_nerf_training_step_matches_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
     let n_rays = 1024;
-    let m = model(&sc, 1.0, n_rays as u32);
-    let NerfNetwork::Split(f) = &m.field else { unreachable!() };
+    let mut m = model(&sc, 1.0, n_rays as u32);
+    let NerfNetwork::Split(f) = &m.field.clone() else { unreachable!() };
+    // Dense enough that many rays turn opaque (and compaction drops samples):
+    // the log-density row of the density MLP's last layer made positive.
+    let last = f.density.layers.last().unwrap();
+    let row0 = f.density_offset + last.offset;
+    for w in &mut m.params[row0..row0 + last.n_in] {
+        *w = w.abs() * 10.0 + 0.05;
+    }
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     // Poison the gradient: the step must start from the zeros Adam leaves.
     ctx.write(&t.grad, &vec![0f32; f.n_params]);
@@ -224,6 +231,25 @@ fn one_nerf_training_step_matches_cpu() {
         assert!(scale > 0.0, "{part}: no gradient");
         crate::parity::assert_close(&format!("NeRF step gradient, {part}"), &g[r.clone()], &cpu[r], 1e-3 * scale, 1e-3);
     }
+    // Compaction: each ray's used samples (composite::used_samples of the
+    // CPU densities; at least 99% equal, the rest within one) copied in order.
+    let oc: Vec<u32> = ctx.read("offsets_c", &t.bufs.offsets_c, n_rays + 1).unwrap();
+    let dtt_c: Vec<f32> = ctx.read("dtt_c", &t.bufs.dtt_c, oc[n_rays] as usize * 2).unwrap();
+    let mut s = NerfScratch::default();
+    f.forward_density(&m.params, &b.pos, b.pos.len() / 3, &mut s);
+    let mut same = 0;
+    for r in 0..n_rays {
+        let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
+        let dt: Vec<f32> = (a..e).map(|i| b.dtt[i * 2]).collect();
+        let u = ngp_core::nerf::composite::used_samples(&s.sigma[a..e], &dt, MIN_TRANSMITTANCE);
+        let (c0, c1) = (oc[r] as usize, oc[r + 1] as usize);
+        same += (c1 - c0 == u) as usize;
+        assert!((c1 - c0).abs_diff(u) <= 1, "ray {r}: {} used samples, CPU {u}", c1 - c0);
+        assert_eq!(&dtt_c[c0 * 2..c1 * 2], &b.dtt[a * 2..(a + c1 - c0) * 2], "ray {r}: compacted samples");
+    }
+    assert!(same * 100 >= n_rays * 99, "{same} of {n_rays} rays compact as the CPU");
+    eprintln!("compaction: {} of {} samples used", oc[n_rays], b.offsets[n_rays]);
+    assert!((oc[n_rays] as usize) * 10 < b.offsets[n_rays] as usize * 9, "compaction should drop occluded samples");
     let (loss, _) = t.last_stats().unwrap();
     let cpu_loss = cpu_loss / (n_rays * 3) as f64;
     assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "loss {loss} vs {cpu_loss}");
@@ -360,7 +386,8 @@ fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
     .unwrap();
     assert_eq!(t.step, steps);
     let st = t.read_stats().unwrap();
-    assert!(st.samples_kept > steps as u64 * 1000, "{st:?}");
+    assert!(st.samples_used > steps as u64 * 1000, "{st:?}");
+    assert!(st.samples_used <= st.samples_marched && st.rays >= steps as u64 * 64, "{st:?}");
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (a, b) = (mean(&losses[..3]), mean(&losses[losses.len() - 3..]));
     assert!(b < 0.6 * a, "loss {a} -> {b}: {losses:?}");

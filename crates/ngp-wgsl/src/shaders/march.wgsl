@@ -9,7 +9,11 @@
 // the indirect dispatch arguments of the per-sample kernels and zeroes the
 // gradient tail their last workgroup reads), `fill` (positions in field
 // coordinates, directions, dt and t of every kept sample) and `grid_cells`
-// (the points of an occupancy-grid update).
+// (the points of an occupancy-grid update); then, after a density-only
+// pass over the marched samples, `used` (each ray's samples until its
+// transmittance falls below `min_t`, as composite::used_samples), `scan`
+// again into the compacted offsets, and `compact` (the used samples into
+// the compacted buffers), so the full field runs only where it matters.
 
 struct MarchParams {
     n_rays: u32,
@@ -36,6 +40,11 @@ struct MarchParams {
     bg_g: f32,
     bg_b: f32,
     jitter: f32,
+    // `used`: the early stop, and the density pass's floats per sample.
+    min_t: f32,
+    dens_stride: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 // Occupancy-grid update points: `n_per_cascade` cells per cascade, the first
@@ -92,6 +101,13 @@ const SKIP_CELL: u32 = 0xffffffffu;
 @group(0) @binding(16) var<uniform> cprm: CellParams;
 // Update points: cascade * CELLS + cell, or SKIP_CELL.
 @group(0) @binding(17) var<storage, read_write> cells: array<u32>;
+// The compacted samples (`compact` writes them).
+@group(0) @binding(18) var<storage, read_write> positions_c: array<f32>;
+@group(0) @binding(19) var<storage, read_write> dirs_c: array<f32>;
+@group(0) @binding(20) var<storage, read_write> dtt_c: array<f32>;
+@group(0) @binding(21) var<storage, read_write> offsets_c: array<u32>;
+// The density pass's output: log-density first of `dens_stride` floats.
+@group(0) @binding(22) var<storage, read> dens: array<f32>;
 
 fn frame_u32(f: u32, j: u32) -> u32 {
     return bitcast<u32>(frames[f * FRAME_FLOATS + j]);
@@ -437,5 +453,43 @@ fn grid_cells(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     for (var a = 0u; a < 3u; a += 1u) {
         positions[local * 3u + a] = f[a];
         dirs[local * 3u + a] = select(0.0, 1.0, a == 2u);
+    }
+}
+
+@compute @workgroup_size(64)
+fn used(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    let a = offsets[r];
+    let b = offsets[r + 1u];
+    var tr = 1.0;
+    var u = b - a;
+    for (var i = a; i < b; i += 1u) {
+        let sigma = exp(min(dens[i * prm.dens_stride], 15.0));
+        tr *= exp(-sigma * dtt[i * 2u]);
+        if tr < prm.min_t {
+            u = i + 1u - a;
+            break;
+        }
+    }
+    counts[r] = u;
+}
+
+@compute @workgroup_size(64)
+fn compact(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    let a = offsets[r];
+    let c = offsets_c[r];
+    let n = offsets_c[r + 1u] - c;
+    for (var j = 0u; j < n; j += 1u) {
+        for (var k = 0u; k < 3u; k += 1u) {
+            positions_c[(c + j) * 3u + k] = positions[(a + j) * 3u + k];
+            dirs_c[(c + j) * 3u + k] = dirs[(a + j) * 3u + k];
+        }
+        dtt_c[(c + j) * 2u] = dtt[(a + j) * 2u];
+        dtt_c[(c + j) * 2u + 1u] = dtt[(a + j) * 2u + 1u];
     }
 }
