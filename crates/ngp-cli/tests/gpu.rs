@@ -1,6 +1,6 @@
-//! End-to-end tests of `--device`: the image commands on the GPU (skipped
-//! without an adapter unless NGP_REQUIRE_GPU=1), the choice of device, and
-//! the NeRF commands' refusal of `--device gpu`.
+//! End-to-end tests of `--device`: the image, NeRF and SDF commands on the
+//! GPU (skipped without an adapter unless NGP_REQUIRE_GPU=1), the choice of
+//! device, and `--device gpu` refused where the GPU path lacks a feature.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -102,7 +102,7 @@ fn image_train_render_and_bench_on_the_gpu() {
 }
 
 #[test]
-fn device_cpu_stays_on_the_cpu_and_nerf_refuses_the_gpu() {
+fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
     let dir = tempfile::tempdir().unwrap();
     let o = ngp(&[
         "train",
@@ -118,9 +118,12 @@ fn device_cpu_stays_on_the_cpu_and_nerf_refuses_the_gpu() {
     ]);
     let stdout = ok(&o);
     assert!(stdout.contains("on the CPU") && !stdout.contains("GPU: "), "{stdout}");
-    let o = ngp(&["train", s(&asset("scene")), "--out", s(&dir.path().join("n")), "--steps", "1", "--device", "gpu"]);
+    let n = dir.path().join("n");
+    let o =
+        ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--sampler", "uniform", "--device", "gpu"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("NeRF training does not run on the GPU yet"), "{err}");
+    assert!(!o.status.success() && err.contains("does not support the uniform"), "{err}");
+    assert!(!n.join("snapshot.ngp").exists(), "a refused run wrote a snapshot");
     assert!(!err.contains("panicked"), "{err}");
     let o = ngp(&["train", s(&asset("pattern.png")), "--out", s(dir.path()), "--device", "tpu"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("tpu"));
@@ -181,4 +184,58 @@ fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("Eikonal") && err.contains("does not run on the GPU"), "{err}");
+}
+
+/// NeRF on the GPU end to end: `train DIR --device gpu` learns the bundled
+/// scene and writes a snapshot; `render` and `eval` of it on the GPU agree
+/// with the CPU's.
+#[test]
+fn nerf_train_render_and_eval_on_the_gpu() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o =
+        ngp(&["train", s(&asset("scene")), "--out", s(&out), "--steps", "24", "--batch", "4096", "--device", "gpu"]);
+    let stdout = ok(&o);
+    assert!(stdout.contains("training on the GPU"), "{stdout}");
+    let psnr = |text: &str, key: &str| -> f64 {
+        text.split(key)
+            .nth(1)
+            .and_then(|r| r.split(" dB").next())
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or_else(|| panic!("no {key:?} in {text}"))
+    };
+    let view = psnr(&stdout, "): PSNR ");
+    let snap = out.join("snapshot.ngp");
+    assert!(snap.exists() && view > 9.0, "{stdout}");
+    let render = |dev: &str| {
+        let p = dir.path().join(dev);
+        ok(&ngp(&[
+            "render",
+            s(&snap),
+            "--orbit",
+            "1",
+            "--width",
+            "40",
+            "--height",
+            "40",
+            "--out",
+            s(&p),
+            "--device",
+            dev,
+        ]));
+        ngp_core::image_io::LinearImage::load(&p.join("orbit_000.png")).unwrap()
+    };
+    let (g, c) = (render("gpu"), render("cpu"));
+    assert_eq!((g.width, g.height), (40, 40));
+    let same = ngp_core::image_io::psnr(&g.data, &c.data);
+    assert!(same > 40.0, "GPU and CPU renders of the snapshot differ: {same} dB");
+    let eval = |dev: &str| {
+        let o = ngp(&["eval", s(&snap), s(&asset("scene")), "--views", "1", "--device", dev]);
+        psnr(&ok(&o), "views: PSNR ")
+    };
+    let (eg, ec) = (eval("gpu"), eval("cpu"));
+    assert!((eg - ec).abs() < 0.05, "eval PSNR on the GPU {eg} vs the CPU {ec}");
 }
