@@ -41,6 +41,7 @@ pub mod mlp;
 pub mod nerf;
 pub mod parallel;
 pub mod progress;
+pub mod progressive;
 pub mod rng;
 pub mod sdf;
 pub mod sh;

@@ -10,7 +10,6 @@ use super::scene::{Frame, Intrinsics};
 use crate::config::{Activation, AdamConfig, HashGridConfig, Loss, MlpConfig};
 use crate::error::{NgpError, Result};
 use crate::field::{NerfField, NerfNetwork, NerfScratch};
-use crate::parallel::{SyncSlice, Workers};
 use crate::snapshot::{Snapshot, SnapshotHeader};
 
 /// Configuration of the NeRF primitive (instant-ngp's defaults).
@@ -197,8 +196,10 @@ struct RenderWork {
     alive: Vec<usize>,
 }
 
-/// Samples per ray evaluated per wave while rendering.
-const WAVE: usize = 16;
+/// Samples per ray evaluated per wave while rendering: 4, 4, 8, then 16
+/// (at every sample count at most as many evaluated as with waves of 16,
+/// fewer when a ray stops within its first 8 samples).
+const WAVES: [usize; 4] = [4, 4, 8, 16];
 /// Rays per rendering task.
 const RENDER_RAYS: usize = 128;
 
@@ -248,7 +249,11 @@ impl NerfModel {
 
     /// Renders rays in waves of samples, each ray stopping once its
     /// transmittance falls below `min_t` (1e-4 for evaluation, as
-    /// instant-ngp's scripts; 0.01 is its interactive default).
+    /// instant-ngp's scripts; 0.01 is its interactive default). Waves grow
+    /// from 4 to 16 samples per ray (rays that meet a surface stop within a
+    /// few samples; the later, longer waves keep the batches large); tasks
+    /// of 128 rays are balanced dynamically over the pool.
+    /// The result does not depend on the waves or the thread count.
     pub fn render_rays(
         &self,
         rays: &[Ray],
@@ -258,85 +263,197 @@ impl NerfModel {
         depth: &mut [f32],
         opacity: &mut [f32],
     ) -> u64 {
+        self.render_rays_lod(rays, bg, min_t, 0.0, rgb, depth, opacity)
+    }
+
+    /// As [`NerfModel::render_rays`], marching the occupancy grid with a
+    /// step of at least `cone_angle * t` at distance `t` (instant-ngp's
+    /// cone marching; `1 / focal` in pixels matches a step to the pixel's
+    /// footprint, which for a small interactive render is wider than the
+    /// trained step; 0: the trained steps).
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_rays_lod(
+        &self,
+        rays: &[Ray],
+        bg: [f32; 3],
+        min_t: f32,
+        cone_angle: f32,
+        rgb: &mut [f32],
+        depth: &mut [f32],
+        opacity: &mut [f32],
+    ) -> u64 {
+        use rayon::prelude::*;
+        let mp = MarchParams { cone_angle: self.march.cone_angle.max(cone_angle), ..self.march };
+        let blocks =
+            if self.config.sampler == super::sampler::Sampler::Occupancy { self.grid.blocks() } else { Vec::new() };
         let n = rays.len();
         assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
-        let (orgb, odep, oop) = (SyncSlice::new(rgb), SyncSlice::new(depth), SyncSlice::new(opacity));
-        let mut workers: Workers<RenderWork> = Workers::new(0);
-        for w in &mut workers.workers {
-            w.scratch.s = NerfScratch::no_grad();
-            w.scratch.stage1.no_grad = true;
-        }
+        // One scratch per pool thread (each locked only by its own thread).
+        let scratch: Vec<std::sync::Mutex<RenderWork>> = (0..rayon::current_num_threads().max(1))
+            .map(|_| {
+                let mut w = RenderWork { s: NerfScratch::no_grad(), ..Default::default() };
+                w.stage1.no_grad = true;
+                std::sync::Mutex::new(w)
+            })
+            .collect();
         let total = std::sync::atomic::AtomicU64::new(0);
-        workers.run(n, RENDER_RAYS, |w, start, len| {
-            let wk = &mut w.scratch;
-            super::sampler::sample_rays(
-                self,
-                &rays[start..start + len],
-                None,
-                &mut wk.marched,
-                &mut wk.offsets,
-                &mut wk.stage1,
-            );
-            let (next, trans, col, dep, alive) = (&mut wk.next, &mut wk.trans, &mut wk.col, &mut wk.dep, &mut wk.alive);
-            next.clear();
-            next.extend_from_slice(&wk.offsets[..len]);
-            trans.clear();
-            trans.resize(len, 1.0);
-            col.clear();
-            col.resize(len, [0.0; 3]);
-            dep.clear();
-            dep.resize(len, 0.0);
-            alive.clear();
-            alive.extend((0..len).filter(|&i| next[i] < wk.offsets[i + 1]));
-            let mut evaluated = 0u64;
-            while !alive.is_empty() {
-                wk.pos.clear();
-                wk.dirs.clear();
-                wk.owner.clear();
-                for &i in alive.iter() {
-                    let r = &rays[start + i];
-                    let end = (next[i] + WAVE).min(wk.offsets[i + 1]);
-                    for &(t, _) in &wk.marched[next[i]..end] {
-                        let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
-                        wk.pos.extend_from_slice(&self.to_field(p));
-                        wk.dirs.extend_from_slice(&r.dir);
-                        wk.owner.push(i);
-                    }
-                }
-                let m = wk.owner.len();
-                evaluated += m as u64;
-                self.field.forward(&self.params, &wk.pos, &wk.dirs, m, &mut wk.s);
-                let c = wk.s.rgb();
-                for j in 0..m {
-                    let i = wk.owner[j];
-                    if trans[i] < min_t {
-                        continue;
-                    }
-                    let (t, dt) = wk.marched[next[i]];
-                    let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
-                    let wgt = trans[i] * a;
-                    for k in 0..3 {
-                        col[i][k] += wgt * c[j * 3 + k];
-                    }
-                    dep[i] += wgt * t;
-                    trans[i] *= 1.0 - a;
-                    next[i] += 1;
-                }
-                alive.retain(|&i| trans[i] >= min_t && next[i] < wk.offsets[i + 1]);
-            }
-            total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
-            // SAFETY: workers write disjoint ray ranges.
-            let (or, od, oo) =
-                unsafe { (orgb.range(start * 3, len * 3), odep.range(start, len), oop.range(start, len)) };
-            for i in 0..len {
-                for k in 0..3 {
-                    or[i * 3 + k] = col[i][k] + trans[i] * bg[k];
-                }
-                od[i] = dep[i] / self.frame.scale;
-                oo[i] = 1.0 - trans[i];
-            }
-        });
+        rays.par_chunks(RENDER_RAYS)
+            .zip(rgb.par_chunks_mut(RENDER_RAYS * 3))
+            .zip(depth.par_chunks_mut(RENDER_RAYS).zip(opacity.par_chunks_mut(RENDER_RAYS)))
+            .for_each(|((rays, or), (od, oo))| {
+                let ti = rayon::current_thread_index().unwrap_or(0) % scratch.len();
+                let mut guard = scratch[ti].lock().unwrap_or_else(|e| e.into_inner());
+                let evaluated = self.render_task(&mut guard, &mp, &blocks, rays, bg, min_t, or, od, oo);
+                total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
+            });
         total.into_inner()
+    }
+
+    /// One task of [`NerfModel::render_rays`]; returns the samples evaluated.
+    #[allow(clippy::too_many_arguments)]
+    fn render_task(
+        &self,
+        wk: &mut RenderWork,
+        mp: &MarchParams,
+        blocks: &[bool],
+        rays: &[Ray],
+        bg: [f32; 3],
+        min_t: f32,
+        or: &mut [f32],
+        od: &mut [f32],
+        oo: &mut [f32],
+    ) -> u64 {
+        let len = rays.len();
+        if self.config.sampler == super::sampler::Sampler::Occupancy {
+            // As sample_rays, skipping empty blocks of cells at once.
+            wk.marched.clear();
+            wk.offsets.clear();
+            for r in rays {
+                wk.offsets.push(wk.marched.len());
+                super::occupancy::march_blocks(
+                    &self.grid,
+                    blocks,
+                    mp,
+                    r.origin,
+                    r.dir,
+                    0.5,
+                    super::occupancy::MAX_SAMPLES_PER_RAY,
+                    &mut wk.marched,
+                );
+            }
+            wk.offsets.push(wk.marched.len());
+        } else {
+            super::sampler::sample_rays_with(self, mp, rays, None, &mut wk.marched, &mut wk.offsets, &mut wk.stage1);
+        }
+        let (next, trans, col, dep, alive) = (&mut wk.next, &mut wk.trans, &mut wk.col, &mut wk.dep, &mut wk.alive);
+        next.clear();
+        next.extend_from_slice(&wk.offsets[..len]);
+        trans.clear();
+        trans.resize(len, 1.0);
+        col.clear();
+        col.resize(len, [0.0; 3]);
+        dep.clear();
+        dep.resize(len, 0.0);
+        alive.clear();
+        alive.extend((0..len).filter(|&i| next[i] < wk.offsets[i + 1]));
+        let mut evaluated = 0u64;
+        let mut round = 0;
+        while !alive.is_empty() {
+            let wave = WAVES[round.min(WAVES.len() - 1)];
+            round += 1;
+            wk.pos.clear();
+            wk.dirs.clear();
+            wk.owner.clear();
+            for &i in alive.iter() {
+                let r = &rays[i];
+                let end = (next[i] + wave).min(wk.offsets[i + 1]);
+                for &(t, _) in &wk.marched[next[i]..end] {
+                    let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
+                    wk.pos.extend_from_slice(&self.to_field(p));
+                    wk.dirs.extend_from_slice(&r.dir);
+                    wk.owner.push(i);
+                }
+            }
+            let m = wk.owner.len();
+            evaluated += m as u64;
+            self.field.forward(&self.params, &wk.pos, &wk.dirs, m, &mut wk.s);
+            let c = wk.s.rgb();
+            for j in 0..m {
+                let i = wk.owner[j];
+                if trans[i] < min_t {
+                    continue;
+                }
+                let (t, dt) = wk.marched[next[i]];
+                let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
+                let wgt = trans[i] * a;
+                for k in 0..3 {
+                    col[i][k] += wgt * c[j * 3 + k];
+                }
+                dep[i] += wgt * t;
+                trans[i] *= 1.0 - a;
+                next[i] += 1;
+            }
+            alive.retain(|&i| trans[i] >= min_t && next[i] < wk.offsets[i + 1]);
+        }
+        for i in 0..len {
+            for k in 0..3 {
+                or[i * 3 + k] = col[i][k] + trans[i] * bg[k];
+            }
+            od[i] = dep[i] / self.frame.scale;
+            oo[i] = 1.0 - trans[i];
+        }
+        evaluated
+    }
+
+    /// For showing the occupancy grid: per ray, the distance (scene units)
+    /// to the first occupied cell and the axis of the face it enters
+    /// through, or `None`.
+    pub fn trace_occupancy(&self, rays: &[Ray]) -> Vec<Option<(f32, u8)>> {
+        use rayon::prelude::*;
+        rays.par_iter()
+            .map(|r| {
+                super::occupancy::first_occupied(&self.grid, &self.march, r.origin, r.dir)
+                    .map(|(t, a)| (t / self.frame.scale, a))
+            })
+            .collect()
+    }
+
+    /// For showing the proposal sampler: per ray, the opacity and the
+    /// expected depth (scene units) of the first proposal network's
+    /// density along it. `None` with another sampler.
+    pub fn proposal_density(&self, rays: &[Ray]) -> Option<Vec<(f32, f32)>> {
+        use rayon::prelude::*;
+        if !matches!(self.config.sampler, super::sampler::Sampler::Proposal(_)) {
+            return None;
+        }
+        let out = rays
+            .par_chunks(RENDER_RAYS)
+            .map_init(
+                || {
+                    let mut st = super::sampler::Stage1::default();
+                    st.no_grad = true;
+                    (st, Vec::new(), Vec::new())
+                },
+                |(st, marched, offsets), rays| {
+                    super::sampler::sample_rays(self, rays, None, marched, offsets, st);
+                    let lv = &st.levels[0];
+                    let n = lv.n;
+                    (0..rays.len())
+                        .map(|ri| {
+                            if !st.hit[ri] {
+                                return (0.0, 0.0);
+                            }
+                            let (w, e) = (&lv.w[ri * n..(ri + 1) * n], &lv.edges[ri * (n + 1)..(ri + 1) * (n + 1)]);
+                            let op: f32 = w.iter().sum();
+                            let d: f32 = (0..n).map(|j| w[j] * 0.5 * (e[j] + e[j + 1])).sum();
+                            (op, d / op.max(1e-6) / self.frame.scale)
+                        })
+                        .collect::<Vec<_>>()
+                },
+            )
+            .flatten()
+            .collect();
+        Some(out)
     }
 
     /// Renders a camera view at the intrinsics' resolution (evaluation
@@ -420,5 +537,71 @@ impl NerfModel {
         m.grid.rebuild_bits();
         m.step = s.header.step;
         Ok(m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nerf::camera::ray;
+
+    fn tiny() -> (NerfModel, Frame) {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+        let scene = crate::nerf::scene::Scene::load(&dir, "test").unwrap();
+        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let mut m = NerfModel::new(NerfConfig::for_aabb_scale(1.0), frame, 7).unwrap();
+        // Some empty space, so rays stop at different samples.
+        for (i, d) in m.grid.density.iter_mut().enumerate() {
+            *d = if (i / 300) % 3 == 0 { 1.0 } else { 0.0 };
+        }
+        m.grid.rebuild_bits();
+        (m, scene.frames[0].clone())
+    }
+
+    #[test]
+    fn rendering_does_not_depend_on_threads_or_batching() {
+        let (m, f) = tiny();
+        let k = f.intrinsics.resized(20, 13);
+        let rays: Vec<Ray> = (0..13)
+            .flat_map(|y| (0..20).map(move |x| (x, y)))
+            .map(|(x, y)| ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
+            .collect();
+        let run = |threads: usize, rays: &[Ray]| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let n = rays.len();
+            let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
+            let s = pool.install(|| m.render_rays(rays, [1.0; 3], 0.01, &mut c, &mut d, &mut o));
+            (c, d, o, s)
+        };
+        let a = run(1, &rays);
+        let b = run(3, &rays);
+        assert_eq!((&a.0, &a.1, &a.2, a.3), (&b.0, &b.1, &b.2, b.3));
+        assert!(a.3 > 0 && a.2.iter().any(|&o| o > 0.01), "nothing rendered");
+        // Each ray alone gives its pixel of the batch.
+        for i in [0, 77, 259] {
+            let one = run(1, &rays[i..i + 1]);
+            assert_eq!((one.0.as_slice(), one.1[0], one.2[0]), (&a.0[i * 3..i * 3 + 3], a.1[i], a.2[i]), "ray {i}");
+        }
+    }
+
+    #[test]
+    fn occupancy_and_proposal_views() {
+        let (m, f) = tiny();
+        let k = f.intrinsics.resized(16, 16);
+        let rays: Vec<Ray> = (0..16).map(|x| ray(&f, &k, x as f32 + 0.5, 8.5)).collect();
+        let occ = m.trace_occupancy(&rays);
+        assert!(occ.iter().any(|h| h.is_some()));
+        assert!(occ.iter().flatten().all(|&(t, a)| t > 0.0 && a < 3));
+        // Not the proposal sampler: no proposal view.
+        assert!(m.proposal_density(&rays).is_none());
+        let cfg = NerfConfig {
+            sampler: super::super::sampler::Sampler::Proposal(Default::default()),
+            ..NerfConfig::for_aabb_scale(1.0)
+        };
+        let p = NerfModel::new(cfg, m.frame.clone(), 1).unwrap();
+        let v = p.proposal_density(&rays).unwrap();
+        assert_eq!(v.len(), rays.len());
+        assert!(v.iter().all(|&(o, d)| (0.0..=1.0).contains(&o) && d >= 0.0));
+        assert!(v.iter().any(|&(o, _)| o > 0.0));
     }
 }

@@ -240,6 +240,136 @@ pub fn march(
     }
 }
 
+/// Cells per side of a block of [`OccupancyGrid::blocks`].
+pub const BLOCK: usize = 8;
+const BLOCKS: usize = GRID / BLOCK;
+
+impl OccupancyGrid {
+    /// A coarse bitfield over blocks of 8^3 cells, per cascade: whether any
+    /// cell of the block is occupied. For [`march_blocks`].
+    pub fn blocks(&self) -> Vec<bool> {
+        let mut out = vec![false; self.cascades * BLOCKS * BLOCKS * BLOCKS];
+        for k in 0..self.cascades {
+            for z in 0..GRID {
+                for y in 0..GRID {
+                    let row = k * CELLS + GRID * (y + GRID * z);
+                    // A row of 128 cells is two 64-bit words.
+                    let (a, b) = (self.bits[row >> 6], self.bits[(row >> 6) + 1]);
+                    if a | b == 0 {
+                        continue;
+                    }
+                    let base = k * BLOCKS * BLOCKS * BLOCKS + BLOCKS * (y / BLOCK + BLOCKS * (z / BLOCK));
+                    for bx in 0..BLOCKS {
+                        let w = if bx < BLOCKS / 2 { a } else { b };
+                        if (w >> ((bx * BLOCK) % 64)) & 0xff != 0 {
+                            out[base + bx] = true;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// As [`march`], skipping empty 8^3 blocks (`blocks` from
+/// [`OccupancyGrid::blocks`]) in one jump instead of cell by cell; with a
+/// constant step the samples are the same (up to rounding). For rendering,
+/// where walking empty space costs as much as the field in a sparse grid.
+#[allow(clippy::too_many_arguments)]
+pub fn march_blocks(
+    grid: &OccupancyGrid,
+    blocks: &[bool],
+    mp: &MarchParams,
+    o: [f32; 3],
+    d: [f32; 3],
+    jitter: f32,
+    max: usize,
+    out: &mut Vec<(f32, f32)>,
+) {
+    let Some((t0, t1)) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi) else { return };
+    let mut t = t0 + mp.dt(t0) * jitter;
+    let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+    let mut n = 0;
+    while t < t1 && n < max {
+        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+        let dt = mp.dt(t);
+        let k = cascade_of(p, grid.cascades);
+        let c = cell_of(p, k);
+        if grid.occupied(k, c) {
+            out.push((t, dt));
+            n += 1;
+            t += dt;
+            continue;
+        }
+        let (x, y, z) = (c % GRID, (c / GRID) % GRID, c / (GRID * GRID));
+        let b = k * BLOCKS * BLOCKS * BLOCKS + x / BLOCK + BLOCKS * (y / BLOCK + BLOCKS * (z / BLOCK));
+        // Skip to where the ray leaves this cell (or its empty block), in whole steps.
+        let (lo, mut s) = (cascade_min(k), cell_size(k));
+        if !blocks[b] {
+            s *= BLOCK as f32;
+        }
+        let mut t_exit = f32::INFINITY;
+        for a in 0..3 {
+            let c = ((p[a] - lo) / s).floor();
+            let edge = lo + (c + if d[a] > 0.0 { 1.0 } else { 0.0 }) * s;
+            let te = (edge - o[a]) * inv[a];
+            if te.is_finite() && te > t {
+                t_exit = t_exit.min(te);
+            }
+        }
+        if !t_exit.is_finite() {
+            break;
+        }
+        t += ((t_exit - t) / dt).ceil().max(1.0) * dt;
+    }
+}
+
+/// The first occupied cell along a ray, walking the grid cell by cell
+/// (each point in the finest cascade that holds it): the distance at which
+/// the ray enters it and the axis (0, 1, 2) of the face it enters through.
+/// `None` when the ray leaves the marching box first. For showing the grid.
+pub fn first_occupied(grid: &OccupancyGrid, mp: &MarchParams, o: [f32; 3], d: [f32; 3]) -> Option<(f32, u8)> {
+    let (t0, t1) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi)?;
+    let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+    // The entry face of the box: the slab entered last.
+    let slab = |a: usize| {
+        let (ta, tb) = ((mp.aabb_lo - o[a]) * inv[a], (mp.aabb_hi - o[a]) * inv[a]);
+        if ta.is_nan() { f32::NEG_INFINITY } else { ta.min(tb) }
+    };
+    let mut axis = (0..3).max_by(|&a, &b| slab(a).total_cmp(&slab(b))).unwrap_or(0) as u8;
+    let mut t = t0;
+    // A ray crosses at most 3 * GRID cells per cascade.
+    for _ in 0..3 * GRID * grid.cascades + 8 {
+        if t >= t1 {
+            return None;
+        }
+        // Evaluate just inside the cell the ray enters at t.
+        let te = t + 1e-5;
+        let p = [o[0] + te * d[0], o[1] + te * d[1], o[2] + te * d[2]];
+        let k = cascade_of(p, grid.cascades);
+        if grid.occupied(k, cell_of(p, k)) {
+            return Some((t, axis));
+        }
+        let (lo, s) = (cascade_min(k), cell_size(k));
+        let mut t_exit = f32::INFINITY;
+        for a in 0..3 {
+            let c = ((p[a] - lo) / s).floor();
+            let edge = lo + (c + if d[a] > 0.0 { 1.0 } else { 0.0 }) * s;
+            let e = (edge - o[a]) * inv[a];
+            if e.is_finite() && e > te && e < t_exit {
+                t_exit = e;
+                axis = a as u8;
+            }
+        }
+        if !t_exit.is_finite() {
+            return None;
+        }
+        t = t_exit;
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -281,6 +411,71 @@ mod tests {
         out.clear();
         march(&full, &mp, [0.5, 0.5, -1.0], [0.0, 0.0, 1.0], 0.5, 4096, &mut out);
         assert!((out.len() as f32 - 1.0 / MIN_STEP).abs() <= 2.0, "{}", out.len());
+    }
+
+    #[test]
+    fn first_occupied_finds_the_cell_and_its_face() {
+        let mut g = OccupancyGrid::new(1.0);
+        g.bits.iter_mut().for_each(|b| *b = 0);
+        let mp = MarchParams::new(1.0, 1);
+        // Empty grid: nothing.
+        assert_eq!(first_occupied(&g, &mp, [0.5, 0.5, -1.0], [0.0, 0.0, 1.0]), None);
+        let c = cell_of([0.5, 0.5, 0.5], 0);
+        g.bits[c >> 6] |= 1 << (c & 63);
+        // Down the z axis: enters the cell through its z face at z = 0.5.
+        let (t, axis) = first_occupied(&g, &mp, [0.503, 0.503, -1.0], [0.0, 0.0, 1.0]).unwrap();
+        assert!((t - 1.5).abs() < 1e-4 && axis == 2, "t {t} axis {axis}");
+        // Along x, from the other side: the far x face at x = 0.5 + 1/128.
+        let (t, axis) = first_occupied(&g, &mp, [2.0, 0.503, 0.503], [-1.0, 0.0, 0.0]).unwrap();
+        assert!((t - (1.5 - 1.0 / 128.0)).abs() < 1e-4 && axis == 0, "t {t} axis {axis}");
+        // A ray that passes beside the cell misses it.
+        assert_eq!(first_occupied(&g, &mp, [0.52, 0.503, -1.0], [0.0, 0.0, 1.0]), None);
+        // A full grid stops at the box's entry face.
+        let full = OccupancyGrid::new(1.0);
+        let (t, axis) = first_occupied(&full, &mp, [0.3, -1.0, 0.4], [0.0, 1.0, 0.0]).unwrap();
+        assert!((t - 1.0).abs() < 1e-4 && axis == 1, "t {t} axis {axis}");
+    }
+
+    #[test]
+    fn block_skipping_march_matches_the_cell_march() {
+        let mut rng = Pcg32::new(5, 5);
+        for cascades in [1usize, 3] {
+            let mut g = OccupancyGrid::new((1u32 << (cascades - 1)) as f32);
+            // Sparse: a few clusters of occupied cells.
+            g.bits.iter_mut().for_each(|b| *b = 0);
+            for _ in 0..40 {
+                let k = rng.below(cascades as u32) as usize;
+                let (x, y, z) = (rng.below(120), rng.below(120), rng.below(120));
+                for dz in 0..4 {
+                    for dy in 0..4 {
+                        let i = k * CELLS + (x as usize) + GRID * ((y + dy) as usize + GRID * (z + dz) as usize);
+                        g.bits[i >> 6] |= 0xf << (i & 63);
+                    }
+                }
+            }
+            let blocks = g.blocks();
+            assert!(blocks.iter().any(|&b| b) && blocks.iter().any(|&b| !b));
+            let mp = MarchParams { cone_angle: 0.0, ..MarchParams::new(g.cascades as f32, g.cascades) };
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            let mut total = 0;
+            for _ in 0..300 {
+                let o = [rng.uniform(-2.0, 3.0), rng.uniform(-2.0, 3.0), rng.uniform(-2.0, 3.0)];
+                let target = [rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8)];
+                let mut d = [target[0] - o[0], target[1] - o[1], target[2] - o[2]];
+                let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                d.iter_mut().for_each(|v| *v /= l);
+                a.clear();
+                b.clear();
+                march(&g, &mp, o, d, 0.5, 4096, &mut a);
+                march_blocks(&g, &blocks, &mp, o, d, 0.5, 4096, &mut b);
+                assert_eq!(a.len(), b.len(), "ray {o:?} {d:?}");
+                for (x, y) in a.iter().zip(&b) {
+                    assert!((x.0 - y.0).abs() < 1e-4 && x.1 == y.1, "{x:?} vs {y:?}");
+                }
+                total += a.len();
+            }
+            assert!(total > 100, "the rays met too few occupied cells ({total} samples)");
+        }
     }
 
     #[test]

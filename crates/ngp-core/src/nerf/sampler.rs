@@ -261,6 +261,20 @@ pub fn distortion_loss(m: &[f32], d: &[f32], w: &[f32], scale: f32, d_w: &mut [f
 pub fn sample_rays(
     model: &NerfModel,
     rays: &[Ray],
+    rng: Option<&mut Pcg32>,
+    out: &mut Vec<(f32, f32)>,
+    offsets: &mut Vec<usize>,
+    st: &mut Stage1,
+) {
+    sample_rays_with(model, &model.march, rays, rng, out, offsets, st)
+}
+
+/// As [`sample_rays`], marching the occupancy grid with `mp` (e.g. a
+/// wider cone angle for a coarse interactive render).
+pub fn sample_rays_with(
+    model: &NerfModel,
+    mp: &super::occupancy::MarchParams,
+    rays: &[Ray],
     mut rng: Option<&mut Pcg32>,
     out: &mut Vec<(f32, f32)>,
     offsets: &mut Vec<usize>,
@@ -274,7 +288,7 @@ pub fn sample_rays(
         Sampler::Occupancy => {
             for r in rays {
                 offsets.push(out.len());
-                march(&model.grid, &model.march, r.origin, r.dir, jit(), MAX_SAMPLES_PER_RAY, out);
+                march(&model.grid, mp, r.origin, r.dir, jit(), MAX_SAMPLES_PER_RAY, out);
             }
         }
         Sampler::Uniform { n } => {
