@@ -77,6 +77,16 @@ pub struct App {
     bench_t0: Option<Instant>,
     /// `--training-view`: applied once the scene is loaded.
     pending_snap: Option<usize>,
+    /// Training / rendering fractions of the wall time over the last 3 s.
+    split_measured: Option<[f64; 2]>,
+    split_hist: std::collections::VecDeque<(Instant, [f64; 2])>,
+    /// While benchmarking: images shown, by size; training steps the shown
+    /// model lagged behind; the arbiter's busy seconds at the start.
+    bench_updates: std::collections::BTreeMap<(u32, u32), usize>,
+    bench_lag: Vec<f64>,
+    bench_busy0: [f64; 2],
+    first_image_s: Option<f64>,
+    first_preview_s: Option<f64>,
 }
 
 impl App {
@@ -85,7 +95,7 @@ impl App {
             mode: args.mode.as_deref().and_then(Mode::parse).unwrap_or(Mode::Colour),
             preview: args.preview,
             refine_while_training: false,
-            train_share: 100,
+            train_share: args.train_share,
             show_frustums: !args.hide_frustums,
             session: None,
             errors: Vec::new(),
@@ -111,6 +121,13 @@ impl App {
             viewport_px: (1, 1),
             bench_t0: None,
             pending_snap: args.training_view,
+            split_measured: None,
+            split_hist: Default::default(),
+            bench_updates: Default::default(),
+            bench_lag: Vec::new(),
+            bench_busy0: [0.0; 2],
+            first_image_s: None,
+            first_preview_s: None,
             args,
         };
         if let Some(p) = app.args.input.clone() {
@@ -127,7 +144,7 @@ impl App {
         self.training_view = None;
         self.errors.clear();
         let shared = Arc::new(Shared::default());
-        shared.train_share.store(self.train_share, Ordering::SeqCst);
+        shared.arbiter.set_share(self.train_share as f64 / 100.0);
         shared.max_steps.store(self.args.max_steps.unwrap_or(0), Ordering::SeqCst);
         let slot = Arc::new(RenderSlot::default());
         let views: Arc<Mutex<Arc<TrainingViews>>> = Default::default();
@@ -209,18 +226,38 @@ impl App {
                 Some(t) => t.set(img, opts),
                 None => self.texture = Some(ctx.load_texture("ngp-view", img, opts)),
             }
+            let now = self.started.elapsed().as_secs_f64();
+            self.first_image_s.get_or_insert(now);
+            if self.bench_t0.is_some() {
+                *self.bench_updates.entry((r.image.width, r.image.height)).or_default() += 1;
+                let trained = s.shared.trained_step.load(Ordering::SeqCst);
+                self.bench_lag.push(trained.saturating_sub(r.image.step) as f64);
+            }
             if r.level >= 1 {
                 self.preview_times.push_back(Instant::now());
                 if self.bench_t0.is_some() {
                     self.bench_previews += 1;
                 } else {
                     self.bench_t0 = Some(Instant::now());
+                    self.bench_busy0 = s.shared.arbiter.busy();
+                    self.first_preview_s = Some(now);
                 }
             }
             self.shown = Some((r.image.step, r.level, r.seconds, r.image.note));
         }
         while self.preview_times.len() > 1 && self.preview_times.front().unwrap().elapsed().as_secs_f64() > 3.0 {
             self.preview_times.pop_front();
+        }
+        let busy = s.shared.arbiter.busy();
+        self.split_hist.push_back((Instant::now(), busy));
+        while self.split_hist.len() > 2 && self.split_hist.front().unwrap().0.elapsed().as_secs_f64() > 3.0 {
+            self.split_hist.pop_front();
+        }
+        if let (Some(a), Some(b)) = (self.split_hist.front(), self.split_hist.back()) {
+            let dt = (b.0 - a.0).as_secs_f64();
+            if dt > 0.5 {
+                self.split_measured = Some([(b.1[0] - a.1[0]) / dt, (b.1[1] - a.1[1]) / dt]);
+            }
         }
         if self.up_axis.is_some()
             && let Some(i) = self.pending_snap
@@ -269,8 +306,15 @@ impl App {
                 }
                 ui.label(if paused { "paused" } else { "training" });
             });
-            if ui.add(egui::Slider::new(&mut self.train_share, 10..=100).text("% training (time split)")).changed() {
-                s.shared.train_share.store(self.train_share, Ordering::SeqCst);
+            if ui.add(egui::Slider::new(&mut self.train_share, 0..=100).text("% training (time split)")).changed() {
+                s.shared.arbiter.set_share(self.train_share as f64 / 100.0);
+            }
+            if let Some(f) = self.split_measured {
+                ui.label(format!(
+                    "last 3 s: training {:.0}%, rendering {:.0}% of the time",
+                    f[0] * 100.0,
+                    f[1] * 100.0
+                ));
             }
             if let Some(r) = &s.last {
                 let p = &r.progress;
@@ -314,7 +358,15 @@ impl App {
             }
         }
         let kind = s.kind;
-        ui.label(format!("sampler: {}", if kind == Some("nerf") { "occupancy grid" } else { "—" }));
+        let sampler = match s.shared.latest().as_deref() {
+            Some(crate::render::ViewModel::Nerf(m)) => match m.config.sampler {
+                ngp_core::nerf::sampler::Sampler::Occupancy => "occupancy grid",
+                ngp_core::nerf::sampler::Sampler::Uniform { .. } => "uniform",
+                ngp_core::nerf::sampler::Sampler::Proposal(_) => "proposal network",
+            },
+            _ => "—",
+        };
+        ui.label(format!("sampler: {sampler}"));
         ui.label(format!("device: CPU (rayon, {} threads)", ngp_core_threads()));
         ui.label(format!(
             "memory: {} resident, {} peak",
@@ -324,7 +376,7 @@ impl App {
         ui.separator();
         ui.label("render");
         let modes: &[Mode] = match kind {
-            Some("nerf") => &[Mode::Colour, Mode::Depth, Mode::Opacity, Mode::Error],
+            Some("nerf") => &[Mode::Colour, Mode::Depth, Mode::Opacity, Mode::Occupancy, Mode::Error],
             Some("sdf") => &[Mode::Colour, Mode::Depth, Mode::Normals],
             _ => &[Mode::Colour],
         };
@@ -356,8 +408,9 @@ impl App {
             });
         }
         if let Some((step, level, secs, note)) = &self.shown {
-            let lv = ["coarse", "preview", "full"][*level as usize];
-            ui.label(format!("shown: step {step}, {lv}, rendered in {:.0} ms", secs * 1e3));
+            let lv = ["refining", "preview", "full"][*level as usize];
+            let (w, h) = self.texture.as_ref().map(|t| (t.size()[0], t.size()[1])).unwrap_or((0, 0));
+            ui.label(format!("shown: step {step}, {w}x{h} ({lv}), rendered in {:.0} ms", secs * 1e3));
             if let Some(n) = note {
                 ui.label(n);
             }
@@ -446,7 +499,7 @@ impl App {
         let (w, h) = self.viewport_px;
         let views = self.views();
         self.background(ctx, move || {
-            let r = render(&model, &spec, w, h, &views);
+            let r = render(model, &spec, w, h, &views);
             save_png(&path, r.width, r.height, &r.rgba)?;
             Ok(format!("wrote {} ({}x{})", path.display(), r.width, r.height))
         });
@@ -619,7 +672,13 @@ impl App {
 
     fn bench_logic(&mut self, ctx: &egui::Context) {
         let Some(secs) = self.args.bench_seconds else { return };
-        ctx.request_repaint();
+        // Frames come as in normal use (new renders, input, the panel's
+        // tick), unless asked to repaint continuously.
+        if self.args.bench_busy_ui {
+            ctx.request_repaint();
+        } else {
+            ctx.request_repaint_after(std::time::Duration::from_millis(250));
+        }
         if self.bench_t0.is_none_or(|t| t.elapsed().as_secs_f64() < secs) {
             return;
         }
@@ -635,13 +694,29 @@ impl App {
         let (ui_mean, ui_p95, ui_max) = stats(&mut self.ui_times);
         let (fr_mean, fr_p95, fr_max) = stats(&mut self.frame_times);
         let step = self.session.as_ref().and_then(|s| s.last.as_ref()).map(|r| r.progress.step).unwrap_or(0);
+        let busy = self.session.as_ref().map(|s| s.shared.arbiter.busy()).unwrap_or_default();
+        let frac = [0, 1].map(|i| (busy[i] - self.bench_busy0[i]) / secs);
+        let by_size: Vec<String> = self.bench_updates.iter().map(|((w, h), n)| format!("\"{w}x{h}\": {n}")).collect();
+        let all: usize = self.bench_updates.values().sum();
+        let lag = self.bench_lag.iter().sum::<f64>() / self.bench_lag.len().max(1) as f64;
+        let opt = |v: Option<f64>| v.map_or("null".to_string(), |v| format!("{v:.1}"));
         println!(
             "{{\"seconds\": {secs}, \"frames\": {}, \"ui_ms_mean\": {ui_mean:.2}, \"ui_ms_p95\": {ui_p95:.2}, \"ui_ms_max\": {ui_max:.2}, \
              \"frame_interval_ms_mean\": {fr_mean:.2}, \"frame_interval_ms_p95\": {fr_p95:.2}, \"frame_interval_ms_max\": {fr_max:.2}, \
-             \"preview_updates\": {}, \"preview_updates_per_s\": {:.2}, \"train_steps_at_end\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
+             \"preview_updates\": {}, \"preview_updates_per_s\": {:.2}, \"images_shown\": {all}, \"images_shown_per_s\": {:.2}, \
+             \"images_by_size\": {{{}}}, \"shown_step_lag_mean\": {lag:.1}, \"train_fraction\": {:.2}, \"render_fraction\": {:.2}, \
+             \"train_share_setting\": {:.2}, \"first_image_s\": {}, \"first_preview_s\": {}, \
+             \"train_steps_at_end\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
             self.frame_times.len(),
             self.bench_previews,
             self.bench_previews as f64 / secs,
+            all as f64 / secs,
+            by_size.join(", "),
+            frac[0],
+            frac[1],
+            self.train_share as f64 / 100.0,
+            opt(self.first_image_s),
+            opt(self.first_preview_s),
             self.preview,
             self.viewport_px.0,
             self.viewport_px.1,

@@ -17,6 +17,7 @@
 pub mod app;
 pub mod camera;
 pub mod render;
+pub mod schedule;
 pub mod session;
 
 use std::path::PathBuf;
@@ -29,12 +30,16 @@ pub struct ViewArgs {
     /// Window size in points, WxH.
     #[arg(long, default_value = "1280x800")]
     pub size: String,
-    /// Initial render mode: colour, depth, normals, opacity, error.
+    /// Initial render mode: colour, depth, normals, opacity, error, occupancy.
     #[arg(long)]
     pub mode: Option<String>,
     /// Longest side of the progressive preview while training.
     #[arg(long, default_value_t = 256)]
     pub preview: u32,
+    /// Training's share of the machine in percent while both training and
+    /// rendering want it (the panel's time split).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(0..=100))]
+    pub train_share: u32,
     /// Stop training after this many steps.
     #[arg(long)]
     pub max_steps: Option<u32>,
@@ -64,6 +69,10 @@ pub struct ViewArgs {
     /// Measure for this many seconds, print UI frame times and preview rate as JSON, exit.
     #[arg(long)]
     pub bench_seconds: Option<f64>,
+    /// While benchmarking, repaint the window continuously (every frame
+    /// costs lavapipe CPU time that training and rendering then lack).
+    #[arg(long)]
+    pub bench_busy_ui: bool,
     /// While benchmarking, keep orbiting the camera (a moving-camera workload).
     #[arg(long)]
     pub bench_orbit: bool,

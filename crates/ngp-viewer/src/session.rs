@@ -19,7 +19,8 @@ use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::SdfTrainer;
 
-use crate::render::{Rendered, TrainingViews, ViewModel, ViewSpec, render};
+use crate::render::{Chain, MAX_TILE, MIN_TILE, Rendered, TrainingViews, ViewModel, ViewSpec};
+use crate::schedule::{Arbiter, Party};
 
 /// A trainer progress report plus the primitive's extra line.
 #[derive(Clone, Debug)]
@@ -48,12 +49,13 @@ pub struct Shared {
     pub model_version: AtomicU64,
     pub paused: AtomicBool,
     pub stop: AtomicBool,
-    /// Training's share of the machine in percent (100: never yields).
-    pub train_share: AtomicU32,
+    /// The time split: training and rendering take turns on the machine.
+    pub arbiter: Arbiter,
     /// Stop training after this many steps (0: never).
     pub max_steps: AtomicU32,
     pub training: AtomicBool,
-    pub rendering: AtomicBool,
+    /// The newest trained step (the shown model may be older).
+    pub trained_step: AtomicU32,
 }
 
 impl Shared {
@@ -182,9 +184,14 @@ pub fn spawn_session(
     std::thread::Builder::new()
         .name("ngp-train".into())
         .spawn(move || {
+            // Progress alone does not wake the UI (its own tick shows it):
+            // every frame costs a repaint, done on the CPU under lavapipe.
             let send = |m: Msg| {
+                let progress = matches!(m, Msg::Progress(_));
                 let _ = tx.send(m);
-                wake();
+                if !progress {
+                    wake();
+                }
             };
             let (trainer, model, description, views) = match open(&path, seed) {
                 Ok(x) => x,
@@ -218,24 +225,23 @@ pub fn spawn_session(
                     continue;
                 }
                 shared.training.store(true, Ordering::SeqCst);
+                // One step per turn on the machine (the time split).
+                let Some(lease) = shared.arbiter.acquire(Party::Train, Duration::from_millis(50)) else { continue };
                 let t = Instant::now();
                 let report = trainer.train_one();
                 let dt = t.elapsed();
                 if std::env::var_os("NGP_VIEWER_DEBUG").is_some() {
                     eprintln!("train step {} in {:.0} ms", report.progress.step, dt.as_secs_f64() * 1e3);
                 }
+                shared.trained_step.store(trainer.step(), Ordering::SeqCst);
                 // Publish the model for the renderer: every step at first, then a few times a second.
                 let every = if trainer.step() < 32 { 0.0 } else { 0.4 };
                 if last_publish.elapsed().as_secs_f64() >= every || (max > 0 && trainer.step() >= max) {
                     shared.publish(trainer.model());
                     last_publish = Instant::now();
                 }
+                drop(lease);
                 send(Msg::Progress(report));
-                // Time split: yield the machine to the renderer when it has work.
-                let share = shared.train_share.load(Ordering::SeqCst).clamp(5, 100) as f64 / 100.0;
-                if share < 1.0 && shared.rendering.load(Ordering::SeqCst) {
-                    std::thread::sleep(dt.mul_f64((1.0 - share) / share));
-                }
             }
             shared.training.store(false, Ordering::SeqCst);
         })
@@ -254,12 +260,18 @@ pub struct RenderRequest {
     pub refine_while_training: bool,
 }
 
-/// A finished render and how it was made.
+/// A finished render pass and how it was made.
 pub struct RenderDone {
     pub image: Rendered,
-    /// 0: coarse (moving), 1: preview, 2: full viewport.
+    /// 0: an intermediate pass, 1: the finished chain at the preview size,
+    /// 2: the finished chain at the full viewport.
     pub level: u8,
+    /// The pass's stride over the chain's full size.
+    pub stride: u32,
+    /// Render time of the chain so far (turns on the machine only).
     pub seconds: f64,
+    /// Samples evaluated by the chain so far.
+    pub samples: u64,
     /// The request generation it answers.
     pub generation: u64,
 }
@@ -297,12 +309,27 @@ fn scaled(viewport: (u32, u32), longest: u32) -> (u32, u32) {
     (((w as f32 * s).round() as u32).max(1), ((h as f32 * s).round() as u32).max(1))
 }
 
-/// Longest side of renders while the camera moves.
-pub const COARSE: u32 = 96;
+/// Longest side of a chain's coarsest pass (what shows first while the camera moves).
+pub const COARSEST: u32 = 64;
+/// Target length of one render turn on the machine.
+const TILE_SECONDS: f64 = 0.08;
+/// A chain whose rest would take longer than this restarts on a newer model.
+const STALE_SECONDS: f64 = 4.0;
+/// A coarser pass than the one on screen shows once that one is this old.
+const SHOWN_MAX_AGE: f64 = 1.5;
 
-/// Spawns the progressive render thread: coarse while the camera moves,
-/// the preview size when it stops or the model changes, the full viewport
-/// when training pauses (or always, if asked).
+/// The size a chain refines to: the preview while training (unless asked
+/// for more), the full viewport otherwise.
+fn target_size(req: &RenderRequest, training: bool) -> (u32, u32) {
+    if training && !req.refine_while_training { scaled(req.viewport, req.preview) } else { req.viewport }
+}
+
+/// Spawns the progressive render thread. It refines a [`Chain`] pass by
+/// pass, one tile per turn on the machine; a camera (or mode, or size)
+/// change drops the chain at once and starts a new one at the coarsest
+/// pass, every pass shown; a newer model version starts a new chain once
+/// the current one is done, whose passes are shown only from the
+/// resolution already on screen (a preview never turns coarser).
 pub fn spawn_renderer(
     shared: Arc<Shared>,
     slot: Arc<RenderSlot>,
@@ -313,56 +340,97 @@ pub fn spawn_renderer(
     std::thread::Builder::new()
         .name("ngp-render".into())
         .spawn(move || {
-            // Its own rayon pool: in the shared global pool, the trainer's
-            // jobs would queue behind a whole frame's tasks (rayon prefers
-            // local work); two pools let the OS time-share the cores.
-            let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
-            // (If it cannot be built, render in the global pool.)
-            let pool =
-                rayon::ThreadPoolBuilder::new().num_threads(n).thread_name(|i| format!("ngp-render-{i}")).build().ok();
-            // (generation, model version, level) of the last render.
-            let mut done: Option<(u64, u64, u8)> = None;
+            let debug = std::env::var_os("NGP_VIEWER_DEBUG").is_some();
+            // (chain, generation, model version, requested size, render seconds).
+            let mut chain: Option<(Chain, u64, u64, (u32, u32), f64)> = None;
+            // (generation, width, since) of the image on screen.
+            let mut shown: Option<(u64, u32, Instant)> = None;
+            let mut sec_per_ray = 2e-5f64;
             loop {
                 if shared.stop.load(Ordering::SeqCst) {
                     return;
                 }
                 let (req, gen_, moving) = {
                     let s = slot.state.lock().unwrap();
-                    let s = slot.cv.wait_timeout(s, Duration::from_millis(50)).unwrap().0;
                     (s.0.clone(), s.1, s.2)
                 };
-                let (Some(req), Some(model)) = (req, shared.latest()) else { continue };
+                let idle = |slot: &RenderSlot| {
+                    let s = slot.state.lock().unwrap();
+                    drop(slot.cv.wait_timeout(s, Duration::from_millis(50)).unwrap());
+                };
+                let (Some(req), Some(model)) = (req, shared.latest()) else {
+                    idle(&slot);
+                    continue;
+                };
                 let mv = shared.model_version.load(Ordering::SeqCst);
-                let training = shared.training.load(Ordering::SeqCst);
-                let max_level = if training && !req.refine_while_training { 1 } else { 2 };
-                let level = match done {
-                    Some((g, _, _)) if g != gen_ => 0,
-                    None => 0,
-                    Some(_) if moving => continue,
-                    Some((_, m, l)) if m != mv => l.clamp(1, max_level),
-                    Some((_, _, l)) if l < max_level => l + 1,
-                    Some(_) => continue,
+                let target = target_size(&req, shared.training.load(Ordering::SeqCst));
+                let restart = match &chain {
+                    None => true,
+                    // A new view: drop the chain, unless its first pass is
+                    // under way (so something shows while the camera moves).
+                    Some((c, g, _, _, _)) if *g != gen_ => c.pass > 0 || c.pending() == c.passes_first_len(),
+                    Some((c, _, v, size, _)) if c.finished() => !moving && (*v != mv || *size != target),
+                    // A newer model, and this chain's model would hold the
+                    // machine for long: early in training (before the grid
+                    // has pruned empty space) a full chain costs tens of seconds.
+                    Some((c, _, v, _, _)) => *v != mv && c.remaining() as f64 * sec_per_ray > STALE_SECONDS,
                 };
-                let size = match level {
-                    0 => scaled(req.viewport, COARSE.min(req.preview)),
-                    1 => scaled(req.viewport, req.preview),
-                    _ => req.viewport,
-                };
-                shared.rendering.store(true, Ordering::SeqCst);
-                let t = Instant::now();
                 let views = views.lock().unwrap().clone();
-                let job = || render(&model, &req.spec, size.0, size.1, &views);
-                let image = match &pool {
-                    Some(p) => p.install(job),
-                    None => job(),
-                };
-                let seconds = t.elapsed().as_secs_f64();
-                if std::env::var_os("NGP_VIEWER_DEBUG").is_some() {
-                    eprintln!("render level {level} {}x{} in {:.0} ms", size.0, size.1, seconds * 1e3);
+                if restart {
+                    let c = Chain::new(model, req.spec, target.0, target.1, COARSEST, &views);
+                    chain = Some((c, gen_, mv, target, 0.0));
                 }
-                shared.rendering.store(false, Ordering::SeqCst);
-                done = Some((gen_, mv, level));
-                if tx.send(RenderDone { image, level, seconds, generation: gen_ }).is_err() {
+                let Some((c, _, _, _, secs)) = chain.as_mut().filter(|c| !c.0.finished()) else {
+                    idle(&slot);
+                    continue;
+                };
+                let Some(lease) = shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else { continue };
+                let n = ((TILE_SECONDS / sec_per_ray) as usize).clamp(MIN_TILE, MAX_TILE);
+                let rays = c.pending().min(n);
+                let t = Instant::now();
+                let out = c.work(n, &views);
+                let dt = t.elapsed().as_secs_f64();
+                drop(lease);
+                *secs += dt;
+                if rays >= MIN_TILE {
+                    sec_per_ray = 0.5 * sec_per_ray + 0.5 * dt / rays as f64;
+                }
+                let Some((image, pass)) = out else { continue };
+                if debug {
+                    eprintln!(
+                        "render pass {}x{} (stride {}) of step {} done, chain {:.0} ms, {:.1} samples/px",
+                        image.width,
+                        image.height,
+                        pass.stride,
+                        image.step,
+                        *secs * 1e3,
+                        c.samples as f64 / (c.width * c.height) as f64 * (pass.stride * pass.stride) as f64
+                    );
+                }
+                let show = match shown {
+                    Some((g, w, since)) => {
+                        g != gen_ || image.width >= w || since.elapsed().as_secs_f64() > SHOWN_MAX_AGE
+                    }
+                    None => true,
+                };
+                if !show {
+                    continue;
+                }
+                shown = Some((gen_, image.width, Instant::now()));
+                let level = match (c.finished(), target == req.viewport) {
+                    (false, _) => 0,
+                    (true, false) => 1,
+                    (true, true) => 2,
+                };
+                let done = RenderDone {
+                    image,
+                    level,
+                    stride: pass.stride,
+                    seconds: *secs,
+                    samples: c.samples,
+                    generation: gen_,
+                };
+                if tx.send(done).is_err() {
                     return;
                 }
                 wake();

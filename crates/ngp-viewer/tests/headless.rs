@@ -155,3 +155,29 @@ fn renders_an_sdf_snapshot_with_normals() {
     eprintln!("sdf normals view: luma std {std:.2}, {colours} colours");
     assert!(std > 2.0 && colours > 20, "the SDF view looks blank: std {std}, {colours} colours");
 }
+
+#[test]
+fn occupancy_grid_view_of_the_bundled_scene() {
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let shot = d.path().join("shot.png");
+    // Past the second grid update (step 16), so the grid has pruned empty space.
+    let img = run(&["assets/scene", "--after-steps", "20", "--preview", "96", "--mode", "occupancy"], &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    let (std, colours) = view_stats(&img);
+    // Rays that meet no occupied cell are black; lit cell faces are not.
+    let (mut black, mut lit, mut n) = (0usize, 0usize, 0usize);
+    for y in (10..H - 10).step_by(2) {
+        for x in (PANEL + 10..W - 10).step_by(2) {
+            let p = img.get_pixel(x, y).0;
+            n += 1;
+            black += (p[0] < 4 && p[1] < 4 && p[2] < 4) as usize;
+            lit += (p[0] as u32 + p[1] as u32 + p[2] as u32 > 120) as usize;
+        }
+    }
+    eprintln!("occupancy view: luma std {std:.2}, {colours} colours, {black}/{n} black, {lit}/{n} lit");
+    assert!(std > 2.0 && colours > 20, "the occupancy view looks blank: std {std}, {colours} colours");
+    assert!(black > n / 20 && lit > n / 50, "no empty space or no occupied cells: {black} black, {lit} lit of {n}");
+}
