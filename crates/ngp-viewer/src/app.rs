@@ -85,6 +85,7 @@ pub struct App {
     bench_updates: std::collections::BTreeMap<(u32, u32), usize>,
     bench_lag: Vec<f64>,
     bench_busy0: [f64; 2],
+    bench_step0: u32,
     first_image_s: Option<f64>,
     first_preview_s: Option<f64>,
 }
@@ -126,6 +127,7 @@ impl App {
             bench_updates: Default::default(),
             bench_lag: Vec::new(),
             bench_busy0: [0.0; 2],
+            bench_step0: 0,
             first_image_s: None,
             first_preview_s: None,
             args,
@@ -240,6 +242,7 @@ impl App {
                 } else {
                     self.bench_t0 = Some(Instant::now());
                     self.bench_busy0 = s.shared.arbiter.busy();
+                    self.bench_step0 = s.shared.trained_step.load(Ordering::SeqCst);
                     self.first_preview_s = Some(now);
                 }
             }
@@ -706,7 +709,7 @@ impl App {
              \"preview_updates\": {}, \"preview_updates_per_s\": {:.2}, \"images_shown\": {all}, \"images_shown_per_s\": {:.2}, \
              \"images_by_size\": {{{}}}, \"shown_step_lag_mean\": {lag:.1}, \"train_fraction\": {:.2}, \"render_fraction\": {:.2}, \
              \"train_share_setting\": {:.2}, \"first_image_s\": {}, \"first_preview_s\": {}, \
-             \"train_steps_at_end\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
+             \"train_steps_at_start\": {}, \"train_steps_at_end\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
             self.frame_times.len(),
             self.bench_previews,
             self.bench_previews as f64 / secs,
@@ -717,6 +720,7 @@ impl App {
             self.train_share as f64 / 100.0,
             opt(self.first_image_s),
             opt(self.first_preview_s),
+            self.bench_step0,
             self.preview,
             self.viewport_px.0,
             self.viewport_px.1,

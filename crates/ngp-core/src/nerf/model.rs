@@ -263,14 +263,16 @@ impl NerfModel {
         depth: &mut [f32],
         opacity: &mut [f32],
     ) -> u64 {
-        self.render_rays_lod(rays, bg, min_t, 0.0, rgb, depth, opacity)
+        self.render_rays_with(rays, bg, min_t, &self.march, false, rgb, depth, opacity)
     }
 
-    /// As [`NerfModel::render_rays`], marching the occupancy grid with a
-    /// step of at least `cone_angle * t` at distance `t` (instant-ngp's
-    /// cone marching; `1 / focal` in pixels matches a step to the pixel's
-    /// footprint, which for a small interactive render is wider than the
-    /// trained step; 0: the trained steps).
+    /// The interactive variant of [`NerfModel::render_rays`] (which marches
+    /// exactly as training and the GPU backend do): the march skips empty
+    /// 8^3 blocks of the occupancy grid in one jump (the same samples up to
+    /// rounding) and steps at least `cone_angle * t` at distance `t`
+    /// (instant-ngp's cone marching; `1 / focal` in pixels matches a step
+    /// to the pixel's footprint, wider than the trained step for a small
+    /// render; 0: the trained steps).
     #[allow(clippy::too_many_arguments)]
     pub fn render_rays_lod(
         &self,
@@ -282,10 +284,25 @@ impl NerfModel {
         depth: &mut [f32],
         opacity: &mut [f32],
     ) -> u64 {
-        use rayon::prelude::*;
         let mp = MarchParams { cone_angle: self.march.cone_angle.max(cone_angle), ..self.march };
-        let blocks =
-            if self.config.sampler == super::sampler::Sampler::Occupancy { self.grid.blocks() } else { Vec::new() };
+        self.render_rays_with(rays, bg, min_t, &mp, true, rgb, depth, opacity)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn render_rays_with(
+        &self,
+        rays: &[Ray],
+        bg: [f32; 3],
+        min_t: f32,
+        mp: &MarchParams,
+        skip_blocks: bool,
+        rgb: &mut [f32],
+        depth: &mut [f32],
+        opacity: &mut [f32],
+    ) -> u64 {
+        use rayon::prelude::*;
+        let occupancy = self.config.sampler == super::sampler::Sampler::Occupancy;
+        let blocks = if skip_blocks && occupancy { Some(self.grid.blocks()) } else { None };
         let n = rays.len();
         assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
         // One scratch per pool thread (each locked only by its own thread).
@@ -303,7 +320,7 @@ impl NerfModel {
             .for_each(|((rays, or), (od, oo))| {
                 let ti = rayon::current_thread_index().unwrap_or(0) % scratch.len();
                 let mut guard = scratch[ti].lock().unwrap_or_else(|e| e.into_inner());
-                let evaluated = self.render_task(&mut guard, &mp, &blocks, rays, bg, min_t, or, od, oo);
+                let evaluated = self.render_task(&mut guard, mp, blocks.as_deref(), rays, bg, min_t, or, od, oo);
                 total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
             });
         total.into_inner()
@@ -315,7 +332,7 @@ impl NerfModel {
         &self,
         wk: &mut RenderWork,
         mp: &MarchParams,
-        blocks: &[bool],
+        blocks: Option<&[bool]>,
         rays: &[Ray],
         bg: [f32; 3],
         min_t: f32,
@@ -324,7 +341,7 @@ impl NerfModel {
         oo: &mut [f32],
     ) -> u64 {
         let len = rays.len();
-        if self.config.sampler == super::sampler::Sampler::Occupancy {
+        if let Some(blocks) = blocks {
             // As sample_rays, skipping empty blocks of cells at once.
             wk.marched.clear();
             wk.offsets.clear();
@@ -577,6 +594,12 @@ mod tests {
         let b = run(3, &rays);
         assert_eq!((&a.0, &a.1, &a.2, a.3), (&b.0, &b.1, &b.2, b.3));
         assert!(a.3 > 0 && a.2.iter().any(|&o| o > 0.01), "nothing rendered");
+        // The interactive variant without a cone: the same image up to rounding.
+        let n = rays.len();
+        let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
+        m.render_rays_lod(&rays, [1.0; 3], 0.01, 0.0, &mut c, &mut d, &mut o);
+        let diff = c.iter().zip(&a.0).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(diff < 1e-3, "lod render differs by {diff}");
         // Each ray alone gives its pixel of the batch.
         for i in [0, 77, 259] {
             let one = run(1, &rays[i..i + 1]);
