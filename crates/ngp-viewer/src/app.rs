@@ -235,6 +235,12 @@ impl App {
                 let trained = s.shared.trained_step.load(Ordering::SeqCst);
                 self.bench_lag.push(trained.saturating_sub(r.image.step) as f64);
             }
+            // While orbiting, chains never finish: measure from the first image.
+            if self.bench_orbit && self.bench_t0.is_none() {
+                self.bench_t0 = Some(Instant::now());
+                self.bench_busy0 = s.shared.arbiter.busy();
+                self.bench_step0 = s.shared.trained_step.load(Ordering::SeqCst);
+            }
             if r.level >= 1 {
                 self.preview_times.push_back(Instant::now());
                 if self.bench_t0.is_some() {
