@@ -324,6 +324,18 @@ fn target_size(req: &RenderRequest, training: bool) -> (u32, u32) {
     if training && !req.refine_while_training { scaled(req.viewport, req.preview) } else { req.viewport }
 }
 
+/// The chain being refined and what it was started for.
+struct Live {
+    chain: Chain,
+    generation: u64,
+    /// The model version it renders.
+    version: u64,
+    /// The size asked for.
+    size: (u32, u32),
+    /// Render time so far (turns on the machine only).
+    seconds: f64,
+}
+
 /// Spawns the progressive render thread. It refines a [`Chain`] pass by
 /// pass, one tile per turn on the machine; a camera (or mode, or size)
 /// change drops the chain at once and starts a new one at the coarsest
@@ -341,8 +353,7 @@ pub fn spawn_renderer(
         .name("ngp-render".into())
         .spawn(move || {
             let debug = std::env::var_os("NGP_VIEWER_DEBUG").is_some();
-            // (chain, generation, model version, requested size, render seconds).
-            let mut chain: Option<(Chain, u64, u64, (u32, u32), f64)> = None;
+            let mut chain: Option<Live> = None;
             // (generation, width, since) of the image on screen.
             let mut shown: Option<(u64, u32, Instant)> = None;
             let mut sec_per_ray = 2e-5f64;
@@ -368,19 +379,21 @@ pub fn spawn_renderer(
                     None => true,
                     // A new view: drop the chain, unless its first pass is
                     // under way (so something shows while the camera moves).
-                    Some((c, g, _, _, _)) if *g != gen_ => c.pass > 0 || c.pending() == c.passes_first_len(),
-                    Some((c, _, v, size, _)) if c.finished() => !moving && (*v != mv || *size != target),
+                    Some(l) if l.generation != gen_ => {
+                        l.chain.pass > 0 || l.chain.pending() == l.chain.passes_first_len()
+                    }
+                    Some(l) if l.chain.finished() => !moving && (l.version != mv || l.size != target),
                     // A newer model, and this chain's model would hold the
                     // machine for long: early in training (before the grid
                     // has pruned empty space) a full chain costs tens of seconds.
-                    Some((c, _, v, _, _)) => *v != mv && c.remaining() as f64 * sec_per_ray > STALE_SECONDS,
+                    Some(l) => l.version != mv && l.chain.remaining() as f64 * sec_per_ray > STALE_SECONDS,
                 };
                 let views = views.lock().unwrap().clone();
                 if restart {
                     let c = Chain::new(model, req.spec, target.0, target.1, COARSEST, &views);
-                    chain = Some((c, gen_, mv, target, 0.0));
+                    chain = Some(Live { chain: c, generation: gen_, version: mv, size: target, seconds: 0.0 });
                 }
-                let Some((c, _, _, _, secs)) = chain.as_mut().filter(|c| !c.0.finished()) else {
+                let Some(Live { chain: c, seconds: secs, .. }) = chain.as_mut().filter(|l| !l.chain.finished()) else {
                     idle(&slot);
                     continue;
                 };
