@@ -85,6 +85,21 @@ fn main() -> anyhow::Result<()> {
             reference.get_or_insert(c);
         }
     }
+    // PREVIEW_REPEAT=N: N more preview renders at the last step (for perf).
+    let repeat: usize = std::env::var("PREVIEW_REPEAT").ok().and_then(|v| v.parse().ok()).unwrap_or(0);
+    if repeat > 0 {
+        let rays: Vec<_> = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .map(|(x, y)| ngp_core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
+            .collect();
+        let n = rays.len();
+        let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
+        let t0 = Instant::now();
+        for _ in 0..repeat {
+            t.model.render_rays_lod(&rays, bg, 0.01, 1.0 / k.fx, &mut c, &mut d, &mut o);
+        }
+        println!("{repeat} preview renders: {:.0} ms each", t0.elapsed().as_secs_f64() * 1e3 / repeat as f64);
+    }
     let t0 = Instant::now();
     t.update_grid();
     println!("one grid update at step {}: {:.0} ms", t.model.step, t0.elapsed().as_secs_f64() * 1e3);
