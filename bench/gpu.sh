@@ -4,7 +4,8 @@
 # JSON into bench/out/. Budgeted to finish in under 8 minutes on a fresh
 # machine (most of it the first build). Usage: bench/gpu.sh [ADAPTER_NAME]
 # (a substring of the adapter's name, as WGPU_ADAPTER_NAME; default: the
-# best adapter, hardware first).
+# best adapter, hardware first). NGP_LEGO: the NeRF-synthetic lego folder
+# (default ../shared/data/nerf/lego; the NeRF benchmark is skipped without it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ $# -gt 0 ]; then export WGPU_ADAPTER_NAME="$1"; fi
@@ -27,4 +28,14 @@ timeout 120 $ngp bench field --device gpu --batch 65536,262144 --seconds 3 --tri
 say "bench image: PSNR after 5, 15 and 30 s on the GPU"
 timeout 120 $ngp bench image assets/pattern.png --device gpu --at 5,15,30 --json "$out/image_gpu.json"
 
-say "NeRF training does not run on the GPU yet (bench nerf --device gpu refuses); done"
+lego="${NGP_LEGO:-../shared/data/nerf/lego}"
+if [ -d "$lego" ]; then
+  say "bench nerf: lego test PSNR after 10, 30 and 60 s of GPU training (10 test views, 800x800)"
+  timeout 200 $ngp bench nerf "$lego" --device gpu --at 10,30,60 --views 10 --json "$out/nerf_gpu.json"
+  say "render: lego 800x800 test views on the GPU from a 60 s snapshot"
+  timeout 120 $ngp train "$lego" --device gpu --seconds 60 --quiet --out "$out/lego_run"
+  timeout 60 $ngp eval "$out/lego_run/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_eval_gpu.json"
+else
+  say "no lego at $lego (set NGP_LEGO): NeRF benchmark skipped"
+fi
+say "done"

@@ -208,36 +208,7 @@ pub fn march(
     max: usize,
     out: &mut Vec<(f32, f32)>,
 ) {
-    let Some((t0, t1)) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi) else { return };
-    let mut t = t0 + mp.dt(t0) * jitter;
-    let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-    let mut n = 0;
-    while t < t1 && n < max {
-        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-        let dt = mp.dt(t);
-        let k = cascade_of(p, grid.cascades);
-        if grid.occupied(k, cell_of(p, k)) {
-            out.push((t, dt));
-            n += 1;
-            t += dt;
-        } else {
-            // Skip to where the ray leaves this cell, in whole steps.
-            let (lo, s) = (cascade_min(k), cell_size(k));
-            let mut t_exit = f32::INFINITY;
-            for a in 0..3 {
-                let c = ((p[a] - lo) / s).floor();
-                let edge = lo + (c + if d[a] > 0.0 { 1.0 } else { 0.0 }) * s;
-                let te = (edge - o[a]) * inv[a];
-                if te.is_finite() && te > t {
-                    t_exit = t_exit.min(te);
-                }
-            }
-            if !t_exit.is_finite() {
-                break;
-            }
-            t += ((t_exit - t) / dt).ceil().max(1.0) * dt;
-        }
-    }
+    march_with(grid, None, mp, o, d, jitter, max, out);
 }
 
 /// Cells per side of a block of [`OccupancyGrid::blocks`].
@@ -287,6 +258,21 @@ pub fn march_blocks(
     max: usize,
     out: &mut Vec<(f32, f32)>,
 ) {
+    march_with(grid, Some(blocks), mp, o, d, jitter, max, out);
+}
+
+/// [`march`] (no `blocks`) and [`march_blocks`].
+#[allow(clippy::too_many_arguments)]
+fn march_with(
+    grid: &OccupancyGrid,
+    blocks: Option<&[bool]>,
+    mp: &MarchParams,
+    o: [f32; 3],
+    d: [f32; 3],
+    jitter: f32,
+    max: usize,
+    out: &mut Vec<(f32, f32)>,
+) {
     let Some((t0, t1)) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi) else { return };
     let mut t = t0 + mp.dt(t0) * jitter;
     let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
@@ -306,7 +292,7 @@ pub fn march_blocks(
         let b = k * BLOCKS * BLOCKS * BLOCKS + x / BLOCK + BLOCKS * (y / BLOCK + BLOCKS * (z / BLOCK));
         // Skip to where the ray leaves this cell (or its empty block), in whole steps.
         let (lo, mut s) = (cascade_min(k), cell_size(k));
-        if !blocks[b] {
+        if blocks.is_some_and(|bl| !bl[b]) {
             s *= BLOCK as f32;
         }
         let mut t_exit = f32::INFINITY;
