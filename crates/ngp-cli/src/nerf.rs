@@ -445,11 +445,14 @@ struct NerfPoint {
     mean_ssim: f64,
     mean_render_seconds: f64,
     samples_per_ray: f64,
+    /// Samples composited and back-propagated per second of training so far.
+    train_samples_per_sec: f64,
 }
 
 #[derive(Serialize)]
 struct NerfBenchReport {
     scene: String,
+    device: String,
     views: usize,
     config: NerfConfig,
     points: Vec<NerfPoint>,
@@ -498,8 +501,8 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         cfg.target_samples
     );
     println!(
-        "{:>8} | {:>6} | {:>8} | {:>6} | {:>9} | {:>11}",
-        "seconds", "steps", "PSNR dB", "SSIM", "render s", "samples/ray"
+        "{:>8} | {:>6} | {:>8} | {:>6} | {:>9} | {:>11} | {:>15}",
+        "seconds", "steps", "PSNR dB", "SSIM", "render s", "samples/ray", "train samples/s"
     );
     let mut at = a.at.clone();
     at.sort_by(|x, y| x.total_cmp(y));
@@ -515,8 +518,12 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
             mean_ssim: ss,
             mean_render_seconds: rs,
             samples_per_ray: spr,
+            train_samples_per_sec: t.samples_used()? as f64 / s.max(1e-9),
         };
-        println!("{:>8.0} | {:>6} | {:>8.2} | {:>6.4} | {:>9.2} | {:>11.1}", s, pt.steps, p, ss, rs, spr);
+        println!(
+            "{:>8.0} | {:>6} | {:>8.2} | {:>6.4} | {:>9.2} | {:>11.1} | {:>15.0}",
+            s, pt.steps, p, ss, rs, spr, pt.train_samples_per_sec
+        );
         points.push(pt);
     }
     let steps_per_sec = t.step() as f64 / done.max(1e-9);
@@ -524,6 +531,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
     let r = NerfBenchReport {
         scene: a.dir.display().to_string(),
+        device: t.where_(),
         views: n,
         config: cfg,
         points,

@@ -125,6 +125,14 @@ impl Trainer {
         })
     }
 
+    /// Samples composited and back-propagated so far (waits for the GPU).
+    pub fn samples_used(&mut self) -> Result<u64> {
+        Ok(match self {
+            Trainer::Cpu(t) => t.total_samples_used,
+            Trainer::Gpu(t, _) => t.read_stats()?.samples_used,
+        })
+    }
+
     /// Renders a view at evaluation quality.
     pub fn render(&mut self, f: &Frame, k: &Intrinsics, bg: [f32; 3]) -> Result<RenderedView> {
         Ok(match self {

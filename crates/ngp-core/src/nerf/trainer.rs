@@ -91,6 +91,8 @@ pub struct NerfTrainer {
     /// Rays and main-field evaluations (density-only passes included) so far.
     pub total_rays: u64,
     pub total_field_evals: u64,
+    /// Samples composited and back-propagated so far.
+    pub total_samples_used: u64,
 }
 
 impl NerfTrainer {
@@ -101,6 +103,7 @@ impl NerfTrainer {
         Self {
             total_rays: 0,
             total_field_evals: 0,
+            total_samples_used: 0,
             prop_adam,
             adam: Adam::new(n),
             workers: Workers::new(n),
@@ -333,6 +336,7 @@ impl NerfTrainer {
         }
         st.mse /= (n_rays * 3) as f64;
         self.total_rays += n_rays as u64;
+        self.total_samples_used += st.samples_used;
         self.total_field_evals += if occupancy { st.samples_marched + st.samples_used } else { st.samples_used };
         self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
         self.model.step += 1;
