@@ -29,7 +29,7 @@ use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::field::{NerfField, NerfNetwork};
 use ngp_core::image_io::mse_to_psnr;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView};
-use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE};
+use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
 use ngp_core::progress::{Budget, Progress};
@@ -377,11 +377,8 @@ impl GpuNerfTrainer {
         let ctx = self.gpu.ctx.clone();
         let g = &mut self.gpu;
         let updates = g.model.grid.updates;
-        let (n_per, n_uniform, all) = match updates {
-            0 => (CELLS, CELLS, 1),
-            1..16 => (CELLS / 4, CELLS / 4, 0),
-            _ => (CELLS / 8, CELLS / 16, 0),
-        };
+        let u = UpdateCounts::of(updates);
+        let (n_per, n_uniform, all) = if u.all { (CELLS, CELLS, 1) } else { (u.uniform + u.occupied, u.uniform, 0) };
         let cascades = g.model.grid.cascades;
         let mp = g.model.march;
         g.occupancy.decay(&ctx, enc);

@@ -64,6 +64,28 @@ pub fn cell_point(i: usize, k: usize, rng: &mut Pcg32) -> [f32; 3] {
     [lo + (x as f32 + rng.next_f32()) * s, lo + (y as f32 + rng.next_f32()) * s, lo + (z as f32 + rng.next_f32()) * s]
 }
 
+/// The cells one grid update evaluates per cascade, by the number of
+/// updates done before it (the CPU and GPU trainers' one schedule).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UpdateCounts {
+    /// Every cell (the first update).
+    pub all: bool,
+    /// Uniformly drawn cells.
+    pub uniform: usize,
+    /// Cells drawn among the occupied ones.
+    pub occupied: usize,
+}
+
+impl UpdateCounts {
+    pub fn of(updates: u32) -> Self {
+        match updates {
+            0 => Self { all: true, uniform: 0, occupied: 0 },
+            1..16 => Self { all: false, uniform: CELLS / 4, occupied: 0 },
+            _ => Self { all: false, uniform: CELLS / 16, occupied: CELLS / 16 },
+        }
+    }
+}
+
 impl OccupancyGrid {
     /// log2(aabb_scale) + 1 cascades, every cell occupied.
     pub fn new(aabb_scale: f32) -> Self {
@@ -100,23 +122,23 @@ impl OccupancyGrid {
     /// fewer here to fit a CPU budget.)
     pub fn update_cells(&self, rng: &mut Pcg32) -> Vec<(usize, usize)> {
         let mut out = Vec::new();
+        let counts = UpdateCounts::of(self.updates);
         for k in 0..self.cascades {
-            if self.updates == 0 {
+            if counts.all {
                 out.extend((0..CELLS).filter(|&i| !Self::covered_by_finer(i, k)).map(|i| (k, i)));
                 continue;
             }
-            let n_uniform = if self.updates < 16 { CELLS / 4 } else { CELLS / 16 };
-            for _ in 0..n_uniform {
+            for _ in 0..counts.uniform {
                 let i = rng.below(CELLS as u32) as usize;
                 if !Self::covered_by_finer(i, k) {
                     out.push((k, i));
                 }
             }
-            if self.updates >= 16 {
+            if counts.occupied > 0 {
                 let occ: Vec<usize> =
                     (0..CELLS).filter(|&i| self.occupied(k, i) && !Self::covered_by_finer(i, k)).collect();
                 if !occ.is_empty() {
-                    for _ in 0..CELLS / 16 {
+                    for _ in 0..counts.occupied {
                         out.push((k, occ[rng.below(occ.len() as u32) as usize]));
                     }
                 }
