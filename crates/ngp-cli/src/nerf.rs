@@ -141,7 +141,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         offset: scene.offset,
         has_alpha: scene.has_alpha,
     };
-    let gpu = crate::nerf_backend::nerf_device(&a.opts.device, &cfg)?;
+    let gpu = crate::nerf_backend::training_device(&a.opts.device, &cfg)?;
     let mut cfg = cfg;
     if gpu.as_ref().is_some_and(|c| !c.info.is_software) && a.opts.batch.is_none() && a.opts.config.is_none() {
         // instant-ngp's batch on a hardware GPU (the CPU default is 2^16).
@@ -490,7 +490,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         offset: scene.offset,
         has_alpha: scene.has_alpha,
     };
-    let gpu = crate::nerf_backend::nerf_device(&a.train.device, &cfg)?;
+    let gpu = crate::nerf_backend::training_device(&a.train.device, &cfg)?;
     let model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
     let n_train = scene.frames.len();
     let mut t = Trainer::new(model, scene, a.train.seed, gpu.as_ref())?;

@@ -35,6 +35,15 @@ pub fn nerf_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext
 /// batch statistics, and a way to snapshot the model.
 pub type ReportFn<'a> = dyn FnMut(&Progress, &str, &mut dyn FnMut() -> Result<Snapshot>) + 'a;
 
+/// As [`nerf_device`] for training, which runs in f32 (`--f16` is refused:
+/// 16-bit storage applies to `render` and `eval` of NeRF snapshots).
+pub fn training_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {
+    if d.f16 {
+        anyhow::bail!("--f16: NeRF training runs in f32; 16-bit storage applies to render and eval of NeRF snapshots");
+    }
+    nerf_device(d, cfg)
+}
+
 pub enum Trainer {
     Cpu(Box<NerfTrainer>),
     Gpu(Box<GpuNerfTrainer>, Box<Scene>),
@@ -160,8 +169,17 @@ impl<'a> Renderer<'a> {
     /// On the GPU when `d` picks one and the GPU path supports the model.
     pub fn new(model: &'a NerfModel, d: &DeviceArgs) -> Result<Self> {
         Ok(match nerf_device(d, &model.config)? {
-            None => Renderer::Cpu(model),
-            Some(ctx) => Renderer::Gpu(Box::new(GpuNerfModel::new(&ctx, model)?)),
+            None => {
+                if d.f16 {
+                    anyhow::bail!("--f16 needs the GPU path (16-bit storage is a GPU option)");
+                }
+                Renderer::Cpu(model)
+            }
+            Some(ctx) => {
+                let mut g = GpuNerfModel::new(&ctx, model)?;
+                g.set_render_storage(d.storage(&ctx)?)?;
+                Renderer::Gpu(Box::new(g))
+            }
         })
     }
 

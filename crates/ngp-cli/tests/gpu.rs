@@ -210,28 +210,27 @@ fn nerf_train_render_and_eval_on_the_gpu() {
     let view = psnr(&stdout, "): PSNR ");
     let snap = out.join("snapshot.ngp");
     assert!(snap.exists() && view > 9.0, "{stdout}");
-    let render = |dev: &str| {
-        let p = dir.path().join(dev);
-        ok(&ngp(&[
-            "render",
-            s(&snap),
-            "--orbit",
-            "1",
-            "--width",
-            "40",
-            "--height",
-            "40",
-            "--out",
-            s(&p),
-            "--device",
-            dev,
-        ]));
+    let render = |dev: &str, extra: &[&str]| {
+        let p = dir.path().join(format!("{dev}{}", extra.len()));
+        let mut args = vec!["render", s(&snap), "--orbit", "1", "--width", "40", "--height", "40", "--out", s(&p)];
+        args.extend_from_slice(&["--device", dev]);
+        args.extend_from_slice(extra);
+        ok(&ngp(&args));
         ngp_core::image_io::LinearImage::load(&p.join("orbit_000.png")).unwrap()
     };
-    let (g, c) = (render("gpu"), render("cpu"));
+    let (g, c) = (render("gpu", &[]), render("cpu", &[]));
     assert_eq!((g.width, g.height), (40, 40));
     let same = ngp_core::image_io::psnr(&g.data, &c.data);
     assert!(same > 40.0, "GPU and CPU renders of the snapshot differ: {same} dB");
+    if ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).unwrap().features.f16 {
+        let h = render("gpu", &["--f16"]);
+        let close = ngp_core::image_io::psnr(&h.data, &c.data);
+        assert!(close > 30.0, "f16 render: {close} dB against the f32 CPU render");
+    }
+    // NeRF training runs in f32: --f16 is refused with the reason.
+    let o = ngp(&["train", s(&asset("scene")), "--out", s(&dir.path().join("f16")), "--f16", "--device", "gpu"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--f16") && !err.contains("panicked"), "{err}");
     let eval = |dev: &str| {
         let o = ngp(&["eval", s(&snap), s(&asset("scene")), "--views", "1", "--device", dev]);
         psnr(&ok(&o), "views: PSNR ")

@@ -42,6 +42,7 @@ use crate::march::{CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, R
 use crate::mlp::{FieldForward, GpuField, Points};
 use crate::nerf::{GpuNerfField, NerfBackward, NerfForward, OUT_FLOATS};
 use crate::occupancy::GpuOccupancy;
+use crate::sample::GpuToF16;
 use crate::shaders::{Scatter, Storage};
 
 /// Rays per render batch at most.
@@ -89,6 +90,16 @@ pub struct GpuNerfModel {
     pub params: wgpu::Buffer,
     pub occupancy: GpuOccupancy,
     render: Option<RenderBuffers>,
+    f16: Option<F16Render>,
+}
+
+/// Rendering with 16-bit storage: the forward kernels and the f16 copy of
+/// the parameters (refreshed at every render).
+struct F16Render {
+    field: GpuNerfField,
+    density: GpuField,
+    params: wgpu::Buffer,
+    convert: GpuToF16,
 }
 
 struct RenderBuffers {
@@ -122,7 +133,25 @@ impl GpuNerfModel {
             occupancy: GpuOccupancy::new(ctx, &model.grid)?,
             model: model.clone(),
             render: None,
+            f16: None,
         })
+    }
+
+    /// The storage of rendering's forward passes: F16 keeps hash features
+    /// and weights in 16 bits (needs SHADER_F16); training stays f32.
+    pub fn set_render_storage(&mut self, storage: Storage) -> Result<()> {
+        self.f16 = match storage {
+            Storage::F32 => None,
+            Storage::F16 => {
+                let ctx = &self.ctx;
+                let f = gpu_field(&self.model)?;
+                let field = GpuNerfField::new(ctx, f, Storage::F16, Scatter::Auto)?;
+                let density = GpuField::new(ctx, field.shape.density.clone(), Storage::F16, Scatter::Auto)?;
+                let params = GpuToF16::alloc(ctx, self.model.params.len())?;
+                Some(F16Render { field, density, params, convert: GpuToF16::new(ctx)? })
+            }
+        };
+        Ok(())
     }
 
     fn march_params(&self, n_rays: usize, capacity: usize) -> MarchParams {
@@ -157,6 +186,15 @@ impl GpuNerfModel {
             });
         }
         let rb = self.render.as_ref().expect("render buffers");
+        let (field, density, params) = match &self.f16 {
+            Some(h) => {
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                h.convert.convert(&ctx, &mut enc, &self.params, &h.params, self.model.params.len());
+                ctx.queue.submit([enc.finish()]);
+                (&h.field, &h.density, &h.params)
+            }
+            None => (&self.field, &self.density, &self.params),
+        };
         let f = Frame { intrinsics: *k, ..frame.clone() };
         let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)]))?;
         let n_pix = k.width as usize * k.height as usize;
@@ -177,14 +215,9 @@ impl GpuNerfModel {
                 ..self.march_params(n, rb.bufs.capacity)
             };
             let mut enc = ctx.device.create_command_encoder(&Default::default());
-            self.record_samples(&mut enc, &p, &frames, &rb.images, &rb.bufs)?;
-            let fb = NerfForward {
-                params: &self.params,
-                positions: &rb.bufs.positions_c,
-                dirs: &rb.bufs.dirs_c,
-                out: &rb.field_out,
-            };
-            self.field.forward_indirect(&ctx, &mut enc, fb, rb.bufs.capacity, &rb.bufs.info_c, 0)?;
+            self.record_samples_with(&mut enc, &p, &frames, &rb.images, &rb.bufs, density, params)?;
+            let fb = NerfForward { params, positions: &rb.bufs.positions_c, dirs: &rb.bufs.dirs_c, out: &rb.field_out };
+            field.forward_indirect(&ctx, &mut enc, fb, rb.bufs.capacity, &rb.bufs.info_c, 0)?;
             let cb = CompositeBuffers {
                 samples: &rb.field_out,
                 dtt: &rb.bufs.dtt_c,
@@ -231,10 +264,25 @@ impl GpuNerfModel {
         images: &ImageChunks,
         b: &RayBuffers,
     ) -> Result<()> {
+        self.record_samples_with(enc, p, frames, images, b, &self.density, &self.params)
+    }
+
+    /// As [`GpuNerfModel::record_samples`] with a given density kernel and parameters.
+    #[allow(clippy::too_many_arguments)]
+    fn record_samples_with(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        p: &MarchParams,
+        frames: &wgpu::Buffer,
+        images: &ImageChunks,
+        b: &RayBuffers,
+        density: &GpuField,
+        params: &wgpu::Buffer,
+    ) -> Result<()> {
         let ctx = &self.ctx;
         self.march.record(ctx, enc, p, frames, images, &self.occupancy.bits, b)?;
-        let fb = FieldForward { params: &self.params, positions: &b.positions, out: &b.dens };
-        self.density.forward_indirect(ctx, enc, fb, b.capacity, &b.info, 0)?;
+        let fb = FieldForward { params, positions: &b.positions, out: &b.dens };
+        density.forward_indirect(ctx, enc, fb, b.capacity, &b.info, 0)?;
         self.march.compact(ctx, enc, p, b);
         Ok(())
     }
