@@ -215,7 +215,7 @@ impl GpuNerfModel {
                 ..self.march_params(n, rb.bufs.capacity)
             };
             let mut enc = ctx.device.create_command_encoder(&Default::default());
-            self.record_samples_with(&mut enc, &p, &frames, &rb.images, &rb.bufs, density, params)?;
+            self.record_samples(&mut enc, &p, &frames, &rb.images, &rb.bufs, density, params)?;
             let fb = NerfForward { params, positions: &rb.bufs.positions_c, dirs: &rb.bufs.dirs_c, out: &rb.field_out };
             field.forward_indirect(&ctx, &mut enc, fb, rb.bufs.capacity, &rb.bufs.info_c, 0)?;
             let cb = CompositeBuffers {
@@ -254,22 +254,11 @@ impl GpuNerfModel {
     }
 
     /// Records marching (rays, count, scan, fill), the density-only pass
-    /// over the marched samples and the compaction to the samples each ray
-    /// uses before its transmittance falls below `p.min_t`.
-    fn record_samples(
-        &self,
-        enc: &mut wgpu::CommandEncoder,
-        p: &MarchParams,
-        frames: &wgpu::Buffer,
-        images: &ImageChunks,
-        b: &RayBuffers,
-    ) -> Result<()> {
-        self.record_samples_with(enc, p, frames, images, b, &self.density, &self.params)
-    }
-
-    /// As [`GpuNerfModel::record_samples`] with a given density kernel and parameters.
+    /// over the marched samples (`density` with `params`: the f32 or the
+    /// 16-bit kernels) and the compaction to the samples each ray uses
+    /// before its transmittance falls below `p.min_t`.
     #[allow(clippy::too_many_arguments)]
-    fn record_samples_with(
+    fn record_samples(
         &self,
         enc: &mut wgpu::CommandEncoder,
         p: &MarchParams,
@@ -507,7 +496,7 @@ impl GpuNerfTrainer {
             min_t: MIN_TRANSMITTANCE,
             ..g.march_params(n_rays, cap)
         };
-        g.record_samples(&mut enc, &p, &self.frames, &self.images, &self.bufs)?;
+        g.record_samples(&mut enc, &p, &self.frames, &self.images, &self.bufs, &g.density, &g.params)?;
         let b = &self.bufs;
         let fb = NerfForward { params: &g.params, positions: &b.positions_c, dirs: &b.dirs_c, out: &self.field_out };
         g.field.forward_indirect(&ctx, &mut enc, fb, cap, &b.info_c, 0)?;
