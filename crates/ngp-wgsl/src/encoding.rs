@@ -52,13 +52,16 @@ pub fn level_table(geom: &GridGeometry) -> Result<Vec<Level>> {
 }
 
 pub fn forward_source(storage: Storage) -> String {
-    shaders::compose(&shaders::header(storage, &[]), &[shaders::COMMON, shaders::GRID, shaders::ENCODE_FWD])
+    shaders::compose(
+        &shaders::header(storage, &[]),
+        &[shaders::COMMON, shaders::GRID, shaders::ENCODE, shaders::ENCODE_FWD],
+    )
 }
 
 pub fn backward_source(scatter: Scatter) -> String {
     shaders::compose(
         &shaders::header(Storage::F32, &[]),
-        &[shaders::COMMON, shaders::GRID, scatter.snippet(), shaders::ENCODE_BWD],
+        &[shaders::COMMON, shaders::GRID, scatter.snippet(), shaders::ENCODE, shaders::ENCODE_BWD],
     )
 }
 
@@ -165,7 +168,7 @@ impl GpuEncoding {
             return Ok(());
         }
         let u = ctx.uniform("encode params", &self.params(n, ld));
-        let g0 = self.bwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.positions), (3, b.d_enc)]);
+        let g0 = self.bwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.d_enc), (3, b.positions)]);
         let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)]);
         self.bwd.dispatch(enc, &[&g0, &g1], (n * self.geom.levels.len()) as u64);
         Ok(())

@@ -13,6 +13,7 @@
 //!   (layer widths, level counts, workgroup sizes);
 //! - `common.wgsl`: activations, losses, thread indexing;
 //! - `grid.wgsl`: the hash-grid level geometry (`Level`, `grid_corner`);
+//! - `encode.wgsl`: the encoding kernels' uniform, bindings and (point, level);
 //! - `scatter_atomic.wgsl` or `scatter_cas.wgsl`: `scatter_add(i, v)` into
 //!   the gradient at `@group(1) @binding(0)`, with float atomics or with a
 //!   compare-exchange loop;
@@ -33,6 +34,7 @@ pub const COMMON: &str = include_str!("shaders/common.wgsl");
 pub const GRID: &str = include_str!("shaders/grid.wgsl");
 pub const SCATTER_ATOMIC: &str = include_str!("shaders/scatter_atomic.wgsl");
 pub const SCATTER_CAS: &str = include_str!("shaders/scatter_cas.wgsl");
+pub const ENCODE: &str = include_str!("shaders/encode.wgsl");
 pub const ENCODE_FWD: &str = include_str!("shaders/encode_fwd.wgsl");
 pub const ENCODE_BWD: &str = include_str!("shaders/encode_bwd.wgsl");
 pub const FIELD: &str = include_str!("shaders/field.wgsl");
@@ -314,6 +316,7 @@ mod tests {
             GRID,
             SCATTER_ATOMIC,
             SCATTER_CAS,
+            ENCODE,
             ENCODE_FWD,
             ENCODE_BWD,
             FIELD,
