@@ -108,6 +108,16 @@ struct RenderBuffers {
     ray_out: wgpu::Buffer,
     partials: wgpu::Buffer,
     images: ImageChunks,
+    /// The march and compaction counters of a batch, copied together for one read.
+    counters: wgpu::Buffer,
+}
+
+/// Records copying the march and the compaction counters of `b` into
+/// `dst` (`2 x INFO_WORDS` words), for one read of both.
+fn copy_counters(enc: &mut wgpu::CommandEncoder, b: &RayBuffers, dst: &wgpu::Buffer) {
+    let w = (INFO_WORDS * 4) as u64;
+    enc.copy_buffer_to_buffer(&b.info, 0, dst, 0, w);
+    enc.copy_buffer_to_buffer(&b.info_c, 0, dst, w, w);
 }
 
 /// The largest sample capacity the per-sample buffers (`floats` per
@@ -183,6 +193,7 @@ impl GpuNerfModel {
                 ray_out: ctx.zeros("render ray outputs", RENDER_RAYS * RAY_OUT_FLOATS)?,
                 partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * 2)?,
                 images: ImageChunks::empty(&ctx)?,
+                counters: ctx.zeros("render counters", 2 * INFO_WORDS)?,
             });
         }
         let rb = self.render.as_ref().expect("render buffers");
@@ -229,11 +240,12 @@ impl GpuNerfModel {
             };
             let loss = self.model.config.loss;
             self.composite.run(&ctx, &mut enc, cb, n, rb.bufs.capacity, loss, min_t, false)?;
+            copy_counters(&mut enc, &rb.bufs, &rb.counters);
             ctx.queue.submit([enc.finish()]);
-            let info: Vec<u32> = ctx.read("march info", &rb.bufs.info, INFO_WORDS)?;
-            let used: Vec<u32> = ctx.read("compaction info", &rb.bufs.info_c, INFO_WORDS)?;
-            let out: Vec<f32> = ctx.read("render ray outputs", &rb.ray_out, n * RAY_OUT_FLOATS)?;
+            let c: Vec<u32> = ctx.read("render counters", &rb.counters, 2 * INFO_WORDS)?;
+            let (info, used) = c.split_at(INFO_WORDS);
             let kept = (info[10] as usize).min(n);
+            let out: Vec<f32> = ctx.read("render ray outputs", &rb.ray_out, kept * RAY_OUT_FLOATS)?;
             if kept == 0 {
                 return Err(GpuError::Unsupported("a ray's samples exceed the render sample capacity".into()));
             }
@@ -522,14 +534,13 @@ impl GpuNerfTrainer {
             let ab = AdamBuffers { params: &g.params, m: &self.m, v: &self.v, grad: &self.grad };
             self.adam.step(&ctx, &mut enc, &g.model.config.optimizer, self.step, ab)?;
         }
-        let w = (INFO_WORDS * 4) as u64;
-        enc.copy_buffer_to_buffer(&self.bufs.info, 0, &self.counters, 0, w);
-        enc.copy_buffer_to_buffer(&self.bufs.info_c, 0, &self.counters, w, w);
+        copy_counters(&mut enc, &self.bufs, &self.counters);
         ctx.queue.submit([enc.finish()]);
         if self.pending.is_none() {
             self.pending = Some((ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS), n_rays));
         }
         self.last_rays = n_rays;
+        self.stats.rays += n_rays as u64;
         self.step += 1;
         Ok(())
     }
@@ -545,8 +556,9 @@ impl GpuNerfTrainer {
 
     /// The device's counters (waits for the last step).
     pub fn read_stats(&mut self) -> Result<GpuNerfStats> {
-        let info: Vec<u32> = self.ctx().read("march info", &self.bufs.info, INFO_WORDS)?;
-        let used: Vec<u32> = self.ctx().read("compaction info", &self.bufs.info_c, INFO_WORDS)?;
+        // Every step copies both counter blocks into `counters`.
+        let c: Vec<u32> = self.ctx().read("step counters", &self.counters, 2 * INFO_WORDS)?;
+        let (info, used) = c.split_at(INFO_WORDS);
         let join = |lo: u32, hi: u32| lo as u64 | (hi as u64) << 32;
         self.stats.samples_used = join(used[12], used[13]);
         self.stats.samples_marched = join(info[14], info[15]);
@@ -570,7 +582,6 @@ impl GpuNerfTrainer {
         loop {
             let t = Instant::now();
             self.step()?;
-            self.stats.rays += self.last_rays as u64;
             let report = self.step.is_multiple_of(report_every.max(1));
             let timed = budget.seconds.is_some() && self.step.is_multiple_of(4);
             if report || timed || budget.steps.is_some_and(|s| self.step - first >= s) {
