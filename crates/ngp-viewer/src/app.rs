@@ -7,7 +7,8 @@ use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use eframe::egui;
+use eframe::{egui, egui_wgpu, wgpu};
+use ngp_wgsl::GpuContext;
 use egui::{Color32, Pos2, Rect, Sense, Stroke, Vec2};
 use glam::Vec3;
 
@@ -57,6 +58,10 @@ pub struct App {
     train_share: u32,
     show_frustums: bool,
     texture: Option<egui::TextureHandle>,
+    /// The GPU path's device (shared with the window), if in use.
+    gpu: Option<GpuContext>,
+    /// The display image on the device shown instead of `texture` (GPU path).
+    gpu_frame: Option<(wgpu::Buffer, u32, u32)>,
     shown: Option<(u32, u8, f64, Option<String>)>,
     last_motion: Option<Instant>,
     open_path: String,
@@ -91,8 +96,14 @@ pub struct App {
 }
 
 impl App {
-    pub fn new(args: ViewArgs, ctx: &egui::Context) -> Self {
+    pub fn new(args: ViewArgs, ctx: &egui::Context, wgpu: Option<&egui_wgpu::RenderState>) -> Self {
+        let (gpu, gpu_error) = match crate::gpu::gpu_path(args.device, wgpu) {
+            Ok(g) => (g, None),
+            Err(e) => (None, Some(e)),
+        };
         let mut app = Self {
+            gpu,
+            gpu_frame: None,
             mode: args.mode.as_deref().and_then(Mode::parse).unwrap_or(Mode::Colour),
             preview: args.preview,
             refine_while_training: false,
@@ -132,6 +143,10 @@ impl App {
             first_preview_s: None,
             args,
         };
+        if let Some(e) = gpu_error {
+            app.errors.push(e);
+            return app;
+        }
         if let Some(p) = app.args.input.clone() {
             app.open(p, ctx);
         }
@@ -141,11 +156,13 @@ impl App {
     fn open(&mut self, path: PathBuf, ctx: &egui::Context) {
         self.session = None; // stops the old threads
         self.texture = None;
+        self.gpu_frame = None;
         self.shown = None;
         self.up_axis = None;
         self.training_view = None;
         self.errors.clear();
         let shared = Arc::new(Shared::default());
+        *shared.gpu.lock().unwrap() = self.gpu.clone();
         shared.arbiter.set_share(self.train_share as f64 / 100.0);
         shared.max_steps.store(self.args.max_steps.unwrap_or(0), Ordering::SeqCst);
         let slot = Arc::new(RenderSlot::default());
@@ -219,14 +236,19 @@ impl App {
             newest = Some(r);
         }
         if let Some(r) = newest {
-            let img = egui::ColorImage::from_rgba_unmultiplied(
-                [r.image.width as usize, r.image.height as usize],
-                &r.image.rgba,
-            );
-            let opts = egui::TextureOptions::LINEAR;
-            match &mut self.texture {
-                Some(t) => t.set(img, opts),
-                None => self.texture = Some(ctx.load_texture("ngp-view", img, opts)),
+            if let Some(buffer) = r.gpu.clone() {
+                self.gpu_frame = Some((buffer, r.image.width, r.image.height));
+            } else {
+                self.gpu_frame = None;
+                let img = egui::ColorImage::from_rgba_unmultiplied(
+                    [r.image.width as usize, r.image.height as usize],
+                    &r.image.rgba,
+                );
+                let opts = egui::TextureOptions::LINEAR;
+                match &mut self.texture {
+                    Some(t) => t.set(img, opts),
+                    None => self.texture = Some(ctx.load_texture("ngp-view", img, opts)),
+                }
             }
             let now = self.started.elapsed().as_secs_f64();
             self.first_image_s.get_or_insert(now);
@@ -376,7 +398,15 @@ impl App {
             _ => "—",
         };
         ui.label(format!("sampler: {sampler}"));
-        ui.label(format!("device: CPU (rayon, {} threads)", ngp_core_threads()));
+        let on_gpu = s.shared.trains_on_gpu.load(Ordering::SeqCst) || self.gpu_frame.is_some();
+        match (&self.gpu, on_gpu) {
+            (Some(g), true) => ui.label(format!("device: GPU {} ({}), shared with the window", g.info.name, g.info.backend)),
+            (Some(_), false) => ui.label(format!(
+                "device: CPU (rayon, {} threads; the GPU path runs NeRF with the occupancy sampler)",
+                ngp_core_threads()
+            )),
+            (None, _) => ui.label(format!("device: CPU (rayon, {} threads)", ngp_core_threads())),
+        };
         ui.label(format!(
             "memory: {} resident, {} peak",
             fmt_bytes(current_rss_bytes()),
@@ -418,7 +448,7 @@ impl App {
         }
         if let Some((step, level, secs, note)) = &self.shown {
             let lv = ["refining", "preview", "full"][*level as usize];
-            let (w, h) = self.texture.as_ref().map(|t| (t.size()[0], t.size()[1])).unwrap_or((0, 0));
+            let (w, h) = self.shown_size().unwrap_or((0, 0));
             ui.label(format!("shown: step {step}, {w}x{h} ({lv}), rendered in {:.0} ms", secs * 1e3));
             if let Some(n) = note {
                 ui.label(n);
@@ -526,6 +556,15 @@ impl App {
         });
     }
 
+    /// Size of the image on screen (the GPU display image or the texture).
+    fn shown_size(&self) -> Option<(usize, usize)> {
+        match (&self.gpu_frame, &self.texture) {
+            (Some((_, w, h)), _) => Some((*w as usize, *h as usize)),
+            (None, Some(t)) => Some((t.size()[0], t.size()[1])),
+            (None, None) => None,
+        }
+    }
+
     fn spec(&self) -> ViewSpec {
         ViewSpec { camera: self.camera, training_view: self.training_view, mode: self.mode }
     }
@@ -572,7 +611,7 @@ impl App {
         if moving || stopped {
             ui.ctx().request_repaint();
         }
-        let ppp = ui.ctx().pixels_per_point();
+        let ppp = ui.ctx().pixels_per_point() * self.args.render_scale;
         self.viewport_px = (((rect.width() * ppp) as u32).max(1), ((rect.height() * ppp) as u32).max(1));
         if let Some(s) = &self.session {
             let req = RenderRequest {
@@ -586,8 +625,7 @@ impl App {
         let painter = ui.painter_at(rect);
         painter.rect_filled(rect, 0.0, Color32::from_gray(20));
         let mut img_rect = rect;
-        if let Some(t) = &self.texture {
-            let [w, h] = t.size();
+        if let Some((w, h)) = self.shown_size() {
             let aspect = w as f32 / h.max(1) as f32;
             let size = if rect.width() / rect.height() > aspect {
                 Vec2::new(rect.height() * aspect, rect.height())
@@ -595,7 +633,17 @@ impl App {
                 Vec2::new(rect.width(), rect.width() / aspect)
             };
             img_rect = Rect::from_center_size(rect.center(), size);
-            painter.image(t.id(), img_rect, Rect::from_min_max(Pos2::ZERO, Pos2::new(1.0, 1.0)), Color32::WHITE);
+            match (&self.gpu_frame, &self.texture) {
+                (Some((buffer, _, _)), _) => {
+                    let cb = crate::gpu::BlitCallback { image: buffer.clone() };
+                    painter.add(egui_wgpu::Callback::new_paint_callback(img_rect, cb));
+                }
+                (None, Some(t)) => {
+                    let uv = Rect::from_min_max(Pos2::ZERO, Pos2::new(1.0, 1.0));
+                    painter.image(t.id(), img_rect, uv, Color32::WHITE);
+                }
+                (None, None) => {}
+            }
         } else {
             let msg = if self.errors.is_empty() { "loading…" } else { "nothing to show (see the error)" };
             painter.text(

@@ -6,16 +6,19 @@
 //! training-camera frustums and snapping, render modes, a progressive
 //! renderer, loss/PSNR curves, and save/render/export buttons.
 //!
-//! The viewer holds UI only: training and rendering are the core's. The
-//! trainer reports through its typed [`ngp_core::progress::Progress`]
-//! stream (forwarded on a channel) and publishes model copies into a
-//! "latest" slot; a render thread renders from that slot (CPU path) and
-//! the UI thread only uploads finished images into an egui texture. A GPU
-//! path (ngp-wgsl) would replace the upload with an `egui_wgpu` paint
-//! callback on eframe's device; [`render::render`] is where it plugs in.
+//! The viewer holds UI only: training and rendering are the core's and
+//! ngp-wgsl's. The trainer reports through its typed
+//! [`ngp_core::progress::Progress`] stream (forwarded on a channel) and
+//! publishes model copies into a "latest" slot; a render thread renders
+//! from that slot. On the CPU path the UI thread uploads finished images
+//! into an egui texture; on the GPU path ([`gpu`]: `--device auto` with a
+//! hardware GPU, or `--device gpu`) eframe's wgpu device is shared with
+//! ngp-wgsl, a NeRF trains and renders on it, and the view draws the
+//! device's display image with an `egui_wgpu` paint callback.
 
 pub mod app;
 pub mod camera;
+pub mod gpu;
 pub mod render;
 pub mod schedule;
 pub mod session;
@@ -45,6 +48,15 @@ pub struct ViewArgs {
     pub max_steps: Option<u32>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Where a NeRF trains and renders: auto (a hardware GPU, any adapter
+    /// with NGP_REQUIRE_GPU=1, else the CPU), gpu (software adapters
+    /// included) or cpu. The GPU path shares the window's wgpu device.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub device: gpu::ViewDevice,
+    /// Full-quality renders at this fraction of the view's size (previews
+    /// while training follow --preview).
+    #[arg(long, default_value_t = 1.0, value_parser = parse_scale)]
+    pub render_scale: f32,
     /// Where "save snapshot", "render PNG" and "export mesh" write.
     #[arg(long, default_value = "viewer-out")]
     pub out: PathBuf,
@@ -78,6 +90,13 @@ pub struct ViewArgs {
     pub bench_orbit: bool,
 }
 
+fn parse_scale(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v > 0.0 && v <= 1.0 => Ok(v),
+        _ => Err(format!("{s:?}: expected a number in (0, 1]")),
+    }
+}
+
 fn parse_size(s: &str) -> anyhow::Result<[f32; 2]> {
     let (w, h) = s.split_once('x').ok_or_else(|| anyhow::anyhow!("--size {s:?}: expected WxH"))?;
     let p = |v: &str| v.trim().parse::<f32>().map_err(|_| anyhow::anyhow!("--size {s:?}: expected WxH"));
@@ -95,9 +114,18 @@ pub fn run(args: ViewArgs) -> anyhow::Result<()> {
     };
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default().with_inner_size(size).with_title(&title),
+        wgpu_options: gpu::wgpu_options(args.device),
+        // The GPU path's paint callback draws into egui's pass as set up
+        // here: one sample, no depth buffer.
+        multisampling: 0,
+        depth_buffer: 0,
         ..Default::default()
     };
-    eframe::run_native(&title, options, Box::new(move |cc| Ok(Box::new(app::App::new(args, &cc.egui_ctx)))))
+    eframe::run_native(
+        &title,
+        options,
+        Box::new(move |cc| Ok(Box::new(app::App::new(args, &cc.egui_ctx, cc.wgpu_render_state.as_ref())))),
+    )
         .map_err(|e| anyhow::anyhow!("viewer: {e}"))
 }
 

@@ -227,6 +227,19 @@ enum NerfBuffers {
     NoSampler,
 }
 
+/// The NeRF camera of `spec` at (at most) `width x height`: exactly the
+/// training camera after a snap (its aspect kept), else the orbit camera.
+pub fn nerf_camera(spec: &ViewSpec, views: &TrainingViews, width: u32, height: u32) -> (Frame, Intrinsics) {
+    match spec.training_view.and_then(|i| views.frames.get(i)) {
+        Some(f) => {
+            let k0 = f.intrinsics;
+            let (w, h) = fit(k0.width as f32 / k0.height as f32, width, height);
+            (f.clone(), k0.resized(w, h))
+        }
+        None => spec.camera.nerf_view(width, height),
+    }
+}
+
 /// A progressive render of one view of one model version.
 pub struct Chain {
     pub model: Arc<ViewModel>,
@@ -260,15 +273,7 @@ impl Chain {
         let mut nerf = None;
         match &*model {
             ViewModel::Nerf(m) => {
-                let exact = spec.training_view.and_then(|i| views.frames.get(i));
-                let (frame, k) = match exact {
-                    Some(f) => {
-                        let k0 = f.intrinsics;
-                        let (w, h) = fit(k0.width as f32 / k0.height as f32, width, height);
-                        (f.clone(), k0.resized(w, h))
-                    }
-                    None => spec.camera.nerf_view(width, height),
-                };
+                let (frame, k) = nerf_camera(&spec, views, width, height);
                 (width, height) = (k.width, k.height);
                 let n = (width * height) as usize;
                 let bufs = match (spec.mode, m.config.sampler) {

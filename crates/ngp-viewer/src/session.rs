@@ -9,6 +9,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use eframe::wgpu;
 use ngp_core::config::{ImageConfig, SdfConfig};
 use ngp_core::image_io::LinearImage;
 use ngp_core::image_trainer::ImageTrainer;
@@ -18,8 +19,11 @@ use ngp_core::nerf::scene::Scene;
 use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::SdfTrainer;
+use ngp_wgsl::GpuContext;
+use ngp_wgsl::display::{DisplayMode, GpuDisplay, GpuImage};
+use ngp_wgsl::nerf_train::{GpuNerfModel, GpuNerfTrainer, check_supported};
 
-use crate::render::{Chain, MAX_TILE, MIN_TILE, Rendered, TrainingViews, ViewModel, ViewSpec};
+use crate::render::{Chain, MAX_TILE, MIN_TILE, Mode, Rendered, TrainingViews, ViewModel, ViewSpec, nerf_camera};
 use crate::schedule::{Arbiter, Party};
 
 /// A trainer progress report plus the primitive's extra line.
@@ -56,6 +60,13 @@ pub struct Shared {
     pub training: AtomicBool,
     /// The newest trained step (the shown model may be older).
     pub trained_step: AtomicU32,
+    /// The GPU path: the device model a NeRF trained on the GPU keeps
+    /// current for the renderer (device to device copies).
+    gpu_model: Mutex<Option<Arc<Mutex<GpuNerfModel>>>>,
+    /// The GPU path's device, when this window has one.
+    pub gpu: Mutex<Option<GpuContext>>,
+    /// Training runs on the GPU.
+    pub trains_on_gpu: AtomicBool,
 }
 
 impl Shared {
@@ -67,21 +78,33 @@ impl Shared {
         *self.latest.lock().unwrap() = Some(Arc::new(m));
         self.model_version.fetch_add(1, Ordering::SeqCst);
     }
+
+    fn gpu(&self) -> Option<GpuContext> {
+        self.gpu.lock().unwrap().clone()
+    }
+
+    fn gpu_model(&self) -> Option<Arc<Mutex<GpuNerfModel>>> {
+        self.gpu_model.lock().unwrap().clone()
+    }
 }
 
 enum Trainer {
     Image(Box<ImageTrainer>),
     Nerf(Box<NerfTrainer>),
     Sdf(Box<SdfTrainer>),
+    /// A NeRF on the GPU path's device.
+    GpuNerf(Box<GpuNerfTrainer>),
 }
 
 impl Trainer {
-    fn model(&self) -> ViewModel {
-        match self {
+    /// A CPU copy of the model (read back from the device on the GPU path).
+    fn model(&self) -> Result<ViewModel> {
+        Ok(match self {
             Trainer::Image(t) => ViewModel::Image(t.model.clone()),
             Trainer::Nerf(t) => ViewModel::Nerf(Box::new(t.model.clone())),
             Trainer::Sdf(t) => ViewModel::Sdf(t.model.clone()),
-        }
+            Trainer::GpuNerf(t) => ViewModel::Nerf(Box::new(t.to_model()?)),
+        })
     }
 
     fn step(&self) -> u32 {
@@ -89,14 +112,24 @@ impl Trainer {
             Trainer::Image(t) => t.model.step,
             Trainer::Nerf(t) => t.model.step,
             Trainer::Sdf(t) => t.model.step,
+            Trainer::GpuNerf(t) => t.step,
         }
     }
 
     /// One step through the trainer's own `train` (the progress stream the CLI reads).
-    fn train_one(&mut self) -> TrainReport {
+    fn train_one(&mut self) -> Result<TrainReport> {
         let budget = Budget { steps: Some(1), seconds: None };
         let mut out = None;
         match self {
+            Trainer::GpuNerf(t) => t.train(budget, 1, &mut |p, t| {
+                let st = t.stats;
+                let extra = format!(
+                    "{} rays/step, {:.1} samples/ray (on the GPU)",
+                    t.n_rays,
+                    st.samples_used as f64 / st.rays.max(1) as f64
+                );
+                out = Some((p.clone(), extra));
+            })?,
             Trainer::Image(t) => t.train(budget, 1, &mut |p, _| out = Some((p.clone(), String::new()))),
             Trainer::Nerf(t) => t.train(budget, 1, &mut |p, st, t| {
                 let extra = format!(
@@ -112,7 +145,7 @@ impl Trainer {
             }
         }
         let (progress, extra) = out.expect("train reports at the end of its budget");
-        TrainReport { progress, extra }
+        Ok(TrainReport { progress, extra })
     }
 
     fn save(&self, path: &Path) -> Result<()> {
@@ -120,14 +153,20 @@ impl Trainer {
             Trainer::Image(t) => t.model.to_snapshot(Some(&t.adam)),
             Trainer::Nerf(t) => t.model.to_snapshot(Some(&t.adam)),
             Trainer::Sdf(t) => t.model.to_snapshot(Some(&t.adam)),
+            Trainer::GpuNerf(t) => t.to_model()?.to_snapshot(Some(&t.to_adam()?)),
         };
         snap.save(path)?;
         Ok(())
     }
 }
 
-/// What a path is, by its shape.
-fn open(path: &Path, seed: u64) -> Result<(Option<Trainer>, Option<ViewModel>, String, TrainingViews)> {
+/// What a path is, by its shape. A NeRF scene trains on `gpu` when given
+/// and the GPU path runs its configuration.
+fn open(
+    path: &Path,
+    seed: u64,
+    gpu: Option<&GpuContext>,
+) -> Result<(Option<Trainer>, Option<ViewModel>, String, TrainingViews)> {
     if path.is_dir() {
         let scene = Scene::load(path, "train").with_context(|| format!("{}: not a NeRF scene", path.display()))?;
         let frame = SceneFrame {
@@ -137,15 +176,23 @@ fn open(path: &Path, seed: u64) -> Result<(Option<Trainer>, Option<ViewModel>, S
             has_alpha: scene.has_alpha,
         };
         let model = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), frame, seed)?;
+        let on_gpu = gpu.filter(|_| check_supported(&model.config).is_ok());
         let desc = format!(
-            "NeRF scene {}: {} training views {}x{}, training from step 0",
+            "NeRF scene {}: {} training views {}x{}, training from step 0{}",
             path.display(),
             scene.frames.len(),
             scene.images[0].width,
-            scene.images[0].height
+            scene.images[0].height,
+            if on_gpu.is_some() { " on the GPU" } else { "" }
         );
         let views = TrainingViews { frames: scene.frames.clone(), images: scene.images.clone() };
-        return Ok((Some(Trainer::Nerf(Box::new(NerfTrainer::new(model, scene, seed)))), None, desc, views));
+        let trainer = match on_gpu {
+            Some(ctx) => Trainer::GpuNerf(Box::new(
+                GpuNerfTrainer::new(ctx, &model, None, &scene, seed).context("GPU NeRF trainer")?,
+            )),
+            None => Trainer::Nerf(Box::new(NerfTrainer::new(model, scene, seed))),
+        };
+        return Ok((Some(trainer), None, desc, views));
     }
     if !path.exists() {
         bail!("{}: no such file or folder", path.display());
@@ -193,20 +240,34 @@ pub fn spawn_session(
                     wake();
                 }
             };
-            let (trainer, model, description, views) = match open(&path, seed) {
+            let gpu = shared.gpu();
+            let (trainer, model, description, views) = match open(&path, seed, gpu.as_ref()) {
                 Ok(x) => x,
                 Err(e) => return send(Msg::Error(format!("{e:#}"))),
             };
             let trains = trainer.is_some();
             send(Msg::Loaded { description, views: Arc::new(views), trains });
             let Some(mut trainer) = trainer else {
-                shared.publish(model.expect("a snapshot when nothing trains"));
+                let model = model.expect("a snapshot when nothing trains");
+                // A NeRF snapshot the GPU path runs renders on the device.
+                if let (Some(ctx), ViewModel::Nerf(m)) = (&gpu, &model)
+                    && check_supported(&m.config).is_ok()
+                {
+                    match GpuNerfModel::new(ctx, m) {
+                        Ok(g) => *shared.gpu_model.lock().unwrap() = Some(Arc::new(Mutex::new(g))),
+                        Err(e) => send(Msg::Info(format!("rendering on the CPU: {e}"))),
+                    }
+                }
+                shared.publish(model);
                 wake();
                 return;
             };
-            shared.publish(trainer.model());
+            if let Err(e) = publish(&shared, &trainer, true) {
+                return send(Msg::Error(format!("{e:#}")));
+            }
             shared.training.store(true, Ordering::SeqCst);
             let mut last_publish = Instant::now();
+            let mut last_cpu_copy = Instant::now();
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
                     match commands.try_recv() {
@@ -228,7 +289,13 @@ pub fn spawn_session(
                 // One step per turn on the machine (the time split).
                 let Some(lease) = shared.arbiter.acquire(Party::Train, Duration::from_millis(50)) else { continue };
                 let t = Instant::now();
-                let report = trainer.train_one();
+                let report = match trainer.train_one() {
+                    Ok(r) => r,
+                    Err(e) => {
+                        send(Msg::Error(format!("training stopped: {e:#}")));
+                        break;
+                    }
+                };
                 let dt = t.elapsed();
                 if std::env::var_os("NGP_VIEWER_DEBUG").is_some() {
                     eprintln!("train step {} in {:.0} ms", report.progress.step, dt.as_secs_f64() * 1e3);
@@ -237,7 +304,16 @@ pub fn spawn_session(
                 // Publish the model for the renderer: every step at first, then a few times a second.
                 let every = if trainer.step() < 32 { 0.0 } else { 0.4 };
                 if last_publish.elapsed().as_secs_f64() >= every || (max > 0 && trainer.step() >= max) {
-                    shared.publish(trainer.model());
+                    // The GPU path copies on the device; its CPU copy (export,
+                    // PNG, the CPU-rendered modes) follows every few seconds.
+                    let cpu = last_cpu_copy.elapsed().as_secs_f64() >= CPU_COPY_SECONDS || (max > 0 && trainer.step() >= max);
+                    if let Err(e) = publish(&shared, &trainer, cpu) {
+                        send(Msg::Error(format!("{e:#}")));
+                        break;
+                    }
+                    if cpu {
+                        last_cpu_copy = Instant::now();
+                    }
                     last_publish = Instant::now();
                 }
                 drop(lease);
@@ -246,6 +322,35 @@ pub fn spawn_session(
             shared.training.store(false, Ordering::SeqCst);
         })
         .expect("spawn training thread");
+}
+
+/// How often a GPU-trained model is copied back for the CPU's uses.
+const CPU_COPY_SECONDS: f64 = 5.0;
+
+/// Publishes the trainer's model for the renderer: a CPU copy (always for
+/// CPU trainers; for the GPU trainer when `cpu`), and for the GPU trainer a
+/// device-to-device copy into the renderer's device model.
+fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
+    let Trainer::GpuNerf(t) = trainer else {
+        shared.publish(trainer.model()?);
+        return Ok(());
+    };
+    if cpu {
+        *shared.latest.lock().unwrap() = Some(Arc::new(trainer.model()?));
+    }
+    let mut slot = shared.gpu_model.lock().unwrap();
+    match slot.as_ref() {
+        Some(m) => m.lock().unwrap().copy_from(&t.gpu, t.step)?,
+        None => {
+            let mut m = GpuNerfModel::new(t.ctx(), &t.gpu.model)?;
+            m.copy_from(&t.gpu, t.step)?;
+            *slot = Some(Arc::new(Mutex::new(m)));
+            shared.trains_on_gpu.store(true, Ordering::SeqCst);
+        }
+    }
+    drop(slot);
+    shared.model_version.fetch_add(1, Ordering::SeqCst);
+    Ok(())
 }
 
 /// What the UI wants rendered.
@@ -274,6 +379,9 @@ pub struct RenderDone {
     pub samples: u64,
     /// The request generation it answers.
     pub generation: u64,
+    /// The GPU path: the display image on the device (`image.rgba` is then
+    /// empty; the view draws this buffer with a paint callback).
+    pub gpu: Option<wgpu::Buffer>,
 }
 
 #[derive(Default)]
@@ -336,6 +444,51 @@ struct Live {
     seconds: f64,
 }
 
+/// The render thread's GPU path: display kernels and the display image.
+struct GpuRender {
+    ctx: GpuContext,
+    display: GpuDisplay,
+    image: GpuImage,
+    /// (generation, model version, size) of the last image.
+    last: Option<(u64, u64, (u32, u32))>,
+}
+
+/// The display mode of a render mode the device renders.
+fn gpu_mode(mode: Mode) -> Option<DisplayMode> {
+    match mode {
+        Mode::Colour => Some(DisplayMode::Colour),
+        Mode::Depth => Some(DisplayMode::Depth),
+        Mode::Opacity => Some(DisplayMode::Opacity),
+        _ => None,
+    }
+}
+
+impl GpuRender {
+    fn new(ctx: GpuContext) -> ngp_wgsl::Result<Self> {
+        Ok(Self { display: GpuDisplay::new(&ctx)?, image: GpuImage::new(&ctx, 1)?, ctx, last: None })
+    }
+
+    /// Renders `spec` at (at most) `size` into the display image and waits
+    /// for the device: (width, height, samples, model step).
+    fn render(
+        &mut self,
+        model: &Mutex<GpuNerfModel>,
+        spec: &ViewSpec,
+        mode: DisplayMode,
+        size: (u32, u32),
+        views: &TrainingViews,
+    ) -> ngp_wgsl::Result<(u32, u32, u64, u32)> {
+        let mut m = model.lock().unwrap();
+        let (frame, k) = nerf_camera(spec, views, size.0, size.1);
+        let bg = m.model.eval_background();
+        // As the CPU path: rays stop at transmittance 0.01 and step at least a pixel's footprint.
+        let cone = 1.0 / k.fx.max(k.fy).max(1e-3);
+        let samples = m.render_display(&mut self.display, &mut self.image, &frame, &k, bg, 0.01, cone, mode)?;
+        self.ctx.wait()?;
+        Ok((k.width, k.height, samples, m.model.step))
+    }
+}
+
 /// Spawns the progressive render thread. It refines a [`Chain`] pass by
 /// pass, one tile per turn on the machine; a camera (or mode, or size)
 /// change drops the chain at once and starts a new one at the coarsest
@@ -357,6 +510,13 @@ pub fn spawn_renderer(
             // (generation, width, since) of the image on screen.
             let mut shown: Option<(u64, u32, Instant)> = None;
             let mut sec_per_ray = 2e-5f64;
+            let mut gpu = shared.gpu().and_then(|ctx| match GpuRender::new(ctx) {
+                Ok(g) => Some(g),
+                Err(e) => {
+                    eprintln!("ngp-viewer: GPU display unavailable, rendering on the CPU: {e}");
+                    None
+                }
+            });
             loop {
                 if shared.stop.load(Ordering::SeqCst) {
                     return;
@@ -389,6 +549,55 @@ pub fn spawn_renderer(
                     Some(l) => l.version != mv && l.chain.remaining() as f64 * sec_per_ray > STALE_SECONDS,
                 };
                 let views = views.lock().unwrap().clone();
+                // The GPU path: one whole image per turn, at half the size
+                // while the camera moves; nothing comes back but counters.
+                if let (Some(g), Some(gm), Some(dm)) = (gpu.as_mut(), shared.gpu_model(), gpu_mode(req.spec.mode)) {
+                    let longest = target.0.max(target.1);
+                    let size = if moving { scaled(target, (longest / 2).max(COARSEST)) } else { target };
+                    let key = (gen_, mv, size);
+                    if g.last == Some(key) {
+                        idle(&slot);
+                        continue;
+                    }
+                    let Some(lease) = shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else {
+                        continue;
+                    };
+                    let t = Instant::now();
+                    let out = g.render(&gm, &req.spec, dm, size, &views);
+                    drop(lease);
+                    let seconds = t.elapsed().as_secs_f64();
+                    let (w, h, samples, step) = match out {
+                        Ok(r) => r,
+                        Err(e) => {
+                            eprintln!("ngp-viewer: GPU render failed, rendering on the CPU from now on: {e}");
+                            gpu = None;
+                            continue;
+                        }
+                    };
+                    g.last = Some(key);
+                    chain = None;
+                    shown = Some((gen_, w, Instant::now()));
+                    if debug {
+                        eprintln!("GPU render {w}x{h} of step {step} in {:.0} ms, {samples} samples", seconds * 1e3);
+                    }
+                    let level = match (moving || size != target, target == req.viewport) {
+                        (true, _) => 0,
+                        (false, false) => 1,
+                        (false, true) => 2,
+                    };
+                    let image = Rendered { width: w, height: h, rgba: Vec::new(), step, note: None };
+                    let gpu_image = Some(g.image.buffer.clone());
+                    let done =
+                        RenderDone { image, level, stride: 1, seconds, samples, generation: gen_, gpu: gpu_image };
+                    if tx.send(done).is_err() {
+                        return;
+                    }
+                    wake();
+                    continue;
+                }
+                if let Some(g) = gpu.as_mut() {
+                    g.last = None;
+                }
                 if restart {
                     let c = Chain::new(model, req.spec, target.0, target.1, COARSEST, &views);
                     chain = Some(Live { chain: c, generation: gen_, version: mv, size: target, seconds: 0.0 });
@@ -442,6 +651,7 @@ pub fn spawn_renderer(
                     seconds: *secs,
                     samples: c.samples,
                     generation: gen_,
+                    gpu: None,
                 };
                 if tx.send(done).is_err() {
                     return;
@@ -466,11 +676,11 @@ mod tests {
     #[test]
     fn bad_paths_are_errors_not_panics() {
         let d = tempfile::tempdir().unwrap();
-        assert!(open(&d.path().join("missing"), 0).is_err());
-        assert!(open(d.path(), 0).is_err(), "an empty folder is not a scene");
+        assert!(open(&d.path().join("missing"), 0, None).is_err());
+        assert!(open(d.path(), 0, None).is_err(), "an empty folder is not a scene");
         let bad = d.path().join("bad.ngp");
         std::fs::write(&bad, b"NGPSNAP\0garbage").unwrap();
-        let e = open(&bad, 0).err().unwrap();
+        let e = open(&bad, 0, None).err().unwrap();
         assert!(format!("{e:#}").contains("bad.ngp"), "{e:#}");
     }
 }

@@ -74,6 +74,47 @@ fn summary(a: &wgpu::Adapter) -> AdapterSummary {
     }
 }
 
+/// The best adapter `policy` allows among `all` (those wgpu sees, after
+/// `WGPU_BACKEND`), keeping those whose name contains `WGPU_ADAPTER_NAME`
+/// (case-insensitive): discrete, then integrated, virtual, other, CPU.
+/// The error lists what was seen and why none was taken.
+pub fn pick_adapter(all: Vec<wgpu::Adapter>, policy: AdapterPolicy) -> Result<wgpu::Adapter> {
+    let wanted = std::env::var("WGPU_ADAPTER_NAME").ok().map(|s| s.to_lowercase());
+    let seen: Vec<String> = all.iter().map(|a| summary(a).name).collect();
+    let mut candidates: Vec<wgpu::Adapter> = all
+        .into_iter()
+        .filter(|a| wanted.as_ref().is_none_or(|w| a.get_info().name.to_lowercase().contains(w)))
+        .filter(|a| policy == AdapterPolicy::AllowSoftware || a.get_info().device_type != wgpu::DeviceType::Cpu)
+        .collect();
+    candidates.sort_by_key(|a| rank(a.get_info().device_type));
+    if let Some(adapter) = candidates.into_iter().next() {
+        return Ok(adapter);
+    }
+    let mut why =
+        if seen.is_empty() { "wgpu found no adapter (WGPU_BACKEND may exclude them)".to_string() } else { format!("wgpu sees {seen:?}") };
+    if let Some(w) = &wanted {
+        why += &format!(", none matching WGPU_ADAPTER_NAME={w:?}");
+    }
+    if policy == AdapterPolicy::HardwareOnly {
+        why += ", and software adapters are only used when asked for (--device gpu) or with NGP_REQUIRE_GPU=1";
+    }
+    Err(GpuError::NoAdapter(why))
+}
+
+/// The device ngp asks `adapter` for: every optional feature ngp uses that
+/// the adapter offers, and the adapter's own limits (a viewer creating the
+/// device it shares with ngp asks for the same).
+pub fn device_descriptor(adapter: &wgpu::Adapter) -> wgpu::DeviceDescriptor<'static> {
+    wgpu::DeviceDescriptor {
+        label: Some("ngp"),
+        required_features: adapter.features() & GpuFeatures::wanted(),
+        required_limits: adapter.limits(),
+        experimental_features: wgpu::ExperimentalFeatures::disabled(),
+        memory_hints: wgpu::MemoryHints::Performance,
+        trace: wgpu::Trace::Off,
+    }
+}
+
 /// Preference order of device types (lower is better).
 fn rank(t: wgpu::DeviceType) -> u32 {
     match t {
@@ -94,45 +135,14 @@ impl GpuContext {
         let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         let backends = desc.backends;
         let instance = wgpu::Instance::new(desc);
-        let wanted = std::env::var("WGPU_ADAPTER_NAME").ok().map(|s| s.to_lowercase());
         let all = pollster::block_on(instance.enumerate_adapters(backends));
-        let seen: Vec<String> = all.iter().map(|a| summary(a).name).collect();
-        let mut candidates: Vec<wgpu::Adapter> = all
-            .into_iter()
-            .filter(|a| wanted.as_ref().is_none_or(|w| a.get_info().name.to_lowercase().contains(w)))
-            .filter(|a| policy == AdapterPolicy::AllowSoftware || a.get_info().device_type != wgpu::DeviceType::Cpu)
-            .collect();
-        candidates.sort_by_key(|a| rank(a.get_info().device_type));
-        let Some(adapter) = candidates.into_iter().next() else {
-            let mut why = if seen.is_empty() {
-                "wgpu found no adapter (WGPU_BACKEND may exclude them)".to_string()
-            } else {
-                format!("wgpu sees {seen:?}")
-            };
-            if let Some(w) = &wanted {
-                why += &format!(", none matching WGPU_ADAPTER_NAME={w:?}");
-            }
-            if policy == AdapterPolicy::HardwareOnly {
-                why += ", and software adapters are only used when asked for (--device gpu) or with NGP_REQUIRE_GPU=1";
-            }
-            return Err(GpuError::NoAdapter(why));
-        };
-        Self::from_adapter(adapter)
+        Self::from_adapter(pick_adapter(all, policy)?)
     }
 
     /// Creates the device on a chosen adapter.
     pub fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
-        let features = adapter.features() & GpuFeatures::wanted();
-        let limits = adapter.limits();
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("ngp"),
-            required_features: features,
-            required_limits: limits.clone(),
-            experimental_features: wgpu::ExperimentalFeatures::disabled(),
-            memory_hints: wgpu::MemoryHints::Performance,
-            trace: wgpu::Trace::Off,
-        }))
-        .map_err(|source| GpuError::RequestDevice { adapter: adapter.get_info().name, source })?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&device_descriptor(&adapter)))
+            .map_err(|source| GpuError::RequestDevice { adapter: adapter.get_info().name, source })?;
         let ctx = Self::from_device(adapter, device, queue);
         tracing::info!("GPU adapter: {} ({}, {})", ctx.info.name, ctx.info.backend, ctx.info.device_type);
         Ok(ctx)

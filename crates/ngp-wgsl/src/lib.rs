@@ -14,12 +14,14 @@
 //! - [`composite`]: NeRF volume compositing with the loss, forward and backward;
 //! - [`occupancy`]: the occupancy grid's update (decay, max, threshold, bitfield);
 //! - [`image`]: the image trainer running entirely on the device;
+//! - [`display`]: display images on the device and their blit, for a viewer sharing the device;
 //! - [`bench`]: throughput of the fused field on both backends.
 
 pub mod adam;
 pub mod bench;
 pub mod composite;
 pub mod context;
+pub mod display;
 pub mod encoding;
 pub mod error;
 pub mod image;
@@ -36,8 +38,10 @@ pub mod shaders;
 mod parity;
 #[cfg(test)]
 mod parity_nerf;
+#[cfg(test)]
+mod parity_display;
 
-pub use context::{AdapterPolicy, GpuContext, GpuFeatures, require_gpu, test_context};
+pub use context::{AdapterPolicy, GpuContext, GpuFeatures, device_descriptor, pick_adapter, require_gpu, test_context};
 pub use error::{GpuError, Result};
 
 /// What ngp reports about an adapter.
@@ -126,6 +130,10 @@ pub fn all_sources() -> Vec<(String, String)> {
     }
     v.push(("occupancy".into(), occupancy::source()));
     v.push(("march".into(), march::source()));
+    v.push(("display".into(), display::display_source()));
+    for srgb in [false, true] {
+        v.push((format!("blit srgb target {srgb}"), display::blit_source(srgb)));
+    }
     v
 }
 
@@ -211,6 +219,10 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 _pad1,
                 _pad2
             }),
+        ),
+        (
+            "DisplayParams",
+            rust_layout!(display::DisplayParams { n, first, width, height, mode, depth_scale, _pad0, _pad1 }),
         ),
         (
             "CompositeParams",

@@ -37,6 +37,7 @@ use ngp_core::progress::{Budget, Progress};
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
 use crate::context::{GpuContext, PendingRead};
+use crate::display::{DisplayMode, GpuDisplay, GpuImage};
 use crate::error::{GpuError, Result};
 use crate::march::{CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, RayBuffers, pack_frames};
 use crate::mlp::{FieldForward, GpuField, Points};
@@ -100,6 +101,14 @@ struct F16Render {
     density: GpuField,
     params: wgpu::Buffer,
     convert: GpuToF16,
+}
+
+/// Where a render's batches go.
+enum Sink<'a> {
+    /// Read back into the caller's per-pixel arrays.
+    Host { rgb: &'a mut [f32], depth: &'a mut [f32], opacity: &'a mut [f32] },
+    /// Scattered into a display image's per-pixel buffer on the device.
+    Display(&'a GpuDisplay),
 }
 
 struct RenderBuffers {
@@ -183,6 +192,56 @@ impl GpuNerfModel {
     /// Renders a camera view at the intrinsics' resolution, rays stopping at
     /// transmittance `min_t` (as `NerfModel::render_view_with`).
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
+        let n_pix = k.width as usize * k.height as usize;
+        let (mut rgb, mut depth, mut opacity) = (vec![0f32; n_pix * 3], vec![0f32; n_pix], vec![0f32; n_pix]);
+        let sink = Sink::Host { rgb: &mut rgb, depth: &mut depth, opacity: &mut opacity };
+        let samples = self.render_batches(frame, k, bg, min_t, self.model.march.cone_angle, sink)?;
+        Ok(RenderedView { width: k.width, height: k.height, rgb, depth, opacity, samples })
+    }
+
+    /// Renders a camera view into a display image on the device, nothing
+    /// read back but the batches' counters: rays stop at transmittance
+    /// `min_t` and step at least `cone_angle x t` (as
+    /// `NerfModel::render_rays_lod`). Returns the samples evaluated. The
+    /// image's buffer is replaced when it is too small (see
+    /// [`GpuImage::reserve`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_display(
+        &mut self,
+        display: &mut GpuDisplay,
+        image: &mut GpuImage,
+        frame: &Frame,
+        k: &Intrinsics,
+        bg: [f32; 3],
+        min_t: f32,
+        cone_angle: f32,
+        mode: DisplayMode,
+    ) -> Result<u64> {
+        let ctx = self.ctx.clone();
+        let n_pix = k.width as usize * k.height as usize;
+        image.reserve(&ctx, n_pix)?;
+        display.begin(&ctx, n_pix)?;
+        let cone = self.model.march.cone_angle.max(cone_angle);
+        let samples = self.render_batches(frame, k, bg, min_t, cone, Sink::Display(display))?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        display.colorize(&ctx, &mut enc, image, k.width, k.height, mode)?;
+        ctx.queue.submit([enc.finish()]);
+        Ok(samples)
+    }
+
+    /// The batch loop of a render: rays of the view's pixels in raster
+    /// order, marched, compacted, shaded and composited batch after batch;
+    /// each batch's kept rays (a prefix) go to `sink`. Returns the samples
+    /// evaluated.
+    fn render_batches(
+        &mut self,
+        frame: &Frame,
+        k: &Intrinsics,
+        bg: [f32; 3],
+        min_t: f32,
+        cone_angle: f32,
+        mut sink: Sink,
+    ) -> Result<u64> {
         let ctx = self.ctx.clone();
         if self.render.is_none() {
             let stride = self.density.shape.mlp.n_out;
@@ -209,7 +268,6 @@ impl GpuNerfModel {
         let f = Frame { intrinsics: *k, ..frame.clone() };
         let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)]))?;
         let n_pix = k.width as usize * k.height as usize;
-        let (mut rgb, mut depth, mut opacity) = (vec![0f32; n_pix * 3], vec![0f32; n_pix], vec![0f32; n_pix]);
         let (mut first, mut batch, mut samples) = (0usize, RENDER_RAYS, 0u64);
         let scale = self.model.frame.scale;
         while first < n_pix {
@@ -223,6 +281,7 @@ impl GpuNerfModel {
                 jitter: 0.5,
                 n_frames: 1,
                 min_t,
+                cone_angle,
                 ..self.march_params(n, rb.bufs.capacity)
             };
             let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -240,20 +299,25 @@ impl GpuNerfModel {
             };
             let loss = self.model.config.loss;
             self.composite.run(&ctx, &mut enc, cb, n, rb.bufs.capacity, loss, min_t, false)?;
+            if let Sink::Display(d) = &sink {
+                d.scatter(&ctx, &mut enc, &rb.ray_out, &rb.bufs.info, first, n, scale);
+            }
             copy_counters(&mut enc, &rb.bufs, &rb.counters);
             ctx.queue.submit([enc.finish()]);
             let c: Vec<u32> = ctx.read("render counters", &rb.counters, 2 * INFO_WORDS)?;
             let (info, used) = c.split_at(INFO_WORDS);
             let kept = (info[10] as usize).min(n);
-            let out: Vec<f32> = ctx.read("render ray outputs", &rb.ray_out, kept * RAY_OUT_FLOATS)?;
             if kept == 0 {
                 return Err(GpuError::Unsupported("a ray's samples exceed the render sample capacity".into()));
             }
-            for (i, o) in out.chunks_exact(RAY_OUT_FLOATS).take(kept).enumerate() {
-                let px = first + i;
-                rgb[px * 3..px * 3 + 3].copy_from_slice(&o[..3]);
-                opacity[px] = o[3];
-                depth[px] = o[4] / scale;
+            if let Sink::Host { rgb, depth, opacity } = &mut sink {
+                let out: Vec<f32> = ctx.read("render ray outputs", &rb.ray_out, kept * RAY_OUT_FLOATS)?;
+                for (i, o) in out.chunks_exact(RAY_OUT_FLOATS).take(kept).enumerate() {
+                    let px = first + i;
+                    rgb[px * 3..px * 3 + 3].copy_from_slice(&o[..3]);
+                    opacity[px] = o[3];
+                    depth[px] = o[4] / scale;
+                }
             }
             samples += used[8] as u64;
             first += kept;
@@ -262,7 +326,7 @@ impl GpuNerfModel {
                 batch = kept.max(64);
             }
         }
-        Ok(RenderedView { width: k.width, height: k.height, rgb, depth, opacity, samples })
+        Ok(samples)
     }
 
     /// Records marching (rays, count, scan, fill), the density-only pass
@@ -285,6 +349,24 @@ impl GpuNerfModel {
         let fb = FieldForward { params, positions: &b.positions, out: &b.dens };
         density.forward_indirect(ctx, enc, fb, b.capacity, &b.info, 0)?;
         self.march.compact(ctx, enc, p, b);
+        Ok(())
+    }
+
+    /// Copies another device model's parameters and occupancy bits into
+    /// this one, device to device (nothing is read back): how a viewer's
+    /// render copy follows a trainer. `step` is the source's training step.
+    pub fn copy_from(&mut self, src: &GpuNerfModel, step: u32) -> Result<()> {
+        let same = self.params.size() == src.params.size()
+            && self.occupancy.bits.size() == src.occupancy.bits.size()
+            && self.model.config.encoding == src.model.config.encoding;
+        if !same {
+            return Err(GpuError::Unsupported("copy_from: the models differ in shape".into()));
+        }
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(&src.params, 0, &self.params, 0, src.params.size());
+        enc.copy_buffer_to_buffer(&src.occupancy.bits, 0, &self.occupancy.bits, 0, src.occupancy.bits.size());
+        self.ctx.queue.submit([enc.finish()]);
+        self.model.step = step;
         Ok(())
     }
 

@@ -20,7 +20,7 @@ use crate::march::RAY_GEO_FLOATS;
 use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
 use crate::sample::uniform;
 
-fn scene(split: &str) -> Scene {
+pub(crate) fn scene(split: &str) -> Scene {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
     Scene::load(&dir, split).unwrap()
 }
@@ -28,7 +28,7 @@ fn scene(split: &str) -> Scene {
 /// A small field (6 levels, T = 2^14) with random grid features, and an
 /// occupancy grid whose cells are occupied inside a ball of radius 0.3
 /// around the centre and at random elsewhere (1 in 8).
-fn model(scene: &Scene, aabb_scale: f32, rays: u32) -> NerfModel {
+pub(crate) fn model(scene: &Scene, aabb_scale: f32, rays: u32) -> NerfModel {
     let frame = SceneFrame { aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha };
     let cfg = NerfConfig {
         encoding: HashGridConfig {

@@ -53,6 +53,8 @@ pub const NERF: &str = include_str!("shaders/nerf.wgsl");
 pub const NET_BWD: &str = include_str!("shaders/net_bwd.wgsl");
 pub const NERF_FWD: &str = include_str!("shaders/nerf_fwd.wgsl");
 pub const NERF_BWD: &str = include_str!("shaders/nerf_bwd.wgsl");
+pub const DISPLAY: &str = include_str!("shaders/display.wgsl");
+pub const BLIT: &str = include_str!("shaders/blit.wgsl");
 
 /// Element type of stored hash features and MLP weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -335,6 +337,8 @@ mod tests {
             NET_BWD,
             NERF_FWD,
             NERF_BWD,
+            DISPLAY,
+            BLIT,
         ] {
             assert!(all.iter().any(|(_, s)| s.contains(file)), "a .wgsl file is never composed");
         }
