@@ -8,9 +8,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use eframe::{egui, egui_wgpu, wgpu};
-use ngp_wgsl::GpuContext;
 use egui::{Color32, Pos2, Rect, Sense, Stroke, Vec2};
 use glam::Vec3;
+use ngp_wgsl::GpuContext;
 
 use crate::ViewArgs;
 use crate::camera::{FRUSTUM_EDGES, OrbitCamera, UpAxis, fov_y_deg, frustum};
@@ -400,7 +400,9 @@ impl App {
         ui.label(format!("sampler: {sampler}"));
         let on_gpu = s.shared.trains_on_gpu.load(Ordering::SeqCst) || self.gpu_frame.is_some();
         match (&self.gpu, on_gpu) {
-            (Some(g), true) => ui.label(format!("device: GPU {} ({}), shared with the window", g.info.name, g.info.backend)),
+            (Some(g), true) => {
+                ui.label(format!("device: GPU {} ({}), shared with the window", g.info.name, g.info.backend))
+            }
             (Some(_), false) => ui.label(format!(
                 "device: CPU (rayon, {} threads; the GPU path runs NeRF with the occupancy sampler)",
                 ngp_core_threads()

@@ -34,16 +34,18 @@ pub enum ViewDevice {
 /// adapters are allowed, since the window needs one either way) and ngp's
 /// device features and limits, so the device can be shared.
 pub fn wgpu_options(device: ViewDevice) -> egui_wgpu::WgpuConfiguration {
-    let mut options = egui_wgpu::WgpuConfiguration::default().with_surface_config(egui_wgpu::SurfaceConfig::LOW_LATENCY);
+    let mut options =
+        egui_wgpu::WgpuConfiguration::default().with_surface_config(egui_wgpu::SurfaceConfig::LOW_LATENCY);
     if device == ViewDevice::Cpu {
         return options;
     }
     let mut setup = egui_wgpu::WgpuSetupCreateNew::without_display_handle();
-    setup.native_adapter_selector = Some(Arc::new(|adapters: &[wgpu::Adapter], surface: Option<&wgpu::Surface<'_>>| {
-        let usable: Vec<wgpu::Adapter> =
-            adapters.iter().filter(|a| surface.is_none_or(|s| a.is_surface_supported(s))).cloned().collect();
-        ngp_wgsl::pick_adapter(usable, AdapterPolicy::AllowSoftware).map_err(|e| e.to_string())
-    }));
+    setup.native_adapter_selector =
+        Some(Arc::new(|adapters: &[wgpu::Adapter], surface: Option<&wgpu::Surface<'_>>| {
+            let usable: Vec<wgpu::Adapter> =
+                adapters.iter().filter(|a| surface.is_none_or(|s| a.is_surface_supported(s))).cloned().collect();
+            ngp_wgsl::pick_adapter(usable, AdapterPolicy::AllowSoftware).map_err(|e| e.to_string())
+        }));
     setup.device_descriptor = Arc::new(|adapter: &wgpu::Adapter| {
         let mut d = ngp_wgsl::device_descriptor(adapter);
         d.label = Some("ngp viewer (shared)");

@@ -126,7 +126,7 @@ pub fn run(args: ViewArgs) -> anyhow::Result<()> {
         options,
         Box::new(move |cc| Ok(Box::new(app::App::new(args, &cc.egui_ctx, cc.wgpu_render_state.as_ref())))),
     )
-        .map_err(|e| anyhow::anyhow!("viewer: {e}"))
+    .map_err(|e| anyhow::anyhow!("viewer: {e}"))
 }
 
 #[cfg(test)]

@@ -306,7 +306,8 @@ pub fn spawn_session(
                 if last_publish.elapsed().as_secs_f64() >= every || (max > 0 && trainer.step() >= max) {
                     // The GPU path copies on the device; its CPU copy (export,
                     // PNG, the CPU-rendered modes) follows every few seconds.
-                    let cpu = last_cpu_copy.elapsed().as_secs_f64() >= CPU_COPY_SECONDS || (max > 0 && trainer.step() >= max);
+                    let cpu =
+                        last_cpu_copy.elapsed().as_secs_f64() >= CPU_COPY_SECONDS || (max > 0 && trainer.step() >= max);
                     if let Err(e) = publish(&shared, &trainer, cpu) {
                         send(Msg::Error(format!("{e:#}")));
                         break;

@@ -25,13 +25,16 @@ fn have_xvfb() -> bool {
     ok
 }
 
-/// Runs the viewer with `args` and returns the screenshot.
+/// Runs the viewer with `args` (on the CPU path unless they name a
+/// `--device`) and returns the screenshot.
 fn run(args: &[&str], shot: &Path) -> image::RgbaImage {
     let runtime = tempfile::tempdir().unwrap();
+    let device: &[&str] = if args.contains(&"--device") { &[] } else { &["--device", "cpu"] };
     let out = Command::new("xvfb-run")
         .arg("-a")
         .arg(env!("CARGO_BIN_EXE_ngp-viewer"))
         .args(args)
+        .args(device)
         .arg("--screenshot")
         .arg(shot)
         .args(["--exit", "--hide-frustums", "--timeout", "400", "--size", &format!("{W}x{H}")])
@@ -180,4 +183,83 @@ fn occupancy_grid_view_of_the_bundled_scene() {
     eprintln!("occupancy view: luma std {std:.2}, {colours} colours, {black}/{n} black, {lit}/{n} lit");
     assert!(std > 2.0 && colours > 20, "the occupancy view looks blank: std {std}, {colours} colours");
     assert!(black > n / 20 && lit > n / 50, "no empty space or no occupied cells: {black} black, {lit} lit of {n}");
+}
+
+/// A NeRF snapshot of the bundled scene trained for `steps` CPU steps.
+fn nerf_snapshot(dir: &Path, steps: u32) -> PathBuf {
+    use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+    use ngp_core::nerf::scene::Scene;
+    use ngp_core::nerf::trainer::NerfTrainer;
+    let scene = Scene::load(&repo().join("assets/scene"), "train").unwrap();
+    let frame = SceneFrame {
+        aabb_scale: scene.aabb_scale,
+        scale: scene.scale,
+        offset: scene.offset,
+        has_alpha: scene.has_alpha,
+    };
+    let model = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), frame, 0).unwrap();
+    let mut t = NerfTrainer::new(model, scene, 0);
+    for _ in 0..steps {
+        t.step();
+    }
+    let path = dir.join("nerf.ngp");
+    t.model.to_snapshot(None).save(&path).unwrap();
+    path
+}
+
+/// PSNR between two screenshots over the view (right of the panel).
+fn view_psnr(a: &image::RgbaImage, b: &image::RgbaImage) -> f64 {
+    let (mut se, mut n) = (0f64, 0usize);
+    for y in 10..H - 10 {
+        for x in PANEL + 10..W - 10 {
+            let (p, q) = (a.get_pixel(x, y).0, b.get_pixel(x, y).0);
+            for k in 0..3 {
+                se += (p[k] as f64 - q[k] as f64).powi(2);
+                n += 1;
+            }
+        }
+    }
+    10.0 * (255f64.powi(2) / (se / n as f64).max(1e-9)).log10()
+}
+
+/// The GPU path (`--device gpu`: lavapipe here) shares the window's wgpu
+/// device, renders a NeRF snapshot into a display image on it and draws
+/// that with an egui_wgpu paint callback; the screenshot matches the CPU
+/// path's (rendered on the CPU, uploaded into a texture). Small renders
+/// (--render-scale): lavapipe runs the NeRF kernels slowly.
+#[test]
+fn gpu_view_of_a_nerf_snapshot_matches_the_cpu_view() {
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let snap = nerf_snapshot(d.path(), 40);
+    let snap = snap.to_str().unwrap();
+    let shot = |device: &str| {
+        let path = d.path().join(format!("{device}.png"));
+        run(&[snap, "--device", device, "--render-scale", "0.25"], &path)
+    };
+    let (cpu, gpu) = (shot("cpu"), shot("gpu"));
+    assert_eq!((gpu.width(), gpu.height()), (W, H));
+    let (std, colours) = view_stats(&gpu);
+    let psnr = view_psnr(&cpu, &gpu);
+    eprintln!("GPU view: luma std {std:.2}, {colours} colours; {psnr:.2} dB against the CPU view");
+    assert!(std > 10.0 && colours > 100, "the GPU view looks blank: std {std}, {colours} colours");
+    assert!(psnr > 30.0, "the GPU and CPU views differ: {psnr:.2} dB");
+}
+
+/// A NeRF scene trains on the GPU path's device and the preview shows it.
+#[test]
+fn trains_the_bundled_scene_on_the_gpu_and_screenshots_it() {
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let shot = d.path().join("shot.png");
+    let args = ["assets/scene", "--device", "gpu", "--max-steps", "2", "--after-steps", "2", "--preview", "32"];
+    let img = run(&[&args[..], &["--render-scale", "0.1"]].concat(), &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    let (std, colours) = view_stats(&img);
+    eprintln!("GPU-trained view: luma std {std:.2}, {colours} colours");
+    assert!(std > 2.0 && colours > 20, "the view looks blank: std {std}, {colours} colours");
 }

@@ -90,8 +90,11 @@ pub fn pick_adapter(all: Vec<wgpu::Adapter>, policy: AdapterPolicy) -> Result<wg
     if let Some(adapter) = candidates.into_iter().next() {
         return Ok(adapter);
     }
-    let mut why =
-        if seen.is_empty() { "wgpu found no adapter (WGPU_BACKEND may exclude them)".to_string() } else { format!("wgpu sees {seen:?}") };
+    let mut why = if seen.is_empty() {
+        "wgpu found no adapter (WGPU_BACKEND may exclude them)".to_string()
+    } else {
+        format!("wgpu sees {seen:?}")
+    };
     if let Some(w) = &wanted {
         why += &format!(", none matching WGPU_ADAPTER_NAME={w:?}");
     }

@@ -152,11 +152,7 @@ impl GpuDisplay {
     ) {
         let p = DisplayParams { n: n as u32, first: first as u32, depth_scale, ..Default::default() };
         let u = ctx.uniform("display params", &p);
-        let g = self.scatter.bind(
-            ctx,
-            0,
-            &[(0, &u), (1, ray_out), (2, info), (3, self.pixels()), (4, &self.range)],
-        );
+        let g = self.scatter.bind(ctx, 0, &[(0, &u), (1, ray_out), (2, info), (3, self.pixels()), (4, &self.range)]);
         self.scatter.dispatch(enc, &[&g], n as u64);
     }
 
@@ -179,11 +175,7 @@ impl GpuDisplay {
         }
         let p = DisplayParams { n: n as u32, width, height, mode: mode.code(), depth_scale: 1.0, ..Default::default() };
         let u = ctx.uniform("display params", &p);
-        let g = self.colorize.bind(
-            ctx,
-            0,
-            &[(0, &u), (3, self.pixels()), (4, &self.range), (5, &image.buffer)],
-        );
+        let g = self.colorize.bind(ctx, 0, &[(0, &u), (3, self.pixels()), (4, &self.range), (5, &image.buffer)]);
         self.colorize.dispatch(enc, &[&g], n as u64);
         image.width = width;
         image.height = height;

@@ -37,9 +37,9 @@ pub mod shaders;
 #[cfg(test)]
 mod parity;
 #[cfg(test)]
-mod parity_nerf;
-#[cfg(test)]
 mod parity_display;
+#[cfg(test)]
+mod parity_nerf;
 
 pub use context::{AdapterPolicy, GpuContext, GpuFeatures, device_descriptor, pick_adapter, require_gpu, test_context};
 pub use error::{GpuError, Result};

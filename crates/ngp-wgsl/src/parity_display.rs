@@ -31,7 +31,10 @@ fn ramp(t: f32) -> [u8; 3] {
 /// The CPU's interactive render of every pixel centre, packed per mode.
 fn cpu_display(m: &NerfModel, fr: &Frame, k: &Intrinsics, bg: [f32; 3], cone: f32, mode: DisplayMode) -> Vec<u8> {
     let (w, h) = (k.width, k.height);
-    let rays: Vec<_> = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| ray(fr, k, x as f32 + 0.5, y as f32 + 0.5)).collect();
+    let rays: Vec<_> = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .map(|(x, y)| ray(fr, k, x as f32 + 0.5, y as f32 + 0.5))
+        .collect();
     let n = rays.len();
     let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
     m.render_rays_lod(&rays, bg, 0.01, cone, &mut c, &mut d, &mut o);
@@ -62,7 +65,10 @@ fn poison(ctx: &GpuContext, img: &GpuImage, pixels: usize) {
 
 /// Pixels whose channels differ by more than `tol` levels.
 fn differing(a: &[u8], b: &[u8], tol: u8) -> usize {
-    a.chunks_exact(4).zip(b.chunks_exact(4)).filter(|(p, q)| p.iter().zip(*q).any(|(x, y)| x.abs_diff(*y) > tol)).count()
+    a.chunks_exact(4)
+        .zip(b.chunks_exact(4))
+        .filter(|(p, q)| p.iter().zip(*q).any(|(x, y)| x.abs_diff(*y) > tol))
+        .count()
 }
 
 #[test]
@@ -87,7 +93,10 @@ fn display_image_matches_the_cpu_render() {
         let cpu = cpu_display(&m, fr, &k, [1.0; 3], cone, mode);
         let off = differing(&gpu, &cpu, 2);
         let distinct: std::collections::HashSet<&[u8]> = cpu.chunks_exact(4).collect();
-        eprintln!("display {mode:?}: {off} of {n} pixels off by > 2 levels, {samples} samples, {} colours", distinct.len());
+        eprintln!(
+            "display {mode:?}: {off} of {n} pixels off by > 2 levels, {samples} samples, {} colours",
+            distinct.len()
+        );
         let want = if mode == DisplayMode::Colour { 100 } else { 3 };
         assert!(samples > 0 && distinct.len() >= want, "{mode:?}: the view should see the occupied ball");
         assert!(off * 200 <= n, "{mode:?}: {off} of {n} pixels differ");

@@ -1,9 +1,10 @@
 // Draws a display image (display.wgsl's `image`: width, height, then packed
-// RGBA8) over the whole viewport, bilinearly filtered: the viewer's
-// egui_wgpu paint callback (the viewport is the view's rectangle). The
-// image holds sRGB values; SRGB_TARGET (a generated constant) is 1 when
-// the render target encodes sRGB itself, so the shader hands it linear
-// values.
+// RGBA8) over the whole viewport, bilinearly filtered in linear light (as
+// egui filters its sRGB textures): the viewer's egui_wgpu paint callback
+// (the viewport is the view's rectangle). The image holds sRGB values;
+// SRGB_TARGET (a generated constant) is 1 when the render target encodes
+// sRGB itself (the shader hands it linear values), else the shader
+// encodes.
 
 @group(0) @binding(0) var<storage, read> image: array<u32>;
 
@@ -25,13 +26,20 @@ fn vs(@builtin(vertex_index) i: u32) -> VsOut {
 fn texel(x: i32, y: i32, w: u32, h: u32) -> vec4<f32> {
     let cx = u32(clamp(x, 0, i32(w) - 1));
     let cy = u32(clamp(y, 0, i32(h) - 1));
-    return unpack4x8unorm(image[2u + cy * w + cx]);
+    let c = unpack4x8unorm(image[2u + cy * w + cx]);
+    return vec4<f32>(to_linear(c.rgb), c.a);
 }
 
 fn to_linear(c: vec3<f32>) -> vec3<f32> {
     let lo = c / 12.92;
     let hi = pow((c + 0.055) / 1.055, vec3<f32>(2.4));
     return select(hi, lo, c <= vec3<f32>(0.04045));
+}
+
+fn to_srgb(c: vec3<f32>) -> vec3<f32> {
+    let lo = c * 12.92;
+    let hi = 1.055 * pow(max(c, vec3<f32>(0.0)), vec3<f32>(1.0 / 2.4)) - 0.055;
+    return select(hi, lo, c <= vec3<f32>(0.0031308));
 }
 
 @fragment
@@ -51,8 +59,8 @@ fn fs(v: VsOut) -> @location(0) vec4<f32> {
     let top = mix(texel(ix, iy, w, h), texel(ix + 1, iy, w, h), f.x);
     let bottom = mix(texel(ix, iy + 1, w, h), texel(ix + 1, iy + 1, w, h), f.x);
     var c = mix(top, bottom, f.y).rgb;
-    if SRGB_TARGET == 1u {
-        c = to_linear(c);
+    if SRGB_TARGET == 0u {
+        c = to_srgb(c);
     }
     return vec4<f32>(c, 1.0);
 }
