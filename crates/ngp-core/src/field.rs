@@ -218,6 +218,27 @@ impl NerfField {
         s.sigma.extend((0..n).map(|i| dout[i * nd].min(MAX_LOG_DENSITY).exp()));
     }
 
+    /// Colour of the samples `sel` (indices into the last
+    /// [`NerfField::forward_density`]'s batch, with their unit directions
+    /// `dirs`, 3 floats per sample of that batch): `s.rgb()`, 3 floats per
+    /// selected sample. Rendering evaluates colour only where a sample's
+    /// weight counts.
+    pub fn forward_colour(&self, params: &[f32], dirs: &[f32], sel: &[usize], s: &mut NerfScratch) {
+        let nd = self.density.n_out;
+        let nc = self.colour.n_in;
+        let n = sel.len();
+        let dout = s.dens.output();
+        s.cin.resize(n * nc, 0.0);
+        for (q, &j) in sel.iter().enumerate() {
+            let row = &mut s.cin[q * nc..(q + 1) * nc];
+            row[..NERF_GEO_FEATURES].copy_from_slice(&dout[j * nd + 1..j * nd + 1 + NERF_GEO_FEATURES]);
+            sh_encode(self.sh_degree, [dirs[j * 3], dirs[j * 3 + 1], dirs[j * 3 + 2]], &mut row[NERF_GEO_FEATURES..]);
+        }
+        self.colour.forward(&params[self.colour_offset..], &s.cin, nc, n, &mut s.col);
+        s.out_rgb.clear();
+        s.out_rgb.extend_from_slice(s.col.output());
+    }
+
     /// Backward of the last forward with `s.d_rgb` and `s.d_sigma` set.
     pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();

@@ -194,12 +194,19 @@ struct RenderWork {
     col: Vec<[f32; 3]>,
     dep: Vec<f32>,
     alive: Vec<usize>,
+    /// Samples of a wave given colour, and their weights.
+    sel: Vec<usize>,
+    sel_w: Vec<f32>,
 }
 
 /// Samples per ray evaluated per wave while rendering: 4, 4, 8, then 16
 /// (at every sample count at most as many evaluated as with waves of 16,
 /// fewer when a ray stops within its first 8 samples).
 const WAVES: [usize; 4] = [4, 4, 8, 16];
+/// Interactive rendering evaluates colour only for samples whose weight
+/// (transmittance x alpha) exceeds this; the others add at most this much
+/// each. Evaluation renders colour every sample that adds anything.
+pub const LOD_MIN_WEIGHT: f32 = 1e-4;
 /// Rays per rendering task.
 const RENDER_RAYS: usize = 128;
 
@@ -295,14 +302,15 @@ impl NerfModel {
         bg: [f32; 3],
         min_t: f32,
         mp: &MarchParams,
-        skip_blocks: bool,
+        interactive: bool,
         rgb: &mut [f32],
         depth: &mut [f32],
         opacity: &mut [f32],
     ) -> u64 {
         use rayon::prelude::*;
         let occupancy = self.config.sampler == super::sampler::Sampler::Occupancy;
-        let blocks = if skip_blocks && occupancy { Some(self.grid.blocks()) } else { None };
+        let blocks = if interactive && occupancy { Some(self.grid.blocks()) } else { None };
+        let min_weight = if interactive { LOD_MIN_WEIGHT } else { 0.0 };
         let n = rays.len();
         assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
         // One scratch per pool thread (each locked only by its own thread).
@@ -320,7 +328,8 @@ impl NerfModel {
             .for_each(|((rays, or), (od, oo))| {
                 let ti = rayon::current_thread_index().unwrap_or(0) % scratch.len();
                 let mut guard = scratch[ti].lock().unwrap_or_else(|e| e.into_inner());
-                let evaluated = self.render_task(&mut guard, mp, blocks.as_deref(), rays, bg, min_t, or, od, oo);
+                let evaluated =
+                    self.render_task(&mut guard, mp, blocks.as_deref(), min_weight, rays, bg, min_t, or, od, oo);
                 total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
             });
         total.into_inner()
@@ -333,6 +342,7 @@ impl NerfModel {
         wk: &mut RenderWork,
         mp: &MarchParams,
         blocks: Option<&[bool]>,
+        min_weight: f32,
         rays: &[Ray],
         bg: [f32; 3],
         min_t: f32,
@@ -393,6 +403,39 @@ impl NerfModel {
             }
             let m = wk.owner.len();
             evaluated += m as u64;
+            if let NerfNetwork::Split(f) = &self.field {
+                // Density first; colour only for the samples whose weight
+                // exceeds `min_weight` (zero: every sample that adds any).
+                f.forward_density(&self.params, &wk.pos, m, &mut wk.s);
+                wk.sel.clear();
+                wk.sel_w.clear();
+                for j in 0..m {
+                    let i = wk.owner[j];
+                    if trans[i] < min_t {
+                        continue;
+                    }
+                    let (t, dt) = wk.marched[next[i]];
+                    let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
+                    let wgt = trans[i] * a;
+                    if wgt > min_weight {
+                        wk.sel.push(j);
+                        wk.sel_w.push(wgt);
+                    }
+                    dep[i] += wgt * t;
+                    trans[i] *= 1.0 - a;
+                    next[i] += 1;
+                }
+                f.forward_colour(&self.params, &wk.dirs, &wk.sel, &mut wk.s);
+                let c = wk.s.rgb();
+                for (q, (&j, &wgt)) in wk.sel.iter().zip(&wk.sel_w).enumerate() {
+                    let i = wk.owner[j];
+                    for k in 0..3 {
+                        col[i][k] += wgt * c[q * 3 + k];
+                    }
+                }
+                alive.retain(|&i| trans[i] >= min_t && next[i] < wk.offsets[i + 1]);
+                continue;
+            }
             self.field.forward(&self.params, &wk.pos, &wk.dirs, m, &mut wk.s);
             let c = wk.s.rgb();
             for j in 0..m {

@@ -1,0 +1,46 @@
+//! Times the viewer's interactive NeRF preview of a snapshot on the CPU:
+//! the home view at 256 x 232 (rays stop at transmittance 0.01 and step a
+//! pixel's footprint, as the viewer renders while training), repeated.
+//!
+//! cargo run --release -p ngp-viewer --example preview_bench -- SNAPSHOT [REPEATS]
+
+use std::time::Instant;
+
+use ngp_core::nerf::model::NerfModel;
+use ngp_core::snapshot::Snapshot;
+use ngp_viewer::camera::{OrbitCamera, UpAxis};
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let path = std::path::PathBuf::from(
+        args.first().ok_or_else(|| anyhow::anyhow!("usage: preview_bench SNAPSHOT [REPEATS]"))?,
+    );
+    let repeats: usize = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(5);
+    let m = NerfModel::from_snapshot(&Snapshot::load(&path)?, &path)?;
+    let (w, h) = (256u32, 232u32);
+    let (f, k) = OrbitCamera::home(UpAxis::Z).nerf_view(w, h);
+    let rays: Vec<_> = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .map(|(x, y)| ngp_core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
+        .collect();
+    let n = rays.len();
+    let bg = m.eval_background();
+    let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
+    let mut times = Vec::new();
+    let mut samples = 0;
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        samples = m.render_rays_lod(&rays, bg, 0.01, 1.0 / k.fx, &mut c, &mut d, &mut o);
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{} step {}: {w}x{h} preview, median {:.0} ms, best {:.0} ms over {repeats}, {:.1} samples/ray",
+        path.display(),
+        m.step,
+        times[times.len() / 2] * 1e3,
+        times[0] * 1e3,
+        samples as f64 / n as f64
+    );
+    Ok(())
+}
