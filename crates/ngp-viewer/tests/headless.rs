@@ -185,9 +185,11 @@ fn occupancy_grid_view_of_the_bundled_scene() {
     assert!(black > n / 20 && lit > n / 50, "no empty space or no occupied cells: {black} black, {lit} lit of {n}");
 }
 
-/// A NeRF snapshot of the bundled scene trained for `steps` CPU steps.
-fn nerf_snapshot(dir: &Path, steps: u32) -> PathBuf {
+/// A NeRF snapshot of the bundled scene trained for `steps` CPU steps
+/// (with the proposal sampler when `proposal`, else the occupancy grid).
+fn nerf_snapshot(dir: &Path, steps: u32, proposal: bool) -> PathBuf {
     use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+    use ngp_core::nerf::sampler::Sampler;
     use ngp_core::nerf::scene::Scene;
     use ngp_core::nerf::trainer::NerfTrainer;
     let scene = Scene::load(&repo().join("assets/scene"), "train").unwrap();
@@ -197,7 +199,12 @@ fn nerf_snapshot(dir: &Path, steps: u32) -> PathBuf {
         offset: scene.offset,
         has_alpha: scene.has_alpha,
     };
-    let model = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), frame, 0).unwrap();
+    let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
+    if proposal {
+        cfg.sampler = Sampler::Proposal(Default::default());
+        cfg.rays_per_step = Some(1024);
+    }
+    let model = NerfModel::new(cfg, frame, 0).unwrap();
     let mut t = NerfTrainer::new(model, scene, 0);
     for _ in 0..steps {
         t.step();
@@ -233,7 +240,7 @@ fn gpu_view_of_a_nerf_snapshot_matches_the_cpu_view() {
         return;
     }
     let d = tempfile::tempdir().unwrap();
-    let snap = nerf_snapshot(d.path(), 40);
+    let snap = nerf_snapshot(d.path(), 40, false);
     let snap = snap.to_str().unwrap();
     let shot = |device: &str| {
         let path = d.path().join(format!("{device}.png"));
@@ -262,4 +269,33 @@ fn trains_the_bundled_scene_on_the_gpu_and_screenshots_it() {
     let (std, colours) = view_stats(&img);
     eprintln!("GPU-trained view: luma std {std:.2}, {colours} colours");
     assert!(std > 2.0 && colours > 20, "the view looks blank: std {std}, {colours} colours");
+}
+
+/// The "occupancy grid / proposal density" mode of a proposal-sampler
+/// snapshot shows the proposal network's density (opacity x depth ramp):
+/// dark where it sees nothing, lit where it does.
+#[test]
+fn proposal_density_view_of_a_snapshot() {
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let snap = nerf_snapshot(d.path(), 100, true);
+    let shot = d.path().join("shot.png");
+    let img = run(&[snap.to_str().unwrap(), "--mode", "proposal", "--render-scale", "0.5"], &shot);
+    assert_eq!((img.width(), img.height()), (W, H));
+    let (std, colours) = view_stats(&img);
+    let (mut dark, mut lit, mut n) = (0usize, 0usize, 0usize);
+    for y in (10..H - 10).step_by(2) {
+        for x in (PANEL + 10..W - 10).step_by(2) {
+            let p = img.get_pixel(x, y).0;
+            let sum = p[0] as u32 + p[1] as u32 + p[2] as u32;
+            n += 1;
+            dark += (sum < 40) as usize;
+            lit += (sum > 120) as usize;
+        }
+    }
+    eprintln!("proposal view: luma std {std:.2}, {colours} colours, {dark}/{n} dark, {lit}/{n} lit");
+    assert!(std > 2.0 && colours > 20, "the proposal view looks blank: std {std}, {colours} colours");
+    assert!(dark > n / 20 && lit > n / 50, "no empty space or no density: {dark} dark, {lit} lit of {n}");
 }
