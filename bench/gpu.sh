@@ -35,6 +35,8 @@ if [ -d "$lego" ]; then
   say "render: lego 800x800 test views on the GPU from a 60 s snapshot"
   timeout 120 $ngp train "$lego" --device gpu --seconds 60 --quiet --out "$out/lego_run"
   timeout 60 $ngp eval "$out/lego_run/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_eval_gpu.json"
+  say "bench view: the viewer's GPU path, 1920x1080 novel views of the lego snapshot (fps)"
+  timeout 60 $ngp bench view "$out/lego_run/snapshot.ngp" --device gpu --size 1920x1080 --frames 30 --json "$out/view_gpu.json"
 else
   say "no lego at $lego (set NGP_LEGO): NeRF benchmark skipped"
 fi

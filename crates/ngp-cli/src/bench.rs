@@ -25,6 +25,9 @@ pub enum BenchCommand {
     /// SDF: IoU, Chamfer distance and normal consistency after given seconds
     /// of training on a mesh, and the time of a marching-cubes export.
     Sdf(crate::sdf::SdfBenchArgs),
+    /// The viewer's interactive NeRF rendering of a snapshot: frames per
+    /// second at a window size, on the CPU or the GPU path.
+    View(crate::bench_view::ViewArgs),
 }
 
 #[derive(Args)]
@@ -78,6 +81,7 @@ pub fn run(c: BenchCommand) -> Result<()> {
         BenchCommand::Field(a) => field(a),
         BenchCommand::Image(a) => image(a),
         BenchCommand::Nerf(a) => crate::nerf::bench(a),
+        BenchCommand::View(a) => crate::bench_view::bench(a),
     }
 }
 

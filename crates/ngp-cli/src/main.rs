@@ -2,6 +2,7 @@
 
 mod ablate;
 mod bench;
+mod bench_view;
 mod device;
 mod nerf;
 mod nerf_backend;

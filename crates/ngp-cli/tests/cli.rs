@@ -72,6 +72,10 @@ fn train_then_render_the_bundled_image() {
     assert!(ngp(&["render", s(&snap), "--out", s(&full)]).status.success());
     let r = ngp_core::image_io::LinearImage::load(&full).unwrap();
     assert!(ngp_core::image_io::psnr(&r.data, &target.data) > 20.0);
+
+    // bench view renders NeRF snapshots only: one error naming the file.
+    assert_clean_error(&ngp(&["bench", "view", s(&snap), "--device", "cpu"]), "bench view renders NeRF snapshots");
+    assert_clean_error(&ngp(&["bench", "view", s(&snap), "--size", "12"]), "expected WxH");
 }
 
 #[test]

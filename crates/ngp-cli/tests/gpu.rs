@@ -237,4 +237,15 @@ fn nerf_train_render_and_eval_on_the_gpu() {
     };
     let (eg, ec) = (eval("gpu"), eval("cpu"));
     assert!((eg - ec).abs() < 0.05, "eval PSNR on the GPU {eg} vs the CPU {ec}");
+    // bench view: the viewer's interactive rendering on both paths.
+    for dev in ["gpu", "cpu"] {
+        let json = dir.path().join(format!("view_{dev}.json"));
+        let args = ["bench", "view", s(&snap), "--size", "40x30", "--frames", "2", "--device", dev, "--json", s(&json)];
+        ok(&ngp(&args));
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let num = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+        assert_eq!((num("width"), num("height"), num("frames")), (40.0, 30.0, 2.0), "{v}");
+        assert!(num("ms_median") > 0.0 && num("samples_per_ray") > 0.0, "{v}");
+        assert!(v["device"].as_str().unwrap().starts_with(&dev.to_uppercase()), "{v}");
+    }
 }
