@@ -20,6 +20,21 @@ pub fn srgb_to_linear(c: f32) -> f32 {
     if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
 }
 
+/// A display byte: clamped to [0, 1], scaled, rounded half up.
+pub fn to_u8(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
+}
+
+/// A perceptual-ish ramp for scalar fields (dark blue -> cyan -> yellow -> red).
+pub fn ramp(t: f32) -> [u8; 3] {
+    const STOPS: [[f32; 3]; 5] =
+        [[0.05, 0.03, 0.25], [0.1, 0.45, 0.85], [0.3, 0.85, 0.6], [0.98, 0.85, 0.2], [0.85, 0.1, 0.1]];
+    let t = t.clamp(0.0, 1.0) * (STOPS.len() - 1) as f32;
+    let i = (t as usize).min(STOPS.len() - 2);
+    let f = t - i as f32;
+    [0, 1, 2].map(|k| to_u8(STOPS[i][k] * (1.0 - f) + STOPS[i + 1][k] * f))
+}
+
 #[inline]
 pub fn linear_to_srgb(c: f32) -> f32 {
     let c = c.clamp(0.0, 1.0);

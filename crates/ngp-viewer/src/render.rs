@@ -13,7 +13,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use ngp_core::image_io::linear_to_srgb;
+use ngp_core::image_io::{linear_to_srgb, ramp, to_u8};
 use ngp_core::image_trainer::ImageModel;
 use ngp_core::nerf::camera::{Ray, ray};
 use ngp_core::nerf::model::NerfModel;
@@ -159,20 +159,6 @@ pub struct Rendered {
     pub step: u32,
     /// E.g. the PSNR against the training image.
     pub note: Option<String>,
-}
-
-fn to_u8(v: f32) -> u8 {
-    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
-}
-
-/// A perceptual-ish ramp for scalar fields (dark blue -> cyan -> yellow -> red).
-pub fn ramp(t: f32) -> [u8; 3] {
-    const STOPS: [[f32; 3]; 5] =
-        [[0.05, 0.03, 0.25], [0.1, 0.45, 0.85], [0.3, 0.85, 0.6], [0.98, 0.85, 0.2], [0.85, 0.1, 0.1]];
-    let t = t.clamp(0.0, 1.0) * (STOPS.len() - 1) as f32;
-    let i = (t as usize).min(STOPS.len() - 2);
-    let f = t - i as f32;
-    [0, 1, 2].map(|k| to_u8(STOPS[i][k] * (1.0 - f) + STOPS[i + 1][k] * f))
 }
 
 /// Depth as a ramp (near = warm) over the finite, covered pixels.

@@ -5,6 +5,7 @@
 //! blit draws an image's pixels into a render target unchanged (a plain
 //! and an sRGB target).
 
+use ngp_core::image_io::{ramp, to_u8};
 use ngp_core::nerf::camera::ray;
 use ngp_core::nerf::model::NerfModel;
 use ngp_core::nerf::scene::{Frame, Intrinsics};
@@ -13,20 +14,6 @@ use crate::context::{GpuContext, test_context};
 use crate::display::{DisplayMode, GpuBlit, GpuDisplay, GpuImage, IMAGE_HEADER};
 use crate::nerf_train::GpuNerfModel;
 use crate::parity_nerf::{model, scene};
-
-fn to_u8(v: f32) -> u8 {
-    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
-}
-
-/// ngp-viewer's depth ramp (render.rs `ramp`).
-fn ramp(t: f32) -> [u8; 3] {
-    const STOPS: [[f32; 3]; 5] =
-        [[0.05, 0.03, 0.25], [0.1, 0.45, 0.85], [0.3, 0.85, 0.6], [0.98, 0.85, 0.2], [0.85, 0.1, 0.1]];
-    let t = t.clamp(0.0, 1.0) * 4.0;
-    let i = (t as usize).min(3);
-    let f = t - i as f32;
-    [0, 1, 2].map(|k| to_u8(STOPS[i][k] * (1.0 - f) + STOPS[i + 1][k] * f))
-}
 
 /// The CPU's interactive render of every pixel centre, packed per mode.
 fn cpu_display(m: &NerfModel, fr: &Frame, k: &Intrinsics, bg: [f32; 3], cone: f32, mode: DisplayMode) -> Vec<u8> {

@@ -403,41 +403,21 @@ impl NerfModel {
             }
             let m = wk.owner.len();
             evaluated += m as u64;
-            if let NerfNetwork::Split(f) = &self.field {
-                // Density first; colour only for the samples whose weight
-                // exceeds `min_weight` (zero: every sample that adds any).
-                f.forward_density(&self.params, &wk.pos, m, &mut wk.s);
-                wk.sel.clear();
-                wk.sel_w.clear();
-                for j in 0..m {
-                    let i = wk.owner[j];
-                    if trans[i] < min_t {
-                        continue;
-                    }
-                    let (t, dt) = wk.marched[next[i]];
-                    let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
-                    let wgt = trans[i] * a;
-                    if wgt > min_weight {
-                        wk.sel.push(j);
-                        wk.sel_w.push(wgt);
-                    }
-                    dep[i] += wgt * t;
-                    trans[i] *= 1.0 - a;
-                    next[i] += 1;
+            // Density first (the split networks: colour then only for the
+            // samples whose weight exceeds `min_weight`, zero: every sample
+            // that adds any); the single network gives both at once.
+            let split = match &self.field {
+                NerfNetwork::Split(f) => {
+                    f.forward_density(&self.params, &wk.pos, m, &mut wk.s);
+                    Some(f)
                 }
-                f.forward_colour(&self.params, &wk.dirs, &wk.sel, &mut wk.s);
-                let c = wk.s.rgb();
-                for (q, (&j, &wgt)) in wk.sel.iter().zip(&wk.sel_w).enumerate() {
-                    let i = wk.owner[j];
-                    for k in 0..3 {
-                        col[i][k] += wgt * c[q * 3 + k];
-                    }
+                NerfNetwork::Single(_) => {
+                    self.field.forward(&self.params, &wk.pos, &wk.dirs, m, &mut wk.s);
+                    None
                 }
-                alive.retain(|&i| trans[i] >= min_t && next[i] < wk.offsets[i + 1]);
-                continue;
-            }
-            self.field.forward(&self.params, &wk.pos, &wk.dirs, m, &mut wk.s);
-            let c = wk.s.rgb();
+            };
+            wk.sel.clear();
+            wk.sel_w.clear();
             for j in 0..m {
                 let i = wk.owner[j];
                 if trans[i] < min_t {
@@ -446,12 +426,23 @@ impl NerfModel {
                 let (t, dt) = wk.marched[next[i]];
                 let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
                 let wgt = trans[i] * a;
-                for k in 0..3 {
-                    col[i][k] += wgt * c[j * 3 + k];
+                if wgt > min_weight {
+                    wk.sel.push(j);
+                    wk.sel_w.push(wgt);
                 }
                 dep[i] += wgt * t;
                 trans[i] *= 1.0 - a;
                 next[i] += 1;
+            }
+            if let Some(f) = split {
+                f.forward_colour(&self.params, &wk.dirs, &wk.sel, &mut wk.s);
+            }
+            let c = wk.s.rgb();
+            for (q, (&j, &wgt)) in wk.sel.iter().zip(&wk.sel_w).enumerate() {
+                let (i, at) = (wk.owner[j], if split.is_some() { q } else { j });
+                for k in 0..3 {
+                    col[i][k] += wgt * c[at * 3 + k];
+                }
             }
             alive.retain(|&i| trans[i] >= min_t && next[i] < wk.offsets[i + 1]);
         }

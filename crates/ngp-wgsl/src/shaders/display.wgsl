@@ -9,7 +9,7 @@
 // - `colorize`, once all pixels are in: packed RGBA8 into `image`, whose
 //   first two words are its width and height (what blit.wgsl draws).
 // Colour is the model's sRGB output as is; depth is the ramp of
-// ngp-viewer's CPU path over that range (near = warm), black where not
+// ngp-viewer's CPU path (ngp_core::image_io::ramp) over that range (near = warm), black where not
 // opaque; opacity is grey.
 
 struct DisplayParams {
@@ -58,7 +58,7 @@ fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     }
 }
 
-// ngp-viewer's `ramp`: dark blue -> cyan -> yellow -> red.
+// ngp_core::image_io::ramp: dark blue -> cyan -> yellow -> red.
 fn ramp(t: f32) -> vec3<f32> {
     var stops = array<vec3<f32>, 5>(
         vec3<f32>(0.05, 0.03, 0.25), vec3<f32>(0.1, 0.45, 0.85), vec3<f32>(0.3, 0.85, 0.6),
@@ -69,7 +69,7 @@ fn ramp(t: f32) -> vec3<f32> {
     return stops[i] * (1.0 - f) + stops[i + 1u] * f;
 }
 
-// As ngp-viewer's `to_u8`: clamp, scale, round half up.
+// As ngp_core::image_io::to_u8: clamp, scale, round half up.
 fn pack(c: vec3<f32>) -> u32 {
     let b = vec3<u32>(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)) * 255.0 + 0.5);
     return b.x | (b.y << 8u) | (b.z << 16u) | (255u << 24u);
