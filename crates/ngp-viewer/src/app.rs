@@ -414,6 +414,10 @@ impl App {
             fmt_bytes(current_rss_bytes()),
             fmt_bytes(ngp_core::mem::peak_rss_bytes())
         ));
+        let gpu_bytes = s.shared.gpu_bytes.load(Ordering::SeqCst);
+        if gpu_bytes > 0 {
+            ui.label(format!("GPU memory: {} (trainer and render copy)", fmt_bytes(Some(gpu_bytes))));
+        }
         ui.separator();
         ui.label("render");
         let modes: &[Mode] = match kind {

@@ -67,6 +67,8 @@ pub struct Shared {
     pub gpu: Mutex<Option<GpuContext>>,
     /// Training runs on the GPU.
     pub trains_on_gpu: AtomicBool,
+    /// Device memory of the GPU path's trainer and render copy (bytes).
+    pub gpu_bytes: AtomicU64,
 }
 
 impl Shared {
@@ -345,6 +347,8 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
         None => {
             let mut m = GpuNerfModel::new(t.ctx(), &t.gpu.model)?;
             m.copy_from(&t.gpu, t.step)?;
+            let copy = m.params.size() + m.occupancy.bits.size() + m.occupancy.density.size();
+            shared.gpu_bytes.store(t.device_bytes() + copy, Ordering::SeqCst);
             *slot = Some(Arc::new(Mutex::new(m)));
             shared.trains_on_gpu.store(true, Ordering::SeqCst);
         }
