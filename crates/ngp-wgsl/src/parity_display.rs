@@ -164,3 +164,34 @@ fn blit_draws_the_image_unchanged() {
     let got = blit_to_texture(&ctx, &empty, wgpu::TextureFormat::Rgba8Unorm, 8, 8);
     assert!(got.chunks_exact(4).all(|p| p[0] == p[1] && p[0] < 40 && p[3] == 255), "{:?}", &got[..8]);
 }
+
+/// A render copy follows its trainer by device-to-device copies
+/// (`GpuNerfModel::copy_from`, what the viewer's GPU path publishes): after
+/// training steps it renders exactly what the trainer renders, and no
+/// longer what the untrained model did.
+#[test]
+fn a_render_copy_follows_its_trainer() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let test = scene("test");
+    let m = model(&sc, 1.0, 256);
+    let mut t = crate::nerf_train::GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    let mut copy = GpuNerfModel::new(&ctx, &m).unwrap();
+    let fr = &test.frames[0];
+    let k = fr.intrinsics.resized(40, 40);
+    let before = copy.render_view(fr, &k, [1.0; 3], 0.01).unwrap();
+    for _ in 0..3 {
+        t.step().unwrap();
+    }
+    copy.copy_from(&t.gpu, t.step).unwrap();
+    let want = t.render_view(fr, &k, [1.0; 3], 0.01).unwrap();
+    let got = copy.render_view(fr, &k, [1.0; 3], 0.01).unwrap();
+    assert_eq!(copy.model.step, 3);
+    assert_eq!(got.rgb, want.rgb, "the copy renders what the trainer renders");
+    let moved = got.rgb.iter().zip(&before.rgb).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(moved > 1e-3, "training moved nothing the copy shows ({moved})");
+    // A model of another shape is refused.
+    let other = NerfModel::new(ngp_core::nerf::model::NerfConfig::for_aabb_scale(1.0), m.frame, 0).unwrap();
+    let mut o = GpuNerfModel::new(&ctx, &other).unwrap();
+    assert!(o.copy_from(&t.gpu, 3).is_err());
+}
