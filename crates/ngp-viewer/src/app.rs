@@ -536,13 +536,28 @@ impl App {
 
     fn render_png(&mut self, ctx: &egui::Context) {
         let Some(model) = self.session.as_ref().and_then(|s| s.shared.latest()) else { return };
+        let spec = self.spec();
+        let (w, h) = self.viewport_px;
+        let views = self.views();
+        // The GPU path renders the live device model and reads the image back.
+        let gpu = self.session.as_ref().and_then(|s| s.shared.gpu_model());
+        if let (Some(gm), Some(mode)) = (gpu, crate::session::gpu_mode(spec.mode)) {
+            // The step is known once the render holds the model (never wait for it here).
+            let dir = match self.out_path("view.png") {
+                Ok(p) => p,
+                Err(e) => return self.errors.push(e),
+            };
+            return self.background(ctx, move || {
+                let (step, (w, h, rgba)) = crate::session::gpu_png(&gm, &spec, mode, w, h, &views)?;
+                let path = dir.with_file_name(format!("view_step{step:05}.png"));
+                save_png(&path, w, h, &rgba)?;
+                Ok(format!("wrote {} ({w}x{h}, rendered on the GPU)", path.display()))
+            });
+        }
         let path = match self.out_path(&format!("view_step{:05}.png", model.step())) {
             Ok(p) => p,
             Err(e) => return self.errors.push(e),
         };
-        let spec = self.spec();
-        let (w, h) = self.viewport_px;
-        let views = self.views();
         self.background(ctx, move || {
             let r = render(model, &spec, w, h, &views);
             save_png(&path, r.width, r.height, &r.rgba)?;

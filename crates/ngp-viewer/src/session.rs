@@ -85,7 +85,8 @@ impl Shared {
         self.gpu.lock().unwrap().clone()
     }
 
-    fn gpu_model(&self) -> Option<Arc<Mutex<GpuNerfModel>>> {
+    /// The GPU path's device model (a NeRF trained or loaded on the GPU).
+    pub fn gpu_model(&self) -> Option<Arc<Mutex<GpuNerfModel>>> {
         self.gpu_model.lock().unwrap().clone()
     }
 }
@@ -341,19 +342,19 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
     if cpu {
         *shared.latest.lock().unwrap() = Some(Arc::new(trainer.model()?));
     }
-    let mut slot = shared.gpu_model.lock().unwrap();
-    match slot.as_ref() {
+    // The slot's lock is never held while waiting for the model's (which a
+    // render holds), so the UI thread never waits behind a render.
+    match shared.gpu_model() {
         Some(m) => m.lock().unwrap().copy_from(&t.gpu, t.step)?,
         None => {
             let mut m = GpuNerfModel::new(t.ctx(), &t.gpu.model)?;
             m.copy_from(&t.gpu, t.step)?;
             let copy = m.params.size() + m.occupancy.bits.size() + m.occupancy.density.size();
             shared.gpu_bytes.store(t.device_bytes() + copy, Ordering::SeqCst);
-            *slot = Some(Arc::new(Mutex::new(m)));
+            *shared.gpu_model.lock().unwrap() = Some(Arc::new(Mutex::new(m)));
             shared.trains_on_gpu.store(true, Ordering::SeqCst);
         }
     }
-    drop(slot);
     shared.model_version.fetch_add(1, Ordering::SeqCst);
     Ok(())
 }
@@ -459,7 +460,7 @@ struct GpuRender {
 }
 
 /// The display mode of a render mode the device renders.
-fn gpu_mode(mode: Mode) -> Option<DisplayMode> {
+pub fn gpu_mode(mode: Mode) -> Option<DisplayMode> {
     match mode {
         Mode::Colour => Some(DisplayMode::Colour),
         Mode::Depth => Some(DisplayMode::Depth),
@@ -492,6 +493,28 @@ impl GpuRender {
         self.ctx.wait()?;
         Ok((k.width, k.height, samples, m.model.step))
     }
+}
+
+/// Renders `spec` at (at most) `width x height` at evaluation quality
+/// (rays stop at transmittance 1e-4) on the GPU path's device and reads
+/// the image back (for "Render PNG"): the model's step and (width,
+/// height, RGBA8).
+pub fn gpu_png(
+    model: &Mutex<GpuNerfModel>,
+    spec: &ViewSpec,
+    mode: DisplayMode,
+    width: u32,
+    height: u32,
+    views: &TrainingViews,
+) -> ngp_wgsl::Result<(u32, (u32, u32, Vec<u8>))> {
+    let mut m = model.lock().unwrap();
+    let ctx = m.ctx.clone();
+    let (frame, k) = nerf_camera(spec, views, width, height);
+    let (mut display, mut image) = (GpuDisplay::new(&ctx)?, GpuImage::new(&ctx, (k.width * k.height) as usize)?);
+    let bg = m.model.eval_background();
+    let min_t = ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
+    m.render_display(&mut display, &mut image, &frame, &k, bg, min_t, 0.0, mode)?;
+    Ok((m.model.step, image.read(&ctx)?))
 }
 
 /// Spawns the progressive render thread. It refines a [`Chain`] pass by
