@@ -34,6 +34,30 @@ fn main() -> anyhow::Result<()> {
         times.push(t0.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
+    // As the viewer renders it: a progressive chain (64, 128, 256 px
+    // passes) in tiles of TILE rays, one `Chain::work` call per tile.
+    let tile: usize = std::env::var("TILE").ok().and_then(|v| v.parse().ok()).unwrap_or(4096);
+    let vm = std::sync::Arc::new(ngp_viewer::render::ViewModel::Nerf(Box::new(m.clone())));
+    let spec = ngp_viewer::render::ViewSpec {
+        camera: OrbitCamera::home(UpAxis::Z),
+        training_view: None,
+        mode: ngp_viewer::render::Mode::Colour,
+    };
+    let views = ngp_viewer::render::TrainingViews::default();
+    let mut chain_times = Vec::new();
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        let mut c = ngp_viewer::render::Chain::new(vm.clone(), spec, w, h, 64, &views);
+        let mut tiles = 0;
+        while !c.finished() {
+            c.work(tile, &views);
+            tiles += 1;
+        }
+        chain_times.push((t0.elapsed().as_secs_f64(), tiles));
+    }
+    chain_times.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (ct, tiles) = chain_times[chain_times.len() / 2];
+    println!("progressive chain in tiles of {tile} rays: median {:.0} ms ({tiles} tiles)", ct * 1e3);
     println!(
         "{} step {}: {w}x{h} preview, median {:.0} ms, best {:.0} ms over {repeats}, {:.1} samples/ray",
         path.display(),
