@@ -136,7 +136,13 @@ impl Arbiter {
 
     /// Seconds training and rendering have held the machine, in all.
     pub fn busy(&self) -> [f64; 2] {
-        self.lock().busy
+        let s = self.lock();
+        let mut b = s.busy;
+        // The turn under way counts so far (a long turn is not 0% until it ends).
+        if let Some(h) = s.holder {
+            b[h.index()] += s.since.elapsed().as_secs_f64();
+        }
+        b
     }
 
     /// Waits at most `timeout` for a turn (so callers can check for stop).
