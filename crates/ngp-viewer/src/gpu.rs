@@ -118,3 +118,19 @@ impl CallbackTrait for BlitCallback {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_device_choice_without_a_wgpu_window() {
+        // --device gpu needs the window's wgpu device; auto and cpu fall back to the CPU path.
+        assert!(gpu_path(ViewDevice::Gpu, None).unwrap_err().contains("--device gpu"));
+        assert!(gpu_path(ViewDevice::Auto, None).unwrap().is_none());
+        assert!(gpu_path(ViewDevice::Cpu, None).unwrap().is_none());
+        // Only the GPU choices replace eframe's own adapter and device setup.
+        let custom = |d| matches!(wgpu_options(d).wgpu_setup, egui_wgpu::WgpuSetup::CreateNew(ref c) if c.native_adapter_selector.is_some());
+        assert!(custom(ViewDevice::Gpu) && custom(ViewDevice::Auto) && !custom(ViewDevice::Cpu));
+    }
+}
