@@ -3,7 +3,6 @@
 //! (linear colour), and renders the learned image at any resolution.
 
 use std::path::Path;
-use std::time::Instant;
 
 use crate::adam::{Adam, ParamGroup};
 use crate::config::ImageConfig;
@@ -14,6 +13,7 @@ use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
 use crate::snapshot::{Snapshot, SnapshotHeader};
+use crate::train::{StepReport, TrainBackend};
 
 /// A trained (or training) image model: what a snapshot holds.
 #[derive(Clone, Debug)]
@@ -41,6 +41,8 @@ pub struct ImageTrainer {
     groups: Vec<ParamGroup>,
     workers: Workers<ImageWork>,
     seed: u64,
+    /// Samples (pixel positions) trained so far.
+    samples_trained: u64,
 }
 
 impl ImageModel {
@@ -122,7 +124,7 @@ impl ImageTrainer {
         let adam = Adam::new(field.n_params);
         let workers = Workers::new(field.n_params);
         let model = ImageModel { width: target.width, height: target.height, config, field, params, step: 0 };
-        Ok(Self { model, target, adam, groups, workers, seed })
+        Ok(Self { model, target, adam, groups, workers, seed, samples_trained: 0 })
     }
 
     /// One training step over `batch_size` random pixel positions; returns
@@ -164,6 +166,7 @@ impl ImageTrainer {
             / (batch * 3) as f64;
         self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
         self.model.step += 1;
+        self.samples_trained += batch as u64;
         (loss, mse)
     }
 
@@ -182,38 +185,47 @@ impl ImageTrainer {
     }
 
     /// Trains until the budget runs out, reporting progress every
-    /// `report_every` steps (and at the end). Time spent in `on_progress`
-    /// is not counted against the budget.
+    /// `report_every` steps (and at the end), through the shared loop
+    /// ([`crate::train::train`]). Time spent in `on_progress` is not
+    /// counted against the budget.
     pub fn train(&mut self, budget: Budget, report_every: u32, on_progress: &mut dyn FnMut(&Progress, &mut Self)) {
-        let batch = self.model.config.batch_size as u64;
-        let mut trained = 0.0f64;
-        let mut window = (Instant::now(), 0u64);
-        let first = self.model.step;
-        loop {
-            let t = Instant::now();
-            let (loss, mse) = self.step();
-            trained += t.elapsed().as_secs_f64();
-            window.1 += batch;
-            let done = budget.done(self.model.step - first, trained);
-            if self.model.step.is_multiple_of(report_every.max(1)) || done {
-                let dt = window.0.elapsed().as_secs_f64().max(1e-9);
-                let p = Progress {
-                    step: self.model.step,
-                    loss,
-                    psnr: mse_to_psnr(mse),
-                    samples_per_sec: window.1 as f64 / dt,
-                    elapsed_s: trained,
-                    learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
-                    finished: done,
-                    iou: None,
-                };
-                on_progress(&p, self);
-                window = (Instant::now(), 0);
-            }
-            if done {
-                break;
-            }
-        }
+        crate::train::train_infallible(self, budget, report_every, &mut |p, _, t| on_progress(p, t));
+    }
+}
+
+impl TrainBackend for ImageTrainer {
+    type Error = std::convert::Infallible;
+    type Extra = ();
+    type Step = StepReport<()>;
+    type Pending = Option<StepReport<()>>;
+
+    fn begin(&mut self) -> std::result::Result<u64, Self::Error> {
+        Ok(self.samples_trained)
+    }
+
+    fn submit_step(&mut self) -> std::result::Result<Self::Step, Self::Error> {
+        let (loss, mse) = self.step();
+        Ok(StepReport { loss, psnr: mse_to_psnr(mse), samples: self.samples_trained, iou: None, extra: () })
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.model.step
+    }
+
+    fn learning_rate(&self) -> f64 {
+        self.adam.learning_rates(&self.model.config.optimizer).1 as f64
+    }
+
+    fn request_stats(&mut self, step: Self::Step) -> std::result::Result<Self::Pending, Self::Error> {
+        Ok(Some(step))
+    }
+
+    fn poll_stats(
+        &mut self,
+        pending: &mut Self::Pending,
+        _wait: bool,
+    ) -> std::result::Result<Option<StepReport<()>>, Self::Error> {
+        Ok(pending.take())
     }
 }
 

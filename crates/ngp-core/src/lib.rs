@@ -47,6 +47,7 @@ pub mod sdf;
 pub mod sh;
 pub mod snapshot;
 pub mod synth;
+pub mod train;
 
 pub use error::{NgpError, Result};
 

@@ -7,17 +7,16 @@
 //! two; the batch positions come from the GPU sampler (sample.wgsl) rather
 //! than the CPU's PCG32 streams.
 
-use std::time::Instant;
-
 use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::config::ImageConfig;
 use ngp_core::field::ImageField;
 use ngp_core::image_io::{LinearImage, mse_to_psnr};
 use ngp_core::image_trainer::ImageModel;
 use ngp_core::progress::{Budget, Progress};
+use ngp_core::train::{StepReport, TrainBackend};
 
 use crate::adam::{AdamBuffers, GpuAdam};
-use crate::context::GpuContext;
+use crate::context::{GpuContext, PendingRead};
 use crate::error::{GpuError, Result};
 use crate::mlp::{FieldForward, FieldShape, GpuField, MlpParams, Points};
 use crate::sample::{GpuSampler, GpuToF16};
@@ -54,6 +53,8 @@ pub struct GpuImageTrainer {
     partials: wgpu::Buffer,
     n_partials: usize,
     train_groups: [wgpu::BindGroup; 2],
+    /// Samples (pixel positions) trained so far.
+    samples_trained: u64,
 }
 
 impl GpuImageTrainer {
@@ -171,6 +172,7 @@ impl GpuImageTrainer {
             partials,
             n_partials,
             train_groups,
+            samples_trained: 0,
         })
     }
 
@@ -190,6 +192,7 @@ impl GpuImageTrainer {
         self.adam.step(ctx, &mut enc, &self.config.optimizer, self.step, b)?;
         ctx.queue.submit([enc.finish()]);
         self.step += 1;
+        self.samples_trained += batch as u64;
         Ok(())
     }
 
@@ -203,89 +206,19 @@ impl GpuImageTrainer {
     }
 
     /// Trains until the budget runs out, reporting every `report_every`
-    /// steps and at the end. The device is never waited for per step: a
-    /// report step starts an asynchronous read of its loss sums, and its
-    /// progress is emitted once they arrive (a few steps later, or at the
-    /// end). With a time budget the device is synchronised every 4 steps
-    /// to measure training time. Time spent in `on_progress` is not counted.
+    /// steps and at the end, through the shared loop
+    /// ([`ngp_core::train::train`]). The device is never waited for per
+    /// step: a report step starts an asynchronous read of its loss sums,
+    /// and its progress is emitted once they arrive (a few steps later, or
+    /// at the end). With a time budget the device is synchronised every 4
+    /// steps to measure training time. Time spent in `on_progress` is not counted.
     pub fn train(
         &mut self,
         budget: Budget,
         report_every: u32,
         on_progress: &mut dyn FnMut(&Progress, &mut Self),
     ) -> Result<()> {
-        struct Pending {
-            read: crate::context::PendingRead,
-            step: u32,
-            finished: bool,
-        }
-        let batch = self.config.batch_size as u64;
-        let first = self.step;
-        let mut trained = 0.0f64;
-        let mut window = (Instant::now(), 0u64);
-        let mut t = Instant::now();
-        let mut pending: Option<Pending> = None;
-        let emit = |this: &mut Self,
-                    p: Pending,
-                    stats: Vec<f32>,
-                    trained: f64,
-                    window: &mut (Instant, u64),
-                    cb: &mut dyn FnMut(&Progress, &mut Self)| {
-            let count = (this.config.batch_size * 3) as f64;
-            let (l, m) = crate::context::sum_pairs(&stats);
-            let lr = Adam { m: Vec::new(), v: Vec::new(), step: p.step }.learning_rates(&this.config.optimizer).1;
-            let dt = window.0.elapsed().as_secs_f64().max(1e-9);
-            let prog = Progress {
-                step: p.step,
-                loss: l / count,
-                psnr: mse_to_psnr(m / count),
-                samples_per_sec: window.1 as f64 / dt,
-                elapsed_s: trained,
-                learning_rate: lr as f64,
-                finished: p.finished,
-                iou: None,
-            };
-            cb(&prog, this);
-            *window = (Instant::now(), 0);
-        };
-        loop {
-            self.step()?;
-            window.1 += batch;
-            let mut done = budget.done(self.step - first, trained + t.elapsed().as_secs_f64());
-            // With a time budget, time must be measured: wait for the device now and then.
-            if done || (budget.seconds.is_some() && self.step.is_multiple_of(4)) {
-                self.ctx.wait()?;
-                trained += t.elapsed().as_secs_f64();
-                t = Instant::now();
-                done = budget.done(self.step - first, trained);
-            }
-            if let Some(p) = pending.take() {
-                match p.read.try_read::<f32>(&self.ctx)? {
-                    Some(stats) => {
-                        trained += t.elapsed().as_secs_f64();
-                        emit(self, p, stats, trained, &mut window, on_progress);
-                        t = Instant::now();
-                    }
-                    None => pending = Some(p),
-                }
-            }
-            if self.step.is_multiple_of(report_every.max(1)) || done {
-                if let Some(p) = pending.take() {
-                    let stats = p.read.wait::<f32>(&self.ctx)?;
-                    trained += t.elapsed().as_secs_f64();
-                    emit(self, p, stats, trained, &mut window, on_progress);
-                    t = Instant::now();
-                }
-                let read = self.ctx.read_async::<f32>("loss partials", &self.partials, self.n_partials * 2);
-                pending = Some(Pending { read, step: self.step, finished: done });
-            }
-            if done {
-                let p = pending.take().expect("the last step's statistics were requested");
-                let stats = p.read.wait::<f32>(&self.ctx)?;
-                emit(self, p, stats, trained, &mut window, on_progress);
-                return Ok(());
-            }
-        }
+        ngp_core::train::train(self, budget, report_every, &mut |p, _, t| on_progress(p, t))
     }
 
     /// Renders the field at the pixel centres of a `width x height` grid.
@@ -363,4 +296,73 @@ pub fn render_model(
     )?;
     ctx.queue.submit([enc.finish()]);
     Ok(LinearImage { width, height, data: ctx.read("render", &out, n * 3)? })
+}
+
+/// A step's loss sums in flight, with the sample counter at that step.
+pub struct LossRead {
+    read: PendingRead,
+    samples: u64,
+}
+
+impl LossRead {
+    /// The (loss, squared error) sums once they have arrived (or, with
+    /// `wait`, waiting for them).
+    pub(crate) fn poll(&self, ctx: &GpuContext, wait: bool) -> Result<Option<(f64, f64, u64)>> {
+        let p = if wait { Some(self.read.wait::<f32>(ctx)?) } else { self.read.try_read::<f32>(ctx)? };
+        Ok(p.map(|p| {
+            let (l, m) = crate::context::sum_pairs(&p);
+            (l, m, self.samples)
+        }))
+    }
+
+    pub(crate) fn start(ctx: &GpuContext, partials: &wgpu::Buffer, n_partials: usize, samples: u64) -> Self {
+        Self { read: ctx.read_async::<f32>("loss partials", partials, n_partials * 2), samples }
+    }
+}
+
+/// The learning rate of the hash tables after `step` steps.
+pub(crate) fn learning_rate(config: &ngp_core::config::AdamConfig, step: u32) -> f64 {
+    Adam { m: Vec::new(), v: Vec::new(), step }.learning_rates(config).1 as f64
+}
+
+impl TrainBackend for GpuImageTrainer {
+    type Error = GpuError;
+    type Extra = ();
+    type Step = ();
+    type Pending = LossRead;
+
+    fn begin(&mut self) -> Result<u64> {
+        Ok(self.samples_trained)
+    }
+
+    fn submit_step(&mut self) -> Result<()> {
+        self.step()
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.step
+    }
+
+    fn learning_rate(&self) -> f64 {
+        learning_rate(&self.config.optimizer, self.step)
+    }
+
+    fn sync(&mut self) -> Result<()> {
+        self.ctx.wait()
+    }
+
+    fn request_stats(&mut self, _: ()) -> Result<LossRead> {
+        Ok(LossRead::start(&self.ctx, &self.partials, self.n_partials, self.samples_trained))
+    }
+
+    fn poll_stats(&mut self, pending: &mut LossRead, wait: bool) -> Result<Option<StepReport<()>>> {
+        let count = (self.config.batch_size * 3) as f64;
+        Ok(pending.poll(&self.ctx, wait)?.map(|(l, m, samples)| StepReport {
+            loss: l / count,
+            psnr: mse_to_psnr(m / count),
+            samples,
+            iou: None,
+            extra: (),
+        }))
+    }
 }

@@ -23,8 +23,6 @@
 //! (SH degree 4), no scene contraction, no distortion loss; the rest is a
 //! clear `Unsupported` error (the CLI's `--device auto` then uses the CPU).
 
-use std::time::Instant;
-
 use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::field::{NerfField, NerfNetwork};
 use ngp_core::image_io::mse_to_psnr;
@@ -32,7 +30,9 @@ use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
+use ngp_core::nerf::trainer::StepStats;
 use ngp_core::progress::{Budget, Progress};
+use ngp_core::train::{StepReport, TrainBackend, nerf_rays, running_mean};
 
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
@@ -464,14 +464,12 @@ impl GpuNerfTrainer {
     /// the capacity.
     fn adapt(&mut self, marched: &[u32], used: &[u32], n_rays: usize) {
         let n = n_rays.max(1) as f64;
-        let ema = |old: f64, new: f64| if old == 0.0 { new } else { 0.9 * old + 0.1 * new };
-        self.samples_per_ray = ema(self.samples_per_ray, (used[8] as f64 / n).max(1.0));
-        self.marched_per_ray = ema(self.marched_per_ray, (marched[9] as f64 / n).max(1.0));
+        self.samples_per_ray = running_mean(self.samples_per_ray, (used[8] as f64 / n).max(1.0));
+        self.marched_per_ray = running_mean(self.marched_per_ray, (marched[9] as f64 / n).max(1.0));
         if self.gpu.model.config.rays_per_step.is_none() {
-            let target = self.gpu.model.config.target_samples as f64;
+            let target = self.gpu.model.config.target_samples as u64;
             let fit = 0.9 * self.bufs.capacity as f64 / self.marched_per_ray;
-            let r = (target / self.samples_per_ray).min(fit) as usize;
-            self.n_rays = (r.clamp(256, self.bufs.max_rays).div_ceil(64) * 64).min(self.bufs.max_rays);
+            self.n_rays = nerf_rays(target, self.samples_per_ray, fit, self.bufs.max_rays, 64);
         }
     }
 
@@ -566,9 +564,12 @@ impl GpuNerfTrainer {
     }
 
     /// Trains until the budget runs out, reporting every `report_every`
-    /// steps and at the end. The device is waited for at reports (for the
-    /// loss) and, with a time budget, every 4 steps (to measure training
-    /// time). Samples per second count the samples composited and
+    /// steps and at the end, through the shared loop
+    /// ([`ngp_core::train::train`]). The device is never waited for per
+    /// step: a report step starts asynchronous reads of its loss sums and
+    /// counters, and its progress is emitted once they arrive; with a time
+    /// budget the device is synchronised every 4 steps to measure training
+    /// time. Samples per second count the samples composited and
     /// back-propagated. Time spent in `on_progress` is not counted.
     pub fn train(
         &mut self,
@@ -576,44 +577,7 @@ impl GpuNerfTrainer {
         report_every: u32,
         on_progress: &mut dyn FnMut(&Progress, &mut Self),
     ) -> Result<()> {
-        let first = self.step;
-        let mut trained = 0.0f64;
-        let mut window = (0.0f64, self.read_stats()?.samples_used);
-        loop {
-            let t = Instant::now();
-            self.step()?;
-            let report = self.step.is_multiple_of(report_every.max(1));
-            let timed = budget.seconds.is_some() && self.step.is_multiple_of(4);
-            if report || timed || budget.steps.is_some_and(|s| self.step - first >= s) {
-                self.ctx().wait()?;
-            }
-            let dt = t.elapsed().as_secs_f64();
-            trained += dt;
-            window.0 += dt;
-            let done = budget.done(self.step - first, trained);
-            if report || done {
-                let (loss, mse) = self.last_stats()?;
-                let kept = self.read_stats()?.samples_used;
-                let lr = Adam { m: Vec::new(), v: Vec::new(), step: self.step }
-                    .learning_rates(&self.gpu.model.config.optimizer)
-                    .1;
-                let p = Progress {
-                    step: self.step,
-                    loss,
-                    psnr: mse_to_psnr(mse),
-                    samples_per_sec: (kept - window.1) as f64 / window.0.max(1e-9),
-                    elapsed_s: trained,
-                    learning_rate: lr as f64,
-                    finished: done,
-                    iou: None,
-                };
-                on_progress(&p, self);
-                window = (0.0, kept);
-            }
-            if done {
-                return Ok(());
-            }
-        }
+        ngp_core::train::train(self, budget, report_every, &mut |p, _, t| on_progress(p, t))
     }
 
     /// The model as the CPU holds it (reads the parameters and the grid back).
@@ -636,5 +600,81 @@ impl GpuNerfTrainer {
     /// Renders a view with the current parameters and grid.
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
         self.gpu.render_view(frame, k, bg, min_t)
+    }
+}
+
+/// A NeRF step's loss sums and counters in flight.
+pub struct NerfStatsRead {
+    loss: PendingRead,
+    counters: PendingRead,
+    rays: usize,
+    /// The loss sums, when they arrived before the counters.
+    got_loss: Option<Vec<f32>>,
+}
+
+impl TrainBackend for GpuNerfTrainer {
+    type Error = GpuError;
+    /// The reported step's loss, rays, and samples marched and used.
+    type Extra = StepStats;
+    type Step = ();
+    type Pending = NerfStatsRead;
+
+    fn begin(&mut self) -> Result<u64> {
+        Ok(self.read_stats()?.samples_used)
+    }
+
+    fn submit_step(&mut self) -> Result<()> {
+        self.step()
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.step
+    }
+
+    fn learning_rate(&self) -> f64 {
+        crate::image::learning_rate(&self.gpu.model.config.optimizer, self.step)
+    }
+
+    fn sync(&mut self) -> Result<()> {
+        self.ctx().wait()
+    }
+
+    fn request_stats(&mut self, _: ()) -> Result<NerfStatsRead> {
+        let ctx = self.ctx();
+        let n = self.gpu.composite.n_partials(self.last_rays);
+        Ok(NerfStatsRead {
+            loss: ctx.read_async::<f32>("loss partials", &self.partials, n * 2),
+            counters: ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS),
+            rays: self.last_rays,
+            got_loss: None,
+        })
+    }
+
+    fn poll_stats(&mut self, p: &mut NerfStatsRead, wait: bool) -> Result<Option<StepReport<StepStats>>> {
+        let ctx = self.ctx();
+        if p.got_loss.is_none() {
+            p.got_loss = if wait { Some(p.loss.wait::<f32>(ctx)?) } else { p.loss.try_read::<f32>(ctx)? };
+        }
+        let Some(partials) = &p.got_loss else { return Ok(None) };
+        let c = if wait { Some(p.counters.wait::<u32>(ctx)?) } else { p.counters.try_read::<u32>(ctx)? };
+        let Some(c) = c else { return Ok(None) };
+        let (info, used) = c.split_at(INFO_WORDS);
+        let count = (p.rays * 3).max(1) as f64;
+        let (l, m) = crate::context::sum_pairs(partials);
+        let st = StepStats {
+            loss: l / count,
+            mse: m / count,
+            rays: p.rays,
+            samples_marched: info[9] as u64,
+            samples_used: used[8] as u64,
+            ..Default::default()
+        };
+        Ok(Some(StepReport {
+            loss: st.loss,
+            psnr: mse_to_psnr(st.mse),
+            samples: used[12] as u64 | (used[13] as u64) << 32,
+            iou: None,
+            extra: st,
+        }))
     }
 }

@@ -13,10 +13,12 @@ use ngp_core::config::SdfConfig;
 use ngp_core::mesh::Mesh;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::{MeshTruth, SdfModel};
+use ngp_core::train::{StepReport, TrainBackend};
 
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
+use crate::image::{LossRead, learning_rate};
 use crate::mlp::{FieldShape, MlpParams};
 use crate::shaders::{self, Kernel, Scatter};
 
@@ -40,6 +42,10 @@ pub struct GpuSdfTrainer {
     train_groups: [wgpu::BindGroup; 2],
     /// Positions and targets of the last step (for parity tests).
     pub last_batch: (Vec<f32>, Vec<f32>),
+    /// Samples trained so far.
+    samples_trained: u64,
+    /// The IoU of the last report of a `train` call, and when it was measured.
+    iou: Option<(f64, Instant)>,
 }
 
 impl GpuSdfTrainer {
@@ -102,6 +108,8 @@ impl GpuSdfTrainer {
             n_partials,
             train_groups,
             last_batch: (Vec::new(), Vec::new()),
+            samples_trained: 0,
+            iou: None,
         })
     }
 
@@ -122,6 +130,7 @@ impl GpuSdfTrainer {
         self.adam.step(&self.ctx, &mut enc, &self.model.config.optimizer, self.model.step, b)?;
         self.ctx.queue.submit([enc.finish()]);
         self.model.step += 1;
+        self.samples_trained += batch as u64;
         self.last_batch = (pos, target);
         Ok(())
     }
@@ -135,60 +144,19 @@ impl GpuSdfTrainer {
     }
 
     /// Trains until the budget runs out; progress every `report_every` steps
-    /// and at the end. The IoU (2^14 points of the mesh's bounds) needs the
-    /// parameters read back, so it is refreshed at most every 5 s of wall
-    /// time and at the end; reports in between repeat the last value.
+    /// and at the end, through the shared loop ([`ngp_core::train::train`]):
+    /// a report's loss is read asynchronously, as the image trainer's. The
+    /// IoU (2^14 points of the mesh's bounds) needs the parameters read
+    /// back, so it is refreshed at most every 5 s of wall time and at the
+    /// end (an evaluation, not counted as training time); reports in
+    /// between repeat the last value.
     pub fn train(
         &mut self,
         budget: Budget,
         report_every: u32,
         on_progress: &mut dyn FnMut(&Progress, &mut Self),
     ) -> Result<()> {
-        let first = self.model.step;
-        let mut trained = 0.0f64;
-        let mut window = (0.0f64, 0u64);
-        let mut iou: Option<(f64, Instant)> = None;
-        loop {
-            let t = Instant::now();
-            self.step()?;
-            let report = self.model.step.is_multiple_of(report_every.max(1));
-            let timed = budget.seconds.is_some() && self.model.step.is_multiple_of(4);
-            if report || timed || budget.steps.is_some_and(|s| self.model.step - first >= s) {
-                self.ctx.wait()?;
-            }
-            let dt = t.elapsed().as_secs_f64();
-            trained += dt;
-            window.0 += dt;
-            window.1 += self.model.config.batch_size as u64;
-            let done = budget.done(self.model.step - first, trained);
-            if report || done {
-                self.ctx.wait()?;
-                let (loss, _) = self.last_stats()?;
-                if done || iou.is_none_or(|(_, at)| at.elapsed().as_secs_f64() >= 5.0) {
-                    let model = self.to_model()?;
-                    let v = ngp_core::sdf::eval::iou(&model, &self.truth, 1 << 14, self.model.step as u64);
-                    iou = Some((v, Instant::now()));
-                }
-                let lr = Adam { m: Vec::new(), v: Vec::new(), step: self.model.step }
-                    .learning_rates(&self.model.config.optimizer)
-                    .1;
-                let p = Progress {
-                    step: self.model.step,
-                    loss,
-                    psnr: f64::NAN,
-                    samples_per_sec: window.1 as f64 / window.0.max(1e-9),
-                    elapsed_s: trained,
-                    learning_rate: lr as f64,
-                    finished: done,
-                    iou: iou.map(|(v, _)| v),
-                };
-                on_progress(&p, self);
-                window = (0.0, 0);
-            }
-            if done {
-                return Ok(());
-            }
-        }
+        ngp_core::train::train(self, budget, report_every, &mut |p, _, t| on_progress(p, t))
     }
 
     /// The model as the CPU holds it (reads the parameters back).
@@ -206,6 +174,59 @@ impl GpuSdfTrainer {
             v: self.ctx.read("adam v", &self.v, n)?,
             step: self.model.step,
         })
+    }
+}
+
+impl TrainBackend for GpuSdfTrainer {
+    type Error = GpuError;
+    type Extra = ();
+    type Step = ();
+    type Pending = LossRead;
+
+    fn begin(&mut self) -> Result<u64> {
+        self.iou = None;
+        Ok(self.samples_trained)
+    }
+
+    fn submit_step(&mut self) -> Result<()> {
+        self.step()
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.model.step
+    }
+
+    fn learning_rate(&self) -> f64 {
+        learning_rate(&self.model.config.optimizer, self.model.step)
+    }
+
+    fn sync(&mut self) -> Result<()> {
+        self.ctx.wait()
+    }
+
+    fn request_stats(&mut self, _: ()) -> Result<LossRead> {
+        Ok(LossRead::start(&self.ctx, &self.partials, self.n_partials, self.samples_trained))
+    }
+
+    fn poll_stats(&mut self, pending: &mut LossRead, wait: bool) -> Result<Option<StepReport<()>>> {
+        let n = self.model.config.batch_size as f64;
+        Ok(pending.poll(&self.ctx, wait)?.map(|(l, _, samples)| StepReport {
+            loss: l / n,
+            psnr: f64::NAN,
+            samples,
+            iou: None,
+            extra: (),
+        }))
+    }
+
+    fn evaluate(&mut self, report: &mut StepReport<()>, finished: bool) -> Result<()> {
+        if finished || self.iou.is_none_or(|(_, at)| at.elapsed().as_secs_f64() >= 5.0) {
+            let model = self.to_model()?;
+            let v = ngp_core::sdf::eval::iou(&model, &self.truth, 1 << 14, self.model.step as u64);
+            self.iou = Some((v, Instant::now()));
+        }
+        report.iou = self.iou.map(|(v, _)| v);
+        Ok(())
     }
 }
 

@@ -12,8 +12,6 @@
 //!
 //! The ray batch adapts so a step holds about `target_samples` samples.
 
-use std::time::Instant;
-
 use super::camera::ray;
 use super::composite::{composite, composite_backward, used_samples};
 use super::model::NerfModel;
@@ -26,6 +24,7 @@ use crate::image_io::mse_to_psnr;
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
+use crate::train::{StepReport, TrainBackend, nerf_rays, running_mean};
 
 /// Rays per worker task.
 const RAYS_PER_TASK: usize = 32;
@@ -342,50 +341,61 @@ impl NerfTrainer {
         self.model.step += 1;
         // Adapt the ray batch to the target sample count.
         let spr = (st.samples_used as f64 / n_rays as f64).max(1.0);
-        self.samples_per_ray = if self.samples_per_ray == 0.0 { spr } else { 0.9 * self.samples_per_ray + 0.1 * spr };
-        let target = self.model.config.target_samples as f64;
-        self.n_rays =
-            ((target / self.samples_per_ray) as usize).clamp(256, 1 << 20).div_ceil(RAYS_PER_TASK) * RAYS_PER_TASK;
+        self.samples_per_ray = running_mean(self.samples_per_ray, spr);
+        let target = self.model.config.target_samples as u64;
+        self.n_rays = nerf_rays(target, self.samples_per_ray, f64::INFINITY, 1 << 20, RAYS_PER_TASK);
         st
     }
 
     /// Trains until the budget runs out (progress every `report_every`
-    /// steps and at the end; time in the callback is not counted).
+    /// steps and at the end, with the reported step's statistics; time in
+    /// the callback is not counted), through the shared loop
+    /// ([`crate::train::train`]). Samples per second count the samples
+    /// composited and back-propagated.
     pub fn train(
         &mut self,
         budget: Budget,
         report_every: u32,
         on_progress: &mut dyn FnMut(&Progress, &StepStats, &mut Self),
     ) {
-        let mut trained = 0.0f64;
-        let first = self.model.step;
-        let mut window = (0.0f64, 0u64);
-        loop {
-            let t = Instant::now();
-            let st = self.step();
-            let dt = t.elapsed().as_secs_f64();
-            trained += dt;
-            window.0 += dt;
-            window.1 += st.samples_used;
-            let done = budget.done(self.model.step - first, trained);
-            if self.model.step.is_multiple_of(report_every.max(1)) || done {
-                let p = Progress {
-                    step: self.model.step,
-                    loss: st.loss,
-                    psnr: mse_to_psnr(st.mse),
-                    samples_per_sec: window.1 as f64 / window.0.max(1e-9),
-                    elapsed_s: trained,
-                    learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
-                    finished: done,
-                    iou: None,
-                };
-                on_progress(&p, &st, self);
-                window = (0.0, 0);
-            }
-            if done {
-                break;
-            }
-        }
+        crate::train::train_infallible(self, budget, report_every, on_progress);
+    }
+}
+
+impl TrainBackend for NerfTrainer {
+    type Error = std::convert::Infallible;
+    type Extra = StepStats;
+    type Step = StepReport<StepStats>;
+    type Pending = Option<StepReport<StepStats>>;
+
+    fn begin(&mut self) -> std::result::Result<u64, Self::Error> {
+        Ok(self.total_samples_used)
+    }
+
+    fn submit_step(&mut self) -> std::result::Result<Self::Step, Self::Error> {
+        let st = self.step();
+        let samples = self.total_samples_used;
+        Ok(StepReport { loss: st.loss, psnr: mse_to_psnr(st.mse), samples, iou: None, extra: st })
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.model.step
+    }
+
+    fn learning_rate(&self) -> f64 {
+        self.adam.learning_rates(&self.model.config.optimizer).1 as f64
+    }
+
+    fn request_stats(&mut self, step: Self::Step) -> std::result::Result<Self::Pending, Self::Error> {
+        Ok(Some(step))
+    }
+
+    fn poll_stats(
+        &mut self,
+        pending: &mut Self::Pending,
+        _wait: bool,
+    ) -> std::result::Result<Option<Self::Step>, Self::Error> {
+        Ok(pending.take())
     }
 }
 

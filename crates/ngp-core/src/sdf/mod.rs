@@ -16,7 +16,6 @@ pub mod eval;
 pub mod render;
 
 use std::path::Path;
-use std::time::Instant;
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -33,6 +32,7 @@ use crate::parallel::{CHUNK, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
 use crate::snapshot::{Snapshot, SnapshotHeader};
+use crate::train::{StepReport, TrainBackend};
 
 /// The tetrahedron of the finite-difference gradient.
 pub const TETRA: [Vec3; 4] =
@@ -297,6 +297,8 @@ pub struct SdfTrainer {
     seed: u64,
     /// Exponentially averaged (intersection, union) counts.
     iou_acc: (f64, f64),
+    /// Samples trained so far.
+    samples_trained: u64,
 }
 
 /// What one step reports.
@@ -317,7 +319,7 @@ impl SdfTrainer {
         let groups = model.field.groups();
         let adam = Adam::new(model.field.n_params);
         let workers = Workers::new(model.field.n_params);
-        Ok(Self { model, truth, adam, groups, workers, seed, iou_acc: (0.0, 0.0) })
+        Ok(Self { model, truth, adam, groups, workers, seed, iou_acc: (0.0, 0.0), samples_trained: 0 })
     }
 
     /// One training step; the gradient is left in the workers' buffers
@@ -396,6 +398,7 @@ impl SdfTrainer {
                 &mut self.workers.grads(),
             );
             self.model.step += 1;
+            self.samples_trained += batch as u64;
         }
         let iou = if union > 0 { inter as f64 / union as f64 } else { 1.0 };
         self.iou_acc = (self.iou_acc.0 * 0.9 + inter as f64, self.iou_acc.1 * 0.9 + union as f64);
@@ -412,37 +415,47 @@ impl SdfTrainer {
     }
 
     /// Trains until the budget runs out, reporting every `report_every`
-    /// steps and at the end; time in `on_progress` is not counted.
+    /// steps and at the end (with the running IoU), through the shared
+    /// loop ([`crate::train::train`]); time in `on_progress` is not counted.
     pub fn train(&mut self, budget: Budget, report_every: u32, on_progress: &mut dyn FnMut(&Progress, &mut Self)) {
-        let batch = self.model.config.batch_size as u64;
-        let mut trained = 0.0f64;
-        let mut window = (Instant::now(), 0u64);
-        let first = self.model.step;
-        loop {
-            let t = Instant::now();
-            let st = self.step();
-            trained += t.elapsed().as_secs_f64();
-            window.1 += batch;
-            let done = budget.done(self.model.step - first, trained);
-            if self.model.step.is_multiple_of(report_every.max(1)) || done {
-                let dt = window.0.elapsed().as_secs_f64().max(1e-9);
-                let p = Progress {
-                    step: self.model.step,
-                    loss: st.loss,
-                    psnr: f64::NAN,
-                    samples_per_sec: window.1 as f64 / dt,
-                    elapsed_s: trained,
-                    learning_rate: self.adam.learning_rates(&self.model.config.optimizer).1 as f64,
-                    finished: done,
-                    iou: Some(self.running_iou()),
-                };
-                on_progress(&p, self);
-                window = (Instant::now(), 0);
-            }
-            if done {
-                break;
-            }
-        }
+        crate::train::train_infallible(self, budget, report_every, &mut |p, _, t| on_progress(p, t));
+    }
+}
+
+impl TrainBackend for SdfTrainer {
+    type Error = std::convert::Infallible;
+    type Extra = ();
+    type Step = StepReport<()>;
+    type Pending = Option<StepReport<()>>;
+
+    fn begin(&mut self) -> std::result::Result<u64, Self::Error> {
+        Ok(self.samples_trained)
+    }
+
+    fn submit_step(&mut self) -> std::result::Result<Self::Step, Self::Error> {
+        let st = self.step();
+        let iou = Some(self.running_iou());
+        Ok(StepReport { loss: st.loss, psnr: f64::NAN, samples: self.samples_trained, iou, extra: () })
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.model.step
+    }
+
+    fn learning_rate(&self) -> f64 {
+        self.adam.learning_rates(&self.model.config.optimizer).1 as f64
+    }
+
+    fn request_stats(&mut self, step: Self::Step) -> std::result::Result<Self::Pending, Self::Error> {
+        Ok(Some(step))
+    }
+
+    fn poll_stats(
+        &mut self,
+        pending: &mut Self::Pending,
+        _wait: bool,
+    ) -> std::result::Result<Option<StepReport<()>>, Self::Error> {
+        Ok(pending.take())
     }
 }
 
