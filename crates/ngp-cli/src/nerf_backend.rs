@@ -99,8 +99,14 @@ impl Trainer {
             }
             Trainer::Gpu(t, _) => {
                 let mut err = None;
-                t.train(budget, report_every.max(10), &mut |p, t| {
-                    let stats = format!("{} rays/step", t.n_rays);
+                // The shared loop directly, for the reported step's ray and
+                // sample counts (the occupancy would need a readback).
+                ngp_core::train::train(&mut **t, budget, report_every.max(10), &mut |p, st, t| {
+                    let stats = format!(
+                        "{} rays/step  {:.1} samples/ray",
+                        st.rays,
+                        st.samples_used as f64 / st.rays.max(1) as f64
+                    );
                     cb(p, &stats, &mut || Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?))));
                 })
                 .unwrap_or_else(|e| err = Some(e));
