@@ -13,7 +13,7 @@ use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
 use crate::snapshot::{Snapshot, SnapshotHeader};
-use crate::train::{StepReport, TrainBackend};
+use crate::train::{ImmediateStats, StepReport};
 
 /// A trained (or training) image model: what a snapshot holds.
 #[derive(Clone, Debug)]
@@ -193,39 +193,24 @@ impl ImageTrainer {
     }
 }
 
-impl TrainBackend for ImageTrainer {
-    type Error = std::convert::Infallible;
+impl ImmediateStats for ImageTrainer {
     type Extra = ();
-    type Step = StepReport<()>;
-    type Pending = Option<StepReport<()>>;
 
-    fn begin(&mut self) -> std::result::Result<u64, Self::Error> {
-        Ok(self.samples_trained)
+    fn samples_so_far(&self) -> u64 {
+        self.samples_trained
     }
 
-    fn submit_step(&mut self) -> std::result::Result<Self::Step, Self::Error> {
+    fn run_step(&mut self) -> StepReport<()> {
         let (loss, mse) = self.step();
-        Ok(StepReport { loss, psnr: mse_to_psnr(mse), samples: self.samples_trained, iou: None, extra: () })
+        StepReport { loss, psnr: mse_to_psnr(mse), samples: self.samples_trained, iou: None, extra: () }
     }
 
-    fn steps_taken(&self) -> u32 {
+    fn steps_so_far(&self) -> u32 {
         self.model.step
     }
 
-    fn learning_rate(&self) -> f64 {
+    fn current_learning_rate(&self) -> f64 {
         self.adam.learning_rates(&self.model.config.optimizer).1 as f64
-    }
-
-    fn request_stats(&mut self, step: Self::Step) -> std::result::Result<Self::Pending, Self::Error> {
-        Ok(Some(step))
-    }
-
-    fn poll_stats(
-        &mut self,
-        pending: &mut Self::Pending,
-        _wait: bool,
-    ) -> std::result::Result<Option<StepReport<()>>, Self::Error> {
-        Ok(pending.take())
     }
 }
 

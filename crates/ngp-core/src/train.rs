@@ -80,6 +80,53 @@ pub trait TrainBackend {
     }
 }
 
+/// A backend whose step computes its own statistics (the CPU trainers):
+/// implementing this gives [`TrainBackend`], its statistics answered at
+/// once and reported at their own step.
+pub trait ImmediateStats {
+    /// What a report carries besides [`Progress`].
+    type Extra;
+    /// The running sample counter.
+    fn samples_so_far(&self) -> u64;
+    /// Runs one step and returns its statistics.
+    fn run_step(&mut self) -> StepReport<Self::Extra>;
+    /// Steps taken so far.
+    fn steps_so_far(&self) -> u32;
+    /// The current learning rate of the hash tables.
+    fn current_learning_rate(&self) -> f64;
+}
+
+impl<T: ImmediateStats> TrainBackend for T {
+    type Error = std::convert::Infallible;
+    type Extra = T::Extra;
+    type Step = StepReport<T::Extra>;
+    type Pending = Option<StepReport<T::Extra>>;
+
+    fn begin(&mut self) -> Result<u64, Self::Error> {
+        Ok(self.samples_so_far())
+    }
+
+    fn submit_step(&mut self) -> Result<Self::Step, Self::Error> {
+        Ok(self.run_step())
+    }
+
+    fn steps_taken(&self) -> u32 {
+        self.steps_so_far()
+    }
+
+    fn learning_rate(&self) -> f64 {
+        self.current_learning_rate()
+    }
+
+    fn request_stats(&mut self, step: Self::Step) -> Result<Self::Pending, Self::Error> {
+        Ok(Some(step))
+    }
+
+    fn poll_stats(&mut self, pending: &mut Self::Pending, _wait: bool) -> Result<Option<Self::Step>, Self::Error> {
+        Ok(pending.take())
+    }
+}
+
 /// Callbacks get each report, the backend's extra data of it, and the trainer.
 pub type ProgressFn<'a, B> = dyn FnMut(&Progress, &<B as TrainBackend>::Extra, &mut B) + 'a;
 

@@ -548,10 +548,10 @@ impl App {
                 Err(e) => return self.errors.push(e),
             };
             return self.background(ctx, move || {
-                let (step, (w, h, rgba)) = crate::session::gpu_png(&gm, &spec, mode, w, h, &views)?;
-                let path = dir.with_file_name(format!("view_step{step:05}.png"));
-                save_png(&path, w, h, &rgba)?;
-                Ok(format!("wrote {} ({w}x{h}, rendered on the GPU)", path.display()))
+                let r = crate::session::gpu_png(&gm, &spec, mode, w, h, &views)?;
+                let path = dir.with_file_name(format!("view_step{:05}.png", r.step));
+                save_png(&path, r.width, r.height, &r.rgba)?;
+                Ok(format!("wrote {} ({}x{}, rendered on the GPU)", path.display(), r.width, r.height))
             });
         }
         let path = match self.out_path(&format!("view_step{:05}.png", model.step())) {

@@ -178,8 +178,13 @@ fn open(
             offset: scene.offset,
             has_alpha: scene.has_alpha,
         };
-        let model = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), frame, seed)?;
-        let on_gpu = gpu.filter(|_| check_supported(&model.config).is_ok());
+        let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
+        let on_gpu = gpu.filter(|_| check_supported(&cfg).is_ok());
+        if on_gpu.is_some_and(|c| !c.info.is_software) {
+            // instant-ngp's batch on a hardware GPU, as `ngp train` (the CPU default is 2^16).
+            cfg.target_samples = 1 << 18;
+        }
+        let model = NerfModel::new(cfg, frame, seed)?;
         let desc = format!(
             "NeRF scene {}: {} training views {}x{}, training from step 0{}",
             path.display(),
@@ -497,8 +502,7 @@ impl GpuRender {
 
 /// Renders `spec` at (at most) `width x height` at evaluation quality
 /// (rays stop at transmittance 1e-4) on the GPU path's device and reads
-/// the image back (for "Render PNG"): the model's step and (width,
-/// height, RGBA8).
+/// the image back (for "Render PNG").
 pub fn gpu_png(
     model: &Mutex<GpuNerfModel>,
     spec: &ViewSpec,
@@ -506,7 +510,7 @@ pub fn gpu_png(
     width: u32,
     height: u32,
     views: &TrainingViews,
-) -> ngp_wgsl::Result<(u32, (u32, u32, Vec<u8>))> {
+) -> ngp_wgsl::Result<Rendered> {
     let mut m = model.lock().unwrap();
     let ctx = m.ctx.clone();
     let (frame, k) = nerf_camera(spec, views, width, height);
@@ -514,7 +518,8 @@ pub fn gpu_png(
     let bg = m.model.eval_background();
     let min_t = ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
     m.render_display(&mut display, &mut image, &frame, &k, bg, min_t, 0.0, mode)?;
-    Ok((m.model.step, image.read(&ctx)?))
+    let (width, height, rgba) = image.read(&ctx)?;
+    Ok(Rendered { width, height, rgba, step: m.model.step, note: None })
 }
 
 /// Spawns the progressive render thread. It refines a [`Chain`] pass by

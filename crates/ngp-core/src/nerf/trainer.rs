@@ -24,7 +24,7 @@ use crate::image_io::mse_to_psnr;
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
-use crate::train::{StepReport, TrainBackend, nerf_rays, running_mean};
+use crate::train::{ImmediateStats, StepReport, nerf_rays, running_mean};
 
 /// Rays per worker task.
 const RAYS_PER_TASK: usize = 32;
@@ -362,40 +362,25 @@ impl NerfTrainer {
     }
 }
 
-impl TrainBackend for NerfTrainer {
-    type Error = std::convert::Infallible;
+impl ImmediateStats for NerfTrainer {
     type Extra = StepStats;
-    type Step = StepReport<StepStats>;
-    type Pending = Option<StepReport<StepStats>>;
 
-    fn begin(&mut self) -> std::result::Result<u64, Self::Error> {
-        Ok(self.total_samples_used)
+    fn samples_so_far(&self) -> u64 {
+        self.total_samples_used
     }
 
-    fn submit_step(&mut self) -> std::result::Result<Self::Step, Self::Error> {
+    fn run_step(&mut self) -> StepReport<StepStats> {
         let st = self.step();
         let samples = self.total_samples_used;
-        Ok(StepReport { loss: st.loss, psnr: mse_to_psnr(st.mse), samples, iou: None, extra: st })
+        StepReport { loss: st.loss, psnr: mse_to_psnr(st.mse), samples, iou: None, extra: st }
     }
 
-    fn steps_taken(&self) -> u32 {
+    fn steps_so_far(&self) -> u32 {
         self.model.step
     }
 
-    fn learning_rate(&self) -> f64 {
+    fn current_learning_rate(&self) -> f64 {
         self.adam.learning_rates(&self.model.config.optimizer).1 as f64
-    }
-
-    fn request_stats(&mut self, step: Self::Step) -> std::result::Result<Self::Pending, Self::Error> {
-        Ok(Some(step))
-    }
-
-    fn poll_stats(
-        &mut self,
-        pending: &mut Self::Pending,
-        _wait: bool,
-    ) -> std::result::Result<Option<Self::Step>, Self::Error> {
-        Ok(pending.take())
     }
 }
 
