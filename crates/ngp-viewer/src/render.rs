@@ -5,9 +5,10 @@
 //! version the chain started with, done in tiles of rays so the render
 //! thread can give the machine back between them.
 //!
-//! A GPU path would render into a wgpu texture shared with eframe and draw
-//! it with an `egui_wgpu` paint callback instead of returning bytes; the
-//! [`render`] signature is the seam where that backend plugs in.
+//! The GPU path ([`crate::gpu`], the render thread in [`crate::session`])
+//! renders a NeRF into a display image on eframe's device instead and
+//! draws it with an `egui_wgpu` paint callback; [`nerf_camera`] is the
+//! camera both paths render.
 
 use std::path::Path;
 use std::sync::Arc;
