@@ -91,9 +91,7 @@ pub fn bench(a: ViewArgs) -> Result<()> {
     match gpu {
         Some(ctx) => {
             let mut g = GpuNerfModel::new(&ctx, &m).context("upload the model")?;
-            if a.device.f16 {
-                g.set_render_storage(a.device.storage(&ctx)?)?;
-            }
+            g.set_render_storage(a.device.storage(&ctx)?)?;
             let mut display = GpuDisplay::new(&ctx)?;
             let mut image = GpuImage::new(&ctx, n)?;
             for i in 0..=a.frames {

@@ -135,12 +135,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         t0.elapsed().as_secs_f64()
     );
     std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
-    let frame = SceneFrame {
-        aabb_scale: scene.aabb_scale,
-        scale: scene.scale,
-        offset: scene.offset,
-        has_alpha: scene.has_alpha,
-    };
+    let frame = SceneFrame::of(&scene);
     let gpu = crate::nerf_backend::training_device(&a.opts.device, &cfg)?;
     let mut cfg = cfg;
     if gpu.as_ref().is_some_and(|c| !c.info.is_software) && a.opts.batch.is_none() && a.opts.config.is_none() {
@@ -484,12 +479,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let test = Scene::load_with(&a.dir, "test", a.train.skip_missing_images)?;
     let n = a.views.unwrap_or(test.frames.len()).min(test.frames.len());
     let cfg = nerf_config(&a.train, scene.aabb_scale)?;
-    let frame = SceneFrame {
-        aabb_scale: scene.aabb_scale,
-        scale: scene.scale,
-        offset: scene.offset,
-        has_alpha: scene.has_alpha,
-    };
+    let frame = SceneFrame::of(&scene);
     let gpu = crate::nerf_backend::training_device(&a.train.device, &cfg)?;
     let model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
     let n_train = scene.frames.len();

@@ -35,6 +35,26 @@ pub fn ramp(t: f32) -> [u8; 3] {
     [0, 1, 2].map(|k| to_u8(STOPS[i][k] * (1.0 - f) + STOPS[i + 1][k] * f))
 }
 
+/// Depth as RGBA8: the [`ramp`] (near = warm) over the range of the
+/// finite, covered pixels; black elsewhere.
+pub fn depth_rgba(depth: &[f32], covered: impl Fn(usize) -> bool) -> Vec<u8> {
+    let ok = |i: usize| depth[i].is_finite() && covered(i);
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for i in 0..depth.len() {
+        if ok(i) {
+            lo = lo.min(depth[i]);
+            hi = hi.max(depth[i]);
+        }
+    }
+    let span = (hi - lo).max(1e-6);
+    (0..depth.len())
+        .flat_map(|i| {
+            let [r, g, b] = if ok(i) { ramp(1.0 - (depth[i] - lo) / span) } else { [0, 0, 0] };
+            [r, g, b, 255]
+        })
+        .collect()
+}
+
 #[inline]
 pub fn linear_to_srgb(c: f32) -> f32 {
     let c = c.clamp(0.0, 1.0);

@@ -20,12 +20,7 @@ fn main() -> anyhow::Result<()> {
         at = vec![0, 1, 17, 50, 100, 200];
     }
     let scene = Scene::load(dir.as_ref(), "train")?;
-    let frame = SceneFrame {
-        aabb_scale: scene.aabb_scale,
-        scale: scene.scale,
-        offset: scene.offset,
-        has_alpha: scene.has_alpha,
-    };
+    let frame = SceneFrame::of(&scene);
     let model = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), frame, 0)?;
     let mut probe = NerfTrainer::new(model.clone(), scene.clone(), 0);
     let t0 = Instant::now();

@@ -398,7 +398,8 @@ impl App {
             _ => "—",
         };
         ui.label(format!("sampler: {sampler}"));
-        let on_gpu = s.shared.trains_on_gpu.load(Ordering::SeqCst) || self.gpu_frame.is_some();
+        // A NeRF trained or loaded on the GPU path has a device model.
+        let on_gpu = s.shared.gpu_model().is_some();
         match (&self.gpu, on_gpu) {
             (Some(g), true) => {
                 ui.label(format!("device: GPU {} ({}), shared with the window", g.info.name, g.info.backend))

@@ -14,7 +14,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use ngp_core::image_io::{linear_to_srgb, ramp, to_u8};
+use ngp_core::image_io::{depth_rgba, linear_to_srgb, ramp, to_u8};
 use ngp_core::image_trainer::ImageModel;
 use ngp_core::nerf::camera::{Ray, ray};
 use ngp_core::nerf::model::NerfModel;
@@ -160,25 +160,6 @@ pub struct Rendered {
     pub step: u32,
     /// E.g. the PSNR against the training image.
     pub note: Option<String>,
-}
-
-/// Depth as a ramp (near = warm) over the finite, covered pixels.
-fn depth_rgba(depth: &[f32], covered: impl Fn(usize) -> bool) -> Vec<u8> {
-    let ok = |i: usize| depth[i].is_finite() && covered(i);
-    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-    for i in 0..depth.len() {
-        if ok(i) {
-            lo = lo.min(depth[i]);
-            hi = hi.max(depth[i]);
-        }
-    }
-    let span = (hi - lo).max(1e-6);
-    (0..depth.len())
-        .flat_map(|i| {
-            let [r, g, b] = if ok(i) { ramp(1.0 - (depth[i] - lo) / span) } else { [0, 0, 0] };
-            [r, g, b, 255]
-        })
-        .collect()
 }
 
 fn srgb_rgba(rgb: &[f32]) -> Vec<u8> {

@@ -65,8 +65,6 @@ pub struct Shared {
     gpu_model: Mutex<Option<Arc<Mutex<GpuNerfModel>>>>,
     /// The GPU path's device, when this window has one.
     pub gpu: Mutex<Option<GpuContext>>,
-    /// Training runs on the GPU.
-    pub trains_on_gpu: AtomicBool,
     /// Device memory of the GPU path's trainer and render copy (bytes).
     pub gpu_bytes: AtomicU64,
 }
@@ -172,12 +170,7 @@ fn open(
 ) -> Result<(Option<Trainer>, Option<ViewModel>, String, TrainingViews)> {
     if path.is_dir() {
         let scene = Scene::load(path, "train").with_context(|| format!("{}: not a NeRF scene", path.display()))?;
-        let frame = SceneFrame {
-            aabb_scale: scene.aabb_scale,
-            scale: scene.scale,
-            offset: scene.offset,
-            has_alpha: scene.has_alpha,
-        };
+        let frame = SceneFrame::of(&scene);
         let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
         let on_gpu = gpu.filter(|_| check_supported(&cfg).is_ok());
         if on_gpu.is_some_and(|c| !c.info.is_software) {
@@ -357,7 +350,6 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
             let copy = m.params.size() + m.occupancy.bits.size() + m.occupancy.density.size();
             shared.gpu_bytes.store(t.device_bytes() + copy, Ordering::SeqCst);
             *shared.gpu_model.lock().unwrap() = Some(Arc::new(Mutex::new(m)));
-            shared.trains_on_gpu.store(true, Ordering::SeqCst);
         }
     }
     shared.model_version.fetch_add(1, Ordering::SeqCst);

@@ -193,12 +193,7 @@ fn nerf_snapshot(dir: &Path, steps: u32, proposal: bool) -> PathBuf {
     use ngp_core::nerf::scene::Scene;
     use ngp_core::nerf::trainer::NerfTrainer;
     let scene = Scene::load(&repo().join("assets/scene"), "train").unwrap();
-    let frame = SceneFrame {
-        aabb_scale: scene.aabb_scale,
-        scale: scene.scale,
-        offset: scene.offset,
-        has_alpha: scene.has_alpha,
-    };
+    let frame = SceneFrame::of(&scene);
     let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
     if proposal {
         cfg.sampler = Sampler::Proposal(Default::default());

@@ -5,7 +5,7 @@
 //! blit draws an image's pixels into a render target unchanged (a plain
 //! and an sRGB target).
 
-use ngp_core::image_io::{ramp, to_u8};
+use ngp_core::image_io::{depth_rgba, to_u8};
 use ngp_core::nerf::camera::ray;
 use ngp_core::nerf::model::NerfModel;
 use ngp_core::nerf::scene::{Frame, Intrinsics};
@@ -25,20 +25,14 @@ fn cpu_display(m: &NerfModel, fr: &Frame, k: &Intrinsics, bg: [f32; 3], cone: f3
     let n = rays.len();
     let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
     m.render_rays_lod(&rays, bg, 0.01, cone, &mut c, &mut d, &mut o);
-    let (mut lo, mut hi) = (f32::INFINITY, 0f32);
-    for i in 0..n {
-        if o[i] > 0.5 {
-            lo = lo.min(d[i]);
-            hi = hi.max(d[i]);
-        }
+    if mode == DisplayMode::Depth {
+        return depth_rgba(&d, |i| o[i] > 0.5);
     }
     (0..n)
         .flat_map(|i| {
             let [r, g, b] = match mode {
-                DisplayMode::Colour => [to_u8(c[i * 3]), to_u8(c[i * 3 + 1]), to_u8(c[i * 3 + 2])],
                 DisplayMode::Opacity => [to_u8(o[i]); 3],
-                DisplayMode::Depth if o[i] > 0.5 => ramp(1.0 - (d[i] - lo) / (hi - lo).max(1e-6)),
-                DisplayMode::Depth => [0; 3],
+                _ => [to_u8(c[i * 3]), to_u8(c[i * 3 + 1]), to_u8(c[i * 3 + 2])],
             };
             [r, g, b, 255]
         })

@@ -149,6 +149,13 @@ pub struct SceneFrame {
     pub has_alpha: bool,
 }
 
+impl SceneFrame {
+    /// The frame a loaded scene sits in.
+    pub fn of(scene: &super::scene::Scene) -> Self {
+        Self { aabb_scale: scene.aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha }
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct NerfModel {
     pub config: NerfConfig,
