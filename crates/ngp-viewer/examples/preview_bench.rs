@@ -3,6 +3,9 @@
 //! pixel's footprint, as the viewer renders while training), repeated.
 //!
 //! cargo run --release -p ngp-viewer --example preview_bench -- SNAPSHOT [REPEATS]
+//!
+//! `TILE=N`: rays per `Chain::work` call; `FLUSH_MB=M`: between tiles, write
+//! M MiB (as a training step evicts the caches in the viewer; not timed).
 
 use std::time::Instant;
 
@@ -45,15 +48,27 @@ fn main() -> anyhow::Result<()> {
     };
     let views = ngp_viewer::render::TrainingViews::default();
     let mut chain_times = Vec::new();
+    let mut flush = vec![0f32; std::env::var("FLUSH_MB").ok().and_then(|v| v.parse::<usize>().ok()).unwrap_or(0) << 18];
     for _ in 0..repeats {
         let t0 = Instant::now();
         let mut c = ngp_viewer::render::Chain::new(vm.clone(), spec, w, h, 64, &views);
         let mut tiles = 0;
+        let mut flushed = 0.0;
         while !c.finished() {
             c.work(tile, &views);
             tiles += 1;
+            if !flush.is_empty() {
+                let t1 = Instant::now();
+                use rayon::prelude::*;
+                flush.par_chunks_mut(1 << 16).for_each(|ch| {
+                    for v in ch.iter_mut() {
+                        *v += 1.0;
+                    }
+                });
+                flushed += t1.elapsed().as_secs_f64();
+            }
         }
-        chain_times.push((t0.elapsed().as_secs_f64(), tiles));
+        chain_times.push((t0.elapsed().as_secs_f64() - flushed, tiles));
     }
     chain_times.sort_by(|a, b| a.0.total_cmp(&b.0));
     let (ct, tiles) = chain_times[chain_times.len() / 2];

@@ -645,7 +645,7 @@ impl App {
             s.slot.request(req, moving);
         }
         let painter = ui.painter_at(rect);
-        painter.rect_filled(rect, 0.0, Color32::from_gray(20));
+        let background = Color32::from_gray(20);
         let mut img_rect = rect;
         if let Some((w, h)) = self.shown_size() {
             let aspect = w as f32 / h.max(1) as f32;
@@ -655,6 +655,18 @@ impl App {
                 Vec2::new(rect.width(), rect.width() / aspect)
             };
             img_rect = Rect::from_center_size(rect.center(), size);
+            // The background only beside the image (the two bars).
+            let (l, r) = (img_rect.min, img_rect.max);
+            for bar in [
+                Rect::from_min_max(rect.min, Pos2::new(l.x, rect.max.y)),
+                Rect::from_min_max(Pos2::new(r.x, rect.min.y), rect.max),
+                Rect::from_min_max(Pos2::new(l.x, rect.min.y), Pos2::new(r.x, l.y)),
+                Rect::from_min_max(Pos2::new(l.x, r.y), Pos2::new(r.x, rect.max.y)),
+            ] {
+                if bar.width() > 0.0 && bar.height() > 0.0 {
+                    painter.rect_filled(bar, 0.0, background);
+                }
+            }
             match (&self.gpu_frame, &self.texture) {
                 (Some((buffer, _, _)), _) => {
                     let cb = crate::gpu::BlitCallback { image: buffer.clone() };
@@ -667,6 +679,7 @@ impl App {
                 (None, None) => {}
             }
         } else {
+            painter.rect_filled(rect, 0.0, background);
             let msg = if self.errors.is_empty() { "loading…" } else { "nothing to show (see the error)" };
             painter.text(
                 rect.center(),
@@ -756,7 +769,7 @@ impl App {
         if self.args.bench_busy_ui {
             ctx.request_repaint();
         } else {
-            ctx.request_repaint_after(std::time::Duration::from_millis(250));
+            ctx.request_repaint_after(std::time::Duration::from_millis(500));
         }
         if self.bench_t0.is_none_or(|t| t.elapsed().as_secs_f64() < secs) {
             return;
@@ -839,11 +852,16 @@ impl eframe::App for App {
         egui::Panel::left("side").exact_size(320.0).show(ui, |ui| {
             egui::ScrollArea::vertical().show(ui, |ui| self.side_panel(ui, &ctx));
         });
-        egui::CentralPanel::default().show(ui, |ui| self.view(ui));
+        // No panel fill: the view paints its own background around the
+        // image (every covered pixel is shaded again on the CPU under lavapipe).
+        egui::CentralPanel::default().frame(egui::Frame::NONE).show(ui, |ui| self.view(ui));
         self.screenshot_logic(&ctx);
         self.bench_logic(&ctx);
+        // The panel's tick while training: twice a second (input and new
+        // renders repaint at once). Under lavapipe every frame of the window
+        // is shaded on the CPU, time taken from training and rendering.
         if self.session.as_ref().is_some_and(|s| s.trains) {
-            ctx.request_repaint_after(std::time::Duration::from_millis(250));
+            ctx.request_repaint_after(std::time::Duration::from_millis(500));
         }
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         self.ui_ms.push_back(ms);
