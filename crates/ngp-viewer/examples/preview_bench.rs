@@ -37,6 +37,16 @@ fn main() -> anyhow::Result<()> {
         times.push(t0.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
+    if let Some(out) = std::env::var_os("REF") {
+        // The evaluation-quality render of the same rays, for comparison.
+        m.render_rays(&rays, bg, 1e-4, &mut c, &mut d, &mut o);
+        let bytes: Vec<u8> = c.iter().chain(&d).chain(&o).flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(out, bytes)?;
+    }
+    if let Some(out) = std::env::var_os("DUMP") {
+        let bytes: Vec<u8> = c.iter().chain(&d).chain(&o).flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(out, bytes)?;
+    }
     // As the viewer renders it: a progressive chain (64, 128, 256 px
     // passes) in tiles of TILE rays, one `Chain::work` call per tile.
     let tile: usize = std::env::var("TILE").ok().and_then(|v| v.parse().ok()).unwrap_or(4096);

@@ -192,10 +192,15 @@ struct RenderWork {
     stage1: super::sampler::Stage1,
     marched: Vec<(f32, f32)>,
     offsets: Vec<usize>,
+    /// The interactive march of each ray of the task (None: misses the box).
+    marchers: Vec<Option<super::occupancy::Marcher>>,
+    /// The (t, dt) of the wave's samples.
+    wave: Vec<(f32, f32)>,
     pos: Vec<f32>,
     dirs: Vec<f32>,
     owner: Vec<usize>,
-    /// Per ray of the task: next sample, transmittance, colour, depth.
+    /// Per ray of the task: next sample (interactive: 1 while it has
+    /// samples left), transmittance, colour, depth.
     next: Vec<usize>,
     trans: Vec<f32>,
     col: Vec<[f32; 3]>,
@@ -216,6 +221,16 @@ const WAVES: [usize; 4] = [4, 4, 8, 16];
 pub const LOD_MIN_WEIGHT: f32 = 1e-4;
 /// Rays per rendering task.
 const RENDER_RAYS: usize = 128;
+
+/// How [`NerfModel::render_rays_with`] renders: for evaluation (every
+/// sample that adds to a pixel gets its colour), or interactively
+/// (`LOD_MIN_WEIGHT`), jumping over empty blocks or marching cell by cell.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum RenderMode {
+    Eval,
+    Lod,
+    LodCells,
+}
 
 impl NerfModel {
     pub fn new(config: NerfConfig, frame: SceneFrame, seed: u64) -> Result<Self> {
@@ -277,13 +292,14 @@ impl NerfModel {
         depth: &mut [f32],
         opacity: &mut [f32],
     ) -> u64 {
-        self.render_rays_with(rays, bg, min_t, &self.march, false, rgb, depth, opacity)
+        self.render_rays_with(rays, bg, min_t, &self.march, RenderMode::Eval, rgb, depth, opacity)
     }
 
     /// The interactive variant of [`NerfModel::render_rays`] (which marches
-    /// exactly as training and the GPU backend do): the march skips empty
-    /// 8^3 blocks of the occupancy grid in one jump (the same samples up to
-    /// rounding) and steps at least `cone_angle * t` at distance `t`
+    /// exactly as training and the GPU backend do): the march skips each
+    /// empty block of the occupancy grid, up to 32^3 cells, in one jump
+    /// (`MarchAccel`; the same samples up to rounding), marches each ray
+    /// only as far as it gets before it turns opaque, and steps at least `cone_angle * t` at distance `t`
     /// (instant-ngp's cone marching; `1 / focal` in pixels matches a step
     /// to the pixel's footprint, wider than the trained step for a small
     /// render; 0: the trained steps).
@@ -299,7 +315,26 @@ impl NerfModel {
         opacity: &mut [f32],
     ) -> u64 {
         let mp = MarchParams { cone_angle: self.march.cone_angle.max(cone_angle), ..self.march };
-        self.render_rays_with(rays, bg, min_t, &mp, true, rgb, depth, opacity)
+        self.render_rays_with(rays, bg, min_t, &mp, RenderMode::Lod, rgb, depth, opacity)
+    }
+
+    /// [`NerfModel::render_rays_lod`] marching cell by cell, without the
+    /// jumps over empty blocks: the samples of the GPU's interactive render
+    /// (its parity oracle). With cone steps the jumps land on other (as
+    /// good) samples than the cell march does.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_rays_lod_cells(
+        &self,
+        rays: &[Ray],
+        bg: [f32; 3],
+        min_t: f32,
+        cone_angle: f32,
+        rgb: &mut [f32],
+        depth: &mut [f32],
+        opacity: &mut [f32],
+    ) -> u64 {
+        let mp = MarchParams { cone_angle: self.march.cone_angle.max(cone_angle), ..self.march };
+        self.render_rays_with(rays, bg, min_t, &mp, RenderMode::LodCells, rgb, depth, opacity)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -309,15 +344,16 @@ impl NerfModel {
         bg: [f32; 3],
         min_t: f32,
         mp: &MarchParams,
-        interactive: bool,
+        mode: RenderMode,
         rgb: &mut [f32],
         depth: &mut [f32],
         opacity: &mut [f32],
     ) -> u64 {
         use rayon::prelude::*;
         let occupancy = self.config.sampler == super::sampler::Sampler::Occupancy;
-        let blocks = if interactive && occupancy { Some(self.grid.blocks()) } else { None };
-        let min_weight = if interactive { LOD_MIN_WEIGHT } else { 0.0 };
+        let skip = mode == RenderMode::Lod && occupancy;
+        let blocks = if skip { Some(super::occupancy::MarchAccel::new(&self.grid)) } else { None };
+        let min_weight = if mode == RenderMode::Eval { 0.0 } else { LOD_MIN_WEIGHT };
         let n = rays.len();
         assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
         // One scratch per pool thread (each locked only by its own thread).
@@ -336,7 +372,7 @@ impl NerfModel {
                 let ti = rayon::current_thread_index().unwrap_or(0) % scratch.len();
                 let mut guard = scratch[ti].lock().unwrap_or_else(|e| e.into_inner());
                 let evaluated =
-                    self.render_task(&mut guard, mp, blocks.as_deref(), min_weight, rays, bg, min_t, or, od, oo);
+                    self.render_task(&mut guard, mp, blocks.as_ref(), min_weight, rays, bg, min_t, or, od, oo);
                 total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
             });
         total.into_inner()
@@ -348,7 +384,7 @@ impl NerfModel {
         &self,
         wk: &mut RenderWork,
         mp: &MarchParams,
-        blocks: Option<&[bool]>,
+        blocks: Option<&super::occupancy::MarchAccel>,
         min_weight: f32,
         rays: &[Ray],
         bg: [f32; 3],
@@ -358,30 +394,20 @@ impl NerfModel {
         oo: &mut [f32],
     ) -> u64 {
         let len = rays.len();
-        if let Some(blocks) = blocks {
-            // As sample_rays, skipping empty blocks of cells at once.
-            wk.marched.clear();
-            wk.offsets.clear();
+        // Where each ray's samples come from: with `blocks` (interactive),
+        // marched wave by wave, only as far as the ray gets before it turns
+        // opaque (the same samples as marching it whole: march_blocks);
+        // else all sampled up front, as training samples.
+        wk.marchers.clear();
+        if blocks.is_some() {
             for r in rays {
-                wk.offsets.push(wk.marched.len());
-                super::occupancy::march_blocks(
-                    &self.grid,
-                    blocks,
-                    mp,
-                    r.origin,
-                    r.dir,
-                    0.5,
-                    super::occupancy::MAX_SAMPLES_PER_RAY,
-                    &mut wk.marched,
-                );
+                let max = super::occupancy::MAX_SAMPLES_PER_RAY;
+                wk.marchers.push(super::occupancy::Marcher::new(mp, r.origin, r.dir, 0.5, max));
             }
-            wk.offsets.push(wk.marched.len());
         } else {
             super::sampler::sample_rays_with(self, mp, rays, None, &mut wk.marched, &mut wk.offsets, &mut wk.stage1);
         }
         let (next, trans, col, dep, alive) = (&mut wk.next, &mut wk.trans, &mut wk.col, &mut wk.dep, &mut wk.alive);
-        next.clear();
-        next.extend_from_slice(&wk.offsets[..len]);
         trans.clear();
         trans.resize(len, 1.0);
         col.clear();
@@ -389,7 +415,15 @@ impl NerfModel {
         dep.clear();
         dep.resize(len, 0.0);
         alive.clear();
-        alive.extend((0..len).filter(|&i| next[i] < wk.offsets[i + 1]));
+        next.clear();
+        if blocks.is_some() {
+            // `next[i]` is 1 while ray i may have samples left.
+            next.extend(wk.marchers.iter().map(|m| m.is_some() as usize));
+            alive.extend((0..len).filter(|&i| next[i] == 1));
+        } else {
+            next.extend_from_slice(&wk.offsets[..len]);
+            alive.extend((0..len).filter(|&i| next[i] < wk.offsets[i + 1]));
+        }
         let mut evaluated = 0u64;
         let mut round = 0;
         while !alive.is_empty() {
@@ -398,10 +432,19 @@ impl NerfModel {
             wk.pos.clear();
             wk.dirs.clear();
             wk.owner.clear();
+            wk.wave.clear();
             for &i in alive.iter() {
                 let r = &rays[i];
-                let end = (next[i] + wave).min(wk.offsets[i + 1]);
-                for &(t, _) in &wk.marched[next[i]..end] {
+                let start = wk.wave.len();
+                if let Some(blocks) = blocks {
+                    let m = wk.marchers[i].as_mut().expect("alive rays have a march");
+                    next[i] = m.more(&self.grid, Some(blocks), mp, wave, &mut wk.wave) as usize;
+                } else {
+                    let end = (next[i] + wave).min(wk.offsets[i + 1]);
+                    wk.wave.extend_from_slice(&wk.marched[next[i]..end]);
+                    next[i] = end;
+                }
+                for &(t, _) in &wk.wave[start..] {
                     let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
                     wk.pos.extend_from_slice(&self.to_field(p));
                     wk.dirs.extend_from_slice(&r.dir);
@@ -430,7 +473,7 @@ impl NerfModel {
                 if trans[i] < min_t {
                     continue;
                 }
-                let (t, dt) = wk.marched[next[i]];
+                let (t, dt) = wk.wave[j];
                 let a = 1.0 - (-wk.s.sigma[j] * dt).exp();
                 let wgt = trans[i] * a;
                 if wgt > min_weight {
@@ -439,7 +482,6 @@ impl NerfModel {
                 }
                 dep[i] += wgt * t;
                 trans[i] *= 1.0 - a;
-                next[i] += 1;
             }
             if let Some(f) = split {
                 f.forward_colour(&self.params, &wk.dirs, &wk.sel, &mut wk.s);
@@ -451,7 +493,8 @@ impl NerfModel {
                     col[i][k] += wgt * c[at * 3 + k];
                 }
             }
-            alive.retain(|&i| trans[i] >= min_t && next[i] < wk.offsets[i + 1]);
+            let lazy = blocks.is_some();
+            alive.retain(|&i| trans[i] >= min_t && if lazy { next[i] == 1 } else { next[i] < wk.offsets[i + 1] });
         }
         for i in 0..len {
             for k in 0..3 {

@@ -52,9 +52,22 @@ fn cascade_min(k: usize) -> f32 {
 /// Cell index (x fastest) of `p` within cascade `k`, clamped.
 #[inline]
 pub fn cell_of(p: [f32; 3], k: usize) -> usize {
-    let (lo, s) = (cascade_min(k), cell_size(k));
-    let c = |v: f32| (((v - lo) / s) as i32).clamp(0, GRID as i32 - 1) as usize;
-    c(p[0]) + GRID * (c(p[1]) + GRID * c(p[2]))
+    let [x, y, z] = cell_xyz(p, k);
+    x + GRID * (y + GRID * z)
+}
+
+/// 1 / [`cell_size`]: exact, a power of two (so `v * inv_cell_size(k)` is
+/// `v / cell_size(k)` to the bit, without a division).
+#[inline]
+fn inv_cell_size(k: usize) -> f32 {
+    GRID as f32 / (1u32 << k) as f32
+}
+
+/// The cell coordinates of [`cell_of`].
+#[inline]
+fn cell_xyz(p: [f32; 3], k: usize) -> [usize; 3] {
+    let (lo, inv) = (cascade_min(k), inv_cell_size(k));
+    p.map(|v| (((v - lo) * inv) as i32).clamp(0, GRID as i32 - 1) as usize)
 }
 
 /// Centre-relative position of cell `i` of cascade `k`, jittered inside it.
@@ -233,46 +246,83 @@ pub fn march(
     march_with(grid, None, mp, o, d, jitter, max, out);
 }
 
-/// Cells per side of a block of [`OccupancyGrid::blocks`].
-pub const BLOCK: usize = 8;
-const BLOCKS: usize = GRID / BLOCK;
+/// The coarsest blocks [`MarchAccel`] keeps: 2^5 = 32 cells a side (larger
+/// ones would straddle the edge of the next finer cascade's cube, whose
+/// cells the coarser cascade never marks).
+pub const ACCEL_LEVELS: usize = 5;
 
-impl OccupancyGrid {
-    /// A coarse bitfield over blocks of 8^3 cells, per cascade: whether any
-    /// cell of the block is occupied. For [`march_blocks`].
-    pub fn blocks(&self) -> Vec<bool> {
-        let mut out = vec![false; self.cascades * BLOCKS * BLOCKS * BLOCKS];
-        for k in 0..self.cascades {
-            for z in 0..GRID {
-                for y in 0..GRID {
-                    let row = k * CELLS + GRID * (y + GRID * z);
-                    // A row of 128 cells is two 64-bit words.
-                    let (a, b) = (self.bits[row >> 6], self.bits[(row >> 6) + 1]);
-                    if a | b == 0 {
-                        continue;
-                    }
-                    let base = k * BLOCKS * BLOCKS * BLOCKS + BLOCKS * (y / BLOCK + BLOCKS * (z / BLOCK));
-                    for bx in 0..BLOCKS {
-                        let w = if bx < BLOCKS / 2 { a } else { b };
-                        if (w >> ((bx * BLOCK) % 64)) & 0xff != 0 {
-                            out[base + bx] = true;
+/// Coarser copies of the occupancy bitfield for marching through empty
+/// space in long jumps: for blocks of 2, 4, .., 32 cells a side, per
+/// cascade, whether any cell of the block is occupied. Level `l` holds
+/// `(128 >> l)^2` rows of `128 >> l` bits (one word a row).
+#[derive(Clone, Debug)]
+pub struct MarchAccel {
+    levels: Vec<Vec<u64>>,
+}
+
+/// The even bits of `x`, packed into its low half (bit 2i -> bit i).
+#[inline]
+fn even_bits(mut x: u64) -> u64 {
+    x &= 0x5555_5555_5555_5555;
+    x = (x | (x >> 1)) & 0x3333_3333_3333_3333;
+    x = (x | (x >> 2)) & 0x0f0f_0f0f_0f0f_0f0f;
+    x = (x | (x >> 4)) & 0x00ff_00ff_00ff_00ff;
+    x = (x | (x >> 8)) & 0x0000_ffff_0000_ffff;
+    (x | (x >> 16)) & 0x0000_0000_ffff_ffff
+}
+
+impl MarchAccel {
+    /// Built from the grid's bitfield, level by level (each block the OR
+    /// of its 8 halves); about 100k word operations per cascade.
+    pub fn new(grid: &OccupancyGrid) -> Self {
+        let mut levels: Vec<Vec<u64>> = Vec::with_capacity(ACCEL_LEVELS);
+        for l in 1..=ACCEL_LEVELS {
+            let side = GRID >> l;
+            let mut out = vec![0u64; grid.cascades * side * side];
+            for k in 0..grid.cascades {
+                for z in 0..side {
+                    for y in 0..side {
+                        let mut row = 0u64;
+                        for (dy, dz) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                            let (fy, fz) = (2 * y + dy, 2 * z + dz);
+                            row |= if l == 1 {
+                                // The finest level: rows of 128 cells, two words.
+                                let w = (k * CELLS + GRID * (fy + GRID * fz)) >> 6;
+                                let (a, b) = (grid.bits[w], grid.bits[w + 1]);
+                                even_bits(a | (a >> 1)) | (even_bits(b | (b >> 1)) << 32)
+                            } else {
+                                let fine = 2 * side;
+                                let r = levels[l - 2][k * fine * fine + fy + fine * fz];
+                                even_bits(r | (r >> 1))
+                            };
                         }
+                        out[k * side * side + y + side * z] = row;
                     }
                 }
             }
+            levels.push(out);
         }
-        out
+        Self { levels }
+    }
+
+    /// Whether the block of `2^l` cells a side (1 <= l <= ACCEL_LEVELS)
+    /// holding cell (x, y, z) of cascade `k` has any occupied cell.
+    #[inline]
+    pub fn occupied(&self, l: usize, k: usize, [x, y, z]: [usize; 3]) -> bool {
+        let side = GRID >> l;
+        self.levels[l - 1][k * side * side + (y >> l) + side * (z >> l)] >> (x >> l) & 1 != 0
     }
 }
 
-/// As [`march`], skipping empty 8^3 blocks (`blocks` from
-/// [`OccupancyGrid::blocks`]) in one jump instead of cell by cell; with a
-/// constant step the samples are the same (up to rounding). For rendering,
-/// where walking empty space costs as much as the field in a sparse grid.
+/// As [`march`], skipping empty space in one jump per empty block of
+/// [`MarchAccel`] (the coarsest empty block around each point) instead of
+/// cell by cell; with a constant step the samples are the same (up to
+/// rounding). For rendering, where walking empty space costs as much as
+/// the field in a sparse grid.
 #[allow(clippy::too_many_arguments)]
 pub fn march_blocks(
     grid: &OccupancyGrid,
-    blocks: &[bool],
+    blocks: &MarchAccel,
     mp: &MarchParams,
     o: [f32; 3],
     d: [f32; 3],
@@ -287,7 +337,7 @@ pub fn march_blocks(
 #[allow(clippy::too_many_arguments)]
 fn march_with(
     grid: &OccupancyGrid,
-    blocks: Option<&[bool]>,
+    blocks: Option<&MarchAccel>,
     mp: &MarchParams,
     o: [f32; 3],
     d: [f32; 3],
@@ -295,41 +345,104 @@ fn march_with(
     max: usize,
     out: &mut Vec<(f32, f32)>,
 ) {
-    let Some((t0, t1)) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi) else { return };
-    let mut t = t0 + mp.dt(t0) * jitter;
-    let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-    let mut n = 0;
-    while t < t1 && n < max {
-        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-        let dt = mp.dt(t);
-        let k = cascade_of(p, grid.cascades);
-        let c = cell_of(p, k);
-        if grid.occupied(k, c) {
-            out.push((t, dt));
-            n += 1;
-            t += dt;
-            continue;
-        }
-        let (x, y, z) = (c % GRID, (c / GRID) % GRID, c / (GRID * GRID));
-        let b = k * BLOCKS * BLOCKS * BLOCKS + x / BLOCK + BLOCKS * (y / BLOCK + BLOCKS * (z / BLOCK));
-        // Skip to where the ray leaves this cell (or its empty block), in whole steps.
-        let (lo, mut s) = (cascade_min(k), cell_size(k));
-        if blocks.is_some_and(|bl| !bl[b]) {
-            s *= BLOCK as f32;
-        }
-        let mut t_exit = f32::INFINITY;
-        for a in 0..3 {
-            let c = ((p[a] - lo) / s).floor();
-            let edge = lo + (c + if d[a] > 0.0 { 1.0 } else { 0.0 }) * s;
-            let te = (edge - o[a]) * inv[a];
-            if te.is_finite() && te > t {
-                t_exit = t_exit.min(te);
+    if let Some(mut m) = Marcher::new(mp, o, d, jitter, max) {
+        m.more(grid, blocks, mp, max, out);
+    }
+}
+
+/// floor() without a libm call (baseline x86-64 has no SSE4.1 `roundss`);
+/// exact: beyond 2^23 every f32 is an integer already.
+#[inline(always)]
+fn floor_f32(x: f32) -> f32 {
+    if x.abs() < 8_388_608.0 {
+        let t = x as i32 as f32;
+        t - (t > x) as i32 as f32
+    } else {
+        x
+    }
+}
+
+/// A ray's march that can be continued: [`march_blocks`]' samples (or
+/// [`march`]'s without `blocks`), a few at a time, so that a renderer
+/// marches only as far as its rays get before they turn opaque.
+#[derive(Clone, Copy, Debug)]
+pub struct Marcher {
+    o: [f32; 3],
+    d: [f32; 3],
+    inv: [f32; 3],
+    t: f32,
+    t1: f32,
+    /// Samples still allowed (`max` less those pushed).
+    left: usize,
+    done: bool,
+}
+
+impl Marcher {
+    /// `None` when the ray misses the marching box.
+    pub fn new(mp: &MarchParams, o: [f32; 3], d: [f32; 3], jitter: f32, max: usize) -> Option<Self> {
+        let (t0, t1) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi)?;
+        let t = t0 + mp.dt(t0) * jitter;
+        Some(Self { o, d, inv: [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]], t, t1, left: max, done: false })
+    }
+
+    /// Pushes the next samples, at most `count`; false once the ray has no
+    /// more (a later call pushes nothing).
+    pub fn more(
+        &mut self,
+        grid: &OccupancyGrid,
+        blocks: Option<&MarchAccel>,
+        mp: &MarchParams,
+        count: usize,
+        out: &mut Vec<(f32, f32)>,
+    ) -> bool {
+        let (o, d, inv) = (self.o, self.d, self.inv);
+        let mut t = self.t;
+        let mut n = 0;
+        while !self.done && n < count {
+            if t >= self.t1 || self.left == 0 {
+                self.done = true;
+                break;
             }
+            let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+            let dt = mp.dt(t);
+            let k = cascade_of(p, grid.cascades);
+            let [x, y, z] = cell_xyz(p, k);
+            if grid.occupied(k, x + GRID * (y + GRID * z)) {
+                out.push((t, dt));
+                n += 1;
+                self.left -= 1;
+                t += dt;
+                continue;
+            }
+            // Skip to where the ray leaves this cell (or the coarsest empty
+            // block around it), in whole steps. (Sizes are powers of two:
+            // multiplying by the inverse is the division, exactly.)
+            let mut l = 0;
+            if let Some(acc) = blocks {
+                while l < ACCEL_LEVELS && !acc.occupied(l + 1, k, [x, y, z]) {
+                    l += 1;
+                }
+            }
+            let scale = (1u32 << l) as f32;
+            let (lo, s, inv_s) = (cascade_min(k), cell_size(k) * scale, inv_cell_size(k) / scale);
+            let mut t_exit = f32::INFINITY;
+            for a in 0..3 {
+                let c = floor_f32((p[a] - lo) * inv_s);
+                let edge = lo + (c + if d[a] > 0.0 { 1.0 } else { 0.0 }) * s;
+                let te = (edge - o[a]) * inv[a];
+                if te.is_finite() && te > t {
+                    t_exit = t_exit.min(te);
+                }
+            }
+            if !t_exit.is_finite() {
+                self.done = true;
+                break;
+            }
+            // ceil(x) = -floor(-x)
+            t += (-floor_f32(-((t_exit - t) / dt))).max(1.0) * dt;
         }
-        if !t_exit.is_finite() {
-            break;
-        }
-        t += ((t_exit - t) / dt).ceil().max(1.0) * dt;
+        self.t = t;
+        !self.done
     }
 }
 
@@ -461,8 +574,27 @@ mod tests {
                     }
                 }
             }
-            let blocks = g.blocks();
-            assert!(blocks.iter().any(|&b| b) && blocks.iter().any(|&b| !b));
+            let blocks = MarchAccel::new(&g);
+            // Every level against the bitfield, block by block.
+            for l in 1..=ACCEL_LEVELS {
+                let (side, n) = (GRID >> l, 1usize << l);
+                let (mut some, mut empty) = (false, false);
+                for k in 0..cascades {
+                    for bz in 0..side {
+                        for by in 0..side {
+                            for bx in 0..side {
+                                let any = (0..n * n * n).any(|j| {
+                                    let (x, y, z) = (bx * n + j % n, by * n + (j / n) % n, bz * n + j / (n * n));
+                                    g.occupied(k, x + GRID * (y + GRID * z))
+                                });
+                                assert_eq!(blocks.occupied(l, k, [bx * n, by * n + n - 1, bz * n]), any, "level {l}");
+                                (some, empty) = (some || any, empty || !any);
+                            }
+                        }
+                    }
+                }
+                assert!(some && empty, "level {l}: all blocks alike");
+            }
             let mp = MarchParams { cone_angle: 0.0, ..MarchParams::new(g.cascades as f32, g.cascades) };
             let (mut a, mut b) = (Vec::new(), Vec::new());
             let mut total = 0;
@@ -480,6 +612,16 @@ mod tests {
                 for (x, y) in a.iter().zip(&b) {
                     assert!((x.0 - y.0).abs() < 1e-4 && x.1 == y.1, "{x:?} vs {y:?}");
                 }
+                // Marched a few samples at a time, as the renderer does: the same samples.
+                let mut c = Vec::new();
+                if let Some(mut m) = Marcher::new(&mp, o, d, 0.5, 4096) {
+                    let mut chunk = 1;
+                    while m.more(&g, Some(&blocks), &mp, chunk, &mut c) {
+                        chunk = chunk % 7 + 1;
+                    }
+                    assert!(!m.more(&g, Some(&blocks), &mp, 5, &mut c), "a finished march goes on");
+                }
+                assert_eq!(b, c, "ray {o:?} {d:?} marched in chunks");
                 total += a.len();
             }
             assert!(total > 100, "the rays met too few occupied cells ({total} samples)");
