@@ -267,7 +267,7 @@ impl App {
                 self.preview_times.push_back(Instant::now());
                 if self.bench_t0.is_some() {
                     self.bench_previews += 1;
-                } else {
+                } else if r.image.step >= self.args.bench_after_steps {
                     self.bench_t0 = Some(Instant::now());
                     self.bench_busy0 = s.shared.arbiter.busy();
                     self.bench_step0 = s.shared.trained_step.load(Ordering::SeqCst);

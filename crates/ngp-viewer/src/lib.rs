@@ -88,6 +88,10 @@ pub struct ViewArgs {
     /// While benchmarking, keep orbiting the camera (a moving-camera workload).
     #[arg(long)]
     pub bench_orbit: bool,
+    /// Start the measurement at the first complete preview of a model
+    /// trained this many steps (the preview rate later in training).
+    #[arg(long, default_value_t = 0)]
+    pub bench_after_steps: u32,
 }
 
 fn parse_scale(s: &str) -> Result<f32, String> {
