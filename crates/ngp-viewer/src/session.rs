@@ -117,12 +117,14 @@ impl Trainer {
         }
     }
 
-    /// One step through the trainer's own `train` (the progress stream the CLI reads).
-    fn train_one(&mut self) -> Result<TrainReport> {
-        let budget = Budget { steps: Some(1), seconds: None };
+    /// `steps` steps through the trainer's own `train` (the progress stream
+    /// the CLI reads), reported once at the end.
+    fn train_turn(&mut self, steps: u32) -> Result<TrainReport> {
+        let budget = Budget { steps: Some(steps), seconds: None };
+        let every = steps;
         let mut out = None;
         match self {
-            Trainer::GpuNerf(t) => t.train(budget, 1, &mut |p, t| {
+            Trainer::GpuNerf(t) => t.train(budget, every, &mut |p, t| {
                 let st = t.stats;
                 let extra = format!(
                     "{} rays/step, {:.1} samples/ray (on the GPU)",
@@ -131,8 +133,8 @@ impl Trainer {
                 );
                 out = Some((p.clone(), extra));
             })?,
-            Trainer::Image(t) => t.train(budget, 1, &mut |p, _| out = Some((p.clone(), String::new()))),
-            Trainer::Nerf(t) => t.train(budget, 1, &mut |p, st, t| {
+            Trainer::Image(t) => t.train(budget, every, &mut |p, _| out = Some((p.clone(), String::new()))),
+            Trainer::Nerf(t) => t.train(budget, every, &mut |p, st, t| {
                 let extra = format!(
                     "{} rays/step, {:.1} samples/ray, occupancy {:.1}%",
                     st.rays,
@@ -141,9 +143,9 @@ impl Trainer {
                 );
                 out = Some((p.clone(), extra));
             }),
-            Trainer::Sdf(t) => {
-                t.train(budget, 1, &mut |p, _| out = Some((p.clone(), format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN)))))
-            }
+            Trainer::Sdf(t) => t.train(budget, every, &mut |p, _| {
+                out = Some((p.clone(), format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN))))
+            }),
         }
         let (progress, extra) = out.expect("train reports at the end of its budget");
         Ok(TrainReport { progress, extra })
@@ -269,6 +271,7 @@ pub fn spawn_session(
             shared.training.store(true, Ordering::SeqCst);
             let mut last_publish = Instant::now();
             let mut last_cpu_copy = Instant::now();
+            let mut sec_per_step = f64::INFINITY;
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
                     match commands.try_recv() {
@@ -287,10 +290,16 @@ pub fn spawn_session(
                     continue;
                 }
                 shared.training.store(true, Ordering::SeqCst);
-                // One step per turn on the machine (the time split).
+                // A turn on the machine (the time split): one step, or as
+                // many as fill TURN_SECONDS when steps are short (a hardware
+                // GPU, where waiting for every step's statistics would cost).
                 let Some(lease) = shared.arbiter.acquire(Party::Train, Duration::from_millis(50)) else { continue };
                 let t = Instant::now();
-                let report = match trainer.train_one() {
+                let mut steps = ((TURN_SECONDS / sec_per_step).floor() as u32).clamp(1, MAX_TURN_STEPS);
+                if max > 0 {
+                    steps = steps.min(max - trainer.step()).max(1);
+                }
+                let report = match trainer.train_turn(steps) {
                     Ok(r) => r,
                     Err(e) => {
                         send(Msg::Error(format!("training stopped: {e:#}")));
@@ -298,8 +307,13 @@ pub fn spawn_session(
                     }
                 };
                 let dt = t.elapsed();
+                sec_per_step = dt.as_secs_f64() / steps as f64;
                 if std::env::var_os("NGP_VIEWER_DEBUG").is_some() {
-                    eprintln!("train step {} in {:.0} ms", report.progress.step, dt.as_secs_f64() * 1e3);
+                    eprintln!(
+                        "train step {} in {:.0} ms ({steps} steps)",
+                        report.progress.step,
+                        dt.as_secs_f64() * 1e3
+                    );
                 }
                 shared.trained_step.store(trainer.step(), Ordering::SeqCst);
                 // Publish the model for the renderer: every step at first, then a few times a second.
@@ -424,6 +438,10 @@ fn scaled(viewport: (u32, u32), longest: u32) -> (u32, u32) {
 pub const COARSEST: u32 = 64;
 /// Target length of one render turn on the machine.
 const TILE_SECONDS: f64 = 0.08;
+/// A training turn lasts about this long when steps are shorter (the
+/// first turn is one step).
+const TURN_SECONDS: f64 = 0.05;
+const MAX_TURN_STEPS: u32 = 64;
 /// A chain whose rest would take longer than this restarts on a newer model.
 const STALE_SECONDS: f64 = 4.0;
 /// A coarser pass than the one on screen shows once that one is this old.
