@@ -35,6 +35,8 @@ pub struct MlpScratch {
     /// Gradients, two ping-pong buffers.
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
+    /// Transposed weights of the layer being evaluated (SIMD forward).
+    wt: Vec<f32>,
     n: usize,
 }
 
@@ -118,6 +120,246 @@ fn gemm(
     }
 }
 
+/// The code that evaluates a forward layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kernel {
+    /// `matrixmultiply` (any CPU), then the activation.
+    Gemm,
+    /// Broadcast-FMA microkernel on AVX-512F, activation fused (x86-64).
+    Avx512,
+}
+
+impl Kernel {
+    /// The fastest kernel this CPU runs (detected once, then a cached load).
+    fn best() -> Kernel {
+        if Kernel::Avx512.available() { Kernel::Avx512 } else { Kernel::Gemm }
+    }
+
+    fn available(self) -> bool {
+        match self {
+            Kernel::Gemm => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => std::is_x86_feature_detected!("avx512f"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::Avx512 => false,
+        }
+    }
+}
+
+/// One layer: `y[n x n_out] = act(x W^T)` with `x[i * ldx + j]` and `W`
+/// row-major `n_out x n_in`. `wt` is scratch for the SIMD kernels.
+#[allow(clippy::too_many_arguments)]
+fn layer_forward(
+    kernel: Kernel,
+    n: usize,
+    n_in: usize,
+    n_out: usize,
+    x: &[f32],
+    ldx: usize,
+    w: &[f32],
+    y: &mut [f32],
+    act: Activation,
+    wt: &mut Vec<f32>,
+) {
+    if n == 0 || n_out == 0 {
+        return;
+    }
+    let fused_relu = match kernel {
+        Kernel::Gemm => {
+            gemm(n, n_in, n_out, x, ldx, 1, w, 1, n_in, 0.0, y, n_out);
+            false
+        }
+        Kernel::Avx512 => {
+            #[cfg(target_arch = "x86_64")]
+            {
+                assert!(Kernel::Avx512.available());
+                // SAFETY: the CPU supports AVX-512F (asserted above); the
+                // kernel asserts the bounds of its slices itself.
+                unsafe { x86::forward_avx512(n, n_in, n_out, x, ldx, w, y, act == Activation::ReLU, wt) };
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            unreachable!("AVX-512 kernel on a non-x86 CPU");
+            true
+        }
+    };
+    if act != Activation::None && !(fused_relu && act == Activation::ReLU) {
+        for v in &mut y[..n * n_out] {
+            *v = activate(act, *v);
+        }
+    }
+}
+
+/// Hand-written forward kernels for x86-64: no packing of X (rows are read
+/// in place with their stride), `W` transposed once per call into
+/// `wt[k * ldw + o]` (`ldw` = `n_out` rounded up to 16, zero padded, 64-byte
+/// aligned), and a register-blocked microkernel of R rows x NV 16-wide
+/// column vectors that broadcasts `x[r][k]` and FMAs it with row k of `wt`.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    /// Lanes `0..rem.min(16)` set.
+    #[inline(always)]
+    fn lane_mask(rem: usize) -> __mmask16 {
+        if rem >= 16 { 0xffff } else { ((1u32 << rem) - 1) as __mmask16 }
+    }
+
+    /// Fills `buf` with `W^T` (see the module doc); returns (offset of the
+    /// aligned start within `buf`, ldw).
+    #[target_feature(enable = "avx512f")]
+    fn transpose(w: &[f32], n_in: usize, n_out: usize, buf: &mut Vec<f32>) -> (usize, usize) {
+        let ldw = n_out.div_ceil(16) * 16;
+        assert!(w.len() >= n_in * n_out);
+        assert!(n_in * n_out <= i32::MAX as usize);
+        buf.clear();
+        buf.resize(n_in * ldw + 16, 0.0);
+        let off = buf.as_ptr().align_offset(64).min(16);
+        let wt = &mut buf[off..off + n_in * ldw];
+        let lanes = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let nin = _mm512_set1_epi32(n_in as i32);
+        for c in (0..ldw).step_by(16) {
+            let m = lane_mask(n_out - c);
+            let rows = _mm512_mullo_epi32(_mm512_add_epi32(lanes, _mm512_set1_epi32(c as i32)), nin);
+            for k in 0..n_in {
+                let idx = _mm512_add_epi32(rows, _mm512_set1_epi32(k as i32));
+                // SAFETY: only lanes o = c + l < n_out are gathered (mask m),
+                // at o * n_in + k < n_out * n_in <= w.len() (asserted; no i32
+                // overflow, asserted); the store writes wt[k * ldw + c ..
+                // + 16], within wt (c + 16 <= ldw, k < n_in).
+                unsafe {
+                    let g = _mm512_mask_i32gather_ps::<4>(_mm512_setzero_ps(), m, idx, w.as_ptr());
+                    _mm512_storeu_ps(wt.as_mut_ptr().add(k * ldw + c), g);
+                }
+            }
+        }
+        (off, ldw)
+    }
+
+    /// `y = x W^T` (then max(0, .) if `relu`) for `n` rows, any shape.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn forward_avx512(
+        n: usize,
+        n_in: usize,
+        n_out: usize,
+        x: &[f32],
+        ldx: usize,
+        w: &[f32],
+        y: &mut [f32],
+        relu: bool,
+        buf: &mut Vec<f32>,
+    ) {
+        if n == 0 || n_out == 0 {
+            return;
+        }
+        assert!(ldx >= n_in && x.len() >= (n - 1) * ldx + n_in);
+        assert!(y.len() >= n * n_out);
+        let (off, ldw) = transpose(w, n_in, n_out, buf);
+        let wt = &buf[off..off + n_in * ldw];
+        let p = Panel { x, ldx, n_in, wt, ldw, n_out, relu };
+        // Column blocks of up to 64 (4 vectors); rows per block so that
+        // R * NV accumulators + NV weight vectors + 1 broadcast fit in 32
+        // registers.
+        let mut c0 = 0;
+        while c0 < n_out {
+            match (n_out - c0).min(64).div_ceil(16) {
+                1 => p.cols::<1, 16>(n, c0, y),
+                2 => p.cols::<2, 12>(n, c0, y),
+                3 => p.cols::<3, 8>(n, c0, y),
+                _ => p.cols::<4, 6>(n, c0, y),
+            }
+            c0 += 64;
+        }
+    }
+
+    /// One layer's operands.
+    struct Panel<'a> {
+        x: &'a [f32],
+        ldx: usize,
+        n_in: usize,
+        wt: &'a [f32],
+        ldw: usize,
+        n_out: usize,
+        relu: bool,
+    }
+
+    impl Panel<'_> {
+        /// Columns `c0 .. c0 + 16 NV` (clipped to n_out) of all `n` rows.
+        #[target_feature(enable = "avx512f")]
+        #[inline]
+        fn cols<const NV: usize, const R: usize>(&self, n: usize, c0: usize, y: &mut [f32]) {
+            if n >= R {
+                let mut i = 0;
+                while i + R <= n {
+                    self.rows::<NV, R>(i, c0, y);
+                    i += R;
+                }
+                if i < n {
+                    // The last rows as one more full block that overlaps the
+                    // previous one (those rows are written twice, equal).
+                    self.rows::<NV, R>(n - R, c0, y);
+                }
+            } else {
+                for i in 0..n {
+                    self.rows::<NV, 1>(i, c0, y);
+                }
+            }
+        }
+
+        /// Rows `i0 .. i0 + R`, columns `c0 .. c0 + 16 NV` (clipped).
+        #[target_feature(enable = "avx512f")]
+        #[inline]
+        fn rows<const NV: usize, const R: usize>(&self, i0: usize, c0: usize, y: &mut [f32]) {
+            let (ldx, ldw, n_in, n_out) = (self.ldx, self.ldw, self.n_in, self.n_out);
+            // Vectors 0..NV-1 are full columns, the last has 1..=16 lanes.
+            assert!(NV >= 1 && c0 + 16 * (NV - 1) < n_out && c0 + 16 * NV <= ldw);
+            assert!(self.x.len() >= (i0 + R - 1) * ldx + n_in && ldx >= n_in);
+            assert!(self.wt.len() >= n_in * ldw);
+            assert!(y.len() >= (i0 + R) * n_out);
+            let m = lane_mask(n_out - c0 - 16 * (NV - 1));
+            let mut acc = [[_mm512_setzero_ps(); NV]; R];
+            let xp = self.x.as_ptr();
+            let wp = self.wt.as_ptr();
+            for k in 0..n_in {
+                let mut wv = [_mm512_setzero_ps(); NV];
+                for (v, wv) in wv.iter_mut().enumerate() {
+                    // SAFETY: k * ldw + c0 + 16 v + 16 <= n_in * ldw <=
+                    // wt.len() (asserted: c0 + 16 NV <= ldw, k < n_in).
+                    *wv = unsafe { _mm512_loadu_ps(wp.add(k * ldw + c0 + 16 * v)) };
+                }
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    // SAFETY: (i0 + r) * ldx + k < (i0 + R - 1) * ldx + n_in
+                    // <= x.len() (asserted).
+                    let b = _mm512_set1_ps(unsafe { *xp.add((i0 + r) * ldx + k) });
+                    for v in 0..NV {
+                        acc[v] = _mm512_fmadd_ps(b, wv[v], acc[v]);
+                    }
+                }
+            }
+            let zero = _mm512_setzero_ps();
+            let yp = y.as_mut_ptr();
+            for (r, acc) in acc.iter().enumerate() {
+                for (v, &a) in acc.iter().enumerate() {
+                    let a = if self.relu { _mm512_max_ps(a, zero) } else { a };
+                    let o = (i0 + r) * n_out + c0 + 16 * v;
+                    // SAFETY: full vectors (v < NV - 1) write o .. o + 16 <=
+                    // (i0 + r) * n_out + n_out; the last writes only its
+                    // mask's lanes, below n_out too (masked-off lanes are
+                    // neither written nor faulted on); all < y.len()
+                    // (asserted).
+                    unsafe {
+                        if v + 1 < NV {
+                            _mm512_storeu_ps(yp.add(o), a);
+                        } else {
+                            _mm512_mask_storeu_ps(yp.add(o), m, a);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 impl Mlp {
     pub fn new(cfg: &MlpConfig, n_in: usize, n_out: usize) -> Self {
         let w = cfg.n_neurons as usize;
@@ -161,6 +403,11 @@ impl Mlp {
     /// Forward pass over `n` inputs `x[i * ldx + j]`; activations go to
     /// `s.acts`, the output is `s.output()`.
     pub fn forward(&self, params: &[f32], x: &[f32], ldx: usize, n: usize, s: &mut MlpScratch) {
+        self.forward_with(Kernel::best(), params, x, ldx, n, s);
+    }
+
+    /// [`Mlp::forward`] with the given kernel (tests compare them).
+    fn forward_with(&self, kernel: Kernel, params: &[f32], x: &[f32], ldx: usize, n: usize, s: &mut MlpScratch) {
         assert!(params.len() >= self.n_params);
         s.n = n;
         s.acts.resize(self.layers.len(), Vec::new());
@@ -170,13 +417,7 @@ impl Mlp {
             y.resize(n * l.n_out, 0.0);
             let (inp, ld) = if li == 0 { (x, ldx) } else { (prev[li - 1].as_slice(), l.n_in) };
             let w = &params[l.offset..l.offset + l.n_in * l.n_out];
-            gemm(n, l.n_in, l.n_out, inp, ld, 1, w, 1, l.n_in, 0.0, y, l.n_out);
-            let a = self.act_of(li);
-            if a != Activation::None {
-                for v in y.iter_mut() {
-                    *v = activate(a, *v);
-                }
-            }
+            layer_forward(kernel, n, l.n_in, l.n_out, inp, ld, w, y, self.act_of(li), &mut s.wt);
         }
     }
 
@@ -317,5 +558,66 @@ mod tests {
         let mut s = MlpScratch::default();
         mlp.forward(&params, &[1.0, 1.0, 0.5, -1.0], 2, 2, &mut s);
         assert_eq!(s.output(), &[3.0, -1.0, -1.5, 5.5]);
+    }
+
+    /// The SIMD kernel against the matrixmultiply path: random weights and
+    /// inputs, row counts around the kernels' row blocks, strided input,
+    /// every activation (hidden and output), widths below, at and past 64.
+    #[test]
+    fn simd_forward_matches_gemm() {
+        let kernels: Vec<Kernel> = [Kernel::Avx512].into_iter().filter(|k| k.available()).collect();
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx512f") {
+            assert_eq!(Kernel::best(), Kernel::Avx512);
+            assert!(kernels.contains(&Kernel::Avx512));
+        }
+        if kernels.is_empty() {
+            eprintln!("simd_forward_matches_gemm: no SIMD kernel on this CPU, nothing to compare");
+        }
+        let acts =
+            [Activation::None, Activation::ReLU, Activation::Sigmoid, Activation::Exponential, Activation::Softplus];
+        let mut rng = Pcg32::new(5, 1);
+        let mut cases = 0;
+        for &kernel in &kernels {
+            for n_in in [1, 3, 16, 31, 32, 64] {
+                for n_out in [1, 3, 16, 17, 64, 80, 130] {
+                    for (hidden, width) in [(0u32, 64u32), (1, 64), (2, 16), (1, 33)] {
+                        for (ai, &act) in acts.iter().enumerate() {
+                            let out_act = acts[(ai + n_out + hidden as usize) % acts.len()];
+                            let cfg = MlpConfig {
+                                n_neurons: width,
+                                n_hidden_layers: hidden,
+                                activation: act,
+                                output_activation: out_act,
+                            };
+                            let mlp = Mlp::new(&cfg, n_in, n_out);
+                            let mut params = vec![0f32; mlp.n_params];
+                            mlp.init_params(&mut params, &mut rng);
+                            let n = [0, 1, 5, 6, 7, 13, 16, 17, 100, 257][cases % 10];
+                            let ldx = if cases % 3 == 0 { n_in } else { n_in + 1 + cases % 5 };
+                            let x: Vec<f32> = (0..n * ldx).map(|_| rng.uniform(-2.0, 2.0)).collect();
+                            let (mut a, mut b) = (MlpScratch::default(), MlpScratch::default());
+                            mlp.forward_with(Kernel::Gemm, &params, &x, ldx, n, &mut a);
+                            mlp.forward_with(kernel, &params, &x, ldx, n, &mut b);
+                            assert_eq!(a.acts.len(), b.acts.len());
+                            for (li, (ya, yb)) in a.acts.iter().zip(&b.acts).enumerate() {
+                                assert_eq!(ya.len(), yb.len());
+                                for (i, (p, q)) in ya.iter().zip(yb).enumerate() {
+                                    // Stacked exponentials overflow: equal infinities
+                                    // (and the NaNs of inf * 0) agree too.
+                                    let same = p == q || (p.is_nan() && q.is_nan());
+                                    assert!(
+                                        same || (p - q).abs() <= 1e-5 * (1.0 + p.abs()),
+                                        "{kernel:?} {cfg:?} {n_in}->{n_out} n={n} ldx={ldx} layer {li} [{i}]: {p} vs {q}"
+                                    );
+                                }
+                            }
+                            cases += 1;
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!("simd_forward_matches_gemm: {cases} cases over {kernels:?}");
     }
 }
