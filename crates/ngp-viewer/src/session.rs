@@ -67,6 +67,9 @@ pub struct Shared {
     pub gpu: Mutex<Option<GpuContext>>,
     /// Device memory of the GPU path's trainer and render copy (bytes).
     pub gpu_bytes: AtomicU64,
+    /// The renderer has finished the view of the newest model and waits
+    /// for another: the trainer publishes at its next turn's end.
+    pub wants_model: AtomicBool,
 }
 
 impl Shared {
@@ -316,9 +319,14 @@ pub fn spawn_session(
                     );
                 }
                 shared.trained_step.store(trainer.step(), Ordering::SeqCst);
-                // Publish the model for the renderer: every step at first, then a few times a second.
+                // Publish the model for the renderer: every step at first, then
+                // a few times a second, and whenever the renderer has shown the
+                // last one (a copy costs a few ms).
                 let every = if trainer.step() < 32 { 0.0 } else { 0.4 };
-                if last_publish.elapsed().as_secs_f64() >= every || (max > 0 && trainer.step() >= max) {
+                let since = last_publish.elapsed().as_secs_f64();
+                let wanted = shared.wants_model.load(Ordering::SeqCst) && since >= MIN_PUBLISH_SECONDS;
+                if since >= every || wanted || (max > 0 && trainer.step() >= max) {
+                    shared.wants_model.store(false, Ordering::SeqCst);
                     // The GPU path copies on the device; its CPU copy (export,
                     // PNG, the CPU-rendered modes) follows every few seconds.
                     let cpu =
@@ -342,6 +350,8 @@ pub fn spawn_session(
 
 /// How often a GPU-trained model is copied back for the CPU's uses.
 const CPU_COPY_SECONDS: f64 = 5.0;
+/// The shortest time between two models published for the renderer.
+const MIN_PUBLISH_SECONDS: f64 = 0.1;
 
 /// Publishes the trainer's model for the renderer: a CPU copy (always for
 /// CPU trainers; for the GPU trainer when `cpu`), and for the GPU trainer a
@@ -599,6 +609,7 @@ pub fn spawn_renderer(
                     let size = if moving { scaled(target, (longest / 2).max(COARSEST)) } else { target };
                     let key = (gen_, mv, size);
                     if g.last == Some(key) {
+                        shared.wants_model.store(!moving, Ordering::SeqCst);
                         idle(&slot);
                         continue;
                     }
@@ -646,6 +657,8 @@ pub fn spawn_renderer(
                     chain = Some(Live { chain: c, generation: gen_, version: mv, size: target, seconds: 0.0 });
                 }
                 let Some(Live { chain: c, seconds: secs, .. }) = chain.as_mut().filter(|l| !l.chain.finished()) else {
+                    // The view of the newest model is done: ask for another.
+                    shared.wants_model.store(!moving, Ordering::SeqCst);
                     idle(&slot);
                     continue;
                 };
