@@ -5,7 +5,9 @@
 //! cargo run --release -p ngp-viewer --example preview_bench -- SNAPSHOT [REPEATS]
 //!
 //! `TILE=N`: rays per `Chain::work` call; `FLUSH_MB=M`: between tiles, write
-//! M MiB (as a training step evicts the caches in the viewer; not timed).
+//! M MiB (as a training step evicts the caches in the viewer; not timed);
+//! `DUMP=PATH`: write the preview's colour, depth and opacity (f32s);
+//! `REF=PATH`: the same of an evaluation-quality render of the same rays.
 
 use std::time::Instant;
 
@@ -37,15 +39,18 @@ fn main() -> anyhow::Result<()> {
         times.push(t0.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
+    // Colour, depth and opacity as little-endian f32s.
+    let dump = |path: std::ffi::OsString, c: &[f32], d: &[f32], o: &[f32]| {
+        let bytes: Vec<u8> = c.iter().chain(d).chain(o).flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(path, bytes)
+    };
+    if let Some(out) = std::env::var_os("DUMP") {
+        dump(out, &c, &d, &o)?;
+    }
     if let Some(out) = std::env::var_os("REF") {
         // The evaluation-quality render of the same rays, for comparison.
         m.render_rays(&rays, bg, 1e-4, &mut c, &mut d, &mut o);
-        let bytes: Vec<u8> = c.iter().chain(&d).chain(&o).flat_map(|v| v.to_le_bytes()).collect();
-        std::fs::write(out, bytes)?;
-    }
-    if let Some(out) = std::env::var_os("DUMP") {
-        let bytes: Vec<u8> = c.iter().chain(&d).chain(&o).flat_map(|v| v.to_le_bytes()).collect();
-        std::fs::write(out, bytes)?;
+        dump(out, &c, &d, &o)?;
     }
     // As the viewer renders it: a progressive chain (64, 128, 256 px
     // passes) in tiles of TILE rays, one `Chain::work` call per tile.

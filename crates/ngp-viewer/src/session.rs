@@ -321,7 +321,7 @@ pub fn spawn_session(
                 shared.trained_step.store(trainer.step(), Ordering::SeqCst);
                 // Publish the model for the renderer: every step at first, then
                 // a few times a second, and whenever the renderer has shown the
-                // last one (a copy costs a few ms).
+                // last one.
                 let every = if trainer.step() < 32 { 0.0 } else { 0.4 };
                 let since = last_publish.elapsed().as_secs_f64();
                 let wanted = shared.wants_model.load(Ordering::SeqCst) && since >= MIN_PUBLISH_SECONDS;

@@ -5,7 +5,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::camera::{Ray, ray};
-use super::occupancy::{MIN_TRANSMITTANCE, MarchParams, OccupancyGrid};
+use super::occupancy::{MIN_TRANSMITTANCE, MarchParams, Marcher, OccupancyGrid};
 use super::scene::{Frame, Intrinsics};
 use crate::config::{Activation, AdamConfig, HashGridConfig, Loss, MlpConfig};
 use crate::error::{NgpError, Result};
@@ -192,15 +192,16 @@ struct RenderWork {
     stage1: super::sampler::Stage1,
     marched: Vec<(f32, f32)>,
     offsets: Vec<usize>,
-    /// The interactive march of each ray of the task (None: misses the box).
-    marchers: Vec<Option<super::occupancy::Marcher>>,
+    /// The interactive march of each ray of the task (None: it misses the
+    /// box, or has no samples left).
+    marchers: Vec<Option<Marcher>>,
     /// The (t, dt) of the wave's samples.
     wave: Vec<(f32, f32)>,
     pos: Vec<f32>,
     dirs: Vec<f32>,
     owner: Vec<usize>,
-    /// Per ray of the task: next sample (interactive: 1 while it has
-    /// samples left), transmittance, colour, depth.
+    /// Per ray of the task: next sample (of `marched`), transmittance,
+    /// colour, depth.
     next: Vec<usize>,
     trans: Vec<f32>,
     col: Vec<[f32; 3]>,
@@ -299,8 +300,8 @@ impl NerfModel {
     /// exactly as training and the GPU backend do): the march skips each
     /// empty block of the occupancy grid, up to 32^3 cells, in one jump
     /// (`MarchAccel`; the same samples up to rounding), marches each ray
-    /// only as far as it gets before it turns opaque, and steps at least `cone_angle * t` at distance `t`
-    /// (instant-ngp's cone marching; `1 / focal` in pixels matches a step
+    /// only as far as it gets before it turns opaque, and steps at least
+    /// `cone_angle * t` at distance `t` (instant-ngp's cone marching; `1 / focal` in pixels matches a step
     /// to the pixel's footprint, wider than the trained step for a small
     /// render; 0: the trained steps).
     #[allow(clippy::too_many_arguments)]
@@ -351,8 +352,10 @@ impl NerfModel {
     ) -> u64 {
         use rayon::prelude::*;
         let occupancy = self.config.sampler == super::sampler::Sampler::Occupancy;
+        // The jumps' coarser occupancy levels: ~0.06 ms to build for one
+        // cascade, so built per call rather than kept with the model.
         let skip = mode == RenderMode::Lod && occupancy;
-        let blocks = if skip { Some(super::occupancy::MarchAccel::new(&self.grid)) } else { None };
+        let accel = if skip { Some(super::occupancy::MarchAccel::new(&self.grid)) } else { None };
         let min_weight = if mode == RenderMode::Eval { 0.0 } else { LOD_MIN_WEIGHT };
         let n = rays.len();
         assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
@@ -372,7 +375,7 @@ impl NerfModel {
                 let ti = rayon::current_thread_index().unwrap_or(0) % scratch.len();
                 let mut guard = scratch[ti].lock().unwrap_or_else(|e| e.into_inner());
                 let evaluated =
-                    self.render_task(&mut guard, mp, blocks.as_ref(), min_weight, rays, bg, min_t, or, od, oo);
+                    self.render_task(&mut guard, mp, accel.as_ref(), min_weight, rays, bg, min_t, or, od, oo);
                 total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
             });
         total.into_inner()
@@ -384,7 +387,7 @@ impl NerfModel {
         &self,
         wk: &mut RenderWork,
         mp: &MarchParams,
-        blocks: Option<&super::occupancy::MarchAccel>,
+        accel: Option<&super::occupancy::MarchAccel>,
         min_weight: f32,
         rays: &[Ray],
         bg: [f32; 3],
@@ -394,15 +397,16 @@ impl NerfModel {
         oo: &mut [f32],
     ) -> u64 {
         let len = rays.len();
-        // Where each ray's samples come from: with `blocks` (interactive),
+        // Where each ray's samples come from: with `accel` (interactive),
         // marched wave by wave, only as far as the ray gets before it turns
         // opaque (the same samples as marching it whole: march_blocks);
         // else all sampled up front, as training samples.
+        let lazy = accel.is_some();
         wk.marchers.clear();
-        if blocks.is_some() {
+        if lazy {
             for r in rays {
                 let max = super::occupancy::MAX_SAMPLES_PER_RAY;
-                wk.marchers.push(super::occupancy::Marcher::new(mp, r.origin, r.dir, 0.5, max));
+                wk.marchers.push(Marcher::new(mp, r.origin, r.dir, 0.5, max));
             }
         } else {
             super::sampler::sample_rays_with(self, mp, rays, None, &mut wk.marched, &mut wk.offsets, &mut wk.stage1);
@@ -414,16 +418,17 @@ impl NerfModel {
         col.resize(len, [0.0; 3]);
         dep.clear();
         dep.resize(len, 0.0);
-        alive.clear();
+        // Whether ray i has samples left: its march goes on (interactive),
+        // or it has sampled ones not yet composited.
+        let has_more = |i: usize, m: &[Option<Marcher>], next: &[usize]| {
+            if lazy { m[i].is_some() } else { next[i] < wk.offsets[i + 1] }
+        };
         next.clear();
-        if blocks.is_some() {
-            // `next[i]` is 1 while ray i may have samples left.
-            next.extend(wk.marchers.iter().map(|m| m.is_some() as usize));
-            alive.extend((0..len).filter(|&i| next[i] == 1));
-        } else {
+        if !lazy {
             next.extend_from_slice(&wk.offsets[..len]);
-            alive.extend((0..len).filter(|&i| next[i] < wk.offsets[i + 1]));
         }
+        alive.clear();
+        alive.extend((0..len).filter(|&i| has_more(i, &wk.marchers, next)));
         let mut evaluated = 0u64;
         let mut round = 0;
         while !alive.is_empty() {
@@ -436,9 +441,11 @@ impl NerfModel {
             for &i in alive.iter() {
                 let r = &rays[i];
                 let start = wk.wave.len();
-                if let Some(blocks) = blocks {
-                    let m = wk.marchers[i].as_mut().expect("alive rays have a march");
-                    next[i] = m.more(&self.grid, Some(blocks), mp, wave, &mut wk.wave) as usize;
+                if lazy {
+                    let m = wk.marchers[i].as_mut().expect("an alive ray's march goes on");
+                    if !m.more(&self.grid, accel, mp, wave, &mut wk.wave) {
+                        wk.marchers[i] = None;
+                    }
                 } else {
                     let end = (next[i] + wave).min(wk.offsets[i + 1]);
                     wk.wave.extend_from_slice(&wk.marched[next[i]..end]);
@@ -493,8 +500,7 @@ impl NerfModel {
                     col[i][k] += wgt * c[at * 3 + k];
                 }
             }
-            let lazy = blocks.is_some();
-            alive.retain(|&i| trans[i] >= min_t && if lazy { next[i] == 1 } else { next[i] < wk.offsets[i + 1] });
+            alive.retain(|&i| trans[i] >= min_t && has_more(i, &wk.marchers, next));
         }
         for i in 0..len {
             for k in 0..3 {

@@ -322,7 +322,7 @@ impl MarchAccel {
 #[allow(clippy::too_many_arguments)]
 pub fn march_blocks(
     grid: &OccupancyGrid,
-    blocks: &MarchAccel,
+    accel: &MarchAccel,
     mp: &MarchParams,
     o: [f32; 3],
     d: [f32; 3],
@@ -330,14 +330,14 @@ pub fn march_blocks(
     max: usize,
     out: &mut Vec<(f32, f32)>,
 ) {
-    march_with(grid, Some(blocks), mp, o, d, jitter, max, out);
+    march_with(grid, Some(accel), mp, o, d, jitter, max, out);
 }
 
-/// [`march`] (no `blocks`) and [`march_blocks`].
+/// [`march`] (no `accel`) and [`march_blocks`].
 #[allow(clippy::too_many_arguments)]
 fn march_with(
     grid: &OccupancyGrid,
-    blocks: Option<&MarchAccel>,
+    accel: Option<&MarchAccel>,
     mp: &MarchParams,
     o: [f32; 3],
     d: [f32; 3],
@@ -346,7 +346,7 @@ fn march_with(
     out: &mut Vec<(f32, f32)>,
 ) {
     if let Some(mut m) = Marcher::new(mp, o, d, jitter, max) {
-        m.more(grid, blocks, mp, max, out);
+        m.more(grid, accel, mp, max, out);
     }
 }
 
@@ -363,7 +363,7 @@ fn floor_f32(x: f32) -> f32 {
 }
 
 /// A ray's march that can be continued: [`march_blocks`]' samples (or
-/// [`march`]'s without `blocks`), a few at a time, so that a renderer
+/// [`march`]'s without `accel`), a few at a time, so that a renderer
 /// marches only as far as its rays get before they turn opaque.
 #[derive(Clone, Copy, Debug)]
 pub struct Marcher {
@@ -390,7 +390,7 @@ impl Marcher {
     pub fn more(
         &mut self,
         grid: &OccupancyGrid,
-        blocks: Option<&MarchAccel>,
+        accel: Option<&MarchAccel>,
         mp: &MarchParams,
         count: usize,
         out: &mut Vec<(f32, f32)>,
@@ -418,7 +418,7 @@ impl Marcher {
             // block around it), in whole steps. (Sizes are powers of two:
             // multiplying by the inverse is the division, exactly.)
             let mut l = 0;
-            if let Some(acc) = blocks {
+            if let Some(acc) = accel {
                 while l < ACCEL_LEVELS && !acc.occupied(l + 1, k, [x, y, z]) {
                     l += 1;
                 }
