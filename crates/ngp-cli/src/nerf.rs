@@ -138,9 +138,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let frame = SceneFrame::of(&scene);
     let gpu = crate::nerf_backend::training_device(&a.opts.device, &cfg)?;
     let mut cfg = cfg;
-    if gpu.as_ref().is_some_and(|c| !c.info.is_software) && a.opts.batch.is_none() && a.opts.config.is_none() {
-        // instant-ngp's batch on a hardware GPU (the CPU default is 2^16).
-        cfg.target_samples = 1 << 18;
+    if let Some(b) = gpu.as_ref().and_then(ngp_wgsl::nerf_train::default_target_samples)
+        && a.opts.batch.is_none()
+        && a.opts.config.is_none()
+    {
+        cfg.target_samples = b;
     }
     let model = NerfModel::new(cfg, frame, a.opts.seed)?;
     let grid_params = ngp_core::grid::GridGeometry::count_params(&model.config.encoding, 3);

@@ -178,9 +178,9 @@ fn open(
         let frame = SceneFrame::of(&scene);
         let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
         let on_gpu = gpu.filter(|_| check_supported(&cfg).is_ok());
-        if on_gpu.is_some_and(|c| !c.info.is_software) {
-            // instant-ngp's batch on a hardware GPU, as `ngp train` (the CPU default is 2^16).
-            cfg.target_samples = 1 << 18;
+        if let Some(b) = on_gpu.and_then(ngp_wgsl::nerf_train::default_target_samples) {
+            // As `ngp train`.
+            cfg.target_samples = b;
         }
         let model = NerfModel::new(cfg, frame, seed)?;
         let desc = format!(

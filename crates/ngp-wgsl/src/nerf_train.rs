@@ -49,6 +49,13 @@ use crate::shaders::{Scatter, Storage};
 /// Rays per render batch at most.
 const RENDER_RAYS: usize = 1 << 16;
 
+/// The batch (`target_samples`) NeRF training uses on `ctx` by default:
+/// instant-ngp's 2^18 on a hardware GPU; `None` on a software adapter,
+/// which keeps the CPU's default (2^16).
+pub fn default_target_samples(ctx: &crate::context::GpuContext) -> Option<u32> {
+    (!ctx.info.is_software).then_some(1 << 18)
+}
+
 /// Whether the GPU path runs a configuration (an `Unsupported` error saying why not).
 pub fn check_supported(config: &NerfConfig) -> Result<()> {
     let why = |w: &str| Err(GpuError::Unsupported(format!("the GPU NeRF path does not support {w} yet")));
