@@ -61,6 +61,15 @@ impl ViewModel {
         }
     }
 
+    /// Occupancy-grid updates the model has had (NeRF; None for others):
+    /// what a chain's cost hangs on early in training.
+    pub fn grid_updates(&self) -> Option<u32> {
+        match self {
+            Self::Nerf(m) => Some(m.grid.updates),
+            _ => None,
+        }
+    }
+
     pub fn up_axis(&self) -> UpAxis {
         match self {
             Self::Sdf(_) => UpAxis::Y,

@@ -454,6 +454,11 @@ const TURN_SECONDS: f64 = 0.05;
 const MAX_TURN_STEPS: u32 = 64;
 /// A chain whose rest would take longer than this restarts on a newer model.
 const STALE_SECONDS: f64 = 4.0;
+/// ... or longer than this, when the newer model's occupancy grid has been
+/// updated since: early in training a chain on a grid that has not pruned
+/// empty space yet costs seconds (lego, steps 1-16: 122 samples a pixel,
+/// 3 s), one on the next grid a tenth of that, and the image is current.
+const REGRID_SECONDS: f64 = 0.5;
 /// A coarser pass than the one on screen shows once that one is this old.
 const SHOWN_MAX_AGE: f64 = 1.5;
 
@@ -598,8 +603,13 @@ pub fn spawn_renderer(
                     Some(l) if l.chain.finished() => !moving && (l.version != mv || l.size != target),
                     // A newer model, and this chain's model would hold the
                     // machine for long: early in training (before the grid
-                    // has pruned empty space) a full chain costs tens of seconds.
-                    Some(l) => l.version != mv && l.chain.remaining() as f64 * sec_per_ray > STALE_SECONDS,
+                    // has pruned empty space) a full chain costs tens of
+                    // seconds, or seconds where the newer model's grid is newer.
+                    Some(l) => {
+                        let rest = l.chain.remaining() as f64 * sec_per_ray;
+                        let regrid = model.grid_updates() != l.chain.model.grid_updates();
+                        l.version != mv && (rest > STALE_SECONDS || (regrid && rest > REGRID_SECONDS))
+                    }
                 };
                 let views = views.lock().unwrap().clone();
                 // The GPU path: one whole image per turn, at half the size

@@ -212,6 +212,31 @@ struct RenderWork {
     sel_w: Vec<f32>,
 }
 
+thread_local! {
+    /// Each thread's render scratch, kept between render calls: a viewer
+    /// renders a preview in many calls, and fresh scratch per call cost
+    /// each call its page faults (the kernel zeroing a few MB; ~6% of a
+    /// lego preview in tiles).
+    static RENDER_WORK: std::cell::RefCell<RenderWork> = std::cell::RefCell::new(RenderWork::new());
+}
+
+impl RenderWork {
+    fn new() -> Self {
+        let mut w = RenderWork { s: NerfScratch::no_grad(), ..Default::default() };
+        w.stage1.no_grad = true;
+        w
+    }
+}
+
+/// Runs `f` with this thread's render scratch (a fresh one if it is in
+/// use further up this thread's stack).
+fn with_render_work<R>(f: impl FnOnce(&mut RenderWork) -> R) -> R {
+    RENDER_WORK.with(|w| match w.try_borrow_mut() {
+        Ok(mut wk) => f(&mut wk),
+        Err(_) => f(&mut RenderWork::new()),
+    })
+}
+
 /// Samples per ray evaluated per wave while rendering: 4, 4, 8, then 16
 /// (at every sample count at most as many evaluated as with waves of 16,
 /// fewer when a ray stops within its first 8 samples).
@@ -359,23 +384,14 @@ impl NerfModel {
         let min_weight = if mode == RenderMode::Eval { 0.0 } else { LOD_MIN_WEIGHT };
         let n = rays.len();
         assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
-        // One scratch per pool thread (each locked only by its own thread).
-        let scratch: Vec<std::sync::Mutex<RenderWork>> = (0..rayon::current_num_threads().max(1))
-            .map(|_| {
-                let mut w = RenderWork { s: NerfScratch::no_grad(), ..Default::default() };
-                w.stage1.no_grad = true;
-                std::sync::Mutex::new(w)
-            })
-            .collect();
         let total = std::sync::atomic::AtomicU64::new(0);
         rays.par_chunks(RENDER_RAYS)
             .zip(rgb.par_chunks_mut(RENDER_RAYS * 3))
             .zip(depth.par_chunks_mut(RENDER_RAYS).zip(opacity.par_chunks_mut(RENDER_RAYS)))
             .for_each(|((rays, or), (od, oo))| {
-                let ti = rayon::current_thread_index().unwrap_or(0) % scratch.len();
-                let mut guard = scratch[ti].lock().unwrap_or_else(|e| e.into_inner());
-                let evaluated =
-                    self.render_task(&mut guard, mp, accel.as_ref(), min_weight, rays, bg, min_t, or, od, oo);
+                let evaluated = with_render_work(|wk| {
+                    self.render_task(wk, mp, accel.as_ref(), min_weight, rays, bg, min_t, or, od, oo)
+                });
                 total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
             });
         total.into_inner()
