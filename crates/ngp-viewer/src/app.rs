@@ -541,15 +541,15 @@ impl App {
         let (w, h) = self.viewport_px;
         let views = self.views();
         // The GPU path renders the live device model and reads the image back.
-        let gpu = self.session.as_ref().and_then(|s| s.shared.gpu_model());
-        if let (Some(gm), Some(mode)) = (gpu, crate::session::gpu_mode(spec.mode)) {
+        let gpu = self.session.as_ref().and_then(|s| s.shared.gpu_model().map(|gm| (s.shared.clone(), gm)));
+        if let (Some((shared, gm)), Some(mode)) = (gpu, crate::session::gpu_mode(spec.mode)) {
             // The step is known once the render holds the model (never wait for it here).
             let dir = match self.out_path("view.png") {
                 Ok(p) => p,
                 Err(e) => return self.errors.push(e),
             };
             return self.background(ctx, move || {
-                let r = crate::session::gpu_png(&gm, &spec, mode, w, h, &views)?;
+                let r = crate::session::gpu_png(&shared, &gm, &spec, mode, w, h, &views)?;
                 let path = dir.with_file_name(format!("view_step{:05}.png", r.step));
                 save_png(&path, r.width, r.height, &r.rgba)?;
                 Ok(format!("wrote {} ({}x{}, rendered on the GPU)", path.display(), r.width, r.height))

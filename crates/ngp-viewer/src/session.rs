@@ -70,6 +70,9 @@ pub struct Shared {
     /// The renderer has finished the view of the newest model and waits
     /// for another: the trainer publishes at its next turn's end.
     pub wants_model: AtomicBool,
+    /// "Render PNG" on the GPU path: its display kernels and image, built
+    /// at the first click and kept.
+    png_gpu: Mutex<Option<(GpuDisplay, GpuImage)>>,
 }
 
 impl Shared {
@@ -527,8 +530,10 @@ impl GpuRender {
 
 /// Renders `spec` at (at most) `width x height` at evaluation quality
 /// (rays stop at transmittance 1e-4) on the GPU path's device and reads
-/// the image back (for "Render PNG").
+/// the image back (for "Render PNG"; the display kernels are built once
+/// per session and kept in `shared`).
 pub fn gpu_png(
+    shared: &Shared,
     model: &Mutex<GpuNerfModel>,
     spec: &ViewSpec,
     mode: DisplayMode,
@@ -539,10 +544,14 @@ pub fn gpu_png(
     let mut m = model.lock().unwrap();
     let ctx = m.ctx.clone();
     let (frame, k) = nerf_camera(spec, views, width, height);
-    let (mut display, mut image) = (GpuDisplay::new(&ctx)?, GpuImage::new(&ctx, (k.width * k.height) as usize)?);
+    let mut kept = shared.png_gpu.lock().unwrap_or_else(|e| e.into_inner());
+    if kept.is_none() {
+        *kept = Some((GpuDisplay::new(&ctx)?, GpuImage::new(&ctx, (k.width * k.height) as usize)?));
+    }
+    let (display, image) = kept.as_mut().expect("built above");
     let bg = m.model.eval_background();
     let min_t = ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
-    m.render_display(&mut display, &mut image, &frame, &k, bg, min_t, 0.0, mode)?;
+    m.render_display(display, image, &frame, &k, bg, min_t, 0.0, mode)?;
     let (width, height, rgba) = image.read(&ctx)?;
     Ok(Rendered { width, height, rgba, step: m.model.step, note: None })
 }
@@ -737,6 +746,32 @@ mod tests {
         assert_eq!(scaled((1000, 500), 256), (256, 128));
         assert_eq!(scaled((100, 50), 256), (100, 50));
         assert_eq!(scaled((0, 0), 256), (1, 1));
+    }
+
+    #[test]
+    fn gpu_png_keeps_its_kernels_and_renders_each_size() {
+        let Some(ctx) = ngp_wgsl::test_context() else { return };
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+        let scene = Scene::load(&dir, "train").unwrap();
+        let m = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), SceneFrame::of(&scene), 0).unwrap();
+        let gm = Mutex::new(GpuNerfModel::new(&ctx, &m).unwrap());
+        let shared = Shared::default();
+        let spec = ViewSpec {
+            camera: crate::camera::OrbitCamera::home(crate::camera::UpAxis::Z),
+            training_view: None,
+            mode: Mode::Colour,
+        };
+        let views = TrainingViews::default();
+        let png = |w, h| gpu_png(&shared, &gm, &spec, DisplayMode::Colour, w, h, &views).unwrap();
+        let a = png(24, 16);
+        assert!(shared.png_gpu.lock().unwrap().is_some(), "the display kernels are kept");
+        let b = png(12, 8);
+        let c = png(24, 16);
+        assert_eq!((a.width, a.height, b.width, b.height), (24, 16, 12, 8));
+        assert_eq!(a.rgba.len(), 24 * 16 * 4);
+        assert_eq!(b.rgba.len(), 12 * 8 * 4);
+        // The kept image holds nothing of the smaller render in between.
+        assert_eq!(a.rgba, c.rgba);
     }
 
     #[test]
