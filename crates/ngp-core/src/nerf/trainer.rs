@@ -116,6 +116,32 @@ impl NerfTrainer {
         }
     }
 
+    /// The rays of a first step, before any step has measured samples per
+    /// ray: marching is cheap, so a probe of rays drawn as training draws
+    /// them is sampled (not evaluated) and the batch sized to about
+    /// `target_samples` from it. (A fresh occupancy grid marches ~270
+    /// samples a ray on lego: a fixed 4096 rays were 1.1M samples, a 3 s
+    /// first step on a 2-core CPU, 17x the target.)
+    fn first_rays(&self) -> usize {
+        const PROBE: usize = 256;
+        let (model, scene) = (&self.model, &self.scene);
+        let mut rng = Pcg32::new(self.seed, 0x9b0b);
+        let rays: Vec<_> = (0..PROBE)
+            .map(|_| {
+                let im = rng.below(scene.images.len() as u32) as usize;
+                let (img, fr) = (&scene.images[im], &scene.frames[im]);
+                let (x, y) = (rng.below(img.width), rng.below(img.height));
+                ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32())
+            })
+            .collect();
+        let (mut marched, mut offsets) = (Vec::new(), Vec::new());
+        let mut st = Stage1::default();
+        st.no_grad = true;
+        sample_rays(model, &rays, Some(&mut rng), &mut marched, &mut offsets, &mut st);
+        let spr = (marched.len() as f64 / PROBE as f64).max(1.0);
+        nerf_rays(model.config.target_samples as u64, spr, f64::INFINITY, 1 << 20, RAYS_PER_TASK)
+    }
+
     /// One occupancy-grid update (density at jittered points of the chosen cells).
     pub fn update_grid(&mut self) {
         let cells = self.model.grid.update_cells(&mut self.grid_rng);
@@ -143,6 +169,8 @@ impl NerfTrainer {
         }
         if let Some(r) = self.model.config.rays_per_step {
             self.n_rays = (r as usize).max(1);
+        } else if self.samples_per_ray == 0.0 {
+            self.n_rays = self.first_rays();
         }
         let n_rays = self.n_rays;
         let step_seed = self.seed ^ ((self.model.step as u64 + 1) << 24);
@@ -432,6 +460,23 @@ mod tests {
         t.model.to_snapshot(Some(&t.adam)).save(&p).unwrap();
         let back = NerfModel::from_snapshot(&crate::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
         assert_eq!(test_psnr(&back), after);
+    }
+
+    #[test]
+    fn the_first_batch_is_sized_to_the_target_samples() {
+        // A fresh grid marches many samples a ray: the first step's batch
+        // comes from a probe, not a fixed ray count (4096 rays were 17x
+        // the target on lego).
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+        let scene = Scene::load(&dir, "train").unwrap();
+        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let target = 1u64 << 16;
+        let cfg = NerfConfig { target_samples: target as u32, ..NerfConfig::for_aabb_scale(1.0) };
+        let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 3).unwrap(), scene, 3);
+        let first = t.step();
+        let (rays, marched) = (first.rays as u64, first.samples_marched);
+        assert!(marched as f64 / rays as f64 > 64.0, "a fresh grid: {marched} samples for {rays} rays");
+        assert!(marched < 2 * target && marched > target / 2, "first step marched {marched}, target {target}");
     }
 
     #[test]
