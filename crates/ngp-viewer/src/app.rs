@@ -174,7 +174,11 @@ impl App {
         let jobs_tx = tx.clone();
         spawn_session(path.clone(), self.args.seed, shared.clone(), tx, commands, move || c1.request_repaint());
         let c2 = ctx.clone();
-        spawn_renderer(shared.clone(), slot.clone(), views.clone(), rtx, move || c2.request_repaint());
+        // A new render repaints once: egui's request_repaint() paints two
+        // frames (each one shaded on the CPU under lavapipe), a delayed
+        // request only one.
+        let once = std::time::Duration::from_millis(1);
+        spawn_renderer(shared.clone(), slot.clone(), views.clone(), rtx, move || c2.request_repaint_after(once));
         self.open_path = path.display().to_string();
         self.session = Some(Session {
             shared,
