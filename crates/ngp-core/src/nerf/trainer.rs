@@ -10,7 +10,8 @@
 //!    with the proposal sampler, the proposal loss and its backward too,
 //! 5. Adam (one per network); every 16 steps an occupancy-grid update.
 //!
-//! The ray batch adapts so a step holds about `target_samples` samples.
+//! The ray batch adapts so a step holds about `target_samples` samples
+//! (the first step's from a probe of marched rays).
 
 use super::camera::ray;
 use super::composite::{composite, composite_backward, used_samples};
