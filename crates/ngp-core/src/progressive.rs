@@ -122,8 +122,7 @@ mod tests {
         for (stride, first) in [(4, true), (2, false), (1, false)] {
             let px = new_pixels(w, h, stride, first);
             for run in px.chunks(128) {
-                let mut blocks: Vec<(u32, u32)> =
-                    run.iter().map(|&(x, y)| (x / stride / 16, y / stride / 8)).collect();
+                let mut blocks: Vec<(u32, u32)> = run.iter().map(|&(x, y)| (x / stride / 16, y / stride / 8)).collect();
                 blocks.sort();
                 blocks.dedup();
                 assert!(blocks.len() <= 4, "stride {stride}: a run touches {} blocks", blocks.len());
