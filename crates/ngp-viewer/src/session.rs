@@ -73,6 +73,10 @@ pub struct Shared {
     /// "Render PNG" on the GPU path: its display kernels and image, built
     /// at the first click and kept.
     png_gpu: Mutex<Option<(GpuDisplay, GpuImage)>>,
+    /// The two models published before the latest: the next CPU NeRF
+    /// model is copied into the buffers of one the renderer has let go of.
+    /// (Two, because the renderer may still be refining the older one.)
+    spares: Mutex<Vec<Arc<ViewModel>>>,
 }
 
 impl Shared {
@@ -81,8 +85,21 @@ impl Shared {
     }
 
     pub fn publish(&self, m: ViewModel) {
-        *self.latest.lock().unwrap() = Some(Arc::new(m));
+        let old = self.latest.lock().unwrap().replace(Arc::new(m));
+        let mut spares = self.spares.lock().unwrap();
+        spares.extend(old);
+        while spares.len() > 2 {
+            spares.remove(0);
+        }
+        drop(spares);
         self.model_version.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// A spare model nobody else holds any more.
+    fn take_spare(&self) -> Option<ViewModel> {
+        let mut spares = self.spares.lock().unwrap();
+        let i = spares.iter().position(|m| Arc::strong_count(m) == 1)?;
+        Arc::try_unwrap(spares.remove(i)).ok()
     }
 
     fn gpu(&self) -> Option<GpuContext> {
@@ -275,8 +292,7 @@ pub fn spawn_session(
                 return send(Msg::Error(format!("{e:#}")));
             }
             shared.training.store(true, Ordering::SeqCst);
-            let mut last_publish = Instant::now();
-            let mut last_cpu_copy = Instant::now();
+            let mut published = Published { at: Instant::now(), cpu_at: Instant::now(), step: trainer.step() };
             let mut sec_per_step = f64::INFINITY;
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
@@ -300,6 +316,18 @@ pub fn spawn_session(
                 // many as fill TURN_SECONDS when steps are short (a hardware
                 // GPU, where waiting for every step's statistics would cost).
                 let Some(lease) = shared.arbiter.acquire(Party::Train, Duration::from_millis(50)) else { continue };
+                // The renderer has shown the newest model and waits for
+                // another: hand it the one trained so far before this turn,
+                // so that it waits for the machine (its share of it) during
+                // the turn, not for a model after it.
+                if shared.wants_model.load(Ordering::SeqCst)
+                    && trainer.step() > published.step
+                    && published.at.elapsed().as_secs_f64() >= MIN_PUBLISH_SECONDS
+                    && let Err(e) = published.publish(&shared, &trainer, max)
+                {
+                    send(Msg::Error(format!("{e:#}")));
+                    break;
+                }
                 let t = Instant::now();
                 let mut steps = ((TURN_SECONDS / sec_per_step).floor() as u32).clamp(1, MAX_TURN_STEPS);
                 if max > 0 {
@@ -326,22 +354,13 @@ pub fn spawn_session(
                 // a few times a second, and whenever the renderer has shown the
                 // last one.
                 let every = if trainer.step() < 32 { 0.0 } else { 0.4 };
-                let since = last_publish.elapsed().as_secs_f64();
+                let since = published.at.elapsed().as_secs_f64();
                 let wanted = shared.wants_model.load(Ordering::SeqCst) && since >= MIN_PUBLISH_SECONDS;
-                if since >= every || wanted || (max > 0 && trainer.step() >= max) {
-                    shared.wants_model.store(false, Ordering::SeqCst);
-                    // The GPU path copies on the device; its CPU copy (export,
-                    // PNG, the CPU-rendered modes) follows every few seconds.
-                    let cpu =
-                        last_cpu_copy.elapsed().as_secs_f64() >= CPU_COPY_SECONDS || (max > 0 && trainer.step() >= max);
-                    if let Err(e) = publish(&shared, &trainer, cpu) {
-                        send(Msg::Error(format!("{e:#}")));
-                        break;
-                    }
-                    if cpu {
-                        last_cpu_copy = Instant::now();
-                    }
-                    last_publish = Instant::now();
+                if (since >= every || wanted || (max > 0 && trainer.step() >= max))
+                    && let Err(e) = published.publish(&shared, &trainer, max)
+                {
+                    send(Msg::Error(format!("{e:#}")));
+                    break;
                 }
                 drop(lease);
                 send(Msg::Progress(report));
@@ -349,6 +368,35 @@ pub fn spawn_session(
             shared.training.store(false, Ordering::SeqCst);
         })
         .expect("spawn training thread");
+}
+
+/// The training thread's last publication of a model for the renderer.
+struct Published {
+    at: Instant,
+    /// The last CPU copy (the GPU path makes one every few seconds).
+    cpu_at: Instant,
+    step: u32,
+}
+
+impl Published {
+    /// Publishes the trainer's model now (`max`: the step training stops at, 0: none).
+    fn publish(&mut self, shared: &Shared, trainer: &Trainer, max: u32) -> Result<()> {
+        shared.wants_model.store(false, Ordering::SeqCst);
+        // The GPU path copies on the device; its CPU copy (export, PNG, the
+        // CPU-rendered modes) follows every few seconds.
+        let end = max > 0 && trainer.step() >= max;
+        let cpu = self.cpu_at.elapsed().as_secs_f64() >= CPU_COPY_SECONDS || end;
+        let t = Instant::now();
+        publish(shared, trainer, cpu)?;
+        if std::env::var_os("NGP_VIEWER_DEBUG").is_some() {
+            eprintln!("published step {} in {:.1} ms", trainer.step(), t.elapsed().as_secs_f64() * 1e3);
+        }
+        if cpu {
+            self.cpu_at = Instant::now();
+        }
+        (self.at, self.step) = (Instant::now(), trainer.step());
+        Ok(())
+    }
 }
 
 /// How often a GPU-trained model is copied back for the CPU's uses.
@@ -361,7 +409,16 @@ const MIN_PUBLISH_SECONDS: f64 = 0.1;
 /// device-to-device copy into the renderer's device model.
 fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
     let Trainer::GpuNerf(t) = trainer else {
-        shared.publish(trainer.model()?);
+        // A CPU NeRF goes into the spare model's buffers when it is free
+        // (lego: 10 ms on two threads instead of a 32-35 ms clone on one).
+        let m = match (trainer, shared.take_spare()) {
+            (Trainer::Nerf(t), Some(ViewModel::Nerf(mut b))) => {
+                t.model.copy_to(&mut b);
+                ViewModel::Nerf(b)
+            }
+            _ => trainer.model()?,
+        };
+        shared.publish(m);
         return Ok(());
     };
     if cpu {
@@ -676,9 +733,15 @@ pub fn spawn_renderer(
                     chain = Some(Live { chain: c, generation: gen_, version: mv, size: target, seconds: 0.0 });
                 }
                 let Some(Live { chain: c, seconds: secs, .. }) = chain.as_mut().filter(|l| !l.chain.finished()) else {
-                    // The view of the newest model is done: ask for another.
+                    // The view of the newest model is done: ask for another
+                    // (the trainer hands it over at its next turn's start;
+                    // look for it often, so as to wait for the machine then).
                     shared.wants_model.store(!moving, Ordering::SeqCst);
-                    idle(&slot);
+                    if shared.training.load(Ordering::SeqCst) && !moving {
+                        std::thread::sleep(Duration::from_millis(2));
+                    } else {
+                        idle(&slot);
+                    }
                     continue;
                 };
                 let Some(lease) = shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else { continue };

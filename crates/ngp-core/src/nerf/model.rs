@@ -598,6 +598,41 @@ impl NerfModel {
         RenderedView { width: w, height: h, rgb, depth, opacity, samples }
     }
 
+    /// Makes `dst` a copy of this model, reusing its parameter and
+    /// occupancy buffers where their sizes match (copied on the pool's
+    /// threads): for a viewer publishing a model every few steps. A lego
+    /// model's `clone()` takes 32-35 ms on one core of a 2-core Xeon (a
+    /// fresh 46 MB allocation, page-faulted in); a copy into an existing
+    /// one of 10 ms on one core.
+    pub fn copy_to(&self, dst: &mut NerfModel) {
+        use rayon::prelude::*;
+        fn copy(dst: &mut Vec<f32>, src: &[f32]) {
+            if dst.len() == src.len() {
+                dst.par_chunks_mut(1 << 16).zip(src.par_chunks(1 << 16)).for_each(|(d, s)| d.copy_from_slice(s));
+            } else {
+                *dst = src.to_vec();
+            }
+        }
+        // Every field named, so that a new one cannot be forgotten here.
+        let NerfModel { config, field, params, grid, frame, march, proposals, step } = self;
+        let OccupancyGrid { cascades, density, bits, updates } = grid;
+        copy(&mut dst.params, params);
+        copy(&mut dst.grid.density, density);
+        dst.grid.bits.clone_from(bits);
+        (dst.grid.cascades, dst.grid.updates) = (*cascades, *updates);
+        if dst.proposals.len() == proposals.len() {
+            for (d, s) in dst.proposals.iter_mut().zip(proposals) {
+                let super::sampler::ProposalNet { field, params } = s;
+                d.field = field.clone();
+                copy(&mut d.params, params);
+            }
+        } else {
+            dst.proposals = proposals.clone();
+        }
+        (dst.config, dst.field, dst.frame, dst.march, dst.step) =
+            (config.clone(), field.clone(), frame.clone(), *march, *step);
+    }
+
     pub fn to_snapshot(&self, adam: Option<&crate::adam::Adam>) -> Snapshot {
         Snapshot {
             header: SnapshotHeader {
@@ -679,6 +714,46 @@ mod tests {
         }
         m.grid.rebuild_bits();
         (m, scene.frames[0].clone())
+    }
+
+    #[test]
+    fn copy_to_makes_an_equal_model_whatever_it_overwrites() {
+        let (mut m, _) = tiny();
+        m.step = 17;
+        m.grid.updates = 3;
+        m.params.iter_mut().enumerate().for_each(|(i, p)| *p = i as f32 * 1e-6);
+        let same = |a: &NerfModel, b: &NerfModel| {
+            assert_eq!(a.params, b.params);
+            assert_eq!(
+                (&a.grid.density, &a.grid.bits, a.grid.updates),
+                (&b.grid.density, &b.grid.bits, b.grid.updates)
+            );
+            assert_eq!((&a.config, a.step, a.proposals.len()), (&b.config, b.step, b.proposals.len()));
+            for (p, q) in a.proposals.iter().zip(&b.proposals) {
+                assert_eq!(p.params, q.params);
+            }
+        };
+        // Over a model of the same shape (buffers reused) ...
+        let (mut dst, _) = tiny();
+        let ptr = dst.params.as_ptr();
+        m.copy_to(&mut dst);
+        same(&m, &dst);
+        assert_eq!(dst.params.as_ptr(), ptr, "the parameter buffer is reused");
+        // ... and over one of another shape (the proposal sampler).
+        let sampler = crate::nerf::sampler::Sampler::Proposal(Default::default());
+        let cfg = NerfConfig { sampler, ..NerfConfig::for_aabb_scale(1.0) };
+        let prop = NerfModel::new(cfg, m.frame.clone(), 1).unwrap();
+        assert!(!prop.proposals.is_empty());
+        let mut other = prop.clone();
+        m.copy_to(&mut other);
+        same(&m, &other);
+        // A proposal model over this one, and over a proposal model.
+        let mut back = m.clone();
+        prop.copy_to(&mut back);
+        same(&prop, &back);
+        let mut again = NerfModel::new(prop.config.clone(), m.frame.clone(), 2).unwrap();
+        prop.copy_to(&mut again);
+        same(&prop, &again);
     }
 
     #[test]
