@@ -15,12 +15,11 @@ use ngp_wgsl::GpuContext;
 use crate::ViewArgs;
 use crate::camera::{FRUSTUM_EDGES, OrbitCamera, UpAxis, fov_y_deg, frustum};
 use crate::render::{Mode, TrainingViews, ViewSpec, render, save_png};
-use crate::session::{Command, Msg, RenderDone, RenderRequest, RenderSlot, Shared, spawn_renderer, spawn_session};
+use crate::session::{Command, Msg, RenderDone, RenderRequest, Shared, spawn_renderer, spawn_session};
 
 /// Per-session state (replaced by "open").
 struct Session {
     shared: Arc<Shared>,
-    slot: Arc<RenderSlot>,
     views: Arc<Mutex<Arc<TrainingViews>>>,
     msgs: Receiver<Msg>,
     renders: Receiver<RenderDone>,
@@ -40,7 +39,7 @@ struct Session {
 impl Drop for Session {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::SeqCst);
-        self.slot.wake();
+        self.shared.slot.wake();
     }
 }
 
@@ -165,7 +164,6 @@ impl App {
         *shared.gpu.lock().unwrap() = self.gpu.clone();
         shared.arbiter.set_share(self.train_share as f64 / 100.0);
         shared.max_steps.store(self.args.max_steps.unwrap_or(0), Ordering::SeqCst);
-        let slot = Arc::new(RenderSlot::default());
         let views: Arc<Mutex<Arc<TrainingViews>>> = Default::default();
         let (tx, msgs) = channel();
         let (ctx_tx, commands) = channel();
@@ -178,11 +176,10 @@ impl App {
         // frames (each one shaded on the CPU under lavapipe), a delayed
         // request only one.
         let once = std::time::Duration::from_millis(1);
-        spawn_renderer(shared.clone(), slot.clone(), views.clone(), rtx, move || c2.request_repaint_after(once));
+        spawn_renderer(shared.clone(), views.clone(), rtx, move || c2.request_repaint_after(once));
         self.open_path = path.display().to_string();
         self.session = Some(Session {
             shared,
-            slot,
             views,
             msgs,
             renders,
@@ -646,7 +643,7 @@ impl App {
                 preview: self.preview,
                 refine_while_training: self.refine_while_training,
             };
-            s.slot.request(req, moving);
+            s.shared.slot.request(req, moving);
         }
         let painter = ui.painter_at(rect);
         let background = Color32::from_gray(20);

@@ -68,8 +68,11 @@ pub struct Shared {
     /// Device memory of the GPU path's trainer and render copy (bytes).
     pub gpu_bytes: AtomicU64,
     /// The renderer has finished the view of the newest model and waits
-    /// for another: the trainer publishes at its next turn's end.
+    /// for another: the trainer publishes at the start or end of its turn.
     pub wants_model: AtomicBool,
+    /// What the render thread is asked to render; woken by new requests
+    /// and by every published model.
+    pub slot: RenderSlot,
     /// "Render PNG" on the GPU path: its display kernels and image, built
     /// at the first click and kept.
     png_gpu: Mutex<Option<(GpuDisplay, GpuImage)>>,
@@ -93,6 +96,7 @@ impl Shared {
         }
         drop(spares);
         self.model_version.fetch_add(1, Ordering::SeqCst);
+        self.slot.wake();
     }
 
     /// A spare model nobody else holds any more.
@@ -320,9 +324,7 @@ pub fn spawn_session(
                 // another: hand it the one trained so far before this turn,
                 // so that it waits for the machine (its share of it) during
                 // the turn, not for a model after it.
-                if shared.wants_model.load(Ordering::SeqCst)
-                    && trainer.step() > published.step
-                    && published.at.elapsed().as_secs_f64() >= MIN_PUBLISH_SECONDS
+                if published.wanted(&shared, &trainer)
                     && let Err(e) = published.publish(&shared, &trainer, max)
                 {
                     send(Msg::Error(format!("{e:#}")));
@@ -354,9 +356,8 @@ pub fn spawn_session(
                 // a few times a second, and whenever the renderer has shown the
                 // last one.
                 let every = if trainer.step() < 32 { 0.0 } else { 0.4 };
-                let since = published.at.elapsed().as_secs_f64();
-                let wanted = shared.wants_model.load(Ordering::SeqCst) && since >= MIN_PUBLISH_SECONDS;
-                if (since >= every || wanted || (max > 0 && trainer.step() >= max))
+                let due = published.at.elapsed().as_secs_f64() >= every;
+                if (due || published.wanted(&shared, &trainer) || (max > 0 && trainer.step() >= max))
                     && let Err(e) = published.publish(&shared, &trainer, max)
                 {
                     send(Msg::Error(format!("{e:#}")));
@@ -379,6 +380,14 @@ struct Published {
 }
 
 impl Published {
+    /// The renderer waits for a model newer than the last one published
+    /// (and the last is at least MIN_PUBLISH_SECONDS old).
+    fn wanted(&self, shared: &Shared, trainer: &Trainer) -> bool {
+        shared.wants_model.load(Ordering::SeqCst)
+            && trainer.step() > self.step
+            && self.at.elapsed().as_secs_f64() >= MIN_PUBLISH_SECONDS
+    }
+
     /// Publishes the trainer's model now (`max`: the step training stops at, 0: none).
     fn publish(&mut self, shared: &Shared, trainer: &Trainer, max: u32) -> Result<()> {
         shared.wants_model.store(false, Ordering::SeqCst);
@@ -409,8 +418,8 @@ const MIN_PUBLISH_SECONDS: f64 = 0.1;
 /// device-to-device copy into the renderer's device model.
 fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
     let Trainer::GpuNerf(t) = trainer else {
-        // A CPU NeRF goes into the spare model's buffers when it is free
-        // (lego: 10 ms on two threads instead of a 32-35 ms clone on one).
+        // A CPU NeRF goes into a spare model's buffers when one is free
+        // (lego in the viewer: 4.5-6 ms instead of a 32-470 ms clone).
         let m = match (trainer, shared.take_spare()) {
             (Trainer::Nerf(t), Some(ViewModel::Nerf(mut b))) => {
                 t.model.copy_to(&mut b);
@@ -621,7 +630,6 @@ pub fn gpu_png(
 /// resolution already on screen (a preview never turns coarser).
 pub fn spawn_renderer(
     shared: Arc<Shared>,
-    slot: Arc<RenderSlot>,
     views: Arc<Mutex<Arc<TrainingViews>>>,
     tx: Sender<RenderDone>,
     wake: impl Fn() + Send + 'static,
@@ -634,6 +642,7 @@ pub fn spawn_renderer(
             // (generation, width, since) of the image on screen.
             let mut shown: Option<(u64, u32, Instant)> = None;
             let mut sec_per_ray = 2e-5f64;
+            let slot = &shared.slot;
             let mut gpu = shared.gpu().and_then(|ctx| match GpuRender::new(ctx) {
                 Ok(g) => Some(g),
                 Err(e) => {
@@ -654,7 +663,7 @@ pub fn spawn_renderer(
                     drop(slot.cv.wait_timeout(s, Duration::from_millis(50)).unwrap());
                 };
                 let (Some(req), Some(model)) = (req, shared.latest()) else {
-                    idle(&slot);
+                    idle(slot);
                     continue;
                 };
                 let mv = shared.model_version.load(Ordering::SeqCst);
@@ -686,7 +695,7 @@ pub fn spawn_renderer(
                     let key = (gen_, mv, size);
                     if g.last == Some(key) {
                         shared.wants_model.store(!moving, Ordering::SeqCst);
-                        idle(&slot);
+                        idle(slot);
                         continue;
                     }
                     let Some(lease) = shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else {
@@ -734,14 +743,11 @@ pub fn spawn_renderer(
                 }
                 let Some(Live { chain: c, seconds: secs, .. }) = chain.as_mut().filter(|l| !l.chain.finished()) else {
                     // The view of the newest model is done: ask for another
-                    // (the trainer hands it over at its next turn's start;
-                    // look for it often, so as to wait for the machine then).
+                    // (the trainer hands it over at its next turn's start, and
+                    // publishing wakes this thread: it then waits for the
+                    // machine during that turn, not for the model after it).
                     shared.wants_model.store(!moving, Ordering::SeqCst);
-                    if shared.training.load(Ordering::SeqCst) && !moving {
-                        std::thread::sleep(Duration::from_millis(2));
-                    } else {
-                        idle(&slot);
-                    }
+                    idle(slot);
                     continue;
                 };
                 let Some(lease) = shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else { continue };

@@ -30,6 +30,15 @@ use crate::train::{ImmediateStats, StepReport, nerf_rays, running_mean};
 /// Rays per worker task.
 const RAYS_PER_TASK: usize = 32;
 
+/// A training ray: a random image, a random pixel, a random point in it;
+/// (image, x, y, ray).
+fn training_ray(scene: &Scene, rng: &mut Pcg32) -> (usize, u32, u32, super::camera::Ray) {
+    let im = rng.below(scene.images.len() as u32) as usize;
+    let (img, fr) = (&scene.images[im], &scene.frames[im]);
+    let (x, y) = (rng.below(img.width), rng.below(img.height));
+    (im, x, y, ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32()))
+}
+
 #[derive(Default)]
 pub struct NerfWork {
     train: NerfScratch,
@@ -127,14 +136,7 @@ impl NerfTrainer {
         const PROBE: usize = 256;
         let (model, scene) = (&self.model, &self.scene);
         let mut rng = Pcg32::new(self.seed, 0x9b0b);
-        let rays: Vec<_> = (0..PROBE)
-            .map(|_| {
-                let im = rng.below(scene.images.len() as u32) as usize;
-                let (img, fr) = (&scene.images[im], &scene.frames[im]);
-                let (x, y) = (rng.below(img.width), rng.below(img.height));
-                ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32())
-            })
-            .collect();
+        let rays: Vec<_> = (0..PROBE).map(|_| training_ray(scene, &mut rng).3).collect();
         let (mut marched, mut offsets) = (Vec::new(), Vec::new());
         let mut st = Stage1::default();
         st.no_grad = true;
@@ -188,11 +190,8 @@ impl NerfTrainer {
             wk.marched.clear();
             wk.offsets.clear();
             for _ in 0..len {
-                let im = rng.below(scene.images.len() as u32) as usize;
-                let (img, fr) = (&scene.images[im], &scene.frames[im]);
-                let (x, y) = (rng.below(img.width), rng.below(img.height));
-                let r = ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32());
-                let px = img.pixel(x, y);
+                let (im, x, y, r) = training_ray(scene, &mut rng);
+                let px = scene.images[im].pixel(x, y);
                 let bg = if has_alpha { [rng.next_f32(), rng.next_f32(), rng.next_f32()] } else { [0.0; 3] };
                 wk.targets.push([0, 1, 2].map(|k| px[k] * px[3] + bg[k] * (1.0 - px[3])));
                 wk.bgs.push(bg);
