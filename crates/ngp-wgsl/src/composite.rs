@@ -7,7 +7,7 @@ use ngp_core::config::Loss;
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Kernel, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage};
 
 /// Mirror of WGSL `CompositeParams`.
 #[repr(C)]
@@ -84,6 +84,23 @@ impl GpuComposite {
         min_transmittance: f32,
         backward: bool,
     ) -> Result<()> {
+        let step = self.bind(ctx, b, n_rays, n_samples, loss, min_transmittance, backward)?;
+        shaders::record(enc, &[step]);
+        Ok(())
+    }
+
+    /// [`GpuComposite::run`]'s dispatch, bound, to record later.
+    #[allow(clippy::too_many_arguments)]
+    pub fn bind(
+        &self,
+        ctx: &GpuContext,
+        b: CompositeBuffers,
+        n_rays: usize,
+        n_samples: usize,
+        loss: Loss,
+        min_transmittance: f32,
+        backward: bool,
+    ) -> Result<Bound> {
         let need = [
             ("samples", b.samples, n_samples * SAMPLE_FLOATS),
             ("dtt", b.dtt, n_samples * DTT_FLOATS),
@@ -117,9 +134,8 @@ impl GpuComposite {
                 _pad2: 0,
             },
         );
-        let g = self.kernel.bind(
+        Ok(self.kernel.bound(
             ctx,
-            0,
             &[
                 (0, &u),
                 (1, b.samples),
@@ -130,8 +146,7 @@ impl GpuComposite {
                 (6, b.partials),
                 (7, b.dtt),
             ],
-        );
-        self.kernel.dispatch(enc, &[&g], n_rays as u64);
-        Ok(())
+            Launch::Threads(n_rays as u64),
+        ))
     }
 }

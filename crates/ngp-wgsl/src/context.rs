@@ -177,11 +177,16 @@ impl GpuContext {
 
     /// Refuses a storage binding of `bytes` above the adapter's limit.
     pub fn check_binding(&self, what: &str, bytes: u64) -> Result<()> {
-        let limit = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        let limit = self.binding_limit();
         if bytes > limit {
             return Err(GpuError::BufferTooLarge { what: what.into(), bytes, limit });
         }
         Ok(())
+    }
+
+    /// The most bytes one storage binding may hold.
+    pub fn binding_limit(&self) -> u64 {
+        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
 
     /// Refuses a kernel whose workgroup memory exceeds the adapter's limit.

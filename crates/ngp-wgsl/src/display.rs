@@ -4,7 +4,8 @@
 //! - [`GpuImage`]: a storage buffer holding `width, height`, then
 //!   `width x height` packed RGBA8 pixels (sRGB values), row after row;
 //! - [`GpuDisplay`]: display.wgsl, turning a render's per-ray outputs into
-//!   such an image (`scatter` after each render batch, `colorize` once);
+//!   such an image (`scatter` and `advance` after each render batch,
+//!   `colorize` once);
 //!   [`crate::nerf_train::GpuNerfModel::render_display`] drives it;
 //! - [`GpuBlit`]: blit.wgsl, a render pipeline drawing an image over the
 //!   current viewport with bilinear filtering (what an `egui_wgpu` paint
@@ -14,7 +15,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Kernel, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage};
 
 /// Mirror of WGSL `DisplayParams`.
 #[repr(C)]
@@ -92,6 +93,7 @@ impl GpuImage {
 /// display.wgsl's two kernels and their per-pixel working buffers.
 pub struct GpuDisplay {
     scatter: Kernel,
+    advance: Kernel,
     colorize: Kernel,
     /// 5 floats per pixel: r, g, b, opacity, depth.
     pixels: Option<wgpu::Buffer>,
@@ -108,13 +110,14 @@ pub fn blit_source(srgb_target: bool) -> String {
 }
 
 /// Floats per pixel of the working buffer.
-const PIXEL_FLOATS: usize = 5;
+pub const PIXEL_FLOATS: usize = 5;
 
 impl GpuDisplay {
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         let src = display_source();
         Ok(Self {
             scatter: Kernel::with_entry(ctx, "display scatter", &src, "scatter", 64)?,
+            advance: Kernel::with_entry(ctx, "display advance", &src, "advance", 1)?,
             colorize: Kernel::with_entry(ctx, "display colorize", &src, "colorize", 64)?,
             pixels: None,
             pixel_capacity: 0,
@@ -133,27 +136,41 @@ impl GpuDisplay {
         Ok(())
     }
 
+    /// The most pixels an image may have on `ctx` (its working buffer is one binding).
+    pub fn max_pixels(ctx: &GpuContext) -> usize {
+        (ctx.binding_limit() / (PIXEL_FLOATS as u64 * 4)) as usize
+    }
+
     fn pixels(&self) -> &wgpu::Buffer {
         self.pixels.as_ref().expect("GpuDisplay::begin was called")
     }
 
-    /// Records placing a batch's kept rays (`ray_out`, kept count in the
-    /// march counters `info`) at pixels `first ..` of the image begun.
-    #[allow(clippy::too_many_arguments)]
-    pub fn scatter(
+    /// Placing a batch's kept rays (`ray_out`, kept count in the march
+    /// counters `info`; `n`: the batch's rays at most) at their pixels in
+    /// the image begun (from the render cursor's first pixel, less `base`:
+    /// the pixel at the buffer's start), then moving the cursor on.
+    pub fn bind_scatter(
         &self,
         ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
         ray_out: &wgpu::Buffer,
         info: &wgpu::Buffer,
-        first: usize,
+        cursor: &wgpu::Buffer,
+        base: usize,
         n: usize,
         depth_scale: f32,
-    ) {
-        let p = DisplayParams { n: n as u32, first: first as u32, depth_scale, ..Default::default() };
+    ) -> Vec<Bound> {
+        let p = DisplayParams { n: n as u32, first: base as u32, depth_scale, ..Default::default() };
         let u = ctx.uniform("display params", &p);
-        let g = self.scatter.bind(ctx, 0, &[(0, &u), (1, ray_out), (2, info), (3, self.pixels()), (4, &self.range)]);
-        self.scatter.dispatch(enc, &[&g], n as u64);
+        let entries = [(0, &u), (1, ray_out), (2, info), (3, self.pixels()), (4, &self.range), (6, cursor)];
+        let scatter = self.scatter.bound(ctx, &entries, Launch::Threads(n as u64));
+        let advance = self.advance.bound(ctx, &[(0, &u), (2, info), (6, cursor)], Launch::Threads(1));
+        vec![scatter, advance]
+    }
+
+    /// Reads the first `n` pixels of the image begun: r, g, b, opacity and
+    /// depth each (a render read back whole).
+    pub fn read_pixels(&self, ctx: &GpuContext, n: usize) -> Result<Vec<f32>> {
+        ctx.read("display pixels", self.pixels(), n * PIXEL_FLOATS)
     }
 
     /// Records writing the finished image (`width x height`, in `mode`) into `image`.

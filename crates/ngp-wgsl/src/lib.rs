@@ -191,7 +191,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 max_step,
                 min_step,
                 has_alpha,
-                first_ray,
+                _pad2,
                 bwd_wg,
                 bg_r,
                 bg_g,

@@ -11,7 +11,7 @@ use ngp_core::nerf::scene::{Frame, Rgba8};
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Kernel, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage};
 
 /// Mirror of WGSL `MarchParams`.
 #[repr(C)]
@@ -31,7 +31,7 @@ pub struct MarchParams {
     pub max_step: f32,
     pub min_step: f32,
     pub has_alpha: u32,
-    pub first_ray: u32,
+    pub _pad2: u32,
     /// Workgroup size of the per-sample backward; 0: no backward (the
     /// gradient tail is left alone).
     pub bwd_wg: u32,
@@ -74,6 +74,11 @@ pub const RAY_GEO_FLOATS: usize = 8;
 /// (10); running totals (lo, hi) of kept samples (12, 13) and of marched
 /// samples (14, 15).
 pub const INFO_WORDS: usize = 16;
+/// The render cursor's words (`RayBuffers::cursor`): the batch's first
+/// pixel, its rays, the end of the pixel range, rays per batch. A render
+/// sets it once; display.wgsl's `advance` moves it after each batch, so
+/// that batches follow each other on the device with nothing read back.
+pub const CURSOR_WORDS: usize = 4;
 /// Marker of a skipped cell in an update's cell list.
 pub const SKIP_CELL: u32 = u32::MAX;
 /// Training images per binding chunk at most: four chunks.
@@ -111,7 +116,7 @@ pub struct ImageChunks {
 
 impl ImageChunks {
     pub fn new(ctx: &GpuContext, images: &[Rgba8]) -> Result<Self> {
-        let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
+        let limit = ctx.binding_limit();
         let mut chunks: Vec<Vec<u8>> = vec![Vec::new()];
         let mut placement = Vec::with_capacity(images.len());
         for (i, im) in images.iter().enumerate() {
@@ -188,6 +193,9 @@ pub struct RayBuffers {
     pub dtt_c: wgpu::Buffer,
     pub offsets_c: wgpu::Buffer,
     pub info_c: wgpu::Buffer,
+    /// Render batches: where the next one starts ([`CURSOR_WORDS`]; the
+    /// kernels read it in render mode only).
+    pub cursor: wgpu::Buffer,
 }
 
 fn info_buffer(ctx: &GpuContext, what: &str) -> wgpu::Buffer {
@@ -228,6 +236,7 @@ impl RayBuffers {
             dtt_c: ctx.zeros("compacted dt and t", capacity * 2)?,
             offsets_c: ctx.zeros("compacted offsets", max_rays + 1)?,
             info_c: info_buffer(ctx, "compaction info"),
+            cursor: ctx.zeros("render cursor", CURSOR_WORDS)?,
         })
     }
 
@@ -275,19 +284,20 @@ impl GpuMarch {
         })
     }
 
-    /// Records ray generation, count, scan and fill of `p.n_rays` rays (the
-    /// scan's `info` sizes a 64-wide density pass over the marched samples;
-    /// `p.bwd_wg` is for [`GpuMarch::compact`]).
-    pub fn record(
+    /// Ray generation, count, scan and fill of `p.n_rays` rays (the scan's
+    /// `info` sizes a 64-wide density pass over the marched samples;
+    /// `p.bwd_wg` is for [`GpuMarch::bind_compact`]). Render rays (mode 1)
+    /// are those of `b.cursor`, at most `p.n_rays`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn bind_march(
         &self,
         ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
         p: &MarchParams,
         frames: &wgpu::Buffer,
         images: &ImageChunks,
         bits: &wgpu::Buffer,
         b: &RayBuffers,
-    ) -> Result<()> {
+    ) -> Result<Vec<Bound>> {
         let n = p.n_rays as usize;
         if n == 0 || n > b.max_rays || p.capacity as usize > b.capacity {
             return Err(GpuError::Unsupported(format!(
@@ -300,9 +310,9 @@ impl GpuMarch {
         }
         let u = ctx.uniform("march params", p);
         let im = &images.buffers;
-        let g = self.gen_rays.bind(
+        let rays = Launch::Threads(n as u64);
+        let gen_rays = self.gen_rays.bound(
             ctx,
-            0,
             &[
                 (0, &u),
                 (1, frames),
@@ -312,22 +322,24 @@ impl GpuMarch {
                 (13, &im[1]),
                 (14, &im[2]),
                 (15, &im[3]),
+                (23, &b.cursor),
             ],
+            rays,
         );
-        self.gen_rays.dispatch(enc, &[&g], n as u64);
         let march = [(0, &u), (2, bits), (3, &b.ray_geo), (7, &b.positions), (8, &b.dirs), (9, &b.dtt)];
         let mut e = march.to_vec();
-        e.push((5, &b.counts));
-        let g = self.count.bind(ctx, 0, &e);
-        self.count.dispatch(enc, &[&g], n as u64);
+        e.extend([(5, &b.counts), (23, &b.cursor)]);
+        let count = self.count.bound(ctx, &e, Launch::Threads(n as u64));
         let u0 = ctx.uniform("march params", &MarchParams { bwd_wg: 0, ..*p });
-        let g = self.scan.bind(ctx, 0, &[(0, &u0), (5, &b.counts), (6, &b.offsets), (10, &b.info), (11, &b.d_samples)]);
-        self.scan.dispatch(enc, &[&g], 256);
+        let scan = self.scan.bound(
+            ctx,
+            &[(0, &u0), (5, &b.counts), (6, &b.offsets), (10, &b.info), (11, &b.d_samples), (23, &b.cursor)],
+            Launch::Threads(256),
+        );
         let mut e = march.to_vec();
         e.push((6, &b.offsets));
-        let g = self.fill.bind(ctx, 0, &e);
-        self.fill.dispatch(enc, &[&g], n as u64);
-        Ok(())
+        let fill = self.fill.bound(ctx, &e, Launch::Threads(n as u64));
+        Ok(vec![gen_rays, count, scan, fill])
     }
 
     /// After the density pass into `b.dens`: each ray's used samples
@@ -335,17 +347,21 @@ impl GpuMarch {
     /// `b.offsets_c` / `b.info_c` (indirect arguments of the full forward
     /// and of the backward; the gradient tail zeroed when `p.bwd_wg > 0`)
     /// and their copy into the compacted buffers.
-    pub fn compact(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, p: &MarchParams, b: &RayBuffers) {
+    pub fn bind_compact(&self, ctx: &GpuContext, p: &MarchParams, b: &RayBuffers) -> Vec<Bound> {
         let n = p.n_rays as u64;
         let u = ctx.uniform("march params", &MarchParams { dens_stride: b.dens_stride as u32, ..*p });
-        let g = self.used.bind(ctx, 0, &[(0, &u), (5, &b.counts), (6, &b.offsets), (9, &b.dtt), (22, &b.dens)]);
-        self.used.dispatch(enc, &[&g], n);
-        let g =
-            self.scan.bind(ctx, 0, &[(0, &u), (5, &b.counts), (6, &b.offsets_c), (10, &b.info_c), (11, &b.d_samples)]);
-        self.scan.dispatch(enc, &[&g], 256);
-        let g = self.compact.bind(
+        let used = self.used.bound(
             ctx,
-            0,
+            &[(0, &u), (5, &b.counts), (6, &b.offsets), (9, &b.dtt), (22, &b.dens)],
+            Launch::Threads(n),
+        );
+        let scan = self.scan.bound(
+            ctx,
+            &[(0, &u), (5, &b.counts), (6, &b.offsets_c), (10, &b.info_c), (11, &b.d_samples), (23, &b.cursor)],
+            Launch::Threads(256),
+        );
+        let compact = self.compact.bound(
+            ctx,
             &[
                 (0, &u),
                 (6, &b.offsets),
@@ -357,8 +373,9 @@ impl GpuMarch {
                 (20, &b.dtt_c),
                 (21, &b.offsets_c),
             ],
+            Launch::Threads(n),
         );
-        self.compact.dispatch(enc, &[&g], n);
+        vec![used, scan, compact]
     }
 
     /// Records the points of update batch `c.first ..` (at most `batch`,

@@ -11,7 +11,7 @@ use ngp_core::mlp::Mlp;
 use crate::context::GpuContext;
 use crate::encoding::level_table;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Kernel, Scatter, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage};
 
 /// Mirror of WGSL `MlpParams` (field.wgsl).
 #[repr(C)]
@@ -227,15 +227,14 @@ impl GpuField {
     /// As [`GpuField::forward`] over points from the positions buffer, with
     /// the workgroup count (64-wide) the device wrote at `offset` of `args`;
     /// the buffers hold `capacity` points.
-    pub fn forward_indirect(
+    pub fn bind_forward_indirect(
         &self,
         ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
         b: FieldForward,
         capacity: usize,
         args: &wgpu::Buffer,
         offset: u64,
-    ) -> Result<()> {
+    ) -> Result<Bound> {
         if b.out.size() < (capacity * self.shape.mlp.n_out * 4) as u64 {
             return Err(GpuError::Unsupported(format!(
                 "output buffer of {} bytes for {capacity} points",
@@ -243,9 +242,8 @@ impl GpuField {
             )));
         }
         let u = ctx.uniform("mlp params", &self.params(capacity));
-        let g = self.fwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)]);
-        self.fwd.dispatch_indirect(enc, &[&g], args, offset);
-        Ok(())
+        let e = [(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)];
+        Ok(self.fwd.bound(ctx, &e, Launch::Indirect(args, offset)))
     }
 
     /// Records the fused backward of `n` points with dL/d output given.

@@ -9,7 +9,7 @@ use crate::context::GpuContext;
 use crate::encoding::level_table;
 use crate::error::{GpuError, Result};
 use crate::mlp::{FieldShape, MlpParams};
-use crate::shaders::{self, Kernel, Scatter, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage};
 
 /// Floats per sample of the forward's output (r, g, b, sigma) and of the
 /// backward's dL/d output.
@@ -174,26 +174,23 @@ impl GpuNerfField {
     /// As [`GpuNerfField::forward`] over the first samples of buffers that
     /// hold `capacity`, with the workgroup count the device wrote at
     /// `offset` of `args` (march.wgsl's `info`: 64-wide workgroups).
-    pub fn forward_indirect(
+    pub fn bind_forward_indirect(
         &self,
         ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
         b: NerfForward,
         capacity: usize,
         args: &wgpu::Buffer,
         offset: u64,
-    ) -> Result<()> {
+    ) -> Result<Bound> {
         if b.out.size() < (capacity * OUT_FLOATS * 4) as u64 || b.dirs.size() < (capacity * 12) as u64 {
             return Err(GpuError::Unsupported(format!("NeRF forward buffers too small for {capacity} samples")));
         }
         let u = self.uniform(ctx, capacity);
-        let g = self.fwd.bind(
+        Ok(self.fwd.bound(
             ctx,
-            0,
             &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.out)],
-        );
-        self.fwd.dispatch_indirect(enc, &[&g], args, offset);
-        Ok(())
+            Launch::Indirect(args, offset),
+        ))
     }
 
     /// The backward's workgroup size (for its indirect arguments).

@@ -37,14 +37,14 @@ use ngp_core::train::{StepReport, TrainBackend, nerf_rays, running_mean};
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
 use crate::context::{GpuContext, PendingRead};
-use crate::display::{DisplayMode, GpuDisplay, GpuImage};
+use crate::display::{DisplayMode, GpuDisplay, GpuImage, PIXEL_FLOATS};
 use crate::error::{GpuError, Result};
-use crate::march::{CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, RayBuffers, pack_frames};
+use crate::march::{CURSOR_WORDS, CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, RayBuffers, pack_frames};
 use crate::mlp::{FieldForward, GpuField, Points};
 use crate::nerf::{GpuNerfField, NerfBackward, NerfForward, OUT_FLOATS};
 use crate::occupancy::GpuOccupancy;
 use crate::sample::GpuToF16;
-use crate::shaders::{Scatter, Storage};
+use crate::shaders::{self, Bound, Scatter, Storage};
 
 /// Rays per render batch at most.
 const RENDER_RAYS: usize = 1 << 16;
@@ -99,6 +99,8 @@ pub struct GpuNerfModel {
     pub occupancy: GpuOccupancy,
     render: Option<RenderBuffers>,
     f16: Option<F16Render>,
+    /// Tests' smaller render sample capacity and read-back band (pixels).
+    render_limits: (Option<usize>, Option<usize>),
 }
 
 /// Rendering with 16-bit storage: the forward kernels and the f16 copy of
@@ -110,22 +112,17 @@ struct F16Render {
     convert: GpuToF16,
 }
 
-/// Where a render's batches go.
-enum Sink<'a> {
-    /// Read back into the caller's per-pixel arrays.
-    Host { rgb: &'a mut [f32], depth: &'a mut [f32], opacity: &'a mut [f32] },
-    /// Scattered into a display image's per-pixel buffer on the device.
-    Display(&'a GpuDisplay),
-}
-
 struct RenderBuffers {
     bufs: RayBuffers,
     field_out: wgpu::Buffer,
     ray_out: wgpu::Buffer,
     partials: wgpu::Buffer,
     images: ImageChunks,
-    /// The march and compaction counters of a batch, copied together for one read.
+    /// The render cursor and the compaction counters, copied together for
+    /// the one read of a render.
     counters: wgpu::Buffer,
+    /// The per-pixel buffer of renders read back to the host.
+    display: GpuDisplay,
 }
 
 /// Records copying the march and the compaction counters of `b` into
@@ -139,7 +136,7 @@ fn copy_counters(enc: &mut wgpu::CommandEncoder, b: &RayBuffers, dst: &wgpu::Buf
 /// The largest sample capacity the per-sample buffers (`floats` per
 /// sample at most) and an indirect dispatch of `wg`-wide workgroups allow.
 fn capacity_limit(ctx: &GpuContext, floats: usize, wg: u32) -> usize {
-    let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
+    let limit = ctx.binding_limit();
     ((limit / (floats.max(OUT_FLOATS) as u64 * 4)) as usize).min(65535 * wg as usize)
 }
 
@@ -160,6 +157,7 @@ impl GpuNerfModel {
             model: model.clone(),
             render: None,
             f16: None,
+            render_limits: (None, None),
         })
     }
 
@@ -197,17 +195,31 @@ impl GpuNerfModel {
     }
 
     /// Renders a camera view at the intrinsics' resolution, rays stopping at
-    /// transmittance `min_t` (as `NerfModel::render_view_with`).
+    /// transmittance `min_t` (as `NerfModel::render_view_with`), read back
+    /// once per band of at most [`GpuDisplay::max_pixels`] pixels.
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
+        let ctx = self.ctx.clone();
         let n_pix = k.width as usize * k.height as usize;
         let (mut rgb, mut depth, mut opacity) = (vec![0f32; n_pix * 3], vec![0f32; n_pix], vec![0f32; n_pix]);
-        let sink = Sink::Host { rgb: &mut rgb, depth: &mut depth, opacity: &mut opacity };
-        let samples = self.render_batches(frame, k, bg, min_t, self.model.march.cone_angle, sink)?;
+        let band = self.render_limits.1.unwrap_or(GpuDisplay::max_pixels(&ctx)).max(1);
+        let mut samples = 0;
+        for start in (0..n_pix).step_by(band) {
+            let range = start..(start + band).min(n_pix);
+            self.render_buffers()?.display.begin(&ctx, range.len())?;
+            samples += self.render_range(None, frame, k, bg, min_t, self.model.march.cone_angle, range.clone())?;
+            let rb = self.render.as_ref().expect("render buffers");
+            let px = rb.display.read_pixels(&ctx, range.len())?;
+            for (o, i) in px.chunks_exact(PIXEL_FLOATS).zip(range) {
+                rgb[i * 3..i * 3 + 3].copy_from_slice(&o[..3]);
+                opacity[i] = o[3];
+                depth[i] = o[4];
+            }
+        }
         Ok(RenderedView { width: k.width, height: k.height, rgb, depth, opacity, samples })
     }
 
     /// Renders a camera view into a display image on the device, nothing
-    /// read back but the batches' counters: rays stop at transmittance
+    /// read back but the render's counters: rays stop at transmittance
     /// `min_t` and step at least `cone_angle x t` (as
     /// `NerfModel::render_rays_lod_cells`: no jumps over empty blocks).
     /// Returns the samples evaluated. The image's buffer is replaced when
@@ -228,45 +240,71 @@ impl GpuNerfModel {
         let n_pix = k.width as usize * k.height as usize;
         image.reserve(&ctx, n_pix)?;
         display.begin(&ctx, n_pix)?;
+        self.render_buffers()?;
         let cone = self.model.march.cone_angle.max(cone_angle);
-        let samples = self.render_batches(frame, k, bg, min_t, cone, Sink::Display(display))?;
+        let samples = self.render_range(Some(display), frame, k, bg, min_t, cone, 0..n_pix)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         display.colorize(&ctx, &mut enc, image, k.width, k.height, mode)?;
         ctx.queue.submit([enc.finish()]);
         Ok(samples)
     }
 
-    /// The batch loop of a render: rays of the view's pixels in raster
-    /// order, marched, compacted, shaded and composited batch after batch;
-    /// each batch's kept rays (a prefix) go to `sink`. Returns the samples
-    /// evaluated.
-    fn render_batches(
-        &mut self,
+    /// Renders with room for only `capacity` samples a batch and reads back
+    /// bands of `band` pixels (tests: rays dropped, several bands).
+    #[doc(hidden)]
+    pub fn set_render_limits(&mut self, capacity: usize, band: usize) {
+        self.render_limits = (Some(capacity), Some(band));
+        self.render = None;
+    }
+
+    /// The render buffers, made at the first render.
+    fn render_buffers(&mut self) -> Result<&mut RenderBuffers> {
+        if self.render.is_none() {
+            let ctx = &self.ctx;
+            let stride = self.density.shape.mlp.n_out;
+            let capacity = self.render_limits.0.unwrap_or(capacity_limit(ctx, stride, 64).min(1 << 22));
+            self.render = Some(RenderBuffers {
+                bufs: RayBuffers::new(ctx, RENDER_RAYS, capacity, stride, false)?,
+                field_out: ctx.zeros("render field outputs", capacity * OUT_FLOATS)?,
+                ray_out: ctx.zeros("render ray outputs", RENDER_RAYS * RAY_OUT_FLOATS)?,
+                partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * 2)?,
+                images: ImageChunks::empty(ctx)?,
+                counters: ctx.zeros("render counters", CURSOR_WORDS + INFO_WORDS)?,
+                display: GpuDisplay::new(ctx)?,
+            });
+        }
+        Ok(self.render.as_mut().expect("render buffers"))
+    }
+
+    /// Renders pixels `range` of a view (raster order) into `display`'s
+    /// per-pixel buffer, begun for `range.len()` pixels (the render
+    /// buffers' own display when `None`). Batches of rays are marched,
+    /// compacted, shaded, composited and scattered one after the other with
+    /// the same bound dispatches; the render cursor on the device moves
+    /// from batch to batch, so a render reads back only the cursor and its
+    /// sample count at the end (again, with more batches, when rays were
+    /// dropped). Returns the samples evaluated.
+    #[allow(clippy::too_many_arguments)]
+    fn render_range(
+        &self,
+        display: Option<&GpuDisplay>,
         frame: &Frame,
         k: &Intrinsics,
         bg: [f32; 3],
         min_t: f32,
         cone_angle: f32,
-        mut sink: Sink,
+        range: std::ops::Range<usize>,
     ) -> Result<u64> {
-        let ctx = self.ctx.clone();
-        if self.render.is_none() {
-            let stride = self.density.shape.mlp.n_out;
-            let capacity = capacity_limit(&ctx, stride, 64).min(1 << 22);
-            self.render = Some(RenderBuffers {
-                bufs: RayBuffers::new(&ctx, RENDER_RAYS, capacity, stride, false)?,
-                field_out: ctx.zeros("render field outputs", capacity * OUT_FLOATS)?,
-                ray_out: ctx.zeros("render ray outputs", RENDER_RAYS * RAY_OUT_FLOATS)?,
-                partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * 2)?,
-                images: ImageChunks::empty(&ctx)?,
-                counters: ctx.zeros("render counters", 2 * INFO_WORDS)?,
-            });
-        }
+        let ctx = &self.ctx;
         let rb = self.render.as_ref().expect("render buffers");
+        let display = display.unwrap_or(&rb.display);
+        if range.is_empty() {
+            return Ok(0);
+        }
         let (field, density, params) = match &self.f16 {
             Some(h) => {
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
-                h.convert.convert(&ctx, &mut enc, &self.params, &h.params, self.model.params.len());
+                h.convert.convert(ctx, &mut enc, &self.params, &h.params, self.model.params.len());
                 ctx.queue.submit([enc.finish()]);
                 (&h.field, &h.density, &h.params)
             }
@@ -274,89 +312,85 @@ impl GpuNerfModel {
         };
         let f = Frame { intrinsics: *k, ..frame.clone() };
         let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)]))?;
-        let n_pix = k.width as usize * k.height as usize;
-        let (mut first, mut batch, mut samples) = (0usize, RENDER_RAYS, 0u64);
+        let batch = RENDER_RAYS.min(range.len());
+        let (start, end) = (range.start as u32, range.end as u32);
+        ctx.write(&rb.bufs.cursor, &[start, batch as u32, end, batch as u32]);
+        ctx.write(&rb.bufs.info_c, &[0u32; INFO_WORDS]);
+        let b = &rb.bufs;
+        let p = MarchParams {
+            mode: 1,
+            bg_r: bg[0],
+            bg_g: bg[1],
+            bg_b: bg[2],
+            jitter: 0.5,
+            n_frames: 1,
+            min_t,
+            cone_angle,
+            ..self.march_params(batch, b.capacity)
+        };
+        let mut steps = self.bind_samples(&p, &frames, &rb.images, b, density, params)?;
+        let fb = NerfForward { params, positions: &b.positions_c, dirs: &b.dirs_c, out: &rb.field_out };
+        steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info_c, 0)?);
+        let cb = CompositeBuffers {
+            samples: &rb.field_out,
+            dtt: &b.dtt_c,
+            offsets: &b.offsets_c,
+            rays: &b.rays,
+            d_samples: &b.d_samples,
+            ray_out: &rb.ray_out,
+            partials: &rb.partials,
+        };
+        steps.push(self.composite.bind(ctx, cb, batch, b.capacity, self.model.config.loss, min_t, false)?);
         let scale = self.model.frame.scale;
-        while first < n_pix {
-            let n = batch.min(n_pix - first);
-            let p = MarchParams {
-                mode: 1,
-                first_ray: first as u32,
-                bg_r: bg[0],
-                bg_g: bg[1],
-                bg_b: bg[2],
-                jitter: 0.5,
-                n_frames: 1,
-                min_t,
-                cone_angle,
-                ..self.march_params(n, rb.bufs.capacity)
-            };
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            self.record_samples(&mut enc, &p, &frames, &rb.images, &rb.bufs, density, params)?;
-            let fb = NerfForward { params, positions: &rb.bufs.positions_c, dirs: &rb.bufs.dirs_c, out: &rb.field_out };
-            field.forward_indirect(&ctx, &mut enc, fb, rb.bufs.capacity, &rb.bufs.info_c, 0)?;
-            let cb = CompositeBuffers {
-                samples: &rb.field_out,
-                dtt: &rb.bufs.dtt_c,
-                offsets: &rb.bufs.offsets_c,
-                rays: &rb.bufs.rays,
-                d_samples: &rb.bufs.d_samples,
-                ray_out: &rb.ray_out,
-                partials: &rb.partials,
-            };
-            let loss = self.model.config.loss;
-            self.composite.run(&ctx, &mut enc, cb, n, rb.bufs.capacity, loss, min_t, false)?;
-            if let Sink::Display(d) = &sink {
-                d.scatter(&ctx, &mut enc, &rb.ray_out, &rb.bufs.info, first, n, scale);
+        steps.extend(display.bind_scatter(ctx, &rb.ray_out, &b.info, &b.cursor, range.start, batch, scale));
+        let (mut at, mut batches) = (range.start, range.len().div_ceil(batch));
+        loop {
+            for _ in 0..batches {
+                let mut enc = ctx.device.create_command_encoder(&Default::default());
+                shaders::record(&mut enc, &steps);
+                ctx.queue.submit([enc.finish()]);
             }
-            copy_counters(&mut enc, &rb.bufs, &rb.counters);
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            enc.copy_buffer_to_buffer(&b.cursor, 0, &rb.counters, 0, (CURSOR_WORDS * 4) as u64);
+            let w = (INFO_WORDS * 4) as u64;
+            enc.copy_buffer_to_buffer(&b.info_c, 0, &rb.counters, (CURSOR_WORDS * 4) as u64, w);
             ctx.queue.submit([enc.finish()]);
-            let c: Vec<u32> = ctx.read("render counters", &rb.counters, 2 * INFO_WORDS)?;
-            let (info, used) = c.split_at(INFO_WORDS);
-            let kept = (info[10] as usize).min(n);
-            if kept == 0 {
+            let c: Vec<u32> = ctx.read("render counters", &rb.counters, CURSOR_WORDS + INFO_WORDS)?;
+            let next = c[0] as usize;
+            if next >= range.end {
+                let used = &c[CURSOR_WORDS..];
+                return Ok(used[12] as u64 | (used[13] as u64) << 32);
+            }
+            if next <= at {
                 return Err(GpuError::Unsupported("a ray's samples exceed the render sample capacity".into()));
             }
-            if let Sink::Host { rgb, depth, opacity } = &mut sink {
-                let out: Vec<f32> = ctx.read("render ray outputs", &rb.ray_out, kept * RAY_OUT_FLOATS)?;
-                for (i, o) in out.chunks_exact(RAY_OUT_FLOATS).take(kept).enumerate() {
-                    let px = first + i;
-                    rgb[px * 3..px * 3 + 3].copy_from_slice(&o[..3]);
-                    opacity[px] = o[3];
-                    depth[px] = o[4] / scale;
-                }
-            }
-            samples += used[8] as u64;
-            first += kept;
-            // Rays were dropped: smaller batches from here.
-            if kept < n {
-                batch = kept.max(64);
-            }
+            // Rays were dropped: as many more batches as this round's pace needs.
+            let per = (next - at).div_ceil(batches);
+            batches = (range.end - next).div_ceil(per);
+            at = next;
         }
-        Ok(samples)
     }
 
-    /// Records marching (rays, count, scan, fill), the density-only pass
-    /// over the marched samples (`density` with `params`: the f32 or the
-    /// 16-bit kernels) and the compaction to the samples each ray uses
-    /// before its transmittance falls below `p.min_t`.
+    /// Marching (rays, count, scan, fill), the density-only pass over the
+    /// marched samples (`density` with `params`: the f32 or the 16-bit
+    /// kernels) and the compaction to the samples each ray uses before its
+    /// transmittance falls below `p.min_t`, bound.
     #[allow(clippy::too_many_arguments)]
-    fn record_samples(
+    fn bind_samples(
         &self,
-        enc: &mut wgpu::CommandEncoder,
         p: &MarchParams,
         frames: &wgpu::Buffer,
         images: &ImageChunks,
         b: &RayBuffers,
         density: &GpuField,
         params: &wgpu::Buffer,
-    ) -> Result<()> {
+    ) -> Result<Vec<Bound>> {
         let ctx = &self.ctx;
-        self.march.record(ctx, enc, p, frames, images, &self.occupancy.bits, b)?;
+        let mut steps = self.march.bind_march(ctx, p, frames, images, &self.occupancy.bits, b)?;
         let fb = FieldForward { params, positions: &b.positions, out: &b.dens };
-        density.forward_indirect(ctx, enc, fb, b.capacity, &b.info, 0)?;
-        self.march.compact(ctx, enc, p, b);
-        Ok(())
+        steps.push(density.bind_forward_indirect(ctx, fb, b.capacity, &b.info, 0)?);
+        steps.extend(self.march.bind_compact(ctx, p, b));
+        Ok(steps)
     }
 
     /// Copies another device model's parameters and occupancy bits into
@@ -595,10 +629,11 @@ impl GpuNerfTrainer {
             min_t: MIN_TRANSMITTANCE,
             ..g.march_params(n_rays, cap)
         };
-        g.record_samples(&mut enc, &p, &self.frames, &self.images, &self.bufs, &g.density, &g.params)?;
+        let mut steps = g.bind_samples(&p, &self.frames, &self.images, &self.bufs, &g.density, &g.params)?;
         let b = &self.bufs;
         let fb = NerfForward { params: &g.params, positions: &b.positions_c, dirs: &b.dirs_c, out: &self.field_out };
-        g.field.forward_indirect(&ctx, &mut enc, fb, cap, &b.info_c, 0)?;
+        steps.push(g.field.bind_forward_indirect(&ctx, fb, cap, &b.info_c, 0)?);
+        shaders::record(&mut enc, &steps);
         let cb = CompositeBuffers {
             samples: &self.field_out,
             dtt: &b.dtt_c,

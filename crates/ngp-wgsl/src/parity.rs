@@ -94,7 +94,7 @@ fn scatters(ctx: &GpuContext) -> Vec<Scatter> {
 fn context_reports_itself_and_refuses_oversized_bindings() {
     let Some(ctx) = test_context() else { return };
     eprintln!("adapter: {}", ctx.describe());
-    let limit = ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size);
+    let limit = ctx.binding_limit();
     assert!(ctx.check_binding("x", limit).is_ok());
     let e = ctx.check_binding("the hash table", limit + 4).unwrap_err();
     let msg = e.to_string();

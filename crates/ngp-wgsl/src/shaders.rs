@@ -216,11 +216,26 @@ impl Kernel {
         })
     }
 
-    /// Records a dispatch of `threads` threads (one workgroup grid, wrapped
-    /// into y past 65535 workgroups; the shader's `thread_index` undoes it).
-    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, groups: &[&wgpu::BindGroup], threads: u64) {
+    /// The workgroup grid of `threads` threads: wrapped into y past 65535
+    /// workgroups (the shader's `thread_index` undoes it).
+    fn grid(&self, threads: u64) -> (u32, u32) {
         let wgs = threads.div_ceil(self.workgroup as u64).max(1);
-        let (x, y) = if wgs <= 65535 { (wgs as u32, 1) } else { (65535, wgs.div_ceil(65535) as u32) };
+        if wgs <= 65535 { (wgs as u32, 1) } else { (65535, wgs.div_ceil(65535) as u32) }
+    }
+
+    /// This kernel with a bind group of group 0 from `(binding, buffer)`
+    /// pairs and its launch, to record once or many times.
+    pub fn bound(&self, ctx: &GpuContext, entries: &[(u32, &wgpu::Buffer)], launch: Launch) -> Bound {
+        let launch = match launch {
+            Launch::Threads(t) => Grid::Direct(self.grid(t)),
+            Launch::Indirect(args, offset) => Grid::Indirect(args.clone(), offset),
+        };
+        Bound { pipeline: self.pipeline.clone(), group: self.bind(ctx, 0, entries), launch }
+    }
+
+    /// Records a dispatch of `threads` threads (see [`Kernel::grid`]).
+    pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, groups: &[&wgpu::BindGroup], threads: u64) {
+        let (x, y) = self.grid(threads);
         let mut pass =
             enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&self.name), timestamp_writes: None });
         pass.set_pipeline(&self.pipeline);
@@ -253,6 +268,44 @@ impl Kernel {
     pub fn workgroups(&self, threads: u64) -> u64 {
         let wgs = threads.div_ceil(self.workgroup as u64).max(1);
         if wgs <= 65535 { wgs } else { wgs.div_ceil(65535) * 65535 }
+    }
+}
+
+/// How many workgroups a [`Bound`] dispatch launches.
+pub enum Launch<'a> {
+    /// Enough for this many threads.
+    Threads(u64),
+    /// The counts (x, y, z: u32) the device wrote at an offset of a buffer
+    /// with INDIRECT usage.
+    Indirect(&'a wgpu::Buffer, u64),
+}
+
+enum Grid {
+    Direct((u32, u32)),
+    Indirect(wgpu::Buffer, u64),
+}
+
+/// A kernel bound to its buffers with its launch: recorded as often as
+/// wanted (a render's batches replay the same dispatches, only counters on
+/// the device moving between them), with no uniform or bind group created
+/// per recording.
+pub struct Bound {
+    pipeline: wgpu::ComputePipeline,
+    group: wgpu::BindGroup,
+    launch: Grid,
+}
+
+/// Records `steps` in order in one compute pass (each dispatch is its own
+/// usage scope: wgpu orders a dispatch's reads after the writes before it).
+pub fn record(enc: &mut wgpu::CommandEncoder, steps: &[Bound]) {
+    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("ngp"), timestamp_writes: None });
+    for s in steps {
+        pass.set_pipeline(&s.pipeline);
+        pass.set_bind_group(0, &s.group, &[]);
+        match &s.launch {
+            Grid::Direct((x, y)) => pass.dispatch_workgroups(*x, *y, 1),
+            Grid::Indirect(args, offset) => pass.dispatch_workgroups_indirect(args, *offset),
+        }
     }
 }
 

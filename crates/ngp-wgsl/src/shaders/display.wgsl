@@ -2,10 +2,15 @@
 // path; nothing is read back). Two entry points:
 // - `scatter`, after each render batch: the batch's kept rays (a prefix of
 //   the batch, `info[10]` of the march counters) land at pixels
-//   first .. first + kept of a per-pixel buffer (r, g, b, opacity, depth),
+//   c .. c + kept of a per-pixel buffer (r, g, b, opacity, depth), where
+//   c is the render cursor's first pixel less `first` (the pixel at the
+//   buffer's start),
 //   and the depth range of the opaque pixels (opacity > 0.5) is tracked
 //   with atomic min / max on the depth's bits (non-negative floats order
 //   as their bits);
+// - `advance`, after `scatter`: moves the cursor past the kept rays (and
+//   shrinks the batches from there when rays were dropped), so the next
+//   batch starts where this one stopped with nothing read back;
 // - `colorize`, once all pixels are in: packed RGBA8 into `image`, whose
 //   first two words are its width and height (what blit.wgsl draws).
 // Colour is the model's sRGB output as is; depth is the ramp of
@@ -15,7 +20,7 @@
 struct DisplayParams {
     // Rays in this batch (scatter) or pixels of the image (colorize).
     n: u32,
-    // The batch's first pixel (scatter).
+    // The pixel at the start of the per-pixel buffer (scatter).
     first: u32,
     width: u32,
     height: u32,
@@ -38,6 +43,9 @@ struct DisplayParams {
 @group(0) @binding(4) var<storage, read_write> range: array<atomic<u32>, 2>;
 // width, height, then width x height packed RGBA8.
 @group(0) @binding(5) var<storage, read_write> image: array<u32>;
+// The render cursor (march.rs CURSOR_WORDS): the batch's first pixel, its
+// rays, the end of the pixel range, rays per batch.
+@group(0) @binding(6) var<storage, read_write> cursor: array<u32>;
 
 @compute @workgroup_size(64)
 fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -46,7 +54,7 @@ fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     if i >= min(prm.n, info[10]) {
         return;
     }
-    let px = prm.first + i;
+    let px = cursor[0] - prm.first + i;
     let d = ray_out[i * 6u + 4u] / prm.depth_scale;
     for (var k = 0u; k < 4u; k += 1u) {
         pixels[px * 5u + k] = ray_out[i * 6u + k];
@@ -56,6 +64,19 @@ fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
         atomicMin(&range[0], bitcast<u32>(d));
         atomicMax(&range[1], bitcast<u32>(d));
     }
+}
+
+@compute @workgroup_size(1)
+fn advance() {
+    let live = min(cursor[1], prm.n);
+    let kept = min(info[10], live);
+    cursor[0] += kept;
+    // Rays were dropped (their samples overflowed the batch's capacity):
+    // smaller batches from here.
+    if kept < live {
+        cursor[3] = max(kept, 64u);
+    }
+    cursor[1] = min(cursor[3], cursor[2] - cursor[0]);
 }
 
 // ngp_core::image_io::ramp: dark blue -> cyan -> yellow -> red.

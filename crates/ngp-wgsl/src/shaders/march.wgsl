@@ -24,7 +24,8 @@ struct MarchParams {
     capacity: u32,
     cascades: u32,
     max_samples: u32,
-    // 0: training rays; 1: render rays (pixel `first_ray + r` of frame 0).
+    // 0: training rays; 1: render rays (pixel `cursor[0] + r` of frame 0,
+    // the first `cursor[1]` of the batch's `n_rays`).
     mode: u32,
     aabb_lo: f32,
     aabb_hi: f32,
@@ -32,7 +33,7 @@ struct MarchParams {
     max_step: f32,
     min_step: f32,
     has_alpha: u32,
-    first_ray: u32,
+    _pad2: u32,
     // Workgroup size of the per-sample backward (its indirect arguments).
     bwd_wg: u32,
     // Render rays: background and start jitter.
@@ -108,6 +109,15 @@ const SKIP_CELL: u32 = 0xffffffffu;
 @group(0) @binding(21) var<storage, read_write> offsets_c: array<u32>;
 // The density pass's output: log-density first of `dens_stride` floats.
 @group(0) @binding(22) var<storage, read> dens: array<f32>;
+// Render batches (march.rs CURSOR_WORDS): first pixel, rays of this batch,
+// end of the pixel range, rays per batch (display.wgsl's `advance` moves it).
+@group(0) @binding(23) var<storage, read> cursor: array<u32>;
+
+// The rays of this batch that exist: render batches past the end of the
+// pixel range have fewer (or none); they count no samples.
+fn live_rays() -> u32 {
+    return select(prm.n_rays, min(cursor[1], prm.n_rays), prm.mode == 1u);
+}
 
 fn frame_u32(f: u32, j: u32) -> u32 {
     return bitcast<u32>(frames[f * FRAME_FLOATS + j]);
@@ -175,7 +185,7 @@ fn camera_ray(f: u32, px: f32, py: f32, o: ptr<function, vec3<f32>>, dir: ptr<fu
 fn gen_rays(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
             @builtin(local_invocation_index) lid: u32) {
     let r = thread_index(wid, nwg, lid, 64u);
-    if r >= prm.n_rays { return; }
+    if r >= live_rays() { return; }
     var f = 0u;
     var px: f32;
     var py: f32;
@@ -200,7 +210,7 @@ fn gen_rays(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         jitter = random_value(key, u + 8u);
     } else {
         let w = frame_u32(0u, 20u);
-        let i = prm.first_ray + r;
+        let i = cursor[0] + r;
         x = i % w;
         y = i / w;
         px = f32(x) + 0.5;
@@ -333,6 +343,10 @@ fn count(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
          @builtin(local_invocation_index) lid: u32) {
     let r = thread_index(wid, nwg, lid, 64u);
     if r >= prm.n_rays { return; }
+    if r >= live_rays() {
+        counts[r] = 0u;
+        return;
+    }
     counts[r] = march_ray(r, false, 0u, prm.max_samples);
 }
 
@@ -361,7 +375,9 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
         scan_sh[lid] += v;
         workgroupBarrier();
     }
-    // The kept samples: the largest inclusive prefix within the capacity.
+    // The kept samples: the largest inclusive prefix within the capacity
+    // (kept rays: those of it that exist).
+    let live = live_rays();
     var run = scan_sh[lid] - s;
     var best = 0u;
     var kept_rays = 0u;
@@ -369,7 +385,7 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
         run += counts[i];
         if run <= prm.capacity {
             best = run;
-            kept_rays += 1u;
+            kept_rays += select(0u, 1u, i < live);
         }
     }
     atomicMax(&kept_sh, best);
