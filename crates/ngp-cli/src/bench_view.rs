@@ -4,7 +4,7 @@
 //! 0.01 and step at least a pixel's footprint, as the viewer renders.
 //! CPU: `NerfModel::render_rays_lod` into host memory. GPU: the viewer's
 //! GPU path, `GpuNerfModel::render_display` into a display image on the
-//! device (nothing read back but each batch's counters), timed to the
+//! device (nothing read back but the render's counters, once a frame), timed to the
 //! device's completion. Presenting the window is not included.
 
 use std::path::PathBuf;
