@@ -38,6 +38,8 @@ pub mod mem;
 pub mod mesh;
 pub mod metrics;
 pub mod mlp;
+#[cfg(target_arch = "x86_64")]
+pub mod mlp_amx;
 pub mod nerf;
 pub mod parallel;
 pub mod progress;

@@ -38,6 +38,17 @@ pub struct MlpScratch {
     /// Transposed weights of the layer being evaluated (SIMD forward).
     wt: Vec<f32>,
     n: usize,
+    /// `Some(key)`: inference in bfloat16 on AMX tiles where the CPU has
+    /// them (see [`crate::mlp_amx`]): the output only, no hidden
+    /// activations, so no backward. The weights packed for the tiles are
+    /// kept while the key stays the same: the caller promises the same
+    /// weights for the same key. Off by default; the interactive render
+    /// turns it on, with a key of its own per call.
+    pub bf16: Option<u64>,
+    /// Whether the last forward ran in bfloat16.
+    ran_bf16: bool,
+    #[cfg(target_arch = "x86_64")]
+    amx: crate::mlp_amx::AmxScratch,
 }
 
 impl MlpScratch {
@@ -411,6 +422,20 @@ impl Mlp {
         assert!(params.len() >= self.n_params);
         s.n = n;
         s.acts.resize(self.layers.len(), Vec::new());
+        s.ran_bf16 = false;
+        #[cfg(target_arch = "x86_64")]
+        if let Some(key) = s.bf16.filter(|_| crate::mlp_amx::available() && crate::mlp_amx::supports(self)) {
+            let y = s.acts.last_mut().expect("an MLP has a layer");
+            y.resize(n * self.n_out, 0.0);
+            crate::mlp_amx::forward(self, params, key, x, ldx, n, y, &mut s.amx);
+            if self.output_activation != Activation::None {
+                for v in &mut y[..n * self.n_out] {
+                    *v = activate(self.output_activation, *v);
+                }
+            }
+            s.ran_bf16 = true;
+            return;
+        }
         for (li, l) in self.layers.iter().enumerate() {
             let (prev, rest) = s.acts.split_at_mut(li);
             let y = &mut rest[0];
@@ -434,6 +459,7 @@ impl Mlp {
         d_x: Option<&mut [f32]>,
         s: &mut MlpScratch,
     ) {
+        assert!(!s.ran_bf16, "MLP backward after a bfloat16 inference forward");
         let n = s.n;
         let nl = self.layers.len();
         // dz of the output layer = d_out * act'(y).

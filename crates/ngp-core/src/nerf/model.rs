@@ -250,7 +250,9 @@ const RENDER_RAYS: usize = 128;
 
 /// How [`NerfModel::render_rays_with`] renders: for evaluation (every
 /// sample that adds to a pixel gets its colour), or interactively
-/// (`LOD_MIN_WEIGHT`), jumping over empty blocks or marching cell by cell.
+/// (`LOD_MIN_WEIGHT`), jumping over empty blocks (and with the MLPs in
+/// bfloat16 where the CPU has AMX) or marching cell by cell (f32: the GPU
+/// render's oracle).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum RenderMode {
     Eval,
@@ -328,7 +330,8 @@ impl NerfModel {
     /// only as far as it gets before it turns opaque, and steps at least
     /// `cone_angle * t` at distance `t` (instant-ngp's cone marching; `1 / focal` in pixels matches a step
     /// to the pixel's footprint, wider than the trained step for a small
-    /// render; 0: the trained steps).
+    /// render; 0: the trained steps). On a CPU with AMX-BF16 the MLPs run
+    /// in bfloat16 on its tiles (`mlp_amx`; `NGP_NO_AMX=1`: f32).
     #[allow(clippy::too_many_arguments)]
     pub fn render_rays_lod(
         &self,
@@ -385,11 +388,20 @@ impl NerfModel {
         let n = rays.len();
         assert!(rgb.len() == n * 3 && depth.len() == n && opacity.len() == n);
         let total = std::sync::atomic::AtomicU64::new(0);
+        // This call's key (the weights do not change during it).
+        static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+        let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         rays.par_chunks(RENDER_RAYS)
             .zip(rgb.par_chunks_mut(RENDER_RAYS * 3))
             .zip(depth.par_chunks_mut(RENDER_RAYS).zip(opacity.par_chunks_mut(RENDER_RAYS)))
             .for_each(|((rays, or), (od, oo))| {
                 let evaluated = with_render_work(|wk| {
+                    // The interactive render's MLPs run in bfloat16 where the
+                    // CPU has AMX (mlp_amx), their packed weights kept for
+                    // this call's tasks; evaluation and the GPU's oracle in f32.
+                    let bf16 = (mode == RenderMode::Lod).then_some(call);
+                    wk.s.dens.bf16 = bf16;
+                    wk.s.col.bf16 = bf16;
                     self.render_task(wk, mp, accel.as_ref(), min_weight, rays, bg, min_t, or, od, oo)
                 });
                 total.fetch_add(evaluated, std::sync::atomic::Ordering::Relaxed);
