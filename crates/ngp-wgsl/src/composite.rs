@@ -11,7 +11,7 @@ use crate::shaders::{self, Bound, Kernel, Launch, Storage};
 
 /// Mirror of WGSL `CompositeParams`.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub struct CompositeParams {
     pub n_rays: u32,
     pub loss: u32,
@@ -20,7 +20,8 @@ pub struct CompositeParams {
     pub min_transmittance: f32,
     /// 0: forward only (`d_samples` is not written).
     pub backward: u32,
-    pub _pad1: u32,
+    /// The `wave` entry point: bit 0 a render batch's first wave, bit 1 its last.
+    pub wave: u32,
     pub _pad2: u32,
 }
 
@@ -57,11 +58,16 @@ pub struct CompositeBuffers<'a> {
 
 pub struct GpuComposite {
     kernel: Kernel,
+    wave: Kernel,
 }
 
 impl GpuComposite {
     pub fn new(ctx: &GpuContext) -> Result<Self> {
-        Ok(Self { kernel: Kernel::new(ctx, "composite", &source(), 64)? })
+        let src = source();
+        Ok(Self {
+            kernel: Kernel::new(ctx, "composite", &src, 64)?,
+            wave: Kernel::with_entry(ctx, "composite wave", &src, "wave", 64)?,
+        })
     }
 
     /// Workgroups of a pass over `n_rays` (two partial sums each).
@@ -130,8 +136,7 @@ impl GpuComposite {
                 inv_count: 1.0 / (3 * n_rays.max(1)) as f32,
                 min_transmittance,
                 backward: backward as u32,
-                _pad1: 0,
-                _pad2: 0,
+                ..Default::default()
             },
         );
         Ok(self.kernel.bound(
@@ -148,5 +153,34 @@ impl GpuComposite {
             ],
             Launch::Threads(n_rays as u64),
         ))
+    }
+
+    /// One wave of a render batch of `n_rays` rays (composite.wgsl `wave`):
+    /// each ray composites its wave's samples on from its last wave's
+    /// state in `b.ray_out`, marking `ray_geo`'s march state done once it
+    /// turns opaque; the `first` wave starts from nothing, the `last` adds
+    /// the background and leaves the final colour, opacity and depth.
+    pub fn bind_wave(
+        &self,
+        ctx: &GpuContext,
+        b: CompositeBuffers,
+        ray_geo: &wgpu::Buffer,
+        n_rays: usize,
+        min_transmittance: f32,
+        first: bool,
+        last: bool,
+    ) -> Bound {
+        let p = CompositeParams {
+            n_rays: n_rays as u32,
+            min_transmittance,
+            wave: first as u32 | (last as u32) << 1,
+            ..Default::default()
+        };
+        let u = ctx.uniform("composite params", &p);
+        self.wave.bound(
+            ctx,
+            &[(0, &u), (1, b.samples), (2, b.offsets), (3, b.rays), (5, b.ray_out), (7, b.dtt), (8, ray_geo)],
+            Launch::Threads(n_rays as u64),
+        )
     }
 }

@@ -233,7 +233,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 inv_count,
                 min_transmittance,
                 backward,
-                _pad1,
+                wave,
                 _pad2
             }),
         ),

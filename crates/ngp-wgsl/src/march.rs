@@ -288,7 +288,6 @@ impl GpuMarch {
     /// `info` sizes a 64-wide density pass over the marched samples;
     /// `p.bwd_wg` is for [`GpuMarch::bind_compact`]). Render rays (mode 1)
     /// are those of `b.cursor`, at most `p.n_rays`.
-    #[allow(clippy::too_many_arguments)]
     pub fn bind_march(
         &self,
         ctx: &GpuContext,
@@ -298,6 +297,13 @@ impl GpuMarch {
         bits: &wgpu::Buffer,
         b: &RayBuffers,
     ) -> Result<Vec<Bound>> {
+        let mut steps = vec![self.bind_gen(ctx, p, frames, images, b)?];
+        steps.extend(self.bind_count_fill(ctx, p, bits, b)?);
+        Ok(steps)
+    }
+
+    /// Refuses parameters the buffers or the kernels cannot take.
+    fn check(p: &MarchParams, b: &RayBuffers) -> Result<()> {
         let n = p.n_rays as usize;
         if n == 0 || n > b.max_rays || p.capacity as usize > b.capacity {
             return Err(GpuError::Unsupported(format!(
@@ -308,10 +314,23 @@ impl GpuMarch {
         if p.capacity < MAX_SAMPLES_PER_RAY as u32 || p.max_samples as usize > MAX_SAMPLES_PER_RAY {
             return Err(GpuError::Unsupported("sample capacity below one ray's maximum".into()));
         }
+        Ok(())
+    }
+
+    /// Ray generation of `p.n_rays` rays (render rays: those of `b.cursor`,
+    /// their march state reset).
+    pub fn bind_gen(
+        &self,
+        ctx: &GpuContext,
+        p: &MarchParams,
+        frames: &wgpu::Buffer,
+        images: &ImageChunks,
+        b: &RayBuffers,
+    ) -> Result<Bound> {
+        Self::check(p, b)?;
         let u = ctx.uniform("march params", p);
         let im = &images.buffers;
-        let rays = Launch::Threads(n as u64);
-        let gen_rays = self.gen_rays.bound(
+        Ok(self.gen_rays.bound(
             ctx,
             &[
                 (0, &u),
@@ -324,12 +343,26 @@ impl GpuMarch {
                 (15, &im[3]),
                 (23, &b.cursor),
             ],
-            rays,
-        );
+            Launch::Threads(p.n_rays as u64),
+        ))
+    }
+
+    /// Count, scan and fill of the rays generated: each ray's samples, at
+    /// most `p.max_samples` (render rays: one wave, going on from the last).
+    pub fn bind_count_fill(
+        &self,
+        ctx: &GpuContext,
+        p: &MarchParams,
+        bits: &wgpu::Buffer,
+        b: &RayBuffers,
+    ) -> Result<Vec<Bound>> {
+        Self::check(p, b)?;
+        let n = p.n_rays as u64;
+        let u = ctx.uniform("march params", p);
         let march = [(0, &u), (2, bits), (3, &b.ray_geo), (7, &b.positions), (8, &b.dirs), (9, &b.dtt)];
         let mut e = march.to_vec();
         e.extend([(5, &b.counts), (23, &b.cursor)]);
-        let count = self.count.bound(ctx, &e, Launch::Threads(n as u64));
+        let count = self.count.bound(ctx, &e, Launch::Threads(n));
         let u0 = ctx.uniform("march params", &MarchParams { bwd_wg: 0, ..*p });
         let scan = self.scan.bound(
             ctx,
@@ -338,8 +371,8 @@ impl GpuMarch {
         );
         let mut e = march.to_vec();
         e.push((6, &b.offsets));
-        let fill = self.fill.bound(ctx, &e, Launch::Threads(n as u64));
-        Ok(vec![gen_rays, count, scan, fill])
+        let fill = self.fill.bound(ctx, &e, Launch::Threads(n));
+        Ok(vec![count, scan, fill])
     }
 
     /// After the density pass into `b.dens`: each ray's used samples

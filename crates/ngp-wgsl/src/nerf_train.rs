@@ -48,6 +48,15 @@ use crate::shaders::{self, Bound, Scatter, Storage};
 
 /// Rays per render batch at most.
 const RENDER_RAYS: usize = 1 << 16;
+/// Samples per ray of a render batch's waves: each ray marches at most
+/// this many more, composites them and stops once opaque (as the CPU's
+/// interactive render); they sum to the march's cap. Before the last,
+/// a batch's wave fits any device's sample capacity (2^16 x 32 samples).
+const RENDER_WAVES: [u32; 6] = [4, 4, 8, 16, 32, 960];
+const _: () = assert!(
+    RENDER_WAVES[0] + RENDER_WAVES[1] + RENDER_WAVES[2] + RENDER_WAVES[3] + RENDER_WAVES[4] + RENDER_WAVES[5]
+        == MAX_SAMPLES_PER_RAY as u32
+);
 
 /// The batch (`target_samples`) NeRF training uses on `ctx` by default:
 /// instant-ngp's 2^18 on a hardware GPU; `None` on a software adapter,
@@ -107,7 +116,6 @@ pub struct GpuNerfModel {
 /// the parameters (refreshed at every render).
 struct F16Render {
     field: GpuNerfField,
-    density: GpuField,
     params: wgpu::Buffer,
     convert: GpuToF16,
 }
@@ -118,8 +126,8 @@ struct RenderBuffers {
     ray_out: wgpu::Buffer,
     partials: wgpu::Buffer,
     images: ImageChunks,
-    /// The render cursor and the compaction counters, copied together for
-    /// the one read of a render.
+    /// The render cursor and the march counters, copied together for the
+    /// one read of a render.
     counters: wgpu::Buffer,
     /// The per-pixel buffer of renders read back to the host.
     display: GpuDisplay,
@@ -170,9 +178,8 @@ impl GpuNerfModel {
                 let ctx = &self.ctx;
                 let f = gpu_field(&self.model)?;
                 let field = GpuNerfField::new(ctx, f, Storage::F16, Scatter::Auto)?;
-                let density = GpuField::new(ctx, field.shape.density.clone(), Storage::F16, Scatter::Auto)?;
                 let params = GpuToF16::alloc(ctx, self.model.params.len())?;
-                Some(F16Render { field, density, params, convert: GpuToF16::new(ctx)? })
+                Some(F16Render { field, params, convert: GpuToF16::new(ctx)? })
             }
         };
         Ok(())
@@ -278,12 +285,13 @@ impl GpuNerfModel {
 
     /// Renders pixels `range` of a view (raster order) into `display`'s
     /// per-pixel buffer, begun for `range.len()` pixels (the render
-    /// buffers' own display when `None`). Batches of rays are marched,
-    /// compacted, shaded, composited and scattered one after the other with
-    /// the same bound dispatches; the render cursor on the device moves
-    /// from batch to batch, so a render reads back only the cursor and its
-    /// sample count at the end (again, with more batches, when rays were
-    /// dropped). Returns the samples evaluated.
+    /// buffers' own display when `None`). Batches of rays go one after the
+    /// other with the same bound dispatches: rays generated, then in waves
+    /// ([`RENDER_WAVES`]) marched on, shaded and composited until each is
+    /// opaque or out of samples, then scattered. The render cursor on the
+    /// device moves from batch to batch, so a render reads back only the
+    /// cursor and its sample count at the end (again, with more batches,
+    /// when the last wave dropped rays). Returns the samples evaluated.
     #[allow(clippy::too_many_arguments)]
     fn render_range(
         &self,
@@ -301,21 +309,21 @@ impl GpuNerfModel {
         if range.is_empty() {
             return Ok(0);
         }
-        let (field, density, params) = match &self.f16 {
+        let (field, params) = match &self.f16 {
             Some(h) => {
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
                 h.convert.convert(ctx, &mut enc, &self.params, &h.params, self.model.params.len());
                 ctx.queue.submit([enc.finish()]);
-                (&h.field, &h.density, &h.params)
+                (&h.field, &h.params)
             }
-            None => (&self.field, &self.density, &self.params),
+            None => (&self.field, &self.params),
         };
         let f = Frame { intrinsics: *k, ..frame.clone() };
         let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)]))?;
         let batch = RENDER_RAYS.min(range.len());
         let (start, end) = (range.start as u32, range.end as u32);
         ctx.write(&rb.bufs.cursor, &[start, batch as u32, end, batch as u32]);
-        ctx.write(&rb.bufs.info_c, &[0u32; INFO_WORDS]);
+        ctx.write(&rb.bufs.info, &[0u32; INFO_WORDS]);
         let b = &rb.bufs;
         let p = MarchParams {
             mode: 1,
@@ -328,19 +336,24 @@ impl GpuNerfModel {
             cone_angle,
             ..self.march_params(batch, b.capacity)
         };
-        let mut steps = self.bind_samples(&p, &frames, &rb.images, b, density, params)?;
-        let fb = NerfForward { params, positions: &b.positions_c, dirs: &b.dirs_c, out: &rb.field_out };
-        steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info_c, 0)?);
-        let cb = CompositeBuffers {
+        let mut steps = vec![self.march.bind_gen(ctx, &p, &frames, &rb.images, b)?];
+        let cb = || CompositeBuffers {
             samples: &rb.field_out,
-            dtt: &b.dtt_c,
-            offsets: &b.offsets_c,
+            dtt: &b.dtt,
+            offsets: &b.offsets,
             rays: &b.rays,
             d_samples: &b.d_samples,
             ray_out: &rb.ray_out,
             partials: &rb.partials,
         };
-        steps.push(self.composite.bind(ctx, cb, batch, b.capacity, self.model.config.loss, min_t, false)?);
+        for (i, &w) in RENDER_WAVES.iter().enumerate() {
+            let pw = MarchParams { max_samples: w, ..p };
+            steps.extend(self.march.bind_count_fill(ctx, &pw, &self.occupancy.bits, b)?);
+            let fb = NerfForward { params, positions: &b.positions, dirs: &b.dirs, out: &rb.field_out };
+            steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info, 0)?);
+            let last = i + 1 == RENDER_WAVES.len();
+            steps.push(self.composite.bind_wave(ctx, cb(), &b.ray_geo, batch, min_t, i == 0, last));
+        }
         let scale = self.model.frame.scale;
         steps.extend(display.bind_scatter(ctx, &rb.ray_out, &b.info, &b.cursor, range.start, batch, scale));
         let (mut at, mut batches) = (range.start, range.len().div_ceil(batch));
@@ -353,7 +366,7 @@ impl GpuNerfModel {
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             enc.copy_buffer_to_buffer(&b.cursor, 0, &rb.counters, 0, (CURSOR_WORDS * 4) as u64);
             let w = (INFO_WORDS * 4) as u64;
-            enc.copy_buffer_to_buffer(&b.info_c, 0, &rb.counters, (CURSOR_WORDS * 4) as u64, w);
+            enc.copy_buffer_to_buffer(&b.info, 0, &rb.counters, (CURSOR_WORDS * 4) as u64, w);
             ctx.queue.submit([enc.finish()]);
             let c: Vec<u32> = ctx.read("render counters", &rb.counters, CURSOR_WORDS + INFO_WORDS)?;
             let next = c[0] as usize;

@@ -339,10 +339,11 @@ fn gpu_render_matches_cpu() {
     assert!(gpu.samples > 0 && cpu.opacity.iter().any(|&o| o > 0.5), "the view should see the occupied ball");
 }
 
-/// A render whose batches overflow their sample capacity (rays dropped
-/// and marched again in the next batch, batches shrinking, more rounds of
-/// batches) and which is read back in bands gives the same image and sample
-/// count as one with room to spare.
+/// A render whose batches overflow their sample capacity (rays held back
+/// a wave or dropped and marched again in the next batch, batches
+/// shrinking, more rounds of batches) and which is read back in bands
+/// gives the same image as one with room to spare (evaluating more
+/// samples: those of dropped rays twice).
 #[test]
 fn gpu_render_with_dropped_rays_and_bands_is_unchanged() {
     let Some(ctx) = test_context() else { return };
@@ -355,10 +356,10 @@ fn gpu_render_with_dropped_rays_and_bands_is_unchanged() {
     g.set_render_limits(MAX_SAMPLES_PER_RAY * 3, 1100);
     let got = g.render_eval(fr, &k, [1.0; 3]).unwrap();
     assert!(want.samples > 3 * MAX_SAMPLES_PER_RAY as u64, "too few samples to drop rays: {}", want.samples);
-    assert_eq!(got.samples, want.samples);
     assert_eq!(got.rgb, want.rgb);
     assert_eq!(got.depth, want.depth);
     assert_eq!(got.opacity, want.opacity);
+    assert!(got.samples >= want.samples, "{} samples with drops, {} without", got.samples, want.samples);
 }
 
 /// Training on the device learns the bundled scene (loss falls, the test

@@ -15,7 +15,8 @@ struct CompositeParams {
     min_transmittance: f32,
     // 0: forward only (d_samples is not written).
     backward: u32,
-    _pad1: u32,
+    // `wave`: bit 0 the first wave of a render batch, bit 1 the last.
+    wave: u32,
     _pad2: u32,
 }
 
@@ -34,6 +35,9 @@ struct CompositeParams {
 @group(0) @binding(6) var<storage, read_write> partials: array<f32>;
 // Per sample: dt, t.
 @group(0) @binding(7) var<storage, read> dtt: array<f32>;
+// Per ray: origin, direction, jitter, march state (march.wgsl; `wave`
+// marks a ray that turned opaque done).
+@group(0) @binding(8) var<storage, read_write> ray_geo: array<f32>;
 
 var<workgroup> stats_sh: array<vec2<f32>, 64>;
 
@@ -113,4 +117,51 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         partials[g * 2u] = sum.x;
         partials[g * 2u + 1u] = sum.y;
     }
+}
+
+// One wave of a render batch (march.wgsl marches render rays in waves):
+// each ray goes on compositing its wave's samples from where its last wave
+// left it (ray_out holds r, g, b, transmittance, depth, samples used
+// between waves), stopping once T < min_t, which marks it done for the
+// march; the last wave adds the background and leaves ray_out as `main`
+// does (r, g, b, opacity, depth, samples used).
+@compute @workgroup_size(64)
+fn wave(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    var c = vec3<f32>(0.0);
+    var trans = 1.0;
+    var depth = 0.0;
+    var used = 0.0;
+    if (prm.wave & 1u) == 0u {
+        c = vec3<f32>(ray_out[r * 6u], ray_out[r * 6u + 1u], ray_out[r * 6u + 2u]);
+        trans = ray_out[r * 6u + 3u];
+        depth = ray_out[r * 6u + 4u];
+        used = ray_out[r * 6u + 5u];
+    }
+    if trans >= prm.min_transmittance {
+        for (var i = offsets[r]; i < offsets[r + 1u]; i += 1u) {
+            let a = sample_alpha(i);
+            let w = trans * a;
+            c += w * sample_rgb(i);
+            depth += w * dtt[i * 2u + 1u];
+            trans *= 1.0 - a;
+            used += 1.0;
+            if trans < prm.min_transmittance {
+                ray_geo[r * 8u + 7u] = -1.0;
+                break;
+            }
+        }
+    }
+    if (prm.wave & 2u) != 0u {
+        c += trans * vec3<f32>(rays[r * 6u], rays[r * 6u + 1u], rays[r * 6u + 2u]);
+        trans = 1.0 - trans;
+    }
+    ray_out[r * 6u] = c.x;
+    ray_out[r * 6u + 1u] = c.y;
+    ray_out[r * 6u + 2u] = c.z;
+    ray_out[r * 6u + 3u] = trans;
+    ray_out[r * 6u + 4u] = depth;
+    ray_out[r * 6u + 5u] = used;
 }

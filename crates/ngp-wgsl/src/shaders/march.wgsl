@@ -79,7 +79,8 @@ const SKIP_CELL: u32 = 0xffffffffu;
 @group(0) @binding(1) var<storage, read> frames: array<f32>;
 // Occupancy bits, 32 cells per word.
 @group(0) @binding(2) var<storage, read> bits: array<u32>;
-// Per ray: origin, direction, start jitter, unused.
+// Per ray: origin, direction, start jitter, march state (render rays,
+// marched in waves: 0 not started, > 0 the t to go on from, < 0 done).
 @group(0) @binding(3) var<storage, read_write> ray_geo: array<f32>;
 // Per ray: background rgb, target rgb (compositing's input).
 @group(0) @binding(4) var<storage, read_write> rays: array<f32>;
@@ -277,7 +278,12 @@ fn to_field(p: vec3<f32>, lo: f32, hi: f32) -> vec3<f32> {
 
 // Marches ray r (as occupancy::march); with `fill`, writes its first
 // `limit` samples from `base`. Returns the samples marched (at most limit).
+// Render rays (mode 1) march in waves of at most `max_samples` samples,
+// each going on where the last stopped (the march state in ray_geo): the
+// same samples as one march, waves summing to the CPU's cap.
 fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
+    let state = select(0.0, ray_geo[r * 8u + 7u], prm.mode == 1u);
+    if state < 0.0 { return 0u; }
     let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
     let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
     let jitter = ray_geo[r * 8u + 6u];
@@ -301,7 +307,9 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
     }
     if !(t0 <= t1) { return 0u; }
     var t = t0 + step_dt(t0) * jitter;
+    if state > 0.0 { t = state; }
     var n = 0u;
+    var left = false;
     while t < t1 && n < limit {
         let p = o + t * d;
         let dt = step_dt(t);
@@ -331,9 +339,18 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
                 let te = (edge - o[a]) * (1.0 / d[a]);
                 if te > t { t_exit = min(t_exit, te); }
             }
-            if t_exit >= 3.0e38 { break; }
+            if t_exit >= 3.0e38 {
+                left = true;
+                break;
+            }
             t += max(ceil((t_exit - t) / dt), 1.0) * dt;
         }
+    }
+    // A render ray's state after its wave's samples: done when it left the
+    // box or marched fewer than the wave's samples (no more to come).
+    if fill && prm.mode == 1u {
+        let done = left || !(t < t1) || limit < prm.max_samples;
+        ray_geo[r * 8u + 7u] = select(t, -1.0, done);
     }
     return n;
 }
@@ -347,7 +364,10 @@ fn count(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
         counts[r] = 0u;
         return;
     }
-    counts[r] = march_ray(r, false, 0u, prm.max_samples);
+    let n = march_ray(r, false, 0u, prm.max_samples);
+    counts[r] = n;
+    // A render ray with no samples left is done (fill skips it).
+    if n == 0u && prm.mode == 1u { ray_geo[r * 8u + 7u] = -1.0; }
 }
 
 var<workgroup> scan_sh: array<u32, 256>;
