@@ -75,27 +75,9 @@ impl GpuComposite {
         self.kernel.workgroups(n_rays as u64) as usize
     }
 
-    /// Records compositing `n_rays` rays over `n_samples` packed samples
+    /// Compositing `n_rays` rays over `n_samples` packed samples
     /// (`n_samples`: the buffers' size to check); with `backward`, the
     /// gradients too.
-    #[allow(clippy::too_many_arguments)]
-    pub fn run(
-        &self,
-        ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
-        b: CompositeBuffers,
-        n_rays: usize,
-        n_samples: usize,
-        loss: Loss,
-        min_transmittance: f32,
-        backward: bool,
-    ) -> Result<()> {
-        let step = self.bind(ctx, b, n_rays, n_samples, loss, min_transmittance, backward)?;
-        shaders::record(enc, &[step]);
-        Ok(())
-    }
-
-    /// [`GpuComposite::run`]'s dispatch, bound, to record later.
     #[allow(clippy::too_many_arguments)]
     pub fn bind(
         &self,

@@ -646,7 +646,6 @@ impl GpuNerfTrainer {
         let b = &self.bufs;
         let fb = NerfForward { params: &g.params, positions: &b.positions_c, dirs: &b.dirs_c, out: &self.field_out };
         steps.push(g.field.bind_forward_indirect(&ctx, fb, cap, &b.info_c, 0)?);
-        shaders::record(&mut enc, &steps);
         let cb = CompositeBuffers {
             samples: &self.field_out,
             dtt: &b.dtt_c,
@@ -656,7 +655,8 @@ impl GpuNerfTrainer {
             ray_out: &self.ray_out,
             partials: &self.partials,
         };
-        g.composite.run(&ctx, &mut enc, cb, n_rays, cap, g.model.config.loss, MIN_TRANSMITTANCE, true)?;
+        steps.push(g.composite.bind(&ctx, cb, n_rays, cap, g.model.config.loss, MIN_TRANSMITTANCE, true)?);
+        shaders::record(&mut enc, &steps);
         let bb = NerfBackward {
             params: &g.params,
             positions: &b.positions_c,

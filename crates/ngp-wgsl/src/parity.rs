@@ -17,7 +17,7 @@ use crate::context::{GpuContext, test_context};
 use crate::encoding::{EncodeBackward, EncodeForward, GpuEncoding};
 use crate::error::GpuError;
 use crate::mlp::{FieldBackward, FieldForward, FieldShape, GpuField, Points};
-use crate::shaders::{Scatter, Storage};
+use crate::shaders::{self, Scatter, Storage};
 
 fn grid_cfg(levels: u32, log2_t: u32, n_min: u32, b: f32, f: u32) -> HashGridConfig {
     HashGridConfig {
@@ -687,10 +687,10 @@ fn compositing_matches_cpu() {
             partials: &pb,
         };
         // Forward only: the gradients stay untouched (poisoned).
-        submit(&ctx, |e| gpu.run(&ctx, e, bufs(), n_rays, ns, loss, min_t, false).unwrap());
+        submit(&ctx, |e| shaders::record(e, &[gpu.bind(&ctx, bufs(), n_rays, ns, loss, min_t, false).unwrap()]));
         let fwd_only: Vec<f32> = ctx.read("out", &outb, n_rays * 6).unwrap();
         assert!(ctx.read::<f32>("d", &db, ns * 4).unwrap().iter().all(|v| v.is_nan()), "forward-only wrote gradients");
-        submit(&ctx, |e| gpu.run(&ctx, e, bufs(), n_rays, ns, loss, min_t, true).unwrap());
+        submit(&ctx, |e| shaders::record(e, &[gpu.bind(&ctx, bufs(), n_rays, ns, loss, min_t, true).unwrap()]));
         let g_out: Vec<f32> = ctx.read("out", &outb, n_rays * 6).unwrap();
         let g_d: Vec<f32> = ctx.read("d", &db, ns * 4).unwrap();
         let part: Vec<f32> = ctx.read("partials", &pb, np * 2).unwrap();

@@ -14,6 +14,9 @@
 // transmittance falls below `min_t`, as composite::used_samples), `scan`
 // again into the compacted offsets, and `compact` (the used samples into
 // the compacted buffers), so the full field runs only where it matters.
+// Render rays (mode 1, the rays of the render cursor) instead run `count`,
+// `scan` and `fill` once a wave, each wave going on from the ray's march
+// state, and composite.wgsl's `wave` stops a ray once it is opaque.
 
 struct MarchParams {
     n_rays: u32,
