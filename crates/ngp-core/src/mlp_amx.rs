@@ -180,7 +180,11 @@ fn forward_amx(
                     to_bf16_rows(c, MAX_WIDTH, ROWS, l.n_out, true, a);
                 } else {
                     for r in 0..rows {
-                        std::ptr::copy_nonoverlapping(c.add(r * MAX_WIDTH), out.as_mut_ptr().add((i0 + r) * l.n_out), l.n_out);
+                        std::ptr::copy_nonoverlapping(
+                            c.add(r * MAX_WIDTH),
+                            out.as_mut_ptr().add((i0 + r) * l.n_out),
+                            l.n_out,
+                        );
                     }
                 }
             }
@@ -381,7 +385,10 @@ mod tests {
         let close = |got: &[f32], want: &[f32]| {
             let scale = want.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-3);
             for (i, (g, w)) in got.iter().zip(want).enumerate() {
-                assert!((g - w).abs() <= 0.02 * scale, "{n_in}-{hidden}x{layers}-{n_out}, n {n}: output {i}: {g} vs {w}");
+                assert!(
+                    (g - w).abs() <= 0.02 * scale,
+                    "{n_in}-{hidden}x{layers}-{n_out}, n {n}: output {i}: {g} vs {w}"
+                );
             }
         };
         close(&got, &want);
@@ -417,7 +424,8 @@ mod tests {
         assert_eq!(to_bf16(f32::from_bits(0x3f81_8000)), 0x3f82);
         assert_eq!(to_bf16(f32::from_bits(0x3f80_8001)), 0x3f81);
         if available() {
-            let x: Vec<f32> = (0..40).map(|i| (i as f32 * 0.37 - 5.0).exp() * if i % 3 == 0 { -1.0 } else { 1.0 }).collect();
+            let x: Vec<f32> =
+                (0..40).map(|i| (i as f32 * 0.37 - 5.0).exp() * if i % 3 == 0 { -1.0 } else { 1.0 }).collect();
             let mut a = [7u16; ROWS * MAX_WIDTH];
             // SAFETY: AVX512-BF16 is present; x holds one row of 40 floats, a 16 rows of 64.
             unsafe { to_bf16_rows(x.as_ptr(), 40, 1, 40, false, a.as_mut_ptr()) };
