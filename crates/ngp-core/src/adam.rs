@@ -79,6 +79,14 @@ impl Adam {
             };
             let mut gs: Vec<&mut [f32]> =
                 gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) }).collect();
+            #[cfg(target_arch = "x86_64")]
+            if is_grid && std::is_x86_feature_detected!("avx512f") {
+                let h = GridHyper { b1, b2, eps, lr: lr_grid };
+                // SAFETY: AVX-512F is present (checked above); the slices
+                // are this block's, all `len` long.
+                unsafe { x86::grid_block(h, p, m, v, &mut gs) };
+                return;
+            }
             let (first, rest) = gs.split_first_mut().expect("at least one gradient buffer");
             for r in rest.iter_mut() {
                 for (a, b) in first.iter_mut().zip(r.iter_mut()) {
@@ -88,16 +96,7 @@ impl Adam {
             }
             let g = &mut **first;
             if is_grid {
-                for i in 0..len {
-                    let gi = g[i];
-                    if gi == 0.0 {
-                        continue;
-                    }
-                    g[i] = 0.0;
-                    m[i] = b1 * m[i] + (1.0 - b1) * gi;
-                    v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
-                    p[i] -= lr_grid * m[i] / (v[i].sqrt() + eps);
-                }
+                grid_block_scalar(GridHyper { b1, b2, eps, lr: lr_grid }, p, m, v, g);
             } else {
                 for i in 0..len {
                     let gi = g[i] + l2 * p[i];
@@ -108,6 +107,82 @@ impl Adam {
                 }
             }
         });
+    }
+}
+
+/// Adam's constants for a hash-table block.
+#[derive(Clone, Copy)]
+struct GridHyper {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    lr: f32,
+}
+
+/// The hash tables' Adam step on the summed gradient `g` (zeroed): entries
+/// with a zero gradient are left alone.
+fn grid_block_scalar(h: GridHyper, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &mut [f32]) {
+    let GridHyper { b1, b2, eps, lr } = h;
+    for i in 0..p.len() {
+        let gi = g[i];
+        if gi == 0.0 {
+            continue;
+        }
+        g[i] = 0.0;
+        m[i] = b1 * m[i] + (1.0 - b1) * gi;
+        v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+        p[i] -= lr * m[i] / (v[i].sqrt() + eps);
+    }
+}
+
+/// The hash tables' Adam step on AVX-512: the workers' gradients summed,
+/// zeroed and applied in one pass, 16 entries at a time, entries with a
+/// zero gradient left alone; the same operations in the same order as the
+/// scalar loop (no fused multiply-adds), so the same result bit for bit.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn grid_block(h: super::GridHyper, p: &mut [f32], m: &mut [f32], v: &mut [f32], gs: &mut [&mut [f32]]) {
+        let len = p.len();
+        assert!(m.len() == len && v.len() == len && gs.iter().all(|g| g.len() == len));
+        let (b1, c1) = (_mm512_set1_ps(h.b1), _mm512_set1_ps(1.0 - h.b1));
+        let (b2, c2) = (_mm512_set1_ps(h.b2), _mm512_set1_ps(1.0 - h.b2));
+        let (eps, lr, zero) = (_mm512_set1_ps(h.eps), _mm512_set1_ps(h.lr), _mm512_setzero_ps());
+        let mut i = 0;
+        while i < len {
+            let k = (len - i).min(16);
+            let lanes: __mmask16 = if k == 16 { 0xffff } else { ((1u32 << k) - 1) as __mmask16 };
+            // SAFETY: lanes i .. i + k of slices `len` long (masked beyond).
+            unsafe {
+                let mut g = _mm512_maskz_loadu_ps(lanes, gs[0].as_ptr().add(i));
+                for r in gs[1..].iter() {
+                    g = _mm512_add_ps(g, _mm512_maskz_loadu_ps(lanes, r.as_ptr().add(i)));
+                }
+                // Each worker's nonzero entries cleared (clean lines stay clean).
+                for r in gs.iter_mut() {
+                    let q = r.as_mut_ptr().add(i);
+                    let set = _mm512_mask_cmp_ps_mask::<_CMP_NEQ_UQ>(lanes, _mm512_maskz_loadu_ps(lanes, q), zero);
+                    if set != 0 {
+                        _mm512_mask_storeu_ps(q, set, zero);
+                    }
+                }
+                let nz = _mm512_mask_cmp_ps_mask::<_CMP_NEQ_UQ>(lanes, g, zero);
+                if nz != 0 {
+                    let mo = _mm512_maskz_loadu_ps(nz, m.as_ptr().add(i));
+                    let vo = _mm512_maskz_loadu_ps(nz, v.as_ptr().add(i));
+                    let po = _mm512_maskz_loadu_ps(nz, p.as_ptr().add(i));
+                    let mn = _mm512_add_ps(_mm512_mul_ps(b1, mo), _mm512_mul_ps(c1, g));
+                    let vn = _mm512_add_ps(_mm512_mul_ps(b2, vo), _mm512_mul_ps(_mm512_mul_ps(c2, g), g));
+                    let step = _mm512_div_ps(_mm512_mul_ps(lr, mn), _mm512_add_ps(_mm512_sqrt_ps(vn), eps));
+                    _mm512_mask_storeu_ps(m.as_mut_ptr().add(i), nz, mn);
+                    _mm512_mask_storeu_ps(v.as_mut_ptr().add(i), nz, vn);
+                    _mm512_mask_storeu_ps(p.as_mut_ptr().add(i), nz, _mm512_sub_ps(po, step));
+                }
+            }
+            i += 16;
+        }
     }
 }
 
@@ -169,5 +244,37 @@ mod tests {
         assert_eq!(cfg.decay(14), 1.0);
         assert_eq!(cfg.decay(15), 0.5);
         assert_eq!(cfg.decay(25), 0.125);
+    }
+
+    /// The AVX-512 hash-table step gives the scalar step's parameters and
+    /// moments bit for bit (zero gradients, sums that cancel, odd lengths)
+    /// and clears every worker's gradient.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn simd_grid_step_matches_the_scalar_step() {
+        if !std::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let h = GridHyper { b1: 0.9, b2: 0.99, eps: 1e-15, lr: 0.0123 };
+        let mut rng = crate::rng::Pcg32::new(5, 6);
+        for len in [1usize, 15, 16, 17, 1000] {
+            let mut g0: Vec<f32> =
+                (0..len).map(|_| if rng.uniform(0.0, 1.0) < 0.5 { 0.0 } else { rng.uniform(-1.0, 1.0) }).collect();
+            let mut g1: Vec<f32> = g0.iter().map(|&x| if rng.uniform(0.0, 1.0) < 0.2 { -x } else { 0.5 * x }).collect();
+            let m0: Vec<f32> = (0..len).map(|_| rng.uniform(-0.1, 0.1)).collect();
+            let v0: Vec<f32> = (0..len).map(|_| rng.uniform(0.0, 0.01)).collect();
+            let p0: Vec<f32> = (0..len).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let (mut p, mut m, mut v) = (p0.clone(), m0.clone(), v0.clone());
+            let mut g: Vec<f32> = g0.iter().zip(&g1).map(|(a, b)| a + b).collect();
+            grid_block_scalar(h, &mut p, &mut m, &mut v, &mut g);
+            let (mut ps, mut ms, mut vs) = (p0, m0, v0);
+            // SAFETY: AVX-512F is present (checked above); all slices are `len` long.
+            unsafe { x86::grid_block(h, &mut ps, &mut ms, &mut vs, &mut [&mut g0, &mut g1]) };
+            let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&ps), bits(&p), "params, len {len}");
+            assert_eq!(bits(&ms), bits(&m), "m, len {len}");
+            assert_eq!(bits(&vs), bits(&v), "v, len {len}");
+            assert!(g0.iter().chain(&g1).all(|&x| x == 0.0), "gradients cleared, len {len}");
+        }
     }
 }
