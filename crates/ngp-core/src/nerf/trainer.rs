@@ -14,9 +14,9 @@
 //! (the first step's from a probe of marched rays).
 
 use super::camera::ray;
-use super::composite::{composite, composite_backward, used_samples};
+use super::composite::{composite, composite_backward};
 use super::model::NerfModel;
-use super::occupancy::{MIN_TRANSMITTANCE, cell_point};
+use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, Marcher, cell_point};
 use super::sampler::{Sampler, Stage1, distortion_loss, interlevel_loss, sample_rays, weights, weights_backward};
 use super::scene::Scene;
 use crate::adam::{Adam, ParamGroup};
@@ -39,6 +39,94 @@ fn training_ray(scene: &Scene, rng: &mut Pcg32) -> (usize, u32, u32, super::came
     (im, x, y, ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32()))
 }
 
+/// Samples per alive ray of each wave of [`march_in_waves`] (the last
+/// repeats); any sizes give the same samples.
+const TRAIN_WAVES: [usize; 7] = [8, 16, 32, 64, 128, 256, 512];
+
+/// Training rays marched through the occupancy grid in waves, as the
+/// interactive render marches: each alive ray a few more samples, their
+/// density, and each ray stops once its transmittance falls below
+/// `MIN_TRANSMITTANCE`. The same jitters (one draw a ray, in order), the
+/// same samples and the same kept samples (bit for bit) as marching each
+/// ray whole and running the density over all of it (`used_samples`), but
+/// no density for the samples past the stop. Fills `wk.marched` and
+/// `wk.pos` (every marched sample, in wave order), `wk.keep` (the kept
+/// ones, ray after ray, each in march order) and `wk.kept_off` (each ray's
+/// first in `keep`); returns the samples marched.
+fn march_in_waves(model: &NerfModel, rng: &mut Pcg32, wk: &mut NerfWork) -> usize {
+    let len = wk.rays.len();
+    wk.marched.clear();
+    wk.pos.clear();
+    wk.owner.clear();
+    wk.kept.clear();
+    wk.marchers.clear();
+    for r in &wk.rays {
+        let jitter = rng.next_f32();
+        wk.marchers.push(Marcher::new(&model.march, r.origin, r.dir, jitter, MAX_SAMPLES_PER_RAY));
+    }
+    wk.trans.clear();
+    wk.trans.resize(len, 1.0);
+    wk.alive.clear();
+    wk.alive.extend((0..len).filter(|&i| wk.marchers[i].is_some()));
+    let mut round = 0;
+    while !wk.alive.is_empty() {
+        let wave = TRAIN_WAVES[round.min(TRAIN_WAVES.len() - 1)];
+        round += 1;
+        let start = wk.marched.len();
+        for &ri in &wk.alive {
+            let s0 = wk.marched.len();
+            let m = wk.marchers[ri].as_mut().expect("an alive ray's march goes on");
+            if !m.more(&model.grid, None, &model.march, wave, &mut wk.marched) {
+                wk.marchers[ri] = None;
+            }
+            let r = &wk.rays[ri];
+            for &(t, _) in &wk.marched[s0..] {
+                let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
+                wk.pos.extend_from_slice(&model.to_field(p));
+                wk.owner.push(ri as u32);
+            }
+        }
+        let n = wk.marched.len() - start;
+        if n > 0 {
+            model.field.forward_density(&model.params, &wk.pos[start * 3..], n, &mut wk.dens);
+        }
+        for j in 0..n {
+            let ri = wk.owner[start + j] as usize;
+            // As used_samples: kept while the ray has not turned opaque.
+            let keep = wk.trans[ri] >= MIN_TRANSMITTANCE;
+            if keep {
+                wk.trans[ri] *= (-wk.dens.sigma[j] * wk.marched[start + j].1).exp();
+            }
+            wk.kept.push(keep);
+        }
+        let (trans, marchers) = (&wk.trans, &wk.marchers);
+        wk.alive.retain(|&ri| trans[ri] >= MIN_TRANSMITTANCE && marchers[ri].is_some());
+    }
+    // The kept samples ray after ray (a stable counting sort by ray).
+    wk.kept_off.resize(len + 1, 0);
+    wk.kept_off.fill(0);
+    for (j, &k) in wk.kept.iter().enumerate() {
+        if k {
+            wk.kept_off[wk.owner[j] as usize + 1] += 1;
+        }
+    }
+    for ri in 0..len {
+        wk.kept_off[ri + 1] += wk.kept_off[ri];
+    }
+    wk.keep.resize(wk.kept_off[len], 0);
+    wk.offsets.clear();
+    wk.offsets.extend_from_slice(&wk.kept_off[..len]);
+    for (j, &k) in wk.kept.iter().enumerate() {
+        if k {
+            let at = &mut wk.offsets[wk.owner[j] as usize];
+            wk.keep[*at] = j;
+            *at += 1;
+        }
+    }
+    wk.kept_off.pop();
+    wk.marched.len()
+}
+
 #[derive(Default)]
 pub struct NerfWork {
     train: NerfScratch,
@@ -46,7 +134,6 @@ pub struct NerfWork {
     marched: Vec<(f32, f32)>,
     offsets: Vec<usize>,
     pos: Vec<f32>,
-    dts: Vec<f32>,
     kpos: Vec<f32>,
     kdir: Vec<f32>,
     kdt: Vec<f32>,
@@ -68,6 +155,13 @@ pub struct NerfWork {
     mse: f64,
     marched_total: u64,
     used_total: u64,
+    /// Marching in waves (occupancy sampler): each ray's march, its
+    /// transmittance, the alive rays, each sample's ray, whether it is kept.
+    marchers: Vec<Option<Marcher>>,
+    trans: Vec<f32>,
+    alive: Vec<usize>,
+    owner: Vec<u32>,
+    kept: Vec<bool>,
 }
 
 /// Statistics of one step.
@@ -197,34 +291,27 @@ impl NerfTrainer {
                 wk.bgs.push(bg);
                 wk.rays.push(r);
             }
-            sample_rays(model, &wk.rays, Some(&mut rng), &mut wk.marched, &mut wk.offsets, &mut wk.stage1);
-            let m = wk.marched.len();
-            wk.pos.clear();
-            for (ri, r) in wk.rays.iter().enumerate() {
-                for &(t, _) in &wk.marched[wk.offsets[ri]..wk.offsets[ri + 1]] {
-                    let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
-                    wk.pos.extend_from_slice(&model.to_field(p));
-                }
-            }
-            wk.dts.clear();
-            wk.dts.extend(wk.marched.iter().map(|&(_, dt)| dt));
             wk.keep.clear();
             wk.kept_off.clear();
-            if occupancy {
-                // Density-only pass over every marched sample, then compaction:
-                // the samples each ray uses before it turns opaque.
-                model.field.forward_density(&model.params, &wk.pos, m, &mut wk.dens);
-                for ri in 0..len {
-                    let (a, b) = (wk.offsets[ri], wk.offsets[ri + 1]);
-                    let u = used_samples(&wk.dens.sigma[a..b], &wk.dts[a..b], MIN_TRANSMITTANCE);
-                    wk.kept_off.push(wk.keep.len());
-                    wk.keep.extend(a..a + u);
-                }
+            let m = if occupancy {
+                // The samples each ray uses before it turns opaque, found
+                // wave by wave.
+                march_in_waves(model, &mut rng, wk)
             } else {
+                sample_rays(model, &wk.rays, Some(&mut rng), &mut wk.marched, &mut wk.offsets, &mut wk.stage1);
+                wk.pos.clear();
+                for (ri, r) in wk.rays.iter().enumerate() {
+                    for &(t, _) in &wk.marched[wk.offsets[ri]..wk.offsets[ri + 1]] {
+                        let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
+                        wk.pos.extend_from_slice(&model.to_field(p));
+                    }
+                }
+                let m = wk.marched.len();
                 wk.keep.extend(0..m);
                 wk.kept_off.extend_from_slice(&wk.offsets);
                 wk.kept_off.pop();
-            }
+                m
+            };
             wk.kept_off.push(wk.keep.len());
             let k = wk.keep.len();
             let (kpos, kdir, kdt, kts) = (&mut wk.kpos, &mut wk.kdir, &mut wk.kdt, &mut wk.kts);
@@ -460,6 +547,65 @@ mod tests {
         t.model.to_snapshot(Some(&t.adam)).save(&p).unwrap();
         let back = NerfModel::from_snapshot(&crate::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
         assert_eq!(test_psnr(&back), after);
+    }
+
+    /// Marching training rays in waves keeps exactly the samples (bit for
+    /// bit) that marching each ray whole, a density pass over all of it and
+    /// `used_samples` keep, from the same random numbers, and marches fewer
+    /// once the model has learnt where the surfaces are.
+    #[test]
+    fn waves_keep_the_samples_of_the_whole_march() {
+        use crate::nerf::composite::used_samples;
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
+        let scene = Scene::load(&dir, "train").unwrap();
+        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let cfg = NerfConfig { target_samples: 1 << 13, ..NerfConfig::for_aabb_scale(1.0) };
+        let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 5).unwrap(), scene, 5);
+        for _ in 0..200 {
+            t.step();
+        }
+        let model = &t.model;
+        let mut rng = Pcg32::new(9, 9);
+        let rays: Vec<_> = (0..300).map(|_| training_ray(&t.scene, &mut rng).3).collect();
+        // The whole march, the density of every sample, the used prefix.
+        let (mut marched, mut offsets, mut st) = (Vec::new(), Vec::new(), Stage1::default());
+        let mut ra = Pcg32::new(1, 2);
+        sample_rays(model, &rays, Some(&mut ra), &mut marched, &mut offsets, &mut st);
+        offsets.push(marched.len());
+        let mut want: Vec<Vec<(f32, f32)>> = Vec::new();
+        let mut s = NerfScratch::default();
+        for ri in 0..rays.len() {
+            let (a, b) = (offsets[ri], offsets[ri + 1]);
+            let pos: Vec<f32> = marched[a..b]
+                .iter()
+                .flat_map(|&(tt, _)| {
+                    let r = &rays[ri];
+                    model.to_field([0, 1, 2].map(|k| r.origin[k] + tt * r.dir[k]))
+                })
+                .collect();
+            model.field.forward_density(&model.params, &pos, b - a, &mut s);
+            let dts: Vec<f32> = marched[a..b].iter().map(|m| m.1).collect();
+            let u = used_samples(&s.sigma, &dts, MIN_TRANSMITTANCE);
+            want.push(marched[a..a + u].to_vec());
+        }
+        let mut wk = NerfWork { rays: rays.clone(), ..Default::default() };
+        let mut rb = Pcg32::new(1, 2);
+        let n = march_in_waves(model, &mut rb, &mut wk);
+        wk.kept_off.push(wk.keep.len());
+        let bits = |v: &[(f32, f32)]| v.iter().map(|(a, b)| (a.to_bits(), b.to_bits())).collect::<Vec<_>>();
+        for (ri, w) in want.iter().enumerate() {
+            let got: Vec<(f32, f32)> =
+                wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]].iter().map(|&j| wk.marched[j]).collect();
+            assert_eq!(bits(&got), bits(w), "ray {ri}");
+            for &j in &wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]] {
+                let r = &rays[ri];
+                let p = model.to_field([0, 1, 2].map(|k| r.origin[k] + wk.marched[j].0 * r.dir[k]));
+                assert_eq!(&wk.pos[j * 3..j * 3 + 3], &p[..], "ray {ri}: position of sample {j}");
+            }
+        }
+        assert_eq!(ra.next_u32(), rb.next_u32(), "the same random numbers drawn");
+        let used: usize = want.iter().map(|w| w.len()).sum();
+        assert!(used > 0 && n < marched.len(), "waves marched {n} of {} ({used} used)", marched.len());
     }
 
     #[test]
