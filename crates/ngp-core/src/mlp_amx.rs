@@ -74,6 +74,8 @@ pub struct AmxScratch {
     /// The key and layers `buf` was packed for (None: nothing packed).
     key: Option<u64>,
     layers: Vec<crate::mlp::Layer>,
+    /// Where each layer's tiles start in `buf` (words).
+    tile_at: Vec<usize>,
 }
 
 /// Tiles of a layer: K blocks (of 32 inputs) and N blocks (of 16 outputs).
@@ -126,13 +128,14 @@ fn forward_amx(
     // Layout of the scratch (u16 words, from a 64-byte boundary): the
     // packed tiles of every layer, then the A staging (16 rows x 64 bf16),
     // then the C staging (16 rows x 64 f32).
-    let mut tile_at = Vec::with_capacity(mlp.layers.len());
+    s.tile_at.clear();
     let mut words = 0;
     for l in &mlp.layers {
         let (kb, nb) = blocks(l.n_in, l.n_out);
-        tile_at.push(words);
+        s.tile_at.push(words);
         words += kb * nb * TILE_WORDS;
     }
+    let tile_at = &s.tile_at;
     let a_at = words;
     let c_at = a_at + ROWS * MAX_WIDTH;
     let total = c_at + 2 * ROWS * MAX_WIDTH + 32;
@@ -145,7 +148,7 @@ fn forward_amx(
     let base = s.buf.as_ptr().align_offset(64).min(32);
     let buf = &mut s.buf[base..base + total - 32];
     if !packed {
-        pack(mlp, params, &tile_at, buf);
+        pack(mlp, params, tile_at, buf);
         s.key = Some(key);
         s.layers.clone_from(&mlp.layers);
     }

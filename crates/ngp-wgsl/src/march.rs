@@ -214,9 +214,12 @@ fn info_buffer(ctx: &GpuContext, what: &str) -> wgpu::Buffer {
 
 impl RayBuffers {
     /// Buffers for `max_rays` rays and `capacity` samples; `dens_stride`:
-    /// floats per sample of the density pass.
+    /// floats per sample of the density pass. Only training has gradients,
+    /// a density pass and compaction; render rays march in waves and
+    /// composite their samples where they are (one-word placeholders).
     pub fn new(ctx: &GpuContext, max_rays: usize, capacity: usize, dens_stride: usize, training: bool) -> Result<Self> {
         let d = if training { capacity * 4 } else { 1 };
+        let (c, r) = if training { (capacity, max_rays + 1) } else { (0, 0) };
         Ok(Self {
             max_rays,
             capacity,
@@ -229,12 +232,12 @@ impl RayBuffers {
             dtt: ctx.zeros("sample dt and t", capacity * 2)?,
             info: info_buffer(ctx, "march info"),
             d_samples: ctx.zeros("sample gradients", d)?,
-            dens: ctx.zeros("density pass", capacity * dens_stride)?,
+            dens: ctx.zeros("density pass", c * dens_stride)?,
             dens_stride,
-            positions_c: ctx.zeros("compacted positions", capacity * 3)?,
-            dirs_c: ctx.zeros("compacted directions", capacity * 3)?,
-            dtt_c: ctx.zeros("compacted dt and t", capacity * 2)?,
-            offsets_c: ctx.zeros("compacted offsets", max_rays + 1)?,
+            positions_c: ctx.zeros("compacted positions", c * 3)?,
+            dirs_c: ctx.zeros("compacted directions", c * 3)?,
+            dtt_c: ctx.zeros("compacted dt and t", c * 2)?,
+            offsets_c: ctx.zeros("compacted offsets", r)?,
             info_c: info_buffer(ctx, "compaction info"),
             cursor: ctx.zeros("render cursor", CURSOR_WORDS)?,
         })

@@ -269,7 +269,9 @@ impl GpuNerfModel {
         if self.render.is_none() {
             let ctx = &self.ctx;
             let stride = self.density.shape.mlp.n_out;
-            let capacity = self.render_limits.0.unwrap_or(capacity_limit(ctx, stride, 64).min(1 << 22));
+            // Per sample: positions, directions, dt and t, the field's output
+            // (no density pass: the waves shade their samples directly).
+            let capacity = self.render_limits.0.unwrap_or(capacity_limit(ctx, OUT_FLOATS, 64).min(1 << 22));
             self.render = Some(RenderBuffers {
                 bufs: RayBuffers::new(ctx, RENDER_RAYS, capacity, stride, false)?,
                 field_out: ctx.zeros("render field outputs", capacity * OUT_FLOATS)?,

@@ -11,6 +11,15 @@ pub struct Ray {
     pub dir: [f32; 3],
 }
 
+impl Ray {
+    /// The point at distance `t` along the ray.
+    #[inline]
+    pub fn at(&self, t: f32) -> [f32; 3] {
+        let (o, d) = (self.origin, self.dir);
+        [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]]
+    }
+}
+
 /// OpenCV's forward distortion of normalised image coordinates.
 #[inline]
 pub fn distort(k: &Intrinsics, x: f32, y: f32) -> (f32, f32) {

@@ -480,8 +480,7 @@ impl NerfModel {
                     next[i] = end;
                 }
                 for &(t, _) in &wk.wave[start..] {
-                    let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
-                    wk.pos.extend_from_slice(&self.to_field(p));
+                    wk.pos.extend_from_slice(&self.to_field(r.at(t)));
                     wk.dirs.extend_from_slice(&r.dir);
                     wk.owner.push(i);
                 }

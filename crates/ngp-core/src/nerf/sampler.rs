@@ -374,8 +374,7 @@ pub fn sample_rays_with(
                             0.5 * (se[j] + se[j + 1])
                         };
                         let t = s_to_t(sx, span, contract);
-                        let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
-                        lv.pos.extend_from_slice(&model.to_field(p));
+                        lv.pos.extend_from_slice(&model.to_field(r.at(t)));
                         let e = &lv.edges[ri * (n + 1)..];
                         lv.dt.push((e[j + 1] - e[j]).max(0.0));
                     }

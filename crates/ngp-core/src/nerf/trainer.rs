@@ -81,8 +81,7 @@ fn march_in_waves(model: &NerfModel, rng: &mut Pcg32, wk: &mut NerfWork) -> usiz
             }
             let r = &wk.rays[ri];
             for &(t, _) in &wk.marched[s0..] {
-                let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
-                wk.pos.extend_from_slice(&model.to_field(p));
+                wk.pos.extend_from_slice(&model.to_field(r.at(t)));
                 wk.owner.push(ri as u32);
             }
         }
@@ -114,6 +113,8 @@ fn march_in_waves(model: &NerfModel, rng: &mut Pcg32, wk: &mut NerfWork) -> usiz
         wk.kept_off[ri + 1] += wk.kept_off[ri];
     }
     wk.keep.resize(wk.kept_off[len], 0);
+    // Each ray's next slot in `keep` (the whole march's offsets are not
+    // used with waves).
     wk.offsets.clear();
     wk.offsets.extend_from_slice(&wk.kept_off[..len]);
     for (j, &k) in wk.kept.iter().enumerate() {
@@ -302,8 +303,7 @@ impl NerfTrainer {
                 wk.pos.clear();
                 for (ri, r) in wk.rays.iter().enumerate() {
                     for &(t, _) in &wk.marched[wk.offsets[ri]..wk.offsets[ri + 1]] {
-                        let p = [r.origin[0] + t * r.dir[0], r.origin[1] + t * r.dir[1], r.origin[2] + t * r.dir[2]];
-                        wk.pos.extend_from_slice(&model.to_field(p));
+                        wk.pos.extend_from_slice(&model.to_field(r.at(t)));
                     }
                 }
                 let m = wk.marched.len();
@@ -576,13 +576,7 @@ mod tests {
         let mut s = NerfScratch::default();
         for ri in 0..rays.len() {
             let (a, b) = (offsets[ri], offsets[ri + 1]);
-            let pos: Vec<f32> = marched[a..b]
-                .iter()
-                .flat_map(|&(tt, _)| {
-                    let r = &rays[ri];
-                    model.to_field([0, 1, 2].map(|k| r.origin[k] + tt * r.dir[k]))
-                })
-                .collect();
+            let pos: Vec<f32> = marched[a..b].iter().flat_map(|&(tt, _)| model.to_field(rays[ri].at(tt))).collect();
             model.field.forward_density(&model.params, &pos, b - a, &mut s);
             let dts: Vec<f32> = marched[a..b].iter().map(|m| m.1).collect();
             let u = used_samples(&s.sigma, &dts, MIN_TRANSMITTANCE);
@@ -598,8 +592,7 @@ mod tests {
                 wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]].iter().map(|&j| wk.marched[j]).collect();
             assert_eq!(bits(&got), bits(w), "ray {ri}");
             for &j in &wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]] {
-                let r = &rays[ri];
-                let p = model.to_field([0, 1, 2].map(|k| r.origin[k] + wk.marched[j].0 * r.dir[k]));
+                let p = model.to_field(rays[ri].at(wk.marched[j].0));
                 assert_eq!(&wk.pos[j * 3..j * 3 + 3], &p[..], "ray {ri}: position of sample {j}");
             }
         }

@@ -312,7 +312,6 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
     var t = t0 + step_dt(t0) * jitter;
     if state > 0.0 { t = state; }
     var n = 0u;
-    var left = false;
     while t < t1 && n < limit {
         let p = o + t * d;
         let dt = step_dt(t);
@@ -342,17 +341,14 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
                 let te = (edge - o[a]) * (1.0 / d[a]);
                 if te > t { t_exit = min(t_exit, te); }
             }
-            if t_exit >= 3.0e38 {
-                left = true;
-                break;
-            }
+            if t_exit >= 3.0e38 { break; }
             t += max(ceil((t_exit - t) / dt), 1.0) * dt;
         }
     }
-    // A render ray's state after its wave's samples: done when it left the
-    // box or marched fewer than the wave's samples (no more to come).
+    // A render ray's state after its wave's samples: done when it has
+    // fewer than the wave's samples (`count` found no more) or left the box.
     if fill && prm.mode == 1u {
-        let done = left || !(t < t1) || limit < prm.max_samples;
+        let done = limit < prm.max_samples || !(t < t1);
         ray_geo[r * 8u + 7u] = select(t, -1.0, done);
     }
     return n;
