@@ -73,7 +73,7 @@ fn bunny_sdf_passes_iou_097_in_300_steps() {
     let mesh = ngp_core::mesh::Mesh::load(&path).unwrap();
     assert_eq!((mesh.positions.len(), mesh.triangles.len()), (2503, 4968));
     let mut t = ngp_core::sdf::SdfTrainer::new(ngp_core::config::SdfConfig::default(), &mesh, 1337).unwrap();
-    t.train(ngp_core::progress::Budget { steps: Some(300), seconds: None }, 100, &mut |_, _| {});
+    t.train(ngp_core::progress::Budget::steps(300), 100, &mut |_, _| {}).unwrap();
     let iou = ngp_core::sdf::eval::iou(&t.model, &t.truth, 1 << 18, 1);
     assert!(iou > 0.97, "IoU {iou} after 300 steps");
     let m = t.model.extract_mesh(128, false).unwrap();

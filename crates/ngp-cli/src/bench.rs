@@ -171,7 +171,7 @@ fn image(a: ImageArgs) -> Result<()> {
     let mut done = 0.0;
     for &s in &at {
         // `train` counts only training time; the PSNR evaluation sits outside it.
-        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _| {});
+        t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _| {})?;
         done = s;
         let (lin, srgb) = t.full_psnr_both();
         let p = ImagePoint { seconds: s, steps: t.model.step, psnr_db: lin, psnr_srgb_db: srgb };

@@ -88,6 +88,7 @@ fn psnr_both(img: &LinearImage, target: &LinearImage) -> (f64, f64) {
 pub fn train_image(
     ctx: &GpuContext,
     a: &TrainArgs,
+    out: &crate::interrupt::OutDir,
     target: LinearImage,
     cfg: ImageConfig,
     budget: Budget,
@@ -103,13 +104,15 @@ pub fn train_image(
     let storage = a.opts.device.storage(ctx)?;
     let mut trainer = GpuImageTrainer::new(ctx, cfg, &target, a.opts.seed, storage)?;
     let reporter = Reporter::new(budget, a.quiet);
-    trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)))?;
+    let snap = a.out.join("snapshot.ngp");
+    let res = trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
     reporter.finish();
+    res.map_err(|e| out.failed(e.into(), &snap, None))?;
+    let model = trainer.to_model()?;
+    model.to_snapshot(Some(&trainer.to_adam()?)).save(&snap).map_err(|e| out.failed(e.into(), &snap, None))?;
+    crate::interrupt::check(trainer.step, &snap)?;
     let img = trainer.render(target.width, target.height)?;
     let (lin, srgb) = psnr_both(&img, &target);
-    let snap = a.out.join("snapshot.ngp");
-    let model = trainer.to_model()?;
-    model.to_snapshot(Some(&trainer.to_adam()?)).save(&snap)?;
     let render = a.out.join("render.png");
     img.save(&render)?;
     println!("trained {} steps; PSNR of the full image {lin:.2} dB linear, {srgb:.2} dB sRGB", trainer.step);
@@ -140,7 +143,7 @@ pub fn bench_image(ctx: &GpuContext, a: &crate::bench::ImageArgs) -> Result<()> 
     let mut done = 0.0;
     for &s in &at {
         let mut rate = 0.0;
-        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |p, _| rate = p.samples_per_sec)?;
+        t.train(Budget::seconds(s - done), u32::MAX, &mut |p, _| rate = p.samples_per_sec)?;
         done = s;
         let (lin, srgb) = psnr_both(&t.render(w, h)?, &target);
         println!("{s:>8.1} | {:>7} | {lin:>15.2} | {srgb:>13.2} | {:>12.3}", t.step, rate / 1e6);

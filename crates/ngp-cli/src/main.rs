@@ -4,6 +4,7 @@ mod ablate;
 mod bench;
 mod bench_view;
 mod device;
+mod interrupt;
 mod nerf;
 mod nerf_backend;
 mod sdf;
@@ -56,6 +57,8 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // SAFETY: no other thread exists yet.
+    unsafe { ngp_wgsl::quiet_vulkan_layers() };
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("NGP_LOG").unwrap_or_else(|_| "warn".into()))
         .with_writer(std::io::stderr)
@@ -76,7 +79,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            ExitCode::from(interrupt::exit_code(&e))
         }
     }
 }
@@ -190,6 +193,19 @@ pub fn ensure_parent(path: &std::path::Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(p).map_err(|e| anyhow::anyhow!("{}: cannot create folder: {e}", p.display()))?;
     }
     Ok(())
+}
+
+/// The largest render side, in pixels.
+pub const MAX_RENDER_SIDE: u32 = 16384;
+
+/// Refuses, before rendering, a `w x h` view out of 1..=16384 pixels a side
+/// or whose buffers (`bytes_per_pixel` each) would not fit in memory.
+pub fn check_render_size(w: u32, h: u32, bytes_per_pixel: u64) -> anyhow::Result<()> {
+    if w == 0 || h == 0 || w > MAX_RENDER_SIDE || h > MAX_RENDER_SIDE {
+        anyhow::bail!("render size {w}x{h} is out of range (1..={MAX_RENDER_SIDE} a side)");
+    }
+    ngp_core::mem::check_fits(&format!("a {w}x{h} render"), w as u64 * h as u64 * bytes_per_pixel)
+        .map_err(anyhow::Error::msg)
 }
 
 pub fn fmt_bytes(b: u64) -> String {

@@ -134,7 +134,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         scene.aabb_scale,
         t0.elapsed().as_secs_f64()
     );
-    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    let out = crate::interrupt::OutDir::create(&a.out)?;
     let frame = SceneFrame::of(&scene);
     let gpu = crate::nerf_backend::training_device(&a.opts.device, &cfg)?;
     let mut cfg = cfg;
@@ -147,9 +147,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let model = NerfModel::new(cfg, frame, a.opts.seed)?;
     let grid_params = ngp_core::grid::GridGeometry::count_params(&model.config.encoding, 3);
     let budget = match (a.steps, a.seconds) {
-        (None, None) => Budget { steps: Some(2000), seconds: None },
-        (s, t) => Budget { steps: s, seconds: t },
+        (None, None) => Budget::steps(2000),
+        (s, t) => Budget { steps: s, seconds: t, stop: None },
     };
+    let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
     let hashed = model.config.encoding.hashed;
     let mut trainer = Trainer::new(model, scene, a.opts.seed, gpu.as_ref())?;
@@ -164,8 +165,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let t_train = std::time::Instant::now();
     let every = a.snapshot_every;
     let mut save_err = None;
+    let mut saved_at = None;
     let mut trained_s = 0.0;
-    trainer.train(budget, 1, &mut |p, stats, snapshot| {
+    let res = trainer.train(budget, 1, &mut |p, stats, snapshot| {
         trained_s = p.elapsed_s;
         let msg = format!(
             "step {:>5}  loss {:.5}  PSNR {:5.2}  {:.2} M samples/s  {stats}",
@@ -175,20 +177,19 @@ pub fn train(a: TrainArgs) -> Result<()> {
             p.samples_per_sec / 1e6,
         );
         reporter.report(p, msg);
-        if every > 0
-            && p.step.is_multiple_of(every)
-            && !p.finished
-            && let Err(e) = snapshot().and_then(|s| Ok(s.save(&snap)?))
-        {
-            save_err.get_or_insert(e);
+        if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
+            match snapshot().and_then(|s| Ok(s.save(&snap)?)) {
+                Ok(()) => saved_at = Some(p.step),
+                Err(e) => save_err = Some(e),
+            }
         }
-    })?;
+    });
     reporter.finish();
     let train_s = t_train.elapsed().as_secs_f64();
-    if let Some(e) = save_err {
-        return Err(e);
-    }
-    trainer.snapshot()?.save(&snap)?;
+    res.and_then(|()| save_err.map_or(Ok(()), Err))
+        .and_then(|()| Ok(trainer.snapshot()?.save(&snap)?))
+        .map_err(|e| out.failed(e, &snap, saved_at))?;
+    crate::interrupt::check(trainer.step(), &snap)?;
     let (view_scene, which) = match &test {
         Some(t) => (t, "test"),
         None => (trainer.scene(), "training"),
@@ -310,6 +311,10 @@ pub fn render(a: NerfRenderArgs) -> Result<()> {
         (None, Some(n)) if n > 0 => orbit(n, a.width.unwrap_or(800), a.height.unwrap_or(800), 1.3, 30.0, 40.0),
         _ => bail!("a NeRF render needs exactly one of --transforms FILE or --orbit N (N > 0)"),
     };
+    for (_, k) in &views {
+        // Colour, depth and opacity in f32, and the PNG's bytes.
+        crate::check_render_size(k.width, k.height, 24)?;
+    }
     std::fs::create_dir_all(a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
     let bg = a.model.eval_background();
     let mut renderer = Renderer::new(a.model, a.device)?;
@@ -500,7 +505,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     at.sort_by(|x, y| x.total_cmp(y));
     let (mut done, mut points) = (0.0, Vec::new());
     for &s in &at {
-        t.train(Budget { steps: None, seconds: Some(s - done) }, u32::MAX, &mut |_, _, _| {})?;
+        t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _, _| {})?;
         done = s;
         let (p, ss, rs, spr) = score(&mut t, &test, n)?;
         let pt = NerfPoint {

@@ -52,7 +52,11 @@ pub enum Trainer {
 impl Trainer {
     pub fn new(model: NerfModel, scene: Scene, seed: u64, gpu: Option<&GpuContext>) -> Result<Self> {
         Ok(match gpu {
-            None => Trainer::Cpu(Box::new(NerfTrainer::new(model, scene, seed))),
+            None => {
+                let n = model.params.len() + model.proposals.iter().map(|p| p.params.len()).sum::<usize>();
+                ngp_core::mem::check_training(n)?;
+                Trainer::Cpu(Box::new(NerfTrainer::new(model, scene, seed)))
+            }
             Some(ctx) => {
                 let t = GpuNerfTrainer::new(ctx, &model, None, &scene, seed)?;
                 Trainer::Gpu(Box::new(t), Box::new(scene))
@@ -94,7 +98,7 @@ impl Trainer {
                         t.model.grid.occupancy() * 100.0
                     );
                     cb(p, &stats, &mut || Ok(t.model.to_snapshot(Some(&t.adam))));
-                });
+                })?;
                 Ok(())
             }
             Trainer::Gpu(t, _) => {

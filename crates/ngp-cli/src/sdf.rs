@@ -15,6 +15,7 @@ use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
 use ngp_core::snapshot::Snapshot;
 use serde::Serialize;
 
+use crate::interrupt::OutDir;
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
 
@@ -70,12 +71,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let mesh = Mesh::load(&a.input)?;
     let cfg = sdf_config(&a.opts)?;
     let budget = match (a.steps, a.seconds) {
-        (None, None) => Budget { steps: Some(1000), seconds: None },
-        (s, t) => Budget { steps: s, seconds: t },
+        (None, None) => Budget::steps(1000),
+        (s, t) => Budget { steps: s, seconds: t, stop: None },
     };
-    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    let out = OutDir::create(&a.out)?;
+    let budget = crate::interrupt::watch(budget);
     if let Some(ctx) = sdf_device(&a.opts, &cfg)? {
-        return train_gpu(&ctx, &a, &mesh, cfg, budget);
+        return train_gpu(&ctx, &a, &out, &mesh, cfg, budget);
     }
     println!(
         "training SDF of {} ({} vertices, {} triangles) on the CPU with {} threads, {} samples per step",
@@ -90,21 +92,22 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let snap = a.out.join("snapshot.ngp");
     let every = a.snapshot_every;
     let mut save_err = None;
-    t.train(budget, 10, &mut |p, t| {
+    let mut saved_at = None;
+    let res = t.train(budget, 10, &mut |p, t| {
         reporter.report(p, progress_message(p));
-        if every > 0
-            && p.step.is_multiple_of(every)
-            && !p.finished
-            && let Err(e) = t.model.to_snapshot(Some(&t.adam)).save(&snap)
-        {
-            save_err.get_or_insert(e);
+        if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
+            match t.model.to_snapshot(Some(&t.adam)).save(&snap) {
+                Ok(()) => saved_at = Some(p.step),
+                Err(e) => save_err = Some(e),
+            }
         }
     });
     reporter.finish();
-    if let Some(e) = save_err {
-        return Err(e.into());
-    }
-    t.model.to_snapshot(Some(&t.adam)).save(&snap)?;
+    res.map_err(anyhow::Error::from)
+        .and_then(|()| save_err.map_or(Ok(()), |e| Err(e.into())))
+        .and_then(|()| Ok(t.model.to_snapshot(Some(&t.adam)).save(&snap)?))
+        .map_err(|e| out.failed(e, &snap, saved_at))?;
+    crate::interrupt::check(t.model.step, &snap)?;
     let score = iou(&t.model, &t.truth, 1 << 18, 1);
     let render = a.out.join("render.png");
     let cam = orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1];
@@ -121,6 +124,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
 fn train_gpu(
     ctx: &ngp_wgsl::context::GpuContext,
     a: &TrainArgs,
+    out: &OutDir,
     mesh: &Mesh,
     cfg: SdfConfig,
     budget: Budget,
@@ -135,11 +139,13 @@ fn train_gpu(
     );
     let mut t = ngp_wgsl::sdf::GpuSdfTrainer::new(ctx, cfg, mesh, a.opts.seed)?;
     let reporter = Reporter::new(budget, a.quiet);
-    t.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)))?;
-    reporter.finish();
-    let model = t.to_model()?;
     let snap = a.out.join("snapshot.ngp");
-    model.to_snapshot(Some(&t.to_adam()?)).save(&snap)?;
+    let res = t.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
+    reporter.finish();
+    res.map_err(|e| out.failed(e.into(), &snap, None))?;
+    let model = t.to_model()?;
+    model.to_snapshot(Some(&t.to_adam()?)).save(&snap).map_err(|e| out.failed(e.into(), &snap, None))?;
+    crate::interrupt::check(model.step, &snap)?;
     let score = iou(&model, &t.truth, 1 << 18, 1);
     let render = a.out.join("render.png");
     trace(&model, &orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1], 512, 512).shaded.save(&render)?;
@@ -329,9 +335,9 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     let mut model = None;
     for &s in &at {
         if s > done {
-            let b = Budget { steps: None, seconds: Some(s - done) };
+            let b = Budget::seconds(s - done);
             match &mut t {
-                Either::Cpu(t) => t.train(b, u32::MAX, &mut |_, _| {}),
+                Either::Cpu(t) => t.train(b, u32::MAX, &mut |_, _| {})?,
                 Either::Gpu(t) => t.train(b, u32::MAX, &mut |_, _| {})?,
             }
         }

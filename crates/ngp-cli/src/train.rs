@@ -11,6 +11,7 @@ use ngp_core::image_trainer::{ImageModel, ImageTrainer};
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::snapshot::Snapshot;
 
+use crate::interrupt::OutDir;
 use crate::{default_out, ensure_parent, fmt_bytes};
 
 /// Training options shared by `ngp train` and `ngp bench nerf`.
@@ -239,12 +240,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let target = load_target(&a.input)?;
     let cfg = image_config(a.opts.config.as_deref(), a.opts.batch, a.opts.lr)?;
     let budget = match (a.steps, a.seconds) {
-        (None, None) => Budget { steps: Some(1000), seconds: None },
-        (s, t) => Budget { steps: s, seconds: t },
+        (None, None) => Budget::steps(1000),
+        (s, t) => Budget { steps: s, seconds: t, stop: None },
     };
-    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    let out = OutDir::create(&a.out)?;
+    let budget = crate::interrupt::watch(budget);
     if let Some(ctx) = a.opts.device.pick()? {
-        return crate::device::train_image(&ctx, &a, target, cfg, budget);
+        return crate::device::train_image(&ctx, &a, &out, target, cfg, budget);
     }
     println!(
         "training image {} ({}x{}) on the CPU with {} threads, {} samples per step",
@@ -256,12 +258,14 @@ pub fn train(a: TrainArgs) -> Result<()> {
     );
     let mut trainer = ImageTrainer::new(cfg, target, a.opts.seed)?;
     let reporter = Reporter::new(budget, a.quiet);
-    trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
-    reporter.finish();
-    let steps = trainer.model.step;
-    let (psnr, psnr_srgb) = trainer.full_psnr_both();
     let snap = a.out.join("snapshot.ngp");
-    trainer.model.to_snapshot(Some(&trainer.adam)).save(&snap)?;
+    let res = trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
+    reporter.finish();
+    res.map_err(|e| out.failed(e.into(), &snap, None))?;
+    let steps = trainer.model.step;
+    trainer.model.to_snapshot(Some(&trainer.adam)).save(&snap).map_err(|e| out.failed(e.into(), &snap, None))?;
+    crate::interrupt::check(steps, &snap)?;
+    let (psnr, psnr_srgb) = trainer.full_psnr_both();
     let render = a.out.join("render.png");
     trainer.model.render(trainer.target.width, trainer.target.height).save(&render)?;
     println!("trained {steps} steps; PSNR of the full image {psnr:.2} dB linear, {psnr_srgb:.2} dB sRGB");
@@ -310,6 +314,8 @@ pub fn render(a: RenderArgs) -> Result<()> {
         a.device.cpu_only("SDF rendering")?;
         let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         let (w, h) = (a.width.unwrap_or(512), a.height.unwrap_or(a.width.unwrap_or(512)));
+        // Shaded and normal images in f32, and their PNGs.
+        crate::check_render_size(w, h, 32)?;
         return crate::sdf::render(&model, a.orbit.unwrap_or(8), &a.out, w, h);
     }
     if snap.header.kind == "nerf" {
@@ -338,9 +344,8 @@ pub fn render(a: RenderArgs) -> Result<()> {
         (None, Some(h)) => (((h as u64 * model.width as u64) / model.height as u64).max(1) as u32, h),
         (None, None) => (model.width, model.height),
     };
-    if w == 0 || h == 0 || w > 16384 || h > 16384 {
-        bail!("render size {w}x{h} is out of range (1..=16384)");
-    }
+    // Linear RGB f32 and its 8-bit or EXR encoding.
+    crate::check_render_size(w, h, 16)?;
     ensure_parent(&a.out)?;
     let t = std::time::Instant::now();
     let img = match a.device.pick()? {

@@ -3,8 +3,16 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// Runs `ngp` on the CPU (`--device cpu` unless the arguments name a
+/// device): these tests check the commands, not the GPU path, which
+/// `gpu.rs` exercises at the smallest sizes on its own.
 fn ngp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ngp")).args(args).output().expect("ngp runs")
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_ngp"));
+    cmd.args(args);
+    if !args.contains(&"--device") && args.len() > 1 {
+        cmd.args(["--device", "cpu"]);
+    }
+    cmd.output().expect("ngp runs")
 }
 
 fn asset() -> PathBuf {

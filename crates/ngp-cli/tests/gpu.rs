@@ -129,6 +129,28 @@ fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("tpu"));
 }
 
+/// A diverging run on the GPU stops within a few steps (the loss is read
+/// back every `DIVERGENCE_CHECK_EVERY` steps), as on the CPU.
+#[test]
+fn gpu_divergence_stops_training_with_one_error() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let img = asset("pattern.png");
+    let args = ["train", s(&img), "--out", s(&out), "--steps", "200", "--batch", "1024", "--lr", "1e30"];
+    let o = ngp(&[&args[..], &["--device", "gpu"]].concat());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(lines[0].starts_with("error: training diverged at step ") && lines[0].contains("lower learning rate"), "{err}");
+    let step: u32 = lines[0].split("at step ").nth(1).unwrap().split(':').next().unwrap().parse().unwrap();
+    assert!(step <= 2 * ngp_core::train::DIVERGENCE_CHECK_EVERY, "caught at step {step}");
+    assert!(!out.exists(), "{out:?} left behind");
+}
+
 #[test]
 fn wgpu_adapter_name_is_honoured() {
     let dir = tempfile::tempdir().unwrap();
@@ -143,12 +165,11 @@ fn wgpu_adapter_name_is_honoured() {
     let o = run("gpu");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
-    // (Mesa's GL driver may add its own "error: XDG_RUNTIME_DIR ..." lines.)
-    let line = err
-        .lines()
-        .find(|l| l.starts_with("error: ") && !l.contains("XDG_RUNTIME_DIR"))
-        .unwrap_or_else(|| panic!("no error line in {err}"));
-    assert!(line.contains("WGPU_ADAPTER_NAME") && line.contains("no-such-adapter-xyz"), "{line}");
+    // One error line: the adapter probing adds none of its own (no OpenGL
+    // probe, whose EGL/Wayland loader prints "error: XDG_RUNTIME_DIR ...").
+    let lines: Vec<&str> = err.lines().filter(|l| l.to_lowercase().starts_with("error")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(lines[0].contains("WGPU_ADAPTER_NAME") && lines[0].contains("no-such-adapter-xyz"), "{err}");
     // auto falls back to the CPU.
     let stdout = ok(&run("auto"));
     assert!(stdout.contains("on the CPU"), "{stdout}");

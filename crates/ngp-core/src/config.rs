@@ -8,6 +8,11 @@ use std::path::Path;
 
 use crate::error::{NgpError, Result};
 
+/// The largest resolution of a grid level, 2^21 (8x instant-ngp's finest,
+/// 2048 x aabb_scale 128): a 3D level's count of cells, resolution^3, must
+/// fit in a u64.
+pub const MAX_RESOLUTION: u32 = 1 << 21;
+
 /// Multiresolution hash encoding.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HashGridConfig {
@@ -66,12 +71,27 @@ impl HashGridConfig {
     /// grows as the sum of N_l^d * F. The limit is 2^31 parameters (8 GiB
     /// of f32, 32 GiB with gradients and Adam's moments).
     pub fn check_size(&self, dims: usize) -> Result<()> {
-        let n = crate::grid::GridGeometry::count_params(self, dims);
-        if n >= 1 << 31 {
-            let gib = n as f64 * 4.0 / (1u64 << 30) as f64;
+        // The count in f64 first: the exact u64 count overflows for a grid
+        // far past the limit (a fine dense grid, or 32 levels of scale 2).
+        let t = 2f64.powi(self.log2_hashmap_size as i32);
+        let (mut estimate, mut largest_level) = (0f64, 0f64);
+        for l in 0..self.n_levels {
+            let scale = (l as f32 * self.per_level_scale.log2()).exp2() * self.base_resolution as f32 - 1.0;
+            let dense = (scale.ceil() as f64 + 1.0).powi(dims as i32);
+            largest_level = largest_level.max(dense);
+            let entries = if self.hashed && dense > t { t } else { dense };
+            estimate += entries * self.n_features_per_level as f64;
+        }
+        let n = if estimate < 2f64.powi(40) && largest_level < 2f64.powi(62) {
+            crate::grid::GridGeometry::count_params(self, dims) as f64
+        } else {
+            estimate
+        };
+        if !(n < (1u64 << 31) as f64) {
+            let gib = n * 4.0 / (1u64 << 30) as f64;
             let finest = self.base_resolution as f32 * self.per_level_scale.powi(self.n_levels as i32 - 1);
             return Err(NgpError::InvalidConfig(format!(
-                "the {} grid has {n} parameters ({gib:.1} GiB of f32, about 4x that with gradients and Adam \
+                "the {} grid has {n:.0} parameters ({gib:.1} GiB of f32, about 4x that with gradients and Adam \
                  state) at a finest resolution of {finest:.0}; lower the finest resolution (--max-resolution) {}",
                 if self.hashed { "hash" } else { "dense" },
                 if self.hashed { "or log2_hashmap_size" } else { "or use the hash grid" }
@@ -99,6 +119,16 @@ impl HashGridConfig {
         }
         if !(self.per_level_scale.is_finite() && self.per_level_scale >= 1.0 && self.per_level_scale <= 4.0) {
             return bad(format!("encoding.per_level_scale must be in [1, 4], got {}", self.per_level_scale));
+        }
+        // The finest level's resolution, as the grid computes it.
+        let l = self.n_levels - 1;
+        let finest = (l as f32 * self.per_level_scale.log2()).exp2() * self.base_resolution as f32;
+        if !(finest <= MAX_RESOLUTION as f32) {
+            return bad(format!(
+                "the finest resolution, encoding.base_resolution x per_level_scale^(n_levels - 1) = {} x {}^{l} = \
+                 {finest:.0}, must be at most {MAX_RESOLUTION}",
+                self.base_resolution, self.per_level_scale
+            ));
         }
         Ok(())
     }
@@ -743,6 +773,41 @@ mod tests {
         let e = big.check_size(3).unwrap_err().to_string();
         assert!(e.contains("dense grid") && e.contains("GiB") && e.contains("2048"), "{e}");
         assert!(HashGridConfig::nerf(1.0).check_size(3).is_ok());
+    }
+
+    #[test]
+    fn fuzz_regression_huge_resolutions_are_refused_not_overflowed() {
+        // fuzz/regressions/config: the grid's u64 count of cells overflowed
+        // (a panic in debug builds, a wrapped, too small count in release).
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/config");
+        for name in ["levels-32-scale-2.json", "base-resolution-u32-max.json"] {
+            let text = std::fs::read_to_string(dir.join(name)).unwrap();
+            let v: Value = serde_json::from_str(&strip_json_comments(&text)).unwrap();
+            let mut image = ImageConfig::default();
+            image.apply_json(&v).unwrap();
+            let mut sdf = SdfConfig::default();
+            sdf.apply_json(&v).unwrap();
+            for e in [image.validate().unwrap_err(), sdf.validate().unwrap_err()] {
+                let e = e.to_string();
+                assert!(e.contains("the finest resolution") && e.contains("must be at most 2097152"), "{name}: {e}");
+            }
+        }
+        // The finest allowed resolution passes; a dense grid of it is
+        // refused by its size, counted without overflowing.
+        let g = HashGridConfig {
+            n_levels: 32,
+            n_features_per_level: 8,
+            log2_hashmap_size: 26,
+            base_resolution: MAX_RESOLUTION,
+            per_level_scale: 1.0,
+            hashed: false,
+        };
+        g.validate().unwrap();
+        for dims in [2, 3] {
+            let e = g.check_size(dims).unwrap_err().to_string();
+            assert!(e.contains("dense grid") && e.contains("GiB"), "{e}");
+        }
+        HashGridConfig { n_levels: 1, hashed: true, ..g }.check_size(3).unwrap();
     }
 
     #[test]

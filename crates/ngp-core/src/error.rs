@@ -23,6 +23,8 @@ pub enum NgpError {
     Snapshot { path: PathBuf, reason: String },
     #[error("{path}: bad mesh: {reason}")]
     Mesh { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Diverged(#[from] crate::train::Diverged),
     #[error("{0}")]
     Other(String),
 }

@@ -192,8 +192,10 @@ pub fn psnr(a: &[f32], b: &[f32]) -> f64 {
     mse_to_psnr(mse)
 }
 
+/// PSNR (peak 1) of a mean squared error, capped at 200 dB for a perfect
+/// match. A NaN error stays NaN: it is never shown as a score.
 pub fn mse_to_psnr(mse: f64) -> f64 {
-    -10.0 * mse.max(1e-20).log10()
+    if mse.is_nan() { f64::NAN } else { -10.0 * mse.max(1e-20).log10() }
 }
 
 /// `dir/.name.tmp`: where an atomic write goes before its rename.
@@ -219,6 +221,15 @@ pub fn finish_write(res: Result<()>, tmp: &Path, path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_nan_error_is_no_score() {
+        assert!(mse_to_psnr(f64::NAN).is_nan());
+        assert!(psnr(&[0.5, f32::NAN], &[0.5, 0.5]).is_nan());
+        assert!(crate::metrics::ssim(&[f32::NAN; 3 * 16 * 16], &[0.5; 3 * 16 * 16], 16, 16, 3).is_nan());
+        assert_eq!(mse_to_psnr(0.0), 200.0);
+        assert!((mse_to_psnr(0.01) - 20.0).abs() < 1e-12);
+    }
 
     #[test]
     fn srgb_round_trip() {

@@ -119,6 +119,7 @@ impl ImageTrainer {
     pub fn new(config: ImageConfig, target: LinearImage, seed: u64) -> Result<Self> {
         config.validate()?;
         let field = ImageField::new(&config.encoding, &config.network, 3);
+        crate::mem::check_training(field.n_params)?;
         let params = field.init_params(seed);
         let groups = field.groups();
         let adam = Adam::new(field.n_params);
@@ -188,8 +189,15 @@ impl ImageTrainer {
     /// `report_every` steps (and at the end), through the shared loop
     /// ([`crate::train::train`]). Time spent in `on_progress` is not
     /// counted against the budget.
-    pub fn train(&mut self, budget: Budget, report_every: u32, on_progress: &mut dyn FnMut(&Progress, &mut Self)) {
-        crate::train::train_infallible(self, budget, report_every, &mut |p, _, t| on_progress(p, t));
+    /// A step whose loss is not finite ends training with
+    /// [`crate::train::Diverged`].
+    pub fn train(
+        &mut self,
+        budget: Budget,
+        report_every: u32,
+        on_progress: &mut dyn FnMut(&Progress, &mut Self),
+    ) -> Result<(), crate::train::Diverged> {
+        crate::train::train(self, budget, report_every, &mut |p, _, t| on_progress(p, t))
     }
 }
 
@@ -240,7 +248,7 @@ mod tests {
         let mut t = ImageTrainer::new(cfg, pattern(64, 48), 5).unwrap();
         let before = t.full_psnr();
         let mut last = None;
-        t.train(Budget { steps: Some(150), seconds: None }, 50, &mut |p, _| last = Some(p.clone()));
+        t.train(Budget::steps(150), 50, &mut |p, _| last = Some(p.clone())).unwrap();
         let after = t.full_psnr();
         assert!(after > before + 10.0 && after > 30.0, "PSNR {before} -> {after}");
         let last = last.unwrap();

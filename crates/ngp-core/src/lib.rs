@@ -16,9 +16,9 @@
 //! let target = LinearImage::load("../../assets/pattern.png".as_ref())?;
 //! let config = ImageConfig { batch_size: 4096, ..Default::default() };
 //! let mut trainer = ImageTrainer::new(config, target, 1337)?;
-//! trainer.train(Budget { steps: Some(20), seconds: None }, 10, &mut |p, _| {
+//! trainer.train(Budget::steps(20), 10, &mut |p, _| {
 //!     println!("step {} loss {:.5} PSNR {:.2} dB", p.step, p.loss, p.psnr);
-//! });
+//! })?; // a NaN or infinite loss is an error (`train::Diverged`), not a result
 //! let dir = std::env::temp_dir();
 //! trainer.model.render(64, 64).save(&dir.join("ngp-doc.png"))?;
 //! trainer.model.to_snapshot(Some(&trainer.adam)).save(&dir.join("ngp-doc.ngp"))?;

@@ -1,6 +1,8 @@
 //! Typed progress messages and training budgets, shared by every trainer
 //! and consumed by the CLI's progress bar and the viewer alike.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use serde::Serialize;
 
 /// A report from a trainer.
@@ -25,15 +27,36 @@ pub struct Progress {
 }
 
 /// When training stops: after `steps` steps or `seconds` of training,
-/// whichever comes first (at least one must be set).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// whichever comes first (at least one must be set), or at the first step
+/// after `stop` is set (an interrupted run: the CLI sets it on Ctrl-C).
+#[derive(Clone, Copy, Debug)]
 pub struct Budget {
     pub steps: Option<u32>,
     pub seconds: Option<f64>,
+    /// Set from another thread or a signal handler to end training early.
+    pub stop: Option<&'static AtomicBool>,
 }
 
 impl Budget {
+    /// `steps` steps.
+    pub fn steps(steps: u32) -> Self {
+        Self { steps: Some(steps), seconds: None, stop: None }
+    }
+
+    /// `seconds` of training.
+    pub fn seconds(seconds: f64) -> Self {
+        Self { steps: None, seconds: Some(seconds), stop: None }
+    }
+
+    /// Whether training is over after `steps` steps and `seconds` of it.
     pub fn done(&self, steps: u32, seconds: f64) -> bool {
-        self.steps.is_some_and(|s| steps >= s) || self.seconds.is_some_and(|s| seconds >= s)
+        self.steps.is_some_and(|s| steps >= s)
+            || self.seconds.is_some_and(|s| seconds >= s)
+            || self.stopped()
+    }
+
+    /// Whether `stop` has been set.
+    pub fn stopped(&self) -> bool {
+        self.stop.is_some_and(|s| s.load(Ordering::Relaxed))
     }
 }

@@ -61,7 +61,12 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 
 impl Snapshot {
     /// Writes atomically: to a temporary file beside `path`, then renamed.
+    /// A model whose parameters or optimiser state hold a NaN or an
+    /// infinity (a diverged run) is refused, and `path` is left as it was.
     pub fn save(&self, path: &Path) -> Result<()> {
+        if let Some(bad) = self.non_finite() {
+            return Err(NgpError::Snapshot { path: path.into(), reason: format!("refusing to write it: {bad}") });
+        }
         let n = self.header.n_params;
         assert_eq!(self.params.len(), n);
         assert_eq!(self.header.has_optimizer, self.adam.is_some());
@@ -158,7 +163,26 @@ impl Snapshot {
                 return Err(format!("parameter group {:?} lies outside the {n} parameters", g.name));
             }
         }
-        Ok(Self { header, params, adam, aux })
+        let snap = Self { header, params, adam, aux };
+        match snap.non_finite() {
+            Some(bad) => Err(bad),
+            None => Ok(snap),
+        }
+    }
+
+    /// Where the parameters or the optimiser state first hold a value that
+    /// is not a finite number, if they do.
+    pub fn non_finite(&self) -> Option<String> {
+        let arrays = [("parameter", Some(&self.params)), ("Adam moment", self.adam.as_ref().map(|a| &a.0))];
+        let second = [("Adam second moment", self.adam.as_ref().map(|a| &a.1))];
+        for (what, v) in arrays.into_iter().chain(second) {
+            let Some(v) = v else { continue };
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                let count = v.iter().filter(|x| !x.is_finite()).count();
+                return Some(format!("{what} {i} is {} ({count} of {} are not finite numbers)", v[i], v.len()));
+            }
+        }
+        None
     }
 }
 
@@ -181,6 +205,39 @@ mod tests {
             params: vec![1.0, -2.0, 3.5, 0.0, 1e-9],
             adam: Some((vec![0.1; 5], vec![0.2; 5])),
             aux: vec![vec![7.0, 8.0]],
+        }
+    }
+
+    #[test]
+    fn non_finite_models_are_neither_written_nor_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.ngp");
+        let good = sample();
+        good.save(&p).unwrap();
+        let before = std::fs::read(&p).unwrap();
+        for (array, i) in [(0, 2), (1, 0), (2, 4)] {
+            let mut bad = sample();
+            let v = match array {
+                0 => &mut bad.params,
+                1 => &mut bad.adam.as_mut().unwrap().0,
+                _ => &mut bad.adam.as_mut().unwrap().1,
+            };
+            v[i] = if array == 1 { f32::INFINITY } else { f32::NAN };
+            let e = bad.save(&p).unwrap_err().to_string();
+            assert!(e.contains("s.ngp") && e.contains("refusing") && e.contains(&format!(" {i} is ")), "{e}");
+            // The good snapshot is still there, unchanged, and no temporary is left.
+            assert_eq!(std::fs::read(&p).unwrap(), before);
+            assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+            // A file holding such values (written by hand) is refused on reading.
+            let mut bytes = before.clone();
+            let hlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+            let at = 16 + hlen + (array * 5 + i) * 4;
+            bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+            let body = bytes.len() - 4;
+            let crc = crc32fast::hash(&bytes[..body]);
+            bytes[body..].copy_from_slice(&crc.to_le_bytes());
+            let e = Snapshot::from_bytes(&bytes).unwrap_err();
+            assert!(e.contains("not finite"), "{e}");
         }
     }
 

@@ -271,36 +271,67 @@ mod tests {
         assert!(render <= TimeSplit::WINDOW / 0.5 + 0.11, "render caught up for {render} s");
     }
 
+    /// Waits (without a deadline that load could break: 60 s) until `party`
+    /// is waiting for a turn.
+    fn until_waiting(arb: &Arbiter, party: Party) {
+        let start = Instant::now();
+        while arb.lock().waiting[party.index()].is_none() {
+            assert!(start.elapsed() < Duration::from_secs(60), "{party:?} never asked for a turn");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// The turn-taking, by events rather than durations: a lone party gets
+    /// the machine at once, a holder keeps it until it lets go, and the
+    /// party below its share gets the next turn even when the other asks
+    /// again at once. (How the split follows the share over time is
+    /// `TimeSplit`'s, tested above without clocks.)
     #[test]
     fn the_arbiter_alternates_threads_by_share() {
         use std::sync::Arc;
-        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::mpsc::channel;
         let arb = Arc::new(Arbiter::new(0.25));
-        let busy = Arc::new(AtomicBool::new(false));
-        let run = |party: Party, turn: Duration| {
-            let (arb, busy) = (arb.clone(), busy.clone());
+        let lease = arb.acquire(Party::Train, Duration::ZERO).expect("alone, training runs at once");
+        let (got, got_rx) = channel();
+        let (release, release_rx) = channel::<()>();
+        let render = {
+            let arb = arb.clone();
             std::thread::spawn(move || {
-                let (start, mut mine) = (Instant::now(), Duration::ZERO);
-                while start.elapsed() < Duration::from_millis(1500) {
-                    // Timeouts shorter than the other's turns: waits that give up still count.
-                    if let Some(_l) = arb.acquire(party, Duration::from_millis(5)) {
-                        // Never two holders at once.
-                        assert!(!busy.swap(true, Ordering::SeqCst), "two turns at once");
-                        std::thread::sleep(turn);
-                        mine += turn;
-                        busy.store(false, Ordering::SeqCst);
-                    }
-                    // Some work between turns (the render thread sends its image).
-                    std::thread::sleep(Duration::from_millis(1));
-                }
-                mine.as_secs_f64()
+                let l = arb.acquire(Party::Render, Duration::from_secs(600));
+                got.send(l.is_some()).unwrap();
+                release_rx.recv().unwrap();
+                drop(l);
             })
         };
-        let t = run(Party::Train, Duration::from_millis(20));
-        let r = run(Party::Render, Duration::from_millis(10));
-        let (t, r) = (t.join().unwrap(), r.join().unwrap());
-        let f = t / (t + r);
-        // Sleep-based timing is loose; the split is far from the 50/50 of plain alternation.
-        assert!((f - 0.25).abs() < 0.1, "training got {f} of the time (train {t} s, render {r} s)");
+        until_waiting(&arb, Party::Render);
+        assert!(got_rx.try_recv().is_err(), "rendering ran during training's turn");
+        drop(lease);
+        // Training asks again at once, but it has had more than its 25%.
+        assert!(arb.acquire(Party::Train, Duration::ZERO).is_none(), "training took the turn owed to rendering");
+        assert!(got_rx.recv().unwrap(), "rendering never got its turn");
+        assert!(arb.acquire(Party::Train, Duration::ZERO).is_none(), "two turns at once");
+        release.send(()).unwrap();
+        render.join().unwrap();
+        // Alone again, training runs (after the grace rendering has to ask for another turn).
+        assert!(arb.acquire(Party::Train, Duration::from_secs(600)).is_some(), "training never ran again");
+
+        // Two threads taking 20 turns each: every turn comes, never two at once.
+        let busy = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let run = |party: Party| {
+            let (arb, busy) = (arb.clone(), busy.clone());
+            std::thread::spawn(move || {
+                for _ in 0..20 {
+                    let l = arb.acquire(party, Duration::from_secs(600)).expect("a turn within 600 s");
+                    assert!(!busy.swap(true, std::sync::atomic::Ordering::SeqCst), "two turns at once");
+                    std::thread::sleep(Duration::from_millis(1));
+                    busy.store(false, std::sync::atomic::Ordering::SeqCst);
+                    drop(l);
+                }
+            })
+        };
+        let (t, r) = (run(Party::Train), run(Party::Render));
+        t.join().unwrap();
+        r.join().unwrap();
+        assert_eq!(arb.lock().holder, None);
     }
 }

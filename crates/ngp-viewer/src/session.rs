@@ -147,7 +147,7 @@ impl Trainer {
     /// `steps` steps through the trainer's own `train` (the progress stream
     /// the CLI reads), reported once at the end.
     fn train_turn(&mut self, steps: u32) -> Result<TrainReport> {
-        let budget = Budget { steps: Some(steps), seconds: None };
+        let budget = Budget::steps(steps);
         let every = steps;
         let mut out = None;
         match self {
@@ -160,7 +160,7 @@ impl Trainer {
                 );
                 out = Some((p.clone(), extra));
             })?,
-            Trainer::Image(t) => t.train(budget, every, &mut |p, _| out = Some((p.clone(), String::new()))),
+            Trainer::Image(t) => t.train(budget, every, &mut |p, _| out = Some((p.clone(), String::new())))?,
             Trainer::Nerf(t) => t.train(budget, every, &mut |p, st, t| {
                 let extra = format!(
                     "{} rays/step, {:.1} samples/ray, occupancy {:.1}%",
@@ -169,10 +169,10 @@ impl Trainer {
                     t.model.grid.occupancy() * 100.0
                 );
                 out = Some((p.clone(), extra));
-            }),
+            })?,
             Trainer::Sdf(t) => t.train(budget, every, &mut |p, _| {
                 out = Some((p.clone(), format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN))))
-            }),
+            })?,
         }
         let (progress, extra) = out.expect("train reports at the end of its budget");
         Ok(TrainReport { progress, extra })

@@ -129,6 +129,22 @@ fn rank(t: wgpu::DeviceType) -> u32 {
     }
 }
 
+/// Turns off Mesa's implicit Vulkan layer `VK_LAYER_MESA_device_select`
+/// (sets `NODEVICE_SELECT=1` unless the environment already says): on a
+/// machine without a display it prints `error: XDG_RUNTIME_DIR is invalid
+/// or not set in the environment.` each time an instance is created, and
+/// ngp ranks the adapters itself, so the layer's ordering is not needed.
+///
+/// # Safety
+/// Sets an environment variable: call it at start-up, before any other
+/// thread exists (as `ngp` and `ngp-viewer` do first thing in `main`).
+pub unsafe fn quiet_vulkan_layers() {
+    if std::env::var_os("NODEVICE_SELECT").is_none() {
+        // SAFETY: the caller guarantees no other thread reads the environment now.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
+}
+
 impl GpuContext {
     /// Picks the best adapter allowed by `policy` among those wgpu sees
     /// (filtered by `WGPU_BACKEND` and `WGPU_ADAPTER_NAME`) and creates a
@@ -361,23 +377,44 @@ impl PendingRead {
     }
 }
 
-/// The context GPU tests run on: any adapter, software included. Returns
-/// `None` (after saying so) when there is none, and panics instead when
-/// `NGP_REQUIRE_GPU=1`, so CI fails rather than skips.
 /// Sums of the (loss, squared error) pairs the loss kernels write per workgroup.
 pub fn sum_pairs(partials: &[f32]) -> (f64, f64) {
     partials.chunks(2).fold((0f64, 0f64), |(a, b), c| (a + c[0] as f64, b + c[1] as f64))
 }
 
-pub fn test_context() -> Option<GpuContext> {
+/// The shared device of a test, held by one test at a time: tests of one
+/// process that shared the device's queue at once would wait on each
+/// other's submissions (a software adapter runs them on the same cores).
+pub struct TestContext {
+    ctx: GpuContext,
+    _turn: std::sync::MutexGuard<'static, ()>,
+}
+
+impl std::ops::Deref for TestContext {
+    type Target = GpuContext;
+    fn deref(&self) -> &GpuContext {
+        &self.ctx
+    }
+}
+
+/// The context GPU tests run on: any adapter, software included, one test
+/// at a time ([`TestContext`]). Returns `None` (after saying so) when there
+/// is none, and panics instead when `NGP_REQUIRE_GPU=1`, so CI fails rather
+/// than skips.
+pub fn test_context() -> Option<TestContext> {
     static CTX: std::sync::OnceLock<Option<GpuContext>> = std::sync::OnceLock::new();
-    CTX.get_or_init(|| match GpuContext::new(AdapterPolicy::AllowSoftware) {
-        Ok(c) => Some(c),
-        Err(e) => {
-            assert!(!require_gpu(), "NGP_REQUIRE_GPU=1 but no GPU context: {e}");
-            eprintln!("skipping GPU test: {e}");
-            None
-        }
-    })
-    .clone()
+    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let ctx = CTX
+        .get_or_init(|| match GpuContext::new(AdapterPolicy::AllowSoftware) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                assert!(!require_gpu(), "NGP_REQUIRE_GPU=1 but no GPU context: {e}");
+                eprintln!("skipping GPU test: {e}");
+                None
+            }
+        })
+        .clone()?;
+    // A test that failed while holding its turn poisons the lock; the next one still runs.
+    let turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    Some(TestContext { ctx, _turn: turn })
 }

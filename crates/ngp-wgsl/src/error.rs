@@ -31,6 +31,8 @@ pub enum GpuError {
     Readback { what: String, message: String },
     #[error(transparent)]
     Core(#[from] ngp_core::NgpError),
+    #[error(transparent)]
+    Diverged(#[from] ngp_core::train::Diverged),
 }
 
 pub type Result<T, E = GpuError> = std::result::Result<T, E>;

@@ -41,7 +41,9 @@ mod parity_display;
 #[cfg(test)]
 mod parity_nerf;
 
-pub use context::{AdapterPolicy, GpuContext, GpuFeatures, device_descriptor, pick_adapter, require_gpu, test_context};
+pub use context::{
+    AdapterPolicy, GpuContext, GpuFeatures, device_descriptor, pick_adapter, quiet_vulkan_layers, require_gpu, test_context,
+};
 pub use error::{GpuError, Result};
 
 /// What ngp reports about an adapter.

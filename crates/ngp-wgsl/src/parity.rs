@@ -556,7 +556,7 @@ fn image_training_on_the_device_and_snapshots_move_between_backends() {
     let mut gpu = crate::image::GpuImageTrainer::new(&ctx, cfg.clone(), &target, 5, Storage::F32).unwrap();
     let before = psnr(&gpu.render(64, 48).unwrap().data, &target.data);
     let mut reports = Vec::new();
-    gpu.train(Budget { steps: Some(150), seconds: None }, 50, &mut |p, _| reports.push(p.clone())).unwrap();
+    gpu.train(Budget::steps(150), 50, &mut |p, _| reports.push(p.clone())).unwrap();
     let img = gpu.render(64, 48).unwrap();
     let after = psnr(&img.data, &target.data);
     assert!(after > before + 10.0 && after > 27.0, "PSNR {before} -> {after}");
@@ -572,7 +572,7 @@ fn image_training_on_the_device_and_snapshots_move_between_backends() {
     assert_close("GPU-trained model: GPU vs CPU render", &gpu.render(80, 50).unwrap().data, &cpu_img.data, 1e-4, 0.0);
     // CPU -> snapshot -> GPU, with 16-bit storage where available.
     let mut cpu = ngp_core::image_trainer::ImageTrainer::new(cfg.clone(), target.clone(), 3).unwrap();
-    cpu.train(Budget { steps: Some(30), seconds: None }, 1000, &mut |_, _| {});
+    cpu.train(Budget::steps(30), 1000, &mut |_, _| {}).unwrap();
     let path = dir.join("cpu.ngp");
     cpu.model.to_snapshot(Some(&cpu.adam)).save(&path).unwrap();
     let snap = Snapshot::load(&path).unwrap();

@@ -311,7 +311,7 @@ mod tests {
         };
         let mut g = GpuSdfTrainer::new(&ctx, cfg, &knot(), 5).unwrap();
         let mut last = None;
-        g.train(Budget { steps: Some(60), seconds: None }, 30, &mut |p, _| last = Some(p.clone())).unwrap();
+        g.train(Budget::steps(60), 30, &mut |p, _| last = Some(p.clone())).unwrap();
         let last = last.unwrap();
         assert!(last.finished && last.step == 60);
         let model = g.to_model().unwrap();

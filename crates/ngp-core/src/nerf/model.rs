@@ -675,14 +675,27 @@ impl NerfModel {
             serde_json::from_value(s.header.config.clone()).map_err(|e| bad(format!("bad NeRF config: {e}")))?;
         let frame: SceneFrame = serde_json::from_value(s.header.meta.get("scene").cloned().unwrap_or_default())
             .map_err(|e| bad(format!("bad scene frame: {e}")))?;
-        let mut m = Self::new(config, frame, 0).map_err(|e| bad(e.to_string()))?;
-        if m.params.len() != s.params.len() {
-            return Err(bad(format!(
-                "{} parameters stored, the configuration needs {}",
-                s.params.len(),
-                m.params.len()
-            )));
+        let f = &frame;
+        if !(f.aabb_scale.is_finite() && (1.0..=128.0).contains(&f.aabb_scale)) {
+            return Err(bad(format!("bad scene frame: aabb_scale must be in 1..=128, got {}", f.aabb_scale)));
         }
+        if !(f.scale.is_finite() && f.offset.iter().all(|o| o.is_finite())) {
+            return Err(bad(format!("bad scene frame: scale {} and offset {:?} must be finite", f.scale, f.offset)));
+        }
+        // The parameter count before `new` allocates and initialises them:
+        // a header's configuration may ask for gigabytes.
+        config.validate().map_err(|e| bad(e.to_string()))?;
+        let needed = match config.network {
+            NetworkKind::Split => {
+                NerfField::with_networks(&config.encoding, &config.density_network, &config.rgb_network, 4).n_params
+            }
+            NetworkKind::Single => crate::field_single::SingleNerfField::new(&config.encoding).n_params,
+        };
+        if needed != s.params.len() {
+            return Err(bad(format!("{} parameters stored, the configuration needs {needed}", s.params.len())));
+        }
+        let mut m = Self::new(config, frame, 0).map_err(|e| bad(e.to_string()))?;
+        debug_assert_eq!(m.params.len(), needed, "the field of `new`");
         m.params.copy_from_slice(&s.params);
         let occ = s.aux.first().ok_or_else(|| bad("no occupancy grid stored".into()))?;
         if occ.len() != m.grid.density.len() {
@@ -725,6 +738,45 @@ mod tests {
         }
         m.grid.rebuild_bits();
         (m, scene.frames[0].clone())
+    }
+
+    #[test]
+    fn fuzz_regression_a_snapshot_header_cannot_ask_for_gigabytes() {
+        // fuzz/regressions/snapshot/nerf-6gib-grid: a header whose
+        // configuration needs 1.6e9 parameters, with none stored; `new`
+        // allocated and initialised 6 GiB before the count was compared.
+        let mut config = NerfConfig::for_aabb_scale(1.0);
+        config.encoding = HashGridConfig {
+            n_levels: 3,
+            n_features_per_level: 8,
+            log2_hashmap_size: 26,
+            base_resolution: 1024,
+            per_level_scale: 1.0,
+            hashed: true,
+        };
+        let frame = SceneFrame { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: true };
+        let snap = |config: &NerfConfig, frame: &SceneFrame| Snapshot {
+            header: SnapshotHeader {
+                kind: "nerf".into(),
+                config: serde_json::to_value(config).unwrap(),
+                step: 0,
+                n_params: 0,
+                groups: Vec::new(),
+                has_optimizer: false,
+                meta: serde_json::json!({ "scene": frame }),
+                aux: Vec::new(),
+            },
+            params: Vec::new(),
+            adam: None,
+            aux: Vec::new(),
+        };
+        let p = Path::new("big.ngp");
+        let e = NerfModel::from_snapshot(&snap(&config, &frame), p).unwrap_err().to_string();
+        assert!(e.contains("big.ngp") && e.contains("0 parameters stored, the configuration needs 16106"), "{e}");
+        // A scene frame out of range is named.
+        let far = SceneFrame { aabb_scale: 1e9, ..frame };
+        let e = NerfModel::from_snapshot(&snap(&NerfConfig::for_aabb_scale(1.0), &far), p).unwrap_err().to_string();
+        assert!(e.contains("aabb_scale must be in 1..=128, got 1000000000"), "{e}");
     }
 
     #[test]

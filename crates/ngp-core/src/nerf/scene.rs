@@ -215,6 +215,18 @@ impl Scene {
                 );
             }
         }
+        // Refused before decoding when the images would not fit in memory.
+        let pixels: u64 = scene
+            .frames
+            .iter()
+            .zip(&paths)
+            .map(|(f, p)| match f.intrinsics.width {
+                0 => image::image_dimensions(p).map_or(0, |(w, h)| w as u64 * h as u64),
+                w => w as u64 * f.intrinsics.height as u64,
+            })
+            .sum();
+        crate::mem::check_fits(&format!("decoding the {} images (RGBA, 8 bits)", paths.len()), pixels * 4)
+            .map_err(|reason| NgpError::Config { path: file.into(), reason })?;
         let decoded: Vec<Result<Rgba8>> = paths.par_iter().map(|p| load_rgba(p)).collect();
         let mut images = Vec::with_capacity(decoded.len());
         for (i, d) in decoded.into_iter().enumerate() {
@@ -261,6 +273,9 @@ impl Scene {
         // Round to a power of two as instant-ngp does.
         let aabb_scale = 2f32.powi(aabb_scale.log2().round() as i32);
         let scale = num(&v, "scale").unwrap_or(0.33);
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(ctx.err(format!("`scale` must be a positive number, got {scale}")));
+        }
         let offset = match v.get("offset") {
             None => [0.5; 3],
             Some(o) => {
@@ -269,7 +284,10 @@ impl Scene {
                     .filter(|a| a.len() == 3)
                     .ok_or_else(|| ctx.err("`offset` must be [x, y, z]".into()))?;
                 let f = |i: usize| {
-                    a[i].as_f64().map(|x| x as f32).ok_or_else(|| ctx.err("`offset` must hold numbers".into()))
+                    a[i].as_f64()
+                        .map(|x| x as f32)
+                        .filter(|x| x.is_finite())
+                        .ok_or_else(|| ctx.err("`offset` must hold finite numbers".into()))
                 };
                 [f(0)?, f(1)?, f(2)?]
             }
@@ -317,6 +335,7 @@ impl Scene {
                     c2w[r][c] = x as f32;
                 }
             }
+            check_rigid(&c2w, m.get(3)).map_err(|m| ctx.err(format!("frame {i} ({name}): `transform_matrix` {m}")))?;
             for r in 0..3 {
                 c2w[r][3] = c2w[r][3] * scale + offset[r];
             }
@@ -329,33 +348,104 @@ impl Scene {
     }
 }
 
+/// How far a camera-to-world rotation may be from orthonormal (the largest
+/// entry of R^T R - I): 1% scale or about half a degree of shear. Real
+/// scenes sit far inside it (lego and fox: below 2e-6).
+pub const RIGID_TOLERANCE: f32 = 1e-2;
+
+/// Refuses a camera-to-world matrix that is not a rotation and a translation:
+/// singular, scaled, sheared, mirrored, or with a last row (`last`, when the
+/// file has one) other than [0, 0, 0, 1].
+fn check_rigid(c2w: &[[f32; 4]; 3], last: Option<&Value>) -> std::result::Result<(), String> {
+    let col = |j: usize| [c2w[0][j] as f64, c2w[1][j] as f64, c2w[2][j] as f64];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let (x, y, z) = (col(0), col(1), col(2));
+    let cross = [x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]];
+    let det = dot(cross, z);
+    if det.abs() < 1e-6 {
+        return Err(format!("is singular (its rotation part has determinant {det:.3e})"));
+    }
+    let tol = RIGID_TOLERANCE as f64;
+    for (j, c) in [x, y, z].into_iter().enumerate() {
+        let n = dot(c, c);
+        if (n - 1.0).abs() > tol {
+            return Err(format!("is not rigid: it scales axis {j} by {:.4} (a camera pose has scale 1)", n.sqrt()));
+        }
+    }
+    for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+        let c = dot(col(a), col(b));
+        if c.abs() > tol {
+            return Err(format!("is not rigid: axes {a} and {b} are sheared (cosine {c:.4}, expected 0)"));
+        }
+    }
+    if det < 0.0 {
+        return Err("is a reflection (determinant -1), not a camera pose".into());
+    }
+    if let Some(row) = last {
+        let ok = row.as_array().filter(|r| r.len() == 4).is_some_and(|r| {
+            r.iter().zip([0.0, 0.0, 0.0, 1.0]).all(|(v, want)| v.as_f64().is_some_and(|v| (v - want).abs() <= 1e-4))
+        });
+        if !ok {
+            return Err("has a last row other than [0, 0, 0, 1]".into());
+        }
+    }
+    Ok(())
+}
+
+/// A field of view in radians: in (0, pi).
+fn field_of_view(v: f32, key: &str) -> std::result::Result<f32, String> {
+    if v > 0.0 && v < std::f32::consts::PI {
+        Ok(v)
+    } else {
+        Err(format!("`{key}` must be a field of view in (0, pi) radians, got {v}"))
+    }
+}
+
 /// Intrinsics of a frame: its own keys first, then the file's.
 fn intrinsics_of(g: &Value, f: &Value, format: SceneFormat) -> std::result::Result<Intrinsics, String> {
+    let raw = |k: &str| f.get(k).or_else(|| g.get(k));
+    for k in ["w", "h", "fl_x", "fl_y", "cx", "cy", "camera_angle_x", "camera_angle_y", "k1", "k2", "p1", "p2"] {
+        if let Some(v) = raw(k)
+            && !v.is_null()
+            && !v.as_f64().is_some_and(|x| (x as f32).is_finite())
+        {
+            return Err(format!("`{k}` is not a finite number ({v})"));
+        }
+    }
     let get = |k: &str| num(f, k).or_else(|| num(g, k));
+    for k in ["w", "h"] {
+        if let Some(v) = get(k)
+            && !(v >= 1.0 && v <= 65536.0 && v.fract() == 0.0)
+        {
+            return Err(format!("`{k}` must be a whole number of pixels in 1..=65536, got {v}"));
+        }
+    }
+    let ax = get("camera_angle_x").map(|a| field_of_view(a, "camera_angle_x")).transpose()?;
+    let ay = get("camera_angle_y").map(|a| field_of_view(a, "camera_angle_y")).transpose()?;
     let w = get("w").unwrap_or(0.0);
     let h = get("h").unwrap_or(0.0);
     let (k1, k2, p1, p2) =
         (get("k1").unwrap_or(0.0), get("k2").unwrap_or(0.0), get("p1").unwrap_or(0.0), get("p2").unwrap_or(0.0));
     if w <= 0.0 || h <= 0.0 {
         // NeRF-synthetic: size from the image; store fx per unit width for now.
-        let ax = get("camera_angle_x").ok_or("no `camera_angle_x` and no `fl_x`/`w`/`h`")?;
+        let ax = ax.ok_or("no `camera_angle_x` and no `fl_x`/`w`/`h`")?;
         if format == SceneFormat::InstantNgp && get("fl_x").is_some() {
             return Err("`fl_x` given without `w` and `h`".into());
         }
         let fx_per_w = 0.5 / (0.5 * ax).tan();
         return Ok(Intrinsics { width: 0, height: 0, fx: fx_per_w, fy: 0.0, cx: 0.0, cy: 0.0, k1, k2, p1, p2 });
     }
-    let fx = match (get("fl_x"), get("camera_angle_x")) {
+    let fx = match (get("fl_x"), ax) {
         (Some(fx), _) => fx,
         (None, Some(ax)) => 0.5 * w / (0.5 * ax).tan(),
         _ => return Err("no `fl_x` or `camera_angle_x`".into()),
     };
-    let fy = match (get("fl_y"), get("camera_angle_y")) {
+    let fy = match (get("fl_y"), ay) {
         (Some(fy), _) => fy,
         (None, Some(ay)) => 0.5 * h / (0.5 * ay).tan(),
         _ => fx,
     };
-    if !(fx > 0.0 && fy > 0.0) {
+    if !(fx > 0.0 && fy > 0.0 && fx.is_finite() && fy.is_finite()) {
         return Err(format!("focal lengths must be positive, got {fx}, {fy}"));
     }
     Ok(Intrinsics {
@@ -486,5 +576,56 @@ mod tests {
         assert!(e.contains("`frames` is empty"), "{e}");
         std::fs::remove_file(&t).unwrap();
         assert!(Scene::load(d.path(), "train").unwrap_err().to_string().contains("not a scene folder"));
+    }
+
+    #[test]
+    fn insane_cameras_are_refused_with_the_frame_and_file() {
+        let d = tempfile::tempdir().unwrap();
+        let t = d.path().join("transforms.json");
+        let id = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+        let err = |keys: &str, m: &str| {
+            let json = format!(
+                r#"{{{keys}"frames": [{{"file_path": "a.png", "transform_matrix": {id}}},
+                    {{"file_path": "b.png", "transform_matrix": {m}}}]}}"#
+            );
+            std::fs::write(&t, json).unwrap();
+            Scene::load_cameras(&t, SceneFormat::InstantNgp).map(|_| ()).unwrap_err().to_string()
+        };
+        let c = r#""w": 4, "h": 4, "fl_x": 5, "#;
+        // A sane pair of cameras loads: a rotation about z by 90 degrees, translated.
+        let rot = "[[0,-1,0,1],[1,0,0,2],[0,0,1,3],[0,0,0,1]]";
+        std::fs::write(
+            &t,
+            format!(r#"{{{c}"frames": [{{"file_path": "a.png", "transform_matrix": {rot}}}]}}"#),
+        )
+        .unwrap();
+        assert_eq!(Scene::load_cameras(&t, SceneFormat::InstantNgp).unwrap().0.frames.len(), 1);
+        let cases = [
+            (r#""camera_angle_x": -1.0, "#, id, "`camera_angle_x` must be a field of view in (0, pi)"),
+            (r#""camera_angle_x": 0, "#, id, "`camera_angle_x` must be a field of view"),
+            (r#""camera_angle_x": 3.5, "#, id, "`camera_angle_x` must be a field of view"),
+            (r#""w": 4, "h": 4, "camera_angle_x": 0.7, "camera_angle_y": -0.2, "#, id, "`camera_angle_y`"),
+            (r#""w": 4, "h": 4, "fl_x": -5, "#, id, "focal lengths must be positive"),
+            (r#""w": 4, "h": 4, "fl_x": 0, "#, id, "focal lengths must be positive"),
+            (r#""w": 4, "h": 4, "fl_x": 1e300, "#, id, "`fl_x` is not a finite number"),
+            (r#""w": 4, "h": 4, "fl_x": 5, "cx": 1e39, "#, id, "`cx` is not a finite number"),
+            (r#""w": 4, "h": 4, "fl_x": 5, "k1": "a", "#, id, "`k1` is not a finite number"),
+            (r#""w": 4.5, "h": 4, "fl_x": 5, "#, id, "`w` must be a whole number"),
+            (r#""w": -4, "h": 4, "fl_x": 5, "#, id, "`w` must be a whole number"),
+            (c, "[[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]", "scales axis 0 by 2.0000"),
+            (c, "[[1,0,0,0],[0,0.5,0,0],[0,0,1,0],[0,0,0,1]]", "scales axis 1"),
+            (c, "[[1,0.3,0,0],[0,0.954,0,0],[0,0,1,0],[0,0,0,1]]", "axes 0 and 1 are sheared"),
+            (c, "[[1,0,0,0],[0,1,0,0],[0,0,0,0],[0,0,0,1]]", "is singular"),
+            (c, "[[1,0,0,0],[0,1,0,0],[0,0,-1,0],[0,0,0,1]]", "is a reflection"),
+            (c, "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,1,1]]", "last row other than [0, 0, 0, 1]"),
+        ];
+        for (keys, m, want) in cases {
+            let e = err(keys, m);
+            assert!(e.contains("transforms.json: frame ") && e.contains(want), "{keys} {m}: {e}");
+        }
+        // Matrix errors name the second frame, the one that is wrong.
+        assert!(err(c, "[[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]").contains("frame 1 (b.png)"));
+        let e = err(r#""scale": 0, "w": 4, "h": 4, "fl_x": 5, "#, id);
+        assert!(e.contains("`scale` must be a positive number"), "{e}");
     }
 }

@@ -466,14 +466,15 @@ impl NerfTrainer {
     /// steps and at the end, with the reported step's statistics; time in
     /// the callback is not counted), through the shared loop
     /// ([`crate::train::train`]). Samples per second count the samples
-    /// composited and back-propagated.
+    /// composited and back-propagated. A step whose loss is not finite
+    /// ends training with [`crate::train::Diverged`].
     pub fn train(
         &mut self,
         budget: Budget,
         report_every: u32,
         on_progress: &mut dyn FnMut(&Progress, &StepStats, &mut Self),
-    ) {
-        crate::train::train_infallible(self, budget, report_every, on_progress);
+    ) -> Result<(), crate::train::Diverged> {
+        crate::train::train(self, budget, report_every, on_progress)
     }
 }
 

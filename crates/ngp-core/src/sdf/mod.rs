@@ -167,6 +167,12 @@ impl SdfModel {
         if !(transform.scale.is_finite() && transform.scale > 0.0) {
             return Err(bad("bad mesh transform scale".into()));
         }
+        if !transform.center.iter().all(|c| c.is_finite()) {
+            return Err(bad(format!("bad mesh transform centre {:?}", transform.center)));
+        }
+        if !(region.iter().flatten().all(|x| x.is_finite()) && (0..3).all(|k| region[0][k] <= region[1][k])) {
+            return Err(bad(format!("bad sample region {region:?}: it must be a finite box, min <= max")));
+        }
         let field = ImageField::with_dims(&config.encoding, &config.network, 1, 3);
         if field.n_params != s.params.len() {
             return Err(bad(format!(
@@ -314,6 +320,8 @@ pub struct SdfStepStats {
 impl SdfTrainer {
     /// `source` is the mesh in its own coordinates.
     pub fn new(config: SdfConfig, source: &Mesh, seed: u64) -> Result<Self> {
+        config.validate()?;
+        crate::mem::check_training(ImageField::with_dims(&config.encoding, &config.network, 1, 3).n_params)?;
         let truth = MeshTruth::new(source);
         let model = SdfModel::new(config, truth.transform, truth.region, seed)?;
         let groups = model.field.groups();
@@ -417,8 +425,15 @@ impl SdfTrainer {
     /// Trains until the budget runs out, reporting every `report_every`
     /// steps and at the end (with the running IoU), through the shared
     /// loop ([`crate::train::train`]); time in `on_progress` is not counted.
-    pub fn train(&mut self, budget: Budget, report_every: u32, on_progress: &mut dyn FnMut(&Progress, &mut Self)) {
-        crate::train::train_infallible(self, budget, report_every, &mut |p, _, t| on_progress(p, t));
+    /// A step whose loss is not finite ends training with
+    /// [`crate::train::Diverged`].
+    pub fn train(
+        &mut self,
+        budget: Budget,
+        report_every: u32,
+        on_progress: &mut dyn FnMut(&Progress, &mut Self),
+    ) -> Result<(), crate::train::Diverged> {
+        crate::train::train(self, budget, report_every, &mut |p, _, t| on_progress(p, t))
     }
 }
 
@@ -457,6 +472,29 @@ pub(crate) mod tests {
             network: MlpConfig { n_neurons: 32, n_hidden_layers: 1, ..Default::default() },
             batch_size: 2048,
             ..Default::default()
+        }
+    }
+
+    #[test]
+    fn fuzz_regression_snapshots_with_a_bad_frame_are_refused() {
+        let net = MlpConfig { n_neurons: 16, n_hidden_layers: 1, ..Default::default() };
+        let config = SdfConfig { encoding: small_grid(), network: net, ..Default::default() };
+        let (transform, region) =
+            (UnitTransform { center: [0.0; 3], scale: 1.0 }, Aabb { min: Vec3::ZERO, max: Vec3::ONE });
+        let good = SdfModel::new(config, transform, region, 1).unwrap().to_snapshot(None);
+        let p = Path::new("s.ngp");
+        SdfModel::from_snapshot(&good, p).unwrap();
+        // 1e39 reads as an infinite f32.
+        let cases = [
+            ("transform", serde_json::json!({"center": [1e39, 0.0, 0.0], "scale": 1.0}), "bad mesh transform centre"),
+            ("region", serde_json::json!([[0.0, 0.0, 0.0], [1e39, 1.0, 1.0]]), "bad sample region"),
+            ("region", serde_json::json!([[0.0, 0.0, 0.0], [-1.0, 1.0, 1.0]]), "min <= max"),
+        ];
+        for (key, value, want) in cases {
+            let mut s = good.clone();
+            s.header.meta[key] = value;
+            let e = SdfModel::from_snapshot(&s, p).unwrap_err().to_string();
+            assert!(e.contains("s.ngp") && e.contains(want), "{key}: {e}");
         }
     }
 
@@ -529,7 +567,7 @@ pub(crate) mod tests {
         .unwrap();
         let first = t.step();
         let mut last = None;
-        t.train(Budget { steps: Some(300), seconds: None }, 100, &mut |p, _| last = Some(p.clone()));
+        t.train(Budget::steps(300), 100, &mut |p, _| last = Some(p.clone())).unwrap();
         let last = last.unwrap();
         assert!(last.iou.unwrap() > 0.97, "running IoU {:?}", last.iou);
         let stats = t.step();
