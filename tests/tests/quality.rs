@@ -18,6 +18,7 @@ fn shared(rel: &str) -> Option<PathBuf> {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn albert_reaches_35_db_in_100_steps() {
     let Some(path) = shared("image/albert.exr") else {
         return;
@@ -66,6 +67,7 @@ fn reference_scenes_load() {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn bunny_sdf_passes_iou_097_in_300_steps() {
     let Some(path) = shared("sdf/bunny.obj") else {
         return;

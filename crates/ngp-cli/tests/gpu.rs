@@ -33,6 +33,7 @@ fn ok(o: &Output) -> String {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn image_train_render_and_bench_on_the_gpu() {
     if !have_gpu() {
         return;
@@ -176,6 +177,7 @@ fn wgpu_adapter_name_is_honoured() {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
     if !have_gpu() {
         return;
@@ -211,6 +213,7 @@ fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
 /// scene and writes a snapshot; `render` and `eval` of it on the GPU agree
 /// with the CPU's.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn nerf_train_render_and_eval_on_the_gpu() {
     if !have_gpu() {
         return;

@@ -818,6 +818,7 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
     fn gpu_png_keeps_its_kernels_and_renders_each_size() {
         let Some(ctx) = ngp_wgsl::test_context() else { return };
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");

@@ -79,6 +79,7 @@ fn trains_the_bundled_scene_and_screenshots_it() {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn renders_an_image_snapshot() {
     if !have_xvfb() {
         return;
@@ -123,6 +124,7 @@ fn a_bad_snapshot_shows_an_error_in_the_window() {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn error_view_on_a_training_camera() {
     if !have_xvfb() {
         return;
@@ -160,6 +162,7 @@ fn renders_an_sdf_snapshot_with_normals() {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn occupancy_grid_view_of_the_bundled_scene() {
     if !have_xvfb() {
         return;
@@ -230,6 +233,7 @@ fn view_psnr(a: &image::RgbaImage, b: &image::RgbaImage) -> f64 {
 /// path's (rendered on the CPU, uploaded into a texture). Small renders
 /// (--render-scale): lavapipe runs the NeRF kernels slowly.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn gpu_view_of_a_nerf_snapshot_matches_the_cpu_view() {
     if !have_xvfb() {
         return;
@@ -252,6 +256,7 @@ fn gpu_view_of_a_nerf_snapshot_matches_the_cpu_view() {
 
 /// A NeRF scene trains on the GPU path's device and the preview shows it.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn trains_the_bundled_scene_on_the_gpu_and_screenshots_it() {
     if !have_xvfb() {
         return;
@@ -270,6 +275,7 @@ fn trains_the_bundled_scene_on_the_gpu_and_screenshots_it() {
 /// snapshot shows the proposal network's density (opacity x depth ramp):
 /// dark where it sees nothing, lit where it does.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn proposal_density_view_of_a_snapshot() {
     if !have_xvfb() {
         return;

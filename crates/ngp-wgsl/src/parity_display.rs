@@ -54,6 +54,7 @@ fn differing(a: &[u8], b: &[u8], tol: u8) -> usize {
 }
 
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn display_image_matches_the_cpu_render() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
@@ -165,6 +166,7 @@ fn blit_draws_the_image_unchanged() {
 /// training steps it renders exactly what the trainer renders, and no
 /// longer what the untrained model did.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn a_render_copy_follows_its_trainer() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");

@@ -97,6 +97,7 @@ fn read_batch(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
 /// cell boundary in the other rounding). One cascade, then three with
 /// cone-angle steps.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn rays_and_marching_match_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
@@ -279,6 +280,7 @@ fn one_nerf_training_step_matches_cpu() {
 /// field (rtol 1e-4 + atol 1e-7), on 3000 random cells; the bitfield is
 /// the CPU's thresholding of the device's densities.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn grid_update_matches_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
@@ -315,6 +317,7 @@ fn grid_update_matches_cpu() {
 /// at most 0.2% of pixels off by more than 1e-3 (rays whose marching
 /// differs by a step).
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn gpu_render_matches_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
@@ -345,6 +348,7 @@ fn gpu_render_matches_cpu() {
 /// gives the same image as one with room to spare (evaluating more
 /// samples: those of dropped rays twice).
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn gpu_render_with_dropped_rays_and_bands_is_unchanged() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
@@ -366,6 +370,7 @@ fn gpu_render_with_dropped_rays_and_bands_is_unchanged() {
 /// view's PSNR rises), and its snapshot loads on the CPU and renders the
 /// same image there as on the device.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
