@@ -146,7 +146,10 @@ fn gpu_divergence_stops_training_with_one_error() {
     assert!(!o.status.success(), "{err}");
     let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
     assert_eq!(lines.len(), 1, "{err}");
-    assert!(lines[0].starts_with("error: training diverged at step ") && lines[0].contains("lower learning rate"), "{err}");
+    assert!(
+        lines[0].starts_with("error: training diverged at step ") && lines[0].contains("lower learning rate"),
+        "{err}"
+    );
     let step: u32 = lines[0].split("at step ").nth(1).unwrap().split(':').next().unwrap().parse().unwrap();
     assert!(step <= 2 * ngp_core::train::DIVERGENCE_CHECK_EVERY, "caught at step {step}");
     assert!(!out.exists(), "{out:?} left behind");

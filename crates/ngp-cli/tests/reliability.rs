@@ -47,7 +47,18 @@ fn a_diverging_run_stops_with_one_error_and_keeps_the_good_snapshot() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     // No snapshot was written: the error says so, and no empty folder is left.
-    let o = run(&["train", s(&asset("pattern.png")), "--lr", "1e30", "--steps", "200", "--out", s(&out), "--device", "cpu"]);
+    let o = run(&[
+        "train",
+        s(&asset("pattern.png")),
+        "--lr",
+        "1e30",
+        "--steps",
+        "200",
+        "--out",
+        s(&out),
+        "--device",
+        "cpu",
+    ]);
     let line = assert_one_error(&o, &["training diverged at step ", "lower learning rate", "no snapshot was written"]);
     let step: u32 = line.split("at step ").nth(1).unwrap().split(':').next().unwrap().parse().unwrap();
     assert!(step <= 10, "caught at step {step}: {line}");
@@ -56,11 +67,24 @@ fn a_diverging_run_stops_with_one_error_and_keeps_the_good_snapshot() {
     assert!(!out.exists(), "the failed run left {out:?}");
 
     // A good run's snapshot survives a diverging run into the same folder.
-    let good = run(&["train", s(&asset("pattern.png")), "--steps", "2", "--batch", "1024", "--out", s(&out), "--quiet", "--device", "cpu"]);
+    let good = run(&[
+        "train",
+        s(&asset("pattern.png")),
+        "--steps",
+        "2",
+        "--batch",
+        "1024",
+        "--out",
+        s(&out),
+        "--quiet",
+        "--device",
+        "cpu",
+    ]);
     assert!(good.status.success(), "{:?}", text(&good));
     let snap = out.join("snapshot.ngp");
     let before = std::fs::read(&snap).unwrap();
-    let o = run(&["train", s(&asset("pattern.png")), "--lr", "1e30", "--steps", "50", "--out", s(&out), "--device", "cpu"]);
+    let o =
+        run(&["train", s(&asset("pattern.png")), "--lr", "1e30", "--steps", "50", "--out", s(&out), "--device", "cpu"]);
     assert_one_error(&o, &["training diverged"]);
     assert_eq!(std::fs::read(&snap).unwrap(), before, "the good snapshot was touched");
     let names: Vec<_> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name()).collect();
@@ -71,7 +95,8 @@ fn a_diverging_run_stops_with_one_error_and_keeps_the_good_snapshot() {
 fn sdf_and_nerf_divergence_keep_the_last_periodic_snapshot() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("sdf");
-    let o = run(&["train", s(&asset("knot.obj")), "--lr", "1e30", "--steps", "40", "--out", s(&out), "--device", "cpu"]);
+    let o =
+        run(&["train", s(&asset("knot.obj")), "--lr", "1e30", "--steps", "40", "--out", s(&out), "--device", "cpu"]);
     assert_one_error(&o, &["training diverged at step ", "no snapshot was written"]);
     let out = dir.path().join("nerf");
     let o = run(&[
@@ -95,11 +120,12 @@ fn sdf_and_nerf_divergence_keep_the_last_periodic_snapshot() {
 /// Starts `ngp train` on the bundled image for many steps and returns it
 /// once it has said it is training.
 fn start_training(out: &Path) -> std::process::Child {
-    let mut child = cmd(&["train", s(&asset("pattern.png")), "--steps", "100000000", "--out", s(out), "--device", "cpu"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child =
+        cmd(&["train", s(&asset("pattern.png")), "--steps", "100000000", "--out", s(out), "--device", "cpu"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     let first = lines.next().unwrap().unwrap();
     assert!(first.starts_with("training image"), "{first}");
@@ -176,20 +202,36 @@ fn runs_that_would_not_fit_are_refused_before_any_work() {
     let limited = |limit: &str, args: &[&str]| cmd(args).env("NGP_MEMORY_LIMIT", limit).output().unwrap();
     // 40 views of 80 x 80: 1,024,000 bytes decoded.
     let o = limited("500K", &["train", s(&asset("scene")), "--steps", "1", "--out", s(&out), "--device", "cpu"]);
-    assert_one_error(&o, &["transforms", "40 images (RGBA, 8 bits) would need 1000.0 KiB", "than the 500.0 KiB available"]);
+    assert_one_error(
+        &o,
+        &["transforms", "40 images (RGBA, 8 bits) would need 1000.0 KiB", "than the 500.0 KiB available"],
+    );
     let o = limited("20M", &["train", s(&asset("pattern.png")), "--steps", "1", "--out", s(&out), "--device", "cpu"]);
     assert_one_error(&o, &["training ", " parameters", "would need ", "more than the 20.0 MiB available"]);
     assert!(!out.exists(), "a refused run left {out:?}");
 
     // Renders: a size out of range, or buffers beyond memory.
     let img = dir.path().join("img");
-    let o = run(&["train", s(&asset("pattern.png")), "--steps", "1", "--batch", "1024", "--out", s(&img), "--quiet", "--device", "cpu"]);
+    let o = run(&[
+        "train",
+        s(&asset("pattern.png")),
+        "--steps",
+        "1",
+        "--batch",
+        "1024",
+        "--out",
+        s(&img),
+        "--quiet",
+        "--device",
+        "cpu",
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
     let snap = img.join("snapshot.ngp");
     let x = dir.path().join("x.png");
     let o = run(&["render", s(&snap), "--out", s(&x), "--width", "20000", "--height", "10", "--device", "cpu"]);
     assert_one_error(&o, &["render size 20000x10 is out of range"]);
-    let o = limited("1M", &["render", s(&snap), "--out", s(&x), "--width", "4000", "--height", "4000", "--device", "cpu"]);
+    let o =
+        limited("1M", &["render", s(&snap), "--out", s(&x), "--width", "4000", "--height", "4000", "--device", "cpu"]);
     assert_one_error(&o, &["a 4000x4000 render would need 244.1 MiB of memory, more than the 1.0 MiB available"]);
     assert!(!x.exists());
 }

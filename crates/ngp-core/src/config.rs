@@ -87,7 +87,7 @@ impl HashGridConfig {
         } else {
             estimate
         };
-        if !(n < (1u64 << 31) as f64) {
+        if n.is_nan() || n >= (1u64 << 31) as f64 {
             let gib = n * 4.0 / (1u64 << 30) as f64;
             let finest = self.base_resolution as f32 * self.per_level_scale.powi(self.n_levels as i32 - 1);
             return Err(NgpError::InvalidConfig(format!(
@@ -123,7 +123,7 @@ impl HashGridConfig {
         // The finest level's resolution, as the grid computes it.
         let l = self.n_levels - 1;
         let finest = (l as f32 * self.per_level_scale.log2()).exp2() * self.base_resolution as f32;
-        if !(finest <= MAX_RESOLUTION as f32) {
+        if finest.is_nan() || finest > MAX_RESOLUTION as f32 {
             return bad(format!(
                 "the finest resolution, encoding.base_resolution x per_level_scale^(n_levels - 1) = {} x {}^{l} = \
                  {finest:.0}, must be at most {MAX_RESOLUTION}",

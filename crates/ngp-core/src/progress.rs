@@ -50,9 +50,7 @@ impl Budget {
 
     /// Whether training is over after `steps` steps and `seconds` of it.
     pub fn done(&self, steps: u32, seconds: f64) -> bool {
-        self.steps.is_some_and(|s| steps >= s)
-            || self.seconds.is_some_and(|s| seconds >= s)
-            || self.stopped()
+        self.steps.is_some_and(|s| steps >= s) || self.seconds.is_some_and(|s| seconds >= s) || self.stopped()
     }
 
     /// Whether `stop` has been set.

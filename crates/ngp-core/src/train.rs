@@ -203,30 +203,34 @@ where
     let mut last = (b.begin()?, 0.0f64);
     let mut t = Instant::now();
     let mut pending: Option<Request<B::Pending>> = None;
-    let mut emit =
-        |b: &mut B, r: Request<B::Pending>, mut s: StepReport<B::Extra>, trained: &mut f64, t: &mut Instant| -> Result<(), B::Error> {
-            check_loss(r.step, s.loss, r.learning_rate)?;
-            if !r.report {
-                return Ok(());
-            }
-            *trained += t.elapsed().as_secs_f64();
-            b.evaluate(&mut s, r.finished)?;
-            let dt = (*trained - last.1).max(1e-9);
-            let p = Progress {
-                step: r.step,
-                loss: s.loss,
-                psnr: s.psnr,
-                samples_per_sec: s.samples.saturating_sub(last.0) as f64 / dt,
-                elapsed_s: *trained,
-                learning_rate: r.learning_rate,
-                finished: r.finished,
-                iou: s.iou,
-            };
-            last = (s.samples, *trained);
-            on_progress(&p, &s.extra, b);
-            *t = Instant::now();
-            Ok(())
+    let mut emit = |b: &mut B,
+                    r: Request<B::Pending>,
+                    mut s: StepReport<B::Extra>,
+                    trained: &mut f64,
+                    t: &mut Instant|
+     -> Result<(), B::Error> {
+        check_loss(r.step, s.loss, r.learning_rate)?;
+        if !r.report {
+            return Ok(());
+        }
+        *trained += t.elapsed().as_secs_f64();
+        b.evaluate(&mut s, r.finished)?;
+        let dt = (*trained - last.1).max(1e-9);
+        let p = Progress {
+            step: r.step,
+            loss: s.loss,
+            psnr: s.psnr,
+            samples_per_sec: s.samples.saturating_sub(last.0) as f64 / dt,
+            elapsed_s: *trained,
+            learning_rate: r.learning_rate,
+            finished: r.finished,
+            iou: s.iou,
         };
+        last = (s.samples, *trained);
+        on_progress(&p, &s.extra, b);
+        *t = Instant::now();
+        Ok(())
+    };
     loop {
         let step = b.submit_step()?;
         if let Some(loss) = B::step_loss(&step) {
@@ -468,7 +472,10 @@ mod tests {
             // Time in callbacks is never counted as training: by each report
             // the wall clock is ahead of the trained time by at least it.
             for (trained, wall, callbacks) in &seen {
-                assert!(wall - trained >= callbacks - 1e-9, "trained {trained} s of {wall} s, {callbacks} s in callbacks");
+                assert!(
+                    wall - trained >= callbacks - 1e-9,
+                    "trained {trained} s of {wall} s, {callbacks} s in callbacks"
+                );
             }
             assert!(reports.len() >= 2 || b.step < 5, "{} reports in {} steps", reports.len(), b.step);
             // Synchronised every 4 steps, and at the end.
@@ -514,7 +521,9 @@ mod tests {
         let e = train(&mut b, Budget::steps(1000), 100, &mut |p, _, _| reports.push(p.step)).unwrap_err();
         assert_eq!(e, Diverged { step: 7, loss: f64::INFINITY, suggest: 0.05 });
         assert!(reports.is_empty() && b.step == 7);
-        assert!(e.to_string().contains("diverged at step 7: the loss is inf (try a lower learning rate, e.g. --lr 5e-2)"));
+        assert!(
+            e.to_string().contains("diverged at step 7: the loss is inf (try a lower learning rate, e.g. --lr 5e-2)")
+        );
 
         // Late statistics, reports far apart: checked every DIVERGENCE_CHECK_EVERY steps.
         for (lag, every) in [(0, u32::MAX), (3, u32::MAX), (2, 50), (1, 5)] {

@@ -42,7 +42,8 @@ mod parity_display;
 mod parity_nerf;
 
 pub use context::{
-    AdapterPolicy, GpuContext, GpuFeatures, device_descriptor, pick_adapter, quiet_vulkan_layers, require_gpu, test_context,
+    AdapterPolicy, GpuContext, GpuFeatures, device_descriptor, pick_adapter, quiet_vulkan_layers, require_gpu,
+    test_context,
 };
 pub use error::{GpuError, Result};
 

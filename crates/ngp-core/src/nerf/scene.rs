@@ -415,7 +415,7 @@ fn intrinsics_of(g: &Value, f: &Value, format: SceneFormat) -> std::result::Resu
     let get = |k: &str| num(f, k).or_else(|| num(g, k));
     for k in ["w", "h"] {
         if let Some(v) = get(k)
-            && !(v >= 1.0 && v <= 65536.0 && v.fract() == 0.0)
+            && !((1.0..=65536.0).contains(&v) && v.fract() == 0.0)
         {
             return Err(format!("`{k}` must be a whole number of pixels in 1..=65536, got {v}"));
         }
@@ -594,11 +594,8 @@ mod tests {
         let c = r#""w": 4, "h": 4, "fl_x": 5, "#;
         // A sane pair of cameras loads: a rotation about z by 90 degrees, translated.
         let rot = "[[0,-1,0,1],[1,0,0,2],[0,0,1,3],[0,0,0,1]]";
-        std::fs::write(
-            &t,
-            format!(r#"{{{c}"frames": [{{"file_path": "a.png", "transform_matrix": {rot}}}]}}"#),
-        )
-        .unwrap();
+        std::fs::write(&t, format!(r#"{{{c}"frames": [{{"file_path": "a.png", "transform_matrix": {rot}}}]}}"#))
+            .unwrap();
         assert_eq!(Scene::load_cameras(&t, SceneFormat::InstantNgp).unwrap().0.frames.len(), 1);
         let cases = [
             (r#""camera_angle_x": -1.0, "#, id, "`camera_angle_x` must be a field of view in (0, pi)"),
