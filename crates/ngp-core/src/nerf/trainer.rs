@@ -506,7 +506,6 @@ mod tests {
     use crate::nerf::model::{NerfConfig, SceneFrame};
 
     #[test]
-    #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
     fn tiny_scene_loss_falls_and_test_psnr_rises() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
         let scene = Scene::load(&dir, "train").unwrap();
@@ -556,7 +555,6 @@ mod tests {
     /// `used_samples` keep, from the same random numbers, and marches fewer
     /// once the model has learnt where the surfaces are.
     #[test]
-    #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
     fn waves_keep_the_samples_of_the_whole_march() {
         use crate::nerf::composite::used_samples;
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
@@ -622,7 +620,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
     fn uniform_and_proposal_samplers_learn_the_tiny_scene() {
         use crate::nerf::sampler::{ProposalConfig, Sampler};
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
