@@ -173,10 +173,8 @@ impl Snapshot {
     /// Where the parameters or the optimiser state first hold a value that
     /// is not a finite number, if they do.
     pub fn non_finite(&self) -> Option<String> {
-        let arrays = [("parameter", Some(&self.params)), ("Adam moment", self.adam.as_ref().map(|a| &a.0))];
-        let second = [("Adam second moment", self.adam.as_ref().map(|a| &a.1))];
-        for (what, v) in arrays.into_iter().chain(second) {
-            let Some(v) = v else { continue };
+        let adam = self.adam.iter().flat_map(|(m, v)| [("Adam moment", m), ("Adam second moment", v)]);
+        for (what, v) in std::iter::once(("parameter", &self.params)).chain(adam) {
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
                 let count = v.iter().filter(|x| !x.is_finite()).count();
                 return Some(format!("{what} {i} is {} ({count} of {} are not finite numbers)", v[i], v.len()));
