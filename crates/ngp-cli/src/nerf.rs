@@ -7,6 +7,7 @@ use ngp_core::image_io::LinearImage;
 use ngp_core::metrics::{psnr, ssim};
 use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
 use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
+use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene, SceneFormat, detect, transforms_path};
 use ngp_core::progress::Budget;
 use serde::Serialize;
@@ -90,10 +91,7 @@ pub fn ground_truth(scene: &Scene, i: usize, bg: [f32; 3]) -> Vec<f32> {
     scene.images[i]
         .data
         .chunks_exact(4)
-        .flat_map(|p| {
-            let a = p[3] as f32 / 255.0;
-            [0, 1, 2].map(|k| p[k] as f32 / 255.0 * a + bg[k] * (1.0 - a))
-        })
+        .flat_map(|p| target_on_background([p[0], p[1], p[2], p[3]].map(|c| c as f32 / 255.0), bg))
         .collect()
 }
 

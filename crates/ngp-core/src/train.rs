@@ -291,23 +291,6 @@ fn wait<B: TrainBackend>(b: &mut B, p: &mut B::Pending) -> Result<StepReport<B::
     }
 }
 
-/// An exponential moving average of a per-step quantity: the first value
-/// as it is, then 0.9 of the old plus 0.1 of the new (`old == 0` is "none yet").
-pub fn running_mean(old: f64, new: f64) -> f64 {
-    if old == 0.0 { new } else { 0.9 * old + 0.1 * new }
-}
-
-/// NeRF batch sizing, shared by both backends: the rays of the next step,
-/// about `target_samples` samples at `samples_per_ray` (a running mean of
-/// the samples each ray used), at most `fit` (what the sample capacity
-/// allows; infinite on the CPU), clamped to [256, `max_rays`] and rounded
-/// up to a multiple of `multiple` (the backend's rays per task or
-/// workgroup), never above `max_rays`.
-pub fn nerf_rays(target_samples: u64, samples_per_ray: f64, fit: f64, max_rays: usize, multiple: usize) -> usize {
-    let r = (target_samples as f64 / samples_per_ray).min(fit) as usize;
-    (r.clamp(256, max_rays).div_ceil(multiple) * multiple).min(max_rays)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -554,16 +537,5 @@ mod tests {
         .unwrap();
         assert_eq!(steps, vec![(10, false), (20, false), (21, true)]);
         assert!(budget.stopped());
-    }
-
-    #[test]
-    fn nerf_ray_batches() {
-        assert_eq!(nerf_rays(1 << 16, 64.0, f64::INFINITY, 1 << 20, 32), 1024);
-        assert_eq!(nerf_rays(1 << 16, 1000.0, f64::INFINITY, 1 << 20, 32), 256);
-        assert_eq!(nerf_rays(1 << 16, 100.0, f64::INFINITY, 1 << 20, 32), 672);
-        assert_eq!(nerf_rays(1 << 16, 1.0, 5000.0, 1 << 20, 64), 5056);
-        assert_eq!(nerf_rays(1 << 30, 1.0, f64::INFINITY, 1000, 64), 1000);
-        assert_eq!(running_mean(0.0, 5.0), 5.0);
-        assert_eq!(running_mean(10.0, 20.0), 11.0);
     }
 }

@@ -32,7 +32,8 @@ use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
 use ngp_core::nerf::trainer::StepStats;
 use ngp_core::progress::{Budget, Progress};
-use ngp_core::train::{StepReport, TrainBackend, nerf_rays, running_mean};
+use ngp_core::nerf::schedule::{self, RayBatch, grid_update_due};
+use ngp_core::train::{StepReport, TrainBackend};
 
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
@@ -467,8 +468,8 @@ pub struct GpuNerfTrainer {
     partials: wgpu::Buffer,
     cells: wgpu::Buffer,
     last_rays: usize,
-    samples_per_ray: f64,
-    marched_per_ray: f64,
+    /// The ray batch's running means (the shared rule of `ngp_core::nerf::schedule`).
+    batch: RayBatch,
     /// Both counter blocks of the last step (marching, then compaction),
     /// copied together for one asynchronous read.
     counters: wgpu::Buffer,
@@ -496,7 +497,12 @@ impl GpuNerfTrainer {
         let capacity = (8 * target).max(1 << 16).min(capacity_limit(ctx, stride, bwd_wg));
         let max_rays = match model.config.rays_per_step {
             Some(r) => r.max(1) as usize,
-            None => capacity.min(1 << 20),
+            None => capacity.min(schedule::MAX_RAYS),
+        };
+        // The first batch: the shared probe of the model's grid (as the CPU).
+        let first = match model.config.rays_per_step {
+            Some(r) => r as usize,
+            None => schedule::first_rays(model, scene, seed, max_rays, Some(capacity)),
         };
         let images = ImageChunks::new(ctx, &scene.images)?;
         let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement))?;
@@ -504,12 +510,8 @@ impl GpuNerfTrainer {
         let composite = &gpu.composite;
         Ok(Self {
             step: model.step,
-            // Until the first counters arrive: as many rays as surely fit.
-            n_rays: model
-                .config
-                .rays_per_step
-                .map_or((capacity / MAX_SAMPLES_PER_RAY).max(64), |r| r as usize)
-                .min(max_rays),
+            // Until the first counters arrive: the probe's batch.
+            n_rays: first.min(max_rays),
             stats: GpuNerfStats::default(),
             seed: (seed ^ (seed >> 32)) as u32,
             adam: GpuAdam::new(ctx, n, &groups)?,
@@ -527,8 +529,7 @@ impl GpuNerfTrainer {
             cells: ctx.zeros("grid update cells", capacity)?,
             bufs,
             last_rays: 0,
-            samples_per_ray: 0.0,
-            marched_per_ray: 0.0,
+            batch: RayBatch::default(),
             counters: ctx.zeros("step counters", 2 * INFO_WORDS)?,
             pending: None,
             gpu,
@@ -597,17 +598,14 @@ impl GpuNerfTrainer {
         Ok(())
     }
 
-    /// Adapts the ray batch from a step's counters: about `target_samples`
-    /// used samples, as the CPU trainer, and marched samples within 90% of
-    /// the capacity.
+    /// Adapts the ray batch from a step's counters (the shared rule:
+    /// about `target_samples` used samples, marched samples within 90% of
+    /// the capacity).
     fn adapt(&mut self, marched: &[u32], used: &[u32], n_rays: usize) {
-        let n = n_rays.max(1) as f64;
-        self.samples_per_ray = running_mean(self.samples_per_ray, (used[8] as f64 / n).max(1.0));
-        self.marched_per_ray = running_mean(self.marched_per_ray, (marched[9] as f64 / n).max(1.0));
+        self.batch.observe(n_rays, used[8] as u64, marched[9] as u64);
         if self.gpu.model.config.rays_per_step.is_none() {
             let target = self.gpu.model.config.target_samples as u64;
-            let fit = 0.9 * self.bufs.capacity as f64 / self.marched_per_ray;
-            self.n_rays = nerf_rays(target, self.samples_per_ray, fit, self.bufs.max_rays, 64);
+            self.n_rays = self.batch.next(target, self.bufs.max_rays, Some(self.bufs.capacity));
         }
     }
 
@@ -628,7 +626,7 @@ impl GpuNerfTrainer {
             }
         }
         let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf step") });
-        if grid && self.step.is_multiple_of(16) {
+        if grid && grid_update_due(self.step) {
             self.record_grid_update(&mut enc)?;
         }
         let n_rays = self.n_rays.min(self.bufs.max_rays);

@@ -11,6 +11,7 @@ use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::nerf::camera::ray;
 use ngp_core::nerf::composite::{composite, composite_backward};
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, march};
 use ngp_core::nerf::scene::Scene;
 use ngp_core::rng::Pcg32;
@@ -127,7 +128,7 @@ fn rays_and_marching_match_cpu() {
             let px = im.pixel(x, y);
             let bg = [u(5), u(6), u(7)];
             for k in 0..3 {
-                let tgt = px[k] * px[3] + bg[k] * (1.0 - px[3]);
+                let tgt = target_on_background(px, bg)[k];
                 assert!((b.rays[r * 6 + k] - bg[k]).abs() < 1e-6, "ray {r} background");
                 assert!(
                     (b.rays[r * 6 + 3 + k] - tgt).abs() < 1e-6,

@@ -8,4 +8,5 @@ pub mod model;
 pub mod occupancy;
 pub mod sampler;
 pub mod scene;
+pub mod schedule;
 pub mod trainer;

@@ -13,7 +13,6 @@
 //! The ray batch adapts so a step holds about `target_samples` samples
 //! (the first step's from a probe of marched rays).
 
-use super::camera::ray;
 use super::composite::{composite, composite_backward};
 use super::model::NerfModel;
 use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, Marcher, cell_point};
@@ -25,19 +24,11 @@ use crate::image_io::mse_to_psnr;
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
-use crate::train::{ImmediateStats, StepReport, nerf_rays, running_mean};
+use crate::train::{ImmediateStats, StepReport};
+use super::schedule::{MAX_RAYS, RAY_MULTIPLE, RayBatch, first_rays, grid_update_due, target_on_background, training_ray};
 
-/// Rays per worker task.
-const RAYS_PER_TASK: usize = 32;
-
-/// A training ray: a random image, a random pixel, a random point in it;
-/// (image, x, y, ray).
-fn training_ray(scene: &Scene, rng: &mut Pcg32) -> (usize, u32, u32, super::camera::Ray) {
-    let im = rng.below(scene.images.len() as u32) as usize;
-    let (img, fr) = (&scene.images[im], &scene.frames[im]);
-    let (x, y) = (rng.below(img.width), rng.below(img.height));
-    (im, x, y, ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32()))
-}
+/// Rays per worker task (the batch is a multiple of it).
+const RAYS_PER_TASK: usize = RAY_MULTIPLE;
 
 /// Samples per alive ray of each wave of [`march_in_waves`] (the last
 /// repeats); any sizes give the same samples.
@@ -188,7 +179,8 @@ pub struct NerfTrainer {
     seed: u64,
     /// Rays in the next step.
     pub n_rays: usize,
-    samples_per_ray: f64,
+    /// The ray batch's running means (the shared rule of [`super::schedule`]).
+    batch: RayBatch,
     grid_rng: Pcg32,
     /// Adam of each proposal network (proposal sampler).
     pub prop_adam: Vec<Adam>,
@@ -214,30 +206,11 @@ impl NerfTrainer {
             groups,
             seed,
             n_rays: 1 << 12,
-            samples_per_ray: 0.0,
+            batch: RayBatch::default(),
             grid_rng: Pcg32::new(seed, 0x9e1d),
             model,
             scene,
         }
-    }
-
-    /// The rays of a first step, before any step has measured samples per
-    /// ray: marching is cheap, so a probe of rays drawn as training draws
-    /// them is sampled (not evaluated) and the batch sized to about
-    /// `target_samples` from it. (A fresh occupancy grid marches ~270
-    /// samples a ray on lego: a fixed 4096 rays were 1.1M samples, a 3 s
-    /// first step on a 2-core CPU, 17x the target.)
-    fn first_rays(&self) -> usize {
-        const PROBE: usize = 256;
-        let (model, scene) = (&self.model, &self.scene);
-        let mut rng = Pcg32::new(self.seed, 0x9b0b);
-        let rays: Vec<_> = (0..PROBE).map(|_| training_ray(scene, &mut rng).3).collect();
-        let (mut marched, mut offsets) = (Vec::new(), Vec::new());
-        let mut st = Stage1::default();
-        st.no_grad = true;
-        sample_rays(model, &rays, Some(&mut rng), &mut marched, &mut offsets, &mut st);
-        let spr = (marched.len() as f64 / PROBE as f64).max(1.0);
-        nerf_rays(model.config.target_samples as u64, spr, f64::INFINITY, 1 << 20, RAYS_PER_TASK)
     }
 
     /// One occupancy-grid update (density at jittered points of the chosen cells).
@@ -262,13 +235,13 @@ impl NerfTrainer {
 
     pub fn step(&mut self) -> StepStats {
         let occupancy = self.model.config.sampler == Sampler::Occupancy;
-        if occupancy && self.model.step.is_multiple_of(16) {
+        if occupancy && grid_update_due(self.model.step) {
             self.update_grid();
         }
         if let Some(r) = self.model.config.rays_per_step {
             self.n_rays = (r as usize).max(1);
-        } else if self.samples_per_ray == 0.0 {
-            self.n_rays = self.first_rays();
+        } else if !self.batch.measured() {
+            self.n_rays = first_rays(&self.model, &self.scene, self.seed, MAX_RAYS, None);
         }
         let n_rays = self.n_rays;
         let step_seed = self.seed ^ ((self.model.step as u64 + 1) << 24);
@@ -288,7 +261,7 @@ impl NerfTrainer {
                 let (im, x, y, r) = training_ray(scene, &mut rng);
                 let px = scene.images[im].pixel(x, y);
                 let bg = if has_alpha { [rng.next_f32(), rng.next_f32(), rng.next_f32()] } else { [0.0; 3] };
-                wk.targets.push([0, 1, 2].map(|k| px[k] * px[3] + bg[k] * (1.0 - px[3])));
+                wk.targets.push(target_on_background(px, bg));
                 wk.bgs.push(bg);
                 wk.rays.push(r);
             }
@@ -455,10 +428,8 @@ impl NerfTrainer {
         self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
         self.model.step += 1;
         // Adapt the ray batch to the target sample count.
-        let spr = (st.samples_used as f64 / n_rays as f64).max(1.0);
-        self.samples_per_ray = running_mean(self.samples_per_ray, spr);
-        let target = self.model.config.target_samples as u64;
-        self.n_rays = nerf_rays(target, self.samples_per_ray, f64::INFINITY, 1 << 20, RAYS_PER_TASK);
+        self.batch.observe(n_rays, st.samples_used, st.samples_marched);
+        self.n_rays = self.batch.next(self.model.config.target_samples as u64, MAX_RAYS, None);
         st
     }
 
