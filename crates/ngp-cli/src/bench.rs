@@ -85,6 +85,31 @@ pub fn run(c: BenchCommand) -> Result<()> {
     }
 }
 
+/// Steps measured for a bench's `per_step` counters (after its timed
+/// points, so past the first three steps).
+pub const COUNTED_STEPS: u32 = 16;
+
+/// What a GPU trainer asks of the device per training step, counted by
+/// the context (not estimated) over [`COUNTED_STEPS`] steps: submits,
+/// dispatches, buffers and bind groups created, bytes read back and
+/// blocking waits, each a mean per step.
+#[derive(Serialize, Debug, Clone)]
+pub struct PerStep(serde_json::Map<String, serde_json::Value>);
+
+impl PerStep {
+    /// Counts `steps` calls of `step` on `ctx`.
+    pub fn measure(ctx: &ngp_wgsl::GpuContext, steps: u32, step: impl FnMut() -> ngp_wgsl::Result<()>) -> Result<Self> {
+        let per = ngp_wgsl::per_step_counts(ctx, steps, step)?;
+        Ok(Self(per.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect()))
+    }
+
+    /// One line for the table's footer.
+    pub fn line(&self) -> String {
+        let parts: Vec<String> = self.0.iter().map(|(k, v)| format!("{k} {}", v)).collect();
+        format!("per step on the GPU: {}", parts.join(", "))
+    }
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]

@@ -7,8 +7,8 @@ use ngp_core::image_io::LinearImage;
 use ngp_core::metrics::{psnr, ssim};
 use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
 use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
-use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene, SceneFormat, detect, transforms_path};
+use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
@@ -458,6 +458,8 @@ struct NerfBenchReport {
     points: Vec<NerfPoint>,
     steps_per_sec: f64,
     peak_rss_bytes: Option<u64>,
+    /// GPU: the device work of a training step (`null` on the CPU).
+    per_step: Option<crate::bench::PerStep>,
 }
 
 /// Mean PSNR/SSIM over views; (psnr, ssim, render seconds, samples/ray).
@@ -524,6 +526,10 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let steps_per_sec = t.step() as f64 / done.max(1e-9);
     let peak = ngp_core::mem::peak_rss_bytes();
     println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
+    let per_step = t.per_step(crate::bench::COUNTED_STEPS)?;
+    if let Some(c) = &per_step {
+        println!("{}", c.line());
+    }
     let r = NerfBenchReport {
         scene: a.dir.display().to_string(),
         device: t.where_(),
@@ -532,6 +538,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         points,
         steps_per_sec,
         peak_rss_bytes: peak,
+        per_step,
     };
     if let Some(p) = a.json {
         ensure_parent(&p)?;

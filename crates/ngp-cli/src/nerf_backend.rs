@@ -152,6 +152,18 @@ impl Trainer {
         })
     }
 
+    /// The GPU's work per training step, over `steps` more steps (`None`
+    /// on the CPU): see [`crate::bench::PerStep`].
+    pub fn per_step(&mut self, steps: u32) -> Result<Option<crate::bench::PerStep>> {
+        Ok(match self {
+            Trainer::Cpu(_) => None,
+            Trainer::Gpu(t, _) => {
+                let ctx = t.ctx().clone();
+                Some(crate::bench::PerStep::measure(&ctx, steps, || t.step())?)
+            }
+        })
+    }
+
     /// Renders a view at evaluation quality.
     pub fn render(&mut self, f: &Frame, k: &Intrinsics, bg: [f32; 3]) -> Result<RenderedView> {
         Ok(match self {

@@ -12,8 +12,11 @@ use crate::config::AdamConfig;
 /// A contiguous range of parameters that share a learning rate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParamGroup {
+    /// A label for messages and snapshots (`"grid"`, `"mlp"`, ...).
     pub name: String,
+    /// First parameter index of the group.
     pub start: usize,
+    /// One past the group's last parameter index.
     pub end: usize,
     /// Hash-table group: grid learning rate, no L2, sparse updates.
     pub is_grid: bool,
@@ -22,14 +25,18 @@ pub struct ParamGroup {
 /// Optimiser state: first and second moments, and the step count.
 #[derive(Clone, Debug, Default)]
 pub struct Adam {
+    /// First moments, one per parameter.
     pub m: Vec<f32>,
+    /// Second moments, one per parameter.
     pub v: Vec<f32>,
+    /// Steps taken so far (the bias correction's `t` of the next step is `step + 1`).
     pub step: u32,
 }
 
 const BLOCK: usize = 1 << 14;
 
 impl Adam {
+    /// Zeroed state for `n` parameters.
     pub fn new(n: usize) -> Self {
         Self { m: crate::mem::zeroed_f32(n), v: crate::mem::zeroed_f32(n), step: 0 }
     }

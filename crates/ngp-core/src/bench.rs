@@ -11,15 +11,24 @@ use crate::parallel::{CHUNK, Workers};
 use crate::rng::Pcg32;
 use serde::Serialize;
 
+/// What [`bench_nerf_field`] measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct FieldBench {
+    /// Samples per training step and per inference pass.
     pub batch: usize,
+    /// Rayon threads used.
     pub threads: usize,
+    /// Training throughput (forward, backward and Adam), samples per second.
     pub train_samples_per_sec: f64,
+    /// Inference throughput (forward only), samples per second.
     pub inference_samples_per_sec: f64,
+    /// Mean wall time of one training step, milliseconds.
     pub train_step_ms: f64,
+    /// Parameters of the field (hash tables and both MLPs).
     pub n_params: usize,
+    /// Training steps timed (the warm-up step excluded).
     pub train_steps: usize,
+    /// Inference passes timed (the warm-up pass excluded).
     pub inference_passes: usize,
 }
 

@@ -63,6 +63,8 @@ impl HashGridConfig {
         }
     }
 
+    /// Width of the encoding's output: `n_levels * n_features_per_level`
+    /// features per point (32 for instant-ngp's grid).
     pub fn n_output_dims(&self) -> usize {
         (self.n_levels * self.n_features_per_level) as usize
     }
@@ -100,6 +102,10 @@ impl HashGridConfig {
         Ok(())
     }
 
+    /// Checks each field against what the grid supports: 1..=32 levels, 1, 2, 4
+    /// or 8 features per level, `log2_hashmap_size` in 4..=26, a base resolution
+    /// of at least 2, a per-level scale in [1, 4] and a finest resolution of at
+    /// most [`MAX_RESOLUTION`]. The size check is [`check_size`](Self::check_size).
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(NgpError::InvalidConfig(m));
         if !(1..=32).contains(&self.n_levels) {
@@ -137,14 +143,22 @@ impl HashGridConfig {
 /// Activation functions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Activation {
+    /// Identity (tiny-cuda-nn's `None`, also read as `Linear`).
     None,
+    /// `max(x, 0)`.
     ReLU,
+    /// `1 / (1 + e^-x)`, in (0, 1).
     Sigmoid,
+    /// `e^x` (NeRF densities).
     Exponential,
+    /// `ln(1 + e^x)` (the identity above x = 15).
     Softplus,
 }
 
 impl Activation {
+    /// Parses a tiny-cuda-nn activation name, case-insensitively: `None` (or
+    /// `Linear`), `ReLU`, `Sigmoid`, `Exponential` (or `Exp`), `Softplus`.
+    /// `None` for any other name.
     pub fn parse(s: &str) -> Option<Self> {
         Some(match s.to_ascii_lowercase().as_str() {
             "none" | "linear" => Self::None,
@@ -160,10 +174,13 @@ impl Activation {
 /// A fully connected network without biases (as tiny-cuda-nn's fully fused MLP).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MlpConfig {
+    /// Width of every hidden layer (16..=128; default 64).
     pub n_neurons: u32,
+    /// Number of hidden layers (at most 8; default 2).
     pub n_hidden_layers: u32,
     /// Hidden activation (ReLU is the one instant-ngp uses).
     pub activation: Activation,
+    /// Activation of the output layer (default `None`, the identity).
     pub output_activation: Activation,
 }
 
@@ -174,6 +191,8 @@ impl Default for MlpConfig {
 }
 
 impl MlpConfig {
+    /// Checks that `n_neurons` is in 16..=128, that there are at most 8 hidden
+    /// layers and that the hidden activation is ReLU or None.
     pub fn validate(&self) -> Result<()> {
         if !(16..=128).contains(&self.n_neurons) {
             return Err(NgpError::InvalidConfig(format!(
@@ -202,14 +221,19 @@ pub struct AdamConfig {
     pub learning_rate: f32,
     /// Learning rate of the hash tables.
     pub grid_learning_rate: f32,
+    /// Decay of the first moment (default 0.9).
     pub beta1: f32,
+    /// Decay of the second moment (default 0.99).
     pub beta2: f32,
+    /// Added to the root of the second moment (default 1e-15).
     pub epsilon: f32,
     /// L2 regularisation of MLP weights (not hash tables).
     pub l2_reg: f32,
     /// Exponential decay: lr * decay_base^floor((step - decay_start) / decay_interval) after decay_start.
     pub decay_start: u32,
+    /// Steps between two decays (default 10000; 0 disables the decay).
     pub decay_interval: u32,
+    /// Factor applied at each decay (default 0.33).
     pub decay_base: f32,
 }
 
@@ -243,11 +267,18 @@ impl AdamConfig {
 /// Loss functions (tiny-cuda-nn names).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Loss {
+    /// Squared error `(x - t)^2`.
     L2,
+    /// Absolute error `|x - t|`.
     L1,
+    /// Quadratic `0.5 d^2 / delta` for `|d| <= delta`, linear `|d| - 0.5 delta`
+    /// beyond, with `d = x - t`.
     Huber {
+        /// Where the quadratic part ends (0.1 when a preset leaves it out).
         delta: f32,
     },
+    /// `(x - t)^2 / (x^2 + 0.01)`, the denominator held constant in the
+    /// derivative (tiny-cuda-nn's RelativeL2).
     RelativeL2,
     /// Mean absolute percentage error: |x - t| / (|t| + 0.01) (instant-ngp's SDF loss).
     Mape,
@@ -289,6 +320,9 @@ impl Loss {
         }
     }
 
+    /// Parses a tiny-cuda-nn loss `otype` (case-insensitive: `L2`, `L1`,
+    /// `Huber`, `RelativeL2`, `MAPE`); Huber's `delta` is read from `obj`.
+    /// `None` for an unknown name.
     pub fn parse(otype: &str, obj: Option<&Map<String, Value>>) -> Option<Self> {
         Some(match otype.to_ascii_lowercase().as_str() {
             "l2" => Loss::L2,
@@ -306,9 +340,13 @@ impl Loss {
 /// Configuration of the image primitive: a 2D hash grid and an MLP to RGB.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ImageConfig {
+    /// The 2D hash grid (see [`ImageConfig::default`]).
     pub encoding: HashGridConfig,
+    /// The MLP from the encoding to RGB (default 64 wide, 2 hidden layers).
     pub network: MlpConfig,
+    /// Adam's settings (default: [`AdamConfig::default`], learning rate 1e-2).
     pub optimizer: AdamConfig,
+    /// Loss on each colour channel (default L2).
     pub loss: Loss,
     /// Pixel samples per training step.
     pub batch_size: u32,
@@ -340,6 +378,8 @@ impl Default for ImageConfig {
 }
 
 impl ImageConfig {
+    /// Checks the grid (including its size in 2D) and the network, and that
+    /// `batch_size` is in 1..=4194304.
     pub fn validate(&self) -> Result<()> {
         self.encoding.validate()?;
         self.encoding.check_size(2)?;
@@ -612,9 +652,15 @@ pub fn read_json_file(path: &Path) -> Result<Value> {
 /// signed distance, trained on distances plus an Eikonal term.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SdfConfig {
+    /// The 3D hash grid (default 16 levels x 2 features, T = 2^19, N_min 16,
+    /// finest resolution 2048).
     pub encoding: HashGridConfig,
+    /// The MLP from the encoding to the signed distance (default 64 wide, 2
+    /// hidden layers).
     pub network: MlpConfig,
+    /// Adam's settings (default learning rate 1e-4 for both groups).
     pub optimizer: AdamConfig,
+    /// Loss on the predicted distance (default MAPE).
     pub loss: Loss,
     /// lambda of the Eikonal term lambda * (|grad SDF| - 1)^2.
     pub eikonal_weight: f32,
@@ -645,6 +691,9 @@ impl Default for SdfConfig {
 }
 
 impl SdfConfig {
+    /// Checks the grid (including its size in 3D) and the network, that
+    /// `batch_size` is in 64..=4194304 and that `eikonal_weight` is finite and
+    /// non-negative.
     pub fn validate(&self) -> Result<()> {
         self.encoding.validate()?;
         self.encoding.check_size(3)?;
@@ -678,6 +727,8 @@ impl SdfConfig {
         Ok(())
     }
 
+    /// Loads a preset file onto the defaults and validates the result; errors
+    /// name the file.
     pub fn from_file(path: &Path) -> Result<Self> {
         load_preset(path, Self::default(), Self::apply_json, Self::validate)
     }

@@ -10,31 +10,45 @@ use crate::mlp::{Mlp, MlpScratch};
 use crate::rng::Pcg32;
 use crate::sh::{sh_coeffs, sh_encode};
 
-/// A hash grid followed by one MLP: position in [0,1]^d -> `n_out` values
+/// A hash grid followed by one MLP: position in [0, 1]^d -> `n_out` values
 /// (2D for images, 3D for signed distance fields).
 #[derive(Clone, Debug)]
 pub struct ImageField {
+    /// The hash grid's levels (2D for images, 3D for SDFs).
     pub grid: GridGeometry,
+    /// The network from the grid's features to the `n_out` outputs.
     pub mlp: Mlp,
     /// Offset of the MLP within the parameters (= grid.n_params).
     pub mlp_offset: usize,
+    /// Total parameters: grid, then MLP.
     pub n_params: usize,
 }
 
+/// Per-chunk buffers of an [`ImageField`]'s forward and backward passes
+/// (one per worker thread).
 #[derive(Default, Clone)]
 pub struct ImageScratch {
+    /// The encoding's corners and weights of the last forward.
     pub grid: GridScratch,
+    /// The encoded positions, `n x grid.n_output_dims()`.
     pub enc: Vec<f32>,
+    /// The MLP's activations; the field's output is `mlp.output()`.
     pub mlp: MlpScratch,
+    /// Gradient of the loss with respect to `enc` (filled by the backward pass).
     pub d_enc: Vec<f32>,
+    /// Gradient of the loss with respect to the output, `n x n_out`: set by the
+    /// caller before [`ImageField::backward`].
     pub d_out: Vec<f32>,
 }
 
 impl ImageField {
+    /// A 2D field (images): `grid` and a `net` to `n_out` outputs.
     pub fn new(grid: &HashGridConfig, net: &MlpConfig, n_out: usize) -> Self {
         Self::with_dims(grid, net, n_out, 2)
     }
 
+    /// A field over `dims` dimensions (2 or 3): `grid` and a `net` to `n_out`
+    /// outputs.
     pub fn with_dims(grid: &HashGridConfig, net: &MlpConfig, n_out: usize, dims: usize) -> Self {
         let grid = GridGeometry::new(grid, dims);
         let mlp = Mlp::new(net, grid.n_output_dims(), n_out);
@@ -43,6 +57,7 @@ impl ImageField {
         Self { grid, mlp, mlp_offset, n_params }
     }
 
+    /// Adam's parameter groups: `"grid"` (the hash tables) and `"mlp"`.
     pub fn groups(&self) -> Vec<ParamGroup> {
         vec![
             ParamGroup { name: "grid".into(), start: 0, end: self.mlp_offset, is_grid: true },
@@ -50,6 +65,8 @@ impl ImageField {
         ]
     }
 
+    /// Initial parameters for `seed`: the grid uniform in +-1e-4, the MLP
+    /// Xavier-uniform ([`Mlp::init_params`]). Deterministic.
     pub fn init_params(&self, seed: u64) -> Vec<f32> {
         let mut p = crate::mem::zeroed_f32(self.n_params);
         let mut rng = Pcg32::new(seed, 0x1a5e);
@@ -83,26 +100,42 @@ impl ImageField {
 /// (sigmoid).
 #[derive(Clone, Debug)]
 pub struct NerfField {
+    /// The 3D hash grid.
     pub grid: GridGeometry,
+    /// The density network: encoding -> 1 log-density + 15 geometry features.
     pub density: Mlp,
+    /// The colour network: 15 geometry features + SH of the view direction -> RGB.
     pub colour: Mlp,
+    /// Degree of the view direction's spherical-harmonics encoding (4 in
+    /// instant-ngp's network: 16 coefficients).
     pub sh_degree: usize,
+    /// Offset of the density MLP within the parameters (= `grid.n_params`).
     pub density_offset: usize,
+    /// Offset of the colour MLP within the parameters.
     pub colour_offset: usize,
+    /// Total parameters: grid, density MLP, colour MLP.
     pub n_params: usize,
 }
 
+/// Per-chunk buffers of a NeRF network's forward and backward passes (one
+/// per worker thread); inputs and outputs of the passes are its public fields.
 #[derive(Default, Clone)]
 pub struct NerfScratch {
+    /// The encoding's corners and weights of the last forward.
     pub grid: GridScratch,
+    /// The encoded positions, `n x grid.n_output_dims()`.
     pub enc: Vec<f32>,
+    /// The density MLP's activations (`n x 16`: log-density, then features).
     pub dens: MlpScratch,
+    /// The colour MLP's input: geometry features then SH coefficients per sample.
     pub cin: Vec<f32>,
+    /// The colour MLP's activations; its output is the RGB in [0, 1].
     pub col: MlpScratch,
     /// exp(log-density), `n`.
     pub sigma: Vec<f32>,
-    /// Gradients in: dL/dRGB (`n x 3`) and dL/dsigma (`n`).
+    /// Gradient in: dL/dRGB (`n x 3`), set before the backward pass.
     pub d_rgb: Vec<f32>,
+    /// Gradient in: dL/dsigma (`n`), set before the backward pass.
     pub d_sigma: Vec<f32>,
     d_cin: Vec<f32>,
     d_dens: Vec<f32>,
@@ -110,7 +143,7 @@ pub struct NerfScratch {
     /// RGB of the last forward (`n x 3`).
     pub out_rgb: Vec<f32>,
     /// Scratch of the single-network variant.
-    pub single: crate::field_single::SingleScratch,
+    pub(crate) single: crate::field_single::SingleScratch,
 }
 
 impl NerfScratch {
@@ -119,6 +152,7 @@ impl NerfScratch {
         Self { grid: GridScratch::no_grad(), ..Self::default() }
     }
 
+    /// The RGB of the last forward, `n x 3`, in [0, 1].
     pub fn rgb(&self) -> &[f32] {
         &self.out_rgb
     }
@@ -146,6 +180,9 @@ impl NerfField {
         )
     }
 
+    /// A NeRF field of `grid` with the given density and colour networks (the
+    /// colour network's output activation is forced to sigmoid) and view
+    /// directions encoded in SH of degree `sh_degree`.
     pub fn with_networks(grid: &HashGridConfig, density: &MlpConfig, colour: &MlpConfig, sh_degree: usize) -> Self {
         let grid = GridGeometry::new(grid, 3);
         let density = Mlp::new(density, grid.n_output_dims(), 1 + NERF_GEO_FEATURES);
@@ -160,6 +197,7 @@ impl NerfField {
         Self { grid, density, colour, sh_degree, density_offset, colour_offset, n_params }
     }
 
+    /// Adam's parameter groups: `"grid"`, `"density_mlp"` and `"colour_mlp"`.
     pub fn groups(&self) -> Vec<ParamGroup> {
         vec![
             ParamGroup { name: "grid".into(), start: 0, end: self.density_offset, is_grid: true },
@@ -173,6 +211,8 @@ impl NerfField {
         ]
     }
 
+    /// Initial parameters for `seed`: the grid uniform in +-1e-4, the MLPs
+    /// Xavier-uniform. Deterministic.
     pub fn init_params(&self, seed: u64) -> Vec<f32> {
         let mut p = crate::mem::zeroed_f32(self.n_params);
         let mut rng = Pcg32::new(seed, 0xbe4f);
@@ -182,7 +222,7 @@ impl NerfField {
         p
     }
 
-    /// Forward over `n` samples: positions in [0,1]^3 and unit directions
+    /// Forward over `n` samples: positions in [0, 1]^3 and unit directions
     /// (3 floats each). Results: `s.sigma`, `s.rgb()`.
     pub fn forward(&self, params: &[f32], pos: &[f32], dirs: &[f32], n: usize, s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();
@@ -383,11 +423,15 @@ mod tests {
 /// the seed's single network.
 #[derive(Clone, Debug)]
 pub enum NerfNetwork {
+    /// instant-ngp's density and colour networks ([`NerfField`]).
     Split(NerfField),
+    /// The seed's single network without view direction
+    /// ([`SingleNerfField`](crate::field_single::SingleNerfField)).
     Single(crate::field_single::SingleNerfField),
 }
 
 impl NerfNetwork {
+    /// Total parameters of the network, grid included.
     pub fn n_params(&self) -> usize {
         match self {
             Self::Split(f) => f.n_params,
@@ -395,6 +439,7 @@ impl NerfNetwork {
         }
     }
 
+    /// Adam's parameter groups (the grid's first).
     pub fn groups(&self) -> Vec<ParamGroup> {
         match self {
             Self::Split(f) => f.groups(),
@@ -402,6 +447,7 @@ impl NerfNetwork {
         }
     }
 
+    /// Initial parameters for `seed` (deterministic).
     pub fn init_params(&self, seed: u64) -> Vec<f32> {
         match self {
             Self::Split(f) => f.init_params(seed),

@@ -15,20 +15,27 @@ use crate::rng::Pcg32;
 
 const WIDTH: usize = 64;
 
+/// The seed's single-network NeRF field (see the module docs): position ->
+/// density (softplus) and RGB (sigmoid), without the view direction.
 #[derive(Clone, Debug)]
 pub struct SingleNerfField {
+    /// The 3D hash grid.
     pub grid: GridGeometry,
     /// Dense layers with a bias column: 32 -> 64 -> 64 -> 64, [64 + 32] -> 64, 64 -> 4.
     pub layers: Vec<Mlp>,
+    /// Offset of each of the five layers within the parameters.
     pub offsets: Vec<usize>,
+    /// Total parameters: grid, then the five layers.
     pub n_params: usize,
 }
 
 /// Scratch of the single network: each layer's input with its bias column.
 #[derive(Default, Clone)]
-pub struct SingleScratch {
-    pub x: Vec<Vec<f32>>,
-    pub m: Vec<MlpScratch>,
+pub(crate) struct SingleScratch {
+    /// Each layer's input, `n x layers[i].n_in`, the last column ones (the bias).
+    pub(crate) x: Vec<Vec<f32>>,
+    /// Each layer's activations.
+    pub(crate) m: Vec<MlpScratch>,
     dx: Vec<f32>,
     dy: Vec<f32>,
     d_enc: Vec<f32>,
@@ -52,6 +59,7 @@ fn copy_cols(src: &[f32], ls: usize, cs: usize, dst: &mut [f32], ld: usize, cd: 
 }
 
 impl SingleNerfField {
+    /// The network on a grid of `grid`, whose hidden layers are 64 wide.
     pub fn new(grid: &HashGridConfig) -> Self {
         let grid = GridGeometry::new(grid, 3);
         let ne = grid.n_output_dims();
@@ -71,6 +79,7 @@ impl SingleNerfField {
         Self { grid, layers, offsets, n_params: o }
     }
 
+    /// Adam's parameter groups: `"grid"` and `"mlp"` (all five layers).
     pub fn groups(&self) -> Vec<ParamGroup> {
         vec![
             ParamGroup { name: "grid".into(), start: 0, end: self.offsets[0], is_grid: true },
@@ -78,6 +87,8 @@ impl SingleNerfField {
         ]
     }
 
+    /// Initial parameters for `seed`: the grid uniform in +-1e-4, the layers
+    /// Xavier-uniform with zero biases. Deterministic.
     pub fn init_params(&self, seed: u64) -> Vec<f32> {
         let mut p = crate::mem::zeroed_f32(self.n_params);
         let mut rng = Pcg32::new(seed, 0x51e6);
@@ -134,6 +145,8 @@ impl SingleNerfField {
         }
     }
 
+    /// Backward of the last [`forward`](Self::forward) with `s.d_rgb` and
+    /// `s.d_sigma` set: adds the gradient to `grad`.
     pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();
         let n = s.sigma.len();

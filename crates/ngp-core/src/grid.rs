@@ -4,7 +4,7 @@
 //!
 //! Geometry of level `l` (tiny-cuda-nn's convention):
 //! `scale_l = N_min * b^l - 1`, `resolution_l = ceil(scale_l) + 1`, a point
-//! `x in [0,1]^d` maps to `x * scale_l + 0.5`, whose floor is the cell and
+//! `x in [0, 1]^d` maps to `x * scale_l + 0.5`, whose floor is the cell and
 //! whose fraction the d-linear weights. A level whose dense grid
 //! `resolution_l^d` fits in T is indexed densely (row-major, x fastest;
 //! coordinates clamped to the grid) and holds `resolution_l^d` entries
@@ -39,8 +39,11 @@ pub struct GridLevel {
 /// The geometry of a `D`-dimensional grid: what every backend indexes by.
 #[derive(Clone, Debug, PartialEq)]
 pub struct GridGeometry {
+    /// Dimensions of the input (2 or 3).
     pub dims: usize,
+    /// F: features per entry (and per level of the output).
     pub features: usize,
+    /// The levels, coarsest first.
     pub levels: Vec<GridLevel>,
     /// Total number of parameters (`sum entries * F`).
     pub n_params: usize,
@@ -61,6 +64,9 @@ impl GridGeometry {
             .sum()
     }
 
+    /// The geometry of `cfg` in `dims` (2 or 3) dimensions. Panics on other
+    /// dimensions and on grids of 2^31 parameters or more (which
+    /// [`HashGridConfig::check_size`] refuses first).
     pub fn new(cfg: &HashGridConfig, dims: usize) -> Self {
         assert!(dims == 2 || dims == 3, "hash grids are 2D or 3D");
         assert!(Self::count_params(cfg, dims) < 1 << 31, "grid size is checked by HashGridConfig::check_size");
@@ -82,6 +88,7 @@ impl GridGeometry {
         Self { dims, features, levels, n_params: offset }
     }
 
+    /// Width of the encoding, `levels * features`.
     pub fn n_output_dims(&self) -> usize {
         self.levels.len() * self.features
     }
@@ -136,6 +143,8 @@ pub struct GridScratch {
 }
 
 impl GridScratch {
+    /// Scratch for inference only: the `no_grad` flag set, nothing kept for
+    /// a backward pass.
     pub fn no_grad() -> Self {
         Self { no_grad: true, ..Self::default() }
     }
@@ -205,7 +214,7 @@ fn prefetch(p: *const f32) {
 }
 
 impl GridGeometry {
-    /// Encodes `n` points (`pos`, `D` floats each, in [0,1]) into
+    /// Encodes `n` points (`pos`, `D` floats each, in [0, 1]) into
     /// `out[i * ld + l * F + f]`. Keeps what the backward pass needs in
     /// `scratch`.
     pub fn forward(

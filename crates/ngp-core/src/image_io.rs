@@ -9,12 +9,16 @@ use crate::error::{NgpError, Result};
 /// A linear-colour RGB image, row-major, top row first.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LinearImage {
+    /// Width in pixels.
     pub width: u32,
+    /// Height in pixels.
     pub height: u32,
     /// `width * height * 3` linear RGB values.
     pub data: Vec<f32>,
 }
 
+/// The sRGB transfer function's inverse: an encoded value in [0, 1] to
+/// linear light.
 #[inline]
 pub fn srgb_to_linear(c: f32) -> f32 {
     if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
@@ -55,6 +59,8 @@ pub fn depth_rgba(depth: &[f32], covered: impl Fn(usize) -> bool) -> Vec<u8> {
         .collect()
 }
 
+/// The sRGB transfer function: linear light, clamped to [0, 1], to an
+/// encoded value in [0, 1].
 #[inline]
 pub fn linear_to_srgb(c: f32) -> f32 {
     let c = c.clamp(0.0, 1.0);
@@ -64,12 +70,17 @@ pub fn linear_to_srgb(c: f32) -> f32 {
 /// Image file kinds ngp reads and writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ImageKind {
+    /// PNG (sRGB; written with 8 bits per channel).
     Png,
+    /// JPEG (sRGB; read only).
     Jpeg,
+    /// OpenEXR (linear float).
     Exr,
 }
 
 impl ImageKind {
+    /// The kind named by `path`'s extension (`png`, `jpg`/`jpeg`, `exr`, in any
+    /// case); `None` for another extension or none.
     pub fn of(path: &Path) -> Option<Self> {
         let ext = path.extension()?.to_str()?.to_ascii_lowercase();
         Some(match ext.as_str() {
@@ -128,7 +139,7 @@ impl LinearImage {
         Ok(img)
     }
 
-    /// Bilinear lookup at continuous position (u, v) in [0,1]^2 (pixel
+    /// Bilinear lookup at continuous position (u, v) in [0, 1]^2 (pixel
     /// centres at (i + 0.5) / width), clamped at the borders.
     #[inline]
     pub fn bilinear(&self, u: f32, v: f32) -> [f32; 3] {
@@ -177,7 +188,7 @@ impl LinearImage {
     }
 }
 
-/// PSNR (peak 1) between two images of equal size, on values clamped to [0,1].
+/// PSNR (peak 1) between two images of equal size, on values clamped to [0, 1].
 pub fn psnr(a: &[f32], b: &[f32]) -> f64 {
     assert_eq!(a.len(), b.len());
     let mse: f64 = a
@@ -205,7 +216,7 @@ pub fn temp_path(path: &Path) -> PathBuf {
 }
 
 /// Renames `tmp` onto `path` if the write succeeded, else removes `tmp`.
-pub fn finish_write(res: Result<()>, tmp: &Path, path: &Path) -> Result<()> {
+pub(crate) fn finish_write(res: Result<()>, tmp: &Path, path: &Path) -> Result<()> {
     match res {
         Ok(()) => std::fs::rename(tmp, path).map_err(|e| {
             let _ = std::fs::remove_file(tmp);

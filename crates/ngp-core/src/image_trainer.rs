@@ -18,25 +18,36 @@ use crate::train::{ImmediateStats, StepReport};
 /// A trained (or training) image model: what a snapshot holds.
 #[derive(Clone, Debug)]
 pub struct ImageModel {
+    /// The configuration it was built from.
     pub config: ImageConfig,
+    /// The 2D grid + MLP, with 3 outputs (linear RGB).
     pub field: ImageField,
+    /// The field's parameters (`field.n_params`, laid out as docs/FORMATS.md says).
     pub params: Vec<f32>,
-    /// Size of the image it was trained on (the default render size).
+    /// Width of the image it was trained on (the default render size).
     pub width: u32,
+    /// Height of the image it was trained on.
     pub height: u32,
+    /// Training steps taken.
     pub step: u32,
 }
 
+/// One worker's scratch and batch.
 #[derive(Default)]
-pub struct ImageWork {
+pub(crate) struct ImageWork {
     s: ImageScratch,
     pos: Vec<f32>,
     mse: f64,
 }
 
+/// Fits an [`ImageModel`] to a target image on the CPU (see the crate's
+/// example).
 pub struct ImageTrainer {
+    /// The model being trained.
     pub model: ImageModel,
+    /// The image it is fitted to (linear RGB).
     pub target: LinearImage,
+    /// Adam's state (pass it to [`ImageModel::to_snapshot`] to keep it).
     pub adam: Adam,
     groups: Vec<ParamGroup>,
     workers: Workers<ImageWork>,
@@ -71,6 +82,8 @@ impl ImageModel {
         LinearImage { width, height, data }
     }
 
+    /// A snapshot of kind `"image"`: configuration, step, parameters and image
+    /// size, with Adam's moments when `adam` is given.
     pub fn to_snapshot(&self, adam: Option<&Adam>) -> Snapshot {
         Snapshot {
             header: SnapshotHeader {
@@ -89,6 +102,10 @@ impl ImageModel {
         }
     }
 
+    /// The model of an `"image"` snapshot (Adam's moments, if any, are not
+    /// read); `path` names the snapshot in errors. Fails on another kind, an
+    /// invalid configuration, a parameter count that does not match it, or a
+    /// missing image size.
     pub fn from_snapshot(s: &Snapshot, path: &Path) -> Result<Self> {
         let bad = |reason: String| NgpError::Snapshot { path: path.into(), reason };
         if s.header.kind != "image" {
@@ -116,6 +133,9 @@ impl ImageModel {
 }
 
 impl ImageTrainer {
+    /// A trainer of a fresh model (parameters from `seed`) for `config` on
+    /// `target`. Fails if the configuration is invalid or training would not
+    /// fit in memory. The same seed and thread count train the same model.
     pub fn new(config: ImageConfig, target: LinearImage, seed: u64) -> Result<Self> {
         config.validate()?;
         let field = ImageField::new(&config.encoding, &config.network, 3);
@@ -172,13 +192,13 @@ impl ImageTrainer {
     }
 
     /// PSNR of the model rendered at the target's resolution against the
-    /// target (linear colour, clamped to [0,1], peak 1).
+    /// target (linear colour, clamped to [0, 1], peak 1).
     pub fn full_psnr(&self) -> f64 {
         self.full_psnr_both().0
     }
 
     /// (linear PSNR, sRGB PSNR) of the full image: the second compares the
-    /// 8-bit-display encodings (values clamped to [0,1], then sRGB-encoded).
+    /// 8-bit-display encodings (values clamped to [0, 1], then sRGB-encoded).
     pub fn full_psnr_both(&self) -> (f64, f64) {
         let img = self.model.render(self.target.width, self.target.height);
         let srgb = |v: &[f32]| v.iter().map(|&c| linear_to_srgb(c)).collect::<Vec<f32>>();

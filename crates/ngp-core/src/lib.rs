@@ -1,3 +1,5 @@
+#![warn(missing_docs)]
+
 //! # ngp-core
 //!
 //! Instant neural graphics primitives on the CPU: the multiresolution hash
@@ -39,9 +41,10 @@ pub mod mesh;
 pub mod metrics;
 pub mod mlp;
 #[cfg(target_arch = "x86_64")]
-pub mod mlp_amx;
+pub(crate) mod mlp_amx;
 pub mod nerf;
-pub mod parallel;
+pub(crate) mod parallel;
+pub mod prelude;
 pub mod progress;
 pub mod progressive;
 pub mod rng;

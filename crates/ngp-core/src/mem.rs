@@ -3,7 +3,7 @@
 //! read at random, and 2 MiB pages cut the TLB misses of every lookup.
 
 /// A zeroed vector of `n` floats, huge-page backed where possible.
-pub fn zeroed_f32(n: usize) -> Vec<f32> {
+pub(crate) fn zeroed_f32(n: usize) -> Vec<f32> {
     let v = vec![0f32; n];
     advise_huge(&v);
     v
@@ -11,7 +11,7 @@ pub fn zeroed_f32(n: usize) -> Vec<f32> {
 
 /// Asks the kernel for huge pages over the whole 2 MiB pages inside `v`.
 /// Best before the pages are first touched (as after `vec![0; n]`).
-pub fn advise_huge(v: &[f32]) {
+pub(crate) fn advise_huge(v: &[f32]) {
     #[cfg(target_os = "linux")]
     {
         const HUGE: usize = 2 << 20;

@@ -1,6 +1,6 @@
 //! Image quality metrics: PSNR and SSIM (Gaussian window 11, sigma 1.5,
 //! K1 0.01, K2 0.03, over the valid region, mean over channels), on
-//! values in [0,1].
+//! values in [0, 1].
 
 pub use crate::image_io::psnr;
 

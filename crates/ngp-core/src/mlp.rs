@@ -11,19 +11,30 @@ use crate::rng::Pcg32;
 /// One dense layer within the network's parameter slice.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Layer {
+    /// Inputs of the layer.
     pub n_in: usize,
+    /// Outputs of the layer.
     pub n_out: usize,
     /// Offset of the weights within the network's parameters.
     pub offset: usize,
 }
 
+/// A fully connected network without biases: its shape, not its weights
+/// (those live in the caller's parameter slice, laid out as the module docs
+/// say).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
+    /// Inputs of the network.
     pub n_in: usize,
+    /// Outputs of the network.
     pub n_out: usize,
+    /// The layers, input layer first (`n_hidden_layers + 1` of them).
     pub layers: Vec<Layer>,
+    /// Activation after every layer but the last.
     pub hidden_activation: Activation,
+    /// Activation after the last layer.
     pub output_activation: Activation,
+    /// Total weights of all layers.
     pub n_params: usize,
 }
 
@@ -39,7 +50,7 @@ pub struct MlpScratch {
     wt: Vec<f32>,
     n: usize,
     /// `Some(key)`: inference in bfloat16 on AMX tiles where the CPU has
-    /// them (see [`crate::mlp_amx`]): the output only, no hidden
+    /// them (see the crate-internal `mlp_amx`): the output only, no hidden
     /// activations, so no backward. The weights packed for the tiles are
     /// kept while the key stays the same: the caller promises the same
     /// weights for the same key. Off by default; the interactive render
@@ -372,6 +383,8 @@ mod x86 {
 }
 
 impl Mlp {
+    /// The network of `cfg` from `n_in` inputs to `n_out` outputs:
+    /// `cfg.n_hidden_layers` hidden layers of `cfg.n_neurons`.
     pub fn new(cfg: &MlpConfig, n_in: usize, n_out: usize) -> Self {
         let w = cfg.n_neurons as usize;
         let mut dims = vec![n_in];

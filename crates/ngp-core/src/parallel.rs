@@ -12,7 +12,9 @@ pub const CHUNK: usize = 256;
 
 /// One worker's state.
 pub struct Worker<S> {
+    /// This worker's gradient buffer, one value per parameter.
     pub grad: Vec<f32>,
+    /// This worker's scratch, reused from chunk to chunk.
     pub scratch: S,
     /// Loss summed by this worker in the current step.
     pub loss: f64,
@@ -20,10 +22,13 @@ pub struct Worker<S> {
 
 /// The workers of a trainer, one per rayon thread.
 pub struct Workers<S> {
+    /// One worker per rayon thread.
     pub workers: Vec<Worker<S>>,
 }
 
 impl<S: Default + Send> Workers<S> {
+    /// One worker per rayon thread, each with a zeroed gradient of `n_params`
+    /// values and default scratch.
     pub fn new(n_params: usize) -> Self {
         let n = rayon::current_num_threads().max(1);
         Self {
@@ -60,7 +65,8 @@ impl<S: Default + Send> Workers<S> {
     }
 }
 
-/// A shared output slice that workers fill at disjoint ranges.
+/// A shared output slice that workers fill at disjoint ranges: its start
+/// and length. Crate-internal; see [`SyncSlice::range`] for the contract.
 #[derive(Clone, Copy)]
 pub struct SyncSlice(pub *mut f32, pub usize);
 // SAFETY: only handed out through `range`, whose callers promise disjointness.
@@ -68,6 +74,7 @@ unsafe impl Send for SyncSlice {}
 unsafe impl Sync for SyncSlice {}
 
 impl SyncSlice {
+    /// The slice `v`; it must outlive every range handed out.
     pub fn new(v: &mut [f32]) -> Self {
         Self(v.as_mut_ptr(), v.len())
     }

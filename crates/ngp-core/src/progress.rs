@@ -8,6 +8,8 @@ use serde::Serialize;
 /// A report from a trainer.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Progress {
+    /// The trainer's step count at the report (steps taken over its whole life,
+    /// including those before this `train` call).
     pub step: u32,
     /// Training loss of the last step (mean over the batch).
     pub loss: f64,
@@ -31,7 +33,11 @@ pub struct Progress {
 /// after `stop` is set (an interrupted run: the CLI sets it on Ctrl-C).
 #[derive(Clone, Copy, Debug)]
 pub struct Budget {
+    /// Stop after this many steps of the `train` call (not counting steps taken
+    /// before it).
     pub steps: Option<u32>,
+    /// Stop after this many seconds of training in the `train` call (time spent in
+    /// progress callbacks and evaluations excluded).
     pub seconds: Option<f64>,
     /// Set from another thread or a signal handler to end training early.
     pub stop: Option<&'static AtomicBool>,

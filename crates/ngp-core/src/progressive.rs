@@ -7,8 +7,11 @@
 /// One pass: its stride and the size of the image it completes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Pass {
+    /// Distance in target pixels between two samples of the pass (a power of two).
     pub stride: u32,
+    /// Width of the pass's image, `ceil(target width / stride)`.
     pub width: u32,
+    /// Height of the pass's image, `ceil(target height / stride)`.
     pub height: u32,
 }
 

@@ -23,19 +23,25 @@ use crate::adam::ParamGroup;
 use crate::error::{NgpError, Result};
 use crate::image_io::{finish_write, temp_path};
 
+/// The first 8 bytes of every snapshot file.
 pub const MAGIC: &[u8; 8] = b"NGPSNAP\0";
+/// The format version this crate writes and reads.
 pub const VERSION: u32 = 1;
 
+/// The JSON header of a snapshot: what the arrays after it are.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SnapshotHeader {
-    /// "image" (later "nerf", "sdf").
+    /// The model kind: `"image"`, `"nerf"` or `"sdf"`.
     pub kind: String,
     /// The model's configuration (the kind's config struct as JSON).
     pub config: serde_json::Value,
+    /// Training steps the model had taken.
     pub step: u32,
+    /// Length of the parameter array (and of each Adam moment).
     pub n_params: usize,
     /// Named parameter ranges (grid, networks).
     pub groups: Vec<ParamGroup>,
+    /// Whether Adam's two moments follow the parameters.
     pub has_optimizer: bool,
     /// Kind-specific facts (e.g. the trained image's size).
     #[serde(default)]
@@ -45,9 +51,13 @@ pub struct SnapshotHeader {
     pub aux: Vec<(String, usize)>,
 }
 
+/// A model saved to (or read from) a snapshot file: header and arrays.
+/// Models convert with their `to_snapshot` and `from_snapshot`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Snapshot {
+    /// What the model is and how its arrays are laid out.
     pub header: SnapshotHeader,
+    /// The flat parameter vector (`header.n_params` values).
     pub params: Vec<f32>,
     /// Adam's first and second moments, if saved.
     pub adam: Option<(Vec<f32>, Vec<f32>)>,
@@ -98,11 +108,15 @@ impl Snapshot {
         finish_write(res, &tmp, path)
     }
 
+    /// Reads and checks a snapshot file (signature, version, sizes, CRC);
+    /// errors name the file.
     pub fn load(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| NgpError::io(path, e))?;
         Self::from_bytes(&bytes).map_err(|reason| NgpError::Snapshot { path: path.into(), reason })
     }
 
+    /// Parses a snapshot from the bytes of a file, checking the signature,
+    /// version, header, array sizes and CRC; the error says what was wrong.
     pub fn from_bytes(b: &[u8]) -> std::result::Result<Self, String> {
         if b.len() < 8 || &b[..8] != MAGIC {
             return Err("the file does not start with the ngp snapshot signature".into());

@@ -27,20 +27,26 @@ use crate::rng::Pcg32;
 pub enum Material {
     /// The mesh's vertex colours, interpolated.
     Vertex,
+    /// One linear RGB colour.
     Solid([f32; 3]),
     /// A checkerboard in x/z with cells of `cell` world units.
     Checker {
+        /// Linear RGB of the cells whose x and z cell indices sum to an even number.
         a: [f32; 3],
+        /// Linear RGB of the other cells.
         b: [f32; 3],
+        /// Side of a cell, world units.
         cell: f32,
     },
 }
 
 /// Geometry and materials of a synthetic scene.
 pub struct SynthScene {
+    /// All the scene's triangles, in world units (y up).
     pub mesh: Mesh,
     /// Index into `materials` per triangle.
     pub material_of: Vec<u16>,
+    /// The materials that `material_of` indexes.
     pub materials: Vec<Material>,
     bvh: Bvh,
 }
@@ -48,9 +54,13 @@ pub struct SynthScene {
 /// What `ngp synth` writes.
 #[derive(Clone, Debug)]
 pub struct SynthOptions {
+    /// Number of views (default 100).
     pub views: u32,
+    /// Image width in pixels (default 256; at most 8192).
     pub width: u32,
+    /// Image height in pixels (default 256; at most 8192).
     pub height: u32,
+    /// Seed of the camera placement (default 1337).
     pub seed: u64,
     /// Boxes added around the objects.
     pub boxes: u32,
@@ -235,7 +245,7 @@ fn plane() -> Mesh {
 /// Camera `i` of `n` on the hemisphere: azimuths evenly spaced (jittered),
 /// elevations between 15 and 65 degrees, radius 3.2, looking at the table's
 /// centre 0.2 above it.
-pub fn hemisphere_camera(i: u32, n: u32, rng: &mut Pcg32) -> [[f32; 4]; 3] {
+pub(crate) fn hemisphere_camera(i: u32, n: u32, rng: &mut Pcg32) -> [[f32; 4]; 3] {
     let az = (i as f32 + rng.uniform(-0.3, 0.3)) / n.max(1) as f32 * std::f32::consts::TAU;
     let el = rng.uniform(15f32, 65.0).to_radians();
     let target = Vec3::new(0.0, 0.2, 0.0);

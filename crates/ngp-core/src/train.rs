@@ -66,6 +66,7 @@ pub struct StepReport<X> {
 
 /// A trainer's step, as the shared loop drives it.
 pub trait TrainBackend {
+    /// Why a step failed (divergence, a device error).
     type Error;
     /// What a report carries besides [`Progress`].
     type Extra;

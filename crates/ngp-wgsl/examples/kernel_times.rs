@@ -31,7 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let t = Instant::now();
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             f(&mut enc);
-            ctx.queue.submit([enc.finish()]);
+            ctx.submit([enc.finish()]);
             ctx.wait()?;
             if rep == 2 {
                 println!("{name:>24}: {:8.2} ms", t.elapsed().as_secs_f64() * 1e3);

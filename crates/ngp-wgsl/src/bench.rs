@@ -75,7 +75,7 @@ pub fn bench_nerf_field_gpu(
         let b = NerfBackward { params: &params, positions: &pos, dirs: &dirs, d_out: &d_out, grad: &grad };
         train.backward(ctx, &mut enc, b, batch)?;
         adam.step(ctx, &mut enc, &cfg, step, AdamBuffers { params: &params, m: &m, v: &v, grad: &grad })?;
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         step += 1;
         Ok(())
     })?;
@@ -84,7 +84,7 @@ pub fn bench_nerf_field_gpu(
         let p = GpuToF16::alloc(ctx, n)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         c.convert(ctx, &mut enc, &params, &p, n);
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         Some(p)
     } else {
         None
@@ -93,7 +93,7 @@ pub fn bench_nerf_field_gpu(
     let infer_rate = timed(ctx, min_seconds, || {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         fwd.forward(ctx, &mut enc, NerfForward { params: fparams, positions: &pos, dirs: &dirs, out: &out }, batch)?;
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         Ok(())
     })?;
     Ok(FieldBenchGpu {

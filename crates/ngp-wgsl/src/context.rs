@@ -53,15 +53,116 @@ impl GpuFeatures {
 }
 
 /// A wgpu device and queue with what ngp knows about them. The device and
-/// queue are public (and cheap to clone) so a viewer can share them.
+/// queue are public (and cheap to clone) so a viewer can share them; ngp's
+/// own work goes through the context's methods, which count it
+/// ([`GpuContext::counts`]).
 #[derive(Clone, Debug)]
 pub struct GpuContext {
+    /// The adapter the device was created on.
     pub adapter: wgpu::Adapter,
+    /// The device (shared with a viewer that created it).
     pub device: wgpu::Device,
+    /// The device's queue.
     pub queue: wgpu::Queue,
+    /// What ngp reports about the adapter.
     pub info: AdapterSummary,
+    /// The optional features turned on.
     pub features: GpuFeatures,
+    /// The device's limits.
     pub limits: wgpu::Limits,
+    /// What ngp has asked of the device so far (shared by the context's clones).
+    pub counters: std::sync::Arc<Counters>,
+}
+
+/// Running counts of the work ngp asks of a device, kept by the context
+/// where the work is asked for: each submission, each dispatch recorded,
+/// each buffer and bind group created, each byte read back to the host and
+/// each wait that blocks the host until the device is done. A trainer's
+/// per-step figures are differences of [`GpuContext::counts`].
+#[derive(Debug, Default)]
+pub struct Counters {
+    submits: AtomicU64,
+    dispatches: AtomicU64,
+    buffers_created: AtomicU64,
+    bind_groups_created: AtomicU64,
+    bytes_read_back: AtomicU64,
+    blocking_waits: AtomicU64,
+}
+
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+
+impl Counters {
+    /// Counts `n` dispatches recorded.
+    pub fn dispatched(&self, n: u64) {
+        self.dispatches.fetch_add(n, Relaxed);
+    }
+
+    /// Counts one bind group created.
+    pub fn bind_group_created(&self) {
+        self.bind_groups_created.fetch_add(1, Relaxed);
+    }
+
+    fn buffer_created(&self) {
+        self.buffers_created.fetch_add(1, Relaxed);
+    }
+
+    /// The counts so far.
+    pub fn snapshot(&self) -> GpuCounts {
+        GpuCounts {
+            submits: self.submits.load(Relaxed),
+            dispatches: self.dispatches.load(Relaxed),
+            buffers_created: self.buffers_created.load(Relaxed),
+            bind_groups_created: self.bind_groups_created.load(Relaxed),
+            bytes_read_back: self.bytes_read_back.load(Relaxed),
+            blocking_waits: self.blocking_waits.load(Relaxed),
+        }
+    }
+}
+
+/// A reading of a context's [`Counters`] (or the difference of two).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuCounts {
+    /// Command buffers submitted to the queue (one per `submit` call).
+    pub submits: u64,
+    /// Compute dispatches recorded (direct and indirect).
+    pub dispatches: u64,
+    /// Buffers created (storage, uniform, readback staging).
+    pub buffers_created: u64,
+    /// Bind groups created.
+    pub bind_groups_created: u64,
+    /// Bytes copied back to the host.
+    pub bytes_read_back: u64,
+    /// Waits that blocked the host until the device finished its work.
+    pub blocking_waits: u64,
+}
+
+impl GpuCounts {
+    /// The counts between `earlier` and `self`.
+    pub fn since(&self, earlier: &GpuCounts) -> GpuCounts {
+        GpuCounts {
+            submits: self.submits - earlier.submits,
+            dispatches: self.dispatches - earlier.dispatches,
+            buffers_created: self.buffers_created - earlier.buffers_created,
+            bind_groups_created: self.bind_groups_created - earlier.bind_groups_created,
+            bytes_read_back: self.bytes_read_back - earlier.bytes_read_back,
+            blocking_waits: self.blocking_waits - earlier.blocking_waits,
+        }
+    }
+
+    /// Each count divided by `steps`, in the order of the fields: submits,
+    /// dispatches, buffers created, bind groups created, bytes read back,
+    /// blocking waits (for a bench's `per_step`).
+    pub fn per(&self, steps: u64) -> [(&'static str, f64); 6] {
+        let n = steps.max(1) as f64;
+        [
+            ("submits", self.submits as f64 / n),
+            ("dispatches", self.dispatches as f64 / n),
+            ("buffers_created", self.buffers_created as f64 / n),
+            ("bind_groups_created", self.bind_groups_created as f64 / n),
+            ("bytes_read_back", self.bytes_read_back as f64 / n),
+            ("blocking_waits", self.blocking_waits as f64 / n),
+        ]
+    }
 }
 
 fn summary(a: &wgpu::Adapter) -> AdapterSummary {
@@ -172,7 +273,30 @@ impl GpuContext {
     pub fn from_device(adapter: wgpu::Adapter, device: wgpu::Device, queue: wgpu::Queue) -> Self {
         let features = GpuFeatures::of(device.features());
         let limits = device.limits();
-        Self { info: summary(&adapter), adapter, device, queue, features, limits }
+        Self { info: summary(&adapter), adapter, device, queue, features, limits, counters: Default::default() }
+    }
+
+    /// The work asked of the device so far (see [`Counters`]).
+    pub fn counts(&self) -> GpuCounts {
+        self.counters.snapshot()
+    }
+
+    /// Submits command buffers (counted: one submission per call).
+    pub fn submit<I: IntoIterator<Item = wgpu::CommandBuffer>>(&self, commands: I) {
+        self.counters.submits.fetch_add(1, Relaxed);
+        self.queue.submit(commands);
+    }
+
+    /// Creates a buffer (counted).
+    pub fn create_buffer(&self, desc: &wgpu::BufferDescriptor) -> wgpu::Buffer {
+        self.counters.buffer_created();
+        self.device.create_buffer(desc)
+    }
+
+    /// Creates a bind group (counted).
+    pub fn create_bind_group(&self, desc: &wgpu::BindGroupDescriptor) -> wgpu::BindGroup {
+        self.counters.bind_group_created();
+        self.device.create_bind_group(desc)
     }
 
     /// One line naming the adapter and the features in use.
@@ -224,7 +348,7 @@ impl GpuContext {
         let bytes: &[u8] = bytemuck::cast_slice(data);
         let size = (bytes.len() as u64).max(4).next_multiple_of(4);
         self.check_binding(what, size)?;
-        let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+        let buf = self.create_buffer(&wgpu::BufferDescriptor {
             label: Some(what),
             size,
             usage: Self::usage(),
@@ -258,7 +382,7 @@ impl GpuContext {
     pub fn uniform<T: bytemuck::Pod>(&self, what: &str, value: &T) -> wgpu::Buffer {
         let bytes = bytemuck::bytes_of(value);
         let size = (bytes.len() as u64).next_multiple_of(16);
-        let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+        let buf = self.create_buffer(&wgpu::BufferDescriptor {
             label: Some(what),
             size,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
@@ -277,7 +401,7 @@ impl GpuContext {
         if bytes == 0 {
             return Ok(Vec::new());
         }
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+        let staging = self.create_buffer(&wgpu::BufferDescriptor {
             label: Some("ngp readback"),
             size: bytes.next_multiple_of(4),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
@@ -285,12 +409,14 @@ impl GpuContext {
         });
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(buf, 0, &staging, 0, bytes.next_multiple_of(4));
-        self.queue.submit([enc.finish()]);
+        self.submit([enc.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             let _ = tx.send(r);
         });
         let fail = |message: String| GpuError::Readback { what: what.into(), message };
+        self.counters.blocking_waits.fetch_add(1, Relaxed);
+        self.counters.bytes_read_back.fetch_add(bytes, Relaxed);
         self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| fail(e.to_string()))?;
         rx.recv().map_err(|e| fail(e.to_string()))?.map_err(|e| fail(e.to_string()))?;
         let view = staging.get_mapped_range(..).map_err(|e| fail(e.to_string()))?;
@@ -305,7 +431,7 @@ impl GpuContext {
     /// when the device gets there; see [`PendingRead`].
     pub fn read_async<T: bytemuck::Pod>(&self, what: &str, buf: &wgpu::Buffer, n: usize) -> PendingRead {
         let bytes = ((n * std::mem::size_of::<T>()) as u64).max(4).next_multiple_of(4);
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+        let staging = self.create_buffer(&wgpu::BufferDescriptor {
             label: Some("ngp async readback"),
             size: bytes,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
@@ -313,13 +439,14 @@ impl GpuContext {
         });
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(buf, 0, &staging, 0, bytes);
-        self.queue.submit([enc.finish()]);
+        self.submit([enc.finish()]);
         let state = std::sync::Arc::new(std::sync::Mutex::new(None));
         let s2 = state.clone();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             *s2.lock().expect("readback state") = Some(r.map_err(|e| e.to_string()));
         });
-        PendingRead { what: what.into(), staging, bytes: n * std::mem::size_of::<T>(), state }
+        let bytes = n * std::mem::size_of::<T>();
+        PendingRead { what: what.into(), staging, bytes, state, counters: self.counters.clone() }
     }
 
     /// Writes `data` at the start of `buf`.
@@ -327,8 +454,9 @@ impl GpuContext {
         self.queue.write_buffer(buf, 0, bytemuck::cast_slice(data));
     }
 
-    /// Waits for all submitted work.
+    /// Waits for all submitted work (a blocking wait, counted).
     pub fn wait(&self) -> Result<()> {
+        self.counters.blocking_waits.fetch_add(1, Relaxed);
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())
@@ -342,6 +470,7 @@ pub struct PendingRead {
     staging: wgpu::Buffer,
     bytes: usize,
     state: std::sync::Arc<std::sync::Mutex<Option<std::result::Result<(), String>>>>,
+    counters: std::sync::Arc<Counters>,
 }
 
 impl PendingRead {
@@ -355,6 +484,7 @@ impl PendingRead {
                 let out = bytemuck::cast_slice::<u8, T>(&view[..self.bytes]).to_vec();
                 drop(view);
                 self.staging.unmap();
+                self.counters.bytes_read_back.fetch_add(self.bytes as u64, Relaxed);
                 Ok(Some(out))
             }
         }
@@ -375,6 +505,22 @@ impl PendingRead {
             }
         }
     }
+}
+
+/// The work of `steps` calls of `step` (a trainer's step: recorded and
+/// submitted), per call: the difference of the context's counts around
+/// them, divided by `steps`. Waiting for the device afterwards is not
+/// part of it.
+pub fn per_step_counts(
+    ctx: &GpuContext,
+    steps: u32,
+    mut step: impl FnMut() -> Result<()>,
+) -> Result<[(&'static str, f64); 6]> {
+    let before = ctx.counts();
+    for _ in 0..steps {
+        step()?;
+    }
+    Ok(ctx.counts().since(&before).per(steps as u64))
 }
 
 /// Sums of the (loss, squared error) pairs the loss kernels write per workgroup.

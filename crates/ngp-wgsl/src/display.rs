@@ -246,7 +246,7 @@ impl GpuBlit {
 
     /// The bind group drawing `image` (make a new one when the image's buffer is replaced).
     pub fn bind(&self, ctx: &GpuContext, image: &wgpu::Buffer) -> wgpu::BindGroup {
-        ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        ctx.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("ngp blit"),
             layout: &self.pipeline.get_bind_group_layout(0),
             entries: &[wgpu::BindGroupEntry { binding: 0, resource: image.as_entire_binding() }],

@@ -190,7 +190,7 @@ impl GpuImageTrainer {
         self.train.dispatch(&mut enc, &[&self.train_groups[0], &self.train_groups[1]], batch as u64);
         let b = AdamBuffers { params: &self.params, m: &self.m, v: &self.v, grad: &self.grad };
         self.adam.step(ctx, &mut enc, &self.config.optimizer, self.step, b)?;
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         self.step += 1;
         self.samples_trained += batch as u64;
         Ok(())
@@ -236,7 +236,7 @@ impl GpuImageTrainer {
         };
         let b = FieldForward { params, positions: &self.positions, out: &out };
         self.fwd.forward(ctx, &mut enc, b, Points::Pixels { width, height })?;
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         Ok(LinearImage { width, height, data: ctx.read("render", &out, n * 3)? })
     }
 
@@ -294,7 +294,7 @@ pub fn render_model(
         FieldForward { params: &params, positions: &unused, out: &out },
         Points::Pixels { width, height },
     )?;
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     Ok(LinearImage { width, height, data: ctx.read("render", &out, n * 3)? })
 }
 

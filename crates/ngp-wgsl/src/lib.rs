@@ -42,8 +42,8 @@ mod parity_display;
 mod parity_nerf;
 
 pub use context::{
-    AdapterPolicy, GpuContext, GpuFeatures, device_descriptor, pick_adapter, quiet_vulkan_layers, require_gpu,
-    test_context,
+    AdapterPolicy, Counters, GpuContext, GpuCounts, GpuFeatures, device_descriptor, per_step_counts, pick_adapter,
+    quiet_vulkan_layers, require_gpu, test_context,
 };
 pub use error::{GpuError, Result};
 

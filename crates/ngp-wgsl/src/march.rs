@@ -199,7 +199,7 @@ pub struct RayBuffers {
 }
 
 fn info_buffer(ctx: &GpuContext, what: &str) -> wgpu::Buffer {
-    let buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+    let buf = ctx.create_buffer(&wgpu::BufferDescriptor {
         label: Some(what),
         size: (INFO_WORDS * 4) as u64,
         usage: wgpu::BufferUsages::STORAGE

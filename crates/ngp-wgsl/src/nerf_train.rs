@@ -30,9 +30,9 @@ use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
+use ngp_core::nerf::schedule::{self, RayBatch, grid_update_due};
 use ngp_core::nerf::trainer::StepStats;
 use ngp_core::progress::{Budget, Progress};
-use ngp_core::nerf::schedule::{self, RayBatch, grid_update_due};
 use ngp_core::train::{StepReport, TrainBackend};
 
 use crate::adam::{AdamBuffers, GpuAdam};
@@ -253,7 +253,7 @@ impl GpuNerfModel {
         let samples = self.render_range(Some(display), frame, k, bg, min_t, cone, 0..n_pix)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         display.colorize(&ctx, &mut enc, image, k.width, k.height, mode)?;
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         Ok(samples)
     }
 
@@ -316,7 +316,7 @@ impl GpuNerfModel {
             Some(h) => {
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
                 h.convert.convert(ctx, &mut enc, &self.params, &h.params, self.model.params.len());
-                ctx.queue.submit([enc.finish()]);
+                ctx.submit([enc.finish()]);
                 (&h.field, &h.params)
             }
             None => (&self.field, &self.params),
@@ -364,13 +364,13 @@ impl GpuNerfModel {
             for _ in 0..batches {
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
                 shaders::record(&mut enc, &steps);
-                ctx.queue.submit([enc.finish()]);
+                ctx.submit([enc.finish()]);
             }
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             enc.copy_buffer_to_buffer(&b.cursor, 0, &rb.counters, 0, (CURSOR_WORDS * 4) as u64);
             let w = (INFO_WORDS * 4) as u64;
             enc.copy_buffer_to_buffer(&b.info, 0, &rb.counters, (CURSOR_WORDS * 4) as u64, w);
-            ctx.queue.submit([enc.finish()]);
+            ctx.submit([enc.finish()]);
             let c: Vec<u32> = ctx.read("render counters", &rb.counters, CURSOR_WORDS + INFO_WORDS)?;
             let next = c[0] as usize;
             if next >= range.end {
@@ -422,7 +422,7 @@ impl GpuNerfModel {
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(&src.params, 0, &self.params, 0, src.params.size());
         enc.copy_buffer_to_buffer(&src.occupancy.bits, 0, &self.occupancy.bits, 0, src.occupancy.bits.size());
-        self.ctx.queue.submit([enc.finish()]);
+        self.ctx.submit([enc.finish()]);
         self.model.step = step;
         Ok(())
     }
@@ -670,7 +670,7 @@ impl GpuNerfTrainer {
             self.adam.step(&ctx, &mut enc, &g.model.config.optimizer, self.step, ab)?;
         }
         copy_counters(&mut enc, &self.bufs, &self.counters);
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit([enc.finish()]);
         if self.pending.is_none() {
             self.pending = Some((ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS), n_rays));
         }

@@ -43,7 +43,7 @@ fn points(rng: &mut Pcg32, n: usize, dims: usize) -> Vec<f32> {
 fn submit(ctx: &GpuContext, f: impl FnOnce(&mut wgpu::CommandEncoder)) {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     f(&mut enc);
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
 }
 
 /// Asserts |gpu - cpu| <= atol + rtol |cpu| element-wise (NaN fails).

@@ -132,7 +132,7 @@ fn blit_to_texture(ctx: &GpuContext, img: &GpuImage, format: wgpu::TextureFormat
         },
         wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
     );
-    ctx.queue.submit([enc.finish()]);
+    ctx.submit([enc.finish()]);
     let words: Vec<u32> = ctx.read("blit readback", &out, (row * h / 4) as usize).unwrap();
     let bytes: Vec<u8> = words.iter().flat_map(|p| p.to_le_bytes()).collect();
     (0..h as usize).flat_map(|y| bytes[y * row as usize..y * row as usize + w as usize * 4].to_vec()).collect()

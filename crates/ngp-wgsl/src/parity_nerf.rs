@@ -11,9 +11,9 @@ use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::nerf::camera::ray;
 use ngp_core::nerf::composite::{composite, composite_backward};
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
-use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, march};
 use ngp_core::nerf::scene::Scene;
+use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::rng::Pcg32;
 
 use crate::context::test_context;

@@ -128,7 +128,7 @@ impl GpuSdfTrainer {
         self.train.dispatch(&mut enc, &[&self.train_groups[0], &self.train_groups[1]], batch as u64);
         let b = AdamBuffers { params: &self.params, m: &self.m, v: &self.v, grad: &self.grad };
         self.adam.step(&self.ctx, &mut enc, &self.model.config.optimizer, self.model.step, b)?;
-        self.ctx.queue.submit([enc.finish()]);
+        self.ctx.submit([enc.finish()]);
         self.model.step += 1;
         self.samples_trained += batch as u64;
         self.last_batch = (pos, target);

@@ -166,6 +166,8 @@ pub struct Kernel {
     pub pipeline: wgpu::ComputePipeline,
     /// Threads per workgroup (as the shader declares).
     pub workgroup: u32,
+    /// The context's counters (dispatches are counted as they are recorded).
+    counters: std::sync::Arc<crate::context::Counters>,
 }
 
 impl Kernel {
@@ -200,7 +202,7 @@ impl Kernel {
             compilation_options: Default::default(),
             cache: None,
         });
-        Ok(Self { name: name.into(), pipeline, workgroup })
+        Ok(Self { name: name.into(), pipeline, workgroup, counters: ctx.counters.clone() })
     }
 
     /// A bind group of `group` from `(binding, buffer)` pairs.
@@ -209,7 +211,7 @@ impl Kernel {
             .iter()
             .map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() })
             .collect();
-        ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        ctx.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some(&self.name),
             layout: &self.pipeline.get_bind_group_layout(group),
             entries: &entries,
@@ -230,12 +232,14 @@ impl Kernel {
             Launch::Threads(t) => Grid::Direct(self.grid(t)),
             Launch::Indirect(args, offset) => Grid::Indirect(args.clone(), offset),
         };
-        Bound { pipeline: self.pipeline.clone(), group: self.bind(ctx, 0, entries), launch }
+        let counters = self.counters.clone();
+        Bound { pipeline: self.pipeline.clone(), group: self.bind(ctx, 0, entries), launch, counters }
     }
 
     /// Records a dispatch of `threads` threads (see [`Kernel::grid`]).
     pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, groups: &[&wgpu::BindGroup], threads: u64) {
         let (x, y) = self.grid(threads);
+        self.counters.dispatched(1);
         let mut pass =
             enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&self.name), timestamp_writes: None });
         pass.set_pipeline(&self.pipeline);
@@ -254,6 +258,7 @@ impl Kernel {
         args: &wgpu::Buffer,
         offset: u64,
     ) {
+        self.counters.dispatched(1);
         let mut pass =
             enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&self.name), timestamp_writes: None });
         pass.set_pipeline(&self.pipeline);
@@ -293,6 +298,7 @@ pub struct Bound {
     pipeline: wgpu::ComputePipeline,
     group: wgpu::BindGroup,
     launch: Grid,
+    counters: std::sync::Arc<crate::context::Counters>,
 }
 
 /// Records `steps` in order in one compute pass (each dispatch is its own
@@ -300,6 +306,7 @@ pub struct Bound {
 pub fn record(enc: &mut wgpu::CommandEncoder, steps: &[Bound]) {
     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("ngp"), timestamp_writes: None });
     for s in steps {
+        s.counters.dispatched(1);
         pass.set_pipeline(&s.pipeline);
         pass.set_bind_group(0, &s.group, &[]);
         match &s.launch {

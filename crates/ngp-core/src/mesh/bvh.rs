@@ -42,8 +42,9 @@ pub struct Hit {
     pub t: f32,
     /// The triangle's index in the mesh.
     pub triangle: u32,
-    /// Barycentric coordinates of the hit: weights of vertices 1 and 2.
+    /// Barycentric weight of vertex 1 of the hit.
     pub u: f32,
+    /// Barycentric weight of vertex 2.
     pub v: f32,
     /// The triangle's unit normal (its winding's side).
     pub normal: Vec3,
@@ -52,13 +53,16 @@ pub struct Hit {
 /// The closest surface point to a query.
 #[derive(Clone, Copy, Debug)]
 pub struct Closest {
+    /// Distance from the query to `point`.
     pub dist: f32,
+    /// The closest point on the surface.
     pub point: Vec3,
     /// Index into the BVH's triangle order (use [`Bvh::normal`]).
     pub triangle: u32,
 }
 
 impl Bvh {
+    /// Builds the hierarchy over `mesh`'s triangles (top-down, median splits).
     pub fn new(mesh: &Mesh) -> Self {
         let mut tris: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.triangle(i)).collect();
         let mut cent: Vec<(Vec3, u32)> =
@@ -140,6 +144,7 @@ impl Bvh {
         }
     }
 
+    /// Number of triangles.
     pub fn n_triangles(&self) -> usize {
         self.tris.len()
     }

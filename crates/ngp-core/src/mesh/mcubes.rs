@@ -107,7 +107,9 @@ type BlockPart = (Vec<(u64, Vec3)>, Vec<[u64; 3]>);
 /// A regular grid of cubic cells over `bounds`, `res[a]` cells along axis `a`.
 #[derive(Clone, Copy, Debug)]
 pub struct GridSpec {
+    /// The box the grid covers.
     pub bounds: Aabb,
+    /// Cells along x, y and z.
     pub res: [usize; 3],
 }
 
@@ -121,6 +123,7 @@ impl GridSpec {
         Self { bounds: Aabb { min: bounds.min, max }, res: n }
     }
 
+    /// Position of grid vertex `(i, j, k)` (vertex `res` is `bounds.max`).
     pub fn point(&self, i: usize, j: usize, k: usize) -> Vec3 {
         let d = self.bounds.diag() / Vec3::new(self.res[0] as f32, self.res[1] as f32, self.res[2] as f32);
         self.bounds.min + d * Vec3::new(i as f32, j as f32, k as f32)
@@ -147,7 +150,8 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Result<Mesh, String> {
     extract_limited(grid, field, MAX_TRIANGLES)
 }
 
-pub fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: usize) -> Result<Mesh, String> {
+/// [`extract`] with a limit of `max_triangles` instead of [`MAX_TRIANGLES`].
+pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: usize) -> Result<Mesh, String> {
     use std::sync::atomic::{AtomicUsize, Ordering};
     let produced = AtomicUsize::new(0);
     let res = grid.res;

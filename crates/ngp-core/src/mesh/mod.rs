@@ -15,8 +15,13 @@ use crate::rng::Pcg32;
 /// An indexed triangle mesh with optional per-vertex normals and colours.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
+    /// Vertex positions.
     pub positions: Vec<Vec3>,
+    /// Triangles as indices into `positions`, counter-clockwise seen from
+    /// outside.
     pub triangles: Vec<[u32; 3]>,
+    /// Unit normals, one per vertex, if known (an extracted mesh has them; the
+    /// readers leave them out). Written when present.
     pub normals: Option<Vec<Vec3>>,
     /// Linear RGB in [0, 1].
     pub colors: Option<Vec<[f32; 3]>>,
@@ -26,15 +31,19 @@ pub struct Mesh {
 /// `unit = (p - center) / scale + 0.5`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct UnitTransform {
+    /// Centre of the grown bounding box, in the mesh's coordinates.
     pub center: [f32; 3],
+    /// Longest side of the grown bounding box, in the mesh's units.
     pub scale: f32,
 }
 
 impl UnitTransform {
+    /// Maps a point of the mesh's space into the unit cube.
     pub fn to_unit(&self, p: Vec3) -> Vec3 {
         (p - Vec3::from(self.center)) / self.scale + Vec3::splat(0.5)
     }
 
+    /// Maps a point of the unit cube back into the mesh's space.
     pub fn from_unit(&self, u: Vec3) -> Vec3 {
         (u - Vec3::splat(0.5)) * self.scale + Vec3::from(self.center)
     }
@@ -43,26 +52,33 @@ impl UnitTransform {
 /// An axis-aligned box.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Aabb {
+    /// The smallest corner.
     pub min: Vec3,
+    /// The largest corner.
     pub max: Vec3,
 }
 
 impl Aabb {
+    /// The empty box (min at +inf, max at -inf): the start for [`grow`](Self::grow).
     pub const EMPTY: Aabb = Aabb { min: Vec3::INFINITY, max: Vec3::NEG_INFINITY };
 
+    /// Grows the box to contain `p`.
     pub fn grow(&mut self, p: Vec3) {
         self.min = self.min.min(p);
         self.max = self.max.max(p);
     }
 
+    /// The smallest box containing `a` and `b`.
     pub fn union(a: Aabb, b: Aabb) -> Aabb {
         Aabb { min: a.min.min(b.min), max: a.max.max(b.max) }
     }
 
+    /// The diagonal, `max - min`.
     pub fn diag(&self) -> Vec3 {
         self.max - self.min
     }
 
+    /// The centre.
     pub fn center(&self) -> Vec3 {
         (self.min + self.max) * 0.5
     }
@@ -72,10 +88,13 @@ impl Aabb {
         Aabb { min: self.min - Vec3::splat(d), max: self.max + Vec3::splat(d) }
     }
 
+    /// The intersection with `o` (empty, with min > max somewhere, if they do
+    /// not overlap).
     pub fn intersect(&self, o: &Aabb) -> Aabb {
         Aabb { min: self.min.max(o.min), max: self.max.min(o.max) }
     }
 
+    /// Whether `p` lies in the box, faces included.
     pub fn contains(&self, p: Vec3) -> bool {
         p.cmpge(self.min).all() && p.cmple(self.max).all()
     }
@@ -104,6 +123,7 @@ pub const UNIT_CUBE: Aabb = Aabb { min: Vec3::ZERO, max: Vec3::ONE };
 const INFLATION: f32 = 0.005;
 
 impl Mesh {
+    /// The bounding box of the vertices ([`Aabb::EMPTY`] for no vertices).
     pub fn bounds(&self) -> Aabb {
         let mut b = Aabb::EMPTY;
         for &p in &self.positions {
@@ -132,6 +152,7 @@ impl Mesh {
         b.inflate(b.diag().length() * INFLATION).intersect(&UNIT_CUBE)
     }
 
+    /// The three corners of triangle `i`.
     pub fn triangle(&self, i: usize) -> [Vec3; 3] {
         let [a, b, c] = self.triangles[i];
         [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
@@ -150,6 +171,7 @@ impl Mesh {
         n.iter().map(|v| v.normalize_or_zero()).collect()
     }
 
+    /// Total area of the triangles, in the mesh's units squared.
     pub fn surface_area(&self) -> f64 {
         (0..self.triangles.len())
             .map(|i| {
@@ -169,6 +191,8 @@ pub struct SurfaceSampler {
 }
 
 impl SurfaceSampler {
+    /// A sampler of `mesh`'s triangles, each chosen with probability
+    /// proportional to its area.
     pub fn new(mesh: &Mesh) -> Self {
         let tris: Vec<[Vec3; 3]> = (0..mesh.triangles.len()).map(|i| mesh.triangle(i)).collect();
         let mut acc = 0f64;
@@ -201,7 +225,7 @@ impl SurfaceSampler {
 }
 
 /// Procedural meshes used by [`crate::synth`].
-pub mod shapes_pub {
+pub(crate) mod shapes_pub {
     pub use super::shapes::cuboid;
 }
 

@@ -98,12 +98,16 @@ impl Mesh {
         bin
     }
 
+    /// The mesh as a self-contained glTF 2.0 JSON file (the buffer embedded as
+    /// a base64 data URI), with normals and colours when present.
     pub fn to_gltf(&self) -> Vec<u8> {
         let bin = self.gltf_bin();
         let uri = format!("data:application/octet-stream;base64,{}", base64(&bin));
         serde_json::to_vec_pretty(&self.gltf_parts(Some(uri), bin.len())).expect("JSON serialises")
     }
 
+    /// The mesh as a binary glTF 2.0 (`.glb`) file, with normals and colours
+    /// when present.
     pub fn to_glb(&self) -> Vec<u8> {
         let mut bin = self.gltf_bin();
         let mut json = serde_json::to_vec(&self.gltf_parts(None, bin.len())).expect("JSON serialises");
@@ -157,6 +161,8 @@ impl Mesh {
         out
     }
 
+    /// The mesh as a Wavefront OBJ file: vertex colours (as extra `v` values)
+    /// and normals (`vn`) when present.
     pub fn to_obj(&self) -> Vec<u8> {
         use std::fmt::Write;
         let mut s = format!("# ngp {}\n", env!("CARGO_PKG_VERSION"));

@@ -4,8 +4,10 @@
 
 use super::scene::{Frame, Intrinsics};
 
+/// A camera ray in world (scene) coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Ray {
+    /// The camera's centre.
     pub origin: [f32; 3],
     /// Unit length.
     pub dir: [f32; 3],

@@ -9,6 +9,7 @@
 /// The result of compositing one ray.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Composited {
+    /// Composited colour `C`, background included (linear RGB).
     pub rgb: [f32; 3],
     /// 1 - final transmittance.
     pub opacity: f32,

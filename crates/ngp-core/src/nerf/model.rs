@@ -15,10 +15,16 @@ use crate::snapshot::{Snapshot, SnapshotHeader};
 /// Configuration of the NeRF primitive (instant-ngp's defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NerfConfig {
+    /// The 3D hash grid (default: instant-ngp's, [`HashGridConfig::nerf`], with
+    /// N_max = 2048 x aabb_scale).
     pub encoding: HashGridConfig,
+    /// The density MLP (default 64 wide, 1 hidden layer); a preset's `network`.
     pub density_network: MlpConfig,
+    /// The colour MLP (default 64 wide, 2 hidden layers, sigmoid output).
     pub rgb_network: MlpConfig,
+    /// Adam's settings (default [`AdamConfig::default`]: learning rate 1e-2).
     pub optimizer: AdamConfig,
+    /// Loss on each colour channel of a ray (default Huber, delta 0.1).
     pub loss: Loss,
     /// Compacted samples per training step; the ray batch adapts to it.
     pub target_samples: u32,
@@ -46,6 +52,7 @@ pub struct NerfConfig {
     pub contract: bool,
 }
 
+/// Which NeRF network a model uses.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum NetworkKind {
     /// Density MLP (-> log-density + 15 features) and colour MLP with SH(dir).
@@ -118,6 +125,9 @@ impl NerfConfig {
         Ok(())
     }
 
+    /// Checks the grid (including its size), both networks, that
+    /// `target_samples` is in 1024..=4194304, and that `contract` is not asked
+    /// of the occupancy sampler.
     pub fn validate(&self) -> Result<()> {
         self.encoding.validate()?;
         self.encoding.check_size(3)?;
@@ -142,8 +152,12 @@ impl NerfConfig {
 /// Where the scene sits in the unit-cube frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneFrame {
+    /// The scene's `aabb_scale` (1..=128): the side of its cube, centred on
+    /// (0.5, 0.5, 0.5).
     pub aabb_scale: f32,
+    /// Scale from the transforms' units into the unit-cube frame.
     pub scale: f32,
+    /// Offset added after scaling.
     pub offset: [f32; 3],
     /// Images had alpha: evaluation composites on white (NeRF-synthetic).
     pub has_alpha: bool,
@@ -156,27 +170,44 @@ impl SceneFrame {
     }
 }
 
+/// A NeRF model: the network and its parameters, the occupancy grid, the
+/// scene frame and, with the proposal sampler, its networks. What a snapshot
+/// holds, and what renders a view.
 #[derive(Clone, Debug)]
 pub struct NerfModel {
+    /// The configuration it was built from.
     pub config: NerfConfig,
+    /// The network (split or single).
     pub field: NerfNetwork,
+    /// The network's parameters (`field.n_params()`).
     pub params: Vec<f32>,
+    /// The occupancy grid (density per cell, cascades over the aabb).
     pub grid: OccupancyGrid,
+    /// Where the scene sits in the unit-cube frame.
     pub frame: SceneFrame,
+    /// The ray marcher's constants (aabb, step sizes, cone angle) for this frame.
     pub march: MarchParams,
     /// The proposal sampler's networks, one per level (with `Sampler::Proposal`).
     pub proposals: Vec<super::sampler::ProposalNet>,
+    /// Training steps taken.
     pub step: u32,
 }
 
-/// A rendered view: sRGB colour in [0,1], depth (scene units), opacity.
+/// A rendered view: sRGB colour in [0, 1], depth (scene units), opacity.
 #[derive(Clone, Debug)]
 pub struct RenderedView {
+    /// Width in pixels.
     pub width: u32,
+    /// Height in pixels.
     pub height: u32,
+    /// `width * height * 3` colour values, row-major, top row first.
     pub rgb: Vec<f32>,
+    /// Expected depth per pixel along its ray, in unit-cube-frame units (the
+    /// transforms' units times `scale`).
     pub depth: Vec<f32>,
+    /// Opacity per pixel, 1 - the ray's final transmittance, in [0, 1].
     pub opacity: Vec<f32>,
+    /// Field samples the render evaluated.
     pub samples: u64,
 }
 
@@ -261,6 +292,8 @@ enum RenderMode {
 }
 
 impl NerfModel {
+    /// A fresh model (parameters from `seed`, every occupancy cell occupied)
+    /// for `config` in `frame`. Fails if the configuration is invalid.
     pub fn new(config: NerfConfig, frame: SceneFrame, seed: u64) -> Result<Self> {
         config.validate()?;
         let field = match config.network {
@@ -285,7 +318,7 @@ impl NerfModel {
         Ok(Self { config, field, params, grid, frame, march, proposals, step: 0 })
     }
 
-    /// Unit-cube frame position -> field input in [0,1]^3 over the aabb.
+    /// Unit-cube frame position -> field input in [0, 1]^3 over the aabb.
     #[inline]
     pub fn to_field(&self, p: [f32; 3]) -> [f32; 3] {
         if self.config.contract {
@@ -644,6 +677,9 @@ impl NerfModel {
             (config.clone(), field.clone(), frame.clone(), *march, *step);
     }
 
+    /// A snapshot of kind `"nerf"`: configuration, step, scene frame, network
+    /// parameters, occupancy grid and proposal networks, with Adam's moments
+    /// when `adam` is given.
     pub fn to_snapshot(&self, adam: Option<&crate::adam::Adam>) -> Snapshot {
         Snapshot {
             header: SnapshotHeader {
@@ -666,6 +702,10 @@ impl NerfModel {
         }
     }
 
+    /// The model of a `"nerf"` snapshot (Adam's moments, if any, are not
+    /// read); `path` names the snapshot in errors. Fails on another kind, an
+    /// invalid configuration or scene frame, or stored arrays whose sizes do
+    /// not match the configuration.
     pub fn from_snapshot(s: &Snapshot, path: &Path) -> Result<Self> {
         let bad = |reason: String| NgpError::Snapshot { path: path.into(), reason };
         if s.header.kind != "nerf" {

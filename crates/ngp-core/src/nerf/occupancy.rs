@@ -7,7 +7,9 @@
 
 use crate::rng::Pcg32;
 
+/// Cells per side of one cascade.
 pub const GRID: usize = 128;
+/// Cells in one cascade (`GRID^3`).
 pub const CELLS: usize = GRID * GRID * GRID;
 /// instant-ngp's NERF_STEPS: the finest step is sqrt(3) / 1024.
 pub const MIN_STEP: f32 = 1.732_050_8 / 1024.0;
@@ -16,8 +18,11 @@ pub const MIN_TRANSMITTANCE: f32 = 1e-4;
 /// Samples marched per ray at most.
 pub const MAX_SAMPLES_PER_RAY: usize = 1024;
 
+/// instant-ngp's cascaded occupancy grid: per-cell optical thickness and
+/// the occupancy bitfield the marcher skips empty space with.
 #[derive(Clone, Debug)]
 pub struct OccupancyGrid {
+    /// Number of cascades (log2(aabb_scale) + 1, at most 8).
     pub cascades: usize,
     /// `cascades * CELLS` optical thicknesses.
     pub density: Vec<f32>,
@@ -39,6 +44,7 @@ pub fn cascade_of(p: [f32; 3], cascades: usize) -> usize {
     k.min(cascades - 1)
 }
 
+/// Side of one cell of cascade `k` in scene units.
 #[inline]
 pub fn cell_size(k: usize) -> f32 {
     (1u32 << k) as f32 / GRID as f32
@@ -90,6 +96,8 @@ pub struct UpdateCounts {
 }
 
 impl UpdateCounts {
+    /// The cells to visit at update number `updates` (instant-ngp's warm-up:
+    /// every cell first, then a quarter uniformly, then 1/16 uniform + 1/16 occupied).
     pub fn of(updates: u32) -> Self {
         match updates {
             0 => Self { all: true, uniform: 0, occupied: 0 },
@@ -106,6 +114,7 @@ impl OccupancyGrid {
         Self { cascades, density: vec![0.0; cascades * CELLS], bits: vec![!0u64; cascades * CELLS / 64], updates: 0 }
     }
 
+    /// Whether cell `cell` of cascade `k` is marked occupied.
     #[inline]
     pub fn occupied(&self, k: usize, cell: usize) -> bool {
         let i = k * CELLS + cell;
@@ -209,14 +218,18 @@ pub fn intersect_cube(o: [f32; 3], d: [f32; 3], lo: f32, hi: f32) -> Option<(f32
 /// Marching parameters of a scene.
 #[derive(Clone, Copy, Debug)]
 pub struct MarchParams {
+    /// Lower corner of the scene's bounding cube on every axis.
     pub aabb_lo: f32,
+    /// Upper corner of the scene's bounding cube on every axis.
     pub aabb_hi: f32,
     /// 1/256 when aabb_scale > 1 (steps grow with distance), else 0.
     pub cone_angle: f32,
+    /// The largest step: one cell of the coarsest cascade.
     pub max_step: f32,
 }
 
 impl MarchParams {
+    /// instant-ngp's marching parameters for a scene of `aabb_scale` with `cascades` cascades.
     pub fn new(aabb_scale: f32, cascades: usize) -> Self {
         Self {
             aabb_lo: 0.5 - 0.5 * aabb_scale,
@@ -226,6 +239,7 @@ impl MarchParams {
         }
     }
 
+    /// The step at distance `t`: `t * cone_angle` clamped to [MIN_STEP, max_step].
     #[inline]
     pub fn dt(&self, t: f32) -> f32 {
         (t * self.cone_angle).clamp(MIN_STEP, self.max_step)

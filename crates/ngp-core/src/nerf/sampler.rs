@@ -29,14 +29,21 @@ use crate::rng::Pcg32;
 /// How rays are sampled (`--sampler`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub enum Sampler {
+    /// instant-ngp's march through the occupancy grid (the default).
     #[default]
     Occupancy,
+    /// `n` stratified samples between the ray's entry into and exit from the
+    /// scene's cube (from [`CONTRACT_NEAR`] to [`CONTRACT_FAR`], linear in
+    /// disparity, in a contracted scene).
     Uniform {
+        /// Samples per ray.
         n: u32,
     },
+    /// Seed 001's proposal sampler (see the module docs).
     Proposal(ProposalConfig),
 }
 
+/// Settings of the proposal sampler; the defaults are seed 001's row A.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ProposalConfig {
     /// Stage-1 samples through the ProposalMLP.
@@ -48,7 +55,9 @@ pub struct ProposalConfig {
     pub n0b: u32,
     /// Fine samples: N1min during warm-up, annealed to N1max.
     pub n1_min: u32,
+    /// N1max, the fine samples after annealing (default 32).
     pub n1_max: u32,
+    /// Steps at N1min before annealing starts (default 0).
     pub warmup_steps: u32,
     /// T of the annealing schedule (steps after warm-up).
     pub anneal_steps: u32,
@@ -88,7 +97,10 @@ impl ProposalConfig {
 /// The ProposalMLP and its parameters.
 #[derive(Clone, Debug)]
 pub struct ProposalNet {
+    /// A 3D grid (5 levels, T = 2^17) and one hidden layer of 64 to a density
+    /// (exponential activation).
     pub field: ImageField,
+    /// The network's parameters.
     pub params: Vec<f32>,
 }
 
@@ -108,6 +120,7 @@ impl ProposalNet {
         Self { field, params }
     }
 
+    /// Adam's parameter groups of the network (`"grid"`, `"mlp"`).
     pub fn groups(&self) -> Vec<ParamGroup> {
         self.field.groups()
     }
@@ -115,22 +128,27 @@ impl ProposalNet {
 
 /// One proposal level's state in a task, kept for the proposal loss.
 #[derive(Default)]
-pub struct Level {
+pub(crate) struct Level {
+    /// The network's scratch of the level's samples.
     pub s: ImageScratch,
     pos: Vec<f32>,
     /// Samples per ray.
     pub n: usize,
-    /// Per ray: n + 1 interval edges as distances along the ray, and in the
-    /// normalised ray coordinate s in [0, 1] the PDFs are built in.
+    /// Per ray: n + 1 interval edges as distances along the ray.
     pub edges: Vec<f32>,
+    /// The same edges in the normalised ray coordinate s in [0, 1] that the
+    /// PDFs are built in.
     pub sedges: Vec<f32>,
+    /// Per ray: the n interval widths (along the ray).
     pub dt: Vec<f32>,
+    /// Per ray: the n proposal weights `w_i = T_i alpha_i`.
     pub w: Vec<f32>,
 }
 
 /// Per-task state of the proposal stages.
 #[derive(Default)]
-pub struct Stage1 {
+pub(crate) struct Stage1 {
+    /// The proposal levels in sampling order (the first network's first).
     pub levels: Vec<Level>,
     /// Per ray: whether it meets the scene, and its span (t0, t1).
     pub hit: Vec<bool>,
@@ -139,9 +157,11 @@ pub struct Stage1 {
     pub no_grad: bool,
 }
 
-/// Near and far distances of rays in a contracted (unbounded) scene, in
-/// the unit-cube frame.
+/// Near distance of rays in a contracted (unbounded) scene, in the
+/// unit-cube frame.
 pub const CONTRACT_NEAR: f32 = 0.02;
+/// Far distance of rays in a contracted (unbounded) scene, in the
+/// unit-cube frame.
 pub const CONTRACT_FAR: f32 = 1000.0;
 
 /// Distance along a ray at normalised coordinate `s` in [0, 1]: linear in
@@ -258,7 +278,7 @@ pub fn distortion_loss(m: &[f32], d: &[f32], w: &[f32], scale: f32, d_w: &mut [f
 /// each ray's start (`rays.len() + 1` entries). `rng`: training jitter
 /// (None: evaluation, centred). For the proposal sampler, `st` keeps the
 /// stage-1 state for the proposal loss.
-pub fn sample_rays(
+pub(crate) fn sample_rays(
     model: &NerfModel,
     rays: &[Ray],
     rng: Option<&mut Pcg32>,
@@ -271,7 +291,7 @@ pub fn sample_rays(
 
 /// As [`sample_rays`], marching the occupancy grid with `mp` (e.g. a
 /// wider cone angle for a coarse interactive render).
-pub fn sample_rays_with(
+pub(crate) fn sample_rays_with(
     model: &NerfModel,
     mp: &super::occupancy::MarchParams,
     rays: &[Ray],

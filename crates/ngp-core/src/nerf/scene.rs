@@ -19,15 +19,26 @@ use crate::error::{NgpError, Result};
 /// Pinhole intrinsics with OpenCV radial-tangential distortion.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {
+    /// Image width in pixels (0 until known, for NeRF-synthetic cameras; see
+    /// [`fill_size`](Self::fill_size)).
     pub width: u32,
+    /// Image height in pixels (0 until known, as `width`).
     pub height: u32,
+    /// Horizontal focal length, pixels.
     pub fx: f32,
+    /// Vertical focal length, pixels.
     pub fy: f32,
+    /// Principal point x, pixels from the left edge (default: the centre).
     pub cx: f32,
+    /// Principal point y, pixels from the top edge (default: the centre).
     pub cy: f32,
+    /// OpenCV radial distortion coefficient of r^2 (0: none).
     pub k1: f32,
+    /// OpenCV radial distortion coefficient of r^4 (0: none).
     pub k2: f32,
+    /// OpenCV tangential distortion coefficient p1 (0: none).
     pub p1: f32,
+    /// OpenCV tangential distortion coefficient p2 (0: none).
     pub p2: f32,
 }
 
@@ -48,6 +59,7 @@ impl Intrinsics {
         }
     }
 
+    /// Whether any distortion coefficient is non-zero.
     pub fn has_distortion(&self) -> bool {
         self.k1 != 0.0 || self.k2 != 0.0 || self.p1 != 0.0 || self.p2 != 0.0
     }
@@ -69,20 +81,29 @@ impl Intrinsics {
 /// One view: camera-to-world (3x4, rows; already in the unit-cube frame).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Frame {
+    /// The frame's `file_path` as the transforms file gives it.
     pub name: String,
+    /// Camera-to-world rotation and translation, rows of `[R | t]`; `t` is
+    /// already scaled and offset into the unit-cube frame.
     pub c2w: [[f32; 4]; 3],
+    /// The camera's intrinsics.
     pub intrinsics: Intrinsics,
 }
 
 /// An 8-bit RGBA image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rgba8 {
+    /// Width in pixels.
     pub width: u32,
+    /// Height in pixels.
     pub height: u32,
+    /// `width * height * 4` bytes, row-major, top row first, RGBA (sRGB colour,
+    /// straight alpha).
     pub data: Vec<u8>,
 }
 
 impl Rgba8 {
+    /// Pixel `(x, y)` as RGBA in [0, 1] (still sRGB-encoded).
     #[inline]
     pub fn pixel(&self, x: u32, y: u32) -> [f32; 4] {
         let i = (y as usize * self.width as usize + x as usize) * 4;
@@ -100,16 +121,27 @@ pub enum SceneFormat {
     InstantNgp,
 }
 
+/// A loaded NeRF scene (one split): cameras in the unit-cube frame and their
+/// images.
 #[derive(Clone, Debug)]
 pub struct Scene {
+    /// The folder of the transforms file; image paths are relative to it.
     pub root: PathBuf,
+    /// Which layout it was loaded from.
     pub format: SceneFormat,
+    /// The views, in file order.
     pub frames: Vec<Frame>,
+    /// One image per frame (empty when only the cameras were loaded).
     pub images: Vec<Rgba8>,
     /// Whether any image has a non-opaque alpha channel.
     pub has_alpha: bool,
+    /// instant-ngp's `aabb_scale`: the side of the scene's bounding cube, in
+    /// unit cubes, centred on (0.5, 0.5, 0.5); a power of two in 1..=128
+    /// (default 1).
     pub aabb_scale: f32,
+    /// Scale from the transforms' units into the unit-cube frame (default 0.33).
     pub scale: f32,
+    /// Offset added after scaling (default (0.5, 0.5, 0.5)).
     pub offset: [f32; 3],
     /// Per frame: the ground-truth depth map named by its `depth_path` key
     /// (an EXR of distances along each pixel's ray in the transforms'
@@ -180,6 +212,7 @@ impl Scene {
         Self::load_with(dir, split, false)
     }
 
+    /// As [`Scene::load`]; `skip_missing` as in [`Scene::load_file_with`].
     pub fn load_with(dir: &Path, split: &str, skip_missing: bool) -> Result<Self> {
         let format = detect(dir)?;
         Self::load_file_with(&transforms_path(dir, format, split), format, skip_missing)

@@ -18,6 +18,9 @@ use super::model::NerfModel;
 use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, Marcher, cell_point};
 use super::sampler::{Sampler, Stage1, distortion_loss, interlevel_loss, sample_rays, weights, weights_backward};
 use super::scene::Scene;
+use super::schedule::{
+    MAX_RAYS, RAY_MULTIPLE, RayBatch, first_rays, grid_update_due, target_on_background, training_ray,
+};
 use crate::adam::{Adam, ParamGroup};
 use crate::field::NerfScratch;
 use crate::image_io::mse_to_psnr;
@@ -25,7 +28,6 @@ use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
 use crate::train::{ImmediateStats, StepReport};
-use super::schedule::{MAX_RAYS, RAY_MULTIPLE, RayBatch, first_rays, grid_update_due, target_on_background, training_ray};
 
 /// Rays per worker task (the batch is a multiple of it).
 const RAYS_PER_TASK: usize = RAY_MULTIPLE;
@@ -119,8 +121,9 @@ fn march_in_waves(model: &NerfModel, rng: &mut Pcg32, wk: &mut NerfWork) -> usiz
     wk.marched.len()
 }
 
+/// One worker's scratch for a NeRF step.
 #[derive(Default)]
-pub struct NerfWork {
+pub(crate) struct NerfWork {
     train: NerfScratch,
     dens: NerfScratch,
     marched: Vec<(f32, f32)>,
@@ -159,10 +162,15 @@ pub struct NerfWork {
 /// Statistics of one step.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StepStats {
+    /// The total loss minimised (photometric plus the weighted extra terms).
     pub loss: f64,
+    /// Mean squared error of the composited colours against their targets.
     pub mse: f64,
+    /// Rays in the step.
     pub rays: usize,
+    /// Samples marched (every step the marcher took, empty ones excluded).
     pub samples_marched: u64,
+    /// Samples composited and back-propagated (before the early stop).
     pub samples_used: u64,
     /// The proposal loss (proposal sampler).
     pub proposal_loss: f64,
@@ -170,9 +178,14 @@ pub struct StepStats {
     pub distortion_loss: f64,
 }
 
+/// The CPU NeRF trainer: draws rays from the scene's training views,
+/// marches them, composites and back-propagates, and steps Adam.
 pub struct NerfTrainer {
+    /// The model being trained (field, occupancy grid, proposal networks).
     pub model: NerfModel,
+    /// The training views.
     pub scene: Scene,
+    /// Adam over the main field's parameters.
     pub adam: Adam,
     groups: Vec<ParamGroup>,
     workers: Workers<NerfWork>,
@@ -184,14 +197,16 @@ pub struct NerfTrainer {
     grid_rng: Pcg32,
     /// Adam of each proposal network (proposal sampler).
     pub prop_adam: Vec<Adam>,
-    /// Rays and main-field evaluations (density-only passes included) so far.
+    /// Rays drawn so far.
     pub total_rays: u64,
+    /// Main-field evaluations so far, density-only passes included.
     pub total_field_evals: u64,
     /// Samples composited and back-propagated so far.
     pub total_samples_used: u64,
 }
 
 impl NerfTrainer {
+    /// A trainer of `model` on `scene`, its ray draws seeded by `seed`.
     pub fn new(model: NerfModel, scene: Scene, seed: u64) -> Self {
         let n = model.params.len();
         let groups = model.field.groups();
@@ -233,6 +248,7 @@ impl NerfTrainer {
         self.model.grid.apply(&cells, &sigma);
     }
 
+    /// One training step: a grid update when due, then one batch of rays.
     pub fn step(&mut self) -> StepStats {
         let occupancy = self.model.config.sampler == Sampler::Occupancy;
         if occupancy && grid_update_due(self.model.step) {

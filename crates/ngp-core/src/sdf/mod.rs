@@ -48,17 +48,25 @@ pub const NORMAL_H: f32 = 1.0 / 1024.0;
 /// A trained (or training) SDF: what a snapshot holds.
 #[derive(Clone, Debug)]
 pub struct SdfModel {
+    /// The configuration it was built from.
     pub config: SdfConfig,
+    /// The 3D grid + MLP, with one output: the signed distance (negative
+    /// inside), in unit-cube units.
     pub field: ImageField,
+    /// The field's parameters (`field.n_params`).
     pub params: Vec<f32>,
     /// Maps the source mesh into the unit cube the field lives in.
     pub transform: UnitTransform,
     /// The mesh's bounds (grown by 0.5%) in the unit cube: where samples were drawn.
     pub region: Aabb,
+    /// Training steps taken.
     pub step: u32,
 }
 
 impl SdfModel {
+    /// A fresh model (parameters from `seed`) for `config`, of a mesh mapped by
+    /// `transform` whose samples lie in `region`. Fails if the configuration is
+    /// invalid.
     pub fn new(config: SdfConfig, transform: UnitTransform, region: Aabb, seed: u64) -> Result<Self> {
         config.validate()?;
         let field = ImageField::with_dims(&config.encoding, &config.network, 1, 3);
@@ -131,6 +139,8 @@ impl SdfModel {
         Ok(m)
     }
 
+    /// A snapshot of kind `"sdf"`: configuration, step, parameters, the mesh
+    /// transform and sample region, with Adam's moments when `adam` is given.
     pub fn to_snapshot(&self, adam: Option<&Adam>) -> Snapshot {
         Snapshot {
             header: SnapshotHeader {
@@ -152,6 +162,10 @@ impl SdfModel {
         }
     }
 
+    /// The model of an `"sdf"` snapshot (Adam's moments, if any, are not read);
+    /// `path` names the snapshot in errors. Fails on another kind, an invalid
+    /// configuration, transform or region, or a parameter count that does not
+    /// match the configuration.
     pub fn from_snapshot(s: &Snapshot, path: &Path) -> Result<Self> {
         let bad = |reason: String| NgpError::Snapshot { path: path.into(), reason };
         if s.header.kind != "sdf" {
@@ -192,10 +206,16 @@ impl SdfModel {
 /// winding numbers) and a surface sampler.
 #[derive(Clone, Debug)]
 pub struct MeshTruth {
+    /// The mesh, mapped into the unit cube.
     pub mesh: Mesh,
+    /// Distance and winding-number queries of `mesh`.
     pub bvh: Bvh,
+    /// Area-uniform samples of `mesh`'s surface.
     pub sampler: SurfaceSampler,
+    /// The map from the source mesh into the unit cube.
     pub transform: UnitTransform,
+    /// Where training samples are drawn: `mesh`'s bounds grown by 0.5% of their
+    /// diagonal, within the unit cube.
     pub region: Aabb,
 }
 
@@ -281,8 +301,9 @@ fn kind(i: usize) -> Kind {
 /// `bounding_radius / 1024` with the bounding radius of the unit cube.
 pub const NEAR_STDDEV: f32 = 0.866_025_4 / 1024.0;
 
+/// One worker's scratch and loss and IoU sums.
 #[derive(Default)]
-pub struct SdfWork {
+pub(crate) struct SdfWork {
     s: ImageScratch,
     pos: Vec<f32>,
     target: Vec<f32>,
@@ -294,9 +315,13 @@ pub struct SdfWork {
     data_loss: f64,
 }
 
+/// Fits an [`SdfModel`] to a mesh's signed distance on the CPU.
 pub struct SdfTrainer {
+    /// The model being trained.
     pub model: SdfModel,
+    /// The mesh it is fitted to, in the unit cube.
     pub truth: MeshTruth,
+    /// Adam's state (pass it to [`SdfModel::to_snapshot`] to keep it).
     pub adam: Adam,
     groups: Vec<ParamGroup>,
     workers: Workers<SdfWork>,
@@ -312,6 +337,7 @@ pub struct SdfTrainer {
 pub struct SdfStepStats {
     /// Total loss (data + Eikonal).
     pub loss: f64,
+    /// The data term alone (mean over the batch).
     pub data_loss: f64,
     /// IoU of this step's uniform samples.
     pub iou: f64,
@@ -413,6 +439,7 @@ impl SdfTrainer {
         SdfStepStats { loss, data_loss: data / batch as f64, iou }
     }
 
+    /// One training step of `batch_size` samples.
     pub fn step(&mut self) -> SdfStepStats {
         self.step_inner(true)
     }

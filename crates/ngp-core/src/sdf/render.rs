@@ -13,14 +13,19 @@ use crate::image_io::{LinearImage, srgb_to_linear};
 /// A pinhole camera in the unit cube.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
+    /// The eye, in unit-cube coordinates.
     pub origin: Vec3,
+    /// Unit viewing direction.
     pub forward: Vec3,
+    /// Unit up vector, orthogonal to `forward`.
     pub up: Vec3,
     /// Vertical field of view in degrees.
     pub fov_y_deg: f32,
 }
 
 impl Camera {
+    /// A camera at `origin` looking at `target`, with `up` made orthogonal to the
+    /// view direction.
     pub fn look_at(origin: Vec3, target: Vec3, up: Vec3, fov_y_deg: f32) -> Self {
         let forward = (target - origin).normalize();
         let right = forward.cross(up).normalize();
@@ -53,11 +58,13 @@ pub fn orbit(n: u32, radius: f32, elevation_deg: f32, fov_y_deg: f32) -> Vec<Cam
 
 /// A rendered view.
 pub struct SdfView {
+    /// Lambert-shaded surface (key light and ambient) on a white background.
     pub shaded: LinearImage,
     /// (n + 1) / 2 per channel, stored so that a PNG holds those values.
     pub normals: LinearImage,
     /// Distance along the ray to the hit (unit-cube units), infinity on a miss.
     pub depth: Vec<f32>,
+    /// Pixels whose ray hit the surface.
     pub hits: usize,
     /// Field evaluations per pixel, on average.
     pub evals_per_pixel: f64,
