@@ -6,7 +6,7 @@ use ngp_core::config::AdamConfig;
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Kernel, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage};
 
 /// Mirror of WGSL `AdamParams`.
 #[repr(C)]
@@ -82,11 +82,28 @@ impl GpuAdam {
         }
     }
 
-    /// Records the step numbered `step` (0-based count of steps taken, as
-    /// `Adam::step`): the learning rates are those of
-    /// `ngp_core::adam::Adam::learning_rates` (bias correction and decay).
-    /// The uniform is written through the queue, so call `step` in
-    /// submission order, one per submitted encoder.
+    /// Sets the learning rates and the rest of the uniform for the update
+    /// after `step` steps (seen by the work submitted from now on).
+    pub fn set_step(&self, ctx: &GpuContext, cfg: &AdamConfig, step: u32) {
+        let lr = ngp_core::adam::Adam { m: Vec::new(), v: Vec::new(), step }.learning_rates(cfg);
+        let u = Self::uniform_of(self.n, self.n_groups as usize, cfg, lr);
+        ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&u));
+    }
+
+    /// The update bound to its buffers, to record at every step after
+    /// [`GpuAdam::set_step`].
+    pub fn bind(&self, ctx: &GpuContext, b: AdamBuffers) -> Result<Bound> {
+        for (w, buf) in [("params", b.params), ("m", b.m), ("v", b.v), ("grad", b.grad)] {
+            if buf.size() < self.n as u64 * 4 {
+                return Err(GpuError::Unsupported(format!("Adam buffer {w} too small")));
+            }
+        }
+        let e = [(0, &self.uniform), (1, &self.groups), (2, b.params), (3, b.m), (4, b.v), (5, b.grad)];
+        Ok(self.kernel.bound(ctx, &e, Launch::Threads(self.n as u64)))
+    }
+
+    /// Records one update after `step` steps (binds the buffers anew: a
+    /// trainer binds once with [`GpuAdam::bind`]).
     pub fn step(
         &self,
         ctx: &GpuContext,
@@ -95,23 +112,9 @@ impl GpuAdam {
         step: u32,
         b: AdamBuffers,
     ) -> Result<()> {
-        for (w, buf) in [("params", b.params), ("m", b.m), ("v", b.v), ("grad", b.grad)] {
-            if buf.size() < self.n as u64 * 4 {
-                return Err(GpuError::Unsupported(format!("Adam buffer {w} too small")));
-            }
-        }
-        let lr = ngp_core::adam::Adam { m: Vec::new(), v: Vec::new(), step }.learning_rates(cfg);
-        ctx.queue.write_buffer(
-            &self.uniform,
-            0,
-            bytemuck::bytes_of(&Self::uniform_of(self.n, self.n_groups as usize, cfg, lr)),
-        );
-        let g = self.kernel.bind(
-            ctx,
-            0,
-            &[(0, &self.uniform), (1, &self.groups), (2, b.params), (3, b.m), (4, b.v), (5, b.grad)],
-        );
-        self.kernel.dispatch(enc, &[&g], self.n as u64);
+        let bound = self.bind(ctx, b)?;
+        self.set_step(ctx, cfg, step);
+        shaders::record(enc, [&bound]);
         Ok(())
     }
 }

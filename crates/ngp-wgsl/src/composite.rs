@@ -7,7 +7,7 @@ use ngp_core::config::Loss;
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Bound, Kernel, Launch, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 
 /// Mirror of WGSL `CompositeParams`.
 #[repr(C)]
@@ -75,6 +75,20 @@ impl GpuComposite {
         self.kernel.workgroups(n_rays as u64) as usize
     }
 
+    /// The uniform of compositing `n_rays` rays (see [`GpuComposite::bind`]).
+    pub fn params(n_rays: usize, loss: Loss, min_transmittance: f32, backward: bool) -> CompositeParams {
+        let (code, delta) = shaders::loss_code(loss);
+        CompositeParams {
+            n_rays: n_rays as u32,
+            loss: code,
+            loss_delta: delta,
+            inv_count: 1.0 / (3 * n_rays.max(1)) as f32,
+            min_transmittance,
+            backward: backward as u32,
+            ..Default::default()
+        }
+    }
+
     /// Compositing `n_rays` rays over `n_samples` packed samples
     /// (`n_samples`: the buffers' size to check); with `backward`, the
     /// gradients too.
@@ -87,6 +101,23 @@ impl GpuComposite {
         n_samples: usize,
         loss: Loss,
         min_transmittance: f32,
+        backward: bool,
+    ) -> Result<Bound> {
+        let u = Uniform::new(ctx, "composite params", &Self::params(n_rays, loss, min_transmittance, backward));
+        self.bind_with(ctx, b, &u, n_rays, n_samples, backward)
+    }
+
+    /// As [`GpuComposite::bind`] with the caller's uniform (holding
+    /// [`GpuComposite::params`], rewritten as the batch changes), launched
+    /// per ray ([`Launch::Items`]); the buffers hold `n_rays` rays and
+    /// `n_samples` samples.
+    pub fn bind_with(
+        &self,
+        ctx: &GpuContext,
+        b: CompositeBuffers,
+        u: &Uniform<CompositeParams>,
+        n_rays: usize,
+        n_samples: usize,
         backward: bool,
     ) -> Result<Bound> {
         let need = [
@@ -108,23 +139,10 @@ impl GpuComposite {
                 )));
             }
         }
-        let (code, delta) = shaders::loss_code(loss);
-        let u = ctx.uniform(
-            "composite params",
-            &CompositeParams {
-                n_rays: n_rays as u32,
-                loss: code,
-                loss_delta: delta,
-                inv_count: 1.0 / (3 * n_rays.max(1)) as f32,
-                min_transmittance,
-                backward: backward as u32,
-                ..Default::default()
-            },
-        );
         Ok(self.kernel.bound(
             ctx,
             &[
-                (0, &u),
+                (0, u.buffer()),
                 (1, b.samples),
                 (2, b.offsets),
                 (3, b.rays),
@@ -133,7 +151,7 @@ impl GpuComposite {
                 (6, b.partials),
                 (7, b.dtt),
             ],
-            Launch::Threads(n_rays as u64),
+            Launch::Items(n_rays as u64),
         ))
     }
 

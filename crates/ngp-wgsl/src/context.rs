@@ -430,23 +430,37 @@ impl GpuContext {
     /// copy is submitted now (after all work submitted so far) and mapped
     /// when the device gets there; see [`PendingRead`].
     pub fn read_async<T: bytemuck::Pod>(&self, what: &str, buf: &wgpu::Buffer, n: usize) -> PendingRead {
-        let bytes = ((n * std::mem::size_of::<T>()) as u64).max(4).next_multiple_of(4);
-        let staging = self.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("ngp async readback"),
-            size: bytes,
+        let staging = self.staging(what, n * std::mem::size_of::<T>());
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buf, 0, &staging, 0, staging.size());
+        self.submit([enc.finish()]);
+        self.map_read::<T>(what, &staging, n)
+    }
+
+    /// A buffer the host can map to read `bytes` bytes that work copies
+    /// into (see [`GpuContext::map_read`]); kept and reused, a step's
+    /// readback creates nothing.
+    pub fn staging(&self, what: &str, bytes: usize) -> wgpu::Buffer {
+        self.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(what),
+            size: (bytes as u64).max(4).next_multiple_of(4),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
-        });
-        let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buf, 0, &staging, 0, bytes);
-        self.submit([enc.finish()]);
+        })
+    }
+
+    /// Starts mapping the first `n` elements of `staging` (from
+    /// [`GpuContext::staging`]) once the work submitted so far is done,
+    /// without waiting. Nothing may copy into `staging` until the read is
+    /// taken (which unmaps it).
+    pub fn map_read<T: bytemuck::Pod>(&self, what: &str, staging: &wgpu::Buffer, n: usize) -> PendingRead {
         let state = std::sync::Arc::new(std::sync::Mutex::new(None));
         let s2 = state.clone();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             *s2.lock().expect("readback state") = Some(r.map_err(|e| e.to_string()));
         });
         let bytes = n * std::mem::size_of::<T>();
-        PendingRead { what: what.into(), staging, bytes, state, counters: self.counters.clone() }
+        PendingRead { what: what.into(), staging: staging.clone(), bytes, state, counters: self.counters.clone() }
     }
 
     /// Writes `data` at the start of `buf`.

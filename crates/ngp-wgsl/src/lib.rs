@@ -29,6 +29,7 @@ pub mod march;
 pub mod mlp;
 pub mod nerf;
 pub mod nerf_train;
+mod nerf_step;
 pub mod occupancy;
 pub mod sample;
 pub mod sdf;

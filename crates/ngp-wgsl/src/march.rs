@@ -11,7 +11,7 @@ use ngp_core::nerf::scene::{Frame, Rgba8};
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Bound, Kernel, Launch, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 
 /// Mirror of WGSL `MarchParams`.
 #[repr(C)]
@@ -290,23 +290,23 @@ impl GpuMarch {
     /// Ray generation, count, scan and fill of `p.n_rays` rays (the scan's
     /// `info` sizes a 64-wide density pass over the marched samples;
     /// `p.bwd_wg` is for [`GpuMarch::bind_compact`]). Render rays (mode 1)
-    /// are those of `b.cursor`, at most `p.n_rays`.
+    /// are those of `b.cursor`, at most `p.n_rays`. `u` holds `p`.
     pub fn bind_march(
         &self,
         ctx: &GpuContext,
-        p: &MarchParams,
+        u: &MarchUniforms,
         frames: &wgpu::Buffer,
         images: &ImageChunks,
         bits: &wgpu::Buffer,
         b: &RayBuffers,
     ) -> Result<Vec<Bound>> {
-        let mut steps = vec![self.bind_gen(ctx, p, frames, images, b)?];
-        steps.extend(self.bind_count_fill(ctx, p, bits, b)?);
+        let mut steps = vec![self.bind_gen(ctx, u, frames, images, b)?];
+        steps.extend(self.bind_count_fill(ctx, u, bits, b)?);
         Ok(steps)
     }
 
     /// Refuses parameters the buffers or the kernels cannot take.
-    fn check(p: &MarchParams, b: &RayBuffers) -> Result<()> {
+    pub fn check(p: &MarchParams, b: &RayBuffers) -> Result<()> {
         let n = p.n_rays as usize;
         if n == 0 || n > b.max_rays || p.capacity as usize > b.capacity {
             return Err(GpuError::Unsupported(format!(
@@ -321,22 +321,22 @@ impl GpuMarch {
     }
 
     /// Ray generation of `p.n_rays` rays (render rays: those of `b.cursor`,
-    /// their march state reset).
+    /// their march state reset), launched per ray.
     pub fn bind_gen(
         &self,
         ctx: &GpuContext,
-        p: &MarchParams,
+        u: &MarchUniforms,
         frames: &wgpu::Buffer,
         images: &ImageChunks,
         b: &RayBuffers,
     ) -> Result<Bound> {
+        let p = &u.value;
         Self::check(p, b)?;
-        let u = ctx.uniform("march params", p);
         let im = &images.buffers;
         Ok(self.gen_rays.bound(
             ctx,
             &[
-                (0, &u),
+                (0, u.march.buffer()),
                 (1, frames),
                 (3, &b.ray_geo),
                 (4, &b.rays),
@@ -346,7 +346,7 @@ impl GpuMarch {
                 (15, &im[3]),
                 (23, &b.cursor),
             ],
-            Launch::Threads(p.n_rays as u64),
+            Launch::Items(p.n_rays as u64),
         ))
     }
 
@@ -355,26 +355,32 @@ impl GpuMarch {
     pub fn bind_count_fill(
         &self,
         ctx: &GpuContext,
-        p: &MarchParams,
+        u: &MarchUniforms,
         bits: &wgpu::Buffer,
         b: &RayBuffers,
     ) -> Result<Vec<Bound>> {
+        let p = &u.value;
         Self::check(p, b)?;
         let n = p.n_rays as u64;
-        let u = ctx.uniform("march params", p);
-        let march = [(0, &u), (2, bits), (3, &b.ray_geo), (7, &b.positions), (8, &b.dirs), (9, &b.dtt)];
+        let march = [(0, u.march.buffer()), (2, bits), (3, &b.ray_geo), (7, &b.positions), (8, &b.dirs), (9, &b.dtt)];
         let mut e = march.to_vec();
         e.extend([(5, &b.counts), (23, &b.cursor)]);
-        let count = self.count.bound(ctx, &e, Launch::Threads(n));
-        let u0 = ctx.uniform("march params", &MarchParams { bwd_wg: 0, ..*p });
+        let count = self.count.bound(ctx, &e, Launch::Items(n));
         let scan = self.scan.bound(
             ctx,
-            &[(0, &u0), (5, &b.counts), (6, &b.offsets), (10, &b.info), (11, &b.d_samples), (23, &b.cursor)],
+            &[
+                (0, u.no_grad.buffer()),
+                (5, &b.counts),
+                (6, &b.offsets),
+                (10, &b.info),
+                (11, &b.d_samples),
+                (23, &b.cursor),
+            ],
             Launch::Threads(256),
         );
         let mut e = march.to_vec();
         e.push((6, &b.offsets));
-        let fill = self.fill.bound(ctx, &e, Launch::Threads(n));
+        let fill = self.fill.bound(ctx, &e, Launch::Items(n));
         Ok(vec![count, scan, fill])
     }
 
@@ -383,23 +389,20 @@ impl GpuMarch {
     /// `b.offsets_c` / `b.info_c` (indirect arguments of the full forward
     /// and of the backward; the gradient tail zeroed when `p.bwd_wg > 0`)
     /// and their copy into the compacted buffers.
-    pub fn bind_compact(&self, ctx: &GpuContext, p: &MarchParams, b: &RayBuffers) -> Vec<Bound> {
-        let n = p.n_rays as u64;
-        let u = ctx.uniform("march params", &MarchParams { dens_stride: b.dens_stride as u32, ..*p });
-        let used = self.used.bound(
-            ctx,
-            &[(0, &u), (5, &b.counts), (6, &b.offsets), (9, &b.dtt), (22, &b.dens)],
-            Launch::Threads(n),
-        );
+    pub fn bind_compact(&self, ctx: &GpuContext, u: &MarchUniforms, b: &RayBuffers) -> Vec<Bound> {
+        let n = u.value.n_rays as u64;
+        let u = u.compact.buffer();
+        let e = [(0, u), (5, &b.counts), (6, &b.offsets), (9, &b.dtt), (22, &b.dens)];
+        let used = self.used.bound(ctx, &e, Launch::Items(n));
         let scan = self.scan.bound(
             ctx,
-            &[(0, &u), (5, &b.counts), (6, &b.offsets_c), (10, &b.info_c), (11, &b.d_samples), (23, &b.cursor)],
+            &[(0, u), (5, &b.counts), (6, &b.offsets_c), (10, &b.info_c), (11, &b.d_samples), (23, &b.cursor)],
             Launch::Threads(256),
         );
         let compact = self.compact.bound(
             ctx,
             &[
-                (0, &u),
+                (0, u),
                 (6, &b.offsets),
                 (7, &b.positions),
                 (8, &b.dirs),
@@ -409,33 +412,58 @@ impl GpuMarch {
                 (20, &b.dtt_c),
                 (21, &b.offsets_c),
             ],
-            Launch::Threads(n),
+            Launch::Items(n),
         );
         vec![used, scan, compact]
     }
 
-    /// Records the points of update batch `c.first ..` (at most `batch`,
-    /// at most `b.capacity`): positions and directions into `b`, cells into
-    /// `cells`. Returns the points written.
-    #[allow(clippy::too_many_arguments)]
-    pub fn grid_points(
+    /// The points of an occupancy-grid update batch (`u` holds its
+    /// [`CellParams`]; launched per point, at most `b.capacity`): positions
+    /// and directions into `b`, cells into `cells`.
+    pub fn bind_cells(
         &self,
         ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
-        c: &CellParams,
+        u: &Uniform<CellParams>,
         bits: &wgpu::Buffer,
         b: &RayBuffers,
         cells: &wgpu::Buffer,
-        batch: usize,
-    ) -> usize {
-        let total = (c.n_per_cascade * c.cascades) as usize;
-        let n = total.saturating_sub(c.first as usize).min(b.capacity).min(batch);
-        if n == 0 {
-            return 0;
+    ) -> Bound {
+        let e = [(16, u.buffer()), (2, bits), (17, cells), (7, &b.positions), (8, &b.dirs)];
+        self.cells.bound(ctx, &e, Launch::Items(b.capacity as u64))
+    }
+}
+
+/// The march uniforms of one batch, bound once and rewritten per step:
+/// `MarchParams` as given (ray generation, count, fill), without the
+/// backward's tail zeroing (the first scan, over marched samples) and
+/// with the density pass's stride (compaction).
+pub struct MarchUniforms {
+    /// The parameters last set.
+    pub value: MarchParams,
+    march: Uniform<MarchParams>,
+    no_grad: Uniform<MarchParams>,
+    compact: Uniform<MarchParams>,
+    dens_stride: u32,
+}
+
+impl MarchUniforms {
+    /// The uniforms of `p` for the buffers `b`.
+    pub fn new(ctx: &GpuContext, p: &MarchParams, b: &RayBuffers) -> Self {
+        let dens_stride = b.dens_stride as u32;
+        Self {
+            value: *p,
+            march: Uniform::new(ctx, "march params", p),
+            no_grad: Uniform::new(ctx, "march params (no backward)", &MarchParams { bwd_wg: 0, ..*p }),
+            compact: Uniform::new(ctx, "march params (compaction)", &MarchParams { dens_stride, ..*p }),
+            dens_stride,
         }
-        let u = ctx.uniform("cell params", &CellParams { count: n as u32, ..*c });
-        let g = self.cells.bind(ctx, 0, &[(16, &u), (2, bits), (17, cells), (7, &b.positions), (8, &b.dirs)]);
-        self.cells.dispatch(enc, &[&g], n as u64);
-        n
+    }
+
+    /// Rewrites the three for `p` (seen by work submitted from now on).
+    pub fn set(&mut self, ctx: &GpuContext, p: &MarchParams) {
+        self.value = *p;
+        self.march.set(ctx, p);
+        self.no_grad.set(ctx, &MarchParams { bwd_wg: 0, ..*p });
+        self.compact.set(ctx, &MarchParams { dens_stride: self.dens_stride, ..*p });
     }
 }

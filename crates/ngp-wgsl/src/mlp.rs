@@ -11,7 +11,7 @@ use ngp_core::mlp::Mlp;
 use crate::context::GpuContext;
 use crate::encoding::level_table;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage, Uniform};
 
 /// Mirror of WGSL `MlpParams` (field.wgsl).
 #[repr(C)]
@@ -193,7 +193,8 @@ impl GpuField {
         Ok(Self { shape, storage, scatter, levels, fwd, bwd })
     }
 
-    fn params(&self, n: usize) -> MlpParams {
+    /// The uniform of a pass over `n` points of the positions buffer.
+    pub fn params(&self, n: usize) -> MlpParams {
         MlpParams { n: n as u32, mlp_offset: self.shape.mlp_offset as u32, ..Default::default() }
     }
 
@@ -244,6 +245,20 @@ impl GpuField {
         let u = ctx.uniform("mlp params", &self.params(capacity));
         let e = [(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)];
         Ok(self.fwd.bound(ctx, &e, Launch::Indirect(args, offset)))
+    }
+
+    /// As [`GpuField::forward`] over points from the positions buffer, bound
+    /// once: `u` holds [`GpuField::params`] of the points to do, launched
+    /// per point ([`Launch::Items`]); the buffers hold `capacity` points.
+    pub fn bind_forward(&self, ctx: &GpuContext, b: FieldForward, u: &Uniform<MlpParams>, capacity: usize) -> Result<Bound> {
+        if b.out.size() < (capacity * self.shape.mlp.n_out * 4) as u64 {
+            return Err(GpuError::Unsupported(format!(
+                "output buffer of {} bytes for {capacity} points",
+                b.out.size()
+            )));
+        }
+        let e = [(0, u.buffer()), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)];
+        Ok(self.fwd.bound(ctx, &e, Launch::Items(capacity as u64)))
     }
 
     /// Records the fused backward of `n` points with dL/d output given.

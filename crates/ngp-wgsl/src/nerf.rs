@@ -198,31 +198,24 @@ impl GpuNerfField {
         self.bwd.workgroup
     }
 
-    /// As [`GpuNerfField::backward`] with an indirect dispatch (see
-    /// [`GpuNerfField::forward_indirect`]; workgroups of
+    /// As [`GpuNerfField::backward`] with an indirect dispatch, bound (see
+    /// [`GpuNerfField::bind_forward_indirect`]; workgroups of
     /// [`GpuNerfField::backward_workgroup`]). The gradients of samples past
     /// the device's count must be zero up to the end of its last workgroup.
-    pub fn backward_indirect(
+    pub fn bind_backward_indirect(
         &self,
         ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
         b: NerfBackward,
         capacity: usize,
         args: &wgpu::Buffer,
         offset: u64,
-    ) -> Result<()> {
+    ) -> Result<Bound> {
         if b.d_out.size() < (capacity * OUT_FLOATS * 4) as u64 || b.grad.size() < self.shape.field.n_params as u64 * 4 {
             return Err(GpuError::Unsupported(format!("NeRF backward buffers too small for {capacity} samples")));
         }
         let u = self.uniform(ctx, capacity);
-        let g0 = self.bwd.bind(
-            ctx,
-            0,
-            &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.d_out)],
-        );
-        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)]);
-        self.bwd.dispatch_indirect(enc, &[&g0, &g1], args, offset);
-        Ok(())
+        let g0 = [(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.d_out)];
+        Ok(self.bwd.bound_groups(ctx, &[&g0, &[(0, b.grad)]], Launch::Indirect(args, offset)))
     }
 
     pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: NerfBackward, n: usize) -> Result<()> {

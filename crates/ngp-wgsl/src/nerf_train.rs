@@ -40,12 +40,15 @@ use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
 use crate::context::{GpuContext, PendingRead};
 use crate::display::{DisplayMode, GpuDisplay, GpuImage, PIXEL_FLOATS};
 use crate::error::{GpuError, Result};
-use crate::march::{CURSOR_WORDS, CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, RayBuffers, pack_frames};
-use crate::mlp::{FieldForward, GpuField, Points};
-use crate::nerf::{GpuNerfField, NerfBackward, NerfForward, OUT_FLOATS};
+use crate::march::{
+    CURSOR_WORDS, CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, MarchUniforms, RayBuffers, pack_frames,
+};
+use crate::nerf_step::{StepBuffers, StepKernels};
+use crate::mlp::GpuField;
+use crate::nerf::{GpuNerfField, NerfForward, OUT_FLOATS};
 use crate::occupancy::GpuOccupancy;
 use crate::sample::GpuToF16;
-use crate::shaders::{self, Bound, Scatter, Storage};
+use crate::shaders::{self, Scatter, Storage};
 
 /// Rays per render batch at most.
 const RENDER_RAYS: usize = 1 << 16;
@@ -149,6 +152,28 @@ fn capacity_limit(ctx: &GpuContext, floats: usize, wg: u32) -> usize {
     ((limit / (floats.max(OUT_FLOATS) as u64 * 4)) as usize).min(65535 * wg as usize)
 }
 
+/// The march parameters of a training step of `n_rays` rays at `step`
+/// over `frames` (their number, whether their images have alpha).
+fn step_params(
+    gpu: &GpuNerfModel,
+    bufs: &RayBuffers,
+    seed: u32,
+    step: u32,
+    n_rays: usize,
+    frames: (usize, bool),
+) -> MarchParams {
+    MarchParams {
+        seed,
+        step,
+        n_frames: frames.0 as u32,
+        mode: 0,
+        has_alpha: frames.1 as u32,
+        bwd_wg: gpu.field.backward_workgroup(),
+        min_t: MIN_TRANSMITTANCE,
+        ..gpu.march_params(n_rays, bufs.capacity)
+    }
+}
+
 impl GpuNerfModel {
     /// Uploads a model (a snapshot of either backend).
     pub fn new(ctx: &GpuContext, model: &NerfModel) -> Result<Self> {
@@ -186,7 +211,7 @@ impl GpuNerfModel {
         Ok(())
     }
 
-    fn march_params(&self, n_rays: usize, capacity: usize) -> MarchParams {
+    pub(crate) fn march_params(&self, n_rays: usize, capacity: usize) -> MarchParams {
         let mp = &self.model.march;
         MarchParams {
             n_rays: n_rays as u32,
@@ -339,7 +364,7 @@ impl GpuNerfModel {
             cone_angle,
             ..self.march_params(batch, b.capacity)
         };
-        let mut steps = vec![self.march.bind_gen(ctx, &p, &frames, &rb.images, b)?];
+        let mut steps = vec![self.march.bind_gen(ctx, &MarchUniforms::new(ctx, &p, b), &frames, &rb.images, b)?];
         let cb = || CompositeBuffers {
             samples: &rb.field_out,
             dtt: &b.dtt,
@@ -351,7 +376,8 @@ impl GpuNerfModel {
         };
         for (i, &w) in RENDER_WAVES.iter().enumerate() {
             let pw = MarchParams { max_samples: w, ..p };
-            steps.extend(self.march.bind_count_fill(ctx, &pw, &self.occupancy.bits, b)?);
+            let uw = MarchUniforms::new(ctx, &pw, b);
+            steps.extend(self.march.bind_count_fill(ctx, &uw, &self.occupancy.bits, b)?);
             let fb = NerfForward { params, positions: &b.positions, dirs: &b.dirs, out: &rb.field_out };
             steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info, 0)?);
             let last = i + 1 == RENDER_WAVES.len();
@@ -385,28 +411,6 @@ impl GpuNerfModel {
             batches = (range.end - next).div_ceil(per);
             at = next;
         }
-    }
-
-    /// Marching (rays, count, scan, fill), the density-only pass over the
-    /// marched samples (`density` with `params`: the f32 or the 16-bit
-    /// kernels) and the compaction to the samples each ray uses before its
-    /// transmittance falls below `p.min_t`, bound.
-    #[allow(clippy::too_many_arguments)]
-    fn bind_samples(
-        &self,
-        p: &MarchParams,
-        frames: &wgpu::Buffer,
-        images: &ImageChunks,
-        b: &RayBuffers,
-        density: &GpuField,
-        params: &wgpu::Buffer,
-    ) -> Result<Vec<Bound>> {
-        let ctx = &self.ctx;
-        let mut steps = self.march.bind_march(ctx, p, frames, images, &self.occupancy.bits, b)?;
-        let fb = FieldForward { params, positions: &b.positions, out: &b.dens };
-        steps.push(density.bind_forward_indirect(ctx, fb, b.capacity, &b.info, 0)?);
-        steps.extend(self.march.bind_compact(ctx, p, b));
-        Ok(steps)
     }
 
     /// Copies another device model's parameters and occupancy bits into
@@ -458,7 +462,6 @@ pub struct GpuNerfTrainer {
     pub m: wgpu::Buffer,
     pub v: wgpu::Buffer,
     pub grad: wgpu::Buffer,
-    frames: wgpu::Buffer,
     n_frames: usize,
     images: ImageChunks,
     has_alpha: bool,
@@ -474,6 +477,8 @@ pub struct GpuNerfTrainer {
     /// copied together for one asynchronous read.
     counters: wgpu::Buffer,
     pending: Option<(PendingRead, usize)>,
+    /// The step's kernels, bound once.
+    kernels: StepKernels,
 }
 
 impl GpuNerfTrainer {
@@ -507,31 +512,50 @@ impl GpuNerfTrainer {
         let images = ImageChunks::new(ctx, &scene.images)?;
         let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement))?;
         let bufs = RayBuffers::new(ctx, max_rays, capacity, stride, true)?;
-        let composite = &gpu.composite;
+        let n_rays = first.min(max_rays);
+        let seed = (seed ^ (seed >> 32)) as u32;
+        let adam = GpuAdam::new(ctx, n, &groups)?;
+        let grad = ctx.zeros("gradient", n)?;
+        let field_out = ctx.zeros("field outputs", capacity * OUT_FLOATS)?;
+        let ray_out = ctx.zeros("ray outputs", max_rays * RAY_OUT_FLOATS)?;
+        let partials = ctx.zeros("loss partials", gpu.composite.n_partials(max_rays) * 2)?;
+        let cells = ctx.zeros("grid update cells", capacity)?;
+        let sb = StepBuffers {
+            frames: &frames,
+            images: &images,
+            rays: &bufs,
+            field_out: &field_out,
+            ray_out: &ray_out,
+            partials: &partials,
+            cells: &cells,
+            adam: AdamBuffers { params: &gpu.params, m: &m, v: &v, grad: &grad },
+        };
+        let p = step_params(&gpu, &bufs, seed, model.step, n_rays, (scene.frames.len(), scene.has_alpha));
+        let kernels = StepKernels::new(&gpu, &adam, &p, &sb, 2 * INFO_WORDS * 4)?;
         Ok(Self {
             step: model.step,
             // Until the first counters arrive: the probe's batch.
-            n_rays: first.min(max_rays),
+            n_rays,
             stats: GpuNerfStats::default(),
-            seed: (seed ^ (seed >> 32)) as u32,
-            adam: GpuAdam::new(ctx, n, &groups)?,
+            seed,
+            adam,
             groups,
             m,
             v,
-            grad: ctx.zeros("gradient", n)?,
-            frames,
+            grad,
             n_frames: scene.frames.len(),
             images,
             has_alpha: scene.has_alpha,
-            field_out: ctx.zeros("field outputs", capacity * OUT_FLOATS)?,
-            ray_out: ctx.zeros("ray outputs", max_rays * RAY_OUT_FLOATS)?,
-            partials: ctx.zeros("loss partials", composite.n_partials(max_rays) * 2)?,
-            cells: ctx.zeros("grid update cells", capacity)?,
+            field_out,
+            ray_out,
+            partials,
+            cells,
             bufs,
             last_rays: 0,
             batch: RayBatch::default(),
             counters: ctx.zeros("step counters", 2 * INFO_WORDS)?,
             pending: None,
+            kernels,
             gpu,
         })
     }
@@ -561,41 +585,26 @@ impl GpuNerfTrainer {
     /// cell at the first update, `CELLS / 4` uniform cells per cascade in
     /// the warm-up of 16 updates, then `CELLS / 16` uniform plus `CELLS /
     /// 16` drawn among occupied cells), in batches of the sample capacity.
-    fn record_grid_update(&mut self, enc: &mut wgpu::CommandEncoder) -> Result<()> {
-        let ctx = self.gpu.ctx.clone();
+    fn record_grid_update(&mut self, enc: &mut wgpu::CommandEncoder) {
         let g = &mut self.gpu;
         let updates = g.model.grid.updates;
         let u = UpdateCounts::of(updates);
         let (n_per, n_uniform, all) = if u.all { (CELLS, CELLS, 1) } else { (u.uniform + u.occupied, u.uniform, 0) };
         let cascades = g.model.grid.cascades;
         let mp = g.model.march;
-        g.occupancy.decay(&ctx, enc);
-        let out_w = g.density.shape.mlp.n_out;
-        let batch = self.bufs.capacity;
-        let mut first = 0usize;
-        while first < n_per * cascades {
-            let c = CellParams {
-                n_per_cascade: n_per as u32,
-                n_uniform: n_uniform as u32,
-                cascades: cascades as u32,
-                all_cells: all,
-                seed: self.seed ^ 0x5bd1_e995,
-                update: updates,
-                aabb_lo: mp.aabb_lo,
-                aabb_hi: mp.aabb_hi,
-                first: first as u32,
-                ..Default::default()
-            };
-            let n = g.march.grid_points(&ctx, enc, &c, &g.occupancy.bits, &self.bufs, &self.cells, batch);
-            // Density only: the density MLP's output 0 is the log-density.
-            let fb = FieldForward { params: &g.params, positions: &self.bufs.positions, out: &self.bufs.dens };
-            g.density.forward(&ctx, enc, fb, Points::Buffer(n))?;
-            g.occupancy.take_max(&ctx, enc, &self.cells, &self.bufs.dens, n, (out_w, 0), true)?;
-            first += n;
-        }
-        g.occupancy.finish(&ctx, enc);
+        let c = CellParams {
+            n_per_cascade: n_per as u32,
+            n_uniform: n_uniform as u32,
+            cascades: cascades as u32,
+            all_cells: all,
+            seed: self.seed ^ 0x5bd1_e995,
+            update: updates,
+            aabb_lo: mp.aabb_lo,
+            aabb_hi: mp.aabb_hi,
+            ..Default::default()
+        };
+        self.kernels.record_grid_update(g, enc, &c, n_per * cascades);
         g.model.grid.updates += 1;
-        Ok(())
     }
 
     /// Adapts the ray batch from a step's counters (the shared rule:
@@ -627,52 +636,25 @@ impl GpuNerfTrainer {
         }
         let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf step") });
         if grid && grid_update_due(self.step) {
-            self.record_grid_update(&mut enc)?;
+            self.record_grid_update(&mut enc);
         }
         let n_rays = self.n_rays.min(self.bufs.max_rays);
-        let g = &self.gpu;
-        let cap = self.bufs.capacity;
-        let p = MarchParams {
-            seed: self.seed,
-            step: self.step,
-            n_frames: self.n_frames as u32,
-            mode: 0,
-            has_alpha: self.has_alpha as u32,
-            bwd_wg: g.field.backward_workgroup(),
-            min_t: MIN_TRANSMITTANCE,
-            ..g.march_params(n_rays, cap)
-        };
-        let mut steps = g.bind_samples(&p, &self.frames, &self.images, &self.bufs, &g.density, &g.params)?;
-        let b = &self.bufs;
-        let fb = NerfForward { params: &g.params, positions: &b.positions_c, dirs: &b.dirs_c, out: &self.field_out };
-        steps.push(g.field.bind_forward_indirect(&ctx, fb, cap, &b.info_c, 0)?);
-        let cb = CompositeBuffers {
-            samples: &self.field_out,
-            dtt: &b.dtt_c,
-            offsets: &b.offsets_c,
-            rays: &b.rays,
-            d_samples: &b.d_samples,
-            ray_out: &self.ray_out,
-            partials: &self.partials,
-        };
-        steps.push(g.composite.bind(&ctx, cb, n_rays, cap, g.model.config.loss, MIN_TRANSMITTANCE, true)?);
-        shaders::record(&mut enc, &steps);
-        let bb = NerfBackward {
-            params: &g.params,
-            positions: &b.positions_c,
-            dirs: &b.dirs_c,
-            d_out: &b.d_samples,
-            grad: &self.grad,
-        };
-        g.field.backward_indirect(&ctx, &mut enc, bb, cap, &b.info_c, 16)?;
+        let p = step_params(&self.gpu, &self.bufs, self.seed, self.step, n_rays, (self.n_frames, self.has_alpha));
+        GpuMarch::check(&p, &self.bufs)?;
         if adam {
-            let ab = AdamBuffers { params: &g.params, m: &self.m, v: &self.v, grad: &self.grad };
-            self.adam.step(&ctx, &mut enc, &g.model.config.optimizer, self.step, ab)?;
+            self.adam.set_step(&ctx, &self.gpu.model.config.optimizer, self.step);
         }
+        self.kernels.record_step(&ctx, &mut enc, &p, self.gpu.model.config.loss, adam);
         copy_counters(&mut enc, &self.bufs, &self.counters);
+        // One read of the counters in flight: copied into the staging buffer
+        // when the last read has been taken.
+        let read = self.pending.is_none();
+        if read {
+            enc.copy_buffer_to_buffer(&self.counters, 0, &self.kernels.staging, 0, self.counters.size());
+        }
         ctx.submit([enc.finish()]);
-        if self.pending.is_none() {
-            self.pending = Some((ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS), n_rays));
+        if read {
+            self.pending = Some((ctx.map_read::<u32>("step counters", &self.kernels.staging, 2 * INFO_WORDS), n_rays));
         }
         self.last_rays = n_rays;
         self.stats.rays += n_rays as u64;

@@ -9,7 +9,7 @@ use ngp_core::nerf::occupancy::{CELLS, MIN_STEP, OccupancyGrid};
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::shaders::{self, Kernel, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 
 /// Mirror of WGSL `OccParams`.
 #[repr(C)]
@@ -96,56 +96,60 @@ impl GpuOccupancy {
         sigma: &wgpu::Buffer,
         n_samples: usize,
     ) -> Result<()> {
-        self.decay(ctx, enc);
-        self.take_max(ctx, enc, cells, sigma, n_samples, (1, 0), false)?;
-        self.finish(ctx, enc);
+        let u = Uniform::new(ctx, "occupancy params", &self.take_max_params(n_samples, (1, 0), false));
+        let mut steps = vec![self.bind_decay(ctx)];
+        if n_samples > 0 {
+            steps.push(self.bind_take_max(ctx, &u, cells, sigma, n_samples, 1)?);
+        }
+        steps.extend(self.bind_finish(ctx));
+        shaders::record(enc, &steps);
         Ok(())
     }
 
-    /// An update in parts: `decay`, then `take_max` for each batch of
-    /// measured cells, then `finish` (threshold and bitfield).
-    pub fn decay(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) {
+    /// An update in parts, bound once and recorded at every update: the
+    /// decay, then a max-take for each batch of measured cells
+    /// ([`GpuOccupancy::bind_take_max`]), then the threshold and the
+    /// bitfield ([`GpuOccupancy::bind_finish`]).
+    pub fn bind_decay(&self, ctx: &GpuContext) -> Bound {
         let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
-        let g = self.decay.bind(ctx, 0, &[(0, &u), (1, &self.density)]);
-        self.decay.dispatch(enc, &[&g], (self.cascades * CELLS) as u64);
+        self.decay.bound(ctx, &[(0, &u), (1, &self.density)], Launch::Threads((self.cascades * CELLS) as u64))
+    }
+
+    /// The parameters of a max-take of `n_samples` cells (see [`GpuOccupancy::bind_take_max`]).
+    pub fn take_max_params(&self, n_samples: usize, at: (usize, usize), log: bool) -> OccParams {
+        self.params(n_samples, at.0, at.1, log)
     }
 
     /// Cells `cells[s]` (`cascade * 128^3 + cell`, or `u32::MAX` to skip)
     /// take the max with the optical thickness of the density
-    /// `sigma[s * stride + offset]` (`at`: (stride, offset); `log`: the
-    /// values are log-densities, sigma = exp(min(v, 15))).
-    #[allow(clippy::too_many_arguments)]
-    pub fn take_max(
+    /// `sigma[s * stride + offset]` (`u` holds [`GpuOccupancy::take_max_params`]
+    /// with `at` = (stride, offset); `log`: the values are log-densities,
+    /// sigma = exp(min(v, 15))). Launched per cell ([`Launch::Items`]);
+    /// the buffers hold `capacity` cells.
+    pub fn bind_take_max(
         &self,
         ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
+        u: &Uniform<OccParams>,
         cells: &wgpu::Buffer,
         sigma: &wgpu::Buffer,
-        n_samples: usize,
-        at: (usize, usize),
-        log: bool,
-    ) -> Result<()> {
-        let (stride, offset) = at;
-        if cells.size() < n_samples as u64 * 4 || sigma.size() < ((n_samples * stride) as u64) * 4 {
-            return Err(GpuError::Unsupported(format!("occupancy update: buffers shorter than {n_samples} samples")));
+        capacity: usize,
+        stride: usize,
+    ) -> Result<Bound> {
+        if cells.size() < capacity as u64 * 4 || sigma.size() < ((capacity * stride) as u64) * 4 {
+            return Err(GpuError::Unsupported(format!("occupancy update: buffers shorter than {capacity} samples")));
         }
-        if n_samples > 0 {
-            let u = ctx.uniform("occupancy params", &self.params(n_samples, stride, offset, log));
-            let g = self.apply.bind(ctx, 0, &[(0, &u), (1, &self.density), (2, cells), (3, sigma)]);
-            self.apply.dispatch(enc, &[&g], n_samples as u64);
-        }
-        Ok(())
+        let e = [(0, u.buffer()), (1, &self.density), (2, cells), (3, sigma)];
+        Ok(self.apply.bound(ctx, &e, Launch::Items(capacity as u64)))
     }
 
     /// The threshold (min(0.01, mean of cascade 0)) and the bitfield.
-    pub fn finish(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) {
+    pub fn bind_finish(&self, ctx: &GpuContext) -> Vec<Bound> {
         let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
-        let g = self.sums.bind(ctx, 0, &[(0, &u), (1, &self.density), (4, &self.partials)]);
-        self.sums.dispatch(enc, &[&g], CELLS as u64);
-        let g = self.thr.bind(ctx, 0, &[(0, &u), (4, &self.partials), (5, &self.threshold)]);
-        self.thr.dispatch(enc, &[&g], 256);
-        let g = self.bitfield.bind(ctx, 0, &[(0, &u), (1, &self.density), (5, &self.threshold), (6, &self.bits)]);
-        self.bitfield.dispatch(enc, &[&g], (self.cascades * CELLS / 32) as u64);
+        let sums = self.sums.bound(ctx, &[(0, &u), (1, &self.density), (4, &self.partials)], Launch::Threads(CELLS as u64));
+        let thr = self.thr.bound(ctx, &[(0, &u), (4, &self.partials), (5, &self.threshold)], Launch::Threads(256));
+        let e = [(0, &u), (1, &self.density), (5, &self.threshold), (6, &self.bits)];
+        let bitfield = self.bitfield.bound(ctx, &e, Launch::Threads((self.cascades * CELLS / 32) as u64));
+        vec![sums, thr, bitfield]
     }
 
     /// Copies the device's grid into `grid` (density and bits).

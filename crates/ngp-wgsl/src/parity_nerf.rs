@@ -434,3 +434,39 @@ fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
     assert!(after > before + 2.0, "test PSNR {before} -> {after}");
     assert!(agree > 40.0, "CPU and GPU renders of the snapshot differ: {agree} dB");
 }
+
+/// A training step past the first (a grid update among those counted) is
+/// recorded from kernels bound once: per step no buffer or bind group is
+/// created and the host never blocks; one submission, the counters' one
+/// small read in flight at a time, taken by a later step (to adapt the
+/// batch) once the device is done.
+#[test]
+fn gpu_nerf_steps_create_nothing_and_never_wait() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let mut m = model(&sc, 1.0, 64);
+    m.config.target_samples = 1 << 13;
+    // Step 14 to warm up; the counted 15..18 hold the update at 16.
+    m.step = 14;
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    t.step().unwrap();
+    ctx.wait().unwrap();
+    let before = ctx.counts();
+    let steps = 3;
+    for _ in 0..steps {
+        t.step().unwrap();
+    }
+    let c = ctx.counts().since(&before);
+    eprintln!("{steps} steps: {c:?}");
+    assert_eq!((c.buffers_created, c.bind_groups_created, c.blocking_waits), (0, 0, 0), "{c:?}");
+    assert_eq!(c.submits, steps as u64, "{c:?}");
+    assert!(c.dispatches >= 12 * steps as u64, "{c:?}");
+    assert!(c.bytes_read_back <= (steps * 2 * crate::march::INFO_WORDS * 4) as u64, "{c:?}");
+    assert_eq!(t.to_model().unwrap().grid.updates, m.grid.updates + 1, "one update, at step 16");
+    // Once the device is done, the next step takes the counters (to adapt its batch).
+    ctx.wait().unwrap();
+    let before = ctx.counts();
+    t.step().unwrap();
+    let c = ctx.counts().since(&before);
+    assert_eq!(c.bytes_read_back, (2 * crate::march::INFO_WORDS * 4) as u64, "{c:?}");
+}

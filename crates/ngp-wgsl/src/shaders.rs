@@ -221,19 +221,25 @@ impl Kernel {
     /// The workgroup grid of `threads` threads: wrapped into y past 65535
     /// workgroups (the shader's `thread_index` undoes it).
     fn grid(&self, threads: u64) -> (u32, u32) {
-        let wgs = threads.div_ceil(self.workgroup as u64).max(1);
-        if wgs <= 65535 { (wgs as u32, 1) } else { (65535, wgs.div_ceil(65535) as u32) }
+        grid_of(self.workgroup, threads)
     }
 
     /// This kernel with a bind group of group 0 from `(binding, buffer)`
     /// pairs and its launch, to record once or many times.
     pub fn bound(&self, ctx: &GpuContext, entries: &[(u32, &wgpu::Buffer)], launch: Launch) -> Bound {
-        let launch = match launch {
-            Launch::Threads(t) => Grid::Direct(self.grid(t)),
-            Launch::Indirect(args, offset) => Grid::Indirect(args.clone(), offset),
+        self.bound_groups(ctx, &[entries], launch)
+    }
+
+    /// As [`Kernel::bound`] with bind groups 0, 1, ... from `groups`.
+    pub fn bound_groups(&self, ctx: &GpuContext, groups: &[&[(u32, &wgpu::Buffer)]], launch: Launch) -> Bound {
+        let (launch, per_item) = match launch {
+            Launch::Threads(t) => (Grid::Direct(self.grid(t)), false),
+            Launch::Items(t) => (Grid::Direct(self.grid(t)), true),
+            Launch::Indirect(args, offset) => (Grid::Indirect(args.clone(), offset), false),
         };
+        let groups = groups.iter().enumerate().map(|(i, e)| self.bind(ctx, i as u32, e)).collect();
         let counters = self.counters.clone();
-        Bound { pipeline: self.pipeline.clone(), group: self.bind(ctx, 0, entries), launch, counters }
+        Bound { pipeline: self.pipeline.clone(), groups, launch, per_item, workgroup: self.workgroup, counters }
     }
 
     /// Records a dispatch of `threads` threads (see [`Kernel::grid`]).
@@ -280,9 +286,22 @@ impl Kernel {
 pub enum Launch<'a> {
     /// Enough for this many threads.
     Threads(u64),
+    /// One thread per item of a batch whose size changes from one
+    /// recording to the next (a training step's rays): this many now,
+    /// changed with [`resize_items`] (the kernel reads the count from its
+    /// uniform and skips threads past it).
+    Items(u64),
     /// The counts (x, y, z: u32) the device wrote at an offset of a buffer
     /// with INDIRECT usage.
     Indirect(&'a wgpu::Buffer, u64),
+}
+
+/// The workgroup grid of `threads` threads in workgroups of `workgroup`:
+/// wrapped into y past 65535 workgroups (the shader's `thread_index`
+/// undoes it).
+fn grid_of(workgroup: u32, threads: u64) -> (u32, u32) {
+    let wgs = threads.div_ceil(workgroup as u64).max(1);
+    if wgs <= 65535 { (wgs as u32, 1) } else { (65535, wgs.div_ceil(65535) as u32) }
 }
 
 enum Grid {
@@ -291,28 +310,67 @@ enum Grid {
 }
 
 /// A kernel bound to its buffers with its launch: recorded as often as
-/// wanted (a render's batches replay the same dispatches, only counters on
-/// the device moving between them), with no uniform or bind group created
-/// per recording.
+/// wanted (a render's batches and a trainer's steps replay the same
+/// dispatches, only uniforms written through the queue and counters on
+/// the device changing between them), with no uniform or bind group
+/// created per recording.
 pub struct Bound {
     pipeline: wgpu::ComputePipeline,
-    group: wgpu::BindGroup,
+    groups: Vec<wgpu::BindGroup>,
     launch: Grid,
+    /// Launched per item ([`Launch::Items`]): resized by [`resize_items`].
+    per_item: bool,
+    workgroup: u32,
     counters: std::sync::Arc<crate::context::Counters>,
+}
+
+/// Sets the launch of every per-item step of `steps` ([`Launch::Items`])
+/// to `items` threads; the others are left as they are.
+pub fn resize_items(steps: &mut [Bound], items: u64) {
+    for s in steps.iter_mut().filter(|s| s.per_item) {
+        s.launch = Grid::Direct(grid_of(s.workgroup, items));
+    }
 }
 
 /// Records `steps` in order in one compute pass (each dispatch is its own
 /// usage scope: wgpu orders a dispatch's reads after the writes before it).
-pub fn record(enc: &mut wgpu::CommandEncoder, steps: &[Bound]) {
+pub fn record<'a>(enc: &mut wgpu::CommandEncoder, steps: impl IntoIterator<Item = &'a Bound>) {
     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("ngp"), timestamp_writes: None });
     for s in steps {
         s.counters.dispatched(1);
         pass.set_pipeline(&s.pipeline);
-        pass.set_bind_group(0, &s.group, &[]);
+        for (i, g) in s.groups.iter().enumerate() {
+            pass.set_bind_group(i as u32, g, &[]);
+        }
         match &s.launch {
             Grid::Direct((x, y)) => pass.dispatch_workgroups(*x, *y, 1),
             Grid::Indirect(args, offset) => pass.dispatch_workgroups_indirect(args, *offset),
         }
+    }
+}
+
+/// A uniform buffer created once and rewritten through the queue when its
+/// value changes (`queue.write_buffer`: the new value is seen by work
+/// submitted after the write, never by work submitted before it).
+pub struct Uniform<T> {
+    buffer: wgpu::Buffer,
+    _value: std::marker::PhantomData<T>,
+}
+
+impl<T: bytemuck::Pod> Uniform<T> {
+    /// A uniform buffer holding `value`.
+    pub fn new(ctx: &GpuContext, what: &str, value: &T) -> Self {
+        Self { buffer: ctx.uniform(what, value), _value: std::marker::PhantomData }
+    }
+
+    /// Writes `value` for the work submitted from now on.
+    pub fn set(&self, ctx: &GpuContext, value: &T) {
+        ctx.queue.write_buffer(&self.buffer, 0, bytemuck::bytes_of(value));
+    }
+
+    /// The buffer, to bind.
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        &self.buffer
     }
 }
 

@@ -1,0 +1,184 @@
+//! A NeRF training step bound once: every kernel of the step (the grid
+//! update's batches, marching, the density pass, compaction, the field
+//! forward, compositing with the loss, the field backward, Adam) is bound
+//! to the trainer's buffers when the trainer is made. A step then rewrites
+//! the few uniforms that change (the batch's rays, seed and step; the
+//! grid update's cells; Adam's learning rates) through the queue, resizes
+//! the per-ray launches and records: no buffer, bind group or uniform is
+//! created per step (see [`crate::GpuCounts`]).
+
+use ngp_core::config::Loss;
+use ngp_core::nerf::occupancy::{CELLS, MIN_TRANSMITTANCE, UpdateCounts};
+
+use crate::adam::{AdamBuffers, GpuAdam};
+use crate::composite::{CompositeBuffers, CompositeParams, GpuComposite};
+use crate::context::GpuContext;
+use crate::error::Result;
+use crate::march::{CellParams, ImageChunks, MarchParams, MarchUniforms, RayBuffers};
+use crate::mlp::{FieldForward, MlpParams};
+use crate::nerf::{NerfBackward, NerfForward};
+use crate::nerf_train::GpuNerfModel;
+use crate::occupancy::OccParams;
+use crate::shaders::{self, Bound, Uniform};
+
+/// The trainer's buffers a step is bound to.
+pub(crate) struct StepBuffers<'a> {
+    /// The training cameras (`pack_frames`).
+    pub frames: &'a wgpu::Buffer,
+    pub images: &'a ImageChunks,
+    pub rays: &'a RayBuffers,
+    /// The field's outputs on the compacted samples.
+    pub field_out: &'a wgpu::Buffer,
+    pub ray_out: &'a wgpu::Buffer,
+    /// The loss sums per compositing workgroup.
+    pub partials: &'a wgpu::Buffer,
+    /// The grid update's cells (one per point of a batch).
+    pub cells: &'a wgpu::Buffer,
+    /// Parameters, Adam's moments and the gradient.
+    pub adam: AdamBuffers<'a>,
+}
+
+/// One batch of an occupancy-grid update: its points (cells), their
+/// density and the max-take into the grid, with their uniforms.
+struct GridBatch {
+    cells: Uniform<CellParams>,
+    mlp: Uniform<MlpParams>,
+    occ: Uniform<OccParams>,
+    steps: Vec<Bound>,
+}
+
+/// The kernels of a training step, bound.
+pub(crate) struct StepKernels {
+    march: MarchUniforms,
+    composite: Uniform<CompositeParams>,
+    /// Marching, the density pass, compaction, the field forward,
+    /// compositing and the field backward, in order.
+    steps: Vec<Bound>,
+    adam: Bound,
+    decay: Bound,
+    /// As many batches as the largest grid update still to come needs.
+    batches: Vec<GridBatch>,
+    finish: Vec<Bound>,
+    /// Points per grid-update batch (the sample capacity).
+    batch_points: usize,
+    /// Floats per point of the density pass (its log-density first).
+    dens_stride: usize,
+    /// Where a step's counters are copied for the host to read (one read
+    /// in flight at a time).
+    pub staging: wgpu::Buffer,
+}
+
+impl StepKernels {
+    /// Binds the step of `gpu`'s model to `b`, with `p` as the first
+    /// step's march parameters; `counter_bytes`: the size of the counters
+    /// read per step.
+    pub fn new(
+        gpu: &GpuNerfModel,
+        adam: &GpuAdam,
+        p: &MarchParams,
+        b: &StepBuffers,
+        counter_bytes: usize,
+    ) -> Result<Self> {
+        let ctx = &gpu.ctx;
+        let r = b.rays;
+        let march = MarchUniforms::new(ctx, p, r);
+        let composite = Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
+        let mut steps = gpu.march.bind_march(ctx, &march, b.frames, b.images, &gpu.occupancy.bits, r)?;
+        let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
+        steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, 0)?);
+        steps.extend(gpu.march.bind_compact(ctx, &march, r));
+        let fb = NerfForward { params: b.adam.params, positions: &r.positions_c, dirs: &r.dirs_c, out: b.field_out };
+        steps.push(gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, 0)?);
+        let cb = CompositeBuffers {
+            samples: b.field_out,
+            dtt: &r.dtt_c,
+            offsets: &r.offsets_c,
+            rays: &r.rays,
+            d_samples: &r.d_samples,
+            ray_out: b.ray_out,
+            partials: b.partials,
+        };
+        steps.push(gpu.composite.bind_with(ctx, cb, &composite, r.max_rays, r.capacity, true)?);
+        let bb = NerfBackward {
+            params: b.adam.params,
+            positions: &r.positions_c,
+            dirs: &r.dirs_c,
+            d_out: &r.d_samples,
+            grad: b.adam.grad,
+        };
+        // The backward's indirect arguments: words 4..7 of the compaction info.
+        steps.push(gpu.field.bind_backward_indirect(ctx, bb, r.capacity, &r.info_c, 16)?);
+        let adam_b = AdamBuffers { params: b.adam.params, m: b.adam.m, v: b.adam.v, grad: b.adam.grad };
+        let grid = &gpu.model.grid;
+        let u = UpdateCounts::of(grid.updates);
+        let per_cascade = if u.all { CELLS } else { u.uniform + u.occupied };
+        let dens_stride = gpu.density.shape.mlp.n_out;
+        let mut k = Self {
+            march,
+            composite,
+            steps,
+            adam: adam.bind(ctx, adam_b)?,
+            decay: gpu.occupancy.bind_decay(ctx),
+            batches: Vec::new(),
+            finish: gpu.occupancy.bind_finish(ctx),
+            batch_points: r.capacity,
+            dens_stride,
+            staging: ctx.staging("step counters", counter_bytes),
+        };
+        for _ in 0..(per_cascade * grid.cascades).div_ceil(r.capacity) {
+            k.batches.push(k.bind_grid_batch(gpu, b)?);
+        }
+        Ok(k)
+    }
+
+    /// One grid-update batch of up to `batch_points` points, bound.
+    fn bind_grid_batch(&self, gpu: &GpuNerfModel, b: &StepBuffers) -> Result<GridBatch> {
+        let ctx = &gpu.ctx;
+        let (r, n) = (b.rays, self.batch_points);
+        let cells = Uniform::new(ctx, "cell params", &CellParams::default());
+        let mlp = Uniform::new(ctx, "density params", &gpu.density.params(n));
+        let occ = Uniform::new(ctx, "occupancy params", &gpu.occupancy.take_max_params(n, (self.dens_stride, 0), true));
+        let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
+        let steps = vec![
+            gpu.march.bind_cells(ctx, &cells, &gpu.occupancy.bits, r, b.cells),
+            gpu.density.bind_forward(ctx, fb, &mlp, n)?,
+            gpu.occupancy.bind_take_max(ctx, &occ, b.cells, &r.dens, n, self.dens_stride)?,
+        ];
+        Ok(GridBatch { cells, mlp, occ, steps })
+    }
+
+    /// Records a grid update of `total` points (`c`: its cell parameters,
+    /// `first` and `count` set here per batch): decay, the batches, then
+    /// the threshold and the bitfield.
+    pub fn record_grid_update(
+        &mut self,
+        gpu: &GpuNerfModel,
+        enc: &mut wgpu::CommandEncoder,
+        c: &CellParams,
+        total: usize,
+    ) {
+        let ctx = &gpu.ctx;
+        let n_batches = total.div_ceil(self.batch_points);
+        assert!(n_batches <= self.batches.len(), "a grid update larger than the first one bound");
+        for (i, batch) in self.batches[..n_batches].iter_mut().enumerate() {
+            let first = i * self.batch_points;
+            let n = (total - first).min(self.batch_points);
+            batch.cells.set(ctx, &CellParams { first: first as u32, count: n as u32, ..*c });
+            batch.mlp.set(ctx, &gpu.density.params(n));
+            batch.occ.set(ctx, &gpu.occupancy.take_max_params(n, (self.dens_stride, 0), true));
+            shaders::resize_items(&mut batch.steps, n as u64);
+        }
+        let batches = self.batches[..n_batches].iter().flat_map(|b| &b.steps);
+        shaders::record(enc, std::iter::once(&self.decay).chain(batches).chain(&self.finish));
+    }
+
+    /// Records the step of `p.n_rays` rays with `loss` (with the Adam
+    /// update when `adam`; its uniform set by [`GpuAdam::set_step`]).
+    pub fn record_step(&mut self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, p: &MarchParams, loss: Loss, adam: bool) {
+        let n = p.n_rays as usize;
+        self.march.set(ctx, p);
+        self.composite.set(ctx, &GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true));
+        shaders::resize_items(&mut self.steps, n as u64);
+        shaders::record(enc, self.steps.iter().chain(adam.then_some(&self.adam)));
+    }
+}
