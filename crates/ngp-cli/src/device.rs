@@ -150,8 +150,10 @@ pub fn bench_image(ctx: &GpuContext, a: &crate::bench::ImageArgs) -> Result<()> 
         points.push(serde_json::json!({"seconds": s, "steps": t.step, "psnr_db": lin, "psnr_srgb_db": srgb,
                                        "samples_per_sec": rate}));
     }
+    let per_step = crate::bench::PerStep::measure(ctx, crate::bench::COUNTED_STEPS, || t.step())?;
+    println!("{}", per_step.line());
     let r = serde_json::json!({"image": a.image.display().to_string(), "width": w, "height": h, "batch": batch,
-                               "adapter": ctx.info.name, "points": points});
+                               "adapter": ctx.info.name, "points": points, "per_step": per_step});
     crate::bench::write_json(a.json.clone(), &r)
 }
 

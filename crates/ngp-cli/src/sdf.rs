@@ -304,6 +304,9 @@ struct SdfBenchReport {
     export_seconds: f64,
     export_triangles: usize,
     peak_rss_bytes: Option<u64>,
+    /// The GPU's work per training step (GPU runs only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    per_step: Option<crate::bench::PerStep>,
 }
 
 pub fn bench(a: SdfBenchArgs) -> Result<()> {
@@ -356,6 +359,13 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     }
     let model = model.context("--at needs at least one time")?;
     let samples_per_sec = model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
+    let per_step = match (&mut t, &gpu) {
+        (Either::Gpu(t), Some(ctx)) => Some(crate::bench::PerStep::measure(ctx, crate::bench::COUNTED_STEPS, || t.step())?),
+        _ => None,
+    };
+    if let Some(p) = &per_step {
+        println!("{}", p.line());
+    }
     let te = Instant::now();
     let m = model.extract_mesh(a.export_resolution, true)?;
     let export_seconds = te.elapsed().as_secs_f64();
@@ -377,6 +387,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
         export_seconds,
         export_triangles: m.triangles.len(),
         peak_rss_bytes: peak,
+        per_step,
     };
     crate::bench::write_json(a.json, &r)
 }

@@ -578,3 +578,23 @@ pub fn test_context() -> Option<TestContext> {
     let turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     Some(TestContext { ctx, _turn: turn })
 }
+
+/// Asserts that `steps` calls of a trainer's `step` (past its first)
+/// create no buffer or bind group, never block the host and submit once
+/// each; returns the counts.
+#[cfg(test)]
+pub(crate) fn assert_steps_create_nothing(
+    ctx: &GpuContext,
+    steps: u64,
+    mut step: impl FnMut() -> Result<()>,
+) -> GpuCounts {
+    let before = ctx.counts();
+    for _ in 0..steps {
+        step().unwrap();
+    }
+    let c = ctx.counts().since(&before);
+    eprintln!("{steps} steps: {c:?}");
+    assert_eq!((c.buffers_created, c.bind_groups_created, c.blocking_waits), (0, 0, 0), "{c:?}");
+    assert_eq!(c.submits, steps, "{c:?}");
+    c
+}

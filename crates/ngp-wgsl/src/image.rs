@@ -19,8 +19,8 @@ use crate::adam::{AdamBuffers, GpuAdam};
 use crate::context::{GpuContext, PendingRead};
 use crate::error::{GpuError, Result};
 use crate::mlp::{FieldForward, FieldShape, GpuField, MlpParams, Points};
-use crate::sample::{GpuSampler, GpuToF16};
-use crate::shaders::{self, Kernel, Scatter, Storage};
+use crate::sample::{GpuSampler, GpuToF16, SampleParams};
+use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage, Uniform};
 
 /// The device-side state of an image model and its training.
 pub struct GpuImageTrainer {
@@ -39,9 +39,12 @@ pub struct GpuImageTrainer {
     groups: Vec<ParamGroup>,
     shape: FieldShape,
     fwd: GpuField,
-    train: Kernel,
-    sampler: GpuSampler,
     adam: GpuAdam,
+    /// The step's (seed, step) for the sampler, rewritten per step.
+    sample_u: Uniform<SampleParams>,
+    /// The step bound once: the batch's positions, the fused forward +
+    /// loss + backward, Adam.
+    steps: Vec<Bound>,
     to_f16: Option<GpuToF16>,
     pub params: wgpu::Buffer,
     pub m: wgpu::Buffer,
@@ -52,7 +55,6 @@ pub struct GpuImageTrainer {
     params16: Option<wgpu::Buffer>,
     partials: wgpu::Buffer,
     n_partials: usize,
-    train_groups: [wgpu::BindGroup; 2],
     /// Samples (pixel positions) trained so far.
     samples_trained: u64,
 }
@@ -134,13 +136,14 @@ impl GpuImageTrainer {
                 inv_count: 1.0 / (batch * 3) as f32,
             },
         );
-        let train_groups = [
-            train.bind(
-                ctx,
-                0,
-                &[(0, &u), (1, &fwd.levels), (2, &params_b), (3, &positions), (4, &target_b), (5, &partials)],
-            ),
-            train.bind(ctx, 1, &[(0, &grad)]),
+        let g0 = [(0, &u), (1, &fwd.levels), (2, &params_b), (3, &positions), (4, &target_b), (5, &partials)];
+        let seed = (seed ^ (seed >> 32)) as u32;
+        let sample_u = Uniform::new(ctx, "sample params", &SampleParams { n_values: (batch * 2) as u32, seed, step, _pad: 0 });
+        let adam = GpuAdam::new(ctx, n, &groups)?;
+        let steps = vec![
+            GpuSampler::new(ctx)?.bind(ctx, &sample_u, &positions, batch * 2),
+            train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64)),
+            adam.bind(ctx, AdamBuffers { params: &params_b, m: &m, v: &v, grad: &grad })?,
         ];
         let (to_f16, params16) = if render_storage == Storage::F16 {
             (Some(GpuToF16::new(ctx)?), Some(GpuToF16::alloc(ctx, n)?))
@@ -149,19 +152,19 @@ impl GpuImageTrainer {
         };
         Ok(Self {
             ctx: ctx.clone(),
-            adam: GpuAdam::new(ctx, n, &groups)?,
-            sampler: GpuSampler::new(ctx)?,
+            adam,
+            sample_u,
+            steps,
             config,
             field,
             width: target.width,
             height: target.height,
             step,
             render_storage,
-            seed: (seed ^ (seed >> 32)) as u32,
+            seed,
             groups,
             shape,
             fwd,
-            train,
             to_f16,
             params: params_b,
             m,
@@ -171,7 +174,6 @@ impl GpuImageTrainer {
             params16,
             partials,
             n_partials,
-            train_groups,
             samples_trained: 0,
         })
     }
@@ -181,15 +183,16 @@ impl GpuImageTrainer {
         &self.groups
     }
 
-    /// Records and submits one training step; nothing is read back.
+    /// Records and submits one training step; nothing is read back, and
+    /// nothing is created (the step was bound once).
     pub fn step(&mut self) -> Result<()> {
         let ctx = &self.ctx;
         let batch = self.config.batch_size as usize;
+        let sp = SampleParams { n_values: (batch * 2) as u32, seed: self.seed, step: self.step, _pad: 0 };
+        self.sample_u.set(ctx, &sp);
+        self.adam.set_step(ctx, &self.config.optimizer, self.step);
         let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("image step") });
-        self.sampler.fill(ctx, &mut enc, &self.positions, batch * 2, self.seed, self.step);
-        self.train.dispatch(&mut enc, &[&self.train_groups[0], &self.train_groups[1]], batch as u64);
-        let b = AdamBuffers { params: &self.params, m: &self.m, v: &self.v, grad: &self.grad };
-        self.adam.step(ctx, &mut enc, &self.config.optimizer, self.step, b)?;
+        shaders::record(&mut enc, &self.steps);
         ctx.submit([enc.finish()]);
         self.step += 1;
         self.samples_trained += batch as u64;

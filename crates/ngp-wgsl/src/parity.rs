@@ -570,6 +570,9 @@ fn image_training_on_the_device_and_snapshots_move_between_backends() {
     let back = ImageModel::from_snapshot(&Snapshot::load(&path).unwrap(), &path).unwrap();
     let cpu_img = back.render(80, 50);
     assert_close("GPU-trained model: GPU vs CPU render", &gpu.render(80, 50).unwrap().data, &cpu_img.data, 1e-4, 0.0);
+    // The step was bound once: nothing created per step, nothing waited for.
+    let c = crate::context::assert_steps_create_nothing(&ctx, 4, || gpu.step());
+    assert_eq!(c.dispatches, 12, "{c:?}");
     // CPU -> snapshot -> GPU, with 16-bit storage where available.
     let mut cpu = ngp_core::image_trainer::ImageTrainer::new(cfg.clone(), target.clone(), 3).unwrap();
     cpu.train(Budget::steps(30), 1000, &mut |_, _| {}).unwrap();

@@ -451,17 +451,10 @@ fn gpu_nerf_steps_create_nothing_and_never_wait() {
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     t.step().unwrap();
     ctx.wait().unwrap();
-    let before = ctx.counts();
     let steps = 3;
-    for _ in 0..steps {
-        t.step().unwrap();
-    }
-    let c = ctx.counts().since(&before);
-    eprintln!("{steps} steps: {c:?}");
-    assert_eq!((c.buffers_created, c.bind_groups_created, c.blocking_waits), (0, 0, 0), "{c:?}");
-    assert_eq!(c.submits, steps as u64, "{c:?}");
-    assert!(c.dispatches >= 12 * steps as u64, "{c:?}");
-    assert!(c.bytes_read_back <= (steps * 2 * crate::march::INFO_WORDS * 4) as u64, "{c:?}");
+    let c = crate::context::assert_steps_create_nothing(&ctx, steps, || t.step());
+    assert!(c.dispatches >= 12 * steps, "{c:?}");
+    assert!(c.bytes_read_back <= steps * 2 * crate::march::INFO_WORDS as u64 * 4, "{c:?}");
     assert_eq!(t.to_model().unwrap().grid.updates, m.grid.updates + 1, "one update, at step 16");
     // Once the device is done, the next step takes the counters (to adapt its batch).
     ctx.wait().unwrap();

@@ -5,7 +5,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::context::GpuContext;
 use crate::error::Result;
-use crate::shaders::{self, Kernel, Storage};
+use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 
 /// Mirror of WGSL `SampleParams`.
 #[repr(C)]
@@ -68,9 +68,14 @@ impl GpuSampler {
         seed: u32,
         step: u32,
     ) {
-        let u = ctx.uniform("sample params", &SampleParams { n_values: n as u32, seed, step, _pad: 0 });
-        let g = self.kernel.bind(ctx, 0, &[(0, &u), (1, values)]);
-        self.kernel.dispatch(enc, &[&g], n as u64);
+        let u = Uniform::new(ctx, "sample params", &SampleParams { n_values: n as u32, seed, step, _pad: 0 });
+        shaders::record(enc, [&self.bind(ctx, &u, values, n)]);
+    }
+
+    /// Filling `values[..n]` with the uniforms of the (seed, step) that `u`
+    /// holds, bound once (a trainer rewrites `u` per step).
+    pub fn bind(&self, ctx: &GpuContext, u: &Uniform<SampleParams>, values: &wgpu::Buffer, n: usize) -> Bound {
+        self.kernel.bound(ctx, &[(0, u.buffer()), (1, values)], Launch::Threads(n as u64))
     }
 }
 

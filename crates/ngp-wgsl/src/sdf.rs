@@ -20,7 +20,7 @@ use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::image::{LossRead, learning_rate};
 use crate::mlp::{FieldShape, MlpParams};
-use crate::shaders::{self, Kernel, Scatter};
+use crate::shaders::{self, Bound, Kernel, Launch, Scatter};
 
 pub struct GpuSdfTrainer {
     pub ctx: GpuContext,
@@ -29,17 +29,16 @@ pub struct GpuSdfTrainer {
     pub truth: MeshTruth,
     seed: u64,
     groups: Vec<ParamGroup>,
-    train: Kernel,
     adam: GpuAdam,
+    /// The step bound once: the fused forward + loss + backward, then Adam.
+    steps: Vec<Bound>,
     pub params: wgpu::Buffer,
     m: wgpu::Buffer,
     v: wgpu::Buffer,
-    grad: wgpu::Buffer,
     positions: wgpu::Buffer,
     targets: wgpu::Buffer,
     partials: wgpu::Buffer,
     n_partials: usize,
-    train_groups: [wgpu::BindGroup; 2],
     /// Positions and targets of the last step (for parity tests).
     pub last_batch: (Vec<f32>, Vec<f32>),
     /// Samples trained so far.
@@ -86,27 +85,27 @@ impl GpuSdfTrainer {
                 inv_count: 1.0 / batch as f32,
             },
         );
-        let train_groups = [
-            train.bind(ctx, 0, &[(0, &u), (1, &levels), (2, &params), (3, &positions), (4, &targets), (5, &partials)]),
-            train.bind(ctx, 1, &[(0, &grad)]),
+        let g0 = [(0, &u), (1, &levels), (2, &params), (3, &positions), (4, &targets), (5, &partials)];
+        let adam = GpuAdam::new(ctx, n, &groups)?;
+        let steps = vec![
+            train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64)),
+            adam.bind(ctx, AdamBuffers { params: &params, m: &m, v: &v, grad: &grad })?,
         ];
         Ok(Self {
             ctx: ctx.clone(),
-            adam: GpuAdam::new(ctx, n, &groups)?,
+            adam,
+            steps,
             model,
             truth,
             seed,
             groups,
-            train,
             params,
             m,
             v,
-            grad,
             positions,
             targets,
             partials,
             n_partials,
-            train_groups,
             last_batch: (Vec::new(), Vec::new()),
             samples_trained: 0,
             iou: None,
@@ -123,11 +122,10 @@ impl GpuSdfTrainer {
         let (pos, target) = self.truth.sample_batch(&self.model.region, batch, self.seed, self.model.step);
         self.ctx.write(&self.positions, &pos);
         self.ctx.write(&self.targets, &target);
+        self.adam.set_step(&self.ctx, &self.model.config.optimizer, self.model.step);
         let mut enc =
             self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sdf step") });
-        self.train.dispatch(&mut enc, &[&self.train_groups[0], &self.train_groups[1]], batch as u64);
-        let b = AdamBuffers { params: &self.params, m: &self.m, v: &self.v, grad: &self.grad };
-        self.adam.step(&self.ctx, &mut enc, &self.model.config.optimizer, self.model.step, b)?;
+        shaders::record(&mut enc, &self.steps);
         self.ctx.submit([enc.finish()]);
         self.model.step += 1;
         self.samples_trained += batch as u64;
@@ -311,9 +309,12 @@ mod tests {
         };
         let mut g = GpuSdfTrainer::new(&ctx, cfg, &knot(), 5).unwrap();
         let mut last = None;
-        g.train(Budget::steps(60), 30, &mut |p, _| last = Some(p.clone())).unwrap();
+        g.train(Budget::steps(56), 28, &mut |p, _| last = Some(p.clone())).unwrap();
         let last = last.unwrap();
-        assert!(last.finished && last.step == 60);
+        assert!(last.finished && last.step == 56);
+        // The step was bound once: nothing created per step, nothing waited for.
+        let c = crate::context::assert_steps_create_nothing(&ctx, 4, || g.step());
+        assert_eq!(c.dispatches, 8, "{c:?}");
         let model = g.to_model().unwrap();
         let iou = ngp_core::sdf::eval::iou(&model, &g.truth, 1 << 15, 9);
         assert!(iou > 0.8, "IoU {iou} after 60 GPU steps");
