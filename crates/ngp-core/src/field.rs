@@ -161,7 +161,7 @@ impl NerfScratch {
 /// The geometry features passed from the density to the colour network.
 pub const NERF_GEO_FEATURES: usize = 15;
 /// exp() argument bound of the density activation.
-const MAX_LOG_DENSITY: f32 = 15.0;
+pub const MAX_LOG_DENSITY: f32 = 15.0;
 
 impl NerfField {
     /// `grid` as configured; density MLP 1 hidden layer of 64 -> 16; colour

@@ -85,7 +85,10 @@ pub const SKIP_CELL: u32 = u32::MAX;
 const MAX_CHUNKS: usize = 4;
 
 pub fn source() -> String {
-    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::MARCH])
+    shaders::compose(
+        &shaders::header(Storage::F32, &[]),
+        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::MARCH],
+    )
 }
 
 /// Frames packed for the kernels (`FRAME_FLOATS` each); `placement[i]` is
@@ -419,16 +422,18 @@ impl GpuMarch {
 
     /// The points of an occupancy-grid update batch (`u` holds its
     /// [`CellParams`]; launched per point, at most `b.capacity`): positions
-    /// and directions into `b`, cells into `cells`.
+    /// and directions into `b`, cells into `cells`. `prefix`: the occupied
+    /// cells' prefix sums (`GpuOccupancy::bind_prefix`).
     pub fn bind_cells(
         &self,
         ctx: &GpuContext,
         u: &Uniform<CellParams>,
-        bits: &wgpu::Buffer,
+        occupancy: &crate::occupancy::GpuOccupancy,
         b: &RayBuffers,
         cells: &wgpu::Buffer,
     ) -> Bound {
-        let e = [(16, u.buffer()), (2, bits), (17, cells), (7, &b.positions), (8, &b.dirs)];
+        let (bits, prefix) = (&occupancy.bits, &occupancy.prefix);
+        let e = [(16, u.buffer()), (2, bits), (17, cells), (7, &b.positions), (8, &b.dirs), (24, prefix)];
         self.cells.bound(ctx, &e, Launch::Items(b.capacity as u64))
     }
 }

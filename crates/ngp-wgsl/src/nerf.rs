@@ -68,6 +68,7 @@ impl NerfShape {
             ("C_HIDDEN_ACT", shaders::act_code(c.hidden_activation)),
             ("C_OUTPUT_ACT", shaders::act_code(c.output_activation)),
             ("ACTS_MAX", acts as u32),
+            ("GEO", NERF_GEO_FEATURES as u32),
         ]);
         v
     }
@@ -75,7 +76,7 @@ impl NerfShape {
     pub fn forward_source(&self, storage: Storage) -> String {
         shaders::compose(
             &shaders::header(storage, &self.consts(64)),
-            &[shaders::COMMON, shaders::GRID, shaders::FIELD, shaders::NERF, shaders::NERF_FWD],
+            &[&shaders::nerf_constants(), shaders::COMMON, shaders::GRID, shaders::FIELD, shaders::NERF, shaders::NERF_FWD],
         )
     }
 
@@ -83,6 +84,7 @@ impl NerfShape {
         shaders::compose(
             &shaders::header(Storage::F32, &self.consts(wg)),
             &[
+                &shaders::nerf_constants(),
                 shaders::COMMON,
                 shaders::GRID,
                 scatter.snippet(),

@@ -56,6 +56,8 @@ pub(crate) struct StepKernels {
     steps: Vec<Bound>,
     adam: Bound,
     decay: Bound,
+    /// The occupied cells' prefix sums (updates that draw among them).
+    prefix: Bound,
     /// As many batches as the largest grid update still to come needs.
     batches: Vec<GridBatch>,
     finish: Vec<Bound>,
@@ -119,6 +121,7 @@ impl StepKernels {
             steps,
             adam: adam.bind(ctx, adam_b)?,
             decay: gpu.occupancy.bind_decay(ctx),
+            prefix: gpu.occupancy.bind_prefix(ctx),
             batches: Vec::new(),
             finish: gpu.occupancy.bind_finish(ctx),
             batch_points: r.capacity,
@@ -140,7 +143,7 @@ impl StepKernels {
         let occ = Uniform::new(ctx, "occupancy params", &gpu.occupancy.take_max_params(n, (self.dens_stride, 0), true));
         let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
         let steps = vec![
-            gpu.march.bind_cells(ctx, &cells, &gpu.occupancy.bits, r, b.cells),
+            gpu.march.bind_cells(ctx, &cells, &gpu.occupancy, r, b.cells),
             gpu.density.bind_forward(ctx, fb, &mlp, n)?,
             gpu.occupancy.bind_take_max(ctx, &occ, b.cells, &r.dens, n, self.dens_stride)?,
         ];
@@ -148,8 +151,9 @@ impl StepKernels {
     }
 
     /// Records a grid update of `total` points (`c`: its cell parameters,
-    /// `first` and `count` set here per batch): decay, the batches, then
-    /// the threshold and the bitfield.
+    /// `first` and `count` set here per batch): decay, the occupied cells'
+    /// prefix sums when it draws among them, the batches, then the
+    /// threshold and the bitfield.
     pub fn record_grid_update(
         &mut self,
         gpu: &GpuNerfModel,
@@ -169,7 +173,8 @@ impl StepKernels {
             shaders::resize_items(&mut batch.steps, n as u64);
         }
         let batches = self.batches[..n_batches].iter().flat_map(|b| &b.steps);
-        shaders::record(enc, std::iter::once(&self.decay).chain(batches).chain(&self.finish));
+        let prefix = (c.all_cells == 0 && c.n_uniform < c.n_per_cascade).then_some(&self.prefix);
+        shaders::record(enc, std::iter::once(&self.decay).chain(prefix).chain(batches).chain(&self.finish));
     }
 
     /// Records the step of `p.n_rays` rays with `loss` (with the Adam

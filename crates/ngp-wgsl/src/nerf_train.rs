@@ -469,7 +469,8 @@ pub struct GpuNerfTrainer {
     field_out: wgpu::Buffer,
     ray_out: wgpu::Buffer,
     partials: wgpu::Buffer,
-    cells: wgpu::Buffer,
+    /// The grid update's cells (its last batch's).
+    pub(crate) cells: wgpu::Buffer,
     last_rays: usize,
     /// The ray batch's running means (the shared rule of `ngp_core::nerf::schedule`).
     batch: RayBatch,

@@ -30,7 +30,10 @@ pub struct OccParams {
 }
 
 pub fn source() -> String {
-    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::OCCUPANCY])
+    shaders::compose(
+        &shaders::header(Storage::F32, &[]),
+        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::OCCUPANCY],
+    )
 }
 
 /// The grid on the device.
@@ -42,11 +45,15 @@ pub struct GpuOccupancy {
     pub bits: wgpu::Buffer,
     partials: wgpu::Buffer,
     threshold: wgpu::Buffer,
+    /// Per cascade, the prefix sums of the occupied cells an update may
+    /// draw, per bitfield word, then their total (`CELLS / 32 + 1` words).
+    pub prefix: wgpu::Buffer,
     decay: Kernel,
     apply: Kernel,
     sums: Kernel,
     thr: Kernel,
     bitfield: Kernel,
+    occupied_prefix: Kernel,
 }
 
 impl GpuOccupancy {
@@ -61,11 +68,13 @@ impl GpuOccupancy {
             bits: ctx.upload("occupancy bits", &grid.bits)?,
             partials: ctx.zeros("occupancy partial sums", n_partials)?,
             threshold: ctx.zeros("occupancy threshold", 1)?,
+            prefix: ctx.zeros("occupied cell prefix sums", grid.cascades * (CELLS / 32 + 1))?,
             decay: k("decay")?,
             apply: k("apply")?,
             sums: k("partial_sums")?,
             thr: k("threshold_of_mean")?,
             bitfield: k("bitfield")?,
+            occupied_prefix: k("occupied_prefix")?,
         })
     }
 
@@ -140,6 +149,14 @@ impl GpuOccupancy {
         }
         let e = [(0, u.buffer()), (1, &self.density), (2, cells), (3, sigma)];
         Ok(self.apply.bound(ctx, &e, Launch::Items(capacity as u64)))
+    }
+
+    /// Per cascade, the prefix sums of the occupied cells an update may
+    /// draw (into `prefix`), from the bitfield as it stands: recorded at the
+    /// start of an update that draws among occupied cells.
+    pub fn bind_prefix(&self, ctx: &GpuContext) -> Bound {
+        let e = [(6, &self.bits), (7, &self.prefix)];
+        self.occupied_prefix.bound(ctx, &e, Launch::Threads(self.cascades as u64 * 256))
     }
 
     /// The threshold (min(0.01, mean of cascade 0)) and the bitfield.

@@ -463,3 +463,45 @@ fn gpu_nerf_steps_create_nothing_and_never_wait() {
     let c = ctx.counts().since(&before);
     assert_eq!(c.bytes_read_back, (2 * crate::march::INFO_WORDS * 4) as u64, "{c:?}");
 }
+
+/// The grid update's draws among occupied cells (two cascades, past the
+/// warm-up): uniform among the cells the CPU's `update_cells` draws from
+/// (occupied, not covered by the finer cascade, in index order), exactly:
+/// each drawn cell is that list's entry at `floor(u x len)` for the
+/// draw's random number `u` from the Rust mirror; and the share of cells
+/// hit is that of uniform draws (within 2% of `1 - (1 - 1/len)^draws`).
+#[test]
+fn grid_update_draws_uniformly_among_occupied_cells() {
+    use ngp_core::nerf::occupancy::OccupancyGrid;
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    // 64 rays: a sample capacity of 2^17 points, so the update's last batch
+    // holds the second half of cascade 1's points (its occupied draws).
+    let m = model(&sc, 2.0, 64);
+    let g = &m.grid;
+    assert_eq!((g.cascades, g.updates), (2, 20));
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    t.step_parts(true, false).unwrap();
+    let cap = t.bufs.capacity;
+    let n_per = CELLS / 8;
+    let first = 2 * n_per - cap;
+    assert!(first >= n_per + CELLS / 16, "the last batch should hold only occupied draws");
+    let cells: Vec<u32> = ctx.read("cells", &t.cells, cap).unwrap();
+    let occ: Vec<usize> = (0..CELLS).filter(|&i| g.occupied(1, i) && !OccupancyGrid::covered_by_finer(i, 1)).collect();
+    let key_seed = 3u32 ^ 0x5bd1_e995;
+    for (local, &c) in cells.iter().enumerate() {
+        let s = first + local;
+        let u = uniform(key_seed, g.updates, s as u32 * 16 + 1);
+        let r = ((u * occ.len() as f32) as usize).min(occ.len() - 1);
+        assert_eq!(c as usize, CELLS + occ[r], "point {s}: drew {c}, want cascade 1 cell {}", occ[r]);
+    }
+    let mut hits = vec![0u32; occ.len()];
+    for &c in &cells {
+        hits[occ.binary_search(&(c as usize - CELLS)).unwrap()] += 1;
+    }
+    let covered = hits.iter().filter(|&&h| h > 0).count() as f64;
+    let len = occ.len() as f64;
+    let want = len * (1.0 - (1.0 - 1.0 / len).powi(cells.len() as i32));
+    eprintln!("{} draws over {len} occupied cells: {covered} hit, {want:.0} expected", cells.len());
+    assert!(len > 10_000.0 && (covered - want).abs() < 0.02 * want, "{covered} hit, {want:.0} expected");
+}

@@ -49,6 +49,7 @@ pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
 pub const COMPOSITE: &str = include_str!("shaders/composite.wgsl");
 pub const MARCH: &str = include_str!("shaders/march.wgsl");
 pub const OCCUPANCY: &str = include_str!("shaders/occupancy.wgsl");
+pub const CELLS: &str = include_str!("shaders/cells.wgsl");
 pub const NERF: &str = include_str!("shaders/nerf.wgsl");
 pub const NET_BWD: &str = include_str!("shaders/net_bwd.wgsl");
 pub const NERF_FWD: &str = include_str!("shaders/nerf_fwd.wgsl");
@@ -129,6 +130,22 @@ pub fn header(storage: Storage, consts: &[(&str, u32)]) -> String {
         s += &format!("const {k}: u32 = {v}u;\n");
     }
     s
+}
+
+/// The NeRF constants the kernels share with the Rust code, generated from
+/// their Rust values (one source): the occupancy grid's cells per side and
+/// per cascade, its bitfield words per cascade, the skipped-cell marker, the
+/// floats of a packed frame and the density activation's exp() bound.
+pub fn nerf_constants() -> String {
+    use ngp_core::nerf::occupancy::{CELLS, GRID};
+    format!(
+        "const GRID: u32 = {GRID}u;\nconst CELLS: u32 = {CELLS}u;\nconst CASCADE_WORDS: u32 = {}u;\n\
+         const SKIP_CELL: u32 = {}u;\nconst FRAME_FLOATS: u32 = {}u;\nconst MAX_LOG_DENSITY: f32 = {:?};\n",
+        CELLS / 32,
+        crate::march::SKIP_CELL,
+        crate::march::FRAME_FLOATS,
+        ngp_core::field::MAX_LOG_DENSITY,
+    )
 }
 
 /// Concatenates a header and parts into one module.

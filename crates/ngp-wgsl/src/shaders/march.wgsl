@@ -52,8 +52,10 @@ struct MarchParams {
 }
 
 // Occupancy-grid update points: `n_per_cascade` cells per cascade, the first
-// `n_uniform` of them uniform, the rest drawn among occupied cells (the
-// first occupied of 8 tries); `all_cells`: cell j of each cascade.
+// `n_uniform` of them uniform, the rest uniform among the occupied cells
+// an update may draw (from occupancy.wgsl's `occupied_prefix`; none when
+// the cascade has none); `all_cells`: cell j of each cascade. The schedule
+// of ngp_core::nerf::occupancy::OccupancyGrid::update_cells.
 struct CellParams {
     n_per_cascade: u32,
     n_uniform: u32,
@@ -71,10 +73,6 @@ struct CellParams {
     _pad2: u32,
 }
 
-const GRID: u32 = 128u;
-const CELLS: u32 = 2097152u;
-const FRAME_FLOATS: u32 = 24u;
-const SKIP_CELL: u32 = 0xffffffffu;
 
 @group(0) @binding(0) var<uniform> prm: MarchParams;
 // Per frame: c2w (3 x 4, row-major), fx, fy, cx, cy, k1, k2, p1, p2, then
@@ -116,6 +114,9 @@ const SKIP_CELL: u32 = 0xffffffffu;
 // Render batches (march.rs CURSOR_WORDS): first pixel, rays of this batch,
 // end of the pixel range, rays per batch (display.wgsl's `advance` moves it).
 @group(0) @binding(23) var<storage, read> cursor: array<u32>;
+// Per cascade: the prefix sums of its drawable occupied cells per bitfield
+// word, then their total (occupancy.wgsl's `occupied_prefix`).
+@group(0) @binding(24) var<storage, read> prefix: array<u32>;
 
 // The rays of this batch that exist: render batches past the end of the
 // pixel range have fewer (or none); they count no samples.
@@ -454,6 +455,22 @@ fn fill(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if b > a { march_ray(r, true, a, b - a); }
 }
 
+// The r-th drawable occupied cell of cascade k (r below the cascade's
+// total): a binary search of the prefix sums for its word, then its bit.
+fn nth_occupied(k: u32, r: u32) -> u32 {
+    let base = k * (CASCADE_WORDS + 1u);
+    // prefix[lo] <= r < prefix[hi] throughout.
+    var lo = 0u;
+    var hi = CASCADE_WORDS;
+    while hi - lo > 1u {
+        let mid = (lo + hi) / 2u;
+        if prefix[base + mid] <= r { lo = mid; } else { hi = mid; }
+    }
+    var b = bits[k * CASCADE_WORDS + lo] & drawable_mask(k, lo);
+    for (var i = prefix[base + lo]; i < r; i += 1u) { b &= b - 1u; }
+    return lo * 32u + firstTrailingBit(b);
+}
+
 @compute @workgroup_size(64)
 fn grid_cells(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
               @builtin(local_invocation_index) lid: u32) {
@@ -464,12 +481,14 @@ fn grid_cells(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     let j = s % cprm.n_per_cascade;
     let key = step_key(cprm.seed, cprm.update);
     var cell = j;
+    var skip = false;
     if cprm.all_cells == 0u {
         cell = min(u32(random_value(key, s * 16u) * f32(CELLS)), CELLS - 1u);
         if j >= cprm.n_uniform {
-            for (var tr = 1u; tr < 8u && !occupied(k, cell); tr += 1u) {
-                cell = min(u32(random_value(key, s * 16u + tr) * f32(CELLS)), CELLS - 1u);
-            }
+            let total = prefix[k * (CASCADE_WORDS + 1u) + CASCADE_WORDS];
+            skip = total == 0u;
+            cell = 0u;
+            if !skip { cell = nth_occupied(k, min(u32(random_value(key, s * 16u + 1u) * f32(total)), total - 1u)); }
         }
     }
     let x = cell % GRID;
@@ -478,7 +497,7 @@ fn grid_cells(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     // Cells inside the next finer cascade are never queried.
     let q = GRID / 4u;
     let inner = k > 0u && x >= q && x < 3u * q && y >= q && y < 3u * q && z >= q && z < 3u * q;
-    cells[local] = select(k * CELLS + cell, SKIP_CELL, inner);
+    cells[local] = select(k * CELLS + cell, SKIP_CELL, inner || skip);
     let lo = cascade_min(k);
     let cs = cell_size(k);
     let p = vec3<f32>(lo + (f32(x) + random_value(key, s * 16u + 8u)) * cs,
@@ -501,7 +520,7 @@ fn used(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var tr = 1.0;
     var u = b - a;
     for (var i = a; i < b; i += 1u) {
-        let sigma = exp(min(dens[i * prm.dens_stride], 15.0));
+        let sigma = exp(min(dens[i * prm.dens_stride], MAX_LOG_DENSITY));
         tr *= exp(-sigma * dtt[i * 2u]);
         if tr < prm.min_t {
             u = i + 1u - a;

@@ -6,8 +6,9 @@
 // C_IN (= GEO + 16), C_WEIGHTS, C_HIDDEN_ACT, C_OUTPUT_ACT; ACTS_MAX bounds
 // both networks' kept activations.
 
-const GEO: u32 = 15u;
-const MAX_LOG_DENSITY: f32 = 15.0;
+// GEO (the density MLP's outputs after the log-density that the colour
+// MLP takes) and MAX_LOG_DENSITY come from the Rust side (the header and
+// `nerf_constants`).
 
 fn sh4(d: vec3<f32>, out: ptr<function, array<f32, MAXW>>, at: u32) {
     let x = d.x;

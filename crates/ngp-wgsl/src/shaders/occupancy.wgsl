@@ -4,7 +4,11 @@
 // sigma * MIN_STEP * 2^cascade: atomicMax on the f32 bits, exact for
 // non-negative values), `partial_sums` and `threshold` (mean of cascade 0,
 // threshold min(0.01, mean)), `bits` (the bitfield, 32 cells per word, the
-// same bytes as the CPU's u64 words).
+// same bytes as the CPU's u64 words); and `occupied_prefix`, run at the
+// start of an update that draws among occupied cells: per cascade the
+// prefix sums of the occupied cells an update may draw (march.wgsl's
+// `grid_cells` draws uniformly among them, as the CPU's
+// OccupancyGrid::update_cells).
 
 struct OccParams {
     n_cells: u32,
@@ -33,8 +37,12 @@ struct OccParams {
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
 @group(0) @binding(5) var<storage, read_write> threshold: array<f32>;
 @group(0) @binding(6) var<storage, read_write> bits: array<u32>;
+// Per cascade, CASCADE_WORDS + 1 words: before each bitfield word, the
+// drawable occupied cells of the cascade's earlier words; last, their total.
+@group(0) @binding(7) var<storage, read_write> prefix: array<u32>;
 
 var<workgroup> sums: array<f32, 256>;
+var<workgroup> word_sums: array<u32, 256>;
 
 fn density_at(i: u32) -> f32 {
     return bitcast<f32>(atomicLoad(&density[i]));
@@ -57,7 +65,7 @@ fn apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     if c == 0xffffffffu { return; }
     let k = c / prm.cells_per_cascade;
     var sg = sigma[s * prm.sigma_stride + prm.sigma_offset];
-    if prm.log_density != 0u { sg = exp(min(sg, 15.0)); }
+    if prm.log_density != 0u { sg = exp(min(sg, MAX_LOG_DENSITY)); }
     let v = sg * prm.min_step * f32(1u << k);
     if v > 0.0 { atomicMax(&density[c], bitcast<u32>(v)); }
 }
@@ -101,4 +109,38 @@ fn bitfield(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         if density_at(w * 32u + j) > thr { b |= 1u << j; }
     }
     bits[w] = b;
+}
+
+// Bitfield words per thread of `occupied_prefix`.
+const PREFIX_WORDS: u32 = CASCADE_WORDS / 256u;
+
+fn drawable_count(k: u32, w: u32) -> u32 {
+    return countOneBits(bits[k * CASCADE_WORDS + w] & drawable_mask(k, w));
+}
+
+// One workgroup per cascade: thread t sums the drawable occupied cells of
+// its PREFIX_WORDS words, the workgroup scans the sums, and each thread
+// writes its words' exclusive prefix sums (the last thread the total).
+@compute @workgroup_size(256)
+fn occupied_prefix(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let k = wid.x;
+    let first = lid * PREFIX_WORDS;
+    var own = 0u;
+    for (var j = 0u; j < PREFIX_WORDS; j += 1u) { own += drawable_count(k, first + j); }
+    word_sums[lid] = own;
+    workgroupBarrier();
+    for (var off = 1u; off < 256u; off <<= 1u) {
+        var v = 0u;
+        if lid >= off { v = word_sums[lid - off]; }
+        workgroupBarrier();
+        word_sums[lid] += v;
+        workgroupBarrier();
+    }
+    let out = k * (CASCADE_WORDS + 1u);
+    var run = word_sums[lid] - own;
+    for (var j = 0u; j < PREFIX_WORDS; j += 1u) {
+        prefix[out + first + j] = run;
+        run += drawable_count(k, first + j);
+    }
+    if lid == 255u { prefix[out + CASCADE_WORDS] = run; }
 }
