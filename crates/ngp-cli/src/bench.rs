@@ -99,8 +99,12 @@ pub struct PerStep(serde_json::Map<String, serde_json::Value>);
 impl PerStep {
     /// Counts `steps` calls of `step` on `ctx`.
     pub fn measure(ctx: &ngp_wgsl::GpuContext, steps: u32, step: impl FnMut() -> ngp_wgsl::Result<()>) -> Result<Self> {
-        let per = ngp_wgsl::per_step_counts(ctx, steps, step)?;
-        Ok(Self(per.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect()))
+        Ok(Self::of(ngp_wgsl::per_step_counts(ctx, steps, step)?))
+    }
+
+    /// The counts per step (from `ngp_wgsl::per_step_counts` or `ngp::Trainer::per_step`).
+    pub fn of(per: [(&'static str, f64); 6]) -> Self {
+        Self(per.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect())
     }
 
     /// One line for the table's footer.

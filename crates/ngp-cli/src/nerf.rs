@@ -12,9 +12,10 @@ use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
-use crate::nerf_backend::{Renderer, Trainer};
+use crate::nerf_backend::{Renderer, backend};
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
+use ngp::Trainer;
 
 pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
     let mut cfg = NerfConfig::for_aabb_scale(aabb_scale);
@@ -151,7 +152,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
     let hashed = model.config.encoding.hashed;
-    let mut trainer = Trainer::new(model, scene, a.opts.seed, gpu.as_ref())?;
+    let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &backend(gpu))?;
     println!(
         "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
         trainer.where_(),
@@ -186,24 +187,24 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let train_s = t_train.elapsed().as_secs_f64();
     res.and_then(|()| save_err.map_or(Ok(()), Err))
         .and_then(|()| Ok(trainer.snapshot()?.save(&snap)?))
-        .map_err(|e| out.failed(e, &snap, saved_at))?;
-    crate::interrupt::check(trainer.step(), &snap)?;
+        .map_err(|e| out.failed(e.into(), &snap, saved_at))?;
+    crate::interrupt::check(trainer.steps_taken(), &snap)?;
     let (view_scene, which) = match &test {
         Some(t) => (t, "test"),
-        None => (trainer.scene(), "training"),
+        None => (trainer.nerf_scene()?, "training"),
     };
     let view_scene = view_scene.clone();
     let f = &view_scene.frames[0];
-    let bg = trainer.eval_background();
+    let bg = trainer.nerf_eval_background()?;
     let t1 = std::time::Instant::now();
-    let v = trainer.render(f, &f.intrinsics, bg)?;
+    let v = trainer.nerf_render(f, &f.intrinsics, bg)?;
     let render_s = t1.elapsed().as_secs_f64();
     let gt = ground_truth(&view_scene, 0, bg);
     let out_png = a.out.join("test_view.png");
     save_srgb_png(&out_png, v.width, v.height, &v.rgb)?;
     println!(
         "trained {} steps in {:.1} s; {which} view {} ({}x{}): PSNR {:.2} dB, rendered in {:.2} s",
-        trainer.step(),
+        trainer.steps_taken(),
         train_s,
         f.name,
         v.width,
@@ -219,13 +220,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
     if let Some(p) = a.json {
         let summary = serde_json::json!({
             "scene": a.input.display().to_string(),
-            "config": trainer.config(),
+            "config": trainer.nerf_config()?,
             "device": trainer.where_(),
-            "steps": trainer.step(),
+            "steps": trainer.steps_taken(),
             "train_seconds": trained_s,
             "peak_rss_bytes": peak,
             "grid_parameters": grid_params,
-            "field_evals_per_ray": trainer.evals_per_ray()?,
+            "field_evals_per_ray": trainer.nerf_evals_per_ray()?,
             "view": f.name,
             "view_psnr": psnr(&v.rgb, &gt),
         });
@@ -464,12 +465,12 @@ struct NerfBenchReport {
 
 /// Mean PSNR/SSIM over views; (psnr, ssim, render seconds, samples/ray).
 fn score(t: &mut Trainer, scene: &Scene, n: usize) -> Result<(f64, f64, f64, f64)> {
-    let bg = t.eval_background();
+    let bg = t.nerf_eval_background()?;
     let (mut p, mut s, mut secs, mut spr) = (0.0, 0.0, 0.0, 0.0);
     for i in 0..n {
         let f = &scene.frames[i];
         let t0 = std::time::Instant::now();
-        let v = t.render(f, &f.intrinsics, bg)?;
+        let v = t.nerf_render(f, &f.intrinsics, bg)?;
         secs += t0.elapsed().as_secs_f64();
         let gt = ground_truth(scene, i, bg);
         p += psnr(&v.rgb, &gt);
@@ -490,7 +491,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let gpu = crate::nerf_backend::training_device(&a.train.device, &cfg)?;
     let model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
     let n_train = scene.frames.len();
-    let mut t = Trainer::new(model, scene, a.train.seed, gpu.as_ref())?;
+    let mut t = Trainer::nerf(model, scene, a.train.seed, &backend(gpu))?;
     println!(
         "scene {}: {n_train} training views, evaluating {n} test views; on {}, {} samples per step",
         a.dir.display(),
@@ -510,12 +511,12 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         let (p, ss, rs, spr) = score(&mut t, &test, n)?;
         let pt = NerfPoint {
             seconds: s,
-            steps: t.step(),
+            steps: t.steps_taken(),
             mean_psnr: p,
             mean_ssim: ss,
             mean_render_seconds: rs,
             samples_per_ray: spr,
-            train_samples_per_sec: t.samples_used()? as f64 / s.max(1e-9),
+            train_samples_per_sec: t.nerf_samples_used()? as f64 / s.max(1e-9),
         };
         println!(
             "{:>8.0} | {:>6} | {:>8.2} | {:>6.4} | {:>9.2} | {:>11.1} | {:>15.0}",
@@ -523,10 +524,10 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         );
         points.push(pt);
     }
-    let steps_per_sec = t.step() as f64 / done.max(1e-9);
+    let steps_per_sec = t.steps_taken() as f64 / done.max(1e-9);
     let peak = ngp_core::mem::peak_rss_bytes();
     println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
-    let per_step = t.per_step(crate::bench::COUNTED_STEPS)?;
+    let per_step = t.per_step(crate::bench::COUNTED_STEPS)?.map(crate::bench::PerStep::of);
     if let Some(c) = &per_step {
         println!("{}", c.line());
     }

@@ -6,12 +6,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use ngp::Trainer;
 use ngp_core::config::SdfConfig;
 use ngp_core::mesh::Mesh;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::eval::{SurfaceMetrics, chamfer, iou};
 use ngp_core::sdf::render::{SdfView, orbit, render as trace};
-use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
+use ngp_core::sdf::{MeshTruth, SdfModel};
 use ngp_core::snapshot::Snapshot;
 use serde::Serialize;
 
@@ -76,81 +77,45 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     let out = OutDir::create(&a.out)?;
     let budget = crate::interrupt::watch(budget);
-    if let Some(ctx) = sdf_device(&a.opts, &cfg)? {
-        return train_gpu(&ctx, &a, &out, &mesh, cfg, budget);
-    }
+    let backend = crate::nerf_backend::backend(sdf_device(&a.opts, &cfg)?);
+    let batch = cfg.batch_size;
+    let mut t = Trainer::sdf(cfg, &mesh, a.opts.seed, &backend)?;
     println!(
-        "training SDF of {} ({} vertices, {} triangles) on the CPU with {} threads, {} samples per step",
+        "training SDF of {} ({} vertices, {} triangles) on {}, {batch} samples per step",
         a.input.display(),
         mesh.positions.len(),
         mesh.triangles.len(),
-        rayon::current_num_threads(),
-        cfg.batch_size
+        t.where_(),
     );
-    let mut t = SdfTrainer::new(cfg, &mesh, a.opts.seed)?;
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
     let every = a.snapshot_every;
     let mut save_err = None;
     let mut saved_at = None;
-    let res = t.train(budget, 10, &mut |p, t| {
+    let res = t.train(budget, 10, &mut |p, _, snapshot| {
         reporter.report(p, progress_message(p));
         if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
-            match t.model.to_snapshot(Some(&t.adam)).save(&snap) {
+            match snapshot().and_then(|s| Ok(s.save(&snap)?)) {
                 Ok(()) => saved_at = Some(p.step),
                 Err(e) => save_err = Some(e),
             }
         }
     });
     reporter.finish();
-    res.map_err(anyhow::Error::from)
-        .and_then(|()| save_err.map_or(Ok(()), |e| Err(e.into())))
-        .and_then(|()| Ok(t.model.to_snapshot(Some(&t.adam)).save(&snap)?))
-        .map_err(|e| out.failed(e, &snap, saved_at))?;
-    crate::interrupt::check(t.model.step, &snap)?;
-    let score = iou(&t.model, &t.truth, 1 << 18, 1);
+    res.and_then(|()| save_err.map_or(Ok(()), Err))
+        .and_then(|()| Ok(t.snapshot()?.save(&snap)?))
+        .map_err(|e| out.failed(e.into(), &snap, saved_at))?;
+    crate::interrupt::check(t.steps_taken(), &snap)?;
+    let (model, truth) = t.sdf_model()?;
+    let score = iou(&model, truth, 1 << 18, 1);
     let render = a.out.join("render.png");
     let cam = orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1];
-    trace(&t.model, &cam, 512, 512).shaded.save(&render)?;
-    println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", t.model.step);
+    trace(&model, &cam, 512, 512).shaded.save(&render)?;
+    println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", model.step);
     println!("wrote {} and {}", snap.display(), render.display());
     if let Some(b) = ngp_core::mem::peak_rss_bytes() {
         println!("peak memory {}", fmt_bytes(b));
     }
-    Ok(())
-}
-
-/// `ngp train MESH` on the GPU (samples drawn on the CPU, the step on the device).
-fn train_gpu(
-    ctx: &ngp_wgsl::context::GpuContext,
-    a: &TrainArgs,
-    out: &OutDir,
-    mesh: &Mesh,
-    cfg: SdfConfig,
-    budget: Budget,
-) -> Result<()> {
-    println!(
-        "training SDF of {} ({} vertices, {} triangles) on the GPU {}, {} samples per step",
-        a.input.display(),
-        mesh.positions.len(),
-        mesh.triangles.len(),
-        ctx.info.name,
-        cfg.batch_size
-    );
-    let mut t = ngp_wgsl::sdf::GpuSdfTrainer::new(ctx, cfg, mesh, a.opts.seed)?;
-    let reporter = Reporter::new(budget, a.quiet);
-    let snap = a.out.join("snapshot.ngp");
-    let res = t.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
-    reporter.finish();
-    res.map_err(|e| out.failed(e.into(), &snap, None))?;
-    let model = t.to_model()?;
-    model.to_snapshot(Some(&t.to_adam()?)).save(&snap).map_err(|e| out.failed(e.into(), &snap, None))?;
-    crate::interrupt::check(model.step, &snap)?;
-    let score = iou(&model, &t.truth, 1 << 18, 1);
-    let render = a.out.join("render.png");
-    trace(&model, &orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1], 512, 512).shaded.save(&render)?;
-    println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", model.step);
-    println!("wrote {} and {}", snap.display(), render.display());
     Ok(())
 }
 
@@ -322,15 +287,9 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     println!("{:>8} | {:>6} | {:>7} | {:>10} | {:>7}", "seconds", "steps", "IoU", "Chamfer", "normals");
     // Set-up (BVH, sampler, kernels) counts as training time.
     let gpu = sdf_device(&a.train, &cfg)?;
+    let device = gpu.as_ref().map_or("CPU".to_string(), |c| c.info.name.clone());
     let t0 = Instant::now();
-    enum Either {
-        Cpu(Box<SdfTrainer>),
-        Gpu(Box<ngp_wgsl::sdf::GpuSdfTrainer>),
-    }
-    let mut t = match &gpu {
-        Some(ctx) => Either::Gpu(Box::new(ngp_wgsl::sdf::GpuSdfTrainer::new(ctx, cfg.clone(), &mesh, a.train.seed)?)),
-        None => Either::Cpu(Box::new(SdfTrainer::new(cfg.clone(), &mesh, a.train.seed)?)),
-    };
+    let mut t = Trainer::sdf(cfg.clone(), &mesh, a.train.seed, &crate::nerf_backend::backend(gpu))?;
     let setup = t0.elapsed().as_secs_f64();
     let mut at = a.at.clone();
     at.sort_by(|x, y| x.total_cmp(y));
@@ -338,17 +297,10 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     let mut model = None;
     for &s in &at {
         if s > done {
-            let b = Budget::seconds(s - done);
-            match &mut t {
-                Either::Cpu(t) => t.train(b, u32::MAX, &mut |_, _| {})?,
-                Either::Gpu(t) => t.train(b, u32::MAX, &mut |_, _| {})?,
-            }
+            t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _, _| {})?;
         }
         done = s.max(done);
-        let (m, truth) = match &t {
-            Either::Cpu(t) => (t.model.clone(), &t.truth),
-            Either::Gpu(t) => (t.to_model()?, &t.truth),
-        };
+        let (m, truth) = t.sdf_model()?;
         let sc = score(&m, truth, a.resolution)?;
         println!(
             "{:>8.0} | {:>6} | {:>7.4} | {:>10.3e} | {:>7.4}",
@@ -359,10 +311,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     }
     let model = model.context("--at needs at least one time")?;
     let samples_per_sec = model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
-    let per_step = match (&mut t, &gpu) {
-        (Either::Gpu(t), Some(ctx)) => Some(crate::bench::PerStep::measure(ctx, crate::bench::COUNTED_STEPS, || t.step())?),
-        _ => None,
-    };
+    let per_step = t.per_step(crate::bench::COUNTED_STEPS)?.map(crate::bench::PerStep::of);
     if let Some(p) = &per_step {
         println!("{}", p.line());
     }
@@ -378,7 +327,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
         peak.map(fmt_bytes).unwrap_or_default()
     );
     let r = SdfBenchReport {
-        device: gpu.as_ref().map_or("CPU".to_string(), |c| c.info.name.clone()),
+        device,
         mesh: a.mesh.display().to_string(),
         config: cfg,
         points,

@@ -138,7 +138,8 @@ impl GpuImageTrainer {
         );
         let g0 = [(0, &u), (1, &fwd.levels), (2, &params_b), (3, &positions), (4, &target_b), (5, &partials)];
         let seed = (seed ^ (seed >> 32)) as u32;
-        let sample_u = Uniform::new(ctx, "sample params", &SampleParams { n_values: (batch * 2) as u32, seed, step, _pad: 0 });
+        let sample_u =
+            Uniform::new(ctx, "sample params", &SampleParams { n_values: (batch * 2) as u32, seed, step, _pad: 0 });
         let adam = GpuAdam::new(ctx, n, &groups)?;
         let steps = vec![
             GpuSampler::new(ctx)?.bind(ctx, &sample_u, &positions, batch * 2),

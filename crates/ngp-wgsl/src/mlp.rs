@@ -250,7 +250,13 @@ impl GpuField {
     /// As [`GpuField::forward`] over points from the positions buffer, bound
     /// once: `u` holds [`GpuField::params`] of the points to do, launched
     /// per point ([`Launch::Items`]); the buffers hold `capacity` points.
-    pub fn bind_forward(&self, ctx: &GpuContext, b: FieldForward, u: &Uniform<MlpParams>, capacity: usize) -> Result<Bound> {
+    pub fn bind_forward(
+        &self,
+        ctx: &GpuContext,
+        b: FieldForward,
+        u: &Uniform<MlpParams>,
+        capacity: usize,
+    ) -> Result<Bound> {
         if b.out.size() < (capacity * self.shape.mlp.n_out * 4) as u64 {
             return Err(GpuError::Unsupported(format!(
                 "output buffer of {} bytes for {capacity} points",

@@ -76,7 +76,14 @@ impl NerfShape {
     pub fn forward_source(&self, storage: Storage) -> String {
         shaders::compose(
             &shaders::header(storage, &self.consts(64)),
-            &[&shaders::nerf_constants(), shaders::COMMON, shaders::GRID, shaders::FIELD, shaders::NERF, shaders::NERF_FWD],
+            &[
+                &shaders::nerf_constants(),
+                shaders::COMMON,
+                shaders::GRID,
+                shaders::FIELD,
+                shaders::NERF,
+                shaders::NERF_FWD,
+            ],
         )
     }
 

@@ -84,7 +84,8 @@ impl StepKernels {
         let ctx = &gpu.ctx;
         let r = b.rays;
         let march = MarchUniforms::new(ctx, p, r);
-        let composite = Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
+        let composite =
+            Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
         let mut steps = gpu.march.bind_march(ctx, &march, b.frames, b.images, &gpu.occupancy.bits, r)?;
         let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
         steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, 0)?);
@@ -179,7 +180,14 @@ impl StepKernels {
 
     /// Records the step of `p.n_rays` rays with `loss` (with the Adam
     /// update when `adam`; its uniform set by [`GpuAdam::set_step`]).
-    pub fn record_step(&mut self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, p: &MarchParams, loss: Loss, adam: bool) {
+    pub fn record_step(
+        &mut self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        p: &MarchParams,
+        loss: Loss,
+        adam: bool,
+    ) {
         let n = p.n_rays as usize;
         self.march.set(ctx, p);
         self.composite.set(ctx, &GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true));

@@ -43,9 +43,9 @@ use crate::error::{GpuError, Result};
 use crate::march::{
     CURSOR_WORDS, CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, MarchUniforms, RayBuffers, pack_frames,
 };
-use crate::nerf_step::{StepBuffers, StepKernels};
 use crate::mlp::GpuField;
 use crate::nerf::{GpuNerfField, NerfForward, OUT_FLOATS};
+use crate::nerf_step::{StepBuffers, StepKernels};
 use crate::occupancy::GpuOccupancy;
 use crate::sample::GpuToF16;
 use crate::shaders::{self, Scatter, Storage};

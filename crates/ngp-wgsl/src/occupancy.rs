@@ -162,7 +162,8 @@ impl GpuOccupancy {
     /// The threshold (min(0.01, mean of cascade 0)) and the bitfield.
     pub fn bind_finish(&self, ctx: &GpuContext) -> Vec<Bound> {
         let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
-        let sums = self.sums.bound(ctx, &[(0, &u), (1, &self.density), (4, &self.partials)], Launch::Threads(CELLS as u64));
+        let sums =
+            self.sums.bound(ctx, &[(0, &u), (1, &self.density), (4, &self.partials)], Launch::Threads(CELLS as u64));
         let thr = self.thr.bound(ctx, &[(0, &u), (4, &self.partials), (5, &self.threshold)], Launch::Threads(256));
         let e = [(0, &u), (1, &self.density), (5, &self.threshold), (6, &self.bits)];
         let bitfield = self.bitfield.bound(ctx, &e, Launch::Threads((self.cascades * CELLS / 32) as u64));

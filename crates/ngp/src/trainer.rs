@@ -1,0 +1,419 @@
+//! One trainer handle over the primitives and the backends.
+
+use ngp_core::config::{ImageConfig, SdfConfig};
+use ngp_core::image_io::LinearImage;
+use ngp_core::image_trainer::ImageTrainer;
+use ngp_core::mesh::Mesh;
+use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
+use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
+use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
+use ngp_core::nerf::trainer::NerfTrainer;
+use ngp_core::progress::{Budget, Progress};
+use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
+use ngp_core::snapshot::Snapshot;
+use ngp_wgsl::GpuContext;
+use ngp_wgsl::image::GpuImageTrainer;
+use ngp_wgsl::nerf_train::GpuNerfTrainer;
+use ngp_wgsl::sdf::GpuSdfTrainer;
+use ngp_wgsl::shaders::Storage;
+
+/// Where a trainer runs.
+#[derive(Clone, Debug)]
+#[allow(clippy::large_enum_variant)] // made once per trainer and passed by reference
+pub enum Backend {
+    /// The CPU path (rayon threads).
+    Cpu,
+    /// The GPU path on this device.
+    Gpu(GpuContext),
+}
+
+/// Why training could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file, configuration or model error of the CPU path.
+    #[error(transparent)]
+    Core(#[from] ngp_core::NgpError),
+    /// A device error, or a feature the GPU path lacks.
+    #[error(transparent)]
+    Gpu(#[from] ngp_wgsl::GpuError),
+    /// The loss stopped being finite.
+    #[error(transparent)]
+    Diverged(#[from] ngp_core::train::Diverged),
+    /// An operation the trainer's primitive does not have.
+    #[error("{0}")]
+    Unsupported(String),
+}
+
+/// `Result` of the trainer handle.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// What a training report gets: the progress, a line of the primitive's
+/// batch statistics (rays and samples per ray for NeRF; empty otherwise),
+/// and a way to snapshot the model as it is when the report is made.
+pub type ReportFn<'a> = dyn FnMut(&Progress, &str, &mut dyn FnMut() -> Result<Snapshot>) + 'a;
+
+enum Inner {
+    ImageCpu(Box<ImageTrainer>),
+    ImageGpu(Box<GpuImageTrainer>),
+    SdfCpu(Box<SdfTrainer>),
+    SdfGpu(Box<GpuSdfTrainer>),
+    NerfCpu(Box<NerfTrainer>),
+    NerfGpu(Box<GpuNerfTrainer>, Box<Scene>),
+}
+
+/// Steps between reports on the GPU at least: a report reads the step's
+/// loss sums back (a staging buffer and a submission), which one step in
+/// ten keeps off the per-step path.
+pub const GPU_MIN_REPORT_EVERY: u32 = 10;
+
+/// A trainer of one primitive on one backend.
+pub struct Trainer {
+    inner: Inner,
+}
+
+impl Trainer {
+    /// Fits `target` (linear RGB) with `config`; on the GPU the forward
+    /// passes of renders use `storage` (16-bit needs SHADER_F16).
+    pub fn image(
+        config: ImageConfig,
+        target: &LinearImage,
+        seed: u64,
+        backend: &Backend,
+        storage: Storage,
+    ) -> Result<Self> {
+        let inner = match backend {
+            Backend::Cpu => Inner::ImageCpu(Box::new(ImageTrainer::new(config, target.clone(), seed)?)),
+            Backend::Gpu(ctx) => Inner::ImageGpu(Box::new(GpuImageTrainer::new(ctx, config, target, seed, storage)?)),
+        };
+        Ok(Self { inner })
+    }
+
+    /// Learns the signed distance field of `mesh` (the GPU refuses the
+    /// Eikonal term).
+    pub fn sdf(config: SdfConfig, mesh: &Mesh, seed: u64, backend: &Backend) -> Result<Self> {
+        let inner = match backend {
+            Backend::Cpu => Inner::SdfCpu(Box::new(SdfTrainer::new(config, mesh, seed)?)),
+            Backend::Gpu(ctx) => Inner::SdfGpu(Box::new(GpuSdfTrainer::new(ctx, config, mesh, seed)?)),
+        };
+        Ok(Self { inner })
+    }
+
+    /// Trains `model` (fresh or from a snapshot) on `scene`'s training
+    /// views (the GPU refuses what `ngp_wgsl::nerf_train::check_supported` names).
+    pub fn nerf(model: NerfModel, scene: Scene, seed: u64, backend: &Backend) -> Result<Self> {
+        let inner = match backend {
+            Backend::Cpu => {
+                let n = model.params.len() + model.proposals.iter().map(|p| p.params.len()).sum::<usize>();
+                ngp_core::mem::check_training(n)?;
+                Inner::NerfCpu(Box::new(NerfTrainer::new(model, scene, seed)))
+            }
+            Backend::Gpu(ctx) => {
+                let t = GpuNerfTrainer::new(ctx, &model, None, &scene, seed)?;
+                Inner::NerfGpu(Box::new(t), Box::new(scene))
+            }
+        };
+        Ok(Self { inner })
+    }
+
+    /// Where it runs, for messages ("the CPU with 2 threads", "the GPU NAME").
+    pub fn where_(&self) -> String {
+        match self.gpu() {
+            None => format!("the CPU with {} threads", rayon::current_num_threads()),
+            Some(ctx) => format!("the GPU {}", ctx.info.name),
+        }
+    }
+
+    /// The device of a GPU trainer.
+    pub fn gpu(&self) -> Option<&GpuContext> {
+        match &self.inner {
+            Inner::ImageGpu(t) => Some(&t.ctx),
+            Inner::SdfGpu(t) => Some(&t.ctx),
+            Inner::NerfGpu(t, _) => Some(t.ctx()),
+            _ => None,
+        }
+    }
+
+    /// Steps taken so far (a snapshot's steps included).
+    pub fn steps_taken(&self) -> u32 {
+        match &self.inner {
+            Inner::ImageCpu(t) => t.model.step,
+            Inner::ImageGpu(t) => t.step,
+            Inner::SdfCpu(t) => t.model.step,
+            Inner::SdfGpu(t) => t.model.step,
+            Inner::NerfCpu(t) => t.model.step,
+            Inner::NerfGpu(t, _) => t.step,
+        }
+    }
+
+    /// One training step (on the GPU: recorded and submitted, not waited for).
+    pub fn step(&mut self) -> Result<()> {
+        match &mut self.inner {
+            Inner::ImageCpu(t) => drop(t.step()),
+            Inner::ImageGpu(t) => t.step()?,
+            Inner::SdfCpu(t) => drop(t.step()),
+            Inner::SdfGpu(t) => t.step()?,
+            Inner::NerfCpu(t) => drop(t.step()),
+            Inner::NerfGpu(t, _) => t.step()?,
+        }
+        Ok(())
+    }
+
+    /// Trains until `budget` runs out through the shared loop
+    /// (`ngp_core::train::train`), reporting every `report_every` steps and
+    /// at the end; `cb` may snapshot the model at a report (on the GPU this
+    /// reads the parameters back; as reports there arrive a few steps after
+    /// their step, the snapshot may hold a later step). Time in `cb` is not counted. The
+    /// reports come every [`Trainer::report_every`] steps.
+    pub fn train(&mut self, budget: Budget, report_every: u32, cb: &mut ReportFn) -> Result<()> {
+        let report_every = self.report_every(report_every);
+        match &mut self.inner {
+            Inner::ImageCpu(t) => {
+                t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || Ok(t.model.to_snapshot(Some(&t.adam)))))?
+            }
+            Inner::ImageGpu(t) => {
+                t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || gpu_image_snapshot(t)))?
+            }
+            Inner::SdfCpu(t) => {
+                t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || Ok(t.model.to_snapshot(Some(&t.adam)))))?
+            }
+            Inner::SdfGpu(t) => t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || gpu_sdf_snapshot(t)))?,
+            Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
+                let stats = format!(
+                    "{} rays/step  {:.1} samples/ray  occupancy {:.1}%",
+                    st.rays,
+                    st.samples_used as f64 / st.rays.max(1) as f64,
+                    t.model.grid.occupancy() * 100.0
+                );
+                cb(p, &stats, &mut || Ok(t.model.to_snapshot(Some(&t.adam))));
+            })?,
+            Inner::NerfGpu(t, _) => {
+                // The shared loop directly, for the reported step's ray and
+                // sample counts (the occupancy would need a readback).
+                ngp_core::train::train(&mut **t, budget, report_every, &mut |p, st, t| {
+                    let stats = format!(
+                        "{} rays/step  {:.1} samples/ray",
+                        st.rays,
+                        st.samples_used as f64 / st.rays.max(1) as f64
+                    );
+                    cb(p, &stats, &mut || Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?))));
+                })?
+            }
+        }
+        Ok(())
+    }
+
+    /// The steps between the reports of [`Trainer::train`] asked to report
+    /// every `asked` steps: at least [`GPU_MIN_REPORT_EVERY`] on the GPU.
+    pub fn report_every(&self, asked: u32) -> u32 {
+        if self.gpu().is_some() { asked.max(GPU_MIN_REPORT_EVERY) } else { asked }
+    }
+
+    /// The model and its optimiser state as a snapshot (either backend's
+    /// snapshot loads on the other).
+    pub fn snapshot(&self) -> Result<Snapshot> {
+        Ok(match &self.inner {
+            Inner::ImageCpu(t) => t.model.to_snapshot(Some(&t.adam)),
+            Inner::ImageGpu(t) => gpu_image_snapshot(t)?,
+            Inner::SdfCpu(t) => t.model.to_snapshot(Some(&t.adam)),
+            Inner::SdfGpu(t) => gpu_sdf_snapshot(t)?,
+            Inner::NerfCpu(t) => t.model.to_snapshot(Some(&t.adam)),
+            Inner::NerfGpu(t, _) => t.to_model()?.to_snapshot(Some(&t.to_adam()?)),
+        })
+    }
+
+    /// What `steps` more steps ask of the GPU per step, counted by the
+    /// context (`ngp_wgsl::per_step_counts`); `None` on the CPU.
+    pub fn per_step(&mut self, steps: u32) -> Result<Option<[(&'static str, f64); 6]>> {
+        let Some(ctx) = self.gpu().cloned() else { return Ok(None) };
+        let mut err = None;
+        let per = ngp_wgsl::per_step_counts(&ctx, steps, || {
+            self.step().map_err(|e| {
+                err = Some(e);
+                ngp_wgsl::GpuError::Unsupported("a training step failed".into())
+            })
+        });
+        match (per, err) {
+            (_, Some(e)) => Err(e),
+            (p, None) => Ok(Some(p?)),
+        }
+    }
+
+    /// An SDF trainer's model (read back from the GPU) and the mesh's ground truth.
+    pub fn sdf_model(&self) -> Result<(SdfModel, &MeshTruth)> {
+        match &self.inner {
+            Inner::SdfCpu(t) => Ok((t.model.clone(), &t.truth)),
+            Inner::SdfGpu(t) => Ok((t.to_model()?, &t.truth)),
+            _ => Err(self.not("an SDF")),
+        }
+    }
+
+    /// A NeRF trainer's scene (its training views).
+    pub fn nerf_scene(&self) -> Result<&Scene> {
+        match &self.inner {
+            Inner::NerfCpu(t) => Ok(&t.scene),
+            Inner::NerfGpu(_, s) => Ok(s),
+            _ => Err(self.not("a NeRF")),
+        }
+    }
+
+    /// A NeRF trainer's configuration.
+    pub fn nerf_config(&self) -> Result<&NerfConfig> {
+        match &self.inner {
+            Inner::NerfCpu(t) => Ok(&t.model.config),
+            Inner::NerfGpu(t, _) => Ok(&t.gpu.model.config),
+            _ => Err(self.not("a NeRF")),
+        }
+    }
+
+    /// A NeRF trainer's main-field evaluations per training ray so far
+    /// (density-only passes included).
+    pub fn nerf_evals_per_ray(&mut self) -> Result<f64> {
+        match &mut self.inner {
+            Inner::NerfCpu(t) => Ok(t.total_field_evals as f64 / t.total_rays.max(1) as f64),
+            Inner::NerfGpu(t, _) => {
+                let s = t.read_stats()?;
+                Ok(s.samples_marched as f64 / s.rays.max(1) as f64)
+            }
+            _ => Err(self.not("a NeRF")),
+        }
+    }
+
+    /// A NeRF trainer's samples composited and back-propagated so far (waits for the GPU).
+    pub fn nerf_samples_used(&mut self) -> Result<u64> {
+        match &mut self.inner {
+            Inner::NerfCpu(t) => Ok(t.total_samples_used),
+            Inner::NerfGpu(t, _) => Ok(t.read_stats()?.samples_used),
+            _ => Err(self.not("a NeRF")),
+        }
+    }
+
+    /// Renders a view of a NeRF trainer's model at evaluation quality.
+    pub fn nerf_render(&mut self, f: &Frame, k: &Intrinsics, bg: [f32; 3]) -> Result<RenderedView> {
+        match &mut self.inner {
+            Inner::NerfCpu(t) => Ok(t.model.render_view(f, k, bg)),
+            Inner::NerfGpu(t, _) => Ok(t.render_view(f, k, bg, MIN_TRANSMITTANCE)?),
+            _ => Err(self.not("a NeRF")),
+        }
+    }
+
+    /// The background a NeRF trainer's test views are evaluated on: white
+    /// for images with alpha (NeRF-synthetic), else black.
+    pub fn nerf_eval_background(&self) -> Result<[f32; 3]> {
+        let has_alpha = match &self.inner {
+            Inner::NerfCpu(t) => t.model.frame.has_alpha,
+            Inner::NerfGpu(t, _) => t.gpu.model.frame.has_alpha,
+            _ => return Err(self.not("a NeRF")),
+        };
+        Ok(if has_alpha { [1.0; 3] } else { [0.0; 3] })
+    }
+
+    fn not(&self, what: &str) -> Error {
+        Error::Unsupported(format!("this trainer does not train {what}"))
+    }
+}
+
+fn gpu_image_snapshot(t: &GpuImageTrainer) -> Result<Snapshot> {
+    Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?)))
+}
+
+fn gpu_sdf_snapshot(t: &GpuSdfTrainer) -> Result<Snapshot> {
+    Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ngp_core::config::{HashGridConfig, MlpConfig};
+    use ngp_core::nerf::model::SceneFrame;
+
+    fn assets() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets")
+    }
+
+    /// Small trainers of each primitive on `backend` (`nerf`: with the NeRF).
+    fn trainers(backend: &Backend, nerf: bool) -> Vec<(&'static str, Trainer)> {
+        let w = (48, 32);
+        let target =
+            LinearImage { width: w.0, height: w.1, data: (0..w.0 * w.1 * 3).map(|i| (i % 7) as f32 / 7.0).collect() };
+        let grid = HashGridConfig { n_levels: 6, log2_hashmap_size: 12, ..ImageConfig::default().encoding };
+        let net = MlpConfig { n_neurons: 32, n_hidden_layers: 1, ..Default::default() };
+        let image =
+            ImageConfig { encoding: grid.clone(), network: net.clone(), batch_size: 1024, ..Default::default() };
+        let sdf = SdfConfig { encoding: grid.clone(), network: net, batch_size: 1024, ..Default::default() };
+        let mesh = Mesh::load(&assets().join("knot.obj")).unwrap();
+        let scene = Scene::load(&assets().join("scene"), "train").unwrap();
+        let frame = SceneFrame::of(&scene);
+        let cfg = NerfConfig { encoding: grid, target_samples: 1 << 13, ..NerfConfig::for_aabb_scale(1.0) };
+        let mut model = NerfModel::new(cfg, frame, 3).unwrap();
+        // Past the grid's warm-up: updates of an eighth of the cells.
+        model.grid.updates = 16;
+        let mut v = vec![
+            ("image", Trainer::image(image, &target, 1, backend, Storage::F32).unwrap()),
+            ("SDF", Trainer::sdf(sdf, &mesh, 1, backend).unwrap()),
+        ];
+        if nerf {
+            v.push(("NeRF", Trainer::nerf(model, scene, 1, backend).unwrap()));
+        }
+        v
+    }
+
+    /// Each primitive on each backend through the one handle: reports at
+    /// the cadence `report_every` gives (every 2 steps on the CPU, 10 on the
+    /// GPU), a snapshot taken inside a report (of that step or, on the GPU,
+    /// a later one), the final snapshot, and on the GPU the step's counters (no
+    /// buffer or bind group created per step, one submission).
+    #[test]
+    fn every_primitive_trains_on_both_backends_through_one_handle() {
+        check_handle(&Backend::Cpu, true);
+        if let Some(ctx) = ngp_wgsl::test_context() {
+            check_handle(&Backend::Gpu((*ctx).clone()), false);
+        }
+    }
+
+    /// As above for the NeRF on the GPU (slow on a software adapter).
+    #[test]
+    #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+    fn the_nerf_trains_on_the_gpu_through_the_handle() {
+        if let Some(ctx) = ngp_wgsl::test_context() {
+            let backend = Backend::Gpu((*ctx).clone());
+            check(trainers(&backend, true).pop().unwrap(), &backend);
+        }
+    }
+
+    fn check_handle(backend: &Backend, nerf: bool) {
+        for t in trainers(backend, nerf) {
+            check(t, backend);
+        }
+    }
+
+    fn check((what, mut t): (&str, Trainer), backend: &Backend) {
+        let mut reports = Vec::new();
+        let mut at_first = None;
+        let every = t.report_every(2);
+        t.train(Budget::steps(2 * every), 2, &mut |p, _, snapshot| {
+            reports.push(p.step);
+            if p.step == every {
+                at_first = Some(snapshot().unwrap());
+            }
+        })
+        .unwrap();
+        let on = t.where_();
+        assert_eq!(reports, vec![every, 2 * every], "{what} on {on}");
+        assert_eq!(t.steps_taken(), 2 * every, "{what} on {on}");
+        let at_first = at_first.expect("a snapshot at the first report");
+        let st = at_first.header.step;
+        assert!(st >= every && st < 2 * every, "{what} on {on}: snapshot of step {st}");
+        let snap = t.snapshot().unwrap();
+        assert_ne!(at_first.params, snap.params, "{what} on {on}: the snapshots should differ");
+        match t.per_step(2).unwrap() {
+            None => assert!(matches!(backend, Backend::Cpu)),
+            Some(per) => {
+                let get = |k: &str| per.iter().find(|(n, _)| *n == k).unwrap().1;
+                assert_eq!((get("buffers_created"), get("bind_groups_created")), (0.0, 0.0), "{what}");
+                assert_eq!((get("blocking_waits"), get("submits")), (0.0, 1.0), "{what}");
+                assert_eq!(t.steps_taken(), 2 * every + 2, "{what}");
+            }
+        }
+        assert_eq!(t.nerf_scene().is_ok(), what == "NeRF", "{what}");
+    }
+}
