@@ -6,15 +6,12 @@
 
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
-use ngp_core::config::ImageConfig;
 use ngp_core::image_io::{LinearImage, linear_to_srgb, psnr};
 use ngp_core::image_trainer::ImageModel;
 use ngp_core::progress::Budget;
 use ngp_wgsl::image::GpuImageTrainer;
 use ngp_wgsl::shaders::Storage;
 use ngp_wgsl::{AdapterPolicy, GpuContext};
-
-use crate::train::{Reporter, TrainArgs, progress_message};
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
 pub enum Device {
@@ -79,45 +76,9 @@ impl DeviceArgs {
 }
 
 /// PSNR of a render against the target: (linear, sRGB).
-fn psnr_both(img: &LinearImage, target: &LinearImage) -> (f64, f64) {
+pub fn psnr_both(img: &LinearImage, target: &LinearImage) -> (f64, f64) {
     let srgb = |v: &[f32]| v.iter().map(|&c| linear_to_srgb(c)).collect::<Vec<f32>>();
     (psnr(&img.data, &target.data), psnr(&srgb(&img.data), &srgb(&target.data)))
-}
-
-/// `ngp train IMAGE` on the GPU: the same outputs as the CPU path.
-pub fn train_image(
-    ctx: &GpuContext,
-    a: &TrainArgs,
-    out: &crate::interrupt::OutDir,
-    target: LinearImage,
-    cfg: ImageConfig,
-    budget: Budget,
-) -> Result<()> {
-    println!(
-        "training image {} ({}x{}) on the GPU {}, {} samples per step",
-        a.input.display(),
-        target.width,
-        target.height,
-        ctx.info.name,
-        cfg.batch_size
-    );
-    let storage = a.opts.device.storage(ctx)?;
-    let mut trainer = GpuImageTrainer::new(ctx, cfg, &target, a.opts.seed, storage)?;
-    let reporter = Reporter::new(budget, a.quiet);
-    let snap = a.out.join("snapshot.ngp");
-    let res = trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
-    reporter.finish();
-    res.map_err(|e| out.failed(e.into(), &snap, None))?;
-    let model = trainer.to_model()?;
-    model.to_snapshot(Some(&trainer.to_adam()?)).save(&snap).map_err(|e| out.failed(e.into(), &snap, None))?;
-    crate::interrupt::check(trainer.step, &snap)?;
-    let img = trainer.render(target.width, target.height)?;
-    let (lin, srgb) = psnr_both(&img, &target);
-    let render = a.out.join("render.png");
-    img.save(&render)?;
-    println!("trained {} steps; PSNR of the full image {lin:.2} dB linear, {srgb:.2} dB sRGB", trainer.step);
-    println!("wrote {} and {}", snap.display(), render.display());
-    Ok(())
 }
 
 /// `ngp render` of an image snapshot on the GPU.

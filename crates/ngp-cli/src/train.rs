@@ -7,7 +7,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use ngp_core::config::{ImageConfig, Loss};
 use ngp_core::image_io::{ImageKind, LinearImage};
-use ngp_core::image_trainer::{ImageModel, ImageTrainer};
+use ngp_core::image_trainer::ImageModel;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::snapshot::Snapshot;
 
@@ -245,29 +245,33 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     let out = OutDir::create(&a.out)?;
     let budget = crate::interrupt::watch(budget);
-    if let Some(ctx) = a.opts.device.pick()? {
-        return crate::device::train_image(&ctx, &a, &out, target, cfg, budget);
-    }
+    let (backend, storage) = match a.opts.device.pick()? {
+        Some(ctx) => {
+            let storage = a.opts.device.storage(&ctx)?;
+            (ngp::Backend::Gpu(ctx), storage)
+        }
+        None => (ngp::Backend::Cpu, ngp_wgsl::shaders::Storage::F32),
+    };
+    let batch = cfg.batch_size;
+    let mut t = ngp::Trainer::image(cfg, &target, a.opts.seed, &backend, storage)?;
     println!(
-        "training image {} ({}x{}) on the CPU with {} threads, {} samples per step",
+        "training image {} ({}x{}) on {}, {batch} samples per step",
         a.input.display(),
         target.width,
         target.height,
-        rayon::current_num_threads(),
-        cfg.batch_size
+        t.where_(),
     );
-    let mut trainer = ImageTrainer::new(cfg, target, a.opts.seed)?;
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
-    let res = trainer.train(budget, 10, &mut |p, _| reporter.report(p, progress_message(p)));
+    let res = t.train(budget, 10, &mut |p, _, _| reporter.report(p, progress_message(p)));
     reporter.finish();
-    res.map_err(|e| out.failed(e.into(), &snap, None))?;
-    let steps = trainer.model.step;
-    trainer.model.to_snapshot(Some(&trainer.adam)).save(&snap).map_err(|e| out.failed(e.into(), &snap, None))?;
+    res.and_then(|()| Ok(t.snapshot()?.save(&snap)?)).map_err(|e| out.failed(e.into(), &snap, None))?;
+    let steps = t.steps_taken();
     crate::interrupt::check(steps, &snap)?;
-    let (psnr, psnr_srgb) = trainer.full_psnr_both();
+    let img = t.image_render(target.width, target.height)?;
+    let (psnr, psnr_srgb) = crate::device::psnr_both(&img, &target);
     let render = a.out.join("render.png");
-    trainer.model.render(trainer.target.width, trainer.target.height).save(&render)?;
+    img.save(&render)?;
     println!("trained {steps} steps; PSNR of the full image {psnr:.2} dB linear, {psnr_srgb:.2} dB sRGB");
     println!("wrote {} and {}", snap.display(), render.display());
     if let Some(b) = ngp_core::mem::peak_rss_bytes() {

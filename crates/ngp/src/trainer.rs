@@ -238,6 +238,16 @@ impl Trainer {
         }
     }
 
+    /// An image trainer's field rendered at the pixel centres of a
+    /// `width x height` grid (linear RGB).
+    pub fn image_render(&self, width: u32, height: u32) -> Result<LinearImage> {
+        match &self.inner {
+            Inner::ImageCpu(t) => Ok(t.model.render(width, height)),
+            Inner::ImageGpu(t) => Ok(t.render(width, height)?),
+            _ => Err(self.not("an image")),
+        }
+    }
+
     /// An SDF trainer's model (read back from the GPU) and the mesh's ground truth.
     pub fn sdf_model(&self) -> Result<(SdfModel, &MeshTruth)> {
         match &self.inner {
