@@ -102,7 +102,7 @@ pub struct GpuDisplay {
 }
 
 pub fn display_source() -> String {
-    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::DISPLAY])
+    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::INFO, shaders::DISPLAY])
 }
 
 pub fn blit_source(srgb_target: bool) -> String {

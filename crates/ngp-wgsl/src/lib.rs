@@ -225,6 +225,27 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
             }),
         ),
         (
+            "MarchInfo",
+            rust_layout!(march::MarchInfo {
+                fwd_x,
+                fwd_y,
+                fwd_z,
+                _pad0,
+                bwd_x,
+                bwd_y,
+                bwd_z,
+                _pad1,
+                kept,
+                marched,
+                kept_rays,
+                _pad2,
+                kept_lo,
+                kept_hi,
+                marched_lo,
+                marched_hi
+            }),
+        ),
+        (
             "DisplayParams",
             rust_layout!(display::DisplayParams { n, first, width, height, mode, depth_scale, _pad0, _pad1 }),
         ),

@@ -69,11 +69,59 @@ pub struct CellParams {
 
 pub const FRAME_FLOATS: usize = 24;
 pub const RAY_GEO_FLOATS: usize = 8;
-/// The `info` words: indirect arguments of the 64-wide forward (0..3) and
-/// of the backward (4..7), kept samples (8), marched samples (9), kept rays
-/// (10); running totals (lo, hi) of kept samples (12, 13) and of marched
-/// samples (14, 15).
-pub const INFO_WORDS: usize = 16;
+/// The counters a march leaves on the device (the `info` and `info_c`
+/// buffers; mirror of WGSL `MarchInfo` in info.wgsl): the indirect
+/// arguments of the 64-wide forward and of the backward, the batch's kept
+/// samples, marched samples and kept rays, and running totals.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct MarchInfo {
+    pub fwd_x: u32,
+    pub fwd_y: u32,
+    pub fwd_z: u32,
+    pub _pad0: u32,
+    pub bwd_x: u32,
+    pub bwd_y: u32,
+    pub bwd_z: u32,
+    pub _pad1: u32,
+    /// Samples kept (those of rays that fit the capacity).
+    pub kept: u32,
+    /// Samples marched (dropped rays' included).
+    pub marched: u32,
+    /// Rays whose samples were kept.
+    pub kept_rays: u32,
+    pub _pad2: u32,
+    /// Running total of kept samples (low, high words).
+    pub kept_lo: u32,
+    pub kept_hi: u32,
+    /// Running total of marched samples (low, high words).
+    pub marched_lo: u32,
+    pub marched_hi: u32,
+}
+
+impl MarchInfo {
+    /// The counters from `INFO_WORDS` words read back.
+    pub fn of(words: &[u32]) -> Self {
+        bytemuck::pod_read_unaligned(bytemuck::cast_slice(&words[..INFO_WORDS]))
+    }
+
+    /// Kept samples so far.
+    pub fn kept_total(&self) -> u64 {
+        self.kept_lo as u64 | (self.kept_hi as u64) << 32
+    }
+
+    /// Marched samples so far.
+    pub fn marched_total(&self) -> u64 {
+        self.marched_lo as u64 | (self.marched_hi as u64) << 32
+    }
+}
+
+/// Words of [`MarchInfo`].
+pub const INFO_WORDS: usize = std::mem::size_of::<MarchInfo>() / 4;
+/// Byte offset of the forward's indirect arguments in [`MarchInfo`].
+pub const FWD_ARGS: u64 = std::mem::offset_of!(MarchInfo, fwd_x) as u64;
+/// Byte offset of the backward's indirect arguments in [`MarchInfo`].
+pub const BWD_ARGS: u64 = std::mem::offset_of!(MarchInfo, bwd_x) as u64;
 /// The render cursor's words (`RayBuffers::cursor`): the batch's first
 /// pixel, its rays, the end of the pixel range, rays per batch. A render
 /// sets it once; display.wgsl's `advance` moves it after each batch, so
@@ -87,7 +135,7 @@ const MAX_CHUNKS: usize = 4;
 pub fn source() -> String {
     shaders::compose(
         &shaders::header(Storage::F32, &[]),
-        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::MARCH],
+        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::INFO, shaders::MARCH],
     )
 }
 

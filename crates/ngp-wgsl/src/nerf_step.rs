@@ -14,7 +14,7 @@ use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, CompositeParams, GpuComposite};
 use crate::context::GpuContext;
 use crate::error::Result;
-use crate::march::{CellParams, ImageChunks, MarchParams, MarchUniforms, RayBuffers};
+use crate::march::{BWD_ARGS, CellParams, FWD_ARGS, ImageChunks, MarchParams, MarchUniforms, RayBuffers};
 use crate::mlp::{FieldForward, MlpParams};
 use crate::nerf::{NerfBackward, NerfForward};
 use crate::nerf_train::GpuNerfModel;
@@ -88,10 +88,10 @@ impl StepKernels {
             Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
         let mut steps = gpu.march.bind_march(ctx, &march, b.frames, b.images, &gpu.occupancy.bits, r)?;
         let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
-        steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, 0)?);
+        steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, FWD_ARGS)?);
         steps.extend(gpu.march.bind_compact(ctx, &march, r));
         let fb = NerfForward { params: b.adam.params, positions: &r.positions_c, dirs: &r.dirs_c, out: b.field_out };
-        steps.push(gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, 0)?);
+        steps.push(gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, FWD_ARGS)?);
         let cb = CompositeBuffers {
             samples: b.field_out,
             dtt: &r.dtt_c,
@@ -109,8 +109,7 @@ impl StepKernels {
             d_out: &r.d_samples,
             grad: b.adam.grad,
         };
-        // The backward's indirect arguments: words 4..7 of the compaction info.
-        steps.push(gpu.field.bind_backward_indirect(ctx, bb, r.capacity, &r.info_c, 16)?);
+        steps.push(gpu.field.bind_backward_indirect(ctx, bb, r.capacity, &r.info_c, BWD_ARGS)?);
         let adam_b = AdamBuffers { params: b.adam.params, m: b.adam.m, v: b.adam.v, grad: b.adam.grad };
         let grid = &gpu.model.grid;
         let u = UpdateCounts::of(grid.updates);

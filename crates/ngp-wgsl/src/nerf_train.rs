@@ -41,7 +41,8 @@ use crate::context::{GpuContext, PendingRead};
 use crate::display::{DisplayMode, GpuDisplay, GpuImage, PIXEL_FLOATS};
 use crate::error::{GpuError, Result};
 use crate::march::{
-    CURSOR_WORDS, CellParams, GpuMarch, INFO_WORDS, ImageChunks, MarchParams, MarchUniforms, RayBuffers, pack_frames,
+    CURSOR_WORDS, CellParams, FWD_ARGS, GpuMarch, INFO_WORDS, ImageChunks, MarchInfo, MarchParams, MarchUniforms,
+    RayBuffers, pack_frames,
 };
 use crate::mlp::GpuField;
 use crate::nerf::{GpuNerfField, NerfForward, OUT_FLOATS};
@@ -379,7 +380,7 @@ impl GpuNerfModel {
             let uw = MarchUniforms::new(ctx, &pw, b);
             steps.extend(self.march.bind_count_fill(ctx, &uw, &self.occupancy.bits, b)?);
             let fb = NerfForward { params, positions: &b.positions, dirs: &b.dirs, out: &rb.field_out };
-            steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info, 0)?);
+            steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info, FWD_ARGS)?);
             let last = i + 1 == RENDER_WAVES.len();
             steps.push(self.composite.bind_wave(ctx, cb(), &b.ray_geo, batch, min_t, i == 0, last));
         }
@@ -400,8 +401,7 @@ impl GpuNerfModel {
             let c: Vec<u32> = ctx.read("render counters", &rb.counters, CURSOR_WORDS + INFO_WORDS)?;
             let next = c[0] as usize;
             if next >= range.end {
-                let used = &c[CURSOR_WORDS..];
-                return Ok(used[12] as u64 | (used[13] as u64) << 32);
+                return Ok(MarchInfo::of(&c[CURSOR_WORDS..]).kept_total());
             }
             if next <= at {
                 return Err(GpuError::Unsupported("a ray's samples exceed the render sample capacity".into()));
@@ -611,8 +611,8 @@ impl GpuNerfTrainer {
     /// Adapts the ray batch from a step's counters (the shared rule:
     /// about `target_samples` used samples, marched samples within 90% of
     /// the capacity).
-    fn adapt(&mut self, marched: &[u32], used: &[u32], n_rays: usize) {
-        self.batch.observe(n_rays, used[8] as u64, marched[9] as u64);
+    fn adapt(&mut self, marched: &MarchInfo, used: &MarchInfo, n_rays: usize) {
+        self.batch.observe(n_rays, used.kept as u64, marched.marched as u64);
         if self.gpu.model.config.rays_per_step.is_none() {
             let target = self.gpu.model.config.target_samples as u64;
             self.n_rays = self.batch.next(target, self.bufs.max_rays, Some(self.bufs.capacity));
@@ -631,7 +631,7 @@ impl GpuNerfTrainer {
         let ctx = self.gpu.ctx.clone();
         if let Some((p, n)) = self.pending.take() {
             match p.try_read::<u32>(&ctx)? {
-                Some(c) => self.adapt(&c[..INFO_WORDS], &c[INFO_WORDS..], n),
+                Some(c) => self.adapt(&MarchInfo::of(&c), &MarchInfo::of(&c[INFO_WORDS..]), n),
                 None => self.pending = Some((p, n)),
             }
         }
@@ -676,10 +676,9 @@ impl GpuNerfTrainer {
     pub fn read_stats(&mut self) -> Result<GpuNerfStats> {
         // Every step copies both counter blocks into `counters`.
         let c: Vec<u32> = self.ctx().read("step counters", &self.counters, 2 * INFO_WORDS)?;
-        let (info, used) = c.split_at(INFO_WORDS);
-        let join = |lo: u32, hi: u32| lo as u64 | (hi as u64) << 32;
-        self.stats.samples_used = join(used[12], used[13]);
-        self.stats.samples_marched = join(info[14], info[15]);
+        let (marched, used) = (MarchInfo::of(&c), MarchInfo::of(&c[INFO_WORDS..]));
+        self.stats.samples_used = used.kept_total();
+        self.stats.samples_marched = marched.marched_total();
         Ok(self.stats)
     }
 
@@ -778,21 +777,21 @@ impl TrainBackend for GpuNerfTrainer {
         let Some(partials) = &p.got_loss else { return Ok(None) };
         let c = if wait { Some(p.counters.wait::<u32>(ctx)?) } else { p.counters.try_read::<u32>(ctx)? };
         let Some(c) = c else { return Ok(None) };
-        let (info, used) = c.split_at(INFO_WORDS);
+        let (marched, used) = (MarchInfo::of(&c), MarchInfo::of(&c[INFO_WORDS..]));
         let count = (p.rays * 3).max(1) as f64;
         let (l, m) = crate::context::sum_pairs(partials);
         let st = StepStats {
             loss: l / count,
             mse: m / count,
             rays: p.rays,
-            samples_marched: info[9] as u64,
-            samples_used: used[8] as u64,
+            samples_marched: marched.marched as u64,
+            samples_used: used.kept as u64,
             ..Default::default()
         };
         Ok(Some(StepReport {
             loss: st.loss,
             psnr: mse_to_psnr(st.mse),
-            samples: used[12] as u64 | (used[13] as u64) << 32,
+            samples: used.kept_total(),
             iou: None,
             extra: st,
         }))

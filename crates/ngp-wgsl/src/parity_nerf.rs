@@ -109,7 +109,8 @@ fn rays_and_marching_match_cpu() {
         t.step_parts(false, false).unwrap();
         let b = read_batch(&t, n_rays);
         let info: Vec<u32> = ctx.read("info", &t.bufs.info, crate::march::INFO_WORDS).unwrap();
-        assert_eq!(info[10] as usize, n_rays, "rays dropped: {info:?}");
+        let info = crate::march::MarchInfo::of(&info);
+        assert_eq!(info.kept_rays as usize, n_rays, "rays dropped: {info:?}");
         let seed = 11u32;
         let (mut same, mut total) = (0, 0usize);
         for r in 0..n_rays {

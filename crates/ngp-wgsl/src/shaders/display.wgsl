@@ -1,7 +1,7 @@
 // A rendered NeRF view as display pixels, on the device (the viewer's GPU
 // path; nothing is read back). Two entry points:
 // - `scatter`, after each render batch: the batch's kept rays (a prefix of
-//   the batch, `info[10]` of the march counters) land at pixels
+//   the batch, `info.kept_rays` of the march counters) land at pixels
 //   c .. c + kept of a per-pixel buffer (r, g, b, opacity, depth), where
 //   c is the render cursor's first pixel less `first` (the pixel at the
 //   buffer's start),
@@ -35,8 +35,8 @@ struct DisplayParams {
 @group(0) @binding(0) var<uniform> prm: DisplayParams;
 // Per ray: r, g, b, opacity, depth, samples used (composite.wgsl's output).
 @group(0) @binding(1) var<storage, read> ray_out: array<f32>;
-// The march counters of the batch (march.rs `INFO_WORDS` layout).
-@group(0) @binding(2) var<storage, read> info: array<u32>;
+// The march counters of the batch.
+@group(0) @binding(2) var<storage, read> info: MarchInfo;
 // Per pixel: r, g, b, opacity, depth.
 @group(0) @binding(3) var<storage, read_write> pixels: array<f32>;
 // Bits of the smallest and largest opaque depth.
@@ -51,7 +51,7 @@ struct DisplayParams {
 fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) lid: u32) {
     let i = thread_index(wid, nwg, lid, 64u);
-    if i >= min(prm.n, info[10]) {
+    if i >= min(prm.n, info.kept_rays) {
         return;
     }
     let px = cursor[0] - prm.first + i;
@@ -69,7 +69,7 @@ fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
 @compute @workgroup_size(1)
 fn advance() {
     let live = min(cursor[1], prm.n);
-    let kept = min(info[10], live);
+    let kept = min(info.kept_rays, live);
     cursor[0] += kept;
     // Rays were dropped (their samples overflowed the batch's capacity):
     // smaller batches from here.

@@ -94,7 +94,7 @@ struct CellParams {
 @group(0) @binding(9) var<storage, read_write> dtt: array<f32>;
 // Indirect arguments (x, y, z, _) of the 64-wide forward and of the
 // backward, then kept samples, marched samples, kept rays.
-@group(0) @binding(10) var<storage, read_write> info: array<u32>;
+@group(0) @binding(10) var<storage, read_write> info: MarchInfo;
 @group(0) @binding(11) var<storage, read_write> d_samples: array<f32>;
 // Training images, RGBA8 packed, in up to four chunks.
 @group(0) @binding(12) var<storage, read> img0: array<u32>;
@@ -421,22 +421,22 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
         offsets[n] = kept;
         let wf = (kept + 63u) / 64u;
         let wb = select(0u, (kept + prm.bwd_wg - 1u) / max(prm.bwd_wg, 1u), prm.bwd_wg > 0u);
-        info[0] = max(wf, 1u);
-        info[1] = 1u;
-        info[2] = 1u;
-        info[4] = max(wb, 1u);
-        info[5] = 1u;
-        info[6] = 1u;
-        info[8] = kept;
-        info[9] = scan_sh[255];
-        info[10] = atomicLoad(&rays_sh);
+        info.fwd_x = max(wf, 1u);
+        info.fwd_y = 1u;
+        info.fwd_z = 1u;
+        info.bwd_x = max(wb, 1u);
+        info.bwd_y = 1u;
+        info.bwd_z = 1u;
+        info.kept = kept;
+        info.marched = scan_sh[255];
+        info.kept_rays = atomicLoad(&rays_sh);
         // Running totals (lo, hi) of kept and of marched samples.
-        let lo = info[12] + kept;
-        info[13] += select(0u, 1u, lo < kept);
-        info[12] = lo;
-        let ml = info[14] + scan_sh[255];
-        info[15] += select(0u, 1u, ml < scan_sh[255]);
-        info[14] = ml;
+        let lo = info.kept_lo + kept;
+        info.kept_hi += select(0u, 1u, lo < kept);
+        info.kept_lo = lo;
+        let ml = info.marched_lo + scan_sh[255];
+        info.marched_hi += select(0u, 1u, ml < scan_sh[255]);
+        info.marched_lo = ml;
     }
     // The per-sample kernels' last workgroup reads past the kept samples:
     // their gradients must be zero there.
