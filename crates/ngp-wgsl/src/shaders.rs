@@ -177,6 +177,20 @@ pub fn validate(name: &str, src: &str, caps: naga::valid::Capabilities) -> Resul
     Ok(module)
 }
 
+/// Refuses a Rust-side workgroup size that differs from the one the entry
+/// point declares (naga's reflection): dispatch sizes and the shaders'
+/// thread indexing must agree, so a drift is an error naming the kernel.
+fn check_workgroup(name: &str, module: &naga::Module, entry: &str, workgroup: u32) -> Result<()> {
+    let declared = module.entry_points.iter().find(|e| e.name == entry).map(|e| e.workgroup_size);
+    match declared {
+        Some([x, 1, 1]) if x == workgroup => Ok(()),
+        other => Err(GpuError::Shader {
+            name: name.into(),
+            message: format!("entry point {entry}: workgroup size {other:?} in the shader, {workgroup} in its wrapper"),
+        }),
+    }
+}
+
 /// A compiled compute pipeline (entry point `main`, layout derived from the shader).
 #[derive(Debug)]
 pub struct Kernel {
@@ -207,7 +221,8 @@ impl Kernel {
         if ctx.features.subgroup {
             caps |= naga::valid::Capabilities::SUBGROUP;
         }
-        validate(name, src, caps)?;
+        let reflected = validate(name, src, caps)?;
+        check_workgroup(name, &reflected, entry, workgroup)?;
         let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(name),
             source: wgpu::ShaderSource::Wgsl(src.to_string().into()),
@@ -484,6 +499,16 @@ mod tests {
     fn a_broken_shader_is_an_error_naming_it() {
         let e = validate("broken", "fn main( {", all_capabilities()).unwrap_err();
         assert!(e.to_string().contains("broken"), "{e}");
+    }
+
+    #[test]
+    fn a_wrapper_workgroup_size_that_differs_from_the_shader_is_an_error() {
+        let src = "@compute @workgroup_size(64) fn main() {}";
+        let m = validate("wg", src, all_capabilities()).unwrap();
+        assert!(check_workgroup("wg", &m, "main", 64).is_ok());
+        let e = check_workgroup("wg", &m, "main", 256).unwrap_err().to_string();
+        assert!(e.contains("wg") && e.contains("256"), "{e}");
+        assert!(check_workgroup("wg", &m, "other", 64).is_err());
     }
 
     #[test]
