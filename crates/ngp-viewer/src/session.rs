@@ -10,18 +10,17 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use eframe::wgpu;
+use ngp::{Backend, Trainer};
 use ngp_core::config::{ImageConfig, SdfConfig};
 use ngp_core::image_io::LinearImage;
-use ngp_core::image_trainer::ImageTrainer;
 use ngp_core::mesh::Mesh;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
 use ngp_core::nerf::scene::Scene;
-use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::{Budget, Progress};
-use ngp_core::sdf::SdfTrainer;
 use ngp_wgsl::GpuContext;
 use ngp_wgsl::display::{DisplayMode, GpuDisplay, GpuImage};
-use ngp_wgsl::nerf_train::{GpuNerfModel, GpuNerfTrainer, check_supported};
+use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported};
+use ngp_wgsl::shaders::Storage;
 
 use crate::render::{Chain, MAX_TILE, MIN_TILE, Mode, Rendered, TrainingViews, ViewModel, ViewSpec, nerf_camera};
 use crate::schedule::{Arbiter, Party};
@@ -116,78 +115,26 @@ impl Shared {
     }
 }
 
-enum Trainer {
-    Image(Box<ImageTrainer>),
-    Nerf(Box<NerfTrainer>),
-    Sdf(Box<SdfTrainer>),
-    /// A NeRF on the GPU path's device.
-    GpuNerf(Box<GpuNerfTrainer>),
+/// The models the viewer shows, from a trainer of any primitive on either backend.
+fn view_model(t: &Trainer) -> Result<ViewModel> {
+    Ok(match t.kind() {
+        "image" => ViewModel::Image(t.image_model()?),
+        "sdf" => ViewModel::Sdf(t.sdf_model()?.0),
+        _ => ViewModel::Nerf(Box::new(t.nerf_model()?)),
+    })
 }
 
-impl Trainer {
-    /// A CPU copy of the model (read back from the device on the GPU path).
-    fn model(&self) -> Result<ViewModel> {
-        Ok(match self {
-            Trainer::Image(t) => ViewModel::Image(t.model.clone()),
-            Trainer::Nerf(t) => ViewModel::Nerf(Box::new(t.model.clone())),
-            Trainer::Sdf(t) => ViewModel::Sdf(t.model.clone()),
-            Trainer::GpuNerf(t) => ViewModel::Nerf(Box::new(t.to_model()?)),
-        })
-    }
-
-    fn step(&self) -> u32 {
-        match self {
-            Trainer::Image(t) => t.model.step,
-            Trainer::Nerf(t) => t.model.step,
-            Trainer::Sdf(t) => t.model.step,
-            Trainer::GpuNerf(t) => t.step,
-        }
-    }
-
-    /// `steps` steps through the trainer's own `train` (the progress stream
-    /// the CLI reads), reported once at the end.
-    fn train_turn(&mut self, steps: u32) -> Result<TrainReport> {
-        let budget = Budget::steps(steps);
-        let every = steps;
-        let mut out = None;
-        match self {
-            Trainer::GpuNerf(t) => t.train(budget, every, &mut |p, t| {
-                let st = t.stats;
-                let extra = format!(
-                    "{} rays/step, {:.1} samples/ray (on the GPU)",
-                    t.n_rays,
-                    st.samples_used as f64 / st.rays.max(1) as f64
-                );
-                out = Some((p.clone(), extra));
-            })?,
-            Trainer::Image(t) => t.train(budget, every, &mut |p, _| out = Some((p.clone(), String::new())))?,
-            Trainer::Nerf(t) => t.train(budget, every, &mut |p, st, t| {
-                let extra = format!(
-                    "{} rays/step, {:.1} samples/ray, occupancy {:.1}%",
-                    st.rays,
-                    st.samples_used as f64 / st.rays.max(1) as f64,
-                    t.model.grid.occupancy() * 100.0
-                );
-                out = Some((p.clone(), extra));
-            })?,
-            Trainer::Sdf(t) => t.train(budget, every, &mut |p, _| {
-                out = Some((p.clone(), format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN))))
-            })?,
-        }
-        let (progress, extra) = out.expect("train reports at the end of its budget");
-        Ok(TrainReport { progress, extra })
-    }
-
-    fn save(&self, path: &Path) -> Result<()> {
-        let snap = match self {
-            Trainer::Image(t) => t.model.to_snapshot(Some(&t.adam)),
-            Trainer::Nerf(t) => t.model.to_snapshot(Some(&t.adam)),
-            Trainer::Sdf(t) => t.model.to_snapshot(Some(&t.adam)),
-            Trainer::GpuNerf(t) => t.to_model()?.to_snapshot(Some(&t.to_adam()?)),
-        };
-        snap.save(path)?;
-        Ok(())
-    }
+/// `steps` steps through the trainer's `train` (the progress stream the
+/// CLI reads), reported once at the end.
+fn train_turn(t: &mut Trainer, steps: u32) -> Result<TrainReport> {
+    let mut out = None;
+    let sdf = t.kind() == "sdf";
+    t.train(Budget::steps(steps), steps, &mut |p, stats, _| {
+        let extra = if sdf { format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN)) } else { stats.to_string() };
+        out = Some((p.clone(), extra));
+    })?;
+    let (progress, extra) = out.expect("train reports at the end of its budget");
+    Ok(TrainReport { progress, extra })
 }
 
 /// What a path is, by its shape. A NeRF scene trains on `gpu` when given
@@ -216,12 +163,8 @@ fn open(
             if on_gpu.is_some() { " on the GPU" } else { "" }
         );
         let views = TrainingViews { frames: scene.frames.clone(), images: scene.images.clone() };
-        let trainer = match on_gpu {
-            Some(ctx) => Trainer::GpuNerf(Box::new(
-                GpuNerfTrainer::new(ctx, &model, None, &scene, seed).context("GPU NeRF trainer")?,
-            )),
-            None => Trainer::Nerf(Box::new(NerfTrainer::new(model, scene, seed))),
-        };
+        let backend = on_gpu.map_or(Backend::Cpu, |c| Backend::Gpu(c.clone()));
+        let trainer = Trainer::nerf(model, scene, seed, &backend).context("NeRF trainer")?;
         return Ok((Some(trainer), None, desc, views));
     }
     if !path.exists() {
@@ -231,15 +174,15 @@ fn open(
     match ext.as_str() {
         "obj" | "gltf" | "glb" => {
             let mesh = Mesh::load(path)?;
-            let t = SdfTrainer::new(SdfConfig::default(), &mesh, seed)?;
+            let t = Trainer::sdf(SdfConfig::default(), &mesh, seed, &Backend::Cpu)?;
             let desc = format!("SDF of {} ({} triangles), training from step 0", path.display(), mesh.triangles.len());
-            Ok((Some(Trainer::Sdf(Box::new(t))), None, desc, TrainingViews::default()))
+            Ok((Some(t), None, desc, TrainingViews::default()))
         }
         "png" | "jpg" | "jpeg" | "exr" => {
             let img = LinearImage::load(path)?;
             let desc = format!("image {} ({}x{}), training from step 0", path.display(), img.width, img.height);
-            let t = ImageTrainer::new(ImageConfig::default(), img, seed)?;
-            Ok((Some(Trainer::Image(Box::new(t))), None, desc, TrainingViews::default()))
+            let t = Trainer::image(ImageConfig::default(), &img, seed, &Backend::Cpu, Storage::F32)?;
+            Ok((Some(t), None, desc, TrainingViews::default()))
         }
         _ => {
             let m = ViewModel::load(path)?;
@@ -296,13 +239,15 @@ pub fn spawn_session(
                 return send(Msg::Error(format!("{e:#}")));
             }
             shared.training.store(true, Ordering::SeqCst);
-            let mut published = Published { at: Instant::now(), cpu_at: Instant::now(), step: trainer.step() };
+            let mut published = Published { at: Instant::now(), cpu_at: Instant::now(), step: trainer.steps_taken() };
             let mut sec_per_step = f64::INFINITY;
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
                     match commands.try_recv() {
-                        Ok(Command::SaveSnapshot(p)) => match trainer.save(&p) {
-                            Ok(()) => send(Msg::Info(format!("saved {} (step {})", p.display(), trainer.step()))),
+                        Ok(Command::SaveSnapshot(p)) => match trainer.snapshot().and_then(|s| Ok(s.save(&p)?)) {
+                            Ok(()) => {
+                                send(Msg::Info(format!("saved {} (step {})", p.display(), trainer.steps_taken())))
+                            }
                             Err(e) => send(Msg::Error(format!("save snapshot: {e:#}"))),
                         },
                         Err(TryRecvError::Empty) => break,
@@ -310,7 +255,7 @@ pub fn spawn_session(
                     }
                 }
                 let max = shared.max_steps.load(Ordering::SeqCst);
-                if shared.paused.load(Ordering::SeqCst) || (max > 0 && trainer.step() >= max) {
+                if shared.paused.load(Ordering::SeqCst) || (max > 0 && trainer.steps_taken() >= max) {
                     shared.training.store(false, Ordering::SeqCst);
                     std::thread::sleep(Duration::from_millis(20));
                     continue;
@@ -333,9 +278,9 @@ pub fn spawn_session(
                 let t = Instant::now();
                 let mut steps = ((TURN_SECONDS / sec_per_step).floor() as u32).clamp(1, MAX_TURN_STEPS);
                 if max > 0 {
-                    steps = steps.min(max - trainer.step()).max(1);
+                    steps = steps.min(max - trainer.steps_taken()).max(1);
                 }
-                let report = match trainer.train_turn(steps) {
+                let report = match train_turn(&mut trainer, steps) {
                     Ok(r) => r,
                     Err(e) => {
                         send(Msg::Error(format!("training stopped: {e:#}")));
@@ -351,13 +296,13 @@ pub fn spawn_session(
                         dt.as_secs_f64() * 1e3
                     );
                 }
-                shared.trained_step.store(trainer.step(), Ordering::SeqCst);
+                shared.trained_step.store(trainer.steps_taken(), Ordering::SeqCst);
                 // Publish the model for the renderer: every step at first, then
                 // a few times a second, and whenever the renderer has shown the
                 // last one.
-                let every = if trainer.step() < 32 { 0.0 } else { 0.4 };
+                let every = if trainer.steps_taken() < 32 { 0.0 } else { 0.4 };
                 let due = published.at.elapsed().as_secs_f64() >= every;
-                if (due || published.wanted(&shared, &trainer) || (max > 0 && trainer.step() >= max))
+                if (due || published.wanted(&shared, &trainer) || (max > 0 && trainer.steps_taken() >= max))
                     && let Err(e) = published.publish(&shared, &trainer, max)
                 {
                     send(Msg::Error(format!("{e:#}")));
@@ -384,7 +329,7 @@ impl Published {
     /// (and the last is at least MIN_PUBLISH_SECONDS old).
     fn wanted(&self, shared: &Shared, trainer: &Trainer) -> bool {
         shared.wants_model.load(Ordering::SeqCst)
-            && trainer.step() > self.step
+            && trainer.steps_taken() > self.step
             && self.at.elapsed().as_secs_f64() >= MIN_PUBLISH_SECONDS
     }
 
@@ -393,17 +338,17 @@ impl Published {
         shared.wants_model.store(false, Ordering::SeqCst);
         // The GPU path copies on the device; its CPU copy (export, PNG, the
         // CPU-rendered modes) follows every few seconds.
-        let end = max > 0 && trainer.step() >= max;
+        let end = max > 0 && trainer.steps_taken() >= max;
         let cpu = self.cpu_at.elapsed().as_secs_f64() >= CPU_COPY_SECONDS || end;
         let t = Instant::now();
         publish(shared, trainer, cpu)?;
         if std::env::var_os("NGP_VIEWER_DEBUG").is_some() {
-            eprintln!("published step {} in {:.1} ms", trainer.step(), t.elapsed().as_secs_f64() * 1e3);
+            eprintln!("published step {} in {:.1} ms", trainer.steps_taken(), t.elapsed().as_secs_f64() * 1e3);
         }
         if cpu {
             self.cpu_at = Instant::now();
         }
-        (self.at, self.step) = (Instant::now(), trainer.step());
+        (self.at, self.step) = (Instant::now(), trainer.steps_taken());
         Ok(())
     }
 }
@@ -417,21 +362,21 @@ const MIN_PUBLISH_SECONDS: f64 = 0.1;
 /// CPU trainers; for the GPU trainer when `cpu`), and for the GPU trainer a
 /// device-to-device copy into the renderer's device model.
 fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
-    let Trainer::GpuNerf(t) = trainer else {
+    let Some(t) = trainer.gpu_nerf() else {
         // A CPU NeRF goes into a spare model's buffers when one is free
         // (lego in the viewer: 4.5-6 ms instead of a 32-470 ms clone).
-        let m = match (trainer, shared.take_spare()) {
-            (Trainer::Nerf(t), Some(ViewModel::Nerf(mut b))) => {
-                t.model.copy_to(&mut b);
+        let m = match shared.take_spare() {
+            Some(ViewModel::Nerf(mut b)) if trainer.kind() == "nerf" => {
+                trainer.nerf_copy_to(&mut b)?;
                 ViewModel::Nerf(b)
             }
-            _ => trainer.model()?,
+            _ => view_model(trainer)?,
         };
         shared.publish(m);
         return Ok(());
     };
     if cpu {
-        *shared.latest.lock().unwrap() = Some(Arc::new(trainer.model()?));
+        *shared.latest.lock().unwrap() = Some(Arc::new(view_model(trainer)?));
     }
     // The slot's lock is never held while waiting for the model's (which a
     // render holds), so the UI thread never waits behind a render.

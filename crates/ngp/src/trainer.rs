@@ -248,6 +248,53 @@ impl Trainer {
         }
     }
 
+    /// An image trainer's model (read back from the GPU).
+    pub fn image_model(&self) -> Result<ngp_core::image_trainer::ImageModel> {
+        match &self.inner {
+            Inner::ImageCpu(t) => Ok(t.model.clone()),
+            Inner::ImageGpu(t) => Ok(t.to_model()?),
+            _ => Err(self.not("an image")),
+        }
+    }
+
+    /// A NeRF trainer's model (read back from the GPU).
+    pub fn nerf_model(&self) -> Result<NerfModel> {
+        match &self.inner {
+            Inner::NerfCpu(t) => Ok(t.model.clone()),
+            Inner::NerfGpu(t, _) => Ok(t.to_model()?),
+            _ => Err(self.not("a NeRF")),
+        }
+    }
+
+    /// Copies a NeRF trainer's model into `dst`, a model of the same shape,
+    /// reusing its buffers (a viewer's spare copy); read back on the GPU.
+    pub fn nerf_copy_to(&self, dst: &mut NerfModel) -> Result<()> {
+        match &self.inner {
+            Inner::NerfCpu(t) => t.model.copy_to(dst),
+            Inner::NerfGpu(t, _) => *dst = t.to_model()?,
+            _ => return Err(self.not("a NeRF")),
+        }
+        Ok(())
+    }
+
+    /// The GPU NeRF trainer inside, for device-to-device work (a viewer's
+    /// render copy of its parameters and grid).
+    pub fn gpu_nerf(&self) -> Option<&GpuNerfTrainer> {
+        match &self.inner {
+            Inner::NerfGpu(t, _) => Some(t),
+            _ => None,
+        }
+    }
+
+    /// Which primitive it trains: `"image"`, `"sdf"` or `"nerf"` (as snapshots name them).
+    pub fn kind(&self) -> &'static str {
+        match &self.inner {
+            Inner::ImageCpu(_) | Inner::ImageGpu(_) => "image",
+            Inner::SdfCpu(_) | Inner::SdfGpu(_) => "sdf",
+            Inner::NerfCpu(_) | Inner::NerfGpu(..) => "nerf",
+        }
+    }
+
     /// An SDF trainer's model (read back from the GPU) and the mesh's ground truth.
     pub fn sdf_model(&self) -> Result<(SdfModel, &MeshTruth)> {
         match &self.inner {
