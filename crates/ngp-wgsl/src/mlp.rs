@@ -193,6 +193,14 @@ impl GpuField {
         Ok(Self { shape, storage, scatter, levels, fwd, bwd })
     }
 
+    /// Refuses an output buffer too small for `capacity` points.
+    fn check_out(&self, out: &wgpu::Buffer, capacity: usize) -> Result<()> {
+        if out.size() < (capacity * self.shape.mlp.n_out * 4) as u64 {
+            return Err(GpuError::Unsupported(format!("output buffer of {} bytes for {capacity} points", out.size())));
+        }
+        Ok(())
+    }
+
     /// The uniform of a pass over `n` points of the positions buffer.
     pub fn params(&self, n: usize) -> MlpParams {
         MlpParams { n: n as u32, mlp_offset: self.shape.mlp_offset as u32, ..Default::default() }
@@ -236,12 +244,7 @@ impl GpuField {
         args: &wgpu::Buffer,
         offset: u64,
     ) -> Result<Bound> {
-        if b.out.size() < (capacity * self.shape.mlp.n_out * 4) as u64 {
-            return Err(GpuError::Unsupported(format!(
-                "output buffer of {} bytes for {capacity} points",
-                b.out.size()
-            )));
-        }
+        self.check_out(b.out, capacity)?;
         let u = ctx.uniform("mlp params", &self.params(capacity));
         let e = [(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)];
         Ok(self.fwd.bound(ctx, &e, Launch::Indirect(args, offset)))
@@ -257,12 +260,7 @@ impl GpuField {
         u: &Uniform<MlpParams>,
         capacity: usize,
     ) -> Result<Bound> {
-        if b.out.size() < (capacity * self.shape.mlp.n_out * 4) as u64 {
-            return Err(GpuError::Unsupported(format!(
-                "output buffer of {} bytes for {capacity} points",
-                b.out.size()
-            )));
-        }
+        self.check_out(b.out, capacity)?;
         let e = [(0, u.buffer()), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)];
         Ok(self.fwd.bound(ctx, &e, Launch::Items(capacity as u64)))
     }
