@@ -135,7 +135,7 @@ const MAX_CHUNKS: usize = 4;
 pub fn source() -> String {
     shaders::compose(
         &shaders::header(Storage::F32, &[]),
-        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::INFO, shaders::MARCH],
+        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::INFO, shaders::SCAN, shaders::MARCH],
     )
 }
 

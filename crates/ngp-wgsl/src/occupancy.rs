@@ -32,7 +32,7 @@ pub struct OccParams {
 pub fn source() -> String {
     shaders::compose(
         &shaders::header(Storage::F32, &[]),
-        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::OCCUPANCY],
+        &[&shaders::nerf_constants(), shaders::COMMON, shaders::CELLS, shaders::SCAN, shaders::OCCUPANCY],
     )
 }
 

@@ -51,6 +51,7 @@ pub const MARCH: &str = include_str!("shaders/march.wgsl");
 pub const OCCUPANCY: &str = include_str!("shaders/occupancy.wgsl");
 pub const CELLS: &str = include_str!("shaders/cells.wgsl");
 pub const INFO: &str = include_str!("shaders/info.wgsl");
+pub const SCAN: &str = include_str!("shaders/scan.wgsl");
 pub const NERF: &str = include_str!("shaders/nerf.wgsl");
 pub const NET_BWD: &str = include_str!("shaders/net_bwd.wgsl");
 pub const NERF_FWD: &str = include_str!("shaders/nerf_fwd.wgsl");

@@ -370,7 +370,6 @@ fn count(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     if n == 0u && prm.mode == 1u { ray_geo[r * 8u + 7u] = -1.0; }
 }
 
-var<workgroup> scan_sh: array<u32, 256>;
 var<workgroup> kept_sh: atomic<u32>;
 var<workgroup> rays_sh: atomic<u32>;
 
@@ -387,14 +386,7 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
         atomicStore(&kept_sh, 0u);
         atomicStore(&rays_sh, 0u);
     }
-    workgroupBarrier();
-    for (var off = 1u; off < 256u; off <<= 1u) {
-        var v = 0u;
-        if lid >= off { v = scan_sh[lid - off]; }
-        workgroupBarrier();
-        scan_sh[lid] += v;
-        workgroupBarrier();
-    }
+    scan_workgroup(lid);
     // The kept samples: the largest inclusive prefix within the capacity
     // (kept rays: those of it that exist).
     let live = live_rays();

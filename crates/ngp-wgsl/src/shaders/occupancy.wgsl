@@ -42,7 +42,6 @@ struct OccParams {
 @group(0) @binding(7) var<storage, read_write> prefix: array<u32>;
 
 var<workgroup> sums: array<f32, 256>;
-var<workgroup> word_sums: array<u32, 256>;
 
 fn density_at(i: u32) -> f32 {
     return bitcast<f32>(atomicLoad(&density[i]));
@@ -127,17 +126,10 @@ fn occupied_prefix(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocat
     let first = lid * PREFIX_WORDS;
     var own = 0u;
     for (var j = 0u; j < PREFIX_WORDS; j += 1u) { own += drawable_count(k, first + j); }
-    word_sums[lid] = own;
-    workgroupBarrier();
-    for (var off = 1u; off < 256u; off <<= 1u) {
-        var v = 0u;
-        if lid >= off { v = word_sums[lid - off]; }
-        workgroupBarrier();
-        word_sums[lid] += v;
-        workgroupBarrier();
-    }
+    scan_sh[lid] = own;
+    scan_workgroup(lid);
     let out = k * (CASCADE_WORDS + 1u);
-    var run = word_sums[lid] - own;
+    var run = scan_sh[lid] - own;
     for (var j = 0u; j < PREFIX_WORDS; j += 1u) {
         prefix[out + first + j] = run;
         run += drawable_count(k, first + j);
