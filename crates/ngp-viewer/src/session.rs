@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use eframe::wgpu;
-use ngp::{Backend, Trainer};
+use ngp::{Backend, Primitive, Trainer};
 use ngp_core::config::{ImageConfig, SdfConfig};
 use ngp_core::image_io::LinearImage;
 use ngp_core::mesh::Mesh;
@@ -117,10 +117,10 @@ impl Shared {
 
 /// The models the viewer shows, from a trainer of any primitive on either backend.
 fn view_model(t: &Trainer) -> Result<ViewModel> {
-    Ok(match t.kind() {
-        "image" => ViewModel::Image(t.image_model()?),
-        "sdf" => ViewModel::Sdf(t.sdf_model()?.0),
-        _ => ViewModel::Nerf(Box::new(t.nerf_model()?)),
+    Ok(match t.primitive() {
+        Primitive::Image => ViewModel::Image(t.image_model()?),
+        Primitive::Sdf => ViewModel::Sdf(t.sdf_model()?.0),
+        Primitive::Nerf => ViewModel::Nerf(Box::new(t.nerf_model()?)),
     })
 }
 
@@ -128,7 +128,7 @@ fn view_model(t: &Trainer) -> Result<ViewModel> {
 /// CLI reads), reported once at the end.
 fn train_turn(t: &mut Trainer, steps: u32) -> Result<TrainReport> {
     let mut out = None;
-    let sdf = t.kind() == "sdf";
+    let sdf = t.primitive() == Primitive::Sdf;
     t.train(Budget::steps(steps), steps, &mut |p, stats, _| {
         let extra = if sdf { format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN)) } else { stats.to_string() };
         out = Some((p.clone(), extra));
@@ -366,7 +366,7 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
         // A CPU NeRF goes into a spare model's buffers when one is free
         // (lego in the viewer: 4.5-6 ms instead of a 32-470 ms clone).
         let m = match shared.take_spare() {
-            Some(ViewModel::Nerf(mut b)) if trainer.kind() == "nerf" => {
+            Some(ViewModel::Nerf(mut b)) if trainer.primitive() == Primitive::Nerf => {
                 trainer.nerf_copy_to(&mut b)?;
                 ViewModel::Nerf(b)
             }

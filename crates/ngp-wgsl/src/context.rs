@@ -401,14 +401,9 @@ impl GpuContext {
         if bytes == 0 {
             return Ok(Vec::new());
         }
-        let staging = self.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("ngp readback"),
-            size: bytes.next_multiple_of(4),
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let staging = self.staging(what, bytes as usize);
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buf, 0, &staging, 0, bytes.next_multiple_of(4));
+        enc.copy_buffer_to_buffer(buf, 0, &staging, 0, staging.size());
         self.submit([enc.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
@@ -525,11 +520,11 @@ impl PendingRead {
 /// submitted), per call: the difference of the context's counts around
 /// them, divided by `steps`. Waiting for the device afterwards is not
 /// part of it.
-pub fn per_step_counts(
+pub fn per_step_counts<E>(
     ctx: &GpuContext,
     steps: u32,
-    mut step: impl FnMut() -> Result<()>,
-) -> Result<[(&'static str, f64); 6]> {
+    mut step: impl FnMut() -> std::result::Result<(), E>,
+) -> std::result::Result<[(&'static str, f64); 6], E> {
     let before = ctx.counts();
     for _ in 0..steps {
         step()?;

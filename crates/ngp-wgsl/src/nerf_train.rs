@@ -690,13 +690,15 @@ impl GpuNerfTrainer {
     /// budget the device is synchronised every 4 steps to measure training
     /// time. Samples per second count the samples composited and
     /// back-propagated. Time spent in `on_progress` is not counted.
+    /// `on_progress` gets the reported step's statistics, as the CPU
+    /// trainer's (`NerfTrainer::train`).
     pub fn train(
         &mut self,
         budget: Budget,
         report_every: u32,
-        on_progress: &mut dyn FnMut(&Progress, &mut Self),
+        on_progress: &mut dyn FnMut(&Progress, &StepStats, &mut Self),
     ) -> Result<()> {
-        ngp_core::train::train(self, budget, report_every, &mut |p, _, t| on_progress(p, t))
+        ngp_core::train::train(self, budget, report_every, on_progress)
     }
 
     /// The model as the CPU holds it (reads the parameters and the grid back).

@@ -409,7 +409,7 @@ fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     let mut losses = Vec::new();
     let steps = 48;
-    t.train(ngp_core::progress::Budget::steps(steps), 4, &mut |p, _| {
+    t.train(ngp_core::progress::Budget::steps(steps), 4, &mut |p, _, _| {
         eprintln!("step {} loss {:.4} {:.0} samples/s {:.1} s", p.step, p.loss, p.samples_per_sec, p.elapsed_s);
         losses.push(p.loss)
     })

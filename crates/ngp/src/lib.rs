@@ -31,4 +31,4 @@ pub mod trainer;
 pub use ngp_core as core;
 /// The GPU path: WGSL compute kernels on wgpu.
 pub use ngp_wgsl as gpu;
-pub use trainer::{Backend, Error, ReportFn, Trainer};
+pub use trainer::{Backend, Error, Primitive, ReportFn, Trainer};

@@ -44,6 +44,17 @@ pub enum Error {
     Unsupported(String),
 }
 
+/// What a trainer learns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Primitive {
+    /// An image (2D coordinates to RGB).
+    Image,
+    /// A signed distance field of a mesh.
+    Sdf,
+    /// A neural radiance field of a scene.
+    Nerf,
+}
+
 /// `Result` of the trainer handle.
 pub type Result<T> = std::result::Result<T, Error>;
 
@@ -178,25 +189,12 @@ impl Trainer {
             }
             Inner::SdfGpu(t) => t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || gpu_sdf_snapshot(t)))?,
             Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
-                let stats = format!(
-                    "{} rays/step  {:.1} samples/ray  occupancy {:.1}%",
-                    st.rays,
-                    st.samples_used as f64 / st.rays.max(1) as f64,
-                    t.model.grid.occupancy() * 100.0
-                );
+                let stats = format!("{}  occupancy {:.1}%", batch_line(st), t.model.grid.occupancy() * 100.0);
                 cb(p, &stats, &mut || Ok(t.model.to_snapshot(Some(&t.adam))));
             })?,
+            // The occupancy would need a readback on the GPU.
             Inner::NerfGpu(t, _) => {
-                // The shared loop directly, for the reported step's ray and
-                // sample counts (the occupancy would need a readback).
-                ngp_core::train::train(&mut **t, budget, report_every, &mut |p, st, t| {
-                    let stats = format!(
-                        "{} rays/step  {:.1} samples/ray",
-                        st.rays,
-                        st.samples_used as f64 / st.rays.max(1) as f64
-                    );
-                    cb(p, &stats, &mut || Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?))));
-                })?
+                t.train(budget, report_every, &mut |p, st, t| cb(p, &batch_line(st), &mut || gpu_nerf_snapshot(t)))?
             }
         }
         Ok(())
@@ -217,7 +215,7 @@ impl Trainer {
             Inner::SdfCpu(t) => t.model.to_snapshot(Some(&t.adam)),
             Inner::SdfGpu(t) => gpu_sdf_snapshot(t)?,
             Inner::NerfCpu(t) => t.model.to_snapshot(Some(&t.adam)),
-            Inner::NerfGpu(t, _) => t.to_model()?.to_snapshot(Some(&t.to_adam()?)),
+            Inner::NerfGpu(t, _) => gpu_nerf_snapshot(t)?,
         })
     }
 
@@ -225,17 +223,7 @@ impl Trainer {
     /// context (`ngp_wgsl::per_step_counts`); `None` on the CPU.
     pub fn per_step(&mut self, steps: u32) -> Result<Option<[(&'static str, f64); 6]>> {
         let Some(ctx) = self.gpu().cloned() else { return Ok(None) };
-        let mut err = None;
-        let per = ngp_wgsl::per_step_counts(&ctx, steps, || {
-            self.step().map_err(|e| {
-                err = Some(e);
-                ngp_wgsl::GpuError::Unsupported("a training step failed".into())
-            })
-        });
-        match (per, err) {
-            (_, Some(e)) => Err(e),
-            (p, None) => Ok(Some(p?)),
-        }
+        Ok(Some(ngp_wgsl::per_step_counts(&ctx, steps, || self.step())?))
     }
 
     /// An image trainer's field rendered at the pixel centres of a
@@ -286,12 +274,12 @@ impl Trainer {
         }
     }
 
-    /// Which primitive it trains: `"image"`, `"sdf"` or `"nerf"` (as snapshots name them).
-    pub fn kind(&self) -> &'static str {
+    /// Which primitive it trains.
+    pub fn primitive(&self) -> Primitive {
         match &self.inner {
-            Inner::ImageCpu(_) | Inner::ImageGpu(_) => "image",
-            Inner::SdfCpu(_) | Inner::SdfGpu(_) => "sdf",
-            Inner::NerfCpu(_) | Inner::NerfGpu(..) => "nerf",
+            Inner::ImageCpu(_) | Inner::ImageGpu(_) => Primitive::Image,
+            Inner::SdfCpu(_) | Inner::SdfGpu(_) => Primitive::Sdf,
+            Inner::NerfCpu(_) | Inner::NerfGpu(..) => Primitive::Nerf,
         }
     }
 
@@ -369,7 +357,16 @@ impl Trainer {
     }
 }
 
+/// A NeRF step's batch: its rays and the samples each ray composited.
+fn batch_line(st: &ngp_core::nerf::trainer::StepStats) -> String {
+    format!("{} rays/step  {:.1} samples/ray", st.rays, st.samples_used as f64 / st.rays.max(1) as f64)
+}
+
 fn gpu_image_snapshot(t: &GpuImageTrainer) -> Result<Snapshot> {
+    Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?)))
+}
+
+fn gpu_nerf_snapshot(t: &GpuNerfTrainer) -> Result<Snapshot> {
     Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?)))
 }
 
@@ -471,6 +468,6 @@ mod tests {
                 assert_eq!(t.steps_taken(), 2 * every + 2, "{what}");
             }
         }
-        assert_eq!(t.nerf_scene().is_ok(), what == "NeRF", "{what}");
+        assert_eq!(t.nerf_scene().is_ok(), t.primitive() == Primitive::Nerf, "{what}");
     }
 }
