@@ -12,7 +12,7 @@ use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
-use crate::nerf_backend::{Renderer, backend};
+use crate::nerf_backend::Renderer;
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
 use ngp::Trainer;
@@ -152,7 +152,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
     let hashed = model.config.encoding.hashed;
-    let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &backend(gpu))?;
+    let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &gpu.into())?;
     println!(
         "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
         trainer.where_(),
@@ -491,7 +491,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let gpu = crate::nerf_backend::training_device(&a.train.device, &cfg)?;
     let model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
     let n_train = scene.frames.len();
-    let mut t = Trainer::nerf(model, scene, a.train.seed, &backend(gpu))?;
+    let mut t = Trainer::nerf(model, scene, a.train.seed, &gpu.into())?;
     println!(
         "scene {}: {n_train} training views, evaluating {n} test views; on {}, {} samples per step",
         a.dir.display(),

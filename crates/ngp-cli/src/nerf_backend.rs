@@ -29,11 +29,6 @@ pub fn nerf_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext
     d.pick()
 }
 
-/// The library backend of a device choice.
-pub fn backend(gpu: Option<GpuContext>) -> ngp::Backend {
-    gpu.map_or(ngp::Backend::Cpu, ngp::Backend::Gpu)
-}
-
 /// As [`nerf_device`] for training, which runs in f32 (`--f16` is refused:
 /// 16-bit storage applies to `render` and `eval` of NeRF snapshots).
 pub fn training_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {

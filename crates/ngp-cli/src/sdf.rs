@@ -77,7 +77,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     let out = OutDir::create(&a.out)?;
     let budget = crate::interrupt::watch(budget);
-    let backend = crate::nerf_backend::backend(sdf_device(&a.opts, &cfg)?);
+    let backend = sdf_device(&a.opts, &cfg)?.into();
     let batch = cfg.batch_size;
     let mut t = Trainer::sdf(cfg, &mesh, a.opts.seed, &backend)?;
     println!(
@@ -289,7 +289,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     let gpu = sdf_device(&a.train, &cfg)?;
     let device = gpu.as_ref().map_or("CPU".to_string(), |c| c.info.name.clone());
     let t0 = Instant::now();
-    let mut t = Trainer::sdf(cfg.clone(), &mesh, a.train.seed, &crate::nerf_backend::backend(gpu))?;
+    let mut t = Trainer::sdf(cfg.clone(), &mesh, a.train.seed, &gpu.into())?;
     let setup = t0.elapsed().as_secs_f64();
     let mut at = a.at.clone();
     at.sort_by(|x, y| x.total_cmp(y));

@@ -163,7 +163,7 @@ fn open(
             if on_gpu.is_some() { " on the GPU" } else { "" }
         );
         let views = TrainingViews { frames: scene.frames.clone(), images: scene.images.clone() };
-        let backend = on_gpu.map_or(Backend::Cpu, |c| Backend::Gpu(c.clone()));
+        let backend = Backend::from(on_gpu.cloned());
         let trainer = Trainer::nerf(model, scene, seed, &backend).context("NeRF trainer")?;
         return Ok((Some(trainer), None, desc, views));
     }

@@ -27,6 +27,13 @@ pub enum Backend {
     Gpu(GpuContext),
 }
 
+impl From<Option<GpuContext>> for Backend {
+    /// The GPU when there is a device, else the CPU.
+    fn from(gpu: Option<GpuContext>) -> Self {
+        gpu.map_or(Backend::Cpu, Backend::Gpu)
+    }
+}
+
 /// Why training could not start or go on.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
