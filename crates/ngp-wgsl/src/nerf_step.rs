@@ -177,20 +177,19 @@ impl StepKernels {
         shaders::record(enc, std::iter::once(&self.decay).chain(prefix).chain(batches).chain(&self.finish));
     }
 
-    /// Records the step of `p.n_rays` rays with `loss` (with the Adam
-    /// update when `adam`; its uniform set by [`GpuAdam::set_step`]).
-    pub fn record_step(
-        &mut self,
-        ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
-        p: &MarchParams,
-        loss: Loss,
-        adam: bool,
-    ) {
+    /// Records the batch of `p.n_rays` rays with `loss`: rays, marching,
+    /// compaction, the field forward, compositing with the loss, and the
+    /// backward pass into the gradient.
+    pub fn record_rays(&mut self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, p: &MarchParams, loss: Loss) {
         let n = p.n_rays as usize;
         self.march.set(ctx, p);
         self.composite.set(ctx, &GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true));
         shaders::resize_items(&mut self.steps, n as u64);
-        shaders::record(enc, self.steps.iter().chain(adam.then_some(&self.adam)));
+        shaders::record(enc, &self.steps);
+    }
+
+    /// Records the Adam update (its uniform set by [`GpuAdam::set_step`]).
+    pub fn record_adam(&self, enc: &mut wgpu::CommandEncoder) {
+        shaders::record(enc, std::iter::once(&self.adam));
     }
 }

@@ -30,7 +30,8 @@ use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
-use ngp_core::nerf::schedule::{self, RayBatch, grid_update_due};
+use ngp_core::nerf::schedule;
+use ngp_core::nerf::step::{BatchCounts, NerfOps, NerfSchedule};
 use ngp_core::nerf::trainer::StepStats;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::train::{StepReport, TrainBackend};
@@ -452,9 +453,14 @@ pub struct GpuNerfStats {
 pub struct GpuNerfTrainer {
     pub gpu: GpuNerfModel,
     pub step: u32,
-    /// Rays in the next step (adapted to `target_samples` marched samples
-    /// unless `rays_per_step` is set).
-    pub n_rays: usize,
+    /// The shared rules across steps (the ray batch).
+    schedule: NerfSchedule,
+    /// The first batch's rays: the shared probe of the model's grid as
+    /// uploaded (the device's first grid update is not read back for it).
+    probe: usize,
+    /// The step being recorded (its grid update and batch), submitted by
+    /// [`GpuNerfTrainer::finish_step`].
+    enc: Option<wgpu::CommandEncoder>,
     pub stats: GpuNerfStats,
     seed: u32,
     groups: Vec<ParamGroup>,
@@ -472,8 +478,6 @@ pub struct GpuNerfTrainer {
     /// The grid update's cells (its last batch's).
     pub(crate) cells: wgpu::Buffer,
     last_rays: usize,
-    /// The ray batch's running means (the shared rule of `ngp_core::nerf::schedule`).
-    batch: RayBatch,
     /// Both counter blocks of the last step (marching, then compaction),
     /// copied together for one asynchronous read.
     counters: wgpu::Buffer,
@@ -535,8 +539,9 @@ impl GpuNerfTrainer {
         let kernels = StepKernels::new(&gpu, &adam, &p, &sb, 2 * INFO_WORDS * 4)?;
         Ok(Self {
             step: model.step,
-            // Until the first counters arrive: the probe's batch.
-            n_rays,
+            schedule: NerfSchedule::default(),
+            probe: first,
+            enc: None,
             stats: GpuNerfStats::default(),
             seed,
             adam,
@@ -553,7 +558,6 @@ impl GpuNerfTrainer {
             cells,
             bufs,
             last_rays: 0,
-            batch: RayBatch::default(),
             counters: ctx.zeros("step counters", 2 * INFO_WORDS)?,
             pending: None,
             kernels,
@@ -586,7 +590,8 @@ impl GpuNerfTrainer {
     /// cell at the first update, `CELLS / 4` uniform cells per cascade in
     /// the warm-up of 16 updates, then `CELLS / 16` uniform plus `CELLS /
     /// 16` drawn among occupied cells), in batches of the sample capacity.
-    fn record_grid_update(&mut self, enc: &mut wgpu::CommandEncoder) {
+    fn record_grid_update(&mut self) {
+        let mut enc = self.encoder_taken();
         let g = &mut self.gpu;
         let updates = g.model.grid.updates;
         let u = UpdateCounts::of(updates);
@@ -604,48 +609,36 @@ impl GpuNerfTrainer {
             aabb_hi: mp.aabb_hi,
             ..Default::default()
         };
-        self.kernels.record_grid_update(g, enc, &c, n_per * cascades);
+        self.kernels.record_grid_update(g, &mut enc, &c, n_per * cascades);
         g.model.grid.updates += 1;
+        self.enc = Some(enc);
     }
 
-    /// Adapts the ray batch from a step's counters (the shared rule:
-    /// about `target_samples` used samples, marched samples within 90% of
-    /// the capacity).
-    fn adapt(&mut self, marched: &MarchInfo, used: &MarchInfo, n_rays: usize) {
-        self.batch.observe(n_rays, used.kept as u64, marched.marched as u64);
-        if self.gpu.model.config.rays_per_step.is_none() {
-            let target = self.gpu.model.config.target_samples as u64;
-            self.n_rays = self.batch.next(target, self.bufs.max_rays, Some(self.bufs.capacity));
-        }
-    }
-
-    /// Records and submits one training step; nothing is waited for.
+    /// Records and submits one training step ([`NerfSchedule::step`]);
+    /// nothing is waited for.
     pub fn step(&mut self) -> Result<()> {
-        self.step_parts(true, true)
+        let mut schedule = std::mem::take(&mut self.schedule);
+        let r = schedule.step(self);
+        self.schedule = schedule;
+        r.map(|_| ())
     }
 
-    /// A step with or without its grid update (when one is due) and its
-    /// Adam update (without: the gradient stays in `grad`; parity tests).
-    #[doc(hidden)]
-    pub fn step_parts(&mut self, grid: bool, adam: bool) -> Result<()> {
+    /// The encoder of the step being recorded, taken out (put it back in
+    /// `enc` once recorded into).
+    fn encoder_taken(&mut self) -> wgpu::CommandEncoder {
+        let ctx = &self.gpu.ctx;
+        self.enc.take().unwrap_or_else(|| {
+            ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf step") })
+        })
+    }
+
+    /// Submits the step recorded so far (by the ops of [`NerfOps`]; the
+    /// optimiser's [`NerfOps::optimize`] calls it) with a copy of its
+    /// counters, starting their asynchronous read when the last one has
+    /// been taken, and advances the step count.
+    pub fn finish_step(&mut self) -> Result<()> {
         let ctx = self.gpu.ctx.clone();
-        if let Some((p, n)) = self.pending.take() {
-            match p.try_read::<u32>(&ctx)? {
-                Some(c) => self.adapt(&MarchInfo::of(&c), &MarchInfo::of(&c[INFO_WORDS..]), n),
-                None => self.pending = Some((p, n)),
-            }
-        }
-        let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("nerf step") });
-        if grid && grid_update_due(self.step) {
-            self.record_grid_update(&mut enc);
-        }
-        let n_rays = self.n_rays.min(self.bufs.max_rays);
-        let p = step_params(&self.gpu, &self.bufs, self.seed, self.step, n_rays, (self.n_frames, self.has_alpha));
-        GpuMarch::check(&p, &self.bufs)?;
-        if adam {
-            self.adam.set_step(&ctx, &self.gpu.model.config.optimizer, self.step);
-        }
-        self.kernels.record_step(&ctx, &mut enc, &p, self.gpu.model.config.loss, adam);
+        let mut enc = self.encoder_taken();
         copy_counters(&mut enc, &self.bufs, &self.counters);
         // One read of the counters in flight: copied into the staging buffer
         // when the last read has been taken.
@@ -655,10 +648,9 @@ impl GpuNerfTrainer {
         }
         ctx.submit([enc.finish()]);
         if read {
-            self.pending = Some((ctx.map_read::<u32>("step counters", &self.kernels.staging, 2 * INFO_WORDS), n_rays));
+            let p = ctx.map_read::<u32>("step counters", &self.kernels.staging, 2 * INFO_WORDS);
+            self.pending = Some((p, self.last_rays));
         }
-        self.last_rays = n_rays;
-        self.stats.rays += n_rays as u64;
         self.step += 1;
         Ok(())
     }
@@ -721,6 +713,62 @@ impl GpuNerfTrainer {
     /// Renders a view with the current parameters and grid.
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
         self.gpu.render_view(frame, k, bg, min_t)
+    }
+}
+
+/// The GPU's ops: each records into the step's encoder;
+/// [`NerfOps::optimize`] submits the step.
+impl NerfOps for GpuNerfTrainer {
+    type Error = GpuError;
+
+    fn config(&self) -> &NerfConfig {
+        &self.gpu.model.config
+    }
+
+    fn steps(&self) -> u32 {
+        self.step
+    }
+
+    fn batch_limits(&self) -> (usize, Option<usize>) {
+        (self.bufs.max_rays, Some(self.bufs.capacity))
+    }
+
+    fn probe_rays(&self, max_rays: usize, _: Option<usize>) -> usize {
+        self.probe.min(max_rays)
+    }
+
+    fn arrived_counts(&mut self) -> Result<Option<BatchCounts>> {
+        let Some((p, rays)) = self.pending.take() else { return Ok(None) };
+        let Some(c) = p.try_read::<u32>(self.ctx())? else {
+            self.pending = Some((p, rays));
+            return Ok(None);
+        };
+        let (marched, used) = (MarchInfo::of(&c), MarchInfo::of(&c[INFO_WORDS..]));
+        Ok(Some(BatchCounts { rays, used: used.kept as u64, marched: marched.marched as u64 }))
+    }
+
+    fn update_grid(&mut self) -> Result<()> {
+        self.record_grid_update();
+        Ok(())
+    }
+
+    fn train_rays(&mut self, step: u32, n_rays: usize) -> Result<Option<BatchCounts>> {
+        let p = step_params(&self.gpu, &self.bufs, self.seed, step, n_rays, (self.n_frames, self.has_alpha));
+        GpuMarch::check(&p, &self.bufs)?;
+        let mut enc = self.encoder_taken();
+        self.kernels.record_rays(&self.gpu.ctx, &mut enc, &p, self.gpu.model.config.loss);
+        self.enc = Some(enc);
+        self.last_rays = n_rays;
+        self.stats.rays += n_rays as u64;
+        Ok(None)
+    }
+
+    fn optimize(&mut self, step: u32) -> Result<()> {
+        self.adam.set_step(&self.gpu.ctx, &self.gpu.model.config.optimizer, step);
+        let mut enc = self.encoder_taken();
+        self.kernels.record_adam(&mut enc);
+        self.enc = Some(enc);
+        self.finish_step()
     }
 }
 

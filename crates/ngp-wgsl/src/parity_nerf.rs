@@ -9,11 +9,12 @@ use ngp_core::adam::Adam;
 use ngp_core::config::{HashGridConfig, Loss};
 use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::nerf::camera::ray;
-use ngp_core::nerf::composite::{composite, composite_backward};
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, march};
+use ngp_core::nerf::ops::{SampleBatch, photometric};
 use ngp_core::nerf::scene::Scene;
 use ngp_core::nerf::schedule::target_on_background;
+use ngp_core::nerf::step::NerfOps;
 use ngp_core::rng::Pcg32;
 
 use crate::context::test_context;
@@ -106,7 +107,7 @@ fn rays_and_marching_match_cpu() {
         let n_rays = 2048;
         let m = model(&sc, aabb, n_rays as u32);
         let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 11).unwrap();
-        t.step_parts(false, false).unwrap();
+        rays_only(&mut t, n_rays);
         let b = read_batch(&t, n_rays);
         let info: Vec<u32> = ctx.read("info", &t.bufs.info, crate::march::INFO_WORDS).unwrap();
         let info = crate::march::MarchInfo::of(&info);
@@ -166,35 +167,29 @@ fn rays_and_marching_match_cpu() {
     }
 }
 
-/// The CPU oracle's gradient and loss sums for a batch read from the device.
+/// The first step's batch of `n_rays` rays through the training ops
+/// (no grid update, no Adam: the gradient stays in `grad`).
+fn rays_only(t: &mut GpuNerfTrainer, n_rays: usize) {
+    t.train_rays(0, n_rays).unwrap();
+    t.finish_step().unwrap();
+}
+
+/// The CPU oracle's gradient and loss sums for a batch read from the
+/// device: the photometric op the CPU trainer runs, then the field's
+/// backward pass.
 fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64) {
-    let NerfNetwork::Split(f) = &m.field else { unreachable!() };
-    let ns = b.offsets[n_rays] as usize;
-    let mut s = NerfScratch::default();
-    f.forward(&m.params, &b.pos, &b.dirs, ns, &mut s);
-    s.d_rgb = vec![0.0; ns * 3];
-    s.d_sigma = vec![0.0; ns];
-    let inv = 1.0 / (n_rays * 3) as f32;
-    let mut loss = 0f64;
     let dt: Vec<f32> = b.dtt.chunks(2).map(|c| c[0]).collect();
-    let ts: Vec<f32> = b.dtt.chunks(2).map(|c| c[1]).collect();
-    let rgb = s.rgb().to_vec();
-    for r in 0..n_rays {
-        let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
-        let bg = [b.rays[r * 6], b.rays[r * 6 + 1], b.rays[r * 6 + 2]];
-        let out = composite(&rgb[a * 3..e * 3], &s.sigma[a..e], &dt[a..e], &ts[a..e], bg, MIN_TRANSMITTANCE);
-        let mut dc = [0f32; 3];
-        for k in 0..3 {
-            let (l, g) = m.config.loss.eval(out.rgb[k], b.rays[r * 6 + 3 + k]);
-            loss += l as f64;
-            dc[k] = g * inv;
-        }
-        let (d_rgb, d_sigma) = (&mut s.d_rgb[a * 3..e * 3], &mut s.d_sigma[a..e]);
-        composite_backward(&rgb[a * 3..e * 3], &s.sigma[a..e], &dt[a..e], &out, dc, d_rgb, d_sigma);
-    }
-    let mut grad = vec![0f32; f.n_params];
-    f.backward(&m.params, &mut grad, &mut s);
-    (grad, loss)
+    let t: Vec<f32> = b.dtt.chunks(2).map(|c| c[1]).collect();
+    let ray_start: Vec<usize> = b.offsets.iter().map(|&o| o as usize).collect();
+    let bg: Vec<[f32; 3]> = b.rays.chunks(6).map(|r| [r[0], r[1], r[2]]).collect();
+    let target: Vec<[f32; 3]> = b.rays.chunks(6).map(|r| [r[3], r[4], r[5]]).collect();
+    let batch =
+        SampleBatch { pos: &b.pos, dirs: &b.dirs, dt: &dt, t: &t, ray_start: &ray_start, bg: &bg, target: &target };
+    let mut s = NerfScratch::default();
+    let sums = photometric(m, &batch, 1.0 / (n_rays * 3) as f32, &mut s);
+    let mut grad = vec![0f32; m.params.len()];
+    m.field.backward(&m.params, &mut grad, &mut s);
+    (grad, sums.loss)
 }
 
 /// One full training step: the gradient of the whole step (rays, marching,
@@ -221,7 +216,7 @@ fn one_nerf_training_step_matches_cpu() {
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     // Poison the gradient: the step must start from the zeros Adam leaves.
     ctx.write(&t.grad, &vec![0f32; f.n_params]);
-    t.step_parts(false, false).unwrap();
+    rays_only(&mut t, n_rays);
     let b = read_batch(&t, n_rays);
     let g: Vec<f32> = ctx.read("grad", &t.grad, f.n_params).unwrap();
     let (cpu, cpu_loss) = cpu_step(&m, &b, n_rays);
@@ -258,7 +253,8 @@ fn one_nerf_training_step_matches_cpu() {
     assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "loss {loss} vs {cpu_loss}");
     // The same step with Adam, from the same state.
     let mut t2 = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
-    t2.step_parts(false, true).unwrap();
+    t2.train_rays(0, n_rays).unwrap();
+    t2.optimize(0).unwrap();
     let after: Vec<f32> = ctx.read("params", &t2.gpu.params, f.n_params).unwrap();
     let mut params = m.params.clone();
     let mut cg = cpu.clone();
@@ -290,7 +286,8 @@ fn grid_update_matches_cpu() {
     m.grid = ngp_core::nerf::occupancy::OccupancyGrid::new(1.0);
     let NerfNetwork::Split(f) = &m.field else { unreachable!() };
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
-    t.step_parts(true, false).unwrap();
+    t.update_grid().unwrap();
+    t.finish_step().unwrap();
     let back = t.to_model().unwrap();
     assert_eq!(back.grid.updates, 1);
     let mut rng = Pcg32::new(1, 1);
@@ -482,7 +479,8 @@ fn grid_update_draws_uniformly_among_occupied_cells() {
     let g = &m.grid;
     assert_eq!((g.cascades, g.updates), (2, 20));
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
-    t.step_parts(true, false).unwrap();
+    t.update_grid().unwrap();
+    t.finish_step().unwrap();
     let cap = t.bufs.capacity;
     let n_per = CELLS / 8;
     let first = 2 * n_per - cap;

@@ -96,10 +96,11 @@ pub fn running_mean(old: f64, new: f64) -> f64 {
 
 /// The rays of a step: about `target_samples` samples at `samples_per_ray`,
 /// at most `fit`, clamped to [[`MIN_RAYS`], `max_rays`] and rounded up to a
-/// multiple of [`RAY_MULTIPLE`], never above `max_rays`.
+/// multiple of [`RAY_MULTIPLE`], never above `max_rays` (which wins when
+/// it is below `MIN_RAYS`).
 pub fn nerf_rays(target_samples: u64, samples_per_ray: f64, fit: f64, max_rays: usize) -> usize {
     let r = (target_samples as f64 / samples_per_ray).min(fit) as usize;
-    (r.clamp(MIN_RAYS, max_rays).div_ceil(RAY_MULTIPLE) * RAY_MULTIPLE).min(max_rays)
+    (r.clamp(MIN_RAYS.min(max_rays), max_rays).div_ceil(RAY_MULTIPLE) * RAY_MULTIPLE).min(max_rays)
 }
 
 /// The rays of a first step, before any step has measured samples per ray:
@@ -132,6 +133,8 @@ mod tests {
         assert_eq!(nerf_rays(1 << 16, 60.0, f64::INFINITY, MAX_RAYS), 1120); // 1092 rounded up
         assert_eq!(nerf_rays(1 << 16, 60.0, 500.0, MAX_RAYS), 512);
         assert_eq!(nerf_rays(1 << 30, 1.0, f64::INFINITY, 1000), 1000);
+        // A device whose buffers hold fewer than MIN_RAYS rays.
+        assert_eq!(nerf_rays(1 << 16, 10.0, f64::INFINITY, 64), 64);
         assert_eq!(running_mean(0.0, 5.0), 5.0);
         assert_eq!(running_mean(10.0, 20.0), 11.0);
     }

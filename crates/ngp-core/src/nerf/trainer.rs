@@ -13,14 +13,13 @@
 //! The ray batch adapts so a step holds about `target_samples` samples
 //! (the first step's from a probe of marched rays).
 
-use super::composite::{composite, composite_backward};
-use super::model::NerfModel;
+use super::model::{NerfConfig, NerfModel};
 use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, Marcher, cell_point};
-use super::sampler::{Sampler, Stage1, distortion_loss, interlevel_loss, sample_rays, weights, weights_backward};
+use super::ops::{LossScratch, SampleBatch, distortion, photometric, proposal};
+use super::sampler::{Sampler, Stage1, sample_rays};
 use super::scene::Scene;
-use super::schedule::{
-    MAX_RAYS, RAY_MULTIPLE, RayBatch, first_rays, grid_update_due, target_on_background, training_ray,
-};
+use super::schedule::{MAX_RAYS, RAY_MULTIPLE, first_rays, target_on_background, training_ray};
+use super::step::{BatchCounts, NerfOps, NerfSchedule};
 use crate::adam::{Adam, ParamGroup};
 use crate::field::NerfScratch;
 use crate::image_io::mse_to_psnr;
@@ -28,6 +27,7 @@ use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
 use crate::rng::Pcg32;
 use crate::train::{ImmediateStats, StepReport};
+use std::convert::Infallible;
 
 /// Rays per worker task (the batch is a multiple of it).
 const RAYS_PER_TASK: usize = RAY_MULTIPLE;
@@ -140,11 +140,7 @@ pub(crate) struct NerfWork {
     rays: Vec<super::camera::Ray>,
     stage1: Stage1,
     prop_grad: Vec<Vec<f32>>,
-    fw: Vec<f32>,
-    fe: Vec<f32>,
-    dpw: Vec<f32>,
-    dps: Vec<f32>,
-    dw: Vec<f32>,
+    losses: LossScratch,
     prop_loss: f64,
     dist_loss: f64,
     mse: f64,
@@ -157,6 +153,115 @@ pub(crate) struct NerfWork {
     alive: Vec<usize>,
     owner: Vec<u32>,
     kept: Vec<bool>,
+}
+
+impl NerfWork {
+    /// Draws `len` training rays: each one's ray, target and background (a
+    /// random colour when the images have alpha, else black).
+    fn draw_rays(&mut self, scene: &Scene, rng: &mut Pcg32, len: usize) {
+        self.rays.clear();
+        self.targets.clear();
+        self.bgs.clear();
+        for _ in 0..len {
+            let (im, x, y, r) = training_ray(scene, rng);
+            let px = scene.images[im].pixel(x, y);
+            let bg = if scene.has_alpha { [rng.next_f32(), rng.next_f32(), rng.next_f32()] } else { [0.0; 3] };
+            self.targets.push(target_on_background(px, bg));
+            self.bgs.push(bg);
+            self.rays.push(r);
+        }
+    }
+
+    /// Samples the rays with the model's sampler: fills `marched`, `pos`,
+    /// and the kept samples `keep` with each ray's first in `kept_off`
+    /// (`rays + 1` entries). Returns the samples marched.
+    fn sample(&mut self, model: &NerfModel, rng: &mut Pcg32) -> usize {
+        self.marched.clear();
+        self.offsets.clear();
+        self.keep.clear();
+        self.kept_off.clear();
+        let m = if model.config.sampler == Sampler::Occupancy {
+            // The samples each ray uses before it turns opaque, found wave
+            // by wave.
+            march_in_waves(model, rng, self)
+        } else {
+            sample_rays(model, &self.rays, Some(rng), &mut self.marched, &mut self.offsets, &mut self.stage1);
+            self.pos.clear();
+            for (ri, r) in self.rays.iter().enumerate() {
+                for &(t, _) in &self.marched[self.offsets[ri]..self.offsets[ri + 1]] {
+                    self.pos.extend_from_slice(&model.to_field(r.at(t)));
+                }
+            }
+            let m = self.marched.len();
+            self.keep.extend(0..m);
+            self.kept_off.extend_from_slice(&self.offsets);
+            self.kept_off.pop();
+            m
+        };
+        self.kept_off.push(self.keep.len());
+        m
+    }
+
+    /// Gathers the kept samples' positions, directions, intervals and
+    /// distances, ray after ray.
+    fn gather_kept(&mut self) {
+        let (kpos, kdir, kdt, kts) = (&mut self.kpos, &mut self.kdir, &mut self.kdt, &mut self.kts);
+        kpos.clear();
+        kdir.clear();
+        kdt.clear();
+        kts.clear();
+        for ri in 0..self.rays.len() {
+            for &j in &self.keep[self.kept_off[ri]..self.kept_off[ri + 1]] {
+                kpos.extend_from_slice(&self.pos[j * 3..j * 3 + 3]);
+                kdir.extend_from_slice(&self.rays[ri].dir);
+                kdt.push(self.marched[j].1);
+                kts.push(self.marched[j].0);
+            }
+        }
+    }
+
+    /// One task of a step: `len` rays drawn, sampled, and trained on (the
+    /// photometric loss, the distortion and proposal losses when set); the
+    /// main field's gradient is added to `grad`. Returns the loss sum.
+    fn train_task(
+        &mut self,
+        model: &NerfModel,
+        scene: &Scene,
+        rng: &mut Pcg32,
+        len: usize,
+        batch: usize,
+        grad: &mut [f32],
+    ) -> f64 {
+        self.draw_rays(scene, rng, len);
+        let m = self.sample(model, rng);
+        self.gather_kept();
+        let k = self.keep.len();
+        let b = SampleBatch {
+            pos: &self.kpos,
+            dirs: &self.kdir,
+            dt: &self.kdt,
+            t: &self.kts,
+            ray_start: &self.kept_off,
+            bg: &self.bgs,
+            target: &self.targets,
+        };
+        debug_assert_eq!(b.rays(), len);
+        let sums = photometric(model, &b, 1.0 / (batch * 3) as f32, &mut self.train);
+        let lambda = model.config.distortion_weight;
+        if lambda > 0.0 {
+            self.dist_loss += distortion(&b, lambda, batch, &mut self.train, &mut self.losses);
+        }
+        model.field.backward(&model.params, grad, &mut self.train);
+        if let Sampler::Proposal(pc) = model.config.sampler {
+            let scale = pc.loss_weight / batch as f32;
+            let (s, st, g, x) = (&self.train, &mut self.stage1, &mut self.prop_grad, &mut self.losses);
+            self.prop_loss += proposal(model, &b, scale, s, st, g, x);
+        }
+        self.mse += sums.mse;
+        self.marched_total += m as u64;
+        self.used_total += k as u64;
+        sums.loss
+    }
 }
 
 /// Statistics of one step.
@@ -179,7 +284,8 @@ pub struct StepStats {
 }
 
 /// The CPU NeRF trainer: draws rays from the scene's training views,
-/// marches them, composites and back-propagates, and steps Adam.
+/// marches them, composites and back-propagates, and steps Adam. It is the
+/// CPU's [`NerfOps`]; its steps follow the shared [`NerfSchedule`].
 pub struct NerfTrainer {
     /// The model being trained (field, occupancy grid, proposal networks).
     pub model: NerfModel,
@@ -190,10 +296,10 @@ pub struct NerfTrainer {
     groups: Vec<ParamGroup>,
     workers: Workers<NerfWork>,
     seed: u64,
-    /// Rays in the next step.
-    pub n_rays: usize,
-    /// The ray batch's running means (the shared rule of [`super::schedule`]).
-    batch: RayBatch,
+    /// The shared rules across steps (the ray batch).
+    schedule: NerfSchedule,
+    /// The statistics of the last step's batch.
+    last: StepStats,
     grid_rng: Pcg32,
     /// Adam of each proposal network (proposal sampler).
     pub prop_adam: Vec<Adam>,
@@ -220,12 +326,20 @@ impl NerfTrainer {
             workers: Workers::new(n),
             groups,
             seed,
-            n_rays: 1 << 12,
-            batch: RayBatch::default(),
+            schedule: NerfSchedule::default(),
+            last: StepStats::default(),
             grid_rng: Pcg32::new(seed, 0x9e1d),
             model,
             scene,
         }
+    }
+
+    /// Rays in the next step.
+    pub fn n_rays(&mut self) -> usize {
+        let mut schedule = std::mem::take(&mut self.schedule);
+        let n = schedule.rays(self);
+        self.schedule = schedule;
+        n
     }
 
     /// One occupancy-grid update (density at jittered points of the chosen cells).
@@ -248,172 +362,23 @@ impl NerfTrainer {
         self.model.grid.apply(&cells, &sigma);
     }
 
-    /// One training step: a grid update when due, then one batch of rays.
+    /// One training step ([`NerfSchedule::step`]): a grid update when due,
+    /// one batch of rays, Adam.
     pub fn step(&mut self) -> StepStats {
-        let occupancy = self.model.config.sampler == Sampler::Occupancy;
-        if occupancy && grid_update_due(self.model.step) {
-            self.update_grid();
-        }
-        if let Some(r) = self.model.config.rays_per_step {
-            self.n_rays = (r as usize).max(1);
-        } else if !self.batch.measured() {
-            self.n_rays = first_rays(&self.model, &self.scene, self.seed, MAX_RAYS, None);
-        }
-        let n_rays = self.n_rays;
-        let step_seed = self.seed ^ ((self.model.step as u64 + 1) << 24);
-        let loss_fn = self.model.config.loss;
-        let inv = 1.0 / (n_rays * 3) as f32;
+        let mut schedule = std::mem::take(&mut self.schedule);
+        let Ok(_) = schedule.step(self);
+        self.schedule = schedule;
+        self.last
+    }
+
+    /// The step's batch: each worker task draws, samples and trains on its
+    /// rays; the statistics summed over the tasks.
+    fn run_batch(&mut self, step: u32, n_rays: usize) -> StepStats {
+        let step_seed = self.seed ^ ((step as u64 + 1) << 24);
         let (model, scene) = (&self.model, &self.scene);
-        let has_alpha = scene.has_alpha;
         self.workers.run(n_rays, RAYS_PER_TASK, |w, start, len| {
             let mut rng = Pcg32::new(step_seed, start as u64);
-            let wk = &mut w.scratch;
-            wk.rays.clear();
-            wk.targets.clear();
-            wk.bgs.clear();
-            wk.marched.clear();
-            wk.offsets.clear();
-            for _ in 0..len {
-                let (im, x, y, r) = training_ray(scene, &mut rng);
-                let px = scene.images[im].pixel(x, y);
-                let bg = if has_alpha { [rng.next_f32(), rng.next_f32(), rng.next_f32()] } else { [0.0; 3] };
-                wk.targets.push(target_on_background(px, bg));
-                wk.bgs.push(bg);
-                wk.rays.push(r);
-            }
-            wk.keep.clear();
-            wk.kept_off.clear();
-            let m = if occupancy {
-                // The samples each ray uses before it turns opaque, found
-                // wave by wave.
-                march_in_waves(model, &mut rng, wk)
-            } else {
-                sample_rays(model, &wk.rays, Some(&mut rng), &mut wk.marched, &mut wk.offsets, &mut wk.stage1);
-                wk.pos.clear();
-                for (ri, r) in wk.rays.iter().enumerate() {
-                    for &(t, _) in &wk.marched[wk.offsets[ri]..wk.offsets[ri + 1]] {
-                        wk.pos.extend_from_slice(&model.to_field(r.at(t)));
-                    }
-                }
-                let m = wk.marched.len();
-                wk.keep.extend(0..m);
-                wk.kept_off.extend_from_slice(&wk.offsets);
-                wk.kept_off.pop();
-                m
-            };
-            wk.kept_off.push(wk.keep.len());
-            let k = wk.keep.len();
-            let (kpos, kdir, kdt, kts) = (&mut wk.kpos, &mut wk.kdir, &mut wk.kdt, &mut wk.kts);
-            kpos.clear();
-            kdir.clear();
-            kdt.clear();
-            kts.clear();
-            for ri in 0..len {
-                for &j in &wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]] {
-                    kpos.extend_from_slice(&wk.pos[j * 3..j * 3 + 3]);
-                    kdir.extend_from_slice(&wk.rays[ri].dir);
-                    kdt.push(wk.marched[j].1);
-                    kts.push(wk.marched[j].0);
-                }
-            }
-            // Training pass on the kept samples.
-            let s = &mut wk.train;
-            model.field.forward(&model.params, kpos, kdir, k, s);
-            s.d_rgb.clear();
-            s.d_rgb.resize(k * 3, 0.0);
-            s.d_sigma.clear();
-            s.d_sigma.resize(k, 0.0);
-            let (mut loss, mut mse, mut wdist) = (0f64, 0f64, 0f64);
-            for ri in 0..len {
-                let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
-                let rgb = &s.out_rgb[a * 3..b * 3];
-                let out = composite(rgb, &s.sigma[a..b], &kdt[a..b], &kts[a..b], wk.bgs[ri], MIN_TRANSMITTANCE);
-                let t = wk.targets[ri];
-                let mut dc = [0f32; 3];
-                for c in 0..3 {
-                    let (l, g) = loss_fn.eval(out.rgb[c], t[c]);
-                    loss += l as f64;
-                    mse += ((out.rgb[c] - t[c]) * (out.rgb[c] - t[c])) as f64;
-                    dc[c] = g * inv;
-                }
-                composite_backward(
-                    rgb,
-                    &s.sigma[a..b],
-                    &kdt[a..b],
-                    &out,
-                    dc,
-                    &mut s.d_rgb[a * 3..b * 3],
-                    &mut s.d_sigma[a..b],
-                );
-                let lambda = model.config.distortion_weight;
-                if lambda > 0.0 && b > a {
-                    // Distances normalised by the ray's sampled extent.
-                    let (t0, t1) = (kts[a] - 0.5 * kdt[a], kts[b - 1] + 0.5 * kdt[b - 1]);
-                    let span = (t1 - t0).max(1e-6);
-                    wk.fe.clear();
-                    wk.fe.extend(kts[a..b].iter().map(|t| (t - t0) / span));
-                    wk.dpw.clear();
-                    wk.dpw.extend(kdt[a..b].iter().map(|d| d / span));
-                    weights(&s.sigma[a..b], &kdt[a..b], &mut wk.fw);
-                    // Reused buffers: dL/dw, then dL/dsigma.
-                    wk.dw.clear();
-                    wk.dw.resize(b - a, 0.0);
-                    wdist += distortion_loss(&wk.fe, &wk.dpw, &wk.fw, lambda / n_rays as f32, &mut wk.dw) as f64;
-                    wk.dps.clear();
-                    wk.dps.resize(b - a, 0.0);
-                    weights_backward(&s.sigma[a..b], &kdt[a..b], &wk.dw, &mut wk.dps);
-                    for (x, y) in s.d_sigma[a..b].iter_mut().zip(&wk.dps) {
-                        *x += y;
-                    }
-                }
-            }
-            model.field.backward(&model.params, &mut w.grad, s);
-            if let Sampler::Proposal(pc) = model.config.sampler {
-                // The proposal loss of every level: the fine weights (held
-                // constant) against its weights, back through its network.
-                let scale = pc.loss_weight / n_rays as f32;
-                wk.prop_grad.resize_with(model.proposals.len(), Vec::new);
-                let mut pl = 0f64;
-                for (li, prop) in model.proposals.iter().enumerate() {
-                    let lv = &mut wk.stage1.levels[li];
-                    let n0 = lv.n;
-                    wk.dps.clear();
-                    wk.dps.resize(len * n0, 0.0);
-                    for ri in 0..len {
-                        let (a, b) = (wk.kept_off[ri], wk.kept_off[ri + 1]);
-                        if a == b {
-                            continue;
-                        }
-                        weights(&s.sigma[a..b], &kdt[a..b], &mut wk.fw);
-                        wk.fe.clear();
-                        wk.fe.push(kts[a] - 0.5 * kdt[a]);
-                        for j in a..b {
-                            wk.fe.push(kts[j] + 0.5 * kdt[j]);
-                        }
-                        wk.dpw.clear();
-                        wk.dpw.resize(n0, 0.0);
-                        let pe = &lv.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)];
-                        let pw = &lv.w[ri * n0..(ri + 1) * n0];
-                        pl += interlevel_loss(&wk.fe, &wk.fw, pe, pw, scale, &mut wk.dpw) as f64;
-                        let sig = &lv.s.mlp.output()[ri * n0..(ri + 1) * n0];
-                        let range = ri * n0..(ri + 1) * n0;
-                        weights_backward(sig, &lv.dt[range.clone()], &wk.dpw, &mut wk.dps[range]);
-                    }
-                    lv.s.d_out.clear();
-                    lv.s.d_out.extend_from_slice(&wk.dps);
-                    let g = &mut wk.prop_grad[li];
-                    if g.len() != prop.params.len() {
-                        *g = vec![0.0; prop.params.len()];
-                    }
-                    prop.field.backward(&prop.params, g, &mut lv.s);
-                }
-                wk.prop_loss += pl;
-            }
-            w.loss += loss;
-            wk.mse += mse;
-            wk.dist_loss += wdist;
-            wk.marched_total += m as u64;
-            wk.used_total += k as u64;
+            w.loss += w.scratch.train_task(model, scene, &mut rng, len, n_rays, &mut w.grad);
         });
         let loss = self.workers.take_loss() / (n_rays * 3) as f64;
         let mut st = StepStats { loss, rays: n_rays, ..Default::default() };
@@ -424,6 +389,12 @@ impl NerfTrainer {
             st.proposal_loss += std::mem::take(&mut w.scratch.prop_loss);
             st.distortion_loss += std::mem::take(&mut w.scratch.dist_loss);
         }
+        st.mse /= (n_rays * 3) as f64;
+        st
+    }
+
+    /// Adam of each proposal network on the workers' gradients.
+    fn step_proposals(&mut self) {
         for (li, (adam, prop)) in self.prop_adam.iter_mut().zip(self.model.proposals.iter_mut()).enumerate() {
             let mut grads: Vec<&mut [f32]> = self
                 .workers
@@ -437,18 +408,7 @@ impl NerfTrainer {
                 adam.step(&self.model.config.optimizer, &prop.groups(), &mut prop.params, &mut grads);
             }
         }
-        st.mse /= (n_rays * 3) as f64;
-        self.total_rays += n_rays as u64;
-        self.total_samples_used += st.samples_used;
-        self.total_field_evals += if occupancy { st.samples_marched + st.samples_used } else { st.samples_used };
-        self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
-        self.model.step += 1;
-        // Adapt the ray batch to the target sample count.
-        self.batch.observe(n_rays, st.samples_used, st.samples_marched);
-        self.n_rays = self.batch.next(self.model.config.target_samples as u64, MAX_RAYS, None);
-        st
     }
-
     /// Trains until the budget runs out (progress every `report_every`
     /// steps and at the end, with the reported step's statistics; time in
     /// the callback is not counted), through the shared loop
@@ -462,6 +422,52 @@ impl NerfTrainer {
         on_progress: &mut dyn FnMut(&Progress, &StepStats, &mut Self),
     ) -> Result<(), crate::train::Diverged> {
         crate::train::train(self, budget, report_every, on_progress)
+    }
+}
+
+impl NerfOps for NerfTrainer {
+    type Error = Infallible;
+
+    fn config(&self) -> &NerfConfig {
+        &self.model.config
+    }
+
+    fn steps(&self) -> u32 {
+        self.model.step
+    }
+
+    fn batch_limits(&self) -> (usize, Option<usize>) {
+        (MAX_RAYS, None)
+    }
+
+    fn probe_rays(&self, max_rays: usize, capacity: Option<usize>) -> usize {
+        first_rays(&self.model, &self.scene, self.seed, max_rays, capacity)
+    }
+
+    fn arrived_counts(&mut self) -> Result<Option<BatchCounts>, Infallible> {
+        Ok(None)
+    }
+
+    fn update_grid(&mut self) -> Result<(), Infallible> {
+        NerfTrainer::update_grid(self);
+        Ok(())
+    }
+
+    fn train_rays(&mut self, step: u32, n_rays: usize) -> Result<Option<BatchCounts>, Infallible> {
+        let st = self.run_batch(step, n_rays);
+        self.total_rays += n_rays as u64;
+        self.total_samples_used += st.samples_used;
+        let occupancy = self.model.config.sampler == Sampler::Occupancy;
+        self.total_field_evals += if occupancy { st.samples_marched + st.samples_used } else { st.samples_used };
+        self.last = st;
+        Ok(Some(BatchCounts { rays: n_rays, used: st.samples_used, marched: st.samples_marched }))
+    }
+
+    fn optimize(&mut self, _step: u32) -> Result<(), Infallible> {
+        self.step_proposals();
+        self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
+        self.model.step += 1;
+        Ok(())
     }
 }
 

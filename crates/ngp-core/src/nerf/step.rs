@@ -1,0 +1,188 @@
+//! One NeRF training step, written once for both backends: the order of a
+//! step's ops and the rules around them (the grid-update cadence, the
+//! first batch's probe, the batch's adaptation to the samples rays use).
+//! A backend implements the ops ([`NerfOps`]): the CPU trainer
+//! ([`super::trainer::NerfTrainer`]) and the GPU one
+//! (`ngp_wgsl::nerf_train::GpuNerfTrainer`); [`NerfSchedule::step`] runs
+//! them. Parity tests call the same ops one by one.
+
+use super::model::NerfConfig;
+use super::sampler::Sampler;
+use super::schedule::{RayBatch, grid_update_due};
+
+/// The counts of one step's batch, as a backend reports them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BatchCounts {
+    /// Rays in the step.
+    pub rays: usize,
+    /// Samples composited and back-propagated.
+    pub used: u64,
+    /// Samples marched.
+    pub marched: u64,
+}
+
+/// The ops of a NeRF training step on one backend.
+pub trait NerfOps {
+    /// What an op can fail with.
+    type Error;
+
+    /// The model's configuration (sampler, batch, optimiser).
+    fn config(&self) -> &NerfConfig;
+
+    /// Steps taken so far: the index of the next step.
+    fn steps(&self) -> u32;
+
+    /// The most rays one step holds, and the samples one step can march
+    /// when that is bounded (a device's buffers).
+    fn batch_limits(&self) -> (usize, Option<usize>);
+
+    /// Rays of the first step: the shared probe
+    /// ([`super::schedule::first_rays`]) of this backend's model.
+    fn probe_rays(&self, max_rays: usize, capacity: Option<usize>) -> usize;
+
+    /// The counts of an earlier step that arrived since the last call
+    /// (a backend whose counts come back asynchronously; others `None`).
+    fn arrived_counts(&mut self) -> Result<Option<BatchCounts>, Self::Error>;
+
+    /// One occupancy-grid update.
+    fn update_grid(&mut self) -> Result<(), Self::Error>;
+
+    /// Step `step`'s batch of `n_rays` training rays: drawn, sampled, the
+    /// field forward, compositing with the loss and the backward pass into
+    /// the gradient. Returns the batch's counts when they are known now.
+    fn train_rays(&mut self, step: u32, n_rays: usize) -> Result<Option<BatchCounts>, Self::Error>;
+
+    /// The optimiser's step on the gradient of [`NerfOps::train_rays`];
+    /// ends the step (the step count advances).
+    fn optimize(&mut self, step: u32) -> Result<(), Self::Error>;
+}
+
+/// The rules of a NeRF training run across steps: the ray batch's
+/// running means and the next step's rays.
+#[derive(Clone, Debug, Default)]
+pub struct NerfSchedule {
+    batch: RayBatch,
+    /// Rays of the next step once known (the probe's, then adapted).
+    next_rays: Option<usize>,
+}
+
+impl NerfSchedule {
+    /// Runs one training step on `ops`: counts that have arrived adapt the
+    /// batch; an occupancy-grid update when due (occupancy sampler); the
+    /// batch of rays (the configured `rays_per_step`, else the first
+    /// step's probe, then the adapted batch); the optimiser. Returns the
+    /// step's rays.
+    pub fn step<B: NerfOps>(&mut self, ops: &mut B) -> Result<usize, B::Error> {
+        if let Some(c) = ops.arrived_counts()? {
+            self.observe(ops, c);
+        }
+        let step = ops.steps();
+        if ops.config().sampler == Sampler::Occupancy && grid_update_due(step) {
+            ops.update_grid()?;
+        }
+        let n_rays = self.rays(ops);
+        if let Some(c) = ops.train_rays(step, n_rays)? {
+            self.observe(ops, c);
+        }
+        ops.optimize(step)?;
+        Ok(n_rays)
+    }
+
+    /// Rays of the next step on `ops`.
+    pub fn rays<B: NerfOps>(&mut self, ops: &B) -> usize {
+        let (max_rays, capacity) = ops.batch_limits();
+        let n = match ops.config().rays_per_step {
+            Some(r) => (r as usize).max(1),
+            None => *self.next_rays.get_or_insert_with(|| ops.probe_rays(max_rays, capacity)),
+        };
+        n.min(max_rays)
+    }
+
+    /// Feeds a step's counts to the batch rule.
+    fn observe<B: NerfOps>(&mut self, ops: &B, c: BatchCounts) {
+        self.batch.observe(c.rays, c.used, c.marched);
+        let (max_rays, capacity) = ops.batch_limits();
+        self.next_rays = Some(self.batch.next(ops.config().target_samples as u64, max_rays, capacity));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::convert::Infallible;
+
+    /// A backend that records the ops called and reports fixed counts,
+    /// now or (`late`) at the start of the step after next, as a device's
+    /// asynchronous read may.
+    struct Log {
+        config: NerfConfig,
+        step: u32,
+        late: bool,
+        pending: Vec<BatchCounts>,
+        calls: Vec<String>,
+    }
+
+    impl NerfOps for Log {
+        type Error = Infallible;
+        fn config(&self) -> &NerfConfig {
+            &self.config
+        }
+        fn steps(&self) -> u32 {
+            self.step
+        }
+        fn batch_limits(&self) -> (usize, Option<usize>) {
+            (1 << 16, Some(1 << 20))
+        }
+        fn probe_rays(&self, _: usize, _: Option<usize>) -> usize {
+            1000
+        }
+        fn arrived_counts(&mut self) -> Result<Option<BatchCounts>, Infallible> {
+            Ok(if self.pending.len() >= 2 { Some(self.pending.remove(0)) } else { None })
+        }
+        fn update_grid(&mut self) -> Result<(), Infallible> {
+            self.calls.push(format!("grid {}", self.step));
+            Ok(())
+        }
+        fn train_rays(&mut self, step: u32, n: usize) -> Result<Option<BatchCounts>, Infallible> {
+            self.calls.push(format!("rays {step} {n}"));
+            // 10 samples used a ray, 40 marched.
+            let c = BatchCounts { rays: n, used: 10 * n as u64, marched: 40 * n as u64 };
+            if self.late {
+                self.pending.push(c);
+                return Ok(None);
+            }
+            Ok(Some(c))
+        }
+        fn optimize(&mut self, step: u32) -> Result<(), Infallible> {
+            self.calls.push(format!("adam {step}"));
+            self.step += 1;
+            Ok(())
+        }
+    }
+
+    fn run(late: bool, steps: u32) -> Vec<String> {
+        let config = NerfConfig { target_samples: 1 << 16, ..NerfConfig::for_aabb_scale(1.0) };
+        let mut ops = Log { config, step: 0, late, pending: Vec::new(), calls: Vec::new() };
+        let mut s = NerfSchedule::default();
+        for _ in 0..steps {
+            let Ok(_) = s.step(&mut ops);
+        }
+        ops.calls
+    }
+
+    #[test]
+    fn a_step_updates_the_grid_when_due_then_trains_then_optimises() {
+        let calls = run(false, 17);
+        assert_eq!(calls[..4], ["grid 0", "rays 0 1000", "adam 0", "rays 1 6560"]);
+        assert_eq!(calls.iter().filter(|c| c.starts_with("grid")).count(), 2);
+        assert_eq!(calls[calls.len() - 3..], ["grid 16", "rays 16 6560", "adam 16"]);
+    }
+
+    #[test]
+    fn late_counts_keep_the_probe_until_they_arrive() {
+        // 2^16 / 10 samples a ray, rounded up to 32.
+        let calls = run(true, 3);
+        let rays: Vec<&String> = calls.iter().filter(|c| c.starts_with("rays")).collect();
+        assert_eq!(rays, ["rays 0 1000", "rays 1 1000", "rays 2 6560"]);
+    }
+}
