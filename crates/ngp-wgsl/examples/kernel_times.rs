@@ -39,7 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         Ok(())
     };
-    time("sample", &|e| sampler.fill(&ctx, e, &pos, batch * 2, 1, 0))?;
+    time("sample", &|e| sampler.fill(&ctx, e, &pos, batch * 2, 1, 0).unwrap())?;
     time("fused forward", &|e| {
         gpu.forward(&ctx, e, FieldForward { params: &params, positions: &pos, out: &out }, Points::Buffer(batch))
             .unwrap()

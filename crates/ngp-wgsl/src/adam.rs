@@ -99,7 +99,7 @@ impl GpuAdam {
             }
         }
         let e = [(0, &self.uniform), (1, &self.groups), (2, b.params), (3, b.m), (4, b.v), (5, b.grad)];
-        Ok(self.kernel.bound(ctx, &e, Launch::Threads(self.n as u64)))
+        self.kernel.bound(ctx, &e, Launch::Threads(self.n as u64))
     }
 
     /// Records one update after `step` steps (binds the buffers anew: a

@@ -83,7 +83,7 @@ pub fn bench_nerf_field_gpu(
         let c = GpuToF16::new(ctx)?;
         let p = GpuToF16::alloc(ctx, n)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        c.convert(ctx, &mut enc, &params, &p, n);
+        c.convert(ctx, &mut enc, &params, &p, n)?;
         ctx.submit([enc.finish()]);
         Some(p)
     } else {

@@ -139,20 +139,20 @@ impl GpuComposite {
                 )));
             }
         }
-        Ok(self.kernel.bound(
+        self.kernel.bound(
             ctx,
             &[
-                (0, u.buffer()),
-                (1, b.samples),
-                (2, b.offsets),
-                (3, b.rays),
-                (4, b.d_samples),
-                (5, b.ray_out),
-                (6, b.partials),
-                (7, b.dtt),
+                ("prm", u.buffer()),
+                ("field_out", b.samples),
+                ("offsets", b.offsets),
+                ("rays", b.rays),
+                ("d_samples", b.d_samples),
+                ("ray_out", b.ray_out),
+                ("partials", b.partials),
+                ("dtt", b.dtt),
             ],
             Launch::Items(n_rays as u64),
-        ))
+        )
     }
 
     /// One wave of a render batch of `n_rays` rays (composite.wgsl `wave`):
@@ -169,7 +169,7 @@ impl GpuComposite {
         min_transmittance: f32,
         first: bool,
         last: bool,
-    ) -> Bound {
+    ) -> Result<Bound> {
         let p = CompositeParams {
             n_rays: n_rays as u32,
             min_transmittance,
@@ -179,7 +179,15 @@ impl GpuComposite {
         let u = ctx.uniform("composite params", &p);
         self.wave.bound(
             ctx,
-            &[(0, &u), (1, b.samples), (2, b.offsets), (3, b.rays), (5, b.ray_out), (7, b.dtt), (8, ray_geo)],
+            &[
+                ("prm", &u),
+                ("field_out", b.samples),
+                ("offsets", b.offsets),
+                ("rays", b.rays),
+                ("ray_out", b.ray_out),
+                ("dtt", b.dtt),
+                ("ray_geo", ray_geo),
+            ],
             Launch::Threads(n_rays as u64),
         )
     }

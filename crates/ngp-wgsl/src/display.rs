@@ -158,13 +158,21 @@ impl GpuDisplay {
         base: usize,
         n: usize,
         depth_scale: f32,
-    ) -> Vec<Bound> {
+    ) -> Result<Vec<Bound>> {
         let p = DisplayParams { n: n as u32, first: base as u32, depth_scale, ..Default::default() };
         let u = ctx.uniform("display params", &p);
-        let entries = [(0, &u), (1, ray_out), (2, info), (3, self.pixels()), (4, &self.range), (6, cursor)];
-        let scatter = self.scatter.bound(ctx, &entries, Launch::Threads(n as u64));
-        let advance = self.advance.bound(ctx, &[(0, &u), (2, info), (6, cursor)], Launch::Threads(1));
-        vec![scatter, advance]
+        let entries = [
+            ("prm", &u),
+            ("ray_out", ray_out),
+            ("info", info),
+            ("pixels", self.pixels()),
+            ("range", &self.range),
+            ("cursor", cursor),
+        ];
+        let scatter = self.scatter.bound(ctx, &entries, Launch::Threads(n as u64))?;
+        let advance =
+            self.advance.bound(ctx, &[("prm", &u), ("info", info), ("cursor", cursor)], Launch::Threads(1))?;
+        Ok(vec![scatter, advance])
     }
 
     /// Reads the first `n` pixels of the image begun: r, g, b, opacity and
@@ -192,7 +200,11 @@ impl GpuDisplay {
         }
         let p = DisplayParams { n: n as u32, width, height, mode: mode.code(), depth_scale: 1.0, ..Default::default() };
         let u = ctx.uniform("display params", &p);
-        let g = self.colorize.bind(ctx, 0, &[(0, &u), (3, self.pixels()), (4, &self.range), (5, &image.buffer)]);
+        let g = self.colorize.bind(
+            ctx,
+            0,
+            &[("prm", &u), ("pixels", self.pixels()), ("range", &self.range), ("image", &image.buffer)],
+        )?;
         self.colorize.dispatch(enc, &[&g], n as u64);
         image.width = width;
         image.height = height;

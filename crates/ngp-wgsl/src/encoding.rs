@@ -146,7 +146,7 @@ impl GpuEncoding {
             return Ok(());
         }
         let u = ctx.uniform("encode params", &self.params(n, ld_out));
-        let g = self.fwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.table), (3, b.positions), (4, b.out)]);
+        let g = self.fwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.table), (3, b.positions), (4, b.out)])?;
         self.fwd.dispatch(enc, &[&g], (n * self.geom.levels.len()) as u64);
         Ok(())
     }
@@ -168,8 +168,8 @@ impl GpuEncoding {
             return Ok(());
         }
         let u = ctx.uniform("encode params", &self.params(n, ld));
-        let g0 = self.bwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.d_enc), (3, b.positions)]);
-        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)]);
+        let g0 = self.bwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.d_enc), (3, b.positions)])?;
+        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)])?;
         self.bwd.dispatch(enc, &[&g0, &g1], (n * self.geom.levels.len()) as u64);
         Ok(())
     }

@@ -142,8 +142,8 @@ impl GpuImageTrainer {
             Uniform::new(ctx, "sample params", &SampleParams { n_values: (batch * 2) as u32, seed, step, _pad: 0 });
         let adam = GpuAdam::new(ctx, n, &groups)?;
         let steps = vec![
-            GpuSampler::new(ctx)?.bind(ctx, &sample_u, &positions, batch * 2),
-            train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64)),
+            GpuSampler::new(ctx)?.bind(ctx, &sample_u, &positions, batch * 2)?,
+            train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64))?,
             adam.bind(ctx, AdamBuffers { params: &params_b, m: &m, v: &v, grad: &grad })?,
         ];
         let (to_f16, params16) = if render_storage == Storage::F16 {
@@ -233,7 +233,7 @@ impl GpuImageTrainer {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         let params = match (&self.to_f16, &self.params16) {
             (Some(c), Some(p16)) => {
-                c.convert(ctx, &mut enc, &self.params, p16, self.field.n_params);
+                c.convert(ctx, &mut enc, &self.params, p16, self.field.n_params)?;
                 p16
             }
             _ => &self.params,
@@ -285,7 +285,7 @@ pub fn render_model(
     let params = if storage == Storage::F16 {
         let c = GpuToF16::new(ctx)?;
         let p16 = GpuToF16::alloc(ctx, model.params.len())?;
-        c.convert(ctx, &mut enc, &params32, &p16, model.params.len());
+        c.convert(ctx, &mut enc, &params32, &p16, model.params.len())?;
         p16
     } else {
         params32

@@ -19,6 +19,7 @@
 
 pub mod adam;
 pub mod bench;
+pub mod bindings;
 pub mod composite;
 pub mod context;
 pub mod display;

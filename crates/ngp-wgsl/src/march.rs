@@ -384,21 +384,21 @@ impl GpuMarch {
         let p = &u.value;
         Self::check(p, b)?;
         let im = &images.buffers;
-        Ok(self.gen_rays.bound(
+        self.gen_rays.bound(
             ctx,
             &[
-                (0, u.march.buffer()),
-                (1, frames),
-                (3, &b.ray_geo),
-                (4, &b.rays),
-                (12, &im[0]),
-                (13, &im[1]),
-                (14, &im[2]),
-                (15, &im[3]),
-                (23, &b.cursor),
+                ("prm", u.march.buffer()),
+                ("frames", frames),
+                ("ray_geo", &b.ray_geo),
+                ("rays", &b.rays),
+                ("img0", &im[0]),
+                ("img1", &im[1]),
+                ("img2", &im[2]),
+                ("img3", &im[3]),
+                ("cursor", &b.cursor),
             ],
             Launch::Items(p.n_rays as u64),
-        ))
+        )
     }
 
     /// Count, scan and fill of the rays generated: each ray's samples, at
@@ -413,25 +413,32 @@ impl GpuMarch {
         let p = &u.value;
         Self::check(p, b)?;
         let n = p.n_rays as u64;
-        let march = [(0, u.march.buffer()), (2, bits), (3, &b.ray_geo), (7, &b.positions), (8, &b.dirs), (9, &b.dtt)];
+        let march = [
+            ("prm", u.march.buffer()),
+            ("bits", bits),
+            ("ray_geo", &b.ray_geo),
+            ("positions", &b.positions),
+            ("dirs", &b.dirs),
+            ("dtt", &b.dtt),
+        ];
         let mut e = march.to_vec();
-        e.extend([(5, &b.counts), (23, &b.cursor)]);
-        let count = self.count.bound(ctx, &e, Launch::Items(n));
+        e.extend([("counts", &b.counts), ("cursor", &b.cursor)]);
+        let count = self.count.bound(ctx, &e, Launch::Items(n))?;
         let scan = self.scan.bound(
             ctx,
             &[
-                (0, u.no_grad.buffer()),
-                (5, &b.counts),
-                (6, &b.offsets),
-                (10, &b.info),
-                (11, &b.d_samples),
-                (23, &b.cursor),
+                ("prm", u.no_grad.buffer()),
+                ("counts", &b.counts),
+                ("offsets", &b.offsets),
+                ("info", &b.info),
+                ("d_samples", &b.d_samples),
+                ("cursor", &b.cursor),
             ],
             Launch::Threads(256),
-        );
+        )?;
         let mut e = march.to_vec();
-        e.push((6, &b.offsets));
-        let fill = self.fill.bound(ctx, &e, Launch::Items(n));
+        e.push(("offsets", &b.offsets));
+        let fill = self.fill.bound(ctx, &e, Launch::Items(n))?;
         Ok(vec![count, scan, fill])
     }
 
@@ -440,32 +447,39 @@ impl GpuMarch {
     /// `b.offsets_c` / `b.info_c` (indirect arguments of the full forward
     /// and of the backward; the gradient tail zeroed when `p.bwd_wg > 0`)
     /// and their copy into the compacted buffers.
-    pub fn bind_compact(&self, ctx: &GpuContext, u: &MarchUniforms, b: &RayBuffers) -> Vec<Bound> {
+    pub fn bind_compact(&self, ctx: &GpuContext, u: &MarchUniforms, b: &RayBuffers) -> Result<Vec<Bound>> {
         let n = u.value.n_rays as u64;
         let u = u.compact.buffer();
-        let e = [(0, u), (5, &b.counts), (6, &b.offsets), (9, &b.dtt), (22, &b.dens)];
-        let used = self.used.bound(ctx, &e, Launch::Items(n));
+        let e = [("prm", u), ("counts", &b.counts), ("offsets", &b.offsets), ("dtt", &b.dtt), ("dens", &b.dens)];
+        let used = self.used.bound(ctx, &e, Launch::Items(n))?;
         let scan = self.scan.bound(
             ctx,
-            &[(0, u), (5, &b.counts), (6, &b.offsets_c), (10, &b.info_c), (11, &b.d_samples), (23, &b.cursor)],
+            &[
+                ("prm", u),
+                ("counts", &b.counts),
+                ("offsets", &b.offsets_c),
+                ("info", &b.info_c),
+                ("d_samples", &b.d_samples),
+                ("cursor", &b.cursor),
+            ],
             Launch::Threads(256),
-        );
+        )?;
         let compact = self.compact.bound(
             ctx,
             &[
-                (0, u),
-                (6, &b.offsets),
-                (7, &b.positions),
-                (8, &b.dirs),
-                (9, &b.dtt),
-                (18, &b.positions_c),
-                (19, &b.dirs_c),
-                (20, &b.dtt_c),
-                (21, &b.offsets_c),
+                ("prm", u),
+                ("offsets", &b.offsets),
+                ("positions", &b.positions),
+                ("dirs", &b.dirs),
+                ("dtt", &b.dtt),
+                ("positions_c", &b.positions_c),
+                ("dirs_c", &b.dirs_c),
+                ("dtt_c", &b.dtt_c),
+                ("offsets_c", &b.offsets_c),
             ],
             Launch::Items(n),
-        );
-        vec![used, scan, compact]
+        )?;
+        Ok(vec![used, scan, compact])
     }
 
     /// The points of an occupancy-grid update batch (`u` holds its
@@ -479,9 +493,16 @@ impl GpuMarch {
         occupancy: &crate::occupancy::GpuOccupancy,
         b: &RayBuffers,
         cells: &wgpu::Buffer,
-    ) -> Bound {
+    ) -> Result<Bound> {
         let (bits, prefix) = (&occupancy.bits, &occupancy.prefix);
-        let e = [(16, u.buffer()), (2, bits), (17, cells), (7, &b.positions), (8, &b.dirs), (24, prefix)];
+        let e = [
+            ("cprm", u.buffer()),
+            ("bits", bits),
+            ("cells", cells),
+            ("positions", &b.positions),
+            ("dirs", &b.dirs),
+            ("prefix", prefix),
+        ];
         self.cells.bound(ctx, &e, Launch::Items(b.capacity as u64))
     }
 }

@@ -228,7 +228,7 @@ impl GpuField {
             (p.pos_mode, p.width, p.height) = (1, width, height);
         }
         let u = ctx.uniform("mlp params", &p);
-        let g = self.fwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)]);
+        let g = self.fwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)])?;
         self.fwd.dispatch(enc, &[&g], n as u64);
         Ok(())
     }
@@ -247,7 +247,7 @@ impl GpuField {
         self.check_out(b.out, capacity)?;
         let u = ctx.uniform("mlp params", &self.params(capacity));
         let e = [(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)];
-        Ok(self.fwd.bound(ctx, &e, Launch::Indirect(args, offset)))
+        self.fwd.bound(ctx, &e, Launch::Indirect(args, offset))
     }
 
     /// As [`GpuField::forward`] over points from the positions buffer, bound
@@ -262,7 +262,7 @@ impl GpuField {
     ) -> Result<Bound> {
         self.check_out(b.out, capacity)?;
         let e = [(0, u.buffer()), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.out)];
-        Ok(self.fwd.bound(ctx, &e, Launch::Items(capacity as u64)))
+        self.fwd.bound(ctx, &e, Launch::Items(capacity as u64))
     }
 
     /// Records the fused backward of `n` points with dL/d output given.
@@ -274,8 +274,8 @@ impl GpuField {
             return Ok(());
         }
         let u = ctx.uniform("mlp params", &self.params(n));
-        let g0 = self.bwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.d_out)]);
-        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)]);
+        let g0 = self.bwd.bind(ctx, 0, &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.d_out)])?;
+        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)])?;
         self.bwd.dispatch(enc, &[&g0, &g1], n as u64);
         Ok(())
     }

@@ -175,7 +175,7 @@ impl GpuNerfField {
             ctx,
             0,
             &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.out)],
-        );
+        )?;
         self.fwd.dispatch(enc, &[&g], n as u64);
         Ok(())
     }
@@ -195,11 +195,11 @@ impl GpuNerfField {
             return Err(GpuError::Unsupported(format!("NeRF forward buffers too small for {capacity} samples")));
         }
         let u = self.uniform(ctx, capacity);
-        Ok(self.fwd.bound(
+        self.fwd.bound(
             ctx,
             &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.out)],
             Launch::Indirect(args, offset),
-        ))
+        )
     }
 
     /// The backward's workgroup size (for its indirect arguments).
@@ -224,7 +224,7 @@ impl GpuNerfField {
         }
         let u = self.uniform(ctx, capacity);
         let g0 = [(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.d_out)];
-        Ok(self.bwd.bound_groups(ctx, &[&g0, &[(0, b.grad)]], Launch::Indirect(args, offset)))
+        self.bwd.bound_groups(ctx, &[&g0, &[(0, b.grad)]], Launch::Indirect(args, offset))
     }
 
     pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: NerfBackward, n: usize) -> Result<()> {
@@ -239,8 +239,8 @@ impl GpuNerfField {
             ctx,
             0,
             &[(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.dirs), (5, b.d_out)],
-        );
-        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)]);
+        )?;
+        let g1 = self.bwd.bind(ctx, 1, &[(0, b.grad)])?;
         self.bwd.dispatch(enc, &[&g0, &g1], n as u64);
         Ok(())
     }

@@ -89,7 +89,7 @@ impl StepKernels {
         let mut steps = gpu.march.bind_march(ctx, &march, b.frames, b.images, &gpu.occupancy.bits, r)?;
         let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
         steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, FWD_ARGS)?);
-        steps.extend(gpu.march.bind_compact(ctx, &march, r));
+        steps.extend(gpu.march.bind_compact(ctx, &march, r)?);
         let fb = NerfForward { params: b.adam.params, positions: &r.positions_c, dirs: &r.dirs_c, out: b.field_out };
         steps.push(gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, FWD_ARGS)?);
         let cb = CompositeBuffers {
@@ -120,10 +120,10 @@ impl StepKernels {
             composite,
             steps,
             adam: adam.bind(ctx, adam_b)?,
-            decay: gpu.occupancy.bind_decay(ctx),
-            prefix: gpu.occupancy.bind_prefix(ctx),
+            decay: gpu.occupancy.bind_decay(ctx)?,
+            prefix: gpu.occupancy.bind_prefix(ctx)?,
             batches: Vec::new(),
-            finish: gpu.occupancy.bind_finish(ctx),
+            finish: gpu.occupancy.bind_finish(ctx)?,
             batch_points: r.capacity,
             dens_stride,
             staging: ctx.staging("step counters", counter_bytes),
@@ -143,7 +143,7 @@ impl StepKernels {
         let occ = Uniform::new(ctx, "occupancy params", &gpu.occupancy.take_max_params(n, (self.dens_stride, 0), true));
         let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
         let steps = vec![
-            gpu.march.bind_cells(ctx, &cells, &gpu.occupancy, r, b.cells),
+            gpu.march.bind_cells(ctx, &cells, &gpu.occupancy, r, b.cells)?,
             gpu.density.bind_forward(ctx, fb, &mlp, n)?,
             gpu.occupancy.bind_take_max(ctx, &occ, b.cells, &r.dens, n, self.dens_stride)?,
         ];

@@ -342,7 +342,7 @@ impl GpuNerfModel {
         let (field, params) = match &self.f16 {
             Some(h) => {
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
-                h.convert.convert(ctx, &mut enc, &self.params, &h.params, self.model.params.len());
+                h.convert.convert(ctx, &mut enc, &self.params, &h.params, self.model.params.len())?;
                 ctx.submit([enc.finish()]);
                 (&h.field, &h.params)
             }
@@ -383,10 +383,10 @@ impl GpuNerfModel {
             let fb = NerfForward { params, positions: &b.positions, dirs: &b.dirs, out: &rb.field_out };
             steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info, FWD_ARGS)?);
             let last = i + 1 == RENDER_WAVES.len();
-            steps.push(self.composite.bind_wave(ctx, cb(), &b.ray_geo, batch, min_t, i == 0, last));
+            steps.push(self.composite.bind_wave(ctx, cb(), &b.ray_geo, batch, min_t, i == 0, last)?);
         }
         let scale = self.model.frame.scale;
-        steps.extend(display.bind_scatter(ctx, &rb.ray_out, &b.info, &b.cursor, range.start, batch, scale));
+        steps.extend(display.bind_scatter(ctx, &rb.ray_out, &b.info, &b.cursor, range.start, batch, scale)?);
         let (mut at, mut batches) = (range.start, range.len().div_ceil(batch));
         loop {
             for _ in 0..batches {

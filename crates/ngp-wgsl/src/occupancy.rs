@@ -106,11 +106,11 @@ impl GpuOccupancy {
         n_samples: usize,
     ) -> Result<()> {
         let u = Uniform::new(ctx, "occupancy params", &self.take_max_params(n_samples, (1, 0), false));
-        let mut steps = vec![self.bind_decay(ctx)];
+        let mut steps = vec![self.bind_decay(ctx)?];
         if n_samples > 0 {
             steps.push(self.bind_take_max(ctx, &u, cells, sigma, n_samples, 1)?);
         }
-        steps.extend(self.bind_finish(ctx));
+        steps.extend(self.bind_finish(ctx)?);
         shaders::record(enc, &steps);
         Ok(())
     }
@@ -119,9 +119,13 @@ impl GpuOccupancy {
     /// decay, then a max-take for each batch of measured cells
     /// ([`GpuOccupancy::bind_take_max`]), then the threshold and the
     /// bitfield ([`GpuOccupancy::bind_finish`]).
-    pub fn bind_decay(&self, ctx: &GpuContext) -> Bound {
+    pub fn bind_decay(&self, ctx: &GpuContext) -> Result<Bound> {
         let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
-        self.decay.bound(ctx, &[(0, &u), (1, &self.density)], Launch::Threads((self.cascades * CELLS) as u64))
+        self.decay.bound(
+            ctx,
+            &[("prm", &u), ("density", &self.density)],
+            Launch::Threads((self.cascades * CELLS) as u64),
+        )
     }
 
     /// The parameters of a max-take of `n_samples` cells (see [`GpuOccupancy::bind_take_max`]).
@@ -147,27 +151,34 @@ impl GpuOccupancy {
         if cells.size() < capacity as u64 * 4 || sigma.size() < ((capacity * stride) as u64) * 4 {
             return Err(GpuError::Unsupported(format!("occupancy update: buffers shorter than {capacity} samples")));
         }
-        let e = [(0, u.buffer()), (1, &self.density), (2, cells), (3, sigma)];
-        Ok(self.apply.bound(ctx, &e, Launch::Items(capacity as u64)))
+        let e = [("prm", u.buffer()), ("density", &self.density), ("cells", cells), ("sigma", sigma)];
+        self.apply.bound(ctx, &e, Launch::Items(capacity as u64))
     }
 
     /// Per cascade, the prefix sums of the occupied cells an update may
     /// draw (into `prefix`), from the bitfield as it stands: recorded at the
     /// start of an update that draws among occupied cells.
-    pub fn bind_prefix(&self, ctx: &GpuContext) -> Bound {
-        let e = [(6, &self.bits), (7, &self.prefix)];
+    pub fn bind_prefix(&self, ctx: &GpuContext) -> Result<Bound> {
+        let e = [("bits", &self.bits), ("prefix", &self.prefix)];
         self.occupied_prefix.bound(ctx, &e, Launch::Threads(self.cascades as u64 * 256))
     }
 
     /// The threshold (min(0.01, mean of cascade 0)) and the bitfield.
-    pub fn bind_finish(&self, ctx: &GpuContext) -> Vec<Bound> {
+    pub fn bind_finish(&self, ctx: &GpuContext) -> Result<Vec<Bound>> {
         let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
-        let sums =
-            self.sums.bound(ctx, &[(0, &u), (1, &self.density), (4, &self.partials)], Launch::Threads(CELLS as u64));
-        let thr = self.thr.bound(ctx, &[(0, &u), (4, &self.partials), (5, &self.threshold)], Launch::Threads(256));
-        let e = [(0, &u), (1, &self.density), (5, &self.threshold), (6, &self.bits)];
-        let bitfield = self.bitfield.bound(ctx, &e, Launch::Threads((self.cascades * CELLS / 32) as u64));
-        vec![sums, thr, bitfield]
+        let sums = self.sums.bound(
+            ctx,
+            &[("prm", &u), ("density", &self.density), ("partials", &self.partials)],
+            Launch::Threads(CELLS as u64),
+        )?;
+        let thr = self.thr.bound(
+            ctx,
+            &[("prm", &u), ("partials", &self.partials), ("threshold", &self.threshold)],
+            Launch::Threads(256),
+        )?;
+        let e = [("prm", &u), ("density", &self.density), ("threshold", &self.threshold), ("bits", &self.bits)];
+        let bitfield = self.bitfield.bound(ctx, &e, Launch::Threads((self.cascades * CELLS / 32) as u64))?;
+        Ok(vec![sums, thr, bitfield])
     }
 
     /// Copies the device's grid into `grid` (density and bits).

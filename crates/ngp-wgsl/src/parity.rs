@@ -68,7 +68,7 @@ fn f16_round(v: &[f32]) -> Vec<f32> {
 fn f16_copy(ctx: &GpuContext, src: &wgpu::Buffer, n: usize) -> wgpu::Buffer {
     let conv = crate::sample::GpuToF16::new(ctx).unwrap();
     let dst = crate::sample::GpuToF16::alloc(ctx, n).unwrap();
-    submit(ctx, |e| conv.convert(ctx, e, src, &dst, n));
+    submit(ctx, |e| conv.convert(ctx, e, src, &dst, n).unwrap());
     dst
 }
 
@@ -405,7 +405,7 @@ fn sampler_matches_its_rust_mirror() {
     let s = crate::sample::GpuSampler::new(&ctx).unwrap();
     let n = 100_003;
     let b = ctx.poisoned("values", n).unwrap();
-    submit(&ctx, |e| s.fill(&ctx, e, &b, n, 1337, 42));
+    submit(&ctx, |e| s.fill(&ctx, e, &b, n, 1337, 42).unwrap());
     let g: Vec<f32> = ctx.read("values", &b, n).unwrap();
     for (k, x) in g.iter().enumerate() {
         assert_eq!(*x, crate::sample::uniform(1337, 42, k as u32));

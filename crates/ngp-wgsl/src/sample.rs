@@ -67,14 +67,15 @@ impl GpuSampler {
         n: usize,
         seed: u32,
         step: u32,
-    ) {
+    ) -> Result<()> {
         let u = Uniform::new(ctx, "sample params", &SampleParams { n_values: n as u32, seed, step, _pad: 0 });
-        shaders::record(enc, [&self.bind(ctx, &u, values, n)]);
+        shaders::record(enc, [&self.bind(ctx, &u, values, n)?]);
+        Ok(())
     }
 
     /// Filling `values[..n]` with the uniforms of the (seed, step) that `u`
     /// holds, bound once (a trainer rewrites `u` per step).
-    pub fn bind(&self, ctx: &GpuContext, u: &Uniform<SampleParams>, values: &wgpu::Buffer, n: usize) -> Bound {
+    pub fn bind(&self, ctx: &GpuContext, u: &Uniform<SampleParams>, values: &wgpu::Buffer, n: usize) -> Result<Bound> {
         self.kernel.bound(ctx, &[(0, u.buffer()), (1, values)], Launch::Threads(n as u64))
     }
 }
@@ -103,9 +104,10 @@ impl GpuToF16 {
         src: &wgpu::Buffer,
         dst: &wgpu::Buffer,
         n: usize,
-    ) {
+    ) -> Result<()> {
         let u = ctx.uniform("convert params", &ConvertParams { n: n as u32, _pad0: 0, _pad1: 0, _pad2: 0 });
-        let g = self.kernel.bind(ctx, 0, &[(0, &u), (1, src), (2, dst)]);
+        let g = self.kernel.bind(ctx, 0, &[(0, &u), (1, src), (2, dst)])?;
         self.kernel.dispatch(enc, &[&g], n as u64);
+        Ok(())
     }
 }

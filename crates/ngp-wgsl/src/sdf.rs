@@ -88,7 +88,7 @@ impl GpuSdfTrainer {
         let g0 = [(0, &u), (1, &levels), (2, &params), (3, &positions), (4, &targets), (5, &partials)];
         let adam = GpuAdam::new(ctx, n, &groups)?;
         let steps = vec![
-            train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64)),
+            train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64))?,
             adam.bind(ctx, AdamBuffers { params: &params, m: &m, v: &v, grad: &grad })?,
         ];
         Ok(Self {

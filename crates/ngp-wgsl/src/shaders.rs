@@ -27,6 +27,7 @@
 //! naga, and checks every uniform struct against its Rust mirror through
 //! naga's layout of the module.
 
+use crate::bindings::{BindingInfo, Slot};
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 
@@ -170,12 +171,22 @@ pub fn all_capabilities() -> naga::valid::Capabilities {
 
 /// Parses and validates a composed module with naga.
 pub fn validate(name: &str, src: &str, caps: naga::valid::Capabilities) -> Result<naga::Module> {
+    Ok(validate_with_info(name, src, caps)?.0)
+}
+
+/// As [`validate`], with naga's analysis of the module (what each entry
+/// point uses).
+pub fn validate_with_info(
+    name: &str,
+    src: &str,
+    caps: naga::valid::Capabilities,
+) -> Result<(naga::Module, naga::valid::ModuleInfo)> {
     let module = naga::front::wgsl::parse_str(src)
         .map_err(|e| GpuError::Shader { name: name.into(), message: e.emit_to_string(src) })?;
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
         .validate(&module)
         .map_err(|e| GpuError::Shader { name: name.into(), message: e.emit_to_string(src) })?;
-    Ok(module)
+    Ok((module, info))
 }
 
 /// Refuses a Rust-side workgroup size that differs from the one the entry
@@ -199,6 +210,8 @@ pub struct Kernel {
     pub pipeline: wgpu::ComputePipeline,
     /// Threads per workgroup (as the shader declares).
     pub workgroup: u32,
+    /// The bindings the entry point uses (naga's reflection).
+    pub layout: Vec<BindingInfo>,
     /// The context's counters (dispatches are counted as they are recorded).
     counters: std::sync::Arc<crate::context::Counters>,
 }
@@ -222,8 +235,10 @@ impl Kernel {
         if ctx.features.subgroup {
             caps |= naga::valid::Capabilities::SUBGROUP;
         }
-        let reflected = validate(name, src, caps)?;
+        let (reflected, info) = validate_with_info(name, src, caps)?;
         check_workgroup(name, &reflected, entry, workgroup)?;
+        let layout = crate::bindings::reflect(&reflected, &info, entry)
+            .ok_or_else(|| GpuError::Shader { name: name.into(), message: format!("no layout for entry {entry}") })?;
         let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(name),
             source: wgpu::ShaderSource::Wgsl(src.to_string().into()),
@@ -236,20 +251,29 @@ impl Kernel {
             compilation_options: Default::default(),
             cache: None,
         });
-        Ok(Self { name: name.into(), pipeline, workgroup, counters: ctx.counters.clone() })
+        Ok(Self { name: name.into(), pipeline, workgroup, layout, counters: ctx.counters.clone() })
     }
 
-    /// A bind group of `group` from `(binding, buffer)` pairs.
-    pub fn bind(&self, ctx: &GpuContext, group: u32, entries: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
+    /// A bind group of `group` from `(binding, buffer)` pairs, each
+    /// binding named by the shader's variable name or its number and
+    /// checked against the entry point's reflected bindings
+    /// ([`crate::bindings`]).
+    pub fn bind<K: Slot>(
+        &self,
+        ctx: &GpuContext,
+        group: u32,
+        entries: &[(K, &wgpu::Buffer)],
+    ) -> Result<wgpu::BindGroup> {
+        let entries = crate::bindings::resolve(&self.name, &self.layout, group, entries)?;
         let entries: Vec<wgpu::BindGroupEntry> = entries
             .iter()
             .map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() })
             .collect();
-        ctx.create_bind_group(&wgpu::BindGroupDescriptor {
+        Ok(ctx.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some(&self.name),
             layout: &self.pipeline.get_bind_group_layout(group),
             entries: &entries,
-        })
+        }))
     }
 
     /// The workgroup grid of `threads` threads: wrapped into y past 65535
@@ -260,20 +284,25 @@ impl Kernel {
 
     /// This kernel with a bind group of group 0 from `(binding, buffer)`
     /// pairs and its launch, to record once or many times.
-    pub fn bound(&self, ctx: &GpuContext, entries: &[(u32, &wgpu::Buffer)], launch: Launch) -> Bound {
+    pub fn bound<K: Slot>(&self, ctx: &GpuContext, entries: &[(K, &wgpu::Buffer)], launch: Launch) -> Result<Bound> {
         self.bound_groups(ctx, &[entries], launch)
     }
 
     /// As [`Kernel::bound`] with bind groups 0, 1, ... from `groups`.
-    pub fn bound_groups(&self, ctx: &GpuContext, groups: &[&[(u32, &wgpu::Buffer)]], launch: Launch) -> Bound {
+    pub fn bound_groups<K: Slot>(
+        &self,
+        ctx: &GpuContext,
+        groups: &[&[(K, &wgpu::Buffer)]],
+        launch: Launch,
+    ) -> Result<Bound> {
         let (launch, per_item) = match launch {
             Launch::Threads(t) => (Grid::Direct(self.grid(t)), false),
             Launch::Items(t) => (Grid::Direct(self.grid(t)), true),
             Launch::Indirect(args, offset) => (Grid::Indirect(args.clone(), offset), false),
         };
-        let groups = groups.iter().enumerate().map(|(i, e)| self.bind(ctx, i as u32, e)).collect();
+        let groups = groups.iter().enumerate().map(|(i, e)| self.bind(ctx, i as u32, e)).collect::<Result<_>>()?;
         let counters = self.counters.clone();
-        Bound { pipeline: self.pipeline.clone(), groups, launch, per_item, workgroup: self.workgroup, counters }
+        Ok(Bound { pipeline: self.pipeline.clone(), groups, launch, per_item, workgroup: self.workgroup, counters })
     }
 
     /// Records a dispatch of `threads` threads (see [`Kernel::grid`]).
