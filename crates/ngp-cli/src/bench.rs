@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use ngp_core::image_trainer::ImageTrainer;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
@@ -170,6 +169,7 @@ struct ImagePoint {
     steps: u32,
     psnr_db: f64,
     psnr_srgb_db: f64,
+    samples_per_sec: f64,
 }
 
 #[derive(Serialize)]
@@ -178,41 +178,65 @@ struct ImageReport {
     width: u32,
     height: u32,
     batch: u32,
+    /// Where it ran ("the CPU with N threads" or "the GPU <adapter>").
+    device: String,
     points: Vec<ImagePoint>,
     peak_rss_bytes: Option<u64>,
+    /// GPU work per step (`null` on the CPU).
+    per_step: Option<PerStep>,
 }
 
+/// `ngp bench image`: full-image PSNR after given training times, on
+/// either backend through the one trainer handle.
 fn image(a: ImageArgs) -> Result<()> {
-    if let Some(ctx) = a.train.device.pick()? {
-        return crate::device::bench_image(&ctx, &a);
-    }
+    let gpu = a.train.device.pick()?;
+    let storage = match &gpu {
+        Some(ctx) => a.train.device.storage(ctx)?,
+        None => ngp_wgsl::shaders::Storage::F32,
+    };
     let target = load_target(&a.image)?;
     let cfg = image_config(a.train.config.as_deref(), a.train.batch, a.train.lr)?;
     let (w, h, batch) = (target.width, target.height, cfg.batch_size);
-    println!("image {} ({w}x{h}), batch {batch}, {} threads", a.image.display(), rayon::current_num_threads());
-    let mean = t_mean(&target);
-    println!("mean linear value {mean:.3}");
-    println!("{:>8} | {:>7} | {:>15} | {:>13}", "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB");
-    let mut t = ImageTrainer::new(cfg, target, a.train.seed)?;
+    let mut t = ngp::Trainer::image(cfg, &target, a.train.seed, &gpu.into(), storage)?;
+    println!("image {} ({w}x{h}), batch {batch}, on {}", a.image.display(), t.where_());
+    println!("mean linear value {:.3}", t_mean(&target));
+    println!(
+        "{:>8} | {:>7} | {:>15} | {:>13} | {:>12}",
+        "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB", "M samples/s"
+    );
     let mut points = Vec::new();
     let mut at = a.at.clone();
     at.sort_by(|x, y| x.total_cmp(y));
     let mut done = 0.0;
     for &s in &at {
         // `train` counts only training time; the PSNR evaluation sits outside it.
-        t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _| {})?;
+        let mut rate = 0.0;
+        t.train(Budget::seconds(s - done), u32::MAX, &mut |p, _, _| rate = p.samples_per_sec)?;
         done = s;
-        let (lin, srgb) = t.full_psnr_both();
-        let p = ImagePoint { seconds: s, steps: t.model.step, psnr_db: lin, psnr_srgb_db: srgb };
-        println!("{:>8.1} | {:>7} | {:>15.2} | {:>13.2}", p.seconds, p.steps, p.psnr_db, p.psnr_srgb_db);
+        let (lin, srgb) = crate::device::psnr_both(&t.image_render(w, h)?, &target);
+        let p =
+            ImagePoint { seconds: s, steps: t.steps_taken(), psnr_db: lin, psnr_srgb_db: srgb, samples_per_sec: rate };
+        println!("{s:>8.1} | {:>7} | {lin:>15.2} | {srgb:>13.2} | {:>12.3}", p.steps, rate / 1e6);
         points.push(p);
+    }
+    let per_step = t.per_step(COUNTED_STEPS)?.map(PerStep::of);
+    if let Some(p) = &per_step {
+        println!("{}", p.line());
     }
     let peak = ngp_core::mem::peak_rss_bytes();
     if let Some(b) = peak {
         println!("peak memory {}", crate::fmt_bytes(b));
     }
-    let r =
-        ImageReport { image: a.image.display().to_string(), width: w, height: h, batch, points, peak_rss_bytes: peak };
+    let r = ImageReport {
+        image: a.image.display().to_string(),
+        width: w,
+        height: h,
+        batch,
+        device: t.where_(),
+        points,
+        peak_rss_bytes: peak,
+        per_step,
+    };
     write_json(a.json, &r)
 }
 

@@ -2,11 +2,12 @@
 //! frames per second at a window size. The camera orbits the viewer's home
 //! view by a few degrees a frame (novel views), rays stop at transmittance
 //! 0.01 and step at least a pixel's footprint, as the viewer renders.
-//! CPU: `NerfModel::render_rays_lod` into host memory. GPU: the viewer's
+//! CPU: `NerfModel::render` (interactive quality) into host memory. GPU: the viewer's
 //! GPU path, `GpuNerfModel::render_display` into a display image on the
 //! device (nothing read back but the render's counters, once a frame), timed to the
 //! device's completion. Presenting the window is not included.
 
+use ngp_core::nerf::render::{RenderOut, RenderQuality};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -117,7 +118,13 @@ pub fn bench(a: ViewArgs) -> Result<()> {
                     .flat_map(|y| (0..w).map(move |x| (x, y)))
                     .map(|(x, y)| ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
                     .collect();
-                let s = m.render_rays_lod(&rays, bg, 0.01, cone, &mut c, &mut d, &mut o);
+                let s = m.render(
+                    &rays,
+                    bg,
+                    0.01,
+                    RenderQuality::Interactive { cone_angle: cone },
+                    RenderOut::of(&mut c, &mut d, &mut o),
+                );
                 if i > 0 {
                     times.push(t0.elapsed().as_secs_f64());
                     samples += s;

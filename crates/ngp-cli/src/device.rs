@@ -1,6 +1,5 @@
 //! `--device auto|gpu|cpu`: where a command runs, and the GPU versions of
-//! the image commands (train IMAGE, render of image snapshots, bench image,
-//! bench field). The NeRF commands choose their backend in nerf_backend.rs;
+//! the image commands (render of image snapshots, bench field). The NeRF commands choose their backend in nerf_backend.rs;
 //! commands without a GPU path make `--device gpu` an error and run `auto`
 //! on the CPU.
 
@@ -8,8 +7,6 @@ use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use ngp_core::image_io::{LinearImage, linear_to_srgb, psnr};
 use ngp_core::image_trainer::ImageModel;
-use ngp_core::progress::Budget;
-use ngp_wgsl::image::GpuImageTrainer;
 use ngp_wgsl::shaders::Storage;
 use ngp_wgsl::{AdapterPolicy, GpuContext};
 
@@ -84,38 +81,6 @@ pub fn psnr_both(img: &LinearImage, target: &LinearImage) -> (f64, f64) {
 /// `ngp render` of an image snapshot on the GPU.
 pub fn render_image(ctx: &GpuContext, d: &DeviceArgs, model: &ImageModel, w: u32, h: u32) -> Result<LinearImage> {
     Ok(ngp_wgsl::image::render_model(ctx, model, w, h, d.storage(ctx)?)?)
-}
-
-/// `ngp bench image --device gpu`: full-image PSNR after given training times.
-pub fn bench_image(ctx: &GpuContext, a: &crate::bench::ImageArgs) -> Result<()> {
-    let target = crate::train::load_target(&a.image)?;
-    let cfg = crate::train::image_config(a.train.config.as_deref(), a.train.batch, a.train.lr)?;
-    let (w, h, batch) = (target.width, target.height, cfg.batch_size);
-    println!("image {} ({w}x{h}), batch {batch}, GPU {}", a.image.display(), ctx.info.name);
-    println!(
-        "{:>8} | {:>7} | {:>15} | {:>13} | {:>12}",
-        "seconds", "steps", "PSNR linear dB", "PSNR sRGB dB", "M samples/s"
-    );
-    let storage = a.train.device.storage(ctx)?;
-    let mut t = GpuImageTrainer::new(ctx, cfg, &target, a.train.seed, storage)?;
-    let mut at = a.at.clone();
-    at.sort_by(|x, y| x.total_cmp(y));
-    let mut points = Vec::new();
-    let mut done = 0.0;
-    for &s in &at {
-        let mut rate = 0.0;
-        t.train(Budget::seconds(s - done), u32::MAX, &mut |p, _| rate = p.samples_per_sec)?;
-        done = s;
-        let (lin, srgb) = psnr_both(&t.render(w, h)?, &target);
-        println!("{s:>8.1} | {:>7} | {lin:>15.2} | {srgb:>13.2} | {:>12.3}", t.step, rate / 1e6);
-        points.push(serde_json::json!({"seconds": s, "steps": t.step, "psnr_db": lin, "psnr_srgb_db": srgb,
-                                       "samples_per_sec": rate}));
-    }
-    let per_step = crate::bench::PerStep::measure(ctx, crate::bench::COUNTED_STEPS, || t.step())?;
-    println!("{}", per_step.line());
-    let r = serde_json::json!({"image": a.image.display().to_string(), "width": w, "height": h, "batch": batch,
-                               "adapter": ctx.info.name, "points": points, "per_step": per_step});
-    crate::bench::write_json(a.json.clone(), &r)
 }
 
 /// `ngp bench field --device gpu`: the standard NeRF field on the GPU, and

@@ -42,8 +42,8 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
         None | Some("occupancy") => Sampler::Occupancy,
         Some("uniform") => match n[..] {
             [] => Sampler::Uniform { n: 64 },
-            [k] if (1..=1024).contains(&k) => Sampler::Uniform { n: k },
-            _ => bail!("--sampler uniform takes one sample count in 1..=1024 (--samples 64)"),
+            [k] => Sampler::Uniform { n: k },
+            _ => bail!("--sampler uniform takes one sample count (--samples 64)"),
         },
         Some("proposal") => {
             let (n0, lo, hi) = match n[..] {
@@ -52,13 +52,7 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
                 [a, b, c] => (a, b, c),
                 _ => bail!("--sampler proposal takes --samples N0,N1 or N0,N1MIN,N1MAX"),
             };
-            if !(2..=512).contains(&n0) || !(1..=512).contains(&lo) || hi < lo || hi > 512 {
-                bail!("proposal samples must be 2..=512 (N0) and 1 <= N1MIN <= N1MAX <= 512");
-            }
             let n0b = a.proposal_b.unwrap_or(0);
-            if n0b > 1024 {
-                bail!("--proposal-b must be at most 1024");
-            }
             let mut pc = ProposalConfig { n0, n0b, n1_min: lo, n1_max: hi, ..Default::default() };
             if let Some(s) = a.anneal_steps {
                 pc.anneal_steps = s;
@@ -68,9 +62,6 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
         Some(o) => bail!("unknown sampler {o:?} (occupancy, uniform, proposal)"),
     };
     if let Some(r) = a.rays_per_step {
-        if !(1..=(1 << 20)).contains(&r) {
-            bail!("--rays-per-step must be in 1..=1048576");
-        }
         cfg.rays_per_step = Some(r);
     }
     if a.proposal_b.is_some() && !matches!(cfg.sampler, Sampler::Proposal(_)) {
@@ -78,11 +69,9 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
     }
     cfg.contract = a.contract;
     if let Some(w) = a.distortion {
-        if !(w.is_finite() && w >= 0.0) {
-            bail!("--distortion must be >= 0, got {w}");
-        }
         cfg.distortion_weight = w;
     }
+    // The options' ranges are the configuration's own checks.
     cfg.validate()?;
     Ok(cfg)
 }

@@ -102,6 +102,38 @@ fn image_train_render_and_bench_on_the_gpu() {
     }
 }
 
+/// `ngp bench image` runs through the one trainer handle: the same JSON
+/// on both backends, the GPU's with its per-step counts (0 buffers and
+/// bind groups created, 0 blocking waits, 1 submit), the CPU's with none.
+#[test]
+fn bench_image_writes_one_report_on_both_backends() {
+    let dir = tempfile::tempdir().unwrap();
+    let devices: &[&str] = if have_gpu() { &["cpu", "gpu"] } else { &["cpu"] };
+    let image = asset("pattern.png");
+    for dev in devices {
+        let json = dir.path().join(format!("{dev}.json"));
+        let args = ["bench", "image", s(&image), "--at", "0.2", "--batch", "1024", "--device", dev];
+        ok(&ngp(&[&args[..], &["--json", s(&json)]].concat()));
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let p = &v["points"][0];
+        assert!(p["steps"].as_u64().is_some_and(|n| n > 0), "{dev}: {v}");
+        for k in ["psnr_db", "psnr_srgb_db", "samples_per_sec"] {
+            assert!(p[k].as_f64().is_some_and(|x| x > 0.0), "{dev}: {k} in {v}");
+        }
+        assert_eq!(v["batch"], 1024, "{dev}: {v}");
+        let per = &v["per_step"];
+        if *dev == "gpu" {
+            assert!(v["device"].as_str().unwrap().starts_with("the GPU"), "{v}");
+            for (k, want) in [("buffers_created", 0.0), ("bind_groups_created", 0.0), ("blocking_waits", 0.0)] {
+                assert_eq!(per[k].as_f64(), Some(want), "{k} in {v}");
+            }
+            assert_eq!(per["submits"].as_f64(), Some(1.0), "{v}");
+        } else {
+            assert!(v["device"].as_str().unwrap().starts_with("the CPU") && per.is_null(), "{v}");
+        }
+    }
+}
+
 #[test]
 fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
     let dir = tempfile::tempdir().unwrap();

@@ -9,6 +9,7 @@
 //! `DUMP=PATH`: write the preview's colour, depth and opacity (f32s);
 //! `REF=PATH`: the same of an evaluation-quality render of the same rays.
 
+use ngp_core::nerf::render::{RenderOut, RenderQuality};
 use std::time::Instant;
 
 use ngp_core::nerf::model::NerfModel;
@@ -35,7 +36,13 @@ fn main() -> anyhow::Result<()> {
     let mut samples = 0;
     for _ in 0..repeats {
         let t0 = Instant::now();
-        samples = m.render_rays_lod(&rays, bg, 0.01, 1.0 / k.fx, &mut c, &mut d, &mut o);
+        samples = m.render(
+            &rays,
+            bg,
+            0.01,
+            RenderQuality::Interactive { cone_angle: 1.0 / k.fx },
+            RenderOut::of(&mut c, &mut d, &mut o),
+        );
         times.push(t0.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
@@ -49,7 +56,7 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(out) = std::env::var_os("REF") {
         // The evaluation-quality render of the same rays, for comparison.
-        m.render_rays(&rays, bg, 1e-4, &mut c, &mut d, &mut o);
+        m.render(&rays, bg, 1e-4, RenderQuality::Eval, RenderOut::of(&mut c, &mut d, &mut o));
         dump(out, &c, &d, &o)?;
     }
     // As the viewer renders it: a progressive chain (64, 128, 256 px

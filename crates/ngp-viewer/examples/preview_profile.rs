@@ -5,6 +5,7 @@
 //!
 //! cargo run --release -p ngp-viewer --example preview_profile -- DIR [STEPS...]
 
+use ngp_core::nerf::render::{RenderOut, RenderQuality};
 use std::time::Instant;
 
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
@@ -68,7 +69,13 @@ fn main() -> anyhow::Result<()> {
         for (min_t, cone) in [(1e-4f32, 0.0f32), (0.01, 0.0), (0.01, 1.0 / k.fx)] {
             let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
             let t0 = Instant::now();
-            let samples = t.model.render_rays_lod(&rays, bg, min_t, cone, &mut c, &mut d, &mut o);
+            let samples = t.model.render(
+                &rays,
+                bg,
+                min_t,
+                RenderQuality::Interactive { cone_angle: cone },
+                RenderOut::of(&mut c, &mut d, &mut o),
+            );
             let dt = t0.elapsed().as_secs_f64();
             let psnr = reference.as_ref().map_or(f64::INFINITY, |r: &Vec<f32>| ngp_core::metrics::psnr(&c, r));
             println!(
@@ -91,7 +98,13 @@ fn main() -> anyhow::Result<()> {
         let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
         let t0 = Instant::now();
         for _ in 0..repeat {
-            t.model.render_rays_lod(&rays, bg, 0.01, 1.0 / k.fx, &mut c, &mut d, &mut o);
+            t.model.render(
+                &rays,
+                bg,
+                0.01,
+                RenderQuality::Interactive { cone_angle: 1.0 / k.fx },
+                RenderOut::of(&mut c, &mut d, &mut o),
+            );
         }
         println!("{repeat} preview renders: {:.0} ms each", t0.elapsed().as_secs_f64() * 1e3 / repeat as f64);
     }

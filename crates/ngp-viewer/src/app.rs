@@ -14,6 +14,7 @@ use ngp_wgsl::GpuContext;
 
 use crate::ViewArgs;
 use crate::camera::{FRUSTUM_EDGES, OrbitCamera, UpAxis, fov_y_deg, frustum};
+use crate::instrument::{Bench, ReportCtx, Screenshot, Shown};
 use crate::render::{Mode, TrainingViews, ViewSpec, render, save_png};
 use crate::session::{Command, Msg, RenderDone, RenderRequest, Shared, spawn_renderer, spawn_session};
 
@@ -68,30 +69,17 @@ pub struct App {
     /// Preview (level >= 1) arrival times, for updates/s.
     preview_times: std::collections::VecDeque<Instant>,
     ui_ms: std::collections::VecDeque<f64>,
-    frame_times: Vec<f64>,
-    ui_times: Vec<f64>,
-    last_frame: Option<Instant>,
     started: Instant,
-    bench_previews: usize,
-    screenshot: Option<Receiver<Arc<egui::ColorImage>>>,
-    screenshot_done: bool,
-    bench_orbit: bool,
+    /// `--bench-seconds` measurements.
+    bench: Bench,
+    /// `--screenshot`.
+    screenshot: Screenshot,
     viewport_px: (u32, u32),
-    /// Measurements start when the first preview is shown (after loading and the first steps).
-    bench_t0: Option<Instant>,
     /// `--training-view`: applied once the scene is loaded.
     pending_snap: Option<usize>,
     /// Training / rendering fractions of the wall time over the last 3 s.
     split_measured: Option<[f64; 2]>,
     split_hist: std::collections::VecDeque<(Instant, [f64; 2])>,
-    /// While benchmarking: images shown, by size; training steps the shown
-    /// model lagged behind; the arbiter's busy seconds at the start.
-    bench_updates: std::collections::BTreeMap<(u32, u32), usize>,
-    bench_lag: Vec<f64>,
-    bench_busy0: [f64; 2],
-    bench_step0: u32,
-    first_image_s: Option<f64>,
-    first_preview_s: Option<f64>,
 }
 
 impl App {
@@ -121,25 +109,13 @@ impl App {
             out_dir: args.out.display().to_string(),
             preview_times: Default::default(),
             ui_ms: Default::default(),
-            frame_times: Vec::new(),
-            ui_times: Vec::new(),
-            last_frame: None,
             started: Instant::now(),
-            bench_previews: 0,
-            screenshot: None,
-            screenshot_done: false,
-            bench_orbit: args.bench_orbit,
+            bench: Bench::new(args.bench_orbit),
+            screenshot: Screenshot::default(),
             viewport_px: (1, 1),
-            bench_t0: None,
             pending_snap: args.training_view,
             split_measured: None,
             split_hist: Default::default(),
-            bench_updates: Default::default(),
-            bench_lag: Vec::new(),
-            bench_busy0: [0.0; 2],
-            bench_step0: 0,
-            first_image_s: None,
-            first_preview_s: None,
             args,
         };
         if let Some(e) = gpu_error {
@@ -251,29 +227,17 @@ impl App {
                     None => self.texture = Some(ctx.load_texture("ngp-view", img, opts)),
                 }
             }
-            let now = self.started.elapsed().as_secs_f64();
-            self.first_image_s.get_or_insert(now);
-            if self.bench_t0.is_some() {
-                *self.bench_updates.entry((r.image.width, r.image.height)).or_default() += 1;
-                let trained = s.shared.trained_step.load(Ordering::SeqCst);
-                self.bench_lag.push(trained.saturating_sub(r.image.step) as f64);
-            }
-            // While orbiting, chains never finish: measure from the first image.
-            if self.bench_orbit && self.bench_t0.is_none() {
-                self.bench_t0 = Some(Instant::now());
-                self.bench_busy0 = s.shared.arbiter.busy();
-                self.bench_step0 = s.shared.trained_step.load(Ordering::SeqCst);
-            }
+            let shown = Shown {
+                at_s: self.started.elapsed().as_secs_f64(),
+                size: (r.image.width, r.image.height),
+                step: r.image.step,
+                level: r.level,
+                trained: s.shared.trained_step.load(Ordering::SeqCst),
+                busy: s.shared.arbiter.busy(),
+            };
+            self.bench.on_image(&shown, self.args.bench_after_steps);
             if r.level >= 1 {
                 self.preview_times.push_back(Instant::now());
-                if self.bench_t0.is_some() {
-                    self.bench_previews += 1;
-                } else if r.image.step >= self.args.bench_after_steps {
-                    self.bench_t0 = Some(Instant::now());
-                    self.bench_busy0 = s.shared.arbiter.busy();
-                    self.bench_step0 = s.shared.trained_step.load(Ordering::SeqCst);
-                    self.first_preview_s = Some(now);
-                }
             }
             self.shown = Some((r.image.step, r.level, r.seconds, r.image.note));
         }
@@ -620,7 +584,7 @@ impl App {
                 self.camera.fly(f, r, u, dt, speed);
             }
         }
-        if self.bench_orbit {
+        if self.bench.orbit {
             self.camera.orbit(2.0, 0.0);
         }
         if self.camera != before {
@@ -713,54 +677,16 @@ impl App {
     /// Headless: take the screenshot once the requested steps are trained and shown.
     fn screenshot_logic(&mut self, ctx: &egui::Context) {
         let Some(path) = self.args.screenshot.clone() else { return };
-        if let Some(rx) = &self.screenshot {
-            if let Ok(img) = rx.try_recv() {
-                let rgba: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
-                let res = save_png(&path, img.size[0] as u32, img.size[1] as u32, &rgba);
-                match res {
-                    Ok(()) => eprintln!("ngp-viewer: wrote {} ({}x{})", path.display(), img.size[0], img.size[1]),
-                    Err(e) => eprintln!("ngp-viewer: {e:#}"),
-                }
-                self.screenshot = None;
-                self.screenshot_done = true;
-                if self.args.exit {
-                    ctx.send_viewport_cmd(egui::ViewportCommand::Close);
-                }
-            } else {
-                ctx.request_repaint();
-            }
-            return;
-        }
-        if self.screenshot_done {
-            return;
-        }
         let want = self.args.after_steps;
         let trains = self.session.as_ref().is_some_and(|s| s.trains);
         let ready = match &self.shown {
-            Some((step, level, _, _)) => {
-                if trains {
-                    *step >= want && *level >= 1
-                } else {
-                    *level >= 2
-                }
-            }
+            Some((step, level, _, _)) if trains => *step >= want && *level >= 1,
+            Some((_, level, _, _)) => *level >= 2,
             None => false,
         };
+        let timed_out = (self.started.elapsed().as_secs_f64() > self.args.timeout).then_some(self.args.timeout);
         let failed = !self.errors.is_empty();
-        let timeout = self.started.elapsed().as_secs_f64() > self.args.timeout;
-        if timeout && !ready && !failed {
-            eprintln!("ngp-viewer: screenshot timeout after {} s, taking it anyway", self.args.timeout);
-        }
-        if ready || failed || timeout {
-            let (tx, rx) = channel();
-            let c = ctx.clone();
-            ctx.request_screenshot(move |img| {
-                let _ = tx.send(img);
-                c.request_repaint();
-            });
-            self.screenshot = Some(rx);
-        }
-        ctx.request_repaint_after(std::time::Duration::from_millis(100));
+        self.screenshot.update(ctx, &path, self.args.exit, (ready, failed), timed_out);
     }
 
     fn bench_logic(&mut self, ctx: &egui::Context) {
@@ -772,49 +698,15 @@ impl App {
         } else {
             ctx.request_repaint_after(std::time::Duration::from_millis(500));
         }
-        if self.bench_t0.is_none_or(|t| t.elapsed().as_secs_f64() < secs) {
-            return;
-        }
-        let stats = |v: &mut Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            let n = v.len().max(1);
-            (
-                v.iter().sum::<f64>() / n as f64,
-                v[(n * 95 / 100).min(v.len().saturating_sub(1))],
-                *v.last().unwrap_or(&0.0),
-            )
+        let c = ReportCtx {
+            step: self.session.as_ref().and_then(|s| s.last.as_ref()).map(|r| r.progress.step).unwrap_or(0),
+            busy: self.session.as_ref().map(|s| s.shared.arbiter.busy()).unwrap_or_default(),
+            train_share: self.train_share,
+            preview: self.preview,
+            viewport: self.viewport_px,
         };
-        let (ui_mean, ui_p95, ui_max) = stats(&mut self.ui_times);
-        let (fr_mean, fr_p95, fr_max) = stats(&mut self.frame_times);
-        let step = self.session.as_ref().and_then(|s| s.last.as_ref()).map(|r| r.progress.step).unwrap_or(0);
-        let busy = self.session.as_ref().map(|s| s.shared.arbiter.busy()).unwrap_or_default();
-        let frac = [0, 1].map(|i| (busy[i] - self.bench_busy0[i]) / secs);
-        let by_size: Vec<String> = self.bench_updates.iter().map(|((w, h), n)| format!("\"{w}x{h}\": {n}")).collect();
-        let all: usize = self.bench_updates.values().sum();
-        let lag = self.bench_lag.iter().sum::<f64>() / self.bench_lag.len().max(1) as f64;
-        let opt = |v: Option<f64>| v.map_or("null".to_string(), |v| format!("{v:.1}"));
-        println!(
-            "{{\"seconds\": {secs}, \"frames\": {}, \"ui_ms_mean\": {ui_mean:.2}, \"ui_ms_p95\": {ui_p95:.2}, \"ui_ms_max\": {ui_max:.2}, \
-             \"frame_interval_ms_mean\": {fr_mean:.2}, \"frame_interval_ms_p95\": {fr_p95:.2}, \"frame_interval_ms_max\": {fr_max:.2}, \
-             \"preview_updates\": {}, \"preview_updates_per_s\": {:.2}, \"images_shown\": {all}, \"images_shown_per_s\": {:.2}, \
-             \"images_by_size\": {{{}}}, \"shown_step_lag_mean\": {lag:.1}, \"train_fraction\": {:.2}, \"render_fraction\": {:.2}, \
-             \"train_share_setting\": {:.2}, \"first_image_s\": {}, \"first_preview_s\": {}, \
-             \"train_steps_at_start\": {}, \"train_steps_at_end\": {step}, \"preview\": {}, \"viewport\": [{}, {}]}}",
-            self.frame_times.len(),
-            self.bench_previews,
-            self.bench_previews as f64 / secs,
-            all as f64 / secs,
-            by_size.join(", "),
-            frac[0],
-            frac[1],
-            self.train_share as f64 / 100.0,
-            opt(self.first_image_s),
-            opt(self.first_preview_s),
-            self.bench_step0,
-            self.preview,
-            self.viewport_px.0,
-            self.viewport_px.1,
-        );
+        let Some(line) = self.bench.report(secs, &c) else { return };
+        println!("{line}");
         self.args.bench_seconds = None;
         ctx.send_viewport_cmd(egui::ViewportCommand::Close);
     }
@@ -843,12 +735,7 @@ impl eframe::App for App {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
         let t0 = Instant::now();
         let ctx = ui.ctx().clone();
-        if let Some(l) = self.last_frame
-            && self.bench_t0.is_some()
-        {
-            self.frame_times.push(l.elapsed().as_secs_f64() * 1e3);
-        }
-        self.last_frame = Some(t0);
+        self.bench.frame_start(t0);
         self.poll(&ctx);
         egui::Panel::left("side").exact_size(320.0).show(ui, |ui| {
             egui::ScrollArea::vertical().show(ui, |ui| self.side_panel(ui, &ctx));
@@ -869,8 +756,6 @@ impl eframe::App for App {
         if self.ui_ms.len() > 60 {
             self.ui_ms.pop_front();
         }
-        if self.bench_t0.is_some() {
-            self.ui_times.push(ms);
-        }
+        self.bench.frame_end(ms);
     }
 }

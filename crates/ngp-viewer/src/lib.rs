@@ -19,6 +19,7 @@
 pub mod app;
 pub mod camera;
 pub mod gpu;
+pub mod instrument;
 pub mod render;
 pub mod schedule;
 pub mod session;

@@ -10,6 +10,7 @@
 //! draws it with an `egui_wgpu` paint callback; [`nerf_camera`] is the
 //! camera both paths render.
 
+use ngp_core::nerf::render::{RenderOut, RenderQuality};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -321,7 +322,13 @@ impl Chain {
                         // default) and step at least a pixel's footprint.
                         let cone = 1.0 / k.fx.max(k.fy).max(1e-3);
                         let bg = m.eval_background();
-                        self.samples += m.render_rays_lod(&rays, bg, 0.01, cone, &mut c, &mut d, &mut o);
+                        self.samples += m.render(
+                            &rays,
+                            bg,
+                            0.01,
+                            RenderQuality::Interactive { cone_angle: cone },
+                            RenderOut::of(&mut c, &mut d, &mut o),
+                        );
                         for (j, &q) in px.iter().enumerate() {
                             let i = at(q);
                             rgb[i * 3..i * 3 + 3].copy_from_slice(&c[j * 3..j * 3 + 3]);

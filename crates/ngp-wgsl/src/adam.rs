@@ -12,13 +12,21 @@ use crate::shaders::{self, Bound, Kernel, Launch, Storage};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct AdamParams {
+    /// Parameters in the flat vector (one thread each).
     pub n: u32,
+    /// Entries of the `groups` storage array.
     pub n_groups: u32,
+    /// The MLP groups' learning rate for this step, bias-corrected and decayed on the host.
     pub lr_net: f32,
+    /// The hash-table groups' learning rate for this step, bias-corrected and decayed on the host.
     pub lr_grid: f32,
+    /// Decay rate of the first moment.
     pub beta1: f32,
+    /// Decay rate of the second moment.
     pub beta2: f32,
+    /// Added to the square root of the second moment before dividing.
     pub epsilon: f32,
+    /// L2 regularisation weight, added to the MLP groups' gradient as `l2_reg * param` (not the grid's).
     pub l2_reg: f32,
 }
 
@@ -26,20 +34,28 @@ pub struct AdamParams {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct Group {
+    /// First parameter index of the group.
     pub start: u32,
+    /// One past the group's last parameter index.
     pub end: u32,
+    /// 1 for a hash-table group (grid learning rate, no L2, entries with a zero gradient skipped), 0 for an MLP one.
     pub is_grid: u32,
+    /// Padding to 16 bytes; always 0.
     pub _pad: u32,
 }
 
+/// The composed WGSL of the Adam kernel (common helpers + adam.wgsl, f32 storage).
 pub fn source() -> String {
     shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::ADAM])
 }
 
 /// Buffers of one Adam step.
 pub struct AdamBuffers<'a> {
+    /// The flat parameters (f32), updated in place.
     pub params: &'a wgpu::Buffer,
+    /// Adam's first moment, one f32 per parameter, updated in place.
     pub m: &'a wgpu::Buffer,
+    /// Adam's second moment, one f32 per parameter, updated in place.
     pub v: &'a wgpu::Buffer,
     /// Cleared by the step.
     pub grad: &'a wgpu::Buffer,
@@ -47,6 +63,7 @@ pub struct AdamBuffers<'a> {
 
 /// The Adam kernel for one parameter layout.
 pub struct GpuAdam {
+    /// Parameters it updates (each buffer bound must hold at least `n` f32).
     pub n: usize,
     groups: wgpu::Buffer,
     n_groups: u32,
@@ -55,6 +72,9 @@ pub struct GpuAdam {
 }
 
 impl GpuAdam {
+    /// The kernel for `n` parameters split into `groups` (uploaded once); the uniform starts at step 0 of the
+    /// default configuration until [`GpuAdam::set_step`]. Fails when a group lies outside the `n` parameters, or
+    /// when `n` f32 exceed the adapter's storage binding limit.
     pub fn new(ctx: &GpuContext, n: usize, groups: &[ParamGroup]) -> Result<Self> {
         if groups.iter().any(|g| g.end > n || g.start > g.end) {
             return Err(GpuError::Unsupported(format!("a parameter group lies outside the {n} parameters")));

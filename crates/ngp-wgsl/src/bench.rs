@@ -21,9 +21,14 @@ use crate::shaders::{Scatter, Storage};
 /// Samples per second of one measurement.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FieldBenchGpu {
+    /// Samples per training step and per inference pass.
     pub batch: usize,
+    /// Training throughput (fused forward + backward, then Adam over all parameters, always in f32), samples per
+    /// second.
     pub train_samples_per_sec: f64,
+    /// Inference throughput (the fused forward, in the measured storage type), samples per second.
     pub inference_samples_per_sec: f64,
+    /// Parameters of the field (hash tables and both MLPs).
     pub n_params: usize,
 }
 

@@ -13,15 +13,21 @@ use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub struct CompositeParams {
+    /// Rays in the batch (one thread each); threads past it add nothing to the partial sums.
     pub n_rays: u32,
+    /// Loss code ([`shaders::loss_code`]): 0 L2, 1 L1, 2 Huber, 3 relative L2, 4 MAPE.
     pub loss: u32,
+    /// The Huber loss's delta (0 for the other losses).
     pub loss_delta: f32,
+    /// `1 / (3 x n_rays)`: the scale of dL/dC, the loss being the mean over the batch's colour channels.
     pub inv_count: f32,
+    /// A ray stops compositing once its transmittance falls below this.
     pub min_transmittance: f32,
     /// 0: forward only (`d_samples` is not written).
     pub backward: u32,
     /// The `wave` entry point: bit 0 a render batch's first wave, bit 1 its last.
     pub wave: u32,
+    /// Padding to 32 bytes; always 0.
     pub _pad2: u32,
 }
 
@@ -29,11 +35,16 @@ pub struct CompositeParams {
 /// ray input (background rgb, target rgb), per sample gradient (d rgb,
 /// d sigma) and per ray output (rgb, opacity, depth, samples used).
 pub const SAMPLE_FLOATS: usize = 4;
+/// Floats per sample of the `dtt` buffer: the step length dt and the distance t along the ray.
 pub const DTT_FLOATS: usize = 2;
+/// Floats per ray of the `rays` input: background r, g, b, then target r, g, b.
 pub const RAY_FLOATS: usize = 6;
+/// Floats per sample of the gradient `d_samples`: dL/dr, dL/dg, dL/db, dL/dsigma.
 pub const D_SAMPLE_FLOATS: usize = 4;
+/// Floats per ray of `ray_out`: r, g, b, opacity, depth (the weighted mean of t), samples used (as f32).
 pub const RAY_OUT_FLOATS: usize = 6;
 
+/// The composed WGSL of the compositing kernels (common helpers + composite.wgsl: entry points `main` and `wave`).
 pub fn source() -> String {
     shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::COMPOSITE])
 }
@@ -56,12 +67,15 @@ pub struct CompositeBuffers<'a> {
     pub partials: &'a wgpu::Buffer,
 }
 
+/// The compositing kernels: `main` (a batch of rays at once, with the loss and, when asked, its gradients) and
+/// `wave` (one wave of a render batch, carrying each ray's state between waves).
 pub struct GpuComposite {
     kernel: Kernel,
     wave: Kernel,
 }
 
 impl GpuComposite {
+    /// Compiles both entry points (workgroups of 64 rays); fails when the module does not validate.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         let src = source();
         Ok(Self {

@@ -21,13 +21,21 @@ use crate::shaders::{self, Bound, Kernel, Launch, Storage};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub struct DisplayParams {
+    /// Rays in this batch at most (`scatter`, `advance`) or pixels of the image (`colorize`).
     pub n: u32,
+    /// The pixel at the start of the per-pixel working buffer (`scatter`).
     pub first: u32,
+    /// Width of the finished image in pixels, written to its header (`colorize`).
     pub width: u32,
+    /// Height of the finished image in pixels, written to its header (`colorize`).
     pub height: u32,
+    /// What `colorize` shows: 0 colour, 1 depth, 2 opacity ([`DisplayMode`]).
     pub mode: u32,
+    /// Depth is divided by this on `scatter` (the scene's scale, so pixels hold depth in world units).
     pub depth_scale: f32,
+    /// Padding to 32 bytes; always 0.
     pub _pad0: u32,
+    /// Padding to 32 bytes; always 0.
     pub _pad1: u32,
 }
 
@@ -58,9 +66,13 @@ pub const IMAGE_HEADER: usize = 2;
 /// A display image on the device. The buffer only grows; `width` and
 /// `height` are those of the last image written (also in its header).
 pub struct GpuImage {
+    /// The image's u32 words: width and height ([`IMAGE_HEADER`] words), then `width x height` packed RGBA8
+    /// pixels (red in the low byte), row after row.
     pub buffer: wgpu::Buffer,
     capacity: usize,
+    /// Width in pixels of the last image written (0 before any).
     pub width: u32,
+    /// Height in pixels of the last image written (0 before any).
     pub height: u32,
 }
 
@@ -101,10 +113,14 @@ pub struct GpuDisplay {
     range: wgpu::Buffer,
 }
 
+/// The composed WGSL of display.wgsl (with the march counters' `MarchInfo` from info.wgsl): entry points
+/// `scatter`, `advance` and `colorize`.
 pub fn display_source() -> String {
     shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::INFO, shaders::DISPLAY])
 }
 
+/// The WGSL of blit.wgsl (entry points `vs` and `fs`) with `SRGB_TARGET` 1 when the render target encodes sRGB
+/// itself (the fragment shader then returns linear values), 0 when the shader must encode.
 pub fn blit_source(srgb_target: bool) -> String {
     shaders::compose(&shaders::header(Storage::F32, &[("SRGB_TARGET", srgb_target as u32)]), &[shaders::BLIT])
 }
@@ -113,6 +129,8 @@ pub fn blit_source(srgb_target: bool) -> String {
 pub const PIXEL_FLOATS: usize = 5;
 
 impl GpuDisplay {
+    /// Compiles display.wgsl's three entry points and allocates the depth range (2 u32 words); the per-pixel
+    /// working buffer waits for [`GpuDisplay::begin`]. Fails when the module does not validate.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         let src = display_source();
         Ok(Self {
@@ -220,6 +238,8 @@ pub struct GpuBlit {
 }
 
 impl GpuBlit {
+    /// Validates blit.wgsl with naga and builds its render pipeline for the colour target format `target` (an
+    /// sRGB format gets linear values, others sRGB-encoded ones); fails when the module does not validate.
     pub fn new(ctx: &GpuContext, target: wgpu::TextureFormat) -> Result<Self> {
         let src = blit_source(target.is_srgb());
         shaders::validate("blit", &src, naga::valid::Capabilities::default())?;

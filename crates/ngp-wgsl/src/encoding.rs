@@ -12,13 +12,22 @@ use crate::shaders::{self, Kernel, Scatter, Storage};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct EncodeParams {
+    /// Points to encode (the dispatch runs one thread per point and level).
     pub n: u32,
+    /// Dimensions of a position (2 or 3): floats per point of `positions`.
     pub dims: u32,
+    /// Levels of the grid (entries of the level table).
     pub n_levels: u32,
+    /// F: features per table entry and per level of the output (at most 8).
     pub features: u32,
+    /// Floats between consecutive points' rows of the encoding output (and of dL/d encoding), at least
+    /// `n_levels x features`.
     pub ld_out: u32,
+    /// Padding to 32 bytes; always 0.
     pub _pad0: u32,
+    /// Padding to 32 bytes; always 0.
     pub _pad1: u32,
+    /// Padding to 32 bytes; always 0.
     pub _pad2: u32,
 }
 
@@ -26,10 +35,15 @@ pub struct EncodeParams {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct Level {
+    /// `N_min * b^l - 1`: a position p in [0,1] maps to `p * scale + 0.5` in the level's vertex coordinates.
     pub scale: f32,
+    /// Vertices per axis of the (virtual) dense grid; dense levels clamp coordinates to `resolution - 1`.
     pub resolution: u32,
+    /// Table entries held by the level (a power of two when hashed: the hash is masked by `entries - 1`).
     pub entries: u32,
+    /// Offset of the level's first parameter within the grid parameters, in elements (not entries).
     pub offset: u32,
+    /// 1 when the level is hashed, 0 when it is dense.
     pub hashed: u32,
 }
 
@@ -51,6 +65,8 @@ pub fn level_table(geom: &GridGeometry) -> Result<Vec<Level>> {
         .collect())
 }
 
+/// The composed WGSL of the encoding's forward (common, grid, encode and encode_fwd.wgsl), the table stored as
+/// `storage`.
 pub fn forward_source(storage: Storage) -> String {
     shaders::compose(
         &shaders::header(storage, &[]),
@@ -58,6 +74,8 @@ pub fn forward_source(storage: Storage) -> String {
     )
 }
 
+/// The composed WGSL of the encoding's backward (encode_bwd.wgsl), scattering into the f32 gradient with
+/// `scatter`'s snippet (a resolved mode: `Auto` composes the float-atomic one).
 pub fn backward_source(scatter: Scatter) -> String {
     shaders::compose(
         &shaders::header(Storage::F32, &[]),
@@ -77,6 +95,7 @@ pub struct EncodeForward<'a> {
 
 /// Buffers of the backward pass.
 pub struct EncodeBackward<'a> {
+    /// `n x dims` positions in [0,1], as in the forward.
     pub positions: &'a wgpu::Buffer,
     /// dL/d encoding, laid out as the forward's output.
     pub d_enc: &'a wgpu::Buffer,
@@ -86,8 +105,11 @@ pub struct EncodeBackward<'a> {
 
 /// The encoding kernels of one grid.
 pub struct GpuEncoding {
+    /// The grid's geometry (levels, features, parameter count), as the CPU indexes it.
     pub geom: GridGeometry,
+    /// Element type of the table the forward reads.
     pub storage: Storage,
+    /// How the backward scatters into the gradient (resolved: never `Auto`).
     pub scatter: Scatter,
     levels: wgpu::Buffer,
     fwd: Kernel,
@@ -95,6 +117,9 @@ pub struct GpuEncoding {
 }
 
 impl GpuEncoding {
+    /// Uploads the level table of `geom` and compiles both kernels (workgroups of 64). Fails with more than 8
+    /// features per level or 2^32 parameters, a table above the storage binding limit, a `storage` or `scatter`
+    /// whose feature the device lacks, or a module that does not validate.
     pub fn new(ctx: &GpuContext, geom: &GridGeometry, storage: Storage, scatter: Scatter) -> Result<Self> {
         if geom.features > 8 {
             return Err(GpuError::Unsupported(format!("{} features per level (at most 8)", geom.features)));

@@ -24,11 +24,15 @@ use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage, Uniform};
 
 /// The device-side state of an image model and its training.
 pub struct GpuImageTrainer {
+    /// The device the trainer's buffers and kernels live on.
     pub ctx: GpuContext,
+    /// The training configuration (encoding, network, loss, optimiser, batch size).
     pub config: ImageConfig,
+    /// The model's layout on the host: hash grid, MLP and where each lies in the flat parameters.
     pub field: ImageField,
     /// Size of the target image.
     pub width: u32,
+    /// Height of the target image in pixels (`width` is its width).
     pub height: u32,
     /// Steps taken.
     pub step: u32,
@@ -46,9 +50,13 @@ pub struct GpuImageTrainer {
     /// loss + backward, Adam.
     steps: Vec<Bound>,
     to_f16: Option<GpuToF16>,
+    /// The flat parameters, one f32 each (`field.n_params`): hash tables, then the MLP at `field.mlp_offset`.
     pub params: wgpu::Buffer,
+    /// Adam's first moment, one f32 per parameter.
     pub m: wgpu::Buffer,
+    /// Adam's second moment, one f32 per parameter.
     pub v: wgpu::Buffer,
+    /// The gradient the backward pass accumulates, one f32 per parameter (Adam zeroes it after its update).
     pub grad: wgpu::Buffer,
     /// `batch x 2` positions of the last step.
     pub positions: wgpu::Buffer,

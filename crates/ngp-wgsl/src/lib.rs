@@ -15,7 +15,10 @@
 //! - [`occupancy`]: the occupancy grid's update (decay, max, threshold, bitfield);
 //! - [`image`]: the image trainer running entirely on the device;
 //! - [`display`]: display images on the device and their blit, for a viewer sharing the device;
-//! - [`bench`]: throughput of the fused field on both backends.
+//! - [`bench`]: throughput of the fused field on both backends;
+//! - [`bindings`]: kernel bindings checked against the shaders' reflection.
+
+#![warn(missing_docs)]
 
 pub mod adam;
 pub mod bench;
@@ -52,8 +55,11 @@ pub use error::{GpuError, Result};
 /// What ngp reports about an adapter.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AdapterSummary {
+    /// The adapter's name as the driver reports it (e.g. "NVIDIA H100", "llvmpipe (LLVM 17.0.6, 256 bits)").
     pub name: String,
+    /// The wgpu backend it runs on, as `Debug` prints it ("Vulkan", "Metal", "Dx12", "Gl").
     pub backend: String,
+    /// The device type, as `Debug` prints [`wgpu::DeviceType`] ("DiscreteGpu", "IntegratedGpu", "Cpu", ...).
     pub device_type: String,
     /// CPU (software) adapters such as lavapipe.
     pub is_software: bool,

@@ -17,13 +17,21 @@ use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage, Uniform};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub struct MlpParams {
+    /// Points of the pass (one thread each).
     pub n: u32,
+    /// 0: points from `positions` (`DIMS` floats each); 1: pixel centres of a `width x height` grid.
     pub pos_mode: u32,
+    /// Width in pixels of the rendered grid (`pos_mode` 1) or of the target image (the image loss).
     pub width: u32,
+    /// Height in pixels of the rendered grid (`pos_mode` 1) or of the target image (the image loss).
     pub height: u32,
+    /// Offset of the first MLP weight in the flat parameters, in elements.
     pub mlp_offset: u32,
+    /// Loss code of a loss snippet ([`shaders::loss_code`]); unused with dL/d output given.
     pub loss: u32,
+    /// The Huber loss's delta (0 for the other losses).
     pub loss_delta: f32,
+    /// 1 / (values in the batch): the loss gradient's scale (`1 / (3 x batch)` for images, `1 / batch` for SDFs).
     pub inv_count: f32,
 }
 
@@ -33,13 +41,18 @@ pub const FWD_WG: u32 = 64;
 /// The compile-time shape of a fused field.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FieldShape {
+    /// The hash grid feeding the MLP (at most 8 features per level).
     pub geom: GridGeometry,
+    /// The MLP: input the encoding's width, every hidden layer of one width, bias-free.
     pub mlp: Mlp,
     /// Offset of the MLP's weights in the flat parameters.
     pub mlp_offset: usize,
 }
 
 impl FieldShape {
+    /// The shape of `geom` feeding `mlp`, whose weights start at `mlp_offset`. Fails when a layer is not
+    /// `n_in -> width -> ... -> n_out` with one hidden width, the MLP's input is not the encoding's output,
+    /// a level has more than 8 features, or the parameters exceed 2^32.
     pub fn new(geom: &GridGeometry, mlp: &Mlp, mlp_offset: usize) -> Result<Self> {
         let nl = mlp.layers.len();
         let width = if nl > 1 { mlp.layers[0].n_out } else { mlp.n_out };
@@ -61,6 +74,7 @@ impl FieldShape {
         Ok(Self { geom: geom.clone(), mlp: mlp.clone(), mlp_offset })
     }
 
+    /// The hidden layers' width (the output width for a network without hidden layers).
     pub fn width(&self) -> usize {
         if self.mlp.layers.len() > 1 { self.mlp.layers[0].n_out } else { self.mlp.n_out }
     }
@@ -70,6 +84,7 @@ impl FieldShape {
         self.mlp.n_in.max(self.width()).max(self.mlp.n_out)
     }
 
+    /// Parameters of the whole field: the grid's (before `mlp_offset`), then the MLP's.
     pub fn n_params(&self) -> usize {
         self.mlp_offset + self.mlp.n_params
     }
@@ -94,6 +109,8 @@ impl FieldShape {
         ]
     }
 
+    /// The composed WGSL of the fused forward (mlp_fwd.wgsl) for this shape, parameters stored as `storage`,
+    /// workgroups of [`FWD_WG`] points.
     pub fn forward_source(&self, storage: Storage) -> String {
         shaders::compose(
             &shaders::header(storage, &self.consts(FWD_WG)),
@@ -145,6 +162,7 @@ pub struct FieldForward<'a> {
 pub struct FieldBackward<'a> {
     /// Flat f32 parameters.
     pub params: &'a wgpu::Buffer,
+    /// `n x dims` points, as in the forward.
     pub positions: &'a wgpu::Buffer,
     /// `n x n_out` dL/d output.
     pub d_out: &'a wgpu::Buffer,
@@ -158,10 +176,16 @@ pub enum Points {
     /// `n` points from the positions buffer.
     Buffer(usize),
     /// The pixel centres of a `width x height` grid (rendering an image).
-    Pixels { width: u32, height: u32 },
+    Pixels {
+        /// Pixels per row.
+        width: u32,
+        /// Rows.
+        height: u32,
+    },
 }
 
 impl Points {
+    /// The number of points: `n`, or `width x height`.
     pub fn count(self) -> usize {
         match self {
             Points::Buffer(n) => n,
@@ -172,8 +196,11 @@ impl Points {
 
 /// The fused field kernels.
 pub struct GpuField {
+    /// The field's compile-time shape.
     pub shape: FieldShape,
+    /// Element type of the parameters the forward reads (the backward reads f32).
     pub storage: Storage,
+    /// How the backward scatters the encoding's gradient (resolved: never `Auto`).
     pub scatter: Scatter,
     pub(crate) levels: wgpu::Buffer,
     fwd: Kernel,
@@ -181,6 +208,10 @@ pub struct GpuField {
 }
 
 impl GpuField {
+    /// Compiles the fused forward and the backward (with dL/d output given, the largest workgroup that fits)
+    /// and uploads the level table. Fails when the device lacks `storage`'s or `scatter`'s feature, the
+    /// forward's weights or the backward's tiles exceed the workgroup memory, the parameters exceed the
+    /// storage binding limit, or a module does not validate.
     pub fn new(ctx: &GpuContext, shape: FieldShape, storage: Storage, scatter: Scatter) -> Result<Self> {
         storage.check(ctx, "mlp_fwd")?;
         let scatter = scatter.resolve(ctx, "mlp_bwd")?;

@@ -18,11 +18,16 @@ pub const OUT_FLOATS: usize = 4;
 /// The compile-time shape of a NeRF field.
 #[derive(Clone, Debug)]
 pub struct NerfShape {
+    /// The host's field: grid, density MLP, colour MLP and their offsets in the flat parameters.
     pub field: NerfField,
+    /// The grid and density MLP as a fused field (its output 0 the log-density, 1..15 the geometry features).
     pub density: FieldShape,
 }
 
 impl NerfShape {
+    /// The shape of `field`. Fails unless the SH degree is 4, the density part is a valid [`FieldShape`], and the
+    /// colour MLP maps the 15 geometry features and 16 SH values to 3 through hidden layers of one width, its
+    /// weights right after the density MLP's.
     pub fn new(field: &NerfField) -> Result<Self> {
         if field.sh_degree != 4 {
             return Err(GpuError::Unsupported(format!("SH degree {} (the GPU encodes degree 4)", field.sh_degree)));
@@ -48,6 +53,7 @@ impl NerfShape {
         if c.layers.len() > 1 { c.layers[0].n_out } else { c.n_out }
     }
 
+    /// Widest layer input or output of either network (the colour MLP's 31 inputs included).
     pub fn maxw(&self) -> usize {
         self.density.maxw().max(self.colour_width()).max(self.field.colour.n_in)
     }
@@ -73,6 +79,8 @@ impl NerfShape {
         v
     }
 
+    /// The composed WGSL of the fused forward (nerf_fwd.wgsl) for this shape, parameters stored as `storage`,
+    /// workgroups of 64 samples.
     pub fn forward_source(&self, storage: Storage) -> String {
         shaders::compose(
             &shaders::header(storage, &self.consts(64)),
@@ -87,6 +95,8 @@ impl NerfShape {
         )
     }
 
+    /// The composed WGSL of the fused backward (net_bwd.wgsl + nerf_bwd.wgsl) in workgroups of `wg` samples,
+    /// scattering into the f32 gradient with `scatter`'s snippet.
     pub fn backward_source(&self, scatter: Scatter, wg: u32) -> String {
         shaders::compose(
             &shaders::header(Storage::F32, &self.consts(wg)),
@@ -122,6 +132,7 @@ pub struct NerfForward<'a> {
     pub positions: &'a wgpu::Buffer,
     /// `n x 3` unit directions.
     pub dirs: &'a wgpu::Buffer,
+    /// `n x OUT_FLOATS` outputs (written): r, g, b, and sigma = exp(min(log-density, 15)).
     pub out: &'a wgpu::Buffer,
 }
 
@@ -129,7 +140,9 @@ pub struct NerfForward<'a> {
 pub struct NerfBackward<'a> {
     /// Flat f32 parameters.
     pub params: &'a wgpu::Buffer,
+    /// `n x 3` positions in [0,1]^3, as in the forward.
     pub positions: &'a wgpu::Buffer,
+    /// `n x 3` unit directions, as in the forward.
     pub dirs: &'a wgpu::Buffer,
     /// `OUT_FLOATS` per sample.
     pub d_out: &'a wgpu::Buffer,
@@ -137,8 +150,12 @@ pub struct NerfBackward<'a> {
     pub grad: &'a wgpu::Buffer,
 }
 
+/// The fused NeRF field kernels: forward (r, g, b, sigma per sample) and backward (dL/d(r, g, b, sigma) given),
+/// one thread per sample.
 pub struct GpuNerfField {
+    /// The field's compile-time shape.
     pub shape: NerfShape,
+    /// Element type of the parameters the forward reads (the backward reads f32).
     pub storage: Storage,
     levels: wgpu::Buffer,
     fwd: Kernel,
@@ -146,6 +163,10 @@ pub struct GpuNerfField {
 }
 
 impl GpuNerfField {
+    /// Compiles the forward (workgroups of 64) and the backward (64 or 32 samples, the largest whose tiles fit
+    /// the workgroup memory) and uploads the level table. Fails when the field's shape is unsupported, the device
+    /// lacks `storage`'s or `scatter`'s feature, the parameters exceed the storage binding limit, the backward's
+    /// tiles do not fit, or a module does not validate.
     pub fn new(ctx: &GpuContext, field: &NerfField, storage: Storage, scatter: Scatter) -> Result<Self> {
         let shape = NerfShape::new(field)?;
         storage.check(ctx, "nerf_fwd")?;
@@ -163,6 +184,7 @@ impl GpuNerfField {
         ctx.uniform("nerf params", &p)
     }
 
+    /// Records the forward of `n` samples (nothing for 0); fails when `out` or `dirs` is too small for them.
     pub fn forward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: NerfForward, n: usize) -> Result<()> {
         if b.out.size() < (n * OUT_FLOATS * 4) as u64 || b.dirs.size() < (n * 12) as u64 {
             return Err(GpuError::Unsupported(format!("NeRF forward buffers too small for {n} samples")));
@@ -227,6 +249,8 @@ impl GpuNerfField {
         self.bwd.bound_groups(ctx, &[&g0, &[(0, b.grad)]], Launch::Indirect(args, offset))
     }
 
+    /// Records the backward of `n` samples (nothing for 0), accumulating into `b.grad`; fails when `d_out` is too
+    /// small for them or `grad` for the field's parameters.
     pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: NerfBackward, n: usize) -> Result<()> {
         if b.d_out.size() < (n * OUT_FLOATS * 4) as u64 || b.grad.size() < self.shape.field.n_params as u64 * 4 {
             return Err(GpuError::Unsupported(format!("NeRF backward buffers too small for {n} samples")));

@@ -256,7 +256,7 @@ impl GpuNerfModel {
     /// Renders a camera view into a display image on the device, nothing
     /// read back but the render's counters: rays stop at transmittance
     /// `min_t` and step at least `cone_angle x t` (as
-    /// `NerfModel::render_rays_lod_cells`: no jumps over empty blocks).
+    /// `NerfModel::render` with `RenderQuality::InteractiveCells`: no jumps over empty blocks).
     /// Returns the samples evaluated. The image's buffer is replaced when
     /// it is too small (see [`GpuImage::reserve`]).
     #[allow(clippy::too_many_arguments)]

@@ -15,20 +15,36 @@ use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct OccParams {
+    /// Cells of all cascades (`cascades x 128^3`): `decay`'s threads and the bitfield's extent.
     pub n_cells: u32,
+    /// Measured samples of a max-take (`apply`), one thread each; 0 for the other entry points.
     pub n_samples: u32,
+    /// Cells in one cascade (`128^3`).
     pub cells_per_cascade: u32,
+    /// Workgroup sums of cascade 0 that `partial_sums` writes and `threshold_of_mean` adds (`128^3 / 256`).
     pub n_partials: u32,
+    /// Factor every cell's optical thickness is multiplied by at each update (0.95).
     pub decay: f32,
+    /// The finest march step (`MIN_STEP`, sqrt(3) / 1024): a density becomes the optical thickness
+    /// `sigma x min_step x 2^cascade`.
     pub min_step: f32,
+    /// Floats between consecutive samples' values in `sigma` (sample s at `s * sigma_stride + sigma_offset`).
     pub sigma_stride: u32,
+    /// Float offset of the density within a sample's values in `sigma`.
     pub sigma_offset: u32,
+    /// 1 when the values are log-densities (the density MLP's output 0: sigma = exp(min(v, 15))), 0 when they
+    /// are densities.
     pub log_density: u32,
+    /// Padding to 48 bytes; always 0.
     pub _pad0: u32,
+    /// Padding to 48 bytes; always 0.
     pub _pad1: u32,
+    /// Padding to 48 bytes; always 0.
     pub _pad2: u32,
 }
 
+/// The composed WGSL of the occupancy update (NeRF constants, common, cells, scan and occupancy.wgsl): entry
+/// points `decay`, `apply`, `partial_sums`, `threshold_of_mean`, `bitfield` and `occupied_prefix`.
 pub fn source() -> String {
     shaders::compose(
         &shaders::header(Storage::F32, &[]),
@@ -38,6 +54,8 @@ pub fn source() -> String {
 
 /// The grid on the device.
 pub struct GpuOccupancy {
+    /// Cascades of the grid (log2(aabb_scale) + 1, at most 8): cascade k is the cube of side 2^k centred on
+    /// (0.5, 0.5, 0.5), in `128^3` cells.
     pub cascades: usize,
     /// `cascades x 128^3` optical thicknesses.
     pub density: wgpu::Buffer,

@@ -1,7 +1,7 @@
 //! Parity of the display kernels (display.wgsl, blit.wgsl) against the CPU:
 //! a NeRF view rendered into a display image on the device matches the
 //! CPU's interactive render marching cell by cell, as the GPU does
-//! (`NerfModel::render_rays_lod_cells`), packed as
+//! (`NerfModel::render` with `RenderQuality::InteractiveCells`), packed as
 //! ngp-viewer's CPU path packs it, in colour, depth and opacity; and the
 //! blit draws an image's pixels into a render target unchanged (a plain
 //! and an sRGB target).
@@ -9,6 +9,7 @@
 use ngp_core::image_io::{depth_rgba, to_u8};
 use ngp_core::nerf::camera::ray;
 use ngp_core::nerf::model::NerfModel;
+use ngp_core::nerf::render::{RenderOut, RenderQuality};
 use ngp_core::nerf::scene::{Frame, Intrinsics};
 
 use crate::context::{GpuContext, test_context};
@@ -25,7 +26,13 @@ fn cpu_display(m: &NerfModel, fr: &Frame, k: &Intrinsics, bg: [f32; 3], cone: f3
         .collect();
     let n = rays.len();
     let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);
-    m.render_rays_lod_cells(&rays, bg, 0.01, cone, &mut c, &mut d, &mut o);
+    m.render(
+        &rays,
+        bg,
+        0.01,
+        RenderQuality::InteractiveCells { cone_angle: cone },
+        RenderOut::of(&mut c, &mut d, &mut o),
+    );
     if mode == DisplayMode::Depth {
         return depth_rgba(&d, |i| o[i] > 0.5);
     }

@@ -11,9 +11,13 @@ use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct SampleParams {
+    /// Values to write (one thread each): `batch x 2` for an image trainer's positions.
     pub n_values: u32,
+    /// The run's seed (the u64 seed folded to 32 bits by the trainer).
     pub seed: u32,
+    /// The training step, hashed with `seed` into the step's key ([`uniform`]).
     pub step: u32,
+    /// Padding to 16 bytes; always 0.
     pub _pad: u32,
 }
 
@@ -21,16 +25,22 @@ pub struct SampleParams {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct ConvertParams {
+    /// Values to convert (one thread each).
     pub n: u32,
+    /// Padding to 16 bytes; always 0.
     pub _pad0: u32,
+    /// Padding to 16 bytes; always 0.
     pub _pad1: u32,
+    /// Padding to 16 bytes; always 0.
     pub _pad2: u32,
 }
 
+/// The composed WGSL of the uniform sampler (common helpers + sample.wgsl).
 pub fn sample_source() -> String {
     shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::SAMPLE])
 }
 
+/// The composed WGSL of the f32 -> f16 conversion (to_f16.wgsl, with `enable f16;`).
 pub fn to_f16_source() -> String {
     shaders::compose(&shaders::header(Storage::F16, &[]), &[shaders::COMMON, shaders::TO_F16])
 }
@@ -54,6 +64,7 @@ pub struct GpuSampler {
 }
 
 impl GpuSampler {
+    /// Compiles sample.wgsl (workgroups of 256); fails when the module does not validate.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         Ok(Self { kernel: Kernel::new(ctx, "sample", &sample_source(), 256)? })
     }
@@ -86,6 +97,8 @@ pub struct GpuToF16 {
 }
 
 impl GpuToF16 {
+    /// Compiles to_f16.wgsl (workgroups of 256); fails when the device lacks SHADER_F16 or the module does not
+    /// validate.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         Storage::F16.check(ctx, "to_f16")?;
         Ok(Self { kernel: Kernel::new(ctx, "to_f16", &to_f16_source(), 256)? })

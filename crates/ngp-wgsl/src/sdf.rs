@@ -22,16 +22,21 @@ use crate::image::{LossRead, learning_rate};
 use crate::mlp::{FieldShape, MlpParams};
 use crate::shaders::{self, Bound, Kernel, Launch, Scatter};
 
+/// The device-side state of an SDF model and its training, with the mesh's ground truth on the host.
 pub struct GpuSdfTrainer {
+    /// The device the trainer's buffers and kernels live on.
     pub ctx: GpuContext,
     /// The model as on the CPU; its `params` are refreshed by [`Self::to_model`].
     pub model: SdfModel,
+    /// The mesh in the unit cube with its BVH and surface sampler: where each step's samples and target
+    /// distances are drawn on the CPU.
     pub truth: MeshTruth,
     seed: u64,
     groups: Vec<ParamGroup>,
     adam: GpuAdam,
     /// The step bound once: the fused forward + loss + backward, then Adam.
     steps: Vec<Bound>,
+    /// The flat parameters on the device, one f32 each (grid, then the MLP at `model.field.mlp_offset`).
     pub params: wgpu::Buffer,
     m: wgpu::Buffer,
     v: wgpu::Buffer,
@@ -48,6 +53,9 @@ pub struct GpuSdfTrainer {
 }
 
 impl GpuSdfTrainer {
+    /// A fresh model of `mesh` (initialised as the CPU trainer's for the same seed) with zero Adam state. Fails
+    /// with `eikonal_weight > 0` (the Eikonal term is CPU-only), an invalid configuration, an unsupported field
+    /// shape, or a kernel the device cannot build.
     pub fn new(ctx: &GpuContext, config: SdfConfig, mesh: &Mesh, seed: u64) -> Result<Self> {
         if config.eikonal_weight > 0.0 {
             return Err(GpuError::Unsupported(
@@ -112,6 +120,7 @@ impl GpuSdfTrainer {
         })
     }
 
+    /// The parameter groups (as the CPU trainer's).
     pub fn groups(&self) -> &[ParamGroup] {
         &self.groups
     }

@@ -31,38 +31,78 @@ use crate::bindings::{BindingInfo, Slot};
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 
+/// Shared helpers of every kernel: activations and their gradients, losses, thread and workgroup indexing of the
+/// wrapped grid, PCG hashing and random values.
 pub const COMMON: &str = include_str!("shaders/common.wgsl");
+/// The hash-grid level geometry: the `Level` struct and `grid_corner` (index and d-linear weight of a corner).
 pub const GRID: &str = include_str!("shaders/grid.wgsl");
+/// `scatter_add` into the gradient at `@group(1) @binding(0)` with float atomics (SHADER_FLOAT32_ATOMIC).
 pub const SCATTER_ATOMIC: &str = include_str!("shaders/scatter_atomic.wgsl");
+/// `scatter_add` into the gradient at `@group(1) @binding(0)` with a compare-exchange loop on the f32's bits.
 pub const SCATTER_CAS: &str = include_str!("shaders/scatter_cas.wgsl");
+/// What the encoding kernels share: the `EncodeParams` uniform, the level table, the positions and a thread's
+/// (point, level).
 pub const ENCODE: &str = include_str!("shaders/encode.wgsl");
+/// The hash-grid encoding's forward, one thread per (point, level).
 pub const ENCODE_FWD: &str = include_str!("shaders/encode_fwd.wgsl");
+/// The hash-grid encoding's backward, one thread per (point, level), scattering into the gradient.
 pub const ENCODE_BWD: &str = include_str!("shaders/encode_bwd.wgsl");
+/// What the fused field kernels share: the `MlpParams` uniform, the first four bindings, the point loader and
+/// the encoding of one point into the first layer's input.
 pub const FIELD: &str = include_str!("shaders/field.wgsl");
+/// The fully fused field's forward (encoding + bias-free MLP, weights in workgroup memory), one thread per point.
 pub const MLP_FWD: &str = include_str!("shaders/mlp_fwd.wgsl");
+/// The fully fused field's backward, one thread per point: weight gradients reduced per workgroup, the
+/// encoding's gradient scattered into the hash tables; needs a loss snippet.
 pub const MLP_BWD: &str = include_str!("shaders/mlp_bwd.wgsl");
+/// Loss snippet of the fused backward with dL/d output given in a buffer (`n x N_OUT` floats), no statistics.
 pub const DOUT_BUFFER: &str = include_str!("shaders/dout_buffer.wgsl");
+/// Loss snippet of the fused backward for images: the target looked up bilinearly at each point, per-workgroup
+/// loss and squared-error sums written to `partials`.
 pub const LOSS_IMAGE: &str = include_str!("shaders/loss_image.wgsl");
+/// Loss snippet of the fused backward for signed distance fields: one target distance per sample from
+/// `targets`, per-workgroup loss and squared-error sums written to `partials`.
 pub const LOSS_SDF: &str = include_str!("shaders/loss_sdf.wgsl");
+/// Adam over the flat parameter vector, one thread per parameter (the gradient is cleared).
 pub const ADAM: &str = include_str!("shaders/adam.wgsl");
+/// Uniform random values in [0, 1) for training batches, a hash of (seed, step, index).
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
+/// The f32 -> f16 copy of the parameters that forward kernels read with 16-bit storage.
 pub const TO_F16: &str = include_str!("shaders/to_f16.wgsl");
+/// NeRF volume compositing with the loss, forward and backward, one thread per ray (`main`), and one wave of a
+/// render batch (`wave`).
 pub const COMPOSITE: &str = include_str!("shaders/composite.wgsl");
+/// NeRF ray generation and ray marching through the occupancy grid, in entry points dispatched in order
+/// (`gen_rays`, `count`, `scan`, `fill`, `grid_cells`, ...).
 pub const MARCH: &str = include_str!("shaders/march.wgsl");
+/// The occupancy grid's update: decay, max-take of measured cells, threshold, bitfield, and the prefix sums of
+/// the occupied cells an update may draw.
 pub const OCCUPANCY: &str = include_str!("shaders/occupancy.wgsl");
+/// Occupancy-grid cells shared by the march and occupancy kernels: which cells of a bitfield word an update
+/// may draw.
 pub const CELLS: &str = include_str!("shaders/cells.wgsl");
+/// The `MarchInfo` counters a march leaves (indirect dispatch arguments, kept and marched samples and rays).
 pub const INFO: &str = include_str!("shaders/info.wgsl");
+/// A 256-thread workgroup's inclusive prefix sums (`scan_workgroup` over `scan_sh`).
 pub const SCAN: &str = include_str!("shaders/scan.wgsl");
+/// What the fused NeRF kernels share: the degree-4 SH encoding of the view direction and a bias-free MLP's
+/// forward (`net_forward`).
 pub const NERF: &str = include_str!("shaders/nerf.wgsl");
+/// The backward through a bias-free MLP (`net_backward`), weight gradients reduced per workgroup.
 pub const NET_BWD: &str = include_str!("shaders/net_bwd.wgsl");
+/// The fused NeRF field's forward, one thread per sample: (r, g, b, sigma) out.
 pub const NERF_FWD: &str = include_str!("shaders/nerf_fwd.wgsl");
+/// The fused NeRF field's backward, one thread per sample, with dL/d(r, g, b, sigma) given.
 pub const NERF_BWD: &str = include_str!("shaders/nerf_bwd.wgsl");
+/// Display images from a render's per-ray outputs: `scatter`, `advance` and `colorize` (packed RGBA8).
 pub const DISPLAY: &str = include_str!("shaders/display.wgsl");
+/// The render pipeline's shaders (`vs`, `fs`) drawing a display image over the viewport, bilinearly filtered.
 pub const BLIT: &str = include_str!("shaders/blit.wgsl");
 
 /// Element type of stored hash features and MLP weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Storage {
+    /// 32-bit floats (every device).
     F32,
     /// 16-bit storage (needs SHADER_F16); arithmetic stays f32.
     F16,
@@ -94,6 +134,8 @@ impl Scatter {
         }
     }
 
+    /// The WGSL scatter snippet of this mode: [`SCATTER_CAS`] for `CompareExchange`, else [`SCATTER_ATOMIC`]
+    /// (resolve `Auto` first with [`Scatter::resolve`]).
     pub fn snippet(self) -> &'static str {
         match self {
             Scatter::CompareExchange => SCATTER_CAS,
@@ -115,6 +157,7 @@ impl Storage {
         Ok(())
     }
 
+    /// Bytes per stored element: 4 for F32, 2 for F16.
     pub fn bytes(self) -> u64 {
         match self {
             Storage::F32 => 4,
@@ -206,7 +249,9 @@ fn check_workgroup(name: &str, module: &naga::Module, entry: &str, workgroup: u3
 /// A compiled compute pipeline (entry point `main`, layout derived from the shader).
 #[derive(Debug)]
 pub struct Kernel {
+    /// The kernel's name: the label of its pipeline, bind groups and passes, and the name errors give.
     pub name: String,
+    /// The compute pipeline, its layout derived from the shader.
     pub pipeline: wgpu::ComputePipeline,
     /// Threads per workgroup (as the shader declares).
     pub workgroup: u32,

@@ -3,12 +3,15 @@
 
 pub mod camera;
 pub mod composite;
+pub mod config;
 pub mod export;
 pub mod model;
 pub mod occupancy;
 pub mod ops;
+pub mod render;
 pub mod sampler;
 pub mod scene;
 pub mod schedule;
+pub mod snapshot;
 pub mod step;
 pub mod trainer;
