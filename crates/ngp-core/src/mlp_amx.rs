@@ -27,35 +27,43 @@ const MAX_WIDTH: usize = 64;
 /// Rows per tile: samples per block.
 const ROWS: usize = 16;
 
-/// Whether this CPU runs AMX-BF16 and the OS lets this process use tile
-/// data (asked once: `arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`);
-/// `NGP_NO_AMX=1` in the environment says no (the f32 kernels run).
+/// Whether this CPU runs AMX-BF16 with every feature the kernels enable
+/// (AVX-512 F, BW and BF16) and the OS lets this process use tile data
+/// (asked once, Linux only: [`tile_permission`]); `NGP_NO_AMX=1` in the
+/// environment says no (the f32 kernels run).
 pub fn available() -> bool {
     static OK: OnceLock<bool> = OnceLock::new();
     *OK.get_or_init(|| {
         if std::env::var_os("NGP_NO_AMX").is_some_and(|v| v == "1") {
             return false;
         }
-        // CPUID.(7, 0).EDX: bit 22 AMX-BF16, bit 24 AMX-TILE; AVX512-BF16
-        // (CPUID.(7, 1).EAX bit 5) for the conversions.
+        // CPUID.(7, 0).EDX: bit 22 AMX-BF16, bit 24 AMX-TILE.
         let l7 = __cpuid_count(7, 0);
-        let l71 = __cpuid_count(7, 1);
         let amx = l7.edx & (1 << 22) != 0 && l7.edx & (1 << 24) != 0;
-        if !amx || l71.eax & (1 << 5) == 0 || !std::is_x86_feature_detected!("avx512f") {
-            return false;
-        }
-        const SYS_ARCH_PRCTL: i64 = 158;
-        const ARCH_REQ_XCOMP_PERM: i64 = 0x1023;
-        const XFEATURE_XTILEDATA: i64 = 18;
-        let r: i64;
-        // SAFETY: arch_prctl only changes this process's permission to use
-        // the tile state; it reads no memory of ours.
-        unsafe {
-            asm!("syscall", inlateout("rax") SYS_ARCH_PRCTL => r, in("rdi") ARCH_REQ_XCOMP_PERM,
-                 in("rsi") XFEATURE_XTILEDATA, lateout("rcx") _, lateout("r11") _, options(nostack));
-        }
-        r == 0
+        // The `#[target_feature]`s of the kernels below, each checked.
+        let avx512 = std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512bf16");
+        amx && avx512 && tile_permission()
     })
+}
+
+/// Asks Linux for this process's permission to use the AMX tile data
+/// (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)` through libc).
+#[cfg(target_os = "linux")]
+fn tile_permission() -> bool {
+    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+    const XFEATURE_XTILEDATA: libc::c_long = 18;
+    // SAFETY: arch_prctl with these arguments only changes this process's
+    // permission to use the tile state; it reads no memory of ours.
+    unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) == 0 }
+}
+
+/// Other systems (Windows, macOS): no AMX path (their ways of granting
+/// tile state are not implemented); the f32 kernels run.
+#[cfg(not(target_os = "linux"))]
+fn tile_permission() -> bool {
+    false
 }
 
 /// Whether the kernel handles `mlp`'s shape (every layer at most 64 wide,
