@@ -87,7 +87,7 @@ impl Adam {
             let mut gs: Vec<&mut [f32]> =
                 gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) }).collect();
             #[cfg(target_arch = "x86_64")]
-            if is_grid && std::is_x86_feature_detected!("avx512f") {
+            if is_grid && !crate::simd_disabled() && std::is_x86_feature_detected!("avx512f") {
                 let h = GridHyper { b1, b2, eps, lr: lr_grid };
                 // SAFETY: AVX-512F is present (checked above); the slices
                 // are this block's, all `len` long.

@@ -272,7 +272,7 @@ impl GridGeometry {
         s: &mut GridScratch,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        if !crate::simd_disabled() && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports AVX2 and FMA (checked above).
             unsafe { self.fwd_avx2::<D, NC, F>(params, pos, n, out, ld, s) };
             return;

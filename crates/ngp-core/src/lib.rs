@@ -56,6 +56,15 @@ pub mod train;
 
 pub use error::{NgpError, Result};
 
+/// Whether `NGP_NO_SIMD=1` in the environment turns the hand-written SIMD
+/// kernels off (the MLP forward, the hash-grid gather, Adam) for their
+/// portable paths: CI runs the core tests so too, so that every path runs
+/// somewhere whichever CPU the CI machine has. Read once.
+pub fn simd_disabled() -> bool {
+    static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *OFF.get_or_init(|| std::env::var_os("NGP_NO_SIMD").is_some_and(|v| v == "1"))
+}
+
 #[cfg(test)]
 pub(crate) mod testutil {
     /// A 4-level grid small enough for finite-difference checks.

@@ -149,12 +149,24 @@ enum Kernel {
     Gemm,
     /// Broadcast-FMA microkernel on AVX-512F, activation fused (x86-64).
     Avx512,
+    /// Its twin on AVX2 + FMA (8-wide vectors, 16 registers): the same
+    /// products summed in the same order, so bit-identical to `Avx512`.
+    Avx2,
 }
 
 impl Kernel {
-    /// The fastest kernel this CPU runs (detected once, then a cached load).
+    /// The fastest kernel this CPU runs (detected once, then a cached
+    /// load); `NGP_NO_SIMD=1` in the environment picks the portable
+    /// `matrixmultiply` path (CI runs the suite so once, so that every path
+    /// is exercised somewhere).
     fn best() -> Kernel {
-        if Kernel::Avx512.available() { Kernel::Avx512 } else { Kernel::Gemm }
+        static BEST: std::sync::OnceLock<Kernel> = std::sync::OnceLock::new();
+        *BEST.get_or_init(|| {
+            if crate::simd_disabled() {
+                return Kernel::Gemm;
+            }
+            [Kernel::Avx512, Kernel::Avx2].into_iter().find(|k| k.available()).unwrap_or(Kernel::Gemm)
+        })
     }
 
     fn available(self) -> bool {
@@ -162,8 +174,10 @@ impl Kernel {
             Kernel::Gemm => true,
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => std::is_x86_feature_detected!("avx512f"),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"),
             #[cfg(not(target_arch = "x86_64"))]
-            Kernel::Avx512 => false,
+            Kernel::Avx512 | Kernel::Avx2 => false,
         }
     }
 }
@@ -201,6 +215,18 @@ fn layer_forward(
             }
             #[cfg(not(target_arch = "x86_64"))]
             unreachable!("AVX-512 kernel on a non-x86 CPU");
+            true
+        }
+        Kernel::Avx2 => {
+            #[cfg(target_arch = "x86_64")]
+            {
+                assert!(Kernel::Avx2.available());
+                // SAFETY: the CPU supports AVX2 and FMA (asserted above);
+                // the kernel asserts the bounds of its slices itself.
+                unsafe { x86_avx2::forward_avx2(n, n_in, n_out, x, ldx, w, y, act == Activation::ReLU, wt) };
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            unreachable!("AVX2 kernel on a non-x86 CPU");
             true
         }
     };
@@ -374,6 +400,162 @@ mod x86 {
                             _mm512_storeu_ps(yp.add(o), a);
                         } else {
                             _mm512_mask_storeu_ps(yp.add(o), m, a);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The AVX2 + FMA twin of [`x86`]'s kernel: `W` transposed once per
+/// call into `wt[k * ldw + o]` (`ldw` = `n_out` rounded up to 8, zero
+/// padded), and a microkernel of R rows x NV 8-wide column vectors (R * NV
+/// accumulators + NV weight vectors + 1 broadcast within 16 registers)
+/// that FMAs `x[r][k]` with row k of `wt`, k in order: each output is the
+/// same chain of FMAs as the AVX-512 kernel's, so the results are equal.
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2 {
+    use std::arch::x86_64::*;
+
+    /// Lanes `0..rem.min(8)` set, as `maskstore` wants them.
+    #[target_feature(enable = "avx2")]
+    fn lane_mask(rem: usize) -> __m256i {
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(rem.min(8) as i32), lanes)
+    }
+
+    /// Fills `buf` with `W^T` (see the module doc); returns (offset of the
+    /// 32-byte aligned start within `buf`, ldw).
+    fn transpose(w: &[f32], n_in: usize, n_out: usize, buf: &mut Vec<f32>) -> (usize, usize) {
+        let ldw = n_out.div_ceil(8) * 8;
+        assert!(w.len() >= n_in * n_out);
+        buf.clear();
+        buf.resize(n_in * ldw + 8, 0.0);
+        let off = buf.as_ptr().align_offset(32).min(8);
+        let wt = &mut buf[off..off + n_in * ldw];
+        for o in 0..n_out {
+            for k in 0..n_in {
+                wt[k * ldw + o] = w[o * n_in + k];
+            }
+        }
+        (off, ldw)
+    }
+
+    /// `y = x W^T` (then max(0, .) if `relu`) for `n` rows, any shape.
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn forward_avx2(
+        n: usize,
+        n_in: usize,
+        n_out: usize,
+        x: &[f32],
+        ldx: usize,
+        w: &[f32],
+        y: &mut [f32],
+        relu: bool,
+        buf: &mut Vec<f32>,
+    ) {
+        if n == 0 || n_out == 0 {
+            return;
+        }
+        assert!(ldx >= n_in && x.len() >= (n - 1) * ldx + n_in);
+        assert!(y.len() >= n * n_out);
+        let (off, ldw) = transpose(w, n_in, n_out, buf);
+        let wt = &buf[off..off + n_in * ldw];
+        let p = Panel { x, ldx, n_in, wt, ldw, n_out, relu };
+        // Column blocks of up to 16 (2 vectors): 6 x 2 accumulators, the
+        // classic AVX2 GEMM block.
+        let mut c0 = 0;
+        while c0 < n_out {
+            match (n_out - c0).min(16).div_ceil(8) {
+                1 => p.cols::<1, 12>(n, c0, y),
+                _ => p.cols::<2, 6>(n, c0, y),
+            }
+            c0 += 16;
+        }
+    }
+
+    /// One layer's operands.
+    struct Panel<'a> {
+        x: &'a [f32],
+        ldx: usize,
+        n_in: usize,
+        wt: &'a [f32],
+        ldw: usize,
+        n_out: usize,
+        relu: bool,
+    }
+
+    impl Panel<'_> {
+        /// Columns `c0 .. c0 + 8 NV` (clipped to n_out) of all `n` rows.
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        fn cols<const NV: usize, const R: usize>(&self, n: usize, c0: usize, y: &mut [f32]) {
+            if n >= R {
+                let mut i = 0;
+                while i + R <= n {
+                    self.rows::<NV, R>(i, c0, y);
+                    i += R;
+                }
+                if i < n {
+                    // The last rows as one more full block overlapping the
+                    // previous one (those rows are written twice, equal).
+                    self.rows::<NV, R>(n - R, c0, y);
+                }
+            } else {
+                for i in 0..n {
+                    self.rows::<NV, 1>(i, c0, y);
+                }
+            }
+        }
+
+        /// Rows `i0 .. i0 + R`, columns `c0 .. c0 + 8 NV` (clipped).
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        fn rows<const NV: usize, const R: usize>(&self, i0: usize, c0: usize, y: &mut [f32]) {
+            let (ldx, ldw, n_in, n_out) = (self.ldx, self.ldw, self.n_in, self.n_out);
+            // Vectors 0..NV-1 are full columns, the last has 1..=8 lanes.
+            assert!(NV >= 1 && c0 + 8 * (NV - 1) < n_out && c0 + 8 * NV <= ldw);
+            assert!(self.x.len() >= (i0 + R - 1) * ldx + n_in && ldx >= n_in);
+            assert!(self.wt.len() >= n_in * ldw);
+            assert!(y.len() >= (i0 + R) * n_out);
+            let m = lane_mask(n_out - c0 - 8 * (NV - 1));
+            let mut acc = [[_mm256_setzero_ps(); NV]; R];
+            let xp = self.x.as_ptr();
+            let wp = self.wt.as_ptr();
+            for k in 0..n_in {
+                let mut wv = [_mm256_setzero_ps(); NV];
+                for (v, wv) in wv.iter_mut().enumerate() {
+                    // SAFETY: k * ldw + c0 + 8 v + 8 <= n_in * ldw <=
+                    // wt.len() (asserted: c0 + 8 NV <= ldw, k < n_in).
+                    *wv = unsafe { _mm256_loadu_ps(wp.add(k * ldw + c0 + 8 * v)) };
+                }
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    // SAFETY: (i0 + r) * ldx + k < (i0 + R - 1) * ldx + n_in
+                    // <= x.len() (asserted).
+                    let b = _mm256_set1_ps(unsafe { *xp.add((i0 + r) * ldx + k) });
+                    for v in 0..NV {
+                        acc[v] = _mm256_fmadd_ps(b, wv[v], acc[v]);
+                    }
+                }
+            }
+            let zero = _mm256_setzero_ps();
+            let yp = y.as_mut_ptr();
+            for (r, acc) in acc.iter().enumerate() {
+                for (v, &a) in acc.iter().enumerate() {
+                    let a = if self.relu { _mm256_max_ps(a, zero) } else { a };
+                    let o = (i0 + r) * n_out + c0 + 8 * v;
+                    // SAFETY: full vectors (v < NV - 1) write o .. o + 8 <=
+                    // (i0 + r) * n_out + n_out; the last writes only its
+                    // mask's lanes, below n_out too (masked-off lanes are
+                    // neither written nor faulted on); all < y.len()
+                    // (asserted).
+                    unsafe {
+                        if v + 1 < NV {
+                            _mm256_storeu_ps(yp.add(o), a);
+                        } else {
+                            _mm256_maskstore_ps(yp.add(o), m, a);
                         }
                     }
                 }
@@ -604,11 +786,16 @@ mod tests {
     /// every activation (hidden and output), widths below, at and past 64.
     #[test]
     fn simd_forward_matches_gemm() {
-        let kernels: Vec<Kernel> = [Kernel::Avx512].into_iter().filter(|k| k.available()).collect();
+        let kernels: Vec<Kernel> = [Kernel::Avx512, Kernel::Avx2].into_iter().filter(|k| k.available()).collect();
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx512f") {
-            assert_eq!(Kernel::best(), Kernel::Avx512);
-            assert!(kernels.contains(&Kernel::Avx512));
+        if !crate::simd_disabled() {
+            let want = if std::is_x86_feature_detected!("avx512f") { Kernel::Avx512 } else { Kernel::Avx2 };
+            if want.available() {
+                assert_eq!(Kernel::best(), want);
+            }
+        }
+        if crate::simd_disabled() {
+            assert_eq!(Kernel::best(), Kernel::Gemm);
         }
         if kernels.is_empty() {
             eprintln!("simd_forward_matches_gemm: no SIMD kernel on this CPU, nothing to compare");
@@ -658,5 +845,28 @@ mod tests {
             }
         }
         eprintln!("simd_forward_matches_gemm: {cases} cases over {kernels:?}");
+    }
+
+    /// The AVX2 kernel is the AVX-512 one's twin: the same FMA chains, so
+    /// equal bit for bit (where the CPU has both).
+    #[test]
+    fn avx2_forward_equals_avx512_bit_for_bit() {
+        if !(Kernel::Avx512.available() && Kernel::Avx2.available()) {
+            eprintln!("avx2_forward_equals_avx512_bit_for_bit: this CPU lacks one of them");
+            return;
+        }
+        let mut rng = Pcg32::new(9, 3);
+        for (n_in, n_out, n) in [(32, 64, 257), (64, 64, 100), (64, 16, 7), (31, 3, 13), (64, 130, 6)] {
+            let cfg = MlpConfig { n_neurons: 64, n_hidden_layers: 1, ..Default::default() };
+            let mlp = Mlp::new(&cfg, n_in, n_out);
+            let mut params = vec![0f32; mlp.n_params];
+            mlp.init_params(&mut params, &mut rng);
+            let x: Vec<f32> = (0..n * n_in).map(|_| rng.uniform(-2.0, 2.0)).collect();
+            let (mut a, mut b) = (MlpScratch::default(), MlpScratch::default());
+            mlp.forward_with(Kernel::Avx512, &params, &x, n_in, n, &mut a);
+            mlp.forward_with(Kernel::Avx2, &params, &x, n_in, n, &mut b);
+            let bits = |s: &MlpScratch| s.acts.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{n_in}->{n_out}, {n} rows");
+        }
     }
 }

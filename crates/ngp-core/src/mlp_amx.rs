@@ -29,12 +29,12 @@ const ROWS: usize = 16;
 
 /// Whether this CPU runs AMX-BF16 with every feature the kernels enable
 /// (AVX-512 F, BW and BF16) and the OS lets this process use tile data
-/// (asked once, Linux only: [`tile_permission`]); `NGP_NO_AMX=1` in the
-/// environment says no (the f32 kernels run).
+/// (asked once, Linux only: [`tile_permission`]); `NGP_NO_AMX=1` (or
+/// `NGP_NO_SIMD=1`) in the environment says no (the f32 kernels run).
 pub fn available() -> bool {
     static OK: OnceLock<bool> = OnceLock::new();
     *OK.get_or_init(|| {
-        if std::env::var_os("NGP_NO_AMX").is_some_and(|v| v == "1") {
+        if crate::simd_disabled() || std::env::var_os("NGP_NO_AMX").is_some_and(|v| v == "1") {
             return false;
         }
         // CPUID.(7, 0).EDX: bit 22 AMX-BF16, bit 24 AMX-TILE.
