@@ -35,7 +35,7 @@ pub struct EncodeParams {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct Level {
-    /// `N_min * b^l - 1`: a position p in [0,1] maps to `p * scale + 0.5` in the level's vertex coordinates.
+    /// `N_min * b^l - 1`: a position p in `[0, 1]` maps to `p * scale + 0.5` in the level's vertex coordinates.
     pub scale: f32,
     /// Vertices per axis of the (virtual) dense grid; dense levels clamp coordinates to `resolution - 1`.
     pub resolution: u32,
@@ -87,7 +87,7 @@ pub fn backward_source(scatter: Scatter) -> String {
 pub struct EncodeForward<'a> {
     /// The grid parameters (f32, or f16 with 16-bit storage), level after level.
     pub table: &'a wgpu::Buffer,
-    /// `n x dims` positions in [0,1].
+    /// `n x dims` positions in `[0, 1]`.
     pub positions: &'a wgpu::Buffer,
     /// `out[i * ld_out + l * F + f]`.
     pub out: &'a wgpu::Buffer,
@@ -95,7 +95,7 @@ pub struct EncodeForward<'a> {
 
 /// Buffers of the backward pass.
 pub struct EncodeBackward<'a> {
-    /// `n x dims` positions in [0,1], as in the forward.
+    /// `n x dims` positions in `[0, 1]`, as in the forward.
     pub positions: &'a wgpu::Buffer,
     /// dL/d encoding, laid out as the forward's output.
     pub d_enc: &'a wgpu::Buffer,

@@ -15,7 +15,7 @@
 //! - [`occupancy`]: the occupancy grid's update (decay, max, threshold, bitfield);
 //! - [`image`]: the image trainer running entirely on the device;
 //! - [`display`]: display images on the device and their blit, for a viewer sharing the device;
-//! - [`bench`]: throughput of the fused field on both backends;
+//! - [`mod@bench`]: throughput of the fused field on both backends;
 //! - [`bindings`]: kernel bindings checked against the shaders' reflection.
 
 #![warn(missing_docs)]

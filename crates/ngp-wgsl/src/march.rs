@@ -17,33 +17,57 @@ use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub struct MarchParams {
+    /// Rays of the batch (one thread each); in render mode at most this many of the cursor's rays exist.
     pub n_rays: u32,
+    /// The run's seed (32 bits), hashed with `step` into the key of the training rays' random numbers.
     pub seed: u32,
+    /// The training step: the other half of the random numbers' key.
     pub step: u32,
+    /// Frames packed in `frames` that training rays pick among (render rays use frame 0).
     pub n_frames: u32,
+    /// Samples the packed buffers hold: rays whose samples would overflow it are dropped whole.
     pub capacity: u32,
+    /// Cascades of the occupancy grid.
     pub cascades: u32,
+    /// Most samples a ray marches (`MAX_SAMPLES_PER_RAY` in training; the wave's size for render rays).
     pub max_samples: u32,
+    /// 0: training rays (random frame, pixel, sub-pixel offset, background and jitter); 1: render rays at the
+    /// pixel centres of frame 0, from the render cursor's first pixel.
     pub mode: u32,
+    /// Lower corner of the scene's bounding cube on every axis, in scene units; samples are written in field
+    /// coordinates `(p - aabb_lo) / (aabb_hi - aabb_lo)`.
     pub aabb_lo: f32,
+    /// Upper corner of the scene's bounding cube on every axis, in scene units.
     pub aabb_hi: f32,
+    /// A step at distance t is `t x cone_angle`, clamped to [`min_step`, `max_step`] (0: constant steps).
     pub cone_angle: f32,
+    /// The largest step: one cell of the coarsest cascade.
     pub max_step: f32,
+    /// The smallest step (`MIN_STEP`, sqrt(3) / 1024).
     pub min_step: f32,
+    /// 1 when the training images have alpha: training rays then draw a random background that the target is
+    /// composited over (black otherwise).
     pub has_alpha: u32,
+    /// Unused; always 0.
     pub _pad2: u32,
     /// Workgroup size of the per-sample backward; 0: no backward (the
     /// gradient tail is left alone).
     pub bwd_wg: u32,
+    /// Render rays' background, red (training rays draw their own).
     pub bg_r: f32,
+    /// Render rays' background, green.
     pub bg_g: f32,
+    /// Render rays' background, blue.
     pub bg_b: f32,
+    /// Render rays' start offset, as a fraction of the first step (training rays draw theirs in [0, 1)).
     pub jitter: f32,
     /// `used`: rays stop once their transmittance falls below this.
     pub min_t: f32,
     /// Floats per sample of the density pass's output (log-density first).
     pub dens_stride: u32,
+    /// Padding to 96 bytes; always 0.
     pub _pad0: u32,
+    /// Padding to 96 bytes; always 0.
     pub _pad1: u32,
 }
 
@@ -51,23 +75,38 @@ pub struct MarchParams {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
 pub struct CellParams {
+    /// Update points per cascade.
     pub n_per_cascade: u32,
+    /// The first `n_uniform` points of each cascade are uniform cells, the rest are drawn uniformly among the
+    /// occupied cells an update may draw.
     pub n_uniform: u32,
+    /// Cascades of the occupancy grid.
     pub cascades: u32,
+    /// 1: point j of each cascade is cell j (the first update visits every cell); 0: cells are drawn.
     pub all_cells: u32,
+    /// Seed of the update's random numbers (the run's seed mixed with a constant).
     pub seed: u32,
+    /// Updates done so far: the other half of the random numbers' key.
     pub update: u32,
+    /// Lower corner of the scene's bounding cube on every axis (points are written in field coordinates).
     pub aabb_lo: f32,
+    /// Upper corner of the scene's bounding cube on every axis.
     pub aabb_hi: f32,
     /// First point of this batch (the update runs in batches).
     pub first: u32,
     /// Points in this batch.
     pub count: u32,
+    /// Padding to 48 bytes; always 0.
     pub _pad1: u32,
+    /// Padding to 48 bytes; always 0.
     pub _pad2: u32,
 }
 
+/// Floats per packed frame ([`pack_frames`]): the camera-to-world matrix (3 x 4, row-major), fx, fy, cx, cy,
+/// k1, k2, p1, p2, then the bits of four u32: width, height, image chunk and first pixel within it.
 pub const FRAME_FLOATS: usize = 24;
+/// Floats per ray of `ray_geo`: origin (3), unit direction (3), start jitter, and the march state (render
+/// rays: 0 not started, > 0 the t to go on from, < 0 done).
 pub const RAY_GEO_FLOATS: usize = 8;
 /// The counters a march leaves on the device (the `info` and `info_c`
 /// buffers; mirror of WGSL `MarchInfo` in info.wgsl): the indirect
@@ -76,13 +115,21 @@ pub const RAY_GEO_FLOATS: usize = 8;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct MarchInfo {
+    /// Workgroups (64 samples each) of the forward's indirect dispatch: kept samples / 64 rounded up, at least 1.
     pub fwd_x: u32,
+    /// The forward's indirect y count (1).
     pub fwd_y: u32,
+    /// The forward's indirect z count (1).
     pub fwd_z: u32,
+    /// Unused (0): the forward's arguments take four words.
     pub _pad0: u32,
+    /// Workgroups of the backward's indirect dispatch: kept samples / `bwd_wg` rounded up, at least 1.
     pub bwd_x: u32,
+    /// The backward's indirect y count (1).
     pub bwd_y: u32,
+    /// The backward's indirect z count (1).
     pub bwd_z: u32,
+    /// Unused (0): the backward's arguments take four words.
     pub _pad1: u32,
     /// Samples kept (those of rays that fit the capacity).
     pub kept: u32,
@@ -90,12 +137,15 @@ pub struct MarchInfo {
     pub marched: u32,
     /// Rays whose samples were kept.
     pub kept_rays: u32,
+    /// Unused (0), so the running totals start at word 12.
     pub _pad2: u32,
     /// Running total of kept samples (low, high words).
     pub kept_lo: u32,
+    /// High word of the running total of kept samples.
     pub kept_hi: u32,
     /// Running total of marched samples (low, high words).
     pub marched_lo: u32,
+    /// High word of the running total of marched samples.
     pub marched_hi: u32,
 }
 
@@ -132,6 +182,8 @@ pub const SKIP_CELL: u32 = u32::MAX;
 /// Training images per binding chunk at most: four chunks.
 const MAX_CHUNKS: usize = 4;
 
+/// The composed WGSL of the marching kernels (NeRF constants, common, cells, info, scan and march.wgsl): entry
+/// points `gen_rays`, `count`, `scan`, `fill`, `grid_cells`, `used` and `compact`.
 pub fn source() -> String {
     shaders::compose(
         &shaders::header(Storage::F32, &[]),
@@ -159,13 +211,19 @@ pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Vec<f32> {
 /// Training images on the device: RGBA8 words in up to four buffers, each
 /// within the adapter's storage-binding limit.
 pub struct ImageChunks {
+    /// Always four buffers of packed RGBA8 pixels (red in the low byte), images one after another; unused
+    /// chunks are one zero word.
     pub buffers: Vec<wgpu::Buffer>,
     /// (chunk, first pixel) of each image.
     pub placement: Vec<(u32, u32)>,
+    /// Bytes of image data uploaded (the images' total, placeholders not counted).
     pub bytes: u64,
 }
 
 impl ImageChunks {
+    /// Packs `images` in order into chunks within the storage binding limit and uploads them. Fails when an
+    /// image is not `width x height x 4` bytes, one image exceeds the binding limit, or they need more than four
+    /// chunks.
     pub fn new(ctx: &GpuContext, images: &[Rgba8]) -> Result<Self> {
         let limit = ctx.binding_limit();
         let mut chunks: Vec<Vec<u8>> = vec![Vec::new()];
@@ -218,16 +276,23 @@ impl ImageChunks {
 
 /// The per-ray and per-sample buffers of one marching pipeline.
 pub struct RayBuffers {
+    /// Rays the per-ray buffers hold.
     pub max_rays: usize,
     /// Samples the packed buffers hold.
     pub capacity: usize,
+    /// [`RAY_GEO_FLOATS`] per ray: origin, direction, jitter and march state.
     pub ray_geo: wgpu::Buffer,
     /// Background and target per ray (compositing's input).
     pub rays: wgpu::Buffer,
+    /// Per ray, one u32: the samples it marched (`count`), then those it uses (`used`).
     pub counts: wgpu::Buffer,
+    /// `max_rays + 1` u32: ray r's samples are `offsets[r] .. offsets[r + 1]` of the packed buffers.
     pub offsets: wgpu::Buffer,
+    /// 3 floats per sample: positions in field coordinates (`[0, 1]^3` inside the scene's cube).
     pub positions: wgpu::Buffer,
+    /// 3 floats per sample: the ray's unit direction.
     pub dirs: wgpu::Buffer,
+    /// 2 floats per sample: the step dt and the distance t along the ray.
     pub dtt: wgpu::Buffer,
     /// Indirect dispatch arguments and counts (INDIRECT usage).
     pub info: wgpu::Buffer,
@@ -236,13 +301,18 @@ pub struct RayBuffers {
     pub d_samples: wgpu::Buffer,
     /// The density pass's output (`dens_stride` floats per marched sample).
     pub dens: wgpu::Buffer,
+    /// Floats per sample of `dens` (the density pass's outputs; log-density first).
     pub dens_stride: usize,
     /// The compacted samples (those each ray uses before it turns opaque)
     /// and their offsets and counters (`info` layout; INDIRECT usage).
     pub positions_c: wgpu::Buffer,
+    /// 3 floats per compacted sample: directions (training only; one word otherwise).
     pub dirs_c: wgpu::Buffer,
+    /// 2 floats per compacted sample: dt and t (training only; one word otherwise).
     pub dtt_c: wgpu::Buffer,
+    /// `max_rays + 1` u32 offsets of each ray's compacted samples (training only; one word otherwise).
     pub offsets_c: wgpu::Buffer,
+    /// The compaction's counters ([`MarchInfo`], INDIRECT usage): arguments of the full forward and backward.
     pub info_c: wgpu::Buffer,
     /// Render batches: where the next one starts ([`CURSOR_WORDS`]; the
     /// kernels read it in render mode only).
@@ -324,6 +394,8 @@ pub struct GpuMarch {
 }
 
 impl GpuMarch {
+    /// Compiles march.wgsl's seven entry points (`scan` in workgroups of 256, the others of 64); fails when the
+    /// module does not validate.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         let src = source();
         let k = |entry: &str, wg| Kernel::with_entry(ctx, &format!("march {entry}"), &src, entry, wg);

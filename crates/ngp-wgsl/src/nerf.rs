@@ -128,7 +128,7 @@ impl NerfShape {
 pub struct NerfForward<'a> {
     /// Flat parameters (f32, or the f16 copy with 16-bit storage).
     pub params: &'a wgpu::Buffer,
-    /// `n x 3` positions in [0,1]^3.
+    /// `n x 3` positions in `[0, 1]^3`.
     pub positions: &'a wgpu::Buffer,
     /// `n x 3` unit directions.
     pub dirs: &'a wgpu::Buffer,
@@ -140,7 +140,7 @@ pub struct NerfForward<'a> {
 pub struct NerfBackward<'a> {
     /// Flat f32 parameters.
     pub params: &'a wgpu::Buffer,
-    /// `n x 3` positions in [0,1]^3, as in the forward.
+    /// `n x 3` positions in `[0, 1]^3`, as in the forward.
     pub positions: &'a wgpu::Buffer,
     /// `n x 3` unit directions, as in the forward.
     pub dirs: &'a wgpu::Buffer,

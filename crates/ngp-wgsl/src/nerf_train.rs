@@ -103,14 +103,22 @@ fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
 /// parameters and grid are those it was created with; the device's are
 /// read back by [`GpuNerfTrainer::to_model`]).
 pub struct GpuNerfModel {
+    /// The device the model lives on.
     pub ctx: GpuContext,
+    /// The CPU-side description: configuration, field layout, march parameters, scene frame (parameters and
+    /// grid as of creation).
     pub model: NerfModel,
+    /// The fused NeRF field kernels (f32 storage): training and f32 renders.
     pub field: GpuNerfField,
     /// The density MLP alone (grid updates).
     pub density: GpuField,
+    /// The ray generation and marching kernels.
     pub march: GpuMarch,
+    /// The compositing kernels.
     pub composite: GpuComposite,
+    /// The flat parameters, one f32 each, laid out as `NerfField` (grid, density MLP, colour MLP).
     pub params: wgpu::Buffer,
+    /// The occupancy grid on the device (optical thicknesses, bitfield, occupied-cell prefix sums).
     pub occupancy: GpuOccupancy,
     render: Option<RenderBuffers>,
     f16: Option<F16Render>,
@@ -446,12 +454,15 @@ pub struct GpuNerfStats {
     pub samples_used: u64,
     /// Samples marched (density pass), those of dropped rays included.
     pub samples_marched: u64,
+    /// Training rays generated so far (every batch's rays, those dropped for overflowing the capacity included).
     pub rays: u64,
 }
 
 /// The NeRF trainer on the device.
 pub struct GpuNerfTrainer {
+    /// The model on the device: kernels, parameters and occupancy grid.
     pub gpu: GpuNerfModel,
+    /// Steps taken (submitted, not necessarily finished on the device).
     pub step: u32,
     /// The shared rules across steps (the ray batch).
     schedule: NerfSchedule,
@@ -461,16 +472,23 @@ pub struct GpuNerfTrainer {
     /// The step being recorded (its grid update and batch), submitted by
     /// [`GpuNerfTrainer::finish_step`].
     enc: Option<wgpu::CommandEncoder>,
+    /// Counts of the training so far: `rays` kept on the host at each step, the sample counts refreshed by
+    /// [`GpuNerfTrainer::read_stats`].
     pub stats: GpuNerfStats,
     seed: u32,
     groups: Vec<ParamGroup>,
     adam: GpuAdam,
+    /// Adam's first moment, one f32 per parameter.
     pub m: wgpu::Buffer,
+    /// Adam's second moment, one f32 per parameter.
     pub v: wgpu::Buffer,
+    /// The gradient the backward accumulates, one f32 per parameter (Adam clears it).
     pub grad: wgpu::Buffer,
     n_frames: usize,
     images: ImageChunks,
     has_alpha: bool,
+    /// The training batch's per-ray and per-sample buffers: the largest ray batch, and room for about
+    /// 8 x `target_samples` marched samples within the device's limits.
     pub bufs: RayBuffers,
     field_out: wgpu::Buffer,
     ray_out: wgpu::Buffer,
@@ -565,10 +583,12 @@ impl GpuNerfTrainer {
         })
     }
 
+    /// The device the trainer runs on.
     pub fn ctx(&self) -> &GpuContext {
         &self.gpu.ctx
     }
 
+    /// The parameter groups (as the CPU trainer's).
     pub fn groups(&self) -> &[ParamGroup] {
         &self.groups
     }

@@ -350,7 +350,7 @@ impl Kernel {
         Ok(Bound { pipeline: self.pipeline.clone(), groups, launch, per_item, workgroup: self.workgroup, counters })
     }
 
-    /// Records a dispatch of `threads` threads (see [`Kernel::grid`]).
+    /// Records a dispatch of `threads` threads (wrapped into y past 65535 workgroups).
     pub fn dispatch(&self, enc: &mut wgpu::CommandEncoder, groups: &[&wgpu::BindGroup], threads: u64) {
         let (x, y) = self.grid(threads);
         self.counters.dispatched(1);
