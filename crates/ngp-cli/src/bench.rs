@@ -96,11 +96,6 @@ pub const COUNTED_STEPS: u32 = 16;
 pub struct PerStep(serde_json::Map<String, serde_json::Value>);
 
 impl PerStep {
-    /// Counts `steps` calls of `step` on `ctx`.
-    pub fn measure(ctx: &ngp_wgsl::GpuContext, steps: u32, step: impl FnMut() -> ngp_wgsl::Result<()>) -> Result<Self> {
-        Ok(Self::of(ngp_wgsl::per_step_counts(ctx, steps, step)?))
-    }
-
     /// The counts per step (from `ngp_wgsl::per_step_counts` or `ngp::Trainer::per_step`).
     pub fn of(per: [(&'static str, f64); 6]) -> Self {
         Self(per.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect())

@@ -37,6 +37,65 @@ struct Session {
     kind: Option<&'static str>,
 }
 
+impl Session {
+    /// Steps/s over the sliding window.
+    fn steps_per_s(&self) -> f64 {
+        match (self.rate.front(), self.rate.back()) {
+            (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) as f64 / (b.0 - a.0).as_secs_f64(),
+            _ => 0.0,
+        }
+    }
+
+    /// The last training report: step, rates, loss, PSNR and learning rate,
+    /// then the primitive's extra line.
+    fn stats(&self, ui: &mut egui::Ui) {
+        let steps_per_s = self.steps_per_s();
+        let Some(r) = &self.last else { return };
+        let p = &r.progress;
+        egui::Grid::new("stats").num_columns(2).show(ui, |ui| {
+            ui.label("step");
+            ui.label(p.step.to_string());
+            ui.end_row();
+            ui.label("steps/s");
+            ui.label(format!("{steps_per_s:.2}"));
+            ui.end_row();
+            ui.label("samples/s");
+            ui.label(format!("{:.2} M", p.samples_per_sec / 1e6));
+            ui.end_row();
+            ui.label("loss");
+            ui.label(format!("{:.5}", p.loss));
+            ui.end_row();
+            if p.psnr.is_finite() {
+                ui.label("PSNR (batch)");
+                ui.label(format!("{:.2} dB", p.psnr));
+                ui.end_row();
+            }
+            ui.label("learning rate");
+            ui.label(format!("{:.2e}", p.learning_rate));
+            ui.end_row();
+        });
+        if !r.extra.is_empty() {
+            ui.label(&r.extra);
+        }
+    }
+
+    /// Plots of the loss (log10) and, where known, the PSNR over the steps.
+    fn plots(&self, ui: &mut egui::Ui) {
+        let loss: Vec<[f64; 2]> = self.history.iter().filter(|h| h[1] > 0.0).map(|h| [h[0], h[1].log10()]).collect();
+        let psnr: Vec<[f64; 2]> = self.history.iter().filter(|h| h[2].is_finite()).map(|h| [h[0], h[2]]).collect();
+        ui.label("log10 loss");
+        egui_plot::Plot::new("loss").height(90.0).allow_scroll(false).allow_zoom(false).show(ui, |p| {
+            p.line(egui_plot::Line::new("log10 loss", loss));
+        });
+        if !psnr.is_empty() {
+            ui.label("PSNR (dB)");
+            egui_plot::Plot::new("psnr").height(90.0).allow_scroll(false).allow_zoom(false).show(ui, |p| {
+                p.line(egui_plot::Line::new("PSNR", psnr));
+            });
+        }
+    }
+}
+
 impl Drop for Session {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::SeqCst);
@@ -268,7 +327,30 @@ impl App {
         self.session.as_ref().map(|s| s.views.lock().unwrap().clone()).unwrap_or_default()
     }
 
+    /// The side panel: open, training, device, render, shown image and output sections.
     fn side_panel(&mut self, ui: &mut egui::Ui, ctx: &egui::Context) {
+        self.open_section(ui, ctx);
+        let Some(s) = &self.session else {
+            ui.label("Open a NeRF scene folder, a mesh, an image or a snapshot (.ngp).");
+            return;
+        };
+        ui.label(&s.description);
+        ui.separator();
+        if s.trains {
+            self.training_section(ui);
+        }
+        self.device_section(ui);
+        ui.separator();
+        self.render_section(ui);
+        self.shown_section(ui);
+        ui.separator();
+        self.output_section(ui, ctx);
+        ui.separator();
+        ui.label("drag: orbit · right/middle drag or shift: pan · scroll: zoom · WASD/QE: fly");
+    }
+
+    /// The side panel's top: the heading, the path to open and the errors.
+    fn open_section(&mut self, ui: &mut egui::Ui, ctx: &egui::Context) {
         ui.heading("ngp viewer");
         ui.horizontal(|ui| {
             ui.add(
@@ -284,76 +366,32 @@ impl App {
         for e in &self.errors {
             ui.colored_label(Color32::from_rgb(255, 90, 90), format!("error: {e}"));
         }
-        let Some(s) = &self.session else {
-            ui.label("Open a NeRF scene folder, a mesh, an image or a snapshot (.ngp).");
-            return;
-        };
-        ui.label(&s.description);
-        ui.separator();
-        let steps_per_s = match (s.rate.front(), s.rate.back()) {
-            (Some(a), Some(b)) if b.0 > a.0 => (b.1 - a.1) as f64 / (b.0 - a.0).as_secs_f64(),
-            _ => 0.0,
-        };
-        if s.trains {
-            let paused = s.shared.paused.load(Ordering::SeqCst);
-            ui.horizontal(|ui| {
-                if ui.button(if paused { "Resume" } else { "Pause" }).clicked() {
-                    s.shared.paused.store(!paused, Ordering::SeqCst);
-                }
-                ui.label(if paused { "paused" } else { "training" });
-            });
-            if ui.add(egui::Slider::new(&mut self.train_share, 0..=100).text("% training (time split)")).changed() {
-                s.shared.arbiter.set_share(self.train_share as f64 / 100.0);
+    }
+
+    /// Training controls (pause, time split), the last report and the
+    /// loss and PSNR plots.
+    fn training_section(&mut self, ui: &mut egui::Ui) {
+        let Some(s) = &self.session else { return };
+        let paused = s.shared.paused.load(Ordering::SeqCst);
+        ui.horizontal(|ui| {
+            if ui.button(if paused { "Resume" } else { "Pause" }).clicked() {
+                s.shared.paused.store(!paused, Ordering::SeqCst);
             }
-            if let Some(f) = self.split_measured {
-                ui.label(format!(
-                    "last 3 s: training {:.0}%, rendering {:.0}% of the time",
-                    f[0] * 100.0,
-                    f[1] * 100.0
-                ));
-            }
-            if let Some(r) = &s.last {
-                let p = &r.progress;
-                egui::Grid::new("stats").num_columns(2).show(ui, |ui| {
-                    ui.label("step");
-                    ui.label(p.step.to_string());
-                    ui.end_row();
-                    ui.label("steps/s");
-                    ui.label(format!("{steps_per_s:.2}"));
-                    ui.end_row();
-                    ui.label("samples/s");
-                    ui.label(format!("{:.2} M", p.samples_per_sec / 1e6));
-                    ui.end_row();
-                    ui.label("loss");
-                    ui.label(format!("{:.5}", p.loss));
-                    ui.end_row();
-                    if p.psnr.is_finite() {
-                        ui.label("PSNR (batch)");
-                        ui.label(format!("{:.2} dB", p.psnr));
-                        ui.end_row();
-                    }
-                    ui.label("learning rate");
-                    ui.label(format!("{:.2e}", p.learning_rate));
-                    ui.end_row();
-                });
-                if !r.extra.is_empty() {
-                    ui.label(&r.extra);
-                }
-            }
-            let loss: Vec<[f64; 2]> = s.history.iter().filter(|h| h[1] > 0.0).map(|h| [h[0], h[1].log10()]).collect();
-            let psnr: Vec<[f64; 2]> = s.history.iter().filter(|h| h[2].is_finite()).map(|h| [h[0], h[2]]).collect();
-            ui.label("log10 loss");
-            egui_plot::Plot::new("loss").height(90.0).allow_scroll(false).allow_zoom(false).show(ui, |p| {
-                p.line(egui_plot::Line::new("log10 loss", loss));
-            });
-            if !psnr.is_empty() {
-                ui.label("PSNR (dB)");
-                egui_plot::Plot::new("psnr").height(90.0).allow_scroll(false).allow_zoom(false).show(ui, |p| {
-                    p.line(egui_plot::Line::new("PSNR", psnr));
-                });
-            }
+            ui.label(if paused { "paused" } else { "training" });
+        });
+        if ui.add(egui::Slider::new(&mut self.train_share, 0..=100).text("% training (time split)")).changed() {
+            s.shared.arbiter.set_share(self.train_share as f64 / 100.0);
         }
-        let kind = s.kind;
+        if let Some(f) = self.split_measured {
+            ui.label(format!("last 3 s: training {:.0}%, rendering {:.0}% of the time", f[0] * 100.0, f[1] * 100.0));
+        }
+        s.stats(ui);
+        s.plots(ui);
+    }
+
+    /// The model's sampler, the machine it runs on and memory use.
+    fn device_section(&self, ui: &mut egui::Ui) {
+        let Some(s) = &self.session else { return };
         let sampler = match s.shared.latest().as_deref() {
             Some(crate::render::ViewModel::Nerf(m)) => match m.config.sampler {
                 ngp_core::nerf::sampler::Sampler::Occupancy => "occupancy grid",
@@ -384,7 +422,12 @@ impl App {
         if gpu_bytes > 0 {
             ui.label(format!("GPU memory: {} (trainer and render copy)", fmt_bytes(Some(gpu_bytes))));
         }
-        ui.separator();
+    }
+
+    /// Render settings: the mode, field of view, preview size, camera reset
+    /// and the training cameras.
+    fn render_section(&mut self, ui: &mut egui::Ui) {
+        let kind = self.session.as_ref().and_then(|s| s.kind);
         ui.label("render");
         let modes: &[Mode] = match kind {
             Some("nerf") => &[Mode::Colour, Mode::Depth, Mode::Opacity, Mode::Occupancy, Mode::Error],
@@ -418,6 +461,10 @@ impl App {
                 }
             });
         }
+    }
+
+    /// The image on screen, preview updates/s and UI frame times.
+    fn shown_section(&self, ui: &mut egui::Ui) {
         if let Some((step, level, secs, note)) = &self.shown {
             let lv = ["refining", "preview", "full"][*level as usize];
             let (w, h) = self.shown_size().unwrap_or((0, 0));
@@ -433,7 +480,11 @@ impl App {
             };
         let ui_ms = self.ui_ms.iter().copied().fold(0.0, f64::max);
         ui.label(format!("preview updates/s: {ups:.1}; UI frame: max {ui_ms:.1} ms (last 60)"));
-        ui.separator();
+    }
+
+    /// The output folder, the save / render / export buttons and the latest infos.
+    fn output_section(&mut self, ui: &mut egui::Ui, ctx: &egui::Context) {
+        let kind = self.session.as_ref().and_then(|s| s.kind);
         ui.horizontal(|ui| {
             ui.label("output folder");
             ui.text_edit_singleline(&mut self.out_dir);
@@ -452,8 +503,6 @@ impl App {
         for i in self.infos.iter().rev().take(4) {
             ui.label(i);
         }
-        ui.separator();
-        ui.label("drag: orbit · right/middle drag or shift: pan · scroll: zoom · WASD/QE: fly");
     }
 
     fn snap(&mut self, i: usize) {

@@ -2,6 +2,7 @@
 //! thread, and a progressive render thread. The UI talks to them through
 //! atomics, a "latest model" slot and channels, and never waits on them.
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, Sender, TryRecvError};
@@ -17,6 +18,7 @@ use ngp_core::mesh::Mesh;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
 use ngp_core::nerf::scene::Scene;
 use ngp_core::progress::{Budget, Progress};
+use ngp_core::progressive::Pass;
 use ngp_wgsl::GpuContext;
 use ngp_wgsl::display::{DisplayMode, GpuDisplay, GpuImage};
 use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported};
@@ -581,174 +583,266 @@ pub fn spawn_renderer(
 ) {
     std::thread::Builder::new()
         .name("ngp-render".into())
-        .spawn(move || {
-            let debug = std::env::var_os("NGP_VIEWER_DEBUG").is_some();
-            let mut chain: Option<Live> = None;
-            // (generation, width, since) of the image on screen.
-            let mut shown: Option<(u64, u32, Instant)> = None;
-            let mut sec_per_ray = 2e-5f64;
-            let slot = &shared.slot;
-            let mut gpu = shared.gpu().and_then(|ctx| match GpuRender::new(ctx) {
-                Ok(g) => Some(g),
-                Err(e) => {
-                    eprintln!("ngp-viewer: GPU display unavailable, rendering on the CPU: {e}");
-                    None
-                }
-            });
-            loop {
-                if shared.stop.load(Ordering::SeqCst) {
-                    return;
-                }
-                let (req, gen_, moving) = {
-                    let s = slot.state.lock().unwrap();
-                    (s.0.clone(), s.1, s.2)
-                };
-                let idle = |slot: &RenderSlot| {
-                    let s = slot.state.lock().unwrap();
-                    drop(slot.cv.wait_timeout(s, Duration::from_millis(50)).unwrap());
-                };
-                let (Some(req), Some(model)) = (req, shared.latest()) else {
-                    idle(slot);
-                    continue;
-                };
-                let mv = shared.model_version.load(Ordering::SeqCst);
-                let target = target_size(&req, shared.training.load(Ordering::SeqCst));
-                let restart = match &chain {
-                    None => true,
-                    // A new view: drop the chain, unless its first pass is
-                    // under way (so something shows while the camera moves).
-                    Some(l) if l.generation != gen_ => {
-                        l.chain.pass > 0 || l.chain.pending() == l.chain.passes_first_len()
-                    }
-                    Some(l) if l.chain.finished() => !moving && (l.version != mv || l.size != target),
-                    // A newer model, and this chain's model would hold the
-                    // machine for long: early in training (before the grid
-                    // has pruned empty space) a full chain costs tens of
-                    // seconds, or seconds where the newer model's grid is newer.
-                    Some(l) => {
-                        let rest = l.chain.remaining() as f64 * sec_per_ray;
-                        let regrid = model.grid_updates() != l.chain.model.grid_updates();
-                        l.version != mv && (rest > STALE_SECONDS || (regrid && rest > REGRID_SECONDS))
-                    }
-                };
-                let views = views.lock().unwrap().clone();
-                // The GPU path: one whole image per turn, at half the size
-                // while the camera moves; nothing comes back but counters.
-                if let (Some(g), Some(gm), Some(dm)) = (gpu.as_mut(), shared.gpu_model(), gpu_mode(req.spec.mode)) {
-                    let longest = target.0.max(target.1);
-                    let size = if moving { scaled(target, (longest / 2).max(COARSEST)) } else { target };
-                    let key = (gen_, mv, size);
-                    if g.last == Some(key) {
-                        shared.wants_model.store(!moving, Ordering::SeqCst);
-                        idle(slot);
-                        continue;
-                    }
-                    let Some(lease) = shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else {
-                        continue;
-                    };
-                    let t = Instant::now();
-                    let out = g.render(&gm, &req.spec, dm, size, &views);
-                    drop(lease);
-                    let seconds = t.elapsed().as_secs_f64();
-                    let (w, h, samples, step) = match out {
-                        Ok(r) => r,
-                        Err(e) => {
-                            eprintln!("ngp-viewer: GPU render failed, rendering on the CPU from now on: {e}");
-                            gpu = None;
-                            continue;
-                        }
-                    };
-                    g.last = Some(key);
-                    chain = None;
-                    shown = Some((gen_, w, Instant::now()));
-                    if debug {
-                        eprintln!("GPU render {w}x{h} of step {step} in {:.0} ms, {samples} samples", seconds * 1e3);
-                    }
-                    let level = match (moving || size != target, target == req.viewport) {
-                        (true, _) => 0,
-                        (false, false) => 1,
-                        (false, true) => 2,
-                    };
-                    let image = Rendered { width: w, height: h, rgba: Vec::new(), step, note: None };
-                    let gpu_image = Some(g.image.buffer.clone());
-                    let done =
-                        RenderDone { image, level, stride: 1, seconds, samples, generation: gen_, gpu: gpu_image };
-                    if tx.send(done).is_err() {
-                        return;
-                    }
-                    wake();
-                    continue;
-                }
-                if let Some(g) = gpu.as_mut() {
-                    g.last = None;
-                }
-                if restart {
-                    let c = Chain::new(model, req.spec, target.0, target.1, COARSEST, &views);
-                    chain = Some(Live { chain: c, generation: gen_, version: mv, size: target, seconds: 0.0 });
-                }
-                let Some(Live { chain: c, seconds: secs, .. }) = chain.as_mut().filter(|l| !l.chain.finished()) else {
-                    // The view of the newest model is done: ask for another
-                    // (the trainer hands it over at its next turn's start, and
-                    // publishing wakes this thread: it then waits for the
-                    // machine during that turn, not for the model after it).
-                    shared.wants_model.store(!moving, Ordering::SeqCst);
-                    idle(slot);
-                    continue;
-                };
-                let Some(lease) = shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else { continue };
-                let n = ((TILE_SECONDS / sec_per_ray) as usize).clamp(MIN_TILE, MAX_TILE);
-                let rays = c.pending().min(n);
-                let t = Instant::now();
-                let out = c.work(n, &views);
-                let dt = t.elapsed().as_secs_f64();
-                drop(lease);
-                *secs += dt;
-                if rays >= MIN_TILE {
-                    sec_per_ray = 0.5 * sec_per_ray + 0.5 * dt / rays as f64;
-                }
-                let Some((image, pass)) = out else { continue };
-                if debug {
-                    eprintln!(
-                        "render pass {}x{} (stride {}) of step {} done, chain {:.0} ms, {:.1} samples/px",
-                        image.width,
-                        image.height,
-                        pass.stride,
-                        image.step,
-                        *secs * 1e3,
-                        c.samples as f64 / (c.width * c.height) as f64 * (pass.stride * pass.stride) as f64
-                    );
-                }
-                let show = match shown {
-                    Some((g, w, since)) => {
-                        g != gen_ || image.width >= w || since.elapsed().as_secs_f64() > SHOWN_MAX_AGE
-                    }
-                    None => true,
-                };
-                if !show {
-                    continue;
-                }
-                shown = Some((gen_, image.width, Instant::now()));
-                let level = match (c.finished(), target == req.viewport) {
-                    (false, _) => 0,
-                    (true, false) => 1,
-                    (true, true) => 2,
-                };
-                let done = RenderDone {
-                    image,
-                    level,
-                    stride: pass.stride,
-                    seconds: *secs,
-                    samples: c.samples,
-                    generation: gen_,
-                    gpu: None,
-                };
-                if tx.send(done).is_err() {
-                    return;
-                }
-                wake();
-            }
-        })
+        .spawn(move || Renderer::new(shared, views, tx, wake).run())
         .expect("spawn render thread");
+}
+
+/// Waits (at most 50 ms) for the slot to be woken.
+fn idle(slot: &RenderSlot) {
+    let s = slot.state.lock().unwrap();
+    drop(slot.cv.wait_timeout(s, Duration::from_millis(50)).unwrap());
+}
+
+/// What one render turn works for: the request and the state it was read with.
+struct Turn {
+    req: RenderRequest,
+    /// The request's generation.
+    generation: u64,
+    /// Whether the camera is moving.
+    moving: bool,
+    /// The newest model version.
+    version: u64,
+    /// The size a chain refines to ([`target_size`]).
+    target: (u32, u32),
+}
+
+/// The render thread's state across turns.
+struct Renderer<W> {
+    shared: Arc<Shared>,
+    views: Arc<Mutex<Arc<TrainingViews>>>,
+    tx: Sender<RenderDone>,
+    /// Repaints the UI.
+    wake: W,
+    /// `NGP_VIEWER_DEBUG`: a line on stderr per render.
+    debug: bool,
+    chain: Option<Live>,
+    /// (generation, width, since) of the image on screen.
+    shown: Option<(u64, u32, Instant)>,
+    /// Render time per ray on the CPU path (a running estimate).
+    sec_per_ray: f64,
+    /// The GPU path, until it fails.
+    gpu: Option<GpuRender>,
+}
+
+impl<W: Fn()> Renderer<W> {
+    /// The thread's state at its start (the GPU path's display kernels built
+    /// when the window has a device).
+    fn new(shared: Arc<Shared>, views: Arc<Mutex<Arc<TrainingViews>>>, tx: Sender<RenderDone>, wake: W) -> Self {
+        let debug = std::env::var_os("NGP_VIEWER_DEBUG").is_some();
+        let gpu = shared.gpu().and_then(|ctx| match GpuRender::new(ctx) {
+            Ok(g) => Some(g),
+            Err(e) => {
+                eprintln!("ngp-viewer: GPU display unavailable, rendering on the CPU: {e}");
+                None
+            }
+        });
+        Self { shared, views, tx, wake, debug, chain: None, shown: None, sec_per_ray: 2e-5f64, gpu }
+    }
+
+    /// Turns until the session stops or the UI has gone.
+    fn run(mut self) {
+        while self.turn().is_continue() {}
+    }
+
+    /// One turn: reads the request, then renders on the GPU path or refines
+    /// the CPU chain (or idles when there is nothing to do).
+    fn turn(&mut self) -> ControlFlow<()> {
+        if self.shared.stop.load(Ordering::SeqCst) {
+            return ControlFlow::Break(());
+        }
+        let (req, generation, moving) = {
+            let s = self.shared.slot.state.lock().unwrap();
+            (s.0.clone(), s.1, s.2)
+        };
+        let (Some(req), Some(model)) = (req, self.shared.latest()) else {
+            idle(&self.shared.slot);
+            return ControlFlow::Continue(());
+        };
+        let version = self.shared.model_version.load(Ordering::SeqCst);
+        let target = target_size(&req, self.shared.training.load(Ordering::SeqCst));
+        let turn = Turn { req, generation, moving, version, target };
+        let restart = self.restart(&turn, &model);
+        let views = self.views.lock().unwrap().clone();
+        // The GPU path: one whole image per turn, at half the size
+        // while the camera moves; nothing comes back but counters.
+        if let (true, Some(gm), Some(dm)) = (self.gpu.is_some(), self.shared.gpu_model(), gpu_mode(turn.req.spec.mode))
+        {
+            return self.gpu_turn(&turn, &gm, dm, &views);
+        }
+        self.cpu_turn(turn, model, restart, &views)
+    }
+
+    /// Whether the CPU chain starts over on `model` for `turn`.
+    fn restart(&self, turn: &Turn, model: &ViewModel) -> bool {
+        match &self.chain {
+            None => true,
+            // A new view: drop the chain, unless its first pass is
+            // under way (so something shows while the camera moves).
+            Some(l) if l.generation != turn.generation => {
+                l.chain.pass > 0 || l.chain.pending() == l.chain.passes_first_len()
+            }
+            Some(l) if l.chain.finished() => !turn.moving && (l.version != turn.version || l.size != turn.target),
+            // A newer model, and this chain's model would hold the
+            // machine for long: early in training (before the grid
+            // has pruned empty space) a full chain costs tens of
+            // seconds, or seconds where the newer model's grid is newer.
+            Some(l) => {
+                let rest = l.chain.remaining() as f64 * self.sec_per_ray;
+                let regrid = model.grid_updates() != l.chain.model.grid_updates();
+                l.version != turn.version && (rest > STALE_SECONDS || (regrid && rest > REGRID_SECONDS))
+            }
+        }
+    }
+
+    /// A GPU path turn: the whole image of the device model `gm` in display
+    /// mode `dm`, unless the one on screen is of the same request, model
+    /// version and size. A failed render hands over to the CPU for good.
+    fn gpu_turn(
+        &mut self,
+        turn: &Turn,
+        gm: &Mutex<GpuNerfModel>,
+        dm: DisplayMode,
+        views: &TrainingViews,
+    ) -> ControlFlow<()> {
+        let Some(g) = self.gpu.as_mut() else { return ControlFlow::Continue(()) };
+        let target = turn.target;
+        let longest = target.0.max(target.1);
+        let size = if turn.moving { scaled(target, (longest / 2).max(COARSEST)) } else { target };
+        let key = (turn.generation, turn.version, size);
+        if g.last == Some(key) {
+            self.shared.wants_model.store(!turn.moving, Ordering::SeqCst);
+            idle(&self.shared.slot);
+            return ControlFlow::Continue(());
+        }
+        let Some(lease) = self.shared.arbiter.acquire(Party::Render, Duration::from_millis(50)) else {
+            return ControlFlow::Continue(());
+        };
+        let t = Instant::now();
+        let out = g.render(gm, &turn.req.spec, dm, size, views);
+        drop(lease);
+        let seconds = t.elapsed().as_secs_f64();
+        let (w, h, samples, step) = match out {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("ngp-viewer: GPU render failed, rendering on the CPU from now on: {e}");
+                self.gpu = None;
+                return ControlFlow::Continue(());
+            }
+        };
+        g.last = Some(key);
+        self.chain = None;
+        self.shown = Some((turn.generation, w, Instant::now()));
+        if self.debug {
+            eprintln!("GPU render {w}x{h} of step {step} in {:.0} ms, {samples} samples", seconds * 1e3);
+        }
+        let level = match (turn.moving || size != target, target == turn.req.viewport) {
+            (true, _) => 0,
+            (false, false) => 1,
+            (false, true) => 2,
+        };
+        let image = Rendered { width: w, height: h, rgba: Vec::new(), step, note: None };
+        let gpu_image = Some(g.image.buffer.clone());
+        let done =
+            RenderDone { image, level, stride: 1, seconds, samples, generation: turn.generation, gpu: gpu_image };
+        self.send(done)
+    }
+
+    /// A CPU path turn: a new chain on `model` when `restart`, then one tile
+    /// of the chain, and its pass shown when that completes it.
+    fn cpu_turn(&mut self, turn: Turn, model: Arc<ViewModel>, restart: bool, views: &TrainingViews) -> ControlFlow<()> {
+        if let Some(g) = self.gpu.as_mut() {
+            g.last = None;
+        }
+        let target = turn.target;
+        if restart {
+            let c = Chain::new(model, turn.req.spec, target.0, target.1, COARSEST, views);
+            self.chain =
+                Some(Live { chain: c, generation: turn.generation, version: turn.version, size: target, seconds: 0.0 });
+        }
+        if self.chain.as_ref().is_none_or(|l| l.chain.finished()) {
+            // The view of the newest model is done: ask for another
+            // (the trainer hands it over at its next turn's start, and
+            // publishing wakes this thread: it then waits for the
+            // machine during that turn, not for the model after it).
+            self.shared.wants_model.store(!turn.moving, Ordering::SeqCst);
+            idle(&self.shared.slot);
+            return ControlFlow::Continue(());
+        }
+        let Some((image, pass)) = self.refine(views) else { return ControlFlow::Continue(()) };
+        self.show_pass(&turn, image, pass)
+    }
+
+    /// Renders one tile of the live, unfinished chain during a turn on the
+    /// machine (none when no turn comes within 50 ms), updating the time per
+    /// ray: the pass's image when the tile completes it.
+    fn refine(&mut self, views: &TrainingViews) -> Option<(Rendered, Pass)> {
+        let Live { chain: c, seconds: secs, .. } = self.chain.as_mut().expect("a live chain");
+        let lease = self.shared.arbiter.acquire(Party::Render, Duration::from_millis(50))?;
+        let n = ((TILE_SECONDS / self.sec_per_ray) as usize).clamp(MIN_TILE, MAX_TILE);
+        let rays = c.pending().min(n);
+        let t = Instant::now();
+        let out = c.work(n, views);
+        let dt = t.elapsed().as_secs_f64();
+        drop(lease);
+        *secs += dt;
+        if rays >= MIN_TILE {
+            self.sec_per_ray = 0.5 * self.sec_per_ray + 0.5 * dt / rays as f64;
+        }
+        let (image, pass) = out?;
+        if self.debug {
+            eprintln!(
+                "render pass {}x{} (stride {}) of step {} done, chain {:.0} ms, {:.1} samples/px",
+                image.width,
+                image.height,
+                pass.stride,
+                image.step,
+                *secs * 1e3,
+                c.samples as f64 / (c.width * c.height) as f64 * (pass.stride * pass.stride) as f64
+            );
+        }
+        Some((image, pass))
+    }
+
+    /// Sends a completed pass of the live chain to the UI, unless it is
+    /// coarser than the image on screen of the same request (and that one
+    /// is recent).
+    fn show_pass(&mut self, turn: &Turn, image: Rendered, pass: Pass) -> ControlFlow<()> {
+        let show = match self.shown {
+            Some((g, w, since)) => {
+                g != turn.generation || image.width >= w || since.elapsed().as_secs_f64() > SHOWN_MAX_AGE
+            }
+            None => true,
+        };
+        if !show {
+            return ControlFlow::Continue(());
+        }
+        self.shown = Some((turn.generation, image.width, Instant::now()));
+        let live = self.chain.as_ref().expect("a live chain");
+        let level = match (live.chain.finished(), turn.target == turn.req.viewport) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => 2,
+        };
+        let done = RenderDone {
+            image,
+            level,
+            stride: pass.stride,
+            seconds: live.seconds,
+            samples: live.chain.samples,
+            generation: turn.generation,
+            gpu: None,
+        };
+        self.send(done)
+    }
+
+    /// Hands a render to the UI and wakes it; stops the thread once the UI has gone.
+    fn send(&self, done: RenderDone) -> ControlFlow<()> {
+        if self.tx.send(done).is_err() {
+            return ControlFlow::Break(());
+        }
+        (self.wake)();
+        ControlFlow::Continue(())
+    }
 }
 
 #[cfg(test)]

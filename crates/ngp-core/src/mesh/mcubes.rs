@@ -15,6 +15,7 @@
 
 use std::collections::HashMap;
 use std::sync::OnceLock;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -152,35 +153,135 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Result<Mesh, String> {
 
 /// [`extract`] with a limit of `max_triangles` instead of [`MAX_TRIANGLES`].
 pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: usize) -> Result<Mesh, String> {
-    use std::sync::atomic::{AtomicUsize, Ordering};
-    let produced = AtomicUsize::new(0);
-    let res = grid.res;
-    let nb = res.map(|r| r.div_ceil(BLOCK));
-    // Coarse pass: one value per block centre.
-    let blocks: Vec<[usize; 3]> =
-        (0..nb[0] * nb[1] * nb[2]).map(|b| [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])]).collect();
-    let block_box = |b: &[usize; 3]| {
-        let lo = grid.point(b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK);
-        let hi = grid.point(
+    let x = Extraction::new(grid, field, max_triangles);
+    let parts = x.flood(x.culled_blocks());
+    x.check_limit()?;
+    Ok(weld(&parts))
+}
+
+/// One extraction by blocks: what every block's work shares.
+struct Extraction<'a> {
+    grid: GridSpec,
+    field: &'a dyn Field,
+    max_triangles: usize,
+    /// Triangles produced so far, over all blocks (blocks started once it
+    /// exceeds `max_triangles` produce nothing).
+    produced: AtomicUsize,
+    /// Blocks along x, y and z.
+    nb: [usize; 3],
+    /// The case table.
+    tab: &'static [Vec<[u8; 3]>; 256],
+    /// The cube's edges as corner pairs.
+    ed: [[usize; 2]; 12],
+}
+
+impl<'a> Extraction<'a> {
+    fn new(grid: GridSpec, field: &'a dyn Field, max_triangles: usize) -> Self {
+        let nb = grid.res.map(|r| r.div_ceil(BLOCK));
+        Self { grid, field, max_triangles, produced: AtomicUsize::new(0), nb, tab: table(), ed: edges() }
+    }
+
+    /// The box block `b` covers (clipped to the grid).
+    fn block_box(&self, b: &[usize; 3]) -> Aabb {
+        let res = self.grid.res;
+        let lo = self.grid.point(b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK);
+        let hi = self.grid.point(
             ((b[0] + 1) * BLOCK).min(res[0]),
             ((b[1] + 1) * BLOCK).min(res[1]),
             ((b[2] + 1) * BLOCK).min(res[2]),
         );
         Aabb { min: lo, max: hi }
-    };
-    let centres: Vec<Vec3> = blocks.iter().map(|b| block_box(b).center()).collect();
-    let mut cval = vec![0f32; centres.len()];
-    cval.par_chunks_mut(4096).zip(centres.par_chunks(4096)).for_each(|(o, p)| field.eval(p, o));
-    let active: Vec<[usize; 3]> =
-        blocks.iter().zip(&cval).filter(|(b, v)| field.may_cross(&block_box(b), **v)).map(|(b, _)| *b).collect();
-    let (rx, ry) = (res[0] + 1, res[1] + 1);
-    let edge_key = |i: usize, j: usize, k: usize, axis: usize| (((k * ry + j) * rx + i) * 3 + axis) as u64;
-    let tab = table();
-    let ed = edges();
-    let process = |b: &[usize; 3]| {
-        if produced.load(Ordering::Relaxed) > max_triangles {
-            return (Vec::new(), Vec::new(), 0u8);
+    }
+
+    /// Index of block `b` in x-fastest order.
+    fn block_index(&self, b: &[usize; 3]) -> usize {
+        let nb = self.nb;
+        (b[2] * nb[1] + b[1]) * nb[0] + b[0]
+    }
+
+    /// The coarse pass: every block, in x-fastest order, that the field's
+    /// [`Field::may_cross`] keeps given one value at its centre.
+    fn culled_blocks(&self) -> Vec<[usize; 3]> {
+        let nb = self.nb;
+        let blocks: Vec<[usize; 3]> =
+            (0..nb[0] * nb[1] * nb[2]).map(|b| [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])]).collect();
+        let centres: Vec<Vec3> = blocks.iter().map(|b| self.block_box(b).center()).collect();
+        let mut cval = vec![0f32; centres.len()];
+        cval.par_chunks_mut(4096).zip(centres.par_chunks(4096)).for_each(|(o, p)| self.field.eval(p, o));
+        blocks
+            .iter()
+            .zip(&cval)
+            .filter(|(b, v)| self.field.may_cross(&self.block_box(b), **v))
+            .map(|(b, _)| *b)
+            .collect()
+    }
+
+    /// Extracts the blocks in `active`, then, until none is left, the
+    /// neighbours across faces the surface crosses (each block once, in
+    /// rounds whose blocks run in parallel): the blocks' parts in the order
+    /// they were queued.
+    fn flood(&self, active: Vec<[usize; 3]>) -> Vec<BlockPart> {
+        let mut done = vec![false; self.nb[0] * self.nb[1] * self.nb[2]];
+        let mut todo = active;
+        let mut parts: Vec<BlockPart> = Vec::new();
+        while !todo.is_empty() {
+            for b in &todo {
+                done[self.block_index(b)] = true;
+            }
+            let round: Vec<_> = todo.par_iter().map(|b| (*b, self.process(b))).collect();
+            todo = Vec::new();
+            for (b, (part, faces)) in round {
+                for (axis, side) in (0..3).flat_map(|a| [(a, 0usize), (a, 1)]) {
+                    if faces & (1 << (axis * 2 + side)) == 0 {
+                        continue;
+                    }
+                    let Some(nbk) = self.neighbour(b, axis, side) else { continue };
+                    if !done[self.block_index(&nbk)] {
+                        done[self.block_index(&nbk)] = true;
+                        todo.push(nbk);
+                    }
+                }
+                parts.push(part);
+            }
         }
+        parts
+    }
+
+    /// The block next to `b` on the low (`side` 0) or high (`side` 1) side
+    /// along `axis`, if inside the grid.
+    fn neighbour(&self, b: [usize; 3], axis: usize, side: usize) -> Option<[usize; 3]> {
+        let mut nbk = b;
+        if side == 0 {
+            if b[axis] == 0 {
+                return None;
+            }
+            nbk[axis] -= 1;
+        } else {
+            if b[axis] + 1 >= self.nb[axis] {
+                return None;
+            }
+            nbk[axis] += 1;
+        }
+        Some(nbk)
+    }
+
+    /// One block's part and the faces the surface crosses (bit
+    /// `axis * 2 + side`); nothing once the triangle limit is exceeded.
+    fn process(&self, b: &[usize; 3]) -> (BlockPart, u8) {
+        if self.produced.load(Ordering::Relaxed) > self.max_triangles {
+            return ((Vec::new(), Vec::new()), 0u8);
+        }
+        let s = self.sample(b);
+        let faces = s.crossed_faces();
+        let part = self.triangulate_block(&s);
+        self.produced.fetch_add(part.1.len(), Ordering::Relaxed);
+        (part, faces)
+    }
+
+    /// The field at block `b`'s grid vertices, the grid's outermost ones
+    /// (and non-finite values) made outside.
+    fn sample(&self, b: &[usize; 3]) -> BlockSamples {
+        let res = self.grid.res;
         let lo = [b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK];
         let n = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(res[a]) - lo[a]);
         let (sx, sy, sz) = (n[0] + 1, n[1] + 1, n[2] + 1);
@@ -188,30 +289,128 @@ pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: 
         for k in 0..sz {
             for j in 0..sy {
                 for i in 0..sx {
-                    pts.push(grid.point(lo[0] + i, lo[1] + j, lo[2] + k));
+                    pts.push(self.grid.point(lo[0] + i, lo[1] + j, lo[2] + k));
                 }
             }
         }
         let mut val = vec![0f32; pts.len()];
-        field.eval(&pts, &mut val);
+        self.field.eval(&pts, &mut val);
+        let mut s = BlockSamples { lo, n, dims: [sx, sy, sz], val };
+        s.close_at(res);
+        s
+    }
+
+    /// Key of the grid edge from grid vertex `(i, j, k)` along `axis`
+    /// (the same in every block that shares the edge).
+    fn edge_key(&self, i: usize, j: usize, k: usize, axis: usize) -> u64 {
+        let (rx, ry) = (self.grid.res[0] + 1, self.grid.res[1] + 1);
+        (((k * ry + j) * rx + i) * 3 + axis) as u64
+    }
+
+    /// The vertices and triangles of the block's cells, x fastest.
+    fn triangulate_block(&self, s: &BlockSamples) -> BlockPart {
+        let mut verts = Vec::new();
+        let mut tris = Vec::new();
+        for k in 0..s.n[2] {
+            for j in 0..s.n[1] {
+                for i in 0..s.n[0] {
+                    self.cell(s, [i, j, k], &mut verts, &mut tris);
+                }
+            }
+        }
+        (verts, tris)
+    }
+
+    /// Appends cell `(i, j, k)` of the block: a vertex for each edge of each
+    /// of its case's triangles (interpolated linearly), then the triangles.
+    fn cell(&self, s: &BlockSamples, [i, j, k]: [usize; 3], verts: &mut Vec<(u64, Vec3)>, tris: &mut Vec<[u64; 3]>) {
+        let (lo, sx, sy) = (s.lo, s.dims[0], s.dims[1]);
+        let at = |c: usize| {
+            let o = corner(c);
+            s.val[((k + o[2]) * sy + j + o[1]) * sx + i + o[0]]
+        };
+        let case = (0..8).fold(0, |m, c| m | (((at(c) < 0.0) as usize) << c));
+        let tl = &self.tab[case];
+        if tl.is_empty() {
+            return;
+        }
+        let ed = &self.ed;
+        let key = |e: u8| {
+            let [a, bb] = ed[e as usize];
+            let oa = corner(a);
+            let axis = (a ^ bb).trailing_zeros() as usize;
+            self.edge_key(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2], axis)
+        };
+        for e in tl.iter().flatten().copied() {
+            let [a, bb] = ed[e as usize];
+            let (fa, fb) = (at(a), at(bb));
+            let t = (fa / (fa - fb)).clamp(0.0, 1.0);
+            let (oa, ob) = (corner(a), corner(bb));
+            let pa = self.grid.point(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2]);
+            let pb = self.grid.point(lo[0] + i + ob[0], lo[1] + j + ob[1], lo[2] + k + ob[2]);
+            verts.push((key(e), pa + (pb - pa) * t));
+        }
+        for t in tl {
+            tris.push(t.map(key));
+        }
+    }
+
+    /// Fails, naming the limit, when the blocks produced more than `max_triangles`.
+    fn check_limit(&self) -> Result<(), String> {
+        let n = self.produced.load(Ordering::Relaxed);
+        if n > self.max_triangles {
+            let (max_triangles, res) = (self.max_triangles, self.grid.res);
+            return Err(format!(
+                "the surface has more than {max_triangles} triangles at {}x{}x{} cells (a field that is noise?); \
+                 lower the resolution",
+                res[0], res[1], res[2]
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The field at one block's grid vertices.
+struct BlockSamples {
+    /// The block's first grid vertex.
+    lo: [usize; 3],
+    /// Cells along each axis (`BLOCK`, fewer at the grid's far sides).
+    n: [usize; 3],
+    /// Vertices along each axis (`n + 1`).
+    dims: [usize; 3],
+    /// Values, x fastest.
+    val: Vec<f32>,
+}
+
+impl BlockSamples {
+    /// Makes the values on the outermost grid vertices of a grid of `res`
+    /// cells outside (at least 1e-6), which closes the surface there, and
+    /// non-finite values elsewhere just outside (1e-6).
+    fn close_at(&mut self, res: [usize; 3]) {
+        let (lo, [sx, sy, sz]) = (self.lo, self.dims);
         for k in 0..sz {
             for j in 0..sy {
                 for i in 0..sx {
                     let (gi, gj, gk) = (lo[0] + i, lo[1] + j, lo[2] + k);
                     let at_edge = gi == 0 || gj == 0 || gk == 0 || gi == res[0] || gj == res[1] || gk == res[2];
-                    let v = &mut val[(k * sy + j) * sx + i];
+                    let v = &mut self.val[(k * sy + j) * sx + i];
                     if at_edge || !v.is_finite() {
                         *v = if at_edge { v.max(1e-6).abs() } else { 1e-6 };
                     }
                 }
             }
         }
-        // Faces the surface crosses: the neighbour there must be extracted
-        // too, or the mesh would have a hole where the cull was wrong.
+    }
+
+    /// Faces the surface crosses (bit `axis * 2 + side`, side 0 low, 1
+    /// high): the neighbour there must be extracted too, or the mesh would
+    /// have a hole where the cull was wrong.
+    fn crossed_faces(&self) -> u8 {
+        let [sx, sy, _] = self.dims;
         let mut faces = 0u8;
         for (axis, side) in (0..3).flat_map(|a| [(a, 0), (a, 1)]) {
             let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-            let dims = [sx, sy, sz];
+            let dims = self.dims;
             let (mut neg, mut pos) = (false, false);
             for a in 0..dims[u] {
                 for c in 0..dims[v] {
@@ -219,7 +418,7 @@ pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: 
                     ix[axis] = if side == 0 { 0 } else { dims[axis] - 1 };
                     ix[u] = a;
                     ix[v] = c;
-                    let x = val[(ix[2] * sy + ix[1]) * sx + ix[0]];
+                    let x = self.val[(ix[2] * sy + ix[1]) * sx + ix[0]];
                     neg |= x < 0.0;
                     pos |= x >= 0.0;
                 }
@@ -228,93 +427,17 @@ pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: 
                 faces |= 1 << (axis * 2 + side);
             }
         }
-        let mut verts = Vec::new();
-        let mut tris = Vec::new();
-        for k in 0..n[2] {
-            for j in 0..n[1] {
-                for i in 0..n[0] {
-                    let at = |c: usize| {
-                        let o = corner(c);
-                        val[((k + o[2]) * sy + j + o[1]) * sx + i + o[0]]
-                    };
-                    let case = (0..8).fold(0, |m, c| m | (((at(c) < 0.0) as usize) << c));
-                    let tl = &tab[case];
-                    if tl.is_empty() {
-                        continue;
-                    }
-                    let key = |e: u8| {
-                        let [a, bb] = ed[e as usize];
-                        let oa = corner(a);
-                        let axis = (a ^ bb).trailing_zeros() as usize;
-                        edge_key(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2], axis)
-                    };
-                    for e in tl.iter().flatten().copied() {
-                        let [a, bb] = ed[e as usize];
-                        let (fa, fb) = (at(a), at(bb));
-                        let t = (fa / (fa - fb)).clamp(0.0, 1.0);
-                        let (oa, ob) = (corner(a), corner(bb));
-                        let pa = grid.point(lo[0] + i + oa[0], lo[1] + j + oa[1], lo[2] + k + oa[2]);
-                        let pb = grid.point(lo[0] + i + ob[0], lo[1] + j + ob[1], lo[2] + k + ob[2]);
-                        verts.push((key(e), pa + (pb - pa) * t));
-                    }
-                    for t in tl {
-                        tris.push(t.map(key));
-                    }
-                }
-            }
-        }
-        produced.fetch_add(tris.len(), Ordering::Relaxed);
-        (verts, tris, faces)
-    };
-    // Extract the blocks the cull kept, then, until none is left, the
-    // neighbours across faces the surface crosses.
-    let index_of = |b: &[usize; 3]| (b[2] * nb[1] + b[1]) * nb[0] + b[0];
-    let mut done = vec![false; nb[0] * nb[1] * nb[2]];
-    let mut todo = active;
-    let mut parts: Vec<BlockPart> = Vec::new();
-    while !todo.is_empty() {
-        for b in &todo {
-            done[index_of(b)] = true;
-        }
-        let round: Vec<_> = todo.par_iter().map(|b| (*b, process(b))).collect();
-        todo = Vec::new();
-        for (b, (verts, tris, faces)) in round {
-            for (axis, side) in (0..3).flat_map(|a| [(a, 0usize), (a, 1)]) {
-                if faces & (1 << (axis * 2 + side)) == 0 {
-                    continue;
-                }
-                let mut nbk = b;
-                if side == 0 {
-                    if b[axis] == 0 {
-                        continue;
-                    }
-                    nbk[axis] -= 1;
-                } else {
-                    if b[axis] + 1 >= nb[axis] {
-                        continue;
-                    }
-                    nbk[axis] += 1;
-                }
-                if !done[index_of(&nbk)] {
-                    done[index_of(&nbk)] = true;
-                    todo.push(nbk);
-                }
-            }
-            parts.push((verts, tris));
-        }
+        faces
     }
-    let n = produced.load(Ordering::Relaxed);
-    if n > max_triangles {
-        return Err(format!(
-            "the surface has more than {max_triangles} triangles at {}x{}x{} cells (a field that is noise?); \
-             lower the resolution",
-            res[0], res[1], res[2]
-        ));
-    }
+}
+
+/// The mesh of the blocks' parts: vertices welded by grid edge (numbered in
+/// order of first appearance), triangles in order, degenerate ones dropped.
+fn weld(parts: &[BlockPart]) -> Mesh {
     let n_keys: usize = parts.iter().map(|p| p.0.len()).sum();
     let mut index: HashMap<u64, u32, BuildFast> = HashMap::with_capacity_and_hasher(n_keys / 3, BuildFast);
     let mut mesh = Mesh::default();
-    for (verts, _) in &parts {
+    for (verts, _) in parts {
         for &(k, p) in verts {
             index.entry(k).or_insert_with(|| {
                 mesh.positions.push(p);
@@ -322,7 +445,7 @@ pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: 
             });
         }
     }
-    for (_, tris) in &parts {
+    for (_, tris) in parts {
         for t in tris {
             let t = t.map(|k| index[&k]);
             // A vertex shared by two corners of one triangle (a corner value of
@@ -332,7 +455,7 @@ pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: 
             }
         }
     }
-    Ok(mesh)
+    mesh
 }
 
 /// A multiplicative hash for the edge keys (SipHash is several times slower here).
