@@ -3,6 +3,7 @@
 mod ablate;
 mod bench;
 mod bench_view;
+mod closing_view;
 mod device;
 mod interrupt;
 mod nerf;

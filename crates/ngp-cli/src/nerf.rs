@@ -12,6 +12,7 @@ use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
+use crate::closing_view::ClosingView;
 use crate::nerf_backend::Renderer;
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
@@ -185,21 +186,18 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let view_scene = view_scene.clone();
     let f = &view_scene.frames[0];
     let bg = trainer.nerf_eval_background()?;
-    let t1 = std::time::Instant::now();
-    let v = trainer.nerf_render(f, &f.intrinsics, bg)?;
-    let render_s = t1.elapsed().as_secs_f64();
-    let gt = ground_truth(&view_scene, 0, bg);
+    let closing = ClosingView::render(&mut trainer, &view_scene, bg, train_s)?;
+    let v = &closing.view;
     let out_png = a.out.join("test_view.png");
     save_srgb_png(&out_png, v.width, v.height, &v.rgb)?;
     println!(
-        "trained {} steps in {:.1} s; {which} view {} ({}x{}): PSNR {:.2} dB, rendered in {:.2} s",
+        "trained {} steps in {:.1} s; {which} view {} ({}): PSNR {:.2} dB, rendered in {:.2} s",
         trainer.steps_taken(),
         train_s,
         f.name,
-        v.width,
-        v.height,
-        psnr(&v.rgb, &gt),
-        render_s
+        closing.size_note((f.intrinsics.width, f.intrinsics.height)),
+        closing.psnr,
+        closing.render_s
     );
     println!("wrote {} and {}", snap.display(), out_png.display());
     let peak = ngp_core::mem::peak_rss_bytes();
@@ -217,7 +215,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
             "grid_parameters": grid_params,
             "field_evals_per_ray": trainer.nerf_evals_per_ray()?,
             "view": f.name,
-            "view_psnr": psnr(&v.rgb, &gt),
+            "view_psnr": closing.psnr,
+            "view_downscale": closing.scale,
         });
         crate::bench::write_json(Some(p), &summary)?;
     }
