@@ -87,12 +87,20 @@ impl Adam {
             let mut gs: Vec<&mut [f32]> =
                 gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) }).collect();
             #[cfg(target_arch = "x86_64")]
-            if is_grid && !crate::simd_disabled() && std::is_x86_feature_detected!("avx512f") {
+            if is_grid && !crate::simd_disabled() {
                 let h = GridHyper { b1, b2, eps, lr: lr_grid };
-                // SAFETY: AVX-512F is present (checked above); the slices
-                // are this block's, all `len` long.
-                unsafe { x86::grid_block(h, p, m, v, &mut gs) };
-                return;
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: AVX-512F is present (checked above); the
+                    // slices are this block's, all `len` long.
+                    unsafe { x86::grid_block(h, p, m, v, &mut gs) };
+                    return;
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 is present (checked above); the slices
+                    // are this block's, all `len` long.
+                    unsafe { x86_avx2::grid_block(h, p, m, v, &mut gs) };
+                    return;
+                }
             }
             let (first, rest) = gs.split_first_mut().expect("at least one gradient buffer");
             for r in rest.iter_mut() {
@@ -193,6 +201,59 @@ mod x86 {
     }
 }
 
+/// The AVX-512 hash-table step's twin on AVX2: 8 entries at a time, the
+/// same operations in the same order (no fused multiply-adds), so the
+/// scalar loop's result bit for bit.
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2 {
+    use std::arch::x86_64::*;
+
+    #[target_feature(enable = "avx2")]
+    pub(super) fn grid_block(h: super::GridHyper, p: &mut [f32], m: &mut [f32], v: &mut [f32], gs: &mut [&mut [f32]]) {
+        let len = p.len();
+        assert!(m.len() == len && v.len() == len && gs.iter().all(|g| g.len() == len));
+        let (b1, c1) = (_mm256_set1_ps(h.b1), _mm256_set1_ps(1.0 - h.b1));
+        let (b2, c2) = (_mm256_set1_ps(h.b2), _mm256_set1_ps(1.0 - h.b2));
+        let (eps, lr, zero) = (_mm256_set1_ps(h.eps), _mm256_set1_ps(h.lr), _mm256_setzero_ps());
+        let idx = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut i = 0;
+        while i < len {
+            let k = (len - i).min(8);
+            let lanes = _mm256_cmpgt_epi32(_mm256_set1_epi32(k as i32), idx);
+            // SAFETY: lanes i .. i + k of slices `len` long (masked beyond:
+            // masked-off lanes are neither read nor written).
+            unsafe {
+                let mut g = _mm256_maskload_ps(gs[0].as_ptr().add(i), lanes);
+                for r in gs[1..].iter() {
+                    g = _mm256_add_ps(g, _mm256_maskload_ps(r.as_ptr().add(i), lanes));
+                }
+                // Each worker's nonzero entries cleared (clean lines stay clean).
+                for r in gs.iter_mut() {
+                    let q = r.as_mut_ptr().add(i);
+                    let set = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_NEQ_UQ>(_mm256_maskload_ps(q, lanes), zero));
+                    let set = _mm256_and_si256(set, lanes);
+                    if _mm256_testz_si256(set, set) == 0 {
+                        _mm256_maskstore_ps(q, set, zero);
+                    }
+                }
+                let nz = _mm256_and_si256(_mm256_castps_si256(_mm256_cmp_ps::<_CMP_NEQ_UQ>(g, zero)), lanes);
+                if _mm256_testz_si256(nz, nz) == 0 {
+                    let mo = _mm256_maskload_ps(m.as_ptr().add(i), nz);
+                    let vo = _mm256_maskload_ps(v.as_ptr().add(i), nz);
+                    let po = _mm256_maskload_ps(p.as_ptr().add(i), nz);
+                    let mn = _mm256_add_ps(_mm256_mul_ps(b1, mo), _mm256_mul_ps(c1, g));
+                    let vn = _mm256_add_ps(_mm256_mul_ps(b2, vo), _mm256_mul_ps(_mm256_mul_ps(c2, g), g));
+                    let step = _mm256_div_ps(_mm256_mul_ps(lr, mn), _mm256_add_ps(_mm256_sqrt_ps(vn), eps));
+                    _mm256_maskstore_ps(m.as_mut_ptr().add(i), nz, mn);
+                    _mm256_maskstore_ps(v.as_mut_ptr().add(i), nz, vn);
+                    _mm256_maskstore_ps(p.as_mut_ptr().add(i), nz, _mm256_sub_ps(po, step));
+                }
+            }
+            i += 8;
+        }
+    }
+}
+
 #[derive(Clone, Copy)]
 struct SyncPtr(*mut f32);
 // SAFETY: used only to hand disjoint ranges to rayon workers (see `step`).
@@ -253,15 +314,35 @@ mod tests {
         assert_eq!(cfg.decay(25), 0.125);
     }
 
-    /// The AVX-512 hash-table step gives the scalar step's parameters and
-    /// moments bit for bit (zero gradients, sums that cancel, odd lengths)
-    /// and clears every worker's gradient.
+    /// The AVX-512 and AVX2 hash-table steps (each where the CPU has it)
+    /// give the scalar step's parameters and moments bit for bit (zero
+    /// gradients, sums that cancel, odd lengths) and clear every worker's
+    /// gradient.
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn simd_grid_step_matches_the_scalar_step() {
-        if !std::is_x86_feature_detected!("avx512f") {
-            return;
+        let kernels: Vec<(&str, Step)> = [
+            ("avx512f", x86::grid_block as Step, std::is_x86_feature_detected!("avx512f")),
+            ("avx2", x86_avx2::grid_block as Step, std::is_x86_feature_detected!("avx2")),
+        ]
+        .into_iter()
+        .filter(|k| k.2)
+        .map(|(n, f, _)| (n, f))
+        .collect();
+        if kernels.is_empty() {
+            eprintln!("simd_grid_step_matches_the_scalar_step: no SIMD path on this CPU");
         }
+        for (name, kernel) in kernels {
+            simd_grid_step_case(name, kernel);
+        }
+    }
+
+    /// A hash-table step kernel.
+    #[cfg(target_arch = "x86_64")]
+    type Step = unsafe fn(GridHyper, &mut [f32], &mut [f32], &mut [f32], &mut [&mut [f32]]);
+
+    #[cfg(target_arch = "x86_64")]
+    fn simd_grid_step_case(name: &str, kernel: Step) {
         let h = GridHyper { b1: 0.9, b2: 0.99, eps: 1e-15, lr: 0.0123 };
         let mut rng = crate::rng::Pcg32::new(5, 6);
         for len in [1usize, 15, 16, 17, 1000] {
@@ -275,13 +356,14 @@ mod tests {
             let mut g: Vec<f32> = g0.iter().zip(&g1).map(|(a, b)| a + b).collect();
             grid_block_scalar(h, &mut p, &mut m, &mut v, &mut g);
             let (mut ps, mut ms, mut vs) = (p0, m0, v0);
-            // SAFETY: AVX-512F is present (checked above); all slices are `len` long.
-            unsafe { x86::grid_block(h, &mut ps, &mut ms, &mut vs, &mut [&mut g0, &mut g1]) };
+            // SAFETY: the CPU has the kernel's features (its caller checked);
+            // all slices are `len` long.
+            unsafe { kernel(h, &mut ps, &mut ms, &mut vs, &mut [&mut g0, &mut g1]) };
             let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&ps), bits(&p), "params, len {len}");
-            assert_eq!(bits(&ms), bits(&m), "m, len {len}");
-            assert_eq!(bits(&vs), bits(&v), "v, len {len}");
-            assert!(g0.iter().chain(&g1).all(|&x| x == 0.0), "gradients cleared, len {len}");
+            assert_eq!(bits(&ps), bits(&p), "{name}: params, len {len}");
+            assert_eq!(bits(&ms), bits(&m), "{name}: m, len {len}");
+            assert_eq!(bits(&vs), bits(&v), "{name}: v, len {len}");
+            assert!(g0.iter().chain(&g1).all(|&x| x == 0.0), "{name}: gradients cleared, len {len}");
         }
     }
 }
