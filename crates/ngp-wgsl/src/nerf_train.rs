@@ -610,8 +610,7 @@ impl GpuNerfTrainer {
     /// cell at the first update, `CELLS / 4` uniform cells per cascade in
     /// the warm-up of 16 updates, then `CELLS / 16` uniform plus `CELLS /
     /// 16` drawn among occupied cells), in batches of the sample capacity.
-    fn record_grid_update(&mut self) {
-        let mut enc = self.encoder_taken();
+    fn record_grid_update(&mut self, enc: &mut wgpu::CommandEncoder) {
         let g = &mut self.gpu;
         let updates = g.model.grid.updates;
         let u = UpdateCounts::of(updates);
@@ -629,22 +628,25 @@ impl GpuNerfTrainer {
             aabb_hi: mp.aabb_hi,
             ..Default::default()
         };
-        self.kernels.record_grid_update(g, &mut enc, &c, n_per * cascades);
+        self.kernels.record_grid_update(g, enc, &c, n_per * cascades);
         g.model.grid.updates += 1;
-        self.enc = Some(enc);
     }
 
     /// Records and submits one training step ([`NerfSchedule::step`]);
     /// nothing is waited for.
     pub fn step(&mut self) -> Result<()> {
-        let mut schedule = std::mem::take(&mut self.schedule);
-        let r = schedule.step(self);
-        self.schedule = schedule;
-        r.map(|_| ())
+        self.scheduled_step().map(|_| ())
     }
 
-    /// The encoder of the step being recorded, taken out (put it back in
-    /// `enc` once recorded into).
+    /// Records into the step's encoder (made at the step's first op).
+    fn recording(&mut self, f: impl FnOnce(&mut Self, &mut wgpu::CommandEncoder)) {
+        let mut enc = self.encoder_taken();
+        f(self, &mut enc);
+        self.enc = Some(enc);
+    }
+
+    /// The encoder of the step being recorded, taken out (a new one when
+    /// none is).
     fn encoder_taken(&mut self) -> wgpu::CommandEncoder {
         let ctx = &self.gpu.ctx;
         self.enc.take().unwrap_or_else(|| {
@@ -741,6 +743,10 @@ impl GpuNerfTrainer {
 impl NerfOps for GpuNerfTrainer {
     type Error = GpuError;
 
+    fn schedule(&mut self) -> &mut NerfSchedule {
+        &mut self.schedule
+    }
+
     fn config(&self) -> &NerfConfig {
         &self.gpu.model.config
     }
@@ -768,16 +774,15 @@ impl NerfOps for GpuNerfTrainer {
     }
 
     fn update_grid(&mut self) -> Result<()> {
-        self.record_grid_update();
+        self.recording(Self::record_grid_update);
         Ok(())
     }
 
     fn train_rays(&mut self, step: u32, n_rays: usize) -> Result<Option<BatchCounts>> {
         let p = step_params(&self.gpu, &self.bufs, self.seed, step, n_rays, (self.n_frames, self.has_alpha));
         GpuMarch::check(&p, &self.bufs)?;
-        let mut enc = self.encoder_taken();
-        self.kernels.record_rays(&self.gpu.ctx, &mut enc, &p, self.gpu.model.config.loss);
-        self.enc = Some(enc);
+        let loss = self.gpu.model.config.loss;
+        self.recording(|t, enc| t.kernels.record_rays(&t.gpu.ctx, enc, &p, loss));
         self.last_rays = n_rays;
         self.stats.rays += n_rays as u64;
         Ok(None)
@@ -785,9 +790,7 @@ impl NerfOps for GpuNerfTrainer {
 
     fn optimize(&mut self, step: u32) -> Result<()> {
         self.adam.set_step(&self.gpu.ctx, &self.gpu.model.config.optimizer, step);
-        let mut enc = self.encoder_taken();
-        self.kernels.record_adam(&mut enc);
-        self.enc = Some(enc);
+        self.recording(|t, enc| t.kernels.record_adam(enc));
         self.finish_step()
     }
 }

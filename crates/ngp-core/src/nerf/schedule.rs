@@ -74,11 +74,6 @@ impl RayBatch {
         self.marched_per_ray = running_mean(self.marched_per_ray, (marched as f64 / n).max(1.0));
     }
 
-    /// Whether a step has been measured (else the first batch is sized by [`first_rays`]).
-    pub fn measured(&self) -> bool {
-        self.used_per_ray != 0.0
-    }
-
     /// The rays of the next step for `target_samples` used samples, at
     /// most `max_rays`, and at most what keeps the marched samples within
     /// `capacity` (the device's sample buffers; `None` on the CPU).
@@ -142,7 +137,7 @@ mod tests {
     #[test]
     fn the_batch_follows_the_running_mean() {
         let mut b = RayBatch::default();
-        assert!(!b.measured());
+        assert_eq!(b, RayBatch::default());
         b.observe(1000, 64_000, 128_000);
         assert_eq!((b.used_per_ray, b.marched_per_ray), (64.0, 128.0));
         assert_eq!(b.next(1 << 16, MAX_RAYS, None), 1024);

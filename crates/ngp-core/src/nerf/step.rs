@@ -26,6 +26,21 @@ pub trait NerfOps {
     /// What an op can fail with.
     type Error;
 
+    /// The backend's run of the rules ([`NerfSchedule`]), kept with it.
+    fn schedule(&mut self) -> &mut NerfSchedule;
+
+    /// One training step: [`NerfSchedule::step`] with this backend's
+    /// schedule. Returns the step's rays.
+    fn scheduled_step(&mut self) -> Result<usize, Self::Error>
+    where
+        Self: Sized,
+    {
+        let mut schedule = std::mem::take(self.schedule());
+        let r = schedule.step(self);
+        *self.schedule() = schedule;
+        r
+    }
+
     /// The model's configuration (sampler, batch, optimiser).
     fn config(&self) -> &NerfConfig;
 
@@ -120,10 +135,14 @@ mod tests {
         late: bool,
         pending: Vec<BatchCounts>,
         calls: Vec<String>,
+        schedule: NerfSchedule,
     }
 
     impl NerfOps for Log {
         type Error = Infallible;
+        fn schedule(&mut self) -> &mut NerfSchedule {
+            &mut self.schedule
+        }
         fn config(&self) -> &NerfConfig {
             &self.config
         }
@@ -162,10 +181,10 @@ mod tests {
 
     fn run(late: bool, steps: u32) -> Vec<String> {
         let config = NerfConfig { target_samples: 1 << 16, ..NerfConfig::for_aabb_scale(1.0) };
-        let mut ops = Log { config, step: 0, late, pending: Vec::new(), calls: Vec::new() };
-        let mut s = NerfSchedule::default();
+        let mut ops =
+            Log { config, step: 0, late, pending: Vec::new(), calls: Vec::new(), schedule: Default::default() };
         for _ in 0..steps {
-            let Ok(_) = s.step(&mut ops);
+            let Ok(_) = ops.scheduled_step();
         }
         ops.calls
     }

@@ -334,14 +334,6 @@ impl NerfTrainer {
         }
     }
 
-    /// Rays in the next step.
-    pub fn n_rays(&mut self) -> usize {
-        let mut schedule = std::mem::take(&mut self.schedule);
-        let n = schedule.rays(self);
-        self.schedule = schedule;
-        n
-    }
-
     /// One occupancy-grid update (density at jittered points of the chosen cells).
     pub fn update_grid(&mut self) {
         let cells = self.model.grid.update_cells(&mut self.grid_rng);
@@ -365,9 +357,7 @@ impl NerfTrainer {
     /// One training step ([`NerfSchedule::step`]): a grid update when due,
     /// one batch of rays, Adam.
     pub fn step(&mut self) -> StepStats {
-        let mut schedule = std::mem::take(&mut self.schedule);
-        let Ok(_) = schedule.step(self);
-        self.schedule = schedule;
+        let Ok(_) = self.scheduled_step();
         self.last
     }
 
@@ -427,6 +417,10 @@ impl NerfTrainer {
 
 impl NerfOps for NerfTrainer {
     type Error = Infallible;
+
+    fn schedule(&mut self) -> &mut NerfSchedule {
+        &mut self.schedule
+    }
 
     fn config(&self) -> &NerfConfig {
         &self.model.config
