@@ -56,10 +56,34 @@ pub struct FieldArgs {
     /// Repeated measurements per batch size; the median is reported.
     #[arg(long, default_value_t = 3)]
     pub trials: usize,
+    /// Encodings measured, comma separated, in one run with their trials
+    /// interleaved: `hash` (instant-ngp's grid) and/or `simplex` (the same
+    /// levels, features and table size on the simplex lattice).
+    #[arg(long, value_delimiter = ',', default_values_t = [String::from("hash")])]
+    pub encoding: Vec<String>,
     #[arg(long)]
     pub json: Option<PathBuf>,
     #[command(flatten)]
     pub device: crate::device::DeviceArgs,
+}
+
+impl FieldArgs {
+    /// The grids of `--encoding`, each with its name: instant-ngp's NeRF
+    /// grid (L=16, F=2, T=2^19, N 16..2048) on the cubic or simplex lattice.
+    pub fn grids(&self) -> Result<Vec<(String, ngp_core::config::HashGridConfig)>> {
+        use ngp_core::config::{HashGridConfig, Lattice};
+        self.encoding
+            .iter()
+            .map(|e| {
+                let lattice = match e.as_str() {
+                    "hash" => Lattice::Cubic,
+                    "simplex" => Lattice::Simplex,
+                    o => anyhow::bail!("unknown encoding {o:?} for bench field (hash, simplex)"),
+                };
+                Ok((e.clone(), HashGridConfig { lattice, ..HashGridConfig::nerf(1.0) }))
+            })
+            .collect()
+    }
 }
 
 #[derive(Args)]
@@ -115,6 +139,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 #[derive(Serialize)]
 struct FieldRow {
+    encoding: String,
     batch: usize,
     threads: usize,
     train_samples_per_sec: f64,
@@ -125,35 +150,50 @@ struct FieldRow {
 }
 
 fn field(a: FieldArgs) -> Result<()> {
+    let grids = a.grids()?;
     if let Some(ctx) = a.device.pick()? {
-        return crate::device::bench_field(&ctx, &a);
+        return crate::device::bench_field(&ctx, &a, &grids);
     }
+    println!("standard NeRF field: grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3");
     println!(
-        "standard NeRF field: hash grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3"
-    );
-    println!(
-        "CPU, {} threads, {} s per measurement, median of {} trials",
+        "CPU, {} threads, {} s per measurement, median of {} trials (encodings interleaved)",
         rayon::current_num_threads(),
         a.seconds,
         a.trials
     );
-    println!("{:>8} | {:>22} | {:>22}", "batch", "train samples/s", "inference samples/s");
+    println!(
+        "{:>8} | {:>8} | {:>22} | {:>22} | {:>9}",
+        "encoding", "batch", "train samples/s", "inference samples/s", "params"
+    );
     let mut rows = Vec::new();
     for &b in &a.batch {
-        let runs: Vec<_> = (0..a.trials.max(1)).map(|_| ngp_core::bench::bench_nerf_field(b, a.seconds)).collect();
-        let tr: Vec<f64> = runs.iter().map(|r| r.train_samples_per_sec).collect();
-        let inf: Vec<f64> = runs.iter().map(|r| r.inference_samples_per_sec).collect();
-        let row = FieldRow {
-            batch: b,
-            threads: runs[0].threads,
-            train_samples_per_sec: median(tr.clone()),
-            inference_samples_per_sec: median(inf.clone()),
-            train_trials: tr,
-            inference_trials: inf,
-            n_params: runs[0].n_params,
-        };
-        println!("{:>8} | {:>22.0} | {:>22.0}", b, row.train_samples_per_sec, row.inference_samples_per_sec);
-        rows.push(row);
+        // Trial t of every encoding before trial t + 1 of any: the machine's
+        // drift falls on all of them alike.
+        let mut runs: Vec<Vec<ngp_core::bench::FieldBench>> = vec![Vec::new(); grids.len()];
+        for _ in 0..a.trials.max(1) {
+            for (g, (_, grid)) in grids.iter().enumerate() {
+                runs[g].push(ngp_core::bench::bench_nerf_field(grid, b, a.seconds));
+            }
+        }
+        for ((name, _), runs) in grids.iter().zip(runs) {
+            let tr: Vec<f64> = runs.iter().map(|r| r.train_samples_per_sec).collect();
+            let inf: Vec<f64> = runs.iter().map(|r| r.inference_samples_per_sec).collect();
+            let row = FieldRow {
+                encoding: name.clone(),
+                batch: b,
+                threads: runs[0].threads,
+                train_samples_per_sec: median(tr.clone()),
+                inference_samples_per_sec: median(inf.clone()),
+                train_trials: tr,
+                inference_trials: inf,
+                n_params: runs[0].n_params,
+            };
+            println!(
+                "{:>8} | {:>8} | {:>22.0} | {:>22.0} | {:>9}",
+                name, b, row.train_samples_per_sec, row.inference_samples_per_sec, row.n_params
+            );
+            rows.push(row);
+        }
     }
     write_json(a.json, &rows)
 }
@@ -190,7 +230,7 @@ fn image(a: ImageArgs) -> Result<()> {
         None => ngp_wgsl::shaders::Storage::F32,
     };
     let target = load_target(&a.image)?;
-    let cfg = image_config(a.train.config.as_deref(), a.train.batch, a.train.lr)?;
+    let cfg = image_config(&a.train)?;
     let (w, h, batch) = (target.width, target.height, cfg.batch_size);
     let mut t = ngp::Trainer::image(cfg, &target, a.train.seed, &gpu.into(), storage)?;
     println!("image {} ({w}x{h}), batch {batch}, on {}", a.image.display(), t.where_());

@@ -85,11 +85,13 @@ pub fn render_image(ctx: &GpuContext, d: &DeviceArgs, model: &ImageModel, w: u32
 
 /// `ngp bench field --device gpu`: the standard NeRF field on the GPU, and
 /// the CPU's measurement of the same field in the same run for the ratio.
-pub fn bench_field(ctx: &GpuContext, a: &crate::bench::FieldArgs) -> Result<()> {
+pub fn bench_field(
+    ctx: &GpuContext,
+    a: &crate::bench::FieldArgs,
+    grids: &[(String, ngp_core::config::HashGridConfig)],
+) -> Result<()> {
     let storage = a.device.storage(ctx)?;
-    println!(
-        "standard NeRF field: hash grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3"
-    );
+    println!("standard NeRF field: grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3");
     println!(
         "GPU {} (forward storage {storage:?}) vs CPU ({} threads), {} s per measurement, median of {} trials",
         ctx.info.name,
@@ -98,8 +100,8 @@ pub fn bench_field(ctx: &GpuContext, a: &crate::bench::FieldArgs) -> Result<()> 
         a.trials
     );
     println!(
-        "{:>8} | {:>16} | {:>16} | {:>16} | {:>16} | {:>11}",
-        "batch", "GPU train/s", "GPU infer/s", "CPU train/s", "CPU infer/s", "GPU/CPU t,i"
+        "{:>8} | {:>8} | {:>16} | {:>16} | {:>16} | {:>16} | {:>11}",
+        "encoding", "batch", "GPU train/s", "GPU infer/s", "CPU train/s", "CPU infer/s", "GPU/CPU t,i"
     );
     let med = |mut v: Vec<f64>| {
         v.sort_by(|a, b| a.total_cmp(b));
@@ -107,21 +109,29 @@ pub fn bench_field(ctx: &GpuContext, a: &crate::bench::FieldArgs) -> Result<()> 
     };
     let mut rows = Vec::new();
     for &b in &a.batch {
-        let (mut gt, mut gi, mut ct, mut ci) = (vec![], vec![], vec![], vec![]);
-        for _ in 0..a.trials.max(1) {
-            let g = ngp_wgsl::bench::bench_nerf_field_gpu(ctx, b, a.seconds, storage)?;
-            let c = ngp_core::bench::bench_nerf_field(b, a.seconds);
-            gt.push(g.train_samples_per_sec);
-            gi.push(g.inference_samples_per_sec);
-            ct.push(c.train_samples_per_sec);
-            ci.push(c.inference_samples_per_sec);
+        for (name, grid) in grids {
+            let (mut gt, mut gi, mut ct, mut ci) = (vec![], vec![], vec![], vec![]);
+            for _ in 0..a.trials.max(1) {
+                let g = ngp_wgsl::bench::bench_nerf_field_gpu(ctx, grid, b, a.seconds, storage)?;
+                let c = ngp_core::bench::bench_nerf_field(grid, b, a.seconds);
+                gt.push(g.train_samples_per_sec);
+                gi.push(g.inference_samples_per_sec);
+                ct.push(c.train_samples_per_sec);
+                ci.push(c.inference_samples_per_sec);
+            }
+            let (gt, gi, ct, ci) = (med(gt), med(gi), med(ct), med(ci));
+            println!(
+                "{name:>8} | {b:>8} | {gt:>16.0} | {gi:>16.0} | {ct:>16.0} | {ci:>16.0} | {:>5.2},{:>5.2}",
+                gt / ct,
+                gi / ci
+            );
+            rows.push(serde_json::json!({"encoding": name, "batch": b, "adapter": ctx.info.name,
+                "storage": format!("{storage:?}"),
+                "gpu_train_samples_per_sec": gt, "gpu_inference_samples_per_sec": gi,
+                "cpu_train_samples_per_sec": ct, "cpu_inference_samples_per_sec": ci,
+                "train_samples_per_sec": gt, "inference_samples_per_sec": gi,
+                "cpu_threads": rayon::current_num_threads()}));
         }
-        let (gt, gi, ct, ci) = (med(gt), med(gi), med(ct), med(ci));
-        println!("{b:>8} | {gt:>16.0} | {gi:>16.0} | {ct:>16.0} | {ci:>16.0} | {:>5.2},{:>5.2}", gt / ct, gi / ci);
-        rows.push(serde_json::json!({"batch": b, "adapter": ctx.info.name, "storage": format!("{storage:?}"),
-            "gpu_train_samples_per_sec": gt, "gpu_inference_samples_per_sec": gi,
-            "cpu_train_samples_per_sec": ct, "cpu_inference_samples_per_sec": ci,
-            "cpu_threads": rayon::current_num_threads()}));
     }
     crate::bench::write_json(a.json.clone(), &rows)
 }

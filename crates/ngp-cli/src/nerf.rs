@@ -141,12 +141,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
-    let hashed = model.config.encoding.hashed;
+    let grid_kind = crate::train::grid_kind(&model.config.encoding);
     let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &gpu.into())?;
     println!(
         "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
         trainer.where_(),
-        if hashed { "hash" } else { "dense" },
+        grid_kind,
         fmt_bytes(grid_params * 4)
     );
     let reporter = Reporter::new(budget, a.quiet);

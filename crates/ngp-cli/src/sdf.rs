@@ -78,10 +78,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let out = OutDir::create(&a.out)?;
     let budget = crate::interrupt::watch(budget);
     let backend = sdf_device(&a.opts, &cfg)?.into();
-    let batch = cfg.batch_size;
+    let (batch, kind) = (cfg.batch_size, crate::train::grid_kind(&cfg.encoding));
     let mut t = Trainer::sdf(cfg, &mesh, a.opts.seed, &backend)?;
     println!(
-        "training SDF of {} ({} vertices, {} triangles) on {}, {batch} samples per step",
+        "training SDF of {} ({} vertices, {} triangles) on {}, {batch} samples per step, {kind} grid",
         a.input.display(),
         mesh.positions.len(),
         mesh.triangles.len(),

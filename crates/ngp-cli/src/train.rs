@@ -44,8 +44,10 @@ pub struct TrainOptions {
     /// SDF: weight lambda of the Eikonal term lambda * (|grad SDF| - 1)^2.
     #[arg(long)]
     pub eikonal: Option<f32>,
-    /// `hash` (default) or `dense`: every level a dense grid, no hashing
-    /// (the seed's baseline; memory grows as the sum of N_l^3 * F).
+    /// `hash` (default), `dense`: every level a dense grid, no hashing
+    /// (the seed's baseline; memory grows as the sum of N_l^3 * F), or
+    /// `simplex`: the hash grid on the simplex lattice (d + 1 lookups per
+    /// level instead of 2^d).
     #[arg(long)]
     pub encoding: Option<String>,
     /// Finest grid resolution N_max (the per-level scale follows from it).
@@ -102,13 +104,14 @@ impl TrainOptions {
         match self.encoding.as_deref() {
             None | Some("hash") => {}
             Some("dense") => g.hashed = false,
-            Some(o) => bail!("unknown encoding {o:?} (hash, dense)"),
+            Some("simplex") => g.lattice = ngp_core::config::Lattice::Simplex,
+            Some(o) => bail!("unknown encoding {o:?} (hash, dense, simplex)"),
         }
         if let Some(n) = self.max_resolution {
             if !(n.is_finite() && n >= g.base_resolution as f32) {
                 bail!("--max-resolution must be at least the base resolution {}", g.base_resolution);
             }
-            let hashed = g.hashed;
+            let (hashed, lattice) = (g.hashed, g.lattice);
             *g = ngp_core::config::HashGridConfig::with_max_resolution(
                 g.n_levels,
                 g.n_features_per_level,
@@ -116,7 +119,7 @@ impl TrainOptions {
                 g.base_resolution,
                 n,
             );
-            g.hashed = hashed;
+            (g.hashed, g.lattice) = (hashed, lattice);
         }
         Ok(())
     }
@@ -151,15 +154,26 @@ pub struct TrainArgs {
     pub json: Option<PathBuf>,
 }
 
-pub fn image_config(config: Option<&Path>, batch: Option<u32>, lr: Option<f32>) -> Result<ImageConfig> {
-    let mut cfg = match config {
+/// What a grid is called in the CLI's reports: `hash`, `dense` or `simplex`.
+pub fn grid_kind(g: &ngp_core::config::HashGridConfig) -> &'static str {
+    match (g.lattice, g.hashed) {
+        (ngp_core::config::Lattice::Simplex, _) => "simplex",
+        (_, true) => "hash",
+        (_, false) => "dense",
+    }
+}
+
+/// The image configuration of `--config`, `--batch`, `--lr`, `--encoding` and `--max-resolution`.
+pub fn image_config(o: &TrainOptions) -> Result<ImageConfig> {
+    let mut cfg = match o.config.as_deref() {
         Some(p) => ImageConfig::from_file(p)?,
         None => ImageConfig::default(),
     };
-    if let Some(b) = batch {
+    if let Some(b) = o.batch {
         cfg.batch_size = b;
     }
-    if let Some(lr) = lr {
+    o.apply_grid(&mut cfg.encoding)?;
+    if let Some(lr) = o.lr {
         cfg.optimizer.learning_rate = lr;
         cfg.optimizer.grid_learning_rate = lr;
     }
@@ -238,7 +252,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         return crate::sdf::train(a);
     }
     let target = load_target(&a.input)?;
-    let cfg = image_config(a.opts.config.as_deref(), a.opts.batch, a.opts.lr)?;
+    let cfg = image_config(&a.opts)?;
     let budget = match (a.steps, a.seconds) {
         (None, None) => Budget::steps(1000),
         (s, t) => Budget { steps: s, seconds: t, stop: None },
@@ -252,10 +266,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         None => (ngp::Backend::Cpu, ngp_wgsl::shaders::Storage::F32),
     };
-    let batch = cfg.batch_size;
+    let (batch, kind) = (cfg.batch_size, grid_kind(&cfg.encoding));
     let mut t = ngp::Trainer::image(cfg, &target, a.opts.seed, &backend, storage)?;
     println!(
-        "training image {} ({}x{}) on {}, {batch} samples per step",
+        "training image {} ({}x{}) on {}, {batch} samples per step, {kind} grid",
         a.input.display(),
         target.width,
         target.height,

@@ -86,6 +86,44 @@ fn train_then_render_the_bundled_image() {
     assert_clean_error(&ngp(&["bench", "view", s(&snap), "--size", "12"]), "expected WxH");
 }
 
+/// `--encoding simplex` trains (the snapshot records the lattice and
+/// renders), and `bench field --encoding hash,simplex` writes one row per
+/// encoding and batch.
+#[test]
+fn simplex_encoding_trains_renders_and_benches() {
+    let dir = tempfile::tempdir().unwrap();
+    let (out, image) = (dir.path().join("run"), asset());
+    let args = ["train", s(&image), "--out", s(&out), "--steps", "60", "--batch", "16384", "--encoding", "simplex"];
+    let o = ngp(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("simplex grid"), "{stdout}");
+    let psnr = number_after(&stdout, "PSNR of the full image ");
+    assert!(psnr > 20.0, "PSNR {psnr} after 60 steps");
+    let snap = std::fs::read(out.join("snapshot.ngp")).unwrap();
+    let header = String::from_utf8_lossy(&snap[..snap.len().min(4096)]);
+    assert!(header.contains(r#""lattice":"Simplex""#), "{header}");
+    let png = dir.path().join("x.png");
+    assert!(ngp(&["render", s(&out.join("snapshot.ngp")), "--out", s(&png)]).status.success());
+    assert_clean_error(&ngp(&["train", s(&image), "--encoding", "simplx"]), "unknown encoding");
+
+    let json = dir.path().join("field.json");
+    let args =
+        ["bench", "field", "--encoding", "hash,simplex", "--batch", "256,512", "--seconds", "0.05", "--trials", "1"];
+    let o = ngp(&[&args[..], &["--json", s(&json)]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.len(), 4, "{v}");
+    for (row, (enc, batch)) in rows.iter().zip([("hash", 256), ("simplex", 256), ("hash", 512), ("simplex", 512)]) {
+        assert_eq!((row["encoding"].as_str(), row["batch"].as_u64()), (Some(enc), Some(batch)), "{row}");
+        for k in ["train_samples_per_sec", "inference_samples_per_sec"] {
+            assert!(row[k].as_f64().is_some_and(|x| x > 0.0), "{k} in {row}");
+        }
+    }
+    assert_clean_error(&ngp(&["bench", "field", "--encoding", "dense"]), "unknown encoding");
+}
+
 #[test]
 fn bad_input_gives_one_clear_error_and_leaves_nothing() {
     let dir = tempfile::tempdir().unwrap();

@@ -79,11 +79,13 @@ fn image_train_render_and_bench_on_the_gpu() {
         let close = ngp_core::image_io::psnr(&h.data, &c.data);
         assert!(close > 40.0, "f16 render: PSNR {close} dB against the f32 CPU render");
     }
-    // bench field on the GPU writes its figures.
+    // bench field on the GPU writes its figures, for both lattices.
     let json = dir.path().join("field.json");
     let o = ngp(&[
         "bench",
         "field",
+        "--encoding",
+        "hash,simplex",
         "--device",
         "gpu",
         "--batch",
@@ -97,8 +99,11 @@ fn image_train_render_and_bench_on_the_gpu() {
     ]);
     ok(&o);
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    for k in ["gpu_train_samples_per_sec", "gpu_inference_samples_per_sec", "cpu_train_samples_per_sec"] {
-        assert!(v[0][k].as_f64().is_some_and(|x| x > 0.0), "{k} in {v}");
+    for (row, enc) in [(0, "hash"), (1, "simplex")] {
+        assert_eq!(v[row]["encoding"].as_str(), Some(enc), "{v}");
+        for k in ["gpu_train_samples_per_sec", "gpu_inference_samples_per_sec", "cpu_train_samples_per_sec"] {
+            assert!(v[row][k].as_f64().is_some_and(|x| x > 0.0), "{k} in {v}");
+        }
     }
 }
 

@@ -46,10 +46,12 @@ pub fn random_samples(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
     (pos, dirs)
 }
 
-/// Trains for at least `min_seconds` (and 3 steps) at `batch` samples per
-/// step after one warm-up step, then times inference likewise.
-pub fn bench_nerf_field(batch: usize, min_seconds: f64) -> FieldBench {
-    let field = NerfField::new(&HashGridConfig::nerf(1.0));
+/// Trains the standard NeRF field on `grid` (instant-ngp's is
+/// `HashGridConfig::nerf(1.0)`) for at least `min_seconds` (and 3 steps) at
+/// `batch` samples per step after one warm-up step, then times inference
+/// likewise.
+pub fn bench_nerf_field(grid: &HashGridConfig, batch: usize, min_seconds: f64) -> FieldBench {
+    let field = NerfField::new(grid);
     let mut params = field.init_params(1);
     let groups = field.groups();
     let cfg = AdamConfig::default();

@@ -30,10 +30,38 @@ pub struct HashGridConfig {
     /// baseline C); memory grows as the sum of N_l^d * F.
     #[serde(default = "yes")]
     pub hashed: bool,
+    /// How each level's lattice is cut into cells: the cubic grid's 2^d
+    /// corners (instant-ngp) or the simplex lattice's d + 1 vertices (seed
+    /// 000, section 6). Older snapshots have the cubic grid.
+    #[serde(default)]
+    pub lattice: Lattice,
 }
 
 fn yes() -> bool {
     true
+}
+
+/// The cells of a grid level: what a point interpolates.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Lattice {
+    /// The cubic grid: a point interpolates the 2^d corners of its cell
+    /// d-linearly (instant-ngp, tiny-cuda-nn).
+    #[default]
+    Cubic,
+    /// The simplex lattice (Wen and Yang 2023): the point is skewed into
+    /// the lattice of simplex noise and interpolates the d + 1 vertices of
+    /// its simplex with barycentric weights (see [`crate::grid`]).
+    Simplex,
+}
+
+impl Lattice {
+    /// Vertices a point interpolates in `dims` dimensions: 2^d or d + 1.
+    pub fn corners(self, dims: usize) -> usize {
+        match self {
+            Lattice::Cubic => 1 << dims,
+            Lattice::Simplex => dims + 1,
+        }
+    }
 }
 
 impl Default for HashGridConfig {
@@ -60,6 +88,7 @@ impl HashGridConfig {
             base_resolution: n_min,
             per_level_scale,
             hashed: true,
+            lattice: Lattice::Cubic,
         }
     }
 
@@ -78,8 +107,8 @@ impl HashGridConfig {
         let t = 2f64.powi(self.log2_hashmap_size as i32);
         let (mut estimate, mut largest_level) = (0f64, 0f64);
         for l in 0..self.n_levels {
-            let scale = (l as f32 * self.per_level_scale.log2()).exp2() * self.base_resolution as f32 - 1.0;
-            let dense = (scale.ceil() as f64 + 1.0).powi(dims as i32);
+            let scale = crate::grid::level_scale(self, l);
+            let dense = crate::grid::lattice_resolution(self.lattice, scale, dims).powi(dims as i32);
             largest_level = largest_level.max(dense);
             let entries = if self.hashed && dense > t { t } else { dense };
             estimate += entries * self.n_features_per_level as f64;
@@ -368,6 +397,7 @@ impl Default for ImageConfig {
                 base_resolution: 16,
                 per_level_scale: 1.5,
                 hashed: true,
+                lattice: Lattice::Cubic,
             },
             network: MlpConfig::default(),
             optimizer: AdamConfig::default(),
@@ -501,8 +531,9 @@ pub fn apply_encoding_json(grid: &mut HashGridConfig, v: &Value) -> std::result:
     match s.str("otype")? {
         None | Some("HashGrid") | Some("Grid") => {}
         Some("DenseGrid") => grid.hashed = false,
+        Some("SimplexGrid") | Some("SimplexHashGrid") => grid.lattice = Lattice::Simplex,
         Some(o) => {
-            return Err(format!("`encoding.otype` {o:?} is not supported (HashGrid, DenseGrid)"));
+            return Err(format!("`encoding.otype` {o:?} is not supported (HashGrid, DenseGrid, SimplexGrid)"));
         }
     }
     if let Some(i) = s.str("interpolation")?
@@ -852,6 +883,7 @@ mod tests {
             base_resolution: MAX_RESOLUTION,
             per_level_scale: 1.0,
             hashed: false,
+            lattice: Lattice::Cubic,
         };
         g.validate().unwrap();
         for dims in [2, 3] {

@@ -4,22 +4,134 @@
 //!
 //! Geometry of level `l` (tiny-cuda-nn's convention):
 //! `scale_l = N_min * b^l - 1`, `resolution_l = ceil(scale_l) + 1`, a point
-//! `x in [0, 1]^d` maps to `x * scale_l + 0.5`, whose floor is the cell and
+//! `x in [0, 1]^d` maps to `p = x * scale_l + 0.5`, whose floor is the cell and
 //! whose fraction the d-linear weights. A level whose dense grid
 //! `resolution_l^d` fits in T is indexed densely (row-major, x fastest;
 //! coordinates clamped to the grid) and holds `resolution_l^d` entries
 //! rounded up to a multiple of 8; finer levels hash the integer corner with
-//! `XOR_i (c_i * PRIME_i) mod T` and hold T entries.
+//! `XOR_i (c_i * PRIMES[i]) mod T` and hold T entries.
+//!
+//! The simplex lattice ([`Lattice::Simplex`], Wen and Yang 2023) cuts space
+//! into simplices instead of cubes, so a point reads d + 1 vertices instead
+//! of 2^d (4 instead of 8 in 3D). It uses simplex noise's skew (Perlin
+//! 2001; Gustavson 2005): `u = p + F_d * sum(p)` with
+//! `F_d = (sqrt(d + 1) - 1) / d` maps the lattice of near-regular simplices onto the integer grid,
+//! where every unit cube splits into d! simplices along the order of the
+//! fractional coordinates. With the fraction `f = u - floor(u)` sorted
+//! descending (`f_(1) >= ... >= f_(d)`, ties broken by axis), vertex `k`
+//! adds 1 to the `k` axes with the largest fractions and has the barycentric
+//! weight `f_(k) - f_(k+1)` (with `f_(0) = 1`, `f_(d+1) = 0`). The skew was
+//! picked over the permutohedral lattice's elevation into d + 1 dimensions
+//! because it keeps d integer coordinates, so the vertices hash and index
+//! exactly as the cubic grid's corners (the same primes, the same dense
+//! layout) and every backend's table code is shared. The skewed lattice has
+//! `sqrt(d + 1)` vertices per unit cell of the cubic one (2 in 3D) at the
+//! same scale; a dense simplex level spans
+//! `floor((scale + 0.5) * sqrt(d + 1)) + 2` vertices per axis. No per-level
+//! offset is used.
 //!
 //! Parameters of the grid are one flat `f32` vector: level after level,
 //! entry after entry, `F` features per entry
 //! (`params[level.offset + index * F + f]`).
 
-use crate::config::HashGridConfig;
+use crate::config::{HashGridConfig, Lattice};
 
 /// The primes of the spatial hash (seed 001 and tiny-cuda-nn); the first is 1
 /// so that neighbours along x stay in the same cache line.
 pub const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
+
+/// The simplex lattice's skew `F_d = (sqrt(d + 1) - 1) / d`, indexed by d
+/// (the same f32 values in grid.wgsl).
+pub const SIMPLEX_SKEW: [f32; 4] = [0.0, 0.414_213_57, 0.366_025_42, 0.333_333_34];
+
+/// `scale_l = N_min * b^l - 1` of level `l`.
+pub(crate) fn level_scale(cfg: &HashGridConfig, l: u32) -> f32 {
+    (l as f32 * cfg.per_level_scale.log2()).exp2() * cfg.base_resolution as f32 - 1.0
+}
+
+/// Vertices per axis of a level's dense lattice (f64: a check of a far too
+/// large grid must not overflow).
+pub fn lattice_resolution(lattice: Lattice, scale: f32, dims: usize) -> f64 {
+    match lattice {
+        Lattice::Cubic => scale.ceil() as f64 + 1.0,
+        Lattice::Simplex => ((scale + 0.5) * (1.0 + dims as f32 * SIMPLEX_SKEW[dims])).floor() as f64 + 2.0,
+    }
+}
+
+/// `f` sorted descending, by a min/max network for d <= 3 (no indexed
+/// stores, so that the loops over points vectorise).
+#[inline(always)]
+fn sorted_descending<const D: usize>(mut f: [f32; D]) -> [f32; D] {
+    let max = |a: f32, b: f32| if a > b { a } else { b };
+    let min = |a: f32, b: f32| if a < b { a } else { b };
+    match D {
+        1 => {}
+        2 => (f[0], f[1]) = (max(f[0], f[1]), min(f[0], f[1])),
+        3 => {
+            let (hi01, lo01) = (max(f[0], f[1]), min(f[0], f[1]));
+            (f[0], f[1], f[2]) = (max(hi01, f[2]), max(lo01, min(hi01, f[2])), min(lo01, f[2]));
+        }
+        _ => f.sort_by(|a, b| b.total_cmp(a)),
+    }
+    f
+}
+
+/// The simplex containing a skewed point: its first vertex, the order of
+/// its fractional coordinates and their sorted values.
+#[derive(Clone, Copy, Debug)]
+pub struct SimplexCell<const D: usize> {
+    /// Vertex 0: the floor of the skewed point (clamped at 0).
+    pub base: [u32; D],
+    /// Per axis: how many axes have a larger fraction (ties: the lower axis first).
+    pub rank: [usize; D],
+    /// The fractions sorted descending.
+    pub sorted: [f32; D],
+}
+
+impl<const D: usize> SimplexCell<D> {
+    /// The simplex of `p` (a point already scaled to the level: `x * scale + 0.5`).
+    #[inline(always)]
+    pub fn of(p: [f32; D]) -> Self {
+        let mut sum = 0f32;
+        for v in p {
+            sum += v;
+        }
+        let shift = SIMPLEX_SKEW[D] * sum;
+        let (mut base, mut frac) = ([0u32; D], [0f32; D]);
+        for d in 0..D {
+            let u = p[d] + shift;
+            let fl = floor_i32(u);
+            frac[d] = u - fl as f32;
+            base[d] = fl.max(0) as u32;
+        }
+        let mut rank = [0usize; D];
+        for i in 0..D {
+            for j in 0..D {
+                rank[i] += (frac[j] > frac[i] || (frac[j] == frac[i] && j < i)) as usize;
+            }
+        }
+        let sorted = sorted_descending(frac);
+        Self { base, rank, sorted }
+    }
+
+    /// Integer coordinates of vertex `k` (0..=D).
+    #[inline(always)]
+    pub fn vertex(&self, k: usize) -> [u32; D] {
+        let mut v = self.base;
+        for d in 0..D {
+            v[d] += (self.rank[d] < k) as u32;
+        }
+        v
+    }
+
+    /// Barycentric weight of vertex `k`: `f_(k) - f_(k+1)`.
+    #[inline(always)]
+    pub fn weight(&self, k: usize) -> f32 {
+        let hi = if k == 0 { 1.0 } else { self.sorted[k - 1] };
+        let lo = if k == D { 0.0 } else { self.sorted[k] };
+        hi - lo
+    }
+}
 
 /// One level of the grid.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,6 +153,8 @@ pub struct GridLevel {
 pub struct GridGeometry {
     /// Dimensions of the input (2 or 3).
     pub dims: usize,
+    /// Cubic cells (2^d corners) or simplices (d + 1 vertices).
+    pub lattice: Lattice,
     /// F: features per entry (and per level of the output).
     pub features: usize,
     /// The levels, coarsest first.
@@ -56,8 +170,8 @@ impl GridGeometry {
         let t = 1u64 << cfg.log2_hashmap_size;
         (0..cfg.n_levels)
             .map(|l| {
-                let scale = (l as f32 * cfg.per_level_scale.log2()).exp2() * cfg.base_resolution as f32 - 1.0;
-                let dense = (scale.ceil() as u64 + 1).pow(dims as u32);
+                let resolution = lattice_resolution(cfg.lattice, level_scale(cfg, l), dims) as u64;
+                let dense = resolution.pow(dims as u32);
                 let entries = if cfg.hashed && dense > t { t } else { dense.div_ceil(8) * 8 };
                 entries * cfg.n_features_per_level as u64
             })
@@ -75,8 +189,8 @@ impl GridGeometry {
         let mut offset = 0usize;
         let levels = (0..cfg.n_levels)
             .map(|l| {
-                let scale = (l as f32 * cfg.per_level_scale.log2()).exp2() * cfg.base_resolution as f32 - 1.0;
-                let resolution = scale.ceil() as u32 + 1;
+                let scale = level_scale(cfg, l);
+                let resolution = lattice_resolution(cfg.lattice, scale, dims) as u32;
                 let dense = (resolution as u64).pow(dims as u32);
                 let hashed = cfg.hashed && dense > t;
                 let entries = if hashed { t } else { dense.div_ceil(8) * 8 };
@@ -85,7 +199,12 @@ impl GridGeometry {
                 lvl
             })
             .collect();
-        Self { dims, features, levels, n_params: offset }
+        Self { dims, lattice: cfg.lattice, features, levels, n_params: offset }
+    }
+
+    /// Vertices a point reads per level: 2^d (cubic) or d + 1 (simplex).
+    pub fn corners(&self) -> usize {
+        self.lattice.corners(self.dims)
     }
 
     /// Width of the encoding, `levels * features`.
@@ -213,6 +332,174 @@ fn prefetch(p: *const f32) {
     let _ = p;
 }
 
+/// Cubic corners of `n` points (`pos_t`: structure of arrays) at `level`:
+/// cells and fractions of all points first, then each corner's index and
+/// d-linear weight over all points (loops that vectorise).
+#[inline(always)]
+fn cubic_corners<const D: usize, const NC: usize>(
+    level: &GridLevel,
+    pos_t: &[f32],
+    n: usize,
+    base: &mut [u32],
+    frac: &mut [f32],
+    idx: &mut [u32],
+    w: &mut [f32],
+) {
+    for d in 0..D {
+        let (b, f) = (&mut base[d * n..(d + 1) * n], &mut frac[d * n..(d + 1) * n]);
+        let pd = &pos_t[d * n..(d + 1) * n];
+        for i in 0..n {
+            let p = pd[i] * level.scale + 0.5;
+            let fl = floor_i32(p);
+            f[i] = p - fl as f32;
+            b[i] = fl.max(0) as u32;
+        }
+    }
+    let r = level.resolution;
+    let mask = level.entries.wrapping_sub(1);
+    for c in 0..NC {
+        let (ic, wc) = (&mut idx[c * n..(c + 1) * n], &mut w[c * n..(c + 1) * n]);
+        for i in 0..n {
+            let mut h = 0u32;
+            let mut stride = 1u32;
+            let mut wt = 1.0f32;
+            for d in 0..D {
+                let bit = ((c >> d) & 1) as u32;
+                let cd = base[d * n + i] + bit;
+                let fr = frac[d * n + i];
+                wt *= if bit == 1 { fr } else { 1.0 - fr };
+                if level.hashed {
+                    h ^= cd.wrapping_mul(PRIMES[d]);
+                } else {
+                    h += cd.min(r - 1) * stride;
+                    stride *= r;
+                }
+            }
+            ic[i] = if level.hashed { h & mask } else { h };
+            wc[i] = wt;
+        }
+    }
+}
+
+/// Simplex vertices of `n` points (`pos_t`: structure of arrays) at
+/// `level`: index and barycentric weight of vertex `k` of point `i` at
+/// `k * n + i`. The same arithmetic as [`SimplexCell::of`], in passes over
+/// all points (structure of arrays, so that each loop vectorises).
+#[inline(always)]
+fn simplex_corners<const D: usize, const NC: usize>(
+    level: &GridLevel,
+    pos_t: &[f32],
+    n: usize,
+    base: &mut [u32],
+    frac: &mut [f32],
+    idx: &mut [u32],
+    w: &mut [f32],
+) {
+    let (skew, r, mask) = (SIMPLEX_SKEW[D], level.resolution, level.entries.wrapping_sub(1));
+    for i in 0..n {
+        let mut p = [0f32; D];
+        let mut sum = 0f32;
+        for d in 0..D {
+            p[d] = pos_t[d * n + i] * level.scale + 0.5;
+            sum += p[d];
+        }
+        let shift = skew * sum;
+        for d in 0..D {
+            let u = p[d] + shift;
+            let fl = floor_i32(u);
+            frac[d * n + i] = u - fl as f32;
+            base[d * n + i] = fl.max(0) as u32;
+        }
+    }
+    // Ranks of the fractions (in `frac`'s place, which is then no longer
+    // needed) and the weights from the sorted fractions.
+    for i in 0..n {
+        let f: [f32; D] = std::array::from_fn(|d| frac[d * n + i]);
+        let sorted = sorted_descending(f);
+        for a in 0..D {
+            let mut rank = 0u32;
+            for b in 0..D {
+                rank += ((f[b] > f[a]) | ((f[b] == f[a]) & (b < a))) as u32;
+            }
+            frac[a * n + i] = rank as f32;
+        }
+        for k in 0..NC {
+            let hi = if k == 0 { 1.0 } else { sorted[k - 1] };
+            let lo = if k == D { 0.0 } else { sorted[k] };
+            w[k * n + i] = hi - lo;
+        }
+    }
+    let rank = &*frac;
+    for k in 0..NC {
+        let ic = &mut idx[k * n..(k + 1) * n];
+        for i in 0..n {
+            let (mut h, mut stride) = (0u32, 1u32);
+            for d in 0..D {
+                let cd = base[d * n + i] + (rank[d * n + i] < k as f32) as u32;
+                if level.hashed {
+                    h ^= cd.wrapping_mul(PRIMES[d]);
+                } else {
+                    h += cd.min(r - 1) * stride;
+                    stride *= r;
+                }
+            }
+            ic[i] = if level.hashed { h & mask } else { h };
+        }
+    }
+}
+
+/// Gradient in `p` (a point scaled to its level) of the d-linear
+/// interpolation of `value` at the cell's corners.
+fn cubic_point_gradient<const D: usize>(p: [f32; D], value: impl Fn([u32; D]) -> f32) -> [f32; D] {
+    let (mut base, mut frac) = ([0u32; D], [0f32; D]);
+    for d in 0..D {
+        let fl = floor_i32(p[d]);
+        frac[d] = p[d] - fl as f32;
+        base[d] = fl.max(0) as u32;
+    }
+    let mut g = [0f32; D];
+    for c in 0..1usize << D {
+        let mut v = base;
+        for d in 0..D {
+            v[d] += ((c >> d) & 1) as u32;
+        }
+        let val = value(v);
+        for d in 0..D {
+            let mut dw = 1.0f32;
+            for e in 0..D {
+                let bit = (c >> e) & 1 == 1;
+                dw *= match (e == d, bit) {
+                    (true, true) => 1.0,
+                    (true, false) => -1.0,
+                    (false, true) => frac[e],
+                    (false, false) => 1.0 - frac[e],
+                };
+            }
+            g[d] += val * dw;
+        }
+    }
+    g
+}
+
+/// Gradient in `p` (a point scaled to its level) of the barycentric
+/// interpolation of `value` at the simplex's vertices: along the skewed
+/// axis of rank r, `value(v_{r+1}) - value(v_r)`; then back through the
+/// skew `u = p + F * sum(p)`.
+fn simplex_point_gradient<const D: usize>(p: [f32; D], value: impl Fn([u32; D]) -> f32) -> [f32; D] {
+    let cell = SimplexCell::<D>::of(p);
+    let mut vals = [0f32; 4];
+    for (k, v) in vals.iter_mut().enumerate().take(D + 1) {
+        *v = value(cell.vertex(k));
+    }
+    let mut gu = [0f32; D];
+    let mut sum = 0f32;
+    for d in 0..D {
+        gu[d] = vals[cell.rank[d] + 1] - vals[cell.rank[d]];
+        sum += gu[d];
+    }
+    gu.map(|x| x + SIMPLEX_SKEW[D] * sum)
+}
+
 impl GridGeometry {
     /// Encodes `n` points (`pos`, `D` floats each, in [0, 1]) into
     /// `out[i * ld + l * F + f]`. Keeps what the backward pass needs in
@@ -229,15 +516,30 @@ impl GridGeometry {
         assert!(params.len() >= self.n_params);
         assert!(pos.len() >= n * self.dims);
         assert!(n == 0 || out.len() >= (n - 1) * ld + self.n_output_dims());
-        match (self.dims, self.features) {
-            (2, 1) => self.fwd::<2, 4, 1>(params, pos, n, out, ld, scratch),
-            (2, 2) => self.fwd::<2, 4, 2>(params, pos, n, out, ld, scratch),
-            (2, 4) => self.fwd::<2, 4, 4>(params, pos, n, out, ld, scratch),
-            (2, 8) => self.fwd::<2, 4, 8>(params, pos, n, out, ld, scratch),
-            (3, 1) => self.fwd::<3, 8, 1>(params, pos, n, out, ld, scratch),
-            (3, 2) => self.fwd::<3, 8, 2>(params, pos, n, out, ld, scratch),
-            (3, 4) => self.fwd::<3, 8, 4>(params, pos, n, out, ld, scratch),
-            (3, 8) => self.fwd::<3, 8, 8>(params, pos, n, out, ld, scratch),
+        match (self.dims, self.lattice) {
+            (2, Lattice::Cubic) => self.fwd_dims::<2, 4, false>(params, pos, n, out, ld, scratch),
+            (3, Lattice::Cubic) => self.fwd_dims::<3, 8, false>(params, pos, n, out, ld, scratch),
+            (2, Lattice::Simplex) => self.fwd_dims::<2, 3, true>(params, pos, n, out, ld, scratch),
+            (3, Lattice::Simplex) => self.fwd_dims::<3, 4, true>(params, pos, n, out, ld, scratch),
+            _ => unreachable!("validated configuration"),
+        }
+    }
+
+    /// [`forward`](Self::forward) for `D` dimensions and `NC` corners per level.
+    fn fwd_dims<const D: usize, const NC: usize, const SIMPLEX: bool>(
+        &self,
+        params: &[f32],
+        pos: &[f32],
+        n: usize,
+        out: &mut [f32],
+        ld: usize,
+        s: &mut GridScratch,
+    ) {
+        match self.features {
+            1 => self.fwd::<D, NC, 1, SIMPLEX>(params, pos, n, out, ld, s),
+            2 => self.fwd::<D, NC, 2, SIMPLEX>(params, pos, n, out, ld, s),
+            4 => self.fwd::<D, NC, 4, SIMPLEX>(params, pos, n, out, ld, s),
+            8 => self.fwd::<D, NC, 8, SIMPLEX>(params, pos, n, out, ld, s),
             _ => unreachable!("validated configuration"),
         }
     }
@@ -249,20 +551,77 @@ impl GridGeometry {
         assert!(!scratch.no_grad, "backward after a no-grad forward");
         let n = scratch.n;
         assert!(n == 0 || d_out.len() >= (n - 1) * ld + self.n_output_dims());
-        match (self.dims, self.features) {
-            (2, 1) => self.bwd::<4, 1>(d_out, ld, grad, scratch),
-            (2, 2) => self.bwd::<4, 2>(d_out, ld, grad, scratch),
-            (2, 4) => self.bwd::<4, 4>(d_out, ld, grad, scratch),
-            (2, 8) => self.bwd::<4, 8>(d_out, ld, grad, scratch),
-            (3, 1) => self.bwd::<8, 1>(d_out, ld, grad, scratch),
-            (3, 2) => self.bwd::<8, 2>(d_out, ld, grad, scratch),
-            (3, 4) => self.bwd::<8, 4>(d_out, ld, grad, scratch),
-            (3, 8) => self.bwd::<8, 8>(d_out, ld, grad, scratch),
+        match self.corners() {
+            3 => self.bwd_corners::<3>(d_out, ld, grad, scratch),
+            4 => self.bwd_corners::<4>(d_out, ld, grad, scratch),
+            8 => self.bwd_corners::<8>(d_out, ld, grad, scratch),
             _ => unreachable!("validated configuration"),
         }
     }
 
-    fn fwd<const D: usize, const NC: usize, const F: usize>(
+    /// [`backward`](Self::backward) for `NC` corners per level.
+    fn bwd_corners<const NC: usize>(&self, d_out: &[f32], ld: usize, grad: &mut [f32], s: &GridScratch) {
+        match self.features {
+            1 => self.bwd::<NC, 1>(d_out, ld, grad, s),
+            2 => self.bwd::<NC, 2>(d_out, ld, grad, s),
+            4 => self.bwd::<NC, 4>(d_out, ld, grad, s),
+            8 => self.bwd::<NC, 8>(d_out, ld, grad, s),
+            _ => unreachable!("validated configuration"),
+        }
+    }
+
+    /// The gradient of the encoding with respect to its input points, for
+    /// SDF normals and the Eikonal term: `d_pos[i * D + d] = sum_{l,f}
+    /// d_out[i * ld + l * F + f] * d out[i, l, f] / d pos[i, d]`. The encoding
+    /// is piecewise (multi)linear; on a face between two cells or simplices
+    /// this is one side's gradient.
+    pub fn input_gradient(&self, params: &[f32], pos: &[f32], n: usize, d_out: &[f32], ld: usize, d_pos: &mut [f32]) {
+        assert!(params.len() >= self.n_params && pos.len() >= n * self.dims && d_pos.len() >= n * self.dims);
+        assert!(n == 0 || d_out.len() >= (n - 1) * ld + self.n_output_dims());
+        match self.dims {
+            2 => self.input_grad::<2>(params, pos, n, d_out, ld, d_pos),
+            3 => self.input_grad::<3>(params, pos, n, d_out, ld, d_pos),
+            _ => unreachable!("validated configuration"),
+        }
+    }
+
+    fn input_grad<const D: usize>(
+        &self,
+        params: &[f32],
+        pos: &[f32],
+        n: usize,
+        d_out: &[f32],
+        ld: usize,
+        d_pos: &mut [f32],
+    ) {
+        let f = self.features;
+        for i in 0..n {
+            let mut g = [0f32; D];
+            for (l, level) in self.levels.iter().enumerate() {
+                let mut p = [0f32; D];
+                for d in 0..D {
+                    p[d] = pos[i * D + d] * level.scale + 0.5;
+                }
+                let table = &params[level.offset..level.offset + level.entries as usize * f];
+                let dv = &d_out[i * ld + l * f..i * ld + l * f + f];
+                // d (dv . out) / d p_d, then the chain rule through p = x * scale + 0.5.
+                let dot = |v: [u32; D]| {
+                    let k = Self::index::<D>(level, v) as usize * f;
+                    dv.iter().zip(&table[k..k + f]).map(|(a, b)| a * b).sum::<f32>()
+                };
+                let gp = match self.lattice {
+                    Lattice::Cubic => cubic_point_gradient::<D>(p, dot),
+                    Lattice::Simplex => simplex_point_gradient::<D>(p, dot),
+                };
+                for d in 0..D {
+                    g[d] += gp[d] * level.scale;
+                }
+            }
+            d_pos[i * D..(i + 1) * D].copy_from_slice(&g);
+        }
+    }
+
+    fn fwd<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
         &self,
         params: &[f32],
         pos: &[f32],
@@ -274,16 +633,16 @@ impl GridGeometry {
         #[cfg(target_arch = "x86_64")]
         if !crate::simd_disabled() && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports AVX2 and FMA (checked above).
-            unsafe { self.fwd_avx2::<D, NC, F>(params, pos, n, out, ld, s) };
+            unsafe { self.fwd_avx2::<D, NC, F, SIMPLEX>(params, pos, n, out, ld, s) };
             return;
         }
-        self.fwd_impl::<D, NC, F, false>(params, pos, n, out, ld, s)
+        self.fwd_impl::<D, NC, F, SIMPLEX, false>(params, pos, n, out, ld, s)
     }
 
     /// The same code compiled for AVX2 + FMA (chosen at run time).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn fwd_avx2<const D: usize, const NC: usize, const F: usize>(
+    unsafe fn fwd_avx2<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
         &self,
         params: &[f32],
         pos: &[f32],
@@ -292,7 +651,7 @@ impl GridGeometry {
         ld: usize,
         s: &mut GridScratch,
     ) {
-        self.fwd_impl::<D, NC, F, true>(params, pos, n, out, ld, s)
+        self.fwd_impl::<D, NC, F, SIMPLEX, true>(params, pos, n, out, ld, s)
     }
 
     /// Per level: cells and fractions of all points (structure of arrays),
@@ -303,7 +662,7 @@ impl GridGeometry {
     /// level l is no faster (tried twice), and prefetching with the T2 hint
     /// beats T0.
     #[inline(always)]
-    fn fwd_impl<const D: usize, const NC: usize, const F: usize, const AVX2: bool>(
+    fn fwd_impl<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool, const AVX2: bool>(
         &self,
         params: &[f32],
         pos: &[f32],
@@ -330,40 +689,10 @@ impl GridGeometry {
             let slot = l % slots;
             let idx = &mut s.idx[slot * n * NC..(slot + 1) * n * NC];
             let w = &mut s.w[slot * n * NC..(slot + 1) * n * NC];
-            for d in 0..D {
-                let (b, f) = (&mut s.base[d * n..(d + 1) * n], &mut s.frac[d * n..(d + 1) * n]);
-                let pd = &s.pos_t[d * n..(d + 1) * n];
-                for i in 0..n {
-                    let p = pd[i] * level.scale + 0.5;
-                    let fl = floor_i32(p);
-                    f[i] = p - fl as f32;
-                    b[i] = fl.max(0) as u32;
-                }
-            }
-            let (base, frac) = (&s.base[..], &s.frac[..]);
-            for c in 0..NC {
-                let (ic, wc) = (&mut idx[c * n..(c + 1) * n], &mut w[c * n..(c + 1) * n]);
-                let r = level.resolution;
-                let mask = level.entries.wrapping_sub(1);
-                for i in 0..n {
-                    let mut h = 0u32;
-                    let mut stride = 1u32;
-                    let mut wt = 1.0f32;
-                    for d in 0..D {
-                        let bit = ((c >> d) & 1) as u32;
-                        let cd = base[d * n + i] + bit;
-                        let fr = frac[d * n + i];
-                        wt *= if bit == 1 { fr } else { 1.0 - fr };
-                        if level.hashed {
-                            h ^= cd.wrapping_mul(PRIMES[d]);
-                        } else {
-                            h += cd.min(r - 1) * stride;
-                            stride *= r;
-                        }
-                    }
-                    ic[i] = if level.hashed { h & mask } else { h };
-                    wc[i] = wt;
-                }
+            if SIMPLEX {
+                simplex_corners::<D, NC>(level, &s.pos_t, n, &mut s.base, &mut s.frac, idx, w);
+            } else {
+                cubic_corners::<D, NC>(level, &s.pos_t, n, &mut s.base, &mut s.frac, idx, w);
             }
             for &k in idx.iter() {
                 prefetch(table.as_ptr().wrapping_add(k as usize * F));
@@ -428,6 +757,7 @@ mod tests {
             base_resolution: n_min,
             per_level_scale: b,
             hashed: true,
+            lattice: crate::config::Lattice::Cubic,
         }
     }
 
@@ -527,10 +857,170 @@ mod tests {
         fd_check(3, cfg(3, 7, 3, 2.0, 4));
     }
 
+    fn simplex(c: HashGridConfig) -> HashGridConfig {
+        HashGridConfig { lattice: Lattice::Simplex, ..c }
+    }
+
+    #[test]
+    fn simplex_backward_matches_finite_differences() {
+        fd_check(2, simplex(cfg(6, 8, 4, 1.8, 2)));
+        fd_check(3, simplex(cfg(5, 9, 4, 1.6, 2)));
+        fd_check(3, simplex(cfg(3, 7, 3, 2.0, 4)));
+        fd_check(3, simplex(cfg(3, 10, 3, 2.0, 1)));
+    }
+
+    #[test]
+    fn simplex_weights_are_barycentric() {
+        fn check<const D: usize>(rng: &mut Pcg32) {
+            for _ in 0..500 {
+                let p: [f32; D] = std::array::from_fn(|_| rng.uniform(0.5, 40.0));
+                let cell = SimplexCell::<D>::of(p);
+                let sum: f32 = p.iter().sum();
+                let u: [f32; D] = std::array::from_fn(|d| p[d] + SIMPLEX_SKEW[D] * sum);
+                let mut total = 0.0;
+                let mut centre = [0f32; D];
+                for k in 0..=D {
+                    let w = cell.weight(k);
+                    assert!(w >= 0.0, "{p:?}: weight {k} is {w}");
+                    total += w;
+                    let v = cell.vertex(k);
+                    for d in 0..D {
+                        centre[d] += w * v[d] as f32;
+                    }
+                }
+                assert!((total - 1.0).abs() < 1e-5, "{p:?}: weights sum to {total}");
+                for d in 0..D {
+                    assert!((centre[d] - u[d]).abs() < 1e-4, "{p:?}: the weights place it at {centre:?}, not {u:?}");
+                }
+                // Consecutive vertices differ by one unit step; the last is base + 1.
+                for k in 1..=D {
+                    let (a, b) = (cell.vertex(k - 1), cell.vertex(k));
+                    assert_eq!((0..D).map(|d| b[d] - a[d]).sum::<u32>(), 1);
+                }
+                assert_eq!(cell.vertex(D), cell.base.map(|b| b + 1));
+            }
+        }
+        let mut rng = Pcg32::new(5, 0);
+        check::<2>(&mut rng);
+        check::<3>(&mut rng);
+    }
+
+    #[test]
+    fn simplex_reproduces_a_linear_function_of_the_skewed_point() {
+        // A dense level (no collisions) holding a . v + b at every vertex v
+        // interpolates to a . u + b, u the skewed point: the vertices and the
+        // weights are right.
+        for dims in [2usize, 3] {
+            let g = GridGeometry::new(&simplex(cfg(1, 16, 9, 2.0, 1)), dims);
+            let lvl = g.levels[0];
+            assert!(!lvl.hashed);
+            let r = lvl.resolution as usize;
+            let a = [0.3f32, -0.7, 0.45];
+            let mut params = vec![0f32; g.n_params];
+            for (k, p) in params.iter_mut().enumerate().take(r.pow(dims as u32)) {
+                let v = [k % r, (k / r) % r, k / (r * r)];
+                *p = 0.25 + (0..dims).map(|d| a[d] * v[d] as f32).sum::<f32>();
+            }
+            let mut rng = Pcg32::new(9, dims as u64);
+            let n = 200;
+            let pos: Vec<f32> = (0..n * dims).map(|_| rng.next_f32()).collect();
+            let mut out = vec![0f32; n];
+            g.forward(&params, &pos, n, &mut out, 1, &mut GridScratch::default());
+            for i in 0..n {
+                let p: Vec<f32> = (0..dims).map(|d| pos[i * dims + d] * lvl.scale + 0.5).collect();
+                let sum: f32 = p.iter().sum();
+                let expect = 0.25 + (0..dims).map(|d| a[d] * (p[d] + SIMPLEX_SKEW[dims] * sum)).sum::<f32>();
+                assert!((out[i] - expect).abs() < 1e-4, "point {i}: {} vs {expect}", out[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn simplex_levels_read_d_plus_one_vertices_and_span_the_skewed_lattice() {
+        let c = simplex(HashGridConfig::nerf(1.0));
+        let g = GridGeometry::new(&c, 3);
+        assert_eq!(g.corners(), 4);
+        assert_eq!(GridGeometry::new(&c, 2).corners(), 3);
+        assert_eq!(GridGeometry::new(&HashGridConfig::nerf(1.0), 3).corners(), 8);
+        // Level 0: scale 15, the skewed lattice spans (15.5 * 2) + 2 = 33 vertices per axis.
+        assert_eq!(g.levels[0].resolution, 33);
+        assert!(!g.levels[0].hashed && g.levels[0].entries == 33 * 33 * 33 / 8 * 8 + 8);
+        assert_eq!(GridGeometry::count_params(&c, 3) as usize, g.n_params);
+        // Every vertex of a point in the unit cube lies inside the dense lattice.
+        let mut rng = Pcg32::new(1, 1);
+        for _ in 0..1000 {
+            let p: [f32; 3] = std::array::from_fn(|_| rng.next_f32() * 15.0 + 0.5);
+            let cell = SimplexCell::<3>::of(p);
+            assert!(cell.vertex(3).iter().all(|&v| v < 33), "{p:?}");
+        }
+        // Old snapshots' configurations (no `lattice` key) read as the cubic grid.
+        let mut v = serde_json::to_value(HashGridConfig::nerf(1.0)).unwrap();
+        v.as_object_mut().unwrap().remove("lattice");
+        assert_eq!(serde_json::from_value::<HashGridConfig>(v).unwrap().lattice, Lattice::Cubic);
+    }
+
+    /// The input gradient against one-sided finite differences. The
+    /// encoding is piecewise linear along an axis, so one side's difference
+    /// must equal the analytic gradient everywhere (a face within the step
+    /// bends the other), and both sides most of the time.
+    fn input_gradient_check(dims: usize, c: HashGridConfig) {
+        let g = GridGeometry::new(&c, dims);
+        let mut rng = Pcg32::new(21, dims as u64);
+        let params: Vec<f32> = (0..g.n_params).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let (n, nout) = (64, g.n_output_dims());
+        let pos: Vec<f32> = (0..n * dims).map(|_| rng.uniform(0.05, 0.95)).collect();
+        let dl: Vec<f32> = (0..n * nout).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let mut d_pos = vec![f32::NAN; n * dims];
+        g.input_gradient(&params, &pos, n, &dl, nout, &mut d_pos);
+        let loss = |i: usize, x: &[f32]| -> f64 {
+            let mut out = vec![0f32; nout];
+            g.forward(&params, x, 1, &mut out, nout, &mut GridScratch::default());
+            out.iter().zip(&dl[i * nout..]).map(|(a, b)| *a as f64 * *b as f64).sum()
+        };
+        // f32 rounding of the scaled points errs in proportion to the
+        // gradient's typical size, not to one component's.
+        let rms = (d_pos.iter().map(|x| (*x as f64).powi(2)).sum::<f64>() / d_pos.len() as f64).sqrt();
+        let (h, tol) = (2e-4f32, 1e-2 * (1.0 + rms));
+        let (mut both, mut total) = (0, 0);
+        for i in 0..n {
+            let x0 = &pos[i * dims..(i + 1) * dims];
+            let l0 = loss(i, x0);
+            for d in 0..dims {
+                let mut x = x0.to_vec();
+                x[d] += h;
+                let fwd = (loss(i, &x) - l0) / h as f64;
+                x[d] -= 2.0 * h;
+                let bwd = (l0 - loss(i, &x)) / h as f64;
+                let a = d_pos[i * dims + d] as f64;
+                let (ef, eb) = ((fwd - a).abs(), (bwd - a).abs());
+                assert!(
+                    ef.min(eb) < tol,
+                    "{:?} point {i} axis {d}: analytic {a}, differences {fwd} / {bwd}",
+                    c.lattice
+                );
+                both += (ef.max(eb) < tol) as usize;
+                total += 1;
+            }
+        }
+        assert!(both * 10 >= total * 7, "{:?}: both sides agree on only {both} of {total}", c.lattice);
+        assert!(d_pos.iter().all(|x| x.is_finite()), "every component is computed");
+    }
+
+    #[test]
+    fn input_gradient_matches_finite_differences() {
+        for lattice in [Lattice::Cubic, Lattice::Simplex] {
+            input_gradient_check(2, HashGridConfig { lattice, ..cfg(4, 8, 4, 1.8, 2) });
+            input_gradient_check(3, HashGridConfig { lattice, ..cfg(4, 9, 4, 1.6, 2) });
+            input_gradient_check(3, HashGridConfig { lattice, ..cfg(3, 7, 3, 2.0, 4) });
+        }
+    }
+
     #[test]
     fn simd_forward_matches_scalar_forward() {
-        for (dims, f) in [(3usize, 2u32), (2, 2), (3, 4)] {
-            let g = GridGeometry::new(&cfg(8, 12, 8, 1.7, f), dims);
+        let cases = [(3usize, 2u32, Lattice::Cubic), (2, 2, Lattice::Cubic), (3, 4, Lattice::Cubic)];
+        let simplex = [(3, 2, Lattice::Simplex), (2, 2, Lattice::Simplex), (3, 4, Lattice::Simplex)];
+        for (dims, f, lattice) in cases.into_iter().chain(simplex) {
+            let g = GridGeometry::new(&HashGridConfig { lattice, ..cfg(8, 12, 8, 1.7, f) }, dims);
             let mut rng = Pcg32::new(77, 1);
             let params: Vec<f32> = (0..g.n_params).map(|_| rng.uniform(-1.0, 1.0)).collect();
             let n = 103; // not a multiple of 4
@@ -539,10 +1029,14 @@ mod tests {
             let mut a = vec![f32::NAN; n * no];
             let mut b = vec![f32::NAN; n * no];
             g.forward(&params, &pos, n, &mut a, no, &mut GridScratch::default());
-            match (dims, f) {
-                (3, 2) => g.fwd_impl::<3, 8, 2, false>(&params, &pos, n, &mut b, no, &mut GridScratch::default()),
-                (2, 2) => g.fwd_impl::<2, 4, 2, false>(&params, &pos, n, &mut b, no, &mut GridScratch::default()),
-                _ => g.fwd_impl::<3, 8, 4, false>(&params, &pos, n, &mut b, no, &mut GridScratch::default()),
+            let s = &mut GridScratch::default();
+            match (dims, f, lattice) {
+                (3, 2, Lattice::Cubic) => g.fwd_impl::<3, 8, 2, false, false>(&params, &pos, n, &mut b, no, s),
+                (2, 2, Lattice::Cubic) => g.fwd_impl::<2, 4, 2, false, false>(&params, &pos, n, &mut b, no, s),
+                (3, 4, Lattice::Cubic) => g.fwd_impl::<3, 8, 4, false, false>(&params, &pos, n, &mut b, no, s),
+                (3, 2, _) => g.fwd_impl::<3, 4, 2, true, false>(&params, &pos, n, &mut b, no, s),
+                (2, 2, _) => g.fwd_impl::<2, 3, 2, true, false>(&params, &pos, n, &mut b, no, s),
+                _ => g.fwd_impl::<3, 4, 4, true, false>(&params, &pos, n, &mut b, no, s),
             }
             for (x, y) in a.iter().zip(&b) {
                 assert!((x - y).abs() < 1e-5, "{x} vs {y}");

@@ -76,6 +76,7 @@ pub(crate) mod testutil {
             base_resolution: 4,
             per_level_scale: 2.0,
             hashed: true,
+            lattice: crate::config::Lattice::Cubic,
         }
     }
 

@@ -54,11 +54,12 @@ fn timed(ctx: &GpuContext, min_seconds: f64, mut f: impl FnMut() -> Result<()>) 
 /// The standard field on the GPU (`storage` for the forward's 16-bit variant).
 pub fn bench_nerf_field_gpu(
     ctx: &GpuContext,
+    grid: &HashGridConfig,
     batch: usize,
     min_seconds: f64,
     storage: Storage,
 ) -> Result<FieldBenchGpu> {
-    let field = NerfField::new(&HashGridConfig::nerf(1.0));
+    let field = NerfField::new(grid);
     let n = field.n_params;
     let fwd = GpuNerfField::new(ctx, &field, storage, Scatter::Auto)?;
     let train =

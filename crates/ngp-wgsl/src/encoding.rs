@@ -45,6 +45,8 @@ pub struct Level {
     pub offset: u32,
     /// 1 when the level is hashed, 0 when it is dense.
     pub hashed: u32,
+    /// 1 on the simplex lattice (d + 1 vertices per point), 0 on the cubic grid (2^d corners).
+    pub simplex: u32,
 }
 
 /// The level table of `geom` as the kernels read it.
@@ -61,6 +63,7 @@ pub fn level_table(geom: &GridGeometry) -> Result<Vec<Level>> {
             entries: l.entries,
             offset: l.offset as u32,
             hashed: l.hashed as u32,
+            simplex: (geom.lattice == ngp_core::config::Lattice::Simplex) as u32,
         })
         .collect())
 }

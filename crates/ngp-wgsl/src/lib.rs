@@ -159,7 +159,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
             "EncodeParams",
             rust_layout!(encoding::EncodeParams { n, dims, n_levels, features, ld_out, _pad0, _pad1, _pad2 }),
         ),
-        ("Level", rust_layout!(encoding::Level { scale, resolution, entries, offset, hashed })),
+        ("Level", rust_layout!(encoding::Level { scale, resolution, entries, offset, hashed, simplex })),
         (
             "MlpParams",
             rust_layout!(mlp::MlpParams { n, pos_mode, width, height, mlp_offset, loss, loss_delta, inv_count }),

@@ -8,7 +8,7 @@
 //! Every test runs on whatever adapter `test_context` finds (lavapipe in
 //! CI) and skips with a message without one, unless NGP_REQUIRE_GPU=1.
 
-use ngp_core::config::{Activation, HashGridConfig, MlpConfig};
+use ngp_core::config::{Activation, HashGridConfig, Lattice, MlpConfig};
 use ngp_core::grid::{GridGeometry, GridScratch};
 use ngp_core::mlp::{Mlp, MlpScratch};
 use ngp_core::rng::Pcg32;
@@ -27,6 +27,7 @@ fn grid_cfg(levels: u32, log2_t: u32, n_min: u32, b: f32, f: u32) -> HashGridCon
         base_resolution: n_min,
         per_level_scale: b,
         hashed: true,
+        lattice: Lattice::Cubic,
     }
 }
 
@@ -126,14 +127,20 @@ fn readback_of_poisoned_buffer_is_nan() {
     assert_eq!(ctx.read::<f32>("u", &u, 3).unwrap(), vec![1.5, -2.0, 3.25]);
 }
 
-/// Encoding forward, f32: atol 1e-5 (sums of 4 or 8 products of values in
+/// The grid configurations of the encoding tests: both lattices.
+fn lattices(cfgs: [(usize, HashGridConfig); 3]) -> Vec<(usize, HashGridConfig)> {
+    let simplex = |(d, c): &(usize, HashGridConfig)| (*d, HashGridConfig { lattice: Lattice::Simplex, ..c.clone() });
+    cfgs.iter().cloned().chain(cfgs.iter().map(simplex)).collect()
+}
+
+/// Encoding forward, f32: atol 1e-5 (sums of 3 to 8 products of values in
 /// [-1, 1]); 16-bit storage: against the CPU on f16-rounded tables the
-/// same, against the f32 tables atol 2e-3.
+/// same, against the f32 tables atol 2e-3. Cubic and simplex lattices.
 #[test]
 fn encoding_forward_matches_cpu() {
     let Some(ctx) = test_context() else { return };
     for (dims, cfg) in
-        [(2, grid_cfg(8, 12, 8, 1.7, 2)), (3, grid_cfg(6, 14, 4, 1.9, 2)), (3, grid_cfg(3, 10, 3, 2.5, 4))]
+        lattices([(2, grid_cfg(8, 12, 8, 1.7, 2)), (3, grid_cfg(6, 14, 4, 1.9, 2)), (3, grid_cfg(3, 10, 3, 2.5, 4))])
     {
         let geom = GridGeometry::new(&cfg, dims);
         assert!(geom.levels.iter().any(|l| l.hashed) && geom.levels.iter().any(|l| !l.hashed));
@@ -157,7 +164,8 @@ fn encoding_forward_matches_cpu() {
             let mut c = vec![f32::NAN; n * ld];
             geom.forward(&p_cpu, &pos, n, &mut c, ld, &mut GridScratch::default());
             let pick = |v: &[f32]| (0..n).flat_map(|i| v[i * ld..i * ld + no].to_vec()).collect::<Vec<f32>>();
-            assert_close(&format!("encoding {dims}D F={} {st:?}", geom.features), &pick(&g), &pick(&c), 1e-5, 1e-5);
+            let what = format!("encoding {dims}D F={} {:?} {st:?}", geom.features, geom.lattice);
+            assert_close(&what, &pick(&g), &pick(&c), 1e-5, 1e-5);
             if st == Storage::F16 {
                 let mut c32 = vec![0f32; n * ld];
                 geom.forward(&params, &pos, n, &mut c32, ld, &mut GridScratch::default());
@@ -171,11 +179,12 @@ fn encoding_forward_matches_cpu() {
 
 /// Encoding backward into a gradient pre-filled with random values, each
 /// scatter mode: atol 1e-5 + rtol 1e-5 (atomic sums in another order).
+/// Cubic and simplex lattices.
 #[test]
 fn encoding_backward_matches_cpu() {
     let Some(ctx) = test_context() else { return };
     for (dims, cfg) in
-        [(2, grid_cfg(8, 10, 8, 1.7, 2)), (3, grid_cfg(6, 12, 4, 1.9, 2)), (3, grid_cfg(2, 8, 3, 2.0, 4))]
+        lattices([(2, grid_cfg(8, 10, 8, 1.7, 2)), (3, grid_cfg(6, 12, 4, 1.9, 2)), (3, grid_cfg(2, 8, 3, 2.0, 4))])
     {
         let geom = GridGeometry::new(&cfg, dims);
         let mut rng = Pcg32::new(100 + dims as u64, 6);
@@ -198,7 +207,8 @@ fn encoding_backward_matches_cpu() {
                 gpu.backward(&ctx, e, EncodeBackward { positions: &pb, d_enc: &db, grad: &grad }, n, no).unwrap()
             });
             let g: Vec<f32> = ctx.read("grad", &grad, geom.n_params).unwrap();
-            assert_close(&format!("encoding backward {dims}D F={} {sc:?}", geom.features), &g, &cpu, 1e-5, 1e-5);
+            let what = format!("encoding backward {dims}D F={} {:?} {sc:?}", geom.features, geom.lattice);
+            assert_close(&what, &g, &cpu, 1e-5, 1e-5);
         }
     }
 }
@@ -248,6 +258,22 @@ fn test_shapes() -> Vec<(&'static str, FieldShape, Vec<f32>)> {
                 },
                 16,
                 2,
+            ),
+        ),
+        (
+            "simplex 3D exp",
+            mk(
+                "simplex 3D exp",
+                3,
+                HashGridConfig { lattice: Lattice::Simplex, ..grid_cfg(6, 12, 4, 1.8, 2) },
+                MlpConfig {
+                    n_neurons: 32,
+                    n_hidden_layers: 1,
+                    output_activation: Activation::Exponential,
+                    ..Default::default()
+                },
+                16,
+                4,
             ),
         ),
         (

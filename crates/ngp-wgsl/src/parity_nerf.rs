@@ -6,7 +6,7 @@
 //! the backends.
 
 use ngp_core::adam::Adam;
-use ngp_core::config::{HashGridConfig, Loss};
+use ngp_core::config::{HashGridConfig, Lattice, Loss};
 use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::nerf::camera::ray;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
@@ -31,6 +31,11 @@ pub(crate) fn scene(split: &str) -> Scene {
 /// occupancy grid whose cells are occupied inside a ball of radius 0.3
 /// around the centre and at random elsewhere (1 in 8).
 pub(crate) fn model(scene: &Scene, aabb_scale: f32, rays: u32) -> NerfModel {
+    model_on(scene, aabb_scale, rays, Lattice::Cubic)
+}
+
+/// As [`model`], its grid on `lattice`.
+pub(crate) fn model_on(scene: &Scene, aabb_scale: f32, rays: u32, lattice: Lattice) -> NerfModel {
     let frame = SceneFrame { aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha };
     let cfg = NerfConfig {
         encoding: HashGridConfig {
@@ -40,6 +45,7 @@ pub(crate) fn model(scene: &Scene, aabb_scale: f32, rays: u32) -> NerfModel {
             base_resolution: 16,
             per_level_scale: 2.0,
             hashed: true,
+            lattice,
         },
         loss: Loss::Huber { delta: 0.1 },
         rays_per_step: Some(rays),
@@ -201,10 +207,21 @@ fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64) {
 /// moves each parameter by the learning rate times the gradient's sign).
 #[test]
 fn one_nerf_training_step_matches_cpu() {
+    nerf_step_parity(Lattice::Cubic, true);
+}
+
+/// The gradient and loss of [`one_nerf_training_step_matches_cpu`] with the
+/// grid on the simplex lattice (Adam is the same code for both).
+#[test]
+fn one_simplex_nerf_training_step_matches_cpu() {
+    nerf_step_parity(Lattice::Simplex, false);
+}
+
+fn nerf_step_parity(lattice: Lattice, with_adam: bool) {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
     let n_rays = 1024;
-    let mut m = model(&sc, 1.0, n_rays as u32);
+    let mut m = model_on(&sc, 1.0, n_rays as u32, lattice);
     let NerfNetwork::Split(f) = &m.field.clone() else { unreachable!() };
     // Dense enough that many rays turn opaque (and compaction drops samples):
     // the log-density row of the density MLP's last layer made positive.
@@ -251,6 +268,9 @@ fn one_nerf_training_step_matches_cpu() {
     let (loss, _) = t.last_stats().unwrap();
     let cpu_loss = cpu_loss / (n_rays * 3) as f64;
     assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "loss {loss} vs {cpu_loss}");
+    if !with_adam {
+        return;
+    }
     // The same step with Adam, from the same state.
     let mut t2 = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     t2.train_rays(0, n_rays).unwrap();

@@ -12,7 +12,7 @@
 //!   weights), and the kernel's compile-time sizes as `const NAME: u32`
 //!   (layer widths, level counts, workgroup sizes);
 //! - `common.wgsl`: activations, losses, thread indexing;
-//! - `grid.wgsl`: the hash-grid level geometry (`Level`, `grid_corner`);
+//! - `grid.wgsl`: the hash-grid level geometry (`Level`, `level_corner` on the cubic or simplex lattice);
 //! - `encode.wgsl`: the encoding kernels' uniform, bindings and (point, level);
 //! - `scatter_atomic.wgsl` or `scatter_cas.wgsl`: `scatter_add(i, v)` into
 //!   the gradient at `@group(1) @binding(0)`, with float atomics or with a
@@ -34,7 +34,7 @@ use crate::error::{GpuError, Result};
 /// Shared helpers of every kernel: activations and their gradients, losses, thread and workgroup indexing of the
 /// wrapped grid, PCG hashing and random values.
 pub const COMMON: &str = include_str!("shaders/common.wgsl");
-/// The hash-grid level geometry: the `Level` struct and `grid_corner` (index and d-linear weight of a corner).
+/// The hash-grid level geometry: the `Level` struct and `level_corner` (index and weight of a cube corner or simplex vertex).
 pub const GRID: &str = include_str!("shaders/grid.wgsl");
 /// `scatter_add` into the gradient at `@group(1) @binding(0)` with float atomics (SHADER_FLOAT32_ATOMIC).
 pub const SCATTER_ATOMIC: &str = include_str!("shaders/scatter_atomic.wgsl");

@@ -173,6 +173,7 @@ mod tests {
             base_resolution: 1024,
             per_level_scale: 1.0,
             hashed: true,
+            lattice: crate::config::Lattice::Cubic,
         };
         let frame = SceneFrame { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: true };
         let snap = |config: &NerfConfig, frame: &SceneFrame| Snapshot {

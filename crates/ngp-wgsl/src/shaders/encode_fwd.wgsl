@@ -16,8 +16,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let pos = pl.pos;
     let lv = levels[l];
     var acc: array<f32, 8>;
-    for (var c = 0u; c < (1u << prm.dims); c += 1u) {
-        let k = grid_corner(lv, pos, prm.dims, c);
+    for (var c = 0u; c < level_corners(lv, prm.dims); c += 1u) {
+        let k = level_corner(lv, pos, prm.dims, c);
         let base = lv.offset + k.index * prm.features;
         for (var f = 0u; f < prm.features; f += 1u) {
             acc[f] += k.weight * f32(table[base + f]);
