@@ -98,6 +98,9 @@ struct EvalArgs {
     /// Drop frames whose image file is missing (else an error).
     #[arg(long)]
     skip_missing_images: bool,
+    /// COLMAP and nerfstudio folders: read the photos from `images_N/`.
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
     /// SDF: marching-cubes resolution of the Chamfer measure.
     #[arg(long, default_value_t = 256)]
     resolution: usize,
@@ -118,7 +121,12 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         return sdf::eval(&a.snapshot, &model, &a.dir, a.resolution, a.json);
     }
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model, &a.device)
+    let load = ngp_core::nerf::scene::LoadOptions {
+        skip_missing_images: a.skip_missing_images,
+        downscale: a.downscale,
+        aabb_scale: None,
+    };
+    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, &load, a.json, &model, &a.device)
 }
 
 #[derive(clap::Args)]

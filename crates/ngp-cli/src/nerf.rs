@@ -7,7 +7,7 @@ use ngp_core::image_io::LinearImage;
 use ngp_core::metrics::{psnr, ssim};
 use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
 use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
-use ngp_core::nerf::scene::{Frame, Intrinsics, Scene, SceneFormat, detect, transforms_path};
+use ngp_core::nerf::scene::{Frame, Intrinsics, LoadOptions, Scene, SceneFormat, detect, transforms_path};
 use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::progress::Budget;
 use serde::Serialize;
@@ -102,27 +102,25 @@ fn save_depth(path: &Path, v: &RenderedView) -> Result<()> {
 
 pub fn train(a: TrainArgs) -> Result<()> {
     let format = detect(&a.input)?;
-    let train_file = transforms_path(&a.input, format, "train");
     let t0 = std::time::Instant::now();
-    let scene = Scene::load_file_with(&train_file, format, a.opts.skip_missing_images)?;
+    let load = a.opts.load_options();
+    let scene = Scene::open(&a.input, &a.split, &load)?;
     let cfg = nerf_config(&a.opts, scene.aabb_scale)?;
-    // Evaluation view: the first test frame (NeRF-synthetic), else the first training frame.
-    let test_file = transforms_path(&a.input, format, "test");
-    let test = if format == SceneFormat::Synthetic && test_file.exists() {
-        Some(Scene::load_file(&test_file, format)?)
-    } else {
-        None
-    };
+    let test = closing_test_scene(&a.input, format, &a.split, &load)?;
     println!(
-        "scene {} ({:?}): {} training views {}x{}, aabb_scale {}, loaded in {:.1} s",
+        "scene {} ({}, {} split): {} training views {}x{}, aabb_scale {}, loaded in {:.1} s",
         a.input.display(),
-        format,
+        format.describe(),
+        a.split,
         scene.frames.len(),
         scene.images[0].width,
         scene.images[0].height,
         scene.aabb_scale,
         t0.elapsed().as_secs_f64()
     );
+    if let Some(line) = normalization_line(&scene) {
+        println!("{line}");
+    }
     let out = crate::interrupt::OutDir::create(&a.out)?;
     let frame = SceneFrame::of(&scene);
     let gpu = crate::nerf_backend::training_device(&a.opts.device, &cfg)?;
@@ -221,6 +219,33 @@ pub fn train(a: TrainArgs) -> Result<()> {
         crate::bench::write_json(Some(p), &summary)?;
     }
     Ok(())
+}
+
+/// The scene of the closing view: the first test frame where the layout
+/// has a test split apart from the one trained on (NeRF-synthetic's file;
+/// COLMAP and nerfstudio's held-out images unless training on `all` or
+/// `test`), else none (the first training frame is used).
+fn closing_test_scene(dir: &Path, format: SceneFormat, split: &str, load: &LoadOptions) -> Result<Option<Scene>> {
+    if format == SceneFormat::Synthetic && transforms_path(dir, format, "test").exists() {
+        let file = transforms_path(dir, format, "test");
+        return Ok(Some(Scene::load_file_with(&file, format, load.skip_missing_images)?));
+    }
+    if format.has_hold_out() && split == "train" {
+        return Ok(Some(Scene::open(dir, "test", load)?));
+    }
+    Ok(None)
+}
+
+/// How a COLMAP or normalised scene's world maps into the unit cube (none
+/// for a transforms file's plain scale and offset).
+pub fn normalization_line(scene: &Scene) -> Option<String> {
+    (scene.format == SceneFormat::Colmap).then(|| {
+        format!(
+            "COLMAP world -> unit cube: p' = R p * {:.6} + [{:.4}, {:.4}, {:.4}], R = {:?} (cameras' mean up to +z, \
+             centred on their common focus, mean camera distance 4 / 0.33 units); aabb_scale {} from 95% of the points",
+            scene.scale, scene.offset[0], scene.offset[1], scene.offset[2], scene.rotation, scene.aabb_scale
+        )
+    })
 }
 
 /// Orbit cameras around the scene centre (z up), in the unit-cube frame.
@@ -355,12 +380,13 @@ pub fn eval(
     dir: &Path,
     split: &str,
     views: Option<usize>,
-    skip_missing: bool,
+    load: &LoadOptions,
     json: Option<PathBuf>,
     model: &NerfModel,
     device: &crate::device::DeviceArgs,
 ) -> Result<()> {
-    let mut scene = Scene::load_with(dir, split, skip_missing)?;
+    let mut scene = Scene::open(dir, split, load)?;
+    println!("scene {} ({}, {split} split): {} views", dir.display(), scene.format.describe(), scene.frames.len());
     if let Some(n) = views {
         scene.frames.truncate(n.max(1));
         scene.images.truncate(n.max(1));
@@ -470,9 +496,9 @@ fn score(t: &mut Trainer, scene: &Scene, n: usize) -> Result<(f64, f64, f64, f64
 }
 
 pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
-    let format = detect(&a.dir)?;
-    let scene = Scene::load_file_with(&transforms_path(&a.dir, format, "train"), format, a.train.skip_missing_images)?;
-    let test = Scene::load_with(&a.dir, "test", a.train.skip_missing_images)?;
+    let load = a.train.load_options();
+    let scene = Scene::open(&a.dir, "train", &load)?;
+    let test = Scene::open(&a.dir, "test", &load)?;
     let n = a.views.unwrap_or(test.frames.len()).min(test.frames.len());
     let cfg = nerf_config(&a.train, scene.aabb_scale)?;
     let frame = SceneFrame::of(&scene);

@@ -37,6 +37,14 @@ pub struct TrainOptions {
     /// NeRF: drop frames whose image file is missing (else an error).
     #[arg(long)]
     pub skip_missing_images: bool,
+    /// NeRF, COLMAP and nerfstudio folders: read the photos from
+    /// `images_N/` (1, 2, 4 or 8); the intrinsics follow.
+    #[arg(long, default_value_t = 1)]
+    pub downscale: u32,
+    /// NeRF: the scene's bounding cube, in unit cubes (1..=128, rounded to
+    /// a power of two); overrides the layout's (COLMAP: from the points).
+    #[arg(long)]
+    pub aabb_scale: Option<f32>,
     /// NeRF: `split` (instant-ngp's density + colour networks, default) or
     /// `single` (the seed's single 4 x 64 network).
     #[arg(long)]
@@ -81,6 +89,15 @@ pub struct TrainOptions {
 }
 
 impl TrainOptions {
+    /// How the scene folder is read.
+    pub fn load_options(&self) -> ngp_core::nerf::scene::LoadOptions {
+        ngp_core::nerf::scene::LoadOptions {
+            skip_missing_images: self.skip_missing_images,
+            downscale: self.downscale,
+            aabb_scale: self.aabb_scale,
+        }
+    }
+
     /// Applies `--lr`, `--grid-lr` and `--loss`.
     pub fn apply_optimizer(&self, adam: &mut ngp_core::config::AdamConfig, loss: &mut Loss) -> Result<()> {
         if let Some(lr) = self.lr {
@@ -125,9 +142,15 @@ impl TrainOptions {
 #[derive(Args)]
 pub struct TrainArgs {
     /// What to fit: an image (.png, .jpg, .jpeg, .exr), a mesh for an SDF
-    /// (.obj, .gltf, .glb) or a NeRF scene folder (transforms.json or
-    /// transforms_{train,test}.json).
+    /// (.obj, .gltf, .glb) or a NeRF scene folder (transforms.json,
+    /// transforms_{train,test}.json, nerfstudio's transforms.json or a
+    /// COLMAP model in sparse/0/).
     pub input: PathBuf,
+    /// NeRF: the split to train on: `train` (default), `all`, `test`. For
+    /// COLMAP and nerfstudio folders `train` leaves out every 8th image
+    /// (the test split); instant-ngp's transforms.json has no splits.
+    #[arg(long, default_value = "train")]
+    pub split: String,
     /// Output folder: snapshot.ngp and render.png.
     #[arg(long, default_value_os_t = default_out())]
     pub out: PathBuf,

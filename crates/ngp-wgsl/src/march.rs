@@ -193,7 +193,15 @@ pub fn source() -> String {
 
 /// Frames packed for the kernels (`FRAME_FLOATS` each); `placement[i]` is
 /// (image chunk, first pixel) of frame i's image.
-pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Vec<f32> {
+/// The kernels implement OpenCV's `k1 k2 p1 p2` camera only: a fisheye or
+/// a `k3`/`k4` term is refused here, the one place every GPU camera passes.
+pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Result<Vec<f32>> {
+    if let Some(f) = frames.iter().find(|f| !f.intrinsics.is_opencv4()) {
+        return Err(GpuError::Unsupported(format!(
+            "camera of frame {}: the GPU path undistorts OpenCV k1 k2 p1 p2 only, not {:?} with k3 {} k4 {}; use --device cpu",
+            f.name, f.intrinsics.lens, f.intrinsics.k3, f.intrinsics.k4
+        )));
+    }
     let mut v = Vec::with_capacity(frames.len() * FRAME_FLOATS);
     for (f, &(chunk, first)) in frames.iter().zip(placement) {
         for row in &f.c2w {
@@ -205,7 +213,7 @@ pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Vec<f32> {
             v.push(f32::from_bits(w));
         }
     }
-    v
+    Ok(v)
 }
 
 /// Training images on the device: RGBA8 words in up to four buffers, each

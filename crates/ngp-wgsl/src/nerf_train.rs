@@ -357,7 +357,7 @@ impl GpuNerfModel {
             None => (&self.field, &self.params),
         };
         let f = Frame { intrinsics: *k, ..frame.clone() };
-        let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)]))?;
+        let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)])?)?;
         let batch = RENDER_RAYS.min(range.len());
         let (start, end) = (range.start as u32, range.end as u32);
         ctx.write(&rb.bufs.cursor, &[start, batch as u32, end, batch as u32]);
@@ -511,6 +511,11 @@ impl GpuNerfTrainer {
         if scene.frames.is_empty() || scene.frames.len() != scene.images.len() {
             return Err(GpuError::Unsupported("the scene has no training images".into()));
         }
+        if scene.masks.iter().any(Option::is_some) {
+            return Err(GpuError::Unsupported(
+                "masks (nerfstudio `mask_path`): the GPU trainer draws from every pixel; use --device cpu".into(),
+            ));
+        }
         let gpu = GpuNerfModel::new(ctx, model)?;
         let n = model.params.len();
         let groups = gpu_field(model)?.groups();
@@ -533,7 +538,7 @@ impl GpuNerfTrainer {
             None => schedule::first_rays(model, scene, seed, max_rays, Some(capacity)),
         };
         let images = ImageChunks::new(ctx, &scene.images)?;
-        let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement))?;
+        let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement)?)?;
         let bufs = RayBuffers::new(ctx, max_rays, capacity, stride, true)?;
         let n_rays = first.min(max_rays);
         let seed = (seed ^ (seed >> 32)) as u32;

@@ -2,10 +2,12 @@
 //! compositing, the trainer, rendering and evaluation.
 
 pub mod camera;
+pub mod colmap;
 pub mod composite;
 pub mod config;
 pub mod export;
 pub mod model;
+pub mod nerfstudio;
 pub mod occupancy;
 pub mod ops;
 pub mod render;

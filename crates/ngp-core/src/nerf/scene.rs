@@ -16,7 +16,22 @@ use serde_json::Value;
 
 use crate::error::{NgpError, Result};
 
-/// Pinhole intrinsics with OpenCV radial-tangential distortion.
+/// How a lens maps normalised pinhole coordinates to the image: the
+/// distortion model the coefficients `k1..k4`, `p1`, `p2` belong to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum LensModel {
+    /// OpenCV radial-tangential (COLMAP SIMPLE_RADIAL, RADIAL, OPENCV;
+    /// nerfstudio OPENCV): radial `1 + k1 r^2 + k2 r^4 + k3 r^6 + k4 r^8`,
+    /// tangential `p1`, `p2`. All zero: a pinhole.
+    #[default]
+    RadialTangential,
+    /// OpenCV equidistant fisheye (COLMAP and nerfstudio OPENCV_FISHEYE):
+    /// `theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)`
+    /// with `theta` the angle from the optical axis; `p1`, `p2` unused.
+    Fisheye,
+}
+
+/// Pinhole intrinsics with OpenCV radial-tangential or fisheye distortion.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {
     /// Image width in pixels (0 until known, for NeRF-synthetic cameras; see
@@ -40,6 +55,12 @@ pub struct Intrinsics {
     pub p1: f32,
     /// OpenCV tangential distortion coefficient p2 (0: none).
     pub p2: f32,
+    /// Radial coefficient of r^6 (theta^6 for the fisheye; 0: none).
+    pub k3: f32,
+    /// Radial coefficient of r^8 (theta^8 for the fisheye; 0: none).
+    pub k4: f32,
+    /// Which distortion model the coefficients belong to.
+    pub lens: LensModel,
 }
 
 impl Intrinsics {
@@ -56,12 +77,29 @@ impl Intrinsics {
             k2: 0.0,
             p1: 0.0,
             p2: 0.0,
+            k3: 0.0,
+            k4: 0.0,
+            lens: LensModel::RadialTangential,
         }
     }
 
-    /// Whether any distortion coefficient is non-zero.
+    /// Whether rays need undistorting: a non-zero coefficient, or a fisheye
+    /// (whose equidistant projection differs from a pinhole's even with
+    /// every coefficient zero).
     pub fn has_distortion(&self) -> bool {
-        self.k1 != 0.0 || self.k2 != 0.0 || self.p1 != 0.0 || self.p2 != 0.0
+        self.lens == LensModel::Fisheye
+            || self.k1 != 0.0
+            || self.k2 != 0.0
+            || self.p1 != 0.0
+            || self.p2 != 0.0
+            || self.k3 != 0.0
+            || self.k4 != 0.0
+    }
+
+    /// Whether the camera is the plain OpenCV `k1 k2 p1 p2` model (what the
+    /// GPU kernels implement): radial-tangential with `k3 = k4 = 0`.
+    pub fn is_opencv4(&self) -> bool {
+        self.lens == LensModel::RadialTangential && self.k3 == 0.0 && self.k4 == 0.0
     }
 
     /// NeRF-synthetic intrinsics hold the focal length per unit width until
@@ -117,8 +155,84 @@ impl Rgba8 {
 pub enum SceneFormat {
     /// NeRF-synthetic (Blender): transforms_{train,val,test}.json.
     Synthetic,
-    /// instant-ngp / nerfstudio transforms.json.
+    /// instant-ngp transforms.json.
     InstantNgp,
+    /// nerfstudio's transforms.json (one of [`MARKER_KEYS`](super::nerfstudio::MARKER_KEYS)):
+    /// fisheye and `k3 k4` cameras, masks, depth maps, a hold-out split.
+    Nerfstudio,
+    /// A COLMAP model (`sparse/0/` or `sparse/`, binary or text) and its
+    /// `images/` folder; see [`colmap`](super::colmap).
+    Colmap,
+}
+
+impl SceneFormat {
+    /// How `ngp` names the layout when it prints what it read.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Synthetic => "NeRF-synthetic transforms_{train,test}.json",
+            Self::InstantNgp => "instant-ngp transforms.json",
+            Self::Nerfstudio => "nerfstudio transforms.json",
+            Self::Colmap => "COLMAP model",
+        }
+    }
+
+    /// Whether splits come from the hold-out rule ([`holds_out`]) rather
+    /// than from split files (NeRF-synthetic) or not at all (instant-ngp:
+    /// every split is every frame).
+    pub fn has_hold_out(self) -> bool {
+        matches!(self, Self::Nerfstudio | Self::Colmap)
+    }
+}
+
+/// The hold-out rule of the layouts without split files (nerfstudio,
+/// COLMAP), as nerfstudio and mip-NeRF 360 do: of the frames in order
+/// (COLMAP: by image name) whose images exist, every
+/// [`HOLD_OUT_EVERY`]-th one (indices 0, 8, 16, ...) is the test split,
+/// the rest the train split; `all` is every frame.
+pub const HOLD_OUT_EVERY: usize = 8;
+
+/// Whether frame `i` (of the frames in order) is in `split` under the
+/// hold-out rule; an error for a split other than train, test, val, all
+/// (`val` is `test`, as those datasets have no third split).
+pub fn holds_out(split: &str, i: usize) -> std::result::Result<bool, String> {
+    let test = i % HOLD_OUT_EVERY == 0;
+    match split {
+        "all" => Ok(true),
+        "train" => Ok(!test),
+        "test" | "val" => Ok(test),
+        o => Err(format!("unknown split {o:?} (train, test, val, all)")),
+    }
+}
+
+/// How a scene folder is read, beyond what its files say.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadOptions {
+    /// Drop frames whose image is missing (logged) instead of failing.
+    pub skip_missing_images: bool,
+    /// Read the images from `images_N/` (COLMAP, nerfstudio), N = this;
+    /// 1: `images/`. The intrinsics follow the images' size.
+    pub downscale: u32,
+    /// Overrides the layout's `aabb_scale` (rounded to a power of two).
+    pub aabb_scale: Option<f32>,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        Self { skip_missing_images: false, downscale: 1, aabb_scale: None }
+    }
+}
+
+/// The downscales `--downscale` accepts (COLMAP's and nerfstudio's
+/// `images_N` folders).
+pub const DOWNSCALES: [u32; 4] = [1, 2, 4, 8];
+
+/// Checks an `aabb_scale` (1..=128) and rounds it to a power of two as
+/// instant-ngp does.
+pub fn round_aabb_scale(aabb_scale: f32) -> std::result::Result<f32, String> {
+    if !(aabb_scale.is_finite() && (1.0..=128.0).contains(&aabb_scale)) {
+        return Err(format!("aabb_scale must be in 1..=128, got {aabb_scale}"));
+    }
+    Ok(2f32.powi(aabb_scale.log2().round() as i32))
 }
 
 /// A loaded NeRF scene (one split): cameras in the unit-cube frame and their
@@ -147,7 +261,28 @@ pub struct Scene {
     /// (an EXR of distances along each pixel's ray in the transforms'
     /// units, 0 where there is no surface), if any.
     pub depth_paths: Vec<Option<PathBuf>>,
+    /// nerfstudio's depth maps (`depth_file_path`) hold z-depth in these
+    /// units (`depth_unit_scale_factor`); `None`: ours (`depth_path`),
+    /// distance along the ray.
+    pub depth_unit_scale: Option<f32>,
+    /// Per frame: the mask named by its `mask_path` (nerfstudio), if any.
+    pub mask_paths: Vec<Option<PathBuf>>,
+    /// Per frame: the pixels training draws (row-major indices), where the
+    /// frame's mask excludes some; `None`: every pixel. Filled with the
+    /// images.
+    pub masks: Vec<Option<Vec<u32>>>,
+    /// nerfstudio's `applied_transform` (already part of its poses; kept
+    /// for reference), if the file has one.
+    pub applied_transform: Option<[[f32; 4]; 3]>,
+    /// The rotation applied to the source's world frame before `scale` and
+    /// `offset`: identity for transforms files; COLMAP: the one that turns
+    /// the cameras' mean up direction to +z. A source point `p` lands at
+    /// `rotation * p * scale + offset` in the unit-cube frame.
+    pub rotation: [[f32; 3]; 3],
 }
+
+/// The 3x3 identity.
+pub const IDENTITY3: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
 impl Scene {
     /// The ground-truth depth of frame `i` (row-major, one value per
@@ -156,27 +291,78 @@ impl Scene {
         let Some(p) = self.depth_paths.get(i).cloned().flatten() else {
             return Ok(None);
         };
-        let img = crate::image_io::LinearImage::load(&p)?;
-        let k = &self.frames[i].intrinsics;
-        if (img.width, img.height) != (k.width, k.height) {
+        let k = self.frames[i].intrinsics;
+        let (w, h, mut d) = match self.depth_unit_scale {
+            None => {
+                let img = crate::image_io::LinearImage::load(&p)?;
+                (img.width, img.height, img.data.chunks_exact(3).map(|c| c[0]).collect())
+            }
+            Some(s) => super::nerfstudio::load_z_depth(&p, s)?,
+        };
+        if (w, h) != (k.width, k.height) {
             return Err(NgpError::Config {
                 path: p,
-                reason: format!("depth map is {}x{} but the frame is {}x{}", img.width, img.height, k.width, k.height),
+                reason: format!("depth map is {w}x{h} but the frame is {}x{}", k.width, k.height),
             });
         }
-        Ok(Some(img.data.chunks_exact(3).map(|c| c[0]).collect()))
+        if self.depth_unit_scale.is_some() {
+            z_depth_to_ray_distance(&k, &mut d);
+        }
+        Ok(Some(d))
+    }
+
+    /// Keeps the frames (and their images, depth maps and masks, where
+    /// loaded) whose entry of `keep` is true; `paths` alike.
+    pub fn retain_frames(&mut self, paths: &mut Vec<PathBuf>, keep: &[bool]) {
+        fn retain<T>(v: &mut Vec<T>, keep: &[bool]) {
+            if v.len() == keep.len() {
+                let mut it = keep.iter();
+                v.retain(|_| *it.next().unwrap());
+            }
+        }
+        retain(&mut self.frames, keep);
+        retain(&mut self.images, keep);
+        retain(&mut self.depth_paths, keep);
+        retain(&mut self.mask_paths, keep);
+        retain(&mut self.masks, keep);
+        retain(paths, keep);
     }
 }
 
-/// How a scene folder is laid out, detected from its files.
+/// z-depth (along the camera's axis) to distance along each pixel-centre
+/// ray, in place.
+fn z_depth_to_ray_distance(k: &Intrinsics, d: &mut [f32]) {
+    for (i, z) in d.iter_mut().enumerate() {
+        let (px, py) = ((i as u32 % k.width) as f32 + 0.5, (i as u32 / k.width) as f32 + 0.5);
+        let (mut x, mut y) = ((px - k.cx) / k.fx, (py - k.cy) / k.fy);
+        if k.has_distortion() {
+            (x, y) = super::camera::undistort(k, x, y);
+        }
+        *z *= (x * x + y * y + 1.0).sqrt();
+    }
+}
+
+/// How a scene folder is laid out, detected from its files, in this order:
+/// `transforms_train.json` (NeRF-synthetic); `transforms.json`, read as
+/// nerfstudio's when it has one of its [`MARKER_KEYS`](super::nerfstudio::MARKER_KEYS),
+/// else instant-ngp's; a COLMAP model in `sparse/0/` or `sparse/`.
 pub fn detect(dir: &Path) -> Result<SceneFormat> {
+    let t = dir.join("transforms.json");
     if dir.join("transforms_train.json").exists() {
         Ok(SceneFormat::Synthetic)
-    } else if dir.join("transforms.json").exists() {
-        Ok(SceneFormat::InstantNgp)
+    } else if t.exists() {
+        // A file that does not parse is the loader's to report.
+        let v = std::fs::read_to_string(&t).ok().and_then(|s| serde_json::from_str::<Value>(&s).ok());
+        Ok(if v.is_some_and(|v| super::nerfstudio::is_nerfstudio(&v)) {
+            SceneFormat::Nerfstudio
+        } else {
+            SceneFormat::InstantNgp
+        })
+    } else if super::colmap::model_dir(dir).is_some() {
+        Ok(SceneFormat::Colmap)
     } else {
         Err(NgpError::Other(format!(
-            "{}: not a scene folder (no transforms.json or transforms_train.json)",
+            "{}: not a scene folder (no transforms.json, transforms_train.json, or COLMAP model in sparse/0/ or sparse/)",
             dir.display()
         )))
     }
@@ -196,13 +382,17 @@ impl Ctx<'_> {
     }
 }
 
-/// The transforms file of a split: NeRF-synthetic `transforms_{split}.json`,
-/// or `transforms.json` for instant-ngp scenes (which have no splits: every
-/// split is all frames).
+/// The file that lists a split's frames: NeRF-synthetic
+/// `transforms_{split}.json`; `transforms.json` for instant-ngp and
+/// nerfstudio scenes; a COLMAP model's `images.bin` (or `.txt`).
 pub fn transforms_path(dir: &Path, format: SceneFormat, split: &str) -> PathBuf {
     match format {
         SceneFormat::Synthetic => dir.join(format!("transforms_{split}.json")),
-        SceneFormat::InstantNgp => dir.join("transforms.json"),
+        SceneFormat::InstantNgp | SceneFormat::Nerfstudio => dir.join("transforms.json"),
+        SceneFormat::Colmap => super::colmap::model_file(
+            &super::colmap::model_dir(dir).unwrap_or_else(|| dir.join(super::colmap::MODEL_DIRS[0])),
+            "images",
+        ),
     }
 }
 
@@ -214,8 +404,49 @@ impl Scene {
 
     /// As [`Scene::load`]; `skip_missing` as in [`Scene::load_file_with`].
     pub fn load_with(dir: &Path, split: &str, skip_missing: bool) -> Result<Self> {
+        Self::open(dir, split, &LoadOptions { skip_missing_images: skip_missing, ..Default::default() })
+    }
+
+    /// Loads split `split` of the scene folder `dir`, whatever its layout
+    /// ([`detect`]): NeRF-synthetic's split files, instant-ngp's
+    /// transforms.json (every split is every frame), nerfstudio's
+    /// transforms.json or a COLMAP model (the [`holds_out`] rule).
+    pub fn open(dir: &Path, split: &str, opts: &LoadOptions) -> Result<Self> {
         let format = detect(dir)?;
-        Self::load_file_with(&transforms_path(dir, format, split), format, skip_missing)
+        if !DOWNSCALES.contains(&opts.downscale) {
+            return Err(NgpError::Other(format!("--downscale must be one of 1, 2, 4, 8, got {}", opts.downscale)));
+        }
+        if opts.downscale > 1 && !format.has_hold_out() {
+            return Err(NgpError::Other(format!(
+                "{}: --downscale needs a COLMAP or nerfstudio folder (with images_N/), this is {}",
+                dir.display(),
+                format.describe()
+            )));
+        }
+        let file = transforms_path(dir, format, split);
+        let (mut scene, mut paths) = match format {
+            SceneFormat::Colmap => super::colmap::load_cameras(dir, opts)?,
+            _ => Self::load_cameras(&file, format)?,
+        };
+        if format == SceneFormat::Nerfstudio && opts.downscale > 1 {
+            super::colmap::downscaled_paths(&scene.root, &mut paths, &mut scene.mask_paths, opts.downscale);
+        }
+        if let Some(a) = opts.aabb_scale {
+            scene.aabb_scale = round_aabb_scale(a).map_err(|m| NgpError::Other(format!("--aabb-scale: {m}")))?;
+        }
+        if opts.skip_missing_images {
+            skip_missing_frames(&mut scene, &mut paths, &file)?;
+        }
+        if format.has_hold_out() {
+            let keep = (0..paths.len()).map(|i| holds_out(split, i)).collect::<std::result::Result<Vec<_>, _>>();
+            let keep = keep.map_err(|m| NgpError::Config { path: file.clone(), reason: m })?;
+            scene.retain_frames(&mut paths, &keep);
+            if paths.is_empty() {
+                return Err(NgpError::Config { path: file, reason: format!("the {split} split has no frames") });
+            }
+        }
+        scene.decode_images(&file, &paths, opts.downscale > 1)?;
+        Ok(scene)
     }
 
     /// Loads a transforms file (images relative to its folder).
@@ -228,33 +459,34 @@ impl Scene {
     /// an error. (The fox scene's transforms.json lists 67 frames for its
     /// 50 photos.)
     pub fn load_file_with(file: &Path, format: SceneFormat, skip_missing: bool) -> Result<Self> {
+        if format == SceneFormat::Colmap {
+            // `file` is the model's images file: DIR/sparse[/0]/images.bin.
+            let model = file.parent().unwrap_or(Path::new("."));
+            let up = |p: &Path| p.parent().map(Path::to_path_buf).unwrap_or_default();
+            let dir = if model.file_name().is_some_and(|n| n == "sparse") { up(model) } else { up(&up(model)) };
+            return Self::open(&dir, "all", &LoadOptions { skip_missing_images: skip_missing, ..Default::default() });
+        }
         let (mut scene, mut paths) = Self::load_cameras(file, format)?;
         if skip_missing {
-            let before = paths.len();
-            let keep: Vec<bool> = paths.iter().map(|p| p.exists()).collect();
-            let mut it = keep.iter();
-            scene.frames.retain(|_| *it.next().unwrap());
-            let mut it = keep.iter();
-            scene.depth_paths.retain(|_| *it.next().unwrap());
-            paths.retain(|p| p.exists());
-            if paths.is_empty() {
-                return Err(NgpError::Config { path: file.into(), reason: "no frame has an existing image".into() });
-            }
-            if paths.len() < before {
-                tracing::warn!(
-                    "{}: skipped {} of {before} frames whose images are missing",
-                    file.display(),
-                    before - paths.len()
-                );
-            }
+            skip_missing_frames(&mut scene, &mut paths, file)?;
         }
-        // Refused before decoding when the images would not fit in memory.
+        scene.decode_images(file, &paths, false)?;
+        Ok(scene)
+    }
+
+    /// Decodes the frames' images (and masks) from `paths`: refused before
+    /// decoding when they would not fit in memory; each must have its
+    /// frame's size, or with `rescale` (downscaled folders) about its
+    /// frame's size over a whole factor, the intrinsics then following it.
+    fn decode_images(&mut self, file: &Path, paths: &[PathBuf], rescale: bool) -> Result<()> {
+        let scene = self;
         let pixels: u64 = scene
             .frames
             .iter()
-            .zip(&paths)
+            .zip(paths)
             .map(|(f, p)| match f.intrinsics.width {
                 0 => image::image_dimensions(p).map_or(0, |(w, h)| w as u64 * h as u64),
+                _ if rescale => image::image_dimensions(p).map_or(0, |(w, h)| w as u64 * h as u64),
                 w => w as u64 * f.intrinsics.height as u64,
             })
             .sum();
@@ -269,6 +501,10 @@ impl Scene {
             })?;
             let name = scene.frames[i].name.clone();
             let intr = &mut scene.frames[i].intrinsics;
+            if rescale && intr.width != 0 {
+                super::colmap::rescale_to(intr, img.width, img.height)
+                    .map_err(|m| NgpError::Config { path: paths[i].clone(), reason: m })?;
+            }
             if intr.width == 0 {
                 intr.fill_size(img.width, img.height);
             } else if intr.width != img.width || intr.height != img.height {
@@ -289,7 +525,13 @@ impl Scene {
         }
         scene.has_alpha = images.iter().any(|im| im.data.chunks_exact(4).any(|p| p[3] < 255));
         scene.images = images;
-        Ok(scene)
+        scene.masks = scene
+            .mask_paths
+            .par_iter()
+            .zip(&scene.images)
+            .map(|(m, im)| m.as_ref().map_or(Ok(None), |m| super::nerfstudio::load_mask(m, im.width, im.height)))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(())
     }
 
     /// Parses the cameras of a transforms file; returns the scene without
@@ -299,12 +541,9 @@ impl Scene {
         let text = std::fs::read_to_string(file).map_err(|e| NgpError::io(file, e))?;
         let v: Value = serde_json::from_str(&text).map_err(|e| ctx.err(format!("malformed JSON: {e}")))?;
         let root = file.parent().unwrap_or(Path::new(".")).to_path_buf();
-        let aabb_scale = num(&v, "aabb_scale").unwrap_or(1.0);
-        if !(aabb_scale.is_finite() && (1.0..=128.0).contains(&aabb_scale)) {
-            return Err(ctx.err(format!("aabb_scale must be in 1..=128, got {aabb_scale}")));
-        }
-        // Round to a power of two as instant-ngp does.
-        let aabb_scale = 2f32.powi(aabb_scale.log2().round() as i32);
+        let aabb_scale = round_aabb_scale(num(&v, "aabb_scale").unwrap_or(1.0)).map_err(|m| ctx.err(m))?;
+        let applied_transform = super::nerfstudio::applied_transform(&v).map_err(|m| ctx.err(m))?;
+        let depth_unit_scale = depth_unit_scale(&v).map_err(|m| ctx.err(m))?;
         let scale = num(&v, "scale").unwrap_or(0.33);
         if !(scale.is_finite() && scale > 0.0) {
             return Err(ctx.err(format!("`scale` must be a positive number, got {scale}")));
@@ -332,13 +571,23 @@ impl Scene {
         let mut frames = Vec::with_capacity(frames_v.len());
         let mut paths = Vec::with_capacity(frames_v.len());
         let mut depth_paths = Vec::with_capacity(frames_v.len());
+        let mut mask_paths = Vec::with_capacity(frames_v.len());
         for (i, f) in frames_v.iter().enumerate() {
             let fp = f
                 .get("file_path")
                 .and_then(Value::as_str)
                 .ok_or_else(|| ctx.err(format!("frame {i} has no `file_path`")))?;
             let name = fp.to_string();
-            depth_paths.push(f.get("depth_path").and_then(Value::as_str).map(|d| root.join(d)));
+            let rel = |k: &str| match f.get(k) {
+                None => Ok(None),
+                Some(p) => p
+                    .as_str()
+                    .map(|p| Some(root.join(p)))
+                    .ok_or_else(|| ctx.err(format!("frame {i} ({name}): `{k}` must be a path, got {p}"))),
+            };
+            let depth = if depth_unit_scale.is_some() { rel("depth_file_path")? } else { rel("depth_path")? };
+            depth_paths.push(depth);
+            mask_paths.push(rel("mask_path")?);
             let mut p = root.join(fp);
             if p.extension().is_none() || format == SceneFormat::Synthetic && !p.exists() {
                 let png = p.with_extension("png");
@@ -375,10 +624,43 @@ impl Scene {
             let intrinsics = intrinsics_of(&v, f, format).map_err(|m| ctx.err(format!("frame {i} ({name}): {m}")))?;
             frames.push(Frame { name, c2w, intrinsics });
         }
-        let scene =
-            Self { root, format, frames, images: Vec::new(), has_alpha: false, aabb_scale, scale, offset, depth_paths };
+        let scene = Self {
+            root,
+            format,
+            frames,
+            images: Vec::new(),
+            has_alpha: false,
+            aabb_scale,
+            scale,
+            offset,
+            depth_paths,
+            depth_unit_scale,
+            mask_paths,
+            masks: Vec::new(),
+            applied_transform,
+            rotation: IDENTITY3,
+        };
         Ok((scene, paths))
     }
+}
+
+/// Drops the frames whose image file does not exist (logged); an error
+/// naming `file` when none is left.
+fn skip_missing_frames(scene: &mut Scene, paths: &mut Vec<PathBuf>, file: &Path) -> Result<()> {
+    let before = paths.len();
+    let keep: Vec<bool> = paths.iter().map(|p| p.exists()).collect();
+    scene.retain_frames(paths, &keep);
+    if paths.is_empty() {
+        return Err(NgpError::Config { path: file.into(), reason: "no frame has an existing image".into() });
+    }
+    if paths.len() < before {
+        tracing::warn!(
+            "{}: skipped {} of {before} frames whose images are missing",
+            file.display(),
+            before - paths.len()
+        );
+    }
+    Ok(())
 }
 
 /// How far a camera-to-world rotation may be from orthonormal (the largest
@@ -425,6 +707,28 @@ fn check_rigid(c2w: &[[f32; 4]; 3], last: Option<&Value>) -> std::result::Result
     Ok(())
 }
 
+/// The units of the file's depth maps: nerfstudio's `depth_file_path`
+/// frames hold z-depth times `depth_unit_scale_factor` (default 1e-3);
+/// ours (`depth_path`) distances along the ray (`None`). A file with both
+/// keys is refused.
+fn depth_unit_scale(v: &Value) -> std::result::Result<Option<f32>, String> {
+    let frames = v.get("frames").and_then(Value::as_array).map(Vec::as_slice).unwrap_or_default();
+    let has = |k: &str| frames.iter().any(|f| f.get(k).is_some());
+    match (has("depth_path"), has("depth_file_path")) {
+        (true, true) => Err("frames give both `depth_path` and `depth_file_path`: use one".into()),
+        (_, false) => Ok(None),
+        (false, true) => match v.get("depth_unit_scale_factor") {
+            None => Ok(Some(super::nerfstudio::DEFAULT_DEPTH_UNIT_SCALE)),
+            Some(x) => x
+                .as_f64()
+                .map(|x| x as f32)
+                .filter(|x| x.is_finite() && *x > 0.0)
+                .map(Some)
+                .ok_or_else(|| format!("`depth_unit_scale_factor` must be a positive number, got {x}")),
+        },
+    }
+}
+
 /// A field of view in radians: in (0, pi).
 fn field_of_view(v: f32, key: &str) -> std::result::Result<f32, String> {
     if v > 0.0 && v < std::f32::consts::PI {
@@ -437,7 +741,9 @@ fn field_of_view(v: f32, key: &str) -> std::result::Result<f32, String> {
 /// Intrinsics of a frame: its own keys first, then the file's.
 fn intrinsics_of(g: &Value, f: &Value, format: SceneFormat) -> std::result::Result<Intrinsics, String> {
     let raw = |k: &str| f.get(k).or_else(|| g.get(k));
-    for k in ["w", "h", "fl_x", "fl_y", "cx", "cy", "camera_angle_x", "camera_angle_y", "k1", "k2", "p1", "p2"] {
+    for k in
+        ["w", "h", "fl_x", "fl_y", "cx", "cy", "camera_angle_x", "camera_angle_y", "k1", "k2", "k3", "k4", "p1", "p2"]
+    {
         if let Some(v) = raw(k)
             && !v.is_null()
             && !v.as_f64().is_some_and(|x| (x as f32).is_finite())
@@ -459,6 +765,8 @@ fn intrinsics_of(g: &Value, f: &Value, format: SceneFormat) -> std::result::Resu
     let h = get("h").unwrap_or(0.0);
     let (k1, k2, p1, p2) =
         (get("k1").unwrap_or(0.0), get("k2").unwrap_or(0.0), get("p1").unwrap_or(0.0), get("p2").unwrap_or(0.0));
+    let (k3, k4) = (get("k3").unwrap_or(0.0), get("k4").unwrap_or(0.0));
+    let lens = super::nerfstudio::lens_model(raw("camera_model"))?;
     if w <= 0.0 || h <= 0.0 {
         // NeRF-synthetic: size from the image; store fx per unit width for now.
         let ax = ax.ok_or("no `camera_angle_x` and no `fl_x`/`w`/`h`")?;
@@ -466,7 +774,21 @@ fn intrinsics_of(g: &Value, f: &Value, format: SceneFormat) -> std::result::Resu
             return Err("`fl_x` given without `w` and `h`".into());
         }
         let fx_per_w = 0.5 / (0.5 * ax).tan();
-        return Ok(Intrinsics { width: 0, height: 0, fx: fx_per_w, fy: 0.0, cx: 0.0, cy: 0.0, k1, k2, p1, p2 });
+        return Ok(Intrinsics {
+            width: 0,
+            height: 0,
+            fx: fx_per_w,
+            fy: 0.0,
+            cx: 0.0,
+            cy: 0.0,
+            k1,
+            k2,
+            p1,
+            p2,
+            k3,
+            k4,
+            lens,
+        });
     }
     let fx = match (get("fl_x"), ax) {
         (Some(fx), _) => fx,
@@ -492,6 +814,9 @@ fn intrinsics_of(g: &Value, f: &Value, format: SceneFormat) -> std::result::Resu
         k2,
         p1,
         p2,
+        k3,
+        k4,
+        lens,
     })
 }
 

@@ -50,7 +50,14 @@ pub fn target_on_background(px: [f32; 4], bg: [f32; 3]) -> [f32; 3] {
 pub fn training_ray(scene: &Scene, rng: &mut Pcg32) -> (usize, u32, u32, super::camera::Ray) {
     let im = rng.below(scene.images.len() as u32) as usize;
     let (img, fr) = (&scene.images[im], &scene.frames[im]);
-    let (x, y) = (rng.below(img.width), rng.below(img.height));
+    // A masked frame draws among the pixels its mask keeps.
+    let (x, y) = match scene.masks.get(im).and_then(Option::as_ref) {
+        None => (rng.below(img.width), rng.below(img.height)),
+        Some(keep) => {
+            let p = keep[rng.below(keep.len() as u32) as usize];
+            (p % img.width, p / img.width)
+        }
+    };
     (im, x, y, super::camera::ray(fr, &fr.intrinsics, x as f32 + rng.next_f32(), y as f32 + rng.next_f32()))
 }
 
