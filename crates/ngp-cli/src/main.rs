@@ -4,12 +4,14 @@ mod ablate;
 mod bench;
 mod bench_view;
 mod closing_view;
+mod convert;
 mod device;
 mod interrupt;
 mod nerf;
 mod nerf_backend;
 mod sdf;
 mod train;
+mod video;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -44,6 +46,9 @@ enum Command {
     /// Benchmarks (figures for docs/BENCHMARKS.md).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Convert a scene's cameras to another layout: `--to colmap` writes a
+    /// COLMAP model (sparse/0/) of a transforms scene.
+    Convert(convert::ConvertArgs),
     /// List the GPU adapters wgpu can see (honours WGPU_BACKEND, WGPU_ADAPTER_NAME).
     Devices,
     /// Open the interactive viewer on a scene folder (trains live), a mesh, an image or a snapshot.
@@ -73,6 +78,7 @@ fn main() -> ExitCode {
         Command::Synth(a) => synth(a),
         Command::Ablate(a) => ablate::run(a),
         Command::Bench(b) => bench::run(b),
+        Command::Convert(a) => convert::run(a),
         Command::Devices => devices(),
         Command::View(a) => ngp_viewer::run(a),
     };

@@ -287,66 +287,124 @@ pub struct NerfRenderArgs<'a> {
     pub device: &'a crate::device::DeviceArgs,
     pub transforms: Option<&'a Path>,
     pub orbit: Option<u32>,
-    pub out: &'a Path,
+    pub out: Option<&'a Path>,
+    pub video: Option<&'a Path>,
+    pub fps: Option<f32>,
     pub width: Option<u32>,
     pub height: Option<u32>,
     pub depth: bool,
     pub min_transmittance: f32,
 }
 
+/// The views of `--transforms`/`--camera-path FILE`: a nerfstudio camera
+/// path (it has `camera_path`; with its fps), else a transforms file's
+/// cameras; `--width`/`--height` rescale them.
+fn file_views(
+    t: &Path,
+    model: &NerfModel,
+    width: Option<u32>,
+    height: Option<u32>,
+) -> Result<(Vec<(Frame, Intrinsics)>, Option<f32>)> {
+    let text = std::fs::read_to_string(t).with_context(|| format!("{}: cannot read", t.display()))?;
+    let json: Option<serde_json::Value> = serde_json::from_str(&text).ok();
+    let (frames, fps) = if json.as_ref().is_some_and(ngp_core::nerf::camera_path::is_camera_path) {
+        let p = ngp_core::nerf::camera_path::parse(&text, t, &model.frame)?;
+        (p.views.into_iter().map(|(f, _)| f).collect::<Vec<_>>(), Some(p.fps))
+    } else {
+        let format = if t.file_name().is_some_and(|n| n == "transforms.json") {
+            SceneFormat::InstantNgp
+        } else {
+            SceneFormat::Synthetic
+        };
+        (Scene::load_cameras_only(t, format)?.frames, None)
+    };
+    let views = frames
+        .into_iter()
+        .map(|f| {
+            let k = match (width, height) {
+                (None, None) => f.intrinsics,
+                (w, h) => f.intrinsics.resized(w.unwrap_or(f.intrinsics.width), h.unwrap_or(f.intrinsics.height)),
+            };
+            (f, k)
+        })
+        .collect();
+    Ok((views, fps))
+}
+
+/// Frames per second of an orbit video without `--fps`.
+pub const ORBIT_FPS: f32 = 24.0;
+
 pub fn render(a: NerfRenderArgs) -> Result<()> {
     if !(a.min_transmittance > 0.0 && a.min_transmittance < 1.0) {
         bail!("--min-transmittance must be in (0, 1), got {}", a.min_transmittance);
     }
-    let views: Vec<(Frame, Intrinsics)> = match (a.transforms, a.orbit) {
-        (Some(t), None) => {
-            let format = if t.file_name().is_some_and(|n| n == "transforms.json") {
-                SceneFormat::InstantNgp
-            } else {
-                SceneFormat::Synthetic
-            };
-            let scene = Scene::load_cameras_only(t, format)?;
-            scene
-                .frames
-                .into_iter()
-                .map(|f| {
-                    let k = match (a.width, a.height) {
-                        (None, None) => f.intrinsics,
-                        (w, h) => {
-                            f.intrinsics.resized(w.unwrap_or(f.intrinsics.width), h.unwrap_or(f.intrinsics.height))
-                        }
-                    };
-                    (f, k)
-                })
-                .collect()
-        }
-        (None, Some(n)) if n > 0 => orbit(n, a.width.unwrap_or(800), a.height.unwrap_or(800), 1.3, 30.0, 40.0),
-        _ => bail!("a NeRF render needs exactly one of --transforms FILE or --orbit N (N > 0)"),
+    if a.out.is_none() && a.video.is_none() {
+        bail!("a NeRF render needs --out FOLDER (PNG frames) and/or --video FILE.mp4");
+    }
+    let (views, path_fps): (Vec<(Frame, Intrinsics)>, Option<f32>) = match (a.transforms, a.orbit) {
+        (Some(t), None) => file_views(t, a.model, a.width, a.height)?,
+        (None, Some(n)) if n > 0 => (orbit(n, a.width.unwrap_or(800), a.height.unwrap_or(800), 1.3, 30.0, 40.0), None),
+        _ => bail!("a NeRF render needs exactly one of --transforms/--camera-path FILE or --orbit N (N > 0)"),
     };
     for (_, k) in &views {
         // Colour, depth and opacity in f32, and the PNG's bytes.
         crate::check_render_size(k.width, k.height, 24)?;
     }
-    std::fs::create_dir_all(a.out).with_context(|| format!("{}: cannot create output folder", a.out.display()))?;
+    let fps = a.fps.or(path_fps).unwrap_or(ORBIT_FPS);
+    if !(fps.is_finite() && fps > 0.0) {
+        bail!("--fps must be a positive number, got {fps}");
+    }
+    if let Some(v) = a.video {
+        let (w, h) = (views[0].1.width, views[0].1.height);
+        if let Some((f, k)) = views.iter().find(|(_, k)| (k.width, k.height) != (w, h)) {
+            bail!("a video needs one size: {} is {}x{}, the first view {w}x{h}", f.name, k.width, k.height);
+        }
+        crate::video::check(v, w, h)?;
+    }
+    if let Some(out) = a.out {
+        std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create output folder", out.display()))?;
+    }
     let bg = a.model.eval_background();
     let mut renderer = Renderer::new(a.model, a.device)?;
+    let mut video = match a.video {
+        Some(v) => {
+            Some(crate::video::VideoWriter::start(v, views[0].1.width, views[0].1.height, fps, views.len() as u64)?)
+        }
+        None => None,
+    };
     for (f, k) in &views {
         let t = std::time::Instant::now();
         let v = renderer.render(f, k, bg, a.min_transmittance)?;
         let secs = t.elapsed().as_secs_f64();
+        if let Some(w) = video.as_mut() {
+            w.push(&v.rgb)?;
+        }
+        let Some(out) = a.out else { continue };
         let stem =
             Path::new(&f.name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| f.name.clone());
-        let png = a.out.join(format!("{stem}.png"));
+        let png = out.join(format!("{stem}.png"));
         save_srgb_png(&png, v.width, v.height, &v.rgb)?;
         if a.depth {
-            save_depth(&a.out.join(format!("{stem}_depth.exr")), &v)?;
+            save_depth(&out.join(format!("{stem}_depth.exr")), &v)?;
         }
+        if video.is_none() {
+            println!(
+                "{} ({}x{}) in {secs:.2} s, {:.1} samples/ray",
+                png.display(),
+                v.width,
+                v.height,
+                v.samples as f64 / (v.width * v.height) as f64
+            );
+        }
+    }
+    if let Some(w) = video {
+        let path = w.finish()?;
         println!(
-            "{} ({}x{}) in {secs:.2} s, {:.1} samples/ray",
-            png.display(),
-            v.width,
-            v.height,
-            v.samples as f64 / (v.width * v.height) as f64
+            "wrote {} ({} frames of {}x{} at {fps} fps, H.264)",
+            path.display(),
+            views.len(),
+            views[0].1.width,
+            views[0].1.height
         );
     }
     Ok(())

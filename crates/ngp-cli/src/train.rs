@@ -307,9 +307,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub struct RenderArgs {
     pub snapshot: PathBuf,
     /// Image snapshots: the output image, .png (sRGB, 8-bit) or .exr (linear
-    /// float). NeRF and SDF snapshots: the output folder.
+    /// float). NeRF and SDF snapshots: the output folder (NeRF: optional
+    /// with --video).
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
     /// NeRF: render the cameras of this transforms file.
     #[arg(long)]
     pub transforms: Option<PathBuf>,
@@ -317,9 +318,17 @@ pub struct RenderArgs {
     /// SDF: N sphere-traced views around the unit cube (y up; default 8).
     #[arg(long)]
     pub orbit: Option<u32>,
-    /// NeRF: a camera path file (a transforms file of cameras).
+    /// NeRF: a camera path file: nerfstudio's camera-path JSON
+    /// (`camera_path`, `render_width`/`render_height`, `fps`), or a
+    /// transforms file of cameras.
     #[arg(long)]
     pub camera_path: Option<PathBuf>,
+    /// NeRF: also encode the views as an H.264 video (.mp4) through ffmpeg.
+    #[arg(long)]
+    pub video: Option<PathBuf>,
+    /// NeRF video: frames per second (default: the camera path's, else 24).
+    #[arg(long)]
+    pub fps: Option<f32>,
     /// NeRF: also write expected depth (scene units) as NAME_depth.exr.
     #[arg(long)]
     pub depth: bool,
@@ -343,7 +352,7 @@ pub fn render(a: RenderArgs) -> Result<()> {
         let (w, h) = (a.width.unwrap_or(512), a.height.unwrap_or(a.width.unwrap_or(512)));
         // Shaded and normal images in f32, and their PNGs.
         crate::check_render_size(w, h, 32)?;
-        return crate::sdf::render(&model, a.orbit.unwrap_or(8), &a.out, w, h);
+        return crate::sdf::render(&model, a.orbit.unwrap_or(8), &required_out(&a)?, w, h);
     }
     if snap.header.kind == "nerf" {
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
@@ -352,7 +361,9 @@ pub fn render(a: RenderArgs) -> Result<()> {
             device: &a.device,
             transforms: a.transforms.as_deref().or(a.camera_path.as_deref()),
             orbit: a.orbit,
-            out: &a.out,
+            out: a.out.as_deref(),
+            video: a.video.as_deref(),
+            fps: a.fps,
             width: a.width,
             height: a.height,
             depth: a.depth,
@@ -360,8 +371,9 @@ pub fn render(a: RenderArgs) -> Result<()> {
         });
     }
     // Image snapshots render to a file; NeRF snapshots (above) to a folder.
-    if !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
-        bail!("{}: unsupported output type (expected .png or .exr)", a.out.display());
+    let out = required_out(&a)?;
+    if !matches!(ImageKind::of(&out), Some(ImageKind::Png | ImageKind::Exr)) {
+        bail!("{}: unsupported output type (expected .png or .exr)", out.display());
     }
     let model = ImageModel::from_snapshot(&snap, &a.snapshot)?;
     // One given dimension keeps the aspect ratio.
@@ -373,13 +385,21 @@ pub fn render(a: RenderArgs) -> Result<()> {
     };
     // Linear RGB f32 and its 8-bit or EXR encoding.
     crate::check_render_size(w, h, 16)?;
-    ensure_parent(&a.out)?;
+    ensure_parent(&out)?;
     let t = std::time::Instant::now();
     let img = match a.device.pick()? {
         Some(ctx) => crate::device::render_image(&ctx, &a.device, &model, w, h)?,
         None => model.render(w, h),
     };
-    img.save(&a.out)?;
-    println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), a.out.display());
+    img.save(&out)?;
+    println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), out.display());
     Ok(())
+}
+
+/// `--out`, which image and SDF renders need (and --video is NeRF's only).
+fn required_out(a: &RenderArgs) -> Result<PathBuf> {
+    if a.video.is_some() {
+        bail!("--video is for NeRF snapshots");
+    }
+    a.out.clone().ok_or_else(|| anyhow::anyhow!("give --out (the output image, or folder for SDF views)"))
 }

@@ -2,6 +2,7 @@
 //! compositing, the trainer, rendering and evaluation.
 
 pub mod camera;
+pub mod camera_path;
 pub mod colmap;
 pub mod composite;
 pub mod config;

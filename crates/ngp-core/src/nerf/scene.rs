@@ -671,7 +671,7 @@ pub const RIGID_TOLERANCE: f32 = 1e-2;
 /// Refuses a camera-to-world matrix that is not a rotation and a translation:
 /// singular, scaled, sheared, mirrored, or with a last row (`last`, when the
 /// file has one) other than [0, 0, 0, 1].
-fn check_rigid(c2w: &[[f32; 4]; 3], last: Option<&Value>) -> std::result::Result<(), String> {
+pub(crate) fn check_rigid(c2w: &[[f32; 4]; 3], last: Option<&Value>) -> std::result::Result<(), String> {
     let col = |j: usize| [c2w[0][j] as f64, c2w[1][j] as f64, c2w[2][j] as f64];
     let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let (x, y, z) = (col(0), col(1), col(2));
