@@ -890,6 +890,70 @@ mod tests {
     }
 
     #[test]
+    fn nerfstudio_transforms_with_fisheye_masks_and_depth() {
+        let d = tempfile::tempdir().unwrap();
+        for sub in ["images", "masks", "depths"] {
+            std::fs::create_dir(d.path().join(sub)).unwrap();
+        }
+        let names: Vec<String> = (0..9).map(|i| format!("frame_{i:05}.png")).collect();
+        for n in &names {
+            write_png(&d.path().join("images").join(n), 4, 2);
+        }
+        // Frame 1's mask keeps pixels (1, 0) and (3, 1) only.
+        let mut m = image::GrayImage::new(4, 2);
+        m.put_pixel(1, 0, image::Luma([255]));
+        m.put_pixel(3, 1, image::Luma([255]));
+        m.save(d.path().join("masks/m1.png")).unwrap();
+        image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(4, 2, image::Luma([2000u16]))
+            .save(d.path().join("depths/d1.png"))
+            .unwrap();
+        let id = "[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+        let frames: Vec<String> = names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                let extra =
+                    if i == 1 { r#", "mask_path": "masks/m1.png", "depth_file_path": "depths/d1.png""# } else { "" };
+                format!(r#"{{"file_path": "images/{n}", "transform_matrix": {id}{extra}}}"#)
+            })
+            .collect();
+        let j = format!(
+            r#"{{"camera_model": "OPENCV_FISHEYE", "fl_x": 3, "fl_y": 3, "cx": 2, "cy": 1, "w": 4, "h": 2,
+                "k1": 0.01, "k2": 0.002, "k3": 0.001, "k4": 0.0005, "applied_transform": [[1,0,0,0],[0,0,1,0],[0,-1,0,0]],
+                "frames": [{}]}}"#,
+            frames.join(",")
+        );
+        std::fs::write(d.path().join("transforms.json"), j).unwrap();
+        assert_eq!(detect(d.path()).unwrap(), SceneFormat::Nerfstudio);
+        let s = Scene::open(d.path(), "train", &LoadOptions::default()).unwrap();
+        // The hold-out rule: frames 0 and 8 are the test split.
+        assert_eq!(s.frames.len(), 7);
+        assert_eq!(s.frames[0].name, "images/frame_00001.png");
+        let k = s.frames[0].intrinsics;
+        assert_eq!((k.lens, k.k3, k.k4), (LensModel::Fisheye, 0.001, 0.0005));
+        assert_eq!(s.applied_transform.unwrap()[2], [0.0, -1.0, 0.0, 0.0]);
+        assert_eq!(s.masks[0], Some(vec![1, 7]));
+        assert!(s.masks[1..].iter().all(Option::is_none));
+        // Training draws frame 0's rays from its two kept pixels only.
+        let mut rng = crate::rng::Pcg32::new(7, 1);
+        for _ in 0..200 {
+            let (im, x, y, _) = super::super::schedule::training_ray(&s, &mut rng);
+            if im == 0 {
+                assert!((x, y) == (1, 0) || (x, y) == (3, 1), "drew a masked pixel ({x}, {y})");
+            }
+        }
+        // z-depth 2000 mm = 2 units along the axis; longer along off-axis rays.
+        let depth = s.load_depth(0).unwrap().unwrap();
+        assert!(depth.iter().all(|&r| r > 2.0 && r < 4.0), "{depth:?}");
+        assert_eq!(Scene::open(d.path(), "test", &LoadOptions::default()).unwrap().frames.len(), 2);
+        // A bad camera model is named.
+        let t = std::fs::read_to_string(d.path().join("transforms.json")).unwrap();
+        std::fs::write(d.path().join("transforms.json"), t.replace("OPENCV_FISHEYE", "EQUIRECTANGULAR")).unwrap();
+        let e = Scene::open(d.path(), "train", &LoadOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("transforms.json: frame 0") && e.contains("\"EQUIRECTANGULAR\" is not supported"), "{e}");
+    }
+
+    #[test]
     fn synthetic_scene_focal_from_the_image_width() {
         let d = tempfile::tempdir().unwrap();
         std::fs::create_dir(d.path().join("train")).unwrap();
