@@ -296,15 +296,13 @@ pub struct NerfRenderArgs<'a> {
     pub min_transmittance: f32,
 }
 
+/// Cameras to render: each one's pose and its intrinsics at the render size.
+type Views = Vec<(Frame, Intrinsics)>;
+
 /// The views of `--transforms`/`--camera-path FILE`: a nerfstudio camera
 /// path (it has `camera_path`; with its fps), else a transforms file's
 /// cameras; `--width`/`--height` rescale them.
-fn file_views(
-    t: &Path,
-    model: &NerfModel,
-    width: Option<u32>,
-    height: Option<u32>,
-) -> Result<(Vec<(Frame, Intrinsics)>, Option<f32>)> {
+fn file_views(t: &Path, model: &NerfModel, width: Option<u32>, height: Option<u32>) -> Result<(Views, Option<f32>)> {
     let text = std::fs::read_to_string(t).with_context(|| format!("{}: cannot read", t.display()))?;
     let json: Option<serde_json::Value> = serde_json::from_str(&text).ok();
     let (frames, fps) = if json.as_ref().is_some_and(ngp_core::nerf::camera_path::is_camera_path) {
@@ -341,7 +339,7 @@ pub fn render(a: NerfRenderArgs) -> Result<()> {
     if a.out.is_none() && a.video.is_none() {
         bail!("a NeRF render needs --out FOLDER (PNG frames) and/or --video FILE.mp4");
     }
-    let (views, path_fps): (Vec<(Frame, Intrinsics)>, Option<f32>) = match (a.transforms, a.orbit) {
+    let (views, path_fps): (Views, Option<f32>) = match (a.transforms, a.orbit) {
         (Some(t), None) => file_views(t, a.model, a.width, a.height)?,
         (None, Some(n)) if n > 0 => (orbit(n, a.width.unwrap_or(800), a.height.unwrap_or(800), 1.3, 30.0, 40.0), None),
         _ => bail!("a NeRF render needs exactly one of --transforms/--camera-path FILE or --orbit N (N > 0)"),

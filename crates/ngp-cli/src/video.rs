@@ -19,7 +19,7 @@ pub fn check(out: &Path, width: u32, height: u32) -> Result<()> {
     if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("mp4")) {
         bail!("{}: --video writes H.264 in MP4: give a .mp4 file", out.display());
     }
-    if width % 2 != 0 || height % 2 != 0 {
+    if !width.is_multiple_of(2) || !height.is_multiple_of(2) {
         bail!("--video needs an even width and height (H.264 yuv420p), got {width}x{height}: set --width/--height");
     }
     match Command::new(FFMPEG).arg("-version").stdout(Stdio::null()).stderr(Stdio::null()).status() {

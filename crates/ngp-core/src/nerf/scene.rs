@@ -195,7 +195,7 @@ pub const HOLD_OUT_EVERY: usize = 8;
 /// hold-out rule; an error for a split other than train, test, val, all
 /// (`val` is `test`, as those datasets have no third split).
 pub fn holds_out(split: &str, i: usize) -> std::result::Result<bool, String> {
-    let test = i % HOLD_OUT_EVERY == 0;
+    let test = i.is_multiple_of(HOLD_OUT_EVERY);
     match split {
         "all" => Ok(true),
         "train" => Ok(!test),

@@ -99,7 +99,7 @@ fn common_focus(poses: &[(Mat3, [f64; 3])]) -> Option<[f64; 3]> {
     let det = a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
         + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]);
     let n = poses.len() as f64;
-    if !(det.abs() > 1e-6 * n * n * n) {
+    if det.abs().partial_cmp(&(1e-6 * n * n * n)) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
     // Cramer's rule.

@@ -234,7 +234,7 @@ pub fn images_txt(text: &str, file: &Path) -> Result<Vec<Image>> {
         };
         let img = img().map_err(|m| text_err(file, ln, m))?;
         if let Some((ln2, pts)) = it.next()
-            && pts.split_whitespace().count() % 3 != 0
+            && !pts.split_whitespace().count().is_multiple_of(3)
         {
             let m = format!("image {} ({}): the 2D points are not X Y POINT3D_ID triples", img.id, img.name);
             return Err(text_err(file, ln2, m));
@@ -250,7 +250,7 @@ pub fn points_txt(text: &str, file: &Path) -> Result<Vec<Point>> {
     for (ln, l) in lines(text).filter(|(_, l)| !l.is_empty()) {
         let e: Vec<&str> = l.split_whitespace().collect();
         let pt = || -> std::result::Result<Point, String> {
-            if e.len() < 8 || (e.len() - 8) % 2 != 0 {
+            if e.len() < 8 || !(e.len() - 8).is_multiple_of(2) {
                 return Err("a point needs POINT3D_ID X Y Z R G B ERROR and (IMAGE_ID POINT2D_IDX) pairs".into());
             }
             let id = parse(e[0], "point id")?;

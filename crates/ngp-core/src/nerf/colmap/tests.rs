@@ -155,7 +155,8 @@ fn bad_models_are_one_clear_error() {
         write_scene(d.path(), &m, Encoding::Binary);
         load_err(d.path())
     };
-    let cases: Vec<(Box<dyn Fn(&mut Model)>, &str)> = vec![
+    type Edit = Box<dyn Fn(&mut Model)>;
+    let cases: Vec<(Edit, &str)> = vec![
         (Box::new(|m| m.points.clear()), "points3D.bin: the model has no 3D points"),
         (
             Box::new(|m| m.cameras[0].params[0] = 0.0),
