@@ -4,12 +4,14 @@ mod ablate;
 mod bench;
 mod bench_view;
 mod closing_view;
+mod convert;
 mod device;
 mod interrupt;
 mod nerf;
 mod nerf_backend;
 mod sdf;
 mod train;
+mod video;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -44,6 +46,9 @@ enum Command {
     /// Benchmarks (figures for docs/BENCHMARKS.md).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Convert a scene's cameras to another layout: `--to colmap` writes a
+    /// COLMAP model (sparse/0/) of a transforms scene.
+    Convert(convert::ConvertArgs),
     /// List the GPU adapters wgpu can see (honours WGPU_BACKEND, WGPU_ADAPTER_NAME).
     Devices,
     /// Open the interactive viewer on a scene folder (trains live), a mesh, an image or a snapshot.
@@ -73,6 +78,7 @@ fn main() -> ExitCode {
         Command::Synth(a) => synth(a),
         Command::Ablate(a) => ablate::run(a),
         Command::Bench(b) => bench::run(b),
+        Command::Convert(a) => convert::run(a),
         Command::Devices => devices(),
         Command::View(a) => ngp_viewer::run(a),
     };
@@ -98,6 +104,9 @@ struct EvalArgs {
     /// Drop frames whose image file is missing (else an error).
     #[arg(long)]
     skip_missing_images: bool,
+    /// COLMAP and nerfstudio folders: read the photos from `images_N/`.
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
     /// SDF: marching-cubes resolution of the Chamfer measure.
     #[arg(long, default_value_t = 256)]
     resolution: usize,
@@ -118,7 +127,12 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         return sdf::eval(&a.snapshot, &model, &a.dir, a.resolution, a.json);
     }
     let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, a.skip_missing_images, a.json, &model, &a.device)
+    let load = ngp_core::nerf::scene::LoadOptions {
+        skip_missing_images: a.skip_missing_images,
+        downscale: a.downscale,
+        aabb_scale: None,
+    };
+    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, &load, a.json, &model, &a.device)
 }
 
 #[derive(clap::Args)]

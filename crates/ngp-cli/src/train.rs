@@ -37,6 +37,14 @@ pub struct TrainOptions {
     /// NeRF: drop frames whose image file is missing (else an error).
     #[arg(long)]
     pub skip_missing_images: bool,
+    /// NeRF, COLMAP and nerfstudio folders: read the photos from
+    /// `images_N/` (1, 2, 4 or 8); the intrinsics follow.
+    #[arg(long, default_value_t = 1)]
+    pub downscale: u32,
+    /// NeRF: the scene's bounding cube, in unit cubes (1..=128, rounded to
+    /// a power of two); overrides the layout's (COLMAP: from the points).
+    #[arg(long)]
+    pub aabb_scale: Option<f32>,
     /// NeRF: `split` (instant-ngp's density + colour networks, default) or
     /// `single` (the seed's single 4 x 64 network).
     #[arg(long)]
@@ -83,6 +91,15 @@ pub struct TrainOptions {
 }
 
 impl TrainOptions {
+    /// How the scene folder is read.
+    pub fn load_options(&self) -> ngp_core::nerf::scene::LoadOptions {
+        ngp_core::nerf::scene::LoadOptions {
+            skip_missing_images: self.skip_missing_images,
+            downscale: self.downscale,
+            aabb_scale: self.aabb_scale,
+        }
+    }
+
     /// Applies `--lr`, `--grid-lr` and `--loss`.
     pub fn apply_optimizer(&self, adam: &mut ngp_core::config::AdamConfig, loss: &mut Loss) -> Result<()> {
         if let Some(lr) = self.lr {
@@ -128,9 +145,15 @@ impl TrainOptions {
 #[derive(Args)]
 pub struct TrainArgs {
     /// What to fit: an image (.png, .jpg, .jpeg, .exr), a mesh for an SDF
-    /// (.obj, .gltf, .glb) or a NeRF scene folder (transforms.json or
-    /// transforms_{train,test}.json).
+    /// (.obj, .gltf, .glb) or a NeRF scene folder (transforms.json,
+    /// transforms_{train,test}.json, nerfstudio's transforms.json or a
+    /// COLMAP model in sparse/0/).
     pub input: PathBuf,
+    /// NeRF: the split to train on: `train` (default), `all`, `test`. For
+    /// COLMAP and nerfstudio folders `train` leaves out every 8th image
+    /// (the test split); instant-ngp's transforms.json has no splits.
+    #[arg(long, default_value = "train")]
+    pub split: String,
     /// Output folder: snapshot.ngp and render.png.
     #[arg(long, default_value_os_t = default_out())]
     pub out: PathBuf,
@@ -298,9 +321,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub struct RenderArgs {
     pub snapshot: PathBuf,
     /// Image snapshots: the output image, .png (sRGB, 8-bit) or .exr (linear
-    /// float). NeRF and SDF snapshots: the output folder.
+    /// float). NeRF and SDF snapshots: the output folder (NeRF: optional
+    /// with --video).
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
     /// NeRF: render the cameras of this transforms file.
     #[arg(long)]
     pub transforms: Option<PathBuf>,
@@ -308,9 +332,17 @@ pub struct RenderArgs {
     /// SDF: N sphere-traced views around the unit cube (y up; default 8).
     #[arg(long)]
     pub orbit: Option<u32>,
-    /// NeRF: a camera path file (a transforms file of cameras).
+    /// NeRF: a camera path file: nerfstudio's camera-path JSON
+    /// (`camera_path`, `render_width`/`render_height`, `fps`), or a
+    /// transforms file of cameras.
     #[arg(long)]
     pub camera_path: Option<PathBuf>,
+    /// NeRF: also encode the views as an H.264 video (.mp4) through ffmpeg.
+    #[arg(long)]
+    pub video: Option<PathBuf>,
+    /// NeRF video: frames per second (default: the camera path's, else 24).
+    #[arg(long)]
+    pub fps: Option<f32>,
     /// NeRF: also write expected depth (scene units) as NAME_depth.exr.
     #[arg(long)]
     pub depth: bool,
@@ -334,7 +366,7 @@ pub fn render(a: RenderArgs) -> Result<()> {
         let (w, h) = (a.width.unwrap_or(512), a.height.unwrap_or(a.width.unwrap_or(512)));
         // Shaded and normal images in f32, and their PNGs.
         crate::check_render_size(w, h, 32)?;
-        return crate::sdf::render(&model, a.orbit.unwrap_or(8), &a.out, w, h);
+        return crate::sdf::render(&model, a.orbit.unwrap_or(8), &required_out(&a)?, w, h);
     }
     if snap.header.kind == "nerf" {
         let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
@@ -343,7 +375,9 @@ pub fn render(a: RenderArgs) -> Result<()> {
             device: &a.device,
             transforms: a.transforms.as_deref().or(a.camera_path.as_deref()),
             orbit: a.orbit,
-            out: &a.out,
+            out: a.out.as_deref(),
+            video: a.video.as_deref(),
+            fps: a.fps,
             width: a.width,
             height: a.height,
             depth: a.depth,
@@ -351,8 +385,9 @@ pub fn render(a: RenderArgs) -> Result<()> {
         });
     }
     // Image snapshots render to a file; NeRF snapshots (above) to a folder.
-    if !matches!(ImageKind::of(&a.out), Some(ImageKind::Png | ImageKind::Exr)) {
-        bail!("{}: unsupported output type (expected .png or .exr)", a.out.display());
+    let out = required_out(&a)?;
+    if !matches!(ImageKind::of(&out), Some(ImageKind::Png | ImageKind::Exr)) {
+        bail!("{}: unsupported output type (expected .png or .exr)", out.display());
     }
     let model = ImageModel::from_snapshot(&snap, &a.snapshot)?;
     // One given dimension keeps the aspect ratio.
@@ -364,13 +399,21 @@ pub fn render(a: RenderArgs) -> Result<()> {
     };
     // Linear RGB f32 and its 8-bit or EXR encoding.
     crate::check_render_size(w, h, 16)?;
-    ensure_parent(&a.out)?;
+    ensure_parent(&out)?;
     let t = std::time::Instant::now();
     let img = match a.device.pick()? {
         Some(ctx) => crate::device::render_image(&ctx, &a.device, &model, w, h)?,
         None => model.render(w, h),
     };
-    img.save(&a.out)?;
-    println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), a.out.display());
+    img.save(&out)?;
+    println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), out.display());
     Ok(())
+}
+
+/// `--out`, which image and SDF renders need (and --video is NeRF's only).
+fn required_out(a: &RenderArgs) -> Result<PathBuf> {
+    if a.video.is_some() {
+        bail!("--video is for NeRF snapshots");
+    }
+    a.out.clone().ok_or_else(|| anyhow::anyhow!("give --out (the output image, or folder for SDF views)"))
 }
