@@ -14,8 +14,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let l = pl.l;
     let pos = pl.pos;
     let lv = levels[l];
+    let lp = level_point(lv, pos, prm.dims);
     for (var c = 0u; c < level_corners(lv, prm.dims); c += 1u) {
-        let k = level_corner(lv, pos, prm.dims, c);
+        let k = level_corner(lv, lp, prm.dims, c);
         let base = lv.offset + k.index * prm.features;
         for (var f = 0u; f < prm.features; f += 1u) {
             scatter_add(base + f, k.weight * d_enc[i * prm.ld_out + l * prm.features + f]);

@@ -16,8 +16,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let pos = pl.pos;
     let lv = levels[l];
     var acc: array<f32, 8>;
+    let lp = level_point(lv, pos, prm.dims);
     for (var c = 0u; c < level_corners(lv, prm.dims); c += 1u) {
-        let k = level_corner(lv, pos, prm.dims, c);
+        let k = level_corner(lv, lp, prm.dims, c);
         let base = lv.offset + k.index * prm.features;
         for (var f = 0u; f < prm.features; f += 1u) {
             acc[f] += k.weight * f32(table[base + f]);

@@ -39,8 +39,9 @@ fn encode_point(pos: vec3<f32>, x: ptr<function, array<f32, MAXW>>) {
     for (var j = 0u; j < MAXW; j += 1u) { (*x)[j] = 0.0; }
     for (var l = 0u; l < N_LEVELS; l += 1u) {
         let lv = levels[l];
+        let lp = level_point(lv, pos, DIMS);
         for (var c = 0u; c < level_corners(lv, DIMS); c += 1u) {
-            let k = level_corner(lv, pos, DIMS, c);
+            let k = level_corner(lv, lp, DIMS, c);
             let base = lv.offset + k.index * FEATURES;
             for (var f = 0u; f < FEATURES; f += 1u) {
                 (*x)[l * FEATURES + f] += k.weight * f32(params[base + f]);

@@ -29,29 +29,6 @@ fn grid_prime(d: u32) -> u32 {
     return 805459861u;
 }
 
-// Corner `c` (bit d: upper neighbour along axis d) of `pos` at level `lv`.
-fn grid_corner(lv: Level, pos: vec3<f32>, dims: u32, c: u32) -> Corner {
-    var h = 0u;
-    var stride = 1u;
-    var w = 1.0;
-    for (var d = 0u; d < dims; d += 1u) {
-        let p = pos[d] * lv.scale + 0.5;
-        let fl = floor(p);
-        let fr = p - fl;
-        let bit = (c >> d) & 1u;
-        let cd = u32(max(fl, 0.0)) + bit;
-        if bit == 1u { w *= fr; } else { w *= 1.0 - fr; }
-        if lv.hashed != 0u {
-            h ^= cd * grid_prime(d);
-        } else {
-            h += min(cd, lv.resolution - 1u) * stride;
-            stride *= lv.resolution;
-        }
-    }
-    if lv.hashed != 0u { h &= lv.entries - 1u; }
-    return Corner(h, w);
-}
-
 // The skew F_d = (sqrt(d + 1) - 1) / d, as ngp_core::grid::SIMPLEX_SKEW.
 fn simplex_skew(dims: u32) -> f32 {
     if dims == 2u { return 0.36602542; }
@@ -75,39 +52,67 @@ fn level_index(lv: Level, v: vec3<u32>, dims: u32) -> u32 {
     return h;
 }
 
-// Vertex `c` (0..=dims) of the simplex holding `pos` at level `lv`.
-fn simplex_corner(lv: Level, pos: vec3<f32>, dims: u32, c: u32) -> Corner {
+// A point at one level, computed once for all its corners: its cell's (or,
+// skewed, its simplex's) vertex 0 and fractions; on the simplex lattice
+// also each axis's rank (how many axes have a larger fraction; ties: the
+// lower axis first).
+struct LevelPoint {
+    base: vec3<u32>,
+    fr: vec3<f32>,
+    rank: vec3<u32>,
+}
+
+fn level_point(lv: Level, pos: vec3<f32>, dims: u32) -> LevelPoint {
     var p = vec3<f32>(0.0);
     var sum = 0.0;
     for (var d = 0u; d < dims; d += 1u) {
         p[d] = pos[d] * lv.scale + 0.5;
         sum += p[d];
     }
-    let shift = simplex_skew(dims) * sum;
-    var base = vec3<u32>(0u);
-    var fr = vec3<f32>(0.0);
+    var shift = 0.0;
+    if lv.simplex != 0u { shift = simplex_skew(dims) * sum; }
+    var lp = LevelPoint(vec3<u32>(0u), vec3<f32>(0.0), vec3<u32>(0u));
     for (var d = 0u; d < dims; d += 1u) {
         let u = p[d] + shift;
         let fl = floor(u);
-        fr[d] = u - fl;
-        base[d] = u32(max(fl, 0.0));
+        lp.fr[d] = u - fl;
+        lp.base[d] = u32(max(fl, 0.0));
     }
-    // Axis a's rank: the axes with a larger fraction (ties: the lower axis
-    // first). Vertex c steps along the axes of rank < c; its weight is the
-    // fraction of rank c - 1 (1 for c = 0) less that of rank c (0 for c = d).
-    var v = base;
+    if lv.simplex != 0u {
+        for (var a = 0u; a < dims; a += 1u) {
+            for (var b = 0u; b < dims; b += 1u) {
+                if lp.fr[b] > lp.fr[a] || (lp.fr[b] == lp.fr[a] && b < a) { lp.rank[a] += 1u; }
+            }
+        }
+    }
+    return lp;
+}
+
+// Vertex `c` (0..=dims) of the simplex of `lp`: it steps along the axes of
+// rank < c; its weight is the fraction of rank c - 1 (1 for c = 0) less
+// that of rank c (0 for c = d).
+fn simplex_vertex(lv: Level, lp: LevelPoint, dims: u32, c: u32) -> Corner {
+    var v = lp.base;
     var hi = 1.0;
     var lo = 0.0;
     for (var a = 0u; a < dims; a += 1u) {
-        var rank = 0u;
-        for (var b = 0u; b < dims; b += 1u) {
-            if fr[b] > fr[a] || (fr[b] == fr[a] && b < a) { rank += 1u; }
-        }
-        if rank < c { v[a] += 1u; }
-        if rank + 1u == c { hi = fr[a]; }
-        if rank == c { lo = fr[a]; }
+        if lp.rank[a] < c { v[a] += 1u; }
+        if lp.rank[a] + 1u == c { hi = lp.fr[a]; }
+        if lp.rank[a] == c { lo = lp.fr[a]; }
     }
     return Corner(level_index(lv, v, dims), hi - lo);
+}
+
+// Corner `c` (bit d: upper neighbour along axis d) of the cell of `lp`.
+fn cube_corner(lv: Level, lp: LevelPoint, dims: u32, c: u32) -> Corner {
+    var v = lp.base;
+    var w = 1.0;
+    for (var d = 0u; d < dims; d += 1u) {
+        let bit = (c >> d) & 1u;
+        v[d] += bit;
+        if bit == 1u { w *= lp.fr[d]; } else { w *= 1.0 - lp.fr[d]; }
+    }
+    return Corner(level_index(lv, v, dims), w);
 }
 
 // Vertices a point reads at level `lv`: its cell's 2^d corners, or its simplex's d + 1.
@@ -116,8 +121,8 @@ fn level_corners(lv: Level, dims: u32) -> u32 {
     return 1u << dims;
 }
 
-// Corner `c` (below `level_corners`) of `pos` at level `lv`, on either lattice.
-fn level_corner(lv: Level, pos: vec3<f32>, dims: u32, c: u32) -> Corner {
-    if lv.simplex != 0u { return simplex_corner(lv, pos, dims, c); }
-    return grid_corner(lv, pos, dims, c);
+// Corner `c` (below `level_corners`) of the point `lp` at level `lv`, on either lattice.
+fn level_corner(lv: Level, lp: LevelPoint, dims: u32, c: u32) -> Corner {
+    if lv.simplex != 0u { return simplex_vertex(lv, lp, dims, c); }
+    return cube_corner(lv, lp, dims, c);
 }
