@@ -92,13 +92,7 @@ pub fn load_z_depth(path: &Path, unit_scale: f32) -> Result<(u32, u32, Vec<f32>)
         let d = img.data.chunks_exact(3).map(|c| c[0] * unit_scale).collect();
         return Ok((img.width, img.height, d));
     }
-    let img = image::ImageReader::open(path)
-        .map_err(|e| NgpError::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| NgpError::io(path, e))?
-        .decode()
-        .map_err(|e| NgpError::Image { path: path.into(), reason: e.to_string() })?
-        .to_luma16();
+    let img = super::scene::decode_image(path)?.to_luma16();
     let (w, h) = img.dimensions();
     Ok((w, h, img.as_raw().iter().map(|&d| d as f32 * unit_scale).collect()))
 }

@@ -836,18 +836,23 @@ impl Scene {
     }
 }
 
+/// Opens and decodes an image file of any format the `image` crate reads
+/// (guessed from its bytes); errors name the file.
+pub(crate) fn decode_image(path: &Path) -> Result<image::DynamicImage> {
+    image::ImageReader::open(path)
+        .map_err(|e| NgpError::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| NgpError::io(path, e))?
+        .decode()
+        .map_err(|e| NgpError::Image { path: path.into(), reason: e.to_string() })
+}
+
 /// Decodes an image file into 8-bit RGBA (alpha 255 when absent).
 pub fn load_rgba(path: &Path) -> Result<Rgba8> {
     if !path.exists() {
         return Err(NgpError::Image { path: path.into(), reason: "missing image (no such file)".into() });
     }
-    let img = image::ImageReader::open(path)
-        .map_err(|e| NgpError::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| NgpError::io(path, e))?
-        .decode()
-        .map_err(|e| NgpError::Image { path: path.into(), reason: e.to_string() })?
-        .to_rgba8();
+    let img = decode_image(path)?.to_rgba8();
     let (width, height) = img.dimensions();
     if width == 0 || height == 0 {
         return Err(NgpError::Image { path: path.into(), reason: "the image is empty".into() });
