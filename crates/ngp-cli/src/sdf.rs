@@ -162,7 +162,9 @@ pub struct ExportArgs {
 }
 
 pub fn export(a: ExportArgs) -> Result<()> {
-    a.device.cpu_only("Mesh export")?;
+    if a.device.f16 {
+        bail!("--f16: mesh export evaluates the field in f32");
+    }
     if !(8..=2048).contains(&a.resolution) {
         bail!("--resolution must be in 8..=2048, got {}", a.resolution);
     }
@@ -172,11 +174,30 @@ pub fn export(a: ExportArgs) -> Result<()> {
     }
     let snap = Snapshot::load(&a.snapshot)?;
     let t = Instant::now();
+    let mut on = "the CPU";
     let mesh = match snap.header.kind.as_str() {
-        "sdf" => SdfModel::from_snapshot(&snap, &a.snapshot)?.extract_mesh(a.resolution, !a.unit_cube)?,
+        "sdf" => {
+            let model = SdfModel::from_snapshot(&snap, &a.snapshot)?;
+            match a.device.pick()? {
+                Some(ctx) => {
+                    let gpu = ngp_wgsl::export::GpuSdfField::new(&ctx, &model)?;
+                    on = "the GPU";
+                    model.extract_mesh_on(&gpu, a.resolution, !a.unit_cube)?
+                }
+                None => model.extract_mesh(a.resolution, !a.unit_cube)?,
+            }
+        }
         "nerf" => {
             let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-            ngp_core::nerf::export::extract_mesh(&model, a.resolution, a.threshold)?
+            let (res, thr) = (a.resolution, a.threshold);
+            match crate::nerf_backend::nerf_device(&a.device, &model.config)? {
+                Some(ctx) => {
+                    let gpu = ngp_wgsl::export::GpuNerfPoints::new(&ctx, &model)?;
+                    on = "the GPU";
+                    ngp_core::nerf::export::extract_mesh_on(&model, &gpu, res, thr)?
+                }
+                None => ngp_core::nerf::export::extract_mesh(&model, res, thr)?,
+            }
         }
         k => bail!("{}: cannot export a mesh from a {k:?} snapshot (SDF or NeRF only)", a.snapshot.display()),
     };
@@ -187,7 +208,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     ensure_parent(&a.mesh)?;
     mesh.save(&a.mesh)?;
     println!(
-        "marching cubes at {}^3 in {secs:.2} s: {} vertices, {} triangles; wrote {}",
+        "marching cubes at {}^3, the field on {on}, in {secs:.2} s: {} vertices, {} triangles; wrote {}",
         a.resolution,
         mesh.positions.len(),
         mesh.triangles.len(),

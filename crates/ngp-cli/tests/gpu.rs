@@ -216,6 +216,29 @@ fn wgpu_adapter_name_is_honoured() {
     assert!(stdout.contains("on the CPU"), "{stdout}");
 }
 
+/// `ngp export --device gpu` and `--device cpu` of `snap` at 32^3 write
+/// meshes whose vertex and triangle counts agree within 1% (+2: a grid
+/// value within rounding of the surface may flip a cell); `--f16` is refused.
+fn assert_exports_agree(snap: &Path, dir: &Path, extra: &[&str]) {
+    let export = |dev: &str| {
+        let mesh = dir.join(format!("mesh_{dev}.obj"));
+        let mut args = vec!["export", s(snap), "--mesh", s(&mesh), "--resolution", "32", "--device", dev];
+        args.extend_from_slice(extra);
+        let out = ok(&ngp(&args));
+        assert!(out.contains(&format!("the field on the {}", dev.to_uppercase())), "{out}");
+        let text = std::fs::read_to_string(&mesh).unwrap();
+        let count = |p: &str| text.lines().filter(|l| l.starts_with(p)).count();
+        (count("v "), count("f "))
+    };
+    let (g, c) = (export("gpu"), export("cpu"));
+    assert!(c.1 > 50, "the CPU's mesh has {} triangles", c.1);
+    let near = |a: usize, b: usize| a.abs_diff(b) <= 2 + b / 100;
+    assert!(near(g.0, c.0) && near(g.1, c.1), "GPU mesh {g:?} vs CPU {c:?} (vertices, triangles)");
+    let o = ngp(&["export", s(snap), "--mesh", s(&dir.join("h.obj")), "--device", "gpu", "--f16"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--f16") && !dir.join("h.obj").exists(), "{err}");
+}
+
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
@@ -230,8 +253,7 @@ fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
     let text = ok(&o);
     assert!(text.contains("on the GPU") && text.contains("IoU"), "{text}");
     let snap = out.join("snapshot.ngp");
-    let mesh = dir.path().join("k.obj");
-    ok(&ngp(&["export", s(&snap), "--mesh", s(&mesh), "--resolution", "32"]));
+    assert_exports_agree(&snap, dir.path(), &[]);
     // The Eikonal term has no GPU path: one clear error.
     let o = ngp(&[
         "train",
@@ -301,6 +323,7 @@ fn nerf_train_render_and_eval_on_the_gpu() {
     };
     let (eg, ec) = (eval("gpu"), eval("cpu"));
     assert!((eg - ec).abs() < 0.05, "eval PSNR on the GPU {eg} vs the CPU {ec}");
+    assert_exports_agree(&snap, dir.path(), &["--threshold", "1"]);
     // bench view: the viewer's interactive rendering on both paths.
     for dev in ["gpu", "cpu"] {
         let json = dir.path().join(format!("view_{dev}.json"));

@@ -28,6 +28,7 @@ pub mod context;
 pub mod display;
 pub mod encoding;
 pub mod error;
+pub mod export;
 pub mod image;
 pub mod march;
 pub mod mlp;

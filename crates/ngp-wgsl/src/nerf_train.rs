@@ -90,7 +90,7 @@ pub fn check_supported(config: &NerfConfig) -> Result<()> {
 }
 
 /// The field of a model the GPU can run, or why not.
-fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
+pub(crate) fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
     check_supported(&model.config)?;
     match &model.field {
         NerfNetwork::Split(f) => Ok(f),

@@ -133,11 +133,37 @@ impl GridSpec {
 
 /// What a block of the grid needs from the caller.
 pub trait Field: Sync {
-    /// `out[i] = f(points[i])`; inside where negative.
-    fn eval(&self, points: &[Vec3], out: &mut [f32]);
+    /// `out[i] = f(points[i])`, inside where negative, for a batch of any
+    /// size: the extraction passes the vertices of many blocks at once (up to
+    /// [`GROUP_BLOCKS`] blocks), so an implementation parallelises them
+    /// ([`par_eval`]) or tiles them onto a device. An error (a device
+    /// failure) ends the extraction.
+    fn eval(&self, points: &[Vec3], out: &mut [f32]) -> Result<(), String>;
     /// Whether the surface may cross the block `b` whose centre value is
     /// `centre` (called once per block, before any of its cells are sampled).
     fn may_cross(&self, b: &Aabb, centre: f32) -> bool;
+}
+
+/// Blocks whose vertices are sampled in one [`Field::eval`] (about 1.5 M
+/// points, 24 MB of positions).
+pub const GROUP_BLOCKS: usize = 2048;
+
+/// The most points in one [`Field::eval`].
+pub const GROUP_POINTS: usize = GROUP_BLOCKS * (BLOCK + 1) * (BLOCK + 1) * (BLOCK + 1);
+
+/// Points per rayon task of [`par_eval`].
+const EVAL_CHUNK: usize = 4096;
+
+/// `f` over `points` in parallel chunks, each task with its own scratch
+/// from `init`: the CPU fields' [`Field::eval`].
+pub fn par_eval<S>(
+    points: &[Vec3],
+    out: &mut [f32],
+    init: impl Fn() -> S + Sync + Send,
+    f: impl Fn(&mut S, &[Vec3], &mut [f32]) + Sync + Send,
+) -> Result<(), String> {
+    out.par_chunks_mut(EVAL_CHUNK).zip(points.par_chunks(EVAL_CHUNK)).for_each_init(init, |s, (o, p)| f(s, p, o));
+    Ok(())
 }
 
 /// The most triangles an extraction may produce (about 2.5 GB while it
@@ -154,7 +180,7 @@ pub fn extract(grid: GridSpec, field: &dyn Field) -> Result<Mesh, String> {
 /// [`extract`] with a limit of `max_triangles` instead of [`MAX_TRIANGLES`].
 pub(crate) fn extract_limited(grid: GridSpec, field: &dyn Field, max_triangles: usize) -> Result<Mesh, String> {
     let x = Extraction::new(grid, field, max_triangles);
-    let parts = x.flood(x.culled_blocks());
+    let parts = x.flood(x.culled_blocks()?)?;
     x.check_limit()?;
     Ok(weld(&parts))
 }
@@ -201,26 +227,28 @@ impl<'a> Extraction<'a> {
 
     /// The coarse pass: every block, in x-fastest order, that the field's
     /// [`Field::may_cross`] keeps given one value at its centre.
-    fn culled_blocks(&self) -> Vec<[usize; 3]> {
+    fn culled_blocks(&self) -> Result<Vec<[usize; 3]>, String> {
         let nb = self.nb;
         let blocks: Vec<[usize; 3]> =
             (0..nb[0] * nb[1] * nb[2]).map(|b| [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])]).collect();
         let centres: Vec<Vec3> = blocks.iter().map(|b| self.block_box(b).center()).collect();
         let mut cval = vec![0f32; centres.len()];
-        cval.par_chunks_mut(4096).zip(centres.par_chunks(4096)).for_each(|(o, p)| self.field.eval(p, o));
-        blocks
+        for (o, p) in cval.chunks_mut(GROUP_POINTS).zip(centres.chunks(GROUP_POINTS)) {
+            self.field.eval(p, o)?;
+        }
+        Ok(blocks
             .iter()
             .zip(&cval)
             .filter(|(b, v)| self.field.may_cross(&self.block_box(b), **v))
             .map(|(b, _)| *b)
-            .collect()
+            .collect())
     }
 
     /// Extracts the blocks in `active`, then, until none is left, the
     /// neighbours across faces the surface crosses (each block once, in
     /// rounds whose blocks run in parallel): the blocks' parts in the order
     /// they were queued.
-    fn flood(&self, active: Vec<[usize; 3]>) -> Vec<BlockPart> {
+    fn flood(&self, active: Vec<[usize; 3]>) -> Result<Vec<BlockPart>, String> {
         let mut done = vec![false; self.nb[0] * self.nb[1] * self.nb[2]];
         let mut todo = active;
         let mut parts: Vec<BlockPart> = Vec::new();
@@ -228,7 +256,10 @@ impl<'a> Extraction<'a> {
             for b in &todo {
                 done[self.block_index(b)] = true;
             }
-            let round: Vec<_> = todo.par_iter().map(|b| (*b, self.process(b))).collect();
+            let mut round = Vec::with_capacity(todo.len());
+            for group in todo.chunks(GROUP_BLOCKS) {
+                round.extend(group.iter().copied().zip(self.process(group)?));
+            }
             todo = Vec::new();
             for (b, (part, faces)) in round {
                 for (axis, side) in (0..3).flat_map(|a| [(a, 0usize), (a, 1)]) {
@@ -244,7 +275,7 @@ impl<'a> Extraction<'a> {
                 parts.push(part);
             }
         }
-        parts
+        Ok(parts)
     }
 
     /// The block next to `b` on the low (`side` 0) or high (`side` 1) side
@@ -265,39 +296,46 @@ impl<'a> Extraction<'a> {
         Some(nbk)
     }
 
-    /// One block's part and the faces the surface crosses (bit
-    /// `axis * 2 + side`); nothing once the triangle limit is exceeded.
-    fn process(&self, b: &[usize; 3]) -> (BlockPart, u8) {
+    /// The blocks' parts and the faces the surface crosses (bit
+    /// `axis * 2 + side`), their vertices sampled in one [`Field::eval`];
+    /// nothing once the triangle limit is exceeded.
+    fn process(&self, blocks: &[[usize; 3]]) -> Result<Vec<(BlockPart, u8)>, String> {
         if self.produced.load(Ordering::Relaxed) > self.max_triangles {
-            return ((Vec::new(), Vec::new()), 0u8);
+            return Ok(vec![((Vec::new(), Vec::new()), 0u8); blocks.len()]);
         }
-        let s = self.sample(b);
-        let faces = s.crossed_faces();
-        let part = self.triangulate_block(&s);
-        self.produced.fetch_add(part.1.len(), Ordering::Relaxed);
-        (part, faces)
+        let samples = self.sample(blocks)?;
+        Ok(samples
+            .par_iter()
+            .map(|s| {
+                let part = self.triangulate_block(s);
+                self.produced.fetch_add(part.1.len(), Ordering::Relaxed);
+                (part, s.crossed_faces())
+            })
+            .collect())
     }
 
-    /// The field at block `b`'s grid vertices, the grid's outermost ones
+    /// The field at the blocks' grid vertices, the grid's outermost ones
     /// (and non-finite values) made outside.
-    fn sample(&self, b: &[usize; 3]) -> BlockSamples {
+    fn sample(&self, blocks: &[[usize; 3]]) -> Result<Vec<BlockSamples>, String> {
         let res = self.grid.res;
-        let lo = [b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK];
-        let n = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(res[a]) - lo[a]);
-        let (sx, sy, sz) = (n[0] + 1, n[1] + 1, n[2] + 1);
-        let mut pts = Vec::with_capacity(sx * sy * sz);
-        for k in 0..sz {
-            for j in 0..sy {
-                for i in 0..sx {
-                    pts.push(self.grid.point(lo[0] + i, lo[1] + j, lo[2] + k));
-                }
-            }
-        }
+        let mut samples: Vec<BlockSamples> = blocks
+            .iter()
+            .map(|b| {
+                let lo = [b[0] * BLOCK, b[1] * BLOCK, b[2] * BLOCK];
+                let n = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(res[a]) - lo[a]);
+                BlockSamples { lo, n, dims: n.map(|c| c + 1), val: Vec::new() }
+            })
+            .collect();
+        let pts: Vec<Vec3> = samples.par_iter().flat_map_iter(|s| s.points(&self.grid)).collect();
         let mut val = vec![0f32; pts.len()];
-        self.field.eval(&pts, &mut val);
-        let mut s = BlockSamples { lo, n, dims: [sx, sy, sz], val };
-        s.close_at(res);
-        s
+        self.field.eval(&pts, &mut val)?;
+        let mut rest = &val[..];
+        for s in &mut samples {
+            let (mine, tail) = rest.split_at(s.dims.iter().product());
+            (s.val, rest) = (mine.to_vec(), tail);
+            s.close_at(res);
+        }
+        Ok(samples)
     }
 
     /// Key of the grid edge from grid vertex `(i, j, k)` along `axis`
@@ -383,6 +421,14 @@ struct BlockSamples {
 }
 
 impl BlockSamples {
+    /// The positions of the block's grid vertices, x fastest.
+    fn points<'g>(&self, grid: &'g GridSpec) -> impl Iterator<Item = Vec3> + 'g {
+        let (lo, [sx, sy, sz]) = (self.lo, self.dims);
+        (0..sz).flat_map(move |k| {
+            (0..sy).flat_map(move |j| (0..sx).map(move |i| grid.point(lo[0] + i, lo[1] + j, lo[2] + k)))
+        })
+    }
+
     /// Makes the values on the outermost grid vertices of a grid of `res`
     /// cells outside (at least 1e-6), which closes the surface there, and
     /// non-finite values elsewhere just outside (1e-6).
@@ -503,10 +549,8 @@ mod tests {
 
     struct Analytic<F: Fn(Vec3) -> f32 + Sync>(F);
     impl<F: Fn(Vec3) -> f32 + Sync> Field for Analytic<F> {
-        fn eval(&self, p: &[Vec3], out: &mut [f32]) {
-            for (o, &p) in out.iter_mut().zip(p) {
-                *o = (self.0)(p);
-            }
+        fn eval(&self, p: &[Vec3], out: &mut [f32]) -> Result<(), String> {
+            par_eval(p, out, || (), |_, p, out| out.iter_mut().zip(p).for_each(|(o, &p)| *o = (self.0)(p)))
         }
         fn may_cross(&self, b: &Aabb, centre: f32) -> bool {
             centre.abs() <= b.diag().length() * 0.5 * 1.01
@@ -552,7 +596,7 @@ mod tests {
         // follows the surface into the blocks it crosses.
         struct NoCull<'a, F: Field>(&'a F);
         impl<F: Field> Field for NoCull<'_, F> {
-            fn eval(&self, p: &[Vec3], out: &mut [f32]) {
+            fn eval(&self, p: &[Vec3], out: &mut [f32]) -> Result<(), String> {
                 self.0.eval(p, out)
             }
             fn may_cross(&self, _: &Aabb, _: f32) -> bool {
@@ -565,7 +609,7 @@ mod tests {
         assert_eq!(full.triangles.len(), m.triangles.len());
         struct OneBlock<'a, F: Field>(&'a F, Vec3);
         impl<F: Field> Field for OneBlock<'_, F> {
-            fn eval(&self, p: &[Vec3], out: &mut [f32]) {
+            fn eval(&self, p: &[Vec3], out: &mut [f32]) -> Result<(), String> {
                 self.0.eval(p, out)
             }
             fn may_cross(&self, b: &Aabb, _: f32) -> bool {

@@ -17,28 +17,62 @@ use crate::sdf::TETRA;
 /// instant-ngp's marching-cubes density threshold.
 pub const DEFAULT_THRESHOLD: f32 = 2.5;
 
+/// Where a NeRF's field is evaluated for mesh export: the model on the CPU,
+/// or a copy of it on a device. Positions are field inputs (`n x 3` in
+/// [0, 1]^3, [`NerfModel::to_field`]); batches have any size.
+pub trait NerfPointField: Sync {
+    /// `out[i]` = the density (sigma) at position `i`.
+    fn densities(&self, pos: &[f32], out: &mut [f32]) -> crate::Result<()>;
+    /// `out[3i..3i+3]` = the colour (as trained: sRGB-encoded) at position
+    /// `i` seen along the unit direction `dirs[3i..3i+3]`.
+    fn colours(&self, pos: &[f32], dirs: &[f32], out: &mut [f32]) -> crate::Result<()>;
+}
+
+/// Points per rayon task of the CPU field.
+const CPU_CHUNK: usize = 256;
+
+impl NerfPointField for NerfModel {
+    fn densities(&self, pos: &[f32], out: &mut [f32]) -> crate::Result<()> {
+        out.par_chunks_mut(CPU_CHUNK).zip(pos.par_chunks(3 * CPU_CHUNK)).for_each_init(
+            NerfScratch::no_grad,
+            |s, (o, p)| {
+                self.field.forward_density(&self.params, p, o.len(), s);
+                o.copy_from_slice(&s.sigma[..o.len()]);
+            },
+        );
+        Ok(())
+    }
+
+    fn colours(&self, pos: &[f32], dirs: &[f32], out: &mut [f32]) -> crate::Result<()> {
+        let chunks = pos.par_chunks(3 * CPU_CHUNK).zip(dirs.par_chunks(3 * CPU_CHUNK));
+        out.par_chunks_mut(3 * CPU_CHUNK).zip(chunks).for_each_init(NerfScratch::no_grad, |s, (o, (p, d))| {
+            self.field.forward(&self.params, p, d, o.len() / 3, s);
+            o.copy_from_slice(&s.rgb()[..o.len()]);
+        });
+        Ok(())
+    }
+}
+
+/// `threshold - density` at frame positions, culled by the occupancy grid.
 struct Density<'a> {
     model: &'a NerfModel,
+    field: &'a dyn NerfPointField,
     threshold: f32,
 }
 
 impl Density<'_> {
     /// threshold - density at frame positions.
-    fn eval_with(&self, pts: &[Vec3], out: &mut [f32], s: &mut NerfScratch, pos: &mut Vec<f32>) {
-        for (o, p) in out.chunks_mut(256).zip(pts.chunks(256)) {
-            pos.clear();
-            pos.extend(p.iter().flat_map(|q| self.model.to_field(q.to_array())));
-            self.model.field.forward_density(&self.model.params, pos, p.len(), s);
-            for (o, &sigma) in o.iter_mut().zip(&s.sigma) {
-                *o = self.threshold - sigma;
-            }
-        }
+    fn eval_at(&self, pts: &[Vec3], out: &mut [f32]) -> crate::Result<()> {
+        let pos: Vec<f32> = pts.par_iter().flat_map_iter(|q| self.model.to_field(q.to_array())).collect();
+        self.field.densities(&pos, out)?;
+        out.par_iter_mut().for_each(|o| *o = self.threshold - *o);
+        Ok(())
     }
 }
 
 impl mcubes::Field for Density<'_> {
-    fn eval(&self, p: &[Vec3], out: &mut [f32]) {
-        self.eval_with(p, out, &mut NerfScratch::no_grad(), &mut Vec::new());
+    fn eval(&self, p: &[Vec3], out: &mut [f32]) -> Result<(), String> {
+        self.eval_at(p, out).map_err(|e| e.to_string())
     }
 
     fn may_cross(&self, b: &Aabb, _: f32) -> bool {
@@ -64,39 +98,36 @@ impl mcubes::Field for Density<'_> {
 /// The `density = threshold` surface at `res` cells per side of the aabb,
 /// in the snapshot's (normalised) scene frame.
 pub fn extract_mesh(model: &NerfModel, res: usize, threshold: f32) -> crate::Result<Mesh> {
-    let f = Density { model, threshold };
+    extract_mesh_on(model, model, res, threshold)
+}
+
+/// [`extract_mesh`] with the field evaluated by `field` (`model` on the
+/// CPU, or its copy on a device); `model` gives the frame and the occupancy
+/// grid that culls empty blocks.
+pub fn extract_mesh_on(
+    model: &NerfModel,
+    field: &dyn NerfPointField,
+    res: usize,
+    threshold: f32,
+) -> crate::Result<Mesh> {
+    let f = Density { model, field, threshold };
     let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
     let bounds = Aabb { min: Vec3::splat(lo), max: Vec3::splat(hi) };
     let mut m = mcubes::extract(GridSpec::cubic(bounds, res), &f).map_err(crate::NgpError::Other)?;
+    // Outward normals from the density's gradient (density falls outwards).
     let h = (hi - lo) / 2048.0;
-    let attrs: Vec<(Vec3, [f32; 3])> = m
-        .positions
-        .par_chunks(1024)
-        .map_init(
-            || (NerfScratch::no_grad(), Vec::new()),
-            |(s, pos), p| {
-                let probe: Vec<Vec3> = p.iter().flat_map(|&q| TETRA.map(|e| q + e * h)).collect();
-                let mut d = vec![0f32; probe.len()];
-                f.eval_with(&probe, &mut d, s, pos);
-                let normals: Vec<Vec3> = d
-                    .chunks_exact(4)
-                    .map(|v| (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * v[k]).normalize_or(Vec3::Z))
-                    .collect();
-                let mut rgb = Vec::with_capacity(p.len());
-                for (pc, nc) in p.chunks(256).zip(normals.chunks(256)) {
-                    pos.clear();
-                    pos.extend(pc.iter().flat_map(|q| model.to_field(q.to_array())));
-                    let dirs: Vec<f32> = nc.iter().flat_map(|n| (-*n).to_array()).collect();
-                    model.field.forward(&model.params, pos, &dirs, pc.len(), s);
-                    rgb.extend(s.rgb().chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-                }
-                normals.into_iter().zip(rgb).collect::<Vec<_>>()
-            },
-        )
-        .flatten()
-        .collect();
-    m.normals = Some(attrs.iter().map(|a| a.0).collect());
+    let probe: Vec<Vec3> = m.positions.par_iter().flat_map_iter(|&q| TETRA.map(|e| q + e * h)).collect();
+    let mut d = vec![0f32; probe.len()];
+    f.eval_at(&probe, &mut d)?;
+    let normals: Vec<Vec3> =
+        d.chunks_exact(4).map(|v| (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * v[k]).normalize_or(Vec3::Z)).collect();
+    // Colours seen from outside, along the inward normal.
+    let pos: Vec<f32> = m.positions.par_iter().flat_map_iter(|q| model.to_field(q.to_array())).collect();
+    let dirs: Vec<f32> = normals.iter().flat_map(|n| (-*n).to_array()).collect();
+    let mut rgb = vec![0f32; pos.len()];
+    field.colours(&pos, &dirs, &mut rgb)?;
+    m.normals = Some(normals);
     // The field's colours are sRGB-encoded (training is in sRGB); meshes carry linear colour.
-    m.colors = Some(attrs.iter().map(|a| a.1.map(crate::image_io::srgb_to_linear)).collect());
+    m.colors = Some(rgb.chunks_exact(3).map(|c| [c[0], c[1], c[2]].map(crate::image_io::srgb_to_linear)).collect());
     Ok(m)
 }

@@ -45,6 +45,35 @@ pub const EIKONAL_H: f32 = 1.0 / 256.0;
 /// Step of the normals used for shading and exported meshes (two cells of the finest level).
 pub const NORMAL_H: f32 = 1.0 / 1024.0;
 
+/// Where an SDF's distances come from for mesh export: the model on the
+/// CPU, or a copy of it on a device.
+pub trait DistanceField: Sync {
+    /// `out[i]` = the signed distance at unit-cube point `pts[i]`, for a
+    /// batch of any size.
+    fn distances(&self, pts: &[Vec3], out: &mut [f32]) -> Result<()>;
+}
+
+impl DistanceField for SdfModel {
+    fn distances(&self, pts: &[Vec3], out: &mut [f32]) -> Result<()> {
+        SdfModel::distances(self, pts, out);
+        Ok(())
+    }
+}
+
+/// Unit normals at unit-cube points from `field`'s finite-difference
+/// gradient (the tetrahedron of [`TETRA`], step [`NORMAL_H`]).
+pub fn normals_on(field: &dyn DistanceField, pts: &[Vec3]) -> Result<Vec<Vec3>> {
+    let probe: Vec<Vec3> = pts.par_iter().flat_map_iter(|&p| TETRA.map(|e| p + e * NORMAL_H)).collect();
+    let mut d = vec![0f32; probe.len()];
+    field.distances(&probe, &mut d)?;
+    Ok(d.chunks_exact(4).map(tetra_normal).collect())
+}
+
+/// The unit normal of the tetrahedral differences `f` (+y where they vanish).
+fn tetra_normal(f: &[f32]) -> Vec3 {
+    (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]).normalize_or(Vec3::Y)
+}
+
 /// A trained (or training) SDF: what a snapshot holds.
 #[derive(Clone, Debug)]
 pub struct SdfModel {
@@ -93,23 +122,13 @@ impl SdfModel {
         }
     }
 
-    /// Unit normals (the normalised finite-difference gradient) at unit-cube points.
-    pub fn normals(&self, pts: &[Vec3]) -> Vec<Vec3> {
-        pts.par_chunks(1024)
-            .map_init(
-                || (ImageScratch { grid: GridScratch::no_grad(), ..Default::default() }, Vec::new()),
-                |(s, pos), p| self.normals_with(p, s, pos),
-            )
-            .flatten()
-            .collect()
-    }
-
-    /// `normals` on the calling thread.
+    /// Unit normals (the normalised finite-difference gradient) at unit-cube
+    /// points, on the calling thread (see [`normals_on`] for a batch).
     pub fn normals_with(&self, pts: &[Vec3], s: &mut ImageScratch, pos: &mut Vec<f32>) -> Vec<Vec3> {
         let probe: Vec<Vec3> = pts.iter().flat_map(|&p| TETRA.map(|e| p + e * NORMAL_H)).collect();
         let mut d = vec![0f32; probe.len()];
         self.distances_with(&probe, &mut d, s, pos);
-        d.chunks_exact(4).map(|f| (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]).normalize_or(Vec3::Y)).collect()
+        d.chunks_exact(4).map(tetra_normal).collect()
     }
 
     /// Marching cubes of the zero level set over the sample region (where
@@ -117,11 +136,16 @@ impl SdfModel {
     /// along its longest side, with normals from the field's gradient, in
     /// the source mesh's coordinates (`in_source`) or the unit cube.
     pub fn extract_mesh(&self, res: usize, in_source: bool) -> Result<Mesh> {
-        struct F<'a>(&'a SdfModel);
+        self.extract_mesh_on(self, res, in_source)
+    }
+
+    /// [`SdfModel::extract_mesh`] with the field's distances from `field`
+    /// (this model on the CPU, or its copy on a device).
+    pub fn extract_mesh_on(&self, field: &dyn DistanceField, res: usize, in_source: bool) -> Result<Mesh> {
+        struct F<'a>(&'a dyn DistanceField);
         impl mcubes::Field for F<'_> {
-            fn eval(&self, p: &[Vec3], out: &mut [f32]) {
-                let mut s = ImageScratch { grid: GridScratch::no_grad(), ..Default::default() };
-                self.0.distances_with(p, out, &mut s, &mut Vec::new());
+            fn eval(&self, p: &[Vec3], out: &mut [f32]) -> std::result::Result<(), String> {
+                self.0.distances(p, out).map_err(|e| e.to_string())
             }
             fn may_cross(&self, b: &Aabb, centre: f32) -> bool {
                 // A learned SDF is only roughly 1-Lipschitz: keep a margin
@@ -129,8 +153,8 @@ impl SdfModel {
                 centre.abs() <= 1.25 * 0.5 * b.diag().length() + 1.0 / 2048.0
             }
         }
-        let mut m = mcubes::extract(GridSpec::cubic(self.region, res), &F(self)).map_err(NgpError::Other)?;
-        m.normals = Some(self.normals(&m.positions));
+        let mut m = mcubes::extract(GridSpec::cubic(self.region, res), &F(field)).map_err(NgpError::Other)?;
+        m.normals = Some(normals_on(field, &m.positions)?);
         if in_source {
             for p in &mut m.positions {
                 *p = self.transform.from_unit(*p);
