@@ -46,6 +46,8 @@ mod parity;
 mod parity_display;
 #[cfg(test)]
 mod parity_nerf;
+#[cfg(test)]
+mod parity_sampler;
 
 pub use context::{
     AdapterPolicy, Counters, GpuContext, GpuCounts, GpuFeatures, device_descriptor, per_step_counts, pick_adapter,
@@ -203,7 +205,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 max_step,
                 min_step,
                 has_alpha,
-                _pad2,
+                uniform_n,
                 bwd_wg,
                 bg_r,
                 bg_g,
@@ -211,7 +213,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 jitter,
                 min_t,
                 dens_stride,
-                _pad0,
+                contract,
                 _pad1
             }),
         ),

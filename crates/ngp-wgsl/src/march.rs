@@ -48,8 +48,8 @@ pub struct MarchParams {
     /// 1 when the training images have alpha: training rays then draw a random background that the target is
     /// composited over (black otherwise).
     pub has_alpha: u32,
-    /// Unused; always 0.
-    pub _pad2: u32,
+    /// The uniform sampler's samples per ray; 0: march the occupancy grid.
+    pub uniform_n: u32,
     /// Workgroup size of the per-sample backward; 0: no backward (the
     /// gradient tail is left alone).
     pub bwd_wg: u32,
@@ -65,8 +65,9 @@ pub struct MarchParams {
     pub min_t: f32,
     /// Floats per sample of the density pass's output (log-density first).
     pub dens_stride: u32,
-    /// Padding to 96 bytes; always 0.
-    pub _pad0: u32,
+    /// 1: a contracted (unbounded) scene, its positions contracted and its rays sampled from `CONTRACT_NEAR`
+    /// to `CONTRACT_FAR` linearly in disparity (with the uniform sampler).
+    pub contract: u32,
     /// Padding to 96 bytes; always 0.
     pub _pad1: u32,
 }

@@ -74,11 +74,15 @@ pub fn default_target_samples(ctx: &crate::context::GpuContext) -> Option<u32> {
 /// Whether the GPU path runs a configuration (an `Unsupported` error saying why not).
 pub fn check_supported(config: &NerfConfig) -> Result<()> {
     let why = |w: &str| Err(GpuError::Unsupported(format!("the GPU NeRF path does not support {w} yet")));
-    if config.sampler != Sampler::Occupancy {
-        return why("the uniform and proposal samplers (use --sampler occupancy)");
-    }
-    if config.contract {
-        return why("scene contraction");
+    match config.sampler {
+        Sampler::Occupancy => {}
+        Sampler::Uniform { n } if n as usize > MAX_SAMPLES_PER_RAY => {
+            return Err(GpuError::Unsupported(format!(
+                "the uniform sampler on the GPU takes at most {MAX_SAMPLES_PER_RAY} samples per ray, not {n}"
+            )));
+        }
+        Sampler::Uniform { .. } => {}
+        Sampler::Proposal(_) => return why("the proposal sampler (use --sampler occupancy or uniform)"),
     }
     if config.distortion_weight > 0.0 {
         return why("the distortion loss");
@@ -179,7 +183,9 @@ fn step_params(
         mode: 0,
         has_alpha: frames.1 as u32,
         bwd_wg: gpu.field.backward_workgroup(),
-        min_t: MIN_TRANSMITTANCE,
+        // The uniform sampler keeps every sample (as the CPU's); the
+        // occupancy sampler's rays stop where they turn opaque.
+        min_t: if gpu.model.config.sampler == Sampler::Occupancy { MIN_TRANSMITTANCE } else { 0.0 },
         ..gpu.march_params(n_rays, bufs.capacity)
     }
 }
@@ -223,8 +229,14 @@ impl GpuNerfModel {
 
     pub(crate) fn march_params(&self, n_rays: usize, capacity: usize) -> MarchParams {
         let mp = &self.model.march;
+        let uniform_n = match self.model.config.sampler {
+            Sampler::Uniform { n } => n,
+            _ => 0,
+        };
         MarchParams {
             n_rays: n_rays as u32,
+            uniform_n,
+            contract: self.model.config.contract as u32,
             capacity: capacity as u32,
             cascades: self.model.grid.cascades as u32,
             max_samples: MAX_SAMPLES_PER_RAY as u32,

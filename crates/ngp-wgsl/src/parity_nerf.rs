@@ -73,16 +73,16 @@ pub(crate) fn model_on(scene: &Scene, aabb_scale: f32, rays: u32, lattice: Latti
     m
 }
 
-struct Batch {
-    geo: Vec<f32>,
-    rays: Vec<f32>,
-    offsets: Vec<u32>,
-    dtt: Vec<f32>,
-    pos: Vec<f32>,
-    dirs: Vec<f32>,
+pub(crate) struct Batch {
+    pub(crate) geo: Vec<f32>,
+    pub(crate) rays: Vec<f32>,
+    pub(crate) offsets: Vec<u32>,
+    pub(crate) dtt: Vec<f32>,
+    pub(crate) pos: Vec<f32>,
+    pub(crate) dirs: Vec<f32>,
 }
 
-fn read_batch(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
+pub(crate) fn read_batch(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
     let ctx = t.ctx();
     let b = &t.bufs;
     let offsets: Vec<u32> = ctx.read("offsets", &b.offsets, n_rays + 1).unwrap();
@@ -175,7 +175,7 @@ fn rays_and_marching_match_cpu() {
 
 /// The first step's batch of `n_rays` rays through the training ops
 /// (no grid update, no Adam: the gradient stays in `grad`).
-fn rays_only(t: &mut GpuNerfTrainer, n_rays: usize) {
+pub(crate) fn rays_only(t: &mut GpuNerfTrainer, n_rays: usize) {
     t.train_rays(0, n_rays).unwrap();
     t.finish_step().unwrap();
 }
@@ -183,7 +183,7 @@ fn rays_only(t: &mut GpuNerfTrainer, n_rays: usize) {
 /// The CPU oracle's gradient and loss sums for a batch read from the
 /// device: the photometric op the CPU trainer runs, then the field's
 /// backward pass.
-fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64) {
+pub(crate) fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64) {
     let dt: Vec<f32> = b.dtt.chunks(2).map(|c| c[0]).collect();
     let t: Vec<f32> = b.dtt.chunks(2).map(|c| c[1]).collect();
     let ray_start: Vec<usize> = b.offsets.iter().map(|&o| o as usize).collect();

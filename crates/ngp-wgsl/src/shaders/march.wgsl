@@ -36,7 +36,8 @@ struct MarchParams {
     max_step: f32,
     min_step: f32,
     has_alpha: u32,
-    _pad2: u32,
+    // The uniform sampler's samples per ray (0: march the occupancy grid).
+    uniform_n: u32,
     // Workgroup size of the per-sample backward (its indirect arguments).
     bwd_wg: u32,
     // Render rays: background and start jitter.
@@ -47,9 +48,15 @@ struct MarchParams {
     // `used`: the early stop, and the density pass's floats per sample.
     min_t: f32,
     dens_stride: u32,
-    _pad0: u32,
+    // 1: a contracted (unbounded) scene, sampled from CONTRACT_NEAR to
+    // CONTRACT_FAR linearly in disparity (uniform sampler only).
+    contract: u32,
     _pad1: u32,
 }
+
+// sampler::{CONTRACT_NEAR, CONTRACT_FAR}.
+const CONTRACT_NEAR: f32 = 0.02;
+const CONTRACT_FAR: f32 = 1000.0;
 
 // Occupancy-grid update points: `n_per_cascade` cells per cascade, the first
 // `n_uniform` of them uniform, the rest uniform among the occupied cells
@@ -275,9 +282,71 @@ fn step_dt(t: f32) -> f32 {
     return clamp(t * prm.cone_angle, prm.min_step, prm.max_step);
 }
 
+// A sample's field position (as NerfModel::to_field): in a contracted
+// scene, mip-NeRF 360's L-inf contraction of the unit cube's [-1, 1]
+// coordinates into [-2, 2], then into [0, 1]; else over the aabb.
+fn sample_field(p: vec3<f32>) -> vec3<f32> {
+    if prm.contract != 0u {
+        let x = (p - vec3<f32>(0.5)) * 2.0;
+        let m = max(abs(x.x), max(abs(x.y), abs(x.z)));
+        let f = select((2.0 - 1.0 / m) / m, 1.0, m <= 1.0);
+        return (x * f + vec3<f32>(2.0)) * 0.25;
+    }
+    return to_field(p, prm.aabb_lo, prm.aabb_hi);
+}
+
 fn to_field(p: vec3<f32>, lo: f32, hi: f32) -> vec3<f32> {
     let s = 1.0 / (hi - lo);
     return vec3<f32>((p.x - lo) * s, (p.y - lo) * s, (p.z - lo) * s);
+}
+
+// Distance at normalised coordinate s of the span (sampler::s_to_t):
+// linear, or linear in disparity in a contracted scene.
+fn s_to_t(s: f32, t0: f32, t1: f32) -> f32 {
+    if prm.contract != 0u { return 1.0 / ((1.0 - s) / t0 + s / t1); }
+    return t0 + s * (t1 - t0);
+}
+
+// Writes sample s: its field position, direction, dt and t.
+fn put_sample(s: u32, o: vec3<f32>, d: vec3<f32>, t: f32, dt: f32) {
+    let q = sample_field(o + t * d);
+    for (var a = 0u; a < 3u; a += 1u) {
+        positions[s * 3u + a] = q[a];
+        dirs[s * 3u + a] = d[a];
+    }
+    dtt[s * 2u] = dt;
+    dtt[s * 2u + 1u] = t;
+}
+
+// The uniform sampler (as sampler::sample_rays): `uniform_n` stratified
+// samples of ray r over its span (entry, exit), each at a random point of its stratum
+// in training (one value per sample) and at the ray's jitter (0.5: the
+// centre) for render rays; like march_ray, writes the first `limit` from
+// `base` with `fill`, a render ray's waves going on from the next sample.
+fn uniform_ray(r: u32, fill: bool, base: u32, limit: u32, state: f32, span: vec2<f32>) -> u32 {
+    let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
+    let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
+    let t0 = span.x;
+    let t1 = span.y;
+    let total = prm.uniform_n;
+    let key = pcg_hash(step_key(prm.seed, prm.step) ^ 0x68bc21ebu);
+    var j = select(0u, u32(state), state > 0.0);
+    var n = 0u;
+    while j < total && n < limit {
+        let a = f32(j) / f32(total);
+        let b = f32(j + 1u) / f32(total);
+        let u = select(ray_geo[r * 8u + 6u], random_value(key, r * total + j), prm.mode == 0u);
+        if fill {
+            let dt = s_to_t(b, t0, t1) - s_to_t(a, t0, t1);
+            put_sample(base + n, o, d, s_to_t(a + u * (b - a), t0, t1), dt);
+        }
+        n += 1u;
+        j += 1u;
+    }
+    if fill && prm.mode == 1u {
+        ray_geo[r * 8u + 7u] = select(f32(j), -1.0, j >= total);
+    }
+    return n;
 }
 
 // Marches ray r (as occupancy::march); with `fill`, writes its first
@@ -291,6 +360,9 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
     let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
     let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
     let jitter = ray_geo[r * 8u + 6u];
+    if prm.uniform_n > 0u && prm.contract != 0u {
+        return uniform_ray(r, fill, base, limit, state, vec2<f32>(CONTRACT_NEAR, CONTRACT_FAR));
+    }
     var t0 = 0.0;
     var t1 = 3.0e38;
     for (var a = 0u; a < 3u; a += 1u) {
@@ -309,6 +381,10 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
         t0 = max(t0, ta);
         t1 = min(t1, tb);
     }
+    if prm.uniform_n > 0u {
+        if !(t0 <= t1) { return 0u; }
+        return uniform_ray(r, fill, base, limit, state, vec2<f32>(t0, t1));
+    }
     if !(t0 <= t1) { return 0u; }
     var t = t0 + step_dt(t0) * jitter;
     if state > 0.0 { t = state; }
@@ -318,16 +394,7 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
         let dt = step_dt(t);
         let k = cascade_of(p);
         if occupied(k, cell_of(p, k)) {
-            if fill {
-                let s = base + n;
-                let q = to_field(p, prm.aabb_lo, prm.aabb_hi);
-                for (var a = 0u; a < 3u; a += 1u) {
-                    positions[s * 3u + a] = q[a];
-                    dirs[s * 3u + a] = d[a];
-                }
-                dtt[s * 2u] = dt;
-                dtt[s * 2u + 1u] = t;
-            }
+            if fill { put_sample(base + n, o, d, t, dt); }
             n += 1u;
             t += dt;
         } else {

@@ -1,0 +1,138 @@
+//! Parity of the GPU's uniform sampler (bounded, and contracted for
+//! unbounded scenes) against the CPU's (`ngp_core::nerf::sampler`): the
+//! samples of a training batch, one training step's gradient and loss, and
+//! a render.
+
+use ngp_core::nerf::model::NerfModel;
+use ngp_core::nerf::occupancy::intersect_cube;
+use ngp_core::nerf::sampler::{CONTRACT_FAR, CONTRACT_NEAR, Sampler, s_to_t};
+
+use crate::context::test_context;
+use crate::march::RAY_GEO_FLOATS;
+use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
+use crate::parity_nerf::{cpu_step, model, read_batch, rays_only, scene};
+use crate::sample::pcg_hash;
+
+/// Samples per ray of the tests.
+const N: u32 = 24;
+
+/// The parity model ([`model`]) with the uniform sampler, contracted or not.
+fn uniform_model(contract: bool, rays: u32) -> NerfModel {
+    let mut m = model(&scene("train"), 1.0, rays);
+    m.config.sampler = Sampler::Uniform { n: N };
+    m.config.contract = contract;
+    m
+}
+
+/// The Rust mirror of the device's per-sample jitter of training ray `r`'s
+/// sample `j` (march.wgsl `uniform_ray`).
+fn jitter(seed: u32, step: u32, r: u32, j: u32) -> f32 {
+    let key = pcg_hash(seed ^ pcg_hash(step.wrapping_add(0x9e37_79b9)));
+    let key = pcg_hash(key ^ 0x68bc_21eb);
+    (pcg_hash((r * N + j) ^ key) >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// A training batch: every ray that meets the cube (every ray, contracted)
+/// has N samples, sample j at the mirror's jitter within stratum j of its
+/// span, t and dt rtol 1e-5 (1e-4 contracted: disparity-linear spacing
+/// divides by small numbers), positions atol 1e-5 through the CPU's
+/// `to_field` (with the contraction); then the batch's gradient and loss
+/// against the CPU's photometric op, every sample used.
+#[test]
+fn uniform_sampler_batches_and_steps_match_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    for contract in [false, true] {
+        let n_rays = 512;
+        let m = uniform_model(contract, n_rays as u32);
+        let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 7).unwrap();
+        rays_only(&mut t, n_rays);
+        let b = read_batch(&t, n_rays);
+        let (lo, hi) = (m.march.aabb_lo, m.march.aabb_hi);
+        let rtol = if contract { 1e-4 } else { 1e-5 };
+        let mut hit = 0;
+        for r in 0..n_rays {
+            let g = &b.geo[r * RAY_GEO_FLOATS..(r + 1) * RAY_GEO_FLOATS];
+            let (o, d) = ([g[0], g[1], g[2]], [g[3], g[4], g[5]]);
+            let span = if contract { Some((CONTRACT_NEAR, CONTRACT_FAR)) } else { intersect_cube(o, d, lo, hi) };
+            let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
+            let Some(span) = span else {
+                assert_eq!(e, a, "ray {r} misses the cube but has samples");
+                continue;
+            };
+            hit += 1;
+            assert_eq!(e - a, N as usize, "ray {r}: {} samples", e - a);
+            for j in 0..N {
+                let s = a + j as usize;
+                let (s0, s1) = (j as f32 / N as f32, (j + 1) as f32 / N as f32);
+                let u = jitter(7, 0, r as u32, j);
+                let want_t = s_to_t(s0 + u * (s1 - s0), span, contract);
+                let want_dt = s_to_t(s1, span, contract) - s_to_t(s0, span, contract);
+                let (gdt, gt) = (b.dtt[s * 2], b.dtt[s * 2 + 1]);
+                assert!((gt - want_t).abs() <= rtol * want_t.abs(), "ray {r} sample {j}: t {gt} vs {want_t}");
+                assert!((gdt - want_dt).abs() <= rtol * want_dt.abs(), "ray {r} sample {j}: dt {gdt} vs {want_dt}");
+                let p = m.to_field([o[0] + gt * d[0], o[1] + gt * d[1], o[2] + gt * d[2]]);
+                for k in 0..3 {
+                    assert!((b.pos[s * 3 + k] - p[k]).abs() < 1e-5, "ray {r} sample {j}: position");
+                    assert_eq!(b.dirs[s * 3 + k], d[k], "ray {r} sample {j}: direction");
+                }
+            }
+        }
+        assert!(hit * 2 > n_rays, "{hit} of {n_rays} rays meet the cube");
+        // Every sample is used (no early stop, as the CPU's uniform sampler).
+        let oc: Vec<u32> = ctx.read("offsets_c", &t.bufs.offsets_c, n_rays + 1).unwrap();
+        assert_eq!(oc, b.offsets, "contract {contract}: the uniform sampler's samples are all used");
+        let n_params = m.params.len();
+        let g: Vec<f32> = ctx.read("grad", &t.grad, n_params).unwrap();
+        let (cpu, cpu_loss) = cpu_step(&m, &b, n_rays);
+        let scale = cpu.iter().fold(0f32, |a, b| a.max(b.abs()));
+        assert!(scale > 0.0, "no gradient");
+        crate::parity::assert_close(&format!("uniform step gradient (contract {contract})"), &g, &cpu, 1e-3 * scale, 1e-3);
+        let (loss, _) = t.last_stats().unwrap();
+        let cpu_loss = cpu_loss / (n_rays * 3) as f64;
+        assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "contract {contract}: loss {loss} vs {cpu_loss}");
+    }
+}
+
+/// A render (60 x 50, centred samples, rays stopping once opaque) of the
+/// uniform-sampler model, bounded and contracted: colour, depth and opacity
+/// against the CPU's render, mean |diff| < 1e-4 and at most 0.2% of the
+/// values off by more than 1e-3.
+#[test]
+fn uniform_sampler_renders_match_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let test = scene("test");
+    for contract in [false, true] {
+        let m = uniform_model(contract, 256);
+        let mut g = GpuNerfModel::new(&ctx, &m).unwrap();
+        let fr = &test.frames[0];
+        let k = fr.intrinsics.resized(60, 50);
+        let cpu = m.render_view(fr, &k, [1.0; 3]);
+        let gpu = g.render_eval(fr, &k, [1.0; 3]).unwrap();
+        let (mut off, mut sum) = (0, 0f64);
+        let pairs = gpu.rgb.iter().zip(&cpu.rgb).chain(gpu.opacity.iter().zip(&cpu.opacity));
+        for (a, b) in pairs {
+            let e = (a - b).abs();
+            assert!(e.is_finite());
+            sum += e as f64;
+            off += (e > 1e-3) as usize;
+        }
+        let n = gpu.rgb.len() + gpu.opacity.len();
+        eprintln!("contract {contract}: mean |diff| {:.2e}, {off} of {n} off by > 1e-3", sum / n as f64);
+        assert!(sum / (n as f64) < 1e-4 && off * 500 <= n, "contract {contract}: mean {} off {off}", sum / n as f64);
+        assert!(cpu.opacity.iter().any(|&o| o > 0.1), "the view should see the field");
+    }
+}
+
+/// What the GPU refuses, by name: the proposal sampler, and more uniform
+/// samples per ray than a ray may march.
+#[test]
+fn the_gpu_refuses_the_proposal_sampler_and_too_many_uniform_samples() {
+    let mut m = uniform_model(false, 64);
+    m.config.sampler = Sampler::Uniform { n: 4096 };
+    let e = crate::nerf_train::check_supported(&m.config).unwrap_err().to_string();
+    assert!(e.contains("at most") && e.contains("4096"), "{e}");
+    m.config.sampler = Sampler::Proposal(Default::default());
+    let e = crate::nerf_train::check_supported(&m.config).unwrap_err().to_string();
+    assert!(e.contains("proposal"), "{e}");
+}
