@@ -27,8 +27,9 @@ pub struct CompositeParams {
     pub backward: u32,
     /// The `wave` entry point: bit 0 a render batch's first wave, bit 1 its last.
     pub wave: u32,
-    /// Padding to 32 bytes; always 0.
-    pub _pad2: u32,
+    /// The distortion loss's weight per ray (lambda / rays of the step; 0: none): mip-NeRF 360's distortion
+    /// loss of each ray's samples, its gradient added to dL/dsigma (as `ngp_core::nerf::ops::distortion`).
+    pub distortion: f32,
 }
 
 /// Floats per packed sample: the field's (r, g, b, sigma) and (dt, t); per

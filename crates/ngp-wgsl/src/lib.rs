@@ -269,7 +269,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 min_transmittance,
                 backward,
                 wave,
-                _pad2
+                distortion
             }),
         ),
     ]

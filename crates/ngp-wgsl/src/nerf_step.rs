@@ -177,13 +177,21 @@ impl StepKernels {
         shaders::record(enc, std::iter::once(&self.decay).chain(prefix).chain(batches).chain(&self.finish));
     }
 
-    /// Records the batch of `p.n_rays` rays with `loss`: rays, marching,
-    /// compaction, the field forward, compositing with the loss, and the
-    /// backward pass into the gradient.
-    pub fn record_rays(&mut self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, p: &MarchParams, loss: Loss) {
+    /// Records the batch of `p.n_rays` rays with `loss` (and the distortion
+    /// loss at weight `lambda`): rays, marching, compaction, the field
+    /// forward, compositing with the loss, and the backward pass into the
+    /// gradient.
+    pub fn record_rays(
+        &mut self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        p: &MarchParams,
+        (loss, lambda): (Loss, f32),
+    ) {
         let n = p.n_rays as usize;
         self.march.set(ctx, p);
-        self.composite.set(ctx, &GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true));
+        let distortion = lambda / n.max(1) as f32;
+        self.composite.set(ctx, &CompositeParams { distortion, ..GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true) });
         shaders::resize_items(&mut self.steps, n as u64);
         shaders::record(enc, &self.steps);
     }

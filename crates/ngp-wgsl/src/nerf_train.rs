@@ -84,9 +84,6 @@ pub fn check_supported(config: &NerfConfig) -> Result<()> {
         Sampler::Uniform { .. } => {}
         Sampler::Proposal(_) => return why("the proposal sampler (use --sampler occupancy or uniform)"),
     }
-    if config.distortion_weight > 0.0 {
-        return why("the distortion loss");
-    }
     if config.network != NetworkKind::Split {
         return why("the single-network field (use the split networks)");
     }
@@ -798,7 +795,8 @@ impl NerfOps for GpuNerfTrainer {
     fn train_rays(&mut self, step: u32, n_rays: usize) -> Result<Option<BatchCounts>> {
         let p = step_params(&self.gpu, &self.bufs, self.seed, step, n_rays, (self.n_frames, self.has_alpha));
         GpuMarch::check(&p, &self.bufs)?;
-        let loss = self.gpu.model.config.loss;
+        let c = &self.gpu.model.config;
+        let loss = (c.loss, c.distortion_weight);
         self.recording(|t, enc| t.kernels.record_rays(&t.gpu.ctx, enc, &p, loss));
         self.last_rays = n_rays;
         self.stats.rays += n_rays as u64;

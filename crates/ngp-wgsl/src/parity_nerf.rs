@@ -82,6 +82,22 @@ pub(crate) struct Batch {
     pub(crate) dirs: Vec<f32>,
 }
 
+/// The compacted batch (the samples compositing and the backward use).
+pub(crate) fn read_compacted(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
+    let ctx = t.ctx();
+    let b = &t.bufs;
+    let offsets: Vec<u32> = ctx.read("offsets_c", &b.offsets_c, n_rays + 1).unwrap();
+    let ns = offsets[n_rays] as usize;
+    Batch {
+        geo: ctx.read("geo", &b.ray_geo, n_rays * RAY_GEO_FLOATS).unwrap(),
+        rays: ctx.read("rays", &b.rays, n_rays * 6).unwrap(),
+        dtt: ctx.read("dtt_c", &b.dtt_c, ns * 2).unwrap(),
+        pos: ctx.read("pos_c", &b.positions_c, ns * 3).unwrap(),
+        dirs: ctx.read("dirs_c", &b.dirs_c, ns * 3).unwrap(),
+        offsets,
+    }
+}
+
 pub(crate) fn read_batch(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
     let ctx = t.ctx();
     let b = &t.bufs;
@@ -181,8 +197,8 @@ pub(crate) fn rays_only(t: &mut GpuNerfTrainer, n_rays: usize) {
 }
 
 /// The CPU oracle's gradient and loss sums for a batch read from the
-/// device: the photometric op the CPU trainer runs, then the field's
-/// backward pass.
+/// device: the photometric op the CPU trainer runs (and the distortion
+/// loss when the model has one), then the field's backward pass.
 pub(crate) fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64) {
     let dt: Vec<f32> = b.dtt.chunks(2).map(|c| c[0]).collect();
     let t: Vec<f32> = b.dtt.chunks(2).map(|c| c[1]).collect();
@@ -193,6 +209,10 @@ pub(crate) fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f6
         SampleBatch { pos: &b.pos, dirs: &b.dirs, dt: &dt, t: &t, ray_start: &ray_start, bg: &bg, target: &target };
     let mut s = NerfScratch::default();
     let sums = photometric(m, &batch, 1.0 / (n_rays * 3) as f32, &mut s);
+    let lambda = m.config.distortion_weight;
+    if lambda > 0.0 {
+        ngp_core::nerf::ops::distortion(&batch, lambda, n_rays, &mut s, &mut Default::default());
+    }
     let mut grad = vec![0f32; m.params.len()];
     m.field.backward(&m.params, &mut grad, &mut s);
     (grad, sums.loss)

@@ -10,7 +10,7 @@ use ngp_core::nerf::sampler::{CONTRACT_FAR, CONTRACT_NEAR, Sampler, s_to_t};
 use crate::context::test_context;
 use crate::march::RAY_GEO_FLOATS;
 use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
-use crate::parity_nerf::{cpu_step, model, read_batch, rays_only, scene};
+use crate::parity_nerf::{cpu_step, model, read_batch, read_compacted, rays_only, scene};
 use crate::sample::pcg_hash;
 
 /// Samples per ray of the tests.
@@ -121,6 +121,38 @@ fn uniform_sampler_renders_match_cpu() {
         eprintln!("contract {contract}: mean |diff| {:.2e}, {off} of {n} off by > 1e-3", sum / n as f64);
         assert!(sum / (n as f64) < 1e-4 && off * 500 <= n, "contract {contract}: mean {} off {off}", sum / n as f64);
         assert!(cpu.opacity.iter().any(|&o| o > 0.1), "the view should see the field");
+    }
+}
+
+/// The distortion loss (weight 1, strong enough to dominate the
+/// gradient's check) with the occupancy and the uniform samplers: the
+/// step's gradient against the CPU's photometric and distortion ops on the
+/// compacted batch the device composited (as the CPU trainer's kept
+/// samples); the photometric loss unchanged.
+#[test]
+fn distortion_loss_gradients_match_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let n_rays = 256;
+    for uniform in [false, true] {
+        let mut m = if uniform { uniform_model(false, n_rays as u32) } else { model(&sc, 1.0, n_rays as u32) };
+        let (g0, l0) = {
+            let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 5).unwrap();
+            rays_only(&mut t, n_rays);
+            (ctx.read::<f32>("grad", &t.grad, m.params.len()).unwrap(), t.last_stats().unwrap().0)
+        };
+        m.config.distortion_weight = 1.0;
+        let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 5).unwrap();
+        rays_only(&mut t, n_rays);
+        let b = read_compacted(&t, n_rays);
+        let g: Vec<f32> = ctx.read("grad", &t.grad, m.params.len()).unwrap();
+        let (cpu, _) = cpu_step(&m, &b, n_rays);
+        let scale = cpu.iter().fold(0f32, |a, b| a.max(b.abs()));
+        let moved = g.iter().zip(&g0).filter(|(a, b)| (*a - *b).abs() > 1e-2 * scale).count();
+        assert!(moved > 100, "uniform {uniform}: the distortion loss moved only {moved} gradients");
+        crate::parity::assert_close(&format!("distortion gradient (uniform {uniform})"), &g, &cpu, 1e-3 * scale, 1e-3);
+        let (loss, _) = t.last_stats().unwrap();
+        assert_eq!(loss, l0, "uniform {uniform}: the reported loss is the photometric one");
     }
 }
 

@@ -87,7 +87,7 @@ pub fn photometric(model: &NerfModel, b: &SampleBatch, inv: f32, s: &mut NerfScr
 
 /// Reused buffers of the distortion and proposal losses.
 #[derive(Default)]
-pub(crate) struct LossScratch {
+pub struct LossScratch {
     fw: Vec<f32>,
     fe: Vec<f32>,
     dpw: Vec<f32>,
@@ -99,7 +99,7 @@ pub(crate) struct LossScratch {
 /// `lambda / rays`), distances normalised by the ray's sampled extent;
 /// its gradient is added to dL/dsigma in `s` (after [`photometric`]).
 /// Returns the loss.
-pub(crate) fn distortion(b: &SampleBatch, lambda: f32, rays: usize, s: &mut NerfScratch, x: &mut LossScratch) -> f64 {
+pub fn distortion(b: &SampleBatch, lambda: f32, rays: usize, s: &mut NerfScratch, x: &mut LossScratch) -> f64 {
     let (kts, kdt) = (b.t, b.dt);
     let mut loss = 0f64;
     for ri in 0..b.rays() {

@@ -4,7 +4,9 @@
 // w_i = T_i alpha_i, C = sum_i w_i c_i + T_n bg, stopping once T < min_t;
 // dL/dC from the loss against the ray's target, then
 // dL/dc_i = w_i dL/dC, dL/dsigma_i = dt_i sum_k dL/dC_k (T_{i+1} c_ik - (C_k - sum_{j<=i} w_j c_jk)).
-// Samples after the last used one get zero gradients.
+// Samples after the last used one get zero gradients. With `distortion`,
+// mip-NeRF 360's distortion loss of every sample of the ray adds its
+// gradient to dL/dsigma (`distortion_backward`).
 
 struct CompositeParams {
     n_rays: u32,
@@ -17,7 +19,8 @@ struct CompositeParams {
     backward: u32,
     // `wave`: bit 0 the first wave of a render batch, bit 1 the last.
     wave: u32,
-    _pad2: u32,
+    // The distortion loss's weight per ray (lambda / rays; 0: none).
+    distortion: f32,
 }
 
 @group(0) @binding(0) var<uniform> prm: CompositeParams;
@@ -107,6 +110,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             d_samples[i * 4u + 3u] = dtt[i * 2u] * ds;
             tr = t_next;
         }
+        if prm.distortion > 0.0 && a1 > a0 { distortion_backward(a0, a1); }
     }
     stats_sh[lid] = st;
     workgroupBarrier();
@@ -116,6 +120,55 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let g = workgroup_index(wid, nwg);
         partials[g * 2u] = sum.x;
         partials[g * 2u + 1u] = sum.y;
+    }
+}
+
+// dL/dw_k of the distortion loss sum_ij w_i w_j |m_i - m_j| + 1/3 sum_i
+// w_i^2 d_i at sample k (midpoint m, width d, weight w; pw and pwm the sums
+// of w and w m before k, tw and twm over the ray), times its weight.
+fn distortion_dw(w: f32, m: f32, d: f32, pw: f32, pwm: f32, tw: f32, twm: f32) -> f32 {
+    let below = m * pw - pwm;
+    let above = (twm - pwm - w * m) - m * (tw - pw - w);
+    return prm.distortion * (2.0 * (below + above) + 2.0 / 3.0 * w * d);
+}
+
+// Adds the distortion loss's dL/dsigma to ray samples a0..a1 (as
+// ops::distortion: distances normalised by the samples' extent, then
+// sampler::weights_backward: dL/dsigma_k = dt_k (g_k T_{k+1} - sum_{j>k}
+// g_j w_j)), in three passes over the samples: the totals of w and w m,
+// of g w, then the gradient.
+fn distortion_backward(a0: u32, a1: u32) {
+    let t0 = dtt[a0 * 2u + 1u] - 0.5 * dtt[a0 * 2u];
+    let inv = 1.0 / max(dtt[(a1 - 1u) * 2u + 1u] + 0.5 * dtt[(a1 - 1u) * 2u] - t0, 1e-6);
+    var tw = 0.0;
+    var twm = 0.0;
+    var tr = 1.0;
+    for (var i = a0; i < a1; i += 1u) {
+        let w = tr * sample_alpha(i);
+        tw += w;
+        twm += w * (dtt[i * 2u + 1u] - t0) * inv;
+        tr *= 1.0 - sample_alpha(i);
+    }
+    var total = 0.0;
+    for (var round = 0u; round < 2u; round += 1u) {
+        var pw = 0.0;
+        var pwm = 0.0;
+        var prefix = 0.0;
+        tr = 1.0;
+        for (var i = a0; i < a1; i += 1u) {
+            let a = sample_alpha(i);
+            let w = tr * a;
+            let m = (dtt[i * 2u + 1u] - t0) * inv;
+            let g = distortion_dw(w, m, dtt[i * 2u] * inv, pw, pwm, tw, twm);
+            prefix += g * w;
+            if round == 1u {
+                d_samples[i * 4u + 3u] += dtt[i * 2u] * (g * (tr - w) - (total - prefix));
+            }
+            pw += w;
+            pwm += w * m;
+            tr *= 1.0 - a;
+        }
+        total = prefix;
     }
 }
 
