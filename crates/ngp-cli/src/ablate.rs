@@ -63,8 +63,30 @@ fn read_json(p: &Path) -> Result<Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: malformed JSON", p.display()))
 }
 
+/// `--device` as the rows' `train` and `eval` take it; row A is refused on
+/// the GPU (its proposal sampler has no GPU path yet).
+fn device_flag(a: &AblateArgs) -> Result<&'static str> {
+    use crate::device::Device;
+    Ok(match a.device.device {
+        Device::Cpu => "cpu",
+        Device::Auto => "auto",
+        Device::Gpu => {
+            if a.rows.iter().any(|k| k.eq_ignore_ascii_case("A")) {
+                bail!(
+                    "row A (the proposal sampler) does not run on the GPU yet; \
+                     use --rows B,C,D with --device gpu, or --device cpu (or auto)"
+                );
+            }
+            "gpu"
+        }
+    })
+}
+
 pub fn run(a: AblateArgs) -> Result<()> {
-    a.device.cpu_only("The ablation")?;
+    if a.device.f16 {
+        bail!("--f16: the ablation trains in f32");
+    }
+    let device = device_flag(&a)?;
     let exe = std::env::current_exe().context("cannot find the ngp executable")?;
     if !a.dir.join("transforms_train.json").exists() {
         bail!(
@@ -75,9 +97,9 @@ pub fn run(a: AblateArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create folder", a.out.display()))?;
     let mut lines = vec![
         format!(
-            "| row | model | training time | peak memory | depth RMSE | test PSNR | fine-network evaluations per ray |"
+            "| row | model | device | training time | peak memory | depth RMSE | test PSNR | fine-network evaluations per ray |"
         ),
-        "| --- | --- | --- | --- | --- | --- | --- |".to_string(),
+        "| --- | --- | --- | --- | --- | --- | --- | --- |".to_string(),
     ];
     let mut times = std::collections::HashMap::new();
     let mut rmses = std::collections::HashMap::new();
@@ -101,6 +123,8 @@ pub fn run(a: AblateArgs) -> Result<()> {
             "--snapshot-every",
             "0",
             "--quiet",
+            "--device",
+            device,
         ];
         let tj = dir.join("train.json");
         let tjs = tj.to_str().context("output path is not UTF-8")?.to_string();
@@ -111,14 +135,14 @@ pub fn run(a: AblateArgs) -> Result<()> {
         if !o.status.success() {
             let err = String::from_utf8_lossy(&o.stderr).trim().to_string();
             println!("row {} failed: {err}", row.key);
-            lines.push(format!("| {} | {} | failed: {} | | | | |", row.key, row.what, err.replace('|', "/")));
+            lines.push(format!("| {} | {} | | failed: {} | | | | |", row.key, row.what, err.replace('|', "/")));
             continue;
         }
         let ej = dir.join("eval.json");
         let snap = dir.join("snapshot.ngp");
         let o = Command::new(&exe)
             .args(["eval", snap.to_str().unwrap_or_default(), a.dir.to_str().unwrap_or_default()])
-            .args(["--json", ej.to_str().unwrap_or_default()])
+            .args(["--json", ej.to_str().unwrap_or_default(), "--device", device])
             .output()
             .context("cannot run ngp eval")?;
         if !o.status.success() {
@@ -130,10 +154,11 @@ pub fn run(a: AblateArgs) -> Result<()> {
         let evals = t["field_evals_per_ray"].as_f64().unwrap_or(f64::NAN);
         let rmse = e["mean_depth_rmse"].as_f64().unwrap_or(f64::NAN);
         let psnr = e["mean_psnr"].as_f64().unwrap_or(f64::NAN);
+        let on = t["device"].as_str().unwrap_or("?").trim_start_matches("the ").to_string();
         times.insert(row.key, secs);
         rmses.insert(row.key, rmse);
         let line = format!(
-            "| {} | {} | {:.1} min ({secs:.0} s) | {rss:.2} GiB | {rmse:.4} | {psnr:.2} dB | {evals:.1} |",
+            "| {} | {} | {on} | {:.1} min ({secs:.0} s) | {rss:.2} GiB | {rmse:.4} | {psnr:.2} dB | {evals:.1} |",
             row.key,
             row.what,
             secs / 60.0

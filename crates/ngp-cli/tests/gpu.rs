@@ -158,9 +158,9 @@ fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
     assert!(stdout.contains("on the CPU") && !stdout.contains("GPU: "), "{stdout}");
     let n = dir.path().join("n");
     let o =
-        ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--sampler", "uniform", "--device", "gpu"]);
+        ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--sampler", "proposal", "--device", "gpu"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("does not support the uniform"), "{err}");
+    assert!(!o.status.success() && err.contains("does not support the proposal"), "{err}");
     assert!(!n.join("snapshot.ngp").exists(), "a refused run wrote a snapshot");
     assert!(!err.contains("panicked"), "{err}");
     let o = ngp(&["train", s(&asset("pattern.png")), "--out", s(dir.path()), "--device", "tpu"]);
@@ -335,4 +335,43 @@ fn nerf_train_render_and_eval_on_the_gpu() {
         assert!(num("ms_median") > 0.0 && num("samples_per_ray") > 0.0, "{v}");
         assert!(v["device"].as_str().unwrap().starts_with(&dev.to_uppercase()), "{v}");
     }
+}
+
+/// The uniform sampler, contraction and the distortion loss train on the
+/// GPU; `ngp ablate --device gpu` fills rows B, C and D on the device (row
+/// A, the proposal sampler, is refused by name).
+#[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+fn uniform_sampler_contraction_distortion_and_the_ablation_on_the_gpu() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (out, bundled, knot, abl_dir) =
+        (dir.path().join("u"), asset("scene"), asset("knot.obj"), dir.path().join("abl"));
+    let mut args = vec!["train", s(&bundled), "--out", s(&out), "--steps", "20", "--rays-per-step", "512"];
+    args.extend(["--sampler", "uniform", "--samples", "32", "--contract", "--distortion", "0.01", "--device", "gpu"]);
+    let stdout = ok(&ngp(&args));
+    assert!(stdout.contains("training on the GPU"), "{stdout}");
+    assert!(out.join("snapshot.ngp").exists(), "{stdout}");
+    let scene = dir.path().join("synth");
+    let synth = ["synth", "--mesh", s(&knot), "--views", "8", "--width", "32", "--height", "32"];
+    ok(&ngp(&[&synth[..], &["--test-every", "4", "--out", s(&scene)]].concat()));
+    let md = dir.path().join("ablation.md");
+    let abl = |rows: &str| {
+        let mut a = vec!["ablate", s(&scene), "--out", s(&abl_dir), "--rays", "256", "--steps", "4"];
+        a.extend(["--rows", rows, "--max-resolution", "64", "--markdown", s(&md), "--device", "gpu"]);
+        ngp(&a)
+    };
+    let o = abl("A,B");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("row A") && err.contains("--rows B,C,D"), "{err}");
+    ok(&abl("B,C,D"));
+    let table = std::fs::read_to_string(&md).unwrap();
+    let rows: Vec<&str> = table.lines().filter(|l| ["| B ", "| C ", "| D "].iter().any(|k| l.starts_with(k))).collect();
+    assert_eq!(rows.len(), 3, "{table}");
+    for r in &rows {
+        assert!(r.contains("| GPU ") && r.contains(" GiB ") && r.contains(" dB ") && !r.contains("NaN"), "{table}");
+    }
+    assert!(rows[0].ends_with("| 64.0 |") && rows[1].ends_with("| 64.0 |"), "uniform rows: 64 evaluations: {table}");
 }

@@ -9,6 +9,7 @@
 
 use ngp_core::config::Loss;
 use ngp_core::nerf::occupancy::{CELLS, MIN_TRANSMITTANCE, UpdateCounts};
+use ngp_core::nerf::sampler::Sampler;
 
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, CompositeParams, GpuComposite};
@@ -87,8 +88,13 @@ impl StepKernels {
         let composite =
             Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
         let mut steps = gpu.march.bind_march(ctx, &march, b.frames, b.images, &gpu.occupancy.bits, r)?;
-        let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
-        steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, FWD_ARGS)?);
+        // The density pass finds where the occupancy sampler's rays turn
+        // opaque; the uniform sampler keeps every sample (`used` with
+        // `min_t` 0 stops no ray, whatever the density buffer holds).
+        if gpu.model.config.sampler == Sampler::Occupancy {
+            let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
+            steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, FWD_ARGS)?);
+        }
         steps.extend(gpu.march.bind_compact(ctx, &march, r)?);
         let fb = NerfForward { params: b.adam.params, positions: &r.positions_c, dirs: &r.dirs_c, out: b.field_out };
         steps.push(gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, FWD_ARGS)?);
@@ -191,7 +197,8 @@ impl StepKernels {
         let n = p.n_rays as usize;
         self.march.set(ctx, p);
         let distortion = lambda / n.max(1) as f32;
-        self.composite.set(ctx, &CompositeParams { distortion, ..GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true) });
+        self.composite
+            .set(ctx, &CompositeParams { distortion, ..GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true) });
         shaders::resize_items(&mut self.steps, n as u64);
         shaders::record(enc, &self.steps);
     }

@@ -10,7 +10,7 @@ use ngp_core::nerf::sampler::{CONTRACT_FAR, CONTRACT_NEAR, Sampler, s_to_t};
 use crate::context::test_context;
 use crate::march::RAY_GEO_FLOATS;
 use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
-use crate::parity_nerf::{cpu_step, model, read_batch, read_compacted, rays_only, scene};
+use crate::parity_nerf::{cpu_step, model, rays_only, read_batch, read_compacted, scene};
 use crate::sample::pcg_hash;
 
 /// Samples per ray of the tests.
@@ -87,7 +87,13 @@ fn uniform_sampler_batches_and_steps_match_cpu() {
         let (cpu, cpu_loss) = cpu_step(&m, &b, n_rays);
         let scale = cpu.iter().fold(0f32, |a, b| a.max(b.abs()));
         assert!(scale > 0.0, "no gradient");
-        crate::parity::assert_close(&format!("uniform step gradient (contract {contract})"), &g, &cpu, 1e-3 * scale, 1e-3);
+        crate::parity::assert_close(
+            &format!("uniform step gradient (contract {contract})"),
+            &g,
+            &cpu,
+            1e-3 * scale,
+            1e-3,
+        );
         let (loss, _) = t.last_stats().unwrap();
         let cpu_loss = cpu_loss / (n_rays * 3) as f64;
         assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "contract {contract}: loss {loss} vs {cpu_loss}");

@@ -323,8 +323,12 @@ impl Trainer {
         match &mut self.inner {
             Inner::NerfCpu(t) => Ok(t.total_field_evals as f64 / t.total_rays.max(1) as f64),
             Inner::NerfGpu(t, _) => {
+                // As the CPU's count: the occupancy sampler's density pass
+                // over every marched sample, then the full field on the used ones.
+                let occupancy = t.gpu.model.config.sampler == ngp_core::nerf::sampler::Sampler::Occupancy;
                 let s = t.read_stats()?;
-                Ok(s.samples_marched as f64 / s.rays.max(1) as f64)
+                let evals = if occupancy { s.samples_marched + s.samples_used } else { s.samples_used };
+                Ok(evals as f64 / s.rays.max(1) as f64)
             }
             _ => Err(self.not("a NeRF")),
         }
