@@ -31,6 +31,11 @@ pub struct TrainOptions {
     /// NeRF: learning rate of the hash tables alone.
     #[arg(long)]
     pub grid_lr: Option<f32>,
+    /// Decay of the EMA of the weights that evaluation, rendering and
+    /// snapshots use (tiny-cuda-nn's `Ema`, e.g. 0.95 as instant-ngp's
+    /// NeRF preset; 0: off, the raw weights). Overrides the config.
+    #[arg(long)]
+    pub ema: Option<f32>,
     /// Loss (huber, l2, l1, relativel2, mape; NeRF default huber, SDF default mape).
     #[arg(long)]
     pub loss: Option<String>,
@@ -109,9 +114,21 @@ impl TrainOptions {
         if let Some(lr) = self.grid_lr {
             adam.grid_learning_rate = lr;
         }
+        self.apply_ema(adam)?;
         if let Some(l) = &self.loss {
             *loss = Loss::parse(l, None)
                 .with_context(|| format!("unknown loss {l:?} (l2, l1, huber, relativel2, mape)"))?;
+        }
+        Ok(())
+    }
+
+    /// Applies `--ema` (in [0, 1)).
+    pub fn apply_ema(&self, adam: &mut ngp_core::config::AdamConfig) -> Result<()> {
+        if let Some(e) = self.ema {
+            if !(0.0..1.0).contains(&e) {
+                bail!("--ema must be in [0, 1) (0: off), got {e}");
+            }
+            adam.ema_decay = e;
         }
         Ok(())
     }
@@ -200,6 +217,7 @@ pub fn image_config(o: &TrainOptions) -> Result<ImageConfig> {
         cfg.optimizer.learning_rate = lr;
         cfg.optimizer.grid_learning_rate = lr;
     }
+    o.apply_ema(&mut cfg.optimizer)?;
     cfg.validate()?;
     Ok(cfg)
 }

@@ -3,6 +3,11 @@
 //! without gradient are left alone, as tiny-cuda-nn) and MLP weights (L2
 //! regularised). Gradients arrive as one buffer per worker thread and are
 //! summed (and cleared) in the same pass.
+//!
+//! With [`AdamConfig::ema_decay`] > 0 the step also keeps tiny-cuda-nn's
+//! `Ema` of the weights ([`Adam::ema`], updated by [`ema_coefficients`] in
+//! the same pass over each block): what evaluation, rendering and
+//! snapshots use, while training goes on with the raw weights.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -31,6 +36,24 @@ pub struct Adam {
     pub v: Vec<f32>,
     /// Steps taken so far (the bias correction's `t` of the next step is `step + 1`).
     pub step: u32,
+    /// The exponential moving average of the parameters (bias-corrected),
+    /// one per parameter while [`AdamConfig::ema_decay`] > 0, else empty.
+    /// It starts as a copy of the parameters at the first step with EMA on.
+    pub ema: Vec<f32>,
+}
+
+/// The one EMA rule, used by both backends: after Adam's step number `t`
+/// (1-based) the EMA becomes `a * ema + b * params`, returned as `(a, b)`.
+///
+/// tiny-cuda-nn's `EmaOptimizer`, debiased as it does: the raw average
+/// `r_t = d r_{t-1} + (1 - d) w_t` (from `r_0 = 0`) is kept divided by
+/// `1 - d^t`, so `a = d (1 - d^(t-1)) / (1 - d^t)` and
+/// `b = (1 - d) / (1 - d^t)` (`a + b = 1`; at `t = 1` the EMA is the weights).
+pub fn ema_coefficients(decay: f32, t: u32) -> (f32, f32) {
+    let d = decay as f64;
+    let t = t.max(1) as i32;
+    let new = 1.0 - d.powi(t);
+    ((d * (1.0 - d.powi(t - 1)) / new) as f32, ((1.0 - d) / new) as f32)
 }
 
 const BLOCK: usize = 1 << 14;
@@ -38,7 +61,31 @@ const BLOCK: usize = 1 << 14;
 impl Adam {
     /// Zeroed state for `n` parameters.
     pub fn new(n: usize) -> Self {
-        Self { m: crate::mem::zeroed_f32(n), v: crate::mem::zeroed_f32(n), step: 0 }
+        Self { m: crate::mem::zeroed_f32(n), v: crate::mem::zeroed_f32(n), step: 0, ema: Vec::new() }
+    }
+
+    /// The EMA of the weights when it is kept ([`AdamConfig::ema_decay`] >
+    /// 0 and at least one step taken with it): the weights to evaluate.
+    pub fn ema_weights(&self) -> Option<&[f32]> {
+        (!self.ema.is_empty()).then_some(self.ema.as_slice())
+    }
+
+    /// The weights to evaluate: the EMA when kept, else `params`.
+    pub fn eval_params<'a>(&'a self, params: &'a [f32]) -> &'a [f32] {
+        self.ema_weights().filter(|e| e.len() == params.len()).unwrap_or(params)
+    }
+
+    /// Starts (a copy of `params`) or drops the EMA as `cfg` asks; the
+    /// coefficients of this step's update when kept.
+    fn prepare_ema(&mut self, cfg: &AdamConfig, params: &[f32]) -> Option<(f32, f32)> {
+        if cfg.ema_decay <= 0.0 {
+            self.ema = Vec::new();
+            return None;
+        }
+        if self.ema.len() != params.len() {
+            self.ema = params.to_vec();
+        }
+        Some(ema_coefficients(cfg.ema_decay, self.step))
     }
 
     /// The effective (bias-corrected, decayed) learning rates of the next step:
@@ -55,6 +102,7 @@ impl Adam {
     pub fn step(&mut self, cfg: &AdamConfig, groups: &[ParamGroup], params: &mut [f32], grads: &mut [&mut [f32]]) {
         let (lr_net, lr_grid) = self.learning_rates(cfg);
         self.step += 1;
+        let ema = self.prepare_ema(cfg, params);
         let n = params.len();
         assert!(self.m.len() == n && self.v.len() == n);
         assert!(grads.iter().all(|g| g.len() == n));
@@ -72,6 +120,7 @@ impl Adam {
         let pp = SyncPtr(params.as_mut_ptr());
         let mp = SyncPtr(self.m.as_mut_ptr());
         let vp = SyncPtr(self.v.as_mut_ptr());
+        let ep = SyncPtr(self.ema.as_mut_ptr());
         let gp: Vec<SyncPtr> = grads.iter_mut().map(|g| SyncPtr(g.as_mut_ptr())).collect();
         blocks.par_iter().for_each(|&(s, e, is_grid)| {
             let len = e - s;
@@ -84,44 +133,70 @@ impl Adam {
                     std::slice::from_raw_parts_mut(vp.get().add(s), len),
                 )
             };
-            let mut gs: Vec<&mut [f32]> =
+            let gs: Vec<&mut [f32]> =
                 gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) }).collect();
-            #[cfg(target_arch = "x86_64")]
-            if is_grid && !crate::simd_disabled() {
-                let h = GridHyper { b1, b2, eps, lr: lr_grid };
-                if std::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: AVX-512F is present (checked above); the
-                    // slices are this block's, all `len` long.
-                    unsafe { x86::grid_block(h, p, m, v, &mut gs) };
-                    return;
-                }
-                if std::is_x86_feature_detected!("avx2") {
-                    // SAFETY: AVX2 is present (checked above); the slices
-                    // are this block's, all `len` long.
-                    unsafe { x86_avx2::grid_block(h, p, m, v, &mut gs) };
-                    return;
-                }
-            }
-            let (first, rest) = gs.split_first_mut().expect("at least one gradient buffer");
-            for r in rest.iter_mut() {
-                for (a, b) in first.iter_mut().zip(r.iter_mut()) {
-                    *a += *b;
-                    *b = 0.0;
-                }
-            }
-            let g = &mut **first;
-            if is_grid {
-                grid_block_scalar(GridHyper { b1, b2, eps, lr: lr_grid }, p, m, v, g);
-            } else {
-                for i in 0..len {
-                    let gi = g[i] + l2 * p[i];
-                    g[i] = 0.0;
-                    m[i] = b1 * m[i] + (1.0 - b1) * gi;
-                    v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
-                    p[i] -= lr_net * m[i] / (v[i].sqrt() + eps);
+            let h = BlockHyper { b1, b2, eps, l2, lr: if is_grid { lr_grid } else { lr_net } };
+            update_block(h, is_grid, p, m, v, gs);
+            if let Some((a, b)) = ema {
+                // SAFETY: as above (`ema` is `n` long when kept).
+                let e = unsafe { std::slice::from_raw_parts_mut(ep.get().add(s), len) };
+                for (e, &p) in e.iter_mut().zip(p.iter()) {
+                    *e = a * *e + b * p;
                 }
             }
         });
+    }
+}
+
+/// Adam's constants for a block.
+#[derive(Clone, Copy)]
+struct BlockHyper {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    l2: f32,
+    lr: f32,
+}
+
+/// One block's Adam step: the workers' gradients `gs` summed and cleared,
+/// hash-table blocks sparse (SIMD where the CPU has it), MLP blocks with L2.
+fn update_block(h: BlockHyper, is_grid: bool, p: &mut [f32], m: &mut [f32], v: &mut [f32], mut gs: Vec<&mut [f32]>) {
+    let BlockHyper { b1, b2, eps, l2, lr } = h;
+    let len = p.len();
+    #[cfg(target_arch = "x86_64")]
+    if is_grid && !crate::simd_disabled() {
+        let h = GridHyper { b1, b2, eps, lr };
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F is present (checked above); the
+            // slices are this block's, all `len` long.
+            unsafe { x86::grid_block(h, p, m, v, &mut gs) };
+            return;
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present (checked above); the slices
+            // are this block's, all `len` long.
+            unsafe { x86_avx2::grid_block(h, p, m, v, &mut gs) };
+            return;
+        }
+    }
+    let (first, rest) = gs.split_first_mut().expect("at least one gradient buffer");
+    for r in rest.iter_mut() {
+        for (a, b) in first.iter_mut().zip(r.iter_mut()) {
+            *a += *b;
+            *b = 0.0;
+        }
+    }
+    let g = &mut **first;
+    if is_grid {
+        grid_block_scalar(GridHyper { b1, b2, eps, lr }, p, m, v, g);
+    } else {
+        for i in 0..len {
+            let gi = g[i] + l2 * p[i];
+            g[i] = 0.0;
+            m[i] = b1 * m[i] + (1.0 - b1) * gi;
+            v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+            p[i] -= lr * m[i] / (v[i].sqrt() + eps);
+        }
     }
 }
 
@@ -303,6 +378,46 @@ mod tests {
         let expect = params[2] - lr * m2 / (v2.sqrt() + 1e-15);
         adam.step(&cfg, &groups, &mut params, &mut [&mut g]);
         assert!((params[2] - expect).abs() < 1e-6, "{} vs {expect}", params[2]);
+    }
+
+    /// The EMA against a hand computation of tiny-cuda-nn's debiased
+    /// average: the first step copies the weights, later steps average
+    /// them with weights `d (1 - d^(t-1)) / (1 - d^t)` and `(1 - d) / (1 - d^t)`;
+    /// it is off (and dropped) at decay 0.
+    #[test]
+    fn ema_follows_the_debiased_average() {
+        let d = 0.9f32;
+        assert_eq!(ema_coefficients(d, 1), (0.0, 1.0));
+        let (a, b) = ema_coefficients(d, 2);
+        assert!((a - 0.9 * 0.1 / 0.19).abs() < 1e-7 && (b - 0.1 / 0.19).abs() < 1e-7, "{a} {b}");
+        assert!((a + b - 1.0).abs() < 1e-7);
+        let cfg = AdamConfig { learning_rate: 0.1, ema_decay: d, l2_reg: 0.0, ..Default::default() };
+        let groups = [ParamGroup { name: "mlp".into(), start: 0, end: 2, is_grid: false }];
+        let mut adam = Adam::new(2);
+        let mut params = vec![1.0f32, -1.0];
+        assert!(adam.ema_weights().is_none());
+        let mut raw = Vec::new();
+        for g in [[1.0f32, -1.0], [0.5, 0.25], [-1.0, 2.0]] {
+            let mut g = g.to_vec();
+            adam.step(&cfg, &groups, &mut params, &mut [&mut g]);
+            raw.push(params.clone());
+        }
+        // The raw average r_t = d r_{t-1} + (1 - d) w_t from 0, divided by 1 - d^t.
+        for i in 0..2 {
+            let mut r = 0.0f64;
+            for w in &raw {
+                r = d as f64 * r + (1.0 - d as f64) * w[i] as f64;
+            }
+            let want = r / (1.0 - (d as f64).powi(3));
+            let got = adam.ema_weights().unwrap()[i] as f64;
+            assert!((got - want).abs() < 1e-6, "param {i}: {got} vs {want}");
+            assert!((got - params[i] as f64).abs() > 1e-3, "the EMA lags the weights");
+        }
+        assert_eq!(adam.eval_params(&params), adam.ema.as_slice());
+        let mut g = vec![0.1f32, 0.1];
+        adam.step(&AdamConfig { ema_decay: 0.0, ..cfg }, &groups, &mut params, &mut [&mut g]);
+        assert!(adam.ema_weights().is_none());
+        assert_eq!(adam.eval_params(&params), params.as_slice());
     }
 
     #[test]

@@ -264,6 +264,13 @@ pub struct AdamConfig {
     pub decay_interval: u32,
     /// Factor applied at each decay (default 0.33).
     pub decay_base: f32,
+    /// tiny-cuda-nn's `Ema` wrapper: after each step the evaluation weights
+    /// become `decay * ema + (1 - decay) * params`, bias-corrected as
+    /// tiny-cuda-nn does ([`crate::adam::ema_coefficients`]); evaluation,
+    /// rendering and snapshots use them while training goes on with the raw
+    /// weights. 0 (the default, and what older snapshots read) turns it off.
+    #[serde(default)]
+    pub ema_decay: f32,
 }
 
 impl Default for AdamConfig {
@@ -278,6 +285,7 @@ impl Default for AdamConfig {
             decay_start: u32::MAX,
             decay_interval: 10_000,
             decay_base: 0.33,
+            ema_decay: 0.0,
         }
     }
 }
@@ -589,7 +597,8 @@ pub fn apply_network_json(net: &mut MlpConfig, v: &Value, name: &str) -> std::re
 }
 
 /// Applies a tiny-cuda-nn `optimizer` object (Adam, optionally wrapped in
-/// ExponentialDecay and/or Ema, whose decay is ignored) onto `adam`.
+/// ExponentialDecay and/or Ema, whose `decay` sets [`AdamConfig::ema_decay`];
+/// an `Ema` without one gets tiny-cuda-nn's default 0.99) onto `adam`.
 pub fn apply_optimizer_json(adam: &mut AdamConfig, v: &Value) -> std::result::Result<(), String> {
     apply_optimizer_inner(adam, v, "optimizer")
 }
@@ -614,6 +623,11 @@ fn apply_optimizer_inner(adam: &mut AdamConfig, v: &Value, name: &str) -> std::r
         }
         "Ema" => {
             s.check_keys(&["otype", "decay", "nested", "full_precision"])?;
+            let decay = s.num("decay")?.unwrap_or(0.99);
+            if !(0.0..1.0).contains(&decay) {
+                return Err(format!("`{name}.decay` must be in [0, 1), got {decay}"));
+            }
+            adam.ema_decay = decay as f32;
             if let Some(n) = s.map.get("nested") {
                 apply_optimizer_inner(adam, n, &format!("{name}.nested"))?;
             }
@@ -920,6 +934,29 @@ mod tests {
         assert_eq!(c.optimizer.decay(20000), 1.0);
         assert!((c.optimizer.decay(30001) - 0.33).abs() < 1e-6);
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn ema_wrapper_sets_its_decay() {
+        // instant-ngp's configs/nerf/base.json: Ema(0.95) around ExponentialDecay around Adam.
+        let v: Value = serde_json::from_str(
+            r#"{"otype": "Ema", "decay": 0.95, "nested": {"otype": "ExponentialDecay", "decay_start": 20000,
+                "nested": {"otype": "Adam", "learning_rate": 1e-2}}}"#,
+        )
+        .unwrap();
+        let mut a = AdamConfig::default();
+        assert_eq!(a.ema_decay, 0.0);
+        apply_optimizer_json(&mut a, &v).unwrap();
+        assert_eq!((a.ema_decay, a.decay_start, a.learning_rate), (0.95, 20000, 1e-2));
+        // No decay: tiny-cuda-nn's default; out of range: an error naming the key.
+        apply_optimizer_json(&mut a, &serde_json::json!({"otype": "Ema"})).unwrap();
+        assert_eq!(a.ema_decay, 0.99);
+        let e = apply_optimizer_json(&mut a, &serde_json::json!({"otype": "Ema", "decay": 1.0})).unwrap_err();
+        assert!(e.contains("optimizer.decay"), "{e}");
+        // An older configuration without the field reads as off.
+        let mut old = serde_json::to_value(AdamConfig::default()).unwrap();
+        old.as_object_mut().unwrap().remove("ema_decay");
+        assert_eq!(serde_json::from_value::<AdamConfig>(old).unwrap().ema_decay, 0.0);
     }
 
     #[test]

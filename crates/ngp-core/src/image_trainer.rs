@@ -191,8 +191,24 @@ impl ImageTrainer {
         (loss, mse)
     }
 
-    /// PSNR of the model rendered at the target's resolution against the
-    /// target (linear colour, clamped to [0, 1], peak 1).
+    /// The model to evaluate, render and snapshot: with the EMA of the
+    /// weights when the optimiser keeps one ([`crate::config::AdamConfig::ema_decay`]),
+    /// else the model as trained.
+    pub fn eval_model(&self) -> std::borrow::Cow<'_, ImageModel> {
+        match self.adam.ema_weights() {
+            Some(e) if e.len() == self.model.params.len() => std::borrow::Cow::Owned(ImageModel {
+                config: self.model.config.clone(),
+                field: self.model.field.clone(),
+                params: e.to_vec(),
+                ..self.model
+            }),
+            _ => std::borrow::Cow::Borrowed(&self.model),
+        }
+    }
+
+    /// PSNR of the model to evaluate ([`ImageTrainer::eval_model`]) rendered
+    /// at the target's resolution against the target (linear colour,
+    /// clamped to [0, 1], peak 1).
     pub fn full_psnr(&self) -> f64 {
         self.full_psnr_both().0
     }
@@ -200,7 +216,7 @@ impl ImageTrainer {
     /// (linear PSNR, sRGB PSNR) of the full image: the second compares the
     /// 8-bit-display encodings (values clamped to [0, 1], then sRGB-encoded).
     pub fn full_psnr_both(&self) -> (f64, f64) {
-        let img = self.model.render(self.target.width, self.target.height);
+        let img = self.eval_model().render(self.target.width, self.target.height);
         let srgb = |v: &[f32]| v.iter().map(|&c| linear_to_srgb(c)).collect::<Vec<f32>>();
         (psnr(&img.data, &self.target.data), psnr(&srgb(&img.data), &srgb(&self.target.data)))
     }
@@ -283,6 +299,30 @@ mod tests {
         // Rendering at another resolution works.
         let big = back.render(128, 96);
         assert_eq!(big.data.len(), 128 * 96 * 3);
+    }
+
+    /// With `ema_decay`, training goes on with the raw weights while
+    /// evaluation, rendering and snapshots use their EMA.
+    #[test]
+    fn evaluation_uses_the_ema_of_the_weights() {
+        let mut cfg = ImageConfig {
+            encoding: HashGridConfig { n_levels: 4, log2_hashmap_size: 12, ..ImageConfig::default().encoding },
+            batch_size: 1024,
+            ..Default::default()
+        };
+        cfg.optimizer.ema_decay = 0.9;
+        let mut t = ImageTrainer::new(cfg, pattern(16, 16), 3).unwrap();
+        assert!(matches!(t.eval_model(), std::borrow::Cow::Borrowed(_)), "no EMA before the first step");
+        for _ in 0..5 {
+            t.step();
+        }
+        let ema = t.adam.ema_weights().unwrap().to_vec();
+        assert_ne!(ema, t.model.params, "the EMA lags the raw weights");
+        let e = t.eval_model();
+        assert_eq!(e.params, ema);
+        assert_eq!(t.full_psnr_both().0, crate::image_io::psnr(&e.render(16, 16).data, &t.target.data));
+        assert_ne!(e.render(16, 16).data, t.model.render(16, 16).data);
+        assert_eq!(e.to_snapshot(Some(&t.adam)).params, ema);
     }
 
     #[test]

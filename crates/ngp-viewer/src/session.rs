@@ -383,10 +383,10 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
     // The slot's lock is never held while waiting for the model's (which a
     // render holds), so the UI thread never waits behind a render.
     match shared.gpu_model() {
-        Some(m) => m.lock().unwrap().copy_from(&t.gpu, t.step)?,
+        Some(m) => t.copy_eval_to(&mut m.lock().unwrap())?,
         None => {
             let mut m = GpuNerfModel::new(t.ctx(), &t.gpu.model)?;
-            m.copy_from(&t.gpu, t.step)?;
+            t.copy_eval_to(&mut m)?;
             let copy = m.params.size() + m.occupancy.bits.size() + m.occupancy.density.size();
             shared.gpu_bytes.store(t.device_bytes() + copy, Ordering::SeqCst);
             *shared.gpu_model.lock().unwrap() = Some(Arc::new(Mutex::new(m)));

@@ -105,7 +105,7 @@ impl GpuAdam {
     /// Sets the learning rates and the rest of the uniform for the update
     /// after `step` steps (seen by the work submitted from now on).
     pub fn set_step(&self, ctx: &GpuContext, cfg: &AdamConfig, step: u32) {
-        let lr = ngp_core::adam::Adam { m: Vec::new(), v: Vec::new(), step }.learning_rates(cfg);
+        let lr = ngp_core::adam::Adam { step, ..Default::default() }.learning_rates(cfg);
         let u = Self::uniform_of(self.n, self.n_groups as usize, cfg, lr);
         ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&u));
     }
@@ -136,5 +136,69 @@ impl GpuAdam {
         self.set_step(ctx, cfg, step);
         shaders::record(enc, [&bound]);
         Ok(())
+    }
+}
+
+/// Mirror of WGSL `EmaParams` (ema.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct EmaParams {
+    /// Parameters in the flat vector (one thread each).
+    pub n: u32,
+    /// Weight of the old EMA (`ngp_core::adam::ema_coefficients`).
+    pub a: f32,
+    /// Weight of the parameters after the step.
+    pub b: f32,
+    /// Padding to 16 bytes; always 0.
+    pub _pad: u32,
+}
+
+/// The composed WGSL of the EMA kernel (common helpers + ema.wgsl).
+pub fn ema_source() -> String {
+    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::EMA])
+}
+
+/// The EMA of the weights on the device (tiny-cuda-nn's `Ema`, the rule of
+/// `ngp_core::adam::ema_coefficients`): a trainer records it after each
+/// Adam step when `AdamConfig::ema_decay` > 0, and evaluates with the
+/// `ema` buffer.
+pub struct GpuEma {
+    /// Parameters it averages.
+    pub n: usize,
+    /// The EMA, one f32 per parameter (a copy of the parameters when made).
+    pub ema: wgpu::Buffer,
+    uniform: wgpu::Buffer,
+    bound: Bound,
+}
+
+impl GpuEma {
+    /// The kernel over `params` (`n` f32), its EMA starting as a copy of them.
+    pub fn new(ctx: &GpuContext, n: usize, params: &wgpu::Buffer) -> Result<Self> {
+        ctx.check_binding("parameters", n as u64 * 4)?;
+        if params.size() < n as u64 * 4 {
+            return Err(GpuError::Unsupported("EMA: the parameter buffer is too small".into()));
+        }
+        let kernel = Kernel::new(ctx, "ema", &ema_source(), 256)?;
+        let ema = ctx.zeros("ema of the weights", n)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(params, 0, &ema, 0, n as u64 * 4);
+        ctx.submit([enc.finish()]);
+        let uniform = ctx.uniform("ema params", &EmaParams { n: n as u32, a: 0.0, b: 1.0, _pad: 0 });
+        let bound =
+            kernel.bound(ctx, &[("prm", &uniform), ("params", params), ("ema", &ema)], Launch::Threads(n as u64))?;
+        Ok(Self { n, ema, uniform, bound })
+    }
+
+    /// Sets the coefficients of the update after Adam's step number `t`
+    /// (1-based; seen by the work submitted from now on).
+    pub fn set_step(&self, ctx: &GpuContext, decay: f32, t: u32) {
+        let (a, b) = ngp_core::adam::ema_coefficients(decay, t);
+        let u = EmaParams { n: self.n as u32, a, b, _pad: 0 };
+        ctx.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&u));
+    }
+
+    /// The update, bound once, to record after Adam.
+    pub fn bound(&self) -> &Bound {
+        &self.bound
     }
 }

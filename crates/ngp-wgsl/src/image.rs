@@ -15,7 +15,7 @@ use ngp_core::image_trainer::ImageModel;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::train::{StepReport, TrainBackend};
 
-use crate::adam::{AdamBuffers, GpuAdam};
+use crate::adam::{AdamBuffers, GpuAdam, GpuEma};
 use crate::context::{GpuContext, PendingRead};
 use crate::error::{GpuError, Result};
 use crate::mlp::{FieldForward, FieldShape, GpuField, MlpParams, Points};
@@ -44,6 +44,8 @@ pub struct GpuImageTrainer {
     shape: FieldShape,
     fwd: GpuField,
     adam: GpuAdam,
+    /// The EMA of the weights, recorded after Adam, when the optimiser keeps one.
+    ema: Option<GpuEma>,
     /// The step's (seed, step) for the sampler, rewritten per step.
     sample_u: Uniform<SampleParams>,
     /// The step bound once: the batch's positions, the fused forward +
@@ -154,6 +156,7 @@ impl GpuImageTrainer {
             train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64))?,
             adam.bind(ctx, AdamBuffers { params: &params_b, m: &m, v: &v, grad: &grad })?,
         ];
+        let ema = (config.optimizer.ema_decay > 0.0).then(|| GpuEma::new(ctx, n, &params_b)).transpose()?;
         let (to_f16, params16) = if render_storage == Storage::F16 {
             (Some(GpuToF16::new(ctx)?), Some(GpuToF16::alloc(ctx, n)?))
         } else {
@@ -162,6 +165,7 @@ impl GpuImageTrainer {
         Ok(Self {
             ctx: ctx.clone(),
             adam,
+            ema,
             sample_u,
             steps,
             config,
@@ -200,8 +204,11 @@ impl GpuImageTrainer {
         let sp = SampleParams { n_values: (batch * 2) as u32, seed: self.seed, step: self.step, _pad: 0 };
         self.sample_u.set(ctx, &sp);
         self.adam.set_step(ctx, &self.config.optimizer, self.step);
+        if let Some(e) = &self.ema {
+            e.set_step(ctx, self.config.optimizer.ema_decay, self.step + 1);
+        }
         let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("image step") });
-        shaders::record(&mut enc, &self.steps);
+        shaders::record(&mut enc, self.steps.iter().chain(self.ema.as_ref().map(GpuEma::bound)));
         ctx.submit([enc.finish()]);
         self.step += 1;
         self.samples_trained += batch as u64;
@@ -233,7 +240,14 @@ impl GpuImageTrainer {
         ngp_core::train::train(self, budget, report_every, &mut |p, _, t| on_progress(p, t))
     }
 
-    /// Renders the field at the pixel centres of a `width x height` grid.
+    /// The weights to evaluate: the EMA when the optimiser keeps one, else
+    /// the trained parameters.
+    pub fn eval_params(&self) -> &wgpu::Buffer {
+        self.ema.as_ref().map_or(&self.params, |e| &e.ema)
+    }
+
+    /// Renders the field (with [`GpuImageTrainer::eval_params`]) at the
+    /// pixel centres of a `width x height` grid.
     pub fn render(&self, width: u32, height: u32) -> Result<LinearImage> {
         let ctx = &self.ctx;
         let n = width as usize * height as usize;
@@ -241,10 +255,10 @@ impl GpuImageTrainer {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         let params = match (&self.to_f16, &self.params16) {
             (Some(c), Some(p16)) => {
-                c.convert(ctx, &mut enc, &self.params, p16, self.field.n_params)?;
+                c.convert(ctx, &mut enc, self.eval_params(), p16, self.field.n_params)?;
                 p16
             }
-            _ => &self.params,
+            _ => self.eval_params(),
         };
         let b = FieldForward { params, positions: &self.positions, out: &out };
         self.fwd.forward(ctx, &mut enc, b, Points::Pixels { width, height })?;
@@ -252,12 +266,22 @@ impl GpuImageTrainer {
         Ok(LinearImage { width, height, data: ctx.read("render", &out, n * 3)? })
     }
 
-    /// The model as the CPU holds it (reads the parameters back).
+    /// The model as the CPU holds it (reads the trained parameters back).
     pub fn to_model(&self) -> Result<ImageModel> {
+        self.model_of(&self.params)
+    }
+
+    /// The model to evaluate, render and snapshot, as the CPU holds it: with
+    /// the EMA of the weights when the optimiser keeps one (read back).
+    pub fn to_eval_model(&self) -> Result<ImageModel> {
+        self.model_of(self.eval_params())
+    }
+
+    fn model_of(&self, params: &wgpu::Buffer) -> Result<ImageModel> {
         Ok(ImageModel {
             config: self.config.clone(),
             field: self.field.clone(),
-            params: self.ctx.read("params", &self.params, self.field.n_params)?,
+            params: self.ctx.read("params", params, self.field.n_params)?,
             width: self.width,
             height: self.height,
             step: self.step,
@@ -267,7 +291,8 @@ impl GpuImageTrainer {
     /// The optimiser state as the CPU holds it.
     pub fn to_adam(&self) -> Result<Adam> {
         let n = self.field.n_params;
-        Ok(Adam { m: self.ctx.read("adam m", &self.m, n)?, v: self.ctx.read("adam v", &self.v, n)?, step: self.step })
+        let (m, v) = (self.ctx.read("adam m", &self.m, n)?, self.ctx.read("adam v", &self.v, n)?);
+        Ok(Adam { m, v, step: self.step, ema: Vec::new() })
     }
 
     /// The fused field kernels' shape.
@@ -334,7 +359,7 @@ impl LossRead {
 
 /// The learning rate of the hash tables after `step` steps.
 pub(crate) fn learning_rate(config: &ngp_core::config::AdamConfig, step: u32) -> f64 {
-    Adam { m: Vec::new(), v: Vec::new(), step }.learning_rates(config).1 as f64
+    Adam { step, ..Default::default() }.learning_rates(config).1 as f64
 }
 
 impl TrainBackend for GpuImageTrainer {

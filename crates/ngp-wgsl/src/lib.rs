@@ -129,6 +129,7 @@ pub fn all_sources() -> Vec<(String, String)> {
         v.push((format!("mlp_bwd+sdf loss {sc:?}"), sdf_shape.backward_source(sc, shaders::LOSS_SDF, 32)));
     }
     v.push(("adam".into(), adam::source()));
+    v.push(("ema".into(), adam::ema_source()));
     v.push(("sample".into(), sample::sample_source()));
     v.push(("to_f16".into(), sample::to_f16_source()));
     v.push(("composite".into(), composite::source()));
@@ -166,6 +167,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
         ),
         ("AdamParams", rust_layout!(adam::AdamParams { n, n_groups, lr_net, lr_grid, beta1, beta2, epsilon, l2_reg })),
         ("Group", rust_layout!(adam::Group { start, end, is_grid, _pad })),
+        ("EmaParams", rust_layout!(adam::EmaParams { n, a, b, _pad })),
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
         (

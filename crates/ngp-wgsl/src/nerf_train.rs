@@ -36,7 +36,7 @@ use ngp_core::nerf::trainer::StepStats;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::train::{StepReport, TrainBackend};
 
-use crate::adam::{AdamBuffers, GpuAdam};
+use crate::adam::{AdamBuffers, GpuAdam, GpuEma};
 use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
 use crate::context::{GpuContext, PendingRead};
 use crate::display::{DisplayMode, GpuDisplay, GpuImage, PIXEL_FLOATS};
@@ -478,6 +478,8 @@ pub struct GpuNerfTrainer {
     seed: u32,
     groups: Vec<ParamGroup>,
     adam: GpuAdam,
+    /// The EMA of the weights, recorded after Adam, when the optimiser keeps one.
+    ema: Option<GpuEma>,
     /// Adam's first moment, one f32 per parameter.
     pub m: wgpu::Buffer,
     /// Adam's second moment, one f32 per parameter.
@@ -543,6 +545,7 @@ impl GpuNerfTrainer {
         let n_rays = first.min(max_rays);
         let seed = (seed ^ (seed >> 32)) as u32;
         let adam = GpuAdam::new(ctx, n, &groups)?;
+        let ema = (model.config.optimizer.ema_decay > 0.0).then(|| GpuEma::new(ctx, n, &gpu.params)).transpose()?;
         let grad = ctx.zeros("gradient", n)?;
         let field_out = ctx.zeros("field outputs", capacity * OUT_FLOATS)?;
         let ray_out = ctx.zeros("ray outputs", max_rays * RAY_OUT_FLOATS)?;
@@ -568,6 +571,7 @@ impl GpuNerfTrainer {
             stats: GpuNerfStats::default(),
             seed,
             adam,
+            ema,
             groups,
             m,
             v,
@@ -730,16 +734,55 @@ impl GpuNerfTrainer {
         Ok(m)
     }
 
+    /// The model to evaluate, render and snapshot, as the CPU holds it:
+    /// with the EMA of the field's weights when the optimiser keeps one
+    /// (the occupancy grid is the trained one).
+    pub fn to_eval_model(&self) -> Result<NerfModel> {
+        let mut m = self.to_model()?;
+        if let Some(e) = &self.ema {
+            m.params = self.ctx().read("NeRF parameters (EMA)", &e.ema, m.params.len())?;
+        }
+        Ok(m)
+    }
+
+    /// Runs `f` on the device model with the weights to evaluate (the EMA
+    /// when kept) in place of the trained ones (the buffers swapped, not copied).
+    fn with_eval_params<R>(&mut self, f: impl FnOnce(&mut GpuNerfModel) -> R) -> R {
+        let Some(e) = self.ema.as_mut() else { return f(&mut self.gpu) };
+        std::mem::swap(&mut self.gpu.params, &mut e.ema);
+        let r = f(&mut self.gpu);
+        std::mem::swap(&mut self.gpu.params, &mut e.ema);
+        r
+    }
+
+    /// Copies the model to evaluate (parameters, the EMA when kept, and
+    /// occupancy bits) into `dst`, device to device (a viewer's render copy).
+    pub fn copy_eval_to(&self, dst: &mut GpuNerfModel) -> Result<()> {
+        dst.copy_from(&self.gpu, self.step)?;
+        if let Some(e) = &self.ema {
+            let mut enc = self.ctx().device.create_command_encoder(&Default::default());
+            enc.copy_buffer_to_buffer(&e.ema, 0, &dst.params, 0, dst.params.size().min(e.ema.size()));
+            self.ctx().submit([enc.finish()]);
+        }
+        Ok(())
+    }
+
     /// The optimiser state as the CPU holds it.
     pub fn to_adam(&self) -> Result<Adam> {
         let n = self.gpu.model.params.len();
         let ctx = self.ctx();
-        Ok(Adam { m: ctx.read("adam m", &self.m, n)?, v: ctx.read("adam v", &self.v, n)?, step: self.step })
+        Ok(Adam {
+            m: ctx.read("adam m", &self.m, n)?,
+            v: ctx.read("adam v", &self.v, n)?,
+            step: self.step,
+            ema: Vec::new(),
+        })
     }
 
-    /// Renders a view with the current parameters and grid.
+    /// Renders a view with the weights to evaluate (the EMA when kept) and
+    /// the current grid.
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
-        self.gpu.render_view(frame, k, bg, min_t)
+        self.with_eval_params(|g| g.render_view(frame, k, bg, min_t))
     }
 }
 
@@ -795,7 +838,15 @@ impl NerfOps for GpuNerfTrainer {
 
     fn optimize(&mut self, step: u32) -> Result<()> {
         self.adam.set_step(&self.gpu.ctx, &self.gpu.model.config.optimizer, step);
-        self.recording(|t, enc| t.kernels.record_adam(enc));
+        if let Some(e) = &self.ema {
+            e.set_step(&self.gpu.ctx, self.gpu.model.config.optimizer.ema_decay, step + 1);
+        }
+        self.recording(|t, enc| {
+            t.kernels.record_adam(enc);
+            if let Some(e) = &t.ema {
+                shaders::record(enc, [e.bound()]);
+            }
+        });
         self.finish_step()
     }
 }

@@ -402,7 +402,7 @@ fn adam_matches_cpu() {
     let v: Vec<f32> = (0..n).map(|_| rng.uniform(0.0, 0.01)).collect();
     let grad: Vec<f32> = (0..n).map(|i| if i % 3 == 0 { 0.0 } else { rng.uniform(-1.0, 1.0) }).collect();
     let step = 7;
-    let mut adam = Adam { m: m.clone(), v: v.clone(), step };
+    let mut adam = Adam { m: m.clone(), v: v.clone(), step, ema: Vec::new() };
     let mut cp = params.clone();
     let mut cg = grad.clone();
     adam.step(&cfg, &groups, &mut cp, &mut [&mut cg]);
@@ -423,6 +423,53 @@ fn adam_matches_cpu() {
     assert_eq!(rd(&gb), cg, "gradient cleared as on the CPU (sparse grid entries stay 0)");
     // The parameter outside every group is untouched.
     assert_eq!(rd(&pb)[n - 1], params[n - 1]);
+}
+
+/// The EMA of the weights (ema.wgsl after adam.wgsl), against
+/// ngp_core::adam::Adam::step with `ema_decay` over three steps from a
+/// random state (the EMA not a copy of the weights, the grid sparse, one
+/// parameter outside every group): rtol 1e-5 + atol 1e-7.
+#[test]
+fn ema_matches_cpu() {
+    use ngp_core::adam::{Adam, ParamGroup};
+    use ngp_core::config::AdamConfig;
+    let Some(ctx) = test_context() else { return };
+    let (n, split) = (30_001, 20_000);
+    let groups = vec![
+        ParamGroup { name: "grid".into(), start: 0, end: split, is_grid: true },
+        ParamGroup { name: "mlp".into(), start: split, end: n - 1, is_grid: false },
+    ];
+    let cfg = AdamConfig { learning_rate: 3e-3, grid_learning_rate: 2e-2, ema_decay: 0.95, ..Default::default() };
+    let mut rng = Pcg32::new(78, 8);
+    let mut uniform = |n: usize, lo: f32, hi: f32| (0..n).map(|_| rng.uniform(lo, hi)).collect::<Vec<f32>>();
+    let (params, m, v, ema) =
+        (uniform(n, -1.0, 1.0), uniform(n, -0.1, 0.1), uniform(n, 0.0, 0.01), uniform(n, -1.0, 1.0));
+    let grads: Vec<Vec<f32>> = (0..3)
+        .map(|_| uniform(n, -1.0, 1.0).into_iter().enumerate().map(|(i, g)| if i % 3 == 0 { 0.0 } else { g }).collect())
+        .collect();
+    let step = 4;
+    let mut adam = Adam { m: m.clone(), v: v.clone(), step, ema: ema.clone() };
+    let mut cp = params.clone();
+    for g in &grads {
+        adam.step(&cfg, &groups, &mut cp, &mut [&mut g.clone()]);
+    }
+    let gpu = crate::adam::GpuAdam::new(&ctx, n, &groups).unwrap();
+    let (pb, mb, vb) = (ctx.upload("p", &params).unwrap(), ctx.upload("m", &m).unwrap(), ctx.upload("v", &v).unwrap());
+    let gema = crate::adam::GpuEma::new(&ctx, n, &pb).unwrap();
+    ctx.queue.write_buffer(&gema.ema, 0, bytemuck::cast_slice(&ema));
+    for (k, g) in grads.iter().enumerate() {
+        let gb = ctx.upload("g", g).unwrap();
+        let t = step + k as u32;
+        submit(&ctx, |e| {
+            gpu.step(&ctx, e, &cfg, t, crate::adam::AdamBuffers { params: &pb, m: &mb, v: &vb, grad: &gb }).unwrap();
+            gema.set_step(&ctx, cfg.ema_decay, t + 1);
+            crate::shaders::record(e, [gema.bound()]);
+        });
+    }
+    let rd = |b| ctx.read::<f32>("ema", b, n).unwrap();
+    assert_close("params", &rd(&pb), &cp, 1e-7, 1e-5);
+    assert_close("ema", &rd(&gema.ema), &adam.ema, 1e-7, 1e-5);
+    assert!(rd(&gema.ema).iter().zip(&cp).any(|(e, p)| (e - p).abs() > 1e-3), "the EMA lags the weights");
 }
 
 #[test]
@@ -609,7 +656,7 @@ fn image_training_on_the_device_and_snapshots_move_between_backends() {
     let cpu_render = m.render(64, 48);
     for st in storages(&ctx) {
         let (m_, v_) = snap.adam.clone().unwrap();
-        let adam = Adam { m: m_, v: v_, step: m.step };
+        let adam = Adam { m: m_, v: v_, step: m.step, ema: Vec::new() };
         let g = crate::image::GpuImageTrainer::from_model(&ctx, &m, Some(&adam), &target, 3, st).unwrap();
         let tol = if st == Storage::F16 { 5e-3 } else { 1e-4 };
         assert_close(

@@ -62,6 +62,11 @@ impl GpuSdfTrainer {
                 "the Eikonal term does not run on the GPU yet; use --eikonal 0 or --device cpu".into(),
             ));
         }
+        if config.optimizer.ema_decay > 0.0 {
+            return Err(GpuError::Unsupported(
+                "the EMA of the weights is not wired into the GPU SDF trainer yet; use --ema 0 or --device cpu".into(),
+            ));
+        }
         let truth = MeshTruth::new(mesh);
         let model = SdfModel::new(config, truth.transform, truth.region, seed)?;
         let field = &model.field;
@@ -180,6 +185,7 @@ impl GpuSdfTrainer {
             m: self.ctx.read("adam m", &self.m, n)?,
             v: self.ctx.read("adam v", &self.v, n)?,
             step: self.model.step,
+            ema: Vec::new(),
         })
     }
 }

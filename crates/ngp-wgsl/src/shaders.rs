@@ -65,6 +65,8 @@ pub const LOSS_IMAGE: &str = include_str!("shaders/loss_image.wgsl");
 pub const LOSS_SDF: &str = include_str!("shaders/loss_sdf.wgsl");
 /// Adam over the flat parameter vector, one thread per parameter (the gradient is cleared).
 pub const ADAM: &str = include_str!("shaders/adam.wgsl");
+/// The EMA of the weights after an Adam step (see `crate::adam::GpuEma`).
+pub const EMA: &str = include_str!("shaders/ema.wgsl");
 /// Uniform random values in [0, 1) for training batches, a hash of (seed, step, index).
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 /// The f32 -> f16 copy of the parameters that forward kernels read with 16-bit storage.
@@ -554,6 +556,7 @@ mod tests {
             LOSS_IMAGE,
             LOSS_SDF,
             ADAM,
+            EMA,
             SAMPLE,
             TO_F16,
             COMPOSITE,

@@ -185,19 +185,19 @@ impl Trainer {
     pub fn train(&mut self, budget: Budget, report_every: u32, cb: &mut ReportFn) -> Result<()> {
         let report_every = self.report_every(report_every);
         match &mut self.inner {
-            Inner::ImageCpu(t) => {
-                t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || Ok(t.model.to_snapshot(Some(&t.adam)))))?
-            }
+            Inner::ImageCpu(t) => t.train(budget, report_every, &mut |p, t| {
+                cb(p, "", &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+            })?,
             Inner::ImageGpu(t) => {
                 t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || gpu_image_snapshot(t)))?
             }
-            Inner::SdfCpu(t) => {
-                t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || Ok(t.model.to_snapshot(Some(&t.adam)))))?
-            }
+            Inner::SdfCpu(t) => t.train(budget, report_every, &mut |p, t| {
+                cb(p, "", &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+            })?,
             Inner::SdfGpu(t) => t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || gpu_sdf_snapshot(t)))?,
             Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
                 let stats = format!("{}  occupancy {:.1}%", batch_line(st), t.model.grid.occupancy() * 100.0);
-                cb(p, &stats, &mut || Ok(t.model.to_snapshot(Some(&t.adam))));
+                cb(p, &stats, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))));
             })?,
             // The occupancy would need a readback on the GPU.
             Inner::NerfGpu(t, _) => {
@@ -214,14 +214,17 @@ impl Trainer {
     }
 
     /// The model and its optimiser state as a snapshot (either backend's
-    /// snapshot loads on the other).
+    /// snapshot loads on the other). With an EMA of the weights
+    /// (`AdamConfig::ema_decay` > 0) the snapshot holds the EMA'd weights, as
+    /// instant-ngp's (tiny-cuda-nn saves its inference weights): what
+    /// render and eval load, and what a resumed run trains on from.
     pub fn snapshot(&self) -> Result<Snapshot> {
         Ok(match &self.inner {
-            Inner::ImageCpu(t) => t.model.to_snapshot(Some(&t.adam)),
+            Inner::ImageCpu(t) => t.eval_model().to_snapshot(Some(&t.adam)),
             Inner::ImageGpu(t) => gpu_image_snapshot(t)?,
-            Inner::SdfCpu(t) => t.model.to_snapshot(Some(&t.adam)),
+            Inner::SdfCpu(t) => t.eval_model().to_snapshot(Some(&t.adam)),
             Inner::SdfGpu(t) => gpu_sdf_snapshot(t)?,
-            Inner::NerfCpu(t) => t.model.to_snapshot(Some(&t.adam)),
+            Inner::NerfCpu(t) => t.eval_model().to_snapshot(Some(&t.adam)),
             Inner::NerfGpu(t, _) => gpu_nerf_snapshot(t)?,
         })
     }
@@ -237,7 +240,7 @@ impl Trainer {
     /// `width x height` grid (linear RGB).
     pub fn image_render(&self, width: u32, height: u32) -> Result<LinearImage> {
         match &self.inner {
-            Inner::ImageCpu(t) => Ok(t.model.render(width, height)),
+            Inner::ImageCpu(t) => Ok(t.eval_model().render(width, height)),
             Inner::ImageGpu(t) => Ok(t.render(width, height)?),
             _ => Err(self.not("an image")),
         }
@@ -246,8 +249,8 @@ impl Trainer {
     /// An image trainer's model (read back from the GPU).
     pub fn image_model(&self) -> Result<ngp_core::image_trainer::ImageModel> {
         match &self.inner {
-            Inner::ImageCpu(t) => Ok(t.model.clone()),
-            Inner::ImageGpu(t) => Ok(t.to_model()?),
+            Inner::ImageCpu(t) => Ok(t.eval_model().into_owned()),
+            Inner::ImageGpu(t) => Ok(t.to_eval_model()?),
             _ => Err(self.not("an image")),
         }
     }
@@ -255,8 +258,8 @@ impl Trainer {
     /// A NeRF trainer's model (read back from the GPU).
     pub fn nerf_model(&self) -> Result<NerfModel> {
         match &self.inner {
-            Inner::NerfCpu(t) => Ok(t.model.clone()),
-            Inner::NerfGpu(t, _) => Ok(t.to_model()?),
+            Inner::NerfCpu(t) => Ok(t.eval_model().into_owned()),
+            Inner::NerfGpu(t, _) => Ok(t.to_eval_model()?),
             _ => Err(self.not("a NeRF")),
         }
     }
@@ -265,8 +268,8 @@ impl Trainer {
     /// reusing its buffers (a viewer's spare copy); read back on the GPU.
     pub fn nerf_copy_to(&self, dst: &mut NerfModel) -> Result<()> {
         match &self.inner {
-            Inner::NerfCpu(t) => t.model.copy_to(dst),
-            Inner::NerfGpu(t, _) => *dst = t.to_model()?,
+            Inner::NerfCpu(t) => t.eval_copy_to(dst),
+            Inner::NerfGpu(t, _) => *dst = t.to_eval_model()?,
             _ => return Err(self.not("a NeRF")),
         }
         Ok(())
@@ -293,7 +296,7 @@ impl Trainer {
     /// An SDF trainer's model (read back from the GPU) and the mesh's ground truth.
     pub fn sdf_model(&self) -> Result<(SdfModel, &MeshTruth)> {
         match &self.inner {
-            Inner::SdfCpu(t) => Ok((t.model.clone(), &t.truth)),
+            Inner::SdfCpu(t) => Ok((t.eval_model().into_owned(), &t.truth)),
             Inner::SdfGpu(t) => Ok((t.to_model()?, &t.truth)),
             _ => Err(self.not("an SDF")),
         }
@@ -342,7 +345,7 @@ impl Trainer {
     /// Renders a view of a NeRF trainer's model at evaluation quality.
     pub fn nerf_render(&mut self, f: &Frame, k: &Intrinsics, bg: [f32; 3]) -> Result<RenderedView> {
         match &mut self.inner {
-            Inner::NerfCpu(t) => Ok(t.model.render_view(f, k, bg)),
+            Inner::NerfCpu(t) => Ok(t.eval_model().render_view(f, k, bg)),
             Inner::NerfGpu(t, _) => Ok(t.render_view(f, k, bg, MIN_TRANSMITTANCE)?),
             _ => Err(self.not("a NeRF")),
         }
@@ -370,11 +373,11 @@ fn batch_line(st: &ngp_core::nerf::trainer::StepStats) -> String {
 }
 
 fn gpu_image_snapshot(t: &GpuImageTrainer) -> Result<Snapshot> {
-    Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?)))
+    Ok(t.to_eval_model()?.to_snapshot(Some(&t.to_adam()?)))
 }
 
 fn gpu_nerf_snapshot(t: &GpuNerfTrainer) -> Result<Snapshot> {
-    Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?)))
+    Ok(t.to_eval_model()?.to_snapshot(Some(&t.to_adam()?)))
 }
 
 fn gpu_sdf_snapshot(t: &GpuSdfTrainer) -> Result<Snapshot> {

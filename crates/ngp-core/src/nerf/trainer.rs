@@ -21,6 +21,7 @@ use super::scene::Scene;
 use super::schedule::{MAX_RAYS, RAY_MULTIPLE, first_rays, target_on_background, training_ray};
 use super::step::{BatchCounts, NerfOps, NerfSchedule};
 use crate::adam::{Adam, ParamGroup};
+use crate::config::AdamConfig;
 use crate::field::NerfScratch;
 use crate::image_io::mse_to_psnr;
 use crate::parallel::{CHUNK, SyncSlice, Workers};
@@ -334,6 +335,30 @@ impl NerfTrainer {
         }
     }
 
+    /// The model to evaluate, render and snapshot: with the EMA of the
+    /// field's weights when the optimiser keeps one
+    /// ([`AdamConfig::ema_decay`]; the occupancy grid and the proposal
+    /// networks are the trained ones), else the model as trained.
+    pub fn eval_model(&self) -> std::borrow::Cow<'_, NerfModel> {
+        match self.adam.ema_weights() {
+            Some(e) if e.len() == self.model.params.len() => {
+                let mut m = self.model.clone();
+                m.params.copy_from_slice(e);
+                std::borrow::Cow::Owned(m)
+            }
+            _ => std::borrow::Cow::Borrowed(&self.model),
+        }
+    }
+
+    /// [`NerfTrainer::eval_model`] copied into `dst`, a model of the same
+    /// shape, reusing its buffers (a viewer's spare copy).
+    pub fn eval_copy_to(&self, dst: &mut NerfModel) {
+        self.model.copy_to(dst);
+        if let Some(e) = self.adam.ema_weights().filter(|e| e.len() == dst.params.len()) {
+            dst.params.copy_from_slice(e);
+        }
+    }
+
     /// One occupancy-grid update (density at jittered points of the chosen cells).
     pub fn update_grid(&mut self) {
         let cells = self.model.grid.update_cells(&mut self.grid_rng);
@@ -385,6 +410,8 @@ impl NerfTrainer {
 
     /// Adam of each proposal network on the workers' gradients.
     fn step_proposals(&mut self) {
+        // The proposal networks steer sampling during training: no EMA for them.
+        let cfg = AdamConfig { ema_decay: 0.0, ..self.model.config.optimizer.clone() };
         for (li, (adam, prop)) in self.prop_adam.iter_mut().zip(self.model.proposals.iter_mut()).enumerate() {
             let mut grads: Vec<&mut [f32]> = self
                 .workers
@@ -395,7 +422,7 @@ impl NerfTrainer {
                 .map(|g| g.as_mut_slice())
                 .collect();
             if !grads.is_empty() {
-                adam.step(&self.model.config.optimizer, &prop.groups(), &mut prop.params, &mut grads);
+                adam.step(&cfg, &prop.groups(), &mut prop.params, &mut grads);
             }
         }
     }

@@ -344,6 +344,20 @@ pub struct SdfStepStats {
 }
 
 impl SdfTrainer {
+    /// The model to evaluate, render and snapshot: with the EMA of the
+    /// weights when the optimiser keeps one
+    /// ([`crate::config::AdamConfig::ema_decay`]), else the model as trained.
+    pub fn eval_model(&self) -> std::borrow::Cow<'_, SdfModel> {
+        match self.adam.ema_weights() {
+            Some(e) if e.len() == self.model.params.len() => {
+                let mut m = self.model.clone();
+                m.params.copy_from_slice(e);
+                std::borrow::Cow::Owned(m)
+            }
+            _ => std::borrow::Cow::Borrowed(&self.model),
+        }
+    }
+
     /// `source` is the mesh in its own coordinates.
     pub fn new(config: SdfConfig, source: &Mesh, seed: u64) -> Result<Self> {
         config.validate()?;
