@@ -381,7 +381,8 @@ pub struct ImageConfig {
     pub encoding: HashGridConfig,
     /// The MLP from the encoding to RGB (default 64 wide, 2 hidden layers).
     pub network: MlpConfig,
-    /// Adam's settings (default: [`AdamConfig::default`], learning rate 1e-2).
+    /// Adam's settings (default: [`AdamConfig::default`], learning rate
+    /// 1e-2, with an EMA of decay 0.95 for evaluation).
     pub optimizer: AdamConfig,
     /// Loss on each colour channel (default L2).
     pub loss: Loss,
@@ -395,7 +396,10 @@ impl Default for ImageConfig {
     /// two changes for the CPU: T = 2^19 instead of 2^24, so the model and
     /// its Adam state stay well under 1 GiB, and a per-level scale of 1.5
     /// (tiny-cuda-nn's image sample) instead of 2.0, so fewer levels are far
-    /// finer than the image's pixels.
+    /// finer than the image's pixels. Evaluation uses an EMA of the weights
+    /// (decay 0.95, instant-ngp's NeRF value; its image preset has the Ema
+    /// wrapper commented out): +0.44 dB sRGB on albert at 435 steps
+    /// (docs/BENCHMARKS.md).
     fn default() -> Self {
         Self {
             encoding: HashGridConfig {
@@ -408,7 +412,7 @@ impl Default for ImageConfig {
                 lattice: Lattice::Cubic,
             },
             network: MlpConfig::default(),
-            optimizer: AdamConfig::default(),
+            optimizer: AdamConfig { ema_decay: 0.95, ..AdamConfig::default() },
             loss: Loss::L2,
             batch_size: 1 << 16,
         }
@@ -598,8 +602,10 @@ pub fn apply_network_json(net: &mut MlpConfig, v: &Value, name: &str) -> std::re
 
 /// Applies a tiny-cuda-nn `optimizer` object (Adam, optionally wrapped in
 /// ExponentialDecay and/or Ema, whose `decay` sets [`AdamConfig::ema_decay`];
-/// an `Ema` without one gets tiny-cuda-nn's default 0.99) onto `adam`.
+/// an `Ema` without one gets tiny-cuda-nn's default 0.99) onto `adam`. As in
+/// tiny-cuda-nn, an object without an `Ema` wrapper turns the EMA off.
 pub fn apply_optimizer_json(adam: &mut AdamConfig, v: &Value) -> std::result::Result<(), String> {
+    adam.ema_decay = 0.0;
     apply_optimizer_inner(adam, v, "optimizer")
 }
 
