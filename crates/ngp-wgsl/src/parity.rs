@@ -640,14 +640,15 @@ fn image_training_on_the_device_and_snapshots_move_between_backends() {
     // GPU -> snapshot -> CPU renders the same image.
     let dir = tempfile_dir();
     let path = dir.join("gpu.ngp");
-    let model = gpu.to_model().unwrap();
+    // The weights it renders with: the EMA of the weights (the image default).
+    let model = gpu.to_eval_model().unwrap();
     model.to_snapshot(Some(&gpu.to_adam().unwrap())).save(&path).unwrap();
     let back = ImageModel::from_snapshot(&Snapshot::load(&path).unwrap(), &path).unwrap();
     let cpu_img = back.render(80, 50);
     assert_close("GPU-trained model: GPU vs CPU render", &gpu.render(80, 50).unwrap().data, &cpu_img.data, 1e-4, 0.0);
     // The step was bound once: nothing created per step, nothing waited for.
     let c = crate::context::assert_steps_create_nothing(&ctx, 4, || gpu.step());
-    assert_eq!(c.dispatches, 12, "{c:?}");
+    assert_eq!(c.dispatches, 4 * 4, "the step's three kernels and the EMA's: {c:?}");
     // CPU -> snapshot -> GPU, with 16-bit storage where available.
     let mut cpu = ngp_core::image_trainer::ImageTrainer::new(cfg.clone(), target.clone(), 3).unwrap();
     cpu.train(Budget::steps(30), 1000, &mut |_, _| {}).unwrap();

@@ -162,6 +162,23 @@ fn distortion_loss_gradients_match_cpu() {
     }
 }
 
+/// The uniform sampler's steps, with contraction, the distortion loss and
+/// the EMA of the weights, are bound once as the occupancy sampler's: no
+/// buffer or bind group per step, no blocking wait, one submission each.
+#[test]
+fn uniform_sampler_steps_create_nothing_and_never_wait() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let mut m = uniform_model(true, 64);
+    m.config.distortion_weight = 0.01;
+    m.config.optimizer.ema_decay = 0.95;
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    t.step().unwrap();
+    ctx.wait().unwrap();
+    let c = crate::context::assert_steps_create_nothing(&ctx, 3, || t.step());
+    assert!(c.dispatches >= 9 * 3, "{c:?}");
+}
+
 /// What the GPU refuses, by name: the proposal sampler, and more uniform
 /// samples per ray than a ray may march.
 #[test]
