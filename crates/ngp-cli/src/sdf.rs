@@ -57,14 +57,8 @@ pub fn progress_message(p: &Progress) -> String {
     )
 }
 
-/// The GPU to train an SDF on: `--device gpu` (an error with the Eikonal
-/// term, which has no GPU path), or what `auto` picks when there is no
-/// Eikonal term.
-fn sdf_device(o: &TrainOptions, cfg: &SdfConfig) -> Result<Option<ngp_wgsl::context::GpuContext>> {
-    if cfg.eikonal_weight > 0.0 {
-        o.device.cpu_only("SDF training with the Eikonal term")?;
-        return Ok(None);
-    }
+/// The GPU to train an SDF on (`--device`), the Eikonal term included.
+fn sdf_device(o: &TrainOptions, _cfg: &SdfConfig) -> Result<Option<ngp_wgsl::context::GpuContext>> {
     o.device.pick()
 }
 

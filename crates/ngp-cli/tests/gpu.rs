@@ -254,21 +254,12 @@ fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
     assert!(text.contains("on the GPU") && text.contains("IoU"), "{text}");
     let snap = out.join("snapshot.ngp");
     assert_exports_agree(&snap, dir.path(), &[]);
-    // The Eikonal term has no GPU path: one clear error.
-    let o = ngp(&[
-        "train",
-        s(&knot),
-        "--out",
-        s(&dir.path().join("e")),
-        "--steps",
-        "1",
-        "--eikonal",
-        "0.1",
-        "--device",
-        "gpu",
-    ]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("Eikonal") && err.contains("does not run on the GPU"), "{err}");
+    // The Eikonal term trains on the GPU too.
+    let e_out = dir.path().join("e");
+    let mut args = vec!["train", s(&knot), "--out", s(&e_out), "--steps", "10", "--eikonal", "0.1"];
+    args.extend(["--device", "gpu", "--quiet"]);
+    let text = ok(&ngp(&args));
+    assert!(text.contains("on the GPU") && dir.path().join("e/snapshot.ngp").exists(), "{text}");
 }
 
 /// NeRF on the GPU end to end: `train DIR --device gpu` learns the bundled

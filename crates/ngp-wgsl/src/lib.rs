@@ -26,6 +26,7 @@ pub mod bindings;
 pub mod composite;
 pub mod context;
 pub mod display;
+pub mod eikonal;
 pub mod encoding;
 pub mod error;
 pub mod export;
@@ -133,6 +134,7 @@ pub fn all_sources() -> Vec<(String, String)> {
     }
     v.push(("adam".into(), adam::source()));
     v.push(("ema".into(), adam::ema_source()));
+    v.push(("eikonal".into(), eikonal::source()));
     v.push(("sample".into(), sample::sample_source()));
     v.push(("to_f16".into(), sample::to_f16_source()));
     v.push(("composite".into(), composite::source()));
@@ -171,6 +173,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
         ("AdamParams", rust_layout!(adam::AdamParams { n, n_groups, lr_net, lr_grid, beta1, beta2, epsilon, l2_reg })),
         ("Group", rust_layout!(adam::Group { start, end, is_grid, _pad })),
         ("EmaParams", rust_layout!(adam::EmaParams { n, a, b, _pad })),
+        ("EikonalParams", rust_layout!(eikonal::EikonalParams { n, scale, inv_4h, to_loss })),
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
         (

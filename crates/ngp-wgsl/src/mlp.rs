@@ -296,6 +296,17 @@ impl GpuField {
         self.fwd.bound(ctx, &e, Launch::Items(capacity as u64))
     }
 
+    /// As [`GpuField::backward`] over `n` points, bound once (a training
+    /// step's pass over a batch of fixed size).
+    pub fn bind_backward(&self, ctx: &GpuContext, b: FieldBackward, n: usize) -> Result<Bound> {
+        if b.grad.size() < self.shape.n_params() as u64 * 4 || b.d_out.size() < (n * self.shape.mlp.n_out * 4) as u64 {
+            return Err(GpuError::Unsupported("gradient or d_out buffer too small".into()));
+        }
+        let u = ctx.uniform("mlp params", &self.params(n));
+        let g0 = [(0, &u), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.d_out)];
+        self.bwd.bound_groups(ctx, &[&g0, &[(0, b.grad)]], Launch::Threads(n as u64))
+    }
+
     /// Records the fused backward of `n` points with dL/d output given.
     pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: FieldBackward, n: usize) -> Result<()> {
         if b.grad.size() < self.shape.n_params() as u64 * 4 || b.d_out.size() < (n * self.shape.mlp.n_out * 4) as u64 {

@@ -3,8 +3,9 @@
 //! drawn on the CPU by `ngp_core::sdf::MeshTruth::sample_batch` and
 //! uploaded; the fused forward + loss + backward and Adam run on the device
 //! in one submission. Same model, flat parameters, configuration and
-//! snapshots as `ngp_core::sdf::SdfTrainer`. The Eikonal term is not on the
-//! GPU: a configuration with `eikonal_weight > 0` is refused.
+//! snapshots as `ngp_core::sdf::SdfTrainer`. With `eikonal_weight > 0` the
+//! Eikonal term runs on the device too ([`crate::eikonal`]): the host adds
+//! the four probes of each uniform sample to the upload.
 
 use std::time::Instant;
 
@@ -17,6 +18,7 @@ use ngp_core::train::{StepReport, TrainBackend};
 
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::context::GpuContext;
+use crate::eikonal::GpuEikonal;
 use crate::error::{GpuError, Result};
 use crate::image::{LossRead, learning_rate};
 use crate::mlp::{FieldShape, MlpParams};
@@ -44,6 +46,8 @@ pub struct GpuSdfTrainer {
     targets: wgpu::Buffer,
     partials: wgpu::Buffer,
     n_partials: usize,
+    /// The Eikonal term's kernels and buffers (with `eikonal_weight > 0`).
+    eikonal: Option<GpuEikonal>,
     /// Positions and targets of the last step (for parity tests).
     pub last_batch: (Vec<f32>, Vec<f32>),
     /// Samples trained so far.
@@ -54,19 +58,8 @@ pub struct GpuSdfTrainer {
 
 impl GpuSdfTrainer {
     /// A fresh model of `mesh` (initialised as the CPU trainer's for the same seed) with zero Adam state. Fails
-    /// with `eikonal_weight > 0` (the Eikonal term is CPU-only), an invalid configuration, an unsupported field
-    /// shape, or a kernel the device cannot build.
+    /// with an invalid configuration, an unsupported field shape, or a kernel the device cannot build.
     pub fn new(ctx: &GpuContext, config: SdfConfig, mesh: &Mesh, seed: u64) -> Result<Self> {
-        if config.eikonal_weight > 0.0 {
-            return Err(GpuError::Unsupported(
-                "the Eikonal term does not run on the GPU yet; use --eikonal 0 or --device cpu".into(),
-            ));
-        }
-        if config.optimizer.ema_decay > 0.0 {
-            return Err(GpuError::Unsupported(
-                "the EMA of the weights is not wired into the GPU SDF trainer yet; use --ema 0 or --device cpu".into(),
-            ));
-        }
         let truth = MeshTruth::new(mesh);
         let model = SdfModel::new(config, truth.transform, truth.region, seed)?;
         let field = &model.field;
@@ -100,10 +93,13 @@ impl GpuSdfTrainer {
         );
         let g0 = [(0, &u), (1, &levels), (2, &params), (3, &positions), (4, &targets), (5, &partials)];
         let adam = GpuAdam::new(ctx, n, &groups)?;
-        let steps = vec![
-            train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64))?,
-            adam.bind(ctx, AdamBuffers { params: &params, m: &m, v: &v, grad: &grad })?,
-        ];
+        let lambda = model.config.eikonal_weight;
+        let eikonal = (lambda > 0.0 && eikonal_points(batch) > 0)
+            .then(|| GpuEikonal::new(ctx, &shape, (&params, &grad), (eikonal_points(batch), lambda, batch)))
+            .transpose()?;
+        let (eikonal, mut steps) = eikonal.map_or((None, Vec::new()), |(e, s)| (Some(e), s));
+        steps.push(train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64))?);
+        steps.push(adam.bind(ctx, AdamBuffers { params: &params, m: &m, v: &v, grad: &grad })?);
         Ok(Self {
             ctx: ctx.clone(),
             adam,
@@ -119,6 +115,7 @@ impl GpuSdfTrainer {
             targets,
             partials,
             n_partials,
+            eikonal,
             last_batch: (Vec::new(), Vec::new()),
             samples_trained: 0,
             iou: None,
@@ -136,6 +133,9 @@ impl GpuSdfTrainer {
         let (pos, target) = self.truth.sample_batch(&self.model.region, batch, self.seed, self.model.step);
         self.ctx.write(&self.positions, &pos);
         self.ctx.write(&self.targets, &target);
+        if let Some(e) = &self.eikonal {
+            self.ctx.write(&e.probes, &eikonal_probes(&pos));
+        }
         self.adam.set_step(&self.ctx, &self.model.config.optimizer, self.model.step);
         let mut enc =
             self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sdf step") });
@@ -147,12 +147,17 @@ impl GpuSdfTrainer {
         Ok(())
     }
 
-    /// (loss, mean squared distance error) of the last step (waits for it).
+    /// (loss, mean squared distance error) of the last step (waits for
+    /// it); the loss includes the Eikonal term's when there is one.
     pub fn last_stats(&self) -> Result<(f64, f64)> {
         let p: Vec<f32> = self.ctx.read("loss partials", &self.partials, self.n_partials * 2)?;
         let n = self.model.config.batch_size as f64;
         let (l, m) = crate::context::sum_pairs(&p);
-        Ok((l / n, m / n))
+        let eik = match &self.eikonal {
+            Some(e) => crate::context::sum_pairs(&self.ctx.read("eikonal partials", &e.partials, e.n_partials * 2)?).0,
+            None => 0.0,
+        };
+        Ok(((l + eik) / n, m / n))
     }
 
     /// Trains until the budget runs out; progress every `report_every` steps
@@ -188,6 +193,19 @@ impl GpuSdfTrainer {
             ema: Vec::new(),
         })
     }
+}
+
+/// Points of the Eikonal term in a batch of `batch` samples: its uniform
+/// samples, one in eight (as the CPU trainer's).
+fn eikonal_points(batch: usize) -> usize {
+    batch / 8
+}
+
+/// The Eikonal term's probes of a batch's positions (`n x 3`): those of its
+/// uniform samples (index 7 of every 8, as `MeshTruth::sample_batch` lays
+/// them out and the CPU trainer picks them).
+fn eikonal_probes(pos: &[f32]) -> Vec<f32> {
+    crate::eikonal::probes(pos.chunks_exact(3).skip(7).step_by(8).map(|p| [p[0], p[1], p[2]]))
 }
 
 impl TrainBackend for GpuSdfTrainer {
@@ -271,8 +289,9 @@ mod tests {
     #[test]
     fn one_sdf_step_matches_the_cpu_on_its_samples() {
         let Some(ctx) = crate::context::test_context() else { return };
-        for loss in [Loss::Mape, Loss::L2] {
-            let cfg = small(loss);
+        let with_eikonal = SdfConfig { eikonal_weight: 0.5, ..small(Loss::L2) };
+        for cfg in [small(Loss::Mape), small(Loss::L2), with_eikonal] {
+            let loss = cfg.loss;
             let mut g = GpuSdfTrainer::new(&ctx, cfg.clone(), &knot(), 3).unwrap();
             let p0 = g.model.params.clone();
             g.step().unwrap();
@@ -280,18 +299,32 @@ mod tests {
             let n = tgt.len();
             let field = &g.model.field;
             let mut s = ImageScratch::default();
-            field.forward(&p0, &pos, n, &mut s);
+            // The data samples, then the Eikonal term's probes (as the CPU trainer lays them out).
+            let probes = eikonal_probes(&pos);
+            let all: Vec<f32> = pos.iter().chain(&probes).copied().collect();
+            let total = all.len() / 3;
+            field.forward(&p0, &all, total, &mut s);
             let out = s.mlp.output().to_vec();
             let mut cpu_loss = 0f64;
-            s.d_out = out
-                .iter()
-                .zip(&tgt)
-                .map(|(&x, &t)| {
-                    let (l, d) = cfg.loss.eval(x, t);
-                    cpu_loss += l as f64;
-                    d / n as f32
-                })
-                .collect();
+            s.d_out = vec![0.0; total];
+            for i in 0..n {
+                let (l, d) = cfg.loss.eval(out[i], tgt[i]);
+                cpu_loss += l as f64;
+                s.d_out[i] = d / n as f32;
+            }
+            let n_eik = probes.len() / 12;
+            let scale = cfg.eikonal_weight / n_eik.max(1) as f32;
+            let inv_4h = 1.0 / (4.0 * ngp_core::sdf::EIKONAL_H);
+            for j in 0..n_eik {
+                let f = &out[n + 4 * j..n + 4 * j + 4];
+                let gr = (0..4).fold(glam::Vec3::ZERO, |a, k| a + ngp_core::sdf::TETRA[k] * f[k]) * inv_4h;
+                let len = gr.length().max(1e-12);
+                cpu_loss += (scale * (len - 1.0) * (len - 1.0) * n as f32) as f64;
+                let dg = gr * (scale * 2.0 * (len - 1.0) / len);
+                for k in 0..4 {
+                    s.d_out[n + 4 * j + k] = dg.dot(ngp_core::sdf::TETRA[k]) * inv_4h;
+                }
+            }
             let mut grad = vec![0f32; field.n_params];
             field.backward(&p0, &mut grad, &mut s);
             let (gpu_loss, _) = g.last_stats().unwrap();
@@ -338,9 +371,5 @@ mod tests {
         model.to_snapshot(Some(&g.to_adam().unwrap())).save(&p).unwrap();
         let back = SdfModel::from_snapshot(&ngp_core::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
         assert_eq!(back.params, model.params);
-        // The Eikonal term is refused on the GPU.
-        let e =
-            GpuSdfTrainer::new(&ctx, SdfConfig { eikonal_weight: 0.1, ..small(Loss::L2) }, &knot(), 1).err().unwrap();
-        assert!(e.to_string().contains("Eikonal"), "{e}");
     }
 }

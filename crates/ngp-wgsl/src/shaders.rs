@@ -67,6 +67,8 @@ pub const LOSS_SDF: &str = include_str!("shaders/loss_sdf.wgsl");
 pub const ADAM: &str = include_str!("shaders/adam.wgsl");
 /// The EMA of the weights after an Adam step (see `crate::adam::GpuEma`).
 pub const EMA: &str = include_str!("shaders/ema.wgsl");
+/// The SDF's Eikonal term: dL/d output of its probes (see `crate::eikonal`).
+pub const EIKONAL: &str = include_str!("shaders/eikonal.wgsl");
 /// Uniform random values in [0, 1) for training batches, a hash of (seed, step, index).
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 /// The f32 -> f16 copy of the parameters that forward kernels read with 16-bit storage.

@@ -106,8 +106,8 @@ impl Trainer {
         Ok(Self { inner })
     }
 
-    /// Learns the signed distance field of `mesh` (the GPU refuses the
-    /// Eikonal term).
+    /// Learns the signed distance field of `mesh` (on either backend, the
+    /// Eikonal term included).
     pub fn sdf(config: SdfConfig, mesh: &Mesh, seed: u64, backend: &Backend) -> Result<Self> {
         let inner = match backend {
             Backend::Cpu => Inner::SdfCpu(Box::new(SdfTrainer::new(config, mesh, seed)?)),

@@ -399,7 +399,8 @@ impl SdfTrainer {
     fn step_inner(&mut self, apply: bool) -> SdfStepStats {
         let batch = self.model.config.batch_size as usize;
         let (loss_fn, lambda) = (self.model.config.loss, self.model.config.eikonal_weight);
-        let n_eik = if lambda > 0.0 { (batch + 1) / 8 } else { 0 };
+        // The term's points: the batch's uniform samples (index 7 of every 8).
+        let n_eik = if lambda > 0.0 { batch / 8 } else { 0 };
         let step_seed = self.seed ^ ((self.model.step as u64) << 20);
         let (field, params, truth) = (&self.model.field, &self.model.params, &self.truth);
         let region = self.model.region;
