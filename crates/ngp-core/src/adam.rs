@@ -9,6 +9,8 @@
 //! the same pass over each block): what evaluation, rendering and
 //! snapshots use, while training goes on with the raw weights.
 
+use std::borrow::Cow;
+
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -73,6 +75,20 @@ impl Adam {
     /// The weights to evaluate: the EMA when kept, else `params`.
     pub fn eval_params<'a>(&'a self, params: &'a [f32]) -> &'a [f32] {
         self.ema_weights().filter(|e| e.len() == params.len()).unwrap_or(params)
+    }
+
+    /// `model` with the EMA of the weights in place of its `n` parameters
+    /// (written by `set`) when one of that size is kept, else `model`
+    /// itself: a trainer's model to evaluate, render and snapshot.
+    pub fn with_ema<'a, M: Clone>(&self, model: &'a M, n: usize, set: impl FnOnce(&mut M, &[f32])) -> Cow<'a, M> {
+        match self.ema_weights() {
+            Some(e) if e.len() == n => {
+                let mut m = model.clone();
+                set(&mut m, e);
+                Cow::Owned(m)
+            }
+            _ => Cow::Borrowed(model),
+        }
     }
 
     /// Starts (a copy of `params`) or drops the EMA as `cfg` asks; the

@@ -195,15 +195,7 @@ impl ImageTrainer {
     /// weights when the optimiser keeps one ([`crate::config::AdamConfig::ema_decay`]),
     /// else the model as trained.
     pub fn eval_model(&self) -> std::borrow::Cow<'_, ImageModel> {
-        match self.adam.ema_weights() {
-            Some(e) if e.len() == self.model.params.len() => std::borrow::Cow::Owned(ImageModel {
-                config: self.model.config.clone(),
-                field: self.model.field.clone(),
-                params: e.to_vec(),
-                ..self.model
-            }),
-            _ => std::borrow::Cow::Borrowed(&self.model),
-        }
+        self.adam.with_ema(&self.model, self.model.params.len(), |m, e| m.params.copy_from_slice(e))
     }
 
     /// PSNR of the model to evaluate ([`ImageTrainer::eval_model`]) rendered

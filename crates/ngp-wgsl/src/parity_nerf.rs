@@ -84,31 +84,27 @@ pub(crate) struct Batch {
 
 /// The compacted batch (the samples compositing and the backward use).
 pub(crate) fn read_compacted(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
-    let ctx = t.ctx();
     let b = &t.bufs;
-    let offsets: Vec<u32> = ctx.read("offsets_c", &b.offsets_c, n_rays + 1).unwrap();
-    let ns = offsets[n_rays] as usize;
-    Batch {
-        geo: ctx.read("geo", &b.ray_geo, n_rays * RAY_GEO_FLOATS).unwrap(),
-        rays: ctx.read("rays", &b.rays, n_rays * 6).unwrap(),
-        dtt: ctx.read("dtt_c", &b.dtt_c, ns * 2).unwrap(),
-        pos: ctx.read("pos_c", &b.positions_c, ns * 3).unwrap(),
-        dirs: ctx.read("dirs_c", &b.dirs_c, ns * 3).unwrap(),
-        offsets,
-    }
+    read_samples(t, n_rays, [&b.offsets_c, &b.dtt_c, &b.positions_c, &b.dirs_c])
 }
 
+/// The marched batch.
 pub(crate) fn read_batch(t: &GpuNerfTrainer, n_rays: usize) -> Batch {
-    let ctx = t.ctx();
     let b = &t.bufs;
-    let offsets: Vec<u32> = ctx.read("offsets", &b.offsets, n_rays + 1).unwrap();
+    read_samples(t, n_rays, [&b.offsets, &b.dtt, &b.positions, &b.dirs])
+}
+
+/// The rays and the samples in `[offsets, dtt, positions, dirs]`.
+fn read_samples(t: &GpuNerfTrainer, n_rays: usize, [o, dtt, pos, dirs]: [&wgpu::Buffer; 4]) -> Batch {
+    let (ctx, b) = (t.ctx(), &t.bufs);
+    let offsets: Vec<u32> = ctx.read("offsets", o, n_rays + 1).unwrap();
     let ns = offsets[n_rays] as usize;
     Batch {
         geo: ctx.read("geo", &b.ray_geo, n_rays * RAY_GEO_FLOATS).unwrap(),
         rays: ctx.read("rays", &b.rays, n_rays * 6).unwrap(),
-        dtt: ctx.read("dtt", &b.dtt, ns * 2).unwrap(),
-        pos: ctx.read("pos", &b.positions, ns * 3).unwrap(),
-        dirs: ctx.read("dirs", &b.dirs, ns * 3).unwrap(),
+        dtt: ctx.read("dtt", dtt, ns * 2).unwrap(),
+        pos: ctx.read("pos", pos, ns * 3).unwrap(),
+        dirs: ctx.read("dirs", dirs, ns * 3).unwrap(),
         offsets,
     }
 }

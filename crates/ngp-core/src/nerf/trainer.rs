@@ -340,14 +340,7 @@ impl NerfTrainer {
     /// ([`AdamConfig::ema_decay`]; the occupancy grid and the proposal
     /// networks are the trained ones), else the model as trained.
     pub fn eval_model(&self) -> std::borrow::Cow<'_, NerfModel> {
-        match self.adam.ema_weights() {
-            Some(e) if e.len() == self.model.params.len() => {
-                let mut m = self.model.clone();
-                m.params.copy_from_slice(e);
-                std::borrow::Cow::Owned(m)
-            }
-            _ => std::borrow::Cow::Borrowed(&self.model),
-        }
+        self.adam.with_ema(&self.model, self.model.params.len(), |m, e| m.params.copy_from_slice(e))
     }
 
     /// [`NerfTrainer::eval_model`] copied into `dst`, a model of the same

@@ -372,14 +372,7 @@ impl SdfTrainer {
     /// weights when the optimiser keeps one
     /// ([`crate::config::AdamConfig::ema_decay`]), else the model as trained.
     pub fn eval_model(&self) -> std::borrow::Cow<'_, SdfModel> {
-        match self.adam.ema_weights() {
-            Some(e) if e.len() == self.model.params.len() => {
-                let mut m = self.model.clone();
-                m.params.copy_from_slice(e);
-                std::borrow::Cow::Owned(m)
-            }
-            _ => std::borrow::Cow::Borrowed(&self.model),
-        }
+        self.adam.with_ema(&self.model, self.model.params.len(), |m, e| m.params.copy_from_slice(e))
     }
 
     /// `source` is the mesh in its own coordinates.
