@@ -1,10 +1,10 @@
 //! The SDF's Eikonal term on the device (eikonal.wgsl), as the CPU
-//! trainer's (`ngp_core::sdf::SdfTrainer`): the field's forward at the four
+//! trainer's (`ngp_core::sdf::eikonal_penalty` on `eikonal_probes`): the field's forward at the four
 //! tetrahedron probes of each uniform sample, the penalty's dL/d output,
 //! and the field's backward from it into the gradient, bound once.
 
 use bytemuck::{Pod, Zeroable};
-use ngp_core::sdf::{EIKONAL_H, TETRA};
+use ngp_core::sdf::EIKONAL_H;
 
 use crate::context::GpuContext;
 use crate::error::Result;
@@ -29,11 +29,6 @@ pub struct EikonalParams {
 /// The composed WGSL of the penalty kernel (common helpers + eikonal.wgsl).
 pub fn source() -> String {
     shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::EIKONAL])
-}
-
-/// The four probes `p + h e_k` of each point, `4 x 3` floats per point.
-pub fn probes(points: impl Iterator<Item = [f32; 3]>) -> Vec<f32> {
-    points.flat_map(|p| TETRA.iter().flat_map(move |e| [0, 1, 2].map(|a| p[a] + e[a] * EIKONAL_H))).collect()
 }
 
 /// The Eikonal term's kernels and buffers for `n` points per step.

@@ -9,7 +9,7 @@ use ngp_core::adam::Adam;
 use ngp_core::config::{HashGridConfig, Lattice, Loss};
 use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::nerf::camera::ray;
-use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView, SceneFrame};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, march};
 use ngp_core::nerf::ops::{SampleBatch, photometric};
 use ngp_core::nerf::scene::Scene;
@@ -363,18 +363,24 @@ fn gpu_render_matches_cpu() {
     let k = fr.intrinsics.resized(100, 100);
     let cpu = m.render_view(fr, &k, [1.0; 3]);
     let gpu = g.render_eval(fr, &k, [1.0; 3]).unwrap();
-    let mut off = 0;
-    let mut sum = 0f64;
+    assert_renders_close("render", &gpu, &cpu);
+    assert!(gpu.samples > 0 && cpu.opacity.iter().any(|&o| o > 0.5), "the view should see the occupied ball");
+}
+
+/// A GPU render against the CPU's: colour and opacity mean |diff| < 1e-4,
+/// at most 0.2% of the values off by more than 1e-3 (rays whose marching
+/// differs by a step).
+pub(crate) fn assert_renders_close(what: &str, gpu: &RenderedView, cpu: &RenderedView) {
+    let (mut off, mut sum) = (0, 0f64);
     for (a, b) in gpu.rgb.iter().zip(&cpu.rgb).chain(gpu.opacity.iter().zip(&cpu.opacity)) {
         let e = (a - b).abs();
-        assert!(e.is_finite());
+        assert!(e.is_finite(), "{what}: {a} vs {b}");
         sum += e as f64;
         off += (e > 1e-3) as usize;
     }
     let n = gpu.rgb.len() + gpu.opacity.len();
-    eprintln!("render: mean |diff| {:.2e}, {off} of {n} values off by > 1e-3", sum / n as f64);
-    assert!(sum / (n as f64) < 1e-4 && off * 500 <= n, "mean {} off {off}", sum / n as f64);
-    assert!(gpu.samples > 0 && cpu.opacity.iter().any(|&o| o > 0.5), "the view should see the occupied ball");
+    eprintln!("{what}: mean |diff| {:.2e}, {off} of {n} values off by > 1e-3", sum / n as f64);
+    assert!(sum / (n as f64) < 1e-4 && off * 500 <= n, "{what}: mean {} off {off}", sum / n as f64);
 }
 
 /// A render whose batches overflow their sample capacity (rays held back

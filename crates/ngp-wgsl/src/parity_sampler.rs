@@ -10,7 +10,7 @@ use ngp_core::nerf::sampler::{CONTRACT_FAR, CONTRACT_NEAR, Sampler, s_to_t};
 use crate::context::test_context;
 use crate::march::RAY_GEO_FLOATS;
 use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
-use crate::parity_nerf::{cpu_step, model, rays_only, read_batch, read_compacted, scene};
+use crate::parity_nerf::{assert_renders_close, cpu_step, model, rays_only, read_batch, read_compacted, scene};
 use crate::sample::pcg_hash;
 
 /// Samples per ray of the tests.
@@ -115,17 +115,7 @@ fn uniform_sampler_renders_match_cpu() {
         let k = fr.intrinsics.resized(60, 50);
         let cpu = m.render_view(fr, &k, [1.0; 3]);
         let gpu = g.render_eval(fr, &k, [1.0; 3]).unwrap();
-        let (mut off, mut sum) = (0, 0f64);
-        let pairs = gpu.rgb.iter().zip(&cpu.rgb).chain(gpu.opacity.iter().zip(&cpu.opacity));
-        for (a, b) in pairs {
-            let e = (a - b).abs();
-            assert!(e.is_finite());
-            sum += e as f64;
-            off += (e > 1e-3) as usize;
-        }
-        let n = gpu.rgb.len() + gpu.opacity.len();
-        eprintln!("contract {contract}: mean |diff| {:.2e}, {off} of {n} off by > 1e-3", sum / n as f64);
-        assert!(sum / (n as f64) < 1e-4 && off * 500 <= n, "contract {contract}: mean {} off {off}", sum / n as f64);
+        assert_renders_close(&format!("contract {contract}"), &gpu, &cpu);
         assert!(cpu.opacity.iter().any(|&o| o > 0.1), "the view should see the field");
     }
 }

@@ -23,6 +23,7 @@ use crate::error::{GpuError, Result};
 use crate::image::{LossRead, learning_rate};
 use crate::mlp::{FieldShape, MlpParams};
 use crate::shaders::{self, Bound, Kernel, Launch, Scatter};
+use ngp_core::sdf::{eikonal_points, eikonal_probes};
 
 /// The device-side state of an SDF model and its training, with the mesh's ground truth on the host.
 pub struct GpuSdfTrainer {
@@ -195,19 +196,6 @@ impl GpuSdfTrainer {
     }
 }
 
-/// Points of the Eikonal term in a batch of `batch` samples: its uniform
-/// samples, one in eight (as the CPU trainer's).
-fn eikonal_points(batch: usize) -> usize {
-    batch / 8
-}
-
-/// The Eikonal term's probes of a batch's positions (`n x 3`): those of its
-/// uniform samples (index 7 of every 8, as `MeshTruth::sample_batch` lays
-/// them out and the CPU trainer picks them).
-fn eikonal_probes(pos: &[f32]) -> Vec<f32> {
-    crate::eikonal::probes(pos.chunks_exact(3).skip(7).step_by(8).map(|p| [p[0], p[1], p[2]]))
-}
-
 impl TrainBackend for GpuSdfTrainer {
     type Error = GpuError;
     type Extra = ();
@@ -314,16 +302,9 @@ mod tests {
             }
             let n_eik = probes.len() / 12;
             let scale = cfg.eikonal_weight / n_eik.max(1) as f32;
-            let inv_4h = 1.0 / (4.0 * ngp_core::sdf::EIKONAL_H);
             for j in 0..n_eik {
-                let f = &out[n + 4 * j..n + 4 * j + 4];
-                let gr = (0..4).fold(glam::Vec3::ZERO, |a, k| a + ngp_core::sdf::TETRA[k] * f[k]) * inv_4h;
-                let len = gr.length().max(1e-12);
-                cpu_loss += (scale * (len - 1.0) * (len - 1.0) * n as f32) as f64;
-                let dg = gr * (scale * 2.0 * (len - 1.0) / len);
-                for k in 0..4 {
-                    s.d_out[n + 4 * j + k] = dg.dot(ngp_core::sdf::TETRA[k]) * inv_4h;
-                }
+                let (f, d) = (&out[n + 4 * j..n + 4 * j + 4], &mut s.d_out[n + 4 * j..n + 4 * j + 4]);
+                cpu_loss += (scale * ngp_core::sdf::eikonal_penalty(f, scale, d) * n as f32) as f64;
             }
             let mut grad = vec![0f32; field.n_params];
             field.backward(&p0, &mut grad, &mut s);

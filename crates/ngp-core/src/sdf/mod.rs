@@ -305,6 +305,38 @@ impl MeshTruth {
     }
 }
 
+/// The Eikonal penalty `(|g| - 1)^2` of one point from the field `f` at
+/// its four probes (`g` the tetrahedral difference, step [`EIKONAL_H`]);
+/// writes `dL/df_k` of `scale` times it into `d_f` and returns the penalty
+/// (unscaled). The CPU trainer's rule, mirrored by the GPU's eikonal.wgsl.
+pub fn eikonal_penalty(f: &[f32], scale: f32, d_f: &mut [f32]) -> f32 {
+    let g = (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]) / (4.0 * EIKONAL_H);
+    let len = g.length().max(1e-12);
+    let dg = g * (scale * 2.0 * (len - 1.0) / len);
+    for k in 0..4 {
+        d_f[k] = dg.dot(TETRA[k]) / (4.0 * EIKONAL_H);
+    }
+    (len - 1.0) * (len - 1.0)
+}
+
+/// Points of the Eikonal term in a batch of `batch` samples: its uniform
+/// samples (index 7 of every 8).
+pub fn eikonal_points(batch: usize) -> usize {
+    batch / 8
+}
+
+/// The Eikonal term's probes of a batch's positions (`n x 3`, laid out as
+/// [`MeshTruth::sample_batch`] draws them): the four tetrahedron points
+/// `p + EIKONAL_H e_k` of each uniform sample, `4 x 3` floats per sample,
+/// in order (the points the CPU trainer's term uses).
+pub fn eikonal_probes(pos: &[f32]) -> Vec<f32> {
+    let uniform = pos.chunks_exact(3).enumerate().filter(|(i, _)| kind(*i) == Kind::Uniform);
+    uniform
+        .flat_map(|(_, p)| TETRA.map(|e| [p[0] + e.x * EIKONAL_H, p[1] + e.y * EIKONAL_H, p[2] + e.z * EIKONAL_H]))
+        .flatten()
+        .collect()
+}
+
 /// Which of the instant-ngp sample kinds batch index `i` is.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Kind {
@@ -392,8 +424,7 @@ impl SdfTrainer {
     fn step_inner(&mut self, apply: bool) -> SdfStepStats {
         let batch = self.model.config.batch_size as usize;
         let (loss_fn, lambda) = (self.model.config.loss, self.model.config.eikonal_weight);
-        // The term's points: the batch's uniform samples (index 7 of every 8).
-        let n_eik = if lambda > 0.0 { batch / 8 } else { 0 };
+        let n_eik = if lambda > 0.0 { eikonal_points(batch) } else { 0 };
         let step_seed = self.seed ^ ((self.model.step as u64) << 20);
         let (field, params, truth) = (&self.model.field, &self.model.params, &self.truth);
         let region = self.model.region;
@@ -435,14 +466,8 @@ impl SdfTrainer {
                 }
             }
             for j in 0..eik.len() {
-                let f = &out[n + 4 * j..n + 4 * j + 4];
-                let g = (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]) / (4.0 * EIKONAL_H);
-                let len = g.length().max(1e-12);
-                eikl += ((len - 1.0) * (len - 1.0)) as f64;
-                let dg = g * (lambda * inv_e * 2.0 * (len - 1.0) / len);
-                for k in 0..4 {
-                    wk.s.d_out[n + 4 * j + k] = dg.dot(TETRA[k]) / (4.0 * EIKONAL_H);
-                }
+                let (f, d) = (&out[n + 4 * j..n + 4 * j + 4], &mut wk.s.d_out[n + 4 * j..n + 4 * j + 4]);
+                eikl += eikonal_penalty(f, lambda * inv_e, d) as f64;
             }
             wk.data_loss += data;
             w.loss += data * inv_b as f64 + eikl * (lambda * inv_e) as f64;
