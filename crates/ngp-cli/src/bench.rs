@@ -61,6 +61,11 @@ pub struct FieldArgs {
     /// levels, features and table size on the simplex lattice).
     #[arg(long, value_delimiter = ',', default_values_t = [String::from("hash")])]
     pub encoding: Vec<String>,
+    /// Grid shapes measured, comma separated (levels x features per level,
+    /// e.g. `16x2,8x4,6x8`), each with every encoding, trials interleaved;
+    /// the table size and the resolutions 16..2048 are kept.
+    #[arg(long, value_delimiter = ',', value_parser = crate::train::parse_grid_shape, default_values = ["16x2"])]
+    pub grid: Vec<(u32, u32)>,
     #[arg(long)]
     pub json: Option<PathBuf>,
     #[command(flatten)]
@@ -68,21 +73,26 @@ pub struct FieldArgs {
 }
 
 impl FieldArgs {
-    /// The grids of `--encoding`, each with its name: instant-ngp's NeRF
-    /// grid (L=16, F=2, T=2^19, N 16..2048) on the cubic or simplex lattice.
+    /// The grids of `--encoding` x `--grid`, each with its name: instant-ngp's
+    /// NeRF grid (T=2^19, N 16..2048; L=16, F=2 unless `--grid` says
+    /// otherwise) on the cubic or simplex lattice. The name is the
+    /// encoding's, with the shape when it is not 16x2.
     pub fn grids(&self) -> Result<Vec<(String, ngp_core::config::HashGridConfig)>> {
         use ngp_core::config::{HashGridConfig, Lattice};
-        self.encoding
-            .iter()
-            .map(|e| {
-                let lattice = match e.as_str() {
-                    "hash" => Lattice::Cubic,
-                    "simplex" => Lattice::Simplex,
-                    o => anyhow::bail!("unknown encoding {o:?} for bench field (hash, simplex)"),
-                };
-                Ok((e.clone(), HashGridConfig { lattice, ..HashGridConfig::nerf(1.0) }))
-            })
-            .collect()
+        let mut grids = Vec::new();
+        for e in &self.encoding {
+            let lattice = match e.as_str() {
+                "hash" => Lattice::Cubic,
+                "simplex" => Lattice::Simplex,
+                o => anyhow::bail!("unknown encoding {o:?} for bench field (hash, simplex)"),
+            };
+            for &(levels, features) in &self.grid {
+                let grid = HashGridConfig { lattice, ..HashGridConfig::nerf(1.0) }.with_levels(levels, features);
+                let name = if (levels, features) == (16, 2) { e.clone() } else { format!("{e} {levels}x{features}") };
+                grids.push((name, grid));
+            }
+        }
+        Ok(grids)
     }
 }
 
@@ -154,7 +164,9 @@ fn field(a: FieldArgs) -> Result<()> {
     if let Some(ctx) = a.device.pick()? {
         return crate::device::bench_field(&ctx, &a, &grids);
     }
-    println!("standard NeRF field: grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3");
+    println!(
+        "standard NeRF field: grid L=16 F=2 T=2^19 N_min=16 N_max=2048 (or --grid's L x F), density 32->64->16, colour 31->64->64->3"
+    );
     println!(
         "CPU, {} threads, {} s per measurement, median of {} trials (encodings interleaved)",
         rayon::current_num_threads(),
@@ -162,7 +174,7 @@ fn field(a: FieldArgs) -> Result<()> {
         a.trials
     );
     println!(
-        "{:>8} | {:>8} | {:>22} | {:>22} | {:>9}",
+        "{:>12} | {:>8} | {:>22} | {:>22} | {:>9}",
         "encoding", "batch", "train samples/s", "inference samples/s", "params"
     );
     let mut rows = Vec::new();
@@ -189,7 +201,7 @@ fn field(a: FieldArgs) -> Result<()> {
                 n_params: runs[0].n_params,
             };
             println!(
-                "{:>8} | {:>8} | {:>22.0} | {:>22.0} | {:>9}",
+                "{:>12} | {:>8} | {:>22.0} | {:>22.0} | {:>9}",
                 name, b, row.train_samples_per_sec, row.inference_samples_per_sec, row.n_params
             );
             rows.push(row);

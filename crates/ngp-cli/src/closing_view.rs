@@ -14,7 +14,7 @@ use anyhow::Result;
 use ngp::Trainer;
 use ngp_core::metrics::psnr;
 use ngp_core::nerf::model::RenderedView;
-use ngp_core::nerf::scene::Scene;
+use ngp_core::nerf::scene::{Intrinsics, Scene};
 
 /// A closing view never waits for less than this, however short the training.
 pub const MIN_VIEW_SECONDS: f64 = 10.0;
@@ -22,16 +22,77 @@ pub const MIN_VIEW_SECONDS: f64 = 10.0;
 /// The coarsest downscale (the probe's).
 pub const MAX_DOWNSCALE: u32 = 4;
 
-/// The closing view of frame 0 of `scene`.
-pub struct ClosingView {
-    /// The render (at `1 / scale` of the frame's size).
-    pub view: RenderedView,
-    /// Its PSNR against the ground truth (block-averaged when downscaled).
-    pub psnr: f64,
+/// How large a bounded view is rendered, picked by a probe.
+#[derive(Clone, Copy, Debug)]
+pub struct ViewBound {
     /// The downscale (1: full size).
     pub scale: u32,
     /// The full view's estimated render time when downscaled.
     pub full_estimate_s: Option<f64>,
+}
+
+impl ViewBound {
+    /// Renders the quarter-size probe of `k` with `render`, estimates the
+    /// full view's time from it and picks the downscale whose render fits
+    /// `max(budget_s, MIN_VIEW_SECONDS)`. Returns the probe's view too (it is
+    /// the view when the downscale is [`MAX_DOWNSCALE`]).
+    pub fn probe(
+        k: &Intrinsics,
+        budget_s: f64,
+        render: &mut impl FnMut(&Intrinsics) -> Result<RenderedView>,
+    ) -> Result<(Self, RenderedView)> {
+        let t0 = Instant::now();
+        let probe = render(&self::scaled(k, MAX_DOWNSCALE))?;
+        Ok((Self::of_probe(k, t0.elapsed().as_secs_f64(), budget_s), probe))
+    }
+
+    /// The bound of a view of `k` whose quarter-size probe took `probe_s`.
+    pub fn of_probe(k: &Intrinsics, probe_s: f64, budget_s: f64) -> Self {
+        let p = scaled(k, MAX_DOWNSCALE);
+        let full = probe_s * (k.width as f64 * k.height as f64) / (p.width as f64 * p.height as f64);
+        let scale = downscale(full, budget_s.max(MIN_VIEW_SECONDS));
+        Self { scale, full_estimate_s: (scale > 1).then_some(full) }
+    }
+
+    /// Full size, no probe (`ngp eval --full-size`, or nothing to bound by).
+    pub fn full() -> Self {
+        Self { scale: 1, full_estimate_s: None }
+    }
+
+    /// `gt` (`k`'s size, RGB) averaged over this bound's pixel blocks: the
+    /// ground truth of a view rendered at [`scaled`]`(k, scale)`.
+    pub fn ground_truth(&self, gt: &[f32], k: &Intrinsics) -> Vec<f32> {
+        let s = scaled(k, self.scale);
+        block_mean(gt, k.width, k.height, s.width, s.height, self.scale)
+    }
+
+    /// How the view's size reads in the output: `800x800`, or
+    /// `270x480, 1/4 of 1080x1920: the full view would take about 640 s`.
+    pub fn size_note(&self, k: &Intrinsics) -> String {
+        let s = scaled(k, self.scale);
+        match self.full_estimate_s {
+            None => format!("{}x{}", s.width, s.height),
+            Some(e) => format!(
+                "{}x{}, 1/{} of {}x{}: the full view would take about {e:.0} s, longer than the training",
+                s.width, s.height, self.scale, k.width, k.height
+            ),
+        }
+    }
+}
+
+/// `k` at `1 / scale` of its size (rounded up).
+pub fn scaled(k: &Intrinsics, scale: u32) -> Intrinsics {
+    if scale == 1 { *k } else { k.resized(k.width.div_ceil(scale), k.height.div_ceil(scale)) }
+}
+
+/// The closing view of frame 0 of `scene`.
+pub struct ClosingView {
+    /// The render (at `1 / bound.scale` of the frame's size).
+    pub view: RenderedView,
+    /// Its PSNR against the ground truth (block-averaged when downscaled).
+    pub psnr: f64,
+    /// The size it was rendered at.
+    pub bound: ViewBound,
     /// Seconds spent rendering (the probe included).
     pub render_s: f64,
 }
@@ -43,33 +104,12 @@ impl ClosingView {
         let f = &scene.frames[0];
         let k = f.intrinsics;
         let t0 = Instant::now();
-        let (pw, ph) = (k.width.div_ceil(MAX_DOWNSCALE), k.height.div_ceil(MAX_DOWNSCALE));
-        let probe = t.nerf_render(f, &k.resized(pw, ph), bg)?;
-        let full = t0.elapsed().as_secs_f64() * (k.width as f64 * k.height as f64) / (pw as f64 * ph as f64);
-        let scale = downscale(full, train_s.max(MIN_VIEW_SECONDS));
-        let view = match scale {
-            1 => t.nerf_render(f, &k, bg)?,
-            MAX_DOWNSCALE => probe,
-            s => t.nerf_render(f, &k.resized(k.width.div_ceil(s), k.height.div_ceil(s)), bg)?,
-        };
-        let gt = crate::nerf::ground_truth(scene, 0, bg);
-        let gt = block_mean(&gt, k.width, k.height, view.width, view.height, scale);
+        let mut render = |k: &Intrinsics| Ok(t.nerf_render(f, k, bg)?);
+        let (bound, probe) = ViewBound::probe(&k, train_s, &mut render)?;
+        let view = if bound.scale == MAX_DOWNSCALE { probe } else { render(&scaled(&k, bound.scale))? };
+        let gt = bound.ground_truth(&crate::nerf::ground_truth(scene, 0, bg), &k);
         let psnr = psnr(&view.rgb, &gt);
-        let render_s = t0.elapsed().as_secs_f64();
-        Ok(Self { view, psnr, scale, full_estimate_s: (scale > 1).then_some(full), render_s })
-    }
-
-    /// How the view's size reads in the output: `800x800`, or
-    /// `270x480, 1/4 of 1080x1920: the full view would take about 640 s`.
-    pub fn size_note(&self, full: (u32, u32)) -> String {
-        let (w, h) = (self.view.width, self.view.height);
-        match self.full_estimate_s {
-            None => format!("{w}x{h}"),
-            Some(e) => format!(
-                "{w}x{h}, 1/{} of {}x{}: the full view would take about {e:.0} s, longer than the training",
-                self.scale, full.0, full.1
-            ),
-        }
+        Ok(Self { view, psnr, bound, render_s: t0.elapsed().as_secs_f64() })
     }
 }
 
@@ -118,6 +158,22 @@ mod tests {
         assert_eq!(downscale(30.0, 10.0), 2);
         assert_eq!(downscale(80.0, 10.0), 3);
         assert_eq!(downscale(600.0, 10.0), MAX_DOWNSCALE);
+    }
+
+    #[test]
+    fn a_probe_picks_the_size_and_the_note_says_why() {
+        let k = Intrinsics::pinhole(1920, 1080, 1000.0);
+        // 480 x 270 probe in 1 s: 16 s the full view; 60 s of training fit it.
+        let b = ViewBound::of_probe(&k, 1.0, 60.0);
+        assert_eq!((b.scale, b.full_estimate_s), (1, None));
+        assert_eq!(b.size_note(&k), "1920x1080");
+        // 2 s of training: the 10 s floor, 32 s at full size, 8 s at 1/2.
+        let b = ViewBound::of_probe(&k, 2.0, 2.0);
+        assert_eq!(b.scale, 2);
+        assert!(b.size_note(&k).starts_with("960x540, 1/2 of 1920x1080: the full view would take about 32 s"));
+        let gt: Vec<f32> = (0..1920 * 1080 * 3).map(|i| (i % 7) as f32).collect();
+        assert_eq!(b.ground_truth(&gt, &k).len(), 960 * 540 * 3);
+        assert_eq!(ViewBound::full().ground_truth(&gt, &k), gt);
     }
 
     #[test]

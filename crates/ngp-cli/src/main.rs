@@ -110,6 +110,12 @@ struct EvalArgs {
     /// SDF: marching-cubes resolution of the Chamfer measure.
     #[arg(long, default_value_t = 256)]
     resolution: usize,
+    /// NeRF: render every view at full size, however long it takes. By
+    /// default a young model's views are rendered smaller when one full view
+    /// would take longer than the snapshot's training (as `ngp train`'s
+    /// closing view; the output says so).
+    #[arg(long)]
+    full_size: bool,
     #[arg(long)]
     json: Option<PathBuf>,
     #[command(flatten)]
@@ -132,7 +138,9 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         downscale: a.downscale,
         aabb_scale: None,
     };
-    nerf::eval(&a.snapshot, &a.dir, &a.split, a.views, &load, a.json, &model, &a.device)
+    let bound_by = if a.full_size { None } else { snap.train_seconds() };
+    let views = nerf::EvalViews { split: &a.split, first: a.views, bound_by };
+    nerf::eval(&a.snapshot, &a.dir, &views, &load, a.json, &model, &a.device)
 }
 
 #[derive(clap::Args)]

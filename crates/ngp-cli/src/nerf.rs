@@ -12,7 +12,7 @@ use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
-use crate::closing_view::ClosingView;
+use crate::closing_view::{ClosingView, ViewBound, scaled};
 use crate::nerf_backend::Renderer;
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
@@ -165,7 +165,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         );
         reporter.report(p, msg);
         if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
-            match snapshot().and_then(|s| Ok(s.save(&snap)?)) {
+            match snapshot().and_then(|s| Ok(s.with_train_seconds(p.elapsed_s).save(&snap)?)) {
                 Ok(()) => saved_at = Some(p.step),
                 Err(e) => save_err = Some(e),
             }
@@ -174,7 +174,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     reporter.finish();
     let train_s = t_train.elapsed().as_secs_f64();
     res.and_then(|()| save_err.map_or(Ok(()), Err))
-        .and_then(|()| Ok(trainer.snapshot()?.save(&snap)?))
+        .and_then(|()| Ok(trainer.snapshot()?.with_train_seconds(trained_s).save(&snap)?))
         .map_err(|e| out.failed(e.into(), &snap, saved_at))?;
     crate::interrupt::check(trainer.steps_taken(), &snap)?;
     let (view_scene, which) = match &test {
@@ -193,7 +193,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         trainer.steps_taken(),
         train_s,
         f.name,
-        closing.size_note((f.intrinsics.width, f.intrinsics.height)),
+        closing.bound.size_note(&f.intrinsics),
         closing.psnr,
         closing.render_s
     );
@@ -214,7 +214,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             "field_evals_per_ray": trainer.nerf_evals_per_ray()?,
             "view": f.name,
             "view_psnr": closing.psnr,
-            "view_downscale": closing.scale,
+            "view_downscale": closing.bound.scale,
         });
         crate::bench::write_json(Some(p), &summary)?;
     }
@@ -429,29 +429,59 @@ struct EvalReport {
     mean_ssim: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     mean_depth_rmse: Option<f64>,
+    /// The views' downscale (1: full size; see `ngp eval --full-size`).
+    downscale: u32,
+}
+
+/// Which views `ngp eval` scores, and how large.
+pub struct EvalViews<'a> {
+    /// The scene split.
+    pub split: &'a str,
+    /// Only the first N views.
+    pub first: Option<usize>,
+    /// The snapshot's training seconds, when its views are bounded by them:
+    /// a view whose full-size render would take longer is rendered smaller
+    /// (the first view's probe picks one size for all).
+    pub bound_by: Option<f64>,
 }
 
 pub fn eval(
     snapshot: &Path,
     dir: &Path,
-    split: &str,
-    views: Option<usize>,
+    which: &EvalViews,
     load: &LoadOptions,
     json: Option<PathBuf>,
     model: &NerfModel,
     device: &crate::device::DeviceArgs,
 ) -> Result<()> {
+    let split = which.split;
     let mut scene = Scene::open(dir, split, load)?;
     println!("scene {} ({}, {split} split): {} views", dir.display(), scene.format.describe(), scene.frames.len());
-    if let Some(n) = views {
+    if let Some(n) = which.first {
         scene.frames.truncate(n.max(1));
         scene.images.truncate(n.max(1));
         scene.depth_paths.truncate(n.max(1));
     }
     let bg = model.eval_background();
     let mut renderer = Renderer::new(model, device)?;
+    let bound = match which.bound_by {
+        Some(train_s) => {
+            let f = &scene.frames[0];
+            let mut render = |k: &Intrinsics| renderer.render(f, k, bg, MIN_TRANSMITTANCE);
+            ViewBound::probe(&f.intrinsics, train_s, &mut render)?.0
+        }
+        None => ViewBound::full(),
+    };
+    if bound.scale > 1 {
+        println!(
+            "views at 1/{} size ({}; trained {:.0} s); --full-size renders them whole; no depth RMSE",
+            bound.scale,
+            bound.size_note(&scene.frames[0].intrinsics),
+            which.bound_by.unwrap_or_default()
+        );
+    }
     let mut views = Vec::new();
-    let has_depth = scene.depth_paths.iter().any(|d| d.is_some());
+    let has_depth = bound.scale == 1 && scene.depth_paths.iter().any(|d| d.is_some());
     println!(
         "{:>16} | {:>8} | {:>6} | {:>8}{}",
         "view",
@@ -462,10 +492,13 @@ pub fn eval(
     );
     for (i, f) in scene.frames.iter().enumerate() {
         let t = std::time::Instant::now();
-        let v = renderer.render(f, &f.intrinsics, bg, MIN_TRANSMITTANCE)?;
+        let v = renderer.render(f, &scaled(&f.intrinsics, bound.scale), bg, MIN_TRANSMITTANCE)?;
         let secs = t.elapsed().as_secs_f64();
-        let gt = ground_truth(&scene, i, bg);
-        let depth_rmse = scene.load_depth(i)?.map(|d| ngp_core::metrics::depth_rmse(&v.depth, &d));
+        let gt = bound.ground_truth(&ground_truth(&scene, i, bg), &f.intrinsics);
+        let depth_rmse = match has_depth {
+            true => scene.load_depth(i)?.map(|d| ngp_core::metrics::depth_rmse(&v.depth, &d)),
+            false => None,
+        };
         let s = ViewScore {
             name: f.name.clone(),
             psnr: psnr(&v.rgb, &gt),
@@ -488,10 +521,12 @@ pub fn eval(
         mean_ssim: views.iter().map(|v| v.ssim).sum::<f64>() / n,
         mean_depth_rmse,
         views,
+        downscale: bound.scale,
     };
     println!(
-        "mean over {} views: PSNR {:.2} dB, SSIM {:.4} (sRGB, {} background)",
+        "mean over {} views{}: PSNR {:.2} dB, SSIM {:.4} (sRGB, {} background)",
         r.views.len(),
+        if bound.scale > 1 { format!(" at 1/{} size", bound.scale) } else { String::new() },
         r.mean_psnr,
         r.mean_ssim,
         if model.frame.has_alpha { "white" } else { "black" }

@@ -66,6 +66,11 @@ pub struct TrainOptions {
     /// Finest grid resolution N_max (the per-level scale follows from it).
     #[arg(long)]
     pub max_resolution: Option<f32>,
+    /// The grid's levels x features per level, e.g. `16x2` (instant-ngp's
+    /// classic grid), `8x4` or `6x8` (its later NeRF presets): the table
+    /// size and the coarsest and finest resolutions are kept.
+    #[arg(long, value_parser = parse_grid_shape)]
+    pub grid: Option<(u32, u32)>,
     /// NeRF: `occupancy` (instant-ngp's grid, default), `uniform` or
     /// `proposal` (seed 001's proposal network).
     #[arg(long)]
@@ -141,6 +146,9 @@ impl TrainOptions {
             Some("simplex") => g.lattice = ngp_core::config::Lattice::Simplex,
             Some(o) => bail!("unknown encoding {o:?} (hash, dense, simplex)"),
         }
+        if let Some((levels, features)) = self.grid {
+            *g = g.with_levels(levels, features);
+        }
         if let Some(n) = self.max_resolution {
             if !(n.is_finite() && n >= g.base_resolution as f32) {
                 bail!("--max-resolution must be at least the base resolution {}", g.base_resolution);
@@ -157,6 +165,17 @@ impl TrainOptions {
         }
         Ok(())
     }
+}
+
+/// `LxF` (levels x features per level) of `--grid`.
+pub fn parse_grid_shape(s: &str) -> std::result::Result<(u32, u32), String> {
+    let bad = || format!("expected LEVELSxFEATURES such as 16x2, 8x4 or 6x8, got {s:?}");
+    let (l, f) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (l, f) = (l.trim().parse::<u32>().map_err(|_| bad())?, f.trim().parse::<u32>().map_err(|_| bad())?);
+    if !(1..=32).contains(&l) || ![1, 2, 4, 8].contains(&f) {
+        return Err(format!("{s:?}: levels must be in 1..=32 and features 1, 2, 4 or 8"));
+    }
+    Ok((l, f))
 }
 
 #[derive(Args)]

@@ -217,6 +217,8 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(r["views"].as_array().unwrap().len(), 8);
+    // A full-size view renders within the 10 s floor of the bound.
+    assert_eq!(r["downscale"], 1);
     let p = r["mean_psnr"].as_f64().unwrap();
     let q = r["mean_ssim"].as_f64().unwrap();
     assert!(p > 12.0 && p < 60.0 && q > 0.0 && q <= 1.0, "{p} {q}");

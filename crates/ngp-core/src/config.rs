@@ -92,6 +92,29 @@ impl HashGridConfig {
         }
     }
 
+    /// The finest level's resolution N_max = N_min * b^(L - 1).
+    pub fn max_resolution(&self) -> f32 {
+        self.base_resolution as f32 * self.per_level_scale.powi(self.n_levels as i32 - 1)
+    }
+
+    /// The same grid with `levels` levels of `features` features each: the
+    /// table size, the coarsest and the finest resolutions are kept (the
+    /// per-level scale follows), as are hashing and the lattice. instant-ngp's
+    /// NeRF presets trade levels for features this way (16 x 2, 8 x 4, 6 x 8).
+    pub fn with_levels(&self, levels: u32, features: u32) -> Self {
+        Self {
+            hashed: self.hashed,
+            lattice: self.lattice,
+            ..Self::with_max_resolution(
+                levels,
+                features,
+                self.log2_hashmap_size,
+                self.base_resolution,
+                self.max_resolution(),
+            )
+        }
+    }
+
     /// Width of the encoding's output: `n_levels * n_features_per_level`
     /// features per point (32 for instant-ngp's grid).
     pub fn n_output_dims(&self) -> usize {
@@ -553,6 +576,10 @@ pub fn apply_encoding_json(grid: &mut HashGridConfig, v: &Value) -> std::result:
     {
         return Err(format!("`encoding.interpolation` {i:?} is not supported (Linear)"));
     }
+    // Without a `per_level_scale`, the finest resolution is kept (instant-ngp
+    // derives the scale from its desired finest resolution the same way), so
+    // a preset of fewer levels spans the same resolutions.
+    let (n_max, levels, base) = (grid.max_resolution(), grid.n_levels, grid.base_resolution);
     if let Some(x) = s.uint("n_levels")? {
         grid.n_levels = x;
     }
@@ -565,8 +592,14 @@ pub fn apply_encoding_json(grid: &mut HashGridConfig, v: &Value) -> std::result:
     if let Some(x) = s.uint("base_resolution")? {
         grid.base_resolution = x;
     }
-    if let Some(x) = s.num("per_level_scale")? {
-        grid.per_level_scale = x as f32;
+    match s.num("per_level_scale")? {
+        Some(x) => grid.per_level_scale = x as f32,
+        None if (grid.n_levels, grid.base_resolution) != (levels, base) => {
+            let spread = (grid.n_levels > 1 && grid.base_resolution > 0)
+                .then(|| (n_max / grid.base_resolution as f32).powf(1.0 / (grid.n_levels - 1) as f32));
+            grid.per_level_scale = spread.unwrap_or(1.0);
+        }
+        None => {}
     }
     if let Some(x) = s.boolean("hashed")? {
         grid.hashed = x;
@@ -918,6 +951,32 @@ mod tests {
         let g = HashGridConfig::nerf(1.0);
         // b = exp(ln(2048/16)/15) = 1.3819...
         assert!((g.per_level_scale - 1.381_912_8).abs() < 1e-5, "{}", g.per_level_scale);
+    }
+
+    #[test]
+    fn fewer_levels_keep_the_finest_resolution() {
+        // instant-ngp's configs/nerf/base.json (commit 3612ea5): 6 levels of
+        // 8 features, no per_level_scale: the scale spans 16..2048 again.
+        let mut c = crate::nerf::config::NerfConfig::for_aabb_scale(1.0);
+        let v = serde_json::json!({"encoding": {"otype": "HashGrid", "n_levels": 6, "n_features_per_level": 8,
+            "log2_hashmap_size": 19, "base_resolution": 16}});
+        c.apply_json(&v).unwrap();
+        let g = c.encoding;
+        assert_eq!((g.n_levels, g.n_features_per_level), (6, 8));
+        assert!((g.max_resolution() - 2048.0).abs() < 0.05, "{}", g.max_resolution());
+        assert!((g.per_level_scale - 128f32.powf(0.2)).abs() < 1e-5, "{}", g.per_level_scale);
+        // An explicit scale wins; a preset that keeps the levels keeps the scale bit for bit.
+        let mut h = HashGridConfig::nerf(1.0);
+        apply_encoding_json(&mut h, &serde_json::json!({"n_levels": 8, "per_level_scale": 2.0})).unwrap();
+        assert_eq!(h.per_level_scale, 2.0);
+        let mut k = HashGridConfig::nerf(1.0);
+        apply_encoding_json(&mut k, &serde_json::json!({"log2_hashmap_size": 18})).unwrap();
+        assert_eq!(k.per_level_scale, HashGridConfig::nerf(1.0).per_level_scale);
+        // with_levels: the same span and table, fewer and wider levels.
+        let w = HashGridConfig::nerf(4.0).with_levels(8, 4);
+        assert_eq!((w.n_levels, w.n_features_per_level, w.log2_hashmap_size), (8, 4, 19));
+        assert!((w.max_resolution() - 8192.0).abs() < 0.5, "{}", w.max_resolution());
+        assert_eq!(w.n_output_dims(), 32);
     }
 
     #[test]

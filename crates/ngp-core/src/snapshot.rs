@@ -70,6 +70,20 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 }
 
 impl Snapshot {
+    /// The seconds of training the header's meta records (`train_seconds`,
+    /// written by `ngp train`), if any.
+    pub fn train_seconds(&self) -> Option<f64> {
+        self.header.meta.get("train_seconds").and_then(|v| v.as_f64()).filter(|s| s.is_finite() && *s >= 0.0)
+    }
+
+    /// This snapshot with `secs` of training recorded in its meta.
+    pub fn with_train_seconds(mut self, secs: f64) -> Self {
+        if let Some(m) = self.header.meta.as_object_mut() {
+            m.insert("train_seconds".into(), serde_json::json!(secs));
+        }
+        self
+    }
+
     /// Writes atomically: to a temporary file beside `path`, then renamed.
     /// A model whose parameters or optimiser state hold a NaN or an
     /// infinity (a diverged run) is refused, and `path` is left as it was.
