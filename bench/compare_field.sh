@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # Side-by-side: ngp's CPU field vs the plain PyTorch CPU field, back to back
-# on the same machine. Usage: bench/compare_field.sh [seconds-per-measurement]
+# on the same machine. Usage: [GRID=8x4] bench/compare_field.sh [seconds-per-measurement]
+# (GRID: the hash grid's levels x features, both sides; default 16x2).
 # Needs: cargo build --release -p ngp-cli; pip install torch numpy.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-10}
 out=${OUT:-bench/results}
 mkdir -p "$out"
-python3 bench/torch_field.py --batch 65536 262144 --seconds "$secs" --json "$out/torch_field.json"
-target/release/ngp bench field --batch 65536,262144 --seconds "$secs" --trials 3 --json "$out/ngp_field.json"
+grid=${GRID:-16x2}
+python3 bench/torch_field.py --batch 65536 262144 --seconds "$secs" --grid "$grid" --json "$out/torch_field.json"
+target/release/ngp bench field --batch 65536,262144 --seconds "$secs" --trials 3 --grid "$grid" --device cpu \
+  --json "$out/ngp_field.json"
 python3 - "$out" <<'PY'
 import json, sys
 d = sys.argv[1]

@@ -130,10 +130,17 @@ def sh_deg4(d):
 # ---------------------------------------------------------------- field
 
 
+def grid_of(shape):
+    """HashGrid of a `LxF` shape (levels x features), T and N_min..N_max kept (as `ngp --grid`)."""
+    levels, features = (int(x) for x in shape.lower().split("x"))
+    scale = math.exp((math.log(N_MAX) - math.log(N_MIN)) / (levels - 1)) if levels > 1 else 1.0
+    return HashGrid(n_levels=levels, n_features=features, per_level_scale=scale)
+
+
 class NerfField(nn.Module):
-    def __init__(self):
+    def __init__(self, shape="16x2"):
         super().__init__()
-        self.grid = HashGrid()
+        self.grid = grid_of(shape)
         self.density_mlp = nn.Sequential(
             nn.Linear(self.grid.n_output_dims, 64, bias=False),
             nn.ReLU(),
@@ -180,10 +187,10 @@ def run_timed(step, seconds):
             return n, elapsed
 
 
-def bench_batch(batch, seconds, seed):
+def bench_batch(batch, seconds, seed, shape):
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
-    model = NerfField()
+    model = NerfField(shape)
     opt = torch.optim.Adam(model.parameters(), lr=1e-2, betas=(0.9, 0.99), eps=1e-15)
     pos, dirs, target_rgb, target_sigma = make_inputs(batch, gen)
     last_loss = [float("nan")]
@@ -231,6 +238,8 @@ def main():
     ap.add_argument("--threads", type=int, default=None,
                     help="torch.set_num_threads; default: torch's default")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--grid", default="16x2",
+                    help="levels x features per level (T and N 16..2048 kept, as ngp's --grid); default 16x2")
     ap.add_argument("--json", metavar="PATH", default=None, help="write results as JSON")
     args = ap.parse_args()
 
@@ -238,13 +247,13 @@ def main():
         torch.set_num_threads(args.threads)
     threads = torch.get_num_threads()
 
-    n_params = sum(p.numel() for p in NerfField().parameters())
+    n_params = sum(p.numel() for p in NerfField(args.grid).parameters())
     print(f"torch {torch.__version__}, {threads} threads, {platform.processor() or platform.machine()}, "
-          f"{n_params} parameters, {args.seconds:g} s per measurement")
+          f"grid {args.grid}, {n_params} parameters, {args.seconds:g} s per measurement")
 
     results = []
     for b in args.batch:
-        r = bench_batch(b, args.seconds, args.seed)
+        r = bench_batch(b, args.seconds, args.seed, args.grid)
         results.append(r)
         print(f"  batch {b}: train {r['train_steps']} steps, inference {r['inference_steps']} steps, "
               f"loss {r['initial_loss']:.4f} -> {r['final_loss']:.4f}", flush=True)
@@ -264,6 +273,7 @@ def main():
             "threads": threads,
             "python": platform.python_version(),
             "machine": platform.machine(),
+            "grid": args.grid,
             "n_params": n_params,
             "seconds_per_measurement": args.seconds,
             "results": results,
