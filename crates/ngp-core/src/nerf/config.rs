@@ -7,11 +7,19 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Activation, AdamConfig, HashGridConfig, Loss, MlpConfig};
 use crate::error::{NgpError, Result};
 
+/// The NeRF grid's default levels x features per level: instant-ngp's
+/// configs/nerf/base.json at commit 3612ea5 (6 x 8), whose corners' features
+/// share a cache line. On a 2-core AVX2 CPU it beat the paper's 16 x 2 on
+/// lego: 28.99 against 28.34 dB after 3 minutes, 32.03 against 31.92 dB
+/// after 10 (docs/BENCHMARKS.md, "Fewer, wider grid levels").
+pub const DEFAULT_GRID: (u32, u32) = (6, 8);
+
 /// Configuration of the NeRF primitive (instant-ngp's defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NerfConfig {
-    /// The 3D hash grid (default: instant-ngp's, [`HashGridConfig::nerf`], with
-    /// N_max = 2048 x aabb_scale).
+    /// The 3D hash grid (default: [`DEFAULT_GRID`] levels x features,
+    /// T = 2^19, N_min = 16, N_max = 2048 x aabb_scale; instant-ngp's paper
+    /// grid of 16 x 2 is [`HashGridConfig::nerf`], `--grid 16x2`).
     pub encoding: HashGridConfig,
     /// The density MLP (default 64 wide, 1 hidden layer); a preset's `network`.
     pub density_network: MlpConfig,
@@ -62,7 +70,7 @@ impl NerfConfig {
     /// Defaults for a scene with `aabb_scale` (N_max = 2048 * aabb_scale).
     pub fn for_aabb_scale(aabb_scale: f32) -> Self {
         Self {
-            encoding: HashGridConfig::nerf(aabb_scale),
+            encoding: HashGridConfig::nerf(aabb_scale).with_levels(DEFAULT_GRID.0, DEFAULT_GRID.1),
             density_network: MlpConfig { n_neurons: 64, n_hidden_layers: 1, ..Default::default() },
             rgb_network: MlpConfig {
                 n_neurons: 64,
