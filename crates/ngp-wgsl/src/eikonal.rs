@@ -28,7 +28,8 @@ pub struct EikonalParams {
 
 /// The composed WGSL of the penalty kernel (common helpers + eikonal.wgsl).
 pub fn source() -> String {
-    shaders::compose(&shaders::header(Storage::F32, &[]), &[shaders::COMMON, shaders::EIKONAL])
+    let header = shaders::header(Storage::F32, &[]) + &shaders::sdf_constants();
+    shaders::compose(&header, &[shaders::COMMON, shaders::EIKONAL])
 }
 
 /// The Eikonal term's kernels and buffers for `n` points per step.

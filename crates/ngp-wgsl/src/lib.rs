@@ -14,6 +14,9 @@
 //! - [`composite`]: NeRF volume compositing with the loss, forward and backward;
 //! - [`occupancy`]: the occupancy grid's update (decay, max, threshold, bitfield);
 //! - [`image`]: the image trainer running entirely on the device;
+//! - [`mesh_truth`]: a mesh's BVH and surface sampler on the device, its
+//!   distance and winding-number queries; [`sdf_sample`]: SDF training
+//!   batches drawn from it; [`sdf`]: the SDF trainer;
 //! - [`display`]: display images on the device and their blit, for a viewer sharing the device;
 //! - [`mod@bench`]: throughput of the fused field on both backends;
 //! - [`bindings`]: kernel bindings checked against the shaders' reflection.
@@ -32,6 +35,7 @@ pub mod error;
 pub mod export;
 pub mod image;
 pub mod march;
+pub mod mesh_truth;
 pub mod mlp;
 pub mod nerf;
 mod nerf_step;
@@ -39,12 +43,15 @@ pub mod nerf_train;
 pub mod occupancy;
 pub mod sample;
 pub mod sdf;
+pub mod sdf_sample;
 pub mod shaders;
 
 #[cfg(test)]
 mod parity;
 #[cfg(test)]
 mod parity_display;
+#[cfg(test)]
+mod parity_mesh;
 #[cfg(test)]
 mod parity_nerf;
 #[cfg(test)]
@@ -135,6 +142,8 @@ pub fn all_sources() -> Vec<(String, String)> {
     v.push(("adam".into(), adam::source()));
     v.push(("ema".into(), adam::ema_source()));
     v.push(("eikonal".into(), eikonal::source()));
+    v.push(("bvh query".into(), mesh_truth::query_source()));
+    v.push(("sdf sample".into(), sdf_sample::source()));
     v.push(("sample".into(), sample::sample_source()));
     v.push(("to_f16".into(), sample::to_f16_source()));
     v.push(("composite".into(), composite::source()));
@@ -174,6 +183,12 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
         ("Group", rust_layout!(adam::Group { start, end, is_grid, _pad })),
         ("EmaParams", rust_layout!(adam::EmaParams { n, a, b, _pad })),
         ("EikonalParams", rust_layout!(eikonal::EikonalParams { n, scale, inv_4h, to_loss })),
+        ("BvhNode", rust_layout!(mesh_truth::BvhNode { lo, start, hi, count, dipole, radius, centre, _pad })),
+        ("QueryParams", rust_layout!(mesh_truth::QueryParams { n, _pad0, _pad1, _pad2 })),
+        (
+            "SdfSampleParams",
+            rust_layout!(sdf_sample::SdfSampleParams { n, seed, step, probes, region_lo, n_tris, region_size, _pad }),
+        ),
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
         (

@@ -1,11 +1,13 @@
-//! The SDF trainer on the GPU: each step's samples (instant-ngp's surface,
-//! near and uniform mix, with BVH distances and winding-number signs) are
-//! drawn on the CPU by `ngp_core::sdf::MeshTruth::sample_batch` and
-//! uploaded; the fused forward + loss + backward and Adam run on the device
-//! in one submission. Same model, flat parameters, configuration and
-//! snapshots as `ngp_core::sdf::SdfTrainer`. With `eikonal_weight > 0` the
-//! Eikonal term runs on the device too ([`crate::eikonal`]): the host adds
-//! the four probes of each uniform sample to the upload.
+//! The SDF trainer on the GPU: a step runs entirely on the device, in one
+//! submission: each step's samples (instant-ngp's surface, near and uniform
+//! mix, with BVH distances and winding-number signs, [`crate::sdf_sample`]
+//! on the mesh uploaded once by [`crate::mesh_truth`]), the fused forward +
+//! loss + backward, and Adam. The host writes only the sampler's and Adam's
+//! uniforms. Same model, flat parameters, configuration and snapshots as
+//! `ngp_core::sdf::SdfTrainer`, whose samples come from the same
+//! distribution (not the same random stream). With `eikonal_weight > 0`
+//! the Eikonal term runs on the device too ([`crate::eikonal`]): the
+//! sampler writes the four probes of each uniform sample.
 
 use std::time::Instant;
 
@@ -21,23 +23,27 @@ use crate::context::GpuContext;
 use crate::eikonal::GpuEikonal;
 use crate::error::{GpuError, Result};
 use crate::image::{LossRead, learning_rate};
+use crate::mesh_truth::GpuMeshTruth;
 use crate::mlp::{FieldShape, MlpParams};
+use crate::sdf_sample::{BatchBuffers, GpuSdfSampler};
 use crate::shaders::{self, Bound, Kernel, Launch, Scatter};
-use ngp_core::sdf::{eikonal_points, eikonal_probes};
+use ngp_core::sdf::eikonal_points;
 
-/// The device-side state of an SDF model and its training, with the mesh's ground truth on the host.
+/// The device-side state of an SDF model and its training, with the mesh's ground truth on the device (where
+/// batches are drawn) and on the host (for evaluation).
 pub struct GpuSdfTrainer {
     /// The device the trainer's buffers and kernels live on.
     pub ctx: GpuContext,
     /// The model as on the CPU; its `params` are refreshed by [`Self::to_model`].
     pub model: SdfModel,
-    /// The mesh in the unit cube with its BVH and surface sampler: where each step's samples and target
-    /// distances are drawn on the CPU.
+    /// The mesh in the unit cube with its BVH and surface sampler (the IoU's ground truth).
     pub truth: MeshTruth,
-    seed: u64,
+    /// The same BVH and sampler on the device.
+    pub mesh: GpuMeshTruth,
+    sampler: GpuSdfSampler,
     groups: Vec<ParamGroup>,
     adam: GpuAdam,
-    /// The step bound once: the fused forward + loss + backward, then Adam.
+    /// The step bound once: the batch, the Eikonal term, the fused forward + loss + backward, then Adam.
     steps: Vec<Bound>,
     /// The flat parameters on the device, one f32 each (grid, then the MLP at `model.field.mlp_offset`).
     pub params: wgpu::Buffer,
@@ -49,8 +55,6 @@ pub struct GpuSdfTrainer {
     n_partials: usize,
     /// The Eikonal term's kernels and buffers (with `eikonal_weight > 0`).
     eikonal: Option<GpuEikonal>,
-    /// Positions and targets of the last step (for parity tests).
-    pub last_batch: (Vec<f32>, Vec<f32>),
     /// Samples trained so far.
     samples_trained: u64,
     /// The IoU of the last report of a `train` call, and when it was measured.
@@ -98,7 +102,13 @@ impl GpuSdfTrainer {
         let eikonal = (lambda > 0.0 && eikonal_points(batch) > 0)
             .then(|| GpuEikonal::new(ctx, &shape, (&params, &grad), (eikonal_points(batch), lambda, batch)))
             .transpose()?;
-        let (eikonal, mut steps) = eikonal.map_or((None, Vec::new()), |(e, s)| (Some(e), s));
+        let (eikonal, eikonal_steps) = eikonal.map_or((None, Vec::new()), |(e, s)| (Some(e), s));
+        let mesh = GpuMeshTruth::new(ctx, &truth)?;
+        let out =
+            BatchBuffers { positions: &positions, targets: &targets, probes: eikonal.as_ref().map(|e| &e.probes) };
+        let (sampler, sample) = GpuSdfSampler::new(ctx, &mesh, (&model.region, batch, seed), out)?;
+        let mut steps = vec![sample];
+        steps.extend(eikonal_steps);
         steps.push(train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64))?);
         steps.push(adam.bind(ctx, AdamBuffers { params: &params, m: &m, v: &v, grad: &grad })?);
         Ok(Self {
@@ -107,7 +117,8 @@ impl GpuSdfTrainer {
             steps,
             model,
             truth,
-            seed,
+            mesh,
+            sampler,
             groups,
             params,
             m,
@@ -117,7 +128,6 @@ impl GpuSdfTrainer {
             partials,
             n_partials,
             eikonal,
-            last_batch: (Vec::new(), Vec::new()),
             samples_trained: 0,
             iou: None,
         })
@@ -128,15 +138,11 @@ impl GpuSdfTrainer {
         &self.groups
     }
 
-    /// Draws the step's samples, uploads them and submits the step.
+    /// Records and submits the step: its batch is drawn on the device; the
+    /// host writes the sampler's step and Adam's learning rates.
     pub fn step(&mut self) -> Result<()> {
         let batch = self.model.config.batch_size as usize;
-        let (pos, target) = self.truth.sample_batch(&self.model.region, batch, self.seed, self.model.step);
-        self.ctx.write(&self.positions, &pos);
-        self.ctx.write(&self.targets, &target);
-        if let Some(e) = &self.eikonal {
-            self.ctx.write(&e.probes, &eikonal_probes(&pos));
-        }
+        self.sampler.set_step(&self.ctx, self.model.step);
         self.adam.set_step(&self.ctx, &self.model.config.optimizer, self.model.step);
         let mut enc =
             self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sdf step") });
@@ -144,8 +150,21 @@ impl GpuSdfTrainer {
         self.ctx.submit([enc.finish()]);
         self.model.step += 1;
         self.samples_trained += batch as u64;
-        self.last_batch = (pos, target);
         Ok(())
+    }
+
+    /// The last step's batch as the device drew it: positions (`batch x
+    /// 3`), targets, and the Eikonal probes (empty without the term); waits
+    /// for the step.
+    pub fn read_batch(&self) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+        let batch = self.model.config.batch_size as usize;
+        let pos = self.ctx.read("positions", &self.positions, batch * 3)?;
+        let tgt = self.ctx.read("target distances", &self.targets, batch)?;
+        let probes = match &self.eikonal {
+            Some(e) => self.ctx.read("eikonal probes", &e.probes, eikonal_points(batch) * 12)?,
+            None => Vec::new(),
+        };
+        Ok((pos, tgt, probes))
     }
 
     /// (loss, mean squared distance error) of the last step (waits for
@@ -269,11 +288,19 @@ mod tests {
         }
     }
 
-    /// One GPU step against a CPU oracle on the same uploaded samples: the
-    /// loss (1e-4 relative) and Adam's first moment after one step, which
-    /// is (1 - beta1) times the gradient: within 1e-3 relative plus 3e-3 of
-    /// the largest (an initial L2 gradient sums many cancelling f32 terms,
-    /// in another order on the device).
+    /// The first moment's absolute error after one step, whatever the loss:
+    /// about 4e-8 on the knot (seeds 3 to 5, with the CPU's samples or the
+    /// device's), which is more than 3e-3 of the largest value for a pure
+    /// L2 loss, whose initial gradient is small (8e-6 to 2e-5).
+    const M_FLOOR: f32 = 1e-7;
+
+    /// One GPU step against a CPU oracle on the samples the device drew
+    /// (read back): the loss (1e-4 relative) and Adam's first moment after
+    /// one step, which is (1 - beta1) times the gradient: within 1e-3
+    /// relative plus 3e-3 of the largest plus [`M_FLOOR`] (an initial L2
+    /// gradient sums many cancelling f32 terms, in another order on the
+    /// device). The device's Eikonal probes are the CPU's rule on its
+    /// positions (1e-6).
     #[test]
     fn one_sdf_step_matches_the_cpu_on_its_samples() {
         let Some(ctx) = crate::context::test_context() else { return };
@@ -283,12 +310,17 @@ mod tests {
             let mut g = GpuSdfTrainer::new(&ctx, cfg.clone(), &knot(), 3).unwrap();
             let p0 = g.model.params.clone();
             g.step().unwrap();
-            let (pos, tgt) = g.last_batch.clone();
+            let (pos, tgt, device_probes) = g.read_batch().unwrap();
             let n = tgt.len();
             let field = &g.model.field;
             let mut s = ImageScratch::default();
             // The data samples, then the Eikonal term's probes (as the CPU trainer lays them out).
-            let probes = eikonal_probes(&pos);
+            let probes = ngp_core::sdf::eikonal_probes(&pos);
+            if cfg.eikonal_weight > 0.0 {
+                assert_eq!(device_probes.len(), probes.len());
+                let worst = device_probes.iter().zip(&probes).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+                assert!(worst <= 1e-6, "probes differ by {worst}");
+            }
             let all: Vec<f32> = pos.iter().chain(&probes).copied().collect();
             let total = all.len() / 3;
             field.forward(&p0, &all, total, &mut s);
@@ -317,7 +349,7 @@ mod tests {
             assert!(max > 0.0);
             for (i, (a, b)) in m.iter().zip(&want).enumerate() {
                 assert!(
-                    (a - b).abs() <= 3e-3 * max + 1e-3 * b.abs(),
+                    (a - b).abs() <= 3e-3 * max + 1e-3 * b.abs() + M_FLOOR,
                     "{loss:?}: parameter {i}: m {a} vs {b} (largest {max})"
                 );
             }
@@ -343,7 +375,8 @@ mod tests {
         assert!(last.finished && last.step == 56);
         // The step was bound once: nothing created per step, nothing waited for.
         let c = crate::context::assert_steps_create_nothing(&ctx, 4, || g.step());
-        assert_eq!(c.dispatches, 8, "{c:?}");
+        // The batch, the fused step, Adam.
+        assert_eq!(c.dispatches, 12, "{c:?}");
         let model = g.to_model().unwrap();
         let iou = ngp_core::sdf::eval::iou(&model, &g.truth, 1 << 15, 9);
         assert!(iou > 0.8, "IoU {iou} after 60 GPU steps");

@@ -69,6 +69,13 @@ pub const ADAM: &str = include_str!("shaders/adam.wgsl");
 pub const EMA: &str = include_str!("shaders/ema.wgsl");
 /// The SDF's Eikonal term: dL/d output of its probes (see `crate::eikonal`).
 pub const EIKONAL: &str = include_str!("shaders/eikonal.wgsl");
+/// A mesh's BVH on the device (its two bindings) and its queries: closest point, generalised winding number,
+/// signed distance within a bound (see `crate::mesh_truth`).
+pub const BVH: &str = include_str!("shaders/bvh.wgsl");
+/// BVH queries at given points, for the parity tests (see `crate::mesh_truth::GpuMeshQuery`).
+pub const BVH_QUERY: &str = include_str!("shaders/bvh_query.wgsl");
+/// An SDF training batch drawn on the device: positions, targets and the Eikonal probes (see `crate::sdf_sample`).
+pub const SDF_SAMPLE: &str = include_str!("shaders/sdf_sample.wgsl");
 /// Uniform random values in [0, 1) for training batches, a hash of (seed, step, index).
 pub const SAMPLE: &str = include_str!("shaders/sample.wgsl");
 /// The f32 -> f16 copy of the parameters that forward kernels read with 16-bit storage.
@@ -196,6 +203,38 @@ pub fn nerf_constants() -> String {
         crate::march::FRAME_FLOATS,
         ngp_core::field::MAX_LOG_DENSITY,
     )
+}
+
+/// The SDF constants the kernels share with the Rust code, generated from
+/// their Rust values: the winding number's far-cluster ratio, the signed
+/// distance's side shortcut and the traversal stack's depth
+/// (`ngp_core::mesh::bvh`); the sample kinds' pattern, the near samples'
+/// logistic and search bound, the Eikonal tetrahedron and its step
+/// (`ngp_core::sdf`).
+pub fn sdf_constants() -> String {
+    use ngp_core::mesh::bvh::{BETA, SIDE_EDGE_FRACTION, SIDE_MIN_MARGIN, STACK};
+    use ngp_core::sdf::{
+        EIKONAL_H, KIND_PERIOD, LOGISTIC_CLAMP, NEAR_BOUND_EPS, NEAR_BOUND_SCALE, NEAR_KINDS, SURFACE_KINDS, TETRA,
+    };
+    let tetra: Vec<String> = TETRA.iter().map(|e| format!("vec3<f32>({:?}, {:?}, {:?})", e.x, e.y, e.z)).collect();
+    let f = |name: &str, v: f32| format!("const {name}: f32 = {v:?};\n");
+    let u = |name: &str, v: usize| format!("const {name}: u32 = {v}u;\n");
+    [
+        f("BETA", BETA),
+        f("SIDE_EDGE_FRACTION", SIDE_EDGE_FRACTION),
+        f("SIDE_MIN_MARGIN", SIDE_MIN_MARGIN),
+        u("STACK", STACK),
+        u("KIND_PERIOD", KIND_PERIOD),
+        u("SURFACE_KINDS", SURFACE_KINDS),
+        u("NEAR_KINDS", NEAR_KINDS),
+        f("NEAR_SCALE", ngp_core::sdf::near_scale()),
+        f("LOGISTIC_CLAMP", LOGISTIC_CLAMP),
+        f("NEAR_BOUND_SCALE", NEAR_BOUND_SCALE),
+        f("NEAR_BOUND_EPS", NEAR_BOUND_EPS),
+        f("EIKONAL_H", EIKONAL_H),
+        format!("const TETRA = array<vec3<f32>, 4>({});\n", tetra.join(", ")),
+    ]
+    .concat()
 }
 
 /// Concatenates a header and parts into one module.

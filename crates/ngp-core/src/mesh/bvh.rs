@@ -11,8 +11,37 @@ use super::{Aabb, Mesh};
 
 const LEAF: usize = 4;
 /// A cluster counts as far when the query point is farther than BETA times
-/// its radius from its centre.
-const BETA: f32 = 2.0;
+/// its radius from its centre (the device's winding number uses the same).
+pub const BETA: f32 = 2.0;
+/// The side shortcut of [`Bvh::signed_distance_within`] holds within this
+/// fraction of the closest triangle's shortest edge...
+pub const SIDE_EDGE_FRACTION: f32 = 0.05;
+/// ...when the closest point's smallest barycentric coordinate exceeds this.
+pub const SIDE_MIN_MARGIN: f32 = 0.02;
+/// Depth of the traversal stacks (a median-split tree of 2^32 triangles is
+/// 31 levels deep; each level leaves at most one node on the stack).
+pub const STACK: usize = 64;
+
+/// One node of the hierarchy as plain data, for a backend that runs the
+/// queries elsewhere (the GPU's): what [`Bvh::closest`] and
+/// [`Bvh::winding_number`] read, in the tree's order.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlatNode {
+    /// The node's bounds.
+    pub min: [f32; 3],
+    /// Leaf: first triangle (BVH order). Inner: left child (right at `start + 1`).
+    pub start: u32,
+    /// The node's bounds.
+    pub max: [f32; 3],
+    /// Triangles of a leaf; 0 for an inner node.
+    pub count: u32,
+    /// The cluster's dipole: the sum of its triangles' area-weighted normals.
+    pub dipole: [f32; 3],
+    /// The cluster's radius around `centre`.
+    pub radius: f32,
+    /// The cluster's area-weighted centre.
+    pub centre: [f32; 3],
+}
 
 #[derive(Clone, Debug)]
 struct Node {
@@ -144,6 +173,31 @@ impl Bvh {
         }
     }
 
+    /// The nodes as plain data, root first (see [`FlatNode`]).
+    pub fn flat_nodes(&self) -> Vec<FlatNode> {
+        let a = |v: Vec3| v.to_array();
+        let flat = |n: &Node| FlatNode {
+            min: a(n.bounds.min),
+            start: n.start,
+            max: a(n.bounds.max),
+            count: n.count,
+            dipole: a(n.dipole),
+            radius: n.radius,
+            centre: a(n.centre),
+        };
+        self.nodes.iter().map(flat).collect()
+    }
+
+    /// The triangles in BVH order (the order [`FlatNode::start`] and [`Closest::triangle`] index).
+    pub fn triangles(&self) -> &[[Vec3; 3]] {
+        &self.tris
+    }
+
+    /// The mesh's index of each triangle in BVH order.
+    pub fn mesh_indices(&self) -> &[u32] {
+        &self.orig
+    }
+
     /// Number of triangles.
     pub fn n_triangles(&self) -> usize {
         self.tris.len()
@@ -160,7 +214,7 @@ impl Bvh {
     pub fn closest(&self, p: Vec3, max_dist: f32) -> Option<Closest> {
         let mut best = max_dist * max_dist;
         let mut found: Option<(Vec3, u32)> = None;
-        let mut stack = [0u32; 64];
+        let mut stack = [0u32; STACK];
         let mut sp = 1;
         while sp > 0 {
             sp -= 1;
@@ -196,7 +250,7 @@ impl Bvh {
         let inv = d.recip();
         let mut best: Option<(f32, usize, f32, f32)> = None;
         let mut t_far = t_max;
-        let mut stack = [0u32; 64];
+        let mut stack = [0u32; STACK];
         let mut sp = 1;
         while sp > 0 {
             sp -= 1;
@@ -231,7 +285,7 @@ impl Bvh {
     /// closed, outward-oriented surface, 0 outside).
     pub fn winding_number(&self, p: Vec3) -> f32 {
         let mut w = 0f32;
-        let mut stack = [0u32; 64];
+        let mut stack = [0u32; STACK];
         let mut sp = 1;
         while sp > 0 {
             sp -= 1;
@@ -274,7 +328,7 @@ impl Bvh {
         let t = &self.tris[c.triangle as usize];
         let n = (t[1] - t[0]).cross(t[2] - t[0]);
         let edge = t[0].distance(t[1]).min(t[1].distance(t[2])).min(t[2].distance(t[0]));
-        if c.dist < 0.05 * edge && interior_margin(c.point, t) > 0.02 {
+        if c.dist < SIDE_EDGE_FRACTION * edge && interior_margin(c.point, t) > SIDE_MIN_MARGIN {
             let front = (p - c.point).dot(n) > 0.0;
             return if front { c.dist } else { -c.dist };
         }

@@ -211,6 +211,13 @@ impl SurfaceSampler {
         Self { tris, normals, cdf }
     }
 
+    /// The cumulative area of the mesh's triangles, in the mesh's order,
+    /// normalised to end at 1: triangle `i` is drawn for `u` in
+    /// `(cdf[i - 1], cdf[i]]`.
+    pub fn cdf(&self) -> &[f32] {
+        &self.cdf
+    }
+
     /// A uniformly distributed point on the surface, and its face normal.
     pub fn sample(&self, rng: &mut Pcg32) -> (Vec3, Vec3) {
         let u = rng.next_f32();

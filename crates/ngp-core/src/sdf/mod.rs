@@ -268,14 +268,14 @@ impl MeshTruth {
         match kind {
             Kind::Surface => (self.sampler.sample(rng).0, 0.0),
             Kind::Near => {
-                let s = NEAR_STDDEV * 3f32.sqrt() / std::f32::consts::PI;
+                let s = near_scale();
                 let mut logistic = || {
-                    let u = rng.next_f32().clamp(1e-7, 1.0 - 1e-7);
+                    let u = rng.next_f32().clamp(LOGISTIC_CLAMP, 1.0 - LOGISTIC_CLAMP);
                     s * (u / (1.0 - u)).ln()
                 };
                 let off = Vec3::new(logistic(), logistic(), logistic());
                 let p = self.sampler.sample(rng).0 + off;
-                (p, self.signed_distance(p, off.length() * 1.0001 + 1e-7))
+                (p, self.signed_distance(p, near_bound(off.length())))
             }
             Kind::Uniform => {
                 let u = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
@@ -322,7 +322,7 @@ pub fn eikonal_penalty(f: &[f32], scale: f32, d_f: &mut [f32]) -> f32 {
 /// Points of the Eikonal term in a batch of `batch` samples: its uniform
 /// samples (index 7 of every 8).
 pub fn eikonal_points(batch: usize) -> usize {
-    batch / 8
+    batch / KIND_PERIOD
 }
 
 /// The Eikonal term's probes of a batch's positions (`n x 3`, laid out as
@@ -337,18 +337,31 @@ pub fn eikonal_probes(pos: &[f32]) -> Vec<f32> {
         .collect()
 }
 
-/// Which of the instant-ngp sample kinds batch index `i` is.
+/// The instant-ngp sample kinds, in a pattern of [`KIND_PERIOD`] batch
+/// indices: [`SURFACE_KINDS`] surface samples, then [`NEAR_KINDS`] near
+/// ones, then one uniform.
 #[derive(Clone, Copy, Debug, PartialEq)]
-enum Kind {
+pub enum Kind {
+    /// A point on the surface, drawn by area; its target is 0.
     Surface,
+    /// A surface point plus a logistic offset ([`near_scale`]).
     Near,
+    /// A point uniform in the sample region (where the Eikonal term probes).
     Uniform,
 }
 
-fn kind(i: usize) -> Kind {
-    match i % 8 {
-        0..4 => Kind::Surface,
-        4..7 => Kind::Near,
+/// Batch indices of one pattern of kinds.
+pub const KIND_PERIOD: usize = 8;
+/// Surface samples at the start of each pattern.
+pub const SURFACE_KINDS: usize = 4;
+/// Near samples after them (the last index of the pattern is uniform).
+pub const NEAR_KINDS: usize = 3;
+
+/// Which of the instant-ngp sample kinds batch index `i` is.
+pub fn kind(i: usize) -> Kind {
+    match i % KIND_PERIOD {
+        r if r < SURFACE_KINDS => Kind::Surface,
+        r if r < SURFACE_KINDS + NEAR_KINDS => Kind::Near,
         _ => Kind::Uniform,
     }
 }
@@ -356,6 +369,27 @@ fn kind(i: usize) -> Kind {
 /// Standard deviation of the near-surface offsets: instant-ngp's
 /// `bounding_radius / 1024` with the bounding radius of the unit cube.
 pub const NEAR_STDDEV: f32 = 0.866_025_4 / 1024.0;
+
+/// The logistic distribution's scale of each near-surface offset's
+/// coordinates: `NEAR_STDDEV * sqrt(3) / pi`, so their stddev is `NEAR_STDDEV`.
+pub fn near_scale() -> f32 {
+    NEAR_STDDEV * 3f32.sqrt() / std::f32::consts::PI
+}
+
+/// A near sample's uniform draw is clamped to `[c, 1 - c]` before the
+/// logistic's inverse CDF, so offsets stay finite.
+pub const LOGISTIC_CLAMP: f32 = 1e-7;
+/// Relative slack of a near sample's search bound over its offset's length.
+pub const NEAR_BOUND_SCALE: f32 = 1.0001;
+/// Absolute slack of a near sample's search bound.
+pub const NEAR_BOUND_EPS: f32 = 1e-7;
+
+/// The distance within which a near sample, offset by `offset_len` from a
+/// surface point, has its closest point: the bound of its signed-distance
+/// query (the GPU's sampler uses the same).
+pub fn near_bound(offset_len: f32) -> f32 {
+    offset_len * NEAR_BOUND_SCALE + NEAR_BOUND_EPS
+}
 
 /// One worker's scratch and loss and IoU sums.
 #[derive(Default)]

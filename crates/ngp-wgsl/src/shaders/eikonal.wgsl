@@ -6,6 +6,7 @@
 // written for the field's backward. Each workgroup writes its penalty sum
 // times `to_loss` (the data term's count, so one read of the trainer's
 // partial sums gives the total loss) and 0 as a pair of `partials`.
+// TETRA comes from the generated `shaders::sdf_constants`.
 
 struct EikonalParams {
     n: u32,
@@ -20,10 +21,6 @@ struct EikonalParams {
 @group(0) @binding(1) var<storage, read> probe_out: array<f32>;
 @group(0) @binding(2) var<storage, read_write> d_probe: array<f32>;
 @group(0) @binding(3) var<storage, read_write> partials: array<f32>;
-
-// ngp_core::sdf::TETRA.
-const TETRA = array<vec3<f32>, 4>(vec3<f32>(1.0, -1.0, -1.0), vec3<f32>(-1.0, -1.0, 1.0),
-                                  vec3<f32>(-1.0, 1.0, -1.0), vec3<f32>(1.0, 1.0, 1.0));
 
 var<workgroup> loss_sh: array<f32, 64>;
 
