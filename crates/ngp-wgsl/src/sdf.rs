@@ -138,19 +138,26 @@ impl GpuSdfTrainer {
         &self.groups
     }
 
-    /// Records and submits the step: its batch is drawn on the device; the
-    /// host writes the sampler's step and Adam's learning rates.
+    /// Records and submits the step ([`Self::record_step`], then the submission).
     pub fn step(&mut self) -> Result<()> {
-        let batch = self.model.config.batch_size as usize;
+        let commands = self.record_step();
+        self.ctx.submit([commands]);
+        Ok(())
+    }
+
+    /// All the host does for a step, short of submitting it: writes the
+    /// sampler's step and Adam's learning rates (queue writes) and records
+    /// the step's commands, which the caller must submit before recording
+    /// the next (the batch is drawn on the device). Counts the step as taken.
+    pub fn record_step(&mut self) -> wgpu::CommandBuffer {
         self.sampler.set_step(&self.ctx, self.model.step);
         self.adam.set_step(&self.ctx, &self.model.config.optimizer, self.model.step);
         let mut enc =
             self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sdf step") });
         shaders::record(&mut enc, &self.steps);
-        self.ctx.submit([enc.finish()]);
         self.model.step += 1;
-        self.samples_trained += batch as u64;
-        Ok(())
+        self.samples_trained += self.model.config.batch_size as u64;
+        enc.finish()
     }
 
     /// The last step's batch as the device drew it: positions (`batch x

@@ -287,8 +287,10 @@ impl MeshTruth {
 
     /// A batch of instant-ngp's training samples (4/8 surface, 3/8 near,
     /// 1/8 uniform in `region`) for step `step`: positions (`batch x 3`)
-    /// and signed distances, the same whatever the thread count (for
-    /// backends that train elsewhere, such as the GPU's).
+    /// and signed distances, the same whatever the thread count: the CPU's
+    /// whole batch at once (the GPU draws its own, from the same
+    /// distribution, `ngp_wgsl::sdf_sample`; its `sdf_step_cpu` example
+    /// times this as the host work the GPU step no longer does).
     pub fn sample_batch(&self, region: &Aabb, batch: usize, seed: u64, step: u32) -> (Vec<f32>, Vec<f32>) {
         let step_seed = seed ^ ((step as u64) << 20);
         let mut pos = vec![0f32; batch * 3];

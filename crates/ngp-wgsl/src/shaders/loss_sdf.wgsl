@@ -1,6 +1,6 @@
 // Loss snippet of the fused backward for signed distance fields: the target
-// distance of sample s comes from `targets` (drawn on the CPU from the mesh's
-// BVH, as ngp_core::sdf::MeshTruth::sample_batch), the loss gradient is scaled
+// distance of sample s comes from `targets` (drawn on the device from the
+// mesh's BVH by sdf_sample.wgsl), the loss gradient is scaled
 // by 1 / batch, and each workgroup writes its sums of loss and squared error
 // to `partials` (read back only when the trainer reports progress).
 
