@@ -2,11 +2,12 @@
 //! young model of a real capture marches hundreds of samples a ray, and
 //! its full-size view took longer than the training itself (over 10
 //! minutes for a 1080 x 1920 fox view after 300 steps on 2 cores). A
-//! probe at a quarter of the size (1/16 of the rays) estimates the full
-//! view's time; when that exceeds the training time (or
-//! [`MIN_VIEW_SECONDS`]), the view is rendered at the largest integer
-//! downscale that fits (at most [`MAX_DOWNSCALE`]), scored against the
-//! ground truth averaged over the same pixel blocks, and the output says so.
+//! probe at 1/[`MAX_DOWNSCALE`] of the size (1/64 of the rays) estimates
+//! the full view's time; when that exceeds the budget ([`CLOSING_SHARE`]
+//! of the training time for `ngp train`, the training time for `ngp eval`,
+//! never under [`MIN_VIEW_SECONDS`]), the view is rendered at the smallest
+//! integer downscale that fits, scored against the ground truth averaged
+//! over the same pixel blocks, and the output says so.
 
 use std::time::Instant;
 
@@ -20,7 +21,11 @@ use ngp_core::nerf::scene::{Intrinsics, Scene};
 pub const MIN_VIEW_SECONDS: f64 = 10.0;
 
 /// The coarsest downscale (the probe's).
-pub const MAX_DOWNSCALE: u32 = 4;
+pub const MAX_DOWNSCALE: u32 = 8;
+
+/// The share of the training time `ngp train`'s closing view may take (the
+/// CPU-speed issue's target: under 10%).
+pub const CLOSING_SHARE: f64 = 0.1;
 
 /// How large a bounded view is rendered, picked by a probe.
 #[derive(Clone, Copy, Debug)]
@@ -29,13 +34,16 @@ pub struct ViewBound {
     pub scale: u32,
     /// The full view's estimated render time when downscaled.
     pub full_estimate_s: Option<f64>,
+    /// The time the view was allowed (the probe's included).
+    pub budget_s: f64,
 }
 
 impl ViewBound {
-    /// Renders the quarter-size probe of `k` with `render`, estimates the
-    /// full view's time from it and picks the downscale whose render fits
-    /// `max(budget_s, MIN_VIEW_SECONDS)`. Returns the probe's view too (it is
-    /// the view when the downscale is [`MAX_DOWNSCALE`]).
+    /// Renders the probe of `k` (1/[`MAX_DOWNSCALE`] of its size) with
+    /// `render`, estimates the full view's time from it and picks the
+    /// downscale whose render fits what is left of `max(budget_s,
+    /// MIN_VIEW_SECONDS)`. Returns the probe's view too (it is the view when
+    /// the downscale is [`MAX_DOWNSCALE`]).
     pub fn probe(
         k: &Intrinsics,
         budget_s: f64,
@@ -46,17 +54,19 @@ impl ViewBound {
         Ok((Self::of_probe(k, t0.elapsed().as_secs_f64(), budget_s), probe))
     }
 
-    /// The bound of a view of `k` whose quarter-size probe took `probe_s`.
+    /// The bound of a view of `k` whose probe took `probe_s`, within
+    /// `budget_s` (the probe's time counted in it).
     pub fn of_probe(k: &Intrinsics, probe_s: f64, budget_s: f64) -> Self {
         let p = scaled(k, MAX_DOWNSCALE);
         let full = probe_s * (k.width as f64 * k.height as f64) / (p.width as f64 * p.height as f64);
-        let scale = downscale(full, budget_s.max(MIN_VIEW_SECONDS));
-        Self { scale, full_estimate_s: (scale > 1).then_some(full) }
+        let budget_s = budget_s.max(MIN_VIEW_SECONDS);
+        let scale = downscale(full, budget_s - probe_s);
+        Self { scale, full_estimate_s: (scale > 1).then_some(full), budget_s }
     }
 
     /// Full size, no probe (`ngp eval --full-size`, or nothing to bound by).
     pub fn full() -> Self {
-        Self { scale: 1, full_estimate_s: None }
+        Self { scale: 1, full_estimate_s: None, budget_s: f64::INFINITY }
     }
 
     /// `gt` (`k`'s size, RGB) averaged over this bound's pixel blocks: the
@@ -67,14 +77,14 @@ impl ViewBound {
     }
 
     /// How the view's size reads in the output: `800x800`, or
-    /// `270x480, 1/4 of 1080x1920: the full view would take about 640 s`.
+    /// `135x240, 1/8 of 1080x1920: the full view would take about 640 s, over its 17 s`.
     pub fn size_note(&self, k: &Intrinsics) -> String {
         let s = scaled(k, self.scale);
         match self.full_estimate_s {
             None => format!("{}x{}", s.width, s.height),
             Some(e) => format!(
-                "{}x{}, 1/{} of {}x{}: the full view would take about {e:.0} s, longer than the training",
-                s.width, s.height, self.scale, k.width, k.height
+                "{}x{}, 1/{} of {}x{}: the full view would take about {e:.0} s, over its {:.0} s",
+                s.width, s.height, self.scale, k.width, k.height, self.budget_s
             ),
         }
     }
@@ -98,14 +108,14 @@ pub struct ClosingView {
 }
 
 impl ClosingView {
-    /// Renders frame 0 of `scene` on `bg` within about `max(train_s,
-    /// MIN_VIEW_SECONDS)` seconds.
+    /// Renders frame 0 of `scene` on `bg` within about `max(CLOSING_SHARE *
+    /// train_s, MIN_VIEW_SECONDS)` seconds.
     pub fn render(t: &mut Trainer, scene: &Scene, bg: [f32; 3], train_s: f64) -> Result<Self> {
         let f = &scene.frames[0];
         let k = f.intrinsics;
         let t0 = Instant::now();
         let mut render = |k: &Intrinsics| Ok(t.nerf_render(f, k, bg)?);
-        let (bound, probe) = ViewBound::probe(&k, train_s, &mut render)?;
+        let (bound, probe) = ViewBound::probe(&k, CLOSING_SHARE * train_s, &mut render)?;
         let view = if bound.scale == MAX_DOWNSCALE { probe } else { render(&scaled(&k, bound.scale))? };
         let gt = bound.ground_truth(&crate::nerf::ground_truth(scene, 0, bg), &k);
         let psnr = psnr(&view.rgb, &gt);
@@ -158,17 +168,18 @@ mod tests {
         assert_eq!(downscale(30.0, 10.0), 2);
         assert_eq!(downscale(80.0, 10.0), 3);
         assert_eq!(downscale(600.0, 10.0), MAX_DOWNSCALE);
+        assert_eq!(downscale(600.0, -1.0), MAX_DOWNSCALE);
     }
 
     #[test]
     fn a_probe_picks_the_size_and_the_note_says_why() {
         let k = Intrinsics::pinhole(1920, 1080, 1000.0);
-        // 480 x 270 probe in 1 s: 16 s the full view; 60 s of training fit it.
-        let b = ViewBound::of_probe(&k, 1.0, 60.0);
+        // 240 x 135 probe in 0.25 s: 16 s the full view; a budget of 60 s fits it.
+        let b = ViewBound::of_probe(&k, 0.25, 60.0);
         assert_eq!((b.scale, b.full_estimate_s), (1, None));
         assert_eq!(b.size_note(&k), "1920x1080");
-        // 2 s of training: the 10 s floor, 32 s at full size, 8 s at 1/2.
-        let b = ViewBound::of_probe(&k, 2.0, 2.0);
+        // The 10 s floor less the 0.5 s probe: 32 s at full size, 8 s at 1/2.
+        let b = ViewBound::of_probe(&k, 0.5, 2.0);
         assert_eq!(b.scale, 2);
         assert!(b.size_note(&k).starts_with("960x540, 1/2 of 1920x1080: the full view would take about 32 s"));
         let gt: Vec<f32> = (0..1920 * 1080 * 3).map(|i| (i % 7) as f32).collect();
