@@ -6,6 +6,7 @@
 # (a substring of the adapter's name, as WGPU_ADAPTER_NAME; default: the
 # best adapter, hardware first). NGP_LEGO: the NeRF-synthetic lego folder
 # (default ../shared/data/nerf/lego; the NeRF benchmark is skipped without it).
+# NGP_BUNNY: a mesh for the SDF rows (default ../shared/data/sdf/bunny.obj).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ $# -gt 0 ]; then export WGPU_ADAPTER_NAME="$1"; fi
@@ -40,4 +41,15 @@ if [ -d "$lego" ]; then
 else
   say "no lego at $lego (set NGP_LEGO): NeRF benchmark skipped"
 fi
+bunny="${NGP_BUNNY:-../shared/data/sdf/bunny.obj}"
+if [ -f "$bunny" ]; then
+  say "bench sdf: bunny IoU / Chamfer after 5 and 15 s of GPU training (batches drawn on the device), CPU alongside"
+  timeout 120 $ngp bench sdf "$bunny" --device gpu --at 5,15 --json "$out/sdf_gpu.json"
+  timeout 120 $ngp bench sdf "$bunny" --device cpu --at 5,15 --json "$out/sdf_cpu.json"
+else
+  say "no bunny at $bunny (set NGP_BUNNY): SDF benchmark skipped"
+fi
+# Not here: the proposal sampler (seed 001's row A), which the GPU path
+# does not run yet (issue 17); `ngp ablate --device gpu --rows B,C,D` runs
+# the other rows on a scene with depth maps.
 say "done"

@@ -143,6 +143,8 @@ pub fn run(a: AblateArgs) -> Result<()> {
         let o = Command::new(&exe)
             .args(["eval", snap.to_str().unwrap_or_default(), a.dir.to_str().unwrap_or_default()])
             .args(["--json", ej.to_str().unwrap_or_default(), "--device", device])
+            // Rows are compared at full size, with their depth RMSE.
+            .arg("--full-size")
             .output()
             .context("cannot run ngp eval")?;
         if !o.status.success() {

@@ -27,6 +27,11 @@ pub const MAX_DOWNSCALE: u32 = 8;
 /// CPU-speed issue's target: under 10%).
 pub const CLOSING_SHARE: f64 = 0.1;
 
+/// The fewest pixels a probe has: a smaller one's time is mostly fixed
+/// costs (on a GPU, the dispatches), which scaled up by the area would
+/// overestimate the view. A view this small or smaller is not probed.
+pub const MIN_PROBE_PIXELS: u32 = 64 * 64;
+
 /// How large a bounded view is rendered, picked by a probe.
 #[derive(Clone, Copy, Debug)]
 pub struct ViewBound {
@@ -39,25 +44,27 @@ pub struct ViewBound {
 }
 
 impl ViewBound {
-    /// Renders the probe of `k` (1/[`MAX_DOWNSCALE`] of its size) with
-    /// `render`, estimates the full view's time from it and picks the
-    /// downscale whose render fits what is left of `max(budget_s,
-    /// MIN_VIEW_SECONDS)`. Returns the probe's view too (it is the view when
-    /// the downscale is [`MAX_DOWNSCALE`]).
+    /// Renders the probe of `k` (at [`probe_scale`]) with `render`,
+    /// estimates the full view's time from it and picks the downscale whose
+    /// render fits what is left of `max(budget_s, MIN_VIEW_SECONDS)`.
+    /// Returns the probe's render too when it is the view (the downscale is
+    /// the probe's; a view too small to probe is rendered whole).
     pub fn probe(
         k: &Intrinsics,
         budget_s: f64,
         render: &mut impl FnMut(&Intrinsics) -> Result<RenderedView>,
-    ) -> Result<(Self, RenderedView)> {
+    ) -> Result<(Self, Option<RenderedView>)> {
+        let ps = probe_scale(k);
         let t0 = Instant::now();
-        let probe = render(&self::scaled(k, MAX_DOWNSCALE))?;
-        Ok((Self::of_probe(k, t0.elapsed().as_secs_f64(), budget_s), probe))
+        let probe = render(&scaled(k, ps))?;
+        let bound = if ps == 1 { Self::full() } else { Self::of_probe(k, ps, t0.elapsed().as_secs_f64(), budget_s) };
+        Ok((bound, (bound.scale == ps).then_some(probe)))
     }
 
-    /// The bound of a view of `k` whose probe took `probe_s`, within
-    /// `budget_s` (the probe's time counted in it).
-    pub fn of_probe(k: &Intrinsics, probe_s: f64, budget_s: f64) -> Self {
-        let p = scaled(k, MAX_DOWNSCALE);
+    /// The bound of a view of `k` whose probe at 1/`ps` of its size took
+    /// `probe_s`, within `budget_s` (the probe's time counted in it).
+    pub fn of_probe(k: &Intrinsics, ps: u32, probe_s: f64, budget_s: f64) -> Self {
+        let p = scaled(k, ps);
         let full = probe_s * (k.width as f64 * k.height as f64) / (p.width as f64 * p.height as f64);
         let budget_s = budget_s.max(MIN_VIEW_SECONDS);
         let scale = downscale(full, budget_s - probe_s);
@@ -90,6 +97,14 @@ impl ViewBound {
     }
 }
 
+/// The probe's downscale for a view of `k`: the coarsest, up to
+/// [`MAX_DOWNSCALE`], that leaves the probe [`MIN_PROBE_PIXELS`]; 1 (no
+/// probe, the view itself) for a small view.
+pub fn probe_scale(k: &Intrinsics) -> u32 {
+    let pixels = |s: u32| k.width.div_ceil(s) as u64 * k.height.div_ceil(s) as u64;
+    (2..=MAX_DOWNSCALE).rev().find(|&s| pixels(s) >= MIN_PROBE_PIXELS as u64).unwrap_or(1)
+}
+
 /// `k` at `1 / scale` of its size (rounded up).
 pub fn scaled(k: &Intrinsics, scale: u32) -> Intrinsics {
     if scale == 1 { *k } else { k.resized(k.width.div_ceil(scale), k.height.div_ceil(scale)) }
@@ -116,7 +131,10 @@ impl ClosingView {
         let t0 = Instant::now();
         let mut render = |k: &Intrinsics| Ok(t.nerf_render(f, k, bg)?);
         let (bound, probe) = ViewBound::probe(&k, CLOSING_SHARE * train_s, &mut render)?;
-        let view = if bound.scale == MAX_DOWNSCALE { probe } else { render(&scaled(&k, bound.scale))? };
+        let view = match probe {
+            Some(v) => v,
+            None => render(&scaled(&k, bound.scale))?,
+        };
         let gt = bound.ground_truth(&crate::nerf::ground_truth(scene, 0, bg), &k);
         let psnr = psnr(&view.rgb, &gt);
         Ok(Self { view, psnr, bound, render_s: t0.elapsed().as_secs_f64() })
@@ -175,16 +193,22 @@ mod tests {
     fn a_probe_picks_the_size_and_the_note_says_why() {
         let k = Intrinsics::pinhole(1920, 1080, 1000.0);
         // 240 x 135 probe in 0.25 s: 16 s the full view; a budget of 60 s fits it.
-        let b = ViewBound::of_probe(&k, 0.25, 60.0);
+        assert_eq!(probe_scale(&k), MAX_DOWNSCALE);
+        let b = ViewBound::of_probe(&k, MAX_DOWNSCALE, 0.25, 60.0);
         assert_eq!((b.scale, b.full_estimate_s), (1, None));
         assert_eq!(b.size_note(&k), "1920x1080");
         // The 10 s floor less the 0.5 s probe: 32 s at full size, 8 s at 1/2.
-        let b = ViewBound::of_probe(&k, 0.5, 2.0);
+        let b = ViewBound::of_probe(&k, MAX_DOWNSCALE, 0.5, 2.0);
         assert_eq!(b.scale, 2);
         assert!(b.size_note(&k).starts_with("960x540, 1/2 of 1920x1080: the full view would take about 32 s"));
         let gt: Vec<f32> = (0..1920 * 1080 * 3).map(|i| (i % 7) as f32).collect();
         assert_eq!(b.ground_truth(&gt, &k).len(), 960 * 540 * 3);
         assert_eq!(ViewBound::full().ground_truth(&gt, &k), gt);
+        // Small views: probes of at least 64 x 64 pixels, none for a view of 4096 pixels or fewer.
+        assert_eq!(probe_scale(&Intrinsics::pinhole(800, 800, 1000.0)), 8);
+        assert_eq!(probe_scale(&Intrinsics::pinhole(256, 256, 300.0)), 4);
+        assert_eq!(probe_scale(&Intrinsics::pinhole(100, 100, 100.0)), 1);
+        assert_eq!(probe_scale(&Intrinsics::pinhole(32, 32, 40.0)), 1);
     }
 
     #[test]
