@@ -172,9 +172,8 @@ pub fn parse_grid_shape(s: &str) -> std::result::Result<(u32, u32), String> {
     let bad = || format!("expected LEVELSxFEATURES such as 16x2, 8x4 or 6x8, got {s:?}");
     let (l, f) = s.split_once(['x', 'X']).ok_or_else(bad)?;
     let (l, f) = (l.trim().parse::<u32>().map_err(|_| bad())?, f.trim().parse::<u32>().map_err(|_| bad())?);
-    if !(1..=32).contains(&l) || ![1, 2, 4, 8].contains(&f) {
-        return Err(format!("{s:?}: levels must be in 1..=32 and features 1, 2, 4 or 8"));
-    }
+    // The grid's own rule on levels and features.
+    ngp_core::config::HashGridConfig::nerf(1.0).with_levels(l, f).validate().map_err(|e| format!("{s:?}: {e}"))?;
     Ok((l, f))
 }
 

@@ -333,10 +333,12 @@ pub fn eikonal_points(batch: usize) -> usize {
 /// in order (the points the CPU trainer's term uses).
 pub fn eikonal_probes(pos: &[f32]) -> Vec<f32> {
     let uniform = pos.chunks_exact(3).enumerate().filter(|(i, _)| kind(*i) == Kind::Uniform);
-    uniform
-        .flat_map(|(_, p)| TETRA.map(|e| [p[0] + e.x * EIKONAL_H, p[1] + e.y * EIKONAL_H, p[2] + e.z * EIKONAL_H]))
-        .flatten()
-        .collect()
+    uniform.flat_map(|(_, p)| eikonal_probe(Vec3::new(p[0], p[1], p[2])).map(|q| q.to_array())).flatten().collect()
+}
+
+/// The Eikonal term's four probes of one point: `p + EIKONAL_H e_k`.
+pub fn eikonal_probe(p: Vec3) -> [Vec3; 4] {
+    TETRA.map(|e| p + e * EIKONAL_H)
 }
 
 /// The instant-ngp sample kinds, in a pattern of [`KIND_PERIOD`] batch
@@ -481,8 +483,8 @@ impl SdfTrainer {
                 wk.target.push(t);
             }
             for &p in &eik {
-                for e in TETRA {
-                    wk.pos.extend_from_slice(&(p + e * EIKONAL_H).to_array());
+                for q in eikonal_probe(p) {
+                    wk.pos.extend_from_slice(&q.to_array());
                 }
             }
             let total = n + 4 * eik.len();
