@@ -4,8 +4,8 @@
 //! minutes for a 1080 x 1920 fox view after 300 steps on 2 cores). A
 //! probe at 1/[`MAX_DOWNSCALE`] of the size (1/64 of the rays) estimates
 //! the full view's time; when that exceeds the budget ([`CLOSING_SHARE`]
-//! of the training time for `ngp train`, the training time for `ngp eval`,
-//! never under [`MIN_VIEW_SECONDS`]), the view is rendered at the smallest
+//! of the training time for `ngp train`, never under [`MIN_VIEW_SECONDS`];
+//! for `ngp eval`, the training time shared by the views), the view is rendered at the smallest
 //! integer downscale that fits, scored against the ground truth averaged
 //! over the same pixel blocks, and the output says so.
 
@@ -46,7 +46,7 @@ pub struct ViewBound {
 impl ViewBound {
     /// Renders the probe of `k` (at [`probe_scale`]) with `render`,
     /// estimates the full view's time from it and picks the downscale whose
-    /// render fits what is left of `max(budget_s, MIN_VIEW_SECONDS)`.
+    /// render fits what is left of `budget_s`.
     /// Returns the probe's render too when it is the view (the downscale is
     /// the probe's; a view too small to probe is rendered whole).
     pub fn probe(
@@ -66,7 +66,6 @@ impl ViewBound {
     pub fn of_probe(k: &Intrinsics, ps: u32, probe_s: f64, budget_s: f64) -> Self {
         let p = scaled(k, ps);
         let full = probe_s * (k.width as f64 * k.height as f64) / (p.width as f64 * p.height as f64);
-        let budget_s = budget_s.max(MIN_VIEW_SECONDS);
         let scale = downscale(full, budget_s - probe_s);
         Self { scale, full_estimate_s: (scale > 1).then_some(full), budget_s }
     }
@@ -90,11 +89,49 @@ impl ViewBound {
         match self.full_estimate_s {
             None => format!("{}x{}", s.width, s.height),
             Some(e) => format!(
-                "{}x{}, 1/{} of {}x{}: the full view would take about {e:.0} s, over its {:.0} s",
-                s.width, s.height, self.scale, k.width, k.height, self.budget_s
+                "{}x{}, 1/{} of {}x{}: the full view would take about {e:.0} s, over its {}",
+                s.width,
+                s.height,
+                self.scale,
+                k.width,
+                k.height,
+                seconds(self.budget_s)
             ),
         }
     }
+}
+
+/// `ngp eval`'s budget for a whole evaluation: the snapshot's training
+/// time (at least [`MIN_VIEW_SECONDS`]), shared by the views. The views are
+/// downscaled to their share of it; when even those do not fit (a view at
+/// 1/[`MAX_DOWNSCALE`] still over its share), the evaluation stops before
+/// the view that would pass it.
+pub struct EvalBudget {
+    /// Seconds the whole evaluation may take (the probe's included).
+    pub total_s: f64,
+    t0: Instant,
+}
+
+impl EvalBudget {
+    /// A budget of `train_s` (at least [`MIN_VIEW_SECONDS`]), starting now.
+    pub fn start(train_s: f64) -> Self {
+        Self { total_s: train_s.max(MIN_VIEW_SECONDS), t0: Instant::now() }
+    }
+
+    /// Each of `views` views' share of the budget.
+    pub fn per_view(&self, views: usize) -> f64 {
+        self.total_s / views.max(1) as f64
+    }
+
+    /// Whether one more view taking about `view_s` seconds fits what is left.
+    pub fn fits(&self, view_s: f64) -> bool {
+        self.t0.elapsed().as_secs_f64() + view_s <= self.total_s
+    }
+}
+
+/// Seconds as the notes write them: `17 s`, `0.4 s` under ten.
+fn seconds(s: f64) -> String {
+    if s < 10.0 { format!("{s:.1} s") } else { format!("{s:.0} s") }
 }
 
 /// The probe's downscale for a view of `k`: the coarsest, up to
@@ -130,7 +167,8 @@ impl ClosingView {
         let k = f.intrinsics;
         let t0 = Instant::now();
         let mut render = |k: &Intrinsics| Ok(t.nerf_render(f, k, bg)?);
-        let (bound, probe) = ViewBound::probe(&k, CLOSING_SHARE * train_s, &mut render)?;
+        let budget_s = (CLOSING_SHARE * train_s).max(MIN_VIEW_SECONDS);
+        let (bound, probe) = ViewBound::probe(&k, budget_s, &mut render)?;
         let view = match probe {
             Some(v) => v,
             None => render(&scaled(&k, bound.scale))?,
@@ -197,8 +235,8 @@ mod tests {
         let b = ViewBound::of_probe(&k, MAX_DOWNSCALE, 0.25, 60.0);
         assert_eq!((b.scale, b.full_estimate_s), (1, None));
         assert_eq!(b.size_note(&k), "1920x1080");
-        // The 10 s floor less the 0.5 s probe: 32 s at full size, 8 s at 1/2.
-        let b = ViewBound::of_probe(&k, MAX_DOWNSCALE, 0.5, 2.0);
+        // 10 s less the 0.5 s probe: 32 s at full size, 8 s at 1/2.
+        let b = ViewBound::of_probe(&k, MAX_DOWNSCALE, 0.5, 10.0);
         assert_eq!(b.scale, 2);
         assert!(b.size_note(&k).starts_with("960x540, 1/2 of 1920x1080: the full view would take about 32 s"));
         let gt: Vec<f32> = (0..1920 * 1080 * 3).map(|i| (i % 7) as f32).collect();
@@ -209,6 +247,18 @@ mod tests {
         assert_eq!(probe_scale(&Intrinsics::pinhole(256, 256, 300.0)), 4);
         assert_eq!(probe_scale(&Intrinsics::pinhole(100, 100, 100.0)), 1);
         assert_eq!(probe_scale(&Intrinsics::pinhole(32, 32, 40.0)), 1);
+    }
+
+    #[test]
+    fn an_evaluation_shares_the_training_time_among_its_views() {
+        let b = EvalBudget::start(60.0);
+        assert_eq!(b.per_view(4), 15.0);
+        assert_eq!(b.per_view(0), 60.0);
+        assert!(b.fits(50.0) && !b.fits(61.0));
+        // However short the training, the evaluation may take the floor.
+        let b = EvalBudget::start(2.0);
+        assert_eq!(b.total_s, MIN_VIEW_SECONDS);
+        assert!(b.fits(9.0) && !b.fits(10.5));
     }
 
     #[test]

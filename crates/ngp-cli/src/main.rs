@@ -111,9 +111,11 @@ struct EvalArgs {
     #[arg(long, default_value_t = 256)]
     resolution: usize,
     /// NeRF: render every view at full size, however long it takes. By
-    /// default a young model's views are rendered smaller when one full view
-    /// would take longer than the snapshot's training (as `ngp train`'s
-    /// closing view; the output says so).
+    /// default an evaluation takes no longer than the snapshot's training
+    /// (at least 10 s): a young model's views are rendered smaller when
+    /// their full-size renders would take longer than their share of it, and
+    /// the evaluation stops before a view that would pass it (the output
+    /// says so).
     #[arg(long)]
     full_size: bool,
     #[arg(long)]

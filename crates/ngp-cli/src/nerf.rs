@@ -12,7 +12,7 @@ use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::progress::Budget;
 use serde::Serialize;
 
-use crate::closing_view::{ClosingView, ViewBound, scaled};
+use crate::closing_view::{ClosingView, EvalBudget, ViewBound, scaled};
 use crate::nerf_backend::Renderer;
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
@@ -431,6 +431,43 @@ struct EvalReport {
     mean_depth_rmse: Option<f64>,
     /// The views' downscale (1: full size; see `ngp eval --full-size`).
     downscale: u32,
+    /// Views of the split not evaluated: the evaluation stopped at the
+    /// training's time (0 with `--full-size`).
+    views_left_out: usize,
+}
+
+/// Scores view `i` of `scene` at `bound`'s size: `rendered` (the view and
+/// its seconds), or a render of it.
+fn score_view(
+    renderer: &mut Renderer,
+    scene: &Scene,
+    i: usize,
+    bg: [f32; 3],
+    bound: &ViewBound,
+    has_depth: bool,
+    rendered: Option<(RenderedView, f64)>,
+) -> Result<ViewScore> {
+    let f = &scene.frames[i];
+    let (v, render_seconds) = match rendered {
+        Some(r) => r,
+        None => {
+            let t = std::time::Instant::now();
+            let v = renderer.render(f, &scaled(&f.intrinsics, bound.scale), bg, MIN_TRANSMITTANCE)?;
+            (v, t.elapsed().as_secs_f64())
+        }
+    };
+    let gt = bound.ground_truth(&ground_truth(scene, i, bg), &f.intrinsics);
+    let depth_rmse = match has_depth {
+        true => scene.load_depth(i)?.map(|d| ngp_core::metrics::depth_rmse(&v.depth, &d)),
+        false => None,
+    };
+    Ok(ViewScore {
+        name: f.name.clone(),
+        psnr: psnr(&v.rgb, &gt),
+        ssim: ssim(&v.rgb, &gt, v.width as usize, v.height as usize, 3),
+        render_seconds,
+        depth_rmse,
+    })
 }
 
 /// Which views `ngp eval` scores, and how large.
@@ -439,9 +476,10 @@ pub struct EvalViews<'a> {
     pub split: &'a str,
     /// Only the first N views.
     pub first: Option<usize>,
-    /// The snapshot's training seconds, when its views are bounded by them:
-    /// a view whose full-size render would take longer is rendered smaller
-    /// (the first view's probe picks one size for all).
+    /// The snapshot's training seconds, when the evaluation is bounded by
+    /// them ([`EvalBudget`]): views whose full-size renders would take
+    /// longer than their share are rendered smaller (the first view's probe
+    /// picks one size for all), and the evaluation stops at the budget.
     pub bound_by: Option<f64>,
 }
 
@@ -464,13 +502,17 @@ pub fn eval(
     }
     let bg = model.eval_background();
     let mut renderer = Renderer::new(model, device)?;
-    let bound = match which.bound_by {
-        Some(train_s) => {
+    let budget = which.bound_by.map(EvalBudget::start);
+    // The probe is the first view when the views are rendered at its size.
+    let (bound, mut first) = match &budget {
+        Some(b) => {
             let f = &scene.frames[0];
             let mut render = |k: &Intrinsics| renderer.render(f, k, bg, MIN_TRANSMITTANCE);
-            ViewBound::probe(&f.intrinsics, train_s, &mut render)?.0
+            let t = std::time::Instant::now();
+            let (bound, probe) = ViewBound::probe(&f.intrinsics, b.per_view(scene.frames.len()), &mut render)?;
+            (bound, probe.map(|v| (v, t.elapsed().as_secs_f64())))
         }
-        None => ViewBound::full(),
+        None => (ViewBound::full(), None),
     };
     if bound.scale > 1 {
         println!(
@@ -480,7 +522,7 @@ pub fn eval(
             which.bound_by.unwrap_or_default()
         );
     }
-    let mut views = Vec::new();
+    let mut views: Vec<ViewScore> = Vec::new();
     let has_depth = bound.scale == 1 && scene.depth_paths.iter().any(|d| d.is_some());
     println!(
         "{:>16} | {:>8} | {:>6} | {:>8}{}",
@@ -490,25 +532,27 @@ pub fn eval(
         "render s",
         if has_depth { " | depth RMSE" } else { "" }
     );
-    for (i, f) in scene.frames.iter().enumerate() {
-        let t = std::time::Instant::now();
-        let v = renderer.render(f, &scaled(&f.intrinsics, bound.scale), bg, MIN_TRANSMITTANCE)?;
-        let secs = t.elapsed().as_secs_f64();
-        let gt = bound.ground_truth(&ground_truth(&scene, i, bg), &f.intrinsics);
-        let depth_rmse = match has_depth {
-            true => scene.load_depth(i)?.map(|d| ngp_core::metrics::depth_rmse(&v.depth, &d)),
-            false => None,
-        };
-        let s = ViewScore {
-            name: f.name.clone(),
-            psnr: psnr(&v.rgb, &gt),
-            ssim: ssim(&v.rgb, &gt, v.width as usize, v.height as usize, 3),
-            render_seconds: secs,
-            depth_rmse,
-        };
-        let dr = depth_rmse.map(|d| format!(" | {d:>10.4}")).unwrap_or_default();
+    for i in 0..scene.frames.len() {
+        let last_s = views.last().map(|v| v.render_seconds);
+        if let (Some(b), Some(s)) = (&budget, last_s)
+            && !b.fits(s)
+        {
+            break;
+        }
+        let s = score_view(&mut renderer, &scene, i, bg, &bound, has_depth, first.take())?;
+        let dr = s.depth_rmse.map(|d| format!(" | {d:>10.4}")).unwrap_or_default();
         println!("{:>16} | {:>8.2} | {:>6.4} | {:>8.2}{dr}", s.name, s.psnr, s.ssim, s.render_seconds);
         views.push(s);
+    }
+    let views_left_out = scene.frames.len() - views.len();
+    if let (Some(b), true) = (&budget, views_left_out > 0) {
+        println!(
+            "stopped after {} of {} views: one more would take the evaluation past the training's {:.0} s \
+             (--full-size evaluates every view)",
+            views.len(),
+            scene.frames.len(),
+            b.total_s
+        );
     }
     let n = views.len() as f64;
     let with_depth: Vec<f64> = views.iter().filter_map(|v| v.depth_rmse).collect();
@@ -522,6 +566,7 @@ pub fn eval(
         mean_depth_rmse,
         views,
         downscale: bound.scale,
+        views_left_out,
     };
     println!(
         "mean over {} views{}: PSNR {:.2} dB, SSIM {:.4} (sRGB, {} background)",

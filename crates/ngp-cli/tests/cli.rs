@@ -217,6 +217,7 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(r["views"].as_array().unwrap().len(), 8);
+    assert_eq!(r["views_left_out"], 0);
     // A full-size view renders within the 10 s floor of the bound.
     assert_eq!(r["downscale"], 1);
     let p = r["mean_psnr"].as_f64().unwrap();
