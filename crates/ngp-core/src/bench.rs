@@ -6,8 +6,9 @@ use std::time::Instant;
 use crate::adam::Adam;
 use crate::config::{AdamConfig, HashGridConfig};
 use crate::field::{NerfField, NerfScratch};
+use crate::field_block::BLOCK;
 use crate::parallel::SyncSlice;
-use crate::parallel::{CHUNK, Workers};
+use crate::parallel::Workers;
 use crate::rng::Pcg32;
 use serde::Serialize;
 
@@ -62,27 +63,29 @@ pub fn bench_nerf_field(grid: &HashGridConfig, batch: usize, min_seconds: f64) -
     let target: Vec<f32> = (0..batch * 4).map(|_| rng.next_f32()).collect();
     let inv_n = 1.0 / batch as f32;
 
+    // Level-major blocks (crate::field_block), as the image trainer trains.
     let step = |params: &mut Vec<f32>, adam: &mut Adam, workers: &mut Workers<NerfScratch>| {
         let p: &[f32] = params;
-        workers.run(batch, CHUNK, |w, s, n| {
-            let sc = &mut w.scratch;
-            field.forward(p, &pos[s * 3..(s + n) * 3], &dirs[s * 3..(s + n) * 3], n, sc);
-            sc.d_rgb.resize(n * 3, 0.0);
-            sc.d_sigma.resize(n, 0.0);
+        workers.run(batch, BLOCK, |w, s, n| {
             let mut loss = 0.0f32;
-            for i in 0..n {
-                let t = &target[(s + i) * 4..(s + i) * 4 + 4];
-                for c in 0..3 {
-                    let d = sc.col.output()[i * 3 + c] - t[c];
+            let (pos, dirs) = (&pos[s * 3..(s + n) * 3], &dirs[s * 3..(s + n) * 3]);
+            field.train_block(p, pos, dirs, n, &mut w.grad, &mut w.scratch, |a, sc| {
+                let m = sc.sigma.len();
+                sc.d_rgb.resize(m * 3, 0.0);
+                sc.d_sigma.resize(m, 0.0);
+                for i in 0..m {
+                    let t = &target[(s + a + i) * 4..(s + a + i) * 4 + 4];
+                    for c in 0..3 {
+                        let d = sc.rgb()[i * 3 + c] - t[c];
+                        loss += d * d;
+                        sc.d_rgb[i * 3 + c] = 2.0 * d * inv_n;
+                    }
+                    let d = sc.sigma[i] - t[3];
                     loss += d * d;
-                    sc.d_rgb[i * 3 + c] = 2.0 * d * inv_n;
+                    sc.d_sigma[i] = 2.0 * d * inv_n;
                 }
-                let d = sc.sigma[i] - t[3];
-                loss += d * d;
-                sc.d_sigma[i] = 2.0 * d * inv_n;
-            }
+            });
             w.loss += loss as f64;
-            field.backward(p, &mut w.grad, sc);
         });
         workers.take_loss();
         adam.step(&cfg, &groups, params, &mut workers.grads());
@@ -103,15 +106,16 @@ pub fn bench_nerf_field(grid: &HashGridConfig, batch: usize, min_seconds: f64) -
         w.scratch = NerfScratch::no_grad();
     }
     let infer = |workers: &mut Workers<NerfScratch>| {
-        workers.run(batch, CHUNK, |w, s, n| {
-            let sc = &mut w.scratch;
-            field.forward(&params, &pos[s * 3..(s + n) * 3], &dirs[s * 3..(s + n) * 3], n, sc);
+        workers.run(batch, BLOCK, |w, s, n| {
             // SAFETY: workers write disjoint ranges [s, s + n) of `rgb`.
             let o = unsafe { out.range(s * 4, n * 4) };
-            for i in 0..n {
-                o[i * 4..i * 4 + 3].copy_from_slice(&sc.col.output()[i * 3..i * 3 + 3]);
-                o[i * 4 + 3] = sc.sigma[i];
-            }
+            let (pos, dirs) = (&pos[s * 3..(s + n) * 3], &dirs[s * 3..(s + n) * 3]);
+            field.infer_block(&params, pos, dirs, n, &mut w.scratch, |a, sc| {
+                for i in 0..sc.sigma.len() {
+                    o[(a + i) * 4..(a + i) * 4 + 3].copy_from_slice(&sc.rgb()[i * 3..i * 3 + 3]);
+                    o[(a + i) * 4 + 3] = sc.sigma[i];
+                }
+            });
         });
     };
     infer(&mut workers);

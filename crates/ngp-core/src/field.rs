@@ -139,7 +139,7 @@ pub struct NerfScratch {
     pub d_sigma: Vec<f32>,
     d_cin: Vec<f32>,
     d_dens: Vec<f32>,
-    d_enc: Vec<f32>,
+    pub(crate) d_enc: Vec<f32>,
     /// RGB of the last forward (`n x 3`).
     pub out_rgb: Vec<f32>,
     /// Scratch of the single-network variant.
@@ -226,11 +226,21 @@ impl NerfField {
     /// (3 floats each). Results: `s.sigma`, `s.rgb()`.
     pub fn forward(&self, params: &[f32], pos: &[f32], dirs: &[f32], n: usize, s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();
-        let nd = self.density.n_out;
-        let nc = self.colour.n_in;
         s.enc.resize(n * ne, 0.0);
         self.grid.forward(&params[..self.density_offset], pos, n, &mut s.enc, ne, &mut s.grid);
-        self.density.forward(&params[self.density_offset..self.colour_offset], &s.enc, ne, n, &mut s.dens);
+        let enc = std::mem::take(&mut s.enc);
+        self.forward_mlps(params, &enc, dirs, n, s);
+        s.enc = enc;
+    }
+
+    /// The networks' forward over `n` samples encoded as `enc` (`n x
+    /// grid.n_output_dims()`), with their unit directions. Results:
+    /// `s.sigma`, `s.rgb()`.
+    pub(crate) fn forward_mlps(&self, params: &[f32], enc: &[f32], dirs: &[f32], n: usize, s: &mut NerfScratch) {
+        let ne = self.grid.n_output_dims();
+        let nd = self.density.n_out;
+        let nc = self.colour.n_in;
+        self.density.forward(&params[self.density_offset..self.colour_offset], enc, ne, n, &mut s.dens);
         let dout = s.dens.output();
         s.cin.resize(n * nc, 0.0);
         s.sigma.resize(n, 0.0);
@@ -282,21 +292,35 @@ impl NerfField {
     /// Backward of the last forward with `s.d_rgb` and `s.d_sigma` set.
     pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();
+        let n = s.sigma.len();
+        let (g_grid, g_mlps) = grad.split_at_mut(self.density_offset);
+        let (enc, mut d_enc) = (std::mem::take(&mut s.enc), std::mem::take(&mut s.d_enc));
+        d_enc.resize(n * ne, 0.0);
+        self.backward_mlps(params, &enc, g_mlps, &mut d_enc, s);
+        self.grid.backward(&d_enc, ne, g_grid, &s.grid);
+        (s.enc, s.d_enc) = (enc, d_enc);
+    }
+
+    /// The networks' backward of the last [`NerfField::forward_mlps`] of
+    /// `enc` with `s.d_rgb` and `s.d_sigma` set: their gradients add into
+    /// `g_mlps` (the parameters from `density_offset` on), dL/d`enc` is
+    /// written to `d_enc`.
+    pub(crate) fn backward_mlps(
+        &self,
+        params: &[f32],
+        enc: &[f32],
+        g_mlps: &mut [f32],
+        d_enc: &mut [f32],
+        s: &mut NerfScratch,
+    ) {
+        let ne = self.grid.n_output_dims();
         let nd = self.density.n_out;
         let nc = self.colour.n_in;
         let n = s.sigma.len();
-        let (g_grid, rest) = grad.split_at_mut(self.density_offset);
-        let (g_dens, g_col) = rest.split_at_mut(self.colour_offset - self.density_offset);
+        let (g_dens, g_col) = g_mlps.split_at_mut(self.colour_offset - self.density_offset);
         s.d_cin.resize(n * nc, 0.0);
-        self.colour.backward(
-            &params[self.colour_offset..],
-            &s.cin,
-            nc,
-            &s.d_rgb,
-            g_col,
-            Some(&mut s.d_cin),
-            &mut s.col,
-        );
+        let colour = &params[self.colour_offset..];
+        self.colour.backward(colour, &s.cin, nc, &s.d_rgb, g_col, Some(&mut s.d_cin), &mut s.col);
         s.d_dens.resize(n * nd, 0.0);
         let dout = s.dens.output();
         for i in 0..n {
@@ -305,17 +329,8 @@ impl NerfField {
             s.d_dens[i * nd + 1..i * nd + 1 + NERF_GEO_FEATURES]
                 .copy_from_slice(&s.d_cin[i * nc..i * nc + NERF_GEO_FEATURES]);
         }
-        s.d_enc.resize(n * ne, 0.0);
-        self.density.backward(
-            &params[self.density_offset..self.colour_offset],
-            &s.enc,
-            ne,
-            &s.d_dens,
-            g_dens,
-            Some(&mut s.d_enc),
-            &mut s.dens,
-        );
-        self.grid.backward(&s.d_enc, ne, g_grid, &s.grid);
+        let density = &params[self.density_offset..self.colour_offset];
+        self.density.backward(density, enc, ne, &s.d_dens, g_dens, Some(d_enc), &mut s.dens);
     }
 }
 

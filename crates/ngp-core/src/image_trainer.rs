@@ -8,6 +8,7 @@ use crate::adam::{Adam, ParamGroup};
 use crate::config::ImageConfig;
 use crate::error::{NgpError, Result};
 use crate::field::{ImageField, ImageScratch};
+use crate::field_block::BLOCK;
 use crate::image_io::{LinearImage, linear_to_srgb, mse_to_psnr, psnr};
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
@@ -156,31 +157,32 @@ impl ImageTrainer {
         let step_seed = self.seed ^ ((self.model.step as u64) << 20);
         let inv = 1.0 / (batch * 3) as f32;
         let (field, params, target) = (&self.model.field, &self.model.params, &self.target);
-        self.workers.run(batch, CHUNK, |w, start, n| {
-            // One random stream per chunk: the same samples whatever the thread count.
-            let mut rng = Pcg32::new(step_seed, start as u64);
+        // Level-major blocks (crate::field_block): the same samples and
+        // gradients as chunk by chunk, the tables' levels one at a time.
+        self.workers.run(batch, BLOCK, |w, start, n| {
             let wk = &mut w.scratch;
             wk.pos.clear();
-            for _ in 0..n * 2 {
-                wk.pos.push(rng.next_f32());
+            for (a, m) in (0..n).step_by(CHUNK).map(|a| (a, CHUNK.min(n - a))) {
+                // One random stream per chunk: the same samples whatever the thread count.
+                let mut rng = Pcg32::new(step_seed, (start + a) as u64);
+                wk.pos.extend((0..m * 2).map(|_| rng.next_f32()));
             }
-            field.forward(params, &wk.pos, n, &mut wk.s);
-            wk.s.d_out.resize(n * 3, 0.0);
-            let out = wk.s.mlp.output();
             let (mut loss, mut mse) = (0f64, 0f64);
-            for i in 0..n {
-                let t = target.bilinear(wk.pos[i * 2], wk.pos[i * 2 + 1]);
-                for c in 0..3 {
-                    let x = out[i * 3 + c];
-                    let (l, g) = loss_fn.eval(x, t[c]);
-                    loss += l as f64;
-                    mse += ((x - t[c]) * (x - t[c])) as f64;
-                    wk.s.d_out[i * 3 + c] = g * inv;
+            let pos = &wk.pos;
+            field.train_block(params, pos, n, &mut w.grad, &mut wk.s, |a, out, d_out| {
+                for i in 0..out.len() / 3 {
+                    let t = target.bilinear(pos[(a + i) * 2], pos[(a + i) * 2 + 1]);
+                    for c in 0..3 {
+                        let x = out[i * 3 + c];
+                        let (l, g) = loss_fn.eval(x, t[c]);
+                        loss += l as f64;
+                        mse += ((x - t[c]) * (x - t[c])) as f64;
+                        d_out[i * 3 + c] = g * inv;
+                    }
                 }
-            }
+            });
             w.loss += loss;
             wk.mse += mse;
-            field.backward(params, &mut w.grad, &mut wk.s);
         });
         let loss = self.workers.take_loss() / (batch * 3) as f64;
         let mse = self.workers.workers.iter_mut().map(|w| std::mem::take(&mut w.scratch.mse)).sum::<f64>()

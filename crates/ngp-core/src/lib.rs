@@ -32,6 +32,7 @@ pub mod bench;
 pub mod config;
 pub mod error;
 pub mod field;
+pub mod field_block;
 pub mod field_single;
 pub mod grid;
 pub mod image_io;
