@@ -13,6 +13,7 @@
 //! - [`adam`]: the optimiser; [`sample`]: batch positions and f16 copies;
 //! - [`composite`]: NeRF volume compositing with the loss, forward and backward;
 //! - [`occupancy`]: the occupancy grid's update (decay, max, threshold, bitfield);
+//! - [`proposal`]: the proposal sampler (networks, inverse-CDF samples, interlevel loss);
 //! - [`image`]: the image trainer running entirely on the device;
 //! - [`mesh_truth`]: a mesh's BVH and surface sampler on the device, its
 //!   distance and winding-number queries; [`sdf_sample`]: SDF training
@@ -41,6 +42,7 @@ pub mod nerf;
 mod nerf_step;
 pub mod nerf_train;
 pub mod occupancy;
+pub mod proposal;
 pub mod sample;
 pub mod sdf;
 pub mod sdf_sample;
@@ -54,6 +56,8 @@ mod parity_display;
 mod parity_mesh;
 #[cfg(test)]
 mod parity_nerf;
+#[cfg(test)]
+mod parity_proposal;
 #[cfg(test)]
 mod parity_sampler;
 
@@ -156,6 +160,7 @@ pub fn all_sources() -> Vec<(String, String)> {
     }
     v.push(("occupancy".into(), occupancy::source()));
     v.push(("march".into(), march::source()));
+    v.push(("proposal".into(), proposal::source()));
     v.push(("display".into(), display::display_source()));
     for srgb in [false, true] {
         v.push((format!("blit srgb target {srgb}"), display::blit_source(srgb)));
@@ -189,6 +194,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
             "SdfSampleParams",
             rust_layout!(sdf_sample::SdfSampleParams { n, seed, step, probes, region_lo, n_tris, region_size, _pad }),
         ),
+        ("ProposalParams", rust_layout!(proposal::ProposalParams { n, n_prev, n1, level, mix, scale, _pad0, _pad1 })),
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
         (
@@ -234,7 +240,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 min_t,
                 dens_stride,
                 contract,
-                _pad1
+                proposal_n
             }),
         ),
         (

@@ -66,10 +66,11 @@ pub struct MarchParams {
     /// Floats per sample of the density pass's output (log-density first).
     pub dens_stride: u32,
     /// 1: a contracted (unbounded) scene, its positions contracted and its rays sampled from `CONTRACT_NEAR`
-    /// to `CONTRACT_FAR` linearly in disparity (with the uniform sampler).
+    /// to `CONTRACT_FAR` linearly in disparity (with the uniform and proposal samplers).
     pub contract: u32,
-    /// Padding to 96 bytes; always 0.
-    pub _pad1: u32,
+    /// The proposal sampler's fine samples per ray (the step's N1, from
+    /// `ProposalConfig::n1`), between the edges in [`RayBuffers::fine`]; 0: another sampler.
+    pub proposal_n: u32,
 }
 
 /// Mirror of WGSL `CellParams`.
@@ -326,6 +327,10 @@ pub struct RayBuffers {
     /// Render batches: where the next one starts ([`CURSOR_WORDS`]; the
     /// kernels read it in render mode only).
     pub cursor: wgpu::Buffer,
+    /// The proposal sampler's fine interval edges, `proposal_n + 1` per ray
+    /// (`crate::proposal` writes them; one word for the other samplers,
+    /// replaced by [`RayBuffers::with_fine`]).
+    pub fine: wgpu::Buffer,
 }
 
 fn info_buffer(ctx: &GpuContext, what: &str) -> wgpu::Buffer {
@@ -370,7 +375,14 @@ impl RayBuffers {
             offsets_c: ctx.zeros("compacted offsets", r)?,
             info_c: info_buffer(ctx, "compaction info"),
             cursor: ctx.zeros("render cursor", CURSOR_WORDS)?,
+            fine: ctx.zeros("fine edges (unused)", 1)?,
         })
+    }
+
+    /// These buffers with room for `edges` fine edges per ray (the proposal sampler's).
+    pub fn with_fine(mut self, ctx: &GpuContext, edges: usize) -> Result<Self> {
+        self.fine = ctx.zeros("fine edges", self.max_rays * edges.max(1))?;
+        Ok(self)
     }
 
     /// Device bytes held.
@@ -501,6 +513,7 @@ impl GpuMarch {
             ("positions", &b.positions),
             ("dirs", &b.dirs),
             ("dtt", &b.dtt),
+            ("fine", &b.fine),
         ];
         let mut e = march.to_vec();
         e.extend([("counts", &b.counts), ("cursor", &b.cursor)]);
@@ -612,6 +625,12 @@ impl MarchUniforms {
             compact: Uniform::new(ctx, "march params (compaction)", &MarchParams { dens_stride, ..*p }),
             dens_stride,
         }
+    }
+
+    /// The uniform of ray generation, count and fill (the kernels composed
+    /// with march.wgsl bind it too).
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        self.march.buffer()
     }
 
     /// Rewrites the three for `p` (seen by work submitted from now on).

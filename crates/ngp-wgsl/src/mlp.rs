@@ -307,6 +307,24 @@ impl GpuField {
         self.bwd.bound_groups(ctx, &[&g0, &[(0, b.grad)]], Launch::Threads(n as u64))
     }
 
+    /// As [`GpuField::backward`], bound once: `u` holds [`GpuField::params`]
+    /// of the points to do, launched per point ([`Launch::Items`]); the
+    /// buffers hold `capacity` points.
+    pub fn bind_backward_items(
+        &self,
+        ctx: &GpuContext,
+        b: FieldBackward,
+        u: &Uniform<MlpParams>,
+        capacity: usize,
+    ) -> Result<Bound> {
+        let n_out = self.shape.mlp.n_out;
+        if b.grad.size() < self.shape.n_params() as u64 * 4 || b.d_out.size() < (capacity * n_out * 4) as u64 {
+            return Err(GpuError::Unsupported("gradient or d_out buffer too small".into()));
+        }
+        let g0 = [(0, u.buffer()), (1, &self.levels), (2, b.params), (3, b.positions), (4, b.d_out)];
+        self.bwd.bound_groups(ctx, &[&g0, &[(0, b.grad)]], Launch::Items(capacity as u64))
+    }
+
     /// Records the fused backward of `n` points with dL/d output given.
     pub fn backward(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, b: FieldBackward, n: usize) -> Result<()> {
         if b.grad.size() < self.shape.n_params() as u64 * 4 || b.d_out.size() < (n * self.shape.mlp.n_out * 4) as u64 {

@@ -7,6 +7,7 @@
 //! the per-ray launches and records: no buffer, bind group or uniform is
 //! created per step (see [`crate::GpuCounts`]).
 
+use ngp_core::adam::Adam;
 use ngp_core::config::Loss;
 use ngp_core::nerf::occupancy::{CELLS, MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
@@ -20,6 +21,7 @@ use crate::mlp::{FieldForward, MlpParams};
 use crate::nerf::{NerfBackward, NerfForward};
 use crate::nerf_train::GpuNerfModel;
 use crate::occupancy::OccParams;
+use crate::proposal::GpuProposal;
 use crate::shaders::{self, Bound, Uniform};
 
 /// The trainer's buffers a step is bound to.
@@ -37,6 +39,8 @@ pub(crate) struct StepBuffers<'a> {
     pub cells: &'a wgpu::Buffer,
     /// Parameters, Adam's moments and the gradient.
     pub adam: AdamBuffers<'a>,
+    /// The proposal networks' Adam states (a snapshot's; empty: fresh).
+    pub proposal_adam: &'a [Adam],
 }
 
 /// One batch of an occupancy-grid update: its points (cells), their
@@ -55,6 +59,9 @@ pub(crate) struct StepKernels {
     /// Marching, the density pass, compaction, the field forward,
     /// compositing and the field backward, in order.
     steps: Vec<Bound>,
+    /// The proposal sampler (its kernels recorded between ray generation
+    /// and the march's count, and after the field's backward).
+    pub proposal: Option<GpuProposal>,
     adam: Bound,
     decay: Bound,
     /// The occupied cells' prefix sums (updates that draw among them).
@@ -121,7 +128,15 @@ impl StepKernels {
         let u = UpdateCounts::of(grid.updates);
         let per_cascade = if u.all { CELLS } else { u.uniform + u.occupied };
         let dens_stride = gpu.density.shape.mlp.n_out;
+        let proposal = match gpu.model.config.sampler {
+            Sampler::Proposal(pc) => {
+                let nets = &gpu.model.proposals;
+                Some(GpuProposal::new(ctx, pc, nets, b.proposal_adam, &march, r, b.field_out)?)
+            }
+            _ => None,
+        };
         let mut k = Self {
+            proposal,
             march,
             composite,
             steps,
@@ -200,11 +215,23 @@ impl StepKernels {
         self.composite
             .set(ctx, &CompositeParams { distortion, ..GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true) });
         shaders::resize_items(&mut self.steps, n as u64);
-        shaders::record(enc, &self.steps);
+        match &mut self.proposal {
+            None => shaders::record(enc, &self.steps),
+            Some(prop) => {
+                // Ray generation, the proposal levels and the fine edges,
+                // then the march (fine samples) and the rest; the
+                // interlevel loss and the networks' backward last.
+                prop.set_batch(ctx, n, p.proposal_n);
+                let (rays, rest) = self.steps.split_at(1);
+                shaders::record(enc, rays.iter().chain(prop.sampling()).chain(rest).chain(prop.losses()));
+            }
+        }
     }
 
-    /// Records the Adam update (its uniform set by [`GpuAdam::set_step`]).
+    /// Records the Adam update (its uniform set by [`GpuAdam::set_step`]),
+    /// and the proposal networks' (set by [`GpuProposal::set_adam`]).
     pub fn record_adam(&self, enc: &mut wgpu::CommandEncoder) {
-        shaders::record(enc, std::iter::once(&self.adam));
+        let prop = self.proposal.iter().flat_map(|p| p.adam());
+        shaders::record(enc, std::iter::once(&self.adam).chain(prop));
     }
 }

@@ -82,7 +82,13 @@ pub fn check_supported(config: &NerfConfig) -> Result<()> {
             )));
         }
         Sampler::Uniform { .. } => {}
-        Sampler::Proposal(_) => return why("the proposal sampler (use --sampler occupancy or uniform)"),
+        Sampler::Proposal(pc) if crate::proposal::GpuProposal::max_n1(&pc) > MAX_SAMPLES_PER_RAY => {
+            return Err(GpuError::Unsupported(format!(
+                "the proposal sampler on the GPU takes at most {MAX_SAMPLES_PER_RAY} fine samples per ray, not {}",
+                crate::proposal::GpuProposal::max_n1(&pc)
+            )));
+        }
+        Sampler::Proposal(_) => {}
     }
     if config.network != NetworkKind::Split {
         return why("the single-network field (use the split networks)");
@@ -183,6 +189,11 @@ fn step_params(
         // The uniform sampler keeps every sample (as the CPU's); the
         // occupancy sampler's rays stop where they turn opaque.
         min_t: if gpu.model.config.sampler == Sampler::Occupancy { MIN_TRANSMITTANCE } else { 0.0 },
+        // The proposal sampler's fine samples of this step (the CPU's rule).
+        proposal_n: match gpu.model.config.sampler {
+            Sampler::Proposal(pc) => pc.n1(step) as u32,
+            _ => 0,
+        },
         ..gpu.march_params(n_rays, bufs.capacity)
     }
 }
@@ -351,6 +362,11 @@ impl GpuNerfModel {
         range: std::ops::Range<usize>,
     ) -> Result<u64> {
         let ctx = &self.ctx;
+        if matches!(self.model.config.sampler, Sampler::Proposal(_)) {
+            return Err(GpuError::Unsupported(
+                "rendering a proposal-sampler model on the GPU (its renders run on the CPU: --device cpu)".into(),
+            ));
+        }
         let rb = self.render.as_ref().expect("render buffers");
         let display = display.unwrap_or(&rb.display);
         if range.is_empty() {
@@ -473,6 +489,9 @@ pub struct GpuNerfTrainer {
     pub gpu: GpuNerfModel,
     /// Steps taken (submitted, not necessarily finished on the device).
     pub step: u32,
+    /// The step the trainer started at (the proposal networks' Adam counts
+    /// its steps from here, as the CPU trainer's fresh Adam of each).
+    first_step: u32,
     /// The shared rules across steps (the ray batch).
     schedule: NerfSchedule,
     /// The first batch's rays: the shared probe of the model's grid as
@@ -550,7 +569,10 @@ impl GpuNerfTrainer {
         };
         let images = ImageChunks::new(ctx, &scene.images)?;
         let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement)?)?;
-        let bufs = RayBuffers::new(ctx, max_rays, capacity, stride, true)?;
+        let mut bufs = RayBuffers::new(ctx, max_rays, capacity, stride, true)?;
+        if let Sampler::Proposal(pc) = model.config.sampler {
+            bufs = bufs.with_fine(ctx, crate::proposal::GpuProposal::max_n1(&pc) + 1)?;
+        }
         let n_rays = first.min(max_rays);
         let seed = (seed ^ (seed >> 32)) as u32;
         let adam = GpuAdam::new(ctx, n, &groups)?;
@@ -569,11 +591,13 @@ impl GpuNerfTrainer {
             partials: &partials,
             cells: &cells,
             adam: AdamBuffers { params: &gpu.params, m: &m, v: &v, grad: &grad },
+            proposal_adam: &[],
         };
         let p = step_params(&gpu, &bufs, seed, model.step, n_rays, (scene.frames.len(), scene.has_alpha));
         let kernels = StepKernels::new(&gpu, &adam, &p, &sb, 2 * INFO_WORDS * 4)?;
         Ok(Self {
             step: model.step,
+            first_step: model.step,
             schedule: NerfSchedule::default(),
             probe: first,
             enc: None,
@@ -601,6 +625,11 @@ impl GpuNerfTrainer {
         })
     }
 
+    /// The proposal sampler's networks and buffers (with `Sampler::Proposal`).
+    pub fn proposal(&self) -> Option<&crate::proposal::GpuProposal> {
+        self.kernels.proposal.as_ref()
+    }
+
     /// The device the trainer runs on.
     pub fn ctx(&self) -> &GpuContext {
         &self.gpu.ctx
@@ -622,6 +651,7 @@ impl GpuNerfTrainer {
             + self.cells.size()
             + self.gpu.occupancy.density.size()
             + self.gpu.occupancy.bits.size()
+            + self.kernels.proposal.as_ref().map_or(0, |p| p.bytes())
     }
 
     /// Records one occupancy-grid update: the CPU trainer's schedule (every
@@ -739,6 +769,9 @@ impl GpuNerfTrainer {
         let mut m = self.gpu.model.clone();
         m.params = ctx.read("NeRF parameters", &self.gpu.params, m.params.len())?;
         self.gpu.occupancy.read_into(ctx, &mut m.grid)?;
+        if let Some(p) = &self.kernels.proposal {
+            p.read_into(ctx, &mut m.proposals)?;
+        }
         m.step = self.step;
         Ok(m)
     }
@@ -789,8 +822,13 @@ impl GpuNerfTrainer {
     }
 
     /// Renders a view with the weights to evaluate (the EMA when kept) and
-    /// the current grid.
+    /// the current grid. A proposal-sampler model is read back and rendered
+    /// by the CPU (`NerfModel::render_view_with`; the GPU has no proposal
+    /// render yet).
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
+        if matches!(self.gpu.model.config.sampler, Sampler::Proposal(_)) {
+            return Ok(self.to_eval_model()?.render_view_with(frame, k, bg, min_t));
+        }
         self.with_eval_params(|g| g.render_view(frame, k, bg, min_t))
     }
 }
@@ -848,6 +886,9 @@ impl NerfOps for GpuNerfTrainer {
 
     fn optimize(&mut self, step: u32) -> Result<()> {
         self.adam.set_step(&self.gpu.ctx, &self.gpu.model.config.optimizer, step);
+        if let Some(p) = &self.kernels.proposal {
+            p.set_adam(&self.gpu.ctx, &self.gpu.model.config.optimizer, step.saturating_sub(self.first_step));
+        }
         if let Some(e) = &self.ema {
             e.set_step(&self.gpu.ctx, self.gpu.model.config.optimizer.ema_decay, step + 1);
         }

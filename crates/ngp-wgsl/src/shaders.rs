@@ -86,6 +86,8 @@ pub const COMPOSITE: &str = include_str!("shaders/composite.wgsl");
 /// NeRF ray generation and ray marching through the occupancy grid, in entry points dispatched in order
 /// (`gen_rays`, `count`, `scan`, `fill`, `grid_cells`, ...).
 pub const MARCH: &str = include_str!("shaders/march.wgsl");
+/// The proposal sampler's per-ray kernels (composed after march.wgsl).
+pub const PROPOSAL: &str = include_str!("shaders/proposal.wgsl");
 /// The occupancy grid's update: decay, max-take of measured cells, threshold, bitfield, and the prefix sums of
 /// the occupied cells an update may draw.
 pub const OCCUPANCY: &str = include_str!("shaders/occupancy.wgsl");

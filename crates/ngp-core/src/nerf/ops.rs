@@ -141,41 +141,75 @@ pub(crate) fn proposal(
     grads: &mut Vec<Vec<f32>>,
     x: &mut LossScratch,
 ) -> f64 {
-    let (kts, kdt) = (b.t, b.dt);
     grads.resize_with(model.proposals.len(), Vec::new);
     let mut pl = 0f64;
     for (li, prop) in model.proposals.iter().enumerate() {
         let lv = &mut stage1.levels[li];
-        let n0 = lv.n;
-        x.dps.clear();
-        x.dps.resize(b.rays() * n0, 0.0);
-        for ri in 0..b.rays() {
-            let (a, e) = (b.ray_start[ri], b.ray_start[ri + 1]);
-            if a == e {
-                continue;
-            }
-            weights(&s.sigma[a..e], &kdt[a..e], &mut x.fw);
-            x.fe.clear();
-            x.fe.push(kts[a] - 0.5 * kdt[a]);
-            for j in a..e {
-                x.fe.push(kts[j] + 0.5 * kdt[j]);
-            }
-            x.dpw.clear();
-            x.dpw.resize(n0, 0.0);
-            let pe = &lv.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)];
-            let pw = &lv.w[ri * n0..(ri + 1) * n0];
-            pl += interlevel_loss(&x.fe, &x.fw, pe, pw, scale, &mut x.dpw) as f64;
-            let sig = &lv.s.mlp.output()[ri * n0..(ri + 1) * n0];
-            let range = ri * n0..(ri + 1) * n0;
-            weights_backward(sig, &lv.dt[range.clone()], &x.dpw, &mut x.dps[range]);
-        }
-        lv.s.d_out.clear();
-        lv.s.d_out.extend_from_slice(&x.dps);
+        let sigma = lv.s.mlp.output();
+        let level = ProposalLevel { n: lv.n, edges: &lv.edges, w: &lv.w, sigma, dt: &lv.dt };
+        let mut d_sigma = std::mem::take(&mut lv.s.d_out);
+        pl += proposal_level(b, &s.sigma, &level, scale, x, &mut d_sigma);
+        lv.s.d_out = d_sigma;
         let g = &mut grads[li];
         if g.len() != prop.params.len() {
             *g = vec![0.0; prop.params.len()];
         }
         prop.field.backward(&prop.params, g, &mut lv.s);
+    }
+    pl
+}
+
+/// One proposal level's samples of a batch's rays (`n` per ray, ray after
+/// ray, every ray of the batch).
+#[derive(Clone, Copy, Debug)]
+pub struct ProposalLevel<'a> {
+    /// Samples per ray.
+    pub n: usize,
+    /// Per ray: the `n + 1` interval edges, distances along the ray.
+    pub edges: &'a [f32],
+    /// Per ray: the `n` proposal weights `w_i = T_i alpha_i`.
+    pub w: &'a [f32],
+    /// Per ray: the `n` densities the weights are of.
+    pub sigma: &'a [f32],
+    /// Per ray: the `n` interval widths.
+    pub dt: &'a [f32],
+}
+
+/// The proposal loss of one level over a batch: each ray's fine weights
+/// (from the main field's densities `sigma` of the batch's samples, held
+/// constant; fine edges from the samples' t and dt) against the level's
+/// weights ([`interlevel_loss`], `scale` per ray), and its gradient in the
+/// level's densities ([`weights_backward`]) into `d_sigma` (resized to
+/// `rays x n`; zero for rays without samples). Returns the loss.
+pub fn proposal_level(
+    b: &SampleBatch,
+    sigma: &[f32],
+    lv: &ProposalLevel,
+    scale: f32,
+    x: &mut LossScratch,
+    d_sigma: &mut Vec<f32>,
+) -> f64 {
+    let (kts, kdt, n0) = (b.t, b.dt, lv.n);
+    d_sigma.clear();
+    d_sigma.resize(b.rays() * n0, 0.0);
+    let mut pl = 0f64;
+    for ri in 0..b.rays() {
+        let (a, e) = (b.ray_start[ri], b.ray_start[ri + 1]);
+        if a == e {
+            continue;
+        }
+        weights(&sigma[a..e], &kdt[a..e], &mut x.fw);
+        x.fe.clear();
+        x.fe.push(kts[a] - 0.5 * kdt[a]);
+        for j in a..e {
+            x.fe.push(kts[j] + 0.5 * kdt[j]);
+        }
+        x.dpw.clear();
+        x.dpw.resize(n0, 0.0);
+        let pe = &lv.edges[ri * (n0 + 1)..(ri + 1) * (n0 + 1)];
+        let range = ri * n0..(ri + 1) * n0;
+        pl += interlevel_loss(&x.fe, &x.fw, pe, &lv.w[range.clone()], scale, &mut x.dpw) as f64;
+        weights_backward(&lv.sigma[range.clone()], &lv.dt[range.clone()], &x.dpw, &mut d_sigma[range]);
     }
     pl
 }

@@ -49,9 +49,11 @@ struct MarchParams {
     min_t: f32,
     dens_stride: u32,
     // 1: a contracted (unbounded) scene, sampled from CONTRACT_NEAR to
-    // CONTRACT_FAR linearly in disparity (uniform sampler only).
+    // CONTRACT_FAR linearly in disparity (uniform and proposal samplers).
     contract: u32,
-    _pad1: u32,
+    // The proposal sampler's fine samples per ray (N1 of the step; 0: not
+    // the proposal sampler), their edges in `fine`.
+    proposal_n: u32,
 }
 
 // sampler::{CONTRACT_NEAR, CONTRACT_FAR}.
@@ -124,6 +126,9 @@ struct CellParams {
 // Per cascade: the prefix sums of its drawable occupied cells per bitfield
 // word, then their total (occupancy.wgsl's `occupied_prefix`).
 @group(0) @binding(24) var<storage, read> prefix: array<u32>;
+// The proposal sampler's fine interval edges: per ray `proposal_n + 1`
+// values of the normalised ray coordinate s (proposal.wgsl writes them).
+@group(0) @binding(25) var<storage, read_write> fine: array<f32>;
 
 // The rays of this batch that exist: render batches past the end of the
 // pixel range have fewer (or none); they count no samples.
@@ -349,6 +354,57 @@ fn uniform_ray(r: u32, fill: bool, base: u32, limit: u32, state: f32, span: vec2
     return n;
 }
 
+// Where a ray meets the scene's cube (as occupancy::intersect_cube):
+// (t0, t1), t0 > t1 when it misses.
+fn cube_span(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
+    var t0 = 0.0;
+    var t1 = 3.0e38;
+    for (var a = 0u; a < 3u; a += 1u) {
+        if d[a] == 0.0 {
+            if o[a] < prm.aabb_lo || o[a] > prm.aabb_hi { return vec2<f32>(1.0, 0.0); }
+            continue;
+        }
+        let inv = 1.0 / d[a];
+        var ta = (prm.aabb_lo - o[a]) * inv;
+        var tb = (prm.aabb_hi - o[a]) * inv;
+        if ta > tb {
+            let s = ta;
+            ta = tb;
+            tb = s;
+        }
+        t0 = max(t0, ta);
+        t1 = min(t1, tb);
+    }
+    return vec2<f32>(t0, t1);
+}
+
+// The proposal sampler's fine samples of ray r (as sampler::sample_rays):
+// `proposal_n` intervals between the edges in `fine` (normalised ray
+// coordinates of the span), each sampled at its middle with its width
+// (at least 1e-6); like uniform_ray, the first `limit` from `base` with
+// `fill`, a render ray's waves going on from the next sample.
+fn proposal_ray(r: u32, fill: bool, base: u32, limit: u32, state: f32, span: vec2<f32>) -> u32 {
+    let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
+    let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
+    let total = prm.proposal_n;
+    let e0 = r * (total + 1u);
+    var j = select(0u, u32(state), state > 0.0);
+    var n = 0u;
+    while j < total && n < limit {
+        if fill {
+            let a = s_to_t(fine[e0 + j], span.x, span.y);
+            let b = s_to_t(fine[e0 + j + 1u], span.x, span.y);
+            put_sample(base + n, o, d, 0.5 * (a + b), max(b - a, 1e-6));
+        }
+        n += 1u;
+        j += 1u;
+    }
+    if fill && prm.mode == 1u {
+        ray_geo[r * 8u + 7u] = select(f32(j), -1.0, j >= total);
+    }
+    return n;
+}
+
 // Marches ray r (as occupancy::march); with `fill`, writes its first
 // `limit` samples from `base`. Returns the samples marched (at most limit).
 // Render rays (mode 1) march in waves of at most `max_samples` samples,
@@ -363,23 +419,15 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
     if prm.uniform_n > 0u && prm.contract != 0u {
         return uniform_ray(r, fill, base, limit, state, vec2<f32>(CONTRACT_NEAR, CONTRACT_FAR));
     }
-    var t0 = 0.0;
-    var t1 = 3.0e38;
-    for (var a = 0u; a < 3u; a += 1u) {
-        if d[a] == 0.0 {
-            if o[a] < prm.aabb_lo || o[a] > prm.aabb_hi { return 0u; }
-            continue;
-        }
-        let inv = 1.0 / d[a];
-        var ta = (prm.aabb_lo - o[a]) * inv;
-        var tb = (prm.aabb_hi - o[a]) * inv;
-        if ta > tb {
-            let s = ta;
-            ta = tb;
-            tb = s;
-        }
-        t0 = max(t0, ta);
-        t1 = min(t1, tb);
+    if prm.proposal_n > 0u && prm.contract != 0u {
+        return proposal_ray(r, fill, base, limit, state, vec2<f32>(CONTRACT_NEAR, CONTRACT_FAR));
+    }
+    let span = cube_span(o, d);
+    let t0 = span.x;
+    let t1 = span.y;
+    if prm.proposal_n > 0u {
+        if !(t0 <= t1) { return 0u; }
+        return proposal_ray(r, fill, base, limit, state, span);
     }
     if prm.uniform_n > 0u {
         if !(t0 <= t1) { return 0u; }
