@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU path on a machine with a hardware GPU (e.g. NVIDIA): builds, runs
 # the CPU-GPU parity tests on that GPU, then the GPU benchmarks, writing
-# JSON into bench/out/. Budgeted to finish in under 8 minutes on a fresh
+# JSON into bench/out/. Budgeted to finish in under 10 minutes on a fresh
 # machine (most of it the first build). Usage: bench/gpu.sh [ADAPTER_NAME]
 # (a substring of the adapter's name, as WGPU_ADAPTER_NAME; default: the
 # best adapter, hardware first). NGP_LEGO: the NeRF-synthetic lego folder
@@ -36,6 +36,10 @@ if [ -d "$lego" ]; then
   say "render: lego 800x800 test views on the GPU from a 60 s snapshot"
   timeout 120 $ngp train "$lego" --device gpu --seconds 60 --quiet --out "$out/lego_run"
   timeout 60 $ngp eval "$out/lego_run/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_eval_gpu.json"
+  say "train: lego with the proposal sampler (seed 001's row A, 32 + 32 samples), 60 s on the GPU; 1 test view (rendered on the CPU)"
+  timeout 120 $ngp train "$lego" --device gpu --sampler proposal --samples 32,32 --seconds 60 --quiet \
+    --out "$out/lego_proposal_run" --json "$out/lego_proposal_train_gpu.json"
+  timeout 120 $ngp eval "$out/lego_proposal_run/snapshot.ngp" "$lego" --views 1 --device auto --json "$out/lego_proposal_eval.json"
   say "bench view: the viewer's GPU path, 1920x1080 novel views of the lego snapshot (fps)"
   timeout 60 $ngp bench view "$out/lego_run/snapshot.ngp" --device gpu --size 1920x1080 --frames 30 --json "$out/view_gpu.json"
 else
@@ -49,7 +53,6 @@ if [ -f "$bunny" ]; then
 else
   say "no bunny at $bunny (set NGP_BUNNY): SDF benchmark skipped"
 fi
-# Not here: the proposal sampler (seed 001's row A), which the GPU path
-# does not run yet (issue 17); `ngp ablate --device gpu --rows B,C,D` runs
-# the other rows on a scene with depth maps.
+# Not here: `ngp ablate --device gpu` (seed 001's four rows) needs a scene
+# with depth maps (`ngp synth`).
 say "done"

@@ -22,6 +22,7 @@ options=(
   "distortion|--distortion 0.01"
   "dense|--encoding dense --max-resolution 64"
   "ema|--ema 0.95"
+  "proposal|--sampler proposal --samples 16,16"
 )
 for o in "${options[@]}"; do
   name=${o%%|*}

@@ -63,30 +63,28 @@ fn read_json(p: &Path) -> Result<Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: malformed JSON", p.display()))
 }
 
-/// `--device` as the rows' `train` and `eval` take it; row A is refused on
-/// the GPU (its proposal sampler has no GPU path yet).
-fn device_flag(a: &AblateArgs) -> Result<&'static str> {
+/// `--device` as the rows' `train` and `eval` take it.
+fn device_flag(a: &AblateArgs) -> &'static str {
     use crate::device::Device;
-    Ok(match a.device.device {
+    match a.device.device {
         Device::Cpu => "cpu",
         Device::Auto => "auto",
-        Device::Gpu => {
-            if a.rows.iter().any(|k| k.eq_ignore_ascii_case("A")) {
-                bail!(
-                    "row A (the proposal sampler) does not run on the GPU yet; \
-                     use --rows B,C,D with --device gpu, or --device cpu (or auto)"
-                );
-            }
-            "gpu"
-        }
-    })
+        Device::Gpu => "gpu",
+    }
+}
+
+/// The device a row is evaluated on: the training device, but `auto` for
+/// row A on the GPU (the GPU trains the proposal sampler; its renders run
+/// on the CPU).
+fn eval_device(row: &Row, device: &'static str) -> &'static str {
+    if row.key == "A" && device == "gpu" { "auto" } else { device }
 }
 
 pub fn run(a: AblateArgs) -> Result<()> {
     if a.device.f16 {
         bail!("--f16: the ablation trains in f32");
     }
-    let device = device_flag(&a)?;
+    let device = device_flag(&a);
     let exe = std::env::current_exe().context("cannot find the ngp executable")?;
     if !a.dir.join("transforms_train.json").exists() {
         bail!(
@@ -142,7 +140,7 @@ pub fn run(a: AblateArgs) -> Result<()> {
         let snap = dir.join("snapshot.ngp");
         let o = Command::new(&exe)
             .args(["eval", snap.to_str().unwrap_or_default(), a.dir.to_str().unwrap_or_default()])
-            .args(["--json", ej.to_str().unwrap_or_default(), "--device", device])
+            .args(["--json", ej.to_str().unwrap_or_default(), "--device", eval_device(row, device)])
             // Rows are compared at full size, with their depth RMSE.
             .arg("--full-size")
             .output()

@@ -8,7 +8,7 @@ use anyhow::Result;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::scene::{Frame, Intrinsics};
 use ngp_wgsl::GpuContext;
-use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported};
+use ngp_wgsl::nerf_train::{GpuNerfModel, check_renderable, check_supported};
 
 use crate::device::{Device, DeviceArgs};
 
@@ -16,10 +16,22 @@ use crate::device::{Device, DeviceArgs};
 /// what the GPU path lacks), or what `auto` picks when the GPU path
 /// supports the configuration.
 pub fn nerf_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {
+    device_for(d, check_supported(cfg))
+}
+
+/// As [`nerf_device`] for rendering a model (`render`, `eval`, the view
+/// benchmark): the GPU renders what `check_renderable` allows.
+pub fn render_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {
+    device_for(d, check_renderable(cfg))
+}
+
+/// The GPU `d` picks when the GPU path can do the work (`ok`), else the
+/// CPU with `auto` or an error with `gpu`.
+fn device_for(d: &DeviceArgs, ok: ngp_wgsl::Result<()>) -> Result<Option<GpuContext>> {
     if d.device == Device::Cpu {
         return Ok(None);
     }
-    if let Err(e) = check_supported(cfg) {
+    if let Err(e) = ok {
         if d.device == Device::Gpu {
             anyhow::bail!("--device gpu: {e}; use --device cpu");
         }
@@ -47,7 +59,7 @@ pub enum Renderer<'a> {
 impl<'a> Renderer<'a> {
     /// On the GPU when `d` picks one and the GPU path supports the model.
     pub fn new(model: &'a NerfModel, d: &DeviceArgs) -> Result<Self> {
-        Ok(match nerf_device(d, &model.config)? {
+        Ok(match render_device(d, &model.config)? {
             None => {
                 if d.f16 {
                     anyhow::bail!("--f16 needs the GPU path (16-bit storage is a GPU option)");

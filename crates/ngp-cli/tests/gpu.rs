@@ -157,14 +157,38 @@ fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
     let stdout = ok(&o);
     assert!(stdout.contains("on the CPU") && !stdout.contains("GPU: "), "{stdout}");
     let n = dir.path().join("n");
-    let o =
-        ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--sampler", "proposal", "--device", "gpu"]);
+    let o = ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--network", "single", "--device", "gpu"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("does not support the proposal"), "{err}");
+    assert!(!o.status.success() && err.contains("does not support the single-network"), "{err}");
     assert!(!n.join("snapshot.ngp").exists(), "a refused run wrote a snapshot");
     assert!(!err.contains("panicked"), "{err}");
     let o = ngp(&["train", s(&asset("pattern.png")), "--out", s(dir.path()), "--device", "tpu"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("tpu"));
+}
+
+/// The proposal sampler (two levels) trains on the GPU through the CLI,
+/// with its closing view; `eval --device gpu` of its snapshot refuses the
+/// GPU render by name and `--device auto` evaluates it on the CPU.
+#[test]
+fn proposal_sampler_trains_on_the_gpu() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("p");
+    let mut args = vec!["train", s(&asset("scene")), "--out", s(&out), "--steps", "6", "--rays-per-step", "256"];
+    args.extend(["--sampler", "proposal", "--samples", "16,16", "--proposal-b", "8", "--device", "gpu"]);
+    let stdout = ok(&ngp(&args));
+    assert!(stdout.contains("training on the GPU"), "{stdout}");
+    let snap = out.join("snapshot.ngp");
+    assert!(snap.exists(), "{stdout}");
+    let json = dir.path().join("eval.json");
+    let o = ngp(&["eval", s(&snap), s(&asset("scene")), "--json", s(&json), "--device", "gpu"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("proposal sampler"), "{err}");
+    ok(&ngp(&["eval", s(&snap), s(&asset("scene")), "--json", s(&json), "--device", "auto"]));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["mean_psnr"].as_f64().is_some_and(|p| p.is_finite() && p > 0.0), "{v}");
 }
 
 /// A diverging run on the GPU stops within a few steps (the loss is read
@@ -329,8 +353,8 @@ fn nerf_train_render_and_eval_on_the_gpu() {
 }
 
 /// The uniform sampler, contraction and the distortion loss train on the
-/// GPU; `ngp ablate --device gpu` fills rows B, C and D on the device (row
-/// A, the proposal sampler, is refused by name).
+/// GPU; `ngp ablate --device gpu` fills the four rows on the device (row
+/// A, the proposal sampler, evaluated on the CPU).
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn uniform_sampler_contraction_distortion_and_the_ablation_on_the_gpu() {
@@ -354,15 +378,14 @@ fn uniform_sampler_contraction_distortion_and_the_ablation_on_the_gpu() {
         a.extend(["--rows", rows, "--max-resolution", "64", "--markdown", s(&md), "--device", "gpu"]);
         ngp(&a)
     };
-    let o = abl("A,B");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("row A") && err.contains("--rows B,C,D"), "{err}");
-    ok(&abl("B,C,D"));
+    ok(&abl("A,B,C,D"));
     let table = std::fs::read_to_string(&md).unwrap();
-    let rows: Vec<&str> = table.lines().filter(|l| ["| B ", "| C ", "| D "].iter().any(|k| l.starts_with(k))).collect();
-    assert_eq!(rows.len(), 3, "{table}");
+    let rows: Vec<&str> =
+        table.lines().filter(|l| ["| A ", "| B ", "| C ", "| D "].iter().any(|k| l.starts_with(k))).collect();
+    assert_eq!(rows.len(), 4, "{table}");
     for r in &rows {
         assert!(r.contains("| GPU ") && r.contains(" GiB ") && r.contains(" dB ") && !r.contains("NaN"), "{table}");
     }
-    assert!(rows[0].ends_with("| 64.0 |") && rows[1].ends_with("| 64.0 |"), "uniform rows: 64 evaluations: {table}");
+    assert!(rows[0].ends_with("| 32.0 |"), "row A: 32 fine evaluations: {table}");
+    assert!(rows[1].ends_with("| 64.0 |") && rows[2].ends_with("| 64.0 |"), "uniform rows: 64 evaluations: {table}");
 }

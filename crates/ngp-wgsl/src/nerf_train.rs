@@ -96,6 +96,19 @@ pub fn check_supported(config: &NerfConfig) -> Result<()> {
     Ok(())
 }
 
+/// Whether the GPU renders a model of this configuration (trained on
+/// either backend): what [`check_supported`] allows, but the proposal
+/// sampler (the GPU has no proposal render: its models render on the CPU).
+pub fn check_renderable(config: &NerfConfig) -> Result<()> {
+    check_supported(config)?;
+    if matches!(config.sampler, Sampler::Proposal(_)) {
+        return Err(GpuError::Unsupported(
+            "rendering with the proposal sampler on the GPU (it trains there; its renders run on the CPU)".into(),
+        ));
+    }
+    Ok(())
+}
+
 /// The field of a model the GPU can run, or why not.
 pub(crate) fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
     check_supported(&model.config)?;
@@ -362,11 +375,7 @@ impl GpuNerfModel {
         range: std::ops::Range<usize>,
     ) -> Result<u64> {
         let ctx = &self.ctx;
-        if matches!(self.model.config.sampler, Sampler::Proposal(_)) {
-            return Err(GpuError::Unsupported(
-                "rendering a proposal-sampler model on the GPU (its renders run on the CPU: --device cpu)".into(),
-            ));
-        }
+        check_renderable(&self.model.config)?;
         let rb = self.render.as_ref().expect("render buffers");
         let display = display.unwrap_or(&rb.display);
         if range.is_empty() {

@@ -11,7 +11,7 @@ use ngp_core::adam::Adam;
 use ngp_core::config::AdamConfig;
 use ngp_core::field::NerfScratch;
 use ngp_core::nerf::model::NerfModel;
-use ngp_core::nerf::occupancy::intersect_cube;
+use ngp_core::nerf::occupancy::{MIN_TRANSMITTANCE, intersect_cube};
 use ngp_core::nerf::ops::{ProposalLevel, SampleBatch, photometric, proposal_level};
 use ngp_core::nerf::sampler::{
     CONTRACT_FAR, CONTRACT_NEAR, ProposalConfig, ProposalNet, Sampler, inverse_cdf, s_to_t, weights,
@@ -367,4 +367,46 @@ fn proposal_sampler_steps_create_nothing_and_never_wait() {
     ctx.wait().unwrap();
     let c = crate::context::assert_steps_create_nothing(&ctx, 3, || t.step());
     assert!(c.dispatches >= 20 * 3, "{c:?}");
+}
+
+/// The sum of a level's per-ray interlevel losses of the last batch.
+fn level_loss(t: &GpuNerfTrainer, li: usize) -> f64 {
+    let lv = &t.proposal().unwrap().levels[li];
+    let v: Vec<f32> = t.ctx().read("loss", &lv.loss, RAYS).unwrap();
+    v.iter().map(|&x| x as f64).sum()
+}
+
+/// Training with the proposal sampler on the device: over 60 steps the
+/// photometric loss falls and the networks learn to bound the fine
+/// weights (the interlevel loss of the last steps under half of the
+/// first's); the model read back carries the trained networks, and its
+/// snapshot renders on the CPU as the trainer's render does.
+#[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+fn gpu_proposal_training_learns_and_reads_back() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let m = proposal_model(1, 16, false);
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, SEED).unwrap();
+    let (mut first, mut losses) = (None, Vec::new());
+    t.train(ngp_core::progress::Budget::steps(60), 10, &mut |p, _, t| {
+        first.get_or_insert_with(|| level_loss(t, 0));
+        losses.push(p.loss);
+    })
+    .unwrap();
+    let (l0, l1) = (first.unwrap(), level_loss(&t, 0));
+    eprintln!("interlevel loss {l0:.4e} -> {l1:.4e}; photometric {losses:?}");
+    assert!(l1 < 0.5 * l0, "interlevel loss {l0} -> {l1}");
+    assert!(losses[losses.len() - 1] < losses[0], "{losses:?}");
+    let trained = t.to_eval_model().unwrap();
+    assert_ne!(trained.proposals[0].params, m.proposals[0].params, "the network did not move");
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("p.ngp");
+    trained.to_snapshot(None).save(&p).unwrap();
+    let back = NerfModel::from_snapshot(&ngp_core::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
+    assert_eq!(back.proposals[0].params, trained.proposals[0].params);
+    let fr = &scene("test").frames[0];
+    let k = fr.intrinsics.resized(32, 24);
+    let (cpu, gpu) = (back.render_view(fr, &k, [1.0; 3]), t.render_view(fr, &k, [1.0; 3], MIN_TRANSMITTANCE).unwrap());
+    assert_eq!(cpu.rgb, gpu.rgb, "the trainer's render is the CPU's render of its model");
 }

@@ -169,15 +169,21 @@ fn uniform_sampler_steps_create_nothing_and_never_wait() {
     assert!(c.dispatches >= 9 * 3, "{c:?}");
 }
 
-/// What the GPU refuses, by name: the proposal sampler, and more uniform
-/// samples per ray than a ray may march.
+/// What the GPU refuses, by name: more uniform samples or proposal fine
+/// samples per ray than a ray may march, and rendering the proposal
+/// sampler (which it trains).
 #[test]
-fn the_gpu_refuses_the_proposal_sampler_and_too_many_uniform_samples() {
+fn the_gpu_refuses_too_many_samples_and_proposal_renders() {
     let mut m = uniform_model(false, 64);
     m.config.sampler = Sampler::Uniform { n: 4096 };
     let e = crate::nerf_train::check_supported(&m.config).unwrap_err().to_string();
     assert!(e.contains("at most") && e.contains("4096"), "{e}");
-    m.config.sampler = Sampler::Proposal(Default::default());
+    let pc = ngp_core::nerf::sampler::ProposalConfig { n1_max: 2048, ..Default::default() };
+    m.config.sampler = Sampler::Proposal(pc);
     let e = crate::nerf_train::check_supported(&m.config).unwrap_err().to_string();
-    assert!(e.contains("proposal"), "{e}");
+    assert!(e.contains("fine samples") && e.contains("2048"), "{e}");
+    m.config.sampler = Sampler::Proposal(Default::default());
+    assert!(crate::nerf_train::check_supported(&m.config).is_ok());
+    let e = crate::nerf_train::check_renderable(&m.config).unwrap_err().to_string();
+    assert!(e.contains("proposal") && e.contains("render"), "{e}");
 }
