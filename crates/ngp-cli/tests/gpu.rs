@@ -157,7 +157,8 @@ fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
     let stdout = ok(&o);
     assert!(stdout.contains("on the CPU") && !stdout.contains("GPU: "), "{stdout}");
     let n = dir.path().join("n");
-    let o = ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--network", "single", "--device", "gpu"]);
+    let o =
+        ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--network", "single", "--device", "gpu"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("does not support the single-network"), "{err}");
     assert!(!n.join("snapshot.ngp").exists(), "a refused run wrote a snapshot");
@@ -175,18 +176,18 @@ fn proposal_sampler_trains_on_the_gpu() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("p");
-    let mut args = vec!["train", s(&asset("scene")), "--out", s(&out), "--steps", "6", "--rays-per-step", "256"];
+    let (out, scene) = (dir.path().join("p"), asset("scene"));
+    let mut args = vec!["train", s(&scene), "--out", s(&out), "--steps", "6", "--rays-per-step", "256"];
     args.extend(["--sampler", "proposal", "--samples", "16,16", "--proposal-b", "8", "--device", "gpu"]);
     let stdout = ok(&ngp(&args));
     assert!(stdout.contains("training on the GPU"), "{stdout}");
     let snap = out.join("snapshot.ngp");
     assert!(snap.exists(), "{stdout}");
     let json = dir.path().join("eval.json");
-    let o = ngp(&["eval", s(&snap), s(&asset("scene")), "--json", s(&json), "--device", "gpu"]);
+    let o = ngp(&["eval", s(&snap), s(&scene), "--json", s(&json), "--device", "gpu"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("proposal sampler"), "{err}");
-    ok(&ngp(&["eval", s(&snap), s(&asset("scene")), "--json", s(&json), "--device", "auto"]));
+    ok(&ngp(&["eval", s(&snap), s(&scene), "--json", s(&json), "--device", "auto"]));
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["mean_psnr"].as_f64().is_some_and(|p| p.is_finite() && p > 0.0), "{v}");
 }

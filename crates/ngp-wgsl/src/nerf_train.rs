@@ -19,9 +19,13 @@
 //! as the CPU trainer adapts it.
 //! Same model, parameter layout, grid and snapshot as
 //! `ngp_core::nerf::NerfTrainer`, so snapshots move between the backends.
-//! Supported: the occupancy sampler with instant-ngp's split networks
-//! (SH degree 4), no scene contraction, no distortion loss; the rest is a
-//! clear `Unsupported` error (the CLI's `--device auto` then uses the CPU).
+//! Supported: the occupancy, uniform and proposal samplers (the proposal
+//! networks' levels, fine samples, interlevel loss and Adam in
+//! `crate::proposal`, recorded in the same submission), scene contraction
+//! and the distortion loss, with instant-ngp's split networks (SH degree
+//! 4); the rest is a clear `Unsupported` error (the CLI's `--device auto`
+//! then uses the CPU). Proposal-sampler models render on the CPU
+//! ([`check_renderable`]).
 
 use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::field::{NerfField, NerfNetwork};

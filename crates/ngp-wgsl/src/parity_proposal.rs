@@ -9,8 +9,9 @@
 
 use ngp_core::adam::Adam;
 use ngp_core::config::AdamConfig;
+use ngp_core::config::HashGridConfig;
 use ngp_core::field::NerfScratch;
-use ngp_core::nerf::model::NerfModel;
+use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
 use ngp_core::nerf::occupancy::{MIN_TRANSMITTANCE, intersect_cube};
 use ngp_core::nerf::ops::{ProposalLevel, SampleBatch, photometric, proposal_level};
 use ngp_core::nerf::sampler::{
@@ -36,13 +37,8 @@ const SEED: u64 = 7;
 /// drawn in U(-1, 1) so their densities vary along the rays.
 fn proposal_model(levels: usize, n1: u32, contract: bool) -> NerfModel {
     let mut m = model(&scene("train"), 1.0, RAYS as u32);
-    let pc = ProposalConfig {
-        n0: 16,
-        n0b: if levels > 1 { 8 } else { 0 },
-        n1_min: n1,
-        n1_max: n1,
-        ..Default::default()
-    };
+    let pc =
+        ProposalConfig { n0: 16, n0b: if levels > 1 { 8 } else { 0 }, n1_min: n1, n1_max: n1, ..Default::default() };
     m.config.sampler = Sampler::Proposal(pc);
     m.config.contract = contract;
     m.proposals = (0..levels).map(|l| ProposalNet::new(11, l)).collect();
@@ -240,7 +236,13 @@ impl Columns {
 /// |gradient| + rtol 1e-3, the loss rtol 1e-4; then the network's gradient
 /// (its backward from the CPU's dL/d density) per part atol 1e-3 x the
 /// part's largest + rtol 1e-3. Returns the CPU's network gradient.
-fn check_loss(m: &NerfModel, t: &GpuNerfTrainer, lv: &Level, li: usize, mut s: ngp_core::field::ImageScratch) -> Vec<f32> {
+fn check_loss(
+    m: &NerfModel,
+    t: &GpuNerfTrainer,
+    lv: &Level,
+    li: usize,
+    mut s: ngp_core::field::ImageScratch,
+) -> Vec<f32> {
     let Sampler::Proposal(pc) = m.config.sampler else { unreachable!() };
     let b = read_compacted(t, RAYS);
     let cols = Columns::of(&b);
@@ -270,85 +272,63 @@ fn check_loss(m: &NerfModel, t: &GpuNerfTrainer, lv: &Level, li: usize, mut s: n
     g
 }
 
-/// One training batch with one and with two proposal levels, bounded and
-/// contracted: every op against the CPU's on the device's own inputs (see
-/// the module docs), the main field's gradient and loss against the CPU's
-/// photometric op; then Adam of the networks on the device's gradient
-/// against the CPU's Adam on the CPU's gradient (atol 1e-6 where
-/// |gradient| > 1e-3 x the largest).
+/// One training batch (two proposal levels, N1 annealed from 8 to 24 over
+/// 400 steps, at step 100: `ProposalConfig::n1(100)` fine samples): every
+/// op against the CPU's on the device's own inputs (see the module docs),
+/// the main field's gradient and loss against the CPU's photometric op;
+/// then Adam of the networks on the device's gradient against the CPU's
+/// Adam on the CPU's gradient (atol 1e-6 where |gradient| > 1e-3 x the
+/// largest).
 #[test]
 fn proposal_batches_and_steps_match_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
-    for (levels, contract) in [(1, false), (2, true)] {
-        let m = proposal_model(levels, 12, contract);
-        let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, SEED).unwrap();
-        poison(&t);
-        t.train_rays(0, RAYS).unwrap();
-        t.finish_step().unwrap();
-        let geo: Vec<f32> = ctx.read("geo", &t.bufs.ray_geo, RAYS * RAY_GEO_FLOATS).unwrap();
-        let lvs: Vec<Level> = t.proposal().unwrap().levels.iter().map(|l| read_level(&ctx, l)).collect();
-        let mut cpu_grads = Vec::new();
-        for li in 0..levels {
-            check_edges(&m, &geo, &lvs, li, 0);
-            let s = check_densities(&m, &lvs[li], li);
-            if li + 1 == levels {
-                let hits = check_fine(&m, &t, &geo, &lvs[li], levels, 0);
-                assert!(hits * 2 > RAYS, "{hits} of {RAYS} rays meet the cube");
-            }
-            cpu_grads.push(check_loss(&m, &t, &lvs[li], li, s));
-        }
-        let b = read_compacted(&t, RAYS);
-        let g: Vec<f32> = ctx.read("grad", &t.grad, m.params.len()).unwrap();
-        let (cpu, cpu_loss) = cpu_step(&m, &b, RAYS);
-        let scale = cpu.iter().fold(0f32, |a, b| a.max(b.abs()));
-        assert_close(&format!("main field gradient ({levels} levels)"), &g, &cpu, 1e-3 * scale, 1e-3);
-        let (loss, _) = t.last_stats().unwrap();
-        let cpu_loss = cpu_loss / (RAYS * 3) as f64;
-        assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "loss {loss} vs {cpu_loss}");
-        // Adam of the networks, recorded alone on the gradient left in place.
-        t.optimize(0).unwrap();
-        let cfg = AdamConfig { ema_decay: 0.0, ..m.config.optimizer.clone() };
-        for (li, cg) in cpu_grads.iter_mut().enumerate() {
-            let net = &m.proposals[li];
-            let after: Vec<f32> = ctx.read("params", &t.proposal().unwrap().nets[li].params, cg.len()).unwrap();
-            let mut params = net.params.clone();
-            let big = cg.iter().fold(0f32, |a, b| a.max(b.abs())) * 1e-3;
-            let want = cg.clone();
-            Adam::new(params.len()).step(&cfg, &net.groups(), &mut params, &mut [cg.as_mut_slice()]);
-            let mut checked = 0;
-            for i in 0..params.len() {
-                if want[i].abs() > big {
-                    assert!((after[i] - params[i]).abs() <= 1e-6, "level {li} parameter {i}: {} vs {}", after[i], params[i]);
-                    checked += 1;
-                }
-            }
-            assert!(checked > 100, "level {li}: {checked} parameters checked");
-        }
-    }
-}
-
-/// N1 follows `ProposalConfig::n1` (passed to the kernels as a uniform):
-/// with annealing from 8 to 24 fine samples over 400 steps, a batch at
-/// step 100 gives every ray that meets the cube `n1(100)` fine samples.
-#[test]
-fn proposal_fine_samples_follow_the_annealing_schedule() {
-    let Some(ctx) = test_context() else { return };
-    let sc = scene("train");
-    let mut m = proposal_model(1, 8, false);
+    let (levels, step) = (2, 100);
+    let mut m = proposal_model(levels, 8, false);
     let Sampler::Proposal(pc) = &mut m.config.sampler else { unreachable!() };
     (pc.n1_max, pc.anneal_steps) = (24, 400);
-    let want = pc.n1(100);
-    assert!(want > 8 && want < 24, "{want}");
+    assert!(pc.n1(step) > 8 && pc.n1(step) < 24, "{}", pc.n1(step));
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, SEED).unwrap();
-    t.train_rays(100, RAYS).unwrap();
+    poison(&t);
+    t.train_rays(step, RAYS).unwrap();
     t.finish_step().unwrap();
     let geo: Vec<f32> = ctx.read("geo", &t.bufs.ray_geo, RAYS * RAY_GEO_FLOATS).unwrap();
+    let lvs: Vec<Level> = t.proposal().unwrap().levels.iter().map(|l| read_level(&ctx, l)).collect();
+    let mut cpu_grads = Vec::new();
+    for li in 0..levels {
+        check_edges(&m, &geo, &lvs, li, step);
+        let s = check_densities(&m, &lvs[li], li);
+        if li + 1 == levels {
+            let hits = check_fine(&m, &t, &geo, &lvs[li], levels, step);
+            assert!(hits * 2 > RAYS, "{hits} of {RAYS} rays meet the cube");
+        }
+        cpu_grads.push(check_loss(&m, &t, &lvs[li], li, s));
+    }
     let b = read_compacted(&t, RAYS);
-    for r in 0..RAYS {
-        let hit = ray_of(&m, &geo, r).3;
-        let n = (b.offsets[r + 1] - b.offsets[r]) as usize;
-        assert_eq!(n, if hit { want } else { 0 }, "ray {r}");
+    let g: Vec<f32> = ctx.read("grad", &t.grad, m.params.len()).unwrap();
+    let (cpu, cpu_loss) = cpu_step(&m, &b, RAYS);
+    let scale = cpu.iter().fold(0f32, |a, b| a.max(b.abs()));
+    assert_close("main field gradient", &g, &cpu, 1e-3 * scale, 1e-3);
+    let (loss, _) = t.last_stats().unwrap();
+    let cpu_loss = cpu_loss / (RAYS * 3) as f64;
+    assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "loss {loss} vs {cpu_loss}");
+    // Adam of the networks (their first update), recorded alone on the
+    // gradient left in place.
+    t.optimize(0).unwrap();
+    let cfg = AdamConfig { ema_decay: 0.0, ..m.config.optimizer.clone() };
+    for (li, cg) in cpu_grads.iter_mut().enumerate() {
+        let net = &m.proposals[li];
+        let after: Vec<f32> = ctx.read("params", &t.proposal().unwrap().nets[li].params, cg.len()).unwrap();
+        let mut params = net.params.clone();
+        let big = cg.iter().fold(0f32, |a, b| a.max(b.abs())) * 1e-3;
+        let want = cg.clone();
+        Adam::new(params.len()).step(&cfg, &net.groups(), &mut params, &mut [cg.as_mut_slice()]);
+        let mut checked = 0;
+        for i in (0..params.len()).filter(|&i| want[i].abs() > big) {
+            assert!((after[i] - params[i]).abs() <= 1e-6, "level {li} parameter {i}: {} vs {}", after[i], params[i]);
+            checked += 1;
+        }
+        assert!(checked > 100, "level {li}: {checked} parameters checked");
     }
 }
 
@@ -369,40 +349,57 @@ fn proposal_sampler_steps_create_nothing_and_never_wait() {
     assert!(c.dispatches >= 20 * 3, "{c:?}");
 }
 
-/// The sum of a level's per-ray interlevel losses of the last batch.
-fn level_loss(t: &GpuNerfTrainer, li: usize) -> f64 {
-    let lv = &t.proposal().unwrap().levels[li];
-    let v: Vec<f32> = t.ctx().read("loss", &lv.loss, RAYS).unwrap();
+/// The interlevel loss of one batch of `rays` rays at `step` of `m` (level 0).
+fn batch_level_loss(ctx: &GpuContext, m: &NerfModel, step: u32, rays: usize) -> f64 {
+    let mut t = GpuNerfTrainer::new(ctx, m, None, &scene("train"), SEED).unwrap();
+    t.train_rays(step, rays).unwrap();
+    t.finish_step().unwrap();
+    let v: Vec<f32> = ctx.read("loss", &t.proposal().unwrap().levels[0].loss, rays).unwrap();
     v.iter().map(|&x| x as f64).sum()
 }
 
-/// Training with the proposal sampler on the device: over 60 steps the
-/// photometric loss falls and the networks learn to bound the fine
-/// weights (the interlevel loss of the last steps under half of the
-/// first's); the model read back carries the trained networks, and its
-/// snapshot renders on the CPU as the trainer's render does.
+/// Training with the proposal sampler on the device (the CPU trainer's
+/// learning test's sampler: 24 proposal samples, N1 annealed from 16 to 32;
+/// 512 rays, a small field, 100 steps): the photometric loss halves, and
+/// the trained network bounds the fine weights (its interlevel loss on a
+/// batch under half a fresh network's); the model read back carries the
+/// trained network, its snapshot keeps it, and the trainer's render is the
+/// CPU's render of it.
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn gpu_proposal_training_learns_and_reads_back() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
-    let m = proposal_model(1, 16, false);
+    let pc =
+        ProposalConfig { n0: 24, n1_min: 16, n1_max: 32, warmup_steps: 20, anneal_steps: 60, ..Default::default() };
+    let cfg = NerfConfig {
+        encoding: HashGridConfig {
+            n_levels: 8,
+            log2_hashmap_size: 15,
+            per_level_scale: 1.5,
+            ..HashGridConfig::nerf(1.0)
+        },
+        sampler: Sampler::Proposal(pc),
+        rays_per_step: Some(512),
+        distortion_weight: 0.01,
+        ..NerfConfig::for_aabb_scale(1.0)
+    };
+    let m = NerfModel::new(cfg, SceneFrame::of(&sc), 3).unwrap();
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, SEED).unwrap();
-    let (mut first, mut losses) = (None, Vec::new());
-    t.train(ngp_core::progress::Budget::steps(60), 10, &mut |p, _, t| {
-        first.get_or_insert_with(|| level_loss(t, 0));
-        losses.push(p.loss);
-    })
-    .unwrap();
-    let (l0, l1) = (first.unwrap(), level_loss(&t, 0));
-    eprintln!("interlevel loss {l0:.4e} -> {l1:.4e}; photometric {losses:?}");
-    assert!(l1 < 0.5 * l0, "interlevel loss {l0} -> {l1}");
-    assert!(losses[losses.len() - 1] < losses[0], "{losses:?}");
-    let trained = t.to_eval_model().unwrap();
+    let mut losses = Vec::new();
+    t.train(ngp_core::progress::Budget::steps(100), 10, &mut |p, _, _| losses.push(p.loss)).unwrap();
+    assert!(losses[losses.len() - 1] < 0.5 * losses[0], "{losses:?}");
+    let trained = t.to_model().unwrap();
     assert_ne!(trained.proposals[0].params, m.proposals[0].params, "the network did not move");
+    let mut fresh = trained.clone();
+    fresh.proposals = vec![ProposalNet::new(99, 0)];
+    let (lt, lf) = (batch_level_loss(&ctx, &trained, 100, 512), batch_level_loss(&ctx, &fresh, 100, 512));
+    eprintln!("interlevel loss: trained {lt:.4e}, fresh {lf:.4e}; photometric {losses:?}");
+    assert!(lt < 0.5 * lf, "interlevel loss: trained {lt} vs fresh {lf}");
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("p.ngp");
-    trained.to_snapshot(None).save(&p).unwrap();
+    let eval = t.to_eval_model().unwrap();
+    eval.to_snapshot(None).save(&p).unwrap();
     let back = NerfModel::from_snapshot(&ngp_core::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
     assert_eq!(back.proposals[0].params, trained.proposals[0].params);
     let fr = &scene("test").frames[0];

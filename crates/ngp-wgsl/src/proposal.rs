@@ -207,7 +207,8 @@ impl GpuProposal {
         let levels = counts.iter().map(|&n| LevelBuffers::new(ctx, b.max_rays, n)).collect::<Result<Vec<_>>>()?;
         let params = (0..counts.len()).map(|_| Uniform::new(ctx, "proposal params", &Default::default())).collect();
         let mlp = (0..counts.len()).map(|_| Uniform::new(ctx, "proposal mlp params", &Default::default())).collect();
-        let mut p = Self { config, nets, levels, params, mlp, sampling: Vec::new(), losses: Vec::new(), adam: Vec::new() };
+        let mut p =
+            Self { config, nets, levels, params, mlp, sampling: Vec::new(), losses: Vec::new(), adam: Vec::new() };
         let k = Kernels::new(ctx)?;
         p.sampling = p.bind_sampling(ctx, &k, u, b)?;
         p.losses = p.bind_losses(ctx, &k, u, b, field_out)?;
