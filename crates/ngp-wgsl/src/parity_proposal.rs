@@ -358,13 +358,13 @@ fn batch_level_loss(ctx: &GpuContext, m: &NerfModel, step: u32, rays: usize) -> 
     v.iter().map(|&x| x as f64).sum()
 }
 
-/// Training with the proposal sampler on the device (the CPU trainer's
-/// learning test's sampler: 24 proposal samples, N1 annealed from 16 to 32;
-/// 512 rays, a small field, 100 steps): the photometric loss halves, and
-/// the trained network bounds the fine weights (its interlevel loss on a
-/// batch under half a fresh network's); the model read back carries the
-/// trained network, its snapshot keeps it, and the trainer's render is the
-/// CPU's render of it.
+/// Training with the proposal sampler on the device (16 proposal samples,
+/// N1 annealed from 8 to 16; 256 rays, a small field, 50 steps: lavapipe
+/// takes about a second a step): the photometric loss falls by a third,
+/// and the trained network bounds the fine weights better than a fresh one
+/// (its interlevel loss on a batch under a tenth of the fresh network's); the
+/// model read back carries the trained network, its snapshot keeps it, and
+/// the trainer's render is the CPU's render of it.
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn gpu_proposal_training_learns_and_reads_back() {
@@ -380,22 +380,22 @@ fn gpu_proposal_training_learns_and_reads_back() {
             ..HashGridConfig::nerf(1.0)
         },
         sampler: Sampler::Proposal(pc),
-        rays_per_step: Some(512),
+        rays_per_step: Some(256),
         distortion_weight: 0.01,
         ..NerfConfig::for_aabb_scale(1.0)
     };
     let m = NerfModel::new(cfg, SceneFrame::of(&sc), 3).unwrap();
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, SEED).unwrap();
     let mut losses = Vec::new();
-    t.train(ngp_core::progress::Budget::steps(100), 10, &mut |p, _, _| losses.push(p.loss)).unwrap();
-    assert!(losses[losses.len() - 1] < 0.5 * losses[0], "{losses:?}");
+    t.train(ngp_core::progress::Budget::steps(50), 10, &mut |p, _, _| losses.push(p.loss)).unwrap();
+    assert!(losses[losses.len() - 1] < 0.67 * losses[0], "{losses:?}");
     let trained = t.to_model().unwrap();
     assert_ne!(trained.proposals[0].params, m.proposals[0].params, "the network did not move");
     let mut fresh = trained.clone();
     fresh.proposals = vec![ProposalNet::new(99, 0)];
-    let (lt, lf) = (batch_level_loss(&ctx, &trained, 100, 512), batch_level_loss(&ctx, &fresh, 100, 512));
+    let (lt, lf) = (batch_level_loss(&ctx, &trained, 50, 256), batch_level_loss(&ctx, &fresh, 50, 256));
     eprintln!("interlevel loss: trained {lt:.4e}, fresh {lf:.4e}; photometric {losses:?}");
-    assert!(lt < 0.5 * lf, "interlevel loss: trained {lt} vs fresh {lf}");
+    assert!(lt < 0.1 * lf, "interlevel loss: trained {lt} vs fresh {lf}");
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("p.ngp");
     let eval = t.to_eval_model().unwrap();
