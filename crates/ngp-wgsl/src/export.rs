@@ -16,7 +16,8 @@ use ngp_core::sdf::{DistanceField, SdfModel};
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
 use crate::mlp::{FieldForward, FieldShape, GpuField, Points};
-use crate::nerf::{GpuNerfField, NerfForward, OUT_FLOATS};
+use crate::nerf::{NerfForward, OUT_FLOATS};
+use crate::nerf_net::GpuNerfNet;
 use crate::nerf_train::gpu_field;
 use crate::shaders::{Scatter, Storage};
 
@@ -118,18 +119,18 @@ impl DistanceField for GpuSdfField {
 /// A NeRF model's density and colour on the device.
 pub struct GpuNerfPoints {
     ctx: GpuContext,
-    field: GpuNerfField,
+    field: GpuNerfNet,
     params: wgpu::Buffer,
     tiles: Tiles,
 }
 
 impl GpuNerfPoints {
-    /// Uploads `model`'s parameters and compiles its forward (f32); fails
-    /// for what the GPU NeRF path does not run (the single network).
+    /// Uploads `model`'s parameters and compiles its forward (f32, either
+    /// network); fails for what the GPU NeRF path does not run.
     pub fn new(ctx: &GpuContext, model: &NerfModel) -> Result<Self> {
         Ok(Self {
             ctx: ctx.clone(),
-            field: GpuNerfField::new(ctx, gpu_field(model)?, Storage::F32, Scatter::Auto)?,
+            field: GpuNerfNet::new(ctx, gpu_field(model)?, Storage::F32, Scatter::Auto)?,
             params: ctx.upload("NeRF parameters", &model.params)?,
             tiles: Tiles::new(OUT_FLOATS),
         })

@@ -38,6 +38,7 @@ pub mod march;
 pub mod mesh_truth;
 pub mod mlp;
 pub mod nerf;
+pub mod nerf_net;
 mod nerf_step;
 pub mod nerf_train;
 pub mod occupancy;
@@ -45,6 +46,7 @@ pub mod sample;
 pub mod sdf;
 pub mod sdf_sample;
 pub mod shaders;
+pub mod single;
 
 #[cfg(test)]
 mod parity;
@@ -153,6 +155,14 @@ pub fn all_sources() -> Vec<(String, String)> {
     }
     for sc in [Scatter::FloatAtomic, Scatter::CompareExchange] {
         v.push((format!("nerf_bwd {sc:?}"), ns.backward_source(sc, 64)));
+    }
+    let single = ngp_core::field_single::SingleNerfField::new(&HashGridConfig::nerf(1.0));
+    let ss = single::SingleShape::new(&single).expect("single network shape");
+    for st in [Storage::F32, Storage::F16] {
+        v.push((format!("single_fwd {st:?}"), ss.forward_source(st)));
+    }
+    for sc in [Scatter::FloatAtomic, Scatter::CompareExchange] {
+        v.push((format!("single_bwd {sc:?}"), ss.backward_source(sc, 32)));
     }
     v.push(("occupancy".into(), occupancy::source()));
     v.push(("march".into(), march::source()));

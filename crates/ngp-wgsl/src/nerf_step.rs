@@ -120,7 +120,7 @@ impl StepKernels {
         let grid = &gpu.model.grid;
         let u = UpdateCounts::of(grid.updates);
         let per_cascade = if u.all { CELLS } else { u.uniform + u.occupied };
-        let dens_stride = gpu.density.shape.mlp.n_out;
+        let dens_stride = gpu.density.stride();
         let mut k = Self {
             march,
             composite,

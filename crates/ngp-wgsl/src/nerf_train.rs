@@ -19,14 +19,15 @@
 //! as the CPU trainer adapts it.
 //! Same model, parameter layout, grid and snapshot as
 //! `ngp_core::nerf::NerfTrainer`, so snapshots move between the backends.
-//! Supported: the occupancy sampler with instant-ngp's split networks
-//! (SH degree 4), no scene contraction, no distortion loss; the rest is a
-//! clear `Unsupported` error (the CLI's `--device auto` then uses the CPU).
+//! Supported: the occupancy and uniform samplers, contraction and the
+//! distortion loss, with instant-ngp's split networks (SH degree 4) or the
+//! seed's single network (`nerf_net`); the rest is a clear `Unsupported`
+//! error (the CLI's `--device auto` then uses the CPU).
 
 use ngp_core::adam::{Adam, ParamGroup};
-use ngp_core::field::{NerfField, NerfNetwork};
+use ngp_core::field::NerfNetwork;
 use ngp_core::image_io::mse_to_psnr;
-use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView};
+use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
@@ -45,8 +46,8 @@ use crate::march::{
     CURSOR_WORDS, CellParams, FWD_ARGS, GpuMarch, INFO_WORDS, ImageChunks, MarchInfo, MarchParams, MarchUniforms,
     RayBuffers, pack_frames,
 };
-use crate::mlp::GpuField;
-use crate::nerf::{GpuNerfField, NerfForward, OUT_FLOATS};
+use crate::nerf::{NerfForward, OUT_FLOATS};
+use crate::nerf_net::{GpuDensity, GpuNerfNet};
 use crate::nerf_step::{StepBuffers, StepKernels};
 use crate::occupancy::GpuOccupancy;
 use crate::sample::GpuToF16;
@@ -84,19 +85,13 @@ pub fn check_supported(config: &NerfConfig) -> Result<()> {
         Sampler::Uniform { .. } => {}
         Sampler::Proposal(_) => return why("the proposal sampler (use --sampler occupancy or uniform)"),
     }
-    if config.network != NetworkKind::Split {
-        return why("the single-network field (use the split networks)");
-    }
     Ok(())
 }
 
-/// The field of a model the GPU can run, or why not.
-pub(crate) fn gpu_field(model: &NerfModel) -> Result<&NerfField> {
+/// The network of a model the GPU can run, or why not.
+pub(crate) fn gpu_field(model: &NerfModel) -> Result<&NerfNetwork> {
     check_supported(&model.config)?;
-    match &model.field {
-        NerfNetwork::Split(f) => Ok(f),
-        NerfNetwork::Single(_) => Err(GpuError::Unsupported("the single-network field".into())),
-    }
+    Ok(&model.field)
 }
 
 /// A NeRF model on the device: kernels, parameters and occupancy grid, and
@@ -110,14 +105,15 @@ pub struct GpuNerfModel {
     /// grid as of creation).
     pub model: NerfModel,
     /// The fused NeRF field kernels (f32 storage): training and f32 renders.
-    pub field: GpuNerfField,
-    /// The density MLP alone (grid updates).
-    pub density: GpuField,
+    pub field: GpuNerfNet,
+    /// The density pass (the occupancy sampler's compaction, grid updates).
+    pub density: GpuDensity,
     /// The ray generation and marching kernels.
     pub march: GpuMarch,
     /// The compositing kernels.
     pub composite: GpuComposite,
-    /// The flat parameters, one f32 each, laid out as `NerfField` (grid, density MLP, colour MLP).
+    /// The flat parameters, one f32 each, laid out as the CPU's network (`NerfField`: grid, density MLP,
+    /// colour MLP; `SingleNerfField`: grid, five layers).
     pub params: wgpu::Buffer,
     /// The occupancy grid on the device (optical thicknesses, bitfield, occupied-cell prefix sums).
     pub occupancy: GpuOccupancy,
@@ -130,7 +126,7 @@ pub struct GpuNerfModel {
 /// Rendering with 16-bit storage: the forward kernels and the f16 copy of
 /// the parameters (refreshed at every render).
 struct F16Render {
-    field: GpuNerfField,
+    field: GpuNerfNet,
     params: wgpu::Buffer,
     convert: GpuToF16,
 }
@@ -191,8 +187,8 @@ impl GpuNerfModel {
     /// Uploads a model (a snapshot of either backend).
     pub fn new(ctx: &GpuContext, model: &NerfModel) -> Result<Self> {
         let f = gpu_field(model)?;
-        let field = GpuNerfField::new(ctx, f, Storage::F32, Scatter::Auto)?;
-        let density = GpuField::new(ctx, field.shape.density.clone(), Storage::F32, Scatter::Auto)?;
+        let field = GpuNerfNet::new(ctx, f, Storage::F32, Scatter::Auto)?;
+        let density = GpuDensity::new(ctx, f)?;
         Ok(Self {
             density,
             ctx: ctx.clone(),
@@ -216,7 +212,7 @@ impl GpuNerfModel {
             Storage::F16 => {
                 let ctx = &self.ctx;
                 let f = gpu_field(&self.model)?;
-                let field = GpuNerfField::new(ctx, f, Storage::F16, Scatter::Auto)?;
+                let field = GpuNerfNet::new(ctx, f, Storage::F16, Scatter::Auto)?;
                 let params = GpuToF16::alloc(ctx, self.model.params.len())?;
                 Some(F16Render { field, params, convert: GpuToF16::new(ctx)? })
             }
@@ -313,7 +309,7 @@ impl GpuNerfModel {
     fn render_buffers(&mut self) -> Result<&mut RenderBuffers> {
         if self.render.is_none() {
             let ctx = &self.ctx;
-            let stride = self.density.shape.mlp.n_out;
+            let stride = self.density.stride();
             // Per sample: positions, directions, dt and t, the field's output
             // (no density pass: the waves shade their samples directly).
             let capacity = self.render_limits.0.unwrap_or(capacity_limit(ctx, OUT_FLOATS, 64).min(1 << 22));
@@ -536,7 +532,7 @@ impl GpuNerfTrainer {
         };
         let bwd_wg = gpu.field.backward_workgroup();
         let target = model.config.target_samples.max(1) as usize;
-        let stride = gpu.density.shape.mlp.n_out;
+        let stride = gpu.density.stride();
         // Marched samples: room for several times the target of used ones.
         let capacity = (8 * target).max(1 << 16).min(capacity_limit(ctx, stride, bwd_wg));
         let max_rays = match model.config.rays_per_step {

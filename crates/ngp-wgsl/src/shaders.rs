@@ -105,6 +105,12 @@ pub const NET_BWD: &str = include_str!("shaders/net_bwd.wgsl");
 pub const NERF_FWD: &str = include_str!("shaders/nerf_fwd.wgsl");
 /// The fused NeRF field's backward, one thread per sample, with dL/d(r, g, b, sigma) given.
 pub const NERF_BWD: &str = include_str!("shaders/nerf_bwd.wgsl");
+/// The seed's single network on one sample (`single_forward`), its softplus and sigmoid heads.
+pub const SINGLE: &str = include_str!("shaders/single.wgsl");
+/// The single network's forward (`main`: r, g, b, sigma) and density pass (`density`: ln sigma), per sample.
+pub const SINGLE_FWD: &str = include_str!("shaders/single_fwd.wgsl");
+/// The single network's backward, one thread per sample, with dL/d(r, g, b, sigma) given.
+pub const SINGLE_BWD: &str = include_str!("shaders/single_bwd.wgsl");
 /// Display images from a render's per-ray outputs: `scatter`, `advance` and `colorize` (packed RGBA8).
 pub const DISPLAY: &str = include_str!("shaders/display.wgsl");
 /// The render pipeline's shaders (`vs`, `fs`) drawing a display image over the viewport, bilinearly filtered.
