@@ -58,6 +58,8 @@ mod parity_mesh;
 mod parity_nerf;
 #[cfg(test)]
 mod parity_sampler;
+#[cfg(test)]
+mod parity_single;
 
 pub use context::{
     AdapterPolicy, Counters, GpuContext, GpuCounts, GpuFeatures, device_descriptor, per_step_counts, pick_adapter,

@@ -19,7 +19,7 @@ use crate::error::GpuError;
 use crate::mlp::{FieldBackward, FieldForward, FieldShape, GpuField, Points};
 use crate::shaders::{self, Scatter, Storage};
 
-fn grid_cfg(levels: u32, log2_t: u32, n_min: u32, b: f32, f: u32) -> HashGridConfig {
+pub(crate) fn grid_cfg(levels: u32, log2_t: u32, n_min: u32, b: f32, f: u32) -> HashGridConfig {
     HashGridConfig {
         n_levels: levels,
         n_features_per_level: f,
@@ -32,7 +32,7 @@ fn grid_cfg(levels: u32, log2_t: u32, n_min: u32, b: f32, f: u32) -> HashGridCon
 }
 
 /// Random points in [0,1]^dims with the corners of the cube among them.
-fn points(rng: &mut Pcg32, n: usize, dims: usize) -> Vec<f32> {
+pub(crate) fn points(rng: &mut Pcg32, n: usize, dims: usize) -> Vec<f32> {
     let mut p: Vec<f32> = (0..n * dims).map(|_| rng.next_f32()).collect();
     for d in 0..dims {
         p[d] = 0.0;
@@ -41,7 +41,7 @@ fn points(rng: &mut Pcg32, n: usize, dims: usize) -> Vec<f32> {
     p
 }
 
-fn submit(ctx: &GpuContext, f: impl FnOnce(&mut wgpu::CommandEncoder)) {
+pub(crate) fn submit(ctx: &GpuContext, f: impl FnOnce(&mut wgpu::CommandEncoder)) {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     f(&mut enc);
     ctx.submit([enc.finish()]);
@@ -66,14 +66,14 @@ fn f16_round(v: &[f32]) -> Vec<f32> {
     v.iter().map(|&x| half::f16::from_f32(x).to_f32()).collect()
 }
 
-fn f16_copy(ctx: &GpuContext, src: &wgpu::Buffer, n: usize) -> wgpu::Buffer {
+pub(crate) fn f16_copy(ctx: &GpuContext, src: &wgpu::Buffer, n: usize) -> wgpu::Buffer {
     let conv = crate::sample::GpuToF16::new(ctx).unwrap();
     let dst = crate::sample::GpuToF16::alloc(ctx, n).unwrap();
     submit(ctx, |e| conv.convert(ctx, e, src, &dst, n).unwrap());
     dst
 }
 
-fn storages(ctx: &GpuContext) -> Vec<Storage> {
+pub(crate) fn storages(ctx: &GpuContext) -> Vec<Storage> {
     if ctx.features.f16 {
         vec![Storage::F32, Storage::F16]
     } else {
@@ -82,7 +82,7 @@ fn storages(ctx: &GpuContext) -> Vec<Storage> {
     }
 }
 
-fn scatters(ctx: &GpuContext) -> Vec<Scatter> {
+pub(crate) fn scatters(ctx: &GpuContext) -> Vec<Scatter> {
     if ctx.features.float_atomics {
         vec![Scatter::FloatAtomic, Scatter::CompareExchange]
     } else {
