@@ -9,7 +9,7 @@ use ngp_core::adam::Adam;
 use ngp_core::config::{HashGridConfig, Lattice, Loss};
 use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::nerf::camera::ray;
-use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView, SceneFrame};
+use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, march};
 use ngp_core::nerf::ops::{SampleBatch, photometric};
 use ngp_core::nerf::scene::Scene;
@@ -36,6 +36,11 @@ pub(crate) fn model(scene: &Scene, aabb_scale: f32, rays: u32) -> NerfModel {
 
 /// As [`model`], its grid on `lattice`.
 pub(crate) fn model_on(scene: &Scene, aabb_scale: f32, rays: u32, lattice: Lattice) -> NerfModel {
+    model_with(scene, aabb_scale, rays, lattice, NetworkKind::Split)
+}
+
+/// As [`model_on`] with the `network` kind.
+pub(crate) fn model_with(scene: &Scene, aabb_scale: f32, rays: u32, lattice: Lattice, network: NetworkKind) -> NerfModel {
     let frame = SceneFrame { aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha };
     let cfg = NerfConfig {
         encoding: HashGridConfig {
@@ -51,12 +56,13 @@ pub(crate) fn model_on(scene: &Scene, aabb_scale: f32, rays: u32, lattice: Latti
         rays_per_step: Some(rays),
         // Room for every sample of the rays (capacity: twice this).
         target_samples: rays * 256,
+        network,
         ..NerfConfig::for_aabb_scale(aabb_scale)
     };
     let mut m = NerfModel::new(cfg, frame, 5).unwrap();
-    let NerfNetwork::Split(f) = &m.field else { unreachable!() };
+    let grid_end = m.field.groups()[0].end;
     let mut rng = Pcg32::new(9, 9);
-    for p in &mut m.params[..f.density_offset] {
+    for p in &mut m.params[..grid_end] {
         *p = rng.uniform(-1.0, 1.0);
     }
     let g = &mut m.grid;
@@ -234,7 +240,6 @@ fn one_simplex_nerf_training_step_matches_cpu() {
 }
 
 fn nerf_step_parity(lattice: Lattice, with_adam: bool) {
-    let Some(ctx) = test_context() else { return };
     let sc = scene("train");
     let n_rays = 1024;
     let mut m = model_on(&sc, 1.0, n_rays as u32, lattice);
@@ -246,28 +251,44 @@ fn nerf_step_parity(lattice: Lattice, with_adam: bool) {
     for w in &mut m.params[row0..row0 + last.n_in] {
         *w = w.abs() * 10.0 + 0.05;
     }
-    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    let parts = [
+        ("grid".to_string(), 0..f.density_offset),
+        ("density MLP".to_string(), f.density_offset..f.colour_offset),
+        ("colour MLP".to_string(), f.colour_offset..f.n_params),
+    ];
+    step_parity(&sc, &m, n_rays, &parts, with_adam);
+}
+
+/// One step of `m` (either network) on `n_rays` rays against the CPU
+/// oracle, as [`one_nerf_training_step_matches_cpu`] says, the gradient
+/// compared per part of `parts` (ranges of the parameters).
+pub(crate) fn step_parity(
+    sc: &Scene,
+    m: &NerfModel,
+    n_rays: usize,
+    parts: &[(String, std::ops::Range<usize>)],
+    with_adam: bool,
+) {
+    let Some(ctx) = test_context() else { return };
+    let (n, grid_end) = (m.params.len(), m.field.groups()[0].end);
+    let mut t = GpuNerfTrainer::new(&ctx, m, None, sc, 3).unwrap();
     // Poison the gradient: the step must start from the zeros Adam leaves.
-    ctx.write(&t.grad, &vec![0f32; f.n_params]);
+    ctx.write(&t.grad, &vec![0f32; n]);
     rays_only(&mut t, n_rays);
     let b = read_batch(&t, n_rays);
-    let g: Vec<f32> = ctx.read("grad", &t.grad, f.n_params).unwrap();
-    let (cpu, cpu_loss) = cpu_step(&m, &b, n_rays);
-    for (part, r) in [
-        ("grid", 0..f.density_offset),
-        ("density MLP", f.density_offset..f.colour_offset),
-        ("colour MLP", f.colour_offset..f.n_params),
-    ] {
+    let g: Vec<f32> = ctx.read("grad", &t.grad, n).unwrap();
+    let (cpu, cpu_loss) = cpu_step(m, &b, n_rays);
+    for (part, r) in parts {
         let scale = cpu[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
         assert!(scale > 0.0, "{part}: no gradient");
-        crate::parity::assert_close(&format!("NeRF step gradient, {part}"), &g[r.clone()], &cpu[r], 1e-3 * scale, 1e-3);
+        crate::parity::assert_close(&format!("NeRF step gradient, {part}"), &g[r.clone()], &cpu[r.clone()], 1e-3 * scale, 1e-3);
     }
     // Compaction: each ray's used samples (composite::used_samples of the
     // CPU densities; at least 99% equal, the rest within one) copied in order.
     let oc: Vec<u32> = ctx.read("offsets_c", &t.bufs.offsets_c, n_rays + 1).unwrap();
     let dtt_c: Vec<f32> = ctx.read("dtt_c", &t.bufs.dtt_c, oc[n_rays] as usize * 2).unwrap();
     let mut s = NerfScratch::default();
-    f.forward_density(&m.params, &b.pos, b.pos.len() / 3, &mut s);
+    m.field.forward_density(&m.params, &b.pos, b.pos.len() / 3, &mut s);
     let mut same = 0;
     for r in 0..n_rays {
         let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
@@ -283,29 +304,33 @@ fn nerf_step_parity(lattice: Lattice, with_adam: bool) {
     assert!((oc[n_rays] as usize) * 10 < b.offsets[n_rays] as usize * 9, "compaction should drop occluded samples");
     let (loss, _) = t.last_stats().unwrap();
     let cpu_loss = cpu_loss / (n_rays * 3) as f64;
+    eprintln!("loss: GPU {loss} CPU {cpu_loss}");
     assert!((loss - cpu_loss).abs() <= 1e-4 * cpu_loss, "loss {loss} vs {cpu_loss}");
     if !with_adam {
         return;
     }
     // The same step with Adam, from the same state.
-    let mut t2 = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    let mut t2 = GpuNerfTrainer::new(&ctx, m, None, sc, 3).unwrap();
     t2.train_rays(0, n_rays).unwrap();
     t2.optimize(0).unwrap();
-    let after: Vec<f32> = ctx.read("params", &t2.gpu.params, f.n_params).unwrap();
+    let after: Vec<f32> = ctx.read("params", &t2.gpu.params, n).unwrap();
     let mut params = m.params.clone();
     let mut cg = cpu.clone();
-    Adam::new(f.n_params).step(&m.config.optimizer, &f.groups(), &mut params, &mut [cg.as_mut_slice()]);
+    Adam::new(n).step(&m.config.optimizer, &m.field.groups(), &mut params, &mut [cg.as_mut_slice()]);
     let big = cpu.iter().fold(0f32, |a, b| a.max(b.abs())) * 1e-3;
     let mut checked = 0;
-    for i in 0..f.n_params {
+    for i in 0..n {
         if cpu[i].abs() > big {
             assert!((after[i] - params[i]).abs() <= 1e-6, "parameter {i}: GPU {} vs CPU {}", after[i], params[i]);
             checked += 1;
-        } else if cpu[i] == 0.0 && i < f.density_offset {
+        } else if cpu[i] == 0.0 && i < grid_end {
             assert_eq!(after[i], m.params[i], "grid parameter {i} without gradient moved");
         }
     }
     assert!(checked > 1000, "{checked} parameters checked");
+    // The snapshot read back: the device's parameters, the step counted, the same network.
+    let back = t2.to_model().unwrap();
+    assert_eq!((back.params.as_slice(), back.step, back.config.network), (after.as_slice(), m.step + 1, m.config.network));
 }
 
 /// The first grid update (every cell, from a fresh grid): the density of
@@ -482,9 +507,15 @@ fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
 /// batch) once the device is done.
 #[test]
 fn gpu_nerf_steps_create_nothing_and_never_wait() {
+    for network in [NetworkKind::Split, NetworkKind::Single] {
+        steps_create_nothing_and_never_wait(network);
+    }
+}
+
+fn steps_create_nothing_and_never_wait(network: NetworkKind) {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
-    let mut m = model(&sc, 1.0, 64);
+    let mut m = model_with(&sc, 1.0, 64, Lattice::Cubic, network);
     m.config.target_samples = 1 << 13;
     // Step 14 to warm up; the counted 15..18 hold the update at 16.
     m.step = 14;

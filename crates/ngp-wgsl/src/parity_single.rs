@@ -3,15 +3,24 @@
 //! (r, g, b, sigma), the density pass (ln sigma) and the backward (every
 //! layer's weights and biases, the hash grid), on random points and
 //! random parameters (non-zero biases), outputs poisoned first and the
-//! gradient pre-filled with random values.
+//! gradient pre-filled with random values; and the GPU NeRF trainer with
+//! the single network on the bundled scene: one step, a grid update and a
+//! render against the CPU's.
 
-use ngp_core::field::NerfScratch;
+use ngp_core::config::Lattice;
+use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::field_single::SingleNerfField;
+use ngp_core::nerf::model::{NerfModel, NetworkKind};
+use ngp_core::nerf::occupancy::{CELLS, MIN_STEP};
+use ngp_core::nerf::scene::Scene;
+use ngp_core::nerf::step::NerfOps;
 use ngp_core::rng::Pcg32;
 
 use crate::context::test_context;
 use crate::mlp::FieldForward;
 use crate::nerf::{NerfBackward, NerfForward};
+use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
+use crate::parity_nerf::{assert_renders_close, model_with, scene, step_parity};
 use crate::parity::{assert_close, f16_copy, grid_cfg, points, scatters, storages, submit};
 use crate::shaders::{Scatter, Storage};
 use crate::single::{GpuSingleDensity, GpuSingleField};
@@ -133,4 +142,95 @@ fn single_network_backward_matches_cpu() {
         let bias = f.offsets[3] + l.n_in - 1;
         assert!((cpu[bias] - g0[bias]).abs() > 1e-4, "layer 3's first bias should get a gradient");
     }
+}
+
+/// The bundled scene's model (parity_nerf::model: random grid features, an
+/// occupied ball) with the single network, its layers' parameters
+/// perturbed by +-0.1 (non-zero biases) and the density row of the last
+/// layer made large and positive, so that many rays turn opaque.
+fn single_model(sc: &Scene, rays: u32) -> (NerfModel, SingleNerfField) {
+    let mut m = model_with(sc, 1.0, rays, Lattice::Cubic, NetworkKind::Single);
+    let NerfNetwork::Single(f) = m.field.clone() else { unreachable!() };
+    let mut rng = Pcg32::new(12, 12);
+    for p in &mut m.params[f.offsets[0]..] {
+        *p += rng.uniform(-0.1, 0.1);
+    }
+    let row0 = f.offsets[4];
+    for w in &mut m.params[row0..row0 + 64] {
+        *w = w.abs() * 10.0 + 0.05;
+    }
+    m.params[row0 + 64] = 20.0;
+    (m, f)
+}
+
+/// One training step with the single network against the CPU oracle
+/// (parity_nerf::step_parity): the gradient per part (grid, each layer)
+/// atol 1e-3 x the part's largest |gradient| + rtol 1e-3, compaction by the
+/// device's density pass as the CPU's used samples, the loss rtol 1e-4,
+/// the parameters after Adam atol 1e-6, and the model read back.
+#[test]
+fn one_single_network_training_step_matches_cpu() {
+    let sc = scene("train");
+    let n_rays = 512;
+    let (m, f) = single_model(&sc, n_rays as u32);
+    let mut parts = vec![("grid".to_string(), 0..f.offsets[0])];
+    for (i, &o) in f.offsets.iter().enumerate() {
+        parts.push((format!("layer {i}"), o..o + f.layers[i].n_params));
+    }
+    step_parity(&sc, &m, n_rays, &parts, true);
+}
+
+/// A grid update past the warm-up with the single network (one batch of
+/// CELLS / 8 points: half uniform, half among occupied cells): every cell
+/// a point fell in holds max(0.95 x its old density, sigma x MIN_STEP of
+/// its points), sigma from the CPU's network at the device's points (rtol
+/// 1e-4 + atol 1e-7), checked on the cells with index divisible by 8; the
+/// others decayed.
+#[test]
+fn single_network_grid_update_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let (m, _) = single_model(&sc, 128);
+    let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+    let n = CELLS / 8;
+    assert!(t.bufs.capacity >= n, "one batch: capacity {}", t.bufs.capacity);
+    t.update_grid().unwrap();
+    t.finish_step().unwrap();
+    let back = t.to_model().unwrap();
+    let cells: Vec<u32> = ctx.read("cells", &t.cells, n).unwrap();
+    let pos: Vec<f32> = ctx.read("points", &t.bufs.positions, n * 3).unwrap();
+    let mut want: Vec<f32> = m.grid.density.iter().map(|d| d * 0.95).collect();
+    let picked: Vec<usize> = (0..n).filter(|&j| cells[j] % 8 == 0).collect();
+    let p: Vec<f32> = picked.iter().flat_map(|&j| pos[j * 3..j * 3 + 3].to_vec()).collect();
+    let mut s = NerfScratch::default();
+    m.field.forward_density(&m.params, &p, picked.len(), &mut s);
+    for (k, &j) in picked.iter().enumerate() {
+        let c = cells[j] as usize;
+        want[c] = want[c].max(s.sigma[k] * MIN_STEP);
+    }
+    let mut checked = 0;
+    for c in (0..CELLS).step_by(8) {
+        let (g, w) = (back.grid.density[c], want[c]);
+        assert!((g - w).abs() <= 1e-4 * w + 1e-7, "cell {c}: density {g} vs CPU {w}");
+        checked += (w > m.grid.density[c] * 0.95) as usize;
+    }
+    eprintln!("{} points, {checked} cells raised by them", picked.len());
+    assert!(checked > 1000, "{checked} cells raised");
+}
+
+/// Rendering a test view (48 x 48) with the single network on the device
+/// against NerfModel::render_view: colour and opacity mean |diff| < 1e-4,
+/// at most 0.2% of the values off by more than 1e-3.
+#[test]
+fn single_network_render_matches_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let (m, _) = single_model(&sc, 64);
+    let mut g = GpuNerfModel::new(&ctx, &m).unwrap();
+    let fr = &scene("test").frames[0];
+    let k = fr.intrinsics.resized(48, 48);
+    let cpu = m.render_view(fr, &k, [1.0; 3]);
+    let gpu = g.render_eval(fr, &k, [1.0; 3]).unwrap();
+    assert_renders_close("single network render", &gpu, &cpu);
+    assert!(gpu.samples > 0 && cpu.opacity.iter().any(|&o| o > 0.5), "the view should see the occupied ball");
 }
