@@ -277,12 +277,26 @@ mod tests {
 
     /// A NeRF field with random grid features: the surface at its 70th
     /// density percentile at 24^3 (occupancy-culled) in tiles of 4096 points, its normals and vertex
-    /// colours, against the CPU's.
+    /// colours, against the CPU's; with the split networks, then the single network.
     #[test]
     fn nerf_mesh_export_on_the_device_matches_the_cpu() {
         let Some(ctx) = test_context() else { return };
         let m = model(&scene("train"), 1.0, 256);
-        let gpu = GpuNerfPoints::new(&ctx, &m).unwrap().with_tile(4096);
+        nerf_export_matches(&ctx, &m);
+        // The single network: the same extraction from its forward (its colours without the direction).
+        let sc = scene("train");
+        let single = crate::parity_nerf::model_with(
+            &sc,
+            1.0,
+            256,
+            ngp_core::config::Lattice::Cubic,
+            ngp_core::nerf::model::NetworkKind::Single,
+        );
+        nerf_export_matches(&ctx, &single);
+    }
+
+    fn nerf_export_matches(ctx: &GpuContext, m: &NerfModel) {
+        let gpu = GpuNerfPoints::new(ctx, m).unwrap().with_tile(4096);
         // The threshold: the 70th percentile of the random field's density.
         let mut rng = Pcg32::new(5, 5);
         let pos: Vec<f32> = (0..3 * 4096).map(|_| rng.next_f32()).collect();
@@ -291,8 +305,8 @@ mod tests {
         sigma.sort_by(f32::total_cmp);
         let threshold = sigma[sigma.len() * 7 / 10];
         let res = 24;
-        let cpu = ngp_core::nerf::export::extract_mesh(&m, res, threshold).unwrap();
-        let dev = ngp_core::nerf::export::extract_mesh_on(&m, &gpu, res, threshold).unwrap();
+        let cpu = ngp_core::nerf::export::extract_mesh(m, res, threshold).unwrap();
+        let dev = ngp_core::nerf::export::extract_mesh_on(m, &gpu, res, threshold).unwrap();
         let cell = (m.march.aabb_hi - m.march.aabb_lo) / res as f32;
         let matched = assert_meshes_match(&dev, &cpu, cell);
         let (cg, cc) = (dev.colors.as_ref().unwrap(), cpu.colors.as_ref().unwrap());
@@ -301,18 +315,7 @@ mod tests {
             .zip(cg)
             .filter(|((j, d), c)| *d <= 1e-3 * cell && (0..3).any(|k| (c[k] - cc[*j][k]).abs() > 1e-4))
             .count();
+        eprintln!("{:?}: {} vertices, {off} colours off by > 1e-4", m.config.network, cg.len());
         assert!(off * 200 <= cg.len(), "{off} of {} vertex colours differ by > 1e-4", cg.len());
-        // A single-network model is refused by name.
-        let single = NerfModel::new(
-            ngp_core::nerf::model::NerfConfig {
-                network: ngp_core::nerf::model::NetworkKind::Single,
-                ..m.config.clone()
-            },
-            m.frame,
-            1,
-        )
-        .unwrap();
-        let e = GpuNerfPoints::new(&ctx, &single).err().unwrap().to_string();
-        assert!(e.contains("single-network"), "{e}");
     }
 }

@@ -505,28 +505,39 @@ fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
 /// created and the host never blocks; one submission, the counters' one
 /// small read in flight at a time, taken by a later step (to adapt the
 /// batch) once the device is done.
+/// The single network's steps likewise, without a grid update (the
+/// update's CELLS / 8 points through the whole network are slow on a
+/// software adapter: [`gpu_single_network_steps_with_a_grid_update_create_nothing`]).
 #[test]
 fn gpu_nerf_steps_create_nothing_and_never_wait() {
-    for network in [NetworkKind::Split, NetworkKind::Single] {
-        steps_create_nothing_and_never_wait(network);
-    }
+    steps_create_nothing_and_never_wait(NetworkKind::Split, true);
+    steps_create_nothing_and_never_wait(NetworkKind::Single, false);
 }
 
-fn steps_create_nothing_and_never_wait(network: NetworkKind) {
+/// As [`gpu_nerf_steps_create_nothing_and_never_wait`] for the single
+/// network, a grid update among the counted steps.
+#[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+fn gpu_single_network_steps_with_a_grid_update_create_nothing() {
+    steps_create_nothing_and_never_wait(NetworkKind::Single, true);
+}
+
+fn steps_create_nothing_and_never_wait(network: NetworkKind, with_update: bool) {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
     let mut m = model_with(&sc, 1.0, 64, Lattice::Cubic, network);
     m.config.target_samples = 1 << 13;
-    // Step 14 to warm up; the counted 15..18 hold the update at 16.
-    m.step = 14;
+    // Step 14 to warm up; the counted 15..18 hold the update at 16 (from
+    // 17: 18..21, none).
+    m.step = if with_update { 14 } else { 17 };
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     t.step().unwrap();
     ctx.wait().unwrap();
     let steps = 3;
     let c = crate::context::assert_steps_create_nothing(&ctx, steps, || t.step());
-    assert!(c.dispatches >= 12 * steps, "{c:?}");
+    assert!(c.dispatches >= if with_update { 12 } else { 8 } * steps, "{c:?}");
     assert!(c.bytes_read_back <= steps * 2 * crate::march::INFO_WORDS as u64 * 4, "{c:?}");
-    assert_eq!(t.to_model().unwrap().grid.updates, m.grid.updates + 1, "one update, at step 16");
+    assert_eq!(t.to_model().unwrap().grid.updates, m.grid.updates + with_update as u32, "one update, at step 16");
     // Once the device is done, the next step takes the counters (to adapt its batch).
     ctx.wait().unwrap();
     let before = ctx.counts();

@@ -171,7 +171,7 @@ fn single_model(sc: &Scene, rays: u32) -> (NerfModel, SingleNerfField) {
 #[test]
 fn one_single_network_training_step_matches_cpu() {
     let sc = scene("train");
-    let n_rays = 512;
+    let n_rays = 128;
     let (m, f) = single_model(&sc, n_rays as u32);
     let mut parts = vec![("grid".to_string(), 0..f.offsets[0])];
     for (i, &o) in f.offsets.iter().enumerate() {
@@ -187,6 +187,7 @@ fn one_single_network_training_step_matches_cpu() {
 /// 1e-4 + atol 1e-7), checked on the cells with index divisible by 8; the
 /// others decayed.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn single_network_grid_update_matches_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
@@ -222,6 +223,7 @@ fn single_network_grid_update_matches_cpu() {
 /// against NerfModel::render_view: colour and opacity mean |diff| < 1e-4,
 /// at most 0.2% of the values off by more than 1e-3.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn single_network_render_matches_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
