@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU path on a machine with a hardware GPU (e.g. NVIDIA): builds, runs
 # the CPU-GPU parity tests on that GPU, then the GPU benchmarks, writing
-# JSON into bench/out/. Budgeted to finish in under 8 minutes on a fresh
+# JSON into bench/out/. Budgeted to finish in under 10 minutes on a fresh
 # machine (most of it the first build). Usage: bench/gpu.sh [ADAPTER_NAME]
 # (a substring of the adapter's name, as WGPU_ADAPTER_NAME; default: the
 # best adapter, hardware first). NGP_LEGO: the NeRF-synthetic lego folder
@@ -36,6 +36,9 @@ if [ -d "$lego" ]; then
   say "render: lego 800x800 test views on the GPU from a 60 s snapshot"
   timeout 120 $ngp train "$lego" --device gpu --seconds 60 --quiet --out "$out/lego_run"
   timeout 60 $ngp eval "$out/lego_run/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_eval_gpu.json"
+  say "single network (seed 000's 4 x 64, skip, softplus / sigmoid heads): lego, 60 s of GPU training, 3 test views"
+  timeout 120 $ngp train "$lego" --device gpu --network single --seconds 60 --quiet --out "$out/lego_single"
+  timeout 60 $ngp eval "$out/lego_single/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_single_eval_gpu.json"
   say "bench view: the viewer's GPU path, 1920x1080 novel views of the lego snapshot (fps)"
   timeout 60 $ngp bench view "$out/lego_run/snapshot.ngp" --device gpu --size 1920x1080 --frames 30 --json "$out/view_gpu.json"
 else

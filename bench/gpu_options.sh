@@ -22,6 +22,7 @@ options=(
   "distortion|--distortion 0.01"
   "dense|--encoding dense --max-resolution 64"
   "ema|--ema 0.95"
+  "single|--network single"
 )
 for o in "${options[@]}"; do
   name=${o%%|*}
