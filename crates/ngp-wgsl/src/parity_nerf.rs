@@ -40,7 +40,13 @@ pub(crate) fn model_on(scene: &Scene, aabb_scale: f32, rays: u32, lattice: Latti
 }
 
 /// As [`model_on`] with the `network` kind.
-pub(crate) fn model_with(scene: &Scene, aabb_scale: f32, rays: u32, lattice: Lattice, network: NetworkKind) -> NerfModel {
+pub(crate) fn model_with(
+    scene: &Scene,
+    aabb_scale: f32,
+    rays: u32,
+    lattice: Lattice,
+    network: NetworkKind,
+) -> NerfModel {
     let frame = SceneFrame { aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha };
     let cfg = NerfConfig {
         encoding: HashGridConfig {
@@ -281,7 +287,13 @@ pub(crate) fn step_parity(
     for (part, r) in parts {
         let scale = cpu[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
         assert!(scale > 0.0, "{part}: no gradient");
-        crate::parity::assert_close(&format!("NeRF step gradient, {part}"), &g[r.clone()], &cpu[r.clone()], 1e-3 * scale, 1e-3);
+        crate::parity::assert_close(
+            &format!("NeRF step gradient, {part}"),
+            &g[r.clone()],
+            &cpu[r.clone()],
+            1e-3 * scale,
+            1e-3,
+        );
     }
     // Compaction: each ray's used samples (composite::used_samples of the
     // CPU densities; at least 99% equal, the rest within one) copied in order.
@@ -330,7 +342,10 @@ pub(crate) fn step_parity(
     assert!(checked > 1000, "{checked} parameters checked");
     // The snapshot read back: the device's parameters, the step counted, the same network.
     let back = t2.to_model().unwrap();
-    assert_eq!((back.params.as_slice(), back.step, back.config.network), (after.as_slice(), m.step + 1, m.config.network));
+    assert_eq!(
+        (back.params.as_slice(), back.step, back.config.network),
+        (after.as_slice(), m.step + 1, m.config.network)
+    );
 }
 
 /// The first grid update (every cell, from a fresh grid): the density of

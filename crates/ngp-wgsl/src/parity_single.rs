@@ -20,8 +20,8 @@ use crate::context::test_context;
 use crate::mlp::FieldForward;
 use crate::nerf::{NerfBackward, NerfForward};
 use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
-use crate::parity_nerf::{assert_renders_close, model_with, scene, step_parity};
 use crate::parity::{assert_close, f16_copy, grid_cfg, points, scatters, storages, submit};
+use crate::parity_nerf::{assert_renders_close, model_with, scene, step_parity};
 use crate::shaders::{Scatter, Storage};
 use crate::single::{GpuSingleDensity, GpuSingleField};
 

@@ -45,7 +45,12 @@ impl SingleShape {
         for (i, (m, &(n_in, n_out))) in l.iter().zip(&want).enumerate() {
             let act = if i == 4 { Activation::None } else { Activation::ReLU };
             if (m.n_in, m.n_out, m.layers.len(), m.output_activation) != (n_in, n_out, 1, act) {
-                return unsupported(format!("layer {i} is {}x{} ({} layers), not {n_in}x{n_out}", m.n_in, m.n_out, m.layers.len()));
+                return unsupported(format!(
+                    "layer {i} is {}x{} ({} layers), not {n_in}x{n_out}",
+                    m.n_in,
+                    m.n_out,
+                    m.layers.len()
+                ));
             }
             let next = field.offsets.get(i + 1).copied().unwrap_or(field.n_params);
             if next != field.offsets[i] + m.n_params {
@@ -191,7 +196,8 @@ impl GpuSingleField {
             return Ok(());
         }
         let u = self.shape.uniform(ctx, n);
-        let e = [("prm", &u), ("levels", &self.levels), ("params", b.params), ("positions", b.positions), ("out", b.out)];
+        let e =
+            [("prm", &u), ("levels", &self.levels), ("params", b.params), ("positions", b.positions), ("out", b.out)];
         let g = self.fwd.bind(ctx, 0, &e)?;
         self.fwd.dispatch(enc, &[&g], n as u64);
         Ok(())
@@ -209,7 +215,8 @@ impl GpuSingleField {
     ) -> Result<Bound> {
         Self::check_forward(&b, capacity)?;
         let u = self.shape.uniform(ctx, capacity);
-        let e = [("prm", &u), ("levels", &self.levels), ("params", b.params), ("positions", b.positions), ("out", b.out)];
+        let e =
+            [("prm", &u), ("levels", &self.levels), ("params", b.params), ("positions", b.positions), ("out", b.out)];
         self.fwd.bound(ctx, &e, Launch::Indirect(args, offset))
     }
 
@@ -218,7 +225,11 @@ impl GpuSingleField {
         self.bwd.workgroup
     }
 
-    fn backward_entries<'a>(&'a self, u: &'a wgpu::Buffer, b: &NerfBackward<'a>) -> [(&'static str, &'a wgpu::Buffer); 5] {
+    fn backward_entries<'a>(
+        &'a self,
+        u: &'a wgpu::Buffer,
+        b: &NerfBackward<'a>,
+    ) -> [(&'static str, &'a wgpu::Buffer); 5] {
         [("prm", u), ("levels", &self.levels), ("params", b.params), ("positions", b.positions), ("d_out", b.d_out)]
     }
 
