@@ -366,3 +366,38 @@ fn uniform_sampler_contraction_distortion_and_the_ablation_on_the_gpu() {
     }
     assert!(rows[0].ends_with("| 64.0 |") && rows[1].ends_with("| 64.0 |"), "uniform rows: 64 evaluations: {table}");
 }
+
+/// The seed's single network end to end on the GPU: `train --network
+/// single --device gpu` writes a snapshot; `eval` of it on the GPU agrees
+/// with the CPU's (PSNR within 0.05 dB) and `export --device gpu` with the
+/// CPU's mesh.
+#[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+fn single_network_trains_evaluates_and_exports_on_the_gpu() {
+    if !have_gpu() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("single");
+    let small = dir.path().join("small.json");
+    let grid = r#"{"encoding": {"otype": "HashGrid", "n_levels": 8, "n_features_per_level": 2, "log2_hashmap_size": 15, "base_resolution": 16, "per_level_scale": 1.5}}"#;
+    std::fs::write(&small, grid).unwrap();
+    let mut args = vec!["train", s(&asset("scene")), "--out", s(&out), "--steps", "16", "--batch", "4096"];
+    args.extend(["--config", s(&small), "--network", "single", "--device", "gpu"]);
+    let stdout = ok(&ngp(&args));
+    assert!(stdout.contains("training on the GPU"), "{stdout}");
+    let snap = out.join("snapshot.ngp");
+    assert!(snap.exists(), "{stdout}");
+    let eval = |dev: &str| {
+        let o = ngp(&["eval", s(&snap), s(&asset("scene")), "--views", "1", "--device", dev]);
+        let text = ok(&o);
+        text.split("views: PSNR ")
+            .nth(1)
+            .and_then(|r| r.split(" dB").next())
+            .and_then(|v| v.trim().parse::<f64>().ok())
+            .unwrap_or_else(|| panic!("no PSNR in {text}"))
+    };
+    let (eg, ec) = (eval("gpu"), eval("cpu"));
+    assert!((eg - ec).abs() < 0.05, "eval PSNR on the GPU {eg} vs the CPU {ec}");
+    assert_exports_agree(&snap, dir.path(), &["--threshold", "1"]);
+}

@@ -236,3 +236,15 @@ fn single_network_render_matches_cpu() {
     assert_renders_close("single network render", &gpu, &cpu);
     assert!(gpu.samples > 0 && cpu.opacity.iter().any(|&o| o > 0.5), "the view should see the occupied ball");
 }
+
+/// `--network single` is no longer refused by the GPU path (so `--device
+/// auto` keeps the GPU for it); the proposal sampler still is, by name.
+#[test]
+fn the_gpu_path_accepts_the_single_network() {
+    use ngp_core::nerf::model::NerfConfig;
+    let single = NerfConfig { network: NetworkKind::Single, ..NerfConfig::for_aabb_scale(1.0) };
+    crate::nerf_train::check_supported(&single).unwrap();
+    let proposal = NerfConfig { sampler: ngp_core::nerf::sampler::Sampler::Proposal(Default::default()), ..single };
+    let e = crate::nerf_train::check_supported(&proposal).unwrap_err().to_string();
+    assert!(e.contains("proposal"), "{e}");
+}
