@@ -382,7 +382,8 @@ fn single_network_trains_evaluates_and_exports_on_the_gpu() {
     let small = dir.path().join("small.json");
     let grid = r#"{"encoding": {"otype": "HashGrid", "n_levels": 8, "n_features_per_level": 2, "log2_hashmap_size": 15, "base_resolution": 16, "per_level_scale": 1.5}}"#;
     std::fs::write(&small, grid).unwrap();
-    let mut args = vec!["train", s(&asset("scene")), "--out", s(&out), "--steps", "16", "--batch", "4096"];
+    let scene = asset("scene");
+    let mut args = vec!["train", s(&scene), "--out", s(&out), "--steps", "16", "--batch", "4096"];
     args.extend(["--config", s(&small), "--network", "single", "--device", "gpu"]);
     let stdout = ok(&ngp(&args));
     assert!(stdout.contains("training on the GPU"), "{stdout}");

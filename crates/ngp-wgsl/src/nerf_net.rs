@@ -18,17 +18,17 @@ use crate::single::{GpuSingleDensity, GpuSingleField};
 /// (dL/d(r, g, b, sigma) given) kernels.
 pub enum GpuNerfNet {
     /// instant-ngp's density and colour networks.
-    Split(GpuNerfField),
+    Split(Box<GpuNerfField>),
     /// The seed's single network (the directions are not read).
-    Single(GpuSingleField),
+    Single(Box<GpuSingleField>),
 }
 
 impl GpuNerfNet {
     /// Compiles `net`'s kernels, the forward reading parameters stored as `storage`.
     pub fn new(ctx: &GpuContext, net: &NerfNetwork, storage: Storage, scatter: Scatter) -> Result<Self> {
         Ok(match net {
-            NerfNetwork::Split(f) => Self::Split(GpuNerfField::new(ctx, f, storage, scatter)?),
-            NerfNetwork::Single(f) => Self::Single(GpuSingleField::new(ctx, f, storage, scatter)?),
+            NerfNetwork::Split(f) => Self::Split(Box::new(GpuNerfField::new(ctx, f, storage, scatter)?)),
+            NerfNetwork::Single(f) => Self::Single(Box::new(GpuSingleField::new(ctx, f, storage, scatter)?)),
         })
     }
 

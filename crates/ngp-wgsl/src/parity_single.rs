@@ -201,7 +201,7 @@ fn single_network_grid_update_matches_cpu() {
     let cells: Vec<u32> = ctx.read("cells", &t.cells, n).unwrap();
     let pos: Vec<f32> = ctx.read("points", &t.bufs.positions, n * 3).unwrap();
     let mut want: Vec<f32> = m.grid.density.iter().map(|d| d * 0.95).collect();
-    let picked: Vec<usize> = (0..n).filter(|&j| cells[j] % 8 == 0).collect();
+    let picked: Vec<usize> = (0..n).filter(|&j| cells[j].is_multiple_of(8)).collect();
     let p: Vec<f32> = picked.iter().flat_map(|&j| pos[j * 3..j * 3 + 3].to_vec()).collect();
     let mut s = NerfScratch::default();
     m.field.forward_density(&m.params, &p, picked.len(), &mut s);
