@@ -40,6 +40,9 @@ if [ -d "$lego" ]; then
   timeout 120 $ngp train "$lego" --device gpu --sampler proposal --samples 32,32 --seconds 60 --quiet \
     --out "$out/lego_proposal_run" --json "$out/lego_proposal_train_gpu.json"
   timeout 120 $ngp eval "$out/lego_proposal_run/snapshot.ngp" "$lego" --views 1 --device auto --json "$out/lego_proposal_eval.json"
+  say "single network (seed 000's 4 x 64, skip, softplus / sigmoid heads): lego, 60 s of GPU training, 3 test views"
+  timeout 120 $ngp train "$lego" --device gpu --network single --seconds 60 --quiet --out "$out/lego_single"
+  timeout 60 $ngp eval "$out/lego_single/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_single_eval_gpu.json"
   say "bench view: the viewer's GPU path, 1920x1080 novel views of the lego snapshot (fps)"
   timeout 60 $ngp bench view "$out/lego_run/snapshot.ngp" --device gpu --size 1920x1080 --frames 30 --json "$out/view_gpu.json"
 else

@@ -23,6 +23,7 @@ options=(
   "dense|--encoding dense --max-resolution 64"
   "ema|--ema 0.95"
   "proposal|--sampler proposal --samples 16,16"
+  "single|--network single"
 )
 for o in "${options[@]}"; do
   name=${o%%|*}

@@ -127,7 +127,7 @@ impl StepKernels {
         let grid = &gpu.model.grid;
         let u = UpdateCounts::of(grid.updates);
         let per_cascade = if u.all { CELLS } else { u.uniform + u.occupied };
-        let dens_stride = gpu.density.shape.mlp.n_out;
+        let dens_stride = gpu.density.stride();
         let proposal = match gpu.model.config.sampler {
             Sampler::Proposal(pc) => {
                 let nets = &gpu.model.proposals;
