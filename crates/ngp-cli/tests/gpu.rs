@@ -26,6 +26,11 @@ fn have_gpu() -> bool {
     false
 }
 
+/// Whether the adapter the tests get is a software one (lavapipe).
+fn software_adapter() -> bool {
+    ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).is_ok_and(|c| c.info.is_software)
+}
+
 fn ok(o: &Output) -> String {
     let out = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
@@ -156,12 +161,12 @@ fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
     ]);
     let stdout = ok(&o);
     assert!(stdout.contains("on the CPU") && !stdout.contains("GPU: "), "{stdout}");
+    // Every training option runs on the GPU; a command without a GPU path is refused by name.
     let n = dir.path().join("n");
-    let o =
-        ngp(&["train", s(&asset("scene")), "--out", s(&n), "--steps", "1", "--network", "single", "--device", "gpu"]);
+    let o = ngp(&["synth", "--mesh", s(&asset("knot.obj")), "--out", s(&n), "--device", "gpu"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("does not support the single-network"), "{err}");
-    assert!(!n.join("snapshot.ngp").exists(), "a refused run wrote a snapshot");
+    assert!(!o.status.success() && err.contains("Synthetic rendering does not run on the GPU"), "{err}");
+    assert!(!n.exists(), "a refused run wrote its folder");
     assert!(!err.contains("panicked"), "{err}");
     let o = ngp(&["train", s(&asset("pattern.png")), "--out", s(dir.path()), "--device", "tpu"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("tpu"));
@@ -379,16 +384,28 @@ fn uniform_sampler_contraction_distortion_and_the_ablation_on_the_gpu() {
         a.extend(["--rows", rows, "--max-resolution", "64", "--markdown", s(&md), "--device", "gpu"]);
         ngp(&a)
     };
-    ok(&abl("A,B,C,D"));
+    // Row A (the proposal sampler) too on a hardware GPU; on a software
+    // adapter it would take this test past 10 minutes, and
+    // `proposal_sampler_trains_on_the_gpu` trains it on the device instead.
+    let all = !software_adapter();
+    ok(&abl(if all { "A,B,C,D" } else { "B,C,D" }));
     let table = std::fs::read_to_string(&md).unwrap();
     let rows: Vec<&str> =
         table.lines().filter(|l| ["| A ", "| B ", "| C ", "| D "].iter().any(|k| l.starts_with(k))).collect();
-    assert_eq!(rows.len(), 4, "{table}");
+    assert_eq!(rows.len(), if all { 4 } else { 3 }, "{table}");
     for r in &rows {
         assert!(r.contains("| GPU ") && r.contains(" GiB ") && r.contains(" dB ") && !r.contains("NaN"), "{table}");
     }
-    assert!(rows[0].ends_with("| 32.0 |"), "row A: 32 fine evaluations: {table}");
-    assert!(rows[1].ends_with("| 64.0 |") && rows[2].ends_with("| 64.0 |"), "uniform rows: 64 evaluations: {table}");
+    let uniform = if all {
+        assert!(rows[0].ends_with("| 32.0 |"), "row A: 32 fine evaluations: {table}");
+        &rows[1..]
+    } else {
+        &rows[..]
+    };
+    assert!(
+        uniform[0].ends_with("| 64.0 |") && uniform[1].ends_with("| 64.0 |"),
+        "uniform rows: 64 evaluations: {table}"
+    );
 }
 
 /// The seed's single network end to end on the GPU: `train --network
@@ -399,6 +416,13 @@ fn uniform_sampler_contraction_distortion_and_the_ablation_on_the_gpu() {
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn single_network_trains_evaluates_and_exports_on_the_gpu() {
     if !have_gpu() {
+        return;
+    }
+    if software_adapter() {
+        // On lavapipe the single network's first occupancy-grid update ran
+        // for over 20 minutes (docs/BENCHMARKS.md); the library's parity
+        // tests cover its training, render and export there.
+        eprintln!("skipping: the single network end to end needs a hardware GPU");
         return;
     }
     let dir = tempfile::tempdir().unwrap();
