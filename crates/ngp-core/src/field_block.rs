@@ -23,7 +23,7 @@ pub const BLOCK: usize = 128 * CHUNK;
 const _: () = assert!(BLOCK.is_multiple_of(CHUNK));
 
 /// The chunks of `n` samples: (first sample, samples).
-fn chunks(n: usize) -> impl Iterator<Item = (usize, usize)> {
+pub(crate) fn chunks(n: usize) -> impl Iterator<Item = (usize, usize)> {
     (0..n).step_by(CHUNK).map(move |a| (a, CHUNK.min(n - a)))
 }
 

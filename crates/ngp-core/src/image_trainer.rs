@@ -8,7 +8,7 @@ use crate::adam::{Adam, ParamGroup};
 use crate::config::ImageConfig;
 use crate::error::{NgpError, Result};
 use crate::field::{ImageField, ImageScratch};
-use crate::field_block::BLOCK;
+use crate::field_block::{BLOCK, chunks};
 use crate::image_io::{LinearImage, linear_to_srgb, mse_to_psnr, psnr};
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
@@ -162,7 +162,7 @@ impl ImageTrainer {
         self.workers.run(batch, BLOCK, |w, start, n| {
             let wk = &mut w.scratch;
             wk.pos.clear();
-            for (a, m) in (0..n).step_by(CHUNK).map(|a| (a, CHUNK.min(n - a))) {
+            for (a, m) in chunks(n) {
                 // One random stream per chunk: the same samples whatever the thread count.
                 let mut rng = Pcg32::new(step_seed, (start + a) as u64);
                 wk.pos.extend((0..m * 2).map(|_| rng.next_f32()));
