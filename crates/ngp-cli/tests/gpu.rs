@@ -176,6 +176,7 @@ fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
 /// with its closing view; `eval --device gpu` of its snapshot refuses the
 /// GPU render by name and `--device auto` evaluates it on the CPU.
 #[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn proposal_sampler_trains_on_the_gpu() {
     if !have_gpu() {
         return;

@@ -520,20 +520,19 @@ fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
 /// created and the host never blocks; one submission, the counters' one
 /// small read in flight at a time, taken by a later step (to adapt the
 /// batch) once the device is done.
-/// The single network's steps likewise, without a grid update (the
-/// update's CELLS / 8 points through the whole network are slow on a
-/// software adapter: [`gpu_single_network_steps_with_a_grid_update_create_nothing`]).
+/// The single network's steps: [`gpu_single_network_steps_with_a_grid_update_create_nothing`].
 #[test]
 fn gpu_nerf_steps_create_nothing_and_never_wait() {
     steps_create_nothing_and_never_wait(NetworkKind::Split, true);
-    steps_create_nothing_and_never_wait(NetworkKind::Single, false);
 }
 
 /// As [`gpu_nerf_steps_create_nothing_and_never_wait`] for the single
-/// network, a grid update among the counted steps.
+/// network: steps without and with a grid update among the counted ones
+/// (second tier: the single network's steps are slow on a software adapter).
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn gpu_single_network_steps_with_a_grid_update_create_nothing() {
+    steps_create_nothing_and_never_wait(NetworkKind::Single, false);
     steps_create_nothing_and_never_wait(NetworkKind::Single, true);
 }
 
