@@ -36,10 +36,10 @@ if [ -d "$lego" ]; then
   say "render: lego 800x800 test views on the GPU from a 60 s snapshot"
   timeout 120 $ngp train "$lego" --device gpu --seconds 60 --quiet --out "$out/lego_run"
   timeout 60 $ngp eval "$out/lego_run/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_eval_gpu.json"
-  say "train: lego with the proposal sampler (seed 001's row A, 32 + 32 samples), 60 s on the GPU; 1 test view (rendered on the CPU)"
+  say "train: lego with the proposal sampler (seed 001's row A, 32 + 32 samples), 60 s on the GPU; 3 test views rendered on the GPU"
   timeout 120 $ngp train "$lego" --device gpu --sampler proposal --samples 32,32 --seconds 60 --quiet \
     --out "$out/lego_proposal_run" --json "$out/lego_proposal_train_gpu.json"
-  timeout 120 $ngp eval "$out/lego_proposal_run/snapshot.ngp" "$lego" --views 1 --device auto --json "$out/lego_proposal_eval.json"
+  timeout 60 $ngp eval "$out/lego_proposal_run/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_proposal_eval.json"
   say "single network (seed 000's 4 x 64, skip, softplus / sigmoid heads): lego, 60 s of GPU training, 3 test views"
   timeout 120 $ngp train "$lego" --device gpu --network single --seconds 60 --quiet --out "$out/lego_single"
   timeout 60 $ngp eval "$out/lego_single/snapshot.ngp" "$lego" --views 3 --device gpu --json "$out/lego_single_eval_gpu.json"

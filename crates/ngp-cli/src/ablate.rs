@@ -73,13 +73,6 @@ fn device_flag(a: &AblateArgs) -> &'static str {
     }
 }
 
-/// The device a row is evaluated on: the training device, but `auto` for
-/// row A on the GPU (the GPU trains the proposal sampler; its renders run
-/// on the CPU).
-fn eval_device(row: &Row, device: &'static str) -> &'static str {
-    if row.key == "A" && device == "gpu" { "auto" } else { device }
-}
-
 pub fn run(a: AblateArgs) -> Result<()> {
     if a.device.f16 {
         bail!("--f16: the ablation trains in f32");
@@ -140,7 +133,7 @@ pub fn run(a: AblateArgs) -> Result<()> {
         let snap = dir.join("snapshot.ngp");
         let o = Command::new(&exe)
             .args(["eval", snap.to_str().unwrap_or_default(), a.dir.to_str().unwrap_or_default()])
-            .args(["--json", ej.to_str().unwrap_or_default(), "--device", eval_device(row, device)])
+            .args(["--json", ej.to_str().unwrap_or_default(), "--device", device])
             // Rows are compared at full size, with their depth RMSE.
             .arg("--full-size")
             .output()

@@ -8,7 +8,7 @@ use anyhow::Result;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::scene::{Frame, Intrinsics};
 use ngp_wgsl::GpuContext;
-use ngp_wgsl::nerf_train::{GpuNerfModel, check_renderable, check_supported};
+use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported};
 
 use crate::device::{Device, DeviceArgs};
 
@@ -20,9 +20,9 @@ pub fn nerf_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext
 }
 
 /// As [`nerf_device`] for rendering a model (`render`, `eval`, the view
-/// benchmark): the GPU renders what `check_renderable` allows.
+/// benchmark): the GPU renders every configuration it trains.
 pub fn render_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {
-    device_for(d, check_renderable(cfg))
+    device_for(d, check_supported(cfg))
 }
 
 /// The GPU `d` picks when the GPU path can do the work (`ok`), else the

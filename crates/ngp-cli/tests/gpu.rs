@@ -173,8 +173,8 @@ fn device_cpu_stays_on_the_cpu_and_gpu_refuses_what_it_lacks() {
 }
 
 /// The proposal sampler (two levels) trains on the GPU through the CLI,
-/// with its closing view; `eval --device gpu` of its snapshot refuses the
-/// GPU render by name and `--device auto` evaluates it on the CPU.
+/// with its closing view; `eval --device gpu` of its snapshot renders on
+/// the GPU and agrees with `--device cpu` (mean PSNR within 0.05 dB).
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn proposal_sampler_trains_on_the_gpu() {
@@ -189,13 +189,14 @@ fn proposal_sampler_trains_on_the_gpu() {
     assert!(stdout.contains("training on the GPU"), "{stdout}");
     let snap = out.join("snapshot.ngp");
     assert!(snap.exists(), "{stdout}");
-    let json = dir.path().join("eval.json");
-    let o = ngp(&["eval", s(&snap), s(&scene), "--json", s(&json), "--device", "gpu"]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("proposal sampler"), "{err}");
-    ok(&ngp(&["eval", s(&snap), s(&scene), "--json", s(&json), "--device", "auto"]));
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert!(v["mean_psnr"].as_f64().is_some_and(|p| p.is_finite() && p > 0.0), "{v}");
+    let eval = |dev: &str| {
+        let json = dir.path().join(format!("eval_{dev}.json"));
+        ok(&ngp(&["eval", s(&snap), s(&scene), "--views", "1", "--json", s(&json), "--device", dev]));
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        v["mean_psnr"].as_f64().filter(|p| p.is_finite() && *p > 0.0).unwrap_or_else(|| panic!("{v}"))
+    };
+    let (eg, ec) = (eval("gpu"), eval("cpu"));
+    assert!((eg - ec).abs() < 0.05, "eval on the GPU {eg} dB vs the CPU {ec} dB");
 }
 
 /// A diverging run on the GPU stops within a few steps (the loss is read
@@ -361,7 +362,7 @@ fn nerf_train_render_and_eval_on_the_gpu() {
 
 /// The uniform sampler, contraction and the distortion loss train on the
 /// GPU; `ngp ablate --device gpu` fills the four rows on the device (row
-/// A, the proposal sampler, evaluated on the CPU).
+/// A only on a hardware GPU).
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn uniform_sampler_contraction_distortion_and_the_ablation_on_the_gpu() {

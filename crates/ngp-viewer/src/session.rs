@@ -21,7 +21,7 @@ use ngp_core::progress::{Budget, Progress};
 use ngp_core::progressive::Pass;
 use ngp_wgsl::GpuContext;
 use ngp_wgsl::display::{DisplayMode, GpuDisplay, GpuImage};
-use ngp_wgsl::nerf_train::{GpuNerfModel, check_renderable};
+use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported};
 use ngp_wgsl::shaders::Storage;
 
 use crate::render::{Chain, MAX_TILE, MIN_TILE, Mode, Rendered, TrainingViews, ViewModel, ViewSpec, nerf_camera};
@@ -150,7 +150,7 @@ fn open(
         let scene = Scene::load(path, "train").with_context(|| format!("{}: not a NeRF scene", path.display()))?;
         let frame = SceneFrame::of(&scene);
         let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
-        let on_gpu = gpu.filter(|_| check_renderable(&cfg).is_ok());
+        let on_gpu = gpu.filter(|_| check_supported(&cfg).is_ok());
         if let Some(b) = on_gpu.and_then(ngp_wgsl::nerf_train::default_target_samples) {
             // As `ngp train`.
             cfg.target_samples = b;
@@ -226,7 +226,7 @@ pub fn spawn_session(
                 let model = model.expect("a snapshot when nothing trains");
                 // A NeRF snapshot the GPU path runs renders on the device.
                 if let (Some(ctx), ViewModel::Nerf(m)) = (&gpu, &model)
-                    && check_renderable(&m.config).is_ok()
+                    && check_supported(&m.config).is_ok()
                 {
                     match GpuNerfModel::new(ctx, m) {
                         Ok(g) => *shared.gpu_model.lock().unwrap() = Some(Arc::new(Mutex::new(g))),
@@ -387,7 +387,8 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
         None => {
             let mut m = GpuNerfModel::new(t.ctx(), &t.gpu.model)?;
             t.copy_eval_to(&mut m)?;
-            let copy = m.params.size() + m.occupancy.bits.size() + m.occupancy.density.size();
+            let nets = m.proposal.as_ref().map_or(0, |p| p.bytes());
+            let copy = m.params.size() + m.occupancy.bits.size() + m.occupancy.density.size() + nets;
             shared.gpu_bytes.store(t.device_bytes() + copy, Ordering::SeqCst);
             *shared.gpu_model.lock().unwrap() = Some(Arc::new(Mutex::new(m)));
         }

@@ -15,7 +15,7 @@ use ngp_core::nerf::sampler::Sampler;
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, CompositeParams, GpuComposite};
 use crate::context::GpuContext;
-use crate::error::Result;
+use crate::error::{GpuError, Result};
 use crate::march::{BWD_ARGS, CellParams, FWD_ARGS, ImageChunks, MarchParams, MarchUniforms, RayBuffers};
 use crate::mlp::{FieldForward, MlpParams};
 use crate::nerf::{NerfBackward, NerfForward};
@@ -129,9 +129,10 @@ impl StepKernels {
         let per_cascade = if u.all { CELLS } else { u.uniform + u.occupied };
         let dens_stride = gpu.density.stride();
         let proposal = match gpu.model.config.sampler {
-            Sampler::Proposal(pc) => {
-                let nets = &gpu.model.proposals;
-                Some(GpuProposal::new(ctx, pc, nets, b.proposal_adam, &march, r, b.field_out)?)
+            Sampler::Proposal(_) => {
+                let nets = gpu.proposal.as_ref().ok_or_else(|| GpuError::Unsupported("no proposal networks".into()))?;
+                let cpu = &gpu.model.proposals;
+                Some(GpuProposal::new(ctx, nets, cpu, b.proposal_adam, &march, r, b.field_out)?)
             }
             _ => None,
         };

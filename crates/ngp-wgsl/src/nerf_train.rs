@@ -25,7 +25,9 @@
 //! and the distortion loss, with instant-ngp's split networks (SH degree
 //! 4) or the seed's single network (`nerf_net`); the rest is a clear
 //! `Unsupported` error (the CLI's `--device auto` then uses the CPU).
-//! Proposal-sampler models render on the CPU ([`check_renderable`]).
+//! Renders march the same samplers on the device: the occupancy grid,
+//! uniform samples, or the proposal networks' levels (`crate::proposal`),
+//! without jitter, in waves of samples per ray ([`RENDER_WAVES`]).
 
 use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::field::NerfNetwork;
@@ -53,6 +55,7 @@ use crate::nerf::{NerfForward, OUT_FLOATS};
 use crate::nerf_net::{GpuDensity, GpuNerfNet};
 use crate::nerf_step::{StepBuffers, StepKernels};
 use crate::occupancy::GpuOccupancy;
+use crate::proposal::{GpuProposalNets, LevelBuffers};
 use crate::sample::GpuToF16;
 use crate::shaders::{self, Scatter, Storage};
 
@@ -96,19 +99,6 @@ pub fn check_supported(config: &NerfConfig) -> Result<()> {
     Ok(())
 }
 
-/// Whether the GPU renders a model of this configuration (trained on
-/// either backend): what [`check_supported`] allows, but the proposal
-/// sampler (the GPU has no proposal render: its models render on the CPU).
-pub fn check_renderable(config: &NerfConfig) -> Result<()> {
-    check_supported(config)?;
-    if matches!(config.sampler, Sampler::Proposal(_)) {
-        return Err(GpuError::Unsupported(
-            "rendering with the proposal sampler on the GPU (it trains there; its renders run on the CPU)".into(),
-        ));
-    }
-    Ok(())
-}
-
 /// The network of a model the GPU can run, or why not.
 pub(crate) fn gpu_field(model: &NerfModel) -> Result<&NerfNetwork> {
     check_supported(&model.config)?;
@@ -138,6 +128,8 @@ pub struct GpuNerfModel {
     pub params: wgpu::Buffer,
     /// The occupancy grid on the device (optical thicknesses, bitfield, occupied-cell prefix sums).
     pub occupancy: GpuOccupancy,
+    /// The proposal networks (the proposal sampler's models).
+    pub proposal: Option<GpuProposalNets>,
     render: Option<RenderBuffers>,
     f16: Option<F16Render>,
     /// Tests' smaller render sample capacity and read-back band (pixels).
@@ -154,6 +146,8 @@ struct F16Render {
 
 struct RenderBuffers {
     bufs: RayBuffers,
+    /// The proposal levels' buffers (the proposal sampler's models).
+    levels: Vec<LevelBuffers>,
     field_out: wgpu::Buffer,
     ray_out: wgpu::Buffer,
     partials: wgpu::Buffer,
@@ -215,7 +209,12 @@ impl GpuNerfModel {
         let f = gpu_field(model)?;
         let field = GpuNerfNet::new(ctx, f, Storage::F32, Scatter::Auto)?;
         let density = GpuDensity::new(ctx, f)?;
+        let proposal = match model.config.sampler {
+            Sampler::Proposal(pc) => Some(GpuProposalNets::new(ctx, pc, &model.proposals)?),
+            _ => None,
+        };
         Ok(Self {
+            proposal,
             density,
             ctx: ctx.clone(),
             field,
@@ -248,13 +247,16 @@ impl GpuNerfModel {
 
     pub(crate) fn march_params(&self, n_rays: usize, capacity: usize) -> MarchParams {
         let mp = &self.model.march;
-        let uniform_n = match self.model.config.sampler {
-            Sampler::Uniform { n } => n,
-            _ => 0,
+        let (uniform_n, proposal_n) = match self.model.config.sampler {
+            Sampler::Uniform { n } => (n, 0),
+            // The fine samples at the model's step (the CPU's rule).
+            Sampler::Proposal(pc) => (0, pc.n1(self.model.step) as u32),
+            Sampler::Occupancy => (0, 0),
         };
         MarchParams {
             n_rays: n_rays as u32,
             uniform_n,
+            proposal_n,
             contract: self.model.config.contract as u32,
             capacity: capacity as u32,
             cascades: self.model.grid.cascades as u32,
@@ -339,8 +341,17 @@ impl GpuNerfModel {
             // Per sample: positions, directions, dt and t, the field's output
             // (no density pass: the waves shade their samples directly).
             let capacity = self.render_limits.0.unwrap_or(capacity_limit(ctx, OUT_FLOATS, 64).min(1 << 22));
+            let (mut bufs, mut levels) = (RayBuffers::new(ctx, RENDER_RAYS, capacity, stride, false)?, Vec::new());
+            if let Some(p) = &self.proposal {
+                // A batch's levels fit one binding; the fine edges for N1max.
+                let rays = RENDER_RAYS.min(p.max_rays(ctx));
+                bufs = RayBuffers::new(ctx, rays, capacity, stride, false)?
+                    .with_fine(ctx, crate::proposal::GpuProposal::max_n1(&p.config) + 1)?;
+                levels = p.level_buffers(ctx, rays)?;
+            }
             self.render = Some(RenderBuffers {
-                bufs: RayBuffers::new(ctx, RENDER_RAYS, capacity, stride, false)?,
+                bufs,
+                levels,
                 field_out: ctx.zeros("render field outputs", capacity * OUT_FLOATS)?,
                 ray_out: ctx.zeros("render ray outputs", RENDER_RAYS * RAY_OUT_FLOATS)?,
                 partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * 2)?,
@@ -373,7 +384,7 @@ impl GpuNerfModel {
         range: std::ops::Range<usize>,
     ) -> Result<u64> {
         let ctx = &self.ctx;
-        check_renderable(&self.model.config)?;
+        check_supported(&self.model.config)?;
         let rb = self.render.as_ref().expect("render buffers");
         let display = display.unwrap_or(&rb.display);
         if range.is_empty() {
@@ -390,7 +401,7 @@ impl GpuNerfModel {
         };
         let f = Frame { intrinsics: *k, ..frame.clone() };
         let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)])?)?;
-        let batch = RENDER_RAYS.min(range.len());
+        let batch = rb.bufs.max_rays.min(range.len());
         let (start, end) = (range.start as u32, range.end as u32);
         ctx.write(&rb.bufs.cursor, &[start, batch as u32, end, batch as u32]);
         ctx.write(&rb.bufs.info, &[0u32; INFO_WORDS]);
@@ -406,7 +417,18 @@ impl GpuNerfModel {
             cone_angle,
             ..self.march_params(batch, b.capacity)
         };
-        let mut steps = vec![self.march.bind_gen(ctx, &MarchUniforms::new(ctx, &p, b), &frames, &rb.images, b)?];
+        let u = MarchUniforms::new(ctx, &p, b);
+        let gen_rays = self.march.bind_gen(ctx, &u, &frames, &rb.images, b)?;
+        // The proposal levels place each batch's fine edges (no jitter in render mode).
+        let sampling = match &self.proposal {
+            Some(nets) => {
+                let mut s = nets.bind_sampling(ctx, &rb.levels, &u, b)?;
+                s.set_batch(ctx, batch, p.proposal_n);
+                Some(s)
+            }
+            None => None,
+        };
+        let mut steps = Vec::new();
         let cb = || CompositeBuffers {
             samples: &rb.field_out,
             dtt: &b.dtt,
@@ -431,7 +453,8 @@ impl GpuNerfModel {
         loop {
             for _ in 0..batches {
                 let mut enc = ctx.device.create_command_encoder(&Default::default());
-                shaders::record(&mut enc, &steps);
+                let sample = sampling.iter().flat_map(|s| s.steps());
+                shaders::record(&mut enc, std::iter::once(&gen_rays).chain(sample).chain(&steps));
                 ctx.submit([enc.finish()]);
             }
             let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -458,15 +481,23 @@ impl GpuNerfModel {
     /// this one, device to device (nothing is read back): how a viewer's
     /// render copy follows a trainer. `step` is the source's training step.
     pub fn copy_from(&mut self, src: &GpuNerfModel, step: u32) -> Result<()> {
+        let same_proposal = match (&self.proposal, &src.proposal) {
+            (Some(a), Some(b)) => a.same_shape(b),
+            (a, b) => a.is_none() && b.is_none(),
+        };
         let same = self.params.size() == src.params.size()
             && self.occupancy.bits.size() == src.occupancy.bits.size()
-            && self.model.config.encoding == src.model.config.encoding;
+            && self.model.config.encoding == src.model.config.encoding
+            && same_proposal;
         if !same {
             return Err(GpuError::Unsupported("copy_from: the models differ in shape".into()));
         }
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(&src.params, 0, &self.params, 0, src.params.size());
         enc.copy_buffer_to_buffer(&src.occupancy.bits, 0, &self.occupancy.bits, 0, src.occupancy.bits.size());
+        if let (Some(d), Some(s)) = (&self.proposal, &src.proposal) {
+            d.record_copy(&mut enc, s);
+        }
         self.ctx.submit([enc.finish()]);
         self.model.step = step;
         Ok(())
@@ -659,6 +690,7 @@ impl GpuNerfTrainer {
             + self.gpu.occupancy.density.size()
             + self.gpu.occupancy.bits.size()
             + self.kernels.proposal.as_ref().map_or(0, |p| p.bytes())
+            + self.gpu.proposal.as_ref().map_or(0, |p| p.bytes())
     }
 
     /// Records one occupancy-grid update: the CPU trainer's schedule (every
@@ -776,7 +808,7 @@ impl GpuNerfTrainer {
         let mut m = self.gpu.model.clone();
         m.params = ctx.read("NeRF parameters", &self.gpu.params, m.params.len())?;
         self.gpu.occupancy.read_into(ctx, &mut m.grid)?;
-        if let Some(p) = &self.kernels.proposal {
+        if let Some(p) = &self.gpu.proposal {
             p.read_into(ctx, &mut m.proposals)?;
         }
         m.step = self.step;
@@ -828,14 +860,10 @@ impl GpuNerfTrainer {
         })
     }
 
-    /// Renders a view with the weights to evaluate (the EMA when kept) and
-    /// the current grid. A proposal-sampler model is read back and rendered
-    /// by the CPU (`NerfModel::render_view_with`; the GPU has no proposal
-    /// render yet).
+    /// Renders a view with the weights to evaluate (the EMA when kept), the
+    /// current grid and proposal networks (N1 of the current step).
     pub fn render_view(&mut self, frame: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
-        if matches!(self.gpu.model.config.sampler, Sampler::Proposal(_)) {
-            return Ok(self.to_eval_model()?.render_view_with(frame, k, bg, min_t));
-        }
+        self.gpu.model.step = self.step;
         self.with_eval_params(|g| g.render_view(frame, k, bg, min_t))
     }
 }
@@ -909,13 +937,36 @@ impl NerfOps for GpuNerfTrainer {
     }
 }
 
-/// A NeRF step's loss sums and counters in flight.
+/// A NeRF step's loss sums, counters and proposal losses in flight.
 pub struct NerfStatsRead {
     loss: PendingRead,
     counters: PendingRead,
+    /// Each proposal level's per-ray losses, one level after the other (the proposal sampler).
+    proposal: Option<PendingRead>,
     rays: usize,
-    /// The loss sums, when they arrived before the counters.
+    /// The loss sums, when they arrived before the rest.
     got_loss: Option<Vec<f32>>,
+    /// The counters, when they arrived before the proposal losses.
+    got_counters: Option<Vec<u32>>,
+}
+
+impl GpuNerfTrainer {
+    /// Starts reading the last batch's proposal losses (every level's
+    /// per-ray losses into one staging buffer), with the proposal sampler.
+    fn read_proposal_losses(&self) -> Option<PendingRead> {
+        let (p, n) = (self.kernels.proposal.as_ref()?, self.last_rays);
+        if n == 0 {
+            return None;
+        }
+        let (ctx, bytes) = (self.ctx(), (n * 4) as u64);
+        let staging = ctx.staging("proposal losses", n * 4 * p.levels.len());
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        for (i, lv) in p.levels.iter().enumerate() {
+            enc.copy_buffer_to_buffer(&lv.loss, 0, &staging, i as u64 * bytes, bytes);
+        }
+        ctx.submit([enc.finish()]);
+        Some(ctx.map_read::<f32>("proposal losses", &staging, n * p.levels.len()))
+    }
 }
 
 impl TrainBackend for GpuNerfTrainer {
@@ -951,8 +1002,10 @@ impl TrainBackend for GpuNerfTrainer {
         Ok(NerfStatsRead {
             loss: ctx.read_async::<f32>("loss partials", &self.partials, n * 2),
             counters: ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS),
+            proposal: self.read_proposal_losses(),
             rays: self.last_rays,
             got_loss: None,
+            got_counters: None,
         })
     }
 
@@ -962,9 +1015,20 @@ impl TrainBackend for GpuNerfTrainer {
             p.got_loss = if wait { Some(p.loss.wait::<f32>(ctx)?) } else { p.loss.try_read::<f32>(ctx)? };
         }
         let Some(partials) = &p.got_loss else { return Ok(None) };
-        let c = if wait { Some(p.counters.wait::<u32>(ctx)?) } else { p.counters.try_read::<u32>(ctx)? };
-        let Some(c) = c else { return Ok(None) };
-        let (marched, used) = (MarchInfo::of(&c), MarchInfo::of(&c[INFO_WORDS..]));
+        if p.got_counters.is_none() {
+            p.got_counters = if wait { Some(p.counters.wait::<u32>(ctx)?) } else { p.counters.try_read::<u32>(ctx)? };
+        }
+        let Some(c) = &p.got_counters else { return Ok(None) };
+        // The levels' losses are already scaled by the loss weight per ray (as the CPU's).
+        let proposal_loss = match &p.proposal {
+            None => 0.0,
+            Some(r) => {
+                let v = if wait { Some(r.wait::<f32>(ctx)?) } else { r.try_read::<f32>(ctx)? };
+                let Some(v) = v else { return Ok(None) };
+                v.iter().map(|&x| x as f64).sum()
+            }
+        };
+        let (marched, used) = (MarchInfo::of(c), MarchInfo::of(&c[INFO_WORDS..]));
         let count = (p.rays * 3).max(1) as f64;
         let (l, m) = crate::context::sum_pairs(partials);
         let st = StepStats {
@@ -973,6 +1037,7 @@ impl TrainBackend for GpuNerfTrainer {
             rays: p.rays,
             samples_marched: marched.marched as u64,
             samples_used: used.kept as u64,
+            proposal_loss,
             ..Default::default()
         };
         Ok(Some(StepReport {

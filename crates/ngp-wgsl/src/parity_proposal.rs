@@ -22,9 +22,9 @@ use ngp_core::rng::Pcg32;
 
 use crate::context::{GpuContext, test_context};
 use crate::march::RAY_GEO_FLOATS;
-use crate::nerf_train::GpuNerfTrainer;
+use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
 use crate::parity::assert_close;
-use crate::parity_nerf::{Batch, cpu_step, model, read_compacted, scene};
+use crate::parity_nerf::{Batch, assert_renders_close, cpu_step, model, read_compacted, scene};
 use crate::proposal::{LevelBuffers, random};
 
 /// Rays of the tests' batch.
@@ -263,7 +263,7 @@ fn check_loss(
     s.d_out = d_sigma;
     let mut g = vec![0f32; net.params.len()];
     net.field.backward(&net.params, &mut g, &mut s);
-    let gpu: Vec<f32> = t.ctx().read("proposal grad", &t.proposal().unwrap().nets[li].grad, g.len()).unwrap();
+    let gpu: Vec<f32> = t.ctx().read("proposal grad", &t.proposal().unwrap().states[li].grad, g.len()).unwrap();
     for (part, r) in [("grid", 0..net.field.mlp_offset), ("MLP", net.field.mlp_offset..g.len())] {
         let big = g[r.clone()].iter().fold(0f32, |a, b| a.max(b.abs()));
         assert!(big > 0.0, "level {li} {part}: no gradient");
@@ -318,7 +318,7 @@ fn proposal_batches_and_steps_match_cpu() {
     let cfg = AdamConfig { ema_decay: 0.0, ..m.config.optimizer.clone() };
     for (li, cg) in cpu_grads.iter_mut().enumerate() {
         let net = &m.proposals[li];
-        let after: Vec<f32> = ctx.read("params", &t.proposal().unwrap().nets[li].params, cg.len()).unwrap();
+        let after: Vec<f32> = ctx.read("params", &t.gpu.proposal.as_ref().unwrap().nets[li].params, cg.len()).unwrap();
         let mut params = net.params.clone();
         let big = cg.iter().fold(0f32, |a, b| a.max(b.abs())) * 1e-3;
         let want = cg.clone();
@@ -386,9 +386,15 @@ fn gpu_proposal_training_learns_and_reads_back() {
     };
     let m = NerfModel::new(cfg, SceneFrame::of(&sc), 3).unwrap();
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, SEED).unwrap();
-    let mut losses = Vec::new();
-    t.train(ngp_core::progress::Budget::steps(50), 10, &mut |p, _, _| losses.push(p.loss)).unwrap();
+    let (mut losses, mut interlevel) = (Vec::new(), Vec::new());
+    t.train(ngp_core::progress::Budget::steps(50), 10, &mut |p, st, _| {
+        losses.push(p.loss);
+        interlevel.push(st.proposal_loss);
+    })
+    .unwrap();
     assert!(losses[losses.len() - 1] < 0.67 * losses[0], "{losses:?}");
+    assert!(interlevel.iter().all(|&l| l > 0.0 && l.is_finite()), "the step reports' proposal loss: {interlevel:?}");
+    assert!(interlevel[interlevel.len() - 1] < interlevel[0], "the reported proposal loss falls: {interlevel:?}");
     let trained = t.to_model().unwrap();
     assert_ne!(trained.proposals[0].params, m.proposals[0].params, "the network did not move");
     let mut fresh = trained.clone();
@@ -405,5 +411,35 @@ fn gpu_proposal_training_learns_and_reads_back() {
     let fr = &scene("test").frames[0];
     let k = fr.intrinsics.resized(32, 24);
     let (cpu, gpu) = (back.render_view(fr, &k, [1.0; 3]), t.render_view(fr, &k, [1.0; 3], MIN_TRANSMITTANCE).unwrap());
-    assert_eq!(cpu.rgb, gpu.rgb, "the trainer's render is the CPU's render of its model");
+    crate::parity_nerf::assert_renders_close("the trainer's render of its model", &gpu, &cpu);
+}
+
+/// A render (60 x 50, no jitter, rays stopping once opaque) of a proposal
+/// model (two levels, N1 annealed to `ProposalConfig::n1` of the model's
+/// step; the networks' features random so their densities vary), bounded
+/// and contracted, on the device: colour and opacity against the CPU's
+/// render (`assert_renders_close`); then the same render from a copy
+/// made by `copy_from` (the networks' parameters copied on the device).
+#[test]
+fn proposal_sampler_renders_match_cpu() {
+    let Some(ctx) = test_context() else { return };
+    let test = scene("test");
+    for contract in [false, true] {
+        let mut m = proposal_model(2, 8, contract);
+        let Sampler::Proposal(pc) = &mut m.config.sampler else { unreachable!() };
+        (pc.n1_max, pc.anneal_steps) = (24, 400);
+        m.step = 100;
+        let mut g = GpuNerfModel::new(&ctx, &m).unwrap();
+        let fr = &test.frames[0];
+        let k = fr.intrinsics.resized(60, 50);
+        let cpu = m.render_view(fr, &k, [1.0; 3]);
+        let gpu = g.render_eval(fr, &k, [1.0; 3]).unwrap();
+        assert_renders_close(&format!("proposal render, contract {contract}"), &gpu, &cpu);
+        assert!(cpu.opacity.iter().any(|&o| o > 0.1), "the view should see the field");
+        let mut fresh = m.clone();
+        fresh.proposals = (0..2).map(|l| ProposalNet::new(5, l)).collect();
+        let mut copy = GpuNerfModel::new(&ctx, &fresh).unwrap();
+        copy.copy_from(&g, m.step).unwrap();
+        assert_eq!(copy.render_eval(fr, &k, [1.0; 3]).unwrap().rgb, gpu.rgb, "copy_from carries the networks");
+    }
 }

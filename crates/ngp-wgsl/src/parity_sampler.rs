@@ -170,10 +170,9 @@ fn uniform_sampler_steps_create_nothing_and_never_wait() {
 }
 
 /// What the GPU refuses, by name: more uniform samples or proposal fine
-/// samples per ray than a ray may march, and rendering the proposal
-/// sampler (which it trains).
+/// samples per ray than a ray may march.
 #[test]
-fn the_gpu_refuses_too_many_samples_and_proposal_renders() {
+fn the_gpu_refuses_too_many_samples() {
     let mut m = uniform_model(false, 64);
     m.config.sampler = Sampler::Uniform { n: 4096 };
     let e = crate::nerf_train::check_supported(&m.config).unwrap_err().to_string();
@@ -184,6 +183,4 @@ fn the_gpu_refuses_too_many_samples_and_proposal_renders() {
     assert!(e.contains("fine samples") && e.contains("2048"), "{e}");
     m.config.sampler = Sampler::Proposal(Default::default());
     assert!(crate::nerf_train::check_supported(&m.config).is_ok());
-    let e = crate::nerf_train::check_renderable(&m.config).unwrap_err().to_string();
-    assert!(e.contains("proposal") && e.contains("render"), "{e}");
 }

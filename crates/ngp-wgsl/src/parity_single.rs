@@ -238,17 +238,13 @@ fn single_network_render_matches_cpu() {
 }
 
 /// `--network single` is no longer refused by the GPU path (so `--device
-/// auto` keeps the GPU for it), to train or to render; with the proposal
-/// sampler it trains there, and its render is refused by name.
+/// auto` keeps the GPU for it), with the occupancy or the proposal sampler.
 #[test]
 fn the_gpu_path_accepts_the_single_network() {
-    use crate::nerf_train::{check_renderable, check_supported};
+    use crate::nerf_train::check_supported;
     use ngp_core::nerf::model::NerfConfig;
     let single = NerfConfig { network: NetworkKind::Single, ..NerfConfig::for_aabb_scale(1.0) };
     check_supported(&single).unwrap();
-    check_renderable(&single).unwrap();
     let proposal = NerfConfig { sampler: ngp_core::nerf::sampler::Sampler::Proposal(Default::default()), ..single };
     check_supported(&proposal).unwrap();
-    let e = check_renderable(&proposal).unwrap_err().to_string();
-    assert!(e.contains("proposal"), "{e}");
 }

@@ -110,48 +110,115 @@ impl LevelBuffers {
             loss: ctx.zeros("proposal losses", max_rays)?,
         })
     }
+
+    /// Device bytes of the buffers.
+    fn bytes(&self) -> u64 {
+        [&self.s, &self.t, &self.pos, &self.sigma, &self.w, &self.d_sigma, &self.loss].map(|b| b.size()).iter().sum()
+    }
 }
 
-/// One proposal network on the device: its fused field kernels,
-/// parameters (laid out as the CPU's `ProposalNet::params`), Adam state and
-/// gradient.
+/// One proposal network on the device: its fused field kernels and
+/// parameters (laid out as the CPU's `ProposalNet::params`).
 pub struct GpuProposalNet {
     /// The density field's kernels.
     pub field: GpuField,
     /// The parameters.
     pub params: wgpu::Buffer,
-    /// Adam's first moment.
-    pub m: wgpu::Buffer,
-    /// Adam's second moment.
-    pub v: wgpu::Buffer,
-    /// The gradient the backward accumulates (Adam clears it).
-    pub grad: wgpu::Buffer,
     /// Parameters of the network.
     pub n_params: usize,
-    adam: GpuAdam,
 }
 
-impl GpuProposalNet {
-    /// Uploads `net` (its Adam state when `adam` fits it).
-    fn new(ctx: &GpuContext, net: &ProposalNet, adam: Option<&Adam>) -> Result<Self> {
-        let f = &net.field;
-        let shape = FieldShape::new(&f.grid, &f.mlp, f.mlp_offset)?;
-        let n = net.params.len();
-        let (m, v) = match adam {
-            Some(a) if a.m.len() == n && a.v.len() == n => {
-                (ctx.upload("proposal adam m", &a.m)?, ctx.upload("proposal adam v", &a.v)?)
-            }
-            _ => (ctx.zeros("proposal adam m", n)?, ctx.zeros("proposal adam v", n)?),
+/// A model's proposal networks on the device and the proposal kernels:
+/// what sampling needs, in training and in renders.
+pub struct GpuProposalNets {
+    /// The sampler's settings.
+    pub config: ProposalConfig,
+    /// The networks, one per level.
+    pub nets: Vec<GpuProposalNet>,
+    kernels: Kernels,
+}
+
+impl GpuProposalNets {
+    /// Uploads the proposal networks `nets` of the sampler `config` (one per level).
+    pub fn new(ctx: &GpuContext, config: ProposalConfig, nets: &[ProposalNet]) -> Result<Self> {
+        let counts = level_samples(&config);
+        if counts.len() != nets.len() {
+            return Err(GpuError::Unsupported(format!(
+                "{} proposal networks for {} proposal levels",
+                nets.len(),
+                counts.len()
+            )));
+        }
+        let up = |net: &ProposalNet| -> Result<GpuProposalNet> {
+            let f = &net.field;
+            let shape = FieldShape::new(&f.grid, &f.mlp, f.mlp_offset)?;
+            Ok(GpuProposalNet {
+                field: GpuField::new(ctx, shape, Storage::F32, Scatter::Auto)?,
+                params: ctx.upload("proposal parameters", &net.params)?,
+                n_params: net.params.len(),
+            })
         };
-        Ok(Self {
-            field: GpuField::new(ctx, shape, Storage::F32, Scatter::Auto)?,
-            params: ctx.upload("proposal parameters", &net.params)?,
-            m,
-            v,
-            grad: ctx.zeros("proposal gradient", n)?,
-            n_params: n,
-            adam: GpuAdam::new(ctx, n, &net.groups())?,
-        })
+        Ok(Self { config, nets: nets.iter().map(up).collect::<Result<_>>()?, kernels: Kernels::new(ctx)? })
+    }
+
+    /// Each level's buffers for batches of at most `max_rays` rays.
+    pub fn level_buffers(&self, ctx: &GpuContext, max_rays: usize) -> Result<Vec<LevelBuffers>> {
+        level_samples(&self.config).into_iter().map(|n| LevelBuffers::new(ctx, max_rays, n)).collect()
+    }
+
+    /// The most rays a batch's level buffers may hold on `ctx` (the
+    /// positions of the widest level in one binding).
+    pub fn max_rays(&self, ctx: &GpuContext) -> usize {
+        let widest = level_samples(&self.config).into_iter().max().unwrap_or(1);
+        (ctx.binding_limit() / (widest as u64 * 3 * 4)) as usize
+    }
+
+    /// Binds the levels' sampling to `levels` (from
+    /// [`GpuProposalNets::level_buffers`]) and the batch's ray buffers `b`
+    /// (their fine edges sized for N1max), with march uniforms `u`.
+    pub fn bind_sampling(
+        &self,
+        ctx: &GpuContext,
+        levels: &[LevelBuffers],
+        u: &MarchUniforms,
+        b: &RayBuffers,
+    ) -> Result<ProposalSampling> {
+        let n = levels.len();
+        let mut s = ProposalSampling {
+            config: self.config,
+            n: levels.iter().map(|l| l.n).collect(),
+            mlp_offsets: self.nets.iter().map(|net| net.field.params(0)).collect(),
+            params: (0..n).map(|_| Uniform::new(ctx, "proposal params", &Default::default())).collect(),
+            mlp: (0..n).map(|_| Uniform::new(ctx, "proposal mlp params", &Default::default())).collect(),
+            steps: Vec::new(),
+        };
+        s.steps = s.bind(ctx, self, levels, u, b)?;
+        Ok(s)
+    }
+
+    /// Reads the networks' parameters back into `nets` (of the same shapes).
+    pub fn read_into(&self, ctx: &GpuContext, nets: &mut [ProposalNet]) -> Result<()> {
+        for (g, n) in self.nets.iter().zip(nets) {
+            n.params = ctx.read("proposal parameters", &g.params, g.n_params)?;
+        }
+        Ok(())
+    }
+
+    /// Whether `other` holds networks of the same shapes.
+    pub fn same_shape(&self, other: &Self) -> bool {
+        self.nets.len() == other.nets.len() && self.nets.iter().zip(&other.nets).all(|(a, b)| a.n_params == b.n_params)
+    }
+
+    /// Records copying `src`'s parameters (of the same shapes) into these networks'.
+    pub fn record_copy(&self, enc: &mut wgpu::CommandEncoder, src: &Self) {
+        for (d, s) in self.nets.iter().zip(&src.nets) {
+            enc.copy_buffer_to_buffer(&s.params, 0, &d.params, 0, s.params.size());
+        }
+    }
+
+    /// Device bytes of the networks' parameters.
+    pub fn bytes(&self) -> u64 {
+        self.nets.iter().map(|n| n.params.size()).sum()
     }
 }
 
@@ -162,67 +229,34 @@ struct Step {
     per_ray: usize,
 }
 
-/// The proposal sampler of a training batch: the networks, each level's
-/// buffers, and the step's kernels bound once (sampling before the march's
-/// count, the loss and the networks' backward after compositing, Adam).
-pub struct GpuProposal {
-    /// The sampler's settings.
-    pub config: ProposalConfig,
-    /// The networks, one per level.
-    pub nets: Vec<GpuProposalNet>,
-    /// Each level's buffers.
-    pub levels: Vec<LevelBuffers>,
+/// The proposal levels' sampling bound to a batch's ray buffers: per
+/// level its samples, the network's forward, its weights (and the fine
+/// edges at the last level); recorded after ray generation and before the
+/// march's count (training batches and render batches alike).
+pub struct ProposalSampling {
+    config: ProposalConfig,
+    /// Samples per ray of each level.
+    n: Vec<usize>,
+    /// Each network's MLP uniform without its item count.
+    mlp_offsets: Vec<MlpParams>,
     params: Vec<Uniform<ProposalParams>>,
     mlp: Vec<Uniform<MlpParams>>,
-    sampling: Vec<Step>,
-    losses: Vec<Step>,
-    adam: Vec<Bound>,
+    steps: Vec<Step>,
 }
 
-impl GpuProposal {
-    /// Uploads the proposal networks `nets` (with their Adam states when
-    /// given) of the sampler `config` and binds the step's kernels to `b`
-    /// (the batch's ray buffers, their fine edges sized for N1max) and
-    /// `field_out` (the main field's outputs). `u`: the batch's march
-    /// uniforms.
-    pub fn new(
+impl ProposalSampling {
+    fn bind(
+        &self,
         ctx: &GpuContext,
-        config: ProposalConfig,
-        nets: &[ProposalNet],
-        adams: &[Adam],
+        nets: &GpuProposalNets,
+        levels: &[LevelBuffers],
         u: &MarchUniforms,
         b: &RayBuffers,
-        field_out: &wgpu::Buffer,
-    ) -> Result<Self> {
-        let counts = level_samples(&config);
-        if counts.len() != nets.len() {
-            return Err(GpuError::Unsupported(format!(
-                "{} proposal networks for {} proposal levels",
-                nets.len(),
-                counts.len()
-            )));
-        }
-        let nets =
-            nets.iter().enumerate().map(|(i, n)| GpuProposalNet::new(ctx, n, adams.get(i))).collect::<Result<_>>()?;
-        let levels = counts.iter().map(|&n| LevelBuffers::new(ctx, b.max_rays, n)).collect::<Result<Vec<_>>>()?;
-        let params = (0..counts.len()).map(|_| Uniform::new(ctx, "proposal params", &Default::default())).collect();
-        let mlp = (0..counts.len()).map(|_| Uniform::new(ctx, "proposal mlp params", &Default::default())).collect();
-        let mut p =
-            Self { config, nets, levels, params, mlp, sampling: Vec::new(), losses: Vec::new(), adam: Vec::new() };
-        let k = Kernels::new(ctx)?;
-        p.sampling = p.bind_sampling(ctx, &k, u, b)?;
-        p.losses = p.bind_losses(ctx, &k, u, b, field_out)?;
-        p.adam = p.nets.iter().map(|n| n.adam.bind(ctx, n.adam_buffers())).collect::<Result<_>>()?;
-        Ok(p)
-    }
-
-    /// Per level: its samples, the network's forward, its weights (and the
-    /// fine edges at the last level).
-    fn bind_sampling(&self, ctx: &GpuContext, k: &Kernels, u: &MarchUniforms, b: &RayBuffers) -> Result<Vec<Step>> {
-        let (cap, mut steps) = (b.max_rays, Vec::new());
+    ) -> Result<Vec<Step>> {
+        let (cap, mut steps, k) = (b.max_rays, Vec::new(), &nets.kernels);
         let none = ctx.zeros("no previous proposal level", 1)?;
-        for (li, lv) in self.levels.iter().enumerate() {
-            let (prev_s, prev_w) = match li.checked_sub(1).map(|p| &self.levels[p]) {
+        for (li, lv) in levels.iter().enumerate() {
+            let (prev_s, prev_w) = match li.checked_sub(1).map(|p| &levels[p]) {
                 Some(p) => (&p.s, &p.w),
                 None => (&none, &none),
             };
@@ -240,7 +274,7 @@ impl GpuProposal {
                 ("fine", &b.fine),
             ];
             steps.push(Step { bound: k.samples.bound(ctx, &e, shaders::Launch::Items(cap as u64))?, per_ray: 1 });
-            let net = &self.nets[li];
+            let net = &nets.nets[li];
             let fb = FieldForward { params: &net.params, positions: &lv.pos, out: &lv.sigma };
             steps.push(Step { bound: net.field.bind_forward(ctx, fb, &self.mlp[li], cap * lv.n)?, per_ray: lv.n });
             let e = [
@@ -259,12 +293,111 @@ impl GpuProposal {
         Ok(steps)
     }
 
+    /// Sets the uniforms of a batch of `n_rays` rays with `n1` fine samples
+    /// per ray (a training step's from `ProposalConfig::n1`; the march's
+    /// `proposal_n`) and resizes the launches.
+    pub fn set_batch(&mut self, ctx: &GpuContext, n_rays: usize, n1: u32) {
+        let last = self.n.len() - 1;
+        for (li, &n) in self.n.iter().enumerate() {
+            let p = ProposalParams {
+                n: n as u32,
+                n_prev: if li == 0 { 0 } else { self.n[li - 1] as u32 },
+                n1: if li == last { n1 } else { 0 },
+                level: li as u32,
+                mix: self.config.uniform_mix,
+                scale: self.config.loss_weight / n_rays.max(1) as f32,
+                _pad0: 0,
+                _pad1: 0,
+            };
+            self.params[li].set(ctx, &p);
+            self.mlp[li].set(ctx, &MlpParams { n: (n_rays * n) as u32, ..self.mlp_offsets[li] });
+        }
+        for s in &mut self.steps {
+            shaders::resize_items(std::slice::from_mut(&mut s.bound), (n_rays * s.per_ray) as u64);
+        }
+    }
+
+    /// The sampling kernels, in order.
+    pub fn steps(&self) -> impl Iterator<Item = &Bound> {
+        self.steps.iter().map(|s| &s.bound)
+    }
+}
+
+/// One proposal network's training state: Adam's moments, the gradient
+/// the backward accumulates (Adam clears it) and the Adam kernel.
+pub struct ProposalState {
+    /// Adam's first moment.
+    pub m: wgpu::Buffer,
+    /// Adam's second moment.
+    pub v: wgpu::Buffer,
+    /// The gradient.
+    pub grad: wgpu::Buffer,
+    adam: GpuAdam,
+}
+
+impl ProposalState {
+    /// Zero moments (or `adam`'s when it fits the network) and gradient for `net` (the CPU's `net`).
+    fn new(ctx: &GpuContext, net: &ProposalNet, adam: Option<&Adam>) -> Result<Self> {
+        let n = net.params.len();
+        let (m, v) = match adam {
+            Some(a) if a.m.len() == n && a.v.len() == n => {
+                (ctx.upload("proposal adam m", &a.m)?, ctx.upload("proposal adam v", &a.v)?)
+            }
+            _ => (ctx.zeros("proposal adam m", n)?, ctx.zeros("proposal adam v", n)?),
+        };
+        Ok(Self { m, v, grad: ctx.zeros("proposal gradient", n)?, adam: GpuAdam::new(ctx, n, &net.groups())? })
+    }
+}
+
+/// The proposal sampler of a training batch: each level's buffers, the
+/// sampling ([`ProposalSampling`]), the interlevel losses and the networks'
+/// backward after compositing, and the networks' Adam, bound once to the
+/// model's networks ([`GpuProposalNets`]) and the batch's buffers.
+pub struct GpuProposal {
+    /// Each level's buffers.
+    pub levels: Vec<LevelBuffers>,
+    /// The networks' training states, one per level.
+    pub states: Vec<ProposalState>,
+    sampling: ProposalSampling,
+    losses: Vec<Step>,
+    adam: Vec<Bound>,
+}
+
+impl GpuProposal {
+    /// Binds the training of `nets` (the CPU's networks `cpu`, with their
+    /// Adam states `adams` when given) to `b` (the batch's ray buffers,
+    /// their fine edges sized for N1max) and `field_out` (the main field's
+    /// outputs). `u`: the batch's march uniforms.
+    pub fn new(
+        ctx: &GpuContext,
+        nets: &GpuProposalNets,
+        cpu: &[ProposalNet],
+        adams: &[Adam],
+        u: &MarchUniforms,
+        b: &RayBuffers,
+        field_out: &wgpu::Buffer,
+    ) -> Result<Self> {
+        let states =
+            cpu.iter().enumerate().map(|(i, n)| ProposalState::new(ctx, n, adams.get(i))).collect::<Result<_>>()?;
+        let levels = nets.level_buffers(ctx, b.max_rays)?;
+        let sampling = nets.bind_sampling(ctx, &levels, u, b)?;
+        let mut p = Self { levels, states, sampling, losses: Vec::new(), adam: Vec::new() };
+        p.losses = p.bind_losses(ctx, nets, u, b, field_out)?;
+        p.adam = nets
+            .nets
+            .iter()
+            .zip(&p.states)
+            .map(|(n, s)| s.adam.bind(ctx, AdamBuffers { params: &n.params, m: &s.m, v: &s.v, grad: &s.grad }))
+            .collect::<Result<_>>()?;
+        Ok(p)
+    }
+
     /// Per level: the interlevel loss and its gradient, then the network's
     /// backward into its gradient.
     fn bind_losses(
         &self,
         ctx: &GpuContext,
-        k: &Kernels,
+        nets: &GpuProposalNets,
         u: &MarchUniforms,
         b: &RayBuffers,
         field_out: &wgpu::Buffer,
@@ -273,7 +406,7 @@ impl GpuProposal {
         for (li, lv) in self.levels.iter().enumerate() {
             let e = [
                 ("prm", u.buffer()),
-                ("pp", self.params[li].buffer()),
+                ("pp", self.sampling.params[li].buffer()),
                 ("offsets_c", &b.offsets_c),
                 ("dtt_c", &b.dtt_c),
                 ("field_out", field_out),
@@ -282,10 +415,12 @@ impl GpuProposal {
                 ("lv_dsig", &lv.d_sigma),
                 ("lv_loss", &lv.loss),
             ];
-            steps.push(Step { bound: k.loss.bound(ctx, &e, shaders::Launch::Items(cap as u64))?, per_ray: 1 });
-            let net = &self.nets[li];
-            let bb = FieldBackward { params: &net.params, positions: &lv.pos, d_out: &lv.d_sigma, grad: &net.grad };
-            let bound = net.field.bind_backward_items(ctx, bb, &self.mlp[li], cap * lv.n)?;
+            let bound = nets.kernels.loss.bound(ctx, &e, shaders::Launch::Items(cap as u64))?;
+            steps.push(Step { bound, per_ray: 1 });
+            let net = &nets.nets[li];
+            let grad = &self.states[li].grad;
+            let bb = FieldBackward { params: &net.params, positions: &lv.pos, d_out: &lv.d_sigma, grad };
+            let bound = net.field.bind_backward_items(ctx, bb, &self.sampling.mlp[li], cap * lv.n)?;
             steps.push(Step { bound, per_ray: lv.n });
         }
         Ok(steps)
@@ -300,29 +435,15 @@ impl GpuProposal {
     /// per ray (the step's, from `ProposalConfig::n1`; the march's
     /// `proposal_n`) and resizes the launches.
     pub fn set_batch(&mut self, ctx: &GpuContext, n_rays: usize, n1: u32) {
-        let last = self.levels.len() - 1;
-        for (li, lv) in self.levels.iter().enumerate() {
-            let p = ProposalParams {
-                n: lv.n as u32,
-                n_prev: if li == 0 { 0 } else { self.levels[li - 1].n as u32 },
-                n1: if li == last { n1 } else { 0 },
-                level: li as u32,
-                mix: self.config.uniform_mix,
-                scale: self.config.loss_weight / n_rays.max(1) as f32,
-                _pad0: 0,
-                _pad1: 0,
-            };
-            self.params[li].set(ctx, &p);
-            self.mlp[li].set(ctx, &self.nets[li].field.params(n_rays * lv.n));
-        }
-        for s in self.sampling.iter_mut().chain(&mut self.losses) {
+        self.sampling.set_batch(ctx, n_rays, n1);
+        for s in &mut self.losses {
             shaders::resize_items(std::slice::from_mut(&mut s.bound), (n_rays * s.per_ray) as u64);
         }
     }
 
     /// The sampling kernels, to record after ray generation and before the march's count.
     pub fn sampling(&self) -> impl Iterator<Item = &Bound> {
-        self.sampling.iter().map(|s| &s.bound)
+        self.sampling.steps()
     }
 
     /// The loss and backward kernels, to record after compositing.
@@ -334,8 +455,8 @@ impl GpuProposal {
     /// (the configuration without EMA, as the CPU trainer's).
     pub fn set_adam(&self, ctx: &GpuContext, cfg: &AdamConfig, steps: u32) {
         let cfg = AdamConfig { ema_decay: 0.0, ..cfg.clone() };
-        for n in &self.nets {
-            n.adam.set_step(ctx, &cfg, steps);
+        for s in &self.states {
+            s.adam.set_step(ctx, &cfg, steps);
         }
     }
 
@@ -344,25 +465,10 @@ impl GpuProposal {
         &self.adam
     }
 
-    /// Reads the networks' parameters back into `nets` (of the same shapes).
-    pub fn read_into(&self, ctx: &GpuContext, nets: &mut [ProposalNet]) -> Result<()> {
-        for (g, n) in self.nets.iter().zip(nets) {
-            n.params = ctx.read("proposal parameters", &g.params, g.n_params)?;
-        }
-        Ok(())
-    }
-
-    /// Device bytes held by the networks' state and the levels' buffers.
+    /// Device bytes held by the networks' training state and the levels' buffers.
     pub fn bytes(&self) -> u64 {
-        let nets: u64 = self.nets.iter().map(|n| 4 * n.n_params as u64 * 4).sum();
-        let lv = |l: &LevelBuffers| [&l.s, &l.t, &l.pos, &l.sigma, &l.w, &l.d_sigma, &l.loss].map(|b| b.size());
-        nets + self.levels.iter().flat_map(lv).sum::<u64>()
-    }
-}
-
-impl GpuProposalNet {
-    fn adam_buffers(&self) -> AdamBuffers<'_> {
-        AdamBuffers { params: &self.params, m: &self.m, v: &self.v, grad: &self.grad }
+        let st: u64 = self.states.iter().map(|s| s.m.size() + s.v.size() + s.grad.size()).sum();
+        st + self.levels.iter().map(LevelBuffers::bytes).sum::<u64>()
     }
 }
 

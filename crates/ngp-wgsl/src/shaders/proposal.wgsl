@@ -1,6 +1,6 @@
 // The proposal sampler on the device (as ngp_core::nerf::sampler's
-// `Sampler::Proposal` and ops::proposal_level), one thread per training
-// ray, composed after march.wgsl (its uniform `prm`, ray geometry, spans,
+// `Sampler::Proposal` and ops::proposal_level), one thread per ray
+// (training rays; render rays, mode 1, sample without jitter), composed after march.wgsl (its uniform `prm`, ray geometry, spans,
 // `s_to_t`, `sample_field`, the fine edges and the compacted samples).
 // Per proposal level, in order:
 // - `prop_samples`: the level's interval edges in the normalised ray
@@ -57,6 +57,13 @@ struct ProposalParams {
 // The key of the random values of level `level` at this step.
 fn prop_key(level: u32) -> u32 {
     return pcg_hash(step_key(prm.seed, prm.step) ^ (0x3c6ef372u + level));
+}
+
+// Value k of a level's random values: the middle (0.5) for render rays
+// (mode 1), as the CPU's evaluation samples without jitter.
+fn prop_random(key: u32, k: u32) -> f32 {
+    if prm.mode == 1u { return 0.5; }
+    return random_value(key, k);
 }
 
 // Ray r's span (sampler::sample_rays): near to far in a contracted scene,
@@ -126,7 +133,7 @@ fn prop_samples(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
         for (var j = 0u; j <= n; j += 1u) { lv_s[e0 + j] = f32(j) / f32(n); }
     } else {
         let np = pp.n_prev;
-        inverse_cdf(true, r * (np + 1u), r * np, np, n + 1u, random_value(key, r), e0);
+        inverse_cdf(true, r * (np + 1u), r * np, np, n + 1u, prop_random(key, r), e0);
     }
     let span = ray_span(r);
     for (var j = 0u; j <= n; j += 1u) { lv_t[e0 + j] = s_to_t(lv_s[e0 + j], span.x, span.y); }
@@ -136,7 +143,7 @@ fn prop_samples(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
         let a = lv_s[e0 + j];
         let b = lv_s[e0 + j + 1u];
         var sx = 0.5 * (a + b);
-        if pp.n_prev == 0u { sx = a + random_value(key, r * n + j) * (b - a); }
+        if pp.n_prev == 0u { sx = a + prop_random(key, r * n + j) * (b - a); }
         let q = sample_field(o + s_to_t(sx, span.x, span.y) * d);
         for (var k = 0u; k < 3u; k += 1u) { lv_pos[(r * n + j) * 3u + k] = q[k]; }
     }
@@ -161,7 +168,7 @@ fn prop_weights(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
         trans *= 1.0 - a;
     }
     if pp.n1 > 0u {
-        let u0 = random_value(prop_key(pp.level + 1u), r);
+        let u0 = prop_random(prop_key(pp.level + 1u), r);
         inverse_cdf(false, r * (n + 1u), r * n, n, pp.n1 + 1u, u0, r * (pp.n1 + 1u));
     }
 }
