@@ -394,7 +394,10 @@ fn gpu_proposal_training_learns_and_reads_back() {
     .unwrap();
     assert!(losses[losses.len() - 1] < 0.67 * losses[0], "{losses:?}");
     assert!(interlevel.iter().all(|&l| l > 0.0 && l.is_finite()), "the step reports' proposal loss: {interlevel:?}");
-    assert!(interlevel[interlevel.len() - 1] < interlevel[0], "the reported proposal loss falls: {interlevel:?}");
+    // The loss starts near 0 (a fresh field's fine weights are small),
+    // peaks as the field learns, then falls as the network follows it.
+    let peak = interlevel.iter().fold(0f64, |a, &b| a.max(b));
+    assert!(interlevel[interlevel.len() - 1] < 0.25 * peak, "the reported proposal loss falls: {interlevel:?}");
     let trained = t.to_model().unwrap();
     assert_ne!(trained.proposals[0].params, m.proposals[0].params, "the network did not move");
     let mut fresh = trained.clone();
