@@ -195,9 +195,11 @@ fn single_network_grid_update_matches_cpu() {
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     let n = CELLS / 8;
     assert!(t.bufs.capacity >= n, "one batch: capacity {}", t.bufs.capacity);
+    let start = std::time::Instant::now();
     t.update_grid().unwrap();
     t.finish_step().unwrap();
     let back = t.to_model().unwrap();
+    eprintln!("grid update of {n} points on the device: {:.2} s", start.elapsed().as_secs_f64());
     let cells: Vec<u32> = ctx.read("cells", &t.cells, n).unwrap();
     let pos: Vec<f32> = ctx.read("points", &t.bufs.positions, n * 3).unwrap();
     let mut want: Vec<f32> = m.grid.density.iter().map(|d| d * 0.95).collect();
