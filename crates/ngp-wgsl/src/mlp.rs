@@ -122,7 +122,15 @@ impl FieldShape {
     pub fn backward_source(&self, scatter: Scatter, loss: &str, wg: u32) -> String {
         shaders::compose(
             &shaders::header(Storage::F32, &self.consts(wg)),
-            &[shaders::COMMON, shaders::GRID, scatter.snippet(), shaders::FIELD, loss, shaders::MLP_BWD],
+            &[
+                shaders::COMMON,
+                shaders::GRID,
+                scatter.snippet(),
+                shaders::FIELD,
+                shaders::FIELD_BWD,
+                loss,
+                shaders::MLP_BWD,
+            ],
         )
     }
 

@@ -106,6 +106,7 @@ impl NerfShape {
                 shaders::GRID,
                 scatter.snippet(),
                 shaders::FIELD,
+                shaders::FIELD_BWD,
                 shaders::NERF,
                 shaders::NET_BWD,
                 shaders::NERF_BWD,

@@ -50,6 +50,9 @@ pub const ENCODE_BWD: &str = include_str!("shaders/encode_bwd.wgsl");
 /// What the fused field kernels share: the `MlpParams` uniform, the first four bindings, the point loader and
 /// the encoding of one point into the first layer's input.
 pub const FIELD: &str = include_str!("shaders/field.wgsl");
+/// The fused backward kernels' scatter of dL/d encoding into the hash tables (`scatter_encoding`), after
+/// field.wgsl and a scatter snippet.
+pub const FIELD_BWD: &str = include_str!("shaders/field_bwd.wgsl");
 /// The fully fused field's forward (encoding + bias-free MLP, weights in workgroup memory), one thread per point.
 pub const MLP_FWD: &str = include_str!("shaders/mlp_fwd.wgsl");
 /// The fully fused field's backward, one thread per point: weight gradients reduced per workgroup, the
@@ -599,6 +602,7 @@ mod tests {
             ENCODE_FWD,
             ENCODE_BWD,
             FIELD,
+            FIELD_BWD,
             MLP_FWD,
             MLP_BWD,
             DOUT_BUFFER,

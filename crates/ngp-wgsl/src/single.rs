@@ -113,7 +113,15 @@ impl SingleShape {
     pub fn backward_source(&self, scatter: Scatter, wg: u32) -> String {
         shaders::compose(
             &shaders::header(Storage::F32, &self.consts(wg)),
-            &[shaders::COMMON, shaders::GRID, scatter.snippet(), shaders::FIELD, shaders::SINGLE, shaders::SINGLE_BWD],
+            &[
+                shaders::COMMON,
+                shaders::GRID,
+                scatter.snippet(),
+                shaders::FIELD,
+                shaders::FIELD_BWD,
+                shaders::SINGLE,
+                shaders::SINGLE_BWD,
+            ],
         )
     }
 

@@ -79,17 +79,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         dz = dp;
     }
     // dz is now dL/d encoding.
-    if valid {
-        for (var l = 0u; l < N_LEVELS; l += 1u) {
-            let lv = levels[l];
-            let lp = level_point(lv, pos, DIMS);
-            for (var c = 0u; c < level_corners(lv, DIMS); c += 1u) {
-                let k = level_corner(lv, lp, DIMS, c);
-                let base = lv.offset + k.index * FEATURES;
-                for (var f = 0u; f < FEATURES; f += 1u) {
-                    scatter_add(base + f, k.weight * dz[l * FEATURES + f]);
-                }
-            }
-        }
-    }
+    if valid { scatter_encoding(pos, &dz); }
 }

@@ -44,17 +44,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     for (var j = 0u; j < GEO; j += 1u) { dd[1u + j] = dz[j]; }
     for (var o = 0u; o < N_OUT; o += 1u) { dd[o] *= activation_grad(OUTPUT_ACT, x[o]); }
     net_backward(prm.mlp_offset, N_LAYERS, N_ENC, WIDTH, N_OUT, HIDDEN_ACT, &enc, &dacts, &dd, lid, valid);
-    if valid {
-        for (var l = 0u; l < N_LEVELS; l += 1u) {
-            let lv = levels[l];
-            let lp = level_point(lv, pos, DIMS);
-            for (var c4 = 0u; c4 < level_corners(lv, DIMS); c4 += 1u) {
-                let k = level_corner(lv, lp, DIMS, c4);
-                let base = lv.offset + k.index * FEATURES;
-                for (var f = 0u; f < FEATURES; f += 1u) {
-                    scatter_add(base + f, k.weight * dd[l * FEATURES + f]);
-                }
-            }
-        }
-    }
+    if valid { scatter_encoding(pos, &dd); }
 }

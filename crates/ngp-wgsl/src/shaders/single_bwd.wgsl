@@ -85,17 +85,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             }
         }
     }
-    if valid {
-        for (var l = 0u; l < N_LEVELS; l += 1u) {
-            let lv = levels[l];
-            let lp = level_point(lv, pos, DIMS);
-            for (var c4 = 0u; c4 < level_corners(lv, DIMS); c4 += 1u) {
-                let k = level_corner(lv, lp, DIMS, c4);
-                let base = lv.offset + k.index * FEATURES;
-                for (var f = 0u; f < FEATURES; f += 1u) {
-                    scatter_add(base + f, k.weight * d_enc[l * FEATURES + f]);
-                }
-            }
-        }
-    }
+    if valid { scatter_encoding(pos, &d_enc); }
 }
