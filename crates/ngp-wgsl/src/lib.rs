@@ -55,6 +55,8 @@ mod parity;
 #[cfg(test)]
 mod parity_display;
 #[cfg(test)]
+mod parity_masks;
+#[cfg(test)]
 mod parity_mesh;
 #[cfg(test)]
 mod parity_nerf;

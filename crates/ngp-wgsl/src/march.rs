@@ -105,8 +105,12 @@ pub struct CellParams {
 }
 
 /// Floats per packed frame ([`pack_frames`]): the camera-to-world matrix (3 x 4, row-major), fx, fy, cx, cy,
-/// k1, k2, p1, p2, then the bits of four u32: width, height, image chunk and first pixel within it.
-pub const FRAME_FLOATS: usize = 24;
+/// k1, k2, p1, p2, then the bits of four u32: width, height, image chunk and first pixel within it, then four
+/// more: the frame's mask runs ([`pack_masks`]: their first word in the packed buffer, their number, the pixels
+/// the mask keeps; all 0 for an unmasked frame) and a padding word.
+pub const FRAME_FLOATS: usize = 28;
+/// The first of a packed frame's mask words ([`FRAME_FLOATS`]).
+const MASK_WORDS: usize = 24;
 /// Floats per ray of `ray_geo`: origin (3), unit direction (3), start jitter, and the march state (render
 /// rays: 0 not started, > 0 the t to go on from, < 0 done).
 pub const RAY_GEO_FLOATS: usize = 8;
@@ -211,11 +215,34 @@ pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Result<Vec<f32
         }
         let k = &f.intrinsics;
         v.extend_from_slice(&[k.fx, k.fy, k.cx, k.cy, k.k1, k.k2, k.p1, k.p2]);
-        for w in [k.width, k.height, chunk, first] {
+        for w in [k.width, k.height, chunk, first, 0, 0, 0, 0] {
             v.push(f32::from_bits(w));
         }
     }
     Ok(v)
+}
+
+/// Appends the frames' masks (`Scene::masks`: per frame the kept pixels in
+/// raster order, `None` unmasked) to frames packed by [`pack_frames`], as
+/// runs of consecutive kept pixels, two words each (the run's first pixel,
+/// the kept pixels before it), and points each masked frame's mask words
+/// at its runs: `gen_rays` draws a masked frame's pixel uniformly among
+/// those its mask keeps, as `schedule::training_ray` does.
+pub fn pack_masks(packed: &mut Vec<f32>, masks: &[Option<Vec<u32>>]) {
+    let n_frames = packed.len() / FRAME_FLOATS;
+    for (f, keep) in masks.iter().enumerate().take(n_frames) {
+        let Some(keep) = keep.as_ref().filter(|k| !k.is_empty()) else { continue };
+        let first = packed.len() as u32;
+        let mut runs = 0u32;
+        for (i, &p) in keep.iter().enumerate() {
+            if i == 0 || p != keep[i - 1].wrapping_add(1) {
+                packed.extend([f32::from_bits(p), f32::from_bits(i as u32)]);
+                runs += 1;
+            }
+        }
+        let w = &mut packed[f * FRAME_FLOATS + MASK_WORDS..f * FRAME_FLOATS + MASK_WORDS + 3];
+        w.copy_from_slice(&[first, runs, keep.len() as u32].map(f32::from_bits));
+    }
 }
 
 /// Training images on the device: RGBA8 words in up to four buffers, each

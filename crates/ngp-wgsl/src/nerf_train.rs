@@ -49,7 +49,7 @@ use crate::display::{DisplayMode, GpuDisplay, GpuImage, PIXEL_FLOATS};
 use crate::error::{GpuError, Result};
 use crate::march::{
     CURSOR_WORDS, CellParams, FWD_ARGS, GpuMarch, INFO_WORDS, ImageChunks, MarchInfo, MarchParams, MarchUniforms,
-    RayBuffers, pack_frames,
+    RayBuffers, pack_frames, pack_masks,
 };
 use crate::nerf::{NerfForward, OUT_FLOATS};
 use crate::nerf_net::{GpuDensity, GpuNerfNet};
@@ -579,11 +579,6 @@ impl GpuNerfTrainer {
         if scene.frames.is_empty() || scene.frames.len() != scene.images.len() {
             return Err(GpuError::Unsupported("the scene has no training images".into()));
         }
-        if scene.masks.iter().any(Option::is_some) {
-            return Err(GpuError::Unsupported(
-                "masks (nerfstudio `mask_path`): the GPU trainer draws from every pixel; use --device cpu".into(),
-            ));
-        }
         let gpu = GpuNerfModel::new(ctx, model)?;
         let n = model.params.len();
         let groups = gpu_field(model)?.groups();
@@ -606,7 +601,9 @@ impl GpuNerfTrainer {
             None => schedule::first_rays(model, scene, seed, max_rays, Some(capacity)),
         };
         let images = ImageChunks::new(ctx, &scene.images)?;
-        let frames = ctx.upload("training cameras", &pack_frames(&scene.frames, &images.placement)?)?;
+        let mut packed = pack_frames(&scene.frames, &images.placement)?;
+        pack_masks(&mut packed, &scene.masks);
+        let frames = ctx.upload("training cameras and masks", &packed)?;
         let mut bufs = RayBuffers::new(ctx, max_rays, capacity, stride, true)?;
         if let Sampler::Proposal(pc) = model.config.sampler {
             bufs = bufs.with_fine(ctx, crate::proposal::GpuProposal::max_n1(&pc) + 1)?;

@@ -85,7 +85,10 @@ struct CellParams {
 
 @group(0) @binding(0) var<uniform> prm: MarchParams;
 // Per frame: c2w (3 x 4, row-major), fx, fy, cx, cy, k1, k2, p1, p2, then
-// the bits of width, height, image chunk and first pixel within it (u32).
+// the bits of width, height, image chunk and first pixel within it (u32),
+// then of the mask's runs: their first word, their number, the pixels the
+// mask keeps (0: unmasked), padding. The masks' runs follow the frames
+// (march.rs `pack_masks`): first pixel, kept pixels before the run.
 @group(0) @binding(1) var<storage, read> frames: array<f32>;
 // Occupancy bits, 32 cells per word.
 @group(0) @binding(2) var<storage, read> bits: array<u32>;
@@ -138,6 +141,20 @@ fn live_rays() -> u32 {
 
 fn frame_u32(f: u32, j: u32) -> u32 {
     return bitcast<u32>(frames[f * FRAME_FLOATS + j]);
+}
+
+// Pixel k (raster order) of those frame f's mask keeps: the last of its
+// runs with at most k kept pixels before it (a binary search), then k's
+// place in that run.
+fn masked_pixel(f: u32, k: u32) -> u32 {
+    let first = frame_u32(f, 24u);
+    var lo = 0u;
+    var hi = frame_u32(f, 25u);
+    while hi - lo > 1u {
+        let mid = (lo + hi) / 2u;
+        if bitcast<u32>(frames[first + 2u * mid + 1u]) <= k { lo = mid; } else { hi = mid; }
+    }
+    return bitcast<u32>(frames[first + 2u * lo]) + k - bitcast<u32>(frames[first + 2u * lo + 1u]);
 }
 
 fn image_word(chunk: u32, i: u32) -> u32 {
@@ -216,8 +233,16 @@ fn gen_rays(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         f = min(u32(random_value(key, u) * f32(prm.n_frames)), prm.n_frames - 1u);
         let w = frame_u32(f, 20u);
         let h = frame_u32(f, 21u);
-        x = min(u32(random_value(key, u + 1u) * f32(w)), w - 1u);
-        y = min(u32(random_value(key, u + 2u) * f32(h)), h - 1u);
+        let kept = frame_u32(f, 26u);
+        if kept > 0u {
+            // A masked frame draws among the pixels its mask keeps (schedule::training_ray).
+            let p = masked_pixel(f, min(u32(random_value(key, u + 1u) * f32(kept)), kept - 1u));
+            x = p % w;
+            y = p / w;
+        } else {
+            x = min(u32(random_value(key, u + 1u) * f32(w)), w - 1u);
+            y = min(u32(random_value(key, u + 2u) * f32(h)), h - 1u);
+        }
         px = f32(x) + random_value(key, u + 3u);
         py = f32(y) + random_value(key, u + 4u);
         bg = vec3<f32>(0.0);
