@@ -55,13 +55,13 @@ mod parity;
 #[cfg(test)]
 mod parity_display;
 #[cfg(test)]
-mod parity_masks;
-#[cfg(test)]
 mod parity_mesh;
 #[cfg(test)]
 mod parity_nerf;
 #[cfg(test)]
 mod parity_proposal;
+#[cfg(test)]
+mod parity_rays;
 #[cfg(test)]
 mod parity_sampler;
 #[cfg(test)]

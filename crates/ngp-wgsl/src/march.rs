@@ -7,7 +7,7 @@
 
 use bytemuck::{Pod, Zeroable};
 use ngp_core::nerf::occupancy::MAX_SAMPLES_PER_RAY;
-use ngp_core::nerf::scene::{Frame, Rgba8};
+use ngp_core::nerf::scene::{Frame, LensModel, Rgba8};
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
@@ -107,8 +107,9 @@ pub struct CellParams {
 /// Floats per packed frame ([`pack_frames`]): the camera-to-world matrix (3 x 4, row-major), fx, fy, cx, cy,
 /// k1, k2, p1, p2, then the bits of four u32: width, height, image chunk and first pixel within it, then four
 /// more: the frame's mask runs ([`pack_masks`]: their first word in the packed buffer, their number, the pixels
-/// the mask keeps; all 0 for an unmasked frame) and a padding word.
-pub const FRAME_FLOATS: usize = 28;
+/// the mask keeps; all 0 for an unmasked frame) and a padding word, then the lens' k3, k4, the bits of its model
+/// (0: OpenCV radial-tangential, 1: equidistant fisheye) and a padding word.
+pub const FRAME_FLOATS: usize = 32;
 /// The first of a packed frame's mask words ([`FRAME_FLOATS`]).
 const MASK_WORDS: usize = 24;
 /// Floats per ray of `ray_geo`: origin (3), unit direction (3), start jitter, and the march state (render
@@ -198,16 +199,11 @@ pub fn source() -> String {
 }
 
 /// Frames packed for the kernels (`FRAME_FLOATS` each); `placement[i]` is
-/// (image chunk, first pixel) of frame i's image.
-/// The kernels implement OpenCV's `k1 k2 p1 p2` camera only: a fisheye or
-/// a `k3`/`k4` term is refused here, the one place every GPU camera passes.
-pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Result<Vec<f32>> {
-    if let Some(f) = frames.iter().find(|f| !f.intrinsics.is_opencv4()) {
-        return Err(GpuError::Unsupported(format!(
-            "camera of frame {}: the GPU path undistorts OpenCV k1 k2 p1 p2 only, not {:?} with k3 {} k4 {}; use --device cpu",
-            f.name, f.intrinsics.lens, f.intrinsics.k3, f.intrinsics.k4
-        )));
-    }
+/// (image chunk, first pixel) of frame i's image. Every lens of
+/// `ngp_core::nerf::camera` goes to the kernels (OpenCV radial-tangential
+/// with k1..k4, p1, p2, or the equidistant fisheye), undistorted there as
+/// `camera::undistort`.
+pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Vec<f32> {
     let mut v = Vec::with_capacity(frames.len() * FRAME_FLOATS);
     for (f, &(chunk, first)) in frames.iter().zip(placement) {
         for row in &f.c2w {
@@ -218,8 +214,13 @@ pub fn pack_frames(frames: &[Frame], placement: &[(u32, u32)]) -> Result<Vec<f32
         for w in [k.width, k.height, chunk, first, 0, 0, 0, 0] {
             v.push(f32::from_bits(w));
         }
+        let lens = match k.lens {
+            LensModel::RadialTangential => 0,
+            LensModel::Fisheye => 1,
+        };
+        v.extend_from_slice(&[k.k3, k.k4, f32::from_bits(lens), 0.0]);
     }
-    Ok(v)
+    v
 }
 
 /// Appends the frames' masks (`Scene::masks`: per frame the kept pixels in

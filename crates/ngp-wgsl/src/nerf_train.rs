@@ -400,7 +400,7 @@ impl GpuNerfModel {
             None => (&self.field, &self.params),
         };
         let f = Frame { intrinsics: *k, ..frame.clone() };
-        let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)])?)?;
+        let frames = ctx.upload("render camera", &pack_frames(std::slice::from_ref(&f), &[(0, 0)]))?;
         let batch = rb.bufs.max_rays.min(range.len());
         let (start, end) = (range.start as u32, range.end as u32);
         ctx.write(&rb.bufs.cursor, &[start, batch as u32, end, batch as u32]);
@@ -601,7 +601,7 @@ impl GpuNerfTrainer {
             None => schedule::first_rays(model, scene, seed, max_rays, Some(capacity)),
         };
         let images = ImageChunks::new(ctx, &scene.images)?;
-        let mut packed = pack_frames(&scene.frames, &images.placement)?;
+        let mut packed = pack_frames(&scene.frames, &images.placement);
         pack_masks(&mut packed, &scene.masks);
         let frames = ctx.upload("training cameras and masks", &packed)?;
         let mut bufs = RayBuffers::new(ctx, max_rays, capacity, stride, true)?;

@@ -203,16 +203,19 @@ pub fn header(storage: Storage, consts: &[(&str, u32)]) -> String {
 /// The NeRF constants the kernels share with the Rust code, generated from
 /// their Rust values (one source): the occupancy grid's cells per side and
 /// per cascade, its bitfield words per cascade, the skipped-cell marker, the
-/// floats of a packed frame and the density activation's exp() bound.
+/// floats of a packed frame, the density activation's exp() bound and the
+/// fisheye's largest angle from the axis.
 pub fn nerf_constants() -> String {
     use ngp_core::nerf::occupancy::{CELLS, GRID};
     format!(
         "const GRID: u32 = {GRID}u;\nconst CELLS: u32 = {CELLS}u;\nconst CASCADE_WORDS: u32 = {}u;\n\
-         const SKIP_CELL: u32 = {}u;\nconst FRAME_FLOATS: u32 = {}u;\nconst MAX_LOG_DENSITY: f32 = {:?};\n",
+         const SKIP_CELL: u32 = {}u;\nconst FRAME_FLOATS: u32 = {}u;\nconst MAX_LOG_DENSITY: f32 = {:?};\n\
+         const FISHEYE_MAX_THETA: f32 = {:?};\n",
         CELLS / 32,
         crate::march::SKIP_CELL,
         crate::march::FRAME_FLOATS,
         ngp_core::field::MAX_LOG_DENSITY,
+        ngp_core::nerf::camera::FISHEYE_MAX_THETA,
     )
 }
 

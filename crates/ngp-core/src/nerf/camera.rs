@@ -10,7 +10,7 @@ const UNDISTORT_ITERATIONS: usize = 10;
 const UNDISTORT_TOLERANCE: f32 = 1e-7;
 /// The fisheye's largest angle from the optical axis that a pinhole
 /// direction `(x, y, 1)` can express: just short of 90 degrees.
-const FISHEYE_MAX_THETA: f32 = std::f32::consts::FRAC_PI_2 - 1e-3;
+pub const FISHEYE_MAX_THETA: f32 = std::f32::consts::FRAC_PI_2 - 1e-3;
 
 /// A camera ray in world (scene) coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -87,8 +87,10 @@ struct CellParams {
 // Per frame: c2w (3 x 4, row-major), fx, fy, cx, cy, k1, k2, p1, p2, then
 // the bits of width, height, image chunk and first pixel within it (u32),
 // then of the mask's runs: their first word, their number, the pixels the
-// mask keeps (0: unmasked), padding. The masks' runs follow the frames
-// (march.rs `pack_masks`): first pixel, kept pixels before the run.
+// mask keeps (0: unmasked), padding; then k3, k4, the bits of the lens
+// model (0: radial-tangential, 1: equidistant fisheye), padding. The
+// masks' runs follow the frames (march.rs `pack_masks`): first pixel, kept
+// pixels before the run.
 @group(0) @binding(1) var<storage, read> frames: array<f32>;
 // Occupancy bits, 32 cells per word.
 @group(0) @binding(2) var<storage, read> bits: array<u32>;
@@ -166,26 +168,71 @@ fn image_word(chunk: u32, i: u32) -> u32 {
     }
 }
 
+// A frame's lens (camera::distort): k1 k2 p1 p2, k3 k4, and whether it is
+// the equidistant fisheye (p1, p2 unused) rather than radial-tangential.
+struct Lens {
+    k: vec4<f32>,
+    k34: vec2<f32>,
+    fisheye: bool,
+}
+
+fn frame_lens(f: u32) -> Lens {
+    let b = f * FRAME_FLOATS;
+    let k = vec4<f32>(frames[b + 16u], frames[b + 17u], frames[b + 18u], frames[b + 19u]);
+    return Lens(k, vec2<f32>(frames[b + 28u], frames[b + 29u]), frame_u32(f, 30u) == 1u);
+}
+
+// Whether the lens moves any point (Intrinsics::has_distortion).
+fn lens_distorts(l: Lens) -> bool {
+    return l.fisheye || any(l.k != vec4<f32>(0.0)) || any(l.k34 != vec2<f32>(0.0));
+}
+
 // OpenCV radial-tangential distortion of normalised coordinates.
-fn distort(k: vec4<f32>, p: vec2<f32>) -> vec2<f32> {
+fn distort(l: Lens, p: vec2<f32>) -> vec2<f32> {
+    let k = l.k;
     let r2 = p.x * p.x + p.y * p.y;
-    let radial = 1.0 + r2 * (k.x + r2 * k.y);
+    let radial = 1.0 + r2 * (k.x + r2 * (k.y + r2 * (l.k34.x + r2 * l.k34.y)));
     return vec2<f32>(
         p.x * radial + 2.0 * k.z * p.x * p.y + k.w * (r2 + 2.0 * p.x * p.x),
         p.y * radial + k.z * (r2 + 2.0 * p.y * p.y) + 2.0 * k.w * p.x * p.y);
 }
 
+// The fisheye's distorted angle theta_d(theta) and its derivative
+// (camera::fisheye_theta_d).
+fn fisheye_theta_d(l: Lens, theta: f32) -> vec2<f32> {
+    let t2 = theta * theta;
+    let poly = 1.0 + t2 * (l.k.x + t2 * (l.k.y + t2 * (l.k34.x + t2 * l.k34.y)));
+    let dpoly = 1.0 + t2 * (3.0 * l.k.x + t2 * (5.0 * l.k.y + t2 * (7.0 * l.k34.x + t2 * 9.0 * l.k34.y)));
+    return vec2<f32>(theta * poly, dpoly);
+}
+
+// Inverts the fisheye (camera::undistort_fisheye): Newton on the angle,
+// then back to a pinhole direction.
+fn undistort_fisheye(l: Lens, uv: vec2<f32>) -> vec2<f32> {
+    let rd = sqrt(uv.x * uv.x + uv.y * uv.y);
+    if rd < 1e-9 { return uv; }
+    var theta = min(rd, FISHEYE_MAX_THETA);
+    for (var it = 0; it < 10; it += 1) {
+        let td = fisheye_theta_d(l, theta);
+        let e = td.x - rd;
+        if abs(e) < 1e-7 || abs(td.y) < 1e-12 { break; }
+        theta = clamp(theta - e / td.y, 0.0, FISHEYE_MAX_THETA);
+    }
+    return uv * (tan(theta) / rd);
+}
+
 // Newton's method with a central-difference Jacobian (as camera::undistort).
-fn undistort(k: vec4<f32>, uv: vec2<f32>) -> vec2<f32> {
+fn undistort(l: Lens, uv: vec2<f32>) -> vec2<f32> {
+    if l.fisheye { return undistort_fisheye(l, uv); }
     var p = uv;
     for (var it = 0; it < 10; it += 1) {
-        let e = distort(k, p) - uv;
+        let e = distort(l, p) - uv;
         if abs(e.x) < 1e-7 && abs(e.y) < 1e-7 { break; }
         let h = 1e-4;
-        let a = distort(k, p + vec2<f32>(h, 0.0));
-        let b = distort(k, p - vec2<f32>(h, 0.0));
-        let c = distort(k, p + vec2<f32>(0.0, h));
-        let d = distort(k, p - vec2<f32>(0.0, h));
+        let a = distort(l, p + vec2<f32>(h, 0.0));
+        let b = distort(l, p - vec2<f32>(h, 0.0));
+        let c = distort(l, p + vec2<f32>(0.0, h));
+        let d = distort(l, p - vec2<f32>(0.0, h));
         let j00 = (a.x - b.x) / (2.0 * h);
         let j10 = (a.y - b.y) / (2.0 * h);
         let j01 = (c.x - d.x) / (2.0 * h);
@@ -202,8 +249,8 @@ fn undistort(k: vec4<f32>, uv: vec2<f32>) -> vec2<f32> {
 fn camera_ray(f: u32, px: f32, py: f32, o: ptr<function, vec3<f32>>, dir: ptr<function, vec3<f32>>) {
     let b = f * FRAME_FLOATS;
     var p = vec2<f32>((px - frames[b + 14u]) / frames[b + 12u], (py - frames[b + 15u]) / frames[b + 13u]);
-    let k = vec4<f32>(frames[b + 16u], frames[b + 17u], frames[b + 18u], frames[b + 19u]);
-    if k.x != 0.0 || k.y != 0.0 || k.z != 0.0 || k.w != 0.0 { p = undistort(k, p); }
+    let lens = frame_lens(f);
+    if lens_distorts(lens) { p = undistort(lens, p); }
     let d = vec3<f32>(p.x, -p.y, -1.0);
     var w = vec3<f32>(0.0);
     for (var r = 0u; r < 3u; r += 1u) {
