@@ -59,36 +59,17 @@ fn check_rays(sc: &Scene, n_rays: usize, dir_atol: f32) -> Vec<usize> {
     per_frame
 }
 
-/// Two masked frames (the first keeps a disc and every ninth column: many
-/// runs; the second five scattered pixels, the image's first and last
-/// among them), the others unmasked: every ray's pixel is the mirrored
-/// draw's (`check_rays`), and rays fall in both masked frames.
-#[test]
-fn masked_frames_draw_among_their_kept_pixels() {
-    if test_context().is_none() {
-        return;
-    }
-    let mut sc = scene("train");
-    let (w, h) = (sc.images[0].width, sc.images[0].height);
-    let disc = |p: u32| {
-        let (dx, dy) = ((p % w) as f32 - 0.5 * w as f32, (p / w) as f32 - 0.4 * h as f32);
-        dx * dx + dy * dy < (0.25 * w as f32).powi(2) || (p % w).is_multiple_of(9)
-    };
-    sc.masks = vec![None; sc.frames.len()];
-    sc.masks[0] = Some((0..w * h).filter(|&p| disc(p)).collect());
-    let (w1, h1) = (sc.images[1].width, sc.images[1].height);
-    sc.masks[1] = Some(vec![0, 1, 2, 5 * w1 + 7, w1 * h1 - 1]);
-    let per_frame = check_rays(&sc, 512, 1e-5);
-    assert!(per_frame[0] > 5 && per_frame[1] > 5, "rays in the masked frames: {per_frame:?}");
-}
-
-/// Distorted lenses on the device: the frames cycle through OpenCV
+/// One batch over frames that cycle through the lenses (OpenCV
 /// radial-tangential with k3 and k4, the equidistant fisheye with four
-/// coefficients, and the fisheye with none (still a fisheye projection);
-/// every ray's direction within 2e-5 of `camera::ray`'s (the Newton
-/// iterations' residual in f32; the fisheye's tan on the device).
+/// coefficients, the fisheye with none: still a fisheye projection), two of
+/// them masked (the first keeps a disc and every ninth column: many runs;
+/// the second five scattered pixels, the image's first and last among
+/// them): every ray's pixel is the mirrored draw's and its direction within
+/// 2e-5 of `camera::ray`'s (the Newton iterations' f32 residual, the
+/// device's tan), and rays fall in both masked frames and in every lens.
+/// One trainer for both (building one compiles the step's pipelines).
 #[test]
-fn distorted_lenses_give_the_cpus_rays() {
+fn masked_frames_and_distorted_lenses_give_the_cpus_rays() {
     if test_context().is_none() {
         return;
     }
@@ -101,6 +82,17 @@ fn distorted_lenses_give_the_cpus_rays() {
             _ => Intrinsics { lens: LensModel::Fisheye, ..k },
         };
     }
+    let (w, h) = (sc.images[0].width, sc.images[0].height);
+    let disc = |p: u32| {
+        let (dx, dy) = ((p % w) as f32 - 0.5 * w as f32, (p / w) as f32 - 0.4 * h as f32);
+        dx * dx + dy * dy < (0.25 * w as f32).powi(2) || (p % w).is_multiple_of(9)
+    };
+    sc.masks = vec![None; sc.frames.len()];
+    sc.masks[0] = Some((0..w * h).filter(|&p| disc(p)).collect());
+    let (w1, h1) = (sc.images[1].width, sc.images[1].height);
+    sc.masks[1] = Some(vec![0, 1, 2, 5 * w1 + 7, w1 * h1 - 1]);
     let per_frame = check_rays(&sc, 512, 2e-5);
-    assert!(per_frame.iter().filter(|&&n| n > 0).count() >= 3, "{per_frame:?}");
+    assert!(per_frame[0] > 5 && per_frame[1] > 5, "rays in the masked frames: {per_frame:?}");
+    let lens = |l: usize| per_frame.iter().skip(l).step_by(3).sum::<usize>();
+    assert!((0..3).all(|l| lens(l) > 20), "rays per lens: {per_frame:?}");
 }
