@@ -249,8 +249,12 @@ impl TrainBackend for GpuSdfTrainer {
         self.ctx.wait()
     }
 
+    /// The step's loss partials and, with the Eikonal term, its partials:
+    /// the reported loss includes the term, as the CPU trainer's.
     fn request_stats(&mut self, _: ()) -> Result<LossRead> {
-        Ok(LossRead::start(&self.ctx, &self.partials, self.n_partials, self.samples_trained))
+        let mut parts = vec![(&self.partials, self.n_partials)];
+        parts.extend(self.eikonal.as_ref().map(|e| (&e.partials, e.n_partials)));
+        Ok(LossRead::start_all(&self.ctx, &parts, self.samples_trained))
     }
 
     fn poll_stats(&mut self, pending: &mut LossRead, wait: bool) -> Result<Option<StepReport<()>>> {
@@ -375,11 +379,21 @@ mod tests {
             loss: Loss::L2,
             ..small(Loss::L2)
         };
-        let mut g = GpuSdfTrainer::new(&ctx, cfg, &knot(), 5).unwrap();
+        let mut g = GpuSdfTrainer::new(&ctx, cfg.clone(), &knot(), 5).unwrap();
         let mut last = None;
         g.train(Budget::steps(56), 28, &mut |p, _| last = Some(p.clone())).unwrap();
         let last = last.unwrap();
         assert!(last.finished && last.step == 56);
+        // The reported loss is the last step's, the Eikonal term's included when set.
+        for eikonal in [0.0, 0.5] {
+            let mut e =
+                GpuSdfTrainer::new(&ctx, SdfConfig { eikonal_weight: eikonal, ..cfg.clone() }, &knot(), 5).unwrap();
+            let mut reported = None;
+            e.train(Budget::steps(3), 3, &mut |p, _| reported = Some(p.loss)).unwrap();
+            let (want, _) = e.last_stats().unwrap();
+            let got = reported.unwrap();
+            assert!((got - want).abs() <= 1e-6 * want, "Eikonal {eikonal}: reported loss {got} vs the step's {want}");
+        }
         // The step was bound once: nothing created per step, nothing waited for.
         let c = crate::context::assert_steps_create_nothing(&ctx, 4, || g.step());
         // The batch, the fused step, Adam.
