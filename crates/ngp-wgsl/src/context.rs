@@ -425,11 +425,23 @@ impl GpuContext {
     /// copy is submitted now (after all work submitted so far) and mapped
     /// when the device gets there; see [`PendingRead`].
     pub fn read_async<T: bytemuck::Pod>(&self, what: &str, buf: &wgpu::Buffer, n: usize) -> PendingRead {
-        let staging = self.staging(what, n * std::mem::size_of::<T>());
+        self.read_async_parts::<T>(what, &[(buf, n)])
+    }
+
+    /// As [`GpuContext::read_async`] for the first `n` elements of each of
+    /// several buffers, one after another in one read.
+    pub fn read_async_parts<T: bytemuck::Pod>(&self, what: &str, parts: &[(&wgpu::Buffer, usize)]) -> PendingRead {
+        let size = std::mem::size_of::<T>();
+        let total: usize = parts.iter().map(|&(_, n)| n).sum();
+        let staging = self.staging(what, total * size);
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buf, 0, &staging, 0, staging.size());
+        let mut at = 0u64;
+        for &(b, n) in parts {
+            enc.copy_buffer_to_buffer(b, 0, &staging, at, (n * size) as u64);
+            at += (n * size) as u64;
+        }
         self.submit([enc.finish()]);
-        self.map_read::<T>(what, &staging, n)
+        self.map_read::<T>(what, &staging, total)
     }
 
     /// A buffer the host can map to read `bytes` bytes that work copies

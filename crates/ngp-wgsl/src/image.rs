@@ -359,16 +359,8 @@ impl LossRead {
     /// Starts reading several buffers of (loss, squared error) pairs (the
     /// first `n` pairs of each) into one staging buffer: their sums add up.
     pub(crate) fn start_all(ctx: &GpuContext, parts: &[(&wgpu::Buffer, usize)], samples: u64) -> Self {
-        let floats: usize = parts.iter().map(|&(_, n)| n * 2).sum();
-        let staging = ctx.staging("loss partials", floats * 4);
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        let mut at = 0u64;
-        for &(b, n) in parts {
-            enc.copy_buffer_to_buffer(b, 0, &staging, at, (n * 8) as u64);
-            at += (n * 8) as u64;
-        }
-        ctx.submit([enc.finish()]);
-        Self { read: ctx.map_read::<f32>("loss partials", &staging, floats), samples }
+        let pairs: Vec<_> = parts.iter().map(|&(b, n)| (b, n * 2)).collect();
+        Self { read: ctx.read_async_parts::<f32>("loss partials", &pairs), samples }
     }
 }
 

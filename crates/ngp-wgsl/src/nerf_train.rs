@@ -194,12 +194,7 @@ fn step_params(
         // The uniform sampler keeps every sample (as the CPU's); the
         // occupancy sampler's rays stop where they turn opaque.
         min_t: if gpu.model.config.sampler == Sampler::Occupancy { MIN_TRANSMITTANCE } else { 0.0 },
-        // The proposal sampler's fine samples of this step (the CPU's rule).
-        proposal_n: match gpu.model.config.sampler {
-            Sampler::Proposal(pc) => pc.n1(step) as u32,
-            _ => 0,
-        },
-        ..gpu.march_params(n_rays, bufs.capacity)
+        ..gpu.march_params(n_rays, bufs.capacity, step)
     }
 }
 
@@ -245,12 +240,13 @@ impl GpuNerfModel {
         Ok(())
     }
 
-    pub(crate) fn march_params(&self, n_rays: usize, capacity: usize) -> MarchParams {
+    /// The march parameters of `n_rays` rays at training step `step` (the
+    /// proposal sampler's N1 of that step, the CPU's rule).
+    pub(crate) fn march_params(&self, n_rays: usize, capacity: usize, step: u32) -> MarchParams {
         let mp = &self.model.march;
         let (uniform_n, proposal_n) = match self.model.config.sampler {
             Sampler::Uniform { n } => (n, 0),
-            // The fine samples at the model's step (the CPU's rule).
-            Sampler::Proposal(pc) => (0, pc.n1(self.model.step) as u32),
+            Sampler::Proposal(pc) => (0, pc.n1(step) as u32),
             Sampler::Occupancy => (0, 0),
         };
         MarchParams {
@@ -341,12 +337,12 @@ impl GpuNerfModel {
             // Per sample: positions, directions, dt and t, the field's output
             // (no density pass: the waves shade their samples directly).
             let capacity = self.render_limits.0.unwrap_or(capacity_limit(ctx, OUT_FLOATS, 64).min(1 << 22));
-            let (mut bufs, mut levels) = (RayBuffers::new(ctx, RENDER_RAYS, capacity, stride, false)?, Vec::new());
+            // A proposal batch's levels fit one binding; its fine edges N1max + 1 per ray.
+            let rays = self.proposal.as_ref().map_or(RENDER_RAYS, |p| RENDER_RAYS.min(p.max_rays(ctx)));
+            let mut bufs = RayBuffers::new(ctx, rays, capacity, stride, false)?;
+            let mut levels = Vec::new();
             if let Some(p) = &self.proposal {
-                // A batch's levels fit one binding; the fine edges for N1max.
-                let rays = RENDER_RAYS.min(p.max_rays(ctx));
-                bufs = RayBuffers::new(ctx, rays, capacity, stride, false)?
-                    .with_fine(ctx, crate::proposal::GpuProposal::max_n1(&p.config) + 1)?;
+                bufs = bufs.with_fine(ctx, crate::proposal::GpuProposal::max_n1(&p.config) + 1)?;
                 levels = p.level_buffers(ctx, rays)?;
             }
             self.render = Some(RenderBuffers {
@@ -415,7 +411,7 @@ impl GpuNerfModel {
             n_frames: 1,
             min_t,
             cone_angle,
-            ..self.march_params(batch, b.capacity)
+            ..self.march_params(batch, b.capacity, self.model.step)
         };
         let u = MarchUniforms::new(ctx, &p, b);
         let gen_rays = self.march.bind_gen(ctx, &u, &frames, &rb.images, b)?;
@@ -955,14 +951,8 @@ impl GpuNerfTrainer {
         if n == 0 {
             return None;
         }
-        let (ctx, bytes) = (self.ctx(), (n * 4) as u64);
-        let staging = ctx.staging("proposal losses", n * 4 * p.levels.len());
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        for (i, lv) in p.levels.iter().enumerate() {
-            enc.copy_buffer_to_buffer(&lv.loss, 0, &staging, i as u64 * bytes, bytes);
-        }
-        ctx.submit([enc.finish()]);
-        Some(ctx.map_read::<f32>("proposal losses", &staging, n * p.levels.len()))
+        let parts: Vec<_> = p.levels.iter().map(|lv| (&lv.loss, n)).collect();
+        Some(self.ctx().read_async_parts::<f32>("proposal losses", &parts))
     }
 }
 

@@ -177,14 +177,17 @@ impl GpuSdfTrainer {
     /// (loss, mean squared distance error) of the last step (waits for
     /// it); the loss includes the Eikonal term's when there is one.
     pub fn last_stats(&self) -> Result<(f64, f64)> {
-        let p: Vec<f32> = self.ctx.read("loss partials", &self.partials, self.n_partials * 2)?;
+        let (l, m, _) = self.loss_read().poll(&self.ctx, true)?.expect("a waited read");
         let n = self.model.config.batch_size as f64;
-        let (l, m) = crate::context::sum_pairs(&p);
-        let eik = match &self.eikonal {
-            Some(e) => crate::context::sum_pairs(&self.ctx.read("eikonal partials", &e.partials, e.n_partials * 2)?).0,
-            None => 0.0,
-        };
-        Ok(((l + eik) / n, m / n))
+        Ok((l / n, m / n))
+    }
+
+    /// Starts reading the step's loss partials and, with the Eikonal term,
+    /// its partials (their sums add up: the loss includes the term, as the CPU trainer's).
+    fn loss_read(&self) -> LossRead {
+        let mut parts = vec![(&self.partials, self.n_partials)];
+        parts.extend(self.eikonal.as_ref().map(|e| (&e.partials, e.n_partials)));
+        LossRead::start_all(&self.ctx, &parts, self.samples_trained)
     }
 
     /// Trains until the budget runs out; progress every `report_every` steps
@@ -249,12 +252,8 @@ impl TrainBackend for GpuSdfTrainer {
         self.ctx.wait()
     }
 
-    /// The step's loss partials and, with the Eikonal term, its partials:
-    /// the reported loss includes the term, as the CPU trainer's.
     fn request_stats(&mut self, _: ()) -> Result<LossRead> {
-        let mut parts = vec![(&self.partials, self.n_partials)];
-        parts.extend(self.eikonal.as_ref().map(|e| (&e.partials, e.n_partials)));
-        Ok(LossRead::start_all(&self.ctx, &parts, self.samples_trained))
+        Ok(self.loss_read())
     }
 
     fn poll_stats(&mut self, pending: &mut LossRead, wait: bool) -> Result<Option<StepReport<()>>> {

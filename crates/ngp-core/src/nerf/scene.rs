@@ -96,12 +96,6 @@ impl Intrinsics {
             || self.k4 != 0.0
     }
 
-    /// Whether the camera is the plain OpenCV `k1 k2 p1 p2` model (what the
-    /// GPU kernels implement): radial-tangential with `k3 = k4 = 0`.
-    pub fn is_opencv4(&self) -> bool {
-        self.lens == LensModel::RadialTangential && self.k3 == 0.0 && self.k4 == 0.0
-    }
-
     /// NeRF-synthetic intrinsics hold the focal length per unit width until
     /// the image size is known (from the image): fill it in.
     pub fn fill_size(&mut self, width: u32, height: u32) {
