@@ -294,6 +294,9 @@ unsafe fn gather2_avx2<const NC: usize>(
         // stores hit out[(i + k) * ld + col .. + 2], in bounds (asserted).
         unsafe {
             let mut acc = _mm256_setzero_ps();
+            for k in 0..4 {
+                prefetch_corners::<NC, 2>(table, idx, n, i + PREFETCH_AHEAD + k);
+            }
             for c in 0..NC {
                 let vi = _mm_loadu_si128(idx.as_ptr().add(c * n + i) as *const __m128i);
                 let g = _mm256_castpd_ps(_mm256_i32gather_pd::<8>(tp, vi));
@@ -321,15 +324,36 @@ fn floor_i32(p: f32) -> i32 {
     t - ((t as f32) > p) as i32
 }
 
+/// How many points ahead of the one being gathered (or scattered) the
+/// table entries are prefetched: far enough to hide a last-level-cache or
+/// DRAM access behind the work on the points in between, near enough that
+/// the prefetched lines are still in L1 when their point comes. Measured
+/// on a 2-core AMD EPYC (AVX2, 32 MB L3; docs/BENCHMARKS.md): 16 beats 8,
+/// 32 and 64, and beats prefetching a whole level before its gather.
+const PREFETCH_AHEAD: usize = 16;
+
+/// Prefetches the line holding `p` into every cache level.
 #[inline(always)]
 fn prefetch(p: *const f32) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: prefetching is a hint; it never faults, whatever the address.
     unsafe {
-        core::arch::x86_64::_mm_prefetch(p as *const i8, core::arch::x86_64::_MM_HINT_T2);
+        core::arch::x86_64::_mm_prefetch(p as *const i8, core::arch::x86_64::_MM_HINT_T0);
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
+}
+
+/// Prefetches the entries (`F` floats each) of the `NC` corners of point
+/// `i` of `n` (indices corner-major, as `idx[c * n + i]`) in `table`; a
+/// point past the end is skipped.
+#[inline(always)]
+fn prefetch_corners<const NC: usize, const F: usize>(table: &[f32], idx: &[u32], n: usize, i: usize) {
+    if i < n {
+        for c in 0..NC {
+            prefetch(table.as_ptr().wrapping_add(idx[c * n + i] as usize * F));
+        }
+    }
 }
 
 /// Cubic corners of `n` points (`pos_t`: structure of arrays) at `level`:
@@ -656,11 +680,10 @@ impl GridGeometry {
 
     /// Per level: cells and fractions of all points (structure of arrays),
     /// then each corner's index and weight over all points (vectorisable
-    /// loops), then prefetches of every entry so that many cache misses are
-    /// in flight at once, then the gather (AVX2 for F = 2). Measured on a
-    /// 2-core Xeon: a pipeline that prefetches level l + 1 while gathering
-    /// level l is no faster (tried twice), and prefetching with the T2 hint
-    /// beats T0.
+    /// loops), then the gather (AVX2 for F = 2), prefetching the corners of
+    /// the point [`PREFETCH_AHEAD`] points on. Measured on a 2-core Xeon: a
+    /// pipeline that prefetches level l + 1 while gathering level l is no
+    /// faster (tried twice).
     #[inline(always)]
     fn fwd_impl<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool, const AVX2: bool>(
         &self,
@@ -694,9 +717,6 @@ impl GridGeometry {
             } else {
                 cubic_corners::<D, NC>(level, &s.pos_t, n, &mut s.base, &mut s.frac, idx, w);
             }
-            for &k in idx.iter() {
-                prefetch(table.as_ptr().wrapping_add(k as usize * F));
-            }
             let mut i0 = 0;
             #[cfg(target_arch = "x86_64")]
             if AVX2 && F == 2 {
@@ -705,6 +725,7 @@ impl GridGeometry {
                 i0 = unsafe { gather2_avx2::<NC>(table, idx, w, n, out, ld, l * F) };
             }
             for i in i0..n {
+                prefetch_corners::<NC, F>(table, idx, n, i + PREFETCH_AHEAD);
                 let mut acc = [0f32; F];
                 for c in 0..NC {
                     let k = idx[c * n + i] as usize * F;
@@ -725,10 +746,8 @@ impl GridGeometry {
             let g = &mut grad[level.offset..level.offset + level.entries as usize * F];
             let idx = &s.idx[l * n * NC..(l + 1) * n * NC];
             let w = &s.w[l * n * NC..(l + 1) * n * NC];
-            for &k in idx {
-                prefetch(g.as_ptr().wrapping_add(k as usize * F));
-            }
             for i in 0..n {
+                prefetch_corners::<NC, F>(g, idx, n, i + PREFETCH_AHEAD);
                 let mut dv = [0f32; F];
                 dv.copy_from_slice(&d_out[i * ld + l * F..i * ld + l * F + F]);
                 for c in 0..NC {
