@@ -116,32 +116,67 @@ impl Adam {
     /// One step: `grads[w]` are the workers' gradient buffers (each as long as
     /// `params`); their sum is the gradient. They are zeroed on return.
     pub fn step(&mut self, cfg: &AdamConfig, groups: &[ParamGroup], params: &mut [f32], grads: &mut [&mut [f32]]) {
+        self.step_filling(cfg, groups, params, grads, &[], |_, _| {});
+    }
+
+    /// One step whose hash-table gradient is written level by level while
+    /// the step runs: for each range `levels[l]` (a hash-table level's
+    /// parameters, inside a grid group), `fill(l, g)` accumulates the
+    /// level's whole gradient into `g`, the first buffer's slice of that
+    /// range (zero on entry; the other buffers are zero there), and the
+    /// level is updated at once, its gradient still in the cache. Every
+    /// other parameter is updated as [`step`](Self::step) updates it.
+    /// Levels and blocks run in parallel; `fill` must be deterministic for
+    /// the step to be.
+    pub fn step_filling(
+        &mut self,
+        cfg: &AdamConfig,
+        groups: &[ParamGroup],
+        params: &mut [f32],
+        grads: &mut [&mut [f32]],
+        levels: &[std::ops::Range<usize>],
+        fill: impl Fn(usize, &mut [f32]) + Sync,
+    ) {
         let (lr_net, lr_grid) = self.learning_rates(cfg);
         self.step += 1;
         let ema = self.prepare_ema(cfg, params);
         let n = params.len();
         assert!(self.m.len() == n && self.v.len() == n);
         assert!(grads.iter().all(|g| g.len() == n));
-        // Blocks never straddle groups.
-        let mut blocks: Vec<(usize, usize, bool)> = Vec::new();
+        let in_grid = |r: &std::ops::Range<usize>| groups.iter().any(|g| g.is_grid && g.start <= r.start && r.end <= g.end);
+        assert!(levels.iter().all(in_grid), "a filled level outside the grid groups");
+        // Tasks: the filled levels first (the long ones), then blocks of
+        // the rest that never straddle groups.
+        let mut tasks: Vec<Task> = levels.iter().enumerate().map(|(l, r)| Task::Level(l, r.start, r.end)).collect();
         for g in groups {
             let mut s = g.start;
             while s < g.end {
-                let e = (s + BLOCK).min(g.end);
-                blocks.push((s, e, g.is_grid));
+                if let Some(r) = levels.iter().find(|r| r.start == s) {
+                    s = r.end;
+                    continue;
+                }
+                let next_level = levels.iter().map(|r| r.start).filter(|&a| a > s).min().unwrap_or(usize::MAX);
+                let e = (s + BLOCK).min(g.end).min(next_level);
+                tasks.push(Task::Block(s, e, g.is_grid));
                 s = e;
             }
         }
         let (b1, b2, eps, l2) = (cfg.beta1, cfg.beta2, cfg.epsilon, cfg.l2_reg);
+        let hyper = |is_grid: bool| BlockHyper { b1, b2, eps, l2, lr: if is_grid { lr_grid } else { lr_net } };
         let pp = SyncPtr(params.as_mut_ptr());
         let mp = SyncPtr(self.m.as_mut_ptr());
         let vp = SyncPtr(self.v.as_mut_ptr());
         let ep = SyncPtr(self.ema.as_mut_ptr());
         let gp: Vec<SyncPtr> = grads.iter_mut().map(|g| SyncPtr(g.as_mut_ptr())).collect();
-        blocks.par_iter().for_each(|&(s, e, is_grid)| {
+        tasks.par_iter().for_each(|&task| {
+            let (s, e, is_grid, filled) = match task {
+                Task::Level(_, s, e) => (s, e, true, true),
+                Task::Block(s, e, is_grid) => (s, e, is_grid, false),
+            };
             let len = e - s;
-            // SAFETY: the blocks are disjoint ranges within [0, n), so each
-            // thread has exclusive access to its slices of every buffer.
+            // SAFETY: the tasks are disjoint ranges within [0, n) (levels
+            // are disjoint and blocks skip them), so each thread has
+            // exclusive access to its slices of every buffer.
             let (p, m, v) = unsafe {
                 (
                     std::slice::from_raw_parts_mut(pp.get().add(s), len),
@@ -149,10 +184,13 @@ impl Adam {
                     std::slice::from_raw_parts_mut(vp.get().add(s), len),
                 )
             };
-            let gs: Vec<&mut [f32]> =
-                gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) }).collect();
-            let h = BlockHyper { b1, b2, eps, l2, lr: if is_grid { lr_grid } else { lr_net } };
-            update_block(h, is_grid, p, m, v, gs);
+            let all = gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) });
+            let gs: Vec<&mut [f32]> = if filled { all.take(1).collect() } else { all.collect() };
+            let mut gs = gs;
+            if let Task::Level(l, ..) = task {
+                fill(l, &mut *gs[0]);
+            }
+            update_block(hyper(is_grid), is_grid, p, m, v, gs);
             if let Some((a, b)) = ema {
                 // SAFETY: as above (`ema` is `n` long when kept).
                 let e = unsafe { std::slice::from_raw_parts_mut(ep.get().add(s), len) };
@@ -162,6 +200,14 @@ impl Adam {
             }
         });
     }
+}
+
+/// A part of one Adam step: a filled level `(l, start, end)` or a block
+/// `(start, end, is_grid)`.
+#[derive(Clone, Copy)]
+enum Task {
+    Level(usize, usize, usize),
+    Block(usize, usize, bool),
 }
 
 /// Adam's constants for a block.
@@ -359,6 +405,47 @@ impl SyncPtr {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn filled_levels_give_the_summed_gradients_step_bit_for_bit() {
+        // A grid group of two filled levels and an unfilled tail, then an
+        // MLP group; longer than a block so blocks split around the levels.
+        let n = 3 * BLOCK + 100;
+        let (l0, l1) = (0..BLOCK + 7, BLOCK + 7..2 * BLOCK + 50);
+        let groups = [
+            ParamGroup { name: "grid".into(), start: 0, end: 2 * BLOCK + 90, is_grid: true },
+            ParamGroup { name: "mlp".into(), start: 2 * BLOCK + 90, end: n, is_grid: false },
+        ];
+        let cfg = AdamConfig { ema_decay: 0.9, l2_reg: 1e-3, ..Default::default() };
+        let mut rng = crate::rng::Pcg32::new(3, 3);
+        let params: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        // Some entries without gradient, as hash tables have.
+        let grad: Vec<f32> = (0..n).map(|i| if i % 3 == 0 { 0.0 } else { rng.uniform(-1.0, 1.0) }).collect();
+        let (mut a, mut b) = (Adam::new(n), Adam::new(n));
+        let (mut pa, mut pb) = (params.clone(), params);
+        for _ in 0..2 {
+            // Summed: the full gradient split over two workers (exactly:
+            // every other entry in the second).
+            let (mut g0, mut g1) = (grad.clone(), vec![0f32; n]);
+            for (x, y) in g0.iter_mut().zip(g1.iter_mut()).step_by(2) {
+                (*x, *y) = (0.0, *x);
+            }
+            a.step(&cfg, &groups, &mut pa, &mut [&mut g0, &mut g1]);
+            // Filled: the levels' gradients written by the fill, the rest given.
+            let (mut h0, mut h1) = (grad.clone(), vec![0f32; n]);
+            for r in [&l0, &l1] {
+                h0[r.clone()].fill(0.0);
+            }
+            let levels = [l0.clone(), l1.clone()];
+            b.step_filling(&cfg, &groups, &mut pb, &mut [&mut h0, &mut h1], &levels, |l, g| {
+                assert!(g.iter().all(|&x| x == 0.0));
+                g.copy_from_slice(&grad[levels[l].clone()]);
+            });
+            assert!(h0.iter().chain(&h1).all(|&x| x == 0.0), "gradients consumed");
+        }
+        assert_eq!(pa, pb);
+        assert_eq!((&a.m, &a.v, &a.ema), (&b.m, &b.v, &b.ema));
+    }
 
     #[test]
     fn matches_a_hand_computed_step() {

@@ -6,7 +6,7 @@ use std::time::Instant;
 use crate::adam::Adam;
 use crate::config::{AdamConfig, HashGridConfig};
 use crate::field::{NerfField, NerfScratch};
-use crate::field_block::BLOCK;
+use crate::field_block::{BLOCK, fill_level};
 use crate::parallel::SyncSlice;
 use crate::parallel::Workers;
 use crate::rng::Pcg32;
@@ -63,13 +63,16 @@ pub fn bench_nerf_field(grid: &HashGridConfig, batch: usize, min_seconds: f64) -
     let target: Vec<f32> = (0..batch * 4).map(|_| rng.next_f32()).collect();
     let inv_n = 1.0 / batch as f32;
 
-    // Level-major blocks (crate::field_block), as the image trainer trains.
+    // As the image trainer trains (crate::field_block): level-major blocks,
+    // the networks' backward per worker, then the grid's by level inside
+    // Adam's step.
+    let levels = field.grid.level_ranges(0);
     let step = |params: &mut Vec<f32>, adam: &mut Adam, workers: &mut Workers<NerfScratch>| {
         let p: &[f32] = params;
-        workers.run(batch, BLOCK, |w, s, n| {
+        workers.run(batch, batch, |w, s, n| {
             let mut loss = 0.0f32;
             let (pos, dirs) = (&pos[s * 3..(s + n) * 3], &dirs[s * 3..(s + n) * 3]);
-            field.train_block(p, pos, dirs, n, &mut w.grad, &mut w.scratch, |a, sc| {
+            field.train_mlps(p, pos, dirs, n, &mut w.grad, &mut w.scratch, |a, sc| {
                 let m = sc.sigma.len();
                 sc.d_rgb.resize(m * 3, 0.0);
                 sc.d_sigma.resize(m, 0.0);
@@ -88,7 +91,11 @@ pub fn bench_nerf_field(grid: &HashGridConfig, batch: usize, min_seconds: f64) -
             w.loss += loss as f64;
         });
         workers.take_loss();
-        adam.step(&cfg, &groups, params, &mut workers.grads());
+        let ranges = workers.ranges(batch);
+        let (mut grads, scratch) = workers.grads_and_scratch();
+        let parts: Vec<(&[f32], &[f32])> =
+            ranges.iter().zip(&scratch).map(|(&(s, n), sc)| (&pos[s * 3..(s + n) * 3], &sc.d_enc[..])).collect();
+        adam.step_filling(&cfg, &groups, params, &mut grads, &levels, |l, g| fill_level(&field.grid, &parts, l, g));
     };
 
     step(&mut params, &mut adam, &mut workers);

@@ -1,20 +1,31 @@
-//! Level-major blocks: training and inference of many samples whose loss
-//! is per sample (images, the field benchmark), with the grid encoding a
-//! whole block of [`BLOCK`] samples one level at a time while the MLPs run
-//! [`CHUNK`] rows at a time.
+//! Level-major blocks and the grid's backward by level: training and
+//! inference of many samples whose loss is per sample (images, the field
+//! benchmark).
 //!
-//! Chunk by chunk, every level of a chunk is gathered before the next
-//! chunk, so all of a field's tables are in use at once: 40 MiB for the
-//! standard 16 x 2 field's hashed levels, more than a desktop CPU's L3, and
-//! every fine-level corner is a DRAM access. Level by level over a block,
-//! one level's table (4 MiB at 16 x 2, T = 2^19) is in use at a time and
-//! stays in the cache while the block's samples read it; the MLPs' small
-//! activations still stay in L1/L2 because they run on chunks. The same
-//! sums happen in the same order as chunk by chunk (an entry's gradient
-//! gathers its samples in sample order either way), so the results are the
-//! same bit for bit. docs/BENCHMARKS.md has the measured gain.
+//! Forward: the grid encodes a block of [`BLOCK`] samples one level at a
+//! time while the MLPs run [`CHUNK`] rows at a time. Chunk by chunk, every
+//! level of a chunk is gathered before the next chunk, so all of a field's
+//! tables are in use at once: 40 MiB for the standard 16 x 2 field's hashed
+//! levels, more than a desktop CPU's L3, and every fine-level corner is a
+//! DRAM access. Level by level over a block, one level's table (4 MiB at 16
+//! x 2, T = 2^19) is in use at a time and stays in the cache while the
+//! block's samples read it; the MLPs' small activations still stay in L1/L2
+//! because they run on chunks.
+//!
+//! Backward: [`ImageField::train_mlps`] and [`NerfField::train_mlps`] leave
+//! every sample's dL/d encoding in the worker's scratch and add only the
+//! MLPs' gradients; the grid's backward then runs one level per task over
+//! every worker's samples ([`fill_level`], from
+//! [`Adam::step_filling`](crate::adam::Adam::step_filling)), and Adam
+//! updates the level while its gradient is in the cache. Against a
+//! gradient buffer per worker summed by Adam, that is one hash-table
+//! gradient instead of one per worker streamed through DRAM and summed, no
+//! corners kept from the forward (the backward recomputes them), and a
+//! grid gradient that adds every sample in sample order whatever the
+//! thread count. docs/BENCHMARKS.md has the measured gains.
 
 use crate::field::{ImageField, ImageScratch, NerfField, NerfScratch};
+use crate::grid::{GridGeometry, GridScratch};
 use crate::parallel::CHUNK;
 
 /// Samples per level-major block: a multiple of [`CHUNK`], so a block's
@@ -27,13 +38,32 @@ pub(crate) fn chunks(n: usize) -> impl Iterator<Item = (usize, usize)> {
     (0..n).step_by(CHUNK).map(move |a| (a, CHUNK.min(n - a)))
 }
 
+/// The blocks of `n` samples: (first sample, samples).
+fn blocks(n: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..n).step_by(BLOCK).map(move |a| (a, BLOCK.min(n - a)))
+}
+
+/// The backward of `grid`'s level `l` over the samples of `parts`, in
+/// order: each part is (positions, dL/d encoding) of consecutive samples,
+/// as a worker left them. Accumulates into `g`, the level's gradient.
+pub fn fill_level(grid: &GridGeometry, parts: &[(&[f32], &[f32])], l: usize, g: &mut [f32]) {
+    let (dims, ne) = (grid.dims, grid.n_output_dims());
+    let mut s = GridScratch::default();
+    for (pos, d_enc) in parts {
+        let n = pos.len() / dims;
+        assert_eq!(d_enc.len(), n * ne, "positions and gradients of one part");
+        grid.backward_level(l, pos, n, d_enc, ne, g, &mut s);
+    }
+}
+
 impl ImageField {
-    /// Forward and backward of `n` samples at `pos` in level-major form
-    /// (see the module docs); `loss(a, out, d_out)` is given the outputs of
-    /// samples `a..a + m` (`m x n_out`) and fills their dL/doutput. The
-    /// gradients add into `grad`, as [`ImageField::forward`] then
-    /// [`ImageField::backward`] on each chunk would add them.
-    pub fn train_block(
+    /// The forward and the MLP's backward of `n` samples at `pos` (see the
+    /// module docs); `loss(a, out, d_out)` is given the outputs of samples
+    /// `a..a + m` (`m x n_out`) and fills their dL/doutput. The MLP's
+    /// gradient adds into `grad` (the field's whole gradient; the grid's
+    /// part is not touched); dL/d encoding of the `n` samples is left in
+    /// `s.d_enc` for [`fill_level`].
+    pub fn train_mlps(
         &self,
         params: &[f32],
         pos: &[f32],
@@ -42,31 +72,34 @@ impl ImageField {
         s: &mut ImageScratch,
         mut loss: impl FnMut(usize, &[f32], &mut [f32]),
     ) {
-        let (ne, no) = (self.grid.n_output_dims(), self.mlp.n_out);
-        s.enc.resize(n * ne, 0.0);
-        self.grid.forward(&params[..self.mlp_offset], pos, n, &mut s.enc, ne, &mut s.grid);
+        let (ne, no, dims) = (self.grid.n_output_dims(), self.mlp.n_out, self.grid.dims);
+        s.grid.no_grad = true;
         s.d_enc.resize(n * ne, 0.0);
-        let (g_grid, g_mlp) = grad.split_at_mut(self.mlp_offset);
+        let g_mlp = &mut grad[self.mlp_offset..];
         let w = &params[self.mlp_offset..];
-        for (a, m) in chunks(n) {
-            let enc = &s.enc[a * ne..(a + m) * ne];
-            self.mlp.forward(w, enc, ne, m, &mut s.mlp);
-            s.d_out.resize(m * no, 0.0);
-            loss(a, s.mlp.output(), &mut s.d_out);
-            self.mlp.backward(w, enc, ne, &s.d_out, g_mlp, Some(&mut s.d_enc[a * ne..(a + m) * ne]), &mut s.mlp);
+        for (b, nb) in blocks(n) {
+            s.enc.resize(nb * ne, 0.0);
+            self.grid.forward(&params[..self.mlp_offset], &pos[b * dims..], nb, &mut s.enc, ne, &mut s.grid);
+            for (a, m) in chunks(nb) {
+                let enc = &s.enc[a * ne..(a + m) * ne];
+                self.mlp.forward(w, enc, ne, m, &mut s.mlp);
+                s.d_out.resize(m * no, 0.0);
+                loss(b + a, s.mlp.output(), &mut s.d_out);
+                let d_enc = &mut s.d_enc[(b + a) * ne..(b + a + m) * ne];
+                self.mlp.backward(w, enc, ne, &s.d_out, g_mlp, Some(d_enc), &mut s.mlp);
+            }
         }
-        self.grid.backward(&s.d_enc, ne, g_grid, &s.grid);
     }
 }
 
 impl NerfField {
-    /// Forward and backward of `n` samples (positions and unit directions)
-    /// in level-major form (see the module docs); `loss(a, s)` is given the
+    /// The forward and the networks' backward of `n` samples (positions and
+    /// unit directions; see the module docs); `loss(a, s)` is given the
     /// samples `a..a + m` as `s.rgb()` and `s.sigma` and sets `s.d_rgb` and
-    /// `s.d_sigma` for them. The gradients add into `grad`, as
-    /// [`NerfField::forward`] then [`NerfField::backward`] on each chunk
-    /// would add them.
-    pub fn train_block(
+    /// `s.d_sigma` for them. The networks' gradients add into `grad` (the
+    /// field's whole gradient; the grid's part is not touched); dL/d
+    /// encoding of the `n` samples is left in `s.d_enc` for [`fill_level`].
+    pub fn train_mlps(
         &self,
         params: &[f32],
         pos: &[f32],
@@ -78,17 +111,19 @@ impl NerfField {
     ) {
         let ne = self.grid.n_output_dims();
         let (mut enc, mut d_enc) = (std::mem::take(&mut s.enc), std::mem::take(&mut s.d_enc));
-        enc.resize(n * ne, 0.0);
-        self.grid.forward(&params[..self.density_offset], pos, n, &mut enc, ne, &mut s.grid);
+        s.grid.no_grad = true;
         d_enc.resize(n * ne, 0.0);
-        let (g_grid, g_mlps) = grad.split_at_mut(self.density_offset);
-        for (a, m) in chunks(n) {
-            let e = &enc[a * ne..(a + m) * ne];
-            self.forward_mlps(params, e, &dirs[a * 3..(a + m) * 3], m, s);
-            loss(a, s);
-            self.backward_mlps(params, e, g_mlps, &mut d_enc[a * ne..(a + m) * ne], s);
+        let g_mlps = &mut grad[self.density_offset..];
+        for (b, nb) in blocks(n) {
+            enc.resize(nb * ne, 0.0);
+            self.grid.forward(&params[..self.density_offset], &pos[b * 3..], nb, &mut enc, ne, &mut s.grid);
+            for (a, m) in chunks(nb) {
+                let e = &enc[a * ne..(a + m) * ne];
+                self.forward_mlps(params, e, &dirs[(b + a) * 3..(b + a + m) * 3], m, s);
+                loss(b + a, s);
+                self.backward_mlps(params, e, g_mlps, &mut d_enc[(b + a) * ne..(b + a + m) * ne], s);
+            }
         }
-        self.grid.backward(&d_enc, ne, g_grid, &s.grid);
         (s.enc, s.d_enc) = (enc, d_enc);
     }
 
@@ -132,11 +167,19 @@ mod tests {
         (x - 0.3) * (1.0 + (i % 7) as f32 * 0.1)
     }
 
+    /// Each level's gradient filled from `parts`, as Adam's fill does it.
+    fn fill_all(grid: &GridGeometry, parts: &[(&[f32], &[f32])], grad: &mut [f32]) {
+        for (l, r) in grid.level_ranges(0).into_iter().enumerate() {
+            fill_level(grid, parts, l, &mut grad[r]);
+        }
+    }
+
     #[test]
-    fn image_blocks_give_the_chunks_gradients_bit_for_bit() {
+    fn image_mlps_then_levels_give_the_chunks_gradients_bit_for_bit() {
         let f = ImageField::new(&small_grid(), &MlpConfig::default(), 3);
         let p = f.init_params(5);
-        let n = 3 * CHUNK + 77;
+        // Two parts (two workers' ranges), the first over two blocks.
+        let (k, n) = (BLOCK + 2 * CHUNK, BLOCK + 5 * CHUNK + 77);
         let pos = random(n * 2, &mut Pcg32::new(1, 1));
         let mut by_chunk = vec![0f32; f.n_params];
         let mut s = ImageScratch::default();
@@ -145,21 +188,27 @@ mod tests {
             s.d_out = s.mlp.output().iter().enumerate().map(|(k, &x)| fake_grad(a + k / 3, x)).collect();
             f.backward(&p, &mut by_chunk, &mut s);
         }
-        let mut by_block = vec![0f32; f.n_params];
-        f.train_block(&p, &pos, n, &mut by_block, &mut ImageScratch::default(), |a, out, d| {
-            for (k, (d, &x)) in d.iter_mut().zip(out).enumerate() {
-                *d = fake_grad(a + k / 3, x);
-            }
-        });
-        assert!(by_block.iter().any(|&g| g != 0.0));
-        assert_eq!(by_block, by_chunk);
+        let mut split = vec![0f32; f.n_params];
+        let mut scratch = [ImageScratch::default(), ImageScratch::default()];
+        for (sc, (s0, m)) in scratch.iter_mut().zip([(0, k), (k, n - k)]) {
+            f.train_mlps(&p, &pos[s0 * 2..(s0 + m) * 2], m, &mut split, sc, |a, out, d| {
+                for (j, (d, &x)) in d.iter_mut().zip(out).enumerate() {
+                    *d = fake_grad(s0 + a + j / 3, x);
+                }
+            });
+        }
+        assert!(split[..f.mlp_offset].iter().all(|&g| g == 0.0), "train_mlps left the grid alone");
+        let parts = [(&pos[..k * 2], &scratch[0].d_enc[..]), (&pos[k * 2..], &scratch[1].d_enc[..])];
+        fill_all(&f.grid, &parts, &mut split);
+        assert!(split.iter().any(|&g| g != 0.0));
+        assert_eq!(split, by_chunk);
     }
 
     #[test]
-    fn nerf_blocks_give_the_chunks_outputs_and_gradients_bit_for_bit() {
+    fn nerf_mlps_then_levels_give_the_chunks_outputs_and_gradients_bit_for_bit() {
         let f = NerfField::new(&small_grid());
         let p = f.init_params(6);
-        let n = 2 * CHUNK + 31;
+        let n = BLOCK + 2 * CHUNK + 31;
         let mut rng = Pcg32::new(2, 2);
         let pos = random(n * 3, &mut rng);
         let dirs: Vec<f32> =
@@ -176,10 +225,13 @@ mod tests {
             set_grads(a, &mut s);
             f.backward(&p, &mut by_chunk, &mut s);
         }
-        let mut by_block = vec![0f32; f.n_params];
-        f.train_block(&p, &pos, &dirs, n, &mut by_block, &mut NerfScratch::default(), set_grads);
-        assert!(by_block.iter().any(|&g| g != 0.0));
-        assert_eq!(by_block, by_chunk);
+        let mut split = vec![0f32; f.n_params];
+        let mut s = NerfScratch::default();
+        f.train_mlps(&p, &pos, &dirs, n, &mut split, &mut s, set_grads);
+        assert!(split[..f.density_offset].iter().all(|&g| g == 0.0), "train_mlps left the grid alone");
+        fill_all(&f.grid, &[(&pos[..], &s.d_enc[..])], &mut split);
+        assert!(split.iter().any(|&g| g != 0.0));
+        assert_eq!(split, by_chunk);
         let mut out_block = Vec::new();
         f.infer_block(&p, &pos, &dirs, n, &mut NerfScratch::no_grad(), |_, s| {
             out_block.extend(s.rgb().iter().chain(&s.sigma).copied())

@@ -240,6 +240,13 @@ impl GridGeometry {
         }
     }
 
+    /// The parameter range of each level, the grid's parameters starting
+    /// at `offset` of a field's parameters.
+    pub fn level_ranges(&self, offset: usize) -> Vec<std::ops::Range<usize>> {
+        let f = self.features;
+        self.levels.iter().map(|l| offset + l.offset..offset + l.offset + l.entries as usize * f).collect()
+    }
+
     /// Bytes of the grid parameters (f32).
     pub fn param_bytes(&self) -> usize {
         self.n_params * 4
@@ -331,6 +338,11 @@ fn floor_i32(p: f32) -> i32 {
 /// on a 2-core AMD EPYC (AVX2, 32 MB L3; docs/BENCHMARKS.md): 16 beats 8,
 /// 32 and 64, and beats prefetching a whole level before its gather.
 const PREFETCH_AHEAD: usize = 16;
+
+/// Points whose corners [`GridGeometry::backward_level`] computes at a
+/// time: their indices and weights (8 corners x 8 bytes x 1024 = 64 KiB in
+/// 3D) stay in L2 between the computation and the scatter.
+pub const LEVEL_POINTS: usize = 1024;
 
 /// Prefetches the line holding `p` into every cache level.
 #[inline(always)]
@@ -740,25 +752,164 @@ impl GridGeometry {
         }
     }
 
-    fn bwd<const NC: usize, const F: usize>(&self, d_out: &[f32], ld: usize, grad: &mut [f32], s: &GridScratch) {
+/// Accumulates the `n` points' `d_out` (F floats each at `d_out[i * ld +
+    /// col]`) into the level's gradient `g` at the corners `idx` with the
+    /// weights `w` (corner-major), in point order.
+    #[inline(always)]
+    fn scatter_level<const NC: usize, const F: usize>(
+        idx: &[u32],
+        w: &[f32],
+        n: usize,
+        d_out: &[f32],
+        ld: usize,
+        col: usize,
+        g: &mut [f32],
+    ) {
+        for i in 0..n {
+            prefetch_corners::<NC, F>(g, idx, n, i + PREFETCH_AHEAD);
+            let mut dv = [0f32; F];
+            dv.copy_from_slice(&d_out[i * ld + col..i * ld + col + F]);
+            for c in 0..NC {
+                let k = idx[c * n + i] as usize * F;
+                let wt = w[c * n + i];
+                let e = &mut g[k..k + F];
+                for f in 0..F {
+                    e[f] += wt * dv[f];
+                }
+            }
+        }
+    }
+
+    /// The backward of one level without a stored forward: accumulates
+    /// `d_out` (laid out as [`forward`](Self::forward)'s output) of the `n`
+    /// points `pos` into `g`, the gradient of level `l`'s table (`entries x
+    /// F` floats), recomputing the corners [`LEVEL_POINTS`] points at a
+    /// time (so they stay in L1/L2). The points' contributions add in point
+    /// order, as [`backward`](Self::backward) adds them; a level's
+    /// gradient is then one worker's to write, whoever encoded the points.
+    pub fn backward_level(
+        &self,
+        l: usize,
+        pos: &[f32],
+        n: usize,
+        d_out: &[f32],
+        ld: usize,
+        g: &mut [f32],
+        s: &mut GridScratch,
+    ) {
+        let level = &self.levels[l];
+        assert!(pos.len() >= n * self.dims && g.len() == level.entries as usize * self.features);
+        assert!(n == 0 || d_out.len() >= (n - 1) * ld + self.n_output_dims());
+        match (self.dims, self.lattice) {
+            (2, Lattice::Cubic) => self.bwd_level_dims::<2, 4, false>(l, pos, n, d_out, ld, g, s),
+            (3, Lattice::Cubic) => self.bwd_level_dims::<3, 8, false>(l, pos, n, d_out, ld, g, s),
+            (2, Lattice::Simplex) => self.bwd_level_dims::<2, 3, true>(l, pos, n, d_out, ld, g, s),
+            (3, Lattice::Simplex) => self.bwd_level_dims::<3, 4, true>(l, pos, n, d_out, ld, g, s),
+            _ => unreachable!("validated configuration"),
+        }
+    }
+
+    /// [`backward_level`](Self::backward_level) for `D` dimensions and `NC` corners.
+    #[allow(clippy::too_many_arguments)]
+    fn bwd_level_dims<const D: usize, const NC: usize, const SIMPLEX: bool>(
+        &self,
+        l: usize,
+        pos: &[f32],
+        n: usize,
+        d_out: &[f32],
+        ld: usize,
+        g: &mut [f32],
+        s: &mut GridScratch,
+    ) {
+        match self.features {
+            1 => self.bwd_level::<D, NC, 1, SIMPLEX>(l, pos, n, d_out, ld, g, s),
+            2 => self.bwd_level::<D, NC, 2, SIMPLEX>(l, pos, n, d_out, ld, g, s),
+            4 => self.bwd_level::<D, NC, 4, SIMPLEX>(l, pos, n, d_out, ld, g, s),
+            8 => self.bwd_level::<D, NC, 8, SIMPLEX>(l, pos, n, d_out, ld, g, s),
+            _ => unreachable!("validated configuration"),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn bwd_level<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
+        &self,
+        l: usize,
+        pos: &[f32],
+        n: usize,
+        d_out: &[f32],
+        ld: usize,
+        g: &mut [f32],
+        s: &mut GridScratch,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if !crate::simd_disabled() && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            unsafe { self.bwd_level_avx2::<D, NC, F, SIMPLEX>(l, pos, n, d_out, ld, g, s) };
+            return;
+        }
+        self.bwd_level_impl::<D, NC, F, SIMPLEX>(l, pos, n, d_out, ld, g, s)
+    }
+
+    /// The same code compiled for AVX2 + FMA (chosen at run time).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn bwd_level_avx2<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
+        &self,
+        l: usize,
+        pos: &[f32],
+        n: usize,
+        d_out: &[f32],
+        ld: usize,
+        g: &mut [f32],
+        s: &mut GridScratch,
+    ) {
+        self.bwd_level_impl::<D, NC, F, SIMPLEX>(l, pos, n, d_out, ld, g, s)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn bwd_level_impl<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
+        &self,
+        l: usize,
+        pos: &[f32],
+        n: usize,
+        d_out: &[f32],
+        ld: usize,
+        g: &mut [f32],
+        s: &mut GridScratch,
+    ) {
+        let level = &self.levels[l];
+        let m_max = LEVEL_POINTS.min(n);
+        s.idx.resize(m_max * NC, 0);
+        s.w.resize(m_max * NC, 0.0);
+        s.base.resize(D * m_max, 0);
+        s.frac.resize(D * m_max, 0.0);
+        s.pos_t.resize(D * m_max, 0.0);
+        for a in (0..n).step_by(LEVEL_POINTS) {
+            let m = LEVEL_POINTS.min(n - a);
+            for i in 0..m {
+                for d in 0..D {
+                    s.pos_t[d * m + i] = pos[(a + i) * D + d];
+                }
+            }
+            let (idx, w) = (&mut s.idx[..m * NC], &mut s.w[..m * NC]);
+            if SIMPLEX {
+                simplex_corners::<D, NC>(level, &s.pos_t, m, &mut s.base, &mut s.frac, idx, w);
+            } else {
+                cubic_corners::<D, NC>(level, &s.pos_t, m, &mut s.base, &mut s.frac, idx, w);
+            }
+            Self::scatter_level::<NC, F>(idx, w, m, &d_out[a * ld..], ld, l * F, g);
+        }
+    }
+
+fn bwd<const NC: usize, const F: usize>(&self, d_out: &[f32], ld: usize, grad: &mut [f32], s: &GridScratch) {
         let n = s.n;
         for (l, level) in self.levels.iter().enumerate() {
             let g = &mut grad[level.offset..level.offset + level.entries as usize * F];
             let idx = &s.idx[l * n * NC..(l + 1) * n * NC];
             let w = &s.w[l * n * NC..(l + 1) * n * NC];
-            for i in 0..n {
-                prefetch_corners::<NC, F>(g, idx, n, i + PREFETCH_AHEAD);
-                let mut dv = [0f32; F];
-                dv.copy_from_slice(&d_out[i * ld + l * F..i * ld + l * F + F]);
-                for c in 0..NC {
-                    let k = idx[c * n + i] as usize * F;
-                    let wt = w[c * n + i];
-                    let e = &mut g[k..k + F];
-                    for f in 0..F {
-                        e[f] += wt * dv[f];
-                    }
-                }
-            }
+            Self::scatter_level::<NC, F>(idx, w, n, d_out, ld, l * F, g);
         }
     }
 }

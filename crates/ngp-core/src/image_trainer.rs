@@ -8,7 +8,7 @@ use crate::adam::{Adam, ParamGroup};
 use crate::config::ImageConfig;
 use crate::error::{NgpError, Result};
 use crate::field::{ImageField, ImageScratch};
-use crate::field_block::{BLOCK, chunks};
+use crate::field_block::{chunks, fill_level};
 use crate::image_io::{LinearImage, linear_to_srgb, mse_to_psnr, psnr};
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
@@ -157,9 +157,10 @@ impl ImageTrainer {
         let step_seed = self.seed ^ ((self.model.step as u64) << 20);
         let inv = 1.0 / (batch * 3) as f32;
         let (field, params, target) = (&self.model.field, &self.model.params, &self.target);
-        // Level-major blocks (crate::field_block): the same samples and
-        // gradients as chunk by chunk, the tables' levels one at a time.
-        self.workers.run(batch, BLOCK, |w, start, n| {
+        // Level-major blocks, the MLP's backward per worker, then the
+        // grid's by level inside Adam's step (crate::field_block): the same
+        // samples and gradients as chunk by chunk.
+        self.workers.run(batch, batch, |w, start, n| {
             let wk = &mut w.scratch;
             wk.pos.clear();
             for (a, m) in chunks(n) {
@@ -169,7 +170,7 @@ impl ImageTrainer {
             }
             let (mut loss, mut mse) = (0f64, 0f64);
             let pos = &wk.pos;
-            field.train_block(params, pos, n, &mut w.grad, &mut wk.s, |a, out, d_out| {
+            field.train_mlps(params, pos, n, &mut w.grad, &mut wk.s, |a, out, d_out| {
                 for i in 0..out.len() / 3 {
                     let t = target.bilinear(pos[(a + i) * 2], pos[(a + i) * 2 + 1]);
                     for c in 0..3 {
@@ -187,7 +188,14 @@ impl ImageTrainer {
         let loss = self.workers.take_loss() / (batch * 3) as f64;
         let mse = self.workers.workers.iter_mut().map(|w| std::mem::take(&mut w.scratch.mse)).sum::<f64>()
             / (batch * 3) as f64;
-        self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
+        let levels = self.model.field.grid.level_ranges(0);
+        let (mut grads, scratch) = self.workers.grads_and_scratch();
+        let parts: Vec<(&[f32], &[f32])> = scratch.iter().map(|w| (&w.pos[..], &w.s.d_enc[..])).collect();
+        let grid = &self.model.field.grid;
+        let cfg = &self.model.config.optimizer;
+        self.adam.step_filling(cfg, &self.groups, &mut self.model.params, &mut grads, &levels, |l, g| {
+            fill_level(grid, &parts, l, g)
+        });
         self.model.step += 1;
         self.samples_trained += batch as u64;
         (loss, mse)

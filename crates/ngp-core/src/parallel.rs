@@ -54,6 +54,19 @@ impl<S: Default + Send> Workers<S> {
         });
     }
 
+    /// The sample range `[start, start + len)` each worker is given by
+    /// [`run`](Self::run) over `[0, n)`, in worker order.
+    pub fn ranges(&self, n: usize) -> Vec<(usize, usize)> {
+        let per = n.div_ceil(self.workers.len());
+        (0..self.workers.len()).map(|wi| ((wi * per).min(n), ((wi + 1) * per).min(n) - (wi * per).min(n))).collect()
+    }
+
+    /// The workers' gradient buffers and, beside them, their scratch (for
+    /// [`crate::adam::Adam::step_filling`], whose fill reads the scratch).
+    pub fn grads_and_scratch(&mut self) -> (Vec<&mut [f32]>, Vec<&S>) {
+        self.workers.iter_mut().map(|w| (w.grad.as_mut_slice(), &w.scratch)).unzip()
+    }
+
     /// The workers' gradient buffers, for [`crate::adam::Adam::step`].
     pub fn grads(&mut self) -> Vec<&mut [f32]> {
         self.workers.iter_mut().map(|w| w.grad.as_mut_slice()).collect()
