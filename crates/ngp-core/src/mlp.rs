@@ -426,20 +426,74 @@ mod x86_avx2 {
     }
 
     /// Fills `buf` with `W^T` (see the module doc); returns (offset of the
-    /// 32-byte aligned start within `buf`, ldw).
-    fn transpose(w: &[f32], n_in: usize, n_out: usize, buf: &mut Vec<f32>) -> (usize, usize) {
+    /// 32-byte aligned start within `buf`, ldw). Whole 8 x 8 tiles are
+    /// transposed in registers, the edges one value at a time.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn transpose(w: &[f32], n_in: usize, n_out: usize, buf: &mut Vec<f32>) -> (usize, usize) {
         let ldw = n_out.div_ceil(8) * 8;
         assert!(w.len() >= n_in * n_out);
         buf.clear();
         buf.resize(n_in * ldw + 8, 0.0);
         let off = buf.as_ptr().align_offset(32).min(8);
         let wt = &mut buf[off..off + n_in * ldw];
+        let (o8, k8) = (n_out / 8 * 8, n_in / 8 * 8);
+        for o in (0..o8).step_by(8) {
+            for k in (0..k8).step_by(8) {
+                // SAFETY: reads rows o .. o + 8 < n_out at k .. k + 8 <= n_in
+                // of w (n_out x n_in, asserted); writes rows k .. k + 8 <
+                // n_in of wt at o .. o + 8 <= ldw.
+                unsafe { tile8(w.as_ptr().add(o * n_in + k), n_in, wt.as_mut_ptr().add(k * ldw + o), ldw) };
+            }
+        }
         for o in 0..n_out {
-            for k in 0..n_in {
+            let k0 = if o < o8 { k8 } else { 0 };
+            for k in k0..n_in {
                 wt[k * ldw + o] = w[o * n_in + k];
             }
         }
         (off, ldw)
+    }
+
+    /// `dst[c * ldd + r] = src[r * lds + c]` for r, c < 8.
+    ///
+    /// # Safety
+    /// The 8 rows of 8 floats at `src` (stride `lds`) must be readable and
+    /// those at `dst` (stride `ldd`) writable.
+    #[target_feature(enable = "avx2")]
+    unsafe fn tile8(src: *const f32, lds: usize, dst: *mut f32, ldd: usize) {
+        // SAFETY: the caller's promise.
+        unsafe {
+            let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(src.add(i * lds)));
+            let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+            let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+            let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+            let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+            let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+            let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+            let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+            let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+            let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+            let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+            let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+            let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+            let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+            let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+            let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+            let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+            let out = [
+                _mm256_permute2f128_ps::<0x20>(s0, s4),
+                _mm256_permute2f128_ps::<0x20>(s1, s5),
+                _mm256_permute2f128_ps::<0x20>(s2, s6),
+                _mm256_permute2f128_ps::<0x20>(s3, s7),
+                _mm256_permute2f128_ps::<0x31>(s0, s4),
+                _mm256_permute2f128_ps::<0x31>(s1, s5),
+                _mm256_permute2f128_ps::<0x31>(s2, s6),
+                _mm256_permute2f128_ps::<0x31>(s3, s7),
+            ];
+            for (i, v) in out.iter().enumerate() {
+                _mm256_storeu_ps(dst.add(i * ldd), *v);
+            }
+        }
     }
 
     /// `y = x W^T` (then max(0, .) if `relu`) for `n` rows, any shape.
@@ -845,6 +899,33 @@ mod tests {
             }
         }
         eprintln!("simd_forward_matches_gemm: {cases} cases over {kernels:?}");
+    }
+
+    /// The AVX2 forward's transposed weights, its 8 x 8 tiles and edges,
+    /// are W^T exactly, zero padded, for every shape around the tiles.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_transpose_is_exact() {
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("avx2_transpose_is_exact: no AVX2 on this CPU");
+            return;
+        }
+        let mut buf = Vec::new();
+        for n_in in 1..=25 {
+            for n_out in 1..=25 {
+                let w: Vec<f32> = (0..n_in * n_out).map(|i| i as f32 + 0.5).collect();
+                // SAFETY: AVX2 is present (checked above).
+                let (off, ldw) = unsafe { super::x86_avx2::transpose(&w, n_in, n_out, &mut buf) };
+                assert_eq!(ldw, n_out.div_ceil(8) * 8);
+                let wt = &buf[off..off + n_in * ldw];
+                for k in 0..n_in {
+                    for o in 0..ldw {
+                        let want = if o < n_out { w[o * n_in + k] } else { 0.0 };
+                        assert_eq!(wt[k * ldw + o], want, "{n_in} x {n_out}: [{k}][{o}]");
+                    }
+                }
+            }
+        }
     }
 
     /// The AVX2 kernel is the AVX-512 one's twin: the same FMA chains, so
