@@ -340,7 +340,11 @@ mod x86 {
 
 /// The AVX-512 hash-table step's twin on AVX2: 8 entries at a time, the
 /// same operations in the same order (no fused multiply-adds), so the
-/// scalar loop's result bit for bit.
+/// scalar loop's result bit for bit. Whole vectors are loaded and stored
+/// with plain moves, the entries without gradient kept by a blend: AMD's
+/// masked stores (`vmaskmovps`) are microcoded and cost several times the
+/// update itself (measured on a 2-core AMD EPYC: docs/BENCHMARKS.md). The
+/// last `len % 8` entries go through the scalar loop.
 #[cfg(target_arch = "x86_64")]
 mod x86_avx2 {
     use std::arch::x86_64::*;
@@ -352,41 +356,48 @@ mod x86_avx2 {
         let (b1, c1) = (_mm256_set1_ps(h.b1), _mm256_set1_ps(1.0 - h.b1));
         let (b2, c2) = (_mm256_set1_ps(h.b2), _mm256_set1_ps(1.0 - h.b2));
         let (eps, lr, zero) = (_mm256_set1_ps(h.eps), _mm256_set1_ps(h.lr), _mm256_setzero_ps());
-        let idx = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let full = len / 8 * 8;
         let mut i = 0;
-        while i < len {
-            let k = (len - i).min(8);
-            let lanes = _mm256_cmpgt_epi32(_mm256_set1_epi32(k as i32), idx);
-            // SAFETY: lanes i .. i + k of slices `len` long (masked beyond:
-            // masked-off lanes are neither read nor written).
+        while i < full {
+            // SAFETY: i + 8 <= full <= len, the length of every slice.
             unsafe {
-                let mut g = _mm256_maskload_ps(gs[0].as_ptr().add(i), lanes);
+                let mut g = _mm256_loadu_ps(gs[0].as_ptr().add(i));
                 for r in gs[1..].iter() {
-                    g = _mm256_add_ps(g, _mm256_maskload_ps(r.as_ptr().add(i), lanes));
+                    g = _mm256_add_ps(g, _mm256_loadu_ps(r.as_ptr().add(i)));
                 }
-                // Each worker's nonzero entries cleared (clean lines stay clean).
+                // Each worker's gradient cleared where it has a nonzero
+                // entry (clean lines stay clean).
                 for r in gs.iter_mut() {
                     let q = r.as_mut_ptr().add(i);
-                    let set = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_NEQ_UQ>(_mm256_maskload_ps(q, lanes), zero));
-                    let set = _mm256_and_si256(set, lanes);
-                    if _mm256_testz_si256(set, set) == 0 {
-                        _mm256_maskstore_ps(q, set, zero);
+                    let set = _mm256_cmp_ps::<_CMP_NEQ_UQ>(_mm256_loadu_ps(q), zero);
+                    if _mm256_movemask_ps(set) != 0 {
+                        _mm256_storeu_ps(q, zero);
                     }
                 }
-                let nz = _mm256_and_si256(_mm256_castps_si256(_mm256_cmp_ps::<_CMP_NEQ_UQ>(g, zero)), lanes);
-                if _mm256_testz_si256(nz, nz) == 0 {
-                    let mo = _mm256_maskload_ps(m.as_ptr().add(i), nz);
-                    let vo = _mm256_maskload_ps(v.as_ptr().add(i), nz);
-                    let po = _mm256_maskload_ps(p.as_ptr().add(i), nz);
+                let nz = _mm256_cmp_ps::<_CMP_NEQ_UQ>(g, zero);
+                if _mm256_movemask_ps(nz) != 0 {
+                    let (mp, vp, pp) = (m.as_mut_ptr().add(i), v.as_mut_ptr().add(i), p.as_mut_ptr().add(i));
+                    let (mo, vo, po) = (_mm256_loadu_ps(mp), _mm256_loadu_ps(vp), _mm256_loadu_ps(pp));
                     let mn = _mm256_add_ps(_mm256_mul_ps(b1, mo), _mm256_mul_ps(c1, g));
                     let vn = _mm256_add_ps(_mm256_mul_ps(b2, vo), _mm256_mul_ps(_mm256_mul_ps(c2, g), g));
                     let step = _mm256_div_ps(_mm256_mul_ps(lr, mn), _mm256_add_ps(_mm256_sqrt_ps(vn), eps));
-                    _mm256_maskstore_ps(m.as_mut_ptr().add(i), nz, mn);
-                    _mm256_maskstore_ps(v.as_mut_ptr().add(i), nz, vn);
-                    _mm256_maskstore_ps(p.as_mut_ptr().add(i), nz, _mm256_sub_ps(po, step));
+                    _mm256_storeu_ps(mp, _mm256_blendv_ps(mo, mn, nz));
+                    _mm256_storeu_ps(vp, _mm256_blendv_ps(vo, vn, nz));
+                    _mm256_storeu_ps(pp, _mm256_blendv_ps(po, _mm256_sub_ps(po, step), nz));
                 }
             }
             i += 8;
+        }
+        if full < len {
+            let (first, rest) = gs.split_first_mut().expect("at least one gradient buffer");
+            let g = &mut first[full..];
+            for r in rest.iter_mut() {
+                for (a, b) in g.iter_mut().zip(r[full..].iter_mut()) {
+                    *a += *b;
+                    *b = 0.0;
+                }
+            }
+            super::grid_block_scalar(h, &mut p[full..], &mut m[full..], &mut v[full..], g);
         }
     }
 }

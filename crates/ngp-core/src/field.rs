@@ -291,13 +291,22 @@ impl NerfField {
 
     /// Backward of the last forward with `s.d_rgb` and `s.d_sigma` set.
     pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
+        self.backward_networks(params, grad, s);
+        let ne = self.grid.n_output_dims();
+        self.grid.backward(&s.d_enc, ne, &mut grad[..self.density_offset], &s.grid);
+    }
+
+    /// The networks' part of [`backward`](Self::backward): their gradients
+    /// add into `grad` (the field's whole gradient; the grid's part is not
+    /// touched) and dL/d encoding is left in `s.d_enc`, for the grid's
+    /// backward by level ([`crate::field_block::fill_level`]).
+    pub fn backward_networks(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();
         let n = s.sigma.len();
-        let (g_grid, g_mlps) = grad.split_at_mut(self.density_offset);
+        let g_mlps = &mut grad[self.density_offset..];
         let (enc, mut d_enc) = (std::mem::take(&mut s.enc), std::mem::take(&mut s.d_enc));
         d_enc.resize(n * ne, 0.0);
         self.backward_mlps(params, &enc, g_mlps, &mut d_enc, s);
-        self.grid.backward(&d_enc, ne, g_grid, &s.grid);
         (s.enc, s.d_enc) = (enc, d_enc);
     }
 
@@ -491,6 +500,31 @@ impl NerfNetwork {
         match self {
             Self::Split(f) => f.backward(params, grad, s),
             Self::Single(f) => f.backward(params, grad, s),
+        }
+    }
+
+    /// The hash grid.
+    pub fn grid(&self) -> &crate::grid::GridGeometry {
+        match self {
+            Self::Split(f) => &f.grid,
+            Self::Single(f) => &f.grid,
+        }
+    }
+
+    /// The networks' part of [`backward`](Self::backward) (the grid's
+    /// gradient is not touched); returns dL/d encoding of the samples
+    /// (`n x grid().n_output_dims()`), for the grid's backward by level
+    /// ([`crate::field_block::fill_level`]).
+    pub fn backward_networks<'s>(&self, params: &[f32], grad: &mut [f32], s: &'s mut NerfScratch) -> &'s [f32] {
+        match self {
+            Self::Split(f) => {
+                f.backward_networks(params, grad, s);
+                &s.d_enc
+            }
+            Self::Single(f) => {
+                f.backward_networks(params, grad, s);
+                &s.single.d_enc
+            }
         }
     }
 }

@@ -238,4 +238,41 @@ mod tests {
         });
         assert_eq!(out_block, out_chunk);
     }
+
+    /// The NeRF trainer's split: the networks' backward of a forward that
+    /// kept no corners, then the levels over the samples in two parts, is
+    /// the whole backward, bit for bit, for both networks.
+    #[test]
+    fn nerf_networks_then_levels_give_the_backwards_gradient_bit_for_bit() {
+        use crate::field::NerfNetwork;
+        use crate::field_single::SingleNerfField;
+        let nets = [NerfNetwork::Split(NerfField::new(&small_grid())), NerfNetwork::Single(SingleNerfField::new(&small_grid()))];
+        for net in nets {
+            let p = net.init_params(7);
+            let n = 3 * CHUNK + 5;
+            let mut rng = Pcg32::new(4, 4);
+            let pos = random(n * 3, &mut rng);
+            let dirs: Vec<f32> = (0..n).flat_map(|_| [0.0, 0.6, -0.8]).collect();
+            let set_grads = |s: &mut NerfScratch| {
+                s.d_rgb = s.rgb().iter().enumerate().map(|(k, &x)| fake_grad(k / 3, x)).collect();
+                s.d_sigma = s.sigma.iter().enumerate().map(|(k, &x)| fake_grad(k, x) * 1e-2).collect();
+            };
+            let mut whole = vec![0f32; net.n_params()];
+            let mut s = NerfScratch::default();
+            net.forward(&p, &pos, &dirs, n, &mut s);
+            set_grads(&mut s);
+            net.backward(&p, &mut whole, &mut s);
+            let mut split = vec![0f32; net.n_params()];
+            let mut s = NerfScratch::no_grad();
+            net.forward(&p, &pos, &dirs, n, &mut s);
+            set_grads(&mut s);
+            let d_enc = net.backward_networks(&p, &mut split, &mut s).to_vec();
+            let ne = net.grid().n_output_dims();
+            let k = 2 * CHUNK + 1;
+            let parts = [(&pos[..k * 3], &d_enc[..k * ne]), (&pos[k * 3..], &d_enc[k * ne..])];
+            fill_all(net.grid(), &parts, &mut split);
+            assert!(split[..net.grid().n_params].iter().any(|&g| g != 0.0));
+            assert_eq!(split, whole);
+        }
+    }
 }

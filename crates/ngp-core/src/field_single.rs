@@ -38,7 +38,7 @@ pub(crate) struct SingleScratch {
     pub(crate) m: Vec<MlpScratch>,
     dx: Vec<f32>,
     dy: Vec<f32>,
-    d_enc: Vec<f32>,
+    pub(crate) d_enc: Vec<f32>,
     d_out: Vec<f32>,
 }
 
@@ -148,6 +148,15 @@ impl SingleNerfField {
     /// Backward of the last [`forward`](Self::forward) with `s.d_rgb` and
     /// `s.d_sigma` set: adds the gradient to `grad`.
     pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
+        self.backward_networks(params, grad, s);
+        let ne = self.grid.n_output_dims();
+        self.grid.backward(&s.single.d_enc, ne, &mut grad[..self.offsets[0]], &s.grid);
+    }
+
+    /// The network's part of [`backward`](Self::backward): its gradient adds
+    /// into `grad` (the grid's part is not touched) and dL/d encoding is
+    /// left in `s.single.d_enc`.
+    pub(crate) fn backward_networks(&self, params: &[f32], grad: &mut [f32], s: &mut NerfScratch) {
         let ne = self.grid.n_output_dims();
         let n = s.sigma.len();
         let ss = &mut s.single;
@@ -196,7 +205,6 @@ impl SingleNerfField {
             ss.dy.resize(n * WIDTH, 0.0);
             copy_cols(&ss.dx, w, 0, &mut ss.dy, WIDTH, 0, n, WIDTH);
         }
-        self.grid.backward(&ss.d_enc, ne, &mut grad[..self.offsets[0]], &s.grid);
     }
 }
 

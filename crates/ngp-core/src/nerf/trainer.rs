@@ -23,6 +23,7 @@ use super::step::{BatchCounts, NerfOps, NerfSchedule};
 use crate::adam::{Adam, ParamGroup};
 use crate::config::AdamConfig;
 use crate::field::NerfScratch;
+use crate::field_block::fill_level;
 use crate::image_io::mse_to_psnr;
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
@@ -147,6 +148,11 @@ pub(crate) struct NerfWork {
     mse: f64,
     marched_total: u64,
     used_total: u64,
+    /// The step's trained samples so far, for the grid's backward by level
+    /// in Adam's step ([`crate::field_block::fill_level`]): positions and
+    /// dL/d encoding, task after task.
+    fill_pos: Vec<f32>,
+    fill_d_enc: Vec<f32>,
     /// Marching in waves (occupancy sampler): each ray's march, its
     /// transmittance, the alive rays, each sample's ray, whether it is kept.
     marchers: Vec<Option<Marcher>>,
@@ -247,12 +253,18 @@ impl NerfWork {
             target: &self.targets,
         };
         debug_assert_eq!(b.rays(), len);
+        // No corners kept for a backward: the grid's backward recomputes them.
+        self.train.grid.no_grad = true;
         let sums = photometric(model, &b, 1.0 / (batch * 3) as f32, &mut self.train);
         let lambda = model.config.distortion_weight;
         if lambda > 0.0 {
             self.dist_loss += distortion(&b, lambda, batch, &mut self.train, &mut self.losses);
         }
-        model.field.backward(&model.params, grad, &mut self.train);
+        // The networks' backward here; the grid's runs by level inside
+        // Adam's step, over every worker's samples (crate::field_block).
+        let d_enc = model.field.backward_networks(&model.params, grad, &mut self.train);
+        self.fill_d_enc.extend_from_slice(d_enc);
+        self.fill_pos.extend_from_slice(&self.kpos);
         if let Sampler::Proposal(pc) = model.config.sampler {
             let scale = pc.loss_weight / batch as f32;
             let (s, st, g, x) = (&self.train, &mut self.stage1, &mut self.prop_grad, &mut self.losses);
@@ -384,6 +396,10 @@ impl NerfTrainer {
     fn run_batch(&mut self, step: u32, n_rays: usize) -> StepStats {
         let step_seed = self.seed ^ ((step as u64 + 1) << 24);
         let (model, scene) = (&self.model, &self.scene);
+        for w in &mut self.workers.workers {
+            w.scratch.fill_pos.clear();
+            w.scratch.fill_d_enc.clear();
+        }
         self.workers.run(n_rays, RAYS_PER_TASK, |w, start, len| {
             let mut rng = Pcg32::new(step_seed, start as u64);
             w.loss += w.scratch.train_task(model, scene, &mut rng, len, n_rays, &mut w.grad);
@@ -479,7 +495,13 @@ impl NerfOps for NerfTrainer {
 
     fn optimize(&mut self, _step: u32) -> Result<(), Infallible> {
         self.step_proposals();
-        self.adam.step(&self.model.config.optimizer, &self.groups, &mut self.model.params, &mut self.workers.grads());
+        let NerfModel { field, params, config, .. } = &mut self.model;
+        let (grid, levels) = (field.grid(), field.grid().level_ranges(0));
+        let (mut grads, scratch) = self.workers.grads_and_scratch();
+        let parts: Vec<(&[f32], &[f32])> = scratch.iter().map(|w| (&w.fill_pos[..], &w.fill_d_enc[..])).collect();
+        self.adam.step_filling(&config.optimizer, &self.groups, params, &mut grads, &levels, |l, g| {
+            fill_level(grid, &parts, l, g)
+        });
         self.model.step += 1;
         Ok(())
     }
