@@ -143,7 +143,8 @@ impl Adam {
         let n = params.len();
         assert!(self.m.len() == n && self.v.len() == n);
         assert!(grads.iter().all(|g| g.len() == n));
-        let in_grid = |r: &std::ops::Range<usize>| groups.iter().any(|g| g.is_grid && g.start <= r.start && r.end <= g.end);
+        let in_grid =
+            |r: &std::ops::Range<usize>| groups.iter().any(|g| g.is_grid && g.start <= r.start && r.end <= g.end);
         assert!(levels.iter().all(in_grid), "a filled level outside the grid groups");
         // Tasks: the filled levels first (the long ones), then blocks of
         // the rest that never straddle groups.

@@ -246,7 +246,10 @@ mod tests {
     fn nerf_networks_then_levels_give_the_backwards_gradient_bit_for_bit() {
         use crate::field::NerfNetwork;
         use crate::field_single::SingleNerfField;
-        let nets = [NerfNetwork::Split(NerfField::new(&small_grid())), NerfNetwork::Single(SingleNerfField::new(&small_grid()))];
+        let nets = [
+            NerfNetwork::Split(NerfField::new(&small_grid())),
+            NerfNetwork::Single(SingleNerfField::new(&small_grid())),
+        ];
         for net in nets {
             let p = net.init_params(7);
             let n = 3 * CHUNK + 5;

@@ -752,7 +752,7 @@ impl GridGeometry {
         }
     }
 
-/// Accumulates the `n` points' `d_out` (F floats each at `d_out[i * ld +
+    /// Accumulates the `n` points' `d_out` (F floats each at `d_out[i * ld +
     /// col]`) into the level's gradient `g` at the corners `idx` with the
     /// weights `w` (corner-major), in point order.
     #[inline(always)]
@@ -903,7 +903,7 @@ impl GridGeometry {
         }
     }
 
-fn bwd<const NC: usize, const F: usize>(&self, d_out: &[f32], ld: usize, grad: &mut [f32], s: &GridScratch) {
+    fn bwd<const NC: usize, const F: usize>(&self, d_out: &[f32], ld: usize, grad: &mut [f32], s: &GridScratch) {
         let n = s.n;
         for (l, level) in self.levels.iter().enumerate() {
             let g = &mut grad[level.offset..level.offset + level.entries as usize * F];
