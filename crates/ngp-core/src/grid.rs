@@ -339,6 +339,17 @@ fn floor_i32(p: f32) -> i32 {
 /// 32 and 64, and beats prefetching a whole level before its gather.
 const PREFETCH_AHEAD: usize = 16;
 
+/// One level's backward: the level, the points and their dL/d encoding
+/// (`ld` floats a row), as [`GridGeometry::backward_level`] takes them.
+#[derive(Clone, Copy)]
+struct LevelJob<'a> {
+    l: usize,
+    pos: &'a [f32],
+    n: usize,
+    d_out: &'a [f32],
+    ld: usize,
+}
+
 /// Points whose corners [`GridGeometry::backward_level`] computes at a
 /// time: their indices and weights (8 corners x 8 bytes x 1024 = 64 KiB in
 /// 3D) stay in L2 between the computation and the scatter.
@@ -800,85 +811,67 @@ impl GridGeometry {
         let level = &self.levels[l];
         assert!(pos.len() >= n * self.dims && g.len() == level.entries as usize * self.features);
         assert!(n == 0 || d_out.len() >= (n - 1) * ld + self.n_output_dims());
+        let job = LevelJob { l, pos, n, d_out, ld };
         match (self.dims, self.lattice) {
-            (2, Lattice::Cubic) => self.bwd_level_dims::<2, 4, false>(l, pos, n, d_out, ld, g, s),
-            (3, Lattice::Cubic) => self.bwd_level_dims::<3, 8, false>(l, pos, n, d_out, ld, g, s),
-            (2, Lattice::Simplex) => self.bwd_level_dims::<2, 3, true>(l, pos, n, d_out, ld, g, s),
-            (3, Lattice::Simplex) => self.bwd_level_dims::<3, 4, true>(l, pos, n, d_out, ld, g, s),
+            (2, Lattice::Cubic) => self.bwd_level_dims::<2, 4, false>(job, g, s),
+            (3, Lattice::Cubic) => self.bwd_level_dims::<3, 8, false>(job, g, s),
+            (2, Lattice::Simplex) => self.bwd_level_dims::<2, 3, true>(job, g, s),
+            (3, Lattice::Simplex) => self.bwd_level_dims::<3, 4, true>(job, g, s),
             _ => unreachable!("validated configuration"),
         }
     }
 
     /// [`backward_level`](Self::backward_level) for `D` dimensions and `NC` corners.
-    #[allow(clippy::too_many_arguments)]
     fn bwd_level_dims<const D: usize, const NC: usize, const SIMPLEX: bool>(
         &self,
-        l: usize,
-        pos: &[f32],
-        n: usize,
-        d_out: &[f32],
-        ld: usize,
+        job: LevelJob,
         g: &mut [f32],
         s: &mut GridScratch,
     ) {
         match self.features {
-            1 => self.bwd_level::<D, NC, 1, SIMPLEX>(l, pos, n, d_out, ld, g, s),
-            2 => self.bwd_level::<D, NC, 2, SIMPLEX>(l, pos, n, d_out, ld, g, s),
-            4 => self.bwd_level::<D, NC, 4, SIMPLEX>(l, pos, n, d_out, ld, g, s),
-            8 => self.bwd_level::<D, NC, 8, SIMPLEX>(l, pos, n, d_out, ld, g, s),
+            1 => self.bwd_level::<D, NC, 1, SIMPLEX>(job, g, s),
+            2 => self.bwd_level::<D, NC, 2, SIMPLEX>(job, g, s),
+            4 => self.bwd_level::<D, NC, 4, SIMPLEX>(job, g, s),
+            8 => self.bwd_level::<D, NC, 8, SIMPLEX>(job, g, s),
             _ => unreachable!("validated configuration"),
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn bwd_level<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
         &self,
-        l: usize,
-        pos: &[f32],
-        n: usize,
-        d_out: &[f32],
-        ld: usize,
+        job: LevelJob,
         g: &mut [f32],
         s: &mut GridScratch,
     ) {
         #[cfg(target_arch = "x86_64")]
         if !crate::simd_disabled() && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU supports AVX2 and FMA (checked above).
-            unsafe { self.bwd_level_avx2::<D, NC, F, SIMPLEX>(l, pos, n, d_out, ld, g, s) };
+            unsafe { self.bwd_level_avx2::<D, NC, F, SIMPLEX>(job, g, s) };
             return;
         }
-        self.bwd_level_impl::<D, NC, F, SIMPLEX>(l, pos, n, d_out, ld, g, s)
+        self.bwd_level_impl::<D, NC, F, SIMPLEX>(job, g, s)
     }
 
     /// The same code compiled for AVX2 + FMA (chosen at run time).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
     unsafe fn bwd_level_avx2<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
         &self,
-        l: usize,
-        pos: &[f32],
-        n: usize,
-        d_out: &[f32],
-        ld: usize,
+        job: LevelJob,
         g: &mut [f32],
         s: &mut GridScratch,
     ) {
-        self.bwd_level_impl::<D, NC, F, SIMPLEX>(l, pos, n, d_out, ld, g, s)
+        self.bwd_level_impl::<D, NC, F, SIMPLEX>(job, g, s)
     }
 
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
     fn bwd_level_impl<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool>(
         &self,
-        l: usize,
-        pos: &[f32],
-        n: usize,
-        d_out: &[f32],
-        ld: usize,
+        job: LevelJob,
         g: &mut [f32],
         s: &mut GridScratch,
     ) {
+        let LevelJob { l, pos, n, d_out, ld } = job;
         let level = &self.levels[l];
         let m_max = LEVEL_POINTS.min(n);
         s.idx.resize(m_max * NC, 0);
