@@ -1192,6 +1192,14 @@ mod tests {
             let mut a = vec![f32::NAN; n * no];
             let mut b = vec![f32::NAN; n * no];
             g.forward(&params, &pos, n, &mut a, no, &mut GridScratch::default());
+            // The no-grad forward (what training runs now, the backward
+            // recomputing the corners) is the same sums bit for bit.
+            let mut c = vec![f32::NAN; n * no];
+            g.forward(&params, &pos, n, &mut c, no, &mut GridScratch::no_grad());
+            assert_eq!(
+                a.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                c.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
             let s = &mut GridScratch::default();
             match (dims, f, lattice) {
                 (3, 2, Lattice::Cubic) => g.fwd_impl::<3, 8, 2, false, false>(&params, &pos, n, &mut b, no, s),
