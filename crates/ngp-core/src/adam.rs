@@ -186,8 +186,8 @@ impl Adam {
                 )
             };
             let all = gp.iter().map(|g| unsafe { std::slice::from_raw_parts_mut(g.get().add(s), len) });
-            let gs: Vec<&mut [f32]> = if filled { all.take(1).collect() } else { all.collect() };
-            let mut gs = gs;
+            // A filled level's gradient is in the first buffer only.
+            let mut gs: Vec<&mut [f32]> = if filled { all.take(1).collect() } else { all.collect() };
             if let Task::Level(l, ..) = task {
                 fill(l, &mut *gs[0]);
             }
