@@ -6,7 +6,7 @@ use std::time::Instant;
 use crate::adam::Adam;
 use crate::config::{AdamConfig, HashGridConfig};
 use crate::field::{NerfField, NerfScratch};
-use crate::field_block::{BLOCK, fill_level};
+use crate::field_block::{BLOCK, step_by_level};
 use crate::parallel::SyncSlice;
 use crate::parallel::Workers;
 use crate::rng::Pcg32;
@@ -66,7 +66,6 @@ pub fn bench_nerf_field(grid: &HashGridConfig, batch: usize, min_seconds: f64) -
     // As the image trainer trains (crate::field_block): level-major blocks,
     // the networks' backward per worker, then the grid's by level inside
     // Adam's step.
-    let levels = field.grid.level_ranges(0);
     let step = |params: &mut Vec<f32>, adam: &mut Adam, workers: &mut Workers<NerfScratch>| {
         let p: &[f32] = params;
         workers.run(batch, batch, |w, s, n| {
@@ -95,7 +94,7 @@ pub fn bench_nerf_field(grid: &HashGridConfig, batch: usize, min_seconds: f64) -
         let (mut grads, scratch) = workers.grads_and_scratch();
         let parts: Vec<(&[f32], &[f32])> =
             ranges.iter().zip(&scratch).map(|(&(s, n), sc)| (&pos[s * 3..(s + n) * 3], &sc.d_enc[..])).collect();
-        adam.step_filling(&cfg, &groups, params, &mut grads, &levels, |l, g| fill_level(&field.grid, &parts, l, g));
+        step_by_level(adam, &cfg, &groups, params, &mut grads, &field.grid, &parts);
     };
 
     step(&mut params, &mut adam, &mut workers);

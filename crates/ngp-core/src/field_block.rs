@@ -15,8 +15,8 @@
 //! Backward: [`ImageField::train_mlps`] and [`NerfField::train_mlps`] leave
 //! every sample's dL/d encoding in the worker's scratch and add only the
 //! MLPs' gradients; the grid's backward then runs one level per task over
-//! every worker's samples ([`fill_level`], from
-//! [`Adam::step_filling`](crate::adam::Adam::step_filling)), and Adam
+//! every worker's samples ([`fill_level`] inside
+//! [`Adam::step_filling`], through [`step_by_level`]), and Adam
 //! updates the level while its gradient is in the cache. Against a
 //! gradient buffer per worker summed by Adam, that is one hash-table
 //! gradient instead of one per worker streamed through DRAM and summed, no
@@ -24,6 +24,8 @@
 //! grid gradient that adds every sample in sample order whatever the
 //! thread count. docs/BENCHMARKS.md has the measured gains.
 
+use crate::adam::{Adam, ParamGroup};
+use crate::config::AdamConfig;
 use crate::field::{ImageField, ImageScratch, NerfField, NerfScratch};
 use crate::grid::{GridGeometry, GridScratch};
 use crate::parallel::CHUNK;
@@ -54,6 +56,23 @@ pub fn fill_level(grid: &GridGeometry, parts: &[(&[f32], &[f32])], l: usize, g: 
         assert_eq!(d_enc.len(), n * ne, "positions and gradients of one part");
         grid.backward_level(l, pos, n, d_enc, ne, g, &mut s);
     }
+}
+
+/// Adam's step with the grid's backward by level: each level of `grid`
+/// (whose parameters come first in the field's) filled from `parts`
+/// ([`fill_level`]) and updated inside [`Adam::step_filling`]; the rest of
+/// the parameters from the workers' `grads`, as [`Adam::step`] does.
+pub fn step_by_level(
+    adam: &mut Adam,
+    cfg: &AdamConfig,
+    groups: &[ParamGroup],
+    params: &mut [f32],
+    grads: &mut [&mut [f32]],
+    grid: &GridGeometry,
+    parts: &[(&[f32], &[f32])],
+) {
+    let levels = grid.level_ranges(0);
+    adam.step_filling(cfg, groups, params, grads, &levels, |l, g| fill_level(grid, parts, l, g));
 }
 
 impl ImageField {

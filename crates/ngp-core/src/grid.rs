@@ -334,9 +334,9 @@ fn floor_i32(p: f32) -> i32 {
 /// How many points ahead of the one being gathered (or scattered) the
 /// table entries are prefetched: far enough to hide a last-level-cache or
 /// DRAM access behind the work on the points in between, near enough that
-/// the prefetched lines are still in L1 when their point comes. Measured
-/// on a 2-core AMD EPYC (AVX2, 32 MB L3; docs/BENCHMARKS.md): 16 beats 8,
-/// 32 and 64, and beats prefetching a whole level before its gather.
+/// the prefetched lines are still in L1 when their point comes. Chosen on
+/// a 2-core AMD EPYC (AVX2, 32 MB L3) against 8, 32 and prefetching a whole
+/// level before its gather (docs/BENCHMARKS.md, 2026-12-22).
 const PREFETCH_AHEAD: usize = 16;
 
 /// One level's backward: the level, the points and their dL/d encoding
@@ -376,6 +376,25 @@ fn prefetch_corners<const NC: usize, const F: usize>(table: &[f32], idx: &[u32],
         for c in 0..NC {
             prefetch(table.as_ptr().wrapping_add(idx[c * n + i] as usize * F));
         }
+    }
+}
+
+/// The corners of `n` points at `level` on the lattice `SIMPLEX` names:
+/// [`simplex_corners`] or [`cubic_corners`].
+#[inline(always)]
+fn level_corners<const D: usize, const NC: usize, const SIMPLEX: bool>(
+    level: &GridLevel,
+    pos_t: &[f32],
+    n: usize,
+    base: &mut [u32],
+    frac: &mut [f32],
+    idx: &mut [u32],
+    w: &mut [f32],
+) {
+    if SIMPLEX {
+        simplex_corners::<D, NC>(level, pos_t, n, base, frac, idx, w);
+    } else {
+        cubic_corners::<D, NC>(level, pos_t, n, base, frac, idx, w);
     }
 }
 
@@ -735,11 +754,7 @@ impl GridGeometry {
             let slot = l % slots;
             let idx = &mut s.idx[slot * n * NC..(slot + 1) * n * NC];
             let w = &mut s.w[slot * n * NC..(slot + 1) * n * NC];
-            if SIMPLEX {
-                simplex_corners::<D, NC>(level, &s.pos_t, n, &mut s.base, &mut s.frac, idx, w);
-            } else {
-                cubic_corners::<D, NC>(level, &s.pos_t, n, &mut s.base, &mut s.frac, idx, w);
-            }
+            level_corners::<D, NC, SIMPLEX>(level, &s.pos_t, n, &mut s.base, &mut s.frac, idx, w);
             let mut i0 = 0;
             #[cfg(target_arch = "x86_64")]
             if AVX2 && F == 2 {
@@ -887,11 +902,7 @@ impl GridGeometry {
                 }
             }
             let (idx, w) = (&mut s.idx[..m * NC], &mut s.w[..m * NC]);
-            if SIMPLEX {
-                simplex_corners::<D, NC>(level, &s.pos_t, m, &mut s.base, &mut s.frac, idx, w);
-            } else {
-                cubic_corners::<D, NC>(level, &s.pos_t, m, &mut s.base, &mut s.frac, idx, w);
-            }
+            level_corners::<D, NC, SIMPLEX>(level, &s.pos_t, m, &mut s.base, &mut s.frac, idx, w);
             Self::scatter_level::<NC, F>(idx, w, m, &d_out[a * ld..], ld, l * F, g);
         }
     }

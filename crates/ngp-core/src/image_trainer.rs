@@ -8,7 +8,7 @@ use crate::adam::{Adam, ParamGroup};
 use crate::config::ImageConfig;
 use crate::error::{NgpError, Result};
 use crate::field::{ImageField, ImageScratch};
-use crate::field_block::{chunks, fill_level};
+use crate::field_block::{chunks, step_by_level};
 use crate::image_io::{LinearImage, linear_to_srgb, mse_to_psnr, psnr};
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
@@ -188,14 +188,10 @@ impl ImageTrainer {
         let loss = self.workers.take_loss() / (batch * 3) as f64;
         let mse = self.workers.workers.iter_mut().map(|w| std::mem::take(&mut w.scratch.mse)).sum::<f64>()
             / (batch * 3) as f64;
-        let levels = self.model.field.grid.level_ranges(0);
         let (mut grads, scratch) = self.workers.grads_and_scratch();
         let parts: Vec<(&[f32], &[f32])> = scratch.iter().map(|w| (&w.pos[..], &w.s.d_enc[..])).collect();
-        let grid = &self.model.field.grid;
-        let cfg = &self.model.config.optimizer;
-        self.adam.step_filling(cfg, &self.groups, &mut self.model.params, &mut grads, &levels, |l, g| {
-            fill_level(grid, &parts, l, g)
-        });
+        let ImageModel { field, params, config, .. } = &mut self.model;
+        step_by_level(&mut self.adam, &config.optimizer, &self.groups, params, &mut grads, &field.grid, &parts);
         self.model.step += 1;
         self.samples_trained += batch as u64;
         (loss, mse)

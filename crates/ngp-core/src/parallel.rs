@@ -41,10 +41,9 @@ impl<S: Default + Send> Workers<S> {
     /// Runs `f(worker, start, len)` over `[0, n)` in chunks of at most `chunk`.
     pub fn run(&mut self, n: usize, chunk: usize, f: impl Fn(&mut Worker<S>, usize, usize) + Sync) {
         let nw = self.workers.len();
-        let per = n.div_ceil(nw);
         self.workers.par_iter_mut().enumerate().for_each(|(wi, w)| {
-            let start = (wi * per).min(n);
-            let end = ((wi + 1) * per).min(n);
+            let (start, len) = worker_range(wi, nw, n);
+            let end = start + len;
             let mut s = start;
             while s < end {
                 let len = chunk.min(end - s);
@@ -57,8 +56,8 @@ impl<S: Default + Send> Workers<S> {
     /// The sample range `[start, start + len)` each worker is given by
     /// [`run`](Self::run) over `[0, n)`, in worker order.
     pub fn ranges(&self, n: usize) -> Vec<(usize, usize)> {
-        let per = n.div_ceil(self.workers.len());
-        (0..self.workers.len()).map(|wi| ((wi * per).min(n), ((wi + 1) * per).min(n) - (wi * per).min(n))).collect()
+        let nw = self.workers.len();
+        (0..nw).map(|wi| worker_range(wi, nw, n)).collect()
     }
 
     /// The workers' gradient buffers and, beside them, their scratch (for
@@ -76,6 +75,13 @@ impl<S: Default + Send> Workers<S> {
     pub fn take_loss(&mut self) -> f64 {
         self.workers.iter_mut().map(|w| std::mem::take(&mut w.loss)).sum()
     }
+}
+
+/// Worker `wi` of `nw`'s contiguous part of `[0, n)`: (start, len).
+fn worker_range(wi: usize, nw: usize, n: usize) -> (usize, usize) {
+    let per = n.div_ceil(nw);
+    let start = (wi * per).min(n);
+    (start, ((wi + 1) * per).min(n) - start)
 }
 
 /// A shared output slice that workers fill at disjoint ranges: its start

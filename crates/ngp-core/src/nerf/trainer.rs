@@ -23,7 +23,7 @@ use super::step::{BatchCounts, NerfOps, NerfSchedule};
 use crate::adam::{Adam, ParamGroup};
 use crate::config::AdamConfig;
 use crate::field::NerfScratch;
-use crate::field_block::fill_level;
+use crate::field_block::step_by_level;
 use crate::image_io::mse_to_psnr;
 use crate::parallel::{CHUNK, SyncSlice, Workers};
 use crate::progress::{Budget, Progress};
@@ -496,12 +496,9 @@ impl NerfOps for NerfTrainer {
     fn optimize(&mut self, _step: u32) -> Result<(), Infallible> {
         self.step_proposals();
         let NerfModel { field, params, config, .. } = &mut self.model;
-        let (grid, levels) = (field.grid(), field.grid().level_ranges(0));
         let (mut grads, scratch) = self.workers.grads_and_scratch();
         let parts: Vec<(&[f32], &[f32])> = scratch.iter().map(|w| (&w.fill_pos[..], &w.fill_d_enc[..])).collect();
-        self.adam.step_filling(&config.optimizer, &self.groups, params, &mut grads, &levels, |l, g| {
-            fill_level(grid, &parts, l, g)
-        });
+        step_by_level(&mut self.adam, &config.optimizer, &self.groups, params, &mut grads, field.grid(), &parts);
         self.model.step += 1;
         Ok(())
     }
