@@ -350,10 +350,39 @@ struct LevelJob<'a> {
     ld: usize,
 }
 
-/// Points whose corners [`GridGeometry::backward_level`] computes at a
-/// time: their indices and weights (8 corners x 8 bytes x 1024 = 64 KiB in
-/// 3D) stay in L2 between the computation and the scatter.
-pub const LEVEL_POINTS: usize = 1024;
+/// Points whose corners [`GridGeometry::backward_level`] and the inference
+/// forward compute at a time: their indices and weights (8 corners x 8
+/// bytes x 512 = 32 KiB in 3D) stay in L1/L2 beside the table lines being
+/// read or written. On a 2-core AMD EPYC (32 KiB L1, 512 KiB L2 per core),
+/// 512 against 1024 made one level's backward x1.5 and the forward x1.15
+/// (256 and 384 no better; docs/BENCHMARKS.md, 2026-12-23).
+pub const LEVEL_POINTS: usize = 512;
+
+/// The runs of [`LEVEL_POINTS`] points among `n`: (first point, points).
+fn level_runs(n: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..n).step_by(LEVEL_POINTS).map(move |a| (a, LEVEL_POINTS.min(n - a)))
+}
+
+/// `pos` (`n` points of `D` coordinates) as structure of arrays run by run
+/// ([`level_runs`]): coordinate d of point a + i of run (a, m) at `a * D +
+/// d * m + i`, so that each run's per-level loops vectorise.
+fn runs_soa<const D: usize>(pos: &[f32], n: usize, pos_t: &mut Vec<f32>) {
+    pos_t.resize(D * n, 0.0);
+    for (a, m) in level_runs(n) {
+        soa_run::<D>(pos, a, m, &mut pos_t[a * D..(a + m) * D]);
+    }
+}
+
+/// Points `a .. a + m` of `pos` as structure of arrays: coordinate d of
+/// point a + i at `dst[d * m + i]`.
+#[inline(always)]
+fn soa_run<const D: usize>(pos: &[f32], a: usize, m: usize, dst: &mut [f32]) {
+    for i in 0..m {
+        for d in 0..D {
+            dst[d * m + i] = pos[(a + i) * D + d];
+        }
+    }
+}
 
 /// Prefetches the line holding `p` into every cache level.
 #[inline(always)]
@@ -722,10 +751,11 @@ impl GridGeometry {
 
     /// Per level: cells and fractions of all points (structure of arrays),
     /// then each corner's index and weight over all points (vectorisable
-    /// loops), then the gather (AVX2 for F = 2), prefetching the corners of
-    /// the point [`PREFETCH_AHEAD`] points on. Measured on a 2-core Xeon: a
-    /// pipeline that prefetches level l + 1 while gathering level l is no
-    /// faster (tried twice).
+    /// loops), then the gather ([`Self::gather_level`]); every level's
+    /// corners are kept for [`Self::backward`]. A no-grad scratch takes
+    /// [`Self::fwd_no_grad`] instead. Measured on a 2-core Xeon: a pipeline
+    /// that prefetches level l + 1 while gathering level l is no faster
+    /// (tried twice).
     #[inline(always)]
     fn fwd_impl<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool, const AVX2: bool>(
         &self,
@@ -736,7 +766,10 @@ impl GridGeometry {
         ld: usize,
         s: &mut GridScratch,
     ) {
-        let slots = if s.no_grad { 1 } else { self.levels.len() };
+        if s.no_grad {
+            return self.fwd_no_grad::<D, NC, F, SIMPLEX, AVX2>(params, pos, n, out, ld, s);
+        }
+        let slots = self.levels.len();
         s.n = n;
         s.idx.resize(slots * n * NC, 0);
         s.w.resize(slots * n * NC, 0.0);
@@ -751,30 +784,79 @@ impl GridGeometry {
         }
         for (l, level) in self.levels.iter().enumerate() {
             let table = &params[level.offset..level.offset + level.entries as usize * F];
-            let slot = l % slots;
-            let idx = &mut s.idx[slot * n * NC..(slot + 1) * n * NC];
-            let w = &mut s.w[slot * n * NC..(slot + 1) * n * NC];
+            let idx = &mut s.idx[l * n * NC..(l + 1) * n * NC];
+            let w = &mut s.w[l * n * NC..(l + 1) * n * NC];
             level_corners::<D, NC, SIMPLEX>(level, &s.pos_t, n, &mut s.base, &mut s.frac, idx, w);
-            let mut i0 = 0;
-            #[cfg(target_arch = "x86_64")]
-            if AVX2 && F == 2 {
-                // SAFETY: AVX2 is enabled in this instantiation (fwd_avx2);
-                // every index is < level.entries and `table` holds entries * 2 floats.
-                i0 = unsafe { gather2_avx2::<NC>(table, idx, w, n, out, ld, l * F) };
+            Self::gather_level::<NC, F, AVX2>(table, idx, w, n, out, ld, l * F);
+        }
+    }
+
+    /// The inference forward ([`GridScratch::no_grad`]): level by level,
+    /// the corners of [`LEVEL_POINTS`] points at a time, so that their
+    /// indices and weights stay in L1 beside the table lines being read.
+    #[inline(always)]
+    fn fwd_no_grad<const D: usize, const NC: usize, const F: usize, const SIMPLEX: bool, const AVX2: bool>(
+        &self,
+        params: &[f32],
+        pos: &[f32],
+        n: usize,
+        out: &mut [f32],
+        ld: usize,
+        s: &mut GridScratch,
+    ) {
+        let m_max = LEVEL_POINTS.min(n);
+        s.n = n;
+        s.idx.resize(m_max * NC, 0);
+        s.w.resize(m_max * NC, 0.0);
+        s.base.resize(D * m_max, 0);
+        s.frac.resize(D * m_max, 0.0);
+        runs_soa::<D>(pos, n, &mut s.pos_t);
+        for (l, level) in self.levels.iter().enumerate() {
+            let table = &params[level.offset..level.offset + level.entries as usize * F];
+            for (a, m) in level_runs(n) {
+                let (idx, w) = (&mut s.idx[..m * NC], &mut s.w[..m * NC]);
+                let pos_t = &s.pos_t[a * D..(a + m) * D];
+                level_corners::<D, NC, SIMPLEX>(level, pos_t, m, &mut s.base, &mut s.frac, idx, w);
+                Self::gather_level::<NC, F, AVX2>(table, idx, w, m, &mut out[a * ld..], ld, l * F);
             }
-            for i in i0..n {
-                prefetch_corners::<NC, F>(table, idx, n, i + PREFETCH_AHEAD);
-                let mut acc = [0f32; F];
-                for c in 0..NC {
-                    let k = idx[c * n + i] as usize * F;
-                    let wt = w[c * n + i];
-                    let e = &table[k..k + F];
-                    for f in 0..F {
-                        acc[f] += wt * e[f];
-                    }
+        }
+    }
+
+    /// Writes the `n` points' interpolated features of one level (F floats
+    /// at `out[i * ld + col]`) from `table` at the corners `idx` with the
+    /// weights `w` (corner-major), prefetching the corners of the point
+    /// [`PREFETCH_AHEAD`] points on; AVX2 for F = 2.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn gather_level<const NC: usize, const F: usize, const AVX2: bool>(
+        table: &[f32],
+        idx: &[u32],
+        w: &[f32],
+        n: usize,
+        out: &mut [f32],
+        ld: usize,
+        col: usize,
+    ) {
+        let mut i0 = 0;
+        #[cfg(target_arch = "x86_64")]
+        if AVX2 && F == 2 {
+            // SAFETY: AVX2 is enabled in this instantiation (fwd_avx2); every
+            // index is < the level's entries and `table` holds entries * 2
+            // floats.
+            i0 = unsafe { gather2_avx2::<NC>(table, idx, w, n, out, ld, col) };
+        }
+        for i in i0..n {
+            prefetch_corners::<NC, F>(table, idx, n, i + PREFETCH_AHEAD);
+            let mut acc = [0f32; F];
+            for c in 0..NC {
+                let k = idx[c * n + i] as usize * F;
+                let wt = w[c * n + i];
+                let e = &table[k..k + F];
+                for f in 0..F {
+                    acc[f] += wt * e[f];
                 }
-                out[i * ld + l * F..i * ld + l * F + F].copy_from_slice(&acc);
             }
+            out[i * ld + col..i * ld + col + F].copy_from_slice(&acc);
         }
     }
 
@@ -894,13 +976,8 @@ impl GridGeometry {
         s.base.resize(D * m_max, 0);
         s.frac.resize(D * m_max, 0.0);
         s.pos_t.resize(D * m_max, 0.0);
-        for a in (0..n).step_by(LEVEL_POINTS) {
-            let m = LEVEL_POINTS.min(n - a);
-            for i in 0..m {
-                for d in 0..D {
-                    s.pos_t[d * m + i] = pos[(a + i) * D + d];
-                }
-            }
+        for (a, m) in level_runs(n) {
+            soa_run::<D>(pos, a, m, &mut s.pos_t[..D * m]);
             let (idx, w) = (&mut s.idx[..m * NC], &mut s.w[..m * NC]);
             level_corners::<D, NC, SIMPLEX>(level, &s.pos_t, m, &mut s.base, &mut s.frac, idx, w);
             Self::scatter_level::<NC, F>(idx, w, m, &d_out[a * ld..], ld, l * F, g);
@@ -1197,7 +1274,7 @@ mod tests {
             let g = GridGeometry::new(&HashGridConfig { lattice, ..cfg(8, 12, 8, 1.7, f) }, dims);
             let mut rng = Pcg32::new(77, 1);
             let params: Vec<f32> = (0..g.n_params).map(|_| rng.uniform(-1.0, 1.0)).collect();
-            let n = 103; // not a multiple of 4
+            let n = LEVEL_POINTS + 103; // runs of LEVEL_POINTS and a rest, not a multiple of 4
             let pos: Vec<f32> = (0..n * dims).map(|_| rng.next_f32()).collect();
             let no = g.n_output_dims();
             let mut a = vec![f32::NAN; n * no];

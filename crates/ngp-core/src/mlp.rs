@@ -142,6 +142,39 @@ fn gemm(
     }
 }
 
+/// `g += dz^T x` for layer `l` over `n` samples (`dz` is `n x l.n_out`,
+/// `x[s * ldx + i]`): the unpacked AVX2 kernel (`crate::mlp_grad`) where
+/// the forward runs on AVX2, `matrixmultiply` otherwise (the AVX-512
+/// machines keep it until the kernel is measured there).
+fn weight_grad(kernel: Kernel, n: usize, l: Layer, dz: &[f32], x: &[f32], ldx: usize, g: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx2 {
+        assert!(Kernel::Avx2.available());
+        // SAFETY: the CPU supports AVX2 and FMA (asserted above); the kernel
+        // asserts the bounds of its slices itself.
+        unsafe { crate::mlp_grad::weight_grad(n, l.n_in, l.n_out, dz, l.n_out, x, ldx, g) };
+        return;
+    }
+    let _ = kernel;
+    gemm(l.n_out, n, l.n_in, dz, 1, l.n_out, x, ldx, 1, 1.0, g, l.n_in);
+}
+
+/// `dx = dz W` for layer `l` over `n` samples (`dz` is `n x l.n_out`, `dx`
+/// `n x l.n_in`): the forward's microkernel where it runs on AVX2
+/// (`wt` is its scratch), `matrixmultiply` otherwise.
+fn input_grad(kernel: Kernel, n: usize, l: Layer, dz: &[f32], w: &[f32], dx: &mut [f32], wt: &mut Vec<f32>) {
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx2 {
+        assert!(Kernel::Avx2.available());
+        // SAFETY: the CPU supports AVX2 and FMA (asserted above); the kernel
+        // asserts the bounds of its slices itself.
+        unsafe { x86_avx2::times_avx2(n, l.n_out, l.n_in, dz, l.n_out, w, dx, wt) };
+        return;
+    }
+    let _ = (kernel, wt);
+    gemm(n, l.n_out, l.n_in, dz, l.n_out, 1, w, l.n_in, 1, 0.0, dx, l.n_in);
+}
+
 /// The code that evaluates a forward layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Kernel {
@@ -516,18 +549,37 @@ mod x86_avx2 {
         assert!(ldx >= n_in && x.len() >= (n - 1) * ldx + n_in);
         assert!(y.len() >= n * n_out);
         let (off, ldw) = transpose(w, n_in, n_out, buf);
-        let wt = &buf[off..off + n_in * ldw];
-        let p = Panel { x, ldx, n_in, wt, ldw, n_out, relu };
-        // Column blocks of up to 16 (2 vectors): 6 x 2 accumulators, the
-        // classic AVX2 GEMM block.
-        let mut c0 = 0;
-        while c0 < n_out {
-            match (n_out - c0).min(16).div_ceil(8) {
-                1 => p.cols::<1, 12>(n, c0, y),
-                _ => p.cols::<2, 6>(n, c0, y),
-            }
-            c0 += 16;
+        Panel { x, ldx, n_in, wt: &buf[off..off + n_in * ldw], ldw, n_out, relu }.run(n, y);
+    }
+
+    /// `y = x B` for `n` rows of `x` (`x[r * ldx + k]`, k < n_k) and `B`
+    /// row-major `n_k x n_c`, any shape: the forward's microkernel on `B`
+    /// copied into `buf` with its rows padded to 8 (the layer backward's
+    /// `dz W`).
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn times_avx2(
+        n: usize,
+        n_k: usize,
+        n_c: usize,
+        x: &[f32],
+        ldx: usize,
+        b: &[f32],
+        y: &mut [f32],
+        buf: &mut Vec<f32>,
+    ) {
+        if n == 0 || n_c == 0 {
+            return;
         }
+        assert!(ldx >= n_k && x.len() >= (n - 1) * ldx + n_k);
+        assert!(y.len() >= n * n_c && b.len() >= n_k * n_c);
+        let ldb = n_c.div_ceil(8) * 8;
+        buf.clear();
+        buf.resize(n_k * ldb, 0.0);
+        for (dst, src) in buf.chunks_exact_mut(ldb).zip(b.chunks_exact(n_c)) {
+            dst[..n_c].copy_from_slice(src);
+        }
+        Panel { x, ldx, n_in: n_k, wt: buf, ldw: ldb, n_out: n_c, relu: false }.run(n, y);
     }
 
     /// One layer's operands.
@@ -542,6 +594,20 @@ mod x86_avx2 {
     }
 
     impl Panel<'_> {
+        /// All `n` rows: column blocks of up to 16 (2 vectors), 6 x 2
+        /// accumulators, the classic AVX2 GEMM block.
+        #[target_feature(enable = "avx2,fma")]
+        fn run(&self, n: usize, y: &mut [f32]) {
+            let mut c0 = 0;
+            while c0 < self.n_out {
+                match (self.n_out - c0).min(16).div_ceil(8) {
+                    1 => self.cols::<1, 12>(n, c0, y),
+                    _ => self.cols::<2, 6>(n, c0, y),
+                }
+                c0 += 16;
+            }
+        }
+
         /// Columns `c0 .. c0 + 8 NV` (clipped to n_out) of all `n` rows.
         #[target_feature(enable = "avx2,fma")]
         #[inline]
@@ -708,6 +774,22 @@ impl Mlp {
         d_x: Option<&mut [f32]>,
         s: &mut MlpScratch,
     ) {
+        self.backward_with(Kernel::best(), params, x, ldx, d_out, grad, d_x, s);
+    }
+
+    /// [`Mlp::backward`] with the given kernel (tests compare them).
+    #[allow(clippy::too_many_arguments)]
+    fn backward_with(
+        &self,
+        kernel: Kernel,
+        params: &[f32],
+        x: &[f32],
+        ldx: usize,
+        d_out: &[f32],
+        grad: &mut [f32],
+        d_x: Option<&mut [f32]>,
+        s: &mut MlpScratch,
+    ) {
         assert!(!s.ran_bf16, "MLP backward after a bfloat16 inference forward");
         let n = s.n;
         let nl = self.layers.len();
@@ -722,30 +804,16 @@ impl Mlp {
             let l = self.layers[li];
             let w = &params[l.offset..l.offset + l.n_in * l.n_out];
             let (inp, ld) = if li == 0 { (x, ldx) } else { (s.acts[li - 1].as_slice(), l.n_in) };
-            // dW += dz^T X
-            gemm(
-                l.n_out,
-                n,
-                l.n_in,
-                &dz,
-                1,
-                l.n_out,
-                inp,
-                ld,
-                1,
-                1.0,
-                &mut grad[l.offset..l.offset + l.n_in * l.n_out],
-                l.n_in,
-            );
+            weight_grad(kernel, n, l, &dz, inp, ld, &mut grad[l.offset..l.offset + l.n_in * l.n_out]);
             if li == 0 {
                 if let Some(dx) = d_x.take() {
-                    gemm(n, l.n_out, l.n_in, &dz, l.n_out, 1, w, l.n_in, 1, 0.0, dx, l.n_in);
+                    input_grad(kernel, n, l, &dz, w, dx, &mut s.wt);
                 }
                 break;
             }
             // d(prev act) = dz W, then through the hidden activation.
             dnext.resize(n * l.n_in, 0.0);
-            gemm(n, l.n_out, l.n_in, &dz, l.n_out, 1, w, l.n_in, 1, 0.0, &mut dnext, l.n_in);
+            input_grad(kernel, n, l, &dz, w, &mut dnext, &mut s.wt);
             let a = self.act_of(li - 1);
             for (d, y) in dnext.iter_mut().zip(&s.acts[li - 1]) {
                 *d *= activation_grad(a, *y);
@@ -899,6 +967,48 @@ mod tests {
             }
         }
         eprintln!("simd_forward_matches_gemm: {cases} cases over {kernels:?}");
+    }
+
+    /// The backward on every SIMD kernel against the matrixmultiply path:
+    /// weight gradients (added to a gradient that holds values) and dL/dx,
+    /// for widths around the 8-wide vectors, strided input, every hidden
+    /// activation.
+    #[test]
+    fn simd_backward_matches_gemm() {
+        let kernels: Vec<Kernel> = [Kernel::Avx512, Kernel::Avx2].into_iter().filter(|k| k.available()).collect();
+        let acts = [Activation::ReLU, Activation::Sigmoid, Activation::Softplus];
+        let mut rng = Pcg32::new(6, 2);
+        let close = |p: f32, q: f32| (p - q).abs() <= 1e-5 * (1.0 + p.abs());
+        for &kernel in &kernels {
+            for (k, (n_in, width, n_out)) in
+                [(1, 16, 1), (3, 17, 3), (31, 64, 3), (32, 64, 16), (9, 33, 64), (64, 64, 130)].into_iter().enumerate()
+            {
+                let cfg =
+                    MlpConfig { n_neurons: width, n_hidden_layers: 2, activation: acts[k % 3], ..Default::default() };
+                let mlp = Mlp::new(&cfg, n_in, n_out);
+                let mut params = vec![0f32; mlp.n_params];
+                mlp.init_params(&mut params, &mut rng);
+                let n = [1, 7, 256][k % 3];
+                let ldx = n_in + k % 2;
+                let x: Vec<f32> = (0..n * ldx).map(|_| rng.uniform(-2.0, 2.0)).collect();
+                let d: Vec<f32> = (0..n * n_out).map(|_| rng.uniform(-1.0, 1.0)).collect();
+                let g0: Vec<f32> = (0..mlp.n_params).map(|_| rng.uniform(-1.0, 1.0)).collect();
+                let run = |kern: Kernel| {
+                    let mut s = MlpScratch::default();
+                    let (mut g, mut dx) = (g0.clone(), vec![0f32; n * n_in]);
+                    mlp.forward_with(kern, &params, &x, ldx, n, &mut s);
+                    mlp.backward_with(kern, &params, &x, ldx, &d, &mut g, Some(&mut dx), &mut s);
+                    (g, dx)
+                };
+                let (want, got) = (run(Kernel::Gemm), run(kernel));
+                for (i, (p, q)) in want.0.iter().zip(&got.0).enumerate() {
+                    assert!(close(*p, *q), "{kernel:?} {n_in}->{width}->{n_out} n={n}: dW[{i}] {p} vs {q}");
+                }
+                for (i, (p, q)) in want.1.iter().zip(&got.1).enumerate() {
+                    assert!(close(*p, *q), "{kernel:?} {n_in}->{width}->{n_out} n={n}: dx[{i}] {p} vs {q}");
+                }
+            }
+        }
     }
 
     /// The AVX2 forward's transposed weights, its 8 x 8 tiles and edges,
