@@ -85,12 +85,22 @@ impl ImageField {
 
     /// Backward of the last forward with dL/doutput in `s.d_out` (`n x n_out`).
     pub fn backward(&self, params: &[f32], grad: &mut [f32], s: &mut ImageScratch) {
+        self.backward_mlp(params, grad, s);
+        let ne = self.grid.n_output_dims();
+        self.grid.backward(&s.d_enc, ne, &mut grad[..self.mlp_offset], &s.grid);
+    }
+
+    /// The MLP's half of [`ImageField::backward`] (the forward may have run
+    /// with a no-grad grid scratch): the MLP's gradient adds into `grad`
+    /// (the field's whole gradient; the grid's part is not touched) and
+    /// dL/d encoding is left in `s.d_enc`, for
+    /// [`crate::field_block::fill_level`].
+    pub fn backward_mlp(&self, params: &[f32], grad: &mut [f32], s: &mut ImageScratch) {
         let ne = self.grid.n_output_dims();
         let n = s.enc.len() / ne;
         s.d_enc.resize(n * ne, 0.0);
-        let (g_grid, g_mlp) = grad.split_at_mut(self.mlp_offset);
+        let g_mlp = &mut grad[self.mlp_offset..];
         self.mlp.backward(&params[self.mlp_offset..], &s.enc, ne, &s.d_out, g_mlp, Some(&mut s.d_enc), &mut s.mlp);
-        self.grid.backward(&s.d_enc, ne, g_grid, &s.grid);
     }
 }
 

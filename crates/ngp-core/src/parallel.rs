@@ -66,11 +66,6 @@ impl<S: Default + Send> Workers<S> {
         self.workers.iter_mut().map(|w| (w.grad.as_mut_slice(), &w.scratch)).unzip()
     }
 
-    /// The workers' gradient buffers, for [`crate::adam::Adam::step`].
-    pub fn grads(&mut self) -> Vec<&mut [f32]> {
-        self.workers.iter_mut().map(|w| w.grad.as_mut_slice()).collect()
-    }
-
     /// Sum of the workers' losses; resets them.
     pub fn take_loss(&mut self) -> f64 {
         self.workers.iter_mut().map(|w| std::mem::take(&mut w.loss)).sum()

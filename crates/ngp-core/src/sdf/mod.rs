@@ -24,6 +24,7 @@ use crate::adam::{Adam, ParamGroup};
 use crate::config::SdfConfig;
 use crate::error::{NgpError, Result};
 use crate::field::{ImageField, ImageScratch};
+use crate::field_block::{fill_level, step_by_level};
 use crate::grid::GridScratch;
 use crate::mesh::bvh::Bvh;
 use crate::mesh::mcubes::{self, GridSpec};
@@ -403,6 +404,12 @@ pub(crate) struct SdfWork {
     target: Vec<f32>,
     /// Points of the chunk's Eikonal term.
     eik: Vec<Vec3>,
+    /// The positions of every chunk this worker trained this step (the
+    /// samples, then their Eikonal probes) and their dL/d encoding, in
+    /// order: the grid's backward by level reads them
+    /// ([`crate::field_block::step_by_level`]).
+    pos_all: Vec<f32>,
+    d_enc_all: Vec<f32>,
     /// Inside-both and inside-either counts of the uniform samples.
     inter: u64,
     union: u64,
@@ -488,6 +495,7 @@ impl SdfTrainer {
                 }
             }
             let total = n + 4 * eik.len();
+            wk.s.grid.no_grad = true;
             field.forward(params, &wk.pos, total, &mut wk.s);
             let out = wk.s.mlp.output();
             wk.s.d_out.clear();
@@ -509,7 +517,9 @@ impl SdfTrainer {
             }
             wk.data_loss += data;
             w.loss += data * inv_b as f64 + eikl * (lambda * inv_e) as f64;
-            field.backward(params, &mut w.grad, &mut wk.s);
+            field.backward_mlp(params, &mut w.grad, &mut wk.s);
+            wk.pos_all.extend_from_slice(&wk.pos);
+            wk.d_enc_all.extend_from_slice(&wk.s.d_enc);
             wk.eik = eik;
         });
         let loss = self.workers.take_loss();
@@ -519,15 +529,23 @@ impl SdfTrainer {
             union += std::mem::take(&mut w.scratch.union);
             data += std::mem::take(&mut w.scratch.data_loss);
         }
+        let grid = &self.model.field.grid;
+        let (mut grads, scratch) = self.workers.grads_and_scratch();
+        let parts: Vec<(&[f32], &[f32])> = scratch.iter().map(|w| (&w.pos_all[..], &w.d_enc_all[..])).collect();
         if apply {
-            self.adam.step(
-                &self.model.config.optimizer,
-                &self.groups,
-                &mut self.model.params,
-                &mut self.workers.grads(),
-            );
+            let cfg = &self.model.config.optimizer;
+            step_by_level(&mut self.adam, cfg, &self.groups, &mut self.model.params, &mut grads, grid, &parts);
             self.model.step += 1;
             self.samples_trained += batch as u64;
+        } else {
+            // The whole gradient left in the buffers: the grid's in the first.
+            for (l, r) in grid.level_ranges(0).into_iter().enumerate() {
+                fill_level(grid, &parts, l, &mut grads[0][r]);
+            }
+        }
+        for w in &mut self.workers.workers {
+            w.scratch.pos_all.clear();
+            w.scratch.d_enc_all.clear();
         }
         let iou = if union > 0 { inter as f64 / union as f64 } else { 1.0 };
         self.iou_acc = (self.iou_acc.0 * 0.9 + inter as f64, self.iou_acc.1 * 0.9 + union as f64);
