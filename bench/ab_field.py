@@ -15,15 +15,15 @@ ap.add_argument("b")
 ap.add_argument("--rounds", type=int, default=4)
 ap.add_argument("--batch", default="65536")
 ap.add_argument("--seconds", default="2")
-ap.add_argument("extra", nargs="*")
-args = ap.parse_args()
+args, extra = ap.parse_known_args()
+extra = [x for x in extra if x != "--"]
 
 
 def run(binary):
     fd, path = tempfile.mkstemp(suffix=".json")
     os.close(fd)
     cmd = [binary, "bench", "field", "--batch", args.batch, "--seconds", args.seconds, "--trials", "1",
-           "--device", "cpu", "--json", path] + args.extra
+           "--device", "cpu", "--json", path] + extra
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     with open(path) as f:
         r = json.load(f)[0]

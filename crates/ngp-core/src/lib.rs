@@ -43,8 +43,6 @@ pub mod metrics;
 pub mod mlp;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod mlp_amx;
-#[cfg(target_arch = "x86_64")]
-pub(crate) mod mlp_grad;
 pub mod nerf;
 pub(crate) mod parallel;
 pub mod prelude;

@@ -142,23 +142,6 @@ fn gemm(
     }
 }
 
-/// `g += dz^T x` for layer `l` over `n` samples (`dz` is `n x l.n_out`,
-/// `x[s * ldx + i]`): the unpacked AVX2 kernel (`crate::mlp_grad`) where
-/// the forward runs on AVX2, `matrixmultiply` otherwise (the AVX-512
-/// machines keep it until the kernel is measured there).
-fn weight_grad(kernel: Kernel, n: usize, l: Layer, dz: &[f32], x: &[f32], ldx: usize, g: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx2 {
-        assert!(Kernel::Avx2.available());
-        // SAFETY: the CPU supports AVX2 and FMA (asserted above); the kernel
-        // asserts the bounds of its slices itself.
-        unsafe { crate::mlp_grad::weight_grad(n, l.n_in, l.n_out, dz, l.n_out, x, ldx, g) };
-        return;
-    }
-    let _ = kernel;
-    gemm(l.n_out, n, l.n_in, dz, 1, l.n_out, x, ldx, 1, 1.0, g, l.n_in);
-}
-
 /// `dx = dz W` for layer `l` over `n` samples (`dz` is `n x l.n_out`, `dx`
 /// `n x l.n_in`): the forward's microkernel where it runs on AVX2
 /// (`wt` is its scratch), `matrixmultiply` otherwise.
@@ -804,7 +787,9 @@ impl Mlp {
             let l = self.layers[li];
             let w = &params[l.offset..l.offset + l.n_in * l.n_out];
             let (inp, ld) = if li == 0 { (x, ldx) } else { (s.acts[li - 1].as_slice(), l.n_in) };
-            weight_grad(kernel, n, l, &dz, inp, ld, &mut grad[l.offset..l.offset + l.n_in * l.n_out]);
+            // dW += dz^T X
+            let g = &mut grad[l.offset..l.offset + l.n_in * l.n_out];
+            gemm(l.n_out, n, l.n_in, &dz, 1, l.n_out, inp, ld, 1, 1.0, g, l.n_in);
             if li == 0 {
                 if let Some(dx) = d_x.take() {
                     input_grad(kernel, n, l, &dz, w, dx, &mut s.wt);
