@@ -58,6 +58,15 @@ pub fn fill_level(grid: &GridGeometry, parts: &[(&[f32], &[f32])], l: usize, g: 
     }
 }
 
+/// Every level's backward ([`fill_level`]) over `parts` into `grad`, the
+/// field's whole gradient (the grid's parameters first), without an Adam
+/// step: the gradient a chunk-by-chunk backward would leave.
+pub(crate) fn fill_levels(grid: &GridGeometry, parts: &[(&[f32], &[f32])], grad: &mut [f32]) {
+    for (l, r) in grid.level_ranges(0).into_iter().enumerate() {
+        fill_level(grid, parts, l, &mut grad[r]);
+    }
+}
+
 /// Adam's step with the grid's backward by level: each level of `grid`
 /// (whose parameters come first in the field's) filled from `parts`
 /// ([`fill_level`]) and updated inside [`Adam::step_filling`]; the rest of
@@ -187,12 +196,6 @@ mod tests {
     }
 
     /// Each level's gradient filled from `parts`, as Adam's fill does it.
-    fn fill_all(grid: &GridGeometry, parts: &[(&[f32], &[f32])], grad: &mut [f32]) {
-        for (l, r) in grid.level_ranges(0).into_iter().enumerate() {
-            fill_level(grid, parts, l, &mut grad[r]);
-        }
-    }
-
     #[test]
     fn image_mlps_then_levels_give_the_chunks_gradients_bit_for_bit() {
         let f = ImageField::new(&small_grid(), &MlpConfig::default(), 3);
@@ -218,7 +221,7 @@ mod tests {
         }
         assert!(split[..f.mlp_offset].iter().all(|&g| g == 0.0), "train_mlps left the grid alone");
         let parts = [(&pos[..k * 2], &scratch[0].d_enc[..]), (&pos[k * 2..], &scratch[1].d_enc[..])];
-        fill_all(&f.grid, &parts, &mut split);
+        fill_levels(&f.grid, &parts, &mut split);
         assert!(split.iter().any(|&g| g != 0.0));
         assert_eq!(split, by_chunk);
     }
@@ -248,7 +251,7 @@ mod tests {
         let mut s = NerfScratch::default();
         f.train_mlps(&p, &pos, &dirs, n, &mut split, &mut s, set_grads);
         assert!(split[..f.density_offset].iter().all(|&g| g == 0.0), "train_mlps left the grid alone");
-        fill_all(&f.grid, &[(&pos[..], &s.d_enc[..])], &mut split);
+        fill_levels(&f.grid, &[(&pos[..], &s.d_enc[..])], &mut split);
         assert!(split.iter().any(|&g| g != 0.0));
         assert_eq!(split, by_chunk);
         let mut out_block = Vec::new();
@@ -292,7 +295,7 @@ mod tests {
             let ne = net.grid().n_output_dims();
             let k = 2 * CHUNK + 1;
             let parts = [(&pos[..k * 3], &d_enc[..k * ne]), (&pos[k * 3..], &d_enc[k * ne..])];
-            fill_all(net.grid(), &parts, &mut split);
+            fill_levels(net.grid(), &parts, &mut split);
             assert!(split[..net.grid().n_params].iter().any(|&g| g != 0.0));
             assert_eq!(split, whole);
         }

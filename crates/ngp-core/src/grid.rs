@@ -274,6 +274,16 @@ impl GridScratch {
     pub fn no_grad() -> Self {
         Self { no_grad: true, ..Self::default() }
     }
+
+    /// Corner indices, weights, cells and fractions for one run of up to
+    /// [`LEVEL_POINTS`] of `n` points (`D` dimensions, `NC` corners).
+    fn size_for_runs<const D: usize, const NC: usize>(&mut self, n: usize) {
+        let m_max = LEVEL_POINTS.min(n);
+        self.idx.resize(m_max * NC, 0);
+        self.w.resize(m_max * NC, 0.0);
+        self.base.resize(D * m_max, 0);
+        self.frac.resize(D * m_max, 0.0);
+    }
 }
 
 /// The gather of a level with F = 2, four points at a time: one 64-bit
@@ -791,7 +801,8 @@ impl GridGeometry {
         }
     }
 
-    /// The inference forward ([`GridScratch::no_grad`]): level by level,
+    /// The no-grad forward ([`GridScratch::no_grad`]: inference, and the
+    /// trainers whose backward recomputes the corners): level by level,
     /// the corners of [`LEVEL_POINTS`] points at a time, so that their
     /// indices and weights stay in L1 beside the table lines being read.
     #[inline(always)]
@@ -804,12 +815,8 @@ impl GridGeometry {
         ld: usize,
         s: &mut GridScratch,
     ) {
-        let m_max = LEVEL_POINTS.min(n);
         s.n = n;
-        s.idx.resize(m_max * NC, 0);
-        s.w.resize(m_max * NC, 0.0);
-        s.base.resize(D * m_max, 0);
-        s.frac.resize(D * m_max, 0.0);
+        s.size_for_runs::<D, NC>(n);
         runs_soa::<D>(pos, n, &mut s.pos_t);
         for (l, level) in self.levels.iter().enumerate() {
             let table = &params[level.offset..level.offset + level.entries as usize * F];
@@ -970,12 +977,8 @@ impl GridGeometry {
     ) {
         let LevelJob { l, pos, n, d_out, ld } = job;
         let level = &self.levels[l];
-        let m_max = LEVEL_POINTS.min(n);
-        s.idx.resize(m_max * NC, 0);
-        s.w.resize(m_max * NC, 0.0);
-        s.base.resize(D * m_max, 0);
-        s.frac.resize(D * m_max, 0.0);
-        s.pos_t.resize(D * m_max, 0.0);
+        s.size_for_runs::<D, NC>(n);
+        s.pos_t.resize(D * LEVEL_POINTS.min(n), 0.0);
         for (a, m) in level_runs(n) {
             soa_run::<D>(pos, a, m, &mut s.pos_t[..D * m]);
             let (idx, w) = (&mut s.idx[..m * NC], &mut s.w[..m * NC]);

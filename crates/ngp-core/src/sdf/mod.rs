@@ -24,7 +24,7 @@ use crate::adam::{Adam, ParamGroup};
 use crate::config::SdfConfig;
 use crate::error::{NgpError, Result};
 use crate::field::{ImageField, ImageScratch};
-use crate::field_block::{fill_level, step_by_level};
+use crate::field_block::{fill_levels, step_by_level};
 use crate::grid::GridScratch;
 use crate::mesh::bvh::Bvh;
 use crate::mesh::mcubes::{self, GridSpec};
@@ -539,9 +539,7 @@ impl SdfTrainer {
             self.samples_trained += batch as u64;
         } else {
             // The whole gradient left in the buffers: the grid's in the first.
-            for (l, r) in grid.level_ranges(0).into_iter().enumerate() {
-                fill_level(grid, &parts, l, &mut grads[0][r]);
-            }
+            fill_levels(grid, &parts, grads[0]);
         }
         for w in &mut self.workers.workers {
             w.scratch.pos_all.clear();
