@@ -14,7 +14,7 @@
 //! (the first step's from a probe of marched rays).
 
 use super::model::{NerfConfig, NerfModel};
-use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, Marcher, cell_point};
+use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, MarchAccel, Marcher, cell_point};
 use super::ops::{LossScratch, SampleBatch, distortion, photometric, proposal};
 use super::sampler::{Sampler, Stage1, sample_rays};
 use super::scene::Scene;
@@ -43,12 +43,15 @@ const TRAIN_WAVES: [usize; 7] = [8, 16, 32, 64, 128, 256, 512];
 /// density, and each ray stops once its transmittance falls below
 /// `MIN_TRANSMITTANCE`. The same jitters (one draw a ray, in order), the
 /// same samples and the same kept samples (bit for bit) as marching each
-/// ray whole and running the density over all of it (`used_samples`), but
-/// no density for the samples past the stop. Fills `wk.marched` and
+/// ray whole ([`super::occupancy::march_blocks`] with `accel`, else
+/// [`super::occupancy::march`], which the GPU's march kernel follows; the
+/// same samples up to rounding with a constant step) and running the
+/// density over all of it (`used_samples`), but no density for the
+/// samples past the stop. Fills `wk.marched` and
 /// `wk.pos` (every marched sample, in wave order), `wk.keep` (the kept
 /// ones, ray after ray, each in march order) and `wk.kept_off` (each ray's
 /// first in `keep`); returns the samples marched.
-fn march_in_waves(model: &NerfModel, rng: &mut Pcg32, wk: &mut NerfWork) -> usize {
+fn march_in_waves(model: &NerfModel, accel: Option<&MarchAccel>, rng: &mut Pcg32, wk: &mut NerfWork) -> usize {
     let len = wk.rays.len();
     wk.marched.clear();
     wk.pos.clear();
@@ -71,7 +74,7 @@ fn march_in_waves(model: &NerfModel, rng: &mut Pcg32, wk: &mut NerfWork) -> usiz
         for &ri in &wk.alive {
             let s0 = wk.marched.len();
             let m = wk.marchers[ri].as_mut().expect("an alive ray's march goes on");
-            if !m.more(&model.grid, None, &model.march, wave, &mut wk.marched) {
+            if !m.more(&model.grid, accel, &model.march, wave, &mut wk.marched) {
                 wk.marchers[ri] = None;
             }
             let r = &wk.rays[ri];
@@ -121,6 +124,15 @@ fn march_in_waves(model: &NerfModel, rng: &mut Pcg32, wk: &mut NerfWork) -> usiz
     }
     wk.kept_off.pop();
     wk.marched.len()
+}
+
+/// What every task of a step reads: the model, the training views, and
+/// the occupancy grid's coarser levels for skipping empty space (the
+/// occupancy sampler's, built once a step).
+struct StepInputs<'a> {
+    model: &'a NerfModel,
+    scene: &'a Scene,
+    accel: Option<MarchAccel>,
 }
 
 /// One worker's scratch for a NeRF step.
@@ -182,7 +194,8 @@ impl NerfWork {
     /// Samples the rays with the model's sampler: fills `marched`, `pos`,
     /// and the kept samples `keep` with each ray's first in `kept_off`
     /// (`rays + 1` entries). Returns the samples marched.
-    fn sample(&mut self, model: &NerfModel, rng: &mut Pcg32) -> usize {
+    fn sample(&mut self, at: &StepInputs, rng: &mut Pcg32) -> usize {
+        let model = at.model;
         self.marched.clear();
         self.offsets.clear();
         self.keep.clear();
@@ -190,7 +203,7 @@ impl NerfWork {
         let m = if model.config.sampler == Sampler::Occupancy {
             // The samples each ray uses before it turns opaque, found wave
             // by wave.
-            march_in_waves(model, rng, self)
+            march_in_waves(model, at.accel.as_ref(), rng, self)
         } else {
             sample_rays(model, &self.rays, Some(rng), &mut self.marched, &mut self.offsets, &mut self.stage1);
             self.pos.clear();
@@ -230,17 +243,10 @@ impl NerfWork {
     /// One task of a step: `len` rays drawn, sampled, and trained on (the
     /// photometric loss, the distortion and proposal losses when set); the
     /// main field's gradient is added to `grad`. Returns the loss sum.
-    fn train_task(
-        &mut self,
-        model: &NerfModel,
-        scene: &Scene,
-        rng: &mut Pcg32,
-        len: usize,
-        batch: usize,
-        grad: &mut [f32],
-    ) -> f64 {
-        self.draw_rays(scene, rng, len);
-        let m = self.sample(model, rng);
+    fn train_task(&mut self, at: &StepInputs, rng: &mut Pcg32, len: usize, batch: usize, grad: &mut [f32]) -> f64 {
+        let model = at.model;
+        self.draw_rays(at.scene, rng, len);
+        let m = self.sample(at, rng);
         self.gather_kept();
         let k = self.keep.len();
         let b = SampleBatch {
@@ -396,13 +402,17 @@ impl NerfTrainer {
     fn run_batch(&mut self, step: u32, n_rays: usize) -> StepStats {
         let step_seed = self.seed ^ ((step as u64 + 1) << 24);
         let (model, scene) = (&self.model, &self.scene);
+        // ~0.06 ms a cascade to build, against a step's ~100 ms: rebuilt
+        // every step rather than kept in step with the grid's updates.
+        let accel = (model.config.sampler == Sampler::Occupancy).then(|| MarchAccel::new(&model.grid));
+        let at = StepInputs { model, scene, accel };
         for w in &mut self.workers.workers {
             w.scratch.fill_pos.clear();
             w.scratch.fill_d_enc.clear();
         }
         self.workers.run(n_rays, RAYS_PER_TASK, |w, start, len| {
             let mut rng = Pcg32::new(step_seed, start as u64);
-            w.loss += w.scratch.train_task(model, scene, &mut rng, len, n_rays, &mut w.grad);
+            w.loss += w.scratch.train_task(&at, &mut rng, len, n_rays, &mut w.grad);
         });
         let loss = self.workers.take_loss() / (n_rays * 3) as f64;
         let mut st = StepStats { loss, rays: n_rays, ..Default::default() };
@@ -577,12 +587,14 @@ mod tests {
     }
 
     /// Marching training rays in waves keeps exactly the samples (bit for
-    /// bit) that marching each ray whole, a density pass over all of it and
+    /// bit) that marching each ray whole (cell by cell, and skipping empty
+    /// blocks as training does), a density pass over all of it and
     /// `used_samples` keep, from the same random numbers, and marches fewer
     /// once the model has learnt where the surfaces are.
     #[test]
     fn waves_keep_the_samples_of_the_whole_march() {
         use crate::nerf::composite::used_samples;
+        use crate::nerf::occupancy::march_blocks;
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
         let scene = Scene::load(&dir, "train").unwrap();
         let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
@@ -592,40 +604,51 @@ mod tests {
             t.step();
         }
         let model = &t.model;
+        let accel = MarchAccel::new(&model.grid);
         let mut rng = Pcg32::new(9, 9);
         let rays: Vec<_> = (0..300).map(|_| training_ray(&t.scene, &mut rng).3).collect();
-        // The whole march, the density of every sample, the used prefix.
-        let (mut marched, mut offsets, mut st) = (Vec::new(), Vec::new(), Stage1::default());
-        let mut ra = Pcg32::new(1, 2);
-        sample_rays(model, &rays, Some(&mut ra), &mut marched, &mut offsets, &mut st);
-        offsets.push(marched.len());
-        let mut want: Vec<Vec<(f32, f32)>> = Vec::new();
-        let mut s = NerfScratch::default();
-        for ri in 0..rays.len() {
-            let (a, b) = (offsets[ri], offsets[ri + 1]);
-            let pos: Vec<f32> = marched[a..b].iter().flat_map(|&(tt, _)| model.to_field(rays[ri].at(tt))).collect();
-            model.field.forward_density(&model.params, &pos, b - a, &mut s);
-            let dts: Vec<f32> = marched[a..b].iter().map(|m| m.1).collect();
-            let u = used_samples(&s.sigma, &dts, MIN_TRANSMITTANCE);
-            want.push(marched[a..a + u].to_vec());
-        }
-        let mut wk = NerfWork { rays: rays.clone(), ..Default::default() };
-        let mut rb = Pcg32::new(1, 2);
-        let n = march_in_waves(model, &mut rb, &mut wk);
-        wk.kept_off.push(wk.keep.len());
-        let bits = |v: &[(f32, f32)]| v.iter().map(|(a, b)| (a.to_bits(), b.to_bits())).collect::<Vec<_>>();
-        for (ri, w) in want.iter().enumerate() {
-            let got: Vec<(f32, f32)> =
-                wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]].iter().map(|&j| wk.marched[j]).collect();
-            assert_eq!(bits(&got), bits(w), "ray {ri}");
-            for &j in &wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]] {
-                let p = model.to_field(rays[ri].at(wk.marched[j].0));
-                assert_eq!(&wk.pos[j * 3..j * 3 + 3], &p[..], "ray {ri}: position of sample {j}");
+        for blocks in [None, Some(&accel)] {
+            // The whole march, the density of every sample, the used prefix.
+            let (mut marched, mut offsets, mut st) = (Vec::new(), Vec::new(), Stage1::default());
+            let mut ra = Pcg32::new(1, 2);
+            if let Some(acc) = blocks {
+                for r in &rays {
+                    offsets.push(marched.len());
+                    let (mp, j) = (&model.march, ra.next_f32());
+                    march_blocks(&model.grid, acc, mp, r.origin, r.dir, j, MAX_SAMPLES_PER_RAY, &mut marched);
+                }
+            } else {
+                sample_rays(model, &rays, Some(&mut ra), &mut marched, &mut offsets, &mut st);
             }
+            offsets.push(marched.len());
+            let mut want: Vec<Vec<(f32, f32)>> = Vec::new();
+            let mut s = NerfScratch::default();
+            for ri in 0..rays.len() {
+                let (a, b) = (offsets[ri], offsets[ri + 1]);
+                let pos: Vec<f32> = marched[a..b].iter().flat_map(|&(tt, _)| model.to_field(rays[ri].at(tt))).collect();
+                model.field.forward_density(&model.params, &pos, b - a, &mut s);
+                let dts: Vec<f32> = marched[a..b].iter().map(|m| m.1).collect();
+                let u = used_samples(&s.sigma, &dts, MIN_TRANSMITTANCE);
+                want.push(marched[a..a + u].to_vec());
+            }
+            let mut wk = NerfWork { rays: rays.clone(), ..Default::default() };
+            let mut rb = Pcg32::new(1, 2);
+            let n = march_in_waves(model, blocks, &mut rb, &mut wk);
+            wk.kept_off.push(wk.keep.len());
+            let bits = |v: &[(f32, f32)]| v.iter().map(|(a, b)| (a.to_bits(), b.to_bits())).collect::<Vec<_>>();
+            for (ri, w) in want.iter().enumerate() {
+                let got: Vec<(f32, f32)> =
+                    wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]].iter().map(|&j| wk.marched[j]).collect();
+                assert_eq!(bits(&got), bits(w), "ray {ri}, blocks {}", blocks.is_some());
+                for &j in &wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]] {
+                    let p = model.to_field(rays[ri].at(wk.marched[j].0));
+                    assert_eq!(&wk.pos[j * 3..j * 3 + 3], &p[..], "ray {ri}: position of sample {j}");
+                }
+            }
+            assert_eq!(ra.next_u32(), rb.next_u32(), "the same random numbers drawn");
+            let used: usize = want.iter().map(|w| w.len()).sum();
+            assert!(used > 0 && n < marched.len(), "waves marched {n} of {} ({used} used)", marched.len());
         }
-        assert_eq!(ra.next_u32(), rb.next_u32(), "the same random numbers drawn");
-        let used: usize = want.iter().map(|w| w.len()).sum();
-        assert!(used > 0 && n < marched.len(), "waves marched {n} of {} ({used} used)", marched.len());
     }
 
     #[test]
