@@ -243,6 +243,18 @@ impl NerfField {
         s.enc = enc;
     }
 
+    /// [`NerfField::forward`] of `n` samples already encoded as `enc` (`n x
+    /// grid.n_output_dims()`, e.g. by a [`NerfField::forward_density`] of
+    /// the same positions): the same results, without the grid's forward.
+    /// `enc` is kept in `s.enc` for the backward.
+    pub fn forward_encoded(&self, params: &[f32], enc: &[f32], dirs: &[f32], n: usize, s: &mut NerfScratch) {
+        let mut e = std::mem::take(&mut s.enc);
+        e.clear();
+        e.extend_from_slice(&enc[..n * self.grid.n_output_dims()]);
+        self.forward_mlps(params, &e, dirs, n, s);
+        s.enc = e;
+    }
+
     /// The networks' forward over `n` samples encoded as `enc` (`n x
     /// grid.n_output_dims()`), with their unit directions. Results:
     /// `s.sigma`, `s.rgb()`.
@@ -357,6 +369,50 @@ impl NerfField {
 mod tests {
     use super::*;
     use crate::testutil::small_grid;
+
+    /// The forward from a density pass's encodings (the trainer's march)
+    /// gives the forward's densities, colours and gradient.
+    #[test]
+    fn forward_from_the_density_encoding_matches_the_forward() {
+        let f = NerfField::new(&small_grid());
+        let mut params = f.init_params(3);
+        let mut rng = Pcg32::new(4, 4);
+        for p in &mut params[..f.density_offset] {
+            *p = rng.uniform(-1.0, 1.0);
+        }
+        let n = 300;
+        let pos: Vec<f32> = (0..n * 3).map(|_| rng.next_f32()).collect();
+        let dirs: Vec<f32> = (0..n).flat_map(|_| [0.6f32, 0.0, 0.8]).collect();
+        let (d_rgb, d_sigma): (Vec<f32>, Vec<f32>) =
+            ((0..n * 3).map(|_| rng.uniform(-1.0, 1.0)).collect(), (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect());
+        let run = |encoded: bool| {
+            let mut s = NerfScratch::no_grad();
+            if encoded {
+                let mut d = NerfScratch::no_grad();
+                f.forward_density(&params, &pos, n, &mut d);
+                f.forward_encoded(&params, &d.enc, &dirs, n, &mut s);
+            } else {
+                f.forward(&params, &pos, &dirs, n, &mut s);
+            }
+            (s.d_rgb, s.d_sigma) = (d_rgb.clone(), d_sigma.clone());
+            let mut grad = vec![0f32; f.n_params];
+            f.backward_networks(&params, &mut grad, &mut s);
+            (s.sigma.clone(), s.rgb().to_vec(), grad, s.d_enc.clone())
+        };
+        let (a, b) = (run(false), run(true));
+        let close = |x: &[f32], y: &[f32], what: &str| {
+            assert_eq!(x.len(), y.len(), "{what}");
+            let m = x.iter().fold(0f32, |m, v| m.max(v.abs()));
+            assert!(m > 0.0, "{what}: all zero");
+            for (i, (p, q)) in x.iter().zip(y).enumerate() {
+                assert!((p - q).abs() <= 1e-5 * m, "{what}[{i}]: {p} vs {q}");
+            }
+        };
+        close(&a.0, &b.0, "sigma");
+        close(&a.1, &b.1, "rgb");
+        close(&a.2, &b.2, "network gradient");
+        close(&a.3, &b.3, "dL/d encoding");
+    }
 
     #[test]
     fn chained_nerf_field_matches_finite_differences() {
@@ -494,6 +550,35 @@ impl NerfNetwork {
         match self {
             Self::Split(f) => f.forward(params, pos, dirs, n, s),
             Self::Single(f) => f.forward(params, pos, n, s),
+        }
+    }
+
+    /// As [`NerfNetwork::forward`], with the samples' encodings `enc` from
+    /// a density pass of the same positions ([`NerfNetwork::density_encoding`]):
+    /// the split networks skip the grid; the single network, whose density
+    /// pass is its whole forward, encodes `pos` again.
+    pub fn forward_encoded(
+        &self,
+        params: &[f32],
+        pos: &[f32],
+        enc: &[f32],
+        dirs: &[f32],
+        n: usize,
+        s: &mut NerfScratch,
+    ) {
+        match self {
+            Self::Split(f) => f.forward_encoded(params, enc, dirs, n, s),
+            Self::Single(f) => f.forward(params, pos, n, s),
+        }
+    }
+
+    /// The encodings of the last [`NerfNetwork::forward_density`]'s
+    /// samples (`n x grid().n_output_dims()`), where the forward can reuse
+    /// them ([`NerfNetwork::forward_encoded`]): the split networks'.
+    pub fn density_encoding<'s>(&self, s: &'s NerfScratch) -> Option<&'s [f32]> {
+        match self {
+            Self::Split(_) => Some(&s.enc),
+            Self::Single(_) => None,
         }
     }
 

@@ -213,8 +213,16 @@ pub(crate) fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f6
     let ray_start: Vec<usize> = b.offsets.iter().map(|&o| o as usize).collect();
     let bg: Vec<[f32; 3]> = b.rays.chunks(6).map(|r| [r[0], r[1], r[2]]).collect();
     let target: Vec<[f32; 3]> = b.rays.chunks(6).map(|r| [r[3], r[4], r[5]]).collect();
-    let batch =
-        SampleBatch { pos: &b.pos, dirs: &b.dirs, dt: &dt, t: &t, ray_start: &ray_start, bg: &bg, target: &target };
+    let batch = SampleBatch {
+        pos: &b.pos,
+        dirs: &b.dirs,
+        dt: &dt,
+        t: &t,
+        ray_start: &ray_start,
+        bg: &bg,
+        target: &target,
+        enc: None,
+    };
     let mut s = NerfScratch::default();
     let sums = photometric(m, &batch, 1.0 / (n_rays * 3) as f32, &mut s);
     let lambda = m.config.distortion_weight;

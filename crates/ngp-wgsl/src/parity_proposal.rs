@@ -226,7 +226,7 @@ impl Columns {
 
     fn batch<'a>(&'a self, b: &'a Batch) -> SampleBatch<'a> {
         let (dt, t, ray_start) = (&self.dt, &self.t, &self.start);
-        SampleBatch { pos: &b.pos, dirs: &b.dirs, dt, t, ray_start, bg: &self.bg, target: &self.target }
+        SampleBatch { pos: &b.pos, dirs: &b.dirs, dt, t, ray_start, bg: &self.bg, target: &self.target, enc: None }
     }
 }
 

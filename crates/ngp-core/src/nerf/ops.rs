@@ -29,6 +29,10 @@ pub struct SampleBatch<'a> {
     pub bg: &'a [[f32; 3]],
     /// Each ray's target colour (composited onto its background).
     pub target: &'a [[f32; 3]],
+    /// The samples' encodings (`n x` the grid's output dims) when a
+    /// density pass has already computed them (the trainer's march): the
+    /// forward then skips the grid. `None`: encoded from `pos`.
+    pub enc: Option<&'a [f32]>,
 }
 
 impl SampleBatch<'_> {
@@ -60,7 +64,10 @@ pub struct LossSums {
 /// backward pass; returns the loss sums.
 pub fn photometric(model: &NerfModel, b: &SampleBatch, inv: f32, s: &mut NerfScratch) -> LossSums {
     let k = b.dt.len();
-    model.field.forward(&model.params, b.pos, b.dirs, k, s);
+    match b.enc {
+        Some(enc) => model.field.forward_encoded(&model.params, b.pos, enc, b.dirs, k, s),
+        None => model.field.forward(&model.params, b.pos, b.dirs, k, s),
+    }
     s.d_rgb.clear();
     s.d_rgb.resize(k * 3, 0.0);
     s.d_sigma.clear();

@@ -50,7 +50,8 @@ const TRAIN_WAVES: [usize; 7] = [8, 16, 32, 64, 128, 256, 512];
 /// samples past the stop. Fills `wk.marched` and
 /// `wk.pos` (every marched sample, in wave order), `wk.keep` (the kept
 /// ones, ray after ray, each in march order) and `wk.kept_off` (each ray's
-/// first in `keep`); returns the samples marched.
+/// first in `keep`) and, with the split networks, `wk.enc_all` (every
+/// marched sample's encoding); returns the samples marched.
 fn march_in_waves(model: &NerfModel, accel: Option<&MarchAccel>, rng: &mut Pcg32, wk: &mut NerfWork) -> usize {
     let len = wk.rays.len();
     wk.marched.clear();
@@ -64,6 +65,10 @@ fn march_in_waves(model: &NerfModel, accel: Option<&MarchAccel>, rng: &mut Pcg32
     }
     wk.trans.clear();
     wk.trans.resize(len, 1.0);
+    // The density pass keeps no corners (the grid's backward recomputes
+    // them) and its encodings are kept for the kept samples' forward.
+    wk.dens.grid.no_grad = true;
+    wk.enc_all.clear();
     wk.alive.clear();
     wk.alive.extend((0..len).filter(|&i| wk.marchers[i].is_some()));
     let mut round = 0;
@@ -86,6 +91,9 @@ fn march_in_waves(model: &NerfModel, accel: Option<&MarchAccel>, rng: &mut Pcg32
         let n = wk.marched.len() - start;
         if n > 0 {
             model.field.forward_density(&model.params, &wk.pos[start * 3..], n, &mut wk.dens);
+            if let Some(enc) = model.field.density_encoding(&wk.dens) {
+                wk.enc_all.extend_from_slice(&enc[..n * model.field.grid().n_output_dims()]);
+            }
         }
         for j in 0..n {
             let ri = wk.owner[start + j] as usize;
@@ -144,6 +152,10 @@ pub(crate) struct NerfWork {
     offsets: Vec<usize>,
     pos: Vec<f32>,
     kpos: Vec<f32>,
+    /// The encodings of every marched sample (the density pass's) and of
+    /// the kept ones, when the network can reuse them.
+    enc_all: Vec<f32>,
+    kenc: Vec<f32>,
     kdir: Vec<f32>,
     kdt: Vec<f32>,
     kts: Vec<f32>,
@@ -197,6 +209,7 @@ impl NerfWork {
     fn sample(&mut self, at: &StepInputs, rng: &mut Pcg32) -> usize {
         let model = at.model;
         self.marched.clear();
+        self.enc_all.clear();
         self.offsets.clear();
         self.keep.clear();
         self.kept_off.clear();
@@ -223,15 +236,21 @@ impl NerfWork {
     }
 
     /// Gathers the kept samples' positions, directions, intervals and
-    /// distances, ray after ray.
-    fn gather_kept(&mut self) {
+    /// distances, ray after ray, and their encodings where the march kept
+    /// them (`enc_all`, `ne` floats a sample).
+    fn gather_kept(&mut self, ne: usize) {
         let (kpos, kdir, kdt, kts) = (&mut self.kpos, &mut self.kdir, &mut self.kdt, &mut self.kts);
         kpos.clear();
         kdir.clear();
         kdt.clear();
         kts.clear();
+        self.kenc.clear();
+        let with_enc = !self.enc_all.is_empty() && self.enc_all.len() == self.marched.len() * ne;
         for ri in 0..self.rays.len() {
             for &j in &self.keep[self.kept_off[ri]..self.kept_off[ri + 1]] {
+                if with_enc {
+                    self.kenc.extend_from_slice(&self.enc_all[j * ne..(j + 1) * ne]);
+                }
                 kpos.extend_from_slice(&self.pos[j * 3..j * 3 + 3]);
                 kdir.extend_from_slice(&self.rays[ri].dir);
                 kdt.push(self.marched[j].1);
@@ -247,7 +266,7 @@ impl NerfWork {
         let model = at.model;
         self.draw_rays(at.scene, rng, len);
         let m = self.sample(at, rng);
-        self.gather_kept();
+        self.gather_kept(model.field.grid().n_output_dims());
         let k = self.keep.len();
         let b = SampleBatch {
             pos: &self.kpos,
@@ -257,6 +276,7 @@ impl NerfWork {
             ray_start: &self.kept_off,
             bg: &self.bgs,
             target: &self.targets,
+            enc: (!self.kenc.is_empty()).then_some(&self.kenc[..]),
         };
         debug_assert_eq!(b.rays(), len);
         // No corners kept for a backward: the grid's backward recomputes them.
