@@ -35,8 +35,11 @@ use std::convert::Infallible;
 const RAYS_PER_TASK: usize = RAY_MULTIPLE;
 
 /// Samples per alive ray of each wave of [`march_in_waves`] (the last
-/// repeats); any sizes give the same samples.
-const TRAIN_WAVES: [usize; 7] = [8, 16, 32, 64, 128, 256, 512];
+/// repeats); any sizes give the same samples. Four short waves first: a
+/// trained lego ray keeps about 12 samples, and with 8 then 16 it marched
+/// 1.41 samples a kept one (1.21 with these; in-process A/B, 0.89-0.93x
+/// the step time).
+const TRAIN_WAVES: [usize; 10] = [8, 8, 8, 8, 16, 32, 64, 128, 256, 512];
 
 /// Training rays marched through the occupancy grid in waves, as the
 /// interactive render marches: each alive ray a few more samples, their
