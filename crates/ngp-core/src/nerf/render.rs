@@ -12,8 +12,10 @@ use crate::field::{NerfNetwork, NerfScratch};
 /// How a render marches and shades its rays.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum RenderQuality {
-    /// Evaluation: the march training uses, every sample that adds to a
-    /// pixel shaded, the MLPs in f32.
+    /// Evaluation: the occupancy grid marched cell by cell
+    /// (`occupancy::march`, as the GPU marches; the CPU trainer's block
+    /// march gives the same samples up to rounding with a constant step),
+    /// every sample that adds to a pixel shaded, the MLPs in f32.
     Eval,
     /// Interactive: the march skips each empty block of the occupancy grid,
     /// up to 32^3 cells, in one jump (`MarchAccel`; the same samples up to
@@ -225,11 +227,12 @@ impl NerfModel {
         oo: &mut [f32],
     ) -> u64 {
         let len = rays.len();
-        // Where each ray's samples come from: with `accel` (interactive),
+        // Where each ray's samples come from: the occupancy sampler's
         // marched wave by wave, only as far as the ray gets before it turns
-        // opaque (the same samples as marching it whole: march_blocks);
-        // else all sampled up front, as training samples.
-        let lazy = accel.is_some();
+        // opaque (the same samples as marching it whole: march_blocks with
+        // `accel`, interactive; else march, cell by cell); the other
+        // samplers' all sampled up front.
+        let lazy = self.config.sampler == super::sampler::Sampler::Occupancy;
         wk.marchers.clear();
         if lazy {
             for r in rays {
