@@ -248,7 +248,8 @@ impl NerfWork {
         kdt.clear();
         kts.clear();
         self.kenc.clear();
-        let with_enc = !self.enc_all.is_empty() && self.enc_all.len() == self.marched.len() * ne;
+        let with_enc = !self.enc_all.is_empty();
+        debug_assert!(!with_enc || self.enc_all.len() == self.marched.len() * ne);
         for ri in 0..self.rays.len() {
             for &j in &self.keep[self.kept_off[ri]..self.kept_off[ri + 1]] {
                 if with_enc {
