@@ -16,27 +16,50 @@ static STOP: AtomicBool = AtomicBool::new(false);
 /// The signal that set [`STOP`].
 static SIGNAL: AtomicI32 = AtomicI32::new(0);
 
+/// Sets [`STOP`] and prints `msg`; a second signal exits at once.
 #[cfg(unix)]
-extern "C" fn on_signal(sig: libc::c_int) {
+fn stop_on(sig: libc::c_int, msg: &[u8]) {
     if STOP.swap(true, Ordering::SeqCst) {
         // SAFETY: _exit is async-signal-safe; a second signal means "now".
         unsafe { libc::_exit(128 + sig) };
     }
     SIGNAL.store(sig, Ordering::SeqCst);
-    let msg = b"\ninterrupted: stopping after this step and writing the snapshot (again to quit at once)\n";
     // SAFETY: write(2) is async-signal-safe and `msg` outlives the call.
     unsafe { libc::write(2, msg.as_ptr().cast(), msg.len()) };
+}
+
+#[cfg(unix)]
+extern "C" fn on_signal(sig: libc::c_int) {
+    stop_on(sig, b"\ninterrupted: stopping after this step and writing the snapshot (again to quit at once)\n");
+}
+
+#[cfg(unix)]
+extern "C" fn on_process_signal(sig: libc::c_int) {
+    stop_on(sig, b"\ninterrupted: stopping COLMAP and removing the partial scene (again to quit at once)\n");
+}
+
+/// Installs `handler` for SIGINT and SIGTERM.
+#[cfg(unix)]
+fn install(handler: extern "C" fn(libc::c_int)) {
+    // SAFETY: the handlers only touch atomics and call async-signal-safe functions.
+    unsafe {
+        libc::signal(libc::SIGINT, handler as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, handler as *const () as libc::sighandler_t);
+    }
 }
 
 /// Installs the SIGINT and SIGTERM handlers and ties `budget` to them.
 pub fn watch(budget: Budget) -> Budget {
     #[cfg(unix)]
-    // SAFETY: the handler only touches atomics and calls async-signal-safe functions.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
+    install(on_signal);
     Budget { stop: Some(&STOP), ..budget }
+}
+
+/// Installs the handlers for `ngp process`; the flag they set.
+pub fn watch_process() -> &'static AtomicBool {
+    #[cfg(unix)]
+    install(on_process_signal);
+    &STOP
 }
 
 /// A run stopped by a signal, its final snapshot written.

@@ -3,12 +3,14 @@
 mod ablate;
 mod bench;
 mod bench_view;
+mod check;
 mod closing_view;
 mod convert;
 mod device;
 mod interrupt;
 mod nerf;
 mod nerf_backend;
+mod process;
 mod sdf;
 mod train;
 mod video;
@@ -49,6 +51,13 @@ enum Command {
     /// Convert a scene's cameras to another layout: `--to colmap` writes a
     /// COLMAP model (sparse/0/) of a transforms scene.
     Convert(convert::ConvertArgs),
+    /// Make a scene folder from a folder of photos or a video: runs COLMAP
+    /// (features, matching, mapper), writes SCENE/sparse/0 and SCENE/images,
+    /// and prints the capture check.
+    Process(process::ProcessArgs),
+    /// Check a capture: per image its sharpness, exposure, registration,
+    /// features, matches and reprojection error, and what to do about it.
+    Check(check::CheckArgs),
     /// List the GPU adapters wgpu can see (honours WGPU_BACKEND, WGPU_ADAPTER_NAME).
     Devices,
     /// Open the interactive viewer on a scene folder (trains live), a mesh, an image or a snapshot.
@@ -79,6 +88,8 @@ fn main() -> ExitCode {
         Command::Ablate(a) => ablate::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Convert(a) => convert::run(a),
+        Command::Process(a) => process::run(a),
+        Command::Check(a) => check::run(a),
         Command::Devices => devices(),
         Command::View(a) => ngp_viewer::run(a),
     };

@@ -8,7 +8,8 @@
 //! Vulkan, Metal or DX12 GPU) behind one interface: step, train with
 //! progress reports, snapshot, and the GPU's work per step. `ngp train`,
 //! `ngp bench` and embedders use it; a feature one backend lacks is refused
-//! when the trainer is made, with one message.
+//! when the trainer is made, with one message. [`capture`] turns photos or
+//! a video into a scene folder by running COLMAP, and checks a capture.
 //!
 //! ```no_run
 //! use ngp::{Backend, Trainer};
@@ -25,6 +26,7 @@
 
 #![warn(missing_docs)]
 
+pub mod capture;
 pub mod trainer;
 
 /// The CPU path, the numerical oracle (models, trainers, scenes, meshes, snapshots).

@@ -354,12 +354,34 @@ pub fn detect(dir: &Path) -> Result<SceneFormat> {
         })
     } else if super::colmap::model_dir(dir).is_some() {
         Ok(SceneFormat::Colmap)
+    } else if let n @ 1.. = count_photos(dir) {
+        Err(NgpError::Other(format!(
+            "{}: {n} photos but no camera poses; make a scene of them first with `ngp process {} --out SCENE` \
+             (runs COLMAP), then `ngp train SCENE`",
+            dir.display(),
+            dir.display()
+        )))
     } else {
         Err(NgpError::Other(format!(
             "{}: not a scene folder (no transforms.json, transforms_train.json, or COLMAP model in sparse/0/ or sparse/)",
             dir.display()
         )))
     }
+}
+
+/// File name extensions read as photos (lower case).
+pub const PHOTO_EXTENSIONS: [&str; 3] = ["jpg", "jpeg", "png"];
+
+/// Whether `path` names a photo by its extension ([`PHOTO_EXTENSIONS`], any case).
+pub fn is_photo(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| PHOTO_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+/// The photos directly in `dir` (none when it cannot be read).
+fn count_photos(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |rd| rd.filter_map(|e| e.ok()).filter(|e| is_photo(&e.path())).count())
 }
 
 fn num(v: &Value, key: &str) -> Option<f32> {

@@ -258,7 +258,7 @@ pub fn model_of_scene(scene: &Scene, points: &[[f32; 3]]) -> std::result::Result
     model.points = points
         .iter()
         .enumerate()
-        .map(|(i, p)| Point { id: i as u64 + 1, xyz: back(*p), image_ids: Vec::new() })
+        .map(|(i, p)| Point { id: i as u64 + 1, xyz: back(*p), error: 0.0, image_ids: Vec::new() })
         .collect();
     Ok(model)
 }

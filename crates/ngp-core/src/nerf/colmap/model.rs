@@ -187,13 +187,17 @@ pub struct Image {
     pub name: String,
 }
 
-/// One 3D point (what ngp uses of it: its id, position and track's images).
+/// One 3D point (what ngp uses of it: its id, position, reprojection error
+/// and track's images).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Point {
     /// COLMAP's point id.
     pub id: u64,
     /// World position.
     pub xyz: [f64; 3],
+    /// COLMAP's mean reprojection error of the point over its track, in
+    /// pixels (0 where a writer had none, as `ngp convert`'s lattice).
+    pub error: f64,
     /// The ids of the images that see it (its track), repeats allowed.
     pub image_ids: Vec<i32>,
 }

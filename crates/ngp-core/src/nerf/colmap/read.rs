@@ -154,14 +154,14 @@ pub fn points_bin(data: &[u8], file: &Path) -> Result<Vec<Point>> {
         let what = format!("point {id} (record {i})");
         let xyz = b.f64s::<3>(&what)?;
         b.take(3, &what)?;
-        b.f64(&what)?;
+        let error = b.f64(&what)?;
         let len = b.count(TRACK_ELEM, &what)?;
         let mut image_ids = Vec::with_capacity(len);
         for _ in 0..len {
             image_ids.push(b.i32(&what)?);
             b.i32(&what)?;
         }
-        out.push(Point { id, xyz, image_ids });
+        out.push(Point { id, xyz, error, image_ids });
     }
     b.finish()?;
     Ok(out)
@@ -257,7 +257,8 @@ pub fn points_txt(text: &str, file: &Path) -> Result<Vec<Point>> {
             let f = |i: usize| parse::<f64>(e[i], "coordinate").map_err(|m| format!("point {id}: {m}"));
             let image_ids =
                 e[8..].iter().step_by(2).map(|s| parse(s, "image id")).collect::<std::result::Result<_, _>>()?;
-            Ok(Point { id, xyz: [f(1)?, f(2)?, f(3)?], image_ids })
+            let error = parse::<f64>(e[7], "reprojection error").map_err(|m| format!("point {id}: {m}"))?;
+            Ok(Point { id, xyz: [f(1)?, f(2)?, f(3)?], error, image_ids })
         };
         out.push(pt().map_err(|m| text_err(file, ln, m))?);
     }

@@ -59,6 +59,7 @@ fn known_model(n: usize) -> Model {
         .map(|i| Point {
             id: i + 1,
             xyz: [1.0 + (i % 3) as f64 - 1.0, -2.0 + (i / 3 % 3) as f64 - 1.0, 0.5 + (i / 9) as f64 - 1.0],
+            error: 0.25 * i as f64,
             image_ids: vec![3, 6],
         })
         .collect();

@@ -81,7 +81,7 @@ fn points_bin(m: &Model) -> Vec<u8> {
         b.extend(p.id.to_le_bytes());
         p.xyz.iter().for_each(|x| b.extend(x.to_le_bytes()));
         b.extend([128u8; 3]);
-        b.extend(0f64.to_le_bytes());
+        b.extend(p.error.to_le_bytes());
         b.extend((p.image_ids.len() as u64).to_le_bytes());
         for id in &p.image_ids {
             b.extend(id.to_le_bytes());
@@ -118,7 +118,7 @@ fn points_txt(m: &Model) -> String {
     let mut s = format!("# 3D point list with one line of data per point:\n# Number of points: {}\n", m.points.len());
     for p in &m.points {
         let [x, y, z] = p.xyz;
-        let _ = write!(s, "{} {x:?} {y:?} {z:?} 128 128 128 0", p.id);
+        let _ = write!(s, "{} {x:?} {y:?} {z:?} 128 128 128 {:?}", p.id, p.error);
         p.image_ids.iter().for_each(|id| {
             let _ = write!(s, " {id} 0");
         });

@@ -1,0 +1,210 @@
+//! End to end: `ngp process` and `ngp check`. Bad inputs (an empty folder,
+//! one photo, unreadable files, a video with no frames, COLMAP absent,
+//! COLMAP registering nothing) each give one clear error and leave no
+//! scene; the second tier closes the loop: a trained scene's orbit video,
+//! processed, gives back the rendered cameras.
+//!
+//! Tests that run COLMAP skip with a message when it is not on PATH, and
+//! fail instead when `NGP_REQUIRE_COLMAP=1` (CI sets it and installs it).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn ngp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ngp")).args(args).output().expect("ngp runs")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn ok(o: &Output) -> String {
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+fn assert_clean_error(o: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && !err.contains("panicked"), "{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty() && !l.contains(" WARN ")).collect();
+    assert_eq!(lines.len(), 1, "one error line expected: {err}");
+    assert!(lines[0].starts_with("error: ") && lines[0].contains(needle), "{needle:?} not in {err}");
+}
+
+fn tool_present(bin: &str, arg: &str) -> bool {
+    Command::new(bin).arg(arg).env("QT_QPA_PLATFORM", "offscreen").output().is_ok()
+}
+
+/// Whether COLMAP runs here; panics when it must (`NGP_REQUIRE_COLMAP=1`).
+fn has_colmap() -> bool {
+    if tool_present("colmap", "help") {
+        return true;
+    }
+    assert!(std::env::var("NGP_REQUIRE_COLMAP").is_err(), "NGP_REQUIRE_COLMAP is set but colmap is not on PATH");
+    eprintln!("skipped: colmap is not on PATH (apt-get install colmap)");
+    false
+}
+
+/// `n` photos of `w` x `h`: smooth noise, each image seeded by its index.
+fn noise_photos(dir: &Path, n: u32, w: u32, h: u32) {
+    std::fs::create_dir_all(dir).unwrap();
+    for i in 0..n {
+        let mut state = 0x9e37_79b9_u32.wrapping_mul(i + 1);
+        let img = image::RgbImage::from_fn(w, h, |_, _| {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            image::Rgb([state as u8, (state >> 8) as u8, (state >> 16) as u8])
+        });
+        img.save(dir.join(format!("p{i:02}.png"))).unwrap();
+    }
+}
+
+#[test]
+fn bad_inputs_give_one_clear_error_and_no_scene() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("scene");
+    let empty = d.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    assert_clean_error(&ngp(&["process", s(&empty), "--out", s(&out)]), "no photos");
+    let one = d.path().join("one");
+    noise_photos(&one, 1, 16, 16);
+    assert_clean_error(&ngp(&["process", s(&one), "--out", s(&out)]), "needs at least 3");
+    assert_clean_error(&ngp(&["process", s(&one.join("p00.png")), "--out", s(&out)]), "is one photo");
+    assert_clean_error(&ngp(&["process", s(&d.path().join("nothing")), "--out", s(&out)]), "does not exist");
+    let three = d.path().join("three");
+    noise_photos(&three, 3, 16, 16);
+    let o = ngp(&["process", s(&three), "--out", s(&out), "--colmap", "/nonexistent/colmap"]);
+    assert_clean_error(&o, "apt-get install colmap");
+    // ngp train on bare photos says what to run.
+    assert_clean_error(&ngp(&["train", s(&three), "--out", s(&d.path().join("run"))]), "ngp process");
+    assert!(!out.exists());
+    if !has_colmap() {
+        return;
+    }
+    std::fs::write(three.join("p01.png"), b"not a png").unwrap();
+    assert_clean_error(&ngp(&["process", s(&three), "--out", s(&out)]), "p01.png: cannot be read");
+    if tool_present("ffmpeg", "-version") {
+        let video = d.path().join("clip.mp4");
+        std::fs::write(&video, b"not a video").unwrap();
+        assert_clean_error(&ngp(&["process", s(&video), "--out", s(&out)]), "no video frames");
+    }
+    assert!(!out.exists());
+    let leftovers: Vec<_> = std::fs::read_dir(d.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "work folders left behind: {leftovers:?}");
+}
+
+#[test]
+fn colmap_registering_nothing_fails_with_the_capture_table() {
+    if !has_colmap() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let photos = d.path().join("noise");
+    noise_photos(&photos, 4, 96, 96);
+    let out = d.path().join("scene");
+    let o = ngp(&["process", s(&photos), "--out", s(&out), "--quiet"]);
+    assert_clean_error(&o, "registered 0 of 4 photos");
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("p03.png") && table.contains("COLMAP registered only 0 of 4"), "{table}");
+    assert!(!out.exists(), "a failed run left a scene");
+    assert!(d.path().join("scene.colmap.log").is_file(), "COLMAP's log is kept beside");
+}
+
+#[test]
+fn check_a_photo_folder_flags_the_blurred_photo() {
+    let d = tempfile::tempdir().unwrap();
+    let photos = d.path().join("photos");
+    noise_photos(&photos, 5, 64, 64);
+    // p02 blurred: every pixel the mean of its 5x5 block.
+    let p = photos.join("p02.png");
+    let img = image::open(&p).unwrap().to_rgb8();
+    let blurred = image::imageops::blur(&img, 3.0);
+    blurred.save(&p).unwrap();
+    let json = d.path().join("check.json");
+    let out = ok(&ngp(&["check", s(&photos), "--json", s(&json)]));
+    assert!(out.contains("blurred") && out.contains("p02.png"), "{out}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let w = &v["report"]["warnings"][0];
+    assert_eq!(w["kind"], "blurred", "{v}");
+    assert_eq!(w["images"], serde_json::json!(["p02.png"]), "{v}");
+    assert_eq!(v["report"]["total"], 5);
+}
+
+fn scene() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene")
+}
+
+/// A NeRF-synthetic camera file: `n` cameras on a circle around the unit
+/// cube's centre, looking at it, in transforms_*.json's form.
+fn orbit_cameras(path: &Path, n: usize, radius: f64, height: f64, fov: f64) {
+    let frames: Vec<serde_json::Value> = (0..n)
+        .map(|i| {
+            let a = i as f64 / n as f64 * 0.75 * std::f64::consts::TAU;
+            let pos = [radius * a.cos(), radius * a.sin(), height];
+            let back = {
+                let l = (pos[0] * pos[0] + pos[1] * pos[1] + pos[2] * pos[2]).sqrt();
+                pos.map(|x| x / l)
+            };
+            let right = {
+                let r = [-back[1], back[0], 0.0];
+                let l = (r[0] * r[0] + r[1] * r[1]).sqrt();
+                r.map(|x| x / l)
+            };
+            let up = [
+                back[1] * right[2] - back[2] * right[1],
+                back[2] * right[0] - back[0] * right[2],
+                back[0] * right[1] - back[1] * right[0],
+            ];
+            let m: Vec<Vec<f64>> =
+                (0..3).map(|r| vec![right[r], up[r], back[r], pos[r]]).chain([vec![0.0, 0.0, 0.0, 1.0]]).collect();
+            serde_json::json!({ "file_path": format!("./orbit/{i:03}"), "transform_matrix": m })
+        })
+        .collect();
+    let v = serde_json::json!({ "camera_angle_x": fov.to_radians(), "frames": frames });
+    std::fs::write(path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+}
+
+#[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+fn an_orbit_video_of_a_trained_scene_gives_back_its_cameras() {
+    if !has_colmap() || !tool_present("ffmpeg", "-version") {
+        eprintln!("skipped: needs colmap and ffmpeg");
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let run = d.path().join("run");
+    ok(&ngp(&["train", s(&scene()), "--steps", "300", "--out", s(&run), "--quiet", "--device", "cpu"]));
+    let cams = d.path().join("orbit.json");
+    orbit_cameras(&cams, 48, 2.2, 1.2, 40.0);
+    let video = d.path().join("orbit.mp4");
+    let snap = run.join("snapshot.ngp");
+    let args =
+        ["render", s(&snap), "--transforms", s(&cams), "--width", "256", "--height", "256", "--video", s(&video)];
+    ok(&ngp(&[&args[..], &["--fps", "24", "--device", "cpu"]].concat()));
+    let out = d.path().join("scene");
+    let json = d.path().join("process.json");
+    let stdout = ok(&ngp(&["process", s(&video), "--out", s(&out), "--frames", "24", "--json", s(&json), "--quiet"]));
+    assert!(stdout.contains("sequential matching"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let frames: Vec<u64> =
+        v["report"]["images"].as_array().unwrap().iter().map(|i| i["source_frame"].as_u64().unwrap()).collect();
+    // 24 windows of 2 frames each: one frame from each.
+    assert_eq!(frames.len(), 24, "{frames:?}");
+    assert!(frames.iter().enumerate().all(|(k, &f)| f / 2 == k as u64), "{frames:?}");
+    let registered = v["report"]["registered"].as_u64().unwrap();
+    assert!(registered >= 20, "only {registered} of 24 frames registered: {stdout}");
+    let cmp = d.path().join("check.json");
+    let stdout = ok(&ngp(&["check", s(&out), "--against", s(&cams), "--json", s(&cmp)]));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cmp).unwrap()).unwrap();
+    let e = &v["against"]["errors"];
+    let (rot, centre) = (e["median_rotation_deg"].as_f64().unwrap(), e["median_centre_pct"].as_f64().unwrap());
+    // Stated tolerance: medians under 2 degrees and 3% of the cameras' spread.
+    assert!(rot < 2.0 && centre < 3.0, "rotation {rot} deg, centre {centre}%: {stdout}");
+    assert_eq!(v["against"]["matched"].as_u64().unwrap(), registered);
+}
