@@ -177,6 +177,11 @@ struct SynthArgs {
     /// Every N-th view goes to the test split.
     #[arg(long, default_value_t = 8)]
     test_every: u32,
+    /// Speckle every surface: its colour scaled by a random brightness per
+    /// cube of this side (world units; the table is 2.6 wide), a texture
+    /// that feature matchers (COLMAP, `ngp process`) can hold on to.
+    #[arg(long)]
+    speckle: Option<f32>,
     #[command(flatten)]
     device: device::DeviceArgs,
 }
@@ -189,7 +194,13 @@ fn synth(a: SynthArgs) -> anyhow::Result<()> {
         anyhow::bail!("nothing to render: give --mesh FILE and/or --boxes N");
     }
     let t = std::time::Instant::now();
-    let scene = SynthScene::tabletop(&meshes, a.boxes, a.seed);
+    let mut scene = SynthScene::tabletop(&meshes, a.boxes, a.seed);
+    if let Some(side) = a.speckle {
+        if !(side.is_finite() && side > 0.0) {
+            anyhow::bail!("--speckle must be a positive size, got {side}");
+        }
+        scene.speckle = Some(side);
+    }
     let opts = SynthOptions {
         views: a.views,
         width: a.width,

@@ -31,6 +31,10 @@ pub struct ProcessArgs {
     /// Also write images_2/ (and images_4/, images_8/ up to this) for `ngp train --downscale`.
     #[arg(long, default_value_t = 1)]
     pub downscale: u32,
+    /// COLMAP's camera model: RADIAL (default: one focal length, k1, k2),
+    /// SIMPLE_RADIAL, OPENCV (two focal lengths, k1, k2, p1, p2), OPENCV_FISHEYE, PINHOLE, SIMPLE_PINHOLE.
+    #[arg(long, default_value = capture::DEFAULT_CAMERA_MODEL)]
+    pub camera_model: String,
     /// Write the stage times and the capture check as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -84,6 +88,7 @@ pub fn run(a: ProcessArgs) -> Result<()> {
     o.colmap = a.colmap;
     o.matcher = a.matcher.as_deref().map(Matcher::parse).transpose().map_err(anyhow::Error::msg)?;
     o.downscale = a.downscale;
+    o.camera_model = a.camera_model;
     let stop = crate::interrupt::watch_process();
     let mut bars = Bars { bar: None, quiet: a.quiet };
     let res = capture::process(&o, Some(stop), &mut |e| bars.on(e));

@@ -7,7 +7,7 @@
 //! Tests that run COLMAP skip with a message when it is not on PATH, and
 //! fail instead when `NGP_REQUIRE_COLMAP=1` (CI sets it and installs it).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn ngp(args: &[&str]) -> Output {
@@ -136,37 +136,29 @@ fn check_a_photo_folder_flags_the_blurred_photo() {
     assert_eq!(v["report"]["total"], 5);
 }
 
-fn scene() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene")
-}
-
-/// A NeRF-synthetic camera file: `n` cameras on a circle around the unit
-/// cube's centre, looking at it, in transforms_*.json's form.
+/// A NeRF-synthetic camera file of 256 x 256 views: `n` cameras on three
+/// quarters of a circle (radius, height) around the y axis (synth scenes
+/// are y up), looking at the origin, in transforms_*.json's form.
 fn orbit_cameras(path: &Path, n: usize, radius: f64, height: f64, fov: f64) {
+    let cross =
+        |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let unit = |v: [f64; 3]| {
+        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|x| x / l)
+    };
     let frames: Vec<serde_json::Value> = (0..n)
         .map(|i| {
             let a = i as f64 / n as f64 * 0.75 * std::f64::consts::TAU;
-            let pos = [radius * a.cos(), radius * a.sin(), height];
-            let back = {
-                let l = (pos[0] * pos[0] + pos[1] * pos[1] + pos[2] * pos[2]).sqrt();
-                pos.map(|x| x / l)
-            };
-            let right = {
-                let r = [-back[1], back[0], 0.0];
-                let l = (r[0] * r[0] + r[1] * r[1]).sqrt();
-                r.map(|x| x / l)
-            };
-            let up = [
-                back[1] * right[2] - back[2] * right[1],
-                back[2] * right[0] - back[0] * right[2],
-                back[0] * right[1] - back[1] * right[0],
-            ];
+            let pos = [radius * a.cos(), height, radius * a.sin()];
+            let back = unit(pos);
+            let right = unit(cross([0.0, 1.0, 0.0], back));
+            let up = cross(back, right);
             let m: Vec<Vec<f64>> =
                 (0..3).map(|r| vec![right[r], up[r], back[r], pos[r]]).chain([vec![0.0, 0.0, 0.0, 1.0]]).collect();
             serde_json::json!({ "file_path": format!("./orbit/{i:03}"), "transform_matrix": m })
         })
         .collect();
-    let v = serde_json::json!({ "camera_angle_x": fov.to_radians(), "frames": frames });
+    let v = serde_json::json!({ "camera_angle_x": fov.to_radians(), "w": 256, "h": 256, "frames": frames });
     std::fs::write(path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
 }
 
@@ -178,10 +170,14 @@ fn an_orbit_video_of_a_trained_scene_gives_back_its_cameras() {
         return;
     }
     let d = tempfile::tempdir().unwrap();
+    // A speckled tabletop (boxes on a plane): SIFT needs texture.
+    let table = d.path().join("table");
+    let synth = ["synth", "--boxes", "4", "--views", "40", "--width", "192", "--height", "192", "--speckle", "0.04"];
+    ok(&ngp(&[&synth[..], &["--out", s(&table)]].concat()));
     let run = d.path().join("run");
-    ok(&ngp(&["train", s(&scene()), "--steps", "300", "--out", s(&run), "--quiet", "--device", "cpu"]));
+    ok(&ngp(&["train", s(&table), "--steps", "400", "--out", s(&run), "--quiet", "--device", "cpu"]));
     let cams = d.path().join("orbit.json");
-    orbit_cameras(&cams, 48, 2.2, 1.2, 40.0);
+    orbit_cameras(&cams, 48, 3.0, 1.6, 45.0);
     let video = d.path().join("orbit.mp4");
     let snap = run.join("snapshot.ngp");
     let args =

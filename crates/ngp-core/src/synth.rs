@@ -40,6 +40,19 @@ pub enum Material {
     },
 }
 
+/// A brightness in 0.4..1.4 that is constant on each cube of `side` around
+/// `p` and random from cube to cube (a hash of the cube's index).
+fn speckle(p: Vec3, side: f32) -> f32 {
+    let c = (p / side).floor();
+    let mut h = (c.x as i32 as u32).wrapping_mul(0x8da6_b343)
+        ^ (c.y as i32 as u32).wrapping_mul(0xd816_3841)
+        ^ (c.z as i32 as u32).wrapping_mul(0xcb1a_b31f);
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x2c1b_3c6d);
+    h ^= h >> 12;
+    0.4 + (h & 0xffff) as f32 / 65535.0
+}
+
 /// Geometry and materials of a synthetic scene.
 pub struct SynthScene {
     /// All the scene's triangles, in world units (y up).
@@ -48,6 +61,9 @@ pub struct SynthScene {
     pub material_of: Vec<u16>,
     /// The materials that `material_of` indexes.
     pub materials: Vec<Material>,
+    /// Speckle: every surface's colour scaled by a random brightness per
+    /// cube of this side (world units), a texture for feature matching.
+    pub speckle: Option<f32>,
     bvh: Bvh,
 }
 
@@ -93,8 +109,13 @@ impl SynthScene {
     /// of random size and yaw, on a checkered plane.
     pub fn tabletop(objects: &[Mesh], boxes: u32, seed: u64) -> Self {
         let mut rng = Pcg32::new(seed, 0x5e7);
-        let mut s =
-            Self { mesh: Mesh::default(), material_of: Vec::new(), materials: Vec::new(), bvh: Bvh::new(&plane()) };
+        let mut s = Self {
+            mesh: Mesh::default(),
+            material_of: Vec::new(),
+            materials: Vec::new(),
+            speckle: None,
+            bvh: Bvh::new(&plane()),
+        };
         s.add(&plane(), Material::Checker { a: [0.75, 0.72, 0.66], b: [0.45, 0.42, 0.38], cell: 0.2 });
         // Footprints placed so they do not overlap: (centre x, z, radius).
         let mut placed: Vec<(f32, f32, f32)> = Vec::new();
@@ -163,6 +184,14 @@ impl SynthScene {
     }
 
     fn albedo(&self, tri: u32, p: Vec3, u: f32, v: f32) -> Vec3 {
+        let base = self.base_albedo(tri, p, u, v);
+        match self.speckle {
+            Some(side) => (base * speckle(p, side)).min(Vec3::ONE),
+            None => base,
+        }
+    }
+
+    fn base_albedo(&self, tri: u32, p: Vec3, u: f32, v: f32) -> Vec3 {
         match self.materials[self.material_of[tri as usize] as usize] {
             Material::Solid(c) => Vec3::from(c),
             Material::Checker { a, b, cell } => {

@@ -38,6 +38,13 @@ pub const DEFAULT_FRAMES: usize = 150;
 pub const EXHAUSTIVE_UP_TO: usize = 250;
 /// Images per block of COLMAP's exhaustive matcher (its progress unit).
 const MATCH_BLOCK: usize = 10;
+/// COLMAP's camera model by default: one focal length (square pixels; two
+/// focal lengths let self-calibration drift on orbit-like captures without
+/// EXIF focal lengths, as video frames are), principal point, k1 and k2.
+pub const DEFAULT_CAMERA_MODEL: &str = "RADIAL";
+/// The camera models `--camera-model` takes (those `ngp train` reads).
+pub const CAMERA_MODELS: [&str; 6] =
+    ["SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "OPENCV_FISHEYE"];
 /// The report's file in a processed scene.
 pub const REPORT_FILE: &str = "capture.json";
 /// COLMAP's log in a processed scene.
@@ -226,12 +233,25 @@ pub struct ProcessOptions {
     pub matcher: Option<Matcher>,
     /// Also write `images_F/` for F = 2, 4, 8 up to this.
     pub downscale: u32,
+    /// COLMAP's camera model ([`DEFAULT_CAMERA_MODEL`] unless given): one of
+    /// the models `ngp train` reads.
+    pub camera_model: String,
 }
 
 impl ProcessOptions {
     /// Defaults for `input` and `out`.
     pub fn new(input: PathBuf, out: PathBuf) -> Self {
-        Self { input, out, frames: DEFAULT_FRAMES, max_size: None, colmap: None, matcher: None, downscale: 1 }
+        let camera_model = DEFAULT_CAMERA_MODEL.to_string();
+        Self {
+            input,
+            out,
+            frames: DEFAULT_FRAMES,
+            max_size: None,
+            colmap: None,
+            matcher: None,
+            downscale: 1,
+            camera_model,
+        }
     }
 }
 
@@ -323,6 +343,10 @@ pub fn process(
             reason: format!("--downscale must be 1, 2, 4 or 8, got {}", o.downscale),
         });
     }
+    if !CAMERA_MODELS.contains(&o.camera_model.as_str()) {
+        let reason = format!("--camera-model {:?} is not one of {}", o.camera_model, CAMERA_MODELS.join(", "));
+        return Err(CaptureError::Input { path: o.input.clone(), reason });
+    }
     if o.out.exists() && std::fs::read_dir(&o.out).map_or(true, |mut d| d.next().is_some()) {
         return Err(CaptureError::Exists { path: o.out.clone() });
     }
@@ -404,7 +428,7 @@ fn run_stages(
     let mut args = a(&["feature_extractor", "--database_path", &s(&db), "--image_path", &s(&images)]);
     args.extend(a(&[
         "--ImageReader.camera_model",
-        "OPENCV",
+        &o.camera_model,
         "--ImageReader.single_camera",
         if single { "1" } else { "0" },
     ]));
