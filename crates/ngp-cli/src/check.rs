@@ -88,7 +88,8 @@ pub fn print_report(r: &CaptureReport) {
         );
     }
     if r.groups.len() > 1 {
-        println!("matched groups: {:?}", r.groups);
+        let sizes: Vec<usize> = r.groups.iter().map(Vec::len).collect();
+        println!("groups of photos connected by matches: sizes {sizes:?}");
     }
     if r.warnings.is_empty() {
         println!("no warnings");

@@ -116,6 +116,71 @@ fn colmap_registering_nothing_fails_with_the_capture_table() {
     assert!(d.path().join("scene.colmap.log").is_file(), "COLMAP's log is kept beside");
 }
 
+#[cfg(unix)]
+#[test]
+fn ctrl_c_stops_colmap_and_leaves_no_scene() {
+    if !has_colmap() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let photos = d.path().join("noise");
+    noise_photos(&photos, 40, 320, 320);
+    let out = d.path().join("scene");
+    let child = Command::new(env!("CARGO_BIN_EXE_ngp"))
+        .args(["process", s(&photos), "--out", s(&out), "--quiet"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until COLMAP runs (its log exists in the work folder), then interrupt.
+    let started = std::time::Instant::now();
+    let work_log = || {
+        std::fs::read_dir(d.path()).unwrap().filter_map(|e| e.ok()).any(|e| {
+            e.file_name().to_string_lossy().starts_with(".scene.partial") && e.path().join("colmap.log").exists()
+        })
+    };
+    while !work_log() && started.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(work_log(), "COLMAP never started");
+    // SAFETY: signalling our own child process.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(err.contains("nothing was written"), "{err}");
+    let left: Vec<_> = std::fs::read_dir(d.path()).unwrap().filter_map(|e| e.ok()).map(|e| e.file_name()).collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("noise")], "left behind: {left:?}");
+}
+
+#[test]
+fn check_a_video_picks_the_sharpest_frame_of_each_window() {
+    if !tool_present("ffmpeg", "-version") {
+        assert!(std::env::var("NGP_REQUIRE_COLMAP").is_err(), "CI installs ffmpeg");
+        eprintln!("skipped: no ffmpeg");
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let video = d.path().join("clip.mp4");
+    // 30 frames of ffmpeg's test pattern; frames 10-19 blurred.
+    let filter = "testsrc=duration=3:size=96x64:rate=10,boxblur=enable='between(n,10,19)':luma_radius=4";
+    let o = Command::new("ffmpeg")
+        .args(["-v", "error", "-f", "lavfi", "-i", filter, "-pix_fmt", "yuv420p", s(&video)])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json = d.path().join("check.json");
+    ok(&ngp(&["check", s(&video), "--frames", "3", "--json", s(&json)]));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = v["report"]["images"].as_array().unwrap();
+    let frames: Vec<u64> = rows.iter().map(|r| r["source_frame"].as_u64().unwrap()).collect();
+    assert_eq!(frames.len(), 3, "{v}");
+    // One frame from each window of 10; the blurred window's pick still scores below the others'.
+    assert!(frames.iter().enumerate().all(|(k, &f)| f / 10 == k as u64), "{frames:?}");
+    let score = |k: usize| rows[k]["blur_score"].as_f64().unwrap();
+    assert!(score(1) < 0.5 * score(0) && score(1) < 0.5 * score(2), "{v}");
+}
+
 #[test]
 fn check_a_photo_folder_flags_the_blurred_photo() {
     let d = tempfile::tempdir().unwrap();

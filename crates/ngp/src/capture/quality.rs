@@ -72,7 +72,7 @@ mod tests {
     use super::*;
 
     fn checker(w: usize, h: usize, cell: usize) -> Vec<f32> {
-        (0..w * h).map(|i| if (i % w / cell + i / w / cell) % 2 == 0 { 0.2 } else { 0.8 }).collect()
+        (0..w * h).map(|i| if (i % w / cell + i / w / cell).is_multiple_of(2) { 0.2 } else { 0.8 }).collect()
     }
 
     fn box_blur(g: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {

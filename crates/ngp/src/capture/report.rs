@@ -115,8 +115,8 @@ pub struct CaptureReport {
     /// How widely the registered cameras surround their focus.
     pub coverage: Option<Coverage>,
     /// Groups of photos connected by verified matches (more than one means
-    /// some photos share too little with the rest); sizes, largest first.
-    pub groups: Vec<usize>,
+    /// some photos share too little with the rest), largest first.
+    pub groups: Vec<Vec<String>>,
     /// Models COLMAP's mapper made (the largest is kept).
     pub models: Option<usize>,
     /// What to do about the capture.
@@ -200,9 +200,9 @@ fn mean_reprojection(m: &Model) -> Option<f64> {
     (n > 0).then(|| m.points.iter().map(|p| p.error * p.image_ids.len() as f64).sum::<f64>() / n as f64)
 }
 
-/// Connected components of the photos under the verified pairs; sizes,
-/// largest first.
-fn groups(images: &[ImageRow], f: &Features) -> Vec<usize> {
+/// Connected components of the photos under the verified pairs, largest
+/// first (names in name order within each).
+fn groups(images: &[ImageRow], f: &Features) -> Vec<Vec<String>> {
     let index: HashMap<&str, usize> = images.iter().enumerate().map(|(i, r)| (r.name.as_str(), i)).collect();
     let mut parent: Vec<usize> = (0..images.len()).collect();
     fn root(p: &mut [usize], mut i: usize) -> usize {
@@ -218,12 +218,12 @@ fn groups(images: &[ImageRow], f: &Features) -> Vec<usize> {
             parent[ra] = rb;
         }
     }
-    let mut sizes: HashMap<usize, usize> = HashMap::new();
-    for i in 0..images.len() {
-        *sizes.entry(root(&mut parent, i)).or_default() += 1;
+    let mut members: HashMap<usize, Vec<String>> = HashMap::new();
+    for (i, row) in images.iter().enumerate() {
+        members.entry(root(&mut parent, i)).or_default().push(row.name.clone());
     }
-    let mut v: Vec<usize> = sizes.into_values().collect();
-    v.sort_unstable_by(|a, b| b.cmp(a));
+    let mut v: Vec<Vec<String>> = members.into_values().collect();
+    v.sort_by(|a, b| b.len().cmp(&a.len()).then_with(|| a.cmp(b)));
     v
 }
 
@@ -378,13 +378,15 @@ fn warnings(r: &CaptureReport, has_model: bool) -> Vec<Warning> {
         }
     }
     if r.groups.len() > 1 {
-        let sizes = r.groups.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ");
+        let sizes = r.groups.iter().map(|g| g.len().to_string()).collect::<Vec<_>>().join(", ");
+        let apart: Vec<String> = r.groups[1..].iter().flatten().cloned().collect();
         let m = format!(
-            "the photos fall into {} groups with too little overlap between them (sizes {sizes}): take more photos \
-             bridging the groups, or drop the small ones",
-            r.groups.len()
+            "the photos fall into {} groups with too little overlap between them (sizes {sizes}); apart from the \
+             largest: {}; take more photos bridging the groups, or drop the small ones",
+            r.groups.len(),
+            listed(&apart)
         );
-        add(WarningKind::Disconnected, Vec::new(), m);
+        add(WarningKind::Disconnected, apart, m);
     }
     if let Some(e) = r.mean_reprojection_px.filter(|&e| e > MAX_REPROJECTION_PX) {
         let m = format!(
@@ -448,7 +450,8 @@ mod tests {
         f.pairs.push(("06.jpg".into(), "07.jpg".into()));
         let r = CaptureReport::build(Inputs { photos, features: Some(&f), model: Some(&model), models: Some(1) });
         assert_eq!((r.registered, r.total, r.points), (5, 8, 1));
-        assert_eq!(r.groups, vec![6, 2]);
+        assert_eq!(r.groups.iter().map(Vec::len).collect::<Vec<_>>(), vec![6, 2]);
+        assert_eq!(r.warnings[3].images, vec!["06.jpg", "07.jpg"]);
         let kinds: Vec<WarningKind> = r.warnings.iter().map(|w| w.kind).collect();
         use WarningKind::*;
         assert_eq!(kinds, vec![Blurred, Exposure, Unregistered, Disconnected]);
