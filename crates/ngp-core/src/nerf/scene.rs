@@ -1018,6 +1018,10 @@ mod tests {
         let e = err(r#"{"frames": []}"#);
         assert!(e.contains("`frames` is empty"), "{e}");
         std::fs::remove_file(&t).unwrap();
+        // A folder of bare photos: the command that makes a scene of them.
+        let e = Scene::load(d.path(), "train").unwrap_err().to_string();
+        assert!(e.contains("1 photos but no camera poses") && e.contains("ngp process"), "{e}");
+        std::fs::remove_file(d.path().join("small.png")).unwrap();
         assert!(Scene::load(d.path(), "train").unwrap_err().to_string().contains("not a scene folder"));
     }
 
