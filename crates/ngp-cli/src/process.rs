@@ -31,10 +31,11 @@ pub struct ProcessArgs {
     /// Also write images_2/ (and images_4/, images_8/ up to this) for `ngp train --downscale`.
     #[arg(long, default_value_t = 1)]
     pub downscale: u32,
-    /// COLMAP's camera model: RADIAL (default: one focal length, k1, k2),
-    /// SIMPLE_RADIAL, OPENCV (two focal lengths, k1, k2, p1, p2), OPENCV_FISHEYE, PINHOLE, SIMPLE_PINHOLE.
-    #[arg(long, default_value = capture::DEFAULT_CAMERA_MODEL)]
-    pub camera_model: String,
+    /// COLMAP's camera model: OPENCV (two focal lengths, k1, k2, p1, p2; the
+    /// default for photos), RADIAL (one focal length, k1, k2; the default for
+    /// video frames), SIMPLE_RADIAL, OPENCV_FISHEYE, PINHOLE, SIMPLE_PINHOLE.
+    #[arg(long)]
+    pub camera_model: Option<String>,
     /// Write the stage times and the capture check as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,

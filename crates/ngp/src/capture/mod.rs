@@ -38,10 +38,14 @@ pub const DEFAULT_FRAMES: usize = 150;
 pub const EXHAUSTIVE_UP_TO: usize = 250;
 /// Images per block of COLMAP's exhaustive matcher (its progress unit).
 const MATCH_BLOCK: usize = 10;
-/// COLMAP's camera model by default: one focal length (square pixels; two
-/// focal lengths let self-calibration drift on orbit-like captures without
-/// EXIF focal lengths, as video frames are), principal point, k1 and k2.
-pub const DEFAULT_CAMERA_MODEL: &str = "RADIAL";
+/// COLMAP's camera model for photos by default (instant-ngp's colmap2nerf
+/// and nerfstudio's): two focal lengths, principal point, k1, k2, p1, p2.
+pub const PHOTO_CAMERA_MODEL: &str = "OPENCV";
+/// COLMAP's camera model for video frames by default: one focal length,
+/// principal point, k1 and k2. Frames carry no EXIF focal length, and two
+/// free focal lengths drift on orbit-like paths (fx 129 / fy 65 px for a
+/// true 309 px on the closed-loop test's orbit; RADIAL found 303 px).
+pub const VIDEO_CAMERA_MODEL: &str = "RADIAL";
 /// The camera models `--camera-model` takes (those `ngp train` reads).
 pub const CAMERA_MODELS: [&str; 6] =
     ["SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "OPENCV_FISHEYE"];
@@ -233,15 +237,14 @@ pub struct ProcessOptions {
     pub matcher: Option<Matcher>,
     /// Also write `images_F/` for F = 2, 4, 8 up to this.
     pub downscale: u32,
-    /// COLMAP's camera model ([`DEFAULT_CAMERA_MODEL`] unless given): one of
-    /// the models `ngp train` reads.
-    pub camera_model: String,
+    /// COLMAP's camera model, one of [`CAMERA_MODELS`] (else
+    /// [`PHOTO_CAMERA_MODEL`] for photos, [`VIDEO_CAMERA_MODEL`] for video).
+    pub camera_model: Option<String>,
 }
 
 impl ProcessOptions {
     /// Defaults for `input` and `out`.
     pub fn new(input: PathBuf, out: PathBuf) -> Self {
-        let camera_model = DEFAULT_CAMERA_MODEL.to_string();
         Self {
             input,
             out,
@@ -250,7 +253,7 @@ impl ProcessOptions {
             colmap: None,
             matcher: None,
             downscale: 1,
-            camera_model,
+            camera_model: None,
         }
     }
 }
@@ -299,7 +302,9 @@ impl WorkDir {
     fn beside(out: &Path) -> Result<Self, CaptureError> {
         let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
         let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
-        let path = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        let prefix = format!(".{name}.partial-");
+        remove_stale(parent, &prefix);
+        let path = parent.join(format!("{prefix}{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&path);
         std::fs::create_dir_all(path.join("images"))
             .map_err(|e| CaptureError::Io { path: path.clone(), reason: e.to_string() })?;
@@ -315,6 +320,23 @@ impl WorkDir {
             .map_err(|e| CaptureError::Io { path: out.to_path_buf(), reason: e.to_string() })?;
         self.kept = true;
         Ok(())
+    }
+}
+
+/// Removes work folders `PREFIX<pid>` in `parent` left by runs that were
+/// killed (their process is gone; Linux's /proc tells).
+fn remove_stale(parent: &Path, prefix: &str) {
+    let proc = Path::new("/proc");
+    let Ok(rd) = std::fs::read_dir(parent) else { return };
+    if !proc.is_dir() {
+        return;
+    }
+    for e in rd.filter_map(|e| e.ok()) {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let pid = name.strip_prefix(prefix).and_then(|p| p.parse::<u32>().ok());
+        if pid.is_some_and(|p| !proc.join(p.to_string()).exists()) {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
     }
 }
 
@@ -343,8 +365,8 @@ pub fn process(
             reason: format!("--downscale must be 1, 2, 4 or 8, got {}", o.downscale),
         });
     }
-    if !CAMERA_MODELS.contains(&o.camera_model.as_str()) {
-        let reason = format!("--camera-model {:?} is not one of {}", o.camera_model, CAMERA_MODELS.join(", "));
+    if let Some(m) = o.camera_model.as_deref().filter(|m| !CAMERA_MODELS.contains(m)) {
+        let reason = format!("--camera-model {m:?} is not one of {}", CAMERA_MODELS.join(", "));
         return Err(CaptureError::Input { path: o.input.clone(), reason });
     }
     if o.out.exists() && std::fs::read_dir(&o.out).map_or(true, |mut d| d.next().is_some()) {
@@ -416,7 +438,6 @@ fn run_stages(
         Input::Photos(_) => Matcher::Exhaustive,
     });
     let sift = if colmap.cuda { "GPU" } else { "CPU" };
-    on(Event::Note(format!("{} images; {} matching; SIFT on the {sift}", photos.len(), matcher.label())));
     let (db, log) = (work.join(DATABASE_FILE), work.join(LOG_FILE));
     let s = |p: &Path| p.display().to_string();
     let gpu = (colmap.cuda as u8).to_string();
@@ -425,10 +446,14 @@ fn run_stages(
     let run =
         |stage, args: Vec<String>, total, on: &mut dyn FnMut(Event)| colmap.run(stage, &args, &log, total, stop, on);
     let a = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let default_model = if matches!(input, Input::Video(_)) { VIDEO_CAMERA_MODEL } else { PHOTO_CAMERA_MODEL };
+    let camera = o.camera_model.as_deref().unwrap_or(default_model);
+    let n_images = photos.len();
+    on(Event::Note(format!("{n_images} images; {camera} camera; {} matching; SIFT on the {sift}", matcher.label())));
     let mut args = a(&["feature_extractor", "--database_path", &s(&db), "--image_path", &s(&images)]);
     args.extend(a(&[
         "--ImageReader.camera_model",
-        &o.camera_model,
+        camera,
         "--ImageReader.single_camera",
         if single { "1" } else { "0" },
     ]));
