@@ -7,6 +7,7 @@ mod check;
 mod closing_view;
 mod convert;
 mod device;
+mod export;
 mod interrupt;
 mod nerf;
 mod nerf_backend;
@@ -35,8 +36,9 @@ enum Command {
     /// Evaluate a snapshot. NeRF: PSNR and SSIM per view of a scene split.
     /// SDF: IoU, Chamfer distance and normal consistency against a mesh.
     Eval(EvalArgs),
-    /// Export a mesh (marching cubes) from an SDF or NeRF snapshot.
-    Export(sdf::ExportArgs),
+    /// Export a mesh (marching cubes) from an SDF or NeRF snapshot, or a
+    /// NeRF's point cloud.
+    Export(export::ExportArgs),
     /// Render a synthetic tabletop scene (meshes, boxes, a plane) with depth
     /// ground truth, as a NeRF-synthetic scene folder.
     Synth(SynthArgs),
@@ -83,7 +85,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train::train(a),
         Command::Render(a) => train::render(a),
         Command::Eval(a) => eval(a),
-        Command::Export(a) => sdf::export(a),
+        Command::Export(a) => export::run(a),
         Command::Synth(a) => synth(a),
         Command::Ablate(a) => ablate::run(a),
         Command::Bench(b) => bench::run(b),

@@ -1,6 +1,6 @@
 //! The SDF primitive in the CLI: `ngp train MESH`, sphere-traced
-//! `ngp render`, `ngp export` (SDF and NeRF snapshots), `ngp eval SNAPSHOT
-//! MESH` and `ngp bench sdf`.
+//! `ngp render`, `ngp eval SNAPSHOT MESH` and `ngp bench sdf` (`ngp
+//! export` is in export.rs).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -13,12 +13,11 @@ use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::eval::{SurfaceMetrics, chamfer, iou};
 use ngp_core::sdf::render::{SdfView, orbit, render as trace};
 use ngp_core::sdf::{MeshTruth, SdfModel};
-use ngp_core::snapshot::Snapshot;
 use serde::Serialize;
 
+use crate::fmt_bytes;
 use crate::interrupt::OutDir;
 use crate::train::{Reporter, TrainArgs, TrainOptions};
-use crate::{ensure_parent, fmt_bytes};
 
 /// Camera distance from the cube's centre of SDF renders (the cube fills a 40 degree view).
 const ORBIT_RADIUS: f32 = 2.0;
@@ -132,82 +131,6 @@ pub fn render(model: &SdfModel, n: u32, out: &Path, width: u32, height: u32) -> 
             v.evals_per_pixel
         );
     }
-    Ok(())
-}
-
-#[derive(clap::Args)]
-pub struct ExportArgs {
-    /// An SDF or NeRF snapshot.
-    pub snapshot: PathBuf,
-    /// Output mesh: .glb, .gltf, .ply or .obj.
-    #[arg(long)]
-    pub mesh: PathBuf,
-    /// Marching-cubes cells per side.
-    #[arg(long, default_value_t = 256)]
-    pub resolution: usize,
-    /// NeRF: density threshold of the surface (instant-ngp's 2.5).
-    #[arg(long, default_value_t = ngp_core::nerf::export::DEFAULT_THRESHOLD)]
-    pub threshold: f32,
-    /// SDF: write unit-cube coordinates instead of the source mesh's.
-    #[arg(long)]
-    pub unit_cube: bool,
-    #[command(flatten)]
-    pub device: crate::device::DeviceArgs,
-}
-
-pub fn export(a: ExportArgs) -> Result<()> {
-    if a.device.f16 {
-        bail!("--f16: mesh export evaluates the field in f32");
-    }
-    if !(8..=2048).contains(&a.resolution) {
-        bail!("--resolution must be in 8..=2048, got {}", a.resolution);
-    }
-    let ext = a.mesh.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
-    if !matches!(ext.as_deref(), Some("glb" | "gltf" | "ply" | "obj")) {
-        bail!("{}: unsupported mesh type (expected .glb, .gltf, .ply or .obj)", a.mesh.display());
-    }
-    let snap = Snapshot::load(&a.snapshot)?;
-    let t = Instant::now();
-    let mut on = "the CPU";
-    let mesh = match snap.header.kind.as_str() {
-        "sdf" => {
-            let model = SdfModel::from_snapshot(&snap, &a.snapshot)?;
-            match a.device.pick()? {
-                Some(ctx) => {
-                    let gpu = ngp_wgsl::export::GpuSdfField::new(&ctx, &model)?;
-                    on = "the GPU";
-                    model.extract_mesh_on(&gpu, a.resolution, !a.unit_cube)?
-                }
-                None => model.extract_mesh(a.resolution, !a.unit_cube)?,
-            }
-        }
-        "nerf" => {
-            let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
-            let (res, thr) = (a.resolution, a.threshold);
-            match crate::nerf_backend::nerf_device(&a.device, &model.config)? {
-                Some(ctx) => {
-                    let gpu = ngp_wgsl::export::GpuNerfPoints::new(&ctx, &model)?;
-                    on = "the GPU";
-                    ngp_core::nerf::export::extract_mesh_on(&model, &gpu, res, thr)?
-                }
-                None => ngp_core::nerf::export::extract_mesh(&model, res, thr)?,
-            }
-        }
-        k => bail!("{}: cannot export a mesh from a {k:?} snapshot (SDF or NeRF only)", a.snapshot.display()),
-    };
-    let secs = t.elapsed().as_secs_f64();
-    if mesh.triangles.is_empty() {
-        bail!("{}: the surface is empty at this resolution/threshold; nothing written", a.snapshot.display());
-    }
-    ensure_parent(&a.mesh)?;
-    mesh.save(&a.mesh)?;
-    println!(
-        "marching cubes at {}^3, the field on {on}, in {secs:.2} s: {} vertices, {} triangles; wrote {}",
-        a.resolution,
-        mesh.positions.len(),
-        mesh.triangles.len(),
-        a.mesh.display()
-    );
     Ok(())
 }
 

@@ -187,6 +187,39 @@ fn crc32(data: &[u8]) -> u32 {
     !c
 }
 
+/// The vertices of a binary little-endian PLY (float properties, then
+/// uchar colours), each record's floats: a reader independent of ngp's.
+fn read_ply(path: &Path) -> Vec<Vec<f32>> {
+    let bytes = std::fs::read(path).unwrap();
+    let end = bytes.windows(11).position(|w| w == b"end_header\n").expect("a PLY header") + 11;
+    let header = String::from_utf8_lossy(&bytes[..end]).to_string();
+    assert!(header.starts_with("ply\nformat binary_little_endian 1.0\n"), "{header}");
+    let mut n = 0usize;
+    let (mut floats, mut uchars) = (0usize, 0usize);
+    let mut in_vertex = false;
+    for l in header.lines() {
+        let w: Vec<&str> = l.split_whitespace().collect();
+        match w.as_slice() {
+            ["element", "vertex", c] => {
+                n = c.parse().unwrap();
+                in_vertex = true;
+            }
+            ["element", ..] => in_vertex = false,
+            ["property", "float", _] if in_vertex => floats += 1,
+            ["property", "uchar", _] if in_vertex => uchars += 1,
+            _ => {}
+        }
+    }
+    let rec = 4 * floats + uchars;
+    assert!(bytes.len() >= end + n * rec, "{} bytes for {n} records of {rec}", bytes.len() - end);
+    (0..n)
+        .map(|i| {
+            let r = &bytes[end + i * rec..end + (i + 1) * rec];
+            (0..floats).map(|k| f32::from_le_bytes(r[4 * k..4 * k + 4].try_into().unwrap())).collect()
+        })
+        .collect()
+}
+
 #[test]
 fn nerf_train_render_eval_on_the_bundled_scene() {
     let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
@@ -234,6 +267,33 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     let faces: usize =
         header.split("element face ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
     assert!(faces > 50, "{faces} faces");
+    // In the scene's coordinates by default, the unit cube's with --unit-cube:
+    // the same vertices mapped by (p - offset) / scale (0.5 and 0.33 here).
+    let unit = dir.path().join("m/unit.ply");
+    let o = ngp(&["export", s(&snap), "--mesh", s(&unit), "--resolution", "48", "--threshold", "1", "--unit-cube"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (a, b) = (read_ply(&ply), read_ply(&unit));
+    assert_eq!(a.len(), b.len());
+    for (p, q) in a.iter().zip(&b).take(50) {
+        assert!((0..3).all(|i| (p[i] - (q[i] - 0.5) / 0.33).abs() < 1e-4), "{p:?} vs {q:?}");
+    }
+
+    // A point cloud from the training views' rays (the scene folder from the snapshot).
+    let points = dir.path().join("p/points.ply");
+    let json = dir.path().join("p/points.json");
+    let args = ["export", s(&snap), "--points", s(&points), "--count", "5000", "--min-opacity", "0.5"];
+    let o = ngp(&[&args[..], &["--json", s(&json)]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cloud = read_ply(&points);
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(summary["points"].as_u64().unwrap() as usize, cloud.len());
+    assert!(cloud.len() > 500 && cloud.len() <= 5000, "{} points", cloud.len());
+    // A 40-step model's points are rough: the fraction is measured, its
+    // quality checked on lego in the second tier (tests/points.rs).
+    assert!((0.0..=1.0).contains(&summary["silhouette_fraction"].as_f64().unwrap()), "{summary}");
+    // Normals are unit length; positions lie in the scene's (source) frame.
+    assert!(cloud.iter().all(|v| ((v[3] * v[3] + v[4] * v[4] + v[5] * v[5]).sqrt() - 1.0).abs() < 1e-3));
+    assert!(cloud.iter().all(|v| v[..3].iter().all(|x| x.abs() < 0.5 / 0.33 + 1e-3)));
 
     // Bad scenes: one error line naming the file.
     let bad = dir.path().join("bad");

@@ -347,6 +347,17 @@ fn nerf_train_render_and_eval_on_the_gpu() {
     let (eg, ec) = (eval("gpu"), eval("cpu"));
     assert!((eg - ec).abs() < 0.05, "eval PSNR on the GPU {eg} vs the CPU {ec}");
     assert_exports_agree(&snap, dir.path(), &["--threshold", "1"]);
+    // Point clouds from two training views: the same points on both paths.
+    let points = |dev: &str| {
+        let json = dir.path().join(format!("points_{dev}.json"));
+        let ply = dir.path().join(format!("points_{dev}.ply"));
+        ok(&ngp(&["export", s(&snap), "--points", s(&ply), "--views", "2", "--json", s(&json), "--device", dev]));
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        (v["points"].as_u64().unwrap(), v["device"].as_str().unwrap().to_string())
+    };
+    let (pg, pc) = (points("gpu"), points("cpu"));
+    assert_eq!((pg.1.as_str(), pc.1.as_str()), ("gpu", "cpu"));
+    assert!(pc.0 > 100 && pg.0.abs_diff(pc.0) <= 2 + pc.0 / 100, "GPU {} vs CPU {} points", pg.0, pc.0);
     // bench view: the viewer's interactive rendering on both paths.
     for dev in ["gpu", "cpu"] {
         let json = dir.path().join(format!("view_{dev}.json"));

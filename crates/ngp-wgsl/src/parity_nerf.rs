@@ -47,7 +47,13 @@ pub(crate) fn model_with(
     lattice: Lattice,
     network: NetworkKind,
 ) -> NerfModel {
-    let frame = SceneFrame { aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha };
+    let frame = SceneFrame {
+        aabb_scale,
+        scale: scene.scale,
+        offset: scene.offset,
+        has_alpha: scene.has_alpha,
+        ..Default::default()
+    };
     let cfg = NerfConfig {
         encoding: HashGridConfig {
             n_levels: 6,
@@ -464,7 +470,8 @@ fn gpu_nerf_training_learns_and_snapshots_move_between_backends() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
     let test = scene("test");
-    let frame = SceneFrame { aabb_scale: 1.0, scale: sc.scale, offset: sc.offset, has_alpha: true };
+    let frame =
+        SceneFrame { aabb_scale: 1.0, scale: sc.scale, offset: sc.offset, has_alpha: true, ..Default::default() };
     let cfg = NerfConfig {
         encoding: HashGridConfig {
             n_levels: 8,

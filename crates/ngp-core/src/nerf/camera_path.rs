@@ -124,7 +124,7 @@ mod tests {
     use super::*;
 
     fn frame() -> SceneFrame {
-        SceneFrame { aabb_scale: 1.0, scale: 0.5, offset: [0.5; 3], has_alpha: false }
+        SceneFrame { aabb_scale: 1.0, scale: 0.5, offset: [0.5; 3], has_alpha: false, ..Default::default() }
     }
 
     #[test]

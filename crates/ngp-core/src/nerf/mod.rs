@@ -11,6 +11,7 @@ pub mod model;
 pub mod nerfstudio;
 pub mod occupancy;
 pub mod ops;
+pub mod points;
 pub mod render;
 pub mod sampler;
 pub mod scene;

@@ -23,12 +23,53 @@ pub struct SceneFrame {
     pub offset: [f32; 3],
     /// Images had alpha: evaluation composites on white (NeRF-synthetic).
     pub has_alpha: bool,
+    /// The rotation applied before `scale` ([`Scene::rotation`](super::scene::Scene::rotation):
+    /// COLMAP's up-alignment; identity for transforms files and in older
+    /// snapshots, which did not record it).
+    #[serde(default = "identity3")]
+    pub rotation: [[f32; 3]; 3],
+    /// The scene folder the model was trained on (absolute), when known:
+    /// `ngp export --points` takes its training views from it.
+    #[serde(default)]
+    pub source: Option<std::path::PathBuf>,
+}
+
+fn identity3() -> [[f32; 3]; 3] {
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+}
+
+impl Default for SceneFrame {
+    /// instant-ngp's default frame (scale 0.33, offset 0.5), no rotation.
+    fn default() -> Self {
+        Self { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: false, rotation: identity3(), source: None }
+    }
 }
 
 impl SceneFrame {
     /// The frame a loaded scene sits in.
     pub fn of(scene: &super::scene::Scene) -> Self {
-        Self { aabb_scale: scene.aabb_scale, scale: scene.scale, offset: scene.offset, has_alpha: scene.has_alpha }
+        Self {
+            aabb_scale: scene.aabb_scale,
+            scale: scene.scale,
+            offset: scene.offset,
+            has_alpha: scene.has_alpha,
+            rotation: scene.rotation,
+            source: std::fs::canonicalize(&scene.root).ok(),
+        }
+    }
+
+    /// A unit-cube point in the scene's own coordinates (the transforms'
+    /// frame, or the COLMAP model's world): `rotation^T (p - offset) / scale`.
+    pub fn to_source(&self, p: [f32; 3]) -> [f32; 3] {
+        let q = [0, 1, 2].map(|i| (p[i] - self.offset[i]) / self.scale);
+        let r = &self.rotation;
+        [0, 1, 2].map(|i| r[0][i] * q[0] + r[1][i] * q[1] + r[2][i] * q[2])
+    }
+
+    /// A unit-cube direction in the scene's own coordinates (rotated back; unit length kept).
+    pub fn dir_to_source(&self, d: [f32; 3]) -> [f32; 3] {
+        let r = &self.rotation;
+        [0, 1, 2].map(|i| r[0][i] * d[0] + r[1][i] * d[1] + r[2][i] * d[2])
     }
 }
 
@@ -150,7 +191,13 @@ mod tests {
     fn tiny() -> (NerfModel, Frame) {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
         let scene = crate::nerf::scene::Scene::load(&dir, "test").unwrap();
-        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let frame = SceneFrame {
+            aabb_scale: 1.0,
+            scale: scene.scale,
+            offset: scene.offset,
+            has_alpha: true,
+            ..Default::default()
+        };
         let mut m = NerfModel::new(NerfConfig::for_aabb_scale(1.0), frame, 7).unwrap();
         // Some empty space, so rays stop at different samples.
         for (i, d) in m.grid.density.iter_mut().enumerate() {
@@ -175,7 +222,8 @@ mod tests {
             hashed: true,
             lattice: crate::config::Lattice::Cubic,
         };
-        let frame = SceneFrame { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: true };
+        let frame =
+            SceneFrame { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: true, ..Default::default() };
         let snap = |config: &NerfConfig, frame: &SceneFrame| Snapshot {
             header: SnapshotHeader {
                 kind: "nerf".into(),

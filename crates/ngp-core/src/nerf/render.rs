@@ -42,7 +42,7 @@ pub enum RenderQuality {
 pub struct RenderOut<'a> {
     /// `rays * 3` colour values.
     pub rgb: &'a mut [f32],
-    /// Expected depth per ray, in unit-cube-frame units.
+    /// Expected depth per ray, in the scene's units (unit-cube distance over `scale`).
     pub depth: &'a mut [f32],
     /// 1 - the ray's final transmittance.
     pub opacity: &'a mut [f32],
@@ -64,8 +64,8 @@ pub struct RenderedView {
     pub height: u32,
     /// `width * height * 3` colour values, row-major, top row first.
     pub rgb: Vec<f32>,
-    /// Expected depth per pixel along its ray, in unit-cube-frame units (the
-    /// transforms' units times `scale`).
+    /// Expected depth per pixel along its ray, in the scene's units (the
+    /// transforms' units: unit-cube distance over `scale`).
     pub depth: Vec<f32>,
     /// Opacity per pixel, 1 - the ray's final transmittance, in [0, 1].
     pub opacity: Vec<f32>,

@@ -508,7 +508,8 @@ mod tests {
     #[test]
     fn contraction_maps_all_space_into_the_field_cube() {
         use crate::nerf::model::{NerfConfig, SceneFrame};
-        let frame = SceneFrame { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: false };
+        let frame =
+            SceneFrame { aabb_scale: 1.0, scale: 0.33, offset: [0.5; 3], has_alpha: false, ..Default::default() };
         let cfg = NerfConfig { contract: true, sampler: Sampler::Uniform { n: 8 }, ..NerfConfig::for_aabb_scale(1.0) };
         let m = NerfModel::new(cfg.clone(), frame.clone(), 1).unwrap();
         // Inside the unit cube: linear onto [0.25, 0.75].

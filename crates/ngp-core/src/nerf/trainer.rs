@@ -571,7 +571,13 @@ mod tests {
         let scene = Scene::load(&dir, "train").unwrap();
         let test = Scene::load(&dir, "test").unwrap();
         assert!(scene.has_alpha && scene.frames.len() == 40);
-        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let frame = SceneFrame {
+            aabb_scale: 1.0,
+            scale: scene.scale,
+            offset: scene.offset,
+            has_alpha: true,
+            ..Default::default()
+        };
         let cfg = NerfConfig { target_samples: 1 << 14, ..NerfConfig::for_aabb_scale(1.0) };
         let model = NerfModel::new(cfg, frame, 3).unwrap();
         let test_psnr = |m: &NerfModel| {
@@ -621,7 +627,13 @@ mod tests {
         use crate::nerf::occupancy::march_blocks;
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
         let scene = Scene::load(&dir, "train").unwrap();
-        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let frame = SceneFrame {
+            aabb_scale: 1.0,
+            scale: scene.scale,
+            offset: scene.offset,
+            has_alpha: true,
+            ..Default::default()
+        };
         let cfg = NerfConfig { target_samples: 1 << 13, ..NerfConfig::for_aabb_scale(1.0) };
         let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 5).unwrap(), scene, 5);
         for _ in 0..200 {
@@ -682,7 +694,13 @@ mod tests {
         // the target on lego).
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
         let scene = Scene::load(&dir, "train").unwrap();
-        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let frame = SceneFrame {
+            aabb_scale: 1.0,
+            scale: scene.scale,
+            offset: scene.offset,
+            has_alpha: true,
+            ..Default::default()
+        };
         let target = 1u64 << 16;
         let cfg = NerfConfig { target_samples: target as u32, ..NerfConfig::for_aabb_scale(1.0) };
         let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 3).unwrap(), scene, 3);
@@ -697,7 +715,13 @@ mod tests {
         use crate::nerf::sampler::{ProposalConfig, Sampler};
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
         let scene = Scene::load(&dir, "train").unwrap();
-        let frame = SceneFrame { aabb_scale: 1.0, scale: scene.scale, offset: scene.offset, has_alpha: true };
+        let frame = SceneFrame {
+            aabb_scale: 1.0,
+            scale: scene.scale,
+            offset: scene.offset,
+            has_alpha: true,
+            ..Default::default()
+        };
         for sampler in [
             Sampler::Uniform { n: 48 },
             Sampler::Proposal(ProposalConfig {
