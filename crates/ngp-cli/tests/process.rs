@@ -162,8 +162,8 @@ fn check_a_video_picks_the_sharpest_frame_of_each_window() {
     }
     let d = tempfile::tempdir().unwrap();
     let video = d.path().join("clip.mp4");
-    // 30 frames of ffmpeg's test pattern; frames 10-19 blurred.
-    let filter = "testsrc=duration=3:size=96x64:rate=10,boxblur=enable='between(n,10,19)':luma_radius=4";
+    // 30 frames of ffmpeg's test pattern, all blurred but frames 7, 17 and 27.
+    let filter = "testsrc=duration=3:size=96x64:rate=10,boxblur=enable='not(eq(mod(n,10),7))':luma_radius=4";
     let o = Command::new("ffmpeg")
         .args(["-v", "error", "-f", "lavfi", "-i", filter, "-pix_fmt", "yuv420p", s(&video)])
         .output()
@@ -175,10 +175,8 @@ fn check_a_video_picks_the_sharpest_frame_of_each_window() {
     let rows = v["report"]["images"].as_array().unwrap();
     let frames: Vec<u64> = rows.iter().map(|r| r["source_frame"].as_u64().unwrap()).collect();
     assert_eq!(frames.len(), 3, "{v}");
-    // One frame from each window of 10; the blurred window's pick still scores below the others'.
-    assert!(frames.iter().enumerate().all(|(k, &f)| f / 10 == k as u64), "{frames:?}");
-    let score = |k: usize| rows[k]["blur_score"].as_f64().unwrap();
-    assert!(score(1) < 0.5 * score(0) && score(1) < 0.5 * score(2), "{v}");
+    // The one sharp frame of each window of 10.
+    assert_eq!(frames, vec![7, 17, 27], "{v}");
 }
 
 #[test]
