@@ -7,6 +7,7 @@ pub mod colmap;
 pub mod composite;
 pub mod config;
 pub mod export;
+pub mod keyframes;
 pub mod model;
 pub mod nerfstudio;
 pub mod occupancy;
