@@ -139,6 +139,10 @@ pub struct App {
     /// Training / rendering fractions of the wall time over the last 3 s.
     split_measured: Option<[f64; 2]>,
     split_hist: std::collections::VecDeque<(Instant, [f64; 2])>,
+    /// The camera-path editor (NeRF scenes and snapshots).
+    path: crate::path_editor::PathEditor,
+    /// `--camera-path`: loaded into the editor once a NeRF model is shown.
+    pending_path: Option<PathBuf>,
 }
 
 impl App {
@@ -175,6 +179,8 @@ impl App {
             pending_snap: args.training_view,
             split_measured: None,
             split_hist: Default::default(),
+            path: crate::path_editor::PathEditor::new(args.out.join("camera_path.json").display().to_string()),
+            pending_path: args.camera_path.clone(),
             args,
         };
         if let Some(e) = gpu_error {
@@ -346,6 +352,7 @@ impl App {
         ui.separator();
         self.output_section(ui, ctx);
         ui.separator();
+        self.path_section(ui);
         ui.label("drag: orbit · right/middle drag or shift: pan · scroll: zoom · WASD/QE: fly");
     }
 
@@ -503,6 +510,36 @@ impl App {
         for i in self.infos.iter().rev().take(4) {
             ui.label(i);
         }
+    }
+
+    /// The camera-path editor, for NeRF models.
+    fn path_section(&mut self, ui: &mut egui::Ui) {
+        let model = self.session.as_ref().and_then(|s| s.shared.latest());
+        let Some(crate::render::ViewModel::Nerf(m)) = model.as_deref() else { return };
+        let frame = m.frame.clone();
+        if let Some(file) = self.pending_path.take() {
+            self.path.file = file.display().to_string();
+            match self.path.load(&frame) {
+                Ok(m) => self.infos.push(m),
+                Err(e) => self.errors.push(format!("--camera-path: {e}")),
+            }
+        }
+        let current = ngp_core::nerf::keyframes::Keyframe { c2w: self.camera.c2w(), fov_y_deg: self.camera.fov_y_deg };
+        let shown = egui::CollapsingHeader::new("Camera path")
+            .default_open(self.args.camera_path.is_some())
+            .show(ui, |ui| self.path.ui(ui, current, Some(&frame)))
+            .body_returned
+            .flatten();
+        if let Some(k) = shown {
+            self.show_pose(&k);
+        }
+        ui.separator();
+    }
+
+    /// Moves the camera to a path pose.
+    fn show_pose(&mut self, k: &ngp_core::nerf::keyframes::Keyframe) {
+        self.camera = OrbitCamera::from_c2w(&k.c2w, self.camera.up_axis, self.camera.target, k.fov_y_deg);
+        self.last_motion = Some(Instant::now());
     }
 
     fn snap(&mut self, i: usize) {
@@ -721,6 +758,36 @@ impl App {
                 }
             }
         }
+        self.draw_path(&painter, img_rect);
+    }
+
+    /// The camera path over the view: the interpolated path as a line and
+    /// each keyframe as a small frustum (while not playing it back).
+    fn draw_path(&self, painter: &egui::Painter, img_rect: Rect) {
+        let keys = &self.path.keys;
+        if keys.is_empty() || self.path.is_playing() {
+            return;
+        }
+        let (w, h) = (img_rect.width(), img_rect.height());
+        let o = img_rect.min.to_vec2();
+        let seg = |a: Vec3, b: Vec3, c: Color32, width: f32| {
+            if let Some([p, q]) = self.camera.project_segment(a, b, w, h) {
+                painter.line_segment([Pos2::new(p[0], p[1]) + o, Pos2::new(q[0], q[1]) + o], Stroke::new(width, c));
+            }
+        };
+        let path = ngp_core::nerf::keyframes::interpolate(keys, 32 * keys.len(), self.path.timing.constant_speed);
+        let pos = |k: &ngp_core::nerf::keyframes::Keyframe| Vec3::new(k.c2w[0][3], k.c2w[1][3], k.c2w[2][3]);
+        for w2 in path.windows(2) {
+            seg(pos(&w2[0]), pos(&w2[1]), Color32::from_rgb(80, 200, 255), 2.0);
+        }
+        for k in keys {
+            let kk = crate::camera::OrbitCamera::from_c2w(&k.c2w, self.camera.up_axis, self.camera.target, k.fov_y_deg)
+                .intrinsics(160, 90);
+            let pts = frustum(&k.c2w, &kk, 0.06);
+            for (a, b) in FRUSTUM_EDGES {
+                seg(pts[a], pts[b], Color32::from_rgb(80, 200, 255), 1.5);
+            }
+        }
     }
 
     /// Headless: take the screenshot once the requested steps are trained and shown.
@@ -786,6 +853,10 @@ impl eframe::App for App {
         let ctx = ui.ctx().clone();
         self.bench.frame_start(t0);
         self.poll(&ctx);
+        if let Some(k) = self.path.playback() {
+            self.show_pose(&k);
+            ctx.request_repaint();
+        }
         egui::Panel::left("side").exact_size(320.0).show(ui, |ui| {
             egui::ScrollArea::vertical().show(ui, |ui| self.side_panel(ui, &ctx));
         });

@@ -20,6 +20,7 @@ pub mod app;
 pub mod camera;
 pub mod gpu;
 pub mod instrument;
+pub mod path_editor;
 pub mod render;
 pub mod schedule;
 pub mod session;
@@ -93,6 +94,10 @@ pub struct ViewArgs {
     /// trained this many steps (the preview rate later in training).
     #[arg(long, default_value_t = 0)]
     pub bench_after_steps: u32,
+    /// NeRF: a camera-path file (nerfstudio's JSON, or one the editor saved)
+    /// loaded into the camera-path editor.
+    #[arg(long)]
+    pub camera_path: Option<PathBuf>,
 }
 
 fn parse_scale(s: &str) -> Result<f32, String> {

@@ -300,3 +300,45 @@ fn proposal_density_view_of_a_snapshot() {
     assert!(std > 2.0 && colours > 20, "the proposal view looks blank: std {std}, {colours} colours");
     assert!(dark > n / 20 && lit > n / 50, "no empty space or no density: {dark} dark, {lit} lit of {n}");
 }
+
+/// The camera-path editor: `--camera-path` loads a path's keyframes, and
+/// the path is drawn over the view (its colour, absent otherwise).
+#[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+fn a_camera_path_is_loaded_and_drawn_over_the_view() {
+    use ngp_core::nerf::keyframes::{Keyframe, PathTiming, to_json};
+    if !have_xvfb() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let snap = nerf_snapshot(d.path(), 2, false);
+    let frame = ngp_core::nerf::model::SceneFrame::of(
+        &ngp_core::nerf::scene::Scene::load(&repo().join("assets/scene"), "train").unwrap(),
+    );
+    // Four keyframes on an arc 0.6 around the unit cube's centre, looking at it.
+    let keys: Vec<Keyframe> = (0..4)
+        .map(|i| {
+            let a = (-60.0 + 40.0 * i as f32).to_radians();
+            let pos = glam::Vec3::new(0.5 + 0.6 * a.cos(), 0.5 + 0.6 * a.sin(), 0.6 + 0.05 * i as f32);
+            let back = (pos - glam::Vec3::splat(0.5)).normalize();
+            let right = glam::Vec3::Z.cross(back).normalize();
+            let up = back.cross(right);
+            let c2w = [0, 1, 2].map(|r| [right[r], up[r], back[r], pos[r]]);
+            Keyframe { c2w, fov_y_deg: 40.0 }
+        })
+        .collect();
+    let t = PathTiming { seconds: 2.0, fps: 12.0, constant_speed: true };
+    let file = d.path().join("path.json");
+    std::fs::write(&file, to_json(&keys, &t, 320, 180, &frame).to_string()).unwrap();
+    let path_pixels = |img: &image::RgbaImage| {
+        img.enumerate_pixels().filter(|(x, _, p)| *x > PANEL && p.0[..3] == [80, 200, 255]).count()
+    };
+    let with = run(&[s(&snap), "--camera-path", s(&file)], &d.path().join("with.png"));
+    let without = run(&[s(&snap)], &d.path().join("without.png"));
+    assert!(path_pixels(&with) > 200, "the path is not drawn: {} pixels", path_pixels(&with));
+    assert_eq!(path_pixels(&without), 0);
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}

@@ -1,0 +1,203 @@
+//! The viewer's camera-path editor: keyframes taken from the current view,
+//! reordered and deleted, each with its field of view; a smooth path
+//! through them (`ngp_core::nerf::keyframes`: Catmull-Rom, optionally at
+//! constant speed) played back in the window; saved and loaded as
+//! nerfstudio camera-path JSON, which `ngp render --camera-path FILE
+//! --video out.mp4` renders.
+
+use std::path::Path;
+use std::time::Instant;
+
+use eframe::egui;
+use ngp_core::nerf::keyframes::{self, Keyframe, PathTiming};
+use ngp_core::nerf::model::SceneFrame;
+
+/// The editor's state.
+pub struct PathEditor {
+    /// The keyframes, in path order (unit-cube frame).
+    pub keys: Vec<Keyframe>,
+    /// Length, frame rate and speed rule.
+    pub timing: PathTiming,
+    /// The camera-path file to save to and load from.
+    pub file: String,
+    /// Render size written into the file.
+    pub size: (u32, u32),
+    /// When playback started, while it runs.
+    playing: Option<Instant>,
+    /// The last save or load's outcome.
+    pub status: Option<String>,
+}
+
+impl PathEditor {
+    /// An empty path saved to `file`.
+    pub fn new(file: String) -> Self {
+        Self {
+            keys: Vec::new(),
+            timing: PathTiming { seconds: 6.0, fps: 24.0, constant_speed: true },
+            file,
+            size: (960, 540),
+            playing: None,
+            status: None,
+        }
+    }
+
+    /// Whether playback runs (the window repaints every frame meanwhile).
+    pub fn is_playing(&self) -> bool {
+        self.playing.is_some()
+    }
+
+    /// The pose of the playback now, if it runs; it stops at the path's end.
+    pub fn playback(&mut self) -> Option<Keyframe> {
+        let start = self.playing?;
+        if self.keys.is_empty() {
+            self.playing = None;
+            return None;
+        }
+        let t = start.elapsed().as_secs_f32();
+        if t >= self.timing.seconds {
+            self.playing = None;
+        }
+        let frames = self.timing.frames();
+        let i = ((t / self.timing.seconds.max(1e-3)) * (frames - 1) as f32).round() as usize;
+        let path = keyframes::interpolate(&self.keys, frames, self.timing.constant_speed);
+        path.get(i.min(frames - 1)).copied()
+    }
+
+    /// Saves the path to [`PathEditor::file`] (a temporary file, then renamed).
+    pub fn save(&mut self, frame: &SceneFrame) -> Result<String, String> {
+        if self.keys.is_empty() {
+            return Err("the path has no keyframes".into());
+        }
+        let path = Path::new(self.file.trim());
+        let v = keyframes::to_json(&self.keys, &self.timing, self.size.0, self.size.1, frame);
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        }
+        let tmp = path.with_extension("json.tmp");
+        let text = serde_json::to_string_pretty(&v).expect("serialisable");
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, path))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(format!("saved {} keyframes, {} frames to {}", self.keys.len(), self.timing.frames(), path.display()))
+    }
+
+    /// Loads [`PathEditor::file`].
+    pub fn load(&mut self, frame: &SceneFrame) -> Result<String, String> {
+        let path = Path::new(self.file.trim());
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let (keys, timing) = keyframes::from_json(&text, path, frame).map_err(|e| e.to_string())?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| e.to_string())?;
+        let side = |k: &str| v.get(k).and_then(|x| x.as_u64()).map(|x| x as u32);
+        if let (Some(w), Some(h)) = (side("render_width"), side("render_height")) {
+            self.size = (w, h);
+        }
+        let n = keys.len();
+        (self.keys, self.timing) = (keys, timing);
+        Ok(format!("loaded {n} keyframes from {}", path.display()))
+    }
+
+    /// The editor's panel; `current` is the view shown now. Returns a pose
+    /// to show (a keyframe picked, or the playback's first pose).
+    pub fn ui(&mut self, ui: &mut egui::Ui, current: Keyframe, frame: Option<&SceneFrame>) -> Option<Keyframe> {
+        let mut show = None;
+        ui.horizontal_wrapped(|ui| {
+            if ui.button("Add keyframe").on_hover_text("the current view").clicked() {
+                self.keys.push(current);
+            }
+            let label = if self.is_playing() { "Stop" } else { "Play" };
+            if ui.add_enabled(!self.keys.is_empty(), egui::Button::new(label)).clicked() {
+                self.playing = if self.is_playing() { None } else { Some(Instant::now()) };
+            }
+            if ui.add_enabled(!self.keys.is_empty(), egui::Button::new("Clear")).clicked() {
+                self.keys.clear();
+                self.playing = None;
+            }
+        });
+        let (mut up, mut down, mut delete) = (None, None, None);
+        for (i, k) in self.keys.iter_mut().enumerate() {
+            ui.horizontal(|ui| {
+                if ui.small_button(format!("{}", i + 1)).on_hover_text("show this keyframe").clicked() {
+                    show = Some(*k);
+                }
+                ui.add(egui::DragValue::new(&mut k.fov_y_deg).range(5.0..=150.0).speed(0.5).suffix(" deg fov"));
+                if ui.small_button("up").clicked() {
+                    up = Some(i);
+                }
+                if ui.small_button("down").clicked() {
+                    down = Some(i);
+                }
+                if ui.small_button("delete").clicked() {
+                    delete = Some(i);
+                }
+            });
+        }
+        if let Some(i) = up.filter(|&i| i > 0) {
+            self.keys.swap(i, i - 1);
+        }
+        if let Some(i) = down.filter(|&i| i + 1 < self.keys.len()) {
+            self.keys.swap(i, i + 1);
+        }
+        if let Some(i) = delete {
+            self.keys.remove(i);
+        }
+        ui.horizontal(|ui| {
+            ui.add(egui::DragValue::new(&mut self.timing.seconds).range(0.5..=600.0).speed(0.1).suffix(" s"));
+            ui.add(egui::DragValue::new(&mut self.timing.fps).range(1.0..=120.0).speed(0.5).suffix(" fps"));
+            ui.checkbox(&mut self.timing.constant_speed, "constant speed");
+        });
+        ui.horizontal(|ui| {
+            ui.label("size");
+            ui.add(egui::DragValue::new(&mut self.size.0).range(16..=8192));
+            ui.add(egui::DragValue::new(&mut self.size.1).range(16..=8192));
+        });
+        ui.horizontal(|ui| {
+            ui.text_edit_singleline(&mut self.file);
+        });
+        ui.horizontal(|ui| {
+            if let Some(f) = frame {
+                if ui.button("Save path").clicked() {
+                    self.status = Some(self.save(f).unwrap_or_else(|e| format!("error: {e}")));
+                }
+                if ui.button("Load path").clicked() {
+                    self.status = Some(self.load(f).unwrap_or_else(|e| format!("error: {e}")));
+                }
+            }
+        });
+        if let Some(s) = &self.status {
+            ui.label(s);
+        }
+        ui.label("video: ngp render SNAPSHOT --camera-path FILE --video out.mp4");
+        show
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn key(x: f32) -> Keyframe {
+        Keyframe { c2w: [[1.0, 0.0, 0.0, x], [0.0, 1.0, 0.0, 0.5], [0.0, 0.0, 1.0, 1.5]], fov_y_deg: 40.0 }
+    }
+
+    #[test]
+    fn a_saved_path_loads_back_and_plays() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("paths/orbit.json");
+        let mut e = PathEditor::new(file.display().to_string());
+        let frame = SceneFrame::default();
+        assert!(e.save(&frame).is_err(), "an empty path is not saved");
+        e.keys = vec![key(0.2), key(0.5), key(0.8)];
+        e.timing = PathTiming { seconds: 1.0, fps: 10.0, constant_speed: false };
+        e.size = (320, 180);
+        e.save(&frame).unwrap();
+        let mut f = PathEditor::new(file.display().to_string());
+        f.load(&frame).unwrap();
+        assert_eq!((f.keys.len(), f.timing, f.size), (3, e.timing, (320, 180)));
+        f.playing = Some(Instant::now());
+        let first = f.playback().unwrap();
+        assert!((first.c2w[0][3] - 0.2).abs() < 1e-4, "{first:?}");
+        // The file is a camera path `ngp render --camera-path` reads.
+        let p = ngp_core::nerf::camera_path::load(&file, &frame).unwrap();
+        assert_eq!(p.views.len(), 10);
+    }
+}
