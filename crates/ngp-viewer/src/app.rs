@@ -527,7 +527,7 @@ impl App {
         let current = ngp_core::nerf::keyframes::Keyframe { c2w: self.camera.c2w(), fov_y_deg: self.camera.fov_y_deg };
         let shown = egui::CollapsingHeader::new("Camera path")
             .default_open(self.args.camera_path.is_some())
-            .show(ui, |ui| self.path.ui(ui, current, Some(&frame)))
+            .show(ui, |ui| self.path.ui(ui, current, Some(&frame), model.clone()))
             .body_returned
             .flatten();
         if let Some(k) = shown {

@@ -3,9 +3,12 @@
 //! through them (`ngp_core::nerf::keyframes`: Catmull-Rom, optionally at
 //! constant speed) played back in the window; saved and loaded as
 //! nerfstudio camera-path JSON, which `ngp render --camera-path FILE
-//! --video out.mp4` renders.
+//! --video out.mp4` renders; "Render video" renders it from the window
+//! (on a worker thread, the CPU path, through ffmpeg), with a progress bar.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use eframe::egui;
@@ -26,6 +29,45 @@ pub struct PathEditor {
     playing: Option<Instant>,
     /// The last save or load's outcome.
     pub status: Option<String>,
+    /// The video being rendered, if any.
+    video: Option<VideoJob>,
+}
+
+/// A video rendering on a worker thread.
+struct VideoJob {
+    done: Arc<AtomicU64>,
+    total: u64,
+    cancel: Arc<AtomicBool>,
+    result: Arc<Mutex<Option<Result<String, String>>>>,
+}
+
+/// Renders `keys`' path with `model` (CPU) into `out` through ffmpeg,
+/// counting frames in `done`; stops early when `cancel` is set.
+fn render_video(
+    model: &ngp_core::nerf::model::NerfModel,
+    keys: &[Keyframe],
+    t: &PathTiming,
+    size: (u32, u32),
+    out: &Path,
+    done: &AtomicU64,
+    cancel: &AtomicBool,
+) -> Result<String, String> {
+    let (w, h) = size;
+    ngp::video::check(out, w, h).map_err(|e| e.to_string())?;
+    let mut video = ngp::video::VideoWriter::start(out, w, h, t.fps).map_err(|e| e.to_string())?;
+    let bg = if model.frame.has_alpha { [1.0; 3] } else { [0.0; 3] };
+    for (i, k) in keyframes::interpolate(keys, t.frames(), t.constant_speed).iter().enumerate() {
+        if cancel.load(Ordering::SeqCst) {
+            return Err("video cancelled; nothing written".into());
+        }
+        let intr = ngp_core::nerf::scene::Intrinsics::pinhole(w, h, crate::camera::focal(h, k.fov_y_deg));
+        let frame = ngp_core::nerf::scene::Frame { name: format!("frame_{i:05}"), c2w: k.c2w, intrinsics: intr };
+        let view = model.render_view_with(&frame, &intr, bg, ngp_core::nerf::occupancy::MIN_TRANSMITTANCE);
+        video.push(&view.rgb).map_err(|e| e.to_string())?;
+        done.store(i as u64 + 1, Ordering::SeqCst);
+    }
+    let path = video.finish().map_err(|e| e.to_string())?;
+    Ok(format!("wrote {} ({} frames of {w}x{h})", path.display(), t.frames()))
 }
 
 impl PathEditor {
@@ -38,7 +80,51 @@ impl PathEditor {
             size: (960, 540),
             playing: None,
             status: None,
+            video: None,
         }
+    }
+
+    /// Starts rendering the path to a video beside the path file (`.mp4`).
+    fn start_video(&mut self, model: Arc<crate::render::ViewModel>, ctx: &egui::Context) {
+        let out = PathBuf::from(self.file.trim()).with_extension("mp4");
+        let job = VideoJob {
+            done: Arc::new(AtomicU64::new(0)),
+            total: self.timing.frames() as u64,
+            cancel: Arc::new(AtomicBool::new(false)),
+            result: Arc::new(Mutex::new(None)),
+        };
+        let (done, cancel, result) = (job.done.clone(), job.cancel.clone(), job.result.clone());
+        let (keys, timing, size, ctx) = (self.keys.clone(), self.timing, self.size, ctx.clone());
+        std::thread::spawn(move || {
+            let r = match model.as_ref() {
+                crate::render::ViewModel::Nerf(m) => render_video(m, &keys, &timing, size, &out, &done, &cancel),
+                _ => Err("only NeRF models render camera paths".into()),
+            };
+            *result.lock().expect("not poisoned") = Some(r);
+            ctx.request_repaint();
+        });
+        self.video = Some(job);
+    }
+
+    /// The video job's progress bar, cancel button and outcome.
+    fn video_ui(&mut self, ui: &mut egui::Ui) {
+        let Some(job) = &self.video else { return };
+        let finished = job.result.lock().expect("not poisoned").take();
+        if let Some(r) = finished {
+            self.status = Some(r.unwrap_or_else(|e| format!("error: {e}")));
+            self.video = None;
+            return;
+        }
+        let done = job.done.load(Ordering::SeqCst);
+        ui.horizontal(|ui| {
+            let bar = egui::ProgressBar::new(done as f32 / job.total.max(1) as f32)
+                .text(format!("{done}/{} frames", job.total));
+            ui.add_sized([200.0, 18.0], bar);
+            if ui.small_button("cancel").clicked() {
+                job.cancel.store(true, Ordering::SeqCst);
+            }
+        });
+        ui.ctx().request_repaint_after(std::time::Duration::from_millis(250));
     }
 
     /// Whether playback runs (the window repaints every frame meanwhile).
@@ -98,7 +184,13 @@ impl PathEditor {
 
     /// The editor's panel; `current` is the view shown now. Returns a pose
     /// to show (a keyframe picked, or the playback's first pose).
-    pub fn ui(&mut self, ui: &mut egui::Ui, current: Keyframe, frame: Option<&SceneFrame>) -> Option<Keyframe> {
+    pub fn ui(
+        &mut self,
+        ui: &mut egui::Ui,
+        current: Keyframe,
+        frame: Option<&SceneFrame>,
+        model: Option<Arc<crate::render::ViewModel>>,
+    ) -> Option<Keyframe> {
         let mut show = None;
         ui.horizontal_wrapped(|ui| {
             if ui.button("Add keyframe").on_hover_text("the current view").clicked() {
@@ -163,10 +255,17 @@ impl PathEditor {
                 }
             }
         });
+        let can_render = !self.keys.is_empty() && self.video.is_none();
+        let hint = "the path file's name with .mp4 (H.264 through ffmpeg)";
+        if let Some(m) = model.filter(|_| can_render)
+            && ui.button("Render video").on_hover_text(hint).clicked()
+        {
+            self.start_video(m, ui.ctx());
+        }
+        self.video_ui(ui);
         if let Some(s) = &self.status {
             ui.label(s);
         }
-        ui.label("video: ngp render SNAPSHOT --camera-path FILE --video out.mp4");
         show
     }
 }
@@ -199,5 +298,28 @@ mod tests {
         // The file is a camera path `ngp render --camera-path` reads.
         let p = ngp_core::nerf::camera_path::load(&file, &frame).unwrap();
         assert_eq!(p.views.len(), 10);
+    }
+
+    #[test]
+    fn the_path_renders_to_a_video() {
+        if std::process::Command::new(ngp::video::FFMPEG).arg("-version").output().is_err() {
+            assert!(std::env::var("NGP_REQUIRE_COLMAP").is_err(), "CI installs ffmpeg");
+            return eprintln!("skipped: no ffmpeg");
+        }
+        use ngp_core::nerf::model::{NerfConfig, NerfModel};
+        let model = NerfModel::new(NerfConfig::for_aabb_scale(1.0), SceneFrame::default(), 0).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("v/path.mp4");
+        let t = PathTiming { seconds: 1.0, fps: 4.0, constant_speed: true };
+        let (done, cancel) = (AtomicU64::new(0), AtomicBool::new(false));
+        let msg = render_video(&model, &[key(0.2), key(0.8)], &t, (32, 16), &out, &done, &cancel).unwrap();
+        assert!(out.is_file() && msg.contains("4 frames"), "{msg}");
+        assert_eq!(done.load(Ordering::SeqCst), 4);
+        // Odd sizes are refused before anything is rendered; a cancelled job writes nothing.
+        assert!(render_video(&model, &[key(0.2)], &t, (31, 16), &out, &done, &cancel).is_err());
+        cancel.store(true, Ordering::SeqCst);
+        let other = dir.path().join("c.mp4");
+        assert!(render_video(&model, &[key(0.2)], &t, (32, 16), &other, &done, &cancel).is_err());
+        assert!(!other.exists() && !dir.path().join(".c.mp4.tmp").exists());
     }
 }

@@ -28,6 +28,7 @@
 
 pub mod capture;
 pub mod trainer;
+pub mod video;
 
 /// The CPU path, the numerical oracle (models, trainers, scenes, meshes, snapshots).
 pub use ngp_core as core;
