@@ -130,7 +130,7 @@ impl Mesh {
         out
     }
 
-    /// Binary little-endian PLY with normals and 8-bit colours when present.
+    /// Binary little-endian PLY with normals and 8-bit sRGB colours when present.
     pub fn to_ply(&self) -> Vec<u8> {
         let mut h = format!(
             "ply\nformat binary_little_endian 1.0\ncomment ngp {}\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
@@ -151,7 +151,10 @@ impl Mesh {
                 n[i].to_array().iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes()));
             }
             if let Some(c) = &self.colors {
-                out.extend(c[i].iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8));
+                // 8-bit vertex colours are read as sRGB (MeshLab, Blender, CloudCompare).
+                out.extend(
+                    c[i].iter().map(|&x| (crate::image_io::linear_to_srgb(x.clamp(0.0, 1.0)) * 255.0).round() as u8),
+                );
             }
         }
         for t in &self.triangles {
@@ -254,6 +257,11 @@ mod tests {
         let ply = m.to_ply();
         let header_end = ply.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
         assert_eq!(ply.len() - header_end, m.positions.len() * (12 + 12 + 3) + m.triangles.len() * 13);
+        // The first vertex's colour, linear, written as 8-bit sRGB.
+        let c0 = m.colors.as_ref().unwrap()[0][0];
+        let want = (crate::image_io::linear_to_srgb(c0) * 255.0).round() as u8;
+        assert_eq!(ply[header_end + 24], want, "linear {c0}");
+        assert_ne!(want, (c0 * 255.0).round() as u8);
         assert!(!dir.path().read_dir().unwrap().any(|e| e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
     }
 }
