@@ -6,8 +6,7 @@
 
 use serde::Serialize;
 
-/// A 3x3 matrix, row-major.
-pub type Mat3 = [[f64; 3]; 3];
+pub use ngp_core::nerf::colmap::normalize::{Mat3, matmul};
 
 /// A camera's pose: camera-to-world rotation (either axis convention, the
 /// same for both sides of a comparison) and its centre.
@@ -77,11 +76,6 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
 
 fn mul_vec(m: &Mat3, v: [f64; 3]) -> [f64; 3] {
     [0, 1, 2].map(|i| dot(m[i], v))
-}
-
-/// `a * b`.
-pub fn matmul(a: &Mat3, b: &Mat3) -> Mat3 {
-    [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
 }
 
 /// `m` transposed.

@@ -8,9 +8,9 @@ use std::collections::{HashMap, HashSet};
 
 use ngp_core::nerf::colmap::Model;
 use ngp_core::nerf::colmap::model::quat_to_rotation;
+use ngp_core::nerf::colmap::normalize::{Mat3, c2w_opengl, common_focus};
 use serde::Serialize;
 
-use super::align::{Mat3, transpose};
 use super::database::Features;
 use super::quality::Quality;
 
@@ -227,16 +227,6 @@ fn groups(images: &[ImageRow], f: &Features) -> Vec<Vec<String>> {
     v
 }
 
-/// World-space centre and (optical axis, up) directions of a COLMAP image.
-fn camera_axes(qvec: [f64; 4], t: [f64; 3]) -> Option<([f64; 3], [f64; 3], [f64; 3])> {
-    let r: Mat3 = quat_to_rotation(qvec).ok()?;
-    let rt = transpose(&r);
-    let col = |k: usize| [rt[0][k], rt[1][k], rt[2][k]];
-    let c = [0, 1, 2].map(|i| -(0..3).map(|k| rt[i][k] * t[k]).sum::<f64>());
-    let down = col(1);
-    Some((c, col(2), down.map(|x| -x)))
-}
-
 fn unit(v: [f64; 3]) -> Option<[f64; 3]> {
     let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     (n > 1e-12).then(|| v.map(|x| x / n))
@@ -250,40 +240,17 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
-/// The point closest to all lines `c + s d` in least squares.
-fn closest_point(lines: &[([f64; 3], [f64; 3])]) -> Option<[f64; 3]> {
-    let (mut a, mut b) = ([[0.0; 3]; 3], [0.0; 3]);
-    for (c, d) in lines {
-        for i in 0..3 {
-            for j in 0..3 {
-                let m = if i == j { 1.0 } else { 0.0 } - d[i] * d[j];
-                a[i][j] += m;
-                b[i] += m * c[j];
-            }
-        }
-    }
-    let det = dot(a[0], cross(a[1], a[2]));
-    if det.abs() < 1e-9 {
-        return None;
-    }
-    // Cramer's rule.
-    let col = |k: usize| {
-        let mut m = a;
-        (0..3).for_each(|i| m[i][k] = b[i]);
-        dot(m[0], cross(m[1], m[2])) / det
-    };
-    Some([col(0), col(1), col(2)])
-}
-
 fn coverage(m: &Model) -> Option<Coverage> {
-    let cams: Vec<_> = m.images.iter().filter_map(|i| camera_axes(i.qvec, i.tvec)).collect();
+    // Camera-to-world in OpenGL axes: the loader's focus rule applies as it is.
+    let cams: Vec<(Mat3, [f64; 3])> =
+        m.images.iter().filter_map(|i| Some(c2w_opengl(&quat_to_rotation(i.qvec).ok()?, i.tvec))).collect();
     if cams.len() < 2 {
         return None;
     }
-    let focus = closest_point(&cams.iter().map(|(c, d, _)| (*c, *d)).collect::<Vec<_>>())?;
-    let up = unit(cams.iter().fold([0.0; 3], |s, (_, _, u)| [s[0] + u[0], s[1] + u[1], s[2] + u[2]]))?;
+    let focus = common_focus(&cams)?;
+    let up = unit(cams.iter().fold([0.0; 3], |s, (r, _)| [s[0] + r[0][1], s[1] + r[1][1], s[2] + r[2][1]]))?;
     let dirs: Vec<[f64; 3]> =
-        cams.iter().filter_map(|(c, _, _)| unit([c[0] - focus[0], c[1] - focus[1], c[2] - focus[2]])).collect();
+        cams.iter().filter_map(|(_, c)| unit([c[0] - focus[0], c[1] - focus[1], c[2] - focus[2]])).collect();
     let mut max_angle: f64 = 0.0;
     for (i, a) in dirs.iter().enumerate() {
         for b in &dirs[i + 1..] {

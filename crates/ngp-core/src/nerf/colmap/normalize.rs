@@ -82,9 +82,10 @@ fn rotation_to_z(u: [f64; 3]) -> Mat3 {
     [0, 1, 2].map(|r| [0, 1, 2].map(|j| if r == j { 1.0 } else { 0.0 } + k[r][j] + k2[r][j] / (1.0 + c)))
 }
 
-/// The point closest, in least squares, to every camera's optical axis;
-/// `None` when the axes are (near) parallel.
-fn common_focus(poses: &[(Mat3, [f64; 3])]) -> Option<[f64; 3]> {
+/// The point closest, in least squares, to every camera's optical axis
+/// (camera-to-world poses, OpenGL axes: looking down -z); `None` when the
+/// axes are (near) parallel.
+pub fn common_focus(poses: &[(Mat3, [f64; 3])]) -> Option<[f64; 3]> {
     let (mut a, mut b) = ([[0.0; 3]; 3], [0.0; 3]);
     for (rot, c) in poses {
         let d = [-rot[0][2], -rot[1][2], -rot[2][2]];
