@@ -95,6 +95,23 @@ impl mcubes::Field for Density<'_> {
     }
 }
 
+/// Outward directions at frame positions: minus the density's gradient
+/// (density falls outwards), by tetrahedral differences at 1/2048 of the
+/// aabb, normalised; zero where the gradient vanishes.
+pub fn density_normals(model: &NerfModel, field: &dyn NerfPointField, positions: &[Vec3]) -> crate::Result<Vec<Vec3>> {
+    let h = (model.march.aabb_hi - model.march.aabb_lo) / 2048.0;
+    let probe: Vec<f32> = positions
+        .par_iter()
+        .flat_map_iter(|&q| TETRA.iter().flat_map(move |e| model.to_field((q + *e * h).to_array())))
+        .collect();
+    let mut d = vec![0f32; probe.len() / 3];
+    field.densities(&probe, &mut d)?;
+    Ok(d.chunks_exact(4)
+        .map(|v| -(0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * v[k]))
+        .map(|g| g.normalize_or_zero())
+        .collect())
+}
+
 /// The `density = threshold` surface at `res` cells per side of the aabb,
 /// in the snapshot's (normalised) scene frame.
 pub fn extract_mesh(model: &NerfModel, res: usize, threshold: f32) -> crate::Result<Mesh> {
@@ -114,13 +131,8 @@ pub fn extract_mesh_on(
     let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
     let bounds = Aabb { min: Vec3::splat(lo), max: Vec3::splat(hi) };
     let mut m = mcubes::extract(GridSpec::cubic(bounds, res), &f).map_err(crate::NgpError::Other)?;
-    // Outward normals from the density's gradient (density falls outwards).
-    let h = (hi - lo) / 2048.0;
-    let probe: Vec<Vec3> = m.positions.par_iter().flat_map_iter(|&q| TETRA.map(|e| q + e * h)).collect();
-    let mut d = vec![0f32; probe.len()];
-    f.eval_at(&probe, &mut d)?;
     let normals: Vec<Vec3> =
-        d.chunks_exact(4).map(|v| (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * v[k]).normalize_or(Vec3::Z)).collect();
+        density_normals(model, field, &m.positions)?.into_iter().map(|n| n.normalize_or(Vec3::Z)).collect();
     // Colours seen from outside, along the inward normal.
     let pos: Vec<f32> = m.positions.par_iter().flat_map_iter(|q| model.to_field(q.to_array())).collect();
     let dirs: Vec<f32> = normals.iter().flat_map(|n| (-*n).to_array()).collect();

@@ -9,11 +9,12 @@ use std::collections::HashMap;
 use rayon::prelude::*;
 
 use super::camera::{distort, ray};
-use super::export::NerfPointField;
+use glam::Vec3;
+
+use super::export::{NerfPointField, density_normals};
 use super::model::{NerfModel, RenderedView, SceneFrame};
 use super::scene::{Frame, Intrinsics, Scene};
 use crate::error::{NgpError, Result};
-use crate::sdf::TETRA;
 
 /// How points are taken and cleaned.
 #[derive(Clone, Debug, PartialEq)]
@@ -146,34 +147,18 @@ impl PointCloud {
         self.retain(&keep);
     }
 
-    /// Normals from the density's gradient (tetrahedral differences at a
-    /// step of 1/2048 of the aabb), turned towards each point's camera.
+    /// Normals from the density's gradient ([`density_normals`]), turned
+    /// towards each point's camera (towards it where the gradient vanishes).
     pub fn estimate_normals(&mut self, model: &NerfModel, field: &dyn NerfPointField) -> Result<()> {
-        let h = (model.march.aabb_hi - model.march.aabb_lo) / 2048.0;
-        let probe: Vec<f32> = self
-            .positions
-            .par_iter()
-            .flat_map_iter(|p| {
-                TETRA.iter().flat_map(move |e| model.to_field([p[0] + e.x * h, p[1] + e.y * h, p[2] + e.z * h]))
-            })
-            .collect();
-        let mut d = vec![0f32; probe.len() / 3];
-        field.densities(&probe, &mut d)?;
-        self.normals = d
-            .chunks_exact(4)
-            .zip(self.positions.iter().zip(&self.eyes))
-            .map(|(v, (p, eye))| {
-                // Density falls outwards: the normal is minus its gradient.
-                let g = (0..4).fold([0f32; 3], |g, k| [0, 1, 2].map(|a| g[a] - TETRA[k][a] * v[k]));
-                let to_eye = [0, 1, 2].map(|a| eye[a] - p[a]);
-                let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-                if len < 1e-12 {
-                    let l = (to_eye[0] * to_eye[0] + to_eye[1] * to_eye[1] + to_eye[2] * to_eye[2]).sqrt().max(1e-12);
-                    return to_eye.map(|x| x / l);
-                }
-                let n = g.map(|x| x / len);
-                let facing = n[0] * to_eye[0] + n[1] * to_eye[1] + n[2] * to_eye[2];
-                if facing < 0.0 { n.map(|x| -x) } else { n }
+        let pos: Vec<Vec3> = self.positions.iter().map(|p| Vec3::from(*p)).collect();
+        let normals = density_normals(model, field, &pos)?;
+        self.normals = normals
+            .iter()
+            .zip(pos.iter().zip(&self.eyes))
+            .map(|(n, (p, eye))| {
+                let to_eye = Vec3::from(*eye) - *p;
+                let n = if *n == Vec3::ZERO { to_eye.normalize_or(Vec3::Z) } else { *n };
+                (if n.dot(to_eye) < 0.0 { -n } else { n }).to_array()
             })
             .collect();
         Ok(())
