@@ -25,8 +25,8 @@ pub struct PathEditor {
     pub file: String,
     /// Render size written into the file.
     pub size: (u32, u32),
-    /// When playback started, while it runs.
-    playing: Option<Instant>,
+    /// When playback started and the path's frames, while it runs.
+    playing: Option<(Instant, Vec<Keyframe>)>,
     /// The last save or load's outcome.
     pub status: Option<String>,
     /// The video being rendered, if any.
@@ -134,19 +134,20 @@ impl PathEditor {
 
     /// The pose of the playback now, if it runs; it stops at the path's end.
     pub fn playback(&mut self) -> Option<Keyframe> {
-        let start = self.playing?;
-        if self.keys.is_empty() {
-            self.playing = None;
-            return None;
-        }
+        let (start, path) = self.playing.as_ref()?;
         let t = start.elapsed().as_secs_f32();
+        let i = ((t / self.timing.seconds.max(1e-3)) * (path.len() - 1) as f32).round() as usize;
+        let pose = path.get(i.min(path.len() - 1)).copied();
         if t >= self.timing.seconds {
             self.playing = None;
         }
-        let frames = self.timing.frames();
-        let i = ((t / self.timing.seconds.max(1e-3)) * (frames - 1) as f32).round() as usize;
-        let path = keyframes::interpolate(&self.keys, frames, self.timing.constant_speed);
-        path.get(i.min(frames - 1)).copied()
+        pose
+    }
+
+    /// Starts playback: the path's frames are made once.
+    fn play(&mut self) {
+        let path = keyframes::interpolate(&self.keys, self.timing.frames(), self.timing.constant_speed);
+        self.playing = Some((Instant::now(), path));
     }
 
     /// Saves the path to [`PathEditor::file`] (a temporary file, then renamed).
@@ -198,7 +199,11 @@ impl PathEditor {
             }
             let label = if self.is_playing() { "Stop" } else { "Play" };
             if ui.add_enabled(!self.keys.is_empty(), egui::Button::new(label)).clicked() {
-                self.playing = if self.is_playing() { None } else { Some(Instant::now()) };
+                if self.is_playing() {
+                    self.playing = None;
+                } else {
+                    self.play();
+                }
             }
             if ui.add_enabled(!self.keys.is_empty(), egui::Button::new("Clear")).clicked() {
                 self.keys.clear();
@@ -292,7 +297,7 @@ mod tests {
         let mut f = PathEditor::new(file.display().to_string());
         f.load(&frame).unwrap();
         assert_eq!((f.keys.len(), f.timing, f.size), (3, e.timing, (320, 180)));
-        f.playing = Some(Instant::now());
+        f.play();
         let first = f.playback().unwrap();
         assert!((first.c2w[0][3] - 0.2).abs() < 1e-4, "{first:?}");
         // The file is a camera path `ngp render --camera-path` reads.

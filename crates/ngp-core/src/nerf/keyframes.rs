@@ -99,9 +99,10 @@ pub fn interpolate(keys: &[Keyframe], frames: usize, constant_speed: bool) -> Ve
     // Arc length at dense spline parameters, then each frame at an equal share of it.
     let m = ARC_SAMPLES * (keys.len() - 1);
     let us: Vec<f32> = (0..=m).map(|j| last * j as f32 / m as f32).collect();
+    let pos: Vec<Vec3> = us.iter().map(|&u| at(keys, u).position()).collect();
     let mut len = vec![0f32; us.len()];
     for j in 1..us.len() {
-        len[j] = len[j - 1] + (at(keys, us[j]).position() - at(keys, us[j - 1]).position()).length();
+        len[j] = len[j - 1] + (pos[j] - pos[j - 1]).length();
     }
     let total = len[m];
     if total <= 1e-9 {
