@@ -97,14 +97,13 @@ pub fn extract(
     let mut child = cmd.spawn().map_err(|e| CaptureError::FfmpegMissing { why: format!("ffmpeg: {e}") })?;
     let mut r = BufReader::with_capacity(1 << 20, child.stdout.take().expect("piped"));
     let mut out = Vec::new();
-    let mut best: Option<(u64, u64, f32, image::RgbImage)> = None; // (window, frame, score, image)
-    let flush = |b: (u64, u64, f32, image::RgbImage), out: &mut Vec<Photo>| -> Result<(), CaptureError> {
+    let mut best: Option<(u64, u64, Quality, image::RgbImage)> = None; // (window, frame, quality, image)
+    let flush = |b: (u64, u64, Quality, image::RgbImage), out: &mut Vec<Photo>| -> Result<(), CaptureError> {
         let name = format!("frame_{:05}.jpg", out.len() + 1);
         if let Some(dir) = images {
             save(&b.3, &dir.join(&name))?;
         }
-        let q: Quality = quality::of_image(&b.3);
-        out.push(Photo { name, quality: q, source_frame: Some(b.1), size: b.3.dimensions() });
+        out.push(Photo { name, quality: b.2, source_frame: Some(b.1), size: b.3.dimensions() });
         Ok(())
     };
     let mut i = 0u64;
@@ -118,16 +117,16 @@ pub fn extract(
             Err(e) => break Err(CaptureError::Unreadable { path: video.to_path_buf(), reason: e.to_string() }),
         };
         on(Event::Progress { stage: Stage::Frames, done: i.min(n), total: n });
-        let score =
-            quality::laplacian_variance(&quality::luma_plane(&frame), frame.width() as usize, frame.height() as usize);
+        // One luma plane a frame gives its sharpness and, if kept, its exposure.
+        let q = quality::of_image(&frame);
         let w = window(i, n, keep);
         match best.take() {
             Some(b) if b.0 != w => {
                 flush(b, &mut out)?;
-                best = Some((w, i, score, frame));
+                best = Some((w, i, q, frame));
             }
-            Some(b) if b.2 >= score => best = Some(b),
-            _ => best = Some((w, i, score, frame)),
+            Some(b) if b.2.blur_score >= q.blur_score => best = Some(b),
+            _ => best = Some((w, i, q, frame)),
         }
         i += 1;
     };
