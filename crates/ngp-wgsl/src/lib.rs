@@ -53,6 +53,8 @@ pub mod single;
 #[cfg(test)]
 mod parity;
 #[cfg(test)]
+mod parity_crop;
+#[cfg(test)]
 mod parity_display;
 #[cfg(test)]
 mod parity_mesh;
@@ -254,7 +256,8 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 min_t,
                 dens_stride,
                 contract,
-                proposal_n
+                proposal_n,
+                crop
             }),
         ),
         (

@@ -71,6 +71,8 @@ pub struct MarchParams {
     /// The proposal sampler's fine samples per ray (the step's N1, from
     /// `ProposalConfig::n1`), between the edges in [`RayBuffers::fine`]; 0: another sampler.
     pub proposal_n: u32,
+    /// The crop box's map onto its `[0, 1]^3` (rows of `ngp_core::nerf::crop::CropMap`; `CropMap::NONE`: no crop).
+    pub crop: [[f32; 4]; 3],
 }
 
 /// Mirror of WGSL `CellParams`.

@@ -32,6 +32,7 @@
 use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::field::NerfNetwork;
 use ngp_core::image_io::mse_to_psnr;
+use ngp_core::nerf::crop::CropMap;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
@@ -262,6 +263,7 @@ impl GpuNerfModel {
             cone_angle: mp.cone_angle,
             max_step: mp.max_step,
             min_step: MIN_STEP,
+            crop: mp.crop.unwrap_or(CropMap::NONE).rows,
             ..Default::default()
         }
     }

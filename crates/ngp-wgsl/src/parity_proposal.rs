@@ -12,10 +12,10 @@ use ngp_core::config::AdamConfig;
 use ngp_core::config::HashGridConfig;
 use ngp_core::field::NerfScratch;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
-use ngp_core::nerf::occupancy::{MIN_TRANSMITTANCE, intersect_cube};
+use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
 use ngp_core::nerf::ops::{ProposalLevel, SampleBatch, photometric, proposal_level};
 use ngp_core::nerf::sampler::{
-    CONTRACT_FAR, CONTRACT_NEAR, ProposalConfig, ProposalNet, Sampler, inverse_cdf, s_to_t, weights,
+    ProposalConfig, ProposalNet, Sampler, inverse_cdf, ray_span, s_to_t, weights,
 };
 use ngp_core::nerf::step::NerfOps;
 use ngp_core::rng::Pcg32;
@@ -35,7 +35,7 @@ const SEED: u64 = 7;
 /// The parity model with the proposal sampler: `levels` proposal levels
 /// (16, then 8 samples), `n1` fine samples, the networks' grid features
 /// drawn in U(-1, 1) so their densities vary along the rays.
-fn proposal_model(levels: usize, n1: u32, contract: bool) -> NerfModel {
+pub(crate) fn proposal_model(levels: usize, n1: u32, contract: bool) -> NerfModel {
     let mut m = model(&scene("train"), 1.0, RAYS as u32);
     let pc =
         ProposalConfig { n0: 16, n0b: if levels > 1 { 8 } else { 0 }, n1_min: n1, n1_max: n1, ..Default::default() };
@@ -94,10 +94,7 @@ fn poison(t: &GpuNerfTrainer) {
 fn ray_of(m: &NerfModel, geo: &[f32], r: usize) -> ([f32; 3], [f32; 3], (f32, f32), bool) {
     let g = &geo[r * RAY_GEO_FLOATS..(r + 1) * RAY_GEO_FLOATS];
     let (o, d) = ([g[0], g[1], g[2]], [g[3], g[4], g[5]]);
-    if m.config.contract {
-        return (o, d, (CONTRACT_NEAR, CONTRACT_FAR), true);
-    }
-    match intersect_cube(o, d, m.march.aabb_lo, m.march.aabb_hi) {
+    match ray_span(&m.march, m.config.contract, o, d) {
         Some(span) => (o, d, span, true),
         None => (o, d, (0.0, 1e-3), false),
     }

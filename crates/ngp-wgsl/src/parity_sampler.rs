@@ -5,7 +5,7 @@
 
 use ngp_core::nerf::model::NerfModel;
 use ngp_core::nerf::occupancy::intersect_cube;
-use ngp_core::nerf::sampler::{CONTRACT_FAR, CONTRACT_NEAR, Sampler, s_to_t};
+use ngp_core::nerf::sampler::{Sampler, ray_span, s_to_t};
 
 use crate::context::test_context;
 use crate::march::RAY_GEO_FLOATS;
@@ -42,19 +42,22 @@ fn jitter(seed: u32, step: u32, r: u32, j: u32) -> f32 {
 fn uniform_sampler_batches_and_steps_match_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
-    for contract in [false, true] {
+    // Bounded, contracted, and bounded with a crop box (spans clipped to it).
+    for (contract, crop) in [(false, false), (true, false), (false, true)] {
         let n_rays = 512;
-        let m = uniform_model(contract, n_rays as u32);
+        let mut m = uniform_model(contract, n_rays as u32);
+        if crop {
+            m.set_crop(Some(crate::parity_crop::part_of_scene(&m))).unwrap();
+        }
         let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 7).unwrap();
         rays_only(&mut t, n_rays);
         let b = read_batch(&t, n_rays);
-        let (lo, hi) = (m.march.aabb_lo, m.march.aabb_hi);
         let rtol = if contract { 1e-4 } else { 1e-5 };
         let mut hit = 0;
         for r in 0..n_rays {
             let g = &b.geo[r * RAY_GEO_FLOATS..(r + 1) * RAY_GEO_FLOATS];
             let (o, d) = ([g[0], g[1], g[2]], [g[3], g[4], g[5]]);
-            let span = if contract { Some((CONTRACT_NEAR, CONTRACT_FAR)) } else { intersect_cube(o, d, lo, hi) };
+            let span = ray_span(&m.march, contract, o, d);
             let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
             let Some(span) = span else {
                 assert_eq!(e, a, "ray {r} misses the cube but has samples");
@@ -78,7 +81,16 @@ fn uniform_sampler_batches_and_steps_match_cpu() {
                 }
             }
         }
-        assert!(hit * 2 > n_rays, "{hit} of {n_rays} rays meet the cube");
+        // The crop box holds a fifth of the cube's width on x: fewer rays meet it, but some.
+        let want = if crop { n_rays / 8 } else { n_rays / 2 };
+        assert!(hit > want, "crop {crop}: {hit} of {n_rays} rays meet the cube");
+        if crop {
+            let whole = (0..n_rays).filter(|r| {
+                let g = &b.geo[r * RAY_GEO_FLOATS..];
+                m.march.crop.is_some() && intersect_cube([g[0], g[1], g[2]], [g[3], g[4], g[5]], 0.0, 1.0).is_some()
+            });
+            assert!(whole.count() > hit, "the crop box clips no ray");
+        }
         // Every sample is used (no early stop, as the CPU's uniform sampler).
         let oc: Vec<u32> = ctx.read("offsets_c", &t.bufs.offsets_c, n_rays + 1).unwrap();
         assert_eq!(oc, b.offsets, "contract {contract}: the uniform sampler's samples are all used");

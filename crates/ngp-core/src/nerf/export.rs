@@ -62,10 +62,12 @@ struct Density<'a> {
 
 impl Density<'_> {
     /// threshold - density at frame positions.
+    /// Outside the crop box the density is 0.
     fn eval_at(&self, pts: &[Vec3], out: &mut [f32]) -> crate::Result<()> {
         let pos: Vec<f32> = pts.par_iter().flat_map_iter(|q| self.model.to_field(q.to_array())).collect();
         self.field.densities(&pos, out)?;
-        out.par_iter_mut().for_each(|o| *o = self.threshold - *o);
+        let m = self.model;
+        out.par_iter_mut().zip(pts).for_each(|(o, q)| *o = self.threshold - if m.in_crop(q.to_array()) { *o } else { 0.0 });
         Ok(())
     }
 }
@@ -76,6 +78,9 @@ impl mcubes::Field for Density<'_> {
     }
 
     fn may_cross(&self, b: &Aabb, _: f32) -> bool {
+        if self.model.crop().is_some() && !overlaps(b, &mesh_bounds(self.model)) {
+            return false;
+        }
         let g = &self.model.grid;
         let k = cascade_of(b.center().to_array(), g.cascades);
         let step = cell_size(k);
@@ -112,8 +117,29 @@ pub fn density_normals(model: &NerfModel, field: &dyn NerfPointField, positions:
         .collect())
 }
 
-/// The `density = threshold` surface at `res` cells per side of the aabb,
-/// in the snapshot's (normalised) scene frame.
+/// Whether two boxes share a point.
+fn overlaps(a: &Aabb, b: &Aabb) -> bool {
+    a.min.cmple(b.max).all() && b.min.cmple(a.max).all()
+}
+
+/// Where marching cubes runs: the scene's cube or, with a crop box, the
+/// part of it holding the box (a unit-cube box around the rotated crop box,
+/// grown by a cell's worth so that the surface closes at its faces).
+pub fn mesh_bounds(model: &NerfModel) -> Aabb {
+    let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
+    let cube = Aabb { min: Vec3::splat(lo), max: Vec3::splat(hi) };
+    let Some(crop) = model.crop() else { return cube };
+    let mut b = Aabb::EMPTY;
+    for q in crop.corners() {
+        b.grow(Vec3::from(model.frame.from_source(q)));
+    }
+    let b = b.inflate(b.diag().max_element() / 256.0).intersect(&cube);
+    if b.diag().min_element() > 0.0 { b } else { cube }
+}
+
+/// The `density = threshold` surface at `res` cells along the longest side
+/// of [`mesh_bounds`] (the aabb, or the crop box), in the snapshot's
+/// (normalised) scene frame; outside the crop box the density is 0.
 pub fn extract_mesh(model: &NerfModel, res: usize, threshold: f32) -> crate::Result<Mesh> {
     extract_mesh_on(model, model, res, threshold)
 }
@@ -128,9 +154,7 @@ pub fn extract_mesh_on(
     threshold: f32,
 ) -> crate::Result<Mesh> {
     let f = Density { model, field, threshold };
-    let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
-    let bounds = Aabb { min: Vec3::splat(lo), max: Vec3::splat(hi) };
-    let mut m = mcubes::extract(GridSpec::cubic(bounds, res), &f).map_err(crate::NgpError::Other)?;
+    let mut m = mcubes::extract(GridSpec::cubic(mesh_bounds(model), res), &f).map_err(crate::NgpError::Other)?;
     let normals: Vec<Vec3> =
         density_normals(model, field, &m.positions)?.into_iter().map(|n| n.normalize_or(Vec3::Z)).collect();
     // Colours seen from outside, along the inward normal.

@@ -6,6 +6,7 @@ pub mod camera_path;
 pub mod colmap;
 pub mod composite;
 pub mod config;
+pub mod crop;
 pub mod export;
 pub mod keyframes;
 pub mod model;

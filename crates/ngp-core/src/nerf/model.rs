@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 pub use super::config::{NerfConfig, NetworkKind};
+use super::crop::CropBox;
 use super::occupancy::{MarchParams, OccupancyGrid};
 pub use super::render::{LOD_MIN_WEIGHT, RenderOut, RenderQuality, RenderedView};
 use crate::error::Result;
@@ -66,6 +67,13 @@ impl SceneFrame {
         [0, 1, 2].map(|i| r[0][i] * q[0] + r[1][i] * q[1] + r[2][i] * q[2])
     }
 
+    /// A point of the scene's own coordinates in the unit-cube frame (the
+    /// inverse of [`to_source`](Self::to_source)): `rotation q scale + offset`.
+    pub fn from_source(&self, q: [f32; 3]) -> [f32; 3] {
+        let r = &self.rotation;
+        [0, 1, 2].map(|i| (r[i][0] * q[0] + r[i][1] * q[1] + r[i][2] * q[2]) * self.scale + self.offset[i])
+    }
+
     /// A unit-cube direction in the scene's own coordinates (rotated back; unit length kept).
     pub fn dir_to_source(&self, d: [f32; 3]) -> [f32; 3] {
         let r = &self.rotation;
@@ -94,6 +102,8 @@ pub struct NerfModel {
     pub proposals: Vec<super::sampler::ProposalNet>,
     /// Training steps taken.
     pub step: u32,
+    /// The crop box, in the scene's coordinates ([`set_crop`](Self::set_crop)).
+    crop: Option<CropBox>,
 }
 
 impl NerfModel {
@@ -120,7 +130,34 @@ impl NerfModel {
             }
             _ => Vec::new(),
         };
-        Ok(Self { config, field, params, grid, frame, march, proposals, step: 0 })
+        Ok(Self { config, field, params, grid, frame, march, proposals, step: 0, crop: None })
+    }
+
+    /// The crop box outside which the model is empty, in the scene's
+    /// coordinates ([`super::crop`]).
+    pub fn crop(&self) -> Option<CropBox> {
+        self.crop
+    }
+
+    /// Crops the model to `crop` (in the scene's coordinates; `None`
+    /// removes it): rays are clipped to it in rendering, evaluation, point
+    /// export and training, and mesh export zeroes the density outside.
+    /// Fails on a box that is not finite or has `min >= max` on an axis.
+    /// (The map into the box is taken from `frame` now: set the crop again
+    /// after changing the frame.)
+    pub fn set_crop(&mut self, crop: Option<CropBox>) -> Result<()> {
+        if let Some(c) = &crop {
+            c.validate()?;
+        }
+        self.march.crop = crop.map(|c| c.to_map(&self.frame));
+        self.crop = crop;
+        Ok(())
+    }
+
+    /// Whether the unit-cube point `p` lies in the crop box (true without one).
+    #[inline]
+    pub fn in_crop(&self, p: [f32; 3]) -> bool {
+        self.march.crop.is_none_or(|c| c.contains(p))
     }
 
     /// Unit-cube frame position -> field input in [0, 1]^3 over the aabb.
@@ -158,7 +195,7 @@ impl NerfModel {
             }
         }
         // Every field named, so that a new one cannot be forgotten here.
-        let NerfModel { config, field, params, grid, frame, march, proposals, step } = self;
+        let NerfModel { config, field, params, grid, frame, march, proposals, step, crop } = self;
         let OccupancyGrid { cascades, density, bits, updates } = grid;
         copy(&mut dst.params, params);
         copy(&mut dst.grid.density, density);
@@ -173,8 +210,8 @@ impl NerfModel {
         } else {
             dst.proposals = proposals.clone();
         }
-        (dst.config, dst.field, dst.frame, dst.march, dst.step) =
-            (config.clone(), field.clone(), frame.clone(), *march, *step);
+        (dst.config, dst.field, dst.frame, dst.march, dst.step, dst.crop) =
+            (config.clone(), field.clone(), frame.clone(), *march, *step, *crop);
     }
 }
 

@@ -5,6 +5,7 @@
 //! holds the optical thickness of one ray-marching step (`sigma * dt`) as
 //! a decaying maximum; a bitfield marks cells above `min(0.01, mean)`.
 
+use super::crop::CropMap;
 use crate::rng::Pcg32;
 
 /// Cells per side of one cascade.
@@ -226,6 +227,8 @@ pub struct MarchParams {
     pub cone_angle: f32,
     /// The largest step: one cell of the coarsest cascade.
     pub max_step: f32,
+    /// The crop box rays are clipped to ([`NerfModel::set_crop`](super::model::NerfModel::set_crop)), if any.
+    pub crop: Option<CropMap>,
 }
 
 impl MarchParams {
@@ -236,6 +239,24 @@ impl MarchParams {
             aabb_hi: 0.5 + 0.5 * aabb_scale,
             cone_angle: if aabb_scale > 1.0 { 1.0 / 256.0 } else { 0.0 },
             max_step: MIN_STEP * (1u32 << (cascades - 1)) as f32 * 1024.0 / GRID as f32,
+            crop: None,
+        }
+    }
+
+    /// Where a ray's samples may lie: its span through the scene's cube,
+    /// clipped to the crop box; `None` when it misses either.
+    #[inline]
+    pub fn span(&self, o: [f32; 3], d: [f32; 3]) -> Option<(f32, f32)> {
+        self.clip(o, d, intersect_cube(o, d, self.aabb_lo, self.aabb_hi)?)
+    }
+
+    /// `span` clipped to the crop box (unchanged without one): for spans
+    /// not through the cube (a contracted scene's near to far).
+    #[inline]
+    pub fn clip(&self, o: [f32; 3], d: [f32; 3], span: (f32, f32)) -> Option<(f32, f32)> {
+        match &self.crop {
+            Some(c) => c.clip(o, d, span),
+            None => Some(span),
         }
     }
 
@@ -394,7 +415,7 @@ pub struct Marcher {
 impl Marcher {
     /// `None` when the ray misses the marching box.
     pub fn new(mp: &MarchParams, o: [f32; 3], d: [f32; 3], jitter: f32, max: usize) -> Option<Self> {
-        let (t0, t1) = intersect_cube(o, d, mp.aabb_lo, mp.aabb_hi)?;
+        let (t0, t1) = mp.span(o, d)?;
         let t = t0 + mp.dt(t0) * jitter;
         Some(Self { o, d, inv: [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]], t, t1, left: max, done: false })
     }

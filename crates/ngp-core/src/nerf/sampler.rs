@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use super::camera::Ray;
 use super::model::NerfModel;
-use super::occupancy::{MAX_SAMPLES_PER_RAY, intersect_cube, march};
+use super::occupancy::{MAX_SAMPLES_PER_RAY, MarchParams, march};
 use crate::adam::ParamGroup;
 use crate::config::{Activation, HashGridConfig, MlpConfig};
 use crate::field::{ImageField, ImageScratch};
@@ -289,11 +289,18 @@ pub(crate) fn sample_rays(
     sample_rays_with(model, &model.march, rays, rng, out, offsets, st)
 }
 
+/// Where the uniform and proposal samplers place a ray's samples: near to
+/// far in a contracted scene, else its span through the scene's cube;
+/// clipped to the crop box; `None` when it misses.
+pub fn ray_span(mp: &MarchParams, contract: bool, o: [f32; 3], d: [f32; 3]) -> Option<(f32, f32)> {
+    if contract { mp.clip(o, d, (CONTRACT_NEAR, CONTRACT_FAR)) } else { mp.span(o, d) }
+}
+
 /// As [`sample_rays`], marching the occupancy grid with `mp` (e.g. a
 /// wider cone angle for a coarse interactive render).
 pub(crate) fn sample_rays_with(
     model: &NerfModel,
-    mp: &super::occupancy::MarchParams,
+    mp: &MarchParams,
     rays: &[Ray],
     mut rng: Option<&mut Pcg32>,
     out: &mut Vec<(f32, f32)>,
@@ -302,7 +309,6 @@ pub(crate) fn sample_rays_with(
 ) {
     out.clear();
     offsets.clear();
-    let (lo, hi) = (model.march.aabb_lo, model.march.aabb_hi);
     let mut jit = || rng.as_mut().map_or(0.5, |r| r.next_f32());
     match model.config.sampler {
         Sampler::Occupancy => {
@@ -315,11 +321,7 @@ pub(crate) fn sample_rays_with(
             let contract = model.config.contract;
             for r in rays {
                 offsets.push(out.len());
-                let span = if contract {
-                    Some((CONTRACT_NEAR, CONTRACT_FAR))
-                } else {
-                    intersect_cube(r.origin, r.dir, lo, hi)
-                };
+                let span = ray_span(mp, contract, r.origin, r.dir);
                 if let Some(span) = span {
                     for j in 0..n {
                         let (a, b) = (j as f32 / n as f32, (j + 1) as f32 / n as f32);
@@ -345,11 +347,7 @@ pub(crate) fn sample_rays_with(
             st.hit.clear();
             st.span.clear();
             for r in rays {
-                let span = if contract {
-                    Some((CONTRACT_NEAR, CONTRACT_FAR))
-                } else {
-                    intersect_cube(r.origin, r.dir, lo, hi)
-                };
+                let span = ray_span(mp, contract, r.origin, r.dir);
                 st.hit.push(span.is_some());
                 st.span.push(span.unwrap_or((0.0, 1e-3)));
             }

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use super::config::{NerfConfig, NetworkKind};
+use super::crop::CropBox;
 use super::model::{NerfModel, SceneFrame};
 use crate::error::{NgpError, Result};
 use crate::field::NerfField;
@@ -27,7 +28,12 @@ impl NerfModel {
                 n_params: self.params.len(),
                 groups: self.field.groups(),
                 has_optimizer: adam.is_some(),
-                meta: serde_json::json!({ "scene": self.frame, "cascades": self.grid.cascades, "grid_updates": self.grid.updates }),
+                meta: serde_json::json!({
+                    "scene": self.frame,
+                    "cascades": self.grid.cascades,
+                    "grid_updates": self.grid.updates,
+                    "crop": self.crop(),
+                }),
                 aux: std::iter::once(("occupancy".to_string(), self.grid.density.len()))
                     .chain(self.proposals.iter().enumerate().map(|(i, p)| (proposal_name(i), p.params.len())))
                     .collect(),
@@ -96,6 +102,10 @@ impl NerfModel {
         m.grid.updates = s.header.meta.get("grid_updates").and_then(|v| v.as_u64()).unwrap_or(16) as u32;
         m.grid.rebuild_bits();
         m.step = s.header.step;
+        // Older snapshots have no crop box (null or absent: none).
+        let crop: Option<CropBox> = serde_json::from_value(s.header.meta.get("crop").cloned().unwrap_or_default())
+            .map_err(|e| bad(format!("bad crop box: {e}")))?;
+        m.set_crop(crop).map_err(|e| bad(format!("bad crop box: {e}")))?;
         Ok(m)
     }
 }

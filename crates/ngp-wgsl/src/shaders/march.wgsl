@@ -54,6 +54,9 @@ struct MarchParams {
     // The proposal sampler's fine samples per ray (N1 of the step; 0: not
     // the proposal sampler), their edges in `fine`.
     proposal_n: u32,
+    // The crop box: rows (m, b) of the map from the unit-cube frame onto
+    // the box's [0, 1]^3 (crop::CropMap; every point to the centre: no crop).
+    crop: array<vec4<f32>, 3>,
 }
 
 // sampler::{CONTRACT_NEAR, CONTRACT_FAR}.
@@ -450,6 +453,39 @@ fn cube_span(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
     return vec2<f32>(t0, t1);
 }
 
+// `span` clipped to the crop box (as crop::CropMap::clip): t0 > t1 when
+// the ray misses it.
+fn crop_span(o: vec3<f32>, d: vec3<f32>, span: vec2<f32>) -> vec2<f32> {
+    var t0 = span.x;
+    var t1 = span.y;
+    for (var a = 0u; a < 3u; a += 1u) {
+        let m = prm.crop[a];
+        let uo = m.x * o.x + m.y * o.y + m.z * o.z + m.w;
+        let ud = m.x * d.x + m.y * d.y + m.z * d.z;
+        if ud == 0.0 {
+            if uo < 0.0 || uo > 1.0 { return vec2<f32>(1.0, 0.0); }
+            continue;
+        }
+        let inv = 1.0 / ud;
+        let ta = (0.0 - uo) * inv;
+        let tb = (1.0 - uo) * inv;
+        t0 = max(t0, min(ta, tb));
+        t1 = min(t1, max(ta, tb));
+    }
+    return vec2<f32>(t0, t1);
+}
+
+// Ray r's span (as sampler::ray_span): near to far for the uniform and
+// proposal samplers in a contracted scene, else through the cube; clipped
+// to the crop box. t0 > t1 when it misses.
+fn sample_span(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
+    var span = cube_span(o, d);
+    if prm.contract != 0u && (prm.uniform_n > 0u || prm.proposal_n > 0u) {
+        span = vec2<f32>(CONTRACT_NEAR, CONTRACT_FAR);
+    }
+    return crop_span(o, d, span);
+}
+
 // The proposal sampler's fine samples of ray r (as sampler::sample_rays):
 // `proposal_n` intervals between the edges in `fine` (normalised ray
 // coordinates of the span), each sampled at its middle with its width
@@ -488,24 +524,16 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
     let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
     let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
     let jitter = ray_geo[r * 8u + 6u];
-    if prm.uniform_n > 0u && prm.contract != 0u {
-        return uniform_ray(r, fill, base, limit, state, vec2<f32>(CONTRACT_NEAR, CONTRACT_FAR));
-    }
-    if prm.proposal_n > 0u && prm.contract != 0u {
-        return proposal_ray(r, fill, base, limit, state, vec2<f32>(CONTRACT_NEAR, CONTRACT_FAR));
-    }
-    let span = cube_span(o, d);
+    let span = sample_span(o, d);
     let t0 = span.x;
     let t1 = span.y;
+    if !(t0 <= t1) { return 0u; }
     if prm.proposal_n > 0u {
-        if !(t0 <= t1) { return 0u; }
         return proposal_ray(r, fill, base, limit, state, span);
     }
     if prm.uniform_n > 0u {
-        if !(t0 <= t1) { return 0u; }
-        return uniform_ray(r, fill, base, limit, state, vec2<f32>(t0, t1));
+        return uniform_ray(r, fill, base, limit, state, span);
     }
-    if !(t0 <= t1) { return 0u; }
     var t = t0 + step_dt(t0) * jitter;
     if state > 0.0 { t = state; }
     var n = 0u;

@@ -66,13 +66,12 @@ fn prop_random(key: u32, k: u32) -> f32 {
     return random_value(key, k);
 }
 
-// Ray r's span (sampler::sample_rays): near to far in a contracted scene,
-// else through the cube; (0, 1e-3) for a ray that misses it.
+// Ray r's span (march.wgsl's sample_span, as sampler::ray_span); (0, 1e-3)
+// for a ray that misses it.
 fn ray_span(r: u32) -> vec2<f32> {
-    if prm.contract != 0u { return vec2<f32>(CONTRACT_NEAR, CONTRACT_FAR); }
     let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
     let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
-    let span = cube_span(o, d);
+    let span = sample_span(o, d);
     if !(span.x <= span.y) { return vec2<f32>(0.0, 1e-3); }
     return span;
 }
