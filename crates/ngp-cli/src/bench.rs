@@ -110,9 +110,9 @@ pub struct ImageArgs {
 
 pub fn run(c: BenchCommand) -> Result<()> {
     match c {
-        BenchCommand::Sdf(a) => crate::sdf::bench(a),
+        BenchCommand::Sdf(a) => a.train.crop.refuse("SDF benchmarks").and_then(|()| crate::sdf::bench(a)),
         BenchCommand::Field(a) => field(a),
-        BenchCommand::Image(a) => image(a),
+        BenchCommand::Image(a) => a.train.crop.refuse("image benchmarks").and_then(|()| image(a)),
         BenchCommand::Nerf(a) => crate::nerf::bench(a),
         BenchCommand::View(a) => crate::bench_view::bench(a),
     }

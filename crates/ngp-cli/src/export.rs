@@ -58,6 +58,8 @@ pub struct ExportArgs {
     #[arg(long)]
     pub json: Option<PathBuf>,
     #[command(flatten)]
+    pub crop: crate::crop::CropArgs,
+    #[command(flatten)]
     pub device: crate::device::DeviceArgs,
 }
 
@@ -86,6 +88,7 @@ fn mesh(a: &ExportArgs, out: &Path) -> Result<()> {
     let mut on = "the CPU";
     let mesh = match snap.header.kind.as_str() {
         "sdf" => {
+            a.crop.refuse("SDF snapshots")?;
             let model = SdfModel::from_snapshot(&snap, &a.snapshot)?;
             match a.device.pick()? {
                 Some(ctx) => {
@@ -97,7 +100,8 @@ fn mesh(a: &ExportArgs, out: &Path) -> Result<()> {
             }
         }
         "nerf" => {
-            let model = NerfModel::from_snapshot(&snap, &a.snapshot)?;
+            let mut model = NerfModel::from_snapshot(&snap, &a.snapshot)?;
+            a.crop.apply(&mut model)?;
             let (res, thr) = (a.resolution, a.threshold);
             let mut m = match crate::nerf_backend::nerf_device(&a.device, &model.config)? {
                 Some(ctx) => {
@@ -108,9 +112,7 @@ fn mesh(a: &ExportArgs, out: &Path) -> Result<()> {
                 None => ngp_core::nerf::export::extract_mesh(&model, res, thr)?,
             };
             if !a.unit_cube {
-                let f = &model.frame;
-                m.positions.iter_mut().for_each(|p| *p = f.to_source(p.to_array()).into());
-                m.normals.iter_mut().flatten().for_each(|n| *n = f.dir_to_source(n.to_array()).into());
+                ngp_core::nerf::export::mesh_to_source(&mut m, &model.frame);
             }
             m
         }
@@ -162,7 +164,8 @@ fn points(a: &ExportArgs, out: &Path) -> Result<()> {
             snap.header.kind
         );
     }
-    let model = NerfModel::from_snapshot(&snap, &a.snapshot)?;
+    let mut model = NerfModel::from_snapshot(&snap, &a.snapshot)?;
+    a.crop.apply(&mut model)?;
     let Some(dir) = a.scene.clone().or_else(|| model.frame.source.clone()) else {
         bail!("{}: the snapshot does not say which scene it was trained on; give --scene DIR", a.snapshot.display());
     };
@@ -212,6 +215,7 @@ fn points(a: &ExportArgs, out: &Path) -> Result<()> {
             a.min_opacity
         );
     }
+    cloud.keep_in_crop(&model);
     let opts = PointOptions { min_opacity: a.min_opacity, count: a.count, ..Default::default() };
     let removed = cloud.remove_outliers(model.march.aabb_lo, model.march.aabb_hi, &opts);
     let before_thin = cloud.positions.len();

@@ -6,6 +6,7 @@ mod bench_view;
 mod check;
 mod closing_view;
 mod convert;
+mod crop;
 mod device;
 mod export;
 mod interrupt;
@@ -134,12 +135,15 @@ struct EvalArgs {
     #[arg(long)]
     json: Option<PathBuf>,
     #[command(flatten)]
+    crop: crop::CropArgs,
+    #[command(flatten)]
     device: device::DeviceArgs,
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "sdf" {
+        a.crop.refuse("SDF snapshots")?;
         a.device.cpu_only("SDF evaluation")?;
         let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         if !(8..=2048).contains(&a.resolution) {
@@ -147,7 +151,8 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         }
         return sdf::eval(&a.snapshot, &model, &a.dir, a.resolution, a.json);
     }
-    let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+    let mut model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+    a.crop.apply(&mut model)?;
     let load = ngp_core::nerf::scene::LoadOptions {
         skip_missing_images: a.skip_missing_images,
         downscale: a.downscale,

@@ -131,7 +131,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     {
         cfg.target_samples = b;
     }
-    let model = NerfModel::new(cfg, frame, a.opts.seed)?;
+    let mut model = NerfModel::new(cfg, frame, a.opts.seed)?;
+    a.opts.crop.apply(&mut model)?;
     let grid_params = ngp_core::grid::GridGeometry::count_params(&model.config.encoding, 3);
     let budget = match (a.steps, a.seconds) {
         (None, None) => Budget::steps(2000),
@@ -341,7 +342,11 @@ pub fn render(a: NerfRenderArgs) -> Result<()> {
     }
     let (views, path_fps): (Views, Option<f32>) = match (a.transforms, a.orbit) {
         (Some(t), None) => file_views(t, a.model, a.width, a.height)?,
-        (None, Some(n)) if n > 0 => (orbit(n, a.width.unwrap_or(800), a.height.unwrap_or(800), 1.3, 30.0, 40.0), None),
+        (None, Some(n)) if n > 0 => {
+            // Square by default: one given side gives the other.
+            let (w, h) = (a.width.or(a.height).unwrap_or(800), a.height.or(a.width).unwrap_or(800));
+            (orbit(n, w, h, 1.3, 30.0, 40.0), None)
+        }
         _ => bail!("a NeRF render needs exactly one of --transforms/--camera-path FILE or --orbit N (N > 0)"),
     };
     for (_, k) in &views {
@@ -639,7 +644,8 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let cfg = nerf_config(&a.train, scene.aabb_scale)?;
     let frame = SceneFrame::of(&scene);
     let gpu = crate::nerf_backend::training_device(&a.train.device, &cfg)?;
-    let model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
+    let mut model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
+    a.train.crop.apply(&mut model)?;
     let n_train = scene.frames.len();
     let mut t = Trainer::nerf(model, scene, a.train.seed, &gpu.into())?;
     println!(

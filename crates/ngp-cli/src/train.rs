@@ -98,6 +98,8 @@ pub struct TrainOptions {
     pub distortion: Option<f32>,
     #[command(flatten)]
     pub device: crate::device::DeviceArgs,
+    #[command(flatten)]
+    pub crop: crate::crop::CropArgs,
 }
 
 impl TrainOptions {
@@ -307,6 +309,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     if a.input.is_dir() {
         return crate::nerf::train(a);
     }
+    a.opts.crop.refuse("images or meshes")?;
     if crate::sdf::is_mesh(&a.input) {
         return crate::sdf::train(a);
     }
@@ -391,11 +394,16 @@ pub struct RenderArgs {
     #[arg(long)]
     pub height: Option<u32>,
     #[command(flatten)]
+    pub crop: crate::crop::CropArgs,
+    #[command(flatten)]
     pub device: crate::device::DeviceArgs,
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
     let snap = Snapshot::load(&a.snapshot)?;
+    if snap.header.kind != "nerf" {
+        a.crop.refuse(&format!("{:?} snapshots", snap.header.kind))?;
+    }
     if snap.header.kind == "sdf" {
         a.device.cpu_only("SDF rendering")?;
         let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
@@ -405,7 +413,8 @@ pub fn render(a: RenderArgs) -> Result<()> {
         return crate::sdf::render(&model, a.orbit.unwrap_or(8), &required_out(&a)?, w, h);
     }
     if snap.header.kind == "nerf" {
-        let model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+        let mut model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+        a.crop.apply(&mut model)?;
         return crate::nerf::render(crate::nerf::NerfRenderArgs {
             model: &model,
             device: &a.device,

@@ -143,6 +143,10 @@ pub struct App {
     path: crate::path_editor::PathEditor,
     /// `--camera-path`: loaded into the editor once a NeRF model is shown.
     pending_path: Option<PathBuf>,
+    /// The crop box editor (NeRF models).
+    crop: crate::crop_editor::CropEditor,
+    /// `--crop`: applied once a NeRF model is shown (`Some(None)`: `none`).
+    pending_crop: Option<Option<ngp_core::nerf::crop::CropBox>>,
 }
 
 impl App {
@@ -181,8 +185,14 @@ impl App {
             split_hist: Default::default(),
             path: crate::path_editor::PathEditor::new(args.out.join("camera_path.json").display().to_string()),
             pending_path: args.camera_path.clone(),
+            crop: Default::default(),
+            pending_crop: None,
             args,
         };
+        match app.args.crop.as_deref().map(ngp_core::nerf::crop::CropBox::parse_option).transpose() {
+            Ok(c) => app.pending_crop = c,
+            Err(e) => app.errors.push(e.to_string()),
+        }
         if let Some(e) = gpu_error {
             app.errors.push(e);
             return app;
@@ -200,6 +210,7 @@ impl App {
         self.shown = None;
         self.up_axis = None;
         self.training_view = None;
+        self.crop = Default::default();
         self.errors.clear();
         let shared = Arc::new(Shared::default());
         *shared.gpu.lock().unwrap() = self.gpu.clone();
@@ -353,6 +364,7 @@ impl App {
         self.output_section(ui, ctx);
         ui.separator();
         self.path_section(ui);
+        self.crop_section(ui);
         ui.label("drag: orbit · right/middle drag or shift: pan · scroll: zoom · WASD/QE: fly");
     }
 
@@ -532,6 +544,31 @@ impl App {
             .flatten();
         if let Some(k) = shown {
             self.show_pose(&k);
+        }
+        ui.separator();
+    }
+
+    /// The crop box editor, for NeRF models: started from the snapshot's
+    /// box (or `--crop`) once the model shows; edits crop the view live.
+    fn crop_section(&mut self, ui: &mut egui::Ui) {
+        let Some(s) = &self.session else { return };
+        let model = s.shared.latest();
+        let Some(crate::render::ViewModel::Nerf(m)) = model.as_deref() else { return };
+        let mut changed = None;
+        if !self.crop.started() {
+            let start = self.pending_crop.take().unwrap_or(m.crop());
+            self.crop.start(start, &m.frame);
+            changed = (start != s.shared.crop()).then_some(start);
+        }
+        let edited = egui::CollapsingHeader::new("Crop box")
+            .default_open(self.crop.enabled)
+            .show(ui, |ui| self.crop.ui(ui))
+            .body_returned
+            .flatten();
+        if let Some(c) = edited.or(changed)
+            && let Err(e) = s.shared.set_crop(c)
+        {
+            self.errors.push(format!("crop box: {e:#}"));
         }
         ui.separator();
     }
@@ -759,6 +796,11 @@ impl App {
             }
         }
         self.draw_path(&painter, img_rect);
+        if let Some(crate::render::ViewModel::Nerf(m)) =
+            self.session.as_ref().and_then(|s| s.shared.latest()).as_deref()
+        {
+            self.crop.draw(&painter, &self.camera, &m.frame, img_rect);
+        }
     }
 
     /// The camera path over the view: the interpolated path as a line and

@@ -18,6 +18,7 @@
 
 pub mod app;
 pub mod camera;
+pub mod crop_editor;
 pub mod gpu;
 pub mod instrument;
 pub mod path_editor;
@@ -98,6 +99,11 @@ pub struct ViewArgs {
     /// loaded into the camera-path editor.
     #[arg(long)]
     pub camera_path: Option<PathBuf>,
+    /// NeRF: crop the view to `xmin,ymin,zmin,xmax,ymax,zmax` in the
+    /// scene's coordinates (over a snapshot's own box; `none` drops it);
+    /// edited live in the "Crop box" section, saved with the snapshot.
+    #[arg(long, value_name = "BOX|none", allow_hyphen_values = true)]
+    pub crop: Option<String>,
 }
 
 fn parse_scale(s: &str) -> Result<f32, String> {

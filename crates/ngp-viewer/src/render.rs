@@ -94,11 +94,17 @@ impl ViewModel {
         }
     }
 
-    /// Marching-cubes mesh of the model (SDF zero level set, NeRF density 2.5).
+    /// Marching-cubes mesh of the model (SDF zero level set, NeRF density
+    /// 2.5 within its crop box), in the scene's coordinates (as `ngp export`).
     pub fn export_mesh(&self, path: &Path, res: usize) -> Result<usize> {
+        use ngp_core::nerf::export::{DEFAULT_THRESHOLD, extract_mesh, mesh_to_source};
         let mesh = match self {
             Self::Sdf(m) => m.extract_mesh(res, true)?,
-            Self::Nerf(m) => ngp_core::nerf::export::extract_mesh(m, res, 2.5)?,
+            Self::Nerf(m) => {
+                let mut mesh = extract_mesh(m, res, DEFAULT_THRESHOLD)?;
+                mesh_to_source(&mut mesh, &m.frame);
+                mesh
+            }
             Self::Image(_) => bail!("an image model has no surface to export"),
         };
         mesh.save(path).with_context(|| format!("{}: cannot write mesh", path.display()))?;

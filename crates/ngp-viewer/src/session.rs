@@ -15,6 +15,7 @@ use ngp::{Backend, Primitive, Trainer};
 use ngp_core::config::{ImageConfig, SdfConfig};
 use ngp_core::image_io::LinearImage;
 use ngp_core::mesh::Mesh;
+use ngp_core::nerf::crop::CropBox;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
 use ngp_core::nerf::scene::Scene;
 use ngp_core::progress::{Budget, Progress};
@@ -81,6 +82,9 @@ pub struct Shared {
     /// model is copied into the buffers of one the renderer has let go of.
     /// (Two, because the renderer may still be refining the older one.)
     spares: Mutex<Vec<Arc<ViewModel>>>,
+    /// The NeRF crop box the view renders with and snapshots are saved with
+    /// (training itself is not cropped).
+    crop: Mutex<Option<CropBox>>,
 }
 
 impl Shared {
@@ -105,6 +109,42 @@ impl Shared {
         let mut spares = self.spares.lock().unwrap();
         let i = spares.iter().position(|m| Arc::strong_count(m) == 1)?;
         Arc::try_unwrap(spares.remove(i)).ok()
+    }
+
+    /// The crop box views are rendered and snapshots saved with.
+    pub fn crop(&self) -> Option<CropBox> {
+        *self.crop.lock().unwrap()
+    }
+
+    /// Crops what the view shows to `crop`: the shown NeRF model (copied
+    /// when the renderer still holds it) and the device model, and the
+    /// models the trainer publishes from now on; renders start over.
+    pub fn set_crop(&self, crop: Option<CropBox>) -> Result<()> {
+        if let Some(c) = &crop {
+            c.validate()?;
+        }
+        *self.crop.lock().unwrap() = crop;
+        if let Some(m) = self.latest.lock().unwrap().as_mut()
+            && let ViewModel::Nerf(n) = &**m
+            && n.crop() != crop
+            && let ViewModel::Nerf(n) = Arc::make_mut(m)
+        {
+            n.set_crop(crop)?;
+        }
+        if let Some(g) = self.gpu_model() {
+            g.lock().unwrap().model.set_crop(crop)?;
+        }
+        self.model_version.fetch_add(1, Ordering::SeqCst);
+        self.slot.wake();
+        Ok(())
+    }
+
+    /// `m` with the view's crop box (NeRF models).
+    fn cropped(&self, mut m: ViewModel) -> Result<ViewModel> {
+        if let ViewModel::Nerf(n) = &mut m {
+            n.set_crop(self.crop())?;
+        }
+        Ok(m)
     }
 
     fn gpu(&self) -> Option<GpuContext> {
@@ -224,6 +264,9 @@ pub fn spawn_session(
             send(Msg::Loaded { description, views: Arc::new(views), trains });
             let Some(mut trainer) = trainer else {
                 let model = model.expect("a snapshot when nothing trains");
+                if let ViewModel::Nerf(m) = &model {
+                    *shared.crop.lock().unwrap() = m.crop();
+                }
                 // A NeRF snapshot the GPU path runs renders on the device.
                 if let (Some(ctx), ViewModel::Nerf(m)) = (&gpu, &model)
                     && check_supported(&m.config).is_ok()
@@ -246,7 +289,10 @@ pub fn spawn_session(
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
                     match commands.try_recv() {
-                        Ok(Command::SaveSnapshot(p)) => match trainer.snapshot().and_then(|s| Ok(s.save(&p)?)) {
+                        Ok(Command::SaveSnapshot(p)) => match trainer.snapshot().and_then(|mut s| {
+                            ngp_core::nerf::snapshot::set_snapshot_crop(&mut s, shared.crop());
+                            Ok(s.save(&p)?)
+                        }) {
                             Ok(()) => {
                                 send(Msg::Info(format!("saved {} (step {})", p.display(), trainer.steps_taken())))
                             }
@@ -374,11 +420,11 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
             }
             _ => view_model(trainer)?,
         };
-        shared.publish(m);
+        shared.publish(shared.cropped(m)?);
         return Ok(());
     };
     if cpu {
-        *shared.latest.lock().unwrap() = Some(Arc::new(view_model(trainer)?));
+        *shared.latest.lock().unwrap() = Some(Arc::new(shared.cropped(view_model(trainer)?)?));
     }
     // The slot's lock is never held while waiting for the model's (which a
     // render holds), so the UI thread never waits behind a render.
@@ -386,6 +432,7 @@ fn publish(shared: &Shared, trainer: &Trainer, cpu: bool) -> Result<()> {
         Some(m) => t.copy_eval_to(&mut m.lock().unwrap())?,
         None => {
             let mut m = GpuNerfModel::new(t.ctx(), &t.gpu.model)?;
+            m.model.set_crop(shared.crop())?;
             t.copy_eval_to(&mut m)?;
             let nets = m.proposal.as_ref().map_or(0, |p| p.bytes());
             let copy = m.params.size() + m.occupancy.bits.size() + m.occupancy.density.size() + nets;
@@ -849,6 +896,31 @@ impl<W: Fn()> Renderer<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The view's crop box reaches the shown NeRF model (copied, as the
+    /// renderer may hold it), the snapshot saved from it, and the models
+    /// published after it; a bad box is refused.
+    #[test]
+    fn the_crop_box_crops_the_shown_model_and_its_snapshot() {
+        let m = NerfModel::new(NerfConfig::for_aabb_scale(1.0), SceneFrame::default(), 0).unwrap();
+        let shared = Shared::default();
+        shared.publish(ViewModel::Nerf(Box::new(m.clone())));
+        let held = shared.latest().unwrap();
+        let b = CropBox::new([-0.5, -1.0, -1.0], [0.5, 1.0, 1.0]).unwrap();
+        shared.set_crop(Some(b)).unwrap();
+        let Some(ViewModel::Nerf(shown)) = shared.latest().as_deref().cloned() else { panic!("a NeRF") };
+        assert_eq!(shown.crop(), Some(b));
+        let ViewModel::Nerf(old) = &*held else { panic!("a NeRF") };
+        assert_eq!(old.crop(), None, "the renderer's copy is left alone");
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("s.ngp");
+        shared.latest().unwrap().to_snapshot().save(&path).unwrap();
+        let Ok(ViewModel::Nerf(back)) = ViewModel::load(&path) else { panic!("loads") };
+        assert_eq!(back.crop(), Some(b));
+        let Ok(ViewModel::Nerf(next)) = shared.cropped(ViewModel::Nerf(Box::new(m))) else { panic!("a NeRF") };
+        assert_eq!(next.crop(), Some(b), "published models carry the box");
+        assert!(shared.set_crop(Some(CropBox { min: [1.0; 3], max: [0.0; 3] })).is_err());
+    }
 
     #[test]
     fn scaled_caps_the_longest_side() {

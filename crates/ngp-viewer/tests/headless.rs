@@ -301,11 +301,12 @@ fn proposal_density_view_of_a_snapshot() {
     assert!(dark > n / 20 && lit > n / 50, "no empty space or no density: {dark} dark, {lit} lit of {n}");
 }
 
-/// The camera-path editor: `--camera-path` loads a path's keyframes, and
-/// the path is drawn over the view (its colour, absent otherwise).
+/// The camera-path editor and the crop box: `--camera-path` loads a path's
+/// keyframes and `--crop` a box; both are drawn over the view (their
+/// colours, absent otherwise), and the crop changes the render.
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
-fn a_camera_path_is_loaded_and_drawn_over_the_view() {
+fn a_camera_path_and_a_crop_box_are_drawn_over_the_view() {
     use ngp_core::nerf::keyframes::{Keyframe, PathTiming, to_json};
     if !have_xvfb() {
         return;
@@ -333,10 +334,19 @@ fn a_camera_path_is_loaded_and_drawn_over_the_view() {
     let path_pixels = |img: &image::RgbaImage| {
         img.enumerate_pixels().filter(|(x, _, p)| *x > PANEL && p.0[..3] == [80, 200, 255]).count()
     };
-    let with = run(&[s(&snap), "--camera-path", s(&file)], &d.path().join("with.png"));
+    let box_pixels = |img: &image::RgbaImage| {
+        img.enumerate_pixels().filter(|(x, _, p)| *x > PANEL && p.0[..3] == [255, 220, 60]).count()
+    };
+    // Half the scene's x range (its cube is -1.5..1.5 in the transforms' frame).
+    let crop = ["--crop", "0,-1.5,-1.5,1.5,1.5,1.5"];
+    let with = run(&[&[s(&snap), "--camera-path", s(&file)][..], &crop].concat(), &d.path().join("with.png"));
     let without = run(&[s(&snap)], &d.path().join("without.png"));
     assert!(path_pixels(&with) > 200, "the path is not drawn: {} pixels", path_pixels(&with));
+    assert!(box_pixels(&with) > 200, "the crop box is not drawn: {} pixels", box_pixels(&with));
     assert_eq!(path_pixels(&without), 0);
+    assert_eq!(box_pixels(&without), 0);
+    let psnr = view_psnr(&with, &without);
+    assert!(psnr < 30.0, "the crop does not change the view: PSNR {psnr:.1} dB between them");
 }
 
 fn s(p: &Path) -> &str {

@@ -14,9 +14,7 @@ use ngp_core::field::NerfScratch;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
 use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
 use ngp_core::nerf::ops::{ProposalLevel, SampleBatch, photometric, proposal_level};
-use ngp_core::nerf::sampler::{
-    ProposalConfig, ProposalNet, Sampler, inverse_cdf, ray_span, s_to_t, weights,
-};
+use ngp_core::nerf::sampler::{ProposalConfig, ProposalNet, Sampler, inverse_cdf, ray_span, s_to_t, weights};
 use ngp_core::nerf::step::NerfOps;
 use ngp_core::rng::Pcg32;
 

@@ -43,22 +43,29 @@ impl CropBox {
         if v.len() != 6 {
             return Err(bad(format!("expected 6 numbers xmin,ymin,zmin,xmax,ymax,zmax, got {}", v.len())));
         }
-        Self::new([v[0], v[1], v[2]], [v[3], v[4], v[5]]).map_err(|e| bad(e.to_string()))
+        let b = Self { min: [v[0], v[1], v[2]], max: [v[3], v[4], v[5]] };
+        b.problem().map_or(Ok(b), |why| Err(bad(why)))
+    }
+
+    /// Parses a front end's crop option: a box as [`parse`](Self::parse)
+    /// reads it, or `none` (no crop: a snapshot's box is ignored).
+    pub fn parse_option(s: &str) -> Result<Option<Self>> {
+        if s.trim().eq_ignore_ascii_case("none") { Ok(None) } else { Self::parse(s).map(Some) }
     }
 
     /// Fails unless the corners are finite and `min < max` on every axis.
     pub fn validate(&self) -> Result<()> {
+        self.problem().map_or(Ok(()), |why| Err(NgpError::InvalidConfig(why)))
+    }
+
+    /// What makes the box invalid, if anything.
+    fn problem(&self) -> Option<String> {
         if !self.min.iter().chain(&self.max).all(|v| v.is_finite()) {
-            return Err(NgpError::InvalidConfig(format!("crop box corners must be finite, got {self}")));
+            return Some(format!("crop box corners must be finite, got {self}"));
         }
-        if let Some(a) = (0..3).find(|&a| self.min[a] >= self.max[a]) {
-            let axis = ["x", "y", "z"][a];
-            return Err(NgpError::InvalidConfig(format!(
-                "crop box's {axis} min {} must be below its max {}",
-                self.min[a], self.max[a]
-            )));
-        }
-        Ok(())
+        let a = (0..3).find(|&a| self.min[a] >= self.max[a])?;
+        let axis = ["x", "y", "z"][a];
+        Some(format!("crop box's {axis} min {} must be below its max {}", self.min[a], self.max[a]))
     }
 
     /// The scene's cube (the unit-cube frame's `aabb_scale` cube) in the
@@ -210,6 +217,8 @@ mod tests {
     #[test]
     fn parsing_rejects_what_is_not_a_box() {
         let b = CropBox::parse("-1, -1, -1, 1, 1, 1").unwrap();
+        assert_eq!(CropBox::parse_option("none").unwrap(), None);
+        assert_eq!(CropBox::parse_option("-1,-1,-1,1,1,1").unwrap(), Some(b));
         assert_eq!(b.min, [-1.0; 3]);
         assert_eq!(CropBox::parse(&b.to_string()).unwrap(), b);
         for bad in ["1,2,3", "a,0,0,1,1,1", "0,0,0,1,1,nan", "0,0,1,1,1,1", "0,0,0,1,1,1,1"] {

@@ -67,7 +67,9 @@ impl Density<'_> {
         let pos: Vec<f32> = pts.par_iter().flat_map_iter(|q| self.model.to_field(q.to_array())).collect();
         self.field.densities(&pos, out)?;
         let m = self.model;
-        out.par_iter_mut().zip(pts).for_each(|(o, q)| *o = self.threshold - if m.in_crop(q.to_array()) { *o } else { 0.0 });
+        out.par_iter_mut()
+            .zip(pts)
+            .for_each(|(o, q)| *o = self.threshold - if m.in_crop(q.to_array()) { *o } else { 0.0 });
         Ok(())
     }
 }
@@ -115,6 +117,13 @@ pub fn density_normals(model: &NerfModel, field: &dyn NerfPointField, positions:
         .map(|v| -(0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * v[k]))
         .map(|g| g.normalize_or_zero())
         .collect())
+}
+
+/// Maps a mesh extracted in the unit-cube frame into the scene's own
+/// coordinates (positions and normals; [`SceneFrame::to_source`]).
+pub fn mesh_to_source(m: &mut Mesh, frame: &super::model::SceneFrame) {
+    m.positions.iter_mut().for_each(|p| *p = frame.to_source(p.to_array()).into());
+    m.normals.iter_mut().flatten().for_each(|n| *n = frame.dir_to_source(n.to_array()).into());
 }
 
 /// Whether two boxes share a point.

@@ -86,6 +86,13 @@ pub fn view_points(
 }
 
 impl PointCloud {
+    /// Removes the points outside `model`'s crop box; returns how many.
+    pub fn keep_in_crop(&mut self, model: &NerfModel) -> usize {
+        let keep: Vec<bool> = self.positions.iter().map(|&p| model.in_crop(p)).collect();
+        self.retain(&keep);
+        keep.iter().filter(|k| !**k).count()
+    }
+
     /// Keeps the points `keep` says.
     fn retain(&mut self, keep: &[bool]) {
         let pick = |v: &mut Vec<[f32; 3]>| {

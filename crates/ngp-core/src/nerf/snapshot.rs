@@ -15,6 +15,19 @@ fn proposal_name(l: usize) -> String {
     if l == 0 { "proposal".into() } else { format!("proposal{l}") }
 }
 
+/// The header's key of the crop box (in `meta`; absent or null: none).
+const CROP_KEY: &str = "crop";
+
+/// Sets the crop box a NeRF snapshot is saved with (e.g. a trainer's
+/// snapshot cropped to the viewer's box); no-op for other kinds.
+pub fn set_snapshot_crop(s: &mut Snapshot, crop: Option<CropBox>) {
+    if s.header.kind == "nerf"
+        && let Some(meta) = s.header.meta.as_object_mut()
+    {
+        meta.insert(CROP_KEY.into(), serde_json::to_value(crop).expect("a crop box serialises"));
+    }
+}
+
 impl NerfModel {
     /// A snapshot of kind `"nerf"`: configuration, step, scene frame, network
     /// parameters, occupancy grid and proposal networks, with Adam's moments
@@ -32,7 +45,7 @@ impl NerfModel {
                     "scene": self.frame,
                     "cascades": self.grid.cascades,
                     "grid_updates": self.grid.updates,
-                    "crop": self.crop(),
+                    CROP_KEY: self.crop(),
                 }),
                 aux: std::iter::once(("occupancy".to_string(), self.grid.density.len()))
                     .chain(self.proposals.iter().enumerate().map(|(i, p)| (proposal_name(i), p.params.len())))
@@ -103,7 +116,7 @@ impl NerfModel {
         m.grid.rebuild_bits();
         m.step = s.header.step;
         // Older snapshots have no crop box (null or absent: none).
-        let crop: Option<CropBox> = serde_json::from_value(s.header.meta.get("crop").cloned().unwrap_or_default())
+        let crop: Option<CropBox> = serde_json::from_value(s.header.meta.get(CROP_KEY).cloned().unwrap_or_default())
             .map_err(|e| bad(format!("bad crop box: {e}")))?;
         m.set_crop(crop).map_err(|e| bad(format!("bad crop box: {e}")))?;
         Ok(m)
