@@ -141,6 +141,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
     let grid_kind = crate::train::grid_kind(&model.config.encoding);
+    let mut bound = ngp_core::nerf::health::BoundCheck::new(scene.aabb_scale);
     let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &gpu.into())?;
     println!(
         "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
@@ -165,6 +166,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
             p.samples_per_sec / 1e6,
         );
         reporter.report(p, msg);
+        if let Some(w) = bound.observe(p.step, p.psnr) {
+            reporter.warn(&w);
+        }
         if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
             match snapshot().and_then(|s| Ok(s.with_train_seconds(p.elapsed_s).save(&snap)?)) {
                 Ok(()) => saved_at = Some(p.step),
@@ -243,10 +247,27 @@ pub fn normalization_line(scene: &Scene) -> Option<String> {
     (scene.format == SceneFormat::Colmap).then(|| {
         format!(
             "COLMAP world -> unit cube: p' = R p * {:.6} + [{:.4}, {:.4}, {:.4}], R = {:?} (cameras' mean up to +z, \
-             centred on their common focus, mean camera distance 4 / 0.33 units); aabb_scale {} from 95% of the points",
-            scene.scale, scene.offset[0], scene.offset[1], scene.offset[2], scene.rotation, scene.aabb_scale
+             centred on their common focus, mean camera distance 4 / 0.33 units); {}",
+            scene.scale,
+            scene.offset[0],
+            scene.offset[1],
+            scene.offset[2],
+            scene.rotation,
+            aabb_line(scene)
         )
     })
+}
+
+/// How the scene's `aabb_scale` was chosen, for the load line.
+fn aabb_line(scene: &Scene) -> String {
+    match scene.aabb_bound {
+        Some(b) if b.cameras > b.given => format!(
+            "aabb_scale {} to hold the cameras (95% of the sparse points fit in {}; --aabb-scale to choose)",
+            scene.aabb_scale, b.given
+        ),
+        Some(_) => format!("aabb_scale {} from 95% of the sparse points (the cameras fit)", scene.aabb_scale),
+        None => format!("aabb_scale {} (--aabb-scale)", scene.aabb_scale),
+    }
 }
 
 /// Orbit cameras around the scene centre (z up), in the unit-cube frame.

@@ -292,6 +292,11 @@ impl Reporter {
     pub fn finish(&self) {
         self.pb.finish();
     }
+
+    /// A warning on stderr, above the bar (also with --quiet).
+    pub fn warn(&self, w: &str) {
+        self.pb.suspend(|| eprintln!("warning: {w}"));
+    }
 }
 
 pub fn progress_message(p: &Progress) -> String {

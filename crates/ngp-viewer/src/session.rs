@@ -286,6 +286,7 @@ pub fn spawn_session(
             shared.training.store(true, Ordering::SeqCst);
             let mut published = Published { at: Instant::now(), cpu_at: Instant::now(), step: trainer.steps_taken() };
             let mut sec_per_step = f64::INFINITY;
+            let mut bound = trainer.nerf_scene().ok().map(|s| ngp_core::nerf::health::BoundCheck::new(s.aabb_scale));
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
                     match commands.try_recv() {
@@ -357,6 +358,9 @@ pub fn spawn_session(
                     break;
                 }
                 drop(lease);
+                if let Some(w) = bound.as_mut().and_then(|b| b.observe(report.progress.step, report.progress.psnr)) {
+                    send(Msg::Info(format!("warning: {w}")));
+                }
                 send(Msg::Progress(report));
             }
             shared.training.store(false, Ordering::SeqCst);

@@ -8,6 +8,7 @@ pub mod composite;
 pub mod config;
 pub mod crop;
 pub mod export;
+pub mod health;
 pub mod keyframes;
 pub mod model;
 pub mod nerfstudio;

@@ -176,6 +176,35 @@ impl SceneFormat {
     pub fn has_hold_out(self) -> bool {
         matches!(self, Self::Nerfstudio | Self::Colmap)
     }
+
+    /// Whether the scene's cube must hold its cameras (real captures:
+    /// COLMAP and nerfstudio folders, whose backgrounds the cameras see
+    /// around them; NeRF-synthetic and instant-ngp files keep the
+    /// `aabb_scale` they give).
+    pub fn bound_holds_cameras(self) -> bool {
+        self.has_hold_out()
+    }
+}
+
+/// How a real capture's `aabb_scale` was chosen: the larger of the two.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AabbBound {
+    /// The layout's own: a COLMAP model's sparse points (the smallest power
+    /// of two holding 95% of them), a nerfstudio file's (1 when absent).
+    pub given: f32,
+    /// The smallest power of two whose cube holds every camera centre.
+    pub cameras: f32,
+}
+
+/// The smallest power of two (1..=128) whose cube, centred on (0.5, 0.5,
+/// 0.5), holds every camera centre of `frames` (unit-cube frame).
+pub fn camera_bound(frames: &[Frame]) -> f32 {
+    let extent = frames
+        .iter()
+        .map(|f| (0..3).map(|i| (f.c2w[i][3] - 0.5).abs()).fold(0.0f32, f32::max))
+        .filter(|e| e.is_finite())
+        .fold(0.0f32, f32::max);
+    2f32.powi((2.0 * extent).max(1.0).log2().ceil() as i32).min(128.0)
 }
 
 /// The hold-out rule of the layouts without split files (nerfstudio,
@@ -273,6 +302,9 @@ pub struct Scene {
     /// the cameras' mean up direction to +z. A source point `p` lands at
     /// `rotation * p * scale + offset` in the unit-cube frame.
     pub rotation: [[f32; 3]; 3],
+    /// Real captures: what the layout and the cameras each asked of
+    /// `aabb_scale` (`None`: the layout's own, or `--aabb-scale`).
+    pub aabb_bound: Option<AabbBound>,
 }
 
 /// The 3x3 identity.
@@ -449,6 +481,10 @@ impl Scene {
         }
         if let Some(a) = opts.aabb_scale {
             scene.aabb_scale = round_aabb_scale(a).map_err(|m| NgpError::Other(format!("--aabb-scale: {m}")))?;
+        } else if format.bound_holds_cameras() {
+            let b = AabbBound { given: scene.aabb_scale, cameras: camera_bound(&scene.frames) };
+            scene.aabb_scale = b.given.max(b.cameras);
+            scene.aabb_bound = Some(b);
         }
         if opts.skip_missing_images {
             skip_missing_frames(&mut scene, &mut paths, &file)?;
@@ -655,6 +691,7 @@ impl Scene {
             masks: Vec::new(),
             applied_transform,
             rotation: IDENTITY3,
+            aabb_bound: None,
         };
         Ok((scene, paths))
     }

@@ -165,6 +165,7 @@ pub fn load_cameras(dir: &Path, opts: &LoadOptions) -> Result<(Scene, Vec<PathBu
         masks: Vec::new(),
         applied_transform: None,
         rotation: n.rotation.map(|r| r.map(|x| x as f32)),
+        aabb_bound: None,
     };
     Ok((scene, paths))
 }

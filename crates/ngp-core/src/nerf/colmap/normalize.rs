@@ -3,7 +3,8 @@
 //! up is +z, centred on the cameras' common focus and scaled so the mean
 //! camera distance from it is [`CAMERA_DISTANCE`] (as colmap2nerf.py
 //! does), then instant-ngp's `scale` 0.33 and `offset` 0.5; `aabb_scale`
-//! from the sparse points' robust extent.
+//! from the sparse points' robust extent (the scene loader then grows it to
+//! hold the cameras too: [`super::super::scene::camera_bound`]).
 
 /// The mean distance of the cameras from their focus after normalising, in
 /// transforms units (colmap2nerf's 4; 1.32 in the unit cube).

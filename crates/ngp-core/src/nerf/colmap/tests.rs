@@ -263,3 +263,20 @@ fn a_scene_converts_to_a_model_and_back() {
     }
     assert_eq!(model.cameras.len(), 4, "one camera per distinct intrinsics");
 }
+
+/// The known model's points hug its focus (a cube of 1 holds them) but its
+/// cameras, 4 x 0.33 from it, need a cube of 4: the loader takes 4 and says
+/// why; `--aabb-scale` overrides both.
+#[test]
+fn the_bound_holds_the_cameras_when_the_points_hug_the_object() {
+    let d = tempfile::tempdir().unwrap();
+    write_scene(d.path(), &known_model(9), Encoding::Binary);
+    let s = Scene::open(d.path(), "all", &LoadOptions::default()).unwrap();
+    assert_eq!(s.aabb_bound, Some(crate::nerf::scene::AabbBound { given: 1.0, cameras: 4.0 }));
+    assert_eq!(s.aabb_scale, 4.0);
+    let half = 0.5 * s.aabb_scale;
+    assert!(s.frames.iter().all(|f| (0..3).all(|i| (f.c2w[i][3] - 0.5).abs() <= half)), "every camera inside");
+    let o = LoadOptions { aabb_scale: Some(2.0), ..Default::default() };
+    let s = Scene::open(d.path(), "all", &o).unwrap();
+    assert_eq!((s.aabb_scale, s.aabb_bound), (2.0, None));
+}
