@@ -13,9 +13,10 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// Runs ngp on the CPU; its stdout and stderr together.
+/// Runs ngp (training and evaluation on the CPU); its stdout and stderr together.
 fn ngp(args: &[&str]) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_ngp")).args(args).args(["--device", "cpu"]).output().unwrap();
+    let device: &[&str] = if args[0] == "convert" { &[] } else { &["--device", "cpu"] };
+    let o = Command::new(env!("CARGO_BIN_EXE_ngp")).args(args).args(device).output().unwrap();
     let out = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "{out}");
     out
@@ -59,6 +60,7 @@ fn a_capture_whose_points_hug_the_object_still_trains() {
     ngp(&["eval", s(&run.join("snapshot.ngp")), s(&scene), "--split", "test", "--views", "3", "--json", s(&json)]);
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let psnr = v["mean_psnr"].as_f64().unwrap();
+    eprintln!("held-out PSNR {psnr:.2} dB after 60 s");
     assert!(psnr > 18.0, "held-out PSNR {psnr:.2} dB after 60 s");
     // The old cube, asked for: training says the image is unexplained and what to do.
     let small = d.path().join("small");
