@@ -76,7 +76,7 @@ pub fn bench(a: ViewArgs) -> Result<()> {
     );
     let m = NerfModel::from_snapshot(&snap, &a.snapshot)?;
     drop(snap);
-    let gpu = crate::nerf_backend::render_device(&a.device, &m.config)?;
+    let gpu = crate::nerf_backend::nerf_device(&a.device, &m.config)?;
     let device = match &gpu {
         Some(ctx) => format!("GPU {}", ctx.describe()),
         None => format!("CPU ({} threads)", rayon::current_num_threads()),

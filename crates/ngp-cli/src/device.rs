@@ -7,8 +7,8 @@ use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use ngp_core::image_io::{LinearImage, linear_to_srgb, psnr};
 use ngp_core::image_trainer::ImageModel;
+use ngp_wgsl::GpuContext;
 use ngp_wgsl::shaders::Storage;
-use ngp_wgsl::{AdapterPolicy, GpuContext};
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
 pub enum Device {
@@ -35,21 +35,31 @@ pub struct DeviceArgs {
 }
 
 impl DeviceArgs {
+    /// The library's device choice.
+    pub fn choice(&self) -> ngp::Device {
+        match self.device {
+            Device::Auto => ngp::Device::Auto,
+            Device::Gpu => ngp::Device::Gpu,
+            Device::Cpu => ngp::Device::Cpu,
+        }
+    }
+
+    /// The flag's value as typed.
+    pub fn name(&self) -> &'static str {
+        match self.device {
+            Device::Auto => "auto",
+            Device::Gpu => "gpu",
+            Device::Cpu => "cpu",
+        }
+    }
+
     /// The GPU to run on, or `None` for the CPU path; names the adapter in use.
     pub fn pick(&self) -> Result<Option<GpuContext>> {
-        let ctx = match self.device {
-            Device::Cpu => return Ok(None),
-            Device::Gpu => GpuContext::new(AdapterPolicy::AllowSoftware)?,
-            Device::Auto => match GpuContext::new(AdapterPolicy::from_env()) {
-                Ok(c) => c,
-                Err(e) => {
-                    tracing::info!("--device auto: using the CPU ({e})");
-                    return Ok(None);
-                }
-            },
-        };
-        println!("GPU: {}", ctx.describe());
-        Ok(Some(ctx))
+        let ctx = self.choice().pick()?;
+        if let Some(c) = &ctx {
+            println!("GPU: {}", c.describe());
+        }
+        Ok(ctx)
     }
 
     /// For commands without a GPU path yet: `--device gpu` is an error.

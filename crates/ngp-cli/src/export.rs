@@ -16,7 +16,6 @@ use ngp_core::snapshot::Snapshot;
 use serde::Serialize;
 
 use crate::ensure_parent;
-use crate::nerf_backend::Renderer;
 
 #[derive(clap::Args)]
 pub struct ExportArgs {
@@ -186,8 +185,8 @@ fn points(a: &ExportArgs, out: &Path) -> Result<()> {
         );
     }
     let t = Instant::now();
-    let mut renderer = Renderer::new(&model, &a.device)?;
-    let device = if matches!(renderer, Renderer::Gpu(_)) { "gpu" } else { "cpu" };
+    let mut renderer = crate::nerf_backend::renderer(&model, &a.device)?;
+    let device = if renderer.on_gpu() { "gpu" } else { "cpu" };
     let bar = ProgressBar::new(scene.frames.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} views, ETA {eta}")?

@@ -13,9 +13,9 @@ use ngp_core::progress::Budget;
 use serde::Serialize;
 
 use crate::closing_view::{ClosingView, EvalBudget, ViewBound, scaled};
-use crate::nerf_backend::Renderer;
 use crate::train::{Reporter, TrainArgs, TrainOptions};
 use crate::{ensure_parent, fmt_bytes};
+use ngp::NerfRenderer;
 use ngp::Trainer;
 
 pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
@@ -123,14 +123,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     }
     let out = crate::interrupt::OutDir::create(&a.out)?;
     let frame = SceneFrame::of(&scene);
-    let gpu = crate::nerf_backend::training_device(&a.opts.device, &cfg)?;
     let mut cfg = cfg;
-    if let Some(b) = gpu.as_ref().and_then(ngp_wgsl::nerf_train::default_target_samples)
-        && a.opts.batch.is_none()
-        && a.opts.config.is_none()
-    {
-        cfg.target_samples = b;
-    }
+    let backend = crate::nerf_backend::training_backend(&a.opts.device, &mut cfg, a.opts.batch_chosen())?;
     let mut model = NerfModel::new(cfg, frame, a.opts.seed)?;
     a.opts.crop.apply(&mut model)?;
     let grid_params = ngp_core::grid::GridGeometry::count_params(&model.config.encoding, 3);
@@ -142,7 +136,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let target_samples = model.config.target_samples;
     let grid_kind = crate::train::grid_kind(&model.config.encoding);
     let mut bound = ngp_core::nerf::health::BoundCheck::new(scene.aabb_scale);
-    let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &gpu.into())?;
+    let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &backend)?;
     println!(
         "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
         trainer.where_(),
@@ -389,7 +383,7 @@ pub fn render(a: NerfRenderArgs) -> Result<()> {
         std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create output folder", out.display()))?;
     }
     let bg = a.model.eval_background();
-    let mut renderer = Renderer::new(a.model, a.device)?;
+    let mut renderer = crate::nerf_backend::renderer(a.model, a.device)?;
     let mut video = match a.video {
         Some(v) => {
             Some(crate::video::VideoWriter::start(v, views[0].1.width, views[0].1.height, fps, views.len() as u64)?)
@@ -465,7 +459,7 @@ struct EvalReport {
 /// Scores view `i` of `scene` at `bound`'s size: `rendered` (the view and
 /// its seconds), or a render of it.
 fn score_view(
-    renderer: &mut Renderer,
+    renderer: &mut NerfRenderer,
     scene: &Scene,
     i: usize,
     bg: [f32; 3],
@@ -527,13 +521,13 @@ pub fn eval(
         scene.depth_paths.truncate(n.max(1));
     }
     let bg = model.eval_background();
-    let mut renderer = Renderer::new(model, device)?;
+    let mut renderer = crate::nerf_backend::renderer(model, device)?;
     let budget = which.bound_by.map(EvalBudget::start);
     // The probe is the first view when the views are rendered at its size.
     let (bound, mut first) = match &budget {
         Some(b) => {
             let f = &scene.frames[0];
-            let mut render = |k: &Intrinsics| renderer.render(f, k, bg, MIN_TRANSMITTANCE);
+            let mut render = |k: &Intrinsics| Ok(renderer.render(f, k, bg, MIN_TRANSMITTANCE)?);
             let t = std::time::Instant::now();
             let (bound, probe) = ViewBound::probe(&f.intrinsics, b.per_view(scene.frames.len()), &mut render)?;
             (bound, probe.map(|v| (v, t.elapsed().as_secs_f64())))
@@ -662,13 +656,13 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let scene = Scene::open(&a.dir, "train", &load)?;
     let test = Scene::open(&a.dir, "test", &load)?;
     let n = a.views.unwrap_or(test.frames.len()).min(test.frames.len());
-    let cfg = nerf_config(&a.train, scene.aabb_scale)?;
+    let mut cfg = nerf_config(&a.train, scene.aabb_scale)?;
     let frame = SceneFrame::of(&scene);
-    let gpu = crate::nerf_backend::training_device(&a.train.device, &cfg)?;
+    let backend = crate::nerf_backend::training_backend(&a.train.device, &mut cfg, a.train.batch_chosen())?;
     let mut model = NerfModel::new(cfg.clone(), frame, a.train.seed)?;
     a.train.crop.apply(&mut model)?;
     let n_train = scene.frames.len();
-    let mut t = Trainer::nerf(model, scene, a.train.seed, &gpu.into())?;
+    let mut t = Trainer::nerf(model, scene, a.train.seed, &backend)?;
     println!(
         "scene {}: {n_train} training views, evaluating {n} test views; on {}, {} samples per step",
         a.dir.display(),

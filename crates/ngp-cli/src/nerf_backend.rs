@@ -1,83 +1,51 @@
-//! Where a NeRF command runs: the device choice (`--device`, with `auto`
-//! falling back to the CPU for what the GPU path lacks), and the renderer
-//! of a loaded model on the CPU (ngp-core) or the GPU (ngp-wgsl) for
-//! `render` and `eval`. Training goes through the library's handle,
-//! `ngp::Trainer`.
+//! Where a NeRF command runs: `--device` turned into the library's
+//! [`ngp::Device`], whose `for_nerf` makes the choice (the GPU path's
+//! refusals and `auto`'s fallback) and whose training defaults and
+//! renderer are the library's ([`ngp::backend`]); this file only adds the
+//! flags' names to the messages and prints the adapter in use.
 
-use anyhow::Result;
-use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
-use ngp_core::nerf::scene::{Frame, Intrinsics};
+use anyhow::{Result, bail};
+use ngp::backend::nerf_training_defaults;
+use ngp::{Backend, NerfRenderer};
+use ngp_core::nerf::model::{NerfConfig, NerfModel};
 use ngp_wgsl::GpuContext;
-use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported};
+use ngp_wgsl::shaders::Storage;
 
-use crate::device::{Device, DeviceArgs};
+use crate::device::DeviceArgs;
 
-/// The GPU a NeRF configuration runs on: `--device gpu` (an error naming
-/// what the GPU path lacks), or what `auto` picks when the GPU path
-/// supports the configuration.
+/// Where a NeRF of `cfg` runs for `d` (the adapter printed); `--device gpu`
+/// is an error naming what the GPU path lacks.
+pub fn nerf_backend(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Backend> {
+    let b = d.choice().for_nerf(cfg).map_err(|e| anyhow::anyhow!("--device {}: {e}", d.name()))?;
+    if let Backend::Gpu(ctx) = &b {
+        println!("GPU: {}", ctx.describe());
+    }
+    Ok(b)
+}
+
+/// As [`nerf_backend`], the GPU's device or none (the CPU).
 pub fn nerf_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {
-    device_for(d, check_supported(cfg))
+    Ok(match nerf_backend(d, cfg)? {
+        Backend::Gpu(ctx) => Some(ctx),
+        Backend::Cpu => None,
+    })
 }
 
-/// As [`nerf_device`] for rendering a model (`render`, `eval`, the view
-/// benchmark): the GPU renders every configuration it trains.
-pub fn render_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {
-    device_for(d, check_supported(cfg))
-}
-
-/// The GPU `d` picks when the GPU path can do the work (`ok`), else the
-/// CPU with `auto` or an error with `gpu`.
-fn device_for(d: &DeviceArgs, ok: ngp_wgsl::Result<()>) -> Result<Option<GpuContext>> {
-    if d.device == Device::Cpu {
-        return Ok(None);
-    }
-    if let Err(e) = ok {
-        if d.device == Device::Gpu {
-            anyhow::bail!("--device gpu: {e}; use --device cpu");
-        }
-        tracing::info!("--device auto: using the CPU ({e})");
-        return Ok(None);
-    }
-    d.pick()
-}
-
-/// As [`nerf_device`] for training, which runs in f32 (`--f16` is refused:
-/// 16-bit storage applies to `render` and `eval` of NeRF snapshots).
-pub fn training_device(d: &DeviceArgs, cfg: &NerfConfig) -> Result<Option<GpuContext>> {
+/// Where a fresh NeRF trains, with the backend's defaults applied to `cfg`
+/// (the GPU's samples per step unless `batch_chosen`); training runs in
+/// f32 (`--f16` is refused: 16-bit storage applies to `render` and `eval`).
+pub fn training_backend(d: &DeviceArgs, cfg: &mut NerfConfig, batch_chosen: bool) -> Result<Backend> {
     if d.f16 {
-        anyhow::bail!("--f16: NeRF training runs in f32; 16-bit storage applies to render and eval of NeRF snapshots");
+        bail!("--f16: NeRF training runs in f32; 16-bit storage applies to render and eval of NeRF snapshots");
     }
-    nerf_device(d, cfg)
+    let b = nerf_backend(d, cfg)?;
+    nerf_training_defaults(&b, cfg, batch_chosen);
+    Ok(b)
 }
 
-/// A renderer of a loaded NeRF model.
-pub enum Renderer<'a> {
-    Cpu(&'a NerfModel),
-    Gpu(Box<GpuNerfModel>),
-}
-
-impl<'a> Renderer<'a> {
-    /// On the GPU when `d` picks one and the GPU path supports the model.
-    pub fn new(model: &'a NerfModel, d: &DeviceArgs) -> Result<Self> {
-        Ok(match render_device(d, &model.config)? {
-            None => {
-                if d.f16 {
-                    anyhow::bail!("--f16 needs the GPU path (16-bit storage is a GPU option)");
-                }
-                Renderer::Cpu(model)
-            }
-            Some(ctx) => {
-                let mut g = GpuNerfModel::new(&ctx, model)?;
-                g.set_render_storage(d.storage(&ctx)?)?;
-                Renderer::Gpu(Box::new(g))
-            }
-        })
-    }
-
-    pub fn render(&mut self, f: &Frame, k: &Intrinsics, bg: [f32; 3], min_t: f32) -> Result<RenderedView> {
-        Ok(match self {
-            Renderer::Cpu(m) => m.render_view_with(f, k, bg, min_t),
-            Renderer::Gpu(g) => g.render_view(f, k, bg, min_t)?,
-        })
-    }
+/// A renderer of `model` where `d` says (`--f16`: 16-bit forward passes on the GPU).
+pub fn renderer<'a>(model: &'a NerfModel, d: &DeviceArgs) -> Result<NerfRenderer<'a>> {
+    let backend = nerf_backend(d, &model.config)?;
+    let storage = if d.f16 { Storage::F16 } else { Storage::F32 };
+    NerfRenderer::new(model, &backend, storage).map_err(|e| anyhow::anyhow!("--f16: {e}"))
 }

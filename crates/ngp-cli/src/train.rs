@@ -103,6 +103,12 @@ pub struct TrainOptions {
 }
 
 impl TrainOptions {
+    /// Whether the user chose the batch (`--batch` or a preset), which the
+    /// backend's default samples per step then leave alone.
+    pub fn batch_chosen(&self) -> bool {
+        self.batch.is_some() || self.config.is_some()
+    }
+
     /// How the scene folder is read.
     pub fn load_options(&self) -> ngp_core::nerf::scene::LoadOptions {
         ngp_core::nerf::scene::LoadOptions {

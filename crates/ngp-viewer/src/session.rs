@@ -22,7 +22,7 @@ use ngp_core::progress::{Budget, Progress};
 use ngp_core::progressive::Pass;
 use ngp_wgsl::GpuContext;
 use ngp_wgsl::display::{DisplayMode, GpuDisplay, GpuImage};
-use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported};
+use ngp_wgsl::nerf_train::GpuNerfModel;
 use ngp_wgsl::shaders::Storage;
 
 use crate::render::{Chain, MAX_TILE, MIN_TILE, Mode, Rendered, TrainingViews, ViewModel, ViewSpec, nerf_camera};
@@ -190,11 +190,9 @@ fn open(
         let scene = Scene::load(path, "train").with_context(|| format!("{}: not a NeRF scene", path.display()))?;
         let frame = SceneFrame::of(&scene);
         let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
-        let on_gpu = gpu.filter(|_| check_supported(&cfg).is_ok());
-        if let Some(b) = on_gpu.and_then(ngp_wgsl::nerf_train::default_target_samples) {
-            // As `ngp train`.
-            cfg.target_samples = b;
-        }
+        // The library's choice and defaults, as `ngp train`'s.
+        let backend = ngp::backend::nerf_on(gpu, &cfg);
+        ngp::backend::nerf_training_defaults(&backend, &mut cfg, false);
         let model = NerfModel::new(cfg, frame, seed)?;
         let desc = format!(
             "NeRF scene {}: {} training views {}x{}, training from step 0{}",
@@ -202,10 +200,9 @@ fn open(
             scene.frames.len(),
             scene.images[0].width,
             scene.images[0].height,
-            if on_gpu.is_some() { " on the GPU" } else { "" }
+            if matches!(backend, Backend::Gpu(_)) { " on the GPU" } else { "" }
         );
         let views = TrainingViews { frames: scene.frames.clone(), images: scene.images.clone() };
-        let backend = Backend::from(on_gpu.cloned());
         let trainer = Trainer::nerf(model, scene, seed, &backend).context("NeRF trainer")?;
         return Ok((Some(trainer), None, desc, views));
     }
@@ -268,8 +265,8 @@ pub fn spawn_session(
                     *shared.crop.lock().unwrap() = m.crop();
                 }
                 // A NeRF snapshot the GPU path runs renders on the device.
-                if let (Some(ctx), ViewModel::Nerf(m)) = (&gpu, &model)
-                    && check_supported(&m.config).is_ok()
+                if let ViewModel::Nerf(m) = &model
+                    && let Backend::Gpu(ctx) = &ngp::backend::nerf_on(gpu.as_ref(), &m.config)
                 {
                     match GpuNerfModel::new(ctx, m) {
                         Ok(g) => *shared.gpu_model.lock().unwrap() = Some(Arc::new(Mutex::new(g))),

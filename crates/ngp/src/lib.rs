@@ -26,10 +26,12 @@
 
 #![warn(missing_docs)]
 
+pub mod backend;
 pub mod capture;
 pub mod trainer;
 pub mod video;
 
+pub use backend::{Device, NerfRenderer};
 /// The CPU path, the numerical oracle (models, trainers, scenes, meshes, snapshots).
 pub use ngp_core as core;
 /// The GPU path: WGSL compute kernels on wgpu.
