@@ -211,16 +211,20 @@ fn open(
     }
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     match ext.as_str() {
+        // Images and SDFs train on the window's device when it has one (the
+        // GPU path), and are shown from copies read back to the CPU.
         "obj" | "gltf" | "glb" => {
             let mesh = Mesh::load(path)?;
-            let t = Trainer::sdf(SdfConfig::default(), &mesh, seed, &Backend::Cpu)?;
-            let desc = format!("SDF of {} ({} triangles), training from step 0", path.display(), mesh.triangles.len());
+            let t = Trainer::sdf(SdfConfig::default(), &mesh, seed, &Backend::from(gpu.cloned()))?;
+            let (p, n) = (path.display(), mesh.triangles.len());
+            let desc = format!("SDF of {p} ({n} triangles), training from step 0{}", on_gpu_note(&t));
             Ok((Some(t), None, desc, TrainingViews::default()))
         }
         "png" | "jpg" | "jpeg" | "exr" => {
             let img = LinearImage::load(path)?;
-            let desc = format!("image {} ({}x{}), training from step 0", path.display(), img.width, img.height);
-            let t = Trainer::image(ImageConfig::default(), &img, seed, &Backend::Cpu, Storage::F32)?;
+            let t = Trainer::image(ImageConfig::default(), &img, seed, &Backend::from(gpu.cloned()), Storage::F32)?;
+            let (p, w, h) = (path.display(), img.width, img.height);
+            let desc = format!("image {p} ({w}x{h}), training from step 0{}", on_gpu_note(&t));
             Ok((Some(t), None, desc, TrainingViews::default()))
         }
         _ => {
@@ -229,6 +233,11 @@ fn open(
             Ok((None, Some(m), desc, TrainingViews::default()))
         }
     }
+}
+
+/// " on the GPU" for a trainer on a device.
+fn on_gpu_note(t: &Trainer) -> &'static str {
+    if t.gpu().is_some() { " on the GPU" } else { "" }
 }
 
 /// Spawns the loader/training thread for `path`.
@@ -928,6 +937,25 @@ mod tests {
         assert_eq!(scaled((1000, 500), 256), (256, 128));
         assert_eq!(scaled((100, 50), 256), (100, 50));
         assert_eq!(scaled((0, 0), 256), (1, 1));
+    }
+
+    /// With the window's device (the GPU path), images and SDFs train on it
+    /// as NeRFs do, and the models shown are read back from it; without
+    /// one, on the CPU.
+    #[test]
+    fn images_and_sdfs_train_on_the_window_device() {
+        let Some(ctx) = ngp_wgsl::test_context() else { return };
+        let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets");
+        for file in ["knot.obj", "pattern.png"] {
+            let (t, _, desc, _) = open(&assets.join(file), 0, Some(&*ctx)).unwrap();
+            let mut t = t.expect("a trainer");
+            assert!(t.gpu().is_some() && desc.ends_with("on the GPU"), "{file}: {desc}");
+            t.step().unwrap();
+            let m = view_model(&t).unwrap();
+            assert_eq!(m.step(), 1, "{file}: the shown model is the device's");
+            let (cpu, _, desc, _) = open(&assets.join(file), 0, None).unwrap();
+            assert!(cpu.unwrap().gpu().is_none() && !desc.contains("GPU"), "{file}: {desc}");
+        }
     }
 
     #[test]

@@ -18,7 +18,7 @@ use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::{MeshTruth, SdfModel};
 use ngp_core::train::{StepReport, TrainBackend};
 
-use crate::adam::{AdamBuffers, GpuAdam};
+use crate::adam::{AdamBuffers, GpuAdam, GpuEma};
 use crate::context::GpuContext;
 use crate::eikonal::GpuEikonal;
 use crate::error::{GpuError, Result};
@@ -55,6 +55,8 @@ pub struct GpuSdfTrainer {
     n_partials: usize,
     /// The Eikonal term's kernels and buffers (with `eikonal_weight > 0`).
     eikonal: Option<GpuEikonal>,
+    /// The EMA of the weights, updated after each Adam step (with `ema_decay > 0`, as the CPU trainer's).
+    ema: Option<GpuEma>,
     /// Samples trained so far.
     samples_trained: u64,
     /// The IoU of the last report of a `train` call, and when it was measured.
@@ -111,6 +113,7 @@ impl GpuSdfTrainer {
         steps.extend(eikonal_steps);
         steps.push(train.bound_groups(ctx, &[&g0, &[(0, &grad)]], Launch::Threads(batch as u64))?);
         steps.push(adam.bind(ctx, AdamBuffers { params: &params, m: &m, v: &v, grad: &grad })?);
+        let ema = (model.config.optimizer.ema_decay > 0.0).then(|| GpuEma::new(ctx, n, &params)).transpose()?;
         Ok(Self {
             ctx: ctx.clone(),
             adam,
@@ -128,6 +131,7 @@ impl GpuSdfTrainer {
             partials,
             n_partials,
             eikonal,
+            ema,
             samples_trained: 0,
             iou: None,
         })
@@ -152,9 +156,15 @@ impl GpuSdfTrainer {
     pub fn record_step(&mut self) -> wgpu::CommandBuffer {
         self.sampler.set_step(&self.ctx, self.model.step);
         self.adam.set_step(&self.ctx, &self.model.config.optimizer, self.model.step);
+        if let Some(e) = &self.ema {
+            e.set_step(&self.ctx, self.model.config.optimizer.ema_decay, self.model.step + 1);
+        }
         let mut enc =
             self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("sdf step") });
         shaders::record(&mut enc, &self.steps);
+        if let Some(e) = &self.ema {
+            shaders::record(&mut enc, [e.bound()]);
+        }
         self.model.step += 1;
         self.samples_trained += self.model.config.batch_size as u64;
         enc.finish()
@@ -210,6 +220,16 @@ impl GpuSdfTrainer {
     pub fn to_model(&self) -> Result<SdfModel> {
         let mut m = self.model.clone();
         m.params = self.ctx.read("params", &self.params, self.model.field.n_params)?;
+        Ok(m)
+    }
+
+    /// The model to evaluate (reads the parameters back): with
+    /// `ema_decay > 0` the EMA of the weights (as the CPU trainer's
+    /// `eval_model`), else [`Self::to_model`]'s.
+    pub fn eval_model(&self) -> Result<SdfModel> {
+        let Some(e) = &self.ema else { return self.to_model() };
+        let mut m = self.model.clone();
+        m.params = self.ctx.read("params (EMA)", &e.ema, self.model.field.n_params)?;
         Ok(m)
     }
 
@@ -269,7 +289,7 @@ impl TrainBackend for GpuSdfTrainer {
 
     fn evaluate(&mut self, report: &mut StepReport<()>, finished: bool) -> Result<()> {
         if finished || self.iou.is_none_or(|(_, at)| at.elapsed().as_secs_f64() >= 5.0) {
-            let model = self.to_model()?;
+            let model = self.eval_model()?;
             let v = ngp_core::sdf::eval::iou(&model, &self.truth, 1 << 14, self.model.step as u64);
             self.iou = Some((v, Instant::now()));
         }
@@ -405,5 +425,27 @@ mod tests {
         model.to_snapshot(Some(&g.to_adam().unwrap())).save(&p).unwrap();
         let back = SdfModel::from_snapshot(&ngp_core::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
         assert_eq!(back.params, model.params);
+    }
+
+    /// `--ema` on the device: after each step the EMA follows the
+    /// parameters as ngp_core::adam's rule (`ema_coefficients`) says, and
+    /// the model to evaluate is the EMA (the CPU trainer's `eval_model`).
+    #[test]
+    fn the_ema_of_the_weights_follows_each_step() {
+        let Some(ctx) = crate::context::test_context() else { return };
+        let mut cfg = small(Loss::L2);
+        cfg.optimizer.ema_decay = 0.9;
+        let mut g = GpuSdfTrainer::new(&ctx, cfg, &knot(), 5).unwrap();
+        let mut want = g.to_model().unwrap().params;
+        for t in 1..=3u32 {
+            g.step().unwrap();
+            let p = g.to_model().unwrap().params;
+            let (a, b) = ngp_core::adam::ema_coefficients(0.9, t);
+            want.iter_mut().zip(&p).for_each(|(e, x)| *e = a * *e + b * x);
+        }
+        let got = g.eval_model().unwrap().params;
+        let worst = got.iter().zip(&want).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+        assert!(worst < 1e-6, "EMA off by {worst}");
+        assert_ne!(got, g.to_model().unwrap().params, "the EMA is not the weights");
     }
 }

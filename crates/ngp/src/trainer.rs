@@ -297,7 +297,7 @@ impl Trainer {
     pub fn sdf_model(&self) -> Result<(SdfModel, &MeshTruth)> {
         match &self.inner {
             Inner::SdfCpu(t) => Ok((t.eval_model().into_owned(), &t.truth)),
-            Inner::SdfGpu(t) => Ok((t.to_model()?, &t.truth)),
+            Inner::SdfGpu(t) => Ok((t.eval_model()?, &t.truth)),
             _ => Err(self.not("an SDF")),
         }
     }
@@ -384,8 +384,10 @@ fn gpu_nerf_snapshot(t: &GpuNerfTrainer) -> Result<Snapshot> {
     Ok(t.to_eval_model()?.to_snapshot(Some(&t.to_adam()?)))
 }
 
+/// The GPU SDF trainer's snapshot: the model to evaluate (the EMA when
+/// kept, as the CPU's) with Adam's moments.
 fn gpu_sdf_snapshot(t: &GpuSdfTrainer) -> Result<Snapshot> {
-    Ok(t.to_model()?.to_snapshot(Some(&t.to_adam()?)))
+    Ok(t.eval_model()?.to_snapshot(Some(&t.to_adam()?)))
 }
 
 #[cfg(test)]
