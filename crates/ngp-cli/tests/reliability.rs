@@ -209,6 +209,14 @@ fn runs_that_would_not_fit_are_refused_before_any_work() {
     let o = limited("20M", &["train", s(&asset("pattern.png")), "--steps", "1", "--out", s(&out), "--device", "cpu"]);
     assert_one_error(&o, &["training ", " parameters", "would need ", "more than the 20.0 MiB available"]);
     assert!(!out.exists(), "a refused run left {out:?}");
+    // A NeRF: its model (66.6 MiB of parameters) refused before it is
+    // allocated, then its training (Adam's moments, gradients) before those are.
+    let nerf = |limit: &str| {
+        limited(limit, &["train", s(&asset("scene")), "--steps", "1", "--out", s(&out), "--device", "cpu"])
+    };
+    assert_one_error(&nerf("40M"), &["a NeRF model of ", " parameters would need ", "than the 40.0 MiB available"]);
+    assert_one_error(&nerf("200M"), &["training ", " parameters (with Adam's moments", "than the 200.0 MiB available"]);
+    assert!(!out.exists(), "a refused run left {out:?}");
 
     // Renders: a size out of range, or buffers beyond memory.
     let img = dir.path().join("img");

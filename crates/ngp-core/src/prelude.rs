@@ -28,7 +28,7 @@
 //!     let scene = Scene::load(dir, "train")?;
 //!     let config = NerfConfig::for_aabb_scale(scene.aabb_scale);
 //!     let model = NerfModel::new(config, SceneFrame::of(&scene), 1337)?;
-//!     let mut trainer = NerfTrainer::new(model, scene, 1337);
+//!     let mut trainer = NerfTrainer::new(model, scene, 1337)?;
 //!     trainer.train(Budget::seconds(60.0), 100, &mut |p, _, _| {
 //!         println!("step {} loss {:.5} PSNR {:.2} dB", p.step, p.loss, p.psnr);
 //!     })?;

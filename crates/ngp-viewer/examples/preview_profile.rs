@@ -23,7 +23,7 @@ fn main() -> anyhow::Result<()> {
     let scene = Scene::load(dir.as_ref(), "train")?;
     let frame = SceneFrame::of(&scene);
     let model = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), frame, 0)?;
-    let mut probe = NerfTrainer::new(model.clone(), scene.clone(), 0);
+    let mut probe = NerfTrainer::new(model.clone(), scene.clone(), 0)?;
     let t0 = Instant::now();
     probe.update_grid();
     println!(
@@ -32,7 +32,7 @@ fn main() -> anyhow::Result<()> {
         probe.model.grid.occupancy() * 100.0
     );
     drop(probe);
-    let mut t = NerfTrainer::new(model, scene, 0);
+    let mut t = NerfTrainer::new(model, scene, 0)?;
     let (w, h) = (256u32, 232u32);
     let (f, k) = OrbitCamera::home(UpAxis::Z).nerf_view(w, h);
     let bg = t.model.eval_background();

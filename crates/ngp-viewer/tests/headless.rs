@@ -203,7 +203,7 @@ fn nerf_snapshot(dir: &Path, steps: u32, proposal: bool) -> PathBuf {
         cfg.rays_per_step = Some(1024);
     }
     let model = NerfModel::new(cfg, frame, 0).unwrap();
-    let mut t = NerfTrainer::new(model, scene, 0);
+    let mut t = NerfTrainer::new(model, scene, 0).unwrap();
     for _ in 0..steps {
         t.step();
     }

@@ -120,11 +120,7 @@ impl Trainer {
     /// views (the GPU refuses what `ngp_wgsl::nerf_train::check_supported` names).
     pub fn nerf(model: NerfModel, scene: Scene, seed: u64, backend: &Backend) -> Result<Self> {
         let inner = match backend {
-            Backend::Cpu => {
-                let n = model.params.len() + model.proposals.iter().map(|p| p.params.len()).sum::<usize>();
-                ngp_core::mem::check_training(n)?;
-                Inner::NerfCpu(Box::new(NerfTrainer::new(model, scene, seed)))
-            }
+            Backend::Cpu => Inner::NerfCpu(Box::new(NerfTrainer::new(model, scene, seed)?)),
             Backend::Gpu(ctx) => {
                 let t = GpuNerfTrainer::new(ctx, &model, None, &scene, seed)?;
                 Inner::NerfGpu(Box::new(t), Box::new(scene))

@@ -108,7 +108,8 @@ pub struct NerfModel {
 
 impl NerfModel {
     /// A fresh model (parameters from `seed`, every occupancy cell occupied)
-    /// for `config` in `frame`. Fails if the configuration is invalid.
+    /// for `config` in `frame`. Fails if the configuration is invalid or its
+    /// parameters would not fit in memory (checked before allocating them).
     pub fn new(config: NerfConfig, frame: SceneFrame, seed: u64) -> Result<Self> {
         config.validate()?;
         let field = match config.network {
@@ -120,6 +121,10 @@ impl NerfModel {
             )),
             NetworkKind::Single => NerfNetwork::Single(crate::field_single::SingleNerfField::new(&config.encoding)),
         };
+        // Refused before the parameters are allocated (a configuration may ask for gigabytes).
+        let n = field.n_params();
+        crate::mem::check_fits(&format!("a NeRF model of {n} parameters"), n as u64 * 4)
+            .map_err(crate::NgpError::InvalidConfig)?;
         let params = field.init_params(seed);
         let grid = OccupancyGrid::new(frame.aabb_scale);
         let march = MarchParams::new(frame.aabb_scale, grid.cascades);

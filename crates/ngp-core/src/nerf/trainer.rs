@@ -356,11 +356,15 @@ pub struct NerfTrainer {
 
 impl NerfTrainer {
     /// A trainer of `model` on `scene`, its ray draws seeded by `seed`.
-    pub fn new(model: NerfModel, scene: Scene, seed: u64) -> Self {
+    /// Fails, before allocating its optimiser state, when training the
+    /// model's parameters (the field's and the proposal networks') would not
+    /// fit in memory ([`crate::mem::check_training`]).
+    pub fn new(model: NerfModel, scene: Scene, seed: u64) -> crate::Result<Self> {
         let n = model.params.len();
+        crate::mem::check_training(n + model.proposals.iter().map(|p| p.params.len()).sum::<usize>())?;
         let groups = model.field.groups();
         let prop_adam = model.proposals.iter().map(|p| Adam::new(p.params.len())).collect();
-        Self {
+        Ok(Self {
             total_rays: 0,
             total_field_evals: 0,
             total_samples_used: 0,
@@ -374,7 +378,7 @@ impl NerfTrainer {
             grid_rng: Pcg32::new(seed, 0x9e1d),
             model,
             scene,
-        }
+        })
     }
 
     /// The model to evaluate, render and snapshot: with the EMA of the
@@ -594,7 +598,7 @@ mod tests {
             crate::metrics::psnr(&v.rgb, &gt)
         };
         let before = test_psnr(&model);
-        let mut t = NerfTrainer::new(model, scene, 3);
+        let mut t = NerfTrainer::new(model, scene, 3).unwrap();
         let first: Vec<f64> = (0..5).map(|_| t.step().loss).collect();
         for _ in 0..150 {
             t.step();
@@ -635,7 +639,7 @@ mod tests {
             ..Default::default()
         };
         let cfg = NerfConfig { target_samples: 1 << 13, ..NerfConfig::for_aabb_scale(1.0) };
-        let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 5).unwrap(), scene, 5);
+        let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 5).unwrap(), scene, 5).unwrap();
         for _ in 0..200 {
             t.step();
         }
@@ -703,7 +707,7 @@ mod tests {
         };
         let target = 1u64 << 16;
         let cfg = NerfConfig { target_samples: target as u32, ..NerfConfig::for_aabb_scale(1.0) };
-        let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 3).unwrap(), scene, 3);
+        let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 3).unwrap(), scene, 3).unwrap();
         let first = t.step();
         let (rays, marched) = (first.rays as u64, first.samples_marched);
         assert!(marched as f64 / rays as f64 > 64.0, "a fresh grid: {marched} samples for {rays} rays");
@@ -742,7 +746,7 @@ mod tests {
                 _ => 0,
             };
             assert_eq!(model.proposals.len(), levels);
-            let mut t = NerfTrainer::new(model, scene.clone(), 3);
+            let mut t = NerfTrainer::new(model, scene.clone(), 3).unwrap();
             let first: Vec<StepStats> = (0..5).map(|_| t.step()).collect();
             for _ in 0..120 {
                 t.step();
@@ -765,7 +769,7 @@ mod tests {
                     // The proposal network has learnt to bound the fine weights:
                     // a fresh one, on the same main field, does much worse.
                     let trained = mean(&last, |s| s.proposal_loss);
-                    let mut fresh = NerfTrainer::new(t.model.clone(), scene.clone(), 5);
+                    let mut fresh = NerfTrainer::new(t.model.clone(), scene.clone(), 5).unwrap();
                     fresh.model.proposals =
                         (0..levels).map(|l| crate::nerf::sampler::ProposalNet::new(99, l)).collect();
                     let untrained: Vec<StepStats> = (0..5).map(|_| fresh.step()).collect();
