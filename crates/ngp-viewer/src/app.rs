@@ -216,6 +216,9 @@ impl App {
         *shared.gpu.lock().unwrap() = self.gpu.clone();
         shared.arbiter.set_share(self.train_share as f64 / 100.0);
         shared.max_steps.store(self.args.max_steps.unwrap_or(0), Ordering::SeqCst);
+        if let Some(c) = self.pending_crop {
+            shared.preset_crop(c);
+        }
         let views: Arc<Mutex<Arc<TrainingViews>>> = Default::default();
         let (tx, msgs) = channel();
         let (ctx_tx, commands) = channel();
@@ -556,6 +559,7 @@ impl App {
         let Some(crate::render::ViewModel::Nerf(m)) = model.as_deref() else { return };
         let mut changed = None;
         if !self.crop.started() {
+            // `--crop` reached the session before its first model (Shared::preset_crop).
             let start = self.pending_crop.take().unwrap_or(m.crop());
             self.crop.start(start, &m.frame);
             changed = (start != s.shared.crop()).then_some(start);

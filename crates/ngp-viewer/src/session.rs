@@ -85,6 +85,9 @@ pub struct Shared {
     /// The NeRF crop box the view renders with and snapshots are saved with
     /// (training itself is not cropped).
     crop: Mutex<Option<CropBox>>,
+    /// The crop was given before the model was loaded (`--crop`): a
+    /// snapshot's own box does not replace it.
+    crop_given: AtomicBool,
 }
 
 impl Shared {
@@ -137,6 +140,13 @@ impl Shared {
         self.model_version.fetch_add(1, Ordering::SeqCst);
         self.slot.wake();
         Ok(())
+    }
+
+    /// The crop box to show the model with from the first render on (`--crop`;
+    /// `None`: uncropped, whatever a snapshot says). Before the session starts.
+    pub fn preset_crop(&self, crop: Option<CropBox>) {
+        *self.crop.lock().unwrap() = crop;
+        self.crop_given.store(true, Ordering::SeqCst);
     }
 
     /// `m` with the view's crop box (NeRF models).
@@ -269,9 +279,15 @@ pub fn spawn_session(
             let trains = trainer.is_some();
             send(Msg::Loaded { description, views: Arc::new(views), trains });
             let Some(mut trainer) = trainer else {
-                let model = model.expect("a snapshot when nothing trains");
-                if let ViewModel::Nerf(m) = &model {
-                    *shared.crop.lock().unwrap() = m.crop();
+                let mut model = model.expect("a snapshot when nothing trains");
+                if let ViewModel::Nerf(m) = &mut model {
+                    if shared.crop_given.load(Ordering::SeqCst) {
+                        if let Err(e) = m.set_crop(shared.crop()) {
+                            return send(Msg::Error(format!("crop box: {e:#}")));
+                        }
+                    } else {
+                        *shared.crop.lock().unwrap() = m.crop();
+                    }
                 }
                 // A NeRF snapshot the GPU path runs renders on the device.
                 if let ViewModel::Nerf(m) = &model
