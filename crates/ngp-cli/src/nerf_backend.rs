@@ -46,6 +46,8 @@ pub fn training_backend(d: &DeviceArgs, cfg: &mut NerfConfig, batch_chosen: bool
 /// A renderer of `model` where `d` says (`--f16`: 16-bit forward passes on the GPU).
 pub fn renderer<'a>(model: &'a NerfModel, d: &DeviceArgs) -> Result<NerfRenderer<'a>> {
     let backend = nerf_backend(d, &model.config)?;
-    let storage = if d.f16 { Storage::F16 } else { Storage::F32 };
-    NerfRenderer::new(model, &backend, storage).map_err(|e| anyhow::anyhow!("--f16: {e}"))
+    if !d.f16 {
+        return Ok(NerfRenderer::new(model, &backend, Storage::F32)?);
+    }
+    NerfRenderer::new(model, &backend, Storage::F16).map_err(|e| anyhow::anyhow!("--f16: {e}"))
 }

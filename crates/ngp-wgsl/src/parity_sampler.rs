@@ -87,7 +87,7 @@ fn uniform_sampler_batches_and_steps_match_cpu() {
         if crop {
             let whole = (0..n_rays).filter(|r| {
                 let g = &b.geo[r * RAY_GEO_FLOATS..];
-                m.march.crop.is_some() && intersect_cube([g[0], g[1], g[2]], [g[3], g[4], g[5]], 0.0, 1.0).is_some()
+                intersect_cube([g[0], g[1], g[2]], [g[3], g[4], g[5]], m.march.aabb_lo, m.march.aabb_hi).is_some()
             });
             assert!(whole.count() > hit, "the crop box clips no ray");
         }

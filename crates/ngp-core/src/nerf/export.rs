@@ -58,6 +58,8 @@ struct Density<'a> {
     model: &'a NerfModel,
     field: &'a dyn NerfPointField,
     threshold: f32,
+    /// [`mesh_bounds`] when the model has a crop box: blocks outside it are skipped.
+    crop_bounds: Option<Aabb>,
 }
 
 impl Density<'_> {
@@ -80,7 +82,7 @@ impl mcubes::Field for Density<'_> {
     }
 
     fn may_cross(&self, b: &Aabb, _: f32) -> bool {
-        if self.model.crop().is_some() && !overlaps(b, &mesh_bounds(self.model)) {
+        if self.crop_bounds.is_some_and(|c| !overlaps(b, &c)) {
             return false;
         }
         let g = &self.model.grid;
@@ -162,8 +164,9 @@ pub fn extract_mesh_on(
     res: usize,
     threshold: f32,
 ) -> crate::Result<Mesh> {
-    let f = Density { model, field, threshold };
-    let mut m = mcubes::extract(GridSpec::cubic(mesh_bounds(model), res), &f).map_err(crate::NgpError::Other)?;
+    let bounds = mesh_bounds(model);
+    let f = Density { model, field, threshold, crop_bounds: model.crop().map(|_| bounds) };
+    let mut m = mcubes::extract(GridSpec::cubic(bounds, res), &f).map_err(crate::NgpError::Other)?;
     let normals: Vec<Vec3> =
         density_normals(model, field, &m.positions)?.into_iter().map(|n| n.normalize_or(Vec3::Z)).collect();
     // Colours seen from outside, along the inward normal.

@@ -204,7 +204,12 @@ pub fn camera_bound(frames: &[Frame]) -> f32 {
         .map(|f| (0..3).map(|i| (f.c2w[i][3] - 0.5).abs()).fold(0.0f32, f32::max))
         .filter(|e| e.is_finite())
         .fold(0.0f32, f32::max);
-    2f32.powi((2.0 * extent).max(1.0).log2().ceil() as i32).min(128.0)
+    aabb_scale_holding(2.0 * extent as f64)
+}
+
+/// The smallest `aabb_scale` (a power of two in 1..=128) whose cube has a side of at least `side`.
+pub fn aabb_scale_holding(side: f64) -> f32 {
+    2f32.powi(side.max(1.0).log2().ceil() as i32).min(128.0)
 }
 
 /// The hold-out rule of the layouts without split files (nerfstudio,

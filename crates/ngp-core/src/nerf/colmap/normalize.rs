@@ -144,8 +144,7 @@ pub fn normalize(poses: &[(Mat3, [f64; 3])], points: &[[f64; 3]]) -> Normalizati
     extent.sort_by(f64::total_cmp);
     let q =
         extent.get(((extent.len() as f64 * POINT_QUANTILE).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.5);
-    let side = (2.0 * q).max(1.0);
-    let aabb_scale = 2f32.powi(side.log2().ceil() as i32).min(MAX_AABB_SCALE);
+    let aabb_scale = crate::nerf::scene::aabb_scale_holding(2.0 * q).min(MAX_AABB_SCALE);
     Normalization { rotation, scale, offset, aabb_scale }
 }
 
