@@ -211,6 +211,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             "peak_rss_bytes": peak,
             "grid_parameters": grid_params,
             "field_evals_per_ray": trainer.nerf_evals_per_ray()?,
+            "march": trainer.nerf_march_counters()?,
             "view": f.name,
             "view_psnr": closing.psnr,
             "view_downscale": closing.bound.scale,
@@ -631,6 +632,8 @@ struct NerfBenchReport {
     peak_rss_bytes: Option<u64>,
     /// GPU: the device work of a training step (`null` on the CPU).
     per_step: Option<crate::bench::PerStep>,
+    /// The training rays' march over the whole run.
+    march: ngp::core::nerf::step::MarchCounters,
 }
 
 /// Mean PSNR/SSIM over views; (psnr, ssim, render seconds, samples/ray).
@@ -711,6 +714,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         steps_per_sec,
         peak_rss_bytes: peak,
         per_step,
+        march: t.nerf_march_counters()?,
     };
     if let Some(p) = a.json {
         ensure_parent(&p)?;

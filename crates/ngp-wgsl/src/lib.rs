@@ -68,6 +68,8 @@ mod parity_rays;
 mod parity_sampler;
 #[cfg(test)]
 mod parity_single;
+#[cfg(test)]
+mod parity_waves;
 
 pub use context::{
     AdapterPolicy, Counters, GpuContext, GpuCounts, GpuFeatures, device_descriptor, per_step_counts, pick_adapter,
@@ -214,6 +216,10 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
         (
+            "AccelParams",
+            rust_layout!(occupancy::AccelParams { level, cascades, _pad0, _pad1 }),
+        ),
+        (
             "OccParams",
             rust_layout!(occupancy::OccParams {
                 n_cells,
@@ -257,6 +263,10 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 dens_stride,
                 contract,
                 proposal_n,
+                wave,
+                waves,
+                n_waves,
+                blocks,
                 crop
             }),
         ),
@@ -291,7 +301,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
                 kept,
                 marched,
                 kept_rays,
-                _pad2,
+                base,
                 kept_lo,
                 kept_hi,
                 marched_lo,

@@ -6,11 +6,12 @@
 //! `sample::uniform` rather than the CPU's PCG32 streams.
 
 use bytemuck::{Pod, Zeroable};
-use ngp_core::nerf::occupancy::MAX_SAMPLES_PER_RAY;
+use ngp_core::nerf::occupancy::{MAX_SAMPLES_PER_RAY, TRAIN_WAVES};
 use ngp_core::nerf::scene::{Frame, LensModel, Rgba8};
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
+use crate::occupancy::GpuOccupancy;
 use crate::shaders::{self, Bound, Kernel, Launch, Storage, Uniform};
 
 /// Mirror of WGSL `MarchParams`.
@@ -71,6 +72,16 @@ pub struct MarchParams {
     /// The proposal sampler's fine samples per ray (the step's N1, from
     /// `ProposalConfig::n1`), between the edges in [`RayBuffers::fine`]; 0: another sampler.
     pub proposal_n: u32,
+    /// A wave march: this dispatch's wave (0 first).
+    pub wave: u32,
+    /// 1: training rays march in waves ([`GpuMarch::bind_waves`]): count and fill go on from each ray's march
+    /// state, and a later wave's scan appends to the step's samples.
+    pub waves: u32,
+    /// The waves of a wave march (`kept_count` and `gather` read them all).
+    pub n_waves: u32,
+    /// 1: the march jumps empty blocks of the occupancy grid's pyramid (`GpuOccupancy::accel`) in one step,
+    /// as the CPU trainer's march (`Marcher::more` with a `MarchAccel`); 0: cell by cell.
+    pub blocks: u32,
     /// The crop box's map onto its `[0, 1]^3` (rows of `ngp_core::nerf::crop::CropMap`; `CropMap::NONE`: no crop).
     pub crop: [[f32; 4]; 3],
 }
@@ -144,10 +155,10 @@ pub struct MarchInfo {
     pub kept: u32,
     /// Samples marched (dropped rays' included).
     pub marched: u32,
-    /// Rays whose samples were kept.
+    /// Rays whose samples were kept (a wave march: rays no wave dropped).
     pub kept_rays: u32,
-    /// Unused (0), so the running totals start at word 12.
-    pub _pad2: u32,
+    /// A wave march: the step's first sample of the last wave (0 otherwise).
+    pub base: u32,
     /// Running total of kept samples (low, high words).
     pub kept_lo: u32,
     /// High word of the running total of kept samples.
@@ -361,6 +372,14 @@ pub struct RayBuffers {
     /// (`crate::proposal` writes them; one word for the other samplers,
     /// replaced by [`RayBuffers::with_fine`]).
     pub fine: wgpu::Buffer,
+    /// Wave marches (training): 3 floats per sample of one wave, its
+    /// positions for the density pass (one word otherwise).
+    pub positions_w: wgpu::Buffer,
+    /// Wave marches: per ray, the transmittance after the waves so far.
+    pub trans: wgpu::Buffer,
+    /// Wave marches: per wave ([`TRAIN_WAVES`]) and ray, two u32: the ray's first sample of the wave and the
+    /// samples it kept.
+    pub segs: wgpu::Buffer,
 }
 
 fn info_buffer(ctx: &GpuContext, what: &str) -> wgpu::Buffer {
@@ -406,6 +425,9 @@ impl RayBuffers {
             info_c: info_buffer(ctx, "compaction info"),
             cursor: ctx.zeros("render cursor", CURSOR_WORDS)?,
             fine: ctx.zeros("fine edges (unused)", 1)?,
+            positions_w: ctx.zeros("wave positions", c * 3 + 1)?,
+            trans: ctx.zeros("ray transmittance", r + 1)?,
+            segs: ctx.zeros("wave segments", r * 2 * TRAIN_WAVES.len() + 1)?,
         })
     }
 
@@ -426,6 +448,9 @@ impl RayBuffers {
             &self.dirs,
             &self.dtt,
             &self.d_samples,
+            &self.positions_w,
+            &self.trans,
+            &self.segs,
         ]
         .iter()
         .map(|b| b.size())
@@ -442,10 +467,13 @@ pub struct GpuMarch {
     cells: Kernel,
     used: Kernel,
     compact: Kernel,
+    wave_keep: Kernel,
+    kept_count: Kernel,
+    gather: Kernel,
 }
 
 impl GpuMarch {
-    /// Compiles march.wgsl's seven entry points (`scan` in workgroups of 256, the others of 64); fails when the
+    /// Compiles march.wgsl's ten entry points (`scan` in workgroups of 256, the others of 64); fails when the
     /// module does not validate.
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         let src = source();
@@ -458,6 +486,9 @@ impl GpuMarch {
             cells: k("grid_cells", 64)?,
             used: k("used", 64)?,
             compact: k("compact", 64)?,
+            wave_keep: k("wave_keep", 64)?,
+            kept_count: k("kept_count", 64)?,
+            gather: k("gather", 64)?,
         })
     }
 
@@ -471,11 +502,11 @@ impl GpuMarch {
         u: &MarchUniforms,
         frames: &wgpu::Buffer,
         images: &ImageChunks,
-        bits: &wgpu::Buffer,
+        occupancy: &GpuOccupancy,
         b: &RayBuffers,
     ) -> Result<Vec<Bound>> {
         let mut steps = vec![self.bind_gen(ctx, u, frames, images, b)?];
-        steps.extend(self.bind_count_fill(ctx, u, bits, b)?);
+        steps.extend(self.bind_count_fill(ctx, u, occupancy, b)?);
         Ok(steps)
     }
 
@@ -530,20 +561,33 @@ impl GpuMarch {
         &self,
         ctx: &GpuContext,
         u: &MarchUniforms,
-        bits: &wgpu::Buffer,
+        occupancy: &GpuOccupancy,
         b: &RayBuffers,
     ) -> Result<Vec<Bound>> {
-        let p = &u.value;
-        Self::check(p, b)?;
-        let n = p.n_rays as u64;
+        Self::check(&u.value, b)?;
+        self.bind_wave(ctx, u.no_grad.buffer(), occupancy, b, u.value.n_rays as u64)
+    }
+
+    /// Count, scan and fill of `n` rays with the uniform `u` (its `bwd_wg` 0: the scan zeroes no gradient).
+    fn bind_wave(
+        &self,
+        ctx: &GpuContext,
+        u: &wgpu::Buffer,
+        occupancy: &GpuOccupancy,
+        b: &RayBuffers,
+        n: u64,
+    ) -> Result<Vec<Bound>> {
         let march = [
-            ("prm", u.march.buffer()),
-            ("bits", bits),
+            ("prm", u),
+            ("bits", &occupancy.bits),
+            ("accel", &occupancy.accel),
             ("ray_geo", &b.ray_geo),
             ("positions", &b.positions),
+            ("positions_w", &b.positions_w),
             ("dirs", &b.dirs),
             ("dtt", &b.dtt),
             ("fine", &b.fine),
+            ("info", &b.info),
         ];
         let mut e = march.to_vec();
         e.extend([("counts", &b.counts), ("cursor", &b.cursor)]);
@@ -551,7 +595,7 @@ impl GpuMarch {
         let scan = self.scan.bound(
             ctx,
             &[
-                ("prm", u.no_grad.buffer()),
+                ("prm", u),
                 ("counts", &b.counts),
                 ("offsets", &b.offsets),
                 ("info", &b.info),
@@ -566,17 +610,59 @@ impl GpuMarch {
         Ok(vec![count, scan, fill])
     }
 
-    /// After the density pass into `b.dens`: each ray's used samples
-    /// (until its transmittance falls below `p.min_t`), their scan into
-    /// `b.offsets_c` / `b.info_c` (indirect arguments of the full forward
-    /// and of the backward; the gradient tail zeroed when `p.bwd_wg > 0`)
-    /// and their copy into the compacted buffers.
-    pub fn bind_compact(&self, ctx: &GpuContext, u: &MarchUniforms, b: &RayBuffers) -> Result<Vec<Bound>> {
+    /// The occupancy sampler's wave march of training rays (after
+    /// `gen_rays`), as the CPU trainer's: per wave of [`TRAIN_WAVES`] (its
+    /// uniform in `w`) count, scan, fill, the density pass over the wave's
+    /// positions (`density()`: bound to `b.positions_w` and `b.dens`,
+    /// indirect from `b.info`) and `wave_keep`; then `kept_count`, the
+    /// compaction's scan into `b.offsets_c` / `b.info_c` and `gather`.
+    pub fn bind_waves(
+        &self,
+        ctx: &GpuContext,
+        (u, w): (&MarchUniforms, &WaveUniforms),
+        occupancy: &GpuOccupancy,
+        b: &RayBuffers,
+        density: &dyn Fn() -> Result<Bound>,
+    ) -> Result<Vec<Bound>> {
         let n = u.value.n_rays as u64;
-        let u = u.compact.buffer();
-        let e = [("prm", u), ("counts", &b.counts), ("offsets", &b.offsets), ("dtt", &b.dtt), ("dens", &b.dens)];
-        let used = self.used.bound(ctx, &e, Launch::Items(n))?;
-        let scan = self.scan.bound(
+        let mut steps = Vec::new();
+        for uw in &w.waves {
+            steps.extend(self.bind_wave(ctx, uw.buffer(), occupancy, b, n)?);
+            steps.push(density()?);
+            let e = [
+                ("prm", uw.buffer()),
+                ("offsets", &b.offsets),
+                ("dtt", &b.dtt),
+                ("dens", &b.dens),
+                ("trans", &b.trans),
+                ("ray_geo", &b.ray_geo),
+                ("segs", &b.segs),
+                ("info", &b.info),
+            ];
+            steps.push(self.wave_keep.bound(ctx, &e, Launch::Items(n))?);
+        }
+        let uc = u.compact.buffer();
+        let e = [("prm", uc), ("segs", &b.segs), ("counts", &b.counts)];
+        steps.push(self.kept_count.bound(ctx, &e, Launch::Items(n))?);
+        steps.push(self.compaction_scan(ctx, uc, b)?);
+        let e = [
+            ("prm", uc),
+            ("segs", &b.segs),
+            ("ray_geo", &b.ray_geo),
+            ("positions", &b.positions),
+            ("dtt", &b.dtt),
+            ("positions_c", &b.positions_c),
+            ("dirs_c", &b.dirs_c),
+            ("dtt_c", &b.dtt_c),
+            ("offsets_c", &b.offsets_c),
+        ];
+        steps.push(self.gather.bound(ctx, &e, Launch::Items(n))?);
+        Ok(steps)
+    }
+
+    /// The scan of the compacted samples' counts into `b.offsets_c` / `b.info_c` (`u`: the compaction's uniform).
+    fn compaction_scan(&self, ctx: &GpuContext, u: &wgpu::Buffer, b: &RayBuffers) -> Result<Bound> {
+        self.scan.bound(
             ctx,
             &[
                 ("prm", u),
@@ -587,7 +673,20 @@ impl GpuMarch {
                 ("cursor", &b.cursor),
             ],
             Launch::Threads(256),
-        )?;
+        )
+    }
+
+    /// After the density pass into `b.dens`: each ray's used samples
+    /// (until its transmittance falls below `p.min_t`), their scan into
+    /// `b.offsets_c` / `b.info_c` (indirect arguments of the full forward
+    /// and of the backward; the gradient tail zeroed when `p.bwd_wg > 0`)
+    /// and their copy into the compacted buffers.
+    pub fn bind_compact(&self, ctx: &GpuContext, u: &MarchUniforms, b: &RayBuffers) -> Result<Vec<Bound>> {
+        let n = u.value.n_rays as u64;
+        let u = u.compact.buffer();
+        let e = [("prm", u), ("counts", &b.counts), ("offsets", &b.offsets), ("dtt", &b.dtt), ("dens", &b.dens)];
+        let used = self.used.bound(ctx, &e, Launch::Items(n))?;
+        let scan = self.compaction_scan(ctx, u, b)?;
         let compact = self.compact.bound(
             ctx,
             &[
@@ -669,5 +768,38 @@ impl MarchUniforms {
         self.march.set(ctx, p);
         self.no_grad.set(ctx, &MarchParams { bwd_wg: 0, ..*p });
         self.compact.set(ctx, &MarchParams { dens_stride: self.dens_stride, ..*p });
+    }
+}
+
+/// The uniforms of a wave march's waves ([`GpuMarch::bind_waves`]), bound
+/// once and rewritten per step: wave w of [`TRAIN_WAVES`] marches at most
+/// its size more samples a ray, the waves summing to `MAX_SAMPLES_PER_RAY`.
+pub struct WaveUniforms {
+    waves: Vec<Uniform<MarchParams>>,
+}
+
+impl WaveUniforms {
+    /// The waves' uniforms of the step parameters `p` (`dens_stride`: of the density pass).
+    pub fn new(ctx: &GpuContext, p: &MarchParams, dens_stride: usize) -> Self {
+        let waves = Self::params(p, dens_stride).map(|w| Uniform::new(ctx, "wave march params", &w)).collect();
+        Self { waves }
+    }
+
+    /// Wave w's parameters: its size (capped so that the waves sum to
+    /// the march's cap), no backward, the density pass's stride.
+    fn params(p: &MarchParams, dens_stride: usize) -> impl Iterator<Item = MarchParams> + '_ {
+        let mut before = 0u32;
+        TRAIN_WAVES.iter().enumerate().map(move |(w, &size)| {
+            let max_samples = (size as u32).min(MAX_SAMPLES_PER_RAY as u32 - before);
+            before += max_samples;
+            MarchParams { wave: w as u32, waves: 1, max_samples, bwd_wg: 0, dens_stride: dens_stride as u32, ..*p }
+        })
+    }
+
+    /// Rewrites them for the step parameters `p`.
+    pub fn set(&self, ctx: &GpuContext, p: &MarchParams, dens_stride: usize) {
+        for (u, w) in self.waves.iter().zip(Self::params(p, dens_stride)) {
+            u.set(ctx, &w);
+        }
     }
 }

@@ -16,7 +16,7 @@ use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, CompositeParams, GpuComposite};
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
-use crate::march::{BWD_ARGS, CellParams, FWD_ARGS, ImageChunks, MarchParams, MarchUniforms, RayBuffers};
+use crate::march::{BWD_ARGS, CellParams, FWD_ARGS, ImageChunks, MarchParams, MarchUniforms, RayBuffers, WaveUniforms};
 use crate::mlp::{FieldForward, MlpParams};
 use crate::nerf::{NerfBackward, NerfForward};
 use crate::nerf_train::GpuNerfModel;
@@ -55,6 +55,8 @@ struct GridBatch {
 /// The kernels of a training step, bound.
 pub(crate) struct StepKernels {
     march: MarchUniforms,
+    /// The occupancy sampler's waves.
+    waves: WaveUniforms,
     composite: Uniform<CompositeParams>,
     /// Marching, the density pass, compaction, the field forward,
     /// compositing and the field backward, in order.
@@ -94,15 +96,20 @@ impl StepKernels {
         let march = MarchUniforms::new(ctx, p, r);
         let composite =
             Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
-        let mut steps = gpu.march.bind_march(ctx, &march, b.frames, b.images, &gpu.occupancy.bits, r)?;
-        // The density pass finds where the occupancy sampler's rays turn
-        // opaque; the uniform sampler keeps every sample (`used` with
-        // `min_t` 0 stops no ray, whatever the density buffer holds).
+        let waves = WaveUniforms::new(ctx, p, r.dens_stride);
+        let mut steps = vec![gpu.march.bind_gen(ctx, &march, b.frames, b.images, r)?];
         if gpu.model.config.sampler == Sampler::Occupancy {
-            let fb = FieldForward { params: b.adam.params, positions: &r.positions, out: &r.dens };
-            steps.push(gpu.density.bind_forward_indirect(ctx, fb, r.capacity, &r.info, FWD_ARGS)?);
+            // The occupancy sampler's rays march in waves, each wave's
+            // density pass finding where they turn opaque (as the CPU's).
+            let fb = || FieldForward { params: b.adam.params, positions: &r.positions_w, out: &r.dens };
+            let density = || gpu.density.bind_forward_indirect(ctx, fb(), r.capacity, &r.info, FWD_ARGS);
+            steps.extend(gpu.march.bind_waves(ctx, (&march, &waves), &gpu.occupancy, r, &density)?);
+        } else {
+            // The uniform and proposal samplers keep every sample (`used`
+            // with `min_t` 0 stops no ray, whatever the density buffer holds).
+            steps.extend(gpu.march.bind_count_fill(ctx, &march, &gpu.occupancy, r)?);
+            steps.extend(gpu.march.bind_compact(ctx, &march, r)?);
         }
-        steps.extend(gpu.march.bind_compact(ctx, &march, r)?);
         let fb = NerfForward { params: b.adam.params, positions: &r.positions_c, dirs: &r.dirs_c, out: b.field_out };
         steps.push(gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, FWD_ARGS)?);
         let cb = CompositeBuffers {
@@ -139,6 +146,7 @@ impl StepKernels {
         let mut k = Self {
             proposal,
             march,
+            waves,
             composite,
             steps,
             adam: adam.bind(ctx, adam_b)?,
@@ -212,6 +220,7 @@ impl StepKernels {
     ) {
         let n = p.n_rays as usize;
         self.march.set(ctx, p);
+        self.waves.set(ctx, p, self.dens_stride);
         let distortion = lambda / n.max(1) as f32;
         self.composite
             .set(ctx, &CompositeParams { distortion, ..GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true) });

@@ -34,7 +34,7 @@ use ngp_core::field::NerfNetwork;
 use ngp_core::image_io::mse_to_psnr;
 use ngp_core::nerf::crop::CropMap;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
-use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, UpdateCounts};
+use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, TRAIN_WAVES, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
 use ngp_core::nerf::schedule;
@@ -185,6 +185,7 @@ fn step_params(
     n_rays: usize,
     frames: (usize, bool),
 ) -> MarchParams {
+    let occupancy = gpu.model.config.sampler == Sampler::Occupancy;
     MarchParams {
         seed,
         step,
@@ -193,8 +194,11 @@ fn step_params(
         has_alpha: frames.1 as u32,
         bwd_wg: gpu.field.backward_workgroup(),
         // The uniform sampler keeps every sample (as the CPU's); the
-        // occupancy sampler's rays stop where they turn opaque.
-        min_t: if gpu.model.config.sampler == Sampler::Occupancy { MIN_TRANSMITTANCE } else { 0.0 },
+        // occupancy sampler's rays march in waves, jumping empty blocks,
+        // and stop where they turn opaque.
+        min_t: if occupancy { MIN_TRANSMITTANCE } else { 0.0 },
+        blocks: occupancy as u32,
+        n_waves: TRAIN_WAVES.len() as u32,
         ..gpu.march_params(n_rays, bufs.capacity, step)
     }
 }
@@ -439,7 +443,7 @@ impl GpuNerfModel {
         for (i, &w) in RENDER_WAVES.iter().enumerate() {
             let pw = MarchParams { max_samples: w, ..p };
             let uw = MarchUniforms::new(ctx, &pw, b);
-            steps.extend(self.march.bind_count_fill(ctx, &uw, &self.occupancy.bits, b)?);
+            steps.extend(self.march.bind_count_fill(ctx, &uw, &self.occupancy, b)?);
             let fb = NerfForward { params, positions: &b.positions, dirs: &b.dirs, out: &rb.field_out };
             steps.push(field.bind_forward_indirect(ctx, fb, b.capacity, &b.info, FWD_ARGS)?);
             let last = i + 1 == RENDER_WAVES.len();
@@ -493,6 +497,7 @@ impl GpuNerfModel {
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(&src.params, 0, &self.params, 0, src.params.size());
         enc.copy_buffer_to_buffer(&src.occupancy.bits, 0, &self.occupancy.bits, 0, src.occupancy.bits.size());
+        enc.copy_buffer_to_buffer(&src.occupancy.accel, 0, &self.occupancy.accel, 0, src.occupancy.accel.size());
         if let (Some(d), Some(s)) = (&self.proposal, &src.proposal) {
             d.record_copy(&mut enc, s);
         }

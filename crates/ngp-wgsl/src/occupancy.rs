@@ -5,7 +5,7 @@
 //! CPU's u64 words (little-endian), so either side's grid loads in the other.
 
 use bytemuck::{Pod, Zeroable};
-use ngp_core::nerf::occupancy::{CELLS, MIN_STEP, OccupancyGrid};
+use ngp_core::nerf::occupancy::{ACCEL_LEVELS, CELLS, GRID, MIN_STEP, OccupancyGrid};
 
 use crate::context::GpuContext;
 use crate::error::{GpuError, Result};
@@ -43,6 +43,32 @@ pub struct OccParams {
     pub _pad2: u32,
 }
 
+/// Mirror of WGSL `AccelParams`: one level of the block pyramid.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct AccelParams {
+    /// The level built (1..=ACCEL_LEVELS), from the one below it.
+    pub level: u32,
+    /// Cascades of the grid.
+    pub cascades: u32,
+    /// Padding to 16 bytes; always 0.
+    pub _pad0: u32,
+    /// Padding to 16 bytes; always 0.
+    pub _pad1: u32,
+}
+
+/// Words of the block pyramid of a grid of `cascades` (cells.wgsl
+/// `accel_base`): per level l in 1..=ACCEL_LEVELS and cascade, rows of
+/// `GRID >> l` bits, at least one word a row.
+pub fn accel_words(cascades: usize) -> usize {
+    (1..=ACCEL_LEVELS)
+        .map(|l| {
+            let s = GRID >> l;
+            cascades * s * s * (s / 32).max(1)
+        })
+        .sum()
+}
+
 /// The composed WGSL of the occupancy update (NeRF constants, common, cells, scan and occupancy.wgsl): entry
 /// points `decay`, `apply`, `partial_sums`, `threshold_of_mean`, `bitfield` and `occupied_prefix`.
 pub fn source() -> String {
@@ -61,6 +87,9 @@ pub struct GpuOccupancy {
     pub density: wgpu::Buffer,
     /// `cascades x 128^3 / 32` words of occupancy bits.
     pub bits: wgpu::Buffer,
+    /// The block pyramid of the bits ([`accel_words`]), rebuilt with them:
+    /// the training march jumps empty blocks with it.
+    pub accel: wgpu::Buffer,
     partials: wgpu::Buffer,
     threshold: wgpu::Buffer,
     /// Per cascade, the prefix sums of the occupied cells an update may
@@ -72,15 +101,16 @@ pub struct GpuOccupancy {
     thr: Kernel,
     bitfield: Kernel,
     occupied_prefix: Kernel,
+    accel_level: Kernel,
 }
 
 impl GpuOccupancy {
-    /// Uploads a CPU grid.
+    /// Uploads a CPU grid (and builds its block pyramid).
     pub fn new(ctx: &GpuContext, grid: &OccupancyGrid) -> Result<Self> {
         let src = source();
         let k = |entry: &str| Kernel::with_entry(ctx, &format!("occupancy {entry}"), &src, entry, 256);
         let n_partials = CELLS.div_ceil(256);
-        Ok(Self {
+        let occ = Self {
             cascades: grid.cascades,
             density: ctx.upload("occupancy density", &grid.density)?,
             bits: ctx.upload("occupancy bits", &grid.bits)?,
@@ -93,7 +123,27 @@ impl GpuOccupancy {
             thr: k("threshold_of_mean")?,
             bitfield: k("bitfield")?,
             occupied_prefix: k("occupied_prefix")?,
-        })
+            accel_level: Kernel::with_entry(ctx, "occupancy accel_level", &src, "accel_level", 64)?,
+            accel: ctx.zeros("occupancy block pyramid", accel_words(grid.cascades))?,
+        };
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        shaders::record(&mut enc, &occ.bind_accel(ctx)?);
+        ctx.submit([enc.finish()]);
+        Ok(occ)
+    }
+
+    /// The block pyramid from the bitfield as it stands, level by level.
+    pub fn bind_accel(&self, ctx: &GpuContext) -> Result<Vec<Bound>> {
+        (1..=ACCEL_LEVELS)
+            .map(|l| {
+                let p = AccelParams { level: l as u32, cascades: self.cascades as u32, _pad0: 0, _pad1: 0 };
+                let u = ctx.uniform("block pyramid level", &p);
+                let s = GRID >> l;
+                let words = self.cascades * s * s * (s / 32).max(1);
+                let e = [("aprm", &u), ("bits", &self.bits), ("accel", &self.accel)];
+                self.accel_level.bound(ctx, &e, Launch::Threads(words as u64))
+            })
+            .collect()
     }
 
     fn params(&self, n_samples: usize, sigma_stride: usize, sigma_offset: usize, log: bool) -> OccParams {
@@ -181,7 +231,7 @@ impl GpuOccupancy {
         self.occupied_prefix.bound(ctx, &e, Launch::Threads(self.cascades as u64 * 256))
     }
 
-    /// The threshold (min(0.01, mean of cascade 0)) and the bitfield.
+    /// The threshold (min(0.01, mean of cascade 0)), the bitfield and its block pyramid.
     pub fn bind_finish(&self, ctx: &GpuContext) -> Result<Vec<Bound>> {
         let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
         let sums = self.sums.bound(
@@ -196,7 +246,9 @@ impl GpuOccupancy {
         )?;
         let e = [("prm", &u), ("density", &self.density), ("threshold", &self.threshold), ("bits", &self.bits)];
         let bitfield = self.bitfield.bound(ctx, &e, Launch::Threads((self.cascades * CELLS / 32) as u64))?;
-        Ok(vec![sums, thr, bitfield])
+        let mut steps = vec![sums, thr, bitfield];
+        steps.extend(self.bind_accel(ctx)?);
+        Ok(steps)
     }
 
     /// Copies the device's grid into `grid` (density and bits).

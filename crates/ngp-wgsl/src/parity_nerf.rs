@@ -10,7 +10,7 @@ use ngp_core::config::{HashGridConfig, Lattice, Loss};
 use ngp_core::field::{NerfNetwork, NerfScratch};
 use ngp_core::nerf::camera::ray;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
-use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, march};
+use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE};
 use ngp_core::nerf::ops::{SampleBatch, photometric};
 use ngp_core::nerf::scene::Scene;
 use ngp_core::nerf::schedule::target_on_background;
@@ -127,16 +127,13 @@ fn read_samples(t: &GpuNerfTrainer, n_rays: usize, [o, dtt, pos, dirs]: [&wgpu::
     }
 }
 
-/// Rays against the Rust mirror of the random numbers and
+/// Training rays against the Rust mirror of the random numbers and
 /// ngp_core::nerf::camera::ray (origin, direction atol 1e-5; background and
-/// target atol 1e-6), and marching against occupancy::march from the same
-/// ray: at least 99% of the rays with the same samples (t, dt rtol 1e-5,
-/// positions atol 1e-5), the rest within a sample or two (a step landing on a
-/// cell boundary in the other rounding). One cascade, then three with
-/// cone-angle steps.
+/// target atol 1e-6; the start jitter exact), one cascade and three (the
+/// march from these rays: parity_waves).
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
-fn rays_and_marching_match_cpu() {
+fn training_rays_match_cpu() {
     let Some(ctx) = test_context() else { return };
     let sc = scene("train");
     for aabb in [1.0f32, 4.0] {
@@ -144,12 +141,8 @@ fn rays_and_marching_match_cpu() {
         let m = model(&sc, aabb, n_rays as u32);
         let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 11).unwrap();
         rays_only(&mut t, n_rays);
-        let b = read_batch(&t, n_rays);
-        let info: Vec<u32> = ctx.read("info", &t.bufs.info, crate::march::INFO_WORDS).unwrap();
-        let info = crate::march::MarchInfo::of(&info);
-        assert_eq!(info.kept_rays as usize, n_rays, "rays dropped: {info:?}");
+        let b = read_compacted(&t, n_rays);
         let seed = 11u32;
-        let (mut same, mut total) = (0, 0usize);
         for r in 0..n_rays {
             let u = |j: u32| uniform(seed, 0, r as u32 * 16 + j);
             let f = ((u(0) * sc.frames.len() as f32) as usize).min(sc.frames.len() - 1);
@@ -174,32 +167,7 @@ fn rays_and_marching_match_cpu() {
                     b.rays[r * 6 + 3 + k]
                 );
             }
-            let (o, d) = ([g[0], g[1], g[2]], [g[3], g[4], g[5]]);
-            let mut cpu = Vec::new();
-            march(&m.grid, &m.march, o, d, g[6], MAX_SAMPLES_PER_RAY, &mut cpu);
-            let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
-            total += cpu.len();
-            if cpu.len() == e - a {
-                same += 1;
-                for (j, &(ct, cdt)) in cpu.iter().enumerate() {
-                    let s = a + j;
-                    let (gdt, gt) = (b.dtt[s * 2], b.dtt[s * 2 + 1]);
-                    assert!((gt - ct).abs() <= 1e-5 * ct.abs().max(1.0), "ray {r} sample {j}: t {gt} vs {ct}");
-                    assert!((gdt - cdt).abs() <= 1e-5 * cdt, "ray {r} sample {j}: dt {gdt} vs {cdt}");
-                    let p = m.to_field([o[0] + gt * d[0], o[1] + gt * d[1], o[2] + gt * d[2]]);
-                    for k in 0..3 {
-                        assert!((b.pos[s * 3 + k] - p[k]).abs() < 1e-5, "ray {r} sample {j} position");
-                        assert_eq!(b.dirs[s * 3 + k], d[k], "ray {r} sample {j} direction");
-                    }
-                }
-            } else {
-                assert!(cpu.len().abs_diff(e - a) <= 2, "ray {r}: GPU {} samples, CPU {}", e - a, cpu.len());
-            }
         }
-        eprintln!("aabb_scale {aabb}: {same} of {n_rays} rays with identical samples, {total} samples");
-        assert!(same * 100 >= n_rays * 99, "only {same} of {n_rays} rays march identically");
-        assert!(total > n_rays * 20, "{total} samples: the grid should be crossed");
-        assert!(b.offsets[n_rays] as usize == b.dtt.len() / 2);
     }
 }
 
@@ -276,7 +244,7 @@ fn nerf_step_parity(lattice: Lattice, with_adam: bool) {
         ("density MLP".to_string(), f.density_offset..f.colour_offset),
         ("colour MLP".to_string(), f.colour_offset..f.n_params),
     ];
-    step_parity(&sc, &m, n_rays, &parts, with_adam);
+    step_parity(&sc, &m, n_rays, &parts, (3, with_adam));
 }
 
 /// One step of `m` (either network) on `n_rays` rays against the CPU
@@ -287,15 +255,15 @@ pub(crate) fn step_parity(
     m: &NerfModel,
     n_rays: usize,
     parts: &[(String, std::ops::Range<usize>)],
-    with_adam: bool,
+    (seed, with_adam): (u64, bool),
 ) {
     let Some(ctx) = test_context() else { return };
     let (n, grid_end) = (m.params.len(), m.field.groups()[0].end);
-    let mut t = GpuNerfTrainer::new(&ctx, m, None, sc, 3).unwrap();
+    let mut t = GpuNerfTrainer::new(&ctx, m, None, sc, seed).unwrap();
     // Poison the gradient: the step must start from the zeros Adam leaves.
     ctx.write(&t.grad, &vec![0f32; n]);
     rays_only(&mut t, n_rays);
-    let b = read_batch(&t, n_rays);
+    let b = read_compacted(&t, n_rays);
     let g: Vec<f32> = ctx.read("grad", &t.grad, n).unwrap();
     let (cpu, cpu_loss) = cpu_step(m, &b, n_rays);
     for (part, r) in parts {
@@ -309,25 +277,6 @@ pub(crate) fn step_parity(
             1e-3,
         );
     }
-    // Compaction: each ray's used samples (composite::used_samples of the
-    // CPU densities; at least 99% equal, the rest within one) copied in order.
-    let oc: Vec<u32> = ctx.read("offsets_c", &t.bufs.offsets_c, n_rays + 1).unwrap();
-    let dtt_c: Vec<f32> = ctx.read("dtt_c", &t.bufs.dtt_c, oc[n_rays] as usize * 2).unwrap();
-    let mut s = NerfScratch::default();
-    m.field.forward_density(&m.params, &b.pos, b.pos.len() / 3, &mut s);
-    let mut same = 0;
-    for r in 0..n_rays {
-        let (a, e) = (b.offsets[r] as usize, b.offsets[r + 1] as usize);
-        let dt: Vec<f32> = (a..e).map(|i| b.dtt[i * 2]).collect();
-        let u = ngp_core::nerf::composite::used_samples(&s.sigma[a..e], &dt, MIN_TRANSMITTANCE);
-        let (c0, c1) = (oc[r] as usize, oc[r + 1] as usize);
-        same += (c1 - c0 == u) as usize;
-        assert!((c1 - c0).abs_diff(u) <= 1, "ray {r}: {} used samples, CPU {u}", c1 - c0);
-        assert_eq!(&dtt_c[c0 * 2..c1 * 2], &b.dtt[a * 2..(a + c1 - c0) * 2], "ray {r}: compacted samples");
-    }
-    assert!(same * 100 >= n_rays * 99, "{same} of {n_rays} rays compact as the CPU");
-    eprintln!("compaction: {} of {} samples used", oc[n_rays], b.offsets[n_rays]);
-    assert!((oc[n_rays] as usize) * 10 < b.offsets[n_rays] as usize * 9, "compaction should drop occluded samples");
     let (loss, _) = t.last_stats().unwrap();
     let cpu_loss = cpu_loss / (n_rays * 3) as f64;
     eprintln!("loss: GPU {loss} CPU {cpu_loss}");
@@ -336,7 +285,7 @@ pub(crate) fn step_parity(
         return;
     }
     // The same step with Adam, from the same state.
-    let mut t2 = GpuNerfTrainer::new(&ctx, m, None, sc, 3).unwrap();
+    let mut t2 = GpuNerfTrainer::new(&ctx, m, None, sc, seed).unwrap();
     t2.train_rays(0, n_rays).unwrap();
     t2.optimize(0).unwrap();
     let after: Vec<f32> = ctx.read("params", &t2.gpu.params, n).unwrap();

@@ -210,12 +210,13 @@ pub fn nerf_constants() -> String {
     format!(
         "const GRID: u32 = {GRID}u;\nconst CELLS: u32 = {CELLS}u;\nconst CASCADE_WORDS: u32 = {}u;\n\
          const SKIP_CELL: u32 = {}u;\nconst FRAME_FLOATS: u32 = {}u;\nconst MAX_LOG_DENSITY: f32 = {:?};\n\
-         const FISHEYE_MAX_THETA: f32 = {:?};\n",
+         const FISHEYE_MAX_THETA: f32 = {:?};\nconst ACCEL_LEVELS: u32 = {}u;\n",
         CELLS / 32,
         crate::march::SKIP_CELL,
         crate::march::FRAME_FLOATS,
         ngp_core::field::MAX_LOG_DENSITY,
         ngp_core::nerf::camera::FISHEYE_MAX_THETA,
+        ngp_core::nerf::occupancy::ACCEL_LEVELS,
     )
 }
 

@@ -7,6 +7,7 @@ use ngp_core::mesh::Mesh;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
+use ngp_core::nerf::step::{MarchCounters, field_evals};
 use ngp_core::nerf::trainer::NerfTrainer;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
@@ -322,12 +323,22 @@ impl Trainer {
         match &mut self.inner {
             Inner::NerfCpu(t) => Ok(t.total_field_evals as f64 / t.total_rays.max(1) as f64),
             Inner::NerfGpu(t, _) => {
-                // As the CPU's count: the occupancy sampler's density pass
-                // over every marched sample, then the full field on the used ones.
-                let occupancy = t.gpu.model.config.sampler == ngp_core::nerf::sampler::Sampler::Occupancy;
                 let s = t.read_stats()?;
-                let evals = if occupancy { s.samples_marched + s.samples_used } else { s.samples_used };
+                let evals = field_evals(&t.gpu.model.config.sampler, s.samples_marched, s.samples_used);
                 Ok(evals as f64 / s.rays.max(1) as f64)
+            }
+            _ => Err(self.not("a NeRF")),
+        }
+    }
+
+    /// A NeRF trainer's march counters so far (samples marched and kept
+    /// per ray, density evaluations per kept sample; waits for the GPU).
+    pub fn nerf_march_counters(&mut self) -> Result<MarchCounters> {
+        match &mut self.inner {
+            Inner::NerfCpu(t) => Ok(t.march_counters()),
+            Inner::NerfGpu(t, _) => {
+                let s = t.read_stats()?;
+                Ok(MarchCounters::of(&t.gpu.model.config.sampler, s.rays, s.samples_marched, s.samples_used))
             }
             _ => Err(self.not("a NeRF")),
         }

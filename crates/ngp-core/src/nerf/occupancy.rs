@@ -281,6 +281,13 @@ pub fn march(
     march_with(grid, None, mp, o, d, jitter, max, out);
 }
 
+/// Samples per alive ray of each wave of the training march (the CPU trainer's `march_in_waves`, the GPU's wave march) (the last
+/// repeats); any sizes give the same samples. Four short waves first: a
+/// trained lego ray keeps about 12 samples, and with 8 then 16 it marched
+/// 1.41 samples a kept one (1.21 with these; in-process A/B, 0.89-0.93x
+/// the step time).
+pub const TRAIN_WAVES: [usize; 10] = [8, 8, 8, 8, 16, 32, 64, 128, 256, 512];
+
 /// The coarsest blocks [`MarchAccel`] keeps: 2^5 = 32 cells a side (larger
 /// ones would straddle the edge of the next finer cascade's cube, whose
 /// cells the coarser cascade never marks).

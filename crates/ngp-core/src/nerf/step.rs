@@ -21,6 +21,40 @@ pub struct BatchCounts {
     pub marched: u64,
 }
 
+/// The main-field evaluations of samples marched and kept (used): the
+/// occupancy sampler's density pass over every marched sample, then the
+/// full field over the kept ones; the other samplers the full field only.
+pub fn field_evals(sampler: &Sampler, marched: u64, kept: u64) -> u64 {
+    if *sampler == Sampler::Occupancy { marched + kept } else { kept }
+}
+
+/// A run's march counters, from its totals, filled the same way by both
+/// backends (`ngp train --json`, `ngp bench nerf --json`): samples marched
+/// per training ray, density evaluations per kept sample (the occupancy
+/// sampler's density pass runs over every marched sample; the other
+/// samplers have none) and samples kept per ray.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct MarchCounters {
+    /// Samples marched per training ray.
+    pub marched_samples_per_ray: f64,
+    /// Density-pass evaluations per sample kept (0 without a density pass).
+    pub density_evals_per_kept_sample: f64,
+    /// Samples composited and back-propagated per training ray.
+    pub kept_samples_per_ray: f64,
+}
+
+impl MarchCounters {
+    /// The counters of `rays` training rays that marched `marched` samples and kept `kept` with `sampler`.
+    pub fn of(sampler: &Sampler, rays: u64, marched: u64, kept: u64) -> Self {
+        let density = if *sampler == Sampler::Occupancy { marched } else { 0 };
+        Self {
+            marched_samples_per_ray: marched as f64 / rays.max(1) as f64,
+            density_evals_per_kept_sample: density as f64 / kept.max(1) as f64,
+            kept_samples_per_ray: kept as f64 / rays.max(1) as f64,
+        }
+    }
+}
+
 /// The ops of a NeRF training step on one backend.
 pub trait NerfOps {
     /// What an op can fail with.

@@ -14,12 +14,12 @@
 //! (the first step's from a probe of marched rays).
 
 use super::model::{NerfConfig, NerfModel};
-use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, MarchAccel, Marcher, cell_point};
+use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, MarchAccel, Marcher, TRAIN_WAVES, cell_point};
 use super::ops::{LossScratch, SampleBatch, distortion, photometric, proposal};
 use super::sampler::{Sampler, Stage1, sample_rays};
 use super::scene::Scene;
 use super::schedule::{MAX_RAYS, RAY_MULTIPLE, first_rays, target_on_background, training_ray};
-use super::step::{BatchCounts, NerfOps, NerfSchedule};
+use super::step::{BatchCounts, MarchCounters, NerfOps, NerfSchedule, field_evals};
 use crate::adam::{Adam, ParamGroup};
 use crate::config::AdamConfig;
 use crate::field::NerfScratch;
@@ -34,12 +34,6 @@ use std::convert::Infallible;
 /// Rays per worker task (the batch is a multiple of it).
 const RAYS_PER_TASK: usize = RAY_MULTIPLE;
 
-/// Samples per alive ray of each wave of [`march_in_waves`] (the last
-/// repeats); any sizes give the same samples. Four short waves first: a
-/// trained lego ray keeps about 12 samples, and with 8 then 16 it marched
-/// 1.41 samples a kept one (1.21 with these; in-process A/B, 0.89-0.93x
-/// the step time).
-const TRAIN_WAVES: [usize; 10] = [8, 8, 8, 8, 16, 32, 64, 128, 256, 512];
 
 /// Training rays marched through the occupancy grid in waves, as the
 /// interactive render marches: each alive ray a few more samples, their
@@ -55,15 +49,14 @@ const TRAIN_WAVES: [usize; 10] = [8, 8, 8, 8, 16, 32, 64, 128, 256, 512];
 /// ones, ray after ray, each in march order) and `wk.kept_off` (each ray's
 /// first in `keep`) and, with the split networks, `wk.enc_all` (every
 /// marched sample's encoding); returns the samples marched.
-fn march_in_waves(model: &NerfModel, accel: Option<&MarchAccel>, rng: &mut Pcg32, wk: &mut NerfWork) -> usize {
+fn march_in_waves(model: &NerfModel, accel: Option<&MarchAccel>, jitters: &[f32], wk: &mut NerfWork) -> usize {
     let len = wk.rays.len();
     wk.marched.clear();
     wk.pos.clear();
     wk.owner.clear();
     wk.kept.clear();
     wk.marchers.clear();
-    for r in &wk.rays {
-        let jitter = rng.next_f32();
+    for (r, &jitter) in wk.rays.iter().zip(jitters) {
         wk.marchers.push(Marcher::new(&model.march, r.origin, r.dir, jitter, MAX_SAMPLES_PER_RAY));
     }
     wk.trans.clear();
@@ -187,6 +180,26 @@ pub(crate) struct NerfWork {
     alive: Vec<usize>,
     owner: Vec<u32>,
     kept: Vec<bool>,
+    /// Each ray's start jitter.
+    jitters: Vec<f32>,
+}
+
+/// The occupancy sampler's training march of `rays` from start offsets
+/// `jitters`, as the trainer runs it (waves, empty blocks jumped, each ray
+/// stopped once opaque): each ray's kept samples (t, dt) in march order,
+/// and the samples marched (the density pass's evaluations). The GPU's
+/// wave march is tested against it.
+pub fn kept_samples(model: &NerfModel, rays: &[super::camera::Ray], jitters: &[f32]) -> (Vec<Vec<(f32, f32)>>, usize) {
+    let accel = MarchAccel::new(&model.grid);
+    let mut wk = NerfWork { rays: rays.to_vec(), ..Default::default() };
+    let marched = march_in_waves(model, Some(&accel), jitters, &mut wk);
+    let kept = (0..rays.len())
+        .map(|ri| {
+            let end = wk.kept_off.get(ri + 1).copied().unwrap_or(wk.keep.len());
+            wk.keep[wk.kept_off[ri]..end].iter().map(|&j| wk.marched[j]).collect()
+        })
+        .collect();
+    (kept, marched)
 }
 
 impl NerfWork {
@@ -219,7 +232,12 @@ impl NerfWork {
         let m = if model.config.sampler == Sampler::Occupancy {
             // The samples each ray uses before it turns opaque, found wave
             // by wave.
-            march_in_waves(model, at.accel.as_ref(), rng, self)
+            let mut jitters = std::mem::take(&mut self.jitters);
+            jitters.clear();
+            jitters.extend(self.rays.iter().map(|_| rng.next_f32()));
+            let m = march_in_waves(model, at.accel.as_ref(), &jitters, self);
+            self.jitters = jitters;
+            m
         } else {
             sample_rays(model, &self.rays, Some(rng), &mut self.marched, &mut self.offsets, &mut self.stage1);
             self.pos.clear();
@@ -352,9 +370,17 @@ pub struct NerfTrainer {
     pub total_field_evals: u64,
     /// Samples composited and back-propagated so far.
     pub total_samples_used: u64,
+    /// Samples marched so far.
+    pub total_samples_marched: u64,
 }
 
 impl NerfTrainer {
+    /// The march counters of the training so far.
+    pub fn march_counters(&self) -> MarchCounters {
+        let (rays, marched, kept) = (self.total_rays, self.total_samples_marched, self.total_samples_used);
+        MarchCounters::of(&self.model.config.sampler, rays, marched, kept)
+    }
+
     /// A trainer of `model` on `scene`, its ray draws seeded by `seed`.
     /// Fails, before allocating its optimiser state, when training the
     /// model's parameters (the field's and the proposal networks') would not
@@ -368,6 +394,7 @@ impl NerfTrainer {
             total_rays: 0,
             total_field_evals: 0,
             total_samples_used: 0,
+            total_samples_marched: 0,
             prop_adam,
             adam: Adam::new(n),
             workers: Workers::new(n),
@@ -525,8 +552,8 @@ impl NerfOps for NerfTrainer {
         let st = self.run_batch(step, n_rays);
         self.total_rays += n_rays as u64;
         self.total_samples_used += st.samples_used;
-        let occupancy = self.model.config.sampler == Sampler::Occupancy;
-        self.total_field_evals += if occupancy { st.samples_marched + st.samples_used } else { st.samples_used };
+        self.total_samples_marched += st.samples_marched;
+        self.total_field_evals += field_evals(&self.model.config.sampler, st.samples_marched, st.samples_used);
         self.last = st;
         Ok(Some(BatchCounts { rays: n_rays, used: st.samples_used, marched: st.samples_marched }))
     }
@@ -673,7 +700,8 @@ mod tests {
             }
             let mut wk = NerfWork { rays: rays.clone(), ..Default::default() };
             let mut rb = Pcg32::new(1, 2);
-            let n = march_in_waves(model, blocks, &mut rb, &mut wk);
+            let jitters: Vec<f32> = rays.iter().map(|_| rb.next_f32()).collect();
+            let n = march_in_waves(model, blocks, &jitters, &mut wk);
             wk.kept_off.push(wk.keep.len());
             let bits = |v: &[(f32, f32)]| v.iter().map(|(a, b)| (a.to_bits(), b.to_bits())).collect::<Vec<_>>();
             for (ri, w) in want.iter().enumerate() {

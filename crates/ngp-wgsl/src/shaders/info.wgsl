@@ -14,7 +14,8 @@ struct MarchInfo {
     kept: u32,
     marched: u32,
     kept_rays: u32,
-    _pad2: u32,
+    // A wave march: the step's first sample of the wave.
+    base: u32,
     kept_lo: u32,
     kept_hi: u32,
     marched_lo: u32,

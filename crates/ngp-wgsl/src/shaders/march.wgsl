@@ -17,6 +17,12 @@
 // Render rays (mode 1, the rays of the render cursor) instead run `count`,
 // `scan` and `fill` once a wave, each wave going on from the ray's march
 // state, and composite.wgsl's `wave` stops a ray once it is opaque.
+// Training rays of the occupancy sampler march in waves too (`waves` 1, as
+// the CPU trainer's march_in_waves): each wave `count`, `scan` (appending
+// to the step's samples), `fill`, a density pass over the wave's samples
+// and `wave_keep` (each ray's samples until its transmittance falls below
+// `min_t`; the ray stops there); then `kept_count`, `scan` and `gather`
+// put each ray's kept samples together for the field.
 
 struct MarchParams {
     n_rays: u32,
@@ -54,6 +60,14 @@ struct MarchParams {
     // The proposal sampler's fine samples per ray (N1 of the step; 0: not
     // the proposal sampler), their edges in `fine`.
     proposal_n: u32,
+    // Wave marches: this dispatch's wave, 1 when training rays march in
+    // waves (count and fill go on from the ray's march state, the scan
+    // appends to the step's samples), the waves of the march.
+    wave: u32,
+    waves: u32,
+    n_waves: u32,
+    // 1: jump empty blocks of the pyramid (`accel`) in one step.
+    blocks: u32,
     // The crop box: rows (m, b) of the map from the unit-cube frame onto
     // the box's [0, 1]^3 (crop::CropMap; every point to the centre: no crop).
     crop: array<vec4<f32>, 3>,
@@ -137,6 +151,16 @@ struct CellParams {
 // The proposal sampler's fine interval edges: per ray `proposal_n + 1`
 // values of the normalised ray coordinate s (proposal.wgsl writes them).
 @group(0) @binding(25) var<storage, read_write> fine: array<f32>;
+// Wave marches: the wave's sample positions, for its density pass (the
+// step's samples, wave after wave, are in positions and dtt from
+// `info.base`).
+@group(0) @binding(26) var<storage, read_write> positions_w: array<f32>;
+// Wave marches: per ray, its transmittance after the waves so far.
+@group(0) @binding(27) var<storage, read_write> trans: array<f32>;
+// Wave marches: per wave and ray, its kept samples (first, count).
+@group(0) @binding(28) var<storage, read_write> segs: array<u32>;
+// The occupancy grid's block pyramid (cells.wgsl `accel_base`).
+@group(0) @binding(29) var<storage, read> accel: array<u32>;
 
 // The rays of this batch that exist: render batches past the end of the
 // pixel range have fewer (or none); they count no samples.
@@ -387,15 +411,22 @@ fn s_to_t(s: f32, t0: f32, t1: f32) -> f32 {
     return t0 + s * (t1 - t0);
 }
 
-// Writes sample s: its field position, direction, dt and t.
+// Writes sample s: its field position, direction, dt and t. A wave's
+// sample s: its position for the density pass, then position, dt and t
+// after the step's earlier waves (`gather` takes the ray's direction).
 fn put_sample(s: u32, o: vec3<f32>, d: vec3<f32>, t: f32, dt: f32) {
     let q = sample_field(o + t * d);
-    for (var a = 0u; a < 3u; a += 1u) {
-        positions[s * 3u + a] = q[a];
-        dirs[s * 3u + a] = d[a];
+    var at = s;
+    if prm.waves != 0u {
+        at = info.base + s;
+        for (var a = 0u; a < 3u; a += 1u) { positions_w[s * 3u + a] = q[a]; }
     }
-    dtt[s * 2u] = dt;
-    dtt[s * 2u + 1u] = t;
+    for (var a = 0u; a < 3u; a += 1u) {
+        positions[at * 3u + a] = q[a];
+        if prm.waves == 0u { dirs[at * 3u + a] = d[a]; }
+    }
+    dtt[at * 2u] = dt;
+    dtt[at * 2u + 1u] = t;
 }
 
 // The uniform sampler (as sampler::sample_rays): `uniform_n` stratified
@@ -423,7 +454,7 @@ fn uniform_ray(r: u32, fill: bool, base: u32, limit: u32, state: f32, span: vec2
         n += 1u;
         j += 1u;
     }
-    if fill && prm.mode == 1u {
+    if fill && marches_on() {
         ray_geo[r * 8u + 7u] = select(f32(j), -1.0, j >= total);
     }
     return n;
@@ -513,13 +544,41 @@ fn proposal_ray(r: u32, fill: bool, base: u32, limit: u32, state: f32, span: vec
     return n;
 }
 
+// Whether rays go on from their march state (render rays, wave marches).
+fn marches_on() -> bool {
+    return prm.mode == 1u || prm.waves != 0u;
+}
+
+// The cell of p in cascade k (as occupancy::cell_xyz).
+fn cell_xyz(p: vec3<f32>, k: u32) -> vec3<u32> {
+    let lo = cascade_min(k);
+    let s = cell_size(k);
+    var c = vec3<u32>(0u);
+    for (var a = 0u; a < 3u; a += 1u) { c[a] = u32(clamp(i32((p[a] - lo) / s), 0, i32(GRID) - 1)); }
+    return c;
+}
+
+// With `blocks`, the level of the coarsest empty block of the pyramid
+// around empty point p of cascade k (as occupancy::Marcher::more); else 0.
+fn empty_level(p: vec3<f32>, k: u32) -> u32 {
+    if prm.blocks == 0u { return 0u; }
+    let c = cell_xyz(p, k);
+    var l = 0u;
+    while l < ACCEL_LEVELS {
+        let w = accel_word(l + 1u, k, c, prm.cascades);
+        if ((accel[w.x] >> w.y) & 1u) != 0u { break; }
+        l += 1u;
+    }
+    return l;
+}
+
 // Marches ray r (as occupancy::march); with `fill`, writes its first
 // `limit` samples from `base`. Returns the samples marched (at most limit).
 // Render rays (mode 1) march in waves of at most `max_samples` samples,
 // each going on where the last stopped (the march state in ray_geo): the
 // same samples as one march, waves summing to the CPU's cap.
 fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
-    let state = select(0.0, ray_geo[r * 8u + 7u], prm.mode == 1u);
+    let state = select(0.0, ray_geo[r * 8u + 7u], marches_on());
     if state < 0.0 { return 0u; }
     let o = vec3<f32>(ray_geo[r * 8u], ray_geo[r * 8u + 1u], ray_geo[r * 8u + 2u]);
     let d = vec3<f32>(ray_geo[r * 8u + 3u], ray_geo[r * 8u + 4u], ray_geo[r * 8u + 5u]);
@@ -546,9 +605,10 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
             n += 1u;
             t += dt;
         } else {
-            // Skip to where the ray leaves this cell, in whole steps.
+            // Skip to where the ray leaves this cell (or the coarsest empty
+            // block around it), in whole steps.
             let lo = cascade_min(k);
-            let cs = cell_size(k);
+            let cs = cell_size(k) * f32(1u << empty_level(p, k));
             var t_exit = 3.0e38;
             for (var a = 0u; a < 3u; a += 1u) {
                 if d[a] == 0.0 { continue; }
@@ -563,7 +623,7 @@ fn march_ray(r: u32, fill: bool, base: u32, limit: u32) -> u32 {
     }
     // A render ray's state after its wave's samples: done when it has
     // fewer than the wave's samples (`count` found no more) or left the box.
-    if fill && prm.mode == 1u {
+    if fill && marches_on() {
         let done = limit < prm.max_samples || !(t < t1);
         ray_geo[r * 8u + 7u] = select(t, -1.0, done);
     }
@@ -582,15 +642,26 @@ fn count(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: ve
     let n = march_ray(r, false, 0u, prm.max_samples);
     counts[r] = n;
     // A render ray with no samples left is done (fill skips it).
-    if n == 0u && prm.mode == 1u { ray_geo[r * 8u + 7u] = -1.0; }
+    if n == 0u && marches_on() { ray_geo[r * 8u + 7u] = -1.0; }
 }
 
 var<workgroup> kept_sh: atomic<u32>;
 var<workgroup> rays_sh: atomic<u32>;
 
+// Wave marches: a later wave's scan goes on after the step's earlier
+// waves (their samples, the room they left, the rays they kept).
+fn wave_after() -> bool {
+    return prm.waves != 0u && prm.wave > 0u;
+}
+
 @compute @workgroup_size(256)
 fn scan(@builtin(local_invocation_index) lid: u32) {
     let n = prm.n_rays;
+    // Where this scan's samples start among the step's (0 but in a wave march).
+    let base = select(0u, info.base + info.kept, wave_after());
+    let marched_before = select(0u, info.marched, wave_after());
+    let rays_before = select(n, info.kept_rays, wave_after());
+    let room = prm.capacity - min(base, prm.capacity);
     let per = (n + 255u) / 256u;
     let a = min(lid * per, n);
     let b = min(a + per, n);
@@ -610,13 +681,14 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
     var kept_rays = 0u;
     for (var i = a; i < b; i += 1u) {
         run += counts[i];
-        if run <= prm.capacity {
+        if run <= room {
             best = run;
             kept_rays += select(0u, 1u, i < live);
         }
     }
     atomicMax(&kept_sh, best);
     atomicAdd(&rays_sh, kept_rays);
+    // (Every thread has read `info` by now.)
     workgroupBarrier();
     let kept = atomicLoad(&kept_sh);
     run = scan_sh[lid] - s;
@@ -635,8 +707,10 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
         info.bwd_y = 1u;
         info.bwd_z = 1u;
         info.kept = kept;
-        info.marched = scan_sh[255];
-        info.kept_rays = atomicLoad(&rays_sh);
+        info.base = base;
+        // A wave march: the step's marched samples, and the rays no wave dropped.
+        info.marched = marched_before + scan_sh[255];
+        info.kept_rays = min(rays_before, atomicLoad(&rays_sh));
         // Running totals (lo, hi) of kept and of marched samples.
         let lo = info.kept_lo + kept;
         info.kept_hi += select(0u, 1u, lo < kept);
@@ -660,6 +734,68 @@ fn fill(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let a = offsets[r];
     let b = offsets[r + 1u];
     if b > a { march_ray(r, true, a, b - a); }
+}
+
+// Wave marches, after a wave's density pass: ray r keeps its wave samples
+// while its transmittance is at least `min_t` (as the CPU trainer's
+// march_in_waves); once it falls below, the ray stops.
+@compute @workgroup_size(64)
+fn wave_keep(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    let a = offsets[r];
+    let b = offsets[r + 1u];
+    var tr = select(1.0, trans[r], prm.wave > 0u);
+    var k = 0u;
+    for (var i = a; i < b; i += 1u) {
+        if tr < prm.min_t { break; }
+        let sigma = exp(min(dens[i * prm.dens_stride], MAX_LOG_DENSITY));
+        tr *= exp(-sigma * dtt[(info.base + i) * 2u]);
+        k += 1u;
+    }
+    trans[r] = tr;
+    if tr < prm.min_t { ray_geo[r * 8u + 7u] = -1.0; }
+    let g = (prm.wave * prm.n_rays + r) * 2u;
+    segs[g] = info.base + a;
+    segs[g + 1u] = k;
+}
+
+// Wave marches: each ray's kept samples over the waves.
+@compute @workgroup_size(64)
+fn kept_count(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    var k = 0u;
+    for (var w = 0u; w < prm.n_waves; w += 1u) { k += segs[(w * prm.n_rays + r) * 2u + 1u]; }
+    counts[r] = k;
+}
+
+// Wave marches: each ray's kept samples, wave after wave, into the
+// compacted buffers (as many as the compaction's scan kept).
+@compute @workgroup_size(64)
+fn gather(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_index) lid: u32) {
+    let r = thread_index(wid, nwg, lid, 64u);
+    if r >= prm.n_rays { return; }
+    let c = offsets_c[r];
+    let n = offsets_c[r + 1u] - c;
+    var j = 0u;
+    for (var w = 0u; w < prm.n_waves; w += 1u) {
+        let g = (w * prm.n_rays + r) * 2u;
+        let first = segs[g];
+        for (var i = 0u; i < segs[g + 1u] && j < n; i += 1u) {
+            let s = first + i;
+            for (var k = 0u; k < 3u; k += 1u) {
+                positions_c[(c + j) * 3u + k] = positions[s * 3u + k];
+                dirs_c[(c + j) * 3u + k] = ray_geo[r * 8u + 3u + k];
+            }
+            dtt_c[(c + j) * 2u] = dtt[s * 2u];
+            dtt_c[(c + j) * 2u + 1u] = dtt[s * 2u + 1u];
+            j += 1u;
+        }
+    }
 }
 
 // The r-th drawable occupied cell of cascade k (r below the cascade's

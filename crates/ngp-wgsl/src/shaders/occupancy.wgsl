@@ -8,7 +8,9 @@
 // start of an update that draws among occupied cells: per cascade the
 // prefix sums of the occupied cells an update may draw (march.wgsl's
 // `grid_cells` draws uniformly among them, as the CPU's
-// OccupancyGrid::update_cells).
+// OccupancyGrid::update_cells); and `accel_level`, once per level after
+// the bitfield: the block pyramid the march jumps empty space with
+// (cells.wgsl `accel_base`, as ngp_core::nerf::occupancy::MarchAccel).
 
 struct OccParams {
     n_cells: u32,
@@ -40,6 +42,18 @@ struct OccParams {
 // Per cascade, CASCADE_WORDS + 1 words: before each bitfield word, the
 // drawable occupied cells of the cascade's earlier words; last, their total.
 @group(0) @binding(7) var<storage, read_write> prefix: array<u32>;
+
+// One level of the block pyramid: `level` (1..=ACCEL_LEVELS) from the
+// level below it (the bitfield for level 1).
+struct AccelParams {
+    level: u32,
+    cascades: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(8) var<uniform> aprm: AccelParams;
+@group(0) @binding(9) var<storage, read_write> accel: array<u32>;
 
 var<workgroup> sums: array<f32, 256>;
 
@@ -135,4 +149,41 @@ fn occupied_prefix(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocat
         run += drawable_count(k, first + j);
     }
     if lid == 255u { prefix[out + CASCADE_WORDS] = run; }
+}
+
+// Word j of the rows of level l (the bitfield at level 0).
+fn pyramid_word(l: u32, j: u32) -> u32 {
+    if l == 0u { return bits[j]; }
+    return accel[accel_base(l, aprm.cascades) + j];
+}
+
+// One word of level `aprm.level` a thread: 32 blocks of a row, each the OR
+// of its 8 halves one level down (pairs of bits of 4 finer rows).
+@compute @workgroup_size(64)
+fn accel_level(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let i = thread_index(wid, nwg, lid, 64u);
+    let l = aprm.level;
+    let s = accel_side(l);
+    let wpr = accel_row_words(l);
+    if i >= aprm.cascades * s * s * wpr { return; }
+    let wx = i % wpr;
+    let row = i / wpr;
+    let k = row / (s * s);
+    let y = row % s;
+    let z = (row / s) % s;
+    let fs = 2u * s;
+    let fine = accel_row_words(l - 1u);
+    var lo = 0u;
+    var hi = 0u;
+    for (var q = 0u; q < 4u; q += 1u) {
+        let frow = k * fs * fs + (2u * y + (q & 1u)) + fs * (2u * z + (q >> 1u));
+        if fine >= 2u {
+            lo |= pyramid_word(l - 1u, frow * fine + 2u * wx);
+            hi |= pyramid_word(l - 1u, frow * fine + 2u * wx + 1u);
+        } else {
+            lo |= pyramid_word(l - 1u, frow);
+        }
+    }
+    accel[accel_base(l, aprm.cascades) + i] = even_bits(lo | (lo >> 1u)) | (even_bits(hi | (hi >> 1u)) << 16u);
 }
