@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use ngp_core::progress::Budget;
+use ngp::core::progress::Budget;
 use serde::Serialize;
 
 use crate::ensure_parent;
@@ -77,8 +77,8 @@ impl FieldArgs {
     /// NeRF grid (T=2^19, N 16..2048; L=16, F=2 unless `--grid` says
     /// otherwise) on the cubic or simplex lattice. The name is the
     /// encoding's, with the shape when it is not 16x2.
-    pub fn grids(&self) -> Result<Vec<(String, ngp_core::config::HashGridConfig)>> {
-        use ngp_core::config::{HashGridConfig, Lattice};
+    pub fn grids(&self) -> Result<Vec<(String, ngp::core::config::HashGridConfig)>> {
+        use ngp::core::config::{HashGridConfig, Lattice};
         let mut grids = Vec::new();
         for e in &self.encoding {
             let lattice = match e.as_str() {
@@ -130,7 +130,7 @@ pub const COUNTED_STEPS: u32 = 16;
 pub struct PerStep(serde_json::Map<String, serde_json::Value>);
 
 impl PerStep {
-    /// The counts per step (from `ngp_wgsl::per_step_counts` or `ngp::Trainer::per_step`).
+    /// The counts per step (from `ngp::gpu::per_step_counts` or `ngp::Trainer::per_step`).
     pub fn of(per: [(&'static str, f64); 6]) -> Self {
         Self(per.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect())
     }
@@ -181,10 +181,10 @@ fn field(a: FieldArgs) -> Result<()> {
     for &b in &a.batch {
         // Trial t of every encoding before trial t + 1 of any: the machine's
         // drift falls on all of them alike.
-        let mut runs: Vec<Vec<ngp_core::bench::FieldBench>> = vec![Vec::new(); grids.len()];
+        let mut runs: Vec<Vec<ngp::core::bench::FieldBench>> = vec![Vec::new(); grids.len()];
         for _ in 0..a.trials.max(1) {
             for (g, (_, grid)) in grids.iter().enumerate() {
-                runs[g].push(ngp_core::bench::bench_nerf_field(grid, b, a.seconds));
+                runs[g].push(ngp::core::bench::bench_nerf_field(grid, b, a.seconds));
             }
         }
         for ((name, _), runs) in grids.iter().zip(runs) {
@@ -239,7 +239,7 @@ fn image(a: ImageArgs) -> Result<()> {
     let gpu = a.train.device.pick()?;
     let storage = match &gpu {
         Some(ctx) => a.train.device.storage(ctx)?,
-        None => ngp_wgsl::shaders::Storage::F32,
+        None => ngp::gpu::shaders::Storage::F32,
     };
     let target = load_target(&a.image)?;
     let cfg = image_config(&a.train)?;
@@ -270,7 +270,7 @@ fn image(a: ImageArgs) -> Result<()> {
     if let Some(p) = &per_step {
         println!("{}", p.line());
     }
-    let peak = ngp_core::mem::peak_rss_bytes();
+    let peak = ngp::core::mem::peak_rss_bytes();
     if let Some(b) = peak {
         println!("peak memory {}", crate::fmt_bytes(b));
     }
@@ -287,7 +287,7 @@ fn image(a: ImageArgs) -> Result<()> {
     write_json(a.json, &r)
 }
 
-fn t_mean(img: &ngp_core::image_io::LinearImage) -> f64 {
+fn t_mean(img: &ngp::core::image_io::LinearImage) -> f64 {
     img.data.iter().map(|&v| v as f64).sum::<f64>() / img.data.len() as f64
 }
 

@@ -7,18 +7,18 @@
 //! device (nothing read back but the render's counters, once a frame), timed to the
 //! device's completion. Presenting the window is not included.
 
-use ngp_core::nerf::render::{RenderOut, RenderQuality};
+use ngp::core::nerf::render::{RenderOut, RenderQuality};
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use ngp_core::nerf::camera::ray;
-use ngp_core::nerf::model::NerfModel;
-use ngp_core::snapshot::Snapshot;
+use ngp::core::nerf::camera::ray;
+use ngp::core::nerf::model::NerfModel;
+use ngp::core::snapshot::Snapshot;
+use ngp::gpu::display::{DisplayMode, GpuDisplay, GpuImage};
+use ngp::gpu::nerf_train::GpuNerfModel;
 use ngp_viewer::camera::{OrbitCamera, UpAxis};
-use ngp_wgsl::display::{DisplayMode, GpuDisplay, GpuImage};
-use ngp_wgsl::nerf_train::GpuNerfModel;
 use serde::Serialize;
 
 use crate::bench::write_json;

@@ -13,9 +13,9 @@ use std::time::Instant;
 
 use anyhow::Result;
 use ngp::Trainer;
-use ngp_core::metrics::psnr;
-use ngp_core::nerf::model::RenderedView;
-use ngp_core::nerf::scene::{Intrinsics, Scene};
+use ngp::core::metrics::psnr;
+use ngp::core::nerf::model::RenderedView;
+use ngp::core::nerf::scene::{Intrinsics, Scene};
 
 /// A closing view never waits for less than this, however short the training.
 pub const MIN_VIEW_SECONDS: f64 = 10.0;

@@ -9,9 +9,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
-use ngp_core::nerf::colmap::write::{Encoding, write_model};
-use ngp_core::nerf::colmap::{MODEL_DIRS, model_of_scene};
-use ngp_core::nerf::scene::{Scene, SceneFormat, detect, transforms_path};
+use ngp::core::nerf::colmap::write::{Encoding, write_model};
+use ngp::core::nerf::colmap::{MODEL_DIRS, model_of_scene};
+use ngp::core::nerf::scene::{Scene, SceneFormat, detect, transforms_path};
 
 /// Points per side of the lattice written as `points3D`.
 pub const LATTICE: usize = 10;

@@ -3,8 +3,8 @@
 //! `eval` and `export` take it over the snapshot's own.
 
 use anyhow::{Result, bail};
-use ngp_core::nerf::crop::CropBox;
-use ngp_core::nerf::model::NerfModel;
+use ngp::core::nerf::crop::CropBox;
+use ngp::core::nerf::model::NerfModel;
 
 #[derive(clap::Args, Clone, Default)]
 pub struct CropArgs {

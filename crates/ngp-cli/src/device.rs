@@ -5,10 +5,10 @@
 
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
-use ngp_core::image_io::{LinearImage, linear_to_srgb, psnr};
-use ngp_core::image_trainer::ImageModel;
-use ngp_wgsl::GpuContext;
-use ngp_wgsl::shaders::Storage;
+use ngp::core::image_io::{LinearImage, linear_to_srgb, psnr};
+use ngp::core::image_trainer::ImageModel;
+use ngp::gpu::GpuContext;
+use ngp::gpu::shaders::Storage;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
 pub enum Device {
@@ -90,7 +90,7 @@ pub fn psnr_both(img: &LinearImage, target: &LinearImage) -> (f64, f64) {
 
 /// `ngp render` of an image snapshot on the GPU.
 pub fn render_image(ctx: &GpuContext, d: &DeviceArgs, model: &ImageModel, w: u32, h: u32) -> Result<LinearImage> {
-    Ok(ngp_wgsl::image::render_model(ctx, model, w, h, d.storage(ctx)?)?)
+    Ok(ngp::gpu::image::render_model(ctx, model, w, h, d.storage(ctx)?)?)
 }
 
 /// `ngp bench field --device gpu`: the standard NeRF field on the GPU, and
@@ -98,7 +98,7 @@ pub fn render_image(ctx: &GpuContext, d: &DeviceArgs, model: &ImageModel, w: u32
 pub fn bench_field(
     ctx: &GpuContext,
     a: &crate::bench::FieldArgs,
-    grids: &[(String, ngp_core::config::HashGridConfig)],
+    grids: &[(String, ngp::core::config::HashGridConfig)],
 ) -> Result<()> {
     let storage = a.device.storage(ctx)?;
     println!("standard NeRF field: grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3");
@@ -122,8 +122,8 @@ pub fn bench_field(
         for (name, grid) in grids {
             let (mut gt, mut gi, mut ct, mut ci) = (vec![], vec![], vec![], vec![]);
             for _ in 0..a.trials.max(1) {
-                let g = ngp_wgsl::bench::bench_nerf_field_gpu(ctx, grid, b, a.seconds, storage)?;
-                let c = ngp_core::bench::bench_nerf_field(grid, b, a.seconds);
+                let g = ngp::gpu::bench::bench_nerf_field_gpu(ctx, grid, b, a.seconds, storage)?;
+                let c = ngp::core::bench::bench_nerf_field(grid, b, a.seconds);
                 gt.push(g.train_samples_per_sec);
                 gi.push(g.inference_samples_per_sec);
                 ct.push(c.train_samples_per_sec);

@@ -8,11 +8,11 @@ use std::time::Instant;
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use ngp_core::nerf::model::NerfModel;
-use ngp_core::nerf::points::{PointCloud, PointOptions, silhouette_fraction, view_points};
-use ngp_core::nerf::scene::{LoadOptions, Scene};
-use ngp_core::sdf::SdfModel;
-use ngp_core::snapshot::Snapshot;
+use ngp::core::nerf::model::NerfModel;
+use ngp::core::nerf::points::{PointCloud, PointOptions, silhouette_fraction, view_points};
+use ngp::core::nerf::scene::{LoadOptions, Scene};
+use ngp::core::sdf::SdfModel;
+use ngp::core::snapshot::Snapshot;
 use serde::Serialize;
 
 use crate::ensure_parent;
@@ -47,7 +47,7 @@ pub struct ExportArgs {
     #[arg(long, default_value_t = 256)]
     pub resolution: usize,
     /// NeRF: density threshold of the surface (instant-ngp's 2.5).
-    #[arg(long, default_value_t = ngp_core::nerf::export::DEFAULT_THRESHOLD)]
+    #[arg(long, default_value_t = ngp::core::nerf::export::DEFAULT_THRESHOLD)]
     pub threshold: f32,
     /// Write unit-cube coordinates instead of the scene's own (a NeRF's
     /// transforms or COLMAP frame; an SDF's source mesh).
@@ -91,7 +91,7 @@ fn mesh(a: &ExportArgs, out: &Path) -> Result<()> {
             let model = SdfModel::from_snapshot(&snap, &a.snapshot)?;
             match a.device.pick()? {
                 Some(ctx) => {
-                    let gpu = ngp_wgsl::export::GpuSdfField::new(&ctx, &model)?;
+                    let gpu = ngp::gpu::export::GpuSdfField::new(&ctx, &model)?;
                     on = "the GPU";
                     model.extract_mesh_on(&gpu, a.resolution, !a.unit_cube)?
                 }
@@ -104,14 +104,14 @@ fn mesh(a: &ExportArgs, out: &Path) -> Result<()> {
             let (res, thr) = (a.resolution, a.threshold);
             let mut m = match crate::nerf_backend::nerf_device(&a.device, &model.config)? {
                 Some(ctx) => {
-                    let gpu = ngp_wgsl::export::GpuNerfPoints::new(&ctx, &model)?;
+                    let gpu = ngp::gpu::export::GpuNerfPoints::new(&ctx, &model)?;
                     on = "the GPU";
-                    ngp_core::nerf::export::extract_mesh_on(&model, &gpu, res, thr)?
+                    ngp::core::nerf::export::extract_mesh_on(&model, &gpu, res, thr)?
                 }
-                None => ngp_core::nerf::export::extract_mesh(&model, res, thr)?,
+                None => ngp::core::nerf::export::extract_mesh(&model, res, thr)?,
             };
             if !a.unit_cube {
-                ngp_core::nerf::export::mesh_to_source(&mut m, &model.frame);
+                ngp::core::nerf::export::mesh_to_source(&mut m, &model.frame);
             }
             m
         }
@@ -202,7 +202,7 @@ fn points(a: &ExportArgs, out: &Path) -> Result<()> {
         } else {
             *k0
         };
-        let view = renderer.render(f, &k, bg, ngp_core::nerf::occupancy::MIN_TRANSMITTANCE)?;
+        let view = renderer.render(f, &k, bg, ngp::core::nerf::occupancy::MIN_TRANSMITTANCE)?;
         view_points(f, &k, &view, model.frame.scale, a.min_opacity, &mut cloud);
         bar.inc(1);
     }
@@ -226,7 +226,7 @@ fn points(a: &ExportArgs, out: &Path) -> Result<()> {
         );
     }
     match crate::nerf_backend::nerf_device(&a.device, &model.config)? {
-        Some(ctx) => cloud.estimate_normals(&model, &ngp_wgsl::export::GpuNerfPoints::new(&ctx, &model)?)?,
+        Some(ctx) => cloud.estimate_normals(&model, &ngp::gpu::export::GpuNerfPoints::new(&ctx, &model)?)?,
         None => cloud.estimate_normals(&model, &model)?,
     }
     let silhouette = silhouette_fraction(&cloud, &scene);

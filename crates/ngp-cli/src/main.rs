@@ -76,7 +76,7 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     // SAFETY: no other thread exists yet.
-    unsafe { ngp_wgsl::quiet_vulkan_layers() };
+    unsafe { ngp::gpu::quiet_vulkan_layers() };
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("NGP_LOG").unwrap_or_else(|_| "warn".into()))
         .with_writer(std::io::stderr)
@@ -141,19 +141,19 @@ struct EvalArgs {
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
-    let snap = ngp_core::snapshot::Snapshot::load(&a.snapshot)?;
+    let snap = ngp::core::snapshot::Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "sdf" {
         a.crop.refuse("SDF snapshots")?;
         a.device.cpu_only("SDF evaluation")?;
-        let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
+        let model = ngp::core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         if !(8..=2048).contains(&a.resolution) {
             anyhow::bail!("--resolution must be in 8..=2048, got {}", a.resolution);
         }
         return sdf::eval(&a.snapshot, &model, &a.dir, a.resolution, a.json);
     }
-    let mut model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+    let mut model = ngp::core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
     a.crop.apply(&mut model)?;
-    let load = ngp_core::nerf::scene::LoadOptions {
+    let load = ngp::core::nerf::scene::LoadOptions {
         skip_missing_images: a.skip_missing_images,
         downscale: a.downscale,
         aabb_scale: None,
@@ -194,9 +194,9 @@ struct SynthArgs {
 }
 
 fn synth(a: SynthArgs) -> anyhow::Result<()> {
-    use ngp_core::synth::{SynthOptions, SynthScene, write_scene};
+    use ngp::core::synth::{SynthOptions, SynthScene, write_scene};
     a.device.cpu_only("Synthetic rendering")?;
-    let meshes = a.mesh.iter().map(|p| ngp_core::mesh::Mesh::load(p)).collect::<Result<Vec<_>, _>>()?;
+    let meshes = a.mesh.iter().map(|p| ngp::core::mesh::Mesh::load(p)).collect::<Result<Vec<_>, _>>()?;
     if meshes.is_empty() && a.boxes == 0 {
         anyhow::bail!("nothing to render: give --mesh FILE and/or --boxes N");
     }
@@ -231,7 +231,7 @@ fn synth(a: SynthArgs) -> anyhow::Result<()> {
 }
 
 fn devices() -> anyhow::Result<()> {
-    let list = ngp_wgsl::adapters();
+    let list = ngp::gpu::adapters();
     if list.is_empty() {
         println!("no GPU adapter found (the CPU path is always available)");
     }
@@ -258,7 +258,7 @@ pub fn check_render_size(w: u32, h: u32, bytes_per_pixel: u64) -> anyhow::Result
     if w == 0 || h == 0 || w > MAX_RENDER_SIDE || h > MAX_RENDER_SIDE {
         anyhow::bail!("render size {w}x{h} is out of range (1..={MAX_RENDER_SIDE} a side)");
     }
-    ngp_core::mem::check_fits(&format!("a {w}x{h} render"), w as u64 * h as u64 * bytes_per_pixel)
+    ngp::core::mem::check_fits(&format!("a {w}x{h} render"), w as u64 * h as u64 * bytes_per_pixel)
         .map_err(anyhow::Error::msg)
 }
 

@@ -3,13 +3,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use ngp_core::image_io::LinearImage;
-use ngp_core::metrics::{psnr, ssim};
-use ngp_core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
-use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
-use ngp_core::nerf::scene::{Frame, Intrinsics, LoadOptions, Scene, SceneFormat, detect, transforms_path};
-use ngp_core::nerf::schedule::target_on_background;
-use ngp_core::progress::Budget;
+use ngp::core::image_io::LinearImage;
+use ngp::core::metrics::{psnr, ssim};
+use ngp::core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
+use ngp::core::nerf::occupancy::MIN_TRANSMITTANCE;
+use ngp::core::nerf::scene::{Frame, Intrinsics, LoadOptions, Scene, SceneFormat, detect, transforms_path};
+use ngp::core::nerf::schedule::target_on_background;
+use ngp::core::progress::Budget;
 use serde::Serialize;
 
 use crate::closing_view::{ClosingView, EvalBudget, ViewBound, scaled};
@@ -21,7 +21,7 @@ use ngp::Trainer;
 pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
     let mut cfg = NerfConfig::for_aabb_scale(aabb_scale);
     if let Some(p) = &a.config {
-        let v = ngp_core::config::read_json_file(p)?;
+        let v = ngp::core::config::read_json_file(p)?;
         cfg.apply_json(&v).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
     }
     if let Some(b) = a.batch {
@@ -35,7 +35,7 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
         Some(o) => bail!("unknown network {o:?} (split, single)"),
     }
     a.apply_grid(&mut cfg.encoding)?;
-    use ngp_core::nerf::sampler::{ProposalConfig, Sampler};
+    use ngp::core::nerf::sampler::{ProposalConfig, Sampler};
     let n = &a.samples;
     cfg.sampler = match a.sampler.as_deref() {
         None if n.is_empty() => cfg.sampler,
@@ -89,7 +89,7 @@ pub fn ground_truth(scene: &Scene, i: usize, bg: [f32; 3]) -> Vec<f32> {
 /// Writes sRGB values in [0,1] as an 8-bit PNG (atomically).
 pub fn save_srgb_png(path: &Path, w: u32, h: u32, rgb: &[f32]) -> Result<()> {
     // LinearImage::save encodes linear -> sRGB; decode first so the bytes are ours.
-    let lin: Vec<f32> = rgb.iter().map(|&c| ngp_core::image_io::srgb_to_linear(c.clamp(0.0, 1.0))).collect();
+    let lin: Vec<f32> = rgb.iter().map(|&c| ngp::core::image_io::srgb_to_linear(c.clamp(0.0, 1.0))).collect();
     LinearImage { width: w, height: h, data: lin }.save(path)?;
     Ok(())
 }
@@ -127,7 +127,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let backend = crate::nerf_backend::training_backend(&a.opts.device, &mut cfg, a.opts.batch_chosen())?;
     let mut model = NerfModel::new(cfg, frame, a.opts.seed)?;
     a.opts.crop.apply(&mut model)?;
-    let grid_params = ngp_core::grid::GridGeometry::count_params(&model.config.encoding, 3);
+    let grid_params = ngp::core::grid::GridGeometry::count_params(&model.config.encoding, 3);
     let budget = match (a.steps, a.seconds) {
         (None, None) => Budget::steps(2000),
         (s, t) => Budget { steps: s, seconds: t, stop: None },
@@ -135,7 +135,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
     let grid_kind = crate::train::grid_kind(&model.config.encoding);
-    let mut bound = ngp_core::nerf::health::BoundCheck::new(scene.aabb_scale);
+    let mut bound = ngp::core::nerf::health::BoundCheck::new(scene.aabb_scale);
     let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &backend)?;
     println!(
         "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
@@ -197,7 +197,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         closing.render_s
     );
     println!("wrote {} and {}", snap.display(), out_png.display());
-    let peak = ngp_core::mem::peak_rss_bytes();
+    let peak = ngp::core::mem::peak_rss_bytes();
     if let Some(b) = peak {
         println!("peak memory {}", fmt_bytes(b));
     }
@@ -322,8 +322,8 @@ type Views = Vec<(Frame, Intrinsics)>;
 fn file_views(t: &Path, model: &NerfModel, width: Option<u32>, height: Option<u32>) -> Result<(Views, Option<f32>)> {
     let text = std::fs::read_to_string(t).with_context(|| format!("{}: cannot read", t.display()))?;
     let json: Option<serde_json::Value> = serde_json::from_str(&text).ok();
-    let (frames, fps) = if json.as_ref().is_some_and(ngp_core::nerf::camera_path::is_camera_path) {
-        let p = ngp_core::nerf::camera_path::parse(&text, t, &model.frame)?;
+    let (frames, fps) = if json.as_ref().is_some_and(ngp::core::nerf::camera_path::is_camera_path) {
+        let p = ngp::core::nerf::camera_path::parse(&text, t, &model.frame)?;
         (p.views.into_iter().map(|(f, _)| f).collect::<Vec<_>>(), Some(p.fps))
     } else {
         let format = if t.file_name().is_some_and(|n| n == "transforms.json") {
@@ -479,7 +479,7 @@ fn score_view(
     };
     let gt = bound.ground_truth(&ground_truth(scene, i, bg), &f.intrinsics);
     let depth_rmse = match has_depth {
-        true => scene.load_depth(i)?.map(|d| ngp_core::metrics::depth_rmse(&v.depth, &d)),
+        true => scene.load_depth(i)?.map(|d| ngp::core::metrics::depth_rmse(&v.depth, &d)),
         false => None,
     };
     Ok(ViewScore {
@@ -699,7 +699,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
         points.push(pt);
     }
     let steps_per_sec = t.steps_taken() as f64 / done.max(1e-9);
-    let peak = ngp_core::mem::peak_rss_bytes();
+    let peak = ngp::core::mem::peak_rss_bytes();
     println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
     let per_step = t.per_step(crate::bench::COUNTED_STEPS)?.map(crate::bench::PerStep::of);
     if let Some(c) = &per_step {

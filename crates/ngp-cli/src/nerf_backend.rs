@@ -6,10 +6,10 @@
 
 use anyhow::{Result, bail};
 use ngp::backend::nerf_training_defaults;
+use ngp::core::nerf::model::{NerfConfig, NerfModel};
+use ngp::gpu::GpuContext;
+use ngp::gpu::shaders::Storage;
 use ngp::{Backend, NerfRenderer};
-use ngp_core::nerf::model::{NerfConfig, NerfModel};
-use ngp_wgsl::GpuContext;
-use ngp_wgsl::shaders::Storage;
 
 use crate::device::DeviceArgs;
 

@@ -7,12 +7,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ngp::Trainer;
-use ngp_core::config::SdfConfig;
-use ngp_core::mesh::Mesh;
-use ngp_core::progress::{Budget, Progress};
-use ngp_core::sdf::eval::{SurfaceMetrics, chamfer, iou};
-use ngp_core::sdf::render::{SdfView, orbit, render as trace};
-use ngp_core::sdf::{MeshTruth, SdfModel};
+use ngp::core::config::SdfConfig;
+use ngp::core::mesh::Mesh;
+use ngp::core::progress::{Budget, Progress};
+use ngp::core::sdf::eval::{SurfaceMetrics, chamfer, iou};
+use ngp::core::sdf::render::{SdfView, orbit, render as trace};
+use ngp::core::sdf::{MeshTruth, SdfModel};
 use serde::Serialize;
 
 use crate::fmt_bytes;
@@ -57,7 +57,7 @@ pub fn progress_message(p: &Progress) -> String {
 }
 
 /// The GPU to train an SDF on (`--device`), the Eikonal term included.
-fn sdf_device(o: &TrainOptions, _cfg: &SdfConfig) -> Result<Option<ngp_wgsl::context::GpuContext>> {
+fn sdf_device(o: &TrainOptions, _cfg: &SdfConfig) -> Result<Option<ngp::gpu::context::GpuContext>> {
     o.device.pick()
 }
 
@@ -106,7 +106,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     trace(&model, &cam, 512, 512).shaded.save(&render)?;
     println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", model.step);
     println!("wrote {} and {}", snap.display(), render.display());
-    if let Some(b) = ngp_core::mem::peak_rss_bytes() {
+    if let Some(b) = ngp::core::mem::peak_rss_bytes() {
         println!("peak memory {}", fmt_bytes(b));
     }
     Ok(())
@@ -256,7 +256,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     let te = Instant::now();
     let m = model.extract_mesh(a.export_resolution, true)?;
     let export_seconds = te.elapsed().as_secs_f64();
-    let peak = ngp_core::mem::peak_rss_bytes();
+    let peak = ngp::core::mem::peak_rss_bytes();
     println!(
         "{:.0}k samples/s; marching cubes at {}^3 with normals in {export_seconds:.2} s ({} triangles); peak memory {}",
         samples_per_sec / 1e3,

@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use ngp_core::config::{ImageConfig, Loss};
-use ngp_core::image_io::{ImageKind, LinearImage};
-use ngp_core::image_trainer::ImageModel;
-use ngp_core::progress::{Budget, Progress};
-use ngp_core::snapshot::Snapshot;
+use ngp::core::config::{ImageConfig, Loss};
+use ngp::core::image_io::{ImageKind, LinearImage};
+use ngp::core::image_trainer::ImageModel;
+use ngp::core::progress::{Budget, Progress};
+use ngp::core::snapshot::Snapshot;
 
 use crate::interrupt::OutDir;
 use crate::{default_out, ensure_parent, fmt_bytes};
@@ -110,8 +110,8 @@ impl TrainOptions {
     }
 
     /// How the scene folder is read.
-    pub fn load_options(&self) -> ngp_core::nerf::scene::LoadOptions {
-        ngp_core::nerf::scene::LoadOptions {
+    pub fn load_options(&self) -> ngp::core::nerf::scene::LoadOptions {
+        ngp::core::nerf::scene::LoadOptions {
             skip_missing_images: self.skip_missing_images,
             downscale: self.downscale,
             aabb_scale: self.aabb_scale,
@@ -119,7 +119,7 @@ impl TrainOptions {
     }
 
     /// Applies `--lr`, `--grid-lr` and `--loss`.
-    pub fn apply_optimizer(&self, adam: &mut ngp_core::config::AdamConfig, loss: &mut Loss) -> Result<()> {
+    pub fn apply_optimizer(&self, adam: &mut ngp::core::config::AdamConfig, loss: &mut Loss) -> Result<()> {
         if let Some(lr) = self.lr {
             adam.learning_rate = lr;
             adam.grid_learning_rate = lr;
@@ -136,7 +136,7 @@ impl TrainOptions {
     }
 
     /// Applies `--ema` (in [0, 1)).
-    pub fn apply_ema(&self, adam: &mut ngp_core::config::AdamConfig) -> Result<()> {
+    pub fn apply_ema(&self, adam: &mut ngp::core::config::AdamConfig) -> Result<()> {
         if let Some(e) = self.ema {
             if !(0.0..1.0).contains(&e) {
                 bail!("--ema must be in [0, 1) (0: off), got {e}");
@@ -147,11 +147,11 @@ impl TrainOptions {
     }
 
     /// Applies `--encoding` and `--max-resolution` to a grid configuration.
-    pub fn apply_grid(&self, g: &mut ngp_core::config::HashGridConfig) -> Result<()> {
+    pub fn apply_grid(&self, g: &mut ngp::core::config::HashGridConfig) -> Result<()> {
         match self.encoding.as_deref() {
             None | Some("hash") => {}
             Some("dense") => g.hashed = false,
-            Some("simplex") => g.lattice = ngp_core::config::Lattice::Simplex,
+            Some("simplex") => g.lattice = ngp::core::config::Lattice::Simplex,
             Some(o) => bail!("unknown encoding {o:?} (hash, dense, simplex)"),
         }
         if let Some((levels, features)) = self.grid {
@@ -162,7 +162,7 @@ impl TrainOptions {
                 bail!("--max-resolution must be at least the base resolution {}", g.base_resolution);
             }
             let (hashed, lattice) = (g.hashed, g.lattice);
-            *g = ngp_core::config::HashGridConfig::with_max_resolution(
+            *g = ngp::core::config::HashGridConfig::with_max_resolution(
                 g.n_levels,
                 g.n_features_per_level,
                 g.log2_hashmap_size,
@@ -181,7 +181,7 @@ pub fn parse_grid_shape(s: &str) -> std::result::Result<(u32, u32), String> {
     let (l, f) = s.split_once(['x', 'X']).ok_or_else(bad)?;
     let (l, f) = (l.trim().parse::<u32>().map_err(|_| bad())?, f.trim().parse::<u32>().map_err(|_| bad())?);
     // The grid's own rule on levels and features.
-    ngp_core::config::HashGridConfig::nerf(1.0).with_levels(l, f).validate().map_err(|e| format!("{s:?}: {e}"))?;
+    ngp::core::config::HashGridConfig::nerf(1.0).with_levels(l, f).validate().map_err(|e| format!("{s:?}: {e}"))?;
     Ok((l, f))
 }
 
@@ -221,9 +221,9 @@ pub struct TrainArgs {
 }
 
 /// What a grid is called in the CLI's reports: `hash`, `dense` or `simplex`.
-pub fn grid_kind(g: &ngp_core::config::HashGridConfig) -> &'static str {
+pub fn grid_kind(g: &ngp::core::config::HashGridConfig) -> &'static str {
     match (g.lattice, g.hashed) {
-        (ngp_core::config::Lattice::Simplex, _) => "simplex",
+        (ngp::core::config::Lattice::Simplex, _) => "simplex",
         (_, true) => "hash",
         (_, false) => "dense",
     }
@@ -337,7 +337,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             let storage = a.opts.device.storage(&ctx)?;
             (ngp::Backend::Gpu(ctx), storage)
         }
-        None => (ngp::Backend::Cpu, ngp_wgsl::shaders::Storage::F32),
+        None => (ngp::Backend::Cpu, ngp::gpu::shaders::Storage::F32),
     };
     let (batch, kind) = (cfg.batch_size, grid_kind(&cfg.encoding));
     let mut t = ngp::Trainer::image(cfg, &target, a.opts.seed, &backend, storage)?;
@@ -361,7 +361,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     img.save(&render)?;
     println!("trained {steps} steps; PSNR of the full image {psnr:.2} dB linear, {psnr_srgb:.2} dB sRGB");
     println!("wrote {} and {}", snap.display(), render.display());
-    if let Some(b) = ngp_core::mem::peak_rss_bytes() {
+    if let Some(b) = ngp::core::mem::peak_rss_bytes() {
         println!("peak memory {}", fmt_bytes(b));
     }
     Ok(())
@@ -417,14 +417,14 @@ pub fn render(a: RenderArgs) -> Result<()> {
     }
     if snap.header.kind == "sdf" {
         a.device.cpu_only("SDF rendering")?;
-        let model = ngp_core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
+        let model = ngp::core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         let (w, h) = (a.width.unwrap_or(512), a.height.unwrap_or(a.width.unwrap_or(512)));
         // Shaded and normal images in f32, and their PNGs.
         crate::check_render_size(w, h, 32)?;
         return crate::sdf::render(&model, a.orbit.unwrap_or(8), &required_out(&a)?, w, h);
     }
     if snap.header.kind == "nerf" {
-        let mut model = ngp_core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
+        let mut model = ngp::core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
         a.crop.apply(&mut model)?;
         return crate::nerf::render(crate::nerf::NerfRenderArgs {
             model: &model,

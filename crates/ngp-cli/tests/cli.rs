@@ -71,15 +71,15 @@ fn train_then_render_the_bundled_image() {
     assert_eq!((img.width(), img.height()), (100, 40));
     let exr = dir.path().join("x.exr");
     assert!(ngp(&["render", s(&snap), "--out", s(&exr), "--width", "64"]).status.success());
-    let e = ngp_core::image_io::LinearImage::load(&exr).unwrap();
+    let e = ngp::core::image_io::LinearImage::load(&exr).unwrap();
     assert_eq!((e.width, e.height), (64, 64));
 
     // The render resembles the target: compare at the native size.
-    let target = ngp_core::image_io::LinearImage::load(&asset()).unwrap();
+    let target = ngp::core::image_io::LinearImage::load(&asset()).unwrap();
     let full = dir.path().join("full.exr");
     assert!(ngp(&["render", s(&snap), "--out", s(&full)]).status.success());
-    let r = ngp_core::image_io::LinearImage::load(&full).unwrap();
-    assert!(ngp_core::image_io::psnr(&r.data, &target.data) > 20.0);
+    let r = ngp::core::image_io::LinearImage::load(&full).unwrap();
+    assert!(ngp::core::image_io::psnr(&r.data, &target.data) > 20.0);
 
     // bench view renders NeRF snapshots only: one error naming the file.
     assert_clean_error(&ngp(&["bench", "view", s(&snap), "--device", "cpu"]), "bench view renders NeRF snapshots");
@@ -239,7 +239,7 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v = image::open(views.join("orbit_001.png")).unwrap();
     assert_eq!((v.width(), v.height()), (48, 32));
-    let d = ngp_core::image_io::LinearImage::load(&views.join("orbit_001_depth.exr")).unwrap();
+    let d = ngp::core::image_io::LinearImage::load(&views.join("orbit_001_depth.exr")).unwrap();
     assert!(d.data.iter().any(|&x| x > 0.0), "depth is all zero");
     let o = ngp(&["render", s(&snap), "--transforms", s(&scene.join("transforms_test.json")), "--out", s(&views)]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -355,10 +355,10 @@ fn sdf_train_render_export_eval_on_the_bundled_mesh() {
             assert!(std::fs::metadata(&mesh).unwrap().len() > 1000);
             continue;
         }
-        let m = ngp_core::mesh::Mesh::load(&mesh).unwrap();
+        let m = ngp::core::mesh::Mesh::load(&mesh).unwrap();
         assert!(m.triangles.len() > 500, "{ext}: {} triangles", m.triangles.len());
-        assert_eq!(ngp_core::mesh::mcubes::edge_use_counts(&m).0, 0, "{ext}: open edges");
-        let src = ngp_core::mesh::Mesh::load(&knot()).unwrap().bounds();
+        assert_eq!(ngp::core::mesh::mcubes::edge_use_counts(&m).0, 0, "{ext}: open edges");
+        let src = ngp::core::mesh::Mesh::load(&knot()).unwrap().bounds();
         let b = m.bounds();
         assert!((b.min - src.min).abs().max_element() < 0.1 && (b.max - src.max).abs().max_element() < 0.1);
     }

@@ -44,7 +44,7 @@ fn a_crop_box_is_saved_by_training_and_respected_by_export_render_and_eval() {
     assert!(out.contains("crop box 0,-1.5,-1.5,1.5,1.5,1.5"), "{out}");
     let snap = run.join("snapshot.ngp");
     let model =
-        ngp_core::nerf::model::NerfModel::from_snapshot(&ngp_core::snapshot::Snapshot::load(&snap).unwrap(), &snap)
+        ngp::core::nerf::model::NerfModel::from_snapshot(&ngp::core::snapshot::Snapshot::load(&snap).unwrap(), &snap)
             .unwrap();
     assert_eq!(model.crop().unwrap().min, [0.0, -1.5, -1.5]);
 

@@ -18,17 +18,17 @@ fn s(p: &Path) -> &str {
 }
 
 fn have_gpu() -> bool {
-    if ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).is_ok() {
+    if ngp::gpu::GpuContext::new(ngp::gpu::AdapterPolicy::AllowSoftware).is_ok() {
         return true;
     }
-    assert!(!ngp_wgsl::require_gpu(), "NGP_REQUIRE_GPU=1 but no GPU adapter");
+    assert!(!ngp::gpu::require_gpu(), "NGP_REQUIRE_GPU=1 but no GPU adapter");
     eprintln!("skipping: no GPU adapter");
     false
 }
 
 /// Whether the adapter the tests get is a software one (lavapipe).
 fn software_adapter() -> bool {
-    ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).is_ok_and(|c| c.info.is_software)
+    ngp::gpu::GpuContext::new(ngp::gpu::AdapterPolicy::AllowSoftware).is_ok_and(|c| c.info.is_software)
 }
 
 fn ok(o: &Output) -> String {
@@ -73,15 +73,15 @@ fn image_train_render_and_bench_on_the_gpu() {
         let mut args = vec!["render", s(&snap), "--out", s(&p), "--width", "96", "--device", dev];
         args.extend_from_slice(extra);
         ok(&ngp(&args));
-        ngp_core::image_io::LinearImage::load(&p).unwrap()
+        ngp::core::image_io::LinearImage::load(&p).unwrap()
     };
     let (g, c) = (render("gpu", &[]), render("cpu", &[]));
     assert_eq!((g.width, g.height), (96, 96));
-    let same = ngp_core::image_io::psnr(&g.data, &c.data);
+    let same = ngp::core::image_io::psnr(&g.data, &c.data);
     assert!(same > 70.0, "GPU and CPU renders differ: PSNR {same} dB between them");
-    if ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).unwrap().features.f16 {
+    if ngp::gpu::GpuContext::new(ngp::gpu::AdapterPolicy::AllowSoftware).unwrap().features.f16 {
         let h = render("gpu", &["--f16"]);
-        let close = ngp_core::image_io::psnr(&h.data, &c.data);
+        let close = ngp::core::image_io::psnr(&h.data, &c.data);
         assert!(close > 40.0, "f16 render: PSNR {close} dB against the f32 CPU render");
     }
     // bench field on the GPU writes its figures, for both lattices.
@@ -220,7 +220,7 @@ fn gpu_divergence_stops_training_with_one_error() {
         "{err}"
     );
     let step: u32 = lines[0].split("at step ").nth(1).unwrap().split(':').next().unwrap().parse().unwrap();
-    assert!(step <= 2 * ngp_core::train::DIVERGENCE_CHECK_EVERY, "caught at step {step}");
+    assert!(step <= 2 * ngp::core::train::DIVERGENCE_CHECK_EVERY, "caught at step {step}");
     assert!(!out.exists(), "{out:?} left behind");
 }
 
@@ -325,15 +325,15 @@ fn nerf_train_render_and_eval_on_the_gpu() {
         args.extend_from_slice(&["--device", dev]);
         args.extend_from_slice(extra);
         ok(&ngp(&args));
-        ngp_core::image_io::LinearImage::load(&p.join("orbit_000.png")).unwrap()
+        ngp::core::image_io::LinearImage::load(&p.join("orbit_000.png")).unwrap()
     };
     let (g, c) = (render("gpu", &[]), render("cpu", &[]));
     assert_eq!((g.width, g.height), (40, 40));
-    let same = ngp_core::image_io::psnr(&g.data, &c.data);
+    let same = ngp::core::image_io::psnr(&g.data, &c.data);
     assert!(same > 40.0, "GPU and CPU renders of the snapshot differ: {same} dB");
-    if ngp_wgsl::GpuContext::new(ngp_wgsl::AdapterPolicy::AllowSoftware).unwrap().features.f16 {
+    if ngp::gpu::GpuContext::new(ngp::gpu::AdapterPolicy::AllowSoftware).unwrap().features.f16 {
         let h = render("gpu", &["--f16"]);
-        let close = ngp_core::image_io::psnr(&h.data, &c.data);
+        let close = ngp::core::image_io::psnr(&h.data, &c.data);
         assert!(close > 30.0, "f16 render: {close} dB against the f32 CPU render");
     }
     // NeRF training runs in f32: --f16 is refused with the reason.

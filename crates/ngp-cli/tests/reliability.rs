@@ -155,7 +155,7 @@ fn a_signal_writes_the_snapshot_and_exits_non_zero() {
         let line = err.lines().find(|l| l.starts_with("error: ")).unwrap_or_else(|| panic!("{err}"));
         assert!(line.contains("interrupted at step ") && line.contains(s(&snap)), "{err}");
         let step: u32 = line.split("at step ").nth(1).unwrap().split(';').next().unwrap().parse().unwrap();
-        let loaded = ngp_core::snapshot::Snapshot::load(&snap).unwrap();
+        let loaded = ngp::core::snapshot::Snapshot::load(&snap).unwrap();
         assert_eq!(loaded.header.step, step);
         assert!(step >= 1);
         assert!(!out.join("render.png").exists(), "an interrupted run renders nothing after it");

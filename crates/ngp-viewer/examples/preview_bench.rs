@@ -9,11 +9,11 @@
 //! `DUMP=PATH`: write the preview's colour, depth and opacity (f32s);
 //! `REF=PATH`: the same of an evaluation-quality render of the same rays.
 
-use ngp_core::nerf::render::{RenderOut, RenderQuality};
+use ngp::core::nerf::render::{RenderOut, RenderQuality};
 use std::time::Instant;
 
-use ngp_core::nerf::model::NerfModel;
-use ngp_core::snapshot::Snapshot;
+use ngp::core::nerf::model::NerfModel;
+use ngp::core::snapshot::Snapshot;
 use ngp_viewer::camera::{OrbitCamera, UpAxis};
 
 fn main() -> anyhow::Result<()> {
@@ -27,7 +27,7 @@ fn main() -> anyhow::Result<()> {
     let (f, k) = OrbitCamera::home(UpAxis::Z).nerf_view(w, h);
     let rays: Vec<_> = (0..h)
         .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .map(|(x, y)| ngp_core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
+        .map(|(x, y)| ngp::core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
         .collect();
     let n = rays.len();
     let bg = m.eval_background();

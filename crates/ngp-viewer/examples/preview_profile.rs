@@ -5,12 +5,12 @@
 //!
 //! cargo run --release -p ngp-viewer --example preview_profile -- DIR [STEPS...]
 
-use ngp_core::nerf::render::{RenderOut, RenderQuality};
+use ngp::core::nerf::render::{RenderOut, RenderQuality};
 use std::time::Instant;
 
-use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
-use ngp_core::nerf::scene::Scene;
-use ngp_core::nerf::trainer::NerfTrainer;
+use ngp::core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+use ngp::core::nerf::scene::Scene;
+use ngp::core::nerf::trainer::NerfTrainer;
 use ngp_viewer::camera::{OrbitCamera, UpAxis};
 
 fn main() -> anyhow::Result<()> {
@@ -55,7 +55,7 @@ fn main() -> anyhow::Result<()> {
         }
         let rays: Vec<_> = (0..h)
             .flat_map(|y| (0..w).map(move |x| (x, y)))
-            .map(|(x, y)| ngp_core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
+            .map(|(x, y)| ngp::core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
             .collect();
         let n = rays.len();
         let t0 = Instant::now();
@@ -77,7 +77,7 @@ fn main() -> anyhow::Result<()> {
                 RenderOut::of(&mut c, &mut d, &mut o),
             );
             let dt = t0.elapsed().as_secs_f64();
-            let psnr = reference.as_ref().map_or(f64::INFINITY, |r: &Vec<f32>| ngp_core::metrics::psnr(&c, r));
+            let psnr = reference.as_ref().map_or(f64::INFINITY, |r: &Vec<f32>| ngp::core::metrics::psnr(&c, r));
             println!(
                 "  at step {s}: {w}x{h} min_t {min_t} cone {cone:.4}: {:.0} ms, {:.1} samples/ray ({:.2} M samples/s), PSNR vs min_t 1e-4 and trained steps {psnr:.1} dB",
                 dt * 1e3,
@@ -92,7 +92,7 @@ fn main() -> anyhow::Result<()> {
     if repeat > 0 {
         let rays: Vec<_> = (0..h)
             .flat_map(|y| (0..w).map(move |x| (x, y)))
-            .map(|(x, y)| ngp_core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
+            .map(|(x, y)| ngp::core::nerf::camera::ray(&f, &k, x as f32 + 0.5, y as f32 + 0.5))
             .collect();
         let n = rays.len();
         let (mut c, mut d, mut o) = (vec![0f32; n * 3], vec![0f32; n], vec![0f32; n]);

@@ -10,7 +10,7 @@ use std::time::Instant;
 use eframe::{egui, egui_wgpu, wgpu};
 use egui::{Color32, Pos2, Rect, Sense, Stroke, Vec2};
 use glam::Vec3;
-use ngp_wgsl::GpuContext;
+use ngp::gpu::GpuContext;
 
 use crate::ViewArgs;
 use crate::camera::{FRUSTUM_EDGES, OrbitCamera, UpAxis, fov_y_deg, frustum};
@@ -146,7 +146,7 @@ pub struct App {
     /// The crop box editor (NeRF models).
     crop: crate::crop_editor::CropEditor,
     /// `--crop`: applied once a NeRF model is shown (`Some(None)`: `none`).
-    pending_crop: Option<Option<ngp_core::nerf::crop::CropBox>>,
+    pending_crop: Option<Option<ngp::core::nerf::crop::CropBox>>,
 }
 
 impl App {
@@ -189,7 +189,7 @@ impl App {
             pending_crop: None,
             args,
         };
-        match app.args.crop.as_deref().map(ngp_core::nerf::crop::CropBox::parse_option).transpose() {
+        match app.args.crop.as_deref().map(ngp::core::nerf::crop::CropBox::parse_option).transpose() {
             Ok(c) => app.pending_crop = c,
             Err(e) => app.errors.push(e.to_string()),
         }
@@ -416,9 +416,9 @@ impl App {
         let Some(s) = &self.session else { return };
         let sampler = match s.shared.latest().as_deref() {
             Some(crate::render::ViewModel::Nerf(m)) => match m.config.sampler {
-                ngp_core::nerf::sampler::Sampler::Occupancy => "occupancy grid",
-                ngp_core::nerf::sampler::Sampler::Uniform { .. } => "uniform",
-                ngp_core::nerf::sampler::Sampler::Proposal(_) => "proposal network",
+                ngp::core::nerf::sampler::Sampler::Occupancy => "occupancy grid",
+                ngp::core::nerf::sampler::Sampler::Uniform { .. } => "uniform",
+                ngp::core::nerf::sampler::Sampler::Proposal(_) => "proposal network",
             },
             _ => "—",
         };
@@ -438,7 +438,7 @@ impl App {
         ui.label(format!(
             "memory: {} resident, {} peak",
             fmt_bytes(current_rss_bytes()),
-            fmt_bytes(ngp_core::mem::peak_rss_bytes())
+            fmt_bytes(ngp::core::mem::peak_rss_bytes())
         ));
         let gpu_bytes = s.shared.gpu_bytes.load(Ordering::SeqCst);
         if gpu_bytes > 0 {
@@ -539,7 +539,7 @@ impl App {
                 Err(e) => self.errors.push(format!("--camera-path: {e}")),
             }
         }
-        let current = ngp_core::nerf::keyframes::Keyframe { c2w: self.camera.c2w(), fov_y_deg: self.camera.fov_y_deg };
+        let current = ngp::core::nerf::keyframes::Keyframe { c2w: self.camera.c2w(), fov_y_deg: self.camera.fov_y_deg };
         let shown = egui::CollapsingHeader::new("Camera path")
             .default_open(self.args.camera_path.is_some())
             .show(ui, |ui| self.path.ui(ui, current, Some(&frame), model.clone()))
@@ -578,7 +578,7 @@ impl App {
     }
 
     /// Moves the camera to a path pose.
-    fn show_pose(&mut self, k: &ngp_core::nerf::keyframes::Keyframe) {
+    fn show_pose(&mut self, k: &ngp::core::nerf::keyframes::Keyframe) {
         self.camera = OrbitCamera::from_c2w(&k.c2w, self.camera.up_axis, self.camera.target, k.fov_y_deg);
         self.last_motion = Some(Instant::now());
     }
@@ -821,8 +821,8 @@ impl App {
                 painter.line_segment([Pos2::new(p[0], p[1]) + o, Pos2::new(q[0], q[1]) + o], Stroke::new(width, c));
             }
         };
-        let path = ngp_core::nerf::keyframes::interpolate(keys, 32 * keys.len(), self.path.timing.constant_speed);
-        let pos = |k: &ngp_core::nerf::keyframes::Keyframe| Vec3::new(k.c2w[0][3], k.c2w[1][3], k.c2w[2][3]);
+        let path = ngp::core::nerf::keyframes::interpolate(keys, 32 * keys.len(), self.path.timing.constant_speed);
+        let pos = |k: &ngp::core::nerf::keyframes::Keyframe| Vec3::new(k.c2w[0][3], k.c2w[1][3], k.c2w[2][3]);
         for w2 in path.windows(2) {
             seg(pos(&w2[0]), pos(&w2[1]), Color32::from_rgb(80, 200, 255), 2.0);
         }

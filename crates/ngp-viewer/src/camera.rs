@@ -8,8 +8,8 @@
 //! style (columns right, up, back, position; the camera looks down -back).
 
 use glam::Vec3;
-use ngp_core::nerf::scene::{Frame, Intrinsics};
-use ngp_core::sdf::render::Camera as SdfCamera;
+use ngp::core::nerf::scene::{Frame, Intrinsics};
+use ngp::core::sdf::render::Camera as SdfCamera;
 
 /// Which world axis points up.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -225,7 +225,7 @@ pub const FRUSTUM_EDGES: [(usize, usize); 8] = [(0, 1), (0, 2), (0, 3), (0, 4), 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ngp_core::nerf::camera::ray;
+    use ngp::core::nerf::camera::ray;
 
     fn close(a: Vec3, b: Vec3, tol: f32) -> bool {
         (a - b).length() < tol

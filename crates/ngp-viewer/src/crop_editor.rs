@@ -5,8 +5,8 @@
 
 use egui::{Color32, Pos2, Rect, Stroke};
 use glam::Vec3;
-use ngp_core::nerf::crop::CropBox;
-use ngp_core::nerf::model::SceneFrame;
+use ngp::core::nerf::crop::CropBox;
+use ngp::core::nerf::model::SceneFrame;
 
 use crate::camera::OrbitCamera;
 

@@ -14,8 +14,8 @@ use std::sync::Arc;
 
 use eframe::egui_wgpu::{self, CallbackResources, CallbackTrait};
 use eframe::wgpu;
-use ngp_wgsl::display::GpuBlit;
-use ngp_wgsl::{AdapterPolicy, GpuContext};
+use ngp::gpu::display::GpuBlit;
+use ngp::gpu::{AdapterPolicy, GpuContext};
 
 /// `--device`: where a NeRF trains and renders.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -44,10 +44,10 @@ pub fn wgpu_options(device: ViewDevice) -> egui_wgpu::WgpuConfiguration {
         Some(Arc::new(|adapters: &[wgpu::Adapter], surface: Option<&wgpu::Surface<'_>>| {
             let usable: Vec<wgpu::Adapter> =
                 adapters.iter().filter(|a| surface.is_none_or(|s| a.is_surface_supported(s))).cloned().collect();
-            ngp_wgsl::pick_adapter(usable, AdapterPolicy::AllowSoftware).map_err(|e| e.to_string())
+            ngp::gpu::pick_adapter(usable, AdapterPolicy::AllowSoftware).map_err(|e| e.to_string())
         }));
     setup.device_descriptor = Arc::new(|adapter: &wgpu::Adapter| {
-        let mut d = ngp_wgsl::device_descriptor(adapter);
+        let mut d = ngp::gpu::device_descriptor(adapter);
         d.label = Some("ngp viewer (shared)");
         d
     });
@@ -67,7 +67,7 @@ pub fn gpu_path(device: ViewDevice, state: Option<&egui_wgpu::RenderState>) -> R
         };
     };
     let ctx = GpuContext::from_device(state.adapter.clone(), state.device.clone(), state.queue.clone());
-    if device == ViewDevice::Auto && ctx.info.is_software && !ngp_wgsl::require_gpu() {
+    if device == ViewDevice::Auto && ctx.info.is_software && !ngp::gpu::require_gpu() {
         return Ok(None);
     }
     let blit = GpuBlit::new(&ctx, state.target_format).map_err(|e| format!("GPU display: {e}"))?;

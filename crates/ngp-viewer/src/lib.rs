@@ -8,7 +8,7 @@
 //!
 //! The viewer holds UI only: training and rendering are the core's and
 //! ngp-wgsl's. The trainer reports through its typed
-//! [`ngp_core::progress::Progress`] stream (forwarded on a channel) and
+//! [`ngp::core::progress::Progress`] stream (forwarded on a channel) and
 //! publishes model copies into a "latest" slot; a render thread renders
 //! from that slot. On the CPU path the UI thread uploads finished images
 //! into an egui texture; on the GPU path ([`gpu`]: `--device auto` with a

@@ -10,6 +10,6 @@ struct Cli {
 
 fn main() -> anyhow::Result<()> {
     // SAFETY: no other thread exists yet.
-    unsafe { ngp_wgsl::quiet_vulkan_layers() };
+    unsafe { ngp::gpu::quiet_vulkan_layers() };
     ngp_viewer::run(Cli::parse().args)
 }

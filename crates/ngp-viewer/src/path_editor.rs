@@ -1,6 +1,6 @@
 //! The viewer's camera-path editor: keyframes taken from the current view,
 //! reordered and deleted, each with its field of view; a smooth path
-//! through them (`ngp_core::nerf::keyframes`: Catmull-Rom, optionally at
+//! through them (`ngp::core::nerf::keyframes`: Catmull-Rom, optionally at
 //! constant speed) played back in the window; saved and loaded as
 //! nerfstudio camera-path JSON, which `ngp render --camera-path FILE
 //! --video out.mp4` renders; "Render video" renders it from the window
@@ -12,8 +12,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use eframe::egui;
-use ngp_core::nerf::keyframes::{self, Keyframe, PathTiming};
-use ngp_core::nerf::model::SceneFrame;
+use ngp::core::nerf::keyframes::{self, Keyframe, PathTiming};
+use ngp::core::nerf::model::SceneFrame;
 
 /// The editor's state.
 pub struct PathEditor {
@@ -44,7 +44,7 @@ struct VideoJob {
 /// Renders `keys`' path with `model` (CPU) into `out` through ffmpeg,
 /// counting frames in `done`; stops early when `cancel` is set.
 fn render_video(
-    model: &ngp_core::nerf::model::NerfModel,
+    model: &ngp::core::nerf::model::NerfModel,
     keys: &[Keyframe],
     t: &PathTiming,
     size: (u32, u32),
@@ -60,9 +60,9 @@ fn render_video(
         if cancel.load(Ordering::SeqCst) {
             return Err("video cancelled; nothing written".into());
         }
-        let intr = ngp_core::nerf::scene::Intrinsics::pinhole(w, h, crate::camera::focal(h, k.fov_y_deg));
-        let frame = ngp_core::nerf::scene::Frame { name: format!("frame_{i:05}"), c2w: k.c2w, intrinsics: intr };
-        let view = model.render_view_with(&frame, &intr, bg, ngp_core::nerf::occupancy::MIN_TRANSMITTANCE);
+        let intr = ngp::core::nerf::scene::Intrinsics::pinhole(w, h, crate::camera::focal(h, k.fov_y_deg));
+        let frame = ngp::core::nerf::scene::Frame { name: format!("frame_{i:05}"), c2w: k.c2w, intrinsics: intr };
+        let view = model.render_view_with(&frame, &intr, bg, ngp::core::nerf::occupancy::MIN_TRANSMITTANCE);
         video.push(&view.rgb).map_err(|e| e.to_string())?;
         done.store(i as u64 + 1, Ordering::SeqCst);
     }
@@ -301,7 +301,7 @@ mod tests {
         let first = f.playback().unwrap();
         assert!((first.c2w[0][3] - 0.2).abs() < 1e-4, "{first:?}");
         // The file is a camera path `ngp render --camera-path` reads.
-        let p = ngp_core::nerf::camera_path::load(&file, &frame).unwrap();
+        let p = ngp::core::nerf::camera_path::load(&file, &frame).unwrap();
         assert_eq!(p.views.len(), 10);
     }
 
@@ -311,7 +311,7 @@ mod tests {
             assert!(std::env::var("NGP_REQUIRE_COLMAP").is_err(), "CI installs ffmpeg");
             return eprintln!("skipped: no ffmpeg");
         }
-        use ngp_core::nerf::model::{NerfConfig, NerfModel};
+        use ngp::core::nerf::model::{NerfConfig, NerfModel};
         let model = NerfModel::new(NerfConfig::for_aabb_scale(1.0), SceneFrame::default(), 0).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("v/path.mp4");

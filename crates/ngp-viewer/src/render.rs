@@ -1,7 +1,7 @@
 //! Turns a model + a view into display pixels by calling the core's
 //! renderers (CPU path). Only colour mapping of the outputs lives here.
 //! A NeRF view is rendered progressively ([`Chain`]): passes at strides
-//! 4, 2, 1 (ngp_core::progressive), each a complete image of the one model
+//! 4, 2, 1 (ngp::core::progressive), each a complete image of the one model
 //! version the chain started with, done in tiles of rays so the render
 //! thread can give the machine back between them.
 //!
@@ -10,20 +10,20 @@
 //! draws it with an `egui_wgpu` paint callback; [`nerf_camera`] is the
 //! camera both paths render.
 
-use ngp_core::nerf::render::{RenderOut, RenderQuality};
+use ngp::core::nerf::render::{RenderOut, RenderQuality};
 use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use ngp_core::image_io::{depth_rgba, linear_to_srgb, ramp, to_u8};
-use ngp_core::image_trainer::ImageModel;
-use ngp_core::nerf::camera::{Ray, ray};
-use ngp_core::nerf::model::NerfModel;
-use ngp_core::nerf::sampler::Sampler;
-use ngp_core::nerf::scene::{Frame, Intrinsics, Rgba8};
-use ngp_core::progressive::{Pass, gather, new_pixels, passes};
-use ngp_core::sdf::SdfModel;
-use ngp_core::snapshot::Snapshot;
+use ngp::core::image_io::{depth_rgba, linear_to_srgb, ramp, to_u8};
+use ngp::core::image_trainer::ImageModel;
+use ngp::core::nerf::camera::{Ray, ray};
+use ngp::core::nerf::model::NerfModel;
+use ngp::core::nerf::sampler::Sampler;
+use ngp::core::nerf::scene::{Frame, Intrinsics, Rgba8};
+use ngp::core::progressive::{Pass, gather, new_pixels, passes};
+use ngp::core::sdf::SdfModel;
+use ngp::core::snapshot::Snapshot;
 
 use crate::camera::{OrbitCamera, UpAxis};
 
@@ -97,7 +97,7 @@ impl ViewModel {
     /// Marching-cubes mesh of the model (SDF zero level set, NeRF density
     /// 2.5 within its crop box), in the scene's coordinates (as `ngp export`).
     pub fn export_mesh(&self, path: &Path, res: usize) -> Result<usize> {
-        use ngp_core::nerf::export::{DEFAULT_THRESHOLD, extract_mesh, mesh_to_source};
+        use ngp::core::nerf::export::{DEFAULT_THRESHOLD, extract_mesh, mesh_to_source};
         let mesh = match self {
             Self::Sdf(m) => m.extract_mesh(res, true)?,
             Self::Nerf(m) => {
@@ -368,7 +368,7 @@ impl Chain {
                 Rendered { width: p.width, height: p.height, rgba: linear_rgba(&img.data), step, note: None }
             }
             (ViewModel::Sdf(m), _) => {
-                let v = ngp_core::sdf::render::render(m, &self.spec.camera.sdf_camera(), p.width, p.height);
+                let v = ngp::core::sdf::render::render(m, &self.spec.camera.sdf_camera(), p.width, p.height);
                 let rgba = match self.spec.mode {
                     Mode::Normals => linear_rgba(&v.normals.data),
                     Mode::Depth => depth_rgba(&v.depth, |_| true),
@@ -417,7 +417,7 @@ fn nerf_image(
                     match exact.and_then(|i| views.images.get(i).map(|gt| (i, gt))) {
                         Some((i, gt)) => {
                             let gt = resample(gt, width, height, stride, bg);
-                            let psnr = ngp_core::metrics::psnr(&rgb, &gt);
+                            let psnr = ngp::core::metrics::psnr(&rgb, &gt);
                             let rgba = rgb
                                 .chunks_exact(3)
                                 .zip(gt.chunks_exact(3))
@@ -497,7 +497,7 @@ fn resample(img: &Rgba8, w: u32, h: u32, stride: u32, bg: [f32; 3]) -> Vec<f32> 
 
 /// Writes RGBA8 pixels as a PNG (via a temporary file, then renamed).
 pub fn save_png(path: &Path, width: u32, height: u32, rgba: &[u8]) -> Result<()> {
-    let tmp = ngp_core::image_io::temp_path(path);
+    let tmp = ngp::core::image_io::temp_path(path);
     let res =
         image::save_buffer_with_format(&tmp, rgba, width, height, image::ColorType::Rgba8, image::ImageFormat::Png);
     if let Err(e) = res {

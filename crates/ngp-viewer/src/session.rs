@@ -11,19 +11,19 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use eframe::wgpu;
+use ngp::core::config::{ImageConfig, SdfConfig};
+use ngp::core::image_io::LinearImage;
+use ngp::core::mesh::Mesh;
+use ngp::core::nerf::crop::CropBox;
+use ngp::core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+use ngp::core::nerf::scene::Scene;
+use ngp::core::progress::{Budget, Progress};
+use ngp::core::progressive::Pass;
+use ngp::gpu::GpuContext;
+use ngp::gpu::display::{DisplayMode, GpuDisplay, GpuImage};
+use ngp::gpu::nerf_train::GpuNerfModel;
+use ngp::gpu::shaders::Storage;
 use ngp::{Backend, Primitive, Trainer};
-use ngp_core::config::{ImageConfig, SdfConfig};
-use ngp_core::image_io::LinearImage;
-use ngp_core::mesh::Mesh;
-use ngp_core::nerf::crop::CropBox;
-use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
-use ngp_core::nerf::scene::Scene;
-use ngp_core::progress::{Budget, Progress};
-use ngp_core::progressive::Pass;
-use ngp_wgsl::GpuContext;
-use ngp_wgsl::display::{DisplayMode, GpuDisplay, GpuImage};
-use ngp_wgsl::nerf_train::GpuNerfModel;
-use ngp_wgsl::shaders::Storage;
 
 use crate::render::{Chain, MAX_TILE, MIN_TILE, Mode, Rendered, TrainingViews, ViewModel, ViewSpec, nerf_camera};
 use crate::schedule::{Arbiter, Party};
@@ -308,12 +308,12 @@ pub fn spawn_session(
             shared.training.store(true, Ordering::SeqCst);
             let mut published = Published { at: Instant::now(), cpu_at: Instant::now(), step: trainer.steps_taken() };
             let mut sec_per_step = f64::INFINITY;
-            let mut bound = trainer.nerf_scene().ok().map(|s| ngp_core::nerf::health::BoundCheck::new(s.aabb_scale));
+            let mut bound = trainer.nerf_scene().ok().map(|s| ngp::core::nerf::health::BoundCheck::new(s.aabb_scale));
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
                     match commands.try_recv() {
                         Ok(Command::SaveSnapshot(p)) => match trainer.snapshot().and_then(|mut s| {
-                            ngp_core::nerf::snapshot::set_snapshot_crop(&mut s, shared.crop());
+                            ngp::core::nerf::snapshot::set_snapshot_crop(&mut s, shared.crop());
                             Ok(s.save(&p)?)
                         }) {
                             Ok(()) => {
@@ -590,7 +590,7 @@ pub fn gpu_mode(mode: Mode) -> Option<DisplayMode> {
 }
 
 impl GpuRender {
-    fn new(ctx: GpuContext) -> ngp_wgsl::Result<Self> {
+    fn new(ctx: GpuContext) -> ngp::gpu::Result<Self> {
         Ok(Self { display: GpuDisplay::new(&ctx)?, image: GpuImage::new(&ctx, 1)?, ctx, last: None })
     }
 
@@ -603,7 +603,7 @@ impl GpuRender {
         mode: DisplayMode,
         size: (u32, u32),
         views: &TrainingViews,
-    ) -> ngp_wgsl::Result<(u32, u32, u64, u32)> {
+    ) -> ngp::gpu::Result<(u32, u32, u64, u32)> {
         let mut m = model.lock().unwrap();
         let (frame, k) = nerf_camera(spec, views, size.0, size.1);
         let bg = m.model.eval_background();
@@ -627,7 +627,7 @@ pub fn gpu_png(
     width: u32,
     height: u32,
     views: &TrainingViews,
-) -> ngp_wgsl::Result<Rendered> {
+) -> ngp::gpu::Result<Rendered> {
     let mut m = model.lock().unwrap();
     let ctx = m.ctx.clone();
     let (frame, k) = nerf_camera(spec, views, width, height);
@@ -637,7 +637,7 @@ pub fn gpu_png(
     }
     let (display, image) = kept.as_mut().expect("built above");
     let bg = m.model.eval_background();
-    let min_t = ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
+    let min_t = ngp::core::nerf::occupancy::MIN_TRANSMITTANCE;
     m.render_display(display, image, &frame, &k, bg, min_t, 0.0, mode)?;
     let (width, height, rgba) = image.read(&ctx)?;
     Ok(Rendered { width, height, rgba, step: m.model.step, note: None })
@@ -960,7 +960,7 @@ mod tests {
     /// one, on the CPU.
     #[test]
     fn images_and_sdfs_train_on_the_window_device() {
-        let Some(ctx) = ngp_wgsl::test_context() else { return };
+        let Some(ctx) = ngp::gpu::test_context() else { return };
         let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets");
         for file in ["knot.obj", "pattern.png"] {
             let (t, _, desc, _) = open(&assets.join(file), 0, Some(&*ctx)).unwrap();
@@ -977,7 +977,7 @@ mod tests {
     #[test]
     #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
     fn gpu_png_keeps_its_kernels_and_renders_each_size() {
-        let Some(ctx) = ngp_wgsl::test_context() else { return };
+        let Some(ctx) = ngp::gpu::test_context() else { return };
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
         let scene = Scene::load(&dir, "train").unwrap();
         let m = NerfModel::new(NerfConfig::for_aabb_scale(scene.aabb_scale), SceneFrame::of(&scene), 0).unwrap();

@@ -84,9 +84,9 @@ fn renders_an_image_snapshot() {
     if !have_xvfb() {
         return;
     }
-    use ngp_core::image_trainer::ImageTrainer;
+    use ngp::core::image_trainer::ImageTrainer;
     let d = tempfile::tempdir().unwrap();
-    let target = ngp_core::image_io::LinearImage::load(&repo().join("assets/pattern.png")).unwrap();
+    let target = ngp::core::image_io::LinearImage::load(&repo().join("assets/pattern.png")).unwrap();
     let mut t = ImageTrainer::new(Default::default(), target, 0).unwrap();
     for _ in 0..30 {
         t.step();
@@ -144,9 +144,9 @@ fn renders_an_sdf_snapshot_with_normals() {
     if !have_xvfb() {
         return;
     }
-    use ngp_core::sdf::SdfTrainer;
+    use ngp::core::sdf::SdfTrainer;
     let d = tempfile::tempdir().unwrap();
-    let mesh = ngp_core::mesh::Mesh::load(&repo().join("assets/knot.obj")).unwrap();
+    let mesh = ngp::core::mesh::Mesh::load(&repo().join("assets/knot.obj")).unwrap();
     let mut t = SdfTrainer::new(Default::default(), &mesh, 0).unwrap();
     for _ in 0..20 {
         t.step();
@@ -191,10 +191,10 @@ fn occupancy_grid_view_of_the_bundled_scene() {
 /// A NeRF snapshot of the bundled scene trained for `steps` CPU steps
 /// (with the proposal sampler when `proposal`, else the occupancy grid).
 fn nerf_snapshot(dir: &Path, steps: u32, proposal: bool) -> PathBuf {
-    use ngp_core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
-    use ngp_core::nerf::sampler::Sampler;
-    use ngp_core::nerf::scene::Scene;
-    use ngp_core::nerf::trainer::NerfTrainer;
+    use ngp::core::nerf::model::{NerfConfig, NerfModel, SceneFrame};
+    use ngp::core::nerf::sampler::Sampler;
+    use ngp::core::nerf::scene::Scene;
+    use ngp::core::nerf::trainer::NerfTrainer;
     let scene = Scene::load(&repo().join("assets/scene"), "train").unwrap();
     let frame = SceneFrame::of(&scene);
     let mut cfg = NerfConfig::for_aabb_scale(scene.aabb_scale);
@@ -307,14 +307,14 @@ fn proposal_density_view_of_a_snapshot() {
 #[test]
 #[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
 fn a_camera_path_and_a_crop_box_are_drawn_over_the_view() {
-    use ngp_core::nerf::keyframes::{Keyframe, PathTiming, to_json};
+    use ngp::core::nerf::keyframes::{Keyframe, PathTiming, to_json};
     if !have_xvfb() {
         return;
     }
     let d = tempfile::tempdir().unwrap();
     let snap = nerf_snapshot(d.path(), 2, false);
-    let frame = ngp_core::nerf::model::SceneFrame::of(
-        &ngp_core::nerf::scene::Scene::load(&repo().join("assets/scene"), "train").unwrap(),
+    let frame = ngp::core::nerf::model::SceneFrame::of(
+        &ngp::core::nerf::scene::Scene::load(&repo().join("assets/scene"), "train").unwrap(),
     );
     // Four keyframes on an arc 0.6 around the unit cube's centre, looking at it.
     let keys: Vec<Keyframe> = (0..4)

@@ -215,10 +215,7 @@ pub fn uniform_mirrors() -> Vec<(&'static str, RustLayout)> {
         ("ProposalParams", rust_layout!(proposal::ProposalParams { n, n_prev, n1, level, mix, scale, _pad0, _pad1 })),
         ("SampleParams", rust_layout!(sample::SampleParams { n_values, seed, step, _pad })),
         ("ConvertParams", rust_layout!(sample::ConvertParams { n, _pad0, _pad1, _pad2 })),
-        (
-            "AccelParams",
-            rust_layout!(occupancy::AccelParams { level, cascades, _pad0, _pad1 }),
-        ),
+        ("AccelParams", rust_layout!(occupancy::AccelParams { level, cascades, _pad0, _pad1 })),
         (
             "OccParams",
             rust_layout!(occupancy::OccParams {

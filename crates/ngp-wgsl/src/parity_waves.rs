@@ -42,11 +42,8 @@ fn the_gpu_trainer_marches_in_waves_as_the_cpu_trainer() {
         let b = read_compacted(&t, n_rays);
         let info = MarchInfo::of(&ctx.read::<u32>("info", &t.bufs.info, INFO_WORDS).unwrap());
         assert_eq!(info.kept_rays as usize, n_rays, "rays dropped: {info:?}");
-        let rays: Vec<Ray> = b
-            .geo
-            .chunks(RAY_GEO_FLOATS)
-            .map(|g| Ray { origin: [g[0], g[1], g[2]], dir: [g[3], g[4], g[5]] })
-            .collect();
+        let rays: Vec<Ray> =
+            b.geo.chunks(RAY_GEO_FLOATS).map(|g| Ray { origin: [g[0], g[1], g[2]], dir: [g[3], g[4], g[5]] }).collect();
         let jitters: Vec<f32> = b.geo.chunks(RAY_GEO_FLOATS).map(|g| g[6]).collect();
         let (cpu, marched) = kept_samples(&m, &rays, &jitters);
         let (mut same, mut kept) = (0, 0usize);

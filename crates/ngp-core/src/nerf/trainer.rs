@@ -34,7 +34,6 @@ use std::convert::Infallible;
 /// Rays per worker task (the batch is a multiple of it).
 const RAYS_PER_TASK: usize = RAY_MULTIPLE;
 
-
 /// Training rays marched through the occupancy grid in waves, as the
 /// interactive render marches: each alive ray a few more samples, their
 /// density, and each ray stops once its transmittance falls below
