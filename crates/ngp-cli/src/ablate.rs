@@ -169,7 +169,7 @@ pub fn run(a: AblateArgs) -> Result<()> {
     let table = lines.join("\n") + "\n\n" + &notes.join("\n") + "\n";
     println!("\n{table}");
     if let Some(p) = a.markdown {
-        crate::ensure_parent(&p)?;
+        crate::output::ensure_parent(&p)?;
         std::fs::write(&p, &table).with_context(|| format!("{}: cannot write", p.display()))?;
         println!("wrote {}", p.display());
     }

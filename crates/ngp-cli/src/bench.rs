@@ -8,8 +8,10 @@ use clap::{Args, Subcommand};
 use ngp::core::progress::Budget;
 use serde::Serialize;
 
-use crate::ensure_parent;
-use crate::train::{image_config, load_target};
+use crate::nerf::NerfArgs;
+use crate::options::{image_config, load_target};
+use crate::output::{COUNTED_STEPS, PerStep, write_json};
+use ngp::gpu::GpuContext;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -27,22 +29,6 @@ pub enum BenchCommand {
     /// The viewer's interactive NeRF rendering of a snapshot: frames per
     /// second at a window size, on the CPU or the GPU path.
     View(crate::bench_view::ViewArgs),
-}
-
-#[derive(Args)]
-pub struct NerfArgs {
-    /// Scene folder (NeRF-synthetic: trains on train, evaluates on test).
-    pub dir: PathBuf,
-    /// Training times (seconds) at which the test views are evaluated.
-    #[arg(long, value_delimiter = ',', default_values_t = [60.0f64, 180.0, 600.0])]
-    pub at: Vec<f64>,
-    /// Evaluate on the first N test views (default: all).
-    #[arg(long)]
-    pub views: Option<usize>,
-    #[command(flatten)]
-    pub train: crate::train::TrainOptions,
-    #[arg(long)]
-    pub json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -64,7 +50,7 @@ pub struct FieldArgs {
     /// Grid shapes measured, comma separated (levels x features per level,
     /// e.g. `16x2,8x4,6x8`), each with every encoding, trials interleaved;
     /// the table size and the resolutions 16..2048 are kept.
-    #[arg(long, value_delimiter = ',', value_parser = crate::train::parse_grid_shape, default_values = ["16x2"])]
+    #[arg(long, value_delimiter = ',', value_parser = crate::options::parse_grid_shape, default_values = ["16x2"])]
     pub grid: Vec<(u32, u32)>,
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -103,7 +89,7 @@ pub struct ImageArgs {
     #[arg(long, value_delimiter = ',', default_values_t = [5.0f64, 15.0, 60.0])]
     pub at: Vec<f64>,
     #[command(flatten)]
-    pub train: crate::train::TrainOptions,
+    pub train: crate::options::TrainOptions,
     #[arg(long)]
     pub json: Option<PathBuf>,
 }
@@ -115,30 +101,6 @@ pub fn run(c: BenchCommand) -> Result<()> {
         BenchCommand::Image(a) => a.train.crop.refuse("image benchmarks").and_then(|()| image(a)),
         BenchCommand::Nerf(a) => crate::nerf::bench(a),
         BenchCommand::View(a) => crate::bench_view::bench(a),
-    }
-}
-
-/// Steps measured for a bench's `per_step` counters (after its timed
-/// points, so past the first three steps).
-pub const COUNTED_STEPS: u32 = 16;
-
-/// What a GPU trainer asks of the device per training step, counted by
-/// the context (not estimated) over [`COUNTED_STEPS`] steps: submits,
-/// dispatches, buffers and bind groups created, bytes read back and
-/// blocking waits, each a mean per step.
-#[derive(Serialize, Debug, Clone)]
-pub struct PerStep(serde_json::Map<String, serde_json::Value>);
-
-impl PerStep {
-    /// The counts per step (from `ngp::gpu::per_step_counts` or `ngp::Trainer::per_step`).
-    pub fn of(per: [(&'static str, f64); 6]) -> Self {
-        Self(per.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect())
-    }
-
-    /// One line for the table's footer.
-    pub fn line(&self) -> String {
-        let parts: Vec<String> = self.0.iter().map(|(k, v)| format!("{k} {}", v)).collect();
-        format!("per step on the GPU: {}", parts.join(", "))
     }
 }
 
@@ -162,7 +124,7 @@ struct FieldRow {
 fn field(a: FieldArgs) -> Result<()> {
     let grids = a.grids()?;
     if let Some(ctx) = a.device.pick()? {
-        return crate::device::bench_field(&ctx, &a, &grids);
+        return bench_field(&ctx, &a, &grids);
     }
     println!(
         "standard NeRF field: grid L=16 F=2 T=2^19 N_min=16 N_max=2048 (or --grid's L x F), density 32->64->16, colour 31->64->64->3"
@@ -272,7 +234,7 @@ fn image(a: ImageArgs) -> Result<()> {
     }
     let peak = ngp::core::mem::peak_rss_bytes();
     if let Some(b) = peak {
-        println!("peak memory {}", crate::fmt_bytes(b));
+        println!("peak memory {}", crate::output::fmt_bytes(b));
     }
     let r = ImageReport {
         image: a.image.display().to_string(),
@@ -291,12 +253,55 @@ fn t_mean(img: &ngp::core::image_io::LinearImage) -> f64 {
     img.data.iter().map(|&v| v as f64).sum::<f64>() / img.data.len() as f64
 }
 
-pub fn write_json<T: Serialize>(path: Option<PathBuf>, v: &T) -> Result<()> {
-    if let Some(p) = path {
-        ensure_parent(&p)?;
-        std::fs::write(&p, serde_json::to_string_pretty(v)?)
-            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
-        println!("wrote {}", p.display());
+/// `ngp bench field --device gpu`: the standard NeRF field on the GPU, and
+/// the CPU's measurement of the same field in the same run for the ratio.
+fn bench_field(
+    ctx: &GpuContext,
+    a: &crate::bench::FieldArgs,
+    grids: &[(String, ngp::core::config::HashGridConfig)],
+) -> Result<()> {
+    let storage = a.device.storage(ctx)?;
+    println!("standard NeRF field: grid L=16 F=2 T=2^19 N_min=16 N_max=2048, density 32->64->16, colour 31->64->64->3");
+    println!(
+        "GPU {} (forward storage {storage:?}) vs CPU ({} threads), {} s per measurement, median of {} trials",
+        ctx.info.name,
+        rayon::current_num_threads(),
+        a.seconds,
+        a.trials
+    );
+    println!(
+        "{:>8} | {:>8} | {:>16} | {:>16} | {:>16} | {:>16} | {:>11}",
+        "encoding", "batch", "GPU train/s", "GPU infer/s", "CPU train/s", "CPU infer/s", "GPU/CPU t,i"
+    );
+    let med = |mut v: Vec<f64>| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    let mut rows = Vec::new();
+    for &b in &a.batch {
+        for (name, grid) in grids {
+            let (mut gt, mut gi, mut ct, mut ci) = (vec![], vec![], vec![], vec![]);
+            for _ in 0..a.trials.max(1) {
+                let g = ngp::gpu::bench::bench_nerf_field_gpu(ctx, grid, b, a.seconds, storage)?;
+                let c = ngp::core::bench::bench_nerf_field(grid, b, a.seconds);
+                gt.push(g.train_samples_per_sec);
+                gi.push(g.inference_samples_per_sec);
+                ct.push(c.train_samples_per_sec);
+                ci.push(c.inference_samples_per_sec);
+            }
+            let (gt, gi, ct, ci) = (med(gt), med(gi), med(ct), med(ci));
+            println!(
+                "{name:>8} | {b:>8} | {gt:>16.0} | {gi:>16.0} | {ct:>16.0} | {ci:>16.0} | {:>5.2},{:>5.2}",
+                gt / ct,
+                gi / ci
+            );
+            rows.push(serde_json::json!({"encoding": name, "batch": b, "adapter": ctx.info.name,
+                "storage": format!("{storage:?}"),
+                "gpu_train_samples_per_sec": gt, "gpu_inference_samples_per_sec": gi,
+                "cpu_train_samples_per_sec": ct, "cpu_inference_samples_per_sec": ci,
+                "train_samples_per_sec": gt, "inference_samples_per_sec": gi,
+                "cpu_threads": rayon::current_num_threads()}));
+        }
     }
-    Ok(())
+    crate::output::write_json(a.json.clone(), &rows)
 }

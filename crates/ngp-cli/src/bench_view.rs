@@ -21,7 +21,7 @@ use ngp::gpu::nerf_train::GpuNerfModel;
 use ngp_viewer::camera::{OrbitCamera, UpAxis};
 use serde::Serialize;
 
-use crate::bench::write_json;
+use crate::output::write_json;
 
 #[derive(Args)]
 pub struct ViewArgs {

@@ -34,7 +34,7 @@ pub fn run(a: CheckArgs) -> Result<()> {
         print_comparison(c, a.against.as_deref().unwrap_or(std::path::Path::new("")));
     }
     let json = serde_json::json!({ "report": report, "against": comparison });
-    crate::bench::write_json(a.json, &json)
+    crate::output::write_json(a.json, &json)
 }
 
 fn opt<T: std::fmt::Display>(v: Option<T>) -> String {

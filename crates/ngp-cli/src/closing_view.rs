@@ -16,6 +16,7 @@ use ngp::Trainer;
 use ngp::core::metrics::psnr;
 use ngp::core::nerf::model::RenderedView;
 use ngp::core::nerf::scene::{Intrinsics, Scene};
+use ngp::core::nerf::schedule::target_on_background;
 
 /// A closing view never waits for less than this, however short the training.
 pub const MIN_VIEW_SECONDS: f64 = 10.0;
@@ -173,7 +174,7 @@ impl ClosingView {
             Some(v) => v,
             None => render(&scaled(&k, bound.scale))?,
         };
-        let gt = bound.ground_truth(&crate::nerf::ground_truth(scene, 0, bg), &k);
+        let gt = bound.ground_truth(&crate::closing_view::ground_truth(scene, 0, bg), &k);
         let psnr = psnr(&view.rgb, &gt);
         Ok(Self { view, psnr, bound, render_s: t0.elapsed().as_secs_f64() })
     }
@@ -211,6 +212,15 @@ pub fn block_mean(rgb: &[f32], w: u32, h: u32, ow: u32, oh: u32, scale: u32) -> 
         }
     }
     out
+}
+
+/// Ground truth of frame `i` as sRGB in [0,1], composited on `bg`.
+pub fn ground_truth(scene: &Scene, i: usize, bg: [f32; 3]) -> Vec<f32> {
+    scene.images[i]
+        .data
+        .chunks_exact(4)
+        .flat_map(|p| target_on_background([p[0], p[1], p[2], p[3]].map(|c| c as f32 / 255.0), bg))
+        .collect()
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ use ngp::core::sdf::SdfModel;
 use ngp::core::snapshot::Snapshot;
 use serde::Serialize;
 
-use crate::ensure_parent;
+use crate::output::ensure_parent;
 
 #[derive(clap::Args)]
 pub struct ExportArgs {
@@ -258,5 +258,5 @@ fn points(a: &ExportArgs, out: &Path) -> Result<()> {
         if a.unit_cube { "unit cube" } else { "scene" },
         out.display()
     );
-    crate::bench::write_json(a.json.clone(), &summary)
+    crate::output::write_json(a.json.clone(), &summary)
 }

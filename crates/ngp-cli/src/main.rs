@@ -12,6 +12,8 @@ mod export;
 mod interrupt;
 mod nerf;
 mod nerf_backend;
+mod options;
+mod output;
 mod process;
 mod sdf;
 mod train;
@@ -33,7 +35,7 @@ struct Cli {
 enum Command {
     /// Train a model: an image (.png, .jpg, .jpeg, .exr), a mesh's SDF (.obj,
     /// .gltf, .glb) or a NeRF scene folder.
-    Train(train::TrainArgs),
+    Train(options::TrainArgs),
     /// Evaluate a snapshot. NeRF: PSNR and SSIM per view of a scene split.
     /// SDF: IoU, Chamfer distance and normal consistency against a mesh.
     Eval(EvalArgs),
@@ -239,33 +241,4 @@ fn devices() -> anyhow::Result<()> {
         println!("{} ({}, {}{})", a.name, a.backend, a.device_type, if a.is_software { ", software" } else { "" });
     }
     Ok(())
-}
-
-/// Creates the parent folder of an output file.
-pub fn ensure_parent(path: &std::path::Path) -> anyhow::Result<()> {
-    if let Some(p) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(p).map_err(|e| anyhow::anyhow!("{}: cannot create folder: {e}", p.display()))?;
-    }
-    Ok(())
-}
-
-/// The largest render side, in pixels.
-pub const MAX_RENDER_SIDE: u32 = 16384;
-
-/// Refuses, before rendering, a `w x h` view out of 1..=16384 pixels a side
-/// or whose buffers (`bytes_per_pixel` each) would not fit in memory.
-pub fn check_render_size(w: u32, h: u32, bytes_per_pixel: u64) -> anyhow::Result<()> {
-    if w == 0 || h == 0 || w > MAX_RENDER_SIDE || h > MAX_RENDER_SIDE {
-        anyhow::bail!("render size {w}x{h} is out of range (1..={MAX_RENDER_SIDE} a side)");
-    }
-    ngp::core::mem::check_fits(&format!("a {w}x{h} render"), w as u64 * h as u64 * bytes_per_pixel)
-        .map_err(anyhow::Error::msg)
-}
-
-pub fn fmt_bytes(b: u64) -> String {
-    format!("{:.1} MiB", b as f64 / (1 << 20) as f64)
-}
-
-pub fn default_out() -> PathBuf {
-    PathBuf::from("run")
 }

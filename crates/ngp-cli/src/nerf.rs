@@ -3,18 +3,18 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use clap::Args;
 use ngp::core::image_io::LinearImage;
 use ngp::core::metrics::{psnr, ssim};
 use ngp::core::nerf::model::{NerfConfig, NerfModel, NetworkKind, RenderedView, SceneFrame};
 use ngp::core::nerf::occupancy::MIN_TRANSMITTANCE;
 use ngp::core::nerf::scene::{Frame, Intrinsics, LoadOptions, Scene, SceneFormat, detect, transforms_path};
-use ngp::core::nerf::schedule::target_on_background;
 use ngp::core::progress::Budget;
 use serde::Serialize;
 
-use crate::closing_view::{ClosingView, EvalBudget, ViewBound, scaled};
-use crate::train::{Reporter, TrainArgs, TrainOptions};
-use crate::{ensure_parent, fmt_bytes};
+use crate::closing_view::{ClosingView, EvalBudget, ViewBound, ground_truth, scaled};
+use crate::options::{TrainArgs, TrainOptions};
+use crate::output::{Reporter, ensure_parent, fmt_bytes};
 use ngp::NerfRenderer;
 use ngp::Trainer;
 
@@ -77,15 +77,6 @@ pub fn nerf_config(a: &TrainOptions, aabb_scale: f32) -> Result<NerfConfig> {
     Ok(cfg)
 }
 
-/// Ground truth of frame `i` as sRGB in [0,1], composited on `bg`.
-pub fn ground_truth(scene: &Scene, i: usize, bg: [f32; 3]) -> Vec<f32> {
-    scene.images[i]
-        .data
-        .chunks_exact(4)
-        .flat_map(|p| target_on_background([p[0], p[1], p[2], p[3]].map(|c| c as f32 / 255.0), bg))
-        .collect()
-}
-
 /// Writes sRGB values in [0,1] as an 8-bit PNG (atomically).
 pub fn save_srgb_png(path: &Path, w: u32, h: u32, rgb: &[f32]) -> Result<()> {
     // LinearImage::save encodes linear -> sRGB; decode first so the bytes are ours.
@@ -134,7 +125,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
-    let grid_kind = crate::train::grid_kind(&model.config.encoding);
+    let grid_kind = crate::options::grid_kind(&model.config.encoding);
     let mut bound = ngp::core::nerf::health::BoundCheck::new(scene.aabb_scale);
     let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &backend)?;
     println!(
@@ -216,7 +207,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             "view_psnr": closing.psnr,
             "view_downscale": closing.bound.scale,
         });
-        crate::bench::write_json(Some(p), &summary)?;
+        crate::output::write_json(Some(p), &summary)?;
     }
     Ok(())
 }
@@ -367,7 +358,7 @@ pub fn render(a: NerfRenderArgs) -> Result<()> {
     };
     for (_, k) in &views {
         // Colour, depth and opacity in f32, and the PNG's bytes.
-        crate::check_render_size(k.width, k.height, 24)?;
+        crate::output::check_render_size(k.width, k.height, 24)?;
     }
     let fps = a.fps.or(path_fps).unwrap_or(ORBIT_FPS);
     if !(fps.is_finite() && fps > 0.0) {
@@ -631,7 +622,7 @@ struct NerfBenchReport {
     steps_per_sec: f64,
     peak_rss_bytes: Option<u64>,
     /// GPU: the device work of a training step (`null` on the CPU).
-    per_step: Option<crate::bench::PerStep>,
+    per_step: Option<crate::output::PerStep>,
     /// The training rays' march over the whole run.
     march: ngp::core::nerf::step::MarchCounters,
 }
@@ -654,7 +645,24 @@ fn score(t: &mut Trainer, scene: &Scene, n: usize) -> Result<(f64, f64, f64, f64
     Ok((p / n, s / n, secs / n, spr / n))
 }
 
-pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
+/// `ngp bench nerf`: train a scene, evaluate its test views at the given times.
+#[derive(Args)]
+pub struct NerfArgs {
+    /// Scene folder (NeRF-synthetic: trains on train, evaluates on test).
+    pub dir: PathBuf,
+    /// Training times (seconds) at which the test views are evaluated.
+    #[arg(long, value_delimiter = ',', default_values_t = [60.0f64, 180.0, 600.0])]
+    pub at: Vec<f64>,
+    /// Evaluate on the first N test views (default: all).
+    #[arg(long)]
+    pub views: Option<usize>,
+    #[command(flatten)]
+    pub train: crate::options::TrainOptions,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+pub fn bench(a: NerfArgs) -> Result<()> {
     let load = a.train.load_options();
     let scene = Scene::open(&a.dir, "train", &load)?;
     let test = Scene::open(&a.dir, "test", &load)?;
@@ -701,7 +709,7 @@ pub fn bench(a: crate::bench::NerfArgs) -> Result<()> {
     let steps_per_sec = t.steps_taken() as f64 / done.max(1e-9);
     let peak = ngp::core::mem::peak_rss_bytes();
     println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
-    let per_step = t.per_step(crate::bench::COUNTED_STEPS)?.map(crate::bench::PerStep::of);
+    let per_step = t.per_step(crate::output::COUNTED_STEPS)?.map(crate::output::PerStep::of);
     if let Some(c) = &per_step {
         println!("{}", c.line());
     }

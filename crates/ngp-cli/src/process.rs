@@ -115,5 +115,5 @@ pub fn run(a: ProcessArgs) -> Result<()> {
     crate::check::print_report(&p.report);
     let times = p.stage_seconds.iter().map(|(s, t)| format!("{} {t:.1} s", s.label())).collect::<Vec<_>>().join(", ");
     println!("wrote {} ({times}); train it with `ngp train {}`", p.scene.display(), p.scene.display());
-    crate::bench::write_json(a.json, &p)
+    crate::output::write_json(a.json, &p)
 }

@@ -15,9 +15,10 @@ use ngp::core::sdf::render::{SdfView, orbit, render as trace};
 use ngp::core::sdf::{MeshTruth, SdfModel};
 use serde::Serialize;
 
-use crate::fmt_bytes;
 use crate::interrupt::OutDir;
-use crate::train::{Reporter, TrainArgs, TrainOptions};
+use crate::options::{TrainArgs, TrainOptions};
+use crate::output::Reporter;
+use crate::output::fmt_bytes;
 
 /// Camera distance from the cube's centre of SDF renders (the cube fills a 40 degree view).
 const ORBIT_RADIUS: f32 = 2.0;
@@ -71,7 +72,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let out = OutDir::create(&a.out)?;
     let budget = crate::interrupt::watch(budget);
     let backend = sdf_device(&a.opts, &cfg)?.into();
-    let (batch, kind) = (cfg.batch_size, crate::train::grid_kind(&cfg.encoding));
+    let (batch, kind) = (cfg.batch_size, crate::options::grid_kind(&cfg.encoding));
     let mut t = Trainer::sdf(cfg, &mesh, a.opts.seed, &backend)?;
     println!(
         "training SDF of {} ({} vertices, {} triangles) on {}, {batch} samples per step, {kind} grid",
@@ -165,7 +166,7 @@ pub fn eval(snapshot: &Path, model: &SdfModel, mesh_path: &Path, res: usize, jso
     println!("normal consistency  {:.4}", s.surface.normal_consistency);
     println!("(marching cubes at {res}^3: {} triangles)", s.triangles);
     if let Some(p) = json {
-        crate::bench::write_json(Some(p), &s)?;
+        crate::output::write_json(Some(p), &s)?;
     }
     Ok(())
 }
@@ -209,7 +210,7 @@ struct SdfBenchReport {
     peak_rss_bytes: Option<u64>,
     /// The GPU's work per training step (GPU runs only).
     #[serde(skip_serializing_if = "Option::is_none")]
-    per_step: Option<crate::bench::PerStep>,
+    per_step: Option<crate::output::PerStep>,
 }
 
 pub fn bench(a: SdfBenchArgs) -> Result<()> {
@@ -249,7 +250,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     }
     let model = model.context("--at needs at least one time")?;
     let samples_per_sec = model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
-    let per_step = t.per_step(crate::bench::COUNTED_STEPS)?.map(crate::bench::PerStep::of);
+    let per_step = t.per_step(crate::output::COUNTED_STEPS)?.map(crate::output::PerStep::of);
     if let Some(p) = &per_step {
         println!("{}", p.line());
     }
@@ -276,5 +277,5 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
         peak_rss_bytes: peak,
         per_step,
     };
-    crate::bench::write_json(a.json, &r)
+    crate::output::write_json(a.json, &r)
 }
