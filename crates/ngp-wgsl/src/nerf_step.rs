@@ -9,7 +9,7 @@
 
 use ngp_core::adam::Adam;
 use ngp_core::config::Loss;
-use ngp_core::nerf::occupancy::{CELLS, MIN_TRANSMITTANCE, UpdateCounts};
+use ngp_core::nerf::occupancy::{MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 
 use crate::adam::{AdamBuffers, GpuAdam};
@@ -98,7 +98,7 @@ impl StepKernels {
             Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
         let waves = WaveUniforms::new(ctx, p, r.dens_stride);
         let mut steps = vec![gpu.march.bind_gen(ctx, &march, b.frames, b.images, r)?];
-        if gpu.model.config.sampler == Sampler::Occupancy {
+        if gpu.model.config.sampler.marches_grid() {
             // The occupancy sampler's rays march in waves, each wave's
             // density pass finding where they turn opaque (as the CPU's).
             let fb = || FieldForward { params: b.adam.params, positions: &r.positions_w, out: &r.dens };
@@ -133,7 +133,7 @@ impl StepKernels {
         let adam_b = AdamBuffers { params: b.adam.params, m: b.adam.m, v: b.adam.v, grad: b.adam.grad };
         let grid = &gpu.model.grid;
         let u = UpdateCounts::of(grid.updates);
-        let per_cascade = if u.all { CELLS } else { u.uniform + u.occupied };
+        let per_cascade = u.per_cascade();
         let dens_stride = gpu.density.stride();
         let proposal = match gpu.model.config.sampler {
             Sampler::Proposal(_) => {

@@ -34,7 +34,7 @@ use ngp_core::field::NerfNetwork;
 use ngp_core::image_io::mse_to_psnr;
 use ngp_core::nerf::crop::CropMap;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
-use ngp_core::nerf::occupancy::{CELLS, MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, TRAIN_WAVES, UpdateCounts};
+use ngp_core::nerf::occupancy::{MAX_SAMPLES_PER_RAY, MIN_STEP, MIN_TRANSMITTANCE, TRAIN_WAVES, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
 use ngp_core::nerf::schedule;
@@ -185,7 +185,7 @@ fn step_params(
     n_rays: usize,
     frames: (usize, bool),
 ) -> MarchParams {
-    let occupancy = gpu.model.config.sampler == Sampler::Occupancy;
+    let sampler = gpu.model.config.sampler;
     MarchParams {
         seed,
         step,
@@ -193,11 +193,10 @@ fn step_params(
         mode: 0,
         has_alpha: frames.1 as u32,
         bwd_wg: gpu.field.backward_workgroup(),
-        // The uniform sampler keeps every sample (as the CPU's); the
-        // occupancy sampler's rays march in waves, jumping empty blocks,
-        // and stop where they turn opaque.
-        min_t: if occupancy { MIN_TRANSMITTANCE } else { 0.0 },
-        blocks: occupancy as u32,
+        // The occupancy sampler's rays march in waves, jumping empty
+        // blocks, and stop where they turn opaque; the others keep every sample.
+        min_t: sampler.training_min_t(),
+        blocks: sampler.marches_grid() as u32,
         n_waves: TRAIN_WAVES.len() as u32,
         ..gpu.march_params(n_rays, bufs.capacity, step)
     }
@@ -701,7 +700,7 @@ impl GpuNerfTrainer {
         let g = &mut self.gpu;
         let updates = g.model.grid.updates;
         let u = UpdateCounts::of(updates);
-        let (n_per, n_uniform, all) = if u.all { (CELLS, CELLS, 1) } else { (u.uniform + u.occupied, u.uniform, 0) };
+        let (n_per, n_uniform, all) = (u.per_cascade(), u.uniform_per_cascade(), u.all as u32);
         let cascades = g.model.grid.cascades;
         let mp = g.model.march;
         let c = CellParams {

@@ -452,9 +452,9 @@ impl GpuProposal {
     }
 
     /// Sets the networks' Adam for the update after `steps` of their own
-    /// (the configuration without EMA, as the CPU trainer's).
+    /// (`sampler::proposal_optimizer` of the model's, as the CPU trainer's).
     pub fn set_adam(&self, ctx: &GpuContext, cfg: &AdamConfig, steps: u32) {
-        let cfg = AdamConfig { ema_decay: 0.0, ..cfg.clone() };
+        let cfg = ngp_core::nerf::sampler::proposal_optimizer(cfg);
         for s in &self.states {
             s.adam.set_step(ctx, &cfg, steps);
         }

@@ -106,6 +106,16 @@ impl UpdateCounts {
             _ => Self { all: false, uniform: CELLS / 16, occupied: CELLS / 16 },
         }
     }
+
+    /// Cells visited per cascade (every cell at the first update).
+    pub fn per_cascade(&self) -> usize {
+        if self.all { CELLS } else { self.uniform + self.occupied }
+    }
+
+    /// Of those, the first ones drawn uniformly (all of them at the first update).
+    pub fn uniform_per_cascade(&self) -> usize {
+        if self.all { CELLS } else { self.uniform }
+    }
 }
 
 impl OccupancyGrid {

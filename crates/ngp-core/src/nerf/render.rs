@@ -181,7 +181,7 @@ impl NerfModel {
         opacity: &mut [f32],
     ) -> u64 {
         use rayon::prelude::*;
-        let occupancy = self.config.sampler == super::sampler::Sampler::Occupancy;
+        let occupancy = self.config.sampler.marches_grid();
         // The jumps' coarser occupancy levels: ~0.06 ms to build for one
         // cascade, so built per call rather than kept with the model.
         let skip = mode == RenderMode::Lod && occupancy;
@@ -232,7 +232,7 @@ impl NerfModel {
         // opaque (the same samples as marching it whole: march_blocks with
         // `accel`, interactive; else march, cell by cell); the other
         // samplers' all sampled up front.
-        let lazy = self.config.sampler == super::sampler::Sampler::Occupancy;
+        let lazy = self.config.sampler.marches_grid();
         wk.marchers.clear();
         if lazy {
             for r in rays {

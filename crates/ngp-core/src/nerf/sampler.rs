@@ -22,7 +22,7 @@ use super::camera::Ray;
 use super::model::NerfModel;
 use super::occupancy::{MAX_SAMPLES_PER_RAY, MarchParams, march};
 use crate::adam::ParamGroup;
-use crate::config::{Activation, HashGridConfig, MlpConfig};
+use crate::config::{Activation, AdamConfig, HashGridConfig, MlpConfig};
 use crate::field::{ImageField, ImageScratch};
 use crate::rng::Pcg32;
 
@@ -81,6 +81,32 @@ impl Default for ProposalConfig {
             loss_weight: 1.0,
         }
     }
+}
+
+impl Sampler {
+    /// Whether rays march the occupancy grid (the occupancy sampler): in
+    /// waves, a density pass over each wave's samples, each ray stopped
+    /// once opaque (training: at [`Sampler::training_min_t`]), empty blocks
+    /// jumped in training and interactive renders; the grid updated every
+    /// 16 training steps. The uniform and proposal samplers place every
+    /// sample up front and keep them all. Both backends ask this.
+    pub fn marches_grid(&self) -> bool {
+        matches!(self, Sampler::Occupancy)
+    }
+
+    /// The transmittance below which a training ray stops, its later
+    /// samples dropped: `MIN_TRANSMITTANCE` when marching the grid, 0
+    /// (every sample kept) for the other samplers.
+    pub fn training_min_t(&self) -> f32 {
+        if self.marches_grid() { super::occupancy::MIN_TRANSMITTANCE } else { 0.0 }
+    }
+}
+
+/// The proposal networks' optimiser, from the model's: the same Adam
+/// without an EMA (the networks steer sampling during training, so
+/// training and sampling use the same weights). Both backends use it.
+pub fn proposal_optimizer(model: &AdamConfig) -> AdamConfig {
+    AdamConfig { ema_decay: 0.0, ..model.clone() }
 }
 
 impl ProposalConfig {

@@ -25,7 +25,7 @@ pub struct BatchCounts {
 /// occupancy sampler's density pass over every marched sample, then the
 /// full field over the kept ones; the other samplers the full field only.
 pub fn field_evals(sampler: &Sampler, marched: u64, kept: u64) -> u64 {
-    if *sampler == Sampler::Occupancy { marched + kept } else { kept }
+    if sampler.marches_grid() { marched + kept } else { kept }
 }
 
 /// A run's march counters, from its totals, filled the same way by both
@@ -46,7 +46,7 @@ pub struct MarchCounters {
 impl MarchCounters {
     /// The counters of `rays` training rays that marched `marched` samples and kept `kept` with `sampler`.
     pub fn of(sampler: &Sampler, rays: u64, marched: u64, kept: u64) -> Self {
-        let density = if *sampler == Sampler::Occupancy { marched } else { 0 };
+        let density = if sampler.marches_grid() { marched } else { 0 };
         Self {
             marched_samples_per_ray: marched as f64 / rays.max(1) as f64,
             density_evals_per_kept_sample: density as f64 / kept.max(1) as f64,
@@ -126,7 +126,7 @@ impl NerfSchedule {
             self.observe(ops, c);
         }
         let step = ops.steps();
-        if ops.config().sampler == Sampler::Occupancy && grid_update_due(step) {
+        if ops.config().sampler.marches_grid() && grid_update_due(step) {
             ops.update_grid()?;
         }
         let n_rays = self.rays(ops);

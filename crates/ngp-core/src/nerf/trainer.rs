@@ -21,7 +21,6 @@ use super::scene::Scene;
 use super::schedule::{MAX_RAYS, RAY_MULTIPLE, first_rays, target_on_background, training_ray};
 use super::step::{BatchCounts, MarchCounters, NerfOps, NerfSchedule, field_evals};
 use crate::adam::{Adam, ParamGroup};
-use crate::config::AdamConfig;
 use crate::field::NerfScratch;
 use crate::field_block::step_by_level;
 use crate::image_io::mse_to_psnr;
@@ -228,7 +227,7 @@ impl NerfWork {
         self.offsets.clear();
         self.keep.clear();
         self.kept_off.clear();
-        let m = if model.config.sampler == Sampler::Occupancy {
+        let m = if model.config.sampler.marches_grid() {
             // The samples each ray uses before it turns opaque, found wave
             // by wave.
             let mut jitters = std::mem::take(&mut self.jitters);
@@ -458,7 +457,7 @@ impl NerfTrainer {
         let (model, scene) = (&self.model, &self.scene);
         // ~0.06 ms a cascade to build, against a step's ~100 ms: rebuilt
         // every step rather than kept in step with the grid's updates.
-        let accel = (model.config.sampler == Sampler::Occupancy).then(|| MarchAccel::new(&model.grid));
+        let accel = model.config.sampler.marches_grid().then(|| MarchAccel::new(&model.grid));
         let at = StepInputs { model, scene, accel };
         for w in &mut self.workers.workers {
             w.scratch.fill_pos.clear();
@@ -483,8 +482,7 @@ impl NerfTrainer {
 
     /// Adam of each proposal network on the workers' gradients.
     fn step_proposals(&mut self) {
-        // The proposal networks steer sampling during training: no EMA for them.
-        let cfg = AdamConfig { ema_decay: 0.0, ..self.model.config.optimizer.clone() };
+        let cfg = super::sampler::proposal_optimizer(&self.model.config.optimizer);
         for (li, (adam, prop)) in self.prop_adam.iter_mut().zip(self.model.proposals.iter_mut()).enumerate() {
             let mut grads: Vec<&mut [f32]> = self
                 .workers
