@@ -380,6 +380,8 @@ pub struct RayBuffers {
     /// Wave marches: per wave ([`TRAIN_WAVES`]) and ray, two u32: the ray's first sample of the wave and the
     /// samples it kept.
     pub segs: wgpu::Buffer,
+    /// The scan's blocks of 256 rays: their counts' sums, then their first offsets.
+    pub scan_parts: wgpu::Buffer,
 }
 
 fn info_buffer(ctx: &GpuContext, what: &str) -> wgpu::Buffer {
@@ -428,6 +430,7 @@ impl RayBuffers {
             positions_w: ctx.zeros("wave positions", c * 3 + 1)?,
             trans: ctx.zeros("ray transmittance", r + 1)?,
             segs: ctx.zeros("wave segments", r * 2 * TRAIN_WAVES.len() + 1)?,
+            scan_parts: ctx.zeros("scan blocks", max_rays.div_ceil(256) + 1)?,
         })
     }
 
@@ -462,7 +465,9 @@ impl RayBuffers {
 pub struct GpuMarch {
     gen_rays: Kernel,
     count: Kernel,
+    scan_parts: Kernel,
     scan: Kernel,
+    scan_offsets: Kernel,
     fill: Kernel,
     cells: Kernel,
     used: Kernel,
@@ -481,7 +486,9 @@ impl GpuMarch {
         Ok(Self {
             gen_rays: k("gen_rays", 64)?,
             count: k("count", 64)?,
+            scan_parts: k("scan_parts", 256)?,
             scan: k("scan", 256)?,
+            scan_offsets: k("scan_offsets", 256)?,
             fill: k("fill", 64)?,
             cells: k("grid_cells", 64)?,
             used: k("used", 64)?,
@@ -591,23 +598,40 @@ impl GpuMarch {
         ];
         let mut e = march.to_vec();
         e.extend([("counts", &b.counts), ("cursor", &b.cursor)]);
-        let count = self.count.bound(ctx, &e, Launch::Items(n))?;
-        let scan = self.scan.bound(
-            ctx,
-            &[
-                ("prm", u),
-                ("counts", &b.counts),
-                ("offsets", &b.offsets),
-                ("info", &b.info),
-                ("d_samples", &b.d_samples),
-                ("cursor", &b.cursor),
-            ],
-            Launch::Threads(256),
-        )?;
+        let mut steps = vec![self.count.bound(ctx, &e, Launch::Items(n))?];
+        steps.extend(self.bind_scan(ctx, u, (&b.offsets, &b.info), b, n)?);
         let mut e = march.to_vec();
         e.push(("offsets", &b.offsets));
-        let fill = self.fill.bound(ctx, &e, Launch::Items(n))?;
-        Ok(vec![count, scan, fill])
+        steps.push(self.fill.bound(ctx, &e, Launch::Items(n))?);
+        Ok(steps)
+    }
+
+    /// The scan of `n` rays' `b.counts` into `offsets` and the counters
+    /// `info` (`u`: its uniform): block sums, the blocks' offsets and the
+    /// counters, each ray's offset.
+    pub(crate) fn bind_scan(
+        &self,
+        ctx: &GpuContext,
+        u: &wgpu::Buffer,
+        (offsets, info): (&wgpu::Buffer, &wgpu::Buffer),
+        b: &RayBuffers,
+        n: u64,
+    ) -> Result<[Bound; 3]> {
+        let e = [("prm", u), ("counts", &b.counts), ("parts", &b.scan_parts)];
+        let parts = self.scan_parts.bound(ctx, &e, Launch::Items(n))?;
+        let e = [
+            ("prm", u),
+            ("counts", &b.counts),
+            ("parts", &b.scan_parts),
+            ("offsets", offsets),
+            ("info", info),
+            ("d_samples", &b.d_samples),
+            ("cursor", &b.cursor),
+        ];
+        let scan = self.scan.bound(ctx, &e, Launch::Threads(256))?;
+        let e = [("prm", u), ("counts", &b.counts), ("parts", &b.scan_parts), ("offsets", offsets), ("info", info)];
+        let each = self.scan_offsets.bound(ctx, &e, Launch::Items(n))?;
+        Ok([parts, scan, each])
     }
 
     /// The occupancy sampler's wave march of training rays (after
@@ -644,7 +668,7 @@ impl GpuMarch {
         let uc = u.compact.buffer();
         let e = [("prm", uc), ("segs", &b.segs), ("counts", &b.counts)];
         steps.push(self.kept_count.bound(ctx, &e, Launch::Items(n))?);
-        steps.push(self.compaction_scan(ctx, uc, b)?);
+        steps.extend(self.compaction_scan(ctx, uc, b, n)?);
         let e = [
             ("prm", uc),
             ("segs", &b.segs),
@@ -661,19 +685,8 @@ impl GpuMarch {
     }
 
     /// The scan of the compacted samples' counts into `b.offsets_c` / `b.info_c` (`u`: the compaction's uniform).
-    fn compaction_scan(&self, ctx: &GpuContext, u: &wgpu::Buffer, b: &RayBuffers) -> Result<Bound> {
-        self.scan.bound(
-            ctx,
-            &[
-                ("prm", u),
-                ("counts", &b.counts),
-                ("offsets", &b.offsets_c),
-                ("info", &b.info_c),
-                ("d_samples", &b.d_samples),
-                ("cursor", &b.cursor),
-            ],
-            Launch::Threads(256),
-        )
+    fn compaction_scan(&self, ctx: &GpuContext, u: &wgpu::Buffer, b: &RayBuffers, n: u64) -> Result<[Bound; 3]> {
+        self.bind_scan(ctx, u, (&b.offsets_c, &b.info_c), b, n)
     }
 
     /// After the density pass into `b.dens`: each ray's used samples
@@ -686,7 +699,7 @@ impl GpuMarch {
         let u = u.compact.buffer();
         let e = [("prm", u), ("counts", &b.counts), ("offsets", &b.offsets), ("dtt", &b.dtt), ("dens", &b.dens)];
         let used = self.used.bound(ctx, &e, Launch::Items(n))?;
-        let scan = self.compaction_scan(ctx, u, b)?;
+        let scan = self.compaction_scan(ctx, u, b, n)?;
         let compact = self.compact.bound(
             ctx,
             &[
@@ -702,7 +715,10 @@ impl GpuMarch {
             ],
             Launch::Items(n),
         )?;
-        Ok(vec![used, scan, compact])
+        let mut steps = vec![used];
+        steps.extend(scan);
+        steps.push(compact);
+        Ok(steps)
     }
 
     /// The points of an occupancy-grid update batch (`u` holds its

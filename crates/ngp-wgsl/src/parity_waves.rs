@@ -78,3 +78,48 @@ fn the_gpu_trainer_marches_in_waves_as_the_cpu_trainer() {
         assert!(gpu_marched.abs_diff(marched) * 100 <= marched, "marched: GPU {gpu_marched}, CPU {marched}");
     }
 }
+
+/// The scan of any number of rays (march.wgsl `scan_parts` / `scan` /
+/// `scan_offsets`, blocks of 256) against its Rust statement on random
+/// counts of 1000 rays (four blocks): each ray's offset, the kept samples
+/// (the largest prefix within the capacity, later rays dropped whole),
+/// the kept rays and the marched samples, for a capacity holding every
+/// ray, one cutting the first block, one cutting the third, and one on a
+/// block's boundary exactly.
+#[test]
+fn the_scan_of_any_number_of_rays_matches_its_statement() {
+    use crate::march::{GpuMarch, MarchParams, RayBuffers};
+    use crate::shaders::{self, Uniform};
+    let Some(ctx) = test_context() else { return };
+    let n = 1000usize;
+    let mut rng = ngp_core::rng::Pcg32::new(5, 5);
+    let counts: Vec<u32> = (0..n).map(|i| if i % 7 == 3 { 0 } else { rng.below(40) }).collect();
+    let incl: Vec<u32> = counts
+        .iter()
+        .scan(0, |s, &c| {
+            *s += c;
+            Some(*s)
+        })
+        .collect();
+    let total = incl[n - 1];
+    let march = GpuMarch::new(&ctx).unwrap();
+    let b = RayBuffers::new(&ctx, n, total as usize + 64, 1, false).unwrap();
+    ctx.write(&b.counts, &counts);
+    for capacity in [total + 10, incl[100], incl[600] - 1, incl[511]] {
+        let p = MarchParams { n_rays: n as u32, capacity, ..Default::default() };
+        let u = Uniform::new(&ctx, "scan params", &p);
+        ctx.write(&b.info, &[0u32; INFO_WORDS]);
+        let steps = march.bind_scan(&ctx, u.buffer(), (&b.offsets, &b.info), &b, n as u64).unwrap();
+        crate::parity::submit(&ctx, |e| shaders::record(e, &steps));
+        let offsets: Vec<u32> = ctx.read("offsets", &b.offsets, n + 1).unwrap();
+        let info = MarchInfo::of(&ctx.read::<u32>("info", &b.info, INFO_WORDS).unwrap());
+        let kept = incl.iter().copied().filter(|&v| v <= capacity).max().unwrap_or(0);
+        let kept_rays = incl.iter().filter(|&&v| v <= capacity).count();
+        for i in 0..n {
+            let excl = incl[i] - counts[i];
+            assert_eq!(offsets[i], excl.min(kept), "capacity {capacity}: ray {i}'s offset");
+        }
+        assert_eq!(offsets[n], kept, "capacity {capacity}: the kept samples");
+        assert_eq!((info.kept, info.kept_rays as usize, info.marched), (kept, kept_rays, total), "capacity {capacity}");
+    }
+}

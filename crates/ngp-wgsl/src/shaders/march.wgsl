@@ -3,8 +3,9 @@
 // occupancy::march} and the CPU trainer's batch):
 // `gen_rays` (one thread per ray: training rays from a random frame, pixel,
 // sub-pixel offset, background and start jitter, or render rays at the pixel
-// centres of frame 0), `count` (each ray's samples), `scan` (one workgroup:
-// exclusive prefix sums into packed offsets; rays that would overflow the
+// centres of frame 0), `count` (each ray's samples), `scan_parts` / `scan` /
+// `scan_offsets` (exclusive prefix sums of any number of rays, in blocks of
+// 256, into packed offsets; rays that would overflow the
 // sample capacity are dropped whole, so the kept rays are a prefix; writes
 // the indirect dispatch arguments of the per-sample kernels and zeroes the
 // gradient tail their last workgroup reads), `fill` (positions in field
@@ -161,6 +162,8 @@ struct CellParams {
 @group(0) @binding(28) var<storage, read_write> segs: array<u32>;
 // The occupancy grid's block pyramid (cells.wgsl `accel_base`).
 @group(0) @binding(29) var<storage, read> accel: array<u32>;
+// The scan's blocks of 256 rays: their counts' sums, then their first offsets.
+@group(0) @binding(30) var<storage, read_write> parts: array<u32>;
 
 // The rays of this batch that exist: render batches past the end of the
 // pixel range have fewer (or none); they count no samples.
@@ -654,47 +657,81 @@ fn wave_after() -> bool {
     return prm.waves != 0u && prm.wave > 0u;
 }
 
+// Ray counts are scanned in blocks of 256 rays, any number of them:
+// `scan_parts` sums each block's counts, `scan` (one workgroup) turns the
+// sums into each block's first offset, finds the kept samples (the largest
+// prefix within the room; rays past it are dropped whole) and writes the
+// counters, and `scan_offsets` writes each ray's offset.
+@compute @workgroup_size(256)
+fn scan_parts(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) lid: u32) {
+    let b = workgroup_index(wid, nwg);
+    let i = b * 256u + lid;
+    var c = 0u;
+    if i < prm.n_rays { c = counts[i]; }
+    scan_sh[lid] = c;
+    scan_workgroup(lid);
+    if lid == 255u { parts[b] = scan_sh[255]; }
+}
+
+var<workgroup> cut_sh: atomic<u32>;
+
 @compute @workgroup_size(256)
 fn scan(@builtin(local_invocation_index) lid: u32) {
     let n = prm.n_rays;
+    let nb = (n + 255u) / 256u;
     // Where this scan's samples start among the step's (0 but in a wave march).
     let base = select(0u, info.base + info.kept, wave_after());
     let marched_before = select(0u, info.marched, wave_after());
     let rays_before = select(n, info.kept_rays, wave_after());
     let room = prm.capacity - min(base, prm.capacity);
-    let per = (n + 255u) / 256u;
-    let a = min(lid * per, n);
-    let b = min(a + per, n);
+    let per = (nb + 255u) / 256u;
+    let a = min(lid * per, nb);
+    let b = min(a + per, nb);
     var s = 0u;
-    for (var i = a; i < b; i += 1u) { s += counts[i]; }
+    for (var i = a; i < b; i += 1u) { s += parts[i]; }
     scan_sh[lid] = s;
     if lid == 0u {
         atomicStore(&kept_sh, 0u);
         atomicStore(&rays_sh, 0u);
+        atomicStore(&cut_sh, nb);
     }
     scan_workgroup(lid);
-    // The kept samples: the largest inclusive prefix within the capacity
-    // (kept rays: those of it that exist).
-    let live = live_rays();
+    // Each block's first offset; the cut block, where the prefix first
+    // exceeds the room (at most one block).
     var run = scan_sh[lid] - s;
-    var best = 0u;
-    var kept_rays = 0u;
     for (var i = a; i < b; i += 1u) {
-        run += counts[i];
-        if run <= room {
-            best = run;
-            kept_rays += select(0u, 1u, i < live);
-        }
+        let first = run;
+        run += parts[i];
+        parts[i] = first;
+        if first <= room && run > room { atomicMin(&cut_sh, i); }
     }
-    atomicMax(&kept_sh, best);
-    atomicAdd(&rays_sh, kept_rays);
     // (Every thread has read `info` by now.)
     workgroupBarrier();
-    let kept = atomicLoad(&kept_sh);
-    run = scan_sh[lid] - s;
-    for (var i = a; i < b; i += 1u) {
-        offsets[i] = min(run, kept);
-        run += counts[i];
+    let cut = atomicLoad(&cut_sh);
+    let total = scan_sh[255];
+    workgroupBarrier();
+    // The cut block's rays, one a thread: the largest inclusive prefix
+    // within the room (kept rays: those of it that exist).
+    let live = live_rays();
+    let cb = min(cut, max(nb, 1u) - 1u);
+    let i = cb * 256u + lid;
+    var c = 0u;
+    if i < n { c = counts[i]; }
+    scan_sh[lid] = c;
+    scan_workgroup(lid);
+    let off = parts[cb];
+    let incl = off + scan_sh[lid];
+    if cut < nb && i < n && incl <= room {
+        atomicMax(&kept_sh, incl);
+        if i < live { atomicAdd(&rays_sh, 1u); }
+    }
+    workgroupBarrier();
+    var kept = total;
+    var kept_rays = min(n, live);
+    if cut < nb {
+        kept = max(atomicLoad(&kept_sh), off);
+        kept_rays = min(cut * 256u, live) + atomicLoad(&rays_sh);
     }
     if lid == 0u {
         offsets[n] = kept;
@@ -709,14 +746,14 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
         info.kept = kept;
         info.base = base;
         // A wave march: the step's marched samples, and the rays no wave dropped.
-        info.marched = marched_before + scan_sh[255];
-        info.kept_rays = min(rays_before, atomicLoad(&rays_sh));
+        info.marched = marched_before + total;
+        info.kept_rays = min(rays_before, kept_rays);
         // Running totals (lo, hi) of kept and of marched samples.
         let lo = info.kept_lo + kept;
         info.kept_hi += select(0u, 1u, lo < kept);
         info.kept_lo = lo;
-        let ml = info.marched_lo + scan_sh[255];
-        info.marched_hi += select(0u, 1u, ml < scan_sh[255]);
+        let ml = info.marched_lo + total;
+        info.marched_hi += select(0u, 1u, ml < total);
         info.marched_lo = ml;
     }
     // The per-sample kernels' last workgroup reads past the kept samples:
@@ -724,6 +761,20 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
     if prm.bwd_wg > 0u && lid < 64u && kept + lid < prm.capacity {
         for (var k = 0u; k < 4u; k += 1u) { d_samples[(kept + lid) * 4u + k] = 0.0; }
     }
+}
+
+// Each ray's offset: its block's first plus the block's prefix, at most
+// the kept samples (so a dropped ray has none).
+@compute @workgroup_size(256)
+fn scan_offsets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                @builtin(local_invocation_index) lid: u32) {
+    let b = workgroup_index(wid, nwg);
+    let i = b * 256u + lid;
+    var c = 0u;
+    if i < prm.n_rays { c = counts[i]; }
+    scan_sh[lid] = c;
+    scan_workgroup(lid);
+    if i < prm.n_rays { offsets[i] = min(parts[b] + scan_sh[lid] - c, info.kept); }
 }
 
 @compute @workgroup_size(64)
