@@ -176,13 +176,26 @@ fn view_model(t: &Trainer) -> Result<ViewModel> {
     })
 }
 
+/// The panel's line of a NeRF step's batch: its rays, samples per ray and
+/// (CPU) the grid's occupancy; empty for images.
+fn batch_label(b: &ngp::BatchStats) -> String {
+    let mut parts = Vec::new();
+    if let (Some(r), Some(s)) = (b.rays, b.samples_per_ray) {
+        parts.push(format!("{r} rays/step, {s:.1} samples/ray"));
+    }
+    if let Some(o) = b.occupancy {
+        parts.push(format!("occupancy {:.1}%", o * 100.0));
+    }
+    parts.join(", ")
+}
+
 /// `steps` steps through the trainer's `train` (the progress stream the
 /// CLI reads), reported once at the end.
 fn train_turn(t: &mut Trainer, steps: u32) -> Result<TrainReport> {
     let mut out = None;
     let sdf = t.primitive() == Primitive::Sdf;
     t.train(Budget::steps(steps), steps, &mut |p, stats, _| {
-        let extra = if sdf { format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN)) } else { stats.to_string() };
+        let extra = if sdf { format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN)) } else { batch_label(stats) };
         out = Some((p.clone(), extra));
     })?;
     let (progress, extra) = out.expect("train reports at the end of its budget");

@@ -36,4 +36,4 @@ pub use backend::{Device, NerfRenderer};
 pub use ngp_core as core;
 /// The GPU path: WGSL compute kernels on wgpu.
 pub use ngp_wgsl as gpu;
-pub use trainer::{Backend, Error, Primitive, ReportFn, Trainer};
+pub use trainer::{Backend, BatchStats, Error, Primitive, ReportFn, Trainer};

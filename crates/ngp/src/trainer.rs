@@ -66,10 +66,60 @@ pub enum Primitive {
 /// `Result` of the trainer handle.
 pub type Result<T> = std::result::Result<T, Error>;
 
-/// What a training report gets: the progress, a line of the primitive's
-/// batch statistics (rays and samples per ray for NeRF; empty otherwise),
+/// What a training report gets: the progress, the step's batch
+/// statistics (typed; NeRF's rays and samples, empty for images and SDFs),
 /// and a way to snapshot the model as it is when the report is made.
-pub type ReportFn<'a> = dyn FnMut(&Progress, &str, &mut dyn FnMut() -> Result<Snapshot>) + 'a;
+pub type ReportFn<'a> = dyn FnMut(&Progress, &BatchStats, &mut dyn FnMut() -> Result<Snapshot>) + 'a;
+
+/// A reported step's batch, as both backends fill it: a NeRF step's rays,
+/// samples composited and marched per ray, its distortion and proposal
+/// losses, and the occupancy grid's occupied fraction (the CPU's; the
+/// GPU's would need a readback). Every field is `None` for images and SDFs
+/// (their reports carry loss, PSNR and IoU in [`Progress`]). Its `Display`
+/// is the CLI's batch column (`256 rays/step  12.3 samples/ray  occupancy 4.1%`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BatchStats {
+    /// Rays in the step.
+    pub rays: Option<usize>,
+    /// Samples composited and back-propagated per ray.
+    pub samples_per_ray: Option<f64>,
+    /// Samples marched per ray (the occupancy sampler's density pass runs over them).
+    pub marched_per_ray: Option<f64>,
+    /// The step's distortion loss (its weight applied; 0 without one).
+    pub distortion_loss: Option<f64>,
+    /// The step's proposal loss (the proposal sampler; 0 otherwise).
+    pub proposal_loss: Option<f64>,
+    /// The occupancy grid's occupied fraction in [0, 1] (CPU only).
+    pub occupancy: Option<f64>,
+}
+
+impl BatchStats {
+    /// A NeRF step's statistics (`occupancy` when known).
+    pub fn of_nerf(st: &ngp_core::nerf::trainer::StepStats, occupancy: Option<f64>) -> Self {
+        let per_ray = |v: u64| v as f64 / st.rays.max(1) as f64;
+        Self {
+            rays: Some(st.rays),
+            samples_per_ray: Some(per_ray(st.samples_used)),
+            marched_per_ray: Some(per_ray(st.samples_marched)),
+            distortion_loss: Some(st.distortion_loss),
+            proposal_loss: Some(st.proposal_loss),
+            occupancy,
+        }
+    }
+}
+
+impl std::fmt::Display for BatchStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut parts = Vec::new();
+        if let (Some(r), Some(s)) = (self.rays, self.samples_per_ray) {
+            parts.push(format!("{r} rays/step  {s:.1} samples/ray"));
+        }
+        if let Some(o) = self.occupancy {
+            parts.push(format!("occupancy {:.1}%", o * 100.0));
+        }
+        f.write_str(&parts.join("  "))
+    }
+}
 
 enum Inner {
     ImageCpu(Box<ImageTrainer>),
@@ -181,25 +231,26 @@ impl Trainer {
     /// reports come every [`Trainer::report_every`] steps.
     pub fn train(&mut self, budget: Budget, report_every: u32, cb: &mut ReportFn) -> Result<()> {
         let report_every = self.report_every(report_every);
+        let none = BatchStats::default();
         match &mut self.inner {
             Inner::ImageCpu(t) => t.train(budget, report_every, &mut |p, t| {
-                cb(p, "", &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+                cb(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
             })?,
             Inner::ImageGpu(t) => {
-                t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || gpu_image_snapshot(t)))?
+                t.train(budget, report_every, &mut |p, t| cb(p, &none, &mut || gpu_image_snapshot(t)))?
             }
             Inner::SdfCpu(t) => t.train(budget, report_every, &mut |p, t| {
-                cb(p, "", &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+                cb(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
             })?,
-            Inner::SdfGpu(t) => t.train(budget, report_every, &mut |p, t| cb(p, "", &mut || gpu_sdf_snapshot(t)))?,
+            Inner::SdfGpu(t) => t.train(budget, report_every, &mut |p, t| cb(p, &none, &mut || gpu_sdf_snapshot(t)))?,
             Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
-                let stats = format!("{}  occupancy {:.1}%", batch_line(st), t.model.grid.occupancy() * 100.0);
+                let stats = BatchStats::of_nerf(st, Some(t.model.grid.occupancy()));
                 cb(p, &stats, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))));
             })?,
             // The occupancy would need a readback on the GPU.
-            Inner::NerfGpu(t, _) => {
-                t.train(budget, report_every, &mut |p, st, t| cb(p, &batch_line(st), &mut || gpu_nerf_snapshot(t)))?
-            }
+            Inner::NerfGpu(t, _) => t.train(budget, report_every, &mut |p, st, t| {
+                cb(p, &BatchStats::of_nerf(st, None), &mut || gpu_nerf_snapshot(t))
+            })?,
         }
         Ok(())
     }
@@ -378,11 +429,6 @@ impl Trainer {
     }
 }
 
-/// A NeRF step's batch: its rays and the samples each ray composited.
-fn batch_line(st: &ngp_core::nerf::trainer::StepStats) -> String {
-    format!("{} rays/step  {:.1} samples/ray", st.rays, st.samples_used as f64 / st.rays.max(1) as f64)
-}
-
 fn gpu_image_snapshot(t: &GpuImageTrainer) -> Result<Snapshot> {
     Ok(t.to_eval_model()?.to_snapshot(Some(&t.to_adam()?)))
 }
@@ -467,7 +513,9 @@ mod tests {
         let mut reports = Vec::new();
         let mut at_first = None;
         let every = t.report_every(2);
-        t.train(Budget::steps(2 * every), 2, &mut |p, _, snapshot| {
+        let mut batch = BatchStats::default();
+        t.train(Budget::steps(2 * every), 2, &mut |p, b, snapshot| {
+            batch = *b;
             reports.push(p.step);
             if p.step == every {
                 at_first = Some(snapshot().unwrap());
@@ -476,6 +524,18 @@ mod tests {
         .unwrap();
         let on = t.where_();
         assert_eq!(reports, vec![every, 2 * every], "{what} on {on}");
+        // The batch statistics: a NeRF step's, filled by either backend
+        // (the occupancy on the CPU only); none for images and SDFs.
+        let nerf = t.primitive() == Primitive::Nerf;
+        assert_eq!(batch.rays.is_some(), nerf, "{what} on {on}: {batch:?}");
+        if nerf {
+            let (used, marched) = (batch.samples_per_ray.unwrap(), batch.marched_per_ray.unwrap());
+            assert!(used > 0.0 && marched >= used, "{what} on {on}: {batch:?}");
+            assert_eq!(batch.occupancy.is_some(), matches!(backend, Backend::Cpu), "{what} on {on}");
+            assert!(batch.to_string().contains(" rays/step  "), "{what}: {batch}");
+        } else {
+            assert_eq!(batch, BatchStats::default(), "{what} on {on}");
+        }
         assert_eq!(t.steps_taken(), 2 * every, "{what} on {on}");
         let at_first = at_first.expect("a snapshot at the first report");
         let st = at_first.header.step;
