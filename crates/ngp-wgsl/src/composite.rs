@@ -64,8 +64,17 @@ pub struct CompositeBuffers<'a> {
     pub d_samples: &'a wgpu::Buffer,
     /// `RAY_OUT_FLOATS` per ray (written).
     pub ray_out: &'a wgpu::Buffer,
-    /// 2 floats per workgroup ([`GpuComposite::n_partials`]): loss and squared-error sums.
+    /// [`PARTIAL_FLOATS`] per workgroup ([`GpuComposite::n_partials`]): the sums of the loss, the squared
+    /// error and the distortion loss (its weight applied).
     pub partials: &'a wgpu::Buffer,
+}
+
+/// Floats per compositing workgroup in `partials`: loss, squared error, distortion loss.
+pub const PARTIAL_FLOATS: usize = 3;
+
+/// The sums of partials read back: (loss, squared error, distortion loss).
+pub fn sum_partials(partials: &[f32]) -> [f64; 3] {
+    partials.chunks(PARTIAL_FLOATS).fold([0f64; 3], |a, c| [a[0] + c[0] as f64, a[1] + c[1] as f64, a[2] + c[2] as f64])
 }
 
 /// The compositing kernels: `main` (a batch of rays at once, with the loss and, when asked, its gradients) and
@@ -142,7 +151,7 @@ impl GpuComposite {
             ("rays", b.rays, n_rays * RAY_FLOATS),
             ("d_samples", b.d_samples, if backward { n_samples * D_SAMPLE_FLOATS } else { 1 }),
             ("ray_out", b.ray_out, n_rays * RAY_OUT_FLOATS),
-            ("partials", b.partials, self.n_partials(n_rays) * 2),
+            ("partials", b.partials, self.n_partials(n_rays) * PARTIAL_FLOATS),
         ];
         for (what, buf, n) in need {
             ctx.check_binding(what, n as u64 * 4)?;

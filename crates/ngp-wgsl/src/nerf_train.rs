@@ -44,7 +44,7 @@ use ngp_core::progress::{Budget, Progress};
 use ngp_core::train::{StepReport, TrainBackend};
 
 use crate::adam::{AdamBuffers, GpuAdam, GpuEma};
-use crate::composite::{CompositeBuffers, GpuComposite, RAY_OUT_FLOATS};
+use crate::composite::{CompositeBuffers, GpuComposite, PARTIAL_FLOATS, RAY_OUT_FLOATS, sum_partials};
 use crate::context::{GpuContext, PendingRead};
 use crate::display::{DisplayMode, GpuDisplay, GpuImage, PIXEL_FLOATS};
 use crate::error::{GpuError, Result};
@@ -355,7 +355,7 @@ impl GpuNerfModel {
                 levels,
                 field_out: ctx.zeros("render field outputs", capacity * OUT_FLOATS)?,
                 ray_out: ctx.zeros("render ray outputs", RENDER_RAYS * RAY_OUT_FLOATS)?,
-                partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * 2)?,
+                partials: ctx.zeros("render partials", self.composite.n_partials(RENDER_RAYS) * PARTIAL_FLOATS)?,
                 images: ImageChunks::empty(ctx)?,
                 counters: ctx.zeros("render counters", CURSOR_WORDS + INFO_WORDS)?,
                 display: GpuDisplay::new(ctx)?,
@@ -617,7 +617,7 @@ impl GpuNerfTrainer {
         let grad = ctx.zeros("gradient", n)?;
         let field_out = ctx.zeros("field outputs", capacity * OUT_FLOATS)?;
         let ray_out = ctx.zeros("ray outputs", max_rays * RAY_OUT_FLOATS)?;
-        let partials = ctx.zeros("loss partials", gpu.composite.n_partials(max_rays) * 2)?;
+        let partials = ctx.zeros("loss partials", gpu.composite.n_partials(max_rays) * PARTIAL_FLOATS)?;
         let cells = ctx.zeros("grid update cells", capacity)?;
         let sb = StepBuffers {
             frames: &frames,
@@ -765,11 +765,21 @@ impl GpuNerfTrainer {
 
     /// (loss, mse) of the last step, per value over its rays (waits for it).
     pub fn last_stats(&self) -> Result<(f64, f64)> {
-        let n = self.gpu.composite.n_partials(self.last_rays);
-        let p: Vec<f32> = self.ctx().read("loss partials", &self.partials, n * 2)?;
         let count = (self.last_rays * 3).max(1) as f64;
-        let (l, m) = crate::context::sum_pairs(&p);
+        let [l, m, _] = self.last_partials()?;
         Ok((l / count, m / count))
+    }
+
+    /// The last step's compositing sums: loss, squared error, distortion loss (waits for it).
+    fn last_partials(&self) -> Result<[f64; 3]> {
+        let n = self.gpu.composite.n_partials(self.last_rays);
+        Ok(sum_partials(&self.ctx().read::<f32>("loss partials", &self.partials, n * PARTIAL_FLOATS)?))
+    }
+
+    /// The last step's distortion loss (its weight applied, as the CPU's
+    /// `StepStats::distortion_loss`; 0 without one). Waits for the step.
+    pub fn last_distortion_loss(&self) -> Result<f64> {
+        Ok(self.last_partials()?[2])
     }
 
     /// The device's counters (waits for the last step).
@@ -993,7 +1003,7 @@ impl TrainBackend for GpuNerfTrainer {
         let ctx = self.ctx();
         let n = self.gpu.composite.n_partials(self.last_rays);
         Ok(NerfStatsRead {
-            loss: ctx.read_async::<f32>("loss partials", &self.partials, n * 2),
+            loss: ctx.read_async::<f32>("loss partials", &self.partials, n * PARTIAL_FLOATS),
             counters: ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS),
             proposal: self.read_proposal_losses(),
             rays: self.last_rays,
@@ -1023,7 +1033,7 @@ impl TrainBackend for GpuNerfTrainer {
         };
         let (marched, used) = (MarchInfo::of(c), MarchInfo::of(&c[INFO_WORDS..]));
         let count = (p.rays * 3).max(1) as f64;
-        let (l, m) = crate::context::sum_pairs(partials);
+        let [l, m, distortion_loss] = sum_partials(partials);
         let st = StepStats {
             loss: l / count,
             mse: m / count,
@@ -1031,7 +1041,7 @@ impl TrainBackend for GpuNerfTrainer {
             samples_marched: marched.marched as u64,
             samples_used: used.kept as u64,
             proposal_loss,
-            ..Default::default()
+            distortion_loss,
         };
         Ok(Some(StepReport {
             loss: st.loss,

@@ -754,7 +754,7 @@ fn compositing_matches_cpu() {
         let (db, outb, pb) = (
             ctx.poisoned("d", ns * 4).unwrap(),
             ctx.poisoned("out", n_rays * 6).unwrap(),
-            ctx.poisoned("partials", np * 2).unwrap(),
+            ctx.poisoned("partials", np * crate::composite::PARTIAL_FLOATS).unwrap(),
         );
         let bufs = || CompositeBuffers {
             samples: &sb,
@@ -772,7 +772,7 @@ fn compositing_matches_cpu() {
         submit(&ctx, |e| shaders::record(e, &[gpu.bind(&ctx, bufs(), n_rays, ns, loss, min_t, true).unwrap()]));
         let g_out: Vec<f32> = ctx.read("out", &outb, n_rays * 6).unwrap();
         let g_d: Vec<f32> = ctx.read("d", &db, ns * 4).unwrap();
-        let part: Vec<f32> = ctx.read("partials", &pb, np * 2).unwrap();
+        let part: Vec<f32> = ctx.read("partials", &pb, np * crate::composite::PARTIAL_FLOATS).unwrap();
         let used = |v: &[f32]| v.chunks(6).map(|c| c[5]).collect::<Vec<f32>>();
         assert_eq!(used(&g_out), used(&c_out), "{loss:?}: samples used per ray");
         if min_t >= 0.2 {
@@ -785,7 +785,7 @@ fn compositing_matches_cpu() {
         assert_eq!(fwd_only, g_out, "forward-only and training passes differ");
         let dmax = c_d.iter().fold(0f32, |a, b| a.max(b.abs()));
         assert_close(&format!("composite {loss:?} gradients"), &g_d, &c_d, 1e-6 * dmax, 1e-4);
-        let (gl, gm) = crate::context::sum_pairs(&part);
+        let [gl, gm, _] = crate::composite::sum_partials(&part);
         assert!(
             (gl - c_loss).abs() <= 1e-5 * c_loss && (gm - c_mse).abs() <= 1e-5 * c_mse,
             "{gl} vs {c_loss}, {gm} vs {c_mse}"

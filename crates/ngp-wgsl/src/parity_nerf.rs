@@ -182,6 +182,12 @@ pub(crate) fn rays_only(t: &mut GpuNerfTrainer, n_rays: usize) {
 /// device: the photometric op the CPU trainer runs (and the distortion
 /// loss when the model has one), then the field's backward pass.
 pub(crate) fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64) {
+    let (grad, loss, _) = cpu_step_with_distortion(m, b, n_rays);
+    (grad, loss)
+}
+
+/// As [`cpu_step`], with the distortion loss (0 without its weight).
+pub(crate) fn cpu_step_with_distortion(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f64, f64) {
     let dt: Vec<f32> = b.dtt.chunks(2).map(|c| c[0]).collect();
     let t: Vec<f32> = b.dtt.chunks(2).map(|c| c[1]).collect();
     let ray_start: Vec<usize> = b.offsets.iter().map(|&o| o as usize).collect();
@@ -200,12 +206,13 @@ pub(crate) fn cpu_step(m: &NerfModel, b: &Batch, n_rays: usize) -> (Vec<f32>, f6
     let mut s = NerfScratch::default();
     let sums = photometric(m, &batch, 1.0 / (n_rays * 3) as f32, &mut s);
     let lambda = m.config.distortion_weight;
+    let mut dist = 0.0;
     if lambda > 0.0 {
-        ngp_core::nerf::ops::distortion(&batch, lambda, n_rays, &mut s, &mut Default::default());
+        dist = ngp_core::nerf::ops::distortion(&batch, lambda, n_rays, &mut s, &mut Default::default());
     }
     let mut grad = vec![0f32; m.params.len()];
     m.field.backward(&m.params, &mut grad, &mut s);
-    (grad, sums.loss)
+    (grad, sums.loss, dist)
 }
 
 /// One full training step: the gradient of the whole step (rays, marching,

@@ -10,7 +10,9 @@ use ngp_core::nerf::sampler::{Sampler, ray_span, s_to_t};
 use crate::context::test_context;
 use crate::march::RAY_GEO_FLOATS;
 use crate::nerf_train::{GpuNerfModel, GpuNerfTrainer};
-use crate::parity_nerf::{assert_renders_close, cpu_step, model, rays_only, read_batch, read_compacted, scene};
+use crate::parity_nerf::{
+    assert_renders_close, cpu_step, cpu_step_with_distortion, model, rays_only, read_batch, read_compacted, scene,
+};
 use crate::sample::pcg_hash;
 
 /// Samples per ray of the tests.
@@ -154,13 +156,19 @@ fn distortion_loss_gradients_match_cpu() {
         rays_only(&mut t, n_rays);
         let b = read_compacted(&t, n_rays);
         let g: Vec<f32> = ctx.read("grad", &t.grad, m.params.len()).unwrap();
-        let (cpu, _) = cpu_step(&m, &b, n_rays);
+        let (cpu, _, cpu_dist) = cpu_step_with_distortion(&m, &b, n_rays);
         let scale = cpu.iter().fold(0f32, |a, b| a.max(b.abs()));
         let moved = g.iter().zip(&g0).filter(|(a, b)| (*a - *b).abs() > 1e-2 * scale).count();
         assert!(moved > 100, "uniform {uniform}: the distortion loss moved only {moved} gradients");
         crate::parity::assert_close(&format!("distortion gradient (uniform {uniform})"), &g, &cpu, 1e-3 * scale, 1e-3);
         let (loss, _) = t.last_stats().unwrap();
         assert_eq!(loss, l0, "uniform {uniform}: the reported loss is the photometric one");
+        let dist = t.last_distortion_loss().unwrap();
+        assert!(cpu_dist > 0.0, "uniform {uniform}: no distortion loss");
+        assert!(
+            (dist - cpu_dist).abs() <= 1e-4 * cpu_dist,
+            "uniform {uniform}: distortion loss {dist} vs CPU {cpu_dist}"
+        );
     }
 }
 

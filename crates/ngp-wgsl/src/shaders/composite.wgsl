@@ -42,7 +42,7 @@ struct CompositeParams {
 // marks a ray that turned opaque done).
 @group(0) @binding(8) var<storage, read_write> ray_geo: array<f32>;
 
-var<workgroup> stats_sh: array<vec2<f32>, 64>;
+var<workgroup> stats_sh: array<vec3<f32>, 64>;
 
 fn sample_rgb(i: u32) -> vec3<f32> {
     return vec3<f32>(field_out[i * 4u], field_out[i * 4u + 1u], field_out[i * 4u + 2u]);
@@ -56,7 +56,7 @@ fn sample_alpha(i: u32) -> f32 {
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_index) lid: u32) {
     let r = thread_index(wid, nwg, lid, 64u);
-    var st = vec2<f32>(0.0);
+    var st = vec3<f32>(0.0);
     if r < prm.n_rays {
         let a0 = offsets[r];
         var a1 = offsets[r + 1u];
@@ -79,7 +79,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         var dc = vec3<f32>(0.0);
         for (var k = 0u; k < 3u; k += 1u) {
             let lg = loss_eval(prm.loss, prm.loss_delta, c[k], tgt[k]);
-            st += vec2<f32>(lg.x, (c[k] - tgt[k]) * (c[k] - tgt[k]));
+            st += vec3<f32>(lg.x, (c[k] - tgt[k]) * (c[k] - tgt[k]), 0.0);
             dc[k] = lg.y * prm.inv_count;
         }
         ray_out[r * 6u] = c.x;
@@ -110,16 +110,17 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             d_samples[i * 4u + 3u] = dtt[i * 2u] * ds;
             tr = t_next;
         }
-        if prm.distortion > 0.0 && a1 > a0 { distortion_backward(a0, a1); }
+        if prm.distortion > 0.0 && a1 > a0 { st.z = distortion_backward(a0, a1); }
     }
     stats_sh[lid] = st;
     workgroupBarrier();
     if lid == 0u {
-        var sum = vec2<f32>(0.0);
+        var sum = vec3<f32>(0.0);
         for (var j = 0u; j < 64u; j += 1u) { sum += stats_sh[j]; }
         let g = workgroup_index(wid, nwg);
-        partials[g * 2u] = sum.x;
-        partials[g * 2u + 1u] = sum.y;
+        partials[g * 3u] = sum.x;
+        partials[g * 3u + 1u] = sum.y;
+        partials[g * 3u + 2u] = sum.z;
     }
 }
 
@@ -136,8 +137,9 @@ fn distortion_dw(w: f32, m: f32, d: f32, pw: f32, pwm: f32, tw: f32, twm: f32) -
 // ops::distortion: distances normalised by the samples' extent, then
 // sampler::weights_backward: dL/dsigma_k = dt_k (g_k T_{k+1} - sum_{j>k}
 // g_j w_j)), in three passes over the samples: the totals of w and w m,
-// of g w, then the gradient.
-fn distortion_backward(a0: u32, a1: u32) {
+// of g w, then the gradient. Returns the ray's loss (its weight applied,
+// as ops::distortion's).
+fn distortion_backward(a0: u32, a1: u32) -> f32 {
     let t0 = dtt[a0 * 2u + 1u] - 0.5 * dtt[a0 * 2u];
     let inv = 1.0 / max(dtt[(a1 - 1u) * 2u + 1u] + 0.5 * dtt[(a1 - 1u) * 2u] - t0, 1e-6);
     var tw = 0.0;
@@ -150,6 +152,7 @@ fn distortion_backward(a0: u32, a1: u32) {
         tr *= 1.0 - sample_alpha(i);
     }
     var total = 0.0;
+    var loss = 0.0;
     for (var round = 0u; round < 2u; round += 1u) {
         var pw = 0.0;
         var pwm = 0.0;
@@ -159,8 +162,14 @@ fn distortion_backward(a0: u32, a1: u32) {
             let a = sample_alpha(i);
             let w = tr * a;
             let m = (dtt[i * 2u + 1u] - t0) * inv;
-            let g = distortion_dw(w, m, dtt[i * 2u] * inv, pw, pwm, tw, twm);
+            let d = dtt[i * 2u] * inv;
+            let g = distortion_dw(w, m, d, pw, pwm, tw, twm);
             prefix += g * w;
+            if round == 0u {
+                // sum_j w_j |m_i - m_j| over the other samples, as distortion_dw's.
+                let others = (m * pw - pwm) + (twm - pwm - w * m) - m * (tw - pw - w);
+                loss += w * others + w * w * d / 3.0;
+            }
             if round == 1u {
                 d_samples[i * 4u + 3u] += dtt[i * 2u] * (g * (tr - w) - (total - prefix));
             }
@@ -170,6 +179,7 @@ fn distortion_backward(a0: u32, a1: u32) {
         }
         total = prefix;
     }
+    return prm.distortion * loss;
 }
 
 // One wave of a render batch (march.wgsl marches render rays in waves):
