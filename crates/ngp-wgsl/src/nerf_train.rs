@@ -597,11 +597,9 @@ impl GpuNerfTrainer {
             Some(r) => r.max(1) as usize,
             None => capacity.min(schedule::MAX_RAYS),
         };
-        // The first batch: the shared probe of the model's grid (as the CPU).
-        let first = match model.config.rays_per_step {
-            Some(r) => r as usize,
-            None => schedule::first_rays(model, scene, seed, max_rays, Some(capacity)),
-        };
+        // The shared probe of the model's grid as uploaded (the schedule's
+        // first batch unless `rays_per_step` sets it; 256 rays on the CPU).
+        let probe = schedule::first_rays(model, scene, seed, max_rays, Some(capacity));
         let images = ImageChunks::new(ctx, &scene.images)?;
         let mut packed = pack_frames(&scene.frames, &images.placement);
         pack_masks(&mut packed, &scene.masks);
@@ -610,7 +608,8 @@ impl GpuNerfTrainer {
         if let Sampler::Proposal(pc) = model.config.sampler {
             bufs = bufs.with_fine(ctx, crate::proposal::GpuProposal::max_n1(&pc) + 1)?;
         }
-        let n_rays = first.min(max_rays);
+        // The kernels are bound for the largest batch; each step sets its own.
+        let n_rays = max_rays;
         let seed = (seed ^ (seed >> 32)) as u32;
         let adam = GpuAdam::new(ctx, n, &groups)?;
         let ema = (model.config.optimizer.ema_decay > 0.0).then(|| GpuEma::new(ctx, n, &gpu.params)).transpose()?;
@@ -636,7 +635,7 @@ impl GpuNerfTrainer {
             step: model.step,
             first_step: model.step,
             schedule: NerfSchedule::default(),
-            probe: first,
+            probe,
             enc: None,
             stats: GpuNerfStats::default(),
             seed,
@@ -898,7 +897,11 @@ impl NerfOps for GpuNerfTrainer {
         (self.bufs.max_rays, Some(self.bufs.capacity))
     }
 
-    fn probe_rays(&self, max_rays: usize, _: Option<usize>) -> usize {
+    /// The probe made when the trainer was (its grid as uploaded; the
+    /// device's first grid update is not read back for it), for the
+    /// device's own limits, which the schedule passes.
+    fn probe_rays(&self, max_rays: usize, capacity: Option<usize>) -> usize {
+        debug_assert_eq!((max_rays, capacity), self.batch_limits(), "the probe was made for the device's limits");
         self.probe.min(max_rays)
     }
 
