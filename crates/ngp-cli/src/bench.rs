@@ -220,7 +220,11 @@ fn image(a: ImageArgs) -> Result<()> {
     for &s in &at {
         // `train` counts only training time; the PSNR evaluation sits outside it.
         let mut rate = 0.0;
-        t.train(Budget::seconds(s - done), u32::MAX, &mut |p, _, _| rate = p.samples_per_sec)?;
+        t.train(Budget::seconds(s - done), u32::MAX, &mut |e, _| {
+            if let Some((p, _)) = e.step() {
+                rate = p.samples_per_sec
+            }
+        })?;
         done = s;
         let (lin, srgb) = crate::device::psnr_both(&t.image_render(w, h)?, &target);
         let p =

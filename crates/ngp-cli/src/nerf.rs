@@ -126,7 +126,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let budget = crate::interrupt::watch(budget);
     let target_samples = model.config.target_samples;
     let grid_kind = crate::options::grid_kind(&model.config.encoding);
-    let mut bound = ngp::core::nerf::health::BoundCheck::new(scene.aabb_scale);
     let mut trainer = Trainer::nerf(model, scene, a.opts.seed, &backend)?;
     println!(
         "training on {}, ~{target_samples} samples per step; {} grid: {grid_params} parameters ({})",
@@ -141,7 +140,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let mut save_err = None;
     let mut saved_at = None;
     let mut trained_s = 0.0;
-    let res = trainer.train(budget, 1, &mut |p, stats, snapshot| {
+    let res = trainer.train(budget, 1, &mut |e, snapshot| {
+        let Some((p, stats)) = reporter.step_of(e) else { return };
         trained_s = p.elapsed_s;
         let msg = format!(
             "step {:>5}  loss {:.5}  PSNR {:5.2}  {:.2} M samples/s  {stats}",
@@ -151,9 +151,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
             p.samples_per_sec / 1e6,
         );
         reporter.report(p, msg);
-        if let Some(w) = bound.observe(p.step, p.psnr) {
-            reporter.warn(&w);
-        }
         if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
             match snapshot().and_then(|s| Ok(s.with_train_seconds(p.elapsed_s).save(&snap)?)) {
                 Ok(()) => saved_at = Some(p.step),
@@ -688,7 +685,7 @@ pub fn bench(a: NerfArgs) -> Result<()> {
     at.sort_by(|x, y| x.total_cmp(y));
     let (mut done, mut points) = (0.0, Vec::new());
     for &s in &at {
-        t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _, _| {})?;
+        t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _| {})?;
         done = s;
         let (p, ss, rs, spr) = score(&mut t, &test, n)?;
         let pt = NerfPoint {

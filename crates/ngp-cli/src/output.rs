@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use ngp::core::progress::{Budget, Progress};
+use ngp::{BatchStats, Event};
 use serde::Serialize;
 
 /// The progress bar of a training run; without a terminal (the bar hidden),
@@ -53,6 +54,15 @@ impl Reporter {
     /// A warning on stderr, above the bar (also with --quiet).
     pub fn warn(&self, w: &str) {
         self.pb.suspend(|| eprintln!("warning: {w}"));
+    }
+
+    /// A training event's reported step; a warning is shown (the run's end
+    /// carries nothing to show).
+    pub fn step_of<'a>(&self, e: Event<'a>) -> Option<(&'a Progress, &'a BatchStats)> {
+        if let Event::Warning(w) = e {
+            self.warn(w);
+        }
+        e.step()
     }
 }
 

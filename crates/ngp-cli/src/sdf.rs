@@ -86,7 +86,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let every = a.snapshot_every;
     let mut save_err = None;
     let mut saved_at = None;
-    let res = t.train(budget, 10, &mut |p, _, snapshot| {
+    let res = t.train(budget, 10, &mut |e, snapshot| {
+        let Some((p, _)) = reporter.step_of(e) else { return };
         reporter.report(p, progress_message(p));
         if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
             match snapshot().and_then(|s| Ok(s.save(&snap)?)) {
@@ -236,7 +237,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     let mut model = None;
     for &s in &at {
         if s > done {
-            t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _, _| {})?;
+            t.train(Budget::seconds(s - done), u32::MAX, &mut |_, _| {})?;
         }
         done = s.max(done);
         let (m, truth) = t.sdf_model()?;

@@ -47,7 +47,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
     );
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
-    let res = t.train(budget, 10, &mut |p, _, _| reporter.report(p, progress_message(p)));
+    let res = t.train(budget, 10, &mut |e, _| {
+        if let Some((p, _)) = reporter.step_of(e) {
+            reporter.report(p, progress_message(p))
+        }
+    });
     reporter.finish();
     res.and_then(|()| Ok(t.snapshot()?.save(&snap)?)).map_err(|e| out.failed(e.into(), &snap, None))?;
     let steps = t.steps_taken();

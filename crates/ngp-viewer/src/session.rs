@@ -191,15 +191,19 @@ fn batch_label(b: &ngp::BatchStats) -> String {
 
 /// `steps` steps through the trainer's `train` (the progress stream the
 /// CLI reads), reported once at the end.
-fn train_turn(t: &mut Trainer, steps: u32) -> Result<TrainReport> {
-    let mut out = None;
+fn train_turn(t: &mut Trainer, steps: u32) -> Result<(TrainReport, Vec<String>)> {
+    let (mut out, mut warnings) = (None, Vec::new());
     let sdf = t.primitive() == Primitive::Sdf;
-    t.train(Budget::steps(steps), steps, &mut |p, stats, _| {
-        let extra = if sdf { format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN)) } else { batch_label(stats) };
-        out = Some((p.clone(), extra));
+    t.train(Budget::steps(steps), steps, &mut |e, _| match e {
+        ngp::Event::Step(p, stats) => {
+            let extra = if sdf { format!("IoU {:.3}", p.iou.unwrap_or(f64::NAN)) } else { batch_label(stats) };
+            out = Some((p.clone(), extra));
+        }
+        ngp::Event::Warning(w) => warnings.push(w.to_string()),
+        ngp::Event::Stopped(_) => {}
     })?;
     let (progress, extra) = out.expect("train reports at the end of its budget");
-    Ok(TrainReport { progress, extra })
+    Ok((TrainReport { progress, extra }, warnings))
 }
 
 /// What a path is, by its shape. A NeRF scene trains on `gpu` when given
@@ -321,7 +325,6 @@ pub fn spawn_session(
             shared.training.store(true, Ordering::SeqCst);
             let mut published = Published { at: Instant::now(), cpu_at: Instant::now(), step: trainer.steps_taken() };
             let mut sec_per_step = f64::INFINITY;
-            let mut bound = trainer.nerf_scene().ok().map(|s| ngp::core::nerf::health::BoundCheck::new(s.aabb_scale));
             while !shared.stop.load(Ordering::SeqCst) {
                 loop {
                     match commands.try_recv() {
@@ -364,7 +367,7 @@ pub fn spawn_session(
                 if max > 0 {
                     steps = steps.min(max - trainer.steps_taken()).max(1);
                 }
-                let report = match train_turn(&mut trainer, steps) {
+                let (report, warnings) = match train_turn(&mut trainer, steps) {
                     Ok(r) => r,
                     Err(e) => {
                         send(Msg::Error(format!("training stopped: {e:#}")));
@@ -393,7 +396,7 @@ pub fn spawn_session(
                     break;
                 }
                 drop(lease);
-                if let Some(w) = bound.as_mut().and_then(|b| b.observe(report.progress.step, report.progress.psnr)) {
+                for w in warnings {
                     send(Msg::Info(format!("warning: {w}")));
                 }
                 send(Msg::Progress(report));

@@ -33,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let scene = Scene::load(&PathBuf::from(dir), "train")?;
     let backend = device.for_nerf(&model.config)?;
     let mut t = Trainer::nerf(model, scene, 7, &backend)?;
-    t.train(Budget::steps(steps), u32::MAX, &mut |_, _, _| {})?;
+    t.train(Budget::steps(steps), u32::MAX, &mut |_, _| {})?;
     let c = t.nerf_march_counters()?;
     let out = serde_json::json!({ "device": t.where_(), "steps": t.steps_taken(), "march": c });
     println!("{}", serde_json::to_string_pretty(&out)?);

@@ -22,7 +22,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let backend = a.backend(true)?;
     let mut t = Trainer::image(ImageConfig::default(), &target, 1337, &backend, Storage::F32)?;
     println!("fitting {} for {} steps on {}", a.input.display(), a.steps, t.where_());
-    t.train(Budget::steps(a.steps), 100, &mut |p, _, _| {
+    t.train(Budget::steps(a.steps), 100, &mut |e, _| {
+        let Some((p, _)) = e.step() else { return };
         println!("step {:>5}  loss {:.6}  PSNR {:5.2} dB", p.step, p.loss, p.psnr)
     })?;
     let snap = a.snapshot_path()?;

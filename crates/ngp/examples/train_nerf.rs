@@ -23,7 +23,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let backend = a.backend(ngp::gpu::nerf_train::check_supported(&model.config).is_ok())?;
     let mut t = Trainer::nerf(model, scene, 1337, &backend)?;
     println!("training {} for {} steps on {}", a.input.display(), a.steps, t.where_());
-    t.train(Budget::steps(a.steps), 50, &mut |p, stats, _| {
+    t.train(Budget::steps(a.steps), 50, &mut |e, _| {
+        if let ngp::Event::Warning(w) = e {
+            eprintln!("warning: {w}");
+        }
+        let Some((p, stats)) = e.step() else { return };
         println!("step {:>5}  loss {:.5}  PSNR {:5.2}  {stats}", p.step, p.loss, p.psnr)
     })?;
     let snap = a.snapshot_path()?;

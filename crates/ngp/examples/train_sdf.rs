@@ -23,7 +23,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let backend = a.backend(config.eikonal_weight == 0.0)?;
     let mut t = Trainer::sdf(config, &mesh, 1337, &backend)?;
     println!("training the SDF of {} for {} steps on {}", a.input.display(), a.steps, t.where_());
-    t.train(Budget::steps(a.steps), 100, &mut |p, _, _| {
+    t.train(Budget::steps(a.steps), 100, &mut |e, _| {
+        let Some((p, _)) = e.step() else { return };
         println!("step {:>5}  loss {:.6}  IoU {:.4}", p.step, p.loss, p.iou.unwrap_or(f64::NAN))
     })?;
     let snap = a.snapshot_path()?;

@@ -19,7 +19,11 @@
 //!
 //! let mesh = Mesh::load(std::path::Path::new("bunny.obj"))?;
 //! let mut t = Trainer::sdf(SdfConfig::default(), &mesh, 1337, &Backend::Cpu)?;
-//! t.train(Budget::steps(1000), 100, &mut |p, _, _| println!("step {} loss {:.4}", p.step, p.loss))?;
+//! t.train(Budget::steps(1000), 100, &mut |e, _| {
+//!     if let Some((p, _)) = e.step() {
+//!         println!("step {} loss {:.4}", p.step, p.loss)
+//!     }
+//! })?;
 //! t.snapshot()?.save(std::path::Path::new("bunny.ngp"))?;
 //! # Ok::<(), ngp::Error>(())
 //! ```
@@ -28,6 +32,7 @@
 
 pub mod backend;
 pub mod capture;
+pub mod report;
 pub mod trainer;
 pub mod video;
 
@@ -36,4 +41,5 @@ pub use backend::{Device, NerfRenderer};
 pub use ngp_core as core;
 /// The GPU path: WGSL compute kernels on wgpu.
 pub use ngp_wgsl as gpu;
-pub use trainer::{Backend, BatchStats, Error, Primitive, ReportFn, Trainer};
+pub use report::{BatchStats, Event, ReportFn, StopReason};
+pub use trainer::{Backend, Error, Primitive, Trainer};

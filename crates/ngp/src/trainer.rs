@@ -4,6 +4,7 @@ use ngp_core::config::{ImageConfig, SdfConfig};
 use ngp_core::image_io::LinearImage;
 use ngp_core::image_trainer::ImageTrainer;
 use ngp_core::mesh::Mesh;
+use ngp_core::nerf::health::BoundCheck;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
@@ -13,6 +14,8 @@ use ngp_core::progress::{Budget, Progress};
 use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
 use ngp_core::snapshot::Snapshot;
 use ngp_wgsl::GpuContext;
+
+use crate::report::{BatchStats, Event, ReportFn, StopReason};
 use ngp_wgsl::image::GpuImageTrainer;
 use ngp_wgsl::nerf_train::GpuNerfTrainer;
 use ngp_wgsl::sdf::GpuSdfTrainer;
@@ -66,61 +69,6 @@ pub enum Primitive {
 /// `Result` of the trainer handle.
 pub type Result<T> = std::result::Result<T, Error>;
 
-/// What a training report gets: the progress, the step's batch
-/// statistics (typed; NeRF's rays and samples, empty for images and SDFs),
-/// and a way to snapshot the model as it is when the report is made.
-pub type ReportFn<'a> = dyn FnMut(&Progress, &BatchStats, &mut dyn FnMut() -> Result<Snapshot>) + 'a;
-
-/// A reported step's batch, as both backends fill it: a NeRF step's rays,
-/// samples composited and marched per ray, its distortion and proposal
-/// losses, and the occupancy grid's occupied fraction (the CPU's; the
-/// GPU's would need a readback). Every field is `None` for images and SDFs
-/// (their reports carry loss, PSNR and IoU in [`Progress`]). Its `Display`
-/// is the CLI's batch column (`256 rays/step  12.3 samples/ray  occupancy 4.1%`).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct BatchStats {
-    /// Rays in the step.
-    pub rays: Option<usize>,
-    /// Samples composited and back-propagated per ray.
-    pub samples_per_ray: Option<f64>,
-    /// Samples marched per ray (the occupancy sampler's density pass runs over them).
-    pub marched_per_ray: Option<f64>,
-    /// The step's distortion loss (its weight applied; 0 without one).
-    pub distortion_loss: Option<f64>,
-    /// The step's proposal loss (the proposal sampler; 0 otherwise).
-    pub proposal_loss: Option<f64>,
-    /// The occupancy grid's occupied fraction in [0, 1] (CPU only).
-    pub occupancy: Option<f64>,
-}
-
-impl BatchStats {
-    /// A NeRF step's statistics (`occupancy` when known).
-    pub fn of_nerf(st: &ngp_core::nerf::trainer::StepStats, occupancy: Option<f64>) -> Self {
-        let per_ray = |v: u64| v as f64 / st.rays.max(1) as f64;
-        Self {
-            rays: Some(st.rays),
-            samples_per_ray: Some(per_ray(st.samples_used)),
-            marched_per_ray: Some(per_ray(st.samples_marched)),
-            distortion_loss: Some(st.distortion_loss),
-            proposal_loss: Some(st.proposal_loss),
-            occupancy,
-        }
-    }
-}
-
-impl std::fmt::Display for BatchStats {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let mut parts = Vec::new();
-        if let (Some(r), Some(s)) = (self.rays, self.samples_per_ray) {
-            parts.push(format!("{r} rays/step  {s:.1} samples/ray"));
-        }
-        if let Some(o) = self.occupancy {
-            parts.push(format!("occupancy {:.1}%", o * 100.0));
-        }
-        f.write_str(&parts.join("  "))
-    }
-}
-
 enum Inner {
     ImageCpu(Box<ImageTrainer>),
     ImageGpu(Box<GpuImageTrainer>),
@@ -138,6 +86,8 @@ pub const GPU_MIN_REPORT_EVERY: u32 = 10;
 /// A trainer of one primitive on one backend.
 pub struct Trainer {
     inner: Inner,
+    /// A NeRF's bounds check over its training PSNR (its warning an event).
+    health: Option<BoundCheck>,
 }
 
 impl Trainer {
@@ -154,7 +104,7 @@ impl Trainer {
             Backend::Cpu => Inner::ImageCpu(Box::new(ImageTrainer::new(config, target.clone(), seed)?)),
             Backend::Gpu(ctx) => Inner::ImageGpu(Box::new(GpuImageTrainer::new(ctx, config, target, seed, storage)?)),
         };
-        Ok(Self { inner })
+        Ok(Self { inner, health: None })
     }
 
     /// Learns the signed distance field of `mesh` (on either backend, the
@@ -164,12 +114,13 @@ impl Trainer {
             Backend::Cpu => Inner::SdfCpu(Box::new(SdfTrainer::new(config, mesh, seed)?)),
             Backend::Gpu(ctx) => Inner::SdfGpu(Box::new(GpuSdfTrainer::new(ctx, config, mesh, seed)?)),
         };
-        Ok(Self { inner })
+        Ok(Self { inner, health: None })
     }
 
     /// Trains `model` (fresh or from a snapshot) on `scene`'s training
     /// views (the GPU refuses what `ngp_wgsl::nerf_train::check_supported` names).
     pub fn nerf(model: NerfModel, scene: Scene, seed: u64, backend: &Backend) -> Result<Self> {
+        let health = Some(BoundCheck::new(scene.aabb_scale));
         let inner = match backend {
             Backend::Cpu => Inner::NerfCpu(Box::new(NerfTrainer::new(model, scene, seed)?)),
             Backend::Gpu(ctx) => {
@@ -177,7 +128,7 @@ impl Trainer {
                 Inner::NerfGpu(Box::new(t), Box::new(scene))
             }
         };
-        Ok(Self { inner })
+        Ok(Self { inner, health })
     }
 
     /// Where it runs, for messages ("the CPU with 2 threads", "the GPU NAME").
@@ -231,27 +182,41 @@ impl Trainer {
     /// reports come every [`Trainer::report_every`] steps.
     pub fn train(&mut self, budget: Budget, report_every: u32, cb: &mut ReportFn) -> Result<()> {
         let report_every = self.report_every(report_every);
+        let stop = budget.stop;
+        let Self { inner, health } = self;
+        // A reported step, then the warnings it raises.
+        let mut step = |p: &Progress, b: &BatchStats, snap: &mut dyn FnMut() -> Result<Snapshot>| {
+            cb(Event::Step(p, b), snap);
+            if let Some(w) = health.as_mut().and_then(|h| h.observe(p.step, p.psnr)) {
+                cb(Event::Warning(&w), snap);
+            }
+        };
         let none = BatchStats::default();
-        match &mut self.inner {
+        match inner {
             Inner::ImageCpu(t) => t.train(budget, report_every, &mut |p, t| {
-                cb(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+                step(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
             })?,
             Inner::ImageGpu(t) => {
-                t.train(budget, report_every, &mut |p, t| cb(p, &none, &mut || gpu_image_snapshot(t)))?
+                t.train(budget, report_every, &mut |p, t| step(p, &none, &mut || gpu_image_snapshot(t)))?
             }
             Inner::SdfCpu(t) => t.train(budget, report_every, &mut |p, t| {
-                cb(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+                step(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
             })?,
-            Inner::SdfGpu(t) => t.train(budget, report_every, &mut |p, t| cb(p, &none, &mut || gpu_sdf_snapshot(t)))?,
+            Inner::SdfGpu(t) => {
+                t.train(budget, report_every, &mut |p, t| step(p, &none, &mut || gpu_sdf_snapshot(t)))?
+            }
             Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
                 let stats = BatchStats::of_nerf(st, Some(t.model.grid.occupancy()));
-                cb(p, &stats, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))));
+                step(p, &stats, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))));
             })?,
             // The occupancy would need a readback on the GPU.
             Inner::NerfGpu(t, _) => t.train(budget, report_every, &mut |p, st, t| {
-                cb(p, &BatchStats::of_nerf(st, None), &mut || gpu_nerf_snapshot(t))
+                step(p, &BatchStats::of_nerf(st, None), &mut || gpu_nerf_snapshot(t))
             })?,
         }
+        let interrupted = stop.is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
+        let reason = if interrupted { StopReason::Interrupted } else { StopReason::BudgetSpent };
+        cb(Event::Stopped(reason), &mut || self.snapshot());
         Ok(())
     }
 
@@ -454,6 +419,20 @@ mod tests {
     }
 
     /// Small trainers of each primitive on `backend` (`nerf`: with the NeRF).
+    /// A raised stop flag ends a `train` call early, and its last event
+    /// says so. (The NeRF bounds warning's event: `ngp-cli`'s tests/bounds.rs,
+    /// through `ngp train`.)
+    #[test]
+    fn a_run_ends_with_its_reason() {
+        static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+        let (_, mut t) = trainers(&Backend::Cpu, false).remove(0);
+        let mut events = Vec::new();
+        let budget = Budget { stop: Some(&STOP), ..Budget::steps(100) };
+        t.train(budget, 1, &mut |e, _| events.push(format!("{e:?}"))).unwrap();
+        assert!(t.steps_taken() < 100, "{} steps", t.steps_taken());
+        assert_eq!(events.last().map(String::as_str), Some("Stopped(Interrupted)"), "{events:?}");
+    }
+
     fn trainers(backend: &Backend, nerf: bool) -> Vec<(&'static str, Trainer)> {
         let w = (48, 32);
         let target =
@@ -514,7 +493,13 @@ mod tests {
         let mut at_first = None;
         let every = t.report_every(2);
         let mut batch = BatchStats::default();
-        t.train(Budget::steps(2 * every), 2, &mut |p, b, snapshot| {
+        let mut stopped = Vec::new();
+        t.train(Budget::steps(2 * every), 2, &mut |e, snapshot| {
+            let (p, b) = match e {
+                Event::Step(p, b) => (p, b),
+                Event::Stopped(r) => return stopped.push(r),
+                Event::Warning(w) => panic!("{what}: unexpected warning {w}"),
+            };
             batch = *b;
             reports.push(p.step);
             if p.step == every {
@@ -524,6 +509,7 @@ mod tests {
         .unwrap();
         let on = t.where_();
         assert_eq!(reports, vec![every, 2 * every], "{what} on {on}");
+        assert_eq!(stopped, vec![StopReason::BudgetSpent], "{what} on {on}: one end, its budget spent");
         // The batch statistics: a NeRF step's, filled by either backend
         // (the occupancy on the CPU only); none for images and SDFs.
         let nerf = t.primitive() == Primitive::Nerf;

@@ -1,0 +1,97 @@
+//! What a training run tells its front end: typed events (a reported
+//! step with its batch statistics, a warning, the run's end and its
+//! reason), filled the same way by both backends and every primitive. No
+//! statistic reaches a front end as a string to parse.
+
+use ngp_core::progress::Progress;
+use ngp_core::snapshot::Snapshot;
+
+use crate::trainer::Result;
+
+/// What [`crate::Trainer::train`] calls with each event, and a way to
+/// snapshot the model as it is when the event is made.
+pub type ReportFn<'a> = dyn FnMut(Event, &mut dyn FnMut() -> Result<Snapshot>) + 'a;
+
+/// One event of a training run, in order: the reported steps (with
+/// warnings among them), then once [`Event::Stopped`].
+#[derive(Clone, Copy, Debug)]
+pub enum Event<'a> {
+    /// A reported step: its progress (loss, PSNR, samples per second, the
+    /// SDF's IoU) and its batch.
+    Step(&'a Progress, &'a BatchStats),
+    /// A warning about the run with what to do about it (a NeRF whose
+    /// training PSNR says its cube misses the scene: `nerf::health`), at
+    /// most once per kind in a trainer's life.
+    Warning(&'a str),
+    /// The `train` call ended without an error, and why.
+    Stopped(StopReason),
+}
+
+impl<'a> Event<'a> {
+    /// The step's progress and batch, when this is a reported step.
+    pub fn step(&self) -> Option<(&'a Progress, &'a BatchStats)> {
+        match *self {
+            Event::Step(p, b) => Some((p, b)),
+            _ => None,
+        }
+    }
+}
+
+/// Why a `train` call ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StopReason {
+    /// Its budget of steps or seconds was spent.
+    BudgetSpent,
+    /// The budget's stop flag was raised (Ctrl-C, a front end's stop).
+    Interrupted,
+}
+
+/// A reported step's batch, as both backends fill it: a NeRF step's rays,
+/// samples composited and marched per ray, its distortion and proposal
+/// losses, and the occupancy grid's occupied fraction (the CPU's; the
+/// GPU's would need a readback). Every field is `None` for images and SDFs
+/// (their reports carry loss, PSNR and IoU in [`Progress`]). Its `Display`
+/// is the CLI's batch column (`256 rays/step  12.3 samples/ray  occupancy 4.1%`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BatchStats {
+    /// Rays in the step.
+    pub rays: Option<usize>,
+    /// Samples composited and back-propagated per ray.
+    pub samples_per_ray: Option<f64>,
+    /// Samples marched per ray (the occupancy sampler's density pass runs over them).
+    pub marched_per_ray: Option<f64>,
+    /// The step's distortion loss (its weight applied; 0 without one).
+    pub distortion_loss: Option<f64>,
+    /// The step's proposal loss (the proposal sampler; 0 otherwise).
+    pub proposal_loss: Option<f64>,
+    /// The occupancy grid's occupied fraction in [0, 1] (CPU only).
+    pub occupancy: Option<f64>,
+}
+
+impl BatchStats {
+    /// A NeRF step's statistics (`occupancy` when known).
+    pub fn of_nerf(st: &ngp_core::nerf::trainer::StepStats, occupancy: Option<f64>) -> Self {
+        let per_ray = |v: u64| v as f64 / st.rays.max(1) as f64;
+        Self {
+            rays: Some(st.rays),
+            samples_per_ray: Some(per_ray(st.samples_used)),
+            marched_per_ray: Some(per_ray(st.samples_marched)),
+            distortion_loss: Some(st.distortion_loss),
+            proposal_loss: Some(st.proposal_loss),
+            occupancy,
+        }
+    }
+}
+
+impl std::fmt::Display for BatchStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut parts = Vec::new();
+        if let (Some(r), Some(s)) = (self.rays, self.samples_per_ray) {
+            parts.push(format!("{r} rays/step  {s:.1} samples/ray"));
+        }
+        if let Some(o) = self.occupancy {
+            parts.push(format!("occupancy {:.1}%", o * 100.0));
+        }
+        f.write_str(&parts.join("  "))
+    }
+}
