@@ -136,11 +136,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
     let t_train = std::time::Instant::now();
-    let every = a.snapshot_every;
-    let mut save_err = None;
+    trainer.set_snapshots(a.snapshot_every, &snap);
     let mut saved_at = None;
     let mut trained_s = 0.0;
-    let res = trainer.train(budget, 1, &mut |e, snapshot| {
+    let res = trainer.train(budget, 1, &mut |e, _| {
+        if let ngp::Event::SnapshotWritten { step, .. } = e {
+            saved_at = Some(step);
+        }
         let Some((p, stats)) = reporter.step_of(e) else { return };
         trained_s = p.elapsed_s;
         let msg = format!(
@@ -151,17 +153,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
             p.samples_per_sec / 1e6,
         );
         reporter.report(p, msg);
-        if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
-            match snapshot().and_then(|s| Ok(s.with_train_seconds(p.elapsed_s).save(&snap)?)) {
-                Ok(()) => saved_at = Some(p.step),
-                Err(e) => save_err = Some(e),
-            }
-        }
     });
     reporter.finish();
     let train_s = t_train.elapsed().as_secs_f64();
-    res.and_then(|()| save_err.map_or(Ok(()), Err))
-        .and_then(|()| Ok(trainer.snapshot()?.with_train_seconds(trained_s).save(&snap)?))
+    res.and_then(|()| Ok(trainer.snapshot()?.with_train_seconds(trained_s).save(&snap)?))
         .map_err(|e| out.failed(e.into(), &snap, saved_at))?;
     crate::interrupt::check(trainer.steps_taken(), &snap)?;
     let (view_scene, which) = match &test {

@@ -83,23 +83,17 @@ pub fn train(a: TrainArgs) -> Result<()> {
     );
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
-    let every = a.snapshot_every;
-    let mut save_err = None;
+    t.set_snapshots(a.snapshot_every, &snap);
     let mut saved_at = None;
-    let res = t.train(budget, 10, &mut |e, snapshot| {
+    let res = t.train(budget, 10, &mut |e, _| {
+        if let ngp::Event::SnapshotWritten { step, .. } = e {
+            saved_at = Some(step);
+        }
         let Some((p, _)) = reporter.step_of(e) else { return };
         reporter.report(p, progress_message(p));
-        if every > 0 && p.step.is_multiple_of(every) && !p.finished && save_err.is_none() {
-            match snapshot().and_then(|s| Ok(s.save(&snap)?)) {
-                Ok(()) => saved_at = Some(p.step),
-                Err(e) => save_err = Some(e),
-            }
-        }
     });
     reporter.finish();
-    res.and_then(|()| save_err.map_or(Ok(()), Err))
-        .and_then(|()| Ok(t.snapshot()?.save(&snap)?))
-        .map_err(|e| out.failed(e.into(), &snap, saved_at))?;
+    res.and_then(|()| Ok(t.snapshot()?.save(&snap)?)).map_err(|e| out.failed(e.into(), &snap, saved_at))?;
     crate::interrupt::check(t.steps_taken(), &snap)?;
     let (model, truth) = t.sdf_model()?;
     let score = iou(&model, truth, 1 << 18, 1);

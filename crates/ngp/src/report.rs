@@ -3,6 +3,8 @@
 //! reason), filled the same way by both backends and every primitive. No
 //! statistic reaches a front end as a string to parse.
 
+use std::path::{Path, PathBuf};
+
 use ngp_core::progress::Progress;
 use ngp_core::snapshot::Snapshot;
 
@@ -23,6 +25,14 @@ pub enum Event<'a> {
     /// training PSNR says its cube misses the scene: `nerf::health`), at
     /// most once per kind in a trainer's life.
     Warning(&'a str),
+    /// A periodic snapshot ([`crate::Trainer::set_snapshots`]) was written,
+    /// at this step.
+    SnapshotWritten {
+        /// The step it holds.
+        step: u32,
+        /// Where it was written.
+        path: &'a Path,
+    },
     /// The `train` call ended without an error, and why.
     Stopped(StopReason),
 }
@@ -33,6 +43,33 @@ impl<'a> Event<'a> {
         match *self {
             Event::Step(p, b) => Some((p, b)),
             _ => None,
+        }
+    }
+}
+
+/// Snapshots written every `every` reported steps during training
+/// (`--snapshot-every`), atomically, each with its training seconds; the
+/// first failure stops them and is `train`'s error once the run ends.
+#[derive(Debug)]
+pub(crate) struct Snapshots {
+    pub every: u32,
+    pub path: PathBuf,
+    pub failed: Option<crate::Error>,
+}
+
+impl Snapshots {
+    /// Writes the snapshot of the reported step `p` when one is due; true when written.
+    pub fn save_due(&mut self, p: &Progress, snapshot: &mut dyn FnMut() -> Result<Snapshot>) -> bool {
+        let due = self.every > 0 && p.step.is_multiple_of(self.every) && !p.finished && self.failed.is_none();
+        if !due {
+            return false;
+        }
+        match snapshot().and_then(|s| Ok(s.with_train_seconds(p.elapsed_s).save(&self.path)?)) {
+            Ok(()) => true,
+            Err(e) => {
+                self.failed = Some(e);
+                false
+            }
         }
     }
 }

@@ -15,7 +15,7 @@ use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
 use ngp_core::snapshot::Snapshot;
 use ngp_wgsl::GpuContext;
 
-use crate::report::{BatchStats, Event, ReportFn, StopReason};
+use crate::report::{BatchStats, Event, ReportFn, Snapshots, StopReason};
 use ngp_wgsl::image::GpuImageTrainer;
 use ngp_wgsl::nerf_train::GpuNerfTrainer;
 use ngp_wgsl::sdf::GpuSdfTrainer;
@@ -88,6 +88,8 @@ pub struct Trainer {
     inner: Inner,
     /// A NeRF's bounds check over its training PSNR (its warning an event).
     health: Option<BoundCheck>,
+    /// Snapshots written during training, when set.
+    snapshots: Option<Snapshots>,
 }
 
 impl Trainer {
@@ -104,7 +106,7 @@ impl Trainer {
             Backend::Cpu => Inner::ImageCpu(Box::new(ImageTrainer::new(config, target.clone(), seed)?)),
             Backend::Gpu(ctx) => Inner::ImageGpu(Box::new(GpuImageTrainer::new(ctx, config, target, seed, storage)?)),
         };
-        Ok(Self { inner, health: None })
+        Ok(Self { inner, health: None, snapshots: None })
     }
 
     /// Learns the signed distance field of `mesh` (on either backend, the
@@ -114,7 +116,7 @@ impl Trainer {
             Backend::Cpu => Inner::SdfCpu(Box::new(SdfTrainer::new(config, mesh, seed)?)),
             Backend::Gpu(ctx) => Inner::SdfGpu(Box::new(GpuSdfTrainer::new(ctx, config, mesh, seed)?)),
         };
-        Ok(Self { inner, health: None })
+        Ok(Self { inner, health: None, snapshots: None })
     }
 
     /// Trains `model` (fresh or from a snapshot) on `scene`'s training
@@ -128,7 +130,7 @@ impl Trainer {
                 Inner::NerfGpu(Box::new(t), Box::new(scene))
             }
         };
-        Ok(Self { inner, health })
+        Ok(Self { inner, health, snapshots: None })
     }
 
     /// Where it runs, for messages ("the CPU with 2 threads", "the GPU NAME").
@@ -183,10 +185,15 @@ impl Trainer {
     pub fn train(&mut self, budget: Budget, report_every: u32, cb: &mut ReportFn) -> Result<()> {
         let report_every = self.report_every(report_every);
         let stop = budget.stop;
-        let Self { inner, health } = self;
-        // A reported step, then the warnings it raises.
+        let Self { inner, health, snapshots } = self;
+        // A reported step, the snapshot due at it, then the warnings it raises.
         let mut step = |p: &Progress, b: &BatchStats, snap: &mut dyn FnMut() -> Result<Snapshot>| {
             cb(Event::Step(p, b), snap);
+            if let Some(s) = snapshots.as_mut()
+                && s.save_due(p, snap)
+            {
+                cb(Event::SnapshotWritten { step: p.step, path: &s.path }, snap);
+            }
             if let Some(w) = health.as_mut().and_then(|h| h.observe(p.step, p.psnr)) {
                 cb(Event::Warning(&w), snap);
             }
@@ -214,10 +221,22 @@ impl Trainer {
                 step(p, &BatchStats::of_nerf(st, None), &mut || gpu_nerf_snapshot(t))
             })?,
         }
+        if let Some(e) = self.snapshots.as_mut().and_then(|s| s.failed.take()) {
+            return Err(e);
+        }
         let interrupted = stop.is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
         let reason = if interrupted { StopReason::Interrupted } else { StopReason::BudgetSpent };
         cb(Event::Stopped(reason), &mut || self.snapshot());
         Ok(())
+    }
+
+    /// Snapshots during [`Trainer::train`]: every `every` reported steps
+    /// (0: none) to `path`, atomically, with their training seconds, each
+    /// an [`Event::SnapshotWritten`]; the first failure stops them and is
+    /// `train`'s error once the run ends (the final snapshot is the
+    /// caller's, after it).
+    pub fn set_snapshots(&mut self, every: u32, path: &std::path::Path) {
+        self.snapshots = (every > 0).then(|| Snapshots { every, path: path.to_path_buf(), failed: None });
     }
 
     /// The steps between the reports of [`Trainer::train`] asked to report
@@ -433,6 +452,28 @@ mod tests {
         assert_eq!(events.last().map(String::as_str), Some("Stopped(Interrupted)"), "{events:?}");
     }
 
+    /// Snapshots during training: written at every due reported step but
+    /// the last (the caller's), each an event; a path that cannot be
+    /// written is `train`'s error once the run ends.
+    #[test]
+    fn periodic_snapshots_are_written_and_their_failure_is_the_error() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (dir, path) = (tmp.path(), tmp.path().join("s.ngp"));
+        let (_, mut t) = trainers(&Backend::Cpu, false).remove(0);
+        t.set_snapshots(2, &path);
+        let mut written = Vec::new();
+        t.train(Budget::steps(6), 1, &mut |e, _| {
+            if let Event::SnapshotWritten { step, path: p } = e {
+                written.push((step, p.to_path_buf()));
+            }
+        })
+        .unwrap();
+        assert_eq!(written, vec![(2, path.clone()), (4, path.clone())]);
+        assert_eq!(Snapshot::load(&path).unwrap().header.step, 4);
+        t.set_snapshots(1, &dir.join("missing/folder/s.ngp"));
+        assert!(t.train(Budget::steps(2), 1, &mut |_, _| {}).is_err(), "an unwritable snapshot is the error");
+    }
+
     fn trainers(backend: &Backend, nerf: bool) -> Vec<(&'static str, Trainer)> {
         let w = (48, 32);
         let target =
@@ -499,6 +540,7 @@ mod tests {
                 Event::Step(p, b) => (p, b),
                 Event::Stopped(r) => return stopped.push(r),
                 Event::Warning(w) => panic!("{what}: unexpected warning {w}"),
+                Event::SnapshotWritten { .. } => panic!("{what}: no snapshots were asked for"),
             };
             batch = *b;
             reports.push(p.step);
