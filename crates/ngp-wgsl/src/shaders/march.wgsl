@@ -662,15 +662,22 @@ fn wave_after() -> bool {
 // sums into each block's first offset, finds the kept samples (the largest
 // prefix within the room; rays past it are dropped whole) and writes the
 // counters, and `scan_offsets` writes each ray's offset.
-@compute @workgroup_size(256)
-fn scan_parts(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-              @builtin(local_invocation_index) lid: u32) {
-    let b = workgroup_index(wid, nwg);
+// The counts of block b's rays scanned in `scan_sh` (inclusive); returns
+// this thread's count (0 past the last ray). Every thread calls it.
+fn scan_block(b: u32, lid: u32) -> u32 {
     let i = b * 256u + lid;
     var c = 0u;
     if i < prm.n_rays { c = counts[i]; }
     scan_sh[lid] = c;
     scan_workgroup(lid);
+    return c;
+}
+
+@compute @workgroup_size(256)
+fn scan_parts(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) lid: u32) {
+    let b = workgroup_index(wid, nwg);
+    scan_block(b, lid);
     if lid == 255u { parts[b] = scan_sh[255]; }
 }
 
@@ -716,10 +723,7 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
     let live = live_rays();
     let cb = min(cut, max(nb, 1u) - 1u);
     let i = cb * 256u + lid;
-    var c = 0u;
-    if i < n { c = counts[i]; }
-    scan_sh[lid] = c;
-    scan_workgroup(lid);
+    scan_block(cb, lid);
     let off = parts[cb];
     let incl = off + scan_sh[lid];
     if cut < nb && i < n && incl <= room {
@@ -770,10 +774,7 @@ fn scan_offsets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
                 @builtin(local_invocation_index) lid: u32) {
     let b = workgroup_index(wid, nwg);
     let i = b * 256u + lid;
-    var c = 0u;
-    if i < prm.n_rays { c = counts[i]; }
-    scan_sh[lid] = c;
-    scan_workgroup(lid);
+    let c = scan_block(b, lid);
     if i < prm.n_rays { offsets[i] = min(parts[b] + scan_sh[lid] - c, info.kept); }
 }
 
