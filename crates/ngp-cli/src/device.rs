@@ -1,12 +1,11 @@
-//! `--device auto|gpu|cpu`: where a command runs, and the GPU render of
-//! image snapshots (`ngp bench field --device gpu` is in bench.rs). The NeRF commands choose their backend in nerf_backend.rs;
+//! `--device auto|gpu|cpu`: where a command runs (image renders:
+//! `ngp::backend::render_image`; `ngp bench field --device gpu` is in bench.rs). The NeRF commands choose their backend in nerf_backend.rs;
 //! commands without a GPU path make `--device gpu` an error and run `auto`
 //! on the CPU.
 
 use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use ngp::core::image_io::{LinearImage, linear_to_srgb, psnr};
-use ngp::core::image_trainer::ImageModel;
 use ngp::gpu::GpuContext;
 use ngp::gpu::shaders::Storage;
 
@@ -86,9 +85,4 @@ impl DeviceArgs {
 pub fn psnr_both(img: &LinearImage, target: &LinearImage) -> (f64, f64) {
     let srgb = |v: &[f32]| v.iter().map(|&c| linear_to_srgb(c)).collect::<Vec<f32>>();
     (psnr(&img.data, &target.data), psnr(&srgb(&img.data), &srgb(&target.data)))
-}
-
-/// `ngp render` of an image snapshot on the GPU.
-pub fn render_image(ctx: &GpuContext, d: &DeviceArgs, model: &ImageModel, w: u32, h: u32) -> Result<LinearImage> {
-    Ok(ngp::gpu::image::render_model(ctx, model, w, h, d.storage(ctx)?)?)
 }

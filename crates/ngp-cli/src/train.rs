@@ -158,10 +158,14 @@ pub fn render(a: RenderArgs) -> Result<()> {
     crate::output::check_render_size(w, h, 16)?;
     ensure_parent(&out)?;
     let t = std::time::Instant::now();
-    let img = match a.device.pick()? {
-        Some(ctx) => crate::device::render_image(&ctx, &a.device, &model, w, h)?,
-        None => model.render(w, h),
+    let (backend, storage) = match a.device.pick()? {
+        Some(ctx) => {
+            let storage = a.device.storage(&ctx)?;
+            (ngp::Backend::Gpu(ctx), storage)
+        }
+        None => (ngp::Backend::Cpu, ngp::gpu::shaders::Storage::F32),
     };
+    let img = ngp::backend::render_image(&model, w, h, &backend, storage)?;
     img.save(&out)?;
     println!("rendered {w}x{h} in {:.2} s to {}", t.elapsed().as_secs_f64(), out.display());
     Ok(())

@@ -3,6 +3,8 @@
 //! naming what it lacks), its default batch for training, and a renderer
 //! of a loaded model on either backend.
 
+use ngp_core::image_io::LinearImage;
+use ngp_core::image_trainer::ImageModel;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::scene::{Frame, Intrinsics};
 use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported, default_target_samples};
@@ -84,15 +86,42 @@ pub enum NerfRenderer<'a> {
     Gpu(Box<GpuNerfModel>),
 }
 
+/// Refuses 16-bit storage on the CPU path (a GPU option).
+fn cpu_storage(storage: Storage) -> Result<()> {
+    if storage == Storage::F16 {
+        return Err(Error::Unsupported("16-bit storage is a GPU option; use the GPU path or f32".into()));
+    }
+    Ok(())
+}
+
+/// Renders an image model's field at the pixel centres of a `width x
+/// height` grid (linear RGB) on `backend`: the CPU's field, or the GPU's
+/// kernels with `storage` (`Storage::F16` needs the GPU path and SHADER_F16).
+pub fn render_image(
+    model: &ImageModel,
+    width: u32,
+    height: u32,
+    backend: &Backend,
+    storage: Storage,
+) -> Result<LinearImage> {
+    match backend {
+        Backend::Cpu => {
+            cpu_storage(storage)?;
+            Ok(model.render(width, height))
+        }
+        Backend::Gpu(ctx) => Ok(ngp_wgsl::image::render_model(ctx, model, width, height, storage)?),
+    }
+}
+
 impl<'a> NerfRenderer<'a> {
     /// Renders `model` on `backend`, the forward passes in `storage` on the
     /// GPU (`Storage::F16` needs the GPU path and SHADER_F16).
     pub fn new(model: &'a NerfModel, backend: &Backend, storage: Storage) -> Result<Self> {
         Ok(match backend {
-            Backend::Cpu if storage == Storage::F16 => {
-                return Err(Error::Unsupported("16-bit storage is a GPU option; use the GPU path or f32".into()));
+            Backend::Cpu => {
+                cpu_storage(storage)?;
+                NerfRenderer::Cpu(model)
             }
-            Backend::Cpu => NerfRenderer::Cpu(model),
             Backend::Gpu(ctx) => {
                 if storage == Storage::F16 && !ctx.features.f16 {
                     return Err(Error::Unsupported(format!(
