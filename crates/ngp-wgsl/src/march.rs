@@ -79,7 +79,7 @@ pub struct MarchParams {
     pub waves: u32,
     /// The waves of a wave march (`kept_count` and `gather` read them all).
     pub n_waves: u32,
-    /// 1: the march jumps empty blocks of the occupancy grid's pyramid (`GpuOccupancy::accel`) in one step,
+    /// 1: the march jumps empty blocks of the occupancy grid's pyramid (after the bits in `GpuOccupancy::bits`) in one step,
     /// as the CPU trainer's march (`Marcher::more` with a `MarchAccel`); 0: cell by cell.
     pub blocks: u32,
     /// The crop box's map onto its `[0, 1]^3` (rows of `ngp_core::nerf::crop::CropMap`; `CropMap::NONE`: no crop).
@@ -587,7 +587,6 @@ impl GpuMarch {
         let march = [
             ("prm", u),
             ("bits", &occupancy.bits),
-            ("accel", &occupancy.accel),
             ("ray_geo", &b.ray_geo),
             ("positions", &b.positions),
             ("positions_w", &b.positions_w),

@@ -496,7 +496,6 @@ impl GpuNerfModel {
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(&src.params, 0, &self.params, 0, src.params.size());
         enc.copy_buffer_to_buffer(&src.occupancy.bits, 0, &self.occupancy.bits, 0, src.occupancy.bits.size());
-        enc.copy_buffer_to_buffer(&src.occupancy.accel, 0, &self.occupancy.accel, 0, src.occupancy.accel.size());
         if let (Some(d), Some(s)) = (&self.proposal, &src.proposal) {
             d.record_copy(&mut enc, s);
         }

@@ -69,6 +69,13 @@ pub fn accel_words(cascades: usize) -> usize {
         .sum()
 }
 
+/// A grid's bitfield as u32 words followed by room for its pyramid.
+fn bits_and_pyramid(grid: &OccupancyGrid) -> Vec<u32> {
+    let mut words: Vec<u32> = bytemuck::cast_slice(&grid.bits).to_vec();
+    words.resize(words.len() + accel_words(grid.cascades), 0);
+    words
+}
+
 /// The composed WGSL of the occupancy update (NeRF constants, common, cells, scan and occupancy.wgsl): entry
 /// points `decay`, `apply`, `partial_sums`, `threshold_of_mean`, `bitfield` and `occupied_prefix`.
 pub fn source() -> String {
@@ -85,11 +92,10 @@ pub struct GpuOccupancy {
     pub cascades: usize,
     /// `cascades x 128^3` optical thicknesses.
     pub density: wgpu::Buffer,
-    /// `cascades x 128^3 / 32` words of occupancy bits.
+    /// `cascades x 128^3 / 32` words of occupancy bits, then their block
+    /// pyramid ([`accel_words`]), rebuilt with them: the training march
+    /// jumps empty blocks with it.
     pub bits: wgpu::Buffer,
-    /// The block pyramid of the bits ([`accel_words`]), rebuilt with them:
-    /// the training march jumps empty blocks with it.
-    pub accel: wgpu::Buffer,
     partials: wgpu::Buffer,
     threshold: wgpu::Buffer,
     /// Per cascade, the prefix sums of the occupied cells an update may
@@ -113,7 +119,7 @@ impl GpuOccupancy {
         let occ = Self {
             cascades: grid.cascades,
             density: ctx.upload("occupancy density", &grid.density)?,
-            bits: ctx.upload("occupancy bits", &grid.bits)?,
+            bits: ctx.upload("occupancy bits and pyramid", &bits_and_pyramid(grid))?,
             partials: ctx.zeros("occupancy partial sums", n_partials)?,
             threshold: ctx.zeros("occupancy threshold", 1)?,
             prefix: ctx.zeros("occupied cell prefix sums", grid.cascades * (CELLS / 32 + 1))?,
@@ -124,7 +130,6 @@ impl GpuOccupancy {
             bitfield: k("bitfield")?,
             occupied_prefix: k("occupied_prefix")?,
             accel_level: Kernel::with_entry(ctx, "occupancy accel_level", &src, "accel_level", 64)?,
-            accel: ctx.zeros("occupancy block pyramid", accel_words(grid.cascades))?,
         };
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         shaders::record(&mut enc, &occ.bind_accel(ctx)?);
@@ -140,7 +145,7 @@ impl GpuOccupancy {
                 let u = ctx.uniform("block pyramid level", &p);
                 let s = GRID >> l;
                 let words = self.cascades * s * s * (s / 32).max(1);
-                let e = [("aprm", &u), ("bits", &self.bits), ("accel", &self.accel)];
+                let e = [("aprm", &u), ("bits", &self.bits)];
                 self.accel_level.bound(ctx, &e, Launch::Threads(words as u64))
             })
             .collect()

@@ -21,8 +21,9 @@ fn drawable_mask(k: u32, w: u32) -> u32 {
 // for marching through empty space in long jumps: level l in
 // 1..=ACCEL_LEVELS holds, per cascade, blocks of 2^l cells a side as rows
 // of GRID >> l bits (row y + side z, at least one word a row), a bit set
-// when any cell of the block is occupied; the levels one after another.
-// Level 0 is the bitfield itself (rows of GRID bits).
+// when any cell of the block is occupied; the levels one after another,
+// in the bitfield's buffer after its cascades' words. Level 0 is the
+// bitfield itself (rows of GRID bits).
 fn accel_side(l: u32) -> u32 {
     return GRID >> l;
 }
@@ -31,9 +32,11 @@ fn accel_row_words(l: u32) -> u32 {
     return max(accel_side(l) / 32u, 1u);
 }
 
-// The first word of level l (1..=ACCEL_LEVELS + 1: the end of the pyramid).
+// The first word of level l in the bitfield's buffer (0: the bitfield;
+// ACCEL_LEVELS + 1: the end of the pyramid).
 fn accel_base(l: u32, cascades: u32) -> u32 {
-    var b = 0u;
+    if l == 0u { return 0u; }
+    var b = cascades * CASCADE_WORDS;
     for (var j = 1u; j < l; j += 1u) {
         let s = accel_side(j);
         b += cascades * s * s * accel_row_words(j);

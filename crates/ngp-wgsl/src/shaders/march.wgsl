@@ -67,7 +67,7 @@ struct MarchParams {
     wave: u32,
     waves: u32,
     n_waves: u32,
-    // 1: jump empty blocks of the pyramid (`accel`) in one step.
+    // 1: jump empty blocks of the pyramid (after the bitfield in `bits`) in one step.
     blocks: u32,
     // The crop box: rows (m, b) of the map from the unit-cube frame onto
     // the box's [0, 1]^3 (crop::CropMap; every point to the centre: no crop).
@@ -110,7 +110,8 @@ struct CellParams {
 // masks' runs follow the frames (march.rs `pack_masks`): first pixel, kept
 // pixels before the run.
 @group(0) @binding(1) var<storage, read> frames: array<f32>;
-// Occupancy bits, 32 cells per word.
+// Occupancy bits, 32 cells per word, then their block pyramid
+// (cells.wgsl `accel_base`).
 @group(0) @binding(2) var<storage, read> bits: array<u32>;
 // Per ray: origin, direction, start jitter, march state (render rays,
 // marched in waves: 0 not started, > 0 the t to go on from, < 0 done).
@@ -160,8 +161,6 @@ struct CellParams {
 @group(0) @binding(27) var<storage, read_write> trans: array<f32>;
 // Wave marches: per wave and ray, its kept samples (first, count).
 @group(0) @binding(28) var<storage, read_write> segs: array<u32>;
-// The occupancy grid's block pyramid (cells.wgsl `accel_base`).
-@group(0) @binding(29) var<storage, read> accel: array<u32>;
 // The scan's blocks of 256 rays: their counts' sums, then their first offsets.
 @group(0) @binding(30) var<storage, read_write> parts: array<u32>;
 
@@ -569,7 +568,7 @@ fn empty_level(p: vec3<f32>, k: u32) -> u32 {
     var l = 0u;
     while l < ACCEL_LEVELS {
         let w = accel_word(l + 1u, k, c, prm.cascades);
-        if ((accel[w.x] >> w.y) & 1u) != 0u { break; }
+        if ((bits[w.x] >> w.y) & 1u) != 0u { break; }
         l += 1u;
     }
     return l;

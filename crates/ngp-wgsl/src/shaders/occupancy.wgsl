@@ -53,7 +53,6 @@ struct AccelParams {
 }
 
 @group(0) @binding(8) var<uniform> aprm: AccelParams;
-@group(0) @binding(9) var<storage, read_write> accel: array<u32>;
 
 var<workgroup> sums: array<f32, 256>;
 
@@ -153,8 +152,7 @@ fn occupied_prefix(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocat
 
 // Word j of the rows of level l (the bitfield at level 0).
 fn pyramid_word(l: u32, j: u32) -> u32 {
-    if l == 0u { return bits[j]; }
-    return accel[accel_base(l, aprm.cascades) + j];
+    return bits[accel_base(l, aprm.cascades) + j];
 }
 
 // One word of level `aprm.level` a thread: 32 blocks of a row, each the OR
@@ -185,5 +183,5 @@ fn accel_level(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             lo |= pyramid_word(l - 1u, frow);
         }
     }
-    accel[accel_base(l, aprm.cascades) + i] = even_bits(lo | (lo >> 1u)) | (even_bits(hi | (hi >> 1u)) << 16u);
+    bits[accel_base(l, aprm.cascades) + i] = even_bits(lo | (lo >> 1u)) | (even_bits(hi | (hi >> 1u)) << 16u);
 }
