@@ -84,13 +84,13 @@ pub const COUNTED_STEPS: u32 = 16;
 /// What a GPU trainer asks of the device per training step, counted by
 /// the context (not estimated) over [`COUNTED_STEPS`] steps: submits,
 /// dispatches, buffers and bind groups created, bytes read back and
-/// blocking waits, each a mean per step.
+/// blocking and lagged waits, each a mean per step.
 #[derive(Serialize, Debug, Clone)]
 pub struct PerStep(serde_json::Map<String, serde_json::Value>);
 
 impl PerStep {
     /// The counts per step (from `ngp::gpu::per_step_counts` or `ngp::Trainer::per_step`).
-    pub fn of(per: [(&'static str, f64); 6]) -> Self {
+    pub fn of(per: ngp::gpu::context::PerStepCounts) -> Self {
         Self(per.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect())
     }
 

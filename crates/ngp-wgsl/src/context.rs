@@ -87,6 +87,7 @@ pub struct Counters {
     bind_groups_created: AtomicU64,
     bytes_read_back: AtomicU64,
     blocking_waits: AtomicU64,
+    lagged_waits: AtomicU64,
 }
 
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
@@ -115,9 +116,13 @@ impl Counters {
             bind_groups_created: self.bind_groups_created.load(Relaxed),
             bytes_read_back: self.bytes_read_back.load(Relaxed),
             blocking_waits: self.blocking_waits.load(Relaxed),
+            lagged_waits: self.lagged_waits.load(Relaxed),
         }
     }
 }
+
+/// A step's counts by name, each a mean per step ([`GpuCounts::per`]).
+pub type PerStepCounts = [(&'static str, f64); 7];
 
 /// A reading of a context's [`Counters`] (or the difference of two).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -134,6 +139,11 @@ pub struct GpuCounts {
     pub bytes_read_back: u64,
     /// Waits that blocked the host until the device finished its work.
     pub blocking_waits: u64,
+    /// Waits for an earlier submission while later ones stay queued
+    /// ([`PendingRead::wait_for`]: a trainer taking the counters of the
+    /// step two back, so the host stays at most that far ahead of the
+    /// device); the device never runs dry for them.
+    pub lagged_waits: u64,
 }
 
 impl GpuCounts {
@@ -146,13 +156,14 @@ impl GpuCounts {
             bind_groups_created: self.bind_groups_created - earlier.bind_groups_created,
             bytes_read_back: self.bytes_read_back - earlier.bytes_read_back,
             blocking_waits: self.blocking_waits - earlier.blocking_waits,
+            lagged_waits: self.lagged_waits - earlier.lagged_waits,
         }
     }
 
     /// Each count divided by `steps`, in the order of the fields: submits,
     /// dispatches, buffers created, bind groups created, bytes read back,
-    /// blocking waits (for a bench's `per_step`).
-    pub fn per(&self, steps: u64) -> [(&'static str, f64); 6] {
+    /// blocking and lagged waits (for a bench's `per_step`).
+    pub fn per(&self, steps: u64) -> PerStepCounts {
         let n = steps.max(1) as f64;
         [
             ("submits", self.submits as f64 / n),
@@ -161,6 +172,7 @@ impl GpuCounts {
             ("bind_groups_created", self.bind_groups_created as f64 / n),
             ("bytes_read_back", self.bytes_read_back as f64 / n),
             ("blocking_waits", self.blocking_waits as f64 / n),
+            ("lagged_waits", self.lagged_waits as f64 / n),
         ]
     }
 }
@@ -282,9 +294,9 @@ impl GpuContext {
     }
 
     /// Submits command buffers (counted: one submission per call).
-    pub fn submit<I: IntoIterator<Item = wgpu::CommandBuffer>>(&self, commands: I) {
+    pub fn submit<I: IntoIterator<Item = wgpu::CommandBuffer>>(&self, commands: I) -> wgpu::SubmissionIndex {
         self.counters.submits.fetch_add(1, Relaxed);
-        self.queue.submit(commands);
+        self.queue.submit(commands)
     }
 
     /// Creates a buffer (counted).
@@ -517,6 +529,23 @@ impl PendingRead {
         self.take()
     }
 
+    /// The data of a read started before `submission` was submitted:
+    /// taken when it has arrived, else waited for until the device has
+    /// finished `submission` (not the work submitted after it; counted
+    /// as a lagged wait).
+    pub fn wait_for<T: bytemuck::Pod>(&self, ctx: &GpuContext, submission: wgpu::SubmissionIndex) -> Result<Vec<T>> {
+        if let Some(v) = self.try_read(ctx)? {
+            return Ok(v);
+        }
+        ctx.counters.lagged_waits.fetch_add(1, Relaxed);
+        let wait = wgpu::PollType::Wait { submission_index: Some(submission), timeout: None };
+        ctx.device.poll(wait).map_err(|e| GpuError::Readback { what: self.what.clone(), message: e.to_string() })?;
+        match self.take()? {
+            Some(v) => Ok(v),
+            None => self.wait(ctx),
+        }
+    }
+
     /// Waits for the data.
     pub fn wait<T: bytemuck::Pod>(&self, ctx: &GpuContext) -> Result<Vec<T>> {
         loop {
@@ -536,7 +565,7 @@ pub fn per_step_counts<E>(
     ctx: &GpuContext,
     steps: u32,
     mut step: impl FnMut() -> std::result::Result<(), E>,
-) -> std::result::Result<[(&'static str, f64); 6], E> {
+) -> std::result::Result<PerStepCounts, E> {
     let before = ctx.counts();
     for _ in 0..steps {
         step()?;
@@ -587,8 +616,9 @@ pub fn test_context() -> Option<TestContext> {
 }
 
 /// Asserts that `steps` calls of a trainer's `step` (past its first)
-/// create no buffer or bind group, never block the host and submit once
-/// each; returns the counts.
+/// create no buffer or bind group, never block the host on the latest
+/// work (at most one lagged wait a step: a NeRF trainer taking the
+/// counters of the step two back) and submit once each; returns the counts.
 #[cfg(test)]
 pub(crate) fn assert_steps_create_nothing(
     ctx: &GpuContext,
@@ -603,5 +633,6 @@ pub(crate) fn assert_steps_create_nothing(
     eprintln!("{steps} steps: {c:?}");
     assert_eq!((c.buffers_created, c.bind_groups_created, c.blocking_waits), (0, 0, 0), "{c:?}");
     assert_eq!(c.submits, steps, "{c:?}");
+    assert!(c.lagged_waits <= steps, "{c:?}");
     c
 }

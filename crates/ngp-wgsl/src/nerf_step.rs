@@ -75,22 +75,12 @@ pub(crate) struct StepKernels {
     batch_points: usize,
     /// Floats per point of the density pass (its log-density first).
     dens_stride: usize,
-    /// Where a step's counters are copied for the host to read (one read
-    /// in flight at a time).
-    pub staging: wgpu::Buffer,
 }
 
 impl StepKernels {
     /// Binds the step of `gpu`'s model to `b`, with `p` as the first
-    /// step's march parameters; `counter_bytes`: the size of the counters
-    /// read per step.
-    pub fn new(
-        gpu: &GpuNerfModel,
-        adam: &GpuAdam,
-        p: &MarchParams,
-        b: &StepBuffers,
-        counter_bytes: usize,
-    ) -> Result<Self> {
+    /// step's march parameters.
+    pub fn new(gpu: &GpuNerfModel, adam: &GpuAdam, p: &MarchParams, b: &StepBuffers) -> Result<Self> {
         let ctx = &gpu.ctx;
         let r = b.rays;
         let march = MarchUniforms::new(ctx, p, r);
@@ -156,7 +146,6 @@ impl StepKernels {
             finish: gpu.occupancy.bind_finish(ctx)?,
             batch_points: r.capacity,
             dens_stride,
-            staging: ctx.staging("step counters", counter_bytes),
         };
         for _ in 0..(per_cascade * grid.cascades).div_ceil(r.capacity) {
             k.batches.push(k.bind_grid_batch(gpu, b)?);

@@ -15,8 +15,9 @@
 //!    dispatches sized by the device's own sample counts), Adam.
 //!
 //! The step's counters (samples marched and used) are read back
-//! asynchronously to adapt the ray batch to `target_samples` used samples,
-//! as the CPU trainer adapts it.
+//! asynchronously to adapt the ray batch to `target_samples` used samples
+//! by the CPU trainer's rule, [`COUNT_LAG`] steps late (the CPU's adapt the
+//! next step): a run's batches depend on its seed, not the device's pace.
 //! Same model, parameter layout, grid and snapshot as
 //! `ngp_core::nerf::NerfTrainer`, so snapshots move between the backends.
 //! Supported: the occupancy, uniform and proposal samplers (the proposal
@@ -522,6 +523,34 @@ pub struct GpuNerfStats {
     pub rays: u64,
 }
 
+/// Steps between a step and the one whose batch its counts adapt: the
+/// host records step `s` with the counts of step `s - COUNT_LAG`, waiting
+/// for them if need be, so it runs at most this many steps ahead of the
+/// device and the device always has the step after them queued. (The
+/// CPU's counts adapt the very next step.)
+pub const COUNT_LAG: u32 = 2;
+
+/// A step's counters on their way back to the host.
+struct LaggedCounts {
+    read: PendingRead,
+    /// The step's submission, to wait for it alone.
+    submission: wgpu::SubmissionIndex,
+    /// The counters once taken (their staging slot free again).
+    got: Option<Vec<u32>>,
+    step: u32,
+    rays: usize,
+}
+
+impl LaggedCounts {
+    /// The counters, waited for if they have not arrived.
+    fn take(&mut self, ctx: &GpuContext) -> Result<&[u32]> {
+        if self.got.is_none() {
+            self.got = Some(self.read.wait_for::<u32>(ctx, self.submission.clone())?);
+        }
+        Ok(self.got.as_deref().unwrap_or_default())
+    }
+}
+
 /// The NeRF trainer on the device.
 pub struct GpuNerfTrainer {
     /// The model on the device: kernels, parameters and occupancy grid.
@@ -568,7 +597,10 @@ pub struct GpuNerfTrainer {
     /// Both counter blocks of the last step (marching, then compaction),
     /// copied together for one asynchronous read.
     counters: wgpu::Buffer,
-    pending: Option<(PendingRead, usize)>,
+    /// The counters of the last [`COUNT_LAG`] steps on their way back.
+    pending: std::collections::VecDeque<LaggedCounts>,
+    /// Where each step copies its counters: step `s` into `staging[s % COUNT_LAG]`.
+    staging: [wgpu::Buffer; COUNT_LAG as usize],
     /// The step's kernels, bound once.
     kernels: StepKernels,
 }
@@ -629,7 +661,7 @@ impl GpuNerfTrainer {
             proposal_adam: &[],
         };
         let p = step_params(&gpu, &bufs, seed, model.step, n_rays, (scene.frames.len(), scene.has_alpha));
-        let kernels = StepKernels::new(&gpu, &adam, &p, &sb, 2 * INFO_WORDS * 4)?;
+        let kernels = StepKernels::new(&gpu, &adam, &p, &sb)?;
         Ok(Self {
             step: model.step,
             first_step: model.step,
@@ -654,7 +686,8 @@ impl GpuNerfTrainer {
             bufs,
             last_rays: 0,
             counters: ctx.zeros("step counters", 2 * INFO_WORDS)?,
-            pending: None,
+            pending: Default::default(),
+            staging: std::array::from_fn(|_| ctx.staging("step counters", 2 * INFO_WORDS * 4)),
             kernels,
             gpu,
         })
@@ -740,23 +773,27 @@ impl GpuNerfTrainer {
 
     /// Submits the step recorded so far (by the ops of [`NerfOps`]; the
     /// optimiser's [`NerfOps::optimize`] calls it) with a copy of its
-    /// counters, starting their asynchronous read when the last one has
-    /// been taken, and advances the step count.
+    /// counters, whose asynchronous read the step [`COUNT_LAG`] later takes,
+    /// and advances the step count.
     pub fn finish_step(&mut self) -> Result<()> {
         let ctx = self.gpu.ctx.clone();
         let mut enc = self.encoder_taken();
         copy_counters(&mut enc, &self.bufs, &self.counters);
-        // One read of the counters in flight: copied into the staging buffer
-        // when the last read has been taken.
-        let read = self.pending.is_none();
-        if read {
-            enc.copy_buffer_to_buffer(&self.counters, 0, &self.kernels.staging, 0, self.counters.size());
+        // The slot's last user, the step COUNT_LAG back, is taken by
+        // `arrived_counts` at this step's start; taken here when the step
+        // was made without the schedule (the parity tests' ops).
+        for p in self.pending.iter_mut().filter(|p| p.step + COUNT_LAG <= self.step) {
+            p.take(&ctx)?;
         }
-        ctx.submit([enc.finish()]);
-        if read {
-            let p = ctx.map_read::<u32>("step counters", &self.kernels.staging, 2 * INFO_WORDS);
-            self.pending = Some((p, self.last_rays));
+        while self.pending.len() > COUNT_LAG as usize {
+            self.pending.pop_front();
         }
+        let staging = &self.staging[(self.step % COUNT_LAG) as usize];
+        enc.copy_buffer_to_buffer(&self.counters, 0, staging, 0, self.counters.size());
+        let submission = ctx.submit([enc.finish()]);
+        let read = ctx.map_read::<u32>("step counters", staging, 2 * INFO_WORDS);
+        let step = self.step;
+        self.pending.push_back(LaggedCounts { read, submission, got: None, step, rays: self.last_rays });
         self.step += 1;
         Ok(())
     }
@@ -904,14 +941,18 @@ impl NerfOps for GpuNerfTrainer {
         self.probe.min(max_rays)
     }
 
+    /// The counts of the step [`COUNT_LAG`] back, waited for when the
+    /// device has not finished it yet (the step after it stays queued):
+    /// the batch follows the counts with a fixed lag, whatever the
+    /// device's speed, so a run's batches depend on its seed only.
     fn arrived_counts(&mut self) -> Result<Option<BatchCounts>> {
-        let Some((p, rays)) = self.pending.take() else { return Ok(None) };
-        let Some(c) = p.try_read::<u32>(self.ctx())? else {
-            self.pending = Some((p, rays));
+        if self.pending.front().is_none_or(|p| p.step + COUNT_LAG > self.step) {
             return Ok(None);
-        };
-        let (marched, used) = (MarchInfo::of(&c), MarchInfo::of(&c[INFO_WORDS..]));
-        Ok(Some(BatchCounts { rays, used: used.kept as u64, marched: marched.marched as u64 }))
+        }
+        let Some(mut p) = self.pending.pop_front() else { return Ok(None) };
+        let c = p.take(&self.gpu.ctx)?;
+        let (marched, used) = (MarchInfo::of(c), MarchInfo::of(&c[INFO_WORDS..]));
+        Ok(Some(BatchCounts { rays: p.rays, used: used.kept as u64, marched: marched.marched as u64 }))
     }
 
     fn update_grid(&mut self) -> Result<()> {

@@ -531,6 +531,39 @@ fn steps_create_nothing_and_never_wait(network: NetworkKind, with_update: bool) 
     assert_eq!(c.bytes_read_back, (2 * crate::march::INFO_WORDS * 4) as u64, "{c:?}");
 }
 
+/// The GPU trainer's batches follow its counts [`crate::nerf_train::COUNT_LAG`]
+/// steps late whatever the device's pace: a run that waits for the
+/// device after every step and one that never does train the same
+/// batches, the probe's for the first two steps, then adapted (second
+/// tier: six steps of ~300 rays, ~20 s on a software adapter).
+#[test]
+#[ignore = "slow (second tier): cargo test --release --workspace -- --ignored"]
+fn gpu_batches_follow_the_counts_at_a_fixed_lag() {
+    let Some(ctx) = test_context() else { return };
+    let sc = scene("train");
+    let mut m = model(&sc, 1.0, 64);
+    m.config.rays_per_step = None;
+    m.config.target_samples = 1 << 15;
+    // Past step 0's grid update (the fixture's grid is updated already).
+    m.step = 1;
+    let run = |paced: bool| {
+        let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
+        let mut rays = Vec::new();
+        for _ in 0..3 {
+            rays.push(t.scheduled_step().unwrap());
+            if paced {
+                ctx.wait().unwrap();
+            }
+        }
+        rays
+    };
+    let (paced, eager) = (run(true), run(false));
+    eprintln!("batches {paced:?}");
+    assert_eq!(paced, eager, "the batches depend on the device's pace");
+    assert_eq!(paced[0], paced[1], "{paced:?}: step 1 has no counts yet");
+    assert_ne!(paced[1], paced[2], "{paced:?}: step 2 adapts to step 0's counts");
+}
+
 /// The grid update's draws among occupied cells (two cascades, past the
 /// warm-up): uniform among the cells the CPU's `update_cells` draws from
 /// (occupied, not covered by the finer cascade, in index order), exactly:

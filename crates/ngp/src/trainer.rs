@@ -263,7 +263,7 @@ impl Trainer {
 
     /// What `steps` more steps ask of the GPU per step, counted by the
     /// context (`ngp_wgsl::per_step_counts`); `None` on the CPU.
-    pub fn per_step(&mut self, steps: u32) -> Result<Option<[(&'static str, f64); 6]>> {
+    pub fn per_step(&mut self, steps: u32) -> Result<Option<ngp_wgsl::context::PerStepCounts>> {
         let Some(ctx) = self.gpu().cloned() else { return Ok(None) };
         Ok(Some(ngp_wgsl::per_step_counts(&ctx, steps, || self.step())?))
     }
