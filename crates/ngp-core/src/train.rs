@@ -125,6 +125,9 @@ pub trait ImmediateStats {
     fn steps_so_far(&self) -> u32;
     /// The current learning rate of the hash tables.
     fn current_learning_rate(&self) -> f64;
+    /// Evaluations a report needs beyond the step's statistics (the SDF's
+    /// IoU), not counted as training time; as [`TrainBackend::evaluate`].
+    fn evaluate_report(&mut self, _report: &mut StepReport<Self::Extra>, _finished: bool) {}
 }
 
 impl<T: ImmediateStats> TrainBackend for T {
@@ -159,6 +162,11 @@ impl<T: ImmediateStats> TrainBackend for T {
 
     fn poll_stats(&mut self, pending: &mut Self::Pending, _wait: bool) -> Result<Option<Self::Step>, Self::Error> {
         Ok(pending.take())
+    }
+
+    fn evaluate(&mut self, report: &mut StepReport<T::Extra>, finished: bool) -> Result<(), Self::Error> {
+        self.evaluate_report(report, finished);
+        Ok(())
     }
 }
 

@@ -9,12 +9,11 @@
 //! the Eikonal term runs on the device too ([`crate::eikonal`]): the
 //! sampler writes the four probes of each uniform sample.
 
-use std::time::Instant;
-
 use ngp_core::adam::{Adam, ParamGroup};
 use ngp_core::config::SdfConfig;
 use ngp_core::mesh::Mesh;
 use ngp_core::progress::{Budget, Progress};
+use ngp_core::sdf::eval::IouProbe;
 use ngp_core::sdf::{MeshTruth, SdfModel};
 use ngp_core::train::{StepReport, TrainBackend};
 
@@ -24,9 +23,9 @@ use crate::eikonal::GpuEikonal;
 use crate::error::{GpuError, Result};
 use crate::image::{LossRead, learning_rate};
 use crate::mesh_truth::GpuMeshTruth;
-use crate::mlp::{FieldShape, MlpParams};
+use crate::mlp::{FieldForward, FieldShape, GpuField, MlpParams, Points};
 use crate::sdf_sample::{BatchBuffers, GpuSdfSampler};
-use crate::shaders::{self, Bound, Kernel, Launch, Scatter};
+use crate::shaders::{self, Bound, Kernel, Launch, Scatter, Storage};
 use ngp_core::sdf::eikonal_points;
 
 /// The device-side state of an SDF model and its training, with the mesh's ground truth on the device (where
@@ -59,8 +58,43 @@ pub struct GpuSdfTrainer {
     ema: Option<GpuEma>,
     /// Samples trained so far.
     samples_trained: u64,
-    /// The IoU of the last report of a `train` call, and when it was measured.
-    iou: Option<(f64, Instant)>,
+    /// The report's IoU pass (made at the first report).
+    report_iou: Option<IouPass>,
+}
+
+/// The report's IoU on the device ([`IouProbe::report`], as the CPU
+/// trainer's): the model's distances at the probe's points by the fused
+/// forward, read back, against the mesh's side of each.
+struct IouPass {
+    probe: IouProbe,
+    field: GpuField,
+    positions: wgpu::Buffer,
+    out: wgpu::Buffer,
+}
+
+impl IouPass {
+    fn new(ctx: &GpuContext, model: &SdfModel, truth: &MeshTruth) -> Result<Self> {
+        let probe = IouProbe::report(truth);
+        let f = &model.field;
+        let shape = FieldShape::new(&f.grid, &f.mlp, f.mlp_offset)?;
+        let pos: Vec<f32> = probe.points.iter().flat_map(|p| p.to_array()).collect();
+        Ok(Self {
+            field: GpuField::new(ctx, shape, Storage::F32, Scatter::Auto)?,
+            positions: ctx.upload("IoU points", &pos)?,
+            out: ctx.zeros("IoU distances", probe.points.len())?,
+            probe,
+        })
+    }
+
+    /// The IoU of the parameters in `params` (waits for the device).
+    fn measure(&self, ctx: &GpuContext, params: &wgpu::Buffer) -> Result<f64> {
+        let n = self.probe.points.len();
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        let b = FieldForward { params, positions: &self.positions, out: &self.out };
+        self.field.forward(ctx, &mut enc, b, Points::Buffer(n))?;
+        ctx.submit([enc.finish()]);
+        Ok(self.probe.iou(&ctx.read::<f32>("IoU distances", &self.out, n)?))
+    }
 }
 
 impl GpuSdfTrainer {
@@ -133,7 +167,7 @@ impl GpuSdfTrainer {
             eikonal,
             ema,
             samples_trained: 0,
-            iou: None,
+            report_iou: None,
         })
     }
 
@@ -202,11 +236,10 @@ impl GpuSdfTrainer {
 
     /// Trains until the budget runs out; progress every `report_every` steps
     /// and at the end, through the shared loop ([`ngp_core::train::train`]):
-    /// a report's loss is read asynchronously, as the image trainer's. The
-    /// IoU (2^14 points of the mesh's bounds) needs the parameters read
-    /// back, so it is refreshed at most every 5 s of wall time and at the
-    /// end (an evaluation, not counted as training time); reports in
-    /// between repeat the last value.
+    /// a report's loss is read asynchronously, as the image trainer's. Each
+    /// report's IoU is the CPU trainer's ([`IouProbe::report`]: 2^14 fixed
+    /// points of the mesh's bounds), the distances computed on the device
+    /// and read back (an evaluation, not counted as training time).
     pub fn train(
         &mut self,
         budget: Budget,
@@ -252,7 +285,6 @@ impl TrainBackend for GpuSdfTrainer {
     type Pending = LossRead;
 
     fn begin(&mut self) -> Result<u64> {
-        self.iou = None;
         Ok(self.samples_trained)
     }
 
@@ -287,13 +319,15 @@ impl TrainBackend for GpuSdfTrainer {
         }))
     }
 
-    fn evaluate(&mut self, report: &mut StepReport<()>, finished: bool) -> Result<()> {
-        if finished || self.iou.is_none_or(|(_, at)| at.elapsed().as_secs_f64() >= 5.0) {
-            let model = self.eval_model()?;
-            let v = ngp_core::sdf::eval::iou(&model, &self.truth, 1 << 14, self.model.step as u64);
-            self.iou = Some((v, Instant::now()));
+    /// The report's IoU ([`IouProbe::report`]) of the weights to evaluate
+    /// (the EMA when kept), every report.
+    fn evaluate(&mut self, report: &mut StepReport<()>, _finished: bool) -> Result<()> {
+        if self.report_iou.is_none() {
+            self.report_iou = Some(IouPass::new(&self.ctx, &self.model, &self.truth)?);
         }
-        report.iou = self.iou.map(|(v, _)| v);
+        let params = self.ema.as_ref().map_or(&self.params, |e| &e.ema);
+        let pass = self.report_iou.as_ref().expect("made above");
+        report.iou = Some(pass.measure(&self.ctx, params)?);
         Ok(())
     }
 }
@@ -403,6 +437,10 @@ mod tests {
         g.train(Budget::steps(56), 28, &mut |p, _| last = Some(p.clone())).unwrap();
         let last = last.unwrap();
         assert!(last.finished && last.step == 56);
+        // The report's IoU is the CPU trainer's definition, measured on the device.
+        let cpu = IouProbe::report(&g.truth).measure(&g.eval_model().unwrap()).unwrap();
+        let got = last.iou.unwrap();
+        assert!((got - cpu).abs() <= 1e-3, "the report's IoU {got} vs the CPU's measure {cpu}");
         // The reported loss is the last step's, the Eikonal term's included when set.
         for eikonal in [0.0, 0.5] {
             let mut e =

@@ -103,11 +103,19 @@ pub struct BatchStats {
     pub proposal_loss: Option<f64>,
     /// The occupancy grid's occupied fraction in [0, 1] (CPU only).
     pub occupancy: Option<f64>,
+    /// The step's main-field evaluations: the occupancy sampler's density
+    /// pass over every marched sample plus the full field over the kept
+    /// ones; the other samplers' kept samples (`nerf::step::field_evals`).
+    pub field_evals: Option<u64>,
 }
 
 impl BatchStats {
-    /// A NeRF step's statistics (`occupancy` when known).
-    pub fn of_nerf(st: &ngp_core::nerf::trainer::StepStats, occupancy: Option<f64>) -> Self {
+    /// A NeRF step's statistics with `sampler` (`occupancy` when known).
+    pub fn of_nerf(
+        st: &ngp_core::nerf::trainer::StepStats,
+        sampler: &ngp_core::nerf::sampler::Sampler,
+        occupancy: Option<f64>,
+    ) -> Self {
         let per_ray = |v: u64| v as f64 / st.rays.max(1) as f64;
         Self {
             rays: Some(st.rays),
@@ -116,6 +124,7 @@ impl BatchStats {
             distortion_loss: Some(st.distortion_loss),
             proposal_loss: Some(st.proposal_loss),
             occupancy,
+            field_evals: Some(ngp_core::nerf::step::field_evals(sampler, st.samples_marched, st.samples_used)),
         }
     }
 }

@@ -213,12 +213,13 @@ impl Trainer {
                 t.train(budget, report_every, &mut |p, t| step(p, &none, &mut || gpu_sdf_snapshot(t)))?
             }
             Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
-                let stats = BatchStats::of_nerf(st, Some(t.model.grid.occupancy()));
+                let stats = BatchStats::of_nerf(st, &t.model.config.sampler, Some(t.model.grid.occupancy()));
                 step(p, &stats, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))));
             })?,
             // The occupancy would need a readback on the GPU.
             Inner::NerfGpu(t, _) => t.train(budget, report_every, &mut |p, st, t| {
-                step(p, &BatchStats::of_nerf(st, None), &mut || gpu_nerf_snapshot(t))
+                let sampler = t.gpu.model.config.sampler;
+                step(p, &BatchStats::of_nerf(st, &sampler, None), &mut || gpu_nerf_snapshot(t))
             })?,
         }
         if let Some(e) = self.snapshots.as_mut().and_then(|s| s.failed.take()) {
@@ -534,6 +535,7 @@ mod tests {
         let mut at_first = None;
         let every = t.report_every(2);
         let mut batch = BatchStats::default();
+        let mut iou = None;
         let mut stopped = Vec::new();
         t.train(Budget::steps(2 * every), 2, &mut |e, snapshot| {
             let (p, b) = match e {
@@ -543,6 +545,7 @@ mod tests {
                 Event::SnapshotWritten { .. } => panic!("{what}: no snapshots were asked for"),
             };
             batch = *b;
+            iou = p.iou;
             reports.push(p.step);
             if p.step == every {
                 at_first = Some(snapshot().unwrap());
@@ -559,11 +562,17 @@ mod tests {
         if nerf {
             let (used, marched) = (batch.samples_per_ray.unwrap(), batch.marched_per_ray.unwrap());
             assert!(used > 0.0 && marched >= used, "{what} on {on}: {batch:?}");
+            let kept = (used * batch.rays.unwrap() as f64).round() as u64;
+            assert!(batch.field_evals.unwrap() >= kept, "{what} on {on}: {batch:?}");
             assert_eq!(batch.occupancy.is_some(), matches!(backend, Backend::Cpu), "{what} on {on}");
             assert!(batch.to_string().contains(" rays/step  "), "{what}: {batch}");
         } else {
             assert_eq!(batch, BatchStats::default(), "{what} on {on}");
         }
+        // The IoU: the SDF's, on both backends (one definition, `IouProbe::report`).
+        let sdf = t.primitive() == Primitive::Sdf;
+        assert_eq!(iou.is_some(), sdf, "{what} on {on}: IoU {iou:?}");
+        assert!(iou.is_none_or(|v| (0.0..=1.0).contains(&v)), "{what} on {on}: IoU {iou:?}");
         assert_eq!(t.steps_taken(), 2 * every, "{what} on {on}");
         let at_first = at_first.expect("a snapshot at the first report");
         let st = at_first.header.step;

@@ -12,23 +12,68 @@ use crate::mesh::{Mesh, SurfaceSampler};
 use crate::rng::Pcg32;
 
 /// IoU of inside (negative distance) on `n` uniform points of the truth's
-/// sample region (instant-ngp's measure).
+/// sample region (instant-ngp's measure): [`IouProbe`]'s definition.
 pub fn iou(model: &SdfModel, truth: &MeshTruth, n: usize, seed: u64) -> f64 {
-    let mut rng = Pcg32::new(seed, 0x10);
-    let r = truth.region;
-    let pts: Vec<Vec3> =
-        (0..n).map(|_| r.min + Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * r.diag()).collect();
-    let mut pred = vec![0f32; n];
-    model.distances(&pts, &mut pred);
-    let (inter, union) = pts
-        .par_iter()
-        .zip(&pred)
-        .map(|(&p, &d)| {
-            let (a, b) = (d < 0.0, truth.bvh.winding_number(p) > 0.5);
-            ((a && b) as u64, (a || b) as u64)
-        })
-        .reduce(|| (0, 0), |x, y| (x.0 + y.0, x.1 + y.1));
-    if union == 0 { 1.0 } else { inter as f64 / union as f64 }
+    let probe = IouProbe::new(truth, n, seed);
+    probe.iou(&model.distances_at(&probe.points))
+}
+
+/// Points of the IoU that every SDF training report carries, on both
+/// backends ([`IouProbe::report`]).
+pub const REPORT_IOU_POINTS: usize = 1 << 14;
+
+/// The seed of a report's IoU points (fixed: every report of a run, and
+/// every run of a mesh, measures at the same points).
+pub const REPORT_IOU_SEED: u64 = 0x10u64;
+
+/// The one IoU of an SDF: at fixed uniform points of the truth's sample
+/// region, the intersection over the union of the points the model puts
+/// inside (negative distance) and those inside the mesh (winding number
+/// above 1/2). The points and the mesh's side of each are made once; the
+/// model's distances come from either backend ([`IouProbe::measure`]).
+#[derive(Clone, Debug)]
+pub struct IouProbe {
+    /// The points, in the unit cube.
+    pub points: Vec<Vec3>,
+    inside: Vec<bool>,
+}
+
+impl IouProbe {
+    /// `n` points drawn with `seed` and the mesh's side of each.
+    pub fn new(truth: &MeshTruth, n: usize, seed: u64) -> Self {
+        let points = Self::points_of(truth, n, seed);
+        let inside = points.par_iter().map(|&p| truth.bvh.winding_number(p) > 0.5).collect();
+        Self { points, inside }
+    }
+
+    /// The probe of a training report: [`REPORT_IOU_POINTS`] points, [`REPORT_IOU_SEED`].
+    pub fn report(truth: &MeshTruth) -> Self {
+        Self::new(truth, REPORT_IOU_POINTS, REPORT_IOU_SEED)
+    }
+
+    fn points_of(truth: &MeshTruth, n: usize, seed: u64) -> Vec<Vec3> {
+        let mut rng = Pcg32::new(seed, 0x10);
+        let r = truth.region;
+        (0..n).map(|_| r.min + Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * r.diag()).collect()
+    }
+
+    /// The IoU of a model whose distances at [`IouProbe::points`] are
+    /// `distances` (1 when neither side holds a point).
+    pub fn iou(&self, distances: &[f32]) -> f64 {
+        debug_assert_eq!(distances.len(), self.inside.len());
+        let (inter, union) = distances.iter().zip(&self.inside).fold((0u64, 0u64), |(i, u), (&d, &b)| {
+            let a = d < 0.0;
+            (i + (a && b) as u64, u + (a || b) as u64)
+        });
+        if union == 0 { 1.0 } else { inter as f64 / union as f64 }
+    }
+
+    /// The IoU of `field` (the CPU's model or a device's).
+    pub fn measure(&self, field: &dyn super::DistanceField) -> crate::Result<f64> {
+        let mut d = vec![0f32; self.points.len()];
+        field.distances(&self.points, &mut d)?;
+        Ok(self.iou(&d))
+    }
 }
 
 /// Surface agreement of two meshes in the unit cube.

@@ -113,6 +113,13 @@ impl SdfModel {
         );
     }
 
+    /// Signed distances at unit-cube points, returned.
+    pub fn distances_at(&self, pts: &[Vec3]) -> Vec<f32> {
+        let mut out = vec![0f32; pts.len()];
+        self.distances(pts, &mut out);
+        out
+    }
+
     /// Signed distances on the calling thread, reusing `s` and `pos`.
     pub fn distances_with(&self, pts: &[Vec3], out: &mut [f32], s: &mut ImageScratch, pos: &mut Vec<f32>) {
         for (o, p) in out.chunks_mut(CHUNK).zip(pts.chunks(CHUNK)) {
@@ -427,8 +434,8 @@ pub struct SdfTrainer {
     groups: Vec<ParamGroup>,
     workers: Workers<SdfWork>,
     seed: u64,
-    /// Exponentially averaged (intersection, union) counts.
-    iou_acc: (f64, f64),
+    /// The points of a report's IoU (made at the first report).
+    report_iou: Option<eval::IouProbe>,
     /// Samples trained so far.
     samples_trained: u64,
 }
@@ -461,7 +468,7 @@ impl SdfTrainer {
         let groups = model.field.groups();
         let adam = Adam::new(model.field.n_params);
         let workers = Workers::new(model.field.n_params);
-        Ok(Self { model, truth, adam, groups, workers, seed, iou_acc: (0.0, 0.0), samples_trained: 0 })
+        Ok(Self { model, truth, adam, groups, workers, seed, report_iou: None, samples_trained: 0 })
     }
 
     /// One training step; the gradient is left in the workers' buffers
@@ -546,7 +553,6 @@ impl SdfTrainer {
             w.scratch.d_enc_all.clear();
         }
         let iou = if union > 0 { inter as f64 / union as f64 } else { 1.0 };
-        self.iou_acc = (self.iou_acc.0 * 0.9 + inter as f64, self.iou_acc.1 * 0.9 + union as f64);
         SdfStepStats { loss, data_loss: data / batch as f64, iou }
     }
 
@@ -555,13 +561,17 @@ impl SdfTrainer {
         self.step_inner(true)
     }
 
-    /// The running IoU estimate (uniform samples of the last ~10 steps).
-    pub fn running_iou(&self) -> f64 {
-        if self.iou_acc.1 > 0.0 { self.iou_acc.0 / self.iou_acc.1 } else { 0.0 }
+    /// The IoU a training report carries ([`eval::IouProbe::report`], the
+    /// GPU trainer's too): the model to evaluate at the report's fixed
+    /// points.
+    pub fn report_iou(&mut self) -> f64 {
+        let probe = self.report_iou.get_or_insert_with(|| eval::IouProbe::report(&self.truth));
+        let model = self.adam.with_ema(&self.model, self.model.params.len(), |m, e| m.params.copy_from_slice(e));
+        probe.iou(&model.distances_at(&probe.points))
     }
 
     /// Trains until the budget runs out, reporting every `report_every`
-    /// steps and at the end (with the running IoU), through the shared
+    /// steps and at the end (with the report's IoU, [`SdfTrainer::report_iou`]), through the shared
     /// loop ([`crate::train::train`]); time in `on_progress` is not counted.
     /// A step whose loss is not finite ends training with
     /// [`crate::train::Diverged`].
@@ -584,8 +594,11 @@ impl ImmediateStats for SdfTrainer {
 
     fn run_step(&mut self) -> StepReport<()> {
         let st = self.step();
-        let iou = Some(self.running_iou());
-        StepReport { loss: st.loss, psnr: f64::NAN, samples: self.samples_trained, iou, extra: () }
+        StepReport { loss: st.loss, psnr: f64::NAN, samples: self.samples_trained, iou: None, extra: () }
+    }
+
+    fn evaluate_report(&mut self, report: &mut StepReport<()>, _finished: bool) {
+        report.iou = Some(self.report_iou());
     }
 
     fn steps_so_far(&self) -> u32 {
@@ -707,7 +720,7 @@ pub(crate) mod tests {
         let mut last = None;
         t.train(Budget::steps(300), 100, &mut |p, _| last = Some(p.clone())).unwrap();
         let last = last.unwrap();
-        assert!(last.iou.unwrap() > 0.97, "running IoU {:?}", last.iou);
+        assert!(last.iou.unwrap() > 0.97, "report IoU {:?}", last.iou);
         let stats = t.step();
         assert!(stats.data_loss < first.data_loss * 0.2, "{} -> {}", first.data_loss, stats.data_loss);
         // Distances at a few points against the analytic sphere (unit cube:
