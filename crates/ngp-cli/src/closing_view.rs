@@ -16,7 +16,6 @@ use ngp::Trainer;
 use ngp::core::metrics::psnr;
 use ngp::core::nerf::model::RenderedView;
 use ngp::core::nerf::scene::{Intrinsics, Scene};
-use ngp::core::nerf::schedule::target_on_background;
 
 /// A closing view never waits for less than this, however short the training.
 pub const MIN_VIEW_SECONDS: f64 = 10.0;
@@ -143,10 +142,7 @@ pub fn probe_scale(k: &Intrinsics) -> u32 {
     (2..=MAX_DOWNSCALE).rev().find(|&s| pixels(s) >= MIN_PROBE_PIXELS as u64).unwrap_or(1)
 }
 
-/// `k` at `1 / scale` of its size (rounded up).
-pub fn scaled(k: &Intrinsics, scale: u32) -> Intrinsics {
-    if scale == 1 { *k } else { k.resized(k.width.div_ceil(scale), k.height.div_ceil(scale)) }
-}
+pub use ngp::evaluate::{block_mean, ground_truth, scaled};
 
 /// The closing view of frame 0 of `scene`.
 pub struct ClosingView {
@@ -184,43 +180,6 @@ impl ClosingView {
 /// 1 when the full view does, at most [`MAX_DOWNSCALE`].
 pub fn downscale(full_s: f64, budget_s: f64) -> u32 {
     (1..MAX_DOWNSCALE).find(|&s| full_s / (s * s) as f64 <= budget_s).unwrap_or(MAX_DOWNSCALE)
-}
-
-/// `rgb` (`w x h x 3`) averaged over `scale x scale` blocks into `ow x oh`
-/// (blocks at the right and bottom edges clipped to the image).
-pub fn block_mean(rgb: &[f32], w: u32, h: u32, ow: u32, oh: u32, scale: u32) -> Vec<f32> {
-    if scale == 1 {
-        return rgb.to_vec();
-    }
-    let mut out = vec![0f32; (ow * oh * 3) as usize];
-    for oy in 0..oh {
-        for ox in 0..ow {
-            let (mut sum, mut n) = ([0f32; 3], 0f32);
-            for y in oy * scale..((oy + 1) * scale).min(h) {
-                for x in ox * scale..((ox + 1) * scale).min(w) {
-                    let i = ((y * w + x) * 3) as usize;
-                    for c in 0..3 {
-                        sum[c] += rgb[i + c];
-                    }
-                    n += 1.0;
-                }
-            }
-            let o = ((oy * ow + ox) * 3) as usize;
-            for c in 0..3 {
-                out[o + c] = sum[c] / n.max(1.0);
-            }
-        }
-    }
-    out
-}
-
-/// Ground truth of frame `i` as sRGB in [0,1], composited on `bg`.
-pub fn ground_truth(scene: &Scene, i: usize, bg: [f32; 3]) -> Vec<f32> {
-    scene.images[i]
-        .data
-        .chunks_exact(4)
-        .flat_map(|p| target_on_background([p[0], p[1], p[2], p[3]].map(|c| c as f32 / 255.0), bg))
-        .collect()
 }
 
 #[cfg(test)]
@@ -269,14 +228,5 @@ mod tests {
         let b = EvalBudget::start(2.0);
         assert_eq!(b.total_s, MIN_VIEW_SECONDS);
         assert!(b.fits(9.0) && !b.fits(10.5));
-    }
-
-    #[test]
-    fn blocks_average_their_pixels_edges_clipped() {
-        // 3 x 2 pixels, grey levels 0..6, into 2 x 1 blocks of 2 x 2.
-        let rgb: Vec<f32> = (0..6).flat_map(|v| [v as f32; 3]).collect();
-        let out = block_mean(&rgb, 3, 2, 2, 1, 2);
-        assert_eq!(out, vec![2.0, 2.0, 2.0, 3.5, 3.5, 3.5]);
-        assert_eq!(block_mean(&rgb, 3, 2, 3, 2, 1), rgb);
     }
 }

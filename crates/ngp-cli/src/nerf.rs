@@ -137,6 +137,18 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let snap = a.out.join("snapshot.ngp");
     let t_train = std::time::Instant::now();
     trainer.set_snapshots(a.snapshot_every, &snap);
+    if a.eval_every > 0 {
+        let Some(t) = &test else {
+            anyhow::bail!(
+                "{}: --eval-every needs held-out views, and this scene has no test split apart from the one \
+                 trained on (--split {})",
+                a.input.display(),
+                a.split
+            );
+        };
+        let views = ngp::NerfEvalViews::first(t, a.eval_views.max(1), a.eval_downscale);
+        trainer.set_evaluations(a.eval_every, Some(views))?;
+    }
     let mut saved_at = None;
     let mut trained_s = 0.0;
     let res = trainer.train(budget, 1, &mut |e, _| {
@@ -198,6 +210,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             "view": f.name,
             "view_psnr": closing.psnr,
             "view_downscale": closing.bound.scale,
+            "evaluations": reporter.evaluations(),
         });
         crate::output::write_json(Some(p), &summary)?;
     }

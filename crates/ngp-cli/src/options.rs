@@ -208,6 +208,19 @@ pub struct TrainArgs {
     /// NeRF and SDF: write the snapshot every N steps (0: only at the end).
     #[arg(long, default_value_t = 1000)]
     pub snapshot_every: u32,
+    /// Evaluate every N steps (0: never) while training, not counted as
+    /// training time: an image's whole-image PSNR, an SDF's IoU on 2^18
+    /// points, a NeRF's PSNR and SSIM on its first --eval-views held-out
+    /// views (the test split).
+    #[arg(long, default_value_t = 0)]
+    pub eval_every: u32,
+    /// NeRF: held-out views of each --eval-every evaluation.
+    #[arg(long, default_value_t = 1)]
+    pub eval_views: usize,
+    /// NeRF: render each --eval-every view at 1/N of its size (its ground
+    /// truth averaged over the same pixel blocks).
+    #[arg(long, default_value_t = 1)]
+    pub eval_downscale: u32,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,

@@ -17,6 +17,8 @@ pub struct Reporter {
     budget: Budget,
     quiet: bool,
     log_every: u32,
+    /// The run's evaluations so far (`--eval-every`), in order.
+    evaluations: std::cell::RefCell<Vec<ngp::Evaluation>>,
 }
 
 impl Reporter {
@@ -33,7 +35,7 @@ impl Reporter {
                 .progress_chars("=> "),
         );
         let log_every = budget.steps.map(|s| (s / 20).max(1)).unwrap_or(50);
-        Self { pb, budget, quiet, log_every }
+        Self { pb, budget, quiet, log_every, evaluations: Default::default() }
     }
 
     pub fn report(&self, p: &Progress, msg: String) {
@@ -56,13 +58,24 @@ impl Reporter {
         self.pb.suspend(|| eprintln!("warning: {w}"));
     }
 
-    /// A training event's reported step; a warning is shown (the run's end
-    /// carries nothing to show).
+    /// A training event's reported step; a warning is shown, an
+    /// evaluation printed (above the bar, also with --quiet) and kept
+    /// (the run's end carries nothing to show).
     pub fn step_of<'a>(&self, e: Event<'a>) -> Option<(&'a Progress, &'a BatchStats)> {
-        if let Event::Warning(w) = e {
-            self.warn(w);
+        match e {
+            Event::Warning(w) => self.warn(w),
+            Event::Evaluated(ev) => {
+                self.pb.suspend(|| println!("{ev}"));
+                self.evaluations.borrow_mut().push(ev.clone());
+            }
+            _ => {}
         }
         e.step()
+    }
+
+    /// The run's evaluations, in order.
+    pub fn evaluations(&self) -> Vec<ngp::Evaluation> {
+        self.evaluations.borrow().clone()
     }
 }
 

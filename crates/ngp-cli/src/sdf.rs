@@ -84,6 +84,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
     t.set_snapshots(a.snapshot_every, &snap);
+    t.set_evaluations(a.eval_every, None)?;
     let mut saved_at = None;
     let res = t.train(budget, 10, &mut |e, _| {
         if let ngp::Event::SnapshotWritten { step, .. } = e {

@@ -45,6 +45,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         target.height,
         t.where_(),
     );
+    t.set_evaluations(a.eval_every, None)?;
     let reporter = Reporter::new(budget, a.quiet);
     let snap = a.out.join("snapshot.ngp");
     let res = t.train(budget, 10, &mut |e, _| {

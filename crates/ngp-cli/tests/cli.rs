@@ -225,10 +225,14 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = ngp(&["train", s(&scene), "--out", s(&out), "--steps", "40", "--batch", "16384", "--quiet"]);
+    let train_json = dir.path().join("train.json");
+    let evals = ["--eval-every", "20", "--eval-views", "8", "--json", s(&train_json)];
+    let args = ["train", s(&scene), "--out", s(&out), "--steps", "40", "--batch", "16384", "--quiet"];
+    let o = ngp(&[&args[..], &evals[..]].concat());
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(stdout.contains("test view") && stdout.contains("PSNR"), "{stdout}");
+    assert!(stdout.contains("evaluation at step 20: PSNR "), "{stdout}");
     let snap = out.join("snapshot.ngp");
     let tv = image::open(out.join("test_view.png")).unwrap();
     assert_eq!((tv.width(), tv.height()), (80, 80));
@@ -256,6 +260,14 @@ fn nerf_train_render_eval_on_the_bundled_scene() {
     let p = r["mean_psnr"].as_f64().unwrap();
     let q = r["mean_ssim"].as_f64().unwrap();
     assert!(p > 12.0 && p < 60.0 && q > 0.0 && q <= 1.0, "{p} {q}");
+    // The training's evaluations (--eval-every): at steps 20 and 40, the
+    // last one the very measure `ngp eval` gives of the saved snapshot.
+    let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&train_json).unwrap()).unwrap();
+    let ev = t["evaluations"].as_array().unwrap();
+    let steps: Vec<u64> = ev.iter().map(|e| e["step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, [20, 40], "{t}");
+    let (ep, eq) = (ev[1]["psnr"].as_f64().unwrap(), ev[1]["ssim"].as_f64().unwrap());
+    assert!((ep - p).abs() < 0.01 && (eq - q).abs() < 1e-3, "training's evaluation {ep} {eq} vs ngp eval's {p} {q}");
 
     // A mesh of the density level set, with vertex colours from the field.
     let ply = dir.path().join("m/scene.ply");

@@ -200,7 +200,7 @@ fn train_turn(t: &mut Trainer, steps: u32) -> Result<(TrainReport, Vec<String>)>
             out = Some((p.clone(), extra));
         }
         ngp::Event::Warning(w) => warnings.push(w.to_string()),
-        ngp::Event::Stopped(_) | ngp::Event::SnapshotWritten { .. } => {}
+        ngp::Event::Stopped(_) | ngp::Event::SnapshotWritten { .. } | ngp::Event::Evaluated(_) => {}
     })?;
     let (progress, extra) = out.expect("train reports at the end of its budget");
     Ok((TrainReport { progress, extra }, warnings))

@@ -63,6 +63,8 @@ pub struct GpuImageTrainer {
     /// `batch x 2` positions of the last step.
     pub positions: wgpu::Buffer,
     params16: Option<wgpu::Buffer>,
+    /// The target image (linear RGB, f32), as the batch reads it.
+    target: wgpu::Buffer,
     partials: wgpu::Buffer,
     n_partials: usize,
     /// Samples (pixel positions) trained so far.
@@ -185,6 +187,7 @@ impl GpuImageTrainer {
             grad,
             positions,
             params16,
+            target: target_b,
             partials,
             n_partials,
             samples_trained: 0,
@@ -264,6 +267,16 @@ impl GpuImageTrainer {
         self.fwd.forward(ctx, &mut enc, b, Points::Pixels { width, height })?;
         ctx.submit([enc.finish()]);
         Ok(LinearImage { width, height, data: ctx.read("render", &out, n * 3)? })
+    }
+
+    /// PSNR of the field (with [`GpuImageTrainer::eval_params`]) rendered
+    /// at the target's resolution against the target (linear colour,
+    /// clamped to [0, 1], peak 1), as the CPU trainer's `full_psnr` (reads
+    /// both back).
+    pub fn full_psnr(&self) -> Result<f64> {
+        let img = self.render(self.width, self.height)?;
+        let target = self.ctx.read::<f32>("target image", &self.target, img.data.len())?;
+        Ok(ngp_core::image_io::psnr(&img.data, &target))
     }
 
     /// The model as the CPU holds it (reads the trained parameters back).

@@ -32,11 +32,13 @@
 
 pub mod backend;
 pub mod capture;
+pub mod evaluate;
 pub mod report;
 pub mod trainer;
 pub mod video;
 
 pub use backend::{Device, NerfRenderer};
+pub use evaluate::{Evaluation, NerfEvalViews};
 /// The CPU path, the numerical oracle (models, trainers, scenes, meshes, snapshots).
 pub use ngp_core as core;
 /// The GPU path: WGSL compute kernels on wgpu.

@@ -1,6 +1,6 @@
 //! What a training run tells its front end: typed events (a reported
-//! step with its batch statistics, a warning, the run's end and its
-//! reason), filled the same way by both backends and every primitive. No
+//! step with its batch statistics, an evaluation, a snapshot written, a
+//! warning, the run's end and its reason), filled the same way by both backends and every primitive. No
 //! statistic reaches a front end as a string to parse.
 
 use std::path::{Path, PathBuf};
@@ -25,6 +25,9 @@ pub enum Event<'a> {
     /// training PSNR says its cube misses the scene: `nerf::health`), at
     /// most once per kind in a trainer's life.
     Warning(&'a str),
+    /// A periodic evaluation ([`crate::Trainer::set_evaluations`]) of the
+    /// model at a reported step, made after that step's [`Event::Step`].
+    Evaluated(&'a crate::evaluate::Evaluation),
     /// A periodic snapshot ([`crate::Trainer::set_snapshots`]) was written,
     /// at this step.
     SnapshotWritten {

@@ -15,6 +15,7 @@ use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
 use ngp_core::snapshot::Snapshot;
 use ngp_wgsl::GpuContext;
 
+use crate::evaluate::{Evaluation, Evaluations, Evaluee, NerfEvalViews, evaluate};
 use crate::report::{BatchStats, Event, ReportFn, Snapshots, StopReason};
 use ngp_wgsl::image::GpuImageTrainer;
 use ngp_wgsl::nerf_train::GpuNerfTrainer;
@@ -90,6 +91,8 @@ pub struct Trainer {
     health: Option<BoundCheck>,
     /// Snapshots written during training, when set.
     snapshots: Option<Snapshots>,
+    /// Evaluations during training, when set.
+    evaluations: Option<Evaluations>,
 }
 
 impl Trainer {
@@ -106,7 +109,7 @@ impl Trainer {
             Backend::Cpu => Inner::ImageCpu(Box::new(ImageTrainer::new(config, target.clone(), seed)?)),
             Backend::Gpu(ctx) => Inner::ImageGpu(Box::new(GpuImageTrainer::new(ctx, config, target, seed, storage)?)),
         };
-        Ok(Self { inner, health: None, snapshots: None })
+        Ok(Self { inner, health: None, snapshots: None, evaluations: None })
     }
 
     /// Learns the signed distance field of `mesh` (on either backend, the
@@ -116,7 +119,7 @@ impl Trainer {
             Backend::Cpu => Inner::SdfCpu(Box::new(SdfTrainer::new(config, mesh, seed)?)),
             Backend::Gpu(ctx) => Inner::SdfGpu(Box::new(GpuSdfTrainer::new(ctx, config, mesh, seed)?)),
         };
-        Ok(Self { inner, health: None, snapshots: None })
+        Ok(Self { inner, health: None, snapshots: None, evaluations: None })
     }
 
     /// Trains `model` (fresh or from a snapshot) on `scene`'s training
@@ -130,7 +133,7 @@ impl Trainer {
                 Inner::NerfGpu(Box::new(t), Box::new(scene))
             }
         };
-        Ok(Self { inner, health, snapshots: None })
+        Ok(Self { inner, health, snapshots: None, evaluations: None })
     }
 
     /// Where it runs, for messages ("the CPU with 2 threads", "the GPU NAME").
@@ -185,10 +188,20 @@ impl Trainer {
     pub fn train(&mut self, budget: Budget, report_every: u32, cb: &mut ReportFn) -> Result<()> {
         let report_every = self.report_every(report_every);
         let stop = budget.stop;
-        let Self { inner, health, snapshots } = self;
-        // A reported step, the snapshot due at it, then the warnings it raises.
-        let mut step = |p: &Progress, b: &BatchStats, snap: &mut dyn FnMut() -> Result<Snapshot>| {
+        let Self { inner, health, snapshots, evaluations } = self;
+        let mut eval_failed = None;
+        // A reported step, the evaluation and snapshot due at it, then the warnings it raises.
+        let mut step = |p: &Progress, b: &BatchStats, snap: &mut SnapshotFn, eval: &mut EvalFn| {
             cb(Event::Step(p, b), snap);
+            if let Some(ev) = evaluations.as_mut()
+                && eval_failed.is_none()
+                && ev.due(p.step)
+            {
+                match eval(ev.nerf.as_ref()) {
+                    Ok(e) => cb(Event::Evaluated(&e), snap),
+                    Err(e) => eval_failed = Some(e),
+                }
+            }
             if let Some(s) = snapshots.as_mut()
                 && s.save_due(p, snap)
             {
@@ -201,26 +214,37 @@ impl Trainer {
         let none = BatchStats::default();
         match inner {
             Inner::ImageCpu(t) => t.train(budget, report_every, &mut |p, t| {
-                step(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+                let snap = &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam)));
+                step(p, &none, snap, &mut |v| evaluate(Evaluee::ImageCpu(t), p.step, v))
             })?,
-            Inner::ImageGpu(t) => {
-                t.train(budget, report_every, &mut |p, t| step(p, &none, &mut || gpu_image_snapshot(t)))?
-            }
+            Inner::ImageGpu(t) => t.train(budget, report_every, &mut |p, t| {
+                let eval = &mut |v: Option<&NerfEvalViews>| evaluate(Evaluee::ImageGpu(t), p.step, v);
+                step(p, &none, &mut || gpu_image_snapshot(t), eval)
+            })?,
             Inner::SdfCpu(t) => t.train(budget, report_every, &mut |p, t| {
-                step(p, &none, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))))
+                let snap = &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam)));
+                step(p, &none, snap, &mut |v| evaluate(Evaluee::SdfCpu(t), p.step, v))
             })?,
-            Inner::SdfGpu(t) => {
-                t.train(budget, report_every, &mut |p, t| step(p, &none, &mut || gpu_sdf_snapshot(t)))?
-            }
+            Inner::SdfGpu(t) => t.train(budget, report_every, &mut |p, t| {
+                let eval = &mut |v: Option<&NerfEvalViews>| evaluate(Evaluee::SdfGpu(t), p.step, v);
+                step(p, &none, &mut || gpu_sdf_snapshot(t), eval)
+            })?,
             Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
                 let stats = BatchStats::of_nerf(st, &t.model.config.sampler, Some(t.model.grid.occupancy()));
-                step(p, &stats, &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam))));
+                let snap = &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam)));
+                step(p, &stats, snap, &mut |v| evaluate(Evaluee::NerfCpu(t), p.step, v));
             })?,
             // The occupancy would need a readback on the GPU.
             Inner::NerfGpu(t, _) => t.train(budget, report_every, &mut |p, st, t| {
-                let sampler = t.gpu.model.config.sampler;
-                step(p, &BatchStats::of_nerf(st, &sampler, None), &mut || gpu_nerf_snapshot(t))
+                let stats = BatchStats::of_nerf(st, &t.gpu.model.config.sampler, None);
+                // The snapshot and the evaluation each borrow the trainer in turn.
+                let t = std::cell::RefCell::new(t);
+                let snap = &mut || gpu_nerf_snapshot(&t.borrow());
+                step(p, &stats, snap, &mut |v| evaluate(Evaluee::NerfGpu(&mut t.borrow_mut()), p.step, v))
             })?,
+        }
+        if let Some(e) = eval_failed {
+            return Err(e);
         }
         if let Some(e) = self.snapshots.as_mut().and_then(|s| s.failed.take()) {
             return Err(e);
@@ -229,6 +253,35 @@ impl Trainer {
         let reason = if interrupted { StopReason::Interrupted } else { StopReason::BudgetSpent };
         cb(Event::Stopped(reason), &mut || self.snapshot());
         Ok(())
+    }
+
+    /// Evaluations during [`Trainer::train`]: at the first reported step at
+    /// or past each multiple of `every` (0: none), each an [`Event::Evaluated`]
+    /// after the step's [`Event::Step`] (not counted as training time);
+    /// a NeRF needs `nerf`, its held-out views. The first failure stops
+    /// them and is `train`'s error once the run ends.
+    pub fn set_evaluations(&mut self, every: u32, nerf: Option<NerfEvalViews>) -> Result<()> {
+        if every > 0 && self.primitive() == Primitive::Nerf && nerf.as_ref().is_none_or(|v| v.scene.frames.is_empty()) {
+            return Err(Error::Unsupported("a NeRF's evaluations need held-out views (a test split)".into()));
+        }
+        self.evaluations = (every > 0).then(|| Evaluations::new(every, nerf));
+        Ok(())
+    }
+
+    /// Evaluates the model now, as [`Trainer::set_evaluations`]'s do (a
+    /// NeRF with its views given there, else an error).
+    pub fn evaluate(&mut self) -> Result<Evaluation> {
+        let step = self.steps_taken();
+        let views = self.evaluations.as_ref().and_then(|e| e.nerf.as_ref());
+        let e = match &mut self.inner {
+            Inner::ImageCpu(t) => Evaluee::ImageCpu(t),
+            Inner::ImageGpu(t) => Evaluee::ImageGpu(t),
+            Inner::SdfCpu(t) => Evaluee::SdfCpu(t),
+            Inner::SdfGpu(t) => Evaluee::SdfGpu(t),
+            Inner::NerfCpu(t) => Evaluee::NerfCpu(t),
+            Inner::NerfGpu(t, _) => Evaluee::NerfGpu(t),
+        };
+        evaluate(e, step, views)
     }
 
     /// Snapshots during [`Trainer::train`]: every `every` reported steps
@@ -414,6 +467,12 @@ impl Trainer {
     }
 }
 
+/// A snapshot of the model at a reported step.
+type SnapshotFn<'a> = dyn FnMut() -> Result<Snapshot> + 'a;
+
+/// An evaluation of the model at a reported step (a NeRF's views given).
+type EvalFn<'a> = dyn FnMut(Option<&NerfEvalViews>) -> Result<Evaluation> + 'a;
+
 fn gpu_image_snapshot(t: &GpuImageTrainer) -> Result<Snapshot> {
     Ok(t.to_eval_model()?.to_snapshot(Some(&t.to_adam()?)))
 }
@@ -531,9 +590,15 @@ mod tests {
     }
 
     fn check((what, mut t): (&str, Trainer), backend: &Backend) {
+        let every = t.report_every(2);
+        // An evaluation at the second report (a NeRF's refused without its views).
+        let nerf = t.primitive() == Primitive::Nerf;
+        assert_eq!(t.set_evaluations(every, None).is_err(), nerf, "{what}");
+        let test = Scene::load(&assets().join("scene"), "test").unwrap();
+        t.set_evaluations(2 * every, nerf.then(|| NerfEvalViews::first(&test, 1, 2))).unwrap();
+        let mut evaluated: Vec<(u32, Evaluation)> = Vec::new();
         let mut reports = Vec::new();
         let mut at_first = None;
-        let every = t.report_every(2);
         let mut batch = BatchStats::default();
         let mut iou = None;
         let mut stopped = Vec::new();
@@ -541,6 +606,7 @@ mod tests {
             let (p, b) = match e {
                 Event::Step(p, b) => (p, b),
                 Event::Stopped(r) => return stopped.push(r),
+                Event::Evaluated(ev) => return evaluated.push((*reports.last().unwrap(), ev.clone())),
                 Event::Warning(w) => panic!("{what}: unexpected warning {w}"),
                 Event::SnapshotWritten { .. } => panic!("{what}: no snapshots were asked for"),
             };
@@ -555,6 +621,16 @@ mod tests {
         let on = t.where_();
         assert_eq!(reports, vec![every, 2 * every], "{what} on {on}");
         assert_eq!(stopped, vec![StopReason::BudgetSpent], "{what} on {on}: one end, its budget spent");
+        // Each evaluation follows its step's report, by the primitive's measure.
+        let steps: Vec<(u32, u32)> = evaluated.iter().map(|(r, e)| (*r, e.step)).collect();
+        assert_eq!(steps, vec![(2 * every, 2 * every)], "{what} on {on}");
+        for (_, e) in &evaluated {
+            let kind = t.primitive();
+            assert_eq!(e.psnr.is_some(), kind != Primitive::Sdf, "{what} on {on}: {e:?}");
+            assert_eq!(e.iou.is_some(), kind == Primitive::Sdf, "{what} on {on}: {e:?}");
+            assert_eq!((e.ssim.is_some(), e.views, e.downscale), (nerf, nerf as usize, if nerf { 2 } else { 0 }));
+            assert!(e.psnr.is_none_or(|p| p.is_finite() && p > 0.0), "{what} on {on}: {e:?}");
+        }
         // The batch statistics: a NeRF step's, filled by either backend
         // (the occupancy on the CPU only); none for images and SDFs.
         let nerf = t.primitive() == Primitive::Nerf;
