@@ -146,12 +146,12 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let snap = ngp::core::snapshot::Snapshot::load(&a.snapshot)?;
     if snap.header.kind == "sdf" {
         a.crop.refuse("SDF snapshots")?;
-        a.device.cpu_only("SDF evaluation")?;
         let model = ngp::core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         if !(8..=2048).contains(&a.resolution) {
             anyhow::bail!("--resolution must be in 8..=2048, got {}", a.resolution);
         }
-        return sdf::eval(&a.snapshot, &model, &a.dir, a.resolution, a.json);
+        let backend: ngp::Backend = a.device.pick()?.into();
+        return sdf::eval(&a.snapshot, &model, &a.dir, (a.resolution, &backend), a.json);
     }
     let mut model = ngp::core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;
     a.crop.apply(&mut model)?;

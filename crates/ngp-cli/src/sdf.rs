@@ -10,9 +10,9 @@ use ngp::Trainer;
 use ngp::core::config::SdfConfig;
 use ngp::core::mesh::Mesh;
 use ngp::core::progress::{Budget, Progress};
-use ngp::core::sdf::eval::{SurfaceMetrics, chamfer, iou};
-use ngp::core::sdf::render::{SdfView, orbit, render as trace};
-use ngp::core::sdf::{MeshTruth, SdfModel};
+use ngp::core::sdf::eval::{IouProbe, SurfaceMetrics, chamfer, iou};
+use ngp::core::sdf::render::{SdfView, orbit};
+use ngp::core::sdf::{DistanceField, MeshTruth, SdfModel};
 use serde::Serialize;
 
 use crate::interrupt::OutDir;
@@ -100,7 +100,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let score = iou(&model, truth, 1 << 18, 1);
     let render = a.out.join("render.png");
     let cam = orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1];
-    trace(&model, &cam, 512, 512).shaded.save(&render)?;
+    ngp::SdfRenderer::new(&model, &backend)?.render(&cam, 512, 512)?.shaded.save(&render)?;
     println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", model.step);
     println!("wrote {} and {}", snap.display(), render.display());
     if let Some(b) = ngp::core::mem::peak_rss_bytes() {
@@ -109,15 +109,16 @@ pub fn train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Sphere-traced orbit views: NNNN.png (shaded) and NNNN_normals.png.
-pub fn render(model: &SdfModel, n: u32, out: &Path, width: u32, height: u32) -> Result<()> {
+/// Sphere-traced orbit views on `backend`: NNNN.png (shaded) and NNNN_normals.png.
+pub fn render(model: &SdfModel, n: u32, out: &Path, (width, height): (u32, u32), backend: &ngp::Backend) -> Result<()> {
     if width == 0 || height == 0 || width > 16384 || height > 16384 {
         bail!("render size {width}x{height} is out of range (1..=16384)");
     }
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create output folder", out.display()))?;
+    let renderer = ngp::SdfRenderer::new(model, backend)?;
     for (i, cam) in orbit(n, ORBIT_RADIUS, 20.0, 40.0).iter().enumerate() {
         let t = Instant::now();
-        let v: SdfView = trace(model, cam, width, height);
+        let v: SdfView = renderer.render(cam, width, height)?;
         let (a, b) = (out.join(format!("{i:04}.png")), out.join(format!("{i:04}_normals.png")));
         v.shaded.save(&a)?;
         v.normals.save(&b)?;
@@ -141,21 +142,29 @@ pub struct SdfScores {
 }
 
 /// IoU on 2^20 points, Chamfer and normal consistency from 2^18 samples per
-/// surface of a `res`^3 marching-cubes mesh (unit-cube units).
-pub fn score(model: &SdfModel, truth: &MeshTruth, res: usize) -> Result<SdfScores> {
-    let m = model.extract_mesh(res, false)?;
+/// surface of a `res`^3 marching-cubes mesh (unit-cube units), the model's
+/// distances from `field` (the CPU's, or the device's).
+pub fn score(model: &SdfModel, field: &dyn DistanceField, truth: &MeshTruth, res: usize) -> Result<SdfScores> {
+    let m = model.extract_mesh_on(field, res, false)?;
     Ok(SdfScores {
-        iou: iou(model, truth, 1 << 20, 11),
+        iou: IouProbe::new(truth, 1 << 20, 11).measure(field)?,
         surface: chamfer(&m, truth, 1 << 18, 12),
         resolution: res,
         triangles: m.triangles.len(),
     })
 }
 
-pub fn eval(snapshot: &Path, model: &SdfModel, mesh_path: &Path, res: usize, json: Option<PathBuf>) -> Result<()> {
+/// `ngp eval` of an SDF snapshot against its mesh, on `backend`.
+pub fn eval(
+    snapshot: &Path,
+    model: &SdfModel,
+    mesh_path: &Path,
+    (res, backend): (usize, &ngp::Backend),
+    json: Option<PathBuf>,
+) -> Result<()> {
     let mesh = Mesh::load(mesh_path)?;
     let truth = MeshTruth::with_transform(&mesh, model.transform);
-    let s = score(model, &truth, res)?;
+    let s = score(model, ngp::SdfRenderer::new(model, backend)?.field(), &truth, res)?;
     println!("{} against {}:", snapshot.display(), mesh_path.display());
     println!("IoU                 {:.4}", s.iou);
     println!("Chamfer distance    {:.3e} (unit cube; mean of both directions)", s.surface.chamfer);
@@ -236,7 +245,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
         }
         done = s.max(done);
         let (m, truth) = t.sdf_model()?;
-        let sc = score(&m, truth, a.resolution)?;
+        let sc = score(&m, &m, truth, a.resolution)?;
         println!(
             "{:>8.0} | {:>6} | {:>7.4} | {:>10.3e} | {:>7.4}",
             s, m.step, sc.iou, sc.surface.chamfer, sc.surface.normal_consistency

@@ -118,12 +118,15 @@ pub fn render(a: RenderArgs) -> Result<()> {
         a.crop.refuse(&format!("{:?} snapshots", snap.header.kind))?;
     }
     if snap.header.kind == "sdf" {
-        a.device.cpu_only("SDF rendering")?;
+        if a.device.f16 {
+            anyhow::bail!("--f16: SDF views are rendered in f32 on both backends; leave --f16 out");
+        }
+        let backend: ngp::Backend = a.device.pick()?.into();
         let model = ngp::core::sdf::SdfModel::from_snapshot(&snap, &a.snapshot)?;
         let (w, h) = (a.width.unwrap_or(512), a.height.unwrap_or(a.width.unwrap_or(512)));
         // Shaded and normal images in f32, and their PNGs.
         crate::output::check_render_size(w, h, 32)?;
-        return crate::sdf::render(&model, a.orbit.unwrap_or(8), &required_out(&a)?, w, h);
+        return crate::sdf::render(&model, a.orbit.unwrap_or(8), &required_out(&a)?, (w, h), &backend);
     }
     if snap.header.kind == "nerf" {
         let mut model = ngp::core::nerf::model::NerfModel::from_snapshot(&snap, &a.snapshot)?;

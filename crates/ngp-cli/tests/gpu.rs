@@ -286,6 +286,16 @@ fn sdf_training_on_the_gpu_writes_a_snapshot_the_cpu_renders() {
     assert!(text.contains("on the GPU") && text.contains("IoU"), "{text}");
     let snap = out.join("snapshot.ngp");
     assert_exports_agree(&snap, dir.path(), &[]);
+    // Its views render on the GPU (the CPU's tracer over the device's distances) as on the CPU.
+    let views = |d: &str| {
+        let v = dir.path().join(d);
+        let text = ok(&ngp(&["render", s(&snap), "--orbit", "2", "--width", "64", "--out", s(&v), "--device", d]));
+        assert_eq!(text.contains("GPU: "), d == "gpu", "{text}");
+        image::open(v.join("0001.png")).unwrap().to_rgb8()
+    };
+    let (g, c) = (views("gpu"), views("cpu"));
+    let off = g.pixels().zip(c.pixels()).filter(|(a, b)| (0..3).any(|k| a[k].abs_diff(b[k]) > 3)).count();
+    assert!(off <= 20, "{off} of 4096 pixels differ between the GPU's and the CPU's render");
     // The Eikonal term trains on the GPU too.
     let e_out = dir.path().join("e");
     let mut args = vec!["train", s(&knot), "--out", s(&e_out), "--steps", "10", "--eikonal", "0.1"];

@@ -273,6 +273,19 @@ mod tests {
         let cpu = model.extract_mesh(res, false).unwrap();
         let dev = model.extract_mesh_on(&gpu, res, false).unwrap();
         assert_meshes_match(&dev, &cpu, model.region.diag().max_element() / res as f32);
+        // A sphere-traced view on the device (the CPU's tracer over the
+        // device's distances) against the CPU's: the same hits, depths and shading.
+        use ngp_core::sdf::render::{orbit, render, render_on};
+        let cam = orbit(4, 1.6, 20.0, 40.0)[1];
+        let (dv, cv) = (render_on(&gpu, &model.region, &cam, 64, 48).unwrap(), render(&model, &cam, 64, 48));
+        assert!(cv.hits > 300, "{} hits", cv.hits);
+        let same = dv.depth.iter().zip(&cv.depth).filter(|(a, b)| a.is_finite() == b.is_finite()).count();
+        assert!(same + 3 >= cv.depth.len(), "hits {} on the GPU, {} on the CPU", dv.hits, cv.hits);
+        let both = dv.depth.iter().zip(&cv.depth).filter(|(a, b)| a.is_finite() && b.is_finite());
+        let far = both.clone().filter(|(a, b)| (*a - *b).abs() > 1e-3).count();
+        assert!(far * 100 <= cv.hits, "{far} of {} depths differ by more than 1e-3", cv.hits);
+        let shade = dv.shaded.data.iter().zip(&cv.shaded.data).filter(|(a, b)| (*a - *b).abs() > 1e-2).count();
+        assert!(shade <= 9 + cv.shaded.data.len() / 100, "{shade} shaded values differ by more than 0.01");
     }
 
     /// A NeRF field with random grid features: the surface at its 70th

@@ -1,12 +1,15 @@
-//! Where a NeRF runs, decided once for every front end: the device choice
+//! Where a model runs, decided once for every front end: the device choice
 //! they offer (`auto`, `gpu`, `cpu`), the GPU path's refusals (one message
-//! naming what it lacks), its default batch for training, and a renderer
-//! of a loaded model on either backend.
+//! naming what it lacks), its default batch for NeRF training, and
+//! renderers of a loaded image, SDF or NeRF on either backend.
 
 use ngp_core::image_io::LinearImage;
 use ngp_core::image_trainer::ImageModel;
 use ngp_core::nerf::model::{NerfConfig, NerfModel, RenderedView};
 use ngp_core::nerf::scene::{Frame, Intrinsics};
+use ngp_core::sdf::SdfModel;
+use ngp_core::sdf::render::{Camera, SdfView};
+use ngp_wgsl::export::GpuSdfField;
 use ngp_wgsl::nerf_train::{GpuNerfModel, check_supported, default_target_samples};
 use ngp_wgsl::shaders::Storage;
 use ngp_wgsl::{AdapterPolicy, GpuContext};
@@ -110,6 +113,42 @@ pub fn render_image(
             Ok(model.render(width, height))
         }
         Backend::Gpu(ctx) => Ok(ngp_wgsl::image::render_model(ctx, model, width, height, storage)?),
+    }
+}
+
+/// A renderer of a loaded SDF on either backend: the one sphere tracer
+/// (`sdf::render`) over the CPU's field or the device's distances.
+pub enum SdfRenderer<'a> {
+    /// The CPU's field.
+    Cpu(&'a SdfModel),
+    /// The model, and a copy of its field on the device.
+    Gpu(&'a SdfModel, Box<GpuSdfField>),
+}
+
+impl<'a> SdfRenderer<'a> {
+    /// Renders `model` on `backend` (its parameters uploaded once).
+    pub fn new(model: &'a SdfModel, backend: &Backend) -> Result<Self> {
+        Ok(match backend {
+            Backend::Cpu => SdfRenderer::Cpu(model),
+            Backend::Gpu(ctx) => SdfRenderer::Gpu(model, Box::new(GpuSdfField::new(ctx, model)?)),
+        })
+    }
+
+    /// The model's distances on its backend (for mesh export and scores:
+    /// `SdfModel::extract_mesh_on`, `sdf::eval::IouProbe::measure`).
+    pub fn field(&self) -> &dyn ngp_core::sdf::DistanceField {
+        match self {
+            SdfRenderer::Cpu(m) => *m,
+            SdfRenderer::Gpu(_, f) => f.as_ref(),
+        }
+    }
+
+    /// A shaded view, its normals and depth, from `cam` at `width x height`.
+    pub fn render(&self, cam: &Camera, width: u32, height: u32) -> Result<SdfView> {
+        Ok(match self {
+            SdfRenderer::Cpu(m) => ngp_core::sdf::render::render(m, cam, width, height),
+            SdfRenderer::Gpu(m, f) => ngp_core::sdf::render::render_on(f.as_ref(), &m.region, cam, width, height)?,
+        })
     }
 }
 

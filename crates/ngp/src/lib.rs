@@ -37,7 +37,7 @@ pub mod report;
 pub mod trainer;
 pub mod video;
 
-pub use backend::{Device, NerfRenderer};
+pub use backend::{Device, NerfRenderer, SdfRenderer};
 pub use evaluate::{Evaluation, NerfEvalViews};
 /// The CPU path, the numerical oracle (models, trainers, scenes, meshes, snapshots).
 pub use ngp_core as core;

@@ -71,7 +71,7 @@ pub fn normals_on(field: &dyn DistanceField, pts: &[Vec3]) -> Result<Vec<Vec3>> 
 }
 
 /// The unit normal of the tetrahedral differences `f` (+y where they vanish).
-fn tetra_normal(f: &[f32]) -> Vec3 {
+pub(crate) fn tetra_normal(f: &[f32]) -> Vec3 {
     (0..4).fold(Vec3::ZERO, |g, k| g + TETRA[k] * f[k]).normalize_or(Vec3::Y)
 }
 

@@ -1,14 +1,17 @@
 //! Sphere-traced views of a learned SDF: shaded (Lambert with a key light
-//! and ambient), normals, and depth. Rays are traced in chunks of 256, each
-//! iteration one batched field evaluation of the chunk's live rays.
+//! and ambient), normals, and depth. Rays are traced in chunks (256 pixels
+//! per CPU task, 2^16 per device batch), each iteration one batched field
+//! evaluation of the chunk's live rays; one tracer for both backends.
 
 use glam::Vec3;
 use rayon::prelude::*;
 
-use super::SdfModel;
+use super::{DistanceField, NORMAL_H, SdfModel, TETRA, tetra_normal};
+use crate::error::Result;
 use crate::field::ImageScratch;
 use crate::grid::GridScratch;
 use crate::image_io::{LinearImage, srgb_to_linear};
+use crate::mesh::Aabb;
 
 /// A pinhole camera in the unit cube.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -75,75 +78,127 @@ const HIT_EPS: f32 = 2e-4;
 /// Steps are shortened a little: a learned SDF is only roughly 1-Lipschitz.
 const STEP_SCALE: f32 = 0.9;
 
-/// Sphere-traces `cam` at `width x height`.
+/// Pixels a CPU task traces together.
+const CPU_CHUNK: usize = 256;
+
+/// Pixels one device batch traces together ([`render_on`]).
+pub const DEVICE_CHUNK: usize = 1 << 16;
+
+/// Signed distances of a batch of unit-cube points into the slice given.
+type DistanceFn<'a, E> = dyn FnMut(&[Vec3], &mut [f32]) -> std::result::Result<(), E> + 'a;
+
+/// One chunk of pixels traced: each pixel's hit distance (infinity on a
+/// miss), the hits' normals in pixel order, and the field evaluations.
+type Traced = (Vec<f32>, Vec<Vec3>, u64);
+
+/// Sphere-traces `cam` at `width x height` on the CPU, chunks of
+/// [`CPU_CHUNK`] pixels in parallel.
 pub fn render(model: &SdfModel, cam: &Camera, width: u32, height: u32) -> SdfView {
     let n = width as usize * height as usize;
     let bounds = model.region.inflate(1e-3);
-    let light = (cam.up * 0.8 - cam.forward * 0.6 + cam.forward.cross(cam.up) * -0.4).normalize();
-    let chunk = 256;
-    let results: Vec<(Vec<f32>, Vec<Vec3>, u64)> = (0..n.div_ceil(chunk))
+    let results: Vec<Traced> = (0..n.div_ceil(CPU_CHUNK))
         .into_par_iter()
         .map_init(
             || (ImageScratch { grid: GridScratch::no_grad(), ..Default::default() }, Vec::new()),
             |(s, pos), c| {
-                let (start, len) = (c * chunk, chunk.min(n - c * chunk));
-                let dirs: Vec<Vec3> = (start..start + len)
-                    .map(|i| {
-                        cam.ray((i % width as usize) as f32 + 0.5, (i / width as usize) as f32 + 0.5, width, height)
-                    })
-                    .collect();
-                let mut t = vec![f32::INFINITY; len];
-                let mut t_far = vec![0f32; len];
-                let mut live: Vec<usize> = Vec::with_capacity(len);
-                for (k, d) in dirs.iter().enumerate() {
-                    if let Some((near, far)) = bounds.ray(cam.origin, d.recip()) {
-                        t[k] = near.max(0.0);
-                        t_far[k] = far;
-                        live.push(k);
-                    }
-                }
-                let mut hit = vec![false; len];
-                let (mut p, mut d) = (Vec::new(), Vec::new());
-                let mut evals = 0u64;
-                for _ in 0..MAX_STEPS {
-                    if live.is_empty() {
-                        break;
-                    }
-                    p.clear();
-                    p.extend(live.iter().map(|&k| cam.origin + dirs[k] * t[k]));
-                    d.resize(p.len(), 0.0);
-                    model.distances_with(&p, &mut d, s, pos);
-                    evals += p.len() as u64;
-                    let mut j = 0;
-                    live.retain(|&k| {
-                        let dist = d[j];
-                        j += 1;
-                        if dist.abs() < HIT_EPS {
-                            hit[k] = true;
-                            return false;
-                        }
-                        t[k] += dist * STEP_SCALE;
-                        if t[k] > t_far[k] {
-                            t[k] = f32::INFINITY;
-                            return false;
-                        }
-                        true
-                    });
-                }
-                for &k in &live {
-                    t[k] = f32::INFINITY; // ran out of steps
-                }
-                for k in 0..len {
-                    if !hit[k] {
-                        t[k] = f32::INFINITY;
-                    }
-                }
-                let hp: Vec<Vec3> = (0..len).filter(|&k| hit[k]).map(|k| cam.origin + dirs[k] * t[k]).collect();
-                let normals = model.normals_with(&hp, s, pos);
-                (t, normals, evals + 4 * hp.len() as u64)
+                let (start, len) = (c * CPU_CHUNK, CPU_CHUNK.min(n - c * CPU_CHUNK));
+                let dist = &mut |p: &[Vec3], d: &mut [f32]| -> std::result::Result<(), std::convert::Infallible> {
+                    model.distances_with(p, d, s, pos);
+                    Ok(())
+                };
+                let Ok(t) = trace_chunk(dist, &bounds, cam, (width, height), start..start + len);
+                t
             },
         )
         .collect();
+    shade(cam, width, height, &results, CPU_CHUNK)
+}
+
+/// As [`render`] with the distances of `field` (a device's copy of the
+/// model: `ngp_wgsl::export::GpuSdfField`) over the model's `region`, in
+/// batches of [`DEVICE_CHUNK`] pixels: the same steps, hits and shading.
+pub fn render_on(field: &dyn DistanceField, region: &Aabb, cam: &Camera, width: u32, height: u32) -> Result<SdfView> {
+    let n = width as usize * height as usize;
+    let bounds = region.inflate(1e-3);
+    let dist = &mut |p: &[Vec3], d: &mut [f32]| field.distances(p, d);
+    let results = (0..n.div_ceil(DEVICE_CHUNK))
+        .map(|c| {
+            let (start, len) = (c * DEVICE_CHUNK, DEVICE_CHUNK.min(n - c * DEVICE_CHUNK));
+            trace_chunk(dist, &bounds, cam, (width, height), start..start + len)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(shade(cam, width, height, &results, DEVICE_CHUNK))
+}
+
+/// Sphere-traces the pixels `px` of a `size` view from `cam` through the
+/// cube `bounds`: each iteration one batch of `dist` over the live rays,
+/// then the hits' normals (the tetrahedron gradient, [`super::NORMAL_H`]).
+fn trace_chunk<E>(
+    dist: &mut DistanceFn<'_, E>,
+    bounds: &Aabb,
+    cam: &Camera,
+    (width, height): (u32, u32),
+    px: std::ops::Range<usize>,
+) -> std::result::Result<Traced, E> {
+    let len = px.len();
+    let dirs: Vec<Vec3> = px
+        .map(|i| cam.ray((i % width as usize) as f32 + 0.5, (i / width as usize) as f32 + 0.5, width, height))
+        .collect();
+    let mut t = vec![f32::INFINITY; len];
+    let mut t_far = vec![0f32; len];
+    let mut live: Vec<usize> = Vec::with_capacity(len);
+    for (k, d) in dirs.iter().enumerate() {
+        if let Some((near, far)) = bounds.ray(cam.origin, d.recip()) {
+            t[k] = near.max(0.0);
+            t_far[k] = far;
+            live.push(k);
+        }
+    }
+    let mut hit = vec![false; len];
+    let (mut p, mut d) = (Vec::new(), Vec::new());
+    let mut evals = 0u64;
+    for _ in 0..MAX_STEPS {
+        if live.is_empty() {
+            break;
+        }
+        p.clear();
+        p.extend(live.iter().map(|&k| cam.origin + dirs[k] * t[k]));
+        d.resize(p.len(), 0.0);
+        dist(&p, &mut d)?;
+        evals += p.len() as u64;
+        let mut j = 0;
+        live.retain(|&k| {
+            let dist = d[j];
+            j += 1;
+            if dist.abs() < HIT_EPS {
+                hit[k] = true;
+                return false;
+            }
+            t[k] += dist * STEP_SCALE;
+            if t[k] > t_far[k] {
+                t[k] = f32::INFINITY;
+                return false;
+            }
+            true
+        });
+    }
+    for k in 0..len {
+        if !hit[k] {
+            t[k] = f32::INFINITY; // missed, or ran out of steps
+        }
+    }
+    let hp: Vec<Vec3> = (0..len).filter(|&k| hit[k]).map(|k| cam.origin + dirs[k] * t[k]).collect();
+    let probe: Vec<Vec3> = hp.iter().flat_map(|&q| TETRA.map(|e| q + e * NORMAL_H)).collect();
+    let mut f = vec![0f32; probe.len()];
+    dist(&probe, &mut f)?;
+    let normals = f.chunks_exact(4).map(tetra_normal).collect();
+    Ok((t, normals, evals + 4 * hp.len() as u64))
+}
+
+/// The view from the traced chunks (of `chunk` pixels each, in order).
+fn shade(cam: &Camera, width: u32, height: u32, results: &[Traced], chunk: usize) -> SdfView {
+    let n = width as usize * height as usize;
+    let light = (cam.up * 0.8 - cam.forward * 0.6 + cam.forward.cross(cam.up) * -0.4).normalize();
     let mut shaded = vec![1f32; n * 3];
     let mut normals = vec![1f32; n * 3];
     let mut depth = Vec::with_capacity(n);
