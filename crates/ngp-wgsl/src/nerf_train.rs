@@ -161,12 +161,22 @@ struct RenderBuffers {
     display: GpuDisplay,
 }
 
-/// Records copying the march and the compaction counters of `b` into
-/// `dst` (`2 x INFO_WORDS` words), for one read of both.
-fn copy_counters(enc: &mut wgpu::CommandEncoder, b: &RayBuffers, dst: &wgpu::Buffer) {
+/// Words of a step's counters: the march's and the compaction's
+/// (`INFO_WORDS` each), then the occupancy grid's occupied fraction (f32 bits).
+pub(crate) const STEP_COUNTER_WORDS: usize = 2 * INFO_WORDS + 1;
+
+/// Records copying the march and the compaction counters of `b` and the
+/// occupied fraction of `occ` into `dst` ([`STEP_COUNTER_WORDS`]), for one read of all.
+fn copy_counters(enc: &mut wgpu::CommandEncoder, b: &RayBuffers, occ: &GpuOccupancy, dst: &wgpu::Buffer) {
     let w = (INFO_WORDS * 4) as u64;
     enc.copy_buffer_to_buffer(&b.info, 0, dst, 0, w);
     enc.copy_buffer_to_buffer(&b.info_c, 0, dst, w, w);
+    enc.copy_buffer_to_buffer(occ.fraction_buffer(), GpuOccupancy::FRACTION_AT, dst, 2 * w, 4);
+}
+
+/// The occupied fraction in a step's counters.
+fn counted_occupancy(c: &[u32]) -> f64 {
+    f32::from_bits(c[2 * INFO_WORDS]) as f64
 }
 
 /// The largest sample capacity the per-sample buffers (`floats` per
@@ -685,9 +695,9 @@ impl GpuNerfTrainer {
             cells,
             bufs,
             last_rays: 0,
-            counters: ctx.zeros("step counters", 2 * INFO_WORDS)?,
+            counters: ctx.zeros("step counters", STEP_COUNTER_WORDS)?,
             pending: Default::default(),
-            staging: std::array::from_fn(|_| ctx.staging("step counters", 2 * INFO_WORDS * 4)),
+            staging: std::array::from_fn(|_| ctx.staging("step counters", STEP_COUNTER_WORDS * 4)),
             kernels,
             gpu,
         })
@@ -778,7 +788,7 @@ impl GpuNerfTrainer {
     pub fn finish_step(&mut self) -> Result<()> {
         let ctx = self.gpu.ctx.clone();
         let mut enc = self.encoder_taken();
-        copy_counters(&mut enc, &self.bufs, &self.counters);
+        copy_counters(&mut enc, &self.bufs, &self.gpu.occupancy, &self.counters);
         // The slot's last user, the step COUNT_LAG back, is taken by
         // `arrived_counts` at this step's start; taken here when the step
         // was made without the schedule (the parity tests' ops).
@@ -791,7 +801,7 @@ impl GpuNerfTrainer {
         let staging = &self.staging[(self.step % COUNT_LAG) as usize];
         enc.copy_buffer_to_buffer(&self.counters, 0, staging, 0, self.counters.size());
         let submission = ctx.submit([enc.finish()]);
-        let read = ctx.map_read::<u32>("step counters", staging, 2 * INFO_WORDS);
+        let read = ctx.map_read::<u32>("step counters", staging, STEP_COUNTER_WORDS);
         let step = self.step;
         self.pending.push_back(LaggedCounts { read, submission, got: None, step, rays: self.last_rays });
         self.step += 1;
@@ -820,7 +830,7 @@ impl GpuNerfTrainer {
     /// The device's counters (waits for the last step).
     pub fn read_stats(&mut self) -> Result<GpuNerfStats> {
         // Every step copies both counter blocks into `counters`.
-        let c: Vec<u32> = self.ctx().read("step counters", &self.counters, 2 * INFO_WORDS)?;
+        let c: Vec<u32> = self.ctx().read("step counters", &self.counters, STEP_COUNTER_WORDS)?;
         let (marched, used) = (MarchInfo::of(&c), MarchInfo::of(&c[INFO_WORDS..]));
         self.stats.samples_used = used.kept_total();
         self.stats.samples_marched = marched.marched_total();
@@ -1047,7 +1057,7 @@ impl TrainBackend for GpuNerfTrainer {
         let n = self.gpu.composite.n_partials(self.last_rays);
         Ok(NerfStatsRead {
             loss: ctx.read_async::<f32>("loss partials", &self.partials, n * PARTIAL_FLOATS),
-            counters: ctx.read_async::<u32>("step counters", &self.counters, 2 * INFO_WORDS),
+            counters: ctx.read_async::<u32>("step counters", &self.counters, STEP_COUNTER_WORDS),
             proposal: self.read_proposal_losses(),
             rays: self.last_rays,
             got_loss: None,
@@ -1085,6 +1095,7 @@ impl TrainBackend for GpuNerfTrainer {
             samples_used: used.kept as u64,
             proposal_loss,
             distortion_loss,
+            occupancy: counted_occupancy(c),
         };
         Ok(Some(StepReport {
             loss: st.loss,

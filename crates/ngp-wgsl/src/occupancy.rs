@@ -106,6 +106,7 @@ pub struct GpuOccupancy {
     sums: Kernel,
     thr: Kernel,
     bitfield: Kernel,
+    fraction: Kernel,
     occupied_prefix: Kernel,
     accel_level: Kernel,
 }
@@ -121,13 +122,14 @@ impl GpuOccupancy {
             density: ctx.upload("occupancy density", &grid.density)?,
             bits: ctx.upload("occupancy bits and pyramid", &bits_and_pyramid(grid))?,
             partials: ctx.zeros("occupancy partial sums", n_partials)?,
-            threshold: ctx.zeros("occupancy threshold", 1)?,
+            threshold: ctx.upload("occupancy threshold and fraction", &[0.0, grid.occupancy() as f32])?,
             prefix: ctx.zeros("occupied cell prefix sums", grid.cascades * (CELLS / 32 + 1))?,
             decay: k("decay")?,
             apply: k("apply")?,
             sums: k("partial_sums")?,
             thr: k("threshold_of_mean")?,
             bitfield: k("bitfield")?,
+            fraction: k("occupied_fraction")?,
             occupied_prefix: k("occupied_prefix")?,
             accel_level: Kernel::with_entry(ctx, "occupancy accel_level", &src, "accel_level", 64)?,
         };
@@ -236,7 +238,8 @@ impl GpuOccupancy {
         self.occupied_prefix.bound(ctx, &e, Launch::Threads(self.cascades as u64 * 256))
     }
 
-    /// The threshold (min(0.01, mean of cascade 0)), the bitfield and its block pyramid.
+    /// The threshold (min(0.01, mean of cascade 0)), the bitfield, its
+    /// occupied fraction ([`GpuOccupancy::FRACTION_AT`]) and its block pyramid.
     pub fn bind_finish(&self, ctx: &GpuContext) -> Result<Vec<Bound>> {
         let u = ctx.uniform("occupancy params", &self.params(0, 1, 0, false));
         let sums = self.sums.bound(
@@ -251,7 +254,9 @@ impl GpuOccupancy {
         )?;
         let e = [("prm", &u), ("density", &self.density), ("threshold", &self.threshold), ("bits", &self.bits)];
         let bitfield = self.bitfield.bound(ctx, &e, Launch::Threads((self.cascades * CELLS / 32) as u64))?;
-        let mut steps = vec![sums, thr, bitfield];
+        let e = [("prm", &u), ("threshold", &self.threshold), ("bits", &self.bits)];
+        let fraction = self.fraction.bound(ctx, &e, Launch::Threads(256))?;
+        let mut steps = vec![sums, thr, bitfield, fraction];
         steps.extend(self.bind_accel(ctx)?);
         Ok(steps)
     }
@@ -266,5 +271,19 @@ impl GpuOccupancy {
     /// The threshold of the last update.
     pub fn threshold(&self, ctx: &GpuContext) -> Result<f32> {
         Ok(ctx.read::<f32>("occupancy threshold", &self.threshold, 1)?[0])
+    }
+
+    /// Byte offset of the occupied fraction (f32, every cascade's cells,
+    /// as `OccupancyGrid::occupancy`) in [`GpuOccupancy::fraction_buffer`].
+    pub const FRACTION_AT: u64 = 4;
+
+    /// The buffer holding the occupied fraction of the last update (or of the grid uploaded).
+    pub fn fraction_buffer(&self) -> &wgpu::Buffer {
+        &self.threshold
+    }
+
+    /// The occupied fraction of the last update (waits for it).
+    pub fn fraction(&self, ctx: &GpuContext) -> Result<f64> {
+        Ok(ctx.read::<f32>("occupied fraction", &self.threshold, 2)?[1] as f64)
     }
 }

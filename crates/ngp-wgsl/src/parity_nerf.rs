@@ -521,14 +521,19 @@ fn steps_create_nothing_and_never_wait(network: NetworkKind, with_update: bool) 
     let steps = 3;
     let c = crate::context::assert_steps_create_nothing(&ctx, steps, || t.step());
     assert!(c.dispatches >= if with_update { 12 } else { 8 } * steps, "{c:?}");
-    assert!(c.bytes_read_back <= steps * 2 * crate::march::INFO_WORDS as u64 * 4, "{c:?}");
-    assert_eq!(t.to_model().unwrap().grid.updates, m.grid.updates + with_update as u32, "one update, at step 16");
+    let words = crate::nerf_train::STEP_COUNTER_WORDS as u64;
+    assert!(c.bytes_read_back <= steps * words * 4, "{c:?}");
+    let back = t.to_model().unwrap();
+    assert_eq!(back.grid.updates, m.grid.updates + with_update as u32, "one update, at step 16");
+    // The occupied fraction the step's counters carry: the CPU's measure of the device's bits.
+    let f = t.gpu.occupancy.fraction(&ctx).unwrap();
+    assert!((f - back.grid.occupancy()).abs() < 1e-6, "device {f}, CPU {}", back.grid.occupancy());
     // Once the device is done, the next step takes the counters (to adapt its batch).
     ctx.wait().unwrap();
     let before = ctx.counts();
     t.step().unwrap();
     let c = ctx.counts().since(&before);
-    assert_eq!(c.bytes_read_back, (2 * crate::march::INFO_WORDS * 4) as u64, "{c:?}");
+    assert_eq!(c.bytes_read_back, words * 4, "{c:?}");
 }
 
 /// The GPU trainer's batches follow its counts [`crate::nerf_train::COUNT_LAG`]

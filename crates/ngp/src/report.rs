@@ -88,8 +88,8 @@ pub enum StopReason {
 
 /// A reported step's batch, as both backends fill it: a NeRF step's rays,
 /// samples composited and marched per ray, its distortion and proposal
-/// losses, and the occupancy grid's occupied fraction (the CPU's; the
-/// GPU's would need a readback). Every field is `None` for images and SDFs
+/// losses, the occupancy grid's occupied fraction and the field
+/// evaluations. Every field is `None` for images and SDFs
 /// (their reports carry loss, PSNR and IoU in [`Progress`]). Its `Display`
 /// is the CLI's batch column (`256 rays/step  12.3 samples/ray  occupancy 4.1%`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -104,7 +104,7 @@ pub struct BatchStats {
     pub distortion_loss: Option<f64>,
     /// The step's proposal loss (the proposal sampler; 0 otherwise).
     pub proposal_loss: Option<f64>,
-    /// The occupancy grid's occupied fraction in [0, 1] (CPU only).
+    /// The occupancy grid's occupied fraction in [0, 1] (the occupancy sampler).
     pub occupancy: Option<f64>,
     /// The step's main-field evaluations: the occupancy sampler's density
     /// pass over every marched sample plus the full field over the kept
@@ -113,12 +113,9 @@ pub struct BatchStats {
 }
 
 impl BatchStats {
-    /// A NeRF step's statistics with `sampler` (`occupancy` when known).
-    pub fn of_nerf(
-        st: &ngp_core::nerf::trainer::StepStats,
-        sampler: &ngp_core::nerf::sampler::Sampler,
-        occupancy: Option<f64>,
-    ) -> Self {
+    /// A NeRF step's statistics with `sampler` (the occupancy with the
+    /// occupancy sampler).
+    pub fn of_nerf(st: &ngp_core::nerf::trainer::StepStats, sampler: &ngp_core::nerf::sampler::Sampler) -> Self {
         let per_ray = |v: u64| v as f64 / st.rays.max(1) as f64;
         Self {
             rays: Some(st.rays),
@@ -126,7 +123,7 @@ impl BatchStats {
             marched_per_ray: Some(per_ray(st.samples_marched)),
             distortion_loss: Some(st.distortion_loss),
             proposal_loss: Some(st.proposal_loss),
-            occupancy,
+            occupancy: sampler.marches_grid().then_some(st.occupancy),
             field_evals: Some(ngp_core::nerf::step::field_evals(sampler, st.samples_marched, st.samples_used)),
         }
     }

@@ -230,13 +230,12 @@ impl Trainer {
                 step(p, &none, &mut || gpu_sdf_snapshot(t), eval)
             })?,
             Inner::NerfCpu(t) => t.train(budget, report_every, &mut |p, st, t| {
-                let stats = BatchStats::of_nerf(st, &t.model.config.sampler, Some(t.model.grid.occupancy()));
+                let stats = BatchStats::of_nerf(st, &t.model.config.sampler);
                 let snap = &mut || Ok(t.eval_model().to_snapshot(Some(&t.adam)));
                 step(p, &stats, snap, &mut |v| evaluate(Evaluee::NerfCpu(t), p.step, v));
             })?,
-            // The occupancy would need a readback on the GPU.
             Inner::NerfGpu(t, _) => t.train(budget, report_every, &mut |p, st, t| {
-                let stats = BatchStats::of_nerf(st, &t.gpu.model.config.sampler, None);
+                let stats = BatchStats::of_nerf(st, &t.gpu.model.config.sampler);
                 // The snapshot and the evaluation each borrow the trainer in turn.
                 let t = std::cell::RefCell::new(t);
                 let snap = &mut || gpu_nerf_snapshot(&t.borrow());
@@ -640,7 +639,8 @@ mod tests {
             assert!(used > 0.0 && marched >= used, "{what} on {on}: {batch:?}");
             let kept = (used * batch.rays.unwrap() as f64).round() as u64;
             assert!(batch.field_evals.unwrap() >= kept, "{what} on {on}: {batch:?}");
-            assert_eq!(batch.occupancy.is_some(), matches!(backend, Backend::Cpu), "{what} on {on}");
+            let occ = batch.occupancy.unwrap();
+            assert!(occ > 0.0 && occ <= 1.0, "{what} on {on}: {batch:?}");
             assert!(batch.to_string().contains(" rays/step  "), "{what}: {batch}");
         } else {
             assert_eq!(batch, BatchStats::default(), "{what} on {on}");

@@ -340,6 +340,9 @@ pub struct StepStats {
     pub proposal_loss: f64,
     /// The distortion loss (when its weight is set).
     pub distortion_loss: f64,
+    /// The occupancy grid's occupied fraction in [0, 1] after the step's
+    /// grid update (every cascade's cells; both backends).
+    pub occupancy: f64,
 }
 
 /// The CPU NeRF trainer: draws rays from the scene's training views,
@@ -546,7 +549,8 @@ impl NerfOps for NerfTrainer {
     }
 
     fn train_rays(&mut self, step: u32, n_rays: usize) -> Result<Option<BatchCounts>, Infallible> {
-        let st = self.run_batch(step, n_rays);
+        let mut st = self.run_batch(step, n_rays);
+        st.occupancy = self.model.grid.occupancy();
         self.total_rays += n_rays as u64;
         self.total_samples_used += st.samples_used;
         self.total_samples_marched += st.samples_marched;

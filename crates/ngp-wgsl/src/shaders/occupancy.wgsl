@@ -4,7 +4,8 @@
 // sigma * MIN_STEP * 2^cascade: atomicMax on the f32 bits, exact for
 // non-negative values), `partial_sums` and `threshold` (mean of cascade 0,
 // threshold min(0.01, mean)), `bits` (the bitfield, 32 cells per word, the
-// same bytes as the CPU's u64 words); and `occupied_prefix`, run at the
+// same bytes as the CPU's u64 words), `occupied_fraction` (threshold[1]);
+// and `occupied_prefix`, run at the
 // start of an update that draws among occupied cells: per cascade the
 // prefix sums of the occupied cells an update may draw (march.wgsl's
 // `grid_cells` draws uniformly among them, as the CPU's
@@ -121,6 +122,21 @@ fn bitfield(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         if density_at(w * 32u + j) > thr { b |= 1u << j; }
     }
     bits[w] = b;
+}
+
+// One workgroup: the occupied fraction of the bitfield (every cascade)
+// into threshold[1], as ngp_core's OccupancyGrid::occupancy.
+@compute @workgroup_size(256)
+fn occupied_fraction(@builtin(local_invocation_index) lid: u32) {
+    var own = 0u;
+    for (var w = lid; w * 32u < prm.n_cells; w += 256u) { own += countOneBits(bits[w]); }
+    sums[lid] = f32(own);
+    workgroupBarrier();
+    for (var w = 128u; w > 0u; w >>= 1u) {
+        if lid < w { sums[lid] += sums[lid + w]; }
+        workgroupBarrier();
+    }
+    if lid == 0u { threshold[1] = sums[0] / f32(prm.n_cells); }
 }
 
 // Bitfield words per thread of `occupied_prefix`.
