@@ -11,6 +11,8 @@ use ngp_core::adam::Adam;
 use ngp_core::config::Loss;
 use ngp_core::nerf::occupancy::{MIN_TRANSMITTANCE, UpdateCounts};
 use ngp_core::nerf::sampler::Sampler;
+use ngp_core::nerf::step::{RayOps, train_rays};
+use ngp_core::nerf::step_sampler::StepRules;
 
 use crate::adam::{AdamBuffers, GpuAdam};
 use crate::composite::{CompositeBuffers, CompositeParams, GpuComposite};
@@ -43,6 +45,56 @@ pub(crate) struct StepBuffers<'a> {
     pub proposal_adam: &'a [Adam],
 }
 
+/// The kernels of each ray op ([`RayOps`]), bound once.
+struct OpKernels {
+    /// Ray generation.
+    draw: Vec<Bound>,
+    /// The step's sampler on the device (from `StepRules`, as the CPU's
+    /// `StepSampler`): the occupancy sampler's waves (count / scan / fill,
+    /// the density pass and the early stop per wave, then the kept samples
+    /// gathered ray after ray), or the uniform and proposal samplers' every
+    /// sample placed (count / scan / fill) and kept (compaction).
+    sample: Vec<Bound>,
+    /// The field forward on the kept samples and compositing with the loss.
+    forward_loss: Vec<Bound>,
+    /// The field's backward.
+    backward: Vec<Bound>,
+}
+
+/// The ray ops of one batch, recorded in order into one list of dispatches.
+struct Recorded<'a> {
+    k: &'a StepKernels,
+    steps: Vec<&'a Bound>,
+}
+
+impl RayOps for Recorded<'_> {
+    type Error = std::convert::Infallible;
+
+    fn draw_rays(&mut self) -> std::result::Result<(), Self::Error> {
+        self.steps.extend(&self.k.ops.draw);
+        Ok(())
+    }
+
+    /// The proposal levels and the fine edges first (with the proposal sampler).
+    fn sample_rays(&mut self) -> std::result::Result<(), Self::Error> {
+        self.steps.extend(self.k.proposal.iter().flat_map(|p| p.sampling()));
+        self.steps.extend(&self.k.ops.sample);
+        Ok(())
+    }
+
+    fn forward_loss(&mut self) -> std::result::Result<(), Self::Error> {
+        self.steps.extend(&self.k.ops.forward_loss);
+        Ok(())
+    }
+
+    /// The proposal sampler's interlevel loss and its networks' backward last.
+    fn backward(&mut self) -> std::result::Result<(), Self::Error> {
+        self.steps.extend(&self.k.ops.backward);
+        self.steps.extend(self.k.proposal.iter().flat_map(|p| p.losses()));
+        Ok(())
+    }
+}
+
 /// One batch of an occupancy-grid update: its points (cells), their
 /// density and the max-take into the grid, with their uniforms.
 struct GridBatch {
@@ -58,11 +110,10 @@ pub(crate) struct StepKernels {
     /// The occupancy sampler's waves.
     waves: WaveUniforms,
     composite: Uniform<CompositeParams>,
-    /// Marching, the density pass, compaction, the field forward,
-    /// compositing and the field backward, in order.
-    steps: Vec<Bound>,
-    /// The proposal sampler (its kernels recorded between ray generation
-    /// and the march's count, and after the field's backward).
+    /// The ray ops' kernels ([`RayOps`]), each op's in order.
+    ops: OpKernels,
+    /// The proposal sampler (its levels recorded first in the sampling op,
+    /// its loss and networks' backward last in the backward op).
     pub proposal: Option<GpuProposal>,
     adam: Bound,
     decay: Bound,
@@ -87,21 +138,23 @@ impl StepKernels {
         let composite =
             Uniform::new(ctx, "composite params", &GpuComposite::params(p.n_rays as usize, Loss::L2, 0.0, true));
         let waves = WaveUniforms::new(ctx, p, r.dens_stride);
-        let mut steps = vec![gpu.march.bind_gen(ctx, &march, b.frames, b.images, r)?];
-        if gpu.model.config.sampler.marches_grid() {
+        let draw = vec![gpu.march.bind_gen(ctx, &march, b.frames, b.images, r)?];
+        let rules = StepRules::of(&gpu.model.config.sampler, gpu.model.step);
+        let sample = if rules.density_pass() {
             // The occupancy sampler's rays march in waves, each wave's
             // density pass finding where they turn opaque (as the CPU's).
             let fb = || FieldForward { params: b.adam.params, positions: &r.positions_w, out: &r.dens };
             let density = || gpu.density.bind_forward_indirect(ctx, fb(), r.capacity, &r.info, FWD_ARGS);
-            steps.extend(gpu.march.bind_waves(ctx, (&march, &waves), &gpu.occupancy, r, &density)?);
+            gpu.march.bind_waves(ctx, (&march, &waves), &gpu.occupancy, r, &density)?
         } else {
             // The uniform and proposal samplers keep every sample (`used`
             // with `min_t` 0 stops no ray, whatever the density buffer holds).
-            steps.extend(gpu.march.bind_count_fill(ctx, &march, &gpu.occupancy, r)?);
-            steps.extend(gpu.march.bind_compact(ctx, &march, r)?);
-        }
+            let mut v = gpu.march.bind_count_fill(ctx, &march, &gpu.occupancy, r)?;
+            v.extend(gpu.march.bind_compact(ctx, &march, r)?);
+            v
+        };
         let fb = NerfForward { params: b.adam.params, positions: &r.positions_c, dirs: &r.dirs_c, out: b.field_out };
-        steps.push(gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, FWD_ARGS)?);
+        let mut forward_loss = vec![gpu.field.bind_forward_indirect(ctx, fb, r.capacity, &r.info_c, FWD_ARGS)?];
         let cb = CompositeBuffers {
             samples: b.field_out,
             dtt: &r.dtt_c,
@@ -111,7 +164,7 @@ impl StepKernels {
             ray_out: b.ray_out,
             partials: b.partials,
         };
-        steps.push(gpu.composite.bind_with(ctx, cb, &composite, r.max_rays, r.capacity, true)?);
+        forward_loss.push(gpu.composite.bind_with(ctx, cb, &composite, r.max_rays, r.capacity, true)?);
         let bb = NerfBackward {
             params: b.adam.params,
             positions: &r.positions_c,
@@ -119,7 +172,8 @@ impl StepKernels {
             d_out: &r.d_samples,
             grad: b.adam.grad,
         };
-        steps.push(gpu.field.bind_backward_indirect(ctx, bb, r.capacity, &r.info_c, BWD_ARGS)?);
+        let backward = vec![gpu.field.bind_backward_indirect(ctx, bb, r.capacity, &r.info_c, BWD_ARGS)?];
+        let ops = OpKernels { draw, sample, forward_loss, backward };
         let adam_b = AdamBuffers { params: b.adam.params, m: b.adam.m, v: b.adam.v, grad: b.adam.grad };
         let grid = &gpu.model.grid;
         let u = UpdateCounts::of(grid.updates);
@@ -138,7 +192,7 @@ impl StepKernels {
             march,
             waves,
             composite,
-            steps,
+            ops,
             adam: adam.bind(ctx, adam_b)?,
             decay: gpu.occupancy.bind_decay(ctx)?,
             prefix: gpu.occupancy.bind_prefix(ctx)?,
@@ -197,9 +251,9 @@ impl StepKernels {
     }
 
     /// Records the batch of `p.n_rays` rays with `loss` (and the distortion
-    /// loss at weight `lambda`): rays, marching, compaction, the field
-    /// forward, compositing with the loss, and the backward pass into the
-    /// gradient.
+    /// loss at weight `lambda`) through the ray ops ([`train_rays`]): rays,
+    /// sampling, the field forward with compositing and the loss, and the
+    /// backward pass into the gradient, in one compute pass.
     pub fn record_rays(
         &mut self,
         ctx: &GpuContext,
@@ -213,18 +267,16 @@ impl StepKernels {
         let distortion = lambda / n.max(1) as f32;
         self.composite
             .set(ctx, &CompositeParams { distortion, ..GpuComposite::params(n, loss, MIN_TRANSMITTANCE, true) });
-        shaders::resize_items(&mut self.steps, n as u64);
-        match &mut self.proposal {
-            None => shaders::record(enc, &self.steps),
-            Some(prop) => {
-                // Ray generation, the proposal levels and the fine edges,
-                // then the march (fine samples) and the rest; the
-                // interlevel loss and the networks' backward last.
-                prop.set_batch(ctx, n, p.proposal_n);
-                let (rays, rest) = self.steps.split_at(1);
-                shaders::record(enc, rays.iter().chain(prop.sampling()).chain(rest).chain(prop.losses()));
-            }
+        let o = &mut self.ops;
+        for phase in [&mut o.draw, &mut o.sample, &mut o.forward_loss, &mut o.backward] {
+            shaders::resize_items(phase, n as u64);
         }
+        if let Some(prop) = &mut self.proposal {
+            prop.set_batch(ctx, n, p.proposal_n);
+        }
+        let mut rec = Recorded { k: self, steps: Vec::new() };
+        let Ok(()) = train_rays(&mut rec);
+        shaders::record(enc, rec.steps);
     }
 
     /// Records the Adam update (its uniform set by [`GpuAdam::set_step`]),

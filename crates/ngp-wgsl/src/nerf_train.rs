@@ -40,6 +40,7 @@ use ngp_core::nerf::sampler::Sampler;
 use ngp_core::nerf::scene::{Frame, Intrinsics, Scene};
 use ngp_core::nerf::schedule;
 use ngp_core::nerf::step::{BatchCounts, NerfOps, NerfSchedule};
+use ngp_core::nerf::step_sampler::StepRules;
 use ngp_core::nerf::trainer::StepStats;
 use ngp_core::progress::{Budget, Progress};
 use ngp_core::train::{StepReport, TrainBackend};
@@ -256,18 +257,14 @@ impl GpuNerfModel {
     }
 
     /// The march parameters of `n_rays` rays at training step `step` (the
-    /// proposal sampler's N1 of that step, the CPU's rule).
+    /// step's sampler rules, the CPU's: `StepRules`).
     pub(crate) fn march_params(&self, n_rays: usize, capacity: usize, step: u32) -> MarchParams {
         let mp = &self.model.march;
-        let (uniform_n, proposal_n) = match self.model.config.sampler {
-            Sampler::Uniform { n } => (n, 0),
-            Sampler::Proposal(pc) => (0, pc.n1(step) as u32),
-            Sampler::Occupancy => (0, 0),
-        };
+        let rules = StepRules::of(&self.model.config.sampler, step);
         MarchParams {
             n_rays: n_rays as u32,
-            uniform_n,
-            proposal_n,
+            uniform_n: rules.uniform.unwrap_or(0),
+            proposal_n: rules.fine.unwrap_or(0) as u32,
             contract: self.model.config.contract as u32,
             capacity: capacity as u32,
             cascades: self.model.grid.cascades as u32,

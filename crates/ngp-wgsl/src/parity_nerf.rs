@@ -224,20 +224,21 @@ pub(crate) fn cpu_step_with_distortion(m: &NerfModel, b: &Batch, n_rays: usize) 
 /// moves each parameter by the learning rate times the gradient's sign).
 #[test]
 fn one_nerf_training_step_matches_cpu() {
-    nerf_step_parity(Lattice::Cubic, true);
+    nerf_step_parity(Lattice::Cubic, true, 1.0);
 }
 
 /// The gradient and loss of [`one_nerf_training_step_matches_cpu`] with the
-/// grid on the simplex lattice (Adam is the same code for both).
+/// grid on the simplex lattice and cone-angle steps (aabb_scale 4, three
+/// cascades; Adam is the same code for both).
 #[test]
 fn one_simplex_nerf_training_step_matches_cpu() {
-    nerf_step_parity(Lattice::Simplex, false);
+    nerf_step_parity(Lattice::Simplex, false, 4.0);
 }
 
-fn nerf_step_parity(lattice: Lattice, with_adam: bool) {
+fn nerf_step_parity(lattice: Lattice, with_adam: bool, aabb_scale: f32) {
     let sc = scene("train");
     let n_rays = 1024;
-    let mut m = model_on(&sc, 1.0, n_rays as u32, lattice);
+    let mut m = model_on(&sc, aabb_scale, n_rays as u32, lattice);
     let NerfNetwork::Split(f) = &m.field.clone() else { unreachable!() };
     // Dense enough that many rays turn opaque (and compaction drops samples):
     // the log-density row of the density MLP's last layer made positive.

@@ -1,13 +1,13 @@
 //! Parity of the GPU trainer's wave march (march.wgsl `count` / `scan` /
 //! `fill` / `wave_keep` per wave of `TRAIN_WAVES`, then `kept_count` /
 //! `scan` / `gather`) against the march the CPU trainer trains with
-//! (`ngp_core::nerf::trainer::kept_samples`: waves, empty blocks jumped
+//! (`ngp_core::nerf::step_sampler::kept_samples`: waves, empty blocks jumped
 //! through the occupancy grid's pyramid, rays stopped once opaque), on
 //! the device's own rays and start jitters: a constant step (one cascade)
 //! and cone-angle steps (three cascades).
 
 use ngp_core::nerf::camera::Ray;
-use ngp_core::nerf::trainer::kept_samples;
+use ngp_core::nerf::step_sampler::kept_samples;
 
 use crate::context::test_context;
 use crate::march::{INFO_WORDS, MarchInfo, RAY_GEO_FLOATS};

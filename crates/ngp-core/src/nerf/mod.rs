@@ -21,4 +21,5 @@ pub mod scene;
 pub mod schedule;
 pub mod snapshot;
 pub mod step;
+pub mod step_sampler;
 pub mod trainer;

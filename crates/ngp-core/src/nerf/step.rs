@@ -55,6 +55,41 @@ impl MarchCounters {
     }
 }
 
+/// The ops of a batch of training rays, in the order [`train_rays`] runs
+/// them: draw the rays, sample them (the step's sampler,
+/// [`super::step_sampler`]: placing, the density pass and the early stop,
+/// the kept samples gathered ray after ray), the field forward with
+/// compositing and the losses, the backward pass into the gradient. The
+/// CPU runs them per worker task of 32 rays (the ops fused on a task's
+/// data, which stays in the cache; `trainer::TaskOps`), the GPU over the
+/// whole batch (each op its kernels, recorded into the step's one
+/// submission; `ngp_wgsl::nerf_step`).
+pub trait RayOps {
+    /// What an op can fail with.
+    type Error;
+    /// Draws the rays: a random image, pixel and point in it each, its
+    /// target colour on its background.
+    fn draw_rays(&mut self) -> Result<(), Self::Error>;
+    /// Samples the rays with the step's sampler and gathers the kept samples.
+    fn sample_rays(&mut self) -> Result<(), Self::Error>;
+    /// The field forward on the kept samples, compositing each ray onto its
+    /// background, the photometric loss against its target and the
+    /// distortion loss, back through compositing.
+    fn forward_loss(&mut self) -> Result<(), Self::Error>;
+    /// The field's backward pass into the gradient; the proposal sampler's
+    /// loss and its networks' backward.
+    fn backward(&mut self) -> Result<(), Self::Error>;
+}
+
+/// A batch of rays through its ops, in order: written once for both
+/// backends ([`RayOps`]).
+pub fn train_rays<O: RayOps>(ops: &mut O) -> Result<(), O::Error> {
+    ops.draw_rays()?;
+    ops.sample_rays()?;
+    ops.forward_loss()?;
+    ops.backward()
+}
+
 /// The ops of a NeRF training step on one backend.
 pub trait NerfOps {
     /// What an op can fail with.
@@ -96,7 +131,8 @@ pub trait NerfOps {
     /// One occupancy-grid update.
     fn update_grid(&mut self) -> Result<(), Self::Error>;
 
-    /// Step `step`'s batch of `n_rays` training rays: drawn, sampled, the
+    /// Step `step`'s batch of `n_rays` training rays through its ops
+    /// ([`train_rays`] over the backend's [`RayOps`]): drawn, sampled, the
     /// field forward, compositing with the loss and the backward pass into
     /// the gradient. Returns the batch's counts when they are known now.
     fn train_rays(&mut self, step: u32, n_rays: usize) -> Result<Option<BatchCounts>, Self::Error>;

@@ -14,12 +14,14 @@
 //! (the first step's from a probe of marched rays).
 
 use super::model::{NerfConfig, NerfModel};
-use super::occupancy::{MAX_SAMPLES_PER_RAY, MIN_TRANSMITTANCE, MarchAccel, Marcher, TRAIN_WAVES, cell_point};
+use super::occupancy::cell_point;
 use super::ops::{LossScratch, SampleBatch, distortion, photometric, proposal};
-use super::sampler::{Sampler, Stage1, sample_rays};
+use super::sampler::Sampler;
 use super::scene::Scene;
 use super::schedule::{MAX_RAYS, RAY_MULTIPLE, first_rays, target_on_background, training_ray};
-use super::step::{BatchCounts, MarchCounters, NerfOps, NerfSchedule, field_evals};
+use super::step::{BatchCounts, MarchCounters, NerfOps, NerfSchedule, RayOps, field_evals, train_rays};
+pub use super::step_sampler::kept_samples;
+use super::step_sampler::{Samples, StepSampler};
 use crate::adam::{Adam, ParamGroup};
 use crate::field::NerfScratch;
 use crate::field_block::step_by_level;
@@ -33,132 +35,35 @@ use std::convert::Infallible;
 /// Rays per worker task (the batch is a multiple of it).
 const RAYS_PER_TASK: usize = RAY_MULTIPLE;
 
-/// Training rays marched through the occupancy grid in waves, as the
-/// interactive render marches: each alive ray a few more samples, their
-/// density, and each ray stops once its transmittance falls below
-/// `MIN_TRANSMITTANCE`. The same jitters (one draw a ray, in order), the
-/// same samples and the same kept samples (bit for bit) as marching each
-/// ray whole ([`super::occupancy::march_blocks`] with `accel`, else
-/// [`super::occupancy::march`], which the GPU's march kernel follows; the
-/// same samples up to rounding with a constant step) and running the
-/// density over all of it (`used_samples`), but no density for the
-/// samples past the stop. Fills `wk.marched` and
-/// `wk.pos` (every marched sample, in wave order), `wk.keep` (the kept
-/// ones, ray after ray, each in march order) and `wk.kept_off` (each ray's
-/// first in `keep`) and, with the split networks, `wk.enc_all` (every
-/// marched sample's encoding); returns the samples marched.
-fn march_in_waves(model: &NerfModel, accel: Option<&MarchAccel>, jitters: &[f32], wk: &mut NerfWork) -> usize {
-    let len = wk.rays.len();
-    wk.marched.clear();
-    wk.pos.clear();
-    wk.owner.clear();
-    wk.kept.clear();
-    wk.marchers.clear();
-    for (r, &jitter) in wk.rays.iter().zip(jitters) {
-        wk.marchers.push(Marcher::new(&model.march, r.origin, r.dir, jitter, MAX_SAMPLES_PER_RAY));
-    }
-    wk.trans.clear();
-    wk.trans.resize(len, 1.0);
-    // The density pass keeps no corners (the grid's backward recomputes
-    // them) and its encodings are kept for the kept samples' forward.
-    wk.dens.grid.no_grad = true;
-    wk.enc_all.clear();
-    wk.alive.clear();
-    wk.alive.extend((0..len).filter(|&i| wk.marchers[i].is_some()));
-    let mut round = 0;
-    while !wk.alive.is_empty() {
-        let wave = TRAIN_WAVES[round.min(TRAIN_WAVES.len() - 1)];
-        round += 1;
-        let start = wk.marched.len();
-        for &ri in &wk.alive {
-            let s0 = wk.marched.len();
-            let m = wk.marchers[ri].as_mut().expect("an alive ray's march goes on");
-            if !m.more(&model.grid, accel, &model.march, wave, &mut wk.marched) {
-                wk.marchers[ri] = None;
-            }
-            let r = &wk.rays[ri];
-            for &(t, _) in &wk.marched[s0..] {
-                wk.pos.extend_from_slice(&model.to_field(r.at(t)));
-                wk.owner.push(ri as u32);
-            }
-        }
-        let n = wk.marched.len() - start;
-        if n > 0 {
-            model.field.forward_density(&model.params, &wk.pos[start * 3..], n, &mut wk.dens);
-            if let Some(enc) = model.field.density_encoding(&wk.dens) {
-                wk.enc_all.extend_from_slice(&enc[..n * model.field.grid().n_output_dims()]);
-            }
-        }
-        for j in 0..n {
-            let ri = wk.owner[start + j] as usize;
-            // As used_samples: kept while the ray has not turned opaque.
-            let keep = wk.trans[ri] >= MIN_TRANSMITTANCE;
-            if keep {
-                wk.trans[ri] *= (-wk.dens.sigma[j] * wk.marched[start + j].1).exp();
-            }
-            wk.kept.push(keep);
-        }
-        let (trans, marchers) = (&wk.trans, &wk.marchers);
-        wk.alive.retain(|&ri| trans[ri] >= MIN_TRANSMITTANCE && marchers[ri].is_some());
-    }
-    // The kept samples ray after ray (a stable counting sort by ray).
-    wk.kept_off.resize(len + 1, 0);
-    wk.kept_off.fill(0);
-    for (j, &k) in wk.kept.iter().enumerate() {
-        if k {
-            wk.kept_off[wk.owner[j] as usize + 1] += 1;
-        }
-    }
-    for ri in 0..len {
-        wk.kept_off[ri + 1] += wk.kept_off[ri];
-    }
-    wk.keep.resize(wk.kept_off[len], 0);
-    // Each ray's next slot in `keep` (the whole march's offsets are not
-    // used with waves).
-    wk.offsets.clear();
-    wk.offsets.extend_from_slice(&wk.kept_off[..len]);
-    for (j, &k) in wk.kept.iter().enumerate() {
-        if k {
-            let at = &mut wk.offsets[wk.owner[j] as usize];
-            wk.keep[*at] = j;
-            *at += 1;
-        }
-    }
-    wk.kept_off.pop();
-    wk.marched.len()
-}
-
 /// What every task of a step reads: the model, the training views, and
-/// the occupancy grid's coarser levels for skipping empty space (the
-/// occupancy sampler's, built once a step).
+/// the step's sampler.
 struct StepInputs<'a> {
     model: &'a NerfModel,
     scene: &'a Scene,
-    accel: Option<MarchAccel>,
+    sampler: StepSampler,
+}
+
+/// The kept samples of a task, ray after ray, as the loss ops read them.
+#[derive(Default)]
+struct Kept {
+    pos: Vec<f32>,
+    /// Their encodings, when the density pass kept them.
+    enc: Vec<f32>,
+    dir: Vec<f32>,
+    dt: Vec<f32>,
+    t: Vec<f32>,
 }
 
 /// One worker's scratch for a NeRF step.
 #[derive(Default)]
 pub(crate) struct NerfWork {
     train: NerfScratch,
-    dens: NerfScratch,
-    marched: Vec<(f32, f32)>,
-    offsets: Vec<usize>,
-    pos: Vec<f32>,
-    kpos: Vec<f32>,
-    /// The encodings of every marched sample (the density pass's) and of
-    /// the kept ones, when the network can reuse them.
-    enc_all: Vec<f32>,
-    kenc: Vec<f32>,
-    kdir: Vec<f32>,
-    kdt: Vec<f32>,
-    kts: Vec<f32>,
-    keep: Vec<usize>,
-    kept_off: Vec<usize>,
+    /// The sampler's output and state.
+    samples: Samples,
+    kept: Kept,
     targets: Vec<[f32; 3]>,
     bgs: Vec<[f32; 3]>,
     rays: Vec<super::camera::Ray>,
-    stage1: Stage1,
     prop_grad: Vec<Vec<f32>>,
     losses: LossScratch,
     prop_loss: f64,
@@ -171,33 +76,6 @@ pub(crate) struct NerfWork {
     /// dL/d encoding, task after task.
     fill_pos: Vec<f32>,
     fill_d_enc: Vec<f32>,
-    /// Marching in waves (occupancy sampler): each ray's march, its
-    /// transmittance, the alive rays, each sample's ray, whether it is kept.
-    marchers: Vec<Option<Marcher>>,
-    trans: Vec<f32>,
-    alive: Vec<usize>,
-    owner: Vec<u32>,
-    kept: Vec<bool>,
-    /// Each ray's start jitter.
-    jitters: Vec<f32>,
-}
-
-/// The occupancy sampler's training march of `rays` from start offsets
-/// `jitters`, as the trainer runs it (waves, empty blocks jumped, each ray
-/// stopped once opaque): each ray's kept samples (t, dt) in march order,
-/// and the samples marched (the density pass's evaluations). The GPU's
-/// wave march is tested against it.
-pub fn kept_samples(model: &NerfModel, rays: &[super::camera::Ray], jitters: &[f32]) -> (Vec<Vec<(f32, f32)>>, usize) {
-    let accel = MarchAccel::new(&model.grid);
-    let mut wk = NerfWork { rays: rays.to_vec(), ..Default::default() };
-    let marched = march_in_waves(model, Some(&accel), jitters, &mut wk);
-    let kept = (0..rays.len())
-        .map(|ri| {
-            let end = wk.kept_off.get(ri + 1).copied().unwrap_or(wk.keep.len());
-            wk.keep[wk.kept_off[ri]..end].iter().map(|&j| wk.marched[j]).collect()
-        })
-        .collect();
-    (kept, marched)
 }
 
 impl NerfWork {
@@ -217,109 +95,114 @@ impl NerfWork {
         }
     }
 
-    /// Samples the rays with the model's sampler: fills `marched`, `pos`,
-    /// and the kept samples `keep` with each ray's first in `kept_off`
-    /// (`rays + 1` entries). Returns the samples marched.
-    fn sample(&mut self, at: &StepInputs, rng: &mut Pcg32) -> usize {
-        let model = at.model;
-        self.marched.clear();
-        self.enc_all.clear();
-        self.offsets.clear();
-        self.keep.clear();
-        self.kept_off.clear();
-        let m = if model.config.sampler.marches_grid() {
-            // The samples each ray uses before it turns opaque, found wave
-            // by wave.
-            let mut jitters = std::mem::take(&mut self.jitters);
-            jitters.clear();
-            jitters.extend(self.rays.iter().map(|_| rng.next_f32()));
-            let m = march_in_waves(model, at.accel.as_ref(), &jitters, self);
-            self.jitters = jitters;
-            m
-        } else {
-            sample_rays(model, &self.rays, Some(rng), &mut self.marched, &mut self.offsets, &mut self.stage1);
-            self.pos.clear();
-            for (ri, r) in self.rays.iter().enumerate() {
-                for &(t, _) in &self.marched[self.offsets[ri]..self.offsets[ri + 1]] {
-                    self.pos.extend_from_slice(&model.to_field(r.at(t)));
-                }
-            }
-            let m = self.marched.len();
-            self.keep.extend(0..m);
-            self.kept_off.extend_from_slice(&self.offsets);
-            self.kept_off.pop();
-            m
-        };
-        self.kept_off.push(self.keep.len());
-        m
-    }
-
     /// Gathers the kept samples' positions, directions, intervals and
     /// distances, ray after ray, and their encodings where the march kept
     /// them (`enc_all`, `ne` floats a sample).
     fn gather_kept(&mut self, ne: usize) {
-        let (kpos, kdir, kdt, kts) = (&mut self.kpos, &mut self.kdir, &mut self.kdt, &mut self.kts);
-        kpos.clear();
-        kdir.clear();
-        kdt.clear();
-        kts.clear();
-        self.kenc.clear();
-        let with_enc = !self.enc_all.is_empty();
-        debug_assert!(!with_enc || self.enc_all.len() == self.marched.len() * ne);
+        let (k, s) = (&mut self.kept, &self.samples);
+        k.pos.clear();
+        k.dir.clear();
+        k.dt.clear();
+        k.t.clear();
+        k.enc.clear();
+        let with_enc = !s.enc_all.is_empty();
+        debug_assert!(!with_enc || s.enc_all.len() == s.marched.len() * ne);
         for ri in 0..self.rays.len() {
-            for &j in &self.keep[self.kept_off[ri]..self.kept_off[ri + 1]] {
+            for &j in &s.keep[s.kept_off[ri]..s.kept_off[ri + 1]] {
                 if with_enc {
-                    self.kenc.extend_from_slice(&self.enc_all[j * ne..(j + 1) * ne]);
+                    k.enc.extend_from_slice(&s.enc_all[j * ne..(j + 1) * ne]);
                 }
-                kpos.extend_from_slice(&self.pos[j * 3..j * 3 + 3]);
-                kdir.extend_from_slice(&self.rays[ri].dir);
-                kdt.push(self.marched[j].1);
-                kts.push(self.marched[j].0);
+                k.pos.extend_from_slice(&s.pos[j * 3..j * 3 + 3]);
+                k.dir.extend_from_slice(&self.rays[ri].dir);
+                k.dt.push(s.marched[j].1);
+                k.t.push(s.marched[j].0);
             }
         }
     }
+}
 
-    /// One task of a step: `len` rays drawn, sampled, and trained on (the
-    /// photometric loss, the distortion and proposal losses when set); the
-    /// main field's gradient is added to `grad`. Returns the loss sum.
-    fn train_task(&mut self, at: &StepInputs, rng: &mut Pcg32, len: usize, batch: usize, grad: &mut [f32]) -> f64 {
-        let model = at.model;
-        self.draw_rays(at.scene, rng, len);
-        let m = self.sample(at, rng);
-        self.gather_kept(model.field.grid().n_output_dims());
-        let k = self.keep.len();
-        let b = SampleBatch {
-            pos: &self.kpos,
-            dirs: &self.kdir,
-            dt: &self.kdt,
-            t: &self.kts,
-            ray_start: &self.kept_off,
-            bg: &self.bgs,
-            target: &self.targets,
-            enc: (!self.kenc.is_empty()).then_some(&self.kenc[..]),
-        };
-        debug_assert_eq!(b.rays(), len);
+/// The kept samples of a task as a batch for the loss ops.
+fn sample_batch<'a>(
+    k: &'a Kept,
+    ray_start: &'a [usize],
+    bg: &'a [[f32; 3]],
+    target: &'a [[f32; 3]],
+) -> SampleBatch<'a> {
+    SampleBatch {
+        pos: &k.pos,
+        dirs: &k.dir,
+        dt: &k.dt,
+        t: &k.t,
+        ray_start,
+        bg,
+        target,
+        enc: (!k.enc.is_empty()).then_some(&k.enc[..]),
+    }
+}
+
+/// One worker task of a step as the shared ray ops ([`RayOps`], run by
+/// [`train_rays`]): `len` rays drawn, sampled, and trained on (the
+/// photometric loss, the distortion and proposal losses when set); the
+/// main field's gradient is added to `grad`.
+struct TaskOps<'a> {
+    at: &'a StepInputs<'a>,
+    wk: &'a mut NerfWork,
+    rng: Pcg32,
+    len: usize,
+    /// The step's rays (each value's gradient is scaled by its count).
+    batch: usize,
+    grad: &'a mut [f32],
+    /// The task's loss sum.
+    loss: f64,
+}
+
+impl RayOps for TaskOps<'_> {
+    type Error = Infallible;
+
+    fn draw_rays(&mut self) -> Result<(), Infallible> {
+        self.wk.draw_rays(self.at.scene, &mut self.rng, self.len);
+        Ok(())
+    }
+
+    fn sample_rays(&mut self) -> Result<(), Infallible> {
+        let (model, wk) = (self.at.model, &mut *self.wk);
+        let m = self.at.sampler.sample(model, &wk.rays, &mut self.rng, &mut wk.samples);
+        wk.gather_kept(model.field.grid().n_output_dims());
+        wk.marched_total += m as u64;
+        wk.used_total += wk.samples.keep.len() as u64;
+        Ok(())
+    }
+
+    fn forward_loss(&mut self) -> Result<(), Infallible> {
+        let (model, wk, batch) = (self.at.model, &mut *self.wk, self.batch);
+        let b = sample_batch(&wk.kept, &wk.samples.kept_off, &wk.bgs, &wk.targets);
+        debug_assert_eq!(b.rays(), self.len);
         // No corners kept for a backward: the grid's backward recomputes them.
-        self.train.grid.no_grad = true;
-        let sums = photometric(model, &b, 1.0 / (batch * 3) as f32, &mut self.train);
+        wk.train.grid.no_grad = true;
+        let sums = photometric(model, &b, 1.0 / (batch * 3) as f32, &mut wk.train);
         let lambda = model.config.distortion_weight;
         if lambda > 0.0 {
-            self.dist_loss += distortion(&b, lambda, batch, &mut self.train, &mut self.losses);
+            wk.dist_loss += distortion(&b, lambda, batch, &mut wk.train, &mut wk.losses);
         }
+        wk.mse += sums.mse;
+        self.loss += sums.loss;
+        Ok(())
+    }
+
+    fn backward(&mut self) -> Result<(), Infallible> {
+        let (model, wk) = (self.at.model, &mut *self.wk);
         // The networks' backward here; the grid's runs by level inside
         // Adam's step, over every worker's samples (crate::field_block).
-        let d_enc = model.field.backward_networks(&model.params, grad, &mut self.train);
-        self.fill_d_enc.extend_from_slice(d_enc);
-        self.fill_pos.extend_from_slice(&self.kpos);
+        let d_enc = model.field.backward_networks(&model.params, self.grad, &mut wk.train);
+        wk.fill_d_enc.extend_from_slice(d_enc);
+        wk.fill_pos.extend_from_slice(&wk.kept.pos);
         if let Sampler::Proposal(pc) = model.config.sampler {
-            let scale = pc.loss_weight / batch as f32;
-            let (s, st, g, x) = (&self.train, &mut self.stage1, &mut self.prop_grad, &mut self.losses);
-            self.prop_loss += proposal(model, &b, scale, s, st, g, x);
+            let scale = pc.loss_weight / self.batch as f32;
+            let b = sample_batch(&wk.kept, &wk.samples.kept_off, &wk.bgs, &wk.targets);
+            let (s, st, g, x) = (&wk.train, &mut wk.samples.stage1, &mut wk.prop_grad, &mut wk.losses);
+            wk.prop_loss += proposal(model, &b, scale, s, st, g, x);
         }
-        self.mse += sums.mse;
-        self.marched_total += m as u64;
-        self.used_total += k as u64;
-        sums.loss
+        Ok(())
     }
 }
 
@@ -458,17 +341,17 @@ impl NerfTrainer {
     fn run_batch(&mut self, step: u32, n_rays: usize) -> StepStats {
         let step_seed = self.seed ^ ((step as u64 + 1) << 24);
         let (model, scene) = (&self.model, &self.scene);
-        // ~0.06 ms a cascade to build, against a step's ~100 ms: rebuilt
-        // every step rather than kept in step with the grid's updates.
-        let accel = model.config.sampler.marches_grid().then(|| MarchAccel::new(&model.grid));
-        let at = StepInputs { model, scene, accel };
+        let at = StepInputs { model, scene, sampler: StepSampler::new(model, step) };
         for w in &mut self.workers.workers {
             w.scratch.fill_pos.clear();
             w.scratch.fill_d_enc.clear();
         }
         self.workers.run(n_rays, RAYS_PER_TASK, |w, start, len| {
-            let mut rng = Pcg32::new(step_seed, start as u64);
-            w.loss += w.scratch.train_task(&at, &mut rng, len, n_rays, &mut w.grad);
+            let rng = Pcg32::new(step_seed, start as u64);
+            let mut task =
+                TaskOps { at: &at, wk: &mut w.scratch, rng, len, batch: n_rays, grad: &mut w.grad, loss: 0.0 };
+            let Ok(()) = train_rays(&mut task);
+            w.loss += task.loss;
         });
         let loss = self.workers.take_loss() / (n_rays * 3) as f64;
         let mut st = StepStats { loss, rays: n_rays, ..Default::default() };
@@ -646,78 +529,6 @@ mod tests {
         t.model.to_snapshot(Some(&t.adam)).save(&p).unwrap();
         let back = NerfModel::from_snapshot(&crate::snapshot::Snapshot::load(&p).unwrap(), &p).unwrap();
         assert_eq!(test_psnr(&back), after);
-    }
-
-    /// Marching training rays in waves keeps exactly the samples (bit for
-    /// bit) that marching each ray whole (cell by cell, and skipping empty
-    /// blocks as training does), a density pass over all of it and
-    /// `used_samples` keep, from the same random numbers, and marches fewer
-    /// once the model has learnt where the surfaces are.
-    #[test]
-    fn waves_keep_the_samples_of_the_whole_march() {
-        use crate::nerf::composite::used_samples;
-        use crate::nerf::occupancy::march_blocks;
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scene");
-        let scene = Scene::load(&dir, "train").unwrap();
-        let frame = SceneFrame {
-            aabb_scale: 1.0,
-            scale: scene.scale,
-            offset: scene.offset,
-            has_alpha: true,
-            ..Default::default()
-        };
-        let cfg = NerfConfig { target_samples: 1 << 13, ..NerfConfig::for_aabb_scale(1.0) };
-        let mut t = NerfTrainer::new(NerfModel::new(cfg, frame, 5).unwrap(), scene, 5).unwrap();
-        for _ in 0..200 {
-            t.step();
-        }
-        let model = &t.model;
-        let accel = MarchAccel::new(&model.grid);
-        let mut rng = Pcg32::new(9, 9);
-        let rays: Vec<_> = (0..300).map(|_| training_ray(&t.scene, &mut rng).3).collect();
-        for blocks in [None, Some(&accel)] {
-            // The whole march, the density of every sample, the used prefix.
-            let (mut marched, mut offsets, mut st) = (Vec::new(), Vec::new(), Stage1::default());
-            let mut ra = Pcg32::new(1, 2);
-            if let Some(acc) = blocks {
-                for r in &rays {
-                    offsets.push(marched.len());
-                    let (mp, j) = (&model.march, ra.next_f32());
-                    march_blocks(&model.grid, acc, mp, r.origin, r.dir, j, MAX_SAMPLES_PER_RAY, &mut marched);
-                }
-            } else {
-                sample_rays(model, &rays, Some(&mut ra), &mut marched, &mut offsets, &mut st);
-            }
-            offsets.push(marched.len());
-            let mut want: Vec<Vec<(f32, f32)>> = Vec::new();
-            let mut s = NerfScratch::default();
-            for ri in 0..rays.len() {
-                let (a, b) = (offsets[ri], offsets[ri + 1]);
-                let pos: Vec<f32> = marched[a..b].iter().flat_map(|&(tt, _)| model.to_field(rays[ri].at(tt))).collect();
-                model.field.forward_density(&model.params, &pos, b - a, &mut s);
-                let dts: Vec<f32> = marched[a..b].iter().map(|m| m.1).collect();
-                let u = used_samples(&s.sigma, &dts, MIN_TRANSMITTANCE);
-                want.push(marched[a..a + u].to_vec());
-            }
-            let mut wk = NerfWork { rays: rays.clone(), ..Default::default() };
-            let mut rb = Pcg32::new(1, 2);
-            let jitters: Vec<f32> = rays.iter().map(|_| rb.next_f32()).collect();
-            let n = march_in_waves(model, blocks, &jitters, &mut wk);
-            wk.kept_off.push(wk.keep.len());
-            let bits = |v: &[(f32, f32)]| v.iter().map(|(a, b)| (a.to_bits(), b.to_bits())).collect::<Vec<_>>();
-            for (ri, w) in want.iter().enumerate() {
-                let got: Vec<(f32, f32)> =
-                    wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]].iter().map(|&j| wk.marched[j]).collect();
-                assert_eq!(bits(&got), bits(w), "ray {ri}, blocks {}", blocks.is_some());
-                for &j in &wk.keep[wk.kept_off[ri]..wk.kept_off[ri + 1]] {
-                    let p = model.to_field(rays[ri].at(wk.marched[j].0));
-                    assert_eq!(&wk.pos[j * 3..j * 3 + 3], &p[..], "ray {ri}: position of sample {j}");
-                }
-            }
-            assert_eq!(ra.next_u32(), rb.next_u32(), "the same random numbers drawn");
-            let used: usize = want.iter().map(|w| w.len()).sum();
-            assert!(used > 0 && n < marched.len(), "waves marched {n} of {} ({used} used)", marched.len());
-        }
     }
 
     #[test]
