@@ -519,6 +519,11 @@ fn steps_create_nothing_and_never_wait(network: NetworkKind, with_update: bool) 
     let mut t = GpuNerfTrainer::new(&ctx, &m, None, &sc, 3).unwrap();
     t.step().unwrap();
     ctx.wait().unwrap();
+    if with_update {
+        // Poisoned: the update's `occupied_fraction` must write it.
+        let at = crate::occupancy::GpuOccupancy::FRACTION_AT;
+        ctx.queue.write_buffer(t.gpu.occupancy.fraction_buffer(), at, bytemuck::bytes_of(&2.0f32));
+    }
     let steps = 3;
     let c = crate::context::assert_steps_create_nothing(&ctx, steps, || t.step());
     assert!(c.dispatches >= if with_update { 12 } else { 8 } * steps, "{c:?}");
