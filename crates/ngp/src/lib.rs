@@ -19,10 +19,12 @@
 //!
 //! let mesh = Mesh::load(std::path::Path::new("bunny.obj"))?;
 //! let mut t = Trainer::sdf(SdfConfig::default(), &mesh, 1337, &Backend::Cpu)?;
-//! t.train(Budget::steps(1000), 100, &mut |e, _| {
-//!     if let Some((p, _)) = e.step() {
-//!         println!("step {} loss {:.4}", p.step, p.loss)
-//!     }
+//! t.set_evaluations(250, None)?;
+//! t.train(Budget::steps(1000), 100, &mut |e, _| match e {
+//!     ngp::Event::Step(p, _batch) => println!("step {} loss {:.5} IoU {:?}", p.step, p.loss, p.iou),
+//!     ngp::Event::Evaluated(ev) => println!("{ev}"),
+//!     ngp::Event::Warning(w) => eprintln!("warning: {w}"),
+//!     _ => {}
 //! })?;
 //! t.snapshot()?.save(std::path::Path::new("bunny.ngp"))?;
 //! # Ok::<(), ngp::Error>(())
