@@ -26,6 +26,8 @@ NGP_REQUIRE_GPU=1 timeout 240 cargo test --release -p ngp-wgsl
 say "bench field: the standard NeRF field on the GPU vs the CPU"
 timeout 120 $ngp bench field --device gpu --batch 65536,262144 --seconds 3 --trials 1 --json "$out/field_gpu.json"
 
+# Each GPU bench prints (and writes as `per_kernel` in its JSON) every
+# kernel's GPU time per step from timestamp queries.
 say "bench image: PSNR after 5, 15 and 30 s on the GPU"
 timeout 120 $ngp bench image assets/pattern.png --device gpu --at 5,15,30 --json "$out/image_gpu.json"
 

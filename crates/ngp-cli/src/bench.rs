@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use crate::nerf::NerfArgs;
 use crate::options::{image_config, load_target};
-use crate::output::{COUNTED_STEPS, PerStep, write_json};
+use crate::output::{PerStep, write_json};
 use ngp::gpu::GpuContext;
 
 #[derive(Subcommand)]
@@ -193,6 +193,7 @@ struct ImageReport {
     peak_rss_bytes: Option<u64>,
     /// GPU work per step (`null` on the CPU).
     per_step: Option<PerStep>,
+    per_kernel: Option<ngp::gpu::profile::KernelTimes>,
 }
 
 /// `ngp bench image`: full-image PSNR after given training times, on
@@ -232,10 +233,7 @@ fn image(a: ImageArgs) -> Result<()> {
         println!("{s:>8.1} | {:>7} | {lin:>15.2} | {srgb:>13.2} | {:>12.3}", p.steps, rate / 1e6);
         points.push(p);
     }
-    let per_step = t.per_step(COUNTED_STEPS)?.map(PerStep::of);
-    if let Some(p) = &per_step {
-        println!("{}", p.line());
-    }
+    let (per_step, per_kernel) = crate::output::gpu_work(&mut t)?;
     let peak = ngp::core::mem::peak_rss_bytes();
     if let Some(b) = peak {
         println!("peak memory {}", crate::output::fmt_bytes(b));
@@ -249,6 +247,7 @@ fn image(a: ImageArgs) -> Result<()> {
         points,
         peak_rss_bytes: peak,
         per_step,
+        per_kernel,
     };
     write_json(a.json, &r)
 }

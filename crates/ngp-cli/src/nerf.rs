@@ -628,6 +628,7 @@ struct NerfBenchReport {
     peak_rss_bytes: Option<u64>,
     /// GPU: the device work of a training step (`null` on the CPU).
     per_step: Option<crate::output::PerStep>,
+    per_kernel: Option<ngp::gpu::profile::KernelTimes>,
     /// The training rays' march over the whole run.
     march: ngp::core::nerf::step::MarchCounters,
 }
@@ -714,10 +715,7 @@ pub fn bench(a: NerfArgs) -> Result<()> {
     let steps_per_sec = t.steps_taken() as f64 / done.max(1e-9);
     let peak = ngp::core::mem::peak_rss_bytes();
     println!("{steps_per_sec:.2} steps/s; peak memory {}", peak.map(fmt_bytes).unwrap_or_default());
-    let per_step = t.per_step(crate::output::COUNTED_STEPS)?.map(crate::output::PerStep::of);
-    if let Some(c) = &per_step {
-        println!("{}", c.line());
-    }
+    let (per_step, per_kernel) = crate::output::gpu_work(&mut t)?;
     let r = NerfBenchReport {
         scene: a.dir.display().to_string(),
         device: t.where_(),
@@ -727,6 +725,7 @@ pub fn bench(a: NerfArgs) -> Result<()> {
         steps_per_sec,
         peak_rss_bytes: peak,
         per_step,
+        per_kernel,
         march: t.nerf_march_counters()?,
     };
     if let Some(p) = a.json {

@@ -114,6 +114,27 @@ impl PerStep {
     }
 }
 
+/// Steps timed kernel by kernel for a bench's `per_kernel` (after its
+/// `per_step` counts).
+pub const PROFILED_STEPS: u32 = 4;
+
+/// A GPU bench's work per step: the counted `per_step` and the timed
+/// `per_kernel` (each `None` on the CPU; `per_kernel` also without
+/// timestamp queries), both printed.
+pub fn gpu_work(t: &mut ngp::Trainer) -> Result<(Option<PerStep>, Option<ngp::gpu::profile::KernelTimes>)> {
+    let per_step = t.per_step(COUNTED_STEPS)?.map(PerStep::of);
+    if let Some(p) = &per_step {
+        println!("{}", p.line());
+    }
+    let per_kernel = t.per_kernel(PROFILED_STEPS)?;
+    match &per_kernel {
+        Some(k) => println!("{}", k.table()),
+        None if per_step.is_some() => println!("per kernel: the adapter has no timestamp queries"),
+        None => {}
+    }
+    Ok((per_step, per_kernel))
+}
+
 pub fn write_json<T: Serialize>(path: Option<PathBuf>, v: &T) -> Result<()> {
     if let Some(p) = path {
         ensure_parent(&p)?;

@@ -216,6 +216,7 @@ struct SdfBenchReport {
     /// The GPU's work per training step (GPU runs only).
     #[serde(skip_serializing_if = "Option::is_none")]
     per_step: Option<crate::output::PerStep>,
+    per_kernel: Option<ngp::gpu::profile::KernelTimes>,
 }
 
 pub fn bench(a: SdfBenchArgs) -> Result<()> {
@@ -255,10 +256,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
     }
     let model = model.context("--at needs at least one time")?;
     let samples_per_sec = model.step as f64 * cfg.batch_size as f64 / (done - setup).max(1e-9);
-    let per_step = t.per_step(crate::output::COUNTED_STEPS)?.map(crate::output::PerStep::of);
-    if let Some(p) = &per_step {
-        println!("{}", p.line());
-    }
+    let (per_step, per_kernel) = crate::output::gpu_work(&mut t)?;
     let te = Instant::now();
     let m = model.extract_mesh(a.export_resolution, true)?;
     let export_seconds = te.elapsed().as_secs_f64();
@@ -281,6 +279,7 @@ pub fn bench(a: SdfBenchArgs) -> Result<()> {
         export_triangles: m.triangles.len(),
         peak_rss_bytes: peak,
         per_step,
+        per_kernel,
     };
     crate::output::write_json(a.json, &r)
 }

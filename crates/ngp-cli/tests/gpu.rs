@@ -114,7 +114,8 @@ fn image_train_render_and_bench_on_the_gpu() {
 
 /// `ngp bench image` runs through the one trainer handle: the same JSON
 /// on both backends, the GPU's with its per-step counts (0 buffers and
-/// bind groups created, 0 blocking waits, 1 submit), the CPU's with none.
+/// bind groups created, 0 blocking waits, 1 submit) and each kernel's time
+/// per step, the CPU's with neither.
 #[test]
 fn bench_image_writes_one_report_on_both_backends() {
     let dir = tempfile::tempdir().unwrap();
@@ -138,8 +139,17 @@ fn bench_image_writes_one_report_on_both_backends() {
                 assert_eq!(per[k].as_f64(), Some(want), "{k} in {v}");
             }
             assert_eq!(per["submits"].as_f64(), Some(1.0), "{v}");
+            // Each kernel's GPU time per step (timestamp queries; lavapipe has them).
+            let k = &v["per_kernel"];
+            if !k.is_null() {
+                let kernels = k["kernels"].as_array().unwrap();
+                assert!(kernels.iter().any(|e| e["name"] == "adam"), "{k}");
+                let share: f64 = kernels.iter().map(|e| e["share"].as_f64().unwrap()).sum();
+                assert!((share - 1.0).abs() < 1e-6 && k["total_ms"].as_f64().unwrap() > 0.0, "{k}");
+            }
         } else {
             assert!(v["device"].as_str().unwrap().starts_with("the CPU") && per.is_null(), "{v}");
+            assert!(v["per_kernel"].is_null(), "{v}");
         }
     }
 }

@@ -48,7 +48,10 @@ impl GpuFeatures {
     }
 
     fn wanted() -> wgpu::Features {
-        wgpu::Features::SHADER_FLOAT32_ATOMIC | wgpu::Features::SHADER_F16 | wgpu::Features::SUBGROUP
+        wgpu::Features::SHADER_FLOAT32_ATOMIC
+            | wgpu::Features::SHADER_F16
+            | wgpu::Features::SUBGROUP
+            | wgpu::Features::TIMESTAMP_QUERY
     }
 }
 
@@ -88,6 +91,8 @@ pub struct Counters {
     bytes_read_back: AtomicU64,
     blocking_waits: AtomicU64,
     lagged_waits: AtomicU64,
+    /// The open kernel profile, if any ([`GpuContext::profile_kernels`]).
+    pub(crate) profile: crate::profile::ProfileSlot,
 }
 
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};

@@ -43,6 +43,7 @@ pub mod nerf_net;
 mod nerf_step;
 pub mod nerf_train;
 pub mod occupancy;
+pub mod profile;
 pub mod proposal;
 pub mod sample;
 pub mod sdf;

@@ -405,7 +405,8 @@ impl Kernel {
         };
         let groups = groups.iter().enumerate().map(|(i, e)| self.bind(ctx, i as u32, e)).collect::<Result<_>>()?;
         let counters = self.counters.clone();
-        Ok(Bound { pipeline: self.pipeline.clone(), groups, launch, per_item, workgroup: self.workgroup, counters })
+        let (pipeline, workgroup, name) = (self.pipeline.clone(), self.workgroup, self.name.as_str().into());
+        Ok(Bound { name, pipeline, groups, launch, per_item, workgroup, counters })
     }
 
     /// Records a dispatch of `threads` threads (wrapped into y past 65535 workgroups).
@@ -481,6 +482,8 @@ enum Grid {
 /// the device changing between them), with no uniform or bind group
 /// created per recording.
 pub struct Bound {
+    /// The kernel's name (per-kernel timings).
+    name: std::sync::Arc<str>,
     pipeline: wgpu::ComputePipeline,
     groups: Vec<wgpu::BindGroup>,
     launch: Grid,
@@ -501,17 +504,37 @@ pub fn resize_items(steps: &mut [Bound], items: u64) {
 /// Records `steps` in order in one compute pass (each dispatch is its own
 /// usage scope: wgpu orders a dispatch's reads after the writes before it).
 pub fn record<'a>(enc: &mut wgpu::CommandEncoder, steps: impl IntoIterator<Item = &'a Bound>) {
+    let mut steps = steps.into_iter().peekable();
+    let Some(first) = steps.peek() else { return };
+    let counters = first.counters.clone();
+    let mut profile = counters.profile.lock().expect("profile slot");
+    if let Some(log) = profile.as_mut() {
+        // Profiling: a pass a dispatch, timed at its start and end.
+        for s in steps {
+            let timestamp_writes = log.next(&s.name);
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&s.name), timestamp_writes });
+            dispatch(&mut pass, s);
+        }
+        return;
+    }
+    drop(profile);
     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("ngp"), timestamp_writes: None });
     for s in steps {
-        s.counters.dispatched(1);
-        pass.set_pipeline(&s.pipeline);
-        for (i, g) in s.groups.iter().enumerate() {
-            pass.set_bind_group(i as u32, g, &[]);
-        }
-        match &s.launch {
-            Grid::Direct((x, y)) => pass.dispatch_workgroups(*x, *y, 1),
-            Grid::Indirect(args, offset) => pass.dispatch_workgroups_indirect(args, *offset),
-        }
+        dispatch(&mut pass, s);
+    }
+}
+
+/// Records one bound step into `pass` (counted).
+fn dispatch(pass: &mut wgpu::ComputePass<'_>, s: &Bound) {
+    s.counters.dispatched(1);
+    pass.set_pipeline(&s.pipeline);
+    for (i, g) in s.groups.iter().enumerate() {
+        pass.set_bind_group(i as u32, g, &[]);
+    }
+    match &s.launch {
+        Grid::Direct((x, y)) => pass.dispatch_workgroups(*x, *y, 1),
+        Grid::Indirect(args, offset) => pass.dispatch_workgroups_indirect(args, *offset),
     }
 }
 

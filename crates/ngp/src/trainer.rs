@@ -314,6 +314,14 @@ impl Trainer {
         })
     }
 
+    /// Each kernel's GPU time per step over `steps` more steps, timed by
+    /// timestamp queries (`GpuContext::profile_kernels`); `None` on the CPU
+    /// or an adapter without them.
+    pub fn per_kernel(&mut self, steps: u32) -> Result<Option<ngp_wgsl::profile::KernelTimes>> {
+        let Some(ctx) = self.gpu().cloned() else { return Ok(None) };
+        ctx.profile_kernels(steps, || self.step())
+    }
+
     /// What `steps` more steps ask of the GPU per step, counted by the
     /// context (`ngp_wgsl::per_step_counts`); `None` on the CPU.
     pub fn per_step(&mut self, steps: u32) -> Result<Option<ngp_wgsl::context::PerStepCounts>> {
