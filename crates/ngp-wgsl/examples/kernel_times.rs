@@ -1,7 +1,11 @@
 //! Wall time of each kernel of an image-training step (sampler, fused
 //! forward + loss + backward, Adam) and of the fused forward, at a given
 //! batch on the best adapter: `cargo run --release -p ngp-wgsl --example
-//! kernel_times -- [BATCH]`.
+//! kernel_times -- [BATCH]`. The backward takes a realistic dL/d output
+//! (random, the scale of an L2 loss's gradient over the batch), so its
+//! scatter into the hash tables does the atomics a training step does (an
+//! all-zero one skipped them). `ngp bench image --device gpu` gives the
+//! same kernels' GPU times from timestamp queries (`per_kernel`).
 
 use std::time::Instant;
 
@@ -21,7 +25,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let params = ctx.upload("params", &field.init_params(1))?;
     let pos = ctx.zeros("pos", batch * 2)?;
     let sampler = ngp_wgsl::sample::GpuSampler::new(&ctx)?;
-    let d_out = ctx.zeros("d_out", batch * 3)?;
+    let mut rng = ngp_core::rng::Pcg32::new(7, 7);
+    let d: Vec<f32> = (0..batch * 3).map(|_| rng.uniform(-1.0, 1.0) * 2.0 / (batch * 3) as f32).collect();
+    let d_out = ctx.upload("d_out", &d)?;
     let grad = ctx.zeros("grad", field.n_params)?;
     let out = ctx.zeros("out", batch * 3)?;
     let (m, v) = (ctx.zeros("m", field.n_params)?, ctx.zeros("v", field.n_params)?);
