@@ -97,11 +97,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
     res.and_then(|()| Ok(t.snapshot()?.save(&snap)?)).map_err(|e| out.failed(e.into(), &snap, saved_at))?;
     crate::interrupt::check(t.steps_taken(), &snap)?;
     let (model, truth) = t.sdf_model()?;
-    let score = iou(&model, truth, 1 << 18, 1);
+    let score = iou(&model, truth, ngp::evaluate::EVAL_IOU_POINTS, ngp::evaluate::EVAL_IOU_SEED);
     let render = a.out.join("render.png");
     let cam = orbit(8, ORBIT_RADIUS, 20.0, 40.0)[1];
     ngp::SdfRenderer::new(&model, &backend)?.render(&cam, 512, 512)?.shaded.save(&render)?;
-    println!("trained {} steps; IoU {score:.4} on 262144 points of the mesh's bounds", model.step);
+    println!(
+        "trained {} steps; IoU {score:.4} on {} points of the mesh's bounds",
+        model.step,
+        ngp::evaluate::EVAL_IOU_POINTS
+    );
     println!("wrote {} and {}", snap.display(), render.display());
     if let Some(b) = ngp::core::mem::peak_rss_bytes() {
         println!("peak memory {}", fmt_bytes(b));

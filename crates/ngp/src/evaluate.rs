@@ -17,15 +17,15 @@ use ngp_core::nerf::occupancy::MIN_TRANSMITTANCE;
 use ngp_core::nerf::scene::{Intrinsics, Scene};
 use ngp_core::nerf::schedule::target_on_background;
 use ngp_core::nerf::trainer::NerfTrainer;
-use ngp_core::sdf::eval::IouProbe;
-use ngp_core::sdf::{MeshTruth, SdfModel, SdfTrainer};
+use ngp_core::sdf::SdfTrainer;
+use ngp_core::sdf::eval::iou;
 use ngp_wgsl::image::GpuImageTrainer;
 use ngp_wgsl::nerf_train::GpuNerfTrainer;
 use ngp_wgsl::sdf::GpuSdfTrainer;
 
 use crate::trainer::Result;
 
-/// Points of an SDF evaluation's IoU (the final report's of `ngp train`).
+/// Points of an SDF evaluation's IoU (`sdf::eval::iou`; `ngp train`'s final one too).
 pub const EVAL_IOU_POINTS: usize = 1 << 18;
 
 /// The seed of an SDF evaluation's IoU points.
@@ -147,8 +147,8 @@ pub(crate) fn evaluate(e: Evaluee, step: u32, views: Option<&NerfEvalViews>) -> 
     match e {
         Evaluee::ImageCpu(t) => ev.psnr = Some(t.full_psnr()),
         Evaluee::ImageGpu(t) => ev.psnr = Some(t.full_psnr()?),
-        Evaluee::SdfCpu(t) => ev.iou = Some(sdf_iou(&t.eval_model(), &t.truth)),
-        Evaluee::SdfGpu(t) => ev.iou = Some(sdf_iou(&t.eval_model()?, &t.truth)),
+        Evaluee::SdfCpu(t) => ev.iou = Some(iou(&t.eval_model(), &t.truth, EVAL_IOU_POINTS, EVAL_IOU_SEED)),
+        Evaluee::SdfGpu(t) => ev.iou = Some(iou(&t.eval_model()?, &t.truth, EVAL_IOU_POINTS, EVAL_IOU_SEED)),
         Evaluee::NerfCpu(t) => {
             let model = t.eval_model();
             score_nerf(&mut ev, views, model.frame.has_alpha, &mut |f, k, bg| {
@@ -164,12 +164,6 @@ pub(crate) fn evaluate(e: Evaluee, step: u32, views: Option<&NerfEvalViews>) -> 
     Ok(ev)
 }
 
-/// The SDF evaluation's IoU of `model`.
-fn sdf_iou(model: &SdfModel, truth: &MeshTruth) -> f64 {
-    let probe = IouProbe::new(truth, EVAL_IOU_POINTS, EVAL_IOU_SEED);
-    probe.iou(&model.distances_at(&probe.points))
-}
-
 /// A NeRF renderer of a frame at given intrinsics on a background.
 type RenderFn<'a> = dyn FnMut(&ngp_core::nerf::scene::Frame, &Intrinsics, [f32; 3]) -> Result<RenderedView> + 'a;
 
@@ -183,9 +177,8 @@ fn score_nerf(ev: &mut Evaluation, views: Option<&NerfEvalViews>, alpha: bool, r
     let scale = v.downscale.max(1);
     let (mut p, mut s) = (0f64, 0f64);
     for i in 0..n {
-        let k = v.scene.frames[i].intrinsics;
-        let view = render(&v.scene.frames[i], &scaled(&k, scale), bg)?;
-        let sk = scaled(&k, scale);
+        let (k, sk) = (v.scene.frames[i].intrinsics, scaled(&v.scene.frames[i].intrinsics, scale));
+        let view = render(&v.scene.frames[i], &sk, bg)?;
         let gt = block_mean(&ground_truth(&v.scene, i, bg), k.width, k.height, sk.width, sk.height, scale);
         p += psnr(&view.rgb, &gt);
         s += ssim(&view.rgb, &gt, view.width as usize, view.height as usize, 3);
